@@ -1,0 +1,15 @@
+# The render core: a static library shared by the daemon, the tests and the
+# benchmarks. Each module adds its sources here.
+core_sources = files(
+  'error.c',
+)
+
+core_deps = [m_dep, thread_dep, embree_dep, openexr_dep, png_dep]
+
+core_lib = static_library('rendercore', core_sources,
+  dependencies : core_deps,
+  include_directories : include_directories('.'))
+
+core_dep = declare_dependency(link_with : core_lib,
+  include_directories : include_directories('.'),
+  dependencies : core_deps)

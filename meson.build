@@ -1,0 +1,123 @@
+# brdfd: a rendering daemon for energy-conserving specular lighting models.
+#
+# Layout: daemon/core is the render core (BRDFs, scene, renderer, EXR/PNG
+# writers), a static library linked by the daemon, the tests and the
+# benchmarks, so that tests exercise the code the daemon runs.
+project('brdfd', 'c',
+  version : '0.1.0',
+  license : 'MIT',
+  meson_version : '>= 0.63',
+  default_options : [
+    'c_std=gnu11',
+    'warning_level=3',
+    'buildtype=debugoptimized',
+    'b_ndebug=if-release',
+  ])
+
+cc = meson.get_compiler('c')
+
+add_project_arguments(
+  cc.get_supported_arguments([
+    '-D_GNU_SOURCE',
+    '-Wshadow',
+    '-Wstrict-prototypes',
+    '-Wmissing-prototypes',
+    '-Wformat=2',
+    '-Wvla',
+    '-Wno-unused-parameter',
+    '-fno-strict-aliasing',
+  ]),
+  language : 'c')
+
+# --- dependencies -----------------------------------------------------------
+# Each failure names the Debian package that provides the dependency.
+# scripts/install-deps.sh installs all of them.
+
+def_missing = 'missing dependency @0@: install the Debian package @1@ (scripts/install-deps.sh installs everything)'
+
+m_dep = cc.find_library('m', required : true)
+thread_dep = dependency('threads')
+
+# Embree 3: Debian ships no pkg-config file, so check the header and the
+# library directly and read the version from the header.
+embree_lib = cc.find_library('embree3', required : false)
+if not embree_lib.found() or not cc.has_header('embree3/rtcore.h')
+  error(def_missing.format('Embree 3', 'libembree-dev'))
+endif
+embree_version = cc.get_define('RTC_VERSION_STRING',
+  prefix : '#include <embree3/rtcore_config.h>').strip('"')
+if embree_version.version_compare('< 3.12')
+  error('Embree >= 3.12 is required, found ' + embree_version + ' (libembree-dev)')
+endif
+message('Embree: ' + embree_version)
+embree_dep = declare_dependency(dependencies : embree_lib, version : embree_version)
+
+# OpenEXRCore: the C API only. pkg-config's OpenEXR lists the C++ libraries
+# too, so take its include path and link OpenEXRCore alone.
+openexr_pc = dependency('OpenEXR', version : '>= 3.1', required : false)
+if not openexr_pc.found()
+  error(def_missing.format('OpenEXR (OpenEXRCore)', 'libopenexr-dev'))
+endif
+openexr_libdir = openexr_pc.get_variable(pkgconfig : 'libdir')
+openexr_suffix = openexr_pc.get_variable(pkgconfig : 'libsuffix', default_value : '')
+openexrcore_lib = cc.find_library('OpenEXRCore' + openexr_suffix,
+  dirs : [openexr_libdir], required : false)
+if not openexrcore_lib.found()
+  openexrcore_lib = cc.find_library('OpenEXRCore', dirs : [openexr_libdir], required : false)
+endif
+if not openexrcore_lib.found()
+  error(def_missing.format('OpenEXRCore', 'libopenexr-dev'))
+endif
+openexr_dep = declare_dependency(
+  dependencies : [openexr_pc.partial_dependency(compile_args : true, includes : true), openexrcore_lib],
+  version : openexr_pc.version())
+message('OpenEXRCore: ' + openexr_pc.version())
+
+deps_spec = {
+  'libmodbus' : ['>= 3.1.6', 'libmodbus-dev'],
+  'libsystemd' : ['>= 247', 'libsystemd-dev'],
+  'libprotobuf-c' : ['>= 1.4', 'libprotobuf-c-dev'],
+  'json-c' : ['>= 0.15', 'libjson-c-dev'],
+  'assimp' : ['>= 5.0', 'libassimp-dev'],
+  'libpng' : ['>= 1.6', 'libpng-dev'],
+}
+found = {}
+foreach name, spec : deps_spec
+  d = dependency(name, version : spec[0], required : false)
+  if not d.found()
+    error(def_missing.format(name + ' ' + spec[0], spec[1]))
+  endif
+  found += {name : d}
+endforeach
+modbus_dep = found['libmodbus']
+systemd_dep = found['libsystemd']
+protobufc_dep = found['libprotobuf-c']
+jsonc_dep = found['json-c']
+assimp_dep = found['assimp']
+png_dep = found['libpng']
+
+protoc_c = find_program('protoc-c', required : false)
+if not protoc_c.found()
+  error(def_missing.format('protoc-c', 'protobuf-c-compiler'))
+endif
+
+summary({
+  'Embree' : embree_version,
+  'OpenEXRCore' : openexr_pc.version(),
+  'libmodbus' : modbus_dep.version(),
+  'libsystemd' : systemd_dep.version(),
+  'protobuf-c' : protobufc_dep.version(),
+  'protoc-c' : protoc_c.full_path(),
+  'json-c' : jsonc_dep.version(),
+  'assimp (client only)' : assimp_dep.version(),
+  'libpng' : png_dep.version(),
+}, section : 'Dependencies')
+
+# --- the parts ---------------------------------------------------------------
+subdir('proto')
+subdir('daemon/core')
+subdir('daemon')
+subdir('client')
+subdir('systemd')
+subdir('bench')
+subdir('tests')

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Installs the Debian 12 packages brdfd needs; installs only what is missing.
+#   scripts/install-deps.sh          build + run (daemon, client, demo)
+#   scripts/install-deps.sh --test   also the test tools (reference readers,
+#                                    Modbus client, clang for fuzzing, ...)
+set -euo pipefail
+
+build_pkgs=(
+  gcc meson ninja-build pkg-config python3
+  libembree-dev libopenexr-dev libmodbus-dev libsystemd-dev
+  libprotobuf-c-dev protobuf-c-compiler libjson-c-dev libassimp-dev libpng-dev
+  libcgal-demo            # the biomedical meshes of the demo scenes (femur, ...)
+)
+test_pkgs=(
+  openexr                 # exrheader
+  openimageio-tools       # iinfo, idiff
+  embree-tools            # Embree's own viewer --benchmark
+  mbpoll                  # Modbus TCP client
+  systemd                 # systemd-analyze, systemd-socket-activate
+  clang libclang-rt-14-dev llvm   # libFuzzer harnesses
+  valgrind
+  openssh-server openssh-client   # the SSH-forwarded socket test
+  procps psmisc
+)
+
+pkgs=("${build_pkgs[@]}")
+[ "${1:-}" = "--test" ] && pkgs+=("${test_pkgs[@]}")
+
+missing=()
+for p in "${pkgs[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
+done
+[ ${#missing[@]} -eq 0 ] && exit 0
+
+sudo=""
+[ "$(id -u)" -ne 0 ] && sudo="sudo"
+echo "install-deps: installing ${missing[*]}" >&2
+$sudo apt-get update -qq
+DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >&2

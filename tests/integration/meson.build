@@ -1,0 +1,1 @@
+# integration tests: filled in by the daemon issue.
