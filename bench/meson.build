@@ -1,1 +1,2 @@
-# bench: filled in by its issue.
+subdir('brdf')
+subdir('render')

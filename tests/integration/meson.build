@@ -1,1 +1,1 @@
-# integration tests: filled in by the daemon issue.
+# tests/integration: see docs/ARCHITECTURE.md

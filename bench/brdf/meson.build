@@ -1,0 +1,1 @@
+# bench/brdf: see docs/ARCHITECTURE.md

@@ -1,0 +1,100 @@
+#include "stats.h"
+
+#include <time.h>
+
+uint64_t stats_now_usec(void)
+{
+        struct timespec ts;
+
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
+}
+
+void stats_init(struct brdfd_stats *s)
+{
+        atomic_init(&s->status, BRDFD_STATUS_STARTING);
+        atomic_init(&s->start_usec, stats_now_usec());
+        atomic_init(&s->requests_served, 0);
+        atomic_init(&s->requests_failed, 0);
+        atomic_init(&s->queue_depth, 0);
+        atomic_init(&s->active_renders, 0);
+        atomic_init(&s->clients, 0);
+        atomic_init(&s->cache_bytes, 0);
+        atomic_init(&s->cache_scenes, 0);
+        atomic_init(&s->renders_done, 0);
+        atomic_init(&s->last_render_usec, 0);
+        atomic_init(&s->total_render_usec, 0);
+}
+
+void stats_set_status(struct brdfd_stats *s, enum brdfd_status st)
+{
+        atomic_store_explicit(&s->status, (int)st, memory_order_relaxed);
+}
+
+void stats_request_done(struct brdfd_stats *s, bool ok)
+{
+        atomic_fetch_add_explicit(ok ? &s->requests_served : &s->requests_failed, 1,
+                                  memory_order_relaxed);
+}
+
+void stats_render_done(struct brdfd_stats *s, uint64_t usec)
+{
+        atomic_store_explicit(&s->last_render_usec, usec, memory_order_relaxed);
+        atomic_fetch_add_explicit(&s->total_render_usec, usec, memory_order_relaxed);
+        atomic_fetch_add_explicit(&s->renders_done, 1, memory_order_relaxed);
+}
+
+void stats_set_queue(struct brdfd_stats *s, uint32_t queue_depth, uint32_t active_renders)
+{
+        atomic_store_explicit(&s->queue_depth, queue_depth, memory_order_relaxed);
+        atomic_store_explicit(&s->active_renders, active_renders, memory_order_relaxed);
+}
+
+void stats_set_clients(struct brdfd_stats *s, uint32_t clients)
+{
+        atomic_store_explicit(&s->clients, clients, memory_order_relaxed);
+}
+
+void stats_set_cache(struct brdfd_stats *s, uint64_t bytes, uint32_t scenes)
+{
+        atomic_store_explicit(&s->cache_bytes, bytes, memory_order_relaxed);
+        atomic_store_explicit(&s->cache_scenes, scenes, memory_order_relaxed);
+}
+
+void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *ret)
+{
+        /* The atomics are read through a non-const pointer: C11's atomic_load
+         * takes a const-qualified pointer only from C17 on in some libcs. */
+        struct brdfd_stats *m = (struct brdfd_stats *)s;
+        uint64_t done, total, now = stats_now_usec();
+
+        ret->status = (enum brdfd_status)atomic_load_explicit(&m->status, memory_order_relaxed);
+        ret->uptime_sec = (now - atomic_load_explicit(&m->start_usec, memory_order_relaxed)) / 1000000u;
+        ret->requests_served = atomic_load_explicit(&m->requests_served, memory_order_relaxed);
+        ret->requests_failed = atomic_load_explicit(&m->requests_failed, memory_order_relaxed);
+        ret->queue_depth = (uint32_t)atomic_load_explicit(&m->queue_depth, memory_order_relaxed);
+        ret->active_renders = (uint32_t)atomic_load_explicit(&m->active_renders, memory_order_relaxed);
+        ret->clients = (uint32_t)atomic_load_explicit(&m->clients, memory_order_relaxed);
+        ret->cache_bytes = atomic_load_explicit(&m->cache_bytes, memory_order_relaxed);
+        ret->cache_scenes = (uint32_t)atomic_load_explicit(&m->cache_scenes, memory_order_relaxed);
+        done = atomic_load_explicit(&m->renders_done, memory_order_relaxed);
+        total = atomic_load_explicit(&m->total_render_usec, memory_order_relaxed);
+        ret->renders_done = done;
+        ret->last_render_usec = atomic_load_explicit(&m->last_render_usec, memory_order_relaxed);
+        ret->mean_render_usec = done ? total / done : 0;
+}
+
+const char *stats_status_name(enum brdfd_status st)
+{
+        switch (st) {
+        case BRDFD_STATUS_STARTING:
+                return "starting";
+        case BRDFD_STATUS_SERVING:
+                return "serving";
+        case BRDFD_STATUS_DEGRADED:
+                return "degraded";
+        case BRDFD_STATUS_DRAINING:
+                return "draining";
+        }
+        return "unknown";
+}

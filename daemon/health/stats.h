@@ -1,0 +1,59 @@
+/* Service counters shared by the daemon (which updates them), the Stats and
+ * Health replies, and the Modbus TCP status registers (which read them).
+ *
+ * Lock-free: every field is a C11 atomic updated with relaxed ordering, so
+ * the Modbus thread can read a snapshot at any time without taking a lock
+ * the event loop might hold. A snapshot is not one instant across fields;
+ * monitoring does not need that. */
+#ifndef BRDFD_HEALTH_STATS_H
+#define BRDFD_HEALTH_STATS_H
+
+#include <stdatomic.h>
+#include <stdbool.h>
+#include <stdint.h>
+
+enum brdfd_status {
+        BRDFD_STATUS_STARTING = 0,
+        BRDFD_STATUS_SERVING = 1,  /* healthy */
+        BRDFD_STATUS_DEGRADED = 2, /* serving, but e.g. queue full or cache over budget */
+        BRDFD_STATUS_DRAINING = 3, /* SIGTERM received, finishing in-flight work */
+};
+
+struct brdfd_stats {
+        atomic_int status;              /* enum brdfd_status */
+        atomic_uint_fast64_t start_usec; /* CLOCK_MONOTONIC at start */
+        atomic_uint_fast64_t requests_served;
+        atomic_uint_fast64_t requests_failed;
+        atomic_uint_fast32_t queue_depth;
+        atomic_uint_fast32_t active_renders;
+        atomic_uint_fast32_t clients;
+        atomic_uint_fast64_t cache_bytes;
+        atomic_uint_fast32_t cache_scenes;
+        atomic_uint_fast64_t renders_done;
+        atomic_uint_fast64_t last_render_usec;
+        atomic_uint_fast64_t total_render_usec;
+};
+
+struct brdfd_stats_snapshot {
+        enum brdfd_status status;
+        uint64_t uptime_sec;
+        uint64_t requests_served, requests_failed;
+        uint32_t queue_depth, active_renders, clients;
+        uint64_t cache_bytes;
+        uint32_t cache_scenes;
+        uint64_t renders_done;
+        uint64_t last_render_usec, mean_render_usec;
+};
+
+uint64_t stats_now_usec(void); /* CLOCK_MONOTONIC */
+void stats_init(struct brdfd_stats *s);
+void stats_set_status(struct brdfd_stats *s, enum brdfd_status st);
+void stats_request_done(struct brdfd_stats *s, bool ok);
+void stats_render_done(struct brdfd_stats *s, uint64_t usec);
+void stats_set_queue(struct brdfd_stats *s, uint32_t queue_depth, uint32_t active_renders);
+void stats_set_clients(struct brdfd_stats *s, uint32_t clients);
+void stats_set_cache(struct brdfd_stats *s, uint64_t bytes, uint32_t scenes);
+void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *ret);
+const char *stats_status_name(enum brdfd_status st);
+
+#endif

@@ -1,0 +1,1 @@
+# tests/brdf: see docs/ARCHITECTURE.md

@@ -1,0 +1,1 @@
+# tests/health: see docs/ARCHITECTURE.md
