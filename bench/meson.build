@@ -1,2 +1,4 @@
 subdir('brdf')
 subdir('render')
+subdir('daemon')
+subdir('report')

@@ -1,0 +1,1 @@
+# bench/report: see docs/ARCHITECTURE.md

@@ -1,0 +1,1 @@
+# tests/fuzz: libFuzzer harnesses (issue 8)
