@@ -1,0 +1,80 @@
+/* OpenEXR output through the OpenEXRCore C API.
+ *
+ * Writes every layer of a struct image as scanline channels with standard
+ * names (R G B A, diffuse.R ..., N.X ..., Z) that exrheader, OpenImageIO and
+ * Nuke read. Render settings travel as header attributes. */
+#ifndef BRDFD_CORE_EXR_H
+#define BRDFD_CORE_EXR_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "error.h"
+#include "image.h"
+
+enum exr_out_pixel {
+        EXR_OUT_HALF,
+        EXR_OUT_FLOAT,
+};
+
+enum exr_out_compression {
+        EXR_OUT_COMPRESSION_NONE,
+        EXR_OUT_COMPRESSION_RLE,
+        EXR_OUT_COMPRESSION_ZIPS,
+        EXR_OUT_COMPRESSION_ZIP,
+        EXR_OUT_COMPRESSION_PIZ,
+        EXR_OUT_COMPRESSION_PXR24,
+        EXR_OUT_COMPRESSION_B44,
+        EXR_OUT_COMPRESSION_B44A,
+        EXR_OUT_COMPRESSION_DWAA,
+        EXR_OUT_COMPRESSION_DWAB,
+        EXR_OUT_COMPRESSION_COUNT,
+};
+
+enum exr_attr_kind {
+        EXR_ATTR_STRING,
+        EXR_ATTR_INT,
+        EXR_ATTR_DOUBLE,
+};
+
+/* One extra header attribute, e.g. {"brdfd.model", EXR_ATTR_STRING,
+ * .s = "blinn_phong"}. Names must be non-empty, at most
+ * EXR_ATTR_NAME_MAX bytes and not one of the required EXR attributes. */
+#define EXR_ATTR_NAME_MAX 255
+#define EXR_MAX_ATTRS 64
+
+struct exr_header_attr {
+        const char *name;
+        enum exr_attr_kind kind;
+        const char *s;
+        int32_t i;
+        double d;
+};
+
+struct exr_write_options {
+        enum exr_out_pixel pixel;             /* half or float for every channel */
+        enum exr_out_compression compression;
+        const struct exr_header_attr *attrs;  /* optional */
+        size_t attr_count;
+};
+
+/* Defaults: float, ZIP, no attributes. */
+void exr_write_options_default(struct exr_write_options *opts);
+
+const char *exr_out_compression_name(enum exr_out_compression c);
+/* "zip" -> EXR_OUT_COMPRESSION_ZIP; -EINVAL for an unknown name. */
+int exr_out_compression_from_name(const char *name, enum exr_out_compression *ret);
+
+/* Encodes img to a malloc'd buffer (*ret_buf, freed by the caller). */
+int exr_encode(const struct image *img, const struct exr_write_options *opts,
+               void **ret_buf, size_t *ret_len, struct core_error *err);
+/* Encodes img and writes all of it to fd (handles short writes, EINTR). */
+int exr_write_fd(const struct image *img, const struct exr_write_options *opts,
+                 int fd, struct core_error *err);
+/* Writes to a temporary file in path's directory, fsyncs it, renames it
+ * over path and fsyncs the directory: readers see the old file or the
+ * complete new one, never a partial file. */
+int exr_write_path_atomic(const struct image *img, const struct exr_write_options *opts,
+                          const char *path, struct core_error *err);
+
+#endif

@@ -1,0 +1,33 @@
+/* Tone-mapped 8-bit sRGB PNG preview of the beauty layer (libpng).
+ *
+ * Pixel = sRGB_OETF(tonemap(exposure * linear)), alpha from the beauty
+ * layer. The preview is for looking at, the EXR is the result. */
+#ifndef BRDFD_CORE_PNG_H
+#define BRDFD_CORE_PNG_H
+
+#include <stddef.h>
+
+#include "error.h"
+#include "image.h"
+
+enum png_preview_tonemap {
+        PNG_TONEMAP_CLAMP,    /* clamp to [0, 1]: shows where energy exceeds 1 */
+        PNG_TONEMAP_REINHARD, /* x / (1 + x) */
+};
+
+struct png_preview_options {
+        float exposure_stops; /* linear values are scaled by 2^exposure_stops */
+        enum png_preview_tonemap tonemap;
+        int layer;            /* enum image_layer to show (RGB of it); beauty by default */
+};
+
+void png_preview_options_default(struct png_preview_options *opts);
+
+/* Encodes the preview to a malloc'd buffer (freed by the caller). */
+int png_write_preview(const struct image *img, const struct png_preview_options *opts,
+                      void **ret_buf, size_t *ret_len, struct core_error *err);
+/* Same, written atomically to path (temporary file, fsync, rename). */
+int png_write_preview_path(const struct image *img, const struct png_preview_options *opts,
+                           const char *path, struct core_error *err);
+
+#endif
