@@ -1,1 +1,19 @@
-# proto: filled in by its issue.
+# proto: the wire schema (brdfd.proto, compiled by protoc-c at build time, so
+# the .proto stays the single source usable by any language) and the framing
+# library shared by the daemon and the clients.
+proto_gen = custom_target('brdfd-pb-c',
+  input : 'brdfd.proto',
+  output : ['brdfd.pb-c.c', 'brdfd.pb-c.h'],
+  command : [protoc_c, '--proto_path=@CURRENT_SOURCE_DIR@',
+             '--c_out=@OUTDIR@', '@INPUT@'])
+
+proto_lib = static_library('brdfproto',
+  [proto_gen, files('frame.c')],
+  dependencies : [protobufc_dep],
+  # protoc-c output is not -Wextra -Wpedantic clean on every version.
+  c_args : cc.get_supported_arguments(['-Wno-missing-field-initializers']))
+
+proto_dep = declare_dependency(link_with : proto_lib,
+  sources : [proto_gen[1]],
+  include_directories : include_directories('.'),
+  dependencies : [protobufc_dep])
