@@ -47,7 +47,7 @@ int notify_watchdog_keepalive(struct notify_watchdog *wd, bool healthy, uint64_t
  * loop's own. */
 int notify_watchdog_timeout_ms(const struct notify_watchdog *wd, uint64_t now_usec);
 
-/* READY=1 with STATUS=status (status may be NULL). Also sends MAINPID. */
+/* READY=1 with STATUS=status (status may be NULL). */
 int notify_ready(const char *status);
 
 /* STATUS=... (printf style). */
