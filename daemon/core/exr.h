@@ -31,13 +31,13 @@ enum exr_out_compression {
         EXR_OUT_COMPRESSION_COUNT,
 };
 
-enum exr_attr_kind {
-        EXR_ATTR_STRING,
-        EXR_ATTR_INT,
-        EXR_ATTR_DOUBLE,
+enum exr_header_attr_kind {
+        EXR_HDR_STRING,
+        EXR_HDR_INT,
+        EXR_HDR_DOUBLE,
 };
 
-/* One extra header attribute, e.g. {"brdfd.model", EXR_ATTR_STRING,
+/* One extra header attribute, e.g. {"brdfd.model", EXR_HDR_STRING,
  * .s = "blinn_phong"}. Names must be non-empty, at most
  * EXR_ATTR_NAME_MAX bytes and not one of the required EXR attributes. */
 #define EXR_ATTR_NAME_MAX 255
@@ -45,7 +45,7 @@ enum exr_attr_kind {
 
 struct exr_header_attr {
         const char *name;
-        enum exr_attr_kind kind;
+        enum exr_header_attr_kind kind;
         const char *s;
         int32_t i;
         double d;

@@ -19,7 +19,7 @@ enum image_layer {
         IMAGE_LAYER_SPECULAR, /* specular.R/G/B: the paper's specular part alone */
         IMAGE_LAYER_ALBEDO,   /* albedo.R/G/B: k_d + k_s * directional albedo */
         IMAGE_LAYER_NORMAL,   /* N.X/N.Y/N.Z: world-space shading normal */
-        IMAGE_LAYER_DEPTH,    /* Z: distance along the primary ray, +inf = miss */
+        IMAGE_LAYER_DEPTH,    /* Z: distance along the primary ray, 0 where it misses (alpha 0) */
         IMAGE_LAYER_COUNT,
 };
 

@@ -2,6 +2,10 @@
 # benchmarks. Each module adds its sources here.
 core_sources = files(
   'error.c',
+  # render (engineer "render"): scene, renderer, image, EXR/PNG writers
+  'atomicfile.c',
+  'image.c',
+  'exr.c',
 )
 
 core_deps = [m_dep, thread_dep, embree_dep, openexr_dep, png_dep]
