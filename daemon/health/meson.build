@@ -7,11 +7,15 @@ health_args = [
   '-DBRDFD_VERSION_MINOR=' + health_version[1],
   '-DBRDFD_VERSION_PATCH=' + health_version[2],
 ]
-health_deps = [thread_dep, core_dep, modbus_dep, systemd_dep]
+# Only the header of daemon/core/error.h (struct core_error) is used; see
+# error_set.h for why the render core is not linked.
+health_inc = include_directories('.', '../core')
+health_deps = [thread_dep, modbus_dep, systemd_dep]
 
 health_lib = static_library('brdfhealth',
   files('stats.c', 'modbus.c', 'notify.c'),
   c_args : health_args,
+  include_directories : health_inc,
   dependencies : health_deps)
 health_dep = declare_dependency(link_with : health_lib,
-  include_directories : include_directories('.'), dependencies : health_deps)
+  include_directories : health_inc, dependencies : health_deps)

@@ -9,6 +9,7 @@
  * is handed to libmodbus, which encodes the reply from a modbus_mapping. We
  * never call modbus_receive(): it blocks in select() on one socket. */
 #include "modbus.h"
+#include "error_set.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -58,27 +59,27 @@ static int mb_parse_listen(const char *s, struct sockaddr_storage *ss, socklen_t
         unsigned long port;
 
         if (!memchr(s, '\0', sizeof(((struct modbus_config *)0)->listen)))
-                return core_error_set(err, -EINVAL, "modbus_listen: not terminated");
+                return health_error_set(err, -EINVAL, "modbus_listen: not terminated");
         colon = strrchr(s, ':');
         if (!colon || colon == s)
-                return core_error_set(err, -EINVAL, "modbus_listen: expected HOST:PORT, got \"%s\"", s);
+                return health_error_set(err, -EINVAL, "modbus_listen: expected HOST:PORT, got \"%s\"", s);
         hlen = (size_t)(colon - s);
         if (s[0] == '[') {
                 if (hlen < 3 || s[hlen - 1] != ']')
-                        return core_error_set(err, -EINVAL,
+                        return health_error_set(err, -EINVAL,
                                               "modbus_listen: expected [IPV6]:PORT, got \"%s\"", s);
                 h = s + 1;
                 hlen -= 2;
         }
         if (hlen >= sizeof(host))
-                return core_error_set(err, -EINVAL, "modbus_listen: host too long");
+                return health_error_set(err, -EINVAL, "modbus_listen: host too long");
         memcpy(host, h, hlen);
         host[hlen] = '\0';
         errno = 0;
         port = strtoul(colon + 1, &end, 10);
         if (colon[1] == '\0' || *end != '\0' || errno || port > 65535 || colon[1] == '-' ||
             colon[1] == '+')
-                return core_error_set(err, -EINVAL, "modbus_listen: port must be 0..65535, got \"%s\"",
+                return health_error_set(err, -EINVAL, "modbus_listen: port must be 0..65535, got \"%s\"",
                                       colon + 1);
 
         memset(ss, 0, sizeof(*ss));
@@ -86,7 +87,7 @@ static int mb_parse_listen(const char *s, struct sockaddr_storage *ss, socklen_t
                 struct sockaddr_in *in = (struct sockaddr_in *)ss;
 
                 if (inet_pton(AF_INET, host, &in->sin_addr) != 1)
-                        return core_error_set(err, -EINVAL,
+                        return health_error_set(err, -EINVAL,
                                               "modbus_listen: \"%s\" is not a numeric IPv4 address", host);
                 in->sin_family = AF_INET;
                 in->sin_port = htons((uint16_t)port);
@@ -95,7 +96,7 @@ static int mb_parse_listen(const char *s, struct sockaddr_storage *ss, socklen_t
                 struct sockaddr_in6 *in6 = (struct sockaddr_in6 *)ss;
 
                 if (inet_pton(AF_INET6, host, &in6->sin6_addr) != 1)
-                        return core_error_set(err, -EINVAL,
+                        return health_error_set(err, -EINVAL,
                                               "modbus_listen: \"%s\" is not a numeric IPv6 address", host);
                 in6->sin6_family = AF_INET6;
                 in6->sin6_port = htons((uint16_t)port);
@@ -114,18 +115,18 @@ int modbus_config_check(const struct modbus_config *cfg, struct core_error *err)
         if (r < 0)
                 return r;
         if (cfg->max_clients < 1 || cfg->max_clients > MODBUS_MAX_CLIENTS_LIMIT)
-                return core_error_set(err, -EINVAL, "modbus_max_clients: must be 1..%d, got %u",
+                return health_error_set(err, -EINVAL, "modbus_max_clients: must be 1..%d, got %u",
                                       MODBUS_MAX_CLIENTS_LIMIT, cfg->max_clients);
         if (cfg->frame_timeout_ms < 100 || cfg->frame_timeout_ms > 600000)
-                return core_error_set(err, -EINVAL,
+                return health_error_set(err, -EINVAL,
                                       "modbus_frame_timeout_ms: must be 100..600000, got %u",
                                       cfg->frame_timeout_ms);
         if (cfg->idle_timeout_ms < cfg->frame_timeout_ms || cfg->idle_timeout_ms > 3600000)
-                return core_error_set(err, -EINVAL,
+                return health_error_set(err, -EINVAL,
                                       "modbus_idle_timeout_ms: must be %u..3600000 (>= frame timeout), got %u",
                                       cfg->frame_timeout_ms, cfg->idle_timeout_ms);
         if (cfg->unit_id < 1 || cfg->unit_id > 247)
-                return core_error_set(err, -EINVAL, "modbus_unit_id: must be 1..247, got %u",
+                return health_error_set(err, -EINVAL, "modbus_unit_id: must be 1..247, got %u",
                                       (unsigned)cfg->unit_id);
         return 0;
 }
@@ -426,13 +427,13 @@ static int mb_listen(struct modbus_server *srv, struct core_error *err)
                 return r;
         fd = socket(ss.ss_family, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
         if (fd < 0)
-                return core_error_set(err, -errno, "modbus_listen: socket: %s", strerror(errno));
+                return health_error_set(err, -errno, "modbus_listen: socket: %s", strerror(errno));
         (void)setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof(one));
         if (bind(fd, (struct sockaddr *)&ss, sslen) < 0 ||
             listen(fd, (int)srv->cfg.max_clients) < 0) {
                 r = -errno;
                 close(fd);
-                return core_error_set(err, r, "modbus_listen: %s: %s", srv->cfg.listen,
+                return health_error_set(err, r, "modbus_listen: %s: %s", srv->cfg.listen,
                                       strerror(-r));
         }
         sslen = sizeof(ss);
@@ -481,20 +482,20 @@ int modbus_server_start(const struct modbus_config *cfg, struct brdfd_stats *sta
                 return r;
         srv = calloc(1, sizeof(*srv));
         if (!srv)
-                return core_error_set(err, -ENOMEM, "modbus: out of memory");
+                return health_error_set(err, -ENOMEM, "modbus: out of memory");
         srv->cfg = *cfg;
         srv->stats = stats;
         srv->listen_fd = -1;
         srv->wake_fd = eventfd(0, EFD_CLOEXEC | EFD_NONBLOCK);
         if (srv->wake_fd < 0) {
-                r = core_error_set(err, -errno, "modbus: eventfd: %s", strerror(errno));
+                r = health_error_set(err, -errno, "modbus: eventfd: %s", strerror(errno));
                 goto fail;
         }
         /* A TCP context only as a reply encoder; it never connects. */
         srv->ctx = modbus_new_tcp("127.0.0.1", 1502);
         srv->map = modbus_mapping_new_start_address(0, 0, 0, 0, 0, 0, 0, MODBUS_REG_COUNT);
         if (!srv->ctx || !srv->map) {
-                r = core_error_set(err, -ENOMEM, "modbus: out of memory");
+                r = health_error_set(err, -ENOMEM, "modbus: out of memory");
                 goto fail;
         }
         r = mb_listen(srv, err);
@@ -502,7 +503,7 @@ int modbus_server_start(const struct modbus_config *cfg, struct brdfd_stats *sta
                 goto fail;
         r = mb_spawn(srv);
         if (r < 0) {
-                core_error_set(err, r, "modbus: pthread_create: %s", strerror(-r));
+                health_error_set(err, r, "modbus: pthread_create: %s", strerror(-r));
                 goto fail;
         }
         *ret = srv;

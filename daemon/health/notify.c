@@ -1,6 +1,7 @@
 /* sd_notify wrappers and the watchdog keepalive; see notify.h for the
  * contract the main loop follows. */
 #include "notify.h"
+#include "error_set.h"
 
 #include <errno.h>
 #include <stdarg.h>
@@ -105,17 +106,17 @@ int notify_listen_fd(int *ret_fd, struct core_error *err)
 
         n = sd_listen_fds(1);
         if (n < 0)
-                return core_error_set(err, n, "LISTEN_FDS: invalid (%d)", n);
+                return health_error_set(err, n, "LISTEN_FDS: invalid (%d)", n);
         if (n == 0)
                 return -ENOENT;
         if (n > 1)
-                return core_error_set(err, -EINVAL,
+                return health_error_set(err, -EINVAL,
                                       "LISTEN_FDS: expected exactly 1 socket, got %d", n);
         r = sd_is_socket_unix(fd, SOCK_STREAM, 1, NULL, 0);
         if (r < 0)
-                return core_error_set(err, r, "LISTEN_FDS: fd %d: cannot inspect", fd);
+                return health_error_set(err, r, "LISTEN_FDS: fd %d: cannot inspect", fd);
         if (r == 0)
-                return core_error_set(err, -EINVAL,
+                return health_error_set(err, -EINVAL,
                                       "LISTEN_FDS: fd %d is not a listening AF_UNIX stream socket",
                                       fd);
         *ret_fd = fd;
