@@ -1,1 +1,13 @@
-# tests/health: see docs/ARCHITECTURE.md
+# tests/health: the Modbus status server, the sd_notify helpers and the
+# systemd units. Expected version numbers come from meson's project version.
+health_test_version = meson.project_version().split('.')
+health_test_args = [
+  '-DEXPECT_MAJOR=' + health_test_version[0],
+  '-DEXPECT_MINOR=' + health_test_version[1],
+  '-DEXPECT_PATCH=' + health_test_version[2],
+]
+
+test('health-modbus-validate',
+  executable('test_modbus_validate', files('test_modbus_validate.c'),
+    c_args : health_test_args, dependencies : [health_dep]),
+  suite : 'unit', timeout : 120)
