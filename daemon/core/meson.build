@@ -6,6 +6,8 @@ core_sources = files(
   'atomicfile.c',
   'image.c',
   'exr.c',
+  'png.c',
+  'scene.c',
 )
 
 core_deps = [m_dep, thread_dep, embree_dep, openexr_dep, png_dep]

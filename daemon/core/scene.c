@@ -1,0 +1,538 @@
+/* Scene validation and the Embree scene.
+ *
+ * Validation runs over the caller's arrays before anything is allocated,
+ * so a bad request costs no memory; then kept primitives are copied
+ * straight into Embree-owned buffers (rtcSetNewGeometryBuffer: Embree pads
+ * them as its SIMD loads require) and the scene is committed once. */
+#include "scene.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "scene_priv.h"
+
+/* --- device ------------------------------------------------------------------ */
+
+static void on_embree_error(void *user, enum RTCError code, const char *str)
+{
+        struct render_device *dev = user;
+
+        pthread_mutex_lock(&dev->lock);
+        snprintf(dev->last_error, sizeof(dev->last_error), "embree error %d: %s", (int)code,
+                 str ? str : "");
+        pthread_mutex_unlock(&dev->lock);
+}
+
+static bool on_embree_memory(void *user, ssize_t bytes, bool post)
+{
+        struct render_device *dev = user;
+
+        atomic_fetch_add(&dev->embree_bytes, (long long)bytes);
+        return true;
+}
+
+static int embree_fail(struct render_device *dev, struct core_error *err, int code,
+                       const char *what)
+{
+        char msg[CORE_ERROR_MSG_MAX];
+
+        pthread_mutex_lock(&dev->lock);
+        snprintf(msg, sizeof(msg), "%s", dev->last_error[0] ? dev->last_error : "unknown error");
+        pthread_mutex_unlock(&dev->lock);
+        return core_error_set(err, code, "%s: %s", what, msg);
+}
+
+int render_device_new(const char *embree_config, struct render_device **ret,
+                      struct core_error *err)
+{
+        struct render_device *dev = calloc(1, sizeof(*dev));
+
+        if (!dev)
+                return core_error_set(err, -ENOMEM, "render device: out of memory");
+        pthread_mutex_init(&dev->lock, NULL);
+        dev->rtc = rtcNewDevice(embree_config);
+        if (!dev->rtc) {
+                int code = rtcGetDeviceError(NULL);
+
+                pthread_mutex_destroy(&dev->lock);
+                free(dev);
+                return core_error_set(err, -EINVAL, "embree_config: rtcNewDevice(\"%s\") failed (error %d)",
+                                      embree_config ? embree_config : "", code);
+        }
+        rtcSetDeviceErrorFunction(dev->rtc, on_embree_error, dev);
+        rtcSetDeviceMemoryMonitorFunction(dev->rtc, on_embree_memory, dev);
+        if (!rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_TRIANGLE_GEOMETRY_SUPPORTED) ||
+            !rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_POINT_GEOMETRY_SUPPORTED)) {
+                rtcReleaseDevice(dev->rtc);
+                pthread_mutex_destroy(&dev->lock);
+                free(dev);
+                return core_error_set(err, -ENOTSUP, "embree: built without triangle or point geometry");
+        }
+        dev->packet_width = rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED) ? 16 :
+                            rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_NATIVE_RAY8_SUPPORTED) ? 8 :
+                            rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_NATIVE_RAY4_SUPPORTED) ? 4 : 1;
+        snprintf(dev->describe, sizeof(dev->describe),
+                 "Embree %ld.%ld.%ld, native packets ray4=%ld ray8=%ld ray16=%ld, tasking %ld",
+                 (long)rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_VERSION_MAJOR),
+                 (long)rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_VERSION_MINOR),
+                 (long)rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_VERSION_PATCH),
+                 (long)rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_NATIVE_RAY4_SUPPORTED),
+                 (long)rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_NATIVE_RAY8_SUPPORTED),
+                 (long)rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED),
+                 (long)rtcGetDeviceProperty(dev->rtc, RTC_DEVICE_PROPERTY_TASKING_SYSTEM));
+        *ret = dev;
+        return 0;
+}
+
+void render_device_free(struct render_device *dev)
+{
+        if (!dev)
+                return;
+        rtcReleaseDevice(dev->rtc);
+        pthread_mutex_destroy(&dev->lock);
+        free(dev);
+}
+
+const char *render_device_describe(const struct render_device *dev)
+{
+        return dev->describe;
+}
+
+unsigned render_device_packet_width(const struct render_device *dev)
+{
+        return dev->packet_width;
+}
+
+/* --- limits and validation ---------------------------------------------------- */
+
+void scene_limits_default(struct scene_limits *l)
+{
+        l->max_meshes = 4096;
+        l->max_sphere_sets = 4096;
+        l->max_triangles = 20u * 1000 * 1000;
+        l->max_vertices = 20u * 1000 * 1000;
+        l->max_spheres = 20u * 1000 * 1000;
+        l->max_material_slot = 255;
+        l->max_abs_coordinate = 1e7;
+        l->max_memory_bytes = 8ull << 30;
+}
+
+/* Bytes a scene will need: our copies plus Embree's BVH. The BVH figure
+ * is an upper estimate measured on Embree 3.13 (about 1.5 nodes of 64-128
+ * bytes per primitive at medium quality, more with spatial splits). */
+static uint64_t memory_estimate(uint64_t verts, uint64_t tris, uint64_t smooth_verts,
+                                uint64_t spheres, enum scene_build_quality q)
+{
+        uint64_t bvh_per_prim = q == SCENE_BUILD_HIGH ? 192 : 128;
+
+        return verts * 16 + tris * 12 + smooth_verts * 12 + spheres * 16 +
+               (tris + spheres) * bvh_per_prim;
+}
+
+static bool finite_within(float v, double max_abs)
+{
+        return isfinite(v) && fabs((double)v) <= max_abs;
+}
+
+static int check_position(const float *p, uint32_t k, double max_abs, const char *what,
+                          uint32_t i, struct core_error *err)
+{
+        for (unsigned c = 0; c < 3; c++) {
+                if (!isfinite(p[c]))
+                        return core_error_set(err, -EINVAL, "%s[%u].%s[%u]: not finite", what, i,
+                                              "positions", 3 * k + c);
+                if (!finite_within(p[c], max_abs))
+                        return core_error_set(err, -E2BIG, "%s[%u].%s[%u]: |%g| exceeds max_abs_coordinate %g",
+                                              what, i, "positions", 3 * k + c, (double)p[c], max_abs);
+        }
+        return 0;
+}
+
+static int check_mesh(const struct scene_mesh_desc *m, uint32_t i, const struct scene_limits *l,
+                      struct core_error *err)
+{
+        int r;
+
+        if (m->triangle_count == 0)
+                return 0; /* an empty mesh is allowed and costs nothing */
+        if (!m->positions || !m->indices)
+                return core_error_set(err, -EINVAL, "meshes[%u].%s: NULL", i,
+                                      m->positions ? "indices" : "positions");
+        if (m->material > l->max_material_slot)
+                return core_error_set(err, -E2BIG, "meshes[%u].material: %u exceeds max_material_slot %u",
+                                      i, m->material, l->max_material_slot);
+        for (uint32_t k = 0; k < m->vertex_count; k++) {
+                r = check_position(m->positions + 3 * (size_t)k, k, l->max_abs_coordinate, "meshes", i, err);
+                if (r < 0)
+                        return r;
+                if (m->normals) {
+                        const float *n = m->normals + 3 * (size_t)k;
+                        double len2 = (double)n[0] * n[0] + (double)n[1] * n[1] + (double)n[2] * n[2];
+
+                        if (!isfinite(n[0]) || !isfinite(n[1]) || !isfinite(n[2]) || !(len2 > 1e-20))
+                                return core_error_set(err, -EINVAL, "meshes[%u].normals[%u]: %s", i, 3 * k,
+                                                      isfinite(len2) ? "zero length" : "not finite");
+                }
+        }
+        for (uint64_t j = 0; j < 3ull * m->triangle_count; j++) {
+                if (m->indices[j] >= m->vertex_count)
+                        return core_error_set(err, -EINVAL,
+                                              "meshes[%u].indices[%llu]: %u out of range (vertex_count %u)",
+                                              i, (unsigned long long)j, m->indices[j], m->vertex_count);
+        }
+        return 0;
+}
+
+/* Zero-area triangles (repeated index, collinear corners) cannot be hit
+ * reliably and have no normal: they are dropped. The test is relative to
+ * the longest edge so it does not depend on the model's units. */
+static bool triangle_degenerate(const float *pos, const uint32_t *t)
+{
+        const float *a = pos + 3 * (size_t)t[0], *b = pos + 3 * (size_t)t[1], *c = pos + 3 * (size_t)t[2];
+        double e1[3], e2[3], e3[3], n[3], area2, longest = 0;
+
+        if (t[0] == t[1] || t[1] == t[2] || t[0] == t[2])
+                return true;
+        for (unsigned k = 0; k < 3; k++) {
+                e1[k] = (double)b[k] - a[k];
+                e2[k] = (double)c[k] - a[k];
+                e3[k] = (double)c[k] - b[k];
+        }
+        n[0] = e1[1] * e2[2] - e1[2] * e2[1];
+        n[1] = e1[2] * e2[0] - e1[0] * e2[2];
+        n[2] = e1[0] * e2[1] - e1[1] * e2[0];
+        area2 = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
+        longest = fmax(fmax(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2],
+                            e2[0] * e2[0] + e2[1] * e2[1] + e2[2] * e2[2]),
+                       e3[0] * e3[0] + e3[1] * e3[1] + e3[2] * e3[2]);
+        /* |e1 x e2|^2 <= eps^2 |longest|^4: sine of the smallest angle ~ 0 */
+        return !(area2 > 1e-24 * longest * longest);
+}
+
+static int check_spheres(const struct scene_spheres_desc *s, uint32_t i, const struct scene_limits *l,
+                         struct core_error *err)
+{
+        if (s->count == 0)
+                return 0;
+        if (!s->spheres)
+                return core_error_set(err, -EINVAL, "sphere_sets[%u].spheres: NULL", i);
+        if (s->material > l->max_material_slot)
+                return core_error_set(err, -E2BIG, "sphere_sets[%u].material: %u exceeds max_material_slot %u",
+                                      i, s->material, l->max_material_slot);
+        for (uint32_t k = 0; k < s->count; k++) {
+                const float *p = s->spheres + 4 * (size_t)k;
+                static const char *const field[4] = { "x", "y", "z", "radius" };
+
+                for (unsigned c = 0; c < 4; c++) {
+                        if (!isfinite(p[c]))
+                                return core_error_set(err, -EINVAL, "sphere_sets[%u].spheres[%u].%s: not finite",
+                                                      i, k, field[c]);
+                        if (!finite_within(p[c], l->max_abs_coordinate))
+                                return core_error_set(err, -E2BIG,
+                                                      "sphere_sets[%u].spheres[%u].%s: |%g| exceeds max_abs_coordinate %g",
+                                                      i, k, field[c], (double)p[c], l->max_abs_coordinate);
+                }
+        }
+        return 0;
+}
+
+static int check_totals(const struct scene_desc *d, const struct scene_limits *l,
+                        struct core_error *err)
+{
+        uint64_t verts = 0, tris = 0, spheres = 0, smooth = 0, mem;
+
+        if (d->mesh_count > l->max_meshes)
+                return core_error_set(err, -E2BIG, "meshes: %u exceed max_meshes %u", d->mesh_count, l->max_meshes);
+        if (d->sphere_set_count > l->max_sphere_sets)
+                return core_error_set(err, -E2BIG, "sphere_sets: %u exceed max_sphere_sets %u",
+                                      d->sphere_set_count, l->max_sphere_sets);
+        if ((d->mesh_count && !d->meshes) || (d->sphere_set_count && !d->sphere_sets))
+                return core_error_set(err, -EINVAL, "%s: NULL with a non-zero count",
+                                      d->mesh_count && !d->meshes ? "meshes" : "sphere_sets");
+        if ((unsigned)d->quality > SCENE_BUILD_HIGH)
+                return core_error_set(err, -EINVAL, "quality: unknown value %d", (int)d->quality);
+        for (uint32_t i = 0; i < d->mesh_count; i++) {
+                verts += d->meshes[i].vertex_count;
+                tris += d->meshes[i].triangle_count;
+                if (d->meshes[i].normals)
+                        smooth += d->meshes[i].vertex_count;
+        }
+        for (uint32_t i = 0; i < d->sphere_set_count; i++)
+                spheres += d->sphere_sets[i].count;
+        if (tris > l->max_triangles)
+                return core_error_set(err, -E2BIG, "meshes: %llu triangles exceed max_triangles %llu",
+                                      (unsigned long long)tris, (unsigned long long)l->max_triangles);
+        if (verts > l->max_vertices)
+                return core_error_set(err, -E2BIG, "meshes: %llu vertices exceed max_vertices %llu",
+                                      (unsigned long long)verts, (unsigned long long)l->max_vertices);
+        if (spheres > l->max_spheres)
+                return core_error_set(err, -E2BIG, "sphere_sets: %llu spheres exceed max_spheres %llu",
+                                      (unsigned long long)spheres, (unsigned long long)l->max_spheres);
+        mem = memory_estimate(verts, tris, smooth, spheres, d->quality);
+        if (mem > l->max_memory_bytes)
+                return core_error_set(err, -E2BIG, "scene: needs about %llu bytes, exceeds max_memory_bytes %llu",
+                                      (unsigned long long)mem, (unsigned long long)l->max_memory_bytes);
+        if (tris == 0 && spheres == 0)
+                return core_error_set(err, -EINVAL, "scene: empty (no triangles or spheres)");
+        return 0;
+}
+
+static int validate(const struct scene_desc *d, const struct scene_limits *l, struct core_error *err)
+{
+        int r = check_totals(d, l, err);
+
+        for (uint32_t i = 0; r == 0 && i < d->mesh_count; i++)
+                r = check_mesh(&d->meshes[i], i, l, err);
+        for (uint32_t i = 0; r == 0 && i < d->sphere_set_count; i++)
+                r = check_spheres(&d->sphere_sets[i], i, l, err);
+        return r;
+}
+
+/* --- building --------------------------------------------------------------------- */
+
+static const enum RTCBuildQuality quality_map[] = {
+        RTC_BUILD_QUALITY_LOW, RTC_BUILD_QUALITY_MEDIUM, RTC_BUILD_QUALITY_HIGH,
+};
+
+static int add_mesh(struct scene *s, const struct scene_mesh_desc *m, uint32_t src,
+                    enum scene_build_quality q, struct core_error *err)
+{
+        struct scene_geom info = { .kind = SCENE_GEOM_TRIANGLES, .material = m->material, .source = src };
+        uint32_t kept = 0, *idx;
+        float *pos;
+        RTCGeometry g;
+
+        for (uint32_t t = 0; t < m->triangle_count; t++)
+                kept += !triangle_degenerate(m->positions, m->indices + 3 * (size_t)t);
+        s->stats.triangles_degenerate += m->triangle_count - kept;
+        if (kept == 0)
+                return 0;
+        g = rtcNewGeometry(s->dev->rtc, RTC_GEOMETRY_TYPE_TRIANGLE);
+        if (!g)
+                return embree_fail(s->dev, err, -ENOMEM, "embree: new triangle geometry");
+        rtcSetGeometryBuildQuality(g, quality_map[q]);
+        pos = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
+                                      3 * sizeof(float), m->vertex_count);
+        idx = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
+                                      3 * sizeof(uint32_t), kept);
+        if (!pos || !idx) {
+                rtcReleaseGeometry(g);
+                return embree_fail(s->dev, err, -ENOMEM, "embree: geometry buffer");
+        }
+        memcpy(pos, m->positions, 3 * sizeof(float) * (size_t)m->vertex_count);
+        for (uint32_t t = 0, o = 0; t < m->triangle_count; t++) {
+                if (triangle_degenerate(m->positions, m->indices + 3 * (size_t)t))
+                        continue;
+                memcpy(idx + 3 * (size_t)o++, m->indices + 3 * (size_t)t, 3 * sizeof(uint32_t));
+        }
+        if (m->normals) {
+                info.normals = malloc(3 * sizeof(float) * (size_t)m->vertex_count);
+                if (!info.normals) {
+                        rtcReleaseGeometry(g);
+                        return core_error_set(err, -ENOMEM, "meshes[%u].normals: out of memory", src);
+                }
+                for (uint32_t k = 0; k < m->vertex_count; k++) {
+                        const float *n = m->normals + 3 * (size_t)k;
+                        float inv = (float)(1.0 / sqrt((double)n[0] * n[0] + (double)n[1] * n[1] +
+                                                       (double)n[2] * n[2]));
+
+                        for (unsigned c = 0; c < 3; c++)
+                                info.normals[3 * (size_t)k + c] = n[c] * inv;
+                }
+                s->stats.smooth_meshes++;
+        }
+        info.indices = idx;
+        info.prim_count = kept;
+        s->stats.triangles += kept;
+        s->stats.vertices += m->vertex_count;
+        s->stats.meshes++;
+        if (m->material + 1 > s->stats.material_slots)
+                s->stats.material_slots = m->material + 1;
+        info.vertex_count = m->vertex_count;
+        rtcCommitGeometry(g);
+        rtcAttachGeometryByID(s->rtc, g, s->geom_count);
+        rtcReleaseGeometry(g);
+        /* Stored before the error check so scene_destroy frees the normals. */
+        s->geoms[s->geom_count++] = info;
+        if (rtcGetDeviceError(s->dev->rtc) != RTC_ERROR_NONE)
+                return embree_fail(s->dev, err, -ENOMEM, "embree: attach triangles");
+        return 0;
+}
+
+static int add_spheres(struct scene *s, const struct scene_spheres_desc *d, uint32_t src,
+                       enum scene_build_quality q, struct core_error *err)
+{
+        struct scene_geom info = { .kind = SCENE_GEOM_SPHERES, .material = d->material, .source = src };
+        uint32_t kept = 0;
+        float *buf;
+        RTCGeometry g;
+
+        for (uint32_t k = 0; k < d->count; k++)
+                kept += d->spheres[4 * (size_t)k + 3] > 0.0f;
+        s->stats.spheres_degenerate += d->count - kept;
+        if (kept == 0)
+                return 0;
+        g = rtcNewGeometry(s->dev->rtc, RTC_GEOMETRY_TYPE_SPHERE_POINT);
+        if (!g)
+                return embree_fail(s->dev, err, -ENOMEM, "embree: new sphere geometry");
+        rtcSetGeometryBuildQuality(g, quality_map[q]);
+        buf = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT4,
+                                      4 * sizeof(float), kept);
+        if (!buf) {
+                rtcReleaseGeometry(g);
+                return embree_fail(s->dev, err, -ENOMEM, "embree: sphere buffer");
+        }
+        for (uint32_t k = 0, o = 0; k < d->count; k++) {
+                if (d->spheres[4 * (size_t)k + 3] > 0.0f)
+                        memcpy(buf + 4 * (size_t)o++, d->spheres + 4 * (size_t)k, 4 * sizeof(float));
+        }
+        info.prim_count = kept;
+        s->stats.spheres += kept;
+        s->stats.sphere_sets++;
+        if (d->material + 1 > s->stats.material_slots)
+                s->stats.material_slots = d->material + 1;
+        rtcCommitGeometry(g);
+        rtcAttachGeometryByID(s->rtc, g, s->geom_count);
+        rtcReleaseGeometry(g);
+        if (rtcGetDeviceError(s->dev->rtc) != RTC_ERROR_NONE)
+                return embree_fail(s->dev, err, -ENOMEM, "embree: attach spheres");
+        s->geoms[s->geom_count++] = info;
+        return 0;
+}
+
+static double now_seconds(void)
+{
+        struct timespec ts;
+
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static void scene_destroy(struct scene *s)
+{
+        if (s->rtc)
+                rtcReleaseScene(s->rtc);
+        for (uint32_t i = 0; s->geoms && i < s->geom_count; i++)
+                free(s->geoms[i].normals);
+        free(s->geoms);
+        free(s);
+}
+
+static void finish_stats(struct scene *s, long long bytes_before)
+{
+        struct RTCBounds b;
+        float extent = 0.0f;
+
+        rtcGetSceneBounds(s->rtc, &b);
+        s->stats.bounds_min[0] = b.lower_x;
+        s->stats.bounds_min[1] = b.lower_y;
+        s->stats.bounds_min[2] = b.lower_z;
+        s->stats.bounds_max[0] = b.upper_x;
+        s->stats.bounds_max[1] = b.upper_y;
+        s->stats.bounds_max[2] = b.upper_z;
+        for (unsigned c = 0; c < 3; c++) {
+                extent = fmaxf(extent, fabsf(s->stats.bounds_min[c]));
+                extent = fmaxf(extent, fabsf(s->stats.bounds_max[c]));
+        }
+        /* Float spacing near the scene's largest coordinate, with margin. */
+        s->ray_eps = fmaxf(extent, 1e-3f) * 2e-5f;
+        /* Embree's allocations during the build (buffers + BVH), measured by
+         * the device's memory monitor; concurrent builds on the same device
+         * make this approximate. */
+        long long delta = atomic_load(&s->dev->embree_bytes) - bytes_before;
+
+        s->stats.memory_bytes = sizeof(*s) + s->geom_count * sizeof(*s->geoms) +
+                                (delta > 0 ? (uint64_t)delta : 0);
+        for (uint32_t i = 0; i < s->geom_count; i++) {
+                if (s->geoms[i].normals)
+                        s->stats.memory_bytes += 12ull * s->geoms[i].vertex_count;
+        }
+}
+
+int scene_create(struct render_device *dev, const struct scene_desc *desc,
+                 const struct scene_limits *limits, struct scene **ret,
+                 struct scene_stats *ret_stats, struct core_error *err)
+{
+        struct scene_limits defaults;
+        struct scene *s;
+        double t0 = now_seconds();
+        long long bytes_before;
+        int r;
+
+        if (!dev || !desc || !ret)
+                return core_error_set(err, -EINVAL, "scene: NULL argument");
+        if (!limits) {
+                scene_limits_default(&defaults);
+                limits = &defaults;
+        }
+        r = validate(desc, limits, err);
+        if (r < 0)
+                return r;
+        s = calloc(1, sizeof(*s));
+        if (s)
+                s->geoms = calloc((size_t)desc->mesh_count + desc->sphere_set_count + 1, sizeof(*s->geoms));
+        if (!s || !s->geoms) {
+                free(s);
+                return core_error_set(err, -ENOMEM, "scene: out of memory");
+        }
+        atomic_init(&s->refs, 1);
+        s->dev = dev;
+        bytes_before = atomic_load(&dev->embree_bytes);
+        s->rtc = rtcNewScene(dev->rtc);
+        if (!s->rtc) {
+                free(s->geoms);
+                free(s);
+                return embree_fail(dev, err, -ENOMEM, "embree: new scene");
+        }
+        rtcSetSceneBuildQuality(s->rtc, quality_map[desc->quality]);
+        for (uint32_t i = 0; r == 0 && i < desc->mesh_count; i++)
+                r = add_mesh(s, &desc->meshes[i], i, desc->quality, err);
+        for (uint32_t i = 0; r == 0 && i < desc->sphere_set_count; i++)
+                r = add_spheres(s, &desc->sphere_sets[i], i, desc->quality, err);
+        if (r == 0 && s->geom_count == 0)
+                r = core_error_set(err, -EINVAL, "scene: empty (all %llu triangles and %llu spheres degenerate)",
+                                   (unsigned long long)s->stats.triangles_degenerate,
+                                   (unsigned long long)s->stats.spheres_degenerate);
+        if (r == 0) {
+                rtcCommitScene(s->rtc);
+                if (rtcGetDeviceError(dev->rtc) != RTC_ERROR_NONE)
+                        r = embree_fail(dev, err, -ENOMEM, "embree: commit scene");
+        }
+        if (r < 0) {
+                scene_destroy(s);
+                return r;
+        }
+        finish_stats(s, bytes_before);
+        s->stats.build_seconds = now_seconds() - t0;
+        if (ret_stats)
+                *ret_stats = s->stats;
+        *ret = s;
+        return 0;
+}
+
+struct scene *scene_ref(struct scene *s)
+{
+        if (s)
+                atomic_fetch_add(&s->refs, 1);
+        return s;
+}
+
+void scene_free(struct scene *s)
+{
+        if (s && atomic_fetch_sub(&s->refs, 1) == 1)
+                scene_destroy(s);
+}
+
+size_t scene_memory_bytes(const struct scene *s)
+{
+        return s ? (size_t)s->stats.memory_bytes : 0;
+}
+
+const struct scene_stats *scene_get_stats(const struct scene *s)
+{
+        return &s->stats;
+}
