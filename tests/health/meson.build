@@ -11,3 +11,13 @@ test('health-modbus-validate',
   executable('test_modbus_validate', files('test_modbus_validate.c'),
     c_args : health_test_args, dependencies : [health_dep]),
   suite : 'unit', timeout : 120)
+
+# Debian's mbpoll is the independent Modbus master (scripts/install-deps.sh
+# --test installs it); without it the server test is skipped, not faked.
+mbpoll = find_program('mbpoll', required : false)
+health_server_exe = executable('test_modbus_server', files('test_modbus_server.c'),
+  c_args : health_test_args, dependencies : [health_dep])
+if mbpoll.found()
+  test('health-modbus-server', health_server_exe, args : [mbpoll.full_path()],
+    suite : 'unit', timeout : 180)
+endif

@@ -1,0 +1,423 @@
+/* The Modbus TCP status server, standalone: started on an ephemeral port
+ * with a stats struct whose values the test sets, read with Debian's
+ * mbpoll (an independent Modbus master: its decoding, 1-based references
+ * and exception messages are the expectation) and with raw sockets for
+ * what mbpoll cannot do (half frames, pipelining, garbage, many clients).
+ *
+ * usage: test_modbus_server /path/to/mbpoll */
+#include "modbus.h"
+
+#include <arpa/inet.h>
+#include <errno.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <spawn.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include "check.h"
+
+extern char **environ;
+
+#define FRAME_TIMEOUT_MS 4000
+#define IDLE_TIMEOUT_MS 6000
+#define MAX_CLIENTS 4
+
+static const char *mbpoll;
+static uint16_t port;
+
+/* Runs mbpoll with args (NULL-terminated, after the program name), output
+ * (stdout and stderr) into out. Returns its exit status, -1 on failure. */
+static int run_mbpoll(char *out, size_t outsz, const char *const *args)
+{
+        char portarg[16];
+        const char *argv[32] = { mbpoll, "-m", "tcp", "-1", "-p" };
+        int argc = 5, fds[2], status;
+        posix_spawn_file_actions_t fa;
+        size_t len = 0;
+        ssize_t n;
+        pid_t pid;
+
+        snprintf(portarg, sizeof(portarg), "%u", port);
+        argv[argc++] = portarg;
+        for (; *args && argc < 30; args++)
+                argv[argc++] = *args;
+        argv[argc] = NULL;
+        if (pipe(fds) < 0)
+                return -1;
+        posix_spawn_file_actions_init(&fa);
+        posix_spawn_file_actions_adddup2(&fa, fds[1], 1);
+        posix_spawn_file_actions_adddup2(&fa, fds[1], 2);
+        posix_spawn_file_actions_addclose(&fa, fds[0]);
+        if (posix_spawn(&pid, mbpoll, &fa, NULL, (char *const *)argv, environ) != 0) {
+                posix_spawn_file_actions_destroy(&fa);
+                close(fds[0]);
+                close(fds[1]);
+                return -1;
+        }
+        posix_spawn_file_actions_destroy(&fa);
+        close(fds[1]);
+        while ((n = read(fds[0], out + len, outsz - 1 - len)) > 0)
+                len += (size_t)n;
+        out[len] = '\0';
+        close(fds[0]);
+        if (waitpid(pid, &status, 0) < 0 || !WIFEXITED(status))
+                return -1;
+        return WEXITSTATUS(status);
+}
+
+/* Value mbpoll printed for reference ref ("[ref]: \tvalue"), or LLONG_MIN. */
+static long long mbpoll_value(const char *out, int ref)
+{
+        char key[16];
+        const char *p;
+
+        snprintf(key, sizeof(key), "[%d]:", ref);
+        p = strstr(out, key);
+        if (!p)
+                return -(1LL << 62);
+        return strtoll(p + strlen(key), NULL, 10);
+}
+
+static int raw_connect(void)
+{
+        struct sockaddr_in a = { .sin_family = AF_INET, .sin_port = htons(port) };
+        struct timeval tv = { .tv_sec = 20 };
+        int fd = socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+
+        a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+        if (fd < 0 || connect(fd, (struct sockaddr *)&a, sizeof(a)) < 0) {
+                perror("connect");
+                exit(2);
+        }
+        setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof(tv));
+        return fd;
+}
+
+/* Milliseconds until fd reads EOF (the server closed it), -1 if data came
+ * or nothing happened within limit_ms. */
+static long wait_eof(int fd, int limit_ms)
+{
+        uint64_t t0 = stats_now_usec();
+        struct pollfd p = { .fd = fd, .events = POLLIN };
+        char c;
+
+        if (poll(&p, 1, limit_ms) != 1)
+                return -1;
+        if (recv(fd, &c, 1, 0) != 0)
+                return -1;
+        return (long)((stats_now_usec() - t0) / 1000);
+}
+
+static size_t read_req(uint8_t *b, uint16_t tid, uint8_t unit, uint8_t fn, uint16_t addr,
+                       uint16_t count)
+{
+        const uint8_t f[12] = { (uint8_t)(tid >> 8), (uint8_t)tid, 0, 0, 0, 6, unit, fn,
+                                (uint8_t)(addr >> 8), (uint8_t)addr, (uint8_t)(count >> 8),
+                                (uint8_t)count };
+        memcpy(b, f, sizeof(f));
+        return sizeof(f);
+}
+
+static int recv_all(int fd, uint8_t *b, size_t n)
+{
+        size_t got = 0;
+
+        while (got < n) {
+                ssize_t r = recv(fd, b + got, n - got, 0);
+                if (r <= 0)
+                        return -1;
+                got += (size_t)r;
+        }
+        return 0;
+}
+
+/* Reads one 0x04 reply of count registers; checks its header. */
+static int read_reply(int fd, uint16_t tid, uint16_t count, uint16_t *regs)
+{
+        uint8_t b[MODBUS_TCP_ADU_MAX];
+
+        if (recv_all(fd, b, 9) < 0)
+                return -1;
+        CHECK_EQ((b[0] << 8) | b[1], tid);
+        CHECK_EQ((b[2] << 8) | b[3], 0);
+        CHECK_EQ((b[4] << 8) | b[5], 3 + 2 * count);
+        CHECK_EQ(b[7], 0x04);
+        CHECK_EQ(b[8], 2 * count);
+        if (b[7] != 0x04 || b[8] != 2 * count || recv_all(fd, b + 9, 2u * count) < 0)
+                return -1;
+        for (unsigned i = 0; i < count; i++)
+                regs[i] = (uint16_t)((b[9 + 2 * i] << 8) | b[10 + 2 * i]);
+        return 0;
+}
+
+static void set_stats(struct brdfd_stats *s)
+{
+        stats_init(s);
+        stats_set_status(s, BRDFD_STATUS_SERVING);
+        atomic_store(&s->requests_served, 0x100020003ull); /* wraps to 0x00020003 */
+        atomic_store(&s->requests_failed, 123456789);
+        stats_set_queue(s, 17, 2);
+        stats_set_clients(s, 5);
+        stats_set_cache(s, 0x123456789ull, 9);
+        stats_render_done(s, 1500000); /* 1500 ms */
+        stats_render_done(s, 500000);  /* last 500 ms, mean 1000 ms */
+}
+
+static void test_mbpoll_reads(struct brdfd_stats *s)
+{
+        static char out[16384];
+        const char *all[] = { "-a", "1", "-t", "3", "-r", "1", "-c", "27", "-o", "5", "127.0.0.1", NULL };
+        const char *i32[] = { "-a", "1", "-t", "3:int", "-B", "-r", "2", "-c", "6", "-o", "5", "127.0.0.1", NULL };
+        const char *ms[] = { "-a", "1", "-t", "3:int", "-B", "-r", "16", "-c", "3", "-o", "5", "127.0.0.1", NULL };
+        const char *pdu0[] = { "-a", "1", "-t", "3", "-0", "-r", "21", "-c", "6", "-o", "5", "127.0.0.1", NULL };
+        int rc;
+
+        rc = run_mbpoll(out, sizeof(out), all);
+        CHECK_EQ(rc, 0);
+        /* mbpoll references are 1-based: [k] is protocol address k-1. */
+        CHECK_EQ(mbpoll_value(out, 1), 1);          /* serving */
+        CHECK_EQ(mbpoll_value(out, 2), 0);          /* uptime high word */
+        CHECK(mbpoll_value(out, 3) >= 0 && mbpoll_value(out, 3) < 600);
+        CHECK_EQ(mbpoll_value(out, 4), 0x0002);     /* served, wrapped */
+        CHECK_EQ(mbpoll_value(out, 5), 0x0003);
+        CHECK_EQ(mbpoll_value(out, 8), 17);         /* queue */
+        CHECK_EQ(mbpoll_value(out, 9), 2);          /* active renders */
+        CHECK_EQ(mbpoll_value(out, 10), 5);         /* clients */
+        CHECK_EQ(mbpoll_value(out, 11), 0x0000);    /* cache bytes, 64-bit */
+        CHECK_EQ(mbpoll_value(out, 12), 0x0001);
+        CHECK_EQ(mbpoll_value(out, 13), 0x2345);
+        CHECK_EQ(mbpoll_value(out, 14), 0x6789);
+        CHECK_EQ(mbpoll_value(out, 15), 9);         /* scenes */
+        CHECK_EQ(mbpoll_value(out, 20), 0);         /* renders done */
+        CHECK_EQ(mbpoll_value(out, 21), 2);
+        CHECK_EQ(mbpoll_value(out, 22), 0);         /* protocol version (config) */
+        CHECK_EQ(mbpoll_value(out, 23), EXPECT_MAJOR);
+        CHECK_EQ(mbpoll_value(out, 24), EXPECT_MINOR);
+        CHECK_EQ(mbpoll_value(out, 25), EXPECT_PATCH);
+        CHECK_EQ(mbpoll_value(out, 26), MODBUS_MAP_VERSION);
+        CHECK_EQ(mbpoll_value(out, 27), 1);         /* this very connection */
+        if (failures)
+                fprintf(stderr, "mbpoll said:\n%s\n", out);
+
+        /* mbpoll decodes the 32-bit pairs itself (-B: big-endian words). */
+        rc = run_mbpoll(out, sizeof(out), i32);
+        CHECK_EQ(rc, 0);
+        CHECK(mbpoll_value(out, 2) >= 0 && mbpoll_value(out, 2) < 600); /* uptime s */
+        CHECK_EQ(mbpoll_value(out, 4), 0x00020003);
+        CHECK_EQ(mbpoll_value(out, 6), 123456789);
+        rc = run_mbpoll(out, sizeof(out), ms);
+        CHECK_EQ(rc, 0);
+        CHECK_EQ(mbpoll_value(out, 16), 500);  /* last render ms */
+        CHECK_EQ(mbpoll_value(out, 18), 1000); /* mean render ms */
+
+        /* -0: PDU (0-based) addressing reads the same map. */
+        rc = run_mbpoll(out, sizeof(out), pdu0);
+        CHECK_EQ(rc, 0);
+        CHECK_EQ(mbpoll_value(out, 22), EXPECT_MAJOR);
+        CHECK_EQ(mbpoll_value(out, 25), MODBUS_MAP_VERSION);
+
+        /* Registers follow the stats live. */
+        stats_set_status(s, BRDFD_STATUS_DRAINING);
+        rc = run_mbpoll(out, sizeof(out), all);
+        CHECK_EQ(rc, 0);
+        CHECK_EQ(mbpoll_value(out, 1), 3);
+        stats_set_status(s, BRDFD_STATUS_SERVING);
+}
+
+static void expect_exception(const char *const *args, const char *message)
+{
+        static char out[16384];
+        int rc = run_mbpoll(out, sizeof(out), args);
+
+        CHECK(rc != 0);
+        if (!strstr(out, message)) {
+                fprintf(stderr, "expected \"%s\" from mbpoll, got:\n%s\n", message, out);
+                failures++;
+        }
+}
+
+static void test_mbpoll_exceptions(void)
+{
+        const char *w_hold[] = { "-a", "1", "-t", "4", "-r", "1", "-o", "5", "127.0.0.1", "5", NULL };
+        const char *w_holds[] = { "-a", "1", "-t", "4", "-r", "1", "-o", "5", "127.0.0.1", "5", "6", NULL };
+        const char *w_coil[] = { "-a", "1", "-t", "0", "-r", "1", "-o", "5", "127.0.0.1", "1", NULL };
+        const char *r_hold[] = { "-a", "1", "-t", "4", "-r", "1", "-o", "5", "127.0.0.1", NULL };
+        const char *r_coil[] = { "-a", "1", "-t", "0", "-r", "1", "-o", "5", "127.0.0.1", NULL };
+        const char *past[] = { "-a", "1", "-t", "3", "-r", "27", "-c", "2", "-o", "5", "127.0.0.1", NULL };
+        const char *unit[] = { "-a", "9", "-t", "3", "-r", "1", "-o", "5", "127.0.0.1", NULL };
+
+        /* Writes: 0x06, 0x10, 0x05. */
+        expect_exception(w_hold, "Illegal function");
+        expect_exception(w_holds, "Illegal function");
+        expect_exception(w_coil, "Illegal function");
+        /* Reads of tables the map does not have, and past its end. */
+        expect_exception(r_hold, "Illegal data address");
+        expect_exception(r_coil, "Illegal data address");
+        expect_exception(past, "Illegal data address");
+        expect_exception(unit, "Target device failed to respond");
+}
+
+/* One request in three pieces, then two pipelined in one write. */
+static void test_raw_framing(void)
+{
+        uint8_t b[64];
+        uint16_t regs[27];
+        size_t n;
+        int fd = raw_connect();
+
+        n = read_req(b, 0xA1B2, 1, 0x04, 0, 1);
+        CHECK(send(fd, b, 3, 0) == 3);
+        usleep(50000);
+        CHECK(send(fd, b + 3, 5, 0) == 5);
+        usleep(50000);
+        CHECK(send(fd, b + 8, n - 8, 0) == (ssize_t)(n - 8));
+        CHECK_EQ(read_reply(fd, 0xA1B2, 1, regs), 0);
+        CHECK_EQ(regs[0], 1);
+
+        n = read_req(b, 7, 0xFF, 0x04, 7, 3);
+        n += read_req(b + n, 8, 0, 0x04, MODBUS_REG_VERSION_MINOR, 3);
+        CHECK(send(fd, b, n, 0) == (ssize_t)n);
+        CHECK_EQ(read_reply(fd, 7, 3, regs), 0);
+        CHECK_EQ(regs[0], 17);
+        CHECK_EQ(regs[1], 2);
+        CHECK_EQ(regs[2], 5);
+        CHECK_EQ(read_reply(fd, 8, 3, regs), 0);
+        CHECK_EQ(regs[0], EXPECT_MINOR);
+        CHECK_EQ(regs[1], EXPECT_PATCH);
+        CHECK_EQ(regs[2], MODBUS_MAP_VERSION);
+
+        /* An exception keeps the connection; its reply is fn|0x80, code. */
+        n = read_req(b, 9, 1, 0x06, 0, 5);
+        CHECK(send(fd, b, n, 0) == (ssize_t)n);
+        CHECK_EQ(recv_all(fd, b, 9), 0);
+        CHECK_EQ((b[0] << 8) | b[1], 9);
+        CHECK_EQ(b[5], 3);
+        CHECK_EQ(b[7], 0x86);
+        CHECK_EQ(b[8], MODBUS_EXC_ILLEGAL_FUNCTION);
+
+        /* A bad MBAP header cannot be re-synchronised: closed. */
+        n = read_req(b, 10, 1, 0x04, 0, 1);
+        b[3] = 1; /* protocol id 1 */
+        CHECK(send(fd, b, n, 0) == (ssize_t)n);
+        CHECK(wait_eof(fd, 10000) >= 0);
+        close(fd);
+}
+
+/* Silent and half-frame clients: mbpoll is answered at once meanwhile
+ * (its 2 s time-out is half the frame deadline, so a server blocked on
+ * either would fail it), they are closed at their deadlines, and the
+ * client limit refuses the extra connection. */
+static void test_stalls_and_limits(void)
+{
+        static char out[16384];
+        const char *quick[] = { "-a", "1", "-t", "3", "-r", "1", "-c", "1", "-o", "2", "127.0.0.1", NULL };
+        const char half[5] = { 0, 1, 0, 0, 0 };
+        int silent, partial, c3, c4, extra;
+        uint64_t t0 = stats_now_usec();
+        long t_half, t_silent;
+
+        silent = raw_connect();
+        partial = raw_connect();
+        CHECK(send(partial, half, sizeof(half), 0) == (ssize_t)sizeof(half));
+        usleep(100000);
+        CHECK_EQ(run_mbpoll(out, sizeof(out), quick), 0);
+        CHECK_EQ(mbpoll_value(out, 1), 1);
+
+        /* 2 held + 2 more = MAX_CLIENTS; the fifth is accepted and closed. */
+        c3 = raw_connect();
+        c4 = raw_connect();
+        extra = raw_connect();
+        CHECK(wait_eof(extra, 10000) >= 0);
+        close(extra);
+        /* mbpoll is refused too while the server is full ... */
+        CHECK(run_mbpoll(out, sizeof(out), quick) != 0);
+        /* ... and served again once a slot frees up. */
+        close(c4);
+        usleep(200000);
+        CHECK_EQ(run_mbpoll(out, sizeof(out), quick), 0);
+        close(c3);
+
+        /* The half frame is closed at its frame deadline, the silent client
+         * at the idle deadline; neither earlier (5% slack for clocks). */
+        t_half = wait_eof(partial, FRAME_TIMEOUT_MS + 10000);
+        CHECK(t_half >= 0);
+        t_half = (long)((stats_now_usec() - t0) / 1000);
+        CHECK(t_half >= FRAME_TIMEOUT_MS * 95 / 100);
+        CHECK(t_half < IDLE_TIMEOUT_MS);
+        t_silent = wait_eof(silent, IDLE_TIMEOUT_MS + 10000);
+        CHECK(t_silent >= 0);
+        t_silent = (long)((stats_now_usec() - t0) / 1000);
+        CHECK(t_silent >= IDLE_TIMEOUT_MS * 95 / 100);
+        fprintf(stderr, "half frame closed after %ld ms, silent after %ld ms\n", t_half, t_silent);
+        close(partial);
+        close(silent);
+}
+
+static void test_start_errors(struct brdfd_stats *s)
+{
+        struct modbus_server *srv = (struct modbus_server *)0x1, *v6;
+        struct modbus_config c;
+        struct core_error err = { 0 };
+
+        modbus_config_init(&c);
+        snprintf(c.listen, sizeof(c.listen), "127.0.0.1:%u", port);
+        CHECK_EQ(modbus_server_start(&c, s, &srv, &err), -EADDRINUSE);
+        CHECK(srv == (struct modbus_server *)0x1);
+        CHECK(strncmp(err.msg, "modbus_listen", 13) == 0);
+        c.max_clients = 0;
+        CHECK_EQ(modbus_server_start(&c, s, &srv, &err), -EINVAL);
+        CHECK(strncmp(err.msg, "modbus_max_clients", 18) == 0);
+
+        /* IPv6 loopback, where the kernel has it. */
+        modbus_config_init(&c);
+        snprintf(c.listen, sizeof(c.listen), "[::1]:0");
+        if (modbus_server_start(&c, s, &v6, &err) == 0) {
+                CHECK(modbus_server_port(v6) != 0);
+                modbus_server_stop(v6);
+        }
+        modbus_server_stop(NULL);
+}
+
+int main(int argc, char **argv)
+{
+        struct brdfd_stats stats;
+        struct modbus_server *srv;
+        struct modbus_config cfg;
+        struct core_error err = { 0 };
+        int held;
+
+        if (argc != 2) {
+                fprintf(stderr, "usage: %s MBPOLL\n", argv[0]);
+                return 2;
+        }
+        mbpoll = argv[1];
+        set_stats(&stats);
+        modbus_config_init(&cfg);
+        snprintf(cfg.listen, sizeof(cfg.listen), "127.0.0.1:0");
+        cfg.max_clients = MAX_CLIENTS;
+        cfg.frame_timeout_ms = FRAME_TIMEOUT_MS;
+        cfg.idle_timeout_ms = IDLE_TIMEOUT_MS;
+        if (modbus_server_start(&cfg, &stats, &srv, &err) < 0) {
+                fprintf(stderr, "modbus_server_start: %s\n", err.msg);
+                return 1;
+        }
+        port = modbus_server_port(srv);
+        CHECK(port != 0);
+
+        test_mbpoll_reads(&stats);
+        test_mbpoll_exceptions();
+        test_raw_framing();
+        test_stalls_and_limits();
+        test_start_errors(&stats);
+
+        /* Stopping with a client still connected frees everything. */
+        held = raw_connect();
+        modbus_server_stop(srv);
+        CHECK(wait_eof(held, 10000) >= 0);
+        close(held);
+        return check_report();
+}
