@@ -21,3 +21,7 @@ if mbpoll.found()
   test('health-modbus-server', health_server_exe, args : [mbpoll.full_path()],
     suite : 'unit', timeout : 180)
 endif
+
+test('health-notify',
+  executable('test_notify', files('test_notify.c'), dependencies : [health_dep]),
+  suite : 'unit', timeout : 60)
