@@ -1,1 +1,30 @@
-# client: filled in by its issue.
+# client: libbrdfclient (installed, with its header and a pkg-config file),
+# brdfctl built on it, and the scene-file/mesh-import code brdfctl and the
+# tests share.
+client_inc = include_directories('.')
+
+brdfclient_lib = library('brdfclient', files('client.c'),
+  dependencies : [proto_dep],
+  include_directories : client_inc,
+  c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"'],
+  version : meson.project_version(),
+  gnu_symbol_visibility : 'default',
+  install : true)
+install_headers('brdfclient.h')
+import('pkgconfig').generate(brdfclient_lib,
+  name : 'brdfclient',
+  description : 'Client library for the brdfd rendering daemon',
+  subdirs : [])
+
+brdfclient_dep = declare_dependency(link_with : brdfclient_lib,
+  include_directories : client_inc)
+
+# Scene files (json-c), mesh import (assimp), EXR decoding for previews:
+# brdfctl's own code, a static library so the unit tests link the same code.
+brdfctl_lib = static_library('brdfctl-common',
+  files('mesh.c', 'scenefile.c', 'exrread.c'),
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep],
+  include_directories : client_inc)
+brdfctl_common_dep = declare_dependency(link_with : brdfctl_lib,
+  include_directories : client_inc,
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep])

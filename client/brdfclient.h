@@ -1,0 +1,263 @@
+/* libbrdfclient: talk to brdfd over its Unix socket.
+ *
+ * For workstation applications and for brdfctl. One struct brdfc_conn is one
+ * connection; it is not thread safe (use one connection per thread). Every
+ * function returns 0 or a negative errno; on failure the connection's last
+ * error (brdfc_last_error) holds the code and a message naming what is wrong,
+ * and ret_ outputs are untouched. Codes (the daemon's ErrorCode in
+ * brdfc_error.daemon_code): -ENOENT / -ECONNREFUSED no daemon at the socket,
+ * -EACCES not allowed, -EPROTO protocol violation, -EINVAL a field is wrong,
+ * -E2BIG a limit, -ESRCH unknown scene/request, -EBUSY queue full,
+ * -ECANCELED cancelled, -ETIME the render's time budget ran out,
+ * -ETIMEDOUT no reply in time, -ESHUTDOWN daemon draining, -EIO daemon
+ * internal error, -ECONNRESET the daemon went away.
+ *
+ * Typical use:
+ *     struct brdfc_conn *c;
+ *     struct brdfc_upload_info up;
+ *     if (brdfc_connect(path, "myapp", &c, &err) < 0) ...
+ *     brdfc_upload(c, &scene, &up);
+ *     brdfc_render(c, up.scene_id, &view, on_progress, ud, &result);
+ *     ... result.exr, result.exr_size ...
+ *     brdfc_result_free(&result);
+ *     brdfc_close(c);
+ */
+#ifndef BRDFCLIENT_H
+#define BRDFCLIENT_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define BRDFC_DEFAULT_SOCKET "/run/brdfd/brdfd.sock"
+#define BRDFC_NAME_MAX 32
+#define BRDFC_MSG_MAX 256
+#define BRDFC_SCENE_ID_MAX 72
+
+struct brdfc_error {
+        int code;        /* negative errno, 0 if none */
+        int daemon_code; /* brdfd.v1.ErrorCode when the daemon said so, else 0 */
+        char field[64];  /* the field or limit the daemon named, may be "" */
+        char msg[BRDFC_MSG_MAX];
+};
+
+/* --- scene description (geometry: what brdfc_upload sends) ------------- */
+
+struct brdfc_mesh {
+        float *positions;  /* 3 * n_vertices */
+        float *normals;    /* 3 * n_vertices, unit length (NULL: flat shading) */
+        uint32_t *indices; /* 3 * n_triangles, counter-clockwise = front */
+        uint32_t n_vertices;
+        uint32_t n_triangles;
+        uint32_t material; /* index into brdfc_view.materials */
+};
+
+struct brdfc_sphere {
+        double center[3];
+        double radius;
+        uint32_t material;
+};
+
+struct brdfc_scene {
+        struct brdfc_mesh *meshes;
+        uint32_t n_meshes;
+        struct brdfc_sphere *spheres;
+        uint32_t n_spheres;
+};
+
+/* --- lighting model and view (what brdfc_render sends with a scene id) --- */
+
+struct brdfc_material {
+        char model[BRDFC_NAME_MAX]; /* one of brdfc_caps.models */
+        double n;                   /* specular exponent, > 0 */
+        double kd[3];               /* Lambert diffuse albedo */
+        double ks[3];               /* specular albedo */
+        double ka[3];               /* ambient */
+};
+
+enum brdfc_light_type { BRDFC_LIGHT_POINT = 1, BRDFC_LIGHT_DIRECTIONAL = 2 };
+
+struct brdfc_light {
+        enum brdfc_light_type type;
+        double position[3];  /* point lights */
+        double direction[3]; /* directional: the direction the light travels */
+        double intensity[3];
+};
+
+struct brdfc_camera {
+        double eye[3], look_at[3], up[3];
+        double fov_deg; /* vertical field of view, (0, 180) */
+        uint32_t width, height;
+};
+
+#define BRDFC_MAX_LAYERS 8
+
+struct brdfc_view {
+        struct brdfc_material *materials;
+        uint32_t n_materials;
+        struct brdfc_light *lights;
+        uint32_t n_lights;
+        struct brdfc_camera camera;
+        double ambient[3];
+        char integrator[BRDFC_NAME_MAX];    /* "direct", "path" */
+        uint32_t spp;
+        uint32_t max_depth;
+        uint64_t seed;
+        char evaluator[BRDFC_NAME_MAX];     /* "" = the daemon's default */
+        char normalization[BRDFC_NAME_MAX]; /* "" = the daemon's default */
+        char layers[BRDFC_MAX_LAYERS][BRDFC_NAME_MAX]; /* "" ends the list; none = "rgb" */
+        int pixel_float;                    /* 0: half, 1: float */
+        char compression[BRDFC_NAME_MAX];   /* "" = "zip" */
+        uint32_t time_budget_ms;            /* 0 = the daemon's maximum */
+};
+
+struct brdfc_report {
+        uint64_t queue_usec, scene_usec, render_usec, encode_usec, total_usec;
+        uint64_t rays, samples, nonfinite_samples, image_bytes;
+};
+
+struct brdfc_result {
+        void *exr; /* the image: one OpenEXR file in memory, malloc'ed */
+        size_t exr_size;
+        uint32_t width, height;
+        struct brdfc_report report;
+};
+
+struct brdfc_compare {
+        uint64_t usec_a, usec_b;
+        double rmse, max_abs, psnr_db;
+        struct brdfc_report report_a, report_b;
+};
+
+/* Progress callback: fraction in [0, 1], tiles done of total, and the queue
+ * position (> 0 while queued). Return non-zero to cancel the render
+ * (brdfc_render then returns -ECANCELED). */
+typedef int (*brdfc_progress_fn)(double fraction, uint32_t tiles_done, uint32_t tiles_total,
+                                 uint32_t queue_position, void *userdata);
+
+/* --- what the daemon reports ------------------------------------------- */
+
+struct brdfc_limits {
+        uint32_t max_frame_bytes;
+        uint64_t max_triangles, max_vertices;
+        uint32_t max_meshes, max_spheres;
+        uint32_t max_width, max_height, max_spp, max_depth;
+        uint32_t max_time_budget_ms;
+        uint32_t max_materials, max_lights;
+        uint32_t max_queue, max_queue_per_client;
+        uint32_t max_chunk_elements, image_chunk_bytes;
+};
+
+#define BRDFC_CAPS_MAX 32
+
+struct brdfc_caps {
+        uint32_t protocol_version;
+        char server_version[BRDFC_NAME_MAX];
+        char models[BRDFC_CAPS_MAX][BRDFC_NAME_MAX];
+        uint32_t n_models;
+        char evaluators[BRDFC_CAPS_MAX][BRDFC_NAME_MAX];
+        uint32_t n_evaluators;
+        char normalizations[BRDFC_CAPS_MAX][BRDFC_NAME_MAX];
+        uint32_t n_normalizations;
+        char integrators[BRDFC_CAPS_MAX][BRDFC_NAME_MAX];
+        uint32_t n_integrators;
+        char layers[BRDFC_CAPS_MAX][BRDFC_NAME_MAX];
+        uint32_t n_layers;
+        char compressions[BRDFC_CAPS_MAX][BRDFC_NAME_MAX];
+        uint32_t n_compressions;
+        struct brdfc_limits limits;
+};
+
+struct brdfc_health {
+        char status[BRDFC_NAME_MAX]; /* "starting", "serving", "degraded", "draining" */
+        uint64_t uptime_sec;
+        char detail[BRDFC_MSG_MAX];
+};
+
+struct brdfc_stats {
+        uint64_t uptime_sec;
+        uint64_t requests_served, requests_failed;
+        uint32_t queue_depth, active_renders, clients;
+        uint64_t cache_bytes, cache_budget_bytes, cache_evictions;
+        uint32_t cache_scenes;
+        uint64_t renders_done;
+        uint64_t last_render_usec, mean_render_usec;
+};
+
+struct brdfc_upload_info {
+        char scene_id[BRDFC_SCENE_ID_MAX];
+        int already_present;
+        uint64_t triangles, bytes;
+        uint32_t build_usec;
+};
+
+struct brdfc_conn;
+
+/* Connects to the daemon's socket (NULL: $BRDFD_SOCKET, then the default)
+ * and says Hello. err (may be NULL) receives why it failed: there is no
+ * connection to ask. -ENOENT / -ECONNREFUSED: no daemon there. */
+int brdfc_connect(const char *socket_path, const char *client_name, struct brdfc_conn **ret,
+                  struct brdfc_error *err);
+void brdfc_close(struct brdfc_conn *c);
+
+/* The error of the last failed call on c. */
+const struct brdfc_error *brdfc_last_error(const struct brdfc_conn *c);
+
+/* Timeout in milliseconds for each reply (default 60000). While a render
+ * runs, it bounds the time between two frames (progress comes every 100 ms
+ * or so while rendering; a queued render waits without limit as long as
+ * the connection is alive). */
+void brdfc_set_timeout(struct brdfc_conn *c, int timeout_ms);
+
+/* What the daemon said in its HelloReply (valid until brdfc_close). */
+const struct brdfc_caps *brdfc_capabilities(const struct brdfc_conn *c);
+
+int brdfc_health(struct brdfc_conn *c, struct brdfc_health *ret);
+int brdfc_stats(struct brdfc_conn *c, struct brdfc_stats *ret);
+
+/* Uploads the geometry in chunks; ret receives the scene id (content
+ * addressed: the same geometry gives the same id and is stored once). */
+int brdfc_upload(struct brdfc_conn *c, const struct brdfc_scene *scene,
+                 struct brdfc_upload_info *ret);
+
+/* Renders a cached scene; blocks until the image has arrived, calling
+ * progress (may be NULL) as the daemon reports it. */
+int brdfc_render(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
+                 brdfc_progress_fn progress, void *userdata, struct brdfc_result *ret);
+
+/* Renders scene_id under two shadings (evaluator/normalization pairs) and
+ * returns the difference the daemon measured. */
+int brdfc_compare(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
+                  const char *evaluator_a, const char *normalization_a,
+                  const char *evaluator_b, const char *normalization_b,
+                  brdfc_progress_fn progress, void *userdata, struct brdfc_compare *ret);
+
+/* Asks for the render in progress on c to stop. Safe to call from another
+ * thread or a signal handler: it only sets a flag that the render loop
+ * checks at least every 100 ms, then sends Cancel. */
+void brdfc_request_cancel(struct brdfc_conn *c);
+
+/* Sends Cancel{target_request_id}; *ret_found says whether the daemon knew
+ * the request. The daemon only cancels requests of the same connection. */
+int brdfc_cancel(struct brdfc_conn *c, uint64_t request_id, int *ret_found);
+
+/* Removes a scene from the daemon's cache. */
+int brdfc_drop_scene(struct brdfc_conn *c, const char *scene_id, int *ret_dropped);
+
+void brdfc_result_free(struct brdfc_result *r);
+
+/* The defaults of the scene format (docs/scene-format.md). */
+void brdfc_view_defaults(struct brdfc_view *v);
+void brdfc_material_defaults(struct brdfc_material *m);
+
+/* "0.1.0" */
+const char *brdfc_version(void);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif

@@ -1,0 +1,1032 @@
+/* libbrdfclient: one blocking connection to brdfd (see brdfclient.h).
+ *
+ * The connection runs one request at a time, so replies are matched by
+ * request id and anything else (a late CancelReply, a reply type this
+ * version does not know) is skipped, as PROTOCOL.md asks of clients. Reads
+ * go through the framing library's incremental reader behind poll(2), which
+ * gives every wait a timeout and lets a render loop notice a cancel flag. */
+#include "brdfclient.h"
+
+#include <errno.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdatomic.h>
+#include <stdbool.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/un.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "frame.h"
+
+#define DEFAULT_TIMEOUT_MS 60000
+/* The render loop wakes this often to look at the cancel flag. */
+#define CANCEL_POLL_MS 100
+/* An image larger than this is not an image we asked for. */
+#define MAX_IMAGE_BYTES (2ull << 30)
+
+struct brdfc_conn {
+        int fd;
+        struct frame_reader rd;
+        uint32_t max_frame;
+        uint64_t next_id;
+        int timeout_ms;
+        atomic_int cancel;
+        struct brdfc_caps caps;
+        struct brdfc_error err;
+};
+
+const char *brdfc_version(void)
+{
+        return BRDFC_VERSION;
+}
+
+__attribute__((format(printf, 5, 6))) static int set_error(struct brdfc_error *e, int code,
+                                                           int daemon_code, const char *field,
+                                                           const char *fmt, ...)
+{
+        va_list ap;
+
+        if (!e)
+                return code;
+        e->code = code;
+        e->daemon_code = daemon_code;
+        snprintf(e->field, sizeof(e->field), "%s", field ? field : "");
+        va_start(ap, fmt);
+        vsnprintf(e->msg, sizeof(e->msg), fmt, ap);
+        va_end(ap);
+        return code;
+}
+
+#define conn_error(c, code, ...) set_error(&(c)->err, (code), 0, NULL, __VA_ARGS__)
+
+const struct brdfc_error *brdfc_last_error(const struct brdfc_conn *c)
+{
+        return &c->err;
+}
+
+void brdfc_set_timeout(struct brdfc_conn *c, int timeout_ms)
+{
+        struct timeval tv = { .tv_sec = timeout_ms / 1000, .tv_usec = (timeout_ms % 1000) * 1000 };
+
+        c->timeout_ms = timeout_ms > 0 ? timeout_ms : DEFAULT_TIMEOUT_MS;
+        if (timeout_ms > 0)
+                (void)setsockopt(c->fd, SOL_SOCKET, SO_SNDTIMEO, &tv, sizeof(tv));
+}
+
+static int errno_of_daemon(int code)
+{
+        switch (code) {
+        case BRDFD__V1__ERROR_CODE__ERROR_LIMIT:
+        case BRDFD__V1__ERROR_CODE__ERROR_FRAME_TOO_LARGE:
+                return -E2BIG;
+        case BRDFD__V1__ERROR_CODE__ERROR_INVALID_ARGUMENT:
+                return -EINVAL;
+        case BRDFD__V1__ERROR_CODE__ERROR_NOT_FOUND:
+                return -ESRCH;
+        case BRDFD__V1__ERROR_CODE__ERROR_BUSY:
+                return -EBUSY;
+        case BRDFD__V1__ERROR_CODE__ERROR_CANCELLED:
+                return -ECANCELED;
+        case BRDFD__V1__ERROR_CODE__ERROR_TIMEOUT:
+                return -ETIME;
+        case BRDFD__V1__ERROR_CODE__ERROR_PERMISSION:
+                return -EACCES;
+        case BRDFD__V1__ERROR_CODE__ERROR_SHUTTING_DOWN:
+                return -ESHUTDOWN;
+        case BRDFD__V1__ERROR_CODE__ERROR_VERSION:
+                return -EPROTONOSUPPORT;
+        case BRDFD__V1__ERROR_CODE__ERROR_INTERNAL:
+                return -EIO;
+        default:
+                return -EPROTO;
+        }
+}
+
+static int daemon_error(struct brdfc_conn *c, const Brdfd__V1__Error *e)
+{
+        int code = errno_of_daemon(e->code);
+
+        return set_error(&c->err, code, e->code, e->field, "%s",
+                         e->message && e->message[0] ? e->message : strerror(-code));
+}
+
+/* send(2) with MSG_NOSIGNAL: a daemon that went away must give -EPIPE, not
+ * kill the application with SIGPIPE. */
+static int send_all(struct brdfc_conn *c, const uint8_t *p, size_t len)
+{
+        while (len > 0) {
+                ssize_t n = send(c->fd, p, len, MSG_NOSIGNAL);
+
+                if (n < 0) {
+                        if (errno == EINTR)
+                                continue;
+                        if (errno == EAGAIN)
+                                return conn_error(c, -ETIMEDOUT, "sending to brdfd: timed out");
+                        return conn_error(c, -errno, "sending to brdfd: %s", strerror(errno));
+                }
+                p += n;
+                len -= (size_t)n;
+        }
+        return 0;
+}
+
+static int conn_send(struct brdfc_conn *c, const BrdfEnvelope *env)
+{
+        uint8_t *buf;
+        size_t len;
+        int r;
+
+        r = frame_encode(env, c->max_frame, &buf, &len);
+        if (r == -EMSGSIZE)
+                return conn_error(c, -E2BIG, "%s request: larger than the daemon's frame limit of %u bytes",
+                                  frame_body_name(env->body_case), c->max_frame);
+        if (r < 0)
+                return conn_error(c, r, "encoding %s request: %s", frame_body_name(env->body_case),
+                                  strerror(-r));
+        r = send_all(c, buf, len);
+        free(buf);
+        return r;
+}
+
+static int64_t now_ms(void)
+{
+        struct timespec ts;
+
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+}
+
+/* Receives one envelope, waiting at most timeout_ms (< 0: forever). Returns
+ * 1 with *ret set, 0 on timeout, or a negative errno. */
+static int conn_recv(struct brdfc_conn *c, int timeout_ms, BrdfEnvelope **ret)
+{
+        int64_t deadline = timeout_ms < 0 ? -1 : now_ms() + timeout_ms;
+
+        for (;;) {
+                const uint8_t *payload;
+                uint32_t len;
+                int r = frame_reader_next(&c->rd, &payload, &len);
+
+                if (r == -EMSGSIZE)
+                        return conn_error(c, -EPROTO, "brdfd sent a frame over the %u byte limit",
+                                          c->max_frame);
+                if (r < 0)
+                        return conn_error(c, r, "reading from brdfd: %s", strerror(-r));
+                if (r == 1) {
+                        BrdfEnvelope *env = frame_decode(payload, len);
+
+                        if (!env)
+                                return conn_error(c, -EPROTO, "brdfd sent a malformed frame");
+                        *ret = env;
+                        return 1;
+                }
+                int wait = -1;
+                if (deadline >= 0) {
+                        int64_t left = deadline - now_ms();
+
+                        if (left <= 0)
+                                return 0;
+                        wait = left > 1000000 ? 1000000 : (int)left;
+                }
+                struct pollfd pfd = { .fd = c->fd, .events = POLLIN };
+                r = poll(&pfd, 1, wait);
+                if (r < 0 && errno == EINTR)
+                        continue;
+                if (r < 0)
+                        return conn_error(c, -errno, "poll: %s", strerror(errno));
+                if (r == 0)
+                        continue;
+                long n = frame_reader_fill(&c->rd, c->fd);
+                if (n == 0)
+                        return conn_error(c, -ECONNRESET, "brdfd closed the connection");
+                if (n == -EAGAIN || n == -EINTR)
+                        continue;
+                if (n < 0)
+                        return conn_error(c, (int)n, "reading from brdfd: %s", strerror((int)-n));
+        }
+}
+
+/* Waits for the reply to request id of type want. Error replies to id end
+ * the wait with the daemon's code; other frames are skipped. */
+static int wait_reply(struct brdfc_conn *c, uint64_t id, int want, BrdfEnvelope **ret)
+{
+        int64_t deadline = now_ms() + c->timeout_ms;
+
+        for (;;) {
+                BrdfEnvelope *env;
+                int64_t left = deadline - now_ms();
+                int r = conn_recv(c, left > 0 ? (int)left : 0, &env);
+
+                if (r < 0)
+                        return r;
+                if (r == 0)
+                        return conn_error(c, -ETIMEDOUT, "no reply from brdfd within %d ms", c->timeout_ms);
+                if (env->body_case == BRDFD__V1__ENVELOPE__BODY_ERROR &&
+                    (env->request_id == id || env->request_id == 0)) {
+                        r = daemon_error(c, env->error);
+                        frame_envelope_free(env);
+                        return r;
+                }
+                if (env->request_id == id && (int)env->body_case == want) {
+                        *ret = env;
+                        return 0;
+                }
+                frame_envelope_free(env);
+        }
+}
+
+static int call(struct brdfc_conn *c, BrdfEnvelope *req, int want, BrdfEnvelope **ret)
+{
+        int r;
+
+        req->request_id = c->next_id++;
+        r = conn_send(c, req);
+        if (r < 0)
+                return r;
+        return wait_reply(c, req->request_id, want, ret);
+}
+
+#define COPY_NAME(dst, src) snprintf((dst), sizeof(dst), "%s", (src) ? (src) : "")
+
+static void copy_names(char dst[][BRDFC_NAME_MAX], uint32_t *n, char **src, size_t count)
+{
+        *n = 0;
+        for (size_t i = 0; i < count && i < BRDFC_CAPS_MAX; i++)
+                COPY_NAME(dst[(*n)++], src[i]);
+}
+
+static void copy_caps(struct brdfc_caps *caps, const Brdfd__V1__HelloReply *h)
+{
+        const Brdfd__V1__Limits *l = h->limits;
+
+        memset(caps, 0, sizeof(*caps));
+        caps->protocol_version = h->protocol_version;
+        COPY_NAME(caps->server_version, h->server_version);
+        copy_names(caps->models, &caps->n_models, h->models, h->n_models);
+        copy_names(caps->evaluators, &caps->n_evaluators, h->evaluators, h->n_evaluators);
+        copy_names(caps->normalizations, &caps->n_normalizations, h->normalizations,
+                   h->n_normalizations);
+        copy_names(caps->integrators, &caps->n_integrators, h->integrators, h->n_integrators);
+        copy_names(caps->layers, &caps->n_layers, h->layers, h->n_layers);
+        copy_names(caps->compressions, &caps->n_compressions, h->compressions, h->n_compressions);
+        if (!l)
+                return;
+        caps->limits = (struct brdfc_limits){
+                .max_frame_bytes = l->max_frame_bytes,
+                .max_triangles = l->max_triangles,
+                .max_vertices = l->max_vertices,
+                .max_meshes = l->max_meshes,
+                .max_spheres = l->max_spheres,
+                .max_width = l->max_width,
+                .max_height = l->max_height,
+                .max_spp = l->max_spp,
+                .max_depth = l->max_depth,
+                .max_time_budget_ms = l->max_time_budget_ms,
+                .max_materials = l->max_materials,
+                .max_lights = l->max_lights,
+                .max_queue = l->max_queue,
+                .max_queue_per_client = l->max_queue_per_client,
+                .max_chunk_elements = l->max_chunk_elements,
+                .image_chunk_bytes = l->image_chunk_bytes,
+        };
+}
+
+static int say_hello(struct brdfc_conn *c, const char *client_name)
+{
+        Brdfd__V1__Hello hello = BRDFD__V1__HELLO__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *rep;
+        int r;
+
+        hello.protocol_version = BRDFD_PROTOCOL_VERSION;
+        hello.client_name = (char *)(client_name ? client_name : "libbrdfclient");
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO;
+        env.hello = &hello;
+        r = call(c, &env, BRDFD__V1__ENVELOPE__BODY_HELLO_REPLY, &rep);
+        if (r < 0)
+                return r;
+        copy_caps(&c->caps, rep->hello_reply);
+        frame_envelope_free(rep);
+        /* Frames we send must fit the daemon's limit, frames we accept ours. */
+        if (c->caps.limits.max_frame_bytes >= 1024 && c->caps.limits.max_frame_bytes < c->max_frame)
+                c->max_frame = c->caps.limits.max_frame_bytes;
+        return 0;
+}
+
+static int open_socket(const char *path, struct brdfc_error *err)
+{
+        struct sockaddr_un sa = { .sun_family = AF_UNIX };
+        int fd;
+
+        if (strlen(path) >= sizeof(sa.sun_path))
+                return set_error(err, -ENAMETOOLONG, 0, "socket",
+                                 "socket path %s: longer than %zu bytes", path, sizeof(sa.sun_path) - 1);
+        memcpy(sa.sun_path, path, strlen(path) + 1);
+        fd = socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+        if (fd < 0)
+                return set_error(err, -errno, 0, "socket", "socket: %s", strerror(errno));
+        while (connect(fd, (struct sockaddr *)&sa, sizeof(sa)) < 0) {
+                int e = errno;
+
+                if (e == EINTR)
+                        continue;
+                close(fd);
+                return set_error(err, -e, 0, "socket", "cannot connect to brdfd at %s: %s", path,
+                                 strerror(e));
+        }
+        return fd;
+}
+
+int brdfc_connect(const char *socket_path, const char *client_name, struct brdfc_conn **ret,
+                  struct brdfc_error *err)
+{
+        struct brdfc_conn *c;
+        int fd, r;
+
+        if (!socket_path || !socket_path[0])
+                socket_path = getenv("BRDFD_SOCKET");
+        if (!socket_path || !socket_path[0])
+                socket_path = BRDFC_DEFAULT_SOCKET;
+        fd = open_socket(socket_path, err);
+        if (fd < 0)
+                return fd;
+        c = calloc(1, sizeof(*c));
+        if (!c) {
+                close(fd);
+                return set_error(err, -ENOMEM, 0, NULL, "out of memory");
+        }
+        c->fd = fd;
+        c->max_frame = FRAME_MAX_DEFAULT;
+        c->next_id = 1;
+        brdfc_set_timeout(c, DEFAULT_TIMEOUT_MS);
+        /* Replies may be as large as the ceiling; requests are bounded by
+         * the daemon's announced limit (say_hello). */
+        frame_reader_init(&c->rd, FRAME_MAX_CEILING);
+        r = say_hello(c, client_name);
+        if (r < 0) {
+                if (err)
+                        *err = c->err;
+                brdfc_close(c);
+                return r;
+        }
+        *ret = c;
+        return 0;
+}
+
+void brdfc_close(struct brdfc_conn *c)
+{
+        if (!c)
+                return;
+        frame_reader_free(&c->rd);
+        if (c->fd >= 0)
+                close(c->fd);
+        free(c);
+}
+
+const struct brdfc_caps *brdfc_capabilities(const struct brdfc_conn *c)
+{
+        return &c->caps;
+}
+
+int brdfc_health(struct brdfc_conn *c, struct brdfc_health *ret)
+{
+        Brdfd__V1__HealthRequest req = BRDFD__V1__HEALTH_REQUEST__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *rep;
+        int r;
+
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HEALTH;
+        env.health = &req;
+        r = call(c, &env, BRDFD__V1__ENVELOPE__BODY_HEALTH_REPLY, &rep);
+        if (r < 0)
+                return r;
+        memset(ret, 0, sizeof(*ret));
+        COPY_NAME(ret->status, rep->health_reply->status);
+        COPY_NAME(ret->detail, rep->health_reply->detail);
+        ret->uptime_sec = rep->health_reply->uptime_sec;
+        frame_envelope_free(rep);
+        return 0;
+}
+
+int brdfc_stats(struct brdfc_conn *c, struct brdfc_stats *ret)
+{
+        Brdfd__V1__StatsRequest req = BRDFD__V1__STATS_REQUEST__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *rep;
+        const Brdfd__V1__StatsReply *s;
+        int r;
+
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_STATS;
+        env.stats = &req;
+        r = call(c, &env, BRDFD__V1__ENVELOPE__BODY_STATS_REPLY, &rep);
+        if (r < 0)
+                return r;
+        s = rep->stats_reply;
+        *ret = (struct brdfc_stats){
+                .uptime_sec = s->uptime_sec,
+                .requests_served = s->requests_served,
+                .requests_failed = s->requests_failed,
+                .queue_depth = s->queue_depth,
+                .active_renders = s->active_renders,
+                .clients = s->clients,
+                .cache_bytes = s->cache_bytes,
+                .cache_budget_bytes = s->cache_budget_bytes,
+                .cache_evictions = s->cache_evictions,
+                .cache_scenes = s->cache_scenes,
+                .renders_done = s->renders_done,
+                .last_render_usec = s->last_render_usec,
+                .mean_render_usec = s->mean_render_usec,
+        };
+        frame_envelope_free(rep);
+        return 0;
+}
+
+int brdfc_cancel(struct brdfc_conn *c, uint64_t request_id, int *ret_found)
+{
+        Brdfd__V1__Cancel req = BRDFD__V1__CANCEL__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *rep;
+        int r;
+
+        req.target_request_id = request_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_CANCEL;
+        env.cancel = &req;
+        r = call(c, &env, BRDFD__V1__ENVELOPE__BODY_CANCEL_REPLY, &rep);
+        if (r < 0)
+                return r;
+        *ret_found = rep->cancel_reply->found;
+        frame_envelope_free(rep);
+        return 0;
+}
+
+int brdfc_drop_scene(struct brdfc_conn *c, const char *scene_id, int *ret_dropped)
+{
+        Brdfd__V1__DropScene req = BRDFD__V1__DROP_SCENE__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *rep;
+        int r;
+
+        req.scene_id = (char *)scene_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_DROP_SCENE;
+        env.drop_scene = &req;
+        r = call(c, &env, BRDFD__V1__ENVELOPE__BODY_DROP_SCENE_REPLY, &rep);
+        if (r < 0)
+                return r;
+        *ret_dropped = rep->drop_scene_reply->dropped;
+        frame_envelope_free(rep);
+        return 0;
+}
+
+void brdfc_request_cancel(struct brdfc_conn *c)
+{
+        atomic_store(&c->cancel, 1);
+}
+
+void brdfc_result_free(struct brdfc_result *r)
+{
+        if (!r)
+                return;
+        free(r->exr);
+        r->exr = NULL;
+        r->exr_size = 0;
+}
+
+/* --- upload ----------------------------------------------------------------- */
+
+/* Elements per chunk: the daemon's limit, and what fits in a frame (packed
+ * uint32 varints take up to 5 bytes, floats 4; 256 bytes for the rest). */
+static size_t chunk_elements(const struct brdfc_conn *c)
+{
+        size_t n = (c->max_frame - 256) / 5;
+
+        if (c->caps.limits.max_chunk_elements && c->caps.limits.max_chunk_elements < n)
+                n = c->caps.limits.max_chunk_elements;
+        return n ? n : 1;
+}
+
+/* An Error the daemon sent while we were still streaming chunks. */
+static int check_early_error(struct brdfc_conn *c, uint64_t id)
+{
+        for (;;) {
+                BrdfEnvelope *env;
+                int r = conn_recv(c, 0, &env);
+
+                if (r <= 0)
+                        return r;
+                if (env->body_case == BRDFD__V1__ENVELOPE__BODY_ERROR && env->request_id == id) {
+                        r = daemon_error(c, env->error);
+                        frame_envelope_free(env);
+                        return r;
+                }
+                frame_envelope_free(env);
+        }
+}
+
+static int send_array(struct brdfc_conn *c, uint64_t id, uint32_t mesh, Brdfd__V1__ArrayKind kind,
+                      const void *data, size_t count)
+{
+        size_t step = chunk_elements(c);
+
+        for (size_t off = 0; off < count; off += step) {
+                Brdfd__V1__UploadSceneChunk ch = BRDFD__V1__UPLOAD_SCENE_CHUNK__INIT;
+                BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT;
+                size_t n = count - off < step ? count - off : step;
+                int r;
+
+                ch.mesh = mesh;
+                ch.kind = kind;
+                ch.offset = off;
+                if (kind == BRDFD__V1__ARRAY_KIND__ARRAY_INDICES) {
+                        ch.indices = (uint32_t *)data + off;
+                        ch.n_indices = n;
+                } else {
+                        ch.floats = (float *)data + off;
+                        ch.n_floats = n;
+                }
+                env.request_id = id;
+                env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_CHUNK;
+                env.upload_chunk = &ch;
+                r = conn_send(c, &env);
+                if (r < 0)
+                        return r;
+                r = check_early_error(c, id);
+                if (r < 0)
+                        return r;
+        }
+        return 0;
+}
+
+static int send_begin(struct brdfc_conn *c, uint64_t id, const struct brdfc_scene *s)
+{
+        Brdfd__V1__MeshHeader *mh = calloc(s->n_meshes + 1, sizeof(*mh));
+        Brdfd__V1__MeshHeader **mhp = calloc(s->n_meshes + 1, sizeof(*mhp));
+        Brdfd__V1__Sphere *sp = calloc(s->n_spheres + 1, sizeof(*sp));
+        Brdfd__V1__Sphere **spp = calloc(s->n_spheres + 1, sizeof(*spp));
+        Brdfd__V1__Vec3 *ctr = calloc(s->n_spheres + 1, sizeof(*ctr));
+        Brdfd__V1__UploadSceneBegin b = BRDFD__V1__UPLOAD_SCENE_BEGIN__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT;
+        int r = -ENOMEM;
+
+        if (!mh || !mhp || !sp || !spp || !ctr) {
+                conn_error(c, r, "out of memory");
+                goto out;
+        }
+        for (uint32_t i = 0; i < s->n_meshes; i++) {
+                brdfd__v1__mesh_header__init(&mh[i]);
+                mh[i].vertex_count = s->meshes[i].n_vertices;
+                mh[i].triangle_count = s->meshes[i].n_triangles;
+                mh[i].has_normals = s->meshes[i].normals != NULL;
+                mh[i].material = s->meshes[i].material;
+                mhp[i] = &mh[i];
+        }
+        for (uint32_t i = 0; i < s->n_spheres; i++) {
+                brdfd__v1__sphere__init(&sp[i]);
+                brdfd__v1__vec3__init(&ctr[i]);
+                ctr[i].x = s->spheres[i].center[0];
+                ctr[i].y = s->spheres[i].center[1];
+                ctr[i].z = s->spheres[i].center[2];
+                sp[i].center = &ctr[i];
+                sp[i].radius = s->spheres[i].radius;
+                sp[i].material = s->spheres[i].material;
+                spp[i] = &sp[i];
+        }
+        b.n_meshes = s->n_meshes;
+        b.meshes = mhp;
+        b.n_spheres = s->n_spheres;
+        b.spheres = spp;
+        env.request_id = id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_BEGIN;
+        env.upload_begin = &b;
+        r = conn_send(c, &env);
+out:
+        free(mh);
+        free(mhp);
+        free(sp);
+        free(spp);
+        free(ctr);
+        return r;
+}
+
+int brdfc_upload(struct brdfc_conn *c, const struct brdfc_scene *scene,
+                 struct brdfc_upload_info *ret)
+{
+        Brdfd__V1__UploadSceneEnd end = BRDFD__V1__UPLOAD_SCENE_END__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *rep;
+        uint64_t id = c->next_id++;
+        int r;
+
+        r = send_begin(c, id, scene);
+        for (uint32_t i = 0; r == 0 && i < scene->n_meshes; i++) {
+                const struct brdfc_mesh *m = &scene->meshes[i];
+
+                r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS, m->positions,
+                               3 * (size_t)m->n_vertices);
+                if (r == 0 && m->normals)
+                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_NORMALS, m->normals,
+                                       3 * (size_t)m->n_vertices);
+                if (r == 0)
+                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, m->indices,
+                                       3 * (size_t)m->n_triangles);
+        }
+        if (r < 0)
+                return r;
+        env.request_id = id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_END;
+        env.upload_end = &end;
+        r = conn_send(c, &env);
+        if (r < 0)
+                return r;
+        r = wait_reply(c, id, BRDFD__V1__ENVELOPE__BODY_UPLOAD_REPLY, &rep);
+        if (r < 0)
+                return r;
+        memset(ret, 0, sizeof(*ret));
+        COPY_NAME(ret->scene_id, rep->upload_reply->scene_id);
+        ret->already_present = rep->upload_reply->already_present;
+        ret->triangles = rep->upload_reply->triangles;
+        ret->bytes = rep->upload_reply->bytes;
+        ret->build_usec = rep->upload_reply->build_usec;
+        frame_envelope_free(rep);
+        return 0;
+}
+
+/* --- render ----------------------------------------------------------------- */
+
+/* The protobuf form of a view; every pointer points into this struct or
+ * into the view, so nothing needs freeing but the arrays. */
+struct pb_view {
+        Brdfd__V1__RenderRequest rr;
+        Brdfd__V1__Camera cam;
+        Brdfd__V1__Vec3 eye, look_at, up;
+        Brdfd__V1__Integrator integ;
+        Brdfd__V1__Shading shading;
+        Brdfd__V1__Output out;
+        Brdfd__V1__Color ambient;
+        char *layers[BRDFC_MAX_LAYERS];
+        Brdfd__V1__Material *mats, **matp;
+        Brdfd__V1__Color *colors;
+        Brdfd__V1__Light *lights, **lightp;
+        Brdfd__V1__Vec3 *vecs;
+};
+
+static void vec3(Brdfd__V1__Vec3 *v, const double d[3])
+{
+        brdfd__v1__vec3__init(v);
+        v->x = d[0], v->y = d[1], v->z = d[2];
+}
+
+static void color(Brdfd__V1__Color *c, const double d[3])
+{
+        brdfd__v1__color__init(c);
+        c->r = d[0], c->g = d[1], c->b = d[2];
+}
+
+static void pb_view_free(struct pb_view *p)
+{
+        free(p->mats);
+        free(p->matp);
+        free(p->colors);
+        free(p->lights);
+        free(p->lightp);
+        free(p->vecs);
+}
+
+static int pb_view_lists(struct pb_view *p, const struct brdfc_view *v)
+{
+        size_t nm = v->n_materials, nl = v->n_lights;
+
+        p->mats = calloc(nm + 1, sizeof(*p->mats));
+        p->matp = calloc(nm + 1, sizeof(*p->matp));
+        p->colors = calloc(3 * nm + nl + 1, sizeof(*p->colors));
+        p->lights = calloc(nl + 1, sizeof(*p->lights));
+        p->lightp = calloc(nl + 1, sizeof(*p->lightp));
+        p->vecs = calloc(2 * nl + 1, sizeof(*p->vecs));
+        if (!p->mats || !p->matp || !p->colors || !p->lights || !p->lightp || !p->vecs)
+                return -ENOMEM;
+        for (size_t i = 0; i < nm; i++) {
+                const struct brdfc_material *m = &v->materials[i];
+
+                brdfd__v1__material__init(&p->mats[i]);
+                p->mats[i].model = (char *)m->model;
+                p->mats[i].n = m->n;
+                color(&p->colors[3 * i], m->kd);
+                color(&p->colors[3 * i + 1], m->ks);
+                color(&p->colors[3 * i + 2], m->ka);
+                p->mats[i].kd = &p->colors[3 * i];
+                p->mats[i].ks = &p->colors[3 * i + 1];
+                p->mats[i].ka = &p->colors[3 * i + 2];
+                p->matp[i] = &p->mats[i];
+        }
+        for (size_t i = 0; i < nl; i++) {
+                const struct brdfc_light *l = &v->lights[i];
+
+                brdfd__v1__light__init(&p->lights[i]);
+                p->lights[i].kind = l->type == BRDFC_LIGHT_POINT ? BRDFD__V1__LIGHT_KIND__LIGHT_POINT
+                                                                 : BRDFD__V1__LIGHT_KIND__LIGHT_DIRECTIONAL;
+                vec3(&p->vecs[2 * i], l->position);
+                vec3(&p->vecs[2 * i + 1], l->direction);
+                color(&p->colors[3 * nm + i], l->intensity);
+                p->lights[i].position = &p->vecs[2 * i];
+                p->lights[i].direction = &p->vecs[2 * i + 1];
+                p->lights[i].intensity = &p->colors[3 * nm + i];
+                p->lightp[i] = &p->lights[i];
+        }
+        p->rr.n_materials = nm;
+        p->rr.materials = p->matp;
+        p->rr.n_lights = nl;
+        p->rr.lights = p->lightp;
+        return 0;
+}
+
+static int pb_view_init(struct pb_view *p, const char *scene_id, const struct brdfc_view *v)
+{
+        memset(p, 0, sizeof(*p));
+        brdfd__v1__render_request__init(&p->rr);
+        brdfd__v1__camera__init(&p->cam);
+        vec3(&p->eye, v->camera.eye);
+        vec3(&p->look_at, v->camera.look_at);
+        vec3(&p->up, v->camera.up);
+        p->cam.eye = &p->eye;
+        p->cam.look_at = &p->look_at;
+        p->cam.up = &p->up;
+        p->cam.fov_deg = v->camera.fov_deg;
+        p->cam.width = v->camera.width;
+        p->cam.height = v->camera.height;
+        brdfd__v1__integrator__init(&p->integ);
+        p->integ.name = (char *)v->integrator;
+        p->integ.spp = v->spp;
+        p->integ.max_depth = v->max_depth;
+        p->integ.seed = v->seed;
+        brdfd__v1__shading__init(&p->shading);
+        p->shading.evaluator = (char *)v->evaluator;
+        p->shading.normalization = (char *)v->normalization;
+        brdfd__v1__output__init(&p->out);
+        for (size_t i = 0; i < BRDFC_MAX_LAYERS && v->layers[i][0]; i++)
+                p->layers[p->out.n_layers++] = (char *)v->layers[i];
+        p->out.layers = p->layers;
+        p->out.format = v->pixel_float ? BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT
+                                       : BRDFD__V1__PIXEL_FORMAT__PIXEL_HALF;
+        p->out.compression = (char *)v->compression;
+        color(&p->ambient, v->ambient);
+        p->rr.camera = &p->cam;
+        p->rr.integrator = &p->integ;
+        p->rr.shading = &p->shading;
+        p->rr.output = &p->out;
+        p->rr.ambient = &p->ambient;
+        p->rr.time_budget_ms = v->time_budget_ms;
+        p->rr.scene_case = BRDFD__V1__RENDER_REQUEST__SCENE_SCENE_ID;
+        p->rr.scene_id = (char *)scene_id;
+        return pb_view_lists(p, v);
+}
+
+static void copy_report(struct brdfc_report *d, const Brdfd__V1__RenderReport *s)
+{
+        memset(d, 0, sizeof(*d));
+        if (!s)
+                return;
+        *d = (struct brdfc_report){
+                .queue_usec = s->queue_usec,
+                .scene_usec = s->scene_usec,
+                .render_usec = s->render_usec,
+                .encode_usec = s->encode_usec,
+                .total_usec = s->total_usec,
+                .rays = s->rays,
+                .samples = s->samples,
+                .nonfinite_samples = s->nonfinite_samples,
+                .image_bytes = s->image_bytes,
+        };
+}
+
+/* State of one streaming request (Render or Compare). */
+struct stream {
+        uint64_t id;
+        brdfc_progress_fn progress;
+        void *userdata;
+        bool cancel_sent;
+        struct brdfc_result img; /* Render: the image as it arrives */
+        size_t got;
+        bool have_header;
+};
+
+static int stream_cancel(struct brdfc_conn *c, struct stream *s)
+{
+        Brdfd__V1__Cancel req = BRDFD__V1__CANCEL__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT;
+
+        if (s->cancel_sent)
+                return 0;
+        s->cancel_sent = true;
+        req.target_request_id = s->id;
+        env.request_id = c->next_id++;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_CANCEL;
+        env.cancel = &req;
+        return conn_send(c, &env);
+}
+
+static int on_image_header(struct brdfc_conn *c, struct stream *s, const Brdfd__V1__ImageHeader *h)
+{
+        if (s->have_header)
+                return conn_error(c, -EPROTO, "brdfd sent a second image header");
+        if (h->total_bytes == 0 || h->total_bytes > MAX_IMAGE_BYTES)
+                return conn_error(c, -EPROTO, "brdfd announced an image of %llu bytes",
+                                  (unsigned long long)h->total_bytes);
+        s->img.exr = malloc(h->total_bytes);
+        if (!s->img.exr)
+                return conn_error(c, -ENOMEM, "out of memory for a %llu byte image",
+                                  (unsigned long long)h->total_bytes);
+        s->img.exr_size = h->total_bytes;
+        s->img.width = h->width;
+        s->img.height = h->height;
+        s->have_header = true;
+        return 0;
+}
+
+static int on_image_chunk(struct brdfc_conn *c, struct stream *s, const Brdfd__V1__ImageChunk *ch)
+{
+        if (!s->have_header)
+                return conn_error(c, -EPROTO, "brdfd sent an image chunk before the header");
+        if (ch->offset != s->got || ch->data.len > s->img.exr_size - s->got)
+                return conn_error(c, -EPROTO, "brdfd sent an image chunk at %llu+%zu, expected offset %zu of %zu",
+                                  (unsigned long long)ch->offset, ch->data.len, s->got, s->img.exr_size);
+        memcpy((uint8_t *)s->img.exr + s->got, ch->data.data, ch->data.len);
+        s->got += ch->data.len;
+        return 0;
+}
+
+/* Handles one frame of stream s. Returns 1 when the stream ended well
+ * (*done_env keeps the final envelope), 0 to go on, < 0 on error. */
+static int stream_frame(struct brdfc_conn *c, struct stream *s, BrdfEnvelope *env, int final_case)
+{
+        const Brdfd__V1__Progress *p;
+
+        if (env->request_id != s->id)
+                return 0;
+        switch (env->body_case) {
+        case BRDFD__V1__ENVELOPE__BODY_ERROR:
+                return daemon_error(c, env->error);
+        case BRDFD__V1__ENVELOPE__BODY_PROGRESS:
+                p = env->progress;
+                if (s->progress && !s->cancel_sent &&
+                    s->progress(p->fraction, p->tiles_done, p->tiles_total, p->queue_position, s->userdata))
+                        atomic_store(&c->cancel, 1);
+                return 0;
+        case BRDFD__V1__ENVELOPE__BODY_IMAGE_HEADER:
+                return on_image_header(c, s, env->image_header);
+        case BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK:
+                return on_image_chunk(c, s, env->image_chunk);
+        default:
+                return (int)env->body_case == final_case ? 1 : 0;
+        }
+}
+
+/* Runs the stream until its final frame (returned in *ret) or an error.
+ * No timeout: a queued render may wait long, and the daemon's time budget
+ * bounds a running one; a dead daemon shows as end of file. */
+static int stream_run(struct brdfc_conn *c, struct stream *s, int final_case, BrdfEnvelope **ret)
+{
+        for (;;) {
+                BrdfEnvelope *env;
+                int r;
+
+                if (atomic_load(&c->cancel)) {
+                        r = stream_cancel(c, s);
+                        if (r < 0)
+                                return r;
+                }
+                r = conn_recv(c, CANCEL_POLL_MS, &env);
+                if (r < 0)
+                        return r;
+                if (r == 0)
+                        continue;
+                r = stream_frame(c, s, env, final_case);
+                if (r == 1) {
+                        *ret = env;
+                        return 0;
+                }
+                frame_envelope_free(env);
+                if (r < 0)
+                        return r;
+        }
+}
+
+static int stream_start(struct brdfc_conn *c, struct stream *s, BrdfEnvelope *env,
+                        brdfc_progress_fn progress, void *userdata)
+{
+        memset(s, 0, sizeof(*s));
+        s->id = c->next_id++;
+        s->progress = progress;
+        s->userdata = userdata;
+        env->request_id = s->id;
+        atomic_store(&c->cancel, 0);
+        return conn_send(c, env);
+}
+
+int brdfc_render(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
+                 brdfc_progress_fn progress, void *userdata, struct brdfc_result *ret)
+{
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *done = NULL;
+        struct pb_view pv;
+        struct stream s;
+        int r;
+
+        r = pb_view_init(&pv, scene_id, view);
+        if (r < 0) {
+                pb_view_free(&pv);
+                return conn_error(c, r, "out of memory");
+        }
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_RENDER;
+        env.render = &pv.rr;
+        r = stream_start(c, &s, &env, progress, userdata);
+        pb_view_free(&pv);
+        if (r == 0)
+                r = stream_run(c, &s, BRDFD__V1__ENVELOPE__BODY_RENDER_DONE, &done);
+        if (r == 0 && (!s.have_header || s.got != s.img.exr_size))
+                r = conn_error(c, -EPROTO, "render ended after %zu of %zu image bytes", s.got,
+                               s.img.exr_size);
+        if (r < 0) {
+                frame_envelope_free(done);
+                brdfc_result_free(&s.img);
+                return r;
+        }
+        copy_report(&s.img.report, done->render_done->report);
+        frame_envelope_free(done);
+        *ret = s.img;
+        return 0;
+}
+
+int brdfc_compare(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
+                  const char *evaluator_a, const char *normalization_a,
+                  const char *evaluator_b, const char *normalization_b,
+                  brdfc_progress_fn progress, void *userdata, struct brdfc_compare *ret)
+{
+        Brdfd__V1__CompareRequest cr = BRDFD__V1__COMPARE_REQUEST__INIT;
+        Brdfd__V1__Shading a = BRDFD__V1__SHADING__INIT, b = BRDFD__V1__SHADING__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *done = NULL;
+        const Brdfd__V1__CompareReply *rep;
+        struct pb_view pv;
+        struct stream s;
+        int r;
+
+        r = pb_view_init(&pv, scene_id, view);
+        if (r < 0) {
+                pb_view_free(&pv);
+                return conn_error(c, r, "out of memory");
+        }
+        a.evaluator = (char *)(evaluator_a ? evaluator_a : "");
+        a.normalization = (char *)(normalization_a ? normalization_a : "");
+        b.evaluator = (char *)(evaluator_b ? evaluator_b : "");
+        b.normalization = (char *)(normalization_b ? normalization_b : "");
+        cr.render = &pv.rr;
+        cr.a = &a;
+        cr.b = &b;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_COMPARE;
+        env.compare = &cr;
+        r = stream_start(c, &s, &env, progress, userdata);
+        pb_view_free(&pv);
+        if (r == 0)
+                r = stream_run(c, &s, BRDFD__V1__ENVELOPE__BODY_COMPARE_REPLY, &done);
+        brdfc_result_free(&s.img);
+        if (r < 0)
+                return r;
+        rep = done->compare_reply;
+        memset(ret, 0, sizeof(*ret));
+        ret->usec_a = rep->usec_a;
+        ret->usec_b = rep->usec_b;
+        ret->rmse = rep->rmse;
+        ret->max_abs = rep->max_abs;
+        ret->psnr_db = rep->psnr_db;
+        copy_report(&ret->report_a, rep->report_a);
+        copy_report(&ret->report_b, rep->report_b);
+        frame_envelope_free(done);
+        return 0;
+}
+
+/* --- defaults (docs/scene-format.md) ---------------------------------------- */
+
+void brdfc_material_defaults(struct brdfc_material *m)
+{
+        memset(m, 0, sizeof(*m));
+        COPY_NAME(m->model, "phong-modified");
+        m->n = 32.0;
+        for (int k = 0; k < 3; k++) {
+                m->kd[k] = 0.5;
+                m->ks[k] = 0.4;
+                m->ka[k] = 0.0;
+        }
+}
+
+void brdfc_view_defaults(struct brdfc_view *v)
+{
+        memset(v, 0, sizeof(*v));
+        v->camera = (struct brdfc_camera){
+                .eye = { 0, 0, 5 },
+                .look_at = { 0, 0, 0 },
+                .up = { 0, 1, 0 },
+                .fov_deg = 40.0,
+                .width = 640,
+                .height = 480,
+        };
+        COPY_NAME(v->integrator, "direct");
+        v->spp = 16;
+        v->max_depth = 4;
+        v->seed = 1;
+}

@@ -1,0 +1,46 @@
+/* Client-side triangle meshes: import with assimp, validation, transforms.
+ *
+ * The daemon takes meshes as plain arrays (positions, normals, indices), so
+ * every file format is the client's business: assimp reads STL, OBJ, PLY,
+ * OFF and glTF, we flatten its node graph into one array mesh, generate
+ * smooth normals where the file has none, and validate what we send (finite
+ * numbers, indices in range, triangles only, within the limits). */
+#ifndef BRDFCTL_MESH_H
+#define BRDFCTL_MESH_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "brdfclient.h"
+#include "error.h"
+
+/* Limits on what one mesh file may bring. The daemon has its own limits;
+ * these catch a runaway file before it is read into memory twice. */
+#define MESH_FILE_MAX_BYTES (512ull << 20)
+#define MESH_MAX_VERTICES (16u << 20)
+#define MESH_MAX_TRIANGLES (32u << 20)
+
+/* Reads the mesh file at path into *ret (all of the file's meshes merged,
+ * node transforms applied). On failure *ret is untouched and err names the
+ * file and what is wrong ("femur.off: vertex 17: position is NaN"). */
+int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err);
+
+/* Checks finite positions/normals, unit-ish normals, indices < n_vertices,
+ * non-empty, within limits. what names the mesh in messages. */
+int mesh_validate(const struct brdfc_mesh *m, const char *what, struct core_error *err);
+
+/* Area-weighted smooth vertex normals from the triangles (for meshes that
+ * come without normals, or with zero-length ones). Fails on a mesh where a
+ * vertex touches only degenerate triangles. */
+int mesh_smooth_normals(struct brdfc_mesh *m, struct core_error *err);
+
+/* Axis-aligned bounds of the positions; the mesh must not be empty. */
+void mesh_bounds(const struct brdfc_mesh *m, double lo[3], double hi[3]);
+
+/* Applies p' = M p + t to positions and the inverse transpose of M to the
+ * normals (renormalized). M is row-major 3x3. */
+void mesh_transform(struct brdfc_mesh *m, const double M[9], const double t[3]);
+
+void mesh_free(struct brdfc_mesh *m);
+
+#endif

@@ -1,0 +1,1219 @@
+#include "scenefile.h"
+
+#include <errno.h>
+#include <fcntl.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <json-c/json.h>
+
+#include "mesh.h"
+
+#define PATH_BUF 128
+
+/* Parsing context: the file name for messages, the error to fill. */
+struct ctx {
+        const char *file;
+        const char *dir;
+        struct core_error *err;
+        struct scene_file *sf;
+        bool has_look_at;
+        bool has_lights;
+};
+
+__attribute__((format(printf, 4, 5))) static int fail(struct ctx *x, const char *path, int code,
+                                                      const char *fmt, ...)
+{
+        char msg[CORE_ERROR_MSG_MAX];
+        va_list ap;
+
+        va_start(ap, fmt);
+        vsnprintf(msg, sizeof(msg), fmt, ap);
+        va_end(ap);
+        if (path && path[0])
+                return core_error_set(x->err, code, "%s: %s: %s", x->file, path, msg);
+        return core_error_set(x->err, code, "%s: %s", x->file, msg);
+}
+
+static void join(char *buf, size_t size, const char *path, const char *key)
+{
+        snprintf(buf, size, "%s%s%s", path, path[0] ? "." : "", key);
+}
+
+static const char *type_name(const struct json_object *o)
+{
+        return o ? json_type_to_name(json_object_get_type(o)) : "null";
+}
+
+/* Rejects keys not in allowed: a typo ("fvo") must not silently become a
+ * default. Keys starting with '$' or "comment" are free for annotations. */
+static int check_keys(struct ctx *x, struct json_object *obj, const char *path,
+                      const char *const *allowed)
+{
+        json_object_object_foreach(obj, key, val) {
+                bool ok = key[0] == '$' || strcmp(key, "comment") == 0;
+
+                (void)val;
+                for (size_t i = 0; !ok && allowed[i]; i++)
+                        ok = strcmp(key, allowed[i]) == 0;
+                if (!ok) {
+                        char p[PATH_BUF];
+
+                        join(p, sizeof(p), path, key);
+                        return fail(x, p, -EINVAL, "unknown key");
+                }
+        }
+        return 0;
+}
+
+static int want_object(struct ctx *x, struct json_object *o, const char *path)
+{
+        if (!json_object_is_type(o, json_type_object))
+                return fail(x, path, -EINVAL, "must be an object, got %s", type_name(o));
+        return 0;
+}
+
+static int want_array(struct ctx *x, struct json_object *o, const char *path, size_t max)
+{
+        if (!json_object_is_type(o, json_type_array))
+                return fail(x, path, -EINVAL, "must be an array, got %s", type_name(o));
+        if (json_object_array_length(o) > max)
+                return fail(x, path, -E2BIG, "%zu entries, more than the limit of %zu",
+                            json_object_array_length(o), max);
+        return 0;
+}
+
+static bool is_number(const struct json_object *o)
+{
+        return json_object_is_type(o, json_type_double) || json_object_is_type(o, json_type_int);
+}
+
+static int to_number(struct ctx *x, struct json_object *o, const char *path, double *ret)
+{
+        double d;
+
+        if (!is_number(o))
+                return fail(x, path, -EINVAL, "must be a number, got %s", type_name(o));
+        d = json_object_get_double(o);
+        if (!isfinite(d))
+                return fail(x, path, -EINVAL, "must be finite");
+        *ret = d;
+        return 0;
+}
+
+/* Optional number in [lo, hi] (lo excluded when lo_open); absent leaves
+ * *ret as it is (the default). */
+static int get_number(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                      double lo, double hi, bool lo_open, double *ret)
+{
+        struct json_object *o;
+        char p[PATH_BUF];
+        double d;
+        int r;
+
+        if (!json_object_object_get_ex(obj, key, &o))
+                return 0;
+        join(p, sizeof(p), path, key);
+        r = to_number(x, o, p, &d);
+        if (r < 0)
+                return r;
+        if (lo_open ? !(d > lo) : !(d >= lo))
+                return fail(x, p, -EINVAL, "must be %s %g, got %g", lo_open ? ">" : ">=", lo, d);
+        if (d > hi)
+                return fail(x, p, -EINVAL, "must be <= %g, got %g", hi, d);
+        *ret = d;
+        return 0;
+}
+
+static int get_uint(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                    uint64_t lo, uint64_t hi, uint64_t *ret)
+{
+        struct json_object *o;
+        char p[PATH_BUF];
+        int64_t v;
+
+        if (!json_object_object_get_ex(obj, key, &o))
+                return 0;
+        join(p, sizeof(p), path, key);
+        if (!json_object_is_type(o, json_type_int))
+                return fail(x, p, -EINVAL, "must be an integer, got %s", type_name(o));
+        v = json_object_get_int64(o);
+        if (v < 0 || (uint64_t)v < lo || (uint64_t)v > hi)
+                return fail(x, p, -EINVAL, "must be in %llu..%llu, got %lld", (unsigned long long)lo,
+                            (unsigned long long)hi, (long long)v);
+        *ret = (uint64_t)v;
+        return 0;
+}
+
+static int get_u32(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                   uint32_t lo, uint32_t hi, uint32_t *ret)
+{
+        uint64_t v = *ret;
+        int r = get_uint(x, obj, path, key, lo, hi, &v);
+
+        if (r == 0)
+                *ret = (uint32_t)v;
+        return r;
+}
+
+static int get_string(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                      char *buf, size_t size)
+{
+        struct json_object *o;
+        char p[PATH_BUF];
+        const char *s;
+
+        if (!json_object_object_get_ex(obj, key, &o))
+                return 0;
+        join(p, sizeof(p), path, key);
+        if (!json_object_is_type(o, json_type_string))
+                return fail(x, p, -EINVAL, "must be a string, got %s", type_name(o));
+        s = json_object_get_string(o);
+        if (strlen(s) >= size)
+                return fail(x, p, -EINVAL, "longer than %zu characters", size - 1);
+        memcpy(buf, s, strlen(s) + 1);
+        return 0;
+}
+
+/* A file path, resolved against the scene file's directory. */
+static int get_path(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                    char **ret)
+{
+        char buf[4096], *s;
+        int r;
+
+        buf[0] = '\0';
+        r = get_string(x, obj, path, key, buf, sizeof(buf));
+        if (r < 0 || !buf[0]) {
+                char p[PATH_BUF];
+
+                join(p, sizeof(p), path, key);
+                if (r == 0 && json_object_object_get_ex(obj, key, NULL))
+                        return fail(x, p, -EINVAL, "must not be empty");
+                return r;
+        }
+        if (buf[0] == '/' || !x->dir || !x->dir[0])
+                s = strdup(buf);
+        else if (asprintf(&s, "%s/%s", x->dir, buf) < 0)
+                s = NULL;
+        if (!s)
+                return fail(x, path, -ENOMEM, "out of memory");
+        free(*ret);
+        *ret = s;
+        return 0;
+}
+
+/* [x, y, z]; with allow_scalar a single number means all three (colours). */
+static int get_vec3(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                    bool allow_scalar, double lo, double out[3], bool *ret_present)
+{
+        struct json_object *o;
+        char p[PATH_BUF], pe[PATH_BUF + 8];
+        double v[3];
+        int r;
+
+        if (!json_object_object_get_ex(obj, key, &o))
+                return 0;
+        join(p, sizeof(p), path, key);
+        if (allow_scalar && is_number(o)) {
+                r = to_number(x, o, p, &v[0]);
+                if (r < 0)
+                        return r;
+                v[1] = v[2] = v[0];
+        } else {
+                if (!json_object_is_type(o, json_type_array) || json_object_array_length(o) != 3)
+                        return fail(x, p, -EINVAL, "must be an array of 3 numbers%s",
+                                    allow_scalar ? " or a number" : "");
+                for (size_t i = 0; i < 3; i++) {
+                        snprintf(pe, sizeof(pe), "%s[%zu]", p, i);
+                        r = to_number(x, json_object_array_get_idx(o, i), pe, &v[i]);
+                        if (r < 0)
+                                return r;
+                }
+        }
+        for (int i = 0; i < 3; i++) {
+                if (v[i] < lo)
+                        return fail(x, p, -EINVAL, "must be >= %g, got %g", lo, v[i]);
+                if (fabs(v[i]) > SCENE_MAX_COORD)
+                        return fail(x, p, -EINVAL, "|%g| exceeds %g", v[i], SCENE_MAX_COORD);
+        }
+        memcpy(out, v, sizeof(v));
+        if (ret_present)
+                *ret_present = true;
+        return 0;
+}
+
+/* --- materials ---------------------------------------------------------------- */
+
+static int parse_material(struct ctx *x, struct json_object *o, const char *path,
+                          struct brdfc_material *m, char **ret_name)
+{
+        static const char *const keys[] = { "name", "model", "n", "kd", "ks", "ka", NULL };
+        char name[64] = "";
+        int r;
+
+        brdfc_material_defaults(m);
+        r = want_object(x, o, path);
+        if (r == 0)
+                r = check_keys(x, o, path, keys);
+        if (r == 0)
+                r = get_string(x, o, path, "name", name, sizeof(name));
+        if (r == 0)
+                r = get_string(x, o, path, "model", m->model, sizeof(m->model));
+        if (r == 0)
+                r = get_number(x, o, path, "n", 0.0, SCENE_N_MAX, true, &m->n);
+        if (r == 0)
+                r = get_vec3(x, o, path, "kd", true, 0.0, m->kd, NULL);
+        if (r == 0)
+                r = get_vec3(x, o, path, "ks", true, 0.0, m->ks, NULL);
+        if (r == 0)
+                r = get_vec3(x, o, path, "ka", true, 0.0, m->ka, NULL);
+        if (r < 0)
+                return r;
+        *ret_name = strdup(name);
+        return *ret_name ? 0 : fail(x, path, -ENOMEM, "out of memory");
+}
+
+/* kd + ks <= 1 per channel: the paper's point is that a normalized lobe
+ * reflects at most what arrives; with normalization "none" (the classic,
+ * non-conserving model, kept for comparison) the sum is free. */
+static int check_energy(struct ctx *x)
+{
+        const struct brdfc_view *v = &x->sf->view;
+
+        if (strcmp(v->normalization, "none") == 0)
+                return 0;
+        for (uint32_t i = 0; i < v->n_materials; i++)
+                for (int k = 0; k < 3; k++) {
+                        double s = v->materials[i].kd[k] + v->materials[i].ks[k];
+
+                        if (s > 1.0 + 1e-9) {
+                                char p[PATH_BUF];
+
+                                snprintf(p, sizeof(p), "materials[%u]", i);
+                                return fail(x, p, -EINVAL,
+                                            "kd + ks = %g in channel %d exceeds 1 (the surface would reflect more than it receives; use normalization \"none\" for the classic model)",
+                                            s, k);
+                        }
+                }
+        return 0;
+}
+
+static int parse_materials(struct ctx *x, struct json_object *root)
+{
+        struct scene_file *sf = x->sf;
+        struct json_object *arr;
+        size_t n;
+        int r;
+
+        if (!json_object_object_get_ex(root, "materials", &arr) ||
+            json_object_array_length(arr) == 0) {
+                /* No materials: one default material for everything. */
+                if (arr) {
+                        r = want_array(x, arr, "materials", SCENE_MAX_MATERIALS);
+                        if (r < 0)
+                                return r;
+                }
+                n = 1;
+        } else {
+                r = want_array(x, arr, "materials", SCENE_MAX_MATERIALS);
+                if (r < 0)
+                        return r;
+                n = json_object_array_length(arr);
+        }
+        sf->view.materials = calloc(n, sizeof(*sf->view.materials));
+        sf->material_names = calloc(n, sizeof(char *));
+        if (!sf->view.materials || !sf->material_names)
+                return fail(x, "materials", -ENOMEM, "out of memory");
+        if (!arr || json_object_array_length(arr) == 0) {
+                brdfc_material_defaults(&sf->view.materials[0]);
+                sf->view.n_materials = 1;
+                sf->material_names[0] = strdup("");
+                return sf->material_names[0] ? 0 : -ENOMEM;
+        }
+        for (size_t i = 0; i < n; i++) {
+                char p[PATH_BUF];
+
+                snprintf(p, sizeof(p), "materials[%zu]", i);
+                r = parse_material(x, json_object_array_get_idx(arr, i), p, &sf->view.materials[i],
+                                   &sf->material_names[i]);
+                if (r < 0)
+                        return r;
+                sf->view.n_materials = (uint32_t)i + 1;
+                for (size_t j = 0; sf->material_names[i][0] && j < i; j++)
+                        if (strcmp(sf->material_names[j], sf->material_names[i]) == 0)
+                                return fail(x, p, -EINVAL, "name \"%s\" already used by materials[%zu]",
+                                            sf->material_names[i], j);
+        }
+        return 0;
+}
+
+/* "material": a name or an index into materials. */
+static int get_material_ref(struct ctx *x, struct json_object *obj, const char *path,
+                            uint32_t *ret)
+{
+        const struct scene_file *sf = x->sf;
+        struct json_object *o;
+        char p[PATH_BUF];
+
+        if (!json_object_object_get_ex(obj, "material", &o))
+                return 0;
+        join(p, sizeof(p), path, "material");
+        if (json_object_is_type(o, json_type_string)) {
+                const char *name = json_object_get_string(o);
+
+                for (uint32_t i = 0; name[0] && i < sf->view.n_materials; i++)
+                        if (strcmp(sf->material_names[i], name) == 0) {
+                                *ret = i;
+                                return 0;
+                        }
+                return fail(x, p, -EINVAL, "no material named \"%s\"", name);
+        }
+        if (!json_object_is_type(o, json_type_int))
+                return fail(x, p, -EINVAL, "must be a material name or index, got %s", type_name(o));
+        int64_t i = json_object_get_int64(o);
+        if (i < 0 || i >= sf->view.n_materials)
+                return fail(x, p, -EINVAL, "index %lld out of range (%u materials)", (long long)i,
+                            sf->view.n_materials);
+        *ret = (uint32_t)i;
+        return 0;
+}
+
+/* --- meshes: import and place ----------------------------------------------- */
+
+struct placement {
+        bool center;
+        double fit;        /* 0: keep size */
+        double scale[3];
+        double M[9];       /* accumulated rotations */
+        double translate[3];
+};
+
+static void mat_mul(const double A[9], const double B[9], double C[9])
+{
+        for (int r = 0; r < 3; r++)
+                for (int c = 0; c < 3; c++)
+                        C[3 * r + c] = A[3 * r] * B[c] + A[3 * r + 1] * B[3 + c] + A[3 * r + 2] * B[6 + c];
+}
+
+/* Rodrigues' rotation matrix about a unit axis. */
+static void rotation(const double axis[3], double deg, double R[9])
+{
+        double t = deg * M_PI / 180.0, c = cos(t), s = sin(t), C = 1.0 - c;
+        double a = axis[0], b = axis[1], d = axis[2];
+
+        R[0] = c + a * a * C, R[1] = a * b * C - d * s, R[2] = a * d * C + b * s;
+        R[3] = b * a * C + d * s, R[4] = c + b * b * C, R[5] = b * d * C - a * s;
+        R[6] = d * a * C - b * s, R[7] = d * b * C + a * s, R[8] = c + d * d * C;
+}
+
+static int parse_one_rotation(struct ctx *x, struct json_object *o, const char *path,
+                              struct placement *pl)
+{
+        static const char *const keys[] = { "axis", "degrees", NULL };
+        double axis[3] = { 0, 1, 0 }, deg = 0, R[9], M[9], len;
+        int r;
+
+        r = want_object(x, o, path);
+        if (r == 0)
+                r = check_keys(x, o, path, keys);
+        if (r == 0)
+                r = get_vec3(x, o, path, "axis", false, -INFINITY, axis, NULL);
+        if (r == 0)
+                r = get_number(x, o, path, "degrees", -360.0, 360.0, false, &deg);
+        if (r < 0)
+                return r;
+        len = sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]);
+        if (!(len > 0)) {
+                char p[PATH_BUF];
+
+                join(p, sizeof(p), path, "axis");
+                return fail(x, p, -EINVAL, "must not be the zero vector");
+        }
+        for (int k = 0; k < 3; k++)
+                axis[k] /= len;
+        rotation(axis, deg, R);
+        mat_mul(R, pl->M, M);
+        memcpy(pl->M, M, sizeof(M));
+        return 0;
+}
+
+static int parse_rotate(struct ctx *x, struct json_object *obj, const char *path,
+                        struct placement *pl)
+{
+        struct json_object *o;
+        char p[PATH_BUF], pe[PATH_BUF + 8];
+        int r;
+
+        if (!json_object_object_get_ex(obj, "rotate", &o))
+                return 0;
+        join(p, sizeof(p), path, "rotate");
+        if (!json_object_is_type(o, json_type_array))
+                return parse_one_rotation(x, o, p, pl);
+        r = want_array(x, o, p, 16);
+        for (size_t i = 0; r == 0 && i < json_object_array_length(o); i++) {
+                snprintf(pe, sizeof(pe), "%s[%zu]", p, i);
+                r = parse_one_rotation(x, json_object_array_get_idx(o, i), pe, pl);
+        }
+        return r;
+}
+
+static int parse_placement(struct ctx *x, struct json_object *o, const char *path,
+                           struct placement *pl)
+{
+        struct json_object *s;
+        int r;
+
+        memset(pl, 0, sizeof(*pl));
+        pl->scale[0] = pl->scale[1] = pl->scale[2] = 1.0;
+        pl->M[0] = pl->M[4] = pl->M[8] = 1.0;
+        if (json_object_object_get_ex(o, "center", &s)) {
+                char p[PATH_BUF];
+
+                join(p, sizeof(p), path, "center");
+                if (!json_object_is_type(s, json_type_boolean))
+                        return fail(x, p, -EINVAL, "must be true or false, got %s", type_name(s));
+                pl->center = json_object_get_boolean(s);
+        }
+        r = get_number(x, o, path, "fit", 0.0, SCENE_MAX_COORD, true, &pl->fit);
+        if (r == 0)
+                r = get_vec3(x, o, path, "scale", true, -SCENE_MAX_COORD, pl->scale, NULL);
+        if (r == 0)
+                r = parse_rotate(x, o, path, pl);
+        if (r == 0)
+                r = get_vec3(x, o, path, "translate", false, -SCENE_MAX_COORD, pl->translate, NULL);
+        if (r < 0)
+                return r;
+        for (int k = 0; k < 3; k++)
+                if (pl->scale[k] == 0.0) {
+                        char p[PATH_BUF];
+
+                        join(p, sizeof(p), path, "scale");
+                        return fail(x, p, -EINVAL, "must not be 0 (the mesh would be flat)");
+                }
+        return 0;
+}
+
+/* center, fit, scale, rotate, translate: in that order. */
+static void apply_placement(struct brdfc_mesh *m, const struct placement *pl)
+{
+        double lo[3], hi[3], c[3] = { 0, 0, 0 }, f = 1.0, S[9] = { 0 }, A[9], t[3];
+
+        mesh_bounds(m, lo, hi);
+        if (pl->center)
+                for (int k = 0; k < 3; k++)
+                        c[k] = 0.5 * (lo[k] + hi[k]);
+        if (pl->fit > 0) {
+                double ext = fmax(hi[0] - lo[0], fmax(hi[1] - lo[1], hi[2] - lo[2]));
+
+                f = ext > 0 ? pl->fit / ext : 1.0;
+        }
+        for (int k = 0; k < 3; k++)
+                S[4 * k] = f * pl->scale[k];
+        mat_mul(pl->M, S, A);
+        /* p' = A (p - c) + translate */
+        for (int r = 0; r < 3; r++)
+                t[r] = pl->translate[r] - (A[3 * r] * c[0] + A[3 * r + 1] * c[1] + A[3 * r + 2] * c[2]);
+        mesh_transform(m, A, t);
+}
+
+static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, uint32_t i)
+{
+        static const char *const keys[] = { "path", "material", "center", "fit", "scale",
+                                            "rotate", "translate", "smooth", NULL };
+        struct scene_file *sf = x->sf;
+        struct brdfc_mesh *m = &sf->scene.meshes[i];
+        struct core_error merr = { 0 };
+        struct placement pl;
+        char p[PATH_BUF];
+        uint32_t mat = 0;
+        int r;
+
+        r = want_object(x, o, path);
+        if (r == 0)
+                r = check_keys(x, o, path, keys);
+        if (r == 0)
+                r = get_path(x, o, path, "path", &sf->mesh_paths[i]);
+        if (r == 0 && !sf->mesh_paths[i])
+                return fail(x, path, -EINVAL, "path: missing (the mesh file to import)");
+        if (r == 0)
+                r = get_material_ref(x, o, path, &mat);
+        if (r == 0)
+                r = parse_placement(x, o, path, &pl);
+        if (r < 0)
+                return r;
+        join(p, sizeof(p), path, "path");
+        r = mesh_import(sf->mesh_paths[i], m, &merr);
+        if (r < 0)
+                return fail(x, p, r, "%s", merr.msg);
+        sf->scene.n_meshes = i + 1;
+        m->material = mat;
+        struct json_object *smooth;
+        if (json_object_object_get_ex(o, "smooth", &smooth) && json_object_is_type(smooth, json_type_boolean) &&
+            json_object_get_boolean(smooth)) {
+                /* Replace the file's normals by smooth ones (an STL has
+                 * only facet normals, which shade it faceted). */
+                r = mesh_smooth_normals(m, &merr);
+                if (r < 0)
+                        return fail(x, p, r, "%s", merr.msg);
+        }
+        apply_placement(m, &pl);
+        r = mesh_validate(m, sf->mesh_paths[i], &merr);
+        return r < 0 ? fail(x, p, r, "after transform: %s", merr.msg) : 0;
+}
+
+static int parse_meshes(struct ctx *x, struct json_object *root)
+{
+        struct scene_file *sf = x->sf;
+        struct json_object *arr;
+        size_t n;
+        int r;
+
+        if (!json_object_object_get_ex(root, "meshes", &arr))
+                return 0;
+        r = want_array(x, arr, "meshes", SCENE_MAX_MESHES);
+        if (r < 0)
+                return r;
+        n = json_object_array_length(arr);
+        sf->scene.meshes = calloc(n + 1, sizeof(*sf->scene.meshes));
+        sf->mesh_paths = calloc(n + 1, sizeof(char *));
+        if (!sf->scene.meshes || !sf->mesh_paths)
+                return fail(x, "meshes", -ENOMEM, "out of memory");
+        for (size_t i = 0; i < n; i++) {
+                char p[PATH_BUF];
+
+                snprintf(p, sizeof(p), "meshes[%zu]", i);
+                r = parse_mesh(x, json_object_array_get_idx(arr, i), p, (uint32_t)i);
+                if (r < 0)
+                        return r;
+        }
+        return 0;
+}
+
+static int parse_spheres(struct ctx *x, struct json_object *root)
+{
+        static const char *const keys[] = { "center", "radius", "material", NULL };
+        struct scene_file *sf = x->sf;
+        struct json_object *arr;
+        size_t n;
+        int r;
+
+        if (!json_object_object_get_ex(root, "spheres", &arr))
+                return 0;
+        r = want_array(x, arr, "spheres", SCENE_MAX_SPHERES);
+        if (r < 0)
+                return r;
+        n = json_object_array_length(arr);
+        sf->scene.spheres = calloc(n + 1, sizeof(*sf->scene.spheres));
+        if (!sf->scene.spheres)
+                return fail(x, "spheres", -ENOMEM, "out of memory");
+        for (size_t i = 0; i < n; i++) {
+                struct json_object *o = json_object_array_get_idx(arr, i);
+                struct brdfc_sphere *s = &sf->scene.spheres[i];
+                char p[PATH_BUF];
+
+                snprintf(p, sizeof(p), "spheres[%zu]", i);
+                s->radius = 1.0;
+                r = want_object(x, o, p);
+                if (r == 0)
+                        r = check_keys(x, o, p, keys);
+                if (r == 0)
+                        r = get_vec3(x, o, p, "center", false, -SCENE_MAX_COORD, s->center, NULL);
+                if (r == 0)
+                        r = get_number(x, o, p, "radius", 0.0, SCENE_MAX_COORD, true, &s->radius);
+                if (r == 0)
+                        r = get_material_ref(x, o, p, &s->material);
+                if (r < 0)
+                        return r;
+                sf->scene.n_spheres = (uint32_t)i + 1;
+        }
+        return 0;
+}
+
+/* --- camera, lights, settings ------------------------------------------------- */
+
+static int parse_camera(struct ctx *x, struct json_object *root)
+{
+        static const char *const keys[] = { "eye", "look_at", "up", "fov", "width", "height", NULL };
+        struct brdfc_camera *c = &x->sf->view.camera;
+        struct json_object *o;
+        bool has_eye = false;
+        int r;
+
+        x->sf->camera_auto = true;
+        if (!json_object_object_get_ex(root, "camera", &o))
+                return 0;
+        r = want_object(x, o, "camera");
+        if (r == 0)
+                r = check_keys(x, o, "camera", keys);
+        if (r == 0)
+                r = get_vec3(x, o, "camera", "eye", false, -SCENE_MAX_COORD, c->eye, &has_eye);
+        if (r == 0)
+                r = get_vec3(x, o, "camera", "look_at", false, -SCENE_MAX_COORD, c->look_at, &x->has_look_at);
+        if (r == 0)
+                r = get_vec3(x, o, "camera", "up", false, -SCENE_MAX_COORD, c->up, NULL);
+        if (r == 0)
+                r = get_number(x, o, "camera", "fov", 0.0, 179.0, true, &c->fov_deg);
+        if (r == 0)
+                r = get_u32(x, o, "camera", "width", 1, SCENE_MAX_SIZE, &c->width);
+        if (r == 0)
+                r = get_u32(x, o, "camera", "height", 1, SCENE_MAX_SIZE, &c->height);
+        if (r < 0)
+                return r;
+        x->sf->camera_auto = !has_eye;
+        if (has_eye && x->has_look_at && c->eye[0] == c->look_at[0] && c->eye[1] == c->look_at[1] &&
+            c->eye[2] == c->look_at[2])
+                return fail(x, "camera.look_at", -EINVAL, "must differ from camera.eye");
+        if (c->up[0] == 0 && c->up[1] == 0 && c->up[2] == 0)
+                return fail(x, "camera.up", -EINVAL, "must not be the zero vector");
+        return 0;
+}
+
+static int parse_light(struct ctx *x, struct json_object *o, const char *path, struct brdfc_light *l)
+{
+        static const char *const keys[] = { "type", "position", "direction", "intensity", NULL };
+        char type[32] = "point";
+        bool has_pos = false, has_dir = false;
+        int r;
+
+        memset(l, 0, sizeof(*l));
+        l->intensity[0] = l->intensity[1] = l->intensity[2] = 1.0;
+        r = want_object(x, o, path);
+        if (r == 0)
+                r = check_keys(x, o, path, keys);
+        if (r == 0)
+                r = get_string(x, o, path, "type", type, sizeof(type));
+        if (r == 0)
+                r = get_vec3(x, o, path, "position", false, -SCENE_MAX_COORD, l->position, &has_pos);
+        if (r == 0)
+                r = get_vec3(x, o, path, "direction", false, -SCENE_MAX_COORD, l->direction, &has_dir);
+        if (r == 0)
+                r = get_vec3(x, o, path, "intensity", true, 0.0, l->intensity, NULL);
+        if (r < 0)
+                return r;
+        char p[PATH_BUF];
+        if (strcmp(type, "point") == 0) {
+                l->type = BRDFC_LIGHT_POINT;
+                join(p, sizeof(p), path, "position");
+                if (!has_pos)
+                        return fail(x, p, -EINVAL, "missing (a point light needs a position)");
+        } else if (strcmp(type, "directional") == 0) {
+                l->type = BRDFC_LIGHT_DIRECTIONAL;
+                join(p, sizeof(p), path, "direction");
+                if (!has_dir || (l->direction[0] == 0 && l->direction[1] == 0 && l->direction[2] == 0))
+                        return fail(x, p, -EINVAL, "missing or zero (a directional light needs a direction)");
+        } else {
+                join(p, sizeof(p), path, "type");
+                return fail(x, p, -EINVAL, "unknown light type \"%s\" (use \"point\" or \"directional\")", type);
+        }
+        return 0;
+}
+
+static int parse_lights(struct ctx *x, struct json_object *root)
+{
+        struct scene_file *sf = x->sf;
+        struct json_object *arr;
+        size_t n;
+        int r;
+
+        if (!json_object_object_get_ex(root, "lights", &arr))
+                return 0;
+        x->has_lights = true;
+        r = want_array(x, arr, "lights", SCENE_MAX_LIGHTS);
+        if (r < 0)
+                return r;
+        n = json_object_array_length(arr);
+        sf->view.lights = calloc(n + 1, sizeof(*sf->view.lights));
+        if (!sf->view.lights)
+                return fail(x, "lights", -ENOMEM, "out of memory");
+        for (size_t i = 0; i < n; i++) {
+                char p[PATH_BUF];
+
+                snprintf(p, sizeof(p), "lights[%zu]", i);
+                r = parse_light(x, json_object_array_get_idx(arr, i), p, &sf->view.lights[i]);
+                if (r < 0)
+                        return r;
+                sf->view.n_lights = (uint32_t)i + 1;
+        }
+        return 0;
+}
+
+static int parse_integrator(struct ctx *x, struct json_object *root)
+{
+        static const char *const keys[] = { "name", "spp", "max_depth", "seed", NULL };
+        struct brdfc_view *v = &x->sf->view;
+        struct json_object *o;
+        int r;
+
+        if (!json_object_object_get_ex(root, "integrator", &o))
+                return 0;
+        r = want_object(x, o, "integrator");
+        if (r == 0)
+                r = check_keys(x, o, "integrator", keys);
+        if (r == 0)
+                r = get_string(x, o, "integrator", "name", v->integrator, sizeof(v->integrator));
+        if (r == 0)
+                r = get_u32(x, o, "integrator", "spp", 1, SCENE_MAX_SPP, &v->spp);
+        if (r == 0)
+                r = get_u32(x, o, "integrator", "max_depth", 0, SCENE_MAX_DEPTH_BOUNCES, &v->max_depth);
+        if (r == 0)
+                r = get_uint(x, o, "integrator", "seed", 0, UINT64_MAX >> 1, &v->seed);
+        return r;
+}
+
+static int parse_shading(struct ctx *x, struct json_object *root)
+{
+        static const char *const keys[] = { "evaluator", "normalization", NULL };
+        struct brdfc_view *v = &x->sf->view;
+        struct json_object *o;
+        int r;
+
+        if (!json_object_object_get_ex(root, "shading", &o))
+                return 0;
+        r = want_object(x, o, "shading");
+        if (r == 0)
+                r = check_keys(x, o, "shading", keys);
+        if (r == 0)
+                r = get_string(x, o, "shading", "evaluator", v->evaluator, sizeof(v->evaluator));
+        if (r == 0)
+                r = get_string(x, o, "shading", "normalization", v->normalization, sizeof(v->normalization));
+        return r;
+}
+
+static int parse_layers(struct ctx *x, struct json_object *o)
+{
+        struct brdfc_view *v = &x->sf->view;
+        struct json_object *arr;
+        int r;
+
+        if (!json_object_object_get_ex(o, "layers", &arr))
+                return 0;
+        r = want_array(x, arr, "output.layers", BRDFC_MAX_LAYERS);
+        for (size_t i = 0; r == 0 && i < json_object_array_length(arr); i++) {
+                struct json_object *e = json_object_array_get_idx(arr, i);
+                char p[PATH_BUF];
+
+                snprintf(p, sizeof(p), "output.layers[%zu]", i);
+                if (!json_object_is_type(e, json_type_string) ||
+                    strlen(json_object_get_string(e)) - 1 >= BRDFC_NAME_MAX - 1)
+                        return fail(x, p, -EINVAL, "must be a layer name");
+                snprintf(v->layers[i], sizeof(v->layers[i]), "%s", json_object_get_string(e));
+        }
+        return r;
+}
+
+static int parse_output(struct ctx *x, struct json_object *root)
+{
+        static const char *const keys[] = { "exr", "png", "layers", "format", "compression", NULL };
+        struct brdfc_view *v = &x->sf->view;
+        struct json_object *o;
+        char format[16] = "half";
+        int r;
+
+        if (!json_object_object_get_ex(root, "output", &o))
+                return 0;
+        r = want_object(x, o, "output");
+        if (r == 0)
+                r = check_keys(x, o, "output", keys);
+        if (r == 0)
+                r = get_path(x, o, "output", "exr", &x->sf->out_exr);
+        if (r == 0)
+                r = get_path(x, o, "output", "png", &x->sf->out_png);
+        if (r == 0)
+                r = parse_layers(x, o);
+        if (r == 0)
+                r = get_string(x, o, "output", "format", format, sizeof(format));
+        if (r == 0)
+                r = get_string(x, o, "output", "compression", v->compression, sizeof(v->compression));
+        if (r < 0)
+                return r;
+        if (strcmp(format, "half") != 0 && strcmp(format, "float") != 0)
+                return fail(x, "output.format", -EINVAL, "must be \"half\" or \"float\", got \"%s\"", format);
+        v->pixel_float = strcmp(format, "float") == 0;
+        return 0;
+}
+
+/* --- defaults that depend on the geometry --------------------------------------- */
+
+static void scene_bounds(const struct scene_file *sf, double lo[3], double hi[3])
+{
+        for (int k = 0; k < 3; k++)
+                lo[k] = INFINITY, hi[k] = -INFINITY;
+        for (uint32_t i = 0; i < sf->scene.n_meshes; i++) {
+                double a[3], b[3];
+
+                mesh_bounds(&sf->scene.meshes[i], a, b);
+                for (int k = 0; k < 3; k++)
+                        lo[k] = fmin(lo[k], a[k]), hi[k] = fmax(hi[k], b[k]);
+        }
+        for (uint32_t i = 0; i < sf->scene.n_spheres; i++) {
+                const struct brdfc_sphere *s = &sf->scene.spheres[i];
+
+                for (int k = 0; k < 3; k++)
+                        lo[k] = fmin(lo[k], s->center[k] - s->radius),
+                        hi[k] = fmax(hi[k], s->center[k] + s->radius);
+        }
+}
+
+static void normalize3(double v[3])
+{
+        double l = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+
+        if (l > 0)
+                v[0] /= l, v[1] /= l, v[2] /= l;
+}
+
+static void cross3(const double a[3], const double b[3], double c[3])
+{
+        c[0] = a[1] * b[2] - a[2] * b[1];
+        c[1] = a[2] * b[0] - a[0] * b[2];
+        c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* Without an eye, the camera looks at the centre of the bounds from +z
+ * (slightly above) at the distance where the bounding sphere fills the
+ * smaller field of view with a 10% margin. */
+static void frame_camera(struct ctx *x)
+{
+        struct brdfc_camera *c = &x->sf->view.camera;
+        double lo[3], hi[3], ctr[3], rad = 0, dir[3] = { 0.0, 0.25, 1.0 };
+        double aspect = (double)c->width / c->height;
+        double half = 0.5 * c->fov_deg * M_PI / 180.0;
+
+        scene_bounds(x->sf, lo, hi);
+        for (int k = 0; k < 3; k++) {
+                ctr[k] = 0.5 * (lo[k] + hi[k]);
+                rad += 0.25 * (hi[k] - lo[k]) * (hi[k] - lo[k]);
+        }
+        rad = sqrt(rad);
+        if (!(rad > 0))
+                rad = 1.0;
+        if (aspect < 1.0)
+                half = atan(tan(half) * aspect);
+        normalize3(dir);
+        if (!x->has_look_at)
+                memcpy(c->look_at, ctr, sizeof(ctr));
+        double dist = 1.1 * rad / sin(half);
+        for (int k = 0; k < 3; k++)
+                c->eye[k] = c->look_at[k] + dist * dir[k];
+}
+
+/* Without lights: one directional light from above, behind the viewer's
+ * left shoulder, with irradiance pi so that a white Lambert surface facing
+ * it has radiance kd. */
+static int default_light(struct ctx *x)
+{
+        struct brdfc_view *v = &x->sf->view;
+        double f[3], right[3], up[3];
+        struct brdfc_light *l;
+
+        l = calloc(1, sizeof(*l));
+        if (!l)
+                return fail(x, "lights", -ENOMEM, "out of memory");
+        for (int k = 0; k < 3; k++)
+                f[k] = v->camera.look_at[k] - v->camera.eye[k];
+        normalize3(f);
+        cross3(f, v->camera.up, right);
+        normalize3(right);
+        cross3(right, f, up);
+        l->type = BRDFC_LIGHT_DIRECTIONAL;
+        for (int k = 0; k < 3; k++) {
+                l->direction[k] = f[k] - 0.7 * up[k] + 0.5 * right[k];
+                l->intensity[k] = M_PI;
+        }
+        normalize3(l->direction);
+        v->lights = l;
+        v->n_lights = 1;
+        return 0;
+}
+
+static int parse_root(struct ctx *x, struct json_object *root)
+{
+        static const char *const keys[] = { "version", "description", "materials", "meshes",
+                                            "spheres", "camera", "lights", "ambient", "integrator",
+                                            "shading", "output", "time_budget_ms", NULL };
+        struct scene_file *sf = x->sf;
+        uint64_t version = 1;
+        int r;
+
+        brdfc_view_defaults(&sf->view);
+        r = want_object(x, root, "");
+        if (r == 0)
+                r = check_keys(x, root, "", keys);
+        if (r == 0)
+                r = get_uint(x, root, "", "version", 1, 1, &version);
+        if (r == 0)
+                r = parse_materials(x, root);
+        if (r == 0)
+                r = parse_shading(x, root);
+        if (r == 0)
+                r = check_energy(x);
+        if (r == 0)
+                r = parse_meshes(x, root);
+        if (r == 0)
+                r = parse_spheres(x, root);
+        if (r == 0)
+                r = parse_camera(x, root);
+        if (r == 0)
+                r = parse_lights(x, root);
+        if (r == 0)
+                r = get_vec3(x, root, "", "ambient", true, 0.0, sf->view.ambient, NULL);
+        if (r == 0)
+                r = parse_integrator(x, root);
+        if (r == 0)
+                r = parse_output(x, root);
+        if (r == 0)
+                r = get_u32(x, root, "", "time_budget_ms", 0, UINT32_MAX, &sf->view.time_budget_ms);
+        if (r < 0)
+                return r;
+        if (sf->scene.n_meshes == 0 && sf->scene.n_spheres == 0)
+                return fail(x, "", -EINVAL, "no geometry: give at least one of meshes or spheres");
+        if (sf->camera_auto)
+                frame_camera(x);
+        if (!x->has_lights)
+                return default_light(x);
+        return 0;
+}
+
+void text_line_col(const char *text, size_t len, size_t offset, unsigned *ret_line, unsigned *ret_col)
+{
+        unsigned line = 1, col = 1;
+
+        for (size_t i = 0; i < offset && i < len; i++) {
+                if (text[i] == '\n')
+                        line++, col = 1;
+                else
+                        col++;
+        }
+        *ret_line = line;
+        *ret_col = col;
+}
+
+/* Strict JSON (no trailing commas, no comments), nesting bounded, nothing
+ * after the document. Syntax errors give file:line:column. */
+static int parse_json(struct ctx *x, const char *text, size_t len, struct json_object **ret)
+{
+        struct json_tokener *tok = json_tokener_new_ex(SCENE_MAX_DEPTH);
+        struct json_object *root;
+        enum json_tokener_error je;
+        unsigned line, col;
+        size_t end;
+
+        if (!tok)
+                return fail(x, NULL, -ENOMEM, "out of memory");
+        json_tokener_set_flags(tok, JSON_TOKENER_STRICT);
+        root = json_tokener_parse_ex(tok, text, (int)len);
+        je = json_tokener_get_error(tok);
+        end = json_tokener_get_parse_end(tok);
+        json_tokener_free(tok);
+        if (je == json_tokener_continue || (!root && je == json_tokener_success)) {
+                text_line_col(text, len, len, &line, &col);
+                return core_error_set(x->err, -EINVAL, "%s:%u:%u: unexpected end of file", x->file, line, col);
+        }
+        if (je != json_tokener_success) {
+                text_line_col(text, len, end > 0 ? end - 1 : 0, &line, &col);
+                return core_error_set(x->err, -EINVAL, "%s:%u:%u: %s", x->file, line, col,
+                                      json_tokener_error_desc(je));
+        }
+        for (size_t i = end; i < len; i++)
+                if (text[i] != ' ' && text[i] != '\n' && text[i] != '\t' && text[i] != '\r') {
+                        json_object_put(root);
+                        text_line_col(text, len, i, &line, &col);
+                        return core_error_set(x->err, -EINVAL, "%s:%u:%u: data after the end of the JSON document",
+                                              x->file, line, col);
+                }
+        *ret = root;
+        return 0;
+}
+
+int scene_file_parse(const char *text, size_t len, const char *name, const char *dir,
+                     struct scene_file **ret, struct core_error *err)
+{
+        struct ctx x = { .file = name, .dir = dir, .err = err };
+        struct json_object *root = NULL;
+        int r;
+
+        if (len > SCENE_FILE_MAX_BYTES)
+                return core_error_set(err, -EFBIG, "%s: %zu bytes, more than the limit of %u", name,
+                                      len, SCENE_FILE_MAX_BYTES);
+        if (memchr(text, '\0', len))
+                return core_error_set(err, -EINVAL, "%s: contains a NUL byte: not a JSON text file", name);
+        r = parse_json(&x, text, len, &root);
+        if (r < 0)
+                return r;
+        x.sf = calloc(1, sizeof(*x.sf));
+        if (!x.sf) {
+                json_object_put(root);
+                return core_error_set(err, -ENOMEM, "%s: out of memory", name);
+        }
+        x.sf->name = strdup(name);
+        r = x.sf->name ? parse_root(&x, root) : -ENOMEM;
+        json_object_put(root);
+        if (r < 0) {
+                scene_file_free(x.sf);
+                return r;
+        }
+        *ret = x.sf;
+        return 0;
+}
+
+static int read_file(const char *path, char **ret, size_t *ret_len, struct core_error *err)
+{
+        struct stat st;
+        char *buf;
+        size_t got = 0;
+        int fd = open(path, O_RDONLY | O_CLOEXEC);
+
+        if (fd < 0)
+                return core_error_set(err, -errno, "%s: %s", path, strerror(errno));
+        if (fstat(fd, &st) < 0 || !S_ISREG(st.st_mode)) {
+                close(fd);
+                return core_error_set(err, -EINVAL, "%s: not a regular file", path);
+        }
+        if ((size_t)st.st_size > SCENE_FILE_MAX_BYTES) {
+                close(fd);
+                return core_error_set(err, -EFBIG, "%s: %lld bytes, more than the limit of %u", path,
+                                      (long long)st.st_size, SCENE_FILE_MAX_BYTES);
+        }
+        buf = malloc((size_t)st.st_size + 1);
+        if (!buf) {
+                close(fd);
+                return core_error_set(err, -ENOMEM, "%s: out of memory", path);
+        }
+        while (got < (size_t)st.st_size) {
+                ssize_t n = read(fd, buf + got, (size_t)st.st_size - got);
+
+                if (n < 0 && errno == EINTR)
+                        continue;
+                if (n <= 0)
+                        break;
+                got += (size_t)n;
+        }
+        close(fd);
+        buf[got] = '\0';
+        *ret = buf;
+        *ret_len = got;
+        return 0;
+}
+
+int scene_file_load(const char *path, struct scene_file **ret, struct core_error *err)
+{
+        char *text, *dir, *slash;
+        size_t len;
+        int r;
+
+        r = read_file(path, &text, &len, err);
+        if (r < 0)
+                return r;
+        dir = strdup(path);
+        if (!dir) {
+                free(text);
+                return core_error_set(err, -ENOMEM, "out of memory");
+        }
+        slash = strrchr(dir, '/');
+        if (slash)
+                slash[slash == dir ? 1 : 0] = '\0';
+        else
+                dir[0] = '\0';
+        r = scene_file_parse(text, len, path, dir, ret, err);
+        free(dir);
+        free(text);
+        return r;
+}
+
+static bool in_list(const char *name, const char list[][BRDFC_NAME_MAX], uint32_t n)
+{
+        for (uint32_t i = 0; i < n; i++)
+                if (strcmp(list[i], name) == 0)
+                        return true;
+        return false;
+}
+
+static void list_str(char *buf, size_t size, const char list[][BRDFC_NAME_MAX], uint32_t n)
+{
+        size_t off = 0;
+
+        buf[0] = '\0';
+        for (uint32_t i = 0; i < n && off < size; i++)
+                off += (size_t)snprintf(buf + off, size - off, "%s%s", i ? ", " : "", list[i]);
+}
+
+#define CHECK_NAME(path, value, list, n, what)                                                  \
+        do {                                                                                    \
+                if ((value)[0] && (n) > 0 && !in_list((value), (list), (n))) {                  \
+                        char l_[160];                                                           \
+                        list_str(l_, sizeof(l_), (list), (n));                                  \
+                        return fail(&x, (path), -EINVAL, "unknown " what " \"%s\" (brdfd offers: %s)", \
+                                    (value), l_);                                               \
+                }                                                                               \
+        } while (0)
+
+int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *caps,
+                          struct core_error *err)
+{
+        struct ctx x = { .file = sf->name, .err = err };
+        const struct brdfc_view *v = &sf->view;
+        const struct brdfc_limits *l = &caps->limits;
+        char p[PATH_BUF];
+
+        for (uint32_t i = 0; i < v->n_materials; i++) {
+                snprintf(p, sizeof(p), "materials[%u].model", i);
+                CHECK_NAME(p, v->materials[i].model, caps->models, caps->n_models, "model");
+        }
+        CHECK_NAME("shading.evaluator", v->evaluator, caps->evaluators, caps->n_evaluators, "evaluator");
+        CHECK_NAME("shading.normalization", v->normalization, caps->normalizations,
+                   caps->n_normalizations, "normalization");
+        CHECK_NAME("integrator.name", v->integrator, caps->integrators, caps->n_integrators, "integrator");
+        CHECK_NAME("output.compression", v->compression, caps->compressions, caps->n_compressions,
+                   "compression");
+        for (int i = 0; i < BRDFC_MAX_LAYERS && v->layers[i][0]; i++) {
+                snprintf(p, sizeof(p), "output.layers[%d]", i);
+                CHECK_NAME(p, v->layers[i], caps->layers, caps->n_layers, "layer");
+        }
+        if (l->max_width && v->camera.width > l->max_width)
+                return fail(&x, "camera.width", -E2BIG, "%u exceeds brdfd's max_width = %u",
+                            v->camera.width, l->max_width);
+        if (l->max_height && v->camera.height > l->max_height)
+                return fail(&x, "camera.height", -E2BIG, "%u exceeds brdfd's max_height = %u",
+                            v->camera.height, l->max_height);
+        if (l->max_spp && v->spp > l->max_spp)
+                return fail(&x, "integrator.spp", -E2BIG, "%u exceeds brdfd's max_spp = %u", v->spp,
+                            l->max_spp);
+        if (l->max_depth && v->max_depth > l->max_depth)
+                return fail(&x, "integrator.max_depth", -E2BIG, "%u exceeds brdfd's max_depth = %u",
+                            v->max_depth, l->max_depth);
+        if (l->max_materials && v->n_materials > l->max_materials)
+                return fail(&x, "materials", -E2BIG, "%u exceed brdfd's max_materials = %u",
+                            v->n_materials, l->max_materials);
+        if (l->max_lights && v->n_lights > l->max_lights)
+                return fail(&x, "lights", -E2BIG, "%u exceed brdfd's max_lights = %u", v->n_lights,
+                            l->max_lights);
+        return 0;
+}
+
+void scene_file_free(struct scene_file *sf)
+{
+        if (!sf)
+                return;
+        for (uint32_t i = 0; sf->mesh_paths && sf->scene.meshes && i <= sf->scene.n_meshes; i++) {
+                mesh_free(&sf->scene.meshes[i]);
+                free(sf->mesh_paths[i]);
+        }
+        for (uint32_t i = 0; sf->material_names && i < sf->view.n_materials; i++)
+                free(sf->material_names[i]);
+        free(sf->material_names);
+        free(sf->mesh_paths);
+        free(sf->scene.meshes);
+        free(sf->scene.spheres);
+        free(sf->view.materials);
+        free(sf->view.lights);
+        free(sf->out_exr);
+        free(sf->out_png);
+        free(sf->name);
+        free(sf);
+}

@@ -1,0 +1,64 @@
+/* JSON scene files (docs/scene-format.md, docs/scene.schema.json).
+ *
+ * A scene file says what to render: meshes by path (imported here with
+ * assimp, relative to the scene file), spheres, materials, camera, lights,
+ * integrator, shading and outputs, every field with a default. Loading
+ * gives the geometry (struct brdfc_scene) and the view (struct brdfc_view)
+ * the client library sends. Errors name the file and the line:column (JSON
+ * syntax) or the JSON path (values): "scene.json: materials[2].n: must be
+ * > 0, got -1". */
+#ifndef BRDFCTL_SCENEFILE_H
+#define BRDFCTL_SCENEFILE_H
+
+#include <stdbool.h>
+#include <stddef.h>
+
+#include "brdfclient.h"
+#include "error.h"
+
+/* Limits on what a scene file may ask for (the daemon has its own, usually
+ * smaller, and names them in its errors). */
+#define SCENE_FILE_MAX_BYTES (16u << 20)
+#define SCENE_MAX_DEPTH 32
+#define SCENE_MAX_MESHES 4096u
+#define SCENE_MAX_SPHERES 65536u
+#define SCENE_MAX_MATERIALS 256u
+#define SCENE_MAX_LIGHTS 64u
+#define SCENE_MAX_SIZE 16384u
+#define SCENE_MAX_SPP (1u << 20)
+#define SCENE_MAX_DEPTH_BOUNCES 1024u
+#define SCENE_N_MAX 1e6
+#define SCENE_MAX_COORD 1e9
+
+struct scene_file {
+        char *name;     /* the path as given, for messages */
+        struct brdfc_scene scene;
+        struct brdfc_view view;
+        char **mesh_paths; /* resolved, per mesh */
+        char **material_names; /* per material, "" when unnamed */
+        char *out_exr;  /* resolved against the scene directory, or NULL */
+        char *out_png;
+        bool camera_auto; /* eye was not given: framed from the bounds */
+};
+
+/* Reads, parses, validates path and imports its meshes. */
+int scene_file_load(const char *path, struct scene_file **ret, struct core_error *err);
+
+/* The same from memory: name is used in messages, dir resolves relative
+ * paths (NULL: the current directory). */
+int scene_file_parse(const char *text, size_t len, const char *name, const char *dir,
+                     struct scene_file **ret, struct core_error *err);
+
+/* Checks the names the scene uses (models, evaluator, normalization,
+ * integrator, layers, compression) and its sizes against what the daemon
+ * announced, so a typo is reported with its JSON path. */
+int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *caps,
+                          struct core_error *err);
+
+void scene_file_free(struct scene_file *sf);
+
+/* 1-based line and column of byte offset in text. */
+void text_line_col(const char *text, size_t len, size_t offset, unsigned *ret_line,
+                   unsigned *ret_col);
+
+#endif
