@@ -1,0 +1,1 @@
+# tests/load (issue 8)
