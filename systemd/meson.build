@@ -1,1 +1,24 @@
-# systemd: filled in by its issue.
+# systemd units: brdfd.socket, brdfd.service (bindir substituted) and the
+# sysusers.d file for the client group. Installed to the systemd unit
+# directory: -Dsystemd_unit_dir=..., else systemd.pc's
+# systemdsystemunitdir, else /lib/systemd/system.
+systemd_pc = dependency('systemd', required : false)
+unit_dir = get_option('systemd_unit_dir')
+if unit_dir == ''
+  unit_dir = systemd_pc.found() ? systemd_pc.get_variable(pkgconfig : 'systemdsystemunitdir',
+    default_value : '/lib/systemd/system') : '/lib/systemd/system'
+endif
+sysusers_dir = systemd_pc.found() ? systemd_pc.get_variable(pkgconfig : 'sysusersdir',
+  default_value : '/usr/lib/sysusers.d') : '/usr/lib/sysusers.d'
+
+unit_conf = configuration_data()
+unit_conf.set('bindir', get_option('prefix') / get_option('bindir'))
+unit_conf.set('docdir', get_option('prefix') / get_option('datadir') / 'doc' / meson.project_name())
+
+brdfd_service_unit = configure_file(input : 'brdfd.service.in', output : 'brdfd.service',
+  configuration : unit_conf, install : true, install_dir : unit_dir)
+brdfd_socket_unit = configure_file(input : 'brdfd.socket', output : 'brdfd.socket',
+  configuration : unit_conf, install : true, install_dir : unit_dir)
+install_data('brdfd.sysusers', rename : 'brdfd.conf', install_dir : sysusers_dir)
+brdfd_sysusers_file = files('brdfd.sysusers')
+summary({'systemd units' : unit_dir, 'sysusers.d' : sysusers_dir}, section : 'Install')

@@ -25,3 +25,21 @@ endif
 test('health-notify',
   executable('test_notify', files('test_notify.c'), dependencies : [health_dep]),
   suite : 'unit', timeout : 60)
+
+# The units. verify needs ExecStart's program to exist: the built daemon
+# when daemon/meson.build defines brdfd_exe, else a stand-in that exists
+# (the unit's own directives are what is being verified).
+systemd_analyze = find_program('systemd-analyze', required : false)
+if systemd_analyze.found() and is_variable('brdfd_service_unit')
+  if is_variable('brdfd_exe')
+    units_binary = brdfd_exe.full_path()
+    units_depends = [brdfd_exe]
+  else
+    units_binary = find_program('true').full_path()
+    units_depends = []
+  endif
+  test('health-units', find_program('test_units.sh'),
+    args : [systemd_analyze.full_path(), brdfd_service_unit, brdfd_socket_unit,
+            brdfd_sysusers_file, units_binary, '1.5'],
+    depends : units_depends, suite : 'unit', timeout : 120)
+endif
