@@ -43,3 +43,12 @@ if systemd_analyze.found() and is_variable('brdfd_service_unit')
             brdfd_sysusers_file, units_binary, '1.5'],
     depends : units_depends, suite : 'unit', timeout : 120)
 endif
+
+# proto/MODBUS.md's register table against modbus.h.
+python3 = find_program('python3', required : false)
+if python3.found()
+  test('health-modbus-doc', python3,
+    args : [files('check_modbus_doc.py'), meson.project_source_root() / 'proto' / 'MODBUS.md',
+            meson.project_source_root() / 'daemon' / 'health' / 'modbus.h'],
+    suite : 'unit', timeout : 30)
+endif
