@@ -1,4 +1,4 @@
 subdir('brdf')
 subdir('render')
 subdir('daemon')
-subdir('report')
+subdir('tradeoff')

@@ -1,1 +1,0 @@
-# bench/report: see docs/ARCHITECTURE.md

@@ -1,0 +1,1 @@
+# bench/tradeoff: the measuring program behind bench/report (issue 9)
