@@ -1,0 +1,49 @@
+/* Camera rays (internal). */
+#ifndef BRDFD_CORE_CAMERA_H
+#define BRDFD_CORE_CAMERA_H
+
+#include <math.h>
+
+#include "error.h"
+#include "render.h"
+
+struct camera {
+        enum camera_projection projection;
+        float eye[3];
+        float right[3], up[3], forward[3]; /* orthonormal, right-handed */
+        float half_w, half_h;  /* pinhole: tan(fov/2) * aspect, tan(fov/2); ortho: world half sizes */
+        float inv_w, inv_h;    /* 1 / full width, height */
+};
+
+/* Validates desc (errors prefixed "camera.") and builds the camera. */
+int camera_init(const struct camera_desc *desc, const struct render_limits *limits,
+                struct camera *ret, struct core_error *err);
+
+/* Ray through the film point (x, y) in pixels of the full frame (pixel
+ * (i, j) spans [i, i+1) x [j, j+1), row 0 at the top). dir is unit. */
+static inline void camera_ray(const struct camera *c, float x, float y, float org[3], float dir[3])
+{
+        float sx = (2.0f * x * c->inv_w - 1.0f) * c->half_w;
+        float sy = (1.0f - 2.0f * y * c->inv_h) * c->half_h;
+
+        if (c->projection == CAMERA_ORTHOGRAPHIC) {
+                for (unsigned k = 0; k < 3; k++) {
+                        org[k] = c->eye[k] + sx * c->right[k] + sy * c->up[k];
+                        dir[k] = c->forward[k];
+                }
+                return;
+        }
+        float d[3], len2 = 0.0f, inv;
+
+        for (unsigned k = 0; k < 3; k++) {
+                d[k] = c->forward[k] + sx * c->right[k] + sy * c->up[k];
+                len2 += d[k] * d[k];
+        }
+        inv = 1.0f / sqrtf(len2);
+        for (unsigned k = 0; k < 3; k++) {
+                org[k] = c->eye[k];
+                dir[k] = d[k] * inv;
+        }
+}
+
+#endif
