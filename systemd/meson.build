@@ -12,7 +12,8 @@ sysusers_dir = systemd_pc.found() ? systemd_pc.get_variable(pkgconfig : 'sysuser
   default_value : '/usr/lib/sysusers.d') : '/usr/lib/sysusers.d'
 
 unit_conf = configuration_data()
-unit_conf.set('bindir', get_option('prefix') / get_option('bindir'))
+# daemon/meson.build installs brdfd to sbindir.
+unit_conf.set('sbindir', get_option('prefix') / get_option('sbindir'))
 unit_conf.set('docdir', get_option('prefix') / get_option('datadir') / 'doc' / meson.project_name())
 
 brdfd_service_unit = configure_file(input : 'brdfd.service.in', output : 'brdfd.service',

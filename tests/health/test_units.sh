@@ -19,7 +19,7 @@ fail=0
 # verify: the unit names must stay brdfd.* so Requires=brdfd.socket resolves.
 sed -E "s|^ExecStart=[^ ]+|ExecStart=$binary|" "$service" >"$tmp/brdfd.service"
 cp "$socket" "$tmp/brdfd.socket"
-grep -q "^ExecStart=$binary " "$tmp/brdfd.service" || { echo "ExecStart not substituted"; exit 1; }
+grep -Eq "^ExecStart=$binary( |$)" "$tmp/brdfd.service" || { echo "ExecStart not substituted"; exit 1; }
 echo "verify (ExecStart program: $binary)"
 if ! out=$(cd "$tmp" && "$analyze" verify --man=no ./brdfd.socket ./brdfd.service 2>&1); then
         echo "systemd-analyze verify failed:"; echo "$out"; fail=1
