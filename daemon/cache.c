@@ -1,0 +1,185 @@
+#include "cache.h"
+
+#include <errno.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "log.h"
+#include "scene.h"
+
+/* A linear LRU list: the budget bounds the number of scenes to what fits
+ * in memory (hundreds at most), and a lookup is dwarfed by the render it
+ * precedes. */
+
+void cache_init(struct scene_cache *c, uint64_t budget_bytes)
+{
+        memset(c, 0, sizeof(*c));
+        c->budget = budget_bytes;
+}
+
+static void unlink_entry(struct scene_cache *c, struct cache_entry *e)
+{
+        if (e->prev)
+                e->prev->next = e->next;
+        else
+                c->head = e->next;
+        if (e->next)
+                e->next->prev = e->prev;
+        else
+                c->tail = e->prev;
+        e->prev = e->next = NULL;
+        e->linked = false;
+        c->bytes -= e->bytes;
+        c->count--;
+}
+
+static void link_front(struct scene_cache *c, struct cache_entry *e)
+{
+        e->prev = NULL;
+        e->next = c->head;
+        if (c->head)
+                c->head->prev = e;
+        c->head = e;
+        if (!c->tail)
+                c->tail = e;
+        e->linked = true;
+        c->bytes += e->bytes;
+        c->count++;
+}
+
+static void entry_free(struct cache_entry *e)
+{
+        scene_free(e->scene);
+        free(e);
+}
+
+void cache_drop(struct scene_cache *c, struct cache_entry *e)
+{
+        if (e->linked)
+                unlink_entry(c, e);
+        if (e->pins == 0)
+                entry_free(e);
+}
+
+void cache_clear(struct scene_cache *c)
+{
+        while (c->head)
+                cache_drop(c, c->head);
+}
+
+int cache_parse_id(const char *hex, uint8_t ret[SCENE_ID_BYTES])
+{
+        uint8_t id[SCENE_ID_BYTES];
+
+        if (strlen(hex) != 2 * SCENE_ID_BYTES)
+                return -EINVAL;
+        for (int i = 0; i < 2 * SCENE_ID_BYTES; i++) {
+                char ch = hex[i];
+                int v;
+
+                if (ch >= '0' && ch <= '9')
+                        v = ch - '0';
+                else if (ch >= 'a' && ch <= 'f')
+                        v = ch - 'a' + 10;
+                else if (ch >= 'A' && ch <= 'F')
+                        v = ch - 'A' + 10;
+                else
+                        return -EINVAL;
+                if (i % 2 == 0)
+                        id[i / 2] = (uint8_t)(v << 4);
+                else
+                        id[i / 2] |= (uint8_t)v;
+        }
+        memcpy(ret, id, SCENE_ID_BYTES);
+        return 0;
+}
+
+void cache_format_id(const uint8_t id[SCENE_ID_BYTES], char out[SCENE_ID_HEX])
+{
+        static const char digits[] = "0123456789abcdef";
+
+        for (int i = 0; i < SCENE_ID_BYTES; i++) {
+                out[2 * i] = digits[id[i] >> 4];
+                out[2 * i + 1] = digits[id[i] & 15];
+        }
+        out[2 * SCENE_ID_BYTES] = '\0';
+}
+
+struct cache_entry *cache_lookup(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES])
+{
+        for (struct cache_entry *e = c->head; e; e = e->next)
+                if (memcmp(e->id, id, SCENE_ID_BYTES) == 0) {
+                        if (e != c->head) {
+                                unlink_entry(c, e);
+                                link_front(c, e);
+                        }
+                        return e;
+                }
+        return NULL;
+}
+
+/* Evicts from the LRU end, skipping pinned entries, until `extra` more
+ * bytes fit the budget or nothing is evictable. */
+static void evict_for(struct scene_cache *c, uint64_t extra)
+{
+        struct cache_entry *e = c->tail;
+
+        while (e && c->bytes + extra > c->budget) {
+                struct cache_entry *prev = e->prev;
+
+                if (e->pins == 0) {
+                        log_info("cache: evicting scene %s (%llu bytes)", e->hex,
+                                 (unsigned long long)e->bytes);
+                        c->evictions++;
+                        cache_drop(c, e);
+                }
+                e = prev;
+        }
+}
+
+int cache_insert(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES], struct scene *scene,
+                 struct cache_entry **ret, bool *ret_existed)
+{
+        struct cache_entry *e = cache_lookup(c, id);
+
+        if (e) {
+                scene_free(scene);
+                *ret = e;
+                *ret_existed = true;
+                return 0;
+        }
+        e = calloc(1, sizeof(*e));
+        if (!e)
+                return -ENOMEM;
+        memcpy(e->id, id, SCENE_ID_BYTES);
+        cache_format_id(id, e->hex);
+        e->scene = scene;
+        e->bytes = scene_memory_bytes(scene);
+        e->triangles = scene_get_stats(scene)->triangles;
+        evict_for(c, e->bytes);
+        link_front(c, e);
+        *ret = e;
+        *ret_existed = false;
+        return 0;
+}
+
+void cache_pin(struct cache_entry *e)
+{
+        e->pins++;
+}
+
+void cache_unpin(struct scene_cache *c, struct cache_entry *e)
+{
+        if (--e->pins > 0)
+                return;
+        if (!e->linked)
+                entry_free(e);
+        else if (c->bytes > c->budget)
+                evict_for(c, 0);
+}
+
+void cache_set_budget(struct scene_cache *c, uint64_t budget_bytes)
+{
+        c->budget = budget_bytes;
+        evict_for(c, 0);
+}

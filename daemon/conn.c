@@ -1,0 +1,369 @@
+/* Connections: accept with SO_PEERCRED check, non-blocking frame reading,
+ * an output buffer with backpressure, slow-loris and idle timeouts. */
+#include <errno.h>
+#include <fcntl.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include "log.h"
+#include "server.h"
+#include "upload.h"
+
+static void conn_io(struct loop *l, int fd, unsigned events, void *data);
+
+size_t conn_out_pending(const struct conn *c)
+{
+        return c->out_len - c->out_off;
+}
+
+static bool peer_allowed(const struct brdfd_config *cfg, uid_t uid, gid_t gid)
+{
+        for (unsigned i = 0; i < cfg->n_uids; i++)
+                if (cfg->uids[i] == uid)
+                        return true;
+        for (unsigned i = 0; i < cfg->n_gids; i++)
+                if (cfg->gids[i] == gid)
+                        return true;
+        return false;
+}
+
+/* Best-effort single error frame on a connection we are about to drop. */
+static void reject(int fd, int code, const char *field, const char *msg)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__Error e = BRDFD__V1__ERROR__INIT;
+        uint8_t buf[512];
+        long n;
+
+        e.code = code;
+        e.message = (char *)msg;
+        e.field = (char *)field;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_ERROR;
+        env.error = &e;
+        n = frame_encode_into(&env, sizeof(buf), buf, sizeof(buf));
+        if (n > 0 && send(fd, buf, (size_t)n, MSG_NOSIGNAL | MSG_DONTWAIT) < 0)
+                log_debug("reject: %s", strerror(errno));
+}
+
+static void accept_one(struct server *s, int fd)
+{
+        struct ucred cred;
+        socklen_t len = sizeof(cred);
+        struct conn *c;
+
+        if (getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) < 0) {
+                log_warning("accept: SO_PEERCRED: %s", strerror(errno));
+                close(fd);
+                return;
+        }
+        if (!peer_allowed(&s->cfg, cred.uid, cred.gid)) {
+                log_notice("refusing pid %d uid %u gid %u: not in allow_users/allow_groups",
+                           (int)cred.pid, (unsigned)cred.uid, (unsigned)cred.gid);
+                reject(fd, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION, "allow_users",
+                       "peer uid/gid not in allow_users / allow_groups");
+                close(fd);
+                return;
+        }
+        if (s->n_conns >= s->cfg.max_clients || s->draining) {
+                reject(fd, s->draining ? BRDFD__V1__ERROR_CODE__ERROR_SHUTTING_DOWN
+                                       : BRDFD__V1__ERROR_CODE__ERROR_BUSY,
+                       "max_clients", s->draining ? "daemon is shutting down"
+                                                   : "max_clients: too many connections");
+                close(fd);
+                return;
+        }
+        c = calloc(1, sizeof(*c));
+        if (!c) {
+                close(fd);
+                return;
+        }
+        c->fd = fd;
+        c->srv = s;
+        c->id = ++s->next_conn_id;
+        c->pid = cred.pid;
+        c->uid = cred.uid;
+        c->gid = cred.gid;
+        c->last_rx_usec = loop_now_usec();
+        frame_reader_init(&c->rd, s->cfg.max_frame_bytes);
+        if (loop_add(s->loop, fd, LOOP_READ, conn_io, c) < 0) {
+                frame_reader_free(&c->rd);
+                free(c);
+                close(fd);
+                return;
+        }
+        c->loop_mask = LOOP_READ;
+        c->next = s->conns;
+        if (s->conns)
+                s->conns->prev = c;
+        s->conns = c;
+        s->n_conns++;
+        stats_set_clients(&s->stats, s->n_conns);
+        log_debug("conn %llu: pid %d uid %u", (unsigned long long)c->id, (int)c->pid,
+                  (unsigned)c->uid);
+}
+
+void conn_accept(struct server *s)
+{
+        /* A bounded batch so a connection storm cannot starve the loop. */
+        for (int i = 0; i < 64; i++) {
+                int fd = accept4(s->listen_fd, NULL, NULL, SOCK_NONBLOCK | SOCK_CLOEXEC);
+
+                if (fd < 0) {
+                        if (errno != EAGAIN && errno != EINTR && errno != ECONNABORTED)
+                                log_warning("accept: %s", strerror(errno));
+                        return;
+                }
+                accept_one(s, fd);
+        }
+}
+
+void conn_close(struct conn *c, const char *why)
+{
+        struct server *s = c->srv;
+
+        log_debug("conn %llu: closed (%s)", (unsigned long long)c->id, why);
+        conn_drop_jobs(c);
+        upload_free(c->upload);
+        loop_del(s->loop, c->fd);
+        close(c->fd);
+        frame_reader_free(&c->rd);
+        free(c->out);
+        if (c->prev)
+                c->prev->next = c->next;
+        else
+                s->conns = c->next;
+        if (c->next)
+                c->next->prev = c->prev;
+        s->n_conns--;
+        stats_set_clients(&s->stats, s->n_conns);
+        free(c);
+        server_update_stats(s);
+}
+
+/* Reading pauses while the client has more than max_output_bytes of
+ * replies unread (a client that pipelines requests without reading cannot
+ * grow our memory); writing is armed while output is pending. */
+void conn_update_mask(struct conn *c)
+{
+        unsigned mask = 0;
+
+        if (!c->close_after_flush && conn_out_pending(c) < c->srv->cfg.max_output_bytes)
+                mask |= LOOP_READ;
+        if (conn_out_pending(c) > 0)
+                mask |= LOOP_WRITE;
+        if (mask == c->loop_mask)
+                return;
+        if (mask == 0)
+                mask = LOOP_READ; /* keep seeing hangups */
+        if (loop_mod(c->srv->loop, c->fd, mask, conn_io, c) == 0)
+                c->loop_mask = mask;
+}
+
+static int out_reserve(struct conn *c, size_t extra)
+{
+        size_t need, cap;
+        uint8_t *nb;
+
+        if (c->out_off > 0 && c->out_off == c->out_len)
+                c->out_off = c->out_len = 0;
+        if (c->out_off > 0 && c->out_len + extra > c->out_cap) {
+                memmove(c->out, c->out + c->out_off, c->out_len - c->out_off);
+                c->out_len -= c->out_off;
+                c->out_off = 0;
+        }
+        need = c->out_len + extra;
+        if (need <= c->out_cap)
+                return 0;
+        cap = c->out_cap ? c->out_cap : 4096;
+        while (cap < need)
+                cap *= 2;
+        nb = realloc(c->out, cap);
+        if (!nb)
+                return -ENOMEM;
+        c->out = nb;
+        c->out_cap = cap;
+        return 0;
+}
+
+int conn_send(struct conn *c, const BrdfEnvelope *env)
+{
+        size_t n = frame_size(env);
+        long w;
+        int r;
+
+        r = out_reserve(c, n);
+        if (r < 0)
+                return r;
+        w = frame_encode_into(env, c->srv->cfg.max_frame_bytes, c->out + c->out_len,
+                              c->out_cap - c->out_len);
+        if (w < 0) {
+                log_err("conn %llu: reply %s does not fit a frame", (unsigned long long)c->id,
+                        frame_body_name(env->body_case));
+                return (int)w;
+        }
+        c->out_len += (size_t)w;
+        conn_update_mask(c);
+        return 0;
+}
+
+int conn_send_error(struct conn *c, uint64_t request_id, int code, const char *field,
+                    const char *fmt, ...)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__Error e = BRDFD__V1__ERROR__INIT;
+        char msg[512];
+        va_list ap;
+
+        va_start(ap, fmt);
+        vsnprintf(msg, sizeof(msg), fmt, ap);
+        va_end(ap);
+        e.code = code;
+        e.message = msg;
+        e.field = (char *)(field ? field : "");
+        env.request_id = request_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_ERROR;
+        env.error = &e;
+        stats_request_done(&c->srv->stats, false);
+        log_debug("conn %llu: request %llu: error %d: %s", (unsigned long long)c->id,
+                  (unsigned long long)request_id, code, msg);
+        return conn_send(c, &env);
+}
+
+/* Returns false when the connection was closed. */
+static bool conn_flush(struct conn *c)
+{
+        while (conn_out_pending(c) > 0) {
+                ssize_t n = send(c->fd, c->out + c->out_off, conn_out_pending(c),
+                                 MSG_NOSIGNAL | MSG_DONTWAIT);
+
+                if (n < 0) {
+                        if (errno == EINTR)
+                                continue;
+                        if (errno == EAGAIN)
+                                break;
+                        conn_close(c, strerror(errno));
+                        return false;
+                }
+                c->out_off += (size_t)n;
+        }
+        if (conn_out_pending(c) == 0) {
+                c->out_off = c->out_len = 0;
+                if (c->close_after_flush) {
+                        conn_close(c, "closed after error");
+                        return false;
+                }
+        }
+        return true;
+}
+
+/* Handles every complete frame buffered. Returns false when closed. */
+static bool conn_process(struct conn *c)
+{
+        const uint8_t *p;
+        uint32_t len;
+        int r = 1;
+
+        while (!c->close_after_flush && conn_out_pending(c) < c->srv->cfg.max_output_bytes &&
+               (r = frame_reader_next(&c->rd, &p, &len)) != 0) {
+                BrdfEnvelope *env;
+
+                if (r < 0) {
+                        conn_send_error(c, 0, BRDFD__V1__ERROR_CODE__ERROR_FRAME_TOO_LARGE,
+                                        "max_frame_bytes",
+                                        "frame: length %u exceeds max_frame_bytes = %u; closing",
+                                        frame_get_header(c->rd.buf + c->rd.consumed),
+                                        c->rd.max_payload);
+                        c->close_after_flush = true;
+                        break;
+                }
+                c->partial_since_usec = 0;
+                env = frame_decode(p, len);
+                if (!env) {
+                        conn_send_error(c, 0, BRDFD__V1__ERROR_CODE__ERROR_MALFORMED, "frame",
+                                        "frame: %u-byte payload is not a valid brdfd.v1.Envelope",
+                                        len);
+                        continue;
+                }
+                handle_envelope(c, env);
+                frame_envelope_free(env);
+        }
+        /* Slow-loris clock: runs only while we wait for the rest of a
+         * frame, not while we hold complete frames because the client is
+         * not reading its replies. */
+        if (r == 0 && frame_reader_partial(&c->rd)) {
+                if (!c->partial_since_usec)
+                        c->partial_since_usec = loop_now_usec();
+        } else {
+                c->partial_since_usec = 0;
+        }
+        conn_update_mask(c);
+        return true;
+}
+
+static void conn_io(struct loop *l, int fd, unsigned events, void *data)
+{
+        struct conn *c = data;
+
+        if (events & LOOP_WRITE) {
+                if (!conn_flush(c))
+                        return;
+                conn_pump(c);
+        }
+        if ((events & LOOP_READ) && !c->close_after_flush) {
+                long n = 0;
+
+                /* Once per wakeup: fairness between busy connections. */
+                if (c->loop_mask & LOOP_READ || conn_out_pending(c) == 0)
+                        n = frame_reader_fill(&c->rd, fd);
+                if (n == 0) {
+                        conn_close(c, "peer closed");
+                        return;
+                }
+                if (n < 0 && n != -EAGAIN) {
+                        conn_close(c, strerror((int)-n));
+                        return;
+                }
+                if (n > 0)
+                        c->last_rx_usec = loop_now_usec();
+                conn_process(c);
+        }
+        if (conn_out_pending(c) > 0)
+                conn_flush(c);
+}
+
+/* Streams finished images as the output buffer drains, so an image is
+ * framed only when the client keeps up (backpressure). */
+void conn_pump(struct conn *c)
+{
+        queue_pump_images(c);
+        /* Requests that arrived while reading was paused. */
+        if (!c->close_after_flush && conn_out_pending(c) < c->srv->cfg.max_output_bytes &&
+            c->rd.len > c->rd.consumed)
+                conn_process(c);
+}
+
+void conns_tick(struct server *s)
+{
+        uint64_t now = loop_now_usec();
+        struct conn *c = s->conns;
+
+        while (c) {
+                struct conn *next = c->next;
+
+                if (c->partial_since_usec &&
+                    now - c->partial_since_usec > (uint64_t)s->cfg.read_timeout_ms * 1000u) {
+                        log_notice("conn %llu: partial frame held for more than read_timeout_ms = %u; closing",
+                                   (unsigned long long)c->id, s->cfg.read_timeout_ms);
+                        conn_close(c, "read timeout");
+                } else if (s->cfg.idle_timeout_ms && !c->jobs && !c->upload &&
+                           conn_out_pending(c) == 0 &&
+                           now - c->last_rx_usec > (uint64_t)s->cfg.idle_timeout_ms * 1000u) {
+                        conn_close(c, "idle timeout");
+                }
+                c = next;
+        }
+}

@@ -1,0 +1,455 @@
+/* One handler per request type. Each either replies at once or creates a
+ * job; every failure is one Error reply naming the field or limit. */
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "brdf.h"
+#include "exr.h"
+#include "job.h"
+#include "log.h"
+#include "server.h"
+#include "upload.h"
+
+#define EC(x) BRDFD__V1__ERROR_CODE__ERROR_##x
+
+#ifndef BRDFD_VERSION
+#define BRDFD_VERSION "unknown"
+#endif
+
+static void send_upload_error(struct conn *c, uint64_t id, int r, const struct upload_error *ue)
+{
+        if (r == -ENOMEM)
+                conn_send_error(c, id, EC(INTERNAL), "", "out of memory");
+        else
+                conn_send_error(c, id, ue->code, ue->field, "%s", ue->msg);
+}
+
+static void reply(struct conn *c, uint64_t id, BrdfEnvelope *env)
+{
+        env->request_id = id;
+        conn_send(c, env);
+        stats_request_done(&c->srv->stats, true);
+}
+
+/* Capability lists: names from the render core, NULL-terminated. */
+static size_t count_names(const char *const *names)
+{
+        size_t n = 0;
+
+        while (names && names[n])
+                n++;
+        return n;
+}
+
+static void handle_hello(struct conn *c, uint64_t id, const Brdfd__V1__Hello *h)
+{
+        const struct brdfd_config *cfg = &c->srv->cfg;
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__HelloReply r = BRDFD__V1__HELLO_REPLY__INIT;
+        Brdfd__V1__Limits lim = BRDFD__V1__LIMITS__INIT;
+        char *integrators[2], *layers[IMAGE_LAYER_COUNT], *comps[EXR_OUT_COMPRESSION_COUNT];
+
+        if (h->protocol_version != BRDFD_PROTOCOL_VERSION) {
+                conn_send_error(c, id, EC(VERSION), "hello.protocol_version",
+                                "hello.protocol_version: %u not supported (this daemon speaks %u)",
+                                h->protocol_version, BRDFD_PROTOCOL_VERSION);
+                return;
+        }
+        c->hello_done = true;
+        r.protocol_version = BRDFD_PROTOCOL_VERSION;
+        r.server_version = BRDFD_VERSION;
+        r.models = (char **)brdf_model_names();
+        r.n_models = count_names(brdf_model_names());
+        r.evaluators = (char **)brdf_evaluator_names();
+        r.n_evaluators = count_names(brdf_evaluator_names());
+        r.normalizations = (char **)brdf_normalization_names();
+        r.n_normalizations = count_names(brdf_normalization_names());
+        integrators[0] = (char *)render_integrator_name(RENDER_INTEGRATOR_DIRECT);
+        integrators[1] = (char *)render_integrator_name(RENDER_INTEGRATOR_PATH);
+        r.integrators = integrators;
+        r.n_integrators = 2;
+        for (int i = 0; i < IMAGE_LAYER_COUNT; i++)
+                layers[i] = (char *)image_layer_name((enum image_layer)i);
+        r.layers = layers;
+        r.n_layers = IMAGE_LAYER_COUNT;
+        for (int i = 0; i < EXR_OUT_COMPRESSION_COUNT; i++)
+                comps[i] = (char *)exr_out_compression_name((enum exr_out_compression)i);
+        r.compressions = comps;
+        r.n_compressions = EXR_OUT_COMPRESSION_COUNT;
+        lim.max_frame_bytes = cfg->max_frame_bytes;
+        lim.max_triangles = cfg->max_triangles;
+        lim.max_vertices = cfg->max_vertices;
+        lim.max_meshes = cfg->max_meshes;
+        lim.max_spheres = cfg->max_spheres;
+        lim.max_width = cfg->max_width;
+        lim.max_height = cfg->max_height;
+        lim.max_spp = cfg->max_spp;
+        lim.max_time_budget_ms = cfg->max_time_budget_ms;
+        lim.max_materials = cfg->max_materials;
+        lim.max_lights = cfg->max_lights;
+        lim.max_queue = cfg->max_queue;
+        lim.max_queue_per_client = cfg->max_queue_per_client;
+        lim.max_chunk_elements = cfg->max_chunk_elements;
+        lim.image_chunk_bytes = cfg->image_chunk_bytes;
+        lim.max_depth = cfg->max_depth;
+        r.limits = &lim;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO_REPLY;
+        env.hello_reply = &r;
+        log_debug("conn %llu: hello from \"%s\"", (unsigned long long)c->id,
+                  h->client_name ? h->client_name : "");
+        reply(c, id, &env);
+}
+
+static void handle_stats(struct conn *c, uint64_t id)
+{
+        struct server *s = c->srv;
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__StatsReply r = BRDFD__V1__STATS_REPLY__INIT;
+        struct brdfd_stats_snapshot snap;
+
+        server_update_stats(s);
+        stats_snapshot(&s->stats, &snap);
+        r.uptime_sec = snap.uptime_sec;
+        r.requests_served = snap.requests_served;
+        r.requests_failed = snap.requests_failed;
+        r.queue_depth = snap.queue_depth;
+        r.active_renders = snap.active_renders;
+        r.clients = snap.clients;
+        r.cache_bytes = snap.cache_bytes;
+        r.cache_scenes = snap.cache_scenes;
+        r.cache_budget_bytes = s->cache.budget;
+        r.renders_done = snap.renders_done;
+        r.last_render_usec = snap.last_render_usec;
+        r.mean_render_usec = snap.mean_render_usec;
+        r.cache_evictions = s->cache.evictions;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_STATS_REPLY;
+        env.stats_reply = &r;
+        reply(c, id, &env);
+}
+
+static void handle_health(struct conn *c, uint64_t id)
+{
+        struct server *s = c->srv;
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__HealthReply r = BRDFD__V1__HEALTH_REPLY__INIT;
+        struct brdfd_stats_snapshot snap;
+        char detail[160];
+
+        server_update_stats(s);
+        stats_snapshot(&s->stats, &snap);
+        snprintf(detail, sizeof(detail), "queue %u/%u, running %u/%u, cache %llu/%llu bytes",
+                 snap.queue_depth, s->cfg.max_queue, snap.active_renders, s->sched.n_threads,
+                 (unsigned long long)s->cache.bytes, (unsigned long long)s->cache.budget);
+        r.status = (char *)stats_status_name(snap.status);
+        r.uptime_sec = snap.uptime_sec;
+        r.detail = detail;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HEALTH_REPLY;
+        env.health_reply = &r;
+        reply(c, id, &env);
+}
+
+static void handle_cancel(struct conn *c, uint64_t id, const Brdfd__V1__Cancel *m)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__CancelReply r = BRDFD__V1__CANCEL_REPLY__INIT;
+        struct job *j = conn_find_job(c, m->target_request_id);
+        bool upload = c->upload && c->upload_id == m->target_request_id;
+
+        r.found = j != NULL || upload;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_CANCEL_REPLY;
+        env.cancel_reply = &r;
+        reply(c, id, &env);
+        if (upload) {
+                upload_free(c->upload);
+                c->upload = NULL;
+                c->upload_aborted = true;
+                c->aborted_upload_id = m->target_request_id;
+                conn_send_error(c, m->target_request_id, EC(CANCELLED), "request_id",
+                                "upload cancelled");
+        }
+        if (j)
+                job_cancel(j, EC(CANCELLED));
+}
+
+static void handle_drop(struct conn *c, uint64_t id, const Brdfd__V1__DropScene *m)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__DropSceneReply r = BRDFD__V1__DROP_SCENE_REPLY__INIT;
+        uint8_t sid[SCENE_ID_BYTES];
+        struct cache_entry *e;
+
+        if (!m->scene_id || cache_parse_id(m->scene_id, sid) < 0) {
+                conn_send_error(c, id, EC(INVALID_ARGUMENT), "drop_scene.scene_id",
+                                "drop_scene.scene_id: not 64 hex digits");
+                return;
+        }
+        e = cache_lookup(&c->srv->cache, sid);
+        if (e)
+                cache_drop(&c->srv->cache, e);
+        r.dropped = e != NULL;
+        server_update_stats(c->srv);
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_DROP_SCENE_REPLY;
+        env.drop_scene_reply = &r;
+        reply(c, id, &env);
+}
+
+static void send_upload_reply(struct conn *c, uint64_t id, const struct cache_entry *e)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__UploadSceneReply r = BRDFD__V1__UPLOAD_SCENE_REPLY__INIT;
+
+        r.scene_id = (char *)e->hex;
+        r.already_present = true;
+        r.triangles = e->triangles;
+        r.bytes = e->bytes;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_REPLY;
+        env.upload_reply = &r;
+        reply(c, id, &env);
+}
+
+static void abort_upload(struct conn *c, uint64_t id)
+{
+        upload_free(c->upload);
+        c->upload = NULL;
+        c->upload_aborted = true;
+        c->aborted_upload_id = id;
+}
+
+static void handle_upload_begin(struct conn *c, uint64_t id, const Brdfd__V1__UploadSceneBegin *b)
+{
+        struct upload_error ue = { 0 };
+        struct upload *u = NULL;
+        int r;
+
+        if (c->upload) {
+                conn_send_error(c, id, EC(BUSY), "upload_begin",
+                                "upload_begin: upload %llu is still in progress on this connection (one at a time)",
+                                (unsigned long long)c->upload_id);
+                return;
+        }
+        c->upload_aborted = false;
+        r = upload_begin(b, &c->srv->cfg, &u, &ue);
+        if (r < 0) {
+                send_upload_error(c, id, r, &ue);
+                c->upload_aborted = true;
+                c->aborted_upload_id = id;
+                return;
+        }
+        c->upload = u;
+        c->upload_id = id;
+        if (u->expected[0]) {
+                uint8_t sid[SCENE_ID_BYTES];
+                struct cache_entry *e;
+
+                cache_parse_id(u->expected, sid);
+                e = cache_lookup(&c->srv->cache, sid);
+                if (e) {
+                        /* Cached: answer now; the chunks that follow are skipped. */
+                        send_upload_reply(c, id, e);
+                        abort_upload(c, id);
+                }
+        }
+}
+
+/* Chunks/End of an upload that failed or was answered early are dropped
+ * quietly (failure already reported) until the next Begin. */
+static bool upload_skipped(struct conn *c, uint64_t id)
+{
+        return !c->upload && c->upload_aborted && c->aborted_upload_id == id;
+}
+
+static void handle_upload_chunk(struct conn *c, uint64_t id, const Brdfd__V1__UploadSceneChunk *ch)
+{
+        struct upload_error ue = { 0 };
+        int r;
+
+        if (!c->upload || c->upload_id != id) {
+                if (!upload_skipped(c, id))
+                        conn_send_error(c, id, EC(PROTOCOL), "upload_chunk",
+                                        "upload_chunk: no upload in progress with request_id %llu",
+                                        (unsigned long long)id);
+                return;
+        }
+        r = upload_chunk(c->upload, ch, &c->srv->cfg, &ue);
+        if (r < 0) {
+                send_upload_error(c, id, r, &ue);
+                abort_upload(c, id);
+        }
+}
+
+static void handle_upload_end(struct conn *c, uint64_t id)
+{
+        struct server *s = c->srv;
+        struct upload_error ue = { 0 };
+        struct cache_entry *e;
+        struct job *j;
+        int r;
+
+        if (!c->upload || c->upload_id != id) {
+                if (!upload_skipped(c, id))
+                        conn_send_error(c, id, EC(PROTOCOL), "upload_end",
+                                        "upload_end: no upload in progress with request_id %llu",
+                                        (unsigned long long)id);
+                c->upload_aborted = false;
+                return;
+        }
+        r = upload_finish(c->upload, &ue);
+        if (r < 0) {
+                send_upload_error(c, id, r, &ue);
+                abort_upload(c, id);
+                c->upload_aborted = false;
+                return;
+        }
+        e = cache_lookup(&s->cache, c->upload->id);
+        if (e) {
+                send_upload_reply(c, id, e);
+                abort_upload(c, id);
+                c->upload_aborted = false;
+                return;
+        }
+        j = job_new(s, c, JOB_BUILD, id);
+        if (!j) {
+                conn_send_error(c, id, EC(INTERNAL), "", "out of memory");
+                abort_upload(c, id);
+                return;
+        }
+        j->upload = c->upload;
+        c->upload = NULL;
+        if (queue_push(s, j) < 0)
+                job_free(j);
+}
+
+/* Common to Render and Compare: validate, resolve and pin the scene, queue. */
+static void submit_render(struct conn *c, uint64_t id, enum job_kind kind,
+                          const Brdfd__V1__RenderRequest *rr, const char *prefix,
+                          const Brdfd__V1__CompareRequest *cmp)
+{
+        struct server *s = c->srv;
+        struct upload_error ue = { 0 };
+        struct job *j;
+        int r;
+
+        if (!rr) {
+                conn_send_error(c, id, EC(INVALID_ARGUMENT), prefix, "%s: required", prefix);
+                return;
+        }
+        if (conn_find_job(c, id)) {
+                conn_send_error(c, id, EC(INVALID_ARGUMENT), "request_id",
+                                "request_id: %llu is already in flight on this connection",
+                                (unsigned long long)id);
+                return;
+        }
+        if (rr->scene_case == BRDFD__V1__RENDER_REQUEST__SCENE__NOT_SET) {
+                conn_send_error(c, id, EC(INVALID_ARGUMENT), "render.scene_id",
+                                "%s: scene_id or inline_scene is required", prefix);
+                return;
+        }
+        j = job_new(s, c, kind, id);
+        if (!j) {
+                conn_send_error(c, id, EC(INTERNAL), "", "out of memory");
+                return;
+        }
+        r = job_prepare_render(j, rr, prefix, &s->cfg, &ue);
+        if (r == 0 && cmp) {
+                int ea, na;
+
+                r = job_prepare_shading(cmp->a, "compare.a", &s->cfg, &ea, &na, &ue);
+                if (r == 0)
+                        r = job_prepare_shading(cmp->b, "compare.b", &s->cfg, &j->r.evaluator_b,
+                                                &j->r.normalization_b, &ue);
+                if (r == 0)
+                        for (uint32_t i = 0; i < j->r.req.material_count; i++) {
+                                j->r.materials[i].evaluator = ea;
+                                j->r.materials[i].normalization = na;
+                        }
+        }
+        if (r == 0 && rr->scene_case == BRDFD__V1__RENDER_REQUEST__SCENE_SCENE_ID) {
+                uint8_t sid[SCENE_ID_BYTES];
+                struct cache_entry *e = NULL;
+
+                if (cache_parse_id(rr->scene_id, sid) == 0)
+                        e = cache_lookup(&s->cache, sid);
+                if (!e) {
+                        ue.code = EC(NOT_FOUND);
+                        snprintf(ue.field, sizeof(ue.field), "render.scene_id");
+                        snprintf(ue.msg, sizeof(ue.msg),
+                                 "%s.scene_id: \"%.64s\" is not cached (upload it again)", prefix,
+                                 rr->scene_id);
+                        r = -ENOENT;
+                } else {
+                        cache_pin(e);
+                        j->pin = e;
+                        j->scene = scene_ref(e->scene);
+                }
+        }
+        if (r < 0) {
+                send_upload_error(c, id, r, &ue);
+                job_free(j);
+                return;
+        }
+        if (queue_push(s, j) < 0)
+                job_free(j);
+}
+
+void handle_envelope(struct conn *c, BrdfEnvelope *env)
+{
+        uint64_t id = env->request_id;
+        int bc = env->body_case;
+
+        if (bc == BRDFD__V1__ENVELOPE__BODY__NOT_SET) {
+                conn_send_error(c, id, EC(UNKNOWN_TYPE), "body",
+                                "envelope: no body, or a message type this daemon does not know");
+                return;
+        }
+        if (!c->hello_done && bc != BRDFD__V1__ENVELOPE__BODY_HELLO) {
+                conn_send_error(c, id, EC(HANDSHAKE), "hello",
+                                "%s before hello: the first request must be Hello", frame_body_name(bc));
+                return;
+        }
+        if (c->srv->draining && bc != BRDFD__V1__ENVELOPE__BODY_HELLO &&
+            bc != BRDFD__V1__ENVELOPE__BODY_STATS && bc != BRDFD__V1__ENVELOPE__BODY_HEALTH &&
+            bc != BRDFD__V1__ENVELOPE__BODY_CANCEL) {
+                conn_send_error(c, id, EC(SHUTTING_DOWN), "", "%s: the daemon is shutting down",
+                                frame_body_name(bc));
+                return;
+        }
+        switch (bc) {
+        case BRDFD__V1__ENVELOPE__BODY_HELLO:
+                handle_hello(c, id, env->hello);
+                break;
+        case BRDFD__V1__ENVELOPE__BODY_UPLOAD_BEGIN:
+                handle_upload_begin(c, id, env->upload_begin);
+                break;
+        case BRDFD__V1__ENVELOPE__BODY_UPLOAD_CHUNK:
+                handle_upload_chunk(c, id, env->upload_chunk);
+                break;
+        case BRDFD__V1__ENVELOPE__BODY_UPLOAD_END:
+                handle_upload_end(c, id);
+                break;
+        case BRDFD__V1__ENVELOPE__BODY_RENDER:
+                submit_render(c, id, JOB_RENDER, env->render, "render", NULL);
+                break;
+        case BRDFD__V1__ENVELOPE__BODY_COMPARE:
+                submit_render(c, id, JOB_COMPARE, env->compare->render, "compare.render",
+                              env->compare);
+                break;
+        case BRDFD__V1__ENVELOPE__BODY_CANCEL:
+                handle_cancel(c, id, env->cancel);
+                break;
+        case BRDFD__V1__ENVELOPE__BODY_STATS:
+                handle_stats(c, id);
+                break;
+        case BRDFD__V1__ENVELOPE__BODY_HEALTH:
+                handle_health(c, id);
+                break;
+        case BRDFD__V1__ENVELOPE__BODY_DROP_SCENE:
+                handle_drop(c, id, env->drop_scene);
+                break;
+        default:
+                conn_send_error(c, id, EC(UNKNOWN_TYPE), "body",
+                                "%s: not a request (a reply type sent to the daemon)",
+                                frame_body_name(bc));
+        }
+}

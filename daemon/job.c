@@ -1,0 +1,596 @@
+#include "job.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "brdf.h"
+#include "exr.h"
+#include "log.h"
+
+#define E_LIMIT BRDFD__V1__ERROR_CODE__ERROR_LIMIT
+#define E_ARG BRDFD__V1__ERROR_CODE__ERROR_INVALID_ARGUMENT
+
+static int fail(struct upload_error *err, int code, const char *field, const char *fmt, ...)
+        __attribute__((format(printf, 4, 5)));
+
+static int fail(struct upload_error *err, int code, const char *field, const char *fmt, ...)
+{
+        va_list ap;
+
+        err->code = code;
+        snprintf(err->field, sizeof(err->field), "%s", field);
+        va_start(ap, fmt);
+        vsnprintf(err->msg, sizeof(err->msg), fmt, ap);
+        va_end(ap);
+        return -EINVAL;
+}
+
+void job_render_free(struct job_render *r)
+{
+        free(r->lights);
+        free(r->materials);
+        r->lights = NULL;
+        r->materials = NULL;
+}
+
+static bool finite3(double a, double b, double c)
+{
+        return isfinite(a) && isfinite(b) && isfinite(c);
+}
+
+static int get_vec(const Brdfd__V1__Vec3 *v, float out[3])
+{
+        if (!v)
+                return 0;
+        if (!finite3(v->x, v->y, v->z))
+                return -EINVAL;
+        out[0] = (float)v->x;
+        out[1] = (float)v->y;
+        out[2] = (float)v->z;
+        return 0;
+}
+
+static int get_color(const Brdfd__V1__Color *c, float out[3])
+{
+        if (!c) {
+                out[0] = out[1] = out[2] = 0;
+                return 0;
+        }
+        if (!finite3(c->r, c->g, c->b) || c->r < 0 || c->g < 0 || c->b < 0)
+                return -EINVAL;
+        out[0] = (float)c->r;
+        out[1] = (float)c->g;
+        out[2] = (float)c->b;
+        return 0;
+}
+
+int job_prepare_shading(const Brdfd__V1__Shading *sh, const char *prefix,
+                        const struct brdfd_config *cfg, int *ret_eval, int *ret_norm,
+                        struct upload_error *err)
+{
+        const char *ev = sh && sh->evaluator && sh->evaluator[0] ? sh->evaluator
+                                                                 : cfg->default_evaluator;
+        const char *nz = sh && sh->normalization && sh->normalization[0] ? sh->normalization
+                                                                         : cfg->default_normalization;
+        enum brdf_evaluator e;
+        enum brdf_normalization z;
+        char field[64];
+
+        if (brdf_evaluator_from_name(ev, &e) < 0) {
+                snprintf(field, sizeof(field), "%s.evaluator", prefix);
+                return fail(err, E_ARG, field, "%s: unknown evaluator \"%s\" (see HelloReply.evaluators)",
+                            field, ev);
+        }
+        if (brdf_normalization_from_name(nz, &z) < 0) {
+                snprintf(field, sizeof(field), "%s.normalization", prefix);
+                return fail(err, E_ARG, field,
+                            "%s: unknown normalization \"%s\" (see HelloReply.normalizations)", field, nz);
+        }
+        *ret_eval = (int)e;
+        *ret_norm = (int)z;
+        return 0;
+}
+
+static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderRequest *rr,
+                             const char *prefix, const struct brdfd_config *cfg, int ev, int nz,
+                             struct upload_error *err)
+{
+        char field[96];
+
+        if (rr->n_materials == 0)
+                return fail(err, E_ARG, "render.materials", "%s.materials: at least one material is required",
+                            prefix);
+        if (rr->n_materials > cfg->max_materials)
+                return fail(err, E_LIMIT, "max_materials",
+                            "%s.materials: %zu materials exceed max_materials = %u", prefix,
+                            rr->n_materials, cfg->max_materials);
+        r->materials = calloc(rr->n_materials, sizeof(*r->materials));
+        if (!r->materials)
+                return -ENOMEM;
+        for (size_t i = 0; i < rr->n_materials; i++) {
+                const Brdfd__V1__Material *m = rr->materials[i];
+                struct brdf_params *p = &r->materials[i];
+                struct brdf_material probe;
+                struct core_error cerr = { 0 };
+                enum brdf_model model;
+
+                snprintf(field, sizeof(field), "%s.materials[%zu]", prefix, i);
+                if (!m->model || brdf_model_from_name(m->model, &model) < 0)
+                        return fail(err, E_ARG, "render.materials.model",
+                                    "%s.model: unknown model \"%s\" (see HelloReply.models)", field,
+                                    m->model ? m->model : "");
+                p->model = model;
+                p->evaluator = ev;
+                p->normalization = nz;
+                p->n = m->n;
+                if (get_color(m->kd, p->kd) < 0 || get_color(m->ks, p->ks) < 0)
+                        return fail(err, E_ARG, "render.materials.kd",
+                                    "%s.kd/ks: colours must be finite and >= 0", field);
+                if (brdf_material_init(&probe, p, &cerr) < 0)
+                        return fail(err, E_ARG, "render.materials", "%s.%s", field, cerr.msg);
+        }
+        r->req.materials = r->materials;
+        r->req.material_count = (uint32_t)rr->n_materials;
+        return 0;
+}
+
+static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *rr,
+                          const char *prefix, const struct brdfd_config *cfg,
+                          struct upload_error *err)
+{
+        if (rr->n_lights > cfg->max_lights)
+                return fail(err, E_LIMIT, "max_lights",
+                            "%s.lights: %zu lights exceed max_lights = %u", prefix, rr->n_lights,
+                            cfg->max_lights);
+        r->lights = calloc(rr->n_lights ? rr->n_lights : 1, sizeof(*r->lights));
+        if (!r->lights)
+                return -ENOMEM;
+        for (size_t i = 0; i < rr->n_lights; i++) {
+                const Brdfd__V1__Light *l = rr->lights[i];
+                struct light_desc *d = &r->lights[i];
+
+                switch (l->kind) {
+                case BRDFD__V1__LIGHT_KIND__LIGHT_POINT:
+                        d->type = LIGHT_POINT;
+                        break;
+                case BRDFD__V1__LIGHT_KIND__LIGHT_DIRECTIONAL:
+                        d->type = LIGHT_DIRECTIONAL;
+                        break;
+                default:
+                        return fail(err, E_ARG, "render.lights.kind",
+                                    "%s.lights[%zu].kind: must be LIGHT_POINT or LIGHT_DIRECTIONAL, got %d",
+                                    prefix, i, (int)l->kind);
+                }
+                if (get_vec(l->position, d->position) < 0 || get_vec(l->direction, d->direction) < 0 ||
+                    get_color(l->intensity, d->color) < 0)
+                        return fail(err, E_ARG, "render.lights",
+                                    "%s.lights[%zu]: position/direction/intensity must be finite (intensity >= 0)",
+                                    prefix, i);
+                if (d->type == LIGHT_DIRECTIONAL && !l->direction)
+                        return fail(err, E_ARG, "render.lights.direction",
+                                    "%s.lights[%zu].direction: required for LIGHT_DIRECTIONAL", prefix, i);
+                d->intensity = 1.0f;
+                d->casts_shadows = true;
+        }
+        r->req.lights = r->lights;
+        r->req.light_count = (uint32_t)rr->n_lights;
+        return 0;
+}
+
+static int prepare_camera(struct job_render *r, const Brdfd__V1__Camera *c, const char *prefix,
+                          const struct brdfd_config *cfg, struct upload_error *err)
+{
+        struct camera_desc *d = &r->req.camera;
+
+        if (!c)
+                return fail(err, E_ARG, "render.camera", "%s.camera: required", prefix);
+        if (c->width == 0 || c->height == 0)
+                return fail(err, E_ARG, "render.camera.width",
+                            "%s.camera.width/height: must be > 0, got %ux%u", prefix, c->width,
+                            c->height);
+        if (c->width > cfg->max_width)
+                return fail(err, E_LIMIT, "max_width",
+                            "%s.camera.width: %u exceeds max_width = %u", prefix, c->width,
+                            cfg->max_width);
+        if (c->height > cfg->max_height)
+                return fail(err, E_LIMIT, "max_height",
+                            "%s.camera.height: %u exceeds max_height = %u", prefix, c->height,
+                            cfg->max_height);
+        if (!isfinite(c->fov_deg) || c->fov_deg <= 0 || c->fov_deg >= 180)
+                return fail(err, E_ARG, "render.camera.fov_deg",
+                            "%s.camera.fov_deg: must be in (0, 180), got %g", prefix, c->fov_deg);
+        d->projection = CAMERA_PINHOLE;
+        d->up[0] = 0, d->up[1] = 1, d->up[2] = 0;
+        if (get_vec(c->eye, d->eye) < 0 || get_vec(c->look_at, d->target) < 0 ||
+            get_vec(c->up, d->up) < 0)
+                return fail(err, E_ARG, "render.camera.eye",
+                            "%s.camera: eye/look_at/up must be finite", prefix);
+        if (d->eye[0] == d->target[0] && d->eye[1] == d->target[1] && d->eye[2] == d->target[2])
+                return fail(err, E_ARG, "render.camera.look_at",
+                            "%s.camera.look_at: equals eye", prefix);
+        d->fov_y_deg = (float)c->fov_deg;
+        d->width = c->width;
+        d->height = c->height;
+        return 0;
+}
+
+static int prepare_integrator(struct job_render *r, const Brdfd__V1__Integrator *in,
+                              const char *prefix, const struct brdfd_config *cfg,
+                              struct upload_error *err)
+{
+        const char *name = in && in->name && in->name[0] ? in->name : "direct";
+
+        if (strcmp(name, render_integrator_name(RENDER_INTEGRATOR_DIRECT)) == 0)
+                r->req.integrator = RENDER_INTEGRATOR_DIRECT;
+        else if (strcmp(name, render_integrator_name(RENDER_INTEGRATOR_PATH)) == 0)
+                r->req.integrator = RENDER_INTEGRATOR_PATH;
+        else
+                return fail(err, E_ARG, "render.integrator.name",
+                            "%s.integrator.name: unknown integrator \"%s\"", prefix, name);
+        r->req.spp = in && in->spp ? in->spp : 1;
+        if (r->req.spp > cfg->max_spp)
+                return fail(err, E_LIMIT, "max_spp", "%s.integrator.spp: %u exceeds max_spp = %u",
+                            prefix, r->req.spp, cfg->max_spp);
+        if (in && in->max_depth) {
+                if (in->max_depth > cfg->max_depth)
+                        return fail(err, E_LIMIT, "max_depth",
+                                    "%s.integrator.max_depth: %u exceeds max_depth = %u", prefix,
+                                    in->max_depth, cfg->max_depth);
+                r->req.max_depth = in->max_depth;
+        }
+        if (r->req.max_depth > cfg->max_depth)
+                r->req.max_depth = cfg->max_depth;
+        r->req.seed = in ? in->seed : 0;
+        return 0;
+}
+
+static int prepare_output(struct job_render *r, const Brdfd__V1__Output *o, const char *prefix,
+                          struct upload_error *err)
+{
+        exr_write_options_default(&r->exr);
+        r->req.layers = IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY);
+        if (!o)
+                return 0;
+        for (size_t i = 0; i < o->n_layers; i++) {
+                int found = -1;
+
+                for (int l = 0; l < IMAGE_LAYER_COUNT; l++)
+                        if (strcmp(o->layers[i], image_layer_name((enum image_layer)l)) == 0 ||
+                            (l == IMAGE_LAYER_BEAUTY && strcmp(o->layers[i], "rgb") == 0))
+                                found = l;
+                if (found < 0)
+                        return fail(err, E_ARG, "render.output.layers",
+                                    "%s.output.layers[%zu]: unknown layer \"%s\" (see HelloReply.layers)",
+                                    prefix, i, o->layers[i]);
+                r->req.layers |= IMAGE_LAYER_BIT(found);
+        }
+        r->exr.pixel = o->format == BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT ? EXR_OUT_FLOAT : EXR_OUT_HALF;
+        if (o->compression && o->compression[0] &&
+            exr_out_compression_from_name(o->compression, &r->exr.compression) < 0)
+                return fail(err, E_ARG, "render.output.compression",
+                            "%s.output.compression: unknown \"%s\" (see HelloReply.compressions)",
+                            prefix, o->compression);
+        return 0;
+}
+
+/* Copies an inline scene into an upload (the envelope is freed once the
+ * handler returns; the worker builds from the copy). */
+static int prepare_inline(struct job *j, const Brdfd__V1__InlineScene *is, const char *prefix,
+                          const struct brdfd_config *cfg, struct upload_error *err)
+{
+        Brdfd__V1__UploadSceneBegin b = BRDFD__V1__UPLOAD_SCENE_BEGIN__INIT;
+        Brdfd__V1__MeshHeader *hdrs = NULL, **hp = NULL;
+        struct upload *u = NULL;
+        int r = -ENOMEM;
+
+        if (is->n_meshes > cfg->max_meshes)
+                return fail(err, E_LIMIT, "max_meshes", "%s.inline_scene.meshes: %zu exceed max_meshes = %u",
+                            prefix, is->n_meshes, cfg->max_meshes);
+        hdrs = calloc(is->n_meshes + 1, sizeof(*hdrs));
+        hp = calloc(is->n_meshes + 1, sizeof(*hp));
+        if (!hdrs || !hp)
+                goto out;
+        for (size_t i = 0; i < is->n_meshes; i++) {
+                const Brdfd__V1__InlineMesh *m = is->meshes[i];
+
+                brdfd__v1__mesh_header__init(&hdrs[i]);
+                if (m->n_positions % 3 || m->n_indices % 3 ||
+                    (m->n_normals && m->n_normals != m->n_positions)) {
+                        r = fail(err, E_ARG, "render.inline_scene.meshes",
+                                 "%s.inline_scene.meshes[%zu]: positions/indices not multiples of 3 or normals count != positions",
+                                 prefix, i);
+                        goto out;
+                }
+                hdrs[i].vertex_count = (uint32_t)(m->n_positions / 3);
+                hdrs[i].triangle_count = (uint32_t)(m->n_indices / 3);
+                hdrs[i].has_normals = m->n_normals > 0;
+                hdrs[i].material = m->material;
+                hp[i] = &hdrs[i];
+        }
+        b.n_meshes = is->n_meshes;
+        b.meshes = hp;
+        b.n_spheres = is->n_spheres;
+        b.spheres = is->spheres;
+        r = upload_begin(&b, cfg, &u, err);
+        if (r < 0)
+                goto out;
+        for (size_t i = 0; i < is->n_meshes && r == 0; i++) {
+                struct upload_mesh *m = &u->meshes[i];
+                const Brdfd__V1__InlineMesh *im = is->meshes[i];
+
+                m->positions = malloc(im->n_positions * sizeof(float));
+                m->indices = malloc(im->n_indices * sizeof(uint32_t));
+                m->normals = im->n_normals ? malloc(im->n_normals * sizeof(float)) : NULL;
+                if (!m->positions || !m->indices || (im->n_normals && !m->normals)) {
+                        r = -ENOMEM;
+                        break;
+                }
+                memcpy(m->positions, im->positions, im->n_positions * sizeof(float));
+                memcpy(m->indices, im->indices, im->n_indices * sizeof(uint32_t));
+                if (im->n_normals)
+                        memcpy(m->normals, im->normals, im->n_normals * sizeof(float));
+                m->n_pos = m->cap_pos = im->n_positions;
+                m->n_idx = m->cap_idx = im->n_indices;
+                m->n_nrm = m->cap_nrm = im->n_normals;
+        }
+        if (r == 0)
+                r = upload_finish(u, err);
+        if (r == 0) {
+                j->upload = u;
+                u = NULL;
+        }
+out:
+        if (r < 0 && err->msg[0] && strncmp(err->msg, prefix, strlen(prefix)) != 0) {
+                char tmp[sizeof(err->msg)];
+
+                snprintf(tmp, sizeof(tmp), "%.40s.inline_scene: %.200s", prefix, err->msg);
+                memcpy(err->msg, tmp, sizeof(tmp));
+        }
+        upload_free(u);
+        free(hdrs);
+        free(hp);
+        return r;
+}
+
+int job_prepare_render(struct job *j, const Brdfd__V1__RenderRequest *rr, const char *prefix,
+                       const struct brdfd_config *cfg, struct upload_error *err)
+{
+        struct job_render *r = &j->r;
+        int ev, nz, ret;
+
+        render_request_init(&r->req);
+        r->req.threads = cfg->render_threads;
+        r->req.limits.max_width = cfg->max_width;
+        r->req.limits.max_height = cfg->max_height;
+        r->req.limits.max_spp = cfg->max_spp;
+        r->req.limits.max_depth = cfg->max_depth;
+        r->req.limits.max_lights = cfg->max_lights;
+        r->req.limits.max_materials = cfg->max_materials;
+        r->req.limits.max_time_budget_s = cfg->max_time_budget_ms / 1000.0;
+        if (rr->time_budget_ms > cfg->max_time_budget_ms)
+                return fail(err, E_LIMIT, "max_time_budget_ms",
+                            "%s.time_budget_ms: %u exceeds max_time_budget_ms = %u", prefix,
+                            rr->time_budget_ms, cfg->max_time_budget_ms);
+        r->time_budget_s = (rr->time_budget_ms ? rr->time_budget_ms : cfg->max_time_budget_ms) / 1000.0;
+        r->no_image = rr->no_image;
+        ret = job_prepare_shading(rr->shading, "render.shading", cfg, &ev, &nz, err);
+        if (ret == 0)
+                ret = prepare_materials(r, rr, prefix, cfg, ev, nz, err);
+        if (ret == 0)
+                ret = prepare_lights(r, rr, prefix, cfg, err);
+        if (ret == 0)
+                ret = prepare_camera(r, rr->camera, prefix, cfg, err);
+        if (ret == 0)
+                ret = prepare_integrator(r, rr->integrator, prefix, cfg, err);
+        if (ret == 0)
+                ret = prepare_output(r, rr->output, prefix, err);
+        if (ret == 0 && get_color(rr->ambient, r->req.ambient) < 0)
+                ret = fail(err, E_ARG, "render.ambient", "%s.ambient: must be finite and >= 0", prefix);
+        if (ret == 0 && rr->scene_case == BRDFD__V1__RENDER_REQUEST__SCENE_INLINE_SCENE)
+                ret = prepare_inline(j, rr->inline_scene, prefix, cfg, err);
+        return ret;
+}
+
+/* ---- worker side ------------------------------------------------------------ */
+
+static void on_progress(void *userdata, uint32_t done, uint32_t total)
+{
+        struct job *j = userdata;
+        uint64_t now = loop_now_usec();
+
+        atomic_store(&j->tiles_done, done);
+        atomic_store(&j->tiles_total, total);
+        /* Wake the loop at most 10 times a second per job. */
+        if (now - atomic_load(&j->progress_usec) >= 100000 || done == total) {
+                atomic_store(&j->progress_usec, now);
+                sched_wake(&j->srv->sched);
+        }
+}
+
+static void set_result_error(struct job *j, int ret, const struct core_error *cerr)
+{
+        struct job_result *res = &j->res;
+
+        res->ret = ret;
+        switch (ret) {
+        case -ECANCELED:
+                res->code = j->cancel_code ? j->cancel_code : BRDFD__V1__ERROR_CODE__ERROR_CANCELLED;
+                snprintf(res->field, sizeof(res->field), "request_id");
+                snprintf(res->err.msg, sizeof(res->err.msg), "%s",
+                         res->code == BRDFD__V1__ERROR_CODE__ERROR_SHUTTING_DOWN
+                                 ? "render cancelled: the daemon is shutting down"
+                                 : "render cancelled");
+                return;
+        case -ETIMEDOUT:
+                res->code = BRDFD__V1__ERROR_CODE__ERROR_TIMEOUT;
+                snprintf(res->field, sizeof(res->field), "time_budget_ms");
+                snprintf(res->err.msg, sizeof(res->err.msg),
+                         "render.time_budget_ms: render ran past its time budget of %.0f ms",
+                         j->r.time_budget_s * 1000.0);
+                return;
+        case -ENOMEM:
+                res->code = BRDFD__V1__ERROR_CODE__ERROR_INTERNAL;
+                break;
+        case -E2BIG:
+        case -EFBIG:
+                res->code = BRDFD__V1__ERROR_CODE__ERROR_LIMIT;
+                break;
+        default:
+                res->code = BRDFD__V1__ERROR_CODE__ERROR_INVALID_ARGUMENT;
+        }
+        snprintf(res->field, sizeof(res->field), "render");
+        snprintf(res->err.msg, sizeof(res->err.msg), "render: %.200s",
+                 cerr && cerr->msg[0] ? cerr->msg : strerror(-ret));
+}
+
+static int build_scene(const struct upload *u, const struct brdfd_config *cfg,
+                       struct render_device *dev, struct scene **ret, struct core_error *err)
+{
+        struct scene_mesh_desc *md = NULL;
+        struct scene_spheres_desc *sets = NULL;
+        struct scene_limits lim;
+        struct scene_desc desc;
+        float *fl = NULL;
+        int r;
+
+        r = upload_scene_desc(u, &desc, &md, &sets, &fl);
+        if (r < 0)
+                return r;
+        upload_scene_limits(cfg, &lim);
+        r = scene_create(dev, &desc, &lim, ret, NULL, err);
+        free(md);
+        free(sets);
+        free(fl);
+        return r;
+}
+
+static int render_once(struct job *j, const struct scene *sc, struct image **ret_img,
+                       struct render_report *rep, uint64_t *ret_usec, struct core_error *err)
+{
+        struct render_hooks hooks = {
+                .progress = on_progress,
+                .userdata = j,
+                .cancel = &j->cancel,
+                .time_budget_s = j->r.time_budget_s,
+        };
+        uint64_t t0 = loop_now_usec();
+        int r = render_run(sc, &j->r.req, &hooks, ret_img, rep, err);
+
+        *ret_usec = loop_now_usec() - t0;
+        return r;
+}
+
+static void set_shading(struct job_render *r, int ev, int nz)
+{
+        for (uint32_t i = 0; i < r->req.material_count; i++) {
+                r->materials[i].evaluator = (enum brdf_evaluator)ev;
+                r->materials[i].normalization = (enum brdf_normalization)nz;
+        }
+}
+
+void job_compare_images(const struct image *a, const struct image *b, double *ret_rmse,
+                        double *ret_max_abs, double *ret_psnr)
+{
+        const float *pa = a->layers[IMAGE_LAYER_BEAUTY], *pb = b->layers[IMAGE_LAYER_BEAUTY];
+        size_t n = (size_t)a->width * a->height;
+        double sum = 0, max_abs = 0, peak = 0;
+
+        for (size_t i = 0; i < n; i++)
+                for (int c = 0; c < 3; c++) {
+                        double va = pa[4 * i + c], vb = pb[4 * i + c];
+                        double d = fabs(va - vb);
+
+                        sum += d * d;
+                        if (d > max_abs)
+                                max_abs = d;
+                        if (va > peak)
+                                peak = va;
+                }
+        *ret_rmse = n ? sqrt(sum / (3.0 * (double)n)) : 0;
+        *ret_max_abs = max_abs;
+        if (*ret_rmse == 0 || peak == 0)
+                *ret_psnr = 999;
+        else
+                *ret_psnr = fmin(999, 20 * log10(peak / *ret_rmse));
+}
+
+static void run_build(struct job *j)
+{
+        struct core_error err = { 0 };
+        uint64_t t0 = loop_now_usec();
+        int r = build_scene(j->upload, &j->srv->cfg, j->srv->dev, &j->res.scene, &err);
+
+        j->res.build_usec = loop_now_usec() - t0;
+        if (r < 0) {
+                set_result_error(j, r, &err);
+                snprintf(j->res.field, sizeof(j->res.field), "upload_end");
+                snprintf(j->res.err.msg, sizeof(j->res.err.msg), "upload_end: %.200s",
+                         err.msg[0] ? err.msg : strerror(-r));
+        }
+}
+
+static void run_render(struct job *j)
+{
+        struct core_error err = { 0 };
+        struct scene *own = NULL;
+        const struct scene *sc = j->scene;
+        struct image *img = NULL, *img_b = NULL;
+        uint64_t t0;
+        void *buf = NULL;
+        size_t len = 0;
+        int r = 0;
+
+        if (!sc) {
+                t0 = loop_now_usec();
+                r = build_scene(j->upload, &j->srv->cfg, j->srv->dev, &own, &err);
+                j->res.scene_usec = loop_now_usec() - t0;
+                sc = own;
+        }
+        if (r == 0 && j->kind == JOB_COMPARE) {
+                r = render_once(j, sc, &img, &j->res.report, &j->res.usec_a, &err);
+                if (r == 0) {
+                        set_shading(&j->r, j->r.evaluator_b, j->r.normalization_b);
+                        atomic_store(&j->tiles_done, 0);
+                        r = render_once(j, sc, &img_b, &j->res.report_b, &j->res.usec_b, &err);
+                }
+                if (r == 0)
+                        job_compare_images(img, img_b, &j->res.rmse, &j->res.max_abs,
+                                           &j->res.psnr_db);
+        } else if (r == 0) {
+                r = render_once(j, sc, &img, &j->res.report, &j->res.render_usec, &err);
+                if (r == 0) {
+                        t0 = loop_now_usec();
+                        r = exr_encode(img, &j->r.exr, &buf, &len, &err);
+                        j->res.encode_usec = loop_now_usec() - t0;
+                }
+                if (r == 0) {
+                        j->res.image = buf;
+                        j->res.image_len = len;
+                        j->res.width = img->width;
+                        j->res.height = img->height;
+                }
+        }
+        if (r < 0)
+                set_result_error(j, r, &err);
+        image_free(img);
+        image_free(img_b);
+        if (own)
+                scene_free(own);
+}
+
+void job_run(struct job *j)
+{
+        j->t_start = loop_now_usec();
+        if (atomic_load(&j->cancel)) {
+                set_result_error(j, -ECANCELED, NULL);
+        } else if (j->kind == JOB_BUILD) {
+                run_build(j);
+        } else {
+                run_render(j);
+        }
+        j->t_end = loop_now_usec();
+}

@@ -1,0 +1,407 @@
+/* brdfd: the rendering daemon. Option parsing, configuration (file +
+ * overrides, reloaded on SIGHUP), signals through a signalfd in the event
+ * loop, systemd notification, drain on SIGTERM. */
+#include <errno.h>
+#include <getopt.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/signalfd.h>
+#include <unistd.h>
+
+#include "job.h"
+#include "listen.h"
+#include "log.h"
+#include "modbus.h"
+#include "server.h"
+
+#ifndef BRDFD_VERSION
+#define BRDFD_VERSION "unknown"
+#endif
+
+#define TICK_MS 100
+
+static void usage(FILE *f)
+{
+        fprintf(f,
+                "Usage: brdfd [OPTIONS]\n"
+                "Rendering daemon for energy-normalized Phong/Blinn-Phong BRDFs.\n\n"
+                "  -c, --config PATH     configuration file (default " CONFIG_DEFAULT_PATH ";\n"
+                "                        a missing default file is not an error)\n"
+                "  -s, --socket PATH     listen on PATH (standalone mode; default " CONFIG_DEFAULT_SOCKET ")\n"
+                "                        ignored when systemd passes a socket (socket activation)\n"
+                "  -l, --log-level LVL   err, warning, notice, info, debug\n"
+                "  -w, --workers N       renders at once\n"
+                "  -o, --set KEY=VALUE   override any configuration key (repeatable)\n"
+                "      --print-config    print the effective configuration and exit\n"
+                "  -h, --help            this help\n"
+                "  -V, --version         version\n\n"
+                "Signals: SIGTERM/SIGINT drain and exit, SIGHUP reloads the configuration.\n"
+                "Protocol: proto/PROTOCOL.md. Configuration keys: docs/daemon.md.\n");
+}
+
+/* Builds the configuration: defaults, file, overrides (in this order, so
+ * the command line wins), then the cross checks. */
+static int load_config(struct server *s, struct brdfd_config *out, struct core_error *err)
+{
+        struct brdfd_config cfg;
+        int r;
+
+        config_init(&cfg);
+        r = config_load(&cfg, s->config_path, !s->config_required, err);
+        if (r < 0)
+                return r;
+        for (int i = 0; i < s->n_overrides; i++) {
+                r = config_set_pair(&cfg, s->overrides[i], err);
+                if (r < 0)
+                        return core_error_prefix(err, "command line");
+        }
+        r = config_finish(&cfg, err);
+        if (r < 0)
+                return r;
+        *out = cfg;
+        return 0;
+}
+
+static void apply_log_level(const struct brdfd_config *cfg)
+{
+        int lvl;
+
+        if (log_level_from_name(cfg->log_level, &lvl) == 0)
+                log_set_level(lvl);
+}
+
+/* SIGHUP: everything but the socket, the worker count and the Embree
+ * configuration takes effect at once (those need a restart: logged). A
+ * bad file keeps the old configuration. */
+static void reload(struct server *s)
+{
+        struct core_error err = { 0 };
+        struct brdfd_config cfg;
+
+        notify_reloading("reloading configuration");
+        if (load_config(s, &cfg, &err) < 0) {
+                log_err("reload: %s; keeping the current configuration", err.msg);
+                notify_ready("serving (reload failed)");
+                return;
+        }
+        if (strcmp(cfg.socket_path, s->cfg.socket_path) != 0 || cfg.workers != s->cfg.workers ||
+            strcmp(cfg.embree_config, s->cfg.embree_config) != 0 ||
+            cfg.max_frame_bytes != s->cfg.max_frame_bytes)
+                log_warning("reload: socket_path, workers, embree_config and max_frame_bytes change on restart only");
+        strcpy(cfg.socket_path, s->cfg.socket_path);
+        cfg.workers = s->cfg.workers;
+        cfg.max_frame_bytes = s->cfg.max_frame_bytes;
+        strcpy(cfg.embree_config, s->cfg.embree_config);
+        s->cfg = cfg;
+        apply_log_level(&s->cfg);
+        cache_set_budget(&s->cache, s->cfg.cache_budget_mb << 20);
+        server_update_stats(s);
+        log_notice("configuration reloaded from %s", s->config_path);
+        notify_ready("serving");
+}
+
+static void start_drain(struct server *s)
+{
+        if (s->draining)
+                return;
+        s->draining = true;
+        s->drain_deadline_usec = loop_now_usec() + (uint64_t)s->cfg.drain_grace_ms * 1000u;
+        log_notice("draining: %u running, %u queued; grace %u ms", s->running, s->queued_total,
+                   s->cfg.drain_grace_ms);
+        notify_stopping("draining");
+        /* Stop accepting: new connections get ECONNREFUSED (standalone) or
+         * wait in systemd's socket for the next instance. */
+        loop_del(s->loop, s->listen_fd);
+        listen_close(s->listen_fd, s->cfg.socket_path, s->listen_activated);
+        s->listen_fd = -1;
+        server_update_stats(s);
+}
+
+/* Past the grace period every job still queued or running is cancelled
+ * with ERROR_SHUTTING_DOWN. */
+static void drain_cancel_all(struct server *s)
+{
+        for (struct conn *c = s->conns; c; c = c->next) {
+                struct job *j = c->jobs;
+
+                while (j) {
+                        struct job *next = j->conn_next;
+
+                        if (j->state != JOB_SENDING)
+                                job_cancel(j, BRDFD__V1__ERROR_CODE__ERROR_SHUTTING_DOWN);
+                        j = next;
+                }
+        }
+        s->drain_cancelled = true;
+}
+
+static bool drain_done(struct server *s)
+{
+        for (struct conn *c = s->conns; c; c = c->next)
+                if (c->jobs || conn_out_pending(c) > 0)
+                        return false;
+        return s->running == 0;
+}
+
+static void on_tick(struct loop *l, void *data)
+{
+        struct server *s = data;
+        uint64_t now = loop_now_usec();
+
+        conns_tick(s);
+        if (!s->draining)
+                return;
+        if (!s->drain_cancelled && now >= s->drain_deadline_usec) {
+                log_notice("drain grace period over: cancelling %u running, %u queued", s->running,
+                           s->queued_total);
+                drain_cancel_all(s);
+                /* Give the replies a moment to be read, then go. */
+                s->exit_deadline_usec = now + 2000000u;
+        }
+        if (drain_done(s) || (s->exit_deadline_usec && now >= s->exit_deadline_usec && s->running == 0))
+                loop_stop(l);
+}
+
+static void on_signal(struct loop *l, int fd, unsigned events, void *data)
+{
+        struct server *s = data;
+        struct signalfd_siginfo si;
+
+        while (read(fd, &si, sizeof(si)) == sizeof(si)) {
+                switch (si.ssi_signo) {
+                case SIGHUP:
+                        reload(s);
+                        break;
+                case SIGTERM:
+                case SIGINT:
+                        if (s->draining) {
+                                log_notice("second signal: cancelling everything now");
+                                s->drain_deadline_usec = 0;
+                        }
+                        start_drain(s);
+                        break;
+                }
+        }
+        if (s->draining)
+                on_tick(l, s);
+}
+
+static void on_listen(struct loop *l, int fd, unsigned events, void *data)
+{
+        conn_accept(data);
+}
+
+static void on_done(struct loop *l, int fd, unsigned events, void *data)
+{
+        struct server *s = data;
+
+        queue_on_done(s);
+        if (s->draining)
+                on_tick(l, s);
+}
+
+static int before_sleep(struct loop *l, void *data)
+{
+        struct server *s = data;
+        uint64_t now = loop_now_usec();
+
+        /* The loop got here: it is serving. */
+        notify_watchdog_keepalive(&s->wd, true, now);
+        return notify_watchdog_timeout_ms(&s->wd, now);
+}
+
+static int setup_signals(void)
+{
+        sigset_t set;
+
+        sigemptyset(&set);
+        sigaddset(&set, SIGTERM);
+        sigaddset(&set, SIGINT);
+        sigaddset(&set, SIGHUP);
+        /* Blocked before any thread exists, so every thread inherits it. */
+        if (sigprocmask(SIG_BLOCK, &set, NULL) < 0)
+                return -errno;
+        signal(SIGPIPE, SIG_IGN);
+        return signalfd(-1, &set, SFD_NONBLOCK | SFD_CLOEXEC);
+}
+
+/* Modbus TCP status registers (daemon/health), when enabled. */
+static void start_modbus(struct server *s)
+{
+        struct modbus_config mc;
+        struct core_error err = { 0 };
+        struct modbus_server *m = NULL;
+
+        if (!s->cfg.modbus_enabled)
+                return;
+        modbus_config_init(&mc);
+        snprintf(mc.listen, sizeof(mc.listen), "%s", s->cfg.modbus_listen);
+        mc.max_clients = s->cfg.modbus_max_clients;
+        mc.protocol_version = BRDFD_PROTOCOL_VERSION;
+        if (modbus_server_start(&mc, &s->stats, &m, &err) < 0) {
+                log_err("modbus: %s (continuing without it)", err.msg);
+                return;
+        }
+        s->modbus = m;
+        log_info("modbus: serving status registers on %s", s->cfg.modbus_listen);
+}
+
+static int server_run(struct server *s)
+{
+        struct core_error err = { 0 };
+        int r;
+
+        s->listen_fd = s->sig_fd = -1;
+        stats_init(&s->stats);
+        s->sig_fd = setup_signals();
+        if (s->sig_fd < 0) {
+                log_err("signalfd: %s", strerror(-s->sig_fd));
+                return 1;
+        }
+        r = listen_open(s->cfg.socket_path, (mode_t)s->cfg.socket_mode, &s->listen_activated,
+                        &s->listen_fd, &err);
+        if (r < 0) {
+                log_err("%s", err.msg);
+                return 1;
+        }
+        r = render_device_new(s->cfg.embree_config[0] ? s->cfg.embree_config : NULL, &s->dev, &err);
+        if (r < 0) {
+                log_err("embree: %s", err.msg);
+                return 1;
+        }
+        log_info("%s", render_device_describe(s->dev));
+        cache_init(&s->cache, s->cfg.cache_budget_mb << 20);
+        r = sched_start(&s->sched, s->cfg.workers, job_run);
+        if (r < 0) {
+                log_err("workers: %s", strerror(-r));
+                return 1;
+        }
+        notify_watchdog_init(&s->wd);
+        if (loop_new(&s->loop) < 0 ||
+            loop_add(s->loop, s->listen_fd, LOOP_READ, on_listen, s) < 0 ||
+            loop_add(s->loop, s->sig_fd, LOOP_READ, on_signal, s) < 0 ||
+            loop_add(s->loop, s->sched.efd, LOOP_READ, on_done, s) < 0) {
+                log_err("event loop setup failed");
+                return 1;
+        }
+        loop_set_tick(s->loop, TICK_MS, on_tick, s);
+        loop_set_before_sleep(s->loop, before_sleep, s);
+        start_modbus(s);
+        server_update_stats(s);
+        notify_ready("serving");
+        log_notice("brdfd %s ready: %u workers, cache %llu MiB", BRDFD_VERSION, s->cfg.workers,
+                   (unsigned long long)s->cfg.cache_budget_mb);
+        r = loop_run(s->loop);
+        if (r < 0)
+                log_err("event loop: %s", strerror(-r));
+        log_notice("shutting down");
+        return r < 0 ? 1 : 0;
+}
+
+static void server_cleanup(struct server *s)
+{
+        while (s->conns)
+                conn_close(s->conns, "shutdown");
+        /* Orphaned running jobs were cancelled; wait for them and free. */
+        while (s->running > 0 && s->sched.threads) {
+                queue_on_done(s);
+                if (s->running > 0)
+                        usleep(10000); /* shutdown only: workers return within a tile */
+        }
+        sched_stop(&s->sched);
+        if (s->modbus)
+                modbus_server_stop(s->modbus);
+        cache_clear(&s->cache);
+        listen_close(s->listen_fd, s->cfg.socket_path, s->listen_activated);
+        if (s->sig_fd >= 0)
+                close(s->sig_fd);
+        loop_free(s->loop);
+        render_device_free(s->dev);
+}
+
+int main(int argc, char **argv)
+{
+        static const struct option opts[] = {
+                { "config", required_argument, NULL, 'c' },
+                { "socket", required_argument, NULL, 's' },
+                { "log-level", required_argument, NULL, 'l' },
+                { "workers", required_argument, NULL, 'w' },
+                { "set", required_argument, NULL, 'o' },
+                { "print-config", no_argument, NULL, 'P' },
+                { "help", no_argument, NULL, 'h' },
+                { "version", no_argument, NULL, 'V' },
+                { NULL, 0, NULL, 0 },
+        };
+        static struct server srv;
+        struct core_error err = { 0 };
+        char *ov[CONFIG_MAX_OVERRIDES];
+        char bufs[CONFIG_MAX_OVERRIDES][CONFIG_STR_MAX + 32];
+        bool print = false;
+        int c, rc;
+
+        log_setup();
+        srv.config_path = CONFIG_DEFAULT_PATH;
+        while ((c = getopt_long(argc, argv, "c:s:l:w:o:hV", opts, NULL)) != -1) {
+                const char *key = NULL;
+
+                switch (c) {
+                case 'c':
+                        srv.config_path = optarg;
+                        srv.config_required = true;
+                        continue;
+                case 'P':
+                        print = true;
+                        continue;
+                case 'h':
+                        usage(stdout);
+                        return 0;
+                case 'V':
+                        printf("brdfd %s (protocol %u)\n", BRDFD_VERSION, BRDFD_PROTOCOL_VERSION);
+                        return 0;
+                case 's':
+                        key = "socket_path";
+                        break;
+                case 'l':
+                        key = "log_level";
+                        break;
+                case 'w':
+                        key = "workers";
+                        break;
+                case 'o':
+                        break;
+                default:
+                        usage(stderr);
+                        return 2;
+                }
+                if (srv.n_overrides >= CONFIG_MAX_OVERRIDES) {
+                        fprintf(stderr, "brdfd: too many overrides (max %d)\n", CONFIG_MAX_OVERRIDES);
+                        return 2;
+                }
+                if (key)
+                        snprintf(bufs[srv.n_overrides], sizeof(bufs[0]), "%s=%s", key, optarg);
+                else
+                        snprintf(bufs[srv.n_overrides], sizeof(bufs[0]), "%s", optarg);
+                ov[srv.n_overrides] = bufs[srv.n_overrides];
+                srv.n_overrides++;
+        }
+        if (optind < argc) {
+                fprintf(stderr, "brdfd: unexpected argument \"%s\"\n", argv[optind]);
+                return 2;
+        }
+        srv.overrides = ov;
+        if (load_config(&srv, &srv.cfg, &err) < 0) {
+                fprintf(stderr, "brdfd: configuration: %s\n", err.msg);
+                return 2;
+        }
+        apply_log_level(&srv.cfg);
+        if (print) {
+                config_print(&srv.cfg, stdout);
+                return 0;
+        }
+        rc = server_run(&srv);
+        notify_stopping("exiting");
+        server_cleanup(&srv);
+        return rc;
+}

@@ -1,0 +1,517 @@
+/* The bounded render queue with per-client fairness, dispatch to the
+ * worker pool, and the loop-side end of every job: replies, image
+ * streaming with backpressure, pins released.
+ *
+ * Fairness: each connection keeps its own FIFO; connections with queued
+ * jobs form a ring, and dispatch takes one job from the head connection
+ * and moves it to the tail, so N clients get turns in rotation however
+ * many jobs each has queued. */
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "job.h"
+#include "log.h"
+#include "server.h"
+#include "upload.h"
+
+struct job *job_new(struct server *s, struct conn *c, enum job_kind kind, uint64_t request_id)
+{
+        struct job *j = calloc(1, sizeof(*j));
+
+        if (!j)
+                return NULL;
+        j->srv = s;
+        j->conn = c;
+        j->kind = kind;
+        j->request_id = request_id;
+        j->t_accept = loop_now_usec();
+        atomic_init(&j->cancel, 0);
+        atomic_init(&j->tiles_done, 0);
+        atomic_init(&j->tiles_total, 0);
+        atomic_init(&j->progress_usec, 0);
+        j->conn_next = c->jobs;
+        if (c->jobs)
+                c->jobs->conn_prev = j;
+        c->jobs = j;
+        return j;
+}
+
+static void job_unlink_conn(struct job *j)
+{
+        struct conn *c = j->conn;
+
+        if (!c)
+                return;
+        if (j->conn_prev)
+                j->conn_prev->conn_next = j->conn_next;
+        else
+                c->jobs = j->conn_next;
+        if (j->conn_next)
+                j->conn_next->conn_prev = j->conn_prev;
+        j->conn_prev = j->conn_next = NULL;
+        j->conn = NULL;
+}
+
+void job_free(struct job *j)
+{
+        if (!j)
+                return;
+        job_unlink_conn(j);
+        if (j->pin)
+                cache_unpin(&j->srv->cache, j->pin);
+        if (j->scene)
+                scene_free(j->scene);
+        if (j->res.scene)
+                scene_free(j->res.scene);
+        upload_free(j->upload);
+        job_render_free(&j->r);
+        free(j->res.image);
+        free(j);
+}
+
+struct job *conn_find_job(struct conn *c, uint64_t request_id)
+{
+        for (struct job *j = c->jobs; j; j = j->conn_next)
+                if (j->request_id == request_id)
+                        return j;
+        return NULL;
+}
+
+void server_update_stats(struct server *s)
+{
+        enum brdfd_status st = s->draining ? BRDFD_STATUS_DRAINING : BRDFD_STATUS_SERVING;
+
+        stats_set_queue(&s->stats, s->queued_total, s->running);
+        stats_set_cache(&s->stats, s->cache.bytes, s->cache.count);
+        if (!s->draining && (s->queued_total >= s->cfg.max_queue || s->cache.bytes > s->cache.budget))
+                st = BRDFD_STATUS_DEGRADED;
+        stats_set_status(&s->stats, st);
+}
+
+static void rr_add(struct server *s, struct conn *c)
+{
+        if (c->in_rr)
+                return;
+        c->rr_next = NULL;
+        if (s->rr_tail)
+                s->rr_tail->rr_next = c;
+        else
+                s->rr_head = c;
+        s->rr_tail = c;
+        c->in_rr = true;
+}
+
+static void rr_remove(struct server *s, struct conn *c)
+{
+        struct conn **pp = &s->rr_head, *prev = NULL;
+
+        if (!c->in_rr)
+                return;
+        while (*pp && *pp != c) {
+                prev = *pp;
+                pp = &(*pp)->rr_next;
+        }
+        if (*pp)
+                *pp = c->rr_next;
+        if (s->rr_tail == c)
+                s->rr_tail = prev;
+        c->in_rr = false;
+        c->rr_next = NULL;
+}
+
+static void send_progress(struct conn *c, struct job *j, unsigned queue_pos)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__Progress p = BRDFD__V1__PROGRESS__INIT;
+        unsigned done = atomic_load(&j->tiles_done), total = atomic_load(&j->tiles_total);
+
+        p.tiles_done = done;
+        p.tiles_total = total;
+        p.fraction = total ? (double)done / total : 0;
+        p.queue_position = queue_pos;
+        env.request_id = j->request_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_PROGRESS;
+        env.progress = &p;
+        conn_send(c, &env);
+}
+
+int queue_push(struct server *s, struct job *j)
+{
+        struct conn *c = j->conn;
+
+        if (s->queued_total >= s->cfg.max_queue)
+                return conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
+                                       "max_queue", "queue: %u requests queued, max_queue = %u",
+                                       s->queued_total, s->cfg.max_queue),
+                       -EBUSY;
+        if (c->queued >= s->cfg.max_queue_per_client)
+                return conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
+                                       "max_queue_per_client",
+                                       "queue: this connection has %u requests queued, max_queue_per_client = %u",
+                                       c->queued, s->cfg.max_queue_per_client),
+                       -EBUSY;
+        j->state = JOB_QUEUED;
+        j->q_next = NULL;
+        if (c->q_tail)
+                c->q_tail->q_next = j;
+        else
+                c->q_head = j;
+        c->q_tail = j;
+        c->queued++;
+        s->queued_total++;
+        rr_add(s, c);
+        if (j->kind != JOB_BUILD)
+                send_progress(c, j, s->queued_total);
+        queue_dispatch(s);
+        server_update_stats(s);
+        return 0;
+}
+
+static struct job *conn_pop(struct conn *c)
+{
+        struct job *j = c->q_head;
+
+        c->q_head = j->q_next;
+        if (!c->q_head)
+                c->q_tail = NULL;
+        j->q_next = NULL;
+        c->queued--;
+        c->srv->queued_total--;
+        return j;
+}
+
+/* A connection whose replies pile up unread is skipped (its jobs stay
+ * queued): rendering more for a client that does not read would only move
+ * the memory from the output buffer into finished images. */
+static bool conn_can_run(const struct conn *c)
+{
+        return !c->send_head && conn_out_pending(c) < c->srv->cfg.max_output_bytes / 2;
+}
+
+void queue_dispatch(struct server *s)
+{
+        unsigned skipped = 0;
+
+        while (s->running < s->sched.n_threads && s->rr_head) {
+                struct conn *c = s->rr_head;
+                struct job *j;
+
+                s->rr_head = c->rr_next;
+                if (!s->rr_head)
+                        s->rr_tail = NULL;
+                c->in_rr = false;
+                if (!conn_can_run(c)) {
+                        rr_add(s, c);
+                        if (++skipped > s->n_conns)
+                                break;
+                        continue;
+                }
+                j = conn_pop(c);
+                if (c->q_head)
+                        rr_add(s, c);
+                j->state = JOB_RUNNING;
+                j->run_next = s->running_jobs;
+                j->run_prev = NULL;
+                if (s->running_jobs)
+                        s->running_jobs->run_prev = j;
+                s->running_jobs = j;
+                s->running++;
+                sched_submit(&s->sched, j);
+        }
+        server_update_stats(s);
+}
+
+static void fill_report(Brdfd__V1__RenderReport *rep, const struct job *j,
+                        const struct render_report *rr)
+{
+        rep->queue_usec = j->t_start - j->t_accept;
+        rep->scene_usec = j->res.scene_usec;
+        rep->render_usec = j->res.render_usec;
+        rep->encode_usec = j->res.encode_usec;
+        rep->total_usec = loop_now_usec() - j->t_accept;
+        rep->rays = rr->rays_total;
+        rep->samples = rr->samples;
+        rep->nonfinite_samples = rr->nonfinite_samples;
+        rep->image_bytes = j->res.image_len;
+}
+
+static void finish_build(struct server *s, struct conn *c, struct job *j)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__UploadSceneReply rep = BRDFD__V1__UPLOAD_SCENE_REPLY__INIT;
+        struct cache_entry *e;
+        bool existed;
+        uint64_t bytes = scene_memory_bytes(j->res.scene);
+
+        if (bytes > s->cache.budget) {
+                conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_LIMIT, "cache_budget_mb",
+                                "upload_end: scene needs %llu bytes, more than cache_budget_mb = %llu",
+                                (unsigned long long)bytes, (unsigned long long)s->cfg.cache_budget_mb);
+                return;
+        }
+        if (cache_insert(&s->cache, j->upload->id, j->res.scene, &e, &existed) < 0) {
+                conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_INTERNAL, "",
+                                "upload_end: out of memory");
+                return;
+        }
+        j->res.scene = NULL; /* the cache owns it now */
+        rep.scene_id = e->hex;
+        rep.already_present = existed;
+        rep.triangles = e->triangles;
+        rep.bytes = e->bytes;
+        rep.build_usec = (uint32_t)(j->res.build_usec > UINT32_MAX ? UINT32_MAX : j->res.build_usec);
+        env.request_id = j->request_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_REPLY;
+        env.upload_reply = &rep;
+        conn_send(c, &env);
+        stats_request_done(&s->stats, true);
+        log_info("scene %s: %llu triangles, %llu bytes, built in %llu us%s", e->hex,
+                 (unsigned long long)e->triangles, (unsigned long long)e->bytes,
+                 (unsigned long long)j->res.build_usec, existed ? " (already cached)" : "");
+}
+
+static void finish_compare(struct server *s, struct conn *c, struct job *j)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__CompareReply rep = BRDFD__V1__COMPARE_REPLY__INIT;
+        Brdfd__V1__RenderReport ra = BRDFD__V1__RENDER_REPORT__INIT, rb = BRDFD__V1__RENDER_REPORT__INIT;
+
+        rep.usec_a = j->res.usec_a;
+        rep.usec_b = j->res.usec_b;
+        rep.rmse = j->res.rmse;
+        rep.max_abs = j->res.max_abs;
+        rep.psnr_db = j->res.psnr_db;
+        j->res.render_usec = j->res.usec_a;
+        fill_report(&ra, j, &j->res.report);
+        j->res.render_usec = j->res.usec_b;
+        fill_report(&rb, j, &j->res.report_b);
+        rep.report_a = &ra;
+        rep.report_b = &rb;
+        env.request_id = j->request_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_COMPARE_REPLY;
+        env.compare_reply = &rep;
+        conn_send(c, &env);
+        stats_request_done(&s->stats, true);
+        stats_render_done(&s->stats, j->res.usec_a + j->res.usec_b);
+}
+
+static void send_render_done(struct conn *c, struct job *j)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__RenderDone done = BRDFD__V1__RENDER_DONE__INIT;
+        Brdfd__V1__RenderReport rep = BRDFD__V1__RENDER_REPORT__INIT;
+
+        fill_report(&rep, j, &j->res.report);
+        done.report = &rep;
+        env.request_id = j->request_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_RENDER_DONE;
+        env.render_done = &done;
+        conn_send(c, &env);
+        stats_request_done(&c->srv->stats, true);
+}
+
+static void send_image_header(struct conn *c, struct job *j)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__ImageHeader h = BRDFD__V1__IMAGE_HEADER__INIT;
+        size_t chunk = c->srv->cfg.image_chunk_bytes;
+
+        h.content_type = "image/x-exr";
+        h.total_bytes = j->res.image_len;
+        h.width = j->res.width;
+        h.height = j->res.height;
+        h.chunk_count = (uint32_t)((j->res.image_len + chunk - 1) / chunk);
+        env.request_id = j->request_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_IMAGE_HEADER;
+        env.image_header = &h;
+        conn_send(c, &env);
+        j->header_sent = true;
+}
+
+/* Frames image chunks while the output buffer has room: at most one chunk
+ * beyond the low-water mark is buffered per connection. */
+void queue_pump_images(struct conn *c)
+{
+        size_t chunk = c->srv->cfg.image_chunk_bytes;
+
+        while (c->send_head && conn_out_pending(c) < 2 * chunk) {
+                struct job *j = c->send_head;
+
+                if (!j->header_sent && !j->r.no_image)
+                        send_image_header(c, j);
+                if (!j->r.no_image && j->image_sent < j->res.image_len) {
+                        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+                        Brdfd__V1__ImageChunk ch = BRDFD__V1__IMAGE_CHUNK__INIT;
+                        size_t n = j->res.image_len - j->image_sent;
+
+                        if (n > chunk)
+                                n = chunk;
+                        ch.offset = j->image_sent;
+                        ch.data.data = j->res.image + j->image_sent;
+                        ch.data.len = n;
+                        env.request_id = j->request_id;
+                        env.body_case = BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK;
+                        env.image_chunk = &ch;
+                        if (conn_send(c, &env) < 0)
+                                break;
+                        j->image_sent += n;
+                        continue;
+                }
+                send_render_done(c, j);
+                c->send_head = j->q_next;
+                if (!c->send_head)
+                        c->send_tail = NULL;
+                job_free(j);
+                /* This connection may run again. */
+                queue_dispatch(c->srv);
+        }
+}
+
+static void finish_render(struct server *s, struct conn *c, struct job *j)
+{
+        stats_render_done(&s->stats, j->res.render_usec);
+        j->state = JOB_SENDING;
+        j->q_next = NULL;
+        if (c->send_tail)
+                c->send_tail->q_next = j;
+        else
+                c->send_head = j;
+        c->send_tail = j;
+        queue_pump_images(c);
+}
+
+static void job_done(struct server *s, struct job *j)
+{
+        struct conn *c = j->conn;
+
+        if (j->run_prev)
+                j->run_prev->run_next = j->run_next;
+        else
+                s->running_jobs = j->run_next;
+        if (j->run_next)
+                j->run_next->run_prev = j->run_prev;
+        s->running--;
+        if (!c) {
+                job_free(j); /* its connection is gone: nothing to reply */
+                return;
+        }
+        if (atomic_load(&j->cancel) && j->res.ret == 0 && j->kind != JOB_BUILD) {
+                /* Finished before it saw the cancel flag: still cancelled. */
+                j->res.ret = -ECANCELED;
+                j->res.code = j->cancel_code;
+                snprintf(j->res.field, sizeof(j->res.field), "request_id");
+                snprintf(j->res.err.msg, sizeof(j->res.err.msg), "render cancelled");
+        }
+        if (j->res.ret < 0) {
+                conn_send_error(c, j->request_id, j->res.code, j->res.field, "%s", j->res.err.msg);
+        } else if (j->kind == JOB_BUILD) {
+                finish_build(s, c, j);
+        } else if (j->kind == JOB_COMPARE) {
+                finish_compare(s, c, j);
+        } else {
+                finish_render(s, c, j);
+                return;
+        }
+        job_free(j);
+}
+
+void queue_on_done(struct server *s)
+{
+        struct job *j = sched_take_done(&s->sched);
+
+        while (j) {
+                struct job *next = j->done_next;
+
+                job_done(s, j);
+                j = next;
+        }
+        queue_progress(s);
+        queue_dispatch(s);
+}
+
+void queue_progress(struct server *s)
+{
+        for (struct job *j = s->running_jobs; j; j = j->run_next) {
+                unsigned done = atomic_load(&j->tiles_done);
+
+                if (j->conn && j->kind != JOB_BUILD && done != j->sent_tiles) {
+                        j->sent_tiles = done;
+                        send_progress(j->conn, j, 0);
+                }
+        }
+}
+
+/* Cancels one job of its connection: queued -> removed and answered now,
+ * running -> flag set (answered when the worker returns), sending ->
+ * stream stopped and answered. */
+void job_cancel(struct job *j, int code)
+{
+        struct conn *c = j->conn;
+        struct server *s = j->srv;
+
+        j->cancel_code = code;
+        if (j->state == JOB_RUNNING) {
+                atomic_store(&j->cancel, 1);
+                return;
+        }
+        if (j->state == JOB_QUEUED) {
+                struct job **pp = &c->q_head, *prev = NULL;
+
+                while (*pp && *pp != j) {
+                        prev = *pp;
+                        pp = &(*pp)->q_next;
+                }
+                if (*pp)
+                        *pp = j->q_next;
+                if (c->q_tail == j)
+                        c->q_tail = prev;
+                c->queued--;
+                s->queued_total--;
+                if (!c->q_head)
+                        rr_remove(s, c);
+        } else {
+                struct job **pp = &c->send_head, *prev = NULL;
+
+                while (*pp && *pp != j) {
+                        prev = *pp;
+                        pp = &(*pp)->q_next;
+                }
+                if (*pp)
+                        *pp = j->q_next;
+                if (c->send_tail == j)
+                        c->send_tail = prev;
+        }
+        conn_send_error(c, j->request_id, code, "request_id", "%s",
+                        code == BRDFD__V1__ERROR_CODE__ERROR_SHUTTING_DOWN
+                                ? "cancelled: the daemon is shutting down"
+                                : "cancelled");
+        job_free(j);
+        server_update_stats(s);
+}
+
+/* The connection is going away: queued and sending jobs are freed now,
+ * running ones are cancelled and orphaned (freed when the worker returns). */
+void conn_drop_jobs(struct conn *c)
+{
+        struct server *s = c->srv;
+        struct job *j = c->jobs;
+
+        while (j) {
+                struct job *next = j->conn_next;
+
+                if (j->state == JOB_RUNNING) {
+                        atomic_store(&j->cancel, 1);
+                        job_unlink_conn(j);
+                } else {
+                        if (j->state == JOB_QUEUED)
+                                s->queued_total--;
+                        job_free(j);
+                }
+                j = next;
+        }
+        c->q_head = c->q_tail = c->send_head = c->send_tail = NULL;
+        c->queued = 0;
+        rr_remove(s, c);
+}

@@ -1,0 +1,183 @@
+/* The daemon's shared state: server, connections, jobs.
+ *
+ * Threading: the event loop thread owns every struct conn, the queue, the
+ * scene cache and every field of struct job except those marked (worker),
+ * which the worker running the job writes before handing it back through
+ * the done list (sched.c), and the atomics (progress, cancel). */
+#ifndef BRDFD_SERVER_H
+#define BRDFD_SERVER_H
+
+#include <stdatomic.h>
+#include <stdbool.h>
+#include <stdint.h>
+#include <sys/types.h>
+
+#include "cache.h"
+#include "config.h"
+#include "error.h"
+#include "frame.h"
+#include "loop.h"
+#include "exr.h"
+#include "render.h"
+#include "pool.h"
+#include "stats.h"
+#include "notify.h"
+
+struct conn;
+struct upload;
+
+enum job_kind { JOB_BUILD, JOB_RENDER, JOB_COMPARE };
+enum job_state { JOB_QUEUED, JOB_RUNNING, JOB_SENDING };
+
+/* What a worker needs to render: the converted request. Arrays are owned. */
+struct job_render {
+        struct render_request req;
+        struct light_desc *lights;
+        struct brdf_params *materials;
+        struct exr_write_options exr;
+        int evaluator_b, normalization_b;    /* compare: second shading */
+        bool no_image;
+        double time_budget_s;
+        /* inline scene: the request itself, kept for the worker to build */
+        BrdfEnvelope *inline_env;
+};
+
+struct job_result {
+        int ret;                  /* 0 or negative errno */
+        int code;                 /* Brdfd__V1__ErrorCode when ret < 0 */
+        char field[64];
+        struct core_error err;
+        uint8_t *image;           /* EXR file */
+        size_t image_len;
+        uint32_t width, height;
+        uint64_t scene_usec, render_usec, encode_usec;
+        struct render_report report;
+        /* compare */
+        uint64_t usec_a, usec_b;
+        double rmse, max_abs, psnr_db;
+        struct render_report report_b;
+        /* build */
+        struct scene *scene;
+        uint64_t build_usec;
+};
+
+struct job {
+        uint64_t request_id;
+        enum job_kind kind;
+        enum job_state state;
+        struct server *srv;
+        struct conn *conn;            /* NULL once the connection is gone */
+        struct job *conn_prev, *conn_next; /* all jobs of conn */
+        struct job *q_next;           /* conn's FIFO of queued jobs / sending list */
+        struct job *run_prev, *run_next;   /* server's running list */
+        struct job *done_next;        /* sched done list */
+
+        struct cache_entry *pin;      /* cached scene this job uses */
+        struct scene *scene;          /* reference for the worker (or NULL: inline) */
+        struct upload *upload;        /* JOB_BUILD */
+        struct job_render r;
+
+        atomic_int cancel;            /* read by render_run before every tile */
+        int cancel_code;              /* error code to reply when cancelled */
+        atomic_uint tiles_done, tiles_total;
+        atomic_uint_fast64_t progress_usec; /* last progress wakeup (worker) */
+        unsigned sent_tiles;          /* last Progress sent (loop) */
+
+        uint64_t t_accept, t_start, t_end;
+        struct job_result res;        /* (worker) */
+
+        size_t image_sent;            /* JOB_SENDING: bytes framed so far */
+        bool header_sent;
+};
+
+struct conn {
+        int fd;
+        uint64_t id;
+        struct server *srv;
+        struct conn *prev, *next;     /* server's list */
+        struct frame_reader rd;
+        uint8_t *out;
+        size_t out_len, out_off, out_cap;
+        unsigned loop_mask;
+        bool hello_done;
+        bool close_after_flush;
+        pid_t pid;
+        uid_t uid;
+        gid_t gid;
+        uint64_t last_rx_usec;        /* last byte received */
+        uint64_t partial_since_usec;  /* 0: no partial frame buffered */
+
+        struct upload *upload;        /* the one upload in progress */
+        uint64_t upload_id;
+        bool upload_aborted;          /* chunks until End get ERROR_PROTOCOL */
+        uint64_t aborted_upload_id;
+
+        struct job *jobs;             /* every job of this connection */
+        struct job *q_head, *q_tail;  /* queued, FIFO */
+        unsigned queued;
+        struct job *send_head, *send_tail; /* finished renders streaming their image */
+        struct conn *rr_next;         /* round-robin ring of conns with queued jobs */
+        bool in_rr;
+};
+
+struct server {
+        struct brdfd_config cfg;
+        const char *config_path;
+        char **overrides;
+        int n_overrides;
+        bool config_required;
+
+        struct loop *loop;
+        int listen_fd;
+        bool listen_activated;        /* from systemd: never unlink */
+        int sig_fd;
+        struct render_device *dev;
+        struct sched sched;
+        struct scene_cache cache;
+        struct brdfd_stats stats;
+        struct notify_watchdog wd;
+        void *modbus;                 /* struct modbus_server */
+
+        struct conn *conns;
+        unsigned n_conns;
+        uint64_t next_conn_id;
+        struct conn *rr_head, *rr_tail;
+        unsigned queued_total;
+        unsigned running;
+        struct job *running_jobs;
+
+        bool draining;
+        uint64_t drain_deadline_usec;
+        bool drain_cancelled;
+        uint64_t exit_deadline_usec;
+        int exit_code;
+};
+
+/* conn.c */
+void conn_accept(struct server *s);
+void conn_close(struct conn *c, const char *why);
+int conn_send(struct conn *c, const BrdfEnvelope *env);
+int conn_send_error(struct conn *c, uint64_t request_id, int code, const char *field,
+                    const char *fmt, ...) __attribute__((format(printf, 5, 6)));
+void conn_update_mask(struct conn *c);
+void conn_pump(struct conn *c);
+void conns_tick(struct server *s);
+size_t conn_out_pending(const struct conn *c);
+
+/* handlers.c */
+void handle_envelope(struct conn *c, BrdfEnvelope *env);
+
+/* queue.c: fairness, dispatch, completion */
+int queue_push(struct server *s, struct job *j);
+void queue_dispatch(struct server *s);
+void queue_on_done(struct server *s);
+void queue_progress(struct server *s);
+void queue_pump_images(struct conn *c);
+struct job *job_new(struct server *s, struct conn *c, enum job_kind kind, uint64_t request_id);
+void job_free(struct job *j);
+void job_cancel(struct job *j, int code);
+struct job *conn_find_job(struct conn *c, uint64_t request_id);
+void conn_drop_jobs(struct conn *c);
+void server_update_stats(struct server *s);
+
+#endif

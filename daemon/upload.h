@@ -1,0 +1,69 @@
+/* Scene uploads: a header with the counts (checked against the limits
+ * before any geometry arrives), chunks appended in order per array, and
+ * the end, which checks completeness and computes the content address
+ * (SHA-256 of the canonical geometry, proto/PROTOCOL.md, GNU Nettle). The
+ * arrays grow as chunks arrive, so memory follows what the client really
+ * sent, never the counts it announced. */
+#ifndef BRDFD_UPLOAD_H
+#define BRDFD_UPLOAD_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "cache.h"
+#include "config.h"
+#include "frame.h"
+#include "scene.h"
+
+struct upload_mesh {
+        uint32_t vertex_count, triangle_count, material;
+        bool has_normals;
+        float *positions, *normals;
+        uint32_t *indices;
+        uint64_t n_pos, n_nrm, n_idx;       /* elements received */
+        uint64_t cap_pos, cap_nrm, cap_idx; /* elements allocated */
+};
+
+struct upload_sphere {
+        double c[3], r;
+        uint32_t material;
+};
+
+struct upload {
+        struct upload_mesh *meshes;
+        uint32_t n_meshes;
+        struct upload_sphere *spheres;
+        uint32_t n_spheres;
+        uint64_t bytes;                 /* allocated so far */
+        char expected[SCENE_ID_HEX];    /* optional, from Begin */
+        uint8_t id[SCENE_ID_BYTES];     /* computed by upload_finish */
+};
+
+/* Error reporting: code is a Brdfd__V1__ErrorCode, field the path/limit. */
+struct upload_error {
+        int code;
+        char field[64];
+        char msg[256];
+};
+
+int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config *cfg,
+                 struct upload **ret, struct upload_error *err);
+int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
+                 const struct brdfd_config *cfg, struct upload_error *err);
+/* Checks completeness, index ranges, finite coordinates; computes u->id. */
+int upload_finish(struct upload *u, struct upload_error *err);
+void upload_free(struct upload *u);
+
+/* Views of the upload (or of inline arrays) as a scene description. The
+ * sphere sets are grouped by material into *ret_sets / *ret_floats
+ * (malloc'ed, the caller frees both). */
+int upload_scene_desc(const struct upload *u, struct scene_desc *desc,
+                      struct scene_mesh_desc **ret_meshes, struct scene_spheres_desc **ret_sets,
+                      float **ret_floats);
+int spheres_group(const struct upload_sphere *sp, uint32_t n, struct scene_spheres_desc **ret_sets,
+                  uint32_t *ret_n_sets, float **ret_floats);
+
+/* Limits for scene_create from the configuration. */
+void upload_scene_limits(const struct brdfd_config *cfg, struct scene_limits *lim);
+
+#endif
