@@ -1,6 +1,8 @@
 #include "mesh.h"
 
 #include <errno.h>
+#include <pthread.h>
+#include <stdbool.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -14,6 +16,8 @@
 /* The formats we promise (docs/scene-format.md). assimp reads many more, but
  * each extra importer is code we would ship untested. */
 static const char *const mesh_exts[] = { ".stl", ".obj", ".ply", ".off", ".gltf", ".glb" };
+
+static pthread_mutex_t import_lock = PTHREAD_MUTEX_INITIALIZER;
 
 static const char *base_name(const char *path)
 {
@@ -174,9 +178,15 @@ int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err
         r = check_file(path, err);
         if (r < 0)
                 return r;
+        /* assimp keeps its last error string in a global: one import at a
+         * time (batch imports from several threads). */
+        pthread_mutex_lock(&import_lock);
         s = aiImportFile(path, flags);
-        if (!s)
-                return core_error_set(err, -EINVAL, "%s: cannot read mesh: %s", name, aiGetErrorString());
+        if (!s) {
+                r = core_error_set(err, -EINVAL, "%s: cannot read mesh: %s", name, aiGetErrorString());
+                pthread_mutex_unlock(&import_lock);
+                return r;
+        }
         r = count_scene(s, name, &nv, &nt, err);
         if (r < 0)
                 goto out;
@@ -200,6 +210,7 @@ int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err
         *ret = m;
 out:
         aiReleaseImport(s);
+        pthread_mutex_unlock(&import_lock);
         return r;
 }
 

@@ -28,3 +28,15 @@ brdfctl_lib = static_library('brdfctl-common',
 brdfctl_common_dep = declare_dependency(link_with : brdfctl_lib,
   include_directories : client_inc,
   dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep])
+
+demo_install_dir = get_option('datadir') / 'brdfd' / 'demo'
+install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/README'),
+  install_dir : demo_install_dir)
+
+brdfctl = executable('brdfctl',
+  files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'render_job.c', 'output.c'),
+  dependencies : [brdfctl_common_dep, thread_dep],
+  c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"',
+            '-DBRDFCTL_DEMO_SOURCE="' + meson.current_source_dir() / 'demo' + '"',
+            '-DBRDFCTL_DEMO_INSTALLED="' + get_option('prefix') / demo_install_dir + '"'],
+  install : true)

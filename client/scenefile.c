@@ -40,9 +40,20 @@ __attribute__((format(printf, 4, 5))) static int fail(struct ctx *x, const char 
         return core_error_set(x->err, code, "%s: %s", x->file, msg);
 }
 
+/* JSON paths for messages; a path too long for the buffer is truncated
+ * (the message still names the start of it). */
+__attribute__((format(printf, 3, 4))) static void pathf(char *buf, size_t size, const char *fmt, ...)
+{
+        va_list ap;
+
+        va_start(ap, fmt);
+        vsnprintf(buf, size, fmt, ap);
+        va_end(ap);
+}
+
 static void join(char *buf, size_t size, const char *path, const char *key)
 {
-        snprintf(buf, size, "%s%s%s", path, path[0] ? "." : "", key);
+        pathf(buf, size, "%s%s%s", path, path[0] ? "." : "", key);
 }
 
 static const char *type_name(const struct json_object *o)
@@ -230,7 +241,7 @@ static int get_vec3(struct ctx *x, struct json_object *obj, const char *path, co
                         return fail(x, p, -EINVAL, "must be an array of 3 numbers%s",
                                     allow_scalar ? " or a number" : "");
                 for (size_t i = 0; i < 3; i++) {
-                        snprintf(pe, sizeof(pe), "%s[%zu]", p, i);
+                        pathf(pe, sizeof(pe), "%s[%zu]", p, i);
                         r = to_number(x, json_object_array_get_idx(o, i), pe, &v[i]);
                         if (r < 0)
                                 return r;
@@ -295,7 +306,7 @@ static int check_energy(struct ctx *x)
                         if (s > 1.0 + 1e-9) {
                                 char p[PATH_BUF];
 
-                                snprintf(p, sizeof(p), "materials[%u]", i);
+                                pathf(p, sizeof(p), "materials[%u]", i);
                                 return fail(x, p, -EINVAL,
                                             "kd + ks = %g in channel %d exceeds 1 (the surface would reflect more than it receives; use normalization \"none\" for the classic model)",
                                             s, k);
@@ -339,7 +350,7 @@ static int parse_materials(struct ctx *x, struct json_object *root)
         for (size_t i = 0; i < n; i++) {
                 char p[PATH_BUF];
 
-                snprintf(p, sizeof(p), "materials[%zu]", i);
+                pathf(p, sizeof(p), "materials[%zu]", i);
                 r = parse_material(x, json_object_array_get_idx(arr, i), p, &sf->view.materials[i],
                                    &sf->material_names[i]);
                 if (r < 0)
@@ -457,7 +468,7 @@ static int parse_rotate(struct ctx *x, struct json_object *obj, const char *path
                 return parse_one_rotation(x, o, p, pl);
         r = want_array(x, o, p, 16);
         for (size_t i = 0; r == 0 && i < json_object_array_length(o); i++) {
-                snprintf(pe, sizeof(pe), "%s[%zu]", p, i);
+                pathf(pe, sizeof(pe), "%s[%zu]", p, i);
                 r = parse_one_rotation(x, json_object_array_get_idx(o, i), pe, pl);
         }
         return r;
@@ -587,7 +598,7 @@ static int parse_meshes(struct ctx *x, struct json_object *root)
         for (size_t i = 0; i < n; i++) {
                 char p[PATH_BUF];
 
-                snprintf(p, sizeof(p), "meshes[%zu]", i);
+                pathf(p, sizeof(p), "meshes[%zu]", i);
                 r = parse_mesh(x, json_object_array_get_idx(arr, i), p, (uint32_t)i);
                 if (r < 0)
                         return r;
@@ -617,7 +628,7 @@ static int parse_spheres(struct ctx *x, struct json_object *root)
                 struct brdfc_sphere *s = &sf->scene.spheres[i];
                 char p[PATH_BUF];
 
-                snprintf(p, sizeof(p), "spheres[%zu]", i);
+                pathf(p, sizeof(p), "spheres[%zu]", i);
                 s->radius = 1.0;
                 r = want_object(x, o, p);
                 if (r == 0)
@@ -734,7 +745,7 @@ static int parse_lights(struct ctx *x, struct json_object *root)
         for (size_t i = 0; i < n; i++) {
                 char p[PATH_BUF];
 
-                snprintf(p, sizeof(p), "lights[%zu]", i);
+                pathf(p, sizeof(p), "lights[%zu]", i);
                 r = parse_light(x, json_object_array_get_idx(arr, i), p, &sf->view.lights[i]);
                 if (r < 0)
                         return r;
@@ -798,7 +809,7 @@ static int parse_layers(struct ctx *x, struct json_object *o)
                 struct json_object *e = json_object_array_get_idx(arr, i);
                 char p[PATH_BUF];
 
-                snprintf(p, sizeof(p), "output.layers[%zu]", i);
+                pathf(p, sizeof(p), "output.layers[%zu]", i);
                 if (!json_object_is_type(e, json_type_string) ||
                     strlen(json_object_get_string(e)) - 1 >= BRDFC_NAME_MAX - 1)
                         return fail(x, p, -EINVAL, "must be a layer name");
@@ -1162,7 +1173,7 @@ int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *
         char p[PATH_BUF];
 
         for (uint32_t i = 0; i < v->n_materials; i++) {
-                snprintf(p, sizeof(p), "materials[%u].model", i);
+                pathf(p, sizeof(p), "materials[%u].model", i);
                 CHECK_NAME(p, v->materials[i].model, caps->models, caps->n_models, "model");
         }
         CHECK_NAME("shading.evaluator", v->evaluator, caps->evaluators, caps->n_evaluators, "evaluator");
@@ -1172,7 +1183,7 @@ int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *
         CHECK_NAME("output.compression", v->compression, caps->compressions, caps->n_compressions,
                    "compression");
         for (int i = 0; i < BRDFC_MAX_LAYERS && v->layers[i][0]; i++) {
-                snprintf(p, sizeof(p), "output.layers[%d]", i);
+                pathf(p, sizeof(p), "output.layers[%d]", i);
                 CHECK_NAME(p, v->layers[i], caps->layers, caps->n_layers, "layer");
         }
         if (l->max_width && v->camera.width > l->max_width)

@@ -1,0 +1,362 @@
+/* brdfctl: the command-line client of brdfd.
+ *
+ * Unix conventions: quiet on success, errors on stderr naming what is wrong,
+ * --json machine output on stdout for every subcommand, stable exit codes,
+ * a progress bar only when stderr is a terminal, NO_COLOR respected. */
+#include "brdfctl.h"
+
+#include <errno.h>
+#include <getopt.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "scenefile.h"
+
+static const char usage_text[] =
+        "usage: brdfctl [--socket PATH] [--json] [--timeout MS] [--no-progress] COMMAND [ARGS]\n"
+        "       brdfctl --version | --help | COMMAND --help\n"
+        "\n"
+        "Client of brdfd, the energy-normalized Phong/Blinn-Phong rendering daemon.\n"
+        "\n"
+        "commands:\n"
+        "  render SCENE.json [--out F.exr] [--png F.png]   render a scene file to OpenEXR\n"
+        "  upload SCENE.json                  upload the geometry, print its scene id\n"
+        "  compare SCENE.json --a EV[:NORM] --b EV[:NORM]  difference of two shadings\n"
+        "  health                             daemon status (exit 5 unless serving)\n"
+        "  stats                              daemon counters\n"
+        "  models                             models, evaluators, normalizations, limits\n"
+        "  cancel REQUEST_ID                  cancel a request (of this connection only)\n"
+        "  batch JOBS.jsonl [-j N] [--force]  run a JSON-lines job list, resumable\n"
+        "  demo --out F.exr [--png F.png]     the six models side by side on a femur\n"
+        "\n"
+        "options (also after COMMAND):\n"
+        "  --socket PATH   daemon socket (default $BRDFD_SOCKET, else " BRDFC_DEFAULT_SOCKET ")\n"
+        "  --json          machine-readable output on stdout\n"
+        "  --timeout MS    reply timeout in milliseconds (default 60000)\n"
+        "  --no-progress   no progress bar (shown only when stderr is a terminal)\n"
+        "\n"
+        "exit codes: 0 ok, 1 request failed, 2 usage, 3 daemon unreachable,\n"
+        "            4 bad scene or mesh file, 5 daemon degraded (health),\n"
+        "            6 output not written, 130 interrupted.\n"
+        "See docs/brdfctl.md and docs/scene-format.md.\n";
+
+void say_error(const struct opts *o, const char *cmd, const char *fmt, ...)
+{
+        va_list ap;
+
+        fputs(o->color ? "\033[1;31mbrdfctl\033[0m: " : "brdfctl: ", stderr);
+        if (cmd)
+                fprintf(stderr, "%s: ", cmd);
+        va_start(ap, fmt);
+        vfprintf(stderr, fmt, ap);
+        va_end(ap);
+        fputc('\n', stderr);
+}
+
+int exit_of_error(int code)
+{
+        switch (-code) {
+        case ENOENT:
+        case ECONNREFUSED:
+        case ECONNRESET:
+        case EPIPE:
+        case ENOTSOCK:
+        case ENAMETOOLONG:
+        case ETIMEDOUT:
+        case EACCES:
+                return EXIT_UNREACHABLE;
+        case ECANCELED:
+                return interrupted() ? EXIT_INTERRUPTED : EXIT_FAILED;
+        default:
+                return EXIT_FAILED;
+        }
+}
+
+void print_json(struct json_object *j)
+{
+        puts(json_object_to_json_string_ext(j, JSON_C_TO_STRING_PRETTY | JSON_C_TO_STRING_NOSLASHESCAPE));
+        fflush(stdout);
+        json_object_put(j);
+}
+
+void print_json_error(const char *cmd, int exit_code, int code, const char *msg)
+{
+        struct json_object *j = json_object_new_object(), *e = json_object_new_object();
+
+        json_object_object_add(j, "ok", json_object_new_boolean(0));
+        json_object_object_add(j, "command", json_object_new_string(cmd));
+        json_object_object_add(e, "exit_code", json_object_new_int(exit_code));
+        json_object_object_add(e, "errno", json_object_new_int(-code));
+        json_object_object_add(e, "message", json_object_new_string(msg));
+        json_object_object_add(j, "error", e);
+        print_json(j);
+}
+
+struct brdfc_conn *connect_or_say(const struct opts *o, const char *cmd, int *ret_exit)
+{
+        struct brdfc_error err = { 0 };
+        struct brdfc_conn *c;
+        int r = brdfc_connect(o->socket, "brdfctl", &c, &err);
+
+        if (r < 0) {
+                *ret_exit = exit_of_error(r);
+                say_error(o, cmd, "%s", err.msg);
+                if (o->json)
+                        print_json_error(cmd, *ret_exit, r, err.msg);
+                return NULL;
+        }
+        if (o->timeout_ms > 0)
+                brdfc_set_timeout(c, o->timeout_ms);
+        return c;
+}
+
+int conn_failed(const struct opts *o, const char *cmd, struct brdfc_conn *c)
+{
+        const struct brdfc_error *e = brdfc_last_error(c);
+        int ex = exit_of_error(e->code);
+
+        say_error(o, cmd, "%s", e->msg);
+        if (o->json)
+                print_json_error(cmd, ex, e->code, e->msg);
+        return ex;
+}
+
+int load_scene_or_say(const struct opts *o, const char *cmd, const char *path, struct scene_file **ret)
+{
+        struct core_error err = { 0 };
+        int r = scene_file_load(path, ret, &err);
+
+        if (r < 0) {
+                say_error(o, cmd, "%s", err.msg);
+                if (o->json)
+                        print_json_error(cmd, EXIT_BAD_SCENE, r, err.msg);
+                return EXIT_BAD_SCENE;
+        }
+        return 0;
+}
+
+int upload_scene(const struct opts *o, const char *cmd, struct brdfc_conn *c,
+                 const struct scene_file *sf, struct brdfc_upload_info *ret, int *ret_exit)
+{
+        struct core_error err = { 0 };
+        int r = scene_file_check_caps(sf, brdfc_capabilities(c), &err);
+
+        if (r < 0) {
+                say_error(o, cmd, "%s", err.msg);
+                if (o->json)
+                        print_json_error(cmd, EXIT_BAD_SCENE, r, err.msg);
+                *ret_exit = EXIT_BAD_SCENE;
+                return r;
+        }
+        r = brdfc_upload(c, &sf->scene, ret);
+        if (r < 0)
+                *ret_exit = conn_failed(o, cmd, c);
+        return r;
+}
+
+/* --- signals -------------------------------------------------------------------- */
+
+static struct brdfc_conn *volatile sig_conn;
+static volatile sig_atomic_t sig_seen;
+
+static void on_signal(int sig)
+{
+        (void)sig;
+        sig_seen = 1;
+        if (sig_conn)
+                brdfc_request_cancel(sig_conn);
+}
+
+void cancel_on_signal(struct brdfc_conn *c)
+{
+        static bool installed;
+
+        sig_conn = c;
+        if (!installed) {
+                struct sigaction sa = { .sa_handler = on_signal };
+
+                sigemptyset(&sa.sa_mask);
+                sigaction(SIGINT, &sa, NULL);
+                sigaction(SIGTERM, &sa, NULL);
+                installed = true;
+        }
+}
+
+bool interrupted(void)
+{
+        return sig_seen != 0;
+}
+
+/* --- options -------------------------------------------------------------------- */
+
+enum { OPT_SOCKET = 1000, OPT_JSON, OPT_TIMEOUT, OPT_NO_PROGRESS };
+
+static const struct option common_options[] = {
+        { "socket", required_argument, NULL, OPT_SOCKET },
+        { "json", no_argument, NULL, OPT_JSON },
+        { "timeout", required_argument, NULL, OPT_TIMEOUT },
+        { "no-progress", no_argument, NULL, OPT_NO_PROGRESS },
+        { "help", no_argument, NULL, 'h' },
+};
+
+#define N_COMMON (sizeof(common_options) / sizeof(common_options[0]))
+
+static int parse_timeout(struct opts *o, const char *arg)
+{
+        char *end;
+        long v;
+
+        errno = 0;
+        v = strtol(arg, &end, 10);
+        if (errno || *end || v < 1 || v > 86400000) {
+                say_error(o, NULL, "--timeout: must be 1..86400000 milliseconds, got \"%s\"", arg);
+                return -1;
+        }
+        o->timeout_ms = (int)v;
+        return 0;
+}
+
+/* Handles a common option; returns 1 if it was one, 0 if not, -1 on error. */
+static int common_option(struct opts *o, int c, const char *arg)
+{
+        switch (c) {
+        case OPT_SOCKET:
+                o->socket = arg;
+                return 1;
+        case OPT_JSON:
+                o->json = true;
+                return 1;
+        case OPT_TIMEOUT:
+                return parse_timeout(o, arg) < 0 ? -1 : 1;
+        case OPT_NO_PROGRESS:
+                o->progress = false;
+                return 1;
+        default:
+                return 0;
+        }
+}
+
+int common_getopt(struct opts *o, int argc, char **argv, const char *shortopts,
+                  const struct option *own, int *ret_exit)
+{
+        struct option all[32];
+        size_t n = 0;
+        char so[64];
+
+        for (; own && own[n].name && n < 32 - N_COMMON - 1; n++)
+                all[n] = own[n];
+        memcpy(all + n, common_options, sizeof(common_options));
+        memset(&all[n + N_COMMON], 0, sizeof(all[0]));
+        /* '+' stops at the first operand? No: operands may come before
+         * options (brdfctl render scene.json --out x.exr); ':' reports a
+         * missing argument as ':'. */
+        snprintf(so, sizeof(so), ":%sh", shortopts ? shortopts : "");
+        for (;;) {
+                int c = getopt_long(argc, argv, so, all, NULL);
+                int r;
+
+                if (c == -1 || c == 'h')
+                        return c;
+                r = common_option(o, c, optarg);
+                if (r < 0) {
+                        *ret_exit = EXIT_USAGE;
+                        return '?';
+                }
+                if (r > 0)
+                        continue;
+                if (c == '?' || c == ':') {
+                        say_error(o, argv[0], "%s: %s", c == ':' ? "missing argument for" : "unknown option",
+                                  argv[optind - 1]);
+                        *ret_exit = EXIT_USAGE;
+                        return '?';
+                }
+                return c;
+        }
+}
+
+/* Global options before the command; returns the index of the command. */
+static int parse_global(struct opts *o, int argc, char **argv, int *ret_exit)
+{
+        int i = 1;
+
+        while (i < argc && argv[i][0] == '-') {
+                const char *a = argv[i];
+
+                if (strcmp(a, "--version") == 0) {
+                        printf("brdfctl %s (libbrdfclient %s, protocol 1)\n", BRDFC_VERSION, brdfc_version());
+                        *ret_exit = EXIT_OK;
+                        return -1;
+                }
+                if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
+                        fputs(usage_text, stdout);
+                        *ret_exit = EXIT_OK;
+                        return -1;
+                }
+                if (strcmp(a, "--json") == 0)
+                        o->json = true;
+                else if (strcmp(a, "--no-progress") == 0)
+                        o->progress = false;
+                else if ((strcmp(a, "--socket") == 0 || strcmp(a, "--timeout") == 0) && i + 1 < argc) {
+                        if (a[2] == 's')
+                                o->socket = argv[i + 1];
+                        else if (parse_timeout(o, argv[i + 1]) < 0)
+                                break;
+                        i++;
+                } else if (strncmp(a, "--socket=", 9) == 0)
+                        o->socket = a + 9;
+                else if (strncmp(a, "--timeout=", 10) == 0) {
+                        if (parse_timeout(o, a + 10) < 0)
+                                break;
+                } else {
+                        say_error(o, NULL, "unknown option %s (see brdfctl --help)", a);
+                        *ret_exit = EXIT_USAGE;
+                        return -1;
+                }
+                i++;
+        }
+        if (i < argc && argv[i][0] == '-') {
+                *ret_exit = EXIT_USAGE;
+                return -1;
+        }
+        if (i >= argc) {
+                fputs(usage_text, stderr);
+                *ret_exit = EXIT_USAGE;
+                return -1;
+        }
+        return i;
+}
+
+static const struct {
+        const char *name;
+        int (*fn)(struct opts *, int, char **);
+} commands[] = {
+        { "render", cmd_render }, { "upload", cmd_upload }, { "compare", cmd_compare },
+        { "health", cmd_health }, { "stats", cmd_stats },   { "models", cmd_models },
+        { "cancel", cmd_cancel }, { "batch", cmd_batch },   { "demo", cmd_demo },
+};
+
+int main(int argc, char **argv)
+{
+        const char *nc = getenv("NO_COLOR");
+        struct opts o = {
+                .progress = isatty(STDERR_FILENO),
+                .color = isatty(STDERR_FILENO) && !(nc && nc[0]),
+        };
+        int ex = EXIT_USAGE, i;
+
+        /* A daemon that goes away mid-write must be an error, not a kill. */
+        signal(SIGPIPE, SIG_IGN);
+        i = parse_global(&o, argc, argv, &ex);
+        if (i < 0)
+                return ex;
+        for (size_t k = 0; k < sizeof(commands) / sizeof(commands[0]); k++)
+                if (strcmp(argv[i], commands[k].name) == 0) {
+                        optind = 1;
+                        return commands[k].fn(&o, argc - i, argv + i);
+                }
+        say_error(&o, NULL, "unknown command \"%s\" (see brdfctl --help)", argv[i]);
+        return EXIT_USAGE;
+}

@@ -1,0 +1,96 @@
+/* brdfctl internals: subcommands, exit codes, output helpers. */
+#ifndef BRDFCTL_BRDFCTL_H
+#define BRDFCTL_BRDFCTL_H
+
+#include <stdbool.h>
+#include <stdio.h>
+
+#include <json-c/json.h>
+
+#include "brdfclient.h"
+#include "error.h"
+
+/* Stable exit codes (docs/brdfctl.md, brdfctl --help). */
+enum {
+        EXIT_OK = 0,
+        EXIT_FAILED = 1,      /* the daemon refused or failed the request */
+        EXIT_USAGE = 2,       /* bad command line */
+        EXIT_UNREACHABLE = 3, /* no daemon at the socket, or it went away */
+        EXIT_BAD_SCENE = 4,   /* scene file or mesh rejected before sending */
+        EXIT_DEGRADED = 5,    /* health: the daemon is not "serving" */
+        EXIT_OUTPUT = 6,      /* an output file could not be written */
+        EXIT_INTERRUPTED = 130, /* SIGINT/SIGTERM: the render was cancelled */
+};
+
+struct opts {
+        const char *socket; /* NULL: $BRDFD_SOCKET, then the default */
+        bool json;
+        bool progress;      /* a progress bar (only when stderr is a terminal) */
+        bool color;
+        int timeout_ms;
+};
+
+/* Every subcommand: argc/argv start at the subcommand name. */
+int cmd_render(struct opts *o, int argc, char **argv);
+int cmd_upload(struct opts *o, int argc, char **argv);
+int cmd_compare(struct opts *o, int argc, char **argv);
+int cmd_demo(struct opts *o, int argc, char **argv);
+int cmd_health(struct opts *o, int argc, char **argv);
+int cmd_stats(struct opts *o, int argc, char **argv);
+int cmd_models(struct opts *o, int argc, char **argv);
+int cmd_cancel(struct opts *o, int argc, char **argv);
+int cmd_batch(struct opts *o, int argc, char **argv);
+
+/* Parses the options every subcommand takes (--socket, --json, --timeout,
+ * --no-progress, --help) mixed with its own; returns the getopt result for
+ * the caller's options, -1 at the end, or 'h' for --help. */
+struct option;
+int common_getopt(struct opts *o, int argc, char **argv, const char *shortopts,
+                  const struct option *own, int *ret_exit);
+
+/* "brdfctl: render: " + message to stderr (red when colour is on). */
+void say_error(const struct opts *o, const char *cmd, const char *fmt, ...)
+        __attribute__((format(printf, 3, 4)));
+/* Exit code for a library error code. */
+int exit_of_error(int code);
+/* Connects, reporting failure; returns NULL and sets *ret_exit. */
+struct brdfc_conn *connect_or_say(const struct opts *o, const char *cmd, int *ret_exit);
+/* Reports the connection's last error and returns its exit code. */
+int conn_failed(const struct opts *o, const char *cmd, struct brdfc_conn *c);
+/* Prints j to stdout (pretty) and releases it. */
+void print_json(struct json_object *j);
+/* {"ok": false, "error": {...}} on stdout for --json, with exit code. */
+void print_json_error(const char *cmd, int exit_code, int code, const char *msg);
+
+/* SIGINT/SIGTERM cancel the render on this connection (NULL: none). */
+void cancel_on_signal(struct brdfc_conn *c);
+bool interrupted(void);
+
+/* Progress bar on stderr for one render; label is e.g. the output name. */
+struct progress {
+        bool on;
+        bool color;
+        const char *label;
+        int last_pct;
+};
+void progress_init(struct progress *p, const struct opts *o, const char *label);
+int progress_cb(double fraction, uint32_t done, uint32_t total, uint32_t queue, void *ud);
+void progress_end(struct progress *p);
+
+/* Writes the EXR bytes atomically to exr_path and, if png_path, a tone-mapped
+ * preview beside it (exposure in stops). */
+int write_outputs(const struct brdfc_result *res, const char *exr_path, const char *png_path,
+                  double exposure, struct core_error *err);
+
+/* JSON object of a render report. */
+struct json_object *report_json(const struct brdfc_report *r);
+
+/* Loaded and uploaded scene shared by render/upload/compare/demo/batch. */
+struct scene_file;
+int load_scene_or_say(const struct opts *o, const char *cmd, const char *path,
+                      struct scene_file **ret);
+/* Checks the scene against the daemon's capabilities and uploads it. */
+int upload_scene(const struct opts *o, const char *cmd, struct brdfc_conn *c,
+                 const struct scene_file *sf, struct brdfc_upload_info *ret, int *ret_exit);
+
+#endif

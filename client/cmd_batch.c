@@ -1,0 +1,486 @@
+/* batch: a JSON-lines job list, N jobs at a time, resumable.
+ *
+ * Each line is one job {"scene": ..., "out": ..., ...}. Jobs are taken in
+ * order by -j worker threads, each with its own connection (the daemon
+ * serves connections round-robin, so N connections are N queue slots). A
+ * job whose outputs exist is skipped unless --force: outputs are written
+ * atomically, so an existing output is a complete one, and rerunning an
+ * interrupted batch does exactly the jobs that had not finished. One
+ * failing job (bad scene, daemon error, unwritable output) is recorded and
+ * the others go on. */
+#include <errno.h>
+#include <getopt.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "brdfctl.h"
+#include "render_job.h"
+
+#define BATCH_MAX_JOBS 100000u
+#define BATCH_MAX_LINE (64u << 10)
+#define BATCH_MAX_PARALLEL 64
+
+enum job_status { JOB_PENDING, JOB_OK, JOB_SKIPPED, JOB_FAILED };
+
+struct job {
+        unsigned line;
+        char *id;
+        char *scene, *out, *png; /* resolved against the job file's directory */
+        struct render_args args;
+        enum job_status status;
+        struct job_result res;
+};
+
+struct batch {
+        const struct opts *o;
+        const char *file;
+        struct job *jobs;
+        size_t n_jobs, next, done;
+        bool force;
+        pthread_mutex_t lock;
+};
+
+static char *resolve(const char *dir, const char *p)
+{
+        char *s;
+
+        if (p[0] == '/' || !dir[0])
+                return strdup(p);
+        if (asprintf(&s, "%s/%s", dir, p) < 0)
+                return NULL;
+        return s;
+}
+
+__attribute__((format(printf, 4, 5))) static void job_error(struct job *j, const char *file, int exit_code,
+                                                            const char *fmt, ...)
+{
+        size_t n;
+        va_list ap;
+
+        j->status = JOB_FAILED;
+        j->res.exit = exit_code;
+        j->res.code = -EINVAL;
+        snprintf(j->res.msg, sizeof(j->res.msg), "%s:%u: ", file, j->line);
+        n = strlen(j->res.msg);
+        va_start(ap, fmt);
+        vsnprintf(j->res.msg + n, sizeof(j->res.msg) - n, fmt, ap);
+        va_end(ap);
+}
+
+static const char *str_field(struct json_object *o, const char *key, bool *bad)
+{
+        struct json_object *v;
+
+        if (!json_object_object_get_ex(o, key, &v))
+                return NULL;
+        if (!json_object_is_type(v, json_type_string) || !json_object_get_string(v)[0]) {
+                *bad = true;
+                return NULL;
+        }
+        return json_object_get_string(v);
+}
+
+static bool uint_field(struct json_object *o, const char *key, uint64_t max, uint64_t *ret, bool *bad)
+{
+        struct json_object *v;
+        int64_t x;
+
+        if (!json_object_object_get_ex(o, key, &v))
+                return false;
+        x = json_object_get_int64(v);
+        if (!json_object_is_type(v, json_type_int) || x < 1 || (uint64_t)x > max) {
+                *bad = true;
+                return false;
+        }
+        *ret = (uint64_t)x;
+        return true;
+}
+
+/* Parses one job line; a bad line becomes a failed job with the reason. */
+static void parse_job(struct batch *b, const char *dir, const char *text, struct job *j)
+{
+        static const char *const keys[] = { "id", "scene", "out", "png", "spp", "width", "height", "seed",
+                                            "evaluator", "normalization", NULL };
+        struct json_tokener *tok = json_tokener_new_ex(8);
+        struct json_object *o;
+        const char *s;
+        bool bad = false;
+        uint64_t v;
+
+        render_args_init(&j->args);
+        json_tokener_set_flags(tok, JSON_TOKENER_STRICT);
+        o = json_tokener_parse_ex(tok, text, (int)strlen(text));
+        if (!o || json_tokener_get_error(tok) != json_tokener_success ||
+            json_tokener_get_parse_end(tok) != strlen(text)) {
+                job_error(j, b->file, EXIT_USAGE, "not a JSON object on one line");
+                goto out;
+        }
+        if (!json_object_is_type(o, json_type_object)) {
+                job_error(j, b->file, EXIT_USAGE, "a job must be a JSON object");
+                goto out;
+        }
+        json_object_object_foreach(o, key, val) {
+                bool ok = false;
+
+                (void)val;
+                for (size_t i = 0; keys[i] && !ok; i++)
+                        ok = strcmp(keys[i], key) == 0;
+                if (!ok) {
+                        job_error(j, b->file, EXIT_USAGE, "%s: unknown key", key);
+                        goto out;
+                }
+        }
+#define FIELD_ERROR(k) do { job_error(j, b->file, EXIT_USAGE, "%s: wrong type or value", (k)); goto out; } while (0)
+        if ((s = str_field(o, "id", &bad)))
+                j->id = strdup(s);
+        if (bad)
+                FIELD_ERROR("id");
+        if (!(s = str_field(o, "scene", &bad)))
+                FIELD_ERROR("scene");
+        j->scene = resolve(dir, s);
+        if (!(s = str_field(o, "out", &bad)))
+                FIELD_ERROR("out");
+        j->out = resolve(dir, s);
+        if ((s = str_field(o, "png", &bad)))
+                j->png = resolve(dir, s);
+        if (bad)
+                FIELD_ERROR("png");
+        if (uint_field(o, "spp", 1u << 20, &v, &bad))
+                j->args.spp = (uint32_t)v;
+        if (bad)
+                FIELD_ERROR("spp");
+        uint64_t w = 0, h = 0;
+        uint_field(o, "width", 16384, &w, &bad);
+        uint_field(o, "height", 16384, &h, &bad);
+        if (bad || (w == 0) != (h == 0))
+                FIELD_ERROR("width/height");
+        j->args.width = (uint32_t)w;
+        j->args.height = (uint32_t)h;
+        if (uint_field(o, "seed", INT64_MAX, &v, &bad)) {
+                j->args.seed = v;
+                j->args.seed_set = true;
+        }
+        if (bad)
+                FIELD_ERROR("seed");
+        if ((s = str_field(o, "evaluator", &bad)))
+                j->args.evaluator = strdup(s);
+        if (bad)
+                FIELD_ERROR("evaluator");
+        if ((s = str_field(o, "normalization", &bad)))
+                j->args.normalization = strdup(s);
+        if (bad)
+                FIELD_ERROR("normalization");
+#undef FIELD_ERROR
+        if (!j->scene || !j->out || (json_object_object_get_ex(o, "png", NULL) && !j->png)) {
+                job_error(j, b->file, EXIT_FAILED, "out of memory");
+                goto out;
+        }
+        j->args.scene = j->scene;
+        j->args.out = j->out;
+        j->args.png = j->png;
+out:
+        json_object_put(o);
+        json_tokener_free(tok);
+}
+
+static bool blank(const char *s)
+{
+        while (*s == ' ' || *s == '\t' || *s == '\r' || *s == '\n')
+                s++;
+        return *s == '\0' || *s == '#';
+}
+
+static int read_jobs(struct batch *b, FILE *f, const char *dir)
+{
+        char *line = NULL;
+        size_t cap = 0, alloc = 0;
+        ssize_t n;
+        unsigned lineno = 0;
+
+        while ((n = getline(&line, &cap, f)) >= 0) {
+                lineno++;
+                if (blank(line))
+                        continue;
+                if (b->n_jobs >= BATCH_MAX_JOBS) {
+                        say_error(b->o, "batch", "%s:%u: more than %u jobs", b->file, lineno, BATCH_MAX_JOBS);
+                        free(line);
+                        return -E2BIG;
+                }
+                if (b->n_jobs == alloc) {
+                        size_t na = alloc ? 2 * alloc : 16;
+                        struct job *nj = realloc(b->jobs, na * sizeof(*nj));
+
+                        if (!nj) {
+                                free(line);
+                                return -ENOMEM;
+                        }
+                        b->jobs = nj;
+                        alloc = na;
+                }
+                struct job *j = &b->jobs[b->n_jobs++];
+                memset(j, 0, sizeof(*j));
+                j->line = lineno;
+                if ((size_t)n > BATCH_MAX_LINE)
+                        job_error(j, b->file, EXIT_USAGE, "line longer than 64 KiB");
+                else
+                        parse_job(b, dir, line, j);
+        }
+        free(line);
+        return 0;
+}
+
+static bool exists(const char *path)
+{
+        struct stat st;
+
+        return path && stat(path, &st) == 0 && S_ISREG(st.st_mode);
+}
+
+/* One worker: takes jobs in order, keeps one connection (reconnecting
+ * after a failed one). */
+static void *worker(void *ud)
+{
+        struct batch *b = ud;
+        struct brdfc_conn *c = NULL;
+
+        for (;;) {
+                struct job *j = NULL;
+
+                pthread_mutex_lock(&b->lock);
+                while (b->next < b->n_jobs && !interrupted()) {
+                        struct job *k = &b->jobs[b->next++];
+
+                        if (k->status != JOB_PENDING)
+                                continue;
+                        if (!b->force && exists(k->out) && (!k->png || exists(k->png))) {
+                                k->status = JOB_SKIPPED;
+                                continue;
+                        }
+                        j = k;
+                        break;
+                }
+                pthread_mutex_unlock(&b->lock);
+                if (!j)
+                        break;
+                if (!c) {
+                        struct brdfc_error err = { 0 };
+                        int r = brdfc_connect(b->o->socket, "brdfctl-batch", &c, &err);
+
+                        if (r < 0) {
+                                j->status = JOB_FAILED;
+                                j->res.exit = exit_of_error(r);
+                                j->res.code = r;
+                                snprintf(j->res.msg, sizeof(j->res.msg), "%s", err.msg);
+                                c = NULL;
+                                continue;
+                        }
+                        if (b->o->timeout_ms > 0)
+                                brdfc_set_timeout(c, b->o->timeout_ms);
+                }
+                struct progress p = { .on = false };
+                run_render(b->o, c, &j->args, &p, &j->res);
+                j->status = j->res.exit == EXIT_OK ? JOB_OK : JOB_FAILED;
+                if (j->res.exit == EXIT_UNREACHABLE) {
+                        brdfc_close(c);
+                        c = NULL;
+                }
+                pthread_mutex_lock(&b->lock);
+                b->done++;
+                if (b->o->progress && isatty(STDERR_FILENO))
+                        fprintf(stderr, "\r\033[Kbatch: %zu of %zu jobs rendered", b->done, b->n_jobs);
+                pthread_mutex_unlock(&b->lock);
+        }
+        brdfc_close(c);
+        return NULL;
+}
+
+static const char *status_name(enum job_status s)
+{
+        static const char *const names[] = { "not-run", "ok", "skipped", "failed" };
+
+        return names[s];
+}
+
+static struct json_object *job_json(const struct job *j)
+{
+        struct json_object *o = json_object_new_object();
+
+        json_object_object_add(o, "line", json_object_new_int((int)j->line));
+        json_object_object_add(o, "id", j->id ? json_object_new_string(j->id) : NULL);
+        json_object_object_add(o, "status", json_object_new_string(status_name(j->status)));
+        json_object_object_add(o, "scene", j->scene ? json_object_new_string(j->scene) : NULL);
+        json_object_object_add(o, "out", j->out ? json_object_new_string(j->out) : NULL);
+        json_object_object_add(o, "png", j->png ? json_object_new_string(j->png) : NULL);
+        if (j->status == JOB_FAILED) {
+                struct json_object *e = json_object_new_object();
+
+                json_object_object_add(e, "exit_code", json_object_new_int(j->res.exit));
+                json_object_object_add(e, "errno", json_object_new_int(-j->res.code));
+                json_object_object_add(e, "message", json_object_new_string(j->res.msg));
+                json_object_object_add(o, "error", e);
+        }
+        if (j->status == JOB_OK && j->res.json) {
+                struct json_object *v;
+
+                if (json_object_object_get_ex(j->res.json, "scene_id", &v))
+                        json_object_object_add(o, "scene_id", json_object_get(v));
+                if (json_object_object_get_ex(j->res.json, "report", &v))
+                        json_object_object_add(o, "report", json_object_get(v));
+        }
+        return o;
+}
+
+static int report(struct batch *b)
+{
+        size_t n[4] = { 0 }, unreachable = 0;
+        struct json_object *arr = b->o->json ? json_object_new_array() : NULL;
+        int ex;
+
+        if (b->o->progress && isatty(STDERR_FILENO) && b->done)
+                fputs("\r\033[K", stderr);
+        for (size_t i = 0; i < b->n_jobs; i++) {
+                const struct job *j = &b->jobs[i];
+
+                n[j->status]++;
+                if (j->status == JOB_FAILED) {
+                        say_error(b->o, "batch", "%s:%u%s%s: %s", b->file, j->line, j->id ? " " : "",
+                                  j->id ? j->id : "", j->res.msg);
+                        unreachable += j->res.exit == EXIT_UNREACHABLE;
+                }
+                if (arr)
+                        json_object_array_add(arr, job_json(j));
+        }
+        bool all_ok = n[JOB_FAILED] == 0 && n[JOB_PENDING] == 0;
+        ex = all_ok ? EXIT_OK : interrupted() ? EXIT_INTERRUPTED
+                 : (unreachable && unreachable == n[JOB_FAILED]) ? EXIT_UNREACHABLE : EXIT_FAILED;
+        if (arr) {
+                struct json_object *j = json_object_new_object(), *s = json_object_new_object();
+
+                json_object_object_add(j, "ok", json_object_new_boolean(all_ok));
+                json_object_object_add(j, "command", json_object_new_string("batch"));
+                json_object_object_add(j, "jobs", arr);
+                json_object_object_add(s, "total", json_object_new_uint64(b->n_jobs));
+                json_object_object_add(s, "ok", json_object_new_uint64(n[JOB_OK]));
+                json_object_object_add(s, "skipped", json_object_new_uint64(n[JOB_SKIPPED]));
+                json_object_object_add(s, "failed", json_object_new_uint64(n[JOB_FAILED]));
+                json_object_object_add(s, "not_run", json_object_new_uint64(n[JOB_PENDING]));
+                json_object_object_add(s, "exit_code", json_object_new_int(ex));
+                json_object_object_add(j, "summary", s);
+                print_json(j);
+        } else if (!all_ok) {
+                fprintf(stderr, "batch: %zu jobs: %zu ok, %zu skipped, %zu failed, %zu not run\n", b->n_jobs,
+                        n[JOB_OK], n[JOB_SKIPPED], n[JOB_FAILED], n[JOB_PENDING]);
+        }
+        return ex;
+}
+
+static void free_jobs(struct batch *b)
+{
+        for (size_t i = 0; i < b->n_jobs; i++) {
+                struct job *j = &b->jobs[i];
+
+                free(j->id);
+                free(j->scene);
+                free(j->out);
+                free(j->png);
+                free((char *)j->args.evaluator);
+                free((char *)j->args.normalization);
+                json_object_put(j->res.json);
+        }
+        free(b->jobs);
+}
+
+static int run_batch(struct batch *b, int parallel)
+{
+        pthread_t th[BATCH_MAX_PARALLEL];
+        int started = 0;
+
+        cancel_on_signal(NULL);
+        if ((size_t)parallel > b->n_jobs)
+                parallel = b->n_jobs ? (int)b->n_jobs : 1;
+        for (int i = 0; i < parallel; i++)
+                if (pthread_create(&th[i], NULL, worker, b) == 0)
+                        started++;
+        if (started == 0)
+                worker(b);
+        for (int i = 0; i < started; i++)
+                pthread_join(th[i], NULL);
+        return report(b);
+}
+
+int cmd_batch(struct opts *o, int argc, char **argv)
+{
+        static const char usage[] =
+                "usage: brdfctl batch [-j N] [--force] [--json] JOBS.jsonl\n"
+                "Runs one render per line of JOBS.jsonl, e.g.\n"
+                "  {\"scene\": \"femur.json\", \"out\": \"femur-64.exr\", \"png\": \"femur-64.png\", \"spp\": 64}\n"
+                "keys: scene, out (required), png, id, spp, width, height, seed, evaluator,\n"
+                "normalization; paths relative to the job file. Blank lines and lines\n"
+                "starting with # are ignored.\n"
+                "  -j, --jobs N   renders in flight at once (1..64, default 2)\n"
+                "  -f, --force    also run jobs whose outputs exist (default: skip them,\n"
+                "                 so an interrupted batch resumes where it stopped)\n"
+                "Exit 0 when every job succeeded or was skipped, 1 when one failed (3 when\n"
+                "all failures were an unreachable daemon, 130 when interrupted).\n";
+        static const struct option own[] = {
+                { "jobs", required_argument, NULL, 'j' },
+                { "force", no_argument, NULL, 'f' },
+                { NULL, 0, NULL, 0 },
+        };
+        struct batch b = { .o = o, .lock = PTHREAD_MUTEX_INITIALIZER };
+        int ex = EXIT_OK, c, parallel = 2;
+        char *dir, *slash, *end;
+        FILE *f;
+
+        while ((c = common_getopt(o, argc, argv, "j:f", own, &ex)) != -1) {
+                if (c == 'h') {
+                        fputs(usage, stdout);
+                        return EXIT_OK;
+                }
+                if (c == 'f') {
+                        b.force = true;
+                } else if (c == 'j') {
+                        long v = strtol(optarg, &end, 10);
+
+                        if (*end || end == optarg || v < 1 || v > BATCH_MAX_PARALLEL) {
+                                say_error(o, "batch", "-j: must be 1..%d, got \"%s\"", BATCH_MAX_PARALLEL, optarg);
+                                return EXIT_USAGE;
+                        }
+                        parallel = (int)v;
+                } else {
+                        return ex ? ex : EXIT_USAGE;
+                }
+        }
+        if (argc - optind != 1) {
+                say_error(o, "batch", "expected one job file (see brdfctl batch --help)");
+                return EXIT_USAGE;
+        }
+        b.file = argv[optind];
+        f = strcmp(b.file, "-") == 0 ? stdin : fopen(b.file, "re");
+        if (!f) {
+                say_error(o, "batch", "%s: %s", b.file, strerror(errno));
+                return EXIT_USAGE;
+        }
+        dir = strdup(strcmp(b.file, "-") == 0 ? "" : b.file);
+        if (!dir) {
+                if (f != stdin)
+                        fclose(f);
+                return EXIT_FAILED;
+        }
+        slash = strrchr(dir, '/');
+        if (slash)
+                slash[slash == dir ? 1 : 0] = '\0';
+        else
+                dir[0] = '\0';
+        int r = read_jobs(&b, f, dir);
+        if (f != stdin)
+                fclose(f);
+        free(dir);
+        ex = r < 0 ? EXIT_FAILED : run_batch(&b, parallel);
+        free_jobs(&b);
+        return ex;
+}

@@ -1,0 +1,49 @@
+/* One render of a scene file to its outputs: shared by render, demo and
+ * batch (which runs many on worker threads, one connection each). */
+#ifndef BRDFCTL_RENDER_JOB_H
+#define BRDFCTL_RENDER_JOB_H
+
+#include <stdbool.h>
+#include <getopt.h>
+#include <stdint.h>
+
+#include <json-c/json.h>
+
+#include "brdfctl.h"
+
+enum { OPT_PNG = 2000, OPT_EXPOSURE, OPT_SPP, OPT_SIZE, OPT_EVALUATOR, OPT_NORMALIZATION, OPT_SEED };
+
+struct render_args {
+        const char *scene;    /* scene file */
+        const char *out;      /* EXR path; NULL: the scene's output.exr, else <stem>.exr */
+        const char *png;      /* PNG path; NULL: the scene's output.png, or none */
+        bool preview;         /* PNG beside the EXR (same name, .png) */
+        double exposure;      /* PNG exposure in stops */
+        uint32_t spp, width, height; /* 0: the scene's */
+        const char *evaluator, *normalization; /* NULL: the scene's */
+        uint64_t seed;
+        bool seed_set;
+};
+
+struct job_result {
+        int exit;          /* EXIT_* */
+        int code;          /* negative errno of the failure, 0 */
+        char msg[512];     /* what failed, for stderr or the batch JSON */
+        struct json_object *json; /* on success: what was done */
+};
+
+void render_args_init(struct render_args *a);
+
+/* Parses the options render, demo and batch share into a; returns 1 if c
+ * was one of them, 0 if not, -1 on a bad value (message printed). */
+int render_option(const struct opts *o, const char *cmd, struct render_args *a, int c,
+                  const char *arg);
+extern const struct option render_long_options[];
+#define RENDER_SHORT_OPTIONS "o:p"
+
+/* Loads, uploads, renders and writes; c is an open connection. progress
+ * may be NULL. */
+void run_render(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,
+                struct progress *progress, struct job_result *ret);
+
+#endif
