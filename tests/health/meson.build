@@ -52,3 +52,21 @@ if python3.found()
             meson.project_source_root() / 'daemon' / 'health' / 'modbus.h'],
     suite : 'unit', timeout : 30)
 endif
+
+# The real daemon: notify/watchdog, registers vs Stats, stalled Modbus
+# clients, socket activation (suite integration).
+socket_activate = find_program('systemd-socket-activate', required : false)
+if python3.found() and mbpoll.found() and is_variable('brdfd_exe')
+  daemon_health_args = [files('test_daemon_health.py'), '--brdfd', brdfd_exe.full_path(),
+                        '--mbpoll', mbpoll.full_path()]
+  daemon_health_depends = [brdfd_exe]
+  if is_variable('brdfctl')
+    daemon_health_args += ['--brdfctl', brdfctl.full_path()]
+    daemon_health_depends += [brdfctl]
+  endif
+  if socket_activate.found()
+    daemon_health_args += ['--socket-activate', socket_activate.full_path()]
+  endif
+  test('health-daemon', python3, args : daemon_health_args, depends : daemon_health_depends,
+    suite : 'integration', timeout : 600, is_parallel : false)
+endif
