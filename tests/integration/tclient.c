@@ -1,0 +1,592 @@
+#include "tclient.h"
+
+#include <errno.h>
+#include <fcntl.h>
+#include <math.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/un.h>
+#include <sys/wait.h>
+#include <time.h>
+#include <unistd.h>
+
+int tc_failures;
+static const char *brdfd_path = "brdfd";
+
+/* Replies can take long under ASan on a loaded 2-core machine. */
+#define RECV_TIMEOUT_S 120
+
+void tc_init(int argc, char **argv)
+{
+        if (argc > 1)
+                brdfd_path = argv[1];
+        signal(SIGPIPE, SIG_IGN);
+}
+
+const char *tc_brdfd_path(void)
+{
+        return brdfd_path;
+}
+
+uint64_t tc_now_usec(void)
+{
+        struct timespec ts;
+
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
+}
+
+int daemon_write_conf(struct daemon_proc *d, const char *conf_text)
+{
+        FILE *f = fopen(d->conf, "w");
+
+        if (!f)
+                return -errno;
+        if (conf_text)
+                fputs(conf_text, f);
+        fclose(f);
+        return 0;
+}
+
+static int notify_open(struct daemon_proc *d, char *path, size_t len)
+{
+        struct sockaddr_un sa = { .sun_family = AF_UNIX };
+        int fd = socket(AF_UNIX, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+
+        snprintf(path, len, "%s/notify", d->dir);
+        snprintf(sa.sun_path, sizeof(sa.sun_path), "%.100s", path);
+        if (fd < 0 || bind(fd, (struct sockaddr *)&sa, sizeof(sa)) < 0)
+                return -errno;
+        return fd;
+}
+
+int daemon_wait_notify(struct daemon_proc *d, const char *what, int timeout_ms)
+{
+        uint64_t end = tc_now_usec() + (uint64_t)timeout_ms * 1000u;
+        char buf[4096];
+
+        for (;;) {
+                struct pollfd p = { .fd = d->notify_fd, .events = POLLIN };
+                int64_t left = (int64_t)(end - tc_now_usec()) / 1000;
+                int status;
+                ssize_t n;
+
+                if (left <= 0)
+                        return -ETIMEDOUT;
+                if (poll(&p, 1, left > 200 ? 200 : (int)left) > 0) {
+                        n = recv(d->notify_fd, buf, sizeof(buf) - 1, 0);
+                        if (n > 0) {
+                                buf[n] = '\0';
+                                if (strstr(buf, what))
+                                        return 0;
+                        }
+                        continue;
+                }
+                /* The 200 ms poll slices only exist to notice a daemon that
+                 * died before it said READY. */
+                if (waitpid(d->pid, &status, WNOHANG) == d->pid) {
+                        d->pid = 0;
+                        return -ECHILD;
+                }
+        }
+}
+
+int daemon_start(struct daemon_proc *d, const char *conf_text, const char *const *extra)
+{
+        char notify_path[256];
+        const char *argv[32];
+        int n = 0, r;
+
+        memset(d, 0, sizeof(*d));
+        snprintf(d->dir, sizeof(d->dir), "/tmp/brdfd-it-XXXXXX");
+        if (!mkdtemp(d->dir))
+                return -errno;
+        /* Searchable by others: the peer-credential tests connect as nobody. */
+        chmod(d->dir, 0711);
+        snprintf(d->sock, sizeof(d->sock), "%s/brdfd.sock", d->dir);
+        snprintf(d->conf, sizeof(d->conf), "%s/brdfd.conf", d->dir);
+        snprintf(d->log, sizeof(d->log), "%s/brdfd.log", d->dir);
+        r = daemon_write_conf(d, conf_text);
+        if (r < 0)
+                return r;
+        d->notify_fd = notify_open(d, notify_path, sizeof(notify_path));
+        if (d->notify_fd < 0)
+                return d->notify_fd;
+        argv[n++] = brdfd_path;
+        argv[n++] = "--socket";
+        argv[n++] = d->sock;
+        argv[n++] = "--config";
+        argv[n++] = d->conf;
+        for (int i = 0; extra && extra[i] && n < 30; i++)
+                argv[n++] = extra[i];
+        argv[n] = NULL;
+        d->pid = fork();
+        if (d->pid < 0)
+                return -errno;
+        if (d->pid == 0) {
+                int lfd = open(d->log, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+
+                if (lfd >= 0)
+                        dup2(lfd, 2);
+                setenv("NOTIFY_SOCKET", notify_path, 1);
+                unsetenv("LISTEN_FDS");
+                unsetenv("LISTEN_PID");
+                execv(argv[0], (char *const *)argv);
+                _exit(127);
+        }
+        r = daemon_wait_notify(d, "READY=1", 60000);
+        if (r < 0) {
+                fprintf(stderr, "daemon did not become ready: %s\n", strerror(-r));
+                daemon_dump_log(d);
+        }
+        return r;
+}
+
+int daemon_stop(struct daemon_proc *d, int sig, int timeout_ms)
+{
+        uint64_t end = tc_now_usec() + (uint64_t)timeout_ms * 1000u;
+        int status;
+
+        if (d->pid <= 0)
+                return -ECHILD;
+        kill(d->pid, sig ? sig : SIGTERM);
+        /* waitpid has no timeout; poll it (test-side only). */
+        while (tc_now_usec() < end) {
+                pid_t p = waitpid(d->pid, &status, WNOHANG);
+
+                if (p == d->pid) {
+                        d->pid = 0;
+                        if (WIFEXITED(status))
+                                return WEXITSTATUS(status);
+                        return 128 + WTERMSIG(status);
+                }
+                usleep(20000);
+        }
+        kill(d->pid, SIGKILL);
+        waitpid(d->pid, &status, 0);
+        d->pid = 0;
+        return -ETIMEDOUT;
+}
+
+void daemon_dump_log(const struct daemon_proc *d)
+{
+        char line[1024];
+        FILE *f = fopen(d->log, "r");
+
+        if (!f)
+                return;
+        fprintf(stderr, "---- %s ----\n", d->log);
+        while (fgets(line, sizeof(line), f))
+                fputs(line, stderr);
+        fprintf(stderr, "----\n");
+        fclose(f);
+}
+
+void daemon_cleanup(struct daemon_proc *d)
+{
+        char cmd[300];
+
+        if (d->pid > 0)
+                daemon_stop(d, SIGKILL, 10000);
+        if (tc_failures)
+                daemon_dump_log(d);
+        if (d->notify_fd > 0)
+                close(d->notify_fd);
+        if (d->dir[0]) {
+                snprintf(cmd, sizeof(cmd), "rm -rf '%s'", d->dir);
+                if (system(cmd) != 0)
+                        fprintf(stderr, "cleanup of %s failed\n", d->dir);
+        }
+}
+
+int tc_connect(const char *path)
+{
+        struct sockaddr_un sa = { .sun_family = AF_UNIX };
+        struct timeval tv = { .tv_sec = RECV_TIMEOUT_S };
+        int fd = socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+
+        snprintf(sa.sun_path, sizeof(sa.sun_path), "%.100s", path);
+        if (fd < 0)
+                return -errno;
+        if (connect(fd, (struct sockaddr *)&sa, sizeof(sa)) < 0) {
+                int r = -errno;
+
+                close(fd);
+                return r;
+        }
+        setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof(tv));
+        setsockopt(fd, SOL_SOCKET, SO_SNDTIMEO, &tv, sizeof(tv));
+        return fd;
+}
+
+int tc_send(int fd, const Env *env)
+{
+        return frame_send(fd, env, FRAME_MAX_CEILING);
+}
+
+int tc_send_raw(int fd, const void *buf, size_t len)
+{
+        return frame_write_all(fd, buf, len);
+}
+
+Env *tc_recv(int fd)
+{
+        Env *e = NULL;
+        int r = frame_recv(fd, FRAME_MAX_CEILING, &e);
+
+        return r < 0 ? NULL : e;
+}
+
+Env *tc_expect(int fd, uint64_t id, int body_case)
+{
+        for (;;) {
+                Env *e = tc_recv(fd);
+
+                if (!e) {
+                        fprintf(stderr, "expected %s for request %llu: connection closed/timeout\n",
+                                frame_body_name(body_case), (unsigned long long)id);
+                        return NULL;
+                }
+                if (e->request_id == id && (int)e->body_case == body_case)
+                        return e;
+                if (e->request_id == id && e->body_case == BRDFD__V1__ENVELOPE__BODY_ERROR) {
+                        fprintf(stderr, "expected %s for request %llu, got error %d: %s\n",
+                                frame_body_name(body_case), (unsigned long long)id, e->error->code,
+                                e->error->message);
+                        frame_envelope_free(e);
+                        return NULL;
+                }
+                frame_envelope_free(e);
+        }
+}
+
+bool tc_expect_error(int fd, uint64_t id, int code, const char *needle)
+{
+        for (;;) {
+                Env *e = tc_recv(fd);
+                bool ok;
+
+                if (!e) {
+                        fprintf(stderr, "expected error %d for request %llu: closed/timeout\n", code,
+                                (unsigned long long)id);
+                        return false;
+                }
+                if (e->request_id != id || e->body_case != BRDFD__V1__ENVELOPE__BODY_ERROR) {
+                        bool other = e->request_id != id || e->body_case == BRDFD__V1__ENVELOPE__BODY_PROGRESS;
+
+                        if (!other)
+                                fprintf(stderr, "expected error %d for request %llu, got %s\n", code,
+                                        (unsigned long long)id, frame_body_name(e->body_case));
+                        frame_envelope_free(e);
+                        if (!other)
+                                return false;
+                        continue;
+                }
+                ok = (int)e->error->code == code &&
+                     (!needle || strstr(e->error->message, needle) || strstr(e->error->field, needle));
+                if (!ok)
+                        fprintf(stderr, "request %llu: expected error %d containing \"%s\", got %d \"%s\" (field \"%s\")\n",
+                                (unsigned long long)id, code, needle ? needle : "", e->error->code,
+                                e->error->message, e->error->field);
+                frame_envelope_free(e);
+                return ok;
+        }
+}
+
+bool tc_hello(int fd)
+{
+        Env env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__Hello h = BRDFD__V1__HELLO__INIT;
+        Env *r;
+        bool ok;
+
+        h.protocol_version = BRDFD_PROTOCOL_VERSION;
+        h.client_name = "integration-test";
+        env.request_id = 1;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO;
+        env.hello = &h;
+        if (tc_send(fd, &env) < 0)
+                return false;
+        r = tc_expect(fd, 1, BRDFD__V1__ENVELOPE__BODY_HELLO_REPLY);
+        ok = r && r->hello_reply->protocol_version == BRDFD_PROTOCOL_VERSION;
+        frame_envelope_free(r);
+        return ok;
+}
+
+bool tc_wait_closed(int fd, int timeout_ms)
+{
+        uint64_t end = tc_now_usec() + (uint64_t)timeout_ms * 1000u;
+        char buf[4096];
+
+        while (tc_now_usec() < end) {
+                struct pollfd p = { .fd = fd, .events = POLLIN };
+                ssize_t n;
+
+                if (poll(&p, 1, (int)((end - tc_now_usec()) / 1000) + 1) <= 0)
+                        continue;
+                n = recv(fd, buf, sizeof(buf), MSG_DONTWAIT);
+                if (n == 0 || (n < 0 && errno != EAGAIN && errno != EINTR))
+                        return true;
+        }
+        return false;
+}
+
+void tc_mesh_grid(struct tc_mesh *m, unsigned n, float z)
+{
+        unsigned nv = (n + 1) * (n + 1), k = 0;
+
+        m->nv = nv;
+        m->nt = 2 * n * n;
+        m->pos = malloc(3 * sizeof(float) * nv);
+        m->idx = malloc(3 * sizeof(uint32_t) * m->nt);
+        for (unsigned y = 0; y <= n; y++)
+                for (unsigned x = 0; x <= n; x++) {
+                        float *p = &m->pos[3 * (y * (n + 1) + x)];
+
+                        p[0] = -1.0f + 2.0f * (float)x / (float)n;
+                        p[1] = -1.0f + 2.0f * (float)y / (float)n;
+                        p[2] = z;
+                }
+        for (unsigned y = 0; y < n; y++)
+                for (unsigned x = 0; x < n; x++) {
+                        uint32_t a = y * (n + 1) + x, b = a + 1, c = a + n + 1, d = c + 1;
+
+                        m->idx[k++] = a, m->idx[k++] = b, m->idx[k++] = d;
+                        m->idx[k++] = a, m->idx[k++] = d, m->idx[k++] = c;
+                }
+}
+
+void tc_mesh_sphere(struct tc_mesh *m, unsigned tris, float r)
+{
+        unsigned stacks = 2, slices;
+        unsigned k = 0;
+
+        while (2u * stacks * stacks * 2u < tris)
+                stacks++;
+        slices = 2 * stacks;
+        m->nv = (stacks + 1) * (slices + 1);
+        m->nt = 2 * stacks * slices;
+        m->pos = malloc(3 * sizeof(float) * m->nv);
+        m->idx = malloc(3 * sizeof(uint32_t) * m->nt);
+        for (unsigned i = 0; i <= stacks; i++) {
+                double th = M_PI * i / stacks;
+
+                for (unsigned j = 0; j <= slices; j++) {
+                        double ph = 2 * M_PI * j / slices;
+                        float *p = &m->pos[3 * (i * (slices + 1) + j)];
+
+                        p[0] = (float)(r * sin(th) * cos(ph));
+                        p[1] = (float)(r * cos(th));
+                        p[2] = (float)(r * sin(th) * sin(ph));
+                }
+        }
+        for (unsigned i = 0; i < stacks; i++)
+                for (unsigned j = 0; j < slices; j++) {
+                        uint32_t a = i * (slices + 1) + j, b = a + 1, c = a + slices + 1, d = c + 1;
+
+                        m->idx[k++] = a, m->idx[k++] = c, m->idx[k++] = b;
+                        m->idx[k++] = b, m->idx[k++] = c, m->idx[k++] = d;
+                }
+}
+
+void tc_mesh_free(struct tc_mesh *m)
+{
+        free(m->pos);
+        free(m->idx);
+        m->pos = NULL;
+        m->idx = NULL;
+}
+
+int tc_upload_begin(int fd, uint64_t id, const struct tc_mesh *m)
+{
+        Env env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__UploadSceneBegin b = BRDFD__V1__UPLOAD_SCENE_BEGIN__INIT;
+        Brdfd__V1__MeshHeader h = BRDFD__V1__MESH_HEADER__INIT, *hp = &h;
+
+        h.vertex_count = m->nv;
+        h.triangle_count = m->nt;
+        b.n_meshes = 1;
+        b.meshes = &hp;
+        env.request_id = id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_BEGIN;
+        env.upload_begin = &b;
+        return tc_send(fd, &env);
+}
+
+int tc_upload_chunk(int fd, uint64_t id, int kind, uint64_t offset, const void *data, size_t n)
+{
+        Env env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__UploadSceneChunk ch = BRDFD__V1__UPLOAD_SCENE_CHUNK__INIT;
+
+        ch.mesh = 0;
+        ch.kind = kind;
+        ch.offset = offset;
+        if (kind == BRDFD__V1__ARRAY_KIND__ARRAY_INDICES) {
+                ch.indices = (uint32_t *)data;
+                ch.n_indices = n;
+        } else {
+                ch.floats = (float *)data;
+                ch.n_floats = n;
+        }
+        env.request_id = id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_CHUNK;
+        env.upload_chunk = &ch;
+        return tc_send(fd, &env);
+}
+
+Env *tc_upload(int fd, uint64_t id, const struct tc_mesh *m, unsigned chunk)
+{
+        Env env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__UploadSceneEnd end = BRDFD__V1__UPLOAD_SCENE_END__INIT;
+        uint64_t np = 3ull * m->nv, ni = 3ull * m->nt;
+
+        if (tc_upload_begin(fd, id, m) < 0)
+                return NULL;
+        for (uint64_t o = 0; o < np; o += chunk)
+                if (tc_upload_chunk(fd, id, BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS, o, m->pos + o,
+                                    np - o < chunk ? np - o : chunk) < 0)
+                        return NULL;
+        for (uint64_t o = 0; o < ni; o += chunk)
+                if (tc_upload_chunk(fd, id, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, o, m->idx + o,
+                                    ni - o < chunk ? ni - o : chunk) < 0)
+                        return NULL;
+        env.request_id = id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_END;
+        env.upload_end = &end;
+        if (tc_send(fd, &env) < 0)
+                return NULL;
+        return tc_expect(fd, id, BRDFD__V1__ENVELOPE__BODY_UPLOAD_REPLY);
+}
+
+void tc_render_init(struct tc_render *t, const char *scene_id, const char *model, double n,
+                    unsigned w, unsigned h)
+{
+        memset(t, 0, sizeof(*t));
+        brdfd__v1__render_request__init(&t->rr);
+        brdfd__v1__material__init(&t->mat);
+        brdfd__v1__color__init(&t->kd);
+        brdfd__v1__color__init(&t->ks);
+        brdfd__v1__color__init(&t->amb);
+        brdfd__v1__color__init(&t->inten);
+        brdfd__v1__light__init(&t->light);
+        brdfd__v1__vec3__init(&t->lpos);
+        brdfd__v1__vec3__init(&t->eye);
+        brdfd__v1__vec3__init(&t->at);
+        brdfd__v1__vec3__init(&t->up);
+        brdfd__v1__camera__init(&t->cam);
+        brdfd__v1__integrator__init(&t->integ);
+        brdfd__v1__shading__init(&t->shading);
+        brdfd__v1__output__init(&t->out);
+        t->rr.scene_case = BRDFD__V1__RENDER_REQUEST__SCENE_SCENE_ID;
+        t->rr.scene_id = (char *)scene_id;
+        t->mat.model = (char *)model;
+        t->mat.n = n;
+        t->kd.r = t->kd.g = t->kd.b = 0.5;
+        t->ks.r = t->ks.g = t->ks.b = 0.4;
+        t->mat.kd = &t->kd;
+        t->mat.ks = &t->ks;
+        t->matp = &t->mat;
+        t->rr.materials = &t->matp;
+        t->rr.n_materials = 1;
+        t->light.kind = BRDFD__V1__LIGHT_KIND__LIGHT_POINT;
+        t->lpos.x = 0.5, t->lpos.y = 0.5, t->lpos.z = 3;
+        t->light.position = &t->lpos;
+        t->inten.r = t->inten.g = t->inten.b = 10;
+        t->light.intensity = &t->inten;
+        t->lightp = &t->light;
+        t->rr.lights = &t->lightp;
+        t->rr.n_lights = 1;
+        t->eye.z = 4;
+        t->up.y = 1;
+        t->cam.eye = &t->eye;
+        t->cam.look_at = &t->at;
+        t->cam.up = &t->up;
+        t->cam.fov_deg = 40;
+        t->cam.width = w;
+        t->cam.height = h;
+        t->rr.camera = &t->cam;
+        t->integ.name = "direct";
+        t->integ.spp = 1;
+        t->rr.integrator = &t->integ;
+        t->rr.shading = &t->shading;
+        t->out.format = BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT;
+        t->out.compression = "none";
+        t->rr.output = &t->out;
+        t->amb.r = t->amb.g = t->amb.b = 0.05;
+        t->rr.ambient = &t->amb;
+}
+
+int tc_send_render(int fd, uint64_t id, struct tc_render *t)
+{
+        Env env = BRDFD__V1__ENVELOPE__INIT;
+
+        env.request_id = id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_RENDER;
+        env.render = &t->rr;
+        return tc_send(fd, &env);
+}
+
+uint8_t *tc_collect_image(int fd, uint64_t id, size_t *ret_len, unsigned *ret_progress)
+{
+        uint8_t *img = NULL;
+        size_t total = 0, have = 0;
+        unsigned progress = 0;
+
+        for (;;) {
+                Env *e = tc_recv(fd);
+
+                if (!e) {
+                        fprintf(stderr, "render %llu: connection closed/timeout\n", (unsigned long long)id);
+                        free(img);
+                        return NULL;
+                }
+                if (e->request_id != id) {
+                        frame_envelope_free(e);
+                        continue;
+                }
+                switch (e->body_case) {
+                case BRDFD__V1__ENVELOPE__BODY_PROGRESS:
+                        progress++;
+                        break;
+                case BRDFD__V1__ENVELOPE__BODY_IMAGE_HEADER:
+                        total = e->image_header->total_bytes;
+                        free(img);
+                        img = malloc(total ? total : 1);
+                        break;
+                case BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK:
+                        if (!img || e->image_chunk->offset != have ||
+                            have + e->image_chunk->data.len > total) {
+                                fprintf(stderr, "render %llu: chunk out of order\n", (unsigned long long)id);
+                                frame_envelope_free(e);
+                                free(img);
+                                return NULL;
+                        }
+                        memcpy(img + have, e->image_chunk->data.data, e->image_chunk->data.len);
+                        have += e->image_chunk->data.len;
+                        break;
+                case BRDFD__V1__ENVELOPE__BODY_RENDER_DONE:
+                        frame_envelope_free(e);
+                        if (ret_progress)
+                                *ret_progress = progress;
+                        if (have != total) {
+                                free(img);
+                                return NULL;
+                        }
+                        *ret_len = have;
+                        return img ? img : malloc(1);
+                case BRDFD__V1__ENVELOPE__BODY_ERROR:
+                        fprintf(stderr, "render %llu: error %d: %s\n", (unsigned long long)id,
+                                e->error->code, e->error->message);
+                        frame_envelope_free(e);
+                        free(img);
+                        return NULL;
+                default:
+                        break;
+                }
+                frame_envelope_free(e);
+        }
+}
