@@ -2,12 +2,24 @@
 # benchmarks. Each module adds its sources here.
 core_sources = files(
   'error.c',
+  # brdf (engineer "brdf"): lobes, evaluators, normalization, sampling
+  'brdf.c',
+  'brdf_norm.c',
+  'brdf_batch.c',
+  'brdf_sample.c',
+  'brdf_quad.c',
   # render (engineer "render"): scene, renderer, image, EXR/PNG writers
   'atomicfile.c',
   'image.c',
   'exr.c',
   'png.c',
   'scene.c',
+  'camera.c',
+  'light.c',
+  'render_plan.c',
+  'render.c',
+  'render_direct.c',
+  'render_path.c',
 )
 
 core_deps = [m_dep, thread_dep, embree_dep, openexr_dep, png_dep]
