@@ -97,17 +97,20 @@ static int raw_connect(void)
         return fd;
 }
 
-/* Milliseconds until fd reads EOF (the server closed it), -1 if data came
- * or nothing happened within limit_ms. */
+/* Milliseconds until the server closed fd (EOF, or a reset when it was
+ * closed still unaccepted in the backlog), -1 if data came or nothing
+ * happened within limit_ms. */
 static long wait_eof(int fd, int limit_ms)
 {
         uint64_t t0 = stats_now_usec();
         struct pollfd p = { .fd = fd, .events = POLLIN };
+        ssize_t r;
         char c;
 
         if (poll(&p, 1, limit_ms) != 1)
                 return -1;
-        if (recv(fd, &c, 1, 0) != 0)
+        r = recv(fd, &c, 1, 0);
+        if (r > 0 || (r < 0 && errno != ECONNRESET))
                 return -1;
         return (long)((stats_now_usec() - t0) / 1000);
 }
@@ -357,6 +360,47 @@ static void test_stalls_and_limits(void)
         close(silent);
 }
 
+/* A client that sends requests and never reads the replies: once the
+ * server's send buffer to it is full the server drops it rather than
+ * block, and mbpoll is answered meanwhile. */
+static void test_reader_that_never_reads(void)
+{
+        static char out[16384];
+        const char *quick[] = { "-a", "1", "-t", "3", "-r", "1", "-c", "27", "-o", "2", "127.0.0.1", NULL };
+        uint8_t req[12 * 64];
+        int fd = raw_connect(), small = 4096;
+        size_t sent = 0, n = 0;
+        uint64_t t0 = stats_now_usec();
+        bool closed = false;
+
+        setsockopt(fd, SOL_SOCKET, SO_RCVBUF, &small, sizeof(small));
+        for (unsigned i = 0; i < 64; i++)
+                n += read_req(req + n, (uint16_t)i, 1, 0x04, 0, MODBUS_REG_COUNT);
+        /* Each 12-byte request asks for a 63-byte reply: the replies fill
+         * the server's send buffer long before our requests fill ours. */
+        while (!closed && stats_now_usec() - t0 < 20000000u) {
+                ssize_t r = send(fd, req, n, MSG_DONTWAIT | MSG_NOSIGNAL);
+
+                if (r > 0) {
+                        sent += (size_t)r;
+                } else if (r < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
+                        struct pollfd p = { .fd = fd, .events = POLLOUT };
+                        /* Either our buffer drains (the server reads on) or
+                         * the server closes us (POLLHUP/POLLERR). */
+                        if (poll(&p, 1, 1000) == 1 && (p.revents & (POLLHUP | POLLERR)))
+                                closed = true;
+                } else {
+                        closed = true; /* EPIPE/ECONNRESET: dropped */
+                }
+        }
+        CHECK(closed);
+        fprintf(stderr, "non-reading client dropped after %zu request bytes, %.2f s\n", sent,
+                (double)(stats_now_usec() - t0) / 1e6);
+        CHECK_EQ(run_mbpoll(out, sizeof(out), quick), 0);
+        CHECK_EQ(mbpoll_value(out, 1), 1);
+        close(fd);
+}
+
 static void test_start_errors(struct brdfd_stats *s)
 {
         struct modbus_server *srv = (struct modbus_server *)0x1, *v6;
@@ -412,6 +456,7 @@ int main(int argc, char **argv)
         test_mbpoll_exceptions();
         test_raw_framing();
         test_stalls_and_limits();
+        test_reader_that_never_reads();
         test_start_errors(&stats);
 
         /* Stopping with a client still connected frees everything. */
