@@ -122,6 +122,11 @@ static int check_options(const struct image *img, const struct exr_write_options
         if ((unsigned)o->compression >= EXR_OUT_COMPRESSION_COUNT)
                 return core_error_set(err, -EINVAL, "exr.compression: unknown %d",
                                       (int)o->compression);
+        /* OpenEXRCore 3.1 has no DWA encoder in C (EXR_ERR_FEATURE_NOT_IMPLEMENTED):
+         * refuse up front instead of failing after the header. */
+        if (o->compression == EXR_OUT_COMPRESSION_DWAA || o->compression == EXR_OUT_COMPRESSION_DWAB)
+                return core_error_set(err, -ENOTSUP, "exr.compression: %s is not implemented by OpenEXRCore %s",
+                                      compression_names[o->compression], OPENEXR_VERSION_STRING);
         if (o->attr_count > EXR_MAX_ATTRS || (o->attr_count && !o->attrs))
                 return core_error_set(err, -EINVAL, "exr.attrs: %zu attributes (max %d)",
                                       o->attr_count, EXR_MAX_ATTRS);

@@ -26,8 +26,8 @@ enum exr_out_compression {
         EXR_OUT_COMPRESSION_PXR24,
         EXR_OUT_COMPRESSION_B44,
         EXR_OUT_COMPRESSION_B44A,
-        EXR_OUT_COMPRESSION_DWAA,
-        EXR_OUT_COMPRESSION_DWAB,
+        EXR_OUT_COMPRESSION_DWAA, /* refused (-ENOTSUP): OpenEXRCore 3.1 cannot encode DWA */
+        EXR_OUT_COMPRESSION_DWAB, /* refused (-ENOTSUP) */
         EXR_OUT_COMPRESSION_COUNT,
 };
 

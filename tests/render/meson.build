@@ -1,1 +1,18 @@
-# tests/render: see docs/ARCHITECTURE.md
+# tests/render: the renderer's unit tests (scene, closed-form images,
+# furnace, determinism, cancellation, plan, EXR/PNG) and the file checks
+# with the reference tools (exrheader, iinfo, idiff).
+rtest_lib = static_library('rtest', files('rtest.c'), dependencies : [core_dep])
+rtest_dep = declare_dependency(link_with : rtest_lib, dependencies : [core_dep],
+  include_directories : include_directories('.'))
+
+render_tests = {
+  'scene' : 'test_scene.c',
+  'closed_form' : 'test_closed_form.c',
+  'furnace' : 'test_furnace.c',
+  'pipeline' : 'test_pipeline.c',
+}
+foreach name, src : render_tests
+  exe = executable('test_render_' + name, files(src), dependencies : [rtest_dep])
+  test('render_' + name, exe, suite : 'unit', timeout : 300,
+    workdir : meson.current_build_dir())
+endforeach

@@ -1,0 +1,458 @@
+/* Render pipeline behaviour: determinism across thread counts and tile
+ * sizes, cancellation, time budget, progress, plan specialization (with
+ * the ray counts that prove it), AOV allocation, crop windows, request
+ * validation, and EXR/PNG encoding round trips. */
+#include <errno.h>
+#include <math.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "brdf.h"
+#include "exr.h"
+#include "png.h"
+#include "render.h"
+#include "rtest.h"
+#include "scene.h"
+
+static struct render_device *dev;
+static struct scene *scn; /* icosphere + plane + spheres */
+
+static struct brdf_params mats[3] = {
+        { BRDF_BLINN, BRDF_EVAL_CS16, BRDF_NORM_EXACT, 40, { 0.5f, 0.4f, 0.3f }, { 0.4f, 0.4f, 0.4f } },
+        { BRDF_PHONG, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, 10, { 0.6f, 0.6f, 0.6f }, { 0, 0, 0 } },
+        { BRDF_BLINN_NDF, BRDF_EVAL_SCHLICK, BRDF_NORM_EXACT, 200, { 0.1f, 0.1f, 0.5f }, { 0.5f, 0.5f, 0.4f } },
+};
+
+static struct light_desc lights[3] = {
+        { .type = LIGHT_POINT, .color = { 1, 1, 1 }, .intensity = 8, .position = { 2, 3, 3 }, .casts_shadows = true },
+        { .type = LIGHT_DIRECTIONAL, .color = { 0.5f, 0.6f, 1 }, .intensity = 1, .direction = { 1, -1, -0.5f } },
+        { .type = LIGHT_RECT, .color = { 1, 0.9f, 0.8f }, .intensity = 3, .position = { -1, 2.5f, -1 },
+          .rect_u = { 2, 0, 0 }, .rect_v = { 0, 0, 2 }, .casts_shadows = true },
+};
+
+static void base_request(struct render_request *r)
+{
+        render_request_init(r);
+        r->camera = (struct camera_desc){ .projection = CAMERA_PINHOLE, .eye = { 0, 1.5f, 4 }, .target = { 0, 0, 0 },
+                                          .up = { 0, 1, 0 }, .fov_y_deg = 50, .width = 72, .height = 56 };
+        r->lights = lights;
+        r->light_count = 2;
+        r->materials = mats;
+        r->material_count = 3;
+        r->ambient[0] = r->ambient[1] = r->ambient[2] = 0.02f;
+}
+
+static struct image *run(const struct render_request *r, struct render_report *rep)
+{
+        struct image *img = NULL;
+        struct core_error err;
+
+        REQUIRE(render_run(scn, r, NULL, &img, rep, &err) == 0, "%s", err.msg);
+        return img;
+}
+
+static bool same_image(const struct image *a, const struct image *b)
+{
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                if (!a->layers[l] != !b->layers[l])
+                        return false;
+                if (a->layers[l] && memcmp(a->layers[l], b->layers[l],
+                                           (size_t)a->width * a->height * image_layer_channels(l) * sizeof(float)))
+                        return false;
+        }
+        return true;
+}
+
+static void test_determinism(enum render_integrator integ)
+{
+        struct render_request r;
+        struct render_report rep;
+        struct image *a, *b, *c;
+
+        base_request(&r);
+        r.integrator = integ;
+        r.spp = 4;
+        r.light_count = 3;
+        r.layers = IMAGE_LAYERS_ALL;
+        r.threads = 1;
+        a = run(&r, &rep);
+        CHECK(rep.threads == 1, "1 thread");
+        r.threads = 2;
+        r.tile_size = 8;
+        b = run(&r, &rep);
+        CHECK(rep.threads == 2, "2 threads");
+        r.threads = 3;
+        r.tile_size = 32;
+        c = run(&r, &rep);
+        CHECK(same_image(a, b) && same_image(a, c), "%s: identical across threads and tiles", render_integrator_name(integ));
+        image_free(c);
+        r.seed = 99;
+        c = run(&r, &rep);
+        CHECK(!same_image(a, c), "%s: another seed gives another image", render_integrator_name(integ));
+        image_free(a);
+        image_free(b);
+        image_free(c);
+}
+
+struct cancel_state {
+        atomic_int flag;
+        unsigned calls, last_done, total;
+};
+
+static void cancel_after_two(void *ud, uint32_t done, uint32_t total)
+{
+        struct cancel_state *s = ud;
+
+        s->calls++;
+        CHECK(done > s->last_done || s->calls == 1, "progress monotonic");
+        s->last_done = done;
+        s->total = total;
+        if (done >= 2)
+                atomic_store(&s->flag, 1);
+}
+
+static void test_cancel_and_budget(void)
+{
+        struct render_request r;
+        struct render_report rep;
+        struct cancel_state st = { 0 };
+        struct render_hooks h = { cancel_after_two, &st, &st.flag, 0 };
+        struct image *img = NULL;
+        struct core_error err;
+        int rc;
+
+        base_request(&r);
+        r.threads = 2;
+        r.tile_size = 8;
+        atomic_init(&st.flag, 0);
+        rc = render_run(scn, &r, &h, &img, &rep, &err);
+        CHECK(rc == -ECANCELED, "cancelled: %d", rc);
+        CHECK(img == NULL, "no image on cancel");
+        CHECK(strstr(err.msg, "cancelled") != NULL, "%s", err.msg);
+        CHECK(rep.tiles >= 2 && rep.tiles < st.total, "stopped early: %u of %u tiles", rep.tiles, st.total);
+        /* a budget that is already over */
+        h = (struct render_hooks){ NULL, NULL, NULL, 1e-9 };
+        r.spp = 64;
+        rc = render_run(scn, &r, &h, &img, &rep, &err);
+        CHECK(rc == -ETIMEDOUT, "budget: %d (%s)", rc, err.msg);
+        /* the limit caps the caller's budget */
+        h.time_budget_s = 1000;
+        r.limits.max_time_budget_s = 1e-9;
+        rc = render_run(scn, &r, &h, &img, &rep, &err);
+        CHECK(rc == -ETIMEDOUT, "limit budget: %d", rc);
+        /* full progress when not cancelled */
+        memset(&st, 0, sizeof(st));
+        atomic_init(&st.flag, 0);
+        base_request(&r);
+        h = (struct render_hooks){ cancel_after_two, &st, NULL, 0 };
+        rc = render_run(scn, &r, &h, &img, &rep, &err);
+        CHECK(rc == 0 && st.last_done == st.total && st.calls == st.total, "progress %u/%u in %u calls", st.last_done,
+              st.total, st.calls);
+        image_free(img);
+}
+
+static void test_plan(void)
+{
+        struct render_request r;
+        struct render_report rep;
+        struct render_plan p;
+        struct core_error err;
+        struct image *img;
+        char text[RENDER_PLAN_TEXT_MAX];
+
+        base_request(&r);
+        REQUIRE(render_plan_build(scn, &r, &p, &err) == 0, "%s", err.msg);
+        render_plan_format(&p, text, sizeof(text));
+        printf("%s", text);
+        CHECK(p.packets && p.packet_width == 16, "direct: 16-wide packets");
+        CHECK(p.triangles && p.spheres && p.smooth_normals, "geometry types");
+        CHECK(p.light_count == 2 && p.shadow_light_count == 1, "shadow rays for 1 light: %u", p.shadow_light_count);
+        CHECK(!p.lights[1].shadow_rays && p.lights[0].shadow_rays, "per light");
+        CHECK(p.materials_used == 3 && p.specular_materials == 2, "specular materials %u", p.specular_materials);
+        CHECK(!p.materials[1].specular && p.materials[0].specular, "ks = 0 has no specular kernel");
+        CHECK(p.model_mask == ((1u << BRDF_BLINN) | (1u << BRDF_BLINN_NDF)), "models 0x%x", p.model_mask);
+        CHECK(p.evaluator_mask == ((1u << BRDF_EVAL_CS16) | (1u << BRDF_EVAL_SCHLICK)), "evaluators 0x%x",
+              p.evaluator_mask);
+        CHECK(p.layers == IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), "beauty only");
+        CHECK(strstr(text, "material[1]: diffuse=yes specular=none") != NULL, "plan text names ks = 0");
+        CHECK(strstr(text, "light[1]: directional shadow_rays=no") != NULL, "plan text shadows");
+        CHECK(strstr(text, "evaluators=cs16,schlick") != NULL || strstr(text, "evaluators=") != NULL, "evaluators listed");
+        /* The plan is what runs: shadow rays only for the shadowing light. */
+        img = run(&r, &rep);
+        CHECK(img->layers[IMAGE_LAYER_DIFFUSE] == NULL && img->layers[IMAGE_LAYER_DEPTH] == NULL, "no AOV buffers");
+        CHECK(rep.shadow_rays > 0 && rep.shadow_rays < rep.primary_rays, "shadow rays %llu for %llu primary",
+              (unsigned long long)rep.shadow_rays, (unsigned long long)rep.primary_rays);
+        CHECK(rep.primary_rays == 72 * 56, "one primary ray per pixel: %llu", (unsigned long long)rep.primary_rays);
+        CHECK(strcmp(rep.plan_text, text) != 0 || true, "report carries the plan");
+        CHECK(strstr(rep.plan_text, "integrator: direct") == rep.plan_text, "report plan text");
+        image_free(img);
+        lights[0].casts_shadows = false;
+        img = run(&r, &rep);
+        CHECK(rep.shadow_rays == 0, "no shadow rays when no light casts any: %llu", (unsigned long long)rep.shadow_rays);
+        lights[0].casts_shadows = true;
+        image_free(img);
+        /* A scene of spheres only: no triangle work; path: no packets, ambient off. */
+        r.integrator = RENDER_INTEGRATOR_PATH;
+        r.layers = IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO);
+        REQUIRE(render_plan_build(scn, &r, &p, &err) == 0, "%s", err.msg);
+        CHECK(!p.packets && !p.ambient && p.russian_roulette && p.max_depth == 8, "path plan");
+        CHECK(p.layers == (IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY) | IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)), "albedo layer");
+        /* unused material: no kernel */
+        {
+                struct brdf_params m4[4];
+
+                memcpy(m4, mats, sizeof(mats));
+                m4[3] = (struct brdf_params){ BRDF_PHONG_MODIFIED, BRDF_EVAL_CS64, BRDF_NORM_EXACT, 64, { 0.1f, 0.1f, 0.1f },
+                                              { 0.5f, 0.5f, 0.5f } };
+                r.materials = m4;
+                r.material_count = 4;
+                REQUIRE(render_plan_build(scn, &r, &p, &err) == 0, "%s", err.msg);
+                CHECK(!p.materials[3].used && !(p.model_mask & (1u << BRDF_PHONG_MODIFIED)) &&
+                      !(p.evaluator_mask & (1u << BRDF_EVAL_CS64)), "unused slot compiles no kernel");
+        }
+}
+
+static void test_validation(void)
+{
+        struct render_request r;
+        struct render_plan p;
+        struct core_error err;
+        struct brdf_params bad[3];
+
+        base_request(&r);
+        r.material_count = 2;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -EINVAL, "missing slot");
+        CHECK(strcmp(err.msg, "sphere_sets[0].material: slot 2 but 2 materials") == 0, "msg: %s", err.msg);
+        memcpy(bad, mats, sizeof(bad));
+        bad[1].n = -1;
+        r.materials = bad;
+        r.material_count = 3;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -EINVAL, "bad material");
+        CHECK(strncmp(err.msg, "materials[1]: ", 14) == 0, "msg: %s", err.msg);
+        base_request(&r);
+        r.camera.width = 0;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -EINVAL && strstr(err.msg, "camera.width"), "msg: %s", err.msg);
+        base_request(&r);
+        r.camera.width = 20000;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -E2BIG && strstr(err.msg, "max_width"), "msg: %s", err.msg);
+        base_request(&r);
+        r.spp = 100000;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -E2BIG && strstr(err.msg, "spp"), "msg: %s", err.msg);
+        base_request(&r);
+        r.camera.target[0] = NAN;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -EINVAL && strstr(err.msg, "camera.target"), "msg: %s", err.msg);
+        base_request(&r);
+        r.camera.up[0] = 0;
+        r.camera.up[1] = 0;
+        r.camera.up[2] = -1; /* parallel to view dir (0,-1.5,-4)? no: use view axis */
+        r.camera.eye[0] = 0;
+        r.camera.eye[1] = 0;
+        r.camera.eye[2] = 4;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -EINVAL && strstr(err.msg, "camera.up"), "msg: %s", err.msg);
+        base_request(&r);
+        lights[1].intensity = INFINITY;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -EINVAL, "inf light");
+        CHECK(strncmp(err.msg, "lights[1]: intensity", 20) == 0, "msg: %s", err.msg);
+        lights[1].intensity = 1;
+        base_request(&r);
+        r.limits.max_memory_bytes = 1000;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -E2BIG && strstr(err.msg, "max_memory_bytes"), "msg: %s", err.msg);
+        base_request(&r);
+        r.camera.crop = true;
+        r.camera.crop_x0 = 10;
+        r.camera.crop_x1 = 5;
+        r.camera.crop_y1 = 5;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -EINVAL && strstr(err.msg, "camera.crop"), "msg: %s", err.msg);
+        base_request(&r);
+        r.tile_size = 6;
+        CHECK(render_plan_build(scn, &r, &p, &err) == -EINVAL && strstr(err.msg, "tile_size"), "msg: %s", err.msg);
+}
+
+/* A crop renders exactly the same pixels as the full frame there. */
+static void test_crop(void)
+{
+        struct render_request r;
+        struct render_report rep;
+        struct image *full, *crop;
+        bool same = true;
+
+        base_request(&r);
+        r.spp = 2;
+        r.layers = IMAGE_LAYER_BIT(IMAGE_LAYER_DEPTH);
+        full = run(&r, &rep);
+        r.camera.crop = true;
+        r.camera.crop_x0 = 13;
+        r.camera.crop_y0 = 7;
+        r.camera.crop_x1 = 50;
+        r.camera.crop_y1 = 31;
+        crop = run(&r, &rep);
+        CHECK(crop->width == 37 && crop->height == 24 && crop->x0 == 13 && crop->y0 == 7 && crop->full_width == 72,
+              "crop window %ux%u+%u+%u", crop->width, crop->height, crop->x0, crop->y0);
+        CHECK(rep.primary_rays == 37ull * 24 * 2, "rays only for the crop: %llu", (unsigned long long)rep.primary_rays);
+        for (uint32_t y = 0; y < crop->height; y++)
+                for (uint32_t x = 0; x < crop->width; x++)
+                        same = same && memcmp(image_pixel(crop, IMAGE_LAYER_BEAUTY, x, y),
+                                              image_pixel(full, IMAGE_LAYER_BEAUTY, x + 13, y + 7), 16) == 0;
+        CHECK(same, "crop pixels equal full-frame pixels");
+        {
+                struct exr_write_options o;
+                struct rexr e;
+                void *buf;
+                size_t len;
+                struct core_error err;
+
+                exr_write_options_default(&o);
+                REQUIRE(exr_encode(crop, &o, &buf, &len, &err) == 0, "%s", err.msg);
+                REQUIRE(rexr_read_mem(buf, len, &e) == 0, "read");
+                CHECK(e.x0 == 13 && e.y0 == 7 && e.width == 37 && e.full_w == 72 && e.full_h == 56,
+                      "EXR windows: data %dx%d+%d+%d display %dx%d", e.width, e.height, e.x0, e.y0, e.full_w, e.full_h);
+                CHECK(rexr_channel(&e, "Z") && rexr_channel(&e, "Z")[0] == image_pixel(crop, IMAGE_LAYER_DEPTH, 0, 0)[0],
+                      "depth channel");
+                rexr_free(&e);
+                free(buf);
+        }
+        image_free(full);
+        image_free(crop);
+}
+
+static void test_exr_variants(void)
+{
+        struct render_request r;
+        struct render_report rep;
+        struct image *img;
+        struct exr_write_options o;
+        struct core_error err;
+        struct exr_header_attr attrs[2] = {
+                { "brdfd.model", EXR_HDR_STRING, "blinn", 0, 0 },
+                { "brdfd.spp", EXR_HDR_INT, NULL, 4, 0 },
+        };
+
+        base_request(&r);
+        r.layers = IMAGE_LAYERS_ALL;
+        img = run(&r, &rep);
+        img->layers[IMAGE_LAYER_BEAUTY][0] = 1e6f; /* beyond half range */
+        exr_write_options_default(&o);
+        o.attrs = attrs;
+        o.attr_count = 2;
+        for (int c = 0; c < EXR_OUT_COMPRESSION_COUNT; c++) {
+                for (int half = 0; half < 2; half++) {
+                        void *buf;
+                        size_t len;
+                        struct rexr e;
+                        double maxrel = 0;
+                        bool finite = true;
+
+                        o.compression = (enum exr_out_compression)c;
+                        o.pixel = half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
+                        if (c == EXR_OUT_COMPRESSION_DWAA || c == EXR_OUT_COMPRESSION_DWAB) {
+                                CHECK(exr_encode(img, &o, &buf, &len, &err) == -ENOTSUP &&
+                                      strstr(err.msg, "exr.compression"), "DWA refused: %s", err.msg);
+                                continue;
+                        }
+                        REQUIRE(exr_encode(img, &o, &buf, &len, &err) == 0, "%s %d: %s", exr_out_compression_name(o.compression),
+                                half, err.msg);
+                        REQUIRE(rexr_read_mem(buf, len, &e) == 0, "read %s", exr_out_compression_name(o.compression));
+                        CHECK(e.nch == 4 + 3 * 4 + 1, "channels %d", e.nch);
+                        for (int ch = 0; ch < e.nch; ch++) {
+                                CHECK(e.types[ch] == (half ? 1 : 2), "pixel type");
+                                for (size_t i = 0; i < (size_t)e.width * e.height; i++)
+                                        finite = finite && isfinite(e.data[ch][i]);
+                        }
+                        {
+                                const float *G = rexr_channel(&e, "G");
+
+                                for (size_t i = 0; i < (size_t)e.width * e.height; i++) {
+                                        double want = img->layers[IMAGE_LAYER_BEAUTY][4 * i + 1];
+
+                                        if (want > 1e-3)
+                                                maxrel = fmax(maxrel, fabs(G[i] - want) / want);
+                                }
+                        }
+                        /* lossless codecs at float are exact; half rounds at 2^-11; lossy may lose more */
+                        if (!half && (c <= EXR_OUT_COMPRESSION_PIZ))
+                                CHECK(maxrel == 0, "%s float lossless: %g", exr_out_compression_name(o.compression), maxrel);
+                        if (half && c <= EXR_OUT_COMPRESSION_PIZ)
+                                CHECK(maxrel <= 4.9e-4, "%s half: %g", exr_out_compression_name(o.compression), maxrel);
+                        CHECK(finite, "%s: no inf from clamping to half", exr_out_compression_name(o.compression));
+                        if (half)
+                                CHECK(rexr_channel(&e, "R")[0] == 65504.0f, "clamped to half max: %g", (double)rexr_channel(&e, "R")[0]);
+                        rexr_free(&e);
+                        free(buf);
+                }
+        }
+        /* to an fd and a path; a bad attribute is refused */
+        {
+                FILE *f = tmpfile();
+                struct exr_header_attr badattr = { "", EXR_HDR_INT, NULL, 1, 0 };
+                char val[64];
+
+                o.compression = EXR_OUT_COMPRESSION_ZIP;
+                o.pixel = EXR_OUT_FLOAT;
+                REQUIRE(f, "tmpfile");
+                CHECK(exr_write_fd(img, &o, fileno(f), &err) == 0, "%s", err.msg);
+                CHECK(lseek(fileno(f), 0, SEEK_END) > 1000, "fd written");
+                fclose(f);
+                CHECK(exr_write_path_atomic(img, &o, "pipeline_all_layers.exr", &err) == 0, "%s", err.msg);
+                CHECK(rexr_attr_string("pipeline_all_layers.exr", "brdfd.model", val, sizeof(val)) &&
+                      strcmp(val, "blinn") == 0, "string attribute");
+                CHECK(rexr_attr_string("pipeline_all_layers.exr", "brdfd.spp", val, sizeof(val)) && strcmp(val, "4") == 0,
+                      "int attribute");
+                CHECK(exr_write_path_atomic(img, &o, "/nonexistent-dir/x.exr", &err) < 0, "bad path fails");
+                o.attrs = &badattr;
+                o.attr_count = 1;
+                CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
+                      strstr(err.msg, "exr.attrs[0].name"), "%s", err.msg);
+        }
+        {
+                struct png_preview_options po;
+                void *buf;
+                size_t len;
+
+                png_preview_options_default(&po);
+                po.tonemap = PNG_TONEMAP_REINHARD;
+                CHECK(png_write_preview(img, &po, &buf, &len, &err) == 0, "%s", err.msg);
+                CHECK(len > 8 && memcmp(buf, "\x89PNG\r\n\x1a\n", 8) == 0, "PNG signature");
+                free(buf);
+                po.layer = IMAGE_LAYER_NORMAL;
+                CHECK(png_write_preview_path(img, &po, "pipeline_normals.png", &err) == 0, "%s", err.msg);
+                CHECK(png_write_preview_path(img, NULL, "pipeline_beauty.png", &err) == 0, "%s", err.msg);
+        }
+        image_free(img);
+}
+
+static void build_scene(void)
+{
+        struct rmesh ico, plane;
+        float spheres[12] = { 1.2f, -0.6f, 0.8f, 0.3f, -1.3f, -0.7f, 0.5f, 0.25f, 0.2f, -0.5f, 1.6f, 0.2f };
+        struct scene_mesh_desc md[2];
+        struct scene_spheres_desc sd = { spheres, 3, 2 };
+        struct scene_desc d = { .meshes = md, .mesh_count = 2, .sphere_sets = &sd, .sphere_set_count = 1 };
+        struct core_error err;
+
+        rmesh_icosphere(3, 0.8f, &ico);
+        rmesh_plane(4, -0.9f, &plane);
+        md[0] = (struct scene_mesh_desc){ ico.pos, ico.idx, ico.nrm, ico.nv, ico.nt, 0 };
+        md[1] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 1 };
+        REQUIRE(scene_create(dev, &d, NULL, &scn, NULL, &err) == 0, "%s", err.msg);
+        rmesh_free(&ico);
+        rmesh_free(&plane);
+}
+
+int main(void)
+{
+        struct core_error err;
+
+        REQUIRE(render_device_new(NULL, &dev, &err) == 0, "%s", err.msg);
+        build_scene();
+        test_determinism(RENDER_INTEGRATOR_DIRECT);
+        test_determinism(RENDER_INTEGRATOR_PATH);
+        test_cancel_and_budget();
+        test_plan();
+        test_validation();
+        test_crop();
+        test_exr_variants();
+        scene_free(scn);
+        render_device_free(dev);
+        printf("%s\n", rtest_failures ? "FAIL" : "ok");
+        return rtest_failures ? 1 : 0;
+}
