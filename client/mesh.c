@@ -7,6 +7,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
+#include <stdio.h>
 #include <sys/stat.h>
 
 #include <assimp/cimport.h>
@@ -164,13 +165,127 @@ static int check_positions(const struct brdfc_mesh *m, const char *what, struct 
         return 0;
 }
 
+/* assimp repairs some broken input silently: JoinIdenticalVertices merges
+ * a NaN vertex into a finite one (NaN compares false), and its OFF reader
+ * clamps face indices. So positions are checked on the raw import, before
+ * any post-processing, and OFF indices before assimp sees them. */
+static int check_raw(const struct aiScene *s, const char *name, struct core_error *err)
+{
+        for (unsigned i = 0; i < s->mNumMeshes; i++) {
+                const struct aiMesh *m = s->mMeshes[i];
+
+                for (unsigned v = 0; v < m->mNumVertices; v++) {
+                        const float p[3] = { m->mVertices[v].x, m->mVertices[v].y, m->mVertices[v].z };
+
+                        for (int k = 0; k < 3; k++)
+                                if (!isfinite(p[k]))
+                                        return core_error_set(err, -EINVAL, "%s: mesh %u vertex %u: position is %s",
+                                                              name, i, v, isnan(p[k]) ? "NaN" : "infinite");
+                }
+                for (unsigned f = 0; f < m->mNumFaces; f++)
+                        for (unsigned k = 0; k < m->mFaces[f].mNumIndices; k++)
+                                if (m->mFaces[f].mIndices[k] >= m->mNumVertices)
+                                        return core_error_set(err, -EINVAL,
+                                                              "%s: mesh %u face %u: index %u out of range (%u vertices)",
+                                                              name, i, f, m->mFaces[f].mIndices[k], m->mNumVertices);
+        }
+        return 0;
+}
+
+/* Next line of f that is not blank or a comment; NULL at the end. */
+static char *off_line(FILE *f, char *buf, int size)
+{
+        while (fgets(buf, size, f)) {
+                char *p = buf + strspn(buf, " \t\r\n");
+
+                if (*p && *p != '#')
+                        return p;
+        }
+        return NULL;
+}
+
+/* OFF: header, "V F E", V vertex lines, F face lines "k i1 .. ik". */
+static int off_check_indices(const char *path, const char *name, struct core_error *err)
+{
+        char buf[4096], *p, *end;
+        unsigned long nv, nf;
+        FILE *f = fopen(path, "re");
+        int r = 0;
+
+        if (!f)
+                return core_error_set(err, -errno, "%s: %s", path, strerror(errno));
+        p = off_line(f, buf, sizeof(buf));
+        /* The keyword (OFF, COFF, NOFF, 4OFF, ...), possibly followed by the
+         * counts on the same line. */
+        if (p && p[strspn(p, "0123456789")] != ' ' && strstr(p, "OFF")) {
+                p += strcspn(p, " \t\r\n");
+                p += strspn(p, " \t\r\n");
+                if (!*p)
+                        p = off_line(f, buf, sizeof(buf));
+        }
+        if (!p || sscanf(p, "%lu %lu", &nv, &nf) != 2) {
+                fclose(f);
+                return 0; /* let assimp report what it makes of it */
+        }
+        for (unsigned long v = 0; v < nv && off_line(f, buf, sizeof(buf)); v++)
+                ;
+        for (unsigned long t = 0; r == 0 && t < nf && (p = off_line(f, buf, sizeof(buf))); t++) {
+                unsigned long k = strtoul(p, &end, 10);
+
+                for (unsigned long j = 0; j < k && end != p; j++) {
+                        unsigned long ix;
+
+                        p = end;
+                        ix = strtoul(p, &end, 10);
+                        if (end != p && ix >= nv)
+                                r = core_error_set(err, -EINVAL, "%s: face %lu: index %lu out of range (%lu vertices)",
+                                                   name, t, ix, nv);
+                }
+        }
+        fclose(f);
+        return r;
+}
+
+static bool has_ext(const char *path, const char *ext)
+{
+        const char *dot = strrchr(base_name(path), '.');
+
+        return dot && strcasecmp(dot, ext) == 0;
+}
+
+/* Import without post-processing, checks, then the post-processing. */
+static int import_checked(const char *path, const char *name, const struct aiScene **ret,
+                          struct core_error *err)
+{
+        const unsigned post = aiProcess_Triangulate | aiProcess_JoinIdenticalVertices |
+                              aiProcess_GenSmoothNormals | aiProcess_PreTransformVertices;
+        const struct aiScene *s;
+        int r;
+
+        if (has_ext(path, ".off")) {
+                r = off_check_indices(path, name, err);
+                if (r < 0)
+                        return r;
+        }
+        s = aiImportFile(path, aiProcess_ValidateDataStructure);
+        if (!s)
+                return core_error_set(err, -EINVAL, "%s: cannot read mesh: %s", name, aiGetErrorString());
+        r = check_raw(s, name, err);
+        if (r < 0) {
+                aiReleaseImport(s);
+                return r;
+        }
+        s = aiApplyPostProcessing(s, post);
+        if (!s)
+                return core_error_set(err, -EINVAL, "%s: cannot process mesh: %s", name, aiGetErrorString());
+        *ret = s;
+        return 0;
+}
+
 int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err)
 {
-        const unsigned flags = aiProcess_Triangulate | aiProcess_JoinIdenticalVertices |
-                               aiProcess_GenSmoothNormals | aiProcess_PreTransformVertices |
-                               aiProcess_ValidateDataStructure;
         const char *name = base_name(path);
-        const struct aiScene *s;
+        const struct aiScene *s = NULL;
         struct brdfc_mesh m;
         uint32_t nv, nt;
         int r;
@@ -181,12 +296,9 @@ int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err
         /* assimp keeps its last error string in a global: one import at a
          * time (batch imports from several threads). */
         pthread_mutex_lock(&import_lock);
-        s = aiImportFile(path, flags);
-        if (!s) {
-                r = core_error_set(err, -EINVAL, "%s: cannot read mesh: %s", name, aiGetErrorString());
-                pthread_mutex_unlock(&import_lock);
-                return r;
-        }
+        r = import_checked(path, name, &s, err);
+        if (r < 0)
+                goto out;
         r = count_scene(s, name, &nv, &nt, err);
         if (r < 0)
                 goto out;
@@ -209,7 +321,8 @@ int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err
         }
         *ret = m;
 out:
-        aiReleaseImport(s);
+        if (s)
+                aiReleaseImport(s);
         pthread_mutex_unlock(&import_lock);
         return r;
 }

@@ -1017,7 +1017,9 @@ static int parse_json(struct ctx *x, const char *text, size_t len, struct json_o
 
         if (!tok)
                 return fail(x, NULL, -ENOMEM, "out of memory");
-        json_tokener_set_flags(tok, JSON_TOKENER_STRICT);
+        /* ALLOW_TRAILING_CHARS: we report data after the document ourselves,
+         * with its position. */
+        json_tokener_set_flags(tok, JSON_TOKENER_STRICT | JSON_TOKENER_ALLOW_TRAILING_CHARS);
         root = json_tokener_parse_ex(tok, text, (int)len);
         je = json_tokener_get_error(tok);
         end = json_tokener_get_parse_end(tok);
@@ -1027,7 +1029,7 @@ static int parse_json(struct ctx *x, const char *text, size_t len, struct json_o
                 return core_error_set(x->err, -EINVAL, "%s:%u:%u: unexpected end of file", x->file, line, col);
         }
         if (je != json_tokener_success) {
-                text_line_col(text, len, end > 0 ? end - 1 : 0, &line, &col);
+                text_line_col(text, len, end, &line, &col);
                 return core_error_set(x->err, -EINVAL, "%s:%u:%u: %s", x->file, line, col,
                                       json_tokener_error_desc(je));
         }

@@ -1,1 +1,14 @@
-# tests/client: see docs/ARCHITECTURE.md
+# tests/client: unit tests of the scene loader and mesh importer (suite
+# 'unit'), and brdfctl through a real brdfd (suite 'integration').
+client_test_inc = include_directories('.')
+
+test_mesh = executable('test_client_mesh', files('test_mesh.c'),
+  dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
+test('client-mesh', test_mesh, args : [meson.project_source_root() / 'client/demo/femur.off'],
+  suite : 'unit', timeout : 120)
+
+test_scenefile = executable('test_client_scenefile', files('test_scenefile.c'),
+  dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
+test('client-scenefile', test_scenefile,
+  args : [meson.project_source_root() / 'client/demo/femur-six-models.json'],
+  suite : 'unit', timeout : 120)

@@ -1,0 +1,264 @@
+/* Scene files: every kind of mistake gets a message naming the file and the
+ * line:column or the JSON path; defaults; placement; auto-framing against
+ * its closed form. */
+#include <math.h>
+
+#include "mesh.h"
+#include "scenefile.h"
+#include "testutil.h"
+
+static int parse(const char *text, struct scene_file **sf, struct core_error *err)
+{
+        core_error_clear(err);
+        *sf = NULL;
+        return scene_file_parse(text, strlen(text), "scene.json", test_dir, sf, err);
+}
+
+/* Expects text to be rejected with a message containing each needle. */
+static void expect_error(const char *text, const char *needle1, const char *needle2)
+{
+        struct core_error err;
+        struct scene_file *sf;
+        int r = parse(text, &sf, &err);
+
+        CHECK(r < 0, "accepted: %s", text);
+        if (r == 0) {
+                scene_file_free(sf);
+                return;
+        }
+        CHECK(err.code == r, "err.code %d, returned %d", err.code, r);
+        CHECK_MSG(err.msg, "scene.json");
+        CHECK_MSG(err.msg, needle1);
+        if (needle2)
+                CHECK_MSG(err.msg, needle2);
+}
+
+static void test_line_col(void)
+{
+        const char t[] = "ab\ncd\n\nx";
+        unsigned l, c;
+
+        text_line_col(t, sizeof(t) - 1, 0, &l, &c);
+        CHECK(l == 1 && c == 1, "%u:%u", l, c);
+        text_line_col(t, sizeof(t) - 1, 4, &l, &c);
+        CHECK(l == 2 && c == 2, "%u:%u", l, c);
+        text_line_col(t, sizeof(t) - 1, 7, &l, &c);
+        CHECK(l == 4 && c == 1, "%u:%u", l, c);
+}
+
+static void test_syntax(void)
+{
+        /* The missing comma is before "radius" on line 3, column 25. */
+        expect_error("{\n  \"spheres\": [\n    {\"center\": [0, 0, 0] \"radius\": 1}\n  ]\n}\n", "scene.json:3:", NULL);
+        /* Strict JSON: no trailing comma, no comments. */
+        expect_error("{\"spheres\": [{\"radius\": 1},]}", "scene.json:1:", NULL);
+        expect_error("{\n// comment\n\"spheres\": []}", "scene.json:2:", NULL);
+        expect_error("{\"spheres\": [{\"radius\": 1}]}\n\n  x", "scene.json:3:3", "after the end");
+        expect_error("{\"spheres\": [", "unexpected end of file", NULL);
+        expect_error("", "unexpected end of file", NULL);
+        expect_error("[1, 2]", "must be an object", NULL);
+        /* Nesting deeper than the tokener's limit. */
+        char deep[200];
+        memset(deep, '[', 100);
+        memset(deep + 100, ']', 99);
+        deep[199] = '\0';
+        expect_error(deep, "scene.json:1:", NULL);
+}
+
+static void test_line_column_exact(void)
+{
+        struct core_error err;
+        struct scene_file *sf;
+
+        /* json-c stops at the unexpected character: the quote of "radius". */
+        parse("{\n  \"spheres\": [\n    {\"center\": [0, 0, 0] \"radius\": 1}\n  ]\n}\n", &sf, &err);
+        CHECK_MSG(err.msg, "scene.json:3:26");
+}
+
+static void test_values(void)
+{
+        expect_error("{\"spheres\": [{}], \"camera\": {\"fvo\": 30}}", "camera.fvo", "unknown key");
+        expect_error("{\"spheres\": [{}], \"materials\": [{}, {\"n\": -1}]}", "materials[1].n", "must be > 0, got -1");
+        expect_error("{\"spheres\": [{}], \"materials\": [{\"n\": \"high\"}]}", "materials[0].n", "must be a number, got string");
+        expect_error("{\"spheres\": [{}], \"materials\": [{\"kd\": [1, 2]}]}", "materials[0].kd", "array of 3 numbers");
+        expect_error("{\"spheres\": [{}], \"materials\": [{\"ks\": -0.1}]}", "materials[0].ks", ">= 0");
+        expect_error("{\"spheres\": [{}], \"materials\": [{\"kd\": 0.7, \"ks\": 0.5}]}", "materials[0]", "exceeds 1");
+        expect_error("{\"spheres\": [{}], \"materials\": [{\"name\": \"a\"}, {\"name\": \"a\"}]}", "materials[1]",
+                     "already used");
+        expect_error("{\"spheres\": [{\"material\": \"bone\"}]}", "spheres[0].material", "no material named \"bone\"");
+        expect_error("{\"spheres\": [{\"material\": 3}]}", "spheres[0].material", "out of range");
+        expect_error("{\"spheres\": [{\"radius\": 0}]}", "spheres[0].radius", "must be > 0");
+        expect_error("{\"spheres\": [{\"center\": [0, 1e300, 0]}]}", "spheres[0].center", "exceeds");
+        expect_error("{\"spheres\": [{}], \"camera\": {\"width\": 0}}", "camera.width", "must be in 1..16384");
+        expect_error("{\"spheres\": [{}], \"camera\": {\"width\": 2.5}}", "camera.width", "must be an integer");
+        expect_error("{\"spheres\": [{}], \"camera\": {\"fov\": 180}}", "camera.fov", "<= 179");
+        expect_error("{\"spheres\": [{}], \"camera\": {\"eye\": [1, 1, 1], \"look_at\": [1, 1, 1]}}", "camera.look_at",
+                     "must differ");
+        expect_error("{\"spheres\": [{}], \"camera\": {\"up\": [0, 0, 0]}}", "camera.up", "zero vector");
+        expect_error("{\"spheres\": [{}], \"lights\": [{\"type\": \"point\"}]}", "lights[0].position", "missing");
+        expect_error("{\"spheres\": [{}], \"lights\": [{\"type\": \"spot\", \"position\": [0, 0, 0]}]}", "lights[0].type",
+                     "unknown light type");
+        expect_error("{\"spheres\": [{}], \"lights\": {}}", "lights", "must be an array, got object");
+        expect_error("{\"spheres\": [{}], \"integrator\": {\"spp\": 0}}", "integrator.spp", "must be in 1..");
+        expect_error("{\"spheres\": [{}], \"output\": {\"format\": \"int\"}}", "output.format", "\"half\" or \"float\"");
+        expect_error("{\"spheres\": [{}], \"output\": {\"exr\": \"\"}}", "output.exr", "must not be empty");
+        expect_error("{\"spheres\": [{}], \"version\": 2}", "version", "must be in 1..1");
+        expect_error("{\"meshes\": [{}]}", "meshes[0]", "path: missing");
+        expect_error("{\"meshes\": [{\"path\": \"nope.stl\"}]}", "meshes[0].path", "No such file");
+        expect_error("{\"meshes\": [{\"path\": \"m.obj\", \"scale\": [1, 0, 1]}]}", "meshes[0].scale", "must not be 0");
+        expect_error("{\"meshes\": [{\"path\": \"m.obj\", \"rotate\": {\"axis\": [0, 0, 0], \"degrees\": 9}}]}",
+                     "meshes[0].rotate.axis", "zero vector");
+        expect_error("{}", "no geometry", NULL);
+        expect_error("{\"spheres\": []}", "no geometry", NULL);
+        /* A broken mesh names the scene path and the mesh file. */
+        write_tmp("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 9\n", 0);
+        expect_error("{\"meshes\": [{\"path\": \"bad.off\"}]}", "meshes[0].path", "bad.off");
+}
+
+static void test_defaults(void)
+{
+        struct core_error err;
+        struct scene_file *sf;
+        int r = parse("{\"spheres\": [{\"center\": [1, 2, 3], \"radius\": 2}]}", &sf, &err);
+
+        CHECK(r == 0, "%s", err.msg);
+        if (r < 0)
+                return;
+        const struct brdfc_view *v = &sf->view;
+        CHECK(v->camera.width == 640 && v->camera.height == 480, "%ux%u", v->camera.width, v->camera.height);
+        CHECK(v->spp == 16 && strcmp(v->integrator, "direct") == 0, "spp %u integrator %s", v->spp, v->integrator);
+        CHECK(v->n_materials == 1 && v->n_lights == 1, "%u materials %u lights", v->n_materials, v->n_lights);
+        CHECK(v->lights[0].type == BRDFC_LIGHT_DIRECTIONAL, "default light type %d", v->lights[0].type);
+        CHECK(v->materials[0].kd[0] + v->materials[0].ks[0] <= 1.0, "default material breaks energy");
+        CHECK(sf->camera_auto, "camera not auto");
+        /* Auto-framing: look at the box centre from distance
+         * 1.1 * r / sin(h), r = half diagonal of the sphere's box
+         * (sqrt(3) * 2), h = half the vertical fov (40 deg; width > height). */
+        double r_b = sqrt(3.0) * 2.0, h = 20.0 * M_PI / 180.0;
+        double d = 0;
+        for (int k = 0; k < 3; k++)
+                d += (v->camera.eye[k] - v->camera.look_at[k]) * (v->camera.eye[k] - v->camera.look_at[k]);
+        CHECK_NEAR(sqrt(d), 1.1 * r_b / sin(h), 1e-9);
+        CHECK_NEAR(v->camera.look_at[0], 1.0, 1e-12);
+        CHECK_NEAR(v->camera.look_at[1], 2.0, 1e-12);
+        CHECK_NEAR(v->camera.look_at[2], 3.0, 1e-12);
+        CHECK(sf->out_exr == NULL && sf->out_png == NULL, "outputs without output section");
+        scene_file_free(sf);
+
+        /* normalization "none" lifts the kd + ks <= 1 rule (classic model). */
+        r = parse("{\"spheres\": [{}], \"shading\": {\"normalization\": \"none\"}, \"materials\": [{\"kd\": 0.7, \"ks\": 0.5}]}",
+                  &sf, &err);
+        CHECK(r == 0, "%s", err.msg);
+        scene_file_free(sf);
+}
+
+/* A 2 x 4 x 6 box at (10, 10, 10) as OBJ: center + fit 1 scales it by 1/6,
+ * rotate 90 deg about z swaps x and y extents, translate moves it. */
+static void test_placement(void)
+{
+        static const char box[] =
+                "v 10 10 10\nv 12 10 10\nv 12 14 10\nv 10 14 10\nv 10 10 16\nv 12 10 16\nv 12 14 16\nv 10 14 16\n"
+                "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n";
+        struct core_error err;
+        struct scene_file *sf;
+        double lo[3], hi[3];
+        int r;
+
+        write_tmp("m.obj", box, 0);
+        r = parse("{\"meshes\": [{\"path\": \"m.obj\", \"center\": true, \"fit\": 1,"
+                  " \"rotate\": {\"axis\": [0, 0, 1], \"degrees\": 90}, \"translate\": [1, 2, 3]}],"
+                  " \"output\": {\"exr\": \"out/x.exr\", \"png\": \"/abs/x.png\"}}",
+                  &sf, &err);
+        CHECK(r == 0, "%s", err.msg);
+        if (r < 0)
+                return;
+        CHECK(sf->scene.n_meshes == 1 && sf->scene.meshes[0].n_triangles == 12, "mesh not imported");
+        mesh_bounds(&sf->scene.meshes[0], lo, hi);
+        /* extents after fit: x 2/6, y 4/6, z 1; rotated: x 4/6, y 2/6 */
+        CHECK_NEAR(lo[0], 1.0 - 2.0 / 6.0, 1e-6);
+        CHECK_NEAR(hi[0], 1.0 + 2.0 / 6.0, 1e-6);
+        CHECK_NEAR(lo[1], 2.0 - 1.0 / 6.0, 1e-6);
+        CHECK_NEAR(hi[1], 2.0 + 1.0 / 6.0, 1e-6);
+        CHECK_NEAR(lo[2], 2.5, 1e-6);
+        CHECK_NEAR(hi[2], 3.5, 1e-6);
+        char want[600];
+        snprintf(want, sizeof(want), "%s/out/x.exr", test_dir);
+        CHECK(sf->out_exr && strcmp(sf->out_exr, want) == 0, "out_exr %s", sf->out_exr);
+        CHECK(sf->out_png && strcmp(sf->out_png, "/abs/x.png") == 0, "out_png %s", sf->out_png);
+        scene_file_free(sf);
+}
+
+static void test_caps(void)
+{
+        struct brdfc_caps caps;
+        struct core_error err;
+        struct scene_file *sf;
+        int r;
+
+        memset(&caps, 0, sizeof(caps));
+        strcpy(caps.models[caps.n_models++], "phong");
+        strcpy(caps.models[caps.n_models++], "blinn");
+        strcpy(caps.integrators[caps.n_integrators++], "direct");
+        caps.limits.max_width = 1024;
+        caps.limits.max_height = 1024;
+        r = parse("{\"spheres\": [{}], \"materials\": [{\"model\": \"phong\"}, {\"model\": \"blin\"}]}", &sf, &err);
+        CHECK(r == 0, "%s", err.msg);
+        if (r == 0) {
+                CHECK(scene_file_check_caps(sf, &caps, &err) < 0, "unknown model accepted");
+                CHECK_MSG(err.msg, "scene.json: materials[1].model: unknown model \"blin\"");
+                CHECK_MSG(err.msg, "phong, blinn");
+                scene_file_free(sf);
+        }
+        r = parse("{\"spheres\": [{}], \"materials\": [{\"model\": \"blinn\"}], \"camera\": {\"width\": 2048}}", &sf, &err);
+        CHECK(r == 0, "%s", err.msg);
+        if (r == 0) {
+                CHECK(scene_file_check_caps(sf, &caps, &err) < 0, "width over the limit accepted");
+                CHECK_MSG(err.msg, "camera.width: 2048 exceeds brdfd's max_width = 1024");
+                scene_file_free(sf);
+        }
+}
+
+static void test_demo_scene(const char *path)
+{
+        struct core_error err;
+        struct scene_file *sf;
+        int r = scene_file_load(path, &sf, &err);
+
+        CHECK(r == 0, "%s", err.msg);
+        if (r < 0)
+                return;
+        CHECK(sf->scene.n_meshes == 6 && sf->view.n_materials == 6, "%u meshes %u materials", sf->scene.n_meshes,
+              sf->view.n_materials);
+        /* Six distinct models, one per mesh, left to right. */
+        for (uint32_t i = 0; i < sf->scene.n_meshes; i++) {
+                CHECK(sf->scene.meshes[i].material == i, "mesh %u material %u", i, sf->scene.meshes[i].material);
+                for (uint32_t j = 0; j < i; j++)
+                        CHECK(strcmp(sf->view.materials[i].model, sf->view.materials[j].model) != 0, "model repeated");
+                if (i > 0) {
+                        double lo0[3], hi0[3], lo1[3], hi1[3];
+
+                        mesh_bounds(&sf->scene.meshes[i - 1], lo0, hi0);
+                        mesh_bounds(&sf->scene.meshes[i], lo1, hi1);
+                        CHECK(hi0[0] < lo1[0], "femurs %u and %u overlap", i - 1, i);
+                }
+        }
+        scene_file_free(sf);
+}
+
+int main(int argc, char **argv)
+{
+        test_dir_init();
+        test_line_col();
+        test_syntax();
+        test_line_column_exact();
+        test_values();
+        test_defaults();
+        test_placement();
+        test_caps();
+        if (argc > 1)
+                test_demo_scene(argv[1]);
+        test_dir_cleanup();
+        if (test_failures)
+                fprintf(stderr, "%d check(s) failed\n", test_failures);
+        return test_failures ? 1 : 0;
+}
