@@ -384,10 +384,13 @@ static void test_reader_that_never_reads(void)
                 if (r > 0) {
                         sent += (size_t)r;
                 } else if (r < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
-                        struct pollfd p = { .fd = fd, .events = POLLOUT };
+                        struct pollfd p = { .fd = fd, .events = POLLOUT | POLLRDHUP };
                         /* Either our buffer drains (the server reads on) or
-                         * the server closes us (POLLHUP/POLLERR). */
-                        if (poll(&p, 1, 1000) == 1 && (p.revents & (POLLHUP | POLLERR)))
+                         * the server closes us: a reset (POLLERR/POLLHUP),
+                         * or a FIN (POLLRDHUP) when it had read everything
+                         * we sent; our unread replies keep POLLIN set, so
+                         * POLLIN says nothing. */
+                        if (poll(&p, 1, 1000) == 1 && (p.revents & (POLLHUP | POLLERR | POLLRDHUP)))
                                 closed = true;
                 } else {
                         closed = true; /* EPIPE/ECONNRESET: dropped */
