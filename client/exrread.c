@@ -9,6 +9,7 @@
 
 #include <errno.h>
 #include <stdbool.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include <openexr.h>
@@ -49,11 +50,16 @@ static int channel_slot(const char *name)
         return -1;
 }
 
-static int decode_chunks(exr_context_t ctx, const exr_attr_box2i_t *dw, float *rgba,
+/* Decodes into four planes (R G B A), each width x height floats. Planar,
+ * not straight into the interleaved image: OpenEXRCore 3.1's specialised
+ * four-channel interleaving unpackers write the channels in file order
+ * (A B G R) whatever the pointers say. */
+static int decode_chunks(exr_context_t ctx, const exr_attr_box2i_t *dw, float *planes,
                          struct core_error *err)
 {
         exr_decode_pipeline_t dec = EXR_DECODE_PIPELINE_INITIALIZER;
         int32_t width = dw->max.x - dw->min.x + 1, lines;
+        size_t plane = (size_t)width * (size_t)(dw->max.y - dw->min.y + 1);
         exr_result_t rv = exr_get_scanlines_per_chunk(ctx, 0, &lines);
         bool init = false;
 
@@ -72,9 +78,10 @@ static int decode_chunks(exr_context_t ctx, const exr_attr_box2i_t *dw, float *r
                         int slot = channel_slot(ch->channel_name);
 
                         ch->decode_to_ptr = slot < 0 ? NULL
-                                                     : (uint8_t *)(rgba + ((size_t)(ci.start_y - dw->min.y) * width) * 4 + slot);
-                        ch->user_pixel_stride = 4 * sizeof(float);
-                        ch->user_line_stride = width * 4 * (int32_t)sizeof(float);
+                                                     : (uint8_t *)(planes + slot * plane +
+                                                                   (size_t)(ci.start_y - dw->min.y) * width);
+                        ch->user_pixel_stride = sizeof(float);
+                        ch->user_line_stride = width * (int32_t)sizeof(float);
                         ch->user_data_type = EXR_PIXEL_FLOAT;
                         ch->user_bytes_per_element = sizeof(float);
                 }
@@ -89,11 +96,18 @@ static int decode_chunks(exr_context_t ctx, const exr_attr_box2i_t *dw, float *r
         return 0;
 }
 
-/* 1 for pixels without alpha (A absent), 0 elsewhere: the image starts zero. */
-static void fill_alpha(float *rgba, size_t n)
+static void interleave(const float *planes, size_t n, float *rgba)
 {
         for (size_t i = 0; i < n; i++)
-                rgba[4 * i + 3] = 1.0f;
+                for (int c = 0; c < 4; c++)
+                        rgba[4 * i + c] = planes[c * n + i];
+}
+
+/* A = 1 where the file has no alpha channel (planes start zeroed). */
+static void fill_alpha(float *alpha, size_t n)
+{
+        for (size_t i = 0; i < n; i++)
+                alpha[i] = 1.0f;
 }
 
 static bool has_alpha(exr_context_t ctx)
@@ -137,9 +151,19 @@ int preview_decode_exr(const void *data, size_t size, struct image **ret, struct
         r = image_new((uint32_t)(dw.max.x - dw.min.x + 1), (uint32_t)(dw.max.y - dw.min.y + 1), 0, &img, err);
         if (r < 0)
                 goto out;
+        size_t n = (size_t)img->width * img->height;
+        float *planes = calloc(4 * n, sizeof(float));
+        if (!planes) {
+                image_free(img);
+                r = core_error_set(err, -ENOMEM, "out of memory for the preview");
+                goto out;
+        }
         if (!has_alpha(ctx))
-                fill_alpha(img->layers[IMAGE_LAYER_BEAUTY], (size_t)img->width * img->height);
-        r = decode_chunks(ctx, &dw, img->layers[IMAGE_LAYER_BEAUTY], err);
+                fill_alpha(planes + 3 * n, n);
+        r = decode_chunks(ctx, &dw, planes, err);
+        if (r == 0)
+                interleave(planes, n, img->layers[IMAGE_LAYER_BEAUTY]);
+        free(planes);
         if (r < 0) {
                 image_free(img);
                 goto out;
