@@ -64,6 +64,9 @@ if python3.found() and mbpoll.found() and is_variable('brdfd_exe')
     daemon_health_args += ['--brdfctl', brdfctl.full_path()]
     daemon_health_depends += [brdfctl]
   endif
+  if is_variable('brdfctl')
+    daemon_health_args += ['--scene', files('sphere.json')]
+  endif
   if socket_activate.found()
     daemon_health_args += ['--socket-activate', socket_activate.full_path()]
   endif

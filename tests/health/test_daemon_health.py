@@ -235,6 +235,9 @@ def test_registers(args, sock, port):
     between('last_render_usec', u32(vals, 16), scale=1000)
     between('mean_render_usec', u32(vals, 18), scale=1000)
     between('renders_done', u32(vals, 20))
+    if args.scene:
+        check(s1['renders_done'] >= 1 and s1['cache_bytes'] > 0 and s1['last_render_usec'] > 0,
+              'the render shows in Stats (non-trivial comparison)')
     # The Stats requests themselves count: served must have moved.
     check(s2['requests_served'] > s1['requests_served'], 'Stats requests are counted')
     rc, out, err = run([args.brdfctl, '--socket', sock, '--json', 'health'])
@@ -285,9 +288,11 @@ def test_served(args):
         return
     try:
         test_notify(notify, ready, watchdog_usec)
+        # The render (if any) first, so the render and cache registers
+        # compared with Stats below are not all zero.
+        test_stalled_clients(args, sock, port)
         test_registers(args, sock, port)
         test_write_refused(args, port)
-        test_stalled_clients(args, sock, port)
     finally:
         d.proc.send_signal(signal.SIGTERM)
         stopping = notify.wait_for('STOPPING=1', 60)
