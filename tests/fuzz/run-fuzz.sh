@@ -1,0 +1,48 @@
+#!/bin/bash
+# One bounded libFuzzer run of one harness (a 'slow' test of the fuzz
+# build, also called by scripts/fuzz.sh).
+#   run-fuzz.sh EXE NAME SEED_CORPUS REGRESS_DIR OUT_DIR
+# FUZZ_SECONDS (default 60) bounds the run. The seed corpus is copied to
+# OUT_DIR/corpus, which libFuzzer grows; the committed corpus is only read.
+# Prints one summary line and exits non-zero when any input crashed.
+set -u
+exe=$1 name=$2 seeds=$3 regress=$4 out=$5
+secs=${FUZZ_SECONDS:-60}
+# Undefined behaviour is a crash, not a log line; leaks are crashes too.
+export UBSAN_OPTIONS=${UBSAN_OPTIONS:-halt_on_error=1:print_stacktrace=1}
+export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:abort_on_error=1}
+
+rm -rf "$out"
+mkdir -p "$out/corpus" "$out/crashes"
+cp -p "$seeds"/* "$out/corpus/" 2>/dev/null
+
+# The regression inputs first: each must run clean.
+regress_status=0
+shopt -s nullglob
+reg=("$regress"/*)
+if [ ${#reg[@]} -gt 0 ]; then
+        "$exe" -runs=1 "${reg[@]}" >"$out/regress.log" 2>&1 || regress_status=$?
+fi
+
+"$exe" -max_total_time="$secs" -timeout=30 -rss_limit_mb=4096 -max_len=65536 \
+        -print_final_stats=1 -artifact_prefix="$out/crashes/" \
+        "$out/corpus" >"$out/fuzz.log" 2>&1
+fuzz_status=$?
+
+execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$out/fuzz.log" | tail -1)
+crashes=$(find "$out/crashes" -type f | wc -l)
+units=$(find "$out/corpus" -type f | wc -l)
+cov=$(grep -o 'cov: [0-9]*' "$out/fuzz.log" | tail -1 | cut -d' ' -f2)
+printf 'fuzz %-8s %ss: %s executions, %s crashes, corpus %s inputs, coverage %s edges, regressions %s (%s)\n' \
+        "$name" "$secs" "${execs:-?}" "$crashes" "$units" "${cov:-?}" "${#reg[@]}" \
+        "$([ $regress_status -eq 0 ] && echo clean || echo FAILED)"
+if [ $regress_status -ne 0 ]; then
+        tail -40 "$out/regress.log"
+        exit 1
+fi
+if [ $fuzz_status -ne 0 ] || [ "$crashes" -gt 0 ]; then
+        grep -A30 -m1 'ERROR\|invariant broken\|deadly signal\|timeout' "$out/fuzz.log" | head -60
+        ls -l "$out/crashes"
+        exit 1
+fi
+exit 0
