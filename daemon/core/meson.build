@@ -20,6 +20,7 @@ core_sources = files(
   'render.c',
   'render_direct.c',
   'render_path.c',
+  'render_exr.c',
 )
 
 core_deps = [m_dep, thread_dep, embree_dep, openexr_dep, png_dep]

@@ -29,6 +29,7 @@
 #include <stdint.h>
 
 #include "error.h"
+#include "exr.h"
 #include "image.h"
 #include "scene.h"
 
@@ -205,5 +206,16 @@ struct render_report {
 int render_run(const struct scene *scene, const struct render_request *req,
                const struct render_hooks *hooks, struct image **ret_image,
                struct render_report *ret_report, struct core_error *err);
+
+/* EXR header attributes that describe a finished render, for
+ * exr_write_options.attrs: brdfd.integrator, brdfd.model, brdfd.evaluator,
+ * brdfd.normalization, brdfd.n (comma-separated, one per material slot),
+ * brdfd.spp, brdfd.max_depth, brdfd.seed, brdfd.render_seconds, brdfd.rays,
+ * brdfd.nonfinite_samples, brdfd.plan. String values live in strbuf (and
+ * rep): keep both alive while the attributes are used. Returns how many
+ * attributes were written to out (at most max; RENDER_EXR_ATTRS is enough). */
+#define RENDER_EXR_ATTRS 12
+size_t render_exr_attributes(const struct render_request *req, const struct render_report *rep,
+                             struct exr_header_attr *out, size_t max, char *strbuf, size_t strbuf_len);
 
 #endif

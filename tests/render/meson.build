@@ -16,3 +16,8 @@ foreach name, src : render_tests
   test('render_' + name, exe, suite : 'unit', timeout : 300,
     workdir : meson.current_build_dir())
 endforeach
+
+exr_sample = executable('exr_sample', files('exr_sample.c'), dependencies : [rtest_dep])
+sh = find_program('sh')
+test('render_exr_tools', sh, args : [files('exr_tools.sh'), exr_sample],
+  suite : 'unit', timeout : 300)
