@@ -8,6 +8,9 @@
  * closes clients whose frame does not complete, and only a validated frame
  * is handed to libmodbus, which encodes the reply from a modbus_mapping. We
  * never call modbus_receive(): it blocks in select() on one socket. */
+#ifndef _GNU_SOURCE
+#define _GNU_SOURCE /* accept4(); meson.build sets it for the whole project */
+#endif
 #include "modbus.h"
 #include "error_set.h"
 

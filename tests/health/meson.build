@@ -73,3 +73,9 @@ if python3.found() and mbpoll.found() and is_variable('brdfd_exe')
   test('health-daemon', python3, args : daemon_health_args, depends : daemon_health_depends,
     suite : 'integration', timeout : 600, is_parallel : false)
 endif
+
+# Benchmark, not a test: Modbus read round trips, alone and beside stalled
+# clients. meson test --benchmark health-modbus-bench -v
+benchmark('health-modbus-bench',
+  executable('bench_modbus', files('bench_modbus.c'), dependencies : [health_dep]),
+  timeout : 300)
