@@ -398,7 +398,12 @@ static void *mb_thread(void *arg)
                 if (poll(pfd, 2 + n, timeout) < 0) {
                         if (errno == EINTR)
                                 continue;
-                        break; /* EFAULT/EINVAL/ENOMEM: nothing sensible left */
+                        if (errno == ENOMEM) {
+                                /* Transient: retry soon rather than stop serving. */
+                                poll(NULL, 0, 100);
+                                continue;
+                        }
+                        break; /* EFAULT/EINVAL: a bug, nothing sensible left */
                 }
                 if (pfd[0].revents)
                         break;
