@@ -282,7 +282,7 @@ def test_stalled_clients(args, sock, port):
 def test_served(args):
     tmp = tempfile.mkdtemp(prefix='brdfd-health-')
     notify = Notify(os.path.join(tmp, 'notify'))
-    watchdog_usec = 2000000
+    watchdog_usec = 3000000
     d, sock, port, ready = start_served(args, tmp, notify, watchdog_usec)
     if not check(d is not None, 'daemon started with Modbus enabled'):
         return
