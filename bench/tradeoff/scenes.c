@@ -356,7 +356,14 @@ static int one_integrator(const struct loaded *ld, const struct render_opts *o,
         double t_ref, t;
         int r;
 
-        r = render_timed(ld, o, &c, reps, &ref, &t_ref, err);
+        /* One untimed render first: the first one pays for thread start-up,
+         * page faults and Embree's lazy set-up, which is not the evaluator. */
+        r = render_timed(ld, o, &c, 1, &ref, &t_ref, err);
+        if (r == 0) {
+                image_free(ref);
+                ref = NULL;
+                r = render_timed(ld, o, &c, reps, &ref, &t_ref, err);
+        }
         if (r < 0) {
                 json_object_put(r_o);
                 return r;
