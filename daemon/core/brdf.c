@@ -153,7 +153,10 @@ static void material_setup(struct brdf_material *m, const struct brdf_params *p)
         } else if (p->evaluator == BRDF_EVAL_CS16_PAPER) {
                 /* As published, for every n (see brdf.h). */
                 m->k = 16;
-                m->cos_cut = (float)cos(fmin(6.0 / sqrt(n), BRDF_PI / 2));
+                /* 1 - cos t = 2 sin^2(t/2), no cancellation. */
+                double h = sin(0.5 * fmin(6.0 / sqrt(n), BRDF_PI / 2));
+
+                m->omc_cut = (float)(2 * h * h);
         } else if (k > 0) {
                 /* n < k: cs_k has no zero on [0, pi/2] and fits badly; use
                  * k' = the largest power of two <= n (exact at n = k'),
@@ -297,22 +300,21 @@ double brdf_lobe(const struct brdf_material *m, double c)
         }
 }
 
-/* The float lobe, as the kernels compute it. */
-static float lobe_f(const struct brdf_material *m, float c)
+/* The float lobe of x = 1 - c, as the kernels compute it. */
+static float lobe_f(const struct brdf_material *m, float x)
 {
         int log2k;
 
-        c = brdf_clamp01(c);
         switch (brdf_material_kind(m, &log2k)) {
         case BRDF_KIND_POW:
-                return c > 0.f ? powf(c, m->n_f) : 0.f;
+                return brdf_pow_f(x, m->n_f);
         case BRDF_KIND_PAPER16:
-                return brdf_paper16_f(c, m->n_over_k, m->cos_cut);
+                return brdf_paper16_f(x, m->n_over_k, m->omc_cut);
         case BRDF_KIND_SCHLICK:
-                return brdf_schlick_f(c, m->n_f);
+                return brdf_schlick_f(x, m->n_f);
         case BRDF_KIND_CS:
         default:
-                return brdf_cs_f(c, m->n_over_k, log2k);
+                return brdf_cs_f(x, m->n_over_k, log2k);
         }
 }
 
@@ -332,26 +334,21 @@ static int unit3(const float a[3], float r[3])
         return 0;
 }
 
-static float dot3(const float a[3], const float b[3])
-{
-        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-}
-
 /* fcos factors from unit vectors; *ret_nl gets N.L. */
 static void eval_unit(const struct brdf_material *m, const float n[3], const float v[3],
                       const float l[3], float *ret_diffuse, float *ret_specular,
                       float *ret_nl)
 {
-        float nl = dot3(n, l), nv = dot3(n, v), lv = dot3(l, v), vh, c, g;
-        bool up = nl > 0.f && nv > 0.f;
+        float nl, nv, vh, x, g;
 
+        x = brdf_geom(m->p.model, n[0], n[1], n[2], v[0], v[1], v[2], l[0], l[1], l[2],
+                      &nl, &nv, &vh);
         *ret_nl = nl;
-        *ret_diffuse = up ? nl * BRDF_INV_PI_F : 0.f;
+        *ret_diffuse = (nl > 0.f && nv > 0.f) ? nl * BRDF_INV_PI_F : 0.f;
         *ret_specular = 0.f;
-        if (!up || !m->has_specular)
+        if (!(nl > 0.f && nv > 0.f) || !m->has_specular)
                 return;
-        c = brdf_model_cos(m->p.model, nl, nv, lv, &vh);
-        g = lobe_f(m, c);
+        g = lobe_f(m, x);
         *ret_specular = m->coef_f * brdf_model_fcos(m->p.model, g, nl, nv, vh);
 }
 

@@ -152,7 +152,7 @@ struct brdf_material {
         float n_f;              /* n as float */
         int k;                  /* cs_k actually used; 0 = pow; -1 Schlick */
         float n_over_k;         /* n / k for cs_k */
-        float cos_cut;          /* CS16_PAPER: cos(min(6/sqrt(n), pi/2)) */
+        float omc_cut;          /* CS16_PAPER: 1 - cos(min(6/sqrt(n), pi/2)) */
         double lobe_int;        /* Int_0^1 g(c) dc (sampling normalizer) */
         double u0_pow;          /* sampling: u(c_lo)^(k+1) for cs_k */
         bool has_diffuse;       /* kd != 0 */
@@ -235,10 +235,10 @@ static inline void brdf_eval_cos_batch(const struct brdf_material *m, size_t cou
 /* Importance sampling. u1 picks the lobe (diffuse vs specular, by
  * w_specular), u2, u3 in [0,1) the direction. Diffuse: cosine-weighted
  * hemisphere. Specular: the lobe's own shape g (inverse CDF in c; Schlick
- * is sampled by exact cos^n), around R_v = reflect(V) (Phong rows) or as H
+ * by its envelope 1/(1 + (n-1)(1-c)), see brdf_sample.c), around R_v = reflect(V) (Phong rows) or as H
  * around N (Blinn rows, L = reflect(V, H)). Returns 0, or -EDOM when no
- * direction could be drawn (V below the surface, invalid vectors): then
- * *ret has pdf 0, lobe NONE. A drawn L below the horizon is returned with
+ * direction could be drawn (V below the surface, invalid vectors, a drawn
+ * H facing away from V): then *ret is all 0 with lobe NONE. A drawn L below the horizon is returned with
  * its pdf and f = 0 (absorbed). */
 int brdf_sample(const struct brdf_material *m, const float N[3], const float V[3],
                 float u1, float u2, float u3, struct brdf_sample *ret);

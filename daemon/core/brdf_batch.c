@@ -37,16 +37,14 @@ static inline float finite_pos(float x)
                                       *restrict lz = L[2];                           \
                 float *restrict od = ret_d, *restrict os = ret_s;                    \
                 const float coef = m->coef_f, nk = m->n_over_k, nf = m->n_f;        \
-                const float cut = m->cos_cut;                                        \
+                const float cut = m->omc_cut;                                        \
                 (void)nk;                                                            \
                 (void)nf;                                                            \
                 (void)cut;                                                           \
                 for (size_t i = 0; i < count; i++) {                                 \
-                        float nl = nx[i] * lx[i] + ny[i] * ly[i] + nz[i] * lz[i];    \
-                        float nv = nx[i] * vx[i] + ny[i] * vy[i] + nz[i] * vz[i];    \
-                        float lv = lx[i] * vx[i] + ly[i] * vy[i] + lz[i] * vz[i];    \
-                        float vh, c, g;                                              \
-                        c = brdf_clamp01(brdf_model_cos(MODEL, nl, nv, lv, &vh));    \
+                        float nl, nv, vh, x, g;                                      \
+                        x = brdf_geom(MODEL, nx[i], ny[i], nz[i], vx[i], vy[i],      \
+                                      vz[i], lx[i], ly[i], lz[i], &nl, &nv, &vh);    \
                         g = LOBE;                                                    \
                         os[i] = finite_pos(coef *                                    \
                                            brdf_model_fcos(MODEL, g, nl, nv, vh));   \
@@ -54,10 +52,10 @@ static inline float finite_pos(float x)
                 }                                                                    \
         }
 
-#define LOBE_POW (c > 0.f ? powf(c, nf) : 0.f)
-#define LOBE_PAPER brdf_paper16_f(c, nk, cut)
-#define LOBE_SCHLICK brdf_schlick_f(c, nf)
-#define LOBE_CS(M) brdf_cs_f(c, nk, M)
+#define LOBE_POW brdf_pow_f(x, nf)
+#define LOBE_PAPER brdf_paper16_f(x, nk, cut)
+#define LOBE_SCHLICK brdf_schlick_f(x, nf)
+#define LOBE_CS(M) brdf_cs_f(x, nk, M)
 
 #define KERNELS(prefix, MODEL)                                  \
         KERNEL(prefix##_pow, MODEL, LOBE_POW)                   \

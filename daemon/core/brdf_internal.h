@@ -31,60 +31,81 @@ static inline float brdf_clamp01(float x)
         return x < 1.f ? x : 1.f;
 }
 
-/* cs_k with k = 2^m squarings; c already clamped to [0, 1]. */
-static inline float brdf_cs_f(float c, float n_over_k, int m)
+/* The lobes take x = 1 - c, not c: near c = 1, where a lobe of n = 1e6
+ * lives (x ~ 1e-6), c in float has lost almost all its digits, while x
+ * computed as |R - V|^2 / 2 or |N - H|^2 / 2 keeps ~1e-4 relative
+ * accuracy, so the lobe keeps it too (n x enters the exponent). Every lobe
+ * is 0 for x >= 1 (c <= 0) and for NaN. */
+static inline float brdf_cs_f(float x, float n_over_k, int m)
 {
-        float u = brdf_pos(n_over_k * (c - 1.f) + 1.f);
+        float u = brdf_pos(1.f - n_over_k * x);
+
         for (int i = 0; i < m; i++)
                 u *= u;
-        return c > 0.f ? u : 0.f;
+        return x < 1.f ? u : 0.f;
 }
 
-static inline float brdf_paper16_f(float c, float n_over_16, float cos_cut)
+static inline float brdf_paper16_f(float x, float n_over_16, float omc_cut)
 {
-        float u = n_over_16 * (c - 1.f) + 1.f;
+        float u = 1.f - n_over_16 * x;
+
         u *= u;
         u *= u;
         u *= u;
         u *= u;
-        return (c > 0.f && c >= cos_cut) ? u : 0.f;
+        return (x < 1.f && x <= omc_cut) ? u : 0.f;
 }
 
-static inline float brdf_schlick_f(float c, float n)
+static inline float brdf_schlick_f(float x, float n)
 {
-        /* c / (n (1 - c) + c): denominator >= min(n, 1) * c > 0 for c > 0. */
-        float d = n * (1.f - c) + c;
-        return c > 0.f ? c / d : 0.f;
+        /* c / (n (1 - c) + c) = c / (n x + c) > 0 for 0 < c <= 1. */
+        float c = 1.f - x;
+
+        return x < 1.f ? c / (n * x + c) : 0.f;
 }
 
-/* Geometry of one shading point from the dot products (unit vectors):
- * nl = N.L, nv = N.V, lv = L.V. Returns the specular fcos factor without
- * coef for model, given the lobe value g of the cosine it computes.
- * Split in two: brdf_model_cos() gives the cosine the lobe needs, and
- * brdf_model_fcos() the rest, so the lobe evaluation sits between them. */
-static inline float brdf_model_cos(enum brdf_model model, float nl, float nv,
-                                   float lv, float *ret_vh)
+static inline float brdf_pow_f(float x, float n)
 {
-        float c, h2, inv;
+        return x < 1.f ? expf(n * log1pf(-brdf_pos(x))) : 0.f;
+}
 
+/* Geometry of one shading point (unit vectors, components). Returns
+ * x = 1 - c for the cosine the model's lobe is a function of (R.V for the
+ * Phong rows, N.H for the Blinn rows); sets N.L, N.V and V.H. */
+static inline float brdf_geom(enum brdf_model model, float nx, float ny, float nz,
+                              float vx, float vy, float vz, float lx, float ly,
+                              float lz, float *ret_nl, float *ret_nv, float *ret_vh)
+{
+        float nl = nx * lx + ny * ly + nz * lz, nv = nx * vx + ny * vy + nz * vz;
+        float dx, dy, dz, hx, hy, hz, h2, inv;
+
+        *ret_nl = nl;
+        *ret_nv = nv;
         switch (model) {
         case BRDF_PHONG:
         case BRDF_PHONG_MODIFIED:
-                /* R.V = 2 (N.L)(N.V) - L.V */
+                /* R - V = 2 (N.L) N - L - V; 1 - R.V = |R - V|^2 / 2 */
+                dx = 2.f * nl * nx - lx - vx;
+                dy = 2.f * nl * ny - ly - vy;
+                dz = 2.f * nl * nz - lz - vz;
                 *ret_vh = 0.f;
-                return 2.f * nl * nv - lv;
+                return 0.5f * (dx * dx + dy * dy + dz * dz);
         default:
-                /* |L+V|^2 = 2 + 2 L.V; N.H = (nl + nv) / |L+V|,
-                 * V.H = |L+V| / 2. */
-                h2 = 2.f + 2.f * lv;
-                h2 = h2 > 1e-12f ? h2 : 1e-12f;
-                inv = 1.f / sqrtf(h2);
-                c = (nl + nv) * inv;
-                *ret_vh = 0.5f * h2 * inv;
-                return h2 > 1e-12f ? c : 0.f;
+                hx = lx + vx;
+                hy = ly + vy;
+                hz = lz + vz;
+                h2 = hx * hx + hy * hy + hz * hz;
+                /* L = -V: no half vector, no reflection. */
+                inv = h2 > 1e-12f ? 1.f / sqrtf(h2) : 0.f;
+                dx = nx - hx * inv;
+                dy = ny - hy * inv;
+                dz = nz - hz * inv;
+                *ret_vh = 0.5f * h2 * inv; /* V.H = |L+V| / 2 */
+                return h2 > 1e-12f ? 0.5f * (dx * dx + dy * dy + dz * dz) : 2.f;
         }
 }
 
+/* The specular fcos factor without coef, from the lobe value g. */
 static inline float brdf_model_fcos(enum brdf_model model, float g, float nl,
                                     float nv, float vh)
 {

@@ -53,8 +53,11 @@ static double adapt(brdf_quad_fn f, void *ctx, double a, double b, double tol,
         double err, m = 0.5 * (a + b), r = gk15(f, ctx, a, b, &err);
 
         /* |K15 - G7| overestimates the K15 error by orders of magnitude for
-         * smooth integrands, so comparing it to tol is conservative. */
-        if (err <= tol || depth >= 48 || m <= a || m >= b)
+         * smooth integrands, so comparing it to tol is conservative. The
+         * relative floor stops the recursion where rounding noise of the
+         * integrand dominates (pow(c, 1e6) carries ~n eps = 1e-10 of it);
+         * the depth limit bounds the work at a discontinuity. */
+        if (err <= tol || err <= 1e-10 * fabs(r) || depth >= 40 || m <= a || m >= b)
                 return r;
         return adapt(f, ctx, a, m, 0.5 * tol, depth + 1) +
                adapt(f, ctx, m, b, 0.5 * tol, depth + 1);

@@ -11,8 +11,13 @@
  *           u = (u_lo^(k+1) + xi (1 - u_lo^(k+1)))^(1/(k+1))
  *   cs_16 as published: the same with the odd root of a possibly negative
  *           u_lo (the base is not clamped), u_lo from the cut-off.
- *   Schlick: its CDF has no closed-form inverse; it is drawn by exact cos^n
- *           (same support, similar shape) and the pdf says so.
+ *   Schlick: its CDF (a log plus a linear term) has no closed-form
+ *           inverse, so it is drawn from its envelope: with x = 1 - c,
+ *           g = (1-x) / (1 + (n-1) x) <= h = 1 / (1 + (n-1) x), and h has
+ *           F(x) = log1p((n-1) x) / log1p(n-1), x = expm1(xi log1p(n-1)) / (n-1).
+ *           g / h = c <= 1, so f cos / pdf stays bounded (drawing by cos^n,
+ *           whose tail is far lighter than Schlick's, has unbounded
+ *           variance: the Monte Carlo test caught that).
  * 1 - c is carried separately so sin t stays accurate when n = 1e6. */
 #include <errno.h>
 #include <math.h>
@@ -22,15 +27,21 @@
 struct spec_shape {
         double lo_u, lo_u_pow; /* u at the lower end, its (k+1)th power */
         double s;              /* k / n */
-        int k;                 /* 0: pow */
+        int k;                 /* 0: pow, -1: Schlick's envelope */
+        double sm, sl;         /* Schlick: n - 1, log1p(n - 1) */
 };
 
 static void shape_of(const struct brdf_material *m, struct spec_shape *sh)
 {
         double n = m->p.n, lo;
 
-        sh->k = m->k > 0 ? m->k : 0;
-        if (sh->k == 0)
+        sh->k = m->k;
+        sh->sm = sh->sl = 0;
+        if (sh->k == -1) {
+                sh->sm = n - 1;
+                sh->sl = log1p(sh->sm);
+        }
+        if (sh->k <= 0)
                 return;
         sh->s = sh->k / n;
         lo = 0;
@@ -53,6 +64,12 @@ static double draw_c(const struct spec_shape *sh, double n, double xi, double *r
                 *ret_omc = -expm1(e);
                 return exp(e);
         }
+        if (sh->k < 0) {
+                x = fabs(sh->sm) < 1e-9 ? xi : expm1(xi * sh->sl) / sh->sm;
+                x = x < 0 ? 0 : x > 1 ? 1 : x;
+                *ret_omc = x;
+                return 1 - x;
+        }
         x = sh->lo_u_pow + xi * (1 - sh->lo_u_pow);
         u = x >= 0 ? pow(x, 1.0 / (sh->k + 1)) : -pow(-x, 1.0 / (sh->k + 1));
         if (u > 1)
@@ -68,8 +85,15 @@ static double density_c(const struct brdf_material *m, double c)
 
         if (!(c > 0) || c > 1)
                 return c > 1 && c < 1 + 1e-12 ? density_c(m, 1) : 0;
-        if (m->k <= 0)
+        if (m->k == 0)
                 return (n + 1) * pow(c, n);
+        if (m->k < 0) {
+                double sm = n - 1;
+
+                if (fabs(sm) < 1e-9)
+                        return 1;
+                return sm / (log1p(sm) * (1 + sm * (1 - c)));
+        }
         return brdf_lobe(m, c) / m->lobe_int;
 }
 

@@ -1,1 +1,9 @@
-# tests/brdf: see docs/ARCHITECTURE.md
+# tests/brdf: the BRDF core (engineer "brdf"). Suite 'unit'.
+brdf_tests = {
+  'brdf-norm' : 'test_brdf_norm.c',
+}
+foreach name, src : brdf_tests
+  exe = executable('test-' + name, src,
+    dependencies : core_dep)
+  test(name, exe, suite : 'unit', timeout : 600)
+endforeach
