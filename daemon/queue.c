@@ -218,6 +218,9 @@ void queue_dispatch(struct server *s)
                         s->running_jobs->run_prev = j;
                 s->running_jobs = j;
                 s->running++;
+                /* "Started": queue_position 0 before the first tile is done. */
+                if (j->kind != JOB_BUILD)
+                        send_progress(c, j, 0);
                 sched_submit(&s->sched, j);
         }
         server_update_stats(s);
