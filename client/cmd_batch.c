@@ -64,8 +64,8 @@ __attribute__((format(printf, 4, 5))) static void job_error(struct job *j, const
         j->status = JOB_FAILED;
         j->res.exit = exit_code;
         j->res.code = -EINVAL;
-        snprintf(j->res.msg, sizeof(j->res.msg), "%s:%u: ", file, j->line);
-        n = strlen(j->res.msg);
+        (void)file; /* the report names file:line for every failure */
+        n = 0;
         va_start(ap, fmt);
         vsnprintf(j->res.msg + n, sizeof(j->res.msg) - n, fmt, ap);
         va_end(ap);
@@ -84,7 +84,8 @@ static const char *str_field(struct json_object *o, const char *key, bool *bad)
         return json_object_get_string(v);
 }
 
-static bool uint_field(struct json_object *o, const char *key, uint64_t max, uint64_t *ret, bool *bad)
+static bool uint_field(struct json_object *o, const char *key, uint64_t min, uint64_t max, uint64_t *ret,
+                       bool *bad)
 {
         struct json_object *v;
         int64_t x;
@@ -92,7 +93,7 @@ static bool uint_field(struct json_object *o, const char *key, uint64_t max, uin
         if (!json_object_object_get_ex(o, key, &v))
                 return false;
         x = json_object_get_int64(v);
-        if (!json_object_is_type(v, json_type_int) || x < 1 || (uint64_t)x > max) {
+        if (!json_object_is_type(v, json_type_int) || x < 0 || (uint64_t)x < min || (uint64_t)x > max) {
                 *bad = true;
                 return false;
         }
@@ -149,18 +150,18 @@ static void parse_job(struct batch *b, const char *dir, const char *text, struct
                 j->png = resolve(dir, s);
         if (bad)
                 FIELD_ERROR("png");
-        if (uint_field(o, "spp", 1u << 20, &v, &bad))
+        if (uint_field(o, "spp", 1, 1u << 20, &v, &bad))
                 j->args.spp = (uint32_t)v;
         if (bad)
                 FIELD_ERROR("spp");
         uint64_t w = 0, h = 0;
-        uint_field(o, "width", 16384, &w, &bad);
-        uint_field(o, "height", 16384, &h, &bad);
+        uint_field(o, "width", 1, 16384, &w, &bad);
+        uint_field(o, "height", 1, 16384, &h, &bad);
         if (bad || (w == 0) != (h == 0))
                 FIELD_ERROR("width/height");
         j->args.width = (uint32_t)w;
         j->args.height = (uint32_t)h;
-        if (uint_field(o, "seed", INT64_MAX, &v, &bad)) {
+        if (uint_field(o, "seed", 0, INT64_MAX, &v, &bad)) {
                 j->args.seed = v;
                 j->args.seed_set = true;
         }

@@ -40,6 +40,15 @@ static int64_t mem_size(exr_const_context_t ctxt, void *ud)
         return (int64_t)((const struct membuf *)ud)->size;
 }
 
+/* Errors come back as codes and become our message; OpenEXRCore's default
+ * handler would also print them to stderr. */
+static void quiet_handler(exr_const_context_t ctxt, exr_result_t code, const char *msg)
+{
+        (void)ctxt;
+        (void)code;
+        (void)msg;
+}
+
 static int channel_slot(const char *name)
 {
         static const char *const names[] = { "R", "G", "B", "A" };
@@ -135,8 +144,7 @@ int preview_decode_exr(const void *data, size_t size, struct image **ret, struct
         init.user_data = &mb;
         init.read_fn = mem_read;
         init.size_fn = mem_size;
-        /* Errors come back as codes; keep OpenEXRCore from printing. */
-        init.error_handler_fn = NULL;
+        init.error_handler_fn = quiet_handler;
         if (exr_start_read(&ctx, "<brdfd image>", &init) != EXR_ERR_SUCCESS)
                 return core_error_set(err, -EINVAL, "the image is not a readable OpenEXR file");
         if (exr_get_storage(ctx, 0, &storage) != EXR_ERR_SUCCESS || storage != EXR_STORAGE_SCANLINE) {

@@ -12,3 +12,13 @@ test_scenefile = executable('test_client_scenefile', files('test_scenefile.c'),
 test('client-scenefile', test_scenefile,
   args : [meson.project_source_root() / 'client/demo/femur-six-models.json'],
   suite : 'unit', timeout : 120)
+
+test_exrread = executable('test_client_exrread', files('test_exrread.c'),
+  dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
+test('client-exrread', test_exrread, suite : 'unit', timeout : 60)
+
+# Integration: brdfctl against a real brdfd on a private socket.
+python3 = find_program('python3')
+test('client-cli', python3,
+  args : [files('test_cli.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 900, is_parallel : false)

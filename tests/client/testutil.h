@@ -29,7 +29,7 @@ static int test_failures;
 
 static char test_dir[256];
 
-static void test_dir_init(void)
+static inline void test_dir_init(void)
 {
         snprintf(test_dir, sizeof(test_dir), "/tmp/brdfctl-test-XXXXXX");
         if (!mkdtemp(test_dir)) {
@@ -38,7 +38,7 @@ static void test_dir_init(void)
         }
 }
 
-static void test_dir_cleanup(void)
+static inline void test_dir_cleanup(void)
 {
         char cmd[300];
 
@@ -48,7 +48,7 @@ static void test_dir_cleanup(void)
 }
 
 /* Writes len bytes (len 0: strlen) to test_dir/name; returns the path. */
-static const char *write_tmp(const char *name, const void *data, size_t len)
+static inline const char *write_tmp(const char *name, const void *data, size_t len)
 {
         static char paths[8][512];
         static int next;

@@ -1,0 +1,353 @@
+#!/usr/bin/env python3
+"""brdfctl through a real brdfd: every subcommand with --json parsed and
+checked against independent readers (exrheader, the PNG header), bad scene
+files, broken meshes, batch with resume after an interrupted run, output
+atomicity when the daemon dies mid-render, exit codes, conventions.
+
+usage: test_cli.py BRDFCTL BRDFD SOURCE_ROOT"""
+
+import glob
+import json
+import os
+import re
+import shutil
+import signal
+import struct
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from brdftest import Ctl, Daemon, check, exr_size, finish, png_size, temp_dir, wait_for, write  # noqa: E402
+
+BRDFCTL, BRDFD, SRC = sys.argv[1], sys.argv[2], sys.argv[3]
+FEMUR = os.path.join(SRC, "client", "demo", "femur.off")
+MODELS = ["phong", "phong-modified", "blinn", "blinn-modified", "blinn-ndf", "blinn-heightfield"]
+HEX64 = re.compile(r"^[0-9a-f]{64}$")
+
+tmp = temp_dir()
+shutil.copy(FEMUR, os.path.join(tmp, "femur.off"))
+
+SPHERES = write(os.path.join(tmp, "spheres.json"), json.dumps({
+    "materials": [{"name": "a", "model": "blinn", "n": 32, "kd": 0.5, "ks": 0.4}],
+    "spheres": [{"center": [0, 0, 0], "radius": 1, "material": "a"},
+                {"center": [2.2, 0, 0], "radius": 0.8}],
+    "camera": {"width": 64, "height": 48},
+    "integrator": {"spp": 1},
+}))
+FEMUR_SCENE = write(os.path.join(tmp, "femur.json"), json.dumps({
+    "materials": [{"model": "phong-modified", "n": 64, "kd": [0.55, 0.5, 0.42], "ks": 0.4}],
+    "meshes": [{"path": "femur.off", "center": True, "fit": 1}],
+    "camera": {"width": 80, "height": 60},
+    "integrator": {"spp": 1},
+    "output": {"exr": "femur-out.exr"},
+}))
+# Slow enough to be caught mid-render on any machine (and killed there).
+SLOW = write(os.path.join(tmp, "slow.json"), json.dumps({
+    "meshes": [{"path": "femur.off", "center": True, "fit": 1}],
+    "camera": {"width": 2048, "height": 2048},
+    "integrator": {"name": "path", "spp": 1024, "max_depth": 8},
+}))
+
+
+def test_conventions(ctl):
+    rc, out, _ = ctl.run("--version")
+    check(rc == 0 and out.startswith("brdfctl "), "--version: rc %d %r" % (rc, out))
+    rc, out, _ = ctl.run("--help")
+    check(rc == 0 and "exit codes" in out, "--help: rc %d" % rc)
+    for cmd in ["render", "upload", "compare", "health", "stats", "models", "cancel", "batch", "demo"]:
+        rc, out, err = ctl.run(cmd, "--help")
+        check(rc == 0 and out.startswith("usage: brdfctl " + cmd), "%s --help: rc %d %r" % (cmd, rc, out[:60]))
+    rc, _, err = ctl.run("frobnicate")
+    check(rc == 2 and "unknown command" in err, "unknown command: rc %d" % rc)
+    rc, _, err = ctl.run("render", "--bogus", SPHERES)
+    check(rc == 2 and "--bogus" in err, "unknown option: rc %d %r" % (rc, err))
+    rc, _, err = ctl.run("render", "--spp", "0", SPHERES)
+    check(rc == 2 and "--spp" in err, "--spp 0: rc %d %r" % (rc, err))
+    rc, _, err = ctl.run("batch", "-j", "0", SPHERES)
+    check(rc == 2, "batch -j 0: rc %d" % rc)
+    # Not a terminal: no progress bar and no colour on stderr, quiet stdout.
+    out_exr = os.path.join(tmp, "quiet.exr")
+    rc, out, err = ctl.run("render", SPHERES, "--out", out_exr)
+    check(rc == 0 and out == "" and err == "", "render is not quiet: rc %d out %r err %r" % (rc, out, err))
+    rc, _, err = ctl.run("--socket", os.path.join(tmp, "none.sock"), "health")
+    check(rc == 3 and "\033" not in err, "no colour when stderr is not a terminal: %r" % err)
+
+
+def test_unreachable(ctl):
+    rc, doc, err = ctl.json("--socket", os.path.join(tmp, "nope.sock"), "health")
+    check(rc == 3, "unreachable: exit %d, expected 3" % rc)
+    check(doc.get("ok") is False and doc.get("error", {}).get("exit_code") == 3, "unreachable json %r" % doc)
+    check("nope.sock" in err, "unreachable message names the socket: %r" % err)
+    # BRDFD_SOCKET is honoured (and --socket beats it).
+    rc, _, _ = ctl.run("health", env={"BRDFD_SOCKET": os.path.join(tmp, "nope.sock")})
+    check(rc == 3, "BRDFD_SOCKET ignored: rc %d" % rc)
+    rc, _, _ = ctl.run("--socket", ctl.sock, "health", env={"BRDFD_SOCKET": os.path.join(tmp, "nope.sock")})
+    check(rc == 0, "--socket does not override BRDFD_SOCKET: rc %d" % rc)
+
+
+def test_info(ctl):
+    rc, doc, _ = ctl.json("health")
+    check(rc == 0 and doc.get("status") == "serving" and doc.get("ok") is True, "health: %d %r" % (rc, doc))
+    rc, doc, _ = ctl.json("models")
+    check(rc == 0 and doc.get("models") == MODELS, "models: %r" % doc.get("models"))
+    check("exact" in doc.get("evaluators", []) and "cs16" in doc.get("evaluators", []), "evaluators %r" % doc)
+    check(doc.get("normalizations") == ["none", "analytic", "paper", "exact"], "normalizations %r" % doc)
+    check(doc.get("limits", {}).get("max_width", 0) >= 64, "limits %r" % doc.get("limits"))
+    rc, s1, _ = ctl.json("stats")
+    check(rc == 0 and isinstance(s1.get("requests_served"), int), "stats: %d %r" % (rc, s1))
+    ctl.json("health")
+    rc, s2, _ = ctl.json("stats")
+    check(s2.get("requests_served", 0) > s1.get("requests_served", 0),
+          "stats: requests_served did not grow: %r -> %r" % (s1.get("requests_served"), s2.get("requests_served")))
+    rc, doc, err = ctl.json("cancel", "987654321")
+    check(rc == 1 and doc.get("found") is False, "cancel unknown id: %d %r" % (rc, doc))
+    rc, _, _ = ctl.run("cancel", "-5")
+    check(rc == 2, "cancel -5: rc %d" % rc)
+
+
+def test_upload(ctl):
+    rc, a, _ = ctl.json("upload", FEMUR_SCENE)
+    check(rc == 0 and HEX64.match(a.get("scene_id", "")), "upload: %d %r" % (rc, a))
+    check(a.get("triangles") == 7798, "upload triangles %r, the file has 7798" % a.get("triangles"))
+    rc, b, _ = ctl.json("upload", FEMUR_SCENE)
+    check(rc == 0 and b.get("scene_id") == a.get("scene_id") and b.get("already_present") is True,
+          "second upload: %r" % b)
+    rc, out, _ = ctl.run("upload", FEMUR_SCENE)
+    check(rc == 0 and out.strip() == a.get("scene_id"), "upload text output %r" % out)
+
+
+def test_render(ctl):
+    exr = os.path.join(tmp, "r.exr")
+    png = os.path.join(tmp, "r.png")
+    rc, doc, err = ctl.json("render", SPHERES, "--out", exr, "--png", png)
+    check(rc == 0 and doc.get("ok") is True, "render: %d %r %s" % (rc, doc, err))
+    check(exr_size(exr) == (64, 48), "render: exrheader size %r" % (exr_size(exr),))
+    check(png_size(png) == (64, 48), "render: png size %r" % (png_size(png),))
+    check(doc.get("width") == 64 and doc.get("height") == 48, "render json size %r" % doc)
+    check(doc.get("exr_bytes") == os.path.getsize(exr), "exr_bytes %r vs file %d" % (doc.get("exr_bytes"),
+                                                                                    os.path.getsize(exr)))
+    check(doc.get("report", {}).get("nonfinite_samples") == 0, "report %r" % doc.get("report"))
+    # Overrides; --preview puts the PNG beside the EXR.
+    exr2 = os.path.join(tmp, "r2.exr")
+    rc, doc, err = ctl.json("render", SPHERES, "-o", exr2, "-p", "--size", "40x30", "--spp", "2",
+                            "--evaluator", "cs16", "--normalization", "paper")
+    check(rc == 0 and exr_size(exr2) == (40, 30), "render overrides: %d %r %s" % (rc, exr_size(exr2), err))
+    check(png_size(os.path.join(tmp, "r2.png")) == (40, 30), "--preview png")
+    # The scene's output.exr, relative to the scene file, and a mesh scene.
+    rc, doc, err = ctl.json("render", FEMUR_SCENE, cwd="/")
+    check(rc == 0 and exr_size(os.path.join(tmp, "femur-out.exr")) == (80, 60), "render femur: %d %s" % (rc, err))
+    # A daemon-side failure (time budget of 1 ms) is exit 1, the output untouched.
+    slow_budget = write(os.path.join(tmp, "budget.json"), json.dumps({
+        "meshes": [{"path": "femur.off"}], "camera": {"width": 1024, "height": 1024},
+        "integrator": {"spp": 256}, "time_budget_ms": 1}))
+    rc, doc, err = ctl.json("render", slow_budget, "--out", exr)
+    check(rc == 1 and doc.get("ok") is False, "time budget: rc %d %r" % (rc, doc))
+    check(exr_size(exr) == (64, 48), "failed render damaged the old output")
+
+
+def test_compare(ctl):
+    rc, doc, err = ctl.json("compare", SPHERES, "--a", "exact:analytic", "--b", "exact:analytic")
+    check(rc == 0 and doc.get("rmse") == 0 and doc.get("psnr_db", 0) >= 999, "compare same: %d %r %s" % (rc, doc, err))
+    rc, doc, err = ctl.json("compare", SPHERES, "--a", "exact:exact", "--b", "cs16-paper:none")
+    check(rc == 0 and doc.get("rmse", 0) > 0 and doc.get("max_abs", 0) > 0, "compare differs: %d %r" % (rc, doc))
+    check(doc.get("a", {}).get("evaluator") == "exact" and doc.get("b", {}).get("normalization") == "none",
+          "compare json shadings %r" % doc)
+    rc, _, err = ctl.run("compare", SPHERES, "--a", "exact")
+    check(rc == 2, "compare without --b: rc %d" % rc)
+    rc, doc, err = ctl.json("compare", SPHERES, "--a", "exact", "--b", "nosuch")
+    check(rc == 1 and "nosuch" in doc.get("error", {}).get("message", ""), "compare unknown evaluator: %d %r" % (rc, doc))
+
+
+def test_bad_scenes(ctl):
+    cases = [
+        ("syntax.json", '{\n  "spheres": [\n    {"radius": 1}\n    {"radius": 2}\n  ]\n}\n', "syntax.json:4:5"),
+        ("trailing.json", '{"spheres": [{}]}\n}\n', "trailing.json:2:1"),
+        ("key.json", '{"spheres": [{}], "camera": {"fov_deg": 30}}', "camera.fov_deg: unknown key"),
+        ("type.json", '{"spheres": [{"radius": "big"}]}', "spheres[0].radius: must be a number, got string"),
+        ("range.json", '{"spheres": [{}], "materials": [{}, {}, {"n": -1}]}', "materials[2].n: must be > 0, got -1"),
+        ("energy.json", '{"spheres": [{}], "materials": [{"kd": 0.8, "ks": 0.5}]}', "materials[0]: kd + ks"),
+        ("ref.json", '{"spheres": [{"material": "skin"}]}', 'spheres[0].material: no material named "skin"'),
+        ("model.json", '{"spheres": [{}], "materials": [{"model": "cook-torrance"}]}',
+         'materials[0].model: unknown model "cook-torrance"'),
+        ("limit.json", '{"spheres": [{}], "camera": {"width": 5000}}', "camera.width: 5000 exceeds"),
+        ("nogeo.json", '{"camera": {}}', "no geometry"),
+        ("nomesh.json", '{"meshes": [{"path": "missing.stl"}]}', "meshes[0].path"),
+        ("empty.json", "", "unexpected end of file"),
+    ]
+    for name, text, needle in cases:
+        path = write(os.path.join(tmp, name), text)
+        rc, doc, err = ctl.json("render", path, "--out", os.path.join(tmp, "never.exr"))
+        check(rc == 4, "%s: exit %d, expected 4 (%s)" % (name, rc, err.strip()))
+        check(needle in err and name in err, "%s: stderr %r lacks %r" % (name, err, needle))
+        check(doc.get("ok") is False and needle in doc.get("error", {}).get("message", ""), "%s: json %r" % (name, doc))
+    check(not os.path.exists(os.path.join(tmp, "never.exr")), "a bad scene wrote an output")
+
+
+def broken_meshes():
+    """Broken mesh files of each kind, written here (the kinds npm's
+    stl-models collects: NaN/inf vertices, truncated binaries, no facets,
+    bad indices, not a mesh at all)."""
+    tri = struct.pack("<12f", 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0) + b"\0\0"
+    nan = struct.pack("<12f", 0, 0, 0, 0, 0, 0, 1, float("nan"), 0, 0, 1, 0) + b"\0\0"
+    inf = struct.pack("<12f", 0, 0, 0, 0, 0, 0, float("inf"), 0, 0, 0, 1, 0) + b"\0\0"
+    files = {
+        "nan.stl": b"\0" * 80 + struct.pack("<I", 1) + nan,
+        "inf.stl": b"\0" * 80 + struct.pack("<I", 1) + inf,
+        "truncated.stl": b"\0" * 80 + struct.pack("<I", 10) + tri,
+        "nofacets.stl": b"solid empty\nendsolid empty\n",
+        "badindex.off": b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 5\n",
+        "lines.obj": b"v 0 0 0\nv 1 0 0\nl 1 2\n",
+        "garbage.ply": b"ply\nthis is not a header\n",
+        "empty.obj": b"",
+    }
+    for name, data in files.items():
+        with open(os.path.join(tmp, name), "wb") as f:
+            f.write(data)
+    return list(files)
+
+
+def test_broken_meshes(ctl):
+    for name in broken_meshes():
+        scene = write(os.path.join(tmp, "mesh-" + name + ".json"), json.dumps({"meshes": [{"path": name}]}))
+        rc, doc, err = ctl.json("render", scene, "--out", os.path.join(tmp, "never.exr"))
+        check(rc == 4, "broken mesh %s: exit %d, expected 4 (%s)" % (name, rc, err.strip()))
+        check("meshes[0].path" in err and name in err, "broken mesh %s: message %r" % (name, err))
+
+
+def test_demo(ctl):
+    exr, png = os.path.join(tmp, "demo.exr"), os.path.join(tmp, "demo.png")
+    rc, doc, err = ctl.json("demo", "--out", exr, "--png", png, "--size", "360x120", "--spp", "1")
+    check(rc == 0 and exr_size(exr) == (360, 120) and png_size(png) == (360, 120),
+          "demo: %d %r %s" % (rc, exr_size(exr), err))
+    check(doc.get("upload", {}).get("triangles") == 6 * 7798, "demo: six femurs, %r" % doc.get("upload"))
+    rc, out, _ = ctl.run("demo", "--scene")
+    check(rc == 0 and out.strip().endswith("femur-six-models.json"), "demo --scene %r" % out)
+
+
+def jobs_file(name, jobs):
+    return write(os.path.join(tmp, name), "# job list\n\n" + "".join(json.dumps(j) + "\n" for j in jobs))
+
+
+def test_batch(ctl):
+    bdir = os.path.join(tmp, "batch")
+    os.mkdir(bdir)
+    jobs = [{"id": "j%d" % i, "scene": "../spheres.json", "out": "out%d.exr" % i, "seed": i + 1} for i in range(4)]
+    jobs[2]["png"] = "out2.png"
+    jobs.insert(1, {"id": "bad", "scene": "../range.json", "out": "bad.exr"})
+    path = os.path.join(bdir, "jobs.jsonl")
+    write(path, "# job list\n\n" + "".join(json.dumps(j) + "\n" for j in jobs) + "not json\n")
+    rc, doc, err = ctl.json("batch", "-j", "2", path)
+    s = doc.get("summary", {})
+    check(rc == 1 and s == {"total": 6, "ok": 4, "skipped": 0, "failed": 2, "not_run": 0, "exit_code": 1},
+          "batch first run: %d %r" % (rc, s))
+    by_id = {j.get("id"): j for j in doc.get("jobs", [])}
+    check(by_id.get("bad", {}).get("status") == "failed" and by_id["bad"]["error"]["exit_code"] == 4,
+          "batch bad job %r" % by_id.get("bad"))
+    check(by_id.get("j0", {}).get("status") == "ok" and HEX64.match(by_id["j0"].get("scene_id", "")),
+          "batch job j0 %r" % by_id.get("j0"))
+    check(all(exr_size(os.path.join(bdir, "out%d.exr" % i)) == (64, 48) for i in range(4)), "batch outputs")
+    check(png_size(os.path.join(bdir, "out2.png")) == (64, 48), "batch png")
+    check(doc["jobs"][-1]["line"] == 8 and doc["jobs"][-1]["status"] == "failed", "line numbers %r" % doc["jobs"][-1])
+    # Rerun: the four done are skipped, the failing two fail again.
+    rc, doc, _ = ctl.json("batch", path)
+    check(rc == 1 and doc["summary"]["skipped"] == 4 and doc["summary"]["ok"] == 0, "batch rerun %r" % doc["summary"])
+    rc, doc, _ = ctl.json("batch", "--force", "-j", "1", path)
+    check(rc == 1 and doc["summary"]["ok"] == 4, "batch --force %r" % doc["summary"])
+    good = jobs_file("batch/good.jsonl", [j for j in jobs if j["id"] != "bad"])
+    rc, doc, _ = ctl.json("batch", good)
+    check(rc == 0 and doc.get("ok") is True, "batch all skipped/ok: exit %d %r" % (rc, doc.get("summary")))
+
+
+def test_batch_resume(ctl):
+    rdir = os.path.join(tmp, "resume")
+    os.mkdir(rdir)
+    scene = write(os.path.join(rdir, "s.json"), json.dumps({
+        "meshes": [{"path": "../femur.off", "center": True, "fit": 1}],
+        "camera": {"width": 160, "height": 120}, "integrator": {"spp": 4}}))
+    jobs = [{"scene": "s.json", "out": "o%d.exr" % i, "seed": i} for i in range(6)]
+    path = jobs_file("resume/jobs.jsonl", jobs)
+    p = ctl.popen("batch", "-j", "1", path)
+    done = lambda: len(glob.glob(os.path.join(rdir, "o*.exr"))) >= 2  # noqa: E731
+    check(wait_for(done, 240), "batch made no progress")
+    p.send_signal(signal.SIGKILL)  # interrupted hard: no cleanup at all
+    p.wait()
+    made = sorted(glob.glob(os.path.join(rdir, "o*.exr")))
+    ok, names = outputs_valid_subset(rdir)
+    check(ok, "after the kill: incomplete or temporary files %r" % names)
+    rc, doc, err = ctl.json("batch", "-j", "2", path)
+    s = doc.get("summary", {})
+    check(rc == 0 and s.get("skipped") == len(made) and s.get("ok") == 6 - len(made),
+          "resume: rc %d, %d made before, summary %r %s" % (rc, len(made), s, err))
+    check(all(exr_size(os.path.join(rdir, "o%d.exr" % i)) == (160, 120) for i in range(6)), "resume outputs")
+
+
+def outputs_valid_subset(d):
+    names = [n for n in os.listdir(d) if not n.endswith((".json", ".jsonl"))]
+    return all(n.endswith(".exr") and exr_size(os.path.join(d, n)) is not None for n in names), names
+
+
+def wait_rendering(ctl):
+    def running():
+        rc, doc, _ = ctl.json("stats")
+        return rc == 0 and doc.get("active_renders", 0) >= 1
+    return wait_for(running, 120, 0.2)
+
+
+def test_interrupt(ctl):
+    """Ctrl-C cancels the render (exit 130) and leaves the old file."""
+    idir = os.path.join(tmp, "intr")
+    os.mkdir(idir)
+    out = write(os.path.join(idir, "keep.exr"), "previous contents\n")
+    p = ctl.popen("render", SLOW, "--out", out)
+    check(wait_rendering(ctl), "interrupt: the render never started")
+    p.send_signal(signal.SIGINT)
+    try:
+        p.wait(120)
+    except Exception:
+        p.kill()
+        p.wait()
+    check(p.returncode == 130, "SIGINT: exit %r, expected 130" % p.returncode)
+    check(open(out).read() == "previous contents\n" and os.listdir(idir) == ["keep.exr"], "SIGINT damaged output")
+    check(wait_for(lambda: ctl.json("stats")[1].get("active_renders", 1) == 0, 120, 0.2),
+          "the cancelled render is still running in the daemon")
+
+
+def test_daemon_dies(ctl, daemon):
+    """The daemon is killed mid-render: brdfctl exits 3, the existing output
+    is byte-for-byte intact and no temporary file is left beside it."""
+    ddir = os.path.join(tmp, "dies")
+    os.mkdir(ddir)
+    out = os.path.join(ddir, "old.exr")
+    shutil.copy(os.path.join(tmp, "r.exr"), out)
+    before = open(out, "rb").read()
+    p = ctl.popen("render", SLOW, "--out", out, "--png", os.path.join(ddir, "old.png"))
+    check(wait_rendering(ctl), "dies: the render never started")
+    daemon.kill()
+    try:
+        p.wait(120)
+    except Exception:
+        p.kill()
+        p.wait()
+    err = p.stderr.read()
+    check(p.returncode == 3, "daemon died: exit %r, expected 3 (%s)" % (p.returncode, err.strip()))
+    check(open(out, "rb").read() == before, "daemon died: the old output changed")
+    check(os.listdir(ddir) == ["old.exr"], "daemon died: files left %r" % os.listdir(ddir))
+
+
+def main():
+    daemon = Daemon(BRDFD, tmp)
+    ctl = Ctl(BRDFCTL, daemon.sock)
+    try:
+        for t in (test_conventions, test_unreachable, test_info, test_upload, test_render, test_compare,
+                  test_bad_scenes, test_broken_meshes, test_demo, test_batch, test_batch_resume, test_interrupt):
+            t0 = time.monotonic()
+            t(ctl)
+            print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)
+        test_daemon_dies(ctl, daemon)
+    finally:
+        daemon.stop()
+    shutil.rmtree(tmp, ignore_errors=True)
+    finish("test_cli")
+
+
+main()
