@@ -22,3 +22,9 @@ python3 = find_program('python3')
 test('client-cli', python3,
   args : [files('test_cli.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 900, is_parallel : false)
+
+# Remote use: a real sshd on loopback forwarding a Unix socket (SKIP, exit
+# 77, only when openssh is not installed).
+test('client-ssh', python3,
+  args : [files('test_ssh.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 300, is_parallel : false)
