@@ -143,6 +143,7 @@ enum brdf_kind brdf_material_kind(const struct brdf_material *m, int *ret_log2k)
 static void material_setup(struct brdf_material *m, const struct brdf_params *p)
 {
         int k = evaluator_k(p->evaluator), log2k;
+        enum brdf_kind kind;
         double n = p->n;
 
         memset(m, 0, sizeof(*m));
@@ -170,7 +171,9 @@ static void material_setup(struct brdf_material *m, const struct brdf_params *p)
         m->coef = brdf_coef_of(m);
         m->coef_f = (float)m->coef;
         m->lobe_int = brdf_lobe_moment(m, 0, 0.0);
-        m->batch = brdf_batch_select(p->model, brdf_material_kind(m, &log2k), log2k);
+        /* kind first: it sets log2k (argument evaluation order is unspecified) */
+        kind = brdf_material_kind(m, &log2k);
+        m->batch = brdf_batch_select(p->model, kind, log2k);
 }
 
 static float luminance(const float c[3])
