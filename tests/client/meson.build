@@ -28,3 +28,8 @@ test('client-cli', python3,
 test('client-ssh', python3,
   args : [files('test_ssh.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 300, is_parallel : false)
+
+# docs/scene.schema.json against the loader (SKIP without python3-jsonschema).
+test('client-schema', python3,
+  args : [files('test_schema.py'), brdfctl, meson.project_source_root()],
+  suite : 'unit', timeout : 300)

@@ -1,0 +1,101 @@
+#!/usr/bin/env python3
+"""docs/scene.schema.json and brdfctl's scene loader agree: the schema is a
+valid draft 2020-12 schema; scenes the schema accepts load (brdfctl gets as
+far as connecting: exit 3 with no daemon), scenes it rejects are rejected by
+brdfctl too (exit 4). The bundled demo scene validates. Exit 77 (SKIP) when
+the jsonschema module (Debian python3-jsonschema) is missing.
+
+usage: test_schema.py BRDFCTL SOURCE_ROOT"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+try:
+    import jsonschema
+except ImportError:
+    print("SKIP: python3-jsonschema not installed")
+    sys.exit(77)
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from brdftest import check, finish, temp_dir, write  # noqa: E402
+
+BRDFCTL, SRC = os.path.abspath(sys.argv[1]), sys.argv[2]
+schema = json.load(open(os.path.join(SRC, "docs", "scene.schema.json")))
+jsonschema.Draft202012Validator.check_schema(schema)
+validator = jsonschema.Draft202012Validator(schema)
+tmp = temp_dir()
+shutil.copy(os.path.join(SRC, "client", "demo", "femur.off"), tmp)
+
+GOOD = [
+    {"spheres": [{}]},
+    {"$schema": "scene.schema.json", "comment": "annotations are allowed", "meshes": [{"path": "femur.off"}]},
+    {"version": 1, "description": "everything said",
+     "materials": [{"name": "bone", "model": "blinn-ndf", "n": 200, "kd": [0.5, 0.45, 0.4], "ks": 0.3, "ka": 0.1}],
+     "meshes": [{"path": "femur.off", "material": "bone", "center": True, "fit": 2, "scale": [1, 1, 1.5],
+                 "rotate": [{"axis": [1, 0, 0], "degrees": -90}, {"axis": [0, 1, 0], "degrees": 30}],
+                 "translate": [0, 0.1, 0], "smooth": True}],
+     "spheres": [{"center": [1, 0, 0], "radius": 0.25, "material": 0}],
+     "camera": {"eye": [0, 1, 4], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov": 35, "width": 320, "height": 200},
+     "lights": [{"type": "point", "position": [2, 3, 4], "intensity": [10, 10, 9]},
+                {"type": "directional", "direction": [0, -1, -1], "intensity": 2}],
+     "ambient": 0.05,
+     "integrator": {"name": "path", "spp": 8, "max_depth": 3, "seed": 7},
+     "shading": {"evaluator": "cs16", "normalization": "exact"},
+     "output": {"exr": "out.exr", "png": "out.png", "layers": ["beauty", "specular"], "format": "float",
+                "compression": "piz"},
+     "time_budget_ms": 60000},
+]
+BAD = [
+    {},
+    {"spheres": []},
+    {"spheres": [{}], "camrea": {}},
+    {"spheres": [{"radius": 0}]},
+    {"spheres": [{"radius": "1"}]},
+    {"spheres": [{"center": [0, 0]}]},
+    {"spheres": [{}], "materials": [{"n": 0}]},
+    {"spheres": [{}], "materials": [{"kd": -1}]},
+    {"spheres": [{}], "materials": [{"shininess": 3}]},
+    {"spheres": [{}], "camera": {"fov": 200}},
+    {"spheres": [{}], "camera": {"width": 0}},
+    {"spheres": [{}], "camera": {"width": 1.5}},
+    {"spheres": [{}], "lights": [{"type": "point"}]},
+    {"spheres": [{}], "lights": [{"type": "directional", "position": [0, 0, 0]}]},
+    {"spheres": [{}], "lights": [{"type": "area", "position": [0, 0, 0]}]},
+    {"spheres": [{}], "integrator": {"spp": 0}},
+    {"spheres": [{}], "output": {"format": "int8"}},
+    {"spheres": [{}], "output": {"exr": ""}},
+    {"spheres": [{}], "version": 2},
+    {"meshes": [{}]},
+    {"meshes": [{"path": "femur.off", "fit": -1}]},
+    {"meshes": [{"path": "femur.off", "rotate": {"degrees": 720}}]},
+    {"meshes": [{"path": "femur.off", "center": "yes"}]},
+]
+
+
+def brdfctl_exit(doc, name):
+    path = write(os.path.join(tmp, name), json.dumps(doc))
+    p = subprocess.run([BRDFCTL, "--socket", os.path.join(tmp, "no.sock"), "render", path, "--out",
+                        os.path.join(tmp, "x.exr")], capture_output=True, text=True, timeout=120)
+    return p.returncode, p.stderr.strip()
+
+
+for i, doc in enumerate(GOOD):
+    errs = [e.message for e in validator.iter_errors(doc)]
+    check(not errs, "good[%d] rejected by the schema: %s" % (i, errs))
+    rc, err = brdfctl_exit(doc, "good%d.json" % i)
+    check(rc == 3, "good[%d]: brdfctl exit %d, expected 3 (loaded, no daemon): %s" % (i, rc, err))
+
+for i, doc in enumerate(BAD):
+    check(not validator.is_valid(doc), "bad[%d] accepted by the schema: %s" % (i, json.dumps(doc)))
+    rc, err = brdfctl_exit(doc, "bad%d.json" % i)
+    check(rc == 4, "bad[%d]: brdfctl exit %d, expected 4: %s (%s)" % (i, rc, json.dumps(doc), err))
+
+demo = json.load(open(os.path.join(SRC, "client", "demo", "femur-six-models.json")))
+errs = [e.message for e in validator.iter_errors(demo)]
+check(not errs, "the demo scene does not validate: %s" % errs)
+
+shutil.rmtree(tmp, ignore_errors=True)
+finish("test_schema")
