@@ -33,3 +33,10 @@ test('client-ssh', python3,
 test('client-schema', python3,
   args : [files('test_schema.py'), brdfctl, meson.project_source_root()],
   suite : 'unit', timeout : 300)
+
+# The C library itself against a real brdfd (SHA-256 scene ids via Nettle).
+test_libclient = executable('test_client_lib', files('test_libclient.c'),
+  dependencies : [brdfclient_dep, dependency('nettle'), thread_dep, m_dep],
+  include_directories : client_test_inc)
+test('client-lib', test_libclient, args : [brdfd_exe], suite : 'integration', timeout : 300,
+  is_parallel : false)
