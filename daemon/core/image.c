@@ -2,6 +2,8 @@
 
 #include <errno.h>
 #include <stdlib.h>
+#include <string.h>
+#include <sys/mman.h>
 
 static const unsigned layer_channels[IMAGE_LAYER_COUNT] = { 4, 3, 3, 3, 3, 1 };
 
@@ -35,6 +37,27 @@ const char *image_channel_name(enum image_layer layer, unsigned c)
         if ((unsigned)layer >= IMAGE_LAYER_COUNT || c >= layer_channels[layer])
                 return NULL;
         return channel_names[layer][c];
+}
+
+/* Layers of 2 MiB and more go on transparent huge pages where the kernel
+ * allows it (THP "madvise" mode): a 1024x1024 beauty layer is then 8 page
+ * faults instead of 4096, which on a virtual machine is most of the cost
+ * of touching a fresh frame. Zero-filled like calloc. */
+#define HUGE_PAGE (2u << 20)
+
+static void *layer_alloc(size_t bytes)
+{
+        size_t rounded;
+        void *p;
+
+        if (bytes < HUGE_PAGE)
+                return calloc(1, bytes);
+        rounded = (bytes + HUGE_PAGE - 1) / HUGE_PAGE * HUGE_PAGE;
+        if (posix_memalign(&p, HUGE_PAGE, rounded) != 0)
+                return NULL;
+        madvise(p, rounded, MADV_HUGEPAGE); /* a hint: failure is harmless */
+        memset(p, 0, bytes);
+        return p;
 }
 
 /* Returns 0 and the byte size of one layer, or -EOVERFLOW. */
@@ -89,7 +112,7 @@ int image_new(uint32_t width, uint32_t height, uint32_t layer_mask,
                         return core_error_set(err, -EOVERFLOW, "image: size %ux%u overflows",
                                               width, height);
                 }
-                img->layers[l] = calloc(1, b);
+                img->layers[l] = layer_alloc(b);
                 if (!img->layers[l]) {
                         image_free(img);
                         return core_error_set(err, -ENOMEM, "image: out of memory for %ux%u %s",

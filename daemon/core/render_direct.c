@@ -32,8 +32,10 @@ struct block {
         unsigned geom[LANES], prim[LANES];
         struct hit_point hit[LANES];
         bool has_hit[LANES];
-        double cur[LANES][ACC_N]; /* this sample */
-        double acc[LANES][ACC_N]; /* sum over samples */
+        unsigned nacc;            /* channels in use: ACC_ALBEDO without AOVs, else ACC_N */
+        bool need_rng;            /* jittered samples or area/environment lights */
+        float cur[LANES][ACC_N];  /* this sample */
+        double acc[LANES][ACC_N]; /* sum over samples (spp > 1) */
 };
 
 /* Per-light scratch in SoA for the batched BRDF call. */
@@ -53,7 +55,8 @@ static void camera_rays(const struct render_ctx *ctx, struct block *b, uint32_t 
 
                 if (!b->valid[i])
                         continue;
-                b->rng[i] = rng_for(ctx->req->seed, (uint64_t)b->py[i] * ctx->plan.full_width + b->px[i], s);
+                if (b->need_rng)
+                        b->rng[i] = rng_for(ctx->req->seed, (uint64_t)b->py[i] * ctx->plan.full_width + b->px[i], s);
                 if (!center) {
                         jx = rng_next(&b->rng[i]);
                         jy = rng_next(&b->rng[i]);
@@ -282,7 +285,7 @@ static void shade_light(const struct render_ctx *ctx, struct block *b, const str
                 bm = &ctx->mats[m];
                 brdf_eval_cos_batch(bm, n, N, V, L, fd, fs);
                 for (unsigned q = 0; q < n; q++) {
-                        double *acc = b->cur[idx[q]];
+                        float *acc = b->cur[idx[q]];
                         const float *li = ll->li[idx[q]];
 
                         for (unsigned k = 0; k < 3; k++) {
@@ -296,23 +299,28 @@ static void shade_light(const struct render_ctx *ctx, struct block *b, const str
         }
 }
 
-/* Adds this sample of every lane to the sums. Non-finite samples (a NaN
- * from degenerate input) are counted and dropped, never stored. */
-static void finish_sample(struct block *b, struct render_counters *c)
+/* Checks this sample of every lane and, with several samples, adds it to
+ * the sums. Non-finite samples (a NaN from degenerate input) are counted
+ * and dropped, never stored. */
+static void finish_sample(const struct render_ctx *ctx, struct block *b, struct render_counters *c)
 {
         for (unsigned i = 0; i < LANES; i++) {
-                bool ok = true;
+                float z = 0.0f;
 
                 if (!b->valid[i])
                         continue;
                 c->samples++;
-                for (unsigned k = 0; k < ACC_N; k++)
-                        ok = ok && isfinite(b->cur[i][k]);
-                if (!ok) {
+                /* x - x is 0 for finite x and NaN for NaN/Inf: one
+                 * branch-free pass instead of isfinite() per channel. */
+                for (unsigned k = 0; k < b->nacc; k++)
+                        z += b->cur[i][k] - b->cur[i][k];
+                if (z != 0.0f) {
                         c->nonfinite++;
-                        continue;
+                        memset(b->cur[i], 0, sizeof(b->cur[i]));
                 }
-                for (unsigned k = 0; k < ACC_N; k++)
+                if (ctx->plan.spp == 1)
+                        continue; /* stored straight from cur */
+                for (unsigned k = 0; k < b->nacc; k++)
                         b->acc[i][k] += b->cur[i][k];
         }
 }
@@ -322,20 +330,23 @@ static void finish_sample(struct block *b, struct render_counters *c)
 static void shade_surface(const struct render_ctx *ctx, struct block *b, unsigned i)
 {
         const struct render_plan *p = &ctx->plan;
-        double *cur = b->cur[i];
+        float *cur = b->cur[i];
 
         if (!b->has_hit[i]) {
                 for (unsigned k = 0; k < 3; k++)
                         cur[ACC_BEAUTY + k] = ctx->env[k];
                 return;
         }
-        cur[ACC_BEAUTY + 3] = 1.0;
-        cur[ACC_DEPTH] = b->t[i];
-        for (unsigned k = 0; k < 3; k++) {
-                cur[ACC_NORMAL + k] = b->hit[i].N[k];
-                if (p->ambient)
-                        cur[ACC_BEAUTY + k] = (double)ctx->req->ambient[k] * ctx->mats[b->hit[i].material].p.kd[k];
+        cur[ACC_BEAUTY + 3] = 1.0f;
+        if (p->ambient) {
+                for (unsigned k = 0; k < 3; k++)
+                        cur[ACC_BEAUTY + k] = ctx->req->ambient[k] * ctx->mats[b->hit[i].material].p.kd[k];
         }
+        if (b->nacc == ACC_ALBEDO)
+                return;
+        cur[ACC_DEPTH] = b->t[i];
+        for (unsigned k = 0; k < 3; k++)
+                cur[ACC_NORMAL + k] = b->hit[i].N[k];
         if (p->layers & IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)) {
                 float a[3], cos_o = 0.0f;
 
@@ -351,8 +362,8 @@ static void shade_sample(const struct render_ctx *ctx, struct block *b, struct r
 {
         const struct render_plan *p = &ctx->plan;
 
-        memset(b->cur, 0, sizeof(b->cur));
         for (unsigned i = 0; i < LANES; i++) {
+                memset(b->cur[i], 0, b->nacc * sizeof(float));
                 if (b->valid[i])
                         shade_surface(ctx, b, i);
         }
@@ -368,9 +379,11 @@ static void shade_sample(const struct render_ctx *ctx, struct block *b, struct r
                 for (unsigned k = 0; k < 3; k++)
                         b->cur[i][ACC_BEAUTY + k] += b->cur[i][ACC_DIFFUSE + k] + b->cur[i][ACC_SPECULAR + k];
         }
-        finish_sample(b, c);
+        finish_sample(ctx, b, c);
 }
 
+/* Writes the block's pixels: straight from the sample with spp 1, else
+ * the mean. Layer pointers are computed once per row of the block. */
 static void store_block(const struct render_ctx *ctx, const struct block *b)
 {
         struct image *img = ctx->img;
@@ -378,16 +391,24 @@ static void store_block(const struct render_ctx *ctx, const struct block *b)
         static const unsigned base[IMAGE_LAYER_COUNT] = {
                 ACC_BEAUTY, ACC_DIFFUSE, ACC_SPECULAR, ACC_ALBEDO, ACC_NORMAL, ACC_DEPTH,
         };
+        static const unsigned nch[IMAGE_LAYER_COUNT] = { 4, 3, 3, 3, 3, 1 };
 
-        for (unsigned i = 0; i < LANES; i++) {
-                if (!b->valid[i])
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                float *layer = img->layers[l];
+
+                if (!layer)
                         continue;
-                for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
-                        float *px = image_pixel(img, (enum image_layer)l, b->px[i] - img->x0, b->py[i] - img->y0);
+                for (unsigned i = 0; i < LANES; i++) {
+                        float *px;
 
-                        if (!px)
+                        if (!b->valid[i])
                                 continue;
-                        for (unsigned k = 0; k < image_layer_channels((enum image_layer)l); k++)
+                        px = layer + ((size_t)(b->py[i] - img->y0) * img->width + (b->px[i] - img->x0)) * nch[l];
+                        if (ctx->plan.spp == 1) {
+                                memcpy(px, &b->cur[i][base[l]], nch[l] * sizeof(float));
+                                continue;
+                        }
+                        for (unsigned k = 0; k < nch[l]; k++)
                                 px[k] = (float)(b->acc[i][base[l] + k] * inv);
                 }
         }
@@ -401,9 +422,15 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                 atomic_store(&ctx->stop, -ENOMEM);
                 return;
         }
+        b->nacc = ctx->plan.layers & (IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO) | IMAGE_LAYER_BIT(IMAGE_LAYER_NORMAL) |
+                                      IMAGE_LAYER_BIT(IMAGE_LAYER_DEPTH)) ? ACC_N : ACC_ALBEDO;
+        b->need_rng = ctx->plan.spp > 1;
+        for (uint32_t l = 0; l < ctx->plan.light_count; l++)
+                b->need_rng = b->need_rng || !ctx->plan.lights[l].delta;
         for (uint32_t by = t->y0; by < t->y1; by += 4) {
                 for (uint32_t bx = t->x0; bx < t->x1; bx += 4) {
-                        memset(b->acc, 0, sizeof(b->acc));
+                        if (ctx->plan.spp > 1)
+                                memset(b->acc, 0, sizeof(b->acc));
                         for (unsigned i = 0; i < LANES; i++) {
                                 b->px[i] = bx + (i & 3);
                                 b->py[i] = by + (i >> 2);

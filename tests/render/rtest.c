@@ -185,6 +185,68 @@ void rmesh_bowl(unsigned seg, float r, float th, struct rmesh *m)
         m->nt = nt;
 }
 
+void rmesh_subdivide(struct rmesh *m)
+{
+        struct edge_map em = { .cap = (size_t)m->nt * 4 + 16 };
+        uint32_t nv = m->nv, *idx = xmalloc(3 * sizeof(uint32_t) * 4 * (size_t)m->nt);
+        float *pos = xmalloc(3 * sizeof(float) * ((size_t)m->nv + 3 * (size_t)m->nt));
+
+        memcpy(pos, m->pos, 3 * sizeof(float) * m->nv);
+        em.keys = xmalloc(em.cap * sizeof(uint64_t));
+        em.vals = xmalloc(em.cap * sizeof(uint32_t));
+        memset(em.keys, 0xff, em.cap * sizeof(uint64_t));
+        for (uint32_t f = 0; f < m->nt; f++) {
+                uint32_t a = m->idx[3 * f], b = m->idx[3 * f + 1], c = m->idx[3 * f + 2];
+                uint32_t v[3][2] = { { a, b }, { b, c }, { c, a } }, mid[3];
+
+                for (int e = 0; e < 3; e++) {
+                        uint64_t key = v[e][0] < v[e][1] ? ((uint64_t)v[e][0] << 32) | v[e][1] :
+                                                           ((uint64_t)v[e][1] << 32) | v[e][0];
+                        size_t h = (size_t)((key * 0x9e3779b97f4a7c15ull) >> 20) % em.cap;
+
+                        while (em.keys[h] != UINT64_MAX && em.keys[h] != key)
+                                h = (h + 1) % em.cap;
+                        if (em.keys[h] != key) {
+                                for (int k = 0; k < 3; k++)
+                                        pos[3 * (size_t)nv + k] = 0.5f * (pos[3 * (size_t)v[e][0] + k] +
+                                                                          pos[3 * (size_t)v[e][1] + k]);
+                                em.keys[h] = key;
+                                em.vals[h] = nv++;
+                        }
+                        mid[e] = em.vals[h];
+                }
+                uint32_t q[12] = { a, mid[0], mid[2], b, mid[1], mid[0], c, mid[2], mid[1], mid[0], mid[1], mid[2] };
+
+                memcpy(idx + 12 * (size_t)f, q, sizeof(q));
+        }
+        free(em.keys);
+        free(em.vals);
+        free(m->pos);
+        free(m->idx);
+        free(m->nrm);
+        m->nrm = NULL;
+        m->pos = pos;
+        m->idx = idx;
+        m->nv = nv;
+        m->nt *= 4;
+}
+
+void rmesh_normalize(struct rmesh *m)
+{
+        float lo[3] = { INFINITY, INFINITY, INFINITY }, hi[3] = { -INFINITY, -INFINITY, -INFINITY }, ext = 0;
+
+        for (uint32_t i = 0; i < m->nv; i++)
+                for (int k = 0; k < 3; k++) {
+                        lo[k] = fminf(lo[k], m->pos[3 * i + k]);
+                        hi[k] = fmaxf(hi[k], m->pos[3 * i + k]);
+                }
+        for (int k = 0; k < 3; k++)
+                ext = fmaxf(ext, hi[k] - lo[k]);
+        for (uint32_t i = 0; i < m->nv; i++)
+                for (int k = 0; k < 3; k++)
+                        m->pos[3 * i + k] = (m->pos[3 * i + k] - 0.5f * (lo[k] + hi[k])) * 2.0f / ext;
+}
+
 /* --- OFF ----------------------------------------------------------------------- */
 
 static int next_token(FILE *f, char *buf, size_t len)
@@ -207,6 +269,8 @@ static int next_token(FILE *f, char *buf, size_t len)
                 buf[n++] = (char)c;
                 c = fgetc(f);
         }
+        if (c != EOF)
+                ungetc(c, f); /* the caller may look for the end of the line */
         buf[n] = '\0';
         return 0;
 }

@@ -45,6 +45,10 @@ void rmesh_plane(float h, float z0, struct rmesh *m);
 /* Open hemispherical bowl (inner and outer wall, rim), radius r, opening
  * towards +z: a non-convex object that sees itself. */
 void rmesh_bowl(unsigned seg, float r, float thickness, struct rmesh *m);
+/* Midpoint subdivision: every triangle into 4 (flat, same shape). */
+void rmesh_subdivide(struct rmesh *m);
+/* Centre and scale so the bounding box is [-1, 1] on its longest axis. */
+void rmesh_normalize(struct rmesh *m);
 /* OFF reader (triangles; polygons fanned). Returns 0 or -errno. */
 int rmesh_read_off(const char *path, struct rmesh *m);
 /* Extracts data/meshes/<name> from libcgal-dev's data.tar.gz into dir and

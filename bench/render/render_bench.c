@@ -1,0 +1,405 @@
+/* render-bench: figures for the renderer (docs/render.md explains them).
+ *
+ *   render-bench [--section primary|evaluators|scaling|all] [--frames N]
+ *                [--size W H] [--threads N] [--mesh FILE.off]
+ *                [--write-obj FILE] [--view ex ey ez tx ty tz fov]
+ *
+ * Every figure is measured: each configuration is rendered once to warm
+ * up and then --frames times; the table gives the mean (and min) frame
+ * time and rays per second over the rendering (render_run's trace time).
+ * Meshes: Debian's libcgal-dev sample data (bunny00.off, 75408 triangles,
+ * for the comparison with Embree's viewer; femur.off, 7798 triangles,
+ * subdivided for the triangle-count series), normalized to [-1, 1]. */
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "brdf.h"
+#include "render.h"
+#include "rtest.h"
+#include "scene.h"
+
+struct opts {
+        const char *section;
+        unsigned frames, width, height, threads;
+        const char *mesh, *write_obj;
+        float eye[3], target[3], fov;
+};
+
+static struct render_device *dev;
+
+static double now_s(void)
+{
+        struct timespec ts;
+
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static int load_mesh(const char *path_or_name, struct rmesh *m)
+{
+        char buf[1024];
+        int r;
+
+        if (strchr(path_or_name, '/'))
+                snprintf(buf, sizeof(buf), "%s", path_or_name);
+        else if (rmesh_cgal_path(path_or_name, "bench-data", buf, sizeof(buf)) < 0)
+                return -ENOENT;
+        r = rmesh_read_off(buf, m);
+        if (r == 0)
+                rmesh_normalize(m);
+        return r;
+}
+
+static struct scene *make_scene(const struct rmesh *m, double *build_s)
+{
+        struct scene_mesh_desc md = { m->pos, m->idx, m->nrm, m->nv, m->nt, 0 };
+        struct scene_desc d = { .meshes = &md, .mesh_count = 1, .quality = SCENE_BUILD_MEDIUM };
+        struct scene_stats st;
+        struct scene *s;
+        struct core_error err;
+
+        if (scene_create(dev, &d, NULL, &s, &st, &err) < 0) {
+                fprintf(stderr, "scene: %s\n", err.msg);
+                exit(1);
+        }
+        if (build_s)
+                *build_s = st.build_seconds;
+        return s;
+}
+
+static struct brdf_params material(enum brdf_evaluator ev, double n)
+{
+        return (struct brdf_params){ BRDF_BLINN, ev, BRDF_NORM_EXACT, n, { 0.5f, 0.45f, 0.4f }, { 0.45f, 0.45f, 0.45f } };
+}
+
+static struct light_desc lights[3] = {
+        { .type = LIGHT_DIRECTIONAL, .color = { 1, 1, 1 }, .intensity = 2.5f, .direction = { -0.3f, -0.6f, -0.7f } },
+        { .type = LIGHT_POINT, .color = { 1, 0.9f, 0.8f }, .intensity = 12, .position = { -2, 3, 3 } },
+        { .type = LIGHT_ENVIRONMENT, .color = { 0.3f, 0.35f, 0.4f }, .intensity = 1 },
+};
+
+static void base_request(const struct opts *o, struct render_request *r, const struct brdf_params *mat)
+{
+        render_request_init(r);
+        r->camera = (struct camera_desc){ .projection = CAMERA_PINHOLE, .up = { 0, 1, 0 }, .fov_y_deg = o->fov,
+                                          .width = o->width, .height = o->height };
+        memcpy(r->camera.eye, o->eye, sizeof(o->eye));
+        memcpy(r->camera.target, o->target, sizeof(o->target));
+        r->lights = lights;
+        r->light_count = 1;
+        r->materials = mat;
+        r->material_count = 1;
+        r->threads = o->threads;
+        r->seed = 1;
+}
+
+struct result {
+        double mean_s, min_s;
+        uint64_t rays, primary;
+        double coverage;
+        struct image *last;
+};
+
+/* Renders warm-up + frames; keeps the last image when keep. */
+static struct result measure(const struct scene *s, const struct render_request *r, unsigned frames, bool keep)
+{
+        struct result res = { 0, INFINITY, 0, 0, 0, NULL };
+
+        for (unsigned f = 0; f <= frames; f++) {
+                struct image *img;
+                struct render_report rep;
+                struct core_error err;
+
+                if (render_run(s, r, NULL, &img, &rep, &err) < 0) {
+                        fprintf(stderr, "render: %s\n", err.msg);
+                        exit(1);
+                }
+                if (f > 0) {
+                        res.mean_s += rep.trace_seconds / frames;
+                        res.min_s = fmin(res.min_s, rep.trace_seconds);
+                }
+                res.rays = rep.rays_total;
+                res.primary = rep.primary_rays;
+                if (f == frames) {
+                        size_t n = (size_t)img->width * img->height, hit = 0;
+
+                        for (size_t i = 0; i < n; i++)
+                                hit += img->layers[IMAGE_LAYER_BEAUTY][4 * i + 3] > 0;
+                        res.coverage = (double)hit / n;
+                }
+                if (keep && f == frames)
+                        res.last = img;
+                else
+                        image_free(img);
+        }
+        return res;
+}
+
+static void print_row(const char *what, const struct result *r, bool primary_only)
+{
+        double rays = primary_only ? (double)r->primary : (double)r->rays;
+
+        printf("  %-46s %8.2f ms (min %7.2f)  %8.2f Mrays/s  (%s rays/frame %llu)\n", what, 1e3 * r->mean_s,
+               1e3 * r->min_s, rays / r->mean_s * 1e-6, primary_only ? "primary" : "all",
+               (unsigned long long)(primary_only ? r->primary : r->rays));
+}
+
+static void section_primary(const struct opts *o, const struct scene *s, uint32_t tris)
+{
+        struct brdf_params cs16 = material(BRDF_EVAL_CS16, 64), exact = material(BRDF_EVAL_EXACT, 64);
+        struct render_request r;
+        struct result res;
+
+        printf("primary: %u triangles, %ux%u, %u threads (0 = all), view eye (%g %g %g) target (%g %g %g) fov %g\n", tris,
+               o->width, o->height, o->threads, (double)o->eye[0], (double)o->eye[1], (double)o->eye[2],
+               (double)o->target[0], (double)o->target[1], (double)o->target[2], (double)o->fov);
+        base_request(o, &r, &cs16);
+        res = measure(s, &r, o->frames, false);
+        printf("  coverage %.1f%% of pixels hit the mesh\n", 100 * res.coverage);
+        print_row("direct, 1 light, no shadows, cs16, packets", &res, true);
+        printf("BENCH_RENDER_MRAYPS_CS16 %.4f\n", (double)res.primary / res.mean_s * 1e-6);
+        base_request(o, &r, &exact);
+        res = measure(s, &r, o->frames, false);
+        print_row("direct, 1 light, no shadows, exact pow, packets", &res, true);
+        printf("BENCH_RENDER_MRAYPS_EXACT %.4f\n", (double)res.primary / res.mean_s * 1e-6);
+        base_request(o, &r, &cs16);
+        r.no_packets = true;
+        res = measure(s, &r, o->frames, false);
+        print_row("direct, 1 light, no shadows, cs16, single rays", &res, true);
+        base_request(o, &r, &cs16);
+        lights[0].casts_shadows = lights[1].casts_shadows = true;
+        r.light_count = 2;
+        res = measure(s, &r, o->frames, false);
+        print_row("direct, 2 lights with shadows, cs16", &res, false);
+        r.integrator = RENDER_INTEGRATOR_PATH;
+        r.light_count = 3;
+        lights[2].casts_shadows = true;
+        r.spp = 4;
+        r.max_depth = 4;
+        res = measure(s, &r, o->frames, false);
+        print_row("path, 3 lights (env), 4 spp, depth 4, cs16", &res, false);
+        lights[0].casts_shadows = lights[1].casts_shadows = lights[2].casts_shadows = false;
+}
+
+static void section_evaluators(const struct opts *o, const struct scene *s)
+{
+        static const double ns[2] = { 64, 512 };
+
+        printf("evaluators: blinn, exact normalization per evaluator, 2 lights (no shadows), %ux%u; error vs exact pow\n",
+               o->width, o->height);
+        for (int ni = 0; ni < 2; ni++) {
+                struct brdf_params ref = material(BRDF_EVAL_EXACT, ns[ni]);
+                struct render_request r;
+                struct result exact;
+
+                base_request(o, &r, &ref);
+                r.light_count = 2;
+                exact = measure(s, &r, o->frames, true);
+                for (int e = 0; e < BRDF_EVALUATOR_COUNT; e++) {
+                        struct brdf_params m = material((enum brdf_evaluator)e, ns[ni]);
+                        struct result res;
+                        double se = 0, ss = 0, maxabs = 0;
+                        size_t n = (size_t)o->width * o->height;
+
+                        r.materials = &m;
+                        res = measure(s, &r, o->frames, true);
+                        for (size_t i = 0; i < n; i++)
+                                for (int k = 0; k < 3; k++) {
+                                        double a = res.last->layers[IMAGE_LAYER_BEAUTY][4 * i + k];
+                                        double b = exact.last->layers[IMAGE_LAYER_BEAUTY][4 * i + k];
+
+                                        se += (a - b) * (a - b);
+                                        ss += b * b;
+                                        maxabs = fmax(maxabs, fabs(a - b));
+                                }
+                        printf("  n=%-4g %-11s %8.2f ms (min %7.2f)  %7.2f Mrays/s  rel RMSE %.3e  max abs %.3e\n", ns[ni],
+                               brdf_evaluator_name((enum brdf_evaluator)e), 1e3 * res.mean_s, 1e3 * res.min_s,
+                               (double)res.primary / res.mean_s * 1e-6, sqrt(se / ss), maxabs);
+                        image_free(res.last);
+                }
+                image_free(exact.last);
+        }
+}
+
+static void section_scaling(const struct opts *o, const struct rmesh *bunny)
+{
+        static const unsigned sizes[4] = { 256, 512, 1024, 2048 };
+        struct brdf_params m = material(BRDF_EVAL_CS16, 64);
+        struct render_request r;
+        struct result res;
+        struct scene *s = make_scene(bunny, NULL);
+        struct rmesh fem;
+
+        printf("scaling with resolution (bunny %u triangles, cs16, 1 light, no shadows, %u threads):\n", bunny->nt,
+               o->threads);
+        for (int i = 0; i < 4; i++) {
+                struct opts oo = *o;
+                char what[64];
+
+                oo.width = oo.height = sizes[i];
+                base_request(&oo, &r, &m);
+                res = measure(s, &r, i == 3 ? 1 : o->frames, false);
+                snprintf(what, sizeof(what), "%ux%u", sizes[i], sizes[i]);
+                print_row(what, &res, true);
+        }
+        printf("scaling with threads (%ux%u):\n", o->width, o->height);
+        for (unsigned t = 1; t <= 2; t++) {
+                char what[64];
+
+                base_request(o, &r, &m);
+                r.threads = t;
+                res = measure(s, &r, o->frames, false);
+                snprintf(what, sizeof(what), "direct, %u thread%s", t, t > 1 ? "s" : "");
+                print_row(what, &res, true);
+                r.integrator = RENDER_INTEGRATOR_PATH;
+                r.spp = 2;
+                r.max_depth = 3;
+                r.light_count = 3;
+                res = measure(s, &r, o->frames, false);
+                snprintf(what, sizeof(what), "path 2 spp depth 3, %u thread%s", t, t > 1 ? "s" : "");
+                print_row(what, &res, false);
+        }
+        scene_free(s);
+        printf("scaling with triangle count (femur.off subdivided; bunny00 x16; %ux%u, cs16, 1 light):\n", o->width,
+               o->height);
+        if (load_mesh("femur.off", &fem) < 0) {
+                printf("  femur.off unavailable (libcgal-dev data), skipped\n");
+                return;
+        }
+        for (int level = 0; level < 5; level++) {
+                struct rmesh *mesh = &fem, big = { 0 };
+                double build;
+                char what[96];
+
+                if (level == 4) { /* ~1.2M: bunny subdivided twice */
+                        big.pos = malloc(3 * sizeof(float) * bunny->nv);
+                        big.idx = malloc(3 * sizeof(uint32_t) * bunny->nt);
+                        memcpy(big.pos, bunny->pos, 3 * sizeof(float) * bunny->nv);
+                        memcpy(big.idx, bunny->idx, 3 * sizeof(uint32_t) * bunny->nt);
+                        big.nv = bunny->nv;
+                        big.nt = bunny->nt;
+                        rmesh_subdivide(&big);
+                        rmesh_subdivide(&big);
+                        mesh = &big;
+                } else if (level > 0) {
+                        rmesh_subdivide(&fem);
+                }
+                s = make_scene(mesh, &build);
+                base_request(o, &r, &m);
+                res = measure(s, &r, o->frames, false);
+                snprintf(what, sizeof(what), "%s %8u tris (build %6.1f ms, %4.1f%% hit)", level == 4 ? "bunny" : "femur",
+                         mesh->nt, 1e3 * build, 100 * res.coverage);
+                print_row(what, &res, true);
+                scene_free(s);
+                rmesh_free(&big);
+        }
+        rmesh_free(&fem);
+}
+
+static void write_obj(const struct rmesh *m, const char *path)
+{
+        FILE *f = fopen(path, "w");
+
+        if (!f) {
+                perror(path);
+                exit(1);
+        }
+        for (uint32_t i = 0; i < m->nv; i++)
+                fprintf(f, "v %.9g %.9g %.9g\n", (double)m->pos[3 * i], (double)m->pos[3 * i + 1], (double)m->pos[3 * i + 2]);
+        for (uint32_t i = 0; i < m->nt; i++)
+                fprintf(f, "f %u %u %u\n", m->idx[3 * i] + 1, m->idx[3 * i + 1] + 1, m->idx[3 * i + 2] + 1);
+        fclose(f);
+}
+
+static void parse(int argc, char **argv, struct opts *o)
+{
+        for (int i = 1; i < argc; i++) {
+                const char *a = argv[i];
+
+                if (!strcmp(a, "--section") && i + 1 < argc)
+                        o->section = argv[++i];
+                else if (!strcmp(a, "--frames") && i + 1 < argc)
+                        o->frames = (unsigned)atoi(argv[++i]);
+                else if (!strcmp(a, "--threads") && i + 1 < argc)
+                        o->threads = (unsigned)atoi(argv[++i]);
+                else if (!strcmp(a, "--size") && i + 2 < argc) {
+                        o->width = (unsigned)atoi(argv[++i]);
+                        o->height = (unsigned)atoi(argv[++i]);
+                } else if (!strcmp(a, "--mesh") && i + 1 < argc)
+                        o->mesh = argv[++i];
+                else if (!strcmp(a, "--write-obj") && i + 1 < argc)
+                        o->write_obj = argv[++i];
+                else if (!strcmp(a, "--view") && i + 7 < argc) {
+                        for (int k = 0; k < 3; k++)
+                                o->eye[k] = strtof(argv[++i], NULL);
+                        for (int k = 0; k < 3; k++)
+                                o->target[k] = strtof(argv[++i], NULL);
+                        o->fov = strtof(argv[++i], NULL);
+                } else {
+                        fprintf(stderr, "usage: render-bench [--section primary|evaluators|scaling|direct|all] [--frames N] "
+                                        "[--size W H] [--threads N] [--mesh FILE.off] [--write-obj FILE] "
+                                        "[--view ex ey ez tx ty tz fov]\n");
+                        exit(2);
+                }
+        }
+        if (o->frames == 0 || o->width == 0 || o->height == 0) {
+                fprintf(stderr, "render-bench: frames and size must be > 0\n");
+                exit(2);
+        }
+}
+
+int main(int argc, char **argv)
+{
+        struct opts o = { "all", 5, 512, 512, 0, "bunny00.off", NULL, { 0.6f, 0.4f, 3.0f }, { 0, 0, 0 }, 40 };
+        struct core_error err;
+        struct rmesh bunny;
+        struct scene *s;
+        double build, t0 = now_s();
+
+        parse(argc, argv, &o);
+        if (render_device_new(NULL, &dev, &err) < 0) {
+                fprintf(stderr, "%s\n", err.msg);
+                return 1;
+        }
+        if (load_mesh(o.mesh, &bunny) < 0) {
+                fprintf(stderr, "render-bench: cannot read %s (install libcgal-dev for its sample data, or pass --mesh)\n",
+                        o.mesh);
+                return 77;
+        }
+        printf("device: %s\n", render_device_describe(dev));
+        if (o.write_obj) {
+                write_obj(&bunny, o.write_obj);
+                printf("wrote %s (%u vertices, %u triangles)\n", o.write_obj, bunny.nv, bunny.nt);
+                if (!strcmp(o.section, "none")) {
+                        rmesh_free(&bunny);
+                        render_device_free(dev);
+                        return 0;
+                }
+        }
+        s = make_scene(&bunny, &build);
+        printf("mesh %s: %u triangles, BVH build %.1f ms\n", o.mesh, bunny.nt, 1e3 * build);
+        if (!strcmp(o.section, "primary") || !strcmp(o.section, "all"))
+                section_primary(&o, s, bunny.nt);
+        if (!strcmp(o.section, "direct")) { /* the hot path alone, for profiling */
+                struct brdf_params m = material(BRDF_EVAL_CS16, 64);
+                struct render_request r;
+                struct result res;
+
+                base_request(&o, &r, &m);
+                res = measure(s, &r, o.frames, false);
+                print_row("direct, 1 light, no shadows, cs16, packets", &res, true);
+        }
+        if (!strcmp(o.section, "evaluators") || !strcmp(o.section, "all"))
+                section_evaluators(&o, s);
+        scene_free(s);
+        if (!strcmp(o.section, "scaling") || !strcmp(o.section, "all"))
+                section_scaling(&o, &bunny);
+        rmesh_free(&bunny);
+        render_device_free(dev);
+        printf("total %.1f s\n", now_s() - t0);
+        return 0;
+}
