@@ -307,6 +307,10 @@ static void send_render_done(struct conn *c, struct job *j)
         Brdfd__V1__RenderReport rep = BRDFD__V1__RENDER_REPORT__INIT;
 
         fill_report(&rep, j, &j->res.report);
+        log_debug("request %llu: queue %llu us, scene %llu us, render %llu us, encode %llu us, total %llu us",
+                  (unsigned long long)j->request_id, (unsigned long long)rep.queue_usec,
+                  (unsigned long long)rep.scene_usec, (unsigned long long)rep.render_usec,
+                  (unsigned long long)rep.encode_usec, (unsigned long long)rep.total_usec);
         done.report = &rep;
         env.request_id = j->request_id;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_RENDER_DONE;

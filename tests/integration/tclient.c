@@ -196,7 +196,8 @@ void daemon_cleanup(struct daemon_proc *d)
                 daemon_dump_log(d);
         if (d->notify_fd > 0)
                 close(d->notify_fd);
-        if (d->dir[0]) {
+        /* TC_KEEP=1 keeps the directory (daemon log) for debugging. */
+        if (d->dir[0] && !getenv("TC_KEEP")) {
                 snprintf(cmd, sizeof(cmd), "rm -rf '%s'", d->dir);
                 if (system(cmd) != 0)
                         fprintf(stderr, "cleanup of %s failed\n", d->dir);

@@ -1,0 +1,317 @@
+/* Daemon benchmarks: prints figures, asserts nothing.
+ *
+ *   1. Hello round trip over the Unix socket: p50/p99/max of N requests
+ *      (default 10000) on one connection, one at a time.
+ *   2. A 1024x1024 render end to end through the daemon (request sent ->
+ *      last image byte received) against the same render in-process
+ *      (render_run + exr_encode on the same scene and request).
+ *   3. A cached ~1M-triangle scene re-rendered with a new lighting model
+ *      against upload + first render of the same scene (BVH built once).
+ *
+ * Usage: brdfd-bench PATH/TO/brdfd [--hellos N] [--size S] [--tris N] [--reps R]
+ * Build without sanitizers for meaningful figures (buildtype=release). */
+#include <errno.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "brdf.h"
+#include "exr.h"
+#include "render.h"
+#include "scene.h"
+#include "tclient.h"
+
+static int cmp_u64(const void *a, const void *b)
+{
+        uint64_t x = *(const uint64_t *)a, y = *(const uint64_t *)b;
+
+        return x < y ? -1 : x > y;
+}
+
+static double pct(const uint64_t *v, size_t n, double p)
+{
+        size_t i = (size_t)ceil(p * (double)n) - 1;
+
+        return (double)v[i > n - 1 ? n - 1 : i];
+}
+
+static double median(double *v, int n)
+{
+        for (int i = 1; i < n; i++)
+                for (int k = i; k > 0 && v[k - 1] > v[k]; k--) {
+                        double t = v[k];
+
+                        v[k] = v[k - 1];
+                        v[k - 1] = t;
+                }
+        return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+static void bench_hello(const char *sock, unsigned n)
+{
+        Env env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__Hello h = BRDFD__V1__HELLO__INIT;
+        uint64_t *lat = calloc(n, sizeof(*lat));
+        uint8_t *buf;
+        size_t len;
+        int fd = tc_connect(sock);
+
+        if (fd < 0 || !tc_hello(fd)) {
+                fprintf(stderr, "hello bench: cannot connect\n");
+                return;
+        }
+        h.protocol_version = 1;
+        env.request_id = 7;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO;
+        env.hello = &h;
+        frame_encode(&env, FRAME_MAX_DEFAULT, &buf, &len);
+        for (unsigned i = 0; i < 200; i++) { /* warm-up */
+                tc_send_raw(fd, buf, len);
+                frame_envelope_free(tc_recv(fd));
+        }
+        for (unsigned i = 0; i < n; i++) {
+                uint64_t t0 = tc_now_usec();
+                Env *r;
+
+                tc_send_raw(fd, buf, len);
+                r = tc_recv(fd);
+                lat[i] = tc_now_usec() - t0;
+                if (!r || r->body_case != BRDFD__V1__ENVELOPE__BODY_HELLO_REPLY) {
+                        fprintf(stderr, "hello bench: bad reply at %u\n", i);
+                        frame_envelope_free(r);
+                        break;
+                }
+                frame_envelope_free(r);
+        }
+        qsort(lat, n, sizeof(*lat), cmp_u64);
+        printf("hello round trip (%u requests, 1 connection): p50 %.0f us, p99 %.0f us, max %.0f us\n",
+               n, pct(lat, n, 0.50), pct(lat, n, 0.99), pct(lat, n, 1.0));
+        free(buf);
+        free(lat);
+        close(fd);
+}
+
+/* The render both paths do: the tc_render defaults (camera at +z looking
+ * at the origin, one point light, one phong material), at size x size. */
+static void inprocess_request(struct render_request *req, struct light_desc *light,
+                              struct brdf_params *mat, const char *model, unsigned size)
+{
+        enum brdf_model m = BRDF_PHONG;
+
+        brdf_model_from_name(model, &m);
+        render_request_init(req);
+        memset(light, 0, sizeof(*light));
+        light->type = LIGHT_POINT;
+        light->position[0] = 0.5f, light->position[1] = 0.5f, light->position[2] = 3;
+        light->color[0] = light->color[1] = light->color[2] = 10;
+        light->intensity = 1;
+        light->casts_shadows = true;
+        memset(mat, 0, sizeof(*mat));
+        mat->model = m;
+        mat->evaluator = BRDF_EVAL_EXACT;
+        mat->normalization = BRDF_NORM_EXACT;
+        mat->n = 40;
+        mat->kd[0] = mat->kd[1] = mat->kd[2] = 0.5f;
+        mat->ks[0] = mat->ks[1] = mat->ks[2] = 0.4f;
+        req->camera.projection = CAMERA_PINHOLE;
+        req->camera.eye[2] = 4;
+        req->camera.up[1] = 1;
+        req->camera.fov_y_deg = 40;
+        req->camera.width = size;
+        req->camera.height = size;
+        req->lights = light;
+        req->light_count = 1;
+        req->materials = mat;
+        req->material_count = 1;
+        req->ambient[0] = req->ambient[1] = req->ambient[2] = 0.05f;
+        req->integrator = RENDER_INTEGRATOR_DIRECT;
+        req->spp = 1;
+        req->limits.max_width = req->limits.max_height = 8192;
+}
+
+static double inprocess_once(struct scene *sc, unsigned size)
+{
+        struct render_request req;
+        struct light_desc light;
+        struct brdf_params mat;
+        struct exr_write_options opts;
+        struct core_error err = { 0 };
+        struct image *img = NULL;
+        void *buf = NULL;
+        size_t len = 0;
+        uint64_t t0;
+        int r;
+
+        inprocess_request(&req, &light, &mat, "phong", size);
+        exr_write_options_default(&opts);
+        opts.pixel = EXR_OUT_FLOAT;
+        opts.compression = EXR_OUT_COMPRESSION_NONE;
+        t0 = tc_now_usec();
+        r = render_run(sc, &req, NULL, &img, NULL, &err);
+        if (r == 0)
+                r = exr_encode(img, &opts, &buf, &len, &err);
+        t0 = tc_now_usec() - t0;
+        if (r < 0)
+                fprintf(stderr, "in-process render: %s\n", err.msg);
+        image_free(img);
+        free(buf);
+        return (double)t0;
+}
+
+static double daemon_once(int fd, const char *scene_id, const char *model, unsigned size, uint64_t id,
+                          size_t *ret_len)
+{
+        struct tc_render t;
+        uint8_t *img;
+        uint64_t t0;
+        size_t len = 0;
+
+        tc_render_init(&t, scene_id, model, 40, size, size);
+        t.shading.evaluator = "exact";
+        t.shading.normalization = "exact";
+        t0 = tc_now_usec();
+        tc_send_render(fd, id, &t);
+        img = tc_collect_image(fd, id, &len, NULL);
+        t0 = tc_now_usec() - t0;
+        free(img);
+        if (ret_len)
+                *ret_len = len;
+        return img ? (double)t0 : -1;
+}
+
+static int build_local(struct render_device *dev, const struct tc_mesh *m, struct scene **ret)
+{
+        struct scene_mesh_desc md = { .positions = m->pos, .indices = m->idx,
+                                      .vertex_count = m->nv, .triangle_count = m->nt };
+        struct scene_desc desc = { .meshes = &md, .mesh_count = 1, .quality = SCENE_BUILD_MEDIUM };
+        struct scene_limits lim;
+        struct core_error err = { 0 };
+        int r;
+
+        scene_limits_default(&lim);
+        lim.max_triangles = lim.max_vertices = 1ull << 26;
+        lim.max_memory_bytes = 1ull << 34;
+        r = scene_create(dev, &desc, &lim, ret, NULL, &err);
+        if (r < 0)
+                fprintf(stderr, "scene_create: %s\n", err.msg);
+        return r;
+}
+
+static void bench_render(const char *sock, unsigned size, int reps)
+{
+        struct render_device *dev = NULL;
+        struct core_error err = { 0 };
+        struct scene *sc = NULL;
+        struct tc_mesh m;
+        double td[16], tl[16];
+        size_t len = 0;
+        int fd = tc_connect(sock);
+        Env *r;
+        char id[65];
+
+        tc_mesh_sphere(&m, 20000, 1.0f);
+        if (fd < 0 || !tc_hello(fd) || !(r = tc_upload(fd, 2, &m, 262144))) {
+                fprintf(stderr, "render bench: upload failed\n");
+                return;
+        }
+        snprintf(id, sizeof(id), "%s", r->upload_reply->scene_id);
+        frame_envelope_free(r);
+        if (render_device_new(NULL, &dev, &err) < 0 || build_local(dev, &m, &sc) < 0) {
+                fprintf(stderr, "render bench: %s\n", err.msg);
+                return;
+        }
+        /* Warm-up both paths, then alternate so drift hits both alike. */
+        daemon_once(fd, id, "phong", size, 10, NULL);
+        inprocess_once(sc, size);
+        for (int i = 0; i < reps; i++) {
+                td[i] = daemon_once(fd, id, "phong", size, 11 + i, &len);
+                tl[i] = inprocess_once(sc, size);
+        }
+        {
+                double md = median(td, reps), ml = median(tl, reps);
+
+                printf("render %ux%u direct 1 spp float EXR (%zu bytes), median of %d: "
+                       "daemon end to end %.1f ms, in-process %.1f ms, ratio %.3f\n",
+                       size, size, len, reps, md / 1000, ml / 1000, md / ml);
+        }
+        scene_free(sc);
+        render_device_free(dev);
+        tc_mesh_free(&m);
+        close(fd);
+}
+
+static void bench_cached(const char *sock, unsigned tris, unsigned size, int reps)
+{
+        static const char *const models[] = { "blinn", "phong-modified", "blinn-ndf",
+                                              "blinn-heightfield", "blinn-modified", "phong" };
+        struct tc_mesh m;
+        unsigned n = (unsigned)sqrt(tris / 2.0);
+        double first, again[16];
+        uint64_t t0;
+        int fd = tc_connect(sock);
+        Env *r;
+        char id[65];
+
+        tc_mesh_grid(&m, n, 0);
+        if (fd < 0 || !tc_hello(fd))
+                return;
+        t0 = tc_now_usec();
+        r = tc_upload(fd, 3, &m, 262144);
+        if (!r) {
+                fprintf(stderr, "cached bench: upload failed\n");
+                return;
+        }
+        snprintf(id, sizeof(id), "%s", r->upload_reply->scene_id);
+        printf("scene: %u triangles, upload + BVH build %.1f ms (build %.1f ms)\n", m.nt,
+               (tc_now_usec() - t0) / 1000.0, r->upload_reply->build_usec / 1000.0);
+        frame_envelope_free(r);
+        daemon_once(fd, id, "phong", size, 20, NULL);
+        first = (double)(tc_now_usec() - t0);
+        for (int i = 0; i < reps; i++)
+                again[i] = daemon_once(fd, id, models[i % 6], size, 21 + i, NULL);
+        {
+                double ma = median(again, reps);
+
+                printf("cached %u-triangle scene, %ux%u: upload + first render %.1f ms, "
+                       "re-render with a new lighting model (median of %d) %.1f ms, speed-up %.1fx\n",
+                       m.nt, size, size, first / 1000, reps, ma / 1000, first / ma);
+        }
+        tc_mesh_free(&m);
+        close(fd);
+}
+
+int main(int argc, char **argv)
+{
+        unsigned hellos = 10000, size = 1024, tris = 1000000, csize = 512;
+        int reps = 5;
+        struct daemon_proc d;
+
+        tc_init(argc, argv);
+        for (int i = 2; i + 1 < argc; i += 2) {
+                if (strcmp(argv[i], "--hellos") == 0)
+                        hellos = (unsigned)atoi(argv[i + 1]);
+                else if (strcmp(argv[i], "--size") == 0)
+                        size = (unsigned)atoi(argv[i + 1]);
+                else if (strcmp(argv[i], "--tris") == 0)
+                        tris = (unsigned)atoi(argv[i + 1]);
+                else if (strcmp(argv[i], "--reps") == 0)
+                        reps = atoi(argv[i + 1]);
+        }
+        if (reps < 1 || reps > 16)
+                reps = 5;
+        if (daemon_start(&d, "workers = 1\nlog_level = warning\nmax_width = 8192\nmax_height = 8192\n"
+                             "max_triangles = 4000000\nmax_frame_bytes = 4194304\n"
+                             "max_chunk_elements = 1000000\ncache_budget_mb = 4096\n",
+                         NULL) < 0) {
+                daemon_cleanup(&d);
+                return 1;
+        }
+        printf("brdfd-bench: %ld online CPUs\n", sysconf(_SC_NPROCESSORS_ONLN));
+        bench_hello(d.sock, hellos);
+        bench_render(d.sock, size, reps);
+        bench_cached(d.sock, tris, csize, reps);
+        daemon_stop(&d, 0, 60000);
+        daemon_cleanup(&d);
+        return 0;
+}
