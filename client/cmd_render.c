@@ -28,6 +28,7 @@ static int finish_job(const struct opts *o, const char *cmd, struct job_result *
 
 static int render_common(struct opts *o, const char *cmd, struct render_args *a)
 {
+        struct scene_file *sf;
         struct job_result r;
         struct progress p;
         struct brdfc_conn *c;
@@ -35,19 +36,20 @@ static int render_common(struct opts *o, const char *cmd, struct render_args *a)
 
         /* Scene errors come before connection errors: a bad file is the
          * user's to fix whether or not a daemon runs. */
-        struct scene_file *sf;
         ex = load_scene_or_say(o, cmd, a->scene, &sf);
         if (ex)
                 return ex;
-        scene_file_free(sf);
         c = connect_or_say(o, cmd, &ex);
-        if (!c)
+        if (!c) {
+                scene_file_free(sf);
                 return ex;
+        }
         cancel_on_signal(c);
         progress_init(&p, o, cmd);
-        run_render(o, c, a, &p, &r);
+        run_render_loaded(o, c, a, sf, &p, &r);
         cancel_on_signal(NULL);
         brdfc_close(c);
+        scene_file_free(sf);
         return finish_job(o, cmd, &r);
 }
 

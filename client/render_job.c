@@ -227,23 +227,17 @@ static int fail_from_conn(struct job_result *r, struct brdfc_conn *c)
         return r->exit;
 }
 
-void run_render(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,
-                struct progress *progress, struct job_result *ret)
+void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,
+                       struct scene_file *sf, struct progress *progress, struct job_result *ret)
 {
         struct core_error err = { 0 };
         struct brdfc_upload_info up;
         struct brdfc_result res = { 0 };
-        struct scene_file *sf = NULL;
         char *exr = NULL, *png = NULL;
         int r;
 
         (void)o;
         memset(ret, 0, sizeof(*ret));
-        r = scene_file_load(a->scene, &sf, &err);
-        if (r < 0) {
-                job_fail(ret, EXIT_BAD_SCENE, r, "%s", err.msg);
-                return;
-        }
         if (apply_overrides(a, sf, ret) < 0)
                 goto out;
         if (resolve_outputs(a, sf, &exr, &png) < 0) {
@@ -274,7 +268,23 @@ void run_render(const struct opts *o, struct brdfc_conn *c, const struct render_
         ret->json = result_json(a, &up, &res, exr, png);
 out:
         brdfc_result_free(&res);
-        scene_file_free(sf);
         free(exr);
         free(png);
+}
+
+void run_render(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,
+                struct progress *progress, struct job_result *ret)
+{
+        struct core_error err = { 0 };
+        struct scene_file *sf = NULL;
+        int r;
+
+        memset(ret, 0, sizeof(*ret));
+        r = scene_file_load(a->scene, &sf, &err);
+        if (r < 0) {
+                job_fail(ret, EXIT_BAD_SCENE, r, "%s", err.msg);
+                return;
+        }
+        run_render_loaded(o, c, a, sf, progress, ret);
+        scene_file_free(sf);
 }

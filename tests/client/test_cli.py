@@ -13,6 +13,7 @@ import re
 import shutil
 import signal
 import struct
+import subprocess
 import sys
 import time
 
@@ -143,6 +144,49 @@ def test_render(ctl):
     rc, doc, err = ctl.json("render", slow_budget, "--out", exr)
     check(rc == 1 and doc.get("ok") is False, "time budget: rc %d %r" % (rc, doc))
     check(exr_size(exr) == (64, 48), "failed render damaged the old output")
+    # An output that cannot be written: exit 6, named in the message.
+    rc, doc, err = ctl.json("render", SPHERES, "--out", os.path.join(tmp, "no-such-dir", "x.exr"))
+    check(rc == 6 and "no-such-dir" in err, "unwritable output: rc %d %s" % (rc, err))
+
+
+def run_on_pty(ctl, args, env):
+    """Runs brdfctl with stderr on a pseudo-terminal; returns (rc, stderr)."""
+    import pty
+    import select
+    master, slave = pty.openpty()
+    p = subprocess.Popen([ctl.exe] + args, stdout=subprocess.DEVNULL, stderr=slave, env=ctl.env(env))
+    os.close(slave)
+    data = b""
+    while True:
+        r, _, _ = select.select([master], [], [], 1.0)
+        if r:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            data += chunk
+        elif p.poll() is not None:
+            break
+    p.wait()
+    os.close(master)
+    return p.returncode, data.decode(errors="replace")
+
+
+def test_terminal(ctl):
+    """On a terminal: a progress bar on stderr, coloured unless NO_COLOR."""
+    scene = write(os.path.join(tmp, "tty.json"), json.dumps({
+        "meshes": [{"path": "femur.off"}], "camera": {"width": 640, "height": 480}, "integrator": {"spp": 16}}))
+    rc, err = run_on_pty(ctl, ["render", scene, "--out", os.path.join(tmp, "tty.exr")], {})
+    check(rc == 0 and "tiles)" in err and "%" in err, "no progress bar on a terminal: rc %d %r" % (rc, err[-200:]))
+    check("\033[32m" in err, "no colour on a terminal without NO_COLOR: %r" % err[-200:])
+    rc, err = run_on_pty(ctl, ["render", scene, "--out", os.path.join(tmp, "tty.exr")], {"NO_COLOR": "1"})
+    check(rc == 0 and "tiles)" in err and "\033[32m" not in err, "NO_COLOR not respected: %r" % err[-200:])
+    rc, err = run_on_pty(ctl, ["--no-progress", "render", scene, "--out", os.path.join(tmp, "tty.exr")], {})
+    check(rc == 0 and "tiles)" not in err, "--no-progress shows a bar: %r" % err[-200:])
+    rc, err = run_on_pty(ctl, ["--socket", os.path.join(tmp, "none.sock"), "health"], {"NO_COLOR": ""})
+    check(rc == 3 and "\033[1;31m" in err, "errors not coloured on a terminal: %r" % err)
 
 
 def test_compare(ctl):
@@ -339,7 +383,7 @@ def main():
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
         for t in (test_conventions, test_unreachable, test_info, test_upload, test_render, test_compare,
-                  test_bad_scenes, test_broken_meshes, test_demo, test_batch, test_batch_resume, test_interrupt):
+                  test_bad_scenes, test_broken_meshes, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
             t0 = time.monotonic()
             t(ctl)
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)
