@@ -293,12 +293,15 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         size_t split = size ? (size_t)data[0] * size / 256u : 0;
         /* No zero-length pushes: frame_reader_push(len 0) on an empty reader
          * is memcpy(NULL, ..., 0), undefined behaviour UBSan reports
-         * (docs/reliability-findings.md); the daemon only uses fill(),
+         * (docs/reliability-findings.md #1); the daemon only uses fill(),
          * which never appends 0 bytes. */
         if (split > 0 && frame_reader_push(&rd, data, split) < 0)
                 goto out;
         for (int pass = 0; pass < 2; pass++) {
-                while ((r = frame_reader_next(&rd, &payload, &plen)) == 1) {
+                /* frame_reader_next() on a reader that never got a byte does
+                 * NULL + 0 pointer arithmetic (UB; findings #1). The daemon
+                 * only calls it after a successful fill. */
+                while ((r = rd.buf ? frame_reader_next(&rd, &payload, &plen) : 0) == 1) {
                         BrdfEnvelope *env;
 
                         consumed += FRAME_HEADER_BYTES + plen;

@@ -16,6 +16,7 @@ if fuzz_enabled and cc.get_id() != 'clang'
   error('-Dfuzz=true needs clang: CC=clang meson setup build-fuzz -Dfuzz=true (scripts/fuzz.sh)')
 endif
 
+fs = import('fs')
 fuzz_src_dir = meson.current_source_dir()
 fuzz_c_args = cc.get_supported_arguments(['-Wno-missing-field-initializers'])
 if fuzz_enabled
@@ -79,5 +80,14 @@ foreach name, exe : fuzz_targets
     test('fuzz-replay-' + name, exe, args : [corpus, regress],
       env : ['UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1'],
       suite : 'unit', timeout : 300)
+    # Findings still open in other modules (docs/reliability-findings.md):
+    # each input must still fail; when one passes, its bug is fixed and
+    # the input moves to regress/.
+    if fs.is_dir(fuzz_src_dir / 'open' / name)
+      test('fuzz-open-' + name, exe, args : ['--open', fuzz_src_dir / 'open' / name],
+        env : ['UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=0',
+               'ASAN_OPTIONS=detect_leaks=0'],
+        suite : 'unit', timeout : 300)
+    endif
   endif
 endforeach

@@ -7,6 +7,9 @@
  * directories (one level deep); an empty or missing directory is fine, a
  * run that replays nothing at all is a failure (it would prove nothing). */
 #include <dirent.h>
+#include <stdbool.h>
+#include <sys/wait.h>
+#include <unistd.h>
 #include <errno.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -19,6 +22,11 @@
 /* Inputs larger than this are not fuzz inputs (libFuzzer's -max_len is far
  * below); refuse them rather than read a stray big file into memory. */
 #define REPLAY_MAX_BYTES (16u << 20)
+/* An open finding that hangs is cut off after this long. */
+#define OPEN_TIME_LIMIT_S 20
+
+static bool open_mode;
+static int run_open(const char *path);
 
 static int replay_file(const char *path)
 {
@@ -92,7 +100,7 @@ static int replay_dir(const char *dir)
                 int r;
 
                 snprintf(path, sizeof(path), "%s/%s", dir, names[i]);
-                r = replay_file(path);
+                r = open_mode ? run_open(path) : replay_file(path);
                 if (r > 0)
                         count += r;
                 free(names[i]);
@@ -101,10 +109,48 @@ static int replay_dir(const char *dir)
         return count;
 }
 
+/* --open mode: inputs of known, still open findings. Each runs in a child
+ * (with a time limit, for hangs) and must still fail; one that passes
+ * means the bug was fixed: move it to regress/ so it stays fixed. */
+static int open_failures, open_total;
+
+static int run_open(const char *path)
+{
+        int status;
+        pid_t pid;
+
+        fflush(NULL);
+        pid = fork();
+        if (pid < 0)
+                return -errno;
+        if (pid == 0) {
+                alarm(OPEN_TIME_LIMIT_S);
+                replay_file(path);
+                _exit(0);
+        }
+        if (waitpid(pid, &status, 0) < 0)
+                return -errno;
+        open_total++;
+        if (WIFEXITED(status) && WEXITSTATUS(status) == 0) {
+                fprintf(stderr, "%s: no longer fails: the bug is fixed, move it to regress/\n", path);
+                open_failures++;
+        } else {
+                fprintf(stderr, "%s: still fails (%s %d), as recorded\n", path,
+                        WIFSIGNALED(status) ? "signal" : "exit",
+                        WIFSIGNALED(status) ? WTERMSIG(status) : WEXITSTATUS(status));
+        }
+        return 1;
+}
+
 int main(int argc, char **argv)
 {
         int total = 0;
 
+        if (argc > 1 && strcmp(argv[1], "--open") == 0) {
+                open_mode = true;
+                argv++;
+                argc--;
+        }
         if (LLVMFuzzerInitialize)
                 LLVMFuzzerInitialize(&argc, &argv);
         for (int i = 1; i < argc; i++) {
@@ -113,7 +159,11 @@ int main(int argc, char **argv)
                 if (stat(argv[i], &st) == 0 && S_ISDIR(st.st_mode))
                         total += replay_dir(argv[i]);
                 else
-                        total += replay_file(argv[i]) > 0;
+                        total += (open_mode ? run_open(argv[i]) : replay_file(argv[i])) > 0;
+        }
+        if (open_mode) {
+                fprintf(stderr, "open findings: %d inputs, %d fixed\n", open_total, open_failures);
+                return open_failures ? 1 : 0;
         }
         fprintf(stderr, "replayed %d inputs\n", total);
         return total > 0 ? 0 : 1;

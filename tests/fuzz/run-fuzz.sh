@@ -24,12 +24,15 @@ if [ ${#reg[@]} -gt 0 ]; then
         "$exe" -runs=1 "${reg[@]}" >"$out/regress.log" 2>&1 || regress_status=$?
 fi
 
-"$exe" -max_total_time="$secs" -timeout=30 -rss_limit_mb=4096 -max_len=65536 \
-        -print_final_stats=1 -artifact_prefix="$out/crashes/" \
-        "$out/corpus" >"$out/fuzz.log" 2>&1
+# Fork mode: a crash is recorded (crashes/) and fuzzing goes on, so one
+# known finding does not hide the others.
+"$exe" -fork=1 -ignore_crashes=1 -ignore_timeouts=1 -ignore_ooms=1 \
+        -max_total_time="$secs" -timeout=30 -rss_limit_mb=4096 -max_len=65536 \
+        -artifact_prefix="$out/crashes/" "$out/corpus" >"$out/fuzz.log" 2>&1
 fuzz_status=$?
 
-execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$out/fuzz.log" | tail -1)
+# Fork mode's status lines: "#EXECS: cov: N ft: N corp: N exec/s N oom/timeout/crash: a/b/c ..."
+execs=$(grep -o '^#[0-9]*: cov' "$out/fuzz.log" | tail -1 | tr -dc '0-9')
 crashes=$(find "$out/crashes" -type f | wc -l)
 units=$(find "$out/corpus" -type f | wc -l)
 cov=$(grep -o 'cov: [0-9]*' "$out/fuzz.log" | tail -1 | cut -d' ' -f2)
@@ -41,7 +44,7 @@ if [ $regress_status -ne 0 ]; then
         exit 1
 fi
 if [ $fuzz_status -ne 0 ] || [ "$crashes" -gt 0 ]; then
-        grep -A30 -m1 'ERROR\|invariant broken\|deadly signal\|timeout' "$out/fuzz.log" | head -60
+        grep -A30 -m3 'ERROR\|invariant broken\|deadly signal\|timeout after' "$out/fuzz.log" | head -80
         ls -l "$out/crashes"
         exit 1
 fi

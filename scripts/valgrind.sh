@@ -1,0 +1,38 @@
+#!/bin/bash
+# The integration suite under valgrind memcheck (issue 8):
+#   scripts/valgrind.sh [MESON_TEST_ARGS...]   e.g. faults-raw to run one test
+# Builds build-vg without sanitizers (valgrind and ASan exclude each other)
+# and runs `meson test --suite integration` with valgrind as the wrapper.
+# The tests start brdfd themselves (fork + exec of the built binary), so
+# valgrind follows exec into every program of the build tree
+# (--trace-children) and skips system programs (exrheader, python3, ...).
+# Any memcheck error or definite/indirect leak in the daemon, the client or
+# a test makes that process exit 1, which fails its test.
+# Exit status: meson test's (0 = zero errors, zero leaks).
+set -eu
+cd "$(dirname "$0")/.."
+build=${VG_BUILD_DIR:-build-vg}
+
+if ! command -v valgrind >/dev/null; then
+        echo "valgrind.sh: valgrind is required (Debian package valgrind)" >&2
+        exit 1
+fi
+if [ ! -f "$build/build.ninja" ]; then
+        meson setup "$build" -Db_sanitize=none -Dbuildtype=debugoptimized >/dev/null
+fi
+meson compile -C "$build" -j "${JOBS:-2}" >/dev/null
+
+vg="valgrind --error-exitcode=1 --leak-check=full --errors-for-leak-kinds=definite,indirect"
+vg="$vg --show-leak-kinds=definite,indirect --suppressions=$PWD/tests/valgrind.supp"
+vg="$vg --trace-children=yes --trace-children-skip=/usr/*,/bin/*,/sbin/*"
+vg="$vg --child-silent-after-fork=yes --num-callers=30 --quiet"
+
+# Every test's own timeout x 4: memcheck runs code 20-50x slower, but the
+# tests' waits are long already (they are sized for ASan on 2 loaded cores).
+# ASAN_OPTIONS/UBSAN_OPTIONS set by the tests are harmless without ASan.
+start=$(date +%s)
+status=0
+meson test -C "$build" --suite integration --num-processes 1 --timeout-multiplier 4 \
+        --wrapper "$vg" --print-errorlogs "$@" || status=$?
+echo "valgrind.sh: integration suite under memcheck: exit $status, $(( $(date +%s) - start )) s"
+exit $status
