@@ -156,6 +156,7 @@ static struct json_object *param_row(const struct param_case *pc)
 
 struct geo_acc {
         long evals, nonfinite, negative, samples, sample_edom, sample_bad;
+        long edom_u[4];  /* refused draws per u triple */
         double spec_fcos_min, spec_fcos_max, f_spec_max, diffuse_max, pdf_max;
         double batch_diff, mirror_dev;
 };
@@ -223,12 +224,12 @@ static void batch_check(const struct brdf_material *m, const struct geo_case *g,
 
 static void sample_check(const struct brdf_material *m, const struct geo_case *g, struct geo_acc *a)
 {
-        static const float us[][3] = {
+        static const float us[4][3] = {
                 { 0, 0, 0 }, { 0.5f, 0.5f, 0.5f }, { 0.25f, 0.999f, 0.75f },
                 { 0.99999994f, 0.99999994f, 0.99999994f },
         };
 
-        for (size_t i = 0; i < sizeof(us) / sizeof(us[0]); i++) {
+        for (int i = 0; i < 4; i++) {
                 struct brdf_sample s;
                 int r = brdf_sample(m, g->N, g->V, us[i][0], us[i][1], us[i][2], &s);
                 bool bad = false;
@@ -236,6 +237,7 @@ static void sample_check(const struct brdf_material *m, const struct geo_case *g
                 a->samples++;
                 if (r == -EDOM) {
                         a->sample_edom++;
+                        a->edom_u[i]++;
                         continue;
                 }
                 bad = !isfinite(s.pdf) || s.pdf < 0 || !isfinite(s.diffuse) || !isfinite(s.specular);
@@ -282,6 +284,18 @@ static void geo_one(const struct brdf_material *m, const struct geo_case *g, str
         sample_check(m, g, a);
 }
 
+/* V a valid direction above the surface: brdf_sample has no reason to
+ * refuse (its -EDOM is documented for V below or invalid vectors). */
+static bool v_above(const struct geo_case *g)
+{
+        float d = g->N[0] * g->V[0] + g->N[1] * g->V[1] + g->N[2] * g->V[2];
+        bool finite = true;
+
+        for (int k = 0; k < 3; k++)
+                finite = finite && isfinite(g->N[k]) && isfinite(g->V[k]);
+        return finite && d > 0 && g->unit;
+}
+
 static struct json_object *geo_row(const struct geo_case *g)
 {
         struct geo_acc a = { .spec_fcos_min = INFINITY, .spec_fcos_max = -INFINITY };
@@ -317,6 +331,14 @@ static struct json_object *geo_row(const struct geo_case *g)
         json_object_object_add(o, "samples", json_object_new_int64(a.samples));
         json_object_object_add(o, "sample_edom", json_object_new_int64(a.sample_edom));
         json_object_object_add(o, "sample_bad", json_object_new_int64(a.sample_bad));
+        {
+                struct json_object *eu = json_object_new_array();
+
+                for (int i = 0; i < 4; i++)
+                        json_object_array_add(eu, json_object_new_int64(a.edom_u[i]));
+                json_object_object_add(o, "sample_edom_per_u", eu);
+        }
+        json_object_object_add(o, "v_above", json_object_new_boolean(v_above(g)));
         json_object_object_add(o, "pdf_max", tradeoff_num(a.pdf_max));
         json_object_object_add(o, "mirror_max_rel_dev", g->mirror ? tradeoff_num(a.mirror_dev) : NULL);
         return o;
