@@ -378,6 +378,31 @@ def test_daemon_dies(ctl, daemon):
     check(os.listdir(ddir) == ["old.exr"], "daemon died: files left %r" % os.listdir(ddir))
 
 
+def test_degraded():
+    """A full queue: health says degraded (exit 5), one more render is
+    refused by the daemon (exit 1, the limit named)."""
+    qdir = os.path.join(tmp, "queue")
+    os.mkdir(qdir)
+    d = Daemon(BRDFD, qdir, extra=["max_queue=1", "max_queue_per_client=1"])
+    ctl = Ctl(BRDFCTL, d.sock)
+    try:
+        p1 = ctl.popen("render", SLOW, "--out", os.path.join(qdir, "1.exr"))
+        check(wait_rendering(ctl), "degraded: first render never started")
+        p2 = ctl.popen("render", SLOW, "--out", os.path.join(qdir, "2.exr"))
+        check(wait_for(lambda: ctl.json("stats")[1].get("queue_depth", 0) >= 1, 120, 0.2), "degraded: nothing queued")
+        rc, doc, _ = ctl.json("health")
+        check(rc == 5 and doc.get("status") == "degraded", "health with a full queue: %d %r" % (rc, doc))
+        rc, doc, err = ctl.json("render", SLOW, "--out", os.path.join(qdir, "3.exr"))
+        check(rc == 1 and "max_queue" in err, "render into a full queue: %d %s" % (rc, err))
+        for p in (p1, p2):
+            p.send_signal(signal.SIGINT)
+        for p in (p1, p2):
+            p.wait(120)
+            check(p.returncode == 130, "degraded: SIGINT exit %r" % p.returncode)
+    finally:
+        d.stop()
+
+
 def main():
     daemon = Daemon(BRDFD, tmp)
     ctl = Ctl(BRDFCTL, daemon.sock)
@@ -387,6 +412,7 @@ def main():
             t0 = time.monotonic()
             t(ctl)
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)
+        test_degraded()
         test_daemon_dies(ctl, daemon)
     finally:
         daemon.stop()
