@@ -159,6 +159,8 @@ struct render_plan {
         bool ambient;                       /* ambient term evaluated */
         uint32_t light_count, shadow_light_count;
         bool environment;                   /* an environment light exists */
+        bool mis_lights;                    /* path: area/environment lights reached by both
+                                               light and BRDF sampling (MIS) */
         struct render_plan_light lights[RENDER_MAX_LIGHTS];
         uint32_t material_count, materials_used, specular_materials;
         struct render_plan_material materials[RENDER_MAX_MATERIALS];

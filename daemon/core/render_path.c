@@ -226,7 +226,11 @@ static void trace(const struct render_ctx *ctx, struct path *p, struct render_co
                 else
                         c->secondary++;
                 add_emission(ctx, p, hit ? rh.ray.tfar : INFINITY);
-                if (!hit)
+                /* At max_depth the last BRDF-sampled ray is still traced: the
+                 * light it reaches is that strategy's share of the MIS
+                 * estimate of the previous vertex (without it, lights seen
+                 * through MIS would lose their BRDF-sampled part). */
+                if (!hit || p->depth >= ctx->plan.max_depth)
                         return;
                 ng[0] = rh.hit.Ng_x;
                 ng[1] = rh.hit.Ng_y;
@@ -238,7 +242,9 @@ static void trace(const struct render_ctx *ctx, struct path *p, struct render_co
                 if (p->depth == 0)
                         first_hit_layers(ctx, p, &h, rh.ray.tfar, V);
                 next_event(ctx, p, &h, &ctx->mats[h.material], V, c);
-                if (p->depth + 1 >= ctx->plan.max_depth || !bounce(ctx, p, &h, &ctx->mats[h.material], V))
+                if (p->depth + 1 >= ctx->plan.max_depth && !ctx->plan.mis_lights)
+                        return; /* nothing a last ray could find */
+                if (!bounce(ctx, p, &h, &ctx->mats[h.material], V))
                         return;
         }
 }

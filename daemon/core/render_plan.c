@@ -96,6 +96,9 @@ static int plan_lights(struct render_ctx *ctx, struct core_error *err)
                 /* A light of zero power needs no shadow ray at all. */
                 p->lights[i].shadow_rays = l->shadows && (l->rgb[0] > 0 || l->rgb[1] > 0 || l->rgb[2] > 0);
                 p->shadow_light_count += p->lights[i].shadow_rays;
+                /* A light without shadows is reached by light sampling alone. */
+                if (r->integrator == RENDER_INTEGRATOR_PATH && !p->lights[i].delta && p->lights[i].shadow_rays)
+                        p->mis_lights = true;
                 if (l->type == LIGHT_ENVIRONMENT) {
                         p->environment = true;
                         ctx->has_env = true;
@@ -379,7 +382,8 @@ size_t render_plan_format(const struct render_plan *p, char *buf, size_t len)
                 buf[0] = '\0';
         out(&o, "integrator: %s", render_integrator_name(p->integrator));
         if (p->integrator == RENDER_INTEGRATOR_PATH)
-                out(&o, " max_depth=%u russian_roulette=%s", p->max_depth, p->russian_roulette ? "on" : "off");
+                out(&o, " max_depth=%u russian_roulette=%s mis=%s", p->max_depth, p->russian_roulette ? "on" : "off",
+                    p->mis_lights ? "yes" : "no");
         out(&o, "\ncamera: %s %ux%u window %ux%u+%u+%u spp=%u\n",
             p->projection == CAMERA_PINHOLE ? "pinhole" : "orthographic", p->full_width, p->full_height,
             p->width, p->height, p->x0, p->y0, p->spp);

@@ -10,6 +10,7 @@ render_tests = {
   'closed_form' : 'test_closed_form.c',
   'furnace' : 'test_furnace.c',
   'pipeline' : 'test_pipeline.c',
+  'lights' : 'test_lights.c',
 }
 foreach name, src : render_tests
   exe = executable('test_render_' + name, files(src), dependencies : [rtest_dep])
