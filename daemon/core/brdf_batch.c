@@ -6,6 +6,21 @@
  * kernel is compiled for AVX-512, AVX2 and baseline and picked at load time
  * by the dynamic loader (target_clones + ifunc), so the default build stays
  * portable; the CI machine is the same kind as the development machine. */
+#if defined(__GNUC__) && !defined(__clang__)
+/* The kernels need two things the project-wide -O2 does not give:
+ *  - -fno-trapping-math: with trapping math GCC will not turn the float
+ *    comparisons of the selects (x > 0 ? x : 0) into vector masks, since an
+ *    ordered compare may raise FE_INVALID on NaN; the render core never
+ *    reads FP exception flags, so nothing observable changes;
+ *  - the dynamic vectorizer cost model (-O2 in GCC 12 uses "very cheap",
+ *    which refuses any loop that needs an epilogue, i.e. every loop over a
+ *    run-time count).
+ * (sqrtf is avoided: see brdf_rsqrt().)
+ * Set here (before the inline helpers are seen) rather than in meson so
+ * the flags travel with the code they are for. */
+#pragma GCC optimize("no-trapping-math", "vect-cost-model=dynamic")
+#endif
+
 #include <float.h>
 
 #include "brdf_internal.h"
@@ -41,7 +56,10 @@ static inline float finite_pos(float x)
                 (void)nk;                                                            \
                 (void)nf;                                                            \
                 (void)cut;                                                           \
-                for (size_t i = 0; i < count; i++) {                                 \
+                /* ivdep: the outputs never alias the inputs (documented); GCC \
+                 * does not apply restrict to these locals and would need 11-way \
+                 * alias checks otherwise. */                                       \
+                _Pragma("GCC ivdep") for (size_t i = 0; i < count; i++) {            \
                         float nl, nv, vh, x, g;                                      \
                         x = brdf_geom(MODEL, nx[i], ny[i], nz[i], vx[i], vy[i],      \
                                       vz[i], lx[i], ly[i], lz[i], &nl, &nv, &vh);    \

@@ -5,6 +5,8 @@
 #define BRDFD_CORE_BRDF_INTERNAL_H
 
 #include <math.h>
+#include <stdint.h>
+#include <string.h>
 
 #include "brdf.h"
 
@@ -40,8 +42,16 @@ static inline float brdf_cs_f(float x, float n_over_k, int m)
 {
         float u = brdf_pos(1.f - n_over_k * x);
 
-        for (int i = 0; i < m; i++)
-                u *= u;
+        /* Straight-line squarings (m is a constant in every kernel): a loop
+         * here is not unrolled before vectorization and blocks it. */
+        u = m > 0 ? u * u : u;
+        u = m > 1 ? u * u : u;
+        u = m > 2 ? u * u : u;
+        u = m > 3 ? u * u : u;
+        u = m > 4 ? u * u : u;
+        u = m > 5 ? u * u : u;
+        u = m > 6 ? u * u : u;
+        u = m > 7 ? u * u : u;
         return x < 1.f ? u : 0.f;
 }
 
@@ -67,6 +77,25 @@ static inline float brdf_schlick_f(float x, float n)
 static inline float brdf_pow_f(float x, float n)
 {
         return x < 1.f ? expf(n * log1pf(-brdf_pos(x))) : 0.f;
+}
+
+/* 1/sqrt(a) for normal a > 0: the classic bit-level first guess and three
+ * Newton steps (relative error 1.7e-3 -> 4.6e-6 -> 3e-11, i.e. float
+ * rounding). Not 1.f / sqrtf(a): under the default -fmath-errno GCC keeps a
+ * call to sqrtf for the errno case, which blocks vectorization, and
+ * -fno-math-errno cannot be set per function. */
+static inline float brdf_rsqrt(float a)
+{
+        uint32_t b;
+        float y;
+
+        memcpy(&b, &a, sizeof(b));
+        b = 0x5f3759dfu - (b >> 1);
+        memcpy(&y, &b, sizeof(y));
+        y = y * (1.5f - 0.5f * a * y * y);
+        y = y * (1.5f - 0.5f * a * y * y);
+        y = y * (1.5f - 0.5f * a * y * y);
+        return y;
 }
 
 /* Geometry of one shading point (unit vectors, components). Returns
@@ -95,8 +124,11 @@ static inline float brdf_geom(enum brdf_model model, float nx, float ny, float n
                 hy = ly + vy;
                 hz = lz + vz;
                 h2 = hx * hx + hy * hy + hz * hz;
-                /* L = -V: no half vector, no reflection. */
-                inv = h2 > 1e-12f ? 1.f / sqrtf(h2) : 0.f;
+                /* L = -V: no half vector, no reflection. The division is
+                 * unconditional (on a safe value) so the loop has no
+                 * control flow and vectorizes. */
+                inv = brdf_rsqrt(h2 > 1e-12f ? h2 : 1.f);
+                inv = h2 > 1e-12f ? inv : 0.f;
                 dx = nx - hx * inv;
                 dy = ny - hy * inv;
                 dz = nz - hz * inv;
@@ -121,7 +153,8 @@ static inline float brdf_model_fcos(enum brdf_model model, float g, float nl,
                 r = g * nl;
                 break;
         case BRDF_BLINN_NDF:
-                r = vh > 1e-8f ? g / (4.f * vh) : 0.f;
+                r = g / (4.f * (vh > 1e-8f ? vh : 1.f));
+                r = vh > 1e-8f ? r : 0.f;
                 break;
         case BRDF_BLINN_HEIGHTFIELD:
         default:
