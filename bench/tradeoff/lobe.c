@@ -3,9 +3,9 @@
  *
  * Speed: the fcos factors of a fixed set of shading points, scalar
  * (brdf_eval_cos per point) and batched (brdf_eval_cos_batch over SoA
- * arrays), timed in rounds of at least time_ms; the fastest of three
- * rounds counts, because on a shared machine interference only ever adds
- * time. Half of the points lie near the mirror direction so that the lobe
+ * arrays), timed in rounds of at least time_ms of thread CPU time; the
+ * fastest of three rounds counts, because on a shared machine
+ * interference (cache, frequency) only ever adds time. Half of the points lie near the mirror direction so that the lobe
  * code is not skipped by the "below the horizon" early outs.
  *
  * Lobe error: max over the polar angle t in [0, pi/2] of
@@ -22,6 +22,7 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "brdf.h"
 #include "tradeoff.h"
@@ -164,7 +165,8 @@ static double time_batch_pass(const struct brdf_material *m, const struct points
 
 typedef double (*pass_fn)(const struct brdf_material *m, const struct points *pt);
 
-/* Nanoseconds per evaluation: fastest of ROUNDS rounds of >= time_ms. */
+/* Nanoseconds per evaluation: fastest of ROUNDS rounds of >= time_ms of
+ * this thread's CPU time (preemption by other work does not count). */
 static double ns_per_eval(pass_fn pass, const struct brdf_material *m, const struct points *pt,
                           double time_ms)
 {
@@ -172,11 +174,11 @@ static double ns_per_eval(pass_fn pass, const struct brdf_material *m, const str
 
         pass(m, pt); /* warm the caches and the branch predictor */
         for (int r = 0; r < ROUNDS; r++) {
-                double evals = 0, t0 = tradeoff_now(), dt;
+                double evals = 0, t0 = tradeoff_cpu_now(CLOCK_THREAD_CPUTIME_ID), dt;
 
                 do {
                         evals += pass(m, pt);
-                        dt = tradeoff_now() - t0;
+                        dt = tradeoff_cpu_now(CLOCK_THREAD_CPUTIME_ID) - t0;
                 } while (dt * 1e3 < time_ms);
                 if (dt * 1e9 / evals < best)
                         best = dt * 1e9 / evals;

@@ -3,7 +3,7 @@
  *   tradeoff lobe [--n LIST] [--time-ms T] [--points P]
  *   tradeoff stability
  *   tradeoff render [--max-width W] [--spp-direct S] [--spp-path S]
- *                   [--max-depth D] [--seed X] [--reps R] [--threads T]
+ *                   [--max-depth D] [--seed X] [--reps R] [--reps-path R] [--threads T]
  *                   [--images DIR] SCENE.json...
  *
  * Every option is checked against a limit and a bad one is named in the
@@ -26,6 +26,15 @@ double tradeoff_now(void)
         return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+double tradeoff_cpu_now(int clock)
+{
+        struct timespec ts;
+
+        if (clock_gettime(clock, &ts) < 0)
+                return tradeoff_now();
+        return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
 struct json_object *tradeoff_num(double x)
 {
         return isfinite(x) ? json_object_new_double(x) : NULL;
@@ -37,7 +46,8 @@ static int usage(void)
                 "usage: tradeoff lobe [--n LIST] [--time-ms T] [--points P]\n"
                 "       tradeoff stability\n"
                 "       tradeoff render [--max-width W] [--spp-direct S] [--spp-path S] [--max-depth D]\n"
-                "                       [--seed X] [--reps R] [--threads T] [--images DIR] SCENE.json...\n");
+                "                       [--seed X] [--reps R] [--reps-path R] [--threads T] [--images DIR]\n"
+                "                       SCENE.json...\n");
         return 2;
 }
 
@@ -152,6 +162,8 @@ static int render_option(const char *opt, const char *val, struct render_opts *o
                 return parse_u32(opt, val, 1, 64, &o->max_depth);
         if (!strcmp(opt, "--reps"))
                 return parse_u32(opt, val, 1, 100, &o->reps);
+        if (!strcmp(opt, "--reps-path"))
+                return parse_u32(opt, val, 1, 100, &o->reps_path);
         if (!strcmp(opt, "--threads"))
                 return parse_u32(opt, val, 0, 256, &o->threads);
         if (!strcmp(opt, "--seed")) {
@@ -173,7 +185,7 @@ static int cmd_render(int argc, char **argv)
 {
         struct render_opts o = {
                 .max_width = 256, .spp_direct = 4, .spp_path = 16, .max_depth = 4,
-                .seed = 1, .reps = 3, .threads = 0,
+                .seed = 1, .reps = 3, .reps_path = 1, .threads = 0,
         };
         struct json_object *doc;
         int r;

@@ -19,12 +19,15 @@
  *   rel_rmse  sqrt(sum (a - b)^2 / sum b^2)
  *   max_abs   max |a - b|
  *   psnr_db   20 log10(max b / rmse), rmse = sqrt(mean (a - b)^2)
- * Time: render_report.total_seconds (plan + trace), fastest of reps. */
+ * Time: render_report.total_seconds (plan + trace, wall clock) and the
+ * process CPU time meanwhile (all render threads), each the smallest over
+ * the reps: on a shared machine the CPU time is the steadier of the two. */
 #include <errno.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "brdf.h"
 #include "brdfclient.h"
@@ -243,30 +246,40 @@ static void make_request(const struct loaded *ld, const struct render_opts *o, c
         req->threads = o->threads;
 }
 
-/* Renders c reps times; *ret_image is the last image, *ret_s the fastest. */
+struct timing {
+        double wall_s;  /* render_report.total_seconds: plan + trace */
+        double cpu_s;   /* CPU time of all threads of this process meanwhile */
+};
+
+/* Renders c reps times; *ret_image is the last image, *ret_t the fastest
+ * wall and the smallest CPU time (each over the reps). */
 static int render_timed(const struct loaded *ld, const struct render_opts *o, const struct config *c,
-                        uint32_t reps, struct image **ret_image, double *ret_s, struct core_error *err)
+                        uint32_t reps, struct image **ret_image, struct timing *ret_t,
+                        struct core_error *err)
 {
         struct brdf_params mats[RENDER_MAX_MATERIALS];
         struct render_request req;
         struct render_report rep;
         struct image *img = NULL;
-        double best = INFINITY;
+        struct timing best = { INFINITY, INFINITY };
 
         make_request(ld, o, c, mats, &req);
         for (uint32_t i = 0; i < reps; i++) {
+                double cpu0;
                 int r;
 
                 if (img)
                         image_free(img);
                 img = NULL;
+                cpu0 = tradeoff_cpu_now(CLOCK_PROCESS_CPUTIME_ID);
                 r = render_run(ld->scene, &req, NULL, &img, &rep, err);
                 if (r < 0)
                         return r;
-                best = fmin(best, rep.total_seconds);
+                best.cpu_s = fmin(best.cpu_s, tradeoff_cpu_now(CLOCK_PROCESS_CPUTIME_ID) - cpu0);
+                best.wall_s = fmin(best.wall_s, rep.total_seconds);
         }
         *ret_image = img;
-        *ret_s = best;
+        *ret_t = best;
         return 0;
 }
 
@@ -297,7 +310,7 @@ static struct metrics compare(const struct image *a, const struct image *b)
         return m;
 }
 
-static struct json_object *row(const struct config *c, double seconds, const struct metrics *m)
+static struct json_object *row(const struct config *c, const struct timing *t, const struct metrics *m)
 {
         struct json_object *o = json_object_new_object();
 
@@ -306,7 +319,8 @@ static struct json_object *row(const struct config *c, double seconds, const str
         json_object_object_add(o, "normalization",
                                json_object_new_string(brdf_normalization_name(c->normalization)));
         json_object_object_add(o, "status", json_object_new_string("ok"));
-        json_object_object_add(o, "seconds", tradeoff_num(seconds));
+        json_object_object_add(o, "seconds", tradeoff_num(t->wall_s));
+        json_object_object_add(o, "cpu_seconds", tradeoff_num(t->cpu_s));
         json_object_object_add(o, "rel_rmse", tradeoff_num(m->rel_rmse));
         json_object_object_add(o, "max_abs", tradeoff_num(m->max_abs));
         json_object_object_add(o, "psnr_db", tradeoff_num(m->psnr_db));
@@ -350,10 +364,10 @@ static int one_integrator(const struct loaded *ld, const struct render_opts *o,
 {
         struct config c = { integ, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, o->seed };
         bool path = integ == RENDER_INTEGRATOR_PATH;
-        uint32_t reps = path ? 1 : o->reps;
+        uint32_t reps = path ? o->reps_path : o->reps;
         struct image *ref = NULL, *img = NULL;
         struct json_object *r_o = json_object_new_object();
-        double t_ref, t;
+        struct timing t_ref, t;
         int r;
 
         /* One untimed render first: the first one pays for thread start-up,
@@ -370,7 +384,8 @@ static int one_integrator(const struct loaded *ld, const struct render_opts *o,
         }
         preview(o, ld, &c, "reference", ref);
         json_object_object_add(r_o, "integrator", json_object_new_string(render_integrator_name(integ)));
-        json_object_object_add(r_o, "seconds", tradeoff_num(t_ref));
+        json_object_object_add(r_o, "seconds", tradeoff_num(t_ref.wall_s));
+        json_object_object_add(r_o, "cpu_seconds", tradeoff_num(t_ref.cpu_s));
         json_object_object_add(r_o, "width", json_object_new_int((int)ref->width));
         json_object_object_add(r_o, "height", json_object_new_int((int)ref->height));
         json_object_object_add(r_o, "spp", json_object_new_int((int)(path ? o->spp_path : o->spp_direct)));
@@ -410,7 +425,7 @@ static int one_integrator(const struct loaded *ld, const struct render_opts *o,
                         if (r < 0)
                                 break;
                         m = compare(img, ref);
-                        json_object_array_add(rows, row(&c, t, &m));
+                        json_object_array_add(rows, row(&c, &t, &m));
                         if (ev == BRDF_EVAL_CS16_PAPER && z == BRDF_NORM_PAPER)
                                 preview(o, ld, &c, "cs16_paper-paper", img);
                         image_free(img);
@@ -481,6 +496,7 @@ int render_measure(const struct render_opts *o, struct json_object **ret)
         json_object_object_add(doc, "seed", json_object_new_int64((int64_t)o->seed));
         json_object_object_add(doc, "max_depth", json_object_new_int((int)o->max_depth));
         json_object_object_add(doc, "reps", json_object_new_int((int)o->reps));
+        json_object_object_add(doc, "reps_path", json_object_new_int((int)o->reps_path));
         json_object_object_add(doc, "scenes", scenes);
         for (size_t i = 0; i < o->scene_count && r == 0; i++) {
                 r = one_scene(dev, o->scenes[i], o, scenes, &err);

@@ -38,13 +38,18 @@ struct render_opts {
         uint32_t max_width;     /* frames wider than this are scaled down */
         uint32_t spp_direct, spp_path, max_depth;
         uint64_t seed;
-        uint32_t reps;          /* timed repetitions; the fastest counts */
+        uint32_t reps;          /* timed repetitions (direct); the fastest counts */
+        uint32_t reps_path;     /* the same for the path integrator */
         uint32_t threads;       /* 0: all CPUs */
         const char *images_dir; /* PNG previews of the references, or NULL */
 };
 
 /* Monotonic clock in seconds. */
 double tradeoff_now(void);
+/* CPU time in seconds of clock (CLOCK_THREAD_CPUTIME_ID,
+ * CLOCK_PROCESS_CPUTIME_ID): on a machine shared with other work it counts
+ * what this program computed, not the time others held the cores. */
+double tradeoff_cpu_now(int clock);
 
 /* A JSON number, or null when x is not finite (JSON has no NaN). */
 struct json_object *tradeoff_num(double x);
