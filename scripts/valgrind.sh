@@ -20,7 +20,7 @@ fi
 if [ ! -f "$build/build.ninja" ]; then
         meson setup "$build" -Db_sanitize=none -Dbuildtype=debugoptimized >/dev/null
 fi
-meson compile -C "$build" -j "${JOBS:-2}" >/dev/null
+meson compile -C "$build" -j "${JOBS:-2}" | tail -1
 
 vg="valgrind --error-exitcode=1 --leak-check=full --errors-for-leak-kinds=definite,indirect"
 vg="$vg --show-leak-kinds=definite,indirect --suppressions=$PWD/tests/valgrind.supp"

@@ -16,8 +16,12 @@ if is_variable('brdfd_exe') and is_variable('tclient_dep')
 endif
 
 if is_variable('brdfd_exe') and is_variable('brdfctl')
-  test('faults-brdfctl', find_program('faults.sh'),
-    args : [brdfd_exe, brdfctl, meson.current_source_dir() / 'data'],
-    depends : [brdfd_exe, brdfctl], suite : 'integration', timeout : 900,
-    is_parallel : false, env : faults_env)
+  # One test per part, so the full-disk part alone can skip (77) where
+  # mounting a tmpfs is not permitted.
+  foreach part : ['daemon', 'disk', 'meshes']
+    test('faults-brdfctl-' + part, find_program('faults.sh'),
+      args : [brdfd_exe, brdfctl, meson.current_source_dir() / 'data', part],
+      depends : [brdfd_exe, brdfctl], suite : 'integration', timeout : 900,
+      is_parallel : false, env : faults_env)
+  endforeach
 endif

@@ -33,6 +33,7 @@ static const char conf[] = "read_timeout_ms = 1500\n"
                            "cache_budget_mb = 8\n"
                            "max_frame_bytes = 1048576\n"
                            "image_chunk_bytes = 262144\n"
+                           "max_chunk_elements = 200000\n"
                            "workers = 1\n"
                            "render_threads = 2\n"
                            "drain_grace_ms = 2000\n";

@@ -167,7 +167,8 @@ static const char conf[] = "workers = 2\n"
                            "cache_budget_mb = 64\n"
                            "max_frame_bytes = 1048576\n"
                            "image_chunk_bytes = 262144\n"
-                           "max_output_bytes = 2097152\n";
+                           "max_output_bytes = 2097152\n"
+                           "max_chunk_elements = 200000\n";
 
 static struct daemon_proc D;
 static char scene_id[BRDFC_SCENE_ID_MAX];
