@@ -250,9 +250,9 @@ int common_getopt(struct opts *o, int argc, char **argv, const char *shortopts,
                 all[n] = own[n];
         memcpy(all + n, common_options, sizeof(common_options));
         memset(&all[n + N_COMMON], 0, sizeof(all[0]));
-        /* '+' stops at the first operand? No: operands may come before
-         * options (brdfctl render scene.json --out x.exr); ':' reports a
-         * missing argument as ':'. */
+        /* GNU getopt permutes, so options may follow operands (brdfctl
+         * render scene.json --out x.exr); the leading ':' reports a missing
+         * argument as ':' rather than printing getopt's own message. */
         snprintf(so, sizeof(so), ":%sh", shortopts ? shortopts : "");
         for (;;) {
                 int c = getopt_long(argc, argv, so, all, NULL);

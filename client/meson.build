@@ -8,7 +8,8 @@ brdfclient_lib = library('brdfclient', files('client.c'),
   include_directories : client_inc,
   c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"'],
   version : meson.project_version(),
-  gnu_symbol_visibility : 'default',
+  link_args : ['-Wl,--version-script=' + meson.current_source_dir() / 'brdfclient.map'],
+  link_depends : files('brdfclient.map'),
   install : true)
 install_headers('brdfclient.h')
 import('pkgconfig').generate(brdfclient_lib,
