@@ -99,7 +99,7 @@ void config_init(struct brdfd_config *cfg)
         cfg->max_lights = 64;
         cfg->max_queue = 64;
         cfg->max_queue_per_client = 8;
-        cfg->max_chunk_elements = 1u << 20;
+        cfg->max_chunk_elements = 1000000; /* 4 MB of floats: fits a 4 MiB frame */
         cfg->cache_budget_mb = 1024;
         cfg->modbus_enabled = false;
         snprintf(cfg->modbus_listen, sizeof(cfg->modbus_listen), "127.0.0.1:1502");
@@ -311,6 +311,10 @@ int config_finish(struct brdfd_config *cfg, struct core_error *err)
         if (cfg->max_output_bytes < (uint64_t)cfg->max_frame_bytes * 2)
                 return core_error_set(err, -EINVAL,
                                       "max_output_bytes: must be at least 2 * max_frame_bytes");
+        if ((uint64_t)cfg->max_chunk_elements * 4 + 64 > cfg->max_frame_bytes)
+                return core_error_set(err, -EINVAL,
+                                      "max_chunk_elements: %u elements (4 bytes each) do not fit max_frame_bytes = %u",
+                                      cfg->max_chunk_elements, cfg->max_frame_bytes);
         if (cfg->max_queue_per_client > cfg->max_queue)
                 return core_error_set(err, -EINVAL, "max_queue_per_client: exceeds max_queue");
         if (cfg->socket_path[0] != '/')

@@ -15,3 +15,7 @@ foreach t : ['protocol', 'render', 'lifecycle']
   test('integration_' + t, exe, args : [brdfd_exe], suite : 'integration',
     timeout : 600, is_parallel : false, env : integration_env)
 endforeach
+
+test('integration_config', find_program('test_config.sh'),
+  args : [brdfd_exe, files('../../daemon/brdfd.conf.example')],
+  suite : 'integration', timeout : 120, env : integration_env)

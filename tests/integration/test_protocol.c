@@ -290,7 +290,8 @@ int main(int argc, char **argv)
 
         tc_init(argc, argv);
         if (daemon_start(&d, "max_frame_bytes = 65536\nimage_chunk_bytes = 16384\n"
-                             "max_output_bytes = 262144\nmax_spp = 64\nread_timeout_ms = 1000\n",
+                             "max_output_bytes = 262144\nmax_spp = 64\nread_timeout_ms = 1000\n"
+                             "max_chunk_elements = 4096\n",
                          NULL) < 0) {
                 daemon_cleanup(&d);
                 return 1;
