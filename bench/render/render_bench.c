@@ -9,7 +9,8 @@
  * time and rays per second over the rendering (render_run's trace time).
  * Meshes: Debian's libcgal-dev sample data (bunny00.off, 75408 triangles,
  * for the comparison with Embree's viewer; femur.off, 7798 triangles,
- * subdivided for the triangle-count series), normalized to [-1, 1]. */
+ * subdivided for the triangle-count series), normalized to [-1, 1], extracted
+ * to $BENCH_DATA_DIR (default /tmp/brdfd-bench-data). */
 #include <errno.h>
 #include <math.h>
 #include <stdio.h>
@@ -46,7 +47,8 @@ static int load_mesh(const char *path_or_name, struct rmesh *m)
 
         if (strchr(path_or_name, '/'))
                 snprintf(buf, sizeof(buf), "%s", path_or_name);
-        else if (rmesh_cgal_path(path_or_name, "bench-data", buf, sizeof(buf)) < 0)
+        else if (rmesh_cgal_path(path_or_name, getenv("BENCH_DATA_DIR") ? getenv("BENCH_DATA_DIR") : "/tmp/brdfd-bench-data",
+                                 buf, sizeof(buf)) < 0)
                 return -ENOENT;
         r = rmesh_read_off(buf, m);
         if (r == 0)

@@ -7,6 +7,9 @@
 #include <string.h>
 #include <unistd.h>
 
+/* daemon/core's png.h shadows libpng's <png.h> on this include path */
+#include <libpng16/png.h>
+
 #include "brdf.h"
 #include "exr.h"
 #include "png.h"
@@ -412,6 +415,37 @@ static void test_exr_variants(void)
                 po.tonemap = PNG_TONEMAP_REINHARD;
                 CHECK(png_write_preview(img, &po, &buf, &len, &err) == 0, "%s", err.msg);
                 CHECK(len > 8 && memcmp(buf, "\x89PNG\r\n\x1a\n", 8) == 0, "PNG signature");
+                free(buf);
+                /* Decode a clamp-tonemapped preview with libpng and compare every
+                 * byte with the sRGB OETF of the beauty layer written here. */
+                po.tonemap = PNG_TONEMAP_CLAMP;
+                po.exposure_stops = 1;
+                REQUIRE(png_write_preview(img, &po, &buf, &len, &err) == 0, "%s", err.msg);
+                {
+                        png_image pi;
+                        unsigned char *px;
+                        unsigned off = 0;
+
+                        memset(&pi, 0, sizeof(pi));
+                        pi.version = PNG_IMAGE_VERSION;
+                        REQUIRE(png_image_begin_read_from_memory(&pi, buf, len), "png read: %s", pi.message);
+                        pi.format = PNG_FORMAT_RGBA;
+                        px = malloc(PNG_IMAGE_SIZE(pi));
+                        REQUIRE(px && png_image_finish_read(&pi, NULL, px, 0, NULL), "png decode");
+                        CHECK(pi.width == img->width && pi.height == img->height, "png size");
+                        for (size_t i = 0; i < (size_t)img->width * img->height; i++) {
+                                const float *b = img->layers[IMAGE_LAYER_BEAUTY] + 4 * i;
+
+                                for (int k = 0; k < 4; k++) {
+                                        double x = k < 3 ? fmin(fmax(2.0 * b[k], 0), 1) : fmin(fmax(b[3], 0), 1);
+                                        double e = k < 3 ? (x <= 0.0031308 ? 12.92 * x : 1.055 * pow(x, 1 / 2.4) - 0.055) : x;
+
+                                        off += fabs(px[4 * i + k] - e * 255) > 0.51;
+                                }
+                        }
+                        CHECK(off == 0, "png bytes = sRGB(clamp(2 * beauty)): %u off", off);
+                        free(px);
+                }
                 free(buf);
                 po.layer = IMAGE_LAYER_NORMAL;
                 CHECK(png_write_preview_path(img, &po, "pipeline_normals.png", &err) == 0, "%s", err.msg);
