@@ -145,12 +145,30 @@ static bool drain_done(struct server *s)
         return s->running == 0;
 }
 
+/* STATUS= for systemctl status, when something changed (at most once a
+ * second: the tick is 100 ms). */
+static void update_status(struct server *s)
+{
+        char now[sizeof(s->status_last)];
+
+        if (++s->ticks % 10)
+                return;
+        snprintf(now, sizeof(now), "%s: %u clients, %u queued, %u running, %u scenes cached",
+                 s->draining ? "draining" : "serving", s->n_conns, s->queued_total, s->running,
+                 s->cache.count);
+        if (strcmp(now, s->status_last) != 0) {
+                notify_status("%s", now);
+                memcpy(s->status_last, now, sizeof(now));
+        }
+}
+
 static void on_tick(struct loop *l, void *data)
 {
         struct server *s = data;
         uint64_t now = loop_now_usec();
 
         conns_tick(s);
+        update_status(s);
         if (!s->draining)
                 return;
         if (!s->drain_cancelled && now >= s->drain_deadline_usec) {

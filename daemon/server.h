@@ -151,6 +151,8 @@ struct server {
         bool drain_cancelled;
         uint64_t exit_deadline_usec;
         int exit_code;
+        unsigned ticks;
+        char status_last[128];        /* last STATUS= sent */
 };
 
 /* conn.c */

@@ -19,3 +19,7 @@ endforeach
 test('integration_config', find_program('test_config.sh'),
   args : [brdfd_exe, files('../../daemon/brdfd.conf.example')],
   suite : 'integration', timeout : 120, env : integration_env)
+
+# The framing library alone (proto/frame.c), no daemon.
+test('proto_frame', executable('test_frame', files('test_frame.c'),
+  dependencies : [tclient_dep]), suite : 'unit', timeout : 60)

@@ -1,0 +1,159 @@
+/* Unit: the framing library (proto/frame.c). Frames built here by hand
+ * (big-endian length written byte by byte, payload packed by protobuf-c
+ * directly) must be read back whatever the split; an oversized length is
+ * refused from the header alone, before the buffer grows. */
+#include <errno.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include "tclient.h"
+
+static size_t hand_frame(uint64_t id, uint32_t version, uint8_t *out)
+{
+        Env env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__Hello h = BRDFD__V1__HELLO__INIT;
+        size_t n;
+
+        h.protocol_version = version;
+        h.client_name = "x";
+        env.request_id = id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO;
+        env.hello = &h;
+        n = brdfd__v1__envelope__pack(&env, out + 4);
+        out[0] = (uint8_t)(n >> 24), out[1] = (uint8_t)(n >> 16);
+        out[2] = (uint8_t)(n >> 8), out[3] = (uint8_t)n;
+        return n + 4;
+}
+
+static void test_splits(void)
+{
+        uint8_t stream[4096];
+        size_t len = 0;
+
+        for (uint32_t i = 0; i < 20; i++)
+                len += hand_frame(1000 + i, i, stream + len);
+        /* Every chunk size from 1 byte to the whole stream. */
+        for (size_t step = 1; step <= len; step += (step < 16 ? 1 : 37)) {
+                struct frame_reader r;
+                uint32_t got = 0;
+
+                frame_reader_init(&r, 1024);
+                for (size_t off = 0; off < len; off += step) {
+                        const uint8_t *p;
+                        uint32_t plen;
+                        int k;
+
+                        frame_reader_push(&r, stream + off, off + step > len ? len - off : step);
+                        while ((k = frame_reader_next(&r, &p, &plen)) == 1) {
+                                Env *e = frame_decode(p, plen);
+
+                                CHECK(e && e->request_id == 1000 + got &&
+                                              e->hello->protocol_version == got,
+                                      "step %zu frame %u", step, got);
+                                frame_envelope_free(e);
+                                got++;
+                        }
+                        CHECK(k == 0, "no error");
+                }
+                CHECK(got == 20, "step %zu: %u frames", step, got);
+                CHECK(!frame_reader_partial(&r), "nothing left");
+                frame_reader_free(&r);
+        }
+}
+
+static void test_oversized(void)
+{
+        struct frame_reader r;
+        const uint8_t *p;
+        uint32_t plen;
+        uint8_t hdr[4] = { 0x00, 0x10, 0x00, 0x01 }; /* 1 MiB + 1 */
+
+        frame_reader_init(&r, 1u << 20);
+        frame_reader_push(&r, hdr, 3);
+        CHECK(frame_reader_next(&r, &p, &plen) == 0, "3 header bytes: need more");
+        CHECK(frame_reader_partial(&r), "partial");
+        frame_reader_push(&r, hdr + 3, 1);
+        CHECK(frame_reader_next(&r, &p, &plen) == -EMSGSIZE, "1 MiB + 1 > max: EMSGSIZE");
+        CHECK(r.cap < 65536, "no allocation for the announced payload: cap %zu", r.cap);
+        frame_reader_free(&r);
+
+        /* Exactly max is fine. */
+        {
+                uint8_t *buf = calloc(1, 4 + 100);
+
+                frame_put_header(buf, 100);
+                frame_reader_init(&r, 100);
+                frame_reader_push(&r, buf, 104);
+                CHECK(frame_reader_next(&r, &p, &plen) == 1 && plen == 100, "payload == max accepted");
+                CHECK(frame_decode(p, plen) == NULL, "100 zero bytes: not an Envelope");
+                frame_reader_free(&r);
+                free(buf);
+        }
+}
+
+static void test_fd_roundtrip(void)
+{
+        Env env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__ImageChunk ch = BRDFD__V1__IMAGE_CHUNK__INIT;
+        int sv[2];
+        uint8_t *data = malloc(300000);
+        Env *got = NULL;
+
+        for (int i = 0; i < 300000; i++)
+                data[i] = (uint8_t)(i * 7);
+        ch.offset = 12345;
+        ch.data.data = data;
+        ch.data.len = 300000;
+        env.request_id = 77;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK;
+        env.image_chunk = &ch;
+        socketpair(AF_UNIX, SOCK_STREAM, 0, sv);
+        CHECK(frame_send(sv[0], &env, 100000) == -EMSGSIZE, "send refuses > max_payload");
+        if (fork() == 0) {
+                frame_send(sv[0], &env, FRAME_MAX_DEFAULT);
+                _exit(0);
+        }
+        CHECK(frame_recv(sv[1], 1000, &got) == -EMSGSIZE, "recv refuses > max from the header");
+        close(sv[0]);
+        close(sv[1]);
+        socketpair(AF_UNIX, SOCK_STREAM, 0, sv);
+        if (fork() == 0) {
+                frame_send(sv[0], &env, FRAME_MAX_DEFAULT);
+                _exit(0);
+        }
+        CHECK(frame_recv(sv[1], FRAME_MAX_DEFAULT, &got) == 0, "recv");
+        CHECK(got && got->request_id == 77 && got->image_chunk->offset == 12345 &&
+                      got->image_chunk->data.len == 300000 &&
+                      memcmp(got->image_chunk->data.data, data, 300000) == 0,
+              "300 kB chunk round trip");
+        frame_envelope_free(got);
+        close(sv[0]);
+        /* EOF mid-frame. */
+        {
+                uint8_t hdr[6] = { 0, 0, 0, 50, 8, 1 };
+                int sp[2];
+
+                socketpair(AF_UNIX, SOCK_STREAM, 0, sp);
+                frame_write_all(sp[0], hdr, 6);
+                close(sp[0]);
+                got = NULL;
+                CHECK(frame_recv(sp[1], 1000, &got) == -ECONNRESET, "EOF mid frame");
+                close(sp[1]);
+        }
+        close(sv[1]);
+        free(data);
+        CHECK(strcmp(frame_body_name(BRDFD__V1__ENVELOPE__BODY_RENDER_DONE), "render_done") == 0,
+              "body names");
+}
+
+int main(int argc, char **argv)
+{
+        tc_init(argc, argv);
+        test_splits();
+        test_oversized();
+        test_fd_roundtrip();
+        fprintf(stderr, "%s: %d failure(s)\n", argv[0], tc_failures);
+        return tc_failures ? 1 : 0;
+}
