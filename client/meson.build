@@ -32,7 +32,7 @@ brdfctl_common_dep = declare_dependency(link_with : brdfctl_lib,
 
 demo_install_dir = get_option('datadir') / 'brdfd' / 'demo'
 install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/README'),
-  install_dir : demo_install_dir)
+  install_dir : demo_install_dir, install_tag : 'runtime')
 
 brdfctl = executable('brdfctl',
   files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'render_job.c', 'output.c'),

@@ -307,8 +307,8 @@ def test_batch_resume(ctl):
     os.mkdir(rdir)
     scene = write(os.path.join(rdir, "s.json"), json.dumps({
         "meshes": [{"path": "../femur.off", "center": True, "fit": 1}],
-        "camera": {"width": 160, "height": 120}, "integrator": {"spp": 4}}))
-    jobs = [{"scene": "s.json", "out": "o%d.exr" % i, "seed": i} for i in range(6)]
+        "camera": {"width": 320, "height": 240}, "integrator": {"spp": 16}}))
+    jobs = [{"scene": "s.json", "out": "o%d.exr" % i, "seed": i} for i in range(8)]
     path = jobs_file("resume/jobs.jsonl", jobs)
     p = ctl.popen("batch", "-j", "1", path)
     done = lambda: len(glob.glob(os.path.join(rdir, "o*.exr"))) >= 2  # noqa: E731
@@ -316,13 +316,14 @@ def test_batch_resume(ctl):
     p.send_signal(signal.SIGKILL)  # interrupted hard: no cleanup at all
     p.wait()
     made = sorted(glob.glob(os.path.join(rdir, "o*.exr")))
+    check(len(made) < 8, "the batch finished before it was killed: nothing to resume")
     ok, names = outputs_valid_subset(rdir)
     check(ok, "after the kill: incomplete or temporary files %r" % names)
     rc, doc, err = ctl.json("batch", "-j", "2", path)
     s = doc.get("summary", {})
-    check(rc == 0 and s.get("skipped") == len(made) and s.get("ok") == 6 - len(made),
+    check(rc == 0 and s.get("skipped") == len(made) and s.get("ok") == 8 - len(made),
           "resume: rc %d, %d made before, summary %r %s" % (rc, len(made), s, err))
-    check(all(exr_size(os.path.join(rdir, "o%d.exr" % i)) == (160, 120) for i in range(6)), "resume outputs")
+    check(all(exr_size(os.path.join(rdir, "o%d.exr" % i)) == (320, 240) for i in range(8)), "resume outputs")
 
 
 def outputs_valid_subset(d):
