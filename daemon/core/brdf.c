@@ -159,12 +159,16 @@ static void material_setup(struct brdf_material *m, const struct brdf_params *p)
 
                 m->omc_cut = (float)(2 * h * h);
         } else if (k > 0) {
-                /* n < k: cs_k has no zero on [0, pi/2] and fits badly; use
-                 * k' = the largest power of two <= n (exact at n = k'),
-                 * exact pow below n = 1. */
-                while (k > 1 && k > n)
+                /* n < k: cs_k has no zero on [0, pi/2] and fits badly
+                 * (max |Delta| 0.33 for cs16 over n in [1, 16)). Use
+                 * k' = the largest power of two <= n, at least 4, whose
+                 * zero lies in the hemisphere and whose error is that of
+                 * cs_k' (max |Delta| 0.039 over n in [4, k), exact at
+                 * n = k'); below n = 4, where even cs_2 errs by 0.25, use
+                 * exact pow. Measured in docs/brdf.md. */
+                while (k > 4 && k > n)
                         k >>= 1;
-                m->k = n >= 1 ? k : 0;
+                m->k = n >= k ? k : 0;
         }
         if (m->k > 0)
                 m->n_over_k = (float)(n / m->k);

@@ -85,8 +85,9 @@ enum brdf_model {
  *  CS16, CS4..CS256  cs_k = max(0, (n/k)(c-1)+1)^k by log2(k) squarings.
  *              For n < k the base has no zero on [0, pi/2] and cs_k is a
  *              poor fit; the material then uses k' = the largest power of
- *              two <= n (cs_k' is exact at n = k'), and exact powf for
- *              n < 1. brdf_material.k holds the k actually used (0 = pow).
+ *              two <= n, at least 4 (cs_k' is exact at n = k'), and exact
+ *              pow for n < 4. brdf_material.k holds the k actually used
+ *              (0 = pow, -1 = Schlick).
  *  SCHLICK     c / (n - n c + c). */
 enum brdf_evaluator {
         BRDF_EVAL_EXACT,
