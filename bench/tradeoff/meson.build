@@ -9,8 +9,14 @@ tradeoff_exe = executable('tradeoff',
   dependencies : [core_dep, brdfctl_common_dep, jsonc_dep, m_dep],
   install : false)
 
+report_args = ['--quick', '--tradeoff', tradeoff_exe, '--source-root', meson.project_source_root()]
+# bench/brdf's brdf-table, when that folder defines it, cross-checks the
+# lobe table (read by name so a rename there cannot break this file).
+if is_variable('brdf_table')
+  report_args += ['--brdf-table', get_variable('brdf_table')]
+endif
 report_prog = find_program('../report')
 test('report-quick', report_prog,
-  args : ['--quick', '--tradeoff', tradeoff_exe, '--source-root', meson.project_source_root()],
+  args : report_args,
   suite : 'slow',
   timeout : 600)
