@@ -5,8 +5,9 @@
  * (brdf_eval_cos per point) and batched (brdf_eval_cos_batch over SoA
  * arrays), timed in rounds of at least time_ms of thread CPU time; the
  * fastest of three rounds counts, because on a shared machine
- * interference (cache, frequency) only ever adds time. Half of the points lie near the mirror direction so that the lobe
- * code is not skipped by the "below the horizon" early outs.
+ * interference (cache, frequency) only ever adds time. Half of the points
+ * lie near the mirror direction so that the lobe code is not skipped by the
+ * "below the horizon" early outs.
  *
  * Lobe error: max over the polar angle t in [0, pi/2] of
  * |g(cos t) - cos^n t|, g the evaluator's lobe (brdf_lobe, double), on a
@@ -27,14 +28,14 @@
 #include "brdf.h"
 #include "tradeoff.h"
 
-#define ROUNDS 3
+#define ROUNDS    3
 #define GRID_CORE 8192
 #define GRID_TAIL 4096
 
 struct points {
         size_t count;
-        float *aos_n, *aos_v, *aos_l;   /* 3 * count each */
-        float *soa[9];                  /* N x y z, V x y z, L x y z */
+        float *aos_n, *aos_v, *aos_l; /* 3 * count each */
+        float *soa[9];                /* N x y z, V x y z, L x y z */
         float *out_d, *out_s;
 };
 
@@ -154,9 +155,9 @@ static double time_scalar_pass(const struct brdf_material *m, const struct point
 
 static double time_batch_pass(const struct brdf_material *m, const struct points *pt)
 {
-        const float *const N[3] = { pt->soa[0], pt->soa[1], pt->soa[2] };
-        const float *const V[3] = { pt->soa[3], pt->soa[4], pt->soa[5] };
-        const float *const L[3] = { pt->soa[6], pt->soa[7], pt->soa[8] };
+        const float *const N[3] = {pt->soa[0], pt->soa[1], pt->soa[2]};
+        const float *const V[3] = {pt->soa[3], pt->soa[4], pt->soa[5]};
+        const float *const L[3] = {pt->soa[6], pt->soa[7], pt->soa[8]};
 
         brdf_eval_cos_batch(m, pt->count, N, V, L, pt->out_d, pt->out_s);
         sink = pt->out_s[pt->count / 2] + pt->out_d[0];
@@ -187,9 +188,9 @@ static double ns_per_eval(pass_fn pass, const struct brdf_material *m, const str
 }
 
 struct lobe_err {
-        double max_abs;   /* max |g - cos^n| */
-        double t_at_max;  /* where (radians) */
-        double rel_l1;    /* Int |g - cos^n| sin t dt / Int cos^n sin t dt */
+        double max_abs;  /* max |g - cos^n| */
+        double t_at_max; /* where (radians) */
+        double rel_l1;   /* Int |g - cos^n| sin t dt / Int cos^n sin t dt */
 };
 
 static double err_at(const struct brdf_material *m, double n, double t)
@@ -221,7 +222,7 @@ static double err_span(const struct brdf_material *m, double n, double a, double
 
 static struct lobe_err lobe_error(const struct brdf_material *m, double n)
 {
-        struct lobe_err e = { 0, 0, 0 };
+        struct lobe_err e = {0, 0, 0};
         double w = fmin(M_PI / 2, 16 / sqrt(n)), l1;
 
         l1 = err_span(m, n, 0, w, GRID_CORE, &e);
@@ -234,12 +235,12 @@ static struct lobe_err lobe_error(const struct brdf_material *m, double n)
 static struct brdf_params params(int model, int ev, int z, double n)
 {
         struct brdf_params p = {
-                .model = (enum brdf_model)model,
-                .evaluator = (enum brdf_evaluator)ev,
-                .normalization = (enum brdf_normalization)z,
-                .n = n,
-                .kd = { 0.3f, 0.3f, 0.3f },
-                .ks = { 0.5f, 0.5f, 0.5f },
+            .model = (enum brdf_model)model,
+            .evaluator = (enum brdf_evaluator)ev,
+            .normalization = (enum brdf_normalization)z,
+            .n = n,
+            .kd = {0.3f, 0.3f, 0.3f},
+            .ks = {0.5f, 0.5f, 0.5f},
         };
         return p;
 }
@@ -248,7 +249,7 @@ static struct json_object *norm_entry(int model, int ev, int z, double n)
 {
         struct brdf_params p = params(model, ev, z, n);
         struct brdf_material m;
-        struct core_error err = { 0 };
+        struct core_error err = {0};
         struct json_object *o = json_object_new_object();
 
         if (brdf_material_init(&m, &p, &err) < 0) {
@@ -267,7 +268,7 @@ static int one_row(int model, int ev, double n, const struct lobe_opts *o, const
 {
         struct brdf_params p = params(model, ev, BRDF_NORM_EXACT, n);
         struct brdf_material m;
-        struct core_error err = { 0 };
+        struct core_error err = {0};
         struct json_object *row = json_object_new_object(), *norms = json_object_new_object();
         struct lobe_err e;
 
@@ -285,13 +286,16 @@ static int one_row(int model, int ev, double n, const struct lobe_opts *o, const
         e = lobe_error(&m, n);
         json_object_object_add(row, "status", json_object_new_string("ok"));
         json_object_object_add(row, "k", json_object_new_int(m.k));
-        json_object_object_add(row, "ns_scalar", tradeoff_num(ns_per_eval(time_scalar_pass, &m, pt, o->time_ms)));
-        json_object_object_add(row, "ns_batched", tradeoff_num(ns_per_eval(time_batch_pass, &m, pt, o->time_ms)));
+        json_object_object_add(row, "ns_scalar",
+                               tradeoff_num(ns_per_eval(time_scalar_pass, &m, pt, o->time_ms)));
+        json_object_object_add(row, "ns_batched",
+                               tradeoff_num(ns_per_eval(time_batch_pass, &m, pt, o->time_ms)));
         json_object_object_add(row, "max_lobe_error", tradeoff_num(e.max_abs));
         json_object_object_add(row, "t_at_max_error", tradeoff_num(e.t_at_max));
         json_object_object_add(row, "rel_l1_lobe_error", tradeoff_num(e.rel_l1));
         for (int z = 0; z < BRDF_NORMALIZATION_COUNT; z++)
-                json_object_object_add(norms, brdf_normalization_name(z), norm_entry(model, ev, z, n));
+                json_object_object_add(norms, brdf_normalization_name(z),
+                                       norm_entry(model, ev, z, n));
         json_object_object_add(row, "normalization", norms);
         json_object_array_add(rows, row);
         return 0;

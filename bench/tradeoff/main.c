@@ -42,12 +42,13 @@ struct json_object *tradeoff_num(double x)
 
 static int usage(void)
 {
-        fprintf(stderr,
-                "usage: tradeoff lobe [--n LIST] [--time-ms T] [--points P]\n"
-                "       tradeoff stability\n"
-                "       tradeoff render [--max-width W] [--spp-direct S] [--spp-path S] [--max-depth D]\n"
-                "                       [--seed X] [--reps R] [--reps-path R] [--threads T] [--images DIR]\n"
-                "                       SCENE.json...\n");
+        fprintf(stderr, "usage: tradeoff lobe [--n LIST] [--time-ms T] [--points P]\n"
+                        "       tradeoff stability\n"
+                        "       tradeoff render [--max-width W] [--spp-direct S] [--spp-path S] "
+                        "[--max-depth D]\n"
+                        "                       [--seed X] [--reps R] [--reps-path R] [--threads "
+                        "T] [--images DIR]\n"
+                        "                       SCENE.json...\n");
         return 2;
 }
 
@@ -59,7 +60,8 @@ static int parse_double(const char *opt, const char *s, double lo, double hi, do
         errno = 0;
         v = strtod(s, &end);
         if (errno || end == s || *end || !(v >= lo && v <= hi)) {
-                fprintf(stderr, "tradeoff: %s: \"%s\" is not a number in [%g, %g]\n", opt, s, lo, hi);
+                fprintf(stderr, "tradeoff: %s: \"%s\" is not a number in [%g, %g]\n", opt, s, lo,
+                        hi);
                 return -EINVAL;
         }
         *ret = v;
@@ -120,10 +122,11 @@ static int print_doc(struct json_object *doc)
 
 static int cmd_lobe(int argc, char **argv)
 {
-        struct lobe_opts o = { .time_ms = 2, .points = 4096 };
+        struct lobe_opts o = {.time_ms = 2, .points = 4096};
         struct json_object *doc;
         uint32_t points = 4096;
-        int r = parse_n_list("1,2,4,8,16,32,64,128,256,512,1024,4096,16384,65536,262144,1000000", &o);
+        int r =
+            parse_n_list("1,2,4,8,16,32,64,128,256,512,1024,4096,16384,65536,262144,1000000", &o);
 
         for (int i = 2; i < argc && r == 0; i += 2) {
                 if (i + 1 >= argc)
@@ -184,8 +187,14 @@ static int render_option(const char *opt, const char *val, struct render_opts *o
 static int cmd_render(int argc, char **argv)
 {
         struct render_opts o = {
-                .max_width = 256, .spp_direct = 4, .spp_path = 16, .max_depth = 4,
-                .seed = 1, .reps = 3, .reps_path = 1, .threads = 0,
+            .max_width = 256,
+            .spp_direct = 4,
+            .spp_path = 16,
+            .max_depth = 4,
+            .seed = 1,
+            .reps = 3,
+            .reps_path = 1,
+            .threads = 0,
         };
         struct json_object *doc;
         int r;
@@ -198,7 +207,8 @@ static int cmd_render(int argc, char **argv)
                                 return 2;
                         i++;
                 } else if (o.scene_count == TRADEOFF_MAX_SCENES) {
-                        fprintf(stderr, "tradeoff render: more than %d scenes\n", TRADEOFF_MAX_SCENES);
+                        fprintf(stderr, "tradeoff render: more than %d scenes\n",
+                                TRADEOFF_MAX_SCENES);
                         return 2;
                 } else {
                         o.scenes[o.scene_count++] = argv[i];

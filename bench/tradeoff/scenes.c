@@ -101,7 +101,7 @@ static int build_geometry(struct render_device *dev, struct loaded *ld, struct c
         struct scene_mesh_desc *meshes = calloc(s->n_meshes + 1, sizeof(*meshes));
         struct scene_spheres_desc *sets = calloc(s->n_spheres + 1, sizeof(*sets));
         float *xyzr = calloc(4 * (size_t)s->n_spheres + 1, sizeof(float));
-        struct scene_desc desc = { .quality = SCENE_BUILD_MEDIUM };
+        struct scene_desc desc = {.quality = SCENE_BUILD_MEDIUM};
         struct scene_limits limits;
         uint32_t nsets = 0;
         int r = -ENOMEM;
@@ -146,7 +146,8 @@ static int build_view(struct loaded *ld, struct core_error *err)
                 struct light_desc *d = &ld->lights[i];
 
                 memset(d, 0, sizeof(*d));
-                d->type = v->lights[i].type == BRDFC_LIGHT_DIRECTIONAL ? LIGHT_DIRECTIONAL : LIGHT_POINT;
+                d->type =
+                    v->lights[i].type == BRDFC_LIGHT_DIRECTIONAL ? LIGHT_DIRECTIONAL : LIGHT_POINT;
                 for (int k = 0; k < 3; k++) {
                         d->position[k] = (float)v->lights[i].position[k];
                         d->direction[k] = (float)v->lights[i].direction[k];
@@ -160,8 +161,9 @@ static int build_view(struct loaded *ld, struct core_error *err)
                 enum brdf_model model;
 
                 if (brdf_model_from_name(v->materials[i].model, &model) < 0)
-                        return core_error_set(err, -EINVAL, "%s: materials[%u].model: unknown \"%s\"",
-                                              ld->name, i, v->materials[i].model);
+                        return core_error_set(err, -EINVAL,
+                                              "%s: materials[%u].model: unknown \"%s\"", ld->name,
+                                              i, v->materials[i].model);
                 memset(p, 0, sizeof(*p));
                 p->model = model;
                 p->n = v->materials[i].n;
@@ -208,8 +210,9 @@ struct config {
         uint64_t seed;
 };
 
-static void make_request(const struct loaded *ld, const struct render_opts *o, const struct config *c,
-                         struct brdf_params *mats, struct render_request *req)
+static void make_request(const struct loaded *ld, const struct render_opts *o,
+                         const struct config *c, struct brdf_params *mats,
+                         struct render_request *req)
 {
         const struct brdfc_view *v = &ld->sf->view;
         uint32_t w = v->camera.width, h = v->camera.height;
@@ -247,21 +250,21 @@ static void make_request(const struct loaded *ld, const struct render_opts *o, c
 }
 
 struct timing {
-        double wall_s;  /* render_report.total_seconds: plan + trace */
-        double cpu_s;   /* CPU time of all threads of this process meanwhile */
+        double wall_s; /* render_report.total_seconds: plan + trace */
+        double cpu_s;  /* CPU time of all threads of this process meanwhile */
 };
 
 /* Renders c reps times; *ret_image is the last image, *ret_t the fastest
  * wall and the smallest CPU time (each over the reps). */
-static int render_timed(const struct loaded *ld, const struct render_opts *o, const struct config *c,
-                        uint32_t reps, struct image **ret_image, struct timing *ret_t,
-                        struct core_error *err)
+static int render_timed(const struct loaded *ld, const struct render_opts *o,
+                        const struct config *c, uint32_t reps, struct image **ret_image,
+                        struct timing *ret_t, struct core_error *err)
 {
         struct brdf_params mats[RENDER_MAX_MATERIALS];
         struct render_request req;
         struct render_report rep;
         struct image *img = NULL;
-        struct timing best = { INFINITY, INFINITY };
+        struct timing best = {INFINITY, INFINITY};
 
         make_request(ld, o, c, mats, &req);
         for (uint32_t i = 0; i < reps; i++) {
@@ -285,7 +288,7 @@ static int render_timed(const struct loaded *ld, const struct render_opts *o, co
 
 static struct metrics compare(const struct image *a, const struct image *b)
 {
-        struct metrics m = { 0, 0, 0, 0, 0 };
+        struct metrics m = {0, 0, 0, 0, 0};
         size_t px = (size_t)a->width * a->height;
         double sse = 0, ref2 = 0, peak = 0;
 
@@ -310,12 +313,15 @@ static struct metrics compare(const struct image *a, const struct image *b)
         return m;
 }
 
-static struct json_object *row(const struct config *c, const struct timing *t, const struct metrics *m)
+static struct json_object *row(const struct config *c, const struct timing *t,
+                               const struct metrics *m)
 {
         struct json_object *o = json_object_new_object();
 
-        json_object_object_add(o, "integrator", json_object_new_string(render_integrator_name(c->integrator)));
-        json_object_object_add(o, "evaluator", json_object_new_string(brdf_evaluator_name(c->evaluator)));
+        json_object_object_add(o, "integrator",
+                               json_object_new_string(render_integrator_name(c->integrator)));
+        json_object_object_add(o, "evaluator",
+                               json_object_new_string(brdf_evaluator_name(c->evaluator)));
         json_object_object_add(o, "normalization",
                                json_object_new_string(brdf_normalization_name(c->normalization)));
         json_object_object_add(o, "status", json_object_new_string("ok"));
@@ -324,7 +330,8 @@ static struct json_object *row(const struct config *c, const struct timing *t, c
         json_object_object_add(o, "rel_rmse", tradeoff_num(m->rel_rmse));
         json_object_object_add(o, "max_abs", tradeoff_num(m->max_abs));
         json_object_object_add(o, "psnr_db", tradeoff_num(m->psnr_db));
-        json_object_object_add(o, "nonfinite_pixels", json_object_new_int64((int64_t)m->nonfinite_pixels));
+        json_object_object_add(o, "nonfinite_pixels",
+                               json_object_new_int64((int64_t)m->nonfinite_pixels));
         return o;
 }
 
@@ -332,8 +339,10 @@ static struct json_object *rejected_row(const struct config *c, const struct cor
 {
         struct json_object *o = json_object_new_object();
 
-        json_object_object_add(o, "integrator", json_object_new_string(render_integrator_name(c->integrator)));
-        json_object_object_add(o, "evaluator", json_object_new_string(brdf_evaluator_name(c->evaluator)));
+        json_object_object_add(o, "integrator",
+                               json_object_new_string(render_integrator_name(c->integrator)));
+        json_object_object_add(o, "evaluator",
+                               json_object_new_string(brdf_evaluator_name(c->evaluator)));
         json_object_object_add(o, "normalization",
                                json_object_new_string(brdf_normalization_name(c->normalization)));
         json_object_object_add(o, "status", json_object_new_string("rejected"));
@@ -345,7 +354,7 @@ static void preview(const struct render_opts *o, const struct loaded *ld, const 
                     const char *what, const struct image *img)
 {
         struct png_preview_options po;
-        struct core_error err = { 0 };
+        struct core_error err = {0};
         char path[1024];
 
         if (!o->images_dir)
@@ -362,7 +371,7 @@ static int one_integrator(const struct loaded *ld, const struct render_opts *o,
                           enum render_integrator integ, struct json_object *rows,
                           struct json_object *refs, struct core_error *err)
 {
-        struct config c = { integ, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, o->seed };
+        struct config c = {integ, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, o->seed};
         bool path = integ == RENDER_INTEGRATOR_PATH;
         uint32_t reps = path ? o->reps_path : o->reps;
         struct image *ref = NULL, *img = NULL;
@@ -383,12 +392,14 @@ static int one_integrator(const struct loaded *ld, const struct render_opts *o,
                 return r;
         }
         preview(o, ld, &c, "reference", ref);
-        json_object_object_add(r_o, "integrator", json_object_new_string(render_integrator_name(integ)));
+        json_object_object_add(r_o, "integrator",
+                               json_object_new_string(render_integrator_name(integ)));
         json_object_object_add(r_o, "seconds", tradeoff_num(t_ref.wall_s));
         json_object_object_add(r_o, "cpu_seconds", tradeoff_num(t_ref.cpu_s));
         json_object_object_add(r_o, "width", json_object_new_int((int)ref->width));
         json_object_object_add(r_o, "height", json_object_new_int((int)ref->height));
-        json_object_object_add(r_o, "spp", json_object_new_int((int)(path ? o->spp_path : o->spp_direct)));
+        json_object_object_add(r_o, "spp",
+                               json_object_new_int((int)(path ? o->spp_path : o->spp_direct)));
         if (path) {
                 /* The noise floor: the reference against itself at another seed. */
                 struct config cn = c;
@@ -457,7 +468,8 @@ static int one_scene(struct render_device *dev, const char *path, const struct r
         for (uint32_t i = 0; i < ld->material_count; i++) {
                 struct json_object *m = json_object_new_object();
 
-                json_object_object_add(m, "model", json_object_new_string(brdf_model_name(ld->materials[i].model)));
+                json_object_object_add(
+                    m, "model", json_object_new_string(brdf_model_name(ld->materials[i].model)));
                 json_object_object_add(m, "n", json_object_new_double(ld->materials[i].n));
                 json_object_array_add(mats, m);
         }
@@ -481,7 +493,7 @@ static int one_scene(struct render_device *dev, const char *path, const struct r
 int render_measure(const struct render_opts *o, struct json_object **ret)
 {
         struct render_device *dev = NULL;
-        struct core_error err = { 0 };
+        struct core_error err = {0};
         struct json_object *doc, *scenes;
         int r;
 

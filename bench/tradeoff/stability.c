@@ -24,9 +24,9 @@
 #include "brdf.h"
 #include "tradeoff.h"
 
-static const double eval_n[] = { 1e-9, 1e-3, 0.5, 1, 16, 1024, 1e6 };
+static const double eval_n[] = {1e-9, 1e-3, 0.5, 1, 16, 1024, 1e6};
 #define EVAL_N_COUNT (sizeof(eval_n) / sizeof(eval_n[0]))
-#define BATCH 16 /* enough to run the vector body of a batched kernel */
+#define BATCH        16 /* enough to run the vector body of a batched kernel */
 
 struct param_case {
         const char *name, *input;
@@ -34,35 +34,38 @@ struct param_case {
         float kd, ks;
 };
 
+/* clang-format off: one case per line reads better than the tool's layout */
 static const struct param_case param_cases[] = {
-        { "n_zero", "n = 0", 0, 0.3f, 0.5f },
-        { "n_negative", "n = -1", -1, 0.3f, 0.5f },
-        { "n_denormal", "n = 1e-310 (denormal)", 1e-310, 0.3f, 0.5f },
-        { "n_tiny", "n = 1e-9", 1e-9, 0.3f, 0.5f },
-        { "n_small", "n = 1e-3", 1e-3, 0.3f, 0.5f },
-        { "n_max", "n = 1e6 (BRDF_N_MAX)", 1e6, 0.3f, 0.5f },
-        { "n_above_max", "n = 1e6 + 1", 1e6 + 1, 0.3f, 0.5f },
-        { "n_huge", "n = 1e300", 1e300, 0.3f, 0.5f },
-        { "n_nan", "n = NaN", NAN, 0.3f, 0.5f },
-        { "n_inf", "n = +Inf", INFINITY, 0.3f, 0.5f },
-        { "kd_nan", "kd = NaN, n = 32", 32, NAN, 0.5f },
-        { "ks_negative", "ks = -0.5, n = 32", 32, 0.3f, -0.5f },
-        { "ks_inf", "ks = +Inf, n = 32", 32, 0.3f, INFINITY },
-        { "kd_ks_over_1", "kd = 0.6, ks = 0.6 (sum 1.2), n = 32", 32, 0.6f, 0.6f },
-        { "black", "kd = ks = 0, n = 32", 32, 0.0f, 0.0f },
+    {"n_zero", "n = 0", 0, 0.3f, 0.5f},
+    {"n_negative", "n = -1", -1, 0.3f, 0.5f},
+    {"n_denormal", "n = 1e-310 (denormal)", 1e-310, 0.3f, 0.5f},
+    {"n_tiny", "n = 1e-9", 1e-9, 0.3f, 0.5f},
+    {"n_small", "n = 1e-3", 1e-3, 0.3f, 0.5f},
+    {"n_max", "n = 1e6 (BRDF_N_MAX)", 1e6, 0.3f, 0.5f},
+    {"n_above_max", "n = 1e6 + 1", 1e6 + 1, 0.3f, 0.5f},
+    {"n_huge", "n = 1e300", 1e300, 0.3f, 0.5f},
+    {"n_nan", "n = NaN", NAN, 0.3f, 0.5f},
+    {"n_inf", "n = +Inf", INFINITY, 0.3f, 0.5f},
+    {"kd_nan", "kd = NaN, n = 32", 32, NAN, 0.5f},
+    {"ks_negative", "ks = -0.5, n = 32", 32, 0.3f, -0.5f},
+    {"ks_inf", "ks = +Inf, n = 32", 32, 0.3f, INFINITY},
+    {"kd_ks_over_1", "kd = 0.6, ks = 0.6 (sum 1.2), n = 32", 32, 0.6f, 0.6f},
+    {"black", "kd = ks = 0, n = 32", 32, 0.0f, 0.0f},
 };
+/* clang-format on */
 
 struct geo_case {
         const char *name, *input;
         float N[3], V[3], L[3];
-        bool unit;      /* inputs unit length: batch must agree with scalar */
-        bool mirror;    /* V is the exact mirror of L: lobe argument 1 */
+        bool unit;   /* inputs unit length: batch must agree with scalar */
+        bool mirror; /* V is the exact mirror of L: lobe argument 1 */
 };
 
 #define S45 0.70710678f
 #define C60 0.5f
 #define S60 0.86602540f
 
+/* clang-format off */
 static const struct geo_case geo_cases[] = {
         { "mirror_normal", "N = V = L = +z (R.V = N.H = 1 exactly)",
           { 0, 0, 1 }, { 0, 0, 1 }, { 0, 0, 1 }, true, true },
@@ -101,19 +104,20 @@ static const struct geo_case geo_cases[] = {
         { "inf_l", "L = (+Inf, 0, 1)", { 0, 0, 1 }, { 0, 0, 1 }, { INFINITY, 0, 1 }, false, false },
         { "minus_inf_v", "V = (0, 0, -Inf)", { 0, 0, 1 }, { 0, 0, -INFINITY }, { 0, 0, 1 }, false, false },
 };
+/* clang-format on */
 
 #define PARAM_CASES (sizeof(param_cases) / sizeof(param_cases[0]))
-#define GEO_CASES (sizeof(geo_cases) / sizeof(geo_cases[0]))
+#define GEO_CASES   (sizeof(geo_cases) / sizeof(geo_cases[0]))
 
 static struct brdf_params make_params(int model, int ev, int z, double n, float kd, float ks)
 {
         struct brdf_params p = {
-                .model = (enum brdf_model)model,
-                .evaluator = (enum brdf_evaluator)ev,
-                .normalization = (enum brdf_normalization)z,
-                .n = n,
-                .kd = { kd, kd, kd },
-                .ks = { ks, ks, ks },
+            .model = (enum brdf_model)model,
+            .evaluator = (enum brdf_evaluator)ev,
+            .normalization = (enum brdf_normalization)z,
+            .n = n,
+            .kd = {kd, kd, kd},
+            .ks = {ks, ks, ks},
         };
         return p;
 }
@@ -128,9 +132,10 @@ static struct json_object *param_row(const struct param_case *pc)
         for (int model = 0; model < BRDF_MODEL_COUNT; model++) {
                 for (int ev = 0; ev < BRDF_EVALUATOR_COUNT; ev++) {
                         for (int z = 0; z < BRDF_NORMALIZATION_COUNT; z++) {
-                                struct brdf_params p = make_params(model, ev, z, pc->n, pc->kd, pc->ks);
+                                struct brdf_params p =
+                                    make_params(model, ev, z, pc->n, pc->kd, pc->ks);
                                 struct brdf_material m;
-                                struct core_error err = { 0 };
+                                struct core_error err = {0};
 
                                 if (brdf_material_init(&m, &p, &err) == 0) {
                                         ok++;
@@ -156,7 +161,7 @@ static struct json_object *param_row(const struct param_case *pc)
 
 struct geo_acc {
         long evals, nonfinite, negative, samples, sample_edom, sample_bad;
-        long edom_u[4];  /* refused draws per u triple */
+        long edom_u[4]; /* refused draws per u triple */
         double spec_fcos_min, spec_fcos_max, f_spec_max, diffuse_max, pdf_max;
         double batch_diff, mirror_dev;
 };
@@ -199,9 +204,9 @@ static void batch_check(const struct brdf_material *m, const struct geo_case *g,
                         struct geo_acc *a)
 {
         float n[3][BATCH], v[3][BATCH], l[3][BATCH], od[BATCH], os[BATCH];
-        const float *const N[3] = { n[0], n[1], n[2] };
-        const float *const V[3] = { v[0], v[1], v[2] };
-        const float *const L[3] = { l[0], l[1], l[2] };
+        const float *const N[3] = {n[0], n[1], n[2]};
+        const float *const V[3] = {v[0], v[1], v[2]};
+        const float *const L[3] = {l[0], l[1], l[2]};
         double scale_s = fmax(m->coef, fabs((double)s1)), scale_d = 1 / M_PI;
 
         for (int k = 0; k < 3; k++) {
@@ -225,8 +230,10 @@ static void batch_check(const struct brdf_material *m, const struct geo_case *g,
 static void sample_check(const struct brdf_material *m, const struct geo_case *g, struct geo_acc *a)
 {
         static const float us[4][3] = {
-                { 0, 0, 0 }, { 0.5f, 0.5f, 0.5f }, { 0.25f, 0.999f, 0.75f },
-                { 0.99999994f, 0.99999994f, 0.99999994f },
+            {0, 0, 0},
+            {0.5f, 0.5f, 0.5f},
+            {0.25f, 0.999f, 0.75f},
+            {0.99999994f, 0.99999994f, 0.99999994f},
         };
 
         for (int i = 0; i < 4; i++) {
@@ -240,7 +247,8 @@ static void sample_check(const struct brdf_material *m, const struct geo_case *g
                         a->edom_u[i]++;
                         continue;
                 }
-                bad = !isfinite(s.pdf) || s.pdf < 0 || !isfinite(s.diffuse) || !isfinite(s.specular);
+                bad =
+                    !isfinite(s.pdf) || s.pdf < 0 || !isfinite(s.diffuse) || !isfinite(s.specular);
                 for (int k = 0; k < 3; k++)
                         bad = bad || !isfinite(s.L[k]) || !isfinite(s.weight[k]) || s.weight[k] < 0;
                 if (r != 0 || bad)
@@ -298,7 +306,7 @@ static bool v_above(const struct geo_case *g)
 
 static struct json_object *geo_row(const struct geo_case *g)
 {
-        struct geo_acc a = { .spec_fcos_min = INFINITY, .spec_fcos_max = -INFINITY };
+        struct geo_acc a = {.spec_fcos_min = INFINITY, .spec_fcos_max = -INFINITY};
         struct json_object *o = json_object_new_object();
         long materials = 0;
 
@@ -306,7 +314,8 @@ static struct json_object *geo_row(const struct geo_case *g)
                 for (int model = 0; model < BRDF_MODEL_COUNT; model++) {
                         for (int ev = 0; ev < BRDF_EVALUATOR_COUNT; ev++) {
                                 for (int z = 0; z < BRDF_NORMALIZATION_COUNT; z++) {
-                                        struct brdf_params p = make_params(model, ev, z, eval_n[i], 0.3f, 0.5f);
+                                        struct brdf_params p =
+                                            make_params(model, ev, z, eval_n[i], 0.3f, 0.5f);
                                         struct brdf_material m;
 
                                         if (brdf_material_init(&m, &p, NULL) < 0)
@@ -340,7 +349,8 @@ static struct json_object *geo_row(const struct geo_case *g)
         }
         json_object_object_add(o, "v_above", json_object_new_boolean(v_above(g)));
         json_object_object_add(o, "pdf_max", tradeoff_num(a.pdf_max));
-        json_object_object_add(o, "mirror_max_rel_dev", g->mirror ? tradeoff_num(a.mirror_dev) : NULL);
+        json_object_object_add(o, "mirror_max_rel_dev",
+                               g->mirror ? tradeoff_num(a.mirror_dev) : NULL);
         return o;
 }
 

@@ -22,20 +22,20 @@
 
 #include <json-c/json.h>
 
-#define TRADEOFF_MAX_N 64
+#define TRADEOFF_MAX_N      64
 #define TRADEOFF_MAX_SCENES 16
 
 struct lobe_opts {
         double n[TRADEOFF_MAX_N];
         size_t n_count;
-        double time_ms;         /* per timing round; the best of 3 rounds counts */
-        size_t points;          /* shading points per timed pass */
+        double time_ms; /* per timing round; the best of 3 rounds counts */
+        size_t points;  /* shading points per timed pass */
 };
 
 struct render_opts {
         const char *scenes[TRADEOFF_MAX_SCENES];
         size_t scene_count;
-        uint32_t max_width;     /* frames wider than this are scaled down */
+        uint32_t max_width; /* frames wider than this are scaled down */
         uint32_t spp_direct, spp_path, max_depth;
         uint64_t seed;
         uint32_t reps;          /* timed repetitions (direct); the fastest counts */
