@@ -306,8 +306,13 @@ static void test_float_accuracy(void)
                                 if (want > 1e-6 && ev != BRDF_EVAL_CS16_PAPER)
                                         worst = fmax(worst, fabs(s - want) / want);
                         }
-                        CHECK(worst < 2e-4, "%s n=%g: float lobe rel. error %.3g", brdf_evaluator_name(ev),
+                        /* measured: <= 2.7e-6 for pow and cs_16, 1.6e-5 for
+                         * cs_256 (8 squarings multiply the float error of u) */
+                        CHECK(worst < 3e-5, "%s n=%g: float lobe rel. error %.3g", brdf_evaluator_name(ev),
                               ns[i], worst);
+                        if (ev == BRDF_EVAL_EXACT || ev == BRDF_EVAL_CS16)
+                                printf("float lobe vs double, %s n=%g: worst relative error %.3g\n",
+                                       brdf_evaluator_name(ev), ns[i], worst);
                 }
 }
 
