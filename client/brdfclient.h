@@ -189,7 +189,8 @@ struct brdfc_stats {
 
 struct brdfc_upload_info {
         char scene_id[BRDFC_SCENE_ID_MAX];
-        int already_present;
+        int already_present; /* the daemon had this geometry cached */
+        int skipped_transfer; /* ... and knew it from the id: no array was sent */
         uint64_t triangles, bytes;
         uint32_t build_usec;
 };
@@ -219,7 +220,9 @@ int brdfc_health(struct brdfc_conn *c, struct brdfc_health *ret);
 int brdfc_stats(struct brdfc_conn *c, struct brdfc_stats *ret);
 
 /* Uploads the geometry in chunks; ret receives the scene id (content
- * addressed: the same geometry gives the same id and is stored once). */
+ * addressed: the same geometry gives the same id and is stored once). The
+ * id is computed here first (PROTOCOL.md "Scene id") and offered to the
+ * daemon, so geometry it already holds is not sent again. */
 int brdfc_upload(struct brdfc_conn *c, const struct brdfc_scene *scene,
                  struct brdfc_upload_info *ret);
 
@@ -248,6 +251,10 @@ int brdfc_cancel(struct brdfc_conn *c, uint64_t request_id, int *ret_found);
 int brdfc_drop_scene(struct brdfc_conn *c, const char *scene_id, int *ret_dropped);
 
 void brdfc_result_free(struct brdfc_result *r);
+
+/* The content-addressed id of scene's geometry (lowercase hex SHA-256 of
+ * PROTOCOL.md's canonical form; 65 bytes with the NUL). */
+void brdfc_scene_id(const struct brdfc_scene *scene, char ret[65]);
 
 /* The defaults of the scene format (docs/scene-format.md). */
 void brdfc_view_defaults(struct brdfc_view *v);

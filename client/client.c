@@ -556,7 +556,7 @@ static int send_array(struct brdfc_conn *c, uint64_t id, uint32_t mesh, Brdfd__V
         return 0;
 }
 
-static int send_begin(struct brdfc_conn *c, uint64_t id, const struct brdfc_scene *s)
+static int send_begin(struct brdfc_conn *c, uint64_t id, const struct brdfc_scene *s, const char *sid)
 {
         Brdfd__V1__MeshHeader *mh = calloc(s->n_meshes + 1, sizeof(*mh));
         Brdfd__V1__MeshHeader **mhp = calloc(s->n_meshes + 1, sizeof(*mhp));
@@ -594,6 +594,7 @@ static int send_begin(struct brdfc_conn *c, uint64_t id, const struct brdfc_scen
         b.meshes = mhp;
         b.n_spheres = s->n_spheres;
         b.spheres = spp;
+        b.expected_scene_id = (char *)sid;
         env.request_id = id;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_BEGIN;
         env.upload_begin = &b;
@@ -607,15 +608,98 @@ out:
         return r;
 }
 
+static void copy_upload_reply(struct brdfc_upload_info *ret, const Brdfd__V1__UploadSceneReply *u)
+{
+        memset(ret, 0, sizeof(*ret));
+        COPY_NAME(ret->scene_id, u->scene_id);
+        ret->already_present = u->already_present;
+        ret->triangles = u->triangles;
+        ret->bytes = u->bytes;
+        ret->build_usec = u->build_usec;
+}
+
+/* After a Begin with expected_scene_id, a cached scene is answered at once.
+ * A Health request right behind the Begin tells when "at once" is over: the
+ * daemon handles a connection's frames in order, so an early reply comes
+ * before the HealthReply. Returns 1 with *ret set when it came, 0 when the
+ * geometry must be sent (should the reply come later after all, the chunks
+ * are dropped by the daemon and wait_reply still finds it). */
+static int probe_cached(struct brdfc_conn *c, uint64_t id, BrdfEnvelope **ret)
+{
+        Brdfd__V1__HealthRequest hr = BRDFD__V1__HEALTH_REQUEST__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *early = NULL;
+        uint64_t hid = c->next_id++;
+        int64_t deadline = now_ms() + c->timeout_ms;
+        int r;
+
+        env.request_id = hid;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HEALTH;
+        env.health = &hr;
+        r = conn_send(c, &env);
+        while (r == 0) {
+                BrdfEnvelope *e;
+                int64_t left = deadline - now_ms();
+
+                r = conn_recv(c, left > 0 ? (int)left : 0, &e);
+                if (r == 0) {
+                        r = conn_error(c, -ETIMEDOUT, "no reply from brdfd within %d ms", c->timeout_ms);
+                        break;
+                }
+                if (r < 0)
+                        break;
+                r = 0;
+                if (e->request_id == id && e->body_case == BRDFD__V1__ENVELOPE__BODY_UPLOAD_REPLY && !early) {
+                        early = e;
+                        continue;
+                }
+                if (e->request_id == id && e->body_case == BRDFD__V1__ENVELOPE__BODY_ERROR)
+                        r = daemon_error(c, e->error);
+                bool done = e->request_id == hid;
+                frame_envelope_free(e);
+                if (done || r < 0)
+                        break;
+        }
+        if (r < 0) {
+                frame_envelope_free(early);
+                return r;
+        }
+        *ret = early;
+        return early ? 1 : 0;
+}
+
+static int send_end(struct brdfc_conn *c, uint64_t id)
+{
+        Brdfd__V1__UploadSceneEnd end = BRDFD__V1__UPLOAD_SCENE_END__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT;
+
+        env.request_id = id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_END;
+        env.upload_end = &end;
+        return conn_send(c, &env);
+}
+
 int brdfc_upload(struct brdfc_conn *c, const struct brdfc_scene *scene,
                  struct brdfc_upload_info *ret)
 {
-        Brdfd__V1__UploadSceneEnd end = BRDFD__V1__UPLOAD_SCENE_END__INIT;
-        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *rep;
+        BrdfEnvelope *rep = NULL;
         uint64_t id = c->next_id++;
+        char sid[65];
         int r;
 
-        r = send_begin(c, id, scene);
+        brdfc_scene_id(scene, sid);
+        r = send_begin(c, id, scene, sid);
+        if (r == 0)
+                r = probe_cached(c, id, &rep);
+        if (r == 1) {
+                /* Cached: End closes the skipped upload, no reply to it. */
+                r = send_end(c, id);
+                if (r == 0) {
+                        copy_upload_reply(ret, rep->upload_reply);
+                        ret->skipped_transfer = 1;
+                }
+                frame_envelope_free(rep);
+                return r;
+        }
         for (uint32_t i = 0; r == 0 && i < scene->n_meshes; i++) {
                 const struct brdfc_mesh *m = &scene->meshes[i];
 
@@ -628,23 +712,13 @@ int brdfc_upload(struct brdfc_conn *c, const struct brdfc_scene *scene,
                         r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, m->indices,
                                        3 * (size_t)m->n_triangles);
         }
+        if (r == 0)
+                r = send_end(c, id);
+        if (r == 0)
+                r = wait_reply(c, id, BRDFD__V1__ENVELOPE__BODY_UPLOAD_REPLY, &rep);
         if (r < 0)
                 return r;
-        env.request_id = id;
-        env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_END;
-        env.upload_end = &end;
-        r = conn_send(c, &env);
-        if (r < 0)
-                return r;
-        r = wait_reply(c, id, BRDFD__V1__ENVELOPE__BODY_UPLOAD_REPLY, &rep);
-        if (r < 0)
-                return r;
-        memset(ret, 0, sizeof(*ret));
-        COPY_NAME(ret->scene_id, rep->upload_reply->scene_id);
-        ret->already_present = rep->upload_reply->already_present;
-        ret->triangles = rep->upload_reply->triangles;
-        ret->bytes = rep->upload_reply->bytes;
-        ret->build_usec = rep->upload_reply->build_usec;
+        copy_upload_reply(ret, rep->upload_reply);
         frame_envelope_free(rep);
         return 0;
 }

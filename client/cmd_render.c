@@ -127,6 +127,7 @@ int cmd_upload(struct opts *o, int argc, char **argv)
                         json_object_object_add(j, "scene", json_object_new_string(argv[optind]));
                         json_object_object_add(j, "scene_id", json_object_new_string(up.scene_id));
                         json_object_object_add(j, "already_present", json_object_new_boolean(up.already_present));
+                        json_object_object_add(j, "skipped_transfer", json_object_new_boolean(up.skipped_transfer));
                         json_object_object_add(j, "triangles", json_object_new_uint64(up.triangles));
                         json_object_object_add(j, "bytes", json_object_new_uint64(up.bytes));
                         json_object_object_add(j, "build_usec", json_object_new_uint64(up.build_usec));

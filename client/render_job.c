@@ -195,6 +195,7 @@ static struct json_object *upload_json(const struct brdfc_upload_info *u)
 
         json_object_object_add(j, "scene_id", json_object_new_string(u->scene_id));
         json_object_object_add(j, "already_present", json_object_new_boolean(u->already_present));
+        json_object_object_add(j, "skipped_transfer", json_object_new_boolean(u->skipped_transfer));
         json_object_object_add(j, "triangles", json_object_new_uint64(u->triangles));
         json_object_object_add(j, "bytes", json_object_new_uint64(u->bytes));
         json_object_object_add(j, "build_usec", json_object_new_uint64(u->build_usec));

@@ -113,6 +113,7 @@ def test_upload(ctl):
     rc, b, _ = ctl.json("upload", FEMUR_SCENE)
     check(rc == 0 and b.get("scene_id") == a.get("scene_id") and b.get("already_present") is True,
           "second upload: %r" % b)
+    check(a.get("skipped_transfer") is False and b.get("skipped_transfer") is True, "transfer skipped: %r %r" % (a, b))
     rc, out, _ = ctl.run("upload", FEMUR_SCENE)
     check(rc == 0 and out.strip() == a.get("scene_id"), "upload text output %r" % out)
 

@@ -219,8 +219,15 @@ static void test_session(struct brdfc_conn *c)
          * it keeps. */
         CHECK(up.triangles == mesh.n_triangles - 2 * 60, "triangles %llu of %u", (unsigned long long)up.triangles,
               mesh.n_triangles);
+        CHECK(!up.skipped_transfer, "first upload claims it sent nothing");
+        char lib_id[65];
+        brdfc_scene_id(&scene, lib_id);
+        CHECK(strcmp(lib_id, want) == 0, "brdfc_scene_id %s, expected %s", lib_id, want);
+        /* Again: the daemon knows the id, so no array travels. */
         CHECK(brdfc_upload(c, &scene, &up2) == 0 && up2.already_present && strcmp(up2.scene_id, want) == 0,
               "second upload not deduplicated");
+        CHECK(up2.skipped_transfer, "second upload sent the geometry again");
+        CHECK(brdfc_health(c, &h) == 0, "connection unusable after a skipped upload: %s", brdfc_last_error(c)->msg);
 
         view_for(&v, &mat, 96, 64, 2);
         r = brdfc_render(c, up.scene_id, &v, on_progress, &p, &res);

@@ -1,0 +1,51 @@
+/* Scene ids computed client side (PROTOCOL.md "Scene id"): SHA-256 with
+ * GNU Nettle, as the daemon does, over the canonical little-endian form. */
+#include <stdio.h>
+#include <string.h>
+
+#include <nettle/sha2.h>
+
+#include "brdfclient.h"
+
+#if !defined(__BYTE_ORDER__) || __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
+#error "the canonical scene form is little-endian: add byte swapping for this host"
+#endif
+
+static void put_u32(struct sha256_ctx *h, uint32_t v)
+{
+        sha256_update(h, sizeof(v), (const uint8_t *)&v);
+}
+
+void brdfc_scene_id(const struct brdfc_scene *s, char ret[65])
+{
+        static const char magic[] = "brdfd-scene-v1"; /* hashed with its NUL */
+        uint8_t d[SHA256_DIGEST_SIZE];
+        struct sha256_ctx h;
+
+        sha256_init(&h);
+        sha256_update(&h, sizeof(magic), (const uint8_t *)magic);
+        put_u32(&h, s->n_meshes);
+        put_u32(&h, s->n_spheres);
+        for (uint32_t i = 0; i < s->n_meshes; i++) {
+                const struct brdfc_mesh *m = &s->meshes[i];
+
+                put_u32(&h, m->n_vertices);
+                put_u32(&h, m->n_triangles);
+                put_u32(&h, m->normals != NULL);
+                put_u32(&h, m->material);
+                sha256_update(&h, 12 * (size_t)m->n_vertices, (const uint8_t *)m->positions);
+                if (m->normals)
+                        sha256_update(&h, 12 * (size_t)m->n_vertices, (const uint8_t *)m->normals);
+                sha256_update(&h, 12 * (size_t)m->n_triangles, (const uint8_t *)m->indices);
+        }
+        for (uint32_t i = 0; i < s->n_spheres; i++) {
+                const struct brdfc_sphere *sp = &s->spheres[i];
+
+                sha256_update(&h, 3 * sizeof(double), (const uint8_t *)sp->center);
+                sha256_update(&h, sizeof(double), (const uint8_t *)&sp->radius);
+                put_u32(&h, sp->material);
+        }
+        sha256_digest(&h, sizeof(d), d);
+        for (int i = 0; i < SHA256_DIGEST_SIZE; i++)
+                snprintf(ret + 2 * i, 3, "%02x", d[i]);
+}
