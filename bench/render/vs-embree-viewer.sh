@@ -4,7 +4,9 @@
 # mesh (bunny00.off, 75408 triangles, written out as OBJ by render-bench so
 # both trace identical coordinates), view, resolution and thread count, in
 # the same run. The two programs alternate ROUNDS times, so a change in the
-# machine's load hits both. Both count one primary ray per pixel.
+# machine's load hits both; then both are timed in CPU seconds per frame
+# (cpu-per-frame.py), which a loaded machine disturbs much less. Both count
+# one primary ray per pixel.
 #
 # usage: bench/render/vs-embree-viewer.sh [RENDER_BENCH] [ROUNDS] [FRAMES] [SIZE] [THREADS]
 set -eu
@@ -38,5 +40,18 @@ done
 echo "mean over $rounds rounds: viewer $(echo "$sum_v $rounds" | awk '{printf "%.3f", $1/$2}') Mrays/s," \
      "render-bench $(echo "$sum_o $rounds" | awk '{printf "%.3f", $1/$2}') Mrays/s," \
      "ratio $(echo "$sum_o $sum_v" | awk '{printf "%.2f", $1/$2}')"
+# Wall-clock rays/s swing with the machine's load; CPU time per frame does
+# not count time spent waiting for a CPU: rays per CPU-second of the two
+# programs, from the difference of a 4- and a 24-frame run (set-up cancels).
+cpf="$(dirname "$0")/cpu-per-frame.py"
+if command -v python3 >/dev/null; then
+        vc=$(python3 "$cpf" 4 24 2 -- "$viewer" -i "$dir/bunny.obj" --size "$size" "$size" --vp 0.6 0.4 3 --vi 0 0 0 \
+                --vu 0 1 0 --fov 40 --threads "$threads" --benchmark 0 {frames})
+        oc=$(python3 "$cpf" 4 24 2 -- "$bench" --section direct --frames {frames} --size "$size" "$size" \
+                --threads "$threads" --view $view)
+        echo "cpu time per frame: embree viewer ${vc} s, render-bench ${oc} s;" \
+             "Mrays per cpu-second: viewer $(echo "$size $vc" | awk '{printf "%.2f", $1*$1/$2/1e6}')," \
+             "render-bench $(echo "$size $oc" | awk '{printf "%.2f", $1*$1/$2/1e6}'), ratio $(echo "$vc $oc" | awk '{printf "%.2f", $1/$2}')"
+fi
 echo "full primary table (last round):"
 "$bench" --section primary --frames "$frames" --size "$size" "$size" --threads "$threads" --view $view

@@ -5,6 +5,7 @@
 #include <math.h>
 
 #include "error.h"
+#include "fmath.h"
 #include "render.h"
 
 struct camera {
@@ -39,7 +40,7 @@ static inline void camera_ray(const struct camera *c, float x, float y, float or
                 d[k] = c->forward[k] + sx * c->right[k] + sy * c->up[k];
                 len2 += d[k] * d[k];
         }
-        inv = 1.0f / sqrtf(len2);
+        inv = 1.0f / sqrt_f(len2);
         for (unsigned k = 0; k < 3; k++) {
                 org[k] = c->eye[k];
                 dir[k] = d[k] * inv;

@@ -2,6 +2,8 @@
 
 #include <errno.h>
 
+#include "fmath.h"
+
 static const char *const type_names[LIGHT_TYPE_COUNT] = {
         "point", "directional", "spot", "rect", "environment",
 };
@@ -121,7 +123,7 @@ static bool sample_point_like(const struct light *l, const float P[3], struct li
         d2 = dot3f(d, d);
         if (!(d2 > 0.0f))
                 return false;
-        inv = 1.0f / sqrtf(d2);
+        inv = 1.0f / sqrt_f(d2);
         for (unsigned k = 0; k < 3; k++)
                 s->wi[k] = d[k] * inv;
         if (l->type == LIGHT_SPOT)

@@ -405,7 +405,8 @@ static void store_block(const struct render_ctx *ctx, const struct block *b)
                                 continue;
                         px = layer + ((size_t)(b->py[i] - img->y0) * img->width + (b->px[i] - img->x0)) * nch[l];
                         if (ctx->plan.spp == 1) {
-                                memcpy(px, &b->cur[i][base[l]], nch[l] * sizeof(float));
+                                for (unsigned k = 0; k < nch[l]; k++)
+                                        px[k] = b->cur[i][base[l] + k];
                                 continue;
                         }
                         for (unsigned k = 0; k < nch[l]; k++)

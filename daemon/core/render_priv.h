@@ -8,6 +8,7 @@
 
 #include "brdf.h"
 #include "camera.h"
+#include "fmath.h"
 #include "image.h"
 #include "light.h"
 #include "render.h"
@@ -69,7 +70,7 @@ static inline void hit_point_make(const struct scene *s, const float org[3], con
                                   float u, float v, struct hit_point *h)
 {
         const struct scene_geom *g = &s->geoms[geom];
-        float len = sqrtf(ng[0] * ng[0] + ng[1] * ng[1] + ng[2] * ng[2]), side;
+        float len = sqrt_f(ng[0] * ng[0] + ng[1] * ng[1] + ng[2] * ng[2]), side;
 
         side = ng[0] * dir[0] + ng[1] * dir[1] + ng[2] * dir[2] > 0.0f ? -1.0f : 1.0f;
         len = len > 0.0f ? side / len : 0.0f;
@@ -92,7 +93,7 @@ static inline void hit_point_make(const struct scene *s, const float org[3], con
                 if (l2 > 1e-12f) {
                         /* Interpolated normals keep to the geometric side. */
                         d = n[0] * h->Ng[0] + n[1] * h->Ng[1] + n[2] * h->Ng[2];
-                        l2 = (d < 0.0f ? -1.0f : 1.0f) / sqrtf(l2);
+                        l2 = (d < 0.0f ? -1.0f : 1.0f) / sqrt_f(l2);
                         for (unsigned k = 0; k < 3; k++)
                                 h->N[k] = n[k] * l2;
                 }
