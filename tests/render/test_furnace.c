@@ -234,7 +234,15 @@ static void test_unnormalized(const struct scene *s)
                 CHECK(center[1][i] < center[1][i - 1], "unnormalized energy falls with n");
         exr_write_options_default(&eo);
         CHECK(exr_write_path_atomic(cmp, &eo, "furnace_comparison.exr", &err) == 0, "%s", err.msg);
-        CHECK(png_write_preview_path(cmp, NULL, "furnace_comparison.png", &err) == 0, "%s", err.msg);
+        {
+                /* Reinhard x/(1+x): the environment (1) is mid grey, gain (> 1)
+                 * brighter, loss darker; clamping would hide the gain. */
+                struct png_preview_options po;
+
+                png_preview_options_default(&po);
+                po.tonemap = PNG_TONEMAP_REINHARD;
+                CHECK(png_write_preview_path(cmp, &po, "furnace_comparison.png", &err) == 0, "%s", err.msg);
+        }
         image_free(cmp);
 }
 
