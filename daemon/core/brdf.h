@@ -155,7 +155,6 @@ struct brdf_material {
         float n_over_k;         /* n / k for cs_k */
         float omc_cut;          /* CS16_PAPER: 1 - cos(min(6/sqrt(n), pi/2)) */
         double lobe_int;        /* Int_0^1 g(c) dc (sampling normalizer) */
-        double u0_pow;          /* sampling: u(c_lo)^(k+1) for cs_k */
         bool has_diffuse;       /* kd != 0 */
         bool has_specular;      /* ks != 0: else no specular work at all */
         float w_specular;       /* probability of sampling the specular lobe */
