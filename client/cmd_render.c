@@ -171,9 +171,11 @@ static struct json_object *shading_json(const char *ev, const char *norm, uint64
         return j;
 }
 
-static int compare_run(struct opts *o, const char *scene, const char *ea, const char *na,
+static int compare_run(struct opts *o, const struct render_args *ra, const char *ea, const char *na,
                        const char *eb, const char *nb)
 {
+        const char *scene = ra->scene;
+        struct job_result jr;
         struct brdfc_upload_info up;
         struct brdfc_compare cmp;
         struct scene_file *sf;
@@ -184,6 +186,11 @@ static int compare_run(struct opts *o, const char *scene, const char *ea, const 
         ex = load_scene_or_say(o, "compare", scene, &sf);
         if (ex)
                 return ex;
+        if (render_apply_overrides(ra, sf, &jr) < 0) {
+                say_error(o, "compare", "%s", jr.msg);
+                scene_file_free(sf);
+                return EXIT_USAGE;
+        }
         c = connect_or_say(o, "compare", &ex);
         if (!c || upload_scene(o, "compare", c, sf, &up, &ex) < 0)
                 goto out;
@@ -226,16 +233,22 @@ int cmd_compare(struct opts *o, int argc, char **argv)
                 "usage: brdfctl compare [--json] SCENE.json --a EVALUATOR[:NORM] --b EVALUATOR[:NORM]\n"
                 "Renders the scene under two shadings in the daemon and prints RMSE,\n"
                 "max |a-b|, PSNR (against the peak of a) and both render times.\n"
+                "  --spp N, --size WxH, --seed N override the scene, as for render.\n"
                 "Example: brdfctl compare femur.json --a exact:analytic --b cs16:paper\n";
         static const struct option own[] = {
                 { "a", required_argument, NULL, 'a' },
                 { "b", required_argument, NULL, 'b' },
+                { "spp", required_argument, NULL, OPT_SPP },
+                { "size", required_argument, NULL, OPT_SIZE },
+                { "seed", required_argument, NULL, OPT_SEED },
                 { NULL, 0, NULL, 0 },
         };
+        struct render_args ra;
         char ea[BRDFC_NAME_MAX] = "", na[BRDFC_NAME_MAX] = "", eb[BRDFC_NAME_MAX] = "", nb[BRDFC_NAME_MAX] = "";
         bool has_a = false, has_b = false;
         int ex = EXIT_OK, c;
 
+        render_args_init(&ra);
         while ((c = common_getopt(o, argc, argv, "a:b:", own, &ex)) != -1) {
                 if (c == 'h') {
                         fputs(usage, stdout);
@@ -245,14 +258,15 @@ int cmd_compare(struct opts *o, int argc, char **argv)
                         has_a = true;
                 else if (c == 'b' && split_shading(o, "--b", optarg, eb, nb) == 0)
                         has_b = true;
-                else
+                else if (c == '?' || c == 'a' || c == 'b' || render_option(o, "compare", &ra, c, optarg) <= 0)
                         return ex ? ex : EXIT_USAGE;
         }
         if (argc - optind != 1 || !has_a || !has_b) {
                 say_error(o, "compare", "expected SCENE.json, --a and --b (see brdfctl compare --help)");
                 return EXIT_USAGE;
         }
-        return compare_run(o, argv[optind], ea, na, eb, nb);
+        ra.scene = argv[optind];
+        return compare_run(o, &ra, ea, na, eb, nb);
 }
 
 /* The bundled demo: $BRDFCTL_DEMO_DIR, the installed copy, or the source

@@ -123,7 +123,7 @@ static int set_name(char *dst, size_t size, const char *src, const char *what, s
         return 0;
 }
 
-static int apply_overrides(const struct render_args *a, struct scene_file *sf, struct job_result *r)
+int render_apply_overrides(const struct render_args *a, struct scene_file *sf, struct job_result *r)
 {
         struct brdfc_view *v = &sf->view;
 
@@ -239,7 +239,7 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
 
         (void)o;
         memset(ret, 0, sizeof(*ret));
-        if (apply_overrides(a, sf, ret) < 0)
+        if (render_apply_overrides(a, sf, ret) < 0)
                 goto out;
         if (resolve_outputs(a, sf, &exr, &png) < 0) {
                 job_fail(ret, EXIT_FAILED, -ENOMEM, "out of memory");

@@ -46,6 +46,10 @@ extern const struct option render_long_options[];
 void run_render(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,
                 struct progress *progress, struct job_result *ret);
 
+/* Applies a's --spp/--size/--seed/--evaluator/--normalization to the
+ * scene; -1 (with ret filled) for a name too long. */
+int render_apply_overrides(const struct render_args *a, struct scene_file *sf, struct job_result *ret);
+
 /* The same for a scene already loaded (the caller keeps and frees it). */
 struct scene_file;
 void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,

@@ -197,6 +197,9 @@ def test_compare(ctl):
     check(rc == 0 and doc.get("rmse", 0) > 0 and doc.get("max_abs", 0) > 0, "compare differs: %d %r" % (rc, doc))
     check(doc.get("a", {}).get("evaluator") == "exact" and doc.get("b", {}).get("normalization") == "none",
           "compare json shadings %r" % doc)
+    rc, doc, err = ctl.json("compare", SPHERES, "--a", "exact", "--b", "schlick", "--size", "20x10", "--spp", "1")
+    check(rc == 0 and doc.get("a", {}).get("report", {}).get("samples") == 200,
+          "compare --size 20x10 --spp 1: %d samples %r" % (rc, doc.get("a", {}).get("report", {}).get("samples")))
     rc, _, err = ctl.run("compare", SPHERES, "--a", "exact")
     check(rc == 2, "compare without --b: rc %d" % rc)
     rc, doc, err = ctl.json("compare", SPHERES, "--a", "exact", "--b", "nosuch")
