@@ -310,6 +310,10 @@ static int parse_global(struct opts *o, int argc, char **argv, int *ret_exit)
                 else if (strncmp(a, "--timeout=", 10) == 0) {
                         if (parse_timeout(o, a + 10) < 0)
                                 break;
+                } else if (strcmp(a, "--socket") == 0 || strcmp(a, "--timeout") == 0) {
+                        say_error(o, NULL, "%s: missing argument", a);
+                        *ret_exit = EXIT_USAGE;
+                        return -1;
                 } else {
                         say_error(o, NULL, "unknown option %s (see brdfctl --help)", a);
                         *ret_exit = EXIT_USAGE;
