@@ -176,6 +176,12 @@ int modbus_validate_request(const uint8_t *adu, size_t len, uint8_t unit_id,
 
         /* Unit 0 and 255 mean "this device" to most TCP clients. Another
          * unit id is a device we are not, as a gateway would answer. */
+        /* Function codes 0x80..0xFF are exception responses, never requests
+         * (Modbus Application Protocol 1.1b3, 4.1). An exception reply would
+         * be function | 0x80 == function: indistinguishable from a normal
+         * reply, so such a peer is not speaking Modbus: close. */
+        if (req.function >= 0x80)
+                return -EBADMSG;
         if (req.unit_id != unit_id && req.unit_id != 0 && req.unit_id != 0xFF)
                 return MODBUS_EXC_GATEWAY_TARGET;
         switch (req.function) {

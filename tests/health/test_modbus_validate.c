@@ -110,11 +110,19 @@ static void test_validate(void)
         /* Writes and everything else: illegal function, whatever follows. */
         {
                 const uint8_t fns[] = { 0x05, 0x06, 0x0F, 0x10, 0x16, 0x17, 0x08, 0x0B,
-                                        0x11, 0x2B, 0x00, 0x7F, 0x84, 0xFF };
+                                        0x11, 0x2B, 0x00, 0x7F };
                 for (size_t i = 0; i < sizeof(fns); i++) {
                         CHECK_EQ(validate_read(fns[i], 0, 1, 1, &req), MODBUS_EXC_ILLEGAL_FUNCTION);
                         CHECK_EQ(req.function, fns[i]);
                 }
+        }
+        /* 0x80..0xFF are exception responses, not requests: an exception
+         * reply (function | 0x80) could not be told from a normal one, so
+         * the connection is closed instead. */
+        {
+                const uint8_t fns[] = { 0x80, 0x84, 0xCD, 0xFF };
+                for (size_t i = 0; i < sizeof(fns); i++)
+                        CHECK_EQ(validate_read(fns[i], 0, 1, 1, &req), -EBADMSG);
         }
 
         /* A 0x04 PDU must be exactly 5 bytes. */
