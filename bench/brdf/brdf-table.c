@@ -5,7 +5,7 @@
  * Prints the paper's Table 1 next to the exact coefficients; then, for every
  * model x evaluator x normalization: coef at --n, the energy residual
  * max_res = max |2 pi coef Int - 1| over n = A..B (Int: the evaluated
- * lobe's defining integral, closed form), the lobe error max |Delta| =
+ * lobe's defining integral, by quadrature), the lobe error max |Delta| =
  * max |cos^n t - g(cos t)| over t in [0, pi/2] and n = A..B, the largest
  * directional albedo over 31 incidence angles at --n (quadrature), and ns
  * per evaluation (brdf_eval_cos scalar; brdf_eval_cos_batch). Then a lobe-
@@ -82,20 +82,30 @@ static const char *coef_formula(int mo, int z)
 
 /* --- figures ------------------------------------------------------------ */
 
-static double max_res(int mo, int ev, int z, const struct opts *o)
+/* max over n of |2 pi coef Int - 1| for the four normalizations at once:
+ * Int by quadrature (brdf_norm_integral of the unnormalized lobe, in the
+ * paper's variable t), not from the closed form the exact coef uses, so
+ * the exact row's residual is a measurement, not 0 by construction. */
+static void max_res(int mo, int ev, const struct opts *o, double ret[BRDF_NORMALIZATION_COUNT])
 {
-        double worst = 0, step = o->quick ? 7 : 1;
+        double step = o->quick ? 7 : 1;
 
+        for (int z = 0; z < BRDF_NORMALIZATION_COUNT; z++)
+                ret[z] = 0;
         for (double n = o->n_min; n <= o->n_max; n += step) {
-                double ce = brdf_coef((enum brdf_model)mo, (enum brdf_evaluator)ev,
-                                      BRDF_NORM_EXACT, n);
-                double c = brdf_coef((enum brdf_model)mo, (enum brdf_evaluator)ev,
-                                     (enum brdf_normalization)z, n);
+                struct brdf_material m;
+                double d0;
 
-                /* 2 pi coef Int = coef / coef_exact */
-                worst = fmax(worst, fabs(c / ce - 1));
+                if (mat(&m, mo, ev, BRDF_NORM_NONE, n) < 0)
+                        continue;
+                d0 = brdf_norm_integral(&m); /* coef = 1 */
+                for (int z = 0; z < BRDF_NORMALIZATION_COUNT; z++) {
+                        double c = brdf_coef((enum brdf_model)mo, (enum brdf_evaluator)ev,
+                                             (enum brdf_normalization)z, n);
+
+                        ret[z] = fmax(ret[z], fabs(c * d0 - 1));
+                }
         }
-        return worst;
 }
 
 static double max_delta(int ev, const struct opts *o)
@@ -503,11 +513,14 @@ int main(int argc, char **argv)
         fprintf(txt, "\n%-18s %-10s %-8s %12s %10s %10s %10s %8s %8s\n", "model", "evaluator", "norm",
                 "coef(n)", "max_res", "max|Delta|", "max_alb", "ns/scal", "ns/batch");
         for (int mo = 0; mo < BRDF_MODEL_COUNT; mo++)
-                for (int ev = 0; ev < BRDF_EVALUATOR_COUNT; ev++)
+                for (int ev = 0; ev < BRDF_EVALUATOR_COUNT; ev++) {
+                        double resz[BRDF_NORMALIZATION_COUNT];
+
+                        max_res(mo, ev, &o, resz);
                         for (int z = 0; z < BRDF_NORMALIZATION_COUNT; z++) {
                                 struct brdf_material m;
                                 json_object *row = json_object_new_object();
-                                double res = max_res(mo, ev, z, &o), alb;
+                                double res = resz[z], alb;
 
                                 mat(&m, mo, ev, z, o.n);
                                 alb = max_albedo(&m);
@@ -532,6 +545,7 @@ int main(int argc, char **argv)
                                 json_object_object_add(row, "ns_per_eval_batched", json_object_new_double(tb[mo][ev]));
                                 json_object_array_add(arr, row);
                         }
+                }
         fprintf(txt, "\nlobe only (arrays of %d cosines, n = %g):\n", NPTS, o.n);
         bench_lobes(o.n, reps * 4, txt);
         if (o.json)
