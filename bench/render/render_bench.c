@@ -28,6 +28,7 @@ struct opts {
         unsigned frames, width, height, threads;
         const char *mesh, *write_obj;
         float eye[3], target[3], fov;
+        float up[3];
 };
 
 static struct render_device *dev;
@@ -87,8 +88,9 @@ static struct light_desc lights[3] = {
 static void base_request(const struct opts *o, struct render_request *r, const struct brdf_params *mat)
 {
         render_request_init(r);
-        r->camera = (struct camera_desc){ .projection = CAMERA_PINHOLE, .up = { 0, 1, 0 }, .fov_y_deg = o->fov,
+        r->camera = (struct camera_desc){ .projection = CAMERA_PINHOLE, .fov_y_deg = o->fov,
                                           .width = o->width, .height = o->height };
+        memcpy(r->camera.up, o->up, sizeof(o->up));
         memcpy(r->camera.eye, o->eye, sizeof(o->eye));
         memcpy(r->camera.target, o->target, sizeof(o->target));
         r->lights = lights;
@@ -101,6 +103,7 @@ static void base_request(const struct opts *o, struct render_request *r, const s
 
 struct result {
         double mean_s, min_s;
+        double cpu_s;          /* process CPU seconds per frame (all threads) */
         uint64_t rays, primary;
         double coverage;
         struct image *last;
@@ -109,14 +112,21 @@ struct result {
 /* Renders warm-up + frames; keeps the last image when keep. */
 static struct result measure(const struct scene *s, const struct render_request *r, unsigned frames, bool keep)
 {
-        struct result res = { 0, INFINITY, 0, 0, 0, NULL };
+        struct result res = { 0, INFINITY, 0, 0, 0, 0, NULL };
 
         for (unsigned f = 0; f <= frames; f++) {
                 struct image *img;
                 struct render_report rep;
                 struct core_error err;
+                struct timespec c0, c1;
+                int rc;
 
-                if (render_run(s, r, NULL, &img, &rep, &err) < 0) {
+                clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
+                rc = render_run(s, r, NULL, &img, &rep, &err);
+                clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
+                if (f > 0)
+                        res.cpu_s += ((double)(c1.tv_sec - c0.tv_sec) + 1e-9 * (double)(c1.tv_nsec - c0.tv_nsec)) / frames;
+                if (rc < 0) {
                         fprintf(stderr, "render: %s\n", err.msg);
                         exit(1);
                 }
@@ -145,9 +155,9 @@ static void print_row(const char *what, const struct result *r, bool primary_onl
 {
         double rays = primary_only ? (double)r->primary : (double)r->rays;
 
-        printf("  %-46s %8.2f ms (min %7.2f)  %8.2f Mrays/s  (%s rays/frame %llu)\n", what, 1e3 * r->mean_s,
-               1e3 * r->min_s, rays / r->mean_s * 1e-6, primary_only ? "primary" : "all",
-               (unsigned long long)(primary_only ? r->primary : r->rays));
+        printf("  %-46s %8.2f ms (min %7.2f) %7.2f Mrays/s | cpu %8.2f ms %7.2f Mrays/cpu-s  (%s rays/frame %llu)\n",
+               what, 1e3 * r->mean_s, 1e3 * r->min_s, rays / r->mean_s * 1e-6, 1e3 * r->cpu_s, rays / r->cpu_s * 1e-6,
+               primary_only ? "primary" : "all", (unsigned long long)(primary_only ? r->primary : r->rays));
 }
 
 static void section_primary(const struct opts *o, const struct scene *s, uint32_t tris)
@@ -218,9 +228,9 @@ static void section_evaluators(const struct opts *o, const struct scene *s)
                                         ss += b * b;
                                         maxabs = fmax(maxabs, fabs(a - b));
                                 }
-                        printf("  n=%-4g %-11s %8.2f ms (min %7.2f)  %7.2f Mrays/s  rel RMSE %.3e  max abs %.3e\n", ns[ni],
-                               brdf_evaluator_name((enum brdf_evaluator)e), 1e3 * res.mean_s, 1e3 * res.min_s,
-                               (double)res.primary / res.mean_s * 1e-6, sqrt(se / ss), maxabs);
+                        printf("  n=%-4g %-11s %8.2f ms (min %7.2f) cpu %7.2f ms (%5.3f x exact)  rel RMSE %.3e  max abs %.3e\n",
+                               ns[ni], brdf_evaluator_name((enum brdf_evaluator)e), 1e3 * res.mean_s, 1e3 * res.min_s,
+                               1e3 * res.cpu_s, res.cpu_s / exact.cpu_s, sqrt(se / ss), maxabs);
                         image_free(res.last);
                 }
                 image_free(exact.last);
@@ -272,6 +282,33 @@ static void section_scaling(const struct opts *o, const struct rmesh *bunny)
                 printf("  femur.off unavailable (libcgal-dev data), skipped\n");
                 return;
         }
+        /* The femur is long and thin: look along its shortest axis with the
+         * longest one across the frame, so it covers a fair share of it. */
+        struct opts femur_view = *o;
+        {
+                float lo[3] = { INFINITY, INFINITY, INFINITY }, hi[3] = { -INFINITY, -INFINITY, -INFINITY };
+                int ax[3] = { 0, 1, 2 };
+
+                for (uint32_t i = 0; i < fem.nv; i++)
+                        for (int k = 0; k < 3; k++) {
+                                lo[k] = fminf(lo[k], fem.pos[3 * i + k]);
+                                hi[k] = fmaxf(hi[k], fem.pos[3 * i + k]);
+                        }
+                for (int a = 0; a < 3; a++) /* sort axes by extent, longest first */
+                        for (int b = a + 1; b < 3; b++)
+                                if (hi[ax[b]] - lo[ax[b]] > hi[ax[a]] - lo[ax[a]]) {
+                                        int t = ax[a];
+
+                                        ax[a] = ax[b];
+                                        ax[b] = t;
+                                }
+                memset(femur_view.eye, 0, sizeof(femur_view.eye));
+                memset(femur_view.up, 0, sizeof(femur_view.up));
+                memset(femur_view.target, 0, sizeof(femur_view.target));
+                femur_view.eye[ax[2]] = 2.9f;
+                femur_view.eye[ax[1]] = 0.3f;
+                femur_view.up[ax[1]] = 1;
+        }
         for (int level = 0; level < 5; level++) {
                 struct rmesh *mesh = &fem, big = { 0 };
                 double build;
@@ -291,7 +328,7 @@ static void section_scaling(const struct opts *o, const struct rmesh *bunny)
                         rmesh_subdivide(&fem);
                 }
                 s = make_scene(mesh, &build);
-                base_request(o, &r, &m);
+                base_request(level == 4 ? o : &femur_view, &r, &m);
                 res = measure(s, &r, o->frames, false);
                 snprintf(what, sizeof(what), "%s %8u tris (build %6.1f ms, %4.1f%% hit)", level == 4 ? "bunny" : "femur",
                          mesh->nt, 1e3 * build, 100 * res.coverage);
@@ -356,7 +393,7 @@ static void parse(int argc, char **argv, struct opts *o)
 
 int main(int argc, char **argv)
 {
-        struct opts o = { "all", 5, 512, 512, 0, "bunny00.off", NULL, { 0.6f, 0.4f, 3.0f }, { 0, 0, 0 }, 40 };
+        struct opts o = { "all", 5, 512, 512, 0, "bunny00.off", NULL, { 0.6f, 0.4f, 3.0f }, { 0, 0, 0 }, 40, { 0, 1, 0 } };
         struct core_error err;
         struct rmesh bunny;
         struct scene *s;
