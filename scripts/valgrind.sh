@@ -30,9 +30,34 @@ vg="$vg --child-silent-after-fork=yes --num-callers=30 --quiet"
 # Every test's own timeout x 4: memcheck runs code 20-50x slower, but the
 # tests' waits are long already (they are sized for ASan on 2 loaded cores).
 # ASAN_OPTIONS/UBSAN_OPTIONS set by the tests are harmless without ASan.
+# Shell-script tests (tests/faults/faults.sh) are not run under the wrapper:
+# memcheck would report bash's own leaks. They put FAULTS_WRAPPER in front
+# of every brdfd and brdfctl they start instead.
 start=$(date +%s)
 status=0
-meson test -C "$build" --suite integration --num-processes 1 --timeout-multiplier 4 \
-        --wrapper "$vg" --print-errorlogs "$@" || status=$?
-echo "valgrind.sh: integration suite under memcheck: exit $status, $(( $(date +%s) - start )) s"
+mapfile -t all < <(meson test -C "$build" --list --suite integration 2>/dev/null |
+        sed -n 's|^.* / ||p')
+wrapped=() scripted=()
+for t in "${all[@]}"; do
+        case $t in
+        faults-brdfctl-*) scripted+=("$t") ;;
+        *) wrapped+=("$t") ;;
+        esac
+done
+if [ $# -gt 0 ]; then # only the tests named on the command line
+        keep() { local x; for x in "${@:2}"; do [ "$x" = "$1" ] && return 0; done; return 1; }
+        w=() s=()
+        for t in "${wrapped[@]}"; do keep "$t" "$@" && w+=("$t"); done
+        for t in "${scripted[@]}"; do keep "$t" "$@" && s+=("$t"); done
+        wrapped=("${w[@]}") scripted=("${s[@]}")
+fi
+if [ ${#wrapped[@]} -gt 0 ]; then
+        meson test -C "$build" --num-processes 1 --timeout-multiplier 4 \
+                --wrapper "$vg" --print-errorlogs "${wrapped[@]}" || status=$?
+fi
+if [ ${#scripted[@]} -gt 0 ]; then
+        FAULTS_WRAPPER="$vg" meson test -C "$build" --num-processes 1 --timeout-multiplier 4 \
+                --print-errorlogs "${scripted[@]}" || status=$?
+fi
+echo "valgrind.sh: ${#wrapped[@]} + ${#scripted[@]} integration tests under memcheck: exit $status, $(( $(date +%s) - start )) s"
 exit $status

@@ -7,10 +7,15 @@
 # Exit 0 all passed, 1 a check failed, 77 (skip) only when the one part
 # asked for cannot run (e.g. `disk` where mount is not permitted).
 # Every wait polls the daemon (brdfctl health/stats) with a bound.
+# FAULTS_WRAPPER (e.g. a valgrind command line, scripts/valgrind.sh) is put
+# in front of every brdfd and brdfctl run; the script itself and the system
+# tools are not wrapped.
 set -u
 brdfd=$1 brdfctl=$2 data=$3
 shift 3
 parts=${*:-daemon disk meshes}
+# shellcheck disable=SC2206
+wrap=(${FAULTS_WRAPPER:-})
 
 work=$(mktemp -d /tmp/brdfd-faults-XXXXXX)
 sock=$work/brdfd.sock
@@ -33,7 +38,7 @@ fail() {
 }
 ok() { echo "ok: $*" >&2; }
 
-ctl() { "$brdfctl" --socket "$sock" --no-progress "$@"; }
+ctl() { "${wrap[@]}" "$brdfctl" --socket "$sock" --no-progress "$@"; }
 
 cat >"$conf" <<EOF
 workers = 1
@@ -42,15 +47,16 @@ read_timeout_ms = 5000
 EOF
 
 start_daemon() {
-        "$brdfd" --socket "$sock" --config "$conf" 2>>"$log" &
+        "${wrap[@]}" "$brdfd" --socket "$sock" --config "$conf" 2>>"$log" &
         pid=$!
-        # Ready when it answers health; at most 60 s (ASan, loaded CPUs).
-        for _ in $(seq 600); do
+        # Ready when it answers health; at most 120 s (ASan or valgrind,
+        # loaded CPUs).
+        for _ in $(seq 1200); do
                 ctl health >/dev/null 2>&1 && return 0
                 kill -0 "$pid" 2>/dev/null || { fail "daemon exited at start"; tail "$log" >&2; return 1; }
                 sleep 0.1
         done
-        fail "daemon not ready in 60 s"
+        fail "daemon not ready in 120 s"
         return 1
 }
 
@@ -135,7 +141,7 @@ part_daemon() {
         ok "restarted on the stale socket path, renders again"
 
         # A second daemon on a live socket must refuse, not steal it.
-        "$brdfd" --socket "$sock" --config "$conf" 2>"$errf" &
+        "${wrap[@]}" "$brdfd" --socket "$sock" --config "$conf" 2>"$errf" &
         local p2=$! gone=0
         for _ in $(seq 300); do
                 kill -0 $p2 2>/dev/null || { gone=1; break; }
@@ -206,7 +212,7 @@ part_meshes() {
 {"version": 1, "meshes": [{"path": "$b"}], "camera": {"eye": [0, 0, 3], "width": 8, "height": 8}}
 EOF
                 rm -f "$work/m.exr"
-                timeout 120 "$brdfctl" --socket "$sock" --no-progress render "$work/mesh.json" \
+                timeout 300 "${wrap[@]}" "$brdfctl" --socket "$sock" --no-progress render "$work/mesh.json" \
                         --out "$work/m.exr" 2>"$errf"
                 rc=$?
                 n=$((n + 1))
@@ -265,7 +271,10 @@ for p in $parts; do
         if [ -n "$pid" ]; then
                 kill -TERM "$pid"
                 wait "$pid"
+                rc=$?
                 pid=
+                # Under valgrind a memcheck error or leak makes this 1.
+                [ $rc -eq 0 ] || fail "daemon exit status $rc after SIGTERM ($p)"
         fi
 done
 echo "faults.sh: $failures failures" >&2

@@ -86,6 +86,46 @@ static void check_rejection(int r, const struct upload_error *ue, const char *wh
                    ue->msg);
 }
 
+/* protobuf-c 1.4 accepts a key for field number 0 when the key varint is
+ * written in more than one byte ("81 00"), keeps it as an unknown field,
+ * and re-packs it canonically ("01"), which its own decoder then rejects.
+ * Field 0 is invalid protobuf; the daemon ignores unknown fields, so this
+ * is harmless here (an upstream quirk, docs/reliability-findings.md #8).
+ * True when msg or any message inside it holds such a field. */
+static bool has_field0(const ProtobufCMessage *msg)
+{
+        const ProtobufCMessageDescriptor *d;
+
+        if (!msg)
+                return false;
+        for (unsigned i = 0; i < msg->n_unknown_fields; i++)
+                if (msg->unknown_fields[i].tag == 0)
+                        return true;
+        d = msg->descriptor;
+        for (unsigned i = 0; i < d->n_fields; i++) {
+                const ProtobufCFieldDescriptor *f = &d->fields[i];
+                const char *base = (const char *)msg;
+
+                if (f->type != PROTOBUF_C_TYPE_MESSAGE)
+                        continue;
+                if (f->label == PROTOBUF_C_LABEL_REPEATED) {
+                        size_t n = *(const size_t *)(base + f->quantifier_offset);
+                        ProtobufCMessage *const *arr = *(ProtobufCMessage *const *const *)(base + f->offset);
+
+                        for (size_t k = 0; k < n; k++)
+                                if (has_field0(arr[k]))
+                                        return true;
+                        continue;
+                }
+                if ((f->flags & PROTOBUF_C_FIELD_FLAG_ONEOF) &&
+                    *(const uint32_t *)(base + f->quantifier_offset) != f->id)
+                        continue;
+                if (has_field0(*(ProtobufCMessage *const *)(base + f->offset)))
+                        return true;
+        }
+        return false;
+}
+
 static void check_roundtrip(const BrdfEnvelope *env)
 {
         BrdfEnvelope *again;
@@ -98,6 +138,17 @@ static void check_roundtrip(const BrdfEnvelope *env)
         FUZZ_CHECK(frame_get_header(buf) == len - FRAME_HEADER_BYTES, "header %u != payload %zu",
                    frame_get_header(buf), len - FRAME_HEADER_BYTES);
         again = frame_decode(buf + FRAME_HEADER_BYTES, len - FRAME_HEADER_BYTES);
+        if (!again && has_field0(&env->base)) {
+                free(buf);
+                return;
+        }
+        if (!again) {
+                fprintf(stderr, "%s re-encoded as %zu bytes:", frame_body_name(env->body_case),
+                        len - FRAME_HEADER_BYTES);
+                for (size_t i = FRAME_HEADER_BYTES; i < len && i < 256; i++)
+                        fprintf(stderr, " %02x", buf[i]);
+                fputc('\n', stderr);
+        }
         FUZZ_CHECK(again != NULL, "a re-encoded envelope does not decode");
         FUZZ_CHECK(again->body_case == env->body_case, "body %d became %d", env->body_case,
                    again->body_case);

@@ -78,7 +78,8 @@ foreach name, exe : fuzz_targets
       depends : [exe], suite : 'slow', timeout : 3600)
   else
     test('fuzz-replay-' + name, exe, args : [corpus, regress],
-      env : ['UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1'],
+      env : ['UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1',
+             'LSAN_OPTIONS=suppressions=' + fuzz_src_dir / 'lsan.supp' + ':print_suppressions=0'],
       suite : 'unit', timeout : 300)
     # Findings still open in other modules (docs/reliability-findings.md):
     # each input must still fail; when one passes, its bug is fixed and

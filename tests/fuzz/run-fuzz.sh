@@ -11,6 +11,8 @@ secs=${FUZZ_SECONDS:-60}
 # Undefined behaviour is a crash, not a log line; leaks are crashes too.
 export UBSAN_OPTIONS=${UBSAN_OPTIONS:-halt_on_error=1:print_stacktrace=1}
 export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:abort_on_error=1}
+# Third-party leaks only (tests/fuzz/lsan.supp says which and why).
+export LSAN_OPTIONS=suppressions=$(dirname "$0")/lsan.supp:print_suppressions=0
 
 rm -rf "$out"
 mkdir -p "$out/corpus" "$out/crashes"
