@@ -316,6 +316,38 @@ static void test_float_accuracy(void)
                 }
 }
 
+/* t at and next to the cut-off: the paper's 6/sqrt(n) and cs_k's exact
+ * zero acos(1 - k/n). Phong, V = N, L at angle t: fcos = coef g(cos t).
+ * cs_k is continuous there (value ~0 on both sides); the paper's lobe
+ * jumps to 0 at 6/sqrt(n) from at most 3.5e-15 (its regrown base). */
+static void test_cutoff(void)
+{
+        static const double ns[] = { 16, 17, 100, 1024, 1e4, 1e6 };
+        static const double eps[] = { -1e-3, -1e-6, 0, 1e-6, 1e-3 };
+
+        for (size_t i = 0; i < sizeof(ns) / sizeof(ns[0]); i++)
+                for (int ev = BRDF_EVAL_CS16_PAPER; ev <= BRDF_EVAL_CS16; ev++) {
+                        struct brdf_material m;
+                        double tc = ev == BRDF_EVAL_CS16_PAPER ? 6 / sqrt(ns[i]) : acos(1 - 16 / ns[i]);
+
+                        make_material(&m, BRDF_PHONG, ev, BRDF_NORM_NONE, ns[i], 0, 1);
+                        for (size_t j = 0; j < sizeof(eps) / sizeof(eps[0]); j++) {
+                                double t = tc * (1 + eps[j]);
+                                float N[3] = { 0, 0, 1 }, V[3] = { 0, 0, 1 };
+                                float L[3] = { (float)sin(t), 0, (float)cos(t) }, d, s;
+
+                                if (t >= M_PI / 2)
+                                        continue;
+                                brdf_eval_cos(&m, N, V, L, &d, &s);
+                                CHECK(finite_nonneg(s) && s <= 1e-6f, "%s n=%g t=tc(1%+g): %g",
+                                      brdf_evaluator_name(ev), ns[i], eps[j], s);
+                                CHECK(brdf_lobe(&m, cos(t)) <= 3.6e-15 || eps[j] < 0,
+                                      "%s n=%g past the cut: lobe %g", brdf_evaluator_name(ev), ns[i],
+                                      brdf_lobe(&m, cos(t)));
+                        }
+                }
+}
+
 int main(void)
 {
         test_names();
@@ -323,5 +355,6 @@ int main(void)
         test_extremes();
         test_reciprocity_and_batch();
         test_float_accuracy();
+        test_cutoff();
         return test_exit("test_brdf_props");
 }
