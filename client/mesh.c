@@ -287,7 +287,7 @@ int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err
         const char *name = base_name(path);
         const struct aiScene *s = NULL;
         struct brdfc_mesh m;
-        uint32_t nv, nt;
+        uint32_t nv = 0, nt = 0;
         int r;
 
         r = check_file(path, err);

@@ -1116,8 +1116,8 @@ static int read_file(const char *path, char **ret, size_t *ret_len, struct core_
 
 int scene_file_load(const char *path, struct scene_file **ret, struct core_error *err)
 {
-        char *text, *dir, *slash;
-        size_t len;
+        char *text = NULL, *dir, *slash;
+        size_t len = 0;
         int r;
 
         r = read_file(path, &text, &len, err);
