@@ -33,10 +33,12 @@ while [ $i -le "$rounds" ]; do
         o=$("$bench" --section primary --frames "$frames" --size "$size" "$size" --threads "$threads" \
                 --view $view | awk '/BENCH_RENDER_MRAYPS_CS16/{print $2}')
         echo "round $i: embree viewer ${v} Mrays/s, render-bench direct cs16 ${o} Mrays/s, ratio $(echo "$o $v" | awk '{printf "%.2f", $1/$2}')"
+        echo "$o $v" | awk '{printf "%.4f\n", $1/$2}' >> "$dir/ratios"
         sum_v=$(echo "$sum_v $v" | awk '{print $1+$2}')
         sum_o=$(echo "$sum_o $o" | awk '{print $1+$2}')
         i=$((i + 1))
 done
+echo "median of the per-round ratios: $(sort -n "$dir/ratios" | awk '{a[NR]=$1} END{printf "%.2f", NR%2 ? a[(NR+1)/2] : (a[NR/2]+a[NR/2+1])/2}')"
 echo "mean over $rounds rounds: viewer $(echo "$sum_v $rounds" | awk '{printf "%.3f", $1/$2}') Mrays/s," \
      "render-bench $(echo "$sum_o $rounds" | awk '{printf "%.3f", $1/$2}') Mrays/s," \
      "ratio $(echo "$sum_o $sum_v" | awk '{printf "%.2f", $1/$2}')"
