@@ -18,6 +18,7 @@
  *     error): the server closes the connection. */
 #include <errno.h>
 #include <poll.h>
+#include <stdbool.h>
 #include <string.h>
 #include <sys/socket.h>
 #include <unistd.h>
@@ -96,7 +97,8 @@ static void check_reply(const uint8_t *adu, const struct modbus_request *req, in
                            "register %u differs", req->address + i);
 }
 
-static void answer(const uint8_t *adu, size_t len)
+/* False when the server closes the connection on this ADU. */
+static bool answer(const uint8_t *adu, size_t len)
 {
         struct modbus_request req;
         int v;
@@ -105,7 +107,7 @@ static void answer(const uint8_t *adu, size_t len)
         FUZZ_CHECK(v == -EBADMSG || (v >= 0 && v <= MODBUS_EXC_GATEWAY_TARGET),
                    "verdict %d", v);
         if (v < 0)
-                return;
+                return false;
         if (v == 0) {
                 FUZZ_CHECK(req.function == 0x04, "accepted function 0x%02x", req.function);
                 FUZZ_CHECK(req.count >= 1 && req.count <= MODBUS_READ_MAX, "accepted count %u",
@@ -122,6 +124,7 @@ static void answer(const uint8_t *adu, size_t len)
                 FUZZ_CHECK(modbus_reply(ctx, adu, (int)len, map) > 0, "modbus_reply failed: %s",
                            modbus_strerror(errno));
         check_reply(adu, &req, v);
+        return true;
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
@@ -151,7 +154,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                 FUZZ_CHECK(len >= 8 && len <= MODBUS_TCP_ADU_MAX, "frame length %d", len);
                 if ((size_t)len > n)
                         break; /* incomplete: the server waits (or times out) */
-                answer(p, (size_t)len);
+                if (!answer(p, (size_t)len))
+                        break; /* -EBADMSG: the server closes the connection */
                 p += len;
                 n -= (size_t)len;
         }
