@@ -76,7 +76,11 @@ enum brdf_model {
 };
 
 /* How cos^n(c) is evaluated (g above).
- *  EXACT       powf(c, n).
+ *  EXACT       c^n, computed as e^(n log(1 - x)) with x = 1 - c by
+ *              branch-free polynomials (vectorizes; ~2e-6 relative,
+ *              measured in tests/brdf). Every float lobe takes x = 1 - c
+ *              (from |R - V|^2 / 2 or |N - H|^2 / 2), which keeps its digits
+ *              where c ~ 1 (n up to 1e6).
  *  CS16_PAPER  the paper's cs_16 as published: ((n/16)(c-1)+1)^16 for
  *              t = acos(c) <= min(6/sqrt(n), pi/2), 0 beyond; the base is
  *              NOT clamped, so between its zero acos(1-16/n) ~ 5.657/sqrt(n)
