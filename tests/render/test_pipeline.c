@@ -4,6 +4,7 @@
  * validation, and EXR/PNG encoding round trips. */
 #include <errno.h>
 #include <math.h>
+#include <pthread.h>
 #include <string.h>
 #include <unistd.h>
 
@@ -454,6 +455,52 @@ static void test_exr_variants(void)
         image_free(img);
 }
 
+/* One scene, renders from several threads at once (the daemon's case):
+ * each equals the same render done alone. */
+struct concurrent {
+        struct render_request req;
+        struct image *img;
+        int rc;
+};
+
+static void *concurrent_main(void *arg)
+{
+        struct concurrent *c = arg;
+        struct core_error err;
+
+        c->rc = render_run(scn, &c->req, NULL, &c->img, NULL, &err);
+        return NULL;
+}
+
+static void test_concurrent_renders(void)
+{
+        struct concurrent c[3];
+        pthread_t th[3];
+        struct render_report rep;
+
+        for (int i = 0; i < 3; i++) {
+                base_request(&c[i].req);
+                c[i].req.integrator = i == 1 ? RENDER_INTEGRATOR_PATH : RENDER_INTEGRATOR_DIRECT;
+                c[i].req.spp = 2;
+                c[i].req.seed = (uint64_t)i;
+                c[i].req.threads = 2;
+                c[i].req.light_count = 3;
+                REQUIRE(pthread_create(&th[i], NULL, concurrent_main, &c[i]) == 0, "thread");
+        }
+        for (int i = 0; i < 3; i++) {
+                struct image *alone;
+
+                pthread_join(th[i], NULL);
+                CHECK(c[i].rc == 0, "concurrent render %d: %d", i, c[i].rc);
+                if (c[i].rc != 0)
+                        continue;
+                alone = run(&c[i].req, &rep);
+                CHECK(same_image(alone, c[i].img), "concurrent render %d equals the same render alone", i);
+                image_free(alone);
+                image_free(c[i].img);
+        }
+}
+
 static void build_scene(void)
 {
         struct rmesh ico, plane;
@@ -481,6 +528,7 @@ int main(void)
         test_determinism(RENDER_INTEGRATOR_DIRECT);
         test_determinism(RENDER_INTEGRATOR_PATH);
         test_cancel_and_budget();
+        test_concurrent_renders();
         test_plan();
         test_validation();
         test_crop();
