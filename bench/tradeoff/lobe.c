@@ -15,7 +15,8 @@
  * tail uniformly. The reference cos^n is computed here with pow(), not
  * taken from the core. Also the relative L1 error over the hemisphere,
  * Int |g - cos^n| sin t dt / Int cos^n sin t dt, with the exact
- * denominator 1 / (n + 1).
+ * denominator 1 / (n + 1). And the same max error of the lobe the
+ * renderer sees: through brdf_eval_cos in float (float_lobe_error).
  *
  * Residual: brdf_norm_integral() - 1, the paper's res(n) with its sign
  * (2 pi coef Int(n) - 1; 0 when the normalization is exact). */
@@ -232,6 +233,51 @@ static struct lobe_err lobe_error(const struct brdf_material *m, double n)
         return e;
 }
 
+/* The lobe as the renderer gets it: through brdf_eval_cos in float, for
+ * the Phong row (fcos = coef g(R.V), nothing else), with L at angle a from
+ * N and V at angle t from the mirror direction R in the plane of
+ * incidence. The float dot products and the float lobe both count; the
+ * reference is cos(t)^n in double at the t the vectors were built from.
+ * Two sweeps: a = 30 degrees (a generic R, t up to 60 degrees) and a = 0
+ * (R = N, t up to the horizon, for the tails of broad lobes). */
+static double float_err_at(const struct brdf_material *m, double a, double t)
+{
+        const float N[3] = {0, 0, 1};
+        float L[3] = {(float)sin(a), 0, (float)cos(a)};
+        float V[3] = {(float)-sin(a + t), 0, (float)cos(a + t)};
+        float d, s;
+
+        brdf_eval_cos(m, N, V, L, &d, &s);
+        return fabs((double)s / m->coef - pow(cos(t), m->p.n));
+}
+
+static double float_sweep(const struct brdf_material *m, double a)
+{
+        double top = M_PI / 2 - a - 1e-6, w = fmin(top, 16 / sqrt(m->p.n)), e = 0;
+
+        for (int i = 0; i <= GRID_CORE; i++)
+                e = fmax(e, float_err_at(m, a, w * i / GRID_CORE));
+        for (int i = 1; w < top && i <= GRID_TAIL; i++)
+                e = fmax(e, float_err_at(m, a, w + (top - w) * i / GRID_TAIL));
+        return e;
+}
+
+static double float_lobe_error(int ev, double n)
+{
+        struct brdf_params p = {
+                .model = BRDF_PHONG,
+                .evaluator = (enum brdf_evaluator)ev,
+                .normalization = BRDF_NORM_EXACT,
+                .n = n,
+                .ks = {1, 1, 1},
+        };
+        struct brdf_material m;
+
+        if (brdf_material_init(&m, &p, NULL) < 0)
+                return NAN;
+        return fmax(float_sweep(&m, M_PI / 6), float_sweep(&m, 0));
+}
+
 static struct brdf_params params(int model, int ev, int z, double n)
 {
         struct brdf_params p = {
@@ -292,6 +338,7 @@ static int one_row(int model, int ev, double n, const struct lobe_opts *o, const
                                tradeoff_num(ns_per_eval(time_batch_pass, &m, pt, o->time_ms)));
         json_object_object_add(row, "max_lobe_error", tradeoff_num(e.max_abs));
         json_object_object_add(row, "t_at_max_error", tradeoff_num(e.t_at_max));
+        json_object_object_add(row, "max_float_lobe_error", tradeoff_num(float_lobe_error(ev, n)));
         json_object_object_add(row, "rel_l1_lobe_error", tradeoff_num(e.rel_l1));
         for (int z = 0; z < BRDF_NORMALIZATION_COUNT; z++)
                 json_object_object_add(norms, brdf_normalization_name(z),
