@@ -32,6 +32,15 @@
 #define BRDF_CLONES
 #endif
 
+/* "No loop-carried dependences": GCC's ivdep, clang's assume_safety. */
+#if defined(__clang__)
+#define BRDF_IVDEP _Pragma("clang loop vectorize(assume_safety)")
+#elif defined(__GNUC__)
+#define BRDF_IVDEP _Pragma("GCC ivdep")
+#else
+#define BRDF_IVDEP
+#endif
+
 /* Non-finite (from non-finite or huge input) -> 0. */
 static inline float finite_pos(float x)
 {
@@ -59,7 +68,7 @@ static inline float finite_pos(float x)
                 /* ivdep: the outputs never alias the inputs (documented); GCC \
                  * does not apply restrict to these locals and would need 11-way \
                  * alias checks otherwise. */                                       \
-                _Pragma("GCC ivdep") for (size_t i = 0; i < count; i++) {            \
+                BRDF_IVDEP for (size_t i = 0; i < count; i++) {                      \
                         float nl, nv, vh, x, g;                                      \
                         x = brdf_geom(MODEL, nx[i], ny[i], nz[i], vx[i], vy[i],      \
                                       vz[i], lx[i], ly[i], lz[i], &nl, &nv, &vh);    \
