@@ -13,6 +13,7 @@
 #include <errno.h>
 #include <stdlib.h>
 #include <string.h>
+#include <xmmintrin.h>
 
 #include "render_priv.h"
 
@@ -46,22 +47,57 @@ struct light_lanes {
         float dist[LANES];
 };
 
+/* Pinhole rays of a block, four lanes per SSE operation: the same
+ * operations in the same order as camera_ray() (so the same bits), without
+ * a scalar sqrt and division per ray. */
+static void pinhole_rays_sse(const struct camera *c, const float fx[LANES], const float fy[LANES], struct block *b)
+{
+        const __m128 hw = _mm_set1_ps(c->half_w), hh = _mm_set1_ps(c->half_h), one = _mm_set1_ps(1.0f);
+        const __m128 two = _mm_set1_ps(2.0f), iw = _mm_set1_ps(c->inv_w), ih = _mm_set1_ps(c->inv_h);
+
+        for (unsigned i = 0; i < LANES; i += 4) {
+                __m128 sx = _mm_mul_ps(_mm_sub_ps(_mm_mul_ps(_mm_mul_ps(two, _mm_loadu_ps(fx + i)), iw), one), hw);
+                __m128 sy = _mm_mul_ps(_mm_sub_ps(one, _mm_mul_ps(_mm_mul_ps(two, _mm_loadu_ps(fy + i)), ih)), hh);
+                __m128 d[3], len2 = _mm_setzero_ps(), inv;
+
+                for (unsigned k = 0; k < 3; k++) {
+                        d[k] = _mm_add_ps(_mm_add_ps(_mm_set1_ps(c->forward[k]), _mm_mul_ps(sx, _mm_set1_ps(c->right[k]))),
+                                          _mm_mul_ps(sy, _mm_set1_ps(c->up[k])));
+                        len2 = _mm_add_ps(len2, _mm_mul_ps(d[k], d[k]));
+                }
+                inv = _mm_div_ps(one, _mm_sqrt_ps(len2));
+                for (unsigned k = 0; k < 3; k++) {
+                        _mm_storeu_ps(&b->org[k][i], _mm_set1_ps(c->eye[k]));
+                        _mm_storeu_ps(&b->dir[k][i], _mm_mul_ps(d[k], inv));
+                }
+        }
+}
+
 static void camera_rays(const struct render_ctx *ctx, struct block *b, uint32_t s)
 {
         bool center = ctx->plan.spp == 1;
+        float fx[LANES], fy[LANES];
 
         for (unsigned i = 0; i < LANES; i++) {
-                float o[3], d[3], jx = 0.5f, jy = 0.5f;
+                float jx = 0.5f, jy = 0.5f;
 
-                if (!b->valid[i])
-                        continue;
-                if (b->need_rng)
+                if (b->valid[i] && b->need_rng)
                         b->rng[i] = rng_for(ctx->req->seed, (uint64_t)b->py[i] * ctx->plan.full_width + b->px[i], s);
-                if (!center) {
+                if (b->valid[i] && !center) {
                         jx = rng_next(&b->rng[i]);
                         jy = rng_next(&b->rng[i]);
                 }
-                camera_ray(&ctx->cam, (float)b->px[i] + jx, (float)b->py[i] + jy, o, d);
+                fx[i] = (float)b->px[i] + jx;
+                fy[i] = (float)b->py[i] + jy;
+        }
+        if (ctx->cam.projection == CAMERA_PINHOLE) {
+                pinhole_rays_sse(&ctx->cam, fx, fy, b);
+                return;
+        }
+        for (unsigned i = 0; i < LANES; i++) {
+                float o[3], d[3];
+
+                camera_ray(&ctx->cam, fx[i], fy[i], o, d);
                 for (unsigned k = 0; k < 3; k++) {
                         b->org[k][i] = o[k];
                         b->dir[k][i] = d[k];
