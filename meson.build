@@ -80,6 +80,7 @@ deps_spec = {
   'json-c' : ['>= 0.15', 'libjson-c-dev'],
   'assimp' : ['>= 5.0', 'libassimp-dev'],
   'libpng' : ['>= 1.6', 'libpng-dev'],
+  'nettle' : ['>= 3.4', 'nettle-dev'],
 }
 found = {}
 foreach name, spec : deps_spec
@@ -95,6 +96,7 @@ protobufc_dep = found['libprotobuf-c']
 jsonc_dep = found['json-c']
 assimp_dep = found['assimp']
 png_dep = found['libpng']
+nettle_dep = found['nettle']
 
 protoc_c = find_program('protoc-c', required : false)
 if not protoc_c.found()
@@ -111,6 +113,7 @@ summary({
   'json-c' : jsonc_dep.version(),
   'assimp (client only)' : assimp_dep.version(),
   'libpng' : png_dep.version(),
+  'nettle (SHA-256)' : nettle_dep.version(),
 }, section : 'Dependencies')
 
 # --- the parts ---------------------------------------------------------------

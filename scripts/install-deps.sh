@@ -9,6 +9,7 @@ build_pkgs=(
   gcc meson ninja-build pkg-config python3
   libembree-dev libopenexr-dev libmodbus-dev libsystemd-dev
   libprotobuf-c-dev protobuf-c-compiler libjson-c-dev libassimp-dev libpng-dev
+  nettle-dev              # SHA-256 of content-addressed scene ids
   libcgal-demo            # the biomedical meshes of the demo scenes (femur, ...)
 )
 test_pkgs=(
@@ -21,6 +22,8 @@ test_pkgs=(
   valgrind
   openssh-server openssh-client   # the SSH-forwarded socket test
   procps psmisc
+  python3-jsonschema      # docs/scene.schema.json checked against the loader
+  python3-matplotlib      # bench/report plots
 )
 
 pkgs=("${build_pkgs[@]}")
