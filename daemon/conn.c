@@ -49,6 +49,18 @@ static void reject(int fd, int code, const char *field, const char *msg)
                 log_debug("reject: %s", strerror(errno));
 }
 
+/* A send buffer of about two image chunks: a large image then moves in
+ * a few wakeups of each side instead of one per default-sized buffer
+ * (~200 KiB), which matters on a busy machine where every wakeup waits for
+ * the scheduler. Capped by net.core.wmem_max for unprivileged daemons. */
+static void set_sndbuf(int fd, uint32_t chunk)
+{
+        int want = (int)(chunk > (8u << 20) ? (16u << 20) : 2 * chunk);
+
+        if (setsockopt(fd, SOL_SOCKET, SO_SNDBUF, &want, sizeof(want)) < 0)
+                log_debug("SO_SNDBUF: %s", strerror(errno));
+}
+
 static void accept_one(struct server *s, int fd)
 {
         struct ucred cred;
@@ -81,6 +93,7 @@ static void accept_one(struct server *s, int fd)
                 close(fd);
                 return;
         }
+        set_sndbuf(fd, s->cfg.image_chunk_bytes);
         c->fd = fd;
         c->srv = s;
         c->id = ++s->next_conn_id;

@@ -130,6 +130,9 @@ static void inprocess_request(struct render_request *req, struct light_desc *lig
         req->limits.max_width = req->limits.max_height = 8192;
 }
 
+/* Output format of both paths: float/none (largest transfer) or half/zip. */
+static bool fmt_half;
+
 static double inprocess_once(struct scene *sc, unsigned size)
 {
         struct render_request req;
@@ -145,8 +148,8 @@ static double inprocess_once(struct scene *sc, unsigned size)
 
         inprocess_request(&req, &light, &mat, "phong", size);
         exr_write_options_default(&opts);
-        opts.pixel = EXR_OUT_FLOAT;
-        opts.compression = EXR_OUT_COMPRESSION_NONE;
+        opts.pixel = fmt_half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
+        opts.compression = fmt_half ? EXR_OUT_COMPRESSION_ZIP : EXR_OUT_COMPRESSION_NONE;
         t0 = tc_now_usec();
         r = render_run(sc, &req, NULL, &img, NULL, &err);
         if (r == 0)
@@ -159,6 +162,9 @@ static double inprocess_once(struct scene *sc, unsigned size)
         return (double)t0;
 }
 
+/* Daemon-side figures of the last render, for the breakdown. */
+static Brdfd__V1__RenderReport last_report;
+
 static double daemon_once(int fd, const char *scene_id, const char *model, unsigned size, uint64_t id,
                           size_t *ret_len)
 {
@@ -170,9 +176,13 @@ static double daemon_once(int fd, const char *scene_id, const char *model, unsig
         tc_render_init(&t, scene_id, model, 40, size, size);
         t.shading.evaluator = "exact";
         t.shading.normalization = "exact";
+        if (fmt_half) {
+                t.out.format = BRDFD__V1__PIXEL_FORMAT__PIXEL_HALF;
+                t.out.compression = "zip";
+        }
         t0 = tc_now_usec();
         tc_send_render(fd, id, &t);
-        img = tc_collect_image(fd, id, &len, NULL);
+        img = tc_collect_image_report(fd, id, &len, NULL, &last_report);
         t0 = tc_now_usec() - t0;
         free(img);
         if (ret_len)
@@ -204,7 +214,7 @@ static void bench_render(const char *sock, unsigned size, int reps)
         struct core_error err = { 0 };
         struct scene *sc = NULL;
         struct tc_mesh m;
-        double td[16], tl[16];
+        double td[16], tl[16], tr[16], te[16], tq[16], tt[16];
         size_t len = 0;
         int fd = tc_connect(sock);
         Env *r;
@@ -226,14 +236,23 @@ static void bench_render(const char *sock, unsigned size, int reps)
         inprocess_once(sc, size);
         for (int i = 0; i < reps; i++) {
                 td[i] = daemon_once(fd, id, "phong", size, 11 + i, &len);
+                tr[i] = (double)last_report.render_usec;
+                te[i] = (double)last_report.encode_usec;
+                tq[i] = (double)last_report.queue_usec;
+                tt[i] = (double)last_report.total_usec;
                 tl[i] = inprocess_once(sc, size);
         }
         {
                 double md = median(td, reps), ml = median(tl, reps);
 
-                printf("render %ux%u direct 1 spp float EXR (%zu bytes), median of %d: "
+                printf("render %ux%u direct 1 spp %s EXR (%zu bytes), median of %d: "
                        "daemon end to end %.1f ms, in-process %.1f ms, ratio %.3f\n",
-                       size, size, len, reps, md / 1000, ml / 1000, md / ml);
+                       size, size, fmt_half ? "half/zip" : "float/none", len, reps, md / 1000,
+                       ml / 1000, md / ml);
+                printf("  daemon side (medians): queue %.1f ms, render %.1f ms, encode %.1f ms, "
+                       "accepted -> RenderDone queued %.1f ms\n",
+                       median(tq, reps) / 1000, median(tr, reps) / 1000, median(te, reps) / 1000,
+                       median(tt, reps) / 1000);
         }
         scene_free(sc);
         render_device_free(dev);
@@ -309,9 +328,20 @@ int main(int argc, char **argv)
         }
         printf("brdfd-bench: %ld online CPUs\n", sysconf(_SC_NPROCESSORS_ONLN));
         bench_hello(d.sock, hellos);
+        fmt_half = false;
         bench_render(d.sock, size, reps);
+        fmt_half = true;
+        bench_render(d.sock, size, reps);
+        fmt_half = false;
         bench_cached(d.sock, tris, csize, reps);
-        daemon_stop(&d, 0, 60000);
+        {
+                int st = daemon_stop(&d, 0, 60000);
+
+                if (st != 0) {
+                        fprintf(stderr, "brdfd exited with status %d\n", st);
+                        daemon_dump_log(&d);
+                }
+        }
         daemon_cleanup(&d);
         return 0;
 }

@@ -8,5 +8,5 @@
 brdfd_bench = executable('brdfd-bench',
   files('bench_daemon.c', '../../tests/integration/tclient.c'),
   include_directories : include_directories('../../tests/integration'),
-  dependencies : [proto_dep, core_dep, m_dep])
+  dependencies : [proto_dep, core_dep, m_dep, thread_dep])
 benchmark('brdfd-bench', brdfd_bench, args : [brdfd_exe], timeout : 1200)

@@ -1,10 +1,10 @@
 # tests/integration: the real brdfd process over the real socket, driven by
 # a C test client on the framing library (raw frames, so broken ones too).
 tclient_lib = static_library('tclient', files('tclient.c'),
-  dependencies : [proto_dep, m_dep])
+  dependencies : [proto_dep, m_dep, thread_dep])
 tclient_dep = declare_dependency(link_with : tclient_lib,
   include_directories : include_directories('.'),
-  dependencies : [proto_dep, m_dep])
+  dependencies : [proto_dep, m_dep, thread_dep])
 
 integration_env = ['ASAN_OPTIONS=abort_on_error=1:detect_leaks=1',
                    'UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1']

@@ -4,6 +4,7 @@
 #include <fcntl.h>
 #include <math.h>
 #include <poll.h>
+#include <pthread.h>
 #include <signal.h>
 #include <stdlib.h>
 #include <string.h>
@@ -64,31 +65,113 @@ static int notify_open(struct daemon_proc *d, char *path, size_t len)
         return fd;
 }
 
-int daemon_wait_notify(struct daemon_proc *d, const char *what, int timeout_ms)
+/* The notify socket is read all the time by a thread, as systemd would:
+ * a unix datagram socket holds only a few unread messages, and a full one
+ * blocks the daemon's sd_notify(). Messages are kept for
+ * daemon_wait_notify(), which consumes them in order. */
+struct notify_log {
+        pthread_mutex_t lock;
+        pthread_cond_t cond;
+        pthread_t thread;
+        int fd;
+        bool stop;
+        char **msgs;
+        size_t n, cap, next;
+};
+
+static void *notify_drain(void *arg)
 {
-        uint64_t end = tc_now_usec() + (uint64_t)timeout_ms * 1000u;
+        struct notify_log *nl = arg;
         char buf[4096];
 
         for (;;) {
-                struct pollfd p = { .fd = d->notify_fd, .events = POLLIN };
-                int64_t left = (int64_t)(end - tc_now_usec()) / 1000;
-                int status;
+                struct pollfd p = { .fd = nl->fd, .events = POLLIN };
+                bool stop;
                 ssize_t n;
 
-                if (left <= 0)
-                        return -ETIMEDOUT;
-                if (poll(&p, 1, left > 200 ? 200 : (int)left) > 0) {
-                        n = recv(d->notify_fd, buf, sizeof(buf) - 1, 0);
-                        if (n > 0) {
-                                buf[n] = '\0';
-                                if (strstr(buf, what))
-                                        return 0;
-                        }
+                pthread_mutex_lock(&nl->lock);
+                stop = nl->stop;
+                pthread_mutex_unlock(&nl->lock);
+                if (stop)
+                        return NULL;
+                if (poll(&p, 1, 100) <= 0)
                         continue;
+                n = recv(nl->fd, buf, sizeof(buf) - 1, MSG_DONTWAIT);
+                if (n <= 0)
+                        continue;
+                buf[n] = '\0';
+                pthread_mutex_lock(&nl->lock);
+                if (nl->n == nl->cap) {
+                        size_t cap = nl->cap ? 2 * nl->cap : 64;
+                        char **m = realloc(nl->msgs, cap * sizeof(*m));
+
+                        if (m) {
+                                nl->msgs = m;
+                                nl->cap = cap;
+                        }
                 }
-                /* The 200 ms poll slices only exist to notice a daemon that
-                 * died before it said READY. */
-                if (waitpid(d->pid, &status, WNOHANG) == d->pid) {
+                if (nl->n < nl->cap)
+                        nl->msgs[nl->n++] = strdup(buf);
+                pthread_cond_broadcast(&nl->cond);
+                pthread_mutex_unlock(&nl->lock);
+        }
+}
+
+static struct notify_log *notify_log_start(int fd)
+{
+        struct notify_log *nl = calloc(1, sizeof(*nl));
+
+        pthread_mutex_init(&nl->lock, NULL);
+        pthread_cond_init(&nl->cond, NULL);
+        nl->fd = fd;
+        pthread_create(&nl->thread, NULL, notify_drain, nl);
+        return nl;
+}
+
+static void notify_log_stop(struct notify_log *nl)
+{
+        if (!nl)
+                return;
+        pthread_mutex_lock(&nl->lock);
+        nl->stop = true;
+        pthread_mutex_unlock(&nl->lock);
+        pthread_join(nl->thread, NULL);
+        for (size_t i = 0; i < nl->n; i++)
+                free(nl->msgs[i]);
+        free(nl->msgs);
+        pthread_cond_destroy(&nl->cond);
+        pthread_mutex_destroy(&nl->lock);
+        free(nl);
+}
+
+int daemon_wait_notify(struct daemon_proc *d, const char *what, int timeout_ms)
+{
+        uint64_t end = tc_now_usec() + (uint64_t)timeout_ms * 1000u;
+        struct notify_log *nl = d->nlog;
+
+        for (;;) {
+                struct timespec ts;
+                int status;
+
+                pthread_mutex_lock(&nl->lock);
+                while (nl->next < nl->n) {
+                        if (strstr(nl->msgs[nl->next++], what)) {
+                                pthread_mutex_unlock(&nl->lock);
+                                return 0;
+                        }
+                }
+                /* 200 ms slices only to notice a daemon that died. */
+                clock_gettime(CLOCK_REALTIME, &ts);
+                ts.tv_nsec += 200000000;
+                if (ts.tv_nsec >= 1000000000) {
+                        ts.tv_sec++;
+                        ts.tv_nsec -= 1000000000;
+                }
+                pthread_cond_timedwait(&nl->cond, &nl->lock, &ts);
+                pthread_mutex_unlock(&nl->lock);
+                if (tc_now_usec() >= end)
+                        return -ETIMEDOUT;
+                if (d->pid > 0 && waitpid(d->pid, &status, WNOHANG) == d->pid) {
                         d->pid = 0;
                         return -ECHILD;
                 }
@@ -116,6 +199,7 @@ int daemon_start(struct daemon_proc *d, const char *conf_text, const char *const
         d->notify_fd = notify_open(d, notify_path, sizeof(notify_path));
         if (d->notify_fd < 0)
                 return d->notify_fd;
+        d->nlog = notify_log_start(d->notify_fd);
         argv[n++] = brdfd_path;
         argv[n++] = "--socket";
         argv[n++] = d->sock;
@@ -194,6 +278,8 @@ void daemon_cleanup(struct daemon_proc *d)
                 daemon_stop(d, SIGKILL, 10000);
         if (tc_failures)
                 daemon_dump_log(d);
+        notify_log_stop(d->nlog);
+        d->nlog = NULL;
         if (d->notify_fd > 0)
                 close(d->notify_fd);
         /* TC_KEEP=1 keeps the directory (daemon log) for debugging. */
@@ -533,6 +619,12 @@ int tc_send_render(int fd, uint64_t id, struct tc_render *t)
 
 uint8_t *tc_collect_image(int fd, uint64_t id, size_t *ret_len, unsigned *ret_progress)
 {
+        return tc_collect_image_report(fd, id, ret_len, ret_progress, NULL);
+}
+
+uint8_t *tc_collect_image_report(int fd, uint64_t id, size_t *ret_len, unsigned *ret_progress,
+                                 Brdfd__V1__RenderReport *ret_report)
+{
         uint8_t *img = NULL;
         size_t total = 0, have = 0;
         unsigned progress = 0;
@@ -570,6 +662,11 @@ uint8_t *tc_collect_image(int fd, uint64_t id, size_t *ret_len, unsigned *ret_pr
                         have += e->image_chunk->data.len;
                         break;
                 case BRDFD__V1__ENVELOPE__BODY_RENDER_DONE:
+                        if (ret_report && e->render_done->report) {
+                                *ret_report = *e->render_done->report;
+                                ret_report->base.unknown_fields = NULL;
+                                ret_report->base.n_unknown_fields = 0;
+                        }
                         frame_envelope_free(e);
                         if (ret_progress)
                                 *ret_progress = progress;

@@ -25,6 +25,8 @@ extern int tc_failures;
 
 typedef Brdfd__V1__Envelope Env;
 
+struct notify_log;
+
 struct daemon_proc {
         pid_t pid;
         char dir[128];       /* temporary directory */
@@ -32,6 +34,7 @@ struct daemon_proc {
         char conf[192];      /* config file path */
         char log[192];       /* daemon stderr */
         int notify_fd;       /* our NOTIFY_SOCKET */
+        struct notify_log *nlog; /* drained by a thread, like systemd does */
 };
 
 /* Starts brdfd (path in argv[1] of the test, see tc_brdfd_path) with
@@ -108,6 +111,9 @@ int tc_send_render(int fd, uint64_t id, struct tc_render *t);
 /* Collects a whole render: returns the EXR bytes (malloc'ed) or NULL;
  * *ret_progress counts Progress frames. */
 uint8_t *tc_collect_image(int fd, uint64_t id, size_t *ret_len, unsigned *ret_progress);
+/* Same, also copying RenderDone's report (daemon-side timings). */
+uint8_t *tc_collect_image_report(int fd, uint64_t id, size_t *ret_len, unsigned *ret_progress,
+                                 Brdfd__V1__RenderReport *ret_report);
 
 uint64_t tc_now_usec(void);
 
