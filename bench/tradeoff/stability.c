@@ -162,6 +162,7 @@ static struct json_object *param_row(const struct param_case *pc)
 struct geo_acc {
         long evals, nonfinite, negative, samples, sample_edom, sample_bad;
         long edom_u[4]; /* refused draws per u triple */
+        long edom_model[BRDF_MODEL_COUNT];
         double spec_fcos_min, spec_fcos_max, f_spec_max, diffuse_max, pdf_max;
         double batch_diff, mirror_dev;
 };
@@ -245,6 +246,7 @@ static void sample_check(const struct brdf_material *m, const struct geo_case *g
                 if (r == -EDOM) {
                         a->sample_edom++;
                         a->edom_u[i]++;
+                        a->edom_model[m->p.model]++;
                         continue;
                 }
                 bad =
@@ -346,6 +348,10 @@ static struct json_object *geo_row(const struct geo_case *g)
                 for (int i = 0; i < 4; i++)
                         json_object_array_add(eu, json_object_new_int64(a.edom_u[i]));
                 json_object_object_add(o, "sample_edom_per_u", eu);
+                eu = json_object_new_object();
+                for (int k = 0; k < BRDF_MODEL_COUNT; k++)
+                        json_object_object_add(eu, brdf_model_name(k), json_object_new_int64(a.edom_model[k]));
+                json_object_object_add(o, "sample_edom_per_model", eu);
         }
         json_object_object_add(o, "v_above", json_object_new_boolean(v_above(g)));
         json_object_object_add(o, "pdf_max", tradeoff_num(a.pdf_max));
