@@ -6,6 +6,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/socket.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include "tclient.h"
@@ -112,6 +113,7 @@ static void test_fd_roundtrip(void)
         socketpair(AF_UNIX, SOCK_STREAM, 0, sv);
         CHECK(frame_send(sv[0], &env, 100000) == -EMSGSIZE, "send refuses > max_payload");
         if (fork() == 0) {
+                close(sv[1]); /* else the write never sees the reader go */
                 frame_send(sv[0], &env, FRAME_MAX_DEFAULT);
                 _exit(0);
         }
@@ -120,6 +122,7 @@ static void test_fd_roundtrip(void)
         close(sv[1]);
         socketpair(AF_UNIX, SOCK_STREAM, 0, sv);
         if (fork() == 0) {
+                close(sv[1]); /* else the write never sees the reader go */
                 frame_send(sv[0], &env, FRAME_MAX_DEFAULT);
                 _exit(0);
         }
@@ -130,6 +133,8 @@ static void test_fd_roundtrip(void)
               "300 kB chunk round trip");
         frame_envelope_free(got);
         close(sv[0]);
+        while (wait(NULL) > 0)
+                ;
         /* EOF mid-frame. */
         {
                 uint8_t hdr[6] = { 0, 0, 0, 50, 8, 1 };

@@ -298,6 +298,32 @@ static void test_render_models(void)
         close(fd);
 }
 
+/* Many clients at once rendering the one cached scene, each with its own
+ * lighting model, all pipelined before any reply is read. */
+static void test_many_clients_render(void)
+{
+        static const char *const models[] = { "phong", "phong-modified", "blinn", "blinn-modified",
+                                              "blinn-ndf", "blinn-heightfield" };
+        enum { N = 12 };
+        struct tc_render t[N];
+        int fds[N], ok = 0;
+
+        for (int i = 0; i < N; i++) {
+                fds[i] = connect_hello();
+                tc_render_init(&t[i], scene_id, models[i % 6], 8 + 4 * i, 24, 24);
+                tc_send_render(fds[i], 1000 + i, &t[i]);
+        }
+        for (int i = 0; i < N; i++) {
+                size_t len = 0;
+                uint8_t *img = tc_collect_image(fds[i], 1000 + i, &len, NULL);
+
+                ok += img != NULL && len > 0;
+                free(img);
+                close(fds[i]);
+        }
+        CHECK(ok == N, "%d of %d concurrent clients got their image", ok, N);
+}
+
 static void test_compare(void)
 {
         Brdfd__V1__CompareRequest cmp = BRDFD__V1__COMPARE_REQUEST__INIT;
@@ -767,6 +793,7 @@ int main(int argc, char **argv)
         test_upload();
         if (scene_id[0]) {
                 test_render_models();
+                test_many_clients_render();
                 test_compare();
                 test_inline_and_drop();
                 test_cancel_disconnect();
