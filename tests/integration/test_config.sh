@@ -54,4 +54,11 @@ out=$("$brdfd" --config "$example" -o max_spp=77 --print-config | grep '^max_spp
 check "override wins over the file ($out)" test "$out" = "max_spp = 77"
 check "--help" bash -c "'$brdfd' --help > /dev/null"
 check "--version" bash -c "'$brdfd' --version | grep -q 'protocol 1'"
+# Journal-friendly levels: with JOURNAL_STREAM naming our stderr, lines
+# start with <N>; without it, with brdfd[level].
+"$brdfd" --config /dev/null --socket /nonexistent-dir/x.sock 2> "$tmp/plain.log"
+js=$(stat -c '%d:%i' "$tmp/journal.log" 2>/dev/null || { : > "$tmp/journal.log"; stat -c '%d:%i' "$tmp/journal.log"; })
+JOURNAL_STREAM=$js "$brdfd" --config /dev/null --socket /nonexistent-dir/x.sock 2>> "$tmp/journal.log"
+check "plain stderr: brdfd[err] prefix" grep -q '^brdfd\[err\]: socket_path' "$tmp/plain.log"
+check "journal stderr: <3> prefix" grep -q '^<3>socket_path' "$tmp/journal.log"
 exit $fail

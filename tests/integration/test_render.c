@@ -673,8 +673,10 @@ static void test_fairness(void)
         int order[8], n = 0, b_pos = -1;
 
         for (int i = 0; i < 4; i++) {
+                /* Long enough that b's request arrives while a's first
+                 * render still runs, even on a slow machine. */
                 tc_render_init(&t, scene_id, "phong", 40, 96, 96);
-                t.integ.spp = 8;
+                t.integ.spp = 64;
                 t.rr.no_image = true;
                 tc_send_render(a, 600 + i, &t);
         }
