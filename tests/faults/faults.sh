@@ -226,6 +226,10 @@ EOF
                         else
                                 verdict="accepted and the image is broken or not finite"
                         fi
+                elif grep -q "Sanitizer\|runtime error" "$errf"; then
+                        # ASan's exit code is 1 too: a sanitizer report is
+                        # never an acceptable answer.
+                        verdict="sanitizer report: $(grep -m1 "Sanitizer\|runtime error" "$errf")"
                 elif [ $rc -ne 4 ] && [ $rc -ne 1 ]; then
                         verdict="exit $rc (want 4 or 1): $(head -c 300 "$errf")"
                 elif ! grep -q -- "$b\|meshes\[0\]\|empty\|triangles" "$errf"; then

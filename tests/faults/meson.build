@@ -5,8 +5,11 @@
 #   faults.sh     brdfctl end to end: daemon SIGKILLed and restarted on the
 #                 same socket, unwritable output, full disk (tmpfs), broken
 #                 mesh files
+# tests/lsan.supp (third-party leaks only, e.g. assimp's importer on broken
+# files) also when meson test runs without scripts/test.sh.
 faults_env = ['ASAN_OPTIONS=abort_on_error=1:detect_leaks=1',
-              'UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1']
+              'UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1',
+              'LSAN_OPTIONS=suppressions=' + meson.project_source_root() / 'tests' / 'lsan.supp' + ':print_suppressions=0']
 
 if is_variable('brdfd_exe') and is_variable('tclient_dep')
   test('faults-raw',
