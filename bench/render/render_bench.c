@@ -7,7 +7,7 @@
  * Every figure is measured: each configuration is rendered once to warm
  * up and then --frames times; the table gives the mean (and min) frame
  * time and rays per second over the rendering (render_run's trace time).
- * Meshes: Debian's libcgal-dev sample data (bunny00.off, 75408 triangles,
+ * Meshes: Debian libcgal-demo sample data (/usr/share/doc/libcgal-dev/data.tar.gz) (bunny00.off, 75408 triangles,
  * for the comparison with Embree's viewer; femur.off, 7798 triangles,
  * subdivided for the triangle-count series), normalized to [-1, 1], extracted
  * to $BENCH_DATA_DIR (default /tmp/brdfd-bench-data). */
@@ -279,7 +279,7 @@ static void section_scaling(const struct opts *o, const struct rmesh *bunny)
         printf("scaling with triangle count (femur.off subdivided; bunny00 x16; %ux%u, cs16, 1 light):\n", o->width,
                o->height);
         if (load_mesh("femur.off", &fem) < 0) {
-                printf("  femur.off unavailable (libcgal-dev data), skipped\n");
+                printf("  femur.off unavailable (libcgal-demo data), skipped\n");
                 return;
         }
         /* The femur is long and thin: look along its shortest axis with the
@@ -405,7 +405,7 @@ int main(int argc, char **argv)
                 return 1;
         }
         if (load_mesh(o.mesh, &bunny) < 0) {
-                fprintf(stderr, "render-bench: cannot read %s (install libcgal-dev for its sample data, or pass --mesh)\n",
+                fprintf(stderr, "render-bench: cannot read %s (install libcgal-demo for its sample data, or pass --mesh)\n",
                         o.mesh);
                 return 77;
         }

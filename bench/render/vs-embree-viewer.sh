@@ -22,7 +22,7 @@ trap 'rm -rf "$dir"' EXIT
 view="0.6 0.4 3 0 0 0 40"
 
 "$bench" --write-obj "$dir/bunny.obj" --section none >/dev/null
-echo "mesh: bunny00.off (libcgal-dev), ${size}x${size}, $threads threads, view eye (0.6 0.4 3) -> (0 0 0), fov 40"
+echo "mesh: bunny00.off (libcgal-demo), ${size}x${size}, $threads threads, view eye (0.6 0.4 3) -> (0 0 0), fov 40"
 echo "cpu: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), load: $(cut -d' ' -f1-3 /proc/loadavg)"
 i=1
 sum_v=0

@@ -51,7 +51,7 @@ void rmesh_subdivide(struct rmesh *m);
 void rmesh_normalize(struct rmesh *m);
 /* OFF reader (triangles; polygons fanned). Returns 0 or -errno. */
 int rmesh_read_off(const char *path, struct rmesh *m);
-/* Extracts data/meshes/<name> from libcgal-dev's data.tar.gz into dir and
+/* Extracts data/meshes/<name> from libcgal-demo's data.tar.gz into dir and
  * returns the path in buf; -ENOENT when unavailable. */
 int rmesh_cgal_path(const char *name, const char *dir, char *buf, size_t len);
 
