@@ -160,21 +160,39 @@ static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *
                 case BRDFD__V1__LIGHT_KIND__LIGHT_DIRECTIONAL:
                         d->type = LIGHT_DIRECTIONAL;
                         break;
+                case BRDFD__V1__LIGHT_KIND__LIGHT_SPOT:
+                        d->type = LIGHT_SPOT;
+                        break;
+                case BRDFD__V1__LIGHT_KIND__LIGHT_RECT:
+                        d->type = LIGHT_RECT;
+                        break;
+                case BRDFD__V1__LIGHT_KIND__LIGHT_ENVIRONMENT:
+                        d->type = LIGHT_ENVIRONMENT;
+                        break;
                 default:
                         return fail(err, E_ARG, "render.lights.kind",
-                                    "%s.lights[%zu].kind: must be LIGHT_POINT or LIGHT_DIRECTIONAL, got %d",
-                                    prefix, i, (int)l->kind);
+                                    "%s.lights[%zu].kind: unknown light kind %d", prefix, i,
+                                    (int)l->kind);
                 }
+                if (!isfinite(l->spot_inner_deg) || !isfinite(l->spot_outer_deg))
+                        return fail(err, E_ARG, "render.lights.spot_inner_deg",
+                                    "%s.lights[%zu].spot_inner_deg/spot_outer_deg: not finite", prefix, i);
+                /* Ranges (inner <= outer < 90, non-degenerate rect) are
+                 * checked by the render core, which names the field. */
+                d->spot_inner_deg = (float)l->spot_inner_deg;
+                d->spot_outer_deg = (float)l->spot_outer_deg;
                 if (get_vec(l->position, d->position) < 0 || get_vec(l->direction, d->direction) < 0 ||
+                    get_vec(l->rect_u, d->rect_u) < 0 || get_vec(l->rect_v, d->rect_v) < 0 ||
                     get_color(l->intensity, d->color) < 0)
                         return fail(err, E_ARG, "render.lights",
                                     "%s.lights[%zu]: position/direction/intensity must be finite (intensity >= 0)",
                                     prefix, i);
-                if (d->type == LIGHT_DIRECTIONAL && !l->direction)
+                if ((d->type == LIGHT_DIRECTIONAL || d->type == LIGHT_SPOT) && !l->direction)
                         return fail(err, E_ARG, "render.lights.direction",
-                                    "%s.lights[%zu].direction: required for LIGHT_DIRECTIONAL", prefix, i);
+                                    "%s.lights[%zu].direction: required for LIGHT_DIRECTIONAL and LIGHT_SPOT",
+                                    prefix, i);
                 d->intensity = 1.0f;
-                d->casts_shadows = true;
+                d->casts_shadows = !l->no_shadows;
         }
         r->req.lights = r->lights;
         r->req.light_count = (uint32_t)rr->n_lights;

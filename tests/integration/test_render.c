@@ -537,6 +537,35 @@ static void test_limits(void)
         tc_render_init(&t, scene_id, "phong", 40, 16, 16);
         t.lpos.x = NAN;
         expect_render_error(fd, 513, &t, EC(INVALID_ARGUMENT), "lights[0]");
+        /* Spot and environment lights render; a spot with inner > outer is
+         * refused by the render core, naming the light. */
+        {
+                Brdfd__V1__Vec3 dir = BRDFD__V1__VEC3__INIT;
+                uint8_t *img;
+                size_t len;
+
+                dir.z = -1;
+                tc_render_init(&t, scene_id, "blinn", 40, 16, 16);
+                t.light.kind = BRDFD__V1__LIGHT_KIND__LIGHT_SPOT;
+                t.light.direction = &dir;
+                t.light.spot_inner_deg = 20;
+                t.light.spot_outer_deg = 30;
+                tc_send_render(fd, 510, &t);
+                img = tc_collect_image(fd, 510, &len, NULL);
+                CHECK(img != NULL, "spot light render");
+                free(img);
+                t.light.spot_inner_deg = 40;
+                expect_render_error(fd, 509, &t, EC(INVALID_ARGUMENT), "lights[0]");
+                tc_render_init(&t, scene_id, "blinn", 40, 16, 16);
+                t.light.kind = BRDFD__V1__LIGHT_KIND__LIGHT_ENVIRONMENT;
+                t.light.no_shadows = true;
+                tc_send_render(fd, 508, &t);
+                img = tc_collect_image(fd, 508, &len, NULL);
+                CHECK(img != NULL, "environment light render");
+                free(img);
+                t.light.kind = 77;
+                expect_render_error(fd, 507, &t, EC(INVALID_ARGUMENT), "lights[0].kind");
+        }
         tc_render_init(&t, scene_id, "phong", 40, 16, 16);
         t.cam.fov_deg = 180;
         expect_render_error(fd, 514, &t, EC(INVALID_ARGUMENT), "camera.fov_deg");
