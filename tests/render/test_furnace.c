@@ -246,6 +246,48 @@ static void test_unnormalized(const struct scene *s)
         image_free(cmp);
 }
 
+/* A real biomedical mesh (libcgal-demo's femur.off, 7798 triangles; the
+ * test is skipped without it): bounded in the furnace like the bowl. */
+static void test_femur(void)
+{
+        struct light_desc env = { .type = LIGHT_ENVIRONMENT, .color = { 1, 1, 1 }, .intensity = 1, .casts_shadows = true };
+        struct brdf_params p = { BRDF_BLINN, BRDF_EVAL_CS16, BRDF_NORM_EXACT, 20, { 0.4f, 0.4f, 0.4f }, { 0.6f, 0.6f, 0.6f } };
+        struct scene_mesh_desc md;
+        struct scene_desc d = { .meshes = &md, .mesh_count = 1 };
+        struct scene_stats st;
+        struct scene *s;
+        struct rmesh m;
+        struct core_error err;
+        struct image *img;
+        char path[512];
+        double sigma, maxv = 0;
+        unsigned px = 0;
+
+        if (rmesh_cgal_path("femur.off", "cgal-data", path, sizeof(path)) < 0 || rmesh_read_off(path, &m) < 0) {
+                printf("furnace femur: femur.off unavailable (libcgal-demo), skipped\n");
+                return;
+        }
+        rmesh_normalize(&m);
+        md = (struct scene_mesh_desc){ m.pos, m.idx, NULL, m.nv, m.nt, 0 };
+        REQUIRE(scene_create(dev, &d, NULL, &s, &st, &err) == 0, "%s", err.msg);
+        sigma = render_pair(s, &p, &env, 64, &img);
+        for (size_t i = 0; i < (size_t)RES * RES; i++) {
+                const float *q = img->layers[IMAGE_LAYER_BEAUTY] + 4 * i;
+
+                if (q[3] < 1)
+                        continue;
+                maxv = fmax(maxv, q[0]);
+                px++;
+        }
+        printf("furnace femur  %u triangles (%llu degenerate dropped): %u px, sigma %.4f, max %.4f\n", m.nt,
+               (unsigned long long)st.triangles_degenerate, px, sigma, maxv);
+        CHECK(px > 20, "femur visible");
+        CHECK(maxv <= 1 + 5 * sigma + 1e-3, "femur exceeds the environment: %.4f", maxv);
+        image_free(img);
+        scene_free(s);
+        rmesh_free(&m);
+}
+
 int main(void)
 {
         float sphere[4] = { 0, 0, 0, 1 };
@@ -269,6 +311,7 @@ int main(void)
         test_bowl(sbowl, BRDF_BLINN_HEIGHTFIELD);
         test_bowl(sbowl, BRDF_PHONG);
         test_unnormalized(ssph);
+        test_femur();
         scene_free(ssph);
         scene_free(sbowl);
         rmesh_free(&bowl);
