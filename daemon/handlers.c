@@ -408,6 +408,15 @@ void handle_envelope(struct conn *c, BrdfEnvelope *env)
                                 "%s before hello: the first request must be Hello", frame_body_name(bc));
                 return;
         }
+        if (c->srv->draining && (bc == BRDFD__V1__ENVELOPE__BODY_UPLOAD_CHUNK ||
+                                 bc == BRDFD__V1__ENVELOPE__BODY_UPLOAD_END)) {
+                /* One error ends an upload caught by the drain; the rest of
+                 * its chunks are dropped quietly. */
+                if (upload_skipped(c, id))
+                        return;
+                if (c->upload && c->upload_id == id)
+                        abort_upload(c, id);
+        }
         if (c->srv->draining && bc != BRDFD__V1__ENVELOPE__BODY_HELLO &&
             bc != BRDFD__V1__ENVELOPE__BODY_STATS && bc != BRDFD__V1__ENVELOPE__BODY_HEALTH &&
             bc != BRDFD__V1__ENVELOPE__BODY_CANCEL) {
