@@ -6,6 +6,7 @@
 #include <pwd.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -284,6 +285,42 @@ static void test_peercred(void)
         daemon_cleanup(&d);
 }
 
+/* max_clients, idle_timeout_ms and the socket's mode, on a daemon of
+ * their own. */
+static void test_connection_limits(void)
+{
+        struct daemon_proc d;
+        struct stat st;
+        int fds[3], extra;
+        uint64_t t0;
+
+        CHECK(daemon_start(&d, "max_clients = 3\nidle_timeout_ms = 700\n", NULL) == 0, "start");
+        CHECK(stat(d.sock, &st) == 0 && (st.st_mode & 0777) == 0660 && S_ISSOCK(st.st_mode),
+              "socket mode %o", (unsigned)(st.st_mode & 0777));
+        for (int i = 0; i < 3; i++) {
+                fds[i] = tc_connect(d.sock);
+                CHECK(fds[i] >= 0 && tc_hello(fds[i]), "client %d", i);
+        }
+        t0 = tc_now_usec(); /* the last byte from client 2 was just before */
+        extra = tc_connect(d.sock);
+        CHECK(extra >= 0 && tc_expect_error(extra, 0, EC(BUSY), "max_clients"), "4th client refused");
+        CHECK(tc_wait_closed(extra, 10000), "4th client closed");
+        close(extra);
+        /* Idle connections are closed after idle_timeout_ms, not before. */
+        for (int i = 0; i < 3; i++) {
+                CHECK(tc_wait_closed(fds[i], 30000), "idle client %d closed", i);
+                close(fds[i]);
+        }
+        CHECK(tc_now_usec() - t0 >= 600000, "idle close after %llu us",
+              (unsigned long long)(tc_now_usec() - t0));
+        /* Room again. */
+        fds[0] = tc_connect(d.sock);
+        CHECK(fds[0] >= 0 && tc_hello(fds[0]), "new client after idle ones left");
+        close(fds[0]);
+        CHECK(daemon_stop(&d, 0, 60000) == 0, "exit");
+        daemon_cleanup(&d);
+}
+
 int main(int argc, char **argv)
 {
         struct daemon_proc d;
@@ -305,6 +342,7 @@ int main(int argc, char **argv)
         CHECK(daemon_stop(&d, 0, 60000) == 0, "clean exit on SIGTERM");
         daemon_cleanup(&d);
         test_peercred();
+        test_connection_limits();
         fprintf(stderr, "%s: %d failure(s)\n", argv[0], tc_failures);
         return tc_failures ? 1 : 0;
 }
