@@ -11,8 +11,14 @@ secs=${FUZZ_SECONDS:-60}
 # Undefined behaviour is a crash, not a log line; leaks are crashes too.
 export UBSAN_OPTIONS=${UBSAN_OPTIONS:-halt_on_error=1:print_stacktrace=1}
 export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:abort_on_error=1}
-# Third-party leaks only (tests/fuzz/lsan.supp says which and why).
+# Third-party leaks only (tests/fuzz/lsan.supp says which and why). The
+# suppression matches libassimp.so on the allocation stack, which the fast
+# frame-pointer unwinder loses inside libstdc++: unwind fully where assimp
+# runs (slower, but a leak report must name its origin).
 export LSAN_OPTIONS=suppressions=$(dirname "$0")/lsan.supp:print_suppressions=0
+case $name in
+mesh | scene) ASAN_OPTIONS=$ASAN_OPTIONS:fast_unwind_on_malloc=0 ;;
+esac
 
 rm -rf "$out"
 mkdir -p "$out/corpus" "$out/crashes"
