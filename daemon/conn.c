@@ -326,12 +326,14 @@ static void conn_io(struct loop *l, int fd, unsigned events, void *data)
                         return;
                 conn_pump(c);
         }
-        if ((events & LOOP_READ) && !c->close_after_flush) {
-                long n = 0;
+        /* One read per wakeup (fairness between busy connections), and
+         * none while reading is paused: a readable event fetched in the
+         * same batch as the pause is stale, and a hangup shows up again
+         * once reading resumes. */
+        if ((events & LOOP_READ) && !c->close_after_flush &&
+            ((c->loop_mask & LOOP_READ) || conn_out_pending(c) == 0)) {
+                long n = frame_reader_fill(&c->rd, fd);
 
-                /* Once per wakeup: fairness between busy connections. */
-                if (c->loop_mask & LOOP_READ || conn_out_pending(c) == 0)
-                        n = frame_reader_fill(&c->rd, fd);
                 if (n == 0) {
                         conn_close(c, "peer closed");
                         return;
