@@ -8,7 +8,9 @@
 #include <string.h>
 #include <strings.h>
 #include <stdio.h>
+#include <fcntl.h>
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include <assimp/cimport.h>
 #include <assimp/postprocess.h>
@@ -167,8 +169,9 @@ static int check_positions(const struct brdfc_mesh *m, const char *what, struct 
 
 /* assimp repairs some broken input silently: JoinIdenticalVertices merges
  * a NaN vertex into a finite one (NaN compares false), and its OFF reader
- * clamps face indices. So positions are checked on the raw import, before
- * any post-processing, and OFF indices before assimp sees them. */
+ * clamps face indices. So positions and normals are checked on the raw
+ * import, before any post-processing, and OFF indices before assimp sees
+ * them. */
 static int check_raw(const struct aiScene *s, const char *name, struct core_error *err)
 {
         for (unsigned i = 0; i < s->mNumMeshes; i++) {
@@ -181,6 +184,17 @@ static int check_raw(const struct aiScene *s, const char *name, struct core_erro
                                 if (!isfinite(p[k]))
                                         return core_error_set(err, -EINVAL, "%s: mesh %u vertex %u: position is %s",
                                                               name, i, v, isnan(p[k]) ? "NaN" : "infinite");
+                }
+                /* A zero normal means "none given" (STL exporters write them)
+                 * and is replaced by a smooth one; a NaN or infinite one is a
+                 * broken file, and repairing it silently would hide that. */
+                for (unsigned v = 0; m->mNormals && v < m->mNumVertices; v++) {
+                        const float n[3] = { m->mNormals[v].x, m->mNormals[v].y, m->mNormals[v].z };
+
+                        for (int k = 0; k < 3; k++)
+                                if (!isfinite(n[k]))
+                                        return core_error_set(err, -EINVAL, "%s: mesh %u vertex %u: normal is %s",
+                                                              name, i, v, isnan(n[k]) ? "NaN" : "infinite");
                 }
                 for (unsigned f = 0; f < m->mNumFaces; f++)
                         for (unsigned k = 0; k < m->mFaces[f].mNumIndices; k++)
@@ -204,11 +218,55 @@ static char *off_line(FILE *f, char *buf, int size)
         return NULL;
 }
 
-/* OFF: header, "V F E", V vertex lines, F face lines "k i1 .. ik". */
-static int off_check_indices(const char *path, const char *name, struct core_error *err)
+/* A header count: decimal digits only (strtoull would take "-1" as 2^64-1
+ * and "0x10" as 16). Sets *end past the digits. */
+static int parse_count(const char *s, const char **end, uint64_t *ret)
+{
+        uint64_t v = 0;
+        const char *p = s;
+
+        for (; *p >= '0' && *p <= '9'; p++) {
+                if (v > (UINT64_MAX - 9) / 10)
+                        return -ERANGE;
+                v = 10 * v + (uint64_t)(*p - '0');
+        }
+        if (p == s)
+                return -EINVAL;
+        *end = p;
+        *ret = v;
+        return 0;
+}
+
+/* Header counts against the client's limits and the file size: assimp
+ * allocates what a header declares before it reads a byte of data, so a
+ * 30-byte file claiming 4e9 vertices would otherwise cost 64 GB. min_*
+ * are the fewest bytes one vertex / face can take in the file. */
+static int check_counts(const char *name, uint64_t nv, uint64_t nf, uint64_t min_v, uint64_t min_f,
+                        uint64_t data_bytes, struct core_error *err)
+{
+        if (nv > MESH_MAX_VERTICES)
+                return core_error_set(err, -E2BIG, "%s: header declares %llu vertices, more than the limit of %u",
+                                      name, (unsigned long long)nv, MESH_MAX_VERTICES);
+        if (nf > MESH_MAX_TRIANGLES)
+                return core_error_set(err, -E2BIG, "%s: header declares %llu faces, more than the limit of %u",
+                                      name, (unsigned long long)nf, MESH_MAX_TRIANGLES);
+        /* Both counts are below 2^25 and the minima below 2^12: no overflow. */
+        if (nv * min_v + nf * min_f > data_bytes)
+                return core_error_set(err, -EINVAL,
+                                      "%s: header declares %llu vertices and %llu faces, which need at least %llu bytes, but the file has only %llu",
+                                      name, (unsigned long long)nv, (unsigned long long)nf,
+                                      (unsigned long long)(nv * min_v + nf * min_f), (unsigned long long)data_bytes);
+        return 0;
+}
+
+/* OFF: header, "V F E", V vertex lines, F face lines "k i1 .. ik". Checks
+ * the counts, then the face indices (assimp's OFF reader clamps them). */
+static int off_check(const char *path, const char *name, struct core_error *err)
 {
         char buf[4096], *p, *end;
-        unsigned long nv, nf;
+        const char *q;
+        uint64_t nv, nf;
+        struct stat st;
         FILE *f = fopen(path, "re");
         int r = 0;
 
@@ -223,13 +281,20 @@ static int off_check_indices(const char *path, const char *name, struct core_err
                 if (!*p)
                         p = off_line(f, buf, sizeof(buf));
         }
-        if (!p || sscanf(p, "%lu %lu", &nv, &nf) != 2) {
+        if (!p || parse_count(p, &q, &nv) < 0 || !strchr(" \t", *q) ||
+            parse_count(q + strspn(q, " \t"), &q, &nf) < 0) {
                 fclose(f);
                 return 0; /* let assimp report what it makes of it */
         }
-        for (unsigned long v = 0; v < nv && off_line(f, buf, sizeof(buf)); v++)
+        /* The smallest vertex is "0 0 0\n" (6 bytes), the smallest face
+         * "3\n" (2, a bound: a real face is longer). The data follow a
+         * header of at least 4 bytes, so the whole file size bounds them
+         * with room for a last line without its newline. */
+        if (fstat(fileno(f), &st) == 0)
+                r = check_counts(name, nv, nf, 6, 2, (uint64_t)st.st_size, err);
+        for (uint64_t v = 0; r == 0 && v < nv && off_line(f, buf, sizeof(buf)); v++)
                 ;
-        for (unsigned long t = 0; r == 0 && t < nf && (p = off_line(f, buf, sizeof(buf))); t++) {
+        for (uint64_t t = 0; r == 0 && t < nf && (p = off_line(f, buf, sizeof(buf))); t++) {
                 unsigned long k = strtoul(p, &end, 10);
 
                 for (unsigned long j = 0; j < k && end != p; j++) {
@@ -238,11 +303,285 @@ static int off_check_indices(const char *path, const char *name, struct core_err
                         p = end;
                         ix = strtoul(p, &end, 10);
                         if (end != p && ix >= nv)
-                                r = core_error_set(err, -EINVAL, "%s: face %lu: index %lu out of range (%lu vertices)",
-                                                   name, t, ix, nv);
+                                r = core_error_set(err, -EINVAL, "%s: face %llu: index %lu out of range (%llu vertices)",
+                                                   name, (unsigned long long)t, ix, (unsigned long long)nv);
                 }
         }
         fclose(f);
+        return r;
+}
+
+/* ---- PLY header ----------------------------------------------------------
+ * assimp 5.2's PLY reader loops forever on some broken headers (a
+ * misspelt "element", a list with an unknown type: reliability finding 3),
+ * and it trusts element counts. So the header is checked strictly against
+ * the PLY grammar (Turk's ply.h: ply, format, then element / property /
+ * comment / obj_info lines up to end_header) before assimp sees the file. */
+
+/* The whole header must fit here; real headers are a few hundred bytes. */
+#define PLY_HEADER_MAX 65536
+#define PLY_MAX_ELEMENTS 64
+#define PLY_MAX_TOKENS 6
+
+enum ply_format { PLY_NONE, PLY_ASCII, PLY_BINARY };
+
+struct ply_element {
+        char name[32];
+        uint64_t count;
+        unsigned n_props;
+        /* Fewest bytes one entry takes: binary, the scalar sizes plus each
+         * list's count; ASCII, one digit and a separator per property. */
+        uint64_t min_bytes;
+};
+
+struct ply_header {
+        enum ply_format format;
+        unsigned n_elements;
+        struct ply_element el[PLY_MAX_ELEMENTS];
+        size_t length; /* bytes up to and including end_header's newline */
+};
+
+/* Size in bytes of a PLY scalar type, 0 for an unknown name. */
+static unsigned ply_type_size(const char *t)
+{
+        static const struct {
+                const char *name;
+                unsigned size;
+        } types[] = {
+                { "char", 1 },   { "uchar", 1 },  { "int8", 1 },   { "uint8", 1 },    { "short", 2 },
+                { "ushort", 2 }, { "int16", 2 },  { "uint16", 2 }, { "int", 4 },      { "uint", 4 },
+                { "int32", 4 },  { "uint32", 4 }, { "float", 4 },  { "float32", 4 },  { "double", 8 },
+                { "float64", 8 },
+        };
+
+        for (size_t i = 0; i < sizeof(types) / sizeof(types[0]); i++)
+                if (strcmp(t, types[i].name) == 0)
+                        return types[i].size;
+        return 0;
+}
+
+/* Splits line in place at blanks; returns the number of tokens, at most
+ * PLY_MAX_TOKENS + 1 (more than any valid line has). */
+static int ply_split(char *line, char *tok[PLY_MAX_TOKENS + 1])
+{
+        char *save = NULL;
+        int n = 0;
+
+        for (char *p = strtok_r(line, " \t", &save); p && n <= PLY_MAX_TOKENS; p = strtok_r(NULL, " \t", &save))
+                tok[n++] = p;
+        return n;
+}
+
+static int ply_format_line(struct ply_header *h, char **tok, int n, const char *where,
+                           struct core_error *err)
+{
+        if (h->format != PLY_NONE)
+                return core_error_set(err, -EINVAL, "%s: a second format line", where);
+        if (n != 3 || strcmp(tok[2], "1.0") != 0)
+                return core_error_set(err, -EINVAL, "%s: want \"format <ascii|binary_little_endian|binary_big_endian> 1.0\"",
+                                      where);
+        if (strcmp(tok[1], "ascii") == 0)
+                h->format = PLY_ASCII;
+        else if (strcmp(tok[1], "binary_little_endian") == 0 || strcmp(tok[1], "binary_big_endian") == 0)
+                h->format = PLY_BINARY;
+        else
+                return core_error_set(err, -EINVAL, "%s: unknown format \"%.32s\"", where, tok[1]);
+        return 0;
+}
+
+static int ply_element_line(struct ply_header *h, char **tok, int n, const char *where,
+                            struct core_error *err)
+{
+        struct ply_element *e;
+        const char *end;
+
+        if (h->format == PLY_NONE)
+                return core_error_set(err, -EINVAL, "%s: element before the format line", where);
+        if (n != 3)
+                return core_error_set(err, -EINVAL, "%s: want \"element <name> <count>\"", where);
+        if (h->n_elements == PLY_MAX_ELEMENTS)
+                return core_error_set(err, -E2BIG, "%s: more than %d elements", where, PLY_MAX_ELEMENTS);
+        e = &h->el[h->n_elements];
+        if (parse_count(tok[2], &end, &e->count) < 0 || *end)
+                return core_error_set(err, -EINVAL, "%s: element %.32s: count \"%.32s\" is not a number", where,
+                                      tok[1], tok[2]);
+        snprintf(e->name, sizeof(e->name), "%s", tok[1]);
+        e->n_props = 0;
+        e->min_bytes = 0;
+        h->n_elements++;
+        return 0;
+}
+
+static int ply_property_line(struct ply_header *h, char **tok, int n, const char *where,
+                             struct core_error *err)
+{
+        struct ply_element *e;
+        unsigned size;
+
+        if (h->n_elements == 0)
+                return core_error_set(err, -EINVAL, "%s: property before any element", where);
+        e = &h->el[h->n_elements - 1];
+        if (n == 5 && strcmp(tok[1], "list") == 0) {
+                size = ply_type_size(tok[2]);
+                if (size == 0 || strcmp(tok[2], "float") == 0 || strcmp(tok[2], "double") == 0 ||
+                    strcmp(tok[2], "float32") == 0 || strcmp(tok[2], "float64") == 0)
+                        return core_error_set(err, -EINVAL, "%s: list count type \"%.32s\" is not an integer type",
+                                              where, tok[2]);
+                if (ply_type_size(tok[3]) == 0)
+                        return core_error_set(err, -EINVAL, "%s: unknown list item type \"%.32s\"", where, tok[3]);
+        } else if (n == 3) {
+                size = ply_type_size(tok[1]);
+                if (size == 0)
+                        return core_error_set(err, -EINVAL, "%s: unknown property type \"%.32s\"", where, tok[1]);
+        } else {
+                return core_error_set(err, -EINVAL,
+                                      "%s: want \"property <type> <name>\" or \"property list <type> <type> <name>\"",
+                                      where);
+        }
+        e->n_props++;
+        e->min_bytes += h->format == PLY_BINARY ? size : 2;
+        return 0;
+}
+
+/* One header line (without its newline); *done at end_header. */
+static int ply_line(struct ply_header *h, char *line, size_t len, unsigned lineno, bool *done,
+                    const char *name, struct core_error *err)
+{
+        char *tok[PLY_MAX_TOKENS + 1], where[96];
+        int n;
+
+        snprintf(where, sizeof(where), "%.60s: PLY header line %u", name, lineno);
+        /* By length: a NUL byte must not end the line early. */
+        for (const char *p = line; p < line + len; p++)
+                if ((unsigned char)*p < 0x20 && *p != '\t')
+                        return core_error_set(err, -EINVAL, "%s: byte 0x%02x is not text", where, (unsigned char)*p);
+                else if ((unsigned char)*p >= 0x7f)
+                        return core_error_set(err, -EINVAL, "%s: byte 0x%02x is not ASCII text", where,
+                                              (unsigned char)*p);
+        if (lineno == 1)
+                return strcmp(line, "ply") == 0 ? 0 : core_error_set(err, -EINVAL, "%s: want \"ply\"", where);
+        if (strncmp(line, "comment", 7) == 0 && (!line[7] || line[7] == ' ' || line[7] == '\t'))
+                return 0;
+        if (strncmp(line, "obj_info", 8) == 0 && (!line[8] || line[8] == ' ' || line[8] == '\t'))
+                return 0;
+        n = ply_split(line, tok);
+        if (n == 0)
+                return core_error_set(err, -EINVAL, "%s: blank line", where);
+        if (strcmp(tok[0], "format") == 0)
+                return ply_format_line(h, tok, n, where, err);
+        if (strcmp(tok[0], "element") == 0)
+                return ply_element_line(h, tok, n, where, err);
+        if (strcmp(tok[0], "property") == 0)
+                return ply_property_line(h, tok, n, where, err);
+        if (strcmp(tok[0], "end_header") == 0 && n == 1) {
+                if (h->format == PLY_NONE)
+                        return core_error_set(err, -EINVAL, "%s: end_header without a format line", where);
+                *done = true;
+                return 0;
+        }
+        return core_error_set(err, -EINVAL, "%s: unknown keyword \"%.32s\"", where, tok[0]);
+}
+
+/* Parses the header in buf (len bytes, NUL-terminated by the caller). */
+static int ply_parse(char *buf, size_t len, const char *name, struct ply_header *h,
+                     struct core_error *err)
+{
+        unsigned lineno = 0;
+        bool done = false;
+        char *line = buf;
+        int r;
+
+        memset(h, 0, sizeof(*h));
+        while (!done) {
+                char *nl = memchr(line, '\n', len - (size_t)(line - buf));
+
+                if (!nl)
+                        return core_error_set(err, -EINVAL, "%s: PLY header has no end_header in its first %d bytes",
+                                              name, PLY_HEADER_MAX);
+                size_t n = (size_t)(nl - line);
+
+                /* CRLF headers are common (Windows exporters). */
+                if (n > 0 && line[n - 1] == '\r')
+                        n--;
+                line[n] = '\0';
+                r = ply_line(h, line, n, ++lineno, &done, name, err);
+                if (r < 0)
+                        return r;
+                line = nl + 1;
+        }
+        h->length = (size_t)(line - buf);
+        return 0;
+}
+
+/* Every element's count against the data that follow the header; vertex
+ * and face counts against the client's limits. */
+static int ply_check_sizes(const struct ply_header *h, uint64_t file_size, const char *name,
+                           struct core_error *err)
+{
+        uint64_t left = file_size - h->length, nv = 0, nf = 0;
+        /* ASCII: the last value may lack its separator. */
+        uint64_t need = 0, slack = h->format == PLY_ASCII ? 1 : 0;
+
+        for (unsigned i = 0; i < h->n_elements; i++) {
+                const struct ply_element *e = &h->el[i];
+
+                if (e->count == 0)
+                        continue;
+                if (e->n_props == 0)
+                        return core_error_set(err, -EINVAL, "%s: PLY element %s: %llu entries with no properties",
+                                              name, e->name, (unsigned long long)e->count);
+                if (strcmp(e->name, "vertex") == 0)
+                        nv = e->count;
+                else if (strcmp(e->name, "face") == 0)
+                        nf = e->count;
+                /* min_bytes <= 8 * PLY_HEADER_MAX: compare by division. */
+                if (e->count > (left + slack - need) / e->min_bytes)
+                        return core_error_set(err, -EINVAL,
+                                              "%s: PLY element %s: %llu entries need at least %llu bytes each, but the file has %llu after the header",
+                                              name, e->name, (unsigned long long)e->count,
+                                              (unsigned long long)e->min_bytes, (unsigned long long)left);
+                need += e->count * e->min_bytes;
+        }
+        return check_counts(name, nv, nf, 0, 0, 0, err);
+}
+
+static int ply_check(const char *path, const char *name, struct core_error *err)
+{
+        struct ply_header *h = NULL;
+        char *buf = malloc(PLY_HEADER_MAX + 1);
+        int fd = open(path, O_RDONLY | O_CLOEXEC);
+        struct stat st;
+        ssize_t len = 0, got;
+        int r;
+
+        if (fd < 0 || !buf) {
+                r = fd < 0 ? -errno : -ENOMEM;
+                r = core_error_set(err, r, "%s: %s", path, strerror(-r));
+                goto out;
+        }
+        while (len < PLY_HEADER_MAX && (got = read(fd, buf + len, PLY_HEADER_MAX - (size_t)len)) != 0) {
+                if (got < 0 && errno == EINTR)
+                        continue;
+                if (got < 0) {
+                        r = core_error_set(err, -errno, "%s: %s", path, strerror(errno));
+                        goto out;
+                }
+                len += got;
+        }
+        buf[len] = '\0';
+        h = malloc(sizeof(*h));
+        if (!h || fstat(fd, &st) < 0) {
+                r = core_error_set(err, h ? -errno : -ENOMEM, "%s: cannot check the PLY header", path);
+                goto out;
+        }
+        r = ply_parse(buf, (size_t)len, name, h, err);
+        if (r == 0)
+                r = ply_check_sizes(h, (uint64_t)st.st_size, name, err);
+out:
+        if (fd >= 0)
+                close(fd);
+        free(buf);
+        free(h);
         return r;
 }
 
@@ -262,11 +601,16 @@ static int import_checked(const char *path, const char *name, const struct aiSce
         const struct aiScene *s;
         int r;
 
-        if (has_ext(path, ".off")) {
-                r = off_check_indices(path, name, err);
-                if (r < 0)
-                        return r;
-        }
+        /* Headers first: assimp allocates what they declare, and its PLY
+         * reader can hang on a broken one. */
+        if (has_ext(path, ".off"))
+                r = off_check(path, name, err);
+        else if (has_ext(path, ".ply"))
+                r = ply_check(path, name, err);
+        else
+                r = 0;
+        if (r < 0)
+                return r;
         s = aiImportFile(path, aiProcess_ValidateDataStructure);
         if (!s)
                 return core_error_set(err, -EINVAL, "%s: cannot read mesh: %s", name, aiGetErrorString());

@@ -7,6 +7,12 @@ client_test_mesh_exe = executable('test_client_mesh', files('test_mesh.c'),
 test('client-mesh', client_test_mesh_exe, args : [meson.project_source_root() / 'client/demo/femur.off'],
   suite : 'unit', timeout : 120)
 
+# Header checks before assimp (PLY grammar, counts vs file size, NaN
+# normals); a PLY importer hang (finding 3) shows as this test's timeout.
+client_test_mesh_header_exe = executable('test_client_mesh_header', files('test_mesh_header.c'),
+  dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
+test('client-mesh-header', client_test_mesh_header_exe, suite : 'unit', timeout : 120)
+
 client_test_scenefile_exe = executable('test_client_scenefile', files('test_scenefile.c'),
   dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
 test('client-scenefile', client_test_scenefile_exe,
