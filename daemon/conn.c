@@ -166,8 +166,9 @@ void conn_update_mask(struct conn *c)
 
         if (!c->close_after_flush && conn_out_pending(c) < c->srv->cfg.max_output_bytes)
                 mask |= LOOP_READ;
-        if (conn_out_pending(c) > 0)
-                mask |= LOOP_WRITE;
+        if (conn_out_pending(c) > 0 || c->write_failed ||
+            (c->close_after_flush && conn_out_pending(c) == 0))
+                mask |= LOOP_WRITE; /* conn_flush then sends, or closes */
         if (mask == c->loop_mask)
                 return;
         if (mask == 0)
@@ -202,6 +203,29 @@ static int out_reserve(struct conn *c, size_t extra)
         return 0;
 }
 
+/* Writes what the socket takes now, without waiting for EPOLLOUT: a
+ * small reply then costs one send(2) and no epoll_ctl (the Redis way:
+ * write first, arm the write event only for what is left). Never closes
+ * the connection; an error is left for conn_flush to find and act on. */
+static void conn_try_write(struct conn *c)
+{
+        while (conn_out_pending(c) > 0 && !c->write_failed) {
+                ssize_t n = send(c->fd, c->out + c->out_off, conn_out_pending(c),
+                                 MSG_NOSIGNAL | MSG_DONTWAIT);
+
+                if (n < 0) {
+                        if (errno == EINTR)
+                                continue;
+                        if (errno != EAGAIN)
+                                c->write_failed = true;
+                        break;
+                }
+                c->out_off += (size_t)n;
+        }
+        if (conn_out_pending(c) == 0)
+                c->out_off = c->out_len = 0;
+}
+
 int conn_send(struct conn *c, const BrdfEnvelope *env)
 {
         size_t n = frame_size(env);
@@ -219,6 +243,7 @@ int conn_send(struct conn *c, const BrdfEnvelope *env)
                 return (int)w;
         }
         c->out_len += (size_t)w;
+        conn_try_write(c);
         conn_update_mask(c);
         return 0;
 }
@@ -249,6 +274,10 @@ int conn_send_error(struct conn *c, uint64_t request_id, int code, const char *f
 /* Returns false when the connection was closed. */
 static bool conn_flush(struct conn *c)
 {
+        if (c->write_failed) {
+                conn_close(c, "write failed");
+                return false;
+        }
         while (conn_out_pending(c) > 0) {
                 ssize_t n = send(c->fd, c->out + c->out_off, conn_out_pending(c),
                                  MSG_NOSIGNAL | MSG_DONTWAIT);

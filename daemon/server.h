@@ -101,6 +101,7 @@ struct conn {
         unsigned loop_mask;
         bool hello_done;
         bool close_after_flush;
+        bool write_failed;            /* a send failed: close at the next flush */
         pid_t pid;
         uid_t uid;
         gid_t gid;
