@@ -92,7 +92,7 @@ finite_image() { # no NaN or Inf in any channel (OpenImageIO's iinfo)
 # Broken inputs whose failure is a recorded, still open finding in another
 # module (docs/reliability-findings.md): reported, not counted, and
 # announced when they start passing.
-known_open=" absurd-counts.off "
+known_open=" "   # none open: absurd-counts.off fixed in e23e3fd (findings #4)
 
 # ---- daemon killed, restarted ----------------------------------------------
 part_daemon() {
