@@ -322,26 +322,24 @@ static int parse_materials(struct ctx *x, struct json_object *root)
         size_t n;
         int r;
 
-        if (!json_object_object_get_ex(root, "materials", &arr) ||
-            json_object_array_length(arr) == 0) {
-                /* No materials: one default material for everything. */
-                if (arr) {
-                        r = want_array(x, arr, "materials", SCENE_MAX_MATERIALS);
-                        if (r < 0)
-                                return r;
-                }
-                n = 1;
-        } else {
+        if (!json_object_object_get_ex(root, "materials", &arr))
+                arr = NULL;
+        if (arr) {
+                /* Check the type before any json_object_array_* call: json-c
+                 * asserts (aborts) on a non-array. */
                 r = want_array(x, arr, "materials", SCENE_MAX_MATERIALS);
                 if (r < 0)
                         return r;
-                n = json_object_array_length(arr);
+                if (json_object_array_length(arr) == 0)
+                        arr = NULL;
         }
+        /* No materials: one default material for everything. */
+        n = arr ? json_object_array_length(arr) : 1;
         sf->view.materials = calloc(n, sizeof(*sf->view.materials));
         sf->material_names = calloc(n, sizeof(char *));
         if (!sf->view.materials || !sf->material_names)
                 return fail(x, "materials", -ENOMEM, "out of memory");
-        if (!arr || json_object_array_length(arr) == 0) {
+        if (!arr) {
                 brdfc_material_defaults(&sf->view.materials[0]);
                 sf->view.n_materials = 1;
                 sf->material_names[0] = strdup("");

@@ -99,6 +99,9 @@ static void test_values(void)
         expect_error("{\"spheres\": [{}], \"lights\": [{\"type\": \"spot\", \"position\": [0, 0, 0]}]}", "lights[0].type",
                      "unknown light type");
         expect_error("{\"spheres\": [{}], \"lights\": {}}", "lights", "must be an array, got object");
+        /* json-c asserts on array calls on an object: checked before (fuzz finding 9). */
+        expect_error("{\"spheres\": [{}], \"materials\": {}}", "materials", "must be an array, got object");
+        expect_error("{\"spheres\": [{}], \"materials\": 3}", "materials", "must be an array, got int");
         expect_error("{\"spheres\": [{}], \"integrator\": {\"spp\": 0}}", "integrator.spp", "must be in 1..");
         expect_error("{\"spheres\": [{}], \"output\": {\"format\": \"int\"}}", "output.format", "\"half\" or \"float\"");
         expect_error("{\"spheres\": [{}], \"output\": {\"exr\": \"\"}}", "output.exr", "must not be empty");
