@@ -5,6 +5,11 @@
 #   scripts/test.sh                    all suites (unit, integration, slow)
 #   scripts/test.sh --suite unit       one suite (any meson test argument)
 #   SANITIZE=none scripts/test.sh      without sanitizers
+#   FUZZ_SECONDS=0 / VALGRIND=0        skip the libFuzzer runs / the memcheck run
+# With no suite argument it also runs, after the main suites, a bounded
+# libFuzzer run of every harness (clang build in build-fuzz, scripts/fuzz.sh)
+# and the integration suite under valgrind memcheck (build-vg,
+# scripts/valgrind.sh). The closing line counts the tests of all three.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -29,6 +34,20 @@ export LSAN_OPTIONS=${LSAN_OPTIONS:-suppressions=$PWD/tests/lsan.supp:print_supp
 set +e
 meson test -C "$builddir" --print-errorlogs --num-processes 2 "$@"
 rc=$?
+logs=("$builddir/meson-logs/testlog.json")
+if [ $# -eq 0 ]; then
+  fuzz_seconds=${FUZZ_SECONDS:-30}
+  if [ "$fuzz_seconds" != 0 ]; then
+    echo "== libFuzzer: ${fuzz_seconds} s per harness (scripts/fuzz.sh)"
+    scripts/fuzz.sh "$fuzz_seconds" || rc=1
+    logs+=("${FUZZ_BUILD_DIR:-build-fuzz}/meson-logs/testlog.json")
+  fi
+  if [ "${VALGRIND:-1}" != 0 ]; then
+    echo "== valgrind memcheck: integration suite (scripts/valgrind.sh)"
+    scripts/valgrind.sh || rc=1
+    logs+=("${VG_BUILD_DIR:-build-vg}"/meson-logs/vg-{wrapped,scripted}.json)
+  fi
+fi
 set -e
-python3 scripts/test-summary.py "$builddir/meson-logs/testlog.json" || rc=1
+python3 scripts/test-summary.py "${logs[@]}" || rc=1
 exit $rc

@@ -8,7 +8,9 @@
 # (--trace-children) and skips system programs (exrheader, python3, ...).
 # Any memcheck error or definite/indirect leak in the daemon, the client or
 # a test makes that process exit 1, which fails its test.
-# Exit status: meson test's (0 = zero errors, zero leaks).
+# Exit status: meson test's (0 = zero errors, zero leaks). Logs:
+# $build/meson-logs/vg-wrapped.json and vg-scripted.json (scripts/test.sh
+# counts them in its closing line).
 set -eu
 cd "$(dirname "$0")/.."
 build=${VG_BUILD_DIR:-build-vg}
@@ -52,12 +54,12 @@ if [ $# -gt 0 ]; then # only the tests named on the command line
         wrapped=("${w[@]}") scripted=("${s[@]}")
 fi
 if [ ${#wrapped[@]} -gt 0 ]; then
-        meson test -C "$build" --num-processes 1 --timeout-multiplier 4 \
+        meson test -C "$build" --num-processes 1 --timeout-multiplier 4 --logbase vg-wrapped \
                 --wrapper "$vg" --print-errorlogs "${wrapped[@]}" || status=$?
 fi
 if [ ${#scripted[@]} -gt 0 ]; then
         FAULTS_WRAPPER="$vg" meson test -C "$build" --num-processes 1 --timeout-multiplier 4 \
-                --print-errorlogs "${scripted[@]}" || status=$?
+                --logbase vg-scripted --print-errorlogs "${scripted[@]}" || status=$?
 fi
 echo "valgrind.sh: ${#wrapped[@]} + ${#scripted[@]} integration tests under memcheck: exit $status, $(( $(date +%s) - start )) s"
 exit $status
