@@ -776,6 +776,48 @@ static void test_backpressure(void)
         close(b);
 }
 
+/* Dropping a scene a running render uses: the render finishes on it (the
+ * scene is pinned), later renders do not find it; ASan checks the scene
+ * is freed once, after the render. */
+static void test_drop_pinned(void)
+{
+        Brdfd__V1__DropScene ds = BRDFD__V1__DROP_SCENE__INIT;
+        struct tc_render t;
+        struct tc_mesh g;
+        int fd = connect_hello();
+        char id[65] = "";
+        Env *r;
+
+        tc_mesh_grid(&g, 6, 0.2f);
+        r = tc_upload(fd, 1100, &g, 1000);
+        CHECK(r != NULL, "upload");
+        if (r)
+                snprintf(id, sizeof(id), "%s", r->upload_reply->scene_id);
+        frame_envelope_free(r);
+        tc_mesh_free(&g);
+        tc_render_init(&t, id, "phong", 40, 64, 64);
+        t.integ.name = "path";
+        t.integ.spp = 256;
+        t.rr.no_image = true;
+        tc_send_render(fd, 1101, &t);
+        for (;;) {
+                r = tc_recv(fd);
+                if (!r || (r->body_case == B(PROGRESS) && r->progress->queue_position == 0))
+                        break;
+                frame_envelope_free(r);
+        }
+        frame_envelope_free(r);
+        ds.scene_id = id;
+        r = request(fd, 1102, B(DROP_SCENE), &ds, B(DROP_SCENE_REPLY));
+        CHECK(r && r->drop_scene_reply->dropped, "pinned scene dropped");
+        frame_envelope_free(r);
+        r = tc_expect(fd, 1101, B(RENDER_DONE));
+        CHECK(r != NULL, "render on the dropped, pinned scene completes");
+        frame_envelope_free(r);
+        expect_render_error(fd, 1103, &t, EC(NOT_FOUND), "not cached");
+        close(fd);
+}
+
 static void test_eviction(void)
 {
         int fd = connect_hello();
@@ -831,6 +873,7 @@ int main(int argc, char **argv)
                 test_limits();
                 test_fairness();
                 test_backpressure();
+                test_drop_pinned();
                 test_eviction();
         }
         tc_mesh_free(&mesh);
