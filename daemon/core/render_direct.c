@@ -18,6 +18,7 @@
 #include "render_priv.h"
 
 #define LANES 16
+_Static_assert(LANES <= SKIP_RAYS, "one skip entry per shadow ray of a block");
 
 /* Accumulated channels of one lane: beauty RGBA, diffuse, specular,
  * albedo, normal, depth. */
@@ -204,10 +205,10 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
         const struct scene *s = ctx->scene;
         struct RTCRay16 r __attribute__((aligned(64)));
         int valid[LANES] __attribute__((aligned(64)));
-        struct RTCIntersectContext ic;
+        struct skip_context sc;
         unsigned n = 0;
 
-        rtcInitIntersectContext(&ic);
+        skip_context_init(&sc, ctx->plan.smooth_normals);
         for (unsigned i = 0; i < LANES; i++) {
                 float o[3];
 
@@ -215,6 +216,7 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                 if (!ll->lit[i])
                         continue;
                 offset_origin(s, &b->hit[i], ll->wi[i], o);
+                skip_context_set(&sc, i, &b->hit[i], ll->wi[i]);
                 r.org_x[i] = o[0];
                 r.org_y[i] = o[1];
                 r.org_z[i] = o[2];
@@ -234,7 +236,7 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                 return;
         c->shadow += n;
         if (ctx->plan.packets) {
-                rtcOccluded16(valid, s->rtc, &ic, &r);
+                rtcOccluded16(valid, s->rtc, &sc.ic, &r);
         } else {
                 for (unsigned i = 0; i < LANES; i++) {
                         struct RTCRay r1;
@@ -253,7 +255,7 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                         r1.mask = 0xffffffffu;
                         r1.id = i;
                         r1.flags = 0;
-                        rtcOccluded1(s->rtc, &ic, &r1);
+                        rtcOccluded1(s->rtc, &sc.ic, &r1);
                         r.tfar[i] = r1.tfar;
                 }
         }

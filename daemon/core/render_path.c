@@ -22,6 +22,8 @@ struct path {
         enum brdf_lobe first;  /* lobe sampled at the first vertex */
         float prev_pdf;        /* BRDF pdf of the current direction */
         float prev_N[3];
+        bool skip;             /* the current ray skips primitive (skip_geom, skip_prim) */
+        unsigned skip_geom, skip_prim;
         uint32_t depth;
         double out[P_N];
 };
@@ -45,11 +47,21 @@ static void add_indirect(struct path *p, const float rgb[3])
         }
 }
 
-static bool intersect(const struct scene *s, const float org[3], const float dir[3], struct RTCRayHit *rh)
+/* Context for one ray (id 0); with skip, it ignores hits on that primitive
+ * (a ray leaving a smooth mesh's terminator origin, render_priv.h). */
+static void single_context(struct skip_context *sc, bool skip, unsigned geom, unsigned prim)
 {
-        struct RTCIntersectContext ic;
+        rtcInitIntersectContext(&sc->ic);
+        if (!skip)
+                return;
+        sc->geom[0] = geom;
+        sc->prim[0] = prim;
+        sc->ic.filter = skip_context_filter;
+}
 
-        rtcInitIntersectContext(&ic);
+static bool intersect(const struct scene *s, struct skip_context *sc, const float org[3], const float dir[3],
+                      struct RTCRayHit *rh)
+{
         rh->ray.org_x = org[0];
         rh->ray.org_y = org[1];
         rh->ray.org_z = org[2];
@@ -64,16 +76,15 @@ static bool intersect(const struct scene *s, const float org[3], const float dir
         rh->ray.flags = 0;
         rh->hit.geomID = RTC_INVALID_GEOMETRY_ID;
         rh->hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-        rtcIntersect1(s->rtc, &ic, rh);
+        rtcIntersect1(s->rtc, &sc->ic, rh);
         return rh->hit.geomID != RTC_INVALID_GEOMETRY_ID;
 }
 
-static bool occluded(const struct scene *s, const float org[3], const float dir[3], float tfar)
+static bool occluded(const struct scene *s, struct skip_context *sc, const float org[3], const float dir[3],
+                     float tfar)
 {
-        struct RTCIntersectContext ic;
         struct RTCRay r;
 
-        rtcInitIntersectContext(&ic);
         r.org_x = org[0];
         r.org_y = org[1];
         r.org_z = org[2];
@@ -86,7 +97,7 @@ static bool occluded(const struct scene *s, const float org[3], const float dir[
         r.mask = 0xffffffffu;
         r.id = 0;
         r.flags = 0;
-        rtcOccluded1(s->rtc, &ic, &r);
+        rtcOccluded1(s->rtc, &sc->ic, &r);
         return r.tfar < 0.0f;
 }
 
@@ -143,9 +154,13 @@ static void next_event(const struct render_ctx *ctx, struct path *p, const struc
                 if (!(fd > 0.0f) && !(fs > 0.0f))
                         continue;
                 if (pl->shadow_rays) {
+                        struct skip_context sc;
+
                         offset_origin(ctx->scene, h, ls.wi, o);
+                        single_context(&sc, offset_skips(h, ls.wi), h->geom, h->prim);
                         c->shadow++;
-                        if (occluded(ctx->scene, o, ls.wi, isfinite(ls.dist) ? ls.dist * (1.0f - 1e-4f) : INFINITY))
+                        if (occluded(ctx->scene, &sc, o, ls.wi,
+                                     isfinite(ls.dist) ? ls.dist * (1.0f - 1e-4f) : INFINITY))
                                 continue;
                         if (!ls.delta)
                                 w = power_heuristic(ls.pdf, brdf_pdf(m, h->N, V, ls.wi));
@@ -207,6 +222,9 @@ static bool bounce(const struct render_ctx *ctx, struct path *p, const struct hi
                         p->thr[k] /= q;
         }
         offset_origin(ctx->scene, h, bs.L, p->org);
+        p->skip = offset_skips(h, bs.L);
+        p->skip_geom = h->geom;
+        p->skip_prim = h->prim;
         memcpy(p->dir, bs.L, sizeof(p->dir));
         return true;
 }
@@ -217,9 +235,13 @@ static void trace(const struct render_ctx *ctx, struct path *p, struct render_co
 
         for (p->depth = 0;; p->depth++) {
                 struct RTCRayHit rh;
+                struct skip_context sc;
                 struct hit_point h;
                 float V[3], ng[3];
-                bool hit = intersect(s, p->org, p->dir, &rh);
+                bool hit;
+
+                single_context(&sc, p->skip, p->skip_geom, p->skip_prim);
+                hit = intersect(s, &sc, p->org, p->dir, &rh);
 
                 if (p->depth == 0)
                         c->primary++;

@@ -61,8 +61,49 @@ struct hit_point {
         float P[3];
         float N[3];   /* shading normal, on the side the ray came from */
         float Ng[3];  /* geometric normal, same side (for ray offsets) */
+        /* Smooth meshes only: the shadow-terminator origin P' (Hanika
+         * 2021, below) and the primitive that rays leaving P' skip. */
+        float Ps[3];
+        bool smooth;
+        unsigned geom, prim;
         uint32_t material;
 };
+
+/* Shadow terminator (Hanika, "Hacking the Shadow Terminator", Ray Tracing
+ * Gems II, 2021). On a coarse mesh with interpolated normals, N can face
+ * the light while the flat facet (Ng) does not; a ray started just off the
+ * facet then runs into the mesh and the lit side gets black, facet-shaped
+ * patches. P' lifts P onto the smooth surface the normals describe: for
+ * each vertex p_i with normal n_i (oriented like N), P is projected onto
+ * the tangent plane at p_i if it lies below it, and the projections are
+ * blended with the barycentrics b_i:
+ *
+ *   P' = P + sum_i b_i (t_i - min(0, t_i . n_i) n_i),  t_i = P - p_i
+ *
+ * (sum_i b_i t_i = 0 since P = sum_i b_i p_i, so only the lift remains;
+ * it is 0 where the surface is flat or concave). The ray still may cross
+ * the hit facet's own plane, so rays leaving P' skip that one primitive
+ * (skip_context): a planar facet cannot shadow a point of itself, while
+ * every other facet, of this mesh or another, still occludes. */
+static inline void terminator_origin(const struct scene_geom *g, unsigned prim, float u, float v, float side,
+                                     struct hit_point *h)
+{
+        const uint32_t *tri = g->indices + 3 * (size_t)prim;
+        const float b[3] = { 1.0f - u - v, u, v };
+
+        for (unsigned k = 0; k < 3; k++)
+                h->Ps[k] = h->P[k];
+        for (unsigned i = 0; i < 3; i++) {
+                const float *p = g->positions + 3 * (size_t)tri[i];
+                const float *n = g->normals + 3 * (size_t)tri[i];
+                float d = side * ((h->P[0] - p[0]) * n[0] + (h->P[1] - p[1]) * n[1] + (h->P[2] - p[2]) * n[2]);
+
+                if (d < 0.0f) {
+                        for (unsigned k = 0; k < 3; k++)
+                                h->Ps[k] -= b[i] * d * side * n[k];
+                }
+        }
+}
 
 /* From an Embree hit: position, normals faced towards -dir. */
 static inline void hit_point_make(const struct scene *s, const float org[3], const float dir[3],
@@ -80,6 +121,9 @@ static inline void hit_point_make(const struct scene *s, const float org[3], con
                 h->N[k] = h->Ng[k];
         }
         h->material = g->material;
+        h->smooth = false;
+        h->geom = geom;
+        h->prim = prim;
         if (g->normals) {
                 const uint32_t *tri = g->indices + 3 * (size_t)prim;
                 const float *n0 = g->normals + 3 * (size_t)tri[0];
@@ -93,22 +137,99 @@ static inline void hit_point_make(const struct scene *s, const float org[3], con
                 if (l2 > 1e-12f) {
                         /* Interpolated normals keep to the geometric side. */
                         d = n[0] * h->Ng[0] + n[1] * h->Ng[1] + n[2] * h->Ng[2];
-                        l2 = (d < 0.0f ? -1.0f : 1.0f) / sqrt_f(l2);
+                        side = d < 0.0f ? -1.0f : 1.0f;
+                        l2 = side / sqrt_f(l2);
                         for (unsigned k = 0; k < 3; k++)
                                 h->N[k] = n[k] * l2;
+                        h->smooth = true;
+                        terminator_origin(g, prim, u, v, side, h);
                 }
         }
 }
 
-/* Offset origin for rays leaving the surface towards w. */
+/* Offset origin for rays leaving the surface towards w. Flat surfaces
+ * (N = Ng): P pushed off the facet along Ng to w's side. Smooth ones: P'
+ * pushed along N to w's side of the shading hemisphere (the ray then skips
+ * the hit primitive, see terminator_origin); a ray into the back side
+ * (w below N) leaves from P through the facet as on a flat surface. */
 static inline void offset_origin(const struct scene *s, const struct hit_point *h, const float w[3],
                                  float o[3])
 {
         float side = h->Ng[0] * w[0] + h->Ng[1] * w[1] + h->Ng[2] * w[2] >= 0.0f ? 1.0f : -1.0f;
         float eps = s->ray_eps;
 
+        if (h->smooth && h->N[0] * w[0] + h->N[1] * w[1] + h->N[2] * w[2] > 0.0f) {
+                for (unsigned k = 0; k < 3; k++)
+                        o[k] = h->Ps[k] + eps * h->N[k];
+                return;
+        }
         for (unsigned k = 0; k < 3; k++)
                 o[k] = h->P[k] + side * eps * h->Ng[k];
+}
+
+/* Whether a ray leaving h towards w must skip h's primitive. */
+static inline bool offset_skips(const struct hit_point *h, const float w[3])
+{
+        return h->smooth && h->N[0] * w[0] + h->N[1] * w[1] + h->N[2] * w[2] > 0.0f;
+}
+
+/* An intersect context that makes each ray (by ray id) ignore hits on the
+ * one primitive it leaves. Embree hands the context pointer to the context
+ * filter function, which finds the rest of the struct behind it; the
+ * filter only runs for rays traced with skip_context_arm()'ed contexts, so
+ * camera rays and flat scenes pay nothing. Needs the scene flag
+ * RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION (scene.c sets it when a mesh has
+ * normals). */
+#define SKIP_RAYS 16
+
+struct skip_context {
+        struct RTCIntersectContext ic; /* first member: &ic is the struct */
+        unsigned geom[SKIP_RAYS], prim[SKIP_RAYS];
+};
+
+/* Embree's RTCRayN_id / RTCHitN_* accessors are C++ only; these are the
+ * same SoA offsets (rtcore_ray.h): ray id at 10 N, hit primID at 5 N,
+ * geomID at 6 N (in 4-byte words). */
+static inline void skip_context_filter(const struct RTCFilterFunctionNArguments *a)
+{
+        const struct skip_context *sc = (const struct skip_context *)(const void *)a->context;
+        const unsigned *ray = (const unsigned *)(const void *)a->ray;
+        const unsigned *hit = (const unsigned *)(const void *)a->hit;
+        unsigned n = a->N;
+
+        for (unsigned i = 0; i < n; i++) {
+                unsigned id;
+
+                if (a->valid[i] != -1)
+                        continue;
+                id = ray[10 * n + i];
+                if (id < SKIP_RAYS && hit[6 * n + i] == sc->geom[id] && hit[5 * n + i] == sc->prim[id])
+                        a->valid[i] = 0;
+        }
+}
+
+/* No ray skips anything (yet); the filter is off. Without smooth meshes
+ * in the scene no ray ever skips, and the arrays are never read. */
+static inline void skip_context_init(struct skip_context *sc, bool smooth_scene)
+{
+        rtcInitIntersectContext(&sc->ic);
+        if (!smooth_scene)
+                return;
+        for (unsigned i = 0; i < SKIP_RAYS; i++) {
+                sc->geom[i] = RTC_INVALID_GEOMETRY_ID;
+                sc->prim[i] = RTC_INVALID_GEOMETRY_ID;
+        }
+}
+
+/* Ray `id` leaving h towards w skips h's primitive where it must. */
+static inline void skip_context_set(struct skip_context *sc, unsigned id, const struct hit_point *h,
+                                    const float w[3])
+{
+        if (!offset_skips(h, w))
+                return;
+        sc->geom[id] = h->geom;
+        sc->prim[id] = h->prim;
+        sc->ic.filter = skip_context_filter;
 }
 
 static inline bool finite3f(const float v[3])

@@ -346,6 +346,7 @@ static int add_mesh(struct scene *s, const struct scene_mesh_desc *m, uint32_t s
                 s->stats.smooth_meshes++;
         }
         info.indices = idx;
+        info.positions = pos;
         info.prim_count = kept;
         s->stats.triangles += kept;
         s->stats.vertices += m->vertex_count;
@@ -497,6 +498,11 @@ int scene_create(struct render_device *dev, const struct scene_desc *desc,
                 r = core_error_set(err, -EINVAL, "scene: empty (all %llu triangles and %llu spheres degenerate)",
                                    (unsigned long long)s->stats.triangles_degenerate,
                                    (unsigned long long)s->stats.spheres_degenerate);
+        /* Rays leaving smooth meshes skip their own primitive through a
+         * context filter (render_priv.h, skip_context); flat scenes keep
+         * Embree's filter-free traversal. */
+        if (r == 0 && s->stats.smooth_meshes > 0)
+                rtcSetSceneFlags(s->rtc, rtcGetSceneFlags(s->rtc) | RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION);
         if (r == 0) {
                 rtcCommitScene(s->rtc);
                 if (rtcGetDeviceError(dev->rtc) != RTC_ERROR_NONE)

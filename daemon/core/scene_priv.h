@@ -34,6 +34,7 @@ struct scene_geom {
         uint32_t material;
         uint32_t source;         /* index in desc.meshes or desc.sphere_sets */
         const uint32_t *indices; /* triangles: kept (compacted) indices */
+        const float *positions;  /* triangles: Embree's vertex buffer (shadow-terminator offset) */
         float *normals;          /* triangles: unit per-vertex normals or NULL */
         uint32_t prim_count;
         uint32_t vertex_count;

@@ -11,6 +11,7 @@ render_tests = {
   'furnace' : 'test_furnace.c',
   'pipeline' : 'test_pipeline.c',
   'lights' : 'test_lights.c',
+  'terminator' : 'test_terminator.c',
 }
 foreach name, src : render_tests
   exe = executable('test_render_' + name, files(src), dependencies : [rtest_dep])
