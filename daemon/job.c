@@ -551,6 +551,22 @@ static void run_build(struct job *j)
         }
 }
 
+/* The EXR carries the render settings (model, evaluator, normalization,
+ * spp, time, plan ...) as header attributes, so a file says how it was
+ * made wherever it ends up. */
+static int encode_with_settings(const struct job *j, const struct image *img, void **ret_buf,
+                                size_t *ret_len, struct core_error *err)
+{
+        struct exr_header_attr attrs[RENDER_EXR_ATTRS];
+        struct exr_write_options opts = j->r.exr;
+        char strbuf[2048];
+
+        opts.attrs = attrs;
+        opts.attr_count = render_exr_attributes(&j->r.req, &j->res.report, attrs, RENDER_EXR_ATTRS,
+                                                strbuf, sizeof(strbuf));
+        return exr_encode(img, &opts, ret_buf, ret_len, err);
+}
+
 static void run_render(struct job *j)
 {
         struct core_error err = { 0 };
@@ -582,7 +598,7 @@ static void run_render(struct job *j)
                 r = render_once(j, sc, &img, &j->res.report, &j->res.render_usec, &err);
                 if (r == 0) {
                         t0 = loop_now_usec();
-                        r = exr_encode(img, &j->r.exr, &buf, &len, &err);
+                        r = encode_with_settings(j, img, &buf, &len, &err);
                         j->res.encode_usec = loop_now_usec() - t0;
                 }
                 if (r == 0) {

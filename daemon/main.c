@@ -110,12 +110,14 @@ static void start_drain(struct server *s)
         s->drain_deadline_usec = loop_now_usec() + (uint64_t)s->cfg.drain_grace_ms * 1000u;
         log_notice("draining: %u running, %u queued; grace %u ms", s->running, s->queued_total,
                    s->cfg.drain_grace_ms);
-        notify_stopping("draining");
-        /* Stop accepting: new connections get ECONNREFUSED (standalone) or
-         * wait in systemd's socket for the next instance. */
+        /* Stop accepting first: new connections get ECONNREFUSED
+         * (standalone) or wait in systemd's socket for the next instance.
+         * Only then say STOPPING=1, so whoever reacts to it (systemd, a test)
+         * never finds the socket still accepting. */
         loop_del(s->loop, s->listen_fd);
         listen_close(s->listen_fd, s->cfg.socket_path, s->listen_activated);
         s->listen_fd = -1;
+        notify_stopping("draining");
         server_update_stats(s);
 }
 

@@ -155,6 +155,8 @@ int frame_reader_push(struct frame_reader *r, const void *data, size_t len)
 {
         int ret;
 
+        if (len == 0) /* nothing to add; a fresh reader has no buffer yet */
+                return 0;
         reader_compact(r);
         ret = reader_reserve(r, r->len + len);
         if (ret < 0)
@@ -167,11 +169,14 @@ int frame_reader_push(struct frame_reader *r, const void *data, size_t len)
 int frame_reader_next(struct frame_reader *r, const uint8_t **ret_payload, uint32_t *ret_len)
 {
         size_t avail = r->len - r->consumed;
-        const uint8_t *p = r->buf + r->consumed;
+        const uint8_t *p;
         uint32_t plen;
 
+        /* Checked before any arithmetic on buf, which is NULL until the
+         * first byte arrives (NULL + 0 is undefined behaviour in C). */
         if (avail < FRAME_HEADER_BYTES)
                 return 0;
+        p = r->buf + r->consumed;
         plen = frame_get_header(p);
         if (plen > r->max_payload)
                 return -EMSGSIZE;

@@ -246,6 +246,10 @@ static void test_render_models(void)
         if (imgs[0])
                 CHECK(exrheader_ok(imgs[0], lens[0], 64, 48, "R, 32-bit floating-point"),
                       "exrheader reads the image: 64x48 float R");
+        /* The render settings travel in the header (issue 4). */
+        if (imgs[2])
+                CHECK(exrheader_ok(imgs[2], lens[2], 64, 48, "brdfd.model (type string): \"blinn\""),
+                      "exrheader shows the model attribute brdfd.model = blinn");
         for (int i = 1; i < 6; i++)
                 if (imgs[0] && imgs[i])
                         CHECK(lens[i] != lens[0] || memcmp(imgs[i], imgs[0], lens[0]) != 0,
