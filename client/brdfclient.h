@@ -78,13 +78,30 @@ struct brdfc_material {
         double ka[3];               /* ambient */
 };
 
-enum brdfc_light_type { BRDFC_LIGHT_POINT = 1, BRDFC_LIGHT_DIRECTIONAL = 2 };
+/* Radiometry (daemon/core/render.h): point and spot intensity [W/sr],
+ * directional irradiance, rect emitted radiance (one-sided, towards u x v),
+ * environment constant radiance; all in `intensity`. */
+enum brdfc_light_type {
+        BRDFC_LIGHT_POINT = 1,
+        BRDFC_LIGHT_DIRECTIONAL = 2,
+        BRDFC_LIGHT_SPOT = 3,        /* added with protocol v1.1 */
+        BRDFC_LIGHT_RECT = 4,        /* v1.1 */
+        BRDFC_LIGHT_ENVIRONMENT = 5, /* v1.1 */
+};
 
+/* The fields after intensity came with protocol v1.1, at the end so that code
+ * written before compiles unchanged; zero (calloc/memset or a designated
+ * initializer) means "not used" and shadows on. They change
+ * sizeof(struct brdfc_light), the stride of brdfc_view.lights: a binary
+ * built against the older header must be rebuilt. */
 struct brdfc_light {
         enum brdfc_light_type type;
-        double position[3];  /* point lights */
-        double direction[3]; /* directional: the direction the light travels */
+        double position[3];  /* point, spot; rect: one corner */
+        double direction[3]; /* directional, spot: the direction the light travels */
         double intensity[3];
+        double spot_inner_deg, spot_outer_deg; /* spot half-angles, 0 <= inner <= outer < 90 */
+        double rect_u[3], rect_v[3];           /* rect: edges from the corner */
+        int no_shadows;                        /* non-zero: no shadow rays for this light */
 };
 
 struct brdfc_camera {

@@ -754,6 +754,25 @@ static void color(Brdfd__V1__Color *c, const double d[3])
         c->r = d[0], c->g = d[1], c->b = d[2];
 }
 
+/* An unknown type goes out as is: the daemon refuses it, naming
+ * lights[i].kind (the library does not second-guess a newer daemon). */
+static Brdfd__V1__LightKind light_kind(enum brdfc_light_type t)
+{
+        switch (t) {
+        case BRDFC_LIGHT_POINT:
+                return BRDFD__V1__LIGHT_KIND__LIGHT_POINT;
+        case BRDFC_LIGHT_DIRECTIONAL:
+                return BRDFD__V1__LIGHT_KIND__LIGHT_DIRECTIONAL;
+        case BRDFC_LIGHT_SPOT:
+                return BRDFD__V1__LIGHT_KIND__LIGHT_SPOT;
+        case BRDFC_LIGHT_RECT:
+                return BRDFD__V1__LIGHT_KIND__LIGHT_RECT;
+        case BRDFC_LIGHT_ENVIRONMENT:
+                return BRDFD__V1__LIGHT_KIND__LIGHT_ENVIRONMENT;
+        }
+        return (Brdfd__V1__LightKind)t;
+}
+
 static void pb_view_free(struct pb_view *p)
 {
         free(p->mats);
@@ -773,7 +792,7 @@ static int pb_view_lists(struct pb_view *p, const struct brdfc_view *v)
         p->colors = calloc(3 * nm + nl + 1, sizeof(*p->colors));
         p->lights = calloc(nl + 1, sizeof(*p->lights));
         p->lightp = calloc(nl + 1, sizeof(*p->lightp));
-        p->vecs = calloc(2 * nl + 1, sizeof(*p->vecs));
+        p->vecs = calloc(4 * nl + 1, sizeof(*p->vecs));
         if (!p->mats || !p->matp || !p->colors || !p->lights || !p->lightp || !p->vecs)
                 return -ENOMEM;
         for (size_t i = 0; i < nm; i++) {
@@ -793,16 +812,31 @@ static int pb_view_lists(struct pb_view *p, const struct brdfc_view *v)
         for (size_t i = 0; i < nl; i++) {
                 const struct brdfc_light *l = &v->lights[i];
 
-                brdfd__v1__light__init(&p->lights[i]);
-                p->lights[i].kind = l->type == BRDFC_LIGHT_POINT ? BRDFD__V1__LIGHT_KIND__LIGHT_POINT
-                                                                 : BRDFD__V1__LIGHT_KIND__LIGHT_DIRECTIONAL;
-                vec3(&p->vecs[2 * i], l->position);
-                vec3(&p->vecs[2 * i + 1], l->direction);
+                Brdfd__V1__Light *pl = &p->lights[i];
+                Brdfd__V1__Vec3 *pv = &p->vecs[4 * i];
+
+                brdfd__v1__light__init(pl);
+                pl->kind = light_kind(l->type);
+                vec3(&pv[0], l->position);
+                vec3(&pv[1], l->direction);
                 color(&p->colors[3 * nm + i], l->intensity);
-                p->lights[i].position = &p->vecs[2 * i];
-                p->lights[i].direction = &p->vecs[2 * i + 1];
-                p->lights[i].intensity = &p->colors[3 * nm + i];
-                p->lightp[i] = &p->lights[i];
+                pl->position = &pv[0];
+                pl->direction = &pv[1];
+                pl->intensity = &p->colors[3 * nm + i];
+                /* Only the kinds that use them carry the v1.1 fields: a
+                 * point or directional light stays byte-identical on the
+                 * wire to what an older client sent. */
+                if (l->type == BRDFC_LIGHT_SPOT) {
+                        pl->spot_inner_deg = l->spot_inner_deg;
+                        pl->spot_outer_deg = l->spot_outer_deg;
+                } else if (l->type == BRDFC_LIGHT_RECT) {
+                        vec3(&pv[2], l->rect_u);
+                        vec3(&pv[3], l->rect_v);
+                        pl->rect_u = &pv[2];
+                        pl->rect_v = &pv[3];
+                }
+                pl->no_shadows = l->no_shadows != 0;
+                p->lightp[i] = pl;
         }
         p->rr.n_materials = nm;
         p->rr.materials = p->matp;

@@ -683,44 +683,221 @@ static int parse_camera(struct ctx *x, struct json_object *root)
         return 0;
 }
 
+/* Keys per light type: a key the type does not use ("inner_deg" on a
+ * point light) is a mistake, not something to ignore. */
+static const char *const point_keys[] = { "type", "position", "intensity", "shadows", NULL };
+static const char *const dir_keys[] = { "type", "direction", "intensity", "shadows", NULL };
+static const char *const spot_keys[] = { "type",      "position",  "direction", "inner_deg",
+                                         "outer_deg", "intensity", "shadows",   NULL };
+static const char *const rect_keys[] = { "type", "corner", "u", "v", "radiance", "intensity", "shadows", NULL };
+static const char *const env_keys[] = { "type", "radiance", "intensity", "shadows", NULL };
+
+static const struct light_kind {
+        const char *name;
+        enum brdfc_light_type type;
+        const char *const *keys;
+} light_kinds[] = {
+        { "point", BRDFC_LIGHT_POINT, point_keys },
+        { "directional", BRDFC_LIGHT_DIRECTIONAL, dir_keys },
+        { "spot", BRDFC_LIGHT_SPOT, spot_keys },
+        { "rect", BRDFC_LIGHT_RECT, rect_keys },
+        { "environment", BRDFC_LIGHT_ENVIRONMENT, env_keys },
+};
+
+static bool is_zero3(const double v[3])
+{
+        return v[0] == 0 && v[1] == 0 && v[2] == 0;
+}
+
+static int get_bool(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                    bool *ret)
+{
+        struct json_object *o;
+        char p[PATH_BUF];
+
+        if (!json_object_object_get_ex(obj, key, &o))
+                return 0;
+        join(p, sizeof(p), path, key);
+        if (!json_object_is_type(o, json_type_boolean))
+                return fail(x, p, -EINVAL, "must be true or false, got %s", type_name(o));
+        *ret = json_object_get_boolean(o);
+        return 0;
+}
+
+/* A required vector; nonzero for directions and edges. */
+static int need_vec3(struct ctx *x, struct json_object *o, const char *path, const char *key,
+                     bool nonzero, const char *why, double out[3])
+{
+        bool has = false;
+        char p[PATH_BUF];
+        int r = get_vec3(x, o, path, key, false, -SCENE_MAX_COORD, out, &has);
+
+        if (r < 0)
+                return r;
+        join(p, sizeof(p), path, key);
+        if (!has)
+                return fail(x, p, -EINVAL, "missing (%s)", why);
+        if (nonzero && is_zero3(out))
+                return fail(x, p, -EINVAL, "must not be the zero vector (%s)", why);
+        return 0;
+}
+
+/* Rect and environment lights emit radiance: the key says so, "intensity"
+ * is accepted as its synonym (one light, one brightness, so not both). */
+static int get_brightness(struct ctx *x, struct json_object *o, const char *path, double out[3])
+{
+        bool radiance = json_object_object_get_ex(o, "radiance", NULL);
+        char p[PATH_BUF];
+
+        if (radiance && json_object_object_get_ex(o, "intensity", NULL)) {
+                join(p, sizeof(p), path, "intensity");
+                return fail(x, p, -EINVAL, "give either radiance or intensity, not both");
+        }
+        return get_vec3(x, o, path, radiance ? "radiance" : "intensity", true, 0.0, out, NULL);
+}
+
+/* Cone half-angles: 0 <= inner <= outer < 90 (the render core's range; a
+ * hemisphere or wider is not a spot). inner defaults to outer: a hard
+ * edge. */
+static int parse_spot(struct ctx *x, struct json_object *o, const char *path, struct brdfc_light *l)
+{
+        struct json_object *v;
+        char p[PATH_BUF];
+        int r;
+
+        r = need_vec3(x, o, path, "position", false, "a spot light needs a position", l->position);
+        if (r == 0)
+                r = need_vec3(x, o, path, "direction", true, "a spot light needs a direction", l->direction);
+        join(p, sizeof(p), path, "outer_deg");
+        if (r == 0 && !json_object_object_get_ex(o, "outer_deg", &v))
+                return fail(x, p, -EINVAL, "missing (a spot light needs its cone half-angle)");
+        if (r == 0)
+                r = to_number(x, v, p, &l->spot_outer_deg);
+        if (r < 0)
+                return r;
+        l->spot_inner_deg = l->spot_outer_deg;
+        if (json_object_object_get_ex(o, "inner_deg", &v)) {
+                char pi[PATH_BUF];
+
+                join(pi, sizeof(pi), path, "inner_deg");
+                r = to_number(x, v, pi, &l->spot_inner_deg);
+                if (r < 0)
+                        return r;
+                if (!(l->spot_inner_deg >= 0 && l->spot_inner_deg < 90))
+                        return fail(x, pi, -EINVAL, "must be in [0, 90), got %g", l->spot_inner_deg);
+        }
+        if (!(l->spot_outer_deg >= l->spot_inner_deg && l->spot_outer_deg < 90))
+                return fail(x, p, -EINVAL, "must be in [inner_deg, 90), got %g (inner_deg %g)",
+                            l->spot_outer_deg, l->spot_inner_deg);
+        return 0;
+}
+
+/* One-sided: it emits towards u x v, so parallel edges (zero area) are
+ * an error here rather than a black light. */
+static int parse_rect(struct ctx *x, struct json_object *o, const char *path, struct brdfc_light *l)
+{
+        const double *u = l->rect_u, *v = l->rect_v;
+        double n[3];
+        char p[PATH_BUF];
+        int r;
+
+        r = need_vec3(x, o, path, "corner", false, "a rect light needs a corner", l->position);
+        if (r == 0)
+                r = need_vec3(x, o, path, "u", true, "an edge from the corner", l->rect_u);
+        if (r == 0)
+                r = need_vec3(x, o, path, "v", true, "an edge from the corner", l->rect_v);
+        if (r < 0)
+                return r;
+        n[0] = u[1] * v[2] - u[2] * v[1];
+        n[1] = u[2] * v[0] - u[0] * v[2];
+        n[2] = u[0] * v[1] - u[1] * v[0];
+        join(p, sizeof(p), path, "v");
+        if (is_zero3(n))
+                return fail(x, p, -EINVAL, "parallel to u (the rectangle has no area)");
+        return 0;
+}
+
+static bool key_in(const char *const *list, const char *key)
+{
+        for (size_t i = 0; list[i]; i++)
+                if (strcmp(list[i], key) == 0)
+                        return true;
+        return false;
+}
+
+/* A key of another light type gets a clearer message than "unknown key":
+ * "inner_deg" on a point light usually means the type is wrong. */
+static int check_other_kinds(struct ctx *x, struct json_object *o, const char *path,
+                             const struct light_kind *k)
+{
+        json_object_object_foreach(o, key, val) {
+                char p[PATH_BUF];
+
+                (void)val;
+                if (key_in(k->keys, key))
+                        continue;
+                for (size_t i = 0; i < sizeof(light_kinds) / sizeof(light_kinds[0]); i++)
+                        if (key_in(light_kinds[i].keys, key)) {
+                                join(p, sizeof(p), path, key);
+                                return fail(x, p, -EINVAL, "not used by type \"%s\"", k->name);
+                        }
+        }
+        return 0;
+}
+
 static int parse_light(struct ctx *x, struct json_object *o, const char *path, struct brdfc_light *l)
 {
-        static const char *const keys[] = { "type", "position", "direction", "intensity", NULL };
-        char type[32] = "point";
-        bool has_pos = false, has_dir = false;
+        const struct light_kind *k = NULL;
+        char type[32] = "point", p[PATH_BUF];
+        bool shadows = true;
         int r;
 
         memset(l, 0, sizeof(*l));
         l->intensity[0] = l->intensity[1] = l->intensity[2] = 1.0;
         r = want_object(x, o, path);
         if (r == 0)
-                r = check_keys(x, o, path, keys);
-        if (r == 0)
                 r = get_string(x, o, path, "type", type, sizeof(type));
-        if (r == 0)
-                r = get_vec3(x, o, path, "position", false, -SCENE_MAX_COORD, l->position, &has_pos);
-        if (r == 0)
-                r = get_vec3(x, o, path, "direction", false, -SCENE_MAX_COORD, l->direction, &has_dir);
-        if (r == 0)
-                r = get_vec3(x, o, path, "intensity", true, 0.0, l->intensity, NULL);
         if (r < 0)
                 return r;
-        char p[PATH_BUF];
-        if (strcmp(type, "point") == 0) {
-                l->type = BRDFC_LIGHT_POINT;
-                join(p, sizeof(p), path, "position");
-                if (!has_pos)
-                        return fail(x, p, -EINVAL, "missing (a point light needs a position)");
-        } else if (strcmp(type, "directional") == 0) {
-                l->type = BRDFC_LIGHT_DIRECTIONAL;
-                join(p, sizeof(p), path, "direction");
-                if (!has_dir || (l->direction[0] == 0 && l->direction[1] == 0 && l->direction[2] == 0))
-                        return fail(x, p, -EINVAL, "missing or zero (a directional light needs a direction)");
-        } else {
-                join(p, sizeof(p), path, "type");
-                return fail(x, p, -EINVAL, "unknown light type \"%s\" (use \"point\" or \"directional\")", type);
+        for (size_t i = 0; i < sizeof(light_kinds) / sizeof(light_kinds[0]); i++)
+                if (strcmp(type, light_kinds[i].name) == 0)
+                        k = &light_kinds[i];
+        join(p, sizeof(p), path, "type");
+        if (!k)
+                return fail(x, p, -EINVAL,
+                            "unknown light type \"%s\" (use point, directional, spot, rect or environment)",
+                            type);
+        l->type = k->type;
+        r = check_other_kinds(x, o, path, k);
+        if (r == 0)
+                r = check_keys(x, o, path, k->keys);
+        if (r == 0)
+                r = get_bool(x, o, path, "shadows", &shadows);
+        if (r < 0)
+                return r;
+        l->no_shadows = !shadows;
+        switch (k->type) {
+        case BRDFC_LIGHT_POINT:
+                r = need_vec3(x, o, path, "position", false, "a point light needs a position", l->position);
+                break;
+        case BRDFC_LIGHT_DIRECTIONAL:
+                r = need_vec3(x, o, path, "direction", true, "a directional light needs a direction",
+                              l->direction);
+                break;
+        case BRDFC_LIGHT_SPOT:
+                r = parse_spot(x, o, path, l);
+                break;
+        case BRDFC_LIGHT_RECT:
+                r = parse_rect(x, o, path, l);
+                break;
+        case BRDFC_LIGHT_ENVIRONMENT:
+                break;
         }
-        return 0;
+        if (r < 0)
+                return r;
+        if (k->type == BRDFC_LIGHT_RECT || k->type == BRDFC_LIGHT_ENVIRONMENT)
+                return get_brightness(x, o, path, l->intensity);
+        return get_vec3(x, o, path, "intensity", true, 0.0, l->intensity, NULL);
 }
 
 static int parse_lights(struct ctx *x, struct json_object *root)

@@ -96,8 +96,8 @@ static void test_values(void)
                      "must differ");
         expect_error("{\"spheres\": [{}], \"camera\": {\"up\": [0, 0, 0]}}", "camera.up", "zero vector");
         expect_error("{\"spheres\": [{}], \"lights\": [{\"type\": \"point\"}]}", "lights[0].position", "missing");
-        expect_error("{\"spheres\": [{}], \"lights\": [{\"type\": \"spot\", \"position\": [0, 0, 0]}]}", "lights[0].type",
-                     "unknown light type");
+        expect_error("{\"spheres\": [{}], \"lights\": [{\"type\": \"laser\", \"position\": [0, 0, 0]}]}", "lights[0].type",
+                     "unknown light type \"laser\"");
         expect_error("{\"spheres\": [{}], \"lights\": {}}", "lights", "must be an array, got object");
         /* json-c asserts on array calls on an object: checked before (fuzz finding 9). */
         expect_error("{\"spheres\": [{}], \"materials\": {}}", "materials", "must be an array, got object");
@@ -116,6 +116,160 @@ static void test_values(void)
         /* A broken mesh names the scene path and the mesh file. */
         write_tmp("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 9\n", 0);
         expect_error("{\"meshes\": [{\"path\": \"bad.off\"}]}", "meshes[0].path", "bad.off");
+}
+
+/* One light in an otherwise valid scene; returns it through *sf. */
+static int parse_light_json(const char *light, struct scene_file **sf, struct core_error *err)
+{
+        char text[1024];
+
+        snprintf(text, sizeof(text), "{\"spheres\": [{}], \"lights\": [{\"type\": \"point\", \"position\": [0, 0, 9]}, %s]}",
+                 light);
+        return parse(text, sf, err);
+}
+
+static void expect_light_error(const char *light, const char *needle1, const char *needle2)
+{
+        char text[1024];
+
+        snprintf(text, sizeof(text), "{\"spheres\": [{}], \"lights\": [{\"type\": \"point\", \"position\": [0, 0, 9]}, %s]}",
+                 light);
+        expect_error(text, needle1, needle2);
+}
+
+static bool eq3(const double a[3], double x, double y, double z)
+{
+        return a[0] == x && a[1] == y && a[2] == z;
+}
+
+/* Each kind with every key: the values land in the struct brdfc_light
+ * fields the library sends (lights[1]: lights[0] is a plain point). */
+static void test_light_kinds(void)
+{
+        struct core_error err;
+        struct scene_file *sf;
+        const struct brdfc_light *l;
+        int r;
+
+        r = parse_light_json("{\"type\": \"spot\", \"position\": [1, 2, 3], \"direction\": [0, 0, -1], "
+                             "\"inner_deg\": 20, \"outer_deg\": 30, \"intensity\": [4, 5, 6]}", &sf, &err);
+        CHECK(r == 0, "spot: %s", err.msg);
+        if (r == 0) {
+                CHECK(sf->view.n_lights == 2, "%u lights", sf->view.n_lights);
+                l = &sf->view.lights[1];
+                CHECK(l->type == BRDFC_LIGHT_SPOT, "type %d", l->type);
+                CHECK(eq3(l->position, 1, 2, 3) && eq3(l->direction, 0, 0, -1), "spot position/direction");
+                CHECK(l->spot_inner_deg == 20 && l->spot_outer_deg == 30, "cone %g %g", l->spot_inner_deg,
+                      l->spot_outer_deg);
+                CHECK(eq3(l->intensity, 4, 5, 6), "spot intensity");
+                CHECK(!l->no_shadows && !sf->view.lights[0].no_shadows, "shadows default on");
+                scene_file_free(sf);
+        }
+        /* inner_deg defaults to outer_deg (hard edge); a number is grey. */
+        r = parse_light_json("{\"type\": \"spot\", \"position\": [0, 0, 1], \"direction\": [0, 1, 0], "
+                             "\"outer_deg\": 45, \"intensity\": 2, \"shadows\": false}", &sf, &err);
+        CHECK(r == 0, "spot defaults: %s", err.msg);
+        if (r == 0) {
+                l = &sf->view.lights[1];
+                CHECK(l->spot_inner_deg == 45 && l->spot_outer_deg == 45, "cone %g %g", l->spot_inner_deg,
+                      l->spot_outer_deg);
+                CHECK(eq3(l->intensity, 2, 2, 2), "grey intensity");
+                CHECK(l->no_shadows, "shadows false -> no_shadows");
+                scene_file_free(sf);
+        }
+        r = parse_light_json("{\"type\": \"rect\", \"corner\": [-1, 2, -1], \"u\": [2, 0, 0], \"v\": [0, 0, 2], "
+                             "\"radiance\": [1, 0.5, 0.25], \"shadows\": true}", &sf, &err);
+        CHECK(r == 0, "rect: %s", err.msg);
+        if (r == 0) {
+                l = &sf->view.lights[1];
+                CHECK(l->type == BRDFC_LIGHT_RECT, "type %d", l->type);
+                CHECK(eq3(l->position, -1, 2, -1) && eq3(l->rect_u, 2, 0, 0) && eq3(l->rect_v, 0, 0, 2),
+                      "rect corner/edges");
+                CHECK(eq3(l->intensity, 1, 0.5, 0.25) && !l->no_shadows, "rect radiance");
+                scene_file_free(sf);
+        }
+        r = parse_light_json("{\"type\": \"rect\", \"corner\": [0, 0, 0], \"u\": [1, 0, 0], \"v\": [0, 1, 0], "
+                             "\"intensity\": 3}", &sf, &err);
+        CHECK(r == 0, "rect intensity: %s", err.msg);
+        if (r == 0) {
+                CHECK(eq3(sf->view.lights[1].intensity, 3, 3, 3), "rect intensity synonym");
+                scene_file_free(sf);
+        }
+        r = parse_light_json("{\"type\": \"environment\", \"radiance\": 0.5}", &sf, &err);
+        CHECK(r == 0, "environment: %s", err.msg);
+        if (r == 0) {
+                l = &sf->view.lights[1];
+                CHECK(l->type == BRDFC_LIGHT_ENVIRONMENT && eq3(l->intensity, 0.5, 0.5, 0.5), "environment");
+                scene_file_free(sf);
+        }
+        r = parse_light_json("{\"type\": \"environment\"}", &sf, &err);
+        CHECK(r == 0, "environment default: %s", err.msg);
+        if (r == 0) {
+                CHECK(eq3(sf->view.lights[1].intensity, 1, 1, 1), "environment default radiance 1");
+                scene_file_free(sf);
+        }
+        r = parse_light_json("{\"type\": \"directional\", \"direction\": [0, -1, 0], \"shadows\": false}", &sf,
+                             &err);
+        CHECK(r == 0, "directional: %s", err.msg);
+        if (r == 0) {
+                CHECK(sf->view.lights[1].no_shadows && eq3(sf->view.lights[1].direction, 0, -1, 0),
+                      "directional no_shadows");
+                scene_file_free(sf);
+        }
+}
+
+/* Every mistake names lights[1] and the key. */
+static void test_light_errors(void)
+{
+        static const char spot[] = "\"type\": \"spot\", \"position\": [0, 0, 1], \"direction\": [0, 0, -1]";
+        char t[512];
+
+        snprintf(t, sizeof(t), "{%s, \"inner_deg\": 20, \"outer_deg\": 95}", spot);
+        expect_light_error(t, "lights[1].outer_deg: must be in [inner_deg, 90), got 95", NULL);
+        snprintf(t, sizeof(t), "{%s, \"inner_deg\": 20, \"outer_deg\": 10}", spot);
+        expect_light_error(t, "lights[1].outer_deg: must be in [inner_deg, 90), got 10 (inner_deg 20)", NULL);
+        snprintf(t, sizeof(t), "{%s, \"outer_deg\": 90}", spot);
+        expect_light_error(t, "lights[1].outer_deg", "got 90");
+        snprintf(t, sizeof(t), "{%s, \"inner_deg\": -1, \"outer_deg\": 30}", spot);
+        expect_light_error(t, "lights[1].inner_deg", "must be in [0, 90), got -1");
+        snprintf(t, sizeof(t), "{%s}", spot);
+        expect_light_error(t, "lights[1].outer_deg", "missing");
+        snprintf(t, sizeof(t), "{%s, \"outer_deg\": \"wide\"}", spot);
+        expect_light_error(t, "lights[1].outer_deg", "must be a number, got string");
+        expect_light_error("{\"type\": \"spot\", \"direction\": [0, 0, -1], \"outer_deg\": 30}", "lights[1].position",
+                           "missing");
+        expect_light_error("{\"type\": \"spot\", \"position\": [0, 0, 1], \"outer_deg\": 30}", "lights[1].direction",
+                           "missing");
+        expect_light_error("{\"type\": \"spot\", \"position\": [0, 0, 1], \"direction\": [0, 0, 0], \"outer_deg\": 30}",
+                           "lights[1].direction", "zero vector");
+        snprintf(t, sizeof(t), "{%s, \"outer_deg\": 30, \"intensity\": -1}", spot);
+        expect_light_error(t, "lights[1].intensity", "must be >= 0");
+        expect_light_error("{\"type\": \"rect\", \"u\": [1, 0, 0], \"v\": [0, 1, 0]}", "lights[1].corner", "missing");
+        expect_light_error("{\"type\": \"rect\", \"corner\": [0, 0, 0], \"v\": [0, 1, 0]}", "lights[1].u", "missing");
+        expect_light_error("{\"type\": \"rect\", \"corner\": [0, 0, 0], \"u\": [1, 0, 0]}", "lights[1].v", "missing");
+        expect_light_error("{\"type\": \"rect\", \"corner\": [0, 0, 0], \"u\": [0, 0, 0], \"v\": [0, 1, 0]}",
+                           "lights[1].u", "zero vector");
+        expect_light_error("{\"type\": \"rect\", \"corner\": [0, 0, 0], \"u\": [1, 0, 0], \"v\": [-2, 0, 0]}",
+                           "lights[1].v", "parallel to u");
+        expect_light_error("{\"type\": \"rect\", \"corner\": [0, 0, 0], \"u\": [1, 0, 0], \"v\": [0, 1, 0], "
+                           "\"radiance\": 1, \"intensity\": 1}",
+                           "lights[1].intensity", "not both");
+        expect_light_error("{\"type\": \"environment\", \"radiance\": [1, -0.5, 1]}", "lights[1].radiance",
+                           "must be >= 0");
+        expect_light_error("{\"type\": \"environment\", \"radiance\": [1, 1]}", "lights[1].radiance", "array of 3");
+        expect_light_error("{\"type\": \"environment\", \"position\": [0, 0, 0]}", "lights[1].position",
+                           "not used by type \"environment\"");
+        expect_light_error("{\"type\": \"point\", \"position\": [0, 0, 0], \"inner_deg\": 3}", "lights[1].inner_deg",
+                           "not used by type \"point\"");
+        expect_light_error("{\"type\": \"point\", \"position\": [0, 0, 0], \"radiance\": 3}", "lights[1].radiance",
+                           "not used by type \"point\"");
+        expect_light_error("{\"type\": \"point\", \"position\": [0, 0, 0], \"shadow\": false}", "lights[1].shadow",
+                           "unknown key");
+        expect_light_error("{\"type\": \"point\", \"position\": [0, 0, 0], \"shadows\": 0}", "lights[1].shadows",
+                           "must be true or false, got int");
+        expect_light_error("{\"type\": \"directional\", \"direction\": [0, 0, 0]}", "lights[1].direction",
+                           "zero vector");
+        expect_light_error("{\"type\": 5}", "lights[1].type", "must be a string");
 }
 
 static void test_defaults(void)
@@ -256,6 +410,8 @@ int main(int argc, char **argv)
         test_line_column_exact();
         test_values();
         test_defaults();
+        test_light_kinds();
+        test_light_errors();
         test_placement();
         test_caps();
         if (argc > 1)
