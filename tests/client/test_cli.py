@@ -150,6 +150,97 @@ def test_render(ctl):
     check(rc == 6 and "no-such-dir" in err, "unwritable output: rc %d %s" % (rc, err))
 
 
+def iinfo_stats(path):
+    """OpenImageIO's iinfo --stats: {"Min": [r, g, b, a], ..., "NanCount": [...]}."""
+    p = subprocess.run(["iinfo", "--stats", path], capture_output=True, text=True, timeout=120)
+    check(p.returncode == 0, "iinfo --stats %s: rc %d %s" % (path, p.returncode, p.stderr))
+    stats = {}
+    for line in p.stdout.splitlines():
+        m = re.match(r"\s*Stats (\w+): ([-0-9.e ]+)", line)
+        if m:
+            stats[m.group(1)] = [float(v) for v in m.group(2).split()]
+    return stats
+
+
+def pixel(path, x, y):
+    """One pixel's RGB, cut out by oiiotool and read by iinfo (no decoder of ours)."""
+    one = path + ".px%d_%d.exr" % (x, y)
+    p = subprocess.run(["oiiotool", path, "--cut", "1x1+%d+%d" % (x, y), "-o", one], capture_output=True,
+                       text=True, timeout=120)
+    check(p.returncode == 0, "oiiotool --cut %s: %s" % (path, p.stderr))
+    return iinfo_stats(one).get("Avg", [float("nan")] * 3)[:3]
+
+
+def check_finite(path):
+    st = iinfo_stats(path)
+    check(st.get("NanCount", [1])[:3] == [0, 0, 0] and st.get("InfCount", [1])[:3] == [0, 0, 0],
+          "%s: NaN/Inf in the image: %r" % (path, st))
+    return st
+
+
+def test_lights(ctl):
+    """Spot and environment lights through the real daemon, against closed
+    forms on a Lambertian plane z = 0 (kd = 0.5, no specular), seen from
+    (0, 0, 5) straight down in a 33x33 image (pixel 16,16 looks at the
+    origin; pixel 0,0 at about (-2.1, 2.1, 0)).
+    Spot at height d = 2 pointing down, I = 4 pi: on the axis E = I / d^2 = pi,
+    so L = kd / pi * E = kd = 0.5; the corner is 55 deg off the axis, outside
+    the 15 deg cone: 0. Environment of constant radiance L: E = pi L, so
+    every pixel is kd * L. "shadows": false: no shadow rays (the report's
+    rays = the camera's samples, direct integrator) and, with nothing to
+    occlude, the same image (idiff)."""
+    write(os.path.join(tmp, "plane.off"),
+          "OFF\n4 2 0\n-10 -10 0\n10 -10 0\n10 10 0\n-10 10 0\n3 0 1 2\n3 0 2 3\n")
+    base = {"materials": [{"model": "blinn", "n": 8, "kd": 0.5, "ks": 0}],
+            "meshes": [{"path": "plane.off"}],
+            "camera": {"eye": [0, 0, 5], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov": 45,
+                       "width": 33, "height": 33},
+            "integrator": {"spp": 4},
+            "output": {"format": "float"}}
+    spot = {"type": "spot", "position": [0, 0, 2], "direction": [0, 0, -1], "inner_deg": 10, "outer_deg": 15,
+            "intensity": 4 * 3.141592653589793}
+    env = {"type": "environment", "radiance": [0.8, 0.4, 0.2]}
+    docs = {}
+    for name, light in (("spot", spot), ("env", env)):
+        for shadows in (True, False):
+            tag = "%s-%s" % (name, "shadows" if shadows else "noshadows")
+            scene = dict(base, lights=[dict(light, shadows=shadows)])
+            path = write(os.path.join(tmp, tag + ".json"), json.dumps(scene))
+            exr = os.path.join(tmp, tag + ".exr")
+            rc, doc, err = ctl.json("render", path, "--out", exr)
+            check(rc == 0 and doc.get("ok") is True, "lights %s: rc %d %s" % (tag, rc, err))
+            if rc != 0:
+                return
+            check_finite(exr)
+            docs[tag] = (exr, doc.get("report", {}))
+    exr, _ = docs["spot-shadows"]
+    centre, corner = pixel(exr, 16, 16), pixel(exr, 0, 0)
+    check(all(abs(c - 0.5) < 0.01 for c in centre), "spot: centre %r, expected kd I / (pi d^2) = 0.5" % centre)
+    check(corner == [0, 0, 0], "spot: corner outside the cone %r, expected 0" % corner)
+    exr, _ = docs["env-shadows"]
+    st = iinfo_stats(exr)
+    want = [0.5 * L for L in env["radiance"]]
+    for k in ("Min", "Max"):
+        got = st.get(k, [float("nan")] * 3)[:3]
+        check(all(abs(g - w) < 1e-3 * max(w, 1e-3) + 1e-4 for g, w in zip(got, want)),
+              "environment: %s %r, expected kd * L = %r" % (k, got, want))
+    for name in ("spot", "env"):
+        (a, ra), (b, rb) = docs[name + "-shadows"], docs[name + "-noshadows"]
+        check(ra.get("rays", 0) > ra.get("samples", 0) > 0,
+              "%s with shadows: rays %r vs samples %r" % (name, ra.get("rays"), ra.get("samples")))
+        check(rb.get("rays") == rb.get("samples") == ra.get("samples"),
+              "%s shadows false: rays %r, samples %r (expected the camera rays only)"
+              % (name, rb.get("rays"), rb.get("samples")))
+        p = subprocess.run(["idiff", a, b], capture_output=True, text=True, timeout=120)
+        check(p.returncode == 0, "%s: shadows false changed an unoccluded image: %s" % (name, p.stdout[-300:]))
+    # The loader's message reaches the user with the JSON path; exit 4 as for other bad scenes.
+    bad = write(os.path.join(tmp, "bad-spot.json"), json.dumps(dict(base, lights=[
+        {"type": "point", "position": [0, 0, 3]}, dict(spot, outer_deg=95)])))
+    rc, _, err = ctl.run("render", bad, "--out", os.path.join(tmp, "bad-spot.exr"))
+    check(rc == 4 and "lights[1].outer_deg: must be in [inner_deg, 90), got 95" in err,
+          "bad spot: rc %d %r" % (rc, err))
+
+
 def run_on_pty(ctl, args, env):
     """Runs brdfctl with stderr on a pseudo-terminal; returns (rc, stderr)."""
     import pty
@@ -413,7 +504,7 @@ def main():
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
         for t in (test_conventions, test_unreachable, test_info, test_upload, test_render, test_compare,
-                  test_bad_scenes, test_broken_meshes, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
+                  test_bad_scenes, test_broken_meshes, test_lights, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
             t0 = time.monotonic()
             t(ctl)
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)
