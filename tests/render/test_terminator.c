@@ -19,7 +19,14 @@
  *     separate flat mesh and as extra triangles of the sphere's own mesh.
  *  C. a smooth bowl shadows its own inner wall (light 30 deg above the
  *     rim): shadowed where the analytic shadow ray leaves the bowl's
- *     sphere well below the rim, lit where it leaves well above it. */
+ *     sphere well below the rim, lit where it leaves well above it.
+ *  D. the self-skip alone: one flat triangle whose vertex normals are all
+ *     tilted 60 deg, lit from 11 deg below its plane (N.L > 0 > Ng.L).
+ *     The lifted origin does not clear the facet's own plane there: with
+ *     the lift but without skipping the hit primitive (measured by
+ *     disabling the skip), 934 of its 3864 pixels went black in `direct`.
+ *     (The code before the fix passes this one: its origin below the
+ *     facet sees nothing. Cases A-C are the ones it fails.) */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -443,6 +450,56 @@ static void test_bowl(void)
         rmesh_free(&m);
 }
 
+/* --- D: tilted normals on one triangle ------------------------------------------------- */
+
+static void test_tilted(void)
+{
+        static const float pos[9] = { -1.2f, -1.1f, 0, 1.2f, -1.1f, 0, 0, 1.1f, 0 };
+        static const uint32_t idx[3] = { 0, 1, 2 };
+        const float a = (float)(M_PI / 3);
+        float nrm[9];
+        struct rmesh m = { .nv = 3, .nt = 1 };
+        struct setup st = { .E = 3, .kd = 0.8, .spp = 1, .depth = 1 };
+        struct scene *s;
+        static const struct { enum render_integrator integ; bool no_packets; } runs[] = {
+                { RENDER_INTEGRATOR_DIRECT, false },
+                { RENDER_INTEGRATOR_DIRECT, true },
+                { RENDER_INTEGRATOR_PATH, false },
+        };
+
+        for (int i = 0; i < 3; i++) {
+                nrm[3 * i] = sinf(a);
+                nrm[3 * i + 1] = 0;
+                nrm[3 * i + 2] = cosf(a);
+        }
+        m.pos = (float *)pos;
+        m.idx = (uint32_t *)idx;
+        m.nrm = nrm;
+        st.wi[0] = 1;
+        st.wi[2] = -0.2;
+        normalize(st.wi);
+        s = make_scene(&m, NULL);
+        for (size_t i = 0; i < sizeof(runs) / sizeof(runs[0]); i++) {
+                struct image *img;
+                struct tally t;
+                char name[96];
+
+                st.integ = runs[i].integ;
+                st.no_packets = runs[i].no_packets;
+                img = render(s, &st);
+                t = check_image(img, &m, &st, cls_sphere, NULL);
+                snprintf(name, sizeof(name), "D tilted normals %s%s", render_integrator_name(st.integ),
+                         st.no_packets ? " single" : "");
+                report(name, &t);
+                CHECK(t.lit > 1500, "%s: enough lit pixels (%u)", name, t.lit);
+                CHECK(t.dark == 0, "%s: %u pixels darker than 50%% of Lambert (min ratio %.4f)", name, t.dark,
+                      t.min_ratio);
+                CHECK(t.over == 0, "%s: %u pixels above Lambert by > 1%%", name, t.over);
+                image_free(img);
+        }
+        scene_free(s);
+}
+
 int main(void)
 {
         struct core_error err;
@@ -453,6 +510,7 @@ int main(void)
         test_occluder(false);
         test_occluder(true);
         test_bowl();
+        test_tilted();
         render_device_free(dev);
         printf("%s\n", rtest_failures ? "FAIL" : "ok");
         return rtest_failures ? 1 : 0;
