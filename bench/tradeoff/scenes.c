@@ -135,6 +135,28 @@ static int build_geometry(struct render_device *dev, struct loaded *ld, struct c
         return r;
 }
 
+static int light_type_of(enum brdfc_light_type t, enum light_type *ret)
+{
+        switch (t) {
+        case BRDFC_LIGHT_POINT:
+                *ret = LIGHT_POINT;
+                return 0;
+        case BRDFC_LIGHT_DIRECTIONAL:
+                *ret = LIGHT_DIRECTIONAL;
+                return 0;
+        case BRDFC_LIGHT_SPOT:
+                *ret = LIGHT_SPOT;
+                return 0;
+        case BRDFC_LIGHT_RECT:
+                *ret = LIGHT_RECT;
+                return 0;
+        case BRDFC_LIGHT_ENVIRONMENT:
+                *ret = LIGHT_ENVIRONMENT;
+                return 0;
+        }
+        return -EINVAL;
+}
+
 /* Lights and materials as daemon/job.c builds them from a request. */
 static int build_view(struct loaded *ld, struct core_error *err)
 {
@@ -145,16 +167,23 @@ static int build_view(struct loaded *ld, struct core_error *err)
         for (uint32_t i = 0; i < v->n_lights; i++) {
                 struct light_desc *d = &ld->lights[i];
 
+                const struct brdfc_light *l = &v->lights[i];
+
                 memset(d, 0, sizeof(*d));
-                d->type =
-                    v->lights[i].type == BRDFC_LIGHT_DIRECTIONAL ? LIGHT_DIRECTIONAL : LIGHT_POINT;
+                if (light_type_of(l->type, &d->type) < 0)
+                        return core_error_set(err, -EINVAL, "%s: lights[%u].type: unknown value %d",
+                                              ld->name, i, (int)l->type);
                 for (int k = 0; k < 3; k++) {
-                        d->position[k] = (float)v->lights[i].position[k];
-                        d->direction[k] = (float)v->lights[i].direction[k];
-                        d->color[k] = (float)v->lights[i].intensity[k];
+                        d->position[k] = (float)l->position[k];
+                        d->direction[k] = (float)l->direction[k];
+                        d->color[k] = (float)l->intensity[k];
+                        d->rect_u[k] = (float)l->rect_u[k];
+                        d->rect_v[k] = (float)l->rect_v[k];
                 }
+                d->spot_inner_deg = (float)l->spot_inner_deg;
+                d->spot_outer_deg = (float)l->spot_outer_deg;
                 d->intensity = 1.0f;
-                d->casts_shadows = true;
+                d->casts_shadows = !l->no_shadows;
         }
         for (uint32_t i = 0; i < v->n_materials; i++) {
                 struct brdf_params *p = &ld->materials[i];
