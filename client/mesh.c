@@ -9,7 +9,12 @@
 #include <strings.h>
 #include <stdio.h>
 #include <fcntl.h>
+#include <poll.h>
+#include <signal.h>
+#include <time.h>
+#include <sys/prctl.h>
 #include <sys/stat.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <assimp/cimport.h>
@@ -626,23 +631,18 @@ static int import_checked(const char *path, const char *name, const struct aiSce
         return 0;
 }
 
-int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err)
+/* The import proper, in whichever process runs it. */
+static int import_here(const char *path, const char *name, struct brdfc_mesh *ret,
+                       struct core_error *err)
 {
-        const char *name = base_name(path);
         const struct aiScene *s = NULL;
         struct brdfc_mesh m;
         uint32_t nv = 0, nt = 0;
         int r;
 
-        r = check_file(path, err);
-        if (r < 0)
-                return r;
-        /* assimp keeps its last error string in a global: one import at a
-         * time (batch imports from several threads). */
-        pthread_mutex_lock(&import_lock);
         r = import_checked(path, name, &s, err);
         if (r < 0)
-                goto out;
+                return r;
         r = count_scene(s, name, &nv, &nt, err);
         if (r < 0)
                 goto out;
@@ -665,8 +665,253 @@ int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err
         }
         *ret = m;
 out:
-        if (s)
-                aiReleaseImport(s);
+        aiReleaseImport(s);
+        return r;
+}
+
+/* ---- import in a child process -------------------------------------------
+ * The header checks catch the importer hangs we know of; this catches the
+ * ones we do not (and importer crashes): assimp runs in a forked child
+ * that sends the arrays back over a pipe, and the parent kills it when it
+ * runs past the time limit. */
+
+/* A libFuzzer build (clang, -fsanitize=fuzzer-no-link) imports in process
+ * by default: coverage counters, ASan reports and leaks of a child never
+ * reach the fuzzer. */
+#if defined(__has_feature)
+#if __has_feature(coverage_sanitizer)
+#define MESH_IMPORT_DEFAULT_MS 0u
+#endif
+#endif
+#ifndef MESH_IMPORT_DEFAULT_MS
+#define MESH_IMPORT_DEFAULT_MS MESH_IMPORT_TIME_LIMIT_MS
+#endif
+
+static unsigned import_time_limit_ms = MESH_IMPORT_DEFAULT_MS;
+
+void mesh_import_set_time_limit(unsigned ms)
+{
+        import_time_limit_ms = ms;
+}
+
+/* What the child sends first; the arrays follow when r == 0. */
+struct import_reply {
+        int32_t r;
+        uint32_t n_vertices, n_triangles;
+        char msg[CORE_ERROR_MSG_MAX];
+};
+
+static int write_all(int fd, const void *buf, size_t len)
+{
+        const char *p = buf;
+
+        while (len > 0) {
+                ssize_t w = write(fd, p, len);
+
+                if (w < 0 && errno == EINTR)
+                        continue;
+                if (w <= 0)
+                        return -errno;
+                p += w;
+                len -= (size_t)w;
+        }
+        return 0;
+}
+
+static _Noreturn void import_child(int fd, const char *path, const char *name)
+{
+        struct core_error err = { 0 };
+        struct import_reply rep;
+        struct brdfc_mesh m;
+
+        /* Dies with the parent: no orphaned importer spinning forever. And
+         * Ctrl-C stops it even where the parent catches SIGINT. */
+        prctl(PR_SET_PDEATHSIG, SIGKILL);
+        signal(SIGINT, SIG_DFL);
+        signal(SIGTERM, SIG_DFL);
+        memset(&rep, 0, sizeof(rep));
+        rep.r = import_here(path, name, &m, &err);
+        snprintf(rep.msg, sizeof(rep.msg), "%s", err.msg);
+        if (rep.r == 0) {
+                rep.n_vertices = m.n_vertices;
+                rep.n_triangles = m.n_triangles;
+        }
+        if (write_all(fd, &rep, sizeof(rep)) < 0 ||
+            (rep.r == 0 && (write_all(fd, m.positions, sizeof(float) * 3 * m.n_vertices) < 0 ||
+                            write_all(fd, m.normals, sizeof(float) * 3 * m.n_vertices) < 0 ||
+                            write_all(fd, m.indices, sizeof(uint32_t) * 3 * m.n_triangles) < 0)))
+                _exit(1);
+        /* _exit: no atexit handlers or leak report of the parent's state. */
+        _exit(0);
+}
+
+static int64_t now_ms(void)
+{
+        struct timespec ts;
+
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+}
+
+/* Reads len bytes before deadline (CLOCK_MONOTONIC ms): 0, -ETIMEDOUT, or
+ * -EPIPE when the child ended first. */
+static int read_all(int fd, void *buf, size_t len, int64_t deadline)
+{
+        char *p = buf;
+
+        while (len > 0) {
+                struct pollfd pfd = { .fd = fd, .events = POLLIN };
+                int64_t left = deadline - now_ms();
+                ssize_t got;
+                int n;
+
+                if (left <= 0)
+                        return -ETIMEDOUT;
+                n = poll(&pfd, 1, left > INT32_MAX ? INT32_MAX : (int)left);
+                if (n < 0 && errno == EINTR)
+                        continue;
+                if (n < 0)
+                        return -errno;
+                if (n == 0)
+                        return -ETIMEDOUT;
+                got = read(fd, p, len);
+                if (got < 0 && (errno == EINTR || errno == EAGAIN))
+                        continue;
+                if (got < 0)
+                        return -errno;
+                if (got == 0)
+                        return -EPIPE;
+                p += got;
+                len -= (size_t)got;
+        }
+        return 0;
+}
+
+static int read_reply(int fd, const char *name, struct brdfc_mesh *ret, int64_t deadline,
+                      struct core_error *err)
+{
+        struct import_reply rep;
+        struct brdfc_mesh m;
+        int r;
+
+        r = read_all(fd, &rep, sizeof(rep), deadline);
+        if (r < 0)
+                return r;
+        rep.msg[sizeof(rep.msg) - 1] = '\0';
+        if (rep.r < 0)
+                return core_error_set(err, rep.r, "%s", rep.msg);
+        if (rep.r > 0 || rep.n_vertices > MESH_MAX_VERTICES || rep.n_triangles > MESH_MAX_TRIANGLES)
+                return -EPROTO;
+        r = mesh_alloc(&m, rep.n_vertices, rep.n_triangles);
+        if (r < 0)
+                return core_error_set(err, r, "%s: out of memory for %u vertices", name, rep.n_vertices);
+        r = read_all(fd, m.positions, sizeof(float) * 3 * m.n_vertices, deadline);
+        if (r == 0)
+                r = read_all(fd, m.normals, sizeof(float) * 3 * m.n_vertices, deadline);
+        if (r == 0)
+                r = read_all(fd, m.indices, sizeof(uint32_t) * 3 * m.n_triangles, deadline);
+        if (r < 0) {
+                mesh_free(&m);
+                return r;
+        }
+        *ret = m;
+        return 0;
+}
+
+/* Names what went wrong with the child when it sent no complete answer. */
+static int child_failed(int r, pid_t pid, const char *name, uint64_t limit_ms, struct core_error *err)
+{
+        int status = 0;
+
+        if (r == -ETIMEDOUT)
+                kill(pid, SIGKILL);
+        while (waitpid(pid, &status, 0) < 0 && errno == EINTR)
+                ;
+        if (r == 0)
+                return 0;
+        if (err && err->code < 0)
+                return r; /* the child's own message */
+        if (r == -ETIMEDOUT)
+                return core_error_set(err, r, "%s: import took longer than the limit of %.3f s (importer hang?)",
+                                      name, (double)limit_ms / 1000);
+        if (WIFSIGNALED(status))
+                return core_error_set(err, -EIO, "%s: the importer crashed (signal %d)", name, WTERMSIG(status));
+        return core_error_set(err, r == -EPIPE ? -EIO : r, "%s: the importer process failed (%s)", name,
+                              strerror(r == -EPIPE ? EIO : -r));
+}
+
+static int import_forked(const char *path, const char *name, struct brdfc_mesh *ret,
+                         struct core_error *err)
+{
+        /* Time for the biggest file too: assimp reads text at well over
+         * 1 MiB/s, so the limit grows by a second per MiB. */
+        uint64_t limit = import_time_limit_ms;
+        struct stat st;
+        int64_t deadline;
+        int fds[2], r;
+        pid_t pid;
+
+        if (stat(path, &st) == 0)
+                limit += 1000 * ((uint64_t)st.st_size >> 20);
+        if (pipe2(fds, O_CLOEXEC) < 0)
+                return core_error_set(err, -errno, "%s: pipe: %s", name, strerror(errno));
+        pid = fork();
+        if (pid < 0) {
+                r = -errno;
+                close(fds[0]);
+                close(fds[1]);
+                return core_error_set(err, r, "%s: fork: %s", name, strerror(-r));
+        }
+        if (pid == 0) {
+                close(fds[0]);
+                import_child(fds[1], path, name);
+        }
+        close(fds[1]);
+        deadline = now_ms() + (int64_t)limit;
+        if (err)
+                core_error_clear(err);
+        r = read_reply(fds[0], name, ret, deadline, err);
+        close(fds[0]);
+        return child_failed(r, pid, name, limit, err);
+}
+
+/* fork() copies only the calling thread: a lock another thread held at
+ * that moment (malloc's under ASan, libstdc++'s) stays locked forever in
+ * the child, and the import would hit the time limit for nothing (seen in
+ * `brdfctl batch`, whose workers import concurrently). So the child is used
+ * only while the process has one thread; then nothing can hold a lock. */
+static bool single_threaded(void)
+{
+        char line[128];
+        bool one = false;
+        FILE *f = fopen("/proc/self/status", "re");
+
+        if (!f)
+                return false;
+        while (fgets(line, sizeof(line), f))
+                if (strncmp(line, "Threads:", 8) == 0) {
+                        one = strtol(line + 8, NULL, 10) == 1;
+                        break;
+                }
+        fclose(f);
+        return one;
+}
+
+int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err)
+{
+        const char *name = base_name(path);
+        int r;
+
+        r = check_file(path, err);
+        if (r < 0)
+                return r;
+        /* assimp keeps its last error string in a global: one import at a
+         * time (batch imports from several threads). */
+        pthread_mutex_lock(&import_lock);
+        if (import_time_limit_ms > 0 && single_threaded())
+                r = import_forked(path, name, ret, err);
+        else
+                r = import_here(path, name, ret, err);
         pthread_mutex_unlock(&import_lock);
         return r;
 }

@@ -4,7 +4,9 @@
  * every file format is the client's business: assimp reads STL, OBJ, PLY,
  * OFF and glTF, we flatten its node graph into one array mesh, generate
  * smooth normals where the file has none, and validate what we send (finite
- * numbers, indices in range, triangles only, within the limits). */
+ * numbers, indices in range, triangles only, within the limits). Headers
+ * (PLY grammar, OFF/PLY counts) are checked before assimp sees a file, and
+ * assimp runs in a child process with a time limit. */
 #ifndef BRDFCTL_MESH_H
 #define BRDFCTL_MESH_H
 
@@ -20,10 +22,24 @@
 #define MESH_MAX_VERTICES (16u << 20)
 #define MESH_MAX_TRIANGLES (32u << 20)
 
+/* Milliseconds an import may take (plus a second per MiB of file) before
+ * its child process is killed: a defence against importer hangs. */
+#define MESH_IMPORT_TIME_LIMIT_MS 30000u
+
 /* Reads the mesh file at path into *ret (all of the file's meshes merged,
  * node transforms applied). On failure *ret is untouched and err names the
  * file and what is wrong ("femur.off: vertex 17: position is NaN"). */
 int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err);
+
+/* mesh_import runs assimp in a forked child, killed after ms milliseconds
+ * (plus a second per MiB of file): an importer hang or crash becomes an
+ * error ("femur.ply: import took longer than the limit of 30.000 s"). 0
+ * imports in the calling process (for a fuzzer, which needs assimp's
+ * coverage in its own process). Default MESH_IMPORT_TIME_LIMIT_MS. Only
+ * a single-threaded process forks (a child of a threaded one can inherit a
+ * lock held for ever); with several threads the import runs in process.
+ * Not thread-safe: set it before any import. */
+void mesh_import_set_time_limit(unsigned ms);
 
 /* Checks finite positions/normals, unit-ish normals, indices < n_vertices,
  * non-empty, within limits. what names the mesh in messages. */

@@ -13,6 +13,12 @@ client_test_mesh_header_exe = executable('test_client_mesh_header', files('test_
   dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
 test('client-mesh-header', client_test_mesh_header_exe, suite : 'unit', timeout : 120)
 
+# The importer's child process: same arrays as in process, time limit.
+client_test_mesh_fork_exe = executable('test_client_mesh_fork', files('test_mesh_fork.c'),
+  dependencies : [brdfctl_common_dep, thread_dep], include_directories : client_test_inc)
+test('client-mesh-fork', client_test_mesh_fork_exe,
+  args : [meson.project_source_root() / 'client/demo/femur.off'], suite : 'unit', timeout : 120)
+
 client_test_scenefile_exe = executable('test_client_scenefile', files('test_scenefile.c'),
   dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
 test('client-scenefile', client_test_scenefile_exe,
