@@ -8,6 +8,7 @@ usage: test_cli.py BRDFCTL BRDFD SOURCE_ROOT"""
 
 import glob
 import json
+import math
 import os
 import re
 import shutil
@@ -178,6 +179,49 @@ def check_finite(path):
     return st
 
 
+def rect_irradiance(x, y, x0, x1, y0, y1, h, L):
+    """Irradiance at (x, y, 0) from the rectangle [x0, x1] x [y0, y1] at
+    height h, parallel, emitting radiance L downwards: the form factor to a
+    rectangle with one corner above the point (Howell's catalogue, C-11),
+    E = pi L F, combined over the four corners with signs."""
+    def corner(a, b):
+        A, B = abs(a) / h, abs(b) / h
+        sa, sb = math.sqrt(1 + A * A), math.sqrt(1 + B * B)
+        f = (A / sa * math.atan(B / sa) + B / sb * math.atan(A / sb)) / (2 * math.pi)
+        return math.copysign(1, a) * math.copysign(1, b) * math.pi * L * f
+    return corner(x1 - x, y1 - y) - corner(x0 - x, y1 - y) - corner(x1 - x, y0 - y) + corner(x0 - x, y0 - y)
+
+
+def test_rect_light(ctl, base):
+    """A 2x2 rect at height 1 over the plane, radiance 1, facing down (u x v
+    = -z): the mean of the 5x5 pixels around the centre against kd / pi
+    times the closed-form irradiance at those pixels' centres (256 spp: the
+    pixels' noise is about 4 %, the mean's under 1 %)."""
+    rect = {"type": "rect", "corner": [-1, -1, 1], "u": [0, 2, 0], "v": [2, 0, 0], "radiance": 1}
+    scene = dict(base, lights=[rect], integrator={"spp": 256})
+    path = write(os.path.join(tmp, "rect.json"), json.dumps(scene))
+    exr = os.path.join(tmp, "rect.exr")
+    rc, doc, err = ctl.json("render", path, "--out", exr)
+    check(rc == 0 and doc.get("ok") is True, "rect light: rc %d %s" % (rc, err))
+    if rc != 0:
+        return
+    check_finite(exr)
+    half = math.tan(math.radians(base["camera"]["fov"] / 2)) * base["camera"]["eye"][2]
+    n = base["camera"]["width"]
+    want = []
+    for j in range(14, 19):
+        for i in range(14, 19):
+            x, y = ((i + 0.5) / n * 2 - 1) * half, (1 - (j + 0.5) / n * 2) * half
+            want.append(0.5 / math.pi * rect_irradiance(x, y, -1, 1, -1, 1, 1, 1))
+    want = sum(want) / len(want)
+    block = exr + ".5x5.exr"
+    p = subprocess.run(["oiiotool", exr, "--cut", "5x5+14+14", "-o", block], capture_output=True, text=True,
+                       timeout=120)
+    check(p.returncode == 0, "oiiotool --cut: %s" % p.stderr)
+    got = iinfo_stats(block).get("Avg", [float("nan")])[0]
+    check(abs(got - want) < 0.03 * want, "rect light: centre 5x5 mean %r, closed form %r" % (got, want))
+
+
 def test_lights(ctl):
     """Spot and environment lights through the real daemon, against closed
     forms on a Lambertian plane z = 0 (kd = 0.5, no specular), seen from
@@ -233,6 +277,7 @@ def test_lights(ctl):
               % (name, rb.get("rays"), rb.get("samples")))
         p = subprocess.run(["idiff", a, b], capture_output=True, text=True, timeout=120)
         check(p.returncode == 0, "%s: shadows false changed an unoccluded image: %s" % (name, p.stdout[-300:]))
+    test_rect_light(ctl, base)
     # The loader's message reaches the user with the JSON path; exit 4 as for other bad scenes.
     bad = write(os.path.join(tmp, "bad-spot.json"), json.dumps(dict(base, lights=[
         {"type": "point", "position": [0, 0, 3]}, dict(spot, outer_deg=95)])))
