@@ -224,8 +224,7 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                 r.dir_y[i] = ll->wi[i][1];
                 r.dir_z[i] = ll->wi[i][2];
                 r.tnear[i] = 0.0f;
-                /* Stop short of the light itself (point lights may sit on a surface). */
-                r.tfar[i] = isfinite(ll->dist[i]) ? ll->dist[i] * (1.0f - 1e-4f) : INFINITY;
+                r.tfar[i] = shadow_tfar(&b->hit[i], o, ll->wi[i], ll->dist[i]);
                 r.time[i] = 0.0f;
                 r.mask[i] = 0xffffffffu;
                 r.id[i] = i;

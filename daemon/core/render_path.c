@@ -159,8 +159,7 @@ static void next_event(const struct render_ctx *ctx, struct path *p, const struc
                         offset_origin(ctx->scene, h, ls.wi, o);
                         single_context(&sc, offset_skips(h, ls.wi), h->geom, h->prim);
                         c->shadow++;
-                        if (occluded(ctx->scene, &sc, o, ls.wi,
-                                     isfinite(ls.dist) ? ls.dist * (1.0f - 1e-4f) : INFINITY))
+                        if (occluded(ctx->scene, &sc, o, ls.wi, shadow_tfar(h, o, ls.wi, ls.dist)))
                                 continue;
                         if (!ls.delta)
                                 w = power_heuristic(ls.pdf, brdf_pdf(m, h->N, V, ls.wi));

@@ -167,6 +167,22 @@ static inline void offset_origin(const struct scene *s, const struct hit_point *
                 o[k] = h->P[k] + side * eps * h->Ng[k];
 }
 
+/* Length of a shadow ray from o (offset_origin of h towards w) to a light
+ * at distance dist from P along w, stopping just short of it (point lights
+ * may sit on a surface). A smooth-mesh origin can be lifted towards the
+ * light by a fraction of an edge; the ray is shortened by that much, so it
+ * never reaches past the light. */
+static inline float shadow_tfar(const struct hit_point *h, const float o[3], const float w[3], float dist)
+{
+        float ahead = 0.0f;
+
+        if (!isfinite(dist))
+                return INFINITY;
+        if (h->smooth)
+                ahead = (o[0] - h->P[0]) * w[0] + (o[1] - h->P[1]) * w[1] + (o[2] - h->P[2]) * w[2];
+        return fmaxf(dist - ahead, 0.0f) * (1.0f - 1e-4f);
+}
+
 /* Whether a ray leaving h towards w must skip h's primitive. */
 static inline bool offset_skips(const struct hit_point *h, const float w[3])
 {
