@@ -45,7 +45,8 @@ if [ $# -eq 0 ]; then
   if [ "${VALGRIND:-1}" != 0 ]; then
     echo "== valgrind memcheck: integration suite (scripts/valgrind.sh)"
     scripts/valgrind.sh || rc=1
-    logs+=("${VG_BUILD_DIR:-build-vg}"/meson-logs/vg-{wrapped,scripted}.json)
+    # meson names a wrapped run's log after the wrapper (vg-wrapped-valgrind.json).
+    logs+=("${VG_BUILD_DIR:-build-vg}"/meson-logs/vg-*.json)
   fi
 fi
 set -e

@@ -8,6 +8,7 @@
 # (--trace-children) and skips system programs (exrheader, python3, ...).
 # Any memcheck error or definite/indirect leak in the daemon, the client or
 # a test makes that process exit 1, which fails its test.
+# integration_lifecycle runs only when named (see below).
 # Exit status: meson test's (0 = zero errors, zero leaks). Logs:
 # $build/meson-logs/vg-wrapped.json and vg-scripted.json (scripts/test.sh
 # counts them in its closing line).
@@ -42,6 +43,11 @@ mapfile -t all < <(meson test -C "$build" --list --suite integration 2>/dev/null
 wrapped=() scripted=()
 for t in "${all[@]}"; do
         case $t in
+        # Its drain choreography (a render must still be running when the
+        # next request arrives after SIGTERM) is timing-bound and does not
+        # hold at memcheck's speed; its memory behaviour is checked by
+        # ASan/LSan in the main run (the daemon must exit 0 there).
+        integration_lifecycle) [ $# -gt 0 ] && wrapped+=("$t") ;;
         faults-brdfctl-*) scripted+=("$t") ;;
         *) wrapped+=("$t") ;;
         esac
