@@ -189,6 +189,75 @@ static void test_connect_errors(void)
         CHECK(brdfc_connect(longp, "t", &c, &err) == -ENAMETOOLONG, "long path: %s", err.msg);
 }
 
+/* Protocol v1.1 lights through the library: the new fields reach the
+ * daemon (no_shadows shows in the ray count: with shadows every sample
+ * that hits the sphere sends a shadow ray towards the environment;
+ * without, the camera's rays are all), a zero-initialized new field means
+ * shadows on, and the daemon's range checks come back naming the light. */
+static void test_lights(struct brdfc_conn *c, const char *scene_id)
+{
+        struct brdfc_light env = { .type = BRDFC_LIGHT_ENVIRONMENT, .intensity = { 1, 1, 1 } };
+        struct brdfc_light spot = { .type = BRDFC_LIGHT_SPOT, .position = { 0, 0, 5 }, .direction = { 0, 0, -1 },
+                                    .intensity = { 20, 20, 20 }, .spot_inner_deg = 10, .spot_outer_deg = 20 };
+        struct brdfc_light rect = { .type = BRDFC_LIGHT_RECT, .position = { -1, 2, -1 }, .rect_u = { 2, 0, 0 },
+                                    .rect_v = { 0, 0, 2 }, .intensity = { 1, 1, 1 } };
+        struct brdfc_material mat;
+        struct brdfc_view v;
+        struct brdfc_result res;
+        uint64_t rays_shadowed = 0, samples = 0;
+        int r;
+
+        view_for(&v, &mat, 48, 32, 1);
+        v.lights = &env;
+        v.n_lights = 1;
+        r = brdfc_render(c, scene_id, &v, NULL, NULL, &res);
+        CHECK(r == 0, "environment light: %s", brdfc_last_error(c)->msg);
+        if (r == 0) {
+                rays_shadowed = res.report.rays;
+                samples = res.report.samples;
+                CHECK(rays_shadowed > samples, "environment with shadows: rays %llu, samples %llu",
+                      (unsigned long long)rays_shadowed, (unsigned long long)samples);
+                brdfc_result_free(&res);
+        }
+        env.no_shadows = 1;
+        r = brdfc_render(c, scene_id, &v, NULL, NULL, &res);
+        CHECK(r == 0, "environment light, no shadows: %s", brdfc_last_error(c)->msg);
+        if (r == 0) {
+                CHECK(res.report.rays == samples && res.report.samples == samples,
+                      "no_shadows: rays %llu, samples %llu (camera rays only: %llu)",
+                      (unsigned long long)res.report.rays, (unsigned long long)res.report.samples,
+                      (unsigned long long)samples);
+                brdfc_result_free(&res);
+        }
+        v.lights = &spot;
+        r = brdfc_render(c, scene_id, &v, NULL, NULL, &res);
+        CHECK(r == 0, "spot light: %s", brdfc_last_error(c)->msg);
+        if (r == 0)
+                brdfc_result_free(&res);
+        v.lights = &rect;
+        r = brdfc_render(c, scene_id, &v, NULL, NULL, &res);
+        CHECK(r == 0, "rect light: %s", brdfc_last_error(c)->msg);
+        if (r == 0)
+                brdfc_result_free(&res);
+        /* The library passes values on; the daemon judges them. */
+        spot.spot_inner_deg = 30;
+        v.lights = &spot;
+        r = brdfc_render(c, scene_id, &v, NULL, NULL, &res);
+        CHECK(r == -EINVAL, "spot inner > outer: %d %s", r, brdfc_last_error(c)->msg);
+        CHECK_MSG(brdfc_last_error(c)->msg, "lights[0]");
+        CHECK_MSG(brdfc_last_error(c)->msg, "spot_");
+        rect.rect_v[0] = 4, rect.rect_v[2] = 0; /* parallel to u */
+        v.lights = &rect;
+        r = brdfc_render(c, scene_id, &v, NULL, NULL, &res);
+        CHECK(r == -EINVAL, "zero-area rect: %d %s", r, brdfc_last_error(c)->msg);
+        CHECK_MSG(brdfc_last_error(c)->msg, "rect_u, rect_v");
+        env.type = (enum brdfc_light_type)99;
+        v.lights = &env;
+        r = brdfc_render(c, scene_id, &v, NULL, NULL, &res);
+        CHECK(r == -EINVAL, "unknown light type: %d %s", r, brdfc_last_error(c)->msg);
+        CHECK_MSG(brdfc_last_error(c)->msg, "lights[0].kind");
+}
+
 static void test_session(struct brdfc_conn *c)
 {
         const struct brdfc_caps *caps = brdfc_capabilities(c);
@@ -278,6 +347,7 @@ static void test_session(struct brdfc_conn *c)
         r = brdfc_upload(c, &scene, &up2);
         CHECK(r == -EINVAL, "index out of range uploaded: %d %s", r, brdfc_last_error(c)->msg);
         CHECK(brdfc_health(c, &h) == 0, "connection unusable after a rejected upload: %s", brdfc_last_error(c)->msg);
+        test_lights(c, up.scene_id);
         free(mesh.positions);
         free(mesh.normals);
         free(mesh.indices);
