@@ -14,20 +14,6 @@
 #define E_LIMIT BRDFD__V1__ERROR_CODE__ERROR_LIMIT
 #define E_ARG BRDFD__V1__ERROR_CODE__ERROR_INVALID_ARGUMENT
 
-static int fail(struct upload_error *err, int code, const char *field, const char *fmt, ...)
-        __attribute__((format(printf, 4, 5)));
-
-static int fail(struct upload_error *err, int code, const char *field, const char *fmt, ...)
-{
-        va_list ap;
-
-        err->code = code;
-        snprintf(err->field, sizeof(err->field), "%s", field);
-        va_start(ap, fmt);
-        vsnprintf(err->msg, sizeof(err->msg), fmt, ap);
-        va_end(ap);
-        return -EINVAL;
-}
 
 void job_render_free(struct job_render *r)
 {
@@ -82,12 +68,12 @@ int job_prepare_shading(const Brdfd__V1__Shading *sh, const char *prefix,
 
         if (brdf_evaluator_from_name(ev, &e) < 0) {
                 snprintf(field, sizeof(field), "%s.evaluator", prefix);
-                return fail(err, E_ARG, field, "%s: unknown evaluator \"%s\" (see HelloReply.evaluators)",
+                return upload_error_set(err, E_ARG, field, "%s: unknown evaluator \"%s\" (see HelloReply.evaluators)",
                             field, ev);
         }
         if (brdf_normalization_from_name(nz, &z) < 0) {
                 snprintf(field, sizeof(field), "%s.normalization", prefix);
-                return fail(err, E_ARG, field,
+                return upload_error_set(err, E_ARG, field,
                             "%s: unknown normalization \"%s\" (see HelloReply.normalizations)", field, nz);
         }
         *ret_eval = (int)e;
@@ -102,10 +88,10 @@ static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderReques
         char field[96];
 
         if (rr->n_materials == 0)
-                return fail(err, E_ARG, "render.materials", "%s.materials: at least one material is required",
+                return upload_error_set(err, E_ARG, "render.materials", "%s.materials: at least one material is required",
                             prefix);
         if (rr->n_materials > cfg->max_materials)
-                return fail(err, E_LIMIT, "max_materials",
+                return upload_error_set(err, E_LIMIT, "max_materials",
                             "%s.materials: %zu materials exceed max_materials = %u", prefix,
                             rr->n_materials, cfg->max_materials);
         r->materials = calloc(rr->n_materials, sizeof(*r->materials));
@@ -120,7 +106,7 @@ static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderReques
 
                 snprintf(field, sizeof(field), "%s.materials[%zu]", prefix, i);
                 if (!m->model || brdf_model_from_name(m->model, &model) < 0)
-                        return fail(err, E_ARG, "render.materials.model",
+                        return upload_error_set(err, E_ARG, "render.materials.model",
                                     "%s.model: unknown model \"%s\" (see HelloReply.models)", field,
                                     m->model ? m->model : "");
                 p->model = model;
@@ -128,10 +114,10 @@ static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderReques
                 p->normalization = nz;
                 p->n = m->n;
                 if (get_color(m->kd, p->kd) < 0 || get_color(m->ks, p->ks) < 0)
-                        return fail(err, E_ARG, "render.materials.kd",
+                        return upload_error_set(err, E_ARG, "render.materials.kd",
                                     "%s.kd/ks: colours must be finite and >= 0", field);
                 if (brdf_material_init(&probe, p, &cerr) < 0)
-                        return fail(err, E_ARG, "render.materials", "%s.%s", field, cerr.msg);
+                        return upload_error_set(err, E_ARG, "render.materials", "%s.%s", field, cerr.msg);
         }
         r->req.materials = r->materials;
         r->req.material_count = (uint32_t)rr->n_materials;
@@ -143,7 +129,7 @@ static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *
                           struct upload_error *err)
 {
         if (rr->n_lights > cfg->max_lights)
-                return fail(err, E_LIMIT, "max_lights",
+                return upload_error_set(err, E_LIMIT, "max_lights",
                             "%s.lights: %zu lights exceed max_lights = %u", prefix, rr->n_lights,
                             cfg->max_lights);
         r->lights = calloc(rr->n_lights ? rr->n_lights : 1, sizeof(*r->lights));
@@ -170,12 +156,12 @@ static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *
                         d->type = LIGHT_ENVIRONMENT;
                         break;
                 default:
-                        return fail(err, E_ARG, "render.lights.kind",
+                        return upload_error_set(err, E_ARG, "render.lights.kind",
                                     "%s.lights[%zu].kind: unknown light kind %d", prefix, i,
                                     (int)l->kind);
                 }
                 if (!isfinite(l->spot_inner_deg) || !isfinite(l->spot_outer_deg))
-                        return fail(err, E_ARG, "render.lights.spot_inner_deg",
+                        return upload_error_set(err, E_ARG, "render.lights.spot_inner_deg",
                                     "%s.lights[%zu].spot_inner_deg/spot_outer_deg: not finite", prefix, i);
                 /* Ranges (inner <= outer < 90, non-degenerate rect) are
                  * checked by the render core, which names the field. */
@@ -184,11 +170,11 @@ static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *
                 if (get_vec(l->position, d->position) < 0 || get_vec(l->direction, d->direction) < 0 ||
                     get_vec(l->rect_u, d->rect_u) < 0 || get_vec(l->rect_v, d->rect_v) < 0 ||
                     get_color(l->intensity, d->color) < 0)
-                        return fail(err, E_ARG, "render.lights",
+                        return upload_error_set(err, E_ARG, "render.lights",
                                     "%s.lights[%zu]: position/direction/intensity must be finite (intensity >= 0)",
                                     prefix, i);
                 if ((d->type == LIGHT_DIRECTIONAL || d->type == LIGHT_SPOT) && !l->direction)
-                        return fail(err, E_ARG, "render.lights.direction",
+                        return upload_error_set(err, E_ARG, "render.lights.direction",
                                     "%s.lights[%zu].direction: required for LIGHT_DIRECTIONAL and LIGHT_SPOT",
                                     prefix, i);
                 d->intensity = 1.0f;
@@ -205,30 +191,30 @@ static int prepare_camera(struct job_render *r, const Brdfd__V1__Camera *c, cons
         struct camera_desc *d = &r->req.camera;
 
         if (!c)
-                return fail(err, E_ARG, "render.camera", "%s.camera: required", prefix);
+                return upload_error_set(err, E_ARG, "render.camera", "%s.camera: required", prefix);
         if (c->width == 0 || c->height == 0)
-                return fail(err, E_ARG, "render.camera.width",
+                return upload_error_set(err, E_ARG, "render.camera.width",
                             "%s.camera.width/height: must be > 0, got %ux%u", prefix, c->width,
                             c->height);
         if (c->width > cfg->max_width)
-                return fail(err, E_LIMIT, "max_width",
+                return upload_error_set(err, E_LIMIT, "max_width",
                             "%s.camera.width: %u exceeds max_width = %u", prefix, c->width,
                             cfg->max_width);
         if (c->height > cfg->max_height)
-                return fail(err, E_LIMIT, "max_height",
+                return upload_error_set(err, E_LIMIT, "max_height",
                             "%s.camera.height: %u exceeds max_height = %u", prefix, c->height,
                             cfg->max_height);
         if (!isfinite(c->fov_deg) || c->fov_deg <= 0 || c->fov_deg >= 180)
-                return fail(err, E_ARG, "render.camera.fov_deg",
+                return upload_error_set(err, E_ARG, "render.camera.fov_deg",
                             "%s.camera.fov_deg: must be in (0, 180), got %g", prefix, c->fov_deg);
         d->projection = CAMERA_PINHOLE;
         d->up[0] = 0, d->up[1] = 1, d->up[2] = 0;
         if (get_vec(c->eye, d->eye) < 0 || get_vec(c->look_at, d->target) < 0 ||
             get_vec(c->up, d->up) < 0)
-                return fail(err, E_ARG, "render.camera.eye",
+                return upload_error_set(err, E_ARG, "render.camera.eye",
                             "%s.camera: eye/look_at/up must be finite", prefix);
         if (d->eye[0] == d->target[0] && d->eye[1] == d->target[1] && d->eye[2] == d->target[2])
-                return fail(err, E_ARG, "render.camera.look_at",
+                return upload_error_set(err, E_ARG, "render.camera.look_at",
                             "%s.camera.look_at: equals eye", prefix);
         d->fov_y_deg = (float)c->fov_deg;
         d->width = c->width;
@@ -247,15 +233,15 @@ static int prepare_integrator(struct job_render *r, const Brdfd__V1__Integrator 
         else if (strcmp(name, render_integrator_name(RENDER_INTEGRATOR_PATH)) == 0)
                 r->req.integrator = RENDER_INTEGRATOR_PATH;
         else
-                return fail(err, E_ARG, "render.integrator.name",
+                return upload_error_set(err, E_ARG, "render.integrator.name",
                             "%s.integrator.name: unknown integrator \"%s\"", prefix, name);
         r->req.spp = in && in->spp ? in->spp : 1;
         if (r->req.spp > cfg->max_spp)
-                return fail(err, E_LIMIT, "max_spp", "%s.integrator.spp: %u exceeds max_spp = %u",
+                return upload_error_set(err, E_LIMIT, "max_spp", "%s.integrator.spp: %u exceeds max_spp = %u",
                             prefix, r->req.spp, cfg->max_spp);
         if (in && in->max_depth) {
                 if (in->max_depth > cfg->max_depth)
-                        return fail(err, E_LIMIT, "max_depth",
+                        return upload_error_set(err, E_LIMIT, "max_depth",
                                     "%s.integrator.max_depth: %u exceeds max_depth = %u", prefix,
                                     in->max_depth, cfg->max_depth);
                 r->req.max_depth = in->max_depth;
@@ -281,7 +267,7 @@ static int prepare_output(struct job_render *r, const Brdfd__V1__Output *o, cons
                             (l == IMAGE_LAYER_BEAUTY && strcmp(o->layers[i], "rgb") == 0))
                                 found = l;
                 if (found < 0)
-                        return fail(err, E_ARG, "render.output.layers",
+                        return upload_error_set(err, E_ARG, "render.output.layers",
                                     "%s.output.layers[%zu]: unknown layer \"%s\" (see HelloReply.layers)",
                                     prefix, i, o->layers[i]);
                 r->req.layers |= IMAGE_LAYER_BIT(found);
@@ -289,7 +275,7 @@ static int prepare_output(struct job_render *r, const Brdfd__V1__Output *o, cons
         r->exr.pixel = o->format == BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT ? EXR_OUT_FLOAT : EXR_OUT_HALF;
         if (o->compression && o->compression[0] &&
             exr_out_compression_from_name(o->compression, &r->exr.compression) < 0)
-                return fail(err, E_ARG, "render.output.compression",
+                return upload_error_set(err, E_ARG, "render.output.compression",
                             "%s.output.compression: unknown \"%s\" (see HelloReply.compressions)",
                             prefix, o->compression);
         return 0;
@@ -306,7 +292,7 @@ static int prepare_inline(struct job *j, const Brdfd__V1__InlineScene *is, const
         int r = -ENOMEM;
 
         if (is->n_meshes > cfg->max_meshes)
-                return fail(err, E_LIMIT, "max_meshes", "%s.inline_scene.meshes: %zu exceed max_meshes = %u",
+                return upload_error_set(err, E_LIMIT, "max_meshes", "%s.inline_scene.meshes: %zu exceed max_meshes = %u",
                             prefix, is->n_meshes, cfg->max_meshes);
         hdrs = calloc(is->n_meshes + 1, sizeof(*hdrs));
         hp = calloc(is->n_meshes + 1, sizeof(*hp));
@@ -318,7 +304,7 @@ static int prepare_inline(struct job *j, const Brdfd__V1__InlineScene *is, const
                 brdfd__v1__mesh_header__init(&hdrs[i]);
                 if (m->n_positions % 3 || m->n_indices % 3 ||
                     (m->n_normals && m->n_normals != m->n_positions)) {
-                        r = fail(err, E_ARG, "render.inline_scene.meshes",
+                        r = upload_error_set(err, E_ARG, "render.inline_scene.meshes",
                                  "%s.inline_scene.meshes[%zu]: positions/indices not multiples of 3 or normals count != positions",
                                  prefix, i);
                         goto out;
@@ -390,7 +376,7 @@ int job_prepare_render(struct job *j, const Brdfd__V1__RenderRequest *rr, const 
         r->req.limits.max_materials = cfg->max_materials;
         r->req.limits.max_time_budget_s = cfg->max_time_budget_ms / 1000.0;
         if (rr->time_budget_ms > cfg->max_time_budget_ms)
-                return fail(err, E_LIMIT, "max_time_budget_ms",
+                return upload_error_set(err, E_LIMIT, "max_time_budget_ms",
                             "%s.time_budget_ms: %u exceeds max_time_budget_ms = %u", prefix,
                             rr->time_budget_ms, cfg->max_time_budget_ms);
         r->time_budget_s = (rr->time_budget_ms ? rr->time_budget_ms : cfg->max_time_budget_ms) / 1000.0;
@@ -407,7 +393,7 @@ int job_prepare_render(struct job *j, const Brdfd__V1__RenderRequest *rr, const 
         if (ret == 0)
                 ret = prepare_output(r, rr->output, prefix, err);
         if (ret == 0 && get_color(rr->ambient, r->req.ambient) < 0)
-                ret = fail(err, E_ARG, "render.ambient", "%s.ambient: must be finite and >= 0", prefix);
+                ret = upload_error_set(err, E_ARG, "render.ambient", "%s.ambient: must be finite and >= 0", prefix);
         if (ret == 0 && rr->scene_case == BRDFD__V1__RENDER_REQUEST__SCENE_INLINE_SCENE)
                 ret = prepare_inline(j, rr->inline_scene, prefix, cfg, err);
         return ret;

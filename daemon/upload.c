@@ -10,10 +10,7 @@
 
 #include "render.h"
 
-static int fail(struct upload_error *err, int code, const char *field, const char *fmt, ...)
-        __attribute__((format(printf, 4, 5)));
-
-static int fail(struct upload_error *err, int code, const char *field, const char *fmt, ...)
+int upload_error_set(struct upload_error *err, int code, const char *field, const char *fmt, ...)
 {
         va_list ap;
 
@@ -61,43 +58,43 @@ int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config
         struct upload *u;
 
         if (b->n_meshes > cfg->max_meshes)
-                return fail(err, E_LIMIT, "max_meshes",
+                return upload_error_set(err, E_LIMIT, "max_meshes",
                             "upload_begin.meshes: %zu meshes exceed max_meshes = %u", b->n_meshes,
                             cfg->max_meshes);
         if (b->n_spheres > cfg->max_spheres)
-                return fail(err, E_LIMIT, "max_spheres",
+                return upload_error_set(err, E_LIMIT, "max_spheres",
                             "upload_begin.spheres: %zu spheres exceed max_spheres = %u",
                             b->n_spheres, cfg->max_spheres);
         if (b->n_meshes == 0 && b->n_spheres == 0)
-                return fail(err, E_ARG, "upload_begin.meshes",
+                return upload_error_set(err, E_ARG, "upload_begin.meshes",
                             "upload_begin: empty scene (no meshes, no spheres)");
         for (size_t i = 0; i < b->n_meshes; i++) {
                 const Brdfd__V1__MeshHeader *m = b->meshes[i];
 
                 if (m->vertex_count == 0 || m->triangle_count == 0)
-                        return fail(err, E_ARG, "upload_begin.meshes.vertex_count",
+                        return upload_error_set(err, E_ARG, "upload_begin.meshes.vertex_count",
                                     "upload_begin.meshes[%zu]: vertex_count and triangle_count must be > 0, got %u and %u",
                                     i, m->vertex_count, m->triangle_count);
                 if (m->material >= cfg->max_materials)
-                        return fail(err, E_LIMIT, "max_materials",
+                        return upload_error_set(err, E_LIMIT, "max_materials",
                                     "upload_begin.meshes[%zu].material: %u, max_materials = %u", i,
                                     m->material, cfg->max_materials);
                 tris += m->triangle_count;
                 verts += m->vertex_count;
         }
         if (tris > cfg->max_triangles)
-                return fail(err, E_LIMIT, "max_triangles",
+                return upload_error_set(err, E_LIMIT, "max_triangles",
                             "upload_begin.meshes: %llu triangles exceed max_triangles = %llu",
                             (unsigned long long)tris, (unsigned long long)cfg->max_triangles);
         if (verts > cfg->max_vertices)
-                return fail(err, E_LIMIT, "max_vertices",
+                return upload_error_set(err, E_LIMIT, "max_vertices",
                             "upload_begin.meshes: %llu vertices exceed max_vertices = %llu",
                             (unsigned long long)verts, (unsigned long long)cfg->max_vertices);
         if (b->expected_scene_id && b->expected_scene_id[0]) {
                 uint8_t id[SCENE_ID_BYTES];
 
                 if (cache_parse_id(b->expected_scene_id, id) < 0)
-                        return fail(err, E_ARG, "upload_begin.expected_scene_id",
+                        return upload_error_set(err, E_ARG, "upload_begin.expected_scene_id",
                                     "upload_begin.expected_scene_id: not 64 hex digits");
         }
         u = calloc(1, sizeof(*u));
@@ -122,18 +119,18 @@ int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config
 
                 if (check_vec(s->center, d->c) < 0 || !isfinite(s->radius)) {
                         upload_free(u);
-                        return fail(err, E_ARG, "upload_begin.spheres",
+                        return upload_error_set(err, E_ARG, "upload_begin.spheres",
                                     "upload_begin.spheres[%zu]: center/radius not finite", i);
                 }
                 if (!(s->radius > 0)) {
                         upload_free(u);
-                        return fail(err, E_ARG, "upload_begin.spheres.radius",
+                        return upload_error_set(err, E_ARG, "upload_begin.spheres.radius",
                                     "upload_begin.spheres[%zu].radius: must be > 0, got %g", i,
                                     s->radius);
                 }
                 if (s->material >= cfg->max_materials) {
                         upload_free(u);
-                        return fail(err, E_LIMIT, "max_materials",
+                        return upload_error_set(err, E_LIMIT, "max_materials",
                                     "upload_begin.spheres[%zu].material: %u, max_materials = %u", i,
                                     s->material, cfg->max_materials);
                 }
@@ -193,7 +190,7 @@ int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
         size_t sz;
 
         if (ch->mesh >= u->n_meshes)
-                return fail(err, E_ARG, "upload_chunk.mesh",
+                return upload_error_set(err, E_ARG, "upload_chunk.mesh",
                             "upload_chunk.mesh: %u out of range (%u meshes)", ch->mesh, u->n_meshes);
         m = &u->meshes[ch->mesh];
         switch (ch->kind) {
@@ -203,7 +200,7 @@ int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
                 break;
         case BRDFD__V1__ARRAY_KIND__ARRAY_NORMALS:
                 if (!m->has_normals)
-                        return fail(err, E_ARG, "upload_chunk.kind",
+                        return upload_error_set(err, E_ARG, "upload_chunk.kind",
                                     "upload_chunk.kind: normals for mesh %u, which has has_normals = false",
                                     ch->mesh);
                 arr = (void **)&m->normals, have = &m->n_nrm, cap = &m->cap_nrm;
@@ -215,23 +212,23 @@ int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
                 sz = sizeof(uint32_t);
                 break;
         default:
-                return fail(err, E_ARG, "upload_chunk.kind", "upload_chunk.kind: unknown value %d",
+                return upload_error_set(err, E_ARG, "upload_chunk.kind", "upload_chunk.kind: unknown value %d",
                             (int)ch->kind);
         }
         if ((ch->kind == BRDFD__V1__ARRAY_KIND__ARRAY_INDICES ? ch->n_floats : ch->n_indices) > 0)
-                return fail(err, E_ARG, "upload_chunk.kind",
+                return upload_error_set(err, E_ARG, "upload_chunk.kind",
                             "upload_chunk: %s chunk carries the wrong element type", kind_name(ch->kind));
         if (n > cfg->max_chunk_elements)
-                return fail(err, E_LIMIT, "max_chunk_elements",
+                return upload_error_set(err, E_LIMIT, "max_chunk_elements",
                             "upload_chunk: %zu elements exceed max_chunk_elements = %u", n,
                             cfg->max_chunk_elements);
         if (ch->offset != *have)
-                return fail(err, E_ARG, "upload_chunk.offset",
+                return upload_error_set(err, E_ARG, "upload_chunk.offset",
                             "upload_chunk.offset: meshes[%u].%s expected %llu, got %llu", ch->mesh,
                             kind_name(ch->kind), (unsigned long long)*have,
                             (unsigned long long)ch->offset);
         if (*have + n > total)
-                return fail(err, E_ARG, "upload_chunk",
+                return upload_error_set(err, E_ARG, "upload_chunk",
                             "upload_chunk: meshes[%u].%s overflows: %llu + %zu > %llu elements",
                             ch->mesh, kind_name(ch->kind), (unsigned long long)*have, n,
                             (unsigned long long)total);
@@ -319,27 +316,27 @@ int upload_finish(struct upload *u, struct upload_error *err)
                 uint64_t bad;
 
                 if (m->n_pos != 3ull * m->vertex_count)
-                        return fail(err, E_ARG, "upload_end",
+                        return upload_error_set(err, E_ARG, "upload_end",
                                     "upload_end: meshes[%u].positions incomplete: %llu of %llu floats",
                                     i, (unsigned long long)m->n_pos, 3ull * m->vertex_count);
                 if (m->has_normals && m->n_nrm != 3ull * m->vertex_count)
-                        return fail(err, E_ARG, "upload_end",
+                        return upload_error_set(err, E_ARG, "upload_end",
                                     "upload_end: meshes[%u].normals incomplete: %llu of %llu floats",
                                     i, (unsigned long long)m->n_nrm, 3ull * m->vertex_count);
                 if (m->n_idx != 3ull * m->triangle_count)
-                        return fail(err, E_ARG, "upload_end",
+                        return upload_error_set(err, E_ARG, "upload_end",
                                     "upload_end: meshes[%u].indices incomplete: %llu of %llu",
                                     i, (unsigned long long)m->n_idx, 3ull * m->triangle_count);
                 if (check_finite(m->positions, m->n_pos, &bad) < 0)
-                        return fail(err, E_ARG, "meshes.positions",
+                        return upload_error_set(err, E_ARG, "meshes.positions",
                                     "meshes[%u].positions[%llu]: not finite", i,
                                     (unsigned long long)bad);
                 if (m->has_normals && check_finite(m->normals, m->n_nrm, &bad) < 0)
-                        return fail(err, E_ARG, "meshes.normals",
+                        return upload_error_set(err, E_ARG, "meshes.normals",
                                     "meshes[%u].normals[%llu]: not finite", i, (unsigned long long)bad);
                 for (uint64_t k = 0; k < m->n_idx; k++)
                         if (m->indices[k] >= m->vertex_count)
-                                return fail(err, E_ARG, "meshes.indices",
+                                return upload_error_set(err, E_ARG, "meshes.indices",
                                             "meshes[%u].indices[%llu]: %u out of range (vertex_count %u)",
                                             i, (unsigned long long)k, m->indices[k], m->vertex_count);
         }

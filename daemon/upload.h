@@ -46,6 +46,11 @@ struct upload_error {
         char msg[256];
 };
 
+/* Fills err (code, field, printf-style message) and returns -EINVAL, so
+ * that validation code can `return upload_error_set(err, ...)`. */
+int upload_error_set(struct upload_error *err, int code, const char *field, const char *fmt, ...)
+        __attribute__((format(printf, 4, 5)));
+
 int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config *cfg,
                  struct upload **ret, struct upload_error *err);
 int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
