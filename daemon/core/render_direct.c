@@ -215,8 +215,16 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                 valid[i] = ll->lit[i] ? -1 : 0;
                 if (!ll->lit[i])
                         continue;
-                offset_origin(s, &b->hit[i], ll->wi[i], o);
-                skip_context_set(&sc, i, &b->hit[i], ll->wi[i]);
+                /* Scenes without smooth meshes keep the plain offset, no
+                 * per-lane smooth checks. */
+                if (ctx->plan.smooth_normals) {
+                        offset_origin(s, &b->hit[i], ll->wi[i], o);
+                        skip_context_set(&sc, i, &b->hit[i], ll->wi[i]);
+                        r.tfar[i] = shadow_tfar(&b->hit[i], o, ll->wi[i], ll->dist[i]);
+                } else {
+                        offset_origin_flat(s, &b->hit[i], ll->wi[i], o);
+                        r.tfar[i] = shadow_tfar_flat(ll->dist[i]);
+                }
                 r.org_x[i] = o[0];
                 r.org_y[i] = o[1];
                 r.org_z[i] = o[2];
@@ -224,7 +232,6 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                 r.dir_y[i] = ll->wi[i][1];
                 r.dir_z[i] = ll->wi[i][2];
                 r.tnear[i] = 0.0f;
-                r.tfar[i] = shadow_tfar(&b->hit[i], o, ll->wi[i], ll->dist[i]);
                 r.time[i] = 0.0f;
                 r.mask[i] = 0xffffffffu;
                 r.id[i] = i;

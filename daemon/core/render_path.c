@@ -59,6 +59,15 @@ static void single_context(struct skip_context *sc, bool skip, unsigned geom, un
         sc->ic.filter = skip_context_filter;
 }
 
+/* The same for a ray leaving h towards w. */
+static void leaving_context(struct skip_context *sc, const struct hit_point *h, const float w[3])
+{
+        if (offset_skips(h, w))
+                single_context(sc, true, h->geom, h->prim);
+        else
+                single_context(sc, false, 0, 0);
+}
+
 static bool intersect(const struct scene *s, struct skip_context *sc, const float org[3], const float dir[3],
                       struct RTCRayHit *rh)
 {
@@ -157,7 +166,7 @@ static void next_event(const struct render_ctx *ctx, struct path *p, const struc
                         struct skip_context sc;
 
                         offset_origin(ctx->scene, h, ls.wi, o);
-                        single_context(&sc, offset_skips(h, ls.wi), h->geom, h->prim);
+                        leaving_context(&sc, h, ls.wi);
                         c->shadow++;
                         if (occluded(ctx->scene, &sc, o, ls.wi, shadow_tfar(h, o, ls.wi, ls.dist)))
                                 continue;
@@ -222,8 +231,10 @@ static bool bounce(const struct render_ctx *ctx, struct path *p, const struct hi
         }
         offset_origin(ctx->scene, h, bs.L, p->org);
         p->skip = offset_skips(h, bs.L);
-        p->skip_geom = h->geom;
-        p->skip_prim = h->prim;
+        if (p->skip) {
+                p->skip_geom = h->geom;
+                p->skip_prim = h->prim;
+        }
         memcpy(p->dir, bs.L, sizeof(p->dir));
         return true;
 }

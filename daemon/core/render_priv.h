@@ -122,8 +122,6 @@ static inline void hit_point_make(const struct scene *s, const float org[3], con
         }
         h->material = g->material;
         h->smooth = false;
-        h->geom = geom;
-        h->prim = prim;
         if (g->normals) {
                 const uint32_t *tri = g->indices + 3 * (size_t)prim;
                 const float *n0 = g->normals + 3 * (size_t)tri[0];
@@ -142,29 +140,45 @@ static inline void hit_point_make(const struct scene *s, const float org[3], con
                         for (unsigned k = 0; k < 3; k++)
                                 h->N[k] = n[k] * l2;
                         h->smooth = true;
+                        h->geom = geom;
+                        h->prim = prim;
                         terminator_origin(g, prim, u, v, side, h);
                 }
         }
 }
 
-/* Offset origin for rays leaving the surface towards w. Flat surfaces
- * (N = Ng): P pushed off the facet along Ng to w's side. Smooth ones: P'
- * pushed along N to w's side of the shading hemisphere (the ray then skips
- * the hit primitive, see terminator_origin); a ray into the back side
- * (w below N) leaves from P through the facet as on a flat surface. */
-static inline void offset_origin(const struct scene *s, const struct hit_point *h, const float w[3],
-                                 float o[3])
+/* Offset origin for rays leaving a flat surface (N = Ng) towards w: P
+ * pushed off the facet along Ng to w's side. */
+static inline void offset_origin_flat(const struct scene *s, const struct hit_point *h, const float w[3],
+                                      float o[3])
 {
         float side = h->Ng[0] * w[0] + h->Ng[1] * w[1] + h->Ng[2] * w[2] >= 0.0f ? 1.0f : -1.0f;
         float eps = s->ray_eps;
 
-        if (h->smooth && h->N[0] * w[0] + h->N[1] * w[1] + h->N[2] * w[2] > 0.0f) {
-                for (unsigned k = 0; k < 3; k++)
-                        o[k] = h->Ps[k] + eps * h->N[k];
-                return;
-        }
         for (unsigned k = 0; k < 3; k++)
                 o[k] = h->P[k] + side * eps * h->Ng[k];
+}
+
+/* Offset origin for rays leaving the surface towards w. Smooth surfaces:
+ * P' pushed along N to w's side of the shading hemisphere (the ray then
+ * skips the hit primitive, see terminator_origin); a ray into the back
+ * side (w below N) leaves from P through the facet as on a flat surface. */
+static inline void offset_origin(const struct scene *s, const struct hit_point *h, const float w[3],
+                                 float o[3])
+{
+        if (h->smooth && h->N[0] * w[0] + h->N[1] * w[1] + h->N[2] * w[2] > 0.0f) {
+                for (unsigned k = 0; k < 3; k++)
+                        o[k] = h->Ps[k] + s->ray_eps * h->N[k];
+                return;
+        }
+        offset_origin_flat(s, h, w, o);
+}
+
+/* Length of a shadow ray from a flat surface to a light at distance dist,
+ * stopping just short of it (point lights may sit on a surface). */
+static inline float shadow_tfar_flat(float dist)
+{
+        return isfinite(dist) ? dist * (1.0f - 1e-4f) : INFINITY;
 }
 
 /* Length of a shadow ray from o (offset_origin of h towards w) to a light
@@ -174,13 +188,10 @@ static inline void offset_origin(const struct scene *s, const struct hit_point *
  * never reaches past the light. */
 static inline float shadow_tfar(const struct hit_point *h, const float o[3], const float w[3], float dist)
 {
-        float ahead = 0.0f;
-
-        if (!isfinite(dist))
-                return INFINITY;
-        if (h->smooth)
-                ahead = (o[0] - h->P[0]) * w[0] + (o[1] - h->P[1]) * w[1] + (o[2] - h->P[2]) * w[2];
-        return fmaxf(dist - ahead, 0.0f) * (1.0f - 1e-4f);
+        if (h->smooth && isfinite(dist))
+                dist = fmaxf(dist - ((o[0] - h->P[0]) * w[0] + (o[1] - h->P[1]) * w[1] + (o[2] - h->P[2]) * w[2]),
+                             0.0f);
+        return shadow_tfar_flat(dist);
 }
 
 /* Whether a ray leaving h towards w must skip h's primitive. */
