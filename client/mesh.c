@@ -162,13 +162,25 @@ static bool normals_degenerate(const struct brdfc_mesh *m)
 
 /* Positions come first: a NaN position is a broken file, reported before
  * anything tries to compute normals from it. */
+/* Coordinates beyond this are absurd for any scan (1e18 mm is 100 light
+ * years) and leave no headroom: a placement's scale would overflow float
+ * to infinity (found by the mesh fuzzer with coordinates near FLT_MAX). */
+#define MESH_MAX_COORD 1e18
+
 static int check_positions(const struct brdfc_mesh *m, const char *what, struct core_error *err)
 {
         for (size_t v = 0; v < m->n_vertices; v++)
-                for (int k = 0; k < 3; k++)
-                        if (!isfinite(m->positions[3 * v + k]))
+                for (int k = 0; k < 3; k++) {
+                        float x = m->positions[3 * v + k];
+
+                        if (!isfinite(x))
                                 return core_error_set(err, -EINVAL, "%s: vertex %zu: position is %s",
-                                                      what, v, isnan(m->positions[3 * v + k]) ? "NaN" : "infinite");
+                                                      what, v, isnan(x) ? "NaN" : "infinite");
+                        if (fabsf(x) > MESH_MAX_COORD)
+                                return core_error_set(err, -ERANGE,
+                                                      "%s: vertex %zu: coordinate %g is beyond the limit of %g",
+                                                      what, v, (double)x, MESH_MAX_COORD);
+                }
         return 0;
 }
 
@@ -286,8 +298,18 @@ static int off_check(const char *path, const char *name, struct core_error *err)
                 if (!*p)
                         p = off_line(f, buf, sizeof(buf));
         }
-        if (!p || parse_count(p, &q, &nv) < 0 || !strchr(" \t", *q) ||
-            parse_count(q + strspn(q, " \t"), &q, &nf) < 0) {
+        r = p ? parse_count(p, &q, &nv) : -EINVAL;
+        if (r == 0 && !strchr(" \t", *q))
+                r = -EINVAL;
+        if (r == 0)
+                r = parse_count(q + strspn(q, " \t"), &q, &nf);
+        if (r == -ERANGE) {
+                /* More digits than 64 bits hold: assimp would wrap or
+                 * saturate it and allocate accordingly. */
+                fclose(f);
+                return core_error_set(err, -E2BIG, "%s: header count does not fit in 64 bits", name);
+        }
+        if (r < 0) {
                 fclose(f);
                 return 0; /* let assimp report what it makes of it */
         }

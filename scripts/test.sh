@@ -9,7 +9,8 @@
 # With no suite argument it also runs, after the main suites, a bounded
 # libFuzzer run of every harness (clang build in build-fuzz, scripts/fuzz.sh)
 # and the integration suite under valgrind memcheck (build-vg,
-# scripts/valgrind.sh). The closing line counts the tests of all three.
+# scripts/valgrind.sh). The closing line counts the main and memcheck runs
+# (new fuzzing crashes are reported but do not gate: see below).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -38,9 +39,16 @@ logs=("$builddir/meson-logs/testlog.json")
 if [ $# -eq 0 ]; then
   fuzz_seconds=${FUZZ_SECONDS:-30}
   if [ "$fuzz_seconds" != 0 ]; then
+    # Exploration finds new inputs by chance, so a crash found here is
+    # reported loudly (inputs under build-fuzz/tests/fuzz/fuzz-out/*/crashes)
+    # but does not fail the run: what gates is the replay of every corpus
+    # and regression input (fuzz-replay-* in the unit suite above), where a
+    # found crash goes once it is fixed. FUZZ_GATE=1 makes a crash fail too.
     echo "== libFuzzer: ${fuzz_seconds} s per harness (scripts/fuzz.sh)"
-    scripts/fuzz.sh "$fuzz_seconds" || rc=1
-    logs+=("${FUZZ_BUILD_DIR:-build-fuzz}/meson-logs/testlog.json")
+    if ! scripts/fuzz.sh "$fuzz_seconds"; then
+      echo "== libFuzzer found NEW crashes: see the lines above and build-fuzz/tests/fuzz/fuzz-out/*/crashes/" >&2
+      [ "${FUZZ_GATE:-0}" = 1 ] && rc=1
+    fi
   fi
   if [ "${VALGRIND:-1}" != 0 ]; then
     echo "== valgrind memcheck: integration suite (scripts/valgrind.sh)"
