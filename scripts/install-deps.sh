@@ -17,6 +17,7 @@ test_pkgs=(
   openimageio-tools       # iinfo, idiff
   embree-tools            # Embree's own viewer --benchmark
   mbpoll                  # Modbus TCP client
+  mandoc                  # man page lint (tests/install)
   systemd                 # systemd-analyze, systemd-socket-activate
   clang libclang-rt-14-dev llvm   # libFuzzer harnesses
   valgrind
