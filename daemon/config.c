@@ -15,6 +15,7 @@
 #include "brdf.h"
 #include "frame.h"
 #include "log.h"
+#include "modbus.h"
 
 enum key_type { K_U32, K_U64, K_STR, K_BOOL, K_MODE, K_LEVEL };
 
@@ -67,6 +68,8 @@ static const struct key keys[] = {
         { "modbus_enabled", K_BOOL, offsetof(struct brdfd_config, modbus_enabled), 0, 0, 0 },
         STR(modbus_listen),
         U32(modbus_max_clients, 1, 64),
+        U32(modbus_max_clients_per_peer, 1, 64),
+        U32(modbus_max_requests_per_s, 1, 1000),
 };
 
 void config_init(struct brdfd_config *cfg)
@@ -104,6 +107,18 @@ void config_init(struct brdfd_config *cfg)
         cfg->modbus_enabled = false;
         snprintf(cfg->modbus_listen, sizeof(cfg->modbus_listen), "127.0.0.1:1502");
         cfg->modbus_max_clients = 8;
+        cfg->modbus_max_clients_per_peer = 4;
+        cfg->modbus_max_requests_per_s = 20;
+}
+
+void config_modbus(const struct brdfd_config *cfg, struct modbus_config *ret)
+{
+        modbus_config_init(ret);
+        snprintf(ret->listen, sizeof(ret->listen), "%s", cfg->modbus_listen);
+        ret->max_clients = cfg->modbus_max_clients;
+        ret->max_clients_per_peer = cfg->modbus_max_clients_per_peer;
+        ret->max_requests_per_s = cfg->modbus_max_requests_per_s;
+        ret->protocol_version = BRDFD_PROTOCOL_VERSION;
 }
 
 static const struct key *key_find(const char *name)
@@ -302,6 +317,7 @@ int config_finish(struct brdfd_config *cfg, struct core_error *err)
 {
         enum brdf_evaluator ev;
         enum brdf_normalization nz;
+        struct modbus_config mc;
         int r;
 
         if (cfg->image_chunk_bytes + 256 > cfg->max_frame_bytes)
@@ -320,6 +336,13 @@ int config_finish(struct brdfd_config *cfg, struct core_error *err)
         if (cfg->socket_path[0] != '/')
                 return core_error_set(err, -EINVAL, "socket_path: must be absolute, got \"%s\"",
                                       cfg->socket_path);
+        /* Checked even when Modbus is off: a bad address is a mistake
+         * whether or not it is used yet, and enabling it later by a reload
+         * must not be the first time anyone hears about it. */
+        config_modbus(cfg, &mc);
+        r = modbus_config_check(&mc, err);
+        if (r < 0)
+                return r;
         if (brdf_evaluator_from_name(cfg->default_evaluator, &ev) < 0)
                 return core_error_set(err, -EINVAL, "default_evaluator: unknown \"%s\"",
                                       cfg->default_evaluator);

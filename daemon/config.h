@@ -49,6 +49,8 @@ struct brdfd_config {
         bool modbus_enabled;
         char modbus_listen[64];
         uint32_t modbus_max_clients;
+        uint32_t modbus_max_clients_per_peer;
+        uint32_t modbus_max_requests_per_s;
 
         /* Resolved from allow_users / allow_groups by config_resolve_ids(). */
         uid_t uids[CONFIG_MAX_IDS];
@@ -75,6 +77,10 @@ int config_load(struct brdfd_config *cfg, const char *path, bool missing_ok,
 /* Cross-field checks and name resolution (users/groups, evaluator names);
  * fills uids/gids. The daemon's own uid and root are always allowed. */
 int config_finish(struct brdfd_config *cfg, struct core_error *err);
+
+struct modbus_config;
+/* The Modbus server's configuration from cfg's modbus_* keys. */
+void config_modbus(const struct brdfd_config *cfg, struct modbus_config *ret);
 
 /* Prints every key = value (for --help / --print-config). */
 void config_print(const struct brdfd_config *cfg, void *file);

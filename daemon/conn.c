@@ -80,11 +80,11 @@ static void accept_one(struct server *s, int fd)
                 close(fd);
                 return;
         }
-        if (s->n_conns >= s->cfg.max_clients || s->draining) {
-                reject(fd, s->draining ? BRDFD__V1__ERROR_CODE__ERROR_SHUTTING_DOWN
-                                       : BRDFD__V1__ERROR_CODE__ERROR_BUSY,
-                       "max_clients", s->draining ? "daemon is shutting down"
-                                                   : "max_clients: too many connections");
+        /* Also while draining: Health must answer "draining" (main.c,
+         * start_drain); requests for work get ERROR_SHUTTING_DOWN. */
+        if (s->n_conns >= s->cfg.max_clients) {
+                reject(fd, BRDFD__V1__ERROR_CODE__ERROR_BUSY, "max_clients",
+                       "max_clients: too many connections");
                 close(fd);
                 return;
         }

@@ -21,6 +21,11 @@
 #endif
 
 #define TICK_MS 100
+/* After the drain grace period the cancelled jobs' replies get this long
+ * to be read before the daemon exits. */
+#define DRAIN_EXIT_MS 2000u
+/* Beyond grace + exit, for the cleanup (joining workers, freeing). */
+#define DRAIN_MARGIN_MS 5000u
 
 static void usage(FILE *f)
 {
@@ -72,20 +77,85 @@ static void apply_log_level(const struct brdfd_config *cfg)
                 log_set_level(lvl);
 }
 
+/* The STATUS= line: state and the counters, then the note of the last
+ * reload if it failed (kept until a reload succeeds). */
+static void status_line(const struct server *s, char *buf, size_t size)
+{
+        snprintf(buf, size, "%s: %u clients, %u queued, %u running, %u scenes cached%s%s",
+                 s->draining ? "draining" : "serving", s->n_conns, s->queued_total, s->running,
+                 s->cache.count, s->status_note[0] ? "; " : "", s->status_note);
+}
+
+/* READY=1 after a reload carries the full STATUS= line, and update_status()
+ * compares against it: systemd shows the detail at once, not only after
+ * the next counter change. */
+static void ready_with_status(struct server *s)
+{
+        status_line(s, s->status_last, sizeof(s->status_last));
+        notify_ready(s->status_last);
+}
+
+/* Modbus from cfg's modbus_* keys: started, stopped, rebound or given new
+ * limits so that what runs matches cfg. On failure what ran before still
+ * runs (err names the key) and the caller keeps its configuration. */
+static int apply_modbus(struct server *s, const struct brdfd_config *cfg, struct core_error *err)
+{
+        struct modbus_server *old = s->modbus, *m = NULL;
+        struct modbus_config mc, oldmc;
+        int r;
+
+        if (!cfg->modbus_enabled) {
+                if (old)
+                        log_notice("modbus: stopped (modbus_enabled = false)");
+                modbus_server_stop(old);
+                s->modbus = NULL;
+                return 0;
+        }
+        config_modbus(cfg, &mc);
+        if (old && modbus_listen_equal(cfg->modbus_listen, s->cfg.modbus_listen))
+                return modbus_server_set_limits(old, &mc, err);
+        r = modbus_server_start(&mc, &s->stats, &m, err);
+        if (r == -EADDRINUSE && old) {
+                /* The new address overlaps the old one (e.g. 0.0.0.0 and
+                 * 127.0.0.1 on one port): free it, and come back on the old
+                 * address if the new one still cannot be had. */
+                modbus_server_stop(old);
+                s->modbus = old = NULL;
+                r = modbus_server_start(&mc, &s->stats, &m, err);
+                if (r < 0) {
+                        struct core_error e2 = { 0 };
+
+                        config_modbus(&s->cfg, &oldmc);
+                        if (modbus_server_start(&oldmc, &s->stats, &old, &e2) < 0)
+                                log_err("modbus: cannot return to %s: %s", oldmc.listen, e2.msg);
+                        s->modbus = old;
+                }
+        }
+        if (r < 0)
+                return r;
+        modbus_server_stop(old);
+        s->modbus = m;
+        log_notice("modbus: serving status registers on %s", cfg->modbus_listen);
+        return 0;
+}
+
 /* SIGHUP: everything but the socket, the worker count and the Embree
- * configuration takes effect at once (those need a restart: logged). A
- * bad file keeps the old configuration. */
+ * configuration takes effect at once (those need a restart: logged),
+ * Modbus included (rebound, started or stopped). A bad file, or a Modbus
+ * address that cannot be bound, keeps the old configuration as a whole. */
 static void reload(struct server *s)
 {
         struct core_error err = { 0 };
         struct brdfd_config cfg;
 
         notify_reloading("reloading configuration");
-        if (load_config(s, &cfg, &err) < 0) {
+        if (load_config(s, &cfg, &err) < 0 || apply_modbus(s, &cfg, &err) < 0) {
                 log_err("reload: %s; keeping the current configuration", err.msg);
-                notify_ready("serving (reload failed)");
+                snprintf(s->status_note, sizeof(s->status_note), "last reload failed: %.200s", err.msg);
+                ready_with_status(s);
                 return;
         }
+        s->status_note[0] = '\0';
         if (strcmp(cfg.socket_path, s->cfg.socket_path) != 0 || cfg.workers != s->cfg.workers ||
             strcmp(cfg.embree_config, s->cfg.embree_config) != 0 ||
             cfg.max_frame_bytes != s->cfg.max_frame_bytes)
@@ -99,7 +169,26 @@ static void reload(struct server *s)
         cache_set_budget(&s->cache, s->cfg.cache_budget_mb << 20);
         server_update_stats(s);
         log_notice("configuration reloaded from %s", s->config_path);
-        notify_ready("serving");
+        ready_with_status(s);
+}
+
+/* STATUS= for systemctl status when it changed. */
+static void update_status_now(struct server *s)
+{
+        char now[sizeof(s->status_last)];
+
+        status_line(s, now, sizeof(now));
+        if (strcmp(now, s->status_last) != 0) {
+                notify_status("%s", now);
+                memcpy(s->status_last, now, sizeof(now));
+        }
+}
+
+/* At most once a second (the tick is 100 ms). */
+static void update_status(struct server *s)
+{
+        if (++s->ticks % 10 == 0)
+                update_status_now(s);
 }
 
 static void start_drain(struct server *s)
@@ -110,15 +199,17 @@ static void start_drain(struct server *s)
         s->drain_deadline_usec = loop_now_usec() + (uint64_t)s->cfg.drain_grace_ms * 1000u;
         log_notice("draining: %u running, %u queued; grace %u ms", s->running, s->queued_total,
                    s->cfg.drain_grace_ms);
-        /* Stop accepting first: new connections get ECONNREFUSED
-         * (standalone) or wait in systemd's socket for the next instance.
-         * Only then say STOPPING=1, so whoever reacts to it (systemd, a test)
-         * never finds the socket still accepting. */
-        loop_del(s->loop, s->listen_fd);
-        listen_close(s->listen_fd, s->cfg.socket_path, s->listen_activated);
-        s->listen_fd = -1;
-        notify_stopping("draining");
+        /* The socket stays open while draining: a monitor must be able to
+         * tell "stopping" from "dead", so new connections are still
+         * accepted and answered Hello, Health ("draining") and Stats; any
+         * work gets ERROR_SHUTTING_DOWN (handlers.c). It closes when the
+         * loop ends. The stop time-out is extended to the grace period plus
+         * the 2 s the replies get plus a margin, so systemd's
+         * TimeoutStopSec= never kills a drain the configuration allows. */
         server_update_stats(s);
+        notify_stopping_extend("draining",
+                               ((uint64_t)s->cfg.drain_grace_ms + DRAIN_EXIT_MS + DRAIN_MARGIN_MS) * 1000u);
+        update_status_now(s);
 }
 
 /* Past the grace period every job still queued or running is cancelled
@@ -147,22 +238,6 @@ static bool drain_done(struct server *s)
         return s->running == 0;
 }
 
-/* STATUS= for systemctl status, when something changed (at most once a
- * second: the tick is 100 ms). */
-static void update_status(struct server *s)
-{
-        char now[sizeof(s->status_last)];
-
-        if (++s->ticks % 10)
-                return;
-        snprintf(now, sizeof(now), "%s: %u clients, %u queued, %u running, %u scenes cached",
-                 s->draining ? "draining" : "serving", s->n_conns, s->queued_total, s->running,
-                 s->cache.count);
-        if (strcmp(now, s->status_last) != 0) {
-                notify_status("%s", now);
-                memcpy(s->status_last, now, sizeof(now));
-        }
-}
 
 static void on_tick(struct loop *l, void *data)
 {
@@ -178,7 +253,7 @@ static void on_tick(struct loop *l, void *data)
                            s->queued_total);
                 drain_cancel_all(s);
                 /* Give the replies a moment to be read, then go. */
-                s->exit_deadline_usec = now + 2000000u;
+                s->exit_deadline_usec = now + DRAIN_EXIT_MS * 1000u;
         }
         if (drain_done(s) || (s->exit_deadline_usec && now >= s->exit_deadline_usec && s->running == 0))
                 loop_stop(l);
@@ -227,7 +302,9 @@ static int before_sleep(struct loop *l, void *data)
         struct server *s = data;
         uint64_t now = loop_now_usec();
 
-        /* The loop got here: it is serving. */
+        /* The loop got here: it is serving. The Modbus thread reads the
+         * age of this stamp to see a stalled loop. */
+        stats_loop_tick(&s->stats, now);
         notify_watchdog_keepalive(&s->wd, true, now);
         return notify_watchdog_timeout_ms(&s->wd, now);
 }
@@ -247,25 +324,27 @@ static int setup_signals(void)
         return signalfd(-1, &set, SFD_NONBLOCK | SFD_CLOEXEC);
 }
 
-/* Modbus TCP status registers (daemon/health), when enabled. */
-static void start_modbus(struct server *s)
+/* Modbus TCP status registers (daemon/health), when enabled. If they
+ * cannot be served the start fails (docs/operations.md, "Modbus"): the
+ * configuration asks for a monitored service, and a service whose
+ * building-management link is dark must not report READY=1. */
+static int start_modbus(struct server *s)
 {
         struct modbus_config mc;
         struct core_error err = { 0 };
         struct modbus_server *m = NULL;
 
         if (!s->cfg.modbus_enabled)
-                return;
-        modbus_config_init(&mc);
-        snprintf(mc.listen, sizeof(mc.listen), "%s", s->cfg.modbus_listen);
-        mc.max_clients = s->cfg.modbus_max_clients;
-        mc.protocol_version = BRDFD_PROTOCOL_VERSION;
+                return 0;
+        config_modbus(&s->cfg, &mc);
         if (modbus_server_start(&mc, &s->stats, &m, &err) < 0) {
-                log_err("modbus: %s (continuing without it)", err.msg);
-                return;
+                log_err("%s; not starting: modbus_enabled = true and the status registers cannot be served",
+                        err.msg);
+                return -1;
         }
         s->modbus = m;
         log_info("modbus: serving status registers on %s", s->cfg.modbus_listen);
+        return 0;
 }
 
 static int server_run(struct server *s)
@@ -308,9 +387,11 @@ static int server_run(struct server *s)
         }
         loop_set_tick(s->loop, TICK_MS, on_tick, s);
         loop_set_before_sleep(s->loop, before_sleep, s);
-        start_modbus(s);
+        stats_loop_tick(&s->stats, loop_now_usec());
+        if (start_modbus(s) < 0)
+                return 1;
         server_update_stats(s);
-        notify_ready("serving");
+        ready_with_status(s);
         log_notice("brdfd %s ready: %u workers, cache %llu MiB", BRDFD_VERSION, s->cfg.workers,
                    (unsigned long long)s->cfg.cache_budget_mb);
         r = loop_run(s->loop);

@@ -153,7 +153,8 @@ struct server {
         uint64_t exit_deadline_usec;
         int exit_code;
         unsigned ticks;
-        char status_last[128];        /* last STATUS= sent */
+        char status_last[384];        /* last STATUS= sent */
+        char status_note[240];        /* appended to STATUS=: the last reload's failure */
 };
 
 /* conn.c */

@@ -20,6 +20,7 @@
 #include <poll.h>
 #include <pthread.h>
 #include <signal.h>
+#include <stdatomic.h>
 #include <stdbool.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -45,6 +46,8 @@ void modbus_config_init(struct modbus_config *cfg)
         memset(cfg, 0, sizeof(*cfg));
         snprintf(cfg->listen, sizeof(cfg->listen), "%s", "127.0.0.1:1502");
         cfg->max_clients = 8;
+        cfg->max_clients_per_peer = 4;
+        cfg->max_requests_per_s = 20;
         cfg->frame_timeout_ms = 5000;
         cfg->idle_timeout_ms = 30000;
         cfg->unit_id = 1;
@@ -120,6 +123,12 @@ int modbus_config_check(const struct modbus_config *cfg, struct core_error *err)
         if (cfg->max_clients < 1 || cfg->max_clients > MODBUS_MAX_CLIENTS_LIMIT)
                 return health_error_set(err, -EINVAL, "modbus_max_clients: must be 1..%d, got %u",
                                       MODBUS_MAX_CLIENTS_LIMIT, cfg->max_clients);
+        if (cfg->max_clients_per_peer < 1 || cfg->max_clients_per_peer > MODBUS_MAX_CLIENTS_LIMIT)
+                return health_error_set(err, -EINVAL, "modbus_max_clients_per_peer: must be 1..%d, got %u",
+                                      MODBUS_MAX_CLIENTS_LIMIT, cfg->max_clients_per_peer);
+        if (cfg->max_requests_per_s < 1 || cfg->max_requests_per_s > MODBUS_MAX_REQUESTS_PER_S_LIMIT)
+                return health_error_set(err, -EINVAL, "modbus_max_requests_per_s: must be 1..%d, got %u",
+                                      MODBUS_MAX_REQUESTS_PER_S_LIMIT, cfg->max_requests_per_s);
         if (cfg->frame_timeout_ms < 100 || cfg->frame_timeout_ms > 600000)
                 return health_error_set(err, -EINVAL,
                                       "modbus_frame_timeout_ms: must be 100..600000, got %u",
@@ -256,6 +265,34 @@ void modbus_fill_registers(const struct brdfd_stats_snapshot *snap, uint16_t pro
         regs[MODBUS_REG_VERSION_PATCH] = BRDFD_VERSION_PATCH;
         regs[MODBUS_REG_MAP_VERSION] = MODBUS_MAP_VERSION;
         regs[MODBUS_REG_MODBUS_CLIENTS] = modbus_clients;
+        regs[MODBUS_REG_LOOP_AGE_S] = mb_sat16(snap->loop_age_sec);
+        /* The daemon's own status comes from the loop, which cannot say it
+         * is stuck: past the stall threshold "serving" is not true. */
+        if (snap->status == BRDFD_STATUS_SERVING && snap->loop_age_sec >= MODBUS_LOOP_STALL_S)
+                regs[MODBUS_REG_STATUS] = BRDFD_STATUS_DEGRADED;
+}
+
+int modbus_bucket_take(struct modbus_bucket *b, unsigned rate, unsigned burst, uint64_t now,
+                       uint64_t *wait_usec)
+{
+        /* Whole numbers, in millionths of a token: rate tokens a second is
+         * rate millionths a microsecond, exactly. */
+        const uint64_t one = 1000000u, cap = (uint64_t)burst * one;
+
+        if (now > b->last_usec) {
+                uint64_t dt = now - b->last_usec;
+
+                b->micro = dt >= cap / rate ? cap : b->micro + dt * rate;
+                if (b->micro > cap)
+                        b->micro = cap;
+                b->last_usec = now;
+        }
+        if (b->micro >= one) {
+                b->micro -= one;
+                return 1;
+        }
+        *wait_usec = (one - b->micro + rate - 1) / rate;
+        return 0;
 }
 
 /* ------------------------------------------------------------------------ */
@@ -263,6 +300,9 @@ void modbus_fill_registers(const struct brdfd_stats_snapshot *snap, uint16_t pro
 
 struct mb_client {
         int fd;
+        struct sockaddr_storage peer; /* address only; the port is zeroed */
+        struct modbus_bucket bucket;
+        bool dead;                  /* read failed: close after this round */
         size_t len;                 /* bytes buffered in buf */
         uint64_t frame_start_usec;  /* first byte of the incomplete frame */
         uint64_t last_usec;         /* connect or last complete frame */
@@ -270,14 +310,21 @@ struct mb_client {
 };
 
 struct modbus_server {
-        struct modbus_config cfg;
+        struct modbus_config cfg;   /* the thread's copy */
+        char bound[64];             /* cfg.listen at start: never changes */
+        pthread_mutex_t lock;       /* guards pending_cfg/has_pending */
+        struct modbus_config pending_cfg;
+        bool has_pending;
         struct brdfd_stats *stats;
+        struct modbus_bucket global; /* max_clients * max_requests_per_s in all */
+        unsigned rr;                /* where the next poll round starts serving */
         int listen_fd;
         int wake_fd;
         uint16_t port;
         pthread_t thread;
         modbus_t *ctx;            /* used for encoding/sending replies only */
         modbus_mapping_t *map;    /* MODBUS_REG_COUNT input registers */
+        atomic_bool stopping;       /* set before the wake-up that ends the thread */
         unsigned nclients;
         struct mb_client clients[MODBUS_MAX_CLIENTS_LIMIT];
 };
@@ -313,11 +360,60 @@ static int mb_answer(struct modbus_server *srv, struct mb_client *c, size_t n)
         return modbus_reply(srv->ctx, c->buf, (int)n, srv->map) < 0 ? -EIO : 0;
 }
 
-/* Reads what is there and answers every complete frame; < 0: close. */
-static int mb_client_read(struct modbus_server *srv, struct mb_client *c, uint64_t now)
+/* Bytes of the complete frame at the start of c's buffer, 0 if none yet,
+ * < 0 if the buffer does not start with a valid header. */
+static int mb_complete_frame(const struct mb_client *c)
+{
+        int n = modbus_frame_length(c->buf, c->len);
+
+        return n > 0 && (size_t)n > c->len ? 0 : n;
+}
+
+/* Takes a token from the connection's bucket and the global one, or none
+ * (returns false, *wait = time to the next token). The global bucket is
+ * only charged when the connection has a token, so a throttled flooder
+ * cannot drain it for others. */
+static bool mb_take_token(struct modbus_server *srv, struct mb_client *c, uint64_t now,
+                          uint64_t *wait)
+{
+        unsigned rate = srv->cfg.max_requests_per_s;
+        unsigned grate = rate * srv->cfg.max_clients;
+
+        if (!modbus_bucket_take(&c->bucket, rate, rate, now, wait))
+                return false;
+        if (!modbus_bucket_take(&srv->global, grate, grate, now, wait)) {
+                c->bucket.micro += 1000000u; /* give it back: not answered */
+                return false;
+        }
+        return true;
+}
+
+/* Answers the complete frames buffered for c while it has tokens.
+ * < 0: close. *wait: time to the next token when frames are left. */
+static int mb_client_serve(struct modbus_server *srv, struct mb_client *c, uint64_t now,
+                           uint64_t *wait)
+{
+        int n, r;
+
+        while ((n = mb_complete_frame(c)) > 0) {
+                if (!mb_take_token(srv, c, now, wait))
+                        return 0;
+                r = mb_answer(srv, c, (size_t)n);
+                if (r < 0)
+                        return r;
+                c->len -= (size_t)n;
+                memmove(c->buf, c->buf + n, c->len);
+                c->last_usec = now;
+                c->frame_start_usec = now; /* the rest (if any) starts now */
+        }
+        return n;
+}
+
+/* Reads what is there and answers the complete frames it may; < 0: close. */
+static int mb_client_read(struct modbus_server *srv, struct mb_client *c, uint64_t now,
+                          uint64_t *wait)
 {
         ssize_t got;
-        int n, r;
 
         got = recv(c->fd, c->buf + c->len, sizeof(c->buf) - c->len, MSG_DONTWAIT);
         if (got == 0)
@@ -327,20 +423,12 @@ static int mb_client_read(struct modbus_server *srv, struct mb_client *c, uint64
         if (c->len == 0)
                 c->frame_start_usec = now;
         c->len += (size_t)got;
-
-        while ((n = modbus_frame_length(c->buf, c->len)) > 0 && (size_t)n <= c->len) {
-                r = mb_answer(srv, c, (size_t)n);
-                if (r < 0)
-                        return r;
-                c->len -= (size_t)n;
-                memmove(c->buf, c->buf + n, c->len);
-                c->last_usec = now;
-                c->frame_start_usec = now; /* the rest (if any) starts now */
-        }
-        return n < 0 ? n : 0;
+        return mb_client_serve(srv, c, now, wait);
 }
 
-/* True when c has missed its deadline; *next gets the earliest deadline. */
+/* True when c has missed its deadline; *next gets the earliest deadline. A
+ * connection whose complete request waits for a token is waiting for us,
+ * not the other way round: no deadline runs. */
 static bool mb_client_expired(const struct modbus_server *srv, const struct mb_client *c,
                               uint64_t now, uint64_t *next)
 {
@@ -348,6 +436,8 @@ static bool mb_client_expired(const struct modbus_server *srv, const struct mb_c
         uint64_t frame = c->frame_start_usec + (uint64_t)srv->cfg.frame_timeout_ms * 1000;
         uint64_t due = idle;
 
+        if (mb_complete_frame(c) > 0)
+                return false;
         if (c->len > 0 && frame < due)
                 due = frame;
         if (now >= due)
@@ -357,50 +447,150 @@ static bool mb_client_expired(const struct modbus_server *srv, const struct mb_c
         return false;
 }
 
+static bool mb_same_peer(const struct sockaddr_storage *a, const struct sockaddr_storage *b)
+{
+        if (a->ss_family != b->ss_family)
+                return false;
+        if (a->ss_family == AF_INET)
+                return ((const struct sockaddr_in *)a)->sin_addr.s_addr ==
+                       ((const struct sockaddr_in *)b)->sin_addr.s_addr;
+        if (a->ss_family == AF_INET6)
+                return memcmp(&((const struct sockaddr_in6 *)a)->sin6_addr,
+                              &((const struct sockaddr_in6 *)b)->sin6_addr, 16) == 0;
+        return false;
+}
+
+/* The least recently answered connection (from peer, or of all when peer
+ * is NULL); -1 when there is none. */
+static int mb_victim(const struct modbus_server *srv, const struct sockaddr_storage *peer)
+{
+        int v = -1;
+
+        for (unsigned i = 0; i < srv->nclients; i++) {
+                if (peer && !mb_same_peer(&srv->clients[i].peer, peer))
+                        continue;
+                if (v < 0 || srv->clients[i].last_usec < srv->clients[v].last_usec)
+                        v = (int)i;
+        }
+        return v;
+}
+
+static unsigned mb_per_peer(const struct modbus_config *cfg)
+{
+        return cfg->max_clients_per_peer < cfg->max_clients ? cfg->max_clients_per_peer
+                                                            : cfg->max_clients;
+}
+
+/* Makes room for a connection from peer: evicts that peer's least recently
+ * answered connection when the peer is at its limit, else the least
+ * recently answered of all when the server is full. */
+static void mb_make_room(struct modbus_server *srv, const struct sockaddr_storage *peer)
+{
+        unsigned same = 0;
+        int v = -1;
+
+        for (unsigned i = 0; i < srv->nclients; i++)
+                same += mb_same_peer(&srv->clients[i].peer, peer);
+        if (same >= mb_per_peer(&srv->cfg))
+                v = mb_victim(srv, peer);
+        else if (srv->nclients >= srv->cfg.max_clients)
+                v = mb_victim(srv, NULL);
+        if (v >= 0)
+                mb_client_close(srv, (unsigned)v);
+}
+
 static void mb_accept(struct modbus_server *srv, uint64_t now)
 {
         /* Bounded per wake-up so a connect flood cannot starve the clients. */
         for (int k = 0; k < 16; k++) {
-                int fd = accept4(srv->listen_fd, NULL, NULL, SOCK_NONBLOCK | SOCK_CLOEXEC);
+                struct sockaddr_storage peer;
+                socklen_t plen = sizeof(peer);
+                int fd = accept4(srv->listen_fd, (struct sockaddr *)&peer, &plen,
+                                 SOCK_NONBLOCK | SOCK_CLOEXEC);
                 struct mb_client *c;
 
                 if (fd < 0)
                         return; /* EAGAIN, or a transient error: poll again */
-                if (srv->nclients >= srv->cfg.max_clients) {
-                        /* Refused: closing at once tells the client (EOF). */
-                        close(fd);
-                        continue;
-                }
+                /* A new connection always gets in: an older, quieter one
+                 * makes room. Refusing the newcomer instead would let 8
+                 * idle sockets lock the monitoring system out. */
+                mb_make_room(srv, &peer);
+                while (srv->nclients >= srv->cfg.max_clients)
+                        mb_client_close(srv, (unsigned)mb_victim(srv, NULL));
                 c = &srv->clients[srv->nclients++];
+                memset(c, 0, offsetof(struct mb_client, buf));
                 c->fd = fd;
-                c->len = 0;
+                c->peer = peer;
                 c->frame_start_usec = now;
                 c->last_usec = now;
+                /* One token to start with: a poller that connects per read
+                 * is answered at once; reconnecting does not refill. */
+                c->bucket.micro = 1000000u;
+                c->bucket.last_usec = now;
         }
+}
+
+/* New limits from modbus_server_set_limits(), between two polls. */
+static void mb_apply_pending(struct modbus_server *srv)
+{
+        pthread_mutex_lock(&srv->lock);
+        if (srv->has_pending) {
+                srv->cfg = srv->pending_cfg;
+                srv->has_pending = false;
+        }
+        pthread_mutex_unlock(&srv->lock);
+        while (srv->nclients > srv->cfg.max_clients)
+                mb_client_close(srv, (unsigned)mb_victim(srv, NULL));
+}
+
+/* Closes expired clients, answers requests buffered while throttled, and
+ * fills pfd for the clients that may be read now. Returns the poll
+ * time-out (ms, -1 none); *npoll the number of clients in pfd, whose
+ * indexes are in idx. */
+static int mb_prepare(struct modbus_server *srv, uint64_t now, struct pollfd *pfd,
+                      unsigned *idx, unsigned *npoll)
+{
+        uint64_t next = UINT64_MAX;
+        unsigned i, k = 0;
+
+        for (i = 0; i < srv->nclients;) {
+                struct mb_client *c = &srv->clients[i];
+                uint64_t wait = UINT64_MAX;
+
+                if (mb_client_expired(srv, c, now, &next) ||
+                    mb_client_serve(srv, c, now, &wait) < 0) {
+                        mb_client_close(srv, i);
+                        continue;
+                }
+                if (mb_complete_frame(c) > 0) {
+                        /* Still throttled: do not read more, wake for the token. */
+                        if (wait != UINT64_MAX && now + wait < next)
+                                next = now + wait;
+                } else if (c->len < sizeof(c->buf)) {
+                        pfd[k] = (struct pollfd){ .fd = c->fd, .events = POLLIN };
+                        idx[k++] = i;
+                }
+                i++;
+        }
+        *npoll = k;
+        return next == UINT64_MAX ? -1 : (int)((next - now + 999) / 1000);
 }
 
 static void *mb_thread(void *arg)
 {
         struct modbus_server *srv = arg;
         struct pollfd pfd[2 + MODBUS_MAX_CLIENTS_LIMIT];
+        unsigned idx[MODBUS_MAX_CLIENTS_LIMIT];
 
         for (;;) {
-                uint64_t now = stats_now_usec(), next = UINT64_MAX;
+                uint64_t now = stats_now_usec();
                 unsigned n, i;
                 int timeout;
 
-                for (i = 0; i < srv->nclients;) {
-                        if (mb_client_expired(srv, &srv->clients[i], now, &next))
-                                mb_client_close(srv, i);
-                        else
-                                i++;
-                }
-                timeout = next == UINT64_MAX ? -1 : (int)((next - now + 999) / 1000);
+                mb_apply_pending(srv);
                 pfd[0] = (struct pollfd){ .fd = srv->wake_fd, .events = POLLIN };
                 pfd[1] = (struct pollfd){ .fd = srv->listen_fd, .events = POLLIN };
-                n = srv->nclients;
-                for (i = 0; i < n; i++)
-                        pfd[2 + i] = (struct pollfd){ .fd = srv->clients[i].fd, .events = POLLIN };
+                timeout = mb_prepare(srv, now, pfd + 2, idx, &n);
                 if (poll(pfd, 2 + n, timeout) < 0) {
                         if (errno == EINTR)
                                 continue;
@@ -411,17 +601,31 @@ static void *mb_thread(void *arg)
                         }
                         break; /* EFAULT/EINVAL: a bug, nothing sensible left */
                 }
-                if (pfd[0].revents)
-                        break;
-                now = stats_now_usec();
-                /* Walk backwards: closing moves the last client into slot i,
-                 * which has already been handled. */
-                for (i = n; i-- > 0;) {
-                        if (!pfd[2 + i].revents)
-                                continue;
-                        if (mb_client_read(srv, &srv->clients[i], now) < 0)
-                                mb_client_close(srv, i);
+                if (pfd[0].revents) {
+                        uint64_t v;
+
+                        if (read(srv->wake_fd, &v, sizeof(v)) < 0 || atomic_load(&srv->stopping))
+                                break;
+                        continue; /* new limits: apply them first */
                 }
+                now = stats_now_usec();
+                /* Start at a rotating position, so when the global budget
+                 * runs short the same connection is not always last. Walk
+                 * in the order idx gives and close afterwards (closing
+                 * moves clients around in the array). */
+                srv->rr++;
+                for (unsigned j = 0; j < n; j++) {
+                        unsigned p = (j + srv->rr) % n;
+                        uint64_t wait;
+
+                        if (!pfd[2 + p].revents)
+                                continue;
+                        if (mb_client_read(srv, &srv->clients[idx[p]], now, &wait) < 0)
+                                srv->clients[idx[p]].dead = true;
+                }
+                for (i = srv->nclients; i-- > 0;)
+                        if (srv->clients[i].dead)
+                                mb_client_close(srv, i);
                 if (pfd[1].revents)
                         mb_accept(srv, now);
         }
@@ -468,6 +672,7 @@ static void mb_free(struct modbus_server *srv)
                 close(srv->listen_fd);
         if (srv->wake_fd >= 0)
                 close(srv->wake_fd);
+        pthread_mutex_destroy(&srv->lock);
         free(srv);
 }
 
@@ -498,8 +703,13 @@ int modbus_server_start(const struct modbus_config *cfg, struct brdfd_stats *sta
         if (!srv)
                 return health_error_set(err, -ENOMEM, "modbus: out of memory");
         srv->cfg = *cfg;
+        memcpy(srv->bound, cfg->listen, sizeof(srv->bound));
         srv->stats = stats;
         srv->listen_fd = -1;
+        atomic_init(&srv->stopping, false);
+        pthread_mutex_init(&srv->lock, NULL);
+        srv->global.micro = (uint64_t)cfg->max_clients * cfg->max_requests_per_s * 1000000u;
+        srv->global.last_usec = stats_now_usec();
         srv->wake_fd = eventfd(0, EFD_CLOEXEC | EFD_NONBLOCK);
         if (srv->wake_fd < 0) {
                 r = health_error_set(err, -errno, "modbus: eventfd: %s", strerror(errno));
@@ -533,6 +743,7 @@ void modbus_server_stop(struct modbus_server *srv)
 
         if (!srv)
                 return;
+        atomic_store(&srv->stopping, true);
         /* An eventfd write of 1 cannot fail short of overflow. */
         (void)!write(srv->wake_fd, &one, sizeof(one));
         pthread_join(srv->thread, NULL);
@@ -544,4 +755,38 @@ void modbus_server_stop(struct modbus_server *srv)
 uint16_t modbus_server_port(const struct modbus_server *srv)
 {
         return srv->port;
+}
+
+bool modbus_listen_equal(const char *a, const char *b)
+{
+        struct sockaddr_storage sa, sb;
+        socklen_t la, lb;
+        struct core_error err = { 0 };
+
+        if (mb_parse_listen(a, &sa, &la, &err) < 0 || mb_parse_listen(b, &sb, &lb, &err) < 0)
+                return false;
+        return la == lb && memcmp(&sa, &sb, la) == 0;
+}
+
+int modbus_server_set_limits(struct modbus_server *srv, const struct modbus_config *cfg,
+                             struct core_error *err)
+{
+        uint64_t one = 1;
+        int r;
+
+        r = modbus_config_check(cfg, err);
+        if (r < 0)
+                return r;
+        if (!modbus_listen_equal(cfg->listen, srv->bound))
+                return health_error_set(err, -EINVAL,
+                                      "modbus_listen: \"%s\" is not the bound address \"%s\"",
+                                      cfg->listen, srv->bound);
+        pthread_mutex_lock(&srv->lock);
+        srv->pending_cfg = *cfg;
+        /* The bound address stays as the thread knows it. */
+        memcpy(srv->pending_cfg.listen, srv->bound, sizeof(srv->bound));
+        srv->has_pending = true;
+        pthread_mutex_unlock(&srv->lock);
+        (void)!write(srv->wake_fd, &one, sizeof(one));
+        return 0;
 }

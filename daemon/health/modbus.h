@@ -17,6 +17,7 @@
 #ifndef BRDFD_HEALTH_MODBUS_H
 #define BRDFD_HEALTH_MODBUS_H
 
+#include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -48,10 +49,16 @@ enum modbus_register {
         MODBUS_REG_VERSION_PATCH = 24,
         MODBUS_REG_MAP_VERSION = 25,     /* u16, MODBUS_MAP_VERSION */
         MODBUS_REG_MODBUS_CLIENTS = 26,  /* u16, open Modbus connections */
-        MODBUS_REG_COUNT = 27,           /* number of input registers */
+        MODBUS_REG_LOOP_AGE_S = 27,      /* u16, saturating: seconds since the event loop's last iteration */
+        MODBUS_REG_COUNT = 28,           /* number of input registers */
 };
 
-#define MODBUS_MAP_VERSION 1
+#define MODBUS_MAP_VERSION 2
+
+/* The event loop counts as stalled (status register reads degraded while
+ * the daemon says serving) once its last iteration is this old. The loop
+ * runs at least every 100 ms; 5 s is far beyond any callback's run time. */
+#define MODBUS_LOOP_STALL_S 5
 
 /* Modbus exception codes used in replies (Modbus Application Protocol
  * v1.1b3, section 7). libmodbus has the same values as
@@ -69,12 +76,26 @@ enum modbus_register {
 
 /* --- configuration -------------------------------------------------------- */
 #define MODBUS_MAX_CLIENTS_LIMIT 64
+#define MODBUS_MAX_REQUESTS_PER_S_LIMIT 1000
 
 struct modbus_config {
         /* "HOST:PORT" (IPv4 dotted quad or "[IPv6]:PORT"), numeric only: no
          * name lookups in a hardened service. Default "127.0.0.1:1502". */
         char listen[64];
         unsigned max_clients;      /* 1..MODBUS_MAX_CLIENTS_LIMIT, default 8 */
+        /* Connections from one IP address: 1..64, default 4; used as
+         * min(this, max_clients). A new connection is always admitted: when
+         * its address already has this many, that address's least recently
+         * answered connection is closed; when the server is full, the least
+         * recently answered connection of all is closed. So one host cannot
+         * evict another host's pollers, and a poller always gets in. */
+        unsigned max_clients_per_peer;
+        /* Requests answered per connection and second (token bucket, burst
+         * of the same size; a new connection starts with one token), and
+         * max_clients times this in all: beyond it a connection is not read
+         * until it has a token (its requests wait in TCP, nothing is lost).
+         * 1..1000, default 20. Bounds the CPU a flood can take from renders. */
+        unsigned max_requests_per_s;
         unsigned frame_timeout_ms; /* a started frame must complete within this; default 5000 */
         unsigned idle_timeout_ms;  /* a connection with no complete frame for this long is closed; default 30000 */
         uint8_t unit_id;           /* answered unit id (also 0 and 255 are answered); default 1 */
@@ -102,6 +123,20 @@ void modbus_server_stop(struct modbus_server *srv);
 
 /* The bound port (useful when cfg->listen asked for port 0). */
 uint16_t modbus_server_port(const struct modbus_server *srv);
+
+/* Applies cfg's limits (max_clients, max_clients_per_peer,
+ * max_requests_per_s, time-outs, unit id) to a running server; the server
+ * thread picks them up before its next poll, closing the least recently
+ * answered connections if there are now too many. cfg->listen must be the
+ * address the server is bound to (a new address needs a new server):
+ * -EINVAL otherwise, and for a cfg that fails modbus_config_check(); err
+ * says which. */
+int modbus_server_set_limits(struct modbus_server *srv, const struct modbus_config *cfg,
+                             struct core_error *err);
+
+/* True when a and b name the same address (compared parsed, so
+ * "127.0.0.1:01502" equals "127.0.0.1:1502"). False when either is invalid. */
+bool modbus_listen_equal(const char *a, const char *b);
 
 /* --- pure helpers (tests, fuzzing) ---------------------------------------- */
 
@@ -134,5 +169,15 @@ int modbus_validate_request(const uint8_t *adu, size_t len, uint8_t unit_id,
 /* Fills regs[0..MODBUS_REG_COUNT) from a stats snapshot. */
 void modbus_fill_registers(const struct brdfd_stats_snapshot *snap, uint16_t protocol_version,
                            uint16_t modbus_clients, uint16_t regs[MODBUS_REG_COUNT]);
+
+/* Token bucket (pure, for tests): refills rate tokens a second up to
+ * burst, from *last_usec to now; takes one token when there is one (1) or
+ * leaves it (0). *wait_usec gets the time until the next token when 0. */
+struct modbus_bucket {
+        uint64_t micro;     /* tokens, in millionths */
+        uint64_t last_usec;
+};
+int modbus_bucket_take(struct modbus_bucket *b, unsigned rate, unsigned burst, uint64_t now,
+                       uint64_t *wait_usec);
 
 #endif

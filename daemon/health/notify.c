@@ -79,7 +79,7 @@ int notify_ready(const char *status)
 
 int notify_status(const char *fmt, ...)
 {
-        char buf[256];
+        char buf[512];
         va_list ap;
         int r;
 
@@ -98,6 +98,14 @@ int notify_reloading(const char *status)
 int notify_stopping(const char *status)
 {
         return send_state("STOPPING=1", status);
+}
+
+int notify_stopping_extend(const char *status, uint64_t extend_usec)
+{
+        int r = sd_notifyf(0, "STOPPING=1\nEXTEND_TIMEOUT_USEC=%llu\nSTATUS=%s",
+                           (unsigned long long)extend_usec, status);
+
+        return r < 0 ? r : 0;
 }
 
 int notify_listen_fd(int *ret_fd, struct core_error *err)

@@ -59,6 +59,11 @@ int notify_reloading(const char *status);
 /* STOPPING=1 with STATUS (status may be NULL). */
 int notify_stopping(const char *status);
 
+/* STOPPING=1 with EXTEND_TIMEOUT_USEC=extend_usec and STATUS: systemd
+ * (>= 236) waits at least extend_usec from now before its stop time-out
+ * (TimeoutStopSec=) kills the service, so a long drain is not cut short. */
+int notify_stopping_extend(const char *status, uint64_t extend_usec);
+
 /* Socket activation: when systemd (or systemd-socket-activate) passed
  * exactly one listening AF_UNIX stream socket, stores it in *ret_fd and
  * returns 0. -ENOENT when no socket was passed (not activated: the caller

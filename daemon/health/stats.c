@@ -24,6 +24,7 @@ void stats_init(struct brdfd_stats *s)
         atomic_init(&s->renders_done, 0);
         atomic_init(&s->last_render_usec, 0);
         atomic_init(&s->total_render_usec, 0);
+        atomic_init(&s->loop_tick_usec, stats_now_usec());
 }
 
 void stats_set_status(struct brdfd_stats *s, enum brdfd_status st)
@@ -61,12 +62,17 @@ void stats_set_cache(struct brdfd_stats *s, uint64_t bytes, uint32_t scenes)
         atomic_store_explicit(&s->cache_scenes, scenes, memory_order_relaxed);
 }
 
+void stats_loop_tick(struct brdfd_stats *s, uint64_t now_usec)
+{
+        atomic_store_explicit(&s->loop_tick_usec, now_usec, memory_order_relaxed);
+}
+
 void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *ret)
 {
         /* The atomics are read through a non-const pointer: C11's atomic_load
          * takes a const-qualified pointer only from C17 on in some libcs. */
         struct brdfd_stats *m = (struct brdfd_stats *)s;
-        uint64_t done, total, now = stats_now_usec();
+        uint64_t done, total, tick, now = stats_now_usec();
 
         ret->status = (enum brdfd_status)atomic_load_explicit(&m->status, memory_order_relaxed);
         ret->uptime_sec = (now - atomic_load_explicit(&m->start_usec, memory_order_relaxed)) / 1000000u;
@@ -82,6 +88,9 @@ void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *re
         ret->renders_done = done;
         ret->last_render_usec = atomic_load_explicit(&m->last_render_usec, memory_order_relaxed);
         ret->mean_render_usec = done ? total / done : 0;
+        tick = atomic_load_explicit(&m->loop_tick_usec, memory_order_relaxed);
+        /* The loop's clock reading may be a little newer than ours. */
+        ret->loop_age_sec = now > tick ? (now - tick) / 1000000u : 0;
 }
 
 const char *stats_status_name(enum brdfd_status st)

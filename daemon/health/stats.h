@@ -32,6 +32,9 @@ struct brdfd_stats {
         atomic_uint_fast64_t renders_done;
         atomic_uint_fast64_t last_render_usec;
         atomic_uint_fast64_t total_render_usec;
+        /* CLOCK_MONOTONIC of the event loop's last iteration (stats_loop_tick):
+         * the Modbus thread reads its age to see a stalled loop. */
+        atomic_uint_fast64_t loop_tick_usec;
 };
 
 struct brdfd_stats_snapshot {
@@ -43,6 +46,7 @@ struct brdfd_stats_snapshot {
         uint32_t cache_scenes;
         uint64_t renders_done;
         uint64_t last_render_usec, mean_render_usec;
+        uint64_t loop_age_sec; /* seconds since stats_loop_tick() (or stats_init()) */
 };
 
 uint64_t stats_now_usec(void); /* CLOCK_MONOTONIC */
@@ -53,6 +57,8 @@ void stats_render_done(struct brdfd_stats *s, uint64_t usec);
 void stats_set_queue(struct brdfd_stats *s, uint32_t queue_depth, uint32_t active_renders);
 void stats_set_clients(struct brdfd_stats *s, uint32_t clients);
 void stats_set_cache(struct brdfd_stats *s, uint64_t bytes, uint32_t scenes);
+/* The event loop calls this once per iteration (it runs at least every tick). */
+void stats_loop_tick(struct brdfd_stats *s, uint64_t now_usec);
 void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *ret);
 const char *stats_status_name(enum brdfd_status st);
 

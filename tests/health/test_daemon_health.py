@@ -11,7 +11,20 @@
   (brdfctl health/stats, and a render when a scene is available) and other
   Modbus reads go on;
 - socket activation through systemd-socket-activate: nothing runs until
-  the first connection, which the daemon then serves.
+  the first connection, which the daemon then serves;
+- Modbus cannot be starved (#12.4): 50 idle connections and a read flood
+  while mbpoll is answered every time, and the flood is held to the
+  configured rate;
+- a stalled event loop (#12.13): the main thread alone is stopped with
+  ptrace (SIGSTOP would stop the Modbus thread too); loop_age_s counts up
+  and status reads degraded, both return to normal after;
+- SIGHUP applies the modbus_* keys (#12.9): rebind, stop, start, new
+  limits, and a refused reload naming modbus_listen; READY=1 after a
+  reload carries the detailed STATUS= line (#12.13);
+- a Modbus port in use fails the start (#12.10);
+- a drain (#12.11, #12.14): brdfctl health answers "draining" (exit 5),
+  the status register reads 3, work is refused, and STOPPING=1 extends
+  systemd's stop time-out to drain_grace_ms + 7 s.
 
 usage: test_daemon_health.py --brdfd P --mbpoll P [--brdfctl P]
                              [--socket-activate P] [--scene SCENE.json]
@@ -19,6 +32,7 @@ Parts whose tool is not given are skipped and say so; exit 77 (meson's
 "skipped") only when nothing could be tested.
 """
 import argparse
+import ctypes
 import json
 import os
 import re
@@ -27,9 +41,11 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 FAILURES = []
+NREGS = 28  # MODBUS_REG_COUNT
 
 
 def check(cond, what):
@@ -111,7 +127,8 @@ class Daemon:
         return rc
 
     def output(self):
-        self.log.flush()
+        if not self.log.closed:
+            self.log.flush()
         with open(self.log_path, 'rb') as f:
             return f.read().decode(errors='replace')
 
@@ -170,7 +187,8 @@ def start_served(args, tmp, notify, watchdog_usec):
 
 def test_notify(notify, ready, watchdog_usec):
     interval = watchdog_usec / 1e6
-    check('STATUS=serving' in ready[1].split('\n'), f'READY carries STATUS=serving: {ready[1]!r}')
+    check(any(l.startswith('STATUS=serving: ') and 'clients' in l for l in ready[1].split('\n')),
+          f'READY carries STATUS=serving with the detail: {ready[1]!r}')
     msgs = notify.collect(5 * interval / 2 + 0.5)
     times = [t for t, m in msgs if 'WATCHDOG=1' in m.split('\n')]
     gaps = [b - a for a, b in zip(times, times[1:])]
@@ -196,24 +214,25 @@ def test_registers(args, sock, port):
     rc, out, err = run([args.brdfd, '--version'])
     m = re.search(r'(\d+)\.(\d+)\.(\d+) \(protocol (\d+)\)', out)
     check(rc == 0 and m, f'brdfd --version: {out!r}')
-    rc, vals, text = mbpoll_read(args.mbpoll, port, 1, 27)
-    check(rc == 0 and len(vals) == 27, f'mbpoll read 27 registers: {text}')
-    if rc != 0 or len(vals) != 27:
+    rc, vals, text = mbpoll_read(args.mbpoll, port, 1, NREGS)
+    check(rc == 0 and len(vals) == NREGS, f'mbpoll read {NREGS} registers: {text}')
+    if rc != 0 or len(vals) != NREGS:
         return
     if m:
         major, minor, patch, proto = map(int, m.groups())
         check(vals[22] == proto, f'protocol version register {vals[22]} == {proto}')
         check((vals[23], vals[24], vals[25]) == (major, minor, patch),
               f'version registers {vals[23]}.{vals[24]}.{vals[25]} == brdfd --version')
-    check(vals[26] == 1, f'map version {vals[26]}')
+    check(vals[26] == 2, f'map version {vals[26]}')
+    check(vals.get(28) == 0, f'loop age {vals.get(28)} s on an idle daemon')
     check(vals[27] >= 1, f'modbus clients {vals[27]} counts the reader')
     if not args.brdfctl:
         print('skip: registers vs Stats (no brdfctl)')
         return
     s1 = stats(args.brdfctl, sock)
-    rc, vals, text = mbpoll_read(args.mbpoll, port, 1, 27)
+    rc, vals, text = mbpoll_read(args.mbpoll, port, 1, NREGS)
     s2 = stats(args.brdfctl, sock)
-    if not (s1 and s2 and rc == 0 and len(vals) == 27):
+    if not (s1 and s2 and rc == 0 and len(vals) == NREGS):
         check(False, f'stats/mbpoll sandwich failed: {text}')
         return
     print('stats before:', s1)
@@ -279,6 +298,317 @@ def test_stalled_clients(args, sock, port):
     half.close()
 
 
+MODBUS_RATE = 20  # modbus_max_requests_per_s, the default
+READ_ALL = bytes([0, 0, 0, 0, 0, 6, 1, 4, 0, 0, 0, NREGS])  # 0x04, all registers
+
+
+class Flooder(threading.Thread):
+    """Reads the whole map as fast as the server answers, one request in
+    flight, reconnecting when the server closes the connection."""
+
+    def __init__(self, port, stop):
+        super().__init__(daemon=True)
+        self.port, self.stop, self.replies, self.reconnects = port, stop, 0, 0
+
+    def run(self):
+        while not self.stop.is_set():
+            try:
+                with socket.create_connection(('127.0.0.1', self.port), timeout=5) as c:
+                    while not self.stop.is_set():
+                        c.sendall(READ_ALL)
+                        got = b''
+                        while len(got) < 9 + 2 * NREGS:
+                            b = c.recv(4096)
+                            if not b:
+                                raise ConnectionResetError
+                            got += b
+                        self.replies += 1
+            except OSError:
+                self.reconnects += 1
+                time.sleep(0.01)
+
+
+def proc_cpu_s(pid):
+    """utime + stime of pid (all threads), seconds."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def test_modbus_flood(args, d, port):
+    """#12.4: 50 idle connections and a read flood; the poller still gets
+    its registers every time, and the flood gets no more than the rate."""
+    stop = threading.Event()
+    flood = [Flooder(port, stop) for _ in range(3)]
+    for f in flood:
+        f.start()
+    time.sleep(0.5)
+    idle = []
+    for _ in range(50):
+        try:
+            idle.append(socket.create_connection(('127.0.0.1', port), timeout=5))
+        except OSError as e:
+            check(False, f'idle connection refused: {e}')
+    time.sleep(0.5)
+    t0, r0, c0 = time.monotonic(), sum(f.replies for f in flood), proc_cpu_s(d.proc.pid)
+    ok = 0
+    for i in range(5):
+        rc, vals, text = mbpoll_read(args.mbpoll, port, 1, NREGS, timeout_s='3')
+        ok += rc == 0 and vals.get(1) == 1 and vals.get(26) == 2
+        check(rc == 0 and vals.get(1) == 1, f'poll {i} answered beside 50 idle connections and a flood: {text}')
+        time.sleep(0.3)
+    time.sleep(max(0.0, 4.0 - (time.monotonic() - t0)))
+    secs = time.monotonic() - t0
+    replies = sum(f.replies for f in flood) - r0
+    cpu = proc_cpu_s(d.proc.pid) - c0
+    stop.set()
+    for f in flood:
+        f.join(10)
+    closed = 0
+    for c in idle:
+        c.setblocking(False)
+        try:
+            closed += c.recv(1) == b''
+        except BlockingIOError:
+            pass
+        except OSError:
+            closed += 1
+        c.close()
+    # The bound: modbus_max_clients (4 here) x the rate, plus the global
+    # bucket's burst and one token per reconnect. A slow machine only makes
+    # the count smaller; an unthrottled flood does thousands a second.
+    limit = 4 * MODBUS_RATE * secs * 1.1 + 4 * MODBUS_RATE + sum(f.reconnects for f in flood)
+    print(f'flood: {replies} replies in {secs:.1f} s ({replies / secs:.0f}/s, bound {limit:.0f}), '
+          f'{sum(f.reconnects for f in flood)} reconnects; daemon CPU {cpu:.2f} s; '
+          f'{closed}/50 idle connections closed by the server; {ok}/5 polls saw status 1 and map version 2')
+    check(replies > 0, 'the flood was answered at all')
+    check(replies <= limit, f'flood held to the rate: {replies} replies in {secs:.1f} s > {limit:.0f}')
+    check(closed >= 46, f'idle connections made room: {closed} of 50 closed (4 slots)')
+
+
+PTRACE_SEIZE, PTRACE_INTERRUPT, PTRACE_DETACH = 0x4206, 0x4207, 17
+WALL = 0x40000000
+
+
+def test_loop_stall(args, d, port):
+    """#12.13: stops the event loop's thread alone (ptrace; SIGSTOP would stop
+    the Modbus thread too) and reads the registers meanwhile."""
+    for _ in range(3):
+        rc, vals, text = mbpoll_read(args.mbpoll, port, 1, NREGS)
+        check(rc == 0 and vals.get(28) == 0 and vals.get(1) == 1, f'idle loop: age 0, serving: {text}')
+        time.sleep(0.4)
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.ptrace.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+    tid = d.proc.pid  # the main thread runs the event loop
+    if libc.ptrace(PTRACE_SEIZE, tid, None, None) != 0:
+        print(f'skip: loop stall (ptrace: {os.strerror(ctypes.get_errno())})')
+        return
+    try:
+        check(libc.ptrace(PTRACE_INTERRUPT, tid, None, None) == 0, 'PTRACE_INTERRUPT')
+        os.waitpid(tid, WALL)
+        t0 = time.monotonic()
+        time.sleep(3.2)
+        rc, vals, text = mbpoll_read(args.mbpoll, port, 1, NREGS, timeout_s='3')
+        check(rc == 0 and 3 <= vals.get(28, -1) <= time.monotonic() - t0 + 1,
+              f'loop stalled 3 s: age register counts ({text})')
+        check(vals.get(1) == 1, f'below 5 s the status still reads serving: {vals.get(1)}')
+        time.sleep(max(0.0, 6.2 - (time.monotonic() - t0)))
+        rc, vals, text = mbpoll_read(args.mbpoll, port, 1, NREGS, timeout_s='3')
+        check(rc == 0 and vals.get(28, -1) >= 6 and vals.get(1) == 2,
+              f'loop stalled 6 s: age >= 6 and status 2 (degraded): {text}')
+    finally:
+        libc.ptrace(PTRACE_DETACH, tid, None, None)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        rc, vals, text = mbpoll_read(args.mbpoll, port, 1, NREGS)
+        if rc == 0 and vals.get(28) == 0 and vals.get(1) == 1:
+            break
+        time.sleep(0.2)
+    check(rc == 0 and vals.get(28) == 0 and vals.get(1) == 1, f'after the stall: age 0, serving: {text}')
+
+
+def reload_and_wait(d, notify, timeout=60):
+    notify.drain()
+    d.proc.send_signal(signal.SIGHUP)
+    check(notify.wait_for('RELOADING=1', timeout) is not None, 'RELOADING=1 on SIGHUP')
+    ready = notify.wait_for('READY=1', timeout)
+    check(ready is not None, 'READY=1 after the reload')
+    return ready[1] if ready else ''
+
+
+def modbus_answers(args, port):
+    rc, vals, _ = mbpoll_read(args.mbpoll, port, 1, 1, timeout_s='2')
+    return rc == 0 and 1 in vals
+
+
+def test_modbus_reload(args):
+    """#12.9 (modbus_* keys on SIGHUP) and #12.13 (STATUS= after a reload)."""
+    tmp = tempfile.mkdtemp(prefix='brdfd-reload-')
+    notify = Notify(os.path.join(tmp, 'notify'))
+    sock = os.path.join(tmp, 'brdfd.sock')
+    conf = os.path.join(tmp, 'brdfd.conf')
+    pa, pb = free_port(), free_port()
+
+    def write(text):
+        with open(conf, 'w') as f:
+            f.write(text)
+
+    write(f'modbus_enabled = true\nmodbus_listen = 127.0.0.1:{pa}\n')
+    d = Daemon([args.brdfd, '--config', conf, '--socket', sock],
+               base_env(notify.path, 0), os.path.join(tmp, 'reload.log'))
+    busy = socket.socket()
+    try:
+        if not check(notify.wait_for('READY=1', 90) is not None and wait_modbus(args.mbpoll, pa, 20),
+                     'reload daemon serves Modbus on the first port'):
+            return
+        # A new address: bound, the old one closed.
+        write(f'modbus_enabled = true\nmodbus_listen = 127.0.0.1:{pb}\n')
+        ready = reload_and_wait(d, notify)
+        check(any(l.startswith('STATUS=serving: ') and 'clients' in l for l in ready.split('\n')),
+              f'READY after SIGHUP carries the detailed STATUS=: {ready!r}')
+        msgs = notify.collect(2.5)
+        statuses = [l for _, m in msgs for l in m.split('\n') if l.startswith('STATUS=')]
+        check(all('clients' in l for l in statuses), f'no STATUS= without detail after the reload: {statuses}')
+        check(modbus_answers(args, pb), 'modbus_listen change on reload: new port answers')
+        check(not modbus_answers(args, pa), 'modbus_listen change on reload: old port closed')
+        # New limits on the same address: two held connections and the
+        # reader count 3 with the default limit, 1 with modbus_max_clients = 1.
+        held = [socket.create_connection(('127.0.0.1', pb)) for _ in range(2)]
+        time.sleep(0.3)
+        rc, vals, text = mbpoll_read(args.mbpoll, pb, 27, 1)
+        check(rc == 0 and vals.get(27) == 3, f'3 Modbus clients before the limit change: {text}')
+        write(f'modbus_enabled = true\nmodbus_listen = 127.0.0.1:{pb}\nmodbus_max_clients = 1\n')
+        reload_and_wait(d, notify)
+        rc, vals, text = mbpoll_read(args.mbpoll, pb, 27, 1)
+        check(rc == 0 and vals.get(27) == 1, f'modbus_max_clients = 1 applied on reload: {text}')
+        for h in held:
+            h.close()
+        # Disabled: stops; enabled: starts again.
+        write(f'modbus_enabled = false\nmodbus_listen = 127.0.0.1:{pb}\n')
+        reload_and_wait(d, notify)
+        check(not modbus_answers(args, pb), 'modbus_enabled = false on reload stops Modbus')
+        write(f'modbus_enabled = true\nmodbus_listen = 127.0.0.1:{pb}\n')
+        reload_and_wait(d, notify)
+        check(wait_modbus(args.mbpoll, pb, 10), 'modbus_enabled = true on reload starts Modbus')
+        # An address in use: the reload is refused naming the key, the old
+        # address keeps serving, STATUS= says why.
+        busy.bind(('127.0.0.1', 0))
+        busy.listen(1)
+        pc = busy.getsockname()[1]
+        write(f'modbus_enabled = true\nmodbus_listen = 127.0.0.1:{pc}\nmax_spp = 77\n')
+        ready = reload_and_wait(d, notify)
+        check('modbus_listen' in ready and 'reload failed' in ready,
+              f'STATUS= names modbus_listen after a refused reload: {ready!r}')
+        check(modbus_answers(args, pb), 'refused reload: the old Modbus port still answers')
+        check(re.search(r'reload: modbus_listen: 127\.0\.0\.1:%d: .*keeping the current configuration' % pc,
+                        d.output()) is not None, 'the log names modbus_listen and the address')
+        if args.brdfctl:
+            rc, out, err = run([args.brdfctl, '--socket', sock, '--json', 'stats'])
+            hello = run([args.brdfctl, '--socket', sock, '--json', 'models'])[1]
+            check(rc == 0, 'daemon serves after the refused reload')
+            check(re.search(r'"max_spp":\s*77\b', hello) is None,
+                  f'refused reload kept the whole old configuration: {hello[:300]!r}')
+    finally:
+        busy.close()
+        rc = d.stop()
+        check(rc == 0, f'reload daemon exit status {rc}')
+        if FAILURES:
+            print(d.output())
+        notify.close()
+
+
+def test_modbus_port_in_use(args):
+    """#12.10: an enabled Modbus server that cannot bind fails the start."""
+    tmp = tempfile.mkdtemp(prefix='brdfd-inuse-')
+    notify = Notify(os.path.join(tmp, 'notify'))
+    conf = os.path.join(tmp, 'empty.conf')
+    open(conf, 'w').close()
+    with socket.socket() as busy:
+        busy.bind(('127.0.0.1', 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        d = Daemon([args.brdfd, '--config', conf, '--socket', os.path.join(tmp, 's.sock'),
+                    '--set', 'modbus_enabled=true', '--set', f'modbus_listen=127.0.0.1:{port}'],
+                   base_env(notify.path, 0), os.path.join(tmp, 'inuse.log'))
+        try:
+            rc = d.proc.wait(120)
+        except subprocess.TimeoutExpired:
+            rc = None
+        out = d.output()
+        d.stop()
+    check(rc is not None and rc != 0, f'start fails when the Modbus port is in use: exit {rc}')
+    check(f'modbus_listen: 127.0.0.1:{port}: Address already in use' in out,
+          f'the log names modbus_listen and the reason: {out[-400:]!r}')
+    check(notify.wait_for('READY=1', 0.5) is None, 'no READY=1 without the Modbus server')
+    notify.close()
+    rc, out, err = run([args.brdfd, '--config', conf, '--set', 'modbus_listen=garbage', '--print-config'])
+    check(rc != 0 and 'modbus_listen' in err, f'modbus_listen=garbage refused by --print-config: {rc} {err!r}')
+
+
+def test_drain(args):
+    """#12.11 and #12.14: health during a drain, and the stop time-out."""
+    if not (args.brdfctl and args.scene):
+        print('skip: drain (needs --brdfctl and --scene)')
+        return
+    tmp = tempfile.mkdtemp(prefix='brdfd-drain-')
+    notify = Notify(os.path.join(tmp, 'notify'))
+    sock = os.path.join(tmp, 'brdfd.sock')
+    conf = os.path.join(tmp, 'empty.conf')
+    open(conf, 'w').close()
+    port = free_port()
+    grace = 120000  # longer than the unit's TimeoutStopSec=60s
+    d = Daemon([args.brdfd, '--config', conf, '--socket', sock, '--set', 'workers=1',
+                '--set', 'render_threads=1', '--set', f'drain_grace_ms={grace}',
+                '--set', 'modbus_enabled=true', '--set', f'modbus_listen=127.0.0.1:{port}'],
+               base_env(notify.path, 0), os.path.join(tmp, 'drain.log'))
+    render = None
+    try:
+        if not check(notify.wait_for('READY=1', 90) is not None, 'drain daemon started'):
+            return
+        # A render that runs far longer than this test: the drain waits for it.
+        render = subprocess.Popen([args.brdfctl, '--socket', sock, '--no-progress', 'render', args.scene,
+                                   '--size', '2048x2048', '--spp', '4096', '--out', os.path.join(tmp, 'x.exr')],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            st = stats(args.brdfctl, sock)
+            if st and st.get('active_renders', 0) >= 1:
+                break
+            time.sleep(0.2)
+        notify.drain()
+        d.proc.send_signal(signal.SIGTERM)
+        stopping = notify.wait_for('STOPPING=1', 60)
+        check(stopping is not None, 'STOPPING=1 on SIGTERM')
+        want = (grace + 7000) * 1000
+        check(stopping is not None and f'EXTEND_TIMEOUT_USEC={want}' in stopping[1].split('\n'),
+              f'STOPPING=1 extends the stop time-out to drain_grace_ms + 7 s: {stopping and stopping[1]!r}')
+        rc, out, err = run([args.brdfctl, '--socket', sock, '--json', 'health'], timeout=30)
+        check(rc == 5 and json.loads(out or '{}').get('status') == 'draining',
+              f'brdfctl health while draining: exit {rc} (want 5), {out!r} {err!r}')
+        rc, out, err = run([args.brdfctl, '--socket', sock, 'health'], timeout=30)
+        check(rc == 5 and 'draining' in out + err, f'brdfctl health (text) while draining: {rc} {out!r}')
+        rc, vals, text = mbpoll_read(args.mbpoll, port, 1, 1)
+        check(rc == 0 and vals.get(1) == 3, f'status register 3 (draining): {text}')
+        rc, out, err = run([args.brdfctl, '--socket', sock, '--no-progress', 'render', args.scene,
+                            '--out', os.path.join(tmp, 'y.exr')], timeout=60)
+        check(rc != 0 and 'shutting down' in err, f'a new render while draining is refused: {rc} {err!r}')
+        check(d.proc.poll() is None and render.poll() is None, 'still draining: the render runs on')
+    finally:
+        d.proc.send_signal(signal.SIGTERM)  # the second signal ends the grace period
+        rc = d.stop(120)
+        check(rc == 0, f'drain daemon exit status {rc}')
+        if render:
+            try:
+                render.wait(60)
+            except subprocess.TimeoutExpired:
+                render.kill()
+        check(not os.path.exists(sock), 'socket removed after the drain')
+        if FAILURES:
+            print(d.output())
+        notify.close()
+
+
+
 def test_served(args):
     tmp = tempfile.mkdtemp(prefix='brdfd-health-')
     notify = Notify(os.path.join(tmp, 'notify'))
@@ -293,6 +623,8 @@ def test_served(args):
         test_stalled_clients(args, sock, port)
         test_registers(args, sock, port)
         test_write_refused(args, port)
+        test_loop_stall(args, d, port)
+        test_modbus_flood(args, d, port)
     finally:
         d.proc.send_signal(signal.SIGTERM)
         stopping = notify.wait_for('STOPPING=1', 60)
@@ -359,6 +691,9 @@ def main():
     p.add_argument('--scene')
     args = p.parse_args()
     test_served(args)
+    test_modbus_reload(args)
+    test_modbus_port_in_use(args)
+    test_drain(args)
     if args.socket_activate:
         test_socket_activation(args)
     else:

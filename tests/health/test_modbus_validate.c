@@ -197,6 +197,7 @@ static void test_registers(void)
                 .renders_done = 0x1FFFFFFFFull,    /* wraps */
                 .last_render_usec = 12345678,      /* 12345 ms */
                 .mean_render_usec = 999,           /* 0 ms */
+                .loop_age_sec = 70000,             /* saturates */
         };
         uint16_t r[MODBUS_REG_COUNT + 1];
 
@@ -228,8 +229,44 @@ static void test_registers(void)
         CHECK_EQ(r[22], EXPECT_MAJOR);
         CHECK_EQ(r[23], EXPECT_MINOR);
         CHECK_EQ(r[24], EXPECT_PATCH);
-        CHECK_EQ(r[25], 1);
+        CHECK_EQ(r[25], 2);
         CHECK_EQ(r[26], 5);
+        CHECK_EQ(r[27], 0xFFFF);
+
+        /* A stalled loop turns "serving" into "degraded" from
+         * MODBUS_LOOP_STALL_S on, and leaves other states alone. */
+        s.status = BRDFD_STATUS_SERVING;
+        s.loop_age_sec = MODBUS_LOOP_STALL_S - 1;
+        modbus_fill_registers(&s, 7, 5, r);
+        CHECK_EQ(r[0], BRDFD_STATUS_SERVING);
+        CHECK_EQ(r[27], MODBUS_LOOP_STALL_S - 1);
+        s.loop_age_sec = MODBUS_LOOP_STALL_S;
+        modbus_fill_registers(&s, 7, 5, r);
+        CHECK_EQ(r[0], BRDFD_STATUS_DEGRADED);
+        s.status = BRDFD_STATUS_DRAINING;
+        modbus_fill_registers(&s, 7, 5, r);
+        CHECK_EQ(r[0], BRDFD_STATUS_DRAINING);
+}
+
+/* The token bucket against hand-computed refills. */
+static void test_bucket(void)
+{
+        struct modbus_bucket b = { .micro = 1000000, .last_usec = 1000000 };
+        uint64_t wait = 0;
+
+        CHECK_EQ(modbus_bucket_take(&b, 20, 20, 1000000, &wait), 1);
+        CHECK_EQ(modbus_bucket_take(&b, 20, 20, 1000000, &wait), 0);
+        /* 20 a second: the next token is 50 ms away. */
+        CHECK_EQ(wait, 50000);
+        CHECK_EQ(modbus_bucket_take(&b, 20, 20, 1049000, &wait), 0);
+        CHECK_EQ(wait, 1000);
+        CHECK_EQ(modbus_bucket_take(&b, 20, 20, 1050000, &wait), 1);
+        /* A long pause refills to the burst, not beyond. */
+        for (int i = 0; i < 20; i++)
+                CHECK_EQ(modbus_bucket_take(&b, 20, 20, 9000000, &wait), 1);
+        CHECK_EQ(modbus_bucket_take(&b, 20, 20, 9000000, &wait), 0);
+        /* A clock reading older than the last one adds nothing. */
+        CHECK_EQ(modbus_bucket_take(&b, 20, 20, 8000000, &wait), 0);
 }
 
 static void expect_config_error(struct modbus_config *c, const char *field)
@@ -280,6 +317,15 @@ static void test_config(void)
         expect_config_error(&c, "modbus_unit_id");
         c.unit_id = 248;
         expect_config_error(&c, "modbus_unit_id");
+        c.max_clients_per_peer = 0;
+        expect_config_error(&c, "modbus_max_clients_per_peer");
+        c.max_requests_per_s = 0;
+        expect_config_error(&c, "modbus_max_requests_per_s");
+        c.max_requests_per_s = MODBUS_MAX_REQUESTS_PER_S_LIMIT + 1;
+        expect_config_error(&c, "modbus_max_requests_per_s");
+        CHECK(modbus_listen_equal("127.0.0.1:1502", "127.0.0.1:01502"));
+        CHECK(!modbus_listen_equal("127.0.0.1:1502", "127.0.0.1:1503"));
+        CHECK(!modbus_listen_equal("garbage", "garbage"));
 }
 
 int main(void)
@@ -288,6 +334,7 @@ int main(void)
         test_validate();
         test_random();
         test_registers();
+        test_bucket();
         test_config();
         return check_report();
 }

@@ -46,6 +46,24 @@ elif ! grep -q '^brdfd-clients:x:[0-9]*:' "$tmp/root/etc/group"; then
         echo "sysusers did not create brdfd-clients:"; cat "$tmp/root/etc/group"; fail=1
 fi
 
+# The stop time-out against the drain (#12.14): the daemon extends it with
+# EXTEND_TIMEOUT_USEC (tests/health/test_daemon_health.py checks the value),
+# but without that it must still cover the default drain_grace_ms plus the
+# 2 s reply window and the 5 s margin the daemon asks for, and the main
+# process must be allowed to notify.
+stop=$(sed -nE 's/^TimeoutStopSec=([0-9]+)s$/\1/p' "$service")
+if [ -z "$stop" ]; then
+        echo "TimeoutStopSec= missing or not in whole seconds"; fail=1
+elif grace=$("$binary" --config /dev/null --print-config 2>/dev/null | sed -nE 's/^drain_grace_ms = ([0-9]+)$/\1/p') &&
+     [ -n "$grace" ]; then
+        need=$(( (grace + 7000 + 999) / 1000 ))
+        echo "TimeoutStopSec=${stop}s, default drain needs ${need}s"
+        [ "$stop" -ge "$need" ] || { echo "TimeoutStopSec=${stop}s < drain_grace_ms ${grace} ms + 7 s"; fail=1; }
+else
+        echo "skip: drain_grace_ms default ($binary is not brdfd)"
+fi
+grep -Eqx 'NotifyAccess=(main|all)' "$service" || { echo "NotifyAccess= does not let the daemon extend its stop time-out"; fail=1; }
+
 # The socket as the service expects it (paths the daemon and docs name).
 grep -qx 'ListenStream=/run/brdfd/brdfd.sock' "$socket" || { echo "socket path changed"; fail=1; }
 grep -qx 'SocketMode=0660' "$socket" || { echo "socket mode changed"; fail=1; }

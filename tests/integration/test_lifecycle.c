@@ -78,11 +78,27 @@ static void test_drain_completes(void)
         CHECK(wait_running(fd, 10), "running");
         kill(d.pid, SIGTERM);
         CHECK(daemon_wait_notify(&d, "STOPPING=1", 30000) == 0, "STOPPING=1 sent");
-        /* Not accepting any more. */
+        /* Still accepting, so a monitor can tell "stopping" from "dead":
+         * a new connection gets Hello and Health says "draining", while
+         * work on it is refused. */
         {
                 int fd2 = tc_connect(d.sock);
+                Env env = BRDFD__V1__ENVELOPE__INIT, *h;
+                Brdfd__V1__HealthRequest hr = BRDFD__V1__HEALTH_REQUEST__INIT;
 
-                CHECK(fd2 < 0, "connect refused while draining: %d", fd2);
+                CHECK(fd2 >= 0 && tc_hello(fd2), "connect and hello while draining: %d", fd2);
+                env.request_id = 30;
+                env.body_case = B(HEALTH);
+                env.health = &hr;
+                tc_send(fd2, &env);
+                h = tc_expect(fd2, 30, B(HEALTH_REPLY));
+                CHECK(h && strcmp(h->health_reply->status, "draining") == 0,
+                      "health on a new connection while draining: %s",
+                      h ? h->health_reply->status : "no reply");
+                frame_envelope_free(h);
+                tc_send_render(fd2, 31, &t);
+                CHECK(tc_expect_error(fd2, 31, EC(SHUTTING_DOWN), "shutting down"),
+                      "render on a new connection while draining refused");
                 if (fd2 >= 0)
                         close(fd2);
         }
