@@ -1,7 +1,11 @@
 /* Benchmark (not a test): round trips of "read all input registers"
- * (function 0x04, 27 registers) over one loopback connection to the Modbus
- * status server, then the same with stalled clients (silent ones and
- * half frames) holding every other slot. Prints microseconds per read.
+ * (function 0x04, MODBUS_REG_COUNT registers) over one loopback connection
+ * to the Modbus status server, then the same with stalled clients (silent
+ * ones and half frames) holding every other slot. Prints microseconds per
+ * read: the time from sending a request to its whole reply. Requests are
+ * paced under the server's per-connection rate limit
+ * (modbus_max_requests_per_s, here at its ceiling of 1000/s), so the
+ * figure is the round trip, not the limit.
  *
  * run: meson test -C BUILD --benchmark health-modbus-bench -v
  *  or: BUILD/tests/health/bench_modbus [READS] */
@@ -32,15 +36,17 @@ static int connect_to(uint16_t port)
         return fd;
 }
 
-/* Microseconds per read, or -1 on a protocol error. */
+/* Mean microseconds per round trip, or -1 on a protocol error. */
 static double run_reads(int fd, int n)
 {
+        const uint64_t pace = 1000000u / MODBUS_MAX_REQUESTS_PER_S_LIMIT + 100;
+        uint64_t busy = 0;
         uint8_t q[12] = { 0, 0, 0, 0, 0, 6, 1, 0x04, 0, 0, 0, MODBUS_REG_COUNT };
         const size_t reply = 9 + 2 * MODBUS_REG_COUNT;
         uint8_t r[MODBUS_TCP_ADU_MAX];
-        uint64_t t0 = stats_now_usec();
 
         for (int i = 0; i < n; i++) {
+                uint64_t t0 = stats_now_usec(), dt;
                 size_t got = 0;
 
                 q[0] = (uint8_t)(i >> 8);
@@ -55,13 +61,17 @@ static double run_reads(int fd, int n)
                 }
                 if (r[7] != 0x04 || r[0] != q[0] || r[1] != q[1])
                         return -1;
+                dt = stats_now_usec() - t0;
+                busy += dt;
+                if (dt < pace)
+                        usleep((useconds_t)(pace - dt));
         }
-        return (double)(stats_now_usec() - t0) / n;
+        return (double)busy / n;
 }
 
 int main(int argc, char **argv)
 {
-        int n = argc > 1 ? atoi(argv[1]) : 20000, fd, stalled[SLOTS - 1];
+        int n = argc > 1 ? atoi(argv[1]) : 2000, fd, stalled[SLOTS - 1];
         struct brdfd_stats stats;
         struct modbus_config cfg;
         struct modbus_server *srv;
@@ -74,6 +84,8 @@ int main(int argc, char **argv)
         modbus_config_init(&cfg);
         snprintf(cfg.listen, sizeof(cfg.listen), "127.0.0.1:0");
         cfg.max_clients = SLOTS;
+        cfg.max_requests_per_s = MODBUS_MAX_REQUESTS_PER_S_LIMIT;
+        cfg.max_clients_per_peer = SLOTS; /* all on loopback: none evicts the reader */
         if (modbus_server_start(&cfg, &stats, &srv, &err) < 0) {
                 fprintf(stderr, "modbus_server_start: %s\n", err.msg);
                 return 1;
@@ -83,8 +95,8 @@ int main(int argc, char **argv)
                 us = run_reads(fd, n);
                 if (us < 0)
                         return 1;
-                printf("alone:           %d reads of %d registers: %.1f us/read (%.0f reads/s)\n", n,
-                       MODBUS_REG_COUNT, us, 1e6 / us);
+                printf("alone:           %d reads of %d registers: %.1f us/round trip\n", n,
+                       MODBUS_REG_COUNT, us);
         }
         for (int i = 0; i < SLOTS - 1; i++) {
                 stalled[i] = connect_to(modbus_server_port(srv));
@@ -95,8 +107,8 @@ int main(int argc, char **argv)
                 us = run_reads(fd, n);
                 if (us < 0)
                         return 1;
-                printf("%d stalled peers: %d reads of %d registers: %.1f us/read (%.0f reads/s)\n",
-                       SLOTS - 1, n, MODBUS_REG_COUNT, us, 1e6 / us);
+                printf("%d stalled peers: %d reads of %d registers: %.1f us/round trip\n",
+                       SLOTS - 1, n, MODBUS_REG_COUNT, us);
         }
         for (int i = 0; i < SLOTS - 1; i++)
                 close(stalled[i]);
