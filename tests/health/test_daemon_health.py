@@ -397,6 +397,12 @@ def test_loop_stall(args, d, port):
         rc, vals, text = mbpoll_read(args.mbpoll, port, 1, NREGS)
         check(rc == 0 and vals.get(28) == 0 and vals.get(1) == 1, f'idle loop: age 0, serving: {text}')
         time.sleep(0.4)
+    exe = os.readlink(f'/proc/{d.proc.pid}/exe')
+    if 'memcheck' in exe or 'valgrind' in exe:
+        # Valgrind runs one thread at a time under its own lock: stopping
+        # the loop thread could stop the Modbus thread with it.
+        print(f'skip: loop stall under valgrind ({exe})')
+        return
     libc = ctypes.CDLL(None, use_errno=True)
     libc.ptrace.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
     tid = d.proc.pid  # the main thread runs the event loop
