@@ -13,6 +13,7 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "mesh.h"
 #include "scenefile.h"
 
 static const char usage_text[] =
@@ -127,8 +128,15 @@ int conn_failed(const struct opts *o, const char *cmd, struct brdfc_conn *c)
 int load_scene_or_say(const struct opts *o, const char *cmd, const char *path, struct scene_file **ret)
 {
         struct core_error err = { 0 };
-        int r = scene_file_load(path, ret, &err);
+        int r;
 
+        catch_signals();
+        r = scene_file_load(path, ret, &err);
+        if (interrupted()) {
+                if (r == 0)
+                        scene_file_free(*ret);
+                return say_interrupted(o, cmd, r < 0 ? err.msg : path);
+        }
         if (r < 0) {
                 say_error(o, cmd, "%s", err.msg);
                 if (o->json)
@@ -157,37 +165,77 @@ int upload_scene(const struct opts *o, const char *cmd, struct brdfc_conn *c,
         return r;
 }
 
-/* --- signals -------------------------------------------------------------------- */
+/* --- signals --------------------------------------------------------------------
+ * SIGINT/SIGTERM are caught from the moment a command starts on a scene
+ * file: the handler only records the signal and asks the watched
+ * connections to cancel; the code that waits (a mesh import, a piped scene
+ * file, a render) notices within 100 ms, kills what it started and returns,
+ * so brdfctl ends with exit 130, a message and, with --json, a document. */
 
-static struct brdfc_conn *volatile sig_conn;
+#define SIG_SLOTS (1 + 64) /* render's connection, and one per batch worker */
+
+static struct brdfc_conn *volatile sig_conns[SIG_SLOTS];
 static volatile sig_atomic_t sig_seen;
 
 static void on_signal(int sig)
 {
-        (void)sig;
-        sig_seen = 1;
-        if (sig_conn)
-                brdfc_request_cancel(sig_conn);
+        sig_seen = sig;
+        for (int i = 0; i < SIG_SLOTS; i++)
+                if (sig_conns[i])
+                        brdfc_request_cancel(sig_conns[i]);
+}
+
+void catch_signals(void)
+{
+        static bool installed;
+        struct sigaction sa = { .sa_handler = on_signal };
+
+        if (installed)
+                return;
+        /* No SA_RESTART: a blocking call returns EINTR and its loop looks
+         * at the flag. */
+        sigemptyset(&sa.sa_mask);
+        sigaction(SIGINT, &sa, NULL);
+        sigaction(SIGTERM, &sa, NULL);
+        installed = true;
+}
+
+void cancel_on_signal_slot(int slot, struct brdfc_conn *c)
+{
+        if (slot < 0 || slot >= SIG_SLOTS)
+                return;
+        sig_conns[slot] = c;
+        catch_signals();
+        /* A signal that came before the connection was watched. */
+        if (c && sig_seen)
+                brdfc_request_cancel(c);
 }
 
 void cancel_on_signal(struct brdfc_conn *c)
 {
-        static bool installed;
-
-        sig_conn = c;
-        if (!installed) {
-                struct sigaction sa = { .sa_handler = on_signal };
-
-                sigemptyset(&sa.sa_mask);
-                sigaction(SIGINT, &sa, NULL);
-                sigaction(SIGTERM, &sa, NULL);
-                installed = true;
-        }
+        cancel_on_signal_slot(0, c);
 }
 
 bool interrupted(void)
 {
         return sig_seen != 0;
+}
+
+const char *interrupt_name(void)
+{
+        return sig_seen == SIGTERM ? "SIGTERM" : "SIGINT";
+}
+
+int say_interrupted(const struct opts *o, const char *cmd, const char *what)
+{
+        char msg[CORE_ERROR_MSG_MAX + 64];
+
+        snprintf(msg, sizeof(msg), "interrupted by %s%s%s", interrupt_name(), what && *what ? ": " : "",
+                 what ? what : "");
+        say_error(o, cmd, "%s", msg);
+        if (o->json)
+                print_json_error(cmd, EXIT_INTERRUPTED, -ECANCELED, msg);
+        return EXIT_INTERRUPTED;
 }
 
 /* --- options -------------------------------------------------------------------- */
@@ -351,6 +399,12 @@ int main(int argc, char **argv)
         };
         int ex = EXIT_USAGE, i;
 
+        /* The mesh importer process (client/mesh.c) is this executable in
+         * another mode, so it needs no installed path of its own. */
+        if (argc >= 2 && strcmp(argv[1], MESH_IMPORT_HELPER_ARG) == 0)
+                return mesh_import_helper_main(argc, argv);
+        mesh_import_set_helper("/proc/self/exe");
+        mesh_import_set_cancel(interrupted);
         /* A daemon that goes away mid-write must be an error, not a kill. */
         signal(SIGPIPE, SIG_IGN);
         i = parse_global(&o, argc, argv, &ex);

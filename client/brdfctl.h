@@ -62,9 +62,18 @@ void print_json(struct json_object *j);
 /* {"ok": false, "error": {...}} on stdout for --json, with exit code. */
 void print_json_error(const char *cmd, int exit_code, int code, const char *msg);
 
-/* SIGINT/SIGTERM cancel the render on this connection (NULL: none). */
+/* Catches SIGINT/SIGTERM from now on: they set a flag (interrupted())
+ * that imports, piped scene reads and renders poll. */
+void catch_signals(void);
+/* Also cancel the render on this connection when one arrives (NULL:
+ * none); slot 0 is render's, 1..64 batch's workers'. */
 void cancel_on_signal(struct brdfc_conn *c);
+void cancel_on_signal_slot(int slot, struct brdfc_conn *c);
 bool interrupted(void);
+/* "SIGINT" or "SIGTERM", whichever came. */
+const char *interrupt_name(void);
+/* "interrupted by SIGINT: what" on stderr (and --json); returns 130. */
+int say_interrupted(const struct opts *o, const char *cmd, const char *what);
 
 /* Progress bar on stderr for one render; label is e.g. the output name. */
 struct progress {
@@ -77,10 +86,16 @@ void progress_init(struct progress *p, const struct opts *o, const char *label);
 int progress_cb(double fraction, uint32_t done, uint32_t total, uint32_t queue, void *ud);
 void progress_end(struct progress *p);
 
-/* Writes the EXR bytes atomically to exr_path and, if png_path, a tone-mapped
- * preview beside it (exposure in stops). */
+/* Writes the EXR bytes to exr_path and, if png_path, a tone-mapped preview
+ * (exposure in stops): both to temporary files first, renamed over the
+ * targets only when both are complete (the rules are in output.c and
+ * docs/brdfctl.md). On failure every old file is as it was. */
 int write_outputs(const struct brdfc_result *res, const char *exr_path, const char *png_path,
                   double exposure, struct core_error *err);
+
+/* The checks write_outputs makes before it writes, for before a render:
+ * regular files or absent, distinct, in existing writable directories. */
+int outputs_check(const char *exr_path, const char *png_path, struct core_error *err);
 
 /* JSON object of a render report. */
 struct json_object *report_json(const struct brdfc_report *r);

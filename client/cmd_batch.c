@@ -35,6 +35,12 @@ struct job {
         struct job_result res;
 };
 
+struct batch;
+struct worker_arg {
+        struct batch *b;
+        int slot; /* cancel_on_signal_slot() */
+};
+
 struct batch {
         const struct opts *o;
         const char *file;
@@ -245,7 +251,8 @@ static bool exists(const char *path)
  * after a failed one). */
 static void *worker(void *ud)
 {
-        struct batch *b = ud;
+        struct worker_arg *w = ud;
+        struct batch *b = w->b;
         struct brdfc_conn *c = NULL;
 
         for (;;) {
@@ -281,11 +288,16 @@ static void *worker(void *ud)
                         }
                         if (b->o->timeout_ms > 0)
                                 brdfc_set_timeout(c, b->o->timeout_ms);
+                        cancel_on_signal_slot(w->slot, c);
                 }
                 struct progress p = { .on = false };
                 run_render(b->o, c, &j->args, &p, &j->res);
-                j->status = j->res.exit == EXIT_OK ? JOB_OK : JOB_FAILED;
+                /* A job stopped by SIGINT/SIGTERM wrote nothing and runs on
+                 * the next run: it is not-run, not failed. */
+                j->status = j->res.exit == EXIT_OK ? JOB_OK
+                            : j->res.exit == EXIT_INTERRUPTED ? JOB_PENDING : JOB_FAILED;
                 if (j->res.exit == EXIT_UNREACHABLE) {
+                        cancel_on_signal_slot(w->slot, NULL);
                         brdfc_close(c);
                         c = NULL;
                 }
@@ -295,6 +307,7 @@ static void *worker(void *ud)
                         fprintf(stderr, "\r\033[Kbatch: %zu of %zu jobs rendered", b->done, b->n_jobs);
                 pthread_mutex_unlock(&b->lock);
         }
+        cancel_on_signal_slot(w->slot, NULL);
         brdfc_close(c);
         return NULL;
 }
@@ -356,6 +369,9 @@ static int report(struct batch *b)
                         json_object_array_add(arr, job_json(j));
         }
         bool all_ok = n[JOB_FAILED] == 0 && n[JOB_PENDING] == 0;
+        if (interrupted())
+                say_error(b->o, "batch", "interrupted by %s: %zu jobs not run (running the batch again resumes)",
+                          interrupt_name(), n[JOB_PENDING]);
         ex = all_ok ? EXIT_OK : interrupted() ? EXIT_INTERRUPTED
                  : (unreachable && unreachable == n[JOB_FAILED]) ? EXIT_UNREACHABLE : EXIT_FAILED;
         if (arr) {
@@ -398,16 +414,21 @@ static void free_jobs(struct batch *b)
 static int run_batch(struct batch *b, int parallel)
 {
         pthread_t th[BATCH_MAX_PARALLEL];
+        struct worker_arg wa[BATCH_MAX_PARALLEL];
         int started = 0;
 
-        cancel_on_signal(NULL);
+        catch_signals();
         if ((size_t)parallel > b->n_jobs)
                 parallel = b->n_jobs ? (int)b->n_jobs : 1;
-        for (int i = 0; i < parallel; i++)
-                if (pthread_create(&th[i], NULL, worker, b) == 0)
+        for (int i = 0; i < parallel; i++) {
+                wa[started] = (struct worker_arg){ .b = b, .slot = 1 + started };
+                if (pthread_create(&th[started], NULL, worker, &wa[started]) == 0)
                         started++;
-        if (started == 0)
-                worker(b);
+        }
+        if (started == 0) {
+                wa[0] = (struct worker_arg){ .b = b, .slot = 1 };
+                worker(&wa[0]);
+        }
         for (int i = 0; i < started; i++)
                 pthread_join(th[i], NULL);
         return report(b);

@@ -58,8 +58,11 @@ int cmd_render(struct opts *o, int argc, char **argv)
         static const char usage[] =
                 "usage: brdfctl render [OPTIONS] SCENE.json\n"
                 "Imports the scene's meshes, uploads the scene, renders it and writes the\n"
-                "OpenEXR atomically (a temporary file renamed into place: never a partial\n"
-                "file).\n"
+                "OpenEXR atomically (temporary files renamed into place only when every\n"
+                "output is complete: never a partial file). Targets must be regular files\n"
+                "or new (devices, FIFOs, the same file twice: exit 6); symbolic links are\n"
+                "followed; an existing file keeps its mode and owner, a new one gets\n"
+                "0666 & ~umask. SCENE.json may be a pipe (<(jq ...)).\n"
                 "  -o, --out FILE.exr     output (default: the scene's output.exr, else\n"
                 "                         SCENE.exr in the current directory)\n"
                 "      --png FILE.png     also a tone-mapped sRGB preview\n"

@@ -12,6 +12,7 @@
 #include <poll.h>
 #include <signal.h>
 #include <time.h>
+#include <spawn.h>
 #include <sys/prctl.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -20,6 +21,8 @@
 #include <assimp/cimport.h>
 #include <assimp/postprocess.h>
 #include <assimp/scene.h>
+
+extern char **environ; /* for the importer helper's environment */
 
 /* The formats we promise (docs/scene-format.md). assimp reads many more, but
  * each extra importer is code we would ship untested. */
@@ -710,10 +713,27 @@ out:
 #endif
 
 static unsigned import_time_limit_ms = MESH_IMPORT_DEFAULT_MS;
+static const char *helper_exe; /* NULL: fork (single-threaded) or in process */
+static bool (*cancel_fn)(void);
 
 void mesh_import_set_time_limit(unsigned ms)
 {
         import_time_limit_ms = ms;
+}
+
+void mesh_import_set_helper(const char *exe)
+{
+        helper_exe = exe;
+}
+
+void mesh_import_set_cancel(bool (*fn)(void))
+{
+        cancel_fn = fn;
+}
+
+bool mesh_import_cancelled(void)
+{
+        return cancel_fn && cancel_fn();
 }
 
 /* What the child sends first; the arrays follow when r == 0. */
@@ -740,7 +760,9 @@ static int write_all(int fd, const void *buf, size_t len)
         return 0;
 }
 
-static _Noreturn void import_child(int fd, const char *path, const char *name)
+/* parent: the pid that started this child; if it is gone already (it died
+ * before PR_SET_PDEATHSIG took effect), nobody waits for the answer. */
+static _Noreturn void import_child(int fd, const char *path, const char *name, pid_t parent)
 {
         struct core_error err = { 0 };
         struct import_reply rep;
@@ -749,6 +771,8 @@ static _Noreturn void import_child(int fd, const char *path, const char *name)
         /* Dies with the parent: no orphaned importer spinning forever. And
          * Ctrl-C stops it even where the parent catches SIGINT. */
         prctl(PR_SET_PDEATHSIG, SIGKILL);
+        if (getppid() != parent)
+                _exit(1);
         signal(SIGINT, SIG_DFL);
         signal(SIGTERM, SIG_DFL);
         memset(&rep, 0, sizeof(rep));
@@ -767,6 +791,27 @@ static _Noreturn void import_child(int fd, const char *path, const char *name)
         _exit(0);
 }
 
+/* The fd the helper process writes its answer to. */
+#define HELPER_FD 3
+
+int mesh_import_helper_main(int argc, char **argv)
+{
+        char *end;
+        long parent;
+
+        if (argc != 4 || strcmp(argv[1], MESH_IMPORT_HELPER_ARG) != 0) {
+                fprintf(stderr, "%s: internal command of brdfctl (the mesh importer process)\n", argv[0]);
+                return 2;
+        }
+        errno = 0;
+        parent = strtol(argv[2], &end, 10);
+        if (errno || *end || parent <= 1) {
+                fprintf(stderr, "%s: bad parent pid \"%s\"\n", argv[1], argv[2]);
+                return 2;
+        }
+        import_child(HELPER_FD, argv[3], base_name(argv[3]), (pid_t)parent);
+}
+
 static int64_t now_ms(void)
 {
         struct timespec ts;
@@ -775,8 +820,10 @@ static int64_t now_ms(void)
         return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
 }
 
-/* Reads len bytes before deadline (CLOCK_MONOTONIC ms): 0, -ETIMEDOUT, or
- * -EPIPE when the child ended first. */
+/* Reads len bytes before deadline (CLOCK_MONOTONIC ms): 0, -ETIMEDOUT,
+ * -ECANCELED (the cancel hook said so), or -EPIPE when the child ended
+ * first. The wait is sliced: in a threaded process (batch) a signal may be
+ * delivered to another thread and never interrupt this poll. */
 static int read_all(int fd, void *buf, size_t len, int64_t deadline)
 {
         char *p = buf;
@@ -787,15 +834,17 @@ static int read_all(int fd, void *buf, size_t len, int64_t deadline)
                 ssize_t got;
                 int n;
 
+                if (mesh_import_cancelled())
+                        return -ECANCELED;
                 if (left <= 0)
                         return -ETIMEDOUT;
-                n = poll(&pfd, 1, left > INT32_MAX ? INT32_MAX : (int)left);
+                n = poll(&pfd, 1, left > 100 ? 100 : (int)left);
                 if (n < 0 && errno == EINTR)
                         continue;
                 if (n < 0)
                         return -errno;
                 if (n == 0)
-                        return -ETIMEDOUT;
+                        continue;
                 got = read(fd, p, len);
                 if (got < 0 && (errno == EINTR || errno == EAGAIN))
                         continue;
@@ -840,12 +889,14 @@ static int read_reply(int fd, const char *name, struct brdfc_mesh *ret, int64_t 
         return 0;
 }
 
-/* Names what went wrong with the child when it sent no complete answer. */
+/* Reaps the child (killing it first unless it sent a complete answer: it
+ * may be hung, or blocked on a pipe nobody reads now) and names what went
+ * wrong when it sent no complete answer. */
 static int child_failed(int r, pid_t pid, const char *name, uint64_t limit_ms, struct core_error *err)
 {
         int status = 0;
 
-        if (r == -ETIMEDOUT)
+        if (r != 0)
                 kill(pid, SIGKILL);
         while (waitpid(pid, &status, 0) < 0 && errno == EINTR)
                 ;
@@ -856,18 +907,59 @@ static int child_failed(int r, pid_t pid, const char *name, uint64_t limit_ms, s
         if (r == -ETIMEDOUT)
                 return core_error_set(err, r, "%s: import took longer than the limit of %.3f s (importer hang?)",
                                       name, (double)limit_ms / 1000);
-        if (WIFSIGNALED(status))
+        if (r == -ECANCELED)
+                return core_error_set(err, r, "%s: import interrupted", name);
+        if (r == -EPIPE && WIFSIGNALED(status))
                 return core_error_set(err, -EIO, "%s: the importer crashed (signal %d)", name, WTERMSIG(status));
         return core_error_set(err, r == -EPIPE ? -EIO : r, "%s: the importer process failed (%s)", name,
                               strerror(r == -EPIPE ? EIO : -r));
 }
 
-static int import_forked(const char *path, const char *name, struct brdfc_mesh *ret,
-                         struct core_error *err)
+/* Starts helper_exe in its importer mode, writing to HELPER_FD. posix_spawn
+ * (not fork) because the caller may have threads: the helper execs at
+ * once, so no lock another thread held can be inherited. */
+static int spawn_helper(const char *path, int wfd, pid_t *ret_pid)
+{
+        posix_spawn_file_actions_t fa;
+        posix_spawnattr_t at;
+        sigset_t none, dfl;
+        char ppid[24];
+        char *argv[] = { (char *)helper_exe, (char *)MESH_IMPORT_HELPER_ARG, ppid, (char *)path, NULL };
+        int r;
+
+        snprintf(ppid, sizeof(ppid), "%ld", (long)getpid());
+        sigemptyset(&none);
+        sigemptyset(&dfl);
+        sigaddset(&dfl, SIGINT);
+        sigaddset(&dfl, SIGTERM);
+        posix_spawn_file_actions_init(&fa);
+        posix_spawnattr_init(&at);
+        /* stdout is the user's; the answer goes to its own fd. */
+        r = posix_spawn_file_actions_adddup2(&fa, wfd, HELPER_FD);
+        if (r == 0)
+                r = posix_spawn_file_actions_addopen(&fa, STDIN_FILENO, "/dev/null", O_RDONLY, 0);
+        if (r == 0)
+                r = posix_spawn_file_actions_addopen(&fa, STDOUT_FILENO, "/dev/null", O_WRONLY, 0);
+        if (r == 0)
+                r = posix_spawnattr_setsigmask(&at, &none);
+        if (r == 0)
+                r = posix_spawnattr_setsigdefault(&at, &dfl);
+        if (r == 0)
+                r = posix_spawnattr_setflags(&at, POSIX_SPAWN_SETSIGMASK | POSIX_SPAWN_SETSIGDEF);
+        if (r == 0)
+                r = posix_spawn(ret_pid, helper_exe, &fa, &at, argv, environ);
+        posix_spawnattr_destroy(&at);
+        posix_spawn_file_actions_destroy(&fa);
+        return -r;
+}
+
+static int import_child_process(const char *path, const char *name, struct brdfc_mesh *ret,
+                                struct core_error *err)
 {
         /* Time for the biggest file too: assimp reads text at well over
          * 1 MiB/s, so the limit grows by a second per MiB. */
         uint64_t limit = import_time_limit_ms;
+        pid_t parent = getpid();
         struct stat st;
         int64_t deadline;
         int fds[2], r;
@@ -877,16 +969,26 @@ static int import_forked(const char *path, const char *name, struct brdfc_mesh *
                 limit += 1000 * ((uint64_t)st.st_size >> 20);
         if (pipe2(fds, O_CLOEXEC) < 0)
                 return core_error_set(err, -errno, "%s: pipe: %s", name, strerror(errno));
-        pid = fork();
-        if (pid < 0) {
-                r = -errno;
-                close(fds[0]);
-                close(fds[1]);
-                return core_error_set(err, r, "%s: fork: %s", name, strerror(-r));
-        }
-        if (pid == 0) {
-                close(fds[0]);
-                import_child(fds[1], path, name);
+        if (helper_exe) {
+                r = spawn_helper(path, fds[1], &pid);
+                if (r < 0) {
+                        close(fds[0]);
+                        close(fds[1]);
+                        return core_error_set(err, r, "%s: cannot start the importer %s: %s", name, helper_exe,
+                                              strerror(-r));
+                }
+        } else {
+                pid = fork();
+                if (pid < 0) {
+                        r = -errno;
+                        close(fds[0]);
+                        close(fds[1]);
+                        return core_error_set(err, r, "%s: fork: %s", name, strerror(-r));
+                }
+                if (pid == 0) {
+                        close(fds[0]);
+                        import_child(fds[1], path, name, parent);
+                }
         }
         close(fds[1]);
         deadline = now_ms() + (int64_t)limit;
@@ -894,14 +996,21 @@ static int import_forked(const char *path, const char *name, struct brdfc_mesh *
                 core_error_clear(err);
         r = read_reply(fds[0], name, ret, deadline, err);
         close(fds[0]);
+        /* Ctrl-C on a terminal reaches the child too: its death is then
+         * the interrupt's doing, not a crash. */
+        if (r < 0 && r != -ECANCELED && mesh_import_cancelled()) {
+                if (err)
+                        core_error_clear(err);
+                r = -ECANCELED;
+        }
         return child_failed(r, pid, name, limit, err);
 }
 
 /* fork() copies only the calling thread: a lock another thread held at
  * that moment (malloc's under ASan, libstdc++'s) stays locked forever in
  * the child, and the import would hit the time limit for nothing (seen in
- * `brdfctl batch`, whose workers import concurrently). So the child is used
- * only while the process has one thread; then nothing can hold a lock. */
+ * `brdfctl batch`, whose workers import concurrently). So without a helper
+ * executable the child is forked only while the process has one thread. */
 static bool single_threaded(void)
 {
         char line[128];
@@ -927,11 +1036,16 @@ int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err
         r = check_file(path, err);
         if (r < 0)
                 return r;
+        if (mesh_import_cancelled())
+                return core_error_set(err, -ECANCELED, "%s: import interrupted", name);
+        /* A helper process imports on its own: imports run in parallel. */
+        if (import_time_limit_ms > 0 && helper_exe)
+                return import_child_process(path, name, ret, err);
         /* assimp keeps its last error string in a global: one import at a
-         * time (batch imports from several threads). */
+         * time in this process (batch imports from several threads). */
         pthread_mutex_lock(&import_lock);
         if (import_time_limit_ms > 0 && single_threaded())
-                r = import_forked(path, name, ret, err);
+                r = import_child_process(path, name, ret, err);
         else
                 r = import_here(path, name, ret, err);
         pthread_mutex_unlock(&import_lock);

@@ -10,6 +10,7 @@
 #ifndef BRDFCTL_MESH_H
 #define BRDFCTL_MESH_H
 
+#include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -40,6 +41,25 @@ int mesh_import(const char *path, struct brdfc_mesh *ret, struct core_error *err
  * lock held for ever); with several threads the import runs in process.
  * Not thread-safe: set it before any import. */
 void mesh_import_set_time_limit(unsigned ms);
+
+/* The importer child can also be an executable, started with posix_spawn
+ * as `exe __import-mesh PARENT_PID PATH` (brdfctl passes /proc/self/exe;
+ * its main() hands that mode to mesh_import_helper_main). Unlike fork,
+ * that is safe in a process with threads, so every import of such a
+ * process gets the time limit, and imports run in parallel. NULL: no
+ * helper (the default). Set it before any import. */
+#define MESH_IMPORT_HELPER_ARG "__import-mesh"
+void mesh_import_set_helper(const char *exe);
+/* main() of the helper mode: imports argv[3] and writes the answer to fd
+ * 3; never returns except for a bad command line (exit code 2). */
+int mesh_import_helper_main(int argc, char **argv);
+
+/* fn (e.g. "a SIGINT or SIGTERM arrived") is polled, at least every
+ * 100 ms, while an import or a scene read from a pipe waits: when it
+ * returns true the importer is killed and the import fails with
+ * -ECANCELED. NULL: never. Set it before any import. */
+void mesh_import_set_cancel(bool (*fn)(void));
+bool mesh_import_cancelled(void);
 
 /* Checks finite positions/normals, unit-ish normals, indices < n_vertices,
  * non-empty, within limits. what names the mesh in messages. */

@@ -1,8 +1,13 @@
 /* Outputs and progress: the files a render leaves behind, and what the user
  * sees while it runs. */
 #include <errno.h>
+#include <fcntl.h>
+#include <limits.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+#include <sys/random.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include "atomicfile.h"
@@ -10,34 +15,339 @@
 #include "exrread.h"
 #include "png.h"
 
-/* The EXR is written exactly as brdfd encoded it (temporary file in the
- * same directory, fsync, rename, fsync of the directory: the render core's
- * write_file_atomic), so a crash at any point leaves the old file or the
- * new one. Nothing is written before the whole image has arrived: a daemon
- * that dies mid-render leaves no trace. The PNG comes from decoding that
- * same EXR. */
+/* --- output files ------------------------------------------------------------------
+ * The rules (docs/brdfctl.md, "Output files"):
+ *  - a target is a regular file or does not exist yet; a device, FIFO,
+ *    socket or directory is refused (brdfctl never writes into one, and as
+ *    root never replaces /dev/null with an image);
+ *  - a symbolic link is followed: the file it points to is replaced, in
+ *    that file's directory, and the link stays; a dangling one is refused;
+ *  - every output goes to a temporary file in its target's directory
+ *    (".brdfctl-XXXXXX": short, so a name up to NAME_MAX still fits),
+ *    fsynced; only when all of them are complete are they renamed over the
+ *    targets, then the directories fsynced. Any failure before the renames
+ *    leaves every old file as it was and no temporary file;
+ *  - an existing target keeps its permission bits, owner and group (if
+ *    they cannot be kept, e.g. another user's file without root, it is
+ *    refused); a new one gets 0666 & ~umask (and the directory's default
+ *    ACL), like any file a shell redirection creates;
+ *  - a target with several hard links: only the named link is replaced,
+ *    the other names keep the old image (rename semantics);
+ *  - the same file twice (--out x --png x, or two spellings of one path)
+ *    is refused. */
+
+struct target {
+        const char *path;    /* as given, for messages */
+        char *dir, *base;    /* where the file that is replaced lives */
+        bool exists;
+        struct stat st;      /* of the existing file */
+        int dirfd;
+        char tmp[32];        /* temporary name in dir, "" when none */
+        int fd;
+};
+
+static const char *file_kind(mode_t m)
+{
+        return S_ISDIR(m) ? "a directory" : S_ISCHR(m) ? "a character device" : S_ISBLK(m) ? "a block device"
+               : S_ISFIFO(m) ? "a FIFO" : S_ISSOCK(m) ? "a socket" : "not a regular file";
+}
+
+static void target_free(struct target *t)
+{
+        if (t->fd >= 0)
+                close(t->fd);
+        if (t->tmp[0] && t->dirfd >= 0)
+                unlinkat(t->dirfd, t->tmp, 0);
+        if (t->dirfd >= 0)
+                close(t->dirfd);
+        free(t->dir);
+        free(t->base);
+        t->fd = t->dirfd = -1;
+        t->tmp[0] = '\0';
+        t->dir = t->base = NULL;
+}
+
+/* Splits p into its directory (realpath'd, so two spellings compare equal)
+ * and its last component. */
+static int split_path(const struct target *t, const char *p, char **ret_dir, char **ret_base,
+                      struct core_error *err)
+{
+        const char *slash = strrchr(p, '/');
+        const char *base = slash ? slash + 1 : p;
+        char *d, *rd;
+
+        if (!*base || strcmp(base, ".") == 0 || strcmp(base, "..") == 0)
+                return core_error_set(err, -EISDIR, "%s: names a directory, not a file", t->path);
+        if (!slash)
+                d = strdup(".");
+        else if (slash == p)
+                d = strdup("/");
+        else
+                d = strndup(p, (size_t)(slash - p));
+        if (!d)
+                return core_error_set(err, -ENOMEM, "%s: out of memory", t->path);
+        rd = realpath(d, NULL);
+        if (!rd) {
+                int r = -errno;
+
+                core_error_set(err, r, "%s: directory %s: %s", t->path, d, strerror(-r));
+                free(d);
+                return r;
+        }
+        free(d);
+        *ret_base = strdup(base);
+        if (!*ret_base) {
+                free(rd);
+                return core_error_set(err, -ENOMEM, "%s: out of memory", t->path);
+        }
+        *ret_dir = rd;
+        return 0;
+}
+
+/* Where path leads: the file to replace, after a final symbolic link. */
+static int target_resolve(struct target *t, const char *path, struct core_error *err)
+{
+        struct stat st;
+        char *real = NULL;
+        const char *p = path;
+        int r;
+
+        memset(t, 0, sizeof(*t));
+        t->path = path;
+        t->fd = t->dirfd = -1;
+        if (!*path)
+                return core_error_set(err, -EINVAL, "output path is empty");
+        if (lstat(path, &st) == 0 && S_ISLNK(st.st_mode)) {
+                real = realpath(path, NULL);
+                if (!real) {
+                        r = -errno;
+                        return core_error_set(err, r, "%s: a symbolic link that leads nowhere usable: %s", path,
+                                              strerror(-r));
+                }
+                p = real;
+        }
+        if (lstat(p, &st) == 0) {
+                if (!S_ISREG(st.st_mode)) {
+                        r = core_error_set(err, S_ISDIR(st.st_mode) ? -EISDIR : -EINVAL,
+                                           "%s%s%s: %s: brdfctl writes only regular files (the old one is left as it is)",
+                                           path, real ? " -> " : "", real ? real : "", file_kind(st.st_mode));
+                        free(real);
+                        return r;
+                }
+                t->exists = true;
+                t->st = st;
+        } else if (errno != ENOENT) {
+                r = -errno;
+                core_error_set(err, r, "%s: %s", path, strerror(-r));
+                free(real);
+                return r;
+        }
+        r = split_path(t, p, &t->dir, &t->base, err);
+        free(real);
+        if (r < 0)
+                return r;
+        t->dirfd = open(t->dir, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+        if (t->dirfd < 0) {
+                r = -errno;
+                core_error_set(err, r, "%s: directory %s: %s", path, t->dir, strerror(-r));
+                target_free(t);
+                return r;
+        }
+        return 0;
+}
+
+static bool same_file(const struct target *a, const struct target *b)
+{
+        if (a->exists && b->exists)
+                return a->st.st_dev == b->st.st_dev && a->st.st_ino == b->st.st_ino;
+        return strcmp(a->dir, b->dir) == 0 && strcmp(a->base, b->base) == 0;
+}
+
+/* Resolves and checks every path (NULLs skipped); on failure nothing is
+ * left open. */
+static int targets_open(const char *const *paths, size_t n, struct target *t, struct core_error *err)
+{
+        size_t i;
+        int r = 0;
+
+        for (i = 0; i < n; i++) {
+                memset(&t[i], 0, sizeof(t[i]));
+                t[i].fd = t[i].dirfd = -1;
+                if (!paths[i])
+                        continue;
+                r = target_resolve(&t[i], paths[i], err);
+                if (r < 0)
+                        break;
+                for (size_t k = 0; k < i && r == 0; k++)
+                        if (paths[k] && same_file(&t[k], &t[i]))
+                                r = core_error_set(err, -EINVAL, "%s and %s are the same file: give each output its own name",
+                                                   paths[k], paths[i]);
+                if (r < 0) {
+                        i++;
+                        break;
+                }
+                if (faccessat(t[i].dirfd, ".", W_OK, AT_EACCESS) < 0) {
+                        r = -errno;
+                        core_error_set(err, r, "%s: directory %s: %s", paths[i], t[i].dir, strerror(-r));
+                        i++;
+                        break;
+                }
+        }
+        if (r < 0)
+                while (i-- > 0)
+                        target_free(&t[i]);
+        return r;
+}
+
+int outputs_check(const char *exr_path, const char *png_path, struct core_error *err)
+{
+        const char *paths[2] = { exr_path, png_path };
+        struct target t[2];
+        int r = targets_open(paths, 2, t, err);
+
+        if (r < 0)
+                return r;
+        target_free(&t[0]);
+        target_free(&t[1]);
+        return 0;
+}
+
+/* A new file in t->dir that nobody else can have opened: O_EXCL with a
+ * random short name (mkostemp has no directory-fd form and no mode). */
+static int tmp_create(struct target *t, struct core_error *err)
+{
+        static const char chars[] = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789";
+        /* An existing file's mode is set once its owner is: until then only
+         * we may read it. A new one gets 0666 minus the umask. */
+        mode_t mode = t->exists ? 0600 : 0666;
+
+        for (int attempt = 0; attempt < 100; attempt++) {
+                unsigned char rnd[6];
+
+                if (getrandom(rnd, sizeof(rnd), 0) != (ssize_t)sizeof(rnd))
+                        for (size_t k = 0; k < sizeof(rnd); k++)
+                                rnd[k] = (unsigned char)rand();
+                memcpy(t->tmp, ".brdfctl-", 9);
+                for (size_t k = 0; k < sizeof(rnd); k++)
+                        t->tmp[9 + k] = chars[rnd[k] % (sizeof(chars) - 1)];
+                t->tmp[9 + sizeof(rnd)] = '\0';
+                t->fd = openat(t->dirfd, t->tmp, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC | O_NOFOLLOW, mode);
+                if (t->fd >= 0)
+                        return 0;
+                if (errno != EEXIST) {
+                        int r = -errno;
+
+                        t->tmp[0] = '\0';
+                        return core_error_set(err, r, "%s: cannot create a temporary file in %s: %s", t->path, t->dir,
+                                              strerror(-r));
+                }
+        }
+        t->tmp[0] = '\0';
+        return core_error_set(err, -EEXIST, "%s: no free temporary name in %s", t->path, t->dir);
+}
+
+/* Writes buf to a temporary file beside the target, with the old file's
+ * owner, group and permission bits, and fsyncs it. */
+static int tmp_write(struct target *t, const void *buf, size_t len, struct core_error *err)
+{
+        int r = tmp_create(t, err);
+
+        if (r < 0)
+                return r;
+        if (t->exists) {
+                if (fchown(t->fd, t->st.st_uid, t->st.st_gid) < 0) {
+                        r = -errno;
+                        return core_error_set(err, r,
+                                              "%s: cannot keep its owner and group (uid %u, gid %u): %s; the old file is left as it is",
+                                              t->path, (unsigned)t->st.st_uid, (unsigned)t->st.st_gid, strerror(-r));
+                }
+                if (fchmod(t->fd, t->st.st_mode & 0777) < 0) {
+                        r = -errno;
+                        return core_error_set(err, r, "%s: cannot keep its mode %04o: %s", t->path,
+                                              (unsigned)(t->st.st_mode & 0777), strerror(-r));
+                }
+        }
+        r = write_all_fd(t->fd, buf, len, err);
+        if (r < 0)
+                return core_error_prefix(err, "%s", t->path);
+        if (fsync(t->fd) < 0) {
+                r = -errno;
+                return core_error_set(err, r, "%s: fsync: %s", t->path, strerror(-r));
+        }
+        if (close(t->fd) < 0) {
+                t->fd = -1;
+                r = -errno;
+                return core_error_set(err, r, "%s: close: %s", t->path, strerror(-r));
+        }
+        t->fd = -1;
+        return 0;
+}
+
+/* Replaces the target by its temporary file. The target is checked again
+ * first: it may have been swapped for something else during the render. */
+static int tmp_commit(struct target *t, struct core_error *err)
+{
+        struct stat st;
+        int r;
+
+        if (fstatat(t->dirfd, t->base, &st, AT_SYMLINK_NOFOLLOW) == 0 && !S_ISREG(st.st_mode))
+                return core_error_set(err, -EINVAL, "%s: became %s during the render: not replaced", t->path,
+                                      file_kind(st.st_mode));
+        if (renameat(t->dirfd, t->tmp, t->dirfd, t->base) < 0) {
+                r = -errno;
+                return core_error_set(err, r, "%s: rename: %s", t->path, strerror(-r));
+        }
+        t->tmp[0] = '\0';
+        if (fsync(t->dirfd) < 0) {
+                r = -errno;
+                return core_error_set(err, r, "%s: fsync of directory %s: %s", t->path, t->dir, strerror(-r));
+        }
+        return 0;
+}
+
+/* The EXR exactly as brdfd encoded it; the PNG from decoding that EXR. Both
+ * are in memory before any file is touched: nothing is written before the
+ * whole image has arrived, and a daemon that dies mid-render leaves no
+ * trace. */
 int write_outputs(const struct brdfc_result *res, const char *exr_path, const char *png_path,
                   double exposure, struct core_error *err)
 {
+        const char *paths[2] = { exr_path, png_path };
+        const void *data[2] = { res->exr, NULL };
+        size_t len[2] = { res->exr_size, 0 };
         struct png_preview_options po;
         struct image *img = NULL;
+        struct target t[2];
+        void *png = NULL;
         int r;
 
-        r = write_file_atomic(exr_path, res->exr, res->exr_size, err);
-        if (r < 0)
-                return core_error_prefix(err, "%s", exr_path);
-        if (!png_path)
-                return 0;
-        r = preview_decode_exr(res->exr, res->exr_size, &img, err);
-        if (r < 0)
-                return core_error_prefix(err, "%s: preview", png_path);
-        png_preview_options_default(&po);
-        po.exposure_stops = (float)exposure;
-        r = png_write_preview_path(img, &po, png_path, err);
-        image_free(img);
-        if (r < 0)
-                return core_error_prefix(err, "%s", png_path);
-        return 0;
+        if (png_path) {
+                r = preview_decode_exr(res->exr, res->exr_size, &img, err);
+                if (r < 0)
+                        return core_error_prefix(err, "%s: preview", png_path);
+                png_preview_options_default(&po);
+                po.exposure_stops = (float)exposure;
+                r = png_write_preview(img, &po, &png, &len[1], err);
+                image_free(img);
+                if (r < 0)
+                        return core_error_prefix(err, "%s", png_path);
+                data[1] = png;
+        }
+        r = targets_open(paths, 2, t, err);
+        if (r < 0) {
+                free(png);
+                return r;
+        }
+        for (int i = 0; i < 2 && r == 0; i++)
+                if (paths[i])
+                        r = tmp_write(&t[i], data[i], len[i], err);
+        for (int i = 0; i < 2 && r == 0; i++)
+                if (paths[i])
+                        r = tmp_commit(&t[i], err);
+        target_free(&t[0]);
+        target_free(&t[1]);
+        free(png);
+        return r;
 }
 
 struct json_object *report_json(const struct brdfc_report *r)

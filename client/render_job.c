@@ -5,6 +5,7 @@
 #include <stdarg.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #include "scenefile.h"
 
@@ -169,7 +170,12 @@ static int resolve_outputs(const struct render_args *a, const struct scene_file 
                 exr = strdup(sf->out_exr);
         else {
                 const char *base = strrchr(a->scene, '/');
+                struct stat st;
 
+                /* A piped scene (<(jq ...) is /dev/fd/63) has no name to
+                 * take: "63.exr" would surprise everyone. */
+                if (stat(a->scene, &st) == 0 && S_ISFIFO(st.st_mode))
+                        return -EDESTADDRREQ;
                 exr = replace_ext(base ? base + 1 : a->scene, "exr");
         }
         if (!exr)
@@ -241,7 +247,13 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
         memset(ret, 0, sizeof(*ret));
         if (render_apply_overrides(a, sf, ret) < 0)
                 goto out;
-        if (resolve_outputs(a, sf, &exr, &png) < 0) {
+        r = resolve_outputs(a, sf, &exr, &png);
+        if (r == -EDESTADDRREQ) {
+                job_fail(ret, EXIT_USAGE, r, "%s: a pipe, and the scene names no output.exr: give --out FILE.exr",
+                         a->scene);
+                goto out;
+        }
+        if (r < 0) {
                 job_fail(ret, EXIT_FAILED, -ENOMEM, "out of memory");
                 goto out;
         }
@@ -250,8 +262,23 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
                 job_fail(ret, EXIT_BAD_SCENE, r, "%s", err.msg);
                 goto out;
         }
+        /* A target that can never be written fails now, not after the
+         * render (write_outputs checks again). */
+        r = outputs_check(exr, png, &err);
+        if (r < 0) {
+                job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
+                goto out;
+        }
+        if (interrupted()) {
+                job_fail(ret, EXIT_INTERRUPTED, -ECANCELED, "interrupted by %s before the upload", interrupt_name());
+                goto out;
+        }
         if (brdfc_upload(c, &sf->scene, &up) < 0) {
                 fail_from_conn(ret, c);
+                goto out;
+        }
+        if (interrupted()) {
+                job_fail(ret, EXIT_INTERRUPTED, -ECANCELED, "interrupted by %s before the render", interrupt_name());
                 goto out;
         }
         r = brdfc_render(c, up.scene_id, &sf->view, progress ? progress_cb : NULL, progress, &res);
@@ -282,6 +309,10 @@ void run_render(const struct opts *o, struct brdfc_conn *c, const struct render_
 
         memset(ret, 0, sizeof(*ret));
         r = scene_file_load(a->scene, &sf, &err);
+        if (r < 0 && interrupted()) {
+                job_fail(ret, EXIT_INTERRUPTED, -ECANCELED, "interrupted by %s: %s", interrupt_name(), err.msg);
+                return;
+        }
         if (r < 0) {
                 job_fail(ret, EXIT_BAD_SCENE, r, "%s", err.msg);
                 return;

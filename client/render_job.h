@@ -28,7 +28,7 @@ struct render_args {
 struct job_result {
         int exit;          /* EXIT_* */
         int code;          /* negative errno of the failure, 0 */
-        char msg[512];     /* what failed, for stderr or the batch JSON */
+        char msg[CORE_ERROR_MSG_MAX + 128]; /* what failed, for stderr or the batch JSON */
         struct json_object *json; /* on success: what was done */
 };
 

@@ -3,11 +3,13 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <math.h>
+#include <poll.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <time.h>
 #include <unistd.h>
 
 #include <json-c/json.h>
@@ -1250,43 +1252,156 @@ int scene_file_parse(const char *text, size_t len, const char *name, const char 
         return 0;
 }
 
-static int read_file(const char *path, char **ret, size_t *ret_len, struct core_error *err)
+/* A scene file may be a regular file or a pipe (`brdfctl render <(jq ...
+ * scene.json)`, a FIFO): a pipe is read to its end, at most
+ * SCENE_FILE_MAX_BYTES and for at most SCENE_PIPE_TIME_LIMIT_MS, so a FIFO
+ * nobody writes to is an error, not a hang. Anything else (a directory, a
+ * device, a socket) is refused before a byte is read. */
+static int64_t mono_ms(void)
 {
-        struct stat st;
+        struct timespec ts;
+
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+}
+
+/* Waits until fd is readable (or hung up); 0, -ETIMEDOUT, -ECANCELED. */
+static int wait_readable(int fd, int64_t deadline)
+{
+        for (;;) {
+                struct pollfd pfd = { .fd = fd, .events = POLLIN };
+                int64_t left = deadline - mono_ms();
+                int n;
+
+                if (mesh_import_cancelled())
+                        return -ECANCELED;
+                if (left <= 0)
+                        return -ETIMEDOUT;
+                /* Short slices: a signal may be delivered to another thread
+                 * (batch), so the cancel flag is polled too. */
+                n = poll(&pfd, 1, left > 100 ? 100 : (int)left);
+                if (n > 0)
+                        return 0;
+                if (n < 0 && errno != EINTR)
+                        return -errno;
+        }
+}
+
+static int read_pipe(int fd, const char *path, char **ret, size_t *ret_len, struct core_error *err)
+{
+        int64_t deadline = mono_ms() + SCENE_PIPE_TIME_LIMIT_MS;
+        size_t cap = 0, got = 0;
+        char *buf = NULL;
+        int r;
+
+        for (;;) {
+                if (got == cap) {
+                        size_t ncap = cap ? 2 * cap : 64 << 10;
+                        char *nb;
+
+                        if (ncap > SCENE_FILE_MAX_BYTES + 1)
+                                ncap = SCENE_FILE_MAX_BYTES + 1;
+                        nb = realloc(buf, ncap + 1);
+                        if (!nb) {
+                                free(buf);
+                                return core_error_set(err, -ENOMEM, "%s: out of memory", path);
+                        }
+                        buf = nb;
+                        cap = ncap;
+                }
+                r = wait_readable(fd, deadline);
+                if (r < 0)
+                        break;
+                ssize_t n = read(fd, buf + got, cap - got);
+
+                if (n < 0 && (errno == EINTR || errno == EAGAIN))
+                        continue;
+                if (n < 0) {
+                        r = -errno;
+                        break;
+                }
+                if (n == 0) {
+                        buf[got] = '\0';
+                        *ret = buf;
+                        *ret_len = got;
+                        return 0;
+                }
+                got += (size_t)n;
+                if (got > SCENE_FILE_MAX_BYTES) {
+                        free(buf);
+                        return core_error_set(err, -EFBIG, "%s: pipe: more than the limit of %u bytes", path,
+                                              SCENE_FILE_MAX_BYTES);
+                }
+        }
+        free(buf);
+        if (r == -ETIMEDOUT)
+                return core_error_set(err, r,
+                                      "%s: pipe: not at its end after %u s (%zu bytes read; is anything writing to it?)",
+                                      path, SCENE_PIPE_TIME_LIMIT_MS / 1000, got);
+        if (r == -ECANCELED)
+                return core_error_set(err, r, "%s: interrupted while reading", path);
+        return core_error_set(err, r, "%s: %s", path, strerror(-r));
+}
+
+static int read_regular(int fd, const struct stat *st, const char *path, char **ret, size_t *ret_len,
+                        struct core_error *err)
+{
         char *buf;
         size_t got = 0;
-        int fd = open(path, O_RDONLY | O_CLOEXEC);
 
-        if (fd < 0)
-                return core_error_set(err, -errno, "%s: %s", path, strerror(errno));
-        if (fstat(fd, &st) < 0 || !S_ISREG(st.st_mode)) {
-                close(fd);
-                return core_error_set(err, -EINVAL, "%s: not a regular file", path);
-        }
-        if ((size_t)st.st_size > SCENE_FILE_MAX_BYTES) {
-                close(fd);
+        if ((size_t)st->st_size > SCENE_FILE_MAX_BYTES)
                 return core_error_set(err, -EFBIG, "%s: %lld bytes, more than the limit of %u", path,
-                                      (long long)st.st_size, SCENE_FILE_MAX_BYTES);
-        }
-        buf = malloc((size_t)st.st_size + 1);
-        if (!buf) {
-                close(fd);
+                                      (long long)st->st_size, SCENE_FILE_MAX_BYTES);
+        buf = malloc((size_t)st->st_size + 1);
+        if (!buf)
                 return core_error_set(err, -ENOMEM, "%s: out of memory", path);
-        }
-        while (got < (size_t)st.st_size) {
-                ssize_t n = read(fd, buf + got, (size_t)st.st_size - got);
+        while (got < (size_t)st->st_size) {
+                ssize_t n = read(fd, buf + got, (size_t)st->st_size - got);
 
                 if (n < 0 && errno == EINTR)
                         continue;
-                if (n <= 0)
+                if (n < 0) {
+                        int r = -errno;
+
+                        free(buf);
+                        return core_error_set(err, r, "%s: %s", path, strerror(-r));
+                }
+                if (n == 0)
                         break;
                 got += (size_t)n;
         }
-        close(fd);
         buf[got] = '\0';
         *ret = buf;
         *ret_len = got;
         return 0;
+}
+
+static int read_file(const char *path, char **ret, size_t *ret_len, bool *ret_pipe, struct core_error *err)
+{
+        struct stat st;
+        int fd, r;
+
+        /* O_NONBLOCK: opening a FIFO without a writer must not block; the
+         * read below waits, with a time limit. */
+        fd = open(path, O_RDONLY | O_CLOEXEC | O_NONBLOCK | O_NOCTTY);
+        if (fd < 0)
+                return core_error_set(err, -errno, "%s: %s", path, strerror(errno));
+        if (fstat(fd, &st) < 0) {
+                r = core_error_set(err, -errno, "%s: %s", path, strerror(errno));
+        } else if (S_ISREG(st.st_mode)) {
+                *ret_pipe = false;
+                r = read_regular(fd, &st, path, ret, ret_len, err);
+        } else if (S_ISFIFO(st.st_mode)) {
+                *ret_pipe = true;
+                r = read_pipe(fd, path, ret, ret_len, err);
+        } else {
+                r = core_error_set(err, -EINVAL, "%s: not a regular file or a pipe (%s)", path,
+                                   S_ISDIR(st.st_mode) ? "a directory" : S_ISCHR(st.st_mode) ? "a character device"
+                                   : S_ISBLK(st.st_mode) ? "a block device" : S_ISSOCK(st.st_mode) ? "a socket"
+                                   : "a special file");
+        }
+        close(fd);
+        return r;
 }
 
 int scene_file_load(const char *path, struct scene_file **ret, struct core_error *err)
@@ -1295,10 +1410,14 @@ int scene_file_load(const char *path, struct scene_file **ret, struct core_error
         size_t len = 0;
         int r;
 
-        r = read_file(path, &text, &len, err);
+        bool pipe = false;
+
+        r = read_file(path, &text, &len, &pipe, err);
         if (r < 0)
                 return r;
-        dir = strdup(path);
+        /* Relative paths in a piped scene (<(jq ...) is /dev/fd/63) are
+         * relative to the current directory, as for any command's input. */
+        dir = strdup(pipe ? "" : path);
         if (!dir) {
                 free(text);
                 return core_error_set(err, -ENOMEM, "out of memory");

@@ -19,6 +19,8 @@
 /* Limits on what a scene file may ask for (the daemon has its own, usually
  * smaller, and names them in its errors). */
 #define SCENE_FILE_MAX_BYTES (16u << 20)
+/* A scene file that is a pipe or FIFO must reach its end within this. */
+#define SCENE_PIPE_TIME_LIMIT_MS 30000u
 #define SCENE_MAX_DEPTH 32
 #define SCENE_MAX_MESHES 4096u
 #define SCENE_MAX_SPHERES 65536u

@@ -9,7 +9,10 @@
 
 #include <stddef.h>
 
-#define CORE_ERROR_MSG_MAX 256
+/* Room for a message naming a long path (PATH_MAX is 4096, but paths
+ * people type fit); one that does not fit loses its middle, never its end
+ * (the reason). */
+#define CORE_ERROR_MSG_MAX 1024
 
 struct core_error {
         int code; /* negative errno, 0 when no error was recorded */
@@ -18,7 +21,8 @@ struct core_error {
 
 /* Records code and a printf-style message in err (if not NULL) and returns
  * code, so callers can write `return core_error_set(err, -EINVAL, ...)`.
- * The message is truncated to fit, never overflows. */
+ * A message longer than the buffer keeps its beginning and its end with
+ * "..." between: the reason at the end is never cut off. */
 int core_error_set(struct core_error *err, int code, const char *fmt, ...)
         __attribute__((format(printf, 3, 4)));
 

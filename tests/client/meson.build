@@ -35,6 +35,13 @@ test('client-cli', client_python3,
   args : [files('test_cli.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 900, is_parallel : false)
 
+# Outputs that never destroy files and waits that always end (issue 13,
+# items 5-11): special targets, modes, all-or-nothing, FIFO scenes, hung
+# imports in render and batch, signals during imports.
+test('client-outputs', client_python3,
+  args : [files('test_outputs.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 900, is_parallel : false)
+
 # Remote use: a real sshd on loopback forwarding a Unix socket (SKIP, exit
 # 77, only when openssh is not installed).
 test('client-ssh', client_python3,

@@ -197,6 +197,22 @@ part_disk() {
                 fail "full disk damaged the previous file"
         [ "$(ls -A "$work/small" | wc -l)" -eq 1 ] || fail "leftovers on the full disk: $(ls -A "$work/small")"
         ok "previous file intact, no partial file left on the full disk"
+
+        # All or nothing (issue 13.6): the EXR's disk has room, the PNG's is
+        # full. The PNG fails when it is written (after the checks before
+        # the render passed), and the old EXR must still be the old one.
+        ctl render "$work/small.json" --out "$work/keep.exr" 2>"$errf" || fail "keep.exr: $(cat "$errf")"
+        md5a=$(md5sum <"$work/keep.exr")
+        rm -f "$work/small/img.exr"
+        dd if=/dev/zero of="$work/small/filler" bs=4k 2>/dev/null
+        ctl render "$work/big.json" --out "$work/keep.exr" --png "$work/small/p.png" 2>"$errf"
+        rc=$?
+        [ $rc -eq 6 ] || fail "PNG on a full disk: exit $rc (want 6)"
+        grep -q "p.png" "$errf" && grep -qi "space" "$errf" || fail "PNG on a full disk: message $(cat "$errf")"
+        [ "$(md5sum <"$work/keep.exr")" = "$md5a" ] || fail "PNG on a full disk: the EXR was replaced anyway"
+        [ "$(ls -A "$work/small")" = filler ] || fail "leftovers on the full disk: $(ls -A "$work/small")"
+        ls -A "$work" | grep -q '^\.brdfctl-' && fail "temporary EXR left: $(ls -A "$work")"
+        ok "PNG on a full disk: exit $rc, the old EXR intact: $(head -c 160 "$errf")"
         umount "$work/small"
 }
 
