@@ -548,6 +548,7 @@ static int encode_with_settings(const struct job *j, const struct image *img, vo
         char strbuf[2048];
 
         opts.attrs = attrs;
+        opts.threads = j->r.req.threads; /* render_threads encode compressed chunks too */
         opts.attr_count = render_exr_attributes(&j->r.req, &j->res.report, attrs, RENDER_EXR_ATTRS,
                                                 strbuf, sizeof(strbuf));
         return exr_encode(img, &opts, ret_buf, ret_len, err);

@@ -1,8 +1,14 @@
 /* render-bench: figures for the renderer (docs/render.md explains them).
  *
- *   render-bench [--section primary|evaluators|scaling|all] [--frames N]
+ *   render-bench [--section primary|floor|encode|evaluators|scaling|all] [--frames N]
  *                [--size W H] [--threads N] [--mesh FILE.off]
  *                [--write-obj FILE] [--view ex ey ez tx ty tz fov]
+ *                [--path-spp N]
+ *
+ * `floor` renders each configuration alternately with its floor (floor.c:
+ * the same rays traced by Embree alone, only t written, same tiles and
+ * threads) and prints the render's rays/s as a ratio of the floor's, then
+ * the 1 -> 2 thread speed-up of both.
  *
  * Every figure is measured: each configuration is rendered once to warm
  * up and then --frames times; the table gives the mean (and min) frame
@@ -19,6 +25,8 @@
 #include <time.h>
 
 #include "brdf.h"
+#include "exr.h"
+#include "floor.h"
 #include "render.h"
 #include "rtest.h"
 #include "scene.h"
@@ -29,6 +37,7 @@ struct opts {
         const char *mesh, *write_obj;
         float eye[3], target[3], fov;
         float up[3];
+        unsigned path_spp;
 };
 
 static struct render_device *dev;
@@ -195,6 +204,223 @@ static void section_primary(const struct opts *o, const struct scene *s, uint32_
         res = measure(s, &r, o->frames, false);
         print_row("path, 3 lights (env), 4 spp, depth 4, cs16", &res, false);
         lights[0].casts_shadows = lights[1].casts_shadows = lights[2].casts_shadows = false;
+}
+
+
+static int cmp_double(const void *a, const void *b)
+{
+        double x = *(const double *)a, y = *(const double *)b;
+
+        return x < y ? -1 : x > y;
+}
+
+static double cpu_now(void)
+{
+        struct timespec ts;
+
+        clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+        return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Render and floor of one configuration, frames alternated (the order
+ * flips every frame) so both see the same load. */
+struct pair {
+        double r_min, r_med, r_cpu, f_min, f_med, f_cpu; /* seconds per frame */
+        uint64_t r_rays, f_rays;
+};
+
+static struct pair measure_pair(const struct scene *s, const struct render_request *r, enum floor_kind kind,
+                                unsigned frames)
+{
+        struct pair p = { 0 };
+        double *rt = calloc(frames, sizeof(double)), *ft = calloc(frames, sizeof(double));
+
+        for (unsigned f = 0; f <= frames; f++) {
+                for (int which = 0; which < 2; which++) {
+                        bool do_render = (which == 0) == (f % 2 == 0);
+                        double c0 = cpu_now(), c1;
+
+                        if (do_render) {
+                                struct image *img;
+                                struct render_report rep;
+                                struct core_error err;
+
+                                if (render_run(s, r, NULL, &img, &rep, &err) < 0) {
+                                        fprintf(stderr, "render: %s\n", err.msg);
+                                        exit(1);
+                                }
+                                c1 = cpu_now();
+                                image_free(img);
+                                p.r_rays = rep.rays_total;
+                                if (f > 0) {
+                                        rt[f - 1] = rep.trace_seconds;
+                                        p.r_cpu += (c1 - c0) / frames;
+                                }
+                        } else {
+                                struct floor_result fr;
+
+                                if (floor_run(s, r, kind, &fr) < 0) {
+                                        fprintf(stderr, "floor: failed\n");
+                                        exit(1);
+                                }
+                                c1 = cpu_now();
+                                p.f_rays = fr.rays;
+                                if (f > 0) {
+                                        ft[f - 1] = fr.seconds;
+                                        p.f_cpu += (c1 - c0) / frames;
+                                }
+                        }
+                }
+        }
+        qsort(rt, frames, sizeof(double), cmp_double);
+        qsort(ft, frames, sizeof(double), cmp_double);
+        p.r_min = rt[0];
+        p.f_min = ft[0];
+        p.r_med = frames % 2 ? rt[frames / 2] : 0.5 * (rt[frames / 2 - 1] + rt[frames / 2]);
+        p.f_med = frames % 2 ? ft[frames / 2] : 0.5 * (ft[frames / 2 - 1] + ft[frames / 2]);
+        free(rt);
+        free(ft);
+        return p;
+}
+
+static const char *const floor_names[3] = { "primary", "primary+shadow", "path (incoherent)" };
+
+/* One line: render and floor Mrays/s (from the min frame), ratio by min,
+ * median and CPU time. */
+static void print_pair(const char *what, const struct pair *p, enum floor_kind kind, double target)
+{
+        double rm = (double)p->r_rays / p->r_min, fm = (double)p->f_rays / p->f_min;
+        double rmed = (double)p->r_rays / p->r_med, fmed = (double)p->f_rays / p->f_med;
+        double rc = (double)p->r_rays / p->r_cpu, fc = (double)p->f_rays / p->f_cpu;
+
+        printf("  %-44s render %7.2f ms %7.2f Mrays/s | floor[%s] %7.2f ms %7.2f Mrays/s | ratio min %.3f med %.3f cpu %.3f"
+               " (target %.2f)\n",
+               what, 1e3 * p->r_min, 1e-6 * rm, floor_names[kind], 1e3 * p->f_min, 1e-6 * fm, rm / fm, rmed / fmed,
+               rc / fc, target);
+        printf("  %-44s rays/frame render %llu floor %llu; cpu ms render %.2f floor %.2f\n", "",
+               (unsigned long long)p->r_rays, (unsigned long long)p->f_rays, 1e3 * p->r_cpu, 1e3 * p->f_cpu);
+}
+
+static void section_floor(const struct opts *o, const struct scene *s, uint32_t tris)
+{
+        struct brdf_params cs16 = material(BRDF_EVAL_CS16, 64);
+        struct render_request r;
+        struct pair p, p1, p2;
+
+        printf("floor: %u triangles, %ux%u, %u threads (0 = all), view eye (%g %g %g) target (%g %g %g) fov %g, %u frames\n",
+               tris, o->width, o->height, o->threads, (double)o->eye[0], (double)o->eye[1], (double)o->eye[2],
+               (double)o->target[0], (double)o->target[1], (double)o->target[2], (double)o->fov, o->frames);
+        base_request(o, &r, &cs16);
+        p = measure_pair(s, &r, FLOOR_PRIMARY, o->frames);
+        print_pair("direct, 1 light, no shadows, beauty", &p, FLOOR_PRIMARY, 0.85);
+        printf("BENCH_FLOOR_RATIO_PRIMARY %.4f\n", ((double)p.r_rays / p.r_min) / ((double)p.f_rays / p.f_min));
+        lights[0].casts_shadows = lights[1].casts_shadows = true;
+        r.light_count = 2;
+        p = measure_pair(s, &r, FLOOR_SHADOW, o->frames);
+        print_pair("direct, 2 lights with shadows, beauty", &p, FLOOR_SHADOW, 0.8);
+        lights[0].casts_shadows = lights[1].casts_shadows = false;
+        base_request(o, &r, &cs16);
+        r.layers = IMAGE_LAYERS_ALL;
+        p = measure_pair(s, &r, FLOOR_PRIMARY, o->frames);
+        print_pair("direct, 1 light, no shadows, all 6 layers", &p, FLOOR_PRIMARY, 0.7);
+        base_request(o, &r, &cs16);
+        lights[0].casts_shadows = lights[1].casts_shadows = lights[2].casts_shadows = true;
+        r.integrator = RENDER_INTEGRATOR_PATH;
+        r.light_count = 3;
+        r.spp = o->path_spp;
+        r.max_depth = 4;
+        {
+                char what[64];
+
+                snprintf(what, sizeof(what), "path, 3 lights (env), %u spp, depth 4", r.spp);
+                p = measure_pair(s, &r, FLOOR_PATH, o->frames);
+                print_pair(what, &p, FLOOR_PATH, 0.6);
+        }
+        lights[0].casts_shadows = lights[1].casts_shadows = lights[2].casts_shadows = false;
+        printf("floor: 1 -> 2 threads (wall speed-up from the min frame, same run)\n");
+        for (int cfg = 0; cfg < 2; cfg++) {
+                enum floor_kind kind = cfg ? FLOOR_PATH : FLOOR_PRIMARY;
+
+                base_request(o, &r, &cs16);
+                if (cfg) {
+                        lights[0].casts_shadows = lights[1].casts_shadows = lights[2].casts_shadows = true;
+                        r.integrator = RENDER_INTEGRATOR_PATH;
+                        r.light_count = 3;
+                        r.spp = o->path_spp;
+                        r.max_depth = 4;
+                }
+                r.threads = 1;
+                p1 = measure_pair(s, &r, kind, o->frames);
+                r.threads = 2;
+                p2 = measure_pair(s, &r, kind, o->frames);
+                printf("  %-44s render %.2f -> %.2f ms (x%.2f) | floor %.2f -> %.2f ms (x%.2f) | render/floor scaling %.3f\n",
+                       cfg ? "path" : "direct, 1 light, no shadows", 1e3 * p1.r_min, 1e3 * p2.r_min, p1.r_min / p2.r_min,
+                       1e3 * p1.f_min, 1e3 * p2.f_min, p1.f_min / p2.f_min,
+                       (p1.r_min / p2.r_min) / (p1.f_min / p2.f_min));
+                lights[0].casts_shadows = lights[1].casts_shadows = lights[2].casts_shadows = false;
+        }
+}
+
+/* EXR encoding of the beauty image against its render (direct, 1 light,
+ * no shadows, 1 spp), both timed alternately in this run. */
+static void section_encode(const struct opts *o, const struct scene *s)
+{
+        static const struct { enum exr_out_pixel px; enum exr_out_compression c; const char *name; } cfg[4] = {
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_NONE, "float/none" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, "half/zip" },
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, "float/zip" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_NONE, "half/none" },
+        };
+        struct brdf_params m = material(BRDF_EVAL_CS16, 64);
+        struct render_request r;
+        double *rt = calloc(o->frames, sizeof(double)), *et = calloc(o->frames, sizeof(double));
+
+        base_request(o, &r, &m);
+        printf("encode: beauty %ux%u, %u threads (0 = all), render = direct 1 light no shadows 1 spp\n", o->width, o->height,
+               o->threads);
+        for (int k = 0; k < 4; k++) {
+                size_t bytes = 0;
+
+                for (unsigned f = 0; f <= o->frames; f++) {
+                        struct image *img;
+                        struct render_report rep;
+                        struct core_error err;
+                        struct exr_write_options eo;
+                        double t0, t1;
+                        void *buf;
+
+                        if (render_run(s, &r, NULL, &img, &rep, &err) < 0) {
+                                fprintf(stderr, "render: %s\n", err.msg);
+                                exit(1);
+                        }
+                        exr_write_options_default(&eo);
+                        eo.pixel = cfg[k].px;
+                        eo.compression = cfg[k].c;
+#ifdef EXR_MAX_THREADS
+                        eo.threads = o->threads;
+#endif
+                        t0 = now_s();
+                        if (exr_encode(img, &eo, &buf, &bytes, &err) < 0) {
+                                fprintf(stderr, "encode: %s\n", err.msg);
+                                exit(1);
+                        }
+                        t1 = now_s();
+                        free(buf);
+                        image_free(img);
+                        if (f > 0) {
+                                rt[f - 1] = rep.total_seconds;
+                                et[f - 1] = t1 - t0;
+                        }
+                }
+                qsort(rt, o->frames, sizeof(double), cmp_double);
+                qsort(et, o->frames, sizeof(double), cmp_double);
+                printf("  %-10s %9zu bytes  encode min %7.2f med %7.2f ms (%7.1f MB/s of file) | render min %7.2f med %7.2f ms"
+                       " | encode/render min %.3f med %.3f (target 0.25)\n",
+                       cfg[k].name, bytes, 1e3 * et[0], 1e3 * et[o->frames / 2], 1e-6 * (double)bytes / et[0], 1e3 * rt[0],
+                       1e3 * rt[o->frames / 2], et[0] / rt[0], et[o->frames / 2] / rt[o->frames / 2]);
+        }
+        free(rt);
+        free(et);
 }
 
 static void section_evaluators(const struct opts *o, const struct scene *s)
@@ -370,6 +596,8 @@ static void parse(int argc, char **argv, struct opts *o)
                         o->height = (unsigned)atoi(argv[++i]);
                 } else if (!strcmp(a, "--mesh") && i + 1 < argc)
                         o->mesh = argv[++i];
+                else if (!strcmp(a, "--path-spp") && i + 1 < argc)
+                        o->path_spp = (unsigned)atoi(argv[++i]);
                 else if (!strcmp(a, "--write-obj") && i + 1 < argc)
                         o->write_obj = argv[++i];
                 else if (!strcmp(a, "--view") && i + 7 < argc) {
@@ -379,13 +607,13 @@ static void parse(int argc, char **argv, struct opts *o)
                                 o->target[k] = strtof(argv[++i], NULL);
                         o->fov = strtof(argv[++i], NULL);
                 } else {
-                        fprintf(stderr, "usage: render-bench [--section primary|evaluators|scaling|direct|all] [--frames N] "
+                        fprintf(stderr, "usage: render-bench [--section primary|floor|encode|evaluators|scaling|direct|all] [--frames N] "
                                         "[--size W H] [--threads N] [--mesh FILE.off] [--write-obj FILE] "
-                                        "[--view ex ey ez tx ty tz fov]\n");
+                                        "[--view ex ey ez tx ty tz fov] [--path-spp N]\n");
                         exit(2);
                 }
         }
-        if (o->frames == 0 || o->width == 0 || o->height == 0) {
+        if (o->frames == 0 || o->width == 0 || o->height == 0 || o->path_spp == 0) {
                 fprintf(stderr, "render-bench: frames and size must be > 0\n");
                 exit(2);
         }
@@ -393,7 +621,7 @@ static void parse(int argc, char **argv, struct opts *o)
 
 int main(int argc, char **argv)
 {
-        struct opts o = { "all", 5, 512, 512, 0, "bunny00.off", NULL, { 0.6f, 0.4f, 3.0f }, { 0, 0, 0 }, 40, { 0, 1, 0 } };
+        struct opts o = { "all", 5, 512, 512, 0, "bunny00.off", NULL, { 0.6f, 0.4f, 3.0f }, { 0, 0, 0 }, 40, { 0, 1, 0 }, 1 };
         struct core_error err;
         struct rmesh bunny;
         struct scene *s;
@@ -423,6 +651,10 @@ int main(int argc, char **argv)
         printf("mesh %s: %u triangles, BVH build %.1f ms\n", o.mesh, bunny.nt, 1e3 * build);
         if (!strcmp(o.section, "primary") || !strcmp(o.section, "all"))
                 section_primary(&o, s, bunny.nt);
+        if (!strcmp(o.section, "floor") || !strcmp(o.section, "all"))
+                section_floor(&o, s, bunny.nt);
+        if (!strcmp(o.section, "encode") || !strcmp(o.section, "all"))
+                section_encode(&o, s);
         if (!strcmp(o.section, "direct")) { /* the hot path alone, for profiling */
                 struct brdf_params m = material(BRDF_EVAL_CS16, 64);
                 struct render_request r;

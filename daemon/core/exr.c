@@ -12,7 +12,13 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include <pthread.h>
+#include <stdatomic.h>
+#include <unistd.h>
+
 #include <openexr.h>
+#define IMATH_HALF_NO_LOOKUP_TABLE /* only float->half is used: no table symbol needed */
+#include <Imath/half.h>
 
 #include "atomicfile.h"
 
@@ -29,7 +35,7 @@ static const exr_compression_t compression_map[EXR_OUT_COMPRESSION_COUNT] = {
 };
 
 /* Largest finite half: values beyond become +-inf when converted. */
-#define HALF_MAX 65504.0f
+#define BRDFD_HALF_MAX 65504.0f
 
 void exr_write_options_default(struct exr_write_options *opts)
 {
@@ -81,10 +87,13 @@ static int64_t mem_write(exr_const_context_t ctxt, void *userdata, const void *b
                 d = realloc(m->data, cap);
                 if (!d)
                         goto fail;
-                memset(d + m->cap, 0, cap - m->cap);
                 m->data = d;
                 m->cap = cap;
         }
+        /* A write past the end leaves a gap (the chunk table is written
+         * last): zero it, so no byte of the file is uninitialized. */
+        if (offset > m->len)
+                memset(m->data + m->len, 0, (size_t)offset - m->len);
         memcpy(m->data + offset, buf, sz);
         if (end > m->len)
                 m->len = end;
@@ -92,6 +101,41 @@ static int64_t mem_write(exr_const_context_t ctxt, void *userdata, const void *b
 fail:
         m->failed = -ENOMEM;
         return error_cb(ctxt, EXR_ERR_OUT_OF_MEMORY, "out of memory for %zu bytes", (size_t)sz);
+}
+
+/* Reserves what the file will take uncompressed (pixels + per-chunk
+ * headers + offset table + header room), so an uncompressed image is
+ * written with no reallocation and its pages are touched once. */
+static int membuf_reserve(struct membuf *m, const struct image *img, const struct exr_write_options *o)
+{
+        size_t chans = 0, bytes;
+
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++)
+                chans += img->layers[l] ? image_layer_channels(l) : 0;
+        if (__builtin_mul_overflow((size_t)img->width * img->height, chans * (o->pixel == EXR_OUT_HALF ? 2 : 4), &bytes))
+                return -ENOMEM;
+        bytes += (size_t)img->height * 16 + 65536 + 64 * o->attr_count;
+        for (size_t i = 0; i < o->attr_count; i++)
+                bytes += o->attrs[i].kind == EXR_HDR_STRING ? strlen(o->attrs[i].s) : 0;
+        m->data = malloc(bytes);
+        if (!m->data)
+                return -ENOMEM;
+        m->cap = bytes;
+        return 0;
+}
+
+/* Gives back what a compressed file did not use (a few MB at most). */
+static void membuf_trim(struct membuf *m)
+{
+        unsigned char *d;
+
+        if (m->len == 0 || m->cap - m->len < 65536)
+                return;
+        d = realloc(m->data, m->len);
+        if (d) {
+                m->data = d;
+                m->cap = m->len;
+        }
 }
 
 static void on_exr_error(exr_const_context_t ctxt, exr_result_t code, const char *msg)
@@ -232,90 +276,289 @@ static const float *channel_source(const struct image *img, const char *name, un
         return NULL;
 }
 
-/* Half output: clamps to the finite half range first, so no value becomes
- * inf in the file (the renderer guarantees finite floats already). */
-static float *clamped_copy(const struct image *img, unsigned layer)
-{
-        size_t n = (size_t)img->width * img->height * image_layer_channels(layer);
-        float *dst = malloc(n * sizeof(float));
+/* --- packing -------------------------------------------------------------------------- */
 
-        if (!dst)
-                return NULL;
-        for (size_t i = 0; i < n; i++)
-                dst[i] = fminf(fmaxf(img->layers[layer][i], -HALF_MAX), HALF_MAX);
-        return dst;
+/* Our own convert_and_pack_fn for the encode pipeline. OpenEXRCore's
+ * generic packer goes value by value through a type switch for
+ * interleaved sources; ours transposes a line of one channel at a time
+ * (the source line is in L1), and for half output clamps to +-BRDFD_HALF_MAX
+ * (so no value becomes inf in the file) and converts 8 values per
+ * instruction with F16C where the CPU has it. The conversion is Imath's
+ * imath_float_to_half (the one OpenEXR uses: round to nearest even, with
+ * denormals) or the F16C instruction with the same rounding, which gives
+ * the same bits (tested over a sample of all float bit patterns). */
+
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <immintrin.h>
+#define EXR_HAVE_F16C_PATH 1
+
+__attribute__((target("avx,f16c"))) static void floats_to_half_f16c(const float *src, uint16_t *dst, size_t n)
+{
+        size_t i = 0;
+
+        for (; i + 8 <= n; i += 8)
+                _mm_storeu_si128((__m128i *)(void *)(dst + i),
+                                 _mm256_cvtps_ph(_mm256_loadu_ps(src + i), _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC));
+        for (; i < n; i++)
+                dst[i] = imath_float_to_half(src[i]);
 }
 
-static int write_chunks(exr_context_t ctx, const struct image *src, const struct membuf *m,
-                        struct core_error *err)
+static bool cpu_has_f16c(void)
+{
+        static int cached = -1;
+
+        if (cached < 0)
+                cached = __builtin_cpu_supports("f16c") && __builtin_cpu_supports("avx");
+        return cached;
+}
+#endif
+
+void exr_floats_to_half(const float *src, uint16_t *dst, size_t n)
+{
+#ifdef EXR_HAVE_F16C_PATH
+        if (cpu_has_f16c()) {
+                floats_to_half_f16c(src, dst, n);
+                return;
+        }
+#endif
+        for (size_t i = 0; i < n; i++)
+                dst[i] = imath_float_to_half(src[i]);
+}
+
+/* Lines of up to this many values are converted through a stack buffer;
+ * wider images go in pieces. */
+#define PACK_SPAN 1024
+
+static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
+{
+        uint8_t *out = pipe->packed_buffer;
+
+        for (int32_t y = 0; y < pipe->chunk.height; y++) {
+                for (int c = 0; c < pipe->channel_count; c++) {
+                        const exr_coding_channel_info_t *ch = &pipe->channels[c];
+                        const uint8_t *line = ch->encode_from_ptr + (size_t)y * (size_t)ch->user_line_stride;
+                        size_t stride = (size_t)ch->user_pixel_stride / sizeof(float), w = (size_t)ch->width;
+
+                        if (ch->bytes_per_element == 4) {
+                                const float *src = (const float *)(const void *)line;
+                                float *dst = (float *)(void *)out;
+
+                                for (size_t x = 0; x < w; x++)
+                                        dst[x] = src[x * stride];
+                                out += w * 4;
+                                continue;
+                        }
+                        for (size_t x0 = 0; x0 < w; x0 += PACK_SPAN) {
+                                float tmp[PACK_SPAN];
+                                size_t n = w - x0 < PACK_SPAN ? w - x0 : PACK_SPAN;
+                                const float *src = (const float *)(const void *)line + x0 * stride;
+
+                                for (size_t x = 0; x < n; x++)
+                                        tmp[x] = fminf(fmaxf(src[x * stride], -BRDFD_HALF_MAX), BRDFD_HALF_MAX);
+                                exr_floats_to_half(tmp, (uint16_t *)(void *)(out + 2 * x0), n);
+                        }
+                        out += w * 2;
+                }
+        }
+        pipe->packed_bytes = (uint64_t)(out - (uint8_t *)pipe->packed_buffer);
+        return EXR_ERR_SUCCESS;
+}
+
+/* --- chunks ---------------------------------------------------------------------------- */
+
+/* Points the pipeline's channels at the source lines of chunk (first line y). */
+static exr_result_t bind_channels(exr_encode_pipeline_t *pipe, const struct image *src, uint32_t y)
+{
+        for (int c = 0; c < pipe->channel_count; c++) {
+                exr_coding_channel_info_t *ch = &pipe->channels[c];
+                unsigned stride = 0;
+                const float *p = channel_source(src, ch->channel_name, &stride);
+
+                if (!p)
+                        return EXR_ERR_INVALID_ARGUMENT;
+                ch->user_data_type = EXR_PIXEL_FLOAT;
+                ch->user_bytes_per_element = 4;
+                ch->user_pixel_stride = (int32_t)(stride * sizeof(float));
+                ch->user_line_stride = (int32_t)(stride * sizeof(float) * src->width);
+                ch->encode_from_ptr = (const uint8_t *)(p + (size_t)y * src->width * stride);
+        }
+        return EXR_ERR_SUCCESS;
+}
+
+/* Packs (and compresses) chunk ci of src in pipe, set up on first use.
+ * With write false the result stays in pipe->compressed_buffer /
+ * compressed_bytes (for the ordered writer); else it is written. */
+static exr_result_t encode_chunk(exr_const_context_t ctx, exr_encode_pipeline_t *pipe, bool *inited,
+                                 const exr_chunk_info_t *ci, const struct image *src, bool write)
+{
+        exr_result_t rv = *inited ? exr_encoding_update(ctx, 0, ci, pipe) : exr_encoding_initialize(ctx, 0, ci, pipe);
+
+        if (rv == EXR_ERR_SUCCESS)
+                rv = bind_channels(pipe, src, (uint32_t)(ci->start_y - (int32_t)src->y0));
+        if (rv == EXR_ERR_SUCCESS && !*inited) {
+                rv = exr_encoding_choose_default_routines(ctx, 0, pipe);
+                *inited = rv == EXR_ERR_SUCCESS;
+        }
+        if (rv != EXR_ERR_SUCCESS)
+                return rv;
+        pipe->convert_and_pack_fn = pack_chunk;
+        if (!write) {
+                pipe->yield_until_ready_fn = NULL;
+                pipe->write_fn = NULL;
+        }
+        return exr_encoding_run(ctx, 0, pipe);
+}
+
+/* Parallel encoding: workers take chunks from a counter, each with its
+ * own pipeline (OpenEXRCore encodes chunk by chunk; packing and
+ * compression touch only the pipeline), and hand the encoded bytes to the
+ * ordered writer: OpenEXR wants the chunks of an increasing-y file in
+ * order, so whoever finishes the next chunk to be written writes it and
+ * every finished one after it, under the lock. The file's bytes do not
+ * depend on the thread count. */
+struct chunk_out {
+        void *buf;      /* adopted from the pipeline (ctx allocator = malloc) */
+        uint64_t bytes;
+        bool done;
+};
+
+struct encoder {
+        exr_context_t ctx;
+        const struct image *src;
+        const exr_chunk_info_t *ci;
+        struct chunk_out *out;
+        uint32_t chunks;
+        atomic_uint next;
+        pthread_mutex_t lock;
+        uint32_t next_write;
+        exr_result_t rv;
+};
+
+static void write_ready(struct encoder *e)
+{
+        while (e->next_write < e->chunks && e->out[e->next_write].done) {
+                struct chunk_out *o = &e->out[e->next_write];
+
+                if (e->rv == EXR_ERR_SUCCESS)
+                        e->rv = exr_write_scanline_chunk(e->ctx, 0, e->ci[e->next_write].start_y, o->buf, o->bytes);
+                free(o->buf);
+                o->buf = NULL;
+                e->next_write++;
+        }
+}
+
+static void *encoder_main(void *arg)
+{
+        struct encoder *e = arg;
+        exr_encode_pipeline_t pipe = { 0 };
+        bool inited = false;
+        exr_result_t rv = EXR_ERR_SUCCESS;
+
+        for (;;) {
+                uint32_t i = atomic_fetch_add(&e->next, 1);
+                void *buf = NULL;
+                uint64_t bytes = 0;
+
+                if (i >= e->chunks)
+                        break;
+                if (rv == EXR_ERR_SUCCESS)
+                        rv = encode_chunk(e->ctx, &pipe, &inited, &e->ci[i], e->src, false);
+                if (rv == EXR_ERR_SUCCESS) {
+                        /* Adopt the encoded bytes: without compression
+                         * (or when it did not pay) they are the packed
+                         * buffer itself. */
+                        buf = pipe.compressed_buffer;
+                        bytes = pipe.compressed_bytes;
+                        if (pipe.compressed_buffer == pipe.packed_buffer) {
+                                pipe.packed_buffer = NULL;
+                                pipe.packed_alloc_size = 0;
+                        }
+                        pipe.compressed_buffer = NULL;
+                        pipe.compressed_alloc_size = 0;
+                }
+                pthread_mutex_lock(&e->lock);
+                if (rv != EXR_ERR_SUCCESS && e->rv == EXR_ERR_SUCCESS)
+                        e->rv = rv;
+                e->out[i].buf = buf;
+                e->out[i].bytes = bytes;
+                e->out[i].done = true;
+                write_ready(e);
+                pthread_mutex_unlock(&e->lock);
+        }
+        if (inited || pipe.channels)
+                exr_encoding_destroy(e->ctx, &pipe);
+        return NULL;
+}
+
+static unsigned online_cpus(void)
+{
+        long n = sysconf(_SC_NPROCESSORS_ONLN);
+
+        return n > 0 ? (unsigned)n : 1;
+}
+
+static exr_result_t write_chunks_parallel(exr_context_t ctx, const struct image *src, exr_chunk_info_t *ci,
+                                          uint32_t chunks, unsigned threads)
+{
+        struct encoder e = { .ctx = ctx, .src = src, .ci = ci, .chunks = chunks };
+        pthread_t th[EXR_MAX_THREADS];
+        unsigned started = 0;
+
+        e.out = calloc(chunks, sizeof(*e.out));
+        if (!e.out)
+                return EXR_ERR_OUT_OF_MEMORY;
+        atomic_init(&e.next, 0);
+        pthread_mutex_init(&e.lock, NULL);
+        for (unsigned t = 1; t < threads; t++) {
+                if (pthread_create(&th[t], NULL, encoder_main, &e) != 0)
+                        break; /* fewer encoders, same bytes */
+                started = t;
+        }
+        encoder_main(&e); /* the calling thread encodes too */
+        for (unsigned t = 1; t <= started; t++)
+                pthread_join(th[t], NULL);
+        for (uint32_t i = 0; i < chunks; i++)
+                free(e.out[i].buf); /* left only after an error */
+        pthread_mutex_destroy(&e.lock);
+        free(e.out);
+        return e.rv;
+}
+
+static int write_chunks(exr_context_t ctx, const struct image *src, const struct exr_write_options *o,
+                        const struct membuf *m, struct core_error *err)
 {
         exr_encode_pipeline_t pipe = { 0 };
-        exr_chunk_info_t ci;
+        exr_chunk_info_t *ci;
         exr_result_t rv = EXR_ERR_SUCCESS;
         int32_t lines;
+        uint32_t chunks;
+        unsigned threads = o->threads ? o->threads : online_cpus();
         bool inited = false;
 
         rv = exr_get_scanlines_per_chunk(ctx, 0, &lines);
         if (rv != EXR_ERR_SUCCESS)
                 return exr_fail(err, m, rv, "scanlines per chunk");
-        for (uint32_t y = 0; y < src->height; y += (uint32_t)lines) {
-                rv = exr_write_scanline_chunk_info(ctx, 0, (int)(src->y0 + y), &ci);
-                if (rv != EXR_ERR_SUCCESS)
-                        break;
-                rv = inited ? exr_encoding_update(ctx, 0, &ci, &pipe) :
-                              exr_encoding_initialize(ctx, 0, &ci, &pipe);
-                if (rv != EXR_ERR_SUCCESS)
-                        break;
-                for (int c = 0; c < pipe.channel_count; c++) {
-                        exr_coding_channel_info_t *ch = &pipe.channels[c];
-                        unsigned stride = 0;
-                        const float *p = channel_source(src, ch->channel_name, &stride);
-
-                        if (!p) {
-                                rv = EXR_ERR_INVALID_ARGUMENT;
-                                break;
-                        }
-                        ch->user_data_type = EXR_PIXEL_FLOAT;
-                        ch->user_bytes_per_element = 4;
-                        ch->user_pixel_stride = (int32_t)(stride * sizeof(float));
-                        ch->user_line_stride = (int32_t)(stride * sizeof(float) * src->width);
-                        ch->encode_from_ptr = (const uint8_t *)(p + (size_t)y * src->width * stride);
-                }
-                if (rv != EXR_ERR_SUCCESS)
-                        break;
-                if (!inited) {
-                        rv = exr_encoding_choose_default_routines(ctx, 0, &pipe);
-                        if (rv != EXR_ERR_SUCCESS)
-                                break;
-                        inited = true;
-                }
-                rv = exr_encoding_run(ctx, 0, &pipe);
-                if (rv != EXR_ERR_SUCCESS)
-                        break;
+        chunks = (src->height + (uint32_t)lines - 1) / (uint32_t)lines;
+        ci = calloc(chunks, sizeof(*ci));
+        if (!ci)
+                return core_error_set(err, -ENOMEM, "exr: out of memory for %u chunks", chunks);
+        for (uint32_t i = 0; i < chunks && rv == EXR_ERR_SUCCESS; i++)
+                rv = exr_write_scanline_chunk_info(ctx, 0, (int)(src->y0 + i * (uint32_t)lines), &ci[i]);
+        if (threads > EXR_MAX_THREADS)
+                threads = EXR_MAX_THREADS;
+        if (threads > chunks)
+                threads = chunks;
+        /* Uncompressed chunks cost a transposition and a copy: no threads. */
+        if (rv == EXR_ERR_SUCCESS && (threads > 1 && o->compression != EXR_OUT_COMPRESSION_NONE)) {
+                rv = write_chunks_parallel(ctx, src, ci, chunks, threads);
+        } else {
+                for (uint32_t i = 0; i < chunks && rv == EXR_ERR_SUCCESS; i++)
+                        rv = encode_chunk(ctx, &pipe, &inited, &ci[i], src, true);
+                if (inited || pipe.channels)
+                        exr_encoding_destroy(ctx, &pipe);
         }
-        if (inited || pipe.channels)
-                exr_encoding_destroy(ctx, &pipe);
+        free(ci);
         return rv == EXR_ERR_SUCCESS ? 0 : exr_fail(err, m, rv, "pixels");
-}
-
-/* For half output, a view of img whose layers are clamped copies. */
-static int half_view(const struct image *img, struct image *view)
-{
-        *view = *img;
-        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
-                if (!img->layers[l])
-                        continue;
-                view->layers[l] = clamped_copy(img, l);
-                if (!view->layers[l])
-                        return -ENOMEM;
-        }
-        return 0;
-}
-
-static void half_view_free(struct image *view)
-{
-        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++)
-                free(view->layers[l]);
 }
 
 int exr_encode(const struct image *img, const struct exr_write_options *opts,
@@ -324,7 +567,6 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
         struct exr_write_options defaults;
         struct membuf m = { 0 };
-        struct image view = { 0 };
         exr_context_t ctx = NULL;
         exr_result_t rv;
         int r;
@@ -336,10 +578,9 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         r = check_options(img, opts, err);
         if (r < 0)
                 return r;
-        if (opts->pixel == EXR_OUT_HALF && half_view(img, &view) < 0) {
-                half_view_free(&view);
-                return core_error_set(err, -ENOMEM, "exr: out of memory");
-        }
+        r = membuf_reserve(&m, img, opts);
+        if (r < 0)
+                return core_error_set(err, r, "exr: out of memory for %ux%u", img->width, img->height);
         init.user_data = &m;
         init.write_fn = mem_write;
         init.error_handler_fn = on_exr_error;
@@ -350,7 +591,7 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         }
         r = define_header(ctx, img, opts, &m, err);
         if (r == 0)
-                r = write_chunks(ctx, opts->pixel == EXR_OUT_HALF ? &view : img, &m, err);
+                r = write_chunks(ctx, img, opts, &m, err);
         /* exr_finish writes the chunk offset table. */
         rv = exr_finish(&ctx);
         if (r == 0 && rv != EXR_ERR_SUCCESS)
@@ -358,12 +599,11 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         if (r == 0 && m.failed)
                 r = core_error_set(err, m.failed, "exr: out of memory");
 out:
-        if (opts->pixel == EXR_OUT_HALF)
-                half_view_free(&view);
         if (r < 0) {
                 free(m.data);
                 return r;
         }
+        membuf_trim(&m);
         *ret_buf = m.data;
         *ret_len = m.len;
         return 0;

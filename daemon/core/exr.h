@@ -56,9 +56,16 @@ struct exr_write_options {
         enum exr_out_compression compression;
         const struct exr_header_attr *attrs;  /* optional */
         size_t attr_count;
+        /* Compressed chunks are encoded by this many threads (0: online
+         * CPUs, at most EXR_MAX_THREADS); the bytes of the file do not
+         * depend on it. Uncompressed output is written by the caller's
+         * thread (a transposition and a copy per scanline). */
+        unsigned threads;
 };
 
-/* Defaults: float, ZIP, no attributes. */
+#define EXR_MAX_THREADS 64
+
+/* Defaults: float, ZIP, no attributes, all online CPUs. */
 void exr_write_options_default(struct exr_write_options *opts);
 
 const char *exr_out_compression_name(enum exr_out_compression c);
@@ -76,5 +83,10 @@ int exr_write_fd(const struct image *img, const struct exr_write_options *opts,
  * complete new one, never a partial file. */
 int exr_write_path_atomic(const struct image *img, const struct exr_write_options *opts,
                           const char *path, struct core_error *err);
+
+/* float -> half bits as OpenEXR converts them (Imath's
+ * imath_float_to_half: round to nearest even, denormals kept), with F16C
+ * where the CPU has it; exposed for the tests. */
+void exr_floats_to_half(const float *src, uint16_t *dst, size_t n);
 
 #endif

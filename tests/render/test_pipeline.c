@@ -11,6 +11,10 @@
 /* daemon/core's png.h shadows libpng's <png.h> on this include path */
 #include <libpng16/png.h>
 
+/* Imath's conversions without its lookup table (a library symbol) */
+#define IMATH_HALF_NO_LOOKUP_TABLE
+#include <Imath/half.h>
+
 #include "brdf.h"
 #include "exr.h"
 #include "png.h"
@@ -319,6 +323,39 @@ static void test_crop(void)
         image_free(crop);
 }
 
+/* exr_floats_to_half (F16C where the CPU has it) gives Imath's bits for
+ * a sample of all float bit patterns: normals, denormal halves, values
+ * that flush to 0, the round-to-even ties, overflow to inf, NaN. */
+static void test_half_conversion(void)
+{
+        enum { N = 1 << 16 };
+        float *f = malloc(N * sizeof(float));
+        uint16_t *h = malloc(N * sizeof(uint16_t));
+        size_t bad = 0, total = 0;
+
+        REQUIRE(f && h, "oom");
+        for (uint64_t base = 0; base < (1ull << 32); base += (uint64_t)N * 97) {
+                for (uint32_t i = 0; i < N; i++) {
+                        uint32_t bits = (uint32_t)(base + (uint64_t)i * 97);
+
+                        if (i % 7 == 0) /* ties and halfway cases of the mantissa */
+                                bits = (bits & ~0x1fffu) | 0x1000u;
+                        memcpy(&f[i], &bits, 4);
+                }
+                exr_floats_to_half(f, h, N);
+                for (uint32_t i = 0; i < N; i++, total++) {
+                        uint16_t want = imath_float_to_half(f[i]);
+
+                        /* NaN payloads may differ; both must stay NaN */
+                        if (isnan(f[i]) ? (h[i] & 0x7c00) != 0x7c00 || !(h[i] & 0x3ff) : h[i] != want)
+                                bad++;
+                }
+        }
+        CHECK(bad == 0, "%zu of %zu float->half conversions differ from imath_float_to_half", bad, total);
+        free(f);
+        free(h);
+}
+
 static void test_exr_variants(void)
 {
         struct render_request r;
@@ -364,13 +401,31 @@ static void test_exr_variants(void)
                         }
                         {
                                 const float *G = rexr_channel(&e, "G");
+                                size_t inexact = 0;
 
                                 for (size_t i = 0; i < (size_t)e.width * e.height; i++) {
                                         double want = img->layers[IMAGE_LAYER_BEAUTY][4 * i + 1];
+                                        /* Imath's own conversion, in this file's build (no F16C) */
+                                        float h = imath_half_to_float(imath_float_to_half((float)want));
 
                                         if (want > 1e-3)
                                                 maxrel = fmax(maxrel, fabs(G[i] - want) / want);
+                                        inexact += half && c <= EXR_OUT_COMPRESSION_PIZ && G[i] != h;
                                 }
+                                CHECK(inexact == 0, "%s half: %zu values differ from imath_float_to_half",
+                                      exr_out_compression_name(o.compression), inexact);
+                        }
+                        /* the file's bytes do not depend on the encoder thread count */
+                        for (unsigned t = 1; t <= 3; t++) {
+                                struct exr_write_options ot = o;
+                                void *b2;
+                                size_t l2;
+
+                                ot.threads = t;
+                                REQUIRE(exr_encode(img, &ot, &b2, &l2, &err) == 0, "%s", err.msg);
+                                CHECK(l2 == len && memcmp(b2, buf, len) == 0, "%s %s: %u encoder threads give other bytes",
+                                      exr_out_compression_name(o.compression), half ? "half" : "float", t);
+                                free(b2);
                         }
                         /* lossless codecs at float are exact; half rounds at 2^-11; lossy may lose more */
                         if (!half && (c <= EXR_OUT_COMPRESSION_PIZ))
@@ -532,6 +587,7 @@ int main(void)
         test_plan();
         test_validation();
         test_crop();
+        test_half_conversion();
         test_exr_variants();
         scene_free(scn);
         render_device_free(dev);

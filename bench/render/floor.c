@@ -1,0 +1,386 @@
+/* The floor: what Embree alone costs for the rays a render traces.
+ *
+ * Same scene, camera, window, tiles (atomic tile counter, the calling
+ * thread is worker 0) and thread count as render_run with the same
+ * request (taken from render_plan_build), but nothing besides the
+ * traversal: rays are built, traced, and only t is written to a float
+ * buffer of width x height.
+ *
+ *   FLOOR_PRIMARY  camera rays as rtcIntersect16 on 4x4 blocks (COHERENT)
+ *   FLOOR_SHADOW   the same, then for every light with shadow rays one
+ *                  rtcOccluded16 from the hits that face it (the render
+ *                  sends a shadow ray only where N.L > 0)
+ *   FLOOR_PATH     per pixel sample a random walk of rtcIntersect1 rays:
+ *                  camera ray, then cosine-distributed bounces up to
+ *                  max_depth vertices, one rtcOccluded1 per shadowed light
+ *                  per vertex (environment: a cosine direction), and the
+ *                  last bounce ray when area/environment lights need it
+ *                  (as the path integrator's MIS does); no roulette.
+ *
+ * Rays are counted like render_report counts them, so a render and its
+ * floor compare as rays per second. */
+#include "floor.h"
+
+#include <math.h>
+#include <pthread.h>
+#include <stdatomic.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <pmmintrin.h>
+#include <xmmintrin.h>
+
+#include "camera.h"
+#include "rng.h"
+#include "scene_priv.h"
+
+struct floor_ctx {
+        const struct scene *s;
+        const struct render_request *req;
+        struct render_plan plan;
+        struct camera cam;
+        enum floor_kind kind;
+        float *t;
+        uint32_t tiles_x;
+        atomic_uint next;
+};
+
+struct floor_worker {
+        struct floor_ctx *ctx;
+        uint64_t rays;
+        pthread_t th;
+        bool started;
+};
+
+static double now_s(void)
+{
+        struct timespec ts;
+
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Unit wi towards light l from P, its distance; false for rect lights
+ * (not used by the benchmarks). */
+static bool light_dir(const struct light_desc *l, const float P[3], const float N[3], struct rng *rng, float wi[3],
+                      float *dist)
+{
+        float len;
+
+        switch (l->type) {
+        case LIGHT_DIRECTIONAL:
+                len = sqrtf(l->direction[0] * l->direction[0] + l->direction[1] * l->direction[1] +
+                            l->direction[2] * l->direction[2]);
+                for (int k = 0; k < 3; k++)
+                        wi[k] = -l->direction[k] / len;
+                *dist = INFINITY;
+                return true;
+        case LIGHT_POINT:
+        case LIGHT_SPOT:
+                for (int k = 0; k < 3; k++)
+                        wi[k] = l->position[k] - P[k];
+                len = sqrtf(wi[0] * wi[0] + wi[1] * wi[1] + wi[2] * wi[2]);
+                for (int k = 0; k < 3; k++)
+                        wi[k] /= len;
+                *dist = len * (1.0f - 1e-4f);
+                return true;
+        case LIGHT_ENVIRONMENT: {
+                float u1 = rng ? rng_next(rng) : 0.5f, u2 = rng ? rng_next(rng) : 0.5f;
+                float r = sqrtf(u1), phi = 6.2831853f * u2, a[3], b[3], x = r * cosf(phi), y = r * sinf(phi);
+                float z = sqrtf(fmaxf(0.0f, 1.0f - u1)), sgn = N[2] >= 0 ? 1.0f : -1.0f;
+                float aa = -1.0f / (sgn + N[2]), bb = N[0] * N[1] * aa;
+
+                a[0] = 1.0f + sgn * N[0] * N[0] * aa;
+                a[1] = sgn * bb;
+                a[2] = -sgn * N[0];
+                b[0] = bb;
+                b[1] = sgn + N[1] * N[1] * aa;
+                b[2] = -N[1];
+                for (int k = 0; k < 3; k++)
+                        wi[k] = x * a[k] + y * b[k] + z * N[k];
+                *dist = INFINITY;
+                return true;
+        }
+        default:
+                return false;
+        }
+}
+
+static void cosine_dir(const float N[3], struct rng *rng, float w[3])
+{
+        struct light_desc env = { .type = LIGHT_ENVIRONMENT };
+        float d;
+
+        light_dir(&env, NULL, N, rng, w, &d);
+}
+
+/* Unit geometric normal faced against dir. */
+static void face_normal(const float ng[3], const float dir[3], float n[3])
+{
+        float len = sqrtf(ng[0] * ng[0] + ng[1] * ng[1] + ng[2] * ng[2]);
+        float side = ng[0] * dir[0] + ng[1] * dir[1] + ng[2] * dir[2] > 0.0f ? -1.0f : 1.0f;
+
+        for (int k = 0; k < 3; k++)
+                n[k] = len > 0 ? ng[k] * side / len : 0.0f;
+}
+
+static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, const uint32_t x1, const uint32_t y1)
+{
+        const struct floor_ctx *c = w->ctx;
+        const struct render_plan *p = &c->plan;
+        struct RTCRayHit16 rh __attribute__((aligned(64)));
+        int valid[16] __attribute__((aligned(64)));
+        struct RTCIntersectContext ic;
+        unsigned n = 0;
+
+        rtcInitIntersectContext(&ic);
+        ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+        for (unsigned i = 0; i < 16; i++) {
+                uint32_t x = bx + (i & 3), y = by + (i >> 2);
+                float o[3], d[3];
+
+                valid[i] = x < x1 && y < y1 ? -1 : 0;
+                n += valid[i] != 0;
+                camera_ray(&c->cam, (float)x + 0.5f, (float)y + 0.5f, o, d);
+                rh.ray.org_x[i] = o[0];
+                rh.ray.org_y[i] = o[1];
+                rh.ray.org_z[i] = o[2];
+                rh.ray.dir_x[i] = d[0];
+                rh.ray.dir_y[i] = d[1];
+                rh.ray.dir_z[i] = d[2];
+                rh.ray.tnear[i] = 0.0f;
+                rh.ray.tfar[i] = INFINITY;
+                rh.ray.time[i] = 0.0f;
+                rh.ray.mask[i] = 0xffffffffu;
+                rh.ray.id[i] = i;
+                rh.ray.flags[i] = 0;
+                rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
+        }
+        rtcIntersect16(valid, c->s->rtc, &ic, &rh);
+        w->rays += n;
+        if (c->kind == FLOOR_SHADOW) {
+                for (uint32_t l = 0; l < c->req->light_count; l++) {
+                        struct RTCRay16 sr __attribute__((aligned(64)));
+                        int sv[16] __attribute__((aligned(64)));
+                        struct RTCIntersectContext sic;
+                        unsigned ns = 0;
+
+                        if (!p->lights[l].shadow_rays)
+                                continue;
+                        for (unsigned i = 0; i < 16; i++) {
+                                float d[3] = { rh.ray.dir_x[i], rh.ray.dir_y[i], rh.ray.dir_z[i] };
+                                float ng[3] = { rh.hit.Ng_x[i], rh.hit.Ng_y[i], rh.hit.Ng_z[i] }, N[3], P[3], wi[3];
+                                float dist, tt = rh.ray.tfar[i];
+
+                                sv[i] = 0;
+                                if (!valid[i] || rh.hit.geomID[i] == RTC_INVALID_GEOMETRY_ID)
+                                        continue;
+                                face_normal(ng, d, N);
+                                P[0] = rh.ray.org_x[i] + tt * d[0];
+                                P[1] = rh.ray.org_y[i] + tt * d[1];
+                                P[2] = rh.ray.org_z[i] + tt * d[2];
+                                if (!light_dir(&c->req->lights[l], P, N, NULL, wi, &dist) ||
+                                    !(wi[0] * N[0] + wi[1] * N[1] + wi[2] * N[2] > 0.0f))
+                                        continue;
+                                sv[i] = -1;
+                                ns++;
+                                sr.org_x[i] = P[0] + c->s->ray_eps * N[0];
+                                sr.org_y[i] = P[1] + c->s->ray_eps * N[1];
+                                sr.org_z[i] = P[2] + c->s->ray_eps * N[2];
+                                sr.dir_x[i] = wi[0];
+                                sr.dir_y[i] = wi[1];
+                                sr.dir_z[i] = wi[2];
+                                sr.tnear[i] = 0.0f;
+                                sr.tfar[i] = dist;
+                                sr.time[i] = 0.0f;
+                                sr.mask[i] = 0xffffffffu;
+                                sr.id[i] = i;
+                                sr.flags[i] = 0;
+                        }
+                        if (!ns)
+                                continue;
+                        rtcInitIntersectContext(&sic);
+                        rtcOccluded16(sv, c->s->rtc, &sic, &sr);
+                        w->rays += ns;
+                        for (unsigned i = 0; i < 16; i++)
+                                if (sv[i] && sr.tfar[i] < 0)
+                                        rh.ray.tfar[i] = -rh.ray.tfar[i];
+                }
+        }
+        for (unsigned i = 0; i < 16; i++) {
+                uint32_t x = bx + (i & 3), y = by + (i >> 2);
+
+                if (valid[i])
+                        c->t[(size_t)(y - p->y0) * p->width + (x - p->x0)] = rh.ray.tfar[i];
+        }
+}
+
+static bool trace1(const struct scene *s, const float o[3], const float d[3], float *t, float ng[3])
+{
+        struct RTCIntersectContext ic;
+        struct RTCRayHit rh;
+
+        rtcInitIntersectContext(&ic);
+        rh.ray.org_x = o[0];
+        rh.ray.org_y = o[1];
+        rh.ray.org_z = o[2];
+        rh.ray.dir_x = d[0];
+        rh.ray.dir_y = d[1];
+        rh.ray.dir_z = d[2];
+        rh.ray.tnear = 0.0f;
+        rh.ray.tfar = INFINITY;
+        rh.ray.time = 0.0f;
+        rh.ray.mask = 0xffffffffu;
+        rh.ray.id = 0;
+        rh.ray.flags = 0;
+        rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+        rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+        rtcIntersect1(s->rtc, &ic, &rh);
+        *t = rh.ray.tfar;
+        ng[0] = rh.hit.Ng_x;
+        ng[1] = rh.hit.Ng_y;
+        ng[2] = rh.hit.Ng_z;
+        return rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
+}
+
+static bool occluded1(const struct scene *s, const float o[3], const float d[3], float tfar)
+{
+        struct RTCIntersectContext ic;
+        struct RTCRay r;
+
+        rtcInitIntersectContext(&ic);
+        r.org_x = o[0];
+        r.org_y = o[1];
+        r.org_z = o[2];
+        r.dir_x = d[0];
+        r.dir_y = d[1];
+        r.dir_z = d[2];
+        r.tnear = 0.0f;
+        r.tfar = tfar;
+        r.time = 0.0f;
+        r.mask = 0xffffffffu;
+        r.id = 0;
+        r.flags = 0;
+        rtcOccluded1(s->rtc, &ic, &r);
+        return r.tfar < 0.0f;
+}
+
+static void pixel_path(struct floor_worker *w, uint32_t x, uint32_t y)
+{
+        const struct floor_ctx *c = w->ctx;
+        const struct render_plan *p = &c->plan;
+        float first_t = 0.0f;
+
+        for (uint32_t s = 0; s < p->spp; s++) {
+                struct rng rng = rng_for(c->req->seed, (uint64_t)y * p->full_width + x, s);
+                float o[3], d[3], jx = p->spp > 1 ? rng_next(&rng) : 0.5f, jy = p->spp > 1 ? rng_next(&rng) : 0.5f;
+
+                camera_ray(&c->cam, (float)x + jx, (float)y + jy, o, d);
+                for (uint32_t depth = 0; depth < p->max_depth; depth++) {
+                        float t, ng[3], N[3], P[3], wi[3], dist;
+
+                        w->rays++;
+                        if (!trace1(c->s, o, d, &t, ng))
+                                break;
+                        if (depth == 0 && s == 0)
+                                first_t = t;
+                        face_normal(ng, d, N);
+                        for (int k = 0; k < 3; k++) {
+                                P[k] = o[k] + t * d[k];
+                                o[k] = P[k] + c->s->ray_eps * N[k];
+                        }
+                        for (uint32_t l = 0; l < c->req->light_count; l++) {
+                                if (!p->lights[l].shadow_rays ||
+                                    !light_dir(&c->req->lights[l], P, N, &rng, wi, &dist) ||
+                                    !(wi[0] * N[0] + wi[1] * N[1] + wi[2] * N[2] > 0.0f))
+                                        continue;
+                                w->rays++;
+                                first_t += occluded1(c->s, o, wi, dist) ? 0.0f : 1e-30f;
+                        }
+                        cosine_dir(N, &rng, d);
+                        if (depth + 1 == p->max_depth && p->mis_lights) {
+                                w->rays++;
+                                first_t += trace1(c->s, o, d, &t, ng) ? 1e-30f : 0.0f;
+                        }
+                }
+        }
+        c->t[(size_t)(y - p->y0) * p->width + (x - p->x0)] = first_t;
+}
+
+static void *floor_worker_main(void *arg)
+{
+        struct floor_worker *w = arg;
+        struct floor_ctx *c = w->ctx;
+        const struct render_plan *p = &c->plan;
+        unsigned int csr = _mm_getcsr();
+
+        _MM_SET_FLUSH_ZERO_MODE(_MM_FLUSH_ZERO_ON);
+        _MM_SET_DENORMALS_ZERO_MODE(_MM_DENORMALS_ZERO_ON);
+        for (;;) {
+                uint32_t i = atomic_fetch_add(&c->next, 1), x0, y0, x1, y1;
+
+                if (i >= p->tiles)
+                        break;
+                x0 = p->x0 + i % c->tiles_x * p->tile_size;
+                y0 = p->y0 + i / c->tiles_x * p->tile_size;
+                x1 = x0 + p->tile_size < p->x0 + p->width ? x0 + p->tile_size : p->x0 + p->width;
+                y1 = y0 + p->tile_size < p->y0 + p->height ? y0 + p->tile_size : p->y0 + p->height;
+                for (uint32_t by = y0; by < y1; by += 4)
+                        for (uint32_t bx = x0; bx < x1; bx += 4) {
+                                if (c->kind != FLOOR_PATH) {
+                                        block_primary(w, bx, by, x1, y1);
+                                        continue;
+                                }
+                                for (uint32_t k = 0; k < 16; k++)
+                                        if (bx + (k & 3) < x1 && by + (k >> 2) < y1)
+                                                pixel_path(w, bx + (k & 3), by + (k >> 2));
+                        }
+        }
+        _mm_setcsr(csr);
+        return NULL;
+}
+
+int floor_run(const struct scene *s, const struct render_request *req, enum floor_kind kind,
+              struct floor_result *ret)
+{
+        struct floor_ctx *c = calloc(1, sizeof(*c));
+        struct floor_worker *w;
+        struct core_error err;
+        double t0, t1;
+        int r = -1;
+
+        if (!c)
+                return -1;
+        if (render_plan_build(s, req, &c->plan, &err) < 0 || camera_init(&req->camera, &req->limits, &c->cam, &err) < 0)
+                goto out;
+        c->s = s;
+        c->req = req;
+        c->kind = kind;
+        c->tiles_x = (c->plan.width + c->plan.tile_size - 1) / c->plan.tile_size;
+        atomic_init(&c->next, 0);
+        w = calloc(c->plan.threads, sizeof(*w));
+        if (!w)
+                goto out;
+        t0 = now_s();
+        c->t = calloc((size_t)c->plan.width * c->plan.height, sizeof(float));
+        for (uint32_t i = 0; i < c->plan.threads; i++)
+                w[i].ctx = c;
+        for (uint32_t i = 1; i < c->plan.threads; i++)
+                w[i].started = pthread_create(&w[i].th, NULL, floor_worker_main, &w[i]) == 0;
+        floor_worker_main(&w[0]);
+        ret->rays = w[0].rays;
+        for (uint32_t i = 1; i < c->plan.threads; i++) {
+                if (w[i].started)
+                        pthread_join(w[i].th, NULL);
+                ret->rays += w[i].rays;
+        }
+        t1 = now_s();
+        ret->seconds = t1 - t0;
+        ret->threads = c->plan.threads;
+        free(c->t);
+        free(w);
+        r = 0;
+out:
+        free(c);
+        return r;
+}
