@@ -254,12 +254,9 @@ static const struct option common_options[] = {
 
 static int parse_timeout(struct opts *o, const char *arg)
 {
-        char *end;
-        long v;
+        uint64_t v;
 
-        errno = 0;
-        v = strtol(arg, &end, 10);
-        if (errno || *end || v < 1 || v > 86400000) {
+        if (arg_uint(arg, 1, 86400000, &v) < 0) {
                 say_error(o, NULL, "--timeout: must be 1..86400000 milliseconds, got \"%s\"", arg);
                 return -1;
         }

@@ -3,6 +3,7 @@
 #define BRDFCTL_BRDFCTL_H
 
 #include <stdbool.h>
+#include <stdint.h>
 #include <stdio.h>
 
 #include <json-c/json.h>
@@ -47,6 +48,13 @@ int cmd_batch(struct opts *o, int argc, char **argv);
 struct option;
 int common_getopt(struct opts *o, int argc, char **argv, const char *shortopts,
                   const struct option *own, int *ret_exit);
+
+/* Numeric command-line values, checked before any work (exit 2 on a bad
+ * one): arg_uint takes decimal digits only (no sign, no blanks, which
+ * strtoul would skip or wrap: " -1" is ULONG_MAX) in lo..hi; arg_double a
+ * finite number in lo..hi (strtod reads "nan"). 0 or -EINVAL. */
+int arg_uint(const char *arg, uint64_t lo, uint64_t hi, uint64_t *ret);
+int arg_double(const char *arg, double lo, double hi, double *ret);
 
 /* "brdfctl: render: " + message to stderr (red when colour is on). */
 void say_error(const struct opts *o, const char *cmd, const char *fmt, ...)

@@ -455,7 +455,7 @@ int cmd_batch(struct opts *o, int argc, char **argv)
         };
         struct batch b = { .o = o, .lock = PTHREAD_MUTEX_INITIALIZER };
         int ex = EXIT_OK, c, parallel = 2;
-        char *dir, *slash, *end;
+        char *dir, *slash;
         FILE *f;
 
         while ((c = common_getopt(o, argc, argv, "j:f", own, &ex)) != -1) {
@@ -466,9 +466,9 @@ int cmd_batch(struct opts *o, int argc, char **argv)
                 if (c == 'f') {
                         b.force = true;
                 } else if (c == 'j') {
-                        long v = strtol(optarg, &end, 10);
+                        uint64_t v;
 
-                        if (*end || end == optarg || v < 1 || v > BATCH_MAX_PARALLEL) {
+                        if (arg_uint(optarg, 1, BATCH_MAX_PARALLEL, &v) < 0) {
                                 say_error(o, "batch", "-j: must be 1..%d, got \"%s\"", BATCH_MAX_PARALLEL, optarg);
                                 return EXIT_USAGE;
                         }

@@ -218,15 +218,12 @@ int cmd_cancel(struct opts *o, int argc, char **argv)
                 "daemon knew the id (exit 0) or not (exit 1). To stop a render started by\n"
                 "brdfctl, interrupt that brdfctl (Ctrl-C): it cancels its render.\n";
         struct brdfc_conn *c;
-        unsigned long long id;
-        char *end;
+        uint64_t id;
         int ex = simple_options(o, argc, argv, usage, 1), found = 0;
 
         if (ex >= 0)
                 return ex;
-        errno = 0;
-        id = strtoull(argv[optind], &end, 10);
-        if (errno || *end || argv[optind][0] == '-' || !argv[optind][0]) {
+        if (arg_uint(argv[optind], 0, UINT64_MAX, &id) < 0) {
                 say_error(o, "cancel", "REQUEST_ID: must be a non-negative integer, got \"%s\"", argv[optind]);
                 return EXIT_USAGE;
         }
@@ -247,7 +244,7 @@ int cmd_cancel(struct opts *o, int argc, char **argv)
                 json_object_object_add(j, "found", json_object_new_boolean(found));
                 print_json(j);
         } else if (!found) {
-                say_error(o, "cancel", "request %llu: not found on this connection", id);
+                say_error(o, "cancel", "request %llu: not found on this connection", (unsigned long long)id);
         }
         brdfc_close(c);
         return found ? EXIT_OK : EXIT_FAILED;

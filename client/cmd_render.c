@@ -67,12 +67,13 @@ int cmd_render(struct opts *o, int argc, char **argv)
                 "                         SCENE.exr in the current directory)\n"
                 "      --png FILE.png     also a tone-mapped sRGB preview\n"
                 "  -p, --preview          the preview beside the EXR (same name, .png)\n"
-                "      --exposure STOPS   preview exposure (default 0)\n"
+                "      --exposure STOPS   preview exposure in -32..32 (default 0)\n"
                 "      --spp N            samples per pixel (overrides the scene)\n"
                 "      --size WxH         image size (overrides the scene)\n"
                 "      --evaluator NAME   cos^n evaluator (brdfctl models lists them)\n"
                 "      --normalization NAME\n"
-                "      --seed N\n"
+                "      --seed N           0..2^63-1\n"
+                "Numeric values are checked before any work (exit 2).\n"
                 "  --json, --socket PATH, --timeout MS, --no-progress: see brdfctl --help\n";
         struct render_args a;
         int ex = EXIT_OK, c;

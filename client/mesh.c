@@ -332,6 +332,13 @@ static int off_check(const char *path, const char *name, struct core_error *err)
 
                         p = end;
                         ix = strtoul(p, &end, 10);
+                        /* strtoul takes "-1" as ULONG_MAX: name the sign. */
+                        if (end != p && p[strspn(p, " \t")] == '-') {
+                                r = core_error_set(err, -EINVAL, "%s: face %llu: index %.*s is negative",
+                                                   name, (unsigned long long)t,
+                                                   (int)(end - p - strspn(p, " \t")), p + strspn(p, " \t"));
+                                break;
+                        }
                         if (end != p && ix >= nv)
                                 r = core_error_set(err, -EINVAL, "%s: face %llu: index %lu out of range (%llu vertices)",
                                                    name, (unsigned long long)t, ix, (unsigned long long)nv);

@@ -2,6 +2,7 @@
 
 #include <errno.h>
 #include <getopt.h>
+#include <math.h>
 #include <stdarg.h>
 #include <stdlib.h>
 #include <string.h>
@@ -27,15 +28,42 @@ void render_args_init(struct render_args *a)
         memset(a, 0, sizeof(*a));
 }
 
+int arg_uint(const char *arg, uint64_t lo, uint64_t hi, uint64_t *ret)
+{
+        unsigned long long v;
+        char *end;
+
+        if (!arg[0] || strspn(arg, "0123456789") != strlen(arg))
+                return -EINVAL;
+        errno = 0;
+        v = strtoull(arg, &end, 10);
+        if (errno || *end || v < lo || v > hi)
+                return -EINVAL;
+        *ret = v;
+        return 0;
+}
+
+int arg_double(const char *arg, double lo, double hi, double *ret)
+{
+        char *end;
+        double v;
+
+        errno = 0;
+        v = strtod(arg, &end);
+        /* !(v >= lo && v <= hi) is also true for NaN; ERANGE is overflow
+         * (an underflow to 0 or a denormal is a fine small number). */
+        if (end == arg || *end || !isfinite(v) || !(v >= lo && v <= hi) || (errno == ERANGE && fabs(v) > 1))
+                return -EINVAL;
+        *ret = v;
+        return 0;
+}
+
 static int parse_u32(const struct opts *o, const char *cmd, const char *what, const char *arg,
                      uint32_t lo, uint32_t hi, uint32_t *ret)
 {
-        char *end;
-        unsigned long v;
+        uint64_t v;
 
-        errno = 0;
-        v = strtoul(arg, &end, 10);
-        if (errno || end == arg || *end || arg[0] == '-' || v < lo || v > hi) {
+        if (arg_uint(arg, lo, hi, &v) < 0) {
                 say_error(o, cmd, "%s: must be an integer in %u..%u, got \"%s\"", what, lo, hi, arg);
                 return -1;
         }
@@ -45,8 +73,6 @@ static int parse_u32(const struct opts *o, const char *cmd, const char *what, co
 
 int render_option(const struct opts *o, const char *cmd, struct render_args *a, int c, const char *arg)
 {
-        char *end;
-
         switch (c) {
         case 'o':
                 a->out = arg;
@@ -58,9 +84,7 @@ int render_option(const struct opts *o, const char *cmd, struct render_args *a, 
                 a->preview = true;
                 return 1;
         case OPT_EXPOSURE:
-                errno = 0;
-                a->exposure = strtod(arg, &end);
-                if (errno || end == arg || *end || a->exposure < -32 || a->exposure > 32) {
+                if (arg_double(arg, -32, 32, &a->exposure) < 0) {
                         say_error(o, cmd, "--exposure: must be a number of stops in -32..32, got \"%s\"", arg);
                         return -1;
                 }
@@ -89,10 +113,10 @@ int render_option(const struct opts *o, const char *cmd, struct render_args *a, 
                 a->normalization = arg;
                 return 1;
         case OPT_SEED:
-                errno = 0;
-                a->seed = strtoull(arg, &end, 10);
-                if (errno || end == arg || *end || arg[0] == '-') {
-                        say_error(o, cmd, "--seed: must be a non-negative integer, got \"%s\"", arg);
+                /* The scene file's range (integrator.seed). */
+                if (arg_uint(arg, 0, INT64_MAX, &a->seed) < 0) {
+                        say_error(o, cmd, "--seed: must be an integer in 0..%lld, got \"%s\"",
+                                  (long long)INT64_MAX, arg);
                         return -1;
                 }
                 a->seed_set = true;

@@ -14,7 +14,9 @@
 
 #include <json-c/json.h>
 
+#include "jsonstrict.h"
 #include "mesh.h"
+#include "validate.h"
 
 #define PATH_BUF 128
 
@@ -57,6 +59,10 @@ static void join(char *buf, size_t size, const char *path, const char *key)
 {
         pathf(buf, size, "%s%s%s", path, path[0] ? "." : "", key);
 }
+
+/* Numbers in messages: shortest round-trip (proto/validate.h), so that
+ * 1000000.0001 against a limit of 1e6 shows the difference. */
+#define num lim_num
 
 static const char *type_name(const struct json_object *o)
 {
@@ -136,9 +142,10 @@ static int get_number(struct ctx *x, struct json_object *obj, const char *path, 
         if (r < 0)
                 return r;
         if (lo_open ? !(d > lo) : !(d >= lo))
-                return fail(x, p, -EINVAL, "must be %s %g, got %g", lo_open ? ">" : ">=", lo, d);
+                return fail(x, p, -EINVAL, "must be %s %s, got %s", lo_open ? ">" : ">=", num(lo).s,
+                            num(d).s);
         if (d > hi)
-                return fail(x, p, -EINVAL, "must be <= %g, got %g", hi, d);
+                return fail(x, p, -EINVAL, "must be <= %s, got %s", num(hi).s, num(d).s);
         *ret = d;
         return 0;
 }
@@ -149,17 +156,24 @@ static int get_uint(struct ctx *x, struct json_object *obj, const char *path, co
         struct json_object *o;
         char p[PATH_BUF];
         int64_t v;
+        uint64_t u;
 
         if (!json_object_object_get_ex(obj, key, &o))
                 return 0;
         join(p, sizeof(p), path, key);
         if (!json_object_is_type(o, json_type_int))
                 return fail(x, p, -EINVAL, "must be an integer, got %s", type_name(o));
+        /* json-c keeps integers above INT64_MAX as uint64 (get_int64 would
+         * clamp 2^63 to 2^63-1); beyond 64 bits json_strict_check refused. */
         v = json_object_get_int64(o);
-        if (v < 0 || (uint64_t)v < lo || (uint64_t)v > hi)
+        u = v < 0 ? 0 : json_object_get_uint64(o);
+        if (v < 0)
                 return fail(x, p, -EINVAL, "must be in %llu..%llu, got %lld", (unsigned long long)lo,
                             (unsigned long long)hi, (long long)v);
-        *ret = (uint64_t)v;
+        if (u < lo || u > hi)
+                return fail(x, p, -EINVAL, "must be in %llu..%llu, got %llu", (unsigned long long)lo,
+                            (unsigned long long)hi, (unsigned long long)u);
+        *ret = u;
         return 0;
 }
 
@@ -221,9 +235,10 @@ static int get_path(struct ctx *x, struct json_object *obj, const char *path, co
         return 0;
 }
 
-/* [x, y, z]; with allow_scalar a single number means all three (colours). */
-static int get_vec3(struct ctx *x, struct json_object *obj, const char *path, const char *key,
-                    bool allow_scalar, double lo, double out[3], bool *ret_present)
+/* [x, y, z]; with allow_scalar a single number means all three (colours);
+ * |each| <= max. */
+static int get_vec3_max(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                        bool allow_scalar, double lo, double max, double out[3], bool *ret_present)
 {
         struct json_object *o;
         char p[PATH_BUF], pe[PATH_BUF + 8];
@@ -250,16 +265,46 @@ static int get_vec3(struct ctx *x, struct json_object *obj, const char *path, co
                 }
         }
         for (int i = 0; i < 3; i++) {
+                if (fabs(v[i]) > max)
+                        return fail(x, p, -EINVAL, "|%s| exceeds %s%s", num(v[i]).s, num(max).s,
+                                    max == SCENE_MAX_COORD ? " (brdfd's max_abs_coordinate)" : "");
                 if (v[i] < lo)
-                        return fail(x, p, -EINVAL, "must be >= %g, got %g", lo, v[i]);
-                if (fabs(v[i]) > SCENE_MAX_COORD)
-                        return fail(x, p, -EINVAL, "|%g| exceeds %g", v[i], SCENE_MAX_COORD);
+                        return fail(x, p, -EINVAL, "must be >= %s, got %s", num(lo).s, num(v[i]).s);
         }
         memcpy(out, v, sizeof(v));
         if (ret_present)
                 *ret_present = true;
         return 0;
 }
+
+/* Positions, directions, scale factors: within brdfd's coordinate bound. */
+static int get_vec3(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                    bool allow_scalar, double lo, double out[3], bool *ret_present)
+{
+        return get_vec3_max(x, obj, path, key, allow_scalar, lo, SCENE_MAX_COORD, out, ret_present);
+}
+
+/* Colours, intensities, radiance: >= 0, a number for grey. */
+static int get_color(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                     double out[3])
+{
+        return get_vec3_max(x, obj, path, key, true, 0.0, SCENE_MAX_VALUE, out, NULL);
+}
+
+/* A shared check's verdict (proto/validate.h) under the JSON path. */
+static int check_shared(struct ctx *x, int r, const char *path, const char *key, const char *why)
+{
+        char p[PATH_BUF];
+
+        if (r == 0)
+                return 0;
+        if (key)
+                join(p, sizeof(p), path, key);
+        return fail(x, key ? p : path, r, "%s", why);
+}
+
+static int get_bool(struct ctx *x, struct json_object *obj, const char *path, const char *key,
+                    bool *ret);
 
 /* --- materials ---------------------------------------------------------------- */
 
@@ -281,11 +326,11 @@ static int parse_material(struct ctx *x, struct json_object *o, const char *path
         if (r == 0)
                 r = get_number(x, o, path, "n", 0.0, SCENE_N_MAX, true, &m->n);
         if (r == 0)
-                r = get_vec3(x, o, path, "kd", true, 0.0, m->kd, NULL);
+                r = get_color(x, o, path, "kd", m->kd);
         if (r == 0)
-                r = get_vec3(x, o, path, "ks", true, 0.0, m->ks, NULL);
+                r = get_color(x, o, path, "ks", m->ks);
         if (r == 0)
-                r = get_vec3(x, o, path, "ka", true, 0.0, m->ka, NULL);
+                r = get_color(x, o, path, "ka", m->ka);
         if (r < 0)
                 return r;
         *ret_name = strdup(name);
@@ -310,8 +355,8 @@ static int check_energy(struct ctx *x)
 
                                 pathf(p, sizeof(p), "materials[%u]", i);
                                 return fail(x, p, -EINVAL,
-                                            "kd + ks = %g in channel %d exceeds 1 (the surface would reflect more than it receives; use normalization \"none\" for the classic model)",
-                                            s, k);
+                                            "kd + ks = %s in channel %d exceeds 1 (the surface would reflect more than it receives; use normalization \"none\" for the classic model)",
+                                            num(s).s, k);
                         }
                 }
         return 0;
@@ -533,6 +578,26 @@ static void apply_placement(struct brdfc_mesh *m, const struct placement *pl)
         mesh_transform(m, A, t);
 }
 
+/* What the daemon would refuse or drop, named by file: a coordinate beyond
+ * max_abs_coordinate after placement, or only zero-area triangles (the
+ * daemon drops those, and the mesh would draw nothing). */
+static int check_placed_mesh(struct ctx *x, const struct brdfc_mesh *m, const char *p, const char *file)
+{
+        char why[160];
+        uint32_t kept = 0;
+
+        for (size_t k = 0; k < 3 * (size_t)m->n_vertices; k++)
+                if (lim_check_coordinate(m->positions[k], why, sizeof(why)) < 0)
+                        return fail(x, p, -E2BIG, "%s: after placement, vertex %zu: %s", file, k / 3, why);
+        for (uint32_t t = 0; t < m->n_triangles && !kept; t++)
+                kept += !lim_triangle_degenerate(m->positions, m->indices + 3 * (size_t)t);
+        if (!kept)
+                return fail(x, p, -EINVAL,
+                            "%s: all %u triangles are degenerate (zero area) after placement: brdfd drops them, nothing would be drawn",
+                            file, m->n_triangles);
+        return 0;
+}
+
 static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, uint32_t i)
 {
         static const char *const keys[] = { "path", "material", "center", "fit", "scale",
@@ -543,6 +608,7 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
         struct placement pl;
         char p[PATH_BUF];
         uint32_t mat = 0;
+        bool smooth = false;
         int r;
 
         r = want_object(x, o, path);
@@ -556,6 +622,8 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
                 r = get_material_ref(x, o, path, &mat);
         if (r == 0)
                 r = parse_placement(x, o, path, &pl);
+        if (r == 0)
+                r = get_bool(x, o, path, "smooth", &smooth);
         if (r < 0)
                 return r;
         join(p, sizeof(p), path, "path");
@@ -564,9 +632,7 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
                 return fail(x, p, r, "%s", merr.msg);
         sf->scene.n_meshes = i + 1;
         m->material = mat;
-        struct json_object *smooth;
-        if (json_object_object_get_ex(o, "smooth", &smooth) && json_object_is_type(smooth, json_type_boolean) &&
-            json_object_get_boolean(smooth)) {
+        if (smooth) {
                 /* Replace the file's normals by smooth ones (an STL has
                  * only facet normals, which shade it faceted). */
                 r = mesh_smooth_normals(m, &merr);
@@ -575,7 +641,9 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
         }
         apply_placement(m, &pl);
         r = mesh_validate(m, sf->mesh_paths[i], &merr);
-        return r < 0 ? fail(x, p, r, "after transform: %s", merr.msg) : 0;
+        if (r < 0)
+                return fail(x, p, r, "after transform: %s", merr.msg);
+        return check_placed_mesh(x, m, p, sf->mesh_paths[i]);
 }
 
 static int parse_meshes(struct ctx *x, struct json_object *root)
@@ -637,6 +705,11 @@ static int parse_spheres(struct ctx *x, struct json_object *root)
                         r = get_vec3(x, o, p, "center", false, -SCENE_MAX_COORD, s->center, NULL);
                 if (r == 0)
                         r = get_number(x, o, p, "radius", 0.0, SCENE_MAX_COORD, true, &s->radius);
+                if (r == 0) {
+                        char why[160];
+
+                        r = check_shared(x, lim_check_radius(s->radius, why, sizeof(why)), p, "radius", why);
+                }
                 if (r == 0)
                         r = get_material_ref(x, o, p, &s->material);
                 if (r < 0)
@@ -669,7 +742,12 @@ static int parse_camera(struct ctx *x, struct json_object *root)
         if (r == 0)
                 r = get_vec3(x, o, "camera", "up", false, -SCENE_MAX_COORD, c->up, NULL);
         if (r == 0)
-                r = get_number(x, o, "camera", "fov", 0.0, 179.0, true, &c->fov_deg);
+                r = get_number(x, o, "camera", "fov", 0.0, LIM_FOV_MAX_DEG, true, &c->fov_deg);
+        if (r == 0) {
+                char why[160];
+
+                r = check_shared(x, lim_check_fov(c->fov_deg, why, sizeof(why)), "camera", "fov", why);
+        }
         if (r == 0)
                 r = get_u32(x, o, "camera", "width", 1, SCENE_MAX_SIZE, &c->width);
         if (r == 0)
@@ -677,12 +755,24 @@ static int parse_camera(struct ctx *x, struct json_object *root)
         if (r < 0)
                 return r;
         x->sf->camera_auto = !has_eye;
-        if (has_eye && x->has_look_at && c->eye[0] == c->look_at[0] && c->eye[1] == c->look_at[1] &&
-            c->eye[2] == c->look_at[2])
-                return fail(x, "camera.look_at", -EINVAL, "must differ from camera.eye");
-        if (c->up[0] == 0 && c->up[1] == 0 && c->up[2] == 0)
-                return fail(x, "camera.up", -EINVAL, "must not be the zero vector");
         return 0;
+}
+
+/* After auto-framing (which places the eye): the daemon's look-at rules,
+ * e.g. an eye straight above the target with the default up [0, 1, 0]. */
+static int check_camera(struct ctx *x)
+{
+        const struct brdfc_camera *c = &x->sf->view.camera;
+        const char *field = "";
+        char p[PATH_BUF], why[160];
+        int r = lim_check_camera(c->eye, c->look_at, c->up, &field, why, sizeof(why));
+
+        if (r == 0)
+                return 0;
+        pathf(p, sizeof(p), "camera.%s", field);
+        if (x->sf->camera_auto && strcmp(field, "up") == 0)
+                return fail(x, p, r, "%s (the eye was placed by auto-framing: give camera.eye)", why);
+        return fail(x, p, r, "%s", why);
 }
 
 /* Keys per light type: a key the type does not use ("inner_deg" on a
@@ -744,6 +834,18 @@ static int need_vec3(struct ctx *x, struct json_object *o, const char *path, con
         return 0;
 }
 
+/* A light direction the daemon normalizes in float. */
+static int need_direction(struct ctx *x, struct json_object *o, const char *path, const char *why,
+                          double out[3])
+{
+        char msg[160];
+        int r = need_vec3(x, o, path, "direction", true, why, out);
+
+        if (r == 0)
+                r = check_shared(x, lim_check_direction(out, msg, sizeof(msg)), path, "direction", msg);
+        return r;
+}
+
 /* Rect and environment lights emit radiance: the key says so, "intensity"
  * is accepted as its synonym (one light, one brightness, so not both). */
 static int get_brightness(struct ctx *x, struct json_object *o, const char *path, double out[3])
@@ -755,7 +857,7 @@ static int get_brightness(struct ctx *x, struct json_object *o, const char *path
                 join(p, sizeof(p), path, "intensity");
                 return fail(x, p, -EINVAL, "give either radiance or intensity, not both");
         }
-        return get_vec3(x, o, path, radiance ? "radiance" : "intensity", true, 0.0, out, NULL);
+        return get_color(x, o, path, radiance ? "radiance" : "intensity", out);
 }
 
 /* Cone half-angles: 0 <= inner <= outer < 90 (the render core's range; a
@@ -769,7 +871,7 @@ static int parse_spot(struct ctx *x, struct json_object *o, const char *path, st
 
         r = need_vec3(x, o, path, "position", false, "a spot light needs a position", l->position);
         if (r == 0)
-                r = need_vec3(x, o, path, "direction", true, "a spot light needs a direction", l->direction);
+                r = need_direction(x, o, path, "a spot light needs a direction", l->direction);
         join(p, sizeof(p), path, "outer_deg");
         if (r == 0 && !json_object_object_get_ex(o, "outer_deg", &v))
                 return fail(x, p, -EINVAL, "missing (a spot light needs its cone half-angle)");
@@ -786,21 +888,25 @@ static int parse_spot(struct ctx *x, struct json_object *o, const char *path, st
                 if (r < 0)
                         return r;
                 if (!(l->spot_inner_deg >= 0 && l->spot_inner_deg < 90))
-                        return fail(x, pi, -EINVAL, "must be in [0, 90), got %g", l->spot_inner_deg);
+                        return fail(x, pi, -EINVAL, "must be in [0, 90), got %s", num(l->spot_inner_deg).s);
         }
         if (!(l->spot_outer_deg >= l->spot_inner_deg && l->spot_outer_deg < 90))
-                return fail(x, p, -EINVAL, "must be in [inner_deg, 90), got %g (inner_deg %g)",
-                            l->spot_outer_deg, l->spot_inner_deg);
-        return 0;
+                return fail(x, p, -EINVAL, "must be in [inner_deg, 90), got %s (inner_deg %s)",
+                            num(l->spot_outer_deg).s, num(l->spot_inner_deg).s);
+        /* In float, as the daemon sees them: 89.99999999 is 90. */
+        const char *field = "";
+        char why[160];
+
+        r = lim_check_spot(l->spot_inner_deg, l->spot_outer_deg, &field, why, sizeof(why));
+        return check_shared(x, r, path, strcmp(field, "inner") == 0 ? "inner_deg" : "outer_deg", why);
 }
 
 /* One-sided: it emits towards u x v, so parallel edges (zero area) are
  * an error here rather than a black light. */
 static int parse_rect(struct ctx *x, struct json_object *o, const char *path, struct brdfc_light *l)
 {
-        const double *u = l->rect_u, *v = l->rect_v;
-        double n[3];
-        char p[PATH_BUF];
+        const char *field = "";
+        char why[160];
         int r;
 
         r = need_vec3(x, o, path, "corner", false, "a rect light needs a corner", l->position);
@@ -810,13 +916,9 @@ static int parse_rect(struct ctx *x, struct json_object *o, const char *path, st
                 r = need_vec3(x, o, path, "v", true, "an edge from the corner", l->rect_v);
         if (r < 0)
                 return r;
-        n[0] = u[1] * v[2] - u[2] * v[1];
-        n[1] = u[2] * v[0] - u[0] * v[2];
-        n[2] = u[0] * v[1] - u[1] * v[0];
-        join(p, sizeof(p), path, "v");
-        if (is_zero3(n))
-                return fail(x, p, -EINVAL, "parallel to u (the rectangle has no area)");
-        return 0;
+        /* Parallel edges, or an area that is 0 in float (tiny edges). */
+        r = lim_check_rect(l->rect_u, l->rect_v, &field, why, sizeof(why));
+        return check_shared(x, r, path, field, why);
 }
 
 static bool key_in(const char *const *list, const char *key)
@@ -883,8 +985,7 @@ static int parse_light(struct ctx *x, struct json_object *o, const char *path, s
                 r = need_vec3(x, o, path, "position", false, "a point light needs a position", l->position);
                 break;
         case BRDFC_LIGHT_DIRECTIONAL:
-                r = need_vec3(x, o, path, "direction", true, "a directional light needs a direction",
-                              l->direction);
+                r = need_direction(x, o, path, "a directional light needs a direction", l->direction);
                 break;
         case BRDFC_LIGHT_SPOT:
                 r = parse_spot(x, o, path, l);
@@ -899,7 +1000,7 @@ static int parse_light(struct ctx *x, struct json_object *o, const char *path, s
                 return r;
         if (k->type == BRDFC_LIGHT_RECT || k->type == BRDFC_LIGHT_ENVIRONMENT)
                 return get_brightness(x, o, path, l->intensity);
-        return get_vec3(x, o, path, "intensity", true, 0.0, l->intensity, NULL);
+        return get_color(x, o, path, "intensity", l->intensity);
 }
 
 static int parse_lights(struct ctx *x, struct json_object *root)
@@ -1150,7 +1251,7 @@ static int parse_root(struct ctx *x, struct json_object *root)
         if (r == 0)
                 r = parse_lights(x, root);
         if (r == 0)
-                r = get_vec3(x, root, "", "ambient", true, 0.0, sf->view.ambient, NULL);
+                r = get_color(x, root, "", "ambient", sf->view.ambient);
         if (r == 0)
                 r = parse_integrator(x, root);
         if (r == 0)
@@ -1163,6 +1264,9 @@ static int parse_root(struct ctx *x, struct json_object *root)
                 return fail(x, "", -EINVAL, "no geometry: give at least one of meshes or spheres");
         if (sf->camera_auto)
                 frame_camera(x);
+        r = check_camera(x);
+        if (r < 0)
+                return r;
         if (!x->has_lights)
                 return default_light(x);
         return 0;
@@ -1217,6 +1321,13 @@ static int parse_json(struct ctx *x, const char *text, size_t len, struct json_o
                         return core_error_set(x->err, -EINVAL, "%s:%u:%u: data after the end of the JSON document",
                                               x->file, line, col);
                 }
+        /* What json-c lets through: duplicate keys, "32.", 2^64. */
+        int r = json_strict_check(text, end, x->file, x->err);
+
+        if (r < 0) {
+                json_object_put(root);
+                return r;
+        }
         *ret = root;
         return 0;
 }

@@ -15,9 +15,12 @@
 
 #include "brdfclient.h"
 #include "error.h"
+#include "validate.h"
 
-/* Limits on what a scene file may ask for (the daemon has its own, usually
- * smaller, and names them in its errors). */
+/* Limits on what a scene file may ask for. The daemon's fixed limits and
+ * rules come from proto/validate.h (the same code brdfd runs), its
+ * configurable ones from HelloReply (scene_file_check_caps), so a scene
+ * brdfd would refuse is refused here, before any upload. */
 #define SCENE_FILE_MAX_BYTES (16u << 20)
 /* A scene file that is a pipe or FIFO must reach its end within this. */
 #define SCENE_PIPE_TIME_LIMIT_MS 30000u
@@ -30,7 +33,8 @@
 #define SCENE_MAX_SPP (1u << 20)
 #define SCENE_MAX_DEPTH_BOUNCES 1024u
 #define SCENE_N_MAX 1e6
-#define SCENE_MAX_COORD 1e9
+#define SCENE_MAX_COORD LIM_MAX_ABS_COORDINATE /* positions, after placement too */
+#define SCENE_MAX_VALUE 1e9 /* colours, intensities, radiance */
 
 struct scene_file {
         char *name;     /* the path as given, for messages */

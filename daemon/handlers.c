@@ -74,10 +74,13 @@ static void handle_hello(struct conn *c, uint64_t id, const Brdfd__V1__Hello *h)
                 layers[i] = (char *)image_layer_name((enum image_layer)i);
         r.layers = layers;
         r.n_layers = IMAGE_LAYER_COUNT;
+        /* Only what this OpenEXRCore can write (no DWA in 3.1): a client
+         * checks a scene's compression against this list before upload. */
+        r.n_compressions = 0;
         for (int i = 0; i < EXR_OUT_COMPRESSION_COUNT; i++)
-                comps[i] = (char *)exr_out_compression_name((enum exr_out_compression)i);
+                if (exr_out_compression_supported((enum exr_out_compression)i))
+                        comps[r.n_compressions++] = (char *)exr_out_compression_name((enum exr_out_compression)i);
         r.compressions = comps;
-        r.n_compressions = EXR_OUT_COMPRESSION_COUNT;
         lim.max_frame_bytes = cfg->max_frame_bytes;
         lim.max_triangles = cfg->max_triangles;
         lim.max_vertices = cfg->max_vertices;

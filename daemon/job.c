@@ -10,6 +10,7 @@
 #include "brdf.h"
 #include "exr.h"
 #include "log.h"
+#include "validate.h"
 
 #define E_LIMIT BRDFD__V1__ERROR_CODE__ERROR_LIMIT
 #define E_ARG BRDFD__V1__ERROR_CODE__ERROR_INVALID_ARGUMENT
@@ -124,10 +125,47 @@ static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderReques
         return 0;
 }
 
+static void to_double3(const float in[3], double out[3])
+{
+        for (int k = 0; k < 3; k++)
+                out[k] = in[k];
+}
+
+/* Direction, cone and rect edges by the rules brdfctl applies before
+ * upload (proto/validate.c), so the error comes before the job is queued
+ * and names the light. */
+static int check_light(const struct light_desc *d, size_t i, const char *prefix,
+                       struct upload_error *err)
+{
+        const char *f = "";
+        double a[3], b[3];
+        char why[160];
+
+        if (d->type == LIGHT_DIRECTIONAL || d->type == LIGHT_SPOT) {
+                to_double3(d->direction, a);
+                if (lim_check_direction(a, why, sizeof(why)) < 0)
+                        return upload_error_set(err, E_ARG, "render.lights.direction",
+                                    "%s.lights[%zu].direction: %s", prefix, i, why);
+        }
+        if (d->type == LIGHT_SPOT && lim_check_spot(d->spot_inner_deg, d->spot_outer_deg, &f, why, sizeof(why)) < 0)
+                return upload_error_set(err, E_ARG, "render.lights.spot_inner_deg",
+                            "%s.lights[%zu].spot_%s_deg: %s", prefix, i, f, why);
+        if (d->type == LIGHT_RECT) {
+                to_double3(d->rect_u, a);
+                to_double3(d->rect_v, b);
+                if (lim_check_rect(a, b, &f, why, sizeof(why)) < 0)
+                        return upload_error_set(err, E_ARG, "render.lights.rect_u",
+                                    "%s.lights[%zu].rect_%s: %s", prefix, i, f, why);
+        }
+        return 0;
+}
+
 static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *rr,
                           const char *prefix, const struct brdfd_config *cfg,
                           struct upload_error *err)
 {
+        int r2;
+
         if (rr->n_lights > cfg->max_lights)
                 return upload_error_set(err, E_LIMIT, "max_lights",
                             "%s.lights: %zu lights exceed max_lights = %u", prefix, rr->n_lights,
@@ -163,8 +201,8 @@ static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *
                 if (!isfinite(l->spot_inner_deg) || !isfinite(l->spot_outer_deg))
                         return upload_error_set(err, E_ARG, "render.lights.spot_inner_deg",
                                     "%s.lights[%zu].spot_inner_deg/spot_outer_deg: not finite", prefix, i);
-                /* Ranges (inner <= outer < 90, non-degenerate rect) are
-                 * checked by the render core, which names the field. */
+                /* Ranges (inner <= outer < 90, non-degenerate rect):
+                 * check_light below, the same rules as the render core. */
                 d->spot_inner_deg = (float)l->spot_inner_deg;
                 d->spot_outer_deg = (float)l->spot_outer_deg;
                 if (get_vec(l->position, d->position) < 0 || get_vec(l->direction, d->direction) < 0 ||
@@ -177,6 +215,9 @@ static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *
                         return upload_error_set(err, E_ARG, "render.lights.direction",
                                     "%s.lights[%zu].direction: required for LIGHT_DIRECTIONAL and LIGHT_SPOT",
                                     prefix, i);
+                r2 = check_light(d, i, prefix, err);
+                if (r2 < 0)
+                        return r2;
                 d->intensity = 1.0f;
                 d->casts_shadows = !l->no_shadows;
         }
@@ -189,6 +230,9 @@ static int prepare_camera(struct job_render *r, const Brdfd__V1__Camera *c, cons
                           const struct brdfd_config *cfg, struct upload_error *err)
 {
         struct camera_desc *d = &r->req.camera;
+        double eye[3], at[3], up[3];
+        const char *fname = "";
+        char why[160];
 
         if (!c)
                 return upload_error_set(err, E_ARG, "render.camera", "%s.camera: required", prefix);
@@ -204,18 +248,28 @@ static int prepare_camera(struct job_render *r, const Brdfd__V1__Camera *c, cons
                 return upload_error_set(err, E_LIMIT, "max_height",
                             "%s.camera.height: %u exceeds max_height = %u", prefix, c->height,
                             cfg->max_height);
-        if (!isfinite(c->fov_deg) || c->fov_deg <= 0 || c->fov_deg >= 180)
-                return upload_error_set(err, E_ARG, "render.camera.fov_deg",
-                            "%s.camera.fov_deg: must be in (0, 180), got %g", prefix, c->fov_deg);
+        if (lim_check_fov(c->fov_deg, why, sizeof(why)) < 0)
+                return upload_error_set(err, E_ARG, "render.camera.fov_deg", "%s.camera.fov_deg: %s",
+                            prefix, why);
         d->projection = CAMERA_PINHOLE;
         d->up[0] = 0, d->up[1] = 1, d->up[2] = 0;
         if (get_vec(c->eye, d->eye) < 0 || get_vec(c->look_at, d->target) < 0 ||
             get_vec(c->up, d->up) < 0)
                 return upload_error_set(err, E_ARG, "render.camera.eye",
                             "%s.camera: eye/look_at/up must be finite", prefix);
-        if (d->eye[0] == d->target[0] && d->eye[1] == d->target[1] && d->eye[2] == d->target[2])
-                return upload_error_set(err, E_ARG, "render.camera.look_at",
-                            "%s.camera.look_at: equals eye", prefix);
+        /* The rules brdfctl applies before upload (proto/validate.c), on
+         * the values as the core will see them. */
+        for (int k = 0; k < 3; k++) {
+                eye[k] = d->eye[k];
+                at[k] = d->target[k];
+                up[k] = d->up[k];
+        }
+        if (lim_check_camera(eye, at, up, &fname, why, sizeof(why)) < 0) {
+                char field[48];
+
+                snprintf(field, sizeof(field), "render.camera.%s", fname);
+                return upload_error_set(err, E_ARG, field, "%s.camera.%s: %s", prefix, fname, why);
+        }
         d->fov_y_deg = (float)c->fov_deg;
         d->width = c->width;
         d->height = c->height;
@@ -274,10 +328,14 @@ static int prepare_output(struct job_render *r, const Brdfd__V1__Output *o, cons
         }
         r->exr.pixel = o->format == BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT ? EXR_OUT_FLOAT : EXR_OUT_HALF;
         if (o->compression && o->compression[0] &&
-            exr_out_compression_from_name(o->compression, &r->exr.compression) < 0)
+            (exr_out_compression_from_name(o->compression, &r->exr.compression) < 0 ||
+             !exr_out_compression_supported(r->exr.compression)))
                 return upload_error_set(err, E_ARG, "render.output.compression",
-                            "%s.output.compression: unknown \"%s\" (see HelloReply.compressions)",
-                            prefix, o->compression);
+                            "%s.output.compression: %s \"%s\" (see HelloReply.compressions)", prefix,
+                            exr_out_compression_from_name(o->compression, &r->exr.compression) < 0
+                                    ? "unknown"
+                                    : "not implemented by this OpenEXRCore:",
+                            o->compression);
         return 0;
 }
 

@@ -17,3 +17,13 @@ proto_dep = declare_dependency(link_with : proto_lib,
   sources : [proto_gen[1]],
   include_directories : include_directories('.'),
   dependencies : [protobufc_dep])
+
+# The fixed limits and pure validation rules shared by the render core and
+# brdfctl (validate.h): libm only, so the client checks a scene before
+# upload with the daemon's own rules. (Not limits.h: proto/ is on the
+# include path and would shadow <limits.h>.)
+validate_lib = static_library('brdfvalidate', files('validate.c'),
+  dependencies : [m_dep])
+validate_dep = declare_dependency(link_with : validate_lib,
+  include_directories : include_directories('.'),
+  dependencies : [m_dep])

@@ -2,6 +2,9 @@
 
 #include <errno.h>
 #include <math.h>
+#include <string.h>
+
+#include "validate.h"
 
 static bool finite3(const float v[3])
 {
@@ -42,7 +45,9 @@ static int check_size(const struct camera_desc *d, const struct render_limits *l
 int camera_init(const struct camera_desc *d, const struct render_limits *l, struct camera *ret,
                 struct core_error *err)
 {
-        double eye[3], fwd[3], up[3], right[3], u[3], len;
+        double eye[3], tgt[3], fwd[3], up[3], right[3], u[3], len;
+        const char *field = "";
+        char why[160];
         float aspect;
         int r = check_size(d, l, err);
 
@@ -55,26 +60,28 @@ int camera_init(const struct camera_desc *d, const struct render_limits *l, stru
                                       !finite3(d->eye) ? "eye" : !finite3(d->target) ? "target" : "up");
         for (unsigned k = 0; k < 3; k++) {
                 eye[k] = d->eye[k];
+                tgt[k] = d->target[k];
                 fwd[k] = (double)d->target[k] - d->eye[k];
                 up[k] = d->up[k];
         }
+        /* The rule brdfctl applies before upload (proto/validate.c). */
+        r = lim_check_camera(eye, tgt, up, &field, why, sizeof(why));
+        if (r < 0)
+                return core_error_set(err, r, "camera.%s: %s",
+                                      strcmp(field, "look_at") == 0 ? "target" : field, why);
         len = norm3(fwd);
-        if (!(len > 0))
-                return core_error_set(err, -EINVAL, "camera.target: equals camera.eye");
         for (unsigned k = 0; k < 3; k++)
                 fwd[k] /= len;
         cross3(fwd, up, right);
         len = norm3(right);
-        if (!(len > 1e-9 * norm3(up)) || !(norm3(up) > 0))
-                return core_error_set(err, -EINVAL, "camera.up: zero or parallel to the view direction");
         for (unsigned k = 0; k < 3; k++)
                 right[k] /= len;
         cross3(right, fwd, u);
         aspect = (float)d->width / (float)d->height;
         if (d->projection == CAMERA_PINHOLE) {
-                if (!(d->fov_y_deg > 0.0f && d->fov_y_deg < 179.0f))
-                        return core_error_set(err, -EINVAL, "camera.fov_y_deg: must be in (0, 179), got %g",
-                                              (double)d->fov_y_deg);
+                r = lim_check_fov(d->fov_y_deg, why, sizeof(why));
+                if (r < 0)
+                        return core_error_set(err, r, "camera.fov_y_deg: %s", why);
                 ret->half_h = (float)tan(0.5 * d->fov_y_deg * M_PI / 180.0);
         } else {
                 if (!(d->ortho_height > 0.0f) || !isfinite(d->ortho_height))

@@ -49,6 +49,16 @@ const char *exr_out_compression_name(enum exr_out_compression c)
         return (unsigned)c < EXR_OUT_COMPRESSION_COUNT ? compression_names[c] : "unknown";
 }
 
+bool exr_out_compression_supported(enum exr_out_compression c)
+{
+#if OPENEXR_VERSION_MAJOR > 3 || (OPENEXR_VERSION_MAJOR == 3 && OPENEXR_VERSION_MINOR >= 2)
+        return (unsigned)c < EXR_OUT_COMPRESSION_COUNT;
+#else
+        return (unsigned)c < EXR_OUT_COMPRESSION_COUNT && c != EXR_OUT_COMPRESSION_DWAA &&
+               c != EXR_OUT_COMPRESSION_DWAB;
+#endif
+}
+
 int exr_out_compression_from_name(const char *name, enum exr_out_compression *ret)
 {
         for (unsigned i = 0; name && i < EXR_OUT_COMPRESSION_COUNT; i++) {
@@ -168,7 +178,7 @@ static int check_options(const struct image *img, const struct exr_write_options
                                       (int)o->compression);
         /* OpenEXRCore 3.1 has no DWA encoder in C (EXR_ERR_FEATURE_NOT_IMPLEMENTED):
          * refuse up front instead of failing after the header. */
-        if (o->compression == EXR_OUT_COMPRESSION_DWAA || o->compression == EXR_OUT_COMPRESSION_DWAB)
+        if (!exr_out_compression_supported(o->compression))
                 return core_error_set(err, -ENOTSUP, "exr.compression: %s is not implemented by OpenEXRCore %s",
                                       compression_names[o->compression], OPENEXR_VERSION_STRING);
         if (o->attr_count > EXR_MAX_ATTRS || (o->attr_count && !o->attrs))

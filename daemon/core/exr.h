@@ -6,6 +6,7 @@
 #ifndef BRDFD_CORE_EXR_H
 #define BRDFD_CORE_EXR_H
 
+#include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -69,6 +70,10 @@ struct exr_write_options {
 void exr_write_options_default(struct exr_write_options *opts);
 
 const char *exr_out_compression_name(enum exr_out_compression c);
+/* Whether exr_encode can write c with this OpenEXRCore (3.1 has no DWA
+ * encoder): HelloReply.compressions lists only these, and a request for
+ * another is refused before it is queued. */
+bool exr_out_compression_supported(enum exr_out_compression c);
 /* "zip" -> EXR_OUT_COMPRESSION_ZIP; -EINVAL for an unknown name. */
 int exr_out_compression_from_name(const char *name, enum exr_out_compression *ret);
 

@@ -3,6 +3,7 @@
 #include <errno.h>
 
 #include "fmath.h"
+#include "validate.h"
 
 static const char *const type_names[LIGHT_TYPE_COUNT] = {
         "point", "directional", "spot", "rect", "environment",
@@ -25,15 +26,24 @@ static void cross3f(const float a[3], const float b[3], float r[3])
         r[2] = a[0] * b[1] - a[1] * b[0];
 }
 
+static void to_double3(const float in[3], double out[3])
+{
+        for (unsigned k = 0; k < 3; k++)
+                out[k] = in[k];
+}
+
 static int unit_dir(const float in[3], float out[3], const char *field, struct core_error *err)
 {
-        double len;
+        double len, v[3];
+        char why[160];
 
         if (!finite3(in))
                 return core_error_set(err, -EINVAL, "%s: not finite", field);
+        /* The rule brdfctl applies before upload (proto/validate.c). */
+        to_double3(in, v);
+        if (lim_check_direction(v, why, sizeof(why)) < 0)
+                return core_error_set(err, -EINVAL, "%s: %s", field, why);
         len = sqrt((double)in[0] * in[0] + (double)in[1] * in[1] + (double)in[2] * in[2]);
-        if (!(len > 0))
-                return core_error_set(err, -EINVAL, "%s: zero vector", field);
         for (unsigned k = 0; k < 3; k++)
                 out[k] = (float)(in[k] / len);
         return 0;
@@ -41,10 +51,11 @@ static int unit_dir(const float in[3], float out[3], const char *field, struct c
 
 static int init_spot(const struct light_desc *d, struct light *l, struct core_error *err)
 {
-        if (!(d->spot_inner_deg >= 0.0f && d->spot_inner_deg <= d->spot_outer_deg &&
-              d->spot_outer_deg < 90.0f))
-                return core_error_set(err, -EINVAL, "spot_inner_deg, spot_outer_deg: need 0 <= inner <= outer < 90, got %g, %g",
-                                      (double)d->spot_inner_deg, (double)d->spot_outer_deg);
+        const char *field = "";
+        char why[160];
+
+        if (lim_check_spot(d->spot_inner_deg, d->spot_outer_deg, &field, why, sizeof(why)) < 0)
+                return core_error_set(err, -EINVAL, "spot_%s_deg: %s", field, why);
         l->cos_inner = cosf(d->spot_inner_deg * (float)M_PI / 180.0f);
         l->cos_outer = cosf(d->spot_outer_deg * (float)M_PI / 180.0f);
         return 0;
@@ -52,10 +63,16 @@ static int init_spot(const struct light_desc *d, struct light *l, struct core_er
 
 static int init_rect(const struct light_desc *d, struct light *l, struct core_error *err)
 {
-        double len;
+        double len, u[3], v[3];
+        const char *field = "";
+        char why[160];
 
         if (!finite3(d->rect_u) || !finite3(d->rect_v))
                 return core_error_set(err, -EINVAL, "rect_%s: not finite", finite3(d->rect_u) ? "v" : "u");
+        to_double3(d->rect_u, u);
+        to_double3(d->rect_v, v);
+        if (lim_check_rect(u, v, &field, why, sizeof(why)) < 0)
+                return core_error_set(err, -EINVAL, "rect_%s: %s", field, why);
         for (unsigned k = 0; k < 3; k++) {
                 l->u[k] = d->rect_u[k];
                 l->v[k] = d->rect_v[k];

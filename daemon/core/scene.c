@@ -14,6 +14,7 @@
 #include <time.h>
 
 #include "scene_priv.h"
+#include "validate.h"
 
 /* --- device ------------------------------------------------------------------ */
 
@@ -117,7 +118,7 @@ void scene_limits_default(struct scene_limits *l)
         l->max_vertices = 20u * 1000 * 1000;
         l->max_spheres = 20u * 1000 * 1000;
         l->max_material_slot = 255;
-        l->max_abs_coordinate = 1e7;
+        l->max_abs_coordinate = LIM_MAX_ABS_COORDINATE; /* fixed: brdfctl checks it too */
         l->max_memory_bytes = 8ull << 30;
 }
 
@@ -188,29 +189,12 @@ static int check_mesh(const struct scene_mesh_desc *m, uint32_t i, const struct 
 }
 
 /* Zero-area triangles (repeated index, collinear corners) cannot be hit
- * reliably and have no normal: they are dropped. The test is relative to
- * the longest edge so it does not depend on the model's units. */
+ * reliably and have no normal: they are dropped. The rule lives in
+ * proto/validate.c so that brdfctl can refuse a mesh of nothing else
+ * before uploading it. */
 static bool triangle_degenerate(const float *pos, const uint32_t *t)
 {
-        const float *a = pos + 3 * (size_t)t[0], *b = pos + 3 * (size_t)t[1], *c = pos + 3 * (size_t)t[2];
-        double e1[3], e2[3], e3[3], n[3], area2, longest = 0;
-
-        if (t[0] == t[1] || t[1] == t[2] || t[0] == t[2])
-                return true;
-        for (unsigned k = 0; k < 3; k++) {
-                e1[k] = (double)b[k] - a[k];
-                e2[k] = (double)c[k] - a[k];
-                e3[k] = (double)c[k] - b[k];
-        }
-        n[0] = e1[1] * e2[2] - e1[2] * e2[1];
-        n[1] = e1[2] * e2[0] - e1[0] * e2[2];
-        n[2] = e1[0] * e2[1] - e1[1] * e2[0];
-        area2 = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
-        longest = fmax(fmax(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2],
-                            e2[0] * e2[0] + e2[1] * e2[1] + e2[2] * e2[2]),
-                       e3[0] * e3[0] + e3[1] * e3[1] + e3[2] * e3[2]);
-        /* |e1 x e2|^2 <= eps^2 |longest|^4: sine of the smallest angle ~ 0 */
-        return !(area2 > 1e-24 * longest * longest);
+        return lim_triangle_degenerate(pos, t);
 }
 
 static int check_spheres(const struct scene_spheres_desc *s, uint32_t i, const struct scene_limits *l,

@@ -357,7 +357,42 @@ def test_bad_scenes(ctl):
         ("nogeo.json", '{"camera": {}}', "no geometry"),
         ("nomesh.json", '{"meshes": [{"path": "missing.stl"}]}', "meshes[0].path"),
         ("empty.json", "", "unexpected end of file"),
+        # Issue 13.12: what the daemon refuses is refused before upload (exit 4, not 1).
+        ("coord.json", '{"spheres": [{"center": [2e7, 0, 0]}]}',
+         "spheres[0].center: |20000000| exceeds 10000000 (brdfd's max_abs_coordinate)"),
+        ("placed.json", '{"meshes": [{"path": "femur.off", "center": true, "fit": 10, '
+         '"translate": [9999999, 9999999, 9999999]}]}',
+         "meshes[0].path: " + os.path.join(tmp, "femur.off") + ": after placement, vertex"),
+        ("dwaa.json", '{"spheres": [{}], "output": {"compression": "dwaa"}}',
+         'output.compression: unknown compression "dwaa" (brdfd offers: none, rle, zips, zip, piz, pxr24, b44, b44a)'),
+        ("tinydir.json", '{"spheres": [{}], "lights": [{"type": "directional", "direction": [1e-300, 0, 0]}]}',
+         "lights[0].direction: length 1e-300 is 0 in single precision"),
+        ("above.json", '{"spheres": [{}], "camera": {"eye": [0, 10, 0], "look_at": [0, 0, 0]}}',
+         "camera.up: [0, 1, 0] is parallel to the view direction"),
+        ("flat.json", '{"meshes": [{"path": "flat.off"}]}',
+         "meshes[0].path: " + os.path.join(tmp, "flat.off") + ": all 2 triangles are degenerate"),
+        ("tinyrect.json", '{"spheres": [{}], "lights": [{"type": "rect", "corner": [0, 3, 0], '
+         '"u": [1e-25, 0, 0], "v": [0, 0, 1e-25]}]}',
+         "lights[0].v: the area |u x v| = 1e-50 is 0 in single precision"),
+        # Issue 13.13: strictness, with the JSON path.
+        ("seed63.json", '{"spheres": [{}], "integrator": {"seed": 9223372036854775808}}',
+         "integrator.seed: must be in 0..9223372036854775807, got 9223372036854775808"),
+        ("seed64.json", '{"spheres": [{}], "integrator": {"seed": 18446744073709551616}}',
+         "integrator.seed: integer 18446744073709551616 is out of range"),
+        ("smooth.json", '{"meshes": [{"path": "femur.off", "smooth": 1}]}',
+         "meshes[0].smooth: must be true or false, got int"),
+        ("smoothnull.json", '{"meshes": [{"path": "femur.off", "smooth": null}]}',
+         "meshes[0].smooth: must be true or false, got null"),
+        ("dot.json", '{"spheres": [{}], "camera": {"width": 32.}}', "camera.width: 32.: not a JSON number"),
+        ("dup.json", '{"spheres": [{}], "camera": {"fov": 30, "fov": 60}}', "camera.fov: duplicate key"),
+        # Issue 13.15: enough digits to see the difference.
+        ("digits.json", '{"spheres": [{}], "materials": [{"n": 1000000.0001}]}',
+         "materials[0].n: must be <= 1000000, got 1000000.0001"),
+        ("digits2.json", '{"spheres": [{}], "materials": [{"kd": 0.6, "ks": 0.4000001}]}',
+         "materials[0]: kd + ks = 1.0000001 in channel 0 exceeds 1"),
     ]
+    # Two collinear triangles: nothing the daemon would keep.
+    write(os.path.join(tmp, "flat.off"), "OFF\n4 2 0\n0 0 0\n1 0 0\n2 0 0\n3 0 0\n3 0 1 2\n3 1 2 3\n")
     for name, text, needle in cases:
         path = write(os.path.join(tmp, name), text)
         rc, doc, err = ctl.json("render", path, "--out", os.path.join(tmp, "never.exr"))
@@ -365,6 +400,32 @@ def test_bad_scenes(ctl):
         check(needle in err and name in err, "%s: stderr %r lacks %r" % (name, err, needle))
         check(doc.get("ok") is False and needle in doc.get("error", {}).get("message", ""), "%s: json %r" % (name, doc))
     check(not os.path.exists(os.path.join(tmp, "never.exr")), "a bad scene wrote an output")
+    # The documented fov range (0, 179] is the daemon's too (it refused 179).
+    path = write(os.path.join(tmp, "fov179.json"), json.dumps({
+        "spheres": [{}], "camera": {"fov": 179, "width": 16, "height": 16}, "integrator": {"spp": 1}}))
+    rc, _, err = ctl.run("render", path, "--out", os.path.join(tmp, "fov179.exr"))
+    check(rc == 0, "fov 179: exit %d (%s)" % (rc, err.strip()))
+    # What brdfd cannot write is not offered.
+    rc, doc, _ = ctl.json("models")
+    check(rc == 0 and "dwaa" not in doc.get("compressions", []) and "zip" in doc.get("compressions", []),
+          "models offers %r" % doc.get("compressions"))
+
+
+def test_numeric_options(ctl):
+    """Issue 13.14: every numeric option is checked before any work (exit 2),
+    even with no daemon to talk to."""
+    none = os.path.join(tmp, "none.sock")
+    for opt, val in [("--exposure", "nan"), ("--exposure", "-nan"), ("--exposure", "inf"), ("--exposure", "33"),
+                     ("--exposure", ""), ("--seed", "-1"), ("--seed", " 5"), ("--seed", "9223372036854775808"),
+                     ("--spp", " 4"), ("--spp", "+4"), ("--size", "16x 16"), ("--timeout", " 5")]:
+        out = os.path.join(tmp, "opt.exr")
+        rc, _, err = ctl.run("--socket", none, "render", SPHERES, opt, val, "--out", out)
+        check(rc == 2 and opt in err, "%s %r: exit %d, expected 2 (%s)" % (opt, val, rc, err.strip()))
+        check(not os.path.exists(out), "%s %r wrote an output" % (opt, val))
+    rc, _, err = ctl.run("--socket", none, "cancel", " 7")
+    check(rc == 2, "cancel ' 7': exit %d" % rc)
+    rc, _, err = ctl.run("--socket", none, "batch", "-j", " 2", SPHERES)
+    check(rc == 2, "batch -j ' 2': exit %d" % rc)
 
 
 def broken_meshes():
@@ -549,7 +610,7 @@ def main():
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
         for t in (test_conventions, test_unreachable, test_info, test_upload, test_render, test_compare,
-                  test_bad_scenes, test_broken_meshes, test_lights, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
+                  test_bad_scenes, test_numeric_options, test_broken_meshes, test_lights, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
             t0 = time.monotonic()
             t(ctl)
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)

@@ -250,7 +250,7 @@ static void test_lights(struct brdfc_conn *c, const char *scene_id)
         v.lights = &rect;
         r = brdfc_render(c, scene_id, &v, NULL, NULL, &res);
         CHECK(r == -EINVAL, "zero-area rect: %d %s", r, brdfc_last_error(c)->msg);
-        CHECK_MSG(brdfc_last_error(c)->msg, "rect_u, rect_v");
+        CHECK_MSG(brdfc_last_error(c)->msg, "rect_v: parallel to u");
         env.type = (enum brdfc_light_type)99;
         v.lights = &env;
         r = brdfc_render(c, scene_id, &v, NULL, NULL, &res);

@@ -184,6 +184,10 @@ static void test_counts(void)
         /* Within the limits, but 100 vertices cannot fit in 40 bytes. */
         expect_fail(write_tmp("short.off", "OFF\n100 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", 0), -EINVAL,
                     "100 vertices and 1 faces", "at least 602 bytes");
+        /* Issue 13.15: a negative index is named as written, not as
+         * strtoul's 18446744073709551615. */
+        expect_fail(write_tmp("neg.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 -1 2\n", 0), -EINVAL,
+                    "face 0: index -1 is negative", NULL);
         /* The tightest valid OFF (no final newline) passes. */
         expect_tet(write_tmp("tight.off", "OFF\n4 4 0\n" TET_ASCII_DATA "\n", 0));
         {

@@ -118,6 +118,72 @@ static void test_values(void)
         expect_error("{\"meshes\": [{\"path\": \"bad.off\"}]}", "meshes[0].path", "bad.off");
 }
 
+/* Issue 13.13: what json-c lets through is refused with the JSON path. */
+static void test_strict(void)
+{
+        struct core_error err;
+        struct scene_file *sf;
+        int r;
+
+        /* The error for -1 says the range ends at 2^63-1: 2^63 and 2^64
+         * must be refused too (json-c clamps the first, saturates the
+         * second). */
+        expect_error("{\"spheres\": [{}], \"integrator\": {\"seed\": -1}}", "integrator.seed",
+                     "must be in 0..9223372036854775807, got -1");
+        expect_error("{\"spheres\": [{}], \"integrator\": {\"seed\": 9223372036854775808}}", "integrator.seed",
+                     "must be in 0..9223372036854775807, got 9223372036854775808");
+        expect_error("{\"spheres\": [{}], \"integrator\": {\"seed\": 18446744073709551616}}",
+                     "scene.json:1:42: integrator.seed", "out of range (more than 64 bits)");
+        r = parse("{\"spheres\": [{}], \"integrator\": {\"seed\": 9223372036854775807}}", &sf, &err);
+        CHECK(r == 0, "2^63-1: %s", err.msg);
+        if (r == 0) {
+                CHECK(sf->view.seed == 9223372036854775807ull, "seed %llu", (unsigned long long)sf->view.seed);
+                scene_file_free(sf);
+        }
+        /* smooth is a boolean like every other flag. */
+        write_tmp("s.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 0);
+        expect_error("{\"meshes\": [{\"path\": \"s.obj\", \"smooth\": 1}]}", "meshes[0].smooth",
+                     "must be true or false, got int");
+        expect_error("{\"meshes\": [{\"path\": \"s.obj\", \"smooth\": 0.5}]}", "meshes[0].smooth",
+                     "must be true or false, got double");
+        expect_error("{\"meshes\": [{\"path\": \"s.obj\", \"smooth\": null}]}", "meshes[0].smooth",
+                     "must be true or false, got null");
+        /* "32." is not JSON (json-c takes it as 32.0). */
+        expect_error("{\"spheres\": [{}], \"camera\": {\"fov\": 32.}}", "scene.json:1:37: camera.fov",
+                     "not a JSON number");
+        expect_error("{\"spheres\": [{\"center\": [0, 1., 0]}]}", "spheres[0].center[1]", "not a JSON number");
+        /* Duplicate keys: json-c keeps the last silently. */
+        expect_error("{\"spheres\": [{}], \"camera\": {\"fov\": 30,\n \"fov\": 60}}", "scene.json:2:2: camera.fov",
+                     "duplicate key (first at line 1, column 30");
+        expect_error("{\"spheres\": [{\"radius\": 1}, {\"radius\": 1, \"radius\": 2}]}", "spheres[1].radius",
+                     "duplicate key");
+        expect_error("{\"spheres\": [{}], \"spheres\": [{}]}", "scene.json:1:19: spheres", "duplicate key");
+        /* The same key spelt with an escape is the same key. */
+        expect_error("{\"spheres\": [{}], \"camera\": {\"fov\": 30, \"f\\u006fv\": 60}}", "camera.fov",
+                     "duplicate key");
+        /* The same key in sibling objects, or a key-like string value, is fine. */
+        r = parse("{\"spheres\": [{\"radius\": 1}, {\"radius\": 2}], \"description\": \"radius\","
+                  " \"materials\": [{\"name\": \"name\"}]}", &sf, &err);
+        CHECK(r == 0, "siblings: %s", err.msg);
+        if (r == 0)
+                scene_file_free(sf);
+}
+
+/* Issue 13.15: numbers in messages show the difference from the limit. */
+static void test_message_digits(void)
+{
+        expect_error("{\"spheres\": [{}], \"materials\": [{\"n\": 1000000.0001}]}", "materials[0].n",
+                     "must be <= 1000000, got 1000000.0001");
+        expect_error("{\"spheres\": [{}], \"materials\": [{\"kd\": 0.6, \"ks\": 0.4000001}]}", "materials[0]",
+                     "kd + ks = 1.0000001 in channel 0 exceeds 1");
+        expect_error("{\"spheres\": [{}], \"lights\": [{\"type\": \"spot\", \"position\": [0, 0, 1], "
+                     "\"direction\": [0, 0, -1], \"outer_deg\": 89.99999}, {\"type\": \"spot\", \"position\": [0, 0, 1], "
+                     "\"direction\": [0, 0, -1], \"outer_deg\": 90.0000001}]}",
+                     "lights[1].outer_deg", "got 90.0000001");
+        expect_error("{\"spheres\": [{\"center\": [20000000, 0, 0]}]}", "spheres[0].center",
+                     "|20000000| exceeds 10000000");
+}
+
 /* One light in an otherwise valid scene; returns it through *sf. */
 static int parse_light_json(const char *light, struct scene_file **sf, struct core_error *err)
 {
@@ -135,6 +201,58 @@ static void expect_light_error(const char *light, const char *needle1, const cha
         snprintf(text, sizeof(text), "{\"spheres\": [{}], \"lights\": [{\"type\": \"point\", \"position\": [0, 0, 9]}, %s]}",
                  light);
         expect_error(text, needle1, needle2);
+}
+
+/* Issue 13.12: the daemon's rules (proto/validate.h, the code brdfd runs)
+ * refuse here, before upload, what brdfd would refuse after it. */
+static void test_shared_rules(void)
+{
+        struct core_error err;
+        struct scene_file *sf;
+        int r;
+
+        /* fov: the documented (0, 179] is the daemon's range. */
+        r = parse("{\"spheres\": [{}], \"camera\": {\"fov\": 179}}", &sf, &err);
+        CHECK(r == 0, "fov 179: %s", err.msg);
+        if (r == 0)
+                scene_file_free(sf);
+        expect_error("{\"spheres\": [{}], \"camera\": {\"fov\": 1e-50}}", "camera.fov", "(0 in single precision)");
+        /* Coordinates: brdfd's max_abs_coordinate, not 1e9. */
+        expect_error("{\"spheres\": [{\"center\": [0, -1.5e7, 0]}]}", "spheres[0].center",
+                     "|-15000000| exceeds 10000000 (brdfd's max_abs_coordinate)");
+        expect_error("{\"spheres\": [{\"radius\": 2e7}]}", "spheres[0].radius", "must be <= 10000000, got 20000000");
+        expect_error("{\"spheres\": [{\"radius\": 1e-50}]}", "spheres[0].radius", "0 in single precision");
+        write_tmp("m.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 0);
+        expect_error("{\"meshes\": [{\"path\": \"m.obj\", \"fit\": 1, \"translate\": [9999999.9, 0, 0]}]}",
+                     "meshes[0].path: ", "m.obj: after placement, vertex 1: |10000001| exceeds max_abs_coordinate 10000000");
+        /* Only zero-area triangles: the daemon drops them all; the file is named. */
+        write_tmp("flat.off", "OFF\n4 2 0\n0 0 0\n1 0 0\n2 0 0\n3 0 0\n3 0 1 2\n3 1 2 3\n", 0);
+        expect_error("{\"meshes\": [{\"path\": \"flat.off\"}]}", "meshes[0].path: ",
+                     "flat.off: all 2 triangles are degenerate");
+        /* A direction that is 0 in float cannot be normalized. */
+        expect_light_error("{\"type\": \"directional\", \"direction\": [1e-300, 0, 0]}", "lights[1].direction",
+                           "length 1e-300 is 0 in single precision");
+        expect_light_error("{\"type\": \"spot\", \"position\": [0, 0, 1], \"direction\": [0, 1e-46, 0], \"outer_deg\": 30}",
+                           "lights[1].direction", "0 in single precision");
+        /* Spot cone in float: 89.99999999 is 90. */
+        expect_light_error("{\"type\": \"spot\", \"position\": [0, 0, 1], \"direction\": [0, 0, -1], "
+                           "\"outer_deg\": 89.99999999}",
+                           "lights[1].outer_deg", "got 89.99999999 (90 in single precision)");
+        /* Tiny perpendicular edges: an area that underflows, not "parallel". */
+        expect_light_error("{\"type\": \"rect\", \"corner\": [0, 0, 0], \"u\": [1e-25, 0, 0], \"v\": [0, 1e-25, 0]}",
+                           "lights[1].v: the area |u x v| = 1e-50 is 0 in single precision", NULL);
+        /* Camera: an eye straight above the target with the default up. */
+        expect_error("{\"spheres\": [{}], \"camera\": {\"eye\": [0, 10, 0], \"look_at\": [0, 0, 0]}}",
+                     "camera.up: [0, 1, 0] is parallel to the view direction", NULL);
+        expect_error("{\"spheres\": [{}], \"camera\": {\"eye\": [0, 1e-50, 0], \"look_at\": [0, 0, 0]}}",
+                     "camera.look_at: must differ from eye (they are equal in single precision)", NULL);
+        /* Auto-framing looks from +z, slightly above: an up along it is named too. */
+        expect_error("{\"spheres\": [{}], \"camera\": {\"up\": [0, 0.25, 1]}}", "camera.up", "auto-framing");
+        r = parse("{\"spheres\": [{}], \"camera\": {\"eye\": [0, 10, 0], \"look_at\": [0, 0, 0], \"up\": [0, 0, -1]}}",
+                  &sf, &err);
+        CHECK(r == 0, "eye above with up -z: %s", err.msg);
+        if (r == 0)
+                scene_file_free(sf);
 }
 
 static bool eq3(const double a[3], double x, double y, double z)
@@ -409,9 +527,12 @@ int main(int argc, char **argv)
         test_syntax();
         test_line_column_exact();
         test_values();
+        test_strict();
+        test_message_digits();
         test_defaults();
         test_light_kinds();
         test_light_errors();
+        test_shared_rules();
         test_placement();
         test_caps();
         if (argc > 1)

@@ -57,6 +57,9 @@ GOOD = [
         {"type": "environment", "radiance": [0.1, 0.2, 0.3], "shadows": False},
         {"type": "environment"},
         {"type": "directional", "direction": [0, -1, 0], "shadows": False, "comment": "sun"}]},
+    # The documented limits themselves are allowed.
+    {"spheres": [{"center": [1e7, -1e7, 0], "radius": 1}], "camera": {"fov": 179},
+     "integrator": {"seed": 9223372036854775807}},
 ]
 BAD = [
     {},
@@ -96,6 +99,19 @@ BAD = [
     {"meshes": [{"path": "femur.off", "fit": -1}]},
     {"meshes": [{"path": "femur.off", "rotate": {"degrees": 720}}]},
     {"meshes": [{"path": "femur.off", "center": "yes"}]},
+    # Issue 13.12/13.13: the daemon's rules (proto/validate.h) and strict types.
+    {"spheres": [{"center": [2e7, 0, 0]}]},
+    {"spheres": [{"radius": 1.5e7}]},
+    {"spheres": [{}], "integrator": {"seed": 9223372036854775808}},
+    {"meshes": [{"path": "femur.off", "smooth": 1}]},
+    {"meshes": [{"path": "femur.off", "smooth": None}]},
+]
+
+# Names the daemon announces (compressions, models...) are checked by
+# brdfctl against the handshake, so without a daemon only the schema can
+# judge them (tests/client/test_cli.py checks brdfctl with one).
+SCHEMA_ONLY_BAD = [
+    {"spheres": [{}], "output": {"compression": "dwaa"}},
 ]
 
 
@@ -116,6 +132,9 @@ for i, doc in enumerate(BAD):
     check(not validator.is_valid(doc), "bad[%d] accepted by the schema: %s" % (i, json.dumps(doc)))
     rc, err = brdfctl_exit(doc, "bad%d.json" % i)
     check(rc == 4, "bad[%d]: brdfctl exit %d, expected 4: %s (%s)" % (i, rc, json.dumps(doc), err))
+
+for i, doc in enumerate(SCHEMA_ONLY_BAD):
+    check(not validator.is_valid(doc), "schema-only bad[%d] accepted by the schema: %s" % (i, json.dumps(doc)))
 
 demo = json.load(open(os.path.join(SRC, "client", "demo", "femur-six-models.json")))
 errs = [e.message for e in validator.iter_errors(demo)]
