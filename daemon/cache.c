@@ -49,8 +49,96 @@ static void link_front(struct scene_cache *c, struct cache_entry *e)
 
 static void entry_free(struct cache_entry *e)
 {
+        for (uint32_t i = 0; i < e->n_owners; i++)
+                free(e->owners[i].groups);
+        free(e->owners);
         scene_free(e->scene);
         free(e);
+}
+
+static struct cache_owner *owner_find(const struct cache_entry *e, uid_t uid)
+{
+        for (uint32_t i = 0; i < e->n_owners; i++)
+                if (e->owners[i].uid == uid)
+                        return &e->owners[i];
+        return NULL;
+}
+
+bool cache_owned_by(const struct cache_entry *e, uid_t uid)
+{
+        return owner_find(e, uid) != NULL;
+}
+
+static bool in_groups(const gid_t *groups, uint32_t n, gid_t gid)
+{
+        for (uint32_t i = 0; i < n; i++)
+                if (groups[i] == gid)
+                        return true;
+        return false;
+}
+
+/* A share group is tested against the groups each owner had when it
+ * uploaded, so a reload that names a group shares the scenes its members
+ * uploaded before, and a caller's membership is the one of its own
+ * connection (SO_PEERGROUPS at connect). */
+bool cache_visible(const struct cache_entry *e, const struct cache_client *who)
+{
+        if (!who || cache_owned_by(e, who->uid))
+                return true;
+        for (uint32_t g = 0; g < who->n_share_gids; g++) {
+                gid_t gid = who->share_gids[g];
+
+                if (!in_groups(who->groups, who->n_groups, gid))
+                        continue;
+                for (uint32_t i = 0; i < e->n_owners; i++)
+                        if (in_groups(e->owners[i].groups, e->owners[i].n_groups, gid))
+                                return true;
+        }
+        return false;
+}
+
+int cache_ref(struct cache_entry *e, const struct cache_client *who)
+{
+        struct cache_owner *o = owner_find(e, who->uid), *arr;
+        gid_t *groups = NULL;
+
+        if (who->n_groups) {
+                groups = malloc(who->n_groups * sizeof(*groups));
+                if (!groups)
+                        return -ENOMEM;
+                memcpy(groups, who->groups, who->n_groups * sizeof(*groups));
+        }
+        if (!o) {
+                arr = realloc(e->owners, (e->n_owners + 1) * sizeof(*arr));
+                if (!arr) {
+                        free(groups);
+                        return -ENOMEM;
+                }
+                e->owners = arr;
+                o = &arr[e->n_owners++];
+                o->uid = who->uid;
+                o->groups = NULL;
+        }
+        free(o->groups);
+        o->groups = groups;
+        o->n_groups = who->n_groups;
+        return 0;
+}
+
+bool cache_unref(struct scene_cache *c, struct cache_entry *e, uid_t uid)
+{
+        struct cache_owner *o = owner_find(e, uid);
+
+        if (!o)
+                return false;
+        free(o->groups);
+        *o = e->owners[--e->n_owners];
+        if (e->n_owners == 0) {
+                log_info("cache: scene %s dropped by its last owner (uid %u)", e->hex,
+                         (unsigned)uid);
+                cache_drop(c, e);
+        }
+        return true;
 }
 
 void cache_drop(struct scene_cache *c, struct cache_entry *e)
@@ -105,10 +193,13 @@ void cache_format_id(const uint8_t id[SCENE_ID_BYTES], char out[SCENE_ID_HEX])
         out[2 * SCENE_ID_BYTES] = '\0';
 }
 
-struct cache_entry *cache_lookup(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES])
+struct cache_entry *cache_lookup(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES],
+                                 const struct cache_client *who)
 {
         for (struct cache_entry *e = c->head; e; e = e->next)
                 if (memcmp(e->id, id, SCENE_ID_BYTES) == 0) {
+                        if (!cache_visible(e, who))
+                                return NULL;
                         if (e != c->head) {
                                 unlink_entry(c, e);
                                 link_front(c, e);
@@ -138,11 +229,15 @@ static void evict_for(struct scene_cache *c, uint64_t extra)
 }
 
 int cache_insert(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES], struct scene *scene,
-                 struct cache_entry **ret, bool *ret_existed)
+                 const struct cache_client *who, struct cache_entry **ret, bool *ret_existed)
 {
-        struct cache_entry *e = cache_lookup(c, id);
+        struct cache_entry *e = cache_lookup(c, id, NULL);
 
         if (e) {
+                /* Same content from another uid: it had the data, so it
+                 * gets its own reference to the one stored copy. */
+                if (cache_ref(e, who) < 0)
+                        return -ENOMEM;
                 scene_free(scene);
                 *ret = e;
                 *ret_existed = true;
@@ -156,6 +251,10 @@ int cache_insert(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES], struct
         e->scene = scene;
         e->bytes = scene_memory_bytes(scene);
         e->triangles = scene_get_stats(scene)->triangles;
+        if (cache_ref(e, who) < 0) {
+                free(e);
+                return -ENOMEM;
+        }
         evict_for(c, e->bytes);
         link_front(c, e);
         *ret = e;

@@ -2,18 +2,43 @@
  * bounded by a memory budget, least-recently-used eviction. Entries used by
  * a queued or running render are pinned and never evicted; a dropped or
  * evicted-while-pinned entry is unlinked at once and freed when its last
- * pin goes. Loop thread only. */
+ * pin goes. Loop thread only.
+ *
+ * Ownership: storage is shared by content, access is not. Each entry holds
+ * one reference per uid that uploaded it (with the groups of the uploading
+ * connection); only those uids see the entry, plus the members of a
+ * configured share group that an owner was a member of too. An entry whose
+ * last reference is released is dropped. */
 #ifndef BRDFD_CACHE_H
 #define BRDFD_CACHE_H
 
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <sys/types.h>
 
 #define SCENE_ID_BYTES 32
 #define SCENE_ID_HEX (2 * SCENE_ID_BYTES + 1)
 
 struct scene;
+
+/* One uid's reference to a scene: the uploader's uid and the groups
+ * (primary first) of the connection that made it. */
+struct cache_owner {
+        uid_t uid;
+        gid_t *groups;
+        uint32_t n_groups;
+};
+
+/* Who asks, for the access checks: uid, its groups (primary and
+ * supplementary) and the configured share groups (scene_share_groups). */
+struct cache_client {
+        uid_t uid;
+        const gid_t *groups;
+        uint32_t n_groups;
+        const gid_t *share_gids;
+        uint32_t n_share_gids;
+};
 
 struct cache_entry {
         uint8_t id[SCENE_ID_BYTES];
@@ -23,6 +48,8 @@ struct cache_entry {
         uint64_t triangles;
         unsigned pins;
         bool linked;                  /* false: dropped, waits for its pins */
+        struct cache_owner *owners;   /* one per uid, never empty while linked */
+        uint32_t n_owners;
         struct cache_entry *prev, *next; /* LRU list, most recent first */
 };
 
@@ -36,22 +63,36 @@ struct scene_cache {
 void cache_init(struct scene_cache *c, uint64_t budget_bytes);
 void cache_clear(struct scene_cache *c); /* frees unpinned entries; pinned ones are unlinked */
 
-/* Finds by id, marks it most recently used. NULL if absent. */
-struct cache_entry *cache_lookup(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES]);
+/* Finds by id, marks it most recently used. NULL if absent, or if `who`
+ * (NULL: no check) may not see it: neither owns a reference nor is in a
+ * share group with an owner. An entry `who` may not see is not
+ * touched, so a probe neither reveals it nor keeps it from eviction. */
+struct cache_entry *cache_lookup(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES],
+                                 const struct cache_client *who);
+bool cache_owned_by(const struct cache_entry *e, uid_t uid);
+bool cache_visible(const struct cache_entry *e, const struct cache_client *who);
+/* Gives who->uid a reference (no-op when it has one; its groups are
+ * refreshed). -ENOMEM. */
+int cache_ref(struct cache_entry *e, const struct cache_client *who);
+/* Releases uid's reference; the last one drops the entry. False when uid
+ * held none (nothing changes). */
+bool cache_unref(struct scene_cache *c, struct cache_entry *e, uid_t uid);
 /* Parses lowercase/uppercase hex; -EINVAL when not 64 hex digits. */
 int cache_parse_id(const char *hex, uint8_t ret[SCENE_ID_BYTES]);
 void cache_format_id(const uint8_t id[SCENE_ID_BYTES], char out[SCENE_ID_HEX]);
 
-/* Inserts a scene (taking over the caller's reference). If the id is
- * already there the new scene is freed and the existing entry returned
- * with *ret_existed = true. Evicts LRU unpinned entries to fit the budget.
- * -ENOMEM. */
+/* Inserts a scene (taking over the caller's reference to it) owned by
+ * `who`. If the id is already there the new scene is freed, `who` gets a
+ * reference to the existing entry and it is returned with *ret_existed =
+ * true. Evicts LRU unpinned entries to fit the budget. -ENOMEM (the scene
+ * stays the caller's). */
 int cache_insert(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES], struct scene *scene,
-                 struct cache_entry **ret, bool *ret_existed);
+                 const struct cache_client *who, struct cache_entry **ret, bool *ret_existed);
 
 void cache_pin(struct cache_entry *e);
 void cache_unpin(struct scene_cache *c, struct cache_entry *e);
-/* Removes from the cache (freed now, or when the last pin goes). */
+/* Removes from the cache whoever owns it (freed now, or when the last pin
+ * goes): eviction and shutdown. */
 void cache_drop(struct scene_cache *c, struct cache_entry *e);
 /* Evicts LRU unpinned entries until bytes <= budget (after a budget change). */
 void cache_set_budget(struct scene_cache *c, uint64_t budget_bytes);

@@ -36,6 +36,7 @@ static const struct key keys[] = {
         { "socket_mode", K_MODE, offsetof(struct brdfd_config, socket_mode), 0, 0, 0777 },
         STR(allow_users),
         STR(allow_groups),
+        STR(scene_share_groups),
         { "log_level", K_LEVEL, offsetof(struct brdfd_config, log_level),
           sizeof(((struct brdfd_config *)0)->log_level), 0, 0 },
         STR(embree_config),
@@ -355,7 +356,12 @@ int config_finish(struct brdfd_config *cfg, struct core_error *err)
         r = resolve_list("allow_users", cfg->allow_users, true, cfg->uids, &cfg->n_uids, err);
         if (r < 0)
                 return r;
-        return resolve_list("allow_groups", cfg->allow_groups, false, cfg->gids, &cfg->n_gids, err);
+        r = resolve_list("allow_groups", cfg->allow_groups, false, cfg->gids, &cfg->n_gids, err);
+        if (r < 0)
+                return r;
+        cfg->n_share_gids = 0;
+        return resolve_list("scene_share_groups", cfg->scene_share_groups, false, cfg->share_gids,
+                            &cfg->n_share_gids, err);
 }
 
 void config_print(const struct brdfd_config *cfg, void *file)

@@ -22,6 +22,7 @@ struct brdfd_config {
         uint32_t socket_mode;
         char allow_users[CONFIG_STR_MAX];  /* comma-separated names or uids; "" = own uid */
         char allow_groups[CONFIG_STR_MAX]; /* comma-separated names or gids */
+        char scene_share_groups[CONFIG_STR_MAX]; /* groups whose members share scenes; "" = private */
         char log_level[16];
         char embree_config[CONFIG_STR_MAX];
         char default_evaluator[32];
@@ -57,6 +58,8 @@ struct brdfd_config {
         unsigned n_uids;
         gid_t gids[CONFIG_MAX_IDS];
         unsigned n_gids;
+        gid_t share_gids[CONFIG_MAX_IDS]; /* from scene_share_groups */
+        unsigned n_share_gids;
 };
 
 void config_init(struct brdfd_config *cfg);

@@ -20,15 +20,73 @@ size_t conn_out_pending(const struct conn *c)
         return c->out_len - c->out_off;
 }
 
-static bool peer_allowed(const struct brdfd_config *cfg, uid_t uid, gid_t gid)
+/* groups: the primary gid and the supplementary groups, so membership of
+ * an allowed group counts however the user got it (usermod -aG). */
+static bool peer_allowed(const struct brdfd_config *cfg, uid_t uid, const gid_t *groups,
+                         uint32_t n_groups)
 {
         for (unsigned i = 0; i < cfg->n_uids; i++)
                 if (cfg->uids[i] == uid)
                         return true;
         for (unsigned i = 0; i < cfg->n_gids; i++)
-                if (cfg->gids[i] == gid)
-                        return true;
+                for (uint32_t k = 0; k < n_groups; k++)
+                        if (cfg->gids[i] == groups[k])
+                                return true;
         return false;
+}
+
+/* The peer's groups as the kernel recorded them at connect():
+ * SO_PEERGROUPS (Linux 4.13) for the supplementary ones, stored after the
+ * primary gid. A kernel without it leaves the primary gid alone (logged
+ * once). -ENOMEM, or the getsockopt error. */
+static int peer_groups(int fd, gid_t primary, gid_t **ret, uint32_t *ret_n)
+{
+        static bool warned;
+        socklen_t cap = 16 * sizeof(gid_t);
+        gid_t *g = NULL;
+        uint32_t n;
+
+        for (;;) {
+                gid_t *ng = realloc(g, cap + sizeof(gid_t));
+                socklen_t len = cap;
+
+                if (!ng) {
+                        free(g);
+                        return -ENOMEM;
+                }
+                g = ng;
+                if (getsockopt(fd, SOL_SOCKET, SO_PEERGROUPS, g + 1, &len) == 0) {
+                        n = (uint32_t)(len / sizeof(gid_t));
+                        break;
+                }
+                if (errno == ERANGE && len > cap) {
+                        cap = len; /* the kernel said how much it needs */
+                        continue;
+                }
+                if (errno == ENOPROTOOPT) {
+                        if (!warned)
+                                log_warning("SO_PEERGROUPS not supported by this kernel: "
+                                            "allow_groups and scene_share_groups see primary groups only");
+                        warned = true;
+                        n = 0;
+                        break;
+                }
+                free(g);
+                return -errno;
+        }
+        g[0] = primary;
+        *ret = g;
+        *ret_n = n + 1;
+        return 0;
+}
+
+void conn_cache_client(const struct conn *c, struct cache_client *ret)
+{
+        ret->uid = c->uid;
+        ret->groups = c->groups;
+        ret->n_groups = c->n_groups;
+        ret->share_gids = c->srv->cfg.share_gids;
+        ret->n_share_gids = c->srv->cfg.n_share_gids;
 }
 
 /* Best-effort single error frame on a connection we are about to drop. */
@@ -66,17 +124,28 @@ static void accept_one(struct server *s, int fd)
         struct ucred cred;
         socklen_t len = sizeof(cred);
         struct conn *c;
+        gid_t *groups;
+        uint32_t n_groups;
+        int r;
 
         if (getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) < 0) {
                 log_warning("accept: SO_PEERCRED: %s", strerror(errno));
                 close(fd);
                 return;
         }
-        if (!peer_allowed(&s->cfg, cred.uid, cred.gid)) {
-                log_notice("refusing pid %d uid %u gid %u: not in allow_users/allow_groups",
-                           (int)cred.pid, (unsigned)cred.uid, (unsigned)cred.gid);
+        r = peer_groups(fd, cred.gid, &groups, &n_groups);
+        if (r < 0) {
+                log_warning("accept: SO_PEERGROUPS: %s", strerror(-r));
+                close(fd);
+                return;
+        }
+        if (!peer_allowed(&s->cfg, cred.uid, groups, n_groups)) {
+                log_notice("refusing pid %d uid %u gid %u (+%u supplementary groups): not in allow_users/allow_groups",
+                           (int)cred.pid, (unsigned)cred.uid, (unsigned)cred.gid,
+                           (unsigned)(n_groups - 1));
                 reject(fd, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION, "allow_users",
                        "peer uid/gid not in allow_users / allow_groups");
+                free(groups);
                 close(fd);
                 return;
         }
@@ -85,11 +154,13 @@ static void accept_one(struct server *s, int fd)
         if (s->n_conns >= s->cfg.max_clients) {
                 reject(fd, BRDFD__V1__ERROR_CODE__ERROR_BUSY, "max_clients",
                        "max_clients: too many connections");
+                free(groups);
                 close(fd);
                 return;
         }
         c = calloc(1, sizeof(*c));
         if (!c) {
+                free(groups);
                 close(fd);
                 return;
         }
@@ -100,10 +171,13 @@ static void accept_one(struct server *s, int fd)
         c->pid = cred.pid;
         c->uid = cred.uid;
         c->gid = cred.gid;
+        c->groups = groups;
+        c->n_groups = n_groups;
         c->last_rx_usec = loop_now_usec();
         frame_reader_init(&c->rd, s->cfg.max_frame_bytes);
         if (loop_add(s->loop, fd, LOOP_READ, conn_io, c) < 0) {
                 frame_reader_free(&c->rd);
+                free(c->groups);
                 free(c);
                 close(fd);
                 return;
@@ -145,6 +219,7 @@ void conn_close(struct conn *c, const char *why)
         close(c->fd);
         frame_reader_free(&c->rd);
         free(c->out);
+        free(c->groups);
         if (c->prev)
                 c->prev->next = c->next;
         else
@@ -403,6 +478,10 @@ void conns_tick(struct server *s)
                         log_notice("conn %llu: partial frame held for more than read_timeout_ms = %u; closing",
                                    (unsigned long long)c->id, s->cfg.read_timeout_ms);
                         conn_close(c, "read timeout");
+                } else if (c->revoked_usec &&
+                           now - c->revoked_usec > (uint64_t)s->cfg.read_timeout_ms * 1000u) {
+                        /* Revoked and not reading its error: no reason to wait longer. */
+                        conn_close(c, "access revoked, reason not read");
                 } else if (s->cfg.idle_timeout_ms && !c->jobs && !c->upload &&
                            conn_out_pending(c) == 0 &&
                            now - c->last_rx_usec > (uint64_t)s->cfg.idle_timeout_ms * 1000u) {
@@ -410,4 +489,46 @@ void conns_tick(struct server *s)
                 }
                 c = next;
         }
+}
+
+/* A peer allowed at accept may be removed from the allow-lists by a
+ * reload: its requests end now with an error that names the reason, then
+ * one connection-level error (request id 0), then the close. Everything is
+ * written before the close, so the client can read why. */
+unsigned conns_revoke_disallowed(struct server *s)
+{
+        static const char why[] =
+                "access revoked by a configuration reload: peer uid/gid no longer in allow_users / allow_groups";
+        struct conn *c = s->conns;
+        unsigned n = 0;
+
+        while (c) {
+                struct conn *next = c->next;
+
+                if (!c->close_after_flush &&
+                    !peer_allowed(&s->cfg, c->uid, c->groups, c->n_groups)) {
+                        unsigned ended = c->upload ? 1 : 0;
+
+                        if (c->upload) {
+                                conn_send_error(c, c->upload_id, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION,
+                                                "allow_users", "upload: %s", why);
+                                upload_free(c->upload);
+                                c->upload = NULL;
+                        }
+                        ended += conn_fail_jobs(c, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION,
+                                                "allow_users", why);
+                        log_notice("conn %llu: pid %d uid %u no longer in allow_users/allow_groups: %u requests ended, closing",
+                                   (unsigned long long)c->id, (int)c->pid, (unsigned)c->uid, ended);
+                        conn_send_error(c, 0, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION, "allow_users",
+                                        "%s", why);
+                        c->close_after_flush = true;
+                        c->revoked_usec = loop_now_usec();
+                        conn_update_mask(c);
+                        n++;
+                        if (conn_out_pending(c) == 0)
+                                conn_close(c, "access revoked by reload");
+                }
+                c = next;
+        }
+        return n;
 }

@@ -181,17 +181,19 @@ static void handle_drop(struct conn *c, uint64_t id, const Brdfd__V1__DropScene 
         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
         Brdfd__V1__DropSceneReply r = BRDFD__V1__DROP_SCENE_REPLY__INIT;
         uint8_t sid[SCENE_ID_BYTES];
+        struct cache_client who;
         struct cache_entry *e;
 
+        conn_cache_client(c, &who);
         if (!m->scene_id || cache_parse_id(m->scene_id, sid) < 0) {
                 conn_send_error(c, id, EC(INVALID_ARGUMENT), "drop_scene.scene_id",
                                 "drop_scene.scene_id: not 64 hex digits");
                 return;
         }
-        e = cache_lookup(&c->srv->cache, sid);
-        if (e)
-                cache_drop(&c->srv->cache, e);
-        r.dropped = e != NULL;
+        /* Only the caller's own reference goes. A scene it does not own is
+         * answered like one that is not cached, so a probe learns nothing. */
+        e = cache_lookup(&c->srv->cache, sid, &who);
+        r.dropped = e && cache_unref(&c->srv->cache, e, c->uid);
         server_update_stats(c->srv);
         env.body_case = BRDFD__V1__ENVELOPE__BODY_DROP_SCENE_REPLY;
         env.drop_scene_reply = &r;
@@ -244,10 +246,14 @@ static void handle_upload_begin(struct conn *c, uint64_t id, const Brdfd__V1__Up
         c->upload_id = id;
         if (u->expected[0]) {
                 uint8_t sid[SCENE_ID_BYTES];
+                struct cache_client who;
                 struct cache_entry *e;
 
+                /* Only a scene the caller may see short-cuts the upload:
+                 * claiming another uid's id proves nothing, so it uploads. */
+                conn_cache_client(c, &who);
                 cache_parse_id(u->expected, sid);
-                e = cache_lookup(&c->srv->cache, sid);
+                e = cache_lookup(&c->srv->cache, sid, &who);
                 if (e) {
                         /* Cached: answer now; the chunks that follow are skipped. */
                         send_upload_reply(c, id, e);
@@ -286,10 +292,12 @@ static void handle_upload_end(struct conn *c, uint64_t id)
 {
         struct server *s = c->srv;
         struct upload_error ue = { 0 };
+        struct cache_client who;
         struct cache_entry *e;
         struct job *j;
         int r;
 
+        conn_cache_client(c, &who);
         if (!c->upload || c->upload_id != id) {
                 if (!upload_skipped(c, id))
                         conn_send_error(c, id, EC(PROTOCOL), "upload_end",
@@ -305,9 +313,18 @@ static void handle_upload_end(struct conn *c, uint64_t id)
                 c->upload_aborted = false;
                 return;
         }
-        e = cache_lookup(&s->cache, c->upload->id);
+        /* A scene the caller may already see is answered at once (and the
+         * caller, who sent the whole geometry, gets its own reference).
+         * One it may not see is built as if new, even when another uid
+         * cached the same content: neither the reply nor its timing may
+         * tell that someone else holds it. The build then only adds a
+         * reference to the stored copy (finish_build). */
+        e = cache_lookup(&s->cache, c->upload->id, &who);
         if (e) {
-                send_upload_reply(c, id, e);
+                if (cache_ref(e, &who) < 0)
+                        conn_send_error(c, id, EC(INTERNAL), "", "out of memory");
+                else
+                        send_upload_reply(c, id, e);
                 abort_upload(c, id);
                 c->upload_aborted = false;
                 return;
@@ -370,10 +387,13 @@ static void submit_render(struct conn *c, uint64_t id, enum job_kind kind,
         }
         if (r == 0 && rr->scene_case == BRDFD__V1__RENDER_REQUEST__SCENE_SCENE_ID) {
                 uint8_t sid[SCENE_ID_BYTES];
+                struct cache_client who;
                 struct cache_entry *e = NULL;
 
+                /* Another uid's scene is "not cached" for this caller. */
+                conn_cache_client(c, &who);
                 if (cache_parse_id(rr->scene_id, sid) == 0)
-                        e = cache_lookup(&s->cache, sid);
+                        e = cache_lookup(&s->cache, sid, &who);
                 if (!e) {
                         ue.code = EC(NOT_FOUND);
                         snprintf(ue.field, sizeof(ue.field), "render.scene_id");

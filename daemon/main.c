@@ -147,6 +147,7 @@ static void reload(struct server *s)
 {
         struct core_error err = { 0 };
         struct brdfd_config cfg;
+        unsigned revoked;
 
         notify_reloading("reloading configuration");
         if (load_config(s, &cfg, &err) < 0 || apply_modbus(s, &cfg, &err) < 0) {
@@ -167,6 +168,12 @@ static void reload(struct server *s)
         s->cfg = cfg;
         apply_log_level(&s->cfg);
         cache_set_budget(&s->cache, s->cfg.cache_budget_mb << 20);
+        /* An allow-list is a promise about who renders now, not only about
+         * who may connect next. */
+        revoked = conns_revoke_disallowed(s);
+        if (revoked)
+                log_notice("reload: closed %u connection(s) whose peer is no longer allowed",
+                           revoked);
         server_update_stats(s);
         log_notice("configuration reloaded from %s", s->config_path);
         ready_with_status(s);

@@ -244,8 +244,9 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
 {
         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
         Brdfd__V1__UploadSceneReply rep = BRDFD__V1__UPLOAD_SCENE_REPLY__INIT;
+        struct cache_client who;
         struct cache_entry *e;
-        bool existed;
+        bool existed, seen;
         uint64_t bytes = scene_memory_bytes(j->res.scene);
 
         if (bytes > s->cache.budget) {
@@ -254,14 +255,17 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
                                 (unsigned long long)bytes, (unsigned long long)s->cfg.cache_budget_mb);
                 return;
         }
-        if (cache_insert(&s->cache, j->upload->id, j->res.scene, &e, &existed) < 0) {
+        /* already_present tells the caller about its own scenes only. */
+        conn_cache_client(c, &who);
+        seen = cache_lookup(&s->cache, j->upload->id, &who) != NULL;
+        if (cache_insert(&s->cache, j->upload->id, j->res.scene, &who, &e, &existed) < 0) {
                 conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_INTERNAL, "",
                                 "upload_end: out of memory");
                 return;
         }
         j->res.scene = NULL; /* the cache owns it now */
         rep.scene_id = e->hex;
-        rep.already_present = existed;
+        rep.already_present = seen;
         rep.triangles = e->triangles;
         rep.bytes = e->bytes;
         rep.build_usec = (uint32_t)(j->res.build_usec > UINT32_MAX ? UINT32_MAX : j->res.build_usec);
@@ -272,7 +276,8 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
         stats_request_done(&s->stats, true);
         log_info("scene %s: %llu triangles, %llu bytes, built in %llu us%s", e->hex,
                  (unsigned long long)e->triangles, (unsigned long long)e->bytes,
-                 (unsigned long long)j->res.build_usec, existed ? " (already cached)" : "");
+                 (unsigned long long)j->res.build_usec,
+                 existed ? " (already cached: one more owner reference)" : "");
 }
 
 static void finish_compare(struct server *s, struct conn *c, struct job *j)
@@ -521,4 +526,15 @@ void conn_drop_jobs(struct conn *c)
         c->q_head = c->q_tail = c->send_head = c->send_tail = NULL;
         c->queued = 0;
         rr_remove(s, c);
+}
+
+unsigned conn_fail_jobs(struct conn *c, int code, const char *field, const char *msg)
+{
+        unsigned n = 0;
+
+        for (struct job *j = c->jobs; j; j = j->conn_next, n++)
+                conn_send_error(c, j->request_id, code, field, "%s", msg);
+        conn_drop_jobs(c);
+        server_update_stats(c->srv);
+        return n;
 }

@@ -105,8 +105,11 @@ struct conn {
         pid_t pid;
         uid_t uid;
         gid_t gid;
+        gid_t *groups;                /* primary gid first, then SO_PEERGROUPS */
+        uint32_t n_groups;
         uint64_t last_rx_usec;        /* last byte received */
         uint64_t partial_since_usec;  /* 0: no partial frame buffered */
+        uint64_t revoked_usec;        /* access revoked by a reload: closing */
 
         struct upload *upload;        /* the one upload in progress */
         uint64_t upload_id;
@@ -167,6 +170,12 @@ void conn_update_mask(struct conn *c);
 void conn_pump(struct conn *c);
 void conns_tick(struct server *s);
 size_t conn_out_pending(const struct conn *c);
+/* The connection as the scene cache sees it (uid, groups, share groups). */
+void conn_cache_client(const struct conn *c, struct cache_client *ret);
+/* After a reload: connections whose peer no longer passes allow_users /
+ * allow_groups get an error for each request in flight, one for the
+ * connection, and are closed. Returns how many. */
+unsigned conns_revoke_disallowed(struct server *s);
 
 /* handlers.c */
 void handle_envelope(struct conn *c, BrdfEnvelope *env);
@@ -182,6 +191,10 @@ void job_free(struct job *j);
 void job_cancel(struct job *j, int code);
 struct job *conn_find_job(struct conn *c, uint64_t request_id);
 void conn_drop_jobs(struct conn *c);
+/* Ends every request of c now with Error{code, field, msg} (running
+ * renders are cancelled and orphaned), as conn_drop_jobs does, but replying.
+ * Returns how many requests it ended. */
+unsigned conn_fail_jobs(struct conn *c, int code, const char *field, const char *msg);
 void server_update_stats(struct server *s);
 
 #endif

@@ -2,6 +2,7 @@
 
 #include <errno.h>
 #include <fcntl.h>
+#include <grp.h>
 #include <math.h>
 #include <poll.h>
 #include <pthread.h>
@@ -307,6 +308,77 @@ int tc_connect(const char *path)
         }
         setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof(tv));
         setsockopt(fd, SOL_SOCKET, SO_SNDTIMEO, &tv, sizeof(tv));
+        return fd;
+}
+
+/* Child side of tc_connect_as: never returns. */
+static void connect_as_child(int chan, const char *path, uid_t uid, gid_t gid,
+                             const gid_t *groups, int n_groups)
+{
+        char cbuf[CMSG_SPACE(sizeof(int))] = { 0 };
+        struct msghdr msg = { 0 };
+        struct iovec iov;
+        int res = 0, fd = -1;
+
+        if (setgroups((size_t)n_groups, groups) < 0 || setgid(gid) < 0 || setuid(uid) < 0)
+                res = -errno;
+        else if ((fd = tc_connect(path)) < 0)
+                res = fd;
+        iov.iov_base = &res;
+        iov.iov_len = sizeof(res);
+        msg.msg_iov = &iov;
+        msg.msg_iovlen = 1;
+        if (fd >= 0) {
+                struct cmsghdr *cm;
+
+                msg.msg_control = cbuf;
+                msg.msg_controllen = sizeof(cbuf);
+                cm = CMSG_FIRSTHDR(&msg);
+                cm->cmsg_level = SOL_SOCKET;
+                cm->cmsg_type = SCM_RIGHTS;
+                cm->cmsg_len = CMSG_LEN(sizeof(int));
+                memcpy(CMSG_DATA(cm), &fd, sizeof(int));
+        }
+        _exit(sendmsg(chan, &msg, 0) < 0 ? 1 : 0);
+}
+
+int tc_connect_as(const char *path, uid_t uid, gid_t gid, const gid_t *groups, int n_groups)
+{
+        char cbuf[CMSG_SPACE(sizeof(int))];
+        struct msghdr msg = { 0 };
+        struct cmsghdr *cm;
+        struct iovec iov;
+        int sp[2], res = -EIO, fd = -EIO, status;
+        pid_t pid;
+
+        if (socketpair(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0, sp) < 0)
+                return -errno;
+        pid = fork();
+        if (pid < 0) {
+                close(sp[0]);
+                close(sp[1]);
+                return -errno;
+        }
+        if (pid == 0) {
+                close(sp[0]);
+                connect_as_child(sp[1], path, uid, gid, groups, n_groups);
+        }
+        close(sp[1]);
+        iov.iov_base = &res;
+        iov.iov_len = sizeof(res);
+        msg.msg_iov = &iov;
+        msg.msg_iovlen = 1;
+        msg.msg_control = cbuf;
+        msg.msg_controllen = sizeof(cbuf);
+        if (recvmsg(sp[0], &msg, MSG_CMSG_CLOEXEC) == (ssize_t)sizeof(res)) {
+                cm = CMSG_FIRSTHDR(&msg);
+                if (res == 0 && cm && cm->cmsg_type == SCM_RIGHTS)
+                        memcpy(&fd, CMSG_DATA(cm), sizeof(int));
+                else if (res < 0)
+                        fd = res;
+        }
+        close(sp[0]);
+        waitpid(pid, &status, 0);
         return fd;
 }
 

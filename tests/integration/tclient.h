@@ -56,6 +56,13 @@ void tc_init(int argc, char **argv);
 const char *tc_brdfd_path(void);
 
 int tc_connect(const char *path);
+/* Connects as another user (needs root): a child process takes exactly
+ * these credentials (setgroups to `groups`, setgid, setuid, as a login
+ * would), connects, and hands the socket back over SCM_RIGHTS. The daemon
+ * sees the child's credentials, which the kernel records at connect
+ * (SO_PEERCRED, SO_PEERGROUPS). Returns the fd or the child's negative
+ * errno (e.g. -EACCES from connect). */
+int tc_connect_as(const char *path, uid_t uid, gid_t gid, const gid_t *groups, int n_groups);
 int tc_send(int fd, const Env *env);
 /* Receives one frame; NULL on EOF/timeout/error. */
 Env *tc_recv(int fd);
