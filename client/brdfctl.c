@@ -7,6 +7,7 @@
 
 #include <errno.h>
 #include <getopt.h>
+#include <limits.h>
 #include <signal.h>
 #include <stdarg.h>
 #include <stdlib.h>
@@ -378,6 +379,24 @@ static int parse_global(struct opts *o, int argc, char **argv, int *ret_exit)
         return i;
 }
 
+/* This executable, for the importer helper. The resolved path rather than
+ * /proc/self/exe itself: under valgrind (--trace-children) /proc/self/exe
+ * is valgrind's tool, while readlink gives the program's own path. */
+static const char *self_exe(void)
+{
+        static char path[PATH_MAX];
+        ssize_t n = readlink("/proc/self/exe", path, sizeof(path) - 1);
+
+        if (n <= 0 || (size_t)n >= sizeof(path) - 1)
+                return "/proc/self/exe";
+        path[n] = '\0';
+        /* Replaced or removed since it started (an upgrade): only the
+         * kernel's link still leads to the code that runs. */
+        if (strstr(path, " (deleted)"))
+                return "/proc/self/exe";
+        return path;
+}
+
 static const struct {
         const char *name;
         int (*fn)(struct opts *, int, char **);
@@ -400,7 +419,7 @@ int main(int argc, char **argv)
          * another mode, so it needs no installed path of its own. */
         if (argc >= 2 && strcmp(argv[1], MESH_IMPORT_HELPER_ARG) == 0)
                 return mesh_import_helper_main(argc, argv);
-        mesh_import_set_helper("/proc/self/exe");
+        mesh_import_set_helper(self_exe());
         mesh_import_set_cancel(interrupted);
         /* A daemon that goes away mid-write must be an error, not a kill. */
         signal(SIGPIPE, SIG_IGN);

@@ -320,8 +320,15 @@ def test_import_limit(ctl):
     scene = hang_scene(d)
     t0 = time.monotonic()
     rc, _, err = bounded(ctl, "render", scene, "--out", os.path.join(d, "x.exr"), timeout=IMPORT_LIMIT_S + SLACK_S)
+    took = time.monotonic() - t0
+    print("render, hung import: %.1f s" % took, flush=True)
+    if rc == 4 and "longer than the limit" not in err and took < IMPORT_LIMIT_S:
+        # Not a brdfctl failure: this assimp does not hang on the input, so
+        # nothing here can show the time limit or a signal during an import.
+        print("NOTE: assimp no longer hangs on finding 11's input (%s): the hung-import checks are skipped"
+              % err.strip(), flush=True)
+        return False
     check(rc == 4 and "input.gltf" in err and "longer than the limit" in err, "render hung import: rc %r %r" % (rc, err))
-    print("render, hung import: %.1f s" % (time.monotonic() - t0), flush=True)
     jobs = write(os.path.join(d, "jobs.jsonl"), json.dumps({"id": "hang", "scene": "hang.json", "out": "h.exr"}) + "\n" +
                  "".join(json.dumps({"id": "ok%d" % i, "scene": SPHERES, "out": "ok%d.exr" % i}) + "\n" for i in range(3)))
     t0 = time.monotonic()
@@ -335,6 +342,7 @@ def test_import_limit(ctl):
     j = {x.get("id"): x for x in doc.get("jobs", [])}.get("hang", {})
     check("longer than the limit" in j.get("error", {}).get("message", ""), "batch hung job %r" % j)
     check(not importers(), "importers left after the batch: %r" % importers())
+    return True
 
 
 def test_batch_sigterm(ctl):
@@ -390,10 +398,15 @@ def main():
     daemon = Daemon(BRDFD, tmp)
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
+        hangs = True
         for t in (test_special_targets, test_modes_and_links, test_all_or_nothing, test_same_path,
-                  test_long_names, test_fifo_scene, test_import_signals, test_batch_sigterm, test_import_limit):
+                  test_long_names, test_fifo_scene, test_import_limit, test_import_signals, test_batch_sigterm):
+            if not hangs and t in (test_import_signals, test_batch_sigterm):
+                continue
             t0 = time.monotonic()
-            t(ctl)
+            r = t(ctl)
+            if t is test_import_limit:
+                hangs = r
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)
     finally:
         daemon.stop()
