@@ -1,6 +1,7 @@
 #include "image.h"
 
 #include <errno.h>
+#include <stdbool.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/mman.h>
@@ -42,21 +43,25 @@ const char *image_channel_name(enum image_layer layer, unsigned c)
 /* Layers of 2 MiB and more go on transparent huge pages where the kernel
  * allows it (THP "madvise" mode): a 1024x1024 beauty layer is then 8 page
  * faults instead of 4096, which on a virtual machine is most of the cost
- * of touching a fresh frame. Zero-filled like calloc. */
+ * of touching a fresh frame. Zero-filled like calloc when zero is set;
+ * else left as allocated (the renderer writes every pixel of every layer,
+ * so zeroing first only doubles the memory traffic; the pages are then
+ * first touched by the workers that write them, in parallel). */
 #define HUGE_PAGE (2u << 20)
 
-static void *layer_alloc(size_t bytes)
+static void *layer_alloc(size_t bytes, bool zero)
 {
         size_t rounded;
         void *p;
 
         if (bytes < HUGE_PAGE)
-                return calloc(1, bytes);
+                return zero ? calloc(1, bytes) : malloc(bytes);
         rounded = (bytes + HUGE_PAGE - 1) / HUGE_PAGE * HUGE_PAGE;
         if (posix_memalign(&p, HUGE_PAGE, rounded) != 0)
                 return NULL;
         madvise(p, rounded, MADV_HUGEPAGE); /* a hint: failure is harmless */
-        memset(p, 0, bytes);
+        if (zero)
+                memset(p, 0, bytes);
         return p;
 }
 
@@ -86,8 +91,8 @@ size_t image_memory_estimate(uint32_t width, uint32_t height, uint32_t layer_mas
         return total;
 }
 
-int image_new(uint32_t width, uint32_t height, uint32_t layer_mask,
-              struct image **ret, struct core_error *err)
+static int image_alloc(uint32_t width, uint32_t height, uint32_t layer_mask, bool zero,
+                       struct image **ret, struct core_error *err)
 {
         struct image *img;
         size_t b;
@@ -112,7 +117,7 @@ int image_new(uint32_t width, uint32_t height, uint32_t layer_mask,
                         return core_error_set(err, -EOVERFLOW, "image: size %ux%u overflows",
                                               width, height);
                 }
-                img->layers[l] = layer_alloc(b);
+                img->layers[l] = layer_alloc(b, zero);
                 if (!img->layers[l]) {
                         image_free(img);
                         return core_error_set(err, -ENOMEM, "image: out of memory for %ux%u %s",
@@ -121,6 +126,18 @@ int image_new(uint32_t width, uint32_t height, uint32_t layer_mask,
         }
         *ret = img;
         return 0;
+}
+
+int image_new(uint32_t width, uint32_t height, uint32_t layer_mask,
+              struct image **ret, struct core_error *err)
+{
+        return image_alloc(width, height, layer_mask, true, ret, err);
+}
+
+int image_new_unzeroed(uint32_t width, uint32_t height, uint32_t layer_mask,
+                       struct image **ret, struct core_error *err)
+{
+        return image_alloc(width, height, layer_mask, false, ret, err);
 }
 
 void image_free(struct image *img)

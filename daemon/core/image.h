@@ -40,6 +40,10 @@ struct image {
  * afterwards for a crop. -EINVAL for a zero or overflowing size, -ENOMEM. */
 int image_new(uint32_t width, uint32_t height, uint32_t layer_mask,
               struct image **ret, struct core_error *err);
+/* The same, the pixels left unset: for a writer that sets every pixel of
+ * every layer (render_run). */
+int image_new_unzeroed(uint32_t width, uint32_t height, uint32_t layer_mask,
+                       struct image **ret, struct core_error *err);
 void image_free(struct image *img);
 
 unsigned image_layer_channels(enum image_layer layer);

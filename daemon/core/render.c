@@ -182,7 +182,8 @@ int render_run(const struct scene *scene, const struct render_request *req,
         r = render_ctx_init(ctx, scene, req, err);
         t1 = now_s();
         if (r == 0)
-                r = image_new(ctx->plan.width, ctx->plan.height, ctx->plan.layers, &ctx->img, err);
+                /* every pixel of every layer is written by its tile */
+                r = image_new_unzeroed(ctx->plan.width, ctx->plan.height, ctx->plan.layers, &ctx->img, err);
         if (r == 0) {
                 ctx->img->x0 = ctx->plan.x0;
                 ctx->img->y0 = ctx->plan.y0;

@@ -25,6 +25,8 @@ _Static_assert(LANES <= SKIP_RAYS, "one skip entry per shadow ray of a block");
 enum { ACC_BEAUTY = 0, ACC_DIFFUSE = 4, ACC_SPECULAR = 7, ACC_ALBEDO = 10, ACC_NORMAL = 13,
        ACC_DEPTH = 16, ACC_N = 17 };
 
+/* Everything per lane is stored channel-major (SoA: [channel][lane]), so
+ * the per-block loops over the 16 lanes are plain vector loops. */
 struct block {
         int valid[LANES] __attribute__((aligned(64)));
         uint32_t px[LANES], py[LANES];
@@ -32,19 +34,27 @@ struct block {
         float org[3][LANES], dir[3][LANES];
         float t[LANES], ng[3][LANES], u[LANES], v[LANES];
         unsigned geom[LANES], prim[LANES];
+        int has_hit[LANES];       /* -1 / 0 */
+        /* The hit, SoA: position, shading and geometric normal (faced
+         * towards the camera), V = -dir, material slot. */
+        float P[3][LANES], N[3][LANES], Ng[3][LANES], V[3][LANES];
+        uint32_t mat[LANES];
+        bool one_mat;             /* every hit of the block has material mat[first hit] */
+        unsigned hits;
+        /* Smooth scenes only: the full hit points (terminator origin, skip). */
         struct hit_point hit[LANES];
-        bool has_hit[LANES];
         unsigned nacc;            /* channels in use: ACC_ALBEDO without AOVs, else ACC_N */
         bool need_rng;            /* jittered samples or area/environment lights */
-        float cur[LANES][ACC_N];  /* this sample */
-        double acc[LANES][ACC_N]; /* sum over samples (spp > 1) */
+        float cur[ACC_N][LANES] __attribute__((aligned(64)));  /* this sample */
+        double acc[ACC_N][LANES]; /* sum over samples (spp > 1) */
 };
 
 /* Per-light scratch in SoA for the batched BRDF call. */
 struct light_lanes {
-        bool lit[LANES];
-        float wi[LANES][3];
-        float li[LANES][3];
+        int lit[LANES];
+        unsigned nlit;
+        float wi[3][LANES];
+        float li[3][LANES];
         float dist[LANES];
 };
 
@@ -88,8 +98,9 @@ static void camera_rays(const struct render_ctx *ctx, struct block *b, uint32_t 
                         jx = rng_next(&b->rng[i]);
                         jy = rng_next(&b->rng[i]);
                 }
-                fx[i] = (float)b->px[i] + jx;
-                fy[i] = (float)b->py[i] + jy;
+                /* (pixel coordinates fit int32: signed conversion is one instruction) */
+                fx[i] = (float)(int32_t)b->px[i] + jx;
+                fy[i] = (float)(int32_t)b->py[i] + jy;
         }
         if (ctx->cam.projection == CAMERA_PINHOLE) {
                 pinhole_rays_sse(&ctx->cam, fx, fy, b);
@@ -131,7 +142,7 @@ static void intersect_packet(const struct render_ctx *ctx, struct block *b)
         }
         rtcIntersect16(b->valid, ctx->scene->rtc, &ic, &rh);
         for (unsigned i = 0; i < LANES; i++) {
-                b->has_hit[i] = b->valid[i] && rh.hit.geomID[i] != RTC_INVALID_GEOMETRY_ID;
+                b->has_hit[i] = b->valid[i] && rh.hit.geomID[i] != RTC_INVALID_GEOMETRY_ID ? -1 : 0;
                 b->t[i] = rh.ray.tfar[i];
                 b->ng[0][i] = rh.hit.Ng_x[i];
                 b->ng[1][i] = rh.hit.Ng_y[i];
@@ -151,7 +162,7 @@ static void intersect_single(const struct render_ctx *ctx, struct block *b)
         for (unsigned i = 0; i < LANES; i++) {
                 struct RTCRayHit rh;
 
-                b->has_hit[i] = false;
+                b->has_hit[i] = 0;
                 if (!b->valid[i])
                         continue;
                 rh.ray.org_x = b->org[0][i];
@@ -169,7 +180,7 @@ static void intersect_single(const struct render_ctx *ctx, struct block *b)
                 rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
                 rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
                 rtcIntersect1(ctx->scene->rtc, &ic, &rh);
-                b->has_hit[i] = rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
+                b->has_hit[i] = rh.hit.geomID != RTC_INVALID_GEOMETRY_ID ? -1 : 0;
                 b->t[i] = rh.ray.tfar;
                 b->ng[0][i] = rh.hit.Ng_x;
                 b->ng[1][i] = rh.hit.Ng_y;
@@ -181,8 +192,54 @@ static void intersect_single(const struct render_ctx *ctx, struct block *b)
         }
 }
 
+/* Hit points of the block, SoA. Flat geometry (every scene without
+ * vertex normals): one vector loop, the same arithmetic as
+ * hit_point_make. Smooth scenes: hit_point_make per hit (interpolated
+ * normal, terminator origin), copied into the SoA arrays. */
 static void make_hits(const struct render_ctx *ctx, struct block *b)
 {
+        const struct scene *s = ctx->scene;
+        uint32_t m0 = UINT32_MAX;
+
+        /* Four lanes per SSE operation (the scalar sqrt of sqrt_f would
+         * keep the compiler from vectorizing): the same operations as
+         * hit_point_make, so the same bits. */
+        for (unsigned i = 0; i < LANES; i += 4) {
+                __m128 ng[3], d[3], len2, dot, side, len, inv, t = _mm_loadu_ps(b->t + i);
+                const __m128 zero = _mm_setzero_ps(), one = _mm_set1_ps(1.0f), sign = _mm_set1_ps(-0.0f);
+
+                for (unsigned k = 0; k < 3; k++) {
+                        ng[k] = _mm_loadu_ps(b->ng[k] + i);
+                        d[k] = _mm_loadu_ps(b->dir[k] + i);
+                }
+                len2 = _mm_add_ps(_mm_add_ps(_mm_mul_ps(ng[0], ng[0]), _mm_mul_ps(ng[1], ng[1])), _mm_mul_ps(ng[2], ng[2]));
+                dot = _mm_add_ps(_mm_add_ps(_mm_mul_ps(ng[0], d[0]), _mm_mul_ps(ng[1], d[1])), _mm_mul_ps(ng[2], d[2]));
+                /* side = dot > 0 ? -1 : 1 */
+                side = _mm_or_ps(one, _mm_and_ps(_mm_cmpgt_ps(dot, zero), sign));
+                len = _mm_sqrt_ps(len2);
+                inv = _mm_and_ps(_mm_cmpgt_ps(len, zero), _mm_div_ps(side, len));
+                for (unsigned k = 0; k < 3; k++) {
+                        __m128 g = _mm_mul_ps(ng[k], inv);
+
+                        _mm_storeu_ps(b->P[k] + i, _mm_add_ps(_mm_loadu_ps(b->org[k] + i), _mm_mul_ps(t, d[k])));
+                        _mm_storeu_ps(b->Ng[k] + i, g);
+                        _mm_storeu_ps(b->N[k] + i, g);
+                        _mm_storeu_ps(b->V[k] + i, _mm_xor_ps(d[k], sign));
+                }
+        }
+        b->one_mat = true;
+        b->hits = 0;
+        for (unsigned i = 0; i < LANES; i++) {
+                if (!b->has_hit[i])
+                        continue;
+                b->mat[i] = s->geoms[b->geom[i]].material;
+                if (m0 == UINT32_MAX)
+                        m0 = b->mat[i];
+                b->one_mat = b->one_mat && b->mat[i] == m0;
+                b->hits++;
+        }
+        if (!ctx->plan.smooth_normals)
+                return;
         for (unsigned i = 0; i < LANES; i++) {
                 float o[3], d[3], ng[3];
 
@@ -193,8 +250,11 @@ static void make_hits(const struct render_ctx *ctx, struct block *b)
                         d[k] = b->dir[k][i];
                         ng[k] = b->ng[k][i];
                 }
-                hit_point_make(ctx->scene, o, d, b->t[i], ng, b->geom[i], b->prim[i], b->u[i], b->v[i],
-                               &b->hit[i]);
+                hit_point_make(s, o, d, b->t[i], ng, b->geom[i], b->prim[i], b->u[i], b->v[i], &b->hit[i]);
+                for (unsigned k = 0; k < 3; k++) {
+                        b->N[k][i] = b->hit[i].N[k];
+                        b->Ng[k][i] = b->hit[i].Ng[k];
+                }
         }
 }
 
@@ -208,29 +268,34 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
         struct skip_context sc;
         unsigned n = 0;
 
+        if (ll->nlit == 0)
+                return;
         skip_context_init(&sc, ctx->plan.smooth_normals);
         for (unsigned i = 0; i < LANES; i++) {
-                float o[3];
+                float o[3], w[3] = { ll->wi[0][i], ll->wi[1][i], ll->wi[2][i] };
 
-                valid[i] = ll->lit[i] ? -1 : 0;
+                valid[i] = ll->lit[i];
                 if (!ll->lit[i])
                         continue;
                 /* Scenes without smooth meshes keep the plain offset, no
-                 * per-lane smooth checks. */
+                 * per-lane smooth checks (offset_origin_flat, inline). */
                 if (ctx->plan.smooth_normals) {
-                        offset_origin(s, &b->hit[i], ll->wi[i], o);
-                        skip_context_set(&sc, i, &b->hit[i], ll->wi[i]);
-                        r.tfar[i] = shadow_tfar(&b->hit[i], o, ll->wi[i], ll->dist[i]);
+                        offset_origin(s, &b->hit[i], w, o);
+                        skip_context_set(&sc, i, &b->hit[i], w);
+                        r.tfar[i] = shadow_tfar(&b->hit[i], o, w, ll->dist[i]);
                 } else {
-                        offset_origin_flat(s, &b->hit[i], ll->wi[i], o);
+                        float side = b->Ng[0][i] * w[0] + b->Ng[1][i] * w[1] + b->Ng[2][i] * w[2] >= 0.0f ? 1.0f : -1.0f;
+
+                        for (unsigned k = 0; k < 3; k++)
+                                o[k] = b->P[k][i] + side * s->ray_eps * b->Ng[k][i];
                         r.tfar[i] = shadow_tfar_flat(ll->dist[i]);
                 }
                 r.org_x[i] = o[0];
                 r.org_y[i] = o[1];
                 r.org_z[i] = o[2];
-                r.dir_x[i] = ll->wi[i][0];
-                r.dir_y[i] = ll->wi[i][1];
-                r.dir_z[i] = ll->wi[i][2];
+                r.dir_x[i] = w[0];
+                r.dir_y[i] = w[1];
+                r.dir_z[i] = w[2];
                 r.tnear[i] = 0.0f;
                 r.time[i] = 0.0f;
                 r.mask[i] = 0xffffffffu;
@@ -238,8 +303,6 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                 r.flags[i] = 0;
                 n++;
         }
-        if (n == 0)
-                return;
         c->shadow += n;
         if (ctx->plan.packets) {
                 rtcOccluded16(valid, s->rtc, &sc.ic, &r);
@@ -267,79 +330,143 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
         }
         for (unsigned i = 0; i < LANES; i++) {
                 /* Embree sets tfar to -inf for occluded rays. */
-                if (valid[i] && r.tfar[i] < 0.0f)
-                        ll->lit[i] = false;
+                if (valid[i] && r.tfar[i] < 0.0f) {
+                        ll->lit[i] = 0;
+                        ll->nlit--;
+                }
         }
 }
 
+/* Lanes that light l reaches above the shading horizon (fcos is 0 below
+ * it: no BRDF, no shadow ray) with non-zero radiance. Directional lights
+ * are one vector loop; the others go through light_sample per lane. */
 static void sample_light(const struct render_ctx *ctx, uint32_t li, struct block *b, struct light_lanes *ll)
 {
         const struct light *l = &ctx->lights[li];
 
+        ll->nlit = 0;
+        if (l->type == LIGHT_DIRECTIONAL) {
+                float w[3] = { -l->dir[0], -l->dir[1], -l->dir[2] };
+                int bright = l->rgb[0] > 0 || l->rgb[1] > 0 || l->rgb[2] > 0 ? -1 : 0;
+
+                for (unsigned i = 0; i < LANES; i++) {
+                        float nl = w[0] * b->N[0][i] + w[1] * b->N[1][i] + w[2] * b->N[2][i];
+
+                        ll->lit[i] = b->has_hit[i] & bright & (nl > 0.0f ? -1 : 0);
+                        for (unsigned k = 0; k < 3; k++) {
+                                ll->wi[k][i] = w[k];
+                                ll->li[k][i] = l->rgb[k];
+                        }
+                        ll->dist[i] = INFINITY;
+                }
+                for (unsigned i = 0; i < LANES; i++)
+                        ll->nlit += ll->lit[i] != 0;
+                return;
+        }
         for (unsigned i = 0; i < LANES; i++) {
                 struct light_sample ls;
-                float u1 = 0.5f, u2 = 0.5f;
+                float u1 = 0.5f, u2 = 0.5f, P[3], N[3];
 
-                ll->lit[i] = false;
+                ll->lit[i] = 0;
+                for (unsigned k = 0; k < 3; k++) {
+                        ll->wi[k][i] = 0.0f;
+                        ll->li[k][i] = 0.0f;
+                }
                 if (!b->has_hit[i])
                         continue;
                 if (!ctx->plan.lights[li].delta) {
                         u1 = rng_next(&b->rng[i]);
                         u2 = rng_next(&b->rng[i]);
                 }
-                if (!light_sample(l, b->hit[i].P, b->hit[i].N, u1, u2, &ls))
+                for (unsigned k = 0; k < 3; k++) {
+                        P[k] = b->P[k][i];
+                        N[k] = b->N[k][i];
+                }
+                if (!light_sample(l, P, N, u1, u2, &ls))
                         continue;
-                /* Below the shading horizon fcos is 0: skip it (and its shadow ray). */
-                if (!(dot3f(ls.wi, b->hit[i].N) > 0.0f) || !(ls.li[0] > 0 || ls.li[1] > 0 || ls.li[2] > 0))
+                if (!(dot3f(ls.wi, N) > 0.0f) || !(ls.li[0] > 0 || ls.li[1] > 0 || ls.li[2] > 0))
                         continue;
-                ll->lit[i] = true;
-                memcpy(ll->wi[i], ls.wi, sizeof(ls.wi));
-                memcpy(ll->li[i], ls.li, sizeof(ls.li));
+                ll->lit[i] = -1;
+                ll->nlit++;
+                for (unsigned k = 0; k < 3; k++) {
+                        ll->wi[k][i] = ls.wi[k];
+                        ll->li[k][i] = ls.li[k];
+                }
                 ll->dist[i] = ls.dist;
         }
 }
 
-/* One batched BRDF call per material present among the lit lanes. */
+/* Adds kd * fd * li and ks * fs * li of the lanes in `sel` (lane q of
+ * fd/fs is lane idx[q] of the block). */
+static void accumulate(struct block *b, const struct light_lanes *ll, const struct brdf_material *bm,
+                       const float *fd, const float *fs, const unsigned *idx, unsigned n)
+{
+        for (unsigned q = 0; q < n; q++) {
+                unsigned i = idx[q];
+
+                for (unsigned k = 0; k < 3; k++) {
+                        b->cur[ACC_DIFFUSE + k][i] += bm->p.kd[k] * fd[q] * ll->li[k][i];
+                        if (bm->has_specular)
+                                b->cur[ACC_SPECULAR + k][i] += bm->p.ks[k] * fs[q] * ll->li[k][i];
+                }
+        }
+}
+
+/* One batched BRDF call per material present among the lit lanes. A
+ * block of one material (the common case) is evaluated in place, all 16
+ * lanes at once (the kernel gives finite >= 0 values for any input), and
+ * the unlit lanes are masked out. */
 static void shade_light(const struct render_ctx *ctx, struct block *b, const struct light_lanes *ll)
 {
+        const float *N[3] = { b->N[0], b->N[1], b->N[2] }, *V[3] = { b->V[0], b->V[1], b->V[2] };
+        const float *L[3] = { ll->wi[0], ll->wi[1], ll->wi[2] };
+        float fd[LANES] __attribute__((aligned(64))), fs[LANES] __attribute__((aligned(64)));
         uint32_t done = 0;
 
+        if (ll->nlit == 0)
+                return;
+        if (b->one_mat) {
+                const struct brdf_material *bm = NULL;
+
+                for (unsigned i = 0; i < LANES && !bm; i++)
+                        if (ll->lit[i])
+                                bm = &ctx->mats[b->mat[i]];
+                brdf_eval_cos_batch(bm, LANES, N, V, L, fd, fs);
+                for (unsigned i = 0; i < LANES; i++) {
+                        for (unsigned k = 0; k < 3; k++) {
+                                float d = bm->p.kd[k] * fd[i] * ll->li[k][i];
+                                float sp = bm->p.ks[k] * fs[i] * ll->li[k][i];
+
+                                b->cur[ACC_DIFFUSE + k][i] += ll->lit[i] ? d : 0.0f;
+                                if (bm->has_specular)
+                                        b->cur[ACC_SPECULAR + k][i] += ll->lit[i] ? sp : 0.0f;
+                        }
+                }
+                return;
+        }
         for (unsigned i = 0; i < LANES; i++) {
-                float nb[3][LANES], vb[3][LANES], lb[3][LANES], fd[LANES], fs[LANES];
-                const float *N[3] = { nb[0], nb[1], nb[2] }, *V[3] = { vb[0], vb[1], vb[2] };
-                const float *L[3] = { lb[0], lb[1], lb[2] };
+                float nb[3][LANES], vb[3][LANES], lb[3][LANES];
+                const float *Nq[3] = { nb[0], nb[1], nb[2] }, *Vq[3] = { vb[0], vb[1], vb[2] };
+                const float *Lq[3] = { lb[0], lb[1], lb[2] };
                 unsigned idx[LANES], n = 0;
                 uint32_t m;
-                const struct brdf_material *bm;
 
                 if (!ll->lit[i] || (done & (1u << i)))
                         continue;
-                m = b->hit[i].material;
+                m = b->mat[i];
                 for (unsigned j = i; j < LANES; j++) {
-                        if (!ll->lit[j] || b->hit[j].material != m)
+                        if (!ll->lit[j] || b->mat[j] != m)
                                 continue;
                         done |= 1u << j;
                         for (unsigned k = 0; k < 3; k++) {
-                                nb[k][n] = b->hit[j].N[k];
-                                vb[k][n] = -b->dir[k][j];
-                                lb[k][n] = ll->wi[j][k];
+                                nb[k][n] = b->N[k][j];
+                                vb[k][n] = b->V[k][j];
+                                lb[k][n] = ll->wi[k][j];
                         }
                         idx[n++] = j;
                 }
-                bm = &ctx->mats[m];
-                brdf_eval_cos_batch(bm, n, N, V, L, fd, fs);
-                for (unsigned q = 0; q < n; q++) {
-                        float *acc = b->cur[idx[q]];
-                        const float *li = ll->li[idx[q]];
-
-                        for (unsigned k = 0; k < 3; k++) {
-                                float d = bm->p.kd[k] * fd[q] * li[k];
-                                float s = bm->has_specular ? bm->p.ks[k] * fs[q] * li[k] : 0.0f;
-
-                                acc[ACC_DIFFUSE + k] += d;
-                                acc[ACC_SPECULAR + k] += s;
-                        }
-                }
+                brdf_eval_cos_batch(&ctx->mats[m], n, Nq, Vq, Lq, fd, fs);
+                accumulate(b, ll, &ctx->mats[m], fd, fs, idx, n);
         }
 }
 
@@ -348,57 +475,68 @@ static void shade_light(const struct render_ctx *ctx, struct block *b, const str
  * and dropped, never stored. */
 static void finish_sample(const struct render_ctx *ctx, struct block *b, struct render_counters *c)
 {
-        for (unsigned i = 0; i < LANES; i++) {
-                float z = 0.0f;
+        float z[LANES] = { 0 };
 
+        /* x - x is 0 for finite x and NaN for NaN/Inf: one branch-free
+         * pass instead of isfinite() per channel. */
+        for (unsigned k = 0; k < b->nacc; k++)
+                for (unsigned i = 0; i < LANES; i++)
+                        z[i] += b->cur[k][i] - b->cur[k][i];
+        for (unsigned i = 0; i < LANES; i++) {
                 if (!b->valid[i])
                         continue;
                 c->samples++;
-                /* x - x is 0 for finite x and NaN for NaN/Inf: one
-                 * branch-free pass instead of isfinite() per channel. */
-                for (unsigned k = 0; k < b->nacc; k++)
-                        z += b->cur[i][k] - b->cur[i][k];
-                if (z != 0.0f) {
+                if (z[i] != 0.0f) {
                         c->nonfinite++;
-                        memset(b->cur[i], 0, sizeof(b->cur[i]));
+                        for (unsigned k = 0; k < ACC_N; k++)
+                                b->cur[k][i] = 0.0f;
                 }
-                if (ctx->plan.spp == 1)
-                        continue; /* stored straight from cur */
-                for (unsigned k = 0; k < b->nacc; k++)
-                        b->acc[i][k] += b->cur[i][k];
         }
+        if (ctx->plan.spp == 1)
+                return; /* stored straight from cur */
+        for (unsigned k = 0; k < b->nacc; k++)
+                for (unsigned i = 0; i < LANES; i++)
+                        b->acc[k][i] += b->cur[k][i];
 }
 
-/* Geometry-only terms of a lane: alpha, depth, normal, ambient, albedo;
- * a miss sees the environment. */
-static void shade_surface(const struct render_ctx *ctx, struct block *b, unsigned i)
+/* Geometry-only terms: alpha, depth, normal, ambient, albedo; a miss sees
+ * the environment. */
+static void shade_surface(const struct render_ctx *ctx, struct block *b)
 {
         const struct render_plan *p = &ctx->plan;
-        float *cur = b->cur[i];
 
-        if (!b->has_hit[i]) {
+        for (unsigned i = 0; i < LANES; i++) {
+                b->cur[ACC_BEAUTY + 3][i] = b->has_hit[i] ? 1.0f : 0.0f;
                 for (unsigned k = 0; k < 3; k++)
-                        cur[ACC_BEAUTY + k] = ctx->env[k];
-                return;
+                        b->cur[ACC_BEAUTY + k][i] = b->has_hit[i] ? 0.0f : ctx->env[k];
         }
-        cur[ACC_BEAUTY + 3] = 1.0f;
         if (p->ambient) {
-                for (unsigned k = 0; k < 3; k++)
-                        cur[ACC_BEAUTY + k] = ctx->req->ambient[k] * ctx->mats[b->hit[i].material].p.kd[k];
+                for (unsigned i = 0; i < LANES; i++) {
+                        if (!b->has_hit[i])
+                                continue;
+                        for (unsigned k = 0; k < 3; k++)
+                                b->cur[ACC_BEAUTY + k][i] = ctx->req->ambient[k] * ctx->mats[b->mat[i]].p.kd[k];
+                }
         }
         if (b->nacc == ACC_ALBEDO)
                 return;
-        cur[ACC_DEPTH] = b->t[i];
-        for (unsigned k = 0; k < 3; k++)
-                cur[ACC_NORMAL + k] = b->hit[i].N[k];
+        for (unsigned i = 0; i < LANES; i++) {
+                b->cur[ACC_DEPTH][i] = b->has_hit[i] ? b->t[i] : 0.0f;
+                for (unsigned k = 0; k < 3; k++)
+                        b->cur[ACC_NORMAL + k][i] = b->has_hit[i] ? b->N[k][i] : 0.0f;
+        }
         if (p->layers & IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)) {
-                float a[3], cos_o = 0.0f;
+                for (unsigned i = 0; i < LANES; i++) {
+                        float a[3] = { 0, 0, 0 }, cos_o = 0.0f;
 
-                for (unsigned k = 0; k < 3; k++)
-                        cos_o -= b->hit[i].N[k] * b->dir[k][i];
-                render_albedo_lookup(ctx, b->hit[i].material, cos_o, a);
-                for (unsigned k = 0; k < 3; k++)
-                        cur[ACC_ALBEDO + k] = a[k];
+                        if (b->has_hit[i]) {
+                                for (unsigned k = 0; k < 3; k++)
+                                        cos_o -= b->N[k][i] * b->dir[k][i];
+                                render_albedo_lookup(ctx, b->mat[i], cos_o, a);
+                        }
+                        for (unsigned k = 0; k < 3; k++)
+                                b->cur[ACC_ALBEDO + k][i] = a[k];
+                }
         }
 }
 
@@ -406,28 +544,26 @@ static void shade_sample(const struct render_ctx *ctx, struct block *b, struct r
 {
         const struct render_plan *p = &ctx->plan;
 
-        for (unsigned i = 0; i < LANES; i++) {
-                memset(b->cur[i], 0, b->nacc * sizeof(float));
-                if (b->valid[i])
-                        shade_surface(ctx, b, i);
-        }
-        for (uint32_t l = 0; l < p->light_count; l++) {
-                struct light_lanes ll;
+        memset(b->cur, 0, sizeof(b->cur[0]) * b->nacc);
+        shade_surface(ctx, b);
+        if (b->hits) {
+                for (uint32_t l = 0; l < p->light_count; l++) {
+                        struct light_lanes ll;
 
-                sample_light(ctx, l, b, &ll);
-                if (p->lights[l].shadow_rays)
-                        shadow_rays(ctx, b, &ll, c);
-                shade_light(ctx, b, &ll);
+                        sample_light(ctx, l, b, &ll);
+                        if (p->lights[l].shadow_rays)
+                                shadow_rays(ctx, b, &ll, c);
+                        shade_light(ctx, b, &ll);
+                }
         }
-        for (unsigned i = 0; i < LANES; i++) {
-                for (unsigned k = 0; k < 3; k++)
-                        b->cur[i][ACC_BEAUTY + k] += b->cur[i][ACC_DIFFUSE + k] + b->cur[i][ACC_SPECULAR + k];
-        }
+        for (unsigned k = 0; k < 3; k++)
+                for (unsigned i = 0; i < LANES; i++)
+                        b->cur[ACC_BEAUTY + k][i] += b->cur[ACC_DIFFUSE + k][i] + b->cur[ACC_SPECULAR + k][i];
         finish_sample(ctx, b, c);
 }
 
 /* Writes the block's pixels: straight from the sample with spp 1, else
- * the mean. Layer pointers are computed once per row of the block. */
+ * the mean; only the layers the request has. */
 static void store_block(const struct render_ctx *ctx, const struct block *b)
 {
         struct image *img = ctx->img;
@@ -439,10 +575,30 @@ static void store_block(const struct render_ctx *ctx, const struct block *b)
 
         for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
                 float *layer = img->layers[l];
+                unsigned first = 0;
 
                 if (!layer)
                         continue;
-                for (unsigned i = 0; i < LANES; i++) {
+                /* Beauty at 1 spp, rows of the block inside the tile: a 4x4
+                 * transpose turns 4 lanes x RGBA into 4 pixels (one
+                 * store each). */
+                if (l == IMAGE_LAYER_BEAUTY && ctx->plan.spp == 1) {
+                        for (; first < LANES && b->valid[first + 3]; first += 4) {
+                                __m128 r = _mm_load_ps(&b->cur[ACC_BEAUTY][first]);
+                                __m128 g = _mm_load_ps(&b->cur[ACC_BEAUTY + 1][first]);
+                                __m128 bl = _mm_load_ps(&b->cur[ACC_BEAUTY + 2][first]);
+                                __m128 a = _mm_load_ps(&b->cur[ACC_BEAUTY + 3][first]);
+                                float *px = layer + ((size_t)(b->py[first] - img->y0) * img->width +
+                                                     (b->px[first] - img->x0)) * 4;
+
+                                _MM_TRANSPOSE4_PS(r, g, bl, a);
+                                _mm_storeu_ps(px, r);
+                                _mm_storeu_ps(px + 4, g);
+                                _mm_storeu_ps(px + 8, bl);
+                                _mm_storeu_ps(px + 12, a);
+                        }
+                }
+                for (unsigned i = first; i < LANES; i++) {
                         float *px;
 
                         if (!b->valid[i])
@@ -450,11 +606,11 @@ static void store_block(const struct render_ctx *ctx, const struct block *b)
                         px = layer + ((size_t)(b->py[i] - img->y0) * img->width + (b->px[i] - img->x0)) * nch[l];
                         if (ctx->plan.spp == 1) {
                                 for (unsigned k = 0; k < nch[l]; k++)
-                                        px[k] = b->cur[i][base[l] + k];
+                                        px[k] = b->cur[base[l] + k][i];
                                 continue;
                         }
                         for (unsigned k = 0; k < nch[l]; k++)
-                                px[k] = (float)(b->acc[i][base[l] + k] * inv);
+                                px[k] = (float)(b->acc[base[l] + k][i] * inv);
                 }
         }
 }
