@@ -394,13 +394,47 @@ def test_batch_sigterm(ctl):
     check(not leftovers, "temporary files left: %r" % leftovers)
 
 
+def test_batch_sigterm_render(ctl):
+    """SIGTERM while a batch's renders run in the daemon: cancelled there,
+    exit 130, the jobs not-run and nothing written."""
+    d = os.path.join(tmp, "bsig-render")
+    os.mkdir(d)
+    slow = write(os.path.join(d, "slow.json"), json.dumps({
+        "spheres": [{"center": [0, 0, 0], "radius": 1}, {"center": [1.5, 0, -1], "radius": 0.6}],
+        "camera": {"width": 2048, "height": 2048},
+        "integrator": {"name": "path", "spp": 1024, "max_depth": 8}}))
+    jobs = write(os.path.join(d, "jobs.jsonl"), "".join(
+        json.dumps({"id": "slow%d" % i, "scene": slow, "out": "s%d.exr" % i}) + "\n" for i in range(3)))
+
+    def active():
+        rc, doc, _ = ctl.json("stats")
+        return doc.get("active_renders", 0) if rc == 0 else 0
+    p = ctl.popen("--json", "batch", "-j", "2", jobs)
+    check(wait_for(lambda: active() >= 1, 120, 0.2), "batch: no render started")
+    p.send_signal(signal.SIGTERM)
+    try:
+        out, err = p.communicate(timeout=SLACK_S)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, err = p.communicate()
+    check(p.returncode == 130 and "interrupted by SIGTERM" in err, "batch SIGTERM mid-render: rc %r %r" % (p.returncode, err))
+    try:
+        doc = json.loads(out)
+    except ValueError:
+        doc = {}
+    check([j.get("status") for j in doc.get("jobs", [])] == ["not-run"] * 3, "statuses %r" % doc.get("jobs"))
+    check(wait_for(lambda: active() == 0, 120, 0.2), "the batch's renders still run in the daemon")
+    check(sorted(os.listdir(d)) == ["jobs.jsonl", "slow.json"], "files written: %r" % os.listdir(d))
+
+
 def main():
     daemon = Daemon(BRDFD, tmp)
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
         hangs = True
         for t in (test_special_targets, test_modes_and_links, test_all_or_nothing, test_same_path,
-                  test_long_names, test_fifo_scene, test_import_limit, test_import_signals, test_batch_sigterm):
+                  test_long_names, test_fifo_scene, test_import_limit, test_import_signals, test_batch_sigterm,
+                  test_batch_sigterm_render):
             if not hangs and t in (test_import_signals, test_batch_sigterm):
                 continue
             t0 = time.monotonic()
