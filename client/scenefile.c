@@ -1571,6 +1571,39 @@ static void list_str(char *buf, size_t size, const char list[][BRDFC_NAME_MAX], 
                 }                                                                               \
         } while (0)
 
+/* The geometry against the daemon's configured limits, before the upload
+ * is spent on it; the mesh that crosses a total is named. */
+static int check_geometry_caps(struct ctx *x, const struct scene_file *sf, const struct brdfc_limits *l)
+{
+        uint64_t tris = 0, verts = 0;
+        char p[PATH_BUF];
+
+        if (l->max_meshes && sf->scene.n_meshes > l->max_meshes)
+                return fail(x, "meshes", -E2BIG, "%u exceed brdfd's max_meshes = %u", sf->scene.n_meshes,
+                            l->max_meshes);
+        if (l->max_spheres && sf->scene.n_spheres > l->max_spheres)
+                return fail(x, "spheres", -E2BIG, "%u exceed brdfd's max_spheres = %u", sf->scene.n_spheres,
+                            l->max_spheres);
+        for (uint32_t i = 0; i < sf->scene.n_meshes; i++) {
+                const struct brdfc_mesh *m = &sf->scene.meshes[i];
+
+                tris += m->n_triangles;
+                verts += m->n_vertices;
+                pathf(p, sizeof(p), "meshes[%u].path", i);
+                if (l->max_triangles && tris > l->max_triangles)
+                        return fail(x, p, -E2BIG,
+                                    "%s: %u triangles bring the scene to %llu, more than brdfd's max_triangles = %llu",
+                                    sf->mesh_paths[i], m->n_triangles, (unsigned long long)tris,
+                                    (unsigned long long)l->max_triangles);
+                if (l->max_vertices && verts > l->max_vertices)
+                        return fail(x, p, -E2BIG,
+                                    "%s: %u vertices bring the scene to %llu, more than brdfd's max_vertices = %llu",
+                                    sf->mesh_paths[i], m->n_vertices, (unsigned long long)verts,
+                                    (unsigned long long)l->max_vertices);
+        }
+        return 0;
+}
+
 int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *caps,
                           struct core_error *err)
 {
@@ -1611,7 +1644,10 @@ int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *
         if (l->max_lights && v->n_lights > l->max_lights)
                 return fail(&x, "lights", -E2BIG, "%u exceed brdfd's max_lights = %u", v->n_lights,
                             l->max_lights);
-        return 0;
+        if (l->max_time_budget_ms && v->time_budget_ms > l->max_time_budget_ms)
+                return fail(&x, "time_budget_ms", -E2BIG, "%u exceeds brdfd's max_time_budget_ms = %u",
+                            v->time_budget_ms, l->max_time_budget_ms);
+        return check_geometry_caps(&x, sf, l);
 }
 
 void scene_file_free(struct scene_file *sf)

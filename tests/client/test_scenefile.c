@@ -1,6 +1,7 @@
 /* Scene files: every kind of mistake gets a message naming the file and the
  * line:column or the JSON path; defaults; placement; auto-framing against
  * its closed form. */
+#include <errno.h>
 #include <math.h>
 
 #include "mesh.h"
@@ -489,6 +490,31 @@ static void test_caps(void)
         if (r == 0) {
                 CHECK(scene_file_check_caps(sf, &caps, &err) < 0, "width over the limit accepted");
                 CHECK_MSG(err.msg, "camera.width: 2048 exceeds brdfd's max_width = 1024");
+                scene_file_free(sf);
+        }
+        /* The configured geometry limits from HelloReply, the mesh named. */
+        write_tmp("t.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n", 0);
+        caps.limits.max_triangles = 3;
+        caps.limits.max_spheres = 1;
+        r = parse("{\"meshes\": [{\"path\": \"t.obj\"}, {\"path\": \"t.obj\"}], \"materials\": [{\"model\": \"blinn\"}]}",
+                  &sf, &err);
+        CHECK(r == 0, "%s", err.msg);
+        if (r == 0) {
+                CHECK(scene_file_check_caps(sf, &caps, &err) == -E2BIG, "max_triangles not checked");
+                CHECK_MSG(err.msg, "scene.json: meshes[1].path: ");
+                CHECK_MSG(err.msg, "t.obj: 2 triangles bring the scene to 4, more than brdfd's max_triangles = 3");
+                scene_file_free(sf);
+        }
+        r = parse("{\"spheres\": [{}, {}], \"time_budget_ms\": 5000, \"materials\": [{\"model\": \"blinn\"}]}", &sf,
+                  &err);
+        CHECK(r == 0, "%s", err.msg);
+        if (r == 0) {
+                CHECK(scene_file_check_caps(sf, &caps, &err) == -E2BIG, "max_spheres not checked");
+                CHECK_MSG(err.msg, "spheres: 2 exceed brdfd's max_spheres = 1");
+                caps.limits.max_spheres = 0;
+                caps.limits.max_time_budget_ms = 1000;
+                CHECK(scene_file_check_caps(sf, &caps, &err) == -E2BIG, "max_time_budget_ms not checked");
+                CHECK_MSG(err.msg, "time_budget_ms: 5000 exceeds brdfd's max_time_budget_ms = 1000");
                 scene_file_free(sf);
         }
 }
