@@ -320,6 +320,21 @@ static void test_supplementary_groups(void)
         CHECK(fd >= 0 && tc_hello(fd), "allowed group as the primary group: accepted");
         if (fd >= 0)
                 close(fd);
+        {
+                /* More groups than the daemon's first guess (16): the
+                 * allowed one last, so the whole list must be read. */
+                gid_t many[40];
+
+                for (int i = 0; i < 40; i++)
+                        many[i] = (gid_t)(5000 + i);
+                many[39] = GID_ALLOWED;
+                fd = tc_connect_as(d.sock, UID_B, GID_USERS, many, 40);
+                CHECK(fd >= 0 && tc_hello(fd), "allowed group 40th of 40 supplementary groups: accepted");
+                if (fd >= 0)
+                        close(fd);
+                fd = tc_connect_as(d.sock, UID_B, GID_USERS, many, 39);
+                CHECK(refused(fd), "39 other groups: refused");
+        }
         CHECK(daemon_stop(&d, 0, 60000) == 0, "exit");
         daemon_cleanup(&d);
 
