@@ -202,6 +202,7 @@ struct brdfc_stats {
         uint32_t cache_scenes;
         uint64_t renders_done;
         uint64_t last_render_usec, mean_render_usec;
+        uint64_t upload_bytes, upload_budget_bytes; /* uploads in progress */
 };
 
 struct brdfc_upload_info {
@@ -219,6 +220,13 @@ struct brdfc_conn;
  * connection to ask. -ENOENT / -ECONNREFUSED: no daemon there. */
 int brdfc_connect(const char *socket_path, const char *client_name, struct brdfc_conn **ret,
                   struct brdfc_error *err);
+/* The same, with every phase (connect, Hello, each later reply) bounded by
+ * timeout_ms (<= 0: the default, 60000): a stopped or hung daemon gives
+ * -ETIMEDOUT within about timeout_ms. A daemon that refuses the connection
+ * (allow_users, max_clients, ...) gives its reason in err, never a bare
+ * EPIPE/ECONNRESET. */
+int brdfc_connect_timeout(const char *socket_path, const char *client_name, int timeout_ms,
+                          struct brdfc_conn **ret, struct brdfc_error *err);
 void brdfc_close(struct brdfc_conn *c);
 
 /* The error of the last failed call on c. */

@@ -37,7 +37,8 @@ static const char usage_text[] =
         "options (also after COMMAND):\n"
         "  --socket PATH   daemon socket (default $BRDFD_SOCKET, else " BRDFC_DEFAULT_SOCKET ")\n"
         "  --json          machine-readable output on stdout\n"
-        "  --timeout MS    reply timeout in milliseconds (default 60000)\n"
+        "  --timeout MS    bound on each phase: connect, Hello, every reply (default 60000);\n"
+        "                  a stopped or hung daemon gives exit 3 within about MS\n"
         "  --no-progress   no progress bar (shown only when stderr is a terminal)\n"
         "\n"
         "exit codes: 0 ok, 1 request failed, 2 usage, 3 daemon unreachable,\n"
@@ -101,7 +102,7 @@ struct brdfc_conn *connect_or_say(const struct opts *o, const char *cmd, int *re
 {
         struct brdfc_error err = { 0 };
         struct brdfc_conn *c;
-        int r = brdfc_connect(o->socket, "brdfctl", &c, &err);
+        int r = brdfc_connect_timeout(o->socket, "brdfctl", o->timeout_ms, &c, &err);
 
         if (r < 0) {
                 *ret_exit = exit_of_error(r);

@@ -24,6 +24,8 @@
 #include "frame.h"
 
 #define DEFAULT_TIMEOUT_MS 60000
+/* How long a failed send waits for the daemon's reason (pending_error). */
+#define PENDING_ERROR_MS 1000
 /* The render loop wakes this often to look at the cancel flag. */
 #define CANCEL_POLL_MS 100
 /* An image larger than this is not an image we asked for. */
@@ -135,6 +137,35 @@ static int send_all(struct brdfc_conn *c, const uint8_t *p, size_t len)
         return 0;
 }
 
+static int conn_recv(struct brdfc_conn *c, int timeout_ms, BrdfEnvelope **ret);
+
+/* A daemon that refuses a connection (allow_users, max_clients, a
+ * timeout) writes one Error and closes; a request sent meanwhile fails
+ * with EPIPE or ECONNRESET although the reason is waiting in our receive
+ * buffer. Reads it, briefly, so the caller reports the daemon's reason
+ * rather than "Broken pipe". Returns the daemon's error, or send_r. */
+static int pending_error(struct brdfc_conn *c, int send_r)
+{
+        struct brdfc_error send_err = c->err;
+        int wait = c->timeout_ms < PENDING_ERROR_MS ? c->timeout_ms : PENDING_ERROR_MS;
+
+        for (;;) {
+                BrdfEnvelope *env;
+                int r = conn_recv(c, wait, &env);
+
+                if (r <= 0)
+                        break;
+                if (env->body_case == BRDFD__V1__ENVELOPE__BODY_ERROR) {
+                        r = daemon_error(c, env->error);
+                        frame_envelope_free(env);
+                        return r;
+                }
+                frame_envelope_free(env);
+        }
+        c->err = send_err;
+        return send_r;
+}
+
 static int conn_send(struct brdfc_conn *c, const BrdfEnvelope *env)
 {
         uint8_t *buf;
@@ -150,6 +181,8 @@ static int conn_send(struct brdfc_conn *c, const BrdfEnvelope *env)
                                   strerror(-r));
         r = send_all(c, buf, len);
         free(buf);
+        if (r == -EPIPE || r == -ECONNRESET)
+                r = pending_error(c, r);
         return r;
 }
 
@@ -225,7 +258,9 @@ static int wait_reply(struct brdfc_conn *c, uint64_t id, int want, BrdfEnvelope 
                 if (r < 0)
                         return r;
                 if (r == 0)
-                        return conn_error(c, -ETIMEDOUT, "no reply from brdfd within %d ms", c->timeout_ms);
+                        return conn_error(c, -ETIMEDOUT,
+                                          "no %s from brdfd within %d ms (daemon stopped, hung or overloaded?)",
+                                          frame_body_name(want), c->timeout_ms);
                 if (env->body_case == BRDFD__V1__ENVELOPE__BODY_ERROR &&
                     (env->request_id == id || env->request_id == 0)) {
                         r = daemon_error(c, env->error);
@@ -317,9 +352,13 @@ static int say_hello(struct brdfc_conn *c, const char *client_name)
         return 0;
 }
 
-static int open_socket(const char *path, struct brdfc_error *err)
+/* connect(2) on a Unix socket blocks while the daemon's listen backlog is
+ * full (a stopped or hung daemon); SO_SNDTIMEO bounds that wait (the
+ * kernel's unix_stream_connect uses the send timeout) and every later send. */
+static int open_socket(const char *path, int timeout_ms, struct brdfc_error *err)
 {
         struct sockaddr_un sa = { .sun_family = AF_UNIX };
+        struct timeval tv = { .tv_sec = timeout_ms / 1000, .tv_usec = (timeout_ms % 1000) * 1000 };
         int fd;
 
         if (strlen(path) >= sizeof(sa.sun_path))
@@ -329,12 +368,17 @@ static int open_socket(const char *path, struct brdfc_error *err)
         fd = socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
         if (fd < 0)
                 return set_error(err, -errno, 0, "socket", "socket: %s", strerror(errno));
+        (void)setsockopt(fd, SOL_SOCKET, SO_SNDTIMEO, &tv, sizeof(tv));
         while (connect(fd, (struct sockaddr *)&sa, sizeof(sa)) < 0) {
                 int e = errno;
 
                 if (e == EINTR)
                         continue;
                 close(fd);
+                if (e == EAGAIN)
+                        return set_error(err, -ETIMEDOUT, 0, "socket",
+                                         "cannot connect to brdfd at %s: not accepted within %d ms (daemon stopped, hung or overloaded?)",
+                                         path, timeout_ms);
                 return set_error(err, -e, 0, "socket", "cannot connect to brdfd at %s: %s", path,
                                  strerror(e));
         }
@@ -344,14 +388,22 @@ static int open_socket(const char *path, struct brdfc_error *err)
 int brdfc_connect(const char *socket_path, const char *client_name, struct brdfc_conn **ret,
                   struct brdfc_error *err)
 {
+        return brdfc_connect_timeout(socket_path, client_name, 0, ret, err);
+}
+
+int brdfc_connect_timeout(const char *socket_path, const char *client_name, int timeout_ms,
+                          struct brdfc_conn **ret, struct brdfc_error *err)
+{
         struct brdfc_conn *c;
         int fd, r;
 
+        if (timeout_ms <= 0)
+                timeout_ms = DEFAULT_TIMEOUT_MS;
         if (!socket_path || !socket_path[0])
                 socket_path = getenv("BRDFD_SOCKET");
         if (!socket_path || !socket_path[0])
                 socket_path = BRDFC_DEFAULT_SOCKET;
-        fd = open_socket(socket_path, err);
+        fd = open_socket(socket_path, timeout_ms, err);
         if (fd < 0)
                 return fd;
         c = calloc(1, sizeof(*c));
@@ -362,7 +414,7 @@ int brdfc_connect(const char *socket_path, const char *client_name, struct brdfc
         c->fd = fd;
         c->max_frame = FRAME_MAX_DEFAULT;
         c->next_id = 1;
-        brdfc_set_timeout(c, DEFAULT_TIMEOUT_MS);
+        brdfc_set_timeout(c, timeout_ms);
         /* Replies may be as large as the ceiling; requests are bounded by
          * the daemon's announced limit (say_hello). */
         frame_reader_init(&c->rd, FRAME_MAX_CEILING);
@@ -434,6 +486,8 @@ int brdfc_stats(struct brdfc_conn *c, struct brdfc_stats *ret)
                 .cache_bytes = s->cache_bytes,
                 .cache_budget_bytes = s->cache_budget_bytes,
                 .cache_evictions = s->cache_evictions,
+                .upload_bytes = s->upload_bytes,
+                .upload_budget_bytes = s->upload_budget_bytes,
                 .cache_scenes = s->cache_scenes,
                 .renders_done = s->renders_done,
                 .last_render_usec = s->last_render_usec,

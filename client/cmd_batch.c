@@ -276,7 +276,8 @@ static void *worker(void *ud)
                         break;
                 if (!c) {
                         struct brdfc_error err = { 0 };
-                        int r = brdfc_connect(b->o->socket, "brdfctl-batch", &c, &err);
+                        int r = brdfc_connect_timeout(b->o->socket, "brdfctl-batch", b->o->timeout_ms,
+                                                        &c, &err);
 
                         if (r < 0) {
                                 j->status = JOB_FAILED;

@@ -103,6 +103,8 @@ int cmd_stats(struct opts *o, int argc, char **argv)
                 { "renders_done", s.renders_done },
                 { "last_render_usec", s.last_render_usec },
                 { "mean_render_usec", s.mean_render_usec },
+                { "upload_bytes", s.upload_bytes },
+                { "upload_budget_bytes", s.upload_budget_bytes },
         };
         struct json_object *j = o->json ? json_object_new_object() : NULL;
 

@@ -45,11 +45,14 @@ static const struct key keys[] = {
         U32(workers, 1, 64),
         U32(render_threads, 0, 1024),
         U32(max_clients, 1, 65536),
+        U32(max_clients_per_uid, 1, 65536),
         U32(max_frame_bytes, 4096, FRAME_MAX_CEILING),
         U32(image_chunk_bytes, 1024, FRAME_MAX_CEILING),
         U64(max_output_bytes, 65536, UINT64_C(1) << 34),
         U32(read_timeout_ms, 10, 3600000),
+        U32(hello_timeout_ms, 100, 600000),
         U32(idle_timeout_ms, 0, UINT32_MAX),
+        U32(upload_timeout_ms, 1000, 3600000),
         U32(drain_grace_ms, 0, 3600000),
         U64(max_triangles, 1, UINT64_C(1) << 32),
         U64(max_vertices, 3, UINT64_C(1) << 32),
@@ -66,6 +69,8 @@ static const struct key keys[] = {
         U32(max_queue_per_client, 1, 1u << 16),
         U32(max_chunk_elements, 1024, 1u << 24),
         U64(cache_budget_mb, 1, UINT64_C(1) << 20),
+        U64(max_upload_mb, 1, UINT64_C(1) << 20),
+        U64(upload_budget_mb, 1, UINT64_C(1) << 20),
         { "modbus_enabled", K_BOOL, offsetof(struct brdfd_config, modbus_enabled), 0, 0, 0 },
         STR(modbus_listen),
         U32(modbus_max_clients, 1, 64),
@@ -84,11 +89,14 @@ void config_init(struct brdfd_config *cfg)
         cfg->workers = 2;
         cfg->render_threads = 0;
         cfg->max_clients = 256;
+        cfg->max_clients_per_uid = 64;
         cfg->max_frame_bytes = FRAME_MAX_DEFAULT;
         cfg->image_chunk_bytes = 1u << 20;
         cfg->max_output_bytes = 16u << 20;
         cfg->read_timeout_ms = 10000;
-        cfg->idle_timeout_ms = 0;
+        cfg->hello_timeout_ms = 5000;
+        cfg->idle_timeout_ms = 300000;
+        cfg->upload_timeout_ms = 300000;
         cfg->drain_grace_ms = 10000;
         cfg->max_triangles = 4000000;
         cfg->max_vertices = 4000000;
@@ -105,6 +113,8 @@ void config_init(struct brdfd_config *cfg)
         cfg->max_queue_per_client = 8;
         cfg->max_chunk_elements = 1000000; /* 4 MB of floats: fits a 4 MiB frame */
         cfg->cache_budget_mb = 1024;
+        cfg->max_upload_mb = 256;
+        cfg->upload_budget_mb = 512;
         cfg->modbus_enabled = false;
         snprintf(cfg->modbus_listen, sizeof(cfg->modbus_listen), "127.0.0.1:1502");
         cfg->modbus_max_clients = 8;
@@ -334,6 +344,11 @@ int config_finish(struct brdfd_config *cfg, struct core_error *err)
                                       cfg->max_chunk_elements, cfg->max_frame_bytes);
         if (cfg->max_queue_per_client > cfg->max_queue)
                 return core_error_set(err, -EINVAL, "max_queue_per_client: exceeds max_queue");
+        if (cfg->max_upload_mb > cfg->upload_budget_mb)
+                return core_error_set(err, -EINVAL,
+                                      "max_upload_mb: %llu exceeds upload_budget_mb = %llu",
+                                      (unsigned long long)cfg->max_upload_mb,
+                                      (unsigned long long)cfg->upload_budget_mb);
         if (cfg->socket_path[0] != '/')
                 return core_error_set(err, -EINVAL, "socket_path: must be absolute, got \"%s\"",
                                       cfg->socket_path);

@@ -31,11 +31,14 @@ struct brdfd_config {
         uint32_t workers;          /* renders at once */
         uint32_t render_threads;   /* threads per render, 0 = all CPUs */
         uint32_t max_clients;
+        uint32_t max_clients_per_uid; /* connections of one peer uid */
         uint32_t max_frame_bytes;
         uint32_t image_chunk_bytes;
         uint64_t max_output_bytes; /* per connection, backpressure */
         uint32_t read_timeout_ms;  /* partial frame held longer -> close */
-        uint32_t idle_timeout_ms;  /* 0 = never */
+        uint32_t hello_timeout_ms; /* no Hello by then -> error, close */
+        uint32_t idle_timeout_ms;  /* nothing in flight for so long -> close; 0 = never */
+        uint32_t upload_timeout_ms; /* Begin to End at most */
         uint32_t drain_grace_ms;
 
         uint64_t max_triangles, max_vertices;
@@ -46,6 +49,8 @@ struct brdfd_config {
         uint32_t max_queue, max_queue_per_client;
         uint32_t max_chunk_elements;
         uint64_t cache_budget_mb;
+        uint64_t max_upload_mb;    /* arrays of one upload in progress */
+        uint64_t upload_budget_mb; /* arrays of all uploads in progress */
 
         bool modbus_enabled;
         char modbus_listen[64];

@@ -14,6 +14,7 @@
 #include "upload.h"
 
 static void conn_io(struct loop *l, int fd, unsigned events, void *data);
+static void accept_resume(struct server *s);
 
 size_t conn_out_pending(const struct conn *c)
 {
@@ -89,8 +90,109 @@ void conn_cache_client(const struct conn *c, struct cache_client *ret)
         ret->n_share_gids = c->srv->cfg.n_share_gids;
 }
 
-/* Best-effort single error frame on a connection we are about to drop. */
-static void reject(int fd, int code, const char *field, const char *msg)
+/* Lingering (struct linger_fd): at most this many at once, each for at
+ * most LINGER_MS and LINGER_MAX_BYTES of discarded input. Beyond the count
+ * a refused connection is closed at once (its peer may then see
+ * ECONNRESET instead of the reason; the client library still reads the
+ * reason, see client/client.c). */
+#define LINGER_MAX 64
+#define LINGER_MS 2000
+#define LINGER_MAX_BYTES (256u << 10)
+/* After EMFILE/ENFILE the listening socket is polled again when a
+ * descriptor is freed, or after this long at the latest. */
+#define ACCEPT_RETRY_MS 1000
+#define ACCEPT_LOG_INTERVAL_MS 10000
+
+static void linger_free(struct server *s, struct linger_fd *g, const char *why)
+{
+        log_debug("lingering fd %d closed (%s, %zu bytes discarded)", g->fd, why, g->drained);
+        loop_del(s->loop, g->fd);
+        close(g->fd);
+        if (g->prev)
+                g->prev->next = g->next;
+        else
+                s->lingering = g->next;
+        if (g->next)
+                g->next->prev = g->prev;
+        s->n_lingering--;
+        free(g);
+        accept_resume(s);
+}
+
+/* Reads and discards; closes at EOF, on an error or past the byte cap. A
+ * few reads per wakeup at most: lingering never costs the loop more than a
+ * live connection does. */
+static void linger_io(struct loop *l, int fd, unsigned events, void *data)
+{
+        struct linger_fd *g = data;
+        char buf[16384];
+
+        for (int i = 0; i < 4; i++) {
+                ssize_t n = recv(fd, buf, sizeof(buf), MSG_DONTWAIT);
+
+                if (n < 0 && errno == EINTR)
+                        continue;
+                if (n < 0 && errno == EAGAIN)
+                        return;
+                if (n <= 0) {
+                        linger_free(g->srv, g, n == 0 ? "peer closed" : strerror(errno));
+                        return;
+                }
+                g->drained += (size_t)n;
+                if (g->drained > LINGER_MAX_BYTES) {
+                        linger_free(g->srv, g, "discard limit");
+                        return;
+                }
+        }
+}
+
+/* Takes over fd, whose last reply has been written: shuts down the write
+ * side (the peer reads the reply, then EOF) and drains the input briefly
+ * before closing, so the close does not reset the connection. */
+void conn_linger(struct server *s, int fd)
+{
+        struct linger_fd *g = NULL;
+
+        shutdown(fd, SHUT_WR);
+        if (s->n_lingering < LINGER_MAX)
+                g = calloc(1, sizeof(*g));
+        if (!g || loop_add(s->loop, fd, LOOP_READ, linger_io, g) < 0) {
+                free(g);
+                close(fd);
+                return;
+        }
+        g->fd = fd;
+        g->srv = s;
+        g->deadline_usec = loop_now_usec() + LINGER_MS * 1000u;
+        g->next = s->lingering;
+        if (s->lingering)
+                s->lingering->prev = g;
+        s->lingering = g;
+        s->n_lingering++;
+}
+
+void conns_free_lingering(struct server *s)
+{
+        while (s->lingering)
+                linger_free(s, s->lingering, "shutdown");
+}
+
+static void linger_tick(struct server *s, uint64_t now)
+{
+        struct linger_fd *g = s->lingering;
+
+        while (g) {
+                struct linger_fd *next = g->next;
+
+                if (now >= g->deadline_usec)
+                        linger_free(s, g, "linger time over");
+                g = next;
+        }
+}
+
+/* Refuses a connection we have not taken on: one error frame (the socket
+ * buffer of a fresh connection is empty, so it fits), then lingering. */
+static void reject(struct server *s, int fd, int code, const char *field, const char *msg)
 {
         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
         Brdfd__V1__Error e = BRDFD__V1__ERROR__INIT;
@@ -105,6 +207,16 @@ static void reject(int fd, int code, const char *field, const char *msg)
         n = frame_encode_into(&env, sizeof(buf), buf, sizeof(buf));
         if (n > 0 && send(fd, buf, (size_t)n, MSG_NOSIGNAL | MSG_DONTWAIT) < 0)
                 log_debug("reject: %s", strerror(errno));
+        conn_linger(s, fd);
+}
+
+static unsigned conns_of_uid(const struct server *s, uid_t uid)
+{
+        unsigned n = 0;
+
+        for (const struct conn *c = s->conns; c; c = c->next)
+                n += c->uid == uid;
+        return n;
 }
 
 /* A send buffer of about two image chunks: a large image then moves in
@@ -143,19 +255,29 @@ static void accept_one(struct server *s, int fd)
                 log_notice("refusing pid %d uid %u gid %u (+%u supplementary groups): not in allow_users/allow_groups",
                            (int)cred.pid, (unsigned)cred.uid, (unsigned)cred.gid,
                            (unsigned)(n_groups - 1));
-                reject(fd, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION, "allow_users",
+                reject(s, fd, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION, "allow_users",
                        "peer uid/gid not in allow_users / allow_groups");
                 free(groups);
-                close(fd);
                 return;
         }
         /* Also while draining: Health must answer "draining" (main.c,
          * start_drain); requests for work get ERROR_SHUTTING_DOWN. */
         if (s->n_conns >= s->cfg.max_clients) {
-                reject(fd, BRDFD__V1__ERROR_CODE__ERROR_BUSY, "max_clients",
+                reject(s, fd, BRDFD__V1__ERROR_CODE__ERROR_BUSY, "max_clients",
                        "max_clients: too many connections");
                 free(groups);
-                close(fd);
+                return;
+        }
+        if (conns_of_uid(s, cred.uid) >= s->cfg.max_clients_per_uid) {
+                char msg[128];
+
+                log_notice("refusing pid %d uid %u: max_clients_per_uid = %u connections open",
+                           (int)cred.pid, (unsigned)cred.uid, s->cfg.max_clients_per_uid);
+                snprintf(msg, sizeof(msg),
+                         "max_clients_per_uid: uid %u already has %u connections open",
+                         (unsigned)cred.uid, s->cfg.max_clients_per_uid);
+                reject(s, fd, BRDFD__V1__ERROR_CODE__ERROR_BUSY, "max_clients_per_uid", msg);
+                free(groups);
                 return;
         }
         c = calloc(1, sizeof(*c));
@@ -173,7 +295,7 @@ static void accept_one(struct server *s, int fd)
         c->gid = cred.gid;
         c->groups = groups;
         c->n_groups = n_groups;
-        c->last_rx_usec = loop_now_usec();
+        c->accepted_usec = c->last_rx_usec = loop_now_usec();
         frame_reader_init(&c->rd, s->cfg.max_frame_bytes);
         if (loop_add(s->loop, fd, LOOP_READ, conn_io, c) < 0) {
                 frame_reader_free(&c->rd);
@@ -193,22 +315,91 @@ static void accept_one(struct server *s, int fd)
                   (unsigned)c->uid);
 }
 
-void conn_accept(struct server *s)
+static void accept_pause(struct server *s, int e)
 {
-        /* A bounded batch so a connection storm cannot starve the loop. */
-        for (int i = 0; i < 64; i++) {
-                int fd = accept4(s->listen_fd, NULL, NULL, SOCK_NONBLOCK | SOCK_CLOEXEC);
+        uint64_t now = loop_now_usec();
 
-                if (fd < 0) {
-                        if (errno != EAGAIN && errno != EINTR && errno != ECONNABORTED)
-                                log_warning("accept: %s", strerror(errno));
-                        return;
-                }
-                accept_one(s, fd);
+        s->accept_fail_count++;
+        if (!s->accept_log_usec || now - s->accept_log_usec >= ACCEPT_LOG_INTERVAL_MS * 1000u) {
+                log_warning("accept: %s (%llu times since the last message); not accepting until a descriptor is freed (%u connections, %u lingering)",
+                            strerror(e), (unsigned long long)s->accept_fail_count, s->n_conns,
+                            s->n_lingering);
+                s->accept_log_usec = now;
+                s->accept_fail_count = 0;
+        }
+        if (!s->accept_paused) {
+                loop_del(s->loop, s->listen_fd);
+                s->accept_paused = true;
+                server_update_stats(s);
+        }
+        s->accept_errno = e;
+        s->accept_retry_usec = now + ACCEPT_RETRY_MS * 1000u;
+}
+
+/* Polls the listening socket again (a descriptor was freed, or the retry
+ * time came); the next accept() tells whether there is room now. */
+static void accept_resume(struct server *s)
+{
+        if (!s->accept_paused || s->listen_fd < 0)
+                return;
+        if (loop_add(s->loop, s->listen_fd, LOOP_READ, conn_listen_event, s) < 0) {
+                s->accept_retry_usec = loop_now_usec() + ACCEPT_RETRY_MS * 1000u;
+                return;
+        }
+        s->accept_paused = false; /* the next accept() tells whether there is room */
+}
+
+void conn_listen_event(struct loop *l, int fd, unsigned events, void *data)
+{
+        conn_accept(data);
+}
+
+const char *conn_degraded_reason(const struct server *s)
+{
+        switch (s->accept_errno) {
+        case 0:
+                return NULL;
+        case EMFILE:
+                return "out of file descriptors (EMFILE, RLIMIT_NOFILE): not accepting connections";
+        case ENFILE:
+                return "out of file descriptors (ENFILE, system-wide): not accepting connections";
+        default:
+                return "out of kernel memory for sockets: not accepting connections";
         }
 }
 
-void conn_close(struct conn *c, const char *why)
+void conn_accept(struct server *s)
+{
+        /* A bounded batch so a connection storm cannot starve the loop. */
+        for (int i = 0; i < 64 && !s->accept_paused; i++) {
+                int fd = accept4(s->listen_fd, NULL, NULL, SOCK_NONBLOCK | SOCK_CLOEXEC);
+
+                if (fd < 0) {
+                        int e = errno;
+
+                        /* Out of descriptors, the pending connection stays
+                         * queued and the socket stays readable: polling it
+                         * again at once would spin. */
+                        if (e == EMFILE || e == ENFILE || e == ENOBUFS || e == ENOMEM) {
+                                accept_pause(s, e);
+                                return;
+                        }
+                        if (e != EAGAIN && e != EINTR && e != ECONNABORTED)
+                                log_warning("accept: %s", strerror(e));
+                        break;
+                }
+                accept_one(s, fd);
+        }
+        if (s->accept_errno && !s->accept_paused) {
+                /* Accepting again: the condition is over. */
+                log_notice("accept: descriptors available again");
+                s->accept_errno = 0;
+                s->accept_log_usec = 0;
+                server_update_stats(s);
+        }
+}
+
+static void conn_free(struct conn *c, const char *why, bool linger)
 {
         struct server *s = c->srv;
 
@@ -216,7 +407,10 @@ void conn_close(struct conn *c, const char *why)
         conn_drop_jobs(c);
         upload_free(c->upload);
         loop_del(s->loop, c->fd);
-        close(c->fd);
+        if (linger)
+                conn_linger(s, c->fd);
+        else
+                close(c->fd);
         frame_reader_free(&c->rd);
         free(c->out);
         free(c->groups);
@@ -230,6 +424,13 @@ void conn_close(struct conn *c, const char *why)
         stats_set_clients(&s->stats, s->n_conns);
         free(c);
         server_update_stats(s);
+        if (!linger)
+                accept_resume(s); /* a descriptor was freed */
+}
+
+void conn_close(struct conn *c, const char *why)
+{
+        conn_free(c, why, false);
 }
 
 /* Reading pauses while the client has more than max_output_bytes of
@@ -370,7 +571,8 @@ static bool conn_flush(struct conn *c)
         if (conn_out_pending(c) == 0) {
                 c->out_off = c->out_len = 0;
                 if (c->close_after_flush) {
-                        conn_close(c, "closed after error");
+                        /* The error is written: let the peer read it. */
+                        conn_free(c, "closed after error", true);
                         return false;
                 }
         }
@@ -465,27 +667,88 @@ void conn_pump(struct conn *c)
                 conn_process(c);
 }
 
+/* Ends the connection after one error that says which limit ran out. */
+static void conn_expire(struct conn *c, const char *field, const char *what, uint32_t ms)
+{
+        log_notice("conn %llu: %s for more than %s = %u ms; closing", (unsigned long long)c->id,
+                   what, field, ms);
+        conn_send_error(c, 0, BRDFD__V1__ERROR_CODE__ERROR_TIMEOUT, field,
+                        "%s: %s for more than %u ms; closing the connection", field, what, ms);
+        c->close_after_flush = true;
+        conn_update_mask(c);
+        conn_flush(c);
+}
+
+/* An upload whose End does not come within upload_timeout_ms of its Begin
+ * is aborted (its arrays freed); the connection stays open and the rest
+ * of that upload's chunks are dropped quietly, as after any upload error. */
+static void upload_expire(struct conn *c)
+{
+        uint64_t id = c->upload_id;
+
+        log_notice("conn %llu: upload %llu not finished within upload_timeout_ms = %u; aborted",
+                   (unsigned long long)c->id, (unsigned long long)id, c->srv->cfg.upload_timeout_ms);
+        upload_free(c->upload);
+        c->upload = NULL;
+        c->upload_aborted = true;
+        c->aborted_upload_id = id;
+        server_update_stats(c->srv);
+        conn_send_error(c, id, BRDFD__V1__ERROR_CODE__ERROR_TIMEOUT, "upload_timeout_ms",
+                        "upload: UploadSceneEnd did not come within upload_timeout_ms = %u ms of UploadSceneBegin; upload aborted",
+                        c->srv->cfg.upload_timeout_ms);
+}
+
+static bool past(uint64_t now, uint64_t since, uint32_t ms)
+{
+        return now - since > (uint64_t)ms * 1000u;
+}
+
+/* Idle: nothing in flight (no job queued, running or sending, no upload,
+ * no reply unread) and nothing received for idle_timeout_ms. */
+static bool conn_idle(const struct conn *c, uint64_t now)
+{
+        const struct brdfd_config *cfg = &c->srv->cfg;
+
+        return cfg->idle_timeout_ms && !c->jobs && !c->upload && conn_out_pending(c) == 0 &&
+               past(now, c->last_rx_usec, cfg->idle_timeout_ms);
+}
+
 void conns_tick(struct server *s)
 {
+        const struct brdfd_config *cfg = &s->cfg;
         uint64_t now = loop_now_usec();
         struct conn *c = s->conns;
 
+        linger_tick(s, now);
+        stats_set_uploads(&s->stats, s->upload_bytes); /* for Modbus, as chunks arrive */
+        if (s->accept_paused && now >= s->accept_retry_usec)
+                accept_resume(s);
         while (c) {
                 struct conn *next = c->next;
 
-                if (c->partial_since_usec &&
-                    now - c->partial_since_usec > (uint64_t)s->cfg.read_timeout_ms * 1000u) {
+                if (c->close_after_flush) {
+                        /* Ending: conn_flush closes it once its last reply
+                         * is out; a peer that never reads it does not keep
+                         * the connection for ever. */
+                        if (!c->closing_since_usec)
+                                c->closing_since_usec = now;
+                        else if (past(now, c->closing_since_usec, cfg->read_timeout_ms))
+                                conn_close(c, "last reply not read");
+                } else if (c->partial_since_usec && past(now, c->partial_since_usec, cfg->read_timeout_ms)) {
                         log_notice("conn %llu: partial frame held for more than read_timeout_ms = %u; closing",
-                                   (unsigned long long)c->id, s->cfg.read_timeout_ms);
+                                   (unsigned long long)c->id, cfg->read_timeout_ms);
                         conn_close(c, "read timeout");
                 } else if (c->revoked_usec &&
                            now - c->revoked_usec > (uint64_t)s->cfg.read_timeout_ms * 1000u) {
                         /* Revoked and not reading its error: no reason to wait longer. */
                         conn_close(c, "access revoked, reason not read");
-                } else if (s->cfg.idle_timeout_ms && !c->jobs && !c->upload &&
-                           conn_out_pending(c) == 0 &&
-                           now - c->last_rx_usec > (uint64_t)s->cfg.idle_timeout_ms * 1000u) {
-                        conn_close(c, "idle timeout");
+                } else if (!c->hello_done && past(now, c->accepted_usec, cfg->hello_timeout_ms)) {
+                        conn_expire(c, "hello_timeout_ms", "no Hello", cfg->hello_timeout_ms);
+                } else if (c->upload && past(now, c->upload_started_usec, cfg->upload_timeout_ms)) {
+                        upload_expire(c);
+                } else if (conn_idle(c, now)) {
+                        conn_expire(c, "idle_timeout_ms", "idle (nothing in flight)",
+                                    cfg->idle_timeout_ms);
                 }
                 c = next;
         }
@@ -526,7 +789,7 @@ unsigned conns_revoke_disallowed(struct server *s)
                         conn_update_mask(c);
                         n++;
                         if (conn_out_pending(c) == 0)
-                                conn_close(c, "access revoked by reload");
+                                conn_free(c, "access revoked by reload", true); /* readable */
                 }
                 c = next;
         }

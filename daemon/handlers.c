@@ -127,6 +127,8 @@ static void handle_stats(struct conn *c, uint64_t id)
         r.last_render_usec = snap.last_render_usec;
         r.mean_render_usec = snap.mean_render_usec;
         r.cache_evictions = s->cache.evictions;
+        r.upload_bytes = snap.upload_bytes;
+        r.upload_budget_bytes = s->cfg.upload_budget_mb << 20;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_STATS_REPLY;
         env.stats_reply = &r;
         reply(c, id, &env);
@@ -138,13 +140,17 @@ static void handle_health(struct conn *c, uint64_t id)
         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
         Brdfd__V1__HealthReply r = BRDFD__V1__HEALTH_REPLY__INIT;
         struct brdfd_stats_snapshot snap;
-        char detail[160];
+        const char *why = conn_degraded_reason(s);
+        char detail[320];
 
         server_update_stats(s);
         stats_snapshot(&s->stats, &snap);
-        snprintf(detail, sizeof(detail), "queue %u/%u, running %u/%u, cache %llu/%llu bytes",
-                 snap.queue_depth, s->cfg.max_queue, snap.active_renders, s->sched.n_threads,
-                 (unsigned long long)s->cache.bytes, (unsigned long long)s->cache.budget);
+        snprintf(detail, sizeof(detail),
+                 "%s%squeue %u/%u, running %u/%u, cache %llu/%llu bytes, uploads %llu/%llu bytes",
+                 why ? why : "", why ? "; " : "", snap.queue_depth, s->cfg.max_queue,
+                 snap.active_renders, s->sched.n_threads, (unsigned long long)s->cache.bytes,
+                 (unsigned long long)s->cache.budget, (unsigned long long)snap.upload_bytes,
+                 (unsigned long long)(s->cfg.upload_budget_mb << 20));
         r.status = (char *)stats_status_name(snap.status);
         r.uptime_sec = snap.uptime_sec;
         r.detail = detail;
@@ -242,8 +248,10 @@ static void handle_upload_begin(struct conn *c, uint64_t id, const Brdfd__V1__Up
                 c->aborted_upload_id = id;
                 return;
         }
+        upload_account(u, &c->srv->upload_bytes);
         c->upload = u;
         c->upload_id = id;
+        c->upload_started_usec = loop_now_usec();
         if (u->expected[0]) {
                 uint8_t sid[SCENE_ID_BYTES];
                 struct cache_client who;

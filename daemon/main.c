@@ -7,6 +7,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/signalfd.h>
 #include <unistd.h>
 
@@ -66,6 +67,49 @@ static int load_config(struct server *s, struct brdfd_config *out, struct core_e
         if (r < 0)
                 return r;
         *out = cfg;
+        return 0;
+}
+
+/* Descriptors the daemon needs besides its client connections: stdio, the
+ * listening socket, epoll, signalfd, the pool's eventfd, the journal,
+ * lingering refusals (bounded separately: see conn_linger) and slack for
+ * libraries; plus Modbus' listener and clients when enabled. */
+#define NOFILE_BASE 32u
+#define NOFILE_MIN_CLIENTS 8u
+
+/* max_clients against RLIMIT_NOFILE: the soft limit is raised as far as
+ * the hard limit allows; if max_clients still does not fit, it is lowered
+ * to what fits, with a warning (a service that keeps serving fewer clients
+ * beats one that refuses to start, and accept() running out of descriptors
+ * would be worse: see conn_accept). Fewer than NOFILE_MIN_CLIENTS is an
+ * error. */
+static int check_nofile(struct brdfd_config *cfg, struct core_error *err)
+{
+        uint64_t base = NOFILE_BASE + (cfg->modbus_enabled ? cfg->modbus_max_clients + 1u : 0u);
+        uint64_t need = base + cfg->max_clients;
+        struct rlimit rl;
+
+        if (getrlimit(RLIMIT_NOFILE, &rl) < 0)
+                return 0;
+        if (rl.rlim_cur != RLIM_INFINITY && rl.rlim_cur < need &&
+            (rl.rlim_max == RLIM_INFINITY || rl.rlim_max > rl.rlim_cur)) {
+                struct rlimit up = rl;
+
+                up.rlim_cur = rl.rlim_max == RLIM_INFINITY || rl.rlim_max > need ? need : rl.rlim_max;
+                if (setrlimit(RLIMIT_NOFILE, &up) == 0)
+                        rl = up;
+        }
+        if (rl.rlim_cur == RLIM_INFINITY || rl.rlim_cur >= need)
+                return 0;
+        if (rl.rlim_cur < base + NOFILE_MIN_CLIENTS)
+                return core_error_set(err, -EMFILE,
+                                      "max_clients: RLIMIT_NOFILE = %llu leaves room for fewer than %u clients (needs %llu for the daemon itself); raise LimitNOFILE=",
+                                      (unsigned long long)rl.rlim_cur, NOFILE_MIN_CLIENTS,
+                                      (unsigned long long)base);
+        log_warning("max_clients = %u needs about %llu file descriptors but RLIMIT_NOFILE is %llu: serving at most %llu clients (raise LimitNOFILE= or lower max_clients)",
+                    cfg->max_clients, (unsigned long long)need, (unsigned long long)rl.rlim_cur,
+                    (unsigned long long)(rl.rlim_cur - base));
+        cfg->max_clients = (uint32_t)(rl.rlim_cur - base);
         return 0;
 }
 
@@ -150,7 +194,8 @@ static void reload(struct server *s)
         unsigned revoked;
 
         notify_reloading("reloading configuration");
-        if (load_config(s, &cfg, &err) < 0 || apply_modbus(s, &cfg, &err) < 0) {
+        if (load_config(s, &cfg, &err) < 0 || check_nofile(&cfg, &err) < 0 ||
+            apply_modbus(s, &cfg, &err) < 0) {
                 log_err("reload: %s; keeping the current configuration", err.msg);
                 snprintf(s->status_note, sizeof(s->status_note), "last reload failed: %.200s", err.msg);
                 ready_with_status(s);
@@ -290,11 +335,6 @@ static void on_signal(struct loop *l, int fd, unsigned events, void *data)
                 on_tick(l, s);
 }
 
-static void on_listen(struct loop *l, int fd, unsigned events, void *data)
-{
-        conn_accept(data);
-}
-
 static void on_done(struct loop *l, int fd, unsigned events, void *data)
 {
         struct server *s = data;
@@ -386,7 +426,7 @@ static int server_run(struct server *s)
         }
         notify_watchdog_init(&s->wd);
         if (loop_new(&s->loop) < 0 ||
-            loop_add(s->loop, s->listen_fd, LOOP_READ, on_listen, s) < 0 ||
+            loop_add(s->loop, s->listen_fd, LOOP_READ, conn_listen_event, s) < 0 ||
             loop_add(s->loop, s->sig_fd, LOOP_READ, on_signal, s) < 0 ||
             loop_add(s->loop, s->sched.efd, LOOP_READ, on_done, s) < 0) {
                 log_err("event loop setup failed");
@@ -412,6 +452,7 @@ static void server_cleanup(struct server *s)
 {
         while (s->conns)
                 conn_close(s->conns, "shutdown");
+        conns_free_lingering(s);
         /* Orphaned running jobs were cancelled; wait for them and free. */
         while (s->running > 0 && s->sched.threads) {
                 queue_on_done(s);
@@ -507,6 +548,10 @@ int main(int argc, char **argv)
         if (print) {
                 config_print(&srv.cfg, stdout);
                 return 0;
+        }
+        if (check_nofile(&srv.cfg, &err) < 0) {
+                fprintf(stderr, "brdfd: configuration: %s\n", err.msg);
+                return 2;
         }
         rc = server_run(&srv);
         notify_stopping("exiting");

@@ -85,7 +85,9 @@ void server_update_stats(struct server *s)
 
         stats_set_queue(&s->stats, s->queued_total, s->running);
         stats_set_cache(&s->stats, s->cache.bytes, s->cache.count);
-        if (!s->draining && (s->queued_total >= s->cfg.max_queue || s->cache.bytes > s->cache.budget))
+        stats_set_uploads(&s->stats, s->upload_bytes);
+        if (!s->draining && (s->queued_total >= s->cfg.max_queue || s->cache.bytes > s->cache.budget ||
+                             conn_degraded_reason(s)))
                 st = BRDFD_STATUS_DEGRADED;
         stats_set_status(&s->stats, st);
 }

@@ -101,18 +101,21 @@ struct conn {
         unsigned loop_mask;
         bool hello_done;
         bool close_after_flush;
+        uint64_t closing_since_usec;  /* close_after_flush seen by the tick */
         bool write_failed;            /* a send failed: close at the next flush */
         pid_t pid;
         uid_t uid;
         gid_t gid;
         gid_t *groups;                /* primary gid first, then SO_PEERGROUPS */
         uint32_t n_groups;
+        uint64_t accepted_usec;       /* hello_timeout_ms runs from here */
         uint64_t last_rx_usec;        /* last byte received */
         uint64_t partial_since_usec;  /* 0: no partial frame buffered */
         uint64_t revoked_usec;        /* access revoked by a reload: closing */
 
         struct upload *upload;        /* the one upload in progress */
         uint64_t upload_id;
+        uint64_t upload_started_usec; /* upload_timeout_ms runs from here */
         bool upload_aborted;          /* chunks until End get ERROR_PROTOCOL */
         uint64_t aborted_upload_id;
 
@@ -122,6 +125,19 @@ struct conn {
         struct job *send_head, *send_tail; /* finished renders streaming their image */
         struct conn *rr_next;         /* round-robin ring of conns with queued jobs */
         bool in_rr;
+};
+
+/* A refused or finished connection whose last reply is written and whose
+ * write side is shut down: its input is read and discarded until the peer
+ * closes or a short deadline passes, so that closing it never resets a
+ * connection with unread input (the peer would get ECONNRESET instead of
+ * the reply). */
+struct linger_fd {
+        int fd;
+        struct server *srv;
+        uint64_t deadline_usec;
+        size_t drained;
+        struct linger_fd *prev, *next;
 };
 
 struct server {
@@ -144,6 +160,17 @@ struct server {
 
         struct conn *conns;
         unsigned n_conns;
+        struct linger_fd *lingering;
+        unsigned n_lingering;
+        uint64_t upload_bytes;        /* in-flight uploads, all connections */
+        /* accept() ran out of descriptors (EMFILE/ENFILE): the listening
+         * socket is not polled until a descriptor is freed or the retry
+         * time comes; Health says degraded meanwhile. */
+        bool accept_paused;
+        int accept_errno;
+        uint64_t accept_retry_usec;
+        uint64_t accept_fail_count;   /* failures since the last log line */
+        uint64_t accept_log_usec;     /* last log line about it */
         uint64_t next_conn_id;
         struct conn *rr_head, *rr_tail;
         unsigned queued_total;
@@ -169,6 +196,11 @@ int conn_send_error(struct conn *c, uint64_t request_id, int code, const char *f
 void conn_update_mask(struct conn *c);
 void conn_pump(struct conn *c);
 void conns_tick(struct server *s);
+void conn_linger(struct server *s, int fd);
+void conn_listen_event(struct loop *l, int fd, unsigned events, void *data);
+void conns_free_lingering(struct server *s);
+/* Reason Health gives for "degraded" on the connection side, or NULL. */
+const char *conn_degraded_reason(const struct server *s);
 size_t conn_out_pending(const struct conn *c);
 /* The connection as the scene cache sees it (uid, groups, share groups). */
 void conn_cache_client(const struct conn *c, struct cache_client *ret);

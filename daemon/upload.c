@@ -29,6 +29,8 @@ void upload_free(struct upload *u)
 {
         if (!u)
                 return;
+        if (u->account)
+                *u->account -= u->bytes;
         for (uint32_t i = 0; i < u->n_meshes; i++) {
                 free(u->meshes[i].positions);
                 free(u->meshes[i].normals);
@@ -107,6 +109,7 @@ int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config
                 return -ENOMEM;
         }
         u->n_meshes = (uint32_t)b->n_meshes;
+        u->bytes = b->n_meshes * sizeof(*u->meshes) + b->n_spheres * sizeof(*u->spheres);
         for (size_t i = 0; i < b->n_meshes; i++) {
                 u->meshes[i].vertex_count = b->meshes[i]->vertex_count;
                 u->meshes[i].triangle_count = b->meshes[i]->triangle_count;
@@ -144,23 +147,56 @@ int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config
         return 0;
 }
 
+void upload_account(struct upload *u, uint64_t *total)
+{
+        u->account = total;
+        *total += u->bytes;
+}
+
+/* The memory budgets: growing an array by `grow` bytes must keep this
+ * upload within max_upload_mb and all uploads within upload_budget_mb. */
+static int check_budget(const struct upload *u, uint64_t grow, const struct brdfd_config *cfg,
+                        struct upload_error *err)
+{
+        uint64_t mine = cfg->max_upload_mb << 20, all = cfg->upload_budget_mb << 20;
+
+        if (u->bytes + grow > mine)
+                return upload_error_set(err, E_LIMIT, "max_upload_mb",
+                            "upload_chunk: the upload's arrays would take %llu bytes, more than max_upload_mb = %llu MiB",
+                            (unsigned long long)(u->bytes + grow),
+                            (unsigned long long)cfg->max_upload_mb);
+        if (u->account && *u->account + grow > all)
+                return upload_error_set(err, E_LIMIT, "upload_budget_mb",
+                            "upload_chunk: uploads in progress hold %llu bytes; %llu more exceed upload_budget_mb = %llu MiB (retry later)",
+                            (unsigned long long)*u->account, (unsigned long long)grow,
+                            (unsigned long long)cfg->upload_budget_mb);
+        return 0;
+}
+
 /* Appends n elements of size sz to *arr (cap grows geometrically, never
- * beyond total). */
-static int append(void **arr, uint64_t *have, uint64_t *cap, uint64_t total, const void *src,
-                  size_t n, size_t sz, uint64_t *bytes)
+ * beyond total), within the budgets. */
+static int append(struct upload *u, void **arr, uint64_t *have, uint64_t *cap, uint64_t total,
+                  const void *src, size_t n, size_t sz, const struct brdfd_config *cfg,
+                  struct upload_error *err)
 {
         if (*have + n > *cap) {
                 uint64_t nc = *cap ? *cap : 1024;
                 void *na;
+                int r;
 
                 while (nc < *have + n)
                         nc *= 2;
                 if (nc > total)
                         nc = total;
+                r = check_budget(u, (nc - *cap) * sz, cfg, err);
+                if (r < 0)
+                        return r;
                 na = realloc(*arr, nc * sz);
                 if (!na)
                         return -ENOMEM;
-                *bytes += (nc - *cap) * sz;
+                u->bytes += (nc - *cap) * sz;
+                if (u->account)
+                        *u->account += (nc - *cap) * sz;
                 *arr = na;
                 *cap = nc;
         }
@@ -234,7 +270,7 @@ int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
                             (unsigned long long)total);
         if (n == 0)
                 return 0;
-        return append(arr, have, cap, total, src, n, sz, &u->bytes);
+        return append(u, arr, have, cap, total, src, n, sz, cfg, err);
 }
 
 static int check_finite(const float *a, uint64_t n, uint64_t *ret_bad)

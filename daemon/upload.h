@@ -35,6 +35,7 @@ struct upload {
         struct upload_sphere *spheres;
         uint32_t n_spheres;
         uint64_t bytes;                 /* allocated so far */
+        uint64_t *account;              /* all uploads' bytes (upload_account) */
         char expected[SCENE_ID_HEX];    /* optional, from Begin */
         uint8_t id[SCENE_ID_BYTES];     /* computed by upload_finish */
 };
@@ -53,6 +54,10 @@ int upload_error_set(struct upload_error *err, int code, const char *field, cons
 
 int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config *cfg,
                  struct upload **ret, struct upload_error *err);
+/* Counts u's arrays in *total (the daemon's in-flight upload bytes) from
+ * now until upload_free; upload_chunk then refuses to grow past
+ * upload_budget_mb in all, as it refuses max_upload_mb for u alone. */
+void upload_account(struct upload *u, uint64_t *total);
 int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
                  const struct brdfd_config *cfg, struct upload_error *err);
 /* Checks completeness, index ranges, finite coordinates; computes u->id. */

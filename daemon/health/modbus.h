@@ -50,7 +50,8 @@ enum modbus_register {
         MODBUS_REG_MAP_VERSION = 25,     /* u16, MODBUS_MAP_VERSION */
         MODBUS_REG_MODBUS_CLIENTS = 26,  /* u16, open Modbus connections */
         MODBUS_REG_LOOP_AGE_S = 27,      /* u16, saturating: seconds since the event loop's last iteration */
-        MODBUS_REG_COUNT = 28,           /* number of input registers */
+        MODBUS_REG_UPLOAD_BYTES = 28,    /* u64, 4 regs: uploads in progress */
+        MODBUS_REG_COUNT = 32,           /* number of input registers */
 };
 
 #define MODBUS_MAP_VERSION 2

@@ -25,6 +25,7 @@ void stats_init(struct brdfd_stats *s)
         atomic_init(&s->last_render_usec, 0);
         atomic_init(&s->total_render_usec, 0);
         atomic_init(&s->loop_tick_usec, stats_now_usec());
+        atomic_init(&s->upload_bytes, 0);
 }
 
 void stats_set_status(struct brdfd_stats *s, enum brdfd_status st)
@@ -67,6 +68,11 @@ void stats_loop_tick(struct brdfd_stats *s, uint64_t now_usec)
         atomic_store_explicit(&s->loop_tick_usec, now_usec, memory_order_relaxed);
 }
 
+void stats_set_uploads(struct brdfd_stats *s, uint64_t bytes)
+{
+        atomic_store_explicit(&s->upload_bytes, bytes, memory_order_relaxed);
+}
+
 void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *ret)
 {
         /* The atomics are read through a non-const pointer: C11's atomic_load
@@ -91,6 +97,7 @@ void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *re
         tick = atomic_load_explicit(&m->loop_tick_usec, memory_order_relaxed);
         /* The loop's clock reading may be a little newer than ours. */
         ret->loop_age_sec = now > tick ? (now - tick) / 1000000u : 0;
+        ret->upload_bytes = atomic_load_explicit(&m->upload_bytes, memory_order_relaxed);
 }
 
 const char *stats_status_name(enum brdfd_status st)

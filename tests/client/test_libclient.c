@@ -143,7 +143,8 @@ static void *cancel_later(void *ud)
         return NULL;
 }
 
-static pid_t start_daemon(const char *brdfd, const char *sock)
+/* extra: one more "--set KEY=VALUE" (NULL: none). */
+static pid_t start_daemon(const char *brdfd, const char *sock, const char *extra)
 {
         char conf[300];
         pid_t pid;
@@ -151,7 +152,8 @@ static pid_t start_daemon(const char *brdfd, const char *sock)
         snprintf(conf, sizeof(conf), "%s/empty.conf", test_dir);
         write_tmp("empty.conf", "# defaults\n", 0);
         char *argv[] = { (char *)brdfd, "--config", conf, "--socket", (char *)sock, "--log-level", "warning",
-                         "--set", "max_chunk_elements=1024", "--set", "workers=1", NULL };
+                         "--set", "max_chunk_elements=1024", "--set", "workers=1",
+                         "--set", (char *)(extra ? extra : "workers=1"), NULL };
         if (posix_spawn(&pid, brdfd, NULL, NULL, argv, environ) != 0) {
                 perror("posix_spawn");
                 exit(1);
@@ -353,6 +355,34 @@ static void test_session(struct brdfc_conn *c)
         free(mesh.indices);
 }
 
+/* A daemon that closed the connection after an error (here the idle
+ * timeout) has left the reason in our receive buffer: the next call fails
+ * to send (EPIPE) but reports the daemon's reason (issue 12.8). */
+static void test_reason_after_close(const char *brdfd)
+{
+        struct brdfc_error err = { 0 };
+        struct brdfc_conn *c = NULL;
+        struct brdfc_health h;
+        char sock[300];
+        pid_t pid;
+        int r;
+
+        snprintf(sock, sizeof(sock), "%s/idle.sock", test_dir);
+        pid = start_daemon(brdfd, sock, "idle_timeout_ms=500");
+        CHECK(brdfc_connect(sock, "test_libclient", &c, &err) == 0, "connect: %s", err.msg);
+        if (c) {
+                /* idle 0.5 s, then up to 2 s of lingering: closed by 5 s */
+                sleep(5);
+                r = brdfc_health(c, &h);
+                CHECK(r == -ETIME && brdfc_last_error(c)->daemon_code != 0,
+                      "health on a connection closed for idleness: %d %s", r, brdfc_last_error(c)->msg);
+                CHECK_MSG(brdfc_last_error(c)->msg, "idle_timeout_ms");
+                brdfc_close(c);
+        }
+        kill(pid, SIGTERM);
+        waitpid(pid, NULL, 0);
+}
+
 int main(int argc, char **argv)
 {
         struct brdfc_error err = { 0 };
@@ -367,7 +397,8 @@ int main(int argc, char **argv)
         test_dir_init();
         test_connect_errors();
         snprintf(sock, sizeof(sock), "%s/brdfd.sock", test_dir);
-        pid = start_daemon(argv[1], sock);
+        test_reason_after_close(argv[1]);
+        pid = start_daemon(argv[1], sock, NULL);
         CHECK(brdfc_connect(sock, "test_libclient", &c, &err) == 0, "connect: %s", err.msg);
         if (c) {
                 test_session(c);

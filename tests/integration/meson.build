@@ -16,6 +16,13 @@ foreach t : ['protocol', 'render', 'lifecycle', 'isolation']
     timeout : 600, is_parallel : false, env : integration_env)
 endforeach
 
+# Issue 12: deadlines, per-uid limit, upload memory, descriptors, refusals
+# and brdfctl --timeout (needs brdfctl too).
+test('integration_conn', executable('test_conn', files('test_conn.c'),
+  dependencies : [tclient_dep]),
+  args : [brdfd_exe, brdfctl], depends : [brdfctl], suite : 'integration',
+  timeout : 600, is_parallel : false, env : integration_env)
+
 test('integration_config', find_program('test_config.sh'),
   args : [brdfd_exe, files('../../daemon/brdfd.conf.example')],
   suite : 'integration', timeout : 120, env : integration_env)
