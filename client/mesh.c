@@ -112,13 +112,12 @@ static int mesh_alloc(struct brdfc_mesh *m, uint32_t nv, uint32_t nt)
         return 0;
 }
 
-/* Copies assimp's meshes into one array mesh. A mesh without normals (only
- * possible if GenSmoothNormals could not run) gets zero normals, which
- * mesh_import then replaces with smooth ones. */
-static bool flatten(const struct aiScene *s, struct brdfc_mesh *out)
+/* Copies assimp's meshes into one array mesh. A vertex without a normal
+ * (a file without any, or an OBJ face without "vn") gets a zero one, which
+ * mesh_fix_normals then generates from its faces. */
+static void flatten(const struct aiScene *s, struct brdfc_mesh *out)
 {
         uint32_t v0 = 0, t0 = 0;
-        bool all_normals = true;
 
         for (unsigned i = 0; i < s->mNumMeshes; i++) {
                 const struct aiMesh *m = s->mMeshes[i];
@@ -138,29 +137,12 @@ static bool flatten(const struct aiScene *s, struct brdfc_mesh *out)
                                 n[0] = n[1] = n[2] = 0.0f;
                         }
                 }
-                if (!m->mNormals)
-                        all_normals = false;
                 for (unsigned f = 0; f < m->mNumFaces; f++)
                         for (unsigned k = 0; k < 3; k++)
                                 out->indices[3 * (size_t)(t0 + f) + k] = v0 + m->mFaces[f].mIndices[k];
                 v0 += m->mNumVertices;
                 t0 += m->mNumFaces;
         }
-        return all_normals;
-}
-
-/* True when some normal is not a usable direction (zero, as some STL
- * exporters write, or not finite). */
-static bool normals_degenerate(const struct brdfc_mesh *m)
-{
-        for (size_t v = 0; v < m->n_vertices; v++) {
-                const float *n = m->normals + 3 * v;
-                double len2 = (double)n[0] * n[0] + (double)n[1] * n[1] + (double)n[2] * n[2];
-
-                if (!(len2 > 1e-12) || !isfinite(len2))
-                        return true;
-        }
-        return false;
 }
 
 /* Positions come first: a NaN position is a broken file, reported before
@@ -633,8 +615,12 @@ static bool has_ext(const char *path, const char *ext)
 static int import_checked(const char *path, const char *name, const struct aiScene **ret,
                           struct core_error *err)
 {
+        /* No aiProcess_GenSmoothNormals: on an indexed mesh (OFF, PLY,
+         * OBJ, glTF) it gives each vertex the normal of one adjacent face
+         * (it expects one vertex per face corner), which shades a smooth
+         * surface faceted. mesh_fix_normals generates them instead. */
         const unsigned post = aiProcess_Triangulate | aiProcess_JoinIdenticalVertices |
-                              aiProcess_GenSmoothNormals | aiProcess_PreTransformVertices;
+                              aiProcess_PreTransformVertices;
         const struct aiScene *s;
         int r;
 
@@ -683,10 +669,10 @@ static int import_here(const char *path, const char *name, struct brdfc_mesh *re
                 core_error_set(err, r, "%s: out of memory for %u vertices", name, nv);
                 goto out;
         }
-        bool have_normals = flatten(s, &m);
+        flatten(s, &m);
         r = check_positions(&m, name, err);
-        if (r == 0 && (!have_normals || normals_degenerate(&m)))
-                r = mesh_smooth_normals(&m, err);
+        if (r == 0)
+                r = mesh_fix_normals(&m, err);
         if (r == 0)
                 r = mesh_validate(&m, name, err);
         if (r < 0) {
@@ -1098,24 +1084,27 @@ static void sub3(const float *a, const float *b, double out[3])
                 out[k] = (double)a[k] - (double)b[k];
 }
 
-int mesh_smooth_normals(struct brdfc_mesh *m, struct core_error *err)
+/* Sums of the area-weighted face normals at each vertex, in double: the
+ * cross product of two edges is twice the face's area in length, so adding
+ * it unnormalized weights each face by its area. */
+static int face_normal_sums(const struct brdfc_mesh *m, double **ret, struct core_error *err)
 {
         double *acc = calloc(3 * (size_t)m->n_vertices, sizeof(double));
 
         if (!acc)
-                return core_error_set(err, -ENOMEM, "out of memory for normals");
+                return core_error_set(err, -ENOMEM, "out of memory for the normals of %u vertices",
+                                      m->n_vertices);
         for (size_t t = 0; t < m->n_triangles; t++) {
                 const uint32_t *ix = m->indices + 3 * t;
                 double e1[3], e2[3], c[3];
 
                 if (ix[0] >= m->n_vertices || ix[1] >= m->n_vertices || ix[2] >= m->n_vertices) {
                         free(acc);
-                        return core_error_set(err, -EINVAL, "triangle %zu: index out of range", t);
+                        return core_error_set(err, -EINVAL, "triangle %zu: index out of range (%u vertices)", t,
+                                              m->n_vertices);
                 }
                 sub3(m->positions + 3 * (size_t)ix[1], m->positions + 3 * (size_t)ix[0], e1);
                 sub3(m->positions + 3 * (size_t)ix[2], m->positions + 3 * (size_t)ix[0], e2);
-                /* The cross product's length is twice the area: summing it
-                 * unnormalized weights each face by its area. */
                 c[0] = e1[1] * e2[2] - e1[2] * e2[1];
                 c[1] = e1[2] * e2[0] - e1[0] * e2[2];
                 c[2] = e1[0] * e2[1] - e1[1] * e2[0];
@@ -1123,19 +1112,155 @@ int mesh_smooth_normals(struct brdfc_mesh *m, struct core_error *err)
                         for (int k = 0; k < 3; k++)
                                 acc[3 * (size_t)ix[j] + k] += c[k];
         }
-        for (size_t v = 0; v < m->n_vertices; v++) {
-                double *a = acc + 3 * v;
-                double len = sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+        *ret = acc;
+        return 0;
+}
 
-                if (!(len > 0.0) || !isfinite(len)) {
-                        /* An unreferenced or degenerate-only vertex is never
-                         * shaded; any unit normal keeps the arrays valid. */
-                        a[0] = 0.0, a[1] = 0.0, a[2] = 1.0, len = 1.0;
+/* a / |a| into n; +z where a has no direction. */
+static void store_unit(float *n, const double *a)
+{
+        double len = sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+
+        if (!(len > 0.0) || !isfinite(len)) {
+                /* An unreferenced vertex, or one with only zero-area faces,
+                 * is never shaded; any unit normal keeps the arrays valid. */
+                n[0] = 0.0f, n[1] = 0.0f, n[2] = 1.0f;
+                return;
+        }
+        for (int k = 0; k < 3; k++)
+                n[k] = (float)(a[k] / len);
+}
+
+int mesh_smooth_normals(struct brdfc_mesh *m, struct core_error *err)
+{
+        double *acc;
+        int r = face_normal_sums(m, &acc, err);
+
+        if (r < 0)
+                return r;
+        for (size_t v = 0; v < m->n_vertices; v++)
+                store_unit(m->normals + 3 * v, acc + 3 * v);
+        free(acc);
+        return 0;
+}
+
+/* A normal with a direction: finite and not zero. In double, where the
+ * square of a float cannot overflow or underflow. */
+static bool has_direction(const float *n, double *ret_len)
+{
+        double len = sqrt((double)n[0] * n[0] + (double)n[1] * n[1] + (double)n[2] * n[2]);
+
+        *ret_len = len;
+        return len > 0.0 && isfinite(len);
+}
+
+int mesh_fix_normals(struct brdfc_mesh *m, struct core_error *err)
+{
+        size_t missing = 0;
+        double *acc;
+        int r;
+
+        for (size_t v = 0; v < m->n_vertices; v++) {
+                float *n = m->normals + 3 * v;
+                double len;
+
+                if (!has_direction(n, &len)) {
+                        missing++;
+                        continue;
                 }
+                /* Exporters write normals of any length (100, 0.866): the
+                 * direction is what they mean. */
                 for (int k = 0; k < 3; k++)
-                        m->normals[3 * v + k] = (float)(a[k] / len);
+                        n[k] = (float)(n[k] / len);
+        }
+        if (missing == 0)
+                return 0;
+        r = face_normal_sums(m, &acc, err);
+        if (r < 0)
+                return r;
+        for (size_t v = 0; v < m->n_vertices; v++) {
+                double len;
+
+                if (!has_direction(m->normals + 3 * v, &len))
+                        store_unit(m->normals + 3 * v, acc + 3 * v);
         }
         free(acc);
+        return 0;
+}
+
+/* ---- welding ------------------------------------------------------------ */
+
+struct weld_key {
+        float p[3];
+        uint32_t v;
+};
+
+static bool same_position(const float a[3], const float b[3])
+{
+        /* ==, not memcmp: -0 and +0 are the same point. */
+        return a[0] == b[0] && a[1] == b[1] && a[2] == b[2];
+}
+
+/* By position, then by index: each run of equal positions starts with its
+ * lowest-indexed vertex, whatever order qsort leaves equal keys in. */
+static int weld_cmp(const void *pa, const void *pb)
+{
+        const struct weld_key *a = pa, *b = pb;
+
+        for (int k = 0; k < 3; k++)
+                if (a->p[k] != b->p[k])
+                        return a->p[k] < b->p[k] ? -1 : 1;
+        return a->v < b->v ? -1 : a->v > b->v;
+}
+
+/* rep[v]: the lowest-indexed vertex at v's position. */
+static int weld_map(const struct brdfc_mesh *m, uint32_t *rep)
+{
+        struct weld_key *keys = malloc(sizeof(*keys) * m->n_vertices);
+
+        if (!keys)
+                return -ENOMEM;
+        for (uint32_t v = 0; v < m->n_vertices; v++) {
+                memcpy(keys[v].p, m->positions + 3 * (size_t)v, sizeof(keys[v].p));
+                keys[v].v = v;
+        }
+        qsort(keys, m->n_vertices, sizeof(*keys), weld_cmp);
+        for (uint32_t i = 0; i < m->n_vertices; i++)
+                rep[keys[i].v] = i > 0 && same_position(keys[i - 1].p, keys[i].p) ? rep[keys[i - 1].v] : keys[i].v;
+        free(keys);
+        return 0;
+}
+
+int mesh_weld(struct brdfc_mesh *m, struct core_error *err)
+{
+        uint32_t *rep, next = 0;
+        int r;
+
+        if (m->n_vertices == 0)
+                return 0;
+        rep = malloc(sizeof(*rep) * m->n_vertices);
+        r = rep ? weld_map(m, rep) : -ENOMEM;
+        if (r < 0) {
+                free(rep);
+                return core_error_set(err, r, "out of memory for welding %u vertices", m->n_vertices);
+        }
+        /* Compacts in index order. A representative comes before the
+         * vertices it stands for, so by then rep[] of it holds its new
+         * index and rep[] can be rewritten in place. */
+        for (uint32_t v = 0; v < m->n_vertices; v++) {
+                if (rep[v] != v) {
+                        rep[v] = rep[rep[v]];
+                        continue;
+                }
+                memmove(m->positions + 3 * (size_t)next, m->positions + 3 * (size_t)v, 3 * sizeof(float));
+                memmove(m->normals + 3 * (size_t)next, m->normals + 3 * (size_t)v, 3 * sizeof(float));
+                rep[v] = next++;
+        }
+        for (size_t i = 0; i < 3 * (size_t)m->n_triangles; i++)
+                if (m->indices[i] < m->n_vertices)
+                        m->indices[i] = rep[m->indices[i]];
+        free(rep);
+        m->n_vertices = next;
         return 0;
 }
 

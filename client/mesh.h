@@ -61,14 +61,30 @@ int mesh_import_helper_main(int argc, char **argv);
 void mesh_import_set_cancel(bool (*fn)(void));
 bool mesh_import_cancelled(void);
 
-/* Checks finite positions/normals, unit-ish normals, indices < n_vertices,
+/* Checks finite positions/normals, unit normals (to 1e-3), indices < n_vertices,
  * non-empty, within limits. what names the mesh in messages. */
 int mesh_validate(const struct brdfc_mesh *m, const char *what, struct core_error *err);
 
-/* Area-weighted smooth vertex normals from the triangles (for meshes that
- * come without normals, or with zero-length ones). Fails on a mesh where a
- * vertex touches only degenerate triangles. */
+/* Replaces every normal by the area-weighted average of the normals of
+ * the vertex's triangles (computed in double), normalized. A vertex with no
+ * triangle of non-zero area (it is never shaded) gets +z. Vertices are not
+ * welded: on a mesh with a vertex per face corner (STL) call mesh_weld
+ * first, or each normal is just its face's. */
 int mesh_smooth_normals(struct brdfc_mesh *m, struct core_error *err);
+
+/* What mesh_import does to a file's normals: a finite non-zero normal is
+ * scaled to unit length (exporters write lengths like 100 or 0.866); a zero
+ * or non-finite one (a file without normals, an STL exporter's zero facet
+ * normals) is generated as in mesh_smooth_normals, the others are kept.
+ * NaN or infinite normals in a file are rejected before this by the import;
+ * here they only come from assimp's transform of a zero normal. */
+int mesh_fix_normals(struct brdfc_mesh *m, struct core_error *err);
+
+/* Welds vertices at exactly equal positions (no tolerance; -0 equals +0)
+ * into the lowest-indexed one of them, keeping the vertex order otherwise,
+ * and rewrites the indices. The kept vertex keeps its normal. Positions
+ * must be finite (mesh_import checks them). */
+int mesh_weld(struct brdfc_mesh *m, struct core_error *err);
 
 /* Axis-aligned bounds of the positions; the mesh must not be empty. */
 void mesh_bounds(const struct brdfc_mesh *m, double lo[3], double hi[3]);

@@ -634,8 +634,12 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
         m->material = mat;
         if (smooth) {
                 /* Replace the file's normals by smooth ones (an STL has
-                 * only facet normals, which shade it faceted). */
-                r = mesh_smooth_normals(m, &merr);
+                 * only facet normals, which shade it faceted). The corners
+                 * that STL (or an OBJ's split normals) duplicates per face
+                 * are welded first, or each would keep its face's normal. */
+                r = mesh_weld(m, &merr);
+                if (r == 0)
+                        r = mesh_smooth_normals(m, &merr);
                 if (r < 0)
                         return fail(x, p, r, "%s", merr.msg);
         }

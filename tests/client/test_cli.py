@@ -286,6 +286,65 @@ def test_lights(ctl):
           "bad spot: rc %d %r" % (rc, err))
 
 
+def octahedron_stl(nscale):
+    """Binary STL of the octahedron with corners +-x, +-y, +-z, facet
+    normals outward times nscale, every corner repeated per facet."""
+    data = b"octahedron by test_cli".ljust(80, b"\0") + struct.pack("<I", 8)
+    for s in range(8):
+        sx, sy, sz = (-1 if s & 1 else 1), (-1 if s & 2 else 1), (-1 if s & 4 else 1)
+        a, b, c = (sx, 0, 0), (0, sy, 0), (0, 0, sz)
+        if sx * sy * sz < 0:
+            a, b = b, a  # counter-clockwise seen from outside
+        n = [nscale * v / math.sqrt(3) for v in (sx, sy, sz)]
+        data += struct.pack("<12f", *n, *a, *b, *c) + b"\0\0"
+    return data
+
+
+def test_smooth_stl(ctl):
+    """"smooth": true on an STL with facet normals (#13.2) and on one with
+    normals of length 100 (#13.3, as npm stl-models' cubeLarge): Lambert
+    only (ks = 0) under a directional light, seen from (0, 0, 5) straight
+    down (pixel 16,16 looks at the corner (0, 0, 1)). Pixels (17,15) and
+    (19,13) both see the facet x, y, z > 0: with its facet normal it is
+    flat, kd/pi E cos is the same at both; smoothed, the normal turns from
+    the corner's (+z) towards the facet's and the two differ."""
+    for name, nscale in (("oct.stl", 1), ("oct100.stl", 100)):
+        with open(os.path.join(tmp, name), "wb") as f:
+            f.write(octahedron_stl(nscale))
+    base = {"materials": [{"model": "blinn", "n": 8, "kd": 0.5, "ks": 0}],
+            "camera": {"eye": [0, 0, 5], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov": 40,
+                       "width": 33, "height": 33},
+            "lights": [{"type": "directional", "direction": [-0.3, -0.5, -1], "intensity": 3}],
+            "integrator": {"spp": 4},
+            "output": {"format": "float"}}
+    got = {}
+    for tag, mesh in (("facets", {"path": "oct.stl"}), ("smooth", {"path": "oct.stl", "smooth": True}),
+                      ("smooth100", {"path": "oct100.stl", "smooth": True}), ("facets100", {"path": "oct100.stl"})):
+        path = write(os.path.join(tmp, "oct-%s.json" % tag), json.dumps(dict(base, meshes=[mesh])))
+        exr = os.path.join(tmp, "oct-%s.exr" % tag)
+        rc, doc, err = ctl.json("render", path, "--out", exr)
+        check(rc == 0 and doc.get("ok") is True, "octahedron %s: rc %d %s" % (tag, rc, err))
+        if rc == 0:
+            got[tag] = (exr, pixel(exr, 17, 15)[0], pixel(exr, 19, 13)[0])
+    for tag in ("facets", "facets100", "smooth", "smooth100"):
+        if tag not in got:
+            continue
+        _, a, b = got[tag]
+        if tag.startswith("facets"):
+            check(a > 0.05 and abs(a - b) <= 1e-4 * a, "%s: one flat facet, pixels %r and %r should be equal"
+                  % (tag, a, b))
+        else:
+            check(a > 0.05 and abs(a - b) > 0.02 * a, "%s: smooth normals, pixels %r and %r should differ"
+                  % (tag, a, b))
+    if "facets" in got and "smooth" in got:
+        p = subprocess.run(["idiff", got["facets"][0], got["smooth"][0]], capture_output=True, text=True, timeout=120)
+        check(p.returncode != 0, "smooth: true left the STL image unchanged")
+    if "smooth" in got and "smooth100" in got:
+        p = subprocess.run(["idiff", got["smooth"][0], got["smooth100"][0]], capture_output=True, text=True,
+                           timeout=120)
+        check(p.returncode == 0, "normals of length 100 smoothed differently: %s" % p.stdout[-300:])
+
+
 def run_on_pty(ctl, args, env):
     """Runs brdfctl with stderr on a pseudo-terminal; returns (rc, stderr)."""
     import pty
@@ -610,7 +669,7 @@ def main():
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
         for t in (test_conventions, test_unreachable, test_info, test_upload, test_render, test_compare,
-                  test_bad_scenes, test_numeric_options, test_broken_meshes, test_lights, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
+                  test_bad_scenes, test_numeric_options, test_broken_meshes, test_lights, test_smooth_stl, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
             t0 = time.monotonic()
             t(ctl)
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)

@@ -236,6 +236,291 @@ static void test_smooth_weights(void)
         CHECK_NEAR(nrm[2], 8.0 / len, 1e-6);
 }
 
+/* ---- generated normals against an independent computation --------------
+ * The expectation is computed here from the OFF text alone (its own
+ * parser, doubles throughout): at each position, the sum of the cross
+ * products of its faces' edges (|e1 x e2| = twice the area, so the sum is
+ * the area-weighted average), normalized. The mesh's vertices are matched
+ * to the file's by position (assimp may reorder or join them). */
+struct off_vertex {
+        double p[3], n[3];
+};
+
+static int off_vertex_cmp(const void *pa, const void *pb)
+{
+        const struct off_vertex *a = pa, *b = pb;
+
+        for (int k = 0; k < 3; k++)
+                if (a->p[k] != b->p[k])
+                        return a->p[k] < b->p[k] ? -1 : 1;
+        return 0;
+}
+
+/* The file's vertices with area-weighted normals, sorted by position, or
+ * NULL. Equal positions are summed into the first of them. */
+static struct off_vertex *off_expected_normals(const char *path, size_t *ret_n)
+{
+        FILE *f = fopen(path, "r");
+        size_t nv = 0, nf = 0, ne = 0;
+        struct off_vertex *v = NULL;
+        char magic[8];
+
+        if (!f || fscanf(f, "%7s %zu %zu %zu", magic, &nv, &nf, &ne) != 4 || strcmp(magic, "OFF") != 0 || nv == 0)
+                goto fail;
+        v = calloc(nv, sizeof(*v));
+        for (size_t i = 0; v && i < nv; i++) {
+                if (fscanf(f, "%lf %lf %lf", &v[i].p[0], &v[i].p[1], &v[i].p[2]) != 3)
+                        goto fail;
+                /* The client holds float positions (as the daemon does):
+                 * the expectation starts from the same numbers. */
+                for (int c = 0; c < 3; c++)
+                        v[i].p[c] = (float)v[i].p[c];
+        }
+        for (size_t t = 0; v && t < nf; t++) {
+                size_t k, ix[3];
+                double e1[3], e2[3];
+
+                if (fscanf(f, "%zu %zu %zu %zu", &k, &ix[0], &ix[1], &ix[2]) != 4 || k != 3 || ix[0] >= nv ||
+                    ix[1] >= nv || ix[2] >= nv)
+                        goto fail;
+                for (int c = 0; c < 3; c++) {
+                        e1[c] = v[ix[1]].p[c] - v[ix[0]].p[c];
+                        e2[c] = v[ix[2]].p[c] - v[ix[0]].p[c];
+                }
+                for (int j = 0; j < 3; j++) {
+                        v[ix[j]].n[0] += e1[1] * e2[2] - e1[2] * e2[1];
+                        v[ix[j]].n[1] += e1[2] * e2[0] - e1[0] * e2[2];
+                        v[ix[j]].n[2] += e1[0] * e2[1] - e1[1] * e2[0];
+                }
+        }
+        fclose(f);
+        f = NULL;
+        qsort(v, nv, sizeof(*v), off_vertex_cmp);
+        for (size_t i = 1; i < nv; i++)
+                if (off_vertex_cmp(&v[i - 1], &v[i]) == 0)
+                        for (int c = 0; c < 3; c++)
+                                v[i].n[c] = v[i - 1].n[c] += v[i].n[c];
+        for (size_t i = 0; i < nv; i++) {
+                double len = sqrt(v[i].n[0] * v[i].n[0] + v[i].n[1] * v[i].n[1] + v[i].n[2] * v[i].n[2]);
+
+                for (int c = 0; c < 3; c++)
+                        v[i].n[c] /= len;
+        }
+        *ret_n = nv;
+        return v;
+fail:
+        if (f)
+                fclose(f);
+        free(v);
+        return NULL;
+}
+
+/* The file vertex at p. Nearest, not equal: assimp's number parser is off
+ * by one float ulp on 2 of the femur's 11691 coordinates. */
+static const struct off_vertex *off_find(const struct off_vertex *v, size_t n, const float *p)
+{
+        const struct off_vertex *best = NULL;
+        double best_d = INFINITY;
+
+        for (size_t i = 0; i < n; i++) {
+                double d = fabs(v[i].p[0] - p[0]) + fabs(v[i].p[1] - p[1]) + fabs(v[i].p[2] - p[2]);
+
+                if (d < best_d)
+                        best_d = d, best = &v[i];
+        }
+        return best_d < 1e-6 ? best : NULL;
+}
+
+/* The demo femur has no normals in its file: every vertex's normal must be
+ * the area-weighted average of its faces' (assimp's own generation gave
+ * 3893 of 3897 vertices the normal of a single face, up to 60 degrees off). */
+static void test_femur_normals(const char *path)
+{
+        struct off_vertex *want;
+        struct core_error err;
+        struct brdfc_mesh m;
+        size_t n = 0, bad = 0;
+        double worst = 0;
+
+        want = off_expected_normals(path, &n);
+        CHECK(want != NULL, "%s: cannot parse the OFF text", path);
+        if (!want)
+                return;
+        CHECK(import(path, &m, &err) == 0, "%s", err.msg);
+        CHECK(m.n_vertices == n, "%u vertices, the file has %zu", m.n_vertices, n);
+        for (uint32_t v = 0; v < m.n_vertices; v++) {
+                const struct off_vertex *w = off_find(want, n, m.positions + 3 * (size_t)v);
+                const float *g = m.normals + 3 * (size_t)v;
+                double dot, cx[3], angle;
+
+                if (!w) {
+                        CHECK(w != NULL, "vertex %u: position not in the file", v);
+                        continue;
+                }
+                /* atan2 of |g x w| and g . w: acos of a dot product near 1
+                 * would turn float rounding (1e-8) into 3e-4 rad. */
+                dot = g[0] * w->n[0] + g[1] * w->n[1] + g[2] * w->n[2];
+                cx[0] = g[1] * w->n[2] - g[2] * w->n[1];
+                cx[1] = g[2] * w->n[0] - g[0] * w->n[2];
+                cx[2] = g[0] * w->n[1] - g[1] * w->n[0];
+                angle = atan2(sqrt(cx[0] * cx[0] + cx[1] * cx[1] + cx[2] * cx[2]), dot);
+
+                worst = fmax(worst, angle);
+                /* A float normal is good to ~1e-7. */
+                bad += angle > 1e-6;
+        }
+        CHECK(bad == 0, "%zu of %u vertex normals differ from the area-weighted average (worst %.3g rad)", bad,
+              m.n_vertices, worst);
+        free(want);
+        mesh_free(&m);
+}
+
+/* ---- STL facet normals, welding, smooth ------------------------------- */
+
+/* The file's facet normals are kept (unit), one vertex per facet corner;
+ * welded, 6 corners; smoothed, each corner's normal is its direction (by
+ * symmetry, the average of its four faces' normals). */
+static void test_stl_weld_smooth(void)
+{
+        const char *p = write_octahedron_stl("oct.stl", 1.0f);
+        struct core_error err;
+        struct brdfc_mesh m;
+
+        CHECK(import(p, &m, &err) == 0, "%s", err.msg);
+        CHECK(m.n_vertices == 24 && m.n_triangles == 8, "%u vertices, %u triangles", m.n_vertices, m.n_triangles);
+        for (uint32_t v = 0; v < m.n_vertices; v++)
+                for (int k = 0; k < 3; k++)
+                        CHECK_NEAR(fabsf(m.normals[3 * v + k]), 1.0 / sqrt(3.0), 1e-6);
+        CHECK(mesh_weld(&m, &err) == 0, "%s", err.msg);
+        CHECK(m.n_vertices == 6, "welded to %u vertices, want 6", m.n_vertices);
+        CHECK(mesh_validate(&m, "oct", &err) == 0, "%s", err.msg);
+        CHECK(mesh_smooth_normals(&m, &err) == 0, "%s", err.msg);
+        for (uint32_t v = 0; v < m.n_vertices; v++)
+                for (int k = 0; k < 3; k++)
+                        CHECK_NEAR(m.normals[3 * v + k], m.positions[3 * v + k], 1e-6);
+        /* Every index still names a corner of its own triangle's plane. */
+        for (uint32_t t = 0; t < m.n_triangles; t++) {
+                const uint32_t *ix = m.indices + 3 * t;
+
+                CHECK(ix[0] != ix[1] && ix[1] != ix[2] && ix[0] != ix[2], "triangle %u collapsed", t);
+        }
+        mesh_free(&m);
+}
+
+/* Welding is exact: positions 1e-7 apart stay two vertices, -0 and +0 are
+ * one; indices are remapped, the first vertex of a group is kept. */
+static void test_weld_exact(void)
+{
+        float pos[15] = { 0, 0, 0, 1, 0, 0, 0, 1, 0, -0.0f, 0, 0, 1.0000001f, 0, 0 };
+        float nrm[15] = { 0, 0, 1, 0, 0, 1, 0, 0, 1, 1, 0, 0, 0, 1, 0 };
+        uint32_t idx[6] = { 0, 1, 2, 3, 4, 2 };
+        struct brdfc_mesh m = { .n_vertices = 5, .n_triangles = 2 };
+        struct core_error err;
+
+        m.positions = malloc(sizeof(pos));
+        m.normals = malloc(sizeof(nrm));
+        m.indices = malloc(sizeof(idx));
+        memcpy(m.positions, pos, sizeof(pos));
+        memcpy(m.normals, nrm, sizeof(nrm));
+        memcpy(m.indices, idx, sizeof(idx));
+        CHECK(mesh_weld(&m, &err) == 0, "%s", err.msg);
+        CHECK(m.n_vertices == 4, "%u vertices, want 4", m.n_vertices);
+        CHECK(m.indices[3] == 0 && m.indices[4] == 3 && m.indices[5] == 2, "indices %u %u %u", m.indices[3],
+              m.indices[4], m.indices[5]);
+        CHECK_NEAR(m.positions[9], 1.0000001f, 0);
+        CHECK_NEAR(m.normals[2], 1.0, 0);
+        mesh_free(&m);
+}
+
+/* Non-unit normals as real exporters write them: an STL with facet normals
+ * of length 100 (npm stl-models cubeLarge), a PLY with length 0.866 (CGAL
+ * colored_tetra.ply), are normalized; a zero normal among given ones is
+ * generated from its faces; NaN is refused with the vertex named. */
+static void test_normal_lengths(void)
+{
+        const char *stl = write_octahedron_stl("long.stl", 100.0f);
+        const char *ply = write_tmp("tetn.ply",
+                                    "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
+                                    "property float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
+                                    "element face 4\nproperty list uchar int vertex_indices\nend_header\n"
+                                    "0 0 0 0 0 -0.5\n1 0 0 0 0.866 0\n0 1 0 0 0 0\n0 0 1 3 0 0\n"
+                                    "3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n",
+                                    0);
+        const char *nan = write_tmp("tetnan.ply",
+                                    "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                                    "property float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
+                                    "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                                    "0 0 0 0 0 1\n1 0 0 0 0 1\n0 1 0 nan 0 1\n3 0 1 2\n",
+                                    0);
+        struct core_error err;
+        struct brdfc_mesh m;
+
+        CHECK(import(stl, &m, &err) == 0, "%s", err.msg);
+        for (uint32_t v = 0; v < m.n_vertices; v++)
+                for (int k = 0; k < 3; k++)
+                        CHECK_NEAR(fabsf(m.normals[3 * v + k]), 1.0 / sqrt(3.0), 1e-6);
+        mesh_free(&m);
+
+        CHECK(import(ply, &m, &err) == 0, "%s", err.msg);
+        CHECK(m.n_vertices == 4, "%u vertices", m.n_vertices);
+        for (uint32_t v = 0; v < m.n_vertices && m.n_vertices == 4; v++) {
+                const float *p = m.positions + 3 * v, *n = m.normals + 3 * v;
+
+                /* Given normals that differ from the smooth ones (which
+                 * are the corner directions here): kept, unit length. */
+                if (p[0] == 0 && p[1] == 0 && p[2] == 0)
+                        CHECK(n[2] == -1.0f && n[0] == 0 && n[1] == 0, "(0, 0, -0.5) -> %g %g %g", n[0], n[1], n[2]);
+                else if (p[0] == 1)
+                        CHECK(n[1] == 1.0f && n[0] == 0 && n[2] == 0, "(0, 0.866, 0) -> %g %g %g", n[0], n[1], n[2]);
+                else if (p[2] == 1)
+                        CHECK(n[0] == 1.0f && n[1] == 0 && n[2] == 0, "(3, 0, 0) -> %g %g %g", n[0], n[1], n[2]);
+                else {
+                        /* (0, 1, 0): faces 0 2 1 (area 1/2, -z) and 0 3 2
+                         * (area 1/2, -x) and 1 2 3 (area sqrt3/2, (1,1,1)/sqrt3):
+                         * sum of the cross products (-1+1, 1, -1+1) -> +y. */
+                        CHECK_NEAR(n[0], 0.0, 1e-6);
+                        CHECK_NEAR(n[1], 1.0, 1e-6);
+                        CHECK_NEAR(n[2], 0.0, 1e-6);
+                }
+        }
+        CHECK(mesh_validate(&m, "tetn", &err) == 0, "%s", err.msg);
+        mesh_free(&m);
+
+        CHECK(import(nan, &m, &err) < 0, "NaN normal accepted");
+        CHECK_MSG(err.msg, "tetnan.ply");
+        CHECK_MSG(err.msg, "vertex 2");
+        CHECK_MSG(err.msg, "normal is NaN");
+}
+
+/* An OBJ where one face has normals and the other has none: the given
+ * ones are kept (normalized; tilted on purpose, so that they differ from
+ * the plane's), the missing ones come from the faces (+z). */
+static void test_obj_partial_normals(void)
+{
+        const char *p = write_tmp("mixed.obj",
+                                  "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvn 0 3 4\nf 1//1 2//1 3//1\nf 1 3 4\n", 0);
+        struct core_error err;
+        struct brdfc_mesh m;
+        unsigned given = 0;
+
+        CHECK(import(p, &m, &err) == 0, "%s", err.msg);
+        CHECK(m.n_vertices == 6, "%u vertices, want 3 with and 3 without normals", m.n_vertices);
+        for (uint32_t v = 0; v < m.n_vertices; v++) {
+                const float *n = m.normals + 3 * v;
+
+                if (n[1] != 0) {
+                        given++;
+                        CHECK_NEAR(n[1], 0.6, 1e-6);
+                        CHECK_NEAR(n[2], 0.8, 1e-6);
+                } else {
+                        CHECK_NEAR(n[2], 1.0, 1e-6);
+                }
+        }
+        CHECK(given == 3, "%u vertices with the file's normal, want 3", given);
+        CHECK(mesh_validate(&m, "mixed", &err) == 0, "%s", err.msg);
+        mesh_free(&m);
+}
+
 int main(int argc, char **argv)
 {
         test_dir_init();
@@ -244,8 +529,14 @@ int main(int argc, char **argv)
         test_gltf();
         test_stl();
         test_broken();
-        if (argc > 1)
+        if (argc > 1) {
                 test_femur(argv[1]);
+                test_femur_normals(argv[1]);
+        }
+        test_stl_weld_smooth();
+        test_weld_exact();
+        test_normal_lengths();
+        test_obj_partial_normals();
         test_transform();
         test_smooth_weights();
         test_dir_cleanup();

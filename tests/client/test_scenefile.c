@@ -464,6 +464,46 @@ static void test_placement(void)
         scene_file_free(sf);
 }
 
+/* "smooth": true on an STL with facet normals (#13.2): the corners that
+ * STL repeats per facet are welded (24 -> 6 for the octahedron) and every
+ * normal is the average of its faces' (by symmetry the corner's
+ * direction); without it the facet normals stay. It works on a file with
+ * non-unit normals too (#13.3). Placement follows the smoothing. */
+static void test_smooth_stl(void)
+{
+        static const char *const scenes[] = {
+                "{\"meshes\": [{\"path\": \"oct.stl\"}]}",
+                "{\"meshes\": [{\"path\": \"oct.stl\", \"smooth\": true}]}",
+                "{\"meshes\": [{\"path\": \"oct100.stl\", \"smooth\": true, \"scale\": 2}]}",
+        };
+        struct core_error err;
+        struct scene_file *sf;
+
+        write_octahedron_stl("oct.stl", 1.0f);
+        write_octahedron_stl("oct100.stl", 100.0f);
+        for (int i = 0; i < 3; i++) {
+                const struct brdfc_mesh *m;
+                double scale = i == 2 ? 2.0 : 1.0;
+
+                CHECK(parse(scenes[i], &sf, &err) == 0, "%s: %s", scenes[i], err.msg);
+                if (!sf)
+                        continue;
+                m = &sf->scene.meshes[0];
+                CHECK(m->n_triangles == 8, "%s: %u triangles", scenes[i], m->n_triangles);
+                CHECK(m->n_vertices == (i == 0 ? 24u : 6u), "%s: %u vertices", scenes[i], m->n_vertices);
+                for (uint32_t v = 0; v < m->n_vertices; v++)
+                        for (int k = 0; k < 3; k++) {
+                                float n = m->normals[3 * v + k], p = m->positions[3 * v + k];
+
+                                if (i == 0)
+                                        CHECK_NEAR(fabsf(n), 1.0 / sqrt(3.0), 1e-6);
+                                else
+                                        CHECK_NEAR(n, p / scale, 1e-6);
+                        }
+                scene_file_free(sf);
+        }
+}
+
 static void test_caps(void)
 {
         struct brdfc_caps caps;
@@ -560,6 +600,7 @@ int main(int argc, char **argv)
         test_light_errors();
         test_shared_rules();
         test_placement();
+        test_smooth_stl();
         test_caps();
         if (argc > 1)
                 test_demo_scene(argv[1]);

@@ -71,4 +71,32 @@ static inline const char *write_tmp(const char *name, const void *data, size_t l
         return p;
 }
 
+/* Binary STL of the octahedron with corners +-x, +-y, +-z: 8 facets, each
+ * with its outward facet normal times nscale (0: zero normals), as an STL
+ * exporter writes it (every corner repeated per facet). */
+static inline const char *write_octahedron_stl(const char *name, float nscale)
+{
+        static unsigned char buf[84 + 50 * 8];
+        size_t len = 84;
+
+        memset(buf, 0, sizeof(buf));
+        memcpy(buf, "octahedron by tests/client", 26);
+        buf[80] = 8;
+        for (int s = 0; s < 8; s++, len += 50) {
+                float sx = s & 1 ? -1.0f : 1.0f, sy = s & 2 ? -1.0f : 1.0f, sz = s & 4 ? -1.0f : 1.0f;
+                float c = nscale * 0.57735026919f; /* 1/sqrt(3) */
+                float t[12] = { sx * c, sy * c, sz * c, sx, 0, 0, 0, sy, 0, 0, 0, sz };
+
+                /* Counter-clockwise seen from outside: (sx,0,0), (0,sy,0),
+                 * (0,0,sz) has normal sx sy sz (sx, sy, sz), so an odd
+                 * number of negative signs swaps two corners. */
+                if (sx * sy * sz < 0) {
+                        t[3] = 0, t[4] = sy, t[5] = 0;
+                        t[6] = sx, t[7] = 0, t[8] = 0;
+                }
+                memcpy(buf + len, t, sizeof(t));
+        }
+        return write_tmp(name, buf, len);
+}
+
 #endif
