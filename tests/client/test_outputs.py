@@ -66,6 +66,22 @@ def bounded(ctl, *args, timeout):
         return None, "", "no answer within %d s (hang)" % timeout
 
 
+def has_open(pid, path):
+    """Whether process pid has path open (its signal handlers are installed
+    before it opens a scene file)."""
+    try:
+        fds = os.listdir("/proc/%d/fd" % pid)
+    except OSError:
+        return False
+    for fd in fds:
+        try:
+            if os.readlink("/proc/%d/fd/%s" % (pid, fd)) == path:
+                return True
+        except OSError:
+            pass
+    return False
+
+
 def mode(path):
     return stat.S_IMODE(os.stat(path).st_mode)
 
@@ -230,6 +246,19 @@ def test_fifo_scene(ctl):
     rc, _, err = bounded(ctl, "render", fifo, "--out", os.path.join(d, "x.exr"), timeout=30 + SLACK_S)
     check(rc == 4 and "s.json" in err and "pipe" in err, "FIFO scene without a writer: rc %r %r" % (rc, err))
     print("FIFO scene: %.1f s" % (time.monotonic() - t0), flush=True)
+    # Ctrl-C while it waits for a writer: exit 130 with a message, at once.
+    p = ctl.popen("render", fifo, "--out", os.path.join(d, "x.exr"))
+    check(wait_for(lambda: has_open(p.pid, fifo), 60), "brdfctl never opened the FIFO scene")
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    try:
+        _, err = p.communicate(timeout=SLACK_S)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        _, err = p.communicate()
+    check(p.returncode == 130 and "interrupted by SIGINT" in err and "s.json" in err,
+          "SIGINT while waiting for a FIFO scene: rc %r %r" % (p.returncode, err))
+    check(time.monotonic() - t0 < 20, "SIGINT on a FIFO scene took %.1f s" % (time.monotonic() - t0))
     # A writer that comes late, in pieces: read to its end.
     text = open(SPHERES).read()
 
