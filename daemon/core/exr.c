@@ -234,6 +234,13 @@ static int define_header(exr_context_t ctx, const struct image *img,
                 rv = exr_initialize_required_attr(ctx, part, &disp, &data, 1.0f, &swc, 1.0f,
                                                   EXR_LINEORDER_INCREASING_Y,
                                                   compression_map[o->compression]);
+        /* zlib level 4 instead of OpenEXRCore 3.1's default (zlib's 6):
+         * measured on the 1024x1024 benchmark beauty image, half/zip
+         * encodes 4.7x faster for a 4.6 % larger file (docs/render.md);
+         * pixels are the same (lossless). */
+        if (rv == EXR_ERR_SUCCESS && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
+                                      o->compression == EXR_OUT_COMPRESSION_ZIPS))
+                rv = exr_set_zip_compression_level(ctx, part, EXR_ZIP_LEVEL);
         if (rv != EXR_ERR_SUCCESS)
                 return exr_fail(err, m, rv, "header");
         for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
@@ -335,6 +342,15 @@ void exr_floats_to_half(const float *src, uint16_t *dst, size_t n)
                 dst[i] = imath_float_to_half(src[i]);
 }
 
+/* fminf(fmaxf(v, -max), max) without the libm calls GCC keeps for them
+ * (their NaN rules): comparisons become maxss/minss. NaN gives -max,
+ * as fmaxf did. */
+static inline float clamp_half(float v)
+{
+        v = v > -BRDFD_HALF_MAX ? v : -BRDFD_HALF_MAX;
+        return v < BRDFD_HALF_MAX ? v : BRDFD_HALF_MAX;
+}
+
 /* Lines of up to this many values are converted through a stack buffer;
  * wider images go in pieces. */
 #define PACK_SPAN 1024
@@ -364,7 +380,7 @@ static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
                                 const float *src = (const float *)(const void *)line + x0 * stride;
 
                                 for (size_t x = 0; x < n; x++)
-                                        tmp[x] = fminf(fmaxf(src[x * stride], -BRDFD_HALF_MAX), BRDFD_HALF_MAX);
+                                        tmp[x] = clamp_half(src[x * stride]);
                                 exr_floats_to_half(tmp, (uint16_t *)(void *)(out + 2 * x0), n);
                         }
                         out += w * 2;

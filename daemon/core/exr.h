@@ -65,6 +65,8 @@ struct exr_write_options {
 };
 
 #define EXR_MAX_THREADS 64
+/* zlib level of ZIP and ZIPS output (exr.c says why not zlib's default 6). */
+#define EXR_ZIP_LEVEL 4
 
 /* Defaults: float, ZIP, no attributes, all online CPUs. */
 void exr_write_options_default(struct exr_write_options *opts);

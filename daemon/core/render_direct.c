@@ -598,6 +598,20 @@ static void store_block(const struct render_ctx *ctx, const struct block *b)
                                 _mm_storeu_ps(px + 12, a);
                         }
                 }
+                /* Other layers at 1 spp: a full row of the block is 4
+                 * consecutive pixels, one pointer for all of them. */
+                if (ctx->plan.spp == 1 && l != IMAGE_LAYER_BEAUTY) {
+                        const unsigned nc = nch[l], b0 = base[l];
+
+                        for (; first < LANES && b->valid[first + 3]; first += 4) {
+                                float *px = layer + ((size_t)(b->py[first] - img->y0) * img->width +
+                                                     (b->px[first] - img->x0)) * nc;
+
+                                for (unsigned q = 0; q < 4; q++)
+                                        for (unsigned k = 0; k < nc; k++)
+                                                px[q * nc + k] = b->cur[b0 + k][first + q];
+                        }
+                }
                 for (unsigned i = first; i < LANES; i++) {
                         float *px;
 

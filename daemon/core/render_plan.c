@@ -184,21 +184,6 @@ static int build_albedo(struct render_ctx *ctx, struct core_error *err)
         return 0;
 }
 
-void render_albedo_lookup(const struct render_ctx *ctx, uint32_t m, float cos_o, float out[3])
-{
-        float x = fminf(fmaxf(cos_o, 0.0f), 1.0f) * (ALBEDO_TABLE_N - 1);
-        unsigned i = (unsigned)x;
-        float f;
-        const float *a;
-
-        if (i >= ALBEDO_TABLE_N - 1)
-                i = ALBEDO_TABLE_N - 2;
-        f = x - (float)i;
-        a = ctx->albedo + ((size_t)m * ALBEDO_TABLE_N + i) * 3;
-        for (unsigned k = 0; k < 3; k++)
-                out[k] = a[k] + f * (a[k + 3] - a[k]);
-}
-
 static unsigned online_cpus(void)
 {
         long n = sysconf(_SC_NPROCESSORS_ONLN);

@@ -264,7 +264,22 @@ static inline bool finite3f(const float v[3])
         return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]);
 }
 
-/* Albedo AOV value of material m at cos_o. */
-void render_albedo_lookup(const struct render_ctx *ctx, uint32_t m, float cos_o, float out[3]);
+/* Albedo AOV value of material m at cos_o: linear interpolation in the
+ * table (inline: it runs per pixel when the albedo layer is asked for). */
+static inline void render_albedo_lookup(const struct render_ctx *ctx, uint32_t m, float cos_o, float out[3])
+{
+        /* clamp to [0, 1] (NaN -> 0) without fminf/fmaxf calls */
+        float c = cos_o > 0.0f ? cos_o : 0.0f, x = (c < 1.0f ? c : 1.0f) * (ALBEDO_TABLE_N - 1);
+        unsigned i = (unsigned)x;
+        float f;
+        const float *a;
+
+        if (i >= ALBEDO_TABLE_N - 1)
+                i = ALBEDO_TABLE_N - 2;
+        f = x - (float)i;
+        a = ctx->albedo + ((size_t)m * ALBEDO_TABLE_N + i) * 3;
+        for (unsigned k = 0; k < 3; k++)
+                out[k] = a[k] + f * (a[k + 3] - a[k]);
+}
 
 #endif
