@@ -162,6 +162,7 @@ static void daemon_cleanup(struct daemon_proc *d)
 static const char conf[] = "workers = 2\n"
                            "render_threads = 1\n"
                            "max_clients = 160\n"
+                           "max_clients_per_uid = 160\n" /* every client is our uid */
                            "max_queue = 256\n"
                            "max_queue_per_client = 4\n"
                            "cache_budget_mb = 64\n"
