@@ -232,10 +232,11 @@ void brdfc_close(struct brdfc_conn *c);
 /* The error of the last failed call on c. */
 const struct brdfc_error *brdfc_last_error(const struct brdfc_conn *c);
 
-/* Timeout in milliseconds for each reply (default 60000). While a render
- * runs, it bounds the time between two frames (progress comes every 100 ms
- * or so while rendering; a queued render waits without limit as long as
- * the connection is alive). */
+/* Timeout in milliseconds for each reply (default 60000). A render or
+ * compare may be silent for longer (queued, slow tiles): after timeout_ms
+ * without a frame the library sends a Health probe, and only a daemon that
+ * does not answer it within another timeout_ms fails the call (-ETIMEDOUT);
+ * a queued render otherwise waits as long as the daemon is alive. */
 void brdfc_set_timeout(struct brdfc_conn *c, int timeout_ms);
 
 /* What the daemon said in its HelloReply (valid until brdfc_close). */

@@ -1040,11 +1040,47 @@ static int stream_frame(struct brdfc_conn *c, struct stream *s, BrdfEnvelope *en
         }
 }
 
+/* A stream may be silent for long (a queued render, a slow tile), so
+ * silence alone is no error; but a stopped or hung daemon must not hang the
+ * client. After timeout_ms without a frame the stream asks Health (the
+ * event loop answers it while workers render); no answer within another
+ * timeout_ms is -ETIMEDOUT. Returns 1 when r was the probe's reply. */
+struct probe {
+        uint64_t id;       /* request id of the last probe, until its reply */
+        bool waiting;      /* sent, and nothing received since */
+        int64_t last_ms;   /* last frame received */
+        int64_t sent_ms;
+};
+
+static int probe_check(struct brdfc_conn *c, struct probe *p)
+{
+        Brdfd__V1__HealthRequest req = BRDFD__V1__HEALTH_REQUEST__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT;
+        int64_t now = now_ms();
+
+        if (p->waiting && now - p->sent_ms >= c->timeout_ms)
+                return conn_error(c, -ETIMEDOUT,
+                                  "brdfd sent nothing for %d ms and did not answer a Health probe within %d ms (daemon stopped or hung?)",
+                                  (int)(now - p->last_ms), c->timeout_ms);
+        if (p->id || now - p->last_ms < c->timeout_ms)
+                return 0;
+        env.request_id = p->id = c->next_id++;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HEALTH;
+        env.health = &req;
+        p->sent_ms = now;
+        p->waiting = true;
+        return conn_send(c, &env);
+}
+
 /* Runs the stream until its final frame (returned in *ret) or an error.
- * No timeout: a queued render may wait long, and the daemon's time budget
- * bounds a running one; a dead daemon shows as end of file. */
+ * No deadline for the whole render (a queued render may wait long, the
+ * daemon's time budget bounds a running one), but a daemon that stops
+ * answering is detected (struct probe); a dead daemon shows as end of
+ * file. */
 static int stream_run(struct brdfc_conn *c, struct stream *s, int final_case, BrdfEnvelope **ret)
 {
+        struct probe pr = { .last_ms = now_ms() };
+
         for (;;) {
                 BrdfEnvelope *env;
                 int r;
@@ -1057,8 +1093,19 @@ static int stream_run(struct brdfc_conn *c, struct stream *s, int final_case, Br
                 r = conn_recv(c, CANCEL_POLL_MS, &env);
                 if (r < 0)
                         return r;
-                if (r == 0)
+                if (r == 0) {
+                        r = probe_check(c, &pr);
+                        if (r < 0)
+                                return r;
                         continue;
+                }
+                pr.last_ms = now_ms();
+                pr.waiting = false; /* any frame: the daemon is alive */
+                if (pr.id && env->request_id == pr.id) {
+                        pr.id = 0; /* alive: the HealthReply (or an Error) */
+                        frame_envelope_free(env);
+                        continue;
+                }
                 r = stream_frame(c, s, env, final_case);
                 if (r == 1) {
                         *ret = env;

@@ -52,10 +52,35 @@ static int remove_stale(const char *path, const struct sockaddr_un *sa, struct c
         return 0;
 }
 
-static int bind_path(const char *path, mode_t mode, int *ret_fd, struct core_error *err)
+/* Binds and listens at `at`, with at most `mode` from the start (umask):
+ * no window where the socket is wider. */
+static int bind_listen(int fd, const char *at, mode_t mode)
 {
         struct sockaddr_un sa;
         mode_t old;
+        int r;
+
+        memset(&sa, 0, sizeof(sa));
+        sa.sun_family = AF_UNIX;
+        memcpy(sa.sun_path, at, strlen(at) + 1);
+        old = umask(~mode & 0777);
+        r = bind(fd, (const struct sockaddr *)&sa, sizeof(sa));
+        umask(old);
+        if (r < 0 || chmod(at, mode) < 0 || listen(fd, 128) < 0)
+                return -errno;
+        return 0;
+}
+
+/* The socket is bound and listening under a temporary name first, then
+ * linked to path: a client never finds the file before it accepts
+ * connections (between bind and listen a connect gets ECONNREFUSED, so a
+ * script waiting for the file would race), and link() fails rather than
+ * replaces when another daemon got there first. A path too long for the
+ * temporary name is bound directly. */
+static int bind_path(const char *path, mode_t mode, int *ret_fd, struct core_error *err)
+{
+        struct sockaddr_un sa;
+        char tmp[sizeof(sa.sun_path)];
         int fd, r;
 
         r = fill_addr(path, &sa, err);
@@ -67,13 +92,18 @@ static int bind_path(const char *path, mode_t mode, int *ret_fd, struct core_err
         fd = socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
         if (fd < 0)
                 return core_error_set(err, -errno, "socket: %s", strerror(errno));
-        /* The umask makes the socket appear with at most `mode` from the
-         * start: no window where it is wider. */
-        old = umask(~mode & 0777);
-        r = bind(fd, (const struct sockaddr *)&sa, sizeof(sa));
-        umask(old);
-        if (r < 0 || chmod(path, mode) < 0 || listen(fd, 128) < 0) {
-                r = core_error_set(err, -errno, "socket_path: %s: %s", path, strerror(errno));
+        r = snprintf(tmp, sizeof(tmp), "%s.%d", path, (int)getpid());
+        if (r > 0 && (size_t)r < sizeof(tmp)) {
+                unlink(tmp); /* a leftover of a crashed daemon with our pid */
+                r = bind_listen(fd, tmp, mode);
+                if (r == 0 && link(tmp, path) < 0)
+                        r = -errno;
+                unlink(tmp);
+        } else {
+                r = bind_listen(fd, path, mode);
+        }
+        if (r < 0) {
+                r = core_error_set(err, r, "socket_path: %s: %s", path, strerror(-r));
                 close(fd);
                 return r;
         }

@@ -13,7 +13,8 @@
  * - out of descriptors: with RLIMIT_NOFILE lowered under it, the daemon
  *   neither spins nor floods its log, Health says degraded (with the
  *   reason) while it lasts and serving after;
- * - brdfctl --timeout bounds connect and Hello against a SIGSTOPped daemon. */
+ * - brdfctl --timeout bounds connect and Hello against a SIGSTOPped daemon,
+ *   and a render whose daemon is stopped midway (Health probe). */
 #include <arpa/inet.h>
 #include <errno.h>
 #include <fcntl.h>
@@ -697,6 +698,65 @@ static void test_timeout_stopped(void)
         daemon_cleanup(&d);
 }
 
+/* A daemon stopped in the middle of a render: brdfctl --timeout notices
+ * (a Health probe after MS of silence) instead of waiting for ever. */
+static void test_timeout_render(void)
+{
+        struct daemon_proc d;
+        char scene[256], out[256], cmd[1024], msg[2048];
+        uint64_t t0, dt;
+        size_t n = 0;
+        FILE *f, *p;
+        int st, m;
+
+        CHECK(daemon_start(&d, "drain_grace_ms = 0\nrender_threads = 1\n", NULL) == 0, "start");
+        snprintf(scene, sizeof(scene), "%s/slow.json", d.dir);
+        snprintf(out, sizeof(out), "%s/slow.exr", d.dir);
+        f = fopen(scene, "w");
+        CHECK(f != NULL, "scene file");
+        if (f) {
+                fputs("{\"version\": 1,\n"
+                      " \"materials\": [{\"model\": \"blinn\", \"n\": 40, \"kd\": [0.5, 0.4, 0.3], \"ks\": 0.4}],\n"
+                      " \"spheres\": [{\"center\": [0, 0, 0], \"radius\": 1}],\n"
+                      " \"camera\": {\"eye\": [0, 0.5, 4], \"look_at\": [0, 0, 0], \"width\": 256, \"height\": 256},\n"
+                      " \"integrator\": {\"name\": \"path\", \"spp\": 4096, \"max_depth\": 8}}\n", f);
+                fclose(f);
+        }
+        /* `timeout 60`: without the probe brdfctl would wait for ever. */
+        snprintf(cmd, sizeof(cmd), "timeout -k 5 60 '%s' --socket '%s' --timeout 2000 --no-progress render '%s' --out '%s' 2>&1",
+                 brdfctl_path, d.sock, scene, out);
+        p = popen(cmd, "r");
+        CHECK(p != NULL, "popen");
+        m = tc_connect(d.sock);
+        CHECK(m >= 0 && tc_hello(m), "monitor");
+        /* Wait until the render runs, then stop the daemon. */
+        for (int i = 0; i < 600; i++) {
+                Env *s = stats(m);
+                /* the scene is built and cached, and a job runs: the render */
+                bool running = s && s->stats_reply->cache_scenes > 0 &&
+                               s->stats_reply->active_renders > 0;
+
+                frame_envelope_free(s);
+                if (running)
+                        break;
+                usleep(100000);
+        }
+        kill(d.pid, SIGSTOP);
+        t0 = tc_now_usec();
+        if (p)
+                n = fread(msg, 1, sizeof(msg) - 1, p);
+        msg[n] = '\0';
+        st = p ? pclose(p) : -1;
+        dt = tc_now_usec() - t0;
+        CHECK(WIFEXITED(st) && WEXITSTATUS(st) == 3, "exit 3 (unreachable), status %d: %s", st, msg);
+        CHECK(dt < 20000000, "render against a stopped daemon returned after %.1f s", (double)dt / 1e6);
+        CHECK(strstr(msg, "Health probe"), "message says why: %s", msg);
+        kill(d.pid, SIGCONT);
+        close(m);
+        CHECK(daemon_stop(&d, 0, 60000) == 0, "exit");
+        daemon_cleanup(&d);
+}
+
 int main(int argc, char **argv)
 {
         tc_init(argc, argv);
@@ -714,6 +774,7 @@ int main(int argc, char **argv)
                 { "uid", test_per_uid_limit },        { "refusal", test_refusal_readable },
                 { "upload", test_upload_budget },     { "fds", test_out_of_fds },
                 { "clamp", test_nofile_clamp },       { "timeout", test_timeout_stopped },
+                { "render-timeout", test_timeout_render },
         };
         for (size_t i = 0; i < sizeof(tests) / sizeof(tests[0]); i++) {
                 bool run = argc == 3;
