@@ -75,7 +75,8 @@ struct brdfc_material {
         double n;                   /* specular exponent, > 0 */
         double kd[3];               /* Lambert diffuse albedo */
         double ks[3];               /* specular albedo */
-        double ka[3];               /* ambient */
+        double ka[3];               /* not supported: keep 0 (the daemon refuses a
+                                     * non-zero ka; ambient light is ambient * kd) */
 };
 
 /* Radiometry (daemon/core/render.h): point and spot intensity [W/sr],
@@ -106,7 +107,7 @@ struct brdfc_light {
 
 struct brdfc_camera {
         double eye[3], look_at[3], up[3];
-        double fov_deg; /* vertical field of view, (0, 180) */
+        double fov_deg; /* vertical field of view, (0, brdfc_limits.max_fov_deg = 179] */
         uint32_t width, height;
 };
 
@@ -125,8 +126,8 @@ struct brdfc_view {
         uint64_t seed;
         char evaluator[BRDFC_NAME_MAX];     /* "" = the daemon's default */
         char normalization[BRDFC_NAME_MAX]; /* "" = the daemon's default */
-        char layers[BRDFC_MAX_LAYERS][BRDFC_NAME_MAX]; /* "" ends the list; none = "rgb" */
-        int pixel_float;                    /* 0: half, 1: float */
+        char layers[BRDFC_MAX_LAYERS][BRDFC_NAME_MAX]; /* "" ends the list; none = "beauty" */
+        int pixel_float;                    /* 0: half (the default), 1: float */
         char compression[BRDFC_NAME_MAX];   /* "" = "zip" */
         uint32_t time_budget_ms;            /* 0 = the daemon's maximum */
 };
@@ -166,6 +167,21 @@ struct brdfc_limits {
         uint32_t max_materials, max_lights;
         uint32_t max_queue, max_queue_per_client;
         uint32_t max_chunk_elements, image_chunk_bytes;
+        /* Added with the full HelloReply.limits (0 from a daemon that does
+         * not send them: treat 0 as "unknown"). */
+        uint64_t cache_budget_mb;  /* scene cache budget */
+        uint64_t max_output_bytes; /* replies buffered per connection */
+        uint32_t read_timeout_ms;  /* a partial frame held longer closes the connection */
+        uint32_t idle_timeout_ms;  /* 0 = never */
+        uint32_t max_clients;      /* connections at once */
+        uint32_t drain_grace_ms;
+        /* Fixed validation ranges of the daemon. */
+        double max_abs_coordinate; /* |x|, |y|, |z| of vertices, sphere centres, radii */
+        double max_fov_deg;        /* camera fov_deg in (0, max_fov_deg] */
+        double max_exponent;       /* material n in (0, max_exponent] */
+        double max_spot_deg;       /* spot angles: 0 <= inner <= outer < max_spot_deg */
+        uint32_t max_clients_per_uid, hello_timeout_ms, upload_timeout_ms;
+        uint64_t max_upload_mb, upload_budget_mb; /* one upload / all uploads in progress */
 };
 
 #define BRDFC_CAPS_MAX 32

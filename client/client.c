@@ -328,6 +328,21 @@ static void copy_caps(struct brdfc_caps *caps, const Brdfd__V1__HelloReply *h)
                 .max_queue_per_client = l->max_queue_per_client,
                 .max_chunk_elements = l->max_chunk_elements,
                 .image_chunk_bytes = l->image_chunk_bytes,
+                .cache_budget_mb = l->cache_budget_mb,
+                .max_output_bytes = l->max_output_bytes,
+                .read_timeout_ms = l->read_timeout_ms,
+                .idle_timeout_ms = l->idle_timeout_ms,
+                .max_clients = l->max_clients,
+                .drain_grace_ms = l->drain_grace_ms,
+                .max_abs_coordinate = l->max_abs_coordinate,
+                .max_fov_deg = l->max_fov_deg,
+                .max_exponent = l->max_exponent,
+                .max_spot_deg = l->max_spot_deg,
+                .max_clients_per_uid = l->max_clients_per_uid,
+                .hello_timeout_ms = l->hello_timeout_ms,
+                .upload_timeout_ms = l->upload_timeout_ms,
+                .max_upload_mb = l->max_upload_mb,
+                .upload_budget_mb = l->upload_budget_mb,
         };
 }
 
@@ -860,7 +875,10 @@ static int pb_view_lists(struct pb_view *p, const struct brdfc_view *v)
                 color(&p->colors[3 * i + 2], m->ka);
                 p->mats[i].kd = &p->colors[3 * i];
                 p->mats[i].ks = &p->colors[3 * i + 1];
-                p->mats[i].ka = &p->colors[3 * i + 2];
+                /* ka is not part of the model: sent only when set, so that
+                 * the daemon's refusal names it. */
+                if (m->ka[0] != 0 || m->ka[1] != 0 || m->ka[2] != 0)
+                        p->mats[i].ka = &p->colors[3 * i + 2];
                 p->matp[i] = &p->mats[i];
         }
         for (size_t i = 0; i < nl; i++) {

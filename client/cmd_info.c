@@ -161,6 +161,21 @@ static struct json_object *limits_json(const struct brdfc_limits *l)
         json_object_object_add(j, "max_queue_per_client", u64(l->max_queue_per_client));
         json_object_object_add(j, "max_chunk_elements", u64(l->max_chunk_elements));
         json_object_object_add(j, "image_chunk_bytes", u64(l->image_chunk_bytes));
+        json_object_object_add(j, "cache_budget_mb", u64(l->cache_budget_mb));
+        json_object_object_add(j, "max_output_bytes", u64(l->max_output_bytes));
+        json_object_object_add(j, "read_timeout_ms", u64(l->read_timeout_ms));
+        json_object_object_add(j, "idle_timeout_ms", u64(l->idle_timeout_ms));
+        json_object_object_add(j, "max_clients", u64(l->max_clients));
+        json_object_object_add(j, "drain_grace_ms", u64(l->drain_grace_ms));
+        json_object_object_add(j, "max_abs_coordinate", json_object_new_double(l->max_abs_coordinate));
+        json_object_object_add(j, "max_fov_deg", json_object_new_double(l->max_fov_deg));
+        json_object_object_add(j, "max_exponent", json_object_new_double(l->max_exponent));
+        json_object_object_add(j, "max_spot_deg", json_object_new_double(l->max_spot_deg));
+        json_object_object_add(j, "max_clients_per_uid", u64(l->max_clients_per_uid));
+        json_object_object_add(j, "hello_timeout_ms", u64(l->hello_timeout_ms));
+        json_object_object_add(j, "upload_timeout_ms", u64(l->upload_timeout_ms));
+        json_object_object_add(j, "max_upload_mb", u64(l->max_upload_mb));
+        json_object_object_add(j, "upload_budget_mb", u64(l->upload_budget_mb));
         return j;
 }
 

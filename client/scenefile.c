@@ -331,6 +331,16 @@ static int parse_material(struct ctx *x, struct json_object *o, const char *path
                 r = get_color(x, o, path, "ks", m->ks);
         if (r == 0)
                 r = get_color(x, o, path, "ka", m->ka);
+        /* Accepted as 0 for old files; the ambient term is ambient * kd
+         * (docs/scene-format.md), so a ka that would change nothing in the
+         * image is refused rather than silently ignored. */
+        if (r == 0 && (m->ka[0] != 0 || m->ka[1] != 0 || m->ka[2] != 0)) {
+                char p[PATH_BUF];
+
+                join(p, sizeof(p), path, "ka");
+                r = fail(x, p, -EINVAL,
+                         "not supported: ambient light is reflected by kd (the ambient term is ambient * kd); remove ka or set it to 0");
+        }
         if (r < 0)
                 return r;
         *ret_name = strdup(name);

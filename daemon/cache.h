@@ -46,6 +46,9 @@ struct cache_entry {
         struct scene *scene;          /* the cache's reference */
         uint64_t bytes;
         uint64_t triangles;
+        /* SHA-256 of the upload header (counts, has_normals, materials,
+         * spheres): checks an UploadSceneBegin that claims this id. */
+        uint8_t header_digest[SCENE_ID_BYTES];
         unsigned pins;
         bool linked;                  /* false: dropped, waits for its pins */
         struct cache_owner *owners;   /* one per uid, never empty while linked */

@@ -11,6 +11,7 @@
 #include "log.h"
 #include "server.h"
 #include "upload.h"
+#include "validate.h"
 
 #define EC(x) BRDFD__V1__ERROR_CODE__ERROR_##x
 
@@ -50,6 +51,7 @@ static void handle_hello(struct conn *c, uint64_t id, const Brdfd__V1__Hello *h)
         Brdfd__V1__HelloReply r = BRDFD__V1__HELLO_REPLY__INIT;
         Brdfd__V1__Limits lim = BRDFD__V1__LIMITS__INIT;
         char *integrators[2], *layers[IMAGE_LAYER_COUNT], *comps[EXR_OUT_COMPRESSION_COUNT];
+        struct scene_limits sl;
 
         if (h->protocol_version != BRDFD_PROTOCOL_VERSION) {
                 conn_send_error(c, id, EC(VERSION), "hello.protocol_version",
@@ -97,6 +99,22 @@ static void handle_hello(struct conn *c, uint64_t id, const Brdfd__V1__Hello *h)
         lim.max_chunk_elements = cfg->max_chunk_elements;
         lim.image_chunk_bytes = cfg->image_chunk_bytes;
         lim.max_depth = cfg->max_depth;
+        lim.cache_budget_mb = cfg->cache_budget_mb;
+        lim.max_output_bytes = cfg->max_output_bytes;
+        lim.read_timeout_ms = cfg->read_timeout_ms;
+        lim.idle_timeout_ms = cfg->idle_timeout_ms;
+        lim.max_clients = cfg->max_clients;
+        lim.drain_grace_ms = cfg->drain_grace_ms;
+        scene_limits_default(&sl);
+        lim.max_abs_coordinate = sl.max_abs_coordinate;
+        lim.max_fov_deg = LIM_FOV_MAX_DEG;
+        lim.max_exponent = BRDF_N_MAX;
+        lim.max_spot_deg = LIM_SPOT_MAX_DEG;
+        lim.max_clients_per_uid = cfg->max_clients_per_uid;
+        lim.hello_timeout_ms = cfg->hello_timeout_ms;
+        lim.upload_timeout_ms = cfg->upload_timeout_ms;
+        lim.max_upload_mb = cfg->max_upload_mb;
+        lim.upload_budget_mb = cfg->upload_budget_mb;
         r.limits = &lim;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO_REPLY;
         env.hello_reply = &r;
@@ -253,7 +271,7 @@ static void handle_upload_begin(struct conn *c, uint64_t id, const Brdfd__V1__Up
         c->upload_id = id;
         c->upload_started_usec = loop_now_usec();
         if (u->expected[0]) {
-                uint8_t sid[SCENE_ID_BYTES];
+                uint8_t sid[SCENE_ID_BYTES], hd[SCENE_ID_BYTES];
                 struct cache_client who;
                 struct cache_entry *e;
 
@@ -262,11 +280,23 @@ static void handle_upload_begin(struct conn *c, uint64_t id, const Brdfd__V1__Up
                 conn_cache_client(c, &who);
                 cache_parse_id(u->expected, sid);
                 e = cache_lookup(&c->srv->cache, sid, &who);
-                if (e) {
-                        /* Cached: answer now; the chunks that follow are skipped. */
-                        send_upload_reply(c, id, e);
+                if (!e)
+                        return; /* checked against the computed id at End */
+                /* A claim is trusted only as far as it can be checked now:
+                 * the header must be the cached scene's. */
+                upload_header_digest(u, hd);
+                if (memcmp(hd, e->header_digest, sizeof(hd)) != 0) {
+                        conn_send_error(c, id, EC(INVALID_ARGUMENT), "upload_begin.expected_scene_id",
+                                        "upload_begin.expected_scene_id: %s is cached with a different header (%llu triangles; this Begin: %u meshes, %u spheres)",
+                                        e->hex, (unsigned long long)e->triangles, u->n_meshes,
+                                        u->n_spheres);
                         abort_upload(c, id);
+                        return;
                 }
+                /* Cached: answer now; the chunks that follow (and End,
+                 * which is then optional) are dropped quietly. */
+                send_upload_reply(c, id, e);
+                abort_upload(c, id);
         }
 }
 
@@ -315,6 +345,18 @@ static void handle_upload_end(struct conn *c, uint64_t id)
                 return;
         }
         r = upload_finish(c->upload, &ue);
+        if (r == 0 && c->upload->expected[0]) {
+                uint8_t claim[SCENE_ID_BYTES];
+                char hex[SCENE_ID_HEX];
+
+                cache_parse_id(c->upload->expected, claim);
+                if (memcmp(claim, c->upload->id, SCENE_ID_BYTES) != 0) {
+                        cache_format_id(c->upload->id, hex);
+                        r = upload_error_set(&ue, EC(INVALID_ARGUMENT), "upload_begin.expected_scene_id",
+                                             "upload_begin.expected_scene_id: claimed %.64s, the geometry sent has id %s (not cached)",
+                                             c->upload->expected, hex);
+                }
+        }
         if (r < 0) {
                 send_upload_error(c, id, r, &ue);
                 abort_upload(c, id);
@@ -429,14 +471,18 @@ void handle_envelope(struct conn *c, BrdfEnvelope *env)
         uint64_t id = env->request_id;
         int bc = env->body_case;
 
+        /* The handshake comes first: before Hello, anything else (an empty
+         * envelope or an unknown body too) is a handshake error. */
+        if (!c->hello_done && bc != BRDFD__V1__ENVELOPE__BODY_HELLO) {
+                conn_send_error(c, id, EC(HANDSHAKE), "hello",
+                                "%s before hello: the first request must be Hello",
+                                bc == BRDFD__V1__ENVELOPE__BODY__NOT_SET ? "an envelope with no (or an unknown) body"
+                                                                         : frame_body_name(bc));
+                return;
+        }
         if (bc == BRDFD__V1__ENVELOPE__BODY__NOT_SET) {
                 conn_send_error(c, id, EC(UNKNOWN_TYPE), "body",
                                 "envelope: no body, or a message type this daemon does not know");
-                return;
-        }
-        if (!c->hello_done && bc != BRDFD__V1__ENVELOPE__BODY_HELLO) {
-                conn_send_error(c, id, EC(HANDSHAKE), "hello",
-                                "%s before hello: the first request must be Hello", frame_body_name(bc));
                 return;
         }
         if (c->srv->draining && (bc == BRDFD__V1__ENVELOPE__BODY_UPLOAD_CHUNK ||

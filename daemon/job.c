@@ -114,9 +114,24 @@ static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderReques
                 p->evaluator = ev;
                 p->normalization = nz;
                 p->n = m->n;
-                if (get_color(m->kd, p->kd) < 0 || get_color(m->ks, p->ks) < 0)
+                if (!isfinite(m->n) || !(m->n > 0) || m->n > BRDF_N_MAX)
+                        return upload_error_set(err, E_ARG, "render.materials.n",
+                                    "%s.n: must be in (0, %g] (max_exponent), got %g", field,
+                                    BRDF_N_MAX, m->n);
+                if (get_color(m->kd, p->kd) < 0)
                         return upload_error_set(err, E_ARG, "render.materials.kd",
-                                    "%s.kd/ks: colours must be finite and >= 0", field);
+                                    "%s.kd: colours must be finite and >= 0", field);
+                if (get_color(m->ks, p->ks) < 0)
+                        return upload_error_set(err, E_ARG, "render.materials.ks",
+                                    "%s.ks: colours must be finite and >= 0", field);
+                /* The ambient term is ambient * kd: the Lambert lobe lit by a
+                 * uniform ambient radiance, inside the kd + ks <= 1 energy
+                 * bound. A separate ka would break that bound, so one that
+                 * would change the image is refused rather than ignored. */
+                if (m->ka && (m->ka->r != 0 || m->ka->g != 0 || m->ka->b != 0))
+                        return upload_error_set(err, E_ARG, "render.materials.ka",
+                                    "%s.ka: not supported, leave it unset or 0 (the ambient term is render.ambient * kd)",
+                                    field);
                 if (brdf_material_init(&probe, p, &cerr) < 0)
                         return upload_error_set(err, E_ARG, "render.materials", "%s.%s", field, cerr.msg);
         }
@@ -195,8 +210,8 @@ static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *
                         break;
                 default:
                         return upload_error_set(err, E_ARG, "render.lights.kind",
-                                    "%s.lights[%zu].kind: unknown light kind %d", prefix, i,
-                                    (int)l->kind);
+                                    "%s.lights[%zu].kind: unknown LightKind %d (LIGHT_POINT = 1 .. LIGHT_ENVIRONMENT = 5)",
+                                    prefix, i, (int)l->kind);
                 }
                 if (!isfinite(l->spot_inner_deg) || !isfinite(l->spot_outer_deg))
                         return upload_error_set(err, E_ARG, "render.lights.spot_inner_deg",
@@ -236,10 +251,12 @@ static int prepare_camera(struct job_render *r, const Brdfd__V1__Camera *c, cons
 
         if (!c)
                 return upload_error_set(err, E_ARG, "render.camera", "%s.camera: required", prefix);
-        if (c->width == 0 || c->height == 0)
+        if (c->width == 0)
                 return upload_error_set(err, E_ARG, "render.camera.width",
-                            "%s.camera.width/height: must be > 0, got %ux%u", prefix, c->width,
-                            c->height);
+                            "%s.camera.width: must be > 0, got 0", prefix);
+        if (c->height == 0)
+                return upload_error_set(err, E_ARG, "render.camera.height",
+                            "%s.camera.height: must be > 0, got 0", prefix);
         if (c->width > cfg->max_width)
                 return upload_error_set(err, E_LIMIT, "max_width",
                             "%s.camera.width: %u exceeds max_width = %u", prefix, c->width,
@@ -248,8 +265,9 @@ static int prepare_camera(struct job_render *r, const Brdfd__V1__Camera *c, cons
                 return upload_error_set(err, E_LIMIT, "max_height",
                             "%s.camera.height: %u exceeds max_height = %u", prefix, c->height,
                             cfg->max_height);
+        /* The range announced in HelloReply.limits.max_fov_deg. */
         if (lim_check_fov(c->fov_deg, why, sizeof(why)) < 0)
-                return upload_error_set(err, E_ARG, "render.camera.fov_deg", "%s.camera.fov_deg: %s",
+                return upload_error_set(err, E_ARG, "render.camera.fov_deg", "%s.camera.fov_deg: %s (max_fov_deg)",
                             prefix, why);
         d->projection = CAMERA_PINHOLE;
         d->up[0] = 0, d->up[1] = 1, d->up[2] = 0;
@@ -310,6 +328,9 @@ static int prepare_output(struct job_render *r, const Brdfd__V1__Output *o, cons
                           struct upload_error *err)
 {
         exr_write_options_default(&r->exr);
+        /* PixelFormat 0 is half: the same with no Output message at all
+         * (many protobuf libraries do not send an empty sub-message). */
+        r->exr.pixel = EXR_OUT_HALF;
         r->req.layers = IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY);
         if (!o)
                 return 0;
@@ -326,7 +347,18 @@ static int prepare_output(struct job_render *r, const Brdfd__V1__Output *o, cons
                                     prefix, i, o->layers[i]);
                 r->req.layers |= IMAGE_LAYER_BIT(found);
         }
-        r->exr.pixel = o->format == BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT ? EXR_OUT_FLOAT : EXR_OUT_HALF;
+        switch (o->format) {
+        case BRDFD__V1__PIXEL_FORMAT__PIXEL_HALF:
+                r->exr.pixel = EXR_OUT_HALF;
+                break;
+        case BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT:
+                r->exr.pixel = EXR_OUT_FLOAT;
+                break;
+        default:
+                return upload_error_set(err, E_ARG, "render.output.format",
+                            "%s.output.format: unknown PixelFormat %d (PIXEL_HALF = 0, PIXEL_FLOAT = 1)",
+                            prefix, (int)o->format);
+        }
         if (o->compression && o->compression[0] &&
             (exr_out_compression_from_name(o->compression, &r->exr.compression) < 0 ||
              !exr_out_compression_supported(r->exr.compression)))

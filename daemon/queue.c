@@ -139,20 +139,57 @@ static void send_progress(struct conn *c, struct job *j, unsigned queue_pos)
         conn_send(c, &env);
 }
 
+/* The connection's requests waiting or running (not the ones whose image
+ * is being sent): what max_queue_per_client bounds. */
+static unsigned conn_in_flight(const struct conn *c, const struct job *except)
+{
+        unsigned n = 0;
+
+        for (const struct job *j = c->jobs; j; j = j->conn_next)
+                if (j != except && (j->state == JOB_QUEUED || j->state == JOB_RUNNING))
+                        n++;
+        return n;
+}
+
+/* 1 + the number of queued requests that dispatch takes before j if
+ * nothing else arrives: one per connection per turn of the ring, starting
+ * at its head (PROTOCOL.md "queue_position"). */
+static unsigned queue_position(const struct server *s, const struct job *j)
+{
+        const struct conn *c = j->conn;
+        unsigned idx = 0, ahead;
+        bool before = true;
+
+        for (const struct job *q = c->q_head; q && q != j; q = q->q_next)
+                idx++;
+        ahead = idx;
+        for (const struct conn *d = s->rr_head; d; d = d->rr_next) {
+                unsigned turns = idx + (before ? 1 : 0);
+
+                if (d == c) {
+                        before = false;
+                        continue;
+                }
+                ahead += d->queued < turns ? d->queued : turns;
+        }
+        return ahead + 1;
+}
+
 int queue_push(struct server *s, struct job *j)
 {
         struct conn *c = j->conn;
+        unsigned mine = conn_in_flight(c, j);
 
         if (s->queued_total >= s->cfg.max_queue)
                 return conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
                                        "max_queue", "queue: %u requests queued, max_queue = %u",
                                        s->queued_total, s->cfg.max_queue),
                        -EBUSY;
-        if (c->queued >= s->cfg.max_queue_per_client)
+        if (mine >= s->cfg.max_queue_per_client)
                 return conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
                                        "max_queue_per_client",
-                                       "queue: this connection has %u requests queued, max_queue_per_client = %u",
-                                       c->queued, s->cfg.max_queue_per_client),
+                                       "queue: this connection has %u requests queued or running, max_queue_per_client = %u",
+                                       mine, s->cfg.max_queue_per_client),
                        -EBUSY;
         j->state = JOB_QUEUED;
         j->q_next = NULL;
@@ -164,9 +201,11 @@ int queue_push(struct server *s, struct job *j)
         c->queued++;
         s->queued_total++;
         rr_add(s, c);
-        if (j->kind != JOB_BUILD)
-                send_progress(c, j, s->queued_total);
         queue_dispatch(s);
+        /* Still waiting: say where (a render that started at once got
+         * queue_position 0 from dispatch, and nothing before it). */
+        if (j->state == JOB_QUEUED && j->kind != JOB_BUILD)
+                send_progress(c, j, queue_position(s, j));
         server_update_stats(s);
         return 0;
 }
@@ -266,6 +305,8 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
                 return;
         }
         j->res.scene = NULL; /* the cache owns it now */
+        if (!existed)
+                upload_header_digest(j->upload, e->header_digest);
         rep.scene_id = e->hex;
         rep.already_present = seen;
         rep.triangles = e->triangles;

@@ -41,6 +41,16 @@ void upload_free(struct upload *u)
         free(u);
 }
 
+/* The render core's bound on coordinates (announced in HelloReply as
+ * max_abs_coordinate), checked here so the error names the limit. */
+static double max_abs_coordinate(void)
+{
+        struct scene_limits l;
+
+        scene_limits_default(&l);
+        return l.max_abs_coordinate;
+}
+
 static int check_vec(const Brdfd__V1__Vec3 *v, double *out)
 {
         if (!v) {
@@ -124,6 +134,13 @@ int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config
                         upload_free(u);
                         return upload_error_set(err, E_ARG, "upload_begin.spheres",
                                     "upload_begin.spheres[%zu]: center/radius not finite", i);
+                }
+                if (fabs(d->c[0]) > max_abs_coordinate() || fabs(d->c[1]) > max_abs_coordinate() ||
+                    fabs(d->c[2]) > max_abs_coordinate() || s->radius > max_abs_coordinate()) {
+                        upload_free(u);
+                        return upload_error_set(err, E_LIMIT, "max_abs_coordinate",
+                                    "upload_begin.spheres[%zu]: center/radius beyond max_abs_coordinate = %g",
+                                    i, max_abs_coordinate());
                 }
                 if (!(s->radius > 0)) {
                         upload_free(u);
@@ -283,6 +300,16 @@ static int check_finite(const float *a, uint64_t n, uint64_t *ret_bad)
         return 0;
 }
 
+static int check_within(const float *a, uint64_t n, double max_abs, uint64_t *ret_bad)
+{
+        for (uint64_t i = 0; i < n; i++)
+                if (fabs((double)a[i]) > max_abs) {
+                        *ret_bad = i;
+                        return -E2BIG;
+                }
+        return 0;
+}
+
 static void hash_u32(struct sha256_ctx *h, uint32_t v)
 {
         uint8_t b[4] = { (uint8_t)v, (uint8_t)(v >> 8), (uint8_t)(v >> 16), (uint8_t)(v >> 24) };
@@ -345,6 +372,30 @@ static void upload_hash(struct upload *u)
         sha256_digest(&h, SHA256_DIGEST_SIZE, u->id);
 }
 
+void upload_header_digest(const struct upload *u, uint8_t ret[SCENE_ID_BYTES])
+{
+        static const char tag[] = "brdfd-header-v1";
+        struct sha256_ctx h;
+
+        sha256_init(&h);
+        sha256_update(&h, sizeof(tag), (const uint8_t *)tag);
+        hash_u32(&h, u->n_meshes);
+        hash_u32(&h, u->n_spheres);
+        for (uint32_t i = 0; i < u->n_meshes; i++) {
+                hash_u32(&h, u->meshes[i].vertex_count);
+                hash_u32(&h, u->meshes[i].triangle_count);
+                hash_u32(&h, u->meshes[i].has_normals);
+                hash_u32(&h, u->meshes[i].material);
+        }
+        for (uint32_t i = 0; i < u->n_spheres; i++) {
+                for (int k = 0; k < 3; k++)
+                        hash_f64(&h, u->spheres[i].c[k]);
+                hash_f64(&h, u->spheres[i].r);
+                hash_u32(&h, u->spheres[i].material);
+        }
+        sha256_digest(&h, SHA256_DIGEST_SIZE, ret);
+}
+
 int upload_finish(struct upload *u, struct upload_error *err)
 {
         for (uint32_t i = 0; i < u->n_meshes; i++) {
@@ -367,6 +418,11 @@ int upload_finish(struct upload *u, struct upload_error *err)
                         return upload_error_set(err, E_ARG, "meshes.positions",
                                     "meshes[%u].positions[%llu]: not finite", i,
                                     (unsigned long long)bad);
+                if (check_within(m->positions, m->n_pos, max_abs_coordinate(), &bad) < 0)
+                        return upload_error_set(err, E_LIMIT, "max_abs_coordinate",
+                                    "meshes[%u].positions[%llu]: |%g| exceeds max_abs_coordinate = %g",
+                                    i, (unsigned long long)bad, (double)m->positions[bad],
+                                    max_abs_coordinate());
                 if (m->has_normals && check_finite(m->normals, m->n_nrm, &bad) < 0)
                         return upload_error_set(err, E_ARG, "meshes.normals",
                                     "meshes[%u].normals[%llu]: not finite", i, (unsigned long long)bad);

@@ -63,6 +63,10 @@ int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
 /* Checks completeness, index ranges, finite coordinates; computes u->id. */
 int upload_finish(struct upload *u, struct upload_error *err);
 void upload_free(struct upload *u);
+/* SHA-256 of what UploadSceneBegin announced (mesh counts, has_normals,
+ * materials, spheres): what a claimed expected_scene_id is checked
+ * against before the transfer is skipped. */
+void upload_header_digest(const struct upload *u, uint8_t ret[SCENE_ID_BYTES]);
 
 /* Views of the upload (or of inline arrays) as a scene description. The
  * sphere sets are grouped by material into *ret_sets / *ret_floats

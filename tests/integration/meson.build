@@ -23,6 +23,12 @@ test('integration_conn', executable('test_conn', files('test_conn.c'),
   args : [brdfd_exe, brdfctl], depends : [brdfctl], suite : 'integration',
   timeout : 600, is_parallel : false, env : integration_env)
 
+# proto/brdfd.proto and PROTOCOL.md read against the daemon's behaviour.
+test('integration_contract', executable('test_contract', files('test_contract.c'),
+    dependencies : [tclient_dep]),
+  args : [brdfd_exe, files('../../proto/brdfd.proto', '../../proto/PROTOCOL.md')],
+  suite : 'integration', timeout : 600, is_parallel : false, env : integration_env)
+
 test('integration_config', find_program('test_config.sh'),
   args : [brdfd_exe, files('../../daemon/brdfd.conf.example')],
   suite : 'integration', timeout : 120, env : integration_env)
