@@ -8,8 +8,10 @@
 #include <errno.h>
 #include <getopt.h>
 #include <limits.h>
+#include <pthread.h>
 #include <signal.h>
 #include <stdarg.h>
+#include <stdatomic.h>
 #include <stdlib.h>
 #include <string.h>
 #include <unistd.h>
@@ -46,17 +48,56 @@ static const char usage_text[] =
         "            6 output not written, 130 interrupted.\n"
         "See docs/brdfctl.md and docs/scene-format.md.\n";
 
+/* brdfctl never fails silently: every failing exit has said why on
+ * stderr and, with --json, printed a JSON document. These record what was
+ * said; main() checks them when a command returns non-zero, so a path that
+ * forgot to report is caught there instead of exiting quietly. */
+static atomic_bool reported, json_printed;
+static pthread_mutex_t last_lock = PTHREAD_MUTEX_INITIALIZER;
+static char last_msg[CORE_ERROR_MSG_MAX + 256];
+
+#define NO_MESSAGE "failed without a message (a bug in brdfctl or libbrdfclient: please report the command line)"
+
+void mark_reported(void)
+{
+        atomic_store(&reported, true);
+}
+
 void say_error(const struct opts *o, const char *cmd, const char *fmt, ...)
 {
+        char msg[sizeof(last_msg)];
         va_list ap;
 
-        fputs(o->color ? "\033[1;31mbrdfctl\033[0m: " : "brdfctl: ", stderr);
-        if (cmd)
-                fprintf(stderr, "%s: ", cmd);
         va_start(ap, fmt);
-        vfprintf(stderr, fmt, ap);
+        vsnprintf(msg, sizeof(msg), fmt, ap);
         va_end(ap);
-        fputc('\n', stderr);
+        if (!msg[0])
+                snprintf(msg, sizeof(msg), "%s", NO_MESSAGE);
+        fprintf(stderr, "%s%s%s%s\n", o->color ? "\033[1;31mbrdfctl\033[0m: " : "brdfctl: ", cmd ? cmd : "",
+                cmd ? ": " : "", msg);
+        pthread_mutex_lock(&last_lock);
+        memcpy(last_msg, msg, sizeof(msg));
+        pthread_mutex_unlock(&last_lock);
+        mark_reported();
+}
+
+/* What main() does when a command ends: a failure that was not reported
+ * (on stderr, and as JSON with --json) is reported now. */
+static int finish_command(const struct opts *o, const char *cmd, int ex)
+{
+        char msg[sizeof(last_msg)];
+
+        if (ex == EXIT_OK)
+                return ex;
+        if (!atomic_load(&reported))
+                say_error(o, cmd, "exit %d: %s", ex, NO_MESSAGE);
+        if (o->json && !atomic_load(&json_printed)) {
+                pthread_mutex_lock(&last_lock);
+                memcpy(msg, last_msg, sizeof(msg));
+                pthread_mutex_unlock(&last_lock);
+                print_json_error(cmd ? cmd : "brdfctl", ex, ex == EXIT_USAGE ? -EINVAL : 0, msg);
+        }
+        return ex;
 }
 
 int exit_of_error(int code)
@@ -83,6 +124,8 @@ void print_json(struct json_object *j)
         puts(json_object_to_json_string_ext(j, JSON_C_TO_STRING_PRETTY | JSON_C_TO_STRING_NOSLASHESCAPE));
         fflush(stdout);
         json_object_put(j);
+        atomic_store(&json_printed, true);
+        mark_reported();
 }
 
 void print_json_error(const char *cmd, int exit_code, int code, const char *msg)
@@ -93,7 +136,7 @@ void print_json_error(const char *cmd, int exit_code, int code, const char *msg)
         json_object_object_add(j, "command", json_object_new_string(cmd));
         json_object_object_add(e, "exit_code", json_object_new_int(exit_code));
         json_object_object_add(e, "errno", json_object_new_int(-code));
-        json_object_object_add(e, "message", json_object_new_string(msg));
+        json_object_object_add(e, "message", json_object_new_string(msg && msg[0] ? msg : NO_MESSAGE));
         json_object_object_add(j, "error", e);
         print_json(j);
 }
@@ -119,11 +162,18 @@ struct brdfc_conn *connect_or_say(const struct opts *o, const char *cmd, int *re
 int conn_failed(const struct opts *o, const char *cmd, struct brdfc_conn *c)
 {
         const struct brdfc_error *e = brdfc_last_error(c);
-        int ex = exit_of_error(e->code);
+        int code = e->code < 0 ? e->code : -EPROTO;
+        int ex = exit_of_error(code);
+        char msg[sizeof(e->msg) + 96];
 
-        say_error(o, cmd, "%s", e->msg);
+        /* A library error with no text still says what it was. */
+        if (e->msg[0])
+                snprintf(msg, sizeof(msg), "%s", e->msg);
+        else
+                snprintf(msg, sizeof(msg), "libbrdfclient failed with no message (%s)", strerror(-code));
+        say_error(o, cmd, "%s", msg);
         if (o->json)
-                print_json_error(cmd, ex, e->code, e->msg);
+                print_json_error(cmd, ex, code, msg);
         return ex;
 }
 
@@ -426,12 +476,13 @@ int main(int argc, char **argv)
         signal(SIGPIPE, SIG_IGN);
         i = parse_global(&o, argc, argv, &ex);
         if (i < 0)
-                return ex;
+                return finish_command(&o, NULL, ex);
         for (size_t k = 0; k < sizeof(commands) / sizeof(commands[0]); k++)
                 if (strcmp(argv[i], commands[k].name) == 0) {
                         optind = 1;
-                        return commands[k].fn(&o, argc - i, argv + i);
+                        ex = commands[k].fn(&o, argc - i, argv + i);
+                        return finish_command(&o, commands[k].name, ex);
                 }
         say_error(&o, NULL, "unknown command \"%s\" (see brdfctl --help)", argv[i]);
-        return EXIT_USAGE;
+        return finish_command(&o, NULL, EXIT_USAGE);
 }

@@ -59,6 +59,9 @@ int arg_double(const char *arg, double lo, double hi, double *ret);
 /* "brdfctl: render: " + message to stderr (red when colour is on). */
 void say_error(const struct opts *o, const char *cmd, const char *fmt, ...)
         __attribute__((format(printf, 3, 4)));
+/* For a failing exit whose reason went to stdout instead (health's
+ * status, batch's summary): main() then adds no "no message" line. */
+void mark_reported(void);
 /* Exit code for a library error code. */
 int exit_of_error(int code);
 /* Connects, reporting failure; returns NULL and sets *ret_exit. */

@@ -222,6 +222,7 @@ static int read_jobs(struct batch *b, FILE *f, const char *dir)
                         struct job *nj = realloc(b->jobs, na * sizeof(*nj));
 
                         if (!nj) {
+                                say_error(b->o, "batch", "%s:%u: out of memory", b->file, lineno);
                                 free(line);
                                 return -ENOMEM;
                         }
@@ -392,6 +393,7 @@ static int report(struct batch *b)
         } else if (!all_ok) {
                 fprintf(stderr, "batch: %zu jobs: %zu ok, %zu skipped, %zu failed, %zu not run\n", b->n_jobs,
                         n[JOB_OK], n[JOB_SKIPPED], n[JOB_FAILED], n[JOB_PENDING]);
+                mark_reported();
         }
         return ex;
 }
@@ -492,6 +494,7 @@ int cmd_batch(struct opts *o, int argc, char **argv)
         if (!dir) {
                 if (f != stdin)
                         fclose(f);
+                say_error(o, "batch", "out of memory");
                 return EXIT_FAILED;
         }
         slash = strrchr(dir, '/');

@@ -67,6 +67,8 @@ int cmd_health(struct opts *o, int argc, char **argv)
                 print_json(j);
         } else {
                 printf("%s%s%s\n", h.status, h.detail[0] ? ": " : "", h.detail);
+                fflush(stdout);
+                mark_reported(); /* the status is the reason for exit 5 */
         }
         brdfc_close(c);
         return ex;

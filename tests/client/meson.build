@@ -35,6 +35,11 @@ test('client-cli', client_python3,
   args : [files('test_cli.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 900, is_parallel : false)
 
+# brdfctl never fails silently: every failing exit path prints a reason,
+# and with --json one JSON document (issue 12.15). No daemon needed.
+test('client-exits', client_python3, args : [files('test_exits.py'), brdfctl],
+  suite : 'unit', timeout : 300)
+
 # Outputs that never destroy files and waits that always end (issue 13,
 # items 5-11): special targets, modes, all-or-nothing, FIFO scenes, hung
 # imports in render and batch, signals during imports.
