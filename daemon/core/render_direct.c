@@ -396,26 +396,13 @@ static void sample_light(const struct render_ctx *ctx, uint32_t li, struct block
         }
 }
 
-/* Adds kd * fd * li and ks * fs * li of the lanes in `sel` (lane q of
- * fd/fs is lane idx[q] of the block). */
-static void accumulate(struct block *b, const struct light_lanes *ll, const struct brdf_material *bm,
-                       const float *fd, const float *fs, const unsigned *idx, unsigned n)
-{
-        for (unsigned q = 0; q < n; q++) {
-                unsigned i = idx[q];
-
-                for (unsigned k = 0; k < 3; k++) {
-                        b->cur[ACC_DIFFUSE + k][i] += bm->p.kd[k] * fd[q] * ll->li[k][i];
-                        if (bm->has_specular)
-                                b->cur[ACC_SPECULAR + k][i] += bm->p.ks[k] * fs[q] * ll->li[k][i];
-                }
-        }
-}
-
-/* One batched BRDF call per material present among the lit lanes. A
- * block of one material (the common case) is evaluated in place, all 16
- * lanes at once (the kernel gives finite >= 0 values for any input), and
- * the unlit lanes are masked out. */
+/* One batched BRDF call per material present among the lit lanes, each
+ * on all 16 lanes in place (the kernel gives finite >= 0 values for any
+ * input), the lanes of other materials and the unlit ones masked out.
+ * Every lane is thus evaluated at its own position by the same vector
+ * code whatever the other lanes hold, so a pixel gets the same bits in a
+ * crop, another tile size or another block mix (a gather of n lanes would
+ * put it in the kernel's vector body or its scalar tail depending on n). */
 static void shade_light(const struct render_ctx *ctx, struct block *b, const struct light_lanes *ll)
 {
         const float *N[3] = { b->N[0], b->N[1], b->N[2] }, *V[3] = { b->V[0], b->V[1], b->V[2] };
@@ -425,48 +412,30 @@ static void shade_light(const struct render_ctx *ctx, struct block *b, const str
 
         if (ll->nlit == 0)
                 return;
-        if (b->one_mat) {
-                const struct brdf_material *bm = NULL;
-
-                for (unsigned i = 0; i < LANES && !bm; i++)
-                        if (ll->lit[i])
-                                bm = &ctx->mats[b->mat[i]];
-                brdf_eval_cos_batch(bm, LANES, N, V, L, fd, fs);
-                for (unsigned i = 0; i < LANES; i++) {
-                        for (unsigned k = 0; k < 3; k++) {
-                                float d = bm->p.kd[k] * fd[i] * ll->li[k][i];
-                                float sp = bm->p.ks[k] * fs[i] * ll->li[k][i];
-
-                                b->cur[ACC_DIFFUSE + k][i] += ll->lit[i] ? d : 0.0f;
-                                if (bm->has_specular)
-                                        b->cur[ACC_SPECULAR + k][i] += ll->lit[i] ? sp : 0.0f;
-                        }
-                }
-                return;
-        }
         for (unsigned i = 0; i < LANES; i++) {
-                float nb[3][LANES], vb[3][LANES], lb[3][LANES];
-                const float *Nq[3] = { nb[0], nb[1], nb[2] }, *Vq[3] = { vb[0], vb[1], vb[2] };
-                const float *Lq[3] = { lb[0], lb[1], lb[2] };
-                unsigned idx[LANES], n = 0;
+                const struct brdf_material *bm;
                 uint32_t m;
+                int sel[LANES];
 
                 if (!ll->lit[i] || (done & (1u << i)))
                         continue;
                 m = b->mat[i];
-                for (unsigned j = i; j < LANES; j++) {
-                        if (!ll->lit[j] || b->mat[j] != m)
-                                continue;
-                        done |= 1u << j;
-                        for (unsigned k = 0; k < 3; k++) {
-                                nb[k][n] = b->N[k][j];
-                                vb[k][n] = b->V[k][j];
-                                lb[k][n] = ll->wi[k][j];
-                        }
-                        idx[n++] = j;
+                bm = &ctx->mats[m];
+                for (unsigned j = 0; j < LANES; j++) {
+                        sel[j] = ll->lit[j] && (b->one_mat || b->mat[j] == m);
+                        done |= sel[j] ? 1u << j : 0;
                 }
-                brdf_eval_cos_batch(&ctx->mats[m], n, Nq, Vq, Lq, fd, fs);
-                accumulate(b, ll, &ctx->mats[m], fd, fs, idx, n);
+                brdf_eval_cos_batch(bm, LANES, N, V, L, fd, fs);
+                for (unsigned j = 0; j < LANES; j++) {
+                        for (unsigned k = 0; k < 3; k++) {
+                                float d = bm->p.kd[k] * fd[j] * ll->li[k][j];
+                                float sp = bm->p.ks[k] * fs[j] * ll->li[k][j];
+
+                                b->cur[ACC_DIFFUSE + k][j] += sel[j] ? d : 0.0f;
+                                if (bm->has_specular)
+                                        b->cur[ACC_SPECULAR + k][j] += sel[j] ? sp : 0.0f;
+                        }
+                }
         }
 }
 
