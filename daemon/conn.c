@@ -723,6 +723,8 @@ void conns_tick(struct server *s)
         stats_set_uploads(&s->stats, s->upload_bytes); /* for Modbus, as chunks arrive */
         if (s->accept_paused && now >= s->accept_retry_usec)
                 accept_resume(s);
+        else if (s->accept_errno && !s->accept_paused && s->listen_fd >= 0)
+                conn_accept(s); /* resumed with nobody waiting: clears the condition */
         while (c) {
                 struct conn *next = c->next;
 
