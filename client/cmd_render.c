@@ -73,7 +73,9 @@ int cmd_render(struct opts *o, int argc, char **argv)
                 "      --evaluator NAME   cos^n evaluator (brdfctl models lists them)\n"
                 "      --normalization NAME\n"
                 "      --seed N           0..2^63-1\n"
-                "Numeric values are checked before any work (exit 2).\n"
+                "Numeric values are checked before any work (exit 2). Objects that cannot\n"
+                "show (under a pixel or 1e-9 across, or none in view) are warned about on\n"
+                "stderr and in --json \"warnings\"; the render still runs.\n"
                 "  --json, --socket PATH, --timeout MS, --no-progress: see brdfctl --help\n";
         struct render_args a;
         int ex = EXIT_OK, c;

@@ -23,7 +23,7 @@ brdfclient_dep = declare_dependency(link_with : brdfclient_lib,
 # Scene files (json-c), mesh import (assimp), EXR decoding for previews:
 # brdfctl's own code, a static library so the unit tests link the same code.
 brdfctl_lib = static_library('brdfctl-common',
-  files('mesh.c', 'scenefile.c', 'jsonstrict.c', 'exrread.c'),
+  files('mesh.c', 'scenefile.c', 'jsonstrict.c', 'exrread.c', 'coverage.c'),
   dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep],
   include_directories : client_inc)
 brdfctl_common_dep = declare_dependency(link_with : brdfctl_lib,

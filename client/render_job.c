@@ -8,6 +8,7 @@
 #include <string.h>
 #include <sys/stat.h>
 
+#include "coverage.h"
 #include "scenefile.h"
 
 const struct option render_long_options[] = {
@@ -264,7 +265,7 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
         struct core_error err = { 0 };
         struct brdfc_upload_info up;
         struct brdfc_result res = { 0 };
-        char *exr = NULL, *png = NULL;
+        char *exr = NULL, *png = NULL, **warnings = NULL;
         int r;
 
         (void)o;
@@ -286,6 +287,14 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
                 job_fail(ret, EXIT_BAD_SCENE, r, "%s", err.msg);
                 goto out;
         }
+        /* Objects that will not show (#13.4): warned before the upload,
+         * on stderr and in the --json result. */
+        if (coverage_warnings(sf, &warnings) < 0) {
+                job_fail(ret, EXIT_FAILED, -ENOMEM, "out of memory");
+                goto out;
+        }
+        for (size_t i = 0; warnings && warnings[i]; i++)
+                fprintf(stderr, "brdfctl: warning: %s: %s\n", a->scene, warnings[i]);
         /* A target that can never be written fails now, not after the
          * render (write_outputs checks again). */
         r = outputs_check(exr, png, &err);
@@ -318,7 +327,15 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
                 goto out;
         }
         ret->json = result_json(a, &up, &res, exr, png);
+        if (ret->json) {
+                struct json_object *arr = json_object_new_array();
+
+                for (size_t i = 0; warnings && warnings[i]; i++)
+                        json_object_array_add(arr, json_object_new_string(warnings[i]));
+                json_object_object_add(ret->json, "warnings", arr);
+        }
 out:
+        coverage_free(warnings);
         brdfc_result_free(&res);
         free(exr);
         free(png);

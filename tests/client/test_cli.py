@@ -345,6 +345,37 @@ def test_smooth_stl(ctl):
         check(p.returncode == 0, "normals of length 100 smoothed differently: %s" % p.stdout[-300:])
 
 
+def test_invisible_objects(ctl):
+    """#13.4: objects that cannot show are warned about, naming them, on
+    stderr and in --json "warnings"; the render still runs (exit 0). The
+    femur at scale 1e-30 renders black (measured), a sphere of radius 1e-3
+    at distance 4 is 2e-3 / (4 tan 20 deg) * 24 = 0.033 pixels across, a
+    sphere at x = 100 is outside the view; an ordinary scene has none."""
+    cam = {"eye": [0, 0, 4], "look_at": [0, 0, 0], "width": 64, "height": 48, "fov": 40}
+    cases = [
+        ("tiny-mesh", {"meshes": [{"path": "femur.off", "scale": 1e-30}], "camera": cam},
+         ["meshes[0] (femur.off): 1.13e-30 across after placement", "no object of the scene covers a pixel"]),
+        ("subpixel", {"spheres": [{"radius": 1e-3}, {"center": [0.5, 0, 0], "radius": 0.2}], "camera": cam},
+         ["spheres[0]: about 0.033 pixels across"]),
+        ("offview", {"spheres": [{"center": [100, 0, 0]}], "camera": cam},
+         ["no object of the scene covers a pixel"]),
+        ("fine", {"spheres": [{}], "camera": cam}, []),
+    ]
+    for tag, scene, want in cases:
+        scene = dict(scene, integrator={"spp": 1})
+        path = write(os.path.join(tmp, "cover-%s.json" % tag), json.dumps(scene))
+        rc, doc, err = ctl.json("render", path, "--out", os.path.join(tmp, "cover-%s.exr" % tag))
+        check(rc == 0 and doc.get("ok") is True, "%s: rc %d %s" % (tag, rc, err))
+        warnings = doc.get("warnings")
+        check(isinstance(warnings, list) and len(warnings) == len(want),
+              "%s: json warnings %r, expected %d" % (tag, warnings, len(want)))
+        for w, needle in zip(warnings or [], want):
+            check(needle in w, "%s: json warning %r lacks %r" % (tag, w, needle))
+            check(("warning: %s: %s" % (path, w)) in err, "%s: stderr %r lacks the warning %r" % (tag, err, w))
+        if not want:
+            check("warning" not in err, "%s: unexpected warning %r" % (tag, err))
+
+
 def run_on_pty(ctl, args, env):
     """Runs brdfctl with stderr on a pseudo-terminal; returns (rc, stderr)."""
     import pty
@@ -669,7 +700,7 @@ def main():
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
         for t in (test_conventions, test_unreachable, test_info, test_upload, test_render, test_compare,
-                  test_bad_scenes, test_numeric_options, test_broken_meshes, test_lights, test_smooth_stl, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
+                  test_bad_scenes, test_numeric_options, test_broken_meshes, test_lights, test_smooth_stl, test_invisible_objects, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
             t0 = time.monotonic()
             t(ctl)
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)
