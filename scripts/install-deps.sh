@@ -18,6 +18,7 @@ test_pkgs=(
   embree-tools            # Embree's own viewer --benchmark
   mbpoll                  # Modbus TCP client
   mandoc                  # man page lint (tests/install)
+  systemd-container debootstrap   # tests/systemd: the units under a real systemd in nspawn
   systemd                 # systemd-analyze, systemd-socket-activate
   clang libclang-rt-14-dev llvm   # libFuzzer harnesses
   valgrind
