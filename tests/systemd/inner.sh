@@ -4,8 +4,10 @@
 # Installs what `meson install` produced (bound at /dest/root), then drives
 # the units as an operator would: systemctl, journalctl, brdfctl as a user
 # in brdfd-clients and one outside it. Every line of /out/log is "ok ..." or
-# "FAIL ..." or context; the exit status is the number of failures (capped),
-# which SuccessAction=/FailureAction=exit hands to systemd-nspawn.
+# "FAIL ..." or context; the number of failures (capped) becomes the
+# container's exit status through `systemctl exit` (SuccessAction=exit of a
+# oneshot that is part of the boot transaction never ended systemd 252 here;
+# FailureAction=exit stays as the fallback if this script dies).
 set -u
 exec >/out/log 2>&1
 export PATH=/usr/sbin:/usr/bin:/sbin:/bin
@@ -106,7 +108,7 @@ out=$(as alice brdfctl --json models 2>&1); rc=$?
 check "models ($rc)" test $rc = 0
 out=$(as alice /dest/brdfd-drop "$sid" 2>&1); rc=$?
 check "DropScene ($rc: $out)" test $rc = 0
-out=$(as alice timeout -s INT 3 brdfctl --no-progress render long.json --out long.exr 2>&1); rc=$?
+out=$(as alice timeout --preserve-status -s INT 3 brdfctl --no-progress render long.json --out long.exr 2>&1); rc=$?
 check "render cancelled by SIGINT: exit 130 ($rc: $out)" test $rc = 130
 out=$(as alice brdfctl cancel 12345 2>&1); rc=$?
 check "Cancel of an unknown request answered: exit 1 ($rc: $out)" test $rc = 1
@@ -192,4 +194,5 @@ check "systemd-analyze security in the booted container: exposure ${level:-?} <=
 
 echo "$fails failure(s)"
 [ $fails -gt 100 ] && fails=100
-exit $fails
+systemctl --no-block exit "$fails"
+exit 0

@@ -2,8 +2,8 @@
 # The systemd units under a real systemd: boots systemd 252 in
 # systemd-nspawn on a minimal Debian 12 tree, installs a release build of
 # brdfd there (`meson install --destdir`), and runs tests/systemd/inner.sh
-# inside as a oneshot unit whose exit status becomes nspawn's
-# (SuccessAction=/FailureAction=exit). What inner.sh asserts: socket
+# inside as a oneshot unit that ends the container with `systemctl exit
+# FAILURES`, so nspawn's exit status is the result. What inner.sh asserts: socket
 # activation, access by supplementary group, a demo render, DynamicUser,
 # the sandbox (writes refused, seccomp, MemoryDenyWriteExecute) under every
 # request type, reload (good and broken file), journal priorities, stop
@@ -71,7 +71,6 @@ After=multi-user.target
 Type=oneshot
 ExecStart=/dest/inner.sh
 TimeoutStartSec=400
-SuccessAction=exit
 FailureAction=exit
 EOF
 
@@ -85,6 +84,7 @@ SYSTEMD_NSPAWN_UNIFIED_HIERARCHY=1 timeout 480 systemd-nspawn --quiet --register
 rc=$?
 set -e
 cat "$tmp/out/log" 2>/dev/null || echo "(inner.sh wrote no log)"
+cp "$tmp/nspawn.log" "$tmp/out/" 2>/dev/null
 [ -f "$tmp/out/security.txt" ] && grep -i 'exposure' "$tmp/out/security.txt"
 if [ -n "${BRDFD_NSPAWN_KEEP:-}" ]; then mkdir -p "$BRDFD_NSPAWN_KEEP" && cp -r "$tmp/out/." "$BRDFD_NSPAWN_KEEP/"; fi
 if [ $rc = 124 ]; then
