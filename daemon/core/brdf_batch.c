@@ -25,8 +25,10 @@
 
 #include "brdf_internal.h"
 
+/* Not under ThreadSanitizer: the ifunc resolvers run before its runtime is
+ * up, and the instrumented resolver crashes the process at load time. */
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && \
-        !defined(BRDF_NO_CLONES)
+        !defined(BRDF_NO_CLONES) && !defined(__SANITIZE_THREAD__)
 #define BRDF_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
 #else
 #define BRDF_CLONES

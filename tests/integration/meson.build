@@ -29,6 +29,13 @@ test('integration_contract', executable('test_contract', files('test_contract.c'
   args : [brdfd_exe, files('../../proto/brdfd.proto', '../../proto/PROTOCOL.md')],
   suite : 'integration', timeout : 600, is_parallel : false, env : integration_env)
 
+# Issue 12.15: many short renders, cancels, disconnects and a drain;
+# exactly one terminal reply per request.
+test('integration_stress', executable('test_stress', files('test_stress.c'),
+    dependencies : [tclient_dep]),
+  args : [brdfd_exe], suite : 'integration', timeout : 900, is_parallel : false,
+  env : integration_env)
+
 test('integration_config', find_program('test_config.sh'),
   args : [brdfd_exe, files('../../daemon/brdfd.conf.example')],
   suite : 'integration', timeout : 120, env : integration_env)
