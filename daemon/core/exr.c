@@ -14,6 +14,7 @@
 
 #include <pthread.h>
 #include <stdatomic.h>
+#include <sys/mman.h>
 #include <unistd.h>
 
 #include <openexr.h>
@@ -127,6 +128,22 @@ static int membuf_reserve(struct membuf *m, const struct image *img, const struc
         bytes += (size_t)img->height * 16 + 65536 + 64 * o->attr_count;
         for (size_t i = 0; i < o->attr_count; i++)
                 bytes += o->attrs[i].kind == EXR_HDR_STRING ? strlen(o->attrs[i].s) : 0;
+        /* On transparent huge pages where the kernel allows (2 MiB
+         * aligned, madvise'd): a fresh 16.8 MB buffer is then 9 page
+         * faults instead of 4100, which in the daemon (the buffer is
+         * freed by the reply path, so glibc maps a new one each time)
+         * cost more than the encoding itself. free() releases it. */
+        if (bytes >= ((size_t)2 << 20)) {
+                size_t rounded = (bytes + ((size_t)2 << 20) - 1) & ~(((size_t)2 << 20) - 1);
+                void *p;
+
+                if (posix_memalign(&p, (size_t)2 << 20, rounded) != 0)
+                        return -ENOMEM;
+                madvise(p, rounded, MADV_HUGEPAGE); /* a hint: failure is harmless */
+                m->data = p;
+                m->cap = rounded;
+                return 0;
+        }
         m->data = malloc(bytes);
         if (!m->data)
                 return -ENOMEM;
