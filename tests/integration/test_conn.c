@@ -557,6 +557,8 @@ static void test_out_of_fds(void)
                       (double)(t1 - t0) / 1e6);
         CHECK(count_lines(d.log, "accept") <= 5, "%u log lines about accept",
               count_lines(d.log, "accept"));
+        fprintf(stderr, "out of descriptors: daemon CPU %.2f s in %.2f s, %u log lines about accept\n",
+                cpu1 - cpu0, (double)(t1 - t0) / 1e6, count_lines(d.log, "accept"));
         h = health(probe);
         CHECK(h && strcmp(h->health_reply->status, "degraded") == 0 &&
               strstr(h->health_reply->detail, "file descriptors"),
@@ -688,6 +690,7 @@ static void test_timeout_stopped(void)
         out[n] = '\0';
         st = p ? pclose(p) : -1;
         dt = tc_now_usec() - t0;
+        fprintf(stderr, "brdfctl --timeout 2000 health vs SIGSTOP: %.2f s\n", (double)dt / 1e6);
         /* 2 s for the Hello, plus the client's start on a loaded machine. */
         CHECK(dt < 15000000, "brdfctl --timeout 2000 health took %.1f s", (double)dt / 1e6);
         CHECK(dt >= 1900000, "returned before the timeout: %.1f s", (double)dt / 1e6);
@@ -748,6 +751,8 @@ static void test_timeout_render(void)
         msg[n] = '\0';
         st = p ? pclose(p) : -1;
         dt = tc_now_usec() - t0;
+        fprintf(stderr, "brdfctl --timeout 2000 render, daemon stopped mid-render: %.2f s\n",
+                (double)dt / 1e6);
         CHECK(WIFEXITED(st) && WEXITSTATUS(st) == 3, "exit 3 (unreachable), status %d: %s", st, msg);
         CHECK(dt < 20000000, "render against a stopped daemon returned after %.1f s", (double)dt / 1e6);
         CHECK(strstr(msg, "Health probe"), "message says why: %s", msg);
