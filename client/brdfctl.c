@@ -231,6 +231,14 @@ static volatile sig_atomic_t sig_seen;
 
 static void on_signal(int sig)
 {
+        /* A second one: whatever brdfctl waits for (a hung daemon's Hello
+         * or upload reply cannot be cancelled), it ends now, by the signal;
+         * an importer child dies with it (PR_SET_PDEATHSIG). */
+        if (sig_seen) {
+                signal(sig, SIG_DFL);
+                raise(sig);
+                return;
+        }
         sig_seen = sig;
         for (int i = 0; i < SIG_SLOTS; i++)
                 if (sig_conns[i])

@@ -456,6 +456,40 @@ def test_batch_sigterm_render(ctl):
     check(sorted(os.listdir(d)) == ["jobs.jsonl", "slow.json"], "files written: %r" % os.listdir(d))
 
 
+def test_second_signal(ctl):
+    """A wait that cannot be cancelled (a "daemon" that accepts and never
+    answers the Hello): the first SIGINT is noted, the second ends brdfctl
+    at once, by the signal (docs/brdfctl.md, Conventions)."""
+    import socket
+    d = os.path.join(tmp, "mute")
+    os.mkdir(d)
+    path = os.path.join(d, "mute.sock")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    srv.bind(path)
+    srv.listen(4)
+    try:
+        p = ctl.popen("--socket", path, "--timeout", "600000", "render", SPHERES, "--out", os.path.join(d, "x.exr"))
+        conn, _ = srv.accept()
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(2)
+        except subprocess.TimeoutExpired:
+            pass
+        first = p.poll()
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(SLACK_S)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        check(first is None or first == 130, "first SIGINT against a mute daemon: rc %r" % first)
+        check(p.returncode in (-signal.SIGINT, 130), "second SIGINT: rc %r (expected killed by SIGINT)" % p.returncode)
+        conn.close()
+    finally:
+        srv.close()
+    check(os.listdir(d) == ["mute.sock"], "files written: %r" % os.listdir(d))
+
+
 def main():
     daemon = Daemon(BRDFD, tmp)
     ctl = Ctl(BRDFCTL, daemon.sock)
@@ -463,7 +497,7 @@ def main():
         hangs = True
         for t in (test_special_targets, test_modes_and_links, test_all_or_nothing, test_same_path,
                   test_long_names, test_fifo_scene, test_import_limit, test_import_signals, test_batch_sigterm,
-                  test_batch_sigterm_render):
+                  test_batch_sigterm_render, test_second_signal):
             if not hangs and t in (test_import_signals, test_batch_sigterm):
                 continue
             t0 = time.monotonic()
