@@ -65,19 +65,26 @@ void mark_reported(void)
 
 void say_error(const struct opts *o, const char *cmd, const char *fmt, ...)
 {
-        char msg[sizeof(last_msg)];
+        struct core_error fit = { 0 };
+        char *full = NULL;
+        const char *msg;
         va_list ap;
 
+        /* stderr gets the whole message, however long (a path near
+         * PATH_MAX); the copy kept for --json is cut in the middle if it
+         * must be, never at its end, where the reason is (issue 13.8). */
         va_start(ap, fmt);
-        vsnprintf(msg, sizeof(msg), fmt, ap);
+        if (vasprintf(&full, fmt, ap) < 0)
+                full = NULL;
         va_end(ap);
-        if (!msg[0])
-                snprintf(msg, sizeof(msg), "%s", NO_MESSAGE);
+        msg = full && full[0] ? full : NO_MESSAGE;
         fprintf(stderr, "%s%s%s%s\n", o->color ? "\033[1;31mbrdfctl\033[0m: " : "brdfctl: ", cmd ? cmd : "",
                 cmd ? ": " : "", msg);
+        core_error_set(&fit, 0, "%s", msg);
         pthread_mutex_lock(&last_lock);
-        memcpy(last_msg, msg, sizeof(msg));
+        memcpy(last_msg, fit.msg, sizeof(fit.msg));
         pthread_mutex_unlock(&last_lock);
+        free(full);
         mark_reported();
 }
 
