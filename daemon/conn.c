@@ -9,6 +9,7 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include "audit.h"
 #include "log.h"
 #include "server.h"
 #include "upload.h"
@@ -231,6 +232,13 @@ static void set_sndbuf(int fd, uint32_t chunk)
                 log_debug("SO_SNDBUF: %s", strerror(errno));
 }
 
+/* A refused peer is counted (Stats, Health, Modbus) and audited. */
+static void refused(struct server *s, const struct ucred *cred, int code, const char *reason)
+{
+        stats_peer_refused(&s->stats);
+        audit_peer(AUDIT_PEER_REFUSED, 0, cred->pid, cred->uid, cred->gid, code, reason);
+}
+
 static void accept_one(struct server *s, int fd)
 {
         struct ucred cred;
@@ -257,6 +265,7 @@ static void accept_one(struct server *s, int fd)
                            (unsigned)(n_groups - 1));
                 reject(s, fd, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION, "allow_users",
                        "peer uid/gid not in allow_users / allow_groups");
+                refused(s, &cred, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION, "allow_users");
                 free(groups);
                 return;
         }
@@ -265,6 +274,7 @@ static void accept_one(struct server *s, int fd)
         if (s->n_conns >= s->cfg.max_clients) {
                 reject(s, fd, BRDFD__V1__ERROR_CODE__ERROR_BUSY, "max_clients",
                        "max_clients: too many connections");
+                refused(s, &cred, BRDFD__V1__ERROR_CODE__ERROR_BUSY, "max_clients");
                 free(groups);
                 return;
         }
@@ -277,6 +287,7 @@ static void accept_one(struct server *s, int fd)
                          "max_clients_per_uid: uid %u already has %u connections open",
                          (unsigned)cred.uid, s->cfg.max_clients_per_uid);
                 reject(s, fd, BRDFD__V1__ERROR_CODE__ERROR_BUSY, "max_clients_per_uid", msg);
+                refused(s, &cred, BRDFD__V1__ERROR_CODE__ERROR_BUSY, "max_clients_per_uid");
                 free(groups);
                 return;
         }
@@ -295,6 +306,7 @@ static void accept_one(struct server *s, int fd)
         c->gid = cred.gid;
         c->groups = groups;
         c->n_groups = n_groups;
+        audit_read_comm(c->pid, c->comm, sizeof(c->comm));
         c->accepted_usec = c->last_rx_usec = loop_now_usec();
         frame_reader_init(&c->rd, s->cfg.max_frame_bytes);
         if (loop_add(s->loop, fd, LOOP_READ, conn_io, c) < 0) {
@@ -405,6 +417,9 @@ static void conn_free(struct conn *c, const char *why, bool linger)
 
         log_debug("conn %llu: closed (%s)", (unsigned long long)c->id, why);
         conn_drop_jobs(c);
+        if (c->upload)
+                audit_request(c, AUDIT_UPLOAD, c->upload_id, NULL, AUDIT_DISCONNECTED,
+                              loop_now_usec() - c->upload_started_usec);
         upload_free(c->upload);
         loop_del(s->loop, c->fd);
         if (linger)
@@ -688,6 +703,8 @@ static void upload_expire(struct conn *c)
 
         log_notice("conn %llu: upload %llu not finished within upload_timeout_ms = %u; aborted",
                    (unsigned long long)c->id, (unsigned long long)id, c->srv->cfg.upload_timeout_ms);
+        audit_request(c, AUDIT_UPLOAD, id, NULL, BRDFD__V1__ERROR_CODE__ERROR_TIMEOUT,
+                      loop_now_usec() - c->upload_started_usec);
         upload_free(c->upload);
         c->upload = NULL;
         c->upload_aborted = true;
@@ -774,7 +791,13 @@ unsigned conns_revoke_disallowed(struct server *s)
                     !peer_allowed(&s->cfg, c->uid, c->groups, c->n_groups)) {
                         unsigned ended = c->upload ? 1 : 0;
 
+                        stats_peer_refused(&s->stats);
+                        audit_peer(AUDIT_PEER_REVOKED, c->id, c->pid, c->uid, c->gid,
+                                   BRDFD__V1__ERROR_CODE__ERROR_PERMISSION, "allow_users");
                         if (c->upload) {
+                                audit_request(c, AUDIT_UPLOAD, c->upload_id, NULL,
+                                              BRDFD__V1__ERROR_CODE__ERROR_PERMISSION,
+                                              loop_now_usec() - c->upload_started_usec);
                                 conn_send_error(c, c->upload_id, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION,
                                                 "allow_users", "upload: %s", why);
                                 upload_free(c->upload);

@@ -8,6 +8,7 @@
 #include "brdf.h"
 #include "exr.h"
 #include "job.h"
+#include "audit.h"
 #include "log.h"
 #include "server.h"
 #include "upload.h"
@@ -19,12 +20,27 @@
 #define BRDFD_VERSION "unknown"
 #endif
 
-static void send_upload_error(struct conn *c, uint64_t id, int r, const struct upload_error *ue)
+/* The error is also the request's audit record (ev: upload, render or
+ * compare; the scene is not known yet when a request is refused here). */
+static void send_upload_error(struct conn *c, enum audit_event ev, uint64_t id, int r,
+                              const struct upload_error *ue)
 {
+        int code = r == -ENOMEM ? EC(INTERNAL) : ue->code;
+
         if (r == -ENOMEM)
-                conn_send_error(c, id, EC(INTERNAL), "", "out of memory");
+                conn_send_error(c, id, code, "", "out of memory");
         else
-                conn_send_error(c, id, ue->code, ue->field, "%s", ue->msg);
+                conn_send_error(c, id, code, ue->field, "%s", ue->msg);
+        audit_request(c, ev, id, NULL, code, 0);
+}
+
+/* An upload that ended before becoming a job: its audit record. */
+static void audit_upload(struct conn *c, uint64_t id, const char *scene, int code)
+{
+        uint64_t now = loop_now_usec();
+
+        audit_request(c, AUDIT_UPLOAD, id, scene, code,
+                      c->upload_started_usec && now > c->upload_started_usec ? now - c->upload_started_usec : 0);
 }
 
 static void reply(struct conn *c, uint64_t id, BrdfEnvelope *env)
@@ -147,6 +163,7 @@ static void handle_stats(struct conn *c, uint64_t id)
         r.cache_evictions = s->cache.evictions;
         r.upload_bytes = snap.upload_bytes;
         r.upload_budget_bytes = s->cfg.upload_budget_mb << 20;
+        r.peers_refused = snap.peers_refused;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_STATS_REPLY;
         env.stats_reply = &r;
         reply(c, id, &env);
@@ -172,6 +189,7 @@ static void handle_health(struct conn *c, uint64_t id)
         r.status = (char *)stats_status_name(snap.status);
         r.uptime_sec = snap.uptime_sec;
         r.detail = detail;
+        r.peers_refused = snap.peers_refused;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_HEALTH_REPLY;
         env.health_reply = &r;
         reply(c, id, &env);
@@ -188,7 +206,11 @@ static void handle_cancel(struct conn *c, uint64_t id, const Brdfd__V1__Cancel *
         env.body_case = BRDFD__V1__ENVELOPE__BODY_CANCEL_REPLY;
         env.cancel_reply = &r;
         reply(c, id, &env);
+        /* The record names the request cancelled; that request gets its
+         * own record with ERROR_CANCELLED. */
+        audit_request(c, AUDIT_CANCEL, m->target_request_id, NULL, r.found ? 0 : AUDIT_NOT_FOUND, 0);
         if (upload) {
+                audit_upload(c, m->target_request_id, NULL, EC(CANCELLED));
                 upload_free(c->upload);
                 c->upload = NULL;
                 c->upload_aborted = true;
@@ -212,6 +234,7 @@ static void handle_drop(struct conn *c, uint64_t id, const Brdfd__V1__DropScene 
         if (!m->scene_id || cache_parse_id(m->scene_id, sid) < 0) {
                 conn_send_error(c, id, EC(INVALID_ARGUMENT), "drop_scene.scene_id",
                                 "drop_scene.scene_id: not 64 hex digits");
+                audit_request(c, AUDIT_DROP, id, NULL, EC(INVALID_ARGUMENT), 0);
                 return;
         }
         /* Only the caller's own reference goes. A scene it does not own is
@@ -222,6 +245,7 @@ static void handle_drop(struct conn *c, uint64_t id, const Brdfd__V1__DropScene 
         env.body_case = BRDFD__V1__ENVELOPE__BODY_DROP_SCENE_REPLY;
         env.drop_scene_reply = &r;
         reply(c, id, &env);
+        audit_request(c, AUDIT_DROP, id, m->scene_id, r.dropped ? 0 : AUDIT_NOT_FOUND, 0);
 }
 
 static void send_upload_reply(struct conn *c, uint64_t id, const struct cache_entry *e)
@@ -236,6 +260,7 @@ static void send_upload_reply(struct conn *c, uint64_t id, const struct cache_en
         env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_REPLY;
         env.upload_reply = &r;
         reply(c, id, &env);
+        audit_upload(c, id, e->hex, 0);
 }
 
 static void abort_upload(struct conn *c, uint64_t id)
@@ -256,12 +281,13 @@ static void handle_upload_begin(struct conn *c, uint64_t id, const Brdfd__V1__Up
                 conn_send_error(c, id, EC(BUSY), "upload_begin",
                                 "upload_begin: upload %llu is still in progress on this connection (one at a time)",
                                 (unsigned long long)c->upload_id);
+                audit_request(c, AUDIT_UPLOAD, id, NULL, EC(BUSY), 0);
                 return;
         }
         c->upload_aborted = false;
         r = upload_begin(b, &c->srv->cfg, &u, &ue);
         if (r < 0) {
-                send_upload_error(c, id, r, &ue);
+                send_upload_error(c, AUDIT_UPLOAD, id, r, &ue);
                 c->upload_aborted = true;
                 c->aborted_upload_id = id;
                 return;
@@ -290,6 +316,7 @@ static void handle_upload_begin(struct conn *c, uint64_t id, const Brdfd__V1__Up
                                         "upload_begin.expected_scene_id: %s is cached with a different header (%llu triangles; this Begin: %u meshes, %u spheres)",
                                         e->hex, (unsigned long long)e->triangles, u->n_meshes,
                                         u->n_spheres);
+                        audit_upload(c, id, NULL, EC(INVALID_ARGUMENT));
                         abort_upload(c, id);
                         return;
                 }
@@ -321,7 +348,7 @@ static void handle_upload_chunk(struct conn *c, uint64_t id, const Brdfd__V1__Up
         }
         r = upload_chunk(c->upload, ch, &c->srv->cfg, &ue);
         if (r < 0) {
-                send_upload_error(c, id, r, &ue);
+                send_upload_error(c, AUDIT_UPLOAD, id, r, &ue);
                 abort_upload(c, id);
         }
 }
@@ -358,7 +385,7 @@ static void handle_upload_end(struct conn *c, uint64_t id)
                 }
         }
         if (r < 0) {
-                send_upload_error(c, id, r, &ue);
+                send_upload_error(c, AUDIT_UPLOAD, id, r, &ue);
                 abort_upload(c, id);
                 c->upload_aborted = false;
                 return;
@@ -371,9 +398,10 @@ static void handle_upload_end(struct conn *c, uint64_t id)
          * reference to the stored copy (finish_build). */
         e = cache_lookup(&s->cache, c->upload->id, &who);
         if (e) {
-                if (cache_ref(e, &who) < 0)
+                if (cache_ref(e, &who) < 0) {
                         conn_send_error(c, id, EC(INTERNAL), "", "out of memory");
-                else
+                        audit_upload(c, id, NULL, EC(INTERNAL));
+                } else
                         send_upload_reply(c, id, e);
                 abort_upload(c, id);
                 c->upload_aborted = false;
@@ -382,13 +410,16 @@ static void handle_upload_end(struct conn *c, uint64_t id)
         j = job_new(s, c, JOB_BUILD, id);
         if (!j) {
                 conn_send_error(c, id, EC(INTERNAL), "", "out of memory");
+                audit_upload(c, id, NULL, EC(INTERNAL));
                 abort_upload(c, id);
                 return;
         }
         j->upload = c->upload;
         c->upload = NULL;
-        if (queue_push(s, j) < 0)
+        if (queue_push(s, j) < 0) {
+                audit_job(j, EC(BUSY));
                 job_free(j);
+        }
 }
 
 /* Common to Render and Compare: validate, resolve and pin the scene, queue. */
@@ -396,6 +427,7 @@ static void submit_render(struct conn *c, uint64_t id, enum job_kind kind,
                           const Brdfd__V1__RenderRequest *rr, const char *prefix,
                           const Brdfd__V1__CompareRequest *cmp)
 {
+        enum audit_event ev = kind == JOB_COMPARE ? AUDIT_COMPARE : AUDIT_RENDER;
         struct server *s = c->srv;
         struct upload_error ue = { 0 };
         struct job *j;
@@ -403,22 +435,26 @@ static void submit_render(struct conn *c, uint64_t id, enum job_kind kind,
 
         if (!rr) {
                 conn_send_error(c, id, EC(INVALID_ARGUMENT), prefix, "%s: required", prefix);
+                audit_request(c, ev, id, NULL, EC(INVALID_ARGUMENT), 0);
                 return;
         }
         if (conn_find_job(c, id)) {
                 conn_send_error(c, id, EC(INVALID_ARGUMENT), "request_id",
                                 "request_id: %llu is already in flight on this connection",
                                 (unsigned long long)id);
+                audit_request(c, ev, id, NULL, EC(INVALID_ARGUMENT), 0);
                 return;
         }
         if (rr->scene_case == BRDFD__V1__RENDER_REQUEST__SCENE__NOT_SET) {
                 conn_send_error(c, id, EC(INVALID_ARGUMENT), "render.scene_id",
                                 "%s: scene_id or inline_scene is required", prefix);
+                audit_request(c, ev, id, NULL, EC(INVALID_ARGUMENT), 0);
                 return;
         }
         j = job_new(s, c, kind, id);
         if (!j) {
                 conn_send_error(c, id, EC(INTERNAL), "", "out of memory");
+                audit_request(c, ev, id, NULL, EC(INTERNAL), 0);
                 return;
         }
         r = job_prepare_render(j, rr, prefix, &s->cfg, &ue);
@@ -458,12 +494,14 @@ static void submit_render(struct conn *c, uint64_t id, enum job_kind kind,
                 }
         }
         if (r < 0) {
-                send_upload_error(c, id, r, &ue);
+                send_upload_error(c, ev, id, r, &ue);
                 job_free(j);
                 return;
         }
-        if (queue_push(s, j) < 0)
+        if (queue_push(s, j) < 0) {
+                audit_job(j, EC(BUSY));
                 job_free(j);
+        }
 }
 
 void handle_envelope(struct conn *c, BrdfEnvelope *env)

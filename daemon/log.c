@@ -41,6 +41,11 @@ void log_setup(void)
         log_journal = stderr_is_journal();
 }
 
+bool log_to_journal(void)
+{
+        return log_journal;
+}
+
 void log_set_level(int level)
 {
         atomic_store(&log_level, level);

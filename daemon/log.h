@@ -4,9 +4,12 @@
 #ifndef BRDFD_LOG_H
 #define BRDFD_LOG_H
 
+#include <stdbool.h>
 #include <syslog.h>
 
 void log_setup(void);
+/* Whether stderr is the journal stream (JOURNAL_STREAM, see log_setup). */
+bool log_to_journal(void);
 void log_set_level(int level);
 int log_get_level(void);
 /* "err", "warning", "notice", "info", "debug" (and the syslog aliases

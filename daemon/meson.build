@@ -9,6 +9,7 @@ if not nettle_dep.found()
 endif
 
 brdfd_sources = files(
+  'audit.c',
   'cache.c',
   'config.c',
   'conn.c',

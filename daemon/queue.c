@@ -12,6 +12,7 @@
 #include <string.h>
 
 #include "job.h"
+#include "audit.h"
 #include "log.h"
 #include "server.h"
 #include "upload.h"
@@ -294,6 +295,7 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
                 conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_LIMIT, "cache_budget_mb",
                                 "upload_end: scene needs %llu bytes, more than cache_budget_mb = %llu",
                                 (unsigned long long)bytes, (unsigned long long)s->cfg.cache_budget_mb);
+                audit_job(j, BRDFD__V1__ERROR_CODE__ERROR_LIMIT);
                 return;
         }
         /* already_present tells the caller about its own scenes only. */
@@ -302,6 +304,7 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
         if (cache_insert(&s->cache, j->upload->id, j->res.scene, &who, &e, &existed) < 0) {
                 conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_INTERNAL, "",
                                 "upload_end: out of memory");
+                audit_job(j, BRDFD__V1__ERROR_CODE__ERROR_INTERNAL);
                 return;
         }
         j->res.scene = NULL; /* the cache owns it now */
@@ -317,6 +320,7 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
         env.upload_reply = &rep;
         conn_send(c, &env);
         stats_request_done(&s->stats, true);
+        audit_job(j, 0);
         log_info("scene %s: %llu triangles, %llu bytes, built in %llu us%s", e->hex,
                  (unsigned long long)e->triangles, (unsigned long long)e->bytes,
                  (unsigned long long)j->res.build_usec,
@@ -345,6 +349,7 @@ static void finish_compare(struct server *s, struct conn *c, struct job *j)
         env.compare_reply = &rep;
         conn_send(c, &env);
         stats_request_done(&s->stats, true);
+        audit_job(j, 0);
         stats_render_done(&s->stats, j->res.usec_a + j->res.usec_b);
 }
 
@@ -365,6 +370,7 @@ static void send_render_done(struct conn *c, struct job *j)
         env.render_done = &done;
         conn_send(c, &env);
         stats_request_done(&c->srv->stats, true);
+        audit_job(j, 0);
 }
 
 static void send_image_header(struct conn *c, struct job *j)
@@ -461,6 +467,7 @@ static void job_done(struct server *s, struct job *j)
         }
         if (j->res.ret < 0) {
                 conn_send_error(c, j->request_id, j->res.code, j->res.field, "%s", j->res.err.msg);
+                audit_job(j, j->res.code);
         } else if (j->kind == JOB_BUILD) {
                 finish_build(s, c, j);
         } else if (j->kind == JOB_COMPARE) {
@@ -542,13 +549,14 @@ void job_cancel(struct job *j, int code)
                         code == BRDFD__V1__ERROR_CODE__ERROR_SHUTTING_DOWN
                                 ? "cancelled: the daemon is shutting down"
                                 : "cancelled");
+        audit_job(j, code);
         job_free(j);
         server_update_stats(s);
 }
 
 /* The connection is going away: queued and sending jobs are freed now,
  * running ones are cancelled and orphaned (freed when the worker returns). */
-void conn_drop_jobs(struct conn *c)
+static void drop_jobs(struct conn *c, int audit_code)
 {
         struct server *s = c->srv;
         struct job *j = c->jobs;
@@ -556,6 +564,7 @@ void conn_drop_jobs(struct conn *c)
         while (j) {
                 struct job *next = j->conn_next;
 
+                audit_job(j, audit_code);
                 if (j->state == JOB_RUNNING) {
                         atomic_store(&j->cancel, 1);
                         job_unlink_conn(j);
@@ -571,13 +580,18 @@ void conn_drop_jobs(struct conn *c)
         rr_remove(s, c);
 }
 
+void conn_drop_jobs(struct conn *c)
+{
+        drop_jobs(c, AUDIT_DISCONNECTED);
+}
+
 unsigned conn_fail_jobs(struct conn *c, int code, const char *field, const char *msg)
 {
         unsigned n = 0;
 
         for (struct job *j = c->jobs; j; j = j->conn_next, n++)
                 conn_send_error(c, j->request_id, code, field, "%s", msg);
-        conn_drop_jobs(c);
+        drop_jobs(c, code);
         server_update_stats(c->srv);
         return n;
 }

@@ -106,6 +106,7 @@ struct conn {
         pid_t pid;
         uid_t uid;
         gid_t gid;
+        char comm[32];                /* /proc/<pid>/comm at accept (audit) */
         gid_t *groups;                /* primary gid first, then SO_PEERGROUPS */
         uint32_t n_groups;
         uint64_t accepted_usec;       /* hello_timeout_ms runs from here */

@@ -271,6 +271,7 @@ void modbus_fill_registers(const struct brdfd_stats_snapshot *snap, uint16_t pro
         if (snap->status == BRDFD_STATUS_SERVING && snap->loop_age_sec >= MODBUS_LOOP_STALL_S)
                 regs[MODBUS_REG_STATUS] = BRDFD_STATUS_DEGRADED;
         mb_put64(regs + MODBUS_REG_UPLOAD_BYTES, snap->upload_bytes);
+        mb_put32(regs + MODBUS_REG_PEERS_REFUSED, (uint32_t)snap->peers_refused);
 }
 
 int modbus_bucket_take(struct modbus_bucket *b, unsigned rate, unsigned burst, uint64_t now,

@@ -51,10 +51,11 @@ enum modbus_register {
         MODBUS_REG_MODBUS_CLIENTS = 26,  /* u16, open Modbus connections */
         MODBUS_REG_LOOP_AGE_S = 27,      /* u16, saturating: seconds since the event loop's last iteration */
         MODBUS_REG_UPLOAD_BYTES = 28,    /* u64, 4 regs: uploads in progress */
-        MODBUS_REG_COUNT = 32,           /* number of input registers */
+        MODBUS_REG_PEERS_REFUSED = 32,   /* u32, 2 regs, wraps: peers refused or revoked */
+        MODBUS_REG_COUNT = 34,           /* number of input registers */
 };
 
-#define MODBUS_MAP_VERSION 2
+#define MODBUS_MAP_VERSION 3
 
 /* The event loop counts as stalled (status register reads degraded while
  * the daemon says serving) once its last iteration is this old. The loop

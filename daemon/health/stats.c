@@ -26,6 +26,7 @@ void stats_init(struct brdfd_stats *s)
         atomic_init(&s->total_render_usec, 0);
         atomic_init(&s->loop_tick_usec, stats_now_usec());
         atomic_init(&s->upload_bytes, 0);
+        atomic_init(&s->peers_refused, 0);
 }
 
 void stats_set_status(struct brdfd_stats *s, enum brdfd_status st)
@@ -73,6 +74,11 @@ void stats_set_uploads(struct brdfd_stats *s, uint64_t bytes)
         atomic_store_explicit(&s->upload_bytes, bytes, memory_order_relaxed);
 }
 
+void stats_peer_refused(struct brdfd_stats *s)
+{
+        atomic_fetch_add_explicit(&s->peers_refused, 1, memory_order_relaxed);
+}
+
 void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *ret)
 {
         /* The atomics are read through a non-const pointer: C11's atomic_load
@@ -98,6 +104,7 @@ void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *re
         /* The loop's clock reading may be a little newer than ours. */
         ret->loop_age_sec = now > tick ? (now - tick) / 1000000u : 0;
         ret->upload_bytes = atomic_load_explicit(&m->upload_bytes, memory_order_relaxed);
+        ret->peers_refused = atomic_load_explicit(&m->peers_refused, memory_order_relaxed);
 }
 
 const char *stats_status_name(enum brdfd_status st)

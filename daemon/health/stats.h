@@ -36,6 +36,9 @@ struct brdfd_stats {
          * the Modbus thread reads its age to see a stalled loop. */
         atomic_uint_fast64_t loop_tick_usec;
         atomic_uint_fast64_t upload_bytes; /* arrays of uploads in progress */
+        /* peers refused at accept (allow-lists, max_clients, max_clients_per_uid)
+         * plus connections closed because a reload revoked their access */
+        atomic_uint_fast64_t peers_refused;
 };
 
 struct brdfd_stats_snapshot {
@@ -49,6 +52,7 @@ struct brdfd_stats_snapshot {
         uint64_t last_render_usec, mean_render_usec;
         uint64_t loop_age_sec; /* seconds since stats_loop_tick() (or stats_init()) */
         uint64_t upload_bytes;
+        uint64_t peers_refused;
 };
 
 uint64_t stats_now_usec(void); /* CLOCK_MONOTONIC */
@@ -62,6 +66,7 @@ void stats_set_cache(struct brdfd_stats *s, uint64_t bytes, uint32_t scenes);
 /* The event loop calls this once per iteration (it runs at least every tick). */
 void stats_loop_tick(struct brdfd_stats *s, uint64_t now_usec);
 void stats_set_uploads(struct brdfd_stats *s, uint64_t bytes);
+void stats_peer_refused(struct brdfd_stats *s);
 void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *ret);
 const char *stats_status_name(enum brdfd_status st);
 

@@ -223,7 +223,7 @@ def test_registers(args, sock, port):
         check(vals[22] == proto, f'protocol version register {vals[22]} == {proto}')
         check((vals[23], vals[24], vals[25]) == (major, minor, patch),
               f'version registers {vals[23]}.{vals[24]}.{vals[25]} == brdfd --version')
-    check(vals[26] == 2, f'map version {vals[26]}')
+    check(vals[26] == 3, f'map version {vals[26]}')
     check(vals.get(28) == 0, f'loop age {vals.get(28)} s on an idle daemon')
     check(vals[27] >= 1, f'modbus clients {vals[27]} counts the reader')
     if not args.brdfctl:
@@ -354,7 +354,7 @@ def test_modbus_flood(args, d, port):
     ok = 0
     for i in range(5):
         rc, vals, text = mbpoll_read(args.mbpoll, port, 1, NREGS, timeout_s='3')
-        ok += rc == 0 and vals.get(1) == 1 and vals.get(26) == 2
+        ok += rc == 0 and vals.get(1) == 1 and vals.get(26) == 3
         check(rc == 0 and vals.get(1) == 1, f'poll {i} answered beside 50 idle connections and a flood: {text}')
         time.sleep(0.3)
     time.sleep(max(0.0, 4.0 - (time.monotonic() - t0)))
@@ -380,7 +380,7 @@ def test_modbus_flood(args, d, port):
     limit = 4 * MODBUS_RATE * secs * 1.1 + 4 * MODBUS_RATE + sum(f.reconnects for f in flood)
     print(f'flood: {replies} replies in {secs:.1f} s ({replies / secs:.0f}/s, bound {limit:.0f}), '
           f'{sum(f.reconnects for f in flood)} reconnects; daemon CPU {cpu:.2f} s; '
-          f'{closed}/50 idle connections closed by the server; {ok}/5 polls saw status 1 and map version 2')
+          f'{closed}/50 idle connections closed by the server; {ok}/5 polls saw status 1 and map version 3')
     check(replies > 0, 'the flood was answered at all')
     check(replies <= limit, f'flood held to the rate: {replies} replies in {secs:.1f} s > {limit:.0f}')
     check(closed >= 46, f'idle connections made room: {closed} of 50 closed (4 slots)')

@@ -279,7 +279,7 @@ static void test_mbpoll_exceptions(void)
         const char *w_coil[] = { "-a", "1", "-t", "0", "-r", "1", "-o", "5", "127.0.0.1", "1", NULL };
         const char *r_hold[] = { "-a", "1", "-t", "4", "-r", "1", "-o", "5", "127.0.0.1", NULL };
         const char *r_coil[] = { "-a", "1", "-t", "0", "-r", "1", "-o", "5", "127.0.0.1", NULL };
-        const char *past[] = { "-a", "1", "-t", "3", "-r", "32", "-c", "2", "-o", "5", "127.0.0.1", NULL }; /* 31..32 */
+        const char *past[] = { "-a", "1", "-t", "3", "-r", "34", "-c", "2", "-o", "5", "127.0.0.1", NULL }; /* 33..34 */
         const char *unit[] = { "-a", "9", "-t", "3", "-r", "1", "-o", "5", "127.0.0.1", NULL };
 
         /* Writes: 0x06, 0x10, 0x05. */

@@ -198,6 +198,7 @@ static void test_registers(void)
                 .last_render_usec = 12345678,      /* 12345 ms */
                 .mean_render_usec = 999,           /* 0 ms */
                 .loop_age_sec = 70000,             /* saturates */
+                .peers_refused = 0x1000A000Bull,   /* wraps */
         };
         uint16_t r[MODBUS_REG_COUNT + 1];
 
@@ -229,9 +230,11 @@ static void test_registers(void)
         CHECK_EQ(r[22], EXPECT_MAJOR);
         CHECK_EQ(r[23], EXPECT_MINOR);
         CHECK_EQ(r[24], EXPECT_PATCH);
-        CHECK_EQ(r[25], 2);
+        CHECK_EQ(r[25], 3);
         CHECK_EQ(r[26], 5);
         CHECK_EQ(r[27], 0xFFFF);
+        CHECK_EQ(r[32], 0x000A); /* peers_refused, map version 3 */
+        CHECK_EQ(r[33], 0x000B);
 
         /* A stalled loop turns "serving" into "degraded" from
          * MODBUS_LOOP_STALL_S on, and leaves other states alone. */

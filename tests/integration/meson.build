@@ -43,3 +43,10 @@ test('integration_config', find_program('test_config.sh'),
 # The framing library alone (proto/frame.c), no daemon.
 test('proto_frame', executable('test_frame', files('test_frame.c'),
   dependencies : [tclient_dep]), suite : 'unit', timeout : 60)
+
+# Issue 19: the audit trail's records (stderr form) for every event kind,
+# their MESSAGE_IDs against docs/operations.md, peers_refused in Stats.
+test('integration_audit', executable('test_audit', files('test_audit.c'),
+    dependencies : [tclient_dep]),
+  args : [brdfd_exe, files('../../docs/operations.md')],
+  suite : 'integration', timeout : 300, is_parallel : false, env : integration_env)
