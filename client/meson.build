@@ -41,3 +41,4 @@ brdfctl = executable('brdfctl',
             '-DBRDFCTL_DEMO_SOURCE="' + meson.current_source_dir() / 'demo' + '"',
             '-DBRDFCTL_DEMO_INSTALLED="' + get_option('prefix') / demo_install_dir + '"'],
   install : true)
+subdir('python')

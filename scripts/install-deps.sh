@@ -11,6 +11,8 @@ build_pkgs=(
   libprotobuf-c-dev protobuf-c-compiler libjson-c-dev libassimp-dev libpng-dev
   nettle-dev              # SHA-256 of content-addressed scene ids
   libcgal-demo            # the biomedical meshes of the demo scenes (femur, ...)
+  protobuf-compiler python3-protobuf      # the Python client: brdfd_pb2 from proto/brdfd.proto
+  python3-numpy python3-openimageio       # its arrays and EXR decoding (docs/python.md)
 )
 test_pkgs=(
   openexr                 # exrheader
@@ -25,7 +27,8 @@ test_pkgs=(
   openssh-server openssh-client   # the SSH-forwarded socket test
   procps psmisc
   python3-jsonschema      # docs/scene.schema.json checked against the loader
-  python3-matplotlib      # bench/report plots
+  python3-matplotlib      # bench/report plots, the Python tutorial's plot
+  python3-pytest mypy     # tests/python: the Python client, mypy --strict
 )
 
 pkgs=("${build_pkgs[@]}")

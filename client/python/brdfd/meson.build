@@ -1,0 +1,18 @@
+# The package in the build tree: the sources copied next to the generated
+# protobuf module, so PYTHONPATH=<build>/client/python imports it.
+brdfd_py_sources = ['__init__.py', '_wire.py', 'errors.py', 'scene.py', 'client.py',
+                    'result.py', 'py.typed']
+brdfd_py_copies = []
+foreach s : brdfd_py_sources
+  brdfd_py_copies += configure_file(input : s, output : s, copy : true)
+endforeach
+brdfd_py.install_sources(files(brdfd_py_sources), subdir : 'brdfd')
+
+brdfd_pb2 = custom_target('brdfd-pb2',
+  input : meson.project_source_root() / 'proto/brdfd.proto',
+  output : ['brdfd_pb2.py', 'brdfd_pb2.pyi'],
+  command : [protoc, '--proto_path=' + meson.project_source_root() / 'proto',
+             '--python_out=@OUTDIR@', '--pyi_out=@OUTDIR@', '@INPUT@'],
+  build_by_default : true,
+  install : true,
+  install_dir : brdfd_py.get_install_dir() / 'brdfd')

@@ -1,0 +1,263 @@
+"""What the daemon answers, as dataclasses, and the rendered image."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, fields
+from typing import Any, Dict, List, Optional, Tuple, Type, TypeVar
+
+import numpy as np
+import numpy.typing as npt
+
+T = TypeVar("T")
+
+
+def from_msg(cls: Type[T], msg: Any) -> T:
+    """The dataclass cls from the protobuf message fields of the same names
+    (fields the daemon adds later are ignored)."""
+    return cls(**{f.name: getattr(msg, f.name) for f in fields(cls)})
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_frame_bytes: int
+    max_triangles: int
+    max_vertices: int
+    max_meshes: int
+    max_spheres: int
+    max_width: int
+    max_height: int
+    max_spp: int
+    max_time_budget_ms: int
+    max_materials: int
+    max_lights: int
+    max_queue: int
+    max_queue_per_client: int
+    max_chunk_elements: int
+    image_chunk_bytes: int
+    max_depth: int
+
+
+@dataclass(frozen=True)
+class ServerInfo:
+    """HelloReply: the names to use in requests and the limits."""
+    protocol_version: int
+    server_version: str
+    models: Tuple[str, ...]
+    evaluators: Tuple[str, ...]
+    normalizations: Tuple[str, ...]
+    integrators: Tuple[str, ...]
+    layers: Tuple[str, ...]
+    compressions: Tuple[str, ...]
+    limits: Limits
+
+
+@dataclass(frozen=True)
+class Health:
+    status: str  # "starting", "serving", "degraded", "draining"
+    uptime_sec: int
+    detail: str
+
+
+@dataclass(frozen=True)
+class Stats:
+    uptime_sec: int
+    requests_served: int
+    requests_failed: int
+    queue_depth: int
+    active_renders: int
+    clients: int
+    cache_bytes: int
+    cache_scenes: int
+    cache_budget_bytes: int
+    renders_done: int
+    last_render_usec: int
+    mean_render_usec: int
+    cache_evictions: int
+    upload_bytes: int
+    upload_budget_bytes: int
+
+
+@dataclass(frozen=True)
+class Model:
+    """A specular model the daemon offers (Material.model)."""
+    name: str
+
+
+@dataclass(frozen=True)
+class Upload:
+    scene_id: str
+    already_present: bool
+    triangles: int
+    bytes: int
+    build_usec: int
+
+
+@dataclass(frozen=True)
+class Progress:
+    fraction: float
+    tiles_done: int
+    tiles_total: int
+    queue_position: int  # 0: running; k > 0: queued
+
+
+@dataclass(frozen=True)
+class RenderReport:
+    queue_usec: int
+    scene_usec: int
+    render_usec: int
+    encode_usec: int
+    total_usec: int
+    rays: int
+    samples: int
+    nonfinite_samples: int
+    image_bytes: int
+
+
+@dataclass(frozen=True)
+class CompareResult:
+    usec_a: int
+    usec_b: int
+    rmse: float
+    max_abs: float
+    psnr_db: float
+    report_a: RenderReport
+    report_b: RenderReport
+
+
+# EXR channel prefixes of the daemon's layers (daemon/core/image.c follows
+# OpenEXR's conventions: beauty is the unprefixed RGBA, depth the standard
+# "Z", normals "N.X N.Y N.Z").
+_LAYER_OF_PREFIX = {"": "beauty", "N": "normal"}
+
+
+def _decode_exr(data: bytes) -> Tuple[Dict[str, npt.NDArray[np.float32]], Dict[str, List[str]]]:
+    """Layers of an EXR by the daemon's layer names (channels R G B A are
+    "beauty", Z is "depth", N.X N.Y N.Z "normal", diffuse.R... "diffuse"), each float32 H x W x C, read by OpenImageIO
+    from a private temporary file (its Python reader takes a file name)."""
+    import OpenImageIO as oiio  # type: ignore[import]
+
+    fd, path = tempfile.mkstemp(suffix=".exr", prefix="brdfd-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        inp = oiio.ImageInput.open(path)
+        if inp is None:
+            raise ValueError("EXR from brdfd not readable: " + oiio.geterror())
+        try:
+            spec = inp.spec()
+            pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+            if pixels is None:
+                raise ValueError("EXR from brdfd not readable: " + inp.geterror())
+        finally:
+            inp.close()
+    finally:
+        os.unlink(path)
+    arr = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    groups: Dict[str, List[int]] = {}
+    names: Dict[str, List[str]] = {}
+    for i, ch in enumerate(spec.channelnames):
+        layer, _, short = ch.rpartition(".")
+        layer = _LAYER_OF_PREFIX.get(layer, layer)
+        if ch == "Z":
+            layer = "depth"
+        groups.setdefault(layer, []).append(i)
+        names.setdefault(layer, []).append(short)
+    layers = {k: np.ascontiguousarray(arr[:, :, idx]) for k, idx in groups.items()}
+    return layers, names
+
+
+class RenderResult:
+    """One rendered image: ``exr_bytes`` as the daemon sent them,
+    ``layers`` decoded on first use, ``report`` (timings, rays)."""
+
+    def __init__(self, exr_bytes: bytes, report: RenderReport, width: int, height: int,
+                 scene_id: str) -> None:
+        self.exr_bytes = exr_bytes
+        self.report = report
+        self.width = width
+        self.height = height
+        self.scene_id = scene_id
+        self._layers: Optional[Dict[str, npt.NDArray[np.float32]]] = None
+        self._channels: Dict[str, List[str]] = {}
+
+    @property
+    def layers(self) -> Dict[str, npt.NDArray[np.float32]]:
+        """{layer name: float32 array H x W x C}; "beauty" is R G B A."""
+        if self._layers is None:
+            self._layers, self._channels = _decode_exr(self.exr_bytes)
+        return self._layers
+
+    @property
+    def channels(self) -> Dict[str, List[str]]:
+        """{layer name: channel names in the order of its array's last axis}."""
+        _ = self.layers
+        return self._channels
+
+    @property
+    def beauty(self) -> npt.NDArray[np.float32]:
+        return self.layers["beauty"]
+
+    def save(self, path: "os.PathLike[str] | str") -> None:
+        """Writes the EXR atomically: a temporary file in the same
+        directory, fsync, rename over path, fsync of the directory. A
+        reader sees the old file or the whole new one."""
+        path = os.fspath(path)
+        d = os.path.dirname(os.path.abspath(path))
+        fd, tmp = tempfile.mkstemp(dir=d, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(self.exr_bytes)
+                f.flush()
+                os.fsync(f.fileno())
+            os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, path)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise
+        dfd = os.open(d, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+
+    def to_srgb8(self) -> npt.NDArray[np.uint8]:
+        """The beauty RGB clamped to [0, 1] and sRGB-encoded, H x W x 3."""
+        rgb = np.clip(self.beauty[:, :, :3], 0.0, 1.0)
+        srgb = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(rgb, 1 / 2.4) - 0.055)
+        out: npt.NDArray[np.uint8] = np.round(srgb * 255.0).astype(np.uint8)
+        return out
+
+    def _repr_png_(self) -> bytes:
+        """PNG preview for Jupyter (OpenImageIO's PNG writer)."""
+        import OpenImageIO as oiio
+
+        img = self.to_srgb8()
+        fd, path = tempfile.mkstemp(suffix=".png", prefix="brdfd-")
+        os.close(fd)
+        try:
+            out = oiio.ImageOutput.create(path)
+            if out is None:
+                raise ValueError("no PNG writer: " + oiio.geterror())
+            spec = oiio.ImageSpec(img.shape[1], img.shape[0], 3, "uint8")
+            if not out.open(path, spec) or not out.write_image(img):
+                raise ValueError("PNG preview: " + out.geterror())
+            out.close()
+            with open(path, "rb") as f:
+                return f.read()
+        finally:
+            os.unlink(path)
+
+    def __repr__(self) -> str:
+        return "<RenderResult %dx%d, %d EXR bytes, render %.1f ms>" % (
+            self.width, self.height, len(self.exr_bytes), self.report.render_usec / 1000.0)
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m

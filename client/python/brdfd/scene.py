@@ -1,0 +1,209 @@
+"""Scenes built in Python: geometry (meshes from numpy arrays, spheres) and
+the lighting model (materials, lights, camera, integrator, shading, output).
+
+Geometry is uploaded once and cached by the daemon under its content id
+(``Scene.scene_id()``, computed exactly as PROTOCOL.md "Scene id" defines);
+the rest travels with every render.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+from dataclasses import dataclass, field
+from typing import List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+from . import brdfd_pb2 as pb
+
+Vec = Tuple[float, float, float]
+ColorLike = Union[float, Tuple[float, float, float]]
+
+
+def _rgb(c: ColorLike) -> pb.Color:
+    if isinstance(c, (int, float)):
+        return pb.Color(r=float(c), g=float(c), b=float(c))
+    r, g, b = c
+    return pb.Color(r=float(r), g=float(g), b=float(b))
+
+
+def _vec(v: Sequence[float]) -> pb.Vec3:
+    x, y, z = v
+    return pb.Vec3(x=float(x), y=float(y), z=float(z))
+
+
+class Mesh:
+    """A triangle mesh: float32 positions (V x 3), uint32 faces (T x 3),
+    optional float32 normals (V x 3), and a material index."""
+
+    def __init__(self, vertices: npt.NDArray[np.float32], faces: npt.NDArray[np.uint32],
+                 normals: Optional[npt.NDArray[np.float32]] = None, material: int = 0) -> None:
+        self.vertices = vertices
+        self.faces = faces
+        self.normals = normals
+        self.material = material
+
+    @classmethod
+    def from_arrays(cls, vertices: npt.ArrayLike, faces: npt.ArrayLike,
+                    normals: Optional[npt.ArrayLike] = None, material: int = 0) -> "Mesh":
+        """From array-likes of shape (V, 3), (T, 3) and optionally (V, 3).
+        Values are converted to the wire's float32 / uint32 (little-endian,
+        C order); a shape that does not fit or a negative index is a
+        ValueError here. Range and finiteness are checked by the daemon."""
+        v = np.ascontiguousarray(np.asarray(vertices, dtype="<f4"))
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise ValueError("vertices: expected shape (V, 3), got %s" % (v.shape,))
+        f_in = np.asarray(faces)
+        if f_in.ndim != 2 or f_in.shape[1] != 3:
+            raise ValueError("faces: expected shape (T, 3), got %s" % (f_in.shape,))
+        if f_in.size and not np.issubdtype(f_in.dtype, np.integer):
+            raise ValueError("faces: expected integer indices, got %s" % f_in.dtype)
+        if f_in.size and (f_in.min() < 0 or f_in.max() > 0xFFFFFFFF):
+            raise ValueError("faces: indices must be in 0..2^32-1")
+        f = np.ascontiguousarray(f_in.astype("<u4"))
+        n = None
+        if normals is not None:
+            n = np.ascontiguousarray(np.asarray(normals, dtype="<f4"))
+            if n.shape != v.shape:
+                raise ValueError("normals: expected shape %s like vertices, got %s"
+                                 % (v.shape, n.shape))
+        if material < 0:
+            raise ValueError("material: must be >= 0")
+        return cls(v, f, n, material)
+
+    def header(self) -> pb.MeshHeader:
+        return pb.MeshHeader(vertex_count=len(self.vertices), triangle_count=len(self.faces),
+                             has_normals=self.normals is not None, material=self.material)
+
+
+@dataclass
+class Sphere:
+    center: Vec = (0.0, 0.0, 0.0)
+    radius: float = 1.0
+    material: int = 0
+
+    def to_pb(self) -> pb.Sphere:
+        return pb.Sphere(center=_vec(self.center), radius=float(self.radius),
+                         material=self.material)
+
+
+@dataclass
+class Material:
+    """One of HelloReply.models (``client.models()``); kd + ks <= 1 per
+    channel unless the normalization is "none"."""
+    model: str = "phong"
+    n: float = 64.0
+    kd: ColorLike = 0.5
+    ks: ColorLike = 0.4
+
+    def to_pb(self) -> pb.Material:
+        return pb.Material(model=self.model, n=float(self.n), kd=_rgb(self.kd), ks=_rgb(self.ks))
+
+
+@dataclass
+class Light:
+    """kind: "point", "directional", "spot", "rect" or "environment";
+    radiometry as in daemon/core/render.h (PROTOCOL.md)."""
+    kind: str = "point"
+    position: Vec = (0.0, 0.0, 0.0)
+    direction: Vec = (0.0, -1.0, 0.0)
+    intensity: ColorLike = 1.0
+    spot_inner_deg: float = 0.0
+    spot_outer_deg: float = 0.0
+    rect_u: Vec = (0.0, 0.0, 0.0)
+    rect_v: Vec = (0.0, 0.0, 0.0)
+    shadows: bool = True
+
+    _KINDS = {"point": pb.LIGHT_POINT, "directional": pb.LIGHT_DIRECTIONAL,
+              "spot": pb.LIGHT_SPOT, "rect": pb.LIGHT_RECT,
+              "environment": pb.LIGHT_ENVIRONMENT}
+
+    def to_pb(self) -> pb.Light:
+        kind = self._KINDS.get(self.kind)
+        if kind is None:
+            raise ValueError("light kind %r: expected one of %s"
+                             % (self.kind, ", ".join(sorted(self._KINDS))))
+        return pb.Light(kind=kind, position=_vec(self.position), direction=_vec(self.direction),
+                        intensity=_rgb(self.intensity), spot_inner_deg=self.spot_inner_deg,
+                        spot_outer_deg=self.spot_outer_deg, rect_u=_vec(self.rect_u),
+                        rect_v=_vec(self.rect_v), no_shadows=not self.shadows)
+
+
+@dataclass
+class Camera:
+    eye: Vec = (0.0, 0.0, 3.0)
+    look_at: Vec = (0.0, 0.0, 0.0)
+    up: Vec = (0.0, 1.0, 0.0)
+    fov_deg: float = 40.0
+    width: int = 640
+    height: int = 480
+
+    def to_pb(self) -> pb.Camera:
+        return pb.Camera(eye=_vec(self.eye), look_at=_vec(self.look_at), up=_vec(self.up),
+                         fov_deg=float(self.fov_deg), width=self.width, height=self.height)
+
+
+@dataclass
+class Scene:
+    """Geometry plus the lighting model of a render. Defaults follow
+    brdfctl's scene files where they do not depend on the geometry
+    (direct integrator, 16 spp, seed 1, half-float beauty, zip); lights
+    default to none (only ``ambient``)."""
+    meshes: List[Mesh] = field(default_factory=list)
+    spheres: List[Sphere] = field(default_factory=list)
+    materials: List[Material] = field(default_factory=lambda: [Material()])
+    lights: List[Light] = field(default_factory=list)
+    camera: Camera = field(default_factory=Camera)
+    ambient: ColorLike = 0.0
+    integrator: str = "direct"
+    spp: int = 16
+    max_depth: int = 4
+    seed: int = 1
+    evaluator: str = ""       # "": the daemon's default
+    normalization: str = ""
+    layers: List[str] = field(default_factory=list)  # empty: beauty only
+    pixel_format: str = "half"  # or "float"
+    compression: str = ""       # "": zip
+    time_budget_ms: int = 0     # 0: the daemon's maximum
+
+    def scene_id(self) -> str:
+        """Lowercase hex SHA-256 of the canonical geometry (PROTOCOL.md)."""
+        h = hashlib.sha256()
+        h.update(b"brdfd-scene-v1\0")
+        h.update(struct.pack("<II", len(self.meshes), len(self.spheres)))
+        for m in self.meshes:
+            h.update(struct.pack("<IIII", len(m.vertices), len(m.faces),
+                                 int(m.normals is not None), m.material))
+            h.update(m.vertices.tobytes())
+            if m.normals is not None:
+                h.update(m.normals.tobytes())
+            h.update(m.faces.tobytes())
+        for s in self.spheres:
+            h.update(struct.pack("<ddddI", *[float(c) for c in s.center], float(s.radius),
+                                 s.material))
+        return h.hexdigest()
+
+    def upload_begin(self) -> pb.UploadSceneBegin:
+        return pb.UploadSceneBegin(meshes=[m.header() for m in self.meshes],
+                                   spheres=[s.to_pb() for s in self.spheres],
+                                   expected_scene_id=self.scene_id())
+
+    def render_request(self, shading: Optional[Tuple[str, str]] = None) -> pb.RenderRequest:
+        """The RenderRequest of this scene's lighting model (no scene id)."""
+        formats = {"half": pb.PIXEL_HALF, "float": pb.PIXEL_FLOAT}
+        if self.pixel_format not in formats:
+            raise ValueError("pixel_format %r: expected half or float" % self.pixel_format)
+        ev, norm = shading if shading is not None else (self.evaluator, self.normalization)
+        return pb.RenderRequest(
+            materials=[m.to_pb() for m in self.materials],
+            lights=[li.to_pb() for li in self.lights],
+            camera=self.camera.to_pb(),
+            integrator=pb.Integrator(name=self.integrator, spp=self.spp,
+                                     max_depth=self.max_depth, seed=self.seed),
+            shading=pb.Shading(evaluator=ev, normalization=norm),
+            output=pb.Output(layers=list(self.layers), format=formats[self.pixel_format],
+                             compression=self.compression),
+            ambient=_rgb(self.ambient),
+            time_budget_ms=self.time_budget_ms)

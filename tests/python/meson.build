@@ -1,0 +1,22 @@
+# tests/python: the Python client (client/python) with pytest against a
+# real brdfd (integration suite), a fake server for broken frames, the
+# tutorial of docs/python.md, and mypy --strict on the package.
+if brdfd_py_path != ''
+  pytest_ok = run_command(brdfd_py, '-c', 'import pytest', check : false).returncode() == 0
+  if pytest_ok
+    py_env = environment()
+    py_env.set('PYTHONPATH', brdfd_py_path)
+    py_env.set('PYTHONDONTWRITEBYTECODE', '1')  # no __pycache__ in the source tree
+    py_env.set('BRDFD_PY_BUILD', brdfd_py_path)
+    py_env.set('BRDFD_EXE', brdfd_exe.full_path())
+    py_env.set('BRDFCTL_EXE', brdfctl.full_path())
+    py_env.set('BRDFD_SOURCE_ROOT', meson.project_source_root())
+    test('python-client', brdfd_py,
+      args : ['-m', 'pytest', '-q', '-p', 'no:cacheprovider', '-o', 'faulthandler_timeout=600',
+              meson.current_source_dir()],
+      env : py_env, depends : [brdfd_pb2, brdfd_exe, brdfctl],
+      suite : 'integration', timeout : 900, is_parallel : false)
+  else
+    warning('tests/python skipped: pytest missing (python3-pytest, scripts/install-deps.sh --test)')
+  endif
+endif
