@@ -79,6 +79,7 @@ def test_health_stats_models(daemon):
         info = c.server_info()
         assert info.protocol_version == 1
         assert info.limits.max_width > 0 and "beauty" in info.layers
+        assert info.limits.max_fov_deg == 179 and info.limits.max_chunk_elements == 1000000
 
 
 def test_default_socket_from_environment(daemon, monkeypatch):
@@ -189,6 +190,19 @@ def test_save_is_atomic(daemon, tmp_path):
     t.join()
     assert all(s in (b"old", r.exr_bytes) for s in seen)
     assert sorted(os.listdir(tmp_path)) == ["x.exr"]
+    # A new file gets 0666 less the umask, as files written by other tools.
+    old = os.umask(0o027)
+    try:
+        r.save(tmp_path / "new.exr")
+    finally:
+        os.umask(old)
+    assert os.stat(tmp_path / "new.exr").st_mode & 0o777 == 0o640
+    # A target that cannot be replaced (a directory) fails and leaves no
+    # temporary behind.
+    (tmp_path / "dir.exr").mkdir()
+    with pytest.raises(OSError):
+        r.save(tmp_path / "dir.exr")
+    assert sorted(os.listdir(tmp_path)) == ["dir.exr", "new.exr", "x.exr"]
 
 
 def test_compare(daemon, ctl, tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import secrets
 import tempfile
 from dataclasses import dataclass, fields
 from typing import Any, Dict, List, Optional, Tuple, Type, TypeVar
@@ -37,6 +38,22 @@ class Limits:
     max_chunk_elements: int
     image_chunk_bytes: int
     max_depth: int
+    # Added later (0 from a daemon that predates them: not announced).
+    cache_budget_mb: int
+    max_output_bytes: int
+    read_timeout_ms: int
+    idle_timeout_ms: int
+    max_clients: int
+    drain_grace_ms: int
+    max_abs_coordinate: float
+    max_fov_deg: float
+    max_exponent: float
+    max_spot_deg: float
+    max_clients_per_uid: int
+    hello_timeout_ms: int
+    upload_timeout_ms: int
+    max_upload_mb: int
+    upload_budget_mb: int
 
 
 @dataclass(frozen=True)
@@ -205,13 +222,15 @@ class RenderResult:
         reader sees the old file or the whole new one."""
         path = os.fspath(path)
         d = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(dir=d, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+        # Created 0666 less the umask, like any new file (not mkstemp's
+        # 0600, and without reading the umask, which is process-wide).
+        tmp = os.path.join(d, ".%s.%s.tmp" % (os.path.basename(path), secrets.token_hex(8)))
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
         try:
             with os.fdopen(fd, "wb") as f:
                 f.write(self.exr_bytes)
                 f.flush()
                 os.fsync(f.fileno())
-            os.chmod(tmp, 0o666 & ~_umask())
             os.replace(tmp, path)
         except BaseException:
             try:
@@ -256,8 +275,3 @@ class RenderResult:
         return "<RenderResult %dx%d, %d EXR bytes, render %.1f ms>" % (
             self.width, self.height, len(self.exr_bytes), self.report.render_usec / 1000.0)
 
-
-def _umask() -> int:
-    m = os.umask(0)
-    os.umask(m)
-    return m
