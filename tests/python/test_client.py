@@ -238,6 +238,24 @@ def test_errors_from_daemon(daemon):
         with pytest.raises(brdfd.NotFound) as e4:
             c.render("0" * 64, settings=settings)
         assert e4.value.field == "render.scene_id" and "0" * 64 in str(e4.value)
+        # Upload errors come back from the daemon's checks at Begin / End.
+        bad_index = brdfd.Mesh.from_arrays(np.zeros((3, 3)) + [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
+                                           [[0, 1, 3]])
+        with pytest.raises(brdfd.InvalidArgument) as e5:
+            c.upload(brdfd.Scene(meshes=[bad_index]))
+        assert e5.value.field == "meshes.indices"
+        assert str(e5.value) == "meshes[0].indices[2]: 3 out of range (vertex_count 3)"
+        far = brdfd.Mesh.from_arrays([[0, 0, 0], [1, 0, 0], [0, 1e9, 0]], [[0, 1, 2]])
+        with pytest.raises(brdfd.LimitError) as e6:
+            c.upload(brdfd.Scene(meshes=[far]))
+        assert e6.value.field == "max_abs_coordinate"
+        # A render past its time budget: the daemon's ERROR_TIMEOUT.
+        slow = brdfd.Scene(spheres=[brdfd.Sphere()], integrator="path", spp=4096,
+                           lights=[brdfd.Light("point", position=(0, 3, 3), intensity=10)],
+                           camera=brdfd.Camera(width=1024, height=1024), time_budget_ms=50)
+        with pytest.raises(brdfd.Timeout) as e7:
+            c.render(slow)
+        assert e7.value.code == "ERROR_TIMEOUT" and e7.value.field == "time_budget_ms"
         # The connection stays usable after each of them.
         assert c.health().status == "serving"
 
