@@ -138,6 +138,27 @@ def test_upload_in_many_chunks(exes, tmp_path):
             assert not up.already_present
             assert c.upload(scene).already_present
             assert c.drop(up.scene_id)
+
+            # Ctrl-C between two chunks cancels the upload on the daemon:
+            # the same connection can start the next upload (a second
+            # upload in progress would be ERROR_BUSY).
+            other = brdfd.Scene(meshes=[brdfd.Mesh.from_arrays(v[::-1], f)])
+            real_send = c._send
+            sent = []
+
+            def send_then_interrupt(env, deadline):
+                if env.WhichOneof("body") == "upload_chunk" and len(sent) == 5:
+                    raise KeyboardInterrupt
+                sent.append(env)
+                real_send(env, deadline)
+
+            c._send = send_then_interrupt
+            with pytest.raises(KeyboardInterrupt):
+                c.upload(other)
+            c._send = real_send
+            assert c._wire is not None  # the connection was kept
+            up2 = c.upload(other)
+            assert up2.scene_id == other.scene_id() and not up2.already_present
     finally:
         d.stop()
 
