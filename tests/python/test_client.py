@@ -306,6 +306,27 @@ def test_keyboard_interrupt_cancels(daemon):
         assert c.render(spheres_scene(8, 8, 1)).width == 8
 
 
+def test_cancel_from_another_thread(daemon):
+    """client.cancel() from a second thread ends the render in progress
+    with the daemon's ERROR_CANCELLED; the connection goes on."""
+    big = brdfd.Scene(spheres=[brdfd.Sphere()], integrator="path", spp=4096, max_depth=8,
+                      lights=[brdfd.Light("point", position=(0, 3, 3), intensity=10)],
+                      camera=brdfd.Camera(width=2048, height=2048))
+    started = threading.Event()
+    results = []
+    with brdfd.Client(daemon.sock, timeout=60) as c:
+        assert not c.cancel()  # nothing in progress
+        t = threading.Thread(target=lambda: (started.wait(120), results.append(c.cancel())))
+        t.start()
+        with pytest.raises(brdfd.Cancelled) as e:
+            c.render(big, progress=lambda p: started.set(), timeout=600)
+        t.join(60)
+        assert results == [True]
+        assert e.value.code == "ERROR_CANCELLED"
+        assert c.health().status == "serving"
+        assert brdftest_wait(lambda: c.stats().active_renders == 0, 60)
+
+
 def brdftest_wait(pred, timeout):
     end = time.monotonic() + timeout
     while time.monotonic() < end:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket as _socket
+import threading
 import time
 from typing import Any, Callable, List, Optional, Tuple, Union
 
@@ -53,6 +54,10 @@ class Client:
         self._wire: Optional[_wire.Wire] = None
         self._info: Optional[ServerInfo] = None
         self._next_id = 1
+        # Guards the request ids, sends and _active: cancel() may come from
+        # another thread while this one waits for replies.
+        self._lock = threading.Lock()
+        self._active: Optional[int] = None
 
     # ---- connection -------------------------------------------------------
     def __enter__(self) -> "Client":
@@ -94,9 +99,10 @@ class Client:
         return w
 
     def _rid(self) -> int:
-        rid = self._next_id
-        self._next_id += 1
-        return rid
+        with self._lock:
+            rid = self._next_id
+            self._next_id += 1
+            return rid
 
     def _recv(self, deadline: float) -> pb.Envelope:
         assert self._wire is not None
@@ -112,7 +118,8 @@ class Client:
     def _send(self, env: pb.Envelope, deadline: float) -> None:
         assert self._wire is not None
         try:
-            self._wire.send(env, deadline)
+            with self._lock:
+                self._wire.send(env, deadline)
         except BaseException as e:
             if isinstance(e, BrdfdError) or self._wire.in_frame:
                 self.close()
@@ -287,12 +294,31 @@ class Client:
         req, scene_id = self._scene_request(scene, settings, None, None)
         deadline = time.monotonic() + self._budget_timeout(req, timeout)
         rid = self._rid()
-        self._send(pb.Envelope(request_id=rid, render=req), deadline)
+        self._active = rid
         try:
+            self._send(pb.Envelope(request_id=rid, render=req), deadline)
             return self._render_replies(rid, deadline, scene_id, progress)
         except KeyboardInterrupt:
             self._cancel(rid)
             raise
+        finally:
+            self._active = None
+
+    def cancel(self, timeout: float = 10.0) -> bool:
+        """Cancels the render or compare in progress on this client, from
+        any thread (the only call that may be made while another is
+        running). The call in progress then raises brdfd.Cancelled. Returns
+        False when none was in progress. Does not wait for the daemon's
+        CancelReply (the waiting thread reads, and skips it)."""
+        with self._lock:
+            rid, w = self._active, self._wire
+            if rid is None or w is None:
+                return False
+            cid = self._next_id
+            self._next_id += 1
+            w.send(pb.Envelope(request_id=cid, cancel=pb.Cancel(target_request_id=rid)),
+                   time.monotonic() + timeout)
+        return True
 
     def _render_replies(self, rid: int, deadline: float, scene_id: str,
                         progress: Optional[ProgressCallback]) -> RenderResult:
@@ -368,10 +394,11 @@ class Client:
         ea, na = _shading(a)
         eb, nb = _shading(b)
         rid = self._rid()
-        self._send(pb.Envelope(request_id=rid, compare=pb.CompareRequest(
-            render=req, a=pb.Shading(evaluator=ea, normalization=na),
-            b=pb.Shading(evaluator=eb, normalization=nb))), deadline)
+        self._active = rid
         try:
+            self._send(pb.Envelope(request_id=rid, compare=pb.CompareRequest(
+                render=req, a=pb.Shading(evaluator=ea, normalization=na),
+                b=pb.Shading(evaluator=eb, normalization=nb))), deadline)
             while True:
                 env = self._next_for(rid, deadline)
                 body = env.WhichOneof("body")
@@ -390,6 +417,8 @@ class Client:
         except KeyboardInterrupt:
             self._cancel(rid)
             raise
+        finally:
+            self._active = None
 
 
 __all__ = ["Client", "DEFAULT_SOCKET", "Cancelled"]
