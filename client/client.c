@@ -435,6 +435,20 @@ int brdfc_connect_timeout(const char *socket_path, const char *client_name, int 
         frame_reader_init(&c->rd, FRAME_MAX_CEILING);
         r = say_hello(c, client_name);
         if (r < 0) {
+                /* The socket accepted us, then closed without a word from
+                 * brdfd (no Error frame): not what brdfd does, but what an
+                 * SSH-forwarded socket does when its far end cannot reach
+                 * the daemon. Say so, so "tunnel down" (connect fails) and
+                 * "daemon behind the tunnel down" read differently. */
+                if ((r == -ECONNRESET || r == -EPIPE) && c->err.daemon_code == 0) {
+                        char why[BRDFC_MSG_MAX];
+
+                        memcpy(why, c->err.msg, sizeof(why));
+                        set_error(&c->err, r, 0, "socket",
+                                  "%s accepted the connection but closed it before brdfd answered (%.60s): "
+                                  "through an SSH tunnel, the far end could not reach the daemon",
+                                  socket_path, why);
+                }
                 if (err)
                         *err = c->err;
                 brdfc_close(c);

@@ -24,7 +24,7 @@ test_pkgs=(
   systemd                 # systemd-analyze, systemd-socket-activate
   clang libclang-rt-14-dev llvm   # libFuzzer harnesses
   valgrind
-  openssh-server openssh-client   # the SSH-forwarded socket test
+  openssh-server openssh-client socat   # the SSH-forwarded socket test (docs/remote.md)
   procps psmisc
   python3-jsonschema      # docs/scene.schema.json checked against the loader
   python3-matplotlib      # bench/report plots, the Python tutorial's plot

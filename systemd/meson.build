@@ -21,5 +21,10 @@ brdfd_service_unit = configure_file(input : 'brdfd.service.in', output : 'brdfd.
 brdfd_socket_unit = configure_file(input : 'brdfd.socket', output : 'brdfd.socket',
   configuration : unit_conf, install : true, install_dir : unit_dir)
 install_data('brdfd.sysusers', rename : 'brdfd.conf', install_dir : sysusers_dir)
+# The workstation side of docs/remote.md: a user unit for the SSH tunnel.
+user_unit_dir = systemd_pc.found() ? systemd_pc.get_variable(pkgconfig : 'systemduserunitdir',
+  default_value : '/usr/lib/systemd/user') : '/usr/lib/systemd/user'
+brdfd_tunnel_unit = configure_file(input : 'brdfd-tunnel@.service', output : 'brdfd-tunnel@.service',
+  configuration : unit_conf, install : true, install_dir : user_unit_dir)
 brdfd_sysusers_file = files('brdfd.sysusers')
-summary({'systemd units' : unit_dir, 'sysusers.d' : sysusers_dir}, section : 'Install')
+summary({'systemd units' : unit_dir, 'user units' : user_unit_dir, 'sysusers.d' : sysusers_dir}, section : 'Install')

@@ -26,13 +26,14 @@ opt() { meson introspect "$build" --buildoptions |
 prefix=$(opt prefix) libdir=$(opt libdir)
 case $libdir in /*) ;; *) libdir=$prefix/$libdir ;; esac
 unitdir=$(find "$tmp/root" -name brdfd.socket -printf '%h\n' | sed "s|^$tmp/root||")
+userunitdir=$(find "$tmp/root" -name 'brdfd-tunnel@.service' -printf '%h\n' | sed "s|^$tmp/root||")
 sysusersdir=$(find "$tmp/root" -path '*sysusers.d/brdfd.conf' -printf '%h\n' | sed "s|^$tmp/root||")
 [ -n "$unitdir" ] || bad "no brdfd.socket installed"
 [ -n "$sysusersdir" ] || bad "no sysusers.d/brdfd.conf installed"
 
 (cd "$tmp/root" && find . \( -type f -o -type l \) | sed 's|^\.||') |
         sed -e "s|^$libdir/|LIBDIR/|" -e "s|^$unitdir/|UNITDIR/|" \
-            -e "s|^$sysusersdir/|SYSUSERSDIR/|" -e "s|^$prefix/|PREFIX/|" | sort >"$tmp/got"
+            -e "s|^$userunitdir/|USERUNITDIR/|" -e "s|^$sysusersdir/|SYSUSERSDIR/|" -e "s|^$prefix/|PREFIX/|" | sort >"$tmp/got"
 grep -v '^#' "$src/tests/install/expected.txt" | sort >"$tmp/want"
 if ! diff -u "$tmp/want" "$tmp/got" >"$tmp/diff"; then
         cat "$tmp/diff"; bad "installed tree differs from tests/install/expected.txt (- missing, + unlisted)"
@@ -64,8 +65,8 @@ done
 [ -s "$tmp/cmds" ] || bad "brdfctl --help lists no commands"
 while read -r c; do grep -q "^\.It Ic $c\b" "$man/man1/brdfctl.1" || bad "brdfctl(1) does not describe command $c"; done <"$tmp/cmds"
 
-for unit in brdfd.service brdfd.socket; do
-        for d in $(sed -n 's/^Documentation=//p' "$tmp/root$unitdir/$unit"); do
+for unit in $unitdir/brdfd.service $unitdir/brdfd.socket "$userunitdir/brdfd-tunnel@.service"; do
+        for d in $(sed -n 's/^Documentation=//p' "$tmp/root$unit"); do
                 case $d in
                 file:*) [ -f "$tmp/root${d#file:}" ] || bad "$unit: Documentation=$d is not installed" ;;
                 man:*) p=${d#man:}; name=${p%(*}; sec=${p#*(}; sec=${sec%)}
