@@ -281,14 +281,22 @@ def test_errors_from_daemon(daemon):
         assert c.health().status == "serving"
 
 
+def slow_scene():
+    """A render that runs until its time budget (the daemon's maximum,
+    600 s) on any machine: 2048 x 2048 pixels, path tracing at 4096 spp
+    with 64 shadowed point lights, unless it is cancelled."""
+    lights = [brdfd.Light("point", position=(np.cos(k) * 3, 3, np.sin(k) * 3), intensity=1)
+              for k in range(64)]
+    return brdfd.Scene(spheres=[brdfd.Sphere()], integrator="path", spp=4096, max_depth=8,
+                       lights=lights, camera=brdfd.Camera(width=2048, height=2048))
+
+
 def test_keyboard_interrupt_cancels(daemon):
     """Ctrl-C during a render (SIGINT at the first progress) cancels it on
     the daemon: KeyboardInterrupt propagates, the connection still works and
     the daemon has no render running shortly after (the render alone would
     take far longer than the wait)."""
-    big = brdfd.Scene(spheres=[brdfd.Sphere()], integrator="path", spp=4096, max_depth=8,
-                      lights=[brdfd.Light("point", position=(0, 3, 3), intensity=10)],
-                      camera=brdfd.Camera(width=2048, height=2048))
+    big = slow_scene()
     got = []
 
     def on_progress(p):
@@ -301,7 +309,8 @@ def test_keyboard_interrupt_cancels(daemon):
             c.render(big, progress=on_progress, timeout=600)
         assert got
         assert c.health().status == "serving"
-        assert brdftest_wait(lambda: c.stats().active_renders == 0, 60)
+        # Far less than the 600 s the render would run (valgrind's pace too).
+        assert brdftest_wait(lambda: c.stats().active_renders == 0, 300)
         # Same connection, next render works.
         assert c.render(spheres_scene(8, 8, 1)).width == 8
 
@@ -309,9 +318,7 @@ def test_keyboard_interrupt_cancels(daemon):
 def test_cancel_from_another_thread(daemon):
     """client.cancel() from a second thread ends the render in progress
     with the daemon's ERROR_CANCELLED; the connection goes on."""
-    big = brdfd.Scene(spheres=[brdfd.Sphere()], integrator="path", spp=4096, max_depth=8,
-                      lights=[brdfd.Light("point", position=(0, 3, 3), intensity=10)],
-                      camera=brdfd.Camera(width=2048, height=2048))
+    big = slow_scene()
     started = threading.Event()
     results = []
     with brdfd.Client(daemon.sock, timeout=60) as c:
@@ -324,7 +331,7 @@ def test_cancel_from_another_thread(daemon):
         assert results == [True]
         assert e.value.code == "ERROR_CANCELLED"
         assert c.health().status == "serving"
-        assert brdftest_wait(lambda: c.stats().active_renders == 0, 60)
+        assert brdftest_wait(lambda: c.stats().active_renders == 0, 300)
 
 
 def brdftest_wait(pred, timeout):
@@ -341,7 +348,7 @@ def test_timeout_against_stopped_daemon(private_daemon):
     timeout instead of hanging, on a new and on an open connection."""
     d = private_daemon
     with brdfd.Client(d.sock, timeout=2.0) as c:
-        assert c.health().status == "serving"
+        assert c.health(timeout=120).status == "serving"  # generous: valgrind runs this too
         d.proc.send_signal(signal.SIGSTOP)
         try:
             t0 = time.monotonic()

@@ -112,9 +112,10 @@ def test_broken_reply(tmp_path, case):
     srv = FakeServer(path, reply, close_after,
                      max_frame=4096 if case == "over-announced" else 4194304)
     try:
-        with brdfd.Client(path, timeout=5.0) as c:
+        with brdfd.Client(path, timeout=120.0) as c:
+            c.server_info()  # the Hello, answered properly
             with pytest.raises(exc) as e:
-                c.health()
+                c.health(timeout=3.0)
             assert text in str(e.value)
             assert c._wire is None  # the stream is not trusted after it
     finally:
