@@ -331,6 +331,9 @@ def test_cancel_from_another_thread(daemon):
         assert results == [True]
         assert e.value.code == "ERROR_CANCELLED"
         assert c.health().status == "serving"
+        # An upload right after it on the same connection.
+        q = brdfd.Scene(meshes=[quad(z=0.25)])
+        assert c.upload(q).scene_id == q.scene_id()
         assert brdftest_wait(lambda: c.stats().active_renders == 0, 300)
 
 

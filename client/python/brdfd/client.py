@@ -131,17 +131,24 @@ class Client:
         refusals, MALFORMED, FRAME_TOO_LARGE). Late replies of earlier
         requests (a render given up on) are skipped."""
         while True:
-            env = self._recv(deadline)
-            body = env.WhichOneof("body")
-            if body == "error" and (env.request_id == rid or env.request_id == 0):
-                e = env.error
-                err = from_daemon(pb.ErrorCode.Name(e.code) if e.code in pb.ErrorCode.values()
-                                  else str(e.code), e.message, e.field, env.request_id)
-                if env.request_id == 0:
-                    self.close()
-                raise err
-            if env.request_id == rid and body is not None:
+            env = self._mine(self._recv(deadline), rid)
+            if env is not None:
                 return env
+
+    def _mine(self, env: pb.Envelope, rid: int) -> Optional[pb.Envelope]:
+        """env when it is a reply to rid; raises the Error for rid or for
+        no request (request_id 0); None for anything else (skipped)."""
+        body = env.WhichOneof("body")
+        if body == "error" and (env.request_id == rid or env.request_id == 0):
+            e = env.error
+            err = from_daemon(pb.ErrorCode.Name(e.code) if e.code in pb.ErrorCode.values()
+                              else str(e.code), e.message, e.field, env.request_id)
+            if env.request_id == 0:
+                self.close()
+            raise err
+        if env.request_id == rid and body is not None:
+            return env
+        return None
 
     def _reply(self, rid: int, deadline: float, want: str) -> pb.Envelope:
         env = self._next_for(rid, deadline)
@@ -232,25 +239,34 @@ class Client:
         return self._upload_reply(self._reply(rid, deadline, "upload_reply"))
 
     def _poll_for(self, rid: int) -> Optional[pb.Envelope]:
-        """A reply to rid that has arrived already (no waiting), or None."""
+        """A reply to rid that has arrived already, or None; frames of
+        other requests that have arrived (a late CancelReply) are skipped.
+        Waits only for the rest of a frame that has begun to arrive."""
+        while self._readable():
+            env = self._mine(self._recv(time.monotonic() + self.timeout), rid)
+            if env is None:
+                continue
+            if env.WhichOneof("body") != "upload_reply":
+                self.close()
+                raise ProtocolError("expected upload_reply from brdfd, got %s"
+                                    % env.WhichOneof("body"))
+            return env
+        return None
+
+    def _readable(self) -> bool:
+        """Whether a byte (or the end of the stream) can be read at once."""
         assert self._wire is not None
         sock = self._wire.sock
         sock.setblocking(False)
         try:
-            peek = sock.recv(1, _socket.MSG_PEEK)
+            sock.recv(1, _socket.MSG_PEEK)
+            return True  # data, or b"" at EOF: the blocking read reports it
         except (BlockingIOError, InterruptedError):
-            return None
+            return False
         except OSError:
-            return None  # reported by the next blocking read
+            return True  # reported by the blocking read
         finally:
             sock.setblocking(True)
-        if not peek:
-            return None
-        env = self._next_for(rid, time.monotonic() + self.timeout)
-        if env.WhichOneof("body") != "upload_reply":
-            self.close()
-            raise ProtocolError("expected upload_reply from brdfd, got %s" % env.WhichOneof("body"))
-        return env
 
     @staticmethod
     def _upload_reply(env: pb.Envelope) -> Upload:
