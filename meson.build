@@ -81,6 +81,7 @@ deps_spec = {
   'assimp' : ['>= 5.0', 'libassimp-dev'],
   'libpng' : ['>= 1.6', 'libpng-dev'],
   'nettle' : ['>= 3.4', 'nettle-dev'],
+  'libmicrohttpd' : ['>= 0.9.71', 'libmicrohttpd-dev'],
 }
 found = {}
 foreach name, spec : deps_spec
@@ -97,6 +98,7 @@ jsonc_dep = found['json-c']
 assimp_dep = found['assimp']
 png_dep = found['libpng']
 nettle_dep = found['nettle']
+mhd_dep = found['libmicrohttpd']
 
 protoc_c = find_program('protoc-c', required : false)
 if not protoc_c.found()

@@ -15,6 +15,7 @@
 #include "brdf.h"
 #include "frame.h"
 #include "log.h"
+#include "metrics.h"
 #include "modbus.h"
 
 enum key_type { K_U32, K_U64, K_STR, K_BOOL, K_MODE, K_LEVEL };
@@ -76,6 +77,8 @@ static const struct key keys[] = {
         U32(modbus_max_clients, 1, 64),
         U32(modbus_max_clients_per_peer, 1, 64),
         U32(modbus_max_requests_per_s, 1, 1000),
+        { "metrics_enabled", K_BOOL, offsetof(struct brdfd_config, metrics_enabled), 0, 0, 0 },
+        STR(metrics_listen),
 };
 
 void config_init(struct brdfd_config *cfg)
@@ -120,6 +123,8 @@ void config_init(struct brdfd_config *cfg)
         cfg->modbus_max_clients = 8;
         cfg->modbus_max_clients_per_peer = 4;
         cfg->modbus_max_requests_per_s = 20;
+        cfg->metrics_enabled = false;
+        snprintf(cfg->metrics_listen, sizeof(cfg->metrics_listen), "127.0.0.1:9464");
 }
 
 void config_modbus(const struct brdfd_config *cfg, struct modbus_config *ret)
@@ -357,6 +362,9 @@ int config_finish(struct brdfd_config *cfg, struct core_error *err)
          * must not be the first time anyone hears about it. */
         config_modbus(cfg, &mc);
         r = modbus_config_check(&mc, err);
+        if (r < 0)
+                return r;
+        r = metrics_listen_check(cfg->metrics_listen, err); /* likewise */
         if (r < 0)
                 return r;
         if (brdf_evaluator_from_name(cfg->default_evaluator, &ev) < 0)

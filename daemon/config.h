@@ -58,6 +58,9 @@ struct brdfd_config {
         uint32_t modbus_max_clients_per_peer;
         uint32_t modbus_max_requests_per_s;
 
+        bool metrics_enabled;      /* the OpenMetrics HTTP endpoint */
+        char metrics_listen[64];
+
         /* Resolved from allow_users / allow_groups by config_resolve_ids(). */
         uid_t uids[CONFIG_MAX_IDS];
         unsigned n_uids;

@@ -14,6 +14,7 @@
 #include "job.h"
 #include "listen.h"
 #include "log.h"
+#include "metrics.h"
 #include "modbus.h"
 #include "server.h"
 
@@ -142,6 +143,48 @@ static void ready_with_status(struct server *s)
 /* Modbus from cfg's modbus_* keys: started, stopped, rebound or given new
  * limits so that what runs matches cfg. On failure what ran before still
  * runs (err names the key) and the caller keeps its configuration. */
+static const struct metrics_info metrics_info = {
+        .version = BRDFD_VERSION, .protocol_version = BRDFD_PROTOCOL_VERSION,
+};
+
+/* The metrics endpoint for cfg: started, stopped, or rebound when
+ * metrics_listen changed; on failure the old endpoint stays (or comes
+ * back on its address) and err names metrics_listen. */
+static int apply_metrics(struct server *s, const struct brdfd_config *cfg, struct core_error *err)
+{
+        struct metrics_server *old = s->metrics, *m = NULL;
+        struct core_error e2 = { 0 };
+        int r;
+
+        if (!cfg->metrics_enabled) {
+                if (old)
+                        log_notice("metrics: stopped (metrics_enabled = false)");
+                metrics_server_stop(old);
+                s->metrics = NULL;
+                return 0;
+        }
+        if (old && modbus_listen_equal(cfg->metrics_listen, s->cfg.metrics_listen))
+                return 0;
+        r = metrics_server_start(cfg->metrics_listen, &s->stats, &metrics_info, &m, err);
+        if (r < 0 && old) {
+                /* Perhaps the new address overlaps the old one. */
+                metrics_server_stop(old);
+                s->metrics = old = NULL;
+                r = metrics_server_start(cfg->metrics_listen, &s->stats, &metrics_info, &m, err);
+                if (r < 0 && metrics_server_start(s->cfg.metrics_listen, &s->stats, &metrics_info,
+                                                  &old, &e2) < 0)
+                        log_err("metrics: cannot return to %s: %s", s->cfg.metrics_listen, e2.msg);
+                if (r < 0)
+                        s->metrics = old;
+        }
+        if (r < 0)
+                return r;
+        metrics_server_stop(old);
+        s->metrics = m;
+        log_notice("metrics: serving OpenMetrics on http://%s/metrics", cfg->metrics_listen);
+        return 0;
+}
+
 static int apply_modbus(struct server *s, const struct brdfd_config *cfg, struct core_error *err)
 {
         struct modbus_server *old = s->modbus, *m = NULL;
@@ -195,7 +238,7 @@ static void reload(struct server *s)
 
         notify_reloading("reloading configuration");
         if (load_config(s, &cfg, &err) < 0 || check_nofile(&cfg, &err) < 0 ||
-            apply_modbus(s, &cfg, &err) < 0) {
+            apply_modbus(s, &cfg, &err) < 0 || apply_metrics(s, &cfg, &err) < 0) {
                 log_err("reload: %s; keeping the current configuration", err.msg);
                 snprintf(s->status_note, sizeof(s->status_note), "last reload failed: %.200s", err.msg);
                 ready_with_status(s);
@@ -394,6 +437,21 @@ static int start_modbus(struct server *s)
         return 0;
 }
 
+/* Like Modbus: an endpoint the configuration asks for must be served. */
+static int start_metrics(struct server *s)
+{
+        struct core_error err = { 0 };
+
+        if (!s->cfg.metrics_enabled)
+                return 0;
+        if (apply_metrics(s, &s->cfg, &err) < 0) {
+                log_err("%s; not starting: metrics_enabled = true and the endpoint cannot be served",
+                        err.msg);
+                return -1;
+        }
+        return 0;
+}
+
 static int server_run(struct server *s)
 {
         struct core_error err = { 0 };
@@ -435,7 +493,7 @@ static int server_run(struct server *s)
         loop_set_tick(s->loop, TICK_MS, on_tick, s);
         loop_set_before_sleep(s->loop, before_sleep, s);
         stats_loop_tick(&s->stats, loop_now_usec());
-        if (start_modbus(s) < 0)
+        if (start_modbus(s) < 0 || start_metrics(s) < 0)
                 return 1;
         server_update_stats(s);
         ready_with_status(s);
@@ -462,6 +520,7 @@ static void server_cleanup(struct server *s)
         sched_stop(&s->sched);
         if (s->modbus)
                 modbus_server_stop(s->modbus);
+        metrics_server_stop(s->metrics);
         cache_clear(&s->cache);
         listen_close(s->listen_fd, s->cfg.socket_path, s->listen_activated);
         if (s->sig_fd >= 0)

@@ -158,6 +158,7 @@ struct server {
         struct brdfd_stats stats;
         struct notify_watchdog wd;
         void *modbus;                 /* struct modbus_server */
+        void *metrics;                /* struct metrics_server */
 
         struct conn *conns;
         unsigned n_conns;

@@ -10,6 +10,7 @@ build_pkgs=(
   libembree-dev libopenexr-dev libmodbus-dev libsystemd-dev
   libprotobuf-c-dev protobuf-c-compiler libjson-c-dev libassimp-dev libpng-dev
   nettle-dev              # SHA-256 of content-addressed scene ids
+  libmicrohttpd-dev       # the OpenMetrics endpoint (metrics_enabled)
   libcgal-demo            # the biomedical meshes of the demo scenes (femur, ...)
   protobuf-compiler python3-protobuf      # the Python client: brdfd_pb2 from proto/brdfd.proto
   python3-numpy python3-openimageio       # its arrays and EXR decoding (docs/python.md)
@@ -19,6 +20,7 @@ test_pkgs=(
   openimageio-tools       # iinfo, idiff
   embree-tools            # Embree's own viewer --benchmark
   mbpoll                  # Modbus TCP client
+  prometheus              # promtool check metrics (about 96 MB installed)
   mandoc                  # man page lint (tests/install)
   systemd-container debootstrap   # tests/systemd: the units under a real systemd in nspawn
   systemd                 # systemd-analyze, systemd-socket-activate

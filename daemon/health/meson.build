@@ -10,10 +10,10 @@ health_args = [
 # Only the header of daemon/core/error.h (struct core_error) is used; see
 # error_set.h for why the render core is not linked.
 health_inc = include_directories('.', '../core')
-health_deps = [thread_dep, modbus_dep, systemd_dep]
+health_deps = [thread_dep, modbus_dep, systemd_dep, mhd_dep]
 
 health_lib = static_library('brdfhealth',
-  files('stats.c', 'modbus.c', 'notify.c'),
+  files('stats.c', 'modbus.c', 'notify.c', 'metrics.c'),
   c_args : health_args,
   include_directories : health_inc,
   dependencies : health_deps)

@@ -55,8 +55,8 @@ void modbus_config_init(struct modbus_config *cfg)
 }
 
 /* "A.B.C.D:PORT" or "[v6]:PORT", numeric only. */
-static int mb_parse_listen(const char *s, struct sockaddr_storage *ss, socklen_t *sslen,
-                           struct core_error *err)
+int health_parse_listen(const char *key, const char *s, struct sockaddr_storage *ss,
+                        socklen_t *sslen, struct core_error *err)
 {
         char host[64];
         const char *colon, *h = s;
@@ -65,28 +65,28 @@ static int mb_parse_listen(const char *s, struct sockaddr_storage *ss, socklen_t
         unsigned long port;
 
         if (!memchr(s, '\0', sizeof(((struct modbus_config *)0)->listen)))
-                return health_error_set(err, -EINVAL, "modbus_listen: not terminated");
+                return health_error_set(err, -EINVAL, "%s: not terminated", key);
         colon = strrchr(s, ':');
         if (!colon || colon == s)
-                return health_error_set(err, -EINVAL, "modbus_listen: expected HOST:PORT, got \"%s\"", s);
+                return health_error_set(err, -EINVAL, "%s: expected HOST:PORT, got \"%s\"", key, s);
         hlen = (size_t)(colon - s);
         if (s[0] == '[') {
                 if (hlen < 3 || s[hlen - 1] != ']')
                         return health_error_set(err, -EINVAL,
-                                              "modbus_listen: expected [IPV6]:PORT, got \"%s\"", s);
+                                              "%s: expected [IPV6]:PORT, got \"%s\"", key, s);
                 h = s + 1;
                 hlen -= 2;
         }
         if (hlen >= sizeof(host))
-                return health_error_set(err, -EINVAL, "modbus_listen: host too long");
+                return health_error_set(err, -EINVAL, "%s: host too long", key);
         memcpy(host, h, hlen);
         host[hlen] = '\0';
         errno = 0;
         port = strtoul(colon + 1, &end, 10);
         if (colon[1] == '\0' || *end != '\0' || errno || port > 65535 || colon[1] == '-' ||
             colon[1] == '+')
-                return health_error_set(err, -EINVAL, "modbus_listen: port must be 0..65535, got \"%s\"",
-                                      colon + 1);
+                return health_error_set(err, -EINVAL, "%s: port must be 0..65535, got \"%s\"",
+                                      key, colon + 1);
 
         memset(ss, 0, sizeof(*ss));
         if (s[0] != '[') {
@@ -94,7 +94,7 @@ static int mb_parse_listen(const char *s, struct sockaddr_storage *ss, socklen_t
 
                 if (inet_pton(AF_INET, host, &in->sin_addr) != 1)
                         return health_error_set(err, -EINVAL,
-                                              "modbus_listen: \"%s\" is not a numeric IPv4 address", host);
+                                              "%s: \"%s\" is not a numeric IPv4 address", key, host);
                 in->sin_family = AF_INET;
                 in->sin_port = htons((uint16_t)port);
                 *sslen = sizeof(*in);
@@ -103,7 +103,7 @@ static int mb_parse_listen(const char *s, struct sockaddr_storage *ss, socklen_t
 
                 if (inet_pton(AF_INET6, host, &in6->sin6_addr) != 1)
                         return health_error_set(err, -EINVAL,
-                                              "modbus_listen: \"%s\" is not a numeric IPv6 address", host);
+                                              "%s: \"%s\" is not a numeric IPv6 address", key, host);
                 in6->sin6_family = AF_INET6;
                 in6->sin6_port = htons((uint16_t)port);
                 *sslen = sizeof(*in6);
@@ -117,7 +117,7 @@ int modbus_config_check(const struct modbus_config *cfg, struct core_error *err)
         socklen_t sslen;
         int r;
 
-        r = mb_parse_listen(cfg->listen, &ss, &sslen, err);
+        r = health_parse_listen("modbus_listen", cfg->listen, &ss, &sslen, err);
         if (r < 0)
                 return r;
         if (cfg->max_clients < 1 || cfg->max_clients > MODBUS_MAX_CLIENTS_LIMIT)
@@ -642,7 +642,7 @@ static int mb_listen(struct modbus_server *srv, struct core_error *err)
         socklen_t sslen;
         int fd, one = 1, r;
 
-        r = mb_parse_listen(srv->cfg.listen, &ss, &sslen, err);
+        r = health_parse_listen("modbus_listen", srv->cfg.listen, &ss, &sslen, err);
         if (r < 0)
                 return r;
         fd = socket(ss.ss_family, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
@@ -765,7 +765,7 @@ bool modbus_listen_equal(const char *a, const char *b)
         socklen_t la, lb;
         struct core_error err = { 0 };
 
-        if (mb_parse_listen(a, &sa, &la, &err) < 0 || mb_parse_listen(b, &sb, &lb, &err) < 0)
+        if (health_parse_listen("modbus_listen", a, &sa, &la, &err) < 0 || health_parse_listen("modbus_listen", b, &sb, &lb, &err) < 0)
                 return false;
         return la == lb && memcmp(&sa, &sb, la) == 0;
 }

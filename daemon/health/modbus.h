@@ -20,6 +20,7 @@
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <sys/socket.h>
 
 #include "error.h"
 #include "stats.h"
@@ -139,6 +140,11 @@ int modbus_server_set_limits(struct modbus_server *srv, const struct modbus_conf
 /* True when a and b name the same address (compared parsed, so
  * "127.0.0.1:01502" equals "127.0.0.1:1502"). False when either is invalid. */
 bool modbus_listen_equal(const char *a, const char *b);
+struct sockaddr_storage;
+/* "A.B.C.D:PORT" or "[v6]:PORT", numeric only; err names key. Shared with
+ * the metrics endpoint (metrics.c). */
+int health_parse_listen(const char *key, const char *s, struct sockaddr_storage *ss,
+                        socklen_t *sslen, struct core_error *err);
 
 /* --- pure helpers (tests, fuzzing) ---------------------------------------- */
 

@@ -2,6 +2,10 @@
 
 #include <time.h>
 
+const double stats_render_bucket_s[STATS_RENDER_BUCKETS] = {
+        0.01, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60,
+};
+
 uint64_t stats_now_usec(void)
 {
         struct timespec ts;
@@ -27,6 +31,8 @@ void stats_init(struct brdfd_stats *s)
         atomic_init(&s->loop_tick_usec, stats_now_usec());
         atomic_init(&s->upload_bytes, 0);
         atomic_init(&s->peers_refused, 0);
+        for (int i = 0; i <= STATS_RENDER_BUCKETS; i++)
+                atomic_init(&s->render_buckets[i], 0);
 }
 
 void stats_set_status(struct brdfd_stats *s, enum brdfd_status st)
@@ -45,6 +51,11 @@ void stats_render_done(struct brdfd_stats *s, uint64_t usec)
         atomic_store_explicit(&s->last_render_usec, usec, memory_order_relaxed);
         atomic_fetch_add_explicit(&s->total_render_usec, usec, memory_order_relaxed);
         atomic_fetch_add_explicit(&s->renders_done, 1, memory_order_relaxed);
+        int b = 0;
+
+        while (b < STATS_RENDER_BUCKETS && (double)usec / 1e6 > stats_render_bucket_s[b])
+                b++;
+        atomic_fetch_add_explicit(&s->render_buckets[b], 1, memory_order_relaxed);
 }
 
 void stats_set_queue(struct brdfd_stats *s, uint32_t queue_depth, uint32_t active_renders)
@@ -105,6 +116,9 @@ void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *re
         ret->loop_age_sec = now > tick ? (now - tick) / 1000000u : 0;
         ret->upload_bytes = atomic_load_explicit(&m->upload_bytes, memory_order_relaxed);
         ret->peers_refused = atomic_load_explicit(&m->peers_refused, memory_order_relaxed);
+        ret->total_render_usec = total;
+        for (int i = 0; i <= STATS_RENDER_BUCKETS; i++)
+                ret->render_buckets[i] = atomic_load_explicit(&m->render_buckets[i], memory_order_relaxed);
 }
 
 const char *stats_status_name(enum brdfd_status st)

@@ -19,6 +19,11 @@ enum brdfd_status {
         BRDFD_STATUS_DRAINING = 3, /* SIGTERM received, finishing in-flight work */
 };
 
+/* Upper bounds (seconds) of the render duration histogram's buckets; a
+ * last bucket, +Inf, takes the rest (metrics.c). */
+#define STATS_RENDER_BUCKETS 11
+extern const double stats_render_bucket_s[STATS_RENDER_BUCKETS];
+
 struct brdfd_stats {
         atomic_int status;              /* enum brdfd_status */
         atomic_uint_fast64_t start_usec; /* CLOCK_MONOTONIC at start */
@@ -39,6 +44,9 @@ struct brdfd_stats {
         /* peers refused at accept (allow-lists, max_clients, max_clients_per_uid)
          * plus connections closed because a reload revoked their access */
         atomic_uint_fast64_t peers_refused;
+        /* renders by duration: [i] counts those <= stats_render_bucket_s[i]
+         * and > the bound before; [STATS_RENDER_BUCKETS] the rest */
+        atomic_uint_fast64_t render_buckets[STATS_RENDER_BUCKETS + 1];
 };
 
 struct brdfd_stats_snapshot {
@@ -53,6 +61,8 @@ struct brdfd_stats_snapshot {
         uint64_t loop_age_sec; /* seconds since stats_loop_tick() (or stats_init()) */
         uint64_t upload_bytes;
         uint64_t peers_refused;
+        uint64_t total_render_usec;
+        uint64_t render_buckets[STATS_RENDER_BUCKETS + 1]; /* not cumulative */
 };
 
 uint64_t stats_now_usec(void); /* CLOCK_MONOTONIC */

@@ -79,3 +79,14 @@ endif
 benchmark('health-modbus-bench',
   executable('bench_modbus', files('bench_modbus.c'), dependencies : [health_dep]),
   timeout : 300)
+
+# Issue 19: the metrics endpoint against promtool and Stats, and hostile
+# HTTP clients beside a render (needs Debian prometheus for promtool).
+promtool = find_program('promtool', required : false)
+if python3.found() and promtool.found() and is_variable('brdfd_exe') and is_variable('brdfctl')
+  test('health-metrics', python3,
+    args : [files('test_metrics.py'), '--brdfd', brdfd_exe.full_path(),
+            '--brdfctl', brdfctl.full_path(), '--promtool', promtool.full_path(),
+            '--scene', files('sphere.json')],
+    depends : [brdfd_exe, brdfctl], suite : 'integration', timeout : 600, is_parallel : false)
+endif
