@@ -90,3 +90,13 @@ if python3.found() and promtool.found() and is_variable('brdfd_exe') and is_vari
             '--scene', files('sphere.json')],
     depends : [brdfd_exe, brdfctl], suite : 'integration', timeout : 600, is_parallel : false)
 endif
+
+# Issue 19, slow: a real Prometheus server scrapes the endpoint on loopback.
+prometheus = find_program('prometheus', required : false)
+if python3.found() and prometheus.found() and is_variable('brdfd_exe') and is_variable('brdfctl')
+  test('health-prometheus', python3,
+    args : [files('test_prometheus.py'), '--brdfd', brdfd_exe.full_path(),
+            '--brdfctl', brdfctl.full_path(), '--prometheus', prometheus.full_path(),
+            '--scene', files('sphere.json')],
+    depends : [brdfd_exe, brdfctl], suite : 'slow', timeout : 600, is_parallel : false)
+endif
