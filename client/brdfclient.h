@@ -135,6 +135,9 @@ struct brdfc_view {
 struct brdfc_report {
         uint64_t queue_usec, scene_usec, render_usec, encode_usec, total_usec;
         uint64_t rays, samples, nonfinite_samples, image_bytes;
+        /* Half-float output: values beyond +-65504 written as +-65504 (0 from a
+         * daemon before protocol v1.2). */
+        uint64_t half_clamped_values;
 };
 
 struct brdfc_result {

@@ -987,6 +987,7 @@ static void copy_report(struct brdfc_report *d, const Brdfd__V1__RenderReport *s
                 .samples = s->samples,
                 .nonfinite_samples = s->nonfinite_samples,
                 .image_bytes = s->image_bytes,
+                .half_clamped_values = s->half_clamped_values,
         };
 }
 

@@ -346,6 +346,8 @@ static struct json_object *job_json(const struct job *j)
                         json_object_object_add(o, "scene_id", json_object_get(v));
                 if (json_object_object_get_ex(j->res.json, "report", &v))
                         json_object_object_add(o, "report", json_object_get(v));
+                if (json_object_object_get_ex(j->res.json, "warnings", &v))
+                        json_object_object_add(o, "warnings", json_object_get(v));
         }
         return o;
 }

@@ -251,6 +251,29 @@ static struct json_object *result_json(const struct render_args *a, const struct
         return j;
 }
 
+/* A half-float EXR holds at most 65504: say how many values were clamped
+ * (the image is still written; output.format "float" keeps them). */
+static void warn_clamped(const struct brdfc_result *res, const char *exr, struct job_result *ret)
+{
+        struct json_object *w;
+
+        if (!res->report.half_clamped_values)
+                return;
+        snprintf(ret->warning, sizeof(ret->warning),
+                 "%s: %llu channel values beyond the half-float maximum 65504 were written as 65504 (output.format \"float\" keeps them)",
+                 exr, (unsigned long long)res->report.half_clamped_values);
+        /* On stderr in both modes, like the coverage warnings. */
+        fprintf(stderr, "brdfctl: warning: %s\n", ret->warning);
+        if (!ret->json)
+                return;
+        /* One "warnings" array with the scene's coverage warnings. */
+        if (!json_object_object_get_ex(ret->json, "warnings", &w)) {
+                w = json_object_new_array();
+                json_object_object_add(ret->json, "warnings", w);
+        }
+        json_object_array_add(w, json_object_new_string(ret->warning));
+}
+
 static int fail_from_conn(struct job_result *r, struct brdfc_conn *c)
 {
         const struct brdfc_error *e = brdfc_last_error(c);
@@ -334,6 +357,7 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
                         json_object_array_add(arr, json_object_new_string(warnings[i]));
                 json_object_object_add(ret->json, "warnings", arr);
         }
+        warn_clamped(&res, exr, ret);
 out:
         coverage_free(warnings);
         brdfc_result_free(&res);

@@ -30,6 +30,7 @@ struct job_result {
         int code;          /* negative errno of the failure, 0 */
         char msg[CORE_ERROR_MSG_MAX + 128]; /* what failed, for stderr or the batch JSON */
         struct json_object *json; /* on success: what was done */
+        char warning[CORE_ERROR_MSG_MAX]; /* on success: something to know ("" for none) */
 };
 
 void render_args_init(struct render_args *a);

@@ -677,6 +677,8 @@ static void run_render(struct job *j)
                         t0 = loop_now_usec();
                         r = encode_with_settings(j, img, &buf, &len, &err);
                         j->res.encode_usec = loop_now_usec() - t0;
+                        if (j->r.exr.pixel == EXR_OUT_HALF)
+                                j->res.half_clamped = exr_half_clamped_count(img);
                 }
                 if (r == 0) {
                         j->res.image = buf;

@@ -280,6 +280,7 @@ static void fill_report(Brdfd__V1__RenderReport *rep, const struct job *j,
         rep->samples = rr->samples;
         rep->nonfinite_samples = rr->nonfinite_samples;
         rep->image_bytes = j->res.image_len;
+        rep->half_clamped_values = j->res.half_clamped;
 }
 
 static void finish_build(struct server *s, struct conn *c, struct job *j)

@@ -51,6 +51,7 @@ struct job_result {
         size_t image_len;
         uint32_t width, height;
         uint64_t scene_usec, render_usec, encode_usec;
+        uint64_t half_clamped;    /* values beyond +-65504 in half output */
         struct render_report report;
         /* compare */
         uint64_t usec_a, usec_b;

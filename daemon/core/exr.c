@@ -50,6 +50,20 @@ const char *exr_out_compression_name(enum exr_out_compression c)
         return (unsigned)c < EXR_OUT_COMPRESSION_COUNT ? compression_names[c] : "unknown";
 }
 
+uint64_t exr_half_clamped_count(const struct image *img)
+{
+        uint64_t n = 0;
+
+        for (int l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                const float *p = img->layers[l];
+                size_t count = (size_t)img->width * img->height * image_layer_channels((enum image_layer)l);
+
+                for (size_t i = 0; p && i < count; i++)
+                        n += fabsf(p[i]) > BRDFD_HALF_MAX && isfinite(p[i]);
+        }
+        return n;
+}
+
 bool exr_out_compression_supported(enum exr_out_compression c)
 {
 #if OPENEXR_VERSION_MAJOR > 3 || (OPENEXR_VERSION_MAJOR == 3 && OPENEXR_VERSION_MINOR >= 2)

@@ -72,6 +72,11 @@ struct exr_write_options {
 void exr_write_options_default(struct exr_write_options *opts);
 
 const char *exr_out_compression_name(enum exr_out_compression c);
+/* Channel values (every channel of every layer of img) that half output
+ * writes as +-65504 because they lie beyond it: the daemon reports the
+ * count (RenderReport.half_clamped_values) so a clamp is never silent. */
+uint64_t exr_half_clamped_count(const struct image *img);
+
 /* Whether exr_encode can write c with this OpenEXRCore (3.1 has no DWA
  * encoder): HelloReply.compressions lists only these, and a request for
  * another is refused before it is queued. */

@@ -501,6 +501,37 @@ def test_bad_scenes(ctl):
           "models offers %r" % doc.get("compressions"))
 
 
+def test_half_clamp(ctl):
+    """Issue 13.16: values beyond the largest half (65504) are written as
+    65504, and brdfctl says how many (text and --json). The count is checked
+    against the float render of the same scene, thresholded by oiiotool."""
+    scene = {"spheres": [{}], "lights": [{"type": "point", "position": [0, 0, 3], "intensity": 1e8}],
+             "camera": {"eye": [0, 0, 5], "look_at": [0, 0, 0], "width": 16, "height": 16},
+             "integrator": {"spp": 1}}
+    half = write(os.path.join(tmp, "hot.json"), json.dumps(scene))
+    scene["output"] = {"format": "float"}
+    flt = write(os.path.join(tmp, "hotf.json"), json.dumps(scene))
+    out_h, out_f, mask = (os.path.join(tmp, n) for n in ("hot.exr", "hotf.exr", "hotmask.exr"))
+    rc, doc, err = ctl.json("render", half, "--out", out_h)
+    n = doc.get("report", {}).get("half_clamped_values")
+    check(rc == 0 and isinstance(n, int) and n > 0, "half clamp: rc %d report %r" % (rc, doc.get("report")))
+    check("warning: " + out_h + ": %s channel values beyond the half-float maximum 65504" % n in err,
+          "half clamp: no warning on stderr: %r" % err)
+    check(any("65504" in w for w in doc.get("warnings", [])), "half clamp: --json warnings %r" % doc.get("warnings"))
+    rc, _, err = ctl.run("render", half, "--out", out_h)
+    check(rc == 0 and "warning: " in err and "%s channel values" % n in err, "half clamp text: rc %d %r" % (rc, err))
+    check(iinfo_stats(out_h).get("Max", [0])[0] == 65504, "half EXR max %r" % iinfo_stats(out_h).get("Max"))
+    rc, doc, err = ctl.json("render", flt, "--out", out_f)
+    check(rc == 0 and doc.get("report", {}).get("half_clamped_values") == 0 and "warning" not in err
+          and not doc.get("warnings"), "float output: rc %d %r %r" % (rc, doc.get("report"), err))
+    # 1 where the float image exceeds 65504, 0 elsewhere; Avg * pixels = count.
+    p = subprocess.run(["oiiotool", out_f, "--subc", "65504", "--clamp:min=0", "--mulc", "1e30", "--clamp:max=1",
+                        "-o", mask], capture_output=True, text=True, timeout=120)
+    check(p.returncode == 0, "oiiotool mask: %s" % p.stderr)
+    want = round(sum(iinfo_stats(mask).get("Avg", [0])) * 16 * 16)
+    check(n == want, "half_clamped_values %r, the float image has %d values above 65504" % (n, want))
+
+
 def test_numeric_options(ctl):
     """Issue 13.14: every numeric option is checked before any work (exit 2),
     even with no daemon to talk to."""
@@ -700,7 +731,8 @@ def main():
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
         for t in (test_conventions, test_unreachable, test_info, test_upload, test_render, test_compare,
-                  test_bad_scenes, test_numeric_options, test_broken_meshes, test_lights, test_smooth_stl, test_invisible_objects, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
+                  test_bad_scenes, test_numeric_options, test_half_clamp, test_broken_meshes, test_lights, test_smooth_stl,
+                  test_invisible_objects, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
             t0 = time.monotonic()
             t(ctl)
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)
