@@ -49,6 +49,12 @@ for t in "${all[@]}"; do
         # ASan/LSan in the main run (the daemon must exit 0 there).
         integration_lifecycle) [ $# -gt 0 ] && wrapped+=("$t") ;;
         faults-brdfctl-*) scripted+=("$t") ;;
+        # pytest runs in Debian's python3 (a system program): memcheck would
+        # run the interpreter itself, and it dies with SIGILL on an
+        # instruction of numpy/OpenImageIO's builds that valgrind 3.19 does
+        # not emulate. The package is pure Python; the daemon it talks to
+        # is checked under memcheck by every other test here.
+        python-client) ;;
         *) wrapped+=("$t") ;;
         esac
 done

@@ -606,6 +606,12 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                 atomic_store(&ctx->stop, -ENOMEM);
                 return;
         }
+        /* Lanes a block does not use (misses, lanes outside the window) go
+         * through the 16-lane BRDF kernels too and are masked afterwards:
+         * they must hold defined values (memcheck flagged the branches in
+         * finite_pos on them). Once per tile; later blocks reuse what the
+         * previous one left, which is defined. */
+        memset(b, 0, sizeof(*b));
         b->nacc = ctx->plan.layers & (IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO) | IMAGE_LAYER_BIT(IMAGE_LAYER_NORMAL) |
                                       IMAGE_LAYER_BIT(IMAGE_LAYER_DEPTH)) ? ACC_N : ACC_ALBEDO;
         b->need_rng = ctx->plan.spp > 1;

@@ -266,8 +266,18 @@ int main(int argc, char **argv)
 
                 snprintf(pid0, sizeof(pid0), "%d", (int)getpid());
                 CHECK(x && strcmp(get(x, "BRDFD_PEER_PID"), pid0) == 0, "render 11: our pid %s", pid0);
-                CHECK(x && strcmp(get(x, "BRDFD_PEER_COMM"), "test_audit") == 0,
-                      "render 11: comm test_audit, got %s", x ? get(x, "BRDFD_PEER_COMM") : "-");
+                /* What the kernel calls us: "test_audit", or valgrind's
+                 * tool name when scripts/valgrind.sh runs us under memcheck. */
+                char comm[32] = "test_audit";
+                FILE *cf = fopen("/proc/self/comm", "r");
+
+                if (cf) {
+                        if (fgets(comm, sizeof(comm), cf))
+                                comm[strcspn(comm, "\n")] = 0;
+                        fclose(cf);
+                }
+                CHECK(x && strcmp(get(x, "BRDFD_PEER_COMM"), comm) == 0,
+                      "render 11: comm %s, got %s", comm, x ? get(x, "BRDFD_PEER_COMM") : "-");
                 CHECK(x && strtoull(get(x, "BRDFD_USEC"), NULL, 10) > 0, "render 11: usec > 0");
         }
         expect_peer(recs, n, "peer_refused", "max_clients_per_uid", "ERROR_BUSY", "0");

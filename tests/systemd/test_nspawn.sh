@@ -58,7 +58,17 @@ if [ ! -f "$rel/build.ninja" ]; then
                 -Dsystemd_unit_dir=/lib/systemd/system >"$tmp/setup.log" 2>&1 ||
                 { cat "$tmp/setup.log"; echo "FAIL: meson setup"; exit 1; }
 fi
-meson compile -C "$rel" daemon/brdfd client/brdfctl client/brdfclient tests/systemd/brdfd-drop >"$tmp/build.log" 2>&1 ||
+# Every target meson install needs (from introspection, so a new installed
+# target is not missed), plus the DropScene tool.
+mapfile -t targets < <(meson introspect "$rel" --targets | python3 -c '
+import json, os, sys
+src = os.path.realpath(sys.argv[1])
+for t in json.load(sys.stdin):
+    if t["installed"]:
+        d = os.path.relpath(os.path.dirname(os.path.realpath(t["defined_in"])), src)
+        print(t["name"] if d == "." else d + "/" + t["name"])' "$src")
+echo "release targets: ${targets[*]}"
+meson compile -C "$rel" "${targets[@]}" tests/systemd/brdfd-drop >"$tmp/build.log" 2>&1 ||
         { tail -30 "$tmp/build.log"; echo "FAIL: release build"; exit 1; }
 meson install -C "$rel" --destdir "$tmp/dest/root" --no-rebuild --quiet >"$tmp/install.log" 2>&1 ||
         { cat "$tmp/install.log"; echo "FAIL: meson install"; exit 1; }
