@@ -52,6 +52,7 @@ check "service not running before the first connection" test "$(prop ActiveState
 out=$(as alice brdfctl health 2>&1); rc=$?
 check "alice (supplementary brdfd-clients) health exit 0 ($rc: $out)" test $rc = 0
 check "first connection activated brdfd.service" test "$(prop ActiveState)" = active
+journalctl -q --no-pager -u brdfd.service >/out/journal-start.txt 2>&1
 st=$(stat -c '%a %U %G %F' /run/brdfd/brdfd.sock 2>&1)
 check "the running service left the socket 660 root:brdfd-clients ($st)" test "$st" = "660 root brdfd-clients socket"
 out=$(as bob brdfctl health 2>&1); rc=$?
@@ -192,6 +193,7 @@ echo "exposure (booted): ${level:-?}"
 check "systemd-analyze security in the booted container: exposure ${level:-?} <= 1.5" \
         awk -v l="${level:-99}" 'BEGIN { exit !(l <= 1.5) }'
 
+journalctl -q --no-pager -u brdfd.service >/out/journal.txt 2>&1
 echo "$fails failure(s)"
 [ $fails -gt 100 ] && fails=100
 systemctl --no-block exit "$fails"

@@ -23,9 +23,10 @@ for t in systemd-nspawn debootstrap; do
         command -v $t >/dev/null || skip "$t missing (scripts/install-deps.sh --test installs it)"
 done
 
-# Runtime libraries of brdfd and brdfctl (ldd of a release build), mbpoll
+# Runtime libraries of brdfd and brdfctl (ldd of a release build; the
+# test found libmicrohttpd12 missing when metrics came in), mbpoll
 # for the firewall check, iproute2 for a second address.
-pkgs=systemd,dbus,libembree3-3,libopenexr-3-1-30,libmodbus5,libprotobuf-c1,libjson-c5,libpng16-16,libnettle8,libassimp5,mbpoll,iproute2,procps
+pkgs=systemd,dbus,libembree3-3,libopenexr-3-1-30,libmodbus5,libprotobuf-c1,libjson-c5,libpng16-16,libnettle8,libassimp5,libmicrohttpd12,mbpoll,iproute2,procps
 cache=${BRDFD_NSPAWN_CACHE:-/var/cache/brdfd-test}
 tree=$cache/bookworm-$(printf '%s' "$pkgs" | sha256sum | cut -c1-12)
 mkdir -p "$cache"
@@ -94,6 +95,7 @@ SYSTEMD_NSPAWN_UNIFIED_HIERARCHY=1 timeout 480 systemd-nspawn --quiet --register
 rc=$?
 set -e
 cat "$tmp/out/log" 2>/dev/null || echo "(inner.sh wrote no log)"
+grep -q '^FAIL' "$tmp/out/log" 2>/dev/null && { echo "--- brdfd's journal at the first connection:"; cat "$tmp/out/journal-start.txt"; } 2>/dev/null
 cp "$tmp/nspawn.log" "$tmp/out/" 2>/dev/null
 [ -f "$tmp/out/security.txt" ] && grep -i 'exposure' "$tmp/out/security.txt"
 if [ -n "${BRDFD_NSPAWN_KEEP:-}" ]; then mkdir -p "$BRDFD_NSPAWN_KEEP" && cp -r "$tmp/out/." "$BRDFD_NSPAWN_KEEP/"; fi
