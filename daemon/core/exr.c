@@ -337,6 +337,7 @@ static const float *channel_source(const struct image *img, const char *name, un
  * the same bits (tested over a sample of all float bit patterns). */
 
 #if defined(__x86_64__) && defined(__GNUC__)
+#include <cpuid.h>
 #include <immintrin.h>
 #define EXR_HAVE_F16C_PATH 1
 
@@ -355,8 +356,18 @@ static bool cpu_has_f16c(void)
 {
         static int cached = -1;
 
-        if (cached < 0)
-                cached = __builtin_cpu_supports("f16c") && __builtin_cpu_supports("avx");
+        /* cpuid rather than __builtin_cpu_supports("f16c"), which clang 14
+         * (the fuzzing build) does not know. F16C needs AVX state, so the
+         * OS must have enabled it too (OSXSAVE, XCR0 bits 1-2). */
+        if (cached < 0) {
+                unsigned a, b, c, d, lo = 0, hi = 0;
+
+                cached = 0;
+                if (__get_cpuid(1, &a, &b, &c, &d) && (c & bit_OSXSAVE) && (c & bit_AVX) && (c & bit_F16C)) {
+                        __asm__ volatile("xgetbv" : "=a"(lo), "=d"(hi) : "c"(0));
+                        cached = (lo & 6) == 6;
+                }
+        }
         return cached;
 }
 #endif
