@@ -29,6 +29,12 @@ vg="valgrind --error-exitcode=1 --leak-check=full --errors-for-leak-kinds=defini
 vg="$vg --show-leak-kinds=definite,indirect --suppressions=$PWD/tests/valgrind.supp"
 vg="$vg --trace-children=yes --trace-children-skip=/usr/*,/bin/*,/sbin/*"
 vg="$vg --child-silent-after-fork=yes --num-callers=30 --quiet"
+# memcheck runs one thread at a time; its default lock is unfair, and a
+# render worker spinning in Embree starved the event loop for a minute
+# (a SIGHUP reload was not handled until the render had ended by its time
+# budget: integration_isolation failed in CI). Fair scheduling hands the
+# CPU round-robin, as the kernel would.
+vg="$vg --fair-sched=yes"
 
 # Every test's own timeout x 4: memcheck runs code 20-50x slower, but the
 # tests' waits are long already (they are sized for ASan on 2 loaded cores).
