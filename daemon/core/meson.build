@@ -20,6 +20,7 @@ core_sources = files(
   'render.c',
   'render_direct.c',
   'render_path.c',
+  'render_opacity.c',
   'render_exr.c',
 )
 

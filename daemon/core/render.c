@@ -128,6 +128,7 @@ static int run_workers(struct render_ctx *ctx, struct render_counters *total, st
                 total->secondary += w[i].counters.secondary;
                 total->samples += w[i].counters.samples;
                 total->nonfinite += w[i].counters.nonfinite;
+                total->truncated += w[i].counters.truncated;
         }
         free(w);
         r = atomic_load(&ctx->stop);
@@ -163,6 +164,7 @@ static void fill_report(struct render_report *rep, const struct render_ctx *ctx,
         rep->rays_total = c->primary + c->shadow + c->secondary;
         rep->samples = c->samples;
         rep->nonfinite_samples = c->nonfinite;
+        rep->layers_truncated = c->truncated;
         rep->memory_bytes = ctx->img ? image_memory_bytes(ctx->img) + ctx->plan.threads * 64ull * 1024 : 0;
         rep->threads = ctx->plan.threads;
         rep->tiles = atomic_load(&ctx->tiles_done);

@@ -95,12 +95,19 @@ struct render_limits {
         uint32_t max_threads;
         double max_time_budget_s;  /* 0: no limit */
         uint64_t max_memory_bytes; /* image + per-thread buffers */
+        /* Translucent surfaces one ray composites (camera rays and path
+         * continuations: the next surface takes the remaining weight as if
+         * opaque; shadow rays: blocked past them). Counted in
+         * render_report.layers_truncated. 1 .. RENDER_MAX_LAYERS. */
+        uint32_t max_layers;
 };
 
 void render_limits_default(struct render_limits *limits);
 
 #define RENDER_MAX_LIGHTS 64
 #define RENDER_MAX_MATERIALS 256
+#define RENDER_MAX_LAYERS 256
+#define RENDER_DEFAULT_LAYERS 16
 
 struct render_request {
         struct camera_desc camera;
@@ -109,6 +116,11 @@ struct render_request {
         float ambient[3];                    /* direct integrator only */
         const struct brdf_params *materials; /* indexed by mesh/sphere material slot */
         uint32_t material_count;
+        /* Opacity per material slot, material_count values in [0, 1]; NULL
+         * (or every used slot 1): all opaque, and the renderer takes the
+         * opaque code path unchanged. A ray continues through a surface of
+         * opacity a with weight 1 - a (no refraction). */
+        const float *opacity;
         enum render_integrator integrator;
         uint32_t spp;                        /* samples per pixel, >= 1 */
         uint32_t max_depth;                  /* path: bounces, >= 1 */
@@ -136,6 +148,7 @@ struct render_plan_material {
         int evaluator;      /* enum brdf_evaluator */
         int normalization;  /* enum brdf_normalization */
         double n;
+        float opacity;      /* 1 = opaque */
 };
 
 struct render_plan_light {
@@ -163,6 +176,8 @@ struct render_plan {
                                                light and BRDF sampling (MIS) */
         struct render_plan_light lights[RENDER_MAX_LIGHTS];
         uint32_t material_count, materials_used, specular_materials;
+        uint32_t translucent_materials;     /* used slots with opacity < 1: 0 = opaque path */
+        uint32_t max_layers;
         struct render_plan_material materials[RENDER_MAX_MATERIALS];
         uint32_t model_mask, evaluator_mask; /* bits (1 << enum) of the kernels compiled in */
         uint64_t memory_bytes;              /* image + per-thread scratch */
@@ -198,6 +213,7 @@ struct render_report {
         uint64_t primary_rays, shadow_rays, secondary_rays, rays_total;
         uint64_t samples;
         uint64_t nonfinite_samples;  /* NaN/Inf samples replaced by 0 */
+        uint64_t layers_truncated;   /* rays that met more than max_layers translucent surfaces */
         uint64_t memory_bytes;       /* image + scratch actually allocated */
         uint32_t threads, tiles;
 };

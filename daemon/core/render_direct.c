@@ -32,6 +32,7 @@ struct block {
         uint32_t px[LANES], py[LANES];
         struct rng rng[LANES];
         float org[3][LANES], dir[3][LANES];
+        float tnear[LANES];       /* 0, except past translucent layers */
         float t[LANES], ng[3][LANES], u[LANES], v[LANES];
         unsigned geom[LANES], prim[LANES];
         int has_hit[LANES];       /* -1 / 0 */
@@ -131,7 +132,7 @@ static void intersect_packet(const struct render_ctx *ctx, struct block *b)
                 rh.ray.dir_x[i] = b->dir[0][i];
                 rh.ray.dir_y[i] = b->dir[1][i];
                 rh.ray.dir_z[i] = b->dir[2][i];
-                rh.ray.tnear[i] = 0.0f;
+                rh.ray.tnear[i] = b->tnear[i];
                 rh.ray.tfar[i] = INFINITY;
                 rh.ray.time[i] = 0.0f;
                 rh.ray.mask[i] = 0xffffffffu;
@@ -171,7 +172,7 @@ static void intersect_single(const struct render_ctx *ctx, struct block *b)
                 rh.ray.dir_x = b->dir[0][i];
                 rh.ray.dir_y = b->dir[1][i];
                 rh.ray.dir_z = b->dir[2][i];
-                rh.ray.tnear = 0.0f;
+                rh.ray.tnear = b->tnear[i];
                 rh.ray.tfar = INFINITY;
                 rh.ray.time = 0.0f;
                 rh.ray.mask = 0xffffffffu;
@@ -258,6 +259,37 @@ static void make_hits(const struct render_ctx *ctx, struct block *b)
         }
 }
 
+/* Translucent renders: the light of each lit lane scaled by the
+ * transmittance of its shadow ray (render_opacity.c); lanes that get none
+ * are unlit. */
+static void shadow_transmit(const struct render_ctx *ctx, const int valid[LANES], const struct RTCRay16 *r,
+                            struct skip_context *sc, struct light_lanes *ll, struct render_counters *c)
+{
+        float T[LANES];
+
+        if (ctx->plan.packets) {
+                opacity_transmit16(ctx, valid, r, &sc->ic, T, c);
+        } else {
+                for (unsigned i = 0; i < LANES; i++) {
+                        float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
+                        float d[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
+
+                        T[i] = valid[i] ? opacity_transmit1(ctx, &sc->ic, o, d, r->tfar[i], c) : 1.0f;
+                }
+        }
+        for (unsigned i = 0; i < LANES; i++) {
+                if (!valid[i])
+                        continue;
+                if (!(T[i] > 0.0f)) {
+                        ll->lit[i] = 0;
+                        ll->nlit--;
+                        continue;
+                }
+                for (unsigned k = 0; k < 3; k++)
+                        ll->li[k][i] *= T[i];
+        }
+}
+
 /* Shadow rays of one light for the lit lanes; clears lit where blocked. */
 static void shadow_rays(const struct render_ctx *ctx, const struct block *b, struct light_lanes *ll,
                         struct render_counters *c)
@@ -304,6 +336,10 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                 n++;
         }
         c->shadow += n;
+        if (ctx->opacity) {
+                shadow_transmit(ctx, valid, &r, &sc, ll, c);
+                return;
+        }
         if (ctx->plan.packets) {
                 rtcOccluded16(valid, s->rtc, &sc.ic, &r);
         } else {
@@ -509,7 +545,7 @@ static void shade_surface(const struct render_ctx *ctx, struct block *b)
         }
 }
 
-static void shade_sample(const struct render_ctx *ctx, struct block *b, struct render_counters *c)
+static void shade_block(const struct render_ctx *ctx, struct block *b, struct render_counters *c)
 {
         const struct render_plan *p = &ctx->plan;
 
@@ -528,6 +564,93 @@ static void shade_sample(const struct render_ctx *ctx, struct block *b, struct r
         for (unsigned k = 0; k < 3; k++)
                 for (unsigned i = 0; i < LANES; i++)
                         b->cur[ACC_BEAUTY + k][i] += b->cur[ACC_DIFFUSE + k][i] + b->cur[ACC_SPECULAR + k][i];
+}
+
+static void shade_sample(const struct render_ctx *ctx, struct block *b, struct render_counters *c)
+{
+        shade_block(ctx, b, c);
+        finish_sample(ctx, b, c);
+}
+
+/* One layer of a translucent render into the composite: the surface each
+ * active lane hit, shaded as if opaque (cur), enters with weight w * a
+ * (a its opacity; the background a miss sees with weight w, alpha 0),
+ * and the ray goes on with w * (1 - a). N and Z are those of the first
+ * surface. Returns the lanes that go on (valid). */
+static unsigned composite_layer(const struct render_ctx *ctx, struct block *b, float comp[ACC_N][LANES],
+                                float w[LANES], uint32_t layer, struct render_counters *c)
+{
+        unsigned more = 0;
+
+        for (unsigned i = 0; i < LANES; i++) {
+                float a = 1.0f, wa;
+
+                if (!b->valid[i])
+                        continue;
+                if (b->has_hit[i]) {
+                        a = ctx->opacity[b->mat[i]];
+                        if (a < 1.0f && layer >= ctx->plan.max_layers) {
+                                c->truncated++;
+                                a = 1.0f; /* documented truncation: the last one takes the rest */
+                        }
+                }
+                wa = w[i] * a;
+                for (unsigned k = 0; k < 3; k++)
+                        comp[ACC_BEAUTY + k][i] += wa * b->cur[ACC_BEAUTY + k][i];
+                comp[ACC_BEAUTY + 3][i] += b->has_hit[i] ? wa : 0.0f;
+                for (unsigned k = ACC_DIFFUSE; k < ACC_NORMAL && k < b->nacc; k++)
+                        comp[k][i] += wa * b->cur[k][i];
+                if (layer == 0) {
+                        for (unsigned k = ACC_NORMAL; k < b->nacc; k++)
+                                comp[k][i] = b->cur[k][i];
+                }
+                w[i] -= wa;
+                b->valid[i] = 0;
+                if (b->has_hit[i] && a < 1.0f && w[i] > 0.0f) {
+                        b->valid[i] = -1;
+                        b->tnear[i] = b->t[i] + ctx->scene->ray_eps;
+                        more++;
+                }
+        }
+        return more;
+}
+
+/* A sample of a render with translucent materials: camera rays re-launched
+ * past each translucent hit (tnear), front to back, composited in that
+ * order (so no triangle order, tile or thread count changes a bit). */
+static void layered_sample(const struct render_ctx *ctx, struct block *b, struct render_counters *c)
+{
+        float comp[ACC_N][LANES] __attribute__((aligned(64)));
+        float w[LANES];
+        int valid[LANES];
+
+        memset(comp, 0, sizeof(comp));
+        for (unsigned i = 0; i < LANES; i++) {
+                valid[i] = b->valid[i];
+                w[i] = 1.0f;
+                b->tnear[i] = 0.0f;
+        }
+        for (uint32_t layer = 0;; layer++) {
+                if (ctx->plan.packets)
+                        intersect_packet(ctx, b);
+                else
+                        intersect_single(ctx, b);
+                for (unsigned i = 0; i < LANES; i++) {
+                        if (layer == 0)
+                                c->primary += b->valid[i] != 0;
+                        else
+                                c->secondary += b->valid[i] != 0;
+                }
+                make_hits(ctx, b);
+                shade_block(ctx, b, c);
+                if (!composite_layer(ctx, b, comp, w, layer, c))
+                        break;
+        }
+        for (unsigned i = 0; i < LANES; i++) {
+                b->valid[i] = valid[i];
+                b->tnear[i] = 0.0f;
+        }
+        memcpy(b->cur, comp, sizeof(comp[0]) * b->nacc);
         finish_sample(ctx, b, c);
 }
 
@@ -628,6 +751,10 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                         }
                         for (uint32_t s = 0; s < ctx->plan.spp; s++) {
                                 camera_rays(ctx, b, s);
+                                if (ctx->opacity) {
+                                        layered_sample(ctx, b, c);
+                                        continue;
+                                }
                                 if (ctx->plan.packets)
                                         intersect_packet(ctx, b);
                                 else

@@ -22,6 +22,10 @@ struct path {
         enum brdf_lobe first;  /* lobe sampled at the first vertex */
         float prev_pdf;        /* BRDF pdf of the current direction */
         float prev_N[3];
+        float tnear;           /* > 0 past translucent surfaces the ray went through */
+        uint32_t layers;       /* translucent surfaces passed since the last vertex */
+        uint32_t layers_step;  /* 0 after passing one (same segment), else 1 */
+        float first_t;         /* distance to the first surface the camera ray met */
         bool skip;             /* the current ray skips primitive (skip_geom, skip_prim) */
         unsigned skip_geom, skip_prim;
         uint32_t depth;
@@ -69,7 +73,7 @@ static void leaving_context(struct skip_context *sc, const struct hit_point *h, 
 }
 
 static bool intersect(const struct scene *s, struct skip_context *sc, const float org[3], const float dir[3],
-                      struct RTCRayHit *rh)
+                      float tnear, struct RTCRayHit *rh)
 {
         rh->ray.org_x = org[0];
         rh->ray.org_y = org[1];
@@ -77,7 +81,7 @@ static bool intersect(const struct scene *s, struct skip_context *sc, const floa
         rh->ray.dir_x = dir[0];
         rh->ray.dir_y = dir[1];
         rh->ray.dir_z = dir[2];
-        rh->ray.tnear = 0.0f;
+        rh->ray.tnear = tnear;
         rh->ray.tfar = INFINITY;
         rh->ray.time = 0.0f;
         rh->ray.mask = 0xffffffffu;
@@ -110,8 +114,8 @@ static bool occluded(const struct scene *s, struct skip_context *sc, const float
         return r.tfar < 0.0f;
 }
 
-/* Emission of lights the current ray reaches before t_hit (rect lights
- * crossed on the way, the environment on a miss). */
+/* Emission of lights the current ray reaches between p->tnear and t_hit
+ * (rect lights crossed on the way, the environment on a miss). */
 static void add_emission(const struct render_ctx *ctx, struct path *p, float t_hit)
 {
         for (uint32_t l = 0; l < ctx->plan.light_count; l++) {
@@ -120,7 +124,8 @@ static void add_emission(const struct render_ctx *ctx, struct path *p, float t_h
 
                 if (lt->type == LIGHT_RECT) {
                         t = light_rect_hit(lt, p->org, p->dir);
-                        if (!(t < t_hit))
+                        /* a segment past a translucent surface: lights before it were counted */
+                        if (!(t < t_hit) || !(t >= p->tnear))
                                 continue;
                 } else if (lt->type != LIGHT_ENVIRONMENT || isfinite(t_hit)) {
                         continue;
@@ -164,12 +169,22 @@ static void next_event(const struct render_ctx *ctx, struct path *p, const struc
                         continue;
                 if (pl->shadow_rays) {
                         struct skip_context sc;
+                        float tfar;
 
                         offset_origin(ctx->scene, h, ls.wi, o);
                         leaving_context(&sc, h, ls.wi);
                         c->shadow++;
-                        if (occluded(ctx->scene, &sc, o, ls.wi, shadow_tfar(h, o, ls.wi, ls.dist)))
+                        tfar = shadow_tfar(h, o, ls.wi, ls.dist);
+                        if (ctx->opacity) {
+                                float T = opacity_transmit1(ctx, &sc.ic, o, ls.wi, tfar, c);
+
+                                if (!(T > 0.0f))
+                                        continue;
+                                for (unsigned k = 0; k < 3; k++)
+                                        ls.li[k] *= T;
+                        } else if (occluded(ctx->scene, &sc, o, ls.wi, tfar)) {
                                 continue;
+                        }
                         if (!ls.delta)
                                 w = power_heuristic(ls.pdf, brdf_pdf(m, h->N, V, ls.wi));
                 }
@@ -193,7 +208,7 @@ static void first_hit_layers(const struct render_ctx *ctx, struct path *p, const
                              float t, const float V[3])
 {
         p->out[P_BEAUTY + 3] = 1.0;
-        p->out[P_DEPTH] = t;
+        p->out[P_DEPTH] = p->layers ? p->first_t : t;
         for (unsigned k = 0; k < 3; k++)
                 p->out[P_NORMAL + k] = h->N[k];
         if (ctx->plan.layers & IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)) {
@@ -230,6 +245,8 @@ static bool bounce(const struct render_ctx *ctx, struct path *p, const struct hi
                         p->thr[k] /= q;
         }
         offset_origin(ctx->scene, h, bs.L, p->org);
+        p->tnear = 0.0f;
+        p->layers = 0;
         p->skip = offset_skips(h, bs.L);
         if (p->skip) {
                 p->skip_geom = h->geom;
@@ -239,25 +256,54 @@ static bool bounce(const struct render_ctx *ctx, struct path *p, const struct hi
         return true;
 }
 
+/* Translucent renders: whether the ray goes on through the surface it hit
+ * (material opacity a: with probability 1 - a, an unbiased choice between
+ * the surface's light and what lies behind it), the ray then re-launched
+ * from the same origin past the hit. Opaque surfaces draw no number. */
+static bool pass_through(const struct render_ctx *ctx, struct path *p, unsigned geom, float t,
+                         struct render_counters *c)
+{
+        float a = ctx->opacity[ctx->scene->geoms[geom].material];
+
+        if (a >= 1.0f)
+                return false;
+        if (p->layers >= ctx->plan.max_layers) {
+                c->truncated++;
+                return false; /* documented truncation: shaded as opaque */
+        }
+        if (rng_next(&p->rng) < a)
+                return false;
+        p->layers++;
+        p->layers_step = 0;
+        p->tnear = t + ctx->scene->ray_eps;
+        return true;
+}
+
 static void trace(const struct render_ctx *ctx, struct path *p, struct render_counters *c)
 {
         const struct scene *s = ctx->scene;
 
-        for (p->depth = 0;; p->depth++) {
+        for (p->depth = 0;; p->depth += p->layers_step) {
                 struct RTCRayHit rh;
                 struct skip_context sc;
                 struct hit_point h;
                 float V[3], ng[3];
                 bool hit;
 
+                p->layers_step = 1;
                 single_context(&sc, p->skip, p->skip_geom, p->skip_prim);
-                hit = intersect(s, &sc, p->org, p->dir, &rh);
+                hit = intersect(s, &sc, p->org, p->dir, p->tnear, &rh);
 
-                if (p->depth == 0)
+                if (p->depth == 0 && p->layers == 0)
                         c->primary++;
                 else
                         c->secondary++;
                 add_emission(ctx, p, hit ? rh.ray.tfar : INFINITY);
+                if (hit && p->depth == 0 && p->layers == 0)
+                        p->first_t = rh.ray.tfar; /* Z: the first surface, passed or not */
+                /* (before max_depth: a ray that went through goes on, it is not a bounce) */
+                if (hit && ctx->opacity && pass_through(ctx, p, rh.hit.geomID, rh.ray.tfar, c))
+                        continue;
                 /* At max_depth the last BRDF-sampled ray is still traced: the
                  * light it reaches is that strategy's share of the MIS
                  * estimate of the previous vertex (without it, lights seen

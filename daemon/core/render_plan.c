@@ -28,6 +28,7 @@ void render_limits_default(struct render_limits *l)
         l->max_threads = 256;
         l->max_time_budget_s = 0;
         l->max_memory_bytes = 4ull << 30;
+        l->max_layers = RENDER_DEFAULT_LAYERS;
 }
 
 void render_request_init(struct render_request *r)
@@ -70,6 +71,9 @@ static int check_sampling(const struct render_request *r, struct core_error *err
                 if (!isfinite(r->ambient[k]) || r->ambient[k] < 0)
                         return core_error_set(err, -EINVAL, "ambient[%u]: must be finite and >= 0", k);
         }
+        if (l->max_layers == 0 || l->max_layers > RENDER_MAX_LAYERS)
+                return core_error_set(err, -EINVAL, "limits.max_layers: %u not in [1, %u]", l->max_layers,
+                                      RENDER_MAX_LAYERS);
         if (l->max_time_budget_s < 0 || !isfinite(l->max_time_budget_s))
                 return core_error_set(err, -EINVAL, "limits.max_time_budget_s: must be finite and >= 0");
         return 0;
@@ -145,9 +149,20 @@ static int plan_materials(struct render_ctx *ctx, struct core_error *err)
                 pm->evaluator = (int)r->materials[i].evaluator;
                 pm->normalization = (int)r->materials[i].normalization;
                 pm->n = r->materials[i].n;
+                pm->opacity = 1.0f;
+                if (r->opacity) {
+                        float a = r->opacity[i];
+
+                        /* (!(a >= 0) also catches NaN) */
+                        if (!(a >= 0.0f) || !(a <= 1.0f))
+                                return core_error_set(err, -EINVAL, "materials[%u].opacity: must be in [0, 1], got %g",
+                                                      i, (double)a);
+                        pm->opacity = a;
+                }
                 if (!pm->used)
                         continue;
                 p->materials_used++;
+                p->translucent_materials += pm->opacity < 1.0f;
                 if (pm->specular) {
                         p->specular_materials++;
                         /* Kernels exist only for the lobes the scene uses. */
@@ -155,6 +170,16 @@ static int plan_materials(struct render_ctx *ctx, struct core_error *err)
                         p->evaluator_mask |= 1u << pm->evaluator;
                 }
         }
+        p->max_layers = r->limits.max_layers;
+        /* Model only what the scene requires: all-opaque renders keep no
+         * opacity table and take the opaque code paths unchanged. */
+        if (p->translucent_materials == 0)
+                return 0;
+        ctx->opacity = malloc((r->material_count ? r->material_count : 1) * sizeof(float));
+        if (!ctx->opacity)
+                return core_error_set(err, -ENOMEM, "materials: out of memory");
+        for (uint32_t i = 0; i < r->material_count; i++)
+                ctx->opacity[i] = p->materials[i].opacity;
         return 0;
 }
 
@@ -270,6 +295,8 @@ void render_ctx_release(struct render_ctx *ctx)
 {
         free(ctx->mats);
         free(ctx->albedo);
+        free(ctx->opacity);
+        ctx->opacity = NULL;
         ctx->mats = NULL;
         ctx->albedo = NULL;
 }
@@ -353,9 +380,12 @@ static void format_materials(struct outbuf *o, const struct render_plan *p)
                 }
                 out(o, "material[%u]: diffuse=%s specular=", i, m->diffuse ? "yes" : "no");
                 if (m->specular)
-                        out(o, "%s/%s/%s n=%g\n", mn ? mn : "?", en ? en : "?", zn ? zn : "?", m->n);
+                        out(o, "%s/%s/%s n=%g", mn ? mn : "?", en ? en : "?", zn ? zn : "?", m->n);
                 else
-                        out(o, "none\n");
+                        out(o, "none");
+                if (m->opacity < 1.0f)
+                        out(o, " opacity=%g", (double)m->opacity);
+                out(o, "\n");
         }
 }
 
@@ -384,6 +414,9 @@ size_t render_plan_format(const struct render_plan *p, char *buf, size_t len)
         out(&o, "materials: %u, used %u, with specular %u\n", p->material_count, p->materials_used,
             p->specular_materials);
         format_materials(&o, p);
+        if (p->translucent_materials)
+                out(&o, "translucent: %u materials, up to %u layers per ray (front to back, rtcIntersect past each hit)\n",
+                    p->translucent_materials, p->max_layers);
         out(&o, "specular kernels: models=");
         format_mask(&o, p->model_mask, BRDF_MODEL_COUNT, model_name_u);
         out(&o, " evaluators=");

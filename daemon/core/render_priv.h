@@ -27,6 +27,7 @@ struct render_ctx {
         struct camera cam;
         struct light lights[RENDER_MAX_LIGHTS];
         struct brdf_material *mats;
+        float *opacity;         /* material_count values, NULL when all used slots are opaque */
         float *albedo;          /* material_count * ALBEDO_TABLE_N * 3, or NULL */
         struct image *img;
         float env[3];           /* sum of environment lights' radiance (miss rays) */
@@ -40,7 +41,7 @@ struct render_ctx {
 };
 
 struct render_counters {
-        uint64_t primary, shadow, secondary, samples, nonfinite;
+        uint64_t primary, shadow, secondary, samples, nonfinite, truncated;
 };
 
 struct tile_rect {
@@ -49,6 +50,16 @@ struct tile_rect {
 
 void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c);
 void render_tile_path(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c);
+
+/* Translucent renders only (ctx->opacity set; render_opacity.c):
+ * transmittance of a shadow ray from o along d up to tfar, the product of
+ * (1 - opacity) of the surfaces it passes, 0 at an opaque one or past
+ * plan.max_layers (counted in c->truncated). The 16-wide form takes the
+ * rays of an rtcOccluded16 packet (org, dir, tfar of the valid lanes). */
+float opacity_transmit1(const struct render_ctx *ctx, struct RTCIntersectContext *ic, const float o[3],
+                        const float d[3], float tfar, struct render_counters *c);
+void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const struct RTCRay16 *r,
+                        struct RTCIntersectContext *ic, float T[16], struct render_counters *c);
 
 /* Plan building with the compiled materials and lights (render_plan.c). */
 int render_ctx_init(struct render_ctx *ctx, const struct scene *scene, const struct render_request *req,

@@ -12,6 +12,7 @@ render_tests = {
   'pipeline' : 'test_pipeline.c',
   'lights' : 'test_lights.c',
   'terminator' : 'test_terminator.c',
+  'opacity' : 'test_opacity.c',
 }
 foreach name, src : render_tests
   exe = executable('test_render_' + name, files(src), dependencies : [rtest_dep])
