@@ -305,6 +305,18 @@ void brdfc_scene_id(const struct brdfc_scene *scene, char ret[65]);
 void brdfc_view_defaults(struct brdfc_view *v);
 void brdfc_material_defaults(struct brdfc_material *m);
 
+/* Writes to fd (a file or pipe) the frames brdfc_upload and brdfc_render
+ * would send for scene and view, framed as on the socket
+ * (proto/PROTOCOL.md): UploadSceneBegin with expected_scene_id, the
+ * chunks of every array (at most 4 MiB frames), UploadSceneEnd (request
+ * id 1), then, unless view is NULL, the RenderRequest for that scene id
+ * (request id 2). No Hello, nothing is read: a scene in the protocol's own
+ * terms for another program (brdfctl export, the Python client). A failed
+ * write gives its negative errno and message in err (may be NULL); a pipe
+ * closed by its reader raises SIGPIPE unless the caller ignores it. */
+int brdfc_export(int fd, const struct brdfc_scene *scene, const struct brdfc_view *view,
+                 struct brdfc_error *err);
+
 /* "0.1.0" */
 const char *brdfc_version(void);
 

@@ -35,6 +35,8 @@ static const char usage_text[] =
         "  cancel REQUEST_ID                  cancel a request (of this connection only)\n"
         "  batch JOBS.jsonl [-j N] [--force]  run a JSON-lines job list, resumable\n"
         "  demo --out F.exr [--png F.png]     the six models side by side on a femur\n"
+        "  export [--check] SCENE.json        the scene as protocol frames on stdout\n"
+        "  export --mesh [--smooth] MESHFILE  one imported mesh as protocol frames\n"
         "\n"
         "options (also after COMMAND):\n"
         "  --socket PATH   daemon socket (default $BRDFD_SOCKET, else " BRDFC_DEFAULT_SOCKET ")\n"
@@ -470,6 +472,7 @@ static const struct {
         { "render", cmd_render }, { "upload", cmd_upload }, { "compare", cmd_compare },
         { "health", cmd_health }, { "stats", cmd_stats },   { "models", cmd_models },
         { "cancel", cmd_cancel }, { "batch", cmd_batch },   { "demo", cmd_demo },
+        { "export", cmd_export },
 };
 
 int main(int argc, char **argv)

@@ -41,6 +41,7 @@ int cmd_stats(struct opts *o, int argc, char **argv);
 int cmd_models(struct opts *o, int argc, char **argv);
 int cmd_cancel(struct opts *o, int argc, char **argv);
 int cmd_batch(struct opts *o, int argc, char **argv);
+int cmd_export(struct opts *o, int argc, char **argv);
 
 /* Parses the options every subcommand takes (--socket, --json, --timeout,
  * --no-progress, --help) mixed with its own; returns the getopt result for

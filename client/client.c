@@ -40,6 +40,9 @@ struct brdfc_conn {
         atomic_int cancel;
         struct brdfc_caps caps;
         struct brdfc_error err;
+        /* brdfc_export: fd is a file or pipe that only takes the frames (no
+         * replies to read, write(2) rather than send(2)). */
+        bool export_only;
 };
 
 const char *brdfc_version(void)
@@ -122,14 +125,16 @@ static int daemon_error(struct brdfc_conn *c, const Brdfd__V1__Error *e)
 static int send_all(struct brdfc_conn *c, const uint8_t *p, size_t len)
 {
         while (len > 0) {
-                ssize_t n = send(c->fd, p, len, MSG_NOSIGNAL);
+                ssize_t n = c->export_only ? write(c->fd, p, len) : send(c->fd, p, len, MSG_NOSIGNAL);
 
                 if (n < 0) {
                         if (errno == EINTR)
                                 continue;
                         if (errno == EAGAIN)
                                 return conn_error(c, -ETIMEDOUT, "sending to brdfd: timed out");
-                        return conn_error(c, -errno, "sending to brdfd: %s", strerror(errno));
+                        return conn_error(c, -errno, "%s: %s",
+                                          c->export_only ? "writing the export" : "sending to brdfd",
+                                          strerror(errno));
                 }
                 p += n;
                 len -= (size_t)n;
@@ -181,7 +186,7 @@ static int conn_send(struct brdfc_conn *c, const BrdfEnvelope *env)
                                   strerror(-r));
         r = send_all(c, buf, len);
         free(buf);
-        if (r == -EPIPE || r == -ECONNRESET)
+        if ((r == -EPIPE || r == -ECONNRESET) && !c->export_only)
                 r = pending_error(c, r);
         return r;
 }
@@ -590,6 +595,8 @@ static size_t chunk_elements(const struct brdfc_conn *c)
 /* An Error the daemon sent while we were still streaming chunks. */
 static int check_early_error(struct brdfc_conn *c, uint64_t id)
 {
+        if (c->export_only)
+                return 0;
         for (;;) {
                 BrdfEnvelope *env;
                 int r = conn_recv(c, 0, &env);
@@ -1271,4 +1278,65 @@ void brdfc_view_defaults(struct brdfc_view *v)
         v->spp = 16;
         v->max_depth = 4;
         v->seed = 1;
+}
+
+/* --- export ------------------------------------------------------------------ */
+
+/* The geometry's frames exactly as brdfc_upload sends them when the
+ * daemon has the scene nowhere (no early reply), then the render's. */
+static int export_frames(struct brdfc_conn *c, const struct brdfc_scene *scene,
+                         const struct brdfc_view *view)
+{
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT;
+        struct pb_view pv;
+        uint64_t id = c->next_id++;
+        char sid[65];
+        int r;
+
+        brdfc_scene_id(scene, sid);
+        r = send_begin(c, id, scene, sid);
+        for (uint32_t i = 0; r == 0 && i < scene->n_meshes; i++) {
+                const struct brdfc_mesh *m = &scene->meshes[i];
+
+                r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS, m->positions,
+                               3 * (size_t)m->n_vertices);
+                if (r == 0 && m->normals)
+                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_NORMALS, m->normals,
+                                       3 * (size_t)m->n_vertices);
+                if (r == 0)
+                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, m->indices,
+                                       3 * (size_t)m->n_triangles);
+        }
+        if (r == 0)
+                r = send_end(c, id);
+        if (r < 0 || !view)
+                return r;
+        r = pb_view_init(&pv, sid, view);
+        if (r < 0) {
+                pb_view_free(&pv);
+                return conn_error(c, r, "out of memory");
+        }
+        env.request_id = c->next_id++;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_RENDER;
+        env.render = &pv.rr;
+        r = conn_send(c, &env);
+        pb_view_free(&pv);
+        return r;
+}
+
+int brdfc_export(int fd, const struct brdfc_scene *scene, const struct brdfc_view *view,
+                 struct brdfc_error *err)
+{
+        struct brdfc_conn c = {
+                .fd = fd,
+                .max_frame = FRAME_MAX_DEFAULT,
+                .next_id = 1,
+                .timeout_ms = DEFAULT_TIMEOUT_MS,
+                .export_only = true,
+        };
+        int r = export_frames(&c, scene, view);
+
+        if (r < 0 && err)
+                *err = c.err;
+        return r;
 }

@@ -35,7 +35,7 @@ install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/README'
   install_dir : demo_install_dir, install_tag : 'runtime')
 
 brdfctl = executable('brdfctl',
-  files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'render_job.c', 'output.c'),
+  files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'render_job.c', 'output.c', 'cmd_export.c'),
   dependencies : [brdfctl_common_dep, thread_dep],
   c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"',
             '-DBRDFCTL_DEMO_SOURCE="' + meson.current_source_dir() / 'demo' + '"',

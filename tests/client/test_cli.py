@@ -119,6 +119,53 @@ def test_upload(ctl):
     check(rc == 0 and out.strip() == a.get("scene_id"), "upload text output %r" % out)
 
 
+def export_frames(data):
+    """Frame lengths of an export: 4-byte big-endian lengths that must
+    cover the output exactly (PROTOCOL.md framing)."""
+    lens, pos = [], 0
+    while pos < len(data):
+        if len(data) - pos < 4:
+            return None
+        (n,) = struct.unpack(">I", data[pos:pos + 4])
+        pos += 4 + n
+        lens.append(n)
+    return lens if pos == len(data) else None
+
+
+def test_export(ctl):
+    """brdfctl export: the frames render would send (Begin carrying the scene
+    id that upload prints, chunks, End, RenderRequest), framed exactly;
+    refusals with the scene file's exit code and nothing on stdout."""
+    def export(*args):
+        p = subprocess.run([ctl.exe, "export"] + list(args), capture_output=True, env=ctl.env())
+        return p.returncode, p.stdout, p.stderr.decode()
+
+    rc, out, err = export(FEMUR_SCENE)
+    lens = export_frames(out)
+    check(rc == 0 and lens is not None and len(lens) >= 5, "export: %d %r %s" % (rc, lens, err))
+    _, sid, _ = ctl.run("upload", FEMUR_SCENE)
+    check(sid.strip().encode() in out[:4 + lens[0]], "export: Begin without the scene id %s" % sid)
+    # 3897 vertices: at least the positions' and normals' floats (indices
+    # are varints, 1 to 5 bytes each, 7798 triangles).
+    check(len(out) > 4 * 3 * 3897 * 2 + 3 * 7798, "export: %d bytes, too few for the femur" % len(out))
+    rc, mesh_out, err = export("--mesh", "--smooth", FEMUR)
+    mlens = export_frames(mesh_out)
+    check(rc == 0 and mlens is not None and len(mlens) == len(lens) - 1,
+          "export --mesh: %d %r (scene: %r) %s" % (rc, mlens, lens, err))
+    bad = write(os.path.join(tmp, "export-bad.json"), '{"spheres": [{"radius": -1}]}')
+    rc, out, err = export(bad)
+    check(rc == 4 and out == b"" and "spheres[0].radius" in err, "export bad: %d %r %s" % (rc, out, err))
+    typo = write(os.path.join(tmp, "export-typo.json"),
+                 json.dumps({"spheres": [{"radius": 1}], "materials": [{"model": "blin"}]}))
+    rc, out, _ = export(typo)
+    check(rc == 0 and export_frames(out), "export without --check: %d" % rc)
+    rc, out, err = export("--check", typo)
+    check(rc == 4 and out == b"" and "materials[0].model" in err, "export --check: %d %s" % (rc, err))
+    for args in (["--json", FEMUR_SCENE], ["--smooth", FEMUR_SCENE], ["--check", "--mesh", FEMUR], []):
+        rc, out, err = export(*args)
+        check(rc == 2 and out == b"" and "brdfctl: export: " in err, "export %r: %d %r %s" % (args, rc, out, err))
+
+
 def test_render(ctl):
     exr = os.path.join(tmp, "r.exr")
     png = os.path.join(tmp, "r.png")
@@ -730,7 +777,7 @@ def main():
     daemon = Daemon(BRDFD, tmp)
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
-        for t in (test_conventions, test_unreachable, test_info, test_upload, test_render, test_compare,
+        for t in (test_conventions, test_unreachable, test_info, test_upload, test_export, test_render, test_compare,
                   test_bad_scenes, test_numeric_options, test_half_clamp, test_broken_meshes, test_lights, test_smooth_stl,
                   test_invisible_objects, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
             t0 = time.monotonic()

@@ -10,6 +10,8 @@ if brdfd_py_path != ''
     py_env.set('BRDFD_PY_BUILD', brdfd_py_path)
     py_env.set('BRDFD_EXE', brdfd_exe.full_path())
     py_env.set('BRDFCTL_EXE', brdfctl.full_path())
+    # Scene.load and Mesh.from_file run this brdfctl (brdfctl export).
+    py_env.set('BRDFCTL', brdfctl.full_path())
     py_env.set('BRDFD_SOURCE_ROOT', meson.project_source_root())
     test('python-client', brdfd_py,
       args : ['-m', 'pytest', '-q', '-p', 'no:cacheprovider', '-o', 'faulthandler_timeout=600',

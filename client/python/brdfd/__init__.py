@@ -7,8 +7,8 @@ docs/python.md.
 
 from .client import DEFAULT_SOCKET, Client
 from .errors import (BrdfdError, Busy, Cancelled, InternalError, InvalidArgument, LimitError,
-                     NotFound, PermissionDenied, ProtocolError, ShuttingDown, Timeout,
-                     Unavailable)
+                     NotFound, PermissionDenied, ProtocolError, SceneError, ShuttingDown,
+                     Timeout, Unavailable)
 from .result import (CompareResult, Health, Limits, Model, Progress, RenderReport, RenderResult,
                      ServerInfo, Stats, Upload)
 from .scene import Camera, Light, Material, Mesh, Scene, Sphere
@@ -16,7 +16,7 @@ from .scene import Camera, Light, Material, Mesh, Scene, Sphere
 __all__ = [
     "Client", "DEFAULT_SOCKET",
     "BrdfdError", "Busy", "Cancelled", "InternalError", "InvalidArgument", "LimitError",
-    "NotFound", "PermissionDenied", "ProtocolError", "ShuttingDown", "Timeout", "Unavailable",
+    "NotFound", "PermissionDenied", "ProtocolError", "SceneError", "ShuttingDown", "Timeout", "Unavailable",
     "CompareResult", "Health", "Limits", "Model", "Progress", "RenderReport", "RenderResult",
     "ServerInfo", "Stats", "Upload",
     "Camera", "Light", "Material", "Mesh", "Scene", "Sphere",

@@ -6,7 +6,7 @@ import os
 import socket as _socket
 import threading
 import time
-from typing import Any, Callable, List, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 
@@ -305,15 +305,65 @@ class Client:
         cached scene id with the lighting model of ``settings``. Returns the
         EXR and its report. Ctrl-C (KeyboardInterrupt) cancels the render on
         the daemon before it propagates."""
-        deadline0 = self._deadline(None)
-        self._connected(deadline0)
+        self._connected(self._deadline(None))
         req, scene_id = self._scene_request(scene, settings, None, None)
         deadline = time.monotonic() + self._budget_timeout(req, timeout)
+        image = _Image()
+        done = self._replies({"render": req}, deadline, progress, "render_done",
+                             ("image_header", "image_chunk"), image.add, "render")
+        report = from_msg(RenderReport, done.render_done.report)
+        return image.result(self, report, scene_id)
+
+    def compare(self, scene: Union[Scene, str], a: ShadingSpec = "exact:analytic",
+                b: ShadingSpec = "cs16:paper", *, settings: Optional[Scene] = None,
+                progress: Optional[ProgressCallback] = None,
+                timeout: Optional[float] = None) -> CompareResult:
+        """Renders the scene under shadings a and b ("evaluator:normalization")
+        in the daemon and returns the difference (RMSE, max, PSNR)."""
+        self._connected(self._deadline(None))
+        req, _ = self._scene_request(scene, settings, None, None)
+        deadline = time.monotonic() + self._budget_timeout(req, timeout, renders=2)
+        ea, na = _shading(a)
+        eb, nb = _shading(b)
+        cmp = pb.CompareRequest(render=req, a=pb.Shading(evaluator=ea, normalization=na),
+                                b=pb.Shading(evaluator=eb, normalization=nb))
+        cr = self._replies({"compare": cmp}, deadline, progress, "compare_reply", (),
+                           None, "compare").compare_reply
+        return CompareResult(usec_a=cr.usec_a, usec_b=cr.usec_b, rmse=cr.rmse,
+                             max_abs=cr.max_abs, psnr_db=cr.psnr_db,
+                             report_a=from_msg(RenderReport, cr.report_a),
+                             report_b=from_msg(RenderReport, cr.report_b))
+
+    def _replies(self, body: Dict[str, Any], deadline: float,
+                 progress: Optional[ProgressCallback], final: str, others: Tuple[str, ...],
+                 on_frame: Optional[Callable[[pb.Envelope], None]],
+                 what: str) -> pb.Envelope:
+        """Sends one streamed request (render, compare) and reads its
+        replies up to ``final``, which it returns: Progress goes to
+        ``progress``, the kinds in ``others`` to ``on_frame``, anything else
+        is a ProtocolError. The request is cancel()-able from another
+        thread meanwhile, and Ctrl-C cancels it on the daemon."""
         rid = self._rid()
         self._active = rid
         try:
-            self._send(pb.Envelope(request_id=rid, render=req), deadline)
-            return self._render_replies(rid, deadline, scene_id, progress)
+            self._send(pb.Envelope(request_id=rid, **body), deadline)
+            while True:
+                env = self._next_for(rid, deadline)
+                kind = env.WhichOneof("body")
+                if kind == final:
+                    return env
+                if kind == "progress":
+                    if progress is not None:
+                        progress(from_msg(Progress, env.progress))
+                elif kind in others and on_frame is not None:
+                    try:
+                        on_frame(env)
+                    except ProtocolError:
+                        self.close()  # the stream is out of step
+                        raise
+                else:
+                    self.close()
+                    raise ProtocolError("unexpected %s during a %s" % (kind, what))
         except KeyboardInterrupt:
             self._cancel(rid)
             raise
@@ -335,40 +385,6 @@ class Client:
             w.send(pb.Envelope(request_id=cid, cancel=pb.Cancel(target_request_id=rid)),
                    time.monotonic() + timeout)
         return True
-
-    def _render_replies(self, rid: int, deadline: float, scene_id: str,
-                        progress: Optional[ProgressCallback]) -> RenderResult:
-        data = bytearray()
-        header: Optional[pb.ImageHeader] = None
-        while True:
-            env = self._next_for(rid, deadline)
-            body = env.WhichOneof("body")
-            if body == "progress":
-                if progress is not None:
-                    progress(from_msg(Progress, env.progress))
-            elif body == "image_header":
-                header = env.image_header
-            elif body == "image_chunk":
-                if header is None or env.image_chunk.offset != len(data):
-                    self.close()
-                    raise ProtocolError("image chunk at offset %d out of order (have %d bytes)"
-                                        % (env.image_chunk.offset, len(data)))
-                data += env.image_chunk.data
-                if len(data) > header.total_bytes:
-                    self.close()
-                    raise ProtocolError("image longer than its header's total_bytes = %d"
-                                        % header.total_bytes)
-            elif body == "render_done":
-                report = from_msg(RenderReport, env.render_done.report)
-                if header is not None and len(data) != header.total_bytes:
-                    self.close()
-                    raise ProtocolError("image of %d bytes, header said %d"
-                                        % (len(data), header.total_bytes))
-                w, h = (header.width, header.height) if header is not None else (0, 0)
-                return RenderResult(bytes(data), report, w, h, scene_id)
-            else:
-                self.close()
-                raise ProtocolError("unexpected %s during a render" % body)
 
     def _cancel(self, rid: int) -> None:
         """Cancels request rid and waits (bounded) for its end, so the
@@ -397,44 +413,35 @@ class Client:
         except (BrdfdError, KeyboardInterrupt):
             self.close()
 
-    def compare(self, scene: Union[Scene, str], a: ShadingSpec = "exact:analytic",
-                b: ShadingSpec = "cs16:paper", *, settings: Optional[Scene] = None,
-                progress: Optional[ProgressCallback] = None,
-                timeout: Optional[float] = None) -> CompareResult:
-        """Renders the scene under shadings a and b ("evaluator:normalization")
-        in the daemon and returns the difference (RMSE, max, PSNR)."""
-        deadline0 = self._deadline(None)
-        self._connected(deadline0)
-        req, _ = self._scene_request(scene, settings, None, None)
-        deadline = time.monotonic() + self._budget_timeout(req, timeout, renders=2)
-        ea, na = _shading(a)
-        eb, nb = _shading(b)
-        rid = self._rid()
-        self._active = rid
-        try:
-            self._send(pb.Envelope(request_id=rid, compare=pb.CompareRequest(
-                render=req, a=pb.Shading(evaluator=ea, normalization=na),
-                b=pb.Shading(evaluator=eb, normalization=nb))), deadline)
-            while True:
-                env = self._next_for(rid, deadline)
-                body = env.WhichOneof("body")
-                if body == "progress":
-                    if progress is not None:
-                        progress(from_msg(Progress, env.progress))
-                elif body == "compare_reply":
-                    cr = env.compare_reply
-                    return CompareResult(usec_a=cr.usec_a, usec_b=cr.usec_b, rmse=cr.rmse,
-                                         max_abs=cr.max_abs, psnr_db=cr.psnr_db,
-                                         report_a=from_msg(RenderReport, cr.report_a),
-                                         report_b=from_msg(RenderReport, cr.report_b))
-                else:
-                    self.close()
-                    raise ProtocolError("unexpected %s during a compare" % body)
-        except KeyboardInterrupt:
-            self._cancel(rid)
-            raise
-        finally:
-            self._active = None
+
+class _Image:
+    """The EXR of one render as its ImageHeader and ImageChunks arrive."""
+
+    def __init__(self) -> None:
+        self.data = bytearray()
+        self.header: Optional[pb.ImageHeader] = None
+
+    def add(self, env: pb.Envelope) -> None:
+        if env.WhichOneof("body") == "image_header":
+            self.header = env.image_header
+            return
+        ch = env.image_chunk
+        if self.header is None or ch.offset != len(self.data):
+            raise ProtocolError("image chunk at offset %d out of order (have %d bytes)"
+                                % (ch.offset, len(self.data)))
+        self.data += ch.data
+        if len(self.data) > self.header.total_bytes:
+            raise ProtocolError("image longer than its header's total_bytes = %d"
+                                % self.header.total_bytes)
+
+    def result(self, client: "Client", report: RenderReport, scene_id: str) -> RenderResult:
+        h = self.header
+        if h is not None and len(self.data) != h.total_bytes:
+            client.close()
+            raise ProtocolError("image of %d bytes, header said %d"
+                                % (len(self.data), h.total_bytes))
+        w, ht = (h.width, h.height) if h is not None else (0, 0)
+        return RenderResult(bytes(self.data), report, w, ht, scene_id)
 
 
 __all__ = ["Client", "DEFAULT_SOCKET", "Cancelled"]

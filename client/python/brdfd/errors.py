@@ -47,6 +47,13 @@ class NotFound(BrdfdError, KeyError):
         return self.message
 
 
+class SceneError(BrdfdError, ValueError):
+    """A scene file or mesh file that brdfctl's loader refuses
+    (``Scene.load``, ``Mesh.from_file``): the message is brdfctl's,
+    naming the file and the line:column or JSON path ("scene.json:
+    materials[2].n: must be > 0, got -1"); ``code`` is None."""
+
+
 class Busy(BrdfdError):
     """ERROR_BUSY: a queue is full or too many connections; retry later."""
 

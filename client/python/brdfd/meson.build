@@ -1,12 +1,15 @@
 # The package in the build tree: the sources copied next to the generated
 # protobuf module, so PYTHONPATH=<build>/client/python imports it.
-brdfd_py_sources = ['__init__.py', '_wire.py', 'errors.py', 'scene.py', 'client.py',
-                    'result.py', 'py.typed']
+brdfd_py_sources = ['__init__.py', '_wire.py', '_export.py', 'errors.py', 'scene.py',
+                    'client.py', 'result.py', 'py.typed']
 brdfd_py_copies = []
 foreach s : brdfd_py_sources
   brdfd_py_copies += configure_file(input : s, output : s, copy : true)
 endforeach
 brdfd_py.install_sources(files(brdfd_py_sources), subdir : 'brdfd')
+brdfd_py_config = configure_file(input : '_config.py.in', output : '_config.py',
+  configuration : {'BRDFCTL_INSTALLED' : get_option('prefix') / get_option('bindir') / 'brdfctl'})
+brdfd_py.install_sources(brdfd_py_config, subdir : 'brdfd')
 
 brdfd_pb2 = custom_target('brdfd-pb2',
   input : meson.project_source_root() / 'proto/brdfd.proto',

@@ -9,14 +9,20 @@ the rest travels with every render.
 from __future__ import annotations
 
 import hashlib
+import os
 import struct
 from dataclasses import dataclass, field
-from typing import List, Optional, Sequence, Tuple, Union
+from typing import TYPE_CHECKING, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
 
+from . import _export
 from . import brdfd_pb2 as pb
+from .errors import ProtocolError
+
+if TYPE_CHECKING:
+    from .client import Client
 
 Vec = Tuple[float, float, float]
 ColorLike = Union[float, Tuple[float, float, float]]
@@ -32,6 +38,19 @@ def _rgb(c: ColorLike) -> pb.Color:
 def _vec(v: Sequence[float]) -> pb.Vec3:
     x, y, z = v
     return pb.Vec3(x=float(x), y=float(y), z=float(z))
+
+
+def _unvec(v: pb.Vec3) -> Vec:
+    return (v.x, v.y, v.z)
+
+
+def _unrgb(c: pb.Color) -> ColorLike:
+    return c.r if c.r == c.g == c.b else (c.r, c.g, c.b)
+
+
+# Scene.load and Mesh.from_file: brdfctl's importer has its own time limit
+# (30 s plus 1 s per MiB of mesh file); this bounds the whole export.
+_EXPORT_TIMEOUT_S = 600.0
 
 
 class Mesh:
@@ -71,6 +90,25 @@ class Mesh:
                                  % (v.shape, n.shape))
         if material < 0:
             raise ValueError("material: must be >= 0")
+        return cls(v, f, n, material)
+
+    @classmethod
+    def from_file(cls, path: Union[str, "os.PathLike[str]"], material: int = 0,
+                  smooth: bool = False, timeout: float = _EXPORT_TIMEOUT_S) -> "Mesh":
+        """Imports a mesh file (STL, OBJ, PLY, OFF, glTF 2.0) with brdfctl's
+        importer (``brdfctl export --mesh``), exactly as a scene file's
+        ``{"path": ...}`` entry without placement: all meshes of the file
+        merged, node transforms applied, normals scaled to unit length or
+        generated where missing; ``smooth`` as the scene format's
+        ``"smooth": true``. A file brdfctl refuses raises SceneError with
+        brdfctl's message."""
+        if material < 0:
+            raise ValueError("material: must be >= 0")
+        args = ["--mesh"] + (["--smooth"] if smooth else []) + ["--", os.fspath(path)]
+        _, meshes = _export.geometry(_export.run_export(args, timeout))
+        if len(meshes) != 1:
+            raise ProtocolError("brdfctl export --mesh: expected one mesh, got %d" % len(meshes))
+        v, n, f, _ = meshes[0]
         return cls(v, f, n, material)
 
     def header(self) -> pb.MeshHeader:
@@ -167,6 +205,53 @@ class Scene:
     pixel_format: str = "half"  # or "float"
     compression: str = ""       # "": zip
     time_budget_ms: int = 0     # 0: the daemon's maximum
+
+    @classmethod
+    def load(cls, path: Union[str, "os.PathLike[str]"], client: Optional["Client"] = None,
+             timeout: float = _EXPORT_TIMEOUT_S) -> "Scene":
+        """Loads a JSON scene file (docs/scene-format.md) with brdfctl's own
+        loader (``brdfctl export``): the same validation, defaults (framed
+        camera, default light), mesh import and error messages as
+        ``brdfctl render``. With ``client``, the scene is also checked
+        against that daemon's handshake (model and other names, limits),
+        as brdfctl does before an upload. A refused file raises SceneError
+        with brdfctl's message ("scene.json: materials[2].n: must be > 0,
+        got -1"). Output paths of the file are not used (``save()``)."""
+        args = (["--check"] if client is not None else []) + ["--", os.fspath(path)]
+        frames = _export.run_export(args, timeout,
+                                    client.socket_path if client is not None else None)
+        begin, meshes = _export.geometry(frames)
+        scene = cls.from_render_request(_export.render_request(frames))
+        scene.meshes = [Mesh(v, f, n, m) for v, n, f, m in meshes]
+        scene.spheres = [Sphere(_unvec(sp.center), sp.radius, sp.material) for sp in begin.spheres]
+        if scene.scene_id() != begin.expected_scene_id:
+            raise ProtocolError("brdfctl export: scene id %s, computed %s"
+                                % (begin.expected_scene_id, scene.scene_id()))
+        return scene
+
+    @classmethod
+    def from_render_request(cls, rr: pb.RenderRequest) -> "Scene":
+        """The lighting model of a RenderRequest (no geometry)."""
+        kinds = {v: k for k, v in Light._KINDS.items()}
+        lights = []
+        for li in rr.lights:
+            if li.kind not in kinds:
+                raise ProtocolError("light kind %d unknown to this client" % li.kind)
+            lights.append(Light(kinds[li.kind], _unvec(li.position), _unvec(li.direction),
+                                _unrgb(li.intensity), li.spot_inner_deg, li.spot_outer_deg,
+                                _unvec(li.rect_u), _unvec(li.rect_v), not li.no_shadows))
+        cam = rr.camera
+        return cls(
+            materials=[Material(m.model, m.n, _unrgb(m.kd), _unrgb(m.ks)) for m in rr.materials],
+            lights=lights,
+            camera=Camera(_unvec(cam.eye), _unvec(cam.look_at), _unvec(cam.up), cam.fov_deg,
+                          cam.width, cam.height),
+            ambient=_unrgb(rr.ambient), integrator=rr.integrator.name, spp=rr.integrator.spp,
+            max_depth=rr.integrator.max_depth, seed=rr.integrator.seed,
+            evaluator=rr.shading.evaluator, normalization=rr.shading.normalization,
+            layers=list(rr.output.layers),
+            pixel_format="float" if rr.output.format == pb.PIXEL_FLOAT else "half",
+            compression=rr.output.compression, time_budget_ms=rr.time_budget_ms)
 
     def scene_id(self) -> str:
         """Lowercase hex SHA-256 of the canonical geometry (PROTOCOL.md)."""
