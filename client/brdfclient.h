@@ -222,6 +222,11 @@ struct brdfc_stats {
         uint64_t renders_done;
         uint64_t last_render_usec, mean_render_usec;
         uint64_t upload_bytes, upload_budget_bytes; /* uploads in progress */
+        /* Peers refused at accept or revoked by a reload since start (0
+         * from a daemon before it counted them). At the end: it changes
+         * sizeof(struct brdfc_stats), so a binary built against the older
+         * header must be rebuilt. */
+        uint64_t peers_refused;
 };
 
 struct brdfc_upload_info {

@@ -526,6 +526,7 @@ int brdfc_stats(struct brdfc_conn *c, struct brdfc_stats *ret)
                 .renders_done = s->renders_done,
                 .last_render_usec = s->last_render_usec,
                 .mean_render_usec = s->mean_render_usec,
+                .peers_refused = s->peers_refused,
         };
         frame_envelope_free(rep);
         return 0;

@@ -107,6 +107,7 @@ int cmd_stats(struct opts *o, int argc, char **argv)
                 { "mean_render_usec", s.mean_render_usec },
                 { "upload_bytes", s.upload_bytes },
                 { "upload_budget_bytes", s.upload_budget_bytes },
+                { "peers_refused", s.peers_refused },
         };
         struct json_object *j = o->json ? json_object_new_object() : NULL;
 

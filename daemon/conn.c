@@ -556,7 +556,7 @@ int conn_send_error(struct conn *c, uint64_t request_id, int code, const char *f
         env.request_id = request_id;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_ERROR;
         env.error = &e;
-        stats_request_done(&c->srv->stats, false);
+        stats_request_done(&c->srv->stats, c->req_kind, false);
         log_debug("conn %llu: request %llu: error %d: %s", (unsigned long long)c->id,
                   (unsigned long long)request_id, code, msg);
         return conn_send(c, &env);
@@ -606,6 +606,7 @@ static bool conn_process(struct conn *c)
                 BrdfEnvelope *env;
 
                 if (r < 0) {
+                        c->req_kind = STATS_KIND_OTHER;
                         conn_send_error(c, 0, BRDFD__V1__ERROR_CODE__ERROR_FRAME_TOO_LARGE,
                                         "max_frame_bytes",
                                         "frame: length %u exceeds max_frame_bytes = %u; closing",
@@ -617,6 +618,7 @@ static bool conn_process(struct conn *c)
                 c->partial_since_usec = 0;
                 env = frame_decode(p, len);
                 if (!env) {
+                        c->req_kind = STATS_KIND_OTHER;
                         conn_send_error(c, 0, BRDFD__V1__ERROR_CODE__ERROR_MALFORMED, "frame",
                                         "frame: %u-byte payload is not a valid brdfd.v1.Envelope",
                                         len);
@@ -687,6 +689,7 @@ static void conn_expire(struct conn *c, const char *field, const char *what, uin
 {
         log_notice("conn %llu: %s for more than %s = %u ms; closing", (unsigned long long)c->id,
                    what, field, ms);
+        c->req_kind = STATS_KIND_OTHER;
         conn_send_error(c, 0, BRDFD__V1__ERROR_CODE__ERROR_TIMEOUT, field,
                         "%s: %s for more than %u ms; closing the connection", field, what, ms);
         c->close_after_flush = true;
@@ -710,6 +713,7 @@ static void upload_expire(struct conn *c)
         c->upload_aborted = true;
         c->aborted_upload_id = id;
         server_update_stats(c->srv);
+        c->req_kind = STATS_KIND_UPLOAD;
         conn_send_error(c, id, BRDFD__V1__ERROR_CODE__ERROR_TIMEOUT, "upload_timeout_ms",
                         "upload: UploadSceneEnd did not come within upload_timeout_ms = %u ms of UploadSceneBegin; upload aborted",
                         c->srv->cfg.upload_timeout_ms);
@@ -798,6 +802,7 @@ unsigned conns_revoke_disallowed(struct server *s)
                                 audit_request(c, AUDIT_UPLOAD, c->upload_id, NULL,
                                               BRDFD__V1__ERROR_CODE__ERROR_PERMISSION,
                                               loop_now_usec() - c->upload_started_usec);
+                                c->req_kind = STATS_KIND_UPLOAD;
                                 conn_send_error(c, c->upload_id, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION,
                                                 "allow_users", "upload: %s", why);
                                 upload_free(c->upload);
@@ -807,6 +812,7 @@ unsigned conns_revoke_disallowed(struct server *s)
                                                 "allow_users", why);
                         log_notice("conn %llu: pid %d uid %u no longer in allow_users/allow_groups: %u requests ended, closing",
                                    (unsigned long long)c->id, (int)c->pid, (unsigned)c->uid, ended);
+                        c->req_kind = STATS_KIND_OTHER;
                         conn_send_error(c, 0, BRDFD__V1__ERROR_CODE__ERROR_PERMISSION, "allow_users",
                                         "%s", why);
                         c->close_after_flush = true;

@@ -47,7 +47,7 @@ static void reply(struct conn *c, uint64_t id, BrdfEnvelope *env)
 {
         env->request_id = id;
         conn_send(c, env);
-        stats_request_done(&c->srv->stats, true);
+        stats_request_done(&c->srv->stats, c->req_kind, true);
 }
 
 /* Capability lists: names from the render core, NULL-terminated. */
@@ -504,10 +504,39 @@ static void submit_render(struct conn *c, uint64_t id, enum job_kind kind,
         }
 }
 
+/* The metrics' request kind of an envelope body. */
+static enum stats_kind kind_of_body(int bc)
+{
+        switch (bc) {
+        case BRDFD__V1__ENVELOPE__BODY_HELLO:
+                return STATS_KIND_HELLO;
+        case BRDFD__V1__ENVELOPE__BODY_UPLOAD_BEGIN:
+        case BRDFD__V1__ENVELOPE__BODY_UPLOAD_CHUNK:
+        case BRDFD__V1__ENVELOPE__BODY_UPLOAD_END:
+                return STATS_KIND_UPLOAD;
+        case BRDFD__V1__ENVELOPE__BODY_RENDER:
+                return STATS_KIND_RENDER;
+        case BRDFD__V1__ENVELOPE__BODY_COMPARE:
+                return STATS_KIND_COMPARE;
+        case BRDFD__V1__ENVELOPE__BODY_CANCEL:
+                return STATS_KIND_CANCEL;
+        case BRDFD__V1__ENVELOPE__BODY_STATS:
+                return STATS_KIND_STATS;
+        case BRDFD__V1__ENVELOPE__BODY_HEALTH:
+                return STATS_KIND_HEALTH;
+        case BRDFD__V1__ENVELOPE__BODY_DROP_SCENE:
+                return STATS_KIND_DROP;
+        default:
+                return STATS_KIND_OTHER;
+        }
+}
+
 void handle_envelope(struct conn *c, BrdfEnvelope *env)
 {
         uint64_t id = env->request_id;
         int bc = env->body_case;
+
+        c->req_kind = kind_of_body(bc);
 
         /* The handshake comes first: before Hello, anything else (an empty
          * envelope or an unknown body too) is a handshake error. */

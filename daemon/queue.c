@@ -39,6 +39,24 @@ struct job *job_new(struct server *s, struct conn *c, enum job_kind kind, uint64
         return j;
 }
 
+/* The metrics' request kind of a job's answer. */
+static enum stats_kind job_stats_kind(const struct job *j)
+{
+        switch (j->kind) {
+        case JOB_BUILD:
+                return STATS_KIND_UPLOAD;
+        case JOB_RENDER:
+                return STATS_KIND_RENDER;
+        case JOB_COMPARE:
+                return STATS_KIND_COMPARE;
+        }
+        return STATS_KIND_OTHER;
+}
+
+/* conn_send_error for job j's request, counted under the job's kind. */
+#define job_send_error(c, j, ...) \
+        ((c)->req_kind = job_stats_kind(j), conn_send_error((c), (j)->request_id, __VA_ARGS__))
+
 static void job_unlink_conn(struct job *j)
 {
         struct conn *c = j->conn;
@@ -182,12 +200,12 @@ int queue_push(struct server *s, struct job *j)
         unsigned mine = conn_in_flight(c, j);
 
         if (s->queued_total >= s->cfg.max_queue)
-                return conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
+                return job_send_error(c, j, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
                                        "max_queue", "queue: %u requests queued, max_queue = %u",
                                        s->queued_total, s->cfg.max_queue),
                        -EBUSY;
         if (mine >= s->cfg.max_queue_per_client)
-                return conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
+                return job_send_error(c, j, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
                                        "max_queue_per_client",
                                        "queue: this connection has %u requests queued or running, max_queue_per_client = %u",
                                        mine, s->cfg.max_queue_per_client),
@@ -293,7 +311,7 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
         uint64_t bytes = scene_memory_bytes(j->res.scene);
 
         if (bytes > s->cache.budget) {
-                conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_LIMIT, "cache_budget_mb",
+                job_send_error(c, j, BRDFD__V1__ERROR_CODE__ERROR_LIMIT, "cache_budget_mb",
                                 "upload_end: scene needs %llu bytes, more than cache_budget_mb = %llu",
                                 (unsigned long long)bytes, (unsigned long long)s->cfg.cache_budget_mb);
                 audit_job(j, BRDFD__V1__ERROR_CODE__ERROR_LIMIT);
@@ -303,7 +321,7 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
         conn_cache_client(c, &who);
         seen = cache_lookup(&s->cache, j->upload->id, &who) != NULL;
         if (cache_insert(&s->cache, j->upload->id, j->res.scene, &who, &e, &existed) < 0) {
-                conn_send_error(c, j->request_id, BRDFD__V1__ERROR_CODE__ERROR_INTERNAL, "",
+                job_send_error(c, j, BRDFD__V1__ERROR_CODE__ERROR_INTERNAL, "",
                                 "upload_end: out of memory");
                 audit_job(j, BRDFD__V1__ERROR_CODE__ERROR_INTERNAL);
                 return;
@@ -320,7 +338,7 @@ static void finish_build(struct server *s, struct conn *c, struct job *j)
         env.body_case = BRDFD__V1__ENVELOPE__BODY_UPLOAD_REPLY;
         env.upload_reply = &rep;
         conn_send(c, &env);
-        stats_request_done(&s->stats, true);
+        stats_request_done(&s->stats, job_stats_kind(j), true);
         audit_job(j, 0);
         log_info("scene %s: %llu triangles, %llu bytes, built in %llu us%s", e->hex,
                  (unsigned long long)e->triangles, (unsigned long long)e->bytes,
@@ -349,7 +367,7 @@ static void finish_compare(struct server *s, struct conn *c, struct job *j)
         env.body_case = BRDFD__V1__ENVELOPE__BODY_COMPARE_REPLY;
         env.compare_reply = &rep;
         conn_send(c, &env);
-        stats_request_done(&s->stats, true);
+        stats_request_done(&s->stats, job_stats_kind(j), true);
         audit_job(j, 0);
         stats_render_done(&s->stats, j->res.usec_a + j->res.usec_b);
 }
@@ -370,7 +388,7 @@ static void send_render_done(struct conn *c, struct job *j)
         env.body_case = BRDFD__V1__ENVELOPE__BODY_RENDER_DONE;
         env.render_done = &done;
         conn_send(c, &env);
-        stats_request_done(&c->srv->stats, true);
+        stats_request_done(&c->srv->stats, job_stats_kind(j), true);
         audit_job(j, 0);
 }
 
@@ -467,7 +485,7 @@ static void job_done(struct server *s, struct job *j)
                 snprintf(j->res.err.msg, sizeof(j->res.err.msg), "render cancelled");
         }
         if (j->res.ret < 0) {
-                conn_send_error(c, j->request_id, j->res.code, j->res.field, "%s", j->res.err.msg);
+                job_send_error(c, j, j->res.code, j->res.field, "%s", j->res.err.msg);
                 audit_job(j, j->res.code);
         } else if (j->kind == JOB_BUILD) {
                 finish_build(s, c, j);
@@ -546,7 +564,7 @@ void job_cancel(struct job *j, int code)
                 if (c->send_tail == j)
                         c->send_tail = prev;
         }
-        conn_send_error(c, j->request_id, code, "request_id", "%s",
+        job_send_error(c, j, code, "request_id", "%s",
                         code == BRDFD__V1__ERROR_CODE__ERROR_SHUTTING_DOWN
                                 ? "cancelled: the daemon is shutting down"
                                 : "cancelled");
@@ -591,7 +609,7 @@ unsigned conn_fail_jobs(struct conn *c, int code, const char *field, const char 
         unsigned n = 0;
 
         for (struct job *j = c->jobs; j; j = j->conn_next, n++)
-                conn_send_error(c, j->request_id, code, field, "%s", msg);
+                job_send_error(c, j, code, field, "%s", msg);
         drop_jobs(c, code);
         server_update_stats(c->srv);
         return n;

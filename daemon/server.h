@@ -101,6 +101,10 @@ struct conn {
         size_t out_len, out_off, out_cap;
         unsigned loop_mask;
         bool hello_done;
+        /* The kind of request the next answer ends (stats_request_done):
+         * set by handle_envelope for the request in hand and by the queue
+         * for a job's answer; the event loop is one thread. */
+        enum stats_kind req_kind;
         bool close_after_flush;
         uint64_t closing_since_usec;  /* close_after_flush seen by the tick */
         bool write_failed;            /* a send failed: close at the next flush */

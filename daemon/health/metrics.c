@@ -62,9 +62,14 @@ int metrics_format(const struct brdfd_stats_snapshot *s, const struct metrics_in
         put(&o, "brdfd_status %d\n", (int)s->status);
         metric(&o, "brdfd_uptime_seconds", "gauge", "seconds since the daemon started");
         put(&o, "brdfd_uptime_seconds %llu\n", (unsigned long long)s->uptime_sec);
-        metric(&o, "brdfd_requests_total", "counter", "requests answered, by result");
-        put(&o, "brdfd_requests_total{result=\"ok\"} %llu\n", (unsigned long long)s->requests_served);
-        put(&o, "brdfd_requests_total{result=\"error\"} %llu\n", (unsigned long long)s->requests_failed);
+        metric(&o, "brdfd_requests_total", "counter",
+               "requests answered, by kind and result (summed over kinds: Stats requests_served, requests_failed)");
+        for (int k = 0; k < STATS_KINDS; k++) {
+                put(&o, "brdfd_requests_total{kind=\"%s\",result=\"ok\"} %llu\n", stats_kind_names[k],
+                    (unsigned long long)s->requests_by_kind[k][0]);
+                put(&o, "brdfd_requests_total{kind=\"%s\",result=\"error\"} %llu\n", stats_kind_names[k],
+                    (unsigned long long)s->requests_by_kind[k][1]);
+        }
         metric(&o, "brdfd_queue_depth", "gauge", "render jobs waiting");
         put(&o, "brdfd_queue_depth %u\n", s->queue_depth);
         metric(&o, "brdfd_active_renders", "gauge", "render jobs running");

@@ -6,6 +6,12 @@ const double stats_render_bucket_s[STATS_RENDER_BUCKETS] = {
         0.01, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60,
 };
 
+const char *const stats_kind_names[STATS_KINDS] = {
+        [STATS_KIND_HELLO] = "hello",   [STATS_KIND_UPLOAD] = "upload", [STATS_KIND_RENDER] = "render",
+        [STATS_KIND_COMPARE] = "compare", [STATS_KIND_CANCEL] = "cancel", [STATS_KIND_DROP] = "drop",
+        [STATS_KIND_STATS] = "stats",   [STATS_KIND_HEALTH] = "health", [STATS_KIND_OTHER] = "other",
+};
+
 uint64_t stats_now_usec(void)
 {
         struct timespec ts;
@@ -20,6 +26,10 @@ void stats_init(struct brdfd_stats *s)
         atomic_init(&s->start_usec, stats_now_usec());
         atomic_init(&s->requests_served, 0);
         atomic_init(&s->requests_failed, 0);
+        for (int k = 0; k < STATS_KINDS; k++) {
+                atomic_init(&s->requests_by_kind[k][0], 0);
+                atomic_init(&s->requests_by_kind[k][1], 0);
+        }
         atomic_init(&s->queue_depth, 0);
         atomic_init(&s->active_renders, 0);
         atomic_init(&s->clients, 0);
@@ -40,10 +50,13 @@ void stats_set_status(struct brdfd_stats *s, enum brdfd_status st)
         atomic_store_explicit(&s->status, (int)st, memory_order_relaxed);
 }
 
-void stats_request_done(struct brdfd_stats *s, bool ok)
+void stats_request_done(struct brdfd_stats *s, enum stats_kind kind, bool ok)
 {
+        if ((unsigned)kind >= STATS_KINDS)
+                kind = STATS_KIND_OTHER;
         atomic_fetch_add_explicit(ok ? &s->requests_served : &s->requests_failed, 1,
                                   memory_order_relaxed);
+        atomic_fetch_add_explicit(&s->requests_by_kind[kind][ok ? 0 : 1], 1, memory_order_relaxed);
 }
 
 void stats_render_done(struct brdfd_stats *s, uint64_t usec)
@@ -101,6 +114,10 @@ void stats_snapshot(const struct brdfd_stats *s, struct brdfd_stats_snapshot *re
         ret->uptime_sec = (now - atomic_load_explicit(&m->start_usec, memory_order_relaxed)) / 1000000u;
         ret->requests_served = atomic_load_explicit(&m->requests_served, memory_order_relaxed);
         ret->requests_failed = atomic_load_explicit(&m->requests_failed, memory_order_relaxed);
+        for (int k = 0; k < STATS_KINDS; k++)
+                for (int r = 0; r < 2; r++)
+                        ret->requests_by_kind[k][r] =
+                                atomic_load_explicit(&m->requests_by_kind[k][r], memory_order_relaxed);
         ret->queue_depth = (uint32_t)atomic_load_explicit(&m->queue_depth, memory_order_relaxed);
         ret->active_renders = (uint32_t)atomic_load_explicit(&m->active_renders, memory_order_relaxed);
         ret->clients = (uint32_t)atomic_load_explicit(&m->clients, memory_order_relaxed);

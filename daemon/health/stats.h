@@ -24,11 +24,31 @@ enum brdfd_status {
 #define STATS_RENDER_BUCKETS 11
 extern const double stats_render_bucket_s[STATS_RENDER_BUCKETS];
 
+/* What a request was, for brdfd_requests_total{kind, result} (metrics.c):
+ * the request an answer (reply or Error) ends. Upload is the whole upload
+ * (Begin, chunks, End); "other" an envelope with no request body (before
+ * Hello, an unknown type, a reply type sent to the daemon). */
+enum stats_kind {
+        STATS_KIND_OTHER, /* 0: what a zeroed connection answers */
+        STATS_KIND_HELLO,
+        STATS_KIND_UPLOAD,
+        STATS_KIND_RENDER,
+        STATS_KIND_COMPARE,
+        STATS_KIND_CANCEL,
+        STATS_KIND_DROP,
+        STATS_KIND_STATS,
+        STATS_KIND_HEALTH,
+        STATS_KINDS
+};
+extern const char *const stats_kind_names[STATS_KINDS];
+
 struct brdfd_stats {
         atomic_int status;              /* enum brdfd_status */
         atomic_uint_fast64_t start_usec; /* CLOCK_MONOTONIC at start */
         atomic_uint_fast64_t requests_served;
         atomic_uint_fast64_t requests_failed;
+        /* the same by kind: [kind][0] answered, [kind][1] failed */
+        atomic_uint_fast64_t requests_by_kind[STATS_KINDS][2];
         atomic_uint_fast32_t queue_depth;
         atomic_uint_fast32_t active_renders;
         atomic_uint_fast32_t clients;
@@ -53,6 +73,7 @@ struct brdfd_stats_snapshot {
         enum brdfd_status status;
         uint64_t uptime_sec;
         uint64_t requests_served, requests_failed;
+        uint64_t requests_by_kind[STATS_KINDS][2]; /* [kind][0 ok, 1 error] */
         uint32_t queue_depth, active_renders, clients;
         uint64_t cache_bytes;
         uint32_t cache_scenes;
@@ -68,7 +89,7 @@ struct brdfd_stats_snapshot {
 uint64_t stats_now_usec(void); /* CLOCK_MONOTONIC */
 void stats_init(struct brdfd_stats *s);
 void stats_set_status(struct brdfd_stats *s, enum brdfd_status st);
-void stats_request_done(struct brdfd_stats *s, bool ok);
+void stats_request_done(struct brdfd_stats *s, enum stats_kind kind, bool ok);
 void stats_render_done(struct brdfd_stats *s, uint64_t usec);
 void stats_set_queue(struct brdfd_stats *s, uint32_t queue_depth, uint32_t active_renders);
 void stats_set_clients(struct brdfd_stats *s, uint32_t clients);

@@ -166,6 +166,46 @@ def test_export(ctl):
         check(rc == 2 and out == b"" and "brdfctl: export: " in err, "export %r: %d %r %s" % (args, rc, out, err))
 
 
+def test_stats_peers_refused():
+    """brdfctl stats prints peers_refused (text and --json): a daemon with
+    max_clients = 1 refuses every connection while one is held, and counts
+    each refusal."""
+    import socket as socketmod
+    d = Daemon(BRDFD, temp_dir(), extra=["max_clients=1"])
+    try:
+        c = Ctl(BRDFCTL, d.sock)
+        rc, doc, _ = c.json("stats")
+        check(rc == 0 and doc.get("peers_refused") == 0, "stats peers_refused at start: %d %r" % (rc, doc))
+        hold = socketmod.socket(socketmod.AF_UNIX, socketmod.SOCK_STREAM)
+        hold.connect(d.sock)
+        refused = 0
+        for _ in range(2):
+            rc, _, err = c.run("stats")
+            # ERROR_BUSY: exit 1, the limit named.
+            check(rc == 1 and "max_clients" in err, "stats while the only slot is held: %d %s" % (rc, err))
+            refused += rc != 0
+        hold.close()
+        # The daemon sees the close in its own time: a refusal meanwhile
+        # counts too.
+        tries = []
+
+        def stats_ok():
+            r, dd, _ = c.json("stats")
+            tries.append(r)
+            return r == 0 and dd
+
+        ok = wait_for(stats_ok, 60, 0.2)
+        refused += sum(1 for r in tries if r != 0)
+        rc, doc, _ = c.json("stats")
+        check(ok and rc == 0 and doc.get("peers_refused") == refused,
+              "stats --json peers_refused %r, want %d" % (doc.get("peers_refused"), refused))
+        rc, out, _ = c.run("stats")
+        line = [ln.split() for ln in out.splitlines() if ln.startswith("peers_refused")]
+        check(rc == 0 and line == [["peers_refused", str(refused)]], "stats text: %r" % out)
+    finally:
+        d.stop()
+
+
 def test_render(ctl):
     exr = os.path.join(tmp, "r.exr")
     png = os.path.join(tmp, "r.png")
@@ -784,6 +824,7 @@ def main():
             t(ctl)
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)
         test_degraded()
+        test_stats_peers_refused()
         test_daemon_dies(ctl, daemon)
     finally:
         daemon.stop()

@@ -162,8 +162,23 @@ def main():
             lo, hi = s1.get(key, -1) * scale, s2.get(key, -1) * scale
             check(lo <= v.get(metric, -2) <= hi, f'{metric} = {v.get(metric)} within Stats {key} [{lo}, {hi}]')
 
-        between('brdfd_requests_total{result="ok"}', 'requests_served')
-        between('brdfd_requests_total{result="error"}', 'requests_failed')
+        kinds = ('hello', 'upload', 'render', 'compare', 'cancel', 'drop', 'stats', 'health', 'other')
+        for result, key in (('ok', 'requests_served'), ('error', 'requests_failed')):
+            series = [f'brdfd_requests_total{{kind="{k}",result="{result}"}}' for k in kinds]
+            check(all(s in v for s in series), f'every kind exported for {result}: {sorted(v)}')
+            v[f'sum {result}'] = sum(v.get(s, 0) for s in series)
+            between(f'sum {result}', key)
+        check(len([k for k in v if k.startswith('brdfd_requests_total')]) == 2 * len(kinds),
+              'no other requests_total series')
+        # What happened before the scrape, counted by this test: brdfctl
+        # render (Hello, an upload, a Health probe behind its Begin, the
+        # render) and brdfctl stats (Hello, Stats); nothing failed.
+        want = {'hello': 2, 'upload': 1, 'render': 1, 'health': 1, 'stats': 1}
+        for k in kinds:
+            got = v.get(f'brdfd_requests_total{{kind="{k}",result="ok"}}')
+            check(got == want.get(k, 0), f'requests_total kind={k} ok = {got}, want {want.get(k, 0)}')
+            got = v.get(f'brdfd_requests_total{{kind="{k}",result="error"}}')
+            check(got == 0, f'requests_total kind={k} error = {got}, want 0')
         between('brdfd_uptime_seconds', 'uptime_sec')
         for m, k in (('brdfd_cache_bytes', 'cache_bytes'), ('brdfd_cache_scenes', 'cache_scenes'),
                      ('brdfd_queue_depth', 'queue_depth'), ('brdfd_active_renders', 'active_renders'),

@@ -88,6 +88,13 @@ def main():
         res = q.get('data', {}).get('result') if q else []
         if not res or 'version' not in res[0].get('metric', {}):
             failures.append(f'brdfd_build_info through Prometheus: {res}')
+        # Requests by kind, as a dashboard asks for them: the render is one.
+        q = get_json(api + '/query?' + urllib.parse.urlencode(
+            {'query': 'sum by (kind) (brdfd_requests_total{result="ok"})'}))
+        res = q.get('data', {}).get('result') if q else []
+        by_kind = {r['metric'].get('kind'): float(r['value'][1]) for r in res or []}
+        if by_kind.get('render') != 1 or by_kind.get('upload') != 1 or len(by_kind) != 9:
+            failures.append(f'requests by kind through Prometheus: {by_kind}')
     finally:
         prom.terminate()
         prom.wait(60)

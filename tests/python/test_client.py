@@ -71,6 +71,7 @@ def test_health_stats_models(daemon):
         s0 = c.stats()
         assert isinstance(s0, brdfd.Stats)
         assert s0.clients >= 1
+        assert s0.peers_refused == 0  # nobody refused by this daemon (allow-lists unset)
         s1 = c.stats()
         assert s1.requests_served > s0.requests_served  # the Stats in between
         names = [m.name for m in c.models()]

@@ -94,6 +94,7 @@ class Stats:
     cache_evictions: int
     upload_bytes: int
     upload_budget_bytes: int
+    peers_refused: int  # refused at accept or revoked by a reload (operations.md "Audit trail")
 
 
 @dataclass(frozen=True)
