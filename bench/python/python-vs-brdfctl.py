@@ -1,0 +1,148 @@
+#!/usr/bin/env python3
+"""The Python client against brdfctl on the demo scene, side by side in one
+run (issue #18: at most 1.1x brdfctl's wall time, decoding included).
+
+Starts a private brdfd, renders the demo once with each client (so both
+find the geometry cached, as a repeated render does), then alternates:
+
+  brdfctl   `brdfctl render femur-six-models.json --out X.exr`, wall time of
+            the process (scene file, mesh import, upload probe, render, write)
+  python    in one interpreter: Scene.load(demo) + Client(...).render(scene)
+            + result.layers (OpenImageIO decode), a new connection each time
+  python-cold  the same in a new `python3` process (interpreter start and
+            `import brdfd`, numpy, OpenImageIO included)
+
+and prints the medians, the ratios to brdfctl and the daemon's own render
++ encode time. Usage (from the repository root, after meson compile):
+
+  bench/python/python-vs-brdfctl.py [--build build] [--runs 9] [--width W --height H]
+"""
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def start_daemon(brdfd, tmp):
+    sock = os.path.join(tmp, "brdfd.sock")
+    conf = os.path.join(tmp, "brdfd.conf")
+    with open(conf, "w") as f:
+        f.write("# bench/python: defaults\n")
+    log = open(os.path.join(tmp, "brdfd.log"), "ab")
+    proc = subprocess.Popen([brdfd, "--config", conf, "--socket", sock, "--log-level", "warning"],
+                            stdout=log, stderr=log)
+    for _ in range(600):
+        if os.path.exists(sock) or proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    if proc.poll() is not None or not os.path.exists(sock):
+        sys.exit("brdfd did not start (see %s/brdfd.log)" % tmp)
+    return proc, sock
+
+
+COLD = r"""
+import sys, time
+t0 = time.perf_counter()
+import brdfd
+scene = brdfd.Scene.load(sys.argv[1])
+with brdfd.Client(sys.argv[2]) as c:
+    r = c.render(scene)
+    r.layers
+"""
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--build", default=os.path.join(ROOT, "build"))
+    ap.add_argument("--runs", type=int, default=9)
+    ap.add_argument("--width", type=int, default=0, help="override the demo's camera width")
+    ap.add_argument("--height", type=int, default=0)
+    a = ap.parse_args()
+    brdfd_exe = os.path.join(a.build, "daemon", "brdfd")
+    brdfctl = os.path.join(a.build, "client", "brdfctl")
+    pypath = os.path.join(a.build, "client", "python")
+    os.environ["BRDFCTL"] = brdfctl
+    os.environ["PYTHONPATH"] = pypath + os.pathsep + os.environ.get("PYTHONPATH", "")
+    sys.path.insert(0, pypath)
+    import brdfd  # noqa: E402
+
+    tmp = tempfile.mkdtemp(prefix="brdfd-bench-py-")
+    demo = os.path.join(ROOT, "client", "demo")
+    shutil.copy(os.path.join(demo, "femur.off"), tmp)
+    with open(os.path.join(demo, "femur-six-models.json")) as f:
+        doc = json.load(f)
+    doc.pop("$schema", None)
+    if a.width:
+        doc.setdefault("camera", {})["width"] = a.width
+    if a.height:
+        doc.setdefault("camera", {})["height"] = a.height
+    scene_path = os.path.join(tmp, "demo.json")
+    with open(scene_path, "w") as f:
+        json.dump(doc, f)
+    out = os.path.join(tmp, "out.exr")
+    proc, sock = start_daemon(brdfd_exe, tmp)
+    try:
+        def run_ctl():
+            t = time.perf_counter()
+            p = subprocess.run([brdfctl, "--socket", sock, "render", scene_path, "--out", out],
+                               capture_output=True, text=True)
+            dt = time.perf_counter() - t
+            if p.returncode != 0:
+                sys.exit("brdfctl failed: " + p.stderr)
+            return dt
+
+        reports = []
+
+        def run_py():
+            t = time.perf_counter()
+            scene = brdfd.Scene.load(scene_path)
+            with brdfd.Client(sock) as c:
+                r = c.render(scene)
+                r.layers
+            dt = time.perf_counter() - t
+            reports.append(r.report)
+            return dt
+
+        def run_cold():
+            t = time.perf_counter()
+            p = subprocess.run([sys.executable, "-c", COLD, scene_path, sock],
+                               capture_output=True, text=True)
+            dt = time.perf_counter() - t
+            if p.returncode != 0:
+                sys.exit("python failed: " + p.stderr)
+            return dt
+
+        run_ctl()
+        run_py()  # both find the geometry cached from here on
+        times = {"brdfctl": [], "python": [], "python-cold": []}
+        for _ in range(a.runs):
+            times["brdfctl"].append(run_ctl())
+            times["python"].append(run_py())
+            times["python-cold"].append(run_cold())
+        med = {k: statistics.median(v) for k, v in times.items()}
+        daemon = statistics.median((r.render_usec + r.encode_usec) / 1e6 for r in reports[1:])
+        cam = brdfd.Scene.load(scene_path).camera
+        print("demo scene %dx%d, %d runs alternated, medians (min..max):"
+              % (cam.width, cam.height, a.runs))
+        for k, v in times.items():
+            print("  %-12s %8.1f ms  (%.1f..%.1f)  %.2fx brdfctl"
+                  % (k, 1e3 * med[k], 1e3 * min(v), 1e3 * max(v), med[k] / med["brdfctl"]))
+        print("  daemon render+encode %.1f ms" % (1e3 * daemon))
+        print("python / brdfctl = %.2f (target <= 1.10)" % (med["python"] / med["brdfctl"]))
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(60)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
