@@ -42,6 +42,10 @@ vg="$vg --fair-sched=yes"
 # Shell-script tests (tests/faults/faults.sh) are not run under the wrapper:
 # memcheck would report bash's own leaks. They put FAULTS_WRAPPER in front
 # of every brdfd and brdfctl they start instead.
+# The C integration tests' own waits (replies, READY=1, the daemon's exit)
+# scale by the same factor (tests/integration/tclient.c): a loaded machine
+# failed integration_render and integration_conn on those waits alone.
+export BRDFD_TEST_TIME_SCALE=${BRDFD_TEST_TIME_SCALE:-4}
 start=$(date +%s)
 status=0
 mapfile -t all < <(meson test -C "$build" --list --suite integration 2>/dev/null |

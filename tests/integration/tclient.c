@@ -22,6 +22,27 @@ static const char *brdfd_path = "brdfd";
 /* Replies can take long under ASan on a loaded 2-core machine. */
 #define RECV_TIMEOUT_S 120
 
+/* Every wait of these helpers is multiplied by BRDFD_TEST_TIME_SCALE
+ * (1..50, default 1): scripts/valgrind.sh sets it, since memcheck runs the
+ * daemon 20-50x slower and a CI machine may be loaded besides. A wait
+ * returns as soon as its event comes; only failures take longer. */
+unsigned tc_time_scale(void)
+{
+        const char *s = getenv("BRDFD_TEST_TIME_SCALE");
+        char *end;
+        unsigned long v;
+
+        if (!s || !*s)
+                return 1;
+        v = strtoul(s, &end, 10);
+        return *end == '\0' && v >= 1 && v <= 50 ? (unsigned)v : 1;
+}
+
+static uint64_t scaled_usec(int timeout_ms)
+{
+        return (uint64_t)(timeout_ms > 0 ? timeout_ms : 0) * 1000u * tc_time_scale();
+}
+
 void tc_init(int argc, char **argv)
 {
         if (argc > 1)
@@ -147,7 +168,7 @@ static void notify_log_stop(struct notify_log *nl)
 
 int daemon_wait_notify(struct daemon_proc *d, const char *what, int timeout_ms)
 {
-        uint64_t end = tc_now_usec() + (uint64_t)timeout_ms * 1000u;
+        uint64_t end = tc_now_usec() + scaled_usec(timeout_ms);
         struct notify_log *nl = d->nlog;
 
         for (;;) {
@@ -233,7 +254,7 @@ int daemon_start(struct daemon_proc *d, const char *conf_text, const char *const
 
 int daemon_stop(struct daemon_proc *d, int sig, int timeout_ms)
 {
-        uint64_t end = tc_now_usec() + (uint64_t)timeout_ms * 1000u;
+        uint64_t end = tc_now_usec() + scaled_usec(timeout_ms);
         int status;
 
         if (d->pid <= 0)
@@ -294,7 +315,7 @@ void daemon_cleanup(struct daemon_proc *d)
 int tc_connect(const char *path)
 {
         struct sockaddr_un sa = { .sun_family = AF_UNIX };
-        struct timeval tv = { .tv_sec = RECV_TIMEOUT_S };
+        struct timeval tv = { .tv_sec = (time_t)RECV_TIMEOUT_S * tc_time_scale() };
         int fd = socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
 
         snprintf(sa.sun_path, sizeof(sa.sun_path), "%.100s", path);
@@ -478,7 +499,7 @@ bool tc_hello(int fd)
 
 bool tc_wait_closed(int fd, int timeout_ms)
 {
-        uint64_t end = tc_now_usec() + (uint64_t)timeout_ms * 1000u;
+        uint64_t end = tc_now_usec() + scaled_usec(timeout_ms);
         char buf[4096];
 
         while (tc_now_usec() < end) {

@@ -123,5 +123,7 @@ uint8_t *tc_collect_image_report(int fd, uint64_t id, size_t *ret_len, unsigned 
                                  Brdfd__V1__RenderReport *ret_report);
 
 uint64_t tc_now_usec(void);
+/* BRDFD_TEST_TIME_SCALE (set by scripts/valgrind.sh), 1 by default. */
+unsigned tc_time_scale(void);
 
 #endif

@@ -433,7 +433,7 @@ static void test_reload_revokes(void)
         CHECK(daemon_wait_notify(&d, "READY=1", 30000) == 0, "READY=1 after reload");
         {
                 /* Everything is due at once; do not wait out the default 120 s. */
-                struct timeval tv = { .tv_sec = 30 };
+                struct timeval tv = { .tv_sec = (time_t)30 * tc_time_scale() };
 
                 setsockopt(a, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof(tv));
         }
