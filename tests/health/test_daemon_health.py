@@ -255,6 +255,7 @@ def test_registers(args, sock, port):
     between('mean_render_usec', u32(vals, 18), scale=1000)
     between('renders_done', u32(vals, 20))
     between('upload_bytes', (u32(vals, 29) << 32) | u32(vals, 31), mod=1 << 64)
+    between('peers_refused', u32(vals, 33))
     if args.scene:
         check(s1['renders_done'] >= 1 and s1['cache_bytes'] > 0 and s1['last_render_usec'] > 0,
               'the render shows in Stats (non-trivial comparison)')
