@@ -112,6 +112,26 @@ static int mesh_alloc(struct brdfc_mesh *m, uint32_t nv, uint32_t nt)
         return 0;
 }
 
+int mesh_copy(const struct brdfc_mesh *src, struct brdfc_mesh *ret)
+{
+        struct brdfc_mesh m;
+        int r = mesh_alloc(&m, src->n_vertices, src->n_triangles);
+
+        if (r < 0)
+                return r;
+        memcpy(m.positions, src->positions, sizeof(float) * 3 * m.n_vertices);
+        if (src->normals)
+                memcpy(m.normals, src->normals, sizeof(float) * 3 * m.n_vertices);
+        else {
+                free(m.normals);
+                m.normals = NULL;
+        }
+        memcpy(m.indices, src->indices, sizeof(uint32_t) * 3 * m.n_triangles);
+        m.material = src->material;
+        *ret = m;
+        return 0;
+}
+
 /* Copies assimp's meshes into one array mesh. A vertex without a normal
  * (a file without any, or an OBJ face without "vn") gets a zero one, which
  * mesh_fix_normals then generates from its faces. */

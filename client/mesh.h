@@ -93,6 +93,9 @@ void mesh_bounds(const struct brdfc_mesh *m, double lo[3], double hi[3]);
  * normals (renormalized). M is row-major 3x3. */
 void mesh_transform(struct brdfc_mesh *m, const double M[9], const double t[3]);
 
+/* A deep copy of src (its arrays duplicated): 0 or -ENOMEM. */
+int mesh_copy(const struct brdfc_mesh *src, struct brdfc_mesh *ret);
+
 void mesh_free(struct brdfc_mesh *m);
 
 #endif

@@ -21,6 +21,18 @@
 #define PATH_BUF 128
 
 /* Parsing context: the file name for messages, the error to fill. */
+/* A mesh file as imported (before placement), kept while the scene loads
+ * so that a file referenced by several meshes is imported once: the same
+ * file (device, inode, size, modification time) with the same "smooth". */
+struct imported {
+        dev_t dev;
+        ino_t ino;
+        off_t size;
+        struct timespec mtime;
+        bool smooth;
+        struct brdfc_mesh m;
+};
+
 struct ctx {
         const char *file;
         const char *dir;
@@ -28,7 +40,18 @@ struct ctx {
         struct scene_file *sf;
         bool has_look_at;
         bool has_lights;
+        struct imported *imported; /* one per distinct mesh file */
+        size_t n_imported;
 };
+
+static void imported_free(struct ctx *x)
+{
+        for (size_t i = 0; i < x->n_imported; i++)
+                mesh_free(&x->imported[i].m);
+        free(x->imported);
+        x->imported = NULL;
+        x->n_imported = 0;
+}
 
 __attribute__((format(printf, 4, 5))) static int fail(struct ctx *x, const char *path, int code,
                                                       const char *fmt, ...)
@@ -608,6 +631,64 @@ static int check_placed_mesh(struct ctx *x, const struct brdfc_mesh *m, const ch
         return 0;
 }
 
+/* Imports path (welded and smoothed when asked) into *ret, or copies the
+ * arrays of an earlier mesh of this scene from the same file and options
+ * (the demo's six femurs: one import, not six). What is kept for later
+ * meshes is the arrays before placement. */
+static int import_once(struct ctx *x, const char *path, bool smooth, struct brdfc_mesh *ret,
+                       struct core_error *err)
+{
+        struct imported key = { .smooth = smooth }, *grown;
+        struct brdfc_mesh m = { 0 };
+        struct stat st;
+        bool keyed = stat(path, &st) == 0 && S_ISREG(st.st_mode);
+        int r;
+
+        if (keyed) {
+                key.dev = st.st_dev;
+                key.ino = st.st_ino;
+                key.size = st.st_size;
+                key.mtime = st.st_mtim;
+                for (size_t k = 0; k < x->n_imported; k++) {
+                        const struct imported *e = &x->imported[k];
+
+                        if (e->dev == key.dev && e->ino == key.ino && e->size == key.size &&
+                            e->mtime.tv_sec == key.mtime.tv_sec && e->mtime.tv_nsec == key.mtime.tv_nsec &&
+                            e->smooth == smooth)
+                                return mesh_copy(&e->m, ret) < 0
+                                               ? core_error_set(err, -ENOMEM, "%s: out of memory", path)
+                                               : 0;
+                }
+        }
+        r = mesh_import(path, &m, err);
+        if (r == 0 && smooth) {
+                /* Replace the file's normals by smooth ones (an STL has
+                 * only facet normals, which shade it faceted). The corners
+                 * that STL (or an OBJ's split normals) duplicates per face
+                 * are welded first, or each would keep its face's normal. */
+                r = mesh_weld(&m, err);
+                if (r == 0)
+                        r = mesh_smooth_normals(&m, err);
+        }
+        if (r < 0) {
+                mesh_free(&m);
+                return r;
+        }
+        /* Kept for a later mesh of the same file; without memory for the
+         * copy, a later one imports again. */
+        grown = keyed ? realloc(x->imported, (x->n_imported + 1) * sizeof(*grown)) : NULL;
+        if (grown) {
+                x->imported = grown;
+                key.m = m;
+                if (mesh_copy(&m, ret) == 0) {
+                        x->imported[x->n_imported++] = key;
+                        return 0;
+                }
+        }
+        *ret = m;
+        return 0;
+}
+
 static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, uint32_t i)
 {
         static const char *const keys[] = { "path", "material", "center", "fit", "scale",
@@ -637,22 +718,11 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
         if (r < 0)
                 return r;
         join(p, sizeof(p), path, "path");
-        r = mesh_import(sf->mesh_paths[i], m, &merr);
+        r = import_once(x, sf->mesh_paths[i], smooth, m, &merr);
         if (r < 0)
                 return fail(x, p, r, "%s", merr.msg);
         sf->scene.n_meshes = i + 1;
         m->material = mat;
-        if (smooth) {
-                /* Replace the file's normals by smooth ones (an STL has
-                 * only facet normals, which shade it faceted). The corners
-                 * that STL (or an OBJ's split normals) duplicates per face
-                 * are welded first, or each would keep its face's normal. */
-                r = mesh_weld(m, &merr);
-                if (r == 0)
-                        r = mesh_smooth_normals(m, &merr);
-                if (r < 0)
-                        return fail(x, p, r, "%s", merr.msg);
-        }
         apply_placement(m, &pl);
         r = mesh_validate(m, sf->mesh_paths[i], &merr);
         if (r < 0)
@@ -1368,6 +1438,7 @@ int scene_file_parse(const char *text, size_t len, const char *name, const char 
         }
         x.sf->name = strdup(name);
         r = x.sf->name ? parse_root(&x, root) : -ENOMEM;
+        imported_free(&x);
         json_object_put(root);
         if (r < 0) {
                 scene_file_free(x.sf);

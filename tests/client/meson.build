@@ -22,8 +22,8 @@ test('client-mesh-fork', client_test_mesh_fork_exe,
 client_test_scenefile_exe = executable('test_client_scenefile', files('test_scenefile.c'),
   dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
 test('client-scenefile', client_test_scenefile_exe,
-  args : [meson.project_source_root() / 'client/demo/femur-six-models.json'],
-  suite : 'unit', timeout : 120)
+  args : [meson.project_source_root() / 'client/demo/femur-six-models.json', brdfctl],
+  depends : [brdfctl], suite : 'unit', timeout : 120)
 
 client_test_exrread_exe = executable('test_client_exrread', files('test_exrread.c'),
   dependencies : [brdfctl_common_dep], include_directories : client_test_inc)

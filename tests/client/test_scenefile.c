@@ -3,6 +3,7 @@
  * its closed form. */
 #include <errno.h>
 #include <math.h>
+#include <sys/stat.h>
 
 #include "mesh.h"
 #include "scenefile.h"
@@ -586,6 +587,71 @@ static void test_demo_scene(const char *path)
         scene_file_free(sf);
 }
 
+/* Lines in path (the helper script below writes one per import). */
+static int count_lines(const char *path)
+{
+        FILE *f = fopen(path, "r");
+        int n = 0, ch;
+
+        if (!f)
+                return 0;
+        while ((ch = fgetc(f)) != EOF)
+                n += ch == '\n';
+        fclose(f);
+        return n;
+}
+
+/* A file referenced by several meshes is imported once per scene (per
+ * "smooth"): the importer helper is a script that counts its runs and then
+ * is brdfctl's importer mode. Three meshes of one file, one smoothed: two
+ * imports; the copies equal what an import of their own gives. */
+static void test_import_once(const char *brdfctl)
+{
+        char script[300], counter[300], text[600];
+        struct scene_file *sf = NULL, *one = NULL;
+        struct core_error err;
+        FILE *f;
+
+        write_octahedron_stl("once.stl", 1.0f);
+        snprintf(counter, sizeof(counter), "%s/imports.txt", test_dir);
+        snprintf(script, sizeof(script), "%s/count-imports.sh", test_dir);
+        f = fopen(script, "w");
+        CHECK(f != NULL, "%s", script);
+        if (!f)
+                return;
+        fprintf(f, "#!/bin/sh\necho \"$3\" >>'%s'\nexec '%s' \"$@\"\n", counter, brdfctl);
+        fclose(f);
+        CHECK(chmod(script, 0755) == 0, "chmod %s", script);
+        mesh_import_set_helper(script);
+        snprintf(text, sizeof(text),
+                 "{\"meshes\": [{\"path\": \"once.stl\", \"translate\": [1, 0, 0]},"
+                 " {\"path\": \"%s/once.stl\", \"translate\": [1, 0, 0]},"
+                 " {\"path\": \"once.stl\", \"smooth\": true}]}", test_dir);
+        CHECK(parse(text, &sf, &err) == 0, "three meshes of one file: %s", err.msg);
+        CHECK(count_lines(counter) == 2, "%d imports for one file twice and once smoothed, want 2",
+              count_lines(counter));
+        CHECK(parse("{\"meshes\": [{\"path\": \"once.stl\", \"smooth\": true}]}", &one, &err) == 0,
+              "one mesh: %s", err.msg);
+        CHECK(count_lines(counter) == 3, "a new scene imports again: %d", count_lines(counter));
+        if (sf && one && sf->scene.n_meshes == 3) {
+                const struct brdfc_mesh *a = &sf->scene.meshes[0], *b = &sf->scene.meshes[1],
+                                        *c = &sf->scene.meshes[2], *d = &one->scene.meshes[0];
+
+                CHECK(a->n_vertices == 24 && b->n_vertices == 24 &&
+                              memcmp(a->positions, b->positions, sizeof(float) * 3 * 24) == 0 &&
+                              memcmp(a->normals, b->normals, sizeof(float) * 3 * 24) == 0 &&
+                              memcmp(a->indices, b->indices, sizeof(uint32_t) * 3 * 8) == 0,
+                      "the copy differs from the first mesh of the file");
+                CHECK(c->n_vertices == 6 && d->n_vertices == 6 &&
+                              memcmp(c->positions, d->positions, sizeof(float) * 3 * 6) == 0 &&
+                              memcmp(c->normals, d->normals, sizeof(float) * 3 * 6) == 0,
+                      "the smoothed mesh differs from a smoothed import of its own");
+        }
+        scene_file_free(sf);
+        scene_file_free(one);
+        mesh_import_set_helper(NULL);
+}
+
 int main(int argc, char **argv)
 {
         test_dir_init();
@@ -604,6 +670,8 @@ int main(int argc, char **argv)
         test_caps();
         if (argc > 1)
                 test_demo_scene(argv[1]);
+        if (argc > 2)
+                test_import_once(argv[2]);
         test_dir_cleanup();
         if (test_failures)
                 fprintf(stderr, "%d check(s) failed\n", test_failures);
