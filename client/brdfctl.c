@@ -37,6 +37,7 @@ static const char usage_text[] =
         "  demo --out F.exr [--png F.png]     the six models side by side on a femur\n"
         "  export [--check] SCENE.json        the scene as protocol frames on stdout\n"
         "  export --mesh [--smooth] MESHFILE  one imported mesh as protocol frames\n"
+        "  send --pacs HOST:PORT --called-aet AE FILE.dcm  C-STORE a DICOM file to a PACS\n"
         "\n"
         "options (also after COMMAND):\n"
         "  --socket PATH   daemon socket (default $BRDFD_SOCKET, else " BRDFC_DEFAULT_SOCKET ")\n"
@@ -46,8 +47,10 @@ static const char usage_text[] =
         "  --no-progress   no progress bar (shown only when stderr is a terminal)\n"
         "\n"
         "exit codes: 0 ok, 1 request failed, 2 usage, 3 daemon unreachable,\n"
-        "            4 bad scene or mesh file, 5 daemon degraded (health),\n"
-        "            6 output not written, 130 interrupted.\n"
+        "            4 bad scene, mesh or DICOM file, 5 daemon degraded (health),\n"
+        "            6 output not written, 7 PACS unreachable or silent (send),\n"
+        "            8 association rejected, 9 AE title not recognised by the PACS,\n"
+        "            10 not stored by the PACS, 130 interrupted.\n"
         "See docs/brdfctl.md and docs/scene-format.md.\n";
 
 /* brdfctl never fails silently: every failing exit has said why on
@@ -473,6 +476,7 @@ static const struct {
         { "health", cmd_health }, { "stats", cmd_stats },   { "models", cmd_models },
         { "cancel", cmd_cancel }, { "batch", cmd_batch },   { "demo", cmd_demo },
         { "export", cmd_export },
+        { "send", cmd_send },
 };
 
 int main(int argc, char **argv)

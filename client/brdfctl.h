@@ -9,6 +9,7 @@
 #include <json-c/json.h>
 
 #include "brdfclient.h"
+#include "dicom.h"
 #include "error.h"
 
 /* Stable exit codes (docs/brdfctl.md, brdfctl --help). */
@@ -17,9 +18,14 @@ enum {
         EXIT_FAILED = 1,      /* the daemon refused or failed the request */
         EXIT_USAGE = 2,       /* bad command line */
         EXIT_UNREACHABLE = 3, /* no daemon at the socket, or it went away */
-        EXIT_BAD_SCENE = 4,   /* scene file or mesh rejected before sending */
+        EXIT_BAD_SCENE = 4,   /* scene file, mesh or DICOM file rejected before sending */
         EXIT_DEGRADED = 5,    /* health: the daemon is not "serving" */
         EXIT_OUTPUT = 6,      /* an output file could not be written */
+        /* DICOM C-STORE to a PACS (send, render --send): the file stays. */
+        EXIT_PACS_UNREACHABLE = 7, /* no connection, no answer within --pacs-timeout, connection lost */
+        EXIT_PACS_REJECTED = 8,    /* the PACS rejected the association */
+        EXIT_PACS_AE_TITLE = 9,    /* rejected: called or calling AE title not recognised */
+        EXIT_PACS_STORE = 10,      /* associated, but the PACS did not store the image */
         EXIT_INTERRUPTED = 130, /* SIGINT/SIGTERM: the render was cancelled */
 };
 
@@ -42,6 +48,7 @@ int cmd_models(struct opts *o, int argc, char **argv);
 int cmd_cancel(struct opts *o, int argc, char **argv);
 int cmd_batch(struct opts *o, int argc, char **argv);
 int cmd_export(struct opts *o, int argc, char **argv);
+int cmd_send(struct opts *o, int argc, char **argv);
 
 /* Parses the options every subcommand takes (--socket, --json, --timeout,
  * --no-progress, --help) mixed with its own; returns the getopt result for
@@ -98,16 +105,27 @@ void progress_init(struct progress *p, const struct opts *o, const char *label);
 int progress_cb(double fraction, uint32_t done, uint32_t total, uint32_t queue, void *ud);
 void progress_end(struct progress *p);
 
+/* A DICOM Secondary Capture beside the EXR: sc without the pixels (its
+ * width, height, n_frames and rgb are filled from the render), and the
+ * identifiers of what was written. */
+struct dicom_output {
+        const char *path;
+        struct dicom_sc sc;
+        struct dicom_ids ids;
+};
+
 /* Writes the EXR bytes to exr_path and, if png_path, a tone-mapped preview
- * (exposure in stops): both to temporary files first, renamed over the
- * targets only when both are complete (the rules are in output.c and
+ * (exposure in stops), and, if dicom, the same pixels as the PNG as a
+ * DICOM image: all to temporary files first, renamed over the targets
+ * only when all are complete (the rules are in output.c and
  * docs/brdfctl.md). On failure every old file is as it was. */
 int write_outputs(const struct brdfc_result *res, const char *exr_path, const char *png_path,
-                  double exposure, struct core_error *err);
+                  struct dicom_output *dicom, double exposure, struct core_error *err);
 
 /* The checks write_outputs makes before it writes, for before a render:
- * regular files or absent, distinct, in existing writable directories. */
-int outputs_check(const char *exr_path, const char *png_path, struct core_error *err);
+ * regular files or absent, distinct, in existing writable directories
+ * (dicom_path may be NULL). */
+int outputs_check(const char *exr_path, const char *png_path, const char *dicom_path, struct core_error *err);
 
 /* JSON object of a render report. */
 struct json_object *report_json(const struct brdfc_report *r);

@@ -73,6 +73,15 @@ int cmd_render(struct opts *o, int argc, char **argv)
                 "      --evaluator NAME   cos^n evaluator (brdfctl models lists them)\n"
                 "      --normalization NAME\n"
                 "      --seed N           0..2^63-1\n"
+                "DICOM (docs/brdfctl.md, \"Clinical use\"):\n"
+                "      --dicom FILE.dcm   also the PNG's pixels as a DICOM Secondary Capture\n"
+                "      --dicom-like REF.dcm  patient and study copied from REF (any file of\n"
+                "                         the study); new series and instance\n"
+                "      --patient-id ID    without a reference: the patient (required), in a\n"
+                "      --patient-name PN  new study\n"
+                "      --send             C-STORE the DICOM file (kept if that fails) with\n"
+                "      --pacs HOST:PORT --called-aet AE [--aet AE] [--pacs-timeout S]\n"
+                "                         as brdfctl send (exit 7..10: see brdfctl --help)\n"
                 "Numeric values are checked before any work (exit 2). Objects that cannot\n"
                 "show (under a pixel or 1e-9 across, or none in view) are warned about on\n"
                 "stderr and in --json \"warnings\"; the render still runs.\n"
@@ -95,6 +104,9 @@ int cmd_render(struct opts *o, int argc, char **argv)
                 return EXIT_USAGE;
         }
         a.scene = argv[optind];
+        ex = render_dicom_check(o, "render", &a);
+        if (ex != EXIT_OK)
+                return ex;
         return render_common(o, "render", &a);
 }
 

@@ -34,9 +34,35 @@ demo_install_dir = get_option('datadir') / 'brdfd' / 'demo'
 install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/README'),
   install_dir : demo_install_dir, install_tag : 'runtime')
 
+# DICOM output and C-STORE (docs/brdfctl.md "Clinical use"): DCMTK, C++,
+# in one translation unit behind client/dicom.h. The cpp language is for
+# this library alone; the daemon, libbrdfclient and the rest stay C.
+# Debian's dcmtk.pc names sndfile and the other private dependencies of
+# every DCMTK module, so the four libraries used are found directly.
+add_languages('cpp', native : false, required : true)
+cpp = meson.get_compiler('cpp')
+dcmtk_libs = []
+foreach l : ['dcmnet', 'dcmdata', 'oflog', 'ofstd']
+  lib = cpp.find_library(l, required : false)
+  if not lib.found()
+    error(def_missing.format('DCMTK lib' + l, 'libdcmtk-dev'))
+  endif
+  dcmtk_libs += lib
+endforeach
+if not cpp.has_header('dcmtk/dcmnet/assoc.h')
+  error(def_missing.format('DCMTK headers', 'libdcmtk-dev'))
+endif
+dcmtk_dep = declare_dependency(dependencies : dcmtk_libs)
+brdfctl_dicom_lib = static_library('brdfctl-dicom', files('dicom.cpp'),
+  dependencies : [dcmtk_dep, core_dep.partial_dependency(includes : true)],
+  include_directories : client_inc)
+brdfctl_dicom_dep = declare_dependency(link_with : brdfctl_dicom_lib,
+  include_directories : client_inc, dependencies : [dcmtk_dep])
+
 brdfctl = executable('brdfctl',
-  files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'render_job.c', 'output.c', 'cmd_export.c'),
-  dependencies : [brdfctl_common_dep, thread_dep],
+  files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'cmd_send.c', 'render_job.c',
+        'output.c', 'cmd_export.c'),
+  dependencies : [brdfctl_common_dep, brdfctl_dicom_dep, thread_dep],
   c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"',
             '-DBRDFCTL_DEMO_SOURCE="' + meson.current_source_dir() / 'demo' + '"',
             '-DBRDFCTL_DEMO_INSTALLED="' + get_option('prefix') / demo_install_dir + '"'],

@@ -12,6 +12,7 @@
 
 #include "atomicfile.h"
 #include "brdfctl.h"
+#include "dicom.h"
 #include "exrread.h"
 #include "png.h"
 
@@ -199,16 +200,16 @@ static int targets_open(const char *const *paths, size_t n, struct target *t, st
         return r;
 }
 
-int outputs_check(const char *exr_path, const char *png_path, struct core_error *err)
+int outputs_check(const char *exr_path, const char *png_path, const char *dicom_path, struct core_error *err)
 {
-        const char *paths[2] = { exr_path, png_path };
-        struct target t[2];
-        int r = targets_open(paths, 2, t, err);
+        const char *paths[3] = { exr_path, png_path, dicom_path };
+        struct target t[3];
+        int r = targets_open(paths, 3, t, err);
 
         if (r < 0)
                 return r;
-        target_free(&t[0]);
-        target_free(&t[1]);
+        for (int i = 0; i < 3; i++)
+                target_free(&t[i]);
         return 0;
 }
 
@@ -305,48 +306,82 @@ static int tmp_commit(struct target *t, struct core_error *err)
         return 0;
 }
 
-/* The EXR exactly as brdfd encoded it; the PNG from decoding that EXR. Both
- * are in memory before any file is touched: nothing is written before the
- * whole image has arrived, and a daemon that dies mid-render leaves no
- * trace. */
-int write_outputs(const struct brdfc_result *res, const char *exr_path, const char *png_path,
-                  double exposure, struct core_error *err)
+/* The PNG and the DICOM image from the EXR's pixels, tone-mapped once:
+ * the DICOM holds exactly the PNG's RGB values. */
+static int encode_previews(const struct brdfc_result *res, const char *png_path, struct dicom_output *dicom,
+                           double exposure, void **ret_png, size_t *ret_png_len, void **ret_dcm,
+                           size_t *ret_dcm_len, struct core_error *err)
 {
-        const char *paths[2] = { exr_path, png_path };
-        const void *data[2] = { res->exr, NULL };
-        size_t len[2] = { res->exr_size, 0 };
         struct png_preview_options po;
         struct image *img = NULL;
-        struct target t[2];
-        void *png = NULL;
+        uint8_t *rgb = NULL;
         int r;
 
+        r = preview_decode_exr(res->exr, res->exr_size, &img, err);
+        if (r < 0)
+                return core_error_prefix(err, "%s: preview", png_path ? png_path : dicom->path);
+        png_preview_options_default(&po);
+        po.exposure_stops = (float)exposure;
         if (png_path) {
-                r = preview_decode_exr(res->exr, res->exr_size, &img, err);
-                if (r < 0)
-                        return core_error_prefix(err, "%s: preview", png_path);
-                png_preview_options_default(&po);
-                po.exposure_stops = (float)exposure;
-                r = png_write_preview(img, &po, &png, &len[1], err);
-                image_free(img);
-                if (r < 0)
-                        return core_error_prefix(err, "%s", png_path);
-                data[1] = png;
+                r = png_write_preview(img, &po, ret_png, ret_png_len, err);
+                if (r < 0) {
+                        core_error_prefix(err, "%s", png_path);
+                        goto out;
+                }
         }
-        r = targets_open(paths, 2, t, err);
-        if (r < 0) {
-                free(png);
-                return r;
+        if (dicom) {
+                r = png_preview_rgb8(img, &po, &rgb, err);
+                if (r == 0) {
+                        dicom->sc.width = img->width;
+                        dicom->sc.height = img->height;
+                        dicom->sc.n_frames = 1;
+                        dicom->sc.rgb = rgb;
+                        r = dicom_sc_encode(&dicom->sc, ret_dcm, ret_dcm_len, &dicom->ids, err);
+                        dicom->sc.rgb = NULL;
+                }
+                if (r < 0) {
+                        core_error_prefix(err, "%s", dicom->path);
+                        if (png_path)
+                                free(*ret_png);
+                }
         }
-        for (int i = 0; i < 2 && r == 0; i++)
-                if (paths[i])
-                        r = tmp_write(&t[i], data[i], len[i], err);
-        for (int i = 0; i < 2 && r == 0; i++)
-                if (paths[i])
-                        r = tmp_commit(&t[i], err);
-        target_free(&t[0]);
-        target_free(&t[1]);
-        free(png);
+out:
+        free(rgb);
+        image_free(img);
+        return r;
+}
+
+/* The EXR exactly as brdfd encoded it; the PNG and the DICOM image from
+ * decoding that EXR. All are in memory before any file is touched:
+ * nothing is written before the whole image has arrived, and a daemon that
+ * dies mid-render leaves no trace. */
+int write_outputs(const struct brdfc_result *res, const char *exr_path, const char *png_path,
+                  struct dicom_output *dicom, double exposure, struct core_error *err)
+{
+        const char *paths[3] = { exr_path, png_path, dicom ? dicom->path : NULL };
+        void *data[3] = { res->exr, NULL, NULL };
+        size_t len[3] = { res->exr_size, 0, 0 };
+        struct target t[3];
+        int r;
+
+        if (png_path || dicom) {
+                r = encode_previews(res, png_path, dicom, exposure, &data[1], &len[1], &data[2], &len[2], err);
+                if (r < 0)
+                        return r;
+        }
+        r = targets_open(paths, 3, t, err);
+        if (r == 0) { /* on failure targets_open has freed what it opened */
+                for (int i = 0; i < 3 && r == 0; i++)
+                        if (paths[i])
+                                r = tmp_write(&t[i], data[i], len[i], err);
+                for (int i = 0; i < 3 && r == 0; i++)
+                        if (paths[i])
+                                r = tmp_commit(&t[i], err);
+                for (int i = 0; i < 3; i++)
+                        target_free(&t[i]);
+        }
+        free(data[1]);
+        free(data[2]);
         return r;
 }
 

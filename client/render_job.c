@@ -9,6 +9,7 @@
 #include <sys/stat.h>
 
 #include "coverage.h"
+#include "dicom.h"
 #include "scenefile.h"
 
 const struct option render_long_options[] = {
@@ -21,12 +22,67 @@ const struct option render_long_options[] = {
         { "evaluator", required_argument, NULL, OPT_EVALUATOR },
         { "normalization", required_argument, NULL, OPT_NORMALIZATION },
         { "seed", required_argument, NULL, OPT_SEED },
+        { "dicom", required_argument, NULL, OPT_DICOM },
+        { "dicom-like", required_argument, NULL, OPT_DICOM_LIKE },
+        { "patient-id", required_argument, NULL, OPT_PATIENT_ID },
+        { "patient-name", required_argument, NULL, OPT_PATIENT_NAME },
+        { "send", no_argument, NULL, OPT_SEND },
+        PACS_LONG_OPTIONS,
         { NULL, 0, NULL, 0 },
 };
 
 void render_args_init(struct render_args *a)
 {
         memset(a, 0, sizeof(*a));
+        pacs_args_init(&a->pacs);
+}
+
+int render_dicom_check(const struct opts *o, const char *cmd, const struct render_args *a)
+{
+        struct core_error err = { 0 };
+        const char *needs = a->dicom_like ? "--dicom-like" : a->patient_id ? "--patient-id"
+                            : a->patient_name ? "--patient-name" : a->send ? "--send" : NULL;
+
+        if (!a->dicom) {
+                if (needs) {
+                        say_error(o, cmd, "%s: only with --dicom FILE.dcm", needs);
+                        return EXIT_USAGE;
+                }
+                if (a->pacs.address) {
+                        say_error(o, cmd, "--pacs: only with --dicom FILE.dcm --send");
+                        return EXIT_USAGE;
+                }
+                return EXIT_OK;
+        }
+        /* An image without a patient cannot be filed in a PACS. */
+        if (!a->dicom_like && !a->patient_id) {
+                say_error(o, cmd, "--dicom: the image needs a patient: give --dicom-like REF.dcm (a file of the study) or --patient-id ID");
+                return EXIT_USAGE;
+        }
+        if (a->dicom_like && (a->patient_id || a->patient_name)) {
+                say_error(o, cmd, "--dicom-like gives the patient: --patient-id and --patient-name are for an image without a reference");
+                return EXIT_USAGE;
+        }
+        if (a->patient_id && (!a->patient_id[0] || dicom_check_lo("--patient-id", a->patient_id, DICOM_LO_MAX, &err) < 0)) {
+                say_error(o, cmd, "%s", a->patient_id[0] ? err.msg : "--patient-id: must not be empty");
+                return EXIT_USAGE;
+        }
+        if (a->patient_name && dicom_check_lo("--patient-name", a->patient_name, DICOM_PN_MAX, &err) < 0) {
+                say_error(o, cmd, "%s", err.msg);
+                return EXIT_USAGE;
+        }
+        if (a->send) {
+                if (pacs_check(o, cmd, &a->pacs) < 0)
+                        return EXIT_USAGE;
+        } else if (a->pacs.address) {
+                say_error(o, cmd, "--pacs: only with --send");
+                return EXIT_USAGE;
+        }
+        if (a->dicom_like && dicom_check_like(a->dicom_like, &err) < 0) {
+                say_error(o, cmd, "%s", err.msg);
+                return EXIT_BAD_SCENE;
+        }
+        return EXIT_OK;
 }
 
 int arg_uint(const char *arg, uint64_t lo, uint64_t hi, uint64_t *ret)
@@ -122,8 +178,23 @@ int render_option(const struct opts *o, const char *cmd, struct render_args *a, 
                 }
                 a->seed_set = true;
                 return 1;
+        case OPT_DICOM:
+                a->dicom = arg;
+                return 1;
+        case OPT_DICOM_LIKE:
+                a->dicom_like = arg;
+                return 1;
+        case OPT_PATIENT_ID:
+                a->patient_id = arg;
+                return 1;
+        case OPT_PATIENT_NAME:
+                a->patient_name = arg;
+                return 1;
+        case OPT_SEND:
+                a->send = true;
+                return 1;
         default:
-                return 0;
+                return pacs_option(o, cmd, &a->pacs, c, arg);
         }
 }
 
@@ -274,6 +345,66 @@ static void warn_clamped(const struct brdfc_result *res, const char *exr, struct
         json_object_array_add(w, json_object_new_string(ret->warning));
 }
 
+/* "phong-modified+blinn": the scene's lighting models, each once. */
+static void models_of(const struct scene_file *sf, char *buf, size_t size)
+{
+        size_t used = 0;
+
+        buf[0] = '\0';
+        for (uint32_t i = 0; i < sf->view.n_materials; i++) {
+                const char *m = sf->view.materials[i].model;
+                bool seen = false;
+
+                for (uint32_t k = 0; k < i && !seen; k++)
+                        seen = strcmp(sf->view.materials[k].model, m) == 0;
+                if (!seen && used < size)
+                        used += (size_t)snprintf(buf + used, size - used, "%s%s", used ? "+" : "", m);
+        }
+}
+
+/* SeriesDescription (64 characters) names the lighting model and the
+ * settings a reader compares first; ImageComments has all of them. */
+static void dicom_describe(const struct render_args *a, const struct scene_file *sf, const char *server,
+                           char *desc, size_t desc_size, char *comments, size_t comments_size)
+{
+        const struct brdfc_view *v = &sf->view;
+        const char *ev = v->evaluator[0] ? v->evaluator : "default";
+        const char *norm = v->normalization[0] ? v->normalization : "default";
+        char models[256];
+
+        models_of(sf, models, sizeof(models));
+        /* The daemon's default shading is not named in the description. */
+        if (v->evaluator[0] || v->normalization[0])
+                snprintf(desc, desc_size, "brdfd %s %s:%s %u spp", models, ev, norm, v->spp);
+        else
+                snprintf(desc, desc_size, "brdfd %s %u spp", models, v->spp);
+        snprintf(comments, comments_size,
+                 "Rendering (not an acquired image) by brdfd %s, brdfctl %s. Lighting model: %s (%u materials), "
+                 "evaluator %s, normalization %s, integrator %s, %u samples per pixel, max depth %u, seed %llu, "
+                 "%u lights; 8-bit sRGB like the PNG preview: exposure %+g stops, tone mapping clamp. Scene %s.",
+                 server, BRDFC_VERSION, models, v->n_materials, ev, norm, v->integrator[0] ? v->integrator : "default",
+                 v->spp, v->max_depth, (unsigned long long)v->seed, v->n_lights, a->exposure, a->scene);
+}
+
+static struct json_object *dicom_json(const struct dicom_output *d, const struct render_args *a, bool sent)
+{
+        struct json_object *j = json_object_new_object();
+
+        json_object_object_add(j, "path", json_object_new_string(d->path));
+        json_object_object_add(j, "sop_class_uid", json_object_new_string(d->ids.sop_class_uid));
+        json_object_object_add(j, "patient_id", json_object_new_string(d->ids.patient_id));
+        json_object_object_add(j, "study_instance_uid", json_object_new_string(d->ids.study_uid));
+        json_object_object_add(j, "series_instance_uid", json_object_new_string(d->ids.series_uid));
+        json_object_object_add(j, "sop_instance_uid", json_object_new_string(d->ids.sop_uid));
+        json_object_object_add(j, "series_description", json_object_new_string(d->sc.series_description));
+        json_object_object_add(j, "sent", json_object_new_boolean(sent));
+        if (sent) {
+                json_object_object_add(j, "pacs", json_object_new_string(a->pacs.address));
+                json_object_object_add(j, "called_aet", json_object_new_string(a->pacs.called_aet));
+        }
+        return j;
+}
+
 static int fail_from_conn(struct job_result *r, struct brdfc_conn *c)
 {
         const struct brdfc_error *e = brdfc_last_error(c);
@@ -288,10 +419,11 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
         struct core_error err = { 0 };
         struct brdfc_upload_info up;
         struct brdfc_result res = { 0 };
+        struct dicom_output dcm = { 0 };
         char *exr = NULL, *png = NULL, **warnings = NULL;
+        char desc[512], comments[4096], software[2 * BRDFC_NAME_MAX + 32];
         int r;
 
-        (void)o;
         memset(ret, 0, sizeof(*ret));
         if (render_apply_overrides(a, sf, ret) < 0)
                 goto out;
@@ -320,7 +452,7 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
                 fprintf(stderr, "brdfctl: warning: %s: %s\n", a->scene, warnings[i]);
         /* A target that can never be written fails now, not after the
          * render (write_outputs checks again). */
-        r = outputs_check(exr, png, &err);
+        r = outputs_check(exr, png, a->dicom, &err);
         if (r < 0) {
                 job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
                 goto out;
@@ -344,12 +476,40 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
                 fail_from_conn(ret, c);
                 goto out;
         }
-        r = write_outputs(&res, exr, png, a->exposure, &err);
+        if (a->dicom) {
+                dicom_describe(a, sf, brdfc_capabilities(c)->server_version, desc, sizeof(desc), comments,
+                               sizeof(comments));
+                snprintf(software, sizeof(software), "brdfd %s, brdfctl %s", brdfc_capabilities(c)->server_version,
+                         BRDFC_VERSION);
+                dcm.path = a->dicom;
+                dcm.sc.like = a->dicom_like;
+                dcm.sc.patient_id = a->patient_id;
+                dcm.sc.patient_name = a->patient_name;
+                dcm.sc.series_description = desc;
+                dcm.sc.comments = comments;
+                dcm.sc.software = software;
+                /* brdfctl draws no text into the pixels. */
+                dcm.sc.burned_in_annotation = false;
+        }
+        r = write_outputs(&res, exr, png, a->dicom ? &dcm : NULL, a->exposure, &err);
         if (r < 0) {
                 job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
                 goto out;
         }
+        if (a->dicom && a->send) {
+                struct dicom_send_result sent;
+
+                /* The image is written: a send that fails leaves it there
+                 * for brdfctl send, and says so. */
+                ret->exit = pacs_send(o, "render", &a->pacs, a->dicom, &sent, ret->msg, sizeof(ret->msg));
+                if (ret->exit != EXIT_OK) {
+                        ret->code = -EIO;
+                        goto out;
+                }
+        }
         ret->json = result_json(a, &up, &res, exr, png);
+        if (ret->json && a->dicom)
+                json_object_object_add(ret->json, "dicom", dicom_json(&dcm, a, a->send));
         if (ret->json) {
                 struct json_object *arr = json_object_new_array();
 

@@ -10,8 +10,36 @@
 #include <json-c/json.h>
 
 #include "brdfctl.h"
+#include "dicom.h"
 
-enum { OPT_PNG = 2000, OPT_EXPOSURE, OPT_SPP, OPT_SIZE, OPT_EVALUATOR, OPT_NORMALIZATION, OPT_SEED };
+enum { OPT_PNG = 2000, OPT_EXPOSURE, OPT_SPP, OPT_SIZE, OPT_EVALUATOR, OPT_NORMALIZATION, OPT_SEED,
+       OPT_DICOM, OPT_DICOM_LIKE, OPT_PATIENT_ID, OPT_PATIENT_NAME, OPT_SEND,
+       OPT_PACS, OPT_AET, OPT_CALLED_AET, OPT_PACS_TIMEOUT };
+
+/* Where and how to C-STORE (send, render --send). */
+struct pacs_args {
+        const char *address;    /* HOST:PORT as given; NULL: none */
+        char host[256];
+        uint16_t port;
+        const char *aet;        /* ours (calling), default "BRDFCTL" */
+        const char *called_aet; /* the PACS's */
+        unsigned timeout_s;     /* default 30 */
+};
+void pacs_args_init(struct pacs_args *p);
+/* --pacs, --aet, --called-aet, --pacs-timeout: 1 if c was one of them, 0
+ * if not, -1 on a bad value (message printed). */
+int pacs_option(const struct opts *o, const char *cmd, struct pacs_args *p, int c, const char *arg);
+/* --pacs and --called-aet given: 0, else -1 (message printed). */
+int pacs_check(const struct opts *o, const char *cmd, const struct pacs_args *p);
+/* C-STORE of path; exit code (0, 4, 7..10), the failure said with where
+ * the file is; on success *ret filled. */
+int pacs_send(const struct opts *o, const char *cmd, const struct pacs_args *p, const char *path,
+              struct dicom_send_result *ret, char *msg, size_t msg_size);
+#define PACS_LONG_OPTIONS \
+        { "pacs", required_argument, NULL, OPT_PACS }, \
+        { "aet", required_argument, NULL, OPT_AET }, \
+        { "called-aet", required_argument, NULL, OPT_CALLED_AET }, \
+        { "pacs-timeout", required_argument, NULL, OPT_PACS_TIMEOUT }
 
 struct render_args {
         const char *scene;    /* scene file */
@@ -23,7 +51,17 @@ struct render_args {
         const char *evaluator, *normalization; /* NULL: the scene's */
         uint64_t seed;
         bool seed_set;
+        /* DICOM Secondary Capture (render only) */
+        const char *dicom;       /* path, or NULL */
+        const char *dicom_like;  /* reference file for patient and study */
+        const char *patient_id, *patient_name;
+        bool send;               /* C-STORE it to pacs after writing */
+        struct pacs_args pacs;
 };
+
+/* The DICOM options' rules, before any work: exit 0, 2 (usage) or 4 (an
+ * unreadable reference), said on stderr. */
+int render_dicom_check(const struct opts *o, const char *cmd, const struct render_args *a);
 
 struct job_result {
         int exit;          /* EXIT_* */

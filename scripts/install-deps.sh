@@ -6,7 +6,7 @@
 set -euo pipefail
 
 build_pkgs=(
-  gcc meson ninja-build pkg-config python3
+  gcc g++ meson ninja-build pkg-config python3   # g++: brdfctl's one DCMTK (C++) file
   libembree-dev libopenexr-dev libmodbus-dev libsystemd-dev
   libprotobuf-c-dev protobuf-c-compiler libjson-c-dev libassimp-dev libpng-dev
   nettle-dev              # SHA-256 of content-addressed scene ids
@@ -14,6 +14,7 @@ build_pkgs=(
   libcgal-demo            # the biomedical meshes of the demo scenes (femur, ...)
   protobuf-compiler python3-protobuf      # the Python client: brdfd_pb2 from proto/brdfd.proto
   python3-numpy python3-openimageio       # its arrays and EXR decoding (docs/python.md)
+  libdcmtk-dev libdcmtk17 # DICOM Secondary Capture and C-STORE in brdfctl (DCMTK; libdcmtk17 at run time)
 )
 test_pkgs=(
   openexr                 # exrheader
@@ -31,6 +32,8 @@ test_pkgs=(
   python3-jsonschema      # docs/scene.schema.json checked against the loader
   python3-matplotlib      # bench/report plots, the Python tutorial's plot
   python3-pytest mypy     # tests/python: the Python client, mypy --strict
+  dcmtk dicom3tools python3-pydicom   # DICOM output checked by dcmdump, dciodvfy, pydicom
+  orthanc                 # a real PACS for the C-STORE test (tests/client/test_pacs.py)
 )
 
 pkgs=("${build_pkgs[@]}")

@@ -64,19 +64,9 @@ static uint8_t *tonemapped_rgba(const struct image *img, const struct png_previe
         return px;
 }
 
-int png_write_preview(const struct image *img, const struct png_preview_options *opts,
-                      void **ret_buf, size_t *ret_len, struct core_error *err)
+static int check_preview(const struct image *img, const struct png_preview_options *opts,
+                         struct core_error *err)
 {
-        struct png_preview_options defaults;
-        png_image pi;
-        png_alloc_size_t len = 0;
-        uint8_t *px;
-        void *buf;
-
-        if (!opts) {
-                png_preview_options_default(&defaults);
-                opts = &defaults;
-        }
         if (!img || img->width == 0 || img->height == 0 || img->width > INT32_MAX / 4)
                 return core_error_set(err, -EINVAL, "png: empty or oversized image");
         if (opts->layer < 0 || opts->layer >= IMAGE_LAYER_COUNT || !img->layers[opts->layer])
@@ -85,6 +75,52 @@ int png_write_preview(const struct image *img, const struct png_preview_options 
                 return core_error_set(err, -EINVAL, "png.exposure_stops: must be finite, |x| <= 64");
         if (opts->tonemap != PNG_TONEMAP_CLAMP && opts->tonemap != PNG_TONEMAP_REINHARD)
                 return core_error_set(err, -EINVAL, "png.tonemap: unknown %d", (int)opts->tonemap);
+        return 0;
+}
+
+int png_preview_rgb8(const struct image *img, const struct png_preview_options *opts, uint8_t **ret_px,
+                     struct core_error *err)
+{
+        struct png_preview_options defaults;
+        uint8_t *px;
+        size_t n;
+        int r;
+
+        if (!opts) {
+                png_preview_options_default(&defaults);
+                opts = &defaults;
+        }
+        r = check_preview(img, opts, err);
+        if (r < 0)
+                return r;
+        px = tonemapped_rgba(img, opts);
+        if (!px)
+                return core_error_set(err, -ENOMEM, "png: out of memory");
+        /* RGBA to RGB in place: each pixel moves to a lower offset. */
+        n = (size_t)img->width * img->height;
+        for (size_t i = 0; i < n; i++)
+                memmove(px + 3 * i, px + 4 * i, 3);
+        *ret_px = px;
+        return 0;
+}
+
+int png_write_preview(const struct image *img, const struct png_preview_options *opts,
+                      void **ret_buf, size_t *ret_len, struct core_error *err)
+{
+        struct png_preview_options defaults;
+        png_image pi;
+        png_alloc_size_t len = 0;
+        uint8_t *px;
+        void *buf;
+        int r;
+
+        if (!opts) {
+                png_preview_options_default(&defaults);
+                opts = &defaults;
+        }
+        r = check_preview(img, opts, err);
+        if (r < 0)
+                return r;
         px = tonemapped_rgba(img, opts);
         if (!px)
                 return core_error_set(err, -ENOMEM, "png: out of memory");
@@ -102,8 +138,7 @@ int png_write_preview(const struct image *img, const struct png_preview_options 
         }
         buf = malloc(len);
         if (!buf || !png_image_write_to_memory(&pi, buf, &len, 0, px, 0, NULL)) {
-                int r = core_error_set(err, buf ? -EIO : -ENOMEM, "png: %s",
-                                       buf ? pi.message : "out of memory");
+                r = core_error_set(err, buf ? -EIO : -ENOMEM, "png: %s", buf ? pi.message : "out of memory");
                 png_image_free(&pi);
                 free(buf);
                 free(px);

@@ -64,3 +64,17 @@ client_test_lib_exe = executable('test_client_lib', files('test_libclient.c'),
   include_directories : client_test_inc)
 test('client-lib', client_test_lib_exe, args : [brdfd_exe], suite : 'integration', timeout : 300,
   is_parallel : false)
+
+# DICOM Secondary Capture (issue 16, "Out"): brdfctl render --dicom checked
+# by dcmdump, dciodvfy and pydicom (pixels equal to the PNG's), and the
+# DICOM options' refusals. SKIP only without dcmtk, dicom3tools or pydicom.
+test('client-dicom', client_python3,
+  args : [files('test_dicom.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 600, is_parallel : false)
+
+# C-STORE to a real Orthanc PACS on loopback (render --send, send, and the
+# failures: PACS down, wrong called AE title, hung peer, the same instance
+# twice). 'slow': Orthanc is a heavy peer, not run under memcheck.
+test('client-pacs', client_python3,
+  args : [files('test_pacs.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'slow', timeout : 900, is_parallel : false)

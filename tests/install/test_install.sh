@@ -6,7 +6,8 @@
 #  - the man pages pass `mandoc -T lint` (warnings count);
 #  - every configuration key `brdfd --print-config` prints is described in
 #    brdfd.conf(5), every brdfd option of `brdfd --help` in brdfd(8), every
-#    brdfctl command of `brdfctl --help` in brdfctl(1);
+#    brdfctl command of `brdfctl --help` and every option of each command's
+#    --help in brdfctl(1);
 #  - every Documentation= of the installed units points at an installed file
 #    or man page.
 # usage: test_install.sh BUILD_DIR SOURCE_DIR
@@ -64,6 +65,12 @@ done
 "$tmp/root$prefix/bin/brdfctl" --help | sed -n '/^commands:/,/^$/p' | awk 'NR>1 && NF {print $1}' >"$tmp/cmds"
 [ -s "$tmp/cmds" ] || bad "brdfctl --help lists no commands"
 while read -r c; do grep -q "^\.It Ic $c\b" "$man/man1/brdfctl.1" || bad "brdfctl(1) does not describe command $c"; done <"$tmp/cmds"
+# ... and every option of each command's --help (mdoc writes --x as \-x).
+while read -r c; do
+        while read -r o; do
+                grep -q -- "Fl \\\\-${o#--}\b" "$man/man1/brdfctl.1" || bad "brdfctl(1) does not describe option $o of $c"
+        done < <("$tmp/root$prefix/bin/brdfctl" "$c" --help | grep -o -- '--[a-z][a-z-]*' | sort -u)
+done <"$tmp/cmds"
 
 for unit in $unitdir/brdfd.service $unitdir/brdfd.socket "$userunitdir/brdfd-tunnel@.service"; do
         for d in $(sed -n 's/^Documentation=//p' "$tmp/root$unit"); do
