@@ -38,6 +38,7 @@ systemd-sysusers
 check "systemd-sysusers creates group brdfd-clients" getent group brdfd-clients
 useradd -m -G brdfd-clients alice   # brdfd-clients as a supplementary group only
 useradd -m bob                      # not in it
+useradd -m -G brdfd-clients carol   # may connect; refused by the daemon once allow_users names alice only
 mkdir -p /etc/brdfd
 # As docs/operations.md says: the daemon's own check admits the group too.
 printf 'allow_groups = brdfd-clients\n' >/etc/brdfd/brdfd.conf
@@ -116,6 +117,73 @@ check "Cancel of an unknown request answered: exit 1 ($rc: $out)" test $rc = 1
 check "daemon survived every request: same MainPID $pid" test "$(mainpid)" = "$pid" -a "$pid" != 1
 check "no restart (NRestarts=0)" test "$(prop NRestarts)" = 0
 check "no SIGSYS in the journal" not sh -c "journalctl -q --no-pager -o cat | grep -Eq 'SIGSYS|Bad system call'"
+
+# --- the audit trail as journal entries (docs/operations.md "Audit trail") ----
+# A refused peer first: carol passes the socket's mode (brdfd-clients) but
+# not the daemon's allow-list once it names alice only.
+printf 'allow_users = alice\n' >/etc/brdfd/brdfd.conf
+systemctl reload brdfd.service
+carol_refused() { ! as carol brdfctl health >/dev/null 2>&1; }
+check "carol refused by the daemon after the reload to allow_users = alice" wait_for 20 carol_refused
+journalctl --sync 2>/dev/null || true
+# The entries of one match (fields ANDed), in journalctl's export format.
+audit() { journalctl -q --no-pager -o export "$@" 2>/dev/null; }
+entries() { audit "$@" | grep -c '^__CURSOR='; }
+field() { # field NAME MATCH...: NAME's value in the last entry matching
+        local name=$1; shift
+        audit "$@" | awk -v k="$name=" 'index($0, k) == 1 { v = substr($0, length(k) + 1) } END { print v }'
+}
+UPLOAD=2fb5cb3b7d194270a52a4a055d1145fe RENDER=fe076b80633d45979c4f4ee4db66d317
+COMPARE=b8caddfb1e57482081db7c75762d2f0b DROP=03e55c1af0e74bd8853a20402317196e
+CANCEL=6a4796a40bea4a7b9b4ea15f81a72fdc REFUSED=509b26355bfc4ac581e67978874bbde7
+aid=$(id -u alice) cid=$(id -u carol)
+m="MESSAGE_ID=$UPLOAD BRDFD_SCENE_ID=$sid BRDFD_RESULT=ok BRDFD_PEER_UID=$aid"
+n=$(entries $m)
+check "journal: alice's upload of $sid (MESSAGE_ID=$UPLOAD, result ok): $n entries" test "$n" -ge 1
+# BRDFD_PEER_COMM is empty here: ProtectProc=invisible hides alice's
+# /proc/<pid>/comm from the daemon (docs/operations.md "Fields").
+check "journal: the upload entry has an empty BRDFD_PEER_COMM (ProtectProc=invisible)" \
+        sh -c "journalctl -q --no-pager -o export $m | grep -qx 'BRDFD_PEER_COMM='"
+for kv in BRDFD_EVENT=upload BRDFD_REQUEST=upload "BRDFD_PEER_GID=$(id -g alice)" \
+        SYSLOG_IDENTIFIER=brdfd PRIORITY=6 _SYSTEMD_UNIT=brdfd.service; do
+        v=$(field "${kv%%=*}" $m)
+        check "journal: the upload entry has $kv (got '$v')" test "$v" = "${kv#*=}"
+done
+for k in BRDFD_PEER_PID BRDFD_USEC BRDFD_CONN BRDFD_REQUEST_ID; do
+        v=$(field $k $m)
+        check "journal: the upload entry's $k is a number ('$v')" sh -c "echo '$v' | grep -Eq '^[0-9]+\$'"
+done
+check "journal: the upload names no file (no path, no scene file name)" \
+        not sh -c "journalctl -q --no-pager -o export MESSAGE_ID=$UPLOAD | grep -Eq 'femur|small-direct|\.json|/home'"
+n=$(entries MESSAGE_ID=$RENDER BRDFD_SCENE_ID=$sid BRDFD_RESULT=ok BRDFD_PEER_UID=$aid)
+check "journal: alice's render of $sid (MESSAGE_ID=$RENDER, result ok): $n entries" test "$n" -ge 1
+v=$(field BRDFD_USEC MESSAGE_ID=$RENDER BRDFD_SCENE_ID=$sid BRDFD_RESULT=ok)
+check "journal: a render took time (BRDFD_USEC $v > 0)" test "${v:-0}" -gt 0
+n=$(entries MESSAGE_ID=$RENDER BRDFD_RESULT=ERROR_CANCELLED BRDFD_PEER_UID=$aid)
+check "journal: the render cancelled by SIGINT (ERROR_CANCELLED): $n entries" test "$n" -ge 1
+# demo, small-direct, small-path and the cancelled long render.
+n=$(entries BRDFD_EVENT=render) n2=$(entries MESSAGE_ID=$RENDER)
+check "journal: BRDFD_EVENT=render selects the render records ($n, by MESSAGE_ID $n2, >= 4)" test "$n" = "$n2" -a "$n" -ge 4
+n=$(entries MESSAGE_ID=$COMPARE BRDFD_EVENT=compare BRDFD_SCENE_ID=$sid BRDFD_RESULT=ok)
+check "journal: the compare of $sid: $n entries" test "$n" -ge 1
+n=$(entries MESSAGE_ID=$DROP BRDFD_EVENT=drop BRDFD_SCENE_ID=$sid BRDFD_RESULT=ok BRDFD_PEER_UID=$aid)
+check "journal: the DropScene of $sid: $n entries" test "$n" = 1
+n=$(entries MESSAGE_ID=$CANCEL BRDFD_EVENT=cancel BRDFD_REQUEST_ID=12345 BRDFD_RESULT=not_found)
+check "journal: the Cancel of unknown request 12345 (not_found): $n entries" test "$n" = 1
+m="MESSAGE_ID=$REFUSED BRDFD_PEER_UID=$cid"
+n=$(entries $m) n2=$(entries BRDFD_EVENT=peer_refused)
+check "journal: carol refused once (MESSAGE_ID=$REFUSED: $n; BRDFD_EVENT=peer_refused: $n2)" test "$n" = 1 -a "$n2" = 1
+for kv in BRDFD_REASON=allow_users BRDFD_RESULT=ERROR_PERMISSION BRDFD_CONN=0 "BRDFD_PEER_GID=$(id -g carol)" \
+        BRDFD_PEER_COMM= SYSLOG_IDENTIFIER=brdfd; do
+        v=$(field "${kv%%=*}" $m)
+        check "journal: the refusal has $kv (got '$v')" test "$v" = "${kv#*=}"
+done
+v=$(field BRDFD_PEER_PID $m)
+check "journal: the refusal names carol's pid ('$v')" sh -c "echo '$v' | grep -Eq '^[1-9][0-9]*\$'"
+check "journal: no audit line on stderr under systemd (the entries replace it)" \
+        not sh -c "journalctl -q --no-pager -u brdfd -o cat | grep -q 'brdfd\[audit\]'"
+printf 'allow_groups = brdfd-clients\n' >/etc/brdfd/brdfd.conf
+systemctl reload brdfd.service
 
 # --- reload -------------------------------------------------------------------
 printf "allow_groups = brdfd-clients\\nmax_spp = 77\\n" >/etc/brdfd/brdfd.conf

@@ -7,8 +7,9 @@
 # activation, access by supplementary group, a demo render, DynamicUser,
 # the sandbox (writes refused, seccomp, MemoryDenyWriteExecute) under every
 # request type, reload (good and broken file), journal priorities, stop
-# during a render, Modbus behind the IP firewall, watchdog restart, and
-# `systemd-analyze security` in the booted system.
+# during a render, Modbus behind the IP firewall, watchdog restart, the
+# audit trail read back from the journal (journalctl MESSAGE_ID=... and
+# BRDFD_EVENT=...), and `systemd-analyze security` in the booted system.
 #
 # The tree is made once by debootstrap (about 65 s on a quiet machine, 6 min
 # on a loaded one; 300 MB) under $BRDFD_NSPAWN_CACHE (default
