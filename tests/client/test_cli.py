@@ -171,7 +171,9 @@ def test_stats_peers_refused():
     max_clients = 1 refuses every connection while one is held, and counts
     each refusal."""
     import socket as socketmod
-    d = Daemon(BRDFD, temp_dir(), extra=["max_clients=1"])
+    # The held connection never says Hello: a long hello_timeout_ms keeps
+    # it (the default 5 s is shorter than two brdfctl runs under memcheck).
+    d = Daemon(BRDFD, temp_dir(), extra=["max_clients=1", "hello_timeout_ms=600000"])
     try:
         c = Ctl(BRDFCTL, d.sock)
         rc, doc, _ = c.json("stats")

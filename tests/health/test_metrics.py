@@ -173,10 +173,13 @@ def main():
         # What happened before the scrape, counted by this test: brdfctl
         # render (Hello, an upload, a Health probe behind its Begin, the
         # render) and brdfctl stats (Hello, Stats); nothing failed.
+        # (A render silent for --timeout makes brdfctl probe with Health
+        # again: possible under memcheck, so Health is at least one.)
         want = {'hello': 2, 'upload': 1, 'render': 1, 'health': 1, 'stats': 1}
         for k in kinds:
             got = v.get(f'brdfd_requests_total{{kind="{k}",result="ok"}}')
-            check(got == want.get(k, 0), f'requests_total kind={k} ok = {got}, want {want.get(k, 0)}')
+            ok = got >= 1 if k == 'health' and got is not None else got == want.get(k, 0)
+            check(ok, f'requests_total kind={k} ok = {got}, want {want.get(k, 0)}')
             got = v.get(f'brdfd_requests_total{{kind="{k}",result="error"}}')
             check(got == 0, f'requests_total kind={k} error = {got}, want 0')
         between('brdfd_uptime_seconds', 'uptime_sec')
