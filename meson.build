@@ -82,6 +82,7 @@ deps_spec = {
   'libpng' : ['>= 1.6', 'libpng-dev'],
   'nettle' : ['>= 3.4', 'nettle-dev'],
   'libmicrohttpd' : ['>= 0.9.71', 'libmicrohttpd-dev'],
+  'cairo' : ['>= 1.16', 'libcairo2-dev'],
 }
 found = {}
 foreach name, spec : deps_spec
@@ -99,6 +100,7 @@ assimp_dep = found['assimp']
 png_dep = found['libpng']
 nettle_dep = found['nettle']
 mhd_dep = found['libmicrohttpd']
+cairo_dep = found['cairo']   # brdfctl's contact sheets (text through cairo's FreeType backend)
 
 protoc_c = find_program('protoc-c', required : false)
 if not protoc_c.found()
@@ -116,6 +118,7 @@ summary({
   'assimp (client only)' : assimp_dep.version(),
   'libpng' : png_dep.version(),
   'nettle (SHA-256)' : nettle_dep.version(),
+  'cairo (client only)' : cairo_dep.version(),
 }, section : 'Dependencies')
 
 # --- the parts ---------------------------------------------------------------

@@ -127,6 +127,21 @@ int write_outputs(const struct brdfc_result *res, const char *exr_path, const ch
  * (dicom_path may be NULL). */
 int outputs_check(const char *exr_path, const char *png_path, const char *dicom_path, struct core_error *err);
 
+/* A set of outputs written one by one and renamed into place together
+ * (several frames and a contact sheet): outset_open checks every path as
+ * write_outputs does (NULL entries are skipped), outset_write puts one
+ * into its temporary file, outset_commit renames them all; outset_free
+ * removes what was not committed, leaving every old file as it was. */
+struct outset;
+int outset_open(const char *const *paths, size_t n, struct outset **ret, struct core_error *err);
+int outset_write(struct outset *s, size_t i, const void *buf, size_t len, struct core_error *err);
+int outset_commit(struct outset *s, struct core_error *err);
+void outset_free(struct outset *s);
+
+/* The tone-mapped sRGB PNG of a rendered EXR (what --png writes). */
+int preview_png(const struct brdfc_result *res, double exposure, void **ret, size_t *ret_len,
+                struct core_error *err);
+
 /* JSON object of a render report. */
 struct json_object *report_json(const struct brdfc_report *r);
 

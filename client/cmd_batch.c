@@ -111,7 +111,7 @@ static bool uint_field(struct json_object *o, const char *key, uint64_t min, uin
 static void parse_job(struct batch *b, const char *dir, const char *text, struct job *j)
 {
         static const char *const keys[] = { "id", "scene", "out", "png", "spp", "width", "height", "seed",
-                                            "evaluator", "normalization", NULL };
+                                            "evaluator", "normalization", "view", NULL };
         struct json_tokener *tok = json_tokener_new_ex(8);
         struct json_object *o;
         const char *s;
@@ -119,6 +119,8 @@ static void parse_job(struct batch *b, const char *dir, const char *text, struct
         uint64_t v;
 
         render_args_init(&j->args);
+        /* One job, one frame: a scene with several views needs "view". */
+        j->args.single_frame = true;
         json_tokener_set_flags(tok, JSON_TOKENER_STRICT);
         o = json_tokener_parse_ex(tok, text, (int)strlen(text));
         if (!o || json_tokener_get_error(tok) != json_tokener_success ||
@@ -181,6 +183,10 @@ static void parse_job(struct batch *b, const char *dir, const char *text, struct
                 j->args.normalization = strdup(s);
         if (bad)
                 FIELD_ERROR("normalization");
+        if ((s = str_field(o, "view", &bad)) && s[0])
+                j->args.view = strdup(s);
+        if (bad || (s && !s[0]))
+                FIELD_ERROR("view");
 #undef FIELD_ERROR
         if (!j->scene || !j->out || (json_object_object_get_ex(o, "png", NULL) && !j->png)) {
                 job_error(j, b->file, EXIT_FAILED, "out of memory");
@@ -411,6 +417,7 @@ static void free_jobs(struct batch *b)
                 free(j->png);
                 free((char *)j->args.evaluator);
                 free((char *)j->args.normalization);
+                free((char *)j->args.view);
                 json_object_put(j->res.json);
         }
         free(b->jobs);

@@ -73,6 +73,13 @@ int cmd_render(struct opts *o, int argc, char **argv)
                 "      --evaluator NAME   cos^n evaluator (brdfctl models lists them)\n"
                 "      --normalization NAME\n"
                 "      --seed N           0..2^63-1\n"
+                "      --view NAME        only this view of the scene's \"views\" (default: all)\n"
+                "      --orbit N          N frames around the camera's up axis (1..360), one\n"
+                "                         upload for all\n"
+                "      --sheet FILE.png   contact sheet: every frame, its name and lighting\n"
+                "                         model written under it\n"
+                "      --sheet-columns N  tiles per row (1..64; default: all in one row up\n"
+                "                         to 8, else a square)\n"
                 "DICOM (docs/brdfctl.md, \"Clinical use\"):\n"
                 "      --dicom FILE.dcm   also the PNG's pixels as a DICOM Secondary Capture\n"
                 "      --dicom-like REF.dcm  patient and study copied from REF (any file of\n"
@@ -82,6 +89,10 @@ int cmd_render(struct opts *o, int argc, char **argv)
                 "      --send             C-STORE the DICOM file (kept if that fails) with\n"
                 "      --pacs HOST:PORT --called-aet AE [--aet AE] [--pacs-timeout S]\n"
                 "                         as brdfctl send (exit 7..10: see brdfctl --help)\n"
+                "With several frames (views, --orbit) each file is named STEM-LABEL.EXT from\n"
+                "--out/--png (femur.exr -> femur-lateral.exr, femur-lateral-090.exr), and\n"
+                "all of them (and the sheet) are renamed into place only when every frame\n"
+                "is complete. An unknown --view, or too many frames: exit 2.\n"
                 "Numeric values are checked before any work (exit 2). Objects that cannot\n"
                 "show (under a pixel or 1e-9 across, or none in view) are warned about on\n"
                 "stderr and in --json \"warnings\"; the render still runs.\n"
@@ -297,7 +308,7 @@ static const char *demo_scene(void)
         for (size_t i = 0; i < sizeof(dirs) / sizeof(dirs[0]); i++) {
                 if (!dirs[i] || !dirs[i][0])
                         continue;
-                snprintf(path, sizeof(path), "%s/femur-six-models.json", dirs[i]);
+                snprintf(path, sizeof(path), "%s/femur-six-views.json", dirs[i]);
                 if (access(path, R_OK) == 0)
                         return path;
         }
@@ -307,14 +318,19 @@ static const char *demo_scene(void)
 int cmd_demo(struct opts *o, int argc, char **argv)
 {
         static const char usage[] =
-                "usage: brdfctl demo [--out FILE.exr] [--png FILE.png] [OPTIONS]\n"
-                "Renders the bundled demo: a human femur (CGAL data, CC0) six times, left\n"
-                "to right with the paper's six models: phong, phong-modified, blinn,\n"
-                "blinn-modified, blinn-ndf, blinn-heightfield, in one comparison image.\n"
-                "  -o, --out FILE.exr   (default demo.exr)\n"
-                "      --png FILE.png   tone-mapped preview; -p beside the EXR\n"
+                "usage: brdfctl demo [--out FILE.exr] [--png FILE.png] [--sheet FILE.png] [OPTIONS]\n"
+                "Renders the bundled demo: a human femur (CGAL data, CC0) under the paper's\n"
+                "six models, one view each: phong, phong-modified, blinn, blinn-modified,\n"
+                "blinn-ndf, blinn-heightfield (one upload, six renders), and a contact\n"
+                "sheet with each view's name and model written under it.\n"
+                "  -o, --out FILE.exr   frames FILE-MODEL.exr (default demo.exr: demo-phong.exr, ...)\n"
+                "      --png FILE.png   tone-mapped previews FILE-MODEL.png; -p beside the EXRs\n"
+                "      --sheet FILE.png the labelled contact sheet (default: STEM-sheet.png\n"
+                "                       beside --out, demo-sheet.png)\n"
+                "      --view NAME      only this model's view (then no sheet unless --sheet)\n"
                 "      --scene          print the path of the demo scene file and exit\n"
-                "  and render's --spp, --size, --evaluator, --normalization, --exposure.\n";
+                "  and render's --spp, --size, --evaluator, --normalization, --exposure,\n"
+                "  --seed, --orbit, --sheet-columns.\n";
         static const struct option own[] = {
                 { "out", required_argument, NULL, 'o' },
                 { "png", required_argument, NULL, OPT_PNG },
@@ -325,11 +341,16 @@ int cmd_demo(struct opts *o, int argc, char **argv)
                 { "evaluator", required_argument, NULL, OPT_EVALUATOR },
                 { "normalization", required_argument, NULL, OPT_NORMALIZATION },
                 { "seed", required_argument, NULL, OPT_SEED },
+                { "view", required_argument, NULL, OPT_VIEW },
+                { "orbit", required_argument, NULL, OPT_ORBIT },
+                { "sheet", required_argument, NULL, OPT_SHEET },
+                { "sheet-columns", required_argument, NULL, OPT_SHEET_COLUMNS },
                 { "scene", no_argument, NULL, 's' },
                 { NULL, 0, NULL, 0 },
         };
         struct render_args a;
         bool print_scene = false;
+        char *sheet = NULL;
         int ex = EXIT_OK, c;
 
         render_args_init(&a);
@@ -352,7 +373,7 @@ int cmd_demo(struct opts *o, int argc, char **argv)
         }
         a.scene = demo_scene();
         if (!a.scene) {
-                say_error(o, "demo", "demo scene femur-six-models.json not found (set BRDFCTL_DEMO_DIR)");
+                say_error(o, "demo", "demo scene femur-six-views.json not found (set BRDFCTL_DEMO_DIR)");
                 return EXIT_BAD_SCENE;
         }
         if (print_scene) {
@@ -361,5 +382,19 @@ int cmd_demo(struct opts *o, int argc, char **argv)
         }
         if (!a.out)
                 a.out = "demo.exr";
-        return render_common(o, "demo", &a);
+        /* The labelled sheet is the point of the demo: on by default
+         * (not for one --view, which is one frame). */
+        if (!a.sheet && !a.view) {
+                const char *slash = strrchr(a.out, '/'), *dot = strrchr(a.out, '.');
+                size_t stem = dot && dot > (slash ? slash + 1 : a.out) ? (size_t)(dot - a.out) : strlen(a.out);
+
+                if (asprintf(&sheet, "%.*s-sheet.png", (int)stem, a.out) < 0) {
+                        say_error(o, "demo", "out of memory");
+                        return EXIT_FAILED;
+                }
+                a.sheet = sheet;
+        }
+        ex = render_common(o, "demo", &a);
+        free(sheet);
+        return ex;
 }

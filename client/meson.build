@@ -31,7 +31,7 @@ brdfctl_common_dep = declare_dependency(link_with : brdfctl_lib,
   dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep])
 
 demo_install_dir = get_option('datadir') / 'brdfd' / 'demo'
-install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/README'),
+install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/femur-six-views.json', 'demo/README'),
   install_dir : demo_install_dir, install_tag : 'runtime')
 
 # DICOM output and C-STORE (docs/brdfctl.md "Clinical use"): DCMTK, C++,
@@ -61,8 +61,8 @@ brdfctl_dicom_dep = declare_dependency(link_with : brdfctl_dicom_lib,
 
 brdfctl = executable('brdfctl',
   files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'cmd_send.c', 'render_job.c',
-        'output.c', 'cmd_export.c'),
-  dependencies : [brdfctl_common_dep, brdfctl_dicom_dep, thread_dep],
+        'output.c', 'cmd_export.c', 'frames.c'),
+  dependencies : [brdfctl_common_dep, brdfctl_dicom_dep, thread_dep, cairo_dep],
   c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"',
             '-DBRDFCTL_DEMO_SOURCE="' + meson.current_source_dir() / 'demo' + '"',
             '-DBRDFCTL_DEMO_INSTALLED="' + get_option('prefix') / demo_install_dir + '"'],

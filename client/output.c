@@ -43,6 +43,7 @@ struct target {
         bool exists;
         struct stat st;      /* of the existing file */
         int dirfd;
+        bool dirfd_shared;   /* another target's dirfd (same directory): not closed here */
         char tmp[32];        /* temporary name in dir, "" when none */
         int fd;
 };
@@ -59,7 +60,7 @@ static void target_free(struct target *t)
                 close(t->fd);
         if (t->tmp[0] && t->dirfd >= 0)
                 unlinkat(t->dirfd, t->tmp, 0);
-        if (t->dirfd >= 0)
+        if (t->dirfd >= 0 && !t->dirfd_shared)
                 close(t->dirfd);
         free(t->dir);
         free(t->base);
@@ -164,6 +165,30 @@ static bool same_file(const struct target *a, const struct target *b)
         return strcmp(a->dir, b->dir) == 0 && strcmp(a->base, b->base) == 0;
 }
 
+/* Frees t[0..n): temporary files first, then the directories (a shared
+ * dirfd belongs to the first target of its directory). */
+static void targets_free(struct target *t, size_t n)
+{
+        for (size_t i = n; i-- > 0;)
+                if (t[i].dirfd_shared)
+                        target_free(&t[i]);
+        for (size_t i = n; i-- > 0;)
+                target_free(&t[i]);
+}
+
+/* Several frames go to one or two directories: one descriptor per
+ * directory, not per file (a 360-frame orbit would otherwise hold 720). */
+static void share_dirfd(struct target *t, size_t i)
+{
+        for (size_t k = 0; k < i; k++)
+                if (t[k].dirfd >= 0 && !t[k].dirfd_shared && strcmp(t[k].dir, t[i].dir) == 0) {
+                        close(t[i].dirfd);
+                        t[i].dirfd = t[k].dirfd;
+                        t[i].dirfd_shared = true;
+                        return;
+                }
+}
+
 /* Resolves and checks every path (NULLs skipped); on failure nothing is
  * left open. */
 static int targets_open(const char *const *paths, size_t n, struct target *t, struct core_error *err)
@@ -179,6 +204,7 @@ static int targets_open(const char *const *paths, size_t n, struct target *t, st
                 r = target_resolve(&t[i], paths[i], err);
                 if (r < 0)
                         break;
+                share_dirfd(t, i);
                 for (size_t k = 0; k < i && r == 0; k++)
                         if (paths[k] && same_file(&t[k], &t[i]))
                                 r = core_error_set(err, -EINVAL, "%s and %s are the same file: give each output its own name",
@@ -195,8 +221,7 @@ static int targets_open(const char *const *paths, size_t n, struct target *t, st
                 }
         }
         if (r < 0)
-                while (i-- > 0)
-                        target_free(&t[i]);
+                targets_free(t, i);
         return r;
 }
 
@@ -208,8 +233,7 @@ int outputs_check(const char *exr_path, const char *png_path, const char *dicom_
 
         if (r < 0)
                 return r;
-        for (int i = 0; i < 3; i++)
-                target_free(&t[i]);
+        targets_free(t, 3);
         return 0;
 }
 
@@ -377,11 +401,82 @@ int write_outputs(const struct brdfc_result *res, const char *exr_path, const ch
                 for (int i = 0; i < 3 && r == 0; i++)
                         if (paths[i])
                                 r = tmp_commit(&t[i], err);
-                for (int i = 0; i < 3; i++)
-                        target_free(&t[i]);
+                targets_free(t, 3);
         }
         free(data[1]);
         free(data[2]);
+        return r;
+}
+
+/* --- a set of outputs written over time (several frames, a contact sheet) ----------
+ * The same rules for every file; all are renamed into place only at
+ * outset_commit, so an interrupted or failed set leaves no file changed. */
+
+struct outset {
+        size_t n;
+        struct target t[];
+};
+
+int outset_open(const char *const *paths, size_t n, struct outset **ret, struct core_error *err)
+{
+        struct outset *s = calloc(1, sizeof(*s) + n * sizeof(s->t[0]));
+        int r;
+
+        if (!s)
+                return core_error_set(err, -ENOMEM, "out of memory");
+        r = targets_open(paths, n, s->t, err);
+        if (r < 0) {
+                free(s);
+                return r;
+        }
+        s->n = n;
+        *ret = s;
+        return 0;
+}
+
+int outset_write(struct outset *s, size_t i, const void *buf, size_t len, struct core_error *err)
+{
+        if (i >= s->n || !s->t[i].path || s->t[i].tmp[0])
+                return core_error_set(err, -EINVAL, "output %zu: nothing to write or written twice", i);
+        return tmp_write(&s->t[i], buf, len, err);
+}
+
+int outset_commit(struct outset *s, struct core_error *err)
+{
+        for (size_t i = 0; i < s->n; i++)
+                if (s->t[i].path && !s->t[i].tmp[0])
+                        return core_error_set(err, -EINVAL, "%s: not written", s->t[i].path);
+        for (size_t i = 0; i < s->n; i++) {
+                int r = s->t[i].path ? tmp_commit(&s->t[i], err) : 0;
+
+                if (r < 0)
+                        return r;
+        }
+        return 0;
+}
+
+void outset_free(struct outset *s)
+{
+        if (!s)
+                return;
+        targets_free(s->t, s->n);
+        free(s);
+}
+
+int preview_png(const struct brdfc_result *res, double exposure, void **ret, size_t *ret_len,
+                struct core_error *err)
+{
+        struct png_preview_options po;
+        struct image *img = NULL;
+        int r;
+
+        r = preview_decode_exr(res->exr, res->exr_size, &img, err);
+        if (r < 0)
+                return r;
+        png_preview_options_default(&po);
+        po.exposure_stops = (float)exposure;
+        r = png_write_preview(img, &po, ret, ret_len, err);
+        image_free(img);
         return r;
 }
 

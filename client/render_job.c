@@ -10,6 +10,7 @@
 
 #include "coverage.h"
 #include "dicom.h"
+#include "frames.h"
 #include "scenefile.h"
 
 const struct option render_long_options[] = {
@@ -28,6 +29,10 @@ const struct option render_long_options[] = {
         { "patient-name", required_argument, NULL, OPT_PATIENT_NAME },
         { "send", no_argument, NULL, OPT_SEND },
         PACS_LONG_OPTIONS,
+        { "view", required_argument, NULL, OPT_VIEW },
+        { "orbit", required_argument, NULL, OPT_ORBIT },
+        { "sheet", required_argument, NULL, OPT_SHEET },
+        { "sheet-columns", required_argument, NULL, OPT_SHEET_COLUMNS },
         { NULL, 0, NULL, 0 },
 };
 
@@ -193,6 +198,21 @@ int render_option(const struct opts *o, const char *cmd, struct render_args *a, 
         case OPT_SEND:
                 a->send = true;
                 return 1;
+        case OPT_VIEW:
+                if (!arg[0]) {
+                        say_error(o, cmd, "--view: must name a view of the scene, got \"\"");
+                        return -1;
+                }
+                a->view = arg;
+                return 1;
+        case OPT_ORBIT:
+                return parse_u32(o, cmd, "--orbit", arg, 1, ORBIT_MAX, &a->orbit) < 0 ? -1 : 1;
+        case OPT_SHEET:
+                a->sheet = arg;
+                return 1;
+        case OPT_SHEET_COLUMNS:
+                return parse_u32(o, cmd, "--sheet-columns", arg, 1, SHEET_COLUMNS_MAX, &a->sheet_columns) < 0 ? -1
+                                                                                                       : 1;
         default:
                 return pacs_option(o, cmd, &a->pacs, c, arg);
         }
@@ -413,7 +433,9 @@ static int fail_from_conn(struct job_result *r, struct brdfc_conn *c)
         return r->exit;
 }
 
-void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,
+/* One frame, the outputs named exactly as given: a scene without views,
+ * --view NAME, or a scene with one view. sf->view is the frame's. */
+static void render_one(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,
                        struct scene_file *sf, struct progress *progress, struct job_result *ret)
 {
         struct core_error err = { 0 };
@@ -424,9 +446,6 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
         char desc[512], comments[4096], software[2 * BRDFC_NAME_MAX + 32];
         int r;
 
-        memset(ret, 0, sizeof(*ret));
-        if (render_apply_overrides(a, sf, ret) < 0)
-                goto out;
         r = resolve_outputs(a, sf, &exr, &png);
         if (r == -EDESTADDRREQ) {
                 job_fail(ret, EXIT_USAGE, r, "%s: a pipe, and the scene names no output.exr: give --out FILE.exr",
@@ -523,6 +542,329 @@ out:
         brdfc_result_free(&res);
         free(exr);
         free(png);
+}
+
+/* The scene name for a tile without a view: the file's stem. */
+static void scene_stem(const char *path, char *buf, size_t size)
+{
+        const char *base = strrchr(path, '/');
+        const char *dot;
+
+        base = base ? base + 1 : path;
+        dot = strrchr(base, '.');
+        snprintf(buf, size, "%.*s", (int)(dot && dot > base ? (size_t)(dot - base) : strlen(base)), base);
+}
+
+struct frames_run {
+        const struct render_args *a;
+        struct scene_file *sf;
+        const struct frame_plan *plan;
+        char **paths;          /* per frame: exr, png (or NULL); then the sheet */
+        struct outset *set;
+        struct sheet *sheet;
+        struct json_object *frames_json;
+};
+
+static struct json_object *frame_json(const struct frames_run *fr, size_t i, const struct brdfc_result *res,
+                                      const char *model)
+{
+        const struct frame *f = &fr->plan->frames[i];
+        struct json_object *j = json_object_new_object();
+
+        json_object_object_add(j, "view", f->view >= 0 ? json_object_new_string(fr->sf->views[f->view].name) : NULL);
+        json_object_object_add(j, "orbit_index", json_object_new_uint64(f->orbit_index));
+        json_object_object_add(j, "orbit_deg", json_object_new_double(f->orbit_deg));
+        json_object_object_add(j, "model", json_object_new_string(model));
+        json_object_object_add(j, "exr", json_object_new_string(fr->paths[2 * i]));
+        json_object_object_add(j, "png", fr->paths[2 * i + 1] ? json_object_new_string(fr->paths[2 * i + 1]) : NULL);
+        json_object_object_add(j, "width", json_object_new_uint64(res->width));
+        json_object_object_add(j, "height", json_object_new_uint64(res->height));
+        json_object_object_add(j, "exr_bytes", json_object_new_uint64(res->exr_size));
+        json_object_object_add(j, "report", report_json(&res->report));
+        return j;
+}
+
+/* Renders frame i on the uploaded scene and puts its files into the set. */
+static int render_frame(struct brdfc_conn *c, struct frames_run *fr, size_t i, const char *scene_id,
+                        struct progress *progress, struct job_result *ret)
+{
+        const struct frame *f = &fr->plan->frames[i];
+        struct brdfc_result res = { 0 };
+        struct brdfc_material *mats = NULL;
+        struct brdfc_light light;
+        struct brdfc_view v;
+        struct core_error err = { 0 };
+        char model[256], name[SCENE_VIEW_NAME_MAX + 32];
+        void *png = NULL;
+        size_t png_len = 0;
+        int r;
+
+        if (frame_view(fr->sf, f, &v, &mats, &light) < 0) {
+                job_fail(ret, EXIT_FAILED, -ENOMEM, "out of memory");
+                return -1;
+        }
+        frame_model_text(fr->sf, &v, model, sizeof(model));
+        if (interrupted()) {
+                job_fail(ret, EXIT_INTERRUPTED, -ECANCELED, "interrupted by %s before frame %zu of %zu",
+                         interrupt_name(), i + 1, fr->plan->n);
+                goto fail;
+        }
+        r = brdfc_render(c, scene_id, &v, progress ? progress_cb : NULL, progress, &res);
+        if (progress)
+                progress_end(progress);
+        if (r < 0) {
+                fail_from_conn(ret, c);
+                snprintf(ret->msg + strlen(ret->msg), sizeof(ret->msg) - strlen(ret->msg), " (frame %s)",
+                         fr->paths[2 * i]);
+                goto fail;
+        }
+        r = outset_write(fr->set, 2 * i, res.exr, res.exr_size, &err);
+        if (r == 0 && (fr->paths[2 * i + 1] || fr->sheet))
+                r = preview_png(&res, fr->a->exposure, &png, &png_len, &err);
+        if (r == 0 && fr->paths[2 * i + 1])
+                r = outset_write(fr->set, 2 * i + 1, png, png_len, &err);
+        if (r < 0) {
+                job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
+                goto fail;
+        }
+        if (fr->sheet) {
+                if (f->view >= 0)
+                        snprintf(name, sizeof(name), "%s", fr->sf->views[f->view].name);
+                else
+                        scene_stem(fr->a->scene, name, sizeof(name));
+                if (fr->plan->frames[fr->plan->n - 1].orbit_index > 0 || f->orbit_index > 0)
+                        snprintf(name + strlen(name), sizeof(name) - strlen(name), " %g\u00b0", f->orbit_deg);
+                r = sheet_add(fr->sheet, i, png, png_len, name, model, ret->msg, sizeof(ret->msg));
+                if (r < 0) {
+                        ret->exit = EXIT_OUTPUT;
+                        ret->code = r;
+                        goto fail;
+                }
+        }
+        json_object_array_add(fr->frames_json, frame_json(fr, i, &res, model));
+        free(png);
+        free(mats);
+        brdfc_result_free(&res);
+        return 0;
+fail:
+        free(png);
+        free(mats);
+        brdfc_result_free(&res);
+        return -1;
+}
+
+/* Output names of every frame (brdfctl.md, "Several frames"). */
+static int frame_paths(struct frames_run *fr, const char *exr, const char *png)
+{
+        size_t n = fr->plan->n;
+
+        fr->paths = calloc(2 * n + 1, sizeof(char *));
+        if (!fr->paths)
+                return -ENOMEM;
+        for (size_t i = 0; i < n; i++) {
+                const char *label = fr->plan->frames[i].label;
+                bool plain = n == 1 || !label[0];
+
+                fr->paths[2 * i] = plain ? strdup(exr) : frame_path(exr, label);
+                if (!fr->paths[2 * i])
+                        return -ENOMEM;
+                if (png && !(fr->paths[2 * i + 1] = plain ? strdup(png) : frame_path(png, label)))
+                        return -ENOMEM;
+        }
+        if (fr->a->sheet && !(fr->paths[2 * n] = strdup(fr->a->sheet)))
+                return -ENOMEM;
+        return 0;
+}
+
+static void frames_run_free(struct frames_run *fr)
+{
+        for (size_t i = 0; fr->paths && i < 2 * fr->plan->n + 1; i++)
+                free(fr->paths[i]);
+        free(fr->paths);
+        outset_free(fr->set);
+        sheet_free(fr->sheet);
+        json_object_put(fr->frames_json);
+}
+
+/* Coverage warnings for each view's first frame (an orbit's others see
+ * the same objects from around them). */
+static int frames_warn(struct scene_file *sf, const struct frame_plan *plan, const char *scene,
+                       struct json_object *arr)
+{
+        struct brdfc_camera saved = sf->view.camera;
+        int r = 0;
+
+        for (size_t i = 0; i < plan->n && r == 0; i++) {
+                char **w = NULL;
+
+                if (plan->frames[i].orbit_index)
+                        continue;
+                sf->view.camera = plan->frames[i].camera;
+                r = coverage_warnings(sf, &w);
+                for (size_t k = 0; r == 0 && w && w[k]; k++) {
+                        char msg[CORE_ERROR_MSG_MAX + 64];
+
+                        snprintf(msg, sizeof(msg), "%s%s%s", plan->frames[i].label,
+                                 plan->frames[i].label[0] ? ": " : "", w[k]);
+                        fprintf(stderr, "brdfctl: warning: %s: %s\n", scene, msg);
+                        json_object_array_add(arr, json_object_new_string(msg));
+                }
+                coverage_free(w);
+        }
+        sf->view.camera = saved;
+        return r;
+}
+
+static void render_frames(struct brdfc_conn *c, const struct render_args *a, struct scene_file *sf,
+                          const struct frame_plan *plan, struct progress *progress, struct job_result *ret)
+{
+        struct frames_run fr = { .a = a, .sf = sf, .plan = plan };
+        struct core_error err = { 0 };
+        struct brdfc_upload_info up;
+        struct json_object *warnings = json_object_new_array();
+        char *exr = NULL, *png = NULL;
+        int r;
+
+        fr.frames_json = json_object_new_array();
+        r = resolve_outputs(a, sf, &exr, &png);
+        if (r == -EDESTADDRREQ) {
+                job_fail(ret, EXIT_USAGE, r, "%s: a pipe, and the scene names no output.exr: give --out FILE.exr",
+                         a->scene);
+                goto out;
+        }
+        if (r < 0 || frame_paths(&fr, exr, png) < 0) {
+                job_fail(ret, EXIT_FAILED, -ENOMEM, "out of memory");
+                goto out;
+        }
+        if (a->sheet && sheet_check(plan, a->sheet_columns, ret->msg, sizeof(ret->msg)) < 0) {
+                ret->exit = EXIT_USAGE;
+                ret->code = -E2BIG;
+                goto out;
+        }
+        r = scene_file_check_caps(sf, brdfc_capabilities(c), &err);
+        if (r < 0) {
+                job_fail(ret, EXIT_BAD_SCENE, r, "%s", err.msg);
+                goto out;
+        }
+        if (frames_warn(sf, plan, a->scene, warnings) < 0) {
+                job_fail(ret, EXIT_FAILED, -ENOMEM, "out of memory");
+                goto out;
+        }
+        /* Every target is checked (and its directory held) before the
+         * upload: no render is spent on a set that cannot be written. */
+        r = outset_open((const char *const *)fr.paths, 2 * plan->n + 1, &fr.set, &err);
+        if (r < 0) {
+                job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
+                goto out;
+        }
+        if (a->sheet && !(fr.sheet = sheet_new(plan, a->sheet_columns))) {
+                job_fail(ret, EXIT_FAILED, -ENOMEM, "contact sheet: out of memory");
+                goto out;
+        }
+        if (interrupted()) {
+                job_fail(ret, EXIT_INTERRUPTED, -ECANCELED, "interrupted by %s before the upload", interrupt_name());
+                goto out;
+        }
+        /* One upload; every frame is a render request on its scene id. */
+        if (brdfc_upload(c, &sf->scene, &up) < 0) {
+                fail_from_conn(ret, c);
+                goto out;
+        }
+        for (size_t i = 0; i < plan->n; i++)
+                if (render_frame(c, &fr, i, up.scene_id, progress, ret) < 0)
+                        goto out;
+        if (fr.sheet) {
+                void *data;
+                size_t len;
+
+                if (sheet_png(fr.sheet, &data, &len, ret->msg, sizeof(ret->msg)) < 0) {
+                        ret->exit = EXIT_OUTPUT;
+                        ret->code = -EIO;
+                        goto out;
+                }
+                r = outset_write(fr.set, 2 * plan->n, data, len, &err);
+                free(data);
+                if (r < 0) {
+                        job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
+                        goto out;
+                }
+        }
+        r = outset_commit(fr.set, &err);
+        if (r < 0) {
+                job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
+                goto out;
+        }
+        ret->json = json_object_new_object();
+        json_object_object_add(ret->json, "ok", json_object_new_boolean(1));
+        json_object_object_add(ret->json, "scene", json_object_new_string(a->scene));
+        json_object_object_add(ret->json, "scene_id", json_object_new_string(up.scene_id));
+        json_object_object_add(ret->json, "upload", upload_json(&up));
+        json_object_object_add(ret->json, "frames", fr.frames_json);
+        fr.frames_json = NULL;
+        json_object_object_add(ret->json, "sheet", a->sheet ? json_object_new_string(a->sheet) : NULL);
+        json_object_object_add(ret->json, "warnings", warnings);
+        warnings = NULL;
+out:
+        json_object_put(warnings);
+        frames_run_free(&fr);
+        free(exr);
+        free(png);
+}
+
+void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,
+                       struct scene_file *sf, struct progress *progress, struct job_result *ret)
+{
+        struct brdfc_material *mats = NULL;
+        struct brdfc_view saved;
+        struct brdfc_light light;
+        struct frame_plan plan;
+        int r;
+
+        (void)o;
+        memset(ret, 0, sizeof(*ret));
+        if (render_apply_overrides(a, sf, ret) < 0)
+                return;
+        /* Names and sizes against the daemon's, with the scene's own JSON
+         * paths (views[i].model, not the materials a view's model fills). */
+        {
+                struct core_error err = { 0 };
+
+                r = scene_file_check_caps(sf, brdfc_capabilities(c), &err);
+                if (r < 0) {
+                        job_fail(ret, EXIT_BAD_SCENE, r, "%s", err.msg);
+                        return;
+                }
+        }
+        r = frame_plan_build(sf, a, &plan, ret->msg, sizeof(ret->msg));
+        if (r < 0) {
+                ret->exit = r == -ENOMEM ? EXIT_FAILED : EXIT_USAGE;
+                ret->code = r;
+                return;
+        }
+        if (plan.n > 1 || a->sheet) {
+                /* One Secondary Capture per render (docs/brdfctl.md): the
+                 * multi-frame DICOM of several views is not made yet. */
+                if (a->dicom) {
+                        job_fail(ret, EXIT_USAGE, -EINVAL,
+                                 "--dicom: %zu frames%s: give --view NAME (and no --orbit or --sheet) for one Secondary Capture",
+                                 plan.n, a->sheet ? " and a contact sheet" : "");
+                        frame_plan_free(&plan);
+                        return;
+                }
+                render_frames(c, a, sf, &plan, progress, ret);
+                frame_plan_free(&plan);
+                return;
+        }
+        /* One frame: the scene's view becomes the frame's for as long as
+         * it renders (scene_file_free frees the scene's own arrays). */
+        saved = sf->view;
+        if (frame_view(sf, &plan.frames[0], &sf->view, &mats, &light) < 0)
+                job_fail(ret, EXIT_FAILED, -ENOMEM, "out of memory");
+        else
+                render_one(o, c, a, sf, progress, ret);
+        sf->view = saved;
+        free(mats);
+        frame_plan_free(&plan);
 }
 
 void run_render(const struct opts *o, struct brdfc_conn *c, const struct render_args *a,

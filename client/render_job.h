@@ -14,7 +14,8 @@
 
 enum { OPT_PNG = 2000, OPT_EXPOSURE, OPT_SPP, OPT_SIZE, OPT_EVALUATOR, OPT_NORMALIZATION, OPT_SEED,
        OPT_DICOM, OPT_DICOM_LIKE, OPT_PATIENT_ID, OPT_PATIENT_NAME, OPT_SEND,
-       OPT_PACS, OPT_AET, OPT_CALLED_AET, OPT_PACS_TIMEOUT };
+       OPT_PACS, OPT_AET, OPT_CALLED_AET, OPT_PACS_TIMEOUT,
+       OPT_VIEW, OPT_ORBIT, OPT_SHEET, OPT_SHEET_COLUMNS };
 
 /* Where and how to C-STORE (send, render --send). */
 struct pacs_args {
@@ -57,6 +58,11 @@ struct render_args {
         const char *patient_id, *patient_name;
         bool send;               /* C-STORE it to pacs after writing */
         struct pacs_args pacs;
+        const char *view;     /* --view NAME: only this view; NULL: every view */
+        uint32_t orbit;       /* --orbit N: N frames around the up axis; 0: none */
+        const char *sheet;    /* --sheet FILE.png: contact sheet of every frame */
+        uint32_t sheet_columns; /* 0: automatic */
+        bool single_frame;    /* batch: a scene with several views needs a view */
 };
 
 /* The DICOM options' rules, before any work: exit 0, 2 (usage) or 4 (an

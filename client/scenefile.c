@@ -805,10 +805,38 @@ static int parse_spheres(struct ctx *x, struct json_object *root)
 
 /* --- camera, lights, settings ------------------------------------------------- */
 
-static int parse_camera(struct ctx *x, struct json_object *root)
+/* The keys of a camera object into c (the scene's "camera" or a view's). */
+static int parse_camera_obj(struct ctx *x, struct json_object *o, const char *path, struct brdfc_camera *c,
+                            bool *ret_has_eye, bool *ret_has_look_at)
 {
         static const char *const keys[] = { "eye", "look_at", "up", "fov", "width", "height", NULL };
-        struct brdfc_camera *c = &x->sf->view.camera;
+        int r;
+
+        r = want_object(x, o, path);
+        if (r == 0)
+                r = check_keys(x, o, path, keys);
+        if (r == 0)
+                r = get_vec3(x, o, path, "eye", false, -SCENE_MAX_COORD, c->eye, ret_has_eye);
+        if (r == 0)
+                r = get_vec3(x, o, path, "look_at", false, -SCENE_MAX_COORD, c->look_at, ret_has_look_at);
+        if (r == 0)
+                r = get_vec3(x, o, path, "up", false, -SCENE_MAX_COORD, c->up, NULL);
+        if (r == 0)
+                r = get_number(x, o, path, "fov", 0.0, LIM_FOV_MAX_DEG, true, &c->fov_deg);
+        if (r == 0) {
+                char why[160];
+
+                r = check_shared(x, lim_check_fov(c->fov_deg, why, sizeof(why)), path, "fov", why);
+        }
+        if (r == 0)
+                r = get_u32(x, o, path, "width", 1, SCENE_MAX_SIZE, &c->width);
+        if (r == 0)
+                r = get_u32(x, o, path, "height", 1, SCENE_MAX_SIZE, &c->height);
+        return r;
+}
+
+static int parse_camera(struct ctx *x, struct json_object *root)
+{
         struct json_object *o;
         bool has_eye = false;
         int r;
@@ -816,26 +844,7 @@ static int parse_camera(struct ctx *x, struct json_object *root)
         x->sf->camera_auto = true;
         if (!json_object_object_get_ex(root, "camera", &o))
                 return 0;
-        r = want_object(x, o, "camera");
-        if (r == 0)
-                r = check_keys(x, o, "camera", keys);
-        if (r == 0)
-                r = get_vec3(x, o, "camera", "eye", false, -SCENE_MAX_COORD, c->eye, &has_eye);
-        if (r == 0)
-                r = get_vec3(x, o, "camera", "look_at", false, -SCENE_MAX_COORD, c->look_at, &x->has_look_at);
-        if (r == 0)
-                r = get_vec3(x, o, "camera", "up", false, -SCENE_MAX_COORD, c->up, NULL);
-        if (r == 0)
-                r = get_number(x, o, "camera", "fov", 0.0, LIM_FOV_MAX_DEG, true, &c->fov_deg);
-        if (r == 0) {
-                char why[160];
-
-                r = check_shared(x, lim_check_fov(c->fov_deg, why, sizeof(why)), "camera", "fov", why);
-        }
-        if (r == 0)
-                r = get_u32(x, o, "camera", "width", 1, SCENE_MAX_SIZE, &c->width);
-        if (r == 0)
-                r = get_u32(x, o, "camera", "height", 1, SCENE_MAX_SIZE, &c->height);
+        r = parse_camera_obj(x, o, "camera", &x->sf->view.camera, &has_eye, &x->has_look_at);
         if (r < 0)
                 return r;
         x->sf->camera_auto = !has_eye;
@@ -857,6 +866,112 @@ static int check_camera(struct ctx *x)
         if (x->sf->camera_auto && strcmp(field, "up") == 0)
                 return fail(x, p, r, "%s (the eye was placed by auto-framing: give camera.eye)", why);
         return fail(x, p, r, "%s", why);
+}
+
+/* --- views ------------------------------------------------------------------------ */
+
+/* A view's name becomes part of output file names (brdfctl.md, "Several
+ * frames"), so it is kept to characters every file system and shell takes
+ * as they are. */
+static int check_view_name(struct ctx *x, const char *name, const char *path)
+{
+        size_t n = strlen(name);
+
+        if (n == 0)
+                return fail(x, path, -EINVAL, "must not be empty");
+        if (n > SCENE_VIEW_NAME_MAX)
+                return fail(x, path, -EINVAL, "\"%s\" is longer than %u characters", name, SCENE_VIEW_NAME_MAX);
+        if (strspn(name, "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789._-") != n ||
+            name[0] == '.' || name[0] == '-')
+                return fail(x, path, -EINVAL,
+                            "\"%s\": only letters, digits, '.', '_' and '-' (not first), since it names output files",
+                            name);
+        return 0;
+}
+
+static int parse_view(struct ctx *x, struct json_object *o, const char *path, struct scene_view *v)
+{
+        static const char *const keys[] = { "name", "camera", "model", NULL };
+        char p[PATH_BUF], name[256] = "", why[160];
+        struct json_object *cam;
+        const char *field = "";
+        int r;
+
+        r = want_object(x, o, path);
+        if (r == 0)
+                r = check_keys(x, o, path, keys);
+        if (r < 0)
+                return r;
+        join(p, sizeof(p), path, "name");
+        if (!json_object_object_get_ex(o, "name", NULL))
+                return fail(x, p, -EINVAL, "required (each view needs a name: --view NAME picks it)");
+        r = get_string(x, o, path, "name", name, sizeof(name));
+        if (r == 0)
+                r = check_view_name(x, name, p);
+        if (r < 0)
+                return r;
+        memcpy(v->name, name, strlen(name) + 1);
+        /* A view's camera starts from the scene's (as framed) and replaces
+         * the keys it gives. */
+        v->camera = x->sf->view.camera;
+        join(p, sizeof(p), path, "camera");
+        if (json_object_object_get_ex(o, "camera", &cam)) {
+                r = parse_camera_obj(x, cam, p, &v->camera, NULL, NULL);
+                if (r < 0)
+                        return r;
+        }
+        r = lim_check_camera(v->camera.eye, v->camera.look_at, v->camera.up, &field, why, sizeof(why));
+        if (r < 0) {
+                char pf[PATH_BUF + 16];
+
+                pathf(pf, sizeof(pf), "%s.%s", p, field);
+                return fail(x, pf, r, "%s", why);
+        }
+        return get_string(x, o, path, "model", v->model, sizeof(v->model));
+}
+
+static int parse_views(struct ctx *x, struct json_object *root)
+{
+        struct scene_file *sf = x->sf;
+        struct json_object *arr;
+        size_t n;
+        int r;
+
+        if (!json_object_object_get_ex(root, "views", &arr))
+                return 0;
+        r = want_array(x, arr, "views", SCENE_MAX_VIEWS);
+        if (r < 0)
+                return r;
+        n = json_object_array_length(arr);
+        if (n == 0)
+                return fail(x, "views", -EINVAL, "empty: leave the key out for the scene's camera alone");
+        sf->views = calloc(n, sizeof(*sf->views));
+        if (!sf->views)
+                return fail(x, "views", -ENOMEM, "out of memory");
+        for (size_t i = 0; i < n; i++) {
+                char p[PATH_BUF];
+
+                pathf(p, sizeof(p), "views[%zu]", i);
+                r = parse_view(x, json_object_array_get_idx(arr, i), p, &sf->views[i]);
+                if (r < 0)
+                        return r;
+                sf->n_views = (uint32_t)i + 1;
+                for (size_t j = 0; j < i; j++)
+                        if (strcmp(sf->views[j].name, sf->views[i].name) == 0) {
+                                pathf(p, sizeof(p), "views[%zu].name", i);
+                                return fail(x, p, -EINVAL, "\"%s\" already used by views[%zu]", sf->views[i].name,
+                                            j);
+                        }
+        }
+        return 0;
+}
+
+int scene_file_find_view(const struct scene_file *sf, const char *name)
+{
+        for (uint32_t i = 0; i < sf->n_views; i++)
+                if (strcmp(sf->views[i].name, name) == 0)
+                        return (int)i;
+        return -ENOENT;
 }
 
 /* Keys per light type: a key the type does not use ("inner_deg" on a
@@ -1278,20 +1393,17 @@ static void frame_camera(struct ctx *x)
 
 /* Without lights: one directional light from above, behind the viewer's
  * left shoulder, with irradiance pi so that a white Lambert surface facing
- * it has radiance kd. */
-static int default_light(struct ctx *x)
+ * it has radiance kd. Relative to the camera, so each view and orbit frame
+ * gets its own (scene_file_frame). */
+void scene_file_default_light(const struct brdfc_camera *cam, struct brdfc_light *l)
 {
-        struct brdfc_view *v = &x->sf->view;
         double f[3], right[3], up[3];
-        struct brdfc_light *l;
 
-        l = calloc(1, sizeof(*l));
-        if (!l)
-                return fail(x, "lights", -ENOMEM, "out of memory");
+        memset(l, 0, sizeof(*l));
         for (int k = 0; k < 3; k++)
-                f[k] = v->camera.look_at[k] - v->camera.eye[k];
+                f[k] = cam->look_at[k] - cam->eye[k];
         normalize3(f);
-        cross3(f, v->camera.up, right);
+        cross3(f, cam->up, right);
         normalize3(right);
         cross3(right, f, up);
         l->type = BRDFC_LIGHT_DIRECTIONAL;
@@ -1300,8 +1412,39 @@ static int default_light(struct ctx *x)
                 l->intensity[k] = M_PI;
         }
         normalize3(l->direction);
+}
+
+static int default_light(struct ctx *x)
+{
+        struct brdfc_view *v = &x->sf->view;
+        struct brdfc_light *l;
+
+        l = calloc(1, sizeof(*l));
+        if (!l)
+                return fail(x, "lights", -ENOMEM, "out of memory");
+        scene_file_default_light(&v->camera, l);
         v->lights = l;
         v->n_lights = 1;
+        x->sf->light_auto = true;
+        return 0;
+}
+
+/* "version": 1 (the original format) or 1.2 (views, #15/#16); both read
+ * the same way: the number says which documentation a file was written
+ * against. */
+static int get_version(struct ctx *x, struct json_object *root)
+{
+        struct json_object *o;
+        double d;
+        int r;
+
+        if (!json_object_object_get_ex(root, "version", &o))
+                return 0;
+        r = to_number(x, o, "version", &d);
+        if (r < 0)
+                return r;
+        if (d != 1.0 && d != 1.2)
+                return fail(x, "version", -EINVAL, "unknown format version %s (brdfctl reads 1 and 1.2)", num(d).s);
         return 0;
 }
 
@@ -1309,9 +1452,8 @@ static int parse_root(struct ctx *x, struct json_object *root)
 {
         static const char *const keys[] = { "version", "description", "materials", "meshes",
                                             "spheres", "camera", "lights", "ambient", "integrator",
-                                            "shading", "output", "time_budget_ms", NULL };
+                                            "shading", "output", "time_budget_ms", "views", NULL };
         struct scene_file *sf = x->sf;
-        uint64_t version = 1;
         int r;
 
         brdfc_view_defaults(&sf->view);
@@ -1319,7 +1461,7 @@ static int parse_root(struct ctx *x, struct json_object *root)
         if (r == 0)
                 r = check_keys(x, root, "", keys);
         if (r == 0)
-                r = get_uint(x, root, "", "version", 1, 1, &version);
+                r = get_version(x, root);
         if (r == 0)
                 r = parse_materials(x, root);
         if (r == 0)
@@ -1349,6 +1491,8 @@ static int parse_root(struct ctx *x, struct json_object *root)
         if (sf->camera_auto)
                 frame_camera(x);
         r = check_camera(x);
+        if (r == 0)
+                r = parse_views(x, root);
         if (r < 0)
                 return r;
         if (!x->has_lights)
@@ -1732,6 +1876,20 @@ int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *
         if (l->max_time_budget_ms && v->time_budget_ms > l->max_time_budget_ms)
                 return fail(&x, "time_budget_ms", -E2BIG, "%u exceeds brdfd's max_time_budget_ms = %u",
                             v->time_budget_ms, l->max_time_budget_ms);
+        for (uint32_t i = 0; i < sf->n_views; i++) {
+                const struct brdfc_camera *c = &sf->views[i].camera;
+
+                pathf(p, sizeof(p), "views[%u].model", i);
+                if (sf->views[i].model[0])
+                        CHECK_NAME(p, sf->views[i].model, caps->models, caps->n_models, "model");
+                pathf(p, sizeof(p), "views[%u].camera.width", i);
+                if (l->max_width && c->width > l->max_width)
+                        return fail(&x, p, -E2BIG, "%u exceeds brdfd's max_width = %u", c->width, l->max_width);
+                pathf(p, sizeof(p), "views[%u].camera.height", i);
+                if (l->max_height && c->height > l->max_height)
+                        return fail(&x, p, -E2BIG, "%u exceeds brdfd's max_height = %u", c->height,
+                                    l->max_height);
+        }
         return check_geometry_caps(&x, sf, l);
 }
 
@@ -1753,6 +1911,7 @@ void scene_file_free(struct scene_file *sf)
         free(sf->view.lights);
         free(sf->out_exr);
         free(sf->out_png);
+        free(sf->views);
         free(sf->name);
         free(sf);
 }

@@ -35,6 +35,16 @@
 #define SCENE_N_MAX 1e6
 #define SCENE_MAX_COORD LIM_MAX_ABS_COORDINATE /* positions, after placement too */
 #define SCENE_MAX_VALUE 1e9 /* colours, intensities, radiance */
+#define SCENE_MAX_VIEWS 64u
+#define SCENE_VIEW_NAME_MAX 32u /* characters: the name goes into file names */
+
+/* A named view (scene-format.md, "Views"): a camera and, optionally, the
+ * lighting model of every material for this view. */
+struct scene_view {
+        char name[SCENE_VIEW_NAME_MAX + 1];
+        struct brdfc_camera camera; /* the scene's, with the view's keys */
+        char model[BRDFC_NAME_MAX]; /* "" keeps each material's model */
+};
 
 struct scene_file {
         char *name;     /* the path as given, for messages */
@@ -45,6 +55,9 @@ struct scene_file {
         char *out_exr;  /* resolved against the scene directory, or NULL */
         char *out_png;
         bool camera_auto; /* eye was not given: framed from the bounds */
+        bool light_auto;  /* no lights key: one camera-relative default light */
+        struct scene_view *views; /* NULL when the scene has none */
+        uint32_t n_views;
 };
 
 /* Reads, parses, validates path and imports its meshes. */
@@ -62,6 +75,12 @@ int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *
                           struct core_error *err);
 
 void scene_file_free(struct scene_file *sf);
+
+/* Index of the view called name, or -ENOENT. */
+int scene_file_find_view(const struct scene_file *sf, const char *name);
+
+/* The default light for a camera (the scene without "lights"). */
+void scene_file_default_light(const struct brdfc_camera *cam, struct brdfc_light *l);
 
 /* 1-based line and column of byte offset in text. */
 void text_line_col(const char *text, size_t len, size_t offset, unsigned *ret_line,

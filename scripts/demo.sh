@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The README's first command: installs what is missing, builds, starts the
-# daemon on a private socket, renders the bundled demo scene to an EXR and a
-# PNG preview, and stops the daemon.
+# daemon on a private socket, renders the bundled demo (a femur under the
+# six models, one view each: EXRs, PNG previews and the labelled contact
+# sheet demo-sheet.png), and stops the daemon.
 #   scripts/demo.sh [OUTDIR]     (default: out/)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -31,4 +32,4 @@ for _ in $(seq 1 100); do [ -S "$sock" ] && break; sleep 0.1; done
 [ -S "$sock" ] || { echo "demo: brdfd did not create $sock" >&2; exit 1; }
 
 "$brdfctl" --socket "$sock" demo --out "$outdir/demo.exr" --png "$outdir/demo.png"
-echo "demo: wrote $outdir/demo.exr and $outdir/demo.png"
+echo "demo: wrote $outdir/demo-MODEL.exr and .png for the six models, and the labelled contact sheet $outdir/demo-sheet.png"

@@ -11,6 +11,7 @@ build_pkgs=(
   libprotobuf-c-dev protobuf-c-compiler libjson-c-dev libassimp-dev libpng-dev
   nettle-dev              # SHA-256 of content-addressed scene ids
   libmicrohttpd-dev       # the OpenMetrics endpoint (metrics_enabled)
+  libcairo2-dev fonts-dejavu-core   # brdfctl's contact sheets: text through cairo (FreeType), DejaVu Sans
   libcgal-demo            # the biomedical meshes of the demo scenes (femur, ...)
   protobuf-compiler python3-protobuf      # the Python client: brdfd_pb2 from proto/brdfd.proto
   python3-numpy python3-openimageio       # its arrays and EXR decoding (docs/python.md)

@@ -47,6 +47,13 @@ test('client-outputs', client_python3,
   args : [files('test_outputs.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 900, is_parallel : false)
 
+# Views, orbits and contact sheets (issue 15.6): --view against single-view
+# scenes (idiff), orbit frames and one upload (the daemon's counters), the
+# sheet's layout and labels, bad input.
+test('client-views', client_python3,
+  args : [files('test_views.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 900, is_parallel : false)
+
 # Remote use: a real sshd on loopback forwarding a Unix socket (SKIP, exit
 # 77, only when openssh is not installed).
 test('client-ssh', client_python3,

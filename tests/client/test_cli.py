@@ -671,12 +671,15 @@ def test_broken_meshes(ctl):
 
 def test_demo(ctl):
     exr, png = os.path.join(tmp, "demo.exr"), os.path.join(tmp, "demo.png")
-    rc, doc, err = ctl.json("demo", "--out", exr, "--png", png, "--size", "360x120", "--spp", "1")
+    # One view of the six (all six and the sheet: test_views.py): one
+    # frame, named exactly as given.
+    rc, doc, err = ctl.json("demo", "--view", "blinn-ndf", "--out", exr, "--png", png, "--size", "360x120",
+                            "--spp", "1")
     check(rc == 0 and exr_size(exr) == (360, 120) and png_size(png) == (360, 120),
           "demo: %d %r %s" % (rc, exr_size(exr), err))
-    check(doc.get("upload", {}).get("triangles") == 6 * 7798, "demo: six femurs, %r" % doc.get("upload"))
+    check(doc.get("upload", {}).get("triangles") == 7798, "demo: one femur, %r" % doc.get("upload"))
     rc, out, _ = ctl.run("demo", "--scene")
-    check(rc == 0 and out.strip().endswith("femur-six-models.json"), "demo --scene %r" % out)
+    check(rc == 0 and out.strip().endswith("femur-six-views.json"), "demo --scene %r" % out)
 
 
 def jobs_file(name, jobs):

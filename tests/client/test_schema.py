@@ -31,6 +31,8 @@ shutil.copy(os.path.join(SRC, "client", "demo", "femur.off"), tmp)
 
 GOOD = [
     {"spheres": [{}]},
+    {"version": 1.2, "spheres": [{}], "camera": {"eye": [0, 0, 5]},
+     "views": [{"name": "front"}, {"name": "side_2.x", "camera": {"eye": [5, 0, 0], "fov": 30}, "model": "blinn"}]},
     {"$schema": "scene.schema.json", "comment": "annotations are allowed", "meshes": [{"path": "femur.off"}]},
     {"version": 1, "description": "everything said",
      "materials": [{"name": "bone", "model": "blinn-ndf", "n": 200, "kd": [0.5, 0.45, 0.4], "ks": 0.3, "ka": 0}],
@@ -62,6 +64,11 @@ GOOD = [
      "integrator": {"seed": 9223372036854775807}},
 ]
 BAD = [
+    {"version": 1.1, "spheres": [{}]},
+    {"spheres": [{}], "views": []},
+    {"spheres": [{}], "views": [{"camera": {"eye": [0, 0, 5]}}]},
+    {"spheres": [{}], "views": [{"name": "a/b"}]},
+    {"spheres": [{}], "views": [{"name": "x", "clip": {}}]},
     {},
     {"spheres": []},
     {"spheres": [{}], "camrea": {}},
@@ -113,6 +120,7 @@ BAD = [
 # brdfctl against the handshake, so without a daemon only the schema can
 # judge them (tests/client/test_cli.py checks brdfctl with one).
 SCHEMA_ONLY_BAD = [
+    {"spheres": [{}], "views": [{"name": "x", "model": "blin"}]},  # names: checked against the daemon's
     {"spheres": [{}], "output": {"compression": "dwaa"}},
 ]
 
@@ -138,9 +146,10 @@ for i, doc in enumerate(BAD):
 for i, doc in enumerate(SCHEMA_ONLY_BAD):
     check(not validator.is_valid(doc), "schema-only bad[%d] accepted by the schema: %s" % (i, json.dumps(doc)))
 
-demo = json.load(open(os.path.join(SRC, "client", "demo", "femur-six-models.json")))
-errs = [e.message for e in validator.iter_errors(demo)]
-check(not errs, "the demo scene does not validate: %s" % errs)
+for name in ["femur-six-models.json", "femur-six-views.json"]:
+    demo = json.load(open(os.path.join(SRC, "client", "demo", name)))
+    errs = [e.message for e in validator.iter_errors(demo)]
+    check(not errs, "the demo scene %s does not validate: %s" % (name, errs))
 
 shutil.rmtree(tmp, ignore_errors=True)
 finish("test_schema")

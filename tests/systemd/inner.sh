@@ -61,9 +61,10 @@ check "bob (not in brdfd-clients) refused by the socket's mode: exit 3 ($rc: $ou
         sh -c "test $rc = 3 && echo '$out' | grep -q 'ermission denied'"
 out=$(as alice brdfctl demo --out demo.exr --png demo.png 2>&1); rc=$?
 check "alice renders the demo through the activated socket ($rc: $out)" test $rc = 0
-magic=$(od -An -tx1 -N4 /home/alice/demo.exr 2>/dev/null | tr -d ' ')
-check "demo.exr is an OpenEXR file (magic $magic)" test "$magic" = 762f3101
-cp /home/alice/demo.png /out/demo.png 2>/dev/null
+magic=$(od -An -tx1 -N4 /home/alice/demo-blinn-ndf.exr 2>/dev/null | tr -d ' ')
+check "demo-blinn-ndf.exr is an OpenEXR file (magic $magic)" test "$magic" = 762f3101
+check "the demo's labelled contact sheet demo-sheet.png was written" test -s /home/alice/demo-sheet.png
+cp /home/alice/demo-sheet.png /out/demo.png 2>/dev/null
 
 # --- identity and sandbox -----------------------------------------------------
 pid=$(mainpid)

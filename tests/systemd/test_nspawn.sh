@@ -25,9 +25,10 @@ for t in systemd-nspawn debootstrap; do
 done
 
 # Runtime libraries of brdfd and brdfctl (ldd of a release build; the
-# test found libmicrohttpd12 missing when metrics came in), mbpoll
+# test found libmicrohttpd12 missing when metrics came in; libcairo2 and
+# fonts-dejavu-core for the demo's contact sheet), mbpoll
 # for the firewall check, iproute2 for a second address.
-pkgs=systemd,dbus,libembree3-3,libopenexr-3-1-30,libmodbus5,libprotobuf-c1,libjson-c5,libpng16-16,libnettle8,libassimp5,libmicrohttpd12,libdcmtk17,mbpoll,iproute2,procps
+pkgs=systemd,dbus,libembree3-3,libopenexr-3-1-30,libmodbus5,libprotobuf-c1,libjson-c5,libpng16-16,libnettle8,libassimp5,libmicrohttpd12,libdcmtk17,libcairo2,fonts-dejavu-core,mbpoll,iproute2,procps
 cache=${BRDFD_NSPAWN_CACHE:-/var/cache/brdfd-test}
 tree=$cache/bookworm-$(printf '%s' "$pkgs" | sha256sum | cut -c1-12)
 mkdir -p "$cache"
