@@ -33,3 +33,8 @@ for _ in $(seq 1 100); do [ -S "$sock" ] && break; sleep 0.1; done
 
 "$brdfctl" --socket "$sock" demo --out "$outdir/demo.exr" --png "$outdir/demo.png"
 echo "demo: wrote $outdir/demo-MODEL.exr and .png for the six models, and the labelled contact sheet $outdir/demo-sheet.png"
+
+# The second demo: structures segmented from a CT volume (client/demo/README).
+"$brdfctl" --socket "$sock" render client/demo/liver-structures.json --out "$outdir/liver.exr" \
+  --sheet "$outdir/liver-sheet.png"
+echo "demo: wrote $outdir/liver-front.exr, -side, -back and the contact sheet $outdir/liver-sheet.png"

@@ -146,7 +146,7 @@ for i, doc in enumerate(BAD):
 for i, doc in enumerate(SCHEMA_ONLY_BAD):
     check(not validator.is_valid(doc), "schema-only bad[%d] accepted by the schema: %s" % (i, json.dumps(doc)))
 
-for name in ["femur-six-models.json", "femur-six-views.json"]:
+for name in ["femur-six-models.json", "femur-six-views.json", "liver-structures.json"]:
     demo = json.load(open(os.path.join(SRC, "client", "demo", name)))
     errs = [e.message for e in validator.iter_errors(demo)]
     check(not errs, "the demo scene %s does not validate: %s" % (name, errs))

@@ -271,6 +271,24 @@ def test_demo(ctl):
     check(png_size(os.path.join(d, "demo-sheet.png")) == (sw, sh), "demo sheet %r" % (png_size(os.path.join(d, "demo-sheet.png")),))
 
 
+def test_liver_demo(ctl):
+    """The multi-structure demo (#15.5) renders: three surfaces, as many
+    triangles as the OFF headers say, one frame per view."""
+    demo = os.path.join(SRC, "client", "demo")
+    tris = 0
+    for name in ["liver-liver.off", "liver-lesion.off", "liver-below.off"]:
+        with open(os.path.join(demo, name)) as f:
+            f.readline()
+            tris += int(f.readline().split()[1])
+    out = os.path.join(tmp, "liver.exr")
+    rc, doc, err = ctl.json("render", os.path.join(demo, "liver-structures.json"), "--out", out,
+                            "--size", "40x32", "--spp", "1")
+    views = [f.get("view") for f in doc.get("frames", [])]
+    check(rc == 0 and views == ["front", "side", "back"] and doc.get("upload", {}).get("triangles") == tris,
+          "liver demo: rc %d views %r upload %r %s" % (rc, views, doc.get("upload"), err))
+    check(all(exr_size(os.path.join(tmp, "liver-%s.exr" % v)) == (40, 32) for v in views), "liver demo frames")
+
+
 def main():
     d = Daemon(BRDFD, tmp)
     try:
@@ -280,6 +298,7 @@ def main():
         test_orbit(ctl)
         test_bad_input(ctl)
         test_demo(ctl)
+        test_liver_demo(ctl)
     finally:
         d.stop()
     finish("test_views")
