@@ -405,6 +405,13 @@ int store(assoc_guard &g, DcmDataset *ds, struct dicom_send_result *res, const s
         c = DIMSE_storeUser(g.assoc, pc, &req, nullptr, ds, nullptr, nullptr, DIMSE_NONBLOCKING, (int)p->timeout_s, &rsp,
                             &detail);
         delete detail;
+        // Orthanc, for one, aborts instead of answering when the calling
+        // AE title may not store: the PACS's decision, not the network's.
+        if (c == DUL_PEERABORTEDASSOCIATION)
+                return fail(why, DICOM_SEND_FAILED_STORE,
+                            core_error_set(err, -EREMOTEIO,
+                                           "%s:%u (%s) aborted the association instead of storing the image: may our AE title \"%s\" store there?",
+                                           p->host, p->port, p->called_aet, p->aet));
         if (c.bad())
                 return fail(why, DICOM_SEND_FAILED_NETWORK,
                             core_error_set(err, -ETIMEDOUT, "%s:%u: C-STORE got no answer (within %u s): %s", p->host,

@@ -75,8 +75,13 @@ test('client-lib', client_test_lib_exe, args : [brdfd_exe], suite : 'integration
 # DICOM Secondary Capture (issue 16, "Out"): brdfctl render --dicom checked
 # by dcmdump, dciodvfy and pydicom (pixels equal to the PNG's), and the
 # DICOM options' refusals. SKIP only without dcmtk, dicom3tools or pydicom.
+# test_dicom_encode: the encoder alone, for the Multi-frame True Color SC
+# the command line does not write yet, and its refusals.
+client_test_dicom_encode_exe = executable('test_dicom_encode', files('test_dicom_encode.c'),
+  dependencies : [brdfctl_common_dep, brdfctl_dicom_dep], include_directories : client_test_inc)
 test('client-dicom', client_python3,
-  args : [files('test_dicom.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  args : [files('test_dicom.py'), brdfctl, brdfd_exe, meson.project_source_root(),
+          client_test_dicom_encode_exe],
   suite : 'integration', timeout : 600, is_parallel : false)
 
 # C-STORE to a real Orthanc PACS on loopback (render --send, send, and the

@@ -11,7 +11,11 @@ pydicom runs in Debian's python3 in a child process: it imports numpy,
 which memcheck cannot run (scripts/valgrind.sh runs this test's own
 interpreter under valgrind, and skips the programs under /usr it starts).
 
-usage: test_dicom.py BRDFCTL BRDFD SOURCE_ROOT"""
+The Multi-frame True Color SC, which render does not write yet (one frame
+per command until several views come), is checked through the encoder
+alone (tests/client/test_dicom_encode.c): 3 frames, the same readers.
+
+usage: test_dicom.py BRDFCTL BRDFD SOURCE_ROOT ENCODER"""
 
 import json
 import os
@@ -24,7 +28,7 @@ import zlib
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from brdftest import Ctl, Daemon, check, finish, temp_dir, write  # noqa: E402
 
-BRDFCTL, BRDFD, SRC = sys.argv[1], sys.argv[2], sys.argv[3]
+BRDFCTL, BRDFD, SRC, ENCODER = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4]
 SYS_PY = "/usr/bin/python3"
 SC = "1.2.840.10008.5.1.4.1.1.7"
 
@@ -173,6 +177,24 @@ def test_patient_id(ctl):
     check(len(pixels) == 40 * 30 * 3, "pixel bytes %d" % len(pixels))
 
 
+def test_multiframe():
+    """3 frames: Multi-frame True Color SC, valid, the frames' bytes."""
+    out = os.path.join(tmp, "mf")
+    p = subprocess.run([ENCODER, out, "3", "24", "16"], capture_output=True, text=True, timeout=120)
+    if not check(p.returncode == 0, "test_dicom_encode: rc %d %s %s" % (p.returncode, p.stdout, p.stderr)):
+        return
+    check(p.stdout.count("refused") == 4, "encoder refusals: %r" % p.stdout)
+    validate(out + ".dcm")
+    info, pixels = pydicom_read(out + ".dcm")
+    with open(out + ".rgb", "rb") as f:
+        raw = f.read()
+    check(info.get("SOPClassUID") == SC + ".4" and info.get("NumberOfFrames") == "3" and
+          (info.get("Rows"), info.get("Columns")) == ("16", "24"), "multi-frame header %r" % info)
+    check(info.get("BurnedInAnnotation") == "YES", "BurnedInAnnotation %r" % info.get("BurnedInAnnotation"))
+    check(pixels == raw and len(raw) == 3 * 24 * 16 * 3, "multi-frame pixels differ (%d vs %d bytes)" %
+          (len(pixels), len(raw)))
+
+
 def refused(ctl, args, rc_want, words, what):
     d = os.path.join(tmp, "refused")
     shutil.rmtree(d, ignore_errors=True)
@@ -226,6 +248,7 @@ def main():
         test_like(ctl, ref, refinfo)
         test_patient_id(ctl)
         test_refusals(ctl, ref)
+        test_multiframe()
     finally:
         daemon.stop()
     finish("test_dicom")

@@ -7,7 +7,9 @@ PatientID and StudyInstanceUID of the reference study (pydicom's
 CT_small.dcm) and the new SeriesInstanceUID. Failures: the PACS down
 (exit 7), a wrong called AE title (exit 9), a peer that accepts and says
 nothing (exit 7 after --pacs-timeout), the same instance twice (stored
-once); every failure keeps the file and says where it is.
+once), an unknown calling AE title (exit 9 at the association, or 10 when
+Orthanc aborts the store); every failure keeps the file and says where it
+is.
 
 Suite 'slow': Orthanc is a heavy peer (not run under memcheck).
 
@@ -47,11 +49,11 @@ def free_port():
 
 
 class Orthanc:
-    def __init__(self):
+    def __init__(self, name="orthanc", extra=None):
         self.dicom, self.http = free_port(), free_port()
-        d = os.path.join(tmp, "orthanc")
+        d = os.path.join(tmp, name)
         os.makedirs(d, exist_ok=True)
-        conf = write(os.path.join(d, "orthanc.json"), json.dumps({
+        conf = write(os.path.join(d, "orthanc.json"), json.dumps(dict({
             "Name": "brdfctl-test",
             "StorageDirectory": os.path.join(d, "storage"),
             "IndexDirectory": os.path.join(d, "index"),
@@ -63,7 +65,7 @@ class Orthanc:
             "AuthenticationEnabled": False,
             "Plugins": [],
             "DicomModalities": {},
-        }))
+        }, **(extra or {}))))
         self.log = open(os.path.join(d, "orthanc.log"), "ab")
         self.proc = subprocess.Popen([ORTHANC, conf], stdout=self.log, stderr=self.log)
         if not wait_for(lambda: self.up() or self.proc.poll() is not None, 120, 0.2) or self.proc.poll() is not None:
@@ -173,6 +175,25 @@ def test_down(ctl, dcm, port):
     check(os.path.getsize(kept) > 32 * 24 * 3, "render --send, PACS down: the file was not kept")
 
 
+def test_calling_aet(ctl, dcm):
+    """A PACS that stores only from known AE titles: rejected at the
+    association (exit 9) or, when it lets unknown peers associate for
+    C-ECHO, at the store (Orthanc aborts: exit 10); the known one stores."""
+    for echo, want in ((False, 9), (True, 10)):
+        pacs = Orthanc("orthanc-known-%s" % echo, {
+            "DicomAlwaysAllowStore": False, "DicomAlwaysAllowEcho": echo,
+            "DicomModalities": {"renderer": ["KNOWN-AE", "127.0.0.1", 104]}})
+        try:
+            rc, _, err = ctl.run("send", *pacs_args(pacs), dcm)
+            check(rc == want and "BRDFCTL" in err and dcm in err,
+                  "unknown calling AE title (echo allowed %s): rc %r (want %d) %r" % (echo, rc, want, err))
+            check(len(pacs.instances()) == 0, "stored from an unknown calling AE title")
+            rc, _, err = ctl.run("send", *pacs_args(pacs), "--aet", "KNOWN-AE", dcm)
+            check(rc == 0 and len(pacs.instances()) == 1, "known calling AE title: rc %r %r" % (rc, err))
+        finally:
+            pacs.stop()
+
+
 def test_not_dicom(ctl, pacs):
     rc, _, err = ctl.run("send", *pacs_args(pacs), SCENE)
     check(rc == 4 and "not a readable DICOM" in err, "send of a JSON file: rc %r %r" % (rc, err))
@@ -207,6 +228,7 @@ print(json.dumps({"path": f, "PatientID": d.PatientID, "StudyInstanceUID": d.Stu
             pacs.stop()
             pacs = None
             test_down(ctl, dcm, port)
+            test_calling_aet(ctl, dcm)
     finally:
         if pacs:
             pacs.stop()
