@@ -142,6 +142,12 @@ void outset_free(struct outset *s);
 int preview_png(const struct brdfc_result *res, double exposure, void **ret, size_t *ret_len,
                 struct core_error *err);
 
+/* The preview's RGB pixels (png_preview_rgb8, the PNG's values) of a
+ * width x height render into dst (width * height * 3 bytes): a frame of a
+ * multi-frame DICOM image. Another size is an error. */
+int preview_rgb(const struct brdfc_result *res, double exposure, uint8_t *dst, uint32_t width, uint32_t height,
+                struct core_error *err);
+
 /* JSON object of a render report. */
 struct json_object *report_json(const struct brdfc_report *r);
 

@@ -480,6 +480,34 @@ int preview_png(const struct brdfc_result *res, double exposure, void **ret, siz
         return r;
 }
 
+int preview_rgb(const struct brdfc_result *res, double exposure, uint8_t *dst, uint32_t width, uint32_t height,
+                struct core_error *err)
+{
+        struct png_preview_options po;
+        struct image *img = NULL;
+        uint8_t *rgb = NULL;
+        int r;
+
+        r = preview_decode_exr(res->exr, res->exr_size, &img, err);
+        if (r < 0)
+                return r;
+        if (img->width != width || img->height != height) {
+                r = core_error_set(err, -EINVAL, "a %ux%u frame among %ux%u ones: one DICOM image needs one size",
+                                   img->width, img->height, width, height);
+                image_free(img);
+                return r;
+        }
+        png_preview_options_default(&po);
+        po.exposure_stops = (float)exposure;
+        r = png_preview_rgb8(img, &po, &rgb, err);
+        image_free(img);
+        if (r < 0)
+                return r;
+        memcpy(dst, rgb, (size_t)width * height * 3);
+        free(rgb);
+        return 0;
+}
+
 struct json_object *report_json(const struct brdfc_report *r)
 {
         struct json_object *j = json_object_new_object();

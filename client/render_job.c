@@ -563,6 +563,11 @@ struct frames_run {
         struct outset *set;
         struct sheet *sheet;
         struct json_object *frames_json;
+        uint8_t *rgb;          /* --dicom: every frame's pixels, for one multi-frame image */
+        size_t frame_bytes;
+        char models[256];      /* the frames' lighting models, each once */
+        char frame_text[2048]; /* "label: model, ..." */
+        char desc[512];        /* the DICOM SeriesDescription */
 };
 
 static struct json_object *frame_json(const struct frames_run *fr, size_t i, const struct brdfc_result *res,
@@ -623,6 +628,17 @@ static int render_frame(struct brdfc_conn *c, struct frames_run *fr, size_t i, c
                 r = preview_png(&res, fr->a->exposure, &png, &png_len, &err);
         if (r == 0 && fr->paths[2 * i + 1])
                 r = outset_write(fr->set, 2 * i + 1, png, png_len, &err);
+        if (fr->rgb) {
+                size_t n = strlen(fr->frame_text), m = strlen(fr->models);
+
+                snprintf(fr->frame_text + n, sizeof(fr->frame_text) - n, "%s%s: %s", n ? ", " : "",
+                         f->label[0] ? f->label : "scene", model);
+                if (!strstr(fr->models, model))
+                        snprintf(fr->models + m, sizeof(fr->models) - m, "%s%s", m ? "+" : "", model);
+        }
+        if (r == 0 && fr->rgb)
+                r = preview_rgb(&res, fr->a->exposure, fr->rgb + i * fr->frame_bytes, v.camera.width, v.camera.height,
+                                &err);
         if (r < 0) {
                 job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
                 goto fail;
@@ -653,12 +669,61 @@ fail:
         return -1;
 }
 
+/* Every frame in one Multi-frame True Color SC image, into the set's last
+ * slot. The frames carry no text: BurnedInAnnotation NO (the contact
+ * sheet's labels are in the sheet's PNG only). */
+static int frames_dicom(struct brdfc_conn *c, struct frames_run *fr, struct dicom_output *dcm,
+                        struct job_result *ret)
+{
+        const struct frame_plan *plan = fr->plan;
+        struct core_error err = { 0 };
+        char unused[512], comments[4096], software[2 * BRDFC_NAME_MAX + 32];
+        const struct brdfc_view *v = &fr->sf->view;
+        void *buf = NULL;
+        size_t len = 0;
+        int r;
+
+        /* The scene's description, then each frame's own model (a view
+         * may set one). */
+        dicom_describe(fr->a, fr->sf, brdfc_capabilities(c)->server_version, unused, sizeof(unused), comments,
+                       sizeof(comments));
+        snprintf(comments + strlen(comments), sizeof(comments) - strlen(comments), " %zu frames: %s.", plan->n,
+                 fr->frame_text);
+        if (v->evaluator[0] || v->normalization[0])
+                snprintf(fr->desc, sizeof(fr->desc), "brdfd %zu views %s; %s:%s %u spp", plan->n, fr->models,
+                         v->evaluator[0] ? v->evaluator : "default",
+                         v->normalization[0] ? v->normalization : "default", v->spp);
+        else
+                snprintf(fr->desc, sizeof(fr->desc), "brdfd %zu views %s; %u spp", plan->n, fr->models, v->spp);
+        snprintf(software, sizeof(software), "brdfd %s, brdfctl %s", brdfc_capabilities(c)->server_version,
+                 BRDFC_VERSION);
+        dcm->path = fr->a->dicom;
+        dcm->sc = (struct dicom_sc){
+                .width = plan->frames[0].camera.width, .height = plan->frames[0].camera.height,
+                .n_frames = (uint32_t)plan->n, .rgb = fr->rgb, .like = fr->a->dicom_like,
+                .patient_id = fr->a->patient_id, .patient_name = fr->a->patient_name,
+                .series_description = fr->desc, .comments = comments, .software = software,
+                .burned_in_annotation = false,
+        };
+        r = dicom_sc_encode(&dcm->sc, &buf, &len, &dcm->ids, &err);
+        dcm->sc.comments = dcm->sc.software = NULL; /* this function's */
+        dcm->sc.rgb = NULL;
+        if (r == 0)
+                r = outset_write(fr->set, 2 * plan->n + 1, buf, len, &err);
+        free(buf);
+        if (r < 0) {
+                job_fail(ret, EXIT_OUTPUT, r, "%s: %s", fr->a->dicom, err.msg);
+                return -1;
+        }
+        return 0;
+}
+
 /* Output names of every frame (brdfctl.md, "Several frames"). */
 static int frame_paths(struct frames_run *fr, const char *exr, const char *png)
 {
         size_t n = fr->plan->n;
 
-        fr->paths = calloc(2 * n + 1, sizeof(char *));
+        fr->paths = calloc(2 * n + 2, sizeof(char *));
         if (!fr->paths)
                 return -ENOMEM;
         for (size_t i = 0; i < n; i++) {
@@ -673,14 +738,17 @@ static int frame_paths(struct frames_run *fr, const char *exr, const char *png)
         }
         if (fr->a->sheet && !(fr->paths[2 * n] = strdup(fr->a->sheet)))
                 return -ENOMEM;
+        if (fr->a->dicom && !(fr->paths[2 * n + 1] = strdup(fr->a->dicom)))
+                return -ENOMEM;
         return 0;
 }
 
 static void frames_run_free(struct frames_run *fr)
 {
-        for (size_t i = 0; fr->paths && i < 2 * fr->plan->n + 1; i++)
+        for (size_t i = 0; fr->paths && i < 2 * fr->plan->n + 2; i++)
                 free(fr->paths[i]);
         free(fr->paths);
+        free(fr->rgb);
         outset_free(fr->set);
         sheet_free(fr->sheet);
         json_object_put(fr->frames_json);
@@ -719,6 +787,7 @@ static void render_frames(struct brdfc_conn *c, const struct render_args *a, str
                           const struct frame_plan *plan, struct progress *progress, struct job_result *ret)
 {
         struct frames_run fr = { .a = a, .sf = sf, .plan = plan };
+        struct dicom_output dcm = { 0 };
         struct core_error err = { 0 };
         struct brdfc_upload_info up;
         struct json_object *warnings = json_object_new_array();
@@ -752,10 +821,17 @@ static void render_frames(struct brdfc_conn *c, const struct render_args *a, str
         }
         /* Every target is checked (and its directory held) before the
          * upload: no render is spent on a set that cannot be written. */
-        r = outset_open((const char *const *)fr.paths, 2 * plan->n + 1, &fr.set, &err);
+        r = outset_open((const char *const *)fr.paths, 2 * plan->n + 2, &fr.set, &err);
         if (r < 0) {
                 job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
                 goto out;
+        }
+        if (a->dicom) {
+                fr.frame_bytes = (size_t)plan->frames[0].camera.width * plan->frames[0].camera.height * 3;
+                if (!(fr.rgb = malloc(fr.frame_bytes * plan->n))) {
+                        job_fail(ret, EXIT_FAILED, -ENOMEM, "--dicom: out of memory for %zu frames", plan->n);
+                        goto out;
+                }
         }
         if (a->sheet && !(fr.sheet = sheet_new(plan, a->sheet_columns))) {
                 job_fail(ret, EXIT_FAILED, -ENOMEM, "contact sheet: out of memory");
@@ -789,10 +865,21 @@ static void render_frames(struct brdfc_conn *c, const struct render_args *a, str
                         goto out;
                 }
         }
+        if (a->dicom && frames_dicom(c, &fr, &dcm, ret) < 0)
+                goto out;
         r = outset_commit(fr.set, &err);
         if (r < 0) {
                 job_fail(ret, EXIT_OUTPUT, r, "%s", err.msg);
                 goto out;
+        }
+        if (a->dicom && a->send) {
+                struct dicom_send_result sent;
+
+                ret->exit = pacs_send(NULL, "render", &a->pacs, a->dicom, &sent, ret->msg, sizeof(ret->msg));
+                if (ret->exit != EXIT_OK) {
+                        ret->code = -EIO;
+                        goto out;
+                }
         }
         ret->json = json_object_new_object();
         json_object_object_add(ret->json, "ok", json_object_new_boolean(1));
@@ -804,6 +891,8 @@ static void render_frames(struct brdfc_conn *c, const struct render_args *a, str
         json_object_object_add(ret->json, "sheet", a->sheet ? json_object_new_string(a->sheet) : NULL);
         json_object_object_add(ret->json, "warnings", warnings);
         warnings = NULL;
+        if (a->dicom)
+                json_object_object_add(ret->json, "dicom", dicom_json(&dcm, a, a->send));
 out:
         json_object_put(warnings);
         frames_run_free(&fr);
@@ -842,15 +931,18 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
                 return;
         }
         if (plan.n > 1 || a->sheet) {
-                /* One Secondary Capture per render (docs/brdfctl.md): the
-                 * multi-frame DICOM of several views is not made yet. */
-                if (a->dicom) {
-                        job_fail(ret, EXIT_USAGE, -EINVAL,
-                                 "--dicom: %zu frames%s: give --view NAME (and no --orbit or --sheet) for one Secondary Capture",
-                                 plan.n, a->sheet ? " and a contact sheet" : "");
-                        frame_plan_free(&plan);
-                        return;
-                }
+                /* Several frames: one Multi-frame True Color SC image of
+                 * them all (docs/brdfctl.md), which needs one size. */
+                for (size_t i = 1; a->dicom && i < plan.n; i++)
+                        if (plan.frames[i].camera.width != plan.frames[0].camera.width ||
+                            plan.frames[i].camera.height != plan.frames[0].camera.height) {
+                                job_fail(ret, EXIT_USAGE, -EINVAL,
+                                         "--dicom: frame %s is %ux%u, frame %s %ux%u: one multi-frame DICOM image needs one size (give --size or --view NAME)",
+                                         plan.frames[i].label, plan.frames[i].camera.width, plan.frames[i].camera.height,
+                                         plan.frames[0].label, plan.frames[0].camera.width, plan.frames[0].camera.height);
+                                frame_plan_free(&plan);
+                                return;
+                        }
                 render_frames(c, a, sf, &plan, progress, ret);
                 frame_plan_free(&plan);
                 return;

@@ -195,6 +195,27 @@ def test_multiframe():
           (len(pixels), len(raw)))
 
 
+def test_orbit(ctl, ref):
+    """render --orbit 3 --dicom: one Multi-frame True Color SC, frame i
+    equal to the i-th frame's PNG, in the reference's study."""
+    dcm = os.path.join(tmp, "orbit.dcm")
+    rc, doc, err = ctl.json("render", SCENE, "--orbit", "3", "--out", os.path.join(tmp, "orbit.exr"), "--preview",
+                            "--dicom", dcm, "--dicom-like", ref)
+    if not check(rc == 0 and os.path.exists(dcm), "render --orbit 3 --dicom: rc %r %r" % (rc, err)):
+        return
+    validate(dcm)
+    info, pixels = pydicom_read(dcm)
+    check(info.get("SOPClassUID") == SC + ".4" and info.get("NumberOfFrames") == "3",
+          "orbit: SOP class %r, %r frames" % (info.get("SOPClassUID"), info.get("NumberOfFrames")))
+    check("3 views" in (info.get("SeriesDescription") or "") and "blinn-modified" in info.get("SeriesDescription", ""),
+          "orbit SeriesDescription %r" % info.get("SeriesDescription"))
+    check(doc.get("dicom", {}).get("sop_instance_uid") == info.get("SOPInstanceUID"), "orbit --json dicom %r" % doc)
+    frames = b"".join(png_rgb(os.path.join(tmp, "orbit-%03d.png" % i))[2] for i in range(3))
+    check(pixels == frames, "orbit: DICOM frames differ from the frames' PNGs (%d vs %d bytes)" %
+          (len(pixels), len(frames)))
+    check(frames[:len(frames) // 3] != frames[len(frames) // 3:2 * len(frames) // 3], "orbit frames are all equal")
+
+
 def refused(ctl, args, rc_want, words, what):
     d = os.path.join(tmp, "refused")
     shutil.rmtree(d, ignore_errors=True)
@@ -249,6 +270,7 @@ def main():
         test_patient_id(ctl)
         test_refusals(ctl, ref)
         test_multiframe()
+        test_orbit(ctl, ref)
     finally:
         daemon.stop()
     finish("test_dicom")
