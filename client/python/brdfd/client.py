@@ -215,6 +215,12 @@ class Client:
     def _upload(self, scene: Scene, rid: int, per_chunk: int, room: int,
                 deadline: float) -> Upload:
         self._send(pb.Envelope(request_id=rid, upload_begin=scene.upload_begin()), deadline)
+        early = self._probe_cached(rid, deadline)
+        if early is not None:
+            # Cached: End closes the skipped upload (no reply to it), and
+            # no array is converted or sent.
+            self._send(pb.Envelope(request_id=rid, upload_end=pb.UploadSceneEnd()), deadline)
+            return self._upload_reply(early)
         for mi, m in enumerate(scene.meshes):
             arrays: List[Tuple["pb.ArrayKind", "np.ndarray[Any, Any]"]] = [(pb.ARRAY_POSITIONS, m.vertices.reshape(-1))]
             if m.normals is not None:
@@ -237,6 +243,25 @@ class Client:
                         return self._upload_reply(early)
         self._send(pb.Envelope(request_id=rid, upload_end=pb.UploadSceneEnd()), deadline)
         return self._upload_reply(self._reply(rid, deadline, "upload_reply"))
+
+    def _probe_cached(self, rid: int, deadline: float) -> Optional[pb.Envelope]:
+        """After a Begin with expected_scene_id, a cached scene is answered
+        at once. A Health request right behind the Begin says when "at
+        once" is over (the daemon answers a connection's frames in order),
+        as libbrdfclient does: the early UploadSceneReply, or None when the
+        geometry must be sent."""
+        hid = self._rid()
+        self._send(pb.Envelope(request_id=hid, health=pb.HealthRequest()), deadline)
+        early: Optional[pb.Envelope] = None
+        while True:
+            env = self._recv(deadline)
+            body = env.WhichOneof("body")
+            if env.request_id == rid and body == "upload_reply" and early is None:
+                early = env
+            elif env.request_id in (rid, 0) and body == "error":
+                self._mine(env, rid)  # raises the daemon's error
+            elif env.request_id == hid:
+                return early
 
     def _poll_for(self, rid: int) -> Optional[pb.Envelope]:
         """A reply to rid that has arrived already, or None; frames of
