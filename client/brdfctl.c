@@ -33,7 +33,7 @@ static const char usage_text[] =
         "  stats                              daemon counters\n"
         "  models                             models, evaluators, normalizations, limits\n"
         "  cancel REQUEST_ID                  cancel a request (of this connection only)\n"
-        "  batch JOBS.jsonl [-j N] [--force]  run a JSON-lines job list, resumable\n"
+        "  batch JOBS.jsonl [-j N] [--slurm]  a job list, resumable, here or on Slurm\n"
         "  demo --out F.exr [--png F.png]     the six models on a femur, a labelled sheet\n"
         "  export [--check] SCENE.json        the scene as protocol frames on stdout\n"
         "  export --mesh [--smooth] MESHFILE  one imported mesh as protocol frames\n"
@@ -50,8 +50,9 @@ static const char usage_text[] =
         "            4 bad scene, mesh or DICOM file, 5 daemon degraded (health),\n"
         "            6 output not written, 7 PACS unreachable or silent (send),\n"
         "            8 association rejected, 9 AE title not recognised by the PACS,\n"
-        "            10 not stored by the PACS, 130 interrupted.\n"
-        "See docs/brdfctl.md and docs/scene-format.md.\n";
+        "            10 not stored by the PACS, 11 Slurm failed or refused (batch --slurm),\n"
+        "            130 interrupted.\n"
+        "See docs/brdfctl.md, docs/batch.md and docs/scene-format.md.\n";
 
 /* brdfctl never fails silently: every failing exit has said why on
  * stderr and, with --json, printed a JSON document. These record what was

@@ -26,6 +26,7 @@ enum {
         EXIT_PACS_REJECTED = 8,    /* the PACS rejected the association */
         EXIT_PACS_AE_TITLE = 9,    /* rejected: called or calling AE title not recognised */
         EXIT_PACS_STORE = 10,      /* associated, but the PACS did not store the image */
+        EXIT_SLURM = 11,      /* batch --slurm: sbatch/squeue missing or failed, submission refused */
         EXIT_INTERRUPTED = 130, /* SIGINT/SIGTERM: the render was cancelled */
 };
 

@@ -18,37 +18,7 @@
 #include <unistd.h>
 
 #include "brdfctl.h"
-#include "render_job.h"
-
-#define BATCH_MAX_JOBS 100000u
-#define BATCH_MAX_LINE (64u << 10)
-#define BATCH_MAX_PARALLEL 64
-
-enum job_status { JOB_PENDING, JOB_OK, JOB_SKIPPED, JOB_FAILED };
-
-struct job {
-        unsigned line;
-        char *id;
-        char *scene, *out, *png; /* resolved against the job file's directory */
-        struct render_args args;
-        enum job_status status;
-        struct job_result res;
-};
-
-struct batch;
-struct worker_arg {
-        struct batch *b;
-        int slot; /* cancel_on_signal_slot() */
-};
-
-struct batch {
-        const struct opts *o;
-        const char *file;
-        struct job *jobs;
-        size_t n_jobs, next, done;
-        bool force;
-        pthread_mutex_t lock;
-};
+#include "batch.h"
 
 static char *resolve(const char *dir, const char *p)
 {
@@ -111,7 +81,7 @@ static bool uint_field(struct json_object *o, const char *key, uint64_t min, uin
 static void parse_job(struct batch *b, const char *dir, const char *text, struct job *j)
 {
         static const char *const keys[] = { "id", "scene", "out", "png", "spp", "width", "height", "seed",
-                                            "evaluator", "normalization", "view", NULL };
+                                            "evaluator", "normalization", "view", "line", NULL };
         struct json_tokener *tok = json_tokener_new_ex(8);
         struct json_object *o;
         const char *s;
@@ -137,7 +107,7 @@ static void parse_job(struct batch *b, const char *dir, const char *text, struct
 
                 (void)val;
                 for (size_t i = 0; keys[i] && !ok; i++)
-                        ok = strcmp(keys[i], key) == 0;
+                        ok = strcmp(keys[i], key) == 0 && (b->shard_file || strcmp(key, "line") != 0);
                 if (!ok) {
                         job_error(j, b->file, EXIT_USAGE, "%s: unknown key", key);
                         goto out;
@@ -158,6 +128,10 @@ static void parse_job(struct batch *b, const char *dir, const char *text, struct
                 j->png = resolve(dir, s);
         if (bad)
                 FIELD_ERROR("png");
+        if (b->shard_file && uint_field(o, "line", 1, UINT32_MAX, &v, &bad))
+                j->line = (unsigned)v;
+        if (bad)
+                FIELD_ERROR("line");
         if (uint_field(o, "spp", 1, 1u << 20, &v, &bad))
                 j->args.spp = (uint32_t)v;
         if (bad)
@@ -195,6 +169,13 @@ static void parse_job(struct batch *b, const char *dir, const char *text, struct
         j->args.scene = j->scene;
         j->args.out = j->out;
         j->args.png = j->png;
+        /* The Slurm shard files carry the job with its paths resolved, so
+         * a task finds them whatever its working directory. */
+        json_object_object_add(o, "scene", json_object_new_string(j->scene));
+        json_object_object_add(o, "out", json_object_new_string(j->out));
+        if (j->png)
+                json_object_object_add(o, "png", json_object_new_string(j->png));
+        j->src = json_object_get(o);
 out:
         json_object_put(o);
         json_tokener_free(tok);
@@ -207,7 +188,7 @@ static bool blank(const char *s)
         return *s == '\0' || *s == '#';
 }
 
-static int read_jobs(struct batch *b, FILE *f, const char *dir)
+int batch_read_jobs(struct batch *b, FILE *f, const char *dir)
 {
         char *line = NULL;
         size_t cap = 0, alloc = 0;
@@ -238,6 +219,7 @@ static int read_jobs(struct batch *b, FILE *f, const char *dir)
                 struct job *j = &b->jobs[b->n_jobs++];
                 memset(j, 0, sizeof(*j));
                 j->line = lineno;
+                j->shard = -1;
                 if ((size_t)n > BATCH_MAX_LINE)
                         job_error(j, b->file, EXIT_USAGE, "line longer than 64 KiB");
                 else
@@ -252,6 +234,11 @@ static bool exists(const char *path)
         struct stat st;
 
         return path && stat(path, &st) == 0 && S_ISREG(st.st_mode);
+}
+
+bool batch_outputs_exist(const struct job *j)
+{
+        return exists(j->out) && (!j->png || exists(j->png));
 }
 
 /* One worker: takes jobs in order, keeps one connection (reconnecting
@@ -271,8 +258,10 @@ static void *worker(void *ud)
 
                         if (k->status != JOB_PENDING)
                                 continue;
-                        if (!b->force && exists(k->out) && (!k->png || exists(k->png))) {
+                        if (!b->force && batch_outputs_exist(k)) {
                                 k->status = JOB_SKIPPED;
+                                if (b->on_job)
+                                        b->on_job(b, k);
                                 continue;
                         }
                         j = k;
@@ -292,6 +281,10 @@ static void *worker(void *ud)
                                 j->res.code = r;
                                 snprintf(j->res.msg, sizeof(j->res.msg), "%s", err.msg);
                                 c = NULL;
+                                pthread_mutex_lock(&b->lock);
+                                if (b->on_job)
+                                        b->on_job(b, j);
+                                pthread_mutex_unlock(&b->lock);
                                 continue;
                         }
                         if (b->o->timeout_ms > 0)
@@ -311,6 +304,8 @@ static void *worker(void *ud)
                 }
                 pthread_mutex_lock(&b->lock);
                 b->done++;
+                if (b->on_job && j->status != JOB_PENDING)
+                        b->on_job(b, j);
                 if (b->o->progress && isatty(STDERR_FILENO))
                         fprintf(stderr, "\r\033[Kbatch: %zu of %zu jobs rendered", b->done, b->n_jobs);
                 pthread_mutex_unlock(&b->lock);
@@ -320,20 +315,20 @@ static void *worker(void *ud)
         return NULL;
 }
 
-static const char *status_name(enum job_status s)
+const char *batch_status_name(enum job_status s)
 {
         static const char *const names[] = { "not-run", "ok", "skipped", "failed" };
 
         return names[s];
 }
 
-static struct json_object *job_json(const struct job *j)
+struct json_object *batch_job_json(const struct job *j)
 {
         struct json_object *o = json_object_new_object();
 
         json_object_object_add(o, "line", json_object_new_int((int)j->line));
         json_object_object_add(o, "id", j->id ? json_object_new_string(j->id) : NULL);
-        json_object_object_add(o, "status", json_object_new_string(status_name(j->status)));
+        json_object_object_add(o, "status", json_object_new_string(batch_status_name(j->status)));
         json_object_object_add(o, "scene", j->scene ? json_object_new_string(j->scene) : NULL);
         json_object_object_add(o, "out", j->out ? json_object_new_string(j->out) : NULL);
         json_object_object_add(o, "png", j->png ? json_object_new_string(j->png) : NULL);
@@ -350,6 +345,8 @@ static struct json_object *job_json(const struct job *j)
 
                 if (json_object_object_get_ex(j->res.json, "scene_id", &v))
                         json_object_object_add(o, "scene_id", json_object_get(v));
+                if (json_object_object_get_ex(j->res.json, "upload", &v))
+                        json_object_object_add(o, "upload", json_object_get(v));
                 if (json_object_object_get_ex(j->res.json, "report", &v))
                         json_object_object_add(o, "report", json_object_get(v));
                 if (json_object_object_get_ex(j->res.json, "warnings", &v))
@@ -376,7 +373,7 @@ static int report(struct batch *b)
                         unreachable += j->res.exit == EXIT_UNREACHABLE;
                 }
                 if (arr)
-                        json_object_array_add(arr, job_json(j));
+                        json_object_array_add(arr, batch_job_json(j));
         }
         bool all_ok = n[JOB_FAILED] == 0 && n[JOB_PENDING] == 0;
         if (interrupted())
@@ -406,7 +403,7 @@ static int report(struct batch *b)
         return ex;
 }
 
-static void free_jobs(struct batch *b)
+void batch_free(struct batch *b)
 {
         for (size_t i = 0; i < b->n_jobs; i++) {
                 struct job *j = &b->jobs[i];
@@ -419,11 +416,12 @@ static void free_jobs(struct batch *b)
                 free((char *)j->args.normalization);
                 free((char *)j->args.view);
                 json_object_put(j->res.json);
+                json_object_put(j->src);
         }
         free(b->jobs);
 }
 
-static int run_batch(struct batch *b, int parallel)
+int batch_run(struct batch *b, int parallel)
 {
         pthread_t th[BATCH_MAX_PARALLEL];
         struct worker_arg wa[BATCH_MAX_PARALLEL];
@@ -450,16 +448,34 @@ int cmd_batch(struct opts *o, int argc, char **argv)
 {
         static const char usage[] =
                 "usage: brdfctl batch [-j N] [--force] [--json] JOBS.jsonl\n"
+                "       brdfctl batch [OPTIONS] JOBS.jsonl --slurm [--dry-run] [--wait] [SBATCH OPTIONS]\n"
                 "Runs one render per line of JOBS.jsonl, e.g.\n"
                 "  {\"scene\": \"femur.json\", \"out\": \"femur-64.exr\", \"png\": \"femur-64.png\", \"spp\": 64}\n"
                 "keys: scene, out (required), png, id, spp, width, height, seed, evaluator,\n"
                 "normalization; paths relative to the job file. Blank lines and lines\n"
                 "starting with # are ignored.\n"
-                "  -j, --jobs N   renders in flight at once (1..64, default 2)\n"
+                "  -j, --jobs N   renders in flight at once (1..64, default 2; a Slurm task:\n"
+                "                 its CPU count)\n"
                 "  -f, --force    also run jobs whose outputs exist (default: skip them,\n"
                 "                 so an interrupted batch resumes where it stopped)\n"
-                "Exit 0 when every job succeeded or was skipped, 1 when one failed (3 when\n"
-                "all failures were an unreachable daemon, 130 when interrupted).\n";
+                "Slurm (docs/batch.md): the jobs whose outputs are missing, in shards balanced\n"
+                "by cost (pixels x spp x integrator), one array task per shard; arguments after\n"
+                "--slurm that are not brdfctl's go to sbatch (after --: all of them).\n"
+                "  --slurm              submit a job array with sbatch; print its job id\n"
+                "  --dry-run            print the sbatch script instead (nothing submitted)\n"
+                "  --wait               follow the array (a line per shard), then report on all jobs\n"
+                "  --shards N           array tasks (1..1000, default 8, at most one per job)\n"
+                "  --run-dir DIR        shard lists, journals, task logs (default JOBS.jsonl.slurm)\n"
+                "  --brdfd PATH         brdfd each task starts on a private socket (default: beside\n"
+                "                       brdfctl, else PATH, /usr/local/sbin, /usr/sbin)\n"
+                "  --brdfd-config FILE  its configuration (default: built-in defaults)\n"
+                "  --socket PATH        use the brdfd at PATH on each node instead\n"
+                "  --poll SECONDS       squeue interval for --wait (1..3600, default 10)\n"
+                "  --slurm-task DIR     run one array task (what the sbatch script runs)\n"
+                "Exit 0 when every job succeeded or was skipped, 1 when one failed or was not run\n"
+                "(3 when all failures were an unreachable daemon, 130 when interrupted); --slurm:\n"
+                "2 usage, 4 a bad job list or scene (nothing submitted), 11 sbatch or squeue\n"
+                "missing or failing, the submission refused (nothing submitted).\n";
         static const struct option own[] = {
                 { "jobs", required_argument, NULL, 'j' },
                 { "force", no_argument, NULL, 'f' },
@@ -470,6 +486,8 @@ int cmd_batch(struct opts *o, int argc, char **argv)
         char *dir, *slash;
         FILE *f;
 
+        if (batch_wants_slurm(argc, argv))
+                return cmd_batch_slurm(o, argc, argv);
         while ((c = common_getopt(o, argc, argv, "j:f", own, &ex)) != -1) {
                 if (c == 'h') {
                         fputs(usage, stdout);
@@ -511,11 +529,11 @@ int cmd_batch(struct opts *o, int argc, char **argv)
                 slash[slash == dir ? 1 : 0] = '\0';
         else
                 dir[0] = '\0';
-        int r = read_jobs(&b, f, dir);
+        int r = batch_read_jobs(&b, f, dir);
         if (f != stdin)
                 fclose(f);
         free(dir);
-        ex = r < 0 ? EXIT_FAILED : run_batch(&b, parallel);
-        free_jobs(&b);
+        ex = r < 0 ? EXIT_FAILED : batch_run(&b, parallel);
+        batch_free(&b);
         return ex;
 }

@@ -60,7 +60,7 @@ brdfctl_dicom_dep = declare_dependency(link_with : brdfctl_dicom_lib,
   include_directories : client_inc, dependencies : [dcmtk_dep])
 
 brdfctl = executable('brdfctl',
-  files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'cmd_send.c', 'render_job.c',
+  files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'slurm.c', 'cmd_send.c', 'render_job.c',
         'output.c', 'cmd_export.c', 'frames.c'),
   dependencies : [brdfctl_common_dep, brdfctl_dicom_dep, thread_dep, cairo_dep],
   c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"',

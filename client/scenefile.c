@@ -42,6 +42,7 @@ struct ctx {
         bool has_lights;
         struct imported *imported; /* one per distinct mesh file */
         size_t n_imported;
+        bool no_import; /* scene_file_load_view(): mesh files checked, not imported */
 };
 
 static void imported_free(struct ctx *x)
@@ -718,6 +719,16 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
         if (r < 0)
                 return r;
         join(p, sizeof(p), path, "path");
+        if (x->no_import) {
+                struct stat st;
+
+                if (stat(sf->mesh_paths[i], &st) < 0 || access(sf->mesh_paths[i], R_OK) < 0)
+                        return fail(x, p, -errno, "%s: %s", sf->mesh_paths[i], strerror(errno));
+                if (!S_ISREG(st.st_mode))
+                        return fail(x, p, -EINVAL, "%s: not a regular file", sf->mesh_paths[i]);
+                sf->scene.n_meshes = i + 1;
+                return 0;
+        }
         r = import_once(x, sf->mesh_paths[i], smooth, m, &merr);
         if (r < 0)
                 return fail(x, p, r, "%s", merr.msg);
@@ -1488,6 +1499,9 @@ static int parse_root(struct ctx *x, struct json_object *root)
                 return r;
         if (sf->scene.n_meshes == 0 && sf->scene.n_spheres == 0)
                 return fail(x, "", -EINVAL, "no geometry: give at least one of meshes or spheres");
+        /* Without the imported meshes there are no bounds to frame. */
+        if (x->no_import && sf->camera_auto)
+                return x->has_lights ? 0 : default_light(x);
         if (sf->camera_auto)
                 frame_camera(x);
         r = check_camera(x);
@@ -1560,10 +1574,10 @@ static int parse_json(struct ctx *x, const char *text, size_t len, struct json_o
         return 0;
 }
 
-int scene_file_parse(const char *text, size_t len, const char *name, const char *dir,
-                     struct scene_file **ret, struct core_error *err)
+static int parse_text(const char *text, size_t len, const char *name, const char *dir, bool no_import,
+                      struct scene_file **ret, struct core_error *err)
 {
-        struct ctx x = { .file = name, .dir = dir, .err = err };
+        struct ctx x = { .file = name, .dir = dir, .err = err, .no_import = no_import };
         struct json_object *root = NULL;
         int r;
 
@@ -1744,7 +1758,13 @@ static int read_file(const char *path, char **ret, size_t *ret_len, bool *ret_pi
         return r;
 }
 
-int scene_file_load(const char *path, struct scene_file **ret, struct core_error *err)
+int scene_file_parse(const char *text, size_t len, const char *name, const char *dir,
+                     struct scene_file **ret, struct core_error *err)
+{
+        return parse_text(text, len, name, dir, false, ret, err);
+}
+
+static int load(const char *path, bool no_import, struct scene_file **ret, struct core_error *err)
 {
         char *text = NULL, *dir, *slash;
         size_t len = 0;
@@ -1767,10 +1787,20 @@ int scene_file_load(const char *path, struct scene_file **ret, struct core_error
                 slash[slash == dir ? 1 : 0] = '\0';
         else
                 dir[0] = '\0';
-        r = scene_file_parse(text, len, path, dir, ret, err);
+        r = parse_text(text, len, path, dir, no_import, ret, err);
         free(dir);
         free(text);
         return r;
+}
+
+int scene_file_load(const char *path, struct scene_file **ret, struct core_error *err)
+{
+        return load(path, false, ret, err);
+}
+
+int scene_file_load_view(const char *path, struct scene_file **ret, struct core_error *err)
+{
+        return load(path, true, ret, err);
 }
 
 static bool in_list(const char *name, const char list[][BRDFC_NAME_MAX], uint32_t n)

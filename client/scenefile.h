@@ -63,6 +63,11 @@ struct scene_file {
 /* Reads, parses, validates path and imports its meshes. */
 int scene_file_load(const char *path, struct scene_file **ret, struct core_error *err);
 
+/* The same without importing the meshes (each mesh file must exist and be
+ * readable; scene.meshes hold no geometry): the view (size, spp,
+ * integrator), for estimating a job's cost before it is sent anywhere. */
+int scene_file_load_view(const char *path, struct scene_file **ret, struct core_error *err);
+
 /* The same from memory: name is used in messages, dir resolves relative
  * paths (NULL: the current directory). */
 int scene_file_parse(const char *text, size_t len, const char *name, const char *dir,

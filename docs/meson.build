@@ -9,7 +9,7 @@ doc_dir = get_option('datadir') / 'doc' / meson.project_name()
 install_data(
   files('operations.md', 'daemon.md', 'brdfctl.md', 'scene-format.md',
         'scene.schema.json', 'remote.md', 'brdf.md', 'render.md',
-        'reliability.md', 'ARCHITECTURE.md', 'python.md'),
+        'reliability.md', 'ARCHITECTURE.md', 'python.md', 'batch.md'),
   install_dir : doc_dir)
 install_data(
   files('../proto/PROTOCOL.md', '../proto/MODBUS.md', '../proto/brdfd.proto',

@@ -35,6 +35,7 @@ test_pkgs=(
   python3-pytest mypy     # tests/python: the Python client, mypy --strict
   dcmtk dicom3tools python3-pydicom   # DICOM output checked by dcmdump, dciodvfy, pydicom
   orthanc                 # a real PACS for the C-STORE test (tests/client/test_pacs.py)
+  slurm-wlm munge         # tests/slurm: brdfctl batch --slurm on a real slurmctld + slurmd (#17)
 )
 
 pkgs=("${build_pkgs[@]}")
