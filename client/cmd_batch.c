@@ -295,8 +295,11 @@ static void *worker(void *ud)
                 run_render(b->o, c, &j->args, &p, &j->res);
                 /* A job stopped by SIGINT/SIGTERM wrote nothing and runs on
                  * the next run: it is not-run, not failed. */
+                /* A job that failed as the signal came (an importer killed
+                 * by the same SIGTERM) is not-run too: the next run
+                 * retries it, where a report of "failed" would be false. */
                 j->status = j->res.exit == EXIT_OK ? JOB_OK
-                            : j->res.exit == EXIT_INTERRUPTED ? JOB_PENDING : JOB_FAILED;
+                            : j->res.exit == EXIT_INTERRUPTED || interrupted() ? JOB_PENDING : JOB_FAILED;
                 if (j->res.exit == EXIT_UNREACHABLE) {
                         cancel_on_signal_slot(w->slot, NULL);
                         brdfc_close(c);

@@ -920,6 +920,22 @@ static int child_failed(int r, pid_t pid, const char *name, uint64_t limit_ms, s
         if (r == -ETIMEDOUT)
                 return core_error_set(err, r, "%s: import took longer than the limit of %.3f s (importer hang?)",
                                       name, (double)limit_ms / 1000);
+        /* SIGTERM to the whole process tree (scancel, a time limit, a
+         * service stop) may reach the importer a moment before brdfctl:
+         * a child ended by a stop signal is the stop's doing, not a crash,
+         * once brdfctl's own signal has come (within 1 s). */
+        if (r == -EPIPE && WIFSIGNALED(status) &&
+            (WTERMSIG(status) == SIGTERM || WTERMSIG(status) == SIGINT || WTERMSIG(status) == SIGHUP)) {
+                int64_t until = now_ms() + 1000;
+
+                while (!mesh_import_cancelled() && now_ms() < until) {
+                        struct timespec ts = { .tv_sec = 0, .tv_nsec = 10 * 1000000L };
+
+                        nanosleep(&ts, NULL);
+                }
+                if (mesh_import_cancelled())
+                        r = -ECANCELED;
+        }
         if (r == -ECANCELED)
                 return core_error_set(err, r, "%s: import interrupted", name);
         if (r == -EPIPE && WIFSIGNALED(status))
