@@ -77,6 +77,11 @@ struct brdfc_material {
         double ks[3];               /* specular albedo */
         double ka[3];               /* not supported: keep 0 (the daemon refuses a
                                      * non-zero ka; ambient light is ambient * kd) */
+        /* Scene format / protocol v1.2: 1 - opacity, in [0, 1]. 0 (what a
+         * zeroed struct holds): opaque. At the end, so code written before
+         * compiles unchanged; it changes sizeof(struct brdfc_material), the
+         * stride of brdfc_view.materials: rebuild against this header. */
+        double transparency;
 };
 
 /* Radiometry (daemon/core/render.h): point and spot intensity [W/sr],
@@ -138,6 +143,9 @@ struct brdfc_report {
         /* Half-float output: values beyond +-65504 written as +-65504 (0 from a
          * daemon before protocol v1.2). */
         uint64_t half_clamped_values;
+        /* Rays that met more than limits.max_layers translucent surfaces
+         * (truncated there, docs/render.md "Opacity"; v1.2). */
+        uint64_t layers_truncated;
 };
 
 struct brdfc_result {
@@ -185,6 +193,7 @@ struct brdfc_limits {
         double max_spot_deg;       /* spot angles: 0 <= inner <= outer < max_spot_deg */
         uint32_t max_clients_per_uid, hello_timeout_ms, upload_timeout_ms;
         uint64_t max_upload_mb, upload_budget_mb; /* one upload / all uploads in progress */
+        uint32_t max_layers;       /* v1.2: translucent surfaces one ray composites (0: unknown) */
 };
 
 #define BRDFC_CAPS_MAX 32

@@ -348,6 +348,7 @@ static void copy_caps(struct brdfc_caps *caps, const Brdfd__V1__HelloReply *h)
                 .upload_timeout_ms = l->upload_timeout_ms,
                 .max_upload_mb = l->max_upload_mb,
                 .upload_budget_mb = l->upload_budget_mb,
+                .max_layers = l->max_layers,
         };
 }
 
@@ -895,6 +896,7 @@ static int pb_view_lists(struct pb_view *p, const struct brdfc_view *v)
                 color(&p->colors[3 * i], m->kd);
                 color(&p->colors[3 * i + 1], m->ks);
                 color(&p->colors[3 * i + 2], m->ka);
+                p->mats[i].transparency = m->transparency;
                 p->mats[i].kd = &p->colors[3 * i];
                 p->mats[i].ks = &p->colors[3 * i + 1];
                 /* ka is not part of the model: sent only when set, so that
@@ -996,6 +998,7 @@ static void copy_report(struct brdfc_report *d, const Brdfd__V1__RenderReport *s
                 .nonfinite_samples = s->nonfinite_samples,
                 .image_bytes = s->image_bytes,
                 .half_clamped_values = s->half_clamped_values,
+                .layers_truncated = s->layers_truncated,
         };
 }
 

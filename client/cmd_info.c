@@ -179,6 +179,7 @@ static struct json_object *limits_json(const struct brdfc_limits *l)
         json_object_object_add(j, "upload_timeout_ms", u64(l->upload_timeout_ms));
         json_object_object_add(j, "max_upload_mb", u64(l->max_upload_mb));
         json_object_object_add(j, "upload_budget_mb", u64(l->upload_budget_mb));
+        json_object_object_add(j, "max_layers", u64(l->max_layers));
         return j;
 }
 

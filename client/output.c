@@ -521,6 +521,7 @@ struct json_object *report_json(const struct brdfc_report *r)
         json_object_object_add(j, "samples", json_object_new_uint64(r->samples));
         json_object_object_add(j, "nonfinite_samples", json_object_new_uint64(r->nonfinite_samples));
         json_object_object_add(j, "half_clamped_values", json_object_new_uint64(r->half_clamped_values));
+        json_object_object_add(j, "layers_truncated", json_object_new_uint64(r->layers_truncated));
         json_object_object_add(j, "image_bytes", json_object_new_uint64(r->image_bytes));
         return j;
 }

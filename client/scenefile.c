@@ -335,8 +335,9 @@ static int get_bool(struct ctx *x, struct json_object *obj, const char *path, co
 static int parse_material(struct ctx *x, struct json_object *o, const char *path,
                           struct brdfc_material *m, char **ret_name)
 {
-        static const char *const keys[] = { "name", "model", "n", "kd", "ks", "ka", NULL };
+        static const char *const keys[] = { "name", "model", "n", "kd", "ks", "ka", "opacity", NULL };
         char name[64] = "";
+        double opacity = 1.0;
         int r;
 
         brdfc_material_defaults(m);
@@ -355,6 +356,11 @@ static int parse_material(struct ctx *x, struct json_object *o, const char *path
                 r = get_color(x, o, path, "ks", m->ks);
         if (r == 0)
                 r = get_color(x, o, path, "ka", m->ka);
+        /* v1.2: sent as transparency = 1 - opacity (an unset field is opaque) */
+        if (r == 0)
+                r = get_number(x, o, path, "opacity", 0.0, 1.0, false, &opacity);
+        if (r == 0)
+                m->transparency = 1.0 - opacity;
         /* Accepted as 0 for old files; the ambient term is ambient * kd
          * (docs/scene-format.md), so a ka that would change nothing in the
          * image is refused rather than silently ignored. */

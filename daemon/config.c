@@ -63,6 +63,7 @@ static const struct key keys[] = {
         U32(max_height, 1, 65536),
         U32(max_spp, 1, 1u << 20),
         U32(max_depth, 1, 1024),
+        U32(max_layers, 1, 256),
         U32(max_time_budget_ms, 1, 86400000),
         U32(max_materials, 1, 256),
         U32(max_lights, 1, 64),
@@ -109,6 +110,7 @@ void config_init(struct brdfd_config *cfg)
         cfg->max_height = 4096;
         cfg->max_spp = 4096;
         cfg->max_depth = 16;
+        cfg->max_layers = 16;
         cfg->max_time_budget_ms = 600000;
         cfg->max_materials = 256;
         cfg->max_lights = 64;

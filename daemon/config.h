@@ -44,6 +44,7 @@ struct brdfd_config {
         uint64_t max_triangles, max_vertices;
         uint32_t max_meshes, max_spheres;
         uint32_t max_width, max_height, max_spp, max_depth;
+        uint32_t max_layers;  /* translucent surfaces per ray (render_limits.max_layers) */
         uint32_t max_time_budget_ms;
         uint32_t max_materials, max_lights;
         uint32_t max_queue, max_queue_per_client;

@@ -115,6 +115,7 @@ static void handle_hello(struct conn *c, uint64_t id, const Brdfd__V1__Hello *h)
         lim.max_chunk_elements = cfg->max_chunk_elements;
         lim.image_chunk_bytes = cfg->image_chunk_bytes;
         lim.max_depth = cfg->max_depth;
+        lim.max_layers = cfg->max_layers;
         lim.cache_budget_mb = cfg->cache_budget_mb;
         lim.max_output_bytes = cfg->max_output_bytes;
         lim.read_timeout_ms = cfg->read_timeout_ms;

@@ -20,8 +20,10 @@ void job_render_free(struct job_render *r)
 {
         free(r->lights);
         free(r->materials);
+        free(r->opacity);
         r->lights = NULL;
         r->materials = NULL;
+        r->opacity = NULL;
 }
 
 static bool finite3(double a, double b, double c)
@@ -82,11 +84,35 @@ int job_prepare_shading(const Brdfd__V1__Shading *sh, const char *prefix,
         return 0;
 }
 
+/* Material.transparency (v1.2) = 1 - opacity; unset (0) is opaque, so
+ * the opacity array exists only once some material is translucent. */
+static int prepare_opacity(struct job_render *r, const Brdfd__V1__Material *m, size_t i, size_t n,
+                           const char *field, struct upload_error *err)
+{
+        double t = m->transparency;
+
+        if (!isfinite(t) || t < 0 || t > 1)
+                return upload_error_set(err, E_ARG, "render.materials.transparency",
+                            "%s.transparency: must be in [0, 1] (1 - opacity), got %g", field, t);
+        if (t == 0)
+                return 0;
+        if (!r->opacity) {
+                r->opacity = malloc(n * sizeof(*r->opacity));
+                if (!r->opacity)
+                        return -ENOMEM;
+                for (size_t k = 0; k < n; k++)
+                        r->opacity[k] = 1.0f;
+        }
+        r->opacity[i] = (float)(1.0 - t);
+        return 0;
+}
+
 static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderRequest *rr,
                              const char *prefix, const struct brdfd_config *cfg, int ev, int nz,
                              struct upload_error *err)
 {
         char field[96];
+        int ret;
 
         if (rr->n_materials == 0)
                 return upload_error_set(err, E_ARG, "render.materials", "%s.materials: at least one material is required",
@@ -134,8 +160,12 @@ static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderReques
                                     field);
                 if (brdf_material_init(&probe, p, &cerr) < 0)
                         return upload_error_set(err, E_ARG, "render.materials", "%s.%s", field, cerr.msg);
+                ret = prepare_opacity(r, m, i, rr->n_materials, field, err);
+                if (ret < 0)
+                        return ret;
         }
         r->req.materials = r->materials;
+        r->req.opacity = r->opacity;
         r->req.material_count = (uint32_t)rr->n_materials;
         return 0;
 }
@@ -462,6 +492,7 @@ int job_prepare_render(struct job *j, const Brdfd__V1__RenderRequest *rr, const 
         r->req.limits.max_height = cfg->max_height;
         r->req.limits.max_spp = cfg->max_spp;
         r->req.limits.max_depth = cfg->max_depth;
+        r->req.limits.max_layers = cfg->max_layers;
         r->req.limits.max_lights = cfg->max_lights;
         r->req.limits.max_materials = cfg->max_materials;
         r->req.limits.max_time_budget_s = cfg->max_time_budget_ms / 1000.0;

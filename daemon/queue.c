@@ -297,6 +297,7 @@ static void fill_report(Brdfd__V1__RenderReport *rep, const struct job *j,
         rep->rays = rr->rays_total;
         rep->samples = rr->samples;
         rep->nonfinite_samples = rr->nonfinite_samples;
+        rep->layers_truncated = rr->layers_truncated;
         rep->image_bytes = j->res.image_len;
         rep->half_clamped_values = j->res.half_clamped;
 }

@@ -34,6 +34,7 @@ struct job_render {
         struct render_request req;
         struct light_desc *lights;
         struct brdf_params *materials;
+        float *opacity;                      /* per material, NULL when all opaque */
         struct exr_write_options exr;
         int evaluator_b, normalization_b;    /* compare: second shading */
         bool no_image;

@@ -564,6 +564,13 @@ def test_bad_scenes(ctl):
          "meshes[0].smooth: must be true or false, got null"),
         ("dot.json", '{"spheres": [{}], "camera": {"width": 32.}}', "camera.width: 32.: not a JSON number"),
         ("dup.json", '{"spheres": [{}], "camera": {"fov": 30, "fov": 60}}', "camera.fov: duplicate key"),
+        # Issue 15.1: opacity in [0, 1], before upload.
+        ("opacity.json", '{"spheres": [{}], "materials": [{"opacity": 1.5}]}',
+         "materials[0].opacity: must be <= 1, got 1.5"),
+        ("opacityneg.json", '{"spheres": [{}], "materials": [{}, {"opacity": -0.25}]}',
+         "materials[1].opacity: must be >= 0, got -0.25"),
+        ("opacitystr.json", '{"spheres": [{}], "materials": [{"opacity": "half"}]}',
+         "materials[0].opacity: must be a number, got string"),
         # Issue 13.15: enough digits to see the difference.
         ("digits.json", '{"spheres": [{}], "materials": [{"n": 1000000.0001}]}',
          "materials[0].n: must be <= 1000000, got 1000000.0001"),
@@ -619,6 +626,34 @@ def test_half_clamp(ctl):
     check(p.returncode == 0, "oiiotool mask: %s" % p.stderr)
     want = round(sum(iinfo_stats(mask).get("Avg", [0])) * 16 * 16)
     check(n == want, "half_clamped_values %r, the float image has %d values above 65504" % (n, want))
+
+
+def test_opacity(ctl):
+    """Issue 15.1 through the real daemon: a sphere of opacity a in front of
+    an opaque one, lit by ambient light alone (every surface is exactly
+    ambient * kd, whatever its normal). The centre ray crosses the front
+    sphere twice, then the back one: C = a kd1 + (1 - a) a kd1 + (1 - a)^2 kd2,
+    alpha 1. The v1.2 version key is accepted; the report counts no
+    truncation."""
+    kd1, kd2 = [0.2, 0.6, 0.3], [0.8, 0.4, 0.1]
+    for a in (0.0, 0.25, 1.0):
+        scene = {"version": 1.2,
+                 "materials": [{"name": "skin", "kd": kd1, "ks": 0, "opacity": a}, {"name": "bone", "kd": kd2, "ks": 0}],
+                 "spheres": [{"center": [0, 0, 1.5], "radius": 0.5, "material": "skin"},
+                             {"radius": 1, "material": "bone"}],
+                 "lights": [], "ambient": 1,
+                 "camera": {"eye": [0, 0, 5], "look_at": [0, 0, 0], "fov": 10, "width": 16, "height": 16},
+                 "integrator": {"spp": 1}, "output": {"format": "float"}}
+        path = write(os.path.join(tmp, "opacity.json"), json.dumps(scene))
+        out = os.path.join(tmp, "opacity%g.exr" % a)
+        rc, doc, err = ctl.json("render", path, "--out", out)
+        check(rc == 0 and doc.get("report", {}).get("layers_truncated") == 0,
+              "opacity %g: rc %d %r %s" % (a, rc, doc.get("report"), err))
+        got = pixel(out, 8, 8)
+        want = [a * k1 + (1 - a) * a * k1 + (1 - a) ** 2 * k2 for k1, k2 in zip(kd1, kd2)]
+        check(all(abs(g - w) <= 1e-5 for g, w in zip(got, want)), "opacity %g: centre %r, want %r" % (a, got, want))
+    rc, doc, _ = ctl.json("models")
+    check(rc == 0 and doc.get("limits", {}).get("max_layers") == 16, "models: max_layers %r" % doc.get("limits"))
 
 
 def test_numeric_options(ctl):
@@ -823,7 +858,8 @@ def main():
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
         for t in (test_conventions, test_unreachable, test_info, test_upload, test_export, test_render, test_compare,
-                  test_bad_scenes, test_numeric_options, test_half_clamp, test_broken_meshes, test_lights, test_smooth_stl,
+                  test_bad_scenes, test_numeric_options, test_half_clamp, test_opacity, test_broken_meshes, test_lights,
+                  test_smooth_stl,
                   test_invisible_objects, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
             t0 = time.monotonic()
             t(ctl)

@@ -107,6 +107,8 @@ static void test_values(void)
         expect_error("{\"spheres\": [{}], \"integrator\": {\"spp\": 0}}", "integrator.spp", "must be in 1..");
         expect_error("{\"spheres\": [{}], \"output\": {\"format\": \"int\"}}", "output.format", "\"half\" or \"float\"");
         expect_error("{\"spheres\": [{}], \"output\": {\"exr\": \"\"}}", "output.exr", "must not be empty");
+        expect_error("{\"spheres\": [{}], \"materials\": [{\"opacity\": 1.01}]}", "materials[0].opacity",
+                     "must be <= 1, got 1.01");
         expect_error("{\"spheres\": [{}], \"version\": 2}", "version", "unknown format version 2 (brdfctl reads 1 and 1.2)");
         expect_error("{\"spheres\": [{}], \"version\": 1.1}", "version", "unknown format version 1.1");
         expect_error("{\"spheres\": [{}], \"views\": [{\"name\": \"a\"}, {\"name\": \"a\"}]}", "views[1].name", "\"a\" already used by views[0]");

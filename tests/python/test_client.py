@@ -383,3 +383,36 @@ def test_mesh_from_arrays_rejects_bad_shapes():
         brdfd.Mesh.from_arrays(np.zeros((4, 3)), np.array([[0, 1, -1]]))
     with pytest.raises(ValueError, match="normals"):
         brdfd.Mesh.from_arrays(np.zeros((4, 3)), np.zeros((1, 3), int), normals=np.zeros((3, 3)))
+
+
+def test_opacity(daemon):
+    """Issue 15.1: Material.opacity goes out as transparency = 1 - opacity;
+    a NaN or out-of-range opacity is a ValueError before anything is sent,
+    and the daemon names a bad transparency from a client without that
+    check. Ambient light alone: the centre ray crosses the front sphere
+    twice, then the back one, C = a kd1 + (1 - a) a kd1 + (1 - a)^2 kd2."""
+    kd1, kd2, a = (0.2, 0.6, 0.3), (0.8, 0.4, 0.1), 0.25
+    for bad in (float("nan"), -0.1, 1.5):
+        with pytest.raises(ValueError, match="opacity"):
+            brdfd.Material(opacity=bad).to_pb()
+
+    class Unchecked(brdfd.Material):
+        def to_pb(self):  # type: ignore[no-untyped-def]
+            m = brdfd.Material(model=self.model, kd=self.kd, ks=self.ks).to_pb()
+            m.transparency = 1.5
+            return m
+
+    spheres = [brdfd.Sphere(center=(0, 0, 1.5), radius=0.5, material=0), brdfd.Sphere(radius=1, material=1)]
+    cam = brdfd.Camera(eye=(0, 0, 5), look_at=(0, 0, 0), fov_deg=10, width=16, height=16)
+    with brdfd.Client(daemon.sock, timeout=120) as c:
+        scene = brdfd.Scene(spheres=spheres, camera=cam, lights=[], ambient=1.0, spp=1, pixel_format="float",
+                            materials=[brdfd.Material(kd=kd1, ks=0, opacity=a), brdfd.Material(kd=kd2, ks=0)])
+        res = c.render(scene)
+        with pytest.raises(brdfd.InvalidArgument) as e:
+            c.render(brdfd.Scene(spheres=spheres, camera=cam, materials=[Unchecked("phong"), brdfd.Material()]))
+    assert e.value.field == "render.materials.transparency"
+    assert str(e.value) == "render.materials[0].transparency: must be in [0, 1] (1 - opacity), got 1.5"
+    assert res.report.layers_truncated == 0
+    px = res.beauty[8, 8]
+    want = [a * k1 + (1 - a) * a * k1 + (1 - a) ** 2 * k2 for k1, k2 in zip(kd1, kd2)]
+    assert np.allclose(px[:3], want, atol=1e-5), (px, want)

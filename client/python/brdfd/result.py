@@ -54,6 +54,7 @@ class Limits:
     upload_timeout_ms: int
     max_upload_mb: int
     upload_budget_mb: int
+    max_layers: int  # v1.2: translucent surfaces one ray composites
 
 
 @dataclass(frozen=True)
@@ -131,6 +132,8 @@ class RenderReport:
     samples: int
     nonfinite_samples: int
     image_bytes: int
+    half_clamped_values: int = 0
+    layers_truncated: int = 0  # v1.2: rays past Limits.max_layers translucent surfaces
 
 
 @dataclass(frozen=True)

@@ -130,14 +130,22 @@ class Sphere:
 @dataclass
 class Material:
     """One of HelloReply.models (``client.models()``); kd + ks <= 1 per
-    channel unless the normalization is "none"."""
+    channel unless the normalization is "none". opacity in [0, 1]
+    (scene format v1.2): a ray goes on through the surface with weight
+    1 - opacity; sent as Material.transparency = 1 - opacity."""
     model: str = "phong"
     n: float = 64.0
     kd: ColorLike = 0.5
     ks: ColorLike = 0.4
+    opacity: float = 1.0
 
     def to_pb(self) -> pb.Material:
-        return pb.Material(model=self.model, n=float(self.n), kd=_rgb(self.kd), ks=_rgb(self.ks))
+        a = float(self.opacity)
+        # (not a >= 0 also catches NaN)
+        if not (a >= 0.0 and a <= 1.0):
+            raise ValueError("opacity: must be in [0, 1], got %r" % (self.opacity,))
+        return pb.Material(model=self.model, n=float(self.n), kd=_rgb(self.kd), ks=_rgb(self.ks),
+                           transparency=1.0 - a)
 
 
 @dataclass
