@@ -24,4 +24,15 @@ struct floor_result {
 int floor_run(const struct scene *s, const struct render_request *req, enum floor_kind kind,
               struct floor_result *ret);
 
+/* opacity_mech.c: translucent-surface mechanisms compared on s (meshes
+ * only), opacity by geomID, camera rays of cd (centre of each pixel) and
+ * a shadow ray from each first hit against light_dir (the direction the
+ * light travels). Best of `rounds` for each; max_diff: largest difference
+ * of the transmittances the two compute. */
+struct opacity_mech {
+        double relaunch_s, filter_s, max_diff, queries_per_block;
+};
+int opacity_mech_compare(const struct scene *s, const float *opacity_by_geom, const struct camera_desc *cd,
+                         const float light_dir[3], unsigned rounds, struct opacity_mech *ret);
+
 #endif

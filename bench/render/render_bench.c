@@ -1,6 +1,6 @@
 /* render-bench: figures for the renderer (docs/render.md explains them).
  *
- *   render-bench [--section primary|floor|encode|evaluators|scaling|all] [--frames N]
+ *   render-bench [--section primary|floor|encode|evaluators|opacity|scaling|all] [--frames N]
  *                [--size W H] [--threads N] [--mesh FILE.off]
  *                [--write-obj FILE] [--view ex ey ez tx ty tz fov]
  *                [--path-spp N]
@@ -463,6 +463,102 @@ static void section_evaluators(const struct opts *o, const struct scene *s)
         }
 }
 
+/* Issue 15.1: a layered scene (three translucent shells, the femur scaled
+ * by 1.08, 1.16 and 1.24 about its centre, opacity 0.3, over the opaque
+ * femur) against the same scene all opaque, direct integrator, two lights
+ * with shadow rays; frames alternate between the configurations. */
+static void section_opacity(const struct opts *o)
+{
+        static const float scales[4] = { 1.0f, 1.08f, 1.16f, 1.24f };
+        struct rmesh fem[4];
+        struct scene_mesh_desc md[4];
+        struct scene_desc d = { .meshes = md, .mesh_count = 4, .quality = SCENE_BUILD_MEDIUM };
+        struct brdf_params mats[4];
+        float op[4] = { 1.0f, 0.3f, 0.3f, 0.3f }, ones[4] = { 1, 1, 1, 1 };
+        struct light_desc l2[2] = { lights[0], lights[1] };
+        struct render_request r;
+        struct result lay = { 0, INFINITY, 0, 0, 0, 0, NULL }, opq = lay, one = lay;
+        double lay_ms[64], opq_ms[64];
+        unsigned rounds = o->frames < 64 ? o->frames : 64;
+        struct scene *s;
+        struct core_error err;
+
+        for (unsigned i = 0; i < 4; i++) {
+                if (load_mesh("femur.off", &fem[i]) < 0) {
+                        printf("opacity: femur.off not available, skipped\n");
+                        return;
+                }
+                for (uint32_t v = 0; v < 3 * fem[i].nv; v++)
+                        fem[i].pos[v] *= scales[i];
+                md[i] = (struct scene_mesh_desc){ fem[i].pos, fem[i].idx, NULL, fem[i].nv, fem[i].nt, i };
+                mats[i] = material(BRDF_EVAL_CS16, 64);
+        }
+        mats[1].kd[0] = 0.55f; /* skin-like shells */
+        mats[2].kd[1] = 0.3f;
+        if (scene_create(dev, &d, NULL, &s, NULL, &err) < 0) {
+                fprintf(stderr, "scene: %s\n", err.msg);
+                exit(1);
+        }
+        l2[0].casts_shadows = !getenv("BENCH_NO_SHADOWS");
+        l2[1].casts_shadows = !getenv("BENCH_NO_SHADOWS");
+        base_request(o, &r, mats);
+        r.lights = l2;
+        r.light_count = 2;
+        r.material_count = 4;
+        printf("opacity (femur + 3 translucent shells a=0.3, %u triangles, direct, 2 lights with shadows, %ux%u, %u threads, %u rounds):\n",
+               4 * fem[0].nt, o->width, o->height, o->threads, rounds);
+        for (unsigned k = 0; k < rounds; k++) {
+                struct result x;
+
+                r.opacity = op;
+                x = measure(s, &r, 1, false);
+                lay_ms[k] = 1e3 * x.min_s;
+                lay.min_s = fmin(lay.min_s, x.min_s);
+                lay.mean_s += x.mean_s / rounds;
+                lay.cpu_s += x.cpu_s / rounds;
+                lay.rays = x.rays;
+                lay.primary = x.primary;
+                r.opacity = NULL;
+                x = measure(s, &r, 1, false);
+                opq_ms[k] = 1e3 * x.min_s;
+                opq.min_s = fmin(opq.min_s, x.min_s);
+                opq.mean_s += x.mean_s / rounds;
+                opq.cpu_s += x.cpu_s / rounds;
+                opq.rays = x.rays;
+                opq.primary = x.primary;
+                r.opacity = ones; /* all opaque through the array: the same code as NULL */
+                x = measure(s, &r, 1, false);
+                one.min_s = fmin(one.min_s, x.min_s);
+                one.mean_s += x.mean_s / rounds;
+                one.cpu_s += x.cpu_s / rounds;
+                one.rays = x.rays;
+                one.primary = x.primary;
+        }
+        qsort(lay_ms, rounds, sizeof(double), cmp_double);
+        qsort(opq_ms, rounds, sizeof(double), cmp_double);
+        print_row("layered (3 translucent shells)", &lay, false);
+        print_row("all opaque (opacity NULL)", &opq, false);
+        print_row("all opaque (opacity 1 everywhere)", &one, false);
+        printf("  layered / opaque: fastest frame %.2fx, median frame %.2fx, cpu %.2fx (goal <= 2.5x); rays %.2fx\n",
+               lay.min_s / opq.min_s, lay_ms[rounds / 2] / opq_ms[rounds / 2], lay.cpu_s / opq.cpu_s,
+               (double)lay.rays / (double)opq.rays);
+        printf("  opacity 1 everywhere / NULL: fastest frame %.3fx, cpu %.3fx (same code path)\n", one.min_s / opq.min_s,
+               one.cpu_s / opq.cpu_s);
+        {
+                struct opacity_mech om;
+
+                if (opacity_mech_compare(s, op, &r.camera, l2[0].direction, rounds, &om) == 0)
+                        printf("  mechanism, camera + one shadow ray per pixel, Embree only, 1 thread: relaunch past hits (tnear) %.2f ms, "
+                               "context filter functions %.2f ms: filter / relaunch %.2fx; relaunch %.1f rtcIntersect16 per block; "
+                               "max transmittance difference %.2g\n",
+                               1e3 * om.relaunch_s, 1e3 * om.filter_s, om.filter_s / om.relaunch_s, om.queries_per_block,
+                               om.max_diff);
+        }
+        scene_free(s);
+        for (unsigned i = 0; i < 4; i++)
+                rmesh_free(&fem[i]);
+}
+
 static void section_scaling(const struct opts *o, const struct rmesh *bunny)
 {
         static const unsigned sizes[4] = { 256, 512, 1024, 2048 };
@@ -607,7 +703,7 @@ static void parse(int argc, char **argv, struct opts *o)
                                 o->target[k] = strtof(argv[++i], NULL);
                         o->fov = strtof(argv[++i], NULL);
                 } else {
-                        fprintf(stderr, "usage: render-bench [--section primary|floor|encode|evaluators|scaling|direct|all] [--frames N] "
+                        fprintf(stderr, "usage: render-bench [--section primary|floor|encode|evaluators|opacity|scaling|direct|all] [--frames N] "
                                         "[--size W H] [--threads N] [--mesh FILE.off] [--write-obj FILE] "
                                         "[--view ex ey ez tx ty tz fov] [--path-spp N]\n");
                         exit(2);
@@ -666,6 +762,8 @@ int main(int argc, char **argv)
         }
         if (!strcmp(o.section, "evaluators") || !strcmp(o.section, "all"))
                 section_evaluators(&o, s);
+        if (!strcmp(o.section, "opacity") || !strcmp(o.section, "all"))
+                section_opacity(&o);
         scene_free(s);
         if (!strcmp(o.section, "scaling") || !strcmp(o.section, "all"))
                 section_scaling(&o, &bunny);

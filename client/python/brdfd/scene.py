@@ -250,7 +250,8 @@ class Scene:
                                 _unvec(li.rect_u), _unvec(li.rect_v), not li.no_shadows))
         cam = rr.camera
         return cls(
-            materials=[Material(m.model, m.n, _unrgb(m.kd), _unrgb(m.ks)) for m in rr.materials],
+            materials=[Material(m.model, m.n, _unrgb(m.kd), _unrgb(m.ks), 1.0 - m.transparency)
+                       for m in rr.materials],
             lights=lights,
             camera=Camera(_unvec(cam.eye), _unvec(cam.look_at), _unvec(cam.up), cam.fov_deg,
                           cam.width, cam.height),
