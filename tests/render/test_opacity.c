@@ -336,6 +336,89 @@ static void test_nested(void)
         sph_check(&sc, RENDER_INTEGRATOR_PATH, true, "nested, opacity 0 shells, path", &rep);
 }
 
+/* The path integrator with translucency passes through a surface with
+ * probability 1 - a: per pixel an unbiased estimate of the composite.
+ * Two seeds give the noise (sigma of a pixel of their mean); the mean
+ * image is compared with the closed form: the whole image within 4 sigma
+ * of its mean, and at most 5 % of the pixels beyond 4 sigma. */
+static void test_path_mean(void)
+{
+        struct sph_scene sc = { .count = 2 };
+        struct render_request req;
+        struct light_desc light;
+        struct image *img[2];
+        struct scene *s;
+        struct core_error err;
+        double sum_d2 = 0, sum_err = 0;
+        unsigned n = 0, far = 0;
+
+        sph_common(&sc, BRDF_BLINN, false);
+        sc.c[0][0] = 0.2;
+        sc.c[0][2] = 1.5;
+        sc.r[0] = 0.5;
+        sc.r[1] = 1.0;
+        sc.p[0].kd[1] = 0.4f;
+        sc.opacity[0] = 0.3f; /* not 0.5: pass and stay must not be interchangeable */
+        sc.opacity[1] = 1.0f;
+        s = sph_build(&sc);
+        for (int k = 0; k < 2; k++) {
+                sph_request(&sc, &req, &light);
+                req.integrator = RENDER_INTEGRATOR_PATH;
+                req.max_depth = 1;
+                req.spp = 64;
+                req.seed = 100 + (uint64_t)k;
+                REQUIRE(render_run(s, &req, NULL, &img[k], NULL, &err) == 0, "%s", err.msg);
+        }
+        /* jittered samples: compare away from every silhouette only */
+        for (int y = 0; y < W; y++) {
+                for (int x = 0; x < W; x++) {
+                        const float *a = image_pixel(img[0], IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                        const float *b = image_pixel(img[1], IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                        double e[4], e2[4];
+                        bool ok = expect_px(&sc, x, y, e);
+
+                        /* the pixel's corners must see the same surfaces */
+                        for (int dy = -1; ok && dy <= 1; dy += 2)
+                                for (int dx = -1; ok && dx <= 1; dx += 2)
+                                        ok = expect_px(&sc, x + dx, y + dy, e2) && fabs(e2[3] - e[3]) < 1e-9;
+                        if (!ok)
+                                continue;
+                        n++;
+                        sum_d2 += (double)(a[1] - b[1]) * (a[1] - b[1]);
+                        sum_err += 0.5 * (a[1] + b[1]) - e[1];
+                }
+        }
+        {
+                double sigma = sqrt(sum_d2 / n / 2) / M_SQRT2; /* one pixel of the mean */
+
+                for (int y = 0; y < W; y++)
+                        for (int x = 0; x < W; x++) {
+                                const float *a = image_pixel(img[0], IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                                const float *b = image_pixel(img[1], IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                                double e[4], e2[4];
+                                bool ok = expect_px(&sc, x, y, e);
+
+                                for (int dy = -1; ok && dy <= 1; dy += 2)
+                                        for (int dx = -1; ok && dx <= 1; dx += 2)
+                                                ok = expect_px(&sc, x + dx, y + dy, e2) && fabs(e2[3] - e[3]) < 1e-9;
+                                if (ok && fabs(0.5 * (a[1] + b[1]) - e[1]) > 4 * sigma + 1e-4)
+                                        far++;
+                        }
+                printf("path, a=0.3 front/back, 64 spp x 2 seeds: %u px, sigma %.4f, mean error %.2g (4 sigma/sqrt(n) %.2g), beyond 4 sigma %u\n",
+                       n, sigma, sum_err / n, 4 * sigma / sqrt(n), far);
+                CHECK(n > 2000, "path mean: enough pixels (%u)", n);
+                CHECK(fabs(sum_err / n) <= 4 * sigma / sqrt(n) + 1e-5, "path mean: biased by %.3g (sigma %.3g)",
+                      sum_err / n, sigma);
+                /* (sigma is the image's mean noise: the pixels behind the
+                 * translucent sphere are noisier, so this bound is loose) */
+                CHECK(far <= n / 20, "path mean: %u of %u pixels beyond 4 sigma", far, n);
+                CHECK(sigma > 0, "path: the pass-through is stochastic");
+        }
+        image_free(img[0]);
+        image_free(img[1]);
+        scene_free(s);
+}
+
 /* --- 2. shadow through a translucent quad --------------------------------------- */
 
 static void test_shadow(void)
@@ -663,6 +746,7 @@ int main(void)
         test_bad_input();
         test_front_back();
         test_nested();
+        test_path_mean();
         test_shadow();
         test_determinism();
         test_furnace();
