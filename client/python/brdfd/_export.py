@@ -19,6 +19,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import numpy.typing as npt
+from google.protobuf.descriptor import FieldDescriptor
+from google.protobuf.message import Message
 
 from . import brdfd_pb2 as pb
 from ._wire import FRAME_MAX_CEILING, HEADER
@@ -136,9 +138,13 @@ def geometry(frames: Sequence[pb.Envelope]) -> Tuple[pb.UploadSceneBegin, List[A
         if body != "upload_chunk":
             raise ProtocolError("brdfctl export: unexpected %s in the upload" % body)
         ch = env.upload_chunk
-        if ch.mesh >= len(bufs) or ch.kind not in bufs[ch.mesh]:
-            raise ProtocolError("brdfctl export: chunk for mesh %d kind %d not announced"
-                                % (ch.mesh, ch.kind))
+        if ch.mesh >= len(bufs):
+            raise ProtocolError("brdfctl export: chunk for mesh %d not announced" % ch.mesh)
+        if ch.kind not in bufs[ch.mesh]:
+            # An array this package does not map (a newer protocol, or a
+            # header flag it does not read): left to lost_fields, which
+            # names it, rather than refused as a broken export.
+            continue
         dst = bufs[ch.mesh][ch.kind]
         src = ch.indices if ch.kind == pb.ARRAY_INDICES else ch.floats
         if ch.offset != filled[ch.mesh][ch.kind] or ch.offset + len(src) > len(dst):
@@ -165,4 +171,57 @@ def render_request(frames: Sequence[pb.Envelope]) -> pb.RenderRequest:
     raise ProtocolError("brdfctl export: no render request in the export")
 
 
-__all__ = ["brdfctl_path", "run_export", "parse_frames", "geometry", "render_request"]
+def _differences(a: Message, b: Message, path: str) -> List[str]:
+    """The fields (dotted paths, with indices) in which a and b differ;
+    a submessage set in one and not the other is a difference, as in
+    protobuf equality."""
+    out: List[str] = []
+    for fd in a.DESCRIPTOR.fields:
+        name = "%s.%s" % (path, fd.name) if path else fd.name
+        va, vb = getattr(a, fd.name), getattr(b, fd.name)
+        if fd.label == FieldDescriptor.LABEL_REPEATED:
+            if fd.message_type is None:
+                if list(va) != list(vb):
+                    out.append(name)
+            elif len(va) != len(vb):
+                out.append("%s (%d in the file, %d kept)" % (name, len(va), len(vb)))
+            else:
+                for i, (x, y) in enumerate(zip(va, vb)):
+                    out += _differences(x, y, "%s[%d]" % (name, i))
+        elif fd.message_type is not None or fd.containing_oneof is not None:
+            has_a, has_b = a.HasField(fd.name), b.HasField(fd.name)
+            if has_a != has_b:
+                out.append(name)
+            elif has_a and fd.message_type is not None:
+                out += _differences(va, vb, name)
+            elif has_a and va != vb:
+                out.append(name)
+        elif va != vb:
+            out.append(name)
+    return out
+
+
+def lost_fields(exported: Sequence[pb.Envelope], rebuilt: Sequence[Optional[pb.Envelope]]
+                ) -> List[str]:
+    """What re-serializing the Python objects would not give back of
+    brdfctl's frames: the differing fields of each frame (protobuf
+    equality, frame by frame); None in rebuilt: a frame the package could
+    not rebuild at all (an array kind it does not map)."""
+    lost: List[str] = []
+    for env, mine in zip(exported, rebuilt):
+        body = env.WhichOneof("body") or "envelope"
+        if mine is None:
+            ch = env.upload_chunk
+            kind = pb.ArrayKind.Name(ch.kind) if ch.kind in pb.ArrayKind.values() else str(ch.kind)
+            lost.append("upload_chunk.kind %s (mesh %d)" % (kind, ch.mesh))
+        elif env != mine:
+            for f in _differences(env, mine, "") or [body]:
+                if f not in lost:
+                    lost.append(f)
+    if len(exported) != len(rebuilt):
+        lost.append("frames (%d in the export, %d rebuilt)" % (len(exported), len(rebuilt)))
+    return lost
+
+
+__all__ = ["brdfctl_path", "run_export", "parse_frames", "geometry", "render_request",
+           "lost_fields"]

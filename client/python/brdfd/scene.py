@@ -19,7 +19,7 @@ import numpy.typing as npt
 
 from . import _export
 from . import brdfd_pb2 as pb
-from .errors import ProtocolError
+from .errors import ProtocolError, SceneError
 
 if TYPE_CHECKING:
     from .client import Client
@@ -105,11 +105,20 @@ class Mesh:
         if material < 0:
             raise ValueError("material: must be >= 0")
         args = ["--mesh"] + (["--smooth"] if smooth else []) + ["--", os.fspath(path)]
-        _, meshes = _export.geometry(_export.run_export(args, timeout))
+        frames = _export.run_export(args, timeout)
+        _, meshes = _export.geometry(frames)
         if len(meshes) != 1:
             raise ProtocolError("brdfctl export --mesh: expected one mesh, got %d" % len(meshes))
-        v, n, f, _ = meshes[0]
+        v, n, f, m = meshes[0]
+        _check_lossless(os.fspath(path), frames, Scene(meshes=[cls(v, f, n, m)], materials=[]))
         return cls(v, f, n, material)
+
+    def array(self, kind: "pb.ArrayKind") -> Optional[npt.NDArray[np.generic]]:
+        """The flat wire array of one ArrayKind; None: this mesh has none."""
+        a: Optional[npt.NDArray[np.generic]] = {
+            pb.ARRAY_POSITIONS: self.vertices, pb.ARRAY_NORMALS: self.normals,
+            pb.ARRAY_INDICES: self.faces}.get(kind)
+        return None if a is None else a.reshape(-1)
 
     def header(self) -> pb.MeshHeader:
         return pb.MeshHeader(vertex_count=len(self.vertices), triangle_count=len(self.faces),
@@ -138,14 +147,18 @@ class Material:
     kd: ColorLike = 0.5
     ks: ColorLike = 0.4
     opacity: float = 1.0
+    ka: Optional[ColorLike] = None  # None: not sent (brdfctl sends no ka; kd reflects ambient)
 
     def to_pb(self) -> pb.Material:
         a = float(self.opacity)
         # (not a >= 0 also catches NaN)
         if not (a >= 0.0 and a <= 1.0):
             raise ValueError("opacity: must be in [0, 1], got %r" % (self.opacity,))
-        return pb.Material(model=self.model, n=float(self.n), kd=_rgb(self.kd), ks=_rgb(self.ks),
-                           transparency=1.0 - a)
+        m = pb.Material(model=self.model, n=float(self.n), kd=_rgb(self.kd), ks=_rgb(self.ks),
+                        transparency=1.0 - a)
+        if self.ka is not None:
+            m.ka.CopyFrom(_rgb(self.ka))
+        return m
 
 
 @dataclass
@@ -171,10 +184,18 @@ class Light:
         if kind is None:
             raise ValueError("light kind %r: expected one of %s"
                              % (self.kind, ", ".join(sorted(self._KINDS))))
-        return pb.Light(kind=kind, position=_vec(self.position), direction=_vec(self.direction),
-                        intensity=_rgb(self.intensity), spot_inner_deg=self.spot_inner_deg,
-                        spot_outer_deg=self.spot_outer_deg, rect_u=_vec(self.rect_u),
-                        rect_v=_vec(self.rect_v), no_shadows=not self.shadows)
+        li = pb.Light(kind=kind, position=_vec(self.position), direction=_vec(self.direction),
+                      intensity=_rgb(self.intensity), no_shadows=not self.shadows)
+        # As brdfctl (client.c pb_view_lists): only the kinds that use them
+        # carry the v1.1 fields, so a scene file's lights come out of
+        # Scene.load as brdfctl sends them, to the byte.
+        if kind == pb.LIGHT_SPOT:
+            li.spot_inner_deg = self.spot_inner_deg
+            li.spot_outer_deg = self.spot_outer_deg
+        elif kind == pb.LIGHT_RECT:
+            li.rect_u.CopyFrom(_vec(self.rect_u))
+            li.rect_v.CopyFrom(_vec(self.rect_v))
+        return li
 
 
 @dataclass
@@ -235,6 +256,7 @@ class Scene:
         if scene.scene_id() != begin.expected_scene_id:
             raise ProtocolError("brdfctl export: scene id %s, computed %s"
                                 % (begin.expected_scene_id, scene.scene_id()))
+        _check_lossless(os.fspath(path), frames, scene)
         return scene
 
     @classmethod
@@ -250,7 +272,8 @@ class Scene:
                                 _unvec(li.rect_u), _unvec(li.rect_v), not li.no_shadows))
         cam = rr.camera
         return cls(
-            materials=[Material(m.model, m.n, _unrgb(m.kd), _unrgb(m.ks), 1.0 - m.transparency)
+            materials=[Material(m.model, m.n, _unrgb(m.kd), _unrgb(m.ks), 1.0 - m.transparency,
+                                ka=_unrgb(m.ka) if m.HasField("ka") else None)
                        for m in rr.materials],
             lights=lights,
             camera=Camera(_unvec(cam.eye), _unvec(cam.look_at), _unvec(cam.up), cam.fov_deg,
@@ -301,3 +324,53 @@ class Scene:
                              compression=self.compression),
             ambient=_rgb(self.ambient),
             time_budget_ms=self.time_budget_ms)
+
+
+def _rebuilt(frames: Sequence[pb.Envelope], scene: Scene) -> List[Optional[pb.Envelope]]:
+    """The frames brdfctl export gave, made again from the Python objects
+    alone (brdfctl's request ids and chunk boundaries; everything else from
+    the scene); None for a chunk of an array the scene has no place for."""
+    out: List[Optional[pb.Envelope]] = []
+    for env in frames:
+        body, rid = env.WhichOneof("body"), env.request_id
+        if body == "upload_begin":
+            out.append(pb.Envelope(request_id=rid, upload_begin=scene.upload_begin()))
+        elif body == "upload_chunk":
+            ch = env.upload_chunk
+            arr = scene.meshes[ch.mesh].array(ch.kind) if ch.mesh < len(scene.meshes) else None
+            if arr is None:
+                out.append(None)
+                continue
+            c = pb.UploadSceneChunk(mesh=ch.mesh, kind=ch.kind, offset=ch.offset)
+            if ch.kind == pb.ARRAY_INDICES:
+                c.indices.extend(arr[ch.offset:ch.offset + len(ch.indices)].tolist())
+            else:
+                c.floats.extend(arr[ch.offset:ch.offset + len(ch.floats)].tolist())
+            out.append(pb.Envelope(request_id=rid, upload_chunk=c))
+        elif body == "upload_end":
+            out.append(pb.Envelope(request_id=rid, upload_end=pb.UploadSceneEnd()))
+        elif body == "render":
+            rr = scene.render_request()
+            rr.scene_id = scene.scene_id()
+            out.append(pb.Envelope(request_id=rid, render=rr))
+        else:  # nothing the package would send: every field of it is lost
+            out.append(pb.Envelope())
+    return out
+
+
+def _check_lossless(path: str, frames: Sequence[pb.Envelope], scene: Scene) -> None:
+    """Scene.load's guard: the scene, serialized again, must be the frames
+    brdfctl export gave (protobuf equality, frame by frame). A field the
+    Python objects do not carry (a protocol newer than this mapping) would
+    otherwise be dropped without a word and the daemon would render
+    something other than the file says (a translucent skin opaque)."""
+    try:
+        lost = _export.lost_fields(frames, _rebuilt(frames, scene))
+    except ValueError as e:  # a value to_pb refuses: the mapping changed it
+        raise SceneError("%s: the Python objects do not keep what brdfctl export gave: %s"
+                         % (path, e)) from None
+    if lost:
+        raise SceneError("%s: this Python package would lose %s of what brdfctl export gave "
+                         "(fields it does not map); refused rather than rendered differently "
+                         "from the file (update the brdfd package to brdfctl's protocol)"
+                         % (path, ", ".join(lost)))

@@ -1,0 +1,204 @@
+"""Scene.load keeps every field of what brdfctl export gives, or refuses
+(issue 15: a field the Python objects do not carry must never be dropped
+without a word; a translucent skin rendered opaque is a wrong image)."""
+
+import glob
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+import brdfd
+from brdfd import _export
+from brdfd import brdfd_pb2 as pb
+from brdfd import scene as scene_mod
+from test_client import read_exr
+
+SRC = os.environ["BRDFD_SOURCE_ROOT"]
+
+
+def scene_files():
+    """Every scene file shipped in client/demo and the ones tests render."""
+    files = sorted(glob.glob(os.path.join(SRC, "client", "demo", "*.json")))
+    assert files, "no demo scene files found"
+    return files + [os.path.join(SRC, "tests", "health", "sphere.json")]
+
+
+def arrays_of(frames):
+    """Per (mesh, kind), the concatenated chunk arrays of an export."""
+    out = {}
+    for env in frames:
+        if env.WhichOneof("body") == "upload_chunk":
+            ch = env.upload_chunk
+            vals = list(ch.indices) if ch.kind == pb.ARRAY_INDICES else list(ch.floats)
+            assert ch.offset == len(out.setdefault((ch.mesh, ch.kind), []))
+            out[(ch.mesh, ch.kind)] += vals
+    return out
+
+
+def assert_round_trip(path):
+    """The scene, serialized again through the public API (upload_begin,
+    the mesh arrays, render_request), equals brdfctl export's frames."""
+    frames = _export.run_export(["--", str(path)], 300)
+    scene = brdfd.Scene.load(path)
+    kinds = [b.WhichOneof("body") for b in frames]
+    assert kinds[0] == "upload_begin" and kinds[-2:] == ["upload_end", "render"], kinds
+    assert scene.upload_begin() == frames[0].upload_begin
+    mine = {}
+    for i, m in enumerate(scene.meshes):
+        mine[(i, pb.ARRAY_POSITIONS)] = m.vertices.reshape(-1).tolist()
+        if m.normals is not None:
+            mine[(i, pb.ARRAY_NORMALS)] = m.normals.reshape(-1).tolist()
+        mine[(i, pb.ARRAY_INDICES)] = m.faces.reshape(-1).tolist()
+    assert arrays_of(frames) == mine
+    rr = scene.render_request()
+    rr.scene_id = scene.scene_id()
+    assert rr == frames[-1].render, (rr, frames[-1].render)
+    return scene, frames
+
+
+@pytest.mark.parametrize("path", scene_files(), ids=os.path.basename)
+def test_shipped_scene_files_round_trip(path):
+    assert_round_trip(path)
+
+
+def test_test_scenes_round_trip(tmp_path):
+    """The scene files test_scenefile renders (its demo at a small size)."""
+    from test_scenefile import demo_scene
+    path, _ = demo_scene(tmp_path)
+    assert_round_trip(path)
+
+
+def translucent_scene(tmp_path, opacity=0.4):
+    """A femur inside a translucent sphere (the skin over the bone),
+    small image, direct lighting with shadows; opacity None: the sphere
+    opaque, format version 1."""
+    shutil.copy(os.path.join(SRC, "client", "demo", "femur.off"), tmp_path)
+    doc = {
+        "materials": [
+            {"name": "bone", "model": "phong", "n": 32, "kd": [0.7, 0.6, 0.5], "ks": 0.2},
+            {"name": "skin", "model": "blinn-modified", "n": 16, "kd": [0.8, 0.5, 0.4],
+             "ks": 0.1},
+        ],
+        "meshes": [{"path": "femur.off", "material": "bone"}],
+        "spheres": [{"center": [0, 0, 0], "radius": 0.6, "material": "skin"}],
+        "camera": {"eye": [0, 0, 3], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov": 40,
+                   "width": 24, "height": 16},
+        "lights": [{"type": "directional", "direction": [0.3, -0.5, -0.8], "intensity": 3.0}],
+        "integrator": {"name": "direct", "spp": 2, "seed": 1},
+    }
+    if opacity is not None:
+        doc["version"] = 1.2
+        doc["materials"][1]["opacity"] = opacity
+    else:
+        doc["version"] = 1
+    path = tmp_path / "translucent.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_translucent_scene_renders_as_brdfctl(daemon, ctl, tmp_path):
+    """Opacity 0.4 loaded in Python renders bit for bit as brdfctl renders
+    the same file (through the real daemon), and differs from the same
+    scene all opaque (the opacity reached the daemon)."""
+    path = translucent_scene(tmp_path)
+    scene, _ = assert_round_trip(path)
+    assert [m.opacity for m in scene.materials] == [1.0, pytest.approx(0.4)]
+    out = tmp_path / "ctl.exr"
+    rc, _, err = ctl.run("render", str(path), "--out", str(out))
+    assert rc == 0, err
+    _, pixels, _ = read_exr(str(out))
+    with brdfd.Client(daemon.sock, timeout=300) as c:
+        r = c.render(scene)
+        scene.materials[1].opacity = 1.0
+        opaque = c.render(scene)
+    assert r.layers["beauty"].tobytes() == pixels.tobytes()
+    assert opaque.layers["beauty"].tobytes() != pixels.tobytes()
+
+
+def test_guard_names_a_field_the_mapping_drops(tmp_path, monkeypatch):
+    """A mapper that does not know a field (as the package before the
+    field was added): Scene.load raises SceneError naming it, for a field
+    of the render request and one of the geometry."""
+    path = translucent_scene(tmp_path)
+    real = brdfd.Material.to_pb
+
+    def without_transparency(self):
+        m = real(self)
+        m.ClearField("transparency")
+        return m
+
+    monkeypatch.setattr(brdfd.Material, "to_pb", without_transparency)
+    with pytest.raises(brdfd.SceneError) as e:
+        brdfd.Scene.load(path)
+    assert "render.materials[1].transparency" in str(e.value)
+    assert "render.materials[0]" not in str(e.value)  # the opaque one is kept
+    assert str(path) in str(e.value)
+
+
+def test_guard_names_fields_the_frames_carry_and_the_mapping_drops(tmp_path, monkeypatch):
+    """Frames with a field set that the mapping ignores: an ambient
+    coefficient ka (brdfctl sends none; mapped), then dropped by a mapper
+    that does not know it, with a geometry header field dropped too."""
+    path = translucent_scene(tmp_path, opacity=None)
+    real = brdfd.Material.to_pb
+    real_export = _export.run_export
+
+    def with_extra(args, timeout, socket=None):
+        frames = real_export(args, timeout, socket)
+        frames[-1].render.materials[0].ka.r = 0.25
+        return frames
+
+    real_header = brdfd.Mesh.header
+
+    def header_without_normals(self):
+        h = real_header(self)
+        h.has_normals = False
+        return h
+
+    monkeypatch.setattr(_export, "run_export", with_extra)
+    scene = brdfd.Scene.load(path)  # ka is mapped
+    assert scene.materials[0].ka == (0.25, 0.0, 0.0)
+    monkeypatch.setattr(brdfd.Mesh, "header", header_without_normals)
+    monkeypatch.setattr(brdfd.Material, "to_pb", lambda self: real(
+        brdfd.Material(self.model, self.n, self.kd, self.ks)))
+    with pytest.raises(brdfd.SceneError) as e:
+        brdfd.Scene.load(path)
+    msg = str(e.value)
+    assert "render.materials[0].ka" in msg and "upload_begin.meshes[0].has_normals" in msg, msg
+
+
+def test_guard_names_an_array_the_mapping_has_no_place_for(tmp_path, monkeypatch):
+    """A chunk of an array kind the Mesh objects do not carry (a newer
+    protocol's per-vertex data): named, not dropped."""
+    path = translucent_scene(tmp_path, opacity=None)
+    real_export = _export.run_export
+
+    def with_array(args, timeout, socket=None):
+        frames = real_export(args, timeout, socket)
+        extra = pb.Envelope(request_id=frames[0].request_id,
+                            upload_chunk=pb.UploadSceneChunk(mesh=0, kind=99, offset=0,
+                                                             floats=[0.5, 0.5, 0.5]))
+        frames.insert(len(frames) - 2, extra)
+        return frames
+
+    monkeypatch.setattr(_export, "run_export", with_array)
+    with pytest.raises(brdfd.SceneError, match=r"upload_chunk\.kind 99 \(mesh 0\)"):
+        brdfd.Scene.load(path)
+
+
+def test_mesh_from_file_is_guarded(tmp_path, monkeypatch):
+    real_header = brdfd.Mesh.header
+
+    def header_without_normals(self):
+        h = real_header(self)
+        h.has_normals = False
+        return h
+
+    p = os.path.join(SRC, "client", "demo", "femur.off")
+    assert brdfd.Mesh.from_file(p).normals is not None
+    monkeypatch.setattr(brdfd.Mesh, "header", header_without_normals)
+    with pytest.raises(brdfd.SceneError, match=r"upload_begin\.meshes\[0\]\.has_normals"):
+        brdfd.Mesh.from_file(p)
