@@ -36,7 +36,8 @@ exec 9>"$cache/lock"
 flock 9
 if [ ! -e "$tree/.complete" ]; then
         mirror=$(sed -n 's/^URIs: *\(http[^ ]*debian\/*\)$/\1/p; s/^deb \(http[^ ]*\) bookworm .*/\1/p' \
-                /etc/apt/sources.list /etc/apt/sources.list.d/* 2>/dev/null | grep -v security | head -n 1)
+                /etc/apt/sources.list /etc/apt/sources.list.d/* 2>/dev/null | grep -v security | head -n 1 ||
+                true) # sed exits 2 for a file that is absent (Debian 12 has only debian.sources)
         mirror=${mirror:-http://deb.debian.org/debian}
         echo "building the container tree $tree from $mirror (once)"
         rm -rf "$tree.tmp"
