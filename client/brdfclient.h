@@ -82,6 +82,29 @@ struct brdfc_material {
          * compiles unchanged; it changes sizeof(struct brdfc_material), the
          * stride of brdfc_view.materials: rebuild against this header. */
         double transparency;
+        /* Protocol v1.2 (at the end: code written before compiles
+         * unchanged; sizeof changes, rebuild against this header). */
+        int has_cap_color;          /* non-zero: cap_color is sent, else caps take kd */
+        double cap_color[3];        /* where a clip plane cuts this material, in [0, 1] */
+};
+
+/* v1.2 clipping, world space. A plane cuts away the open half-space its
+ * normal points into; the box keeps what is inside [min, max]. Each
+ * applies to the listed material indices, n_materials = 0: all. */
+#define BRDFC_MAX_CLIP_PLANES 6
+#define BRDFC_MAX_CLIP_MATERIALS 256
+
+struct brdfc_clip_plane {
+        double point[3];
+        double normal[3]; /* any non-zero length */
+        uint32_t n_materials;
+        uint32_t materials[BRDFC_MAX_CLIP_MATERIALS];
+};
+
+struct brdfc_clip_box {
+        double min[3], max[3];
+        uint32_t n_materials;
+        uint32_t materials[BRDFC_MAX_CLIP_MATERIALS];
 };
 
 /* Radiometry (daemon/core/render.h): point and spot intensity [W/sr],
@@ -135,6 +158,10 @@ struct brdfc_view {
         int pixel_float;                    /* 0: half (the default), 1: float */
         char compression[BRDFC_NAME_MAX];   /* "" = "zip" */
         uint32_t time_budget_ms;            /* 0 = the daemon's maximum */
+        /* v1.2 (at the end, as above) */
+        const struct brdfc_clip_plane *clip_planes; /* n_clip_planes, at most max_clip_planes */
+        uint32_t n_clip_planes;
+        const struct brdfc_clip_box *clip_box;      /* NULL: no box */
 };
 
 struct brdfc_report {
@@ -194,6 +221,7 @@ struct brdfc_limits {
         uint32_t max_clients_per_uid, hello_timeout_ms, upload_timeout_ms;
         uint64_t max_upload_mb, upload_budget_mb; /* one upload / all uploads in progress */
         uint32_t max_layers;       /* v1.2: translucent surfaces one ray composites (0: unknown) */
+        uint32_t max_clip_planes; /* v1.2; 0: the daemon has no clipping */
 };
 
 #define BRDFC_CAPS_MAX 32

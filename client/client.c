@@ -349,6 +349,7 @@ static void copy_caps(struct brdfc_caps *caps, const Brdfd__V1__HelloReply *h)
                 .max_upload_mb = l->max_upload_mb,
                 .upload_budget_mb = l->upload_budget_mb,
                 .max_layers = l->max_layers,
+                .max_clip_planes = l->max_clip_planes,
         };
 }
 
@@ -832,6 +833,10 @@ struct pb_view {
         Brdfd__V1__Color *colors;
         Brdfd__V1__Light *lights, **lightp;
         Brdfd__V1__Vec3 *vecs;
+        /* v1.2 clipping */
+        Brdfd__V1__ClipPlane planes[BRDFC_MAX_CLIP_PLANES], *planep[BRDFC_MAX_CLIP_PLANES];
+        Brdfd__V1__ClipBox box;
+        Brdfd__V1__Vec3 clip_vecs[2 * BRDFC_MAX_CLIP_PLANES + 2];
 };
 
 static void vec3(Brdfd__V1__Vec3 *v, const double d[3])
@@ -875,13 +880,45 @@ static void pb_view_free(struct pb_view *p)
         free(p->vecs);
 }
 
+/* Clip planes and box (v1.2): only sent when there are some, so a render
+ * without them is byte-identical to what an older client sent. */
+static void pb_view_clip(struct pb_view *p, const struct brdfc_view *v)
+{
+        size_t n = v->n_clip_planes < BRDFC_MAX_CLIP_PLANES ? v->n_clip_planes : BRDFC_MAX_CLIP_PLANES;
+
+        for (size_t i = 0; v->clip_planes && i < n; i++) {
+                const struct brdfc_clip_plane *cp = &v->clip_planes[i];
+
+                brdfd__v1__clip_plane__init(&p->planes[i]);
+                vec3(&p->clip_vecs[2 * i], cp->point);
+                vec3(&p->clip_vecs[2 * i + 1], cp->normal);
+                p->planes[i].point = &p->clip_vecs[2 * i];
+                p->planes[i].normal = &p->clip_vecs[2 * i + 1];
+                p->planes[i].n_materials = cp->n_materials;
+                p->planes[i].materials = (uint32_t *)cp->materials;
+                p->planep[i] = &p->planes[i];
+        }
+        p->rr.n_clip_planes = v->clip_planes ? n : 0;
+        p->rr.clip_planes = p->planep;
+        if (v->clip_box) {
+                brdfd__v1__clip_box__init(&p->box);
+                vec3(&p->clip_vecs[2 * BRDFC_MAX_CLIP_PLANES], v->clip_box->min);
+                vec3(&p->clip_vecs[2 * BRDFC_MAX_CLIP_PLANES + 1], v->clip_box->max);
+                p->box.min = &p->clip_vecs[2 * BRDFC_MAX_CLIP_PLANES];
+                p->box.max = &p->clip_vecs[2 * BRDFC_MAX_CLIP_PLANES + 1];
+                p->box.n_materials = v->clip_box->n_materials;
+                p->box.materials = (uint32_t *)v->clip_box->materials;
+                p->rr.clip_box = &p->box;
+        }
+}
+
 static int pb_view_lists(struct pb_view *p, const struct brdfc_view *v)
 {
         size_t nm = v->n_materials, nl = v->n_lights;
 
         p->mats = calloc(nm + 1, sizeof(*p->mats));
         p->matp = calloc(nm + 1, sizeof(*p->matp));
-        p->colors = calloc(3 * nm + nl + 1, sizeof(*p->colors));
+        p->colors = calloc(4 * nm + nl + 1, sizeof(*p->colors));
         p->lights = calloc(nl + 1, sizeof(*p->lights));
         p->lightp = calloc(nl + 1, sizeof(*p->lightp));
         p->vecs = calloc(4 * nl + 1, sizeof(*p->vecs));
@@ -903,6 +940,10 @@ static int pb_view_lists(struct pb_view *p, const struct brdfc_view *v)
                  * the daemon's refusal names it. */
                 if (m->ka[0] != 0 || m->ka[1] != 0 || m->ka[2] != 0)
                         p->mats[i].ka = &p->colors[3 * i + 2];
+                if (m->has_cap_color) {
+                        color(&p->colors[3 * nm + nl + i], m->cap_color);
+                        p->mats[i].cap_color = &p->colors[3 * nm + nl + i];
+                }
                 p->matp[i] = &p->mats[i];
         }
         for (size_t i = 0; i < nl; i++) {
@@ -934,6 +975,7 @@ static int pb_view_lists(struct pb_view *p, const struct brdfc_view *v)
                 pl->no_shadows = l->no_shadows != 0;
                 p->lightp[i] = pl;
         }
+        pb_view_clip(p, v);
         p->rr.n_materials = nm;
         p->rr.materials = p->matp;
         p->rr.n_lights = nl;
@@ -1181,6 +1223,9 @@ int brdfc_render(struct brdfc_conn *c, const char *scene_id, const struct brdfc_
         struct stream s;
         int r;
 
+        if (view->n_clip_planes > BRDFC_MAX_CLIP_PLANES)
+                return conn_error(c, -E2BIG, "clip_planes: %u planes, at most %d", view->n_clip_planes,
+                                  BRDFC_MAX_CLIP_PLANES);
         r = pb_view_init(&pv, scene_id, view);
         if (r < 0) {
                 pb_view_free(&pv);
@@ -1219,6 +1264,9 @@ int brdfc_compare(struct brdfc_conn *c, const char *scene_id, const struct brdfc
         struct stream s;
         int r;
 
+        if (view->n_clip_planes > BRDFC_MAX_CLIP_PLANES)
+                return conn_error(c, -E2BIG, "clip_planes: %u planes, at most %d", view->n_clip_planes,
+                                  BRDFC_MAX_CLIP_PLANES);
         r = pb_view_init(&pv, scene_id, view);
         if (r < 0) {
                 pb_view_free(&pv);

@@ -329,13 +329,16 @@ static int check_shared(struct ctx *x, int r, const char *path, const char *key,
 
 static int get_bool(struct ctx *x, struct json_object *obj, const char *path, const char *key,
                     bool *ret);
+static int need_vec3(struct ctx *x, struct json_object *o, const char *path, const char *key,
+                     bool nonzero, const char *why, double out[3]);
 
 /* --- materials ---------------------------------------------------------------- */
 
 static int parse_material(struct ctx *x, struct json_object *o, const char *path,
                           struct brdfc_material *m, char **ret_name)
 {
-        static const char *const keys[] = { "name", "model", "n", "kd", "ks", "ka", "opacity", NULL };
+        static const char *const keys[] = { "name", "model", "n", "kd", "ks", "ka", "opacity", "cap_color", NULL };
+        bool has_cap = false;
         char name[64] = "";
         double opacity = 1.0;
         int r;
@@ -361,6 +364,9 @@ static int parse_material(struct ctx *x, struct json_object *o, const char *path
                 r = get_number(x, o, path, "opacity", 0.0, 1.0, false, &opacity);
         if (r == 0)
                 m->transparency = 1.0 - opacity;
+        if (r == 0)
+                r = get_vec3_max(x, o, path, "cap_color", true, 0.0, 1.0, m->cap_color, &has_cap);
+        m->has_cap_color = has_cap;
         /* Accepted as 0 for old files; the ambient term is ambient * kd
          * (docs/scene-format.md), so a ka that would change nothing in the
          * image is refused rather than silently ignored. */
@@ -477,6 +483,143 @@ static int get_material_ref(struct ctx *x, struct json_object *obj, const char *
                 return fail(x, p, -EINVAL, "index %lld out of range (%u materials)", (long long)i,
                             sf->view.n_materials);
         *ret = (uint32_t)i;
+        return 0;
+}
+
+/* --- clipping (v1.2) ----------------------------------------------------------- */
+
+/* "materials": names or indices; absent = all (n = 0); an empty list is
+ * a mistake (a plane that cuts nothing). */
+static int parse_clip_materials(struct ctx *x, struct json_object *o, const char *path, uint32_t *ret_n,
+                                uint32_t list[BRDFC_MAX_CLIP_MATERIALS])
+{
+        struct json_object *arr;
+        char p[PATH_BUF];
+        size_t n;
+        int r;
+
+        *ret_n = 0;
+        if (!json_object_object_get_ex(o, "materials", &arr))
+                return 0;
+        join(p, sizeof(p), path, "materials");
+        r = want_array(x, arr, p, SCENE_MAX_MATERIALS);
+        if (r < 0)
+                return r;
+        n = json_object_array_length(arr);
+        if (n == 0)
+                return fail(x, p, -EINVAL, "empty: name at least one material (leave the key out for all)");
+        for (size_t i = 0; i < n; i++) {
+                struct json_object *e = json_object_array_get_idx(arr, i);
+                const struct scene_file *sf = x->sf;
+                char pe[PATH_BUF + 8];
+                bool found = false;
+
+                pathf(pe, sizeof(pe), "%s[%zu]", p, i);
+                if (json_object_is_type(e, json_type_string)) {
+                        const char *name = json_object_get_string(e);
+
+                        for (uint32_t m = 0; !found && name[0] && m < sf->view.n_materials; m++) {
+                                if (strcmp(sf->material_names[m], name) == 0) {
+                                        list[i] = m;
+                                        found = true;
+                                }
+                        }
+                        if (!found)
+                                return fail(x, pe, -EINVAL, "no material named \"%s\"", name);
+                        continue;
+                }
+                if (!json_object_is_type(e, json_type_int))
+                        return fail(x, pe, -EINVAL, "must be a material name or index, got %s", type_name(e));
+                int64_t m = json_object_get_int64(e);
+                if (m < 0 || m >= sf->view.n_materials)
+                        return fail(x, pe, -EINVAL, "index %lld out of range (%u materials)", (long long)m,
+                                    sf->view.n_materials);
+                list[i] = (uint32_t)m;
+        }
+        *ret_n = (uint32_t)n;
+        return 0;
+}
+
+static int parse_clip_plane(struct ctx *x, struct json_object *o, const char *path, struct brdfc_clip_plane *cp)
+{
+        static const char *const keys[] = { "point", "normal", "materials", NULL };
+        char msg[160];
+        int r = want_object(x, o, path);
+
+        if (r == 0)
+                r = check_keys(x, o, path, keys);
+        if (r == 0)
+                r = need_vec3(x, o, path, "point", false, "a point on the plane", cp->point);
+        if (r == 0)
+                r = need_vec3(x, o, path, "normal", true, "towards the side that is cut away", cp->normal);
+        if (r == 0)
+                r = check_shared(x, lim_check_direction(cp->normal, msg, sizeof(msg)), path, "normal", msg);
+        if (r == 0)
+                r = parse_clip_materials(x, o, path, &cp->n_materials, cp->materials);
+        return r;
+}
+
+static int parse_clip_box(struct ctx *x, struct json_object *o, struct brdfc_clip_box *b)
+{
+        static const char *const keys[] = { "min", "max", "materials", NULL };
+        int r = want_object(x, o, "clip.box");
+
+        if (r == 0)
+                r = check_keys(x, o, "clip.box", keys);
+        if (r == 0)
+                r = need_vec3(x, o, "clip.box", "min", false, "the corner with the smallest coordinates", b->min);
+        if (r == 0)
+                r = need_vec3(x, o, "clip.box", "max", false, "the corner with the largest coordinates", b->max);
+        for (int k = 0; r == 0 && k < 3; k++) {
+                if ((float)b->min[k] > (float)b->max[k])
+                        r = fail(x, "clip.box.min", -EINVAL, "%s on axis %c is greater than max %s",
+                                 num(b->min[k]).s, "xyz"[k], num(b->max[k]).s);
+        }
+        if (r == 0)
+                r = parse_clip_materials(x, o, "clip.box", &b->n_materials, b->materials);
+        return r;
+}
+
+/* "clip": {"planes": [...], "box": {...}}. */
+static int parse_clip(struct ctx *x, struct json_object *root)
+{
+        static const char *const keys[] = { "planes", "box", NULL };
+        struct scene_file *sf = x->sf;
+        struct json_object *o, *arr, *box;
+        int r;
+
+        if (!json_object_object_get_ex(root, "clip", &o))
+                return 0;
+        r = want_object(x, o, "clip");
+        if (r == 0)
+                r = check_keys(x, o, "clip", keys);
+        if (r < 0)
+                return r;
+        if (json_object_object_get_ex(o, "planes", &arr)) {
+                size_t n;
+
+                if (!json_object_is_type(arr, json_type_array))
+                        return fail(x, "clip.planes", -EINVAL, "must be an array, got %s", type_name(arr));
+                n = json_object_array_length(arr);
+                if (n > BRDFC_MAX_CLIP_PLANES)
+                        return fail(x, "clip.planes", -E2BIG, "%zu planes, at most %d", n, BRDFC_MAX_CLIP_PLANES);
+                for (size_t i = 0; i < n; i++) {
+                        char p[PATH_BUF];
+
+                        pathf(p, sizeof(p), "clip.planes[%zu]", i);
+                        r = parse_clip_plane(x, json_object_array_get_idx(arr, i), p, &sf->clip_planes[i]);
+                        if (r < 0)
+                                return r;
+                }
+                sf->view.clip_planes = sf->clip_planes;
+                sf->view.n_clip_planes = (uint32_t)n;
+        }
+        if (json_object_object_get_ex(o, "box", &box)) {
+                r = parse_clip_box(x, box, &sf->clip_box);
+                if (r < 0)
+                        return r;
+                sf->view.clip_box = &sf->clip_box;
+        }
         return 0;
 }
 
@@ -1469,7 +1612,7 @@ static int parse_root(struct ctx *x, struct json_object *root)
 {
         static const char *const keys[] = { "version", "description", "materials", "meshes",
                                             "spheres", "camera", "lights", "ambient", "integrator",
-                                            "shading", "output", "time_budget_ms", "views", NULL };
+                                            "shading", "output", "time_budget_ms", "views", "clip", NULL };
         struct scene_file *sf = x->sf;
         int r;
 
@@ -1485,6 +1628,8 @@ static int parse_root(struct ctx *x, struct json_object *root)
                 r = parse_shading(x, root);
         if (r == 0)
                 r = check_energy(x);
+        if (r == 0)
+                r = parse_clip(x, root);
         if (r == 0)
                 r = parse_meshes(x, root);
         if (r == 0)
@@ -1909,6 +2054,12 @@ int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *
         if (l->max_lights && v->n_lights > l->max_lights)
                 return fail(&x, "lights", -E2BIG, "%u exceed brdfd's max_lights = %u", v->n_lights,
                             l->max_lights);
+        if ((v->n_clip_planes || v->clip_box) && l->max_clip_planes == 0)
+                return fail(&x, "clip", -EPROTONOSUPPORT,
+                            "this brdfd has no clipping (max_clip_planes = 0: protocol v1.2 or its configuration)");
+        if (v->n_clip_planes > l->max_clip_planes)
+                return fail(&x, "clip.planes", -E2BIG, "%u exceed brdfd's max_clip_planes = %u", v->n_clip_planes,
+                            l->max_clip_planes);
         if (l->max_time_budget_ms && v->time_budget_ms > l->max_time_budget_ms)
                 return fail(&x, "time_budget_ms", -E2BIG, "%u exceeds brdfd's max_time_budget_ms = %u",
                             v->time_budget_ms, l->max_time_budget_ms);

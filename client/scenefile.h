@@ -58,6 +58,9 @@ struct scene_file {
         bool light_auto;  /* no lights key: one camera-relative default light */
         struct scene_view *views; /* NULL when the scene has none */
         uint32_t n_views;
+        /* "clip" (v1.2): view.clip_planes / view.clip_box point here */
+        struct brdfc_clip_plane clip_planes[BRDFC_MAX_CLIP_PLANES];
+        struct brdfc_clip_box clip_box;
 };
 
 /* Reads, parses, validates path and imports its meshes. */

@@ -110,6 +110,7 @@ static void handle_hello(struct conn *c, uint64_t id, const Brdfd__V1__Hello *h)
         lim.max_time_budget_ms = cfg->max_time_budget_ms;
         lim.max_materials = cfg->max_materials;
         lim.max_lights = cfg->max_lights;
+        lim.max_clip_planes = cfg->max_clip_planes;
         lim.max_queue = cfg->max_queue;
         lim.max_queue_per_client = cfg->max_queue_per_client;
         lim.max_chunk_elements = cfg->max_chunk_elements;

@@ -170,6 +170,106 @@ static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderReques
         return 0;
 }
 
+/* The Material indices of a clip list as bits (empty: all materials). */
+static int clip_material_bits(const uint32_t *idx, size_t n, size_t n_materials, const char *field,
+                              uint64_t words[RENDER_MATERIAL_WORDS], struct upload_error *err)
+{
+        memset(words, 0, sizeof(uint64_t) * RENDER_MATERIAL_WORDS);
+        for (size_t m = 0; n == 0 && m < n_materials; m++)
+                words[m / 64] |= UINT64_C(1) << (m % 64);
+        for (size_t i = 0; i < n; i++) {
+                if (idx[i] >= n_materials)
+                        return upload_error_set(err, E_ARG, "render.clip_planes.materials",
+                                    "%s.materials[%zu]: material %u does not exist (%zu materials)", field, i,
+                                    idx[i], n_materials);
+                words[idx[i] / 64] |= UINT64_C(1) << (idx[i] % 64);
+        }
+        return 0;
+}
+
+static int prepare_clip_box(struct job_render *r, const Brdfd__V1__ClipBox *cb, const char *prefix,
+                            struct upload_error *err)
+{
+        struct render_clip_box *b = &r->clip_box;
+        char field[64];
+
+        if (!cb)
+                return 0;
+        snprintf(field, sizeof(field), "%s.clip_box", prefix);
+        if (!cb->min || !cb->max)
+                return upload_error_set(err, E_ARG, "render.clip_box", "%s.%s: required", field,
+                            cb->min ? "max" : "min");
+        if (get_vec(cb->min, b->min) < 0 || get_vec(cb->max, b->max) < 0)
+                return upload_error_set(err, E_ARG, "render.clip_box", "%s: coordinates must be finite", field);
+        for (int k = 0; k < 3; k++) {
+                if (b->min[k] > b->max[k])
+                        return upload_error_set(err, E_ARG, "render.clip_box.min",
+                                    "%s.min.%c: %g is greater than max.%c %g", field, "xyz"[k], (double)b->min[k],
+                                    "xyz"[k], (double)b->max[k]);
+        }
+        r->req.clip_box = b;
+        return clip_material_bits(cb->materials, cb->n_materials, r->req.material_count, field, b->materials, err);
+}
+
+/* Clip planes, box and cap colours (v1.2), checked by the rules brdfctl
+ * applies before upload, so a mistake is named before the job is queued. */
+static int prepare_clip(struct job_render *r, const Brdfd__V1__RenderRequest *rr, const char *prefix,
+                        const struct brdfd_config *cfg, struct upload_error *err)
+{
+        char field[64], why[160];
+        int ret;
+
+        if (rr->n_clip_planes > cfg->max_clip_planes)
+                return upload_error_set(err, E_LIMIT, "max_clip_planes",
+                            "%s.clip_planes: %zu planes exceed max_clip_planes = %u", prefix, rr->n_clip_planes,
+                            cfg->max_clip_planes);
+        for (size_t i = 0; i < rr->n_clip_planes; i++) {
+                const Brdfd__V1__ClipPlane *cp = rr->clip_planes[i];
+                struct render_clip_plane *p = &r->clip_planes[i];
+                double n[3];
+
+                snprintf(field, sizeof(field), "%s.clip_planes[%zu]", prefix, i);
+                if (!cp->normal)
+                        return upload_error_set(err, E_ARG, "render.clip_planes.normal", "%s.normal: required", field);
+                n[0] = cp->normal->x;
+                n[1] = cp->normal->y;
+                n[2] = cp->normal->z;
+                if (lim_check_direction(n, why, sizeof(why)) < 0)
+                        return upload_error_set(err, E_ARG, "render.clip_planes.normal", "%s.normal: %s", field, why);
+                if (get_vec(cp->point, p->point) < 0 || get_vec(cp->normal, p->normal) < 0)
+                        return upload_error_set(err, E_ARG, "render.clip_planes.point", "%s.point: not finite", field);
+                ret = clip_material_bits(cp->materials, cp->n_materials, r->req.material_count, field, p->materials,
+                                         err);
+                if (ret < 0)
+                        return ret;
+        }
+        r->req.clip_planes = r->clip_planes;
+        r->req.clip_plane_count = (uint32_t)rr->n_clip_planes;
+        r->req.limits.max_clip_planes = cfg->max_clip_planes;
+        ret = prepare_clip_box(r, rr->clip_box, prefix, err);
+        if (ret < 0)
+                return ret;
+        for (size_t m = 0; m < rr->n_materials; m++) {
+                const Brdfd__V1__Color *c = rr->materials[m]->cap_color;
+
+                if (!c)
+                        continue;
+                if (!finite3(c->r, c->g, c->b) || c->r < 0 || c->g < 0 || c->b < 0 || c->r > 1 || c->g > 1 ||
+                    c->b > 1)
+                        return upload_error_set(err, E_ARG, "render.materials.cap_color",
+                                    "%s.materials[%zu].cap_color: each channel must be in [0, 1]", prefix, m);
+        }
+        for (size_t m = 0; m < rr->n_materials; m++) {
+                const Brdfd__V1__Color *c = rr->materials[m]->cap_color;
+
+                r->cap_colors[3 * m] = c ? (float)c->r : r->materials[m].kd[0];
+                r->cap_colors[3 * m + 1] = c ? (float)c->g : r->materials[m].kd[1];
+                r->cap_colors[3 * m + 2] = c ? (float)c->b : r->materials[m].kd[2];
+        }
+        r->req.cap_colors = r->cap_colors;
+        return 0;
+}
+
 static void to_double3(const float in[3], double out[3])
 {
         for (int k = 0; k < 3; k++)
@@ -513,6 +613,8 @@ int job_prepare_render(struct job *j, const Brdfd__V1__RenderRequest *rr, const 
                 ret = prepare_integrator(r, rr->integrator, prefix, cfg, err);
         if (ret == 0)
                 ret = prepare_output(r, rr->output, prefix, err);
+        if (ret == 0)
+                ret = prepare_clip(r, rr, prefix, cfg, err);
         if (ret == 0 && get_color(rr->ambient, r->req.ambient) < 0)
                 ret = upload_error_set(err, E_ARG, "render.ambient", "%s.ambient: must be finite and >= 0", prefix);
         if (ret == 0 && rr->scene_case == BRDFD__V1__RENDER_REQUEST__SCENE_INLINE_SCENE)

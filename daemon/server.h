@@ -35,6 +35,10 @@ struct job_render {
         struct light_desc *lights;
         struct brdf_params *materials;
         float *opacity;                      /* per material, NULL when all opaque */
+        /* v1.2 clipping (render_request points here) */
+        struct render_clip_plane clip_planes[RENDER_MAX_CLIP_PLANES];
+        struct render_clip_box clip_box;
+        float cap_colors[3 * RENDER_MAX_MATERIALS];
         struct exr_write_options exr;
         int evaluator_b, normalization_b;    /* compare: second shading */
         bool no_image;

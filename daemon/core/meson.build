@@ -17,6 +17,7 @@ core_sources = files(
   'camera.c',
   'light.c',
   'render_plan.c',
+  'render_clip.c',
   'render.c',
   'render_direct.c',
   'render_path.c',

@@ -93,6 +93,7 @@ struct render_limits {
         uint32_t max_lights;
         uint32_t max_materials;
         uint32_t max_threads;
+        uint32_t max_clip_planes;  /* at most RENDER_MAX_CLIP_PLANES */
         double max_time_budget_s;  /* 0: no limit */
         uint64_t max_memory_bytes; /* image + per-thread buffers */
         /* Translucent surfaces one ray composites (camera rays and path
@@ -108,6 +109,26 @@ void render_limits_default(struct render_limits *limits);
 #define RENDER_MAX_MATERIALS 256
 #define RENDER_MAX_LAYERS 256
 #define RENDER_DEFAULT_LAYERS 16
+#define RENDER_MAX_CLIP_PLANES 6
+#define RENDER_MATERIAL_WORDS (RENDER_MAX_MATERIALS / 64)
+
+/* Clipping (world space). A plane removes the open half-space its normal
+ * points into: x is cut away where normal . (x - point) > 0. A box keeps
+ * what is inside [min, max] (faces included) and removes the rest. Each
+ * applies only to the material slots whose bit is set in `materials`
+ * (bit m of word m / 64). Where a plane cuts a closed mesh the cut is
+ * capped: the cross-section is drawn as a Lambertian surface of the
+ * material's cap colour with the plane's normal (render_clip.h). */
+struct render_clip_plane {
+        float point[3];
+        float normal[3];   /* any non-zero length; towards the removed side */
+        uint64_t materials[RENDER_MATERIAL_WORDS];
+};
+
+struct render_clip_box {
+        float min[3], max[3]; /* min <= max per axis */
+        uint64_t materials[RENDER_MATERIAL_WORDS];
+};
 
 struct render_request {
         struct camera_desc camera;
@@ -130,6 +151,12 @@ struct render_request {
         uint32_t tile_size;                  /* 0: 16; a multiple of 4 in [4, 256] */
         uint32_t layers;                     /* IMAGE_LAYER_BIT()s; beauty always */
         bool no_packets;                     /* force rtcIntersect1 for primary rays (benchmarks) */
+        const struct render_clip_plane *clip_planes; /* clip_plane_count of them */
+        uint32_t clip_plane_count;
+        const struct render_clip_box *clip_box;      /* NULL: no box */
+        /* Cap colour per material slot (3 floats each, in [0, 1]) or NULL:
+         * every cap takes its material's kd. */
+        const float *cap_colors;
         struct render_limits limits;
 };
 
@@ -169,6 +196,10 @@ struct render_plan {
         bool packets;                       /* primary rays in packets */
         unsigned packet_width;              /* 16 (rtcIntersect16 on 4x4 blocks), 8, 4, or 1 */
         bool triangles, spheres, smooth_normals; /* geometry types present */
+        bool clip;                          /* some used material is clipped (render_clip.h) */
+        bool clip_uniform;                  /* every used material is clipped alike: the ray
+                                               interval is clipped, no re-launch */
+        uint32_t clip_planes;               /* half-spaces: planes + 6 for a box */
         bool ambient;                       /* ambient term evaluated */
         uint32_t light_count, shadow_light_count;
         bool environment;                   /* an environment light exists */

@@ -36,6 +36,7 @@ struct block {
         float t[LANES], ng[3][LANES], u[LANES], v[LANES];
         unsigned geom[LANES], prim[LANES];
         int has_hit[LANES];       /* -1 / 0 */
+        uint32_t cap[LANES];      /* plan.clip: cap material slot of a lane that sees a cap, else 0 */
         /* The hit, SoA: position, shading and geometric normal (faced
          * towards the camera), V = -dir, material slot. */
         float P[3][LANES], N[3][LANES], Ng[3][LANES], V[3][LANES];
@@ -193,6 +194,142 @@ static void intersect_single(const struct render_ctx *ctx, struct block *b)
         }
 }
 
+/* Rays of the lanes in `live` with their own [tn, tf], as one packet or
+ * single rays; the hits are left in rh. */
+static void trace_lanes(const struct render_ctx *ctx, struct RTCIntersectContext *ic, const struct block *b,
+                        const int live[LANES], const float tn[LANES], const float tf[LANES],
+                        struct RTCRayHit16 *rh)
+{
+        for (unsigned i = 0; i < LANES; i++) {
+                rh->ray.org_x[i] = b->org[0][i];
+                rh->ray.org_y[i] = b->org[1][i];
+                rh->ray.org_z[i] = b->org[2][i];
+                rh->ray.dir_x[i] = b->dir[0][i];
+                rh->ray.dir_y[i] = b->dir[1][i];
+                rh->ray.dir_z[i] = b->dir[2][i];
+                rh->ray.tnear[i] = tn[i];
+                rh->ray.tfar[i] = tf[i];
+                rh->ray.time[i] = 0.0f;
+                rh->ray.mask[i] = 0xffffffffu;
+                rh->ray.id[i] = i;
+                rh->ray.flags[i] = 0;
+                rh->hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
+                rh->hit.instID[0][i] = RTC_INVALID_GEOMETRY_ID;
+        }
+        if (ctx->plan.packets) {
+                rtcIntersect16(live, ctx->scene->rtc, ic, rh);
+                return;
+        }
+        for (unsigned i = 0; i < LANES; i++) {
+                struct RTCRayHit r1;
+
+                if (!live[i])
+                        continue;
+                r1.ray.org_x = rh->ray.org_x[i];
+                r1.ray.org_y = rh->ray.org_y[i];
+                r1.ray.org_z = rh->ray.org_z[i];
+                r1.ray.dir_x = rh->ray.dir_x[i];
+                r1.ray.dir_y = rh->ray.dir_y[i];
+                r1.ray.dir_z = rh->ray.dir_z[i];
+                r1.ray.tnear = tn[i];
+                r1.ray.tfar = tf[i];
+                r1.ray.time = 0.0f;
+                r1.ray.mask = 0xffffffffu;
+                r1.ray.id = i;
+                r1.ray.flags = 0;
+                r1.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+                r1.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+                rtcIntersect1(ctx->scene->rtc, ic, &r1);
+                rh->ray.tfar[i] = r1.ray.tfar;
+                rh->hit.Ng_x[i] = r1.hit.Ng_x;
+                rh->hit.Ng_y[i] = r1.hit.Ng_y;
+                rh->hit.Ng_z[i] = r1.hit.Ng_z;
+                rh->hit.u[i] = r1.hit.u;
+                rh->hit.v[i] = r1.hit.v;
+                rh->hit.geomID[i] = r1.hit.geomID;
+                rh->hit.primID[i] = r1.hit.primID;
+        }
+}
+
+/* Camera rays with clipping (render_clip.h): each lane to its first kept
+ * hit (ray interval clipped to the one clip set, or re-launched past cut
+ * hits), then the caps in front of back faces. */
+static void intersect_clip(const struct render_ctx *ctx, struct block *b)
+{
+        const struct clip_set *cs = &ctx->clip;
+        const bool uni = ctx->plan.clip_uniform;
+        struct RTCRayHit16 rh __attribute__((aligned(64)));
+        int live[LANES] __attribute__((aligned(64)));
+        struct RTCIntersectContext ic;
+        struct clip_ray cr[LANES];
+        float tn[LANES], tf[LANES];
+        unsigned n_live = 0;
+
+        rtcInitIntersectContext(&ic);
+        ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+        for (unsigned i = 0; i < LANES; i++) {
+                const float o[3] = { b->org[0][i], b->org[1][i], b->org[2][i] };
+                const float w[3] = { b->dir[0][i], b->dir[1][i], b->dir[2][i] };
+
+                b->has_hit[i] = 0;
+                b->cap[i] = 0;
+                live[i] = b->valid[i];
+                tn[i] = b->tnear[i]; /* 0, or past a translucent layer */
+                tf[i] = INFINITY;
+                if (!live[i])
+                        continue;
+                clip_ray_init(cs, o, w, &cr[i]);
+                if (uni && !clip_uniform_range(cs, &cr[i], &tn[i], &tf[i]))
+                        live[i] = 0;
+                n_live += live[i] != 0;
+        }
+        for (unsigned it = 0; n_live && it < CLIP_RELAUNCH_MAX; it++) {
+                trace_lanes(ctx, &ic, b, live, tn, tf, &rh);
+                n_live = 0;
+                for (unsigned i = 0; i < LANES; i++) {
+                        uint32_t m;
+
+                        if (!live[i])
+                                continue;
+                        if (rh.hit.geomID[i] == RTC_INVALID_GEOMETRY_ID) {
+                                live[i] = 0;
+                                continue;
+                        }
+                        m = ctx->scene->geoms[rh.hit.geomID[i]].material;
+                        if (!clip_hit_kept(cs, uni, &cr[i], m, rh.ray.tfar[i])) {
+                                tn[i] = clip_relaunch_tnear(rh.ray.tfar[i]);
+                                n_live++;
+                                continue;
+                        }
+                        live[i] = 0;
+                        b->has_hit[i] = -1;
+                        b->t[i] = rh.ray.tfar[i];
+                        b->ng[0][i] = rh.hit.Ng_x[i];
+                        b->ng[1][i] = rh.hit.Ng_y[i];
+                        b->ng[2][i] = rh.hit.Ng_z[i];
+                        b->u[i] = rh.hit.u[i];
+                        b->v[i] = rh.hit.v[i];
+                        b->geom[i] = rh.hit.geomID[i];
+                        b->prim[i] = rh.hit.primID[i];
+                }
+        }
+        for (unsigned i = 0; i < LANES; i++) {
+                const float w[3] = { b->dir[0][i], b->dir[1][i], b->dir[2][i] };
+                float ng[3] = { b->ng[0][i], b->ng[1][i], b->ng[2][i] }, t, n[3];
+                uint32_t m;
+
+                if (!b->has_hit[i])
+                        continue;
+                m = ctx->scene->geoms[b->geom[i]].material;
+                if (!clip_cap(cs, &cr[i], m, ng, w, b->tnear[i], &t, n))
+                        continue;
+                b->t[i] = t;
+                for (unsigned k = 0; k < 3; k++)
+                        b->ng[k][i] = n[k];
+                b->cap[i] = cs->cap_base + m;
+        }
+}
+
 /* Hit points of the block, SoA. Flat geometry (every scene without
  * vertex normals): one vector loop, the same arithmetic as
  * hit_point_make. Smooth scenes: hit_point_make per hit (interpolated
@@ -239,6 +376,20 @@ static void make_hits(const struct render_ctx *ctx, struct block *b)
                 b->one_mat = b->one_mat && b->mat[i] == m0;
                 b->hits++;
         }
+        if (ctx->plan.clip) {
+                /* Lanes that see a cap take its material (flat: N = Ng, the plane's). */
+                m0 = UINT32_MAX;
+                b->one_mat = true;
+                for (unsigned i = 0; i < LANES; i++) {
+                        if (!b->has_hit[i])
+                                continue;
+                        if (b->cap[i])
+                                b->mat[i] = b->cap[i];
+                        if (m0 == UINT32_MAX)
+                                m0 = b->mat[i];
+                        b->one_mat = b->one_mat && b->mat[i] == m0;
+                }
+        }
         if (!ctx->plan.smooth_normals)
                 return;
         for (unsigned i = 0; i < LANES; i++) {
@@ -252,6 +403,8 @@ static void make_hits(const struct render_ctx *ctx, struct block *b)
                         ng[k] = b->ng[k][i];
                 }
                 hit_point_make(s, o, d, b->t[i], ng, b->geom[i], b->prim[i], b->u[i], b->v[i], &b->hit[i]);
+                if (ctx->plan.clip && b->cap[i])
+                        clip_cap_point(&b->hit[i], b->cap[i]);
                 for (unsigned k = 0; k < 3; k++) {
                         b->N[k][i] = b->hit[i].N[k];
                         b->Ng[k][i] = b->hit[i].Ng[k];
@@ -287,6 +440,50 @@ static void shadow_transmit(const struct render_ctx *ctx, const int valid[LANES]
                 }
                 for (unsigned k = 0; k < 3; k++)
                         ll->li[k][i] *= T[i];
+        }
+}
+
+/* Shadow rays with clipping (render_clip.h): cut-away geometry never
+ * blocks. One clip set: each ray's interval clipped, one rtcOccluded16;
+ * per-material sets: single rays, the nearest kept hit decides. Blocked
+ * rays get tfar = -inf, as Embree marks them. */
+static void shadow_clip(const struct render_ctx *ctx, struct RTCIntersectContext *ic, int valid[LANES],
+                        struct RTCRay16 *r)
+{
+        if (ctx->plan.clip_uniform && ctx->plan.packets) {
+                for (unsigned i = 0; i < LANES; i++) {
+                        const float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
+                        const float w[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
+                        struct clip_ray cr;
+
+                        if (!valid[i])
+                                continue;
+                        clip_ray_init(&ctx->clip, o, w, &cr);
+                        if (!clip_uniform_range(&ctx->clip, &cr, &r->tnear[i], &r->tfar[i]))
+                                valid[i] = 0; /* nothing kept on the way: not blocked */
+                }
+                rtcOccluded16(valid, ctx->scene->rtc, ic, r);
+                return;
+        }
+        for (unsigned i = 0; i < LANES; i++) {
+                struct RTCRay r1;
+
+                if (!valid[i])
+                        continue;
+                r1.org_x = r->org_x[i];
+                r1.org_y = r->org_y[i];
+                r1.org_z = r->org_z[i];
+                r1.dir_x = r->dir_x[i];
+                r1.dir_y = r->dir_y[i];
+                r1.dir_z = r->dir_z[i];
+                r1.tnear = r->tnear[i];
+                r1.tfar = r->tfar[i];
+                r1.time = 0.0f;
+                r1.mask = 0xffffffffu;
+                r1.id = i;
+                r1.flags = 0;
+                if (clip_occluded1(ctx, ic, &r1))
+                        r->tfar[i] = -INFINITY;
         }
 }
 
@@ -340,7 +537,9 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                 shadow_transmit(ctx, valid, &r, &sc, ll, c);
                 return;
         }
-        if (ctx->plan.packets) {
+        if (ctx->plan.clip) {
+                shadow_clip(ctx, &sc.ic, valid, &r);
+        } else if (ctx->plan.packets) {
                 rtcOccluded16(valid, s->rtc, &sc.ic, &r);
         } else {
                 for (unsigned i = 0; i < LANES; i++) {
@@ -588,7 +787,7 @@ static unsigned composite_layer(const struct render_ctx *ctx, struct block *b, f
                 if (!b->valid[i])
                         continue;
                 if (b->has_hit[i]) {
-                        a = ctx->opacity[b->mat[i]];
+                        a = ctx->opacity[render_material_slot(ctx, b->mat[i])];
                         if (a < 1.0f && layer >= ctx->plan.max_layers) {
                                 c->truncated++;
                                 a = 1.0f; /* documented truncation: the last one takes the rest */
@@ -631,7 +830,10 @@ static void layered_sample(const struct render_ctx *ctx, struct block *b, struct
                 b->tnear[i] = 0.0f;
         }
         for (uint32_t layer = 0;; layer++) {
-                if (ctx->plan.packets)
+                /* clipping first: a cut-away surface is no layer */
+                if (ctx->plan.clip)
+                        intersect_clip(ctx, b);
+                else if (ctx->plan.packets)
                         intersect_packet(ctx, b);
                 else
                         intersect_single(ctx, b);
@@ -755,7 +957,9 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                                         layered_sample(ctx, b, c);
                                         continue;
                                 }
-                                if (ctx->plan.packets)
+                                if (ctx->plan.clip)
+                                        intersect_clip(ctx, b);
+                                else if (ctx->plan.packets)
                                         intersect_packet(ctx, b);
                                 else
                                         intersect_single(ctx, b);

@@ -28,9 +28,14 @@ float opacity_transmit1(const struct render_ctx *ctx, struct RTCIntersectContext
                         const float d[3], float tfar, struct render_counters *c)
 {
         float T = 1.0f, tnear = 0.0f;
+        struct clip_ray cr;
+        unsigned skipped = 0;
 
+        if (ctx->plan.clip)
+                clip_ray_init(&ctx->clip, o, d, &cr);
         for (uint32_t layers = 0;; layers++) {
                 struct RTCRayHit rh;
+                uint32_t m;
                 float a;
 
                 rh.ray.org_x = o[0];
@@ -52,7 +57,17 @@ float opacity_transmit1(const struct render_ctx *ctx, struct RTCIntersectContext
                 rtcIntersect1(ctx->scene->rtc, ic, &rh);
                 if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID)
                         return T;
-                a = ctx->opacity[ctx->scene->geoms[rh.hit.geomID].material];
+                m = ctx->scene->geoms[rh.hit.geomID].material;
+                /* Clipping first: a cut-away surface neither blocks nor
+                 * attenuates (render_clip.h). */
+                if (ctx->plan.clip && !clip_hit_kept(&ctx->clip, false, &cr, m, rh.ray.tfar)) {
+                        layers--;
+                        tnear = clip_relaunch_tnear(rh.ray.tfar);
+                        if (!(tnear < tfar) || ++skipped >= CLIP_RELAUNCH_MAX)
+                                return T;
+                        continue;
+                }
+                a = ctx->opacity[m];
                 if (a >= 1.0f)
                         return 0.0f;
                 if (layers >= ctx->plan.max_layers) {
@@ -73,13 +88,20 @@ void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const
 {
         int act[16] __attribute__((aligned(64)));
         float tnear[16];
-        unsigned n = 0;
+        struct clip_ray cr[16];
+        unsigned n = 0, skipped[16] = { 0 };
 
         for (unsigned i = 0; i < 16; i++) {
                 act[i] = valid[i] ? -1 : 0;
                 T[i] = 1.0f;
                 tnear[i] = 0.0f;
                 n += act[i] != 0;
+                if (ctx->plan.clip && act[i]) {
+                        const float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
+                        const float d[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
+
+                        clip_ray_init(&ctx->clip, o, d, &cr[i]);
+                }
         }
         for (uint32_t layers = 0; n; layers++) {
                 struct RTCRayHit16 rh __attribute__((aligned(64)));
@@ -105,6 +127,7 @@ void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const
                 rtcIntersect16(act, ctx->scene->rtc, ic, &rh);
                 n = 0;
                 for (unsigned i = 0; i < 16; i++) {
+                        uint32_t m;
                         float a;
 
                         if (!act[i])
@@ -112,7 +135,17 @@ void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const
                         act[i] = 0;
                         if (rh.hit.geomID[i] == RTC_INVALID_GEOMETRY_ID)
                                 continue;
-                        a = ctx->opacity[ctx->scene->geoms[rh.hit.geomID[i]].material];
+                        m = ctx->scene->geoms[rh.hit.geomID[i]].material;
+                        if (ctx->plan.clip && !clip_hit_kept(&ctx->clip, false, &cr[i], m, rh.ray.tfar[i])) {
+                                /* cut away: skipped, not a layer (render_clip.h) */
+                                tnear[i] = clip_relaunch_tnear(rh.ray.tfar[i]);
+                                if (tnear[i] < r->tfar[i] && ++skipped[i] < CLIP_RELAUNCH_MAX) {
+                                        act[i] = -1;
+                                        n++;
+                                }
+                                continue;
+                        }
+                        a = ctx->opacity[m];
                         if (a < 1.0f && layers >= ctx->plan.max_layers) {
                                 c->truncated++;
                                 a = 1.0f;

@@ -72,9 +72,11 @@ static void leaving_context(struct skip_context *sc, const struct hit_point *h, 
                 single_context(sc, false, 0, 0);
 }
 
-static bool intersect(const struct scene *s, struct skip_context *sc, const float org[3], const float dir[3],
-                      float tnear, struct RTCRayHit *rh)
+static bool intersect(const struct render_ctx *ctx, struct skip_context *sc, const float org[3],
+                      const float dir[3], float tnear, struct RTCRayHit *rh, struct clip_hit *cap)
 {
+        const struct scene *s = ctx->scene;
+
         rh->ray.org_x = org[0];
         rh->ray.org_y = org[1];
         rh->ray.org_z = org[2];
@@ -89,13 +91,16 @@ static bool intersect(const struct scene *s, struct skip_context *sc, const floa
         rh->ray.flags = 0;
         rh->hit.geomID = RTC_INVALID_GEOMETRY_ID;
         rh->hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+        if (ctx->plan.clip)
+                return clip_intersect1(ctx, &sc->ic, rh, cap);
         rtcIntersect1(s->rtc, &sc->ic, rh);
         return rh->hit.geomID != RTC_INVALID_GEOMETRY_ID;
 }
 
-static bool occluded(const struct scene *s, struct skip_context *sc, const float org[3], const float dir[3],
-                     float tfar)
+static bool occluded(const struct render_ctx *ctx, struct skip_context *sc, const float org[3],
+                     const float dir[3], float tfar)
 {
+        const struct scene *s = ctx->scene;
         struct RTCRay r;
 
         r.org_x = org[0];
@@ -110,6 +115,8 @@ static bool occluded(const struct scene *s, struct skip_context *sc, const float
         r.mask = 0xffffffffu;
         r.id = 0;
         r.flags = 0;
+        if (ctx->plan.clip)
+                return clip_occluded1(ctx, &sc->ic, &r);
         rtcOccluded1(s->rtc, &sc->ic, &r);
         return r.tfar < 0.0f;
 }
@@ -182,7 +189,7 @@ static void next_event(const struct render_ctx *ctx, struct path *p, const struc
                                         continue;
                                 for (unsigned k = 0; k < 3; k++)
                                         ls.li[k] *= T;
-                        } else if (occluded(ctx->scene, &sc, o, ls.wi, tfar)) {
+                        } else if (occluded(ctx, &sc, o, ls.wi, tfar)) {
                                 continue;
                         }
                         if (!ls.delta)
@@ -287,12 +294,13 @@ static void trace(const struct render_ctx *ctx, struct path *p, struct render_co
                 struct RTCRayHit rh;
                 struct skip_context sc;
                 struct hit_point h;
+                struct clip_hit cap = { .on = false };
                 float V[3], ng[3];
                 bool hit;
 
                 p->layers_step = 1;
                 single_context(&sc, p->skip, p->skip_geom, p->skip_prim);
-                hit = intersect(s, &sc, p->org, p->dir, p->tnear, &rh);
+                hit = intersect(ctx, &sc, p->org, p->dir, p->tnear, &rh, &cap);
 
                 if (p->depth == 0 && p->layers == 0)
                         c->primary++;
@@ -315,6 +323,8 @@ static void trace(const struct render_ctx *ctx, struct path *p, struct render_co
                 ng[2] = rh.hit.Ng_z;
                 hit_point_make(s, p->org, p->dir, rh.ray.tfar, ng, rh.hit.geomID, rh.hit.primID, rh.hit.u,
                                rh.hit.v, &h);
+                if (cap.on)
+                        clip_cap_point(&h, cap.material);
                 for (unsigned k = 0; k < 3; k++)
                         V[k] = -p->dir[k];
                 if (p->depth == 0)

@@ -26,6 +26,7 @@ void render_limits_default(struct render_limits *l)
         l->max_lights = RENDER_MAX_LIGHTS;
         l->max_materials = RENDER_MAX_MATERIALS;
         l->max_threads = 256;
+        l->max_clip_planes = RENDER_MAX_CLIP_PLANES;
         l->max_time_budget_s = 0;
         l->max_memory_bytes = 4ull << 30;
         l->max_layers = RENDER_DEFAULT_LAYERS;
@@ -134,7 +135,11 @@ static int plan_materials(struct render_ctx *ctx, struct core_error *err)
                                               sg->source, sg->material, r->material_count);
                 p->materials[sg->material].used = true;
         }
-        ctx->mats = calloc(r->material_count ? r->material_count : 1, sizeof(*ctx->mats));
+        /* With clipping, slots material_count + m hold the caps' materials
+         * (render_clip.c). */
+        ctx->mats = calloc((r->material_count ? r->material_count : 1) *
+                                   (r->clip_plane_count || r->clip_box ? 2 : 1),
+                           sizeof(*ctx->mats));
         if (!ctx->mats)
                 return core_error_set(err, -ENOMEM, "materials: out of memory");
         p->material_count = r->material_count;
@@ -187,15 +192,15 @@ static int plan_materials(struct render_ctx *ctx, struct core_error *err)
  * used material by the BRDF core's quadrature (only when asked for). */
 static int build_albedo(struct render_ctx *ctx, struct core_error *err)
 {
-        uint32_t n = ctx->plan.material_count;
+        uint32_t n = ctx->plan.material_count, slots = ctx->plan.clip ? 2 * n : n;
 
-        ctx->albedo = calloc((size_t)(n ? n : 1) * ALBEDO_TABLE_N * 3, sizeof(float));
+        ctx->albedo = calloc((size_t)(slots ? slots : 1) * ALBEDO_TABLE_N * 3, sizeof(float));
         if (!ctx->albedo)
                 return core_error_set(err, -ENOMEM, "albedo layer: out of memory");
-        for (uint32_t m = 0; m < n; m++) {
+        for (uint32_t m = 0; m < slots; m++) {
                 const struct brdf_material *bm = &ctx->mats[m];
 
-                if (!ctx->plan.materials[m].used)
+                if (!ctx->plan.materials[m % (n ? n : 1)].used)
                         continue;
                 for (unsigned i = 0; i < ALBEDO_TABLE_N; i++) {
                         double c = (double)i / (ALBEDO_TABLE_N - 1), a;
@@ -260,7 +265,8 @@ static void plan_frame(struct render_ctx *ctx)
         p->memory_bytes = image_memory_estimate(p->width, p->height, p->layers) +
                           (uint64_t)p->threads * 64 * 1024 +
                           ((p->layers & IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)) ?
-                                   (uint64_t)r->material_count * ALBEDO_TABLE_N * 12 : 0);
+                                   (uint64_t)r->material_count * ALBEDO_TABLE_N * 12 *
+                                           (r->clip_plane_count || r->clip_box ? 2 : 1) : 0);
 }
 
 int render_ctx_init(struct render_ctx *ctx, const struct scene *scene, const struct render_request *req,
@@ -286,6 +292,8 @@ int render_ctx_init(struct render_ctx *ctx, const struct scene *scene, const str
         r = plan_lights(ctx, err);
         if (r == 0)
                 r = plan_materials(ctx, err);
+        if (r == 0)
+                r = render_clip_plan(ctx, err);
         if (r == 0 && (ctx->plan.layers & IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)))
                 r = build_albedo(ctx, err);
         return r;
@@ -407,6 +415,9 @@ size_t render_plan_format(const struct render_plan *p, char *buf, size_t len)
         out(&o, "primary rays: %s\n", p->packets ? "packets of 16 (rtcIntersect16, 4x4 blocks)" : "single (rtcIntersect1)");
         out(&o, "workers: %u threads, %u tiles of %ux%u\n", p->threads, p->tiles, p->tile_size, p->tile_size);
         out(&o, "ambient: %s\n", p->ambient ? "yes" : "no");
+        if (p->clip)
+                out(&o, "clip: %u half-spaces, %s, caps\n", p->clip_planes,
+                    p->clip_uniform ? "one set (ray interval clipped)" : "per material (re-launch past cut hits)");
         out(&o, "lights: %u, shadow rays for %u\n", p->light_count, p->shadow_light_count);
         for (uint32_t i = 0; i < p->light_count; i++)
                 out(&o, "light[%u]: %s shadow_rays=%s\n", i, light_type_name(p->lights[i].type),

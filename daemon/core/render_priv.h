@@ -12,6 +12,7 @@
 #include "image.h"
 #include "light.h"
 #include "render.h"
+#include "render_clip.h"
 #include "rng.h"
 #include "scene_priv.h"
 
@@ -32,6 +33,7 @@ struct render_ctx {
         struct image *img;
         float env[3];           /* sum of environment lights' radiance (miss rays) */
         bool has_env;
+        struct clip_set clip;   /* plan.clip: half-spaces, masks, cap materials */
         uint32_t tiles_x, tiles_y;
         atomic_uint next_tile, tiles_done;
         atomic_int stop;        /* 0, or -ECANCELED / -ETIMEDOUT */
@@ -156,6 +158,24 @@ static inline void hit_point_make(const struct scene *s, const float org[3], con
                         terminator_origin(g, prim, u, v, side, h);
                 }
         }
+}
+
+/* The request's material slot of a compiled material: caps
+ * (render_clip.h) are slots cap_base + m and take m's opacity. */
+static inline uint32_t render_material_slot(const struct render_ctx *ctx, uint32_t m)
+{
+        return ctx->plan.clip && m >= ctx->clip.cap_base ? m - ctx->clip.cap_base : m;
+}
+
+/* A cap's hit point: hit_point_make of the cap's distance and normal
+ * (clip_intersect1 put them in the hit) is flat, whatever mesh was cut,
+ * with the cap's material. */
+static inline void clip_cap_point(struct hit_point *h, uint32_t cap_material)
+{
+        for (unsigned k = 0; k < 3; k++)
+                h->N[k] = h->Ng[k];
+        h->smooth = false;
+        h->material = cap_material;
 }
 
 /* Offset origin for rays leaving a flat surface (N = Ng) towards w: P

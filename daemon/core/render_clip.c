@@ -1,0 +1,254 @@
+/* Clip planes, clip box and caps: validation and the compiled half-spaces
+ * (render_clip.h says how the integrators use them). */
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "render_priv.h"
+
+static bool finite3(const float v[3])
+{
+        return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]);
+}
+
+/* Material bits -> mask bit `bit` in every named slot; errors name a slot
+ * the request has no material for, or an empty list. */
+static int clip_materials(struct render_ctx *ctx, const uint64_t words[RENDER_MATERIAL_WORDS], unsigned first,
+                          unsigned count, const char *what, struct core_error *err)
+{
+        uint32_t n = ctx->req->material_count;
+        bool any = false;
+
+        for (uint32_t m = 0; m < RENDER_MAX_MATERIALS; m++) {
+                if (!(words[m / 64] >> (m % 64) & 1u))
+                        continue;
+                if (m >= n)
+                        return core_error_set(err, -EINVAL, "%s.materials: slot %u but %u materials", what, m, n);
+                any = true;
+                for (unsigned i = first; i < first + count; i++)
+                        ctx->clip.mask[m] |= (uint16_t)(1u << i);
+        }
+        if (!any)
+                return core_error_set(err, -EINVAL, "%s.materials: names no material", what);
+        return 0;
+}
+
+static int clip_planes(struct render_ctx *ctx, struct core_error *err)
+{
+        const struct render_request *r = ctx->req;
+        struct clip_set *c = &ctx->clip;
+        uint32_t max = r->limits.max_clip_planes < RENDER_MAX_CLIP_PLANES ? r->limits.max_clip_planes
+                                                                         : RENDER_MAX_CLIP_PLANES;
+
+        if (r->clip_plane_count > max)
+                return core_error_set(err, -E2BIG, "clip_planes: %u exceed max_clip_planes %u", r->clip_plane_count,
+                                      max);
+        if (r->clip_plane_count && !r->clip_planes)
+                return core_error_set(err, -EINVAL, "clip_planes: NULL with clip_plane_count %u",
+                                      r->clip_plane_count);
+        for (uint32_t i = 0; i < r->clip_plane_count; i++) {
+                const struct render_clip_plane *p = &r->clip_planes[i];
+                double len2 = 0.0, len;
+                char what[32];
+                int ret;
+
+                snprintf(what, sizeof(what), "clip_planes[%u]", i);
+                if (!finite3(p->point))
+                        return core_error_set(err, -EINVAL, "%s.point: not finite", what);
+                if (!finite3(p->normal))
+                        return core_error_set(err, -EINVAL, "%s.normal: not finite", what);
+                for (unsigned k = 0; k < 3; k++)
+                        len2 += (double)p->normal[k] * p->normal[k];
+                len = sqrt(len2);
+                if (!(len > 0.0))
+                        return core_error_set(err, -EINVAL, "%s.normal: zero length", what);
+                c->d[c->count] = 0.0f;
+                for (unsigned k = 0; k < 3; k++) {
+                        c->n[c->count][k] = (float)(p->normal[k] / len);
+                        c->d[c->count] += c->n[c->count][k] * p->point[k];
+                }
+                ret = clip_materials(ctx, p->materials, c->count, 1, what, err);
+                if (ret < 0)
+                        return ret;
+                c->count++;
+        }
+        return 0;
+}
+
+/* The box as six half-spaces: x < min (normal -e_k, d = -min) and
+ * x > max (normal +e_k, d = max) are cut away. */
+static int clip_box(struct render_ctx *ctx, struct core_error *err)
+{
+        const struct render_clip_box *b = ctx->req->clip_box;
+        struct clip_set *c = &ctx->clip;
+
+        if (!b)
+                return 0;
+        if (!finite3(b->min))
+                return core_error_set(err, -EINVAL, "clip_box.min: not finite");
+        if (!finite3(b->max))
+                return core_error_set(err, -EINVAL, "clip_box.max: not finite");
+        for (unsigned k = 0; k < 3; k++) {
+                if (b->min[k] > b->max[k])
+                        return core_error_set(err, -EINVAL, "clip_box.min[%u]: %g > clip_box.max[%u] %g", k,
+                                              (double)b->min[k], k, (double)b->max[k]);
+        }
+        for (unsigned k = 0; k < 3; k++) {
+                memset(c->n[c->count], 0, sizeof(c->n[0]));
+                c->n[c->count][k] = -1.0f;
+                c->d[c->count] = -b->min[k];
+                memset(c->n[c->count + 1], 0, sizeof(c->n[0]));
+                c->n[c->count + 1][k] = 1.0f;
+                c->d[c->count + 1] = b->max[k];
+                c->count += 2;
+        }
+        return clip_materials(ctx, b->materials, c->count - 6, 6, "clip_box", err);
+}
+
+/* Cap material of slot m: the material's own model and normalization with
+ * kd = cap colour and no specular lobe (a cut face is matte). */
+static int cap_materials(struct render_ctx *ctx, struct core_error *err)
+{
+        const struct render_request *r = ctx->req;
+
+        ctx->clip.cap_base = r->material_count;
+        for (uint32_t m = 0; m < r->material_count; m++) {
+                struct brdf_params bp = r->materials[m];
+
+                for (unsigned k = 0; k < 3; k++) {
+                        if (r->cap_colors) {
+                                float v = r->cap_colors[3 * m + k];
+
+                                if (!(v >= 0.0f && v <= 1.0f))
+                                        return core_error_set(err, -EINVAL,
+                                                              "materials[%u].cap_color[%u]: must be in [0, 1], got %g",
+                                                              m, k, (double)v);
+                                bp.kd[k] = v;
+                        }
+                        bp.ks[k] = 0.0f;
+                }
+                if (brdf_material_init(&ctx->mats[r->material_count + m], &bp, err) < 0)
+                        return core_error_prefix(err, "materials[%u].cap_color", m);
+        }
+        return 0;
+}
+
+int render_clip_plan(struct render_ctx *ctx, struct core_error *err)
+{
+        const struct render_request *r = ctx->req;
+        struct render_plan *p = &ctx->plan;
+        struct clip_set *c = &ctx->clip;
+        bool first = true;
+        int ret;
+
+        memset(c, 0, sizeof(*c));
+        if (!r->clip_plane_count && !r->clip_box)
+                return 0;
+        ret = clip_planes(ctx, err);
+        if (ret == 0)
+                ret = clip_box(ctx, err);
+        if (ret == 0)
+                ret = cap_materials(ctx, err);
+        if (ret < 0)
+                return ret;
+        p->clip_planes = c->count;
+        p->clip_uniform = true;
+        for (uint32_t m = 0; m < r->material_count; m++) {
+                if (!p->materials[m].used)
+                        continue;
+                p->clip = p->clip || c->mask[m] != 0;
+                if (first)
+                        c->uniform_mask = c->mask[m];
+                p->clip_uniform = p->clip_uniform && c->mask[m] == c->uniform_mask;
+                first = false;
+        }
+        if (!p->clip)
+                p->clip_uniform = false;
+        return 0;
+}
+
+bool clip_intersect1(const struct render_ctx *ctx, struct RTCIntersectContext *ic, struct RTCRayHit *rh,
+                     struct clip_hit *ret_cap)
+{
+        const struct clip_set *c = &ctx->clip;
+        bool uniform = ctx->plan.clip_uniform;
+        const float o[3] = { rh->ray.org_x, rh->ray.org_y, rh->ray.org_z };
+        const float w[3] = { rh->ray.dir_x, rh->ray.dir_y, rh->ray.dir_z };
+        float tnear0 = rh->ray.tnear, tnear = tnear0, tfar = rh->ray.tfar, ng[3];
+        struct clip_ray cr;
+        uint32_t m;
+
+        ret_cap->on = false;
+        clip_ray_init(c, o, w, &cr);
+        if (uniform && !clip_uniform_range(c, &cr, &tnear, &tfar))
+                return false;
+        for (unsigned it = 0;; it++) {
+                if (it == CLIP_RELAUNCH_MAX || !(tnear <= tfar))
+                        return false;
+                rh->ray.tnear = tnear;
+                rh->ray.tfar = tfar;
+                rh->ray.flags = 0;
+                rh->hit.geomID = RTC_INVALID_GEOMETRY_ID;
+                rh->hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+                rtcIntersect1(ctx->scene->rtc, ic, rh);
+                if (rh->hit.geomID == RTC_INVALID_GEOMETRY_ID)
+                        return false;
+                m = ctx->scene->geoms[rh->hit.geomID].material;
+                if (clip_hit_kept(c, uniform, &cr, m, rh->ray.tfar))
+                        break;
+                tnear = clip_relaunch_tnear(rh->ray.tfar);
+        }
+        ng[0] = rh->hit.Ng_x;
+        ng[1] = rh->hit.Ng_y;
+        ng[2] = rh->hit.Ng_z;
+        if (clip_cap(c, &cr, m, ng, w, tnear0, &ret_cap->t, ret_cap->n)) {
+                ret_cap->on = true;
+                ret_cap->material = c->cap_base + m;
+                rh->ray.tfar = ret_cap->t;
+                rh->hit.Ng_x = ret_cap->n[0];
+                rh->hit.Ng_y = ret_cap->n[1];
+                rh->hit.Ng_z = ret_cap->n[2];
+        }
+        return true;
+}
+
+bool clip_occluded1(const struct render_ctx *ctx, struct RTCIntersectContext *ic, const struct RTCRay *r)
+{
+        const struct clip_set *c = &ctx->clip;
+        struct RTCRayHit rh;
+        struct RTCRay r1 = *r;
+        const float o[3] = { r->org_x, r->org_y, r->org_z }, w[3] = { r->dir_x, r->dir_y, r->dir_z };
+        float tnear = r->tnear, tfar = r->tfar;
+        struct clip_ray cr;
+
+        clip_ray_init(c, o, w, &cr);
+        if (ctx->plan.clip_uniform) {
+                /* One convex kept region: occlusion inside its interval. */
+                if (!clip_uniform_range(c, &cr, &tnear, &tfar))
+                        return false;
+                r1.tnear = tnear;
+                r1.tfar = tfar;
+                rtcOccluded1(ctx->scene->rtc, ic, &r1);
+                return r1.tfar < 0.0f;
+        }
+        /* Per-material sets: the nearest hit decides, re-launched past
+         * the ones that are cut away. */
+        rh.ray = *r;
+        for (unsigned it = 0; it < CLIP_RELAUNCH_MAX && tnear <= tfar; it++) {
+                uint32_t m;
+
+                rh.ray.tnear = tnear;
+                rh.ray.tfar = tfar;
+                rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+                rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+                rtcIntersect1(ctx->scene->rtc, ic, &rh);
+                if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID)
+                        return false;
+                m = ctx->scene->geoms[rh.hit.geomID].material;
+                if (clip_hit_kept(c, false, &cr, m, rh.ray.tfar))
+                        return true;
+                tnear = clip_relaunch_tnear(rh.ray.tfar);
+        }
+        return false;
+}

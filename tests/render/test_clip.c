@@ -1,0 +1,575 @@
+/* Clip planes, the clip box and caps (issue 15, items 2 and 3), against
+ * closed forms written here from docs/render.md ("Clipping"), not from the
+ * renderer's code:
+ *
+ *  - a unit sphere (Embree sphere and a closed icosphere mesh) cut by the
+ *    plane z = 0 (z > 0 removed), seen from +z by an orthographic camera:
+ *    every pixel inside the unit disk is the cap, a plane z = 0 with normal
+ *    +z and the cap colour (ambient * cap + E cap max(0, N.L) / pi, depth
+ *    5), lit although the light's shadow rays cross the removed half;
+ *    direct (packets and single rays) and path (depth 1);
+ *  - from an oblique view no hit point lies in z > 0 (depth layer);
+ *  - the same plane applied to another material leaves the sphere whole
+ *    (bit-identical to the render without the plane), while the other
+ *    material's sphere is capped;
+ *  - a floor under a sphere that a plane (or box) removes entirely is lit
+ *    everywhere (the removed sphere casts no shadow), for one clip set and
+ *    per-material sets; without the plane the shadow is there;
+ *  - a box keeps its inside;
+ *  - an icosphere with a hole cut by the plane: finite, bounded values for
+ *    both integrators (written as clip_hole.exr for iinfo --stats);
+ *  - bad input: zero and NaN normals, too many planes, min > max, an
+ *    unknown material slot, a cap colour out of [0, 1]: named errors. */
+#include <errno.h>
+#include <math.h>
+#include <string.h>
+
+#include "brdf.h"
+#include "exr.h"
+#include "render.h"
+#include "rtest.h"
+#include "scene.h"
+
+static struct render_device *dev;
+
+static const float L_DIR[3] = { 0.3f, 0.5f, 1.0f }; /* towards the light (normalized below) */
+static const float KD[3] = { 0.3f, 0.2f, 0.1f }, CAP[3] = { 0.7f, 0.5f, 0.2f }, AMB[3] = { 0.05f, 0.04f, 0.03f };
+static const float E[3] = { 2.0f, 1.6f, 1.2f };
+
+static struct scene *make_scene(const struct scene_desc *d)
+{
+        struct scene_limits lim;
+        struct scene *s = NULL;
+        struct core_error err;
+
+        scene_limits_default(&lim);
+        REQUIRE(scene_create(dev, d, &lim, &s, NULL, &err) == 0, "scene: %s", err.msg);
+        return s;
+}
+
+static struct scene *sphere_scene(uint32_t n, const float *xyzr, const uint32_t *mats)
+{
+        struct scene_spheres_desc sd[4];
+        struct scene_desc d = { .sphere_sets = sd, .sphere_set_count = n };
+
+        for (uint32_t i = 0; i < n; i++)
+                sd[i] = (struct scene_spheres_desc){ .spheres = xyzr + 4 * i, .count = 1, .material = mats[i] };
+        return make_scene(&d);
+}
+
+static struct scene *mesh_scene(const struct rmesh *m)
+{
+        struct scene_mesh_desc md = { .positions = m->pos, .indices = m->idx, .normals = m->nrm,
+                                      .vertex_count = m->nv, .triangle_count = m->nt };
+        struct scene_desc d = { .meshes = &md, .mesh_count = 1 };
+
+        return make_scene(&d);
+}
+
+struct setup {
+        struct render_request req;
+        struct light_desc light;
+        struct brdf_params mats[2];
+        float caps[6];
+        struct render_clip_plane plane;
+        struct render_clip_box box;
+};
+
+static void setup_init(struct setup *u, enum render_integrator integ, uint32_t nmat)
+{
+        double l = sqrt((double)L_DIR[0] * L_DIR[0] + L_DIR[1] * L_DIR[1] + L_DIR[2] * L_DIR[2]);
+
+        memset(u, 0, sizeof(*u));
+        render_request_init(&u->req);
+        u->req.camera = (struct camera_desc){ .projection = CAMERA_ORTHOGRAPHIC, .eye = { 0, 0, 5 },
+                                              .up = { 0, 1, 0 }, .ortho_height = 2.5f, .width = 64, .height = 64 };
+        u->light = (struct light_desc){ .type = LIGHT_DIRECTIONAL, .color = { 1, 1, 1 }, .casts_shadows = true };
+        u->light.intensity = 1.0f;
+        for (int k = 0; k < 3; k++) {
+                u->light.color[k] = E[k];
+                u->light.direction[k] = (float)(-L_DIR[k] / l);
+        }
+        for (uint32_t i = 0; i < nmat; i++) {
+                u->mats[i] = (struct brdf_params){ BRDF_BLINN, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, 20,
+                                                   { KD[0], KD[1], KD[2] }, { 0.6f, 0.6f, 0.6f } };
+                memcpy(u->caps + 3 * i, CAP, sizeof(CAP));
+        }
+        u->req.lights = &u->light;
+        u->req.light_count = 1;
+        u->req.materials = u->mats;
+        u->req.material_count = nmat;
+        u->req.cap_colors = u->caps;
+        u->req.integrator = integ;
+        u->req.max_depth = 1;
+        u->req.layers = IMAGE_LAYER_BIT(IMAGE_LAYER_DEPTH) | IMAGE_LAYER_BIT(IMAGE_LAYER_NORMAL);
+        if (integ == RENDER_INTEGRATOR_DIRECT)
+                memcpy(u->req.ambient, AMB, sizeof(AMB));
+        /* z = 0, z > 0 cut away, for material 0 */
+        u->plane = (struct render_clip_plane){ .point = { 0, 0, 0 }, .normal = { 0, 0, 2 } };
+        u->plane.materials[0] = 1;
+}
+
+static struct image *render(const struct scene *s, const struct render_request *req)
+{
+        struct image *img = NULL;
+        struct render_report rep;
+        struct core_error err;
+
+        REQUIRE(render_run(s, req, NULL, &img, &rep, &err) == 0, "render: %s", err.msg);
+        CHECK(rep.nonfinite_samples == 0, "non-finite samples %llu", (unsigned long long)rep.nonfinite_samples);
+        return img;
+}
+
+/* Screen position of pixel (x, y) of the 64x64 ortho frame of height 2.5. */
+static void film(int x, int y, double *sx, double *sy)
+{
+        *sx = (2.0 * (x + 0.5) / 64 - 1) * 1.25;
+        *sy = (1 - 2.0 * (y + 0.5) / 64) * 1.25;
+}
+
+/* The cap: a Lambertian plane z = 0, normal +z, albedo CAP. */
+static void cap_expect(bool ambient, double out[3])
+{
+        double l = sqrt((double)L_DIR[0] * L_DIR[0] + L_DIR[1] * L_DIR[1] + L_DIR[2] * L_DIR[2]);
+        double nl = L_DIR[2] / l;
+
+        for (int k = 0; k < 3; k++)
+                out[k] = (ambient ? (double)AMB[k] * CAP[k] : 0.0) + E[k] * CAP[k] * nl / M_PI;
+}
+
+static void check_cap_image(const struct image *img, bool ambient, double skip_ring, const char *what)
+{
+        double want[3];
+        unsigned bad = 0, n = 0;
+
+        cap_expect(ambient, want);
+        for (int y = 0; y < 64; y++) {
+                for (int x = 0; x < 64; x++) {
+                        const float *px = image_pixel(img, IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                        const float *z = image_pixel(img, IMAGE_LAYER_DEPTH, (uint32_t)x, (uint32_t)y);
+                        const float *nn = image_pixel(img, IMAGE_LAYER_NORMAL, (uint32_t)x, (uint32_t)y);
+                        double sx, sy, r;
+                        bool ok = true;
+
+                        film(x, y, &sx, &sy);
+                        r = sqrt(sx * sx + sy * sy);
+                        if (fabs(r - 1) < skip_ring)
+                                continue; /* the cap's rim: hit or miss is rounding (and facets) */
+                        n++;
+                        if (r > 1) {
+                                ok = px[3] == 0.0f && px[0] == 0.0f;
+                        } else {
+                                for (int k = 0; k < 3; k++)
+                                        ok = ok && fabs(px[k] - want[k]) <= 1e-5 * want[k] + 1e-7;
+                                ok = ok && px[3] == 1.0f && fabs(z[0] - 5.0) < 1e-5 && fabs(nn[2] - 1.0) < 1e-6;
+                        }
+                        if (!ok && bad++ < 5)
+                                fprintf(stderr, "  %s (%d,%d) r=%.3f: got %g %g %g a=%g z=%g, want %g %g %g\n", what,
+                                        x, y, r, (double)px[0], (double)px[1], (double)px[2], (double)px[3],
+                                        (double)z[0], want[0], want[1], want[2]);
+                }
+        }
+        printf("cap %-34s: %u px compared, bad %u\n", what, n, bad);
+        CHECK(bad == 0, "%s: %u pixels off the cap's closed form", what, bad);
+}
+
+static void test_cap_sphere(void)
+{
+        const float sph[4] = { 0, 0, 0, 1 };
+        const uint32_t m0 = 0;
+        struct scene *s = sphere_scene(1, sph, &m0);
+        struct rmesh ico;
+        struct scene *sm;
+        struct setup u;
+
+        for (int integ = 0; integ < 2; integ++) {
+                for (int packets = 0; packets < 2; packets++) {
+                        struct image *img;
+                        char what[64];
+
+                        if (integ == RENDER_INTEGRATOR_PATH && packets)
+                                continue;
+                        setup_init(&u, (enum render_integrator)integ, 1);
+                        u.req.no_packets = !packets;
+                        u.req.clip_planes = &u.plane;
+                        u.req.clip_plane_count = 1;
+                        img = render(s, &u.req);
+                        snprintf(what, sizeof(what), "sphere %s %s", render_integrator_name(u.req.integrator),
+                                 packets ? "packets" : "single");
+                        check_cap_image(img, integ == RENDER_INTEGRATOR_DIRECT, 2e-3, what);
+                        image_free(img);
+                }
+        }
+        /* A closed mesh: its cross-section is a polygon inside the disk. */
+        rmesh_icosphere(4, 1.0f, &ico);
+        sm = mesh_scene(&ico);
+        for (int integ = 0; integ < 2; integ++) {
+                struct image *img;
+
+                setup_init(&u, (enum render_integrator)integ, 1);
+                u.req.clip_planes = &u.plane;
+                u.req.clip_plane_count = 1;
+                img = render(sm, &u.req);
+                check_cap_image(img, integ == RENDER_INTEGRATOR_DIRECT, 0.03,
+                                integ ? "icosphere path" : "icosphere direct");
+                image_free(img);
+        }
+        /* Without a cap colour the cap takes kd. */
+        {
+                struct image *img;
+                const float *px;
+                double l = sqrt((double)L_DIR[0] * L_DIR[0] + L_DIR[1] * L_DIR[1] + L_DIR[2] * L_DIR[2]);
+
+                setup_init(&u, RENDER_INTEGRATOR_DIRECT, 1);
+                u.req.cap_colors = NULL;
+                u.req.clip_planes = &u.plane;
+                u.req.clip_plane_count = 1;
+                img = render(s, &u.req);
+                px = image_pixel(img, IMAGE_LAYER_BEAUTY, 32, 32);
+                for (int k = 0; k < 3; k++) {
+                        double want = (double)AMB[k] * KD[k] + E[k] * KD[k] * (L_DIR[2] / l) / M_PI;
+
+                        CHECK(fabs(px[k] - want) <= 1e-5 * want, "default cap colour = kd: ch %d got %g want %g", k,
+                              (double)px[k], want);
+                }
+                image_free(img);
+        }
+        scene_free(sm);
+        rmesh_free(&ico);
+        scene_free(s);
+}
+
+/* Oblique orthographic views: no hit point in z > 0 (depth along the ray). */
+static void test_no_leak(void)
+{
+        const float sph[4] = { 0, 0, 0, 1 };
+        const uint32_t m0 = 0;
+        struct scene *s = sphere_scene(1, sph, &m0);
+        struct rmesh ico;
+        struct scene *sm;
+        const float eyes[3][3] = { { 3, 2, 4 }, { -4, 1, 2 }, { 5, 0.001f, 0 } };
+
+        rmesh_icosphere(3, 1.0f, &ico);
+        sm = mesh_scene(&ico);
+        for (int which = 0; which < 2; which++) {
+                for (int e = 0; e < 3; e++) {
+                        struct setup u;
+                        struct image *img;
+                        double f[3], up[3] = { 0, 1, 0 }, r[3], uu[3], l;
+                        unsigned hits = 0, leaks = 0, lit_removed = 0;
+
+                        setup_init(&u, RENDER_INTEGRATOR_DIRECT, 1);
+                        memcpy(u.req.camera.eye, eyes[e], sizeof(eyes[e]));
+                        u.req.clip_planes = &u.plane;
+                        u.req.clip_plane_count = 1;
+                        img = render(which ? sm : s, &u.req);
+                        l = sqrt((double)eyes[e][0] * eyes[e][0] + eyes[e][1] * eyes[e][1] + eyes[e][2] * eyes[e][2]);
+                        for (int k = 0; k < 3; k++)
+                                f[k] = -eyes[e][k] / l;
+                        r[0] = f[1] * up[2] - f[2] * up[1];
+                        r[1] = f[2] * up[0] - f[0] * up[2];
+                        r[2] = f[0] * up[1] - f[1] * up[0];
+                        l = sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
+                        for (int k = 0; k < 3; k++)
+                                r[k] /= l;
+                        uu[0] = r[1] * f[2] - r[2] * f[1];
+                        uu[1] = r[2] * f[0] - r[0] * f[2];
+                        uu[2] = r[0] * f[1] - r[1] * f[0];
+                        for (int y = 0; y < 64; y++) {
+                                for (int x = 0; x < 64; x++) {
+                                        const float *px = image_pixel(img, IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                                        const float *z = image_pixel(img, IMAGE_LAYER_DEPTH, (uint32_t)x, (uint32_t)y);
+                                        double sx, sy, P[3];
+
+                                        film(x, y, &sx, &sy);
+                                        for (int k = 0; k < 3; k++)
+                                                P[k] = eyes[e][k] + sx * r[k] + sy * uu[k] + z[0] * f[k];
+                                        if (px[3] == 0.0f) {
+                                                /* a miss: nothing may be lit there */
+                                                lit_removed += px[0] != 0.0f || px[1] != 0.0f || px[2] != 0.0f;
+                                                continue;
+                                        }
+                                        hits++;
+                                        if (P[2] > 1e-4 && leaks++ < 3)
+                                                fprintf(stderr, "  leak: eye %d pixel (%d,%d) hit at z = %g\n", e, x, y,
+                                                        P[2]);
+                                }
+                        }
+                        printf("no leak %s eye %d: %u hits, %u in z > 0, %u lit misses\n", which ? "mesh" : "sphere", e,
+                               hits, leaks, lit_removed);
+                        CHECK(hits > 300, "the kept half is seen (%u hits)", hits);
+                        CHECK(leaks == 0 && lit_removed == 0, "%u hits on the removed side, %u lit misses", leaks,
+                              lit_removed);
+                        image_free(img);
+                }
+        }
+        scene_free(sm);
+        rmesh_free(&ico);
+        scene_free(s);
+}
+
+/* A plane of material 1 leaves the sphere of material 0 whole. */
+static void test_other_material(void)
+{
+        const float sph[8] = { -1.2f, 0, 0, 1, 1.2f, 0, 0, 1 };
+        const uint32_t mats[2] = { 0, 1 };
+        struct scene *s = sphere_scene(2, sph, mats);
+        struct image *ref, *img;
+        struct setup u;
+        unsigned same = 0, differ_left = 0, differ_right = 0;
+
+        setup_init(&u, RENDER_INTEGRATOR_DIRECT, 2);
+        u.req.camera.ortho_height = 5.0f;
+        u.req.camera.width = 128;
+        ref = render(s, &u.req);
+        u.plane.materials[0] = 2; /* material 1 only */
+        u.req.clip_planes = &u.plane;
+        u.req.clip_plane_count = 1;
+        img = render(s, &u.req);
+        for (uint32_t y = 0; y < 64; y++) {
+                for (uint32_t x = 0; x < 128; x++) {
+                        const float *a = image_pixel(ref, IMAGE_LAYER_BEAUTY, x, y);
+                        const float *b = image_pixel(img, IMAGE_LAYER_BEAUTY, x, y);
+                        bool eq = memcmp(a, b, 4 * sizeof(float)) == 0;
+
+                        if (x < 64)
+                                differ_left += !eq;
+                        else
+                                differ_right += !eq && a[3] == 1.0f;
+                        same += eq;
+                }
+        }
+        printf("other material: left sphere %u pixels differ, right sphere %u differ\n", differ_left, differ_right);
+        CHECK(differ_left == 0, "the sphere of material 0 is not whole: %u pixels differ", differ_left);
+        CHECK(differ_right > 500, "the sphere of material 1 is cut (%u pixels differ)", differ_right);
+        {
+                /* centre of the right sphere: its cap */
+                const float *px = image_pixel(img, IMAGE_LAYER_BEAUTY, 79, 31); /* x = 1.2 */
+                double want[3];
+
+                cap_expect(true, want);
+                for (int k = 0; k < 3; k++)
+                        CHECK(fabs(px[k] - want[k]) <= 1e-5 * want[k], "right sphere's cap ch %d: %g vs %g", k,
+                              (double)px[k], want[k]);
+        }
+        image_free(ref);
+        image_free(img);
+        scene_free(s);
+}
+
+/* A floor (material 0) under a sphere (material 1) that the clipping
+ * removes: lit everywhere as the bare floor is. */
+static void test_shadow(void)
+{
+        struct rmesh floor;
+        const float sph[4] = { 0, 0, 1.0f, 0.5f };
+        struct scene_spheres_desc sd = { .spheres = sph, .count = 1, .material = 1 };
+        struct scene_mesh_desc md;
+        struct scene_desc d;
+        struct scene *s;
+        double want[3], l = sqrt((double)L_DIR[0] * L_DIR[0] + L_DIR[1] * L_DIR[1] + L_DIR[2] * L_DIR[2]);
+
+        rmesh_plane(3.0f, 0.0f, &floor);
+        md = (struct scene_mesh_desc){ .positions = floor.pos, .indices = floor.idx, .vertex_count = floor.nv,
+                                       .triangle_count = floor.nt, .material = 0 };
+        d = (struct scene_desc){ .meshes = &md, .mesh_count = 1, .sphere_sets = &sd, .sphere_set_count = 1 };
+        s = make_scene(&d);
+        for (int k = 0; k < 3; k++)
+                want[k] = E[k] * KD[k] * (L_DIR[2] / l) / M_PI; /* ks lobe checked below: V = +z */
+        for (int mode = 0; mode < 5; mode++) {
+                struct setup u;
+                struct image *img;
+                unsigned dark = 0;
+                float ref[3] = { 0, 0, 0 };
+
+                setup_init(&u, mode == 4 ? RENDER_INTEGRATOR_PATH : RENDER_INTEGRATOR_DIRECT, 2);
+                memset(u.req.ambient, 0, sizeof(u.req.ambient));
+                u.req.camera.ortho_height = 4.0f;
+                for (int i = 0; i < 2; i++)
+                        u.mats[i].ks[0] = u.mats[i].ks[1] = u.mats[i].ks[2] = 0.0f;
+                /* 0: no clipping (the shadow is there); 1: z > 0.3 cut for
+                 * both materials (one set); 2: the same plane for the sphere
+                 * only (per-material sets); 3: a box around the floor, for
+                 * both; 4: as 2, path integrator */
+                u.plane = (struct render_clip_plane){ .point = { 0, 0, 0.3f }, .normal = { 0, 0, 1 } };
+                u.plane.materials[0] = mode == 1 ? 3 : 2;
+                u.box = (struct render_clip_box){ .min = { -3, -3, -0.1f }, .max = { 3, 3, 0.2f } };
+                u.box.materials[0] = 3;
+                if (mode == 1 || mode == 2 || mode == 4) {
+                        u.req.clip_planes = &u.plane;
+                        u.req.clip_plane_count = 1;
+                }
+                if (mode == 3)
+                        u.req.clip_box = &u.box;
+                img = render(s, &u.req);
+                for (uint32_t y = 0; y < 64; y++) {
+                        for (uint32_t x = 0; x < 64; x++) {
+                                const float *px = image_pixel(img, IMAGE_LAYER_BEAUTY, x, y);
+
+                                if (x == 0 && y == 0)
+                                        memcpy(ref, px, sizeof(ref));
+                                if (fabs(px[0] - want[0]) > 1e-5 * want[0])
+                                        dark++;
+                        }
+                }
+                printf("shadow mode %d: %u of 4096 floor pixels not at the lit value %g (corner %g)\n", mode, dark,
+                       want[0], (double)ref[0]);
+                if (mode == 0)
+                        CHECK(dark > 100, "without clipping the sphere shadows the floor (%u pixels)", dark);
+                else
+                        CHECK(dark == 0, "mode %d: %u floor pixels shadowed by clipped geometry", mode, dark);
+                image_free(img);
+        }
+        scene_free(s);
+        rmesh_free(&floor);
+}
+
+/* An icosphere with a hole (a cap of triangles removed around +y) cut by
+ * z = 0: bounded, finite values everywhere, both integrators. */
+static void test_hole(const char *outdir)
+{
+        struct rmesh m;
+        uint32_t kept = 0;
+        struct scene *s;
+
+        rmesh_icosphere(3, 1.0f, &m);
+        for (uint32_t t = 0; t < m.nt; t++) {
+                const uint32_t *tri = m.idx + 3 * t;
+                float cy = (m.pos[3 * tri[0] + 1] + m.pos[3 * tri[1] + 1] + m.pos[3 * tri[2] + 1]) / 3;
+
+                if (cy > 0.6f)
+                        continue;
+                memmove(m.idx + 3 * kept, tri, 3 * sizeof(uint32_t));
+                kept++;
+        }
+        CHECK(kept < m.nt && kept > m.nt / 2, "a hole: %u of %u triangles kept", kept, m.nt);
+        m.nt = kept;
+        s = mesh_scene(&m);
+        for (int integ = 0; integ < 2; integ++) {
+                struct setup u;
+                struct image *img;
+                struct render_report rep;
+                struct core_error err;
+                double mx = 0, bound = 0;
+                unsigned bad = 0, caps = 0;
+                struct light_desc env = { .type = LIGHT_ENVIRONMENT, .color = { 0.2f, 0.2f, 0.2f }, .intensity = 1,
+                                          .casts_shadows = true };
+                struct light_desc ls[2];
+
+                setup_init(&u, (enum render_integrator)integ, 1);
+                ls[0] = u.light;
+                ls[1] = env;
+                u.req.lights = ls;
+                u.req.light_count = 2;
+                u.req.camera.eye[0] = 0.5f;
+                u.req.camera.eye[1] = 3.0f; /* looking into the hole and at the cut */
+                u.req.spp = 4;
+                u.req.max_depth = 4;
+                u.req.clip_planes = &u.plane;
+                u.req.clip_plane_count = 1;
+                REQUIRE(render_run(s, &u.req, NULL, &img, &rep, &err) == 0, "render: %s", err.msg);
+                CHECK(rep.nonfinite_samples == 0, "hole %d: %llu non-finite samples", integ,
+                      (unsigned long long)rep.nonfinite_samples);
+                /* Bound: ambient + direct light + the environment on a white
+                 * surface, generously (energy conservation: kd + ks <= 1). */
+                for (int k = 0; k < 3; k++)
+                        bound = fmax(bound, AMB[k] + E[k] + 0.2 * 2);
+                for (uint32_t y = 0; y < 64; y++) {
+                        for (uint32_t x = 0; x < 64; x++) {
+                                const float *px = image_pixel(img, IMAGE_LAYER_BEAUTY, x, y);
+                                const float *nn = image_pixel(img, IMAGE_LAYER_NORMAL, x, y);
+
+                                for (int k = 0; k < 4; k++) {
+                                        if (!isfinite(px[k]) || px[k] < 0 || px[k] > bound)
+                                                bad++;
+                                        mx = fmax(mx, px[k]);
+                                }
+                                caps += px[3] == 1.0f && fabsf(nn[2]) > 0.999f;
+                        }
+                }
+                printf("hole %s: max %g (bound %g), %u bad values, %u cap-facing pixels\n",
+                       render_integrator_name(u.req.integrator), mx, bound, bad, caps);
+                CHECK(bad == 0, "hole %d: %u values not finite or out of [0, %g]", integ, bad, bound);
+                CHECK(caps > 50, "hole %d: the cut is capped (%u)", integ, caps);
+                if (outdir && integ == 1) {
+                        struct exr_write_options o;
+                        char path[512];
+
+                        exr_write_options_default(&o);
+                        o.pixel = EXR_OUT_FLOAT;
+                        snprintf(path, sizeof(path), "%s/clip_hole.exr", outdir);
+                        REQUIRE(exr_write_path_atomic(img, &o, path, &err) == 0, "exr: %s", err.msg);
+                }
+                image_free(img);
+        }
+        scene_free(s);
+        rmesh_free(&m);
+}
+
+static void expect_error(const struct scene *s, const struct render_request *req, int code, const char *needle)
+{
+        struct image *img = NULL;
+        struct core_error err = { 0 };
+        int r = render_run(s, req, NULL, &img, NULL, &err);
+
+        CHECK(r == code && strstr(err.msg, needle), "want %d \"%s\", got %d \"%s\"", code, needle, r, err.msg);
+        CHECK(img == NULL, "no image on error");
+        image_free(img);
+}
+
+static void test_bad_input(void)
+{
+        const float sph[4] = { 0, 0, 0, 1 };
+        const uint32_t m0 = 0;
+        struct scene *s = sphere_scene(1, sph, &m0);
+        struct render_clip_plane planes[7];
+        struct setup u;
+
+        setup_init(&u, RENDER_INTEGRATOR_DIRECT, 1);
+        for (int i = 0; i < 7; i++)
+                planes[i] = u.plane;
+        u.req.clip_planes = planes;
+        u.req.clip_plane_count = 7;
+        expect_error(s, &u.req, -E2BIG, "clip_planes: 7 exceed max_clip_planes 6");
+        u.req.clip_plane_count = 3;
+        u.req.limits.max_clip_planes = 2;
+        expect_error(s, &u.req, -E2BIG, "clip_planes: 3 exceed max_clip_planes 2");
+        u.req.limits.max_clip_planes = 6;
+        planes[1].normal[0] = planes[1].normal[1] = planes[1].normal[2] = 0;
+        expect_error(s, &u.req, -EINVAL, "clip_planes[1].normal: zero length");
+        planes[1].normal[2] = NAN;
+        expect_error(s, &u.req, -EINVAL, "clip_planes[1].normal: not finite");
+        planes[1] = u.plane;
+        planes[2].materials[0] = 1u << 3;
+        expect_error(s, &u.req, -EINVAL, "clip_planes[2].materials: slot 3 but 1 materials");
+        planes[2].materials[0] = 0;
+        expect_error(s, &u.req, -EINVAL, "clip_planes[2].materials: names no material");
+        planes[2] = u.plane;
+        u.req.clip_plane_count = 0;
+        u.box = (struct render_clip_box){ .min = { -1, 2, -1 }, .max = { 1, 1, 1 } };
+        u.box.materials[0] = 1;
+        u.req.clip_box = &u.box;
+        expect_error(s, &u.req, -EINVAL, "clip_box.min[1]: 2 > clip_box.max[1] 1");
+        u.box.min[1] = -1;
+        u.caps[1] = 1.5f;
+        expect_error(s, &u.req, -EINVAL, "materials[0].cap_color[1]: must be in [0, 1], got 1.5");
+        u.caps[1] = NAN;
+        expect_error(s, &u.req, -EINVAL, "materials[0].cap_color[1]");
+        scene_free(s);
+}
+
+int main(int argc, char **argv)
+{
+        struct core_error err;
+
+        REQUIRE(render_device_new(NULL, &dev, &err) == 0, "device: %s", err.msg);
+        test_cap_sphere();
+        test_no_leak();
+        test_other_material();
+        test_shadow();
+        test_hole(argc > 1 ? argv[1] : NULL);
+        test_bad_input();
+        render_device_free(dev);
+        printf("%s (%d failures)\n", rtest_failures ? "FAIL" : "ok", rtest_failures);
+        return rtest_failures ? 1 : 0;
+}
