@@ -597,6 +597,60 @@ def test_bad_scenes(ctl):
           "models offers %r" % doc.get("compressions"))
 
 
+def test_clip(ctl):
+    """Issue 15 (clip planes, caps) through the real daemon: a unit sphere
+    cut by z = 0 (z > 0 cut away) seen from (0, 0, 5), lit straight down
+    by irradiance pi: the centre pixel is the cap, a Lambertian plane of
+    the cap colour facing the light, so its value is the cap colour itself
+    (cap / pi * pi); the plane applied to another material leaves the
+    sphere whole (its top, kd = 0.5); every value finite (iinfo --stats).
+    Then the mistakes brdfctl names before any upload (exit 4)."""
+    base = {"materials": [{"name": "bone", "model": "blinn", "n": 8, "kd": 0.5, "ks": 0,
+                           "cap_color": [0.8, 0.4, 0.2]},
+                          {"name": "other", "kd": 0.3, "ks": 0}],
+            "spheres": [{"center": [0, 0, 0], "radius": 1, "material": "bone"}],
+            "camera": {"eye": [0, 0, 5], "look_at": [0, 0, 0], "fov": 30, "width": 33, "height": 33},
+            "lights": [{"type": "directional", "direction": [0, 0, -1], "intensity": math.pi}],
+            "integrator": {"spp": 1}, "output": {"format": "float"}}
+    for name, clip, want in [
+            ("cut", {"planes": [{"point": [0, 0, 0], "normal": [0, 0, 1]}]}, [0.8, 0.4, 0.2]),
+            ("cutbone", {"planes": [{"point": [0, 0, 0], "normal": [0, 0, 1], "materials": ["bone"]}]},
+             [0.8, 0.4, 0.2]),
+            ("other", {"planes": [{"point": [0, 0, 0], "normal": [0, 0, 1], "materials": ["other"]}]},
+             [0.5, 0.5, 0.5]),
+            ("box", {"box": {"min": [-2, -2, -2], "max": [2, 2, 0]}}, [0.8, 0.4, 0.2])]:
+        path = write(os.path.join(tmp, "clip-%s.json" % name), json.dumps(dict(base, clip=clip)))
+        exr = os.path.join(tmp, "clip-%s.exr" % name)
+        rc, doc, err = ctl.json("render", path, "--out", exr)
+        check(rc == 0 and doc.get("ok") is True, "clip %s: rc %d %s" % (name, rc, err))
+        if rc != 0:
+            continue
+        check_finite(exr)
+        got = pixel(exr, 16, 16)
+        check(all(abs(g - w) < 1e-4 for g, w in zip(got, want)), "clip %s: centre %r, want %r" % (name, got, want))
+    bad = [
+        ("clipzero.json", {"planes": [{"point": [0, 0, 0], "normal": [0, 0, 0]}]},
+         "clip.planes[0].normal: must not be the zero vector"),
+        ("clipmany.json", {"planes": [{"point": [0, 0, 0], "normal": [0, 0, 1]}] * 7}, "clip.planes: 7 planes, at most 6"),
+        ("clipbox.json", {"box": {"min": [0, 2, 0], "max": [1, 1, 1]}}, "clip.box.min: 2 on axis y is greater than max 1"),
+        ("clipmat.json", {"planes": [{"point": [0, 0, 0], "normal": [0, 0, 1], "materials": ["bnoe"]}]},
+         'clip.planes[0].materials[0]: no material named "bnoe"'),
+        ("clipidx.json", {"planes": [{"point": [0, 0, 0], "normal": [0, 0, 1], "materials": [5]}]},
+         "clip.planes[0].materials[0]: index 5 out of range (2 materials)"),
+        ("cliptiny.json", {"planes": [{"point": [0, 0, 0], "normal": [1e-300, 0, 0]}]},
+         "clip.planes[0].normal: length 1e-300 is 0 in single precision"),
+    ]
+    for name, clip, needle in bad:
+        path = write(os.path.join(tmp, name), json.dumps(dict(base, clip=clip)))
+        rc, doc, err = ctl.json("render", path, "--out", os.path.join(tmp, "never.exr"))
+        check(rc == 4 and needle in err, "%s: exit %d, stderr %r lacks %r" % (name, rc, err, needle))
+    path = write(os.path.join(tmp, "clipcap.json"), json.dumps(dict(base, materials=[
+        {"name": "bone", "kd": 0.5, "ks": 0, "cap_color": [1.5, 0, 0]}])))
+    rc, doc, err = ctl.json("render", path, "--out", os.path.join(tmp, "never.exr"))
+    check(rc == 4 and "materials[0].cap_color: |1.5| exceeds 1" in err, "cap_color 1.5: exit %d %r" % (rc, err))
+    check(not os.path.exists(os.path.join(tmp, "never.exr")), "a bad clip scene wrote an output")
+
+
 def test_half_clamp(ctl):
     """Issue 13.16: values beyond the largest half (65504) are written as
     65504, and brdfctl says how many (text and --json). The count is checked
@@ -858,7 +912,7 @@ def main():
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
         for t in (test_conventions, test_unreachable, test_info, test_upload, test_export, test_render, test_compare,
-                  test_bad_scenes, test_numeric_options, test_half_clamp, test_opacity, test_broken_meshes, test_lights,
+                  test_bad_scenes, test_clip, test_numeric_options, test_half_clamp, test_opacity, test_broken_meshes, test_lights,
                   test_smooth_stl,
                   test_invisible_objects, test_terminal, test_demo, test_batch, test_batch_resume, test_interrupt):
             t0 = time.monotonic()
