@@ -9,6 +9,7 @@ project('brdfd', 'c',
   meson_version : '>= 0.63',
   default_options : [
     'c_std=gnu11',
+    'cpp_std=c++17',
     'warning_level=3',
     'buildtype=debugoptimized',
     'b_ndebug=if-release',
@@ -107,6 +108,31 @@ if not protoc_c.found()
   error(def_missing.format('protoc-c', 'protobuf-c-compiler'))
 endif
 
+# Volumes (segmentations, scans) to surfaces in brdfctl: VTK 9, a thin C++
+# file behind a C header (client/volume.h). Debian's VTK has CMake files
+# only; the libraries are found directly (faster and without the CMake
+# package's optional MPI/Java/Qt lookups).
+vtk_dep = dependency('', required : false)
+vtk_modules = ['IOImage', 'DICOMParser', 'FiltersCore', 'FiltersGeneral', 'CommonExecutionModel',
+               'CommonDataModel', 'CommonTransforms', 'CommonMath', 'CommonCore', 'CommonMisc',
+               'CommonSystem', 'sys']
+if not get_option('volumes').disabled() and add_languages('cpp', required : get_option('volumes'), native : false)
+  cxx = meson.get_compiler('cpp')
+  vtk_inc = '/usr/include/vtk-9.1'
+  vtk_libs = []
+  vtk_ok = cxx.has_header('vtkDiscreteFlyingEdges3D.h', args : ['-I' + vtk_inc])
+  foreach m : vtk_modules
+    l = cxx.find_library('vtk' + m + '-9.1', required : false)
+    vtk_ok = vtk_ok and l.found()
+    vtk_libs += l
+  endforeach
+  if vtk_ok
+    vtk_dep = declare_dependency(dependencies : vtk_libs, compile_args : ['-isystem', vtk_inc], version : '9.1')
+  elif get_option('volumes').enabled()
+    error(def_missing.format('VTK 9.1 (-Dvolumes=enabled)', 'libvtk9-dev'))
+  endif
+endif
+
 summary({
   'Embree' : embree_version,
   'OpenEXRCore' : openexr_pc.version(),
@@ -119,6 +145,7 @@ summary({
   'libpng' : png_dep.version(),
   'nettle (SHA-256)' : nettle_dep.version(),
   'cairo (client only)' : cairo_dep.version(),
+  'VTK (brdfctl volumes)' : vtk_dep.found() ? vtk_dep.version() : 'no (-Dvolumes: scene files cannot load volumes)',
 }, section : 'Dependencies')
 
 # --- the parts ---------------------------------------------------------------

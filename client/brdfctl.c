@@ -17,6 +17,7 @@
 #include <unistd.h>
 
 #include "mesh.h"
+#include "volume.h"
 #include "scenefile.h"
 
 static const char usage_text[] =
@@ -500,6 +501,9 @@ int main(int argc, char **argv)
         i = parse_global(&o, argc, argv, &ex);
         if (i < 0)
                 return finish_command(&o, NULL, ex);
+        /* Surface extraction from volumes shows its own progress line
+         * (batch turns it off: its jobs share one status line). */
+        volume_set_progress(o.progress && isatty(STDERR_FILENO));
         for (size_t k = 0; k < sizeof(commands) / sizeof(commands[0]); k++)
                 if (strcmp(argv[i], commands[k].name) == 0) {
                         optind = 1;

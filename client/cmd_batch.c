@@ -19,6 +19,7 @@
 
 #include "brdfctl.h"
 #include "batch.h"
+#include "volume.h"
 
 static char *resolve(const char *dir, const char *p)
 {
@@ -491,6 +492,7 @@ int cmd_batch(struct opts *o, int argc, char **argv)
 
         if (batch_wants_slurm(argc, argv))
                 return cmd_batch_slurm(o, argc, argv);
+        volume_set_progress(false); /* the batch's status line is the progress */
         while ((c = common_getopt(o, argc, argv, "j:f", own, &ex)) != -1) {
                 if (c == 'h') {
                         fputs(usage, stdout);

@@ -22,13 +22,16 @@ brdfclient_dep = declare_dependency(link_with : brdfclient_lib,
 
 # Scene files (json-c), mesh import (assimp), EXR decoding for previews:
 # brdfctl's own code, a static library so the unit tests link the same code.
+# Volumes: client/volume.cc with VTK, or volume_none.c (errors naming
+# -Dvolumes) when brdfd is built without it.
+volume_src = vtk_dep.found() ? files('volume.cc') : files('volume_none.c')
 brdfctl_lib = static_library('brdfctl-common',
-  files('mesh.c', 'scenefile.c', 'jsonstrict.c', 'exrread.c', 'coverage.c'),
-  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep],
+  files('mesh.c', 'scenefile.c', 'jsonstrict.c', 'exrread.c', 'coverage.c', 'colortable.c') + volume_src,
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep],
   include_directories : client_inc)
 brdfctl_common_dep = declare_dependency(link_with : brdfctl_lib,
   include_directories : client_inc,
-  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep])
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep])
 
 demo_install_dir = get_option('datadir') / 'brdfd' / 'demo'
 install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/femur-six-views.json', 'demo/README'),

@@ -11,6 +11,7 @@
 #include "coverage.h"
 #include "dicom.h"
 #include "frames.h"
+#include "mesh.h"
 #include "scenefile.h"
 
 const struct option render_long_options[] = {
@@ -324,6 +325,44 @@ static struct json_object *upload_json(const struct brdfc_upload_info *u)
         return j;
 }
 
+static struct json_object *vec3_json(const double v[3])
+{
+        struct json_object *a = json_object_new_array();
+
+        for (int k = 0; k < 3; k++)
+                json_object_array_add(a, json_object_new_double(v[k]));
+        return a;
+}
+
+/* The surfaces brdfctl extracted from the scene's volumes: which mesh,
+ * material and label each is, its triangles and bounds in patient space. */
+static struct json_object *volumes_json(const struct scene_file *sf)
+{
+        struct json_object *arr = json_object_new_array();
+
+        for (uint32_t i = 0; i < sf->volumes_n; i++) {
+                const struct scene_volume_surface *v = &sf->volumes[i];
+                const struct brdfc_mesh *m = &sf->scene.meshes[v->mesh];
+                struct json_object *j = json_object_new_object();
+                double lo[3], hi[3];
+
+                mesh_bounds(m, lo, hi);
+                json_object_object_add(j, "volume", json_object_new_uint64(v->volume));
+                json_object_object_add(j, "surface", json_object_new_string(sf->mesh_paths[v->mesh]));
+                json_object_object_add(j, "label", json_object_new_int64(v->label));
+                json_object_object_add(j, "name", json_object_new_string(v->name));
+                json_object_object_add(j, "mesh", json_object_new_uint64(v->mesh));
+                json_object_object_add(j, "material", json_object_new_uint64(m->material));
+                json_object_object_add(j, "triangles", json_object_new_uint64(m->n_triangles));
+                json_object_object_add(j, "extracted_triangles", json_object_new_uint64(v->extracted_triangles));
+                json_object_object_add(j, "bounds_min", vec3_json(lo));
+                json_object_object_add(j, "bounds_max", vec3_json(hi));
+                json_object_object_add(j, "seconds", json_object_new_double(v->seconds));
+                json_object_array_add(arr, j);
+        }
+        return arr;
+}
+
 static struct json_object *result_json(const struct render_args *a, const struct brdfc_upload_info *up,
                                        const struct brdfc_result *res, const char *exr, const char *png)
 {
@@ -529,6 +568,8 @@ static void render_one(const struct opts *o, struct brdfc_conn *c, const struct 
         ret->json = result_json(a, &up, &res, exr, png);
         if (ret->json && a->dicom)
                 json_object_object_add(ret->json, "dicom", dicom_json(&dcm, a, a->send));
+        if (ret->json && sf->volumes_n)
+                json_object_object_add(ret->json, "volumes", volumes_json(sf));
         if (ret->json) {
                 struct json_object *arr = json_object_new_array();
 

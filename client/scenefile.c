@@ -14,8 +14,10 @@
 
 #include <json-c/json.h>
 
+#include "colortable.h"
 #include "jsonstrict.h"
 #include "mesh.h"
+#include "volume.h"
 #include "validate.h"
 
 #define PATH_BUF 128
@@ -918,6 +920,358 @@ static int parse_meshes(struct ctx *x, struct json_object *root)
         return 0;
 }
 
+/* --- volumes: label maps and scans to surfaces (client/volume.h) ------------ */
+
+/* Label colours without a colour table: distinct, mid-bright, in label
+ * order, so that a segmentation shows its structures apart by default. */
+static const double label_palette[][3] = {
+        { 0.90, 0.30, 0.25 }, { 0.30, 0.75, 0.35 }, { 0.30, 0.45, 0.90 }, { 0.95, 0.80, 0.25 },
+        { 0.70, 0.40, 0.85 }, { 0.25, 0.80, 0.80 }, { 0.95, 0.55, 0.25 }, { 0.85, 0.85, 0.78 },
+};
+
+struct vol_label {
+        int64_t label;
+        int64_t material;   /* -1: a material of the label's colour */
+        char name[COLORTABLE_NAME_MAX];
+};
+
+/* One entry of "labels": a number, a name from the colour table, or
+ * {"label": number or name, "material": name or index}. */
+static int parse_vol_label(struct ctx *x, struct json_object *o, const char *path, const struct colortable *ct,
+                           struct vol_label *ret)
+{
+        static const char *const keys[] = { "label", "material", NULL };
+        struct json_object *l = o;
+        int r;
+
+        ret->material = -1;
+        if (json_object_is_type(o, json_type_object)) {
+                uint32_t m = 0;
+
+                r = check_keys(x, o, path, keys);
+                if (r < 0)
+                        return r;
+                if (!json_object_object_get_ex(o, "label", &l))
+                        return fail(x, path, -EINVAL, "label: missing (a label number or name)");
+                if (json_object_object_get_ex(o, "material", NULL)) {
+                        r = get_material_ref(x, o, path, &m);
+                        if (r < 0)
+                                return r;
+                        ret->material = m;
+                }
+        }
+        if (json_object_is_type(l, json_type_string)) {
+                const struct colortable_entry *e = colortable_find_name(ct, json_object_get_string(l));
+
+                if (!e)
+                        return fail(x, path, -EINVAL, "no label named \"%s\" in %s", json_object_get_string(l),
+                                    ct ? "the colour table" : "the volume (names come from a colour table: give \"colors\")");
+                ret->label = e->label;
+        } else if (json_object_is_type(l, json_type_int)) {
+                ret->label = json_object_get_int64(l);
+                if (ret->label <= 0 || ret->label > INT32_MAX)
+                        return fail(x, path, -EINVAL, "label must be in 1..%d (0 is the background), got %lld", INT32_MAX,
+                                    (long long)ret->label);
+        } else {
+                return fail(x, path, -EINVAL, "must be a label number, a label name or an object, got %s", type_name(l));
+        }
+        const struct colortable_entry *e = colortable_find(ct, ret->label);
+        snprintf(ret->name, sizeof(ret->name), "%s", e ? e->name : "");
+        return 0;
+}
+
+/* A material for a label without one: the base material, kd the label's
+ * colour times the base's largest kd channel (so kd + ks <= 1 still holds
+ * when it held for the base). */
+static int add_label_material(struct ctx *x, const char *path, uint32_t base, const double rgb[3], uint32_t *ret)
+{
+        struct scene_file *sf = x->sf;
+        uint32_t n = sf->view.n_materials;
+        struct brdfc_material *nm;
+        char **nn;
+
+        if (n >= SCENE_MAX_MATERIALS)
+                return fail(x, path, -E2BIG, "one material per label: more than the limit of %u materials",
+                            SCENE_MAX_MATERIALS);
+        nm = realloc(sf->view.materials, (n + 1) * sizeof(*nm));
+        if (nm)
+                sf->view.materials = nm;
+        nn = nm ? realloc(sf->material_names, (n + 1) * sizeof(*nn)) : NULL;
+        if (nn)
+                sf->material_names = nn;
+        if (!nm || !nn || !(sf->material_names[n] = strdup("")))
+                return fail(x, path, -ENOMEM, "out of memory");
+        nm[n] = nm[base];
+        double k = fmax(nm[base].kd[0], fmax(nm[base].kd[1], nm[base].kd[2]));
+        for (int c = 0; c < 3; c++)
+                nm[n].kd[c] = rgb[c] * k;
+        sf->view.n_materials = n + 1;
+        *ret = n;
+        return 0;
+}
+
+static int append_mesh(struct ctx *x, const char *path, struct brdfc_mesh *m, char *what)
+{
+        struct scene_file *sf = x->sf;
+        uint32_t n = sf->scene.n_meshes;
+        struct brdfc_mesh *nm;
+        char **np;
+
+        if (n >= SCENE_MAX_MESHES)
+                return fail(x, path, -E2BIG, "more than the limit of %u meshes", SCENE_MAX_MESHES);
+        /* n + 2: the spare slot scene_file_free expects (a partial import). */
+        nm = realloc(sf->scene.meshes, (n + 2) * sizeof(*nm));
+        if (nm)
+                sf->scene.meshes = nm;
+        np = nm ? realloc(sf->mesh_paths, (n + 2) * sizeof(*np)) : NULL;
+        if (np)
+                sf->mesh_paths = np;
+        if (!nm || !np)
+                return fail(x, path, -ENOMEM, "out of memory");
+        nm[n] = *m;
+        memset(&nm[n + 1], 0, sizeof(nm[n + 1]));
+        np[n] = what;
+        np[n + 1] = NULL;
+        memset(m, 0, sizeof(*m));
+        sf->scene.n_meshes = n + 1;
+        return 0;
+}
+
+struct vol_opts {
+        struct volume_request q;
+        struct vol_label *labels;
+        uint32_t n_labels;
+        uint32_t material;
+        struct colortable ct;
+        bool has_ct;
+        char *path, *colors;
+};
+
+static int parse_vol_labels(struct ctx *x, struct json_object *o, const char *path, struct vol_opts *v)
+{
+        struct json_object *arr;
+        char p[PATH_BUF], pe[PATH_BUF + 16];
+        int r;
+
+        if (!json_object_object_get_ex(o, "labels", &arr))
+                return 0;
+        join(p, sizeof(p), path, "labels");
+        if (v->q.threshold_mode)
+                return fail(x, p, -EINVAL, "not used with \"threshold\" (a scalar scan has one surface)");
+        r = want_array(x, arr, p, VOLUME_MAX_LABELS);
+        if (r < 0)
+                return r;
+        if (json_object_array_length(arr) == 0)
+                return fail(x, p, -EINVAL, "empty: leave it out for every label of the volume");
+        v->n_labels = (uint32_t)json_object_array_length(arr);
+        v->labels = calloc(v->n_labels, sizeof(*v->labels));
+        if (!v->labels)
+                return fail(x, p, -ENOMEM, "out of memory");
+        for (uint32_t i = 0; i < v->n_labels; i++) {
+                pathf(pe, sizeof(pe), "%s[%u]", p, i);
+                r = parse_vol_label(x, json_object_array_get_idx(arr, i), pe, v->has_ct ? &v->ct : NULL,
+                                    &v->labels[i]);
+                for (uint32_t j = 0; r == 0 && j < i; j++)
+                        if (v->labels[j].label == v->labels[i].label)
+                                r = fail(x, pe, -EINVAL, "label %lld already selected by %s[%u]",
+                                         (long long)v->labels[i].label, p, j);
+                if (r < 0)
+                        return r;
+        }
+        return 0;
+}
+
+static int parse_vol_opts(struct ctx *x, struct json_object *o, const char *path, struct vol_opts *v)
+{
+        static const char *const keys[] = { "path", "labels", "threshold", "material", "colors",
+                                            "smooth", "target_triangles", "space", NULL };
+        char space[8] = "LPS", p[PATH_BUF];
+        int r;
+
+        v->q.smooth_iterations = 15;
+        r = want_object(x, o, path);
+        if (r == 0)
+                r = check_keys(x, o, path, keys);
+        if (r == 0)
+                r = get_path(x, o, path, "path", &v->path);
+        if (r == 0 && !v->path)
+                return fail(x, path, -EINVAL, "path: missing (the volume file or DICOM folder)");
+        if (r == 0 && json_object_object_get_ex(o, "threshold", NULL)) {
+                v->q.threshold_mode = true;
+                r = get_number(x, o, path, "threshold", -1e30, 1e30, false, &v->q.threshold);
+        }
+        if (r == 0)
+                r = get_material_ref(x, o, path, &v->material);
+        if (r == 0)
+                r = get_path(x, o, path, "colors", &v->colors);
+        if (r == 0 && v->colors) {
+                struct core_error cerr = { 0 };
+
+                join(p, sizeof(p), path, "colors");
+                r = colortable_load(v->colors, &v->ct, &cerr);
+                if (r < 0)
+                        return fail(x, p, r, "%s", cerr.msg);
+                v->has_ct = true;
+        }
+        if (r == 0)
+                r = parse_vol_labels(x, o, path, v);
+        if (r == 0)
+                r = get_u32(x, o, path, "smooth", 0, VOLUME_MAX_SMOOTH_ITERATIONS, &v->q.smooth_iterations);
+        if (r == 0)
+                r = get_u32(x, o, path, "target_triangles", 0, MESH_MAX_TRIANGLES, &v->q.target_triangles);
+        if (r == 0)
+                r = get_string(x, o, path, "space", space, sizeof(space));
+        if (r < 0)
+                return r;
+        join(p, sizeof(p), path, "space");
+        if (strcmp(space, "LPS") != 0 && strcmp(space, "RAS") != 0)
+                return fail(x, p, -EINVAL, "must be \"LPS\" or \"RAS\", got \"%s\"", space);
+        v->q.ras = strcmp(space, "RAS") == 0;
+        v->q.path = v->path;
+        return 0;
+}
+
+/* The material of one extracted surface: the label's own, else one of its
+ * colour (colour table, else the palette); a threshold surface takes the
+ * volume's material. */
+static int surface_material(struct ctx *x, const char *path, const struct vol_opts *v, int64_t label,
+                            uint32_t *ret)
+{
+        const struct colortable_entry *e;
+
+        if (v->q.threshold_mode) {
+                *ret = v->material;
+                return 0;
+        }
+        for (uint32_t i = 0; i < v->n_labels; i++)
+                if (v->labels[i].label == label && v->labels[i].material >= 0) {
+                        *ret = (uint32_t)v->labels[i].material;
+                        return 0;
+                }
+        e = v->has_ct ? colortable_find(&v->ct, label) : NULL;
+        if (e)
+                return add_label_material(x, path, v->material, e->rgb, ret);
+        return add_label_material(x, path, v->material,
+                                  label_palette[(uint64_t)(label - 1) % (sizeof(label_palette) / sizeof(label_palette[0]))],
+                                  ret);
+}
+
+static int add_surfaces(struct ctx *x, const char *path, uint32_t vi, struct vol_opts *v, struct volume_result *res)
+{
+        struct scene_file *sf = x->sf;
+        int r = 0;
+
+        for (uint32_t i = 0; r == 0 && i < res->n_surfaces; i++) {
+                struct volume_surface *s = &res->surfaces[i];
+                const struct colortable_entry *e = v->has_ct ? colortable_find(&v->ct, s->label) : NULL;
+                char *what = NULL, p[PATH_BUF];
+                uint32_t mat = 0;
+
+                if (v->q.threshold_mode)
+                        r = asprintf(&what, "%s (threshold %g)", v->path, v->q.threshold);
+                else
+                        r = asprintf(&what, "%s label %lld%s%s%s", v->path, (long long)s->label, e ? " (" : "",
+                                     e ? e->name : "", e ? ")" : "");
+                if (r < 0)
+                        return fail(x, path, -ENOMEM, "out of memory");
+                r = surface_material(x, path, v, s->label, &mat);
+                if (r == 0) {
+                        s->mesh.material = mat;
+                        pathf(p, sizeof(p), "%s.path", path);
+                        r = check_placed_mesh(x, &s->mesh, p, what);
+                }
+                if (r == 0)
+                        r = append_mesh(x, path, &s->mesh, what);
+                else
+                        free(what);
+                if (r == 0 && sf->volumes_n < SCENE_MAX_VOLUME_SURFACES) {
+                        struct scene_volume_surface *o = &sf->volumes[sf->volumes_n++];
+
+                        o->volume = vi;
+                        o->label = s->label;
+                        o->mesh = sf->scene.n_meshes - 1;
+                        o->extracted_triangles = s->extracted_triangles;
+                        o->seconds = res->seconds;
+                        snprintf(o->name, sizeof(o->name), "%s", e ? e->name : "");
+                }
+        }
+        return r;
+}
+
+static void vol_opts_free(struct vol_opts *v)
+{
+        free(v->labels);
+        free(v->path);
+        free(v->colors);
+        if (v->has_ct)
+                colortable_free(&v->ct);
+}
+
+static int parse_volume(struct ctx *x, struct json_object *o, const char *path, uint32_t vi)
+{
+        struct vol_opts v = { 0 };
+        struct volume_result res = { 0 };
+        struct core_error verr = { 0 };
+        int64_t *labels = NULL;
+        char p[PATH_BUF];
+        int r;
+
+        r = parse_vol_opts(x, o, path, &v);
+        if (r == 0 && x->no_import) {
+                /* scene_file_load_view(): the volume is checked, not read. */
+                join(p, sizeof(p), path, "path");
+                if (access(v.path, R_OK) < 0)
+                        r = fail(x, p, -errno, "%s: %s", v.path, strerror(errno));
+                vol_opts_free(&v);
+                return r;
+        }
+        if (r == 0 && v.n_labels) {
+                labels = calloc(v.n_labels, sizeof(*labels));
+                if (!labels)
+                        r = fail(x, path, -ENOMEM, "out of memory");
+                for (uint32_t i = 0; labels && i < v.n_labels; i++)
+                        labels[i] = v.labels[i].label;
+                v.q.labels = labels;
+                v.q.n_labels = v.n_labels;
+        }
+        if (r == 0) {
+                join(p, sizeof(p), path, "path");
+                r = volume_extract(&v.q, &res, &verr);
+                if (r < 0)
+                        r = fail(x, p, r, "%s", verr.msg);
+        }
+        if (r == 0)
+                r = add_surfaces(x, path, vi, &v, &res);
+        volume_result_free(&res);
+        free(labels);
+        vol_opts_free(&v);
+        return r;
+}
+
+static int parse_volumes(struct ctx *x, struct json_object *root)
+{
+        struct json_object *arr;
+        int r;
+
+        if (!json_object_object_get_ex(root, "volumes", &arr))
+                return 0;
+        r = want_array(x, arr, "volumes", SCENE_MAX_VOLUMES);
+        if (r < 0)
+                return r;
+        x->sf->volumes = calloc(SCENE_MAX_VOLUME_SURFACES, sizeof(*x->sf->volumes));
+        if (!x->sf->volumes)
+                return fail(x, "volumes", -ENOMEM, "out of memory");
+        for (size_t i = 0; i < json_object_array_length(arr); i++) {
+                char p[PATH_BUF];
+
+                pathf(p, sizeof(p), "volumes[%zu]", i);
+                r = parse_volume(x, json_object_array_get_idx(arr, i), p, (uint32_t)i);
+                if (r < 0)
+                        return r;
+        }
+        return 0;
+}
+
 static int parse_spheres(struct ctx *x, struct json_object *root)
 {
         static const char *const keys[] = { "center", "radius", "material", NULL };
@@ -1611,7 +1965,7 @@ static int get_version(struct ctx *x, struct json_object *root)
 static int parse_root(struct ctx *x, struct json_object *root)
 {
         static const char *const keys[] = { "version", "description", "materials", "meshes",
-                                            "spheres", "camera", "lights", "ambient", "integrator",
+                                            "volumes", "spheres", "camera", "lights", "ambient", "integrator",
                                             "shading", "output", "time_budget_ms", "views", "clip", NULL };
         struct scene_file *sf = x->sf;
         int r;
@@ -1633,6 +1987,8 @@ static int parse_root(struct ctx *x, struct json_object *root)
         if (r == 0)
                 r = parse_meshes(x, root);
         if (r == 0)
+                r = parse_volumes(x, root);
+        if (r == 0)
                 r = parse_spheres(x, root);
         if (r == 0)
                 r = parse_camera(x, root);
@@ -1649,7 +2005,7 @@ static int parse_root(struct ctx *x, struct json_object *root)
         if (r < 0)
                 return r;
         if (sf->scene.n_meshes == 0 && sf->scene.n_spheres == 0)
-                return fail(x, "", -EINVAL, "no geometry: give at least one of meshes or spheres");
+                return fail(x, "", -EINVAL, "no geometry: give at least one of meshes, volumes or spheres");
         /* Without the imported meshes there are no bounds to frame. */
         if (x->no_import && sf->camera_auto)
                 return x->has_lights ? 0 : default_light(x);
@@ -1983,6 +2339,18 @@ static void list_str(char *buf, size_t size, const char list[][BRDFC_NAME_MAX], 
 
 /* The geometry against the daemon's configured limits, before the upload
  * is spent on it; the mesh that crosses a total is named. */
+/* Where mesh i comes from in the file: meshes[j].path, or volumes[v].path
+ * for a surface extracted from a volume (those follow the meshes). */
+static void mesh_json_path(const struct scene_file *sf, uint32_t i, char *buf, size_t size)
+{
+        for (uint32_t k = 0; k < sf->volumes_n; k++)
+                if (sf->volumes[k].mesh == i) {
+                        pathf(buf, size, "volumes[%u].path", sf->volumes[k].volume);
+                        return;
+                }
+        pathf(buf, size, "meshes[%u].path", i);
+}
+
 static int check_geometry_caps(struct ctx *x, const struct scene_file *sf, const struct brdfc_limits *l)
 {
         uint64_t tris = 0, verts = 0;
@@ -1999,7 +2367,7 @@ static int check_geometry_caps(struct ctx *x, const struct scene_file *sf, const
 
                 tris += m->n_triangles;
                 verts += m->n_vertices;
-                pathf(p, sizeof(p), "meshes[%u].path", i);
+                mesh_json_path(sf, i, p, sizeof(p));
                 if (l->max_triangles && tris > l->max_triangles)
                         return fail(x, p, -E2BIG,
                                     "%s: %u triangles bring the scene to %llu, more than brdfd's max_triangles = %llu",
@@ -2092,6 +2460,7 @@ void scene_file_free(struct scene_file *sf)
                 free(sf->material_names[i]);
         free(sf->material_names);
         free(sf->mesh_paths);
+        free(sf->volumes);
         free(sf->scene.meshes);
         free(sf->scene.spheres);
         free(sf->view.materials);

@@ -46,6 +46,19 @@ struct scene_view {
         char model[BRDFC_NAME_MAX]; /* "" keeps each material's model */
 };
 
+#define SCENE_MAX_VOLUMES 64u
+#define SCENE_MAX_VOLUME_SURFACES 4096u
+
+/* One surface extracted from a volume (a label, or the threshold's). */
+struct scene_volume_surface {
+        uint32_t volume;    /* index in "volumes" */
+        int64_t label;      /* 0 for a threshold surface */
+        char name[128];     /* from the colour table, "" without */
+        uint32_t mesh;      /* index in scene.meshes */
+        uint32_t extracted_triangles; /* before decimation */
+        double seconds;     /* the volume's reading and extraction time */
+};
+
 struct scene_file {
         char *name;     /* the path as given, for messages */
         struct brdfc_scene scene;
@@ -61,6 +74,8 @@ struct scene_file {
         /* "clip" (v1.2): view.clip_planes / view.clip_box point here */
         struct brdfc_clip_plane clip_planes[BRDFC_MAX_CLIP_PLANES];
         struct brdfc_clip_box clip_box;
+        struct scene_volume_surface *volumes; /* the surfaces of "volumes", in mesh order */
+        uint32_t volumes_n;
 };
 
 /* Reads, parses, validates path and imports its meshes. */

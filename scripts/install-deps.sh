@@ -16,6 +16,12 @@ build_pkgs=(
   protobuf-compiler python3-protobuf      # the Python client: brdfd_pb2 from proto/brdfd.proto
   python3-numpy python3-openimageio       # its arrays and EXR decoding (docs/python.md)
   libdcmtk-dev libdcmtk17 # DICOM Secondary Capture and C-STORE in brdfctl (DCMTK; libdcmtk17 at run time)
+  # brdfctl's volumes (-Dvolumes=auto: NIfTI/NRRD/DICOM to surfaces). Heavy: on
+  # a machine with the packages above, 141 more packages, 84 MB to download,
+  # 441 MB installed (it pulls Java, OpenMPI, GDAL, HDF5); the runtime
+  # library libvtk9.1 alone is 18 MB / 103 MB. Build with -Dvolumes=disabled
+  # to do without (docs/scene-format.md, "Volumes").
+  libvtk9-dev
 )
 test_pkgs=(
   openexr                 # exrheader
@@ -31,6 +37,7 @@ test_pkgs=(
   openssh-server openssh-client socat   # the SSH-forwarded socket test (docs/remote.md)
   procps psmisc
   python3-jsonschema      # docs/scene.schema.json checked against the loader
+  python3-pydicom         # tests/client/test_volumes.py: its sample CT series and reference reader
   python3-matplotlib      # bench/report plots, the Python tutorial's plot
   python3-pytest mypy     # tests/python: the Python client, mypy --strict
   dcmtk dicom3tools python3-pydicom   # DICOM output checked by dcmdump, dciodvfy, pydicom

@@ -90,3 +90,19 @@ test('client-dicom', client_python3,
 test('client-pacs', client_python3,
   args : [files('test_pacs.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'slow', timeout : 900, is_parallel : false)
+
+# Volumes to surfaces (issue 16): label maps, scans, DICOM series through
+# brdfctl and a real brdfd. VTK under memcheck would take far too long, so
+# 'slow' (not run under valgrind). Only in builds with -Dvolumes.
+# The DICOM check reads pydicom's sample series with pydicom and numpy
+# (python3-pydicom, --test): Debian's interpreter where PATH's lacks them.
+volumes_py = import('python').find_installation('python3', modules : ['pydicom', 'numpy'], required : false)
+if not volumes_py.found()
+  volumes_py = import('python').find_installation('/usr/bin/python3', modules : ['pydicom', 'numpy'],
+                                                  required : false)
+endif
+if vtk_dep.found()
+  test('client-volumes', volumes_py.found() ? volumes_py : client_python3,
+    args : [files('test_volumes.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+    suite : 'slow', timeout : 900, is_parallel : false)
+endif

@@ -28,6 +28,8 @@ jsonschema.Draft202012Validator.check_schema(schema)
 validator = jsonschema.Draft202012Validator(schema)
 tmp = temp_dir()
 shutil.copy(os.path.join(SRC, "client", "demo", "femur.off"), tmp)
+shutil.copy(os.path.join(SRC, "tests", "client", "volumes", "liver-labels.nii.gz"), tmp)
+write(os.path.join(tmp, "liver.ctbl"), "85 vessel 200 40 40 255\n127 tumour 240 200 60 255\n255 liver 150 90 70 255\n")
 
 GOOD = [
     {"spheres": [{}]},
@@ -116,6 +118,27 @@ BAD = [
     {"meshes": [{"path": "femur.off", "smooth": None}]},
 ]
 
+# Format v1.2: volumes (brdfctl built with -Dvolumes; docs/scene-format.md).
+VOLUME_GOOD = [
+    {"version": 1.2, "volumes": [{"path": "liver-labels.nii.gz"}]},
+    {"version": 1.2, "materials": [{"name": "red", "kd": [0.6, 0.1, 0.1]}],
+     "volumes": [{"path": "liver-labels.nii.gz", "colors": "liver.ctbl", "smooth": 0, "target_triangles": 500,
+                  "space": "RAS", "labels": ["liver", 127, {"label": 85, "material": "red"}]}]},
+    {"volumes": [{"path": "liver-labels.nii.gz", "threshold": 200, "material": 0}]},
+]
+VOLUME_BAD = [
+    {"volumes": []},
+    {"volumes": [{}]},
+    {"volumes": [{"path": "liver-labels.nii.gz", "threshold": 200, "labels": [255]}]},
+    {"volumes": [{"path": "liver-labels.nii.gz", "labels": []}]},
+    {"volumes": [{"path": "liver-labels.nii.gz", "labels": [0]}]},
+    {"volumes": [{"path": "liver-labels.nii.gz", "smooth": -1}]},
+    {"volumes": [{"path": "liver-labels.nii.gz", "space": "LAS"}]},
+    {"volumes": [{"path": "liver-labels.nii.gz", "labels": [{"material": 0}]}]},
+    {"volumes": [{"path": "liver-labels.nii.gz", "isovalue": 3}]},
+    {"version": 1.1, "volumes": [{"path": "liver-labels.nii.gz"}]},
+]
+
 # Names the daemon announces (compressions, models...) are checked by
 # brdfctl against the handshake, so without a daemon only the schema can
 # judge them (tests/client/test_cli.py checks brdfctl with one).
@@ -142,6 +165,21 @@ for i, doc in enumerate(BAD):
     check(not validator.is_valid(doc), "bad[%d] accepted by the schema: %s" % (i, json.dumps(doc)))
     rc, err = brdfctl_exit(doc, "bad%d.json" % i)
     check(rc == 4, "bad[%d]: brdfctl exit %d, expected 4: %s (%s)" % (i, rc, json.dumps(doc), err))
+
+# Without VTK (-Dvolumes=disabled) brdfctl says so (exit 4); the schema
+# cases still run against the schema.
+rc, err = brdfctl_exit(VOLUME_GOOD[0], "probe.json")
+volumes_built = "without volume support" not in err
+for i, doc in enumerate(VOLUME_GOOD):
+    errs = [e.message for e in validator.iter_errors(doc)]
+    check(not errs, "volume good[%d] rejected by the schema: %s" % (i, errs))
+    if volumes_built:
+        rc, err = brdfctl_exit(doc, "vgood%d.json" % i)
+        check(rc == 3, "volume good[%d]: brdfctl exit %d, expected 3: %s" % (i, rc, err))
+for i, doc in enumerate(VOLUME_BAD):
+    check(not validator.is_valid(doc), "volume bad[%d] accepted by the schema: %s" % (i, json.dumps(doc)))
+    rc, err = brdfctl_exit(doc, "vbad%d.json" % i)
+    check(rc == 4, "volume bad[%d]: brdfctl exit %d, expected 4: %s (%s)" % (i, rc, json.dumps(doc), err))
 
 for i, doc in enumerate(SCHEMA_ONLY_BAD):
     check(not validator.is_valid(doc), "schema-only bad[%d] accepted by the schema: %s" % (i, json.dumps(doc)))

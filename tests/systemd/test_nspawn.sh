@@ -27,7 +27,11 @@ done
 # Runtime libraries of brdfd and brdfctl (ldd of a release build; the
 # test found libmicrohttpd12 missing when metrics came in; libcairo2 and
 # fonts-dejavu-core for the demo's contact sheet), mbpoll
-# for the firewall check, iproute2 for a second address.
+# for the firewall check, iproute2 for a second address. VTK's runtime
+# (libvtk9.1, brdfctl's volumes) is not here: 18 MB to download, 103 MB
+# installed and about 180 packages with its dependencies (HDF5, GDAL,
+# OpenMPI, ...), so the release build below is made with
+# -Dvolumes=disabled; volumes are tested in tests/client/test_volumes.py.
 pkgs=systemd,dbus,libembree3-3,libopenexr-3-1-30,libmodbus5,libprotobuf-c1,libjson-c5,libpng16-16,libnettle8,libassimp5,libmicrohttpd12,libdcmtk17,libcairo2,fonts-dejavu-core,mbpoll,iproute2,procps
 cache=${BRDFD_NSPAWN_CACHE:-/var/cache/brdfd-test}
 tree=$cache/bookworm-$(printf '%s' "$pkgs" | sha256sum | cut -c1-12)
@@ -59,7 +63,7 @@ mkdir -p "$tmp/dest" "$tmp/out"
 rel=$build/nspawn-release
 if [ ! -f "$rel/build.ninja" ]; then
         env -u CFLAGS -u LDFLAGS meson setup "$rel" "$src" --buildtype=release --prefix=/usr \
-                -Dsystemd_unit_dir=/lib/systemd/system >"$tmp/setup.log" 2>&1 ||
+                -Dsystemd_unit_dir=/lib/systemd/system -Dvolumes=disabled >"$tmp/setup.log" 2>&1 ||
                 { cat "$tmp/setup.log"; echo "FAIL: meson setup"; exit 1; }
 fi
 # Every target meson install needs (from introspection, so a new installed
