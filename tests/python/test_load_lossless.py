@@ -202,3 +202,84 @@ def test_mesh_from_file_is_guarded(tmp_path, monkeypatch):
     monkeypatch.setattr(brdfd.Mesh, "header", header_without_normals)
     with pytest.raises(brdfd.SceneError, match=r"upload_begin\.meshes\[0\]\.has_normals"):
         brdfd.Mesh.from_file(p)
+
+
+def clipped_scene(tmp_path):
+    """Clipping (#15.2-3): a translucent sphere cut by a plane, with its
+    own cap colour, and a clip box on everything."""
+    doc = {
+        "version": 1.2,
+        "materials": [
+            {"name": "organ", "model": "blinn-modified", "n": 16, "kd": [0.8, 0.5, 0.4],
+             "ks": 0.1, "opacity": 0.7, "cap_color": [0.9, 0.1, 0.1]},
+            {"name": "back", "model": "phong", "n": 8, "kd": [0.3, 0.6, 0.3], "ks": 0},
+        ],
+        "spheres": [{"center": [0, 0, 0.5], "radius": 0.6, "material": "organ"},
+                    {"center": [0, 0, -2], "radius": 1.5, "material": "back"}],
+        "clip": {"planes": [{"point": [0, 0, 0.5], "normal": [0, 0, 1], "materials": ["organ"]}],
+                 "box": {"min": [-0.8, -0.4, -4], "max": [0.8, 0.4, 2]}},
+        "camera": {"eye": [0, 0, 4], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov": 50,
+                   "width": 24, "height": 16},
+        "lights": [{"type": "directional", "direction": [0.2, -0.3, -1], "intensity": 2.0}],
+        "ambient": 0.1,
+        "integrator": {"name": "direct", "spp": 1, "seed": 1},
+        "output": {"format": "float"},
+    }
+    path = tmp_path / "clipped.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def renders_as_brdfctl(daemon, ctl, tmp_path, path, scene):
+    """brdfctl's pixels of the file; asserts the Python render of scene
+    is the same bit for bit and returns a function that renders variants."""
+    out = tmp_path / "ctl.exr"
+    rc, _, err = ctl.run("render", str(path), "--out", str(out))
+    assert rc == 0, err
+    _, pixels, _ = read_exr(str(out))
+    with brdfd.Client(daemon.sock, timeout=300) as c:
+        assert c.render(scene).layers["beauty"].tobytes() == pixels.tobytes()
+    return pixels
+
+
+def test_clipping_loads_and_renders_as_brdfctl(daemon, ctl, tmp_path):
+    """Clip planes, the clip box and cap colours reach the Scene and the
+    daemon: round trip, brdfctl's pixels, and a difference without them."""
+    path = clipped_scene(tmp_path)
+    scene, _ = assert_round_trip(path)
+    assert len(scene.clip_planes) == 1 and scene.clip_planes[0].materials == [0]
+    assert scene.clip_planes[0].normal == (0.0, 0.0, 1.0)
+    assert scene.clip_box is not None and scene.clip_box.min == (-0.8, -0.4, -4.0)
+    assert scene.clip_box.materials == []
+    assert scene.materials[0].cap_color == (0.9, 0.1, 0.1)
+    pixels = renders_as_brdfctl(daemon, ctl, tmp_path, path, scene)
+    with brdfd.Client(daemon.sock, timeout=300) as c:
+        box, scene.clip_box = scene.clip_box, None
+        assert c.render(scene).layers["beauty"].tobytes() != pixels.tobytes()
+        scene.clip_box = box
+        scene.materials[0].cap_color = None
+        assert c.render(scene).layers["beauty"].tobytes() != pixels.tobytes()
+
+
+def test_guard_names_dropped_clip_planes(tmp_path, monkeypatch):
+    """A mapper that forgets the clip planes: SceneError names them."""
+    path = clipped_scene(tmp_path)
+    real_rr = scene_mod.Scene.from_render_request.__func__
+
+    def without_clip(cls, rr):
+        s = real_rr(cls, rr)
+        s.clip_planes = []
+        return s
+
+    monkeypatch.setattr(scene_mod.Scene, "from_render_request", classmethod(without_clip))
+    with pytest.raises(brdfd.SceneError, match=r"render\.clip_planes \(1 in the file, 0 kept\)"):
+        brdfd.Scene.load(path)
+
+
+def test_clipping_values_validated():
+    with pytest.raises(ValueError, match="cap_color"):
+        brdfd.Material(cap_color=(0.5, 1.2, 0)).to_pb()
+    with pytest.raises(ValueError, match="normal"):
+        brdfd.ClipPlane(normal=(0, 0, 0)).to_pb()
+    with pytest.raises(ValueError, match="axis y"):
+        brdfd.ClipBox(min=(0, 1, 0), max=(1, 0, 1)).to_pb()

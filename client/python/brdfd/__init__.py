@@ -11,7 +11,7 @@ from .errors import (BrdfdError, Busy, Cancelled, InternalError, InvalidArgument
                      Timeout, Unavailable)
 from .result import (CompareResult, Health, Limits, Model, Progress, RenderReport, RenderResult,
                      ServerInfo, Stats, Upload)
-from .scene import Camera, Light, Material, Mesh, Scene, Sphere
+from .scene import Camera, ClipBox, ClipPlane, Light, Material, Mesh, Scene, Sphere
 
 __all__ = [
     "Client", "DEFAULT_SOCKET",
@@ -19,5 +19,5 @@ __all__ = [
     "NotFound", "PermissionDenied", "ProtocolError", "SceneError", "ShuttingDown", "Timeout", "Unavailable",
     "CompareResult", "Health", "Limits", "Model", "Progress", "RenderReport", "RenderResult",
     "ServerInfo", "Stats", "Upload",
-    "Camera", "Light", "Material", "Mesh", "Scene", "Sphere",
+    "Camera", "ClipBox", "ClipPlane", "Light", "Material", "Mesh", "Scene", "Sphere",
 ]

@@ -55,6 +55,7 @@ class Limits:
     max_upload_mb: int
     upload_budget_mb: int
     max_layers: int  # v1.2: translucent surfaces one ray composites
+    max_clip_planes: int  # v1.2: RenderRequest.clip_planes; 0: a daemon without clipping
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ the rest travels with every render.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import struct
 from dataclasses import dataclass, field
@@ -148,6 +149,7 @@ class Material:
     ks: ColorLike = 0.4
     opacity: float = 1.0
     ka: Optional[ColorLike] = None  # None: not sent (brdfctl sends no ka; kd reflects ambient)
+    cap_color: Optional[ColorLike] = None  # v1.2 clipping caps, [0, 1]; None: kd
 
     def to_pb(self) -> pb.Material:
         a = float(self.opacity)
@@ -158,7 +160,56 @@ class Material:
                         transparency=1.0 - a)
         if self.ka is not None:
             m.ka.CopyFrom(_rgb(self.ka))
+        if self.cap_color is not None:
+            c = _rgb(self.cap_color)
+            if not all(v >= 0.0 and v <= 1.0 for v in (c.r, c.g, c.b)):
+                raise ValueError("cap_color: each channel must be in [0, 1], got %r"
+                                 % (self.cap_color,))
+            m.cap_color.CopyFrom(c)
         return m
+
+
+def _clip_materials(what: str, materials: Sequence[int]) -> List[int]:
+    out = [int(m) for m in materials]
+    if any(m < 0 or m > 0xFFFFFFFF for m in out):
+        raise ValueError("%s.materials: material indices must be >= 0, got %r" % (what, materials))
+    return out
+
+
+@dataclass
+class ClipPlane:
+    """v1.2 clipping (PROTOCOL.md "Clipping"): cuts away the open
+    half-space the normal points into; materials: indices it applies to,
+    empty = all."""
+    point: Vec = (0.0, 0.0, 0.0)
+    normal: Vec = (0.0, 0.0, 1.0)
+    materials: List[int] = field(default_factory=list)
+
+    def to_pb(self) -> pb.ClipPlane:
+        n = [float(c) for c in self.normal]
+        if not all(math.isfinite(c) for c in n) or not any(n):
+            raise ValueError("clip plane normal: must be finite and non-zero, got %r"
+                             % (self.normal,))
+        return pb.ClipPlane(point=_vec(self.point), normal=_vec(n),
+                            materials=_clip_materials("clip plane", self.materials))
+
+
+@dataclass
+class ClipBox:
+    """v1.2 clipping: keeps what is inside [min, max] (faces included) of
+    the materials named (empty = all), cuts away the rest."""
+    min: Vec = (-1.0, -1.0, -1.0)
+    max: Vec = (1.0, 1.0, 1.0)
+    materials: List[int] = field(default_factory=list)
+
+    def to_pb(self) -> pb.ClipBox:
+        for k in range(3):
+            # float32 as brdfctl and the daemon compare them
+            if not np.float32(self.min[k]) <= np.float32(self.max[k]):
+                raise ValueError("clip box: min %r on axis %s is greater than max %r"
+                                 % (self.min[k], "xyz"[k], self.max[k]))
+        return pb.ClipBox(min=_vec(self.min), max=_vec(self.max),
+                          materials=_clip_materials("clip box", self.materials))
 
 
 @dataclass
@@ -234,6 +285,8 @@ class Scene:
     pixel_format: str = "half"  # or "float"
     compression: str = ""       # "": zip
     time_budget_ms: int = 0     # 0: the daemon's maximum
+    clip_planes: List[ClipPlane] = field(default_factory=list)  # v1.2
+    clip_box: Optional[ClipBox] = None                          # v1.2: None = no box
 
     @classmethod
     def load(cls, path: Union[str, "os.PathLike[str]"], client: Optional["Client"] = None,
@@ -253,10 +306,12 @@ class Scene:
         scene = cls.from_render_request(_export.render_request(frames))
         scene.meshes = [Mesh(v, f, n, m) for v, n, f, m in meshes]
         scene.spheres = [Sphere(_unvec(sp.center), sp.radius, sp.material) for sp in begin.spheres]
+        # Before the scene id check: a lost field changes the id too, and
+        # this names the field.
+        _check_lossless(os.fspath(path), frames, scene)
         if scene.scene_id() != begin.expected_scene_id:
             raise ProtocolError("brdfctl export: scene id %s, computed %s"
                                 % (begin.expected_scene_id, scene.scene_id()))
-        _check_lossless(os.fspath(path), frames, scene)
         return scene
 
     @classmethod
@@ -273,7 +328,8 @@ class Scene:
         cam = rr.camera
         return cls(
             materials=[Material(m.model, m.n, _unrgb(m.kd), _unrgb(m.ks), 1.0 - m.transparency,
-                                ka=_unrgb(m.ka) if m.HasField("ka") else None)
+                                ka=_unrgb(m.ka) if m.HasField("ka") else None,
+                                cap_color=_unrgb(m.cap_color) if m.HasField("cap_color") else None)
                        for m in rr.materials],
             lights=lights,
             camera=Camera(_unvec(cam.eye), _unvec(cam.look_at), _unvec(cam.up), cam.fov_deg,
@@ -283,7 +339,11 @@ class Scene:
             evaluator=rr.shading.evaluator, normalization=rr.shading.normalization,
             layers=list(rr.output.layers),
             pixel_format="float" if rr.output.format == pb.PIXEL_FLOAT else "half",
-            compression=rr.output.compression, time_budget_ms=rr.time_budget_ms)
+            compression=rr.output.compression, time_budget_ms=rr.time_budget_ms,
+            clip_planes=[ClipPlane(_unvec(cp.point), _unvec(cp.normal), list(cp.materials))
+                         for cp in rr.clip_planes],
+            clip_box=ClipBox(_unvec(rr.clip_box.min), _unvec(rr.clip_box.max),
+                             list(rr.clip_box.materials)) if rr.HasField("clip_box") else None)
 
     def scene_id(self) -> str:
         """Lowercase hex SHA-256 of the canonical geometry (PROTOCOL.md)."""
@@ -313,7 +373,7 @@ class Scene:
         if self.pixel_format not in formats:
             raise ValueError("pixel_format %r: expected half or float" % self.pixel_format)
         ev, norm = shading if shading is not None else (self.evaluator, self.normalization)
-        return pb.RenderRequest(
+        rr = pb.RenderRequest(
             materials=[m.to_pb() for m in self.materials],
             lights=[li.to_pb() for li in self.lights],
             camera=self.camera.to_pb(),
@@ -323,7 +383,11 @@ class Scene:
             output=pb.Output(layers=list(self.layers), format=formats[self.pixel_format],
                              compression=self.compression),
             ambient=_rgb(self.ambient),
-            time_budget_ms=self.time_budget_ms)
+            time_budget_ms=self.time_budget_ms,
+            clip_planes=[cp.to_pb() for cp in self.clip_planes])
+        if self.clip_box is not None:  # as brdfctl: no box, no field
+            rr.clip_box.CopyFrom(self.clip_box.to_pb())
+        return rr
 
 
 def _rebuilt(frames: Sequence[pb.Envelope], scene: Scene) -> List[Optional[pb.Envelope]]:
