@@ -119,6 +119,31 @@ static void camera_rays(const struct render_ctx *ctx, struct block *b, uint32_t 
         }
 }
 
+/* Embree writes the hit fields only for lanes that hit. A miss lane's
+ * Ng, u, v and primID are copied into the block all the same and go
+ * through the 16-lane BRDF kernels before being masked out, so they must
+ * hold defined values (memcheck: "uninitialised value created by a stack
+ * allocation in intersect_single"). The hits' bits are unchanged. */
+static inline void hit16_clear(struct RTCHit16 *h, unsigned i)
+{
+        h->Ng_x[i] = 0.0f;
+        h->Ng_y[i] = 0.0f;
+        h->Ng_z[i] = 0.0f;
+        h->u[i] = 0.0f;
+        h->v[i] = 0.0f;
+        h->primID[i] = 0;
+}
+
+static inline void hit1_clear(struct RTCHit *h)
+{
+        h->Ng_x = 0.0f;
+        h->Ng_y = 0.0f;
+        h->Ng_z = 0.0f;
+        h->u = 0.0f;
+        h->v = 0.0f;
+        h->primID = 0;
+}
+
 static void intersect_packet(const struct render_ctx *ctx, struct block *b)
 {
         struct RTCRayHit16 rh __attribute__((aligned(64)));
@@ -141,6 +166,7 @@ static void intersect_packet(const struct render_ctx *ctx, struct block *b)
                 rh.ray.flags[i] = 0;
                 rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
                 rh.hit.instID[0][i] = RTC_INVALID_GEOMETRY_ID;
+                hit16_clear(&rh.hit, i);
         }
         rtcIntersect16(b->valid, ctx->scene->rtc, &ic, &rh);
         for (unsigned i = 0; i < LANES; i++) {
@@ -181,6 +207,7 @@ static void intersect_single(const struct render_ctx *ctx, struct block *b)
                 rh.ray.flags = 0;
                 rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
                 rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+                hit1_clear(&rh.hit);
                 rtcIntersect1(ctx->scene->rtc, &ic, &rh);
                 b->has_hit[i] = rh.hit.geomID != RTC_INVALID_GEOMETRY_ID ? -1 : 0;
                 b->t[i] = rh.ray.tfar;
@@ -215,6 +242,7 @@ static void trace_lanes(const struct render_ctx *ctx, struct RTCIntersectContext
                 rh->ray.flags[i] = 0;
                 rh->hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
                 rh->hit.instID[0][i] = RTC_INVALID_GEOMETRY_ID;
+                hit16_clear(&rh->hit, i);
         }
         if (ctx->plan.packets) {
                 rtcIntersect16(live, ctx->scene->rtc, ic, rh);
@@ -239,6 +267,7 @@ static void trace_lanes(const struct render_ctx *ctx, struct RTCIntersectContext
                 r1.ray.flags = 0;
                 r1.hit.geomID = RTC_INVALID_GEOMETRY_ID;
                 r1.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+                hit1_clear(&r1.hit);
                 rtcIntersect1(ctx->scene->rtc, ic, &r1);
                 rh->ray.tfar[i] = r1.ray.tfar;
                 rh->hit.Ng_x[i] = r1.hit.Ng_x;
