@@ -760,6 +760,28 @@ static int probe_cached(struct brdfc_conn *c, uint64_t id, BrdfEnvelope **ret)
         return early ? 1 : 0;
 }
 
+/* Every mesh's arrays in the order the protocol wants them: the one
+ * place that knows which arrays a mesh has (the upload and brdfc_export
+ * both send through it, so they cannot drift apart). */
+static int send_meshes(struct brdfc_conn *c, uint64_t id, const struct brdfc_scene *scene)
+{
+        int r = 0;
+
+        for (uint32_t i = 0; r == 0 && i < scene->n_meshes; i++) {
+                const struct brdfc_mesh *m = &scene->meshes[i];
+
+                r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS, m->positions,
+                               3 * (size_t)m->n_vertices);
+                if (r == 0 && m->normals)
+                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_NORMALS, m->normals,
+                                       3 * (size_t)m->n_vertices);
+                if (r == 0)
+                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, m->indices,
+                                       3 * (size_t)m->n_triangles);
+        }
+        return r;
+}
+
 static int send_end(struct brdfc_conn *c, uint64_t id)
 {
         Brdfd__V1__UploadSceneEnd end = BRDFD__V1__UPLOAD_SCENE_END__INIT;
@@ -793,18 +815,8 @@ int brdfc_upload(struct brdfc_conn *c, const struct brdfc_scene *scene,
                 frame_envelope_free(rep);
                 return r;
         }
-        for (uint32_t i = 0; r == 0 && i < scene->n_meshes; i++) {
-                const struct brdfc_mesh *m = &scene->meshes[i];
-
-                r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS, m->positions,
-                               3 * (size_t)m->n_vertices);
-                if (r == 0 && m->normals)
-                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_NORMALS, m->normals,
-                                       3 * (size_t)m->n_vertices);
-                if (r == 0)
-                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, m->indices,
-                                       3 * (size_t)m->n_triangles);
-        }
+        if (r == 0)
+                r = send_meshes(c, id, scene);
         if (r == 0)
                 r = send_end(c, id);
         if (r == 0)
@@ -1347,18 +1359,8 @@ static int export_frames(struct brdfc_conn *c, const struct brdfc_scene *scene,
 
         brdfc_scene_id(scene, sid);
         r = send_begin(c, id, scene, sid);
-        for (uint32_t i = 0; r == 0 && i < scene->n_meshes; i++) {
-                const struct brdfc_mesh *m = &scene->meshes[i];
-
-                r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS, m->positions,
-                               3 * (size_t)m->n_vertices);
-                if (r == 0 && m->normals)
-                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_NORMALS, m->normals,
-                                       3 * (size_t)m->n_vertices);
-                if (r == 0)
-                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, m->indices,
-                                       3 * (size_t)m->n_triangles);
-        }
+        if (r == 0)
+                r = send_meshes(c, id, scene);
         if (r == 0)
                 r = send_end(c, id);
         if (r < 0 || !view)
