@@ -10,6 +10,7 @@ build_pkgs=(
   libembree-dev libopenexr-dev libmodbus-dev libsystemd-dev
   libprotobuf-c-dev protobuf-c-compiler libjson-c-dev libassimp-dev libpng-dev
   nettle-dev              # SHA-256 of content-addressed scene ids
+  libdeflate-dev          # deflate of ZIP/ZIPS EXR chunks (daemon/core/exr.c)
   libmicrohttpd-dev       # the OpenMetrics endpoint (metrics_enabled)
   libcairo2-dev fonts-dejavu-core   # brdfctl's contact sheets: text through cairo (FreeType), DejaVu Sans
   libcgal-demo            # the biomedical meshes of the demo scenes (femur, ...)

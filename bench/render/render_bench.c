@@ -365,28 +365,49 @@ static void section_floor(const struct opts *o, const struct scene *s, uint32_t 
  * no shadows, 1 spp), both timed alternately in this run. */
 static void section_encode(const struct opts *o, const struct scene *s)
 {
-        static const struct { enum exr_out_pixel px; enum exr_out_compression c; const char *name; } cfg[4] = {
-                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_NONE, "float/none" },
-                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, "half/zip" },
-                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, "float/zip" },
-                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_NONE, "half/none" },
+        /* zip rows: our compress_fn (libdeflate, the default) and
+         * OpenEXRCore's own zlib deflate (level 4), same pixels. */
+        static const struct {
+                enum exr_out_pixel px;
+                enum exr_out_compression c;
+                enum exr_deflate_impl d;
+                const char *name;
+        } cfg[] = {
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_LIBDEFLATE, "float/none" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "half/zip" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB, "half/zip zlib" },
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "float/zip" },
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB, "float/zip zlib" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_LIBDEFLATE, "half/none" },
         };
+        const int ncfg = (int)(sizeof(cfg) / sizeof(cfg[0]));
+        /* BENCH_ZIP_LEVEL: the deflate level of the zip rows (0: each
+         * implementation's default, EXR_DEFLATE_LEVEL / EXR_ZIP_LEVEL). */
+        const char *lv = getenv("BENCH_ZIP_LEVEL");
+        int level = lv ? atoi(lv) : 0;
         struct brdf_params m = material(BRDF_EVAL_CS16, 64);
         struct render_request r;
         double *rt = calloc(o->frames, sizeof(double)), *et = calloc(o->frames, sizeof(double));
+        double rcpu, ecpu;
 
         base_request(o, &r, &m);
         printf("encode: beauty %ux%u, %u threads (0 = all), render = direct 1 light no shadows 1 spp\n", o->width, o->height,
                o->threads);
-        for (int k = 0; k < 4; k++) {
+        for (int k = 0; k < ncfg; k++) {
                 size_t bytes = 0;
+
+                rcpu = ecpu = 0;
+
+                /* BENCH_ENCODE_ONLY=NAME: that row alone (for profiles). */
+                if (getenv("BENCH_ENCODE_ONLY") && strcmp(getenv("BENCH_ENCODE_ONLY"), cfg[k].name) != 0)
+                        continue;
 
                 for (unsigned f = 0; f <= o->frames; f++) {
                         struct image *img;
                         struct render_report rep;
                         struct core_error err;
                         struct exr_write_options eo;
-                        double t0, t1;
+                        double t0, t1, c0 = cpu_now(), c1, c2;
                         void *buf;
 
                         if (render_run(s, &r, NULL, &img, &rep, &err) < 0) {
@@ -396,15 +417,23 @@ static void section_encode(const struct opts *o, const struct scene *s)
                         exr_write_options_default(&eo);
                         eo.pixel = cfg[k].px;
                         eo.compression = cfg[k].c;
+                        eo.deflate = cfg[k].d;
+                        eo.level = cfg[k].c == EXR_OUT_COMPRESSION_ZIP ? level : 0;
 #ifdef EXR_MAX_THREADS
                         eo.threads = o->threads;
 #endif
+                        c1 = cpu_now();
                         t0 = now_s();
                         if (exr_encode(img, &eo, &buf, &bytes, &err) < 0) {
                                 fprintf(stderr, "encode: %s\n", err.msg);
                                 exit(1);
                         }
                         t1 = now_s();
+                        c2 = cpu_now();
+                        if (f > 0) {
+                                rcpu += c1 - c0;
+                                ecpu += c2 - c1;
+                        }
                         free(buf);
                         image_free(img);
                         if (f > 0) {
@@ -414,10 +443,10 @@ static void section_encode(const struct opts *o, const struct scene *s)
                 }
                 qsort(rt, o->frames, sizeof(double), cmp_double);
                 qsort(et, o->frames, sizeof(double), cmp_double);
-                printf("  %-10s %9zu bytes  encode min %7.2f med %7.2f ms (%7.1f MB/s of file) | render min %7.2f med %7.2f ms"
-                       " | encode/render min %.3f med %.3f (target 0.25)\n",
+                printf("  %-14s %9zu bytes  encode min %7.2f med %7.2f ms (%7.1f MB/s of file) | render min %7.2f med %7.2f ms"
+                       " | encode/render min %.3f med %.3f cpu %.3f (target 0.25)\n",
                        cfg[k].name, bytes, 1e3 * et[0], 1e3 * et[o->frames / 2], 1e-6 * (double)bytes / et[0], 1e3 * rt[0],
-                       1e3 * rt[o->frames / 2], et[0] / rt[0], et[o->frames / 2] / rt[o->frames / 2]);
+                       1e3 * rt[o->frames / 2], et[0] / rt[0], et[o->frames / 2] / rt[o->frames / 2], ecpu / rcpu);
         }
         free(rt);
         free(et);

@@ -17,6 +17,10 @@
 #include <sys/mman.h>
 #include <unistd.h>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+#include <libdeflate.h>
 #include <openexr.h>
 #define IMATH_HALF_NO_LOOKUP_TABLE /* only float->half is used: no table symbol needed */
 #include <Imath/half.h>
@@ -212,6 +216,11 @@ static int check_options(const struct image *img, const struct exr_write_options
         if (!exr_out_compression_supported(o->compression))
                 return core_error_set(err, -ENOTSUP, "exr.compression: %s is not implemented by OpenEXRCore %s",
                                       compression_names[o->compression], OPENEXR_VERSION_STRING);
+        if (o->deflate != EXR_DEFLATE_LIBDEFLATE && o->deflate != EXR_DEFLATE_ZLIB)
+                return core_error_set(err, -EINVAL, "exr.deflate: unknown %d", (int)o->deflate);
+        if (o->level < 0 || o->level > (o->deflate == EXR_DEFLATE_ZLIB ? 9 : 12))
+                return core_error_set(err, -EINVAL, "exr.level: %d outside 0..%d", o->level,
+                                      o->deflate == EXR_DEFLATE_ZLIB ? 9 : 12);
         if (o->attr_count > EXR_MAX_ATTRS || (o->attr_count && !o->attrs))
                 return core_error_set(err, -EINVAL, "exr.attrs: %zu attributes (max %d)",
                                       o->attr_count, EXR_MAX_ATTRS);
@@ -265,13 +274,14 @@ static int define_header(exr_context_t ctx, const struct image *img,
                 rv = exr_initialize_required_attr(ctx, part, &disp, &data, 1.0f, &swc, 1.0f,
                                                   EXR_LINEORDER_INCREASING_Y,
                                                   compression_map[o->compression]);
-        /* zlib level 4 instead of OpenEXRCore 3.1's default (zlib's 6):
-         * measured on the 1024x1024 benchmark beauty image, half/zip
-         * encodes 4.7x faster for a 4.6 % larger file (docs/render.md);
-         * pixels are the same (lossless). */
-        if (rv == EXR_ERR_SUCCESS && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
-                                      o->compression == EXR_OUT_COMPRESSION_ZIPS))
-                rv = exr_set_zip_compression_level(ctx, part, EXR_ZIP_LEVEL);
+        /* For OpenEXRCore's own deflate (EXR_DEFLATE_ZLIB): zlib level 4
+         * instead of OpenEXRCore 3.1's default (zlib's 6): measured on the
+         * 1024x1024 benchmark beauty image, half/zip encodes 4.7x faster
+         * for a 4.6 % larger file (docs/render.md); pixels are the same
+         * (lossless). Our compress_fn (libdeflate) ignores it. */
+        if (rv == EXR_ERR_SUCCESS && o->deflate == EXR_DEFLATE_ZLIB &&
+            (o->compression == EXR_OUT_COMPRESSION_ZIP || o->compression == EXR_OUT_COMPRESSION_ZIPS))
+                rv = exr_set_zip_compression_level(ctx, part, o->level ? o->level : EXR_ZIP_LEVEL);
         if (rv != EXR_ERR_SUCCESS)
                 return exr_fail(err, m, rv, "header");
         for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
@@ -432,6 +442,128 @@ static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
         return EXR_ERR_SUCCESS;
 }
 
+/* --- ZIP/ZIPS through libdeflate --------------------------------------------------- */
+
+/* OpenEXRCore 3.1's ZIP compressor (internal_zip.c) reorders the packed
+ * bytes (those at even offsets, then those at odd offsets), replaces
+ * each byte after the first by its difference to the previous one plus
+ * 128, and deflates the result with zlib's compress2, a byte at a time
+ * in scalar loops; a chunk whose stream would be larger than the packed
+ * bytes is stored as they are. Ours (the compress_fn of every ZIP/ZIPS
+ * pipeline unless EXR_DEFLATE_ZLIB) does the same two steps 16 bytes
+ * per instruction and deflates with libdeflate into the zlib format
+ * (RFC 1950, what OpenEXR's reader inflates with zlib's uncompress): the
+ * decoded bytes, hence the pixels, are the same; the stream is another
+ * (libdeflate's parser). A stream that is not smaller than the packed
+ * bytes is stored raw (OpenEXRCore stores raw only when larger, and its
+ * reader takes a chunk of exactly the packed size as raw). */
+
+struct zipper {
+        struct libdeflate_compressor *c;
+        uint8_t *scratch;
+        size_t cap;
+};
+
+static int zipper_init(struct zipper *z, int level)
+{
+        memset(z, 0, sizeof(*z));
+        z->c = libdeflate_alloc_compressor(level ? level : EXR_DEFLATE_LEVEL);
+        return z->c ? 0 : -ENOMEM;
+}
+
+static void zipper_free(struct zipper *z)
+{
+        if (z->c)
+                libdeflate_free_compressor(z->c);
+        free(z->scratch);
+        memset(z, 0, sizeof(*z));
+}
+
+/* t = OpenEXR's reordered and predicted raw[0..n) (n >= 1). */
+static void zip_reorder_predict(const uint8_t *raw, uint8_t *t, size_t n)
+{
+        uint8_t *t1 = t, *t2 = t + (n + 1) / 2;
+        size_t i = 0, k = n;
+
+#if defined(__SSE2__)
+        {
+                const __m128i lo = _mm_set1_epi16(0x00ff);
+
+                for (; i + 32 <= n; i += 32) {
+                        __m128i a = _mm_loadu_si128((const __m128i *)(const void *)(raw + i));
+                        __m128i b = _mm_loadu_si128((const __m128i *)(const void *)(raw + i + 16));
+
+                        _mm_storeu_si128((__m128i *)(void *)(t1 + i / 2),
+                                         _mm_packus_epi16(_mm_and_si128(a, lo), _mm_and_si128(b, lo)));
+                        _mm_storeu_si128((__m128i *)(void *)(t2 + i / 2),
+                                         _mm_packus_epi16(_mm_srli_epi16(a, 8), _mm_srli_epi16(b, 8)));
+                }
+        }
+#endif
+        for (; i + 1 < n; i += 2) {
+                t1[i / 2] = raw[i];
+                t2[i / 2] = raw[i + 1];
+        }
+        if (i < n)
+                t1[i / 2] = raw[i];
+        /* Backwards in place: t[k] needs the original t[k - 1], which is
+         * overwritten only later. t[0] stays. */
+#if defined(__SSE2__)
+        {
+                const __m128i bias = _mm_set1_epi8((char)0x80);
+
+                while (k >= 17) {
+                        __m128i v, p;
+
+                        k -= 16;
+                        v = _mm_loadu_si128((const __m128i *)(const void *)(t + k));
+                        p = _mm_loadu_si128((const __m128i *)(const void *)(t + k - 1));
+                        _mm_storeu_si128((__m128i *)(void *)(t + k), _mm_add_epi8(_mm_sub_epi8(v, p), bias));
+                }
+        }
+#endif
+        while (k > 1) {
+                k--;
+                t[k] = (uint8_t)(t[k] - t[k - 1] + 128);
+        }
+}
+
+static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
+{
+        struct zipper *z = pipe->encoding_user_data;
+        size_t n = (size_t)pipe->packed_bytes, got = 0;
+
+        if (!z || !z->c)
+                return EXR_ERR_INVALID_ARGUMENT;
+        if (z->cap < n) {
+                uint8_t *p = realloc(z->scratch, n);
+
+                if (!p)
+                        return EXR_ERR_OUT_OF_MEMORY;
+                z->scratch = p;
+                z->cap = n;
+        }
+        /* The context's allocator is malloc/free (OpenEXRCore's default):
+         * the pipeline frees this buffer, or the writer adopts it. */
+        if (!pipe->compressed_buffer || pipe->compressed_alloc_size < n) {
+                free(pipe->compressed_buffer);
+                pipe->compressed_alloc_size = 0;
+                pipe->compressed_buffer = malloc(n);
+                if (!pipe->compressed_buffer)
+                        return EXR_ERR_OUT_OF_MEMORY;
+                pipe->compressed_alloc_size = n;
+        }
+        zip_reorder_predict(pipe->packed_buffer, z->scratch, n);
+        if (n > 1)
+                got = libdeflate_zlib_compress(z->c, z->scratch, n, pipe->compressed_buffer, n - 1);
+        if (got == 0) { /* did not fit in fewer bytes: raw */
+                memcpy(pipe->compressed_buffer, pipe->packed_buffer, n);
+                got = n;
+        }
+        pipe->compressed_bytes = got;
+        return EXR_ERR_SUCCESS;
+}
+
 /* --- chunks ---------------------------------------------------------------------------- */
 
 /* Points the pipeline's channels at the source lines of chunk (first line y). */
@@ -453,11 +585,13 @@ static exr_result_t bind_channels(exr_encode_pipeline_t *pipe, const struct imag
         return EXR_ERR_SUCCESS;
 }
 
-/* Packs (and compresses) chunk ci of src in pipe, set up on first use.
+/* Packs (and compresses) chunk ci of src in pipe, set up on first use;
+ * zip (not NULL) replaces OpenEXRCore's ZIP compressor by ours.
  * With write false the result stays in pipe->compressed_buffer /
  * compressed_bytes (for the ordered writer); else it is written. */
 static exr_result_t encode_chunk(exr_const_context_t ctx, exr_encode_pipeline_t *pipe, bool *inited,
-                                 const exr_chunk_info_t *ci, const struct image *src, bool write)
+                                 const exr_chunk_info_t *ci, const struct image *src, bool write,
+                                 struct zipper *zip)
 {
         exr_result_t rv = *inited ? exr_encoding_update(ctx, 0, ci, pipe) : exr_encoding_initialize(ctx, 0, ci, pipe);
 
@@ -470,6 +604,10 @@ static exr_result_t encode_chunk(exr_const_context_t ctx, exr_encode_pipeline_t 
         if (rv != EXR_ERR_SUCCESS)
                 return rv;
         pipe->convert_and_pack_fn = pack_chunk;
+        if (zip) {
+                pipe->encoding_user_data = zip;
+                pipe->compress_fn = zip_compress;
+        }
         if (!write) {
                 pipe->yield_until_ready_fn = NULL;
                 pipe->write_fn = NULL;
@@ -492,6 +630,7 @@ struct chunk_out {
 
 struct encoder {
         exr_context_t ctx;
+        int zip_level; /* >= 0: our ZIP compressor at this level (0 = default); -1: OpenEXRCore's */
         const struct image *src;
         const exr_chunk_info_t *ci;
         struct chunk_out *out;
@@ -521,7 +660,10 @@ static void *encoder_main(void *arg)
         exr_encode_pipeline_t pipe = { 0 };
         bool inited = false;
         exr_result_t rv = EXR_ERR_SUCCESS;
+        struct zipper zip = { 0 };
 
+        if (e->zip_level >= 0 && zipper_init(&zip, e->zip_level) < 0)
+                rv = EXR_ERR_OUT_OF_MEMORY;
         for (;;) {
                 uint32_t i = atomic_fetch_add(&e->next, 1);
                 void *buf = NULL;
@@ -530,7 +672,8 @@ static void *encoder_main(void *arg)
                 if (i >= e->chunks)
                         break;
                 if (rv == EXR_ERR_SUCCESS)
-                        rv = encode_chunk(e->ctx, &pipe, &inited, &e->ci[i], e->src, false);
+                        rv = encode_chunk(e->ctx, &pipe, &inited, &e->ci[i], e->src, false,
+                                          e->zip_level >= 0 ? &zip : NULL);
                 if (rv == EXR_ERR_SUCCESS) {
                         /* Adopt the encoded bytes: without compression
                          * (or when it did not pay) they are the packed
@@ -555,6 +698,7 @@ static void *encoder_main(void *arg)
         }
         if (inited || pipe.channels)
                 exr_encoding_destroy(e->ctx, &pipe);
+        zipper_free(&zip);
         return NULL;
 }
 
@@ -566,9 +710,9 @@ static unsigned online_cpus(void)
 }
 
 static exr_result_t write_chunks_parallel(exr_context_t ctx, const struct image *src, exr_chunk_info_t *ci,
-                                          uint32_t chunks, unsigned threads)
+                                          uint32_t chunks, unsigned threads, int zip_level)
 {
-        struct encoder e = { .ctx = ctx, .src = src, .ci = ci, .chunks = chunks };
+        struct encoder e = { .ctx = ctx, .src = src, .ci = ci, .chunks = chunks, .zip_level = zip_level };
         pthread_t th[EXR_MAX_THREADS];
         unsigned started = 0;
 
@@ -602,6 +746,9 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
         uint32_t chunks;
         unsigned threads = o->threads ? o->threads : online_cpus();
         bool inited = false;
+        bool ours = o->deflate == EXR_DEFLATE_LIBDEFLATE && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
+                                                             o->compression == EXR_OUT_COMPRESSION_ZIPS);
+        struct zipper zip = { 0 };
 
         rv = exr_get_scanlines_per_chunk(ctx, 0, &lines);
         if (rv != EXR_ERR_SUCCESS)
@@ -618,12 +765,15 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
                 threads = chunks;
         /* Uncompressed chunks cost a transposition and a copy: no threads. */
         if (rv == EXR_ERR_SUCCESS && (threads > 1 && o->compression != EXR_OUT_COMPRESSION_NONE)) {
-                rv = write_chunks_parallel(ctx, src, ci, chunks, threads);
-        } else {
+                rv = write_chunks_parallel(ctx, src, ci, chunks, threads, ours ? o->level : -1);
+        } else if (rv == EXR_ERR_SUCCESS) {
+                if (ours && zipper_init(&zip, o->level) < 0)
+                        rv = EXR_ERR_OUT_OF_MEMORY;
                 for (uint32_t i = 0; i < chunks && rv == EXR_ERR_SUCCESS; i++)
-                        rv = encode_chunk(ctx, &pipe, &inited, &ci[i], src, true);
+                        rv = encode_chunk(ctx, &pipe, &inited, &ci[i], src, true, ours ? &zip : NULL);
                 if (inited || pipe.channels)
                         exr_encoding_destroy(ctx, &pipe);
+                zipper_free(&zip);
         }
         free(ci);
         return rv == EXR_ERR_SUCCESS ? 0 : exr_fail(err, m, rv, "pixels");

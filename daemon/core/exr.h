@@ -52,6 +52,14 @@ struct exr_header_attr {
         double d;
 };
 
+/* Who deflates ZIP/ZIPS chunks. Both write the same zlib stream format
+ * (any zlib inflater, OpenEXR's included, reads either) and the same
+ * pixels; the bytes of the stream differ. */
+enum exr_deflate_impl {
+        EXR_DEFLATE_LIBDEFLATE, /* default: our compress_fn, libdeflate at EXR_DEFLATE_LEVEL */
+        EXR_DEFLATE_ZLIB,       /* OpenEXRCore's own (zlib compress2 at EXR_ZIP_LEVEL): for comparison */
+};
+
 struct exr_write_options {
         enum exr_out_pixel pixel;             /* half or float for every channel */
         enum exr_out_compression compression;
@@ -62,11 +70,19 @@ struct exr_write_options {
          * depend on it. Uncompressed output is written by the caller's
          * thread (a transposition and a copy per scanline). */
         unsigned threads;
+        enum exr_deflate_impl deflate; /* ZIP/ZIPS only; default libdeflate */
+        /* ZIP/ZIPS deflate level: 0 = the default of the implementation
+         * (EXR_DEFLATE_LEVEL, EXR_ZIP_LEVEL); libdeflate 1..12, zlib 1..9. */
+        int level;
 };
 
 #define EXR_MAX_THREADS 64
-/* zlib level of ZIP and ZIPS output (exr.c says why not zlib's default 6). */
+/* zlib level of ZIP and ZIPS output through EXR_DEFLATE_ZLIB (exr.c says
+ * why not zlib's default 6). */
 #define EXR_ZIP_LEVEL 4
+/* libdeflate level of ZIP and ZIPS output (the default, EXR_DEFLATE_LIBDEFLATE;
+ * docs/render.md "Encoding" has the measured trade). */
+#define EXR_DEFLATE_LEVEL 2
 
 /* Defaults: float, ZIP, no attributes, all online CPUs. */
 void exr_write_options_default(struct exr_write_options *opts);

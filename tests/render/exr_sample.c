@@ -2,6 +2,9 @@
  *   float.exr  all layers, float, zip, render attributes (seed 1)
  *   half.exr   the same render, half, piz
  *   seed2.exr  another seed, float (must differ)
+ *   zip-zlib.exr, half-zip.exr, half-zip-zlib.exr, half-zips.exr, half-zips-zlib.exr:
+ *              the seed-1 render deflated by our compress_fn (libdeflate) and
+ *              by OpenEXRCore's own (zlib): the same pixels, other bytes
  *   preview.png
  * Scene: a smooth icosphere on a plane under a point light, path traced. */
 #include <stdio.h>
@@ -14,8 +17,8 @@
 #include "rtest.h"
 #include "scene.h"
 
-static void write(const struct scene *s, struct render_request *req, const char *dir, const char *name,
-                  enum exr_out_pixel px, enum exr_out_compression c)
+static void write_with(const struct scene *s, struct render_request *req, const char *dir, const char *name,
+                       enum exr_out_pixel px, enum exr_out_compression c, enum exr_deflate_impl deflate)
 {
         struct image *img;
         struct render_report rep;
@@ -28,6 +31,7 @@ static void write(const struct scene *s, struct render_request *req, const char 
         exr_write_options_default(&o);
         o.pixel = px;
         o.compression = c;
+        o.deflate = deflate;
         o.attrs = attrs;
         o.attr_count = render_exr_attributes(req, &rep, attrs, RENDER_EXR_ATTRS, strbuf, sizeof(strbuf));
         snprintf(path, sizeof(path), "%s/%s", dir, name);
@@ -35,6 +39,12 @@ static void write(const struct scene *s, struct render_request *req, const char 
         snprintf(path, sizeof(path), "%s/preview.png", dir);
         REQUIRE(png_write_preview_path(img, NULL, path, &err) == 0, "%s", err.msg);
         image_free(img);
+}
+
+static void write(const struct scene *s, struct render_request *req, const char *dir, const char *name,
+                  enum exr_out_pixel px, enum exr_out_compression c)
+{
+        write_with(s, req, dir, name, px, c, EXR_DEFLATE_LIBDEFLATE);
 }
 
 int main(int argc, char **argv)
@@ -74,6 +84,11 @@ int main(int argc, char **argv)
         req.layers = IMAGE_LAYERS_ALL;
         write(s, &req, argv[1], "float.exr", EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP);
         write(s, &req, argv[1], "half.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_PIZ);
+        write_with(s, &req, argv[1], "zip-zlib.exr", EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB);
+        write(s, &req, argv[1], "half-zip.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP);
+        write_with(s, &req, argv[1], "half-zip-zlib.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB);
+        write(s, &req, argv[1], "half-zips.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIPS);
+        write_with(s, &req, argv[1], "half-zips-zlib.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIPS, EXR_DEFLATE_ZLIB);
         req.seed = 2;
         write(s, &req, argv[1], "seed2.exr", EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP);
         scene_free(s);

@@ -356,6 +356,124 @@ static void test_half_conversion(void)
         free(h);
 }
 
+/* Decodes a and b and compares every channel's values bit for bit. */
+static bool same_pixels(const void *a, size_t la, const void *b, size_t lb, const char *what)
+{
+        struct rexr ea, eb;
+        bool same = true;
+
+        if (rexr_read_mem(a, la, &ea) != 0) {
+                CHECK(false, "%s: first file does not read", what);
+                return false;
+        }
+        if (rexr_read_mem(b, lb, &eb) != 0) {
+                CHECK(false, "%s: second file does not read", what);
+                rexr_free(&ea);
+                return false;
+        }
+        same = ea.nch == eb.nch && ea.width == eb.width && ea.height == eb.height;
+        for (int c = 0; same && c < ea.nch; c++)
+                same = strcmp(ea.names[c], eb.names[c]) == 0 && ea.types[c] == eb.types[c] &&
+                       memcmp(ea.data[c], eb.data[c], sizeof(float) * (size_t)ea.width * ea.height) == 0;
+        rexr_free(&ea);
+        rexr_free(&eb);
+        return same;
+}
+
+/* ZIP/ZIPS through our compress_fn (libdeflate, the default) against
+ * OpenEXRCore's own zlib deflate and against no compression: the same
+ * decoded pixels for a render, for noise (chunks that barely deflate)
+ * and a 1x1 image (stored raw, as OpenEXRCore does when deflate does not
+ * pay); the render's libdeflate files are compressed and no larger than
+ * 1.05x zlib's; no file is larger than uncompressed; bad options are
+ * named. */
+static void test_exr_deflate(void)
+{
+        struct render_request r;
+        struct render_report rep;
+        struct image *img, *noise, *tiny;
+        struct core_error err;
+        uint32_t x = 0x9e3779b9u;
+
+        base_request(&r);
+        r.layers = IMAGE_LAYERS_ALL;
+        img = run(&r, &rep);
+        REQUIRE(image_new(97, 33, IMAGE_LAYER_BIT(IMAGE_LAYER_DEPTH), &noise, &err) == 0, "%s", err.msg);
+        for (int l = 0; l < IMAGE_LAYER_COUNT; l++)
+                for (size_t i = 0; noise->layers[l] && i < (size_t)97 * 33 * image_layer_channels((enum image_layer)l); i++) {
+                        x ^= x << 13, x ^= x >> 17, x ^= x << 5;
+                        noise->layers[l][i] = (float)(x >> 8) * (1.0f / 16777216.0f) * 1000.0f - 500.0f;
+                }
+        REQUIRE(image_new(1, 1, 0, &tiny, &err) == 0, "%s", err.msg);
+        tiny->layers[IMAGE_LAYER_BEAUTY][0] = 0.25f;
+        for (int k = 0; k < 3; k++) {
+                const struct image *im = k == 0 ? img : k == 1 ? noise : tiny;
+                const char *name = k == 0 ? "render" : k == 1 ? "noise" : "1x1";
+
+                for (int c = 0; c < 2; c++) {
+                        for (int half = 0; half < 2; half++) {
+                                struct exr_write_options o;
+                                void *a, *b, *u;
+                                size_t la, lb, lu;
+
+                                exr_write_options_default(&o);
+                                o.compression = c ? EXR_OUT_COMPRESSION_ZIPS : EXR_OUT_COMPRESSION_ZIP;
+                                o.pixel = half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
+                                REQUIRE(exr_encode(im, &o, &a, &la, &err) == 0, "%s", err.msg);
+                                o.deflate = EXR_DEFLATE_ZLIB;
+                                REQUIRE(exr_encode(im, &o, &b, &lb, &err) == 0, "%s", err.msg);
+                                o.compression = EXR_OUT_COMPRESSION_NONE;
+                                REQUIRE(exr_encode(im, &o, &u, &lu, &err) == 0, "%s", err.msg);
+                                /* OpenEXRCore 3.1 stores a chunk deflated to exactly its
+                                 * packed size, which its reader then takes as raw: the
+                                 * 1x1 float file (16 bytes, deflated to 16) reads back
+                                 * wrong. Ours stores such a chunk raw. */
+                                if (!same_pixels(a, la, b, lb, name))
+                                        CHECK(k == 2 && !half && lb == lu, "%s %s %s: libdeflate and zlib files decode differently",
+                                              name, c ? "zips" : "zip", half ? "half" : "float");
+                                CHECK(same_pixels(a, la, u, lu, name), "%s %s %s: libdeflate file differs from the uncompressed one",
+                                      name, c ? "zips" : "zip", half ? "half" : "float");
+                                if (k == 0) {
+                                        CHECK(la < lu / 2, "render %s %s: %zu bytes, uncompressed %zu: not compressed",
+                                              c ? "zips" : "zip", half ? "half" : "float", la, lu);
+                                        CHECK(la <= lb + lb / 20, "render %s %s: libdeflate %zu bytes > 1.05 x zlib %zu",
+                                              c ? "zips" : "zip", half ? "half" : "float", la, lb);
+                                        CHECK(la != lb || memcmp(a, b, la) != 0, "render: libdeflate gave zlib's bytes (not used?)");
+                                }
+                                /* a chunk that does not deflate is stored raw: never larger */
+                                CHECK(la <= lu, "%s %s %s: %zu bytes > uncompressed %zu", name, c ? "zips" : "zip",
+                                      half ? "half" : "float", la, lu);
+                                /* 8 bytes of half RGBA cannot deflate below 8: raw, like OpenEXRCore */
+                                if (k == 2 && half)
+                                        CHECK(la == lu && lb == lu, "1x1 %s half: %zu / %zu bytes, uncompressed %zu (stored raw)",
+                                              c ? "zips" : "zip", la, lb, lu);
+                                free(a);
+                                free(b);
+                                free(u);
+                        }
+                }
+        }
+        {
+                struct exr_write_options o;
+
+                exr_write_options_default(&o);
+                o.deflate = (enum exr_deflate_impl)7;
+                CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
+                      strstr(err.msg, "exr.deflate"), "%s", err.msg);
+                o.deflate = EXR_DEFLATE_LIBDEFLATE;
+                o.level = 13;
+                CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
+                      strstr(err.msg, "exr.level"), "%s", err.msg);
+                o.deflate = EXR_DEFLATE_ZLIB;
+                o.level = 10;
+                CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
+                      strstr(err.msg, "exr.level"), "%s", err.msg);
+        }
+        image_free(tiny);
+        image_free(noise);
+        image_free(img);
+}
+
 static void test_exr_variants(void)
 {
         struct render_request r;
@@ -589,6 +707,7 @@ int main(void)
         test_crop();
         test_half_conversion();
         test_exr_variants();
+        test_exr_deflate();
         scene_free(scn);
         render_device_free(dev);
         printf("%s\n", rtest_failures ? "FAIL" : "ok");
