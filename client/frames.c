@@ -149,6 +149,11 @@ int frame_view(const struct scene_file *sf, const struct frame *f, struct brdfc_
         *v = sf->view;
         *ret_mats = NULL;
         v->camera = f->camera;
+        if (sv && sv->has_clip) {
+                v->clip_planes = sv->n_clip_planes ? sv->clip_planes : NULL;
+                v->n_clip_planes = sv->n_clip_planes;
+                v->clip_box = sv->has_clip_box ? &sv->clip_box : NULL;
+        }
         if (sv && sv->model[0]) {
                 struct brdfc_material *m = calloc(sf->view.n_materials, sizeof(*m));
 

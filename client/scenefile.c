@@ -561,67 +561,98 @@ static int parse_clip_plane(struct ctx *x, struct json_object *o, const char *pa
         return r;
 }
 
-static int parse_clip_box(struct ctx *x, struct json_object *o, struct brdfc_clip_box *b)
+static int parse_clip_box(struct ctx *x, struct json_object *o, const char *path, struct brdfc_clip_box *b)
 {
         static const char *const keys[] = { "min", "max", "materials", NULL };
-        int r = want_object(x, o, "clip.box");
+        char pm[PATH_BUF];
+        int r = want_object(x, o, path);
 
         if (r == 0)
-                r = check_keys(x, o, "clip.box", keys);
+                r = check_keys(x, o, path, keys);
         if (r == 0)
-                r = need_vec3(x, o, "clip.box", "min", false, "the corner with the smallest coordinates", b->min);
+                r = need_vec3(x, o, path, "min", false, "the corner with the smallest coordinates", b->min);
         if (r == 0)
-                r = need_vec3(x, o, "clip.box", "max", false, "the corner with the largest coordinates", b->max);
+                r = need_vec3(x, o, path, "max", false, "the corner with the largest coordinates", b->max);
+        join(pm, sizeof(pm), path, "min");
         for (int k = 0; r == 0 && k < 3; k++) {
                 if ((float)b->min[k] > (float)b->max[k])
-                        r = fail(x, "clip.box.min", -EINVAL, "%s on axis %c is greater than max %s",
-                                 num(b->min[k]).s, "xyz"[k], num(b->max[k]).s);
+                        r = fail(x, pm, -EINVAL, "%s on axis %c is greater than max %s", num(b->min[k]).s, "xyz"[k],
+                                 num(b->max[k]).s);
         }
         if (r == 0)
-                r = parse_clip_materials(x, o, "clip.box", &b->n_materials, b->materials);
+                r = parse_clip_materials(x, o, path, &b->n_materials, b->materials);
         return r;
 }
 
-/* "clip": {"planes": [...], "box": {...}}. */
-static int parse_clip(struct ctx *x, struct json_object *root)
+/* A clip object, {"planes": [...], "box": {...}}, at path ("clip", or
+ * "views[2].clip"): planes into planes[*ret_n], the box into *box
+ * (*ret_box set when there is one). */
+static int parse_clip_obj(struct ctx *x, struct json_object *o, const char *path,
+                          struct brdfc_clip_plane planes[BRDFC_MAX_CLIP_PLANES], uint32_t *ret_n,
+                          struct brdfc_clip_box *box, bool *ret_box)
 {
         static const char *const keys[] = { "planes", "box", NULL };
-        struct scene_file *sf = x->sf;
-        struct json_object *o, *arr, *box;
+        struct json_object *arr, *bo;
+        char p[PATH_BUF];
         int r;
 
-        if (!json_object_object_get_ex(root, "clip", &o))
-                return 0;
-        r = want_object(x, o, "clip");
+        *ret_n = 0;
+        *ret_box = false;
+        r = want_object(x, o, path);
         if (r == 0)
-                r = check_keys(x, o, "clip", keys);
+                r = check_keys(x, o, path, keys);
         if (r < 0)
                 return r;
         if (json_object_object_get_ex(o, "planes", &arr)) {
                 size_t n;
 
+                join(p, sizeof(p), path, "planes");
                 if (!json_object_is_type(arr, json_type_array))
-                        return fail(x, "clip.planes", -EINVAL, "must be an array, got %s", type_name(arr));
+                        return fail(x, p, -EINVAL, "must be an array, got %s", type_name(arr));
                 n = json_object_array_length(arr);
                 if (n > BRDFC_MAX_CLIP_PLANES)
-                        return fail(x, "clip.planes", -E2BIG, "%zu planes, at most %d", n, BRDFC_MAX_CLIP_PLANES);
+                        return fail(x, p, -E2BIG, "%zu planes, at most %d", n, BRDFC_MAX_CLIP_PLANES);
                 for (size_t i = 0; i < n; i++) {
-                        char p[PATH_BUF];
+                        char pi[PATH_BUF + 16];
 
-                        pathf(p, sizeof(p), "clip.planes[%zu]", i);
-                        r = parse_clip_plane(x, json_object_array_get_idx(arr, i), p, &sf->clip_planes[i]);
+                        pathf(pi, sizeof(pi), "%s[%zu]", p, i);
+                        r = parse_clip_plane(x, json_object_array_get_idx(arr, i), pi, &planes[i]);
                         if (r < 0)
                                 return r;
                 }
-                sf->view.clip_planes = sf->clip_planes;
-                sf->view.n_clip_planes = (uint32_t)n;
+                *ret_n = (uint32_t)n;
         }
-        if (json_object_object_get_ex(o, "box", &box)) {
-                r = parse_clip_box(x, box, &sf->clip_box);
+        if (json_object_object_get_ex(o, "box", &bo)) {
+                join(p, sizeof(p), path, "box");
+                r = parse_clip_box(x, bo, p, box);
                 if (r < 0)
                         return r;
-                sf->view.clip_box = &sf->clip_box;
+                *ret_box = true;
         }
+        return 0;
+}
+
+/* "clip": {"planes": [...], "box": {...}}: the scene's clip state (each
+ * view's own "clip" replaces it for that view). */
+static int parse_clip(struct ctx *x, struct json_object *root)
+{
+        struct scene_file *sf = x->sf;
+        struct json_object *o;
+        uint32_t n;
+        bool has_box;
+        int r;
+
+        if (!json_object_object_get_ex(root, "clip", &o))
+                return 0;
+        r = parse_clip_obj(x, o, "clip", sf->clip_planes, &n, &sf->clip_box, &has_box);
+        if (r < 0)
+                return r;
+        if (n) {
+                sf->view.clip_planes = sf->clip_planes;
+                sf->view.n_clip_planes = n;
+        }
+        if (has_box)
+                sf->view.clip_box = &sf->clip_box;
         return 0;
 }
 
@@ -1405,9 +1436,9 @@ static int check_view_name(struct ctx *x, const char *name, const char *path)
 
 static int parse_view(struct ctx *x, struct json_object *o, const char *path, struct scene_view *v)
 {
-        static const char *const keys[] = { "name", "camera", "model", NULL };
+        static const char *const keys[] = { "name", "camera", "model", "clip", NULL };
         char p[PATH_BUF], name[256] = "", why[160];
-        struct json_object *cam;
+        struct json_object *cam, *clip;
         const char *field = "";
         int r;
 
@@ -1440,6 +1471,14 @@ static int parse_view(struct ctx *x, struct json_object *o, const char *path, st
 
                 pathf(pf, sizeof(pf), "%s.%s", p, field);
                 return fail(x, pf, r, "%s", why);
+        }
+        /* A view's clip replaces the scene's for that view ({} = none). */
+        if (json_object_object_get_ex(o, "clip", &clip)) {
+                join(p, sizeof(p), path, "clip");
+                r = parse_clip_obj(x, clip, p, v->clip_planes, &v->n_clip_planes, &v->clip_box, &v->has_clip_box);
+                if (r < 0)
+                        return r;
+                v->has_clip = true;
         }
         return get_string(x, o, path, "model", v->model, sizeof(v->model));
 }
@@ -2437,6 +2476,17 @@ int scene_file_check_caps(const struct scene_file *sf, const struct brdfc_caps *
                 pathf(p, sizeof(p), "views[%u].model", i);
                 if (sf->views[i].model[0])
                         CHECK_NAME(p, sf->views[i].model, caps->models, caps->n_models, "model");
+                if (sf->views[i].n_clip_planes > l->max_clip_planes ||
+                    (sf->views[i].has_clip_box && l->max_clip_planes == 0)) {
+                        pathf(p, sizeof(p), "views[%u].clip", i);
+                        if (l->max_clip_planes == 0)
+                                return fail(&x, p, -EPROTONOSUPPORT,
+                                            "this brdfd has no clipping (max_clip_planes = 0: protocol v1.2 or "
+                                            "its configuration)");
+                        pathf(p, sizeof(p), "views[%u].clip.planes", i);
+                        return fail(&x, p, -E2BIG, "%u exceed brdfd's max_clip_planes = %u",
+                                    sf->views[i].n_clip_planes, l->max_clip_planes);
+                }
                 pathf(p, sizeof(p), "views[%u].camera.width", i);
                 if (l->max_width && c->width > l->max_width)
                         return fail(&x, p, -E2BIG, "%u exceeds brdfd's max_width = %u", c->width, l->max_width);

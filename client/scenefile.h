@@ -44,6 +44,12 @@ struct scene_view {
         char name[SCENE_VIEW_NAME_MAX + 1];
         struct brdfc_camera camera; /* the scene's, with the view's keys */
         char model[BRDFC_NAME_MAX]; /* "" keeps each material's model */
+        /* "clip" (v1.2): when has_clip, these replace the scene's clip
+         * state in this view (no planes and no box: nothing clipped). */
+        bool has_clip, has_clip_box;
+        uint32_t n_clip_planes;
+        struct brdfc_clip_plane clip_planes[BRDFC_MAX_CLIP_PLANES];
+        struct brdfc_clip_box clip_box;
 };
 
 #define SCENE_MAX_VOLUMES 64u

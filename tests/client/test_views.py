@@ -10,6 +10,11 @@
 - every view of a scene, with the documented names; --sheet has the size
   of the documented layout and text (bright pixels) under every tile and
   nowhere in the gaps; the six-model demo's sheet names all six models;
+- a view's "clip" (#15.2) replaces the scene's clip for that view: a view
+  with its own clip renders the image of a plain scene with that clip, a
+  view without the key the scene's clip, "clip": {} the unclipped scene
+  (all views, --view, --sheet); a bad view clip is an error naming its
+  JSON path;
 - bad input: unknown view, duplicate or malformed view names, --orbit 0 or
   beyond 360, too many frames for a sheet: named errors and the documented
   exit codes, and no file written.
@@ -257,6 +262,58 @@ def test_bad_input(ctl):
     check(same(os.path.join(tmp, "b2.exr"), os.path.join(tmp, "ref-side.exr")), "batch view side: wrong camera")
 
 
+def test_view_clip(ctl):
+    # The scene's clip cuts the front half (z > 0) of the red sphere off
+    # (a cap shows); one view cuts its right half (x > 0.6) instead, one
+    # has no clipping at all, one keeps the scene's.
+    scene_clip = {"planes": [{"point": [0.6, 0, 0], "normal": [0, 0, 1], "materials": ["red"]}]}
+    own_clip = {"planes": [{"point": [0.6, 0, 0], "normal": [1, 0, 0]}],
+                "box": {"min": [-2, -2, -2], "max": [2, 0.1, 2], "materials": [1]}}
+    views = [{"name": "keeps", "camera": {"eye": [0.5, 0.3, 4]}},
+             {"name": "own", "camera": {"eye": [0.5, 0.3, 4]}, "clip": own_clip},
+             {"name": "none", "camera": {"eye": [0.5, 0.3, 4]}, "clip": {}}]
+    cam = dict(BASE["camera"], eye=[0.5, 0.3, 4])
+    refs = {}
+    for name, clip in [("keeps", scene_clip), ("own", own_clip), ("none", None)]:
+        kw = {"camera": cam}
+        if clip is not None:
+            kw["clip"] = clip
+        ref = os.path.join(tmp, "vclip-ref-%s.exr" % name)
+        rc, _, err = ctl.json("render", scene("vclip-single-%s.json" % name, **kw), "--out", ref)
+        check(rc == 0, "view clip reference %s: rc %d %s" % (name, rc, err))
+        refs[name] = ref
+    check(not same(refs["keeps"], refs["none"]) and not same(refs["own"], refs["keeps"]) and
+          not same(refs["own"], refs["none"]), "view clip: the three clip states render alike (the test sees nothing)")
+    multi = scene("vclip.json", clip=scene_clip, views=views)
+    out = os.path.join(tmp, "vclip.exr")
+    sheet = os.path.join(tmp, "vclip-sheet.png")
+    rc, doc, err = ctl.json("render", multi, "--out", out, "--sheet", sheet)
+    check(rc == 0 and png_size(sheet) is not None, "view clip, all views + sheet: rc %d %s" % (rc, err))
+    for v in views:
+        got = os.path.join(tmp, "vclip-%s.exr" % v["name"])
+        check(same(got, refs[v["name"]]), "view clip: view %s is not the image of its clip state" % v["name"])
+    for v in views:
+        got = os.path.join(tmp, "vclip1-%s.exr" % v["name"])
+        rc, _, err = ctl.json("render", multi, "--view", v["name"], "--out", got)
+        check(rc == 0 and same(got, refs[v["name"]]), "view clip: --view %s: rc %d %s" % (v["name"], rc, err))
+    # The sheet's tiles are the frames' previews: the clipped and the
+    # unclipped view differ there too.
+    w, h, rows = png_rgb(sheet)
+    cw = W + 8
+    tile = [[rows[8 + y][8 + k * cw + x] for y in range(H) for x in range(W)] for k in range(3)]
+    check(tile[0] != tile[2] and tile[1] != tile[2], "view clip: the sheet's tiles do not show the clip states")
+    for bad, why in [({"planes": [{"point": [0, 0, 0], "normal": [0, 0, 0]}]}, "views[0].clip.planes[0].normal"),
+                     ({"box": {"min": [0, 1, 0], "max": [1, 0, 1]}}, "views[0].clip.box.min: 1 on axis y is greater"),
+                     ({"planes": [{"point": [0, 0, 0], "normal": [0, 0, 1], "materials": ["green"]}]},
+                      "views[0].clip.planes[0].materials[0]: no material named \"green\""),
+                     ({"planes": [{"point": [0, 0, 0], "normal": [0, 0, 1]}] * 7}, "views[0].clip.planes: 7 planes, at most 6"),
+                     ({"plane": []}, "views[0].clip.plane: unknown key")]:
+        s = scene("bad-vclip.json", views=[{"name": "x", "clip": bad}])
+        rc, _, err = ctl.json("render", s, "--out", os.path.join(tmp, "never-vclip.exr"))
+        check(rc == 4 and why in err, "bad view clip %r: rc %d %r (want %r)" % (bad, rc, err, why))
+    check(not os.path.exists(os.path.join(tmp, "never-vclip.exr")), "a refused view clip wrote a file")
+
+
 def test_demo(ctl):
     d = os.path.join(tmp, "demo")
     os.mkdir(d)
@@ -297,6 +354,7 @@ def main():
         test_all_views_and_sheet(ctl)
         test_orbit(ctl)
         test_bad_input(ctl)
+        test_view_clip(ctl)
         test_demo(ctl)
         test_liver_demo(ctl)
     finally:
