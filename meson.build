@@ -159,4 +159,9 @@ subdir('client')
 subdir('systemd')
 subdir('docs')
 subdir('bench')
+# brdfctl's persistent mesh cache is off in every test (BRDFCTL_CACHE_MAX=0):
+# tests of imports need the import to run, and a test run must not fill the
+# user's ~/.cache. tests/client/test_cache.py and test_meshcache.c turn it on
+# in a directory of their own.
+add_test_setup('default', env : {'BRDFCTL_CACHE_MAX' : '0'}, is_default : true)
 subdir('tests')

@@ -17,11 +17,13 @@
 #include <unistd.h>
 
 #include "mesh.h"
+#include "meshcache.h"
 #include "volume.h"
 #include "scenefile.h"
 
 static const char usage_text[] =
-        "usage: brdfctl [--socket PATH] [--json] [--timeout MS] [--no-progress] COMMAND [ARGS]\n"
+        "usage: brdfctl [--socket PATH] [--json] [--timeout MS] [--no-progress]\n"
+        "               [--cache-max SIZE | --no-cache] COMMAND [ARGS]\n"
         "       brdfctl --version | --help | COMMAND --help\n"
         "\n"
         "Client of brdfd, the energy-normalized Phong/Blinn-Phong rendering daemon.\n"
@@ -46,6 +48,9 @@ static const char usage_text[] =
         "  --timeout MS    bound on each phase: connect, Hello, every reply (default 60000);\n"
         "                  a stopped or hung daemon gives exit 3 within about MS\n"
         "  --no-progress   no progress bar (shown only when stderr is a terminal)\n"
+        "  --cache-max SIZE  bound on the mesh cache in $XDG_CACHE_HOME/brdfd (default\n"
+        "                  $BRDFCTL_CACHE_MAX, else 256M; K, M, G suffixes; 0 = no cache)\n"
+        "  --no-cache      import every mesh file, neither read nor write the cache\n"
         "\n"
         "exit codes: 0 ok, 1 request failed, 2 usage, 3 daemon unreachable,\n"
         "            4 bad scene, mesh or DICOM file, 5 daemon degraded (health),\n"
@@ -314,13 +319,15 @@ int say_interrupted(const struct opts *o, const char *cmd, const char *what)
 
 /* --- options -------------------------------------------------------------------- */
 
-enum { OPT_SOCKET = 1000, OPT_JSON, OPT_TIMEOUT, OPT_NO_PROGRESS };
+enum { OPT_SOCKET = 1000, OPT_JSON, OPT_TIMEOUT, OPT_NO_PROGRESS, OPT_CACHE_MAX, OPT_NO_CACHE };
 
 static const struct option common_options[] = {
         { "socket", required_argument, NULL, OPT_SOCKET },
         { "json", no_argument, NULL, OPT_JSON },
         { "timeout", required_argument, NULL, OPT_TIMEOUT },
         { "no-progress", no_argument, NULL, OPT_NO_PROGRESS },
+        { "cache-max", required_argument, NULL, OPT_CACHE_MAX },
+        { "no-cache", no_argument, NULL, OPT_NO_CACHE },
         { "help", no_argument, NULL, 'h' },
 };
 
@@ -338,6 +345,19 @@ static int parse_timeout(struct opts *o, const char *arg)
         return 0;
 }
 
+static int parse_cache_max(struct opts *o, const char *arg)
+{
+        uint64_t v;
+
+        if (mesh_cache_parse_size(arg, &v) < 0) {
+                say_error(o, NULL, "--cache-max: must be a size in bytes (K, M, G suffixes; 0 = no cache), got \"%s\"",
+                          arg);
+                return -1;
+        }
+        mesh_cache_configure(NULL, v);
+        return 0;
+}
+
 /* Handles a common option; returns 1 if it was one, 0 if not, -1 on error. */
 static int common_option(struct opts *o, int c, const char *arg)
 {
@@ -352,6 +372,11 @@ static int common_option(struct opts *o, int c, const char *arg)
                 return parse_timeout(o, arg) < 0 ? -1 : 1;
         case OPT_NO_PROGRESS:
                 o->progress = false;
+                return 1;
+        case OPT_CACHE_MAX:
+                return parse_cache_max(o, arg) < 0 ? -1 : 1;
+        case OPT_NO_CACHE:
+                mesh_cache_configure(NULL, 0);
                 return 1;
         default:
                 return 0;
@@ -418,18 +443,27 @@ static int parse_global(struct opts *o, int argc, char **argv, int *ret_exit)
                         o->json = true;
                 else if (strcmp(a, "--no-progress") == 0)
                         o->progress = false;
-                else if ((strcmp(a, "--socket") == 0 || strcmp(a, "--timeout") == 0) && i + 1 < argc) {
+                else if (strcmp(a, "--no-cache") == 0)
+                        mesh_cache_configure(NULL, 0);
+                else if ((strcmp(a, "--socket") == 0 || strcmp(a, "--timeout") == 0 || strcmp(a, "--cache-max") == 0) &&
+                         i + 1 < argc) {
                         if (a[2] == 's')
                                 o->socket = argv[i + 1];
-                        else if (parse_timeout(o, argv[i + 1]) < 0)
+                        else if (a[2] == 'c') {
+                                if (parse_cache_max(o, argv[i + 1]) < 0)
+                                        break;
+                        } else if (parse_timeout(o, argv[i + 1]) < 0)
                                 break;
                         i++;
+                } else if (strncmp(a, "--cache-max=", 12) == 0) {
+                        if (parse_cache_max(o, a + 12) < 0)
+                                break;
                 } else if (strncmp(a, "--socket=", 9) == 0)
                         o->socket = a + 9;
                 else if (strncmp(a, "--timeout=", 10) == 0) {
                         if (parse_timeout(o, a + 10) < 0)
                                 break;
-                } else if (strcmp(a, "--socket") == 0 || strcmp(a, "--timeout") == 0) {
+                } else if (strcmp(a, "--socket") == 0 || strcmp(a, "--timeout") == 0 || strcmp(a, "--cache-max") == 0) {
                         say_error(o, NULL, "%s: missing argument", a);
                         *ret_exit = EXIT_USAGE;
                         return -1;
@@ -496,6 +530,14 @@ int main(int argc, char **argv)
                 return mesh_import_helper_main(argc, argv);
         mesh_import_set_helper(self_exe());
         mesh_import_set_cancel(interrupted);
+        /* The mesh cache: on unless BRDFCTL_CACHE_MAX=0, --no-cache or
+         * --cache-max 0 (docs/brdfctl.md "Mesh cache"). */
+        {
+                struct core_error cerr = { 0 };
+
+                if (mesh_cache_configure_env(&cerr) < 0)
+                        fprintf(stderr, "brdfctl: warning: %s; using the default, 256M\n", cerr.msg);
+        }
         /* A daemon that goes away mid-write must be an error, not a kill. */
         signal(SIGPIPE, SIG_IGN);
         i = parse_global(&o, argc, argv, &ex);

@@ -12,6 +12,7 @@
 
 #include "brdfctl.h"
 #include "mesh.h"
+#include "meshcache.h"
 #include "scenefile.h"
 
 enum { OPT_MESH = 0x300, OPT_SMOOTH, OPT_CHECK };
@@ -43,13 +44,11 @@ static int export_mesh(const struct opts *o, const char *path, bool smooth)
         struct brdfc_scene s = { .meshes = &m, .n_meshes = 1 };
         int r;
 
+        const struct mesh_import_opts io = { .smooth = smooth };
+
         catch_signals();
-        r = mesh_import(path, &m, &err);
-        if (r == 0 && smooth) {
-                r = mesh_weld(&m, &err);
-                if (r == 0)
-                        r = mesh_smooth_normals(&m, &err);
-        }
+        /* Through the mesh cache, as a scene file's meshes. */
+        r = mesh_import_cached(path, &io, &m, NULL, &err);
         if (r == 0) {
                 /* A scene file's mesh always goes through its placement,
                  * identity or not, which renormalizes the normals: the same

@@ -26,12 +26,12 @@ brdfclient_dep = declare_dependency(link_with : brdfclient_lib,
 # -Dvolumes) when brdfd is built without it.
 volume_src = vtk_dep.found() ? files('volume.cc') : files('volume_none.c')
 brdfctl_lib = static_library('brdfctl-common',
-  files('mesh.c', 'scenefile.c', 'jsonstrict.c', 'exrread.c', 'coverage.c', 'colortable.c') + volume_src,
-  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep],
+  files('mesh.c', 'meshcache.c', 'scenefile.c', 'jsonstrict.c', 'exrread.c', 'coverage.c', 'colortable.c') + volume_src,
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep, dependency('nettle')],
   include_directories : client_inc)
 brdfctl_common_dep = declare_dependency(link_with : brdfctl_lib,
   include_directories : client_inc,
-  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep])
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep, dependency('nettle')])
 
 demo_install_dir = get_option('datadir') / 'brdfd' / 'demo'
 install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/femur-six-views.json', 'demo/README'),

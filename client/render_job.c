@@ -12,6 +12,7 @@
 #include "dicom.h"
 #include "frames.h"
 #include "mesh.h"
+#include "meshcache.h"
 #include "scenefile.h"
 
 const struct option render_long_options[] = {
@@ -325,6 +326,18 @@ static struct json_object *upload_json(const struct brdfc_upload_info *u)
         return j;
 }
 
+/* How the scene's mesh files were imported (docs/brdfctl.md "Mesh
+ * cache"): files by mesh-cache outcome. */
+static struct json_object *mesh_cache_json(const struct scene_file *sf)
+{
+        struct json_object *j = json_object_new_object();
+
+        for (int k = MESH_CACHE_OFF; k <= MESH_CACHE_CORRUPT; k++)
+                json_object_object_add(j, mesh_cache_outcome_name((enum mesh_cache_outcome)k),
+                                       json_object_new_uint64(sf->mesh_cache[k]));
+        return j;
+}
+
 static struct json_object *vec3_json(const double v[3])
 {
         struct json_object *a = json_object_new_array();
@@ -566,6 +579,8 @@ static void render_one(const struct opts *o, struct brdfc_conn *c, const struct 
                 }
         }
         ret->json = result_json(a, &up, &res, exr, png);
+        if (ret->json)
+                json_object_object_add(ret->json, "mesh_cache", mesh_cache_json(sf));
         if (ret->json && a->dicom)
                 json_object_object_add(ret->json, "dicom", dicom_json(&dcm, a, a->send));
         if (ret->json && sf->volumes_n)
@@ -927,6 +942,7 @@ static void render_frames(struct brdfc_conn *c, const struct render_args *a, str
         json_object_object_add(ret->json, "scene", json_object_new_string(a->scene));
         json_object_object_add(ret->json, "scene_id", json_object_new_string(up.scene_id));
         json_object_object_add(ret->json, "upload", upload_json(&up));
+        json_object_object_add(ret->json, "mesh_cache", mesh_cache_json(sf));
         json_object_object_add(ret->json, "frames", fr.frames_json);
         fr.frames_json = NULL;
         json_object_object_add(ret->json, "sheet", a->sheet ? json_object_new_string(a->sheet) : NULL);

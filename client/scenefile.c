@@ -17,6 +17,7 @@
 #include "colortable.h"
 #include "jsonstrict.h"
 #include "mesh.h"
+#include "meshcache.h"
 #include "volume.h"
 #include "validate.h"
 
@@ -843,20 +844,15 @@ static int import_once(struct ctx *x, const char *path, bool smooth, struct brdf
                                                : 0;
                 }
         }
-        r = mesh_import(path, &m, err);
-        if (r == 0 && smooth) {
-                /* Replace the file's normals by smooth ones (an STL has
-                 * only facet normals, which shade it faceted). The corners
-                 * that STL (or an OBJ's split normals) duplicates per face
-                 * are welded first, or each would keep its face's normal. */
-                r = mesh_weld(&m, err);
-                if (r == 0)
-                        r = mesh_smooth_normals(&m, err);
-        }
-        if (r < 0) {
-                mesh_free(&m);
+        /* Through the persistent cache (meshcache.h): a hit is the
+         * arrays of an earlier import of the same content and options. */
+        const struct mesh_import_opts io = { .smooth = smooth };
+        enum mesh_cache_outcome how;
+
+        r = mesh_import_cached(path, &io, &m, &how, err);
+        if (r < 0)
                 return r;
-        }
+        x->sf->mesh_cache[how]++;
         /* Kept for a later mesh of the same file; without memory for the
          * copy, a later one imports again. */
         grown = keyed ? realloc(x->imported, (x->n_imported + 1) * sizeof(*grown)) : NULL;

@@ -82,6 +82,10 @@ struct scene_file {
         struct brdfc_clip_box clip_box;
         struct scene_volume_surface *volumes; /* the surfaces of "volumes", in mesh order */
         uint32_t volumes_n;
+        /* Imports by mesh-cache outcome (enum mesh_cache_outcome: off, hit,
+         * miss, stale, corrupt); a file used again in the scene is not
+         * counted again. */
+        uint32_t mesh_cache[5];
 };
 
 /* Reads, parses, validates path and imports its meshes. */

@@ -37,6 +37,7 @@ test_pkgs=(
   valgrind
   openssh-server openssh-client socat   # the SSH-forwarded socket test (docs/remote.md)
   procps psmisc
+  strace                  # tests/client/test_cache.py: a warm render starts no importer process
   python3-jsonschema      # docs/scene.schema.json checked against the loader
   python3-pydicom         # tests/client/test_volumes.py: its sample CT series and reference reader
   python3-matplotlib      # bench/report plots, the Python tutorial's plot

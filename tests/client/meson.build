@@ -25,6 +25,15 @@ test('client-scenefile', client_test_scenefile_exe,
   args : [meson.project_source_root() / 'client/demo/femur-six-models.json', brdfctl],
   depends : [brdfctl], suite : 'unit', timeout : 120)
 
+# The persistent mesh cache (client/meshcache.c): hits bit-equal to an
+# import, a changed file with size and mtime restored re-imported, every
+# truncation and a flipped byte at every offset of an entry recovered, the
+# size bound and LRU order, an unusable directory.
+client_test_meshcache_exe = executable('test_client_meshcache', files('test_meshcache.c'),
+  dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
+test('client-meshcache', client_test_meshcache_exe,
+  args : [meson.project_source_root() / 'client/demo/femur.off'], suite : 'unit', timeout : 300)
+
 client_test_exrread_exe = executable('test_client_exrread', files('test_exrread.c'),
   dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
 test('client-exrread', client_test_exrread_exe, suite : 'unit', timeout : 60)
@@ -33,6 +42,14 @@ test('client-exrread', client_test_exrread_exe, suite : 'unit', timeout : 60)
 client_python3 = find_program('python3')
 test('client-cli', client_python3,
   args : [files('test_cli.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 900, is_parallel : false)
+
+# The mesh cache through brdfctl and a real brdfd: a warm render skips the
+# importer (strace: no importer process) with the same scene id and pixels,
+# changed files, corrupt entries, the size bound, two brdfctl processes
+# filling one cache, an unusable XDG_CACHE_HOME.
+test('client-cache', client_python3,
+  args : [files('test_cache.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 900, is_parallel : false)
 
 # brdfctl never fails silently: every failing exit path prints a reason,

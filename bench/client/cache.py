@@ -1,0 +1,126 @@
+#!/usr/bin/env python3
+"""brdfctl render of the demo scene with a cold and a warm mesh cache against
+the daemon's own render + encode time, in one run (issue #14 goal 4: warm
+<= 1.2x the daemon's RenderReport render_usec + encode_usec, end to end).
+
+Starts a private brdfd, renders the demo once (so the daemon holds the
+scene, as for a repeated render), then alternates:
+
+  cold      `brdfctl --json render femur-six-models.json --out X.exr` with an
+            empty mesh cache directory (the femur imported by assimp in the
+            importer child, the entry written)
+  warm      the same with the cache filled (no import: the arrays from the
+            cache entry, the file's content hashed)
+  no-cache  the same with --no-cache (import, nothing written)
+  start     `brdfctl --version`: the process start alone (dynamic loading)
+
+Each brdfctl run's wall time is measured here (process start to exit);
+render_usec + encode_usec come from the same run's --json report. Prints
+medians (min..max) and warm / (render + encode). Usage, from the
+repository root (release build: meson setup build-rel -Dbuildtype=release):
+
+  flock /work/bench.lock bench/client/cache.py [--build build-rel] [--runs 9]
+"""
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def start_daemon(brdfd, tmp):
+    sock = os.path.join(tmp, "brdfd.sock")
+    conf = os.path.join(tmp, "brdfd.conf")
+    with open(conf, "w") as f:
+        f.write("# bench/client/cache.py: defaults\n")
+    log = open(os.path.join(tmp, "brdfd.log"), "ab")
+    proc = subprocess.Popen([brdfd, "--config", conf, "--socket", sock, "--log-level", "warning"],
+                            stdout=log, stderr=log)
+    for _ in range(600):
+        if os.path.exists(sock) or proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    if proc.poll() is not None or not os.path.exists(sock):
+        sys.exit("brdfd did not start (see %s/brdfd.log)" % tmp)
+    return proc, sock
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--build", default=os.path.join(ROOT, "build-rel"))
+    ap.add_argument("--runs", type=int, default=9)
+    ap.add_argument("--scene", default=os.path.join(ROOT, "client", "demo", "femur-six-models.json"))
+    a = ap.parse_args()
+    brdfd_exe = os.path.join(a.build, "daemon", "brdfd")
+    brdfctl = os.path.join(a.build, "client", "brdfctl")
+
+    tmp = tempfile.mkdtemp(prefix="brdfd-bench-cache-")
+    out = os.path.join(tmp, "out.exr")
+    xdg = os.path.join(tmp, "xdg")
+    proc, sock = start_daemon(brdfd_exe, tmp)
+    env = dict(os.environ, XDG_CACHE_HOME=xdg, BRDFD_SOCKET=sock)
+    env.pop("BRDFCTL_CACHE_MAX", None)
+    try:
+        def run(extra=(), cmd=None):
+            argv = [brdfctl] + list(extra) + (cmd or ["--json", "render", a.scene, "--out", out])
+            t = time.perf_counter()
+            p = subprocess.run(argv, capture_output=True, text=True, env=env)
+            dt = time.perf_counter() - t
+            if p.returncode != 0:
+                sys.exit("brdfctl failed: " + p.stderr)
+            return dt, (json.loads(p.stdout) if cmd is None else None)
+
+        def cold():
+            shutil.rmtree(xdg, ignore_errors=True)
+            dt, j = run()
+            assert j["mesh_cache"]["miss"] >= 1 and j["mesh_cache"]["hit"] == 0, j["mesh_cache"]
+            return dt, j
+
+        def warm():
+            dt, j = run()
+            assert j["mesh_cache"]["hit"] >= 1 and j["mesh_cache"]["miss"] == 0, j["mesh_cache"]
+            return dt, j
+
+        run()  # the daemon holds the scene from here on
+        times = {"cold": [], "warm": [], "no-cache": [], "start": []}
+        daemon = {"cold": [], "warm": [], "no-cache": []}
+        for _ in range(a.runs):
+            for k, fn in (("cold", cold), ("warm", warm), ("no-cache", lambda: run(["--no-cache"]))):
+                dt, j = fn()
+                assert j["upload"]["skipped_transfer"], j["upload"]
+                times[k].append(dt)
+                daemon[k].append((j["report"]["render_usec"] + j["report"]["encode_usec"]) / 1e6)
+            times["start"].append(run(cmd=["--version"])[0])
+        med = {k: statistics.median(v) for k, v in times.items()}
+        dmed = {k: statistics.median(v) for k, v in daemon.items()}
+        with open(a.scene) as f:
+            cam = json.load(f).get("camera", {})
+        print("%s %sx%s, %d runs alternated, medians (min..max), %s" %
+              (os.path.basename(a.scene), cam.get("width"), cam.get("height"), a.runs, brdfctl))
+        for k, v in times.items():
+            line = "  %-9s wall %7.1f ms  (%.1f..%.1f)" % (k, 1e3 * med[k], 1e3 * min(v), 1e3 * max(v))
+            if k in dmed:
+                line += "   daemon render+encode %7.1f ms   wall / (render+encode) %.2f" % (
+                    1e3 * dmed[k], med[k] / dmed[k])
+            print(line)
+        # The ratio per run (each run against its own report), median.
+        per_run = statistics.median(t / d for t, d in zip(times["warm"], daemon["warm"]))
+        print("warm / daemon render+encode: %.2f (median of per-run ratios %.2f; target <= 1.20)" %
+              (med["warm"] / dmed["warm"], per_run))
+        print("cold / warm: %.2f" % (med["cold"] / med["warm"]))
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(60)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
