@@ -7,6 +7,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/socket.h>
+#include <sys/uio.h>
 #include <unistd.h>
 
 #include "audit.h"
@@ -19,7 +20,79 @@ static void accept_resume(struct server *s);
 
 size_t conn_out_pending(const struct conn *c)
 {
-        return c->out_len - c->out_off;
+        return c->out_len - c->out_off + c->ext_len;
+}
+
+bool conn_ext_pending(const struct conn *c)
+{
+        return c->ext != NULL;
+}
+
+/* Sends what the socket takes of out + ext in one sendmsg (three pieces:
+ * out before ext, ext, out after) and accounts for it. Returns send's
+ * result. */
+static ssize_t out_send(struct conn *c)
+{
+        struct iovec iov[3];
+        int n = 0;
+        ssize_t w;
+        size_t left;
+
+        if (c->ext) {
+                if (c->ext_at > c->out_off)
+                        iov[n++] = (struct iovec){ c->out + c->out_off, c->ext_at - c->out_off };
+                iov[n++] = (struct iovec){ (void *)(uintptr_t)c->ext, c->ext_len };
+                if (c->out_len > c->ext_at)
+                        iov[n++] = (struct iovec){ c->out + c->ext_at, c->out_len - c->ext_at };
+        } else {
+                iov[n++] = (struct iovec){ c->out + c->out_off, c->out_len - c->out_off };
+        }
+        w = sendmsg(c->fd, &(struct msghdr){ .msg_iov = iov, .msg_iovlen = (size_t)n },
+                    MSG_NOSIGNAL | MSG_DONTWAIT);
+        if (w <= 0)
+                return w;
+        left = (size_t)w;
+        if (c->ext) {
+                size_t a = c->ext_at - c->out_off < left ? c->ext_at - c->out_off : left;
+
+                c->out_off += a;
+                left -= a;
+                a = c->ext_len < left ? c->ext_len : left;
+                c->ext += a;
+                c->ext_len -= a;
+                left -= a;
+                if (c->ext_len == 0)
+                        c->ext = NULL;
+        }
+        c->out_off += left;
+        return w;
+}
+
+void conn_ext_release(struct conn *c, const uint8_t *p, size_t len)
+{
+        size_t tail;
+        uint8_t *nb;
+
+        if (!c->ext || c->ext < p || c->ext >= p + len)
+                return;
+        tail = c->out_len - c->ext_at;
+        if (c->out_len + c->ext_len > c->out_cap) {
+                nb = realloc(c->out, c->out_len + c->ext_len);
+                if (!nb) {
+                        /* Cannot keep the frame whole: the stream is lost. */
+                        c->write_failed = true;
+                        c->ext = NULL;
+                        c->ext_len = 0;
+                        return;
+                }
+                c->out = nb;
+                c->out_cap = c->out_len + c->ext_len;
+        }
+        memmove(c->out + c->ext_at + c->ext_len, c->out + c->ext_at, tail);
+        memcpy(c->out + c->ext_at, c->ext, c->ext_len);
+        c->out_len += c->ext_len;
+        c->ext = NULL;
+        c->ext_len = 0;
 }
 
 /* groups: the primary gid and the supplementary groups, so membership of
@@ -416,6 +489,8 @@ static void conn_free(struct conn *c, const char *why, bool linger)
         struct server *s = c->srv;
 
         log_debug("conn %llu: closed (%s)", (unsigned long long)c->id, why);
+        c->ext = NULL; /* nothing more is sent: the jobs may go */
+        c->ext_len = 0;
         conn_drop_jobs(c);
         if (c->upload)
                 audit_request(c, AUDIT_UPLOAD, c->upload_id, NULL, AUDIT_DISCONNECTED,
@@ -473,11 +548,15 @@ static int out_reserve(struct conn *c, size_t extra)
         size_t need, cap;
         uint8_t *nb;
 
-        if (c->out_off > 0 && c->out_off == c->out_len)
+        if (c->out_off > 0 && c->out_off == c->out_len) {
+                if (c->ext)
+                        c->ext_at = 0; /* it was at out_off == out_len */
                 c->out_off = c->out_len = 0;
+        }
         if (c->out_off > 0 && c->out_len + extra > c->out_cap) {
                 memmove(c->out, c->out + c->out_off, c->out_len - c->out_off);
                 c->out_len -= c->out_off;
+                c->ext_at -= c->ext ? c->out_off : 0;
                 c->out_off = 0;
         }
         need = c->out_len + extra;
@@ -501,8 +580,7 @@ static int out_reserve(struct conn *c, size_t extra)
 static void conn_try_write(struct conn *c)
 {
         while (conn_out_pending(c) > 0 && !c->write_failed) {
-                ssize_t n = send(c->fd, c->out + c->out_off, conn_out_pending(c),
-                                 MSG_NOSIGNAL | MSG_DONTWAIT);
+                ssize_t n = out_send(c);
 
                 if (n < 0) {
                         if (errno == EINTR)
@@ -511,10 +589,9 @@ static void conn_try_write(struct conn *c)
                                 c->write_failed = true;
                         break;
                 }
-                c->out_off += (size_t)n;
         }
         if (conn_out_pending(c) == 0)
-                c->out_off = c->out_len = 0;
+                c->out_off = c->out_len = c->ext_at = 0;
 }
 
 int conn_send(struct conn *c, const BrdfEnvelope *env)
@@ -534,6 +611,62 @@ int conn_send(struct conn *c, const BrdfEnvelope *env)
                 return (int)w;
         }
         c->out_len += (size_t)w;
+        conn_try_write(c);
+        conn_update_mask(c);
+        return 0;
+}
+
+/* A ProtobufCBuffer that appends to the output buffer (reserved by the
+ * caller) and takes the one piece that is the ext data by reference. */
+struct ext_buffer {
+        ProtobufCBuffer base;
+        struct conn *c;
+        const uint8_t *data;
+        size_t len;
+        bool seen;
+};
+
+static void ext_append(ProtobufCBuffer *b, size_t len, const uint8_t *data)
+{
+        struct ext_buffer *e = (struct ext_buffer *)(void *)b;
+        struct conn *c = e->c;
+
+        if (!e->seen && data == e->data && len == e->len) {
+                e->seen = true;
+                c->ext_at = c->out_len;
+                return;
+        }
+        if (len)
+                memcpy(c->out + c->out_len, data, len);
+        c->out_len += len;
+}
+
+int conn_send_ext(struct conn *c, const BrdfEnvelope *env, const uint8_t *data, size_t len)
+{
+        size_t payload = brdfd__v1__envelope__get_packed_size(env), start;
+        struct ext_buffer eb = { .base = { .append = ext_append }, .c = c, .data = data, .len = len };
+        int r;
+
+        if (c->ext)
+                return -EBUSY;
+        if (payload > c->srv->cfg.max_frame_bytes || payload > FRAME_MAX_CEILING || payload < len) {
+                log_err("conn %llu: reply %s does not fit a frame", (unsigned long long)c->id,
+                        frame_body_name(env->body_case));
+                return -EMSGSIZE;
+        }
+        r = out_reserve(c, FRAME_HEADER_BYTES + payload - len);
+        if (r < 0)
+                return r;
+        start = c->out_len;
+        frame_put_header(c->out + c->out_len, (uint32_t)payload);
+        c->out_len += FRAME_HEADER_BYTES;
+        brdfd__v1__envelope__pack_to_buffer(env, &eb.base);
+        if (!eb.seen) { /* the data was not a field of env: nothing queued */
+                c->out_len = start;
+                return -EINVAL;
+        }
+        c->ext = data;
+        c->ext_len = len;
         conn_try_write(c);
         conn_update_mask(c);
         return 0;
@@ -570,8 +703,7 @@ static bool conn_flush(struct conn *c)
                 return false;
         }
         while (conn_out_pending(c) > 0) {
-                ssize_t n = send(c->fd, c->out + c->out_off, conn_out_pending(c),
-                                 MSG_NOSIGNAL | MSG_DONTWAIT);
+                ssize_t n = out_send(c);
 
                 if (n < 0) {
                         if (errno == EINTR)
@@ -581,10 +713,9 @@ static bool conn_flush(struct conn *c)
                         conn_close(c, strerror(errno));
                         return false;
                 }
-                c->out_off += (size_t)n;
         }
         if (conn_out_pending(c) == 0) {
-                c->out_off = c->out_len = 0;
+                c->out_off = c->out_len = c->ext_at = 0;
                 if (c->close_after_flush) {
                         /* The error is written: let the peer read it. */
                         conn_free(c, "closed after error", true);

@@ -77,6 +77,9 @@ void job_free(struct job *j)
 {
         if (!j)
                 return;
+        /* Its image may still be going out by reference (conn_send_ext). */
+        if (j->conn && j->res.image)
+                conn_ext_release(j->conn, j->res.image, j->res.image_len);
         job_unlink_conn(j);
         if (j->pin)
                 cache_unpin(&j->srv->cache, j->pin);
@@ -412,7 +415,10 @@ static void send_image_header(struct conn *c, struct job *j)
 }
 
 /* Frames image chunks while the output buffer has room: at most one chunk
- * beyond the low-water mark is buffered per connection. */
+ * beyond the low-water mark is buffered per connection. A chunk's data is
+ * not copied into the output buffer: it is sent from the job's image
+ * (conn_send_ext), so the next chunk is framed, and the job freed, only
+ * once the previous chunk's data is in the socket. */
 void queue_pump_images(struct conn *c)
 {
         size_t chunk = c->srv->cfg.image_chunk_bytes;
@@ -420,6 +426,8 @@ void queue_pump_images(struct conn *c)
         while (c->send_head && conn_out_pending(c) < 2 * chunk) {
                 struct job *j = c->send_head;
 
+                if (conn_ext_pending(c))
+                        break; /* conn_flush sends it and pumps again */
                 if (!j->header_sent && !j->r.no_image)
                         send_image_header(c, j);
                 if (!j->r.no_image && j->image_sent < j->res.image_len) {
@@ -435,7 +443,7 @@ void queue_pump_images(struct conn *c)
                         env.request_id = j->request_id;
                         env.body_case = BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK;
                         env.image_chunk = &ch;
-                        if (conn_send(c, &env) < 0)
+                        if (conn_send_ext(c, &env, ch.data.data, n) < 0)
                                 break;
                         j->image_sent += n;
                         continue;

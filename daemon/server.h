@@ -104,6 +104,12 @@ struct conn {
         struct frame_reader rd;
         uint8_t *out;
         size_t out_len, out_off, out_cap;
+        /* The data of one image chunk, sent from the job's image buffer
+         * instead of being copied into out (conn_send_ext): on the wire
+         * it comes after out[out_off .. ext_at) and before out[ext_at ..
+         * out_len). NULL when none is pending. */
+        const uint8_t *ext;
+        size_t ext_len, ext_at;
         unsigned loop_mask;
         bool hello_done;
         /* The kind of request the next answer ends (stats_request_done):
@@ -203,6 +209,15 @@ struct server {
 void conn_accept(struct server *s);
 void conn_close(struct conn *c, const char *why);
 int conn_send(struct conn *c, const BrdfEnvelope *env);
+/* conn_send for an envelope one of whose bytes fields is data[0 .. len)
+ * (an ImageChunk): that field's bytes are not copied but sent from data,
+ * which must stay valid until conn_ext_pending() is false or
+ * conn_ext_release() copied them. -EBUSY while another is pending. */
+int conn_send_ext(struct conn *c, const BrdfEnvelope *env, const uint8_t *data, size_t len);
+bool conn_ext_pending(const struct conn *c);
+/* Before freeing p[0 .. len): pending bytes of the connection's ext that
+ * lie in it are copied into the output buffer (the frame stays whole). */
+void conn_ext_release(struct conn *c, const uint8_t *p, size_t len);
 int conn_send_error(struct conn *c, uint64_t request_id, int code, const char *field,
                     const char *fmt, ...) __attribute__((format(printf, 5, 6)));
 void conn_update_mask(struct conn *c);

@@ -9,6 +9,9 @@
  *      against upload + first render of the same scene (BVH built once).
  *
  * Usage: brdfd-bench PATH/TO/brdfd [--hellos N] [--size S] [--tris N] [--reps R]
+ *                    [--formats float|half|both]
+ * (--hellos 0 / --tris 0 skip benchmarks 1 / 3; --formats picks the
+ * output formats of benchmark 2: float/none, half/zip or both.)
  * Build without sanitizers for meaningful figures (buildtype=release). */
 #include <errno.h>
 #include <math.h>
@@ -214,7 +217,7 @@ static void bench_render(const char *sock, unsigned size, int reps)
         struct core_error err = { 0 };
         struct scene *sc = NULL;
         struct tc_mesh m;
-        double td[16], tl[16], tr[16], te[16], tq[16], tt[16];
+        double td[16], tl[16], tr[16], te[16], tq[16], tt[16], tx[16];
         size_t len = 0;
         int fd = tc_connect(sock);
         Env *r;
@@ -240,6 +243,8 @@ static void bench_render(const char *sock, unsigned size, int reps)
                 te[i] = (double)last_report.encode_usec;
                 tq[i] = (double)last_report.queue_usec;
                 tt[i] = (double)last_report.total_usec;
+                /* the image's way out: encoded -> RenderDone queued */
+                tx[i] = tt[i] - tq[i] - tr[i] - te[i];
                 tl[i] = inprocess_once(sc, size);
         }
         {
@@ -250,9 +255,9 @@ static void bench_render(const char *sock, unsigned size, int reps)
                        size, size, fmt_half ? "half/zip" : "float/none", len, reps, md / 1000,
                        ml / 1000, md / ml);
                 printf("  daemon side (medians): queue %.1f ms, render %.1f ms, encode %.1f ms, "
-                       "accepted -> RenderDone queued %.1f ms\n",
+                       "accepted -> RenderDone queued %.1f ms (of which streaming the image %.1f ms)\n",
                        median(tq, reps) / 1000, median(tr, reps) / 1000, median(te, reps) / 1000,
-                       median(tt, reps) / 1000);
+                       median(tt, reps) / 1000, median(tx, reps) / 1000);
         }
         scene_free(sc);
         render_device_free(dev);
@@ -304,6 +309,7 @@ int main(int argc, char **argv)
 {
         unsigned hellos = 10000, size = 1024, tris = 1000000, csize = 512;
         int reps = 5;
+        const char *formats = "both";
         struct daemon_proc d;
 
         tc_init(argc, argv);
@@ -316,6 +322,8 @@ int main(int argc, char **argv)
                         tris = (unsigned)atoi(argv[i + 1]);
                 else if (strcmp(argv[i], "--reps") == 0)
                         reps = atoi(argv[i + 1]);
+                else if (strcmp(argv[i], "--formats") == 0)
+                        formats = argv[i + 1];
         }
         if (reps < 1 || reps > 16)
                 reps = 5;
@@ -327,13 +335,19 @@ int main(int argc, char **argv)
                 return 1;
         }
         printf("brdfd-bench: %ld online CPUs\n", sysconf(_SC_NPROCESSORS_ONLN));
-        bench_hello(d.sock, hellos);
+        if (hellos > 0)
+                bench_hello(d.sock, hellos);
+        if (strcmp(formats, "half") != 0) {
+                fmt_half = false;
+                bench_render(d.sock, size, reps);
+        }
+        if (strcmp(formats, "float") != 0) {
+                fmt_half = true;
+                bench_render(d.sock, size, reps);
+        }
         fmt_half = false;
-        bench_render(d.sock, size, reps);
-        fmt_half = true;
-        bench_render(d.sock, size, reps);
-        fmt_half = false;
-        bench_cached(d.sock, tris, csize, reps);
+        if (tris > 0)
+                bench_cached(d.sock, tris, csize, reps);
         {
                 int st = daemon_stop(&d, 0, 60000);
 

@@ -780,6 +780,86 @@ static void test_backpressure(void)
         close(b);
 }
 
+/* A render cancelled while its image streams: chunk data goes out by
+ * reference to the job's image (queue.c, conn_send_ext), so the job must
+ * not be freed under a chunk half in the socket. The client reads the
+ * header, lets the daemon fill the socket, cancels, and then reads: every
+ * frame whole, chunk offsets contiguous, the stream stopped short of the
+ * image, the CANCELLED error last, the connection still good; then a
+ * full image with many chunks after it on the same connection (ASan /
+ * memcheck watch the freed image). */
+static void test_cancel_streaming(void)
+{
+        Brdfd__V1__Cancel c = BRDFD__V1__CANCEL__INIT;
+        struct tc_render t;
+        int fd = connect_hello();
+        uint64_t total = 0, have = 0;
+        unsigned chunks = 0;
+        bool ordered = true, cancelled = false;
+        uint8_t *img, *part = NULL;
+        size_t len = 0;
+
+        tc_render_init(&t, scene_id, "phong", 40, 256, 256); /* 1 MiB float RGBA, uncompressed */
+        tc_send_render(fd, 850, &t);
+        for (;;) {
+                Env *r = tc_recv(fd);
+                bool header = r && r->request_id == 850 && r->body_case == B(IMAGE_HEADER);
+
+                if (header) {
+                        total = r->image_header->total_bytes;
+                        part = calloc(1, total);
+                }
+                CHECK(r != NULL, "frames until the image header");
+                frame_envelope_free(r);
+                if (!r || header)
+                        break;
+        }
+        usleep(300000); /* the daemon fills the socket and stops (64 KiB chunks) */
+        c.target_request_id = 850;
+        tc_send(fd, &(Env){ .base = { .descriptor = &brdfd__v1__envelope__descriptor },
+                            .request_id = 851, .body_case = B(CANCEL), .cancel = &c });
+        for (;;) {
+                Env *r = tc_recv(fd);
+
+                CHECK(r != NULL, "whole frames after the cancel");
+                if (!r)
+                        break;
+                if (r->request_id == 850 && r->body_case == B(IMAGE_CHUNK)) {
+                        ordered = ordered && r->image_chunk->offset == have && r->image_chunk->data.len <= 65536 &&
+                                  part && have + r->image_chunk->data.len <= total;
+                        if (ordered)
+                                memcpy(part + have, r->image_chunk->data.data, r->image_chunk->data.len);
+                        have += r->image_chunk->data.len;
+                        chunks++;
+                } else if (r->request_id == 850 && r->body_case == B(ERROR)) {
+                        cancelled = r->error->code == EC(CANCELLED);
+                        frame_envelope_free(r);
+                        break;
+                } else if (r->request_id == 850) {
+                        CHECK(false, "request 850: unexpected %s", frame_body_name(r->body_case));
+                }
+                frame_envelope_free(r);
+        }
+        CHECK(ordered, "chunks contiguous and at most image_chunk_bytes");
+        CHECK(cancelled, "the streaming render ends with CANCELLED");
+        CHECK(total > 1000000 && have < total, "the stream stopped short: %llu of %llu bytes in %u chunks",
+              (unsigned long long)have, (unsigned long long)total, chunks);
+        CHECK(tc_hello(fd), "connection usable after the cancel");
+        tc_send_render(fd, 852, &t);
+        img = tc_collect_image(fd, 852, &len, NULL);
+        CHECK(img && len == total, "next image whole: %zu bytes", img ? len : 0);
+        if (img)
+                CHECK(exrheader_ok(img, len, 256, 256, "R, 32-bit"), "exrheader");
+        /* The same request: what came of the cancelled one is a prefix of
+         * it, past the header (brdfd.render_seconds differs). */
+        CHECK(img && part && ordered && have > 16384 && have <= len &&
+              memcmp(img + 16384, part + 16384, have - 16384) == 0,
+              "the cancelled stream's pixel bytes are the image's");
+        free(img);
+        free(part);
+        close(fd);
+}
+
 /* Dropping a scene a running render uses: the render finishes on it (the
  * scene is pinned), later renders do not find it; ASan checks the scene
  * is freed once, after the render. */
@@ -877,6 +957,7 @@ int main(int argc, char **argv)
                 test_limits();
                 test_fairness();
                 test_backpressure();
+                test_cancel_streaming();
                 test_drop_pinned();
                 test_eviction();
         }
