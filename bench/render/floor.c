@@ -10,8 +10,10 @@
  *   FLOOR_SHADOW   the same, then for every light with shadow rays one
  *                  rtcOccluded16 from the hits that face it (the render
  *                  sends a shadow ray only where N.L > 0)
- *   FLOOR_PATH     per pixel sample a random walk of rtcIntersect1 rays:
- *                  camera ray, then cosine-distributed bounces up to
+ *   FLOOR_PATH     per pixel sample a random walk: the camera rays of a
+ *                  4x4 block as one rtcIntersect16 (COHERENT, as the
+ *                  render traces them), then rtcIntersect1 rays:
+ *                  cosine-distributed bounces up to
  *                  max_depth vertices, one rtcOccluded1 per shadowed light
  *                  per vertex (environment: a cosine direction), and the
  *                  last bounce ray when area/environment lights need it
@@ -45,12 +47,14 @@ struct floor_ctx {
         atomic_uint next;
 };
 
+/* One cache line per worker: the ray counter of one is never in the
+ * line another writes (path walks count every ray). */
 struct floor_worker {
         struct floor_ctx *ctx;
         uint64_t rays;
         pthread_t th;
         bool started;
-};
+} __attribute__((aligned(64)));
 
 static double now_s(void)
 {
@@ -265,46 +269,115 @@ static bool occluded1(const struct scene *s, const float o[3], const float d[3],
         return r.tfar < 0.0f;
 }
 
-static void pixel_path(struct floor_worker *w, uint32_t x, uint32_t y)
+/* One walk from a camera ray's first hit (hit, t, ng: from the packet);
+ * rng seeded here when nothing was drawn before the hit (spp 1), as the
+ * render does. */
+static void walk(struct floor_worker *w, struct rng *rng, bool seeded, uint64_t pixel, uint32_t s, float o[3],
+                 float d[3], bool hit, float t, const float ng0[3], float *first_t, uint64_t *rays)
 {
         const struct floor_ctx *c = w->ctx;
         const struct render_plan *p = &c->plan;
-        float first_t = 0.0f;
+        float ng[3] = { ng0[0], ng0[1], ng0[2] };
 
-        for (uint32_t s = 0; s < p->spp; s++) {
-                struct rng rng = rng_for(c->req->seed, (uint64_t)y * p->full_width + x, s);
-                float o[3], d[3], jx = p->spp > 1 ? rng_next(&rng) : 0.5f, jy = p->spp > 1 ? rng_next(&rng) : 0.5f;
+        for (uint32_t depth = 0; depth < p->max_depth; depth++) {
+                float N[3], P[3], wi[3], dist;
 
-                camera_ray(&c->cam, (float)x + jx, (float)y + jy, o, d);
-                for (uint32_t depth = 0; depth < p->max_depth; depth++) {
-                        float t, ng[3], N[3], P[3], wi[3], dist;
-
-                        w->rays++;
-                        if (!trace1(c->s, o, d, &t, ng))
-                                break;
-                        if (depth == 0 && s == 0)
-                                first_t = t;
-                        face_normal(ng, d, N);
-                        for (int k = 0; k < 3; k++) {
-                                P[k] = o[k] + t * d[k];
-                                o[k] = P[k] + c->s->ray_eps * N[k];
-                        }
-                        for (uint32_t l = 0; l < c->req->light_count; l++) {
-                                if (!p->lights[l].shadow_rays ||
-                                    !light_dir(&c->req->lights[l], P, N, &rng, wi, &dist) ||
-                                    !(wi[0] * N[0] + wi[1] * N[1] + wi[2] * N[2] > 0.0f))
-                                        continue;
-                                w->rays++;
-                                first_t += occluded1(c->s, o, wi, dist) ? 0.0f : 1e-30f;
-                        }
-                        cosine_dir(N, &rng, d);
-                        if (depth + 1 == p->max_depth && p->mis_lights) {
-                                w->rays++;
-                                first_t += trace1(c->s, o, d, &t, ng) ? 1e-30f : 0.0f;
-                        }
+                if (depth > 0) {
+                        (*rays)++;
+                        hit = trace1(c->s, o, d, &t, ng);
+                }
+                if (!hit)
+                        break;
+                if (depth == 0) {
+                        if (s == 0)
+                                *first_t = t;
+                        if (!seeded)
+                                *rng = rng_for(c->req->seed, pixel, s);
+                }
+                face_normal(ng, d, N);
+                for (int k = 0; k < 3; k++) {
+                        P[k] = o[k] + t * d[k];
+                        o[k] = P[k] + c->s->ray_eps * N[k];
+                }
+                for (uint32_t l = 0; l < c->req->light_count; l++) {
+                        if (!p->lights[l].shadow_rays ||
+                            !light_dir(&c->req->lights[l], P, N, rng, wi, &dist) ||
+                            !(wi[0] * N[0] + wi[1] * N[1] + wi[2] * N[2] > 0.0f))
+                                continue;
+                        (*rays)++;
+                        *first_t += occluded1(c->s, o, wi, dist) ? 0.0f : 1e-30f;
+                }
+                cosine_dir(N, rng, d);
+                if (depth + 1 == p->max_depth && p->mis_lights) {
+                        (*rays)++;
+                        *first_t += trace1(c->s, o, d, &t, ng) ? 1e-30f : 0.0f;
                 }
         }
-        c->t[(size_t)(y - p->y0) * p->width + (x - p->x0)] = first_t;
+}
+
+/* Path walks of a 4x4 block: the camera rays of each sample as one
+ * coherent rtcIntersect16 (as the render traces them), then every walk
+ * goes on with single rays. */
+static void block_path(struct floor_worker *w, uint32_t bx, uint32_t by, uint32_t x1, uint32_t y1)
+{
+        const struct floor_ctx *c = w->ctx;
+        const struct render_plan *p = &c->plan;
+        float first_t[16] = { 0 };
+        int valid[16] __attribute__((aligned(64)));
+        uint64_t rays = 0;
+
+        for (unsigned i = 0; i < 16; i++)
+                valid[i] = bx + (i & 3) < x1 && by + (i >> 2) < y1 ? -1 : 0;
+        for (uint32_t s = 0; s < p->spp; s++) {
+                struct RTCRayHit16 rh __attribute__((aligned(64)));
+                struct RTCIntersectContext ic;
+                struct rng rng[16];
+
+                for (unsigned i = 0; i < 16; i++) {
+                        uint32_t x = bx + (i & 3), y = by + (i >> 2);
+                        float o[3], d[3], jx = 0.5f, jy = 0.5f;
+
+                        if (valid[i] && p->spp > 1) {
+                                rng[i] = rng_for(c->req->seed, (uint64_t)y * p->full_width + x, s);
+                                jx = rng_next(&rng[i]);
+                                jy = rng_next(&rng[i]);
+                        }
+                        camera_ray(&c->cam, (float)x + jx, (float)y + jy, o, d);
+                        rh.ray.org_x[i] = o[0];
+                        rh.ray.org_y[i] = o[1];
+                        rh.ray.org_z[i] = o[2];
+                        rh.ray.dir_x[i] = d[0];
+                        rh.ray.dir_y[i] = d[1];
+                        rh.ray.dir_z[i] = d[2];
+                        rh.ray.tnear[i] = 0.0f;
+                        rh.ray.tfar[i] = INFINITY;
+                        rh.ray.time[i] = 0.0f;
+                        rh.ray.mask[i] = 0xffffffffu;
+                        rh.ray.id[i] = i;
+                        rh.ray.flags[i] = 0;
+                        rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
+                        rays += valid[i] != 0;
+                }
+                rtcInitIntersectContext(&ic);
+                ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+                rtcIntersect16(valid, c->s->rtc, &ic, &rh);
+                for (unsigned i = 0; i < 16; i++) {
+                        uint32_t x = bx + (i & 3), y = by + (i >> 2);
+                        float o[3] = { rh.ray.org_x[i], rh.ray.org_y[i], rh.ray.org_z[i] };
+                        float d[3] = { rh.ray.dir_x[i], rh.ray.dir_y[i], rh.ray.dir_z[i] };
+                        float ng[3] = { rh.hit.Ng_x[i], rh.hit.Ng_y[i], rh.hit.Ng_z[i] };
+                        bool hit = rh.hit.geomID[i] != RTC_INVALID_GEOMETRY_ID;
+
+                        if (!valid[i])
+                                continue;
+                        walk(w, &rng[i], p->spp > 1, (uint64_t)y * p->full_width + x, s, o, d, hit,
+                             hit ? rh.ray.tfar[i] : 0.0f, ng, &first_t[i], &rays);
+                }
+        }
+        for (unsigned i = 0; i < 16; i++)
+                if (valid[i])
+                        c->t[(size_t)(by + (i >> 2) - p->y0) * p->width + (bx + (i & 3) - p->x0)] = first_t[i];
+        w->rays += rays;
 }
 
 static void *floor_worker_main(void *arg)
@@ -331,13 +404,27 @@ static void *floor_worker_main(void *arg)
                                         block_primary(w, bx, by, x1, y1);
                                         continue;
                                 }
-                                for (uint32_t k = 0; k < 16; k++)
-                                        if (bx + (k & 3) < x1 && by + (k >> 2) < y1)
-                                                pixel_path(w, bx + (k & 3), by + (k >> 2));
+                                block_path(w, bx, by, x1, y1);
                         }
         }
         _mm_setcsr(csr);
         return NULL;
+}
+
+static float *t_buffer(size_t n)
+{
+        static float *buf;
+        static size_t len;
+
+        if (n > len) {
+                free(buf);
+                len = 0;
+                buf = malloc(n * sizeof(float));
+                if (!buf)
+                        return NULL;
+                len = n;
+        }
+        return buf;
 }
 
 int floor_run(const struct scene *s, const struct render_request *req, enum floor_kind kind,
@@ -358,11 +445,19 @@ int floor_run(const struct scene *s, const struct render_request *req, enum floo
         c->kind = kind;
         c->tiles_x = (c->plan.width + c->plan.tile_size - 1) / c->plan.tile_size;
         atomic_init(&c->next, 0);
-        w = calloc(c->plan.threads, sizeof(*w));
+        w = aligned_alloc(64, c->plan.threads * sizeof(*w));
         if (!w)
                 goto out;
+        memset(w, 0, c->plan.threads * sizeof(*w));
         t0 = now_s();
-        c->t = calloc((size_t)c->plan.width * c->plan.height, sizeof(float));
+        /* The t buffer is kept from frame to frame (as render_run's image
+         * layers are, image.c): the floor pays no page faults the render
+         * does not pay. Every pixel of it is written. */
+        c->t = t_buffer((size_t)c->plan.width * c->plan.height);
+        if (!c->t) {
+                free(w);
+                goto out;
+        }
         for (uint32_t i = 0; i < c->plan.threads; i++)
                 w[i].ctx = c;
         for (uint32_t i = 1; i < c->plan.threads; i++)
@@ -377,7 +472,6 @@ int floor_run(const struct scene *s, const struct render_request *req, enum floo
         t1 = now_s();
         ret->seconds = t1 - t0;
         ret->threads = c->plan.threads;
-        free(c->t);
         free(w);
         r = 0;
 out:

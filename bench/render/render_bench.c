@@ -1,6 +1,6 @@
 /* render-bench: figures for the renderer (docs/render.md explains them).
  *
- *   render-bench [--section primary|floor|encode|evaluators|opacity|scaling|all] [--frames N]
+ *   render-bench [--section primary|floor|encode|evaluators|opacity|scaling|direct|layers|path|all] [--frames N]
  *                [--size W H] [--threads N] [--mesh FILE.off]
  *                [--write-obj FILE] [--view ex ey ez tx ty tz fov]
  *                [--path-spp N]
@@ -732,7 +732,7 @@ static void parse(int argc, char **argv, struct opts *o)
                                 o->target[k] = strtof(argv[++i], NULL);
                         o->fov = strtof(argv[++i], NULL);
                 } else {
-                        fprintf(stderr, "usage: render-bench [--section primary|floor|encode|evaluators|opacity|scaling|direct|all] [--frames N] "
+                        fprintf(stderr, "usage: render-bench [--section primary|floor|encode|evaluators|opacity|scaling|direct|layers|path|all] [--frames N] "
                                         "[--size W H] [--threads N] [--mesh FILE.off] [--write-obj FILE] "
                                         "[--view ex ey ez tx ty tz fov] [--path-spp N]\n");
                         exit(2);
@@ -788,6 +788,31 @@ int main(int argc, char **argv)
                 base_request(&o, &r, &m);
                 res = measure(s, &r, o.frames, false);
                 print_row("direct, 1 light, no shadows, cs16, packets", &res, true);
+        }
+        if (!strcmp(o.section, "layers")) { /* the all-AOV configuration of --section floor alone */
+                struct brdf_params m = material(BRDF_EVAL_CS16, 64);
+                struct render_request r;
+                struct result res;
+
+                base_request(&o, &r, &m);
+                r.layers = IMAGE_LAYERS_ALL;
+                res = measure(s, &r, o.frames, false);
+                print_row("direct, 1 light, no shadows, all 6 layers", &res, true);
+        }
+        if (!strcmp(o.section, "path")) { /* the path configuration of --section floor alone */
+                struct brdf_params m = material(BRDF_EVAL_CS16, 64);
+                struct render_request r;
+                struct result res;
+
+                base_request(&o, &r, &m);
+                lights[0].casts_shadows = lights[1].casts_shadows = lights[2].casts_shadows = true;
+                r.integrator = RENDER_INTEGRATOR_PATH;
+                r.light_count = 3;
+                r.spp = o.path_spp;
+                r.max_depth = 4;
+                res = measure(s, &r, o.frames, false);
+                print_row("path, 3 lights (env), depth 4, cs16", &res, false);
+                lights[0].casts_shadows = lights[1].casts_shadows = lights[2].casts_shadows = false;
         }
         if (!strcmp(o.section, "evaluators") || !strcmp(o.section, "all"))
                 section_evaluators(&o, s);

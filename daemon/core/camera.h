@@ -3,6 +3,7 @@
 #define BRDFD_CORE_CAMERA_H
 
 #include <math.h>
+#include <xmmintrin.h>
 
 #include "error.h"
 #include "fmath.h"
@@ -45,6 +46,30 @@ static inline void camera_ray(const struct camera *c, float x, float y, float or
                 org[k] = c->eye[k];
                 dir[k] = d[k] * inv;
         }
+}
+
+/* camera_ray's directions for 4 pinhole film points at once, one SSE
+ * operation per scalar one, in the same order (so the same bits), into
+ * dir[k][0..3] (the origin is eye). */
+static inline void camera_pinhole_dirs4(const struct camera *c, __m128 fx, __m128 fy, float *dx, float *dy,
+                                        float *dz)
+{
+        const __m128 one = _mm_set1_ps(1.0f), two = _mm_set1_ps(2.0f);
+        __m128 sx = _mm_mul_ps(_mm_sub_ps(_mm_mul_ps(_mm_mul_ps(two, fx), _mm_set1_ps(c->inv_w)), one),
+                               _mm_set1_ps(c->half_w));
+        __m128 sy = _mm_mul_ps(_mm_sub_ps(one, _mm_mul_ps(_mm_mul_ps(two, fy), _mm_set1_ps(c->inv_h))),
+                               _mm_set1_ps(c->half_h));
+        __m128 d[3], len2 = _mm_setzero_ps(), inv;
+        float *out[3] = { dx, dy, dz };
+
+        for (unsigned k = 0; k < 3; k++) {
+                d[k] = _mm_add_ps(_mm_add_ps(_mm_set1_ps(c->forward[k]), _mm_mul_ps(sx, _mm_set1_ps(c->right[k]))),
+                                  _mm_mul_ps(sy, _mm_set1_ps(c->up[k])));
+                len2 = _mm_add_ps(len2, _mm_mul_ps(d[k], d[k]));
+        }
+        inv = _mm_div_ps(one, _mm_sqrt_ps(len2));
+        for (unsigned k = 0; k < 3; k++)
+                _mm_storeu_ps(out[k], _mm_mul_ps(d[k], inv));
 }
 
 #endif

@@ -20,12 +20,14 @@ static double now_s(void)
         return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+/* One worker's counters, in cache lines no other worker writes. */
 struct worker {
         struct render_ctx *ctx;
         struct render_counters counters;
+        uint32_t tiles;         /* tiles done, when no progress callback counts them */
         pthread_t thread;
         bool started;
-};
+} __attribute__((aligned(64)));
 
 static bool should_stop(struct render_ctx *ctx)
 {
@@ -57,13 +59,18 @@ static void tile_rect_of(const struct render_ctx *ctx, uint32_t i, struct tile_r
         t->y1 = t->y0 + p->tile_size < p->y0 + p->height ? t->y0 + p->tile_size : p->y0 + p->height;
 }
 
-static void report_progress(struct render_ctx *ctx)
+/* Without a progress callback a worker counts its tiles itself (summed
+ * after the join): no second shared atomic per tile beside next_tile. */
+static void report_progress(struct render_ctx *ctx, struct worker *w)
 {
-        unsigned done = atomic_fetch_add(&ctx->tiles_done, 1) + 1;
         const struct render_hooks *h = ctx->hooks;
+        unsigned done;
 
-        if (!h || !h->progress)
+        if (!h || !h->progress) {
+                w->tiles++;
                 return;
+        }
+        done = atomic_fetch_add(&ctx->tiles_done, 1) + 1;
         pthread_mutex_lock(&ctx->progress_lock);
         h->progress(h->userdata, done, ctx->plan.tiles);
         pthread_mutex_unlock(&ctx->progress_lock);
@@ -74,6 +81,7 @@ static void *worker_main(void *arg)
         struct worker *w = arg;
         struct render_ctx *ctx = w->ctx;
         unsigned int csr = _mm_getcsr();
+        struct render_scratch scratch = { NULL, NULL, 0 };
 
         /* Denormals in shading and traversal cost 100x; flush them (the
          * caller's thread gets its MXCSR back afterwards). */
@@ -92,9 +100,10 @@ static void *worker_main(void *arg)
                 if (ctx->plan.integrator == RENDER_INTEGRATOR_PATH)
                         render_tile_path(ctx, &t, &w->counters);
                 else
-                        render_tile_direct(ctx, &t, &w->counters);
-                report_progress(ctx);
+                        render_tile_direct(ctx, &t, &w->counters, &scratch);
+                report_progress(ctx, w);
         }
+        render_scratch_free(&scratch);
         _mm_setcsr(csr);
         return NULL;
 }
@@ -102,11 +111,12 @@ static void *worker_main(void *arg)
 static int run_workers(struct render_ctx *ctx, struct render_counters *total, struct core_error *err)
 {
         uint32_t n = ctx->plan.threads;
-        struct worker *w = calloc(n, sizeof(*w));
+        struct worker *w = aligned_alloc(64, n * sizeof(*w));
         int r = 0;
 
         if (!w)
                 return core_error_set(err, -ENOMEM, "render: out of memory for %u workers", n);
+        memset(w, 0, n * sizeof(*w));
         for (uint32_t i = 0; i < n; i++)
                 w[i].ctx = ctx;
         /* The calling thread is worker 0. */
@@ -129,6 +139,7 @@ static int run_workers(struct render_ctx *ctx, struct render_counters *total, st
                 total->samples += w[i].counters.samples;
                 total->nonfinite += w[i].counters.nonfinite;
                 total->truncated += w[i].counters.truncated;
+                atomic_fetch_add(&ctx->tiles_done, w[i].tiles);
         }
         free(w);
         r = atomic_load(&ctx->stop);

@@ -13,6 +13,7 @@
 #include <errno.h>
 #include <stdlib.h>
 #include <string.h>
+#include <emmintrin.h>
 #include <xmmintrin.h>
 
 #include "render_priv.h"
@@ -63,14 +64,16 @@ struct light_lanes {
 /* Pinhole rays of a block, four lanes per SSE operation: the same
  * operations in the same order as camera_ray() (so the same bits), without
  * a scalar sqrt and division per ray. */
-static void pinhole_rays_sse(const struct camera *c, const float fx[LANES], const float fy[LANES], struct block *b)
+/* fx, fy: film positions (pixel + jitter) of the 16 lanes, 4 per vector. */
+static void pinhole_rays_sse(const struct camera *c, const __m128 fx[LANES / 4], const __m128 fy[LANES / 4],
+                             struct block *b)
 {
         const __m128 hw = _mm_set1_ps(c->half_w), hh = _mm_set1_ps(c->half_h), one = _mm_set1_ps(1.0f);
         const __m128 two = _mm_set1_ps(2.0f), iw = _mm_set1_ps(c->inv_w), ih = _mm_set1_ps(c->inv_h);
 
         for (unsigned i = 0; i < LANES; i += 4) {
-                __m128 sx = _mm_mul_ps(_mm_sub_ps(_mm_mul_ps(_mm_mul_ps(two, _mm_loadu_ps(fx + i)), iw), one), hw);
-                __m128 sy = _mm_mul_ps(_mm_sub_ps(one, _mm_mul_ps(_mm_mul_ps(two, _mm_loadu_ps(fy + i)), ih)), hh);
+                __m128 sx = _mm_mul_ps(_mm_sub_ps(_mm_mul_ps(_mm_mul_ps(two, fx[i / 4]), iw), one), hw);
+                __m128 sy = _mm_mul_ps(_mm_sub_ps(one, _mm_mul_ps(_mm_mul_ps(two, fy[i / 4]), ih)), hh);
                 __m128 d[3], len2 = _mm_setzero_ps(), inv;
 
                 for (unsigned k = 0; k < 3; k++) {
@@ -91,11 +94,15 @@ static void camera_rays(const struct render_ctx *ctx, struct block *b, uint32_t 
         bool center = ctx->plan.spp == 1;
         float fx[LANES], fy[LANES];
 
-        for (unsigned i = 0; i < LANES; i++) {
+        if (b->need_rng) {
+                for (unsigned i = 0; i < LANES; i++)
+                        if (b->valid[i])
+                                b->rng[i] = rng_for(ctx->req->seed,
+                                                    (uint64_t)b->py[i] * ctx->plan.full_width + b->px[i], s);
+        }
+        for (unsigned i = 0; i < LANES && !(center && ctx->cam.projection == CAMERA_PINHOLE); i++) {
                 float jx = 0.5f, jy = 0.5f;
 
-                if (b->valid[i] && b->need_rng)
-                        b->rng[i] = rng_for(ctx->req->seed, (uint64_t)b->py[i] * ctx->plan.full_width + b->px[i], s);
                 if (b->valid[i] && !center) {
                         jx = rng_next(&b->rng[i]);
                         jy = rng_next(&b->rng[i]);
@@ -105,7 +112,29 @@ static void camera_rays(const struct render_ctx *ctx, struct block *b, uint32_t 
                 fy[i] = (float)(int32_t)b->py[i] + jy;
         }
         if (ctx->cam.projection == CAMERA_PINHOLE) {
-                pinhole_rays_sse(&ctx->cam, fx, fy, b);
+                __m128 vx[LANES / 4], vy[LANES / 4];
+
+                if (center) {
+                        /* pixel centres straight in registers (the same
+                         * values: x + 0.5f of exact integers), not
+                         * through the scalar array (a store-forwarding
+                         * stall per vector load) */
+                        const __m128 half = _mm_set1_ps(0.5f);
+                        const __m128 x = _mm_add_ps(_mm_cvtepi32_ps(_mm_add_epi32(_mm_set1_epi32((int32_t)b->px[0]),
+                                                                                  _mm_setr_epi32(0, 1, 2, 3))),
+                                                    half);
+
+                        for (unsigned r = 0; r < LANES / 4; r++) {
+                                vx[r] = x;
+                                vy[r] = _mm_add_ps(_mm_set1_ps((float)(int32_t)b->py[4 * r]), half);
+                        }
+                } else {
+                        for (unsigned r = 0; r < LANES / 4; r++) {
+                                vx[r] = _mm_loadu_ps(fx + 4 * r);
+                                vy[r] = _mm_loadu_ps(fy + 4 * r);
+                        }
+                }
+                pinhole_rays_sse(&ctx->cam, vx, vy, b);
                 return;
         }
         for (unsigned i = 0; i < LANES; i++) {
@@ -885,19 +914,57 @@ static void layered_sample(const struct render_ctx *ctx, struct block *b, struct
         finish_sample(ctx, b, c);
 }
 
+/* Four pixels of a three-channel layer from SoA lanes x, y, z:
+ * x0 y0 z0 x1 | y1 z1 x2 y2 | z2 x3 y3 z3. */
+static inline void store_row3(float *px, const float *x, const float *y, const float *z)
+{
+        __m128 r = _mm_load_ps(x), g = _mm_load_ps(y), bl = _mm_load_ps(z);
+        __m128 lo = _mm_unpacklo_ps(r, g), hi = _mm_unpackhi_ps(r, g); /* x0 y0 x1 y1, x2 y2 x3 y3 */
+        __m128 t0 = _mm_shuffle_ps(bl, lo, _MM_SHUFFLE(3, 2, 0, 0));   /* z0 z0 x1 y1 */
+        __m128 t1 = _mm_shuffle_ps(lo, bl, _MM_SHUFFLE(1, 1, 3, 3));   /* y1 y1 z1 z1 */
+        __m128 t2 = _mm_shuffle_ps(bl, hi, _MM_SHUFFLE(2, 2, 2, 2));   /* z2 z2 x3 x3 */
+        __m128 t3 = _mm_shuffle_ps(hi, bl, _MM_SHUFFLE(3, 3, 3, 3));   /* y3 y3 z3 z3 */
+
+        _mm_storeu_ps(px, _mm_shuffle_ps(lo, t0, _MM_SHUFFLE(2, 0, 1, 0)));
+        _mm_storeu_ps(px + 4, _mm_shuffle_ps(t1, hi, _MM_SHUFFLE(1, 0, 2, 0)));
+        _mm_storeu_ps(px + 8, _mm_shuffle_ps(t2, t3, _MM_SHUFFLE(2, 0, 2, 0)));
+}
+
+/* Where store_block writes layer l: pixel (x, y) of the full frame at
+ * base[l] + (y - y_ref) * stride[l] + (x - x_ref) * channels. Large
+ * images: the beauty layer is written with streaming stores (a block row
+ * is one aligned 64-byte line of 4 RGBA pixels), the other layers go to a
+ * strip of the tile (4 rows, in cache) that is copied out with streaming
+ * stores once its blocks are done (flush_strip): full lines, written
+ * without first reading them from memory, which is half the memory
+ * traffic of ordinary stores for a frame that does not fit the caches. */
+struct store_dst {
+        float *base[IMAGE_LAYER_COUNT];
+        size_t stride[IMAGE_LAYER_COUNT];
+        uint32_t x_ref[IMAGE_LAYER_COUNT], y_ref[IMAGE_LAYER_COUNT];
+        bool stream_beauty;
+};
+
+static const unsigned layer_base[IMAGE_LAYER_COUNT] = {
+        ACC_BEAUTY, ACC_DIFFUSE, ACC_SPECULAR, ACC_ALBEDO, ACC_NORMAL, ACC_DEPTH,
+};
+static const unsigned layer_nch[IMAGE_LAYER_COUNT] = { 4, 3, 3, 3, 3, 1 };
+
+/* Images of at least this many pixels use streaming stores (smaller ones
+ * are better left in the caches for the encoder). */
+#define STREAM_MIN_PIXELS (512u * 512u)
+
 /* Writes the block's pixels: straight from the sample with spp 1, else
  * the mean; only the layers the request has. */
-static void store_block(const struct render_ctx *ctx, const struct block *b)
+static void store_block(const struct render_ctx *ctx, const struct block *b, const struct store_dst *d)
 {
-        struct image *img = ctx->img;
         double inv = 1.0 / ctx->plan.spp;
-        static const unsigned base[IMAGE_LAYER_COUNT] = {
-                ACC_BEAUTY, ACC_DIFFUSE, ACC_SPECULAR, ACC_ALBEDO, ACC_NORMAL, ACC_DEPTH,
-        };
-        static const unsigned nch[IMAGE_LAYER_COUNT] = { 4, 3, 3, 3, 3, 1 };
 
         for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
-                float *layer = img->layers[l];
+                float *layer = d->base[l];
+                const unsigned nc = layer_nch[l], b0 = layer_base[l];
+                const size_t stride = d->stride[l];
+                const uint32_t xr = d->x_ref[l], yr = d->y_ref[l];
                 unsigned first = 0;
 
                 if (!layer)
@@ -911,10 +978,16 @@ static void store_block(const struct render_ctx *ctx, const struct block *b)
                                 __m128 g = _mm_load_ps(&b->cur[ACC_BEAUTY + 1][first]);
                                 __m128 bl = _mm_load_ps(&b->cur[ACC_BEAUTY + 2][first]);
                                 __m128 a = _mm_load_ps(&b->cur[ACC_BEAUTY + 3][first]);
-                                float *px = layer + ((size_t)(b->py[first] - img->y0) * img->width +
-                                                     (b->px[first] - img->x0)) * 4;
+                                float *px = layer + (size_t)(b->py[first] - yr) * stride + (size_t)(b->px[first] - xr) * 4;
 
                                 _MM_TRANSPOSE4_PS(r, g, bl, a);
+                                if (d->stream_beauty && !((uintptr_t)px & 63)) {
+                                        _mm_stream_ps(px, r);
+                                        _mm_stream_ps(px + 4, g);
+                                        _mm_stream_ps(px + 8, bl);
+                                        _mm_stream_ps(px + 12, a);
+                                        continue;
+                                }
                                 _mm_storeu_ps(px, r);
                                 _mm_storeu_ps(px + 4, g);
                                 _mm_storeu_ps(px + 8, bl);
@@ -922,17 +995,18 @@ static void store_block(const struct render_ctx *ctx, const struct block *b)
                         }
                 }
                 /* Other layers at 1 spp: a full row of the block is 4
-                 * consecutive pixels, one pointer for all of them. */
+                 * consecutive pixels, one pointer for all of them; three
+                 * channels are interleaved in registers (3 stores of 4
+                 * floats), depth is one store. */
                 if (ctx->plan.spp == 1 && l != IMAGE_LAYER_BEAUTY) {
-                        const unsigned nc = nch[l], b0 = base[l];
-
                         for (; first < LANES && b->valid[first + 3]; first += 4) {
-                                float *px = layer + ((size_t)(b->py[first] - img->y0) * img->width +
-                                                     (b->px[first] - img->x0)) * nc;
+                                float *px = layer + (size_t)(b->py[first] - yr) * stride + (size_t)(b->px[first] - xr) * nc;
 
-                                for (unsigned q = 0; q < 4; q++)
-                                        for (unsigned k = 0; k < nc; k++)
-                                                px[q * nc + k] = b->cur[b0 + k][first + q];
+                                if (nc == 3)
+                                        store_row3(px, &b->cur[b0][first], &b->cur[b0 + 1][first],
+                                                   &b->cur[b0 + 2][first]);
+                                else
+                                        _mm_storeu_ps(px, _mm_load_ps(&b->cur[b0][first]));
                         }
                 }
                 for (unsigned i = first; i < LANES; i++) {
@@ -940,38 +1014,112 @@ static void store_block(const struct render_ctx *ctx, const struct block *b)
 
                         if (!b->valid[i])
                                 continue;
-                        px = layer + ((size_t)(b->py[i] - img->y0) * img->width + (b->px[i] - img->x0)) * nch[l];
+                        px = layer + (size_t)(b->py[i] - yr) * stride + (size_t)(b->px[i] - xr) * nc;
                         if (ctx->plan.spp == 1) {
-                                for (unsigned k = 0; k < nch[l]; k++)
-                                        px[k] = b->cur[base[l] + k][i];
+                                for (unsigned k = 0; k < nc; k++)
+                                        px[k] = b->cur[b0 + k][i];
                                 continue;
                         }
-                        for (unsigned k = 0; k < nch[l]; k++)
-                                px[k] = (float)(b->acc[base[l] + k][i] * inv);
+                        for (unsigned k = 0; k < nc; k++)
+                                px[k] = (float)(b->acc[b0 + k][i] * inv);
                 }
         }
 }
 
-void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c)
+/* n floats from src to dst, streaming stores where dst is 16-byte aligned. */
+static void stream_copy(float *dst, const float *src, size_t n)
 {
-        struct block *b = aligned_alloc(64, (sizeof(*b) + 63) / 64 * 64);
+        size_t i = 0;
+
+        for (; i < n && ((uintptr_t)(dst + i) & 15); i++)
+                dst[i] = src[i];
+        for (; i + 4 <= n; i += 4)
+                _mm_stream_ps(dst + i, _mm_loadu_ps(src + i));
+        for (; i < n; i++)
+                dst[i] = src[i];
+}
+
+/* Copies the strip of rows [by, by + 4) of tile t into the image. */
+static void flush_strip(const struct render_ctx *ctx, const struct tile_rect *t, uint32_t by,
+                        const struct store_dst *d)
+{
+        const struct image *img = ctx->img;
+
+        for (uint32_t y = by; y < by + 4 && y < t->y1; y++) {
+                for (unsigned l = 1; l < IMAGE_LAYER_COUNT; l++) {
+                        const unsigned nc = layer_nch[l];
+
+                        if (!img->layers[l])
+                                continue;
+                        stream_copy(img->layers[l] + ((size_t)(y - img->y0) * img->width + (t->x0 - img->x0)) * nc,
+                                    d->base[l] + (size_t)(y - by) * d->stride[l], (size_t)(t->x1 - t->x0) * nc);
+                }
+        }
+}
+
+void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c,
+                        struct render_scratch *scratch)
+{
+        struct block *b = scratch->block;
+        const struct image *img = ctx->img;
+        const bool stream = (size_t)img->width * img->height >= STREAM_MIN_PIXELS;
+        struct store_dst d;
+        float *strip = NULL;
 
         if (!b) {
-                atomic_store(&ctx->stop, -ENOMEM);
-                return;
+                b = aligned_alloc(64, (sizeof(*b) + 63) / 64 * 64);
+                if (!b) {
+                        atomic_store(&ctx->stop, -ENOMEM);
+                        return;
+                }
+                /* Lanes a block does not use (misses, lanes outside the
+                 * window) go through the 16-lane BRDF kernels too and are
+                 * masked afterwards: they must hold defined values
+                 * (memcheck flagged the branches in finite_pos on them).
+                 * Once per worker; later blocks and tiles reuse what the
+                 * previous one left, which is defined. */
+                memset(b, 0, sizeof(*b));
+                scratch->block = b;
         }
-        /* Lanes a block does not use (misses, lanes outside the window) go
-         * through the 16-lane BRDF kernels too and are masked afterwards:
-         * they must hold defined values (memcheck flagged the branches in
-         * finite_pos on them). Once per tile; later blocks reuse what the
-         * previous one left, which is defined. */
-        memset(b, 0, sizeof(*b));
+        memset(&d, 0, sizeof(d));
+        d.stream_beauty = stream;
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                d.base[l] = img->layers[l];
+                d.stride[l] = (size_t)img->width * layer_nch[l];
+                d.x_ref[l] = img->x0;
+                d.y_ref[l] = img->y0;
+        }
+        if (stream && ctx->plan.layers != IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY)) {
+                size_t tw = t->x1 - t->x0, off = 0, need = 4 * (size_t)ctx->plan.tile_size * 13;
+
+                if (scratch->strip_floats < need) {
+                        free(scratch->strip);
+                        scratch->strip_floats = 0;
+                        scratch->strip = aligned_alloc(64, (need * sizeof(float) + 63) / 64 * 64);
+                        if (!scratch->strip) {
+                                atomic_store(&ctx->stop, -ENOMEM);
+                                return;
+                        }
+                        scratch->strip_floats = need;
+                }
+                strip = scratch->strip;
+                for (unsigned l = 1; l < IMAGE_LAYER_COUNT; l++) {
+                        if (!img->layers[l])
+                                continue;
+                        d.base[l] = strip + off;
+                        d.stride[l] = tw * layer_nch[l];
+                        d.x_ref[l] = t->x0;
+                        off += 4 * tw * layer_nch[l];
+                }
+        }
         b->nacc = ctx->plan.layers & (IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO) | IMAGE_LAYER_BIT(IMAGE_LAYER_NORMAL) |
                                       IMAGE_LAYER_BIT(IMAGE_LAYER_DEPTH)) ? ACC_N : ACC_ALBEDO;
         b->need_rng = ctx->plan.spp > 1;
         for (uint32_t l = 0; l < ctx->plan.light_count; l++)
                 b->need_rng = b->need_rng || !ctx->plan.lights[l].delta;
         for (uint32_t by = t->y0; by < t->y1; by += 4) {
+                for (unsigned l = 1; l < IMAGE_LAYER_COUNT && strip; l++)
+                        d.y_ref[l] = by;
                 for (uint32_t bx = t->x0; bx < t->x1; bx += 4) {
                         if (ctx->plan.spp > 1)
                                 memset(b->acc, 0, sizeof(b->acc));
@@ -997,8 +1145,11 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                                 make_hits(ctx, b);
                                 shade_sample(ctx, b, c);
                         }
-                        store_block(ctx, b);
+                        store_block(ctx, b, &d);
                 }
+                if (strip)
+                        flush_strip(ctx, t, by, &d);
         }
-        free(b);
+        if (stream)
+                _mm_sfence(); /* the streaming stores are visible before the tile is reported done */
 }

@@ -9,6 +9,7 @@
  * Layers: at the first vertex, direct light is split into its diffuse and
  * specular parts; everything found later is credited to the lobe the
  * first bounce sampled. */
+#include <emmintrin.h>
 #include <string.h>
 
 #include "render_priv.h"
@@ -29,6 +30,12 @@ struct path {
         bool skip;             /* the current ray skips primitive (skip_geom, skip_prim) */
         unsigned skip_geom, skip_prim;
         uint32_t depth;
+        /* spp 1: the camera ray draws no jitter, so the generator is
+         * seeded only once the camera ray hits (a miss draws nothing); the
+         * numbers drawn are the same as when seeded up front. */
+        bool rng_ready;
+        uint32_t sample;
+        uint64_t pixel;
         double out[P_N];
 };
 
@@ -286,12 +293,22 @@ static bool pass_through(const struct render_ctx *ctx, struct path *p, unsigned 
         return true;
 }
 
-static void trace(const struct render_ctx *ctx, struct path *p, struct render_counters *c)
+/* The hit fields trace() reads. */
+struct ray_hit {
+        float t, ng[3], u, v;
+        unsigned geom, prim;
+};
+
+/* first: the camera ray's hit when it was traced in a packet (then
+ * p->org, p->dir are that ray's), else NULL. */
+static void trace(const struct render_ctx *ctx, struct path *p, const struct ray_hit *first,
+                  struct render_counters *c)
 {
         const struct scene *s = ctx->scene;
 
         for (p->depth = 0;; p->depth += p->layers_step) {
                 struct RTCRayHit rh;
+                struct ray_hit rr;
                 struct skip_context sc;
                 struct hit_point h;
                 struct clip_hit cap = { .on = false };
@@ -299,18 +316,37 @@ static void trace(const struct render_ctx *ctx, struct path *p, struct render_co
                 bool hit;
 
                 p->layers_step = 1;
-                single_context(&sc, p->skip, p->skip_geom, p->skip_prim);
-                hit = intersect(ctx, &sc, p->org, p->dir, p->tnear, &rh, &cap);
+                if (first) {
+                        rr = *first;
+                        hit = rr.geom != RTC_INVALID_GEOMETRY_ID;
+                        first = NULL;
+                } else {
+                        single_context(&sc, p->skip, p->skip_geom, p->skip_prim);
+                        hit = intersect(ctx, &sc, p->org, p->dir, p->tnear, &rh, &cap);
+                        rr.t = rh.ray.tfar;
+                        rr.ng[0] = rh.hit.Ng_x;
+                        rr.ng[1] = rh.hit.Ng_y;
+                        rr.ng[2] = rh.hit.Ng_z;
+                        rr.u = rh.hit.u;
+                        rr.v = rh.hit.v;
+                        rr.geom = rh.hit.geomID;
+                        rr.prim = rh.hit.primID;
+                }
 
-                if (p->depth == 0 && p->layers == 0)
+                if (p->depth == 0 && p->layers == 0) {
                         c->primary++;
-                else
+                        if (hit && !p->rng_ready) {
+                                p->rng = rng_for(ctx->req->seed, p->pixel, p->sample);
+                                p->rng_ready = true;
+                        }
+                } else {
                         c->secondary++;
-                add_emission(ctx, p, hit ? rh.ray.tfar : INFINITY);
+                }
+                add_emission(ctx, p, hit ? rr.t : INFINITY);
                 if (hit && p->depth == 0 && p->layers == 0)
-                        p->first_t = rh.ray.tfar; /* Z: the first surface, passed or not */
+                        p->first_t = rr.t; /* Z: the first surface, passed or not */
                 /* (before max_depth: a ray that went through goes on, it is not a bounce) */
-                if (hit && ctx->opacity && pass_through(ctx, p, rh.hit.geomID, rh.ray.tfar, c))
+                if (hit && ctx->opacity && pass_through(ctx, p, rr.geom, rr.t, c))
                         continue;
                 /* At max_depth the last BRDF-sampled ray is still traced: the
                  * light it reaches is that strategy's share of the MIS
@@ -318,17 +354,17 @@ static void trace(const struct render_ctx *ctx, struct path *p, struct render_co
                  * through MIS would lose their BRDF-sampled part). */
                 if (!hit || p->depth >= ctx->plan.max_depth)
                         return;
-                ng[0] = rh.hit.Ng_x;
-                ng[1] = rh.hit.Ng_y;
-                ng[2] = rh.hit.Ng_z;
-                hit_point_make(s, p->org, p->dir, rh.ray.tfar, ng, rh.hit.geomID, rh.hit.primID, rh.hit.u,
-                               rh.hit.v, &h);
+                ng[0] = rr.ng[0];
+                ng[1] = rr.ng[1];
+                ng[2] = rr.ng[2];
+                hit_point_make(s, p->org, p->dir, rr.t, ng, rr.geom, rr.prim, rr.u,
+                               rr.v, &h);
                 if (cap.on)
                         clip_cap_point(&h, cap.material);
                 for (unsigned k = 0; k < 3; k++)
                         V[k] = -p->dir[k];
                 if (p->depth == 0)
-                        first_hit_layers(ctx, p, &h, rh.ray.tfar, V);
+                        first_hit_layers(ctx, p, &h, rr.t, V);
                 next_event(ctx, p, &h, &ctx->mats[h.material], V, c);
                 if (p->depth + 1 >= ctx->plan.max_depth && !ctx->plan.mis_lights)
                         return; /* nothing a last ray could find */
@@ -337,48 +373,267 @@ static void trace(const struct render_ctx *ctx, struct path *p, struct render_co
         }
 }
 
-void render_tile_path(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c)
+/* Zeroes n doubles with vector stores (GCC expands a 136- or 232-byte
+ * aggregate zeroing into `rep stos`, which cost a quarter of a mostly-miss
+ * frame on this VM's AMD cores). */
+static inline void zero_doubles(double *d, unsigned n)
 {
-        struct image *img = ctx->img;
-        static const unsigned base[IMAGE_LAYER_COUNT] = {
-                P_BEAUTY, P_DIFFUSE, P_SPECULAR, P_ALBEDO, P_NORMAL, P_DEPTH,
-        };
-        double inv = 1.0 / ctx->plan.spp;
+        unsigned i = 0;
 
-        for (uint32_t y = t->y0; y < t->y1; y++) {
-                for (uint32_t x = t->x0; x < t->x1; x++) {
-                        double acc[P_N] = { 0 };
+        for (; i + 2 <= n; i += 2)
+                _mm_storeu_pd(d + i, _mm_setzero_pd());
+        for (; i < n; i++)
+                d[i] = 0.0;
+}
 
-                        for (uint32_t s = 0; s < ctx->plan.spp; s++) {
-                                struct path p = { .thr = { 1.0f, 1.0f, 1.0f }, .first = BRDF_LOBE_DIFFUSE };
-                                float jx = 0.5f, jy = 0.5f;
-                                bool ok = true;
+static const unsigned layer_base[IMAGE_LAYER_COUNT] = {
+        P_BEAUTY, P_DIFFUSE, P_SPECULAR, P_ALBEDO, P_NORMAL, P_DEPTH,
+};
+static const unsigned layer_nch[IMAGE_LAYER_COUNT] = { 4, 3, 3, 3, 3, 1 };
 
-                                p.rng = rng_for(ctx->req->seed, (uint64_t)y * ctx->plan.full_width + x, s);
-                                if (ctx->plan.spp > 1) {
-                                        jx = rng_next(&p.rng);
-                                        jy = rng_next(&p.rng);
-                                }
-                                camera_ray(&ctx->cam, (float)x + jx, (float)y + jy, p.org, p.dir);
-                                trace(ctx, &p, c);
-                                c->samples++;
-                                for (unsigned k = 0; k < P_N; k++)
-                                        ok = ok && isfinite(p.out[k]);
-                                if (!ok) {
-                                        c->nonfinite++;
-                                        continue;
-                                }
-                                for (unsigned k = 0; k < P_N; k++)
-                                        acc[k] += p.out[k];
+struct pixel_acc {
+        double acc[P_N];
+        uint64_t samples, nonfinite;
+};
+
+/* The path fields trace() reads before writing them, for sample s of
+ * pixel (x, y): the generator is seeded now (jittered camera rays) or
+ * at the camera ray's hit (spp 1: nothing is drawn before it). */
+static void path_start(const struct render_ctx *ctx, struct path *p, uint32_t x, uint32_t y, uint32_t s,
+                       float *jx, float *jy)
+{
+        p->thr[0] = p->thr[1] = p->thr[2] = 1.0f;
+        p->first = BRDF_LOBE_DIFFUSE;
+        p->prev_pdf = 0.0f;
+        p->prev_N[0] = p->prev_N[1] = p->prev_N[2] = 0.0f;
+        p->tnear = 0.0f;
+        p->layers = 0;
+        p->layers_step = 0;
+        p->first_t = 0.0f;
+        p->skip = false;
+        p->skip_geom = p->skip_prim = 0;
+        p->pixel = (uint64_t)y * ctx->plan.full_width + x;
+        p->sample = s;
+        p->rng_ready = ctx->plan.spp > 1;
+        *jx = *jy = 0.5f;
+        if (ctx->plan.spp > 1) {
+                p->rng = rng_for(ctx->req->seed, p->pixel, s);
+                *jx = rng_next(&p->rng);
+                *jy = rng_next(&p->rng);
+        }
+}
+
+/* Traces p (from first when the camera ray was in a packet) and adds the
+ * sample to a unless it is not finite. */
+static void path_finish(const struct render_ctx *ctx, struct path *p, const struct ray_hit *first,
+                        struct pixel_acc *a, struct render_counters *c)
+{
+        bool ok = true;
+
+        zero_doubles(p->out, P_N);
+        trace(ctx, p, first, c);
+        a->samples++;
+        for (unsigned k = 0; k < P_N; k++)
+                ok = ok && isfinite(p->out[k]);
+        if (!ok) {
+                a->nonfinite++;
+                return;
+        }
+        for (unsigned k = 0; k < P_N; k++)
+                a->acc[k] += p->out[k];
+}
+
+static void store_pixel(const struct render_ctx *ctx, uint32_t x, uint32_t y, const double acc[P_N], double inv)
+{
+        const struct image *img = ctx->img;
+        size_t at = (size_t)(y - img->y0) * img->width + (x - img->x0);
+
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                float *px = img->layers[l];
+
+                if (!px)
+                        continue;
+                px += at * layer_nch[l];
+                for (unsigned k = 0; k < layer_nch[l]; k++)
+                        px[k] = (float)(acc[layer_base[l] + k] * inv);
+        }
+}
+
+/* What a camera ray that misses everything adds to its pixel, when that
+ * is the same for every such ray: without rect lights it is the sum of
+ * the environment lights, added in light order as add_emission does (the
+ * same bits), and nothing else (alpha, depth, the other layers 0). */
+struct miss_sample {
+        bool fast;
+        double rgb[3];
+};
+
+static void miss_sample_init(const struct render_ctx *ctx, struct miss_sample *m)
+{
+        m->fast = true;
+        m->rgb[0] = m->rgb[1] = m->rgb[2] = 0.0;
+        for (uint32_t l = 0; l < ctx->plan.light_count; l++) {
+                const struct light *lt = &ctx->lights[l];
+
+                if (lt->type == LIGHT_RECT)
+                        m->fast = false;
+                if (lt->type != LIGHT_ENVIRONMENT)
+                        continue;
+                for (unsigned k = 0; k < 3; k++)
+                        m->rgb[k] += lt->rgb[k];
+        }
+        for (unsigned k = 0; k < 3; k++)
+                m->fast = m->fast && isfinite(m->rgb[k]);
+}
+
+/* Camera rays of a 4x4 block as one coherent rtcIntersect16 (as the direct
+ * integrator's), then each path goes on alone from its hit. The packet
+ * gives the same hits as rtcIntersect1 rays, so the same pixels. */
+static void render_block_path(struct render_ctx *ctx, const struct tile_rect *t, uint32_t bx, uint32_t by,
+                              const struct miss_sample *miss, struct pixel_acc a[16], struct render_counters *c)
+{
+        const uint32_t spp = ctx->plan.spp;
+        double inv = 1.0 / spp;
+        int valid[16] __attribute__((aligned(64)));
+        struct path p[16];
+
+        for (unsigned i = 0; i < 16; i++) {
+                valid[i] = bx + (i & 3) < t->x1 && by + (i >> 2) < t->y1 ? -1 : 0;
+                zero_doubles(a[i].acc, P_N);
+        }
+        for (uint32_t s = 0; s < spp; s++) {
+                struct RTCRayHit16 rh __attribute__((aligned(64)));
+                struct RTCIntersectContext ic;
+                float fx[16] __attribute__((aligned(16))), fy[16] __attribute__((aligned(16)));
+                const bool pinhole = ctx->cam.projection == CAMERA_PINHOLE;
+
+                for (unsigned i = 0; i < 16; i++) {
+                        float jx = 0.5f, jy = 0.5f;
+
+                        if (valid[i])
+                                path_start(ctx, &p[i], bx + (i & 3), by + (i >> 2), s, &jx, &jy);
+                        fx[i] = (float)(bx + (i & 3)) + jx;
+                        fy[i] = (float)(by + (i >> 2)) + jy;
+                }
+                if (pinhole) {
+                        for (unsigned r = 0; r < 4; r++)
+                                camera_pinhole_dirs4(&ctx->cam, _mm_load_ps(fx + 4 * r), _mm_load_ps(fy + 4 * r),
+                                                     rh.ray.dir_x + 4 * r, rh.ray.dir_y + 4 * r, rh.ray.dir_z + 4 * r);
+                }
+                for (unsigned i = 0; i < 16; i++) {
+                        float o[3], d[3];
+
+                        rh.ray.org_x[i] = rh.ray.org_y[i] = rh.ray.org_z[i] = 0.0f;
+                        if (!pinhole) {
+                                rh.ray.dir_x[i] = rh.ray.dir_y[i] = 0.0f;
+                                rh.ray.dir_z[i] = 1.0f;
                         }
-                        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
-                                float *px = image_pixel(img, (enum image_layer)l, x - img->x0, y - img->y0);
-
-                                if (!px)
-                                        continue;
-                                for (unsigned k = 0; k < image_layer_channels((enum image_layer)l); k++)
-                                        px[k] = (float)(acc[base[l] + k] * inv);
+                        rh.ray.tnear[i] = 0.0f;
+                        rh.ray.tfar[i] = INFINITY;
+                        rh.ray.time[i] = 0.0f;
+                        rh.ray.mask[i] = 0xffffffffu;
+                        rh.ray.id[i] = i;
+                        rh.ray.flags[i] = 0;
+                        rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
+                        rh.hit.instID[0][i] = RTC_INVALID_GEOMETRY_ID;
+                        rh.hit.Ng_x[i] = rh.hit.Ng_y[i] = rh.hit.Ng_z[i] = 0.0f;
+                        rh.hit.u[i] = rh.hit.v[i] = 0.0f;
+                        rh.hit.primID[i] = 0;
+                        if (!valid[i])
+                                continue;
+                        if (pinhole) {
+                                for (unsigned k = 0; k < 3; k++)
+                                        o[k] = ctx->cam.eye[k];
+                                d[0] = rh.ray.dir_x[i];
+                                d[1] = rh.ray.dir_y[i];
+                                d[2] = rh.ray.dir_z[i];
+                        } else {
+                                camera_ray(&ctx->cam, fx[i], fy[i], o, d);
                         }
+                        for (unsigned k = 0; k < 3; k++) {
+                                p[i].org[k] = o[k];
+                                p[i].dir[k] = d[k];
+                        }
+                        rh.ray.org_x[i] = o[0];
+                        rh.ray.org_y[i] = o[1];
+                        rh.ray.org_z[i] = o[2];
+                        rh.ray.dir_x[i] = d[0];
+                        rh.ray.dir_y[i] = d[1];
+                        rh.ray.dir_z[i] = d[2];
+                }
+                rtcInitIntersectContext(&ic);
+                ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+                rtcIntersect16(valid, ctx->scene->rtc, &ic, &rh);
+                for (unsigned i = 0; i < 16; i++) {
+                        struct ray_hit h1;
+
+                        if (!valid[i])
+                                continue;
+                        if (miss->fast && rh.hit.geomID[i] == RTC_INVALID_GEOMETRY_ID) {
+                                /* what trace() would add, without it */
+                                c->primary++;
+                                a[i].samples++;
+                                for (unsigned k = 0; k < 3; k++)
+                                        a[i].acc[P_BEAUTY + k] += miss->rgb[k];
+                                continue;
+                        }
+                        h1.t = rh.ray.tfar[i];
+                        h1.ng[0] = rh.hit.Ng_x[i];
+                        h1.ng[1] = rh.hit.Ng_y[i];
+                        h1.ng[2] = rh.hit.Ng_z[i];
+                        h1.u = rh.hit.u[i];
+                        h1.v = rh.hit.v[i];
+                        h1.geom = rh.hit.geomID[i];
+                        h1.prim = rh.hit.primID[i];
+                        path_finish(ctx, &p[i], &h1, &a[i], c);
                 }
         }
+        for (unsigned i = 0; i < 16; i++)
+                if (valid[i])
+                        store_pixel(ctx, bx + (i & 3), by + (i >> 2), a[i].acc, inv);
+}
+
+void render_tile_path(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c)
+{
+        const uint32_t spp = ctx->plan.spp;
+        double inv = 1.0 / spp;
+        struct pixel_acc a[16];
+        uint64_t samples = 0, nonfinite = 0;
+
+        if (ctx->plan.packets && !ctx->plan.clip) {
+                struct miss_sample miss;
+
+                miss_sample_init(ctx, &miss);
+                for (uint32_t by = t->y0; by < t->y1; by += 4) {
+                        for (uint32_t bx = t->x0; bx < t->x1; bx += 4) {
+                                for (unsigned i = 0; i < 16; i++)
+                                        a[i].samples = a[i].nonfinite = 0;
+                                render_block_path(ctx, t, bx, by, &miss, a, c);
+                                for (unsigned i = 0; i < 16; i++) {
+                                        samples += a[i].samples;
+                                        nonfinite += a[i].nonfinite;
+                                }
+                        }
+                }
+                c->samples += samples;
+                c->nonfinite += nonfinite;
+                return;
+        }
+        a[0].samples = a[0].nonfinite = 0;
+        for (uint32_t y = t->y0; y < t->y1; y++) {
+                for (uint32_t x = t->x0; x < t->x1; x++) {
+                        zero_doubles(a[0].acc, P_N);
+                        for (uint32_t s = 0; s < spp; s++) {
+                                struct path p;
+                                float jx, jy;
+
+                                path_start(ctx, &p, x, y, s, &jx, &jy);
+                                camera_ray(&ctx->cam, (float)x + jx, (float)y + jy, p.org, p.dir);
+                                path_finish(ctx, &p, NULL, &a[0], c);
+                        }
+                        store_pixel(ctx, x, y, a[0].acc, inv);
+                }
+        }
+        c->samples += a[0].samples;
+        c->nonfinite += a[0].nonfinite;
 }

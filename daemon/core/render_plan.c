@@ -1,6 +1,7 @@
 /* The render plan: validation of a request against a scene and the
  * decisions that make the renderer do only what the scene requires. */
 #include <errno.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -188,6 +189,64 @@ static int plan_materials(struct render_ctx *ctx, struct core_error *err)
         return 0;
 }
 
+/* The specular directional albedo table of a lobe (ks = 1) depends on
+ * the lobe alone (model, evaluator, normalization, n; kd and ks only
+ * scale it), and its 65 quadratures cost more than shading a 1024x1024
+ * frame's albedo layer. The last ALBEDO_CACHE_SLOTS lobes' tables are
+ * kept process-wide (like image.c's layer cache), so a repeated render
+ * with the albedo layer computes nothing: the same values, bit for bit. */
+#define ALBEDO_CACHE_SLOTS 16
+
+struct albedo_entry {
+        bool used;
+        enum brdf_model model;
+        enum brdf_evaluator evaluator;
+        enum brdf_normalization normalization;
+        double n;
+        double a[ALBEDO_TABLE_N];
+};
+
+static struct {
+        pthread_mutex_t lock;
+        unsigned next;
+        struct albedo_entry e[ALBEDO_CACHE_SLOTS];
+} albedo_cache = { .lock = PTHREAD_MUTEX_INITIALIZER };
+
+static bool albedo_key_eq(const struct albedo_entry *e, const struct brdf_params *p)
+{
+        return e->used && e->model == p->model && e->evaluator == p->evaluator &&
+               e->normalization == p->normalization && e->n == p->n;
+}
+
+/* a[i]: specular albedo of bm at cos_o = i / (ALBEDO_TABLE_N - 1). */
+static void specular_albedo_table(const struct brdf_material *bm, double a[ALBEDO_TABLE_N])
+{
+        struct albedo_entry e = { .used = true, .model = bm->p.model, .evaluator = bm->p.evaluator,
+                                  .normalization = bm->p.normalization, .n = bm->p.n };
+        bool found = false;
+
+        pthread_mutex_lock(&albedo_cache.lock);
+        for (unsigned i = 0; i < ALBEDO_CACHE_SLOTS && !found; i++) {
+                if (albedo_key_eq(&albedo_cache.e[i], &bm->p)) {
+                        memcpy(a, albedo_cache.e[i].a, sizeof(e.a));
+                        found = true;
+                }
+        }
+        pthread_mutex_unlock(&albedo_cache.lock);
+        if (found)
+                return;
+        for (unsigned i = 0; i < ALBEDO_TABLE_N; i++) {
+                double c = (double)i / (ALBEDO_TABLE_N - 1);
+
+                e.a[i] = c > 0 ? brdf_albedo_specular(bm, c) : 0.0;
+        }
+        memcpy(a, e.a, sizeof(e.a));
+        pthread_mutex_lock(&albedo_cache.lock);
+        albedo_cache.e[albedo_cache.next] = e;
+        albedo_cache.next = (albedo_cache.next + 1) % ALBEDO_CACHE_SLOTS;
+        pthread_mutex_unlock(&albedo_cache.lock);
+}
+
 /* Albedo AOV: kd + ks * specular directional albedo, tabulated once per
  * used material by the BRDF core's quadrature (only when asked for). */
 static int build_albedo(struct render_ctx *ctx, struct core_error *err)
@@ -200,12 +259,15 @@ static int build_albedo(struct render_ctx *ctx, struct core_error *err)
         for (uint32_t m = 0; m < slots; m++) {
                 const struct brdf_material *bm = &ctx->mats[m];
 
+                double spec[ALBEDO_TABLE_N] = { 0 };
+
                 if (!ctx->plan.materials[m % (n ? n : 1)].used)
                         continue;
+                if (bm->has_specular)
+                        specular_albedo_table(bm, spec);
                 for (unsigned i = 0; i < ALBEDO_TABLE_N; i++) {
-                        double c = (double)i / (ALBEDO_TABLE_N - 1), a;
+                        double a = spec[i];
 
-                        a = bm->has_specular && c > 0 ? brdf_albedo_specular(bm, c) : 0.0;
                         for (unsigned k = 0; k < 3; k++)
                                 ctx->albedo[((size_t)m * ALBEDO_TABLE_N + i) * 3 + k] =
                                         (float)(bm->p.kd[k] + bm->p.ks[k] * a);
@@ -249,10 +311,10 @@ static void plan_frame(struct render_ctx *ctx)
         if (p->threads > p->tiles)
                 p->threads = p->tiles;
         p->layers = r->layers | IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY);
-        /* Coherent primary rays in 4x4 packets: direct integrator only (the
-         * path tracer's rays diverge after the first bounce anyway). */
+        /* Coherent primary rays in 4x4 packets (the path tracer's camera
+         * rays too; its later rays diverge and go one by one). */
         p->packet_width = render_device_packet_width(s->dev);
-        p->packets = !r->no_packets && r->integrator == RENDER_INTEGRATOR_DIRECT && p->packet_width >= 16;
+        p->packets = !r->no_packets && p->packet_width >= 16;
         if (!p->packets)
                 p->packet_width = 1;
         else

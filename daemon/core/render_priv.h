@@ -5,6 +5,7 @@
 #include <math.h>
 #include <pthread.h>
 #include <stdatomic.h>
+#include <stdlib.h>
 
 #include "brdf.h"
 #include "camera.h"
@@ -50,7 +51,25 @@ struct tile_rect {
         uint32_t x0, y0, x1, y1; /* full-frame pixels, half-open */
 };
 
-void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c);
+/* A worker's scratch memory, allocated by the first tile that needs it and
+ * kept for the worker's later tiles (freed by render_scratch_free). */
+struct render_scratch {
+        void *block;            /* render_direct.c's block state */
+        float *strip;           /* render_direct.c's layer strip */
+        size_t strip_floats;
+};
+
+static inline void render_scratch_free(struct render_scratch *s)
+{
+        free(s->block);
+        free(s->strip);
+        s->block = NULL;
+        s->strip = NULL;
+        s->strip_floats = 0;
+}
+
+void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c,
+                        struct render_scratch *scratch);
 void render_tile_path(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c);
 
 /* Translucent renders only (ctx->opacity set; render_opacity.c):

@@ -199,11 +199,11 @@ static void test_plan(void)
         CHECK(rep.shadow_rays == 0, "no shadow rays when no light casts any: %llu", (unsigned long long)rep.shadow_rays);
         lights[0].casts_shadows = true;
         image_free(img);
-        /* A scene of spheres only: no triangle work; path: no packets, ambient off. */
+        /* A scene of spheres only: no triangle work; path: camera rays in packets, ambient off. */
         r.integrator = RENDER_INTEGRATOR_PATH;
         r.layers = IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO);
         REQUIRE(render_plan_build(scn, &r, &p, &err) == 0, "%s", err.msg);
-        CHECK(!p.packets && !p.ambient && p.russian_roulette && p.max_depth == 8, "path plan");
+        CHECK(p.packets && !p.ambient && p.russian_roulette && p.max_depth == 8, "path plan: camera rays in packets");
         CHECK(p.layers == (IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY) | IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)), "albedo layer");
         /* unused material: no kernel */
         {
@@ -674,6 +674,91 @@ static void test_concurrent_renders(void)
         }
 }
 
+/* Every pixel of the layers in mask of crop c equals the full frame f there. */
+static bool crop_matches(const struct image *f, const struct image *c, uint32_t mask)
+{
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                unsigned nc = image_layer_channels(l);
+
+                if (!(mask & IMAGE_LAYER_BIT(l)))
+                        continue;
+                if (!f->layers[l] != !c->layers[l])
+                        return false;
+                if (!f->layers[l])
+                        continue;
+                for (uint32_t y = 0; y < c->height; y++)
+                        if (memcmp(c->layers[l] + (size_t)y * c->width * nc,
+                                   f->layers[l] + ((size_t)(y + c->y0) * f->width + c->x0) * nc,
+                                   (size_t)c->width * nc * sizeof(float)))
+                                return false;
+        }
+        return true;
+}
+
+/* Frames of 512x512 and more are written with streaming stores (beauty
+ * directly, the other layers through a strip per tile, render_direct.c);
+ * smaller ones with ordinary stores: a crop of a large frame (small, so
+ * ordinary stores) holds the same bits, for 1 and 2 spp, any tiles and
+ * threads. The albedo table cache (render_plan.c) gives the bits a fresh
+ * table gives: the first render computes the table, the crops reuse it,
+ * and after 16 other lobes have pushed it out it is computed again. */
+static void test_large_frames(void)
+{
+        struct render_request r;
+        struct render_report rep;
+        struct brdf_params m[3];
+        struct image *full, *full2, *crop;
+
+        memcpy(m, mats, sizeof(m));
+        m[0].n = 41.25; /* a lobe no other test renders: the table is computed here */
+        for (uint32_t spp = 1; spp <= 2; spp++) {
+                base_request(&r);
+                r.materials = m;
+                r.camera.width = r.camera.height = 512;
+                r.layers = IMAGE_LAYERS_ALL;
+                r.spp = spp;
+                r.threads = 2;
+                full = run(&r, &rep);
+                r.threads = 3;
+                r.tile_size = 32;
+                full2 = run(&r, &rep);
+                CHECK(same_image(full, full2), "512x512, %u spp: identical for 2 and 3 threads, tiles 16 and 32", spp);
+                image_free(full2);
+                r.camera.crop = true;
+                r.camera.crop_x0 = 130;
+                r.camera.crop_x1 = 338;
+                r.camera.crop_y0 = 97;
+                r.camera.crop_y1 = 301;
+                r.tile_size = 8;
+                crop = run(&r, &rep);
+                CHECK(crop->width == 208 && crop_matches(full, crop, IMAGE_LAYERS_ALL), "512x512, %u spp: a crop (ordinary stores) has the "
+                      "full frame's (streaming stores) bits", spp);
+                image_free(crop);
+                if (spp == 2) {
+                        /* push the lobe's table out of the cache, then again */
+                        for (unsigned i = 0; i < 16; i++) {
+                                struct render_request q;
+
+                                base_request(&q);
+                                q.materials = m;
+                                m[0].n = 50 + i;
+                                q.camera.width = q.camera.height = 8;
+                                q.layers = IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO);
+                                image_free(run(&q, &rep));
+                        }
+                        m[0].n = 41.25;
+                        crop = run(&r, &rep);
+                        CHECK(crop_matches(full, crop, IMAGE_LAYERS_ALL), "albedo table computed again: the same bits");
+                        image_free(crop);
+                        m[0].n = 42;
+                        crop = run(&r, &rep);
+                        CHECK(!crop_matches(full, crop, IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)), "another lobe: another albedo layer");
+                        image_free(crop);
+                }
+                image_free(full);
+        }
+}
+
 static void build_scene(void)
 {
         struct rmesh ico, plane;
@@ -708,6 +793,7 @@ int main(void)
         test_half_conversion();
         test_exr_variants();
         test_exr_deflate();
+        test_large_frames();
         scene_free(scn);
         render_device_free(dev);
         printf("%s\n", rtest_failures ? "FAIL" : "ok");
