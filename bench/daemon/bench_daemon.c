@@ -9,9 +9,10 @@
  *      against upload + first render of the same scene (BVH built once).
  *
  * Usage: brdfd-bench PATH/TO/brdfd [--hellos N] [--size S] [--tris N] [--reps R]
- *                    [--formats float|half|both]
+ *                    [--formats float|half|both] [--client tc|lean]
  * (--hellos 0 / --tris 0 skip benchmarks 1 / 3; --formats picks the
- * output formats of benchmark 2: float/none, half/zip or both.)
+ * output formats of benchmark 2: float/none, half/zip or both; --client
+ * lean receives images as a lean client would, see lean_collect.)
  * Build without sanitizers for meaningful figures (buildtype=release). */
 #include <errno.h>
 #include <math.h>
@@ -168,6 +169,153 @@ static double inprocess_once(struct scene *sc, unsigned size)
 /* Daemon-side figures of the last render, for the breakdown. */
 static Brdfd__V1__RenderReport last_report;
 
+/* --client lean: the receive path of a client that reads each frame into
+ * one reused buffer and copies an ImageChunk's bytes straight into the
+ * image (its own scan of the protobuf wire format), instead of the test
+ * client's (a malloc per frame, protobuf-c's unpack, which copies the
+ * bytes, then a copy into the image): how much of end to end is the
+ * client's. Other frames go through frame_decode. */
+static bool lean_client;
+
+static bool read_full(int fd, void *buf, size_t n)
+{
+        uint8_t *p = buf;
+
+        while (n > 0) {
+                ssize_t r = read(fd, p, n);
+
+                if (r < 0 && errno == EINTR)
+                        continue;
+                if (r <= 0)
+                        return false;
+                p += r;
+                n -= (size_t)r;
+        }
+        return true;
+}
+
+static uint64_t pb_varint(const uint8_t **p, const uint8_t *end, bool *ok)
+{
+        uint64_t v = 0;
+
+        for (int sh = 0; sh < 64 && *p < end; sh += 7) {
+                uint8_t b = *(*p)++;
+
+                v |= (uint64_t)(b & 0x7f) << sh;
+                if (!(b & 0x80))
+                        return v;
+        }
+        *ok = false;
+        return 0;
+}
+
+/* Field f (length-delimited) of the message in [p, end), or NULL; a
+ * varint field v1 (field 1) is returned in *ret_v1. */
+static const uint8_t *pb_find(const uint8_t *p, const uint8_t *end, unsigned f, size_t *ret_len, uint64_t *ret_v1)
+{
+        const uint8_t *found = NULL;
+        bool ok = true;
+
+        while (ok && p < end) {
+                uint64_t key = pb_varint(&p, end, &ok), v, l;
+
+                switch (key & 7) {
+                case 0:
+                        v = pb_varint(&p, end, &ok);
+                        if ((key >> 3) == 1 && ret_v1)
+                                *ret_v1 = v;
+                        break;
+                case 2:
+                        l = pb_varint(&p, end, &ok);
+                        if (!ok || l > (uint64_t)(end - p))
+                                return NULL;
+                        if ((key >> 3) == f) {
+                                found = p;
+                                *ret_len = (size_t)l;
+                        }
+                        p += l;
+                        break;
+                case 1:
+                        p += 8;
+                        break;
+                case 5:
+                        p += 4;
+                        break;
+                default:
+                        return NULL;
+                }
+        }
+        return ok && p == end ? found : NULL;
+}
+
+static uint8_t *lean_collect(int fd, uint64_t id, size_t *ret_len, Brdfd__V1__RenderReport *ret_report)
+{
+        static uint8_t *buf;
+        static size_t cap;
+        uint8_t *img = NULL;
+        size_t total = 0, have = 0;
+
+        for (;;) {
+                uint8_t hdr[FRAME_HEADER_BYTES];
+                uint32_t n;
+                const uint8_t *ch, *data;
+                size_t clen = 0, dlen = 0;
+                uint64_t rid = 0, off = 0;
+                Env *e;
+
+                if (!read_full(fd, hdr, sizeof(hdr)))
+                        break;
+                n = frame_get_header(hdr);
+                if (n > FRAME_MAX_CEILING)
+                        break;
+                if (n > cap) {
+                        uint8_t *nb = realloc(buf, n);
+
+                        if (!nb)
+                                break;
+                        buf = nb;
+                        cap = n;
+                }
+                if (!read_full(fd, buf, n))
+                        break;
+                ch = pb_find(buf, buf + n, 44, &clen, &rid); /* Envelope.image_chunk */
+                if (ch && rid == id && img) {
+                        data = pb_find(ch, ch + clen, 2, &dlen, &off); /* ImageChunk.data, .offset */
+                        if (!data || off != have || dlen > total - have)
+                                break;
+                        memcpy(img + have, data, dlen);
+                        have += dlen;
+                        continue;
+                }
+                e = frame_decode(buf, n);
+                if (!e)
+                        break;
+                if (e->request_id == id && e->body_case == BRDFD__V1__ENVELOPE__BODY_IMAGE_HEADER) {
+                        total = e->image_header->total_bytes;
+                        free(img);
+                        img = malloc(total ? total : 1);
+                } else if (e->request_id == id && e->body_case == BRDFD__V1__ENVELOPE__BODY_RENDER_DONE) {
+                        if (e->render_done->report) {
+                                *ret_report = *e->render_done->report;
+                                ret_report->base.unknown_fields = NULL;
+                                ret_report->base.n_unknown_fields = 0;
+                        }
+                        frame_envelope_free(e);
+                        if (!img || have != total)
+                                break;
+                        *ret_len = have;
+                        return img;
+                } else if (e->request_id == id && e->body_case == BRDFD__V1__ENVELOPE__BODY_ERROR) {
+                        fprintf(stderr, "render %llu: error: %s\n", (unsigned long long)id, e->error->message);
+                        frame_envelope_free(e);
+                        break;
+                }
+                frame_envelope_free(e);
+        }
+        free(img);
+        return NULL;
+}
+
 static double daemon_once(int fd, const char *scene_id, const char *model, unsigned size, uint64_t id,
                           size_t *ret_len)
 {
@@ -185,7 +333,8 @@ static double daemon_once(int fd, const char *scene_id, const char *model, unsig
         }
         t0 = tc_now_usec();
         tc_send_render(fd, id, &t);
-        img = tc_collect_image_report(fd, id, &len, NULL, &last_report);
+        img = lean_client ? lean_collect(fd, id, &len, &last_report)
+                          : tc_collect_image_report(fd, id, &len, NULL, &last_report);
         t0 = tc_now_usec() - t0;
         free(img);
         if (ret_len)
@@ -324,6 +473,8 @@ int main(int argc, char **argv)
                         reps = atoi(argv[i + 1]);
                 else if (strcmp(argv[i], "--formats") == 0)
                         formats = argv[i + 1];
+                else if (strcmp(argv[i], "--client") == 0)
+                        lean_client = strcmp(argv[i + 1], "lean") == 0;
         }
         if (reps < 1 || reps > 16)
                 reps = 5;
