@@ -16,6 +16,11 @@ and prints the medians, the ratios to brdfctl and the daemon's own render
 + encode time. Usage (from the repository root, after meson compile):
 
   bench/python/python-vs-brdfctl.py [--build build] [--runs 9] [--width W --height H]
+                                    [--no-cold] [-v]
+
+It needs Debian's python3 (python3-openimageio): run it as
+`/usr/bin/python3 bench/python/python-vs-brdfctl.py` where python3 on
+$PATH is another interpreter (pyenv).
 """
 
 import argparse
@@ -66,6 +71,9 @@ def main():
     ap.add_argument("--runs", type=int, default=9)
     ap.add_argument("--width", type=int, default=0, help="override the demo's camera width")
     ap.add_argument("--height", type=int, default=0)
+    ap.add_argument("--no-cold", dest="cold", action="store_false",
+                    help="skip the new-process runs (python-cold)")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print every run")
     a = ap.parse_args()
     brdfd_exe = os.path.join(a.build, "daemon", "brdfd")
     brdfctl = os.path.join(a.build, "client", "brdfctl")
@@ -101,14 +109,21 @@ def main():
             return dt
 
         reports = []
+        phases = {"Scene.load": [], "connect+upload probe+render+receive": [],
+                  "decode (result.layers)": []}
 
         def run_py():
             t = time.perf_counter()
             scene = brdfd.Scene.load(scene_path)
+            t1 = time.perf_counter()
             with brdfd.Client(sock) as c:
                 r = c.render(scene)
+                t2 = time.perf_counter()
                 r.layers
-            dt = time.perf_counter() - t
+            t3 = time.perf_counter()
+            dt = t3 - t
+            for k, v in zip(phases, (t1 - t, t2 - t1, t3 - t2)):
+                phases[k].append(v)
             reports.append(r.report)
             return dt
 
@@ -123,11 +138,22 @@ def main():
 
         run_ctl()
         run_py()  # both find the geometry cached from here on
-        times = {"brdfctl": [], "python": [], "python-cold": []}
-        for _ in range(a.runs):
+        for v in phases.values():
+            v.clear()
+        times = {"brdfctl": [], "python": []}
+        if a.cold:
+            times["python-cold"] = []
+        print("load average before: %s" % " ".join(open("/proc/loadavg").read().split()[:3]))
+        for i in range(a.runs):
             times["brdfctl"].append(run_ctl())
             times["python"].append(run_py())
-            times["python-cold"].append(run_cold())
+            if a.cold:
+                times["python-cold"].append(run_cold())
+            if a.verbose:
+                print("  run %d: brdfctl %.1f ms, python %.1f ms (%.2fx)"
+                      % (i + 1, 1e3 * times["brdfctl"][-1], 1e3 * times["python"][-1],
+                         times["python"][-1] / times["brdfctl"][-1]), flush=True)
+        print("load average after: %s" % " ".join(open("/proc/loadavg").read().split()[:3]))
         med = {k: statistics.median(v) for k, v in times.items()}
         daemon = statistics.median((r.render_usec + r.encode_usec) / 1e6 for r in reports[1:])
         cam = brdfd.Scene.load(scene_path).camera
@@ -137,6 +163,9 @@ def main():
             print("  %-12s %8.1f ms  (%.1f..%.1f)  %.2fx brdfctl"
                   % (k, 1e3 * med[k], 1e3 * min(v), 1e3 * max(v), med[k] / med["brdfctl"]))
         print("  daemon render+encode %.1f ms" % (1e3 * daemon))
+        print("python, medians per phase:")
+        for k, v in phases.items():
+            print("  %-40s %8.1f ms" % (k, 1e3 * statistics.median(v)))
         print("python / brdfctl = %.2f (target <= 1.10)" % (med["python"] / med["brdfctl"]))
     finally:
         proc.send_signal(signal.SIGTERM)

@@ -283,3 +283,51 @@ def test_clipping_values_validated():
         brdfd.ClipPlane(normal=(0, 0, 0)).to_pb()
     with pytest.raises(ValueError, match="axis y"):
         brdfd.ClipBox(min=(0, 1, 0), max=(1, 0, 1)).to_pb()
+
+
+def test_guard_checks_every_chunk_field_and_the_arrays(tmp_path, monkeypatch):
+    """The chunks are compared without their values (fast), and the values
+    by the scene id: a field set on a chunk that its kind does not use, a
+    field unknown to this package, and array values the mapping changed
+    are each refused with SceneError, not rendered."""
+    path = translucent_scene(tmp_path, opacity=None)
+    real_export = _export.run_export
+    real_geometry = _export.geometry
+
+    def first_chunk(frames, kind):
+        return next(e for e in frames if e.WhichOneof("body") == "upload_chunk"
+                    and e.upload_chunk.kind == kind)
+
+    def stray_floats(args, timeout, socket=None):
+        frames = real_export(args, timeout, socket)
+        first_chunk(frames, pb.ARRAY_INDICES).upload_chunk.floats.append(0.5)
+        return frames
+
+    monkeypatch.setattr(_export, "run_export", stray_floats)
+    with pytest.raises(brdfd.SceneError, match=r"lose upload_chunk\.floats"):
+        brdfd.Scene.load(path)
+
+    def unknown_field(args, timeout, socket=None):
+        frames = real_export(args, timeout, socket)
+        ch = first_chunk(frames, pb.ARRAY_POSITIONS).upload_chunk
+        ch.MergeFromString(b"\x38\x05")  # field 7, varint 5: not in this .proto
+        assert len(ch.UnknownFields()) == 1
+        return frames
+
+    monkeypatch.setattr(_export, "run_export", unknown_field)
+    with pytest.raises(brdfd.SceneError, match=r"lose upload_chunk "):
+        brdfd.Scene.load(path)
+
+    def nudged(frames):
+        begin, meshes = real_geometry(frames)
+        v, n, f, m = meshes[0]
+        v = v.copy()
+        v[5, 1] = np.nextafter(v[5, 1], np.float32(np.inf))  # one ulp of one value
+        return begin, [(v, n, f, m)] + meshes[1:]
+
+    monkeypatch.setattr(_export, "run_export", real_export)
+    monkeypatch.setattr(_export, "geometry", nudged)
+    with pytest.raises(brdfd.SceneError, match=r"mesh arrays .* not those brdfctl export gave"):
+        brdfd.Scene.load(path)
+    monkeypatch.setattr(_export, "geometry", real_geometry)
+    assert brdfd.Scene.load(path).meshes[0].vertices.shape[1] == 3

@@ -201,11 +201,40 @@ def _differences(a: Message, b: Message, path: str) -> List[str]:
     return out
 
 
+def _without_values(env: pb.Envelope) -> pb.Envelope:
+    """An upload_chunk frame without the values of its array (``indices``
+    for ARRAY_INDICES, ``floats`` otherwise): every other field, set or
+    not, stays to be compared; the values are compared by the scene id
+    (scene._check_lossless). Copies no values."""
+    ch = env.upload_chunk
+    skip = "indices" if ch.kind == pb.ARRAY_INDICES else "floats"
+    out = pb.Envelope()
+    for fd, v in env.ListFields():
+        if fd.name != "upload_chunk":
+            _set(out, fd, v)
+    c = out.upload_chunk
+    c.SetInParent()
+    for fd, v in ch.ListFields():
+        if fd.name != skip:
+            _set(c, fd, v)
+    return out
+
+
+def _set(msg: Message, fd: FieldDescriptor, value: object) -> None:
+    if fd.label == FieldDescriptor.LABEL_REPEATED:
+        getattr(msg, fd.name).extend(value)
+    elif fd.message_type is not None:
+        getattr(msg, fd.name).CopyFrom(value)
+    else:
+        setattr(msg, fd.name, value)
+
+
 def lost_fields(exported: Sequence[pb.Envelope], rebuilt: Sequence[Optional[pb.Envelope]]
                 ) -> List[str]:
     """What re-serializing the Python objects would not give back of
     brdfctl's frames: the differing fields of each frame (protobuf
-    equality, frame by frame); None in rebuilt: a frame the package could
+    equality, frame by frame; upload chunks without their values, which
+    the scene id compares); None in rebuilt: a frame the package could
     not rebuild at all (an array kind it does not map)."""
     lost: List[str] = []
     for env, mine in zip(exported, rebuilt):
@@ -214,7 +243,15 @@ def lost_fields(exported: Sequence[pb.Envelope], rebuilt: Sequence[Optional[pb.E
             ch = env.upload_chunk
             kind = pb.ArrayKind.Name(ch.kind) if ch.kind in pb.ArrayKind.values() else str(ch.kind)
             lost.append("upload_chunk.kind %s (mesh %d)" % (kind, ch.mesh))
-        elif env != mine:
+        else:
+            unknown = False
+            if body == "upload_chunk":
+                # Fields unknown to this package (a newer brdfctl's) are not
+                # in ListFields; protobuf equality would see them.
+                unknown = bool(len(env.UnknownFields()) or len(env.upload_chunk.UnknownFields()))
+                env = _without_values(env)
+            if env == mine and not unknown:
+                continue
             for f in _differences(env, mine, "") or [body]:
                 if f not in lost:
                     lost.append(f)

@@ -57,25 +57,29 @@ class Wire:
             view = view[n:]
         self.in_frame = False
 
-    def _read_exact(self, n: int, deadline: float, at_boundary: bool) -> bytes:
-        buf = bytearray()
-        while len(buf) < n:
+    def _read_exact(self, n: int, deadline: float, at_boundary: bool) -> bytearray:
+        """n bytes, read straight into one buffer of that size (recv_into:
+        no per-read copies)."""
+        buf = bytearray(n)
+        view = memoryview(buf)
+        have = 0
+        while have < n:
             self._arm(deadline, "reading")
             try:
-                got = self.sock.recv(min(n - len(buf), 1 << 20))
+                got = self.sock.recv_into(view[have:], min(n - have, 1 << 20))
             except socket.timeout:
                 raise Timeout("no answer from brdfd within the timeout") from None
             except OSError as e:
                 raise Unavailable("connection to brdfd lost: %s" % e.strerror) from e
             if got:
                 self.in_frame = True
-            if not got:
-                if at_boundary and not buf:
+            else:
+                if at_boundary and not have:
                     raise Unavailable("brdfd closed the connection")
                 raise ProtocolError("brdfd closed the connection in the middle of a frame "
-                                    "(%d of %d bytes)" % (len(buf), n))
-            buf += got
-        return bytes(buf)
+                                    "(%d of %d bytes)" % (have, n))
+            have += got
+        return buf
 
     def recv(self, deadline: float) -> pb.Envelope:
         """The next frame; ProtocolError for a length over the limit or a
@@ -84,7 +88,7 @@ class Wire:
         if length > self.max_frame:
             raise ProtocolError("frame of %d bytes from brdfd exceeds max_frame_bytes = %d"
                                 % (length, self.max_frame), field="max_frame_bytes")
-        payload = self._read_exact(length, deadline, False) if length else b""
+        payload = self._read_exact(length, deadline, False) if length else bytearray()
         self.in_frame = False
         env = pb.Envelope()
         try:

@@ -440,10 +440,14 @@ class Client:
 
 
 class _Image:
-    """The EXR of one render as its ImageHeader and ImageChunks arrive."""
+    """The EXR of one render as its ImageHeader and ImageChunks arrive: the
+    chunks' bytes are kept as they are and joined once at the end (one copy
+    into the result's exr_bytes, none per chunk; nothing is allocated from
+    the header's total_bytes before the bytes arrive)."""
 
     def __init__(self) -> None:
-        self.data = bytearray()
+        self.parts: List[bytes] = []
+        self.have = 0
         self.header: Optional[pb.ImageHeader] = None
 
     def add(self, env: pb.Envelope) -> None:
@@ -451,22 +455,25 @@ class _Image:
             self.header = env.image_header
             return
         ch = env.image_chunk
-        if self.header is None or ch.offset != len(self.data):
+        if self.header is None or ch.offset != self.have:
             raise ProtocolError("image chunk at offset %d out of order (have %d bytes)"
-                                % (ch.offset, len(self.data)))
-        self.data += ch.data
-        if len(self.data) > self.header.total_bytes:
+                                % (ch.offset, self.have))
+        data = ch.data
+        self.have += len(data)
+        if self.have > self.header.total_bytes:
             raise ProtocolError("image longer than its header's total_bytes = %d"
                                 % self.header.total_bytes)
+        self.parts.append(data)
 
     def result(self, client: "Client", report: RenderReport, scene_id: str) -> RenderResult:
         h = self.header
-        if h is not None and len(self.data) != h.total_bytes:
+        if h is not None and self.have != h.total_bytes:
             client.close()
             raise ProtocolError("image of %d bytes, header said %d"
-                                % (len(self.data), h.total_bytes))
+                                % (self.have, h.total_bytes))
         w, ht = (h.width, h.height) if h is not None else (0, 0)
-        return RenderResult(bytes(self.data), report, w, ht, scene_id)
+        data = self.parts[0] if len(self.parts) == 1 else b"".join(self.parts)
+        return RenderResult(data, report, w, ht, scene_id)
 
 
 __all__ = ["Client", "DEFAULT_SOCKET", "Cancelled"]

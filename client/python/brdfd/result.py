@@ -6,7 +6,7 @@ import os
 import secrets
 import tempfile
 from dataclasses import dataclass, fields
-from typing import Any, Dict, List, Optional, Tuple, Type, TypeVar
+from typing import Any, Callable, Dict, List, Optional, Tuple, Type, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -15,8 +15,10 @@ T = TypeVar("T")
 
 
 def from_msg(cls: Type[T], msg: Any) -> T:
-    """The dataclass cls from the protobuf message fields of the same names
-    (fields the daemon adds later are ignored)."""
+    """The dataclass cls from the protobuf message fields of the same names.
+    Every field of the .proto this package was built from is mapped
+    (tests/python/test_mapping.py compares the descriptors); fields a newer
+    daemon sends beyond them are ignored."""
     return cls(**{f.name: getattr(msg, f.name) for f in fields(cls)})
 
 
@@ -77,6 +79,7 @@ class Health:
     status: str  # "starting", "serving", "degraded", "draining"
     uptime_sec: int
     detail: str
+    peers_refused: int = 0  # as Stats.peers_refused
 
 
 @dataclass(frozen=True)
@@ -154,16 +157,44 @@ class CompareResult:
 _LAYER_OF_PREFIX = {"": "beauty", "N": "normal"}
 
 
+def _exr_path(data: bytes) -> Tuple[str, Callable[[], None]]:
+    """A file name OpenImageIO can open holding data, and its clean-up.
+    OpenImageIO 2.4's Python reader takes only a file name (its IOProxy,
+    which reads from memory, is not in the Python bindings), so the bytes
+    go into an anonymous memory file (memfd, opened as /proc/self/fd/N):
+    no disk, nothing left behind. A private temporary file where there is
+    no memfd."""
+    if hasattr(os, "memfd_create") and os.path.isdir("/proc/self/fd"):
+        fd = os.memfd_create("brdfd-exr", getattr(os, "MFD_CLOEXEC", 1))
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+        except BaseException:
+            os.close(fd)
+            raise
+        return "/proc/self/fd/%d" % fd, lambda: os.close(fd)
+    tfd, path = tempfile.mkstemp(suffix=".exr", prefix="brdfd-")
+    try:
+        with os.fdopen(tfd, "wb") as f:
+            f.write(data)
+    except BaseException:
+        os.unlink(path)
+        raise
+    return path, lambda: os.unlink(path)
+
+
 def _decode_exr(data: bytes) -> Tuple[Dict[str, npt.NDArray[np.float32]], Dict[str, List[str]]]:
     """Layers of an EXR by the daemon's layer names (channels R G B A are
-    "beauty", Z is "depth", N.X N.Y N.Z "normal", diffuse.R... "diffuse"), each float32 H x W x C, read by OpenImageIO
-    from a private temporary file (its Python reader takes a file name)."""
+    "beauty", Z is "depth", N.X N.Y N.Z "normal", diffuse.R... "diffuse"),
+    each float32 H x W x C (C order). OpenImageIO decodes every channel in
+    one read_image call into one new float32 array; a layer that is all of
+    its channels (beauty alone, the default output) is that array itself,
+    the others are one copy each of a contiguous channel range."""
     import OpenImageIO as oiio  # type: ignore[import]
 
-    fd, path = tempfile.mkstemp(suffix=".exr", prefix="brdfd-")
+    path, cleanup = _exr_path(data)
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
         inp = oiio.ImageInput.open(path)
         if inp is None:
             raise ValueError("EXR from brdfd not readable: " + oiio.geterror())
@@ -175,7 +206,7 @@ def _decode_exr(data: bytes) -> Tuple[Dict[str, npt.NDArray[np.float32]], Dict[s
         finally:
             inp.close()
     finally:
-        os.unlink(path)
+        cleanup()
     arr = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     groups: Dict[str, List[int]] = {}
     names: Dict[str, List[str]] = {}
@@ -186,7 +217,15 @@ def _decode_exr(data: bytes) -> Tuple[Dict[str, npt.NDArray[np.float32]], Dict[s
             layer = "depth"
         groups.setdefault(layer, []).append(i)
         names.setdefault(layer, []).append(short)
-    layers = {k: np.ascontiguousarray(arr[:, :, idx]) for k, idx in groups.items()}
+    layers: Dict[str, npt.NDArray[np.float32]] = {}
+    for k, idx in groups.items():
+        lo, hi = idx[0], idx[-1] + 1
+        if idx != list(range(lo, hi)):  # not a range (not seen from brdfd)
+            layers[k] = np.ascontiguousarray(arr[:, :, idx])
+        elif hi - lo == spec.nchannels:
+            layers[k] = arr  # the whole image: no copy
+        else:
+            layers[k] = np.ascontiguousarray(arr[:, :, lo:hi])
     return layers, names
 
 

@@ -308,10 +308,9 @@ class Scene:
         scene.spheres = [Sphere(_unvec(sp.center), sp.radius, sp.material) for sp in begin.spheres]
         # Before the scene id check: a lost field changes the id too, and
         # this names the field.
+        # Names a lost field first (it would change the scene id too),
+        # then compares the arrays by the scene id.
         _check_lossless(os.fspath(path), frames, scene)
-        if scene.scene_id() != begin.expected_scene_id:
-            raise ProtocolError("brdfctl export: scene id %s, computed %s"
-                                % (begin.expected_scene_id, scene.scene_id()))
         return scene
 
     @classmethod
@@ -362,10 +361,13 @@ class Scene:
                                  s.material))
         return h.hexdigest()
 
-    def upload_begin(self) -> pb.UploadSceneBegin:
+    def upload_begin(self, scene_id: Optional[str] = None) -> pb.UploadSceneBegin:
+        """The UploadSceneBegin of this geometry; scene_id: this scene's
+        scene_id() when the caller has just computed it (it hashes every
+        array)."""
         return pb.UploadSceneBegin(meshes=[m.header() for m in self.meshes],
                                    spheres=[s.to_pb() for s in self.spheres],
-                                   expected_scene_id=self.scene_id())
+                                   expected_scene_id=scene_id or self.scene_id())
 
     def render_request(self, shading: Optional[Tuple[str, str]] = None) -> pb.RenderRequest:
         """The RenderRequest of this scene's lighting model (no scene id)."""
@@ -390,49 +392,66 @@ class Scene:
         return rr
 
 
-def _rebuilt(frames: Sequence[pb.Envelope], scene: Scene) -> List[Optional[pb.Envelope]]:
+def _rebuilt(frames: Sequence[pb.Envelope], scene: Scene,
+             sid: Optional[str] = None) -> List[Optional[pb.Envelope]]:
     """The frames brdfctl export gave, made again from the Python objects
     alone (brdfctl's request ids and chunk boundaries; everything else from
-    the scene); None for a chunk of an array the scene has no place for."""
+    the scene); None for a chunk of an array the scene has no place for.
+    Chunks come back without their values (_export.lost_fields compares
+    them without, and _check_lossless the arrays by the scene id)."""
     out: List[Optional[pb.Envelope]] = []
+    sid = sid or scene.scene_id()
     for env in frames:
         body, rid = env.WhichOneof("body"), env.request_id
         if body == "upload_begin":
-            out.append(pb.Envelope(request_id=rid, upload_begin=scene.upload_begin()))
+            out.append(pb.Envelope(request_id=rid, upload_begin=scene.upload_begin(sid)))
         elif body == "upload_chunk":
             ch = env.upload_chunk
             arr = scene.meshes[ch.mesh].array(ch.kind) if ch.mesh < len(scene.meshes) else None
             if arr is None:
                 out.append(None)
                 continue
+            # The chunk's fields but its values (mesh, kind, offset), from
+            # the scene; the values are compared as a whole by the scene id.
             c = pb.UploadSceneChunk(mesh=ch.mesh, kind=ch.kind, offset=ch.offset)
-            if ch.kind == pb.ARRAY_INDICES:
-                c.indices.extend(arr[ch.offset:ch.offset + len(ch.indices)].tolist())
-            else:
-                c.floats.extend(arr[ch.offset:ch.offset + len(ch.floats)].tolist())
             out.append(pb.Envelope(request_id=rid, upload_chunk=c))
         elif body == "upload_end":
             out.append(pb.Envelope(request_id=rid, upload_end=pb.UploadSceneEnd()))
         elif body == "render":
             rr = scene.render_request()
-            rr.scene_id = scene.scene_id()
+            rr.scene_id = sid
             out.append(pb.Envelope(request_id=rid, render=rr))
         else:  # nothing the package would send: every field of it is lost
             out.append(pb.Envelope())
     return out
 
 
-def _check_lossless(path: str, frames: Sequence[pb.Envelope], scene: Scene) -> None:
+def _check_lossless(path: str, frames: Sequence[pb.Envelope], scene: Scene,
+                    sid: Optional[str] = None) -> None:
     """Scene.load's guard: the scene, serialized again, must be the frames
     brdfctl export gave (protobuf equality, frame by frame). A field the
     Python objects do not carry (a protocol newer than this mapping) would
     otherwise be dropped without a word and the daemon would render
-    something other than the file says (a translucent skin opaque)."""
+    something other than the file says (a translucent skin opaque).
+    The mesh arrays' values are compared through the scene id: SHA-256
+    over every array (PROTOCOL.md "Scene id"), brdfctl's from its arrays
+    in UploadSceneBegin, this package's from the Mesh objects; the chunks'
+    other fields (mesh, kind, offset, and any other) frame by frame. So
+    nothing is converted back into protobuf fields element by element."""
+    sid = sid or scene.scene_id()
     try:
-        lost = _export.lost_fields(frames, _rebuilt(frames, scene))
+        lost = _export.lost_fields(frames, _rebuilt(frames, scene, sid))
     except ValueError as e:  # a value to_pb refuses: the mapping changed it
         raise SceneError("%s: the Python objects do not keep what brdfctl export gave: %s"
                          % (path, e)) from None
+    want = frames[0].upload_begin.expected_scene_id if frames else ""
+    if sid != want:
+        # The id follows from the rest: name what made it differ (a lost
+        # header field changes it too), else the arrays themselves.
+        lost = [f for f in lost if f not in ("upload_begin.expected_scene_id", "render.scene_id")]
+        if not lost:
+            raise SceneError("%s: the mesh arrays of the Python objects are not those brdfctl "
+                             "export gave (scene id %s, brdfctl's %s)" % (path, sid, want))
     if lost:
         raise SceneError("%s: this Python package would lose %s of what brdfctl export gave "
                          "(fields it does not map); refused rather than rendered differently "
