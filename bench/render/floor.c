@@ -19,8 +19,9 @@
  *                  last bounce ray when area/environment lights need it
  *                  (as the path integrator's MIS does); no roulette.
  *
- * Rays are counted like render_report counts them, so a render and its
- * floor compare as rays per second. */
+ * Pinhole camera directions are computed four at a time in SSE (as the
+ * render's). Rays are counted like render_report counts them, so a render
+ * and its floor compare as rays per second. */
 #include "floor.h"
 
 #include <math.h>
@@ -128,6 +129,42 @@ static void face_normal(const float ng[3], const float dir[3], float n[3])
                 n[k] = len > 0 ? ng[k] * side / len : 0.0f;
 }
 
+/* Camera rays of the 4x4 block at (bx, by) into r (origins and
+ * directions), film points at the pixel centres or (jx, jy) per lane:
+ * pinhole directions four at a time in SSE, as the render computes them. */
+static void camera_block(const struct camera *cam, uint32_t bx, uint32_t by, const float *jx, const float *jy,
+                         struct RTCRay16 *r)
+{
+        float fx[16] __attribute__((aligned(16))), fy[16] __attribute__((aligned(16)));
+
+        for (unsigned i = 0; i < 16; i++) {
+                fx[i] = (float)(bx + (i & 3)) + (jx ? jx[i] : 0.5f);
+                fy[i] = (float)(by + (i >> 2)) + (jy ? jy[i] : 0.5f);
+        }
+        if (cam->projection == CAMERA_PINHOLE) {
+                for (unsigned q = 0; q < 4; q++)
+                        camera_pinhole_dirs4(cam, _mm_load_ps(fx + 4 * q), _mm_load_ps(fy + 4 * q), r->dir_x + 4 * q,
+                                             r->dir_y + 4 * q, r->dir_z + 4 * q);
+                for (unsigned i = 0; i < 16; i++) {
+                        r->org_x[i] = cam->eye[0];
+                        r->org_y[i] = cam->eye[1];
+                        r->org_z[i] = cam->eye[2];
+                }
+                return;
+        }
+        for (unsigned i = 0; i < 16; i++) {
+                float o[3], d[3];
+
+                camera_ray(cam, fx[i], fy[i], o, d);
+                r->org_x[i] = o[0];
+                r->org_y[i] = o[1];
+                r->org_z[i] = o[2];
+                r->dir_x[i] = d[0];
+                r->dir_y[i] = d[1];
+                r->dir_z[i] = d[2];
+        }
+}
+
 static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, const uint32_t x1, const uint32_t y1)
 {
         const struct floor_ctx *c = w->ctx;
@@ -139,19 +176,12 @@ static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, cons
 
         rtcInitIntersectContext(&ic);
         ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+        camera_block(&c->cam, bx, by, NULL, NULL, &rh.ray);
         for (unsigned i = 0; i < 16; i++) {
                 uint32_t x = bx + (i & 3), y = by + (i >> 2);
-                float o[3], d[3];
 
                 valid[i] = x < x1 && y < y1 ? -1 : 0;
                 n += valid[i] != 0;
-                camera_ray(&c->cam, (float)x + 0.5f, (float)y + 0.5f, o, d);
-                rh.ray.org_x[i] = o[0];
-                rh.ray.org_y[i] = o[1];
-                rh.ray.org_z[i] = o[2];
-                rh.ray.dir_x[i] = d[0];
-                rh.ray.dir_y[i] = d[1];
-                rh.ray.dir_z[i] = d[2];
                 rh.ray.tnear[i] = 0.0f;
                 rh.ray.tfar[i] = INFINITY;
                 rh.ray.time[i] = 0.0f;
@@ -332,23 +362,20 @@ static void block_path(struct floor_worker *w, uint32_t bx, uint32_t by, uint32_
                 struct RTCRayHit16 rh __attribute__((aligned(64)));
                 struct RTCIntersectContext ic;
                 struct rng rng[16];
+                float jx[16], jy[16];
 
                 for (unsigned i = 0; i < 16; i++) {
                         uint32_t x = bx + (i & 3), y = by + (i >> 2);
-                        float o[3], d[3], jx = 0.5f, jy = 0.5f;
 
+                        jx[i] = jy[i] = 0.5f;
                         if (valid[i] && p->spp > 1) {
                                 rng[i] = rng_for(c->req->seed, (uint64_t)y * p->full_width + x, s);
-                                jx = rng_next(&rng[i]);
-                                jy = rng_next(&rng[i]);
+                                jx[i] = rng_next(&rng[i]);
+                                jy[i] = rng_next(&rng[i]);
                         }
-                        camera_ray(&c->cam, (float)x + jx, (float)y + jy, o, d);
-                        rh.ray.org_x[i] = o[0];
-                        rh.ray.org_y[i] = o[1];
-                        rh.ray.org_z[i] = o[2];
-                        rh.ray.dir_x[i] = d[0];
-                        rh.ray.dir_y[i] = d[1];
-                        rh.ray.dir_z[i] = d[2];
+                }
+                camera_block(&c->cam, bx, by, jx, jy, &rh.ray);
+                for (unsigned i = 0; i < 16; i++) {
                         rh.ray.tnear[i] = 0.0f;
                         rh.ray.tfar[i] = INFINITY;
                         rh.ray.time[i] = 0.0f;

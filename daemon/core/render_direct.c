@@ -829,6 +829,27 @@ static void shade_sample(const struct render_ctx *ctx, struct block *b, struct r
         finish_sample(ctx, b, c);
 }
 
+/* A block no camera ray of which hit anything, at 1 spp: every lane's
+ * sample is what shade_block makes of a miss (the environment, alpha,
+ * depth, normal, albedo, diffuse and specular 0, beauty = env + (0 + 0)),
+ * set without the hit-point, lighting and finiteness passes (env is
+ * finite: checked per tile). False, and nothing done, when a lane hit. */
+static bool miss_block(struct block *b, const float env[3], struct render_counters *c)
+{
+        unsigned n = 0;
+
+        for (unsigned i = 0; i < LANES; i++)
+                if (b->has_hit[i])
+                        return false;
+        for (unsigned i = 0; i < LANES; i++)
+                n += b->valid[i] != 0;
+        for (unsigned k = 0; k < b->nacc; k++)
+                for (unsigned i = 0; i < LANES; i++)
+                        b->cur[k][i] = k < 3 ? env[k] : 0.0f;
+        c->samples += n;
+        return true;
+}
+
 /* One layer of a translucent render into the composite: the surface each
  * active lane hit, shaded as if opaque (cur), enters with weight w * a
  * (a its opacity; the background a miss sees with weight w, alpha 0),
@@ -1064,7 +1085,8 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
         const struct image *img = ctx->img;
         const bool stream = (size_t)img->width * img->height >= STREAM_MIN_PIXELS;
         struct store_dst d;
-        float *strip = NULL;
+        float *strip = NULL, env[3];
+        bool miss_fast;
 
         if (!b) {
                 b = aligned_alloc(64, (sizeof(*b) + 63) / 64 * 64);
@@ -1117,6 +1139,10 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
         b->need_rng = ctx->plan.spp > 1;
         for (uint32_t l = 0; l < ctx->plan.light_count; l++)
                 b->need_rng = b->need_rng || !ctx->plan.lights[l].delta;
+        /* blocks that see only the background, at 1 spp (miss_block) */
+        for (unsigned k = 0; k < 3; k++)
+                env[k] = ctx->env[k] + (0.0f + 0.0f); /* beauty = env + diffuse + specular */
+        miss_fast = ctx->plan.spp == 1 && isfinite(env[0]) && isfinite(env[1]) && isfinite(env[2]);
         for (uint32_t by = t->y0; by < t->y1; by += 4) {
                 for (unsigned l = 1; l < IMAGE_LAYER_COUNT && strip; l++)
                         d.y_ref[l] = by;
@@ -1142,6 +1168,8 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                                         intersect_single(ctx, b);
                                 for (unsigned i = 0; i < LANES; i++)
                                         c->primary += b->valid[i] != 0;
+                                if (miss_fast && miss_block(b, env, c))
+                                        continue;
                                 make_hits(ctx, b);
                                 shade_sample(ctx, b, c);
                         }
