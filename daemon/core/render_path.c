@@ -507,59 +507,58 @@ static void render_block_path(struct render_ctx *ctx, const struct tile_rect *t,
                 float fx[16] __attribute__((aligned(16))), fy[16] __attribute__((aligned(16)));
                 const bool pinhole = ctx->cam.projection == CAMERA_PINHOLE;
 
+                /* Jittered samples draw their film point first; at 1 spp a
+                 * path is started only once its camera ray hit (below). */
                 for (unsigned i = 0; i < 16; i++) {
                         float jx = 0.5f, jy = 0.5f;
 
-                        if (valid[i])
+                        if (valid[i] && spp > 1)
                                 path_start(ctx, &p[i], bx + (i & 3), by + (i >> 2), s, &jx, &jy);
                         fx[i] = (float)(bx + (i & 3)) + jx;
                         fy[i] = (float)(by + (i >> 2)) + jy;
                 }
-                if (pinhole) {
-                        for (unsigned r = 0; r < 4; r++)
-                                camera_pinhole_dirs4(&ctx->cam, _mm_load_ps(fx + 4 * r), _mm_load_ps(fy + 4 * r),
-                                                     rh.ray.dir_x + 4 * r, rh.ray.dir_y + 4 * r, rh.ray.dir_z + 4 * r);
-                }
-                for (unsigned i = 0; i < 16; i++) {
-                        float o[3], d[3];
+                /* the fields that are the same for every lane, four at a time */
+                for (unsigned q = 0; q < 16; q += 4) {
+                        const __m128 zero = _mm_setzero_ps();
+                        const __m128i invalid = _mm_set1_epi32((int)RTC_INVALID_GEOMETRY_ID);
 
-                        rh.ray.org_x[i] = rh.ray.org_y[i] = rh.ray.org_z[i] = 0.0f;
-                        if (!pinhole) {
-                                rh.ray.dir_x[i] = rh.ray.dir_y[i] = 0.0f;
-                                rh.ray.dir_z[i] = 1.0f;
+                        _mm_store_ps(rh.ray.tnear + q, zero);
+                        _mm_store_ps(rh.ray.tfar + q, _mm_set1_ps(INFINITY));
+                        _mm_store_ps(rh.ray.time + q, zero);
+                        _mm_store_si128((__m128i *)(void *)(rh.ray.mask + q), _mm_set1_epi32(-1));
+                        _mm_store_si128((__m128i *)(void *)(rh.ray.id + q),
+                                        _mm_setr_epi32((int)q, (int)q + 1, (int)q + 2, (int)q + 3));
+                        _mm_store_si128((__m128i *)(void *)(rh.ray.flags + q), _mm_setzero_si128());
+                        _mm_store_si128((__m128i *)(void *)(rh.hit.geomID + q), invalid);
+                        _mm_store_si128((__m128i *)(void *)(rh.hit.instID[0] + q), invalid);
+                        _mm_store_si128((__m128i *)(void *)(rh.hit.primID + q), _mm_setzero_si128());
+                        _mm_store_ps(rh.hit.Ng_x + q, zero);
+                        _mm_store_ps(rh.hit.Ng_y + q, zero);
+                        _mm_store_ps(rh.hit.Ng_z + q, zero);
+                        _mm_store_ps(rh.hit.u + q, zero);
+                        _mm_store_ps(rh.hit.v + q, zero);
+                }
+                if (pinhole) {
+                        for (unsigned q = 0; q < 16; q += 4) {
+                                camera_pinhole_dirs4(&ctx->cam, _mm_load_ps(fx + q), _mm_load_ps(fy + q),
+                                                     rh.ray.dir_x + q, rh.ray.dir_y + q, rh.ray.dir_z + q);
+                                _mm_store_ps(rh.ray.org_x + q, _mm_set1_ps(ctx->cam.eye[0]));
+                                _mm_store_ps(rh.ray.org_y + q, _mm_set1_ps(ctx->cam.eye[1]));
+                                _mm_store_ps(rh.ray.org_z + q, _mm_set1_ps(ctx->cam.eye[2]));
                         }
-                        rh.ray.tnear[i] = 0.0f;
-                        rh.ray.tfar[i] = INFINITY;
-                        rh.ray.time[i] = 0.0f;
-                        rh.ray.mask[i] = 0xffffffffu;
-                        rh.ray.id[i] = i;
-                        rh.ray.flags[i] = 0;
-                        rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
-                        rh.hit.instID[0][i] = RTC_INVALID_GEOMETRY_ID;
-                        rh.hit.Ng_x[i] = rh.hit.Ng_y[i] = rh.hit.Ng_z[i] = 0.0f;
-                        rh.hit.u[i] = rh.hit.v[i] = 0.0f;
-                        rh.hit.primID[i] = 0;
-                        if (!valid[i])
-                                continue;
-                        if (pinhole) {
-                                for (unsigned k = 0; k < 3; k++)
-                                        o[k] = ctx->cam.eye[k];
-                                d[0] = rh.ray.dir_x[i];
-                                d[1] = rh.ray.dir_y[i];
-                                d[2] = rh.ray.dir_z[i];
-                        } else {
-                                camera_ray(&ctx->cam, fx[i], fy[i], o, d);
+                } else {
+                        for (unsigned i = 0; i < 16; i++) {
+                                float o[3] = { 0.0f, 0.0f, 0.0f }, d[3] = { 0.0f, 0.0f, 1.0f };
+
+                                if (valid[i])
+                                        camera_ray(&ctx->cam, fx[i], fy[i], o, d);
+                                rh.ray.org_x[i] = o[0];
+                                rh.ray.org_y[i] = o[1];
+                                rh.ray.org_z[i] = o[2];
+                                rh.ray.dir_x[i] = d[0];
+                                rh.ray.dir_y[i] = d[1];
+                                rh.ray.dir_z[i] = d[2];
                         }
-                        for (unsigned k = 0; k < 3; k++) {
-                                p[i].org[k] = o[k];
-                                p[i].dir[k] = d[k];
-                        }
-                        rh.ray.org_x[i] = o[0];
-                        rh.ray.org_y[i] = o[1];
-                        rh.ray.org_z[i] = o[2];
-                        rh.ray.dir_x[i] = d[0];
-                        rh.ray.dir_y[i] = d[1];
-                        rh.ray.dir_z[i] = d[2];
                 }
                 rtcInitIntersectContext(&ic);
                 ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
@@ -577,6 +576,17 @@ static void render_block_path(struct render_ctx *ctx, const struct tile_rect *t,
                                         a[i].acc[P_BEAUTY + k] += miss->rgb[k];
                                 continue;
                         }
+                        if (spp == 1) {
+                                float jx, jy;
+
+                                path_start(ctx, &p[i], bx + (i & 3), by + (i >> 2), s, &jx, &jy);
+                        }
+                        p[i].org[0] = rh.ray.org_x[i];
+                        p[i].org[1] = rh.ray.org_y[i];
+                        p[i].org[2] = rh.ray.org_z[i];
+                        p[i].dir[0] = rh.ray.dir_x[i];
+                        p[i].dir[1] = rh.ray.dir_y[i];
+                        p[i].dir[2] = rh.ray.dir_z[i];
                         h1.t = rh.ray.tfar[i];
                         h1.ng[0] = rh.hit.Ng_x[i];
                         h1.ng[1] = rh.hit.Ng_y[i];
