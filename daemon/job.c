@@ -172,14 +172,14 @@ static int prepare_materials(struct job_render *r, const Brdfd__V1__RenderReques
 
 /* The Material indices of a clip list as bits (empty: all materials). */
 static int clip_material_bits(const uint32_t *idx, size_t n, size_t n_materials, const char *field,
-                              uint64_t words[RENDER_MATERIAL_WORDS], struct upload_error *err)
+                              const char *err_field, uint64_t words[RENDER_MATERIAL_WORDS], struct upload_error *err)
 {
         memset(words, 0, sizeof(uint64_t) * RENDER_MATERIAL_WORDS);
         for (size_t m = 0; n == 0 && m < n_materials; m++)
                 words[m / 64] |= UINT64_C(1) << (m % 64);
         for (size_t i = 0; i < n; i++) {
                 if (idx[i] >= n_materials)
-                        return upload_error_set(err, E_ARG, "render.clip_planes.materials",
+                        return upload_error_set(err, E_ARG, err_field,
                                     "%s.materials[%zu]: material %u does not exist (%zu materials)", field, i,
                                     idx[i], n_materials);
                 words[idx[i] / 64] |= UINT64_C(1) << (idx[i] % 64);
@@ -208,7 +208,8 @@ static int prepare_clip_box(struct job_render *r, const Brdfd__V1__ClipBox *cb, 
                                     "xyz"[k], (double)b->max[k]);
         }
         r->req.clip_box = b;
-        return clip_material_bits(cb->materials, cb->n_materials, r->req.material_count, field, b->materials, err);
+        return clip_material_bits(cb->materials, cb->n_materials, r->req.material_count, field,
+                                  "render.clip_box.materials", b->materials, err);
 }
 
 /* Clip planes, box and cap colours (v1.2), checked by the rules brdfctl
@@ -238,8 +239,8 @@ static int prepare_clip(struct job_render *r, const Brdfd__V1__RenderRequest *rr
                         return upload_error_set(err, E_ARG, "render.clip_planes.normal", "%s.normal: %s", field, why);
                 if (get_vec(cp->point, p->point) < 0 || get_vec(cp->normal, p->normal) < 0)
                         return upload_error_set(err, E_ARG, "render.clip_planes.point", "%s.point: not finite", field);
-                ret = clip_material_bits(cp->materials, cp->n_materials, r->req.material_count, field, p->materials,
-                                         err);
+                ret = clip_material_bits(cp->materials, cp->n_materials, r->req.material_count, field,
+                                         "render.clip_planes.materials", p->materials, err);
                 if (ret < 0)
                         return ret;
         }
