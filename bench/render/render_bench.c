@@ -1,6 +1,6 @@
 /* render-bench: figures for the renderer (docs/render.md explains them).
  *
- *   render-bench [--section primary|floor|encode|evaluators|opacity|scaling|direct|layers|path|all] [--frames N]
+ *   render-bench [--section primary|floor|encode|evaluators|opacity|clip|scaling|direct|layers|path|all] [--frames N]
  *                [--size W H] [--threads N] [--mesh FILE.off]
  *                [--write-obj FILE] [--view ex ey ez tx ty tz fov]
  *                [--path-spp N]
@@ -588,6 +588,114 @@ static void section_opacity(const struct opts *o)
                 rmesh_free(&fem[i]);
 }
 
+/* Issue 15.2/15.3: the cost of clipping with caps. The opacity section's
+ * scene (femur + 3 shells), layered (shells a = 0.3) and all opaque, each
+ * rendered without clipping, with one plane through the centre facing the
+ * camera that cuts every material (one clip set: each ray's interval is
+ * clipped, caps on all four closed meshes), and with per-material sets
+ * (the plane cuts the shells, a box cuts the femur: hits of the other
+ * material are skipped by re-launching); frames of all configurations
+ * alternate. */
+static void accumulate(struct result *acc, const struct result *x, unsigned rounds)
+{
+        acc->min_s = fmin(acc->min_s, x->min_s);
+        acc->mean_s += x->mean_s / rounds;
+        acc->cpu_s += x->cpu_s / rounds;
+        acc->rays = x->rays;
+        acc->primary = x->primary;
+}
+
+static void section_clip(const struct opts *o)
+{
+        static const float scales[4] = { 1.0f, 1.08f, 1.16f, 1.24f };
+        enum { NOCLIP, ONESET, PERMAT, NCONF };
+        static const char *const conf_name[NCONF] = { "no clipping", "plane, all materials (one set)",
+                                                      "plane on shells + box on femur" };
+        struct rmesh fem[4];
+        struct scene_mesh_desc md[4];
+        struct scene_desc d = { .meshes = md, .mesh_count = 4, .quality = SCENE_BUILD_MEDIUM };
+        struct brdf_params mats[4];
+        float op[4] = { 1.0f, 0.3f, 0.3f, 0.3f };
+        struct light_desc l2[2] = { lights[0], lights[1] };
+        struct render_clip_plane plane_all, plane_shells;
+        struct render_clip_box box_femur;
+        struct render_request r;
+        struct result res[2][NCONF];
+        unsigned rounds = o->frames < 64 ? o->frames : 64;
+        struct scene *s;
+        struct core_error err;
+
+        for (unsigned i = 0; i < 4; i++) {
+                if (load_mesh("femur.off", &fem[i]) < 0) {
+                        printf("clip: femur.off not available, skipped\n");
+                        return;
+                }
+                for (uint32_t v = 0; v < 3 * fem[i].nv; v++)
+                        fem[i].pos[v] *= scales[i];
+                md[i] = (struct scene_mesh_desc){ fem[i].pos, fem[i].idx, NULL, fem[i].nv, fem[i].nt, i };
+                mats[i] = material(BRDF_EVAL_CS16, 64);
+        }
+        mats[1].kd[0] = 0.55f;
+        mats[2].kd[1] = 0.3f;
+        if (scene_create(dev, &d, NULL, &s, NULL, &err) < 0) {
+                fprintf(stderr, "scene: %s\n", err.msg);
+                exit(1);
+        }
+        memset(&plane_all, 0, sizeof(plane_all));
+        plane_all.normal[2] = 1.0f; /* z > 0 (towards the camera) is cut away */
+        plane_all.materials[0] = 0xf;
+        plane_shells = plane_all;
+        plane_shells.materials[0] = 0xe;
+        memset(&box_femur, 0, sizeof(box_femur));
+        for (unsigned k = 0; k < 3; k++) {
+                box_femur.min[k] = -2.0f;
+                box_femur.max[k] = 2.0f;
+        }
+        box_femur.max[1] = 0.2f; /* the femur above y = 0.2 is cut away */
+        box_femur.materials[0] = 0x1;
+        l2[0].casts_shadows = true;
+        l2[1].casts_shadows = true;
+        base_request(o, &r, mats);
+        r.lights = l2;
+        r.light_count = 2;
+        r.material_count = 4;
+        for (unsigned a = 0; a < 2; a++)
+                for (unsigned c = 0; c < NCONF; c++)
+                        res[a][c] = (struct result){ 0, INFINITY, 0, 0, 0, 0, NULL };
+        printf("clip (femur + 3 shells, %u triangles, direct, 2 lights with shadows, %ux%u, %u threads, %u rounds, "
+               "all configurations alternated):\n",
+               4 * fem[0].nt, o->width, o->height, o->threads, rounds);
+        for (unsigned k = 0; k < rounds; k++) {
+                for (unsigned a = 0; a < 2; a++) {
+                        for (unsigned c = 0; c < NCONF; c++) {
+                                struct result x;
+
+                                r.opacity = a ? op : NULL;
+                                r.clip_planes = c == ONESET ? &plane_all : c == PERMAT ? &plane_shells : NULL;
+                                r.clip_plane_count = c == NOCLIP ? 0 : 1;
+                                r.clip_box = c == PERMAT ? &box_femur : NULL;
+                                x = measure(s, &r, 1, false);
+                                accumulate(&res[a][c], &x, rounds);
+                        }
+                }
+        }
+        for (unsigned a = 0; a < 2; a++) {
+                for (unsigned c = 0; c < NCONF; c++) {
+                        char what[96];
+
+                        snprintf(what, sizeof(what), "%s, %s", a ? "layered" : "opaque", conf_name[c]);
+                        print_row(what, &res[a][c], false);
+                }
+                for (unsigned c = 1; c < NCONF; c++)
+                        printf("  %s: %s / no clipping: fastest frame %.3fx, cpu %.3fx (goal <= 1.15x)\n",
+                               a ? "layered" : "opaque", conf_name[c], res[a][c].min_s / res[a][NOCLIP].min_s,
+                               res[a][c].cpu_s / res[a][NOCLIP].cpu_s);
+        }
+        scene_free(s);
+        for (unsigned i = 0; i < 4; i++)
+                rmesh_free(&fem[i]);
+}
+
 static void section_scaling(const struct opts *o, const struct rmesh *bunny)
 {
         static const unsigned sizes[4] = { 256, 512, 1024, 2048 };
@@ -732,7 +840,7 @@ static void parse(int argc, char **argv, struct opts *o)
                                 o->target[k] = strtof(argv[++i], NULL);
                         o->fov = strtof(argv[++i], NULL);
                 } else {
-                        fprintf(stderr, "usage: render-bench [--section primary|floor|encode|evaluators|opacity|scaling|direct|layers|path|all] [--frames N] "
+                        fprintf(stderr, "usage: render-bench [--section primary|floor|encode|evaluators|opacity|clip|scaling|direct|layers|path|all] [--frames N] "
                                         "[--size W H] [--threads N] [--mesh FILE.off] [--write-obj FILE] "
                                         "[--view ex ey ez tx ty tz fov] [--path-spp N]\n");
                         exit(2);
@@ -818,6 +926,8 @@ int main(int argc, char **argv)
                 section_evaluators(&o, s);
         if (!strcmp(o.section, "opacity") || !strcmp(o.section, "all"))
                 section_opacity(&o);
+        if (!strcmp(o.section, "clip") || !strcmp(o.section, "all"))
+                section_clip(&o);
         scene_free(s);
         if (!strcmp(o.section, "scaling") || !strcmp(o.section, "all"))
                 section_scaling(&o, &bunny);

@@ -479,13 +479,13 @@ static void shadow_transmit(const struct render_ctx *ctx, const int valid[LANES]
         float T[LANES];
 
         if (ctx->plan.packets) {
-                opacity_transmit16(ctx, valid, r, &sc->ic, T, c);
+                opacity_transmit16(ctx, valid, r, sc, T, c);
         } else {
                 for (unsigned i = 0; i < LANES; i++) {
                         float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
                         float d[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
 
-                        T[i] = valid[i] ? opacity_transmit1(ctx, &sc->ic, o, d, r->tfar[i], c) : 1.0f;
+                        T[i] = valid[i] ? opacity_transmit1(ctx, sc, o, d, r->tfar[i], c) : 1.0f;
                 }
         }
         for (unsigned i = 0; i < LANES; i++) {
@@ -503,11 +503,15 @@ static void shadow_transmit(const struct render_ctx *ctx, const int valid[LANES]
 
 /* Shadow rays with clipping (render_clip.h): cut-away geometry never
  * blocks. One clip set: each ray's interval clipped, one rtcOccluded16;
- * per-material sets: single rays, the nearest kept hit decides. Blocked
- * rays get tfar = -inf, as Embree marks them. */
-static void shadow_clip(const struct render_ctx *ctx, struct RTCIntersectContext *ic, int valid[LANES],
-                        struct RTCRay16 *r)
+ * per-material sets, packets: one rtcOccluded16 whose occlusion filter
+ * (render_opacity.c, here with every surface opaque) rejects the hits
+ * that are cut away and accepts any kept one; single rays: the nearest
+ * kept hit decides. Blocked rays get tfar = -inf, as Embree marks them. */
+static void shadow_clip(const struct render_ctx *ctx, struct skip_context *sc, int valid[LANES],
+                        struct RTCRay16 *r, struct render_counters *c)
 {
+        struct RTCIntersectContext *ic = &sc->ic;
+
         if (ctx->plan.clip_uniform && ctx->plan.packets) {
                 for (unsigned i = 0; i < LANES; i++) {
                         const float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
@@ -521,6 +525,15 @@ static void shadow_clip(const struct render_ctx *ctx, struct RTCIntersectContext
                                 valid[i] = 0; /* nothing kept on the way: not blocked */
                 }
                 rtcOccluded16(valid, ctx->scene->rtc, ic, r);
+                return;
+        }
+        if (ctx->plan.packets) {
+                float T[LANES];
+
+                opacity_transmit16(ctx, valid, r, sc, T, c);
+                for (unsigned i = 0; i < LANES; i++)
+                        if (valid[i] && !(T[i] > 0.0f))
+                                r->tfar[i] = -INFINITY;
                 return;
         }
         for (unsigned i = 0; i < LANES; i++) {
@@ -596,7 +609,7 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
                 return;
         }
         if (ctx->plan.clip) {
-                shadow_clip(ctx, &sc.ic, valid, &r);
+                shadow_clip(ctx, &sc, valid, &r, c);
         } else if (ctx->plan.packets) {
                 rtcOccluded16(valid, s->rtc, &sc.ic, &r);
         } else {

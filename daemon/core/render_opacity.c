@@ -1,19 +1,31 @@
 /* Translucent surfaces (material opacity < 1): transmittance of shadow
- * rays, by re-launching the ray past each hit.
+ * rays.
  *
  * A shadow ray that meets a surface of opacity a goes on with weight
- * 1 - a; an opaque surface (a = 1) blocks it. Each step is a closest-hit
- * query (rtcIntersect) from the same origin with tnear moved just past
- * the last hit, so the surfaces are met front to back, each exactly once,
- * and the product of the (1 - a) is formed in that order: the same bits
- * whatever the BVH's traversal order, the packet's other lanes or the
- * thread count. (An occlusion filter function sees the hits in traversal
- * order and, on a spatial-split BVH, may see one twice; it also needs a
- * scene flag on every scene, opaque ones included. docs/render.md,
- * "Opacity", has the measurement that decided it.)
+ * 1 - a; an opaque surface (a = 1) blocks it. The ray is traced once, by
+ * rtcOccluded, with an occlusion filter on every geometry
+ * (scene_occluded_filter, set by scene.c): for the rays of a
+ * transmit_ctx it rejects every kept translucent hit after writing down
+ * its distance and opacity, and accepts an opaque one (the ray is
+ * blocked, traversal stops). Then, per ray, the hits are sorted by
+ * distance (ties: smaller opacity first) and walked front to back exactly
+ * as the re-launch below does: a surface is taken, every hit closer than
+ * its distance + ray_eps is passed over (the same surface met twice on a
+ * spatial-split BVH, or its neighbour across an edge the ray grazes), and
+ * the product of (1 - a) is formed in that order. So the bits do not
+ * depend on the BVH's traversal order, the packet's other lanes or the
+ * thread count.
+ *
+ * The re-launch (closest-hit queries from the same origin with tnear just
+ * past the last hit) is kept for a ray whose hits do not fit in
+ * TRANSMIT_HITS: such a ray is accepted (blocked) by the filter at its
+ * first surplus hit and then traced again this way.
  *
  * Only renders with a translucent material get here: the opaque path
- * keeps its single rtcOccluded query. */
+ * keeps its single rtcOccluded query, and the filter accepts every hit of
+ * a ray that is not traced with a transmit_ctx (one comparison). */
+#include <string.h>
+
 #include "render_priv.h"
 
 /* Past a hit at t: the scene's offset scale (render_priv.h ray_eps), so
@@ -24,8 +36,8 @@ static inline float past(const struct render_ctx *ctx, float t)
         return t + ctx->scene->ray_eps;
 }
 
-float opacity_transmit1(const struct render_ctx *ctx, struct RTCIntersectContext *ic, const float o[3],
-                        const float d[3], float tfar, struct render_counters *c)
+static float relaunch_transmit1(const struct render_ctx *ctx, struct RTCIntersectContext *ic, unsigned id,
+                                const float o[3], const float d[3], float tfar, struct render_counters *c)
 {
         float T = 1.0f, tnear = 0.0f;
         struct clip_ray cr;
@@ -48,7 +60,7 @@ float opacity_transmit1(const struct render_ctx *ctx, struct RTCIntersectContext
                 rh.ray.tfar = tfar;
                 rh.ray.time = 0.0f;
                 rh.ray.mask = 0xffffffffu;
-                rh.ray.id = 0;
+                rh.ray.id = id;
                 rh.ray.flags = 0;
                 rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
                 rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
@@ -83,19 +95,177 @@ float opacity_transmit1(const struct render_ctx *ctx, struct RTCIntersectContext
         }
 }
 
+/* --- the occlusion filter ------------------------------------------------------------ */
+
+#define TRANSMIT_HITS 32
+
+struct transmit_ctx {
+        struct RTCIntersectContext ic; /* first member: the filter finds the rest behind it */
+        const struct render_ctx *ctx;
+        const struct skip_context *sc; /* sc->geom/prim: each ray's own primitive, when skip */
+        const struct clip_ray *cr;     /* per ray id, when ctx->plan.clip */
+        bool skip;
+        uint8_t n[16], overflow[16];
+        float t[16][TRANSMIT_HITS], a[16][TRANSMIT_HITS];
+};
+
+/* The transmit context of the rtcOccluded query this thread is in, or
+ * NULL. Embree calls filter functions on the thread that traces, so this
+ * tells the filter which rays are ours without touching
+ * RTCIntersectContext's own fields (a context filter there needs the
+ * scene flag, Embree asserts it). Thread-local: it lives only for the
+ * duration of one query, no state is shared between threads or renders. */
+static _Thread_local struct transmit_ctx *transmit_current;
+
+void scene_occluded_filter(const struct RTCFilterFunctionNArguments *a)
+{
+        struct transmit_ctx *tc = (struct transmit_ctx *)(void *)a->context;
+        const unsigned *ray = (const unsigned *)(const void *)a->ray;
+        const float *rayf = (const float *)(const void *)a->ray;
+        const unsigned *hit = (const unsigned *)(const void *)a->hit;
+        const struct render_ctx *ctx;
+        unsigned n = a->N;
+
+        /* Any other ray (opaque renders, the floor benchmark): accepted. */
+        if (!tc || tc != transmit_current)
+                return;
+        ctx = tc->ctx;
+        for (unsigned i = 0; i < n; i++) {
+                unsigned id, geom, k;
+                uint32_t m;
+                float t, op;
+
+                if (a->valid[i] != -1)
+                        continue;
+                /* Embree's RTCRayN/RTCHitN SoA offsets (rtcore_ray.h):
+                 * tfar (the hit's distance here) at 8 N, id at 10 N,
+                 * primID at 5 N, geomID at 6 N. */
+                id = ray[10 * n + i];
+                if (id >= 16)
+                        continue;
+                geom = hit[6 * n + i];
+                if (tc->skip && geom == tc->sc->geom[id] && hit[5 * n + i] == tc->sc->prim[id]) {
+                        a->valid[i] = 0;
+                        continue;
+                }
+                m = ctx->scene->geoms[geom].material;
+                t = rayf[8 * n + i];
+                /* cut away: neither blocks nor attenuates (render_clip.h) */
+                if (ctx->plan.clip && !clip_hit_kept(&ctx->clip, false, &tc->cr[id], m, t)) {
+                        a->valid[i] = 0;
+                        continue;
+                }
+                op = ctx->opacity ? ctx->opacity[m] : 1.0f;
+                if (op >= 1.0f)
+                        continue; /* opaque: blocked */
+                k = tc->n[id];
+                if (k >= TRANSMIT_HITS) {
+                        tc->overflow[id] = 1; /* blocked here, re-launched after */
+                        continue;
+                }
+                tc->t[id][k] = t;
+                tc->a[id][k] = op;
+                tc->n[id] = (uint8_t)(k + 1);
+                a->valid[i] = 0;
+        }
+}
+
+static void transmit_ctx_init(struct transmit_ctx *tc, const struct render_ctx *ctx, const struct skip_context *sc,
+                              const struct clip_ray *cr)
+{
+        tc->ic = sc->ic; /* flags, and the self-skip context filter where armed */
+        tc->ctx = ctx;
+        tc->sc = sc;
+        tc->cr = cr;
+        /* skip_context_set arms the context's filter when a ray skips */
+        tc->skip = ctx->plan.smooth_normals && sc->ic.filter != NULL;
+        memset(tc->n, 0, sizeof(tc->n));
+        memset(tc->overflow, 0, sizeof(tc->overflow));
+}
+
+/* Transmittance of ray id from its recorded hits: sorted by distance
+ * (ties: smaller opacity first), taken front to back with everything
+ * closer than the last taken distance + ray_eps passed over, as the
+ * re-launch meets them; past plan.max_layers surfaces the ray is
+ * blocked (counted). */
+static float transmit_walk(const struct render_ctx *ctx, struct transmit_ctx *tc, unsigned id,
+                           struct render_counters *c)
+{
+        float *t = tc->t[id], *a = tc->a[id], T = 1.0f, tnear = -INFINITY;
+        unsigned n = tc->n[id];
+        uint32_t layers = 0;
+
+        for (unsigned i = 1; i < n; i++) {
+                float ti = t[i], ai = a[i];
+                unsigned j = i;
+
+                for (; j > 0 && (t[j - 1] > ti || (t[j - 1] == ti && a[j - 1] > ai)); j--) {
+                        t[j] = t[j - 1];
+                        a[j] = a[j - 1];
+                }
+                t[j] = ti;
+                a[j] = ai;
+        }
+        for (unsigned i = 0; i < n; i++) {
+                if (t[i] < tnear)
+                        continue;
+                if (layers >= ctx->plan.max_layers) {
+                        c->truncated++;
+                        return 0.0f;
+                }
+                layers++;
+                T *= 1.0f - a[i];
+                if (!(T > 0.0f))
+                        return 0.0f;
+                tnear = t[i] + ctx->scene->ray_eps;
+        }
+        return T;
+}
+
+float opacity_transmit1(const struct render_ctx *ctx, const struct skip_context *sc, const float o[3],
+                        const float d[3], float tfar, struct render_counters *c)
+{
+        struct transmit_ctx tc;
+        struct clip_ray cr;
+        struct RTCRay r;
+
+        if (ctx->plan.clip)
+                clip_ray_init(&ctx->clip, o, d, &cr);
+        transmit_ctx_init(&tc, ctx, sc, &cr);
+        r.org_x = o[0];
+        r.org_y = o[1];
+        r.org_z = o[2];
+        r.dir_x = d[0];
+        r.dir_y = d[1];
+        r.dir_z = d[2];
+        r.tnear = 0.0f;
+        r.tfar = tfar;
+        r.time = 0.0f;
+        r.mask = 0xffffffffu;
+        r.id = 0;
+        r.flags = 0;
+        transmit_current = &tc;
+        rtcOccluded1(ctx->scene->rtc, &tc.ic, &r);
+        transmit_current = NULL;
+        if (tc.overflow[0])
+                return relaunch_transmit1(ctx, (struct RTCIntersectContext *)&sc->ic, 0, o, d, tfar, c);
+        if (r.tfar < 0.0f)
+                return 0.0f;
+        return transmit_walk(ctx, &tc, 0, c);
+}
+
 void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const struct RTCRay16 *r,
-                        struct RTCIntersectContext *ic, float T[16], struct render_counters *c)
+                        const struct skip_context *sc, float T[16], struct render_counters *c)
 {
         int act[16] __attribute__((aligned(64)));
-        float tnear[16];
+        struct RTCRay16 q __attribute__((aligned(64)));
         struct clip_ray cr[16];
-        unsigned n = 0, skipped[16] = { 0 };
+        struct transmit_ctx tc;
 
+        memcpy(&q, r, sizeof(q));
         for (unsigned i = 0; i < 16; i++) {
                 act[i] = valid[i] ? -1 : 0;
-                T[i] = 1.0f;
-                tnear[i] = 0.0f;
-                n += act[i] != 0;
+                q.id[i] = i;
                 if (ctx->plan.clip && act[i]) {
                         const float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
                         const float d[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
@@ -103,59 +273,22 @@ void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const
                         clip_ray_init(&ctx->clip, o, d, &cr[i]);
                 }
         }
-        for (uint32_t layers = 0; n; layers++) {
-                struct RTCRayHit16 rh __attribute__((aligned(64)));
+        transmit_ctx_init(&tc, ctx, sc, cr);
+        transmit_current = &tc;
+        rtcOccluded16(act, ctx->scene->rtc, &tc.ic, &q);
+        transmit_current = NULL;
+        for (unsigned i = 0; i < 16; i++) {
+                if (!valid[i]) {
+                        T[i] = 1.0f;
+                } else if (tc.overflow[i]) {
+                        const float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
+                        const float d[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
 
-                for (unsigned i = 0; i < 16; i++) {
-                        rh.ray.org_x[i] = r->org_x[i];
-                        rh.ray.org_y[i] = r->org_y[i];
-                        rh.ray.org_z[i] = r->org_z[i];
-                        rh.ray.dir_x[i] = r->dir_x[i];
-                        rh.ray.dir_y[i] = r->dir_y[i];
-                        rh.ray.dir_z[i] = r->dir_z[i];
-                        rh.ray.tnear[i] = tnear[i];
-                        rh.ray.tfar[i] = r->tfar[i];
-                        rh.ray.time[i] = 0.0f;
-                        rh.ray.mask[i] = 0xffffffffu;
-                        rh.ray.id[i] = i;
-                        rh.ray.flags[i] = 0;
-                        rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
-                        rh.hit.instID[0][i] = RTC_INVALID_GEOMETRY_ID;
-                }
-                if (layers)
-                        c->shadow += n;
-                rtcIntersect16(act, ctx->scene->rtc, ic, &rh);
-                n = 0;
-                for (unsigned i = 0; i < 16; i++) {
-                        uint32_t m;
-                        float a;
-
-                        if (!act[i])
-                                continue;
-                        act[i] = 0;
-                        if (rh.hit.geomID[i] == RTC_INVALID_GEOMETRY_ID)
-                                continue;
-                        m = ctx->scene->geoms[rh.hit.geomID[i]].material;
-                        if (ctx->plan.clip && !clip_hit_kept(&ctx->clip, false, &cr[i], m, rh.ray.tfar[i])) {
-                                /* cut away: skipped, not a layer (render_clip.h) */
-                                tnear[i] = clip_relaunch_tnear(rh.ray.tfar[i]);
-                                if (tnear[i] < r->tfar[i] && ++skipped[i] < CLIP_RELAUNCH_MAX) {
-                                        act[i] = -1;
-                                        n++;
-                                }
-                                continue;
-                        }
-                        a = ctx->opacity[m];
-                        if (a < 1.0f && layers >= ctx->plan.max_layers) {
-                                c->truncated++;
-                                a = 1.0f;
-                        }
-                        T[i] = a >= 1.0f ? 0.0f : T[i] * (1.0f - a);
-                        tnear[i] = past(ctx, rh.ray.tfar[i]);
-                        if (T[i] > 0.0f && tnear[i] < r->tfar[i]) {
-                                act[i] = -1;
-                                n++;
-                        }
+                        T[i] = relaunch_transmit1(ctx, (struct RTCIntersectContext *)&sc->ic, i, o, d, r->tfar[i], c);
+                } else if (q.tfar[i] < 0.0f) {
+                        T[i] = 0.0f;
+                } else {
+                        T[i] = transmit_walk(ctx, &tc, i, c);
                 }
         }
 }

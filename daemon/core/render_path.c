@@ -190,7 +190,7 @@ static void next_event(const struct render_ctx *ctx, struct path *p, const struc
                         c->shadow++;
                         tfar = shadow_tfar(h, o, ls.wi, ls.dist);
                         if (ctx->opacity) {
-                                float T = opacity_transmit1(ctx, &sc.ic, o, ls.wi, tfar, c);
+                                float T = opacity_transmit1(ctx, &sc, o, ls.wi, tfar, c);
 
                                 if (!(T > 0.0f))
                                         continue;

@@ -72,16 +72,6 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                         struct render_scratch *scratch);
 void render_tile_path(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c);
 
-/* Translucent renders only (ctx->opacity set; render_opacity.c):
- * transmittance of a shadow ray from o along d up to tfar, the product of
- * (1 - opacity) of the surfaces it passes, 0 at an opaque one or past
- * plan.max_layers (counted in c->truncated). The 16-wide form takes the
- * rays of an rtcOccluded16 packet (org, dir, tfar of the valid lanes). */
-float opacity_transmit1(const struct render_ctx *ctx, struct RTCIntersectContext *ic, const float o[3],
-                        const float d[3], float tfar, struct render_counters *c);
-void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const struct RTCRay16 *r,
-                        struct RTCIntersectContext *ic, float T[16], struct render_counters *c);
-
 /* Plan building with the compiled materials and lights (render_plan.c). */
 int render_ctx_init(struct render_ctx *ctx, const struct scene *scene, const struct render_request *req,
                     struct core_error *err);
@@ -308,6 +298,19 @@ static inline void skip_context_set(struct skip_context *sc, unsigned id, const 
         sc->prim[id] = h->prim;
         sc->ic.filter = skip_context_filter;
 }
+
+/* Translucent renders only (ctx->opacity set; render_opacity.c):
+ * transmittance of a shadow ray from o along d up to tfar, the product of
+ * (1 - opacity) of the surfaces it passes, 0 at an opaque one or past
+ * plan.max_layers (counted in c->truncated). One rtcOccluded query with
+ * the occlusion filter (scene_occluded_filter). sc: the ray's skip
+ * context (ray id 0 for the single ray, the lane for the 16-wide form,
+ * which takes the rays of an rtcOccluded16 packet: org, dir, tfar of the
+ * valid lanes). */
+float opacity_transmit1(const struct render_ctx *ctx, const struct skip_context *sc, const float o[3],
+                        const float d[3], float tfar, struct render_counters *c);
+void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const struct RTCRay16 *r,
+                        const struct skip_context *sc, float T[16], struct render_counters *c);
 
 static inline bool finite3f(const float v[3])
 {

@@ -299,6 +299,7 @@ static int add_mesh(struct scene *s, const struct scene_mesh_desc *m, uint32_t s
         if (!g)
                 return embree_fail(s->dev, err, -ENOMEM, "embree: new triangle geometry");
         rtcSetGeometryBuildQuality(g, quality_map[q]);
+        rtcSetGeometryOccludedFilterFunction(g, scene_occluded_filter);
         pos = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
                                       3 * sizeof(float), m->vertex_count);
         idx = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
@@ -365,6 +366,7 @@ static int add_spheres(struct scene *s, const struct scene_spheres_desc *d, uint
         if (!g)
                 return embree_fail(s->dev, err, -ENOMEM, "embree: new sphere geometry");
         rtcSetGeometryBuildQuality(g, quality_map[q]);
+        rtcSetGeometryOccludedFilterFunction(g, scene_occluded_filter);
         buf = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT4,
                                       4 * sizeof(float), kept);
         if (!buf) {

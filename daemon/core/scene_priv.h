@@ -52,4 +52,10 @@ struct scene {
         struct scene_stats stats;
 };
 
+/* The occlusion filter function of every geometry (render_opacity.c):
+ * shadow transmittance through translucent surfaces for the rays traced
+ * with the renderer's transmit context; any other ray's hit is accepted
+ * untouched. */
+void scene_occluded_filter(const struct RTCFilterFunctionNArguments *args);
+
 #endif

@@ -15,6 +15,13 @@
  *  2. Shadow through a translucent quad: the lit plane behind it is
  *     exactly (1 - a) of the unshadowed value (direct packets, single
  *     rays, path at depth 1).
+ *  2b. Shadow through a stack of K translucent quads of two alternating
+ *     opacities (0.1, 0.05): the plane is lit by exactly the product of
+ *     the (1 - a), formed front to back as written here, for K = 20 (the
+ *     occlusion filter's recorded hits) and K = 40 (more than the
+ *     filter's 32 per ray: the re-launch), direct packets, single rays
+ *     and path; with max_layers 16 the ray is blocked (0) and counted in
+ *     layers_truncated.
  *  3. Determinism: nested translucent icospheres with shadows: shuffled
  *     triangle order, 1/2/3 threads and tiles of 8/16/32 give the same
  *     bits; a render whose opacities are all 1 is bit-identical to one
@@ -495,6 +502,95 @@ static void test_shadow(void)
         rmesh_free(&quad);
 }
 
+/* --- 2b. shadow through a stack of translucent quads ------------------------------ */
+
+static void test_shadow_stack(void)
+{
+        static const unsigned ks[] = { 20, 40 };
+
+        for (unsigned ki = 0; ki < 2; ki++) {
+                unsigned K = ks[ki];
+                struct rmesh plane, quad[40];
+                struct scene_mesh_desc md[41];
+                struct scene_desc d = { .meshes = md, .mesh_count = K + 1 };
+                struct scene *s;
+                struct core_error err;
+                struct brdf_params p[3];
+                struct light_desc light = { .type = LIGHT_DIRECTIONAL, .color = { 1, 1, 1 }, .intensity = 3,
+                                            .direction = { 1, 0, -1 }, .casts_shadows = true };
+                float op[3] = { 1.0f, 0.1f, 0.05f }, T = 1.0f;
+                float ztop = 1.0f + 0.005f * (float)(K - 1);
+
+                rmesh_plane(3, 0, &plane);
+                md[0] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0 };
+                for (unsigned k = 0; k < K; k++) {
+                        rmesh_plane(0.3f, 1.0f + 0.005f * (float)k, &quad[k]);
+                        md[k + 1] = (struct scene_mesh_desc){ quad[k].pos, quad[k].idx, NULL, quad[k].nv, quad[k].nt,
+                                                              1 + k % 2 };
+                        /* front to back from the plane: k = 0 first */
+                        T *= 1.0f - op[1 + k % 2];
+                }
+                REQUIRE(scene_create(dev, &d, NULL, &s, NULL, &err) == 0, "%s", err.msg);
+                for (int i = 0; i < 3; i++)
+                        p[i] = (struct brdf_params){ BRDF_BLINN, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, 30,
+                                                     { 0.5f, 0.4f, 0.3f }, { 0.2f, 0.2f, 0.2f } };
+                for (int mode = 0; mode < 4; mode++) {
+                        struct render_request req;
+                        struct render_report rep;
+                        struct image *img = NULL;
+                        unsigned n = 0, bad = 0;
+                        double lit = 3.0 * M_SQRT1_2 / M_PI, want, Tw = mode == 3 ? 0.0 : (double)T;
+
+                        render_request_init(&req);
+                        req.camera = (struct camera_desc){ .projection = CAMERA_ORTHOGRAPHIC, .eye = { 1, 0, 5 },
+                                                           .target = { 1, 0, 0 }, .up = { 0, 1, 0 },
+                                                           .ortho_height = 1, .width = 32, .height = 32 };
+                        req.lights = &light;
+                        req.light_count = 1;
+                        req.materials = p;
+                        req.material_count = 3;
+                        req.opacity = op;
+                        req.integrator = mode == 2 ? RENDER_INTEGRATOR_PATH : RENDER_INTEGRATOR_DIRECT;
+                        req.max_depth = 1;
+                        req.no_packets = mode == 1;
+                        req.limits.max_layers = mode == 3 ? 16 : 64;
+                        REQUIRE(render_run(s, &req, NULL, &img, &rep, &err) == 0, "%s", err.msg);
+                        for (int y = 0; y < 32; y++) {
+                                for (int x = 0; x < 32; x++) {
+                                        /* in every quad's shadow: x - z_k in [-0.3, 0.3] for all k */
+                                        double wx = 1 + ((x + 0.5) / 32 - 0.5), wy = -((y + 0.5) / 32 - 0.5);
+                                        bool in = wx > ztop - 0.29 && wx < 1.29 && fabs(wy) < 0.29;
+                                        bool out = wx > ztop + 0.31 || fabs(wy) > 0.31;
+                                        const float *g = image_pixel(img, IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                                        double V[3] = { 0, 0, 1 }, L[3] = { -M_SQRT1_2, 0, M_SQRT1_2 }, N[3] = { 0, 0, 1 };
+
+                                        if (!in && !out)
+                                                continue;
+                                        n++;
+                                        want = (in ? Tw : 1.0) *
+                                               (p[0].kd[0] * lit + p[0].ks[0] * 3.0 * spec_fcos(BRDF_BLINN, 30, N, V, L));
+                                        if (fabs(g[0] - want) > 1e-5 * lit && bad++ < 4)
+                                                fprintf(stderr, "  stack K=%u mode %d (%d,%d) %s: got %.9g want %.9g\n", K,
+                                                        mode, x, y, in ? "in" : "out", (double)g[0], want);
+                                }
+                        }
+                        printf("shadow through %u quads %-22s: T %.6f, %u px, bad %u, truncated %llu\n", K,
+                               mode == 0 ? "direct" : mode == 1 ? "direct single" : mode == 2 ? "path" :
+                                                                                   "direct max_layers 16",
+                               (double)T, n, bad, (unsigned long long)rep.layers_truncated);
+                        CHECK(bad == 0 && n > 300, "stack K=%u mode %d: %u bad of %u", K, mode, bad, n);
+                        CHECK(mode == 3 ? rep.layers_truncated > 0 : rep.layers_truncated == 0,
+                              "stack K=%u mode %d: layers_truncated %llu", K, mode,
+                              (unsigned long long)rep.layers_truncated);
+                        image_free(img);
+                }
+                scene_free(s);
+                rmesh_free(&plane);
+                for (unsigned k = 0; k < K; k++)
+                        rmesh_free(&quad[k]);
+        }
+}
+
 /* --- 3. determinism ----------------------------------------------------------- */
 
 struct nested_mesh {
@@ -748,6 +844,7 @@ int main(void)
         test_nested();
         test_path_mean();
         test_shadow();
+        test_shadow_stack();
         test_determinism();
         test_furnace();
         render_device_free(dev);
