@@ -516,3 +516,9 @@ extern "C" int dicom_send(const char *path, const struct dicom_peer *peer, struc
                 return core_error_set(err, -ENOMEM, "DICOM send: out of memory");
         }
 }
+
+#ifdef BRDFCTL_MODULE
+extern "C" __attribute__((visibility("default"))) const struct dicom_module brdfctl_dicom_module = {
+        dicom_check_lo, dicom_check_like, dicom_sc_encode, dicom_send,
+};
+#endif

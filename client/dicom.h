@@ -90,6 +90,19 @@ struct dicom_send_result {
 int dicom_send(const char *path, const struct dicom_peer *peer, struct dicom_send_result *ret,
                enum dicom_send_failure *ret_why, struct core_error *err);
 
+/* brdfctl loads DCMTK only when a command writes, checks or sends DICOM:
+ * dicom.cpp is also built as the module brdfctl-dicom.so, which exports
+ * this table (client/modules.c). */
+struct dicom_module {
+        int (*check_lo)(const char *what, const char *value, size_t max, struct core_error *err);
+        int (*check_like)(const char *path, struct core_error *err);
+        int (*sc_encode)(const struct dicom_sc *sc, void **ret_buf, size_t *ret_len, struct dicom_ids *ret_ids,
+                         struct core_error *err);
+        int (*send)(const char *path, const struct dicom_peer *peer, struct dicom_send_result *ret,
+                    enum dicom_send_failure *ret_why, struct core_error *err);
+};
+#define DICOM_MODULE_SYMBOL "brdfctl_dicom_module"
+
 #ifdef __cplusplus
 }
 #endif

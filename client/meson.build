@@ -25,13 +25,36 @@ brdfclient_dep = declare_dependency(link_with : brdfclient_lib,
 # Volumes: client/volume.cc with VTK, or volume_none.c (errors naming
 # -Dvolumes) when brdfd is built without it.
 volume_src = vtk_dep.found() ? files('volume.cc') : files('volume_none.c')
+nettle_dep = dependency('nettle')
 brdfctl_lib = static_library('brdfctl-common',
-  files('mesh.c', 'meshcache.c', 'scenefile.c', 'jsonstrict.c', 'exrread.c', 'coverage.c', 'colortable.c') + volume_src,
-  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep, dependency('nettle')],
+  files('mesh.c', 'meshcache.c', 'scenefile.c', 'jsonstrict.c', 'exrread.c', 'coverage.c', 'colortable.c'),
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, thread_dep, nettle_dep],
   include_directories : client_inc)
-brdfctl_common_dep = declare_dependency(link_with : brdfctl_lib,
+# Without volumes (brdfctl itself: client/modules.c loads them).
+brdfctl_base_dep = declare_dependency(link_with : brdfctl_lib,
   include_directories : client_inc,
-  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep, dependency('nettle')])
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, thread_dep, nettle_dep])
+brdfctl_volume_lib = static_library('brdfctl-volume-static', volume_src,
+  dependencies : [brdfctl_base_dep, vtk_dep], include_directories : client_inc)
+# The tests link the volume code directly.
+brdfctl_common_dep = declare_dependency(link_with : [brdfctl_lib, brdfctl_volume_lib],
+  include_directories : client_inc,
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep, nettle_dep])
+
+# brdfctl's VTK and DCMTK code as modules loaded on first use
+# (client/modules.c): a process start without their ~50 shared libraries
+# is ~28 ms of CPU shorter, most of a warm render's client time.
+brdfctl_module_dir = get_option('libdir') / 'brdfd'
+brdfctl_module_args = ['-DBRDFCTL_MODULE_DIR="' + get_option('prefix') / brdfctl_module_dir + '"',
+                       '-DBRDFCTL_MODULE_RELDIR="../' + brdfctl_module_dir + '"']
+brdfctl_modules = []
+if vtk_dep.found()
+  brdfctl_modules += shared_module('brdfctl-volume', files('volume.cc'),
+    name_prefix : '', cpp_args : ['-DBRDFCTL_MODULE'],
+    gnu_symbol_visibility : 'hidden', link_args : ['-Wl,-Bsymbolic'],
+    dependencies : [brdfctl_base_dep, vtk_dep], include_directories : client_inc,
+    install : true, install_dir : brdfctl_module_dir)
+endif
 
 demo_install_dir = get_option('datadir') / 'brdfd' / 'demo'
 install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/femur-six-views.json', 'demo/README'),
@@ -61,13 +84,19 @@ brdfctl_dicom_lib = static_library('brdfctl-dicom', files('dicom.cpp'),
   include_directories : client_inc)
 brdfctl_dicom_dep = declare_dependency(link_with : brdfctl_dicom_lib,
   include_directories : client_inc, dependencies : [dcmtk_dep])
+brdfctl_modules += shared_module('brdfctl-dicom', files('dicom.cpp'),
+  name_prefix : '', cpp_args : ['-DBRDFCTL_MODULE'],
+  gnu_symbol_visibility : 'hidden', link_args : ['-Wl,-Bsymbolic'],
+  dependencies : [dcmtk_dep, core_dep], include_directories : client_inc,
+  install : true, install_dir : brdfctl_module_dir)
 
 brdfctl = executable('brdfctl',
   files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'slurm.c', 'cmd_send.c', 'render_job.c',
-        'output.c', 'cmd_export.c', 'frames.c'),
-  dependencies : [brdfctl_common_dep, brdfctl_dicom_dep, thread_dep, cairo_dep],
+        'output.c', 'cmd_export.c', 'frames.c', 'modules.c') + (vtk_dep.found() ? [] : files('volume_none.c')),
+  dependencies : [brdfctl_base_dep, thread_dep, cairo_dep, cc.find_library('dl', required : false)],
   c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"',
             '-DBRDFCTL_DEMO_SOURCE="' + meson.current_source_dir() / 'demo' + '"',
-            '-DBRDFCTL_DEMO_INSTALLED="' + get_option('prefix') / demo_install_dir + '"'],
+            '-DBRDFCTL_DEMO_INSTALLED="' + get_option('prefix') / demo_install_dir + '"'] + brdfctl_module_args +
+           (vtk_dep.found() ? [] : ['-DBRDFCTL_NO_VOLUME_MODULE']),
   install : true)
 subdir('python')

@@ -787,3 +787,9 @@ extern "C" void volume_result_free(struct volume_result *r)
         r->surfaces = nullptr;
         r->n_surfaces = 0;
 }
+
+#ifdef BRDFCTL_MODULE
+extern "C" __attribute__((visibility("default"))) const struct volume_module brdfctl_volume_module = {
+        volume_supported, volume_extract, volume_result_free, volume_set_progress,
+};
+#endif

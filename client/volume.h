@@ -77,6 +77,18 @@ void volume_result_free(struct volume_result *r);
  * terminal and --no-progress is not given). Set before any extraction. */
 void volume_set_progress(bool on);
 
+/* brdfctl loads VTK only for a scene with volumes: volume.cc is also
+ * built as the module brdfctl-volume.so, which exports this table
+ * (client/modules.c; the process start without VTK's libraries is about
+ * 28 ms of CPU shorter, docs/brdfctl.md "Mesh cache"). */
+struct volume_module {
+        bool (*supported)(void);
+        int (*extract)(const struct volume_request *q, struct volume_result *ret, struct core_error *err);
+        void (*result_free)(struct volume_result *r);
+        void (*set_progress)(bool on);
+};
+#define VOLUME_MODULE_SYMBOL "brdfctl_volume_module"
+
 #ifdef __cplusplus
 }
 #endif

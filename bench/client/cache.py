@@ -92,12 +92,15 @@ def main():
         run()  # the daemon holds the scene from here on
         times = {"cold": [], "warm": [], "no-cache": [], "start": []}
         daemon = {"cold": [], "warm": [], "no-cache": []}
+        total = []  # the daemon's total_usec of the warm runs (queue, scene, render, encode)
         for _ in range(a.runs):
             for k, fn in (("cold", cold), ("warm", warm), ("no-cache", lambda: run(["--no-cache"]))):
                 dt, j = fn()
                 assert j["upload"]["skipped_transfer"], j["upload"]
                 times[k].append(dt)
                 daemon[k].append((j["report"]["render_usec"] + j["report"]["encode_usec"]) / 1e6)
+                if k == "warm":
+                    total.append(j["report"]["total_usec"] / 1e6)
             times["start"].append(run(cmd=["--version"])[0])
         med = {k: statistics.median(v) for k, v in times.items()}
         dmed = {k: statistics.median(v) for k, v in daemon.items()}
@@ -115,6 +118,8 @@ def main():
         per_run = statistics.median(t / d for t, d in zip(times["warm"], daemon["warm"]))
         print("warm / daemon render+encode: %.2f (median of per-run ratios %.2f; target <= 1.20)" %
               (med["warm"] / dmed["warm"], per_run))
+        print("warm: daemon total_usec %.1f ms (render+encode %.1f ms), so brdfctl's own share %.1f ms"
+              % (1e3 * statistics.median(total), 1e3 * dmed["warm"], 1e3 * (med["warm"] - statistics.median(total))))
         print("cold / warm: %.2f" % (med["cold"] / med["warm"]))
     finally:
         proc.send_signal(signal.SIGTERM)

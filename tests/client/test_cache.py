@@ -68,17 +68,25 @@ def entry_valid(path):
     return size == len(data)
 
 
+HEAVY = []  # shared libraries of VTK or DCMTK opened by the last importer_execs run
+
+
 def importer_execs(ctl, args, env):
-    """Runs brdfctl under strace -f; returns (rc, stdout, importer execs)."""
+    """Runs brdfctl under strace -f; returns (rc, stdout, importer execs).
+    HEAVY gets the VTK and DCMTK libraries it opened (brdfctl loads them
+    only for volumes and DICOM: client/modules.c)."""
     log = os.path.join(tmp, "strace.log")
     e = ctl.env(env)
     # LeakSanitizer cannot run under ptrace (it aborts); every command
     # run here also runs without strace, with leak checks, in this test.
     e["ASAN_OPTIONS"] = (e.get("ASAN_OPTIONS", "") + ":detect_leaks=0").lstrip(":")
-    p = subprocess.run(["strace", "-f", "-qq", "-e", "trace=execve", "-o", log, ctl.exe] + list(args),
+    p = subprocess.run(["strace", "-f", "-qq", "-e", "trace=execve,open,openat", "-o", log, ctl.exe] + list(args),
                        capture_output=True, text=True, env=e, timeout=600)
     with open(log) as f:
-        n = sum(1 for line in f if "execve(" in line and "__import-mesh" in line and "= 0" in line)
+        lines = f.readlines()
+    n = sum(1 for line in lines if "execve(" in line and "__import-mesh" in line and "= 0" in line)
+    HEAVY[:] = [line.split('"')[1] for line in lines if "open" in line and ("libvtk" in line or "libdcm" in line)
+                and '"' in line and " = -1 " not in line]
     return p.returncode, p.stdout, n
 
 
@@ -122,6 +130,7 @@ def test_warm_skips_import(ctl):
         cold = json.loads(out)
         rc, out, n = importer_execs(ctl, ["--json", "render", sp, "--out", warm_out], cache_env())
         check(rc == 0 and n == 0, "warm render: exit %d, %d importer processes (expected 0)" % (rc, n))
+        check(not HEAVY, "warm render: no VTK or DCMTK library loaded: %s" % HEAVY[:3])
         warm = json.loads(out)
     else:
         check(False, "strace is missing (scripts/install-deps.sh --test): the importer cannot be watched")
