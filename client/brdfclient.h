@@ -53,6 +53,11 @@ struct brdfc_mesh {
         uint32_t n_vertices;
         uint32_t n_triangles;
         uint32_t material; /* index into brdfc_view.materials */
+        /* Protocol v1.2: 3 * n_vertices r g b, each in [0, 1], that
+         * multiply the material's kd (NULL: none). At the end, so code
+         * written before compiles unchanged (a zeroed struct has none);
+         * sizeof changes: rebuild against this header. */
+        float *colors;
 };
 
 struct brdfc_sphere {

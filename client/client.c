@@ -669,6 +669,7 @@ static int send_begin(struct brdfc_conn *c, uint64_t id, const struct brdfc_scen
                 mh[i].vertex_count = s->meshes[i].n_vertices;
                 mh[i].triangle_count = s->meshes[i].n_triangles;
                 mh[i].has_normals = s->meshes[i].normals != NULL;
+                mh[i].has_colors = s->meshes[i].colors != NULL;
                 mh[i].material = s->meshes[i].material;
                 mhp[i] = &mh[i];
         }
@@ -775,11 +776,29 @@ static int send_meshes(struct brdfc_conn *c, uint64_t id, const struct brdfc_sce
                 if (r == 0 && m->normals)
                         r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_NORMALS, m->normals,
                                        3 * (size_t)m->n_vertices);
+                if (r == 0 && m->colors)
+                        r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_COLORS, m->colors,
+                                       3 * (size_t)m->n_vertices);
                 if (r == 0)
                         r = send_array(c, id, i, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, m->indices,
                                        3 * (size_t)m->n_triangles);
         }
         return r;
+}
+
+/* Vertex colours are checked before anything is sent, as the daemon
+ * checks them (each in [0, 1], NaN refused): the error names the value. */
+static int check_colors(struct brdfc_conn *c, const struct brdfc_scene *scene)
+{
+        for (uint32_t i = 0; i < scene->n_meshes; i++) {
+                const struct brdfc_mesh *m = &scene->meshes[i];
+
+                for (size_t k = 0; m->colors && k < 3 * (size_t)m->n_vertices; k++)
+                        if (!(m->colors[k] >= 0.0f && m->colors[k] <= 1.0f))
+                                return conn_error(c, -EINVAL, "meshes[%u].colors[%zu]: %g is not in [0, 1]", i, k,
+                                                  (double)m->colors[k]);
+        }
+        return 0;
 }
 
 static int send_end(struct brdfc_conn *c, uint64_t id)
@@ -801,6 +820,9 @@ int brdfc_upload(struct brdfc_conn *c, const struct brdfc_scene *scene,
         char sid[65];
         int r;
 
+        r = check_colors(c, scene);
+        if (r < 0)
+                return r;
         brdfc_scene_id(scene, sid);
         r = send_begin(c, id, scene, sid);
         if (r == 0)
@@ -1357,6 +1379,9 @@ static int export_frames(struct brdfc_conn *c, const struct brdfc_scene *scene,
         char sid[65];
         int r;
 
+        r = check_colors(c, scene);
+        if (r < 0)
+                return r;
         brdfc_scene_id(scene, sid);
         r = send_begin(c, id, scene, sid);
         if (r == 0)

@@ -2,6 +2,7 @@
 
 #include <errno.h>
 #include <pthread.h>
+#include <stdarg.h>
 #include <stdbool.h>
 #include <math.h>
 #include <stdlib.h>
@@ -128,13 +129,32 @@ int mesh_copy(const struct brdfc_mesh *src, struct brdfc_mesh *ret)
         }
         memcpy(m.indices, src->indices, sizeof(uint32_t) * 3 * m.n_triangles);
         m.material = src->material;
+        if (src->colors) {
+                m.colors = malloc(sizeof(float) * 3 * m.n_vertices);
+                if (!m.colors) {
+                        mesh_free(&m);
+                        return -ENOMEM;
+                }
+                memcpy(m.colors, src->colors, sizeof(float) * 3 * m.n_vertices);
+        }
         *ret = m;
         return 0;
 }
 
+/* Whether any of assimp's meshes has vertex colours (set 0). */
+static bool scene_has_colors(const struct aiScene *s)
+{
+        for (unsigned i = 0; i < s->mNumMeshes; i++)
+                if (s->mMeshes[i]->mColors[0])
+                        return true;
+        return false;
+}
+
 /* Copies assimp's meshes into one array mesh. A vertex without a normal
  * (a file without any, or an OBJ face without "vn") gets a zero one, which
- * mesh_fix_normals then generates from its faces. */
+ * mesh_fix_normals then generates from its faces. With out->colors, the
+ * vertex colours (set 0, alpha dropped); a mesh of the file without them
+ * gets white, which leaves kd as it is. */
 static void flatten(const struct aiScene *s, struct brdfc_mesh *out)
 {
         uint32_t v0 = 0, t0 = 0;
@@ -155,6 +175,13 @@ static void flatten(const struct aiScene *s, struct brdfc_mesh *out)
                                 n[2] = m->mNormals[v].z;
                         } else {
                                 n[0] = n[1] = n[2] = 0.0f;
+                        }
+                        if (out->colors) {
+                                float *c = out->colors + 3 * (size_t)(v0 + v);
+
+                                c[0] = m->mColors[0] ? m->mColors[0][v].r : 1.0f;
+                                c[1] = m->mColors[0] ? m->mColors[0][v].g : 1.0f;
+                                c[2] = m->mColors[0] ? m->mColors[0][v].b : 1.0f;
                         }
                 }
                 for (unsigned f = 0; f < m->mNumFaces; f++)
@@ -217,6 +244,18 @@ static int check_raw(const struct aiScene *s, const char *name, struct core_erro
                                 if (!isfinite(n[k]))
                                         return core_error_set(err, -EINVAL, "%s: mesh %u vertex %u: normal is %s",
                                                               name, i, v, isnan(n[k]) ? "NaN" : "infinite");
+                }
+                /* Vertex colours multiply kd: each channel in [0, 1] (a
+                 * PLY's uchar colours come as c / 255; float ones as
+                 * written). Alpha is not used. */
+                for (unsigned v = 0; m->mColors[0] && v < m->mNumVertices; v++) {
+                        const float c[3] = { m->mColors[0][v].r, m->mColors[0][v].g, m->mColors[0][v].b };
+
+                        for (int k = 0; k < 3; k++)
+                                if (!(c[k] >= 0.0f && c[k] <= 1.0f))
+                                        return core_error_set(err, -EINVAL,
+                                                              "%s: mesh %u vertex %u: colour %g is not in [0, 1]",
+                                                              name, i, v, (double)c[k]);
                 }
                 for (unsigned f = 0; f < m->mNumFaces; f++)
                         for (unsigned k = 0; k < m->mFaces[f].mNumIndices; k++)
@@ -348,6 +387,300 @@ static int off_check(const char *path, const char *name, struct core_error *err)
         }
         fclose(f);
         return r;
+}
+
+/* ---- COFF ------------------------------------------------------------------
+ * assimp 5.2's OFF reader takes vertex colours only as four values (RGBA),
+ * keeps them unscaled (255 stays 255, far outside [0, 1]), and refuses
+ * the COFF that CGAL writes (three values r g b, "# comments" after the
+ * numbers): "Cannot parse string ... as a real number". So a COFF file is
+ * read here, checked, and handed to assimp rewritten as the RGBA COFF it
+ * reads: comments dropped, positions and indices as written, colours as
+ * floats in [0, 1] (integers of a file that has no fractional colour value
+ * are 0..255 and divided by 255), face colours dropped. assimp still
+ * triangulates the polygons, as for any OFF. */
+
+/* The longest line of a COFF file (a face of many vertices). */
+#define COFF_LINE_MAX (1u << 20)
+#define COFF_TOKENS_MAX 16
+
+struct coff_reader {
+        FILE *f;
+        char *line;
+        size_t cap;
+        unsigned long long lineno;
+        int rc; /* -E2BIG: a line over COFF_LINE_MAX */
+};
+
+/* Next line that is not blank once its comment is cut; NULL at the end
+ * (r->rc < 0 for a line too long). */
+static char *coff_line(struct coff_reader *r)
+{
+        ssize_t n;
+
+        while ((n = getline(&r->line, &r->cap, r->f)) >= 0) {
+                char *p, *hash;
+
+                r->lineno++;
+                if ((size_t)n > COFF_LINE_MAX) {
+                        r->rc = -E2BIG;
+                        return NULL;
+                }
+                hash = memchr(r->line, '#', (size_t)n);
+                if (hash)
+                        *hash = '\0';
+                p = r->line + strspn(r->line, " \t\r\n");
+                if (*p)
+                        return p;
+        }
+        return NULL;
+}
+
+/* Splits at blanks; at most max tokens kept, the count of all returned. */
+static int coff_split(char *p, char **tok, int max)
+{
+        char *save = NULL;
+        int n = 0;
+
+        for (char *t = strtok_r(p, " \t\r\n", &save); t; t = strtok_r(NULL, " \t\r\n", &save)) {
+                if (n < max)
+                        tok[n] = t;
+                n++;
+        }
+        return n;
+}
+
+static bool coff_number(const char *t, double *ret)
+{
+        char *end;
+
+        errno = 0;
+        *ret = strtod(t, &end);
+        return end != t && !*end && errno != ERANGE && isfinite(*ret);
+}
+
+/* A colour value written as an integer (no fraction, no exponent). */
+static bool coff_integer(const char *t)
+{
+        return t[strspn(t, "+-0123456789")] == '\0';
+}
+
+struct obuf {
+        char *p;
+        size_t len, cap;
+};
+
+static int obuf_printf(struct obuf *o, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+static int obuf_printf(struct obuf *o, const char *fmt, ...)
+{
+        for (;;) {
+                va_list ap;
+                int n;
+
+                va_start(ap, fmt);
+                n = vsnprintf(o->p ? o->p + o->len : NULL, o->p ? o->cap - o->len : 0, fmt, ap);
+                va_end(ap);
+                if (n < 0)
+                        return -EINVAL;
+                if (o->p && o->len + (size_t)n < o->cap) {
+                        o->len += (size_t)n;
+                        return 0;
+                }
+                size_t nc = o->cap ? o->cap : 1 << 16;
+
+                while (nc <= o->len + (size_t)n)
+                        nc *= 2;
+                char *np = realloc(o->p, nc);
+
+                if (!np)
+                        return -ENOMEM;
+                o->p = np;
+                o->cap = nc;
+        }
+}
+
+/* The OFF keyword of the file: "COFF", "CNOFF" (colours) and the others. */
+static bool off_has_colors(const char *path)
+{
+        char buf[256], *p;
+        FILE *f = fopen(path, "re");
+        bool yes = false;
+
+        if (!f)
+                return false;
+        p = off_line(f, buf, sizeof(buf));
+        if (p) {
+                size_t n = strcspn(p, " \t\r\n#");
+
+                yes = n >= 4 && memcmp(p + n - 3, "OFF", 3) == 0 && memchr(p, 'C', n) != NULL;
+        }
+        fclose(f);
+        return yes;
+}
+
+/* One pass over the file: checks everything; with out, writes the RGBA
+ * COFF (colours scaled by scale). *ret_int: every colour value is an
+ * integer (then they are 0..255). */
+static int coff_pass(const char *path, const char *name, struct obuf *out, double scale, bool *ret_int,
+                     struct core_error *err)
+{
+        struct coff_reader rd = { .f = fopen(path, "re") };
+        char *tok[COFF_TOKENS_MAX], *p;
+        uint64_t nv = 0, nf = 0;
+        unsigned skip = 0;   /* normals of CNOFF */
+        bool all_int = true;
+        int n, r = 0;
+
+        if (!rd.f)
+                return core_error_set(err, -errno, "%s: %s", path, strerror(errno));
+        p = coff_line(&rd);
+        n = p ? coff_split(p, tok, COFF_TOKENS_MAX) : 0;
+        if (n < 1 || (strcmp(tok[0], "COFF") != 0 && strcmp(tok[0], "CNOFF") != 0)) {
+                r = core_error_set(err, -EINVAL, "%s: OFF variant \"%.16s\" is not supported (OFF, COFF or CNOFF)", name,
+                                   n >= 1 ? tok[0] : "");
+                goto out;
+        }
+        skip = strcmp(tok[0], "CNOFF") == 0 ? 3 : 0;
+        if (n == 1) {
+                p = coff_line(&rd);
+                n = p ? coff_split(p, tok, COFF_TOKENS_MAX) : 0;
+        } else {
+                memmove(tok, tok + 1, sizeof(tok[0]) * (size_t)(n < COFF_TOKENS_MAX ? n - 1 : COFF_TOKENS_MAX - 1));
+                n--;
+        }
+        {
+                const char *e1 = NULL, *e2 = NULL;
+
+                if (n < 2 || n > 3 || parse_count(tok[0], &e1, &nv) < 0 || *e1 || parse_count(tok[1], &e2, &nf) < 0 ||
+                    *e2) {
+                        r = core_error_set(err, -EINVAL, "%s: line %llu: want the counts \"vertices faces edges\"", name,
+                                           rd.lineno);
+                        goto out;
+                }
+        }
+        r = check_counts(name, nv, nf, 6, 2, UINT64_MAX, err);
+        if (r == 0 && out)
+                r = obuf_printf(out, "COFF\n%llu %llu 0\n", (unsigned long long)nv, (unsigned long long)nf);
+        for (uint64_t v = 0; r == 0 && v < nv; v++) {
+                unsigned want = 3 + skip, ncol;
+                double x;
+
+                p = coff_line(&rd);
+                if (!p) {
+                        r = rd.rc ? rd.rc : -EINVAL;
+                        if (rd.rc)
+                                core_error_set(err, r, "%s: line %llu: longer than %u bytes", name, rd.lineno, COFF_LINE_MAX);
+                        else
+                                core_error_set(err, r, "%s: ends after %llu of %llu vertices", name,
+                                               (unsigned long long)v, (unsigned long long)nv);
+                        break;
+                }
+                n = coff_split(p, tok, COFF_TOKENS_MAX);
+                ncol = n > (int)want ? (unsigned)n - want : 0;
+                if (ncol != 3 && ncol != 4) {
+                        r = core_error_set(err, -EINVAL, "%s: line %llu: vertex %llu has %d values, want %u (x y z%s r g b [a])",
+                                           name, rd.lineno, (unsigned long long)v, n, want + 3, skip ? " nx ny nz" : "");
+                        break;
+                }
+                for (int k = 0; k < n && r == 0; k++) {
+                        if (!coff_number(tok[k], &x))
+                                r = core_error_set(err, -EINVAL, "%s: line %llu: vertex %llu: \"%.32s\" is not a finite number",
+                                                   name, rd.lineno, (unsigned long long)v, tok[k]);
+                        else if (k >= (int)want && k < (int)want + 3 && !coff_integer(tok[k]))
+                                all_int = false;
+                }
+                if (r < 0 || !out)
+                        continue;
+                r = obuf_printf(out, "%s %s %s", tok[0], tok[1], tok[2]);
+                for (unsigned k = 0; r == 0 && k < 3; k++) {
+                        double c;
+
+                        coff_number(tok[want + k], &c);
+                        c *= scale;
+                        if (!(c >= 0.0 && c <= 1.0))
+                                r = core_error_set(err, -EINVAL,
+                                                   "%s: line %llu: vertex %llu: colour value %.32s is not in %s (COFF colours are floats in [0, 1], or integers in [0, 255] in a file with no fractional one)",
+                                                   name, rd.lineno, (unsigned long long)v, tok[want + k],
+                                                   scale == 1.0 ? "[0, 1]" : "[0, 255]");
+                        else
+                                r = obuf_printf(out, " %.9g", (double)(float)c);
+                }
+                if (r == 0)
+                        r = obuf_printf(out, " 1\n");
+        }
+        for (uint64_t t = 0; r == 0 && t < nf; t++) {
+                char *save = NULL, *q;
+                uint64_t k = 0, ix;
+                const char *end;
+                unsigned extra = 0;
+
+                p = coff_line(&rd);
+                if (!p) {
+                        r = rd.rc ? rd.rc : -EINVAL;
+                        if (rd.rc)
+                                core_error_set(err, r, "%s: line %llu: longer than %u bytes", name, rd.lineno, COFF_LINE_MAX);
+                        else
+                                core_error_set(err, r, "%s: ends after %llu of %llu faces", name, (unsigned long long)t,
+                                               (unsigned long long)nf);
+                        break;
+                }
+                q = strtok_r(p, " \t\r\n", &save);
+                if (parse_count(q, &end, &k) < 0 || *end || k == 0 || k > nv) {
+                        r = core_error_set(err, -EINVAL, "%s: line %llu: face %llu: vertex count \"%.32s\" is not in [1, %llu]",
+                                           name, rd.lineno, (unsigned long long)t, q, (unsigned long long)nv);
+                        break;
+                }
+                if (out)
+                        r = obuf_printf(out, "%llu", (unsigned long long)k);
+                for (uint64_t j = 0; r == 0 && j < k; j++) {
+                        q = strtok_r(NULL, " \t\r\n", &save);
+                        if (!q)
+                                r = core_error_set(err, -EINVAL, "%s: line %llu: face %llu: %llu of %llu indices", name,
+                                                   rd.lineno, (unsigned long long)t, (unsigned long long)j,
+                                                   (unsigned long long)k);
+                        else if (parse_count(q, &end, &ix) < 0 || *end)
+                                r = core_error_set(err, -EINVAL, "%s: line %llu: face %llu: index \"%.32s\" is not a count",
+                                                   name, rd.lineno, (unsigned long long)t, q);
+                        else if (ix >= nv)
+                                r = core_error_set(err, -EINVAL, "%s: face %llu: index %llu out of range (%llu vertices)",
+                                                   name, (unsigned long long)t, (unsigned long long)ix,
+                                                   (unsigned long long)nv);
+                        else if (out)
+                                r = obuf_printf(out, " %llu", (unsigned long long)ix);
+                }
+                while (r == 0 && strtok_r(NULL, " \t\r\n", &save))
+                        extra++;
+                if (r == 0 && extra > 4)
+                        r = core_error_set(err, -EINVAL, "%s: line %llu: face %llu: %u values after the indices, want at most 4 (a face colour)",
+                                           name, rd.lineno, (unsigned long long)t, extra);
+                if (r == 0 && out)
+                        r = obuf_printf(out, "\n");
+        }
+        if (r == -ENOMEM)
+                core_error_set(err, r, "%s: out of memory", name);
+out:
+        free(rd.line);
+        fclose(rd.f);
+        if (r == 0)
+                *ret_int = all_int;
+        return r;
+}
+
+/* The COFF file at path as the RGBA COFF assimp reads, in *ret (malloc'ed). */
+static int coff_rewrite(const char *path, const char *name, struct obuf *ret, struct core_error *err)
+{
+        struct obuf o = { 0 };
+        bool all_int = false;
+        int r = coff_pass(path, name, NULL, 1.0, &all_int, err);
+
+        if (r == 0)
+                r = coff_pass(path, name, &o, all_int ? 1.0 / 255.0 : 1.0, &all_int, err);
+        if (r < 0) {
+                free(o.p);
+                return r;
+        }
+        *ret = o;
+        return 0;
 }
 
 /* ---- PLY header ----------------------------------------------------------
@@ -654,7 +987,17 @@ static int import_checked(const char *path, const char *name, const struct aiSce
                 r = 0;
         if (r < 0)
                 return r;
-        s = aiImportFile(path, aiProcess_ValidateDataStructure);
+        if (has_ext(path, ".off") && off_has_colors(path)) {
+                struct obuf o;
+
+                r = coff_rewrite(path, name, &o, err);
+                if (r < 0)
+                        return r;
+                s = aiImportFileFromMemory(o.p, (unsigned)o.len, aiProcess_ValidateDataStructure, "off");
+                free(o.p);
+        } else {
+                s = aiImportFile(path, aiProcess_ValidateDataStructure);
+        }
         if (!s)
                 return core_error_set(err, -EINVAL, "%s: cannot read mesh: %s", name, aiGetErrorString());
         r = check_raw(s, name, err);
@@ -685,6 +1028,13 @@ static int import_here(const char *path, const char *name, struct brdfc_mesh *re
         if (r < 0)
                 goto out;
         r = mesh_alloc(&m, nv, nt);
+        if (r == 0 && scene_has_colors(s)) {
+                m.colors = malloc(sizeof(float) * 3 * nv);
+                if (!m.colors) {
+                        mesh_free(&m);
+                        r = -ENOMEM;
+                }
+        }
         if (r < 0) {
                 core_error_set(err, r, "%s: out of memory for %u vertices", name, nv);
                 goto out;
@@ -753,6 +1103,7 @@ bool mesh_import_cancelled(void)
 struct import_reply {
         int32_t r;
         uint32_t n_vertices, n_triangles;
+        uint32_t has_colors; /* then the colours follow the normals */
         char msg[CORE_ERROR_MSG_MAX];
 };
 
@@ -794,10 +1145,12 @@ static _Noreturn void import_child(int fd, const char *path, const char *name, p
         if (rep.r == 0) {
                 rep.n_vertices = m.n_vertices;
                 rep.n_triangles = m.n_triangles;
+                rep.has_colors = m.colors != NULL;
         }
         if (write_all(fd, &rep, sizeof(rep)) < 0 ||
             (rep.r == 0 && (write_all(fd, m.positions, sizeof(float) * 3 * m.n_vertices) < 0 ||
                             write_all(fd, m.normals, sizeof(float) * 3 * m.n_vertices) < 0 ||
+                            (m.colors && write_all(fd, m.colors, sizeof(float) * 3 * m.n_vertices) < 0) ||
                             write_all(fd, m.indices, sizeof(uint32_t) * 3 * m.n_triangles) < 0)))
                 _exit(1);
         /* _exit: no atexit handlers or leak report of the parent's state. */
@@ -884,14 +1237,24 @@ static int read_reply(int fd, const char *name, struct brdfc_mesh *ret, int64_t 
         rep.msg[sizeof(rep.msg) - 1] = '\0';
         if (rep.r < 0)
                 return core_error_set(err, rep.r, "%s", rep.msg);
-        if (rep.r > 0 || rep.n_vertices > MESH_MAX_VERTICES || rep.n_triangles > MESH_MAX_TRIANGLES)
+        if (rep.r > 0 || rep.n_vertices > MESH_MAX_VERTICES || rep.n_triangles > MESH_MAX_TRIANGLES ||
+            rep.has_colors > 1)
                 return -EPROTO;
         r = mesh_alloc(&m, rep.n_vertices, rep.n_triangles);
+        if (r == 0 && rep.has_colors) {
+                m.colors = malloc(sizeof(float) * 3 * m.n_vertices);
+                if (!m.colors) {
+                        mesh_free(&m);
+                        r = -ENOMEM;
+                }
+        }
         if (r < 0)
                 return core_error_set(err, r, "%s: out of memory for %u vertices", name, rep.n_vertices);
         r = read_all(fd, m.positions, sizeof(float) * 3 * m.n_vertices, deadline);
         if (r == 0)
                 r = read_all(fd, m.normals, sizeof(float) * 3 * m.n_vertices, deadline);
+        if (r == 0 && m.colors)
+                r = read_all(fd, m.colors, sizeof(float) * 3 * m.n_vertices, deadline);
         if (r == 0)
                 r = read_all(fd, m.indices, sizeof(uint32_t) * 3 * m.n_triangles, deadline);
         if (r < 0) {
@@ -1106,6 +1469,10 @@ int mesh_validate(const struct brdfc_mesh *m, const char *what, struct core_erro
                         return core_error_set(err, -EINVAL, "%s: vertex %zu: normal has length %g, must be 1",
                                               what, v, len);
         }
+        for (size_t k = 0; m->colors && k < 3 * (size_t)m->n_vertices; k++)
+                if (!(m->colors[k] >= 0.0f && m->colors[k] <= 1.0f))
+                        return core_error_set(err, -EINVAL, "%s: vertex %zu: colour %g is not in [0, 1]", what, k / 3,
+                                              (double)m->colors[k]);
         for (size_t i = 0; i < 3 * (size_t)m->n_triangles; i++)
                 if (m->indices[i] >= m->n_vertices)
                         return core_error_set(err, -EINVAL,
@@ -1290,6 +1657,8 @@ int mesh_weld(struct brdfc_mesh *m, struct core_error *err)
                 }
                 memmove(m->positions + 3 * (size_t)next, m->positions + 3 * (size_t)v, 3 * sizeof(float));
                 memmove(m->normals + 3 * (size_t)next, m->normals + 3 * (size_t)v, 3 * sizeof(float));
+                if (m->colors)
+                        memmove(m->colors + 3 * (size_t)next, m->colors + 3 * (size_t)v, 3 * sizeof(float));
                 rep[v] = next++;
         }
         for (size_t i = 0; i < 3 * (size_t)m->n_triangles; i++)
@@ -1362,7 +1731,8 @@ void mesh_free(struct brdfc_mesh *m)
         free(m->positions);
         free(m->normals);
         free(m->indices);
-        m->positions = m->normals = NULL;
+        free(m->colors);
+        m->positions = m->normals = m->colors = NULL;
         m->indices = NULL;
         m->n_vertices = m->n_triangles = 0;
 }

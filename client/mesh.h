@@ -61,8 +61,9 @@ int mesh_import_helper_main(int argc, char **argv);
 void mesh_import_set_cancel(bool (*fn)(void));
 bool mesh_import_cancelled(void);
 
-/* Checks finite positions/normals, unit normals (to 1e-3), indices < n_vertices,
- * non-empty, within limits. what names the mesh in messages. */
+/* Checks finite positions/normals, unit normals (to 1e-3), colours (if
+ * any) in [0, 1], indices < n_vertices, non-empty, within limits. what
+ * names the mesh in messages. */
 int mesh_validate(const struct brdfc_mesh *m, const char *what, struct core_error *err);
 
 /* Replaces every normal by the area-weighted average of the normals of
@@ -82,7 +83,7 @@ int mesh_fix_normals(struct brdfc_mesh *m, struct core_error *err);
 
 /* Welds vertices at exactly equal positions (no tolerance; -0 equals +0)
  * into the lowest-indexed one of them, keeping the vertex order otherwise,
- * and rewrites the indices. The kept vertex keeps its normal. Positions
+ * and rewrites the indices. The kept vertex keeps its normal and colour. Positions
  * must be finite (mesh_import checks them). */
 int mesh_weld(struct brdfc_mesh *m, struct core_error *err);
 

@@ -871,14 +871,14 @@ static int import_once(struct ctx *x, const char *path, bool smooth, struct brdf
 static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, uint32_t i)
 {
         static const char *const keys[] = { "path", "material", "center", "fit", "scale",
-                                            "rotate", "translate", "smooth", NULL };
+                                            "rotate", "translate", "smooth", "vertex_colors", NULL };
         struct scene_file *sf = x->sf;
         struct brdfc_mesh *m = &sf->scene.meshes[i];
         struct core_error merr = { 0 };
         struct placement pl;
         char p[PATH_BUF];
         uint32_t mat = 0;
-        bool smooth = false;
+        bool smooth = false, colors = true, colors_given;
         int r;
 
         r = want_object(x, o, path);
@@ -894,6 +894,9 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
                 r = parse_placement(x, o, path, &pl);
         if (r == 0)
                 r = get_bool(x, o, path, "smooth", &smooth);
+        colors_given = r == 0 && json_object_object_get_ex(o, "vertex_colors", NULL);
+        if (r == 0)
+                r = get_bool(x, o, path, "vertex_colors", &colors);
         if (r < 0)
                 return r;
         join(p, sizeof(p), path, "path");
@@ -911,6 +914,19 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
         if (r < 0)
                 return fail(x, p, r, "%s", merr.msg);
         sf->scene.n_meshes = i + 1;
+        /* Format v1.2: a file's vertex colours multiply kd unless
+         * "vertex_colors": false; asking for them where the file has none
+         * is an error (a typo'd path or a format that lost them). */
+        if (!colors) {
+                free(m->colors);
+                m->colors = NULL;
+        } else if (colors_given && !m->colors) {
+                char q[PATH_BUF];
+
+                join(q, sizeof(q), path, "vertex_colors");
+                return fail(x, q, -EINVAL, "true, but %s has no vertex colours (PLY red green blue, OBJ \"v x y z r g b\", glTF COLOR_0, COFF)",
+                            sf->mesh_paths[i]);
+        }
         m->material = mat;
         apply_placement(m, &pl);
         r = mesh_validate(m, sf->mesh_paths[i], &merr);

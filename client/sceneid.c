@@ -31,11 +31,14 @@ void brdfc_scene_id(const struct brdfc_scene *s, char ret[65])
 
                 put_u32(&h, m->n_vertices);
                 put_u32(&h, m->n_triangles);
-                put_u32(&h, m->normals != NULL);
+                /* bit 0 has_normals, bit 1 has_colors (v1.2) */
+                put_u32(&h, (m->normals != NULL) | (m->colors != NULL) << 1);
                 put_u32(&h, m->material);
                 sha256_update(&h, 12 * (size_t)m->n_vertices, (const uint8_t *)m->positions);
                 if (m->normals)
                         sha256_update(&h, 12 * (size_t)m->n_vertices, (const uint8_t *)m->normals);
+                if (m->colors)
+                        sha256_update(&h, 12 * (size_t)m->n_vertices, (const uint8_t *)m->colors);
                 sha256_update(&h, 12 * (size_t)m->n_triangles, (const uint8_t *)m->indices);
         }
         for (uint32_t i = 0; i < s->n_spheres; i++) {

@@ -530,9 +530,16 @@ static int prepare_inline(struct job *j, const Brdfd__V1__InlineScene *is, const
                                  prefix, i);
                         goto out;
                 }
+                if (m->n_colors && m->n_colors != m->n_positions) {
+                        r = upload_error_set(err, E_ARG, "render.inline_scene.meshes.colors",
+                                 "%s.inline_scene.meshes[%zu].colors: %zu floats, want 0 or 3 per vertex (%zu)",
+                                 prefix, i, m->n_colors, m->n_positions);
+                        goto out;
+                }
                 hdrs[i].vertex_count = (uint32_t)(m->n_positions / 3);
                 hdrs[i].triangle_count = (uint32_t)(m->n_indices / 3);
                 hdrs[i].has_normals = m->n_normals > 0;
+                hdrs[i].has_colors = m->n_colors > 0;
                 hdrs[i].material = m->material;
                 hp[i] = &hdrs[i];
         }
@@ -550,7 +557,9 @@ static int prepare_inline(struct job *j, const Brdfd__V1__InlineScene *is, const
                 m->positions = malloc(im->n_positions * sizeof(float));
                 m->indices = malloc(im->n_indices * sizeof(uint32_t));
                 m->normals = im->n_normals ? malloc(im->n_normals * sizeof(float)) : NULL;
-                if (!m->positions || !m->indices || (im->n_normals && !m->normals)) {
+                m->colors = im->n_colors ? malloc(im->n_colors * sizeof(float)) : NULL;
+                if (!m->positions || !m->indices || (im->n_normals && !m->normals) ||
+                    (im->n_colors && !m->colors)) {
                         r = -ENOMEM;
                         break;
                 }
@@ -561,6 +570,9 @@ static int prepare_inline(struct job *j, const Brdfd__V1__InlineScene *is, const
                 m->n_pos = m->cap_pos = im->n_positions;
                 m->n_idx = m->cap_idx = im->n_indices;
                 m->n_nrm = m->cap_nrm = im->n_normals;
+                if (im->n_colors)
+                        memcpy(m->colors, im->colors, im->n_colors * sizeof(float));
+                m->n_col = m->cap_col = im->n_colors;
         }
         if (r == 0)
                 r = upload_finish(u, err);

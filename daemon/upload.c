@@ -34,6 +34,7 @@ void upload_free(struct upload *u)
         for (uint32_t i = 0; i < u->n_meshes; i++) {
                 free(u->meshes[i].positions);
                 free(u->meshes[i].normals);
+                free(u->meshes[i].colors);
                 free(u->meshes[i].indices);
         }
         free(u->meshes);
@@ -125,6 +126,7 @@ int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config
                 u->meshes[i].triangle_count = b->meshes[i]->triangle_count;
                 u->meshes[i].material = b->meshes[i]->material;
                 u->meshes[i].has_normals = b->meshes[i]->has_normals;
+                u->meshes[i].has_colors = b->meshes[i]->has_colors;
         }
         for (size_t i = 0; i < b->n_spheres; i++) {
                 const Brdfd__V1__Sphere *s = b->spheres[i];
@@ -228,6 +230,7 @@ static const char *kind_name(int kind)
         case BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS: return "positions";
         case BRDFD__V1__ARRAY_KIND__ARRAY_NORMALS: return "normals";
         case BRDFD__V1__ARRAY_KIND__ARRAY_INDICES: return "indices";
+        case BRDFD__V1__ARRAY_KIND__ARRAY_COLORS: return "colors";
         }
         return "?";
 }
@@ -257,6 +260,14 @@ int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
                                     "upload_chunk.kind: normals for mesh %u, which has has_normals = false",
                                     ch->mesh);
                 arr = (void **)&m->normals, have = &m->n_nrm, cap = &m->cap_nrm;
+                total = 3ull * m->vertex_count, n = ch->n_floats, src = ch->floats, sz = sizeof(float);
+                break;
+        case BRDFD__V1__ARRAY_KIND__ARRAY_COLORS:
+                if (!m->has_colors)
+                        return upload_error_set(err, E_ARG, "upload_chunk.kind",
+                                    "upload_chunk.kind: colors for mesh %u, which has has_colors = false",
+                                    ch->mesh);
+                arr = (void **)&m->colors, have = &m->n_col, cap = &m->cap_col;
                 total = 3ull * m->vertex_count, n = ch->n_floats, src = ch->floats, sz = sizeof(float);
                 break;
         case BRDFD__V1__ARRAY_KIND__ARRAY_INDICES:
@@ -310,6 +321,17 @@ static int check_within(const float *a, uint64_t n, double max_abs, uint64_t *re
         return 0;
 }
 
+/* Colours: each value in [0, 1] (NaN fails the test). */
+static int check_unit(const float *a, uint64_t n, uint64_t *ret_bad)
+{
+        for (uint64_t i = 0; i < n; i++)
+                if (!(a[i] >= 0.0f && a[i] <= 1.0f)) {
+                        *ret_bad = i;
+                        return -EINVAL;
+                }
+        return 0;
+}
+
 static void hash_u32(struct sha256_ctx *h, uint32_t v)
 {
         uint8_t b[4] = { (uint8_t)v, (uint8_t)(v >> 8), (uint8_t)(v >> 16), (uint8_t)(v >> 24) };
@@ -342,6 +364,15 @@ static void hash_array(struct sha256_ctx *h, const void *a, uint64_t n)
 #endif
 }
 
+/* The word after a mesh's counts in the canonical form: has_normals in
+ * bit 0 (what v1.0 hashed as a bool, so scenes without colours keep their
+ * ids) and has_colors in bit 1 (v1.2): a mesh with colours and the same
+ * mesh without them are different scenes. */
+static uint32_t mesh_flags(const struct upload_mesh *m)
+{
+        return (m->has_normals ? 1u : 0u) | (m->has_colors ? 2u : 0u);
+}
+
 static void upload_hash(struct upload *u)
 {
         static const char tag[] = "brdfd-scene-v1";
@@ -356,11 +387,13 @@ static void upload_hash(struct upload *u)
 
                 hash_u32(&h, m->vertex_count);
                 hash_u32(&h, m->triangle_count);
-                hash_u32(&h, m->has_normals);
+                hash_u32(&h, mesh_flags(m));
                 hash_u32(&h, m->material);
                 hash_array(&h, m->positions, m->n_pos);
                 if (m->has_normals)
                         hash_array(&h, m->normals, m->n_nrm);
+                if (m->has_colors)
+                        hash_array(&h, m->colors, m->n_col);
                 hash_array(&h, m->indices, m->n_idx);
         }
         for (uint32_t i = 0; i < u->n_spheres; i++) {
@@ -384,7 +417,7 @@ void upload_header_digest(const struct upload *u, uint8_t ret[SCENE_ID_BYTES])
         for (uint32_t i = 0; i < u->n_meshes; i++) {
                 hash_u32(&h, u->meshes[i].vertex_count);
                 hash_u32(&h, u->meshes[i].triangle_count);
-                hash_u32(&h, u->meshes[i].has_normals);
+                hash_u32(&h, mesh_flags(&u->meshes[i]));
                 hash_u32(&h, u->meshes[i].material);
         }
         for (uint32_t i = 0; i < u->n_spheres; i++) {
@@ -410,6 +443,10 @@ int upload_finish(struct upload *u, struct upload_error *err)
                         return upload_error_set(err, E_ARG, "upload_end",
                                     "upload_end: meshes[%u].normals incomplete: %llu of %llu floats",
                                     i, (unsigned long long)m->n_nrm, 3ull * m->vertex_count);
+                if (m->has_colors && m->n_col != 3ull * m->vertex_count)
+                        return upload_error_set(err, E_ARG, "upload_end",
+                                    "upload_end: meshes[%u].colors incomplete: %llu of %llu floats",
+                                    i, (unsigned long long)m->n_col, 3ull * m->vertex_count);
                 if (m->n_idx != 3ull * m->triangle_count)
                         return upload_error_set(err, E_ARG, "upload_end",
                                     "upload_end: meshes[%u].indices incomplete: %llu of %llu",
@@ -426,6 +463,10 @@ int upload_finish(struct upload *u, struct upload_error *err)
                 if (m->has_normals && check_finite(m->normals, m->n_nrm, &bad) < 0)
                         return upload_error_set(err, E_ARG, "meshes.normals",
                                     "meshes[%u].normals[%llu]: not finite", i, (unsigned long long)bad);
+                if (m->has_colors && check_unit(m->colors, m->n_col, &bad) < 0)
+                        return upload_error_set(err, E_ARG, "meshes.colors",
+                                    "meshes[%u].colors[%llu]: %g is not in [0, 1]", i,
+                                    (unsigned long long)bad, (double)m->colors[bad]);
                 for (uint64_t k = 0; k < m->n_idx; k++)
                         if (m->indices[k] >= m->vertex_count)
                                 return upload_error_set(err, E_ARG, "meshes.indices",
@@ -490,6 +531,7 @@ int upload_scene_desc(const struct upload *u, struct scene_desc *desc,
         for (uint32_t i = 0; i < u->n_meshes; i++) {
                 md[i].positions = u->meshes[i].positions;
                 md[i].normals = u->meshes[i].has_normals ? u->meshes[i].normals : NULL;
+                md[i].colors = u->meshes[i].has_colors ? u->meshes[i].colors : NULL;
                 md[i].indices = u->meshes[i].indices;
                 md[i].vertex_count = u->meshes[i].vertex_count;
                 md[i].triangle_count = u->meshes[i].triangle_count;

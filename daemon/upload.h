@@ -17,11 +17,11 @@
 
 struct upload_mesh {
         uint32_t vertex_count, triangle_count, material;
-        bool has_normals;
-        float *positions, *normals;
+        bool has_normals, has_colors;
+        float *positions, *normals, *colors; /* colors: r g b in [0, 1] (v1.2), NULL without */
         uint32_t *indices;
-        uint64_t n_pos, n_nrm, n_idx;       /* elements received */
-        uint64_t cap_pos, cap_nrm, cap_idx; /* elements allocated */
+        uint64_t n_pos, n_nrm, n_idx, n_col;         /* elements received */
+        uint64_t cap_pos, cap_nrm, cap_idx, cap_col; /* elements allocated */
 };
 
 struct upload_sphere {
@@ -60,11 +60,12 @@ int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config
 void upload_account(struct upload *u, uint64_t *total);
 int upload_chunk(struct upload *u, const Brdfd__V1__UploadSceneChunk *ch,
                  const struct brdfd_config *cfg, struct upload_error *err);
-/* Checks completeness, index ranges, finite coordinates; computes u->id. */
+/* Checks completeness, index ranges, finite coordinates, colours in
+ * [0, 1]; computes u->id. */
 int upload_finish(struct upload *u, struct upload_error *err);
 void upload_free(struct upload *u);
 /* SHA-256 of what UploadSceneBegin announced (mesh counts, has_normals,
- * materials, spheres): what a claimed expected_scene_id is checked
+ * has_colors, materials, spheres): what a claimed expected_scene_id is checked
  * against before the transfer is skipped. */
 void upload_header_digest(const struct upload *u, uint8_t ret[SCENE_ID_BYTES]);
 

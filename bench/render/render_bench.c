@@ -68,7 +68,7 @@ static int load_mesh(const char *path_or_name, struct rmesh *m)
 
 static struct scene *make_scene(const struct rmesh *m, double *build_s)
 {
-        struct scene_mesh_desc md = { m->pos, m->idx, m->nrm, m->nv, m->nt, 0 };
+        struct scene_mesh_desc md = { m->pos, m->idx, m->nrm, m->nv, m->nt, 0, NULL };
         struct scene_desc d = { .meshes = &md, .mesh_count = 1, .quality = SCENE_BUILD_MEDIUM };
         struct scene_stats st;
         struct scene *s;
@@ -519,7 +519,7 @@ static void section_opacity(const struct opts *o)
                 }
                 for (uint32_t v = 0; v < 3 * fem[i].nv; v++)
                         fem[i].pos[v] *= scales[i];
-                md[i] = (struct scene_mesh_desc){ fem[i].pos, fem[i].idx, NULL, fem[i].nv, fem[i].nt, i };
+                md[i] = (struct scene_mesh_desc){ fem[i].pos, fem[i].idx, NULL, fem[i].nv, fem[i].nt, i, NULL };
                 mats[i] = material(BRDF_EVAL_CS16, 64);
         }
         mats[1].kd[0] = 0.55f; /* skin-like shells */

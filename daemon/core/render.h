@@ -196,6 +196,7 @@ struct render_plan {
         bool packets;                       /* primary rays in packets */
         unsigned packet_width;              /* 16 (rtcIntersect16 on 4x4 blocks), 8, 4, or 1 */
         bool triangles, spheres, smooth_normals; /* geometry types present */
+        bool vertex_colors;                 /* a mesh has per-vertex colours (multiply kd) */
         bool clip;                          /* some used material is clipped (render_clip.h) */
         bool clip_uniform;                  /* every used material is clipped alike: the ray
                                                interval is clipped, no re-launch */

@@ -42,6 +42,9 @@ struct block {
          * towards the camera), V = -dir, material slot. */
         float P[3][LANES], N[3][LANES], Ng[3][LANES], V[3][LANES];
         uint32_t mat[LANES];
+        /* Scenes with vertex colours only (plan.vertex_colors): the hit's
+         * colour, 1 on uncoloured geometry and caps; multiplies kd. */
+        float col[3][LANES];
         bool one_mat;             /* every hit of the block has material mat[first hit] */
         unsigned hits;
         /* Smooth scenes only: the full hit points (terminator origin, skip). */
@@ -448,6 +451,17 @@ static void make_hits(const struct render_ctx *ctx, struct block *b)
                         b->one_mat = b->one_mat && b->mat[i] == m0;
                 }
         }
+        if (ctx->plan.vertex_colors) {
+                for (unsigned i = 0; i < LANES; i++) {
+                        const struct scene_geom *g = b->has_hit[i] ? &s->geoms[b->geom[i]] : NULL;
+                        float c[3] = { 1.0f, 1.0f, 1.0f };
+
+                        if (g && g->colors && !(ctx->plan.clip && b->cap[i]))
+                                vertex_color(g, b->prim[i], b->u[i], b->v[i], c);
+                        for (unsigned k = 0; k < 3; k++)
+                                b->col[k][i] = c[k];
+                }
+        }
         if (!ctx->plan.smooth_normals)
                 return;
         for (unsigned i = 0; i < LANES; i++) {
@@ -732,6 +746,21 @@ static void shade_light(const struct render_ctx *ctx, struct block *b, const str
                         done |= sel[j] ? 1u << j : 0;
                 }
                 brdf_eval_cos_batch(bm, LANES, N, V, L, fd, fs);
+                if (ctx->plan.vertex_colors) {
+                        /* kd * colour (1 off coloured meshes: kd * 1 is kd,
+                         * the same bits as the loop below) */
+                        for (unsigned j = 0; j < LANES; j++) {
+                                for (unsigned k = 0; k < 3; k++) {
+                                        float d = bm->p.kd[k] * b->col[k][j] * fd[j] * ll->li[k][j];
+                                        float sp = bm->p.ks[k] * fs[j] * ll->li[k][j];
+
+                                        b->cur[ACC_DIFFUSE + k][j] += sel[j] ? d : 0.0f;
+                                        if (bm->has_specular)
+                                                b->cur[ACC_SPECULAR + k][j] += sel[j] ? sp : 0.0f;
+                                }
+                        }
+                        continue;
+                }
                 for (unsigned j = 0; j < LANES; j++) {
                         for (unsigned k = 0; k < 3; k++) {
                                 float d = bm->p.kd[k] * fd[j] * ll->li[k][j];
@@ -790,7 +819,9 @@ static void shade_surface(const struct render_ctx *ctx, struct block *b)
                         if (!b->has_hit[i])
                                 continue;
                         for (unsigned k = 0; k < 3; k++)
-                                b->cur[ACC_BEAUTY + k][i] = ctx->req->ambient[k] * ctx->mats[b->mat[i]].p.kd[k];
+                                b->cur[ACC_BEAUTY + k][i] = ctx->req->ambient[k] *
+                                                            (p->vertex_colors ? ctx->mats[b->mat[i]].p.kd[k] * b->col[k][i]
+                                                                              : ctx->mats[b->mat[i]].p.kd[k]);
                 }
         }
         if (b->nacc == ACC_ALBEDO)
@@ -808,6 +839,9 @@ static void shade_surface(const struct render_ctx *ctx, struct block *b)
                                 for (unsigned k = 0; k < 3; k++)
                                         cos_o -= b->N[k][i] * b->dir[k][i];
                                 render_albedo_lookup(ctx, b->mat[i], cos_o, a);
+                                /* kd + ks A tabulated: kd c + ks A = that + kd (c - 1) */
+                                for (unsigned k = 0; p->vertex_colors && k < 3; k++)
+                                        a[k] += ctx->mats[b->mat[i]].p.kd[k] * (b->col[k][i] - 1.0f);
                         }
                         for (unsigned k = 0; k < 3; k++)
                                 b->cur[ACC_ALBEDO + k][i] = a[k];

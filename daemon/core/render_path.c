@@ -218,8 +218,9 @@ static void next_event(const struct render_ctx *ctx, struct path *p, const struc
         }
 }
 
+/* col: the hit's vertex colour, NULL off coloured meshes. */
 static void first_hit_layers(const struct render_ctx *ctx, struct path *p, const struct hit_point *h,
-                             float t, const float V[3])
+                             float t, const float V[3], const float *col)
 {
         p->out[P_BEAUTY + 3] = 1.0;
         p->out[P_DEPTH] = p->layers ? p->first_t : t;
@@ -229,6 +230,9 @@ static void first_hit_layers(const struct render_ctx *ctx, struct path *p, const
                 float a[3];
 
                 render_albedo_lookup(ctx, h->material, dot3f(h->N, V), a);
+                /* kd + ks A tabulated: kd c + ks A = that + kd (c - 1) */
+                for (unsigned k = 0; col && k < 3; k++)
+                        a[k] += ctx->mats[h->material].p.kd[k] * (col[k] - 1.0f);
                 for (unsigned k = 0; k < 3; k++)
                         p->out[P_ALBEDO + k] = a[k];
         }
@@ -312,7 +316,10 @@ static void trace(const struct render_ctx *ctx, struct path *p, const struct ray
                 struct skip_context sc;
                 struct hit_point h;
                 struct clip_hit cap = { .on = false };
-                float V[3], ng[3];
+                const struct brdf_material *m;
+                struct brdf_material mc;
+                const float *col;
+                float V[3], ng[3], cv[3];
                 bool hit;
 
                 p->layers_step = 1;
@@ -363,12 +370,25 @@ static void trace(const struct render_ctx *ctx, struct path *p, const struct ray
                         clip_cap_point(&h, cap.material);
                 for (unsigned k = 0; k < 3; k++)
                         V[k] = -p->dir[k];
+                m = &ctx->mats[h.material];
+                col = NULL;
+                if (ctx->plan.vertex_colors && !cap.on && s->geoms[rr.geom].colors) {
+                        /* this hit's material: kd times the vertex colour
+                         * (the lobe choice keeps the material's weights:
+                         * any fixed mixture is unbiased) */
+                        vertex_color(&s->geoms[rr.geom], rr.prim, rr.u, rr.v, cv);
+                        mc = *m;
+                        for (unsigned k = 0; k < 3; k++)
+                                mc.p.kd[k] *= cv[k];
+                        m = &mc;
+                        col = cv;
+                }
                 if (p->depth == 0)
-                        first_hit_layers(ctx, p, &h, rr.t, V);
-                next_event(ctx, p, &h, &ctx->mats[h.material], V, c);
+                        first_hit_layers(ctx, p, &h, rr.t, V, col);
+                next_event(ctx, p, &h, m, V, c);
                 if (p->depth + 1 >= ctx->plan.max_depth && !ctx->plan.mis_lights)
                         return; /* nothing a last ray could find */
-                if (!bounce(ctx, p, &h, &ctx->mats[h.material], V))
+                if (!bounce(ctx, p, &h, m, V))
                         return;
         }
 }

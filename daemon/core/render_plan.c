@@ -322,6 +322,7 @@ static void plan_frame(struct render_ctx *ctx)
         p->triangles = s->stats.triangles > 0;
         p->spheres = s->stats.spheres > 0;
         p->smooth_normals = s->stats.smooth_meshes > 0;
+        p->vertex_colors = s->stats.colored_meshes > 0;
         p->ambient = r->integrator == RENDER_INTEGRATOR_DIRECT &&
                      (r->ambient[0] > 0 || r->ambient[1] > 0 || r->ambient[2] > 0);
         p->memory_bytes = image_memory_estimate(p->width, p->height, p->layers) +
@@ -472,8 +473,8 @@ size_t render_plan_format(const struct render_plan *p, char *buf, size_t len)
         out(&o, "\ncamera: %s %ux%u window %ux%u+%u+%u spp=%u\n",
             p->projection == CAMERA_PINHOLE ? "pinhole" : "orthographic", p->full_width, p->full_height,
             p->width, p->height, p->x0, p->y0, p->spp);
-        out(&o, "geometry: triangles=%s spheres=%s smooth_normals=%s\n", p->triangles ? "yes" : "no",
-            p->spheres ? "yes" : "no", p->smooth_normals ? "yes" : "no");
+        out(&o, "geometry: triangles=%s spheres=%s smooth_normals=%s vertex_colors=%s\n", p->triangles ? "yes" : "no",
+            p->spheres ? "yes" : "no", p->smooth_normals ? "yes" : "no", p->vertex_colors ? "yes" : "no");
         out(&o, "primary rays: %s\n", p->packets ? "packets of 16 (rtcIntersect16, 4x4 blocks)" : "single (rtcIntersect1)");
         out(&o, "workers: %u threads, %u tiles of %ux%u\n", p->threads, p->tiles, p->tile_size, p->tile_size);
         out(&o, "ambient: %s\n", p->ambient ? "yes" : "no");

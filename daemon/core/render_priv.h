@@ -169,6 +169,29 @@ static inline void hit_point_make(const struct scene *s, const float org[3], con
         }
 }
 
+/* Per-vertex colour of a hit on a coloured mesh (g->colors set): the
+ * vertices' colours blended with the hit's barycentrics, in float (the
+ * colours and Embree's u, v are floats; the blend's rounding, a few 1e-8,
+ * is far below any output's resolution, and float keeps the 16-lane path
+ * free of conversions), clamped to [0, 1] against that rounding so that
+ * kd * colour + ks stays within the kd + ks <= 1 bound. Written as
+ * c0 + u (c1 - c0) + v (c2 - c0), not (1 - u - v) c0 + u c1 + v c2: a
+ * triangle of one colour gets exactly that colour (1 - u - v + u + v is
+ * not always 1 in float), so colours of 1 leave kd's bits alone. */
+static inline void vertex_color(const struct scene_geom *g, unsigned prim, float u, float v, float out[3])
+{
+        const uint32_t *tri = g->indices + 3 * (size_t)prim;
+        const float *c0 = g->colors + 3 * (size_t)tri[0];
+        const float *c1 = g->colors + 3 * (size_t)tri[1];
+        const float *c2 = g->colors + 3 * (size_t)tri[2];
+
+        for (unsigned k = 0; k < 3; k++) {
+                float x = c0[k] + u * (c1[k] - c0[k]) + v * (c2[k] - c0[k]);
+
+                out[k] = x > 0.0f ? (x < 1.0f ? x : 1.0f) : 0.0f;
+        }
+}
+
 /* The request's material slot of a compiled material: caps
  * (render_clip.h) are slots cap_base + m and take m's opacity. */
 static inline uint32_t render_material_slot(const struct render_ctx *ctx, uint32_t m)

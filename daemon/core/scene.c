@@ -126,11 +126,11 @@ void scene_limits_default(struct scene_limits *l)
  * is an upper estimate measured on Embree 3.13 (about 1.5 nodes of 64-128
  * bytes per primitive at medium quality, more with spatial splits). */
 static uint64_t memory_estimate(uint64_t verts, uint64_t tris, uint64_t smooth_verts,
-                                uint64_t spheres, enum scene_build_quality q)
+                                uint64_t colored_verts, uint64_t spheres, enum scene_build_quality q)
 {
         uint64_t bvh_per_prim = q == SCENE_BUILD_HIGH ? 192 : 128;
 
-        return verts * 16 + tris * 12 + smooth_verts * 12 + spheres * 16 +
+        return verts * 16 + tris * 12 + smooth_verts * 12 + colored_verts * 12 + spheres * 16 +
                (tris + spheres) * bvh_per_prim;
 }
 
@@ -170,6 +170,14 @@ static int check_mesh(const struct scene_mesh_desc *m, uint32_t i, const struct 
                 r = check_position(m->positions + 3 * (size_t)k, k, l->max_abs_coordinate, "meshes", i, err);
                 if (r < 0)
                         return r;
+                if (m->colors) {
+                        const float *c = m->colors + 3 * (size_t)k;
+
+                        for (unsigned j = 0; j < 3; j++)
+                                if (!(c[j] >= 0.0f && c[j] <= 1.0f))
+                                        return core_error_set(err, -EINVAL, "meshes[%u].colors[%u]: %g is not in [0, 1]",
+                                                              i, 3 * k + j, (double)c[j]);
+                }
                 if (m->normals) {
                         const float *n = m->normals + 3 * (size_t)k;
                         double len2 = (double)n[0] * n[0] + (double)n[1] * n[1] + (double)n[2] * n[2];
@@ -227,7 +235,7 @@ static int check_spheres(const struct scene_spheres_desc *s, uint32_t i, const s
 static int check_totals(const struct scene_desc *d, const struct scene_limits *l,
                         struct core_error *err)
 {
-        uint64_t verts = 0, tris = 0, spheres = 0, smooth = 0, mem;
+        uint64_t verts = 0, tris = 0, spheres = 0, smooth = 0, colored = 0, mem;
 
         if (d->mesh_count > l->max_meshes)
                 return core_error_set(err, -E2BIG, "meshes: %u exceed max_meshes %u", d->mesh_count, l->max_meshes);
@@ -244,6 +252,8 @@ static int check_totals(const struct scene_desc *d, const struct scene_limits *l
                 tris += d->meshes[i].triangle_count;
                 if (d->meshes[i].normals)
                         smooth += d->meshes[i].vertex_count;
+                if (d->meshes[i].colors)
+                        colored += d->meshes[i].vertex_count;
         }
         for (uint32_t i = 0; i < d->sphere_set_count; i++)
                 spheres += d->sphere_sets[i].count;
@@ -256,7 +266,7 @@ static int check_totals(const struct scene_desc *d, const struct scene_limits *l
         if (spheres > l->max_spheres)
                 return core_error_set(err, -E2BIG, "sphere_sets: %llu spheres exceed max_spheres %llu",
                                       (unsigned long long)spheres, (unsigned long long)l->max_spheres);
-        mem = memory_estimate(verts, tris, smooth, spheres, d->quality);
+        mem = memory_estimate(verts, tris, smooth, colored, spheres, d->quality);
         if (mem > l->max_memory_bytes)
                 return core_error_set(err, -E2BIG, "scene: needs about %llu bytes, exceeds max_memory_bytes %llu",
                                       (unsigned long long)mem, (unsigned long long)l->max_memory_bytes);
@@ -330,6 +340,16 @@ static int add_mesh(struct scene *s, const struct scene_mesh_desc *m, uint32_t s
                 }
                 s->stats.smooth_meshes++;
         }
+        if (m->colors) {
+                info.colors = malloc(3 * sizeof(float) * (size_t)m->vertex_count);
+                if (!info.colors) {
+                        free(info.normals);
+                        rtcReleaseGeometry(g);
+                        return core_error_set(err, -ENOMEM, "meshes[%u].colors: out of memory", src);
+                }
+                memcpy(info.colors, m->colors, 3 * sizeof(float) * (size_t)m->vertex_count);
+                s->stats.colored_meshes++;
+        }
         info.indices = idx;
         info.positions = pos;
         info.prim_count = kept;
@@ -342,7 +362,8 @@ static int add_mesh(struct scene *s, const struct scene_mesh_desc *m, uint32_t s
         rtcCommitGeometry(g);
         rtcAttachGeometryByID(s->rtc, g, s->geom_count);
         rtcReleaseGeometry(g);
-        /* Stored before the error check so scene_destroy frees the normals. */
+        /* Stored before the error check so scene_destroy frees the normals
+         * and colours. */
         s->geoms[s->geom_count++] = info;
         if (rtcGetDeviceError(s->dev->rtc) != RTC_ERROR_NONE)
                 return embree_fail(s->dev, err, -ENOMEM, "embree: attach triangles");
@@ -403,8 +424,10 @@ static void scene_destroy(struct scene *s)
 {
         if (s->rtc)
                 rtcReleaseScene(s->rtc);
-        for (uint32_t i = 0; s->geoms && i < s->geom_count; i++)
+        for (uint32_t i = 0; s->geoms && i < s->geom_count; i++) {
                 free(s->geoms[i].normals);
+                free(s->geoms[i].colors);
+        }
         free(s->geoms);
         free(s);
 }
@@ -436,6 +459,8 @@ static void finish_stats(struct scene *s, long long bytes_before)
                                 (delta > 0 ? (uint64_t)delta : 0);
         for (uint32_t i = 0; i < s->geom_count; i++) {
                 if (s->geoms[i].normals)
+                        s->stats.memory_bytes += 12ull * s->geoms[i].vertex_count;
+                if (s->geoms[i].colors)
                         s->stats.memory_bytes += 12ull * s->geoms[i].vertex_count;
         }
 }

@@ -43,6 +43,10 @@ struct scene_mesh_desc {
         uint32_t vertex_count;
         uint32_t triangle_count;
         uint32_t material;        /* slot in render_request.materials */
+        /* optional 3 * vertex_count r g b, each in [0, 1]: per-vertex
+         * colours that multiply the material's kd (interpolated with the
+         * hit's barycentrics). Only meshes that have them store them. */
+        const float *colors;
 };
 
 struct scene_spheres_desc {
@@ -85,6 +89,7 @@ struct scene_stats {
         uint64_t spheres_degenerate;         /* dropped: radius <= 0 */
         uint32_t material_slots;             /* highest slot used + 1 */
         uint32_t smooth_meshes;              /* meshes with per-vertex normals */
+        uint32_t colored_meshes;             /* meshes with per-vertex colours */
         float bounds_min[3], bounds_max[3];  /* of all kept geometry */
         uint64_t memory_bytes;               /* our copies + Embree's scene */
         double build_seconds;

@@ -36,6 +36,7 @@ struct scene_geom {
         const uint32_t *indices; /* triangles: kept (compacted) indices */
         const float *positions;  /* triangles: Embree's vertex buffer (shadow-terminator offset) */
         float *normals;          /* triangles: unit per-vertex normals or NULL */
+        float *colors;           /* triangles: r g b in [0, 1] per vertex, or NULL */
         uint32_t prim_count;
         uint32_t vertex_count;
 };

@@ -71,6 +71,13 @@ test('client-views', client_python3,
   args : [files('test_views.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 900, is_parallel : false)
 
+# Per-vertex colours (issue 15.4): PLY, OBJ, glTF and COFF quads against
+# kd c (ambient + E / pi) from the barycentrics (oiiotool reads the
+# pixels), scene ids, CGAL's coloured meshes, bad colours.
+test('client-colors', client_python3,
+  args : [files('test_colors.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 600, is_parallel : false)
+
 # Remote use: a real sshd on loopback forwarding a Unix socket (SKIP, exit
 # 77, only when openssh is not installed).
 test('client-ssh', client_python3,

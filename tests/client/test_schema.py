@@ -40,6 +40,7 @@ GOOD = [
                {"name": "own", "clip": {"planes": [{"point": [0, 0, 0], "normal": [1, 0, 0], "materials": [0]}],
                                         "box": {"min": [-1, -1, -1], "max": [1, 1, 1]}}}]},
     {"$schema": "scene.schema.json", "comment": "annotations are allowed", "meshes": [{"path": "femur.off"}]},
+    {"version": 1.2, "meshes": [{"path": "femur.off", "vertex_colors": False}]},
     {"version": 1, "description": "everything said",
      "materials": [{"name": "bone", "model": "blinn-ndf", "n": 200, "kd": [0.5, 0.45, 0.4], "ks": 0.3, "ka": 0}],
      "meshes": [{"path": "femur.off", "material": "bone", "center": True, "fit": 2, "scale": [1, 1, 1.5],
@@ -121,6 +122,9 @@ BAD = [
     {"spheres": [{}], "integrator": {"seed": 9223372036854775808}},
     {"meshes": [{"path": "femur.off", "smooth": 1}]},
     {"meshes": [{"path": "femur.off", "smooth": None}]},
+    # Format v1.2 (issue 15.4): vertex_colors is a boolean.
+    {"meshes": [{"path": "femur.off", "vertex_colors": 1}]},
+    {"meshes": [{"path": "femur.off", "vertex_colors": "yes"}]},
 ]
 
 # Format v1.2: volumes (brdfctl built with -Dvolumes; docs/scene-format.md).

@@ -768,6 +768,110 @@ static void test_unknown_enums(void)
         close(fd);
 }
 
+/* Vertex colours (v1.2, issue 15.4): a coloured mesh uploads and renders
+ * under another scene id than the same mesh without colours; a colour out
+ * of [0, 1], colours for a mesh without has_colors, incomplete colours
+ * and an inline colours array of the wrong length are named errors. */
+static void colored_begin(int fd, uint64_t id, const struct tc_mesh *m)
+{
+        Brdfd__V1__UploadSceneBegin b = BRDFD__V1__UPLOAD_SCENE_BEGIN__INIT;
+        Brdfd__V1__MeshHeader h = BRDFD__V1__MESH_HEADER__INIT, *hp = &h;
+
+        h.vertex_count = m->nv;
+        h.triangle_count = m->nt;
+        h.has_colors = true;
+        b.n_meshes = 1;
+        b.meshes = &hp;
+        send_body(fd, id, B(UPLOAD_BEGIN), &b);
+}
+
+static void test_vertex_colors(void)
+{
+        Brdfd__V1__UploadSceneEnd end = BRDFD__V1__UPLOAD_SCENE_END__INIT;
+        Brdfd__V1__InlineMesh im = BRDFD__V1__INLINE_MESH__INIT, *imp = &im;
+        Brdfd__V1__InlineScene is = BRDFD__V1__INLINE_SCENE__INIT;
+        int fd = connect_hello();
+        struct tc_render t;
+        struct tc_mesh m;
+        float col[12] = { 1, 0, 0, 0, 1, 0, 0, 0, 1, 0.5f, 0.5f, 0.5f };
+        char id_col[65] = "", id_plain[65] = "";
+        uint8_t *img;
+        size_t len;
+        Env *e;
+
+        tc_mesh_grid(&m, 1, 0.0f);
+        CHECK(m.nv == 4, "grid of 4 vertices, got %u", m.nv);
+        if (m.nv != 4)
+                return;
+        colored_begin(fd, 100, &m);
+        tc_upload_chunk(fd, 100, BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS, 0, m.pos, 12);
+        tc_upload_chunk(fd, 100, BRDFD__V1__ARRAY_KIND__ARRAY_COLORS, 0, col, 12);
+        tc_upload_chunk(fd, 100, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, 0, m.idx, 3 * m.nt);
+        send_body(fd, 100, B(UPLOAD_END), &end);
+        e = tc_expect(fd, 100, B(UPLOAD_REPLY));
+        CHECK(e != NULL, "coloured upload");
+        if (e)
+                snprintf(id_col, sizeof(id_col), "%s", e->upload_reply->scene_id);
+        frame_envelope_free(e);
+        e = tc_upload(fd, 101, &m, 1000);
+        CHECK(e != NULL, "plain upload");
+        if (e)
+                snprintf(id_plain, sizeof(id_plain), "%s", e->upload_reply->scene_id);
+        frame_envelope_free(e);
+        CHECK(id_col[0] && id_plain[0] && strcmp(id_col, id_plain) != 0, "scene ids with and without colours: %s %s",
+              id_col, id_plain);
+        tc_render_init(&t, id_col, "blinn", 20, 8, 8);
+        tc_send_render(fd, 102, &t);
+        img = tc_collect_image(fd, 102, &len, NULL);
+        CHECK(img != NULL, "render of the coloured scene");
+        free(img);
+
+        col[4] = 1.5f;
+        colored_begin(fd, 103, &m);
+        tc_upload_chunk(fd, 103, BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS, 0, m.pos, 12);
+        tc_upload_chunk(fd, 103, BRDFD__V1__ARRAY_KIND__ARRAY_COLORS, 0, col, 12);
+        tc_upload_chunk(fd, 103, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, 0, m.idx, 3 * m.nt);
+        send_body(fd, 103, B(UPLOAD_END), &end);
+        e = expect_error_env(fd, 103);
+        CHECK(e && strcmp(e->error->field, "meshes.colors") == 0 &&
+              strstr(e->error->message, "meshes[0].colors[4]: 1.5 is not in [0, 1]"),
+              "colour 1.5: \"%s\"", e ? e->error->message : "");
+        frame_envelope_free(e);
+        col[4] = 1.0f;
+
+        tc_upload_begin(fd, 104, &m);
+        tc_upload_chunk(fd, 104, BRDFD__V1__ARRAY_KIND__ARRAY_COLORS, 0, col, 12);
+        CHECK(tc_expect_error(fd, 104, EC(INVALID_ARGUMENT), "has_colors = false"), "colours without has_colors");
+
+        colored_begin(fd, 105, &m);
+        tc_upload_chunk(fd, 105, BRDFD__V1__ARRAY_KIND__ARRAY_POSITIONS, 0, m.pos, 12);
+        tc_upload_chunk(fd, 105, BRDFD__V1__ARRAY_KIND__ARRAY_COLORS, 0, col, 6);
+        tc_upload_chunk(fd, 105, BRDFD__V1__ARRAY_KIND__ARRAY_INDICES, 0, m.idx, 3 * m.nt);
+        send_body(fd, 105, B(UPLOAD_END), &end);
+        CHECK(tc_expect_error(fd, 105, EC(INVALID_ARGUMENT), "meshes[0].colors incomplete: 6 of 12"), "incomplete colours");
+
+        im.positions = m.pos;
+        im.n_positions = 12;
+        im.indices = m.idx;
+        im.n_indices = 3 * m.nt;
+        im.colors = col;
+        im.n_colors = 9;
+        is.meshes = &imp;
+        is.n_meshes = 1;
+        tc_render_init(&t, NULL, "blinn", 20, 8, 8);
+        t.rr.scene_case = BRDFD__V1__RENDER_REQUEST__SCENE_INLINE_SCENE;
+        t.rr.inline_scene = &is;
+        tc_send_render(fd, 106, &t);
+        CHECK(expect_field(fd, 106, EC(INVALID_ARGUMENT), "render.inline_scene.meshes.colors"), "inline colours of 9");
+        im.n_colors = 12;
+        tc_send_render(fd, 107, &t);
+        img = tc_collect_image(fd, 107, &len, NULL);
+        CHECK(img != NULL, "inline coloured render");
+        free(img);
+        tc_mesh_free(&m);
+        close(fd);
+}
+
 static void test_camera_size_messages(void)
 {
         int fd = connect_hello();
@@ -820,6 +924,7 @@ int main(int argc, char **argv)
                 test_expected_scene_id();
                 test_queue_positions();
                 test_unknown_enums();
+                test_vertex_colors();
                 test_camera_size_messages();
         }
         CHECK(daemon_stop(&D, 0, 120000) == 0, "clean exit on SIGTERM");

@@ -416,3 +416,74 @@ def test_opacity(daemon):
     px = res.beauty[8, 8]
     want = [a * k1 + (1 - a) * a * k1 + (1 - a) ** 2 * k2 for k1, k2 in zip(kd1, kd2)]
     assert np.allclose(px[:3], want, atol=1e-5), (px, want)
+
+
+QUAD_PLY = """ply
+format ascii 1.0
+element vertex 4
+property float x
+property float y
+property float z
+property uchar red
+property uchar green
+property uchar blue
+element face 2
+property list uchar int vertex_indices
+end_header
+-1 -1 0 255 0 0
+1 -1 0 0 255 64
+1 1 0 51 102 255
+-1 1 0 230 230 25
+3 0 1 2
+3 0 2 3
+"""
+
+
+def test_vertex_colors_equal_brdfctl(daemon, ctl, tmp_path):
+    """Issue 15.4: a PLY with vertex colours rendered by brdfctl and by the
+    package gives the same pixels bit for bit: Mesh.from_file and
+    Scene.load carry the colours (brdfctl export), Mesh.from_arrays(...,
+    colors=) sends them (ARRAY_COLORS), the scene ids agree and differ
+    from the uncoloured mesh's."""
+    ply = tmp_path / "quad.ply"
+    ply.write_text(QUAD_PLY)
+    doc = {"version": 1.2, "materials": [{"model": "blinn", "n": 20, "kd": 0.7, "ks": 0.2}],
+           "meshes": [{"path": "quad.ply"}],
+           "camera": {"eye": [0.3, 0.2, 4], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov": 40,
+                      "width": 40, "height": 32},
+           "lights": [{"type": "point", "position": [1, 2, 3], "intensity": 20}],
+           "ambient": 0.05, "integrator": {"spp": 2, "seed": 3}, "output": {"format": "float"}}
+    path = tmp_path / "colors.json"
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "ctl.exr"
+    rc, _, err = ctl.run("render", str(path), "--out", str(out))
+    assert rc == 0, err
+    m = brdfd.Mesh.from_file(ply)
+    want = np.array([[255, 0, 0], [0, 255, 64], [51, 102, 255], [230, 230, 25]]) / 255.0
+    assert m.colors is not None and np.allclose(m.colors, want, atol=1e-7)
+    loaded = brdfd.Scene.load(path)
+    assert loaded.meshes[0].colors.tobytes() == m.colors.tobytes()
+    arrays = brdfd.Mesh.from_arrays(m.vertices, m.faces, m.normals, colors=m.colors)
+    loaded.meshes = [arrays]
+    plain = brdfd.Scene(meshes=[brdfd.Mesh.from_arrays(m.vertices, m.faces, m.normals)], materials=[])
+    assert loaded.scene_id() != plain.scene_id()
+    with brdfd.Client(daemon.sock, timeout=120) as c:
+        up = c.upload(loaded)
+        r = c.render(loaded)
+    assert up.scene_id == loaded.scene_id()
+    names, pixels, _ = read_exr(str(out))
+    assert r.layers["beauty"].tobytes() == pixels.tobytes()
+    # the colours show: red at the (-1, -1) corner's side, blue at (1, 1)'s
+    px = r.beauty
+    assert px[24, 10, 0] > 3 * px[24, 10, 2] and px[8, 28, 2] > 1.4 * px[8, 28, 0], (px[24, 10], px[8, 28])
+
+
+def test_mesh_from_arrays_rejects_bad_colors():
+    v, f = np.zeros((4, 3)), np.array([[0, 1, 2]])
+    with pytest.raises(ValueError, match=r"colors: expected shape \(4, 3\)"):
+        brdfd.Mesh.from_arrays(v, f, colors=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=r"colors\[1, 2\]: nan is not in \[0, 1\]"):
+        brdfd.Mesh.from_arrays(v, f, colors=[[0, 0, 0], [0, 0, float("nan")], [0, 0, 0], [0, 0, 0]])
+    with pytest.raises(ValueError, match=r"colors\[3, 0\]: 1.5 is not in \[0, 1\]"):
+        brdfd.Mesh.from_arrays(v, f, colors=[[0, 0, 0], [0, 0, 0], [0, 0, 0], [1.5, 0, 0]])
+    assert brdfd.Mesh.from_arrays(v, f, colors=np.ones((4, 3))).header().has_colors

@@ -51,6 +51,8 @@ def assert_round_trip(path):
         mine[(i, pb.ARRAY_POSITIONS)] = m.vertices.reshape(-1).tolist()
         if m.normals is not None:
             mine[(i, pb.ARRAY_NORMALS)] = m.normals.reshape(-1).tolist()
+        if m.colors is not None:
+            mine[(i, pb.ARRAY_COLORS)] = m.colors.reshape(-1).tolist()
         mine[(i, pb.ARRAY_INDICES)] = m.faces.reshape(-1).tolist()
     assert arrays_of(frames) == mine
     rr = scene.render_request()

@@ -67,8 +67,8 @@ int main(int argc, char **argv)
         REQUIRE(render_device_new(NULL, &dev, &err) == 0, "%s", err.msg);
         rmesh_icosphere(3, 1, &ico);
         rmesh_plane(3, -1, &plane);
-        md[0] = (struct scene_mesh_desc){ ico.pos, ico.idx, ico.nrm, ico.nv, ico.nt, 0 };
-        md[1] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 1 };
+        md[0] = (struct scene_mesh_desc){ ico.pos, ico.idx, ico.nrm, ico.nv, ico.nt, 0, NULL };
+        md[1] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 1, NULL };
         REQUIRE(scene_create(dev, &d, NULL, &s, NULL, &err) == 0, "%s", err.msg);
         render_request_init(&req);
         req.camera = (struct camera_desc){ .projection = CAMERA_PINHOLE, .eye = { 0, 1, 6 }, .up = { 0, 1, 0 },

@@ -14,6 +14,7 @@ render_tests = {
   'terminator' : 'test_terminator.c',
   'opacity' : 'test_opacity.c',
   'clip' : 'test_clip.c',
+  'colors' : 'test_colors.c',
 }
 render_test_exes = {}
 foreach name, src : render_tests

@@ -359,7 +359,7 @@ int main(void)
         REQUIRE(render_device_new(NULL, &dev, &err) == 0, "%s", err.msg);
         REQUIRE(scene_create(dev, &dsph, NULL, &ssph, NULL, &err) == 0, "%s", err.msg);
         rmesh_plane(5, 0, &plane);
-        md = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0 };
+        md = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0, NULL };
         REQUIRE(scene_create(dev, &dpl, NULL, &spl, NULL, &err) == 0, "%s", err.msg);
         for (int m = 0; m < BRDF_MODEL_COUNT; m++) {
                 test_sphere(ssph, (enum brdf_model)m, RENDER_INTEGRATOR_DIRECT);

@@ -268,7 +268,7 @@ static void test_femur(void)
                 return;
         }
         rmesh_normalize(&m);
-        md = (struct scene_mesh_desc){ m.pos, m.idx, NULL, m.nv, m.nt, 0 };
+        md = (struct scene_mesh_desc){ m.pos, m.idx, NULL, m.nv, m.nt, 0, NULL };
         REQUIRE(scene_create(dev, &d, NULL, &s, &st, &err) == 0, "%s", err.msg);
         sigma = render_pair(s, &p, &env, 64, &img);
         for (size_t i = 0; i < (size_t)RES * RES; i++) {
@@ -302,7 +302,7 @@ int main(void)
         REQUIRE(render_device_new(NULL, &dev, &err) == 0, "%s", err.msg);
         REQUIRE(scene_create(dev, &dsph, NULL, &ssph, NULL, &err) == 0, "%s", err.msg);
         rmesh_bowl(48, 1.0f, 0.05f, &bowl);
-        md = (struct scene_mesh_desc){ bowl.pos, bowl.idx, NULL, bowl.nv, bowl.nt, 0 };
+        md = (struct scene_mesh_desc){ bowl.pos, bowl.idx, NULL, bowl.nv, bowl.nt, 0, NULL };
         REQUIRE(scene_create(dev, &dbowl, NULL, &sbowl, NULL, &err) == 0, "%s", err.msg);
         for (int m = 0; m < BRDF_MODEL_COUNT; m++)
                 test_convex(ssph, (enum brdf_model)m, BRDF_EVAL_EXACT, 30);

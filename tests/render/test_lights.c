@@ -229,7 +229,7 @@ int main(void)
 
         REQUIRE(render_device_new(NULL, &dev, &err) == 0, "%s", err.msg);
         rmesh_plane(4, 0, &pl);
-        md = (struct scene_mesh_desc){ pl.pos, pl.idx, NULL, pl.nv, pl.nt, 0 };
+        md = (struct scene_mesh_desc){ pl.pos, pl.idx, NULL, pl.nv, pl.nt, 0, NULL };
         REQUIRE(scene_create(dev, &d, NULL, &plane, NULL, &err) == 0, "%s", err.msg);
         test_spot();
         test_environment();

@@ -442,8 +442,8 @@ static void test_shadow(void)
 
         rmesh_plane(3, 0, &plane);
         rmesh_plane(0.3f, 1, &quad);
-        md[0] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0 };
-        md[1] = (struct scene_mesh_desc){ quad.pos, quad.idx, NULL, quad.nv, quad.nt, 1 };
+        md[0] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0, NULL };
+        md[1] = (struct scene_mesh_desc){ quad.pos, quad.idx, NULL, quad.nv, quad.nt, 1, NULL };
         REQUIRE(scene_create(dev, &d, NULL, &s, NULL, &err) == 0, "%s", err.msg);
         for (int i = 0; i < 2; i++)
                 p[i] = (struct brdf_params){ BRDF_BLINN, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, 30,
@@ -621,7 +621,7 @@ static struct scene *nested_build(struct nested_mesh *nm, unsigned shuffle_seed)
                                 memcpy(m->idx + 3 * j, tmp, sizeof(tmp));
                         }
                 }
-                nm->md[i] = (struct scene_mesh_desc){ m->pos, m->idx, i == 1 ? m->nrm : NULL, m->nv, m->nt, i };
+                nm->md[i] = (struct scene_mesh_desc){ m->pos, m->idx, i == 1 ? m->nrm : NULL, m->nv, m->nt, i, NULL };
         }
         REQUIRE(scene_create(dev, &d, NULL, &s, NULL, &err) == 0, "%s", err.msg);
         return s;

@@ -770,8 +770,8 @@ static void build_scene(void)
 
         rmesh_icosphere(3, 0.8f, &ico);
         rmesh_plane(4, -0.9f, &plane);
-        md[0] = (struct scene_mesh_desc){ ico.pos, ico.idx, ico.nrm, ico.nv, ico.nt, 0 };
-        md[1] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 1 };
+        md[0] = (struct scene_mesh_desc){ ico.pos, ico.idx, ico.nrm, ico.nv, ico.nt, 0, NULL };
+        md[1] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 1, NULL };
         REQUIRE(scene_create(dev, &d, NULL, &scn, NULL, &err) == 0, "%s", err.msg);
         rmesh_free(&ico);
         rmesh_free(&plane);

@@ -42,8 +42,8 @@ static void test_index_out_of_range(void)
         for (unsigned i = 0; i < 60; i++)
                 idx[i] = i;
         idx[37] = 912;
-        m[0] = (struct scene_mesh_desc){ pos, idx, NULL, 900, 1, 0 };
-        m[1] = (struct scene_mesh_desc){ pos, idx, NULL, 900, 20, 0 };
+        m[0] = (struct scene_mesh_desc){ pos, idx, NULL, 900, 1, 0, NULL };
+        m[1] = (struct scene_mesh_desc){ pos, idx, NULL, 900, 20, 0, NULL };
         CHECK(build(&d, NULL, NULL, &err) == -EINVAL, "rejected");
         CHECK(strcmp(err.msg, "meshes[1].indices[37]: 912 out of range (vertex_count 900)") == 0, "msg: %s", err.msg);
 }
@@ -53,7 +53,7 @@ static void test_nan_and_limits(void)
         float pos[9] = { 0, 0, 0, 1, 0, 0, 0, 1, 0 };
         uint32_t idx[3] = { 0, 1, 2 };
         float sph[8] = { 0, 0, 0, 1, 5, 0, 0, NAN };
-        struct scene_mesh_desc m = { pos, idx, NULL, 3, 1, 0 };
+        struct scene_mesh_desc m = { pos, idx, NULL, 3, 1, 0, NULL };
         struct scene_spheres_desc s = { sph, 2, 0 };
         struct scene_desc d = { .meshes = &m, .mesh_count = 1 };
         struct scene_limits l;
@@ -94,7 +94,7 @@ static void test_degenerate_and_empty(void)
         float pos[15] = { 0, 0, 0, 1, 0, 0, 0, 1, 0, 2, 0, 0, 1, 1, 1 };
         uint32_t idx[12] = { 0, 1, 2, 1, 1, 2, 0, 1, 3, 0, 2, 4 };
         float sph[8] = { 0, 0, 0, 0, 3, 3, 3, 0.5f };
-        struct scene_mesh_desc m = { pos, idx, NULL, 5, 4, 2 };
+        struct scene_mesh_desc m = { pos, idx, NULL, 5, 4, 2, NULL };
         struct scene_spheres_desc s = { sph, 2, 0 };
         struct scene_desc d = { .meshes = &m, .mesh_count = 1, .sphere_sets = &s, .sphere_set_count = 1 };
         struct scene_stats st;
@@ -125,7 +125,7 @@ static void test_refcount_and_normals(void)
 {
         float pos[9] = { 0, 0, 0, 1, 0, 0, 0, 1, 0 }, nrm[9] = { 0, 0, 2, 0, 0, 1, 0, 0, 0 };
         uint32_t idx[3] = { 0, 1, 2 };
-        struct scene_mesh_desc m = { pos, idx, nrm, 3, 1, 0 };
+        struct scene_mesh_desc m = { pos, idx, nrm, 3, 1, 0, NULL };
         struct scene_desc d = { .meshes = &m, .mesh_count = 1, .quality = SCENE_BUILD_HIGH };
         struct scene *s = NULL;
         struct core_error err;

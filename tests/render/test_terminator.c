@@ -228,14 +228,14 @@ static enum px_class cls_sphere(const struct px_hit *h, const double wi[3], void
 static struct scene *make_scene(const struct rmesh *m, const struct rmesh *extra)
 {
         struct scene_mesh_desc md[2] = {
-                { m->pos, m->idx, m->nrm, m->nv, m->nt, 0 },
+                { m->pos, m->idx, m->nrm, m->nv, m->nt, 0, NULL },
         };
         struct scene_desc d = { .meshes = md, .mesh_count = 1 };
         struct scene *s;
         struct core_error err;
 
         if (extra) {
-                md[1] = (struct scene_mesh_desc){ extra->pos, extra->idx, extra->nrm, extra->nv, extra->nt, 0 };
+                md[1] = (struct scene_mesh_desc){ extra->pos, extra->idx, extra->nrm, extra->nv, extra->nt, 0, NULL };
                 d.mesh_count = 2;
         }
         REQUIRE(scene_create(dev, &d, NULL, &s, NULL, &err) == 0, "%s", err.msg);

@@ -111,12 +111,12 @@ def parse_frames(data: bytes) -> List[pb.Envelope]:
 
 
 Arrays = Tuple[npt.NDArray[np.float32], Optional[npt.NDArray[np.float32]],
-               npt.NDArray[np.uint32], int]
+               npt.NDArray[np.uint32], int, Optional[npt.NDArray[np.float32]]]
 
 
 def geometry(frames: Sequence[pb.Envelope]) -> Tuple[pb.UploadSceneBegin, List[Arrays]]:
     """The UploadSceneBegin and each mesh's arrays (positions, normals or
-    None, indices, material) from an export's frames."""
+    None, indices, material, colours or None) from an export's frames."""
     if not frames or frames[0].WhichOneof("body") != "upload_begin":
         raise ProtocolError("brdfctl export: expected upload_begin first")
     begin = frames[0].upload_begin
@@ -127,6 +127,8 @@ def geometry(frames: Sequence[pb.Envelope]) -> Tuple[pb.UploadSceneBegin, List[A
             pb.ARRAY_INDICES: np.empty(3 * h.triangle_count, dtype="<u4")}
         if h.has_normals:
             d[pb.ARRAY_NORMALS] = np.empty(3 * h.vertex_count, dtype="<f4")
+        if h.has_colors:
+            d[pb.ARRAY_COLORS] = np.empty(3 * h.vertex_count, dtype="<f4")
         bufs.append(d)
     filled = [dict.fromkeys(d, 0) for d in bufs]
     ended = False
@@ -157,10 +159,12 @@ def geometry(frames: Sequence[pb.Envelope]) -> Tuple[pb.UploadSceneBegin, List[A
     meshes: List[Arrays] = []
     for h, d in zip(begin.meshes, bufs):
         n = d.get(pb.ARRAY_NORMALS)
+        c = d.get(pb.ARRAY_COLORS)
         meshes.append((d[pb.ARRAY_POSITIONS].reshape(-1, 3).astype("<f4", copy=False),
                        None if n is None else n.reshape(-1, 3).astype("<f4", copy=False),
                        d[pb.ARRAY_INDICES].reshape(-1, 3).astype("<u4", copy=False),
-                       h.material))
+                       h.material,
+                       None if c is None else c.reshape(-1, 3).astype("<f4", copy=False)))
     return begin, meshes
 
 

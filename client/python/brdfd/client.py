@@ -225,6 +225,8 @@ class Client:
             arrays: List[Tuple["pb.ArrayKind", "np.ndarray[Any, Any]"]] = [(pb.ARRAY_POSITIONS, m.vertices.reshape(-1))]
             if m.normals is not None:
                 arrays.append((pb.ARRAY_NORMALS, m.normals.reshape(-1)))
+            if m.colors is not None:  # v1.2, in brdfctl's order (client.c send_meshes)
+                arrays.append((pb.ARRAY_COLORS, m.colors.reshape(-1)))
             arrays.append((pb.ARRAY_INDICES, m.faces.reshape(-1)))
             for kind, flat in arrays:
                 step = min(per_chunk, room // (5 if kind == pb.ARRAY_INDICES else 4))

@@ -56,22 +56,29 @@ _EXPORT_TIMEOUT_S = 600.0
 
 class Mesh:
     """A triangle mesh: float32 positions (V x 3), uint32 faces (T x 3),
-    optional float32 normals (V x 3), and a material index."""
+    optional float32 normals (V x 3), a material index, and optional
+    float32 per-vertex colours (V x 3, r g b in [0, 1], protocol v1.2)
+    that multiply the material's kd."""
 
     def __init__(self, vertices: npt.NDArray[np.float32], faces: npt.NDArray[np.uint32],
-                 normals: Optional[npt.NDArray[np.float32]] = None, material: int = 0) -> None:
+                 normals: Optional[npt.NDArray[np.float32]] = None, material: int = 0,
+                 colors: Optional[npt.NDArray[np.float32]] = None) -> None:
         self.vertices = vertices
         self.faces = faces
         self.normals = normals
         self.material = material
+        self.colors = colors
 
     @classmethod
     def from_arrays(cls, vertices: npt.ArrayLike, faces: npt.ArrayLike,
-                    normals: Optional[npt.ArrayLike] = None, material: int = 0) -> "Mesh":
-        """From array-likes of shape (V, 3), (T, 3) and optionally (V, 3).
-        Values are converted to the wire's float32 / uint32 (little-endian,
-        C order); a shape that does not fit or a negative index is a
-        ValueError here. Range and finiteness are checked by the daemon."""
+                    normals: Optional[npt.ArrayLike] = None, material: int = 0,
+                    colors: Optional[npt.ArrayLike] = None) -> "Mesh":
+        """From array-likes of shape (V, 3), (T, 3) and optionally (V, 3)
+        normals and (V, 3) colours. Values are converted to the wire's
+        float32 / uint32 (little-endian, C order); a shape that does not
+        fit, a negative index or a colour (as float32) that is NaN or
+        outside [0, 1] is a ValueError here. Coordinate range and
+        finiteness are checked by the daemon."""
         v = np.ascontiguousarray(np.asarray(vertices, dtype="<f4"))
         if v.ndim != 2 or v.shape[1] != 3:
             raise ValueError("vertices: expected shape (V, 3), got %s" % (v.shape,))
@@ -89,9 +96,19 @@ class Mesh:
             if n.shape != v.shape:
                 raise ValueError("normals: expected shape %s like vertices, got %s"
                                  % (v.shape, n.shape))
+        c = None
+        if colors is not None:
+            c = np.ascontiguousarray(np.asarray(colors, dtype="<f4"))
+            if c.shape != v.shape:
+                raise ValueError("colors: expected shape %s like vertices, got %s"
+                                 % (v.shape, c.shape))
+            bad = np.argwhere(~((c >= 0) & (c <= 1)))  # NaN fails both
+            if len(bad):
+                i, k = (int(x) for x in bad[0])
+                raise ValueError("colors[%d, %d]: %r is not in [0, 1]" % (i, k, float(c[i, k])))
         if material < 0:
             raise ValueError("material: must be >= 0")
-        return cls(v, f, n, material)
+        return cls(v, f, n, material, c)
 
     @classmethod
     def from_file(cls, path: Union[str, "os.PathLike[str]"], material: int = 0,
@@ -101,8 +118,10 @@ class Mesh:
         ``{"path": ...}`` entry without placement: all meshes of the file
         merged, node transforms applied, normals scaled to unit length or
         generated where missing; ``smooth`` as the scene format's
-        ``"smooth": true``. A file brdfctl refuses raises SceneError with
-        brdfctl's message."""
+        ``"smooth": true``. The file's vertex colours (PLY, OBJ, glTF
+        ``COLOR_0``, COFF) come as ``colors``, as a scene file's default
+        ``"vertex_colors": true``. A file brdfctl refuses raises SceneError
+        with brdfctl's message."""
         if material < 0:
             raise ValueError("material: must be >= 0")
         args = ["--mesh"] + (["--smooth"] if smooth else []) + ["--", os.fspath(path)]
@@ -110,20 +129,21 @@ class Mesh:
         _, meshes = _export.geometry(frames)
         if len(meshes) != 1:
             raise ProtocolError("brdfctl export --mesh: expected one mesh, got %d" % len(meshes))
-        v, n, f, m = meshes[0]
-        _check_lossless(os.fspath(path), frames, Scene(meshes=[cls(v, f, n, m)], materials=[]))
-        return cls(v, f, n, material)
+        v, n, f, m, c = meshes[0]
+        _check_lossless(os.fspath(path), frames, Scene(meshes=[cls(v, f, n, m, c)], materials=[]))
+        return cls(v, f, n, material, c)
 
     def array(self, kind: "pb.ArrayKind") -> Optional[npt.NDArray[np.generic]]:
         """The flat wire array of one ArrayKind; None: this mesh has none."""
         a: Optional[npt.NDArray[np.generic]] = {
             pb.ARRAY_POSITIONS: self.vertices, pb.ARRAY_NORMALS: self.normals,
-            pb.ARRAY_INDICES: self.faces}.get(kind)
+            pb.ARRAY_COLORS: self.colors, pb.ARRAY_INDICES: self.faces}.get(kind)
         return None if a is None else a.reshape(-1)
 
     def header(self) -> pb.MeshHeader:
         return pb.MeshHeader(vertex_count=len(self.vertices), triangle_count=len(self.faces),
-                             has_normals=self.normals is not None, material=self.material)
+                             has_normals=self.normals is not None, material=self.material,
+                             has_colors=self.colors is not None)
 
 
 @dataclass
@@ -304,7 +324,7 @@ class Scene:
                                     client.socket_path if client is not None else None)
         begin, meshes = _export.geometry(frames)
         scene = cls.from_render_request(_export.render_request(frames))
-        scene.meshes = [Mesh(v, f, n, m) for v, n, f, m in meshes]
+        scene.meshes = [Mesh(v, f, n, m, c) for v, n, f, m, c in meshes]
         scene.spheres = [Sphere(_unvec(sp.center), sp.radius, sp.material) for sp in begin.spheres]
         # Before the scene id check: a lost field changes the id too, and
         # this names the field.
@@ -350,11 +370,14 @@ class Scene:
         h.update(b"brdfd-scene-v1\0")
         h.update(struct.pack("<II", len(self.meshes), len(self.spheres)))
         for m in self.meshes:
-            h.update(struct.pack("<IIII", len(m.vertices), len(m.faces),
-                                 int(m.normals is not None), m.material))
+            # bit 0 has_normals, bit 1 has_colors (v1.2)
+            flags = int(m.normals is not None) | int(m.colors is not None) << 1
+            h.update(struct.pack("<IIII", len(m.vertices), len(m.faces), flags, m.material))
             h.update(m.vertices.tobytes())
             if m.normals is not None:
                 h.update(m.normals.tobytes())
+            if m.colors is not None:
+                h.update(m.colors.tobytes())
             h.update(m.faces.tobytes())
         for s in self.spheres:
             h.update(struct.pack("<ddddI", *[float(c) for c in s.center], float(s.radius),
