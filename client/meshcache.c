@@ -17,8 +17,9 @@
  *   end - 32   SHA-256 of everything before it
  *
  * Kinds: 1 positions (float32 x 3 per vertex), 2 normals (float32 x 3 per
- * vertex), 3 indices (uint32 x 3 per triangle); 4 is kept for per-vertex
- * colours (float32 x 3 per vertex). An unknown kind, a length that does
+ * vertex), 3 indices (uint32 x 3 per triangle), 4 per-vertex colours
+ * (float32 x 3 per vertex, from version 2: a version-1 entry never has
+ * them, even for a file with colours, so it is not used). An unknown kind, a length that does
  * not follow from the counts, a short file or a checksum mismatch makes
  * the entry corrupt: it is removed and never used. */
 #include "meshcache.h"
@@ -402,9 +403,7 @@ static int read_entry(int fd, const struct stat *st, const uint8_t key[32], stru
                                 return -EBADMSG;
                         continue;
                 }
-                /* Colours are not read by this version: an entry with them
-                 * came from elsewhere. */
-                if (a->kind < KIND_POSITIONS || a->kind > KIND_INDICES || seen[a->kind] || a->reserved ||
+                if (a->kind < KIND_POSITIONS || a->kind > KIND_COLORS || seen[a->kind] || a->reserved ||
                     a->bytes != array_bytes(a->kind, hdr->n_vertices, hdr->n_triangles))
                         return -EBADMSG;
                 seen[a->kind] = true;
@@ -428,6 +427,8 @@ static int read_entry(int fd, const struct stat *st, const uint8_t key[32], stru
                         m.positions = p;
                 else if (a->kind == KIND_NORMALS)
                         m.normals = p;
+                else if (a->kind == KIND_COLORS)
+                        m.colors = p;
                 else
                         m.indices = p;
                 r = read_full(fd, p, a->bytes);
@@ -501,6 +502,10 @@ static void store(const char *dir, const char *name, const uint8_t key[32], cons
         if (m->normals) {
                 hdr.arrays[hdr.n_arrays] = (struct array_desc){ .kind = KIND_NORMALS, .bytes = 12ull * m->n_vertices };
                 data[hdr.n_arrays++] = m->normals;
+        }
+        if (m->colors) {
+                hdr.arrays[hdr.n_arrays] = (struct array_desc){ .kind = KIND_COLORS, .bytes = 12ull * m->n_vertices };
+                data[hdr.n_arrays++] = m->colors;
         }
         hdr.arrays[hdr.n_arrays] = (struct array_desc){ .kind = KIND_INDICES, .bytes = 12ull * m->n_triangles };
         data[hdr.n_arrays++] = m->indices;

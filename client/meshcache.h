@@ -29,7 +29,7 @@
 #define MESH_CACHE_DEFAULT_MAX (256ull << 20)
 /* The entry format version: in the key, so a brdfctl with another
  * version neither reads nor removes these entries. */
-#define MESH_CACHE_VERSION 1u
+#define MESH_CACHE_VERSION 2u /* 2: per-vertex colours (issue 15.4) */
 
 /* Everything besides the file that changes the imported arrays. */
 struct mesh_import_opts {

@@ -51,7 +51,7 @@ def entry_valid(path):
     if len(data) < 192 + 32 or data[:8] != b"BRDFMSH\n":
         return False
     version, hdr, total = struct.unpack_from("<IIQ", data, 8)
-    if version != 1 or hdr != 192 or total != len(data):
+    if version != 2 or hdr != 192 or total != len(data):
         return False
     if hashlib.sha256(data[:-32]).digest() != data[-32:]:
         return False

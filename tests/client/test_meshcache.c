@@ -22,10 +22,12 @@ static char cache_dir[300];
 
 static bool same_arrays(const struct brdfc_mesh *a, const struct brdfc_mesh *b)
 {
-        if (a->n_vertices != b->n_vertices || a->n_triangles != b->n_triangles || !a->normals != !b->normals)
+        if (a->n_vertices != b->n_vertices || a->n_triangles != b->n_triangles || !a->normals != !b->normals ||
+            !a->colors != !b->colors)
                 return false;
         return memcmp(a->positions, b->positions, 12ull * a->n_vertices) == 0 &&
                (!a->normals || memcmp(a->normals, b->normals, 12ull * a->n_vertices) == 0) &&
+               (!a->colors || memcmp(a->colors, b->colors, 12ull * a->n_vertices) == 0) &&
                memcmp(a->indices, b->indices, 12ull * a->n_triangles) == 0;
 }
 
@@ -114,6 +116,33 @@ static void test_hit_equals_import(const char *femur)
         mesh_free(&a);
         mesh_free(&b);
         mesh_free(&c);
+}
+
+/* Vertex colours (issue 15.4) are kept in the entry: a hit gives the
+ * import's colours bit for bit (PLY uchar and CGAL-style COFF). */
+static void test_colors(void)
+{
+        static const char *const files[][2] = {
+                { "col.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                             "property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n"
+                             "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                             "0 0 0 255 0 0\n1 0 0 0 128 0\n0 1 0 0 0 64\n3 0 1 2\n" },
+                { "col.off", "COFF\n3 1 0\n0 0 0 0.9 0 0 # red\n1 0 0 0 0.5 0\n0 1 0 0 0 0.25\n3 0 1 2\n" },
+        };
+
+        for (size_t i = 0; i < 2; i++) {
+                const char *path = write_tmp(files[i][0], files[i][1], 0);
+                struct brdfc_mesh ref = { 0 }, a = { 0 }, b = { 0 };
+                struct core_error err = { 0 };
+
+                CHECK(mesh_import(path, &ref, &err) == 0 && ref.colors, "%s: %s", path, err.msg);
+                CHECK(get(path, false, &a) == MESH_CACHE_MISS, "%s: a miss", path);
+                CHECK(get(path, false, &b) == MESH_CACHE_HIT, "%s: a hit", path);
+                CHECK(ref.colors && same_arrays(&a, &ref) && same_arrays(&b, &ref), "%s: the hit's colours", path);
+                mesh_free(&ref);
+                mesh_free(&a);
+                mesh_free(&b);
+        }
 }
 
 /* Same size, mtime put back: only the content hash sees the change. */
@@ -303,6 +332,7 @@ int main(int argc, char **argv)
         snprintf(cache_dir, sizeof(cache_dir), "%s/xdg/brdfd", test_dir);
         mesh_cache_configure(cache_dir, MESH_CACHE_DEFAULT_MAX);
         test_hit_equals_import(argv[1]);
+        test_colors();
         test_changed_content();
         test_corrupt_entries();
         test_size_bound();
