@@ -632,7 +632,7 @@ static void section_clip(const struct opts *o)
                 }
                 for (uint32_t v = 0; v < 3 * fem[i].nv; v++)
                         fem[i].pos[v] *= scales[i];
-                md[i] = (struct scene_mesh_desc){ fem[i].pos, fem[i].idx, NULL, fem[i].nv, fem[i].nt, i };
+                md[i] = (struct scene_mesh_desc){ fem[i].pos, fem[i].idx, NULL, fem[i].nv, fem[i].nt, i, NULL };
                 mats[i] = material(BRDF_EVAL_CS16, 64);
         }
         mats[1].kd[0] = 0.55f;

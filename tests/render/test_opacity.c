@@ -522,11 +522,11 @@ static void test_shadow_stack(void)
                 float ztop = 1.0f + 0.005f * (float)(K - 1);
 
                 rmesh_plane(3, 0, &plane);
-                md[0] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0 };
+                md[0] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0, NULL };
                 for (unsigned k = 0; k < K; k++) {
                         rmesh_plane(0.3f, 1.0f + 0.005f * (float)k, &quad[k]);
                         md[k + 1] = (struct scene_mesh_desc){ quad[k].pos, quad[k].idx, NULL, quad[k].nv, quad[k].nt,
-                                                              1 + k % 2 };
+                                                              1 + k % 2, NULL };
                         /* front to back from the plane: k = 0 first */
                         T *= 1.0f - op[1 + k % 2];
                 }
