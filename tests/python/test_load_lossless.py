@@ -322,10 +322,10 @@ def test_guard_checks_every_chunk_field_and_the_arrays(tmp_path, monkeypatch):
 
     def nudged(frames):
         begin, meshes = real_geometry(frames)
-        v, n, f, m = meshes[0]
+        v, n, f, m, c = meshes[0]
         v = v.copy()
         v[5, 1] = np.nextafter(v[5, 1], np.float32(np.inf))  # one ulp of one value
-        return begin, [(v, n, f, m)] + meshes[1:]
+        return begin, [(v, n, f, m, c)] + meshes[1:]
 
     monkeypatch.setattr(_export, "run_export", real_export)
     monkeypatch.setattr(_export, "geometry", nudged)
