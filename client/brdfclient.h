@@ -178,6 +178,9 @@ struct brdfc_report {
         /* Rays that met more than limits.max_layers translucent surfaces
          * (truncated there, docs/render.md "Opacity"; v1.2). */
         uint64_t layers_truncated;
+        /* v1.3 progressive renders: previews sent, and dropped because the
+         * client read too slowly (a newer one replaced them). */
+        uint64_t frames_sent, frames_dropped;
 };
 
 struct brdfc_result {
@@ -322,6 +325,38 @@ int brdfc_upload(struct brdfc_conn *c, const struct brdfc_scene *scene,
  * progress (may be NULL) as the daemon reports it. */
 int brdfc_render(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
                  brdfc_progress_fn progress, void *userdata, struct brdfc_result *ret);
+
+/* --- progressive frames (protocol v1.3, PROTOCOL.md "Progressive frames") --- */
+
+struct brdfc_progressive {
+        uint32_t every_spp;        /* spp of the first pass, doubled each pass; 0: 1 */
+        uint32_t every_ms;         /* at least this long between frames; 0: every pass */
+        uint32_t first_pass_scale; /* 0: 4 (a first pass at 1/4 size); 1: none; 2..16 */
+        int previews_only;         /* non-zero: no EXR (RenderRequest.no_image); the result
+                                    * then has exr = NULL, only the report */
+        int supersede;             /* non-zero: cancels the other renders of this connection */
+};
+
+/* One preview: a complete 8-bit sRGB PNG (data valid during the callback
+ * only). sequence counts the frames the daemon produced; a gap is a frame
+ * it dropped because the client read slowly. */
+struct brdfc_preview {
+        uint32_t sequence, spp, width, height;
+        uint32_t scale;            /* 1: full size; k: 1/k of the width and height */
+        int final;                 /* the result's preview; the EXR (if any) follows */
+        uint64_t render_usec;      /* since the render started */
+        const void *png;
+        size_t png_size;
+};
+
+/* Return non-zero to cancel the render (it then returns -ECANCELED). */
+typedef int (*brdfc_preview_fn)(const struct brdfc_preview *frame, void *userdata);
+
+/* brdfc_render with previews: on_frame (not NULL) is called for each
+ * PreviewFrame, in order, from the calling thread. */
+int brdfc_render_progressive(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
+                             const struct brdfc_progressive *prog, brdfc_preview_fn on_frame,
+                             brdfc_progress_fn progress, void *userdata, struct brdfc_result *ret);
 
 /* Renders scene_id under two shadings (evaluator/normalization pairs) and
  * returns the difference the daemon measured. */

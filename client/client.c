@@ -1075,6 +1075,8 @@ static void copy_report(struct brdfc_report *d, const Brdfd__V1__RenderReport *s
                 .image_bytes = s->image_bytes,
                 .half_clamped_values = s->half_clamped_values,
                 .layers_truncated = s->layers_truncated,
+                .frames_sent = s->frames_sent,
+                .frames_dropped = s->frames_dropped,
         };
 }
 
@@ -1087,7 +1089,33 @@ struct stream {
         struct brdfc_result img; /* Render: the image as it arrives */
         size_t got;
         bool have_header;
+        brdfc_preview_fn on_frame; /* progressive: PreviewFrames */
+        uint32_t last_seq;
 };
+
+static int on_preview(struct brdfc_conn *c, struct stream *s, const Brdfd__V1__PreviewFrame *f)
+{
+        struct brdfc_preview p = {
+                .sequence = f->sequence,
+                .spp = f->spp,
+                .width = f->width,
+                .height = f->height,
+                .scale = f->scale,
+                .final = f->final,
+                .render_usec = f->render_usec,
+                .png = f->data.data,
+                .png_size = f->data.len,
+        };
+
+        if (!s->on_frame)
+                return 0; /* a client ignores reply types it did not ask for */
+        if (f->sequence <= s->last_seq)
+                return conn_error(c, -EPROTO, "brdfd sent preview %u after %u", f->sequence, s->last_seq);
+        s->last_seq = f->sequence;
+        if (s->on_frame(&p, s->userdata) && !s->cancel_sent)
+                atomic_store(&c->cancel, 1);
+        return 0;
+}
 
 static int stream_cancel(struct brdfc_conn *c, struct stream *s)
 {
@@ -1155,6 +1183,8 @@ static int stream_frame(struct brdfc_conn *c, struct stream *s, BrdfEnvelope *en
                 return on_image_header(c, s, env->image_header);
         case BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK:
                 return on_image_chunk(c, s, env->image_chunk);
+        case BRDFD__V1__ENVELOPE__BODY_PREVIEW:
+                return on_preview(c, s, env->preview);
         default:
                 return (int)env->body_case == final_case ? 1 : 0;
         }
@@ -1249,10 +1279,13 @@ static int stream_start(struct brdfc_conn *c, struct stream *s, BrdfEnvelope *en
         return conn_send(c, env);
 }
 
-int brdfc_render(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
-                 brdfc_progress_fn progress, void *userdata, struct brdfc_result *ret)
+static int render_stream(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
+                         const struct brdfc_progressive *prog, brdfc_preview_fn on_frame,
+                         brdfc_progress_fn progress, void *userdata, struct brdfc_result *ret)
 {
         BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *done = NULL;
+        Brdfd__V1__Progressive pp = BRDFD__V1__PROGRESSIVE__INIT;
+        bool no_image = prog && prog->previews_only;
         struct pb_view pv;
         struct stream s;
         int r;
@@ -1265,13 +1298,23 @@ int brdfc_render(struct brdfc_conn *c, const char *scene_id, const struct brdfc_
                 pb_view_free(&pv);
                 return conn_error(c, r, "out of memory");
         }
+        if (prog) {
+                pp.every_spp = prog->every_spp;
+                pp.every_ms = prog->every_ms;
+                pp.first_pass_scale = prog->first_pass_scale;
+                pp.format = "png";
+                pv.rr.progressive = &pp;
+                pv.rr.supersede = prog->supersede != 0;
+                pv.rr.no_image = no_image;
+        }
         env.body_case = BRDFD__V1__ENVELOPE__BODY_RENDER;
         env.render = &pv.rr;
         r = stream_start(c, &s, &env, progress, userdata);
+        s.on_frame = on_frame;
         pb_view_free(&pv);
         if (r == 0)
                 r = stream_run(c, &s, BRDFD__V1__ENVELOPE__BODY_RENDER_DONE, &done);
-        if (r == 0 && (!s.have_header || s.got != s.img.exr_size))
+        if (r == 0 && !no_image && (!s.have_header || s.got != s.img.exr_size))
                 r = conn_error(c, -EPROTO, "render ended after %zu of %zu image bytes", s.got,
                                s.img.exr_size);
         if (r < 0) {
@@ -1283,6 +1326,23 @@ int brdfc_render(struct brdfc_conn *c, const char *scene_id, const struct brdfc_
         frame_envelope_free(done);
         *ret = s.img;
         return 0;
+}
+
+int brdfc_render(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
+                 brdfc_progress_fn progress, void *userdata, struct brdfc_result *ret)
+{
+        return render_stream(c, scene_id, view, NULL, NULL, progress, userdata, ret);
+}
+
+int brdfc_render_progressive(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,
+                             const struct brdfc_progressive *prog, brdfc_preview_fn on_frame,
+                             brdfc_progress_fn progress, void *userdata, struct brdfc_result *ret)
+{
+        static const struct brdfc_progressive defaults;
+
+        if (!on_frame)
+                return conn_error(c, -EINVAL, "brdfc_render_progressive: on_frame is required");
+        return render_stream(c, scene_id, view, prog ? prog : &defaults, on_frame, progress, userdata, ret);
 }
 
 int brdfc_compare(struct brdfc_conn *c, const char *scene_id, const struct brdfc_view *view,

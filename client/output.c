@@ -523,6 +523,8 @@ struct json_object *report_json(const struct brdfc_report *r)
         json_object_object_add(j, "half_clamped_values", json_object_new_uint64(r->half_clamped_values));
         json_object_object_add(j, "layers_truncated", json_object_new_uint64(r->layers_truncated));
         json_object_object_add(j, "image_bytes", json_object_new_uint64(r->image_bytes));
+        json_object_object_add(j, "frames_sent", json_object_new_uint64(r->frames_sent));
+        json_object_object_add(j, "frames_dropped", json_object_new_uint64(r->frames_dropped));
         return j;
 }
 

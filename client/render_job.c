@@ -8,6 +8,7 @@
 #include <string.h>
 #include <sys/stat.h>
 
+#include "atomicfile.h"
 #include "coverage.h"
 #include "dicom.h"
 #include "frames.h"
@@ -35,8 +36,15 @@ const struct option render_long_options[] = {
         { "orbit", required_argument, NULL, OPT_ORBIT },
         { "sheet", required_argument, NULL, OPT_SHEET },
         { "sheet-columns", required_argument, NULL, OPT_SHEET_COLUMNS },
+        { "progressive", no_argument, NULL, OPT_PROGRESSIVE },
+        { "png-every", required_argument, NULL, OPT_PNG_EVERY },
+        { "every-spp", required_argument, NULL, OPT_EVERY_SPP },
+        { "every-ms", required_argument, NULL, OPT_EVERY_MS },
+        { "first-pass-scale", required_argument, NULL, OPT_FIRST_PASS_SCALE },
         { NULL, 0, NULL, 0 },
 };
+
+static long preview_path_check(const char *p);
 
 void render_args_init(struct render_args *a)
 {
@@ -215,9 +223,117 @@ int render_option(const struct opts *o, const char *cmd, struct render_args *a, 
         case OPT_SHEET_COLUMNS:
                 return parse_u32(o, cmd, "--sheet-columns", arg, 1, SHEET_COLUMNS_MAX, &a->sheet_columns) < 0 ? -1
                                                                                                        : 1;
+        case OPT_PROGRESSIVE:
+                a->progressive = true;
+                return 1;
+        case OPT_PNG_EVERY:
+                if (preview_path_check(arg) == -1) {
+                        say_error(o, cmd, "--png-every: \"%s\": at most one %%d or %%0Nd (N 1..9), no other %%", arg);
+                        return -1;
+                }
+                a->png_every = arg;
+                a->progressive = true;
+                return 1;
+        case OPT_EVERY_SPP:
+                a->progressive = true;
+                return parse_u32(o, cmd, "--every-spp", arg, 1, 1u << 20, &a->every_spp) < 0 ? -1 : 1;
+        case OPT_EVERY_MS:
+                a->progressive = true;
+                return parse_u32(o, cmd, "--every-ms", arg, 0, 3600000, &a->every_ms) < 0 ? -1 : 1;
+        case OPT_FIRST_PASS_SCALE:
+                a->progressive = true;
+                return parse_u32(o, cmd, "--first-pass-scale", arg, 1, 16, &a->first_pass_scale) < 0 ? -1 : 1;
         default:
                 return pacs_option(o, cmd, &a->pacs, c, arg);
         }
+}
+
+/* --png-every PATH: at most one %d or %0Nd, no other '%'. Returns the
+ * offset of the '%' (or -2 when there is none), -1 if PATH is not valid. */
+static long preview_path_check(const char *p)
+{
+        long at = -2;
+
+        for (const char *q = p; *q; q++) {
+                if (*q != '%')
+                        continue;
+                if (at != -2)
+                        return -1;
+                at = q - p;
+                if (q[1] == '0' && q[2] >= '1' && q[2] <= '9' && q[3] == 'd')
+                        q += 3;
+                else if (q[1] == 'd')
+                        q += 1;
+                else
+                        return -1;
+        }
+        return at;
+}
+
+/* The file of preview `seq`: PATH itself, or its %d / %0Nd replaced. */
+static int preview_path(const char *p, uint32_t seq, char *buf, size_t size)
+{
+        long at = preview_path_check(p);
+        int width = 0, n;
+        const char *rest;
+
+        if (at == -1)
+                return -EINVAL;
+        if (at == -2)
+                n = snprintf(buf, size, "%s", p);
+        else {
+                rest = p + at + 2;
+                if (p[at + 1] == '0') {
+                        width = p[at + 2] - '0';
+                        rest = p + at + 4;
+                }
+                n = snprintf(buf, size, "%.*s%0*u%s", (int)at, p, width, seq, rest);
+        }
+        return n < 0 || (size_t)n >= size ? -ENAMETOOLONG : 0;
+}
+
+struct preview_sink {
+        struct progress *progress;
+        const char *pattern;
+        uint32_t frames, last_spp, last_w, last_h;
+        bool last_final;
+        char path[4096];
+        struct core_error err;
+        int ret;
+};
+
+/* Writes each preview atomically (a viewer polling the file never sees a
+ * partial PNG); a failure cancels the render. */
+static int preview_write(const struct brdfc_preview *f, void *userdata)
+{
+        struct preview_sink *sk = userdata;
+        int r = 0;
+
+        sk->frames++;
+        sk->last_spp = f->spp;
+        sk->last_w = f->width;
+        sk->last_h = f->height;
+        sk->last_final = f->final;
+        if (!sk->pattern)
+                return 0;
+        r = preview_path(sk->pattern, f->sequence, sk->path, sizeof(sk->path));
+        if (r < 0) {
+                sk->ret = core_error_set(&sk->err, r, "--png-every: the name of preview %u is too long", f->sequence);
+                return 1;
+        }
+        r = write_file_atomic(sk->path, f->png, f->png_size, &sk->err);
+        if (r < 0) {
+                sk->ret = r;
+                return 1;
+        }
+        return 0;
+}
+
+static int sink_progress(double fraction, uint32_t done, uint32_t total, uint32_t queue_pos, void *userdata)
+{
+        struct preview_sink *sk = userdata;
+
+        return progress_cb(fraction, done, total, queue_pos, sk->progress);
 }
 
 __attribute__((format(printf, 4, 5))) static void job_fail(struct job_result *r, int exit_code, int code,
@@ -496,6 +612,7 @@ static void render_one(const struct opts *o, struct brdfc_conn *c, const struct 
         struct dicom_output dcm = { 0 };
         char *exr = NULL, *png = NULL, **warnings = NULL;
         char desc[512], comments[4096], software[2 * BRDFC_NAME_MAX + 32];
+        struct preview_sink sink = { .progress = progress };
         int r;
 
         r = resolve_outputs(a, sf, &exr, &png);
@@ -540,9 +657,25 @@ static void render_one(const struct opts *o, struct brdfc_conn *c, const struct 
                 job_fail(ret, EXIT_INTERRUPTED, -ECANCELED, "interrupted by %s before the render", interrupt_name());
                 goto out;
         }
-        r = brdfc_render(c, up.scene_id, &sf->view, progress ? progress_cb : NULL, progress, &res);
+        if (a->progressive) {
+                struct brdfc_progressive pg = {
+                        .every_spp = a->every_spp,
+                        .every_ms = a->every_ms,
+                        .first_pass_scale = a->first_pass_scale,
+                };
+
+                sink.pattern = a->png_every;
+                r = brdfc_render_progressive(c, up.scene_id, &sf->view, &pg, preview_write, progress ? sink_progress : NULL,
+                                             &sink, &res);
+        } else {
+                r = brdfc_render(c, up.scene_id, &sf->view, progress ? progress_cb : NULL, progress, &res);
+        }
         if (progress)
                 progress_end(progress);
+        if (r < 0 && sink.ret < 0) {
+                job_fail(ret, EXIT_OUTPUT, sink.ret, "%s", sink.err.msg);
+                goto out;
+        }
         if (r < 0) {
                 fail_from_conn(ret, c);
                 goto out;
@@ -581,6 +714,15 @@ static void render_one(const struct opts *o, struct brdfc_conn *c, const struct 
         ret->json = result_json(a, &up, &res, exr, png);
         if (ret->json)
                 json_object_object_add(ret->json, "mesh_cache", mesh_cache_json(sf));
+        if (ret->json && a->progressive) {
+                struct json_object *pj = json_object_new_object();
+
+                json_object_object_add(pj, "frames", json_object_new_uint64(sink.frames));
+                json_object_object_add(pj, "last_spp", json_object_new_uint64(sink.last_spp));
+                json_object_object_add(pj, "last_final", json_object_new_boolean(sink.last_final));
+                json_object_object_add(pj, "png_every", a->png_every ? json_object_new_string(a->png_every) : NULL);
+                json_object_object_add(ret->json, "progressive", pj);
+        }
         if (ret->json && a->dicom)
                 json_object_object_add(ret->json, "dicom", dicom_json(&dcm, a, a->send));
         if (ret->json && sf->volumes_n)
@@ -985,6 +1127,13 @@ void run_render_loaded(const struct opts *o, struct brdfc_conn *c, const struct 
         if (r < 0) {
                 ret->exit = r == -ENOMEM ? EXIT_FAILED : EXIT_USAGE;
                 ret->code = r;
+                return;
+        }
+        if (a->progressive && (plan.n > 1 || a->sheet)) {
+                job_fail(ret, EXIT_USAGE, -EINVAL,
+                         "--progressive: previews of one frame only (this is %zu frames%s: give --view NAME, no --orbit)",
+                         plan.n, a->sheet ? " and a --sheet" : "");
+                frame_plan_free(&plan);
                 return;
         }
         if (plan.n > 1 || a->sheet) {

@@ -15,7 +15,8 @@
 enum { OPT_PNG = 2000, OPT_EXPOSURE, OPT_SPP, OPT_SIZE, OPT_EVALUATOR, OPT_NORMALIZATION, OPT_SEED,
        OPT_DICOM, OPT_DICOM_LIKE, OPT_PATIENT_ID, OPT_PATIENT_NAME, OPT_SEND,
        OPT_PACS, OPT_AET, OPT_CALLED_AET, OPT_PACS_TIMEOUT,
-       OPT_VIEW, OPT_ORBIT, OPT_SHEET, OPT_SHEET_COLUMNS };
+       OPT_VIEW, OPT_ORBIT, OPT_SHEET, OPT_SHEET_COLUMNS,
+       OPT_PROGRESSIVE, OPT_PNG_EVERY, OPT_EVERY_SPP, OPT_EVERY_MS, OPT_FIRST_PASS_SCALE };
 
 /* Where and how to C-STORE (send, render --send). */
 struct pacs_args {
@@ -63,6 +64,10 @@ struct render_args {
         const char *sheet;    /* --sheet FILE.png: contact sheet of every frame */
         uint32_t sheet_columns; /* 0: automatic */
         bool single_frame;    /* batch: a scene with several views needs a view */
+        /* --progressive (protocol v1.3): previews while rendering */
+        bool progressive;
+        const char *png_every; /* PATH: replaced atomically per frame; with %d (%0Nd): numbered */
+        uint32_t every_spp, every_ms, first_pass_scale;
 };
 
 /* The DICOM options' rules, before any work: exit 0, 2 (usage) or 4 (an

@@ -68,6 +68,8 @@ static const struct key keys[] = {
         U32(max_materials, 1, 256),
         U32(max_lights, 1, 64),
         U32(max_clip_planes, 1, 6),
+        U32(preview_min_interval_ms, 0, 60000),
+        U32(max_preview_frames, 1, 40),
         U32(max_queue, 1, 1u << 16),
         U32(max_queue_per_client, 1, 1u << 16),
         U32(max_chunk_elements, 1024, 1u << 24),
@@ -116,6 +118,8 @@ void config_init(struct brdfd_config *cfg)
         cfg->max_materials = 256;
         cfg->max_lights = 64;
         cfg->max_clip_planes = 6;
+        cfg->preview_min_interval_ms = 10;
+        cfg->max_preview_frames = 16;
         cfg->max_queue = 64;
         cfg->max_queue_per_client = 8;
         cfg->max_chunk_elements = 1000000; /* 4 MB of floats: fits a 4 MiB frame */

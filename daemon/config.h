@@ -47,6 +47,8 @@ struct brdfd_config {
         uint32_t max_layers;  /* translucent surfaces per ray (render_limits.max_layers) */
         uint32_t max_time_budget_ms;
         uint32_t max_materials, max_lights;
+        uint32_t preview_min_interval_ms; /* Progressive.every_ms, when not 0, at least this */
+        uint32_t max_preview_frames;      /* PreviewFrames one progressive render may send */
         uint32_t max_clip_planes;        /* RenderRequest.clip_planes, 1..6 */
         uint32_t max_queue, max_queue_per_client;
         uint32_t max_chunk_elements;

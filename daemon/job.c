@@ -10,6 +10,7 @@
 #include "brdf.h"
 #include "exr.h"
 #include "log.h"
+#include "preview.h"
 #include "validate.h"
 
 #define E_LIMIT BRDFD__V1__ERROR_CODE__ERROR_LIMIT
@@ -593,6 +594,58 @@ out:
         return r;
 }
 
+/* RenderRequest.progressive (v1.3): the pass schedule, checked against the
+ * limits (PROTOCOL.md "Progressive frames"). Needs camera and spp. */
+static int prepare_progressive(struct job *j, const Brdfd__V1__RenderRequest *rr, const char *prefix,
+                               const struct brdfd_config *cfg, struct upload_error *err)
+{
+        const Brdfd__V1__Progressive *p = rr->progressive;
+        struct job_progressive *g = &j->r.prog;
+        uint32_t n = j->r.req.spp, k, scale, w = j->r.req.camera.width, h = j->r.req.camera.height;
+        uint64_t bound;
+
+        j->r.supersede = rr->supersede;
+        if (!p)
+                return 0;
+        if (j->kind == JOB_COMPARE)
+                return upload_error_set(err, E_ARG, "render.progressive",
+                            "%s.progressive: not supported for Compare (only Render streams previews)", prefix);
+        if (p->format && p->format[0] && strcmp(p->format, "png") != 0)
+                return upload_error_set(err, E_ARG, "render.progressive.format",
+                            "%s.progressive.format: \"%.32s\" is not supported (formats: png)", prefix, p->format);
+        if (p->every_ms && p->every_ms < cfg->preview_min_interval_ms)
+                return upload_error_set(err, E_LIMIT, "preview_min_interval_ms",
+                            "%s.progressive.every_ms: %u is below preview_min_interval_ms = %u", prefix,
+                            p->every_ms, cfg->preview_min_interval_ms);
+        if (p->first_pass_scale > 16)
+                return upload_error_set(err, E_ARG, "render.progressive.first_pass_scale",
+                            "%s.progressive.first_pass_scale: %u not in 0..16 (0: 4, 1: no low-resolution pass)",
+                            prefix, p->first_pass_scale);
+        /* A preview travels whole in one frame. */
+        bound = preview_png_bound(w, h) + 256;
+        if (bound > cfg->max_frame_bytes)
+                return upload_error_set(err, E_LIMIT, "max_frame_bytes",
+                            "%s.progressive: a %ux%u preview can take %llu bytes, more than max_frame_bytes = %u (a preview is one frame)",
+                            prefix, w, h, (unsigned long long)bound, cfg->max_frame_bytes);
+        scale = p->first_pass_scale ? p->first_pass_scale : 4;
+        k = p->every_spp ? p->every_spp : 1;
+        if (k > n)
+                k = n;
+        g->on = true;
+        g->every_ms = p->every_ms;
+        g->n_passes = 0;
+        if (scale > 1 && (w >= 2 * scale || h >= 2 * scale))
+                g->passes[g->n_passes++] = (struct job_pass){ .spp = k, .scale = scale };
+        for (uint64_t s = k; s < n && g->n_passes < JOB_MAX_PASSES - 1; s *= 2)
+                g->passes[g->n_passes++] = (struct job_pass){ .spp = (uint32_t)s, .scale = 1 };
+        g->passes[g->n_passes++] = (struct job_pass){ .spp = n, .scale = 1 };
+        if (g->n_passes > cfg->max_preview_frames)
+                return upload_error_set(err, E_LIMIT, "max_preview_frames",
+                            "%s.progressive: %u frames (spp %u from every_spp %u, doubling, plus a first pass) exceed max_preview_frames = %u",
+                            prefix, g->n_passes, n, k, cfg->max_preview_frames);
+        return 0;
+}
+
 int job_prepare_render(struct job *j, const Brdfd__V1__RenderRequest *rr, const char *prefix,
                        const struct brdfd_config *cfg, struct upload_error *err)
 {
@@ -628,6 +681,8 @@ int job_prepare_render(struct job *j, const Brdfd__V1__RenderRequest *rr, const 
                 ret = prepare_output(r, rr->output, prefix, err);
         if (ret == 0)
                 ret = prepare_clip(r, rr, prefix, cfg, err);
+        if (ret == 0)
+                ret = prepare_progressive(j, rr, prefix, cfg, err);
         if (ret == 0 && get_color(rr->ambient, r->req.ambient) < 0)
                 ret = upload_error_set(err, E_ARG, "render.ambient", "%s.ambient: must be finite and >= 0", prefix);
         if (ret == 0 && rr->scene_case == BRDFD__V1__RENDER_REQUEST__SCENE_INLINE_SCENE)
@@ -790,6 +845,111 @@ static int encode_with_settings(const struct job *j, const struct image *img, vo
         return exr_encode(img, &opts, ret_buf, ret_len, err);
 }
 
+void preview_frame_free(struct preview_frame *f)
+{
+        if (f) {
+                free(f->data);
+                free(f);
+        }
+}
+
+/* Hands a frame to the loop: it replaces one the loop has not taken yet
+ * (the client reads slowly; frames_dropped). */
+static void post_preview(struct job *j, struct preview_frame *f)
+{
+        struct preview_frame *old;
+
+        pthread_mutex_lock(&j->preview_lock);
+        old = j->preview;
+        j->preview = f;
+        if (old)
+                j->frames_dropped++;
+        pthread_mutex_unlock(&j->preview_lock);
+        preview_frame_free(old);
+        sched_wake(&j->srv->sched);
+}
+
+static void encode_preview(struct job *j, const struct image *img, const struct job_pass *p, uint32_t seq,
+                           bool final, uint64_t usec)
+{
+        struct core_error err = { 0 };
+        struct preview_frame *f = calloc(1, sizeof(*f));
+        void *buf = NULL;
+        size_t len = 0;
+
+        if (!f)
+                return;
+        if (preview_png_encode(img, PREVIEW_PNG_LEVEL, &buf, &len, &err) < 0) {
+                log_warning("request %llu: preview not encoded: %s", (unsigned long long)j->request_id, err.msg);
+                free(f);
+                return;
+        }
+        f->sequence = seq;
+        f->spp = p->spp;
+        f->width = img->width;
+        f->height = img->height;
+        f->scale = p->scale;
+        f->final = final;
+        f->render_usec = usec;
+        f->data = buf;
+        f->len = len;
+        post_preview(j, f);
+}
+
+/* The passes of a progressive render (PROTOCOL.md "Progressive frames"),
+ * each a complete render_run; the last one is the request itself, so the
+ * result is bit-identical to a render without progressive. On success
+ * *ret_img is the last pass's image. */
+static int render_progressive(struct job *j, const struct scene *sc, struct image **ret_img,
+                              struct core_error *err)
+{
+        const struct job_progressive *g = &j->r.prog;
+        uint64_t t0 = loop_now_usec(), last_frame = 0;
+        double budget = j->r.time_budget_s;
+        uint32_t seq = 0;
+        int r = 0;
+
+        for (uint32_t i = 0; i < g->n_passes && r == 0; i++) {
+                const struct job_pass *p = &g->passes[i];
+                struct render_request req = j->r.req;
+                struct render_hooks hooks = {
+                        .progress = on_progress,
+                        .userdata = j,
+                        .cancel = &j->cancel,
+                };
+                bool final = i + 1 == g->n_passes;
+                struct image *img = NULL;
+                double left = budget - (double)(loop_now_usec() - t0) * 1e-6;
+                uint64_t now;
+
+                if (left <= 0)
+                        return -ETIMEDOUT;
+                hooks.time_budget_s = left;
+                req.spp = p->spp;
+                if (p->scale > 1) {
+                        req.camera.width = (req.camera.width + p->scale - 1) / p->scale;
+                        req.camera.height = (req.camera.height + p->scale - 1) / p->scale;
+                }
+                atomic_store(&j->tiles_done, 0);
+                r = render_run(sc, &req, &hooks, &img, &j->res.report, err);
+                if (r < 0)
+                        break;
+                now = loop_now_usec();
+                if (final || g->every_ms == 0 || seq == 0 || now - last_frame >= (uint64_t)g->every_ms * 1000) {
+                        encode_preview(j, img, p, ++seq, final, now - t0);
+                        last_frame = now;
+                }
+                if (final)
+                        *ret_img = img;
+                else
+                        image_free(img);
+                /* Cancelled while encoding: stop before the next pass. */
+                if (!final && atomic_load(&j->cancel))
+                        r = -ECANCELED;
+        }
+        return r;
+}
+
 static void run_render(struct job *j)
 {
         struct core_error err = { 0 };
@@ -818,8 +978,19 @@ static void run_render(struct job *j)
                         job_compare_images(img, img_b, &j->res.rmse, &j->res.max_abs,
                                            &j->res.psnr_db);
         } else if (r == 0) {
-                r = render_once(j, sc, &img, &j->res.report, &j->res.render_usec, &err);
-                if (r == 0) {
+                if (j->r.prog.on) {
+                        t0 = loop_now_usec();
+                        r = render_progressive(j, sc, &img, &err);
+                        j->res.render_usec = loop_now_usec() - t0;
+                } else {
+                        r = render_once(j, sc, &img, &j->res.report, &j->res.render_usec, &err);
+                }
+                /* A progressive render with no_image: the previews are all
+                 * the client wants, the EXR is not even encoded. */
+                if (r == 0 && j->r.prog.on && j->r.no_image) {
+                        j->res.width = img->width;
+                        j->res.height = img->height;
+                } else if (r == 0) {
                         t0 = loop_now_usec();
                         r = encode_with_settings(j, img, &buf, &len, &err);
                         j->res.encode_usec = loop_now_usec() - t0;

@@ -32,6 +32,7 @@ struct job *job_new(struct server *s, struct conn *c, enum job_kind kind, uint64
         atomic_init(&j->tiles_done, 0);
         atomic_init(&j->tiles_total, 0);
         atomic_init(&j->progress_usec, 0);
+        pthread_mutex_init(&j->preview_lock, NULL);
         j->conn_next = c->jobs;
         if (c->jobs)
                 c->jobs->conn_prev = j;
@@ -90,6 +91,8 @@ void job_free(struct job *j)
         upload_free(j->upload);
         job_render_free(&j->r);
         free(j->res.image);
+        preview_frame_free(j->preview);
+        pthread_mutex_destroy(&j->preview_lock);
         free(j);
 }
 
@@ -124,6 +127,21 @@ static void rr_add(struct server *s, struct conn *c)
         else
                 s->rr_head = c;
         s->rr_tail = c;
+        c->in_rr = true;
+}
+
+static void rr_remove(struct server *s, struct conn *c);
+
+/* A job that supersedes a running one of its connection takes that one's
+ * turn: its connection goes to the head of the ring, so the worker the
+ * cancelled render frees goes to it, not to whoever is next. */
+static void rr_add_front(struct server *s, struct conn *c)
+{
+        rr_remove(s, c);
+        c->rr_next = s->rr_head;
+        s->rr_head = c;
+        if (!s->rr_tail)
+                s->rr_tail = c;
         c->in_rr = true;
 }
 
@@ -167,8 +185,10 @@ static unsigned conn_in_flight(const struct conn *c, const struct job *except)
 {
         unsigned n = 0;
 
+        /* A running job already cancelled (superseded) only waits for its
+         * next tile to stop: it does not count. */
         for (const struct job *j = c->jobs; j; j = j->conn_next)
-                if (j != except && (j->state == JOB_QUEUED || j->state == JOB_RUNNING))
+                if (j != except && (j->state == JOB_QUEUED || (j->state == JOB_RUNNING && !atomic_load(&j->cancel))))
                         n++;
         return n;
 }
@@ -222,7 +242,10 @@ int queue_push(struct server *s, struct job *j)
         c->q_tail = j;
         c->queued++;
         s->queued_total++;
-        rr_add(s, c);
+        if (j->run_first)
+                rr_add_front(s, c);
+        else
+                rr_add(s, c);
         queue_dispatch(s);
         /* Still waiting: say where (a render that started at once got
          * queue_position 0 from dispatch, and nothing before it). */
@@ -303,6 +326,8 @@ static void fill_report(Brdfd__V1__RenderReport *rep, const struct job *j,
         rep->layers_truncated = rr->layers_truncated;
         rep->image_bytes = j->res.image_len;
         rep->half_clamped_values = j->res.half_clamped;
+        rep->frames_sent = j->frames_sent;
+        rep->frames_dropped = j->frames_dropped;
 }
 
 static void finish_build(struct server *s, struct conn *c, struct job *j)
@@ -414,6 +439,71 @@ static void send_image_header(struct conn *c, struct job *j)
         j->header_sent = true;
 }
 
+/* Sends j's pending preview, if any. */
+static void send_preview(struct conn *c, struct job *j)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__PreviewFrame pf = BRDFD__V1__PREVIEW_FRAME__INIT;
+        struct preview_frame *f;
+
+        pthread_mutex_lock(&j->preview_lock);
+        f = j->preview;
+        j->preview = NULL;
+        pthread_mutex_unlock(&j->preview_lock);
+        if (!f)
+                return;
+        pf.sequence = f->sequence;
+        pf.spp = f->spp;
+        pf.width = f->width;
+        pf.height = f->height;
+        pf.format = "image/png";
+        pf.data.data = f->data;
+        pf.data.len = f->len;
+        pf.final = f->final;
+        pf.scale = f->scale;
+        pf.render_usec = f->render_usec;
+        env.request_id = j->request_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_PREVIEW;
+        env.preview = &pf;
+        if (conn_send(c, &env) == 0)
+                j->frames_sent++;
+        preview_frame_free(f);
+}
+
+void queue_pump_previews(struct conn *c)
+{
+        for (struct job *j = c->jobs; j; j = j->conn_next) {
+                if (j->state != JOB_RUNNING || !j->r.prog.on)
+                        continue;
+                if (conn_out_pending(c) >= c->srv->cfg.image_chunk_bytes)
+                        return;
+                /* A cancelled (superseded) render's frames are stale. */
+                if (!atomic_load(&j->cancel))
+                        send_preview(c, j);
+        }
+}
+
+bool queue_supersede(struct conn *c, const struct job *by)
+{
+        struct job *j = c->jobs;
+        bool running = false;
+
+        while (j) {
+                struct job *next = j->conn_next;
+
+                if (j != by && j->kind != JOB_BUILD && !atomic_load(&j->cancel)) {
+                        snprintf(j->cancel_msg, sizeof(j->cancel_msg),
+                                 "render cancelled: superseded by request %llu (render.supersede)",
+                                 (unsigned long long)by->request_id);
+                        if (j->state == JOB_RUNNING)
+                                running = true;
+                        job_cancel(j, BRDFD__V1__ERROR_CODE__ERROR_CANCELLED);
+                }
+                j = next;
+        }
+        return running;
+}
+
 /* Frames image chunks while the output buffer has room: at most one chunk
  * beyond the low-water mark is buffered per connection. A chunk's data is
  * not copied into the output buffer: it is sent from the job's image
@@ -423,6 +513,7 @@ void queue_pump_images(struct conn *c)
 {
         size_t chunk = c->srv->cfg.image_chunk_bytes;
 
+        queue_pump_previews(c);
         while (c->send_head && conn_out_pending(c) < 2 * chunk) {
                 struct job *j = c->send_head;
 
@@ -461,6 +552,10 @@ void queue_pump_images(struct conn *c)
 static void finish_render(struct server *s, struct conn *c, struct job *j)
 {
         stats_render_done(&s->stats, j->res.render_usec);
+        /* The final preview goes before the image, whatever the backlog
+         * (one frame; the image's chunks wait for the client to read). */
+        if (j->r.prog.on)
+                send_preview(c, j);
         j->state = JOB_SENDING;
         j->q_next = NULL;
         if (c->send_tail)
@@ -493,6 +588,8 @@ static void job_done(struct server *s, struct job *j)
                 snprintf(j->res.field, sizeof(j->res.field), "request_id");
                 snprintf(j->res.err.msg, sizeof(j->res.err.msg), "render cancelled");
         }
+        if (j->res.ret == -ECANCELED && j->cancel_msg[0])
+                snprintf(j->res.err.msg, sizeof(j->res.err.msg), "%s", j->cancel_msg);
         if (j->res.ret < 0) {
                 job_send_error(c, j, j->res.code, j->res.field, "%s", j->res.err.msg);
                 audit_job(j, j->res.code);
@@ -523,6 +620,9 @@ void queue_on_done(struct server *s)
 
 void queue_progress(struct server *s)
 {
+        for (struct job *j = s->running_jobs; j; j = j->run_next)
+                if (j->conn && j->r.prog.on)
+                        queue_pump_previews(j->conn);
         for (struct job *j = s->running_jobs; j; j = j->run_next) {
                 unsigned done = atomic_load(&j->tiles_done);
 
@@ -576,7 +676,7 @@ void job_cancel(struct job *j, int code)
         job_send_error(c, j, code, "request_id", "%s",
                         code == BRDFD__V1__ERROR_CODE__ERROR_SHUTTING_DOWN
                                 ? "cancelled: the daemon is shutting down"
-                                : "cancelled");
+                                : j->cancel_msg[0] ? j->cancel_msg : "cancelled");
         audit_job(j, code);
         job_free(j);
         server_update_stats(s);

@@ -7,6 +7,7 @@
 #ifndef BRDFD_SERVER_H
 #define BRDFD_SERVER_H
 
+#include <pthread.h>
 #include <stdatomic.h>
 #include <stdbool.h>
 #include <stdint.h>
@@ -29,6 +30,31 @@ struct upload;
 enum job_kind { JOB_BUILD, JOB_RENDER, JOB_COMPARE };
 enum job_state { JOB_QUEUED, JOB_RUNNING, JOB_SENDING };
 
+/* A progressive render's passes (PROTOCOL.md "Progressive frames"): a
+ * first pass at 1/scale of the size, then full-size passes at spp
+ * every_spp, 2 every_spp, 4 every_spp ... and the requested spp last. */
+#define JOB_MAX_PASSES 40
+struct job_pass {
+        uint32_t spp;
+        uint32_t scale;       /* 1: full size */
+};
+
+struct job_progressive {
+        bool on;
+        uint32_t every_ms;    /* 0: every pass */
+        uint32_t n_passes;
+        struct job_pass passes[JOB_MAX_PASSES];
+};
+
+/* One encoded preview, handed from the worker to the loop. */
+struct preview_frame {
+        uint32_t sequence, spp, width, height, scale;
+        bool final;
+        uint64_t render_usec;
+        uint8_t *data;        /* PNG */
+        size_t len;
+};
+
 /* What a worker needs to render: the converted request. Arrays are owned. */
 struct job_render {
         struct render_request req;
@@ -43,6 +69,8 @@ struct job_render {
         int evaluator_b, normalization_b;    /* compare: second shading */
         bool no_image;
         double time_budget_s;
+        struct job_progressive prog;
+        bool supersede;
         /* inline scene: the request itself, kept for the worker to build */
         BrdfEnvelope *inline_env;
 };
@@ -94,6 +122,16 @@ struct job {
 
         size_t image_sent;            /* JOB_SENDING: bytes framed so far */
         bool header_sent;
+
+        /* Progressive: the newest frame the worker encoded and the loop
+         * has not sent yet (one at most: a newer one replaces it, counted
+         * in frames_dropped), under preview_lock. */
+        pthread_mutex_t preview_lock;
+        struct preview_frame *preview;
+        uint64_t frames_dropped;      /* under preview_lock */
+        uint64_t frames_sent;         /* loop */
+        char cancel_msg[96];          /* loop: the message of a superseded job's error */
+        bool run_first;               /* loop: supersedes a running job, dispatched first */
 };
 
 struct conn {
@@ -245,6 +283,13 @@ void queue_dispatch(struct server *s);
 void queue_on_done(struct server *s);
 void queue_progress(struct server *s);
 void queue_pump_images(struct conn *c);
+/* Sends the previews the workers have ready for c while its output buffer
+ * has room (below image_chunk_bytes). */
+void queue_pump_previews(struct conn *c);
+/* RenderRequest.supersede: cancels every other Render/Compare of c for
+ * request `by`. Returns whether one of them was running. */
+bool queue_supersede(struct conn *c, const struct job *by);
+void preview_frame_free(struct preview_frame *f);
 struct job *job_new(struct server *s, struct conn *c, enum job_kind kind, uint64_t request_id);
 void job_free(struct job *j);
 void job_cancel(struct job *j, int code);

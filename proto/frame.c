@@ -297,6 +297,7 @@ const char *frame_body_name(int body_case)
         case BRDFD__V1__ENVELOPE__BODY_HEALTH_REPLY: return "health_reply";
         case BRDFD__V1__ENVELOPE__BODY_DROP_SCENE_REPLY: return "drop_scene_reply";
         case BRDFD__V1__ENVELOPE__BODY_ERROR: return "error";
+        case BRDFD__V1__ENVELOPE__BODY_PREVIEW: return "preview";
         }
         return "none";
 }

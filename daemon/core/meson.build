@@ -13,6 +13,7 @@ core_sources = files(
   'image.c',
   'exr.c',
   'png.c',
+  'preview.c',   # progressive frames (engineer "progressive"): fast 8-bit PNG
   'scene.c',
   'camera.c',
   'light.c',
@@ -26,7 +27,8 @@ core_sources = files(
 )
 
 # validate_dep (proto/validate.h): the fixed limits and checks brdfctl shares.
-core_deps = [m_dep, thread_dep, embree_dep, openexr_dep, deflate_dep, png_dep, validate_dep]
+zlib_dep = dependency('zlib')   # preview.c (zlib1g-dev, also pulled in by libpng-dev)
+core_deps = [m_dep, thread_dep, embree_dep, openexr_dep, deflate_dep, png_dep, validate_dep, zlib_dep]
 
 core_lib = static_library('rendercore', core_sources,
   dependencies : core_deps,

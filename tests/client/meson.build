@@ -78,6 +78,12 @@ test('client-colors', client_python3,
   args : [files('test_colors.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 600, is_parallel : false)
 
+# Progressive previews (issue 14.5): --png-every numbered and replaced,
+# the EXR equal to a plain render (idiff), bad patterns.
+test('client-progressive', client_python3,
+  args : [files('test_progressive.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 600, is_parallel : false)
+
 # Remote use: a real sshd on loopback forwarding a Unix socket (SKIP, exit
 # 77, only when openssh is not installed).
 test('client-ssh', client_python3,
