@@ -16,10 +16,10 @@
 #define EC(x) BRDFD__V1__ERROR_CODE__ERROR_##x
 #define B(x) BRDFD__V1__ENVELOPE__BODY_##x
 
-#define SLOW_W 256
+#define SLOW_W 288
 
 static struct daemon_proc D;
-static char scene_id[65];
+static char scene_id[65], rough_id[65];
 static struct tc_mesh mesh;
 
 static int connect_hello(void)
@@ -297,8 +297,8 @@ static void test_supersede(void)
         /* A long render, then a new camera that supersedes it. */
         tc_render_init(&slow, scene_id, "phong", 20, 128, 128);
         slow.integ.name = "path";
-        slow.integ.spp = 512;
-        slow.integ.max_depth = 4;
+        slow.integ.spp = 256;
+        slow.integ.max_depth = 2;
         slow.rr.no_image = true;
         tc_send_render(fd, 30, &slow);
         /* wait until it runs */
@@ -347,6 +347,92 @@ static void test_supersede(void)
         close(fd);
 }
 
+/* workers = 1: a viewer's superseding request takes the worker its
+ * cancelled render frees, ahead of another client's render queued
+ * meanwhile (which would otherwise be next in the round-robin ring): it
+ * ends first although the other was queued before it. */
+static void test_supersede_turn(void)
+{
+        int v = connect_hello(), o = connect_hello();
+        Brdfd__V1__Progressive p;
+        struct tc_render slow, other, next;
+        uint64_t t_next = 0, t_other = 0;
+
+        tc_render_init(&slow, scene_id, "phong", 20, 128, 128);
+        slow.integ.name = "path";
+        slow.integ.spp = 256;
+        slow.integ.max_depth = 2;
+        slow.rr.no_image = true;
+        tc_send_render(v, 50, &slow);
+        for (;;) {
+                Env *e = tc_recv(v);
+                bool running = e && e->body_case == B(PROGRESS) && e->progress->queue_position == 0;
+
+                if (!e || e->body_case == B(ERROR) || e->body_case == B(RENDER_DONE)) {
+                        CHECK(0, "viewer's render ended early");
+                        frame_envelope_free(e);
+                        break;
+                }
+                frame_envelope_free(e);
+                if (running)
+                        break;
+        }
+        tc_render_init(&other, scene_id, "phong", 20, 64, 64);
+        other.integ.name = "path";
+        other.integ.spp = 32;
+        other.integ.max_depth = 1;
+        other.rr.no_image = true;
+        tc_send_render(o, 60, &other);
+        {
+                Env *e = tc_expect(o, 60, B(PROGRESS)); /* queued behind the viewer's render */
+
+                CHECK(e && e->progress->queue_position == 1, "other client's render queued (position %u)",
+                      e ? e->progress->queue_position : 0);
+                frame_envelope_free(e);
+        }
+        tc_render_init(&next, scene_id, "phong", 20, 64, 64);
+        prog_init(&p, 1, 0, 0);
+        next.rr.progressive = &p;
+        next.rr.supersede = true;
+        next.rr.no_image = true;
+        tc_send_render(v, 51, &next);
+        /* Both sockets at once: when did each render end? */
+        {
+                struct pollfd pf[2] = { { .fd = v, .events = POLLIN }, { .fd = o, .events = POLLIN } };
+                bool cancelled = false;
+
+                while ((!t_next || !t_other) && poll(pf, 2, 120000 * (int)tc_time_scale()) > 0) {
+                        for (int k = 0; k < 2; k++) {
+                                Env *e;
+
+                                if (!(pf[k].revents & (POLLIN | POLLHUP)))
+                                        continue;
+                                e = tc_recv(pf[k].fd);
+                                if (!e) {
+                                        t_next = t_next ? t_next : 1;
+                                        t_other = t_other ? t_other : 1;
+                                        break;
+                                }
+                                if (e->request_id == 50 && e->body_case == B(ERROR))
+                                        cancelled = e->error->code == EC(CANCELLED);
+                                if (e->request_id == 51 && (e->body_case == B(RENDER_DONE) || e->body_case == B(ERROR))) {
+                                        CHECK(e->body_case == B(RENDER_DONE), "superseding render done");
+                                        t_next = tc_now_usec();
+                                }
+                                if (e->request_id == 60 && (e->body_case == B(RENDER_DONE) || e->body_case == B(ERROR))) {
+                                        CHECK(e->body_case == B(RENDER_DONE), "other client's render done");
+                                        t_other = tc_now_usec();
+                                }
+                                frame_envelope_free(e);
+                        }
+                }
+                CHECK(cancelled, "viewer's first render superseded");
+        }
+        CHECK(t_next < t_other, "the superseding render ran first (it took the freed worker)");
+        close(v);
+        close(o);
+}
+
 /* A client that does not read: the daemon keeps at most one unsent
  * preview per render (newer ones replace it, frames_dropped) and about
  * image_chunk_bytes of output, so what the client finally reads is
@@ -380,20 +466,18 @@ static void test_slow_reader(void)
         uint32_t active = 0;
         uint64_t base = renders_done(mon, 999, &active);
 
-        tc_render_init(&t, scene_id, "phong", 20, SLOW_W, SLOW_W);
-        t.integ.name = "path";
-        t.integ.spp = 32;
-        t.integ.max_depth = 1;
-        /* an environment light: path-traced noise, previews that do not compress */
-        t.light.kind = BRDFD__V1__LIGHT_KIND__LIGHT_ENVIRONMENT;
-        t.inten.r = t.inten.g = t.inten.b = 0.8;
+        /* a direct render of a rough surface (one facet every few pixels):
+         * cheap passes, previews that do not compress much */
+        tc_render_init(&t, rough_id, "phong", 20, SLOW_W, SLOW_W);
+        t.integ.spp = 8;
+        t.eye.z = 2.2;
         t.rr.no_image = true;
-        prog_init(&p, 1, 0, 1); /* full size from the start: 6 frames (1 .. 32 spp) */
+        prog_init(&p, 1, 0, 1); /* full size from the start: 4 frames (1, 2, 4, 8 spp) */
         t.rr.progressive = &p;
         tc_send_render(fd, 40, &t);
         /* Not reading fd: wait (on another connection) until the render is
          * over, so every frame has been produced. */
-        for (int i = 0; i < 60000; i++) {
+        for (int i = 0; i < 3000 * (int)tc_time_scale(); i++) {
                 if (renders_done(mon, 1000 + (uint64_t)i, &active) > base && active == 0)
                         break;
                 usleep(20000);
@@ -402,13 +486,13 @@ static void test_slow_reader(void)
         CHECK(c.done, "slow reader's render done (%d %s)", c.err_code, c.err_msg);
         for (unsigned i = 1; i < c.n; i++)
                 gaps += c.f[i].seq != c.f[i - 1].seq + 1;
-        CHECK(c.n >= 1 && c.f[c.n - 1].final && c.f[c.n - 1].seq == 6, "the final frame (6) arrives: n %u", c.n);
+        CHECK(c.n >= 1 && c.f[c.n - 1].final && c.f[c.n - 1].seq == 4, "the final frame (4) arrives: n %u", c.n);
         CHECK(c.rep.frames_dropped > 0 && gaps > 0, "frames dropped for the slow reader: %llu, gaps %u",
               (unsigned long long)c.rep.frames_dropped, gaps);
-        CHECK(c.rep.frames_sent + c.rep.frames_dropped == 6, "sent %llu + dropped %llu = 6 produced",
+        CHECK(c.rep.frames_sent + c.rep.frames_dropped == 4, "sent %llu + dropped %llu = 4 produced",
               (unsigned long long)c.rep.frames_sent, (unsigned long long)c.rep.frames_dropped);
         CHECK(c.rep.frames_sent == c.n, "report counts what arrived");
-        fprintf(stderr, "slow reader: %u of 6 frames arrived, %zu bytes of previews\n", c.n, c.preview_bytes);
+        fprintf(stderr, "slow reader: %u of 4 frames arrived, %zu bytes of previews\n", c.n, c.preview_bytes);
         collected_free(&c);
         close(fd);
         close(mon);
@@ -435,11 +519,26 @@ int main(int argc, char **argv)
         if (r)
                 snprintf(scene_id, sizeof(scene_id), "%s", r->upload_reply->scene_id);
         frame_envelope_free(r);
+        {
+                /* a 90x90 grid with pseudo-random heights */
+                struct tc_mesh g;
+
+                tc_mesh_grid(&g, 90, 0.0f);
+                for (uint32_t i = 0; i < g.nv; i++)
+                        g.pos[3 * i + 2] = 0.04f * (float)((i * 2654435761u) >> 24) / 255.0f;
+                r = tc_upload(fd, 2, &g, 4096);
+                CHECK(r != NULL, "upload rough grid");
+                if (r)
+                        snprintf(rough_id, sizeof(rough_id), "%s", r->upload_reply->scene_id);
+                frame_envelope_free(r);
+                tc_mesh_free(&g);
+        }
         close(fd);
-        if (scene_id[0]) {
+        if (scene_id[0] && rough_id[0]) {
                 test_frames_and_final();
                 test_limits();
                 test_supersede();
+                test_supersede_turn();
                 test_slow_reader();
         }
         tc_mesh_free(&mesh);
