@@ -386,11 +386,13 @@ static int common_option(struct opts *o, int c, const char *arg)
 int common_getopt(struct opts *o, int argc, char **argv, const char *shortopts,
                   const struct option *own, int *ret_exit)
 {
-        struct option all[32];
+        /* Room for every command's own options: a table that did not fit
+         * used to lose its last options silently ("unknown option"). */
+        struct option all[96];
         size_t n = 0;
         char so[64];
 
-        for (; own && own[n].name && n < 32 - N_COMMON - 1; n++)
+        for (; own && own[n].name && n < 96 - N_COMMON - 1; n++)
                 all[n] = own[n];
         memcpy(all + n, common_options, sizeof(common_options));
         memset(&all[n + N_COMMON], 0, sizeof(all[0]));

@@ -138,6 +138,8 @@ class RenderReport:
     image_bytes: int
     half_clamped_values: int = 0
     layers_truncated: int = 0  # v1.2: rays past Limits.max_layers translucent surfaces
+    frames_sent: int = 0       # v1.3 progressive renders: PreviewFrames sent (0 otherwise;
+    frames_dropped: int = 0    # this package does not ask for them yet) and dropped
 
 
 @dataclass(frozen=True)
