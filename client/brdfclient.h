@@ -58,6 +58,15 @@ struct brdfc_mesh {
          * written before compiles unchanged (a zeroed struct has none);
          * sizeof changes: rebuild against this header. */
         float *colors;
+        /* Protocol v1.3: vertex k is at origin + positions[k], in double
+         * (MeshHeader.origin): a mesh far from zero (patient space) keeps
+         * float32 precision relative to its own centre. All zero (what a
+         * zeroed struct holds): positions are world coordinates and
+         * nothing is sent. At the end, so code written before compiles
+         * unchanged; sizeof changes: rebuild against this header. A
+         * non-zero origin to a daemon without HelloReply.limits.mesh_origin
+         * is refused before sending (-ENOTSUP, field meshes.origin). */
+        double origin[3];
 };
 
 struct brdfc_sphere {
@@ -230,6 +239,7 @@ struct brdfc_limits {
         uint64_t max_upload_mb, upload_budget_mb; /* one upload / all uploads in progress */
         uint32_t max_layers;       /* v1.2: translucent surfaces one ray composites (0: unknown) */
         uint32_t max_clip_planes; /* v1.2; 0: the daemon has no clipping */
+        uint32_t mesh_origin;     /* v1.3: 1 if the daemon places meshes by brdfc_mesh.origin */
 };
 
 #define BRDFC_CAPS_MAX 32
@@ -382,6 +392,8 @@ void brdfc_result_free(struct brdfc_result *r);
 /* The content-addressed id of scene's geometry (lowercase hex SHA-256 of
  * PROTOCOL.md's canonical form; 65 bytes with the NUL). */
 void brdfc_scene_id(const struct brdfc_scene *scene, char ret[65]);
+/* 1 if m->origin is not all zero (then it is sent and hashed). */
+int brdfc_mesh_has_origin(const struct brdfc_mesh *m);
 
 /* The defaults of the scene format (docs/scene-format.md). */
 void brdfc_view_defaults(struct brdfc_view *v);

@@ -350,6 +350,7 @@ static void copy_caps(struct brdfc_caps *caps, const Brdfd__V1__HelloReply *h)
                 .upload_budget_mb = l->upload_budget_mb,
                 .max_layers = l->max_layers,
                 .max_clip_planes = l->max_clip_planes,
+                .mesh_origin = l->mesh_origin,
         };
 }
 
@@ -656,21 +657,37 @@ static int send_begin(struct brdfc_conn *c, uint64_t id, const struct brdfc_scen
         Brdfd__V1__Sphere *sp = calloc(s->n_spheres + 1, sizeof(*sp));
         Brdfd__V1__Sphere **spp = calloc(s->n_spheres + 1, sizeof(*spp));
         Brdfd__V1__Vec3 *ctr = calloc(s->n_spheres + 1, sizeof(*ctr));
+        Brdfd__V1__Vec3 *org = calloc(s->n_meshes + 1, sizeof(*org));
         Brdfd__V1__UploadSceneBegin b = BRDFD__V1__UPLOAD_SCENE_BEGIN__INIT;
         BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT;
         int r = -ENOMEM;
 
-        if (!mh || !mhp || !sp || !spp || !ctr) {
+        if (!mh || !mhp || !sp || !spp || !ctr || !org) {
                 conn_error(c, r, "out of memory");
                 goto out;
         }
         for (uint32_t i = 0; i < s->n_meshes; i++) {
+                const double *o = s->meshes[i].origin;
+
                 brdfd__v1__mesh_header__init(&mh[i]);
                 mh[i].vertex_count = s->meshes[i].n_vertices;
                 mh[i].triangle_count = s->meshes[i].n_triangles;
                 mh[i].has_normals = s->meshes[i].normals != NULL;
                 mh[i].has_colors = s->meshes[i].colors != NULL;
                 mh[i].material = s->meshes[i].material;
+                if (brdfc_mesh_has_origin(&s->meshes[i])) {
+                        /* An older daemon would ignore the field and put
+                         * the mesh at its relative positions. */
+                        if (!c->export_only && !c->caps.limits.mesh_origin) {
+                                r = set_error(&c->err, -ENOTSUP, 0, "meshes.origin",
+                                              "meshes[%u].origin: this brdfd predates mesh origins (protocol v1.3, HelloReply.limits.mesh_origin)",
+                                              i);
+                                goto out;
+                        }
+                        brdfd__v1__vec3__init(&org[i]);
+                        org[i].x = o[0], org[i].y = o[1], org[i].z = o[2];
+                        mh[i].origin = &org[i];
+                }
                 mhp[i] = &mh[i];
         }
         for (uint32_t i = 0; i < s->n_spheres; i++) {
@@ -699,6 +716,7 @@ out:
         free(sp);
         free(spp);
         free(ctr);
+        free(org);
         return r;
 }
 

@@ -55,8 +55,11 @@ static int export_mesh(const struct opts *o, const char *path, bool smooth)
                  * here, so this mesh is the scene file's to the bit. */
                 static const double identity[9] = { 1, 0, 0, 0, 1, 0, 0, 0, 1 }, zero[3] = { 0, 0, 0 };
 
-                mesh_transform(&m, identity, zero);
-                r = mesh_validate(&m, path, &err);
+                r = mesh_transform(&m, identity, zero);
+                if (r == 0)
+                        r = mesh_validate(&m, path, &err);
+                else
+                        core_error_set(&err, r, "%s: out of memory", path);
         }
         if (interrupted()) {
                 mesh_free(&m);

@@ -137,6 +137,7 @@ int mesh_copy(const struct brdfc_mesh *src, struct brdfc_mesh *ret)
                 }
                 memcpy(m.colors, src->colors, sizeof(float) * 3 * m.n_vertices);
         }
+        memcpy(m.origin, src->origin, sizeof(m.origin));
         *ret = m;
         return 0;
 }
@@ -1677,7 +1678,7 @@ void mesh_bounds(const struct brdfc_mesh *m, double lo[3], double hi[3])
         }
         for (size_t v = 0; v < m->n_vertices; v++)
                 for (int k = 0; k < 3; k++) {
-                        double p = m->positions[3 * v + k];
+                        double p = m->origin[k] + (double)m->positions[3 * v + k];
 
                         lo[k] = p < lo[k] ? p : lo[k];
                         hi[k] = p > hi[k] ? p : hi[k];
@@ -1699,29 +1700,74 @@ static void cofactor3(const double M[9], double C[9])
         C[8] = M[0] * M[4] - M[1] * M[3];
 }
 
-void mesh_transform(struct brdfc_mesh *m, const double M[9], const double t[3])
+bool mesh_origin_wanted(const double lo[3], const double hi[3], const double o[3], double ret_centre[3])
 {
+        double ext = 0, far = 0;
+
+        for (int k = 0; k < 3; k++) {
+                ret_centre[k] = 0.5 * lo[k] + 0.5 * hi[k];
+                ext = fmax(ext, hi[k] - lo[k]);
+                far = fmax(far, fabs(o[k] + ret_centre[k]));
+        }
+        return far > ext;
+}
+
+void mesh_set_positions(struct brdfc_mesh *m, const double *q, const double o[3])
+{
+        double lo[3] = { INFINITY, INFINITY, INFINITY }, hi[3] = { -INFINITY, -INFINITY, -INFINITY }, c[3];
+
+        for (size_t v = 0; v < m->n_vertices; v++)
+                for (int k = 0; k < 3; k++) {
+                        lo[k] = fmin(lo[k], q[3 * v + k]);
+                        hi[k] = fmax(hi[k], q[3 * v + k]);
+                }
+        if (m->n_vertices && mesh_origin_wanted(lo, hi, o, c)) {
+                for (int k = 0; k < 3; k++)
+                        m->origin[k] = o[k] + c[k];
+                for (size_t v = 0; v < m->n_vertices; v++)
+                        for (int k = 0; k < 3; k++)
+                                m->positions[3 * v + k] = (float)(q[3 * v + k] - c[k]);
+                return;
+        }
+        for (int k = 0; k < 3; k++)
+                m->origin[k] = 0;
+        for (size_t v = 0; v < m->n_vertices; v++)
+                for (int k = 0; k < 3; k++)
+                        m->positions[3 * v + k] = (float)(o[k] + q[3 * v + k]);
+}
+
+int mesh_transform(struct brdfc_mesh *m, const double M[9], const double t[3])
+{
+        double *q = malloc(3 * sizeof(double) * ((size_t)m->n_vertices + 1)), o[3];
         double C[9];
         double det = M[0] * (M[4] * M[8] - M[5] * M[7]) - M[1] * (M[3] * M[8] - M[5] * M[6]) +
                      M[2] * (M[3] * M[7] - M[4] * M[6]);
         /* A mirroring transform flips the cofactor normals; keep them outward. */
         double sign = det < 0 ? -1.0 : 1.0;
 
+        if (!q)
+                return -ENOMEM;
+        /* world = origin + p: M world + t = M p + (M origin + t), the
+         * translation kept in double (mesh_set_positions). */
+        for (int r = 0; r < 3; r++)
+                o[r] = M[3 * r] * m->origin[0] + M[3 * r + 1] * m->origin[1] + M[3 * r + 2] * m->origin[2] + t[r];
         cofactor3(M, C);
         for (size_t v = 0; v < m->n_vertices; v++) {
-                float *p = m->positions + 3 * v, *n = m->normals + 3 * v;
-                double q[3], o[3], len;
+                const float *p = m->positions + 3 * v;
+                float *n = m->normals + 3 * v;
+                double nn[3], len;
 
                 for (int r = 0; r < 3; r++) {
-                        q[r] = M[3 * r] * p[0] + M[3 * r + 1] * p[1] + M[3 * r + 2] * p[2] + t[r];
-                        o[r] = sign * (C[3 * r] * n[0] + C[3 * r + 1] * n[1] + C[3 * r + 2] * n[2]);
+                        q[3 * v + r] = M[3 * r] * p[0] + M[3 * r + 1] * p[1] + M[3 * r + 2] * p[2];
+                        nn[r] = sign * (C[3 * r] * n[0] + C[3 * r + 1] * n[1] + C[3 * r + 2] * n[2]);
                 }
-                len = sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2]);
-                for (int r = 0; r < 3; r++) {
-                        p[r] = (float)q[r];
-                        n[r] = len > 0 ? (float)(o[r] / len) : n[r];
-                }
+                len = sqrt(nn[0] * nn[0] + nn[1] * nn[1] + nn[2] * nn[2]);
+                for (int r = 0; r < 3; r++)
+                        n[r] = len > 0 ? (float)(nn[r] / len) : n[r];
         }
+        mesh_set_positions(m, q, o);
+        free(q);
+        return 0;
 }
 
 void mesh_free(struct brdfc_mesh *m)

@@ -87,12 +87,28 @@ int mesh_fix_normals(struct brdfc_mesh *m, struct core_error *err);
  * must be finite (mesh_import checks them). */
 int mesh_weld(struct brdfc_mesh *m, struct core_error *err);
 
-/* Axis-aligned bounds of the positions; the mesh must not be empty. */
+/* Axis-aligned bounds of the vertices (origin + positions, in double);
+ * the mesh must not be empty. */
 void mesh_bounds(const struct brdfc_mesh *m, double lo[3], double hi[3]);
 
-/* Applies p' = M p + t to positions and the inverse transpose of M to the
- * normals (renormalized). M is row-major 3x3. */
-void mesh_transform(struct brdfc_mesh *m, const double M[9], const double t[3]);
+/* Applies p' = M p + t to the vertices and the inverse transpose of M to
+ * the normals (renormalized). M is row-major 3x3. The placed vertices are
+ * computed in double and stored by mesh_set_positions (a far mesh keeps
+ * float precision relative to its centre). 0 or -ENOMEM (then m is
+ * unchanged). */
+int mesh_transform(struct brdfc_mesh *m, const double M[9], const double t[3]);
+
+/* The rule for a mesh origin (docs/scene-format.md "Precision far from
+ * zero"): a mesh whose vertices span [lo, hi] relative to o is sent
+ * relative to its bounding-box centre (*ret_centre, relative to o) when
+ * that centre lies farther from zero, on some axis, than the box's largest
+ * edge; nearer meshes are sent in world coordinates, as before v1.3 (their
+ * float32 error is at most about twice that of centred coordinates). */
+bool mesh_origin_wanted(const double lo[3], const double hi[3], const double o[3], double ret_centre[3]);
+
+/* Stores vertices at o + q (q: 3 doubles per vertex) into m's float
+ * positions and m->origin by that rule. */
+void mesh_set_positions(struct brdfc_mesh *m, const double *q, const double o[3]);
 
 /* A deep copy of src (its arrays duplicated): 0 or -ENOMEM. */
 int mesh_copy(const struct brdfc_mesh *src, struct brdfc_mesh *ret);

@@ -773,7 +773,7 @@ static int parse_placement(struct ctx *x, struct json_object *o, const char *pat
 }
 
 /* center, fit, scale, rotate, translate: in that order. */
-static void apply_placement(struct brdfc_mesh *m, const struct placement *pl)
+static int apply_placement(struct brdfc_mesh *m, const struct placement *pl)
 {
         double lo[3], hi[3], c[3] = { 0, 0, 0 }, f = 1.0, S[9] = { 0 }, A[9], t[3];
 
@@ -792,7 +792,7 @@ static void apply_placement(struct brdfc_mesh *m, const struct placement *pl)
         /* p' = A (p - c) + translate */
         for (int r = 0; r < 3; r++)
                 t[r] = pl->translate[r] - (A[3 * r] * c[0] + A[3 * r + 1] * c[1] + A[3 * r + 2] * c[2]);
-        mesh_transform(m, A, t);
+        return mesh_transform(m, A, t);
 }
 
 /* What the daemon would refuse or drop, named by file: a coordinate beyond
@@ -804,7 +804,7 @@ static int check_placed_mesh(struct ctx *x, const struct brdfc_mesh *m, const ch
         uint32_t kept = 0;
 
         for (size_t k = 0; k < 3 * (size_t)m->n_vertices; k++)
-                if (lim_check_coordinate(m->positions[k], why, sizeof(why)) < 0)
+                if (lim_check_coordinate(m->origin[k % 3] + (double)m->positions[k], why, sizeof(why)) < 0)
                         return fail(x, p, -E2BIG, "%s: after placement, vertex %zu: %s", file, k / 3, why);
         for (uint32_t t = 0; t < m->n_triangles && !kept; t++)
                 kept += !lim_triangle_degenerate(m->positions, m->indices + 3 * (size_t)t);
@@ -928,7 +928,8 @@ static int parse_mesh(struct ctx *x, struct json_object *o, const char *path, ui
                             sf->mesh_paths[i]);
         }
         m->material = mat;
-        apply_placement(m, &pl);
+        if (apply_placement(m, &pl) < 0)
+                return fail(x, p, -ENOMEM, "%s: out of memory", sf->mesh_paths[i]);
         r = mesh_validate(m, sf->mesh_paths[i], &merr);
         if (r < 0)
                 return fail(x, p, r, "after transform: %s", merr.msg);

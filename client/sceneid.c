@@ -16,6 +16,11 @@ static void put_u32(struct sha256_ctx *h, uint32_t v)
         sha256_update(h, sizeof(v), (const uint8_t *)&v);
 }
 
+int brdfc_mesh_has_origin(const struct brdfc_mesh *m)
+{
+        return m->origin[0] != 0 || m->origin[1] != 0 || m->origin[2] != 0;
+}
+
 void brdfc_scene_id(const struct brdfc_scene *s, char ret[65])
 {
         static const char magic[] = "brdfd-scene-v1"; /* hashed with its NUL */
@@ -31,9 +36,12 @@ void brdfc_scene_id(const struct brdfc_scene *s, char ret[65])
 
                 put_u32(&h, m->n_vertices);
                 put_u32(&h, m->n_triangles);
-                /* bit 0 has_normals, bit 1 has_colors (v1.2) */
-                put_u32(&h, (m->normals != NULL) | (m->colors != NULL) << 1);
+                /* bit 0 has_normals, bit 1 has_colors (v1.2), bit 2 an origin follows (v1.3) */
+                put_u32(&h, (uint32_t)(m->normals != NULL) | (uint32_t)(m->colors != NULL) << 1 |
+                                    (uint32_t)brdfc_mesh_has_origin(m) << 2);
                 put_u32(&h, m->material);
+                if (brdfc_mesh_has_origin(m))
+                        sha256_update(&h, 3 * sizeof(double), (const uint8_t *)m->origin);
                 sha256_update(&h, 12 * (size_t)m->n_vertices, (const uint8_t *)m->positions);
                 if (m->normals)
                         sha256_update(&h, 12 * (size_t)m->n_vertices, (const uint8_t *)m->normals);

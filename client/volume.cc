@@ -494,16 +494,22 @@ failure to_mesh(vtkPolyData *pd, const std::string &what, brdfc_mesh *m)
                 mesh_free(m);
                 return { -ENOMEM, what + ": out of memory" };
         }
+        /* Patient-space millimetres in double, as VTK computed them: a
+         * surface far from zero (a CT origin, a table offset) is sent
+         * relative to its own centre (brdfc_mesh.origin), so float32
+         * quantizes it by its size, not by its distance from zero. */
+        std::vector<double> q(3 * (size_t)np);
         for (vtkIdType i = 0; i < np; i++) {
-                double p[3], n[3];
-                pts->GetPoint(i, p);
+                double n[3];
+                pts->GetPoint(i, &q[3 * (size_t)i]);
                 nrm->GetTuple(i, n);
                 double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
-                for (int k = 0; k < 3; k++) {
-                        m->positions[3 * i + k] = (float)p[k];
+                for (int k = 0; k < 3; k++)
                         m->normals[3 * i + k] = len > 0 ? (float)(n[k] / len) : (k == 2 ? 1.0f : 0.0f);
-                }
         }
+        static const double zero[3] = { 0, 0, 0 };
+        m->n_vertices = (uint32_t)np;
+        mesh_set_positions(m, q.data(), zero);
         vtkIdType t = 0;
         vtkNew<vtkIdList> ids;
         polys->InitTraversal();

@@ -111,6 +111,7 @@ static void handle_hello(struct conn *c, uint64_t id, const Brdfd__V1__Hello *h)
         lim.max_materials = cfg->max_materials;
         lim.max_lights = cfg->max_lights;
         lim.max_clip_planes = cfg->max_clip_planes;
+        lim.mesh_origin = true; /* v1.3: MeshHeader.origin / InlineMesh.origin honoured */
         lim.max_queue = cfg->max_queue;
         lim.max_queue_per_client = cfg->max_queue_per_client;
         lim.max_chunk_elements = cfg->max_chunk_elements;

@@ -22,6 +22,8 @@ void job_render_free(struct job_render *r)
         free(r->lights);
         free(r->materials);
         free(r->opacity);
+        free(r->light_pos);
+        r->light_pos = NULL;
         r->lights = NULL;
         r->materials = NULL;
         r->opacity = NULL;
@@ -42,6 +44,45 @@ static int get_vec(const Brdfd__V1__Vec3 *v, float out[3])
         out[1] = (float)v->y;
         out[2] = (float)v->z;
         return 0;
+}
+
+/* A point the render core gets relative to the scene's origin: kept in
+ * double (job_rebase), and in float as the world value meanwhile. */
+static int get_point(const Brdfd__V1__Vec3 *v, double out[3], float fout[3])
+{
+        if (!v) {
+                for (int k = 0; k < 3; k++)
+                        out[k] = fout[k]; /* the default */
+                return 0;
+        }
+        if (!finite3(v->x, v->y, v->z))
+                return -EINVAL;
+        out[0] = v->x;
+        out[1] = v->y;
+        out[2] = v->z;
+        return get_vec(v, fout);
+}
+
+void job_rebase(struct job_render *r, const double o[3])
+{
+        struct camera_desc *c = &r->req.camera;
+
+        for (int k = 0; k < 3; k++) {
+                c->eye[k] = (float)(r->eye[k] - o[k]);
+                c->target[k] = (float)(r->look_at[k] - o[k]);
+                r->clip_box.min[k] = (float)(r->box_min[k] - o[k]);
+                r->clip_box.max[k] = (float)(r->box_max[k] - o[k]);
+                /* min <= max was checked in world floats (as brdfctl does);
+                 * doubles that were equal there may now be an ulp apart. */
+                if (r->clip_box.min[k] > r->clip_box.max[k])
+                        r->clip_box.min[k] = r->clip_box.max[k];
+        }
+        for (uint32_t i = 0; i < r->req.light_count; i++)
+                for (int k = 0; k < 3; k++)
+                        r->lights[i].position[k] = (float)(r->light_pos[i][k] - o[k]);
+        for (uint32_t i = 0; i < r->req.clip_plane_count; i++)
+                for (int k = 0; k < 3; k++)
+                        r->clip_planes[i].point[k] = (float)(r->clip_point[i][k] - o[k]);
 }
 
 static int get_color(const Brdfd__V1__Color *c, float out[3])
@@ -200,13 +241,13 @@ static int prepare_clip_box(struct job_render *r, const Brdfd__V1__ClipBox *cb, 
         if (!cb->min || !cb->max)
                 return upload_error_set(err, E_ARG, "render.clip_box", "%s.%s: required", field,
                             cb->min ? "max" : "min");
-        if (get_vec(cb->min, b->min) < 0 || get_vec(cb->max, b->max) < 0)
+        if (get_point(cb->min, r->box_min, b->min) < 0 || get_point(cb->max, r->box_max, b->max) < 0)
                 return upload_error_set(err, E_ARG, "render.clip_box", "%s: coordinates must be finite", field);
         for (int k = 0; k < 3; k++) {
                 if (b->min[k] > b->max[k])
                         return upload_error_set(err, E_ARG, "render.clip_box.min",
-                                    "%s.min.%c: %g is greater than max.%c %g", field, "xyz"[k], (double)b->min[k],
-                                    "xyz"[k], (double)b->max[k]);
+                                    "%s.min.%c: %g is greater than max.%c %g", field, "xyz"[k], r->box_min[k],
+                                    "xyz"[k], r->box_max[k]);
         }
         r->req.clip_box = b;
         return clip_material_bits(cb->materials, cb->n_materials, r->req.material_count, field,
@@ -238,7 +279,7 @@ static int prepare_clip(struct job_render *r, const Brdfd__V1__RenderRequest *rr
                 n[2] = cp->normal->z;
                 if (lim_check_direction(n, why, sizeof(why)) < 0)
                         return upload_error_set(err, E_ARG, "render.clip_planes.normal", "%s.normal: %s", field, why);
-                if (get_vec(cp->point, p->point) < 0 || get_vec(cp->normal, p->normal) < 0)
+                if (get_point(cp->point, r->clip_point[i], p->point) < 0 || get_vec(cp->normal, p->normal) < 0)
                         return upload_error_set(err, E_ARG, "render.clip_planes.point", "%s.point: not finite", field);
                 ret = clip_material_bits(cp->materials, cp->n_materials, r->req.material_count, field,
                                          "render.clip_planes.materials", p->materials, err);
@@ -318,7 +359,8 @@ static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *
                             "%s.lights: %zu lights exceed max_lights = %u", prefix, rr->n_lights,
                             cfg->max_lights);
         r->lights = calloc(rr->n_lights ? rr->n_lights : 1, sizeof(*r->lights));
-        if (!r->lights)
+        r->light_pos = calloc(rr->n_lights ? rr->n_lights : 1, sizeof(*r->light_pos));
+        if (!r->lights || !r->light_pos)
                 return -ENOMEM;
         for (size_t i = 0; i < rr->n_lights; i++) {
                 const Brdfd__V1__Light *l = rr->lights[i];
@@ -352,7 +394,8 @@ static int prepare_lights(struct job_render *r, const Brdfd__V1__RenderRequest *
                  * check_light below, the same rules as the render core. */
                 d->spot_inner_deg = (float)l->spot_inner_deg;
                 d->spot_outer_deg = (float)l->spot_outer_deg;
-                if (get_vec(l->position, d->position) < 0 || get_vec(l->direction, d->direction) < 0 ||
+                if (get_point(l->position, r->light_pos[i], d->position) < 0 ||
+                    get_vec(l->direction, d->direction) < 0 ||
                     get_vec(l->rect_u, d->rect_u) < 0 || get_vec(l->rect_v, d->rect_v) < 0 ||
                     get_color(l->intensity, d->color) < 0)
                         return upload_error_set(err, E_ARG, "render.lights",
@@ -403,7 +446,7 @@ static int prepare_camera(struct job_render *r, const Brdfd__V1__Camera *c, cons
                             prefix, why);
         d->projection = CAMERA_PINHOLE;
         d->up[0] = 0, d->up[1] = 1, d->up[2] = 0;
-        if (get_vec(c->eye, d->eye) < 0 || get_vec(c->look_at, d->target) < 0 ||
+        if (get_point(c->eye, r->eye, d->eye) < 0 || get_point(c->look_at, r->look_at, d->target) < 0 ||
             get_vec(c->up, d->up) < 0)
                 return upload_error_set(err, E_ARG, "render.camera.eye",
                             "%s.camera: eye/look_at/up must be finite", prefix);
@@ -542,6 +585,7 @@ static int prepare_inline(struct job *j, const Brdfd__V1__InlineScene *is, const
                 hdrs[i].has_normals = m->n_normals > 0;
                 hdrs[i].has_colors = m->n_colors > 0;
                 hdrs[i].material = m->material;
+                hdrs[i].origin = m->origin; /* v1.3; checked by upload_begin */
                 hp[i] = &hdrs[i];
         }
         b.n_meshes = is->n_meshes;
@@ -749,10 +793,12 @@ static int build_scene(const struct upload *u, const struct brdfd_config *cfg,
         struct scene_spheres_desc *sets = NULL;
         struct scene_limits lim;
         struct scene_desc desc;
-        float *fl = NULL;
+        float *fl = NULL, *pos = NULL;
+        double origin[3];
         int r;
 
-        r = upload_scene_desc(u, &desc, &md, &sets, &fl);
+        upload_scene_origin(u, origin);
+        r = upload_scene_desc(u, origin, &desc, &md, &sets, &fl, &pos);
         if (r < 0)
                 return r;
         upload_scene_limits(cfg, &lim);
@@ -760,6 +806,7 @@ static int build_scene(const struct upload *u, const struct brdfd_config *cfg,
         free(md);
         free(sets);
         free(fl);
+        free(pos);
         return r;
 }
 
@@ -967,6 +1014,9 @@ static void run_render(struct job *j)
                 j->res.scene_usec = loop_now_usec() - t0;
                 sc = own;
         }
+        /* The request in the scene's coordinates (inline scenes: known only now). */
+        if (r == 0)
+                job_rebase(&j->r, scene_get_stats(sc)->origin);
         if (r == 0 && j->kind == JOB_COMPARE) {
                 r = render_once(j, sc, &img, &j->res.report, &j->res.usec_a, &err);
                 if (r == 0) {

@@ -17,6 +17,10 @@ int job_prepare_shading(const Brdfd__V1__Shading *sh, const char *prefix,
                         const struct brdfd_config *cfg, int *ret_eval, int *ret_norm,
                         struct upload_error *err);
 void job_render_free(struct job_render *r);
+/* Sets the render core's camera, light and clip coordinates to the
+ * request's world coordinates minus origin (the scene's,
+ * scene_stats.origin), computed in double before they become float. */
+void job_rebase(struct job_render *r, const double origin[3]);
 
 /* The worker entry point (sched_run_fn). */
 void job_run(struct job *j);

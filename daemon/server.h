@@ -65,6 +65,14 @@ struct job_render {
         struct render_clip_plane clip_planes[RENDER_MAX_CLIP_PLANES];
         struct render_clip_box clip_box;
         float cap_colors[3 * RENDER_MAX_MATERIALS];
+        /* The request's points in world coordinates, in double: job_rebase
+         * turns them into the render core's floats relative to the scene's
+         * origin once the scene is known (camera eye and look_at, light
+         * positions / rect corners, clip plane points, clip box). */
+        double eye[3], look_at[3];
+        double (*light_pos)[3];              /* one per light */
+        double clip_point[RENDER_MAX_CLIP_PLANES][3];
+        double box_min[3], box_max[3];
         struct exr_write_options exr;
         int evaluator_b, normalization_b;    /* compare: second shading */
         bool no_image;

@@ -122,11 +122,31 @@ int upload_begin(const Brdfd__V1__UploadSceneBegin *b, const struct brdfd_config
         u->n_meshes = (uint32_t)b->n_meshes;
         u->bytes = b->n_meshes * sizeof(*u->meshes) + b->n_spheres * sizeof(*u->spheres);
         for (size_t i = 0; i < b->n_meshes; i++) {
-                u->meshes[i].vertex_count = b->meshes[i]->vertex_count;
-                u->meshes[i].triangle_count = b->meshes[i]->triangle_count;
-                u->meshes[i].material = b->meshes[i]->material;
-                u->meshes[i].has_normals = b->meshes[i]->has_normals;
-                u->meshes[i].has_colors = b->meshes[i]->has_colors;
+                struct upload_mesh *m = &u->meshes[i];
+
+                m->vertex_count = b->meshes[i]->vertex_count;
+                m->triangle_count = b->meshes[i]->triangle_count;
+                m->material = b->meshes[i]->material;
+                m->has_normals = b->meshes[i]->has_normals;
+                m->has_colors = b->meshes[i]->has_colors;
+                if (check_vec(b->meshes[i]->origin, m->origin) < 0) {
+                        upload_free(u);
+                        return upload_error_set(err, E_ARG, "upload_begin.meshes.origin",
+                                    "upload_begin.meshes[%zu].origin: not finite", i);
+                }
+                for (int k = 0; k < 3; k++) {
+                        double o = m->origin[k];
+
+                        if (fabs(o) > max_abs_coordinate()) {
+                                upload_free(u);
+                                return upload_error_set(err, E_LIMIT, "max_abs_coordinate",
+                                            "upload_begin.meshes[%zu].origin.%c: |%g| exceeds max_abs_coordinate = %g",
+                                            i, "xyz"[k], o, max_abs_coordinate());
+                        }
+                }
+                m->has_origin = m->origin[0] != 0 || m->origin[1] != 0 || m->origin[2] != 0;
+                if (!m->has_origin)
+                        m->origin[0] = m->origin[1] = m->origin[2] = 0; /* -0 is 0: one canonical form */
         }
         for (size_t i = 0; i < b->n_spheres; i++) {
                 const Brdfd__V1__Sphere *s = b->spheres[i];
@@ -311,10 +331,11 @@ static int check_finite(const float *a, uint64_t n, uint64_t *ret_bad)
         return 0;
 }
 
-static int check_within(const float *a, uint64_t n, double max_abs, uint64_t *ret_bad)
+/* Vertices at origin + position (x y z per vertex), in double. */
+static int check_within(const float *a, uint64_t n, const double origin[3], double max_abs, uint64_t *ret_bad)
 {
         for (uint64_t i = 0; i < n; i++)
-                if (fabs((double)a[i]) > max_abs) {
+                if (fabs(origin[i % 3] + (double)a[i]) > max_abs) {
                         *ret_bad = i;
                         return -E2BIG;
                 }
@@ -366,11 +387,23 @@ static void hash_array(struct sha256_ctx *h, const void *a, uint64_t n)
 
 /* The word after a mesh's counts in the canonical form: has_normals in
  * bit 0 (what v1.0 hashed as a bool, so scenes without colours keep their
- * ids) and has_colors in bit 1 (v1.2): a mesh with colours and the same
- * mesh without them are different scenes. */
+ * ids), has_colors in bit 1 (v1.2) and, in bit 2 (v1.3), an origin whose
+ * x y z follow as doubles after the material: a mesh without colours or
+ * origin hashes as before. */
 static uint32_t mesh_flags(const struct upload_mesh *m)
 {
-        return (m->has_normals ? 1u : 0u) | (m->has_colors ? 2u : 0u);
+        return (m->has_normals ? 1u : 0u) | (m->has_colors ? 2u : 0u) | (m->has_origin ? 4u : 0u);
+}
+
+static void hash_mesh_header(struct sha256_ctx *h, const struct upload_mesh *m)
+{
+        hash_u32(h, m->vertex_count);
+        hash_u32(h, m->triangle_count);
+        hash_u32(h, mesh_flags(m));
+        hash_u32(h, m->material);
+        if (m->has_origin)
+                for (int k = 0; k < 3; k++)
+                        hash_f64(h, m->origin[k]);
 }
 
 static void upload_hash(struct upload *u)
@@ -385,10 +418,7 @@ static void upload_hash(struct upload *u)
         for (uint32_t i = 0; i < u->n_meshes; i++) {
                 const struct upload_mesh *m = &u->meshes[i];
 
-                hash_u32(&h, m->vertex_count);
-                hash_u32(&h, m->triangle_count);
-                hash_u32(&h, mesh_flags(m));
-                hash_u32(&h, m->material);
+                hash_mesh_header(&h, m);
                 hash_array(&h, m->positions, m->n_pos);
                 if (m->has_normals)
                         hash_array(&h, m->normals, m->n_nrm);
@@ -414,12 +444,8 @@ void upload_header_digest(const struct upload *u, uint8_t ret[SCENE_ID_BYTES])
         sha256_update(&h, sizeof(tag), (const uint8_t *)tag);
         hash_u32(&h, u->n_meshes);
         hash_u32(&h, u->n_spheres);
-        for (uint32_t i = 0; i < u->n_meshes; i++) {
-                hash_u32(&h, u->meshes[i].vertex_count);
-                hash_u32(&h, u->meshes[i].triangle_count);
-                hash_u32(&h, mesh_flags(&u->meshes[i]));
-                hash_u32(&h, u->meshes[i].material);
-        }
+        for (uint32_t i = 0; i < u->n_meshes; i++)
+                hash_mesh_header(&h, &u->meshes[i]);
         for (uint32_t i = 0; i < u->n_spheres; i++) {
                 for (int k = 0; k < 3; k++)
                         hash_f64(&h, u->spheres[i].c[k]);
@@ -455,10 +481,10 @@ int upload_finish(struct upload *u, struct upload_error *err)
                         return upload_error_set(err, E_ARG, "meshes.positions",
                                     "meshes[%u].positions[%llu]: not finite", i,
                                     (unsigned long long)bad);
-                if (check_within(m->positions, m->n_pos, max_abs_coordinate(), &bad) < 0)
+                if (check_within(m->positions, m->n_pos, m->origin, max_abs_coordinate(), &bad) < 0)
                         return upload_error_set(err, E_LIMIT, "max_abs_coordinate",
                                     "meshes[%u].positions[%llu]: |%g| exceeds max_abs_coordinate = %g",
-                                    i, (unsigned long long)bad, (double)m->positions[bad],
+                                    i, (unsigned long long)bad, m->origin[bad % 3] + (double)m->positions[bad],
                                     max_abs_coordinate());
                 if (m->has_normals && check_finite(m->normals, m->n_nrm, &bad) < 0)
                         return upload_error_set(err, E_ARG, "meshes.normals",
@@ -477,8 +503,8 @@ int upload_finish(struct upload *u, struct upload_error *err)
         return 0;
 }
 
-int spheres_group(const struct upload_sphere *sp, uint32_t n, struct scene_spheres_desc **ret_sets,
-                  uint32_t *ret_n_sets, float **ret_floats)
+int spheres_group(const struct upload_sphere *sp, uint32_t n, const double origin[3],
+                  struct scene_spheres_desc **ret_sets, uint32_t *ret_n_sets, float **ret_floats)
 {
         struct scene_spheres_desc *sets;
         uint32_t n_sets = 0, pos = 0;
@@ -504,9 +530,9 @@ int spheres_group(const struct upload_sphere *sp, uint32_t n, struct scene_spher
                 sets[n_sets].spheres = fl + 4 * pos;
                 for (uint32_t k = i; k < n; k++)
                         if (sp[k].material == sp[i].material) {
-                                fl[4 * pos] = (float)sp[k].c[0];
-                                fl[4 * pos + 1] = (float)sp[k].c[1];
-                                fl[4 * pos + 2] = (float)sp[k].c[2];
+                                fl[4 * pos] = (float)(sp[k].c[0] - origin[0]);
+                                fl[4 * pos + 1] = (float)(sp[k].c[1] - origin[1]);
+                                fl[4 * pos + 2] = (float)(sp[k].c[2] - origin[2]);
                                 fl[4 * pos + 3] = (float)sp[k].r;
                                 pos++;
                                 sets[n_sets].count++;
@@ -519,17 +545,60 @@ int spheres_group(const struct upload_sphere *sp, uint32_t n, struct scene_spher
         return 0;
 }
 
-int upload_scene_desc(const struct upload *u, struct scene_desc *desc,
+void upload_scene_origin(const struct upload *u, double ret[3])
+{
+        double lo[3] = { INFINITY, INFINITY, INFINITY }, hi[3] = { -INFINITY, -INFINITY, -INFINITY };
+
+        for (uint32_t i = 0; i < u->n_meshes; i++) {
+                const struct upload_mesh *m = &u->meshes[i];
+
+                for (uint64_t j = 0; j < m->n_pos; j++) {
+                        double v = m->origin[j % 3] + (double)m->positions[j];
+
+                        lo[j % 3] = fmin(lo[j % 3], v);
+                        hi[j % 3] = fmax(hi[j % 3], v);
+                }
+        }
+        for (uint32_t i = 0; i < u->n_spheres; i++)
+                for (int k = 0; k < 3; k++) {
+                        lo[k] = fmin(lo[k], u->spheres[i].c[k] - u->spheres[i].r);
+                        hi[k] = fmax(hi[k], u->spheres[i].c[k] + u->spheres[i].r);
+                }
+        for (int k = 0; k < 3; k++)
+                ret[k] = lo[k] <= hi[k] ? 0.5 * lo[k] + 0.5 * hi[k] : 0.0;
+}
+
+int upload_scene_desc(const struct upload *u, const double origin[3], struct scene_desc *desc,
                       struct scene_mesh_desc **ret_meshes, struct scene_spheres_desc **ret_sets,
-                      float **ret_floats)
+                      float **ret_floats, float **ret_positions)
 {
         struct scene_mesh_desc *md = calloc(u->n_meshes ? u->n_meshes : 1, sizeof(*md));
+        uint64_t n_pos = 0;
+        float *pos;
         int r;
 
-        if (!md)
+        for (uint32_t i = 0; i < u->n_meshes; i++)
+                n_pos += u->meshes[i].n_pos;
+        pos = malloc((n_pos ? n_pos : 1) * sizeof(float));
+        if (!md || !pos) {
+                free(md);
+                free(pos);
                 return -ENOMEM;
+        }
+        n_pos = 0;
         for (uint32_t i = 0; i < u->n_meshes; i++) {
-                md[i].positions = u->meshes[i].positions;
+                const struct upload_mesh *m = &u->meshes[i];
+                double d[3];
+
+                /* origin + position - scene origin: the mesh's offset first
+                 * (both doubles), then the float, so the float is relative
+                 * to the scene's centre. */
+                for (int k = 0; k < 3; k++)
+                        d[k] = m->origin[k] - origin[k];
+                for (uint64_t j = 0; j < m->n_pos; j++)
+                        pos[n_pos + j] = (float)(d[j % 3] + (double)m->positions[j]);
+                md[i].positions = pos + n_pos;
+                n_pos += m->n_pos;
                 md[i].normals = u->meshes[i].has_normals ? u->meshes[i].normals : NULL;
                 md[i].colors = u->meshes[i].has_colors ? u->meshes[i].colors : NULL;
                 md[i].indices = u->meshes[i].indices;
@@ -538,15 +607,19 @@ int upload_scene_desc(const struct upload *u, struct scene_desc *desc,
                 md[i].material = u->meshes[i].material;
         }
         memset(desc, 0, sizeof(*desc));
-        r = spheres_group(u->spheres, u->n_spheres, ret_sets, &desc->sphere_set_count, ret_floats);
+        r = spheres_group(u->spheres, u->n_spheres, origin, ret_sets, &desc->sphere_set_count, ret_floats);
         if (r < 0) {
                 free(md);
+                free(pos);
                 return r;
         }
+        *ret_positions = pos;
         desc->meshes = md;
         desc->mesh_count = u->n_meshes;
         desc->sphere_sets = *ret_sets;
         desc->quality = SCENE_BUILD_MEDIUM;
+        for (int k = 0; k < 3; k++)
+                desc->origin[k] = origin[k];
         *ret_meshes = md;
         return 0;
 }

@@ -18,6 +18,8 @@
 struct upload_mesh {
         uint32_t vertex_count, triangle_count, material;
         bool has_normals, has_colors;
+        bool has_origin;                    /* MeshHeader.origin set and non-zero (v1.3) */
+        double origin[3];                   /* vertex = origin + position, in double */
         float *positions, *normals, *colors; /* colors: r g b in [0, 1] (v1.2), NULL without */
         uint32_t *indices;
         uint64_t n_pos, n_nrm, n_idx, n_col;         /* elements received */
@@ -69,14 +71,25 @@ void upload_free(struct upload *u);
  * against before the transfer is skipped. */
 void upload_header_digest(const struct upload *u, uint8_t ret[SCENE_ID_BYTES]);
 
-/* Views of the upload (or of inline arrays) as a scene description. The
- * sphere sets are grouped by material into *ret_sets / *ret_floats
- * (malloc'ed, the caller frees both). */
-int upload_scene_desc(const struct upload *u, struct scene_desc *desc,
+/* The scene's origin: the centre of the bounds of all its geometry (mesh
+ * vertices at origin + position, spheres with their radii), in double.
+ * Everything the render core sees in float (BVH, camera, lights, clip
+ * geometry) is relative to it, so precision depends on the scene's size,
+ * not on its distance from zero (docs/render.md "Patient-space precision"). */
+void upload_scene_origin(const struct upload *u, double ret[3]);
+
+/* The upload (or inline arrays) as a scene description relative to
+ * origin (upload_scene_origin, kept in desc.origin): vertices at the
+ * mesh's origin + position - origin and sphere centres - origin, computed
+ * in double, then made float into *ret_positions (a transient copy of all
+ * positions, 12 bytes a vertex, for the build). The sphere sets are
+ * grouped by material into *ret_sets / *ret_floats. The caller frees
+ * *ret_meshes, *ret_sets, *ret_floats and *ret_positions. */
+int upload_scene_desc(const struct upload *u, const double origin[3], struct scene_desc *desc,
                       struct scene_mesh_desc **ret_meshes, struct scene_spheres_desc **ret_sets,
-                      float **ret_floats);
-int spheres_group(const struct upload_sphere *sp, uint32_t n, struct scene_spheres_desc **ret_sets,
-                  uint32_t *ret_n_sets, float **ret_floats);
+                      float **ret_floats, float **ret_positions);
+int spheres_group(const struct upload_sphere *sp, uint32_t n, const double origin[3],
+                  struct scene_spheres_desc **ret_sets, uint32_t *ret_n_sets, float **ret_floats);
 
 /* Limits for scene_create from the configuration. */
 void upload_scene_limits(const struct brdfd_config *cfg, struct scene_limits *lim);

@@ -493,6 +493,8 @@ int scene_create(struct render_device *dev, const struct scene_desc *desc,
         }
         atomic_init(&s->refs, 1);
         s->dev = dev;
+        for (unsigned c = 0; c < 3; c++)
+                s->stats.origin[c] = desc->origin[c];
         bytes_before = atomic_load(&dev->embree_bytes);
         s->rtc = rtcNewScene(dev->rtc);
         if (!s->rtc) {

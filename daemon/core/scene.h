@@ -61,6 +61,12 @@ struct scene_desc {
         const struct scene_spheres_desc *sphere_sets;
         uint32_t sphere_set_count;
         enum scene_build_quality quality;
+        /* Where this scene's zero lies in the caller's world (the daemon
+         * rebases every scene to the centre of its bounds: docs/render.md
+         * "Patient-space precision"). Kept in scene_stats.origin for the
+         * caller, who must express render requests relative to it; the
+         * core itself never adds it. */
+        double origin[3];
 };
 
 /* Limits on everything a client controls; each violation names the limit. */
@@ -90,7 +96,8 @@ struct scene_stats {
         uint32_t material_slots;             /* highest slot used + 1 */
         uint32_t smooth_meshes;              /* meshes with per-vertex normals */
         uint32_t colored_meshes;             /* meshes with per-vertex colours */
-        float bounds_min[3], bounds_max[3];  /* of all kept geometry */
+        float bounds_min[3], bounds_max[3];  /* of all kept geometry, scene coordinates */
+        double origin[3];                    /* scene_desc.origin */
         uint64_t memory_bytes;               /* our copies + Embree's scene */
         double build_seconds;
 };

@@ -71,6 +71,13 @@ test('client-views', client_python3,
   args : [files('test_views.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 900, is_parallel : false)
 
+# Patient-space precision (issue 16): a sphere and an icosphere shifted by
+# 1e5 and 1e6 render as at the origin (double reference, clip plane, rect
+# light, path integrator, compare), read back by oiiotool.
+test('client-precision', client_python3,
+  args : [files('test_precision.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 600, is_parallel : false)
+
 # Per-vertex colours (issue 15.4): PLY, OBJ, glTF and COFF quads against
 # kd c (ambient + E / pi) from the barycentrics (oiiotool reads the
 # pixels), scene ids, CGAL's coloured meshes, bad colours.

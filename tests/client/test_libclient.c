@@ -263,7 +263,7 @@ static void test_lights(struct brdfc_conn *c, const char *scene_id)
 static void test_session(struct brdfc_conn *c)
 {
         const struct brdfc_caps *caps = brdfc_capabilities(c);
-        struct brdfc_mesh mesh;
+        struct brdfc_mesh mesh = { 0 }; /* zeroed: origin (v1.3) unset */
         struct brdfc_sphere sph = { .center = { 2.5, 0, 0 }, .radius = 0.5, .material = 0 };
         struct brdfc_scene scene = { .meshes = &mesh, .n_meshes = 1, .spheres = &sph, .n_spheres = 1 };
         struct brdfc_upload_info up, up2;

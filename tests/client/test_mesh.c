@@ -200,9 +200,12 @@ static void test_transform(void)
         struct core_error err;
 
         mesh_transform(&m, S, t);
-        CHECK_NEAR(pos[3], 3.0, 1e-6);
-        CHECK_NEAR(pos[4], 2.0, 1e-6);
-        CHECK_NEAR(pos[5], 3.0, 1e-6);
+        /* Its centre (2, 2.5, 3) is farther from zero than its size (2):
+         * sent relative to it (mesh_origin_wanted), the vertex is origin + pos. */
+        CHECK(m.origin[2] == 3.0, "origin.z %g", m.origin[2]);
+        CHECK_NEAR(m.origin[0] + pos[3], 3.0, 1e-6);
+        CHECK_NEAR(m.origin[1] + pos[4], 2.0, 1e-6);
+        CHECK_NEAR(m.origin[2] + pos[5], 3.0, 1e-6);
         CHECK_NEAR(nrm[0], 0.5 / sqrt(1.25), 1e-6);
         CHECK_NEAR(nrm[2], 1.0 / sqrt(1.25), 1e-6);
         mesh_transform(&m, Mx, z);
@@ -217,6 +220,45 @@ static void test_transform(void)
         nrm[6] = 0, nrm[7] = 0, nrm[8] = 2;
         CHECK(mesh_validate(&m, "t", &err) < 0, "normal of length 2 accepted");
         CHECK_MSG(err.msg, "vertex 2");
+}
+
+/* Placement far from zero (patient space) keeps the vertices in double
+ * (brdfc_mesh.origin): a unit triangle moved by a CT-like 1e5 offset lands
+ * on its exact double coordinates (float32 spacing there is 0.0078), and
+ * moved back it is in world coordinates again with no origin. A mesh near
+ * zero is placed exactly as before (no origin, float(M p + t) bit for bit). */
+static void test_transform_far(void)
+{
+        float pos[9] = { 0.1f, 0.2f, 0.3f, 1.1f, 0.2f, 0.3f, 0.1f, 1.2f, 0.3f };
+        const float orig[9] = { 0.1f, 0.2f, 0.3f, 1.1f, 0.2f, 0.3f, 0.1f, 1.2f, 0.3f };
+        float nrm[9] = { 0, 0, 1, 0, 0, 1, 0, 0, 1 };
+        uint32_t idx[3] = { 0, 1, 2 };
+        struct brdfc_mesh m = { .positions = pos, .normals = nrm, .indices = idx, .n_vertices = 3, .n_triangles = 1 };
+        const double I[9] = { 1, 0, 0, 0, 1, 0, 0, 0, 1 };
+        const double far[3] = { 100000.123456789, -60000.5, 130000.25 }, back[3] = { -far[0], -far[1], -far[2] };
+        const double near[3] = { 0.25, 0, 0 };
+        double lo[3], hi[3], worst = 0;
+
+        CHECK(mesh_transform(&m, I, far) == 0, "transform");
+        CHECK(brdfc_mesh_has_origin(&m), "far mesh without origin");
+        for (int v = 0; v < 3; v++)
+                for (int k = 0; k < 3; k++)
+                        worst = fmax(worst, fabs(m.origin[k] + (double)pos[3 * v + k] - ((double)orig[3 * v + k] + far[k])));
+        /* float32 relative to the centre: half an ulp of 0.5 (3e-8), not of 1e5 (0.0039). */
+        CHECK(worst < 1e-7, "far vertices off by %g (float32 at 1e5: 0.0078)", worst);
+        CHECK(fabs(pos[0]) < 1.0f && fabs(pos[4]) < 1.0f, "positions not relative: %g %g", (double)pos[0], (double)pos[4]);
+        mesh_bounds(&m, lo, hi);
+        CHECK_NEAR(lo[0], 0.1f + far[0], 1e-7);
+        CHECK_NEAR(hi[1], 1.2f + far[1], 1e-7);
+        CHECK(mesh_transform(&m, I, back) == 0, "transform back");
+        CHECK(!brdfc_mesh_has_origin(&m), "origin %g %g %g left near zero", m.origin[0], m.origin[1], m.origin[2]);
+        for (int k = 0; k < 9; k++)
+                CHECK_NEAR(pos[k], orig[k], 1e-7);
+        memcpy(pos, orig, sizeof(pos));
+        CHECK(mesh_transform(&m, I, near) == 0, "transform near");
+        CHECK(!brdfc_mesh_has_origin(&m), "near mesh got an origin");
+        for (int k = 0; k < 9; k++)
+                CHECK(pos[k] == (float)((double)orig[k] + near[k % 3]), "near vertex %d: %.9g", k, (double)pos[k]);
 }
 
 /* Area weighting: vertex 0 is shared by a big triangle in z = 0 and a
@@ -538,6 +580,7 @@ int main(int argc, char **argv)
         test_normal_lengths();
         test_obj_partial_normals();
         test_transform();
+        test_transform_far();
         test_smooth_weights();
         test_dir_cleanup();
         if (test_failures)

@@ -229,8 +229,9 @@ static void test_shared_rules(void)
         expect_error("{\"spheres\": [{\"radius\": 2e7}]}", "spheres[0].radius", "must be <= 10000000, got 20000000");
         expect_error("{\"spheres\": [{\"radius\": 1e-50}]}", "spheres[0].radius", "0 in single precision");
         write_tmp("m.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 0);
+        /* Placed in double (brdfc_mesh.origin): the vertex is 9999999.9 + 1 exactly. */
         expect_error("{\"meshes\": [{\"path\": \"m.obj\", \"fit\": 1, \"translate\": [9999999.9, 0, 0]}]}",
-                     "meshes[0].path: ", "m.obj: after placement, vertex 1: |10000001| exceeds max_abs_coordinate 10000000");
+                     "meshes[0].path: ", "m.obj: after placement, vertex 1: |10000000.9| exceeds max_abs_coordinate 10000000");
         /* Only zero-area triangles: the daemon drops them all; the file is named. */
         write_tmp("flat.off", "OFF\n4 2 0\n0 0 0\n1 0 0\n2 0 0\n3 0 0\n3 0 1 2\n3 1 2 3\n", 0);
         expect_error("{\"meshes\": [{\"path\": \"flat.off\"}]}", "meshes[0].path: ",

@@ -179,7 +179,8 @@ static void build_upload(const struct upload *u)
         struct scene_desc desc;
         struct core_error err = { 0 };
         struct scene *sc = NULL;
-        float *fl = NULL;
+        float *fl = NULL, *pos = NULL;
+        double origin[3];
         uint64_t tris = 0;
         int r;
 
@@ -187,7 +188,8 @@ static void build_upload(const struct upload *u)
                 tris += u->meshes[i].triangle_count;
         if (!dev || tris > FUZZ_BUILD_MAX_TRIANGLES || u->n_spheres > FUZZ_BUILD_MAX_TRIANGLES)
                 return;
-        if (upload_scene_desc(u, &desc, &md, &sets, &fl) < 0)
+        upload_scene_origin(u, origin);
+        if (upload_scene_desc(u, origin, &desc, &md, &sets, &fl, &pos) < 0)
                 return;
         upload_scene_limits(&cfg, &lim);
         r = scene_create(dev, &desc, &lim, &sc, NULL, &err);
@@ -198,6 +200,7 @@ static void build_upload(const struct upload *u)
         free(md);
         free(sets);
         free(fl);
+        free(pos);
 }
 
 static void on_upload_begin(struct fuzz_conn *c, uint64_t id, const Brdfd__V1__UploadSceneBegin *b)

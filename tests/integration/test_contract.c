@@ -467,6 +467,8 @@ static void test_limits_table(void)
                         v = (double)*(const uint64_t *)(base + fi->offset);
                 else if (fi->type == PROTOBUF_C_TYPE_DOUBLE)
                         v = *(const double *)(base + fi->offset);
+                else if (fi->type == PROTOBUF_C_TYPE_BOOL) /* a capability (mesh_origin): this daemon has it */
+                        v = *(const protobuf_c_boolean *)(base + fi->offset);
                 /* idle_timeout_ms = 0 means never, and is this daemon's
                  * configuration; every other limit is a positive number. */
                 if (strcmp(fi->name, "idle_timeout_ms") != 0)

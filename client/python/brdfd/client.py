@@ -201,6 +201,12 @@ class Client:
         w = self._connected(deadline)
         assert self._info is not None
         lim = self._info.limits
+        for i, m in enumerate(scene.meshes):
+            # An older daemon ignores MeshHeader.origin and would draw the
+            # mesh at its relative positions.
+            if m.has_origin() and not lim.mesh_origin:
+                raise ValueError("meshes[%d].origin: this brdfd predates mesh origins "
+                                 "(protocol v1.3, Limits.mesh_origin)" % i)
         per_chunk = lim.max_chunk_elements or 1000000
         # A packed repeated field costs at most 5 bytes per uint32 (varint)
         # and 4 per float; keep room for the envelope's own fields.

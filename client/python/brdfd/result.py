@@ -58,6 +58,7 @@ class Limits:
     upload_budget_mb: int
     max_layers: int  # v1.2: translucent surfaces one ray composites
     max_clip_planes: int  # v1.2: RenderRequest.clip_planes; 0: a daemon without clipping
+    mesh_origin: bool  # v1.3: the daemon places meshes by Mesh.origin (MeshHeader.origin)
 
 
 @dataclass(frozen=True)

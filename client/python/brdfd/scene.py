@@ -58,27 +58,60 @@ class Mesh:
     """A triangle mesh: float32 positions (V x 3), uint32 faces (T x 3),
     optional float32 normals (V x 3), a material index, and optional
     float32 per-vertex colours (V x 3, r g b in [0, 1], protocol v1.2)
-    that multiply the material's kd."""
+    that multiply the material's kd. ``origin`` (protocol v1.3, double
+    precision): vertex k is at origin + vertices[k]; a mesh far from zero
+    (patient space) keeps float32 precision relative to its own centre.
+    None or (0, 0, 0): vertices are world coordinates."""
 
     def __init__(self, vertices: npt.NDArray[np.float32], faces: npt.NDArray[np.uint32],
                  normals: Optional[npt.NDArray[np.float32]] = None, material: int = 0,
-                 colors: Optional[npt.NDArray[np.float32]] = None) -> None:
+                 colors: Optional[npt.NDArray[np.float32]] = None,
+                 origin: Optional[Vec] = None) -> None:
         self.vertices = vertices
         self.faces = faces
         self.normals = normals
         self.material = material
         self.colors = colors
+        self.origin = origin
+
+    def has_origin(self) -> bool:
+        """True when origin is set and not (0, 0, 0): then it is sent and
+        part of the scene id."""
+        return self.origin is not None and any(float(c) != 0.0 for c in self.origin)
 
     @classmethod
     def from_arrays(cls, vertices: npt.ArrayLike, faces: npt.ArrayLike,
                     normals: Optional[npt.ArrayLike] = None, material: int = 0,
-                    colors: Optional[npt.ArrayLike] = None) -> "Mesh":
+                    colors: Optional[npt.ArrayLike] = None,
+                    origin: Optional[Sequence[float]] = None, centre: bool = False) -> "Mesh":
         """From array-likes of shape (V, 3), (T, 3) and optionally (V, 3)
         normals and (V, 3) colours. Values are converted to the wire's
         float32 / uint32 (little-endian, C order); a shape that does not
         fit, a negative index or a colour (as float32) that is NaN or
         outside [0, 1] is a ValueError here. Coordinate range and
-        finiteness are checked by the daemon."""
+        finiteness are checked by the daemon.
+        ``origin``: the vertices are relative to it (double precision).
+        ``centre=True``: the vertices (with origin, if given) are taken in
+        double (e.g. float64 patient-space millimetres) and sent relative
+        to their bounding-box centre under brdfctl's rule (docs/python.md):
+        a mesh far from zero then keeps float32 precision by its size."""
+        oc = [0.0, 0.0, 0.0] if origin is None else [float(c) for c in origin]
+        if len(oc) != 3 or not all(math.isfinite(c) for c in oc):
+            raise ValueError("origin: expected 3 finite numbers, got %r" % (origin,))
+        o: Vec = (oc[0], oc[1], oc[2])
+        if centre:
+            q = np.asarray(vertices, dtype=np.float64)
+            if q.ndim != 2 or q.shape[1] != 3:
+                raise ValueError("vertices: expected shape (V, 3), got %s" % (q.shape,))
+            if len(q):
+                ctr = 0.5 * q.min(axis=0) + 0.5 * q.max(axis=0)
+                ext = float((q.max(axis=0) - q.min(axis=0)).max())
+                if max(abs(o[k] + float(ctr[k])) for k in range(3)) > ext:
+                    vertices = q - ctr
+                    o = (o[0] + float(ctr[0]), o[1] + float(ctr[1]), o[2] + float(ctr[2]))
+                else:
+                    vertices = q + np.asarray(o)
+                    o = (0.0, 0.0, 0.0)
         v = np.ascontiguousarray(np.asarray(vertices, dtype="<f4"))
         if v.ndim != 2 or v.shape[1] != 3:
             raise ValueError("vertices: expected shape (V, 3), got %s" % (v.shape,))
@@ -108,7 +141,7 @@ class Mesh:
                 raise ValueError("colors[%d, %d]: %r is not in [0, 1]" % (i, k, float(c[i, k])))
         if material < 0:
             raise ValueError("material: must be >= 0")
-        return cls(v, f, n, material, c)
+        return cls(v, f, n, material, c, o if any(x != 0.0 for x in o) else None)
 
     @classmethod
     def from_file(cls, path: Union[str, "os.PathLike[str]"], material: int = 0,
@@ -126,12 +159,13 @@ class Mesh:
             raise ValueError("material: must be >= 0")
         args = ["--mesh"] + (["--smooth"] if smooth else []) + ["--", os.fspath(path)]
         frames = _export.run_export(args, timeout)
-        _, meshes = _export.geometry(frames)
+        begin, meshes = _export.geometry(frames)
         if len(meshes) != 1:
             raise ProtocolError("brdfctl export --mesh: expected one mesh, got %d" % len(meshes))
         v, n, f, m, c = meshes[0]
-        _check_lossless(os.fspath(path), frames, Scene(meshes=[cls(v, f, n, m, c)], materials=[]))
-        return cls(v, f, n, material, c)
+        o = _header_origin(begin.meshes[0])
+        _check_lossless(os.fspath(path), frames, Scene(meshes=[cls(v, f, n, m, c, o)], materials=[]))
+        return cls(v, f, n, material, c, o)
 
     def array(self, kind: "pb.ArrayKind") -> Optional[npt.NDArray[np.generic]]:
         """The flat wire array of one ArrayKind; None: this mesh has none."""
@@ -141,9 +175,17 @@ class Mesh:
         return None if a is None else a.reshape(-1)
 
     def header(self) -> pb.MeshHeader:
-        return pb.MeshHeader(vertex_count=len(self.vertices), triangle_count=len(self.faces),
-                             has_normals=self.normals is not None, material=self.material,
-                             has_colors=self.colors is not None)
+        h = pb.MeshHeader(vertex_count=len(self.vertices), triangle_count=len(self.faces),
+                          has_normals=self.normals is not None, material=self.material,
+                          has_colors=self.colors is not None)
+        if self.has_origin():
+            assert self.origin is not None
+            h.origin.CopyFrom(_vec(self.origin))
+        return h
+
+
+def _header_origin(h: pb.MeshHeader) -> Optional[Vec]:
+    return _unvec(h.origin) if h.HasField("origin") else None
 
 
 @dataclass
@@ -324,7 +366,8 @@ class Scene:
                                     client.socket_path if client is not None else None)
         begin, meshes = _export.geometry(frames)
         scene = cls.from_render_request(_export.render_request(frames))
-        scene.meshes = [Mesh(v, f, n, m, c) for v, n, f, m, c in meshes]
+        scene.meshes = [Mesh(v, f, n, m, c, _header_origin(h))
+                        for (v, n, f, m, c), h in zip(meshes, begin.meshes)]
         scene.spheres = [Sphere(_unvec(sp.center), sp.radius, sp.material) for sp in begin.spheres]
         # Before the scene id check: a lost field changes the id too, and
         # this names the field.
@@ -370,9 +413,13 @@ class Scene:
         h.update(b"brdfd-scene-v1\0")
         h.update(struct.pack("<II", len(self.meshes), len(self.spheres)))
         for m in self.meshes:
-            # bit 0 has_normals, bit 1 has_colors (v1.2)
-            flags = int(m.normals is not None) | int(m.colors is not None) << 1
+            # bit 0 has_normals, bit 1 has_colors (v1.2), bit 2 an origin follows (v1.3)
+            flags = (int(m.normals is not None) | int(m.colors is not None) << 1 |
+                     int(m.has_origin()) << 2)
             h.update(struct.pack("<IIII", len(m.vertices), len(m.faces), flags, m.material))
+            if m.has_origin():
+                assert m.origin is not None
+                h.update(struct.pack("<ddd", *[float(x) for x in m.origin]))
             h.update(m.vertices.tobytes())
             if m.normals is not None:
                 h.update(m.normals.tobytes())
