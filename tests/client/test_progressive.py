@@ -51,15 +51,23 @@ def main():
         check(rc == 0, "progressive render: exit %d, %s" % (rc, err))
         files = sorted(glob.glob(os.path.join(tmp, "prev-*.png")))
         names = [os.path.basename(f) for f in files]
-        check(names == ["prev-%03d.png" % i for i in range(1, 6)], "five numbered previews: %s" % names)
-        if len(files) == 5:
+        rep = doc.get("report", {})
+        sent, dropped = rep.get("frames_sent"), rep.get("frames_dropped", 0)
+        # The daemon drops a preview that a slow reader has not taken yet
+        # (a newer one replaces it; docs/daemon.md), as under memcheck: each
+        # file is named by its frame's sequence number, so a dropped frame
+        # leaves a gap, and the final frame is always sent.
+        check(sent is not None and sent + dropped == 5, "frames sent + dropped = 5: %s" % rep)
+        check(len(names) == sent and set(names) <= {"prev-%03d.png" % i for i in range(1, 6)} and
+              "prev-005.png" in names, "one numbered preview per frame sent, the final one last: %s" % names)
+        if "prev-001.png" in names:
             check(png_size(files[0]) == (16, 12), "first pass 16x12: %s" % (png_size(files[0]),))
-            for f in files[1:]:
+        for f in files:
+            if not f.endswith("prev-001.png"):
                 check(png_size(f) == (W, H), "%s: %dx%d" % (f, W, H))
         pj = doc.get("progressive", {})
-        check(pj.get("frames") == 5 and pj.get("last_spp") == 8 and pj.get("last_final") is True,
+        check(pj.get("frames") == sent and pj.get("last_spp") == 8 and pj.get("last_final") is True,
               "--json progressive: %s" % pj)
-        check(doc.get("report", {}).get("frames_sent") == 5, "report frames_sent 5: %s" % doc.get("report"))
         rc, _, err = ctl.run("render", "--no-progress", "-o", plain, sc)
         check(rc == 0, "plain render: %s" % err)
         check(same(prog, plain), "progressive EXR = plain EXR (idiff -fail 0)")

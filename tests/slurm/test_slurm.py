@@ -292,7 +292,12 @@ def main():
               'the other shards finished')
         check(f'shard {cancelled + 1}/{SHARDS} (job {jobid}_{cancelled}): ended early (CANCELLED)' in err,
               'a progress line names the cancelled shard')
-        check(all(('running on' in err) and (f'shard {k + 1}/{SHARDS}' in err) for k in range(SHARDS)),
+        # A shard that starts and ends between two polls goes from pending to
+        # finished; one seen running says "running on NODE" or "running,
+        # starting" (no node yet): every shard has its lines, and the
+        # running state was reported for at least one.
+        check(all(f'shard {k + 1}/{SHARDS} (job {jobid}_{k}):' in err for k in range(SHARDS)) and
+              ('running on' in err or 'running, starting' in err),
               'a progress line per shard')
         for k in range(SHARDS):
             for e in journal(os.path.join(sub1, f'journal-{k}.jsonl')):

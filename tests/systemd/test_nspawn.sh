@@ -74,7 +74,10 @@ src = os.path.realpath(sys.argv[1])
 for t in json.load(sys.stdin):
     if t["installed"]:
         d = os.path.relpath(os.path.dirname(os.path.realpath(t["defined_in"])), src)
-        print(t["name"] if d == "." else d + "/" + t["name"])' "$src")
+        name = t["name"] if d == "." else d + "/" + t["name"]
+        # NAME:TYPE, as two targets may share a name (brdfctl-dicom is a
+        # static library for the tests and the module brdfctl loads)
+        print(name + ":" + t["type"].replace(" ", "_"))' "$src")
 echo "release targets: ${targets[*]}"
 meson compile -C "$rel" "${targets[@]}" tests/systemd/brdfd-drop >"$tmp/build.log" 2>&1 ||
         { tail -30 "$tmp/build.log"; echo "FAIL: release build"; exit 1; }
