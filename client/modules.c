@@ -88,6 +88,15 @@ static void load_dicom(void)
         load(&dicom_mod);
 }
 
+static const struct dicom_module *dicom(struct core_error *err)
+{
+        pthread_once(&dicom_mod.once, load_dicom);
+        if (!dicom_mod.table)
+                core_error_set(err, -ENOTSUP, "cannot load brdfctl's DICOM module %s (DCMTK): %s", dicom_mod.file,
+                               dicom_mod.why);
+        return dicom_mod.table;
+}
+
 #ifndef BRDFCTL_NO_VOLUME_MODULE
 static const struct volume_module *volume(struct core_error *err)
 {
@@ -96,15 +105,6 @@ static const struct volume_module *volume(struct core_error *err)
                 core_error_set(err, -ENOTSUP, "cannot load brdfctl's volume module %s (VTK): %s", volume_mod.file,
                                volume_mod.why);
         return volume_mod.table;
-}
-
-static const struct dicom_module *dicom(struct core_error *err)
-{
-        pthread_once(&dicom_mod.once, load_dicom);
-        if (!dicom_mod.table)
-                core_error_set(err, -ENOTSUP, "cannot load brdfctl's DICOM module %s (DCMTK): %s", dicom_mod.file,
-                               dicom_mod.why);
-        return dicom_mod.table;
 }
 
 /* --- volume.h ---------------------------------------------------------------------- */
