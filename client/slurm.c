@@ -1449,7 +1449,7 @@ static int submit_plan(const struct opts *o, const struct slurm_args *s, struct 
                        char **ret_jobid)
 {
         char *sub = NULL, *script = NULL, *spath = NULL, *jpath = NULL;
-        unsigned n;
+        unsigned n = 0; /* set by new_submission(); GCC -O2 without sanitizers cannot tell */
         int r = new_submission(run_dir, &n), ex = EXIT_FAILED;
 
         if (r < 0) {

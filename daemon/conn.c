@@ -317,8 +317,8 @@ static void accept_one(struct server *s, int fd)
         struct ucred cred;
         socklen_t len = sizeof(cred);
         struct conn *c;
-        gid_t *groups;
-        uint32_t n_groups;
+        gid_t *groups = NULL;
+        uint32_t n_groups = 0;
         int r;
 
         if (getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) < 0) {
