@@ -232,18 +232,7 @@ float opacity_transmit1(const struct render_ctx *ctx, const struct skip_context 
         if (ctx->plan.clip)
                 clip_ray_init(&ctx->clip, o, d, &cr);
         transmit_ctx_init(&tc, ctx, sc, &cr);
-        r.org_x = o[0];
-        r.org_y = o[1];
-        r.org_z = o[2];
-        r.dir_x = d[0];
-        r.dir_y = d[1];
-        r.dir_z = d[2];
-        r.tnear = 0.0f;
-        r.tfar = tfar;
-        r.time = 0.0f;
-        r.mask = 0xffffffffu;
-        r.id = 0;
-        r.flags = 0;
+        shadow_ray1(&r, o, d, tfar);
         transmit_current = &tc;
         rtcOccluded1(ctx->scene->rtc, &tc.ic, &r);
         transmit_current = NULL;

@@ -110,18 +110,7 @@ static bool occluded(const struct render_ctx *ctx, struct skip_context *sc, cons
         const struct scene *s = ctx->scene;
         struct RTCRay r;
 
-        r.org_x = org[0];
-        r.org_y = org[1];
-        r.org_z = org[2];
-        r.dir_x = dir[0];
-        r.dir_y = dir[1];
-        r.dir_z = dir[2];
-        r.tnear = 0.0f;
-        r.tfar = tfar;
-        r.time = 0.0f;
-        r.mask = 0xffffffffu;
-        r.id = 0;
-        r.flags = 0;
+        shadow_ray1(&r, org, dir, tfar);
         if (ctx->plan.clip)
                 return clip_occluded1(ctx, &sc->ic, &r);
         rtcOccluded1(s->rtc, &sc->ic, &r);

@@ -237,6 +237,24 @@ static inline void offset_origin(const struct scene *s, const struct hit_point *
         offset_origin_flat(s, h, w, o);
 }
 
+/* One occlusion ray from o along d, up to tfar (every field Embree reads
+ * set: tnear 0, all masks, no time). */
+static inline void shadow_ray1(struct RTCRay *r, const float o[3], const float d[3], float tfar)
+{
+        r->org_x = o[0];
+        r->org_y = o[1];
+        r->org_z = o[2];
+        r->dir_x = d[0];
+        r->dir_y = d[1];
+        r->dir_z = d[2];
+        r->tnear = 0.0f;
+        r->tfar = tfar;
+        r->time = 0.0f;
+        r->mask = 0xffffffffu;
+        r->id = 0;
+        r->flags = 0;
+}
+
 /* Length of a shadow ray from a flat surface to a light at distance dist,
  * stopping just short of it (point lights may sit on a surface). */
 static inline float shadow_tfar_flat(float dist)
