@@ -501,10 +501,17 @@ static void submit_render(struct conn *c, uint64_t id, enum job_kind kind,
                 job_free(j);
                 return;
         }
-        /* Supersede only once the new request is valid: a mistake in it
-         * leaves the render in flight alone. */
-        if (j->r.supersede)
+        /* Supersede only once the new request is valid and the queue will
+         * take it: a mistake in it, or a full queue, leaves the render in
+         * flight alone. */
+        if (j->r.supersede) {
+                if (queue_admit(s, j, true) < 0) {
+                        audit_job(j, EC(BUSY));
+                        job_free(j);
+                        return;
+                }
                 j->run_first = queue_supersede(c, j);
+        }
         if (queue_push(s, j) < 0) {
                 audit_job(j, EC(BUSY));
                 job_free(j);

@@ -217,15 +217,35 @@ static unsigned queue_position(const struct server *s, const struct job *j)
         return ahead + 1;
 }
 
-int queue_push(struct server *s, struct job *j)
+/* What queue_supersede(c, by) cancels: every other Render/Compare of the
+ * connection not cancelled already (uploads are never superseded). */
+static bool supersedable(const struct job *j, const struct job *by)
+{
+        return j != by && j->kind != JOB_BUILD && !atomic_load(&j->cancel);
+}
+
+int queue_admit(struct server *s, const struct job *j, bool superseding)
 {
         struct conn *c = j->conn;
-        unsigned mine = conn_in_flight(c, j);
+        unsigned mine = conn_in_flight(c, j), total = s->queued_total;
 
-        if (s->queued_total >= s->cfg.max_queue)
+        /* A superseding request is admitted as if what it cancels were gone
+         * already, and refused before it cancels anything: a viewer whose
+         * new camera is refused keeps the render it has. */
+        for (const struct job *o = c->jobs; superseding && o; o = o->conn_next) {
+                if (!supersedable(o, j))
+                        continue;
+                if (o->state == JOB_QUEUED) {
+                        total--;
+                        mine--;
+                } else if (o->state == JOB_RUNNING) {
+                        mine--;
+                }
+        }
+        if (total >= s->cfg.max_queue)
                 return job_send_error(c, j, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
                                        "max_queue", "queue: %u requests queued, max_queue = %u",
-                                       s->queued_total, s->cfg.max_queue),
+                                       total, s->cfg.max_queue),
                        -EBUSY;
         if (mine >= s->cfg.max_queue_per_client)
                 return job_send_error(c, j, BRDFD__V1__ERROR_CODE__ERROR_BUSY,
@@ -233,6 +253,15 @@ int queue_push(struct server *s, struct job *j)
                                        "queue: this connection has %u requests queued or running, max_queue_per_client = %u",
                                        mine, s->cfg.max_queue_per_client),
                        -EBUSY;
+        return 0;
+}
+
+int queue_push(struct server *s, struct job *j)
+{
+        struct conn *c = j->conn;
+
+        if (queue_admit(s, j, false) < 0)
+                return -EBUSY;
         j->state = JOB_QUEUED;
         j->q_next = NULL;
         if (c->q_tail)
@@ -491,7 +520,7 @@ bool queue_supersede(struct conn *c, const struct job *by)
         while (j) {
                 struct job *next = j->conn_next;
 
-                if (j != by && j->kind != JOB_BUILD && !atomic_load(&j->cancel)) {
+                if (supersedable(j, by)) {
                         snprintf(j->cancel_msg, sizeof(j->cancel_msg),
                                  "render cancelled: superseded by request %llu (render.supersede)",
                                  (unsigned long long)by->request_id);

@@ -286,6 +286,10 @@ unsigned conns_revoke_disallowed(struct server *s);
 void handle_envelope(struct conn *c, BrdfEnvelope *env);
 
 /* queue.c: fairness, dispatch, completion */
+/* The queue limits for j (max_queue, max_queue_per_client): 0, or
+ * -EBUSY after sending j its ERROR_BUSY. With superseding, counted as if
+ * what queue_supersede(j->conn, j) would cancel were gone. */
+int queue_admit(struct server *s, const struct job *j, bool superseding);
 int queue_push(struct server *s, struct job *j);
 void queue_dispatch(struct server *s);
 void queue_on_done(struct server *s);

@@ -433,6 +433,111 @@ static void test_supersede_turn(void)
         close(o);
 }
 
+/* Wait until request id of fd runs (a Progress with queue_position 0). */
+static void wait_running(int fd, uint64_t id)
+{
+        for (;;) {
+                Env *e = tc_recv(fd);
+                bool ended = !e || (e->request_id == id && (e->body_case == B(ERROR) || e->body_case == B(RENDER_DONE)));
+                bool running = e && e->request_id == id && e->body_case == B(PROGRESS) &&
+                               e->progress->queue_position == 0;
+
+                frame_envelope_free(e);
+                if (ended) {
+                        CHECK(0, "request %llu ended before it ran", (unsigned long long)id);
+                        return;
+                }
+                if (running)
+                        return;
+        }
+}
+
+/* A superseding request the queue refuses (max_queue full with another
+ * client's render) is answered ERROR_BUSY and cancels nothing: the
+ * viewer keeps the render it has (it was cancelled first, before the
+ * admission check moved ahead of queue_supersede). Its own daemon:
+ * max_queue = 1. */
+static void test_supersede_refused(void)
+{
+        struct daemon_proc E;
+        Brdfd__V1__Cancel cn = BRDFD__V1__CANCEL__INIT;
+        Env env = BRDFD__V1__ENVELOPE__INIT, *r;
+        struct tc_render slow, other, next;
+        char sid[65] = "";
+        int v, o;
+
+        if (daemon_start(&E, "workers = 1\nrender_threads = 1\nmax_queue = 1\nmax_queue_per_client = 1\n"
+                             "max_spp = 8192\nmax_time_budget_ms = 600000\n",
+                         NULL) < 0) {
+                CHECK(0, "second daemon (max_queue = 1) starts");
+                daemon_cleanup(&E);
+                return;
+        }
+        v = tc_connect(E.sock);
+        o = tc_connect(E.sock);
+        CHECK(v >= 0 && o >= 0 && tc_hello(v) && tc_hello(o), "connect and hello");
+        r = tc_upload(v, 1, &mesh, 4096);
+        CHECK(r != NULL, "upload");
+        if (r)
+                snprintf(sid, sizeof(sid), "%s", r->upload_reply->scene_id);
+        frame_envelope_free(r);
+
+        tc_render_init(&slow, sid, "phong", 20, 128, 128);
+        slow.integ.name = "path";
+        slow.integ.spp = 2048;
+        slow.integ.max_depth = 2;
+        slow.rr.no_image = true;
+        tc_send_render(v, 70, &slow);
+        wait_running(v, 70);
+        /* The other client's render fills the queue (max_queue = 1). */
+        tc_render_init(&other, sid, "phong", 20, 32, 32);
+        other.rr.no_image = true;
+        tc_send_render(o, 80, &other);
+        r = tc_expect(o, 80, B(PROGRESS));
+        CHECK(r && r->progress->queue_position == 1, "other client's render queued (position %u)",
+              r ? r->progress->queue_position : 0);
+        frame_envelope_free(r);
+
+        tc_render_init(&next, sid, "phong", 20, 64, 64);
+        next.eye.x = 1;
+        next.rr.supersede = true;
+        next.rr.no_image = true;
+        tc_send_render(v, 71, &next);
+        CHECK(tc_expect_error(v, 71, EC(BUSY), "queue: 1 requests queued, max_queue = 1"),
+              "refused superseding request: ERROR_BUSY naming max_queue");
+        /* Request 70 is still there: our Cancel finds it, and it ends with
+         * the Cancel's message, not "superseded by request 71". */
+        cn.target_request_id = 70;
+        env.request_id = 72;
+        env.body_case = B(CANCEL);
+        env.cancel = &cn;
+        tc_send(v, &env);
+        r = tc_expect(v, 72, B(CANCEL_REPLY));
+        CHECK(r && r->cancel_reply->found, "the viewer's render survived the refused supersede");
+        frame_envelope_free(r);
+        {
+                struct collected a;
+
+                collect(v, 70, &a);
+                CHECK(!a.done && a.err_code == EC(CANCELLED) && !strstr(a.err_msg, "superseded"),
+                      "request 70 ends by the Cancel, not superseded: %d \"%s\"", a.err_code, a.err_msg);
+                collected_free(&a);
+                collect(o, 80, &a);
+                CHECK(a.done, "the other client's render completes (%d %s)", a.err_code, a.err_msg);
+                collected_free(&a);
+        }
+        close(v);
+        close(o);
+        {
+                int st = daemon_stop(&E, 0, 120000);
+
+                CHECK(st == 0, "second daemon: clean exit, status %d", st);
+        }
+        if (tc_failures)
+                daemon_dump_log(&E);
+        daemon_cleanup(&E);
+}
+
 /* A client that does not read: the daemon keeps at most one unsent
  * preview per render (newer ones replace it, frames_dropped) and about
  * image_chunk_bytes of output, so what the client finally reads is
@@ -539,6 +644,7 @@ int main(int argc, char **argv)
                 test_limits();
                 test_supersede();
                 test_supersede_turn();
+                test_supersede_refused();
                 test_slow_reader();
         }
         tc_mesh_free(&mesh);
