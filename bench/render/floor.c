@@ -30,6 +30,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <emmintrin.h>
 #include <pmmintrin.h>
 #include <xmmintrin.h>
 
@@ -137,6 +138,24 @@ static void camera_block(const struct camera *cam, uint32_t bx, uint32_t by, con
 {
         float fx[16] __attribute__((aligned(16))), fy[16] __attribute__((aligned(16)));
 
+        if (!jx && cam->projection == CAMERA_PINHOLE) {
+                /* pixel centres straight in registers, as the render's
+                 * camera_rays (no store-forwarding stall per vector load) */
+                const __m128 half = _mm_set1_ps(0.5f);
+                const __m128 x = _mm_add_ps(_mm_cvtepi32_ps(_mm_add_epi32(_mm_set1_epi32((int32_t)bx),
+                                                                          _mm_setr_epi32(0, 1, 2, 3))),
+                                            half);
+
+                for (unsigned q = 0; q < 4; q++)
+                        camera_pinhole_dirs4(cam, x, _mm_add_ps(_mm_set1_ps((float)(int32_t)(by + q)), half),
+                                             r->dir_x + 4 * q, r->dir_y + 4 * q, r->dir_z + 4 * q);
+                for (unsigned i = 0; i < 16; i++) {
+                        r->org_x[i] = cam->eye[0];
+                        r->org_y[i] = cam->eye[1];
+                        r->org_z[i] = cam->eye[2];
+                }
+                return;
+        }
         for (unsigned i = 0; i < 16; i++) {
                 fx[i] = (float)(bx + (i & 3)) + (jx ? jx[i] : 0.5f);
                 fy[i] = (float)(by + (i >> 2)) + (jy ? jy[i] : 0.5f);

@@ -1,6 +1,6 @@
 /* render-bench: figures for the renderer (docs/render.md explains them).
  *
- *   render-bench [--section primary|floor|encode|evaluators|opacity|clip|scaling|direct|layers|path|all] [--frames N]
+ *   render-bench [--section primary|floor|encode|evaluators|opacity|clip|scaling|direct|layers|path|floor-primary|all] [--frames N]
  *                [--size W H] [--threads N] [--mesh FILE.off]
  *                [--write-obj FILE] [--view ex ey ez tx ty tz fov]
  *                [--path-spp N]
@@ -840,7 +840,7 @@ static void parse(int argc, char **argv, struct opts *o)
                                 o->target[k] = strtof(argv[++i], NULL);
                         o->fov = strtof(argv[++i], NULL);
                 } else {
-                        fprintf(stderr, "usage: render-bench [--section primary|floor|encode|evaluators|opacity|clip|scaling|direct|layers|path|all] [--frames N] "
+                        fprintf(stderr, "usage: render-bench [--section primary|floor|encode|evaluators|opacity|clip|scaling|direct|layers|path|floor-primary|all] [--frames N] "
                                         "[--size W H] [--threads N] [--mesh FILE.off] [--write-obj FILE] "
                                         "[--view ex ey ez tx ty tz fov] [--path-spp N]\n");
                         exit(2);
@@ -896,6 +896,22 @@ int main(int argc, char **argv)
                 base_request(&o, &r, &m);
                 res = measure(s, &r, o.frames, false);
                 print_row("direct, 1 light, no shadows, cs16, packets", &res, true);
+        }
+        if (!strcmp(o.section, "floor-primary")) { /* the primary floor alone, for perf */
+                struct brdf_params m = material(BRDF_EVAL_CS16, 64);
+                struct render_request r;
+                double best = INFINITY, c0 = cpu_now();
+
+                base_request(&o, &r, &m);
+                for (unsigned f = 0; f < o.frames; f++) {
+                        struct floor_result fr;
+
+                        if (floor_run(s, &r, FLOOR_PRIMARY, &fr) < 0)
+                                return 1;
+                        best = fr.seconds < best ? fr.seconds : best;
+                }
+                printf("  floor[primary] alone: min %.3f ms, cpu %.3f ms per frame\n", 1e3 * best,
+                       1e3 * (cpu_now() - c0) / o.frames);
         }
         if (!strcmp(o.section, "layers")) { /* the all-AOV configuration of --section floor alone */
                 struct brdf_params m = material(BRDF_EVAL_CS16, 64);

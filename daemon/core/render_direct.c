@@ -176,10 +176,17 @@ static inline void hit1_clear(struct RTCHit *h)
         h->primID = 0;
 }
 
-static void intersect_packet(const struct render_ctx *ctx, struct block *b)
+/* Camera rays of the block as one packet. Returns the lanes that hit.
+ * With no hit and !all, only has_hit is written (the caller sets the
+ * block to the background: nothing reads the other hit fields). The hit
+ * fields of lanes that missed are set to 0 by a mask (Embree writes them
+ * only for hits; the miss lanes go through the 16-lane kernels, so they
+ * must be defined): the same values hit16_clear gave them. */
+static unsigned intersect_packet(const struct render_ctx *ctx, struct block *b, bool all)
 {
         struct RTCRayHit16 rh __attribute__((aligned(64)));
         struct RTCIntersectContext ic;
+        unsigned hits = 0;
 
         rtcInitIntersectContext(&ic);
         ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
@@ -198,20 +205,28 @@ static void intersect_packet(const struct render_ctx *ctx, struct block *b)
                 rh.ray.flags[i] = 0;
                 rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
                 rh.hit.instID[0][i] = RTC_INVALID_GEOMETRY_ID;
-                hit16_clear(&rh.hit, i);
         }
         rtcIntersect16(b->valid, ctx->scene->rtc, &ic, &rh);
         for (unsigned i = 0; i < LANES; i++) {
                 b->has_hit[i] = b->valid[i] && rh.hit.geomID[i] != RTC_INVALID_GEOMETRY_ID ? -1 : 0;
-                b->t[i] = rh.ray.tfar[i];
-                b->ng[0][i] = rh.hit.Ng_x[i];
-                b->ng[1][i] = rh.hit.Ng_y[i];
-                b->ng[2][i] = rh.hit.Ng_z[i];
-                b->u[i] = rh.hit.u[i];
-                b->v[i] = rh.hit.v[i];
-                b->geom[i] = rh.hit.geomID[i];
-                b->prim[i] = rh.hit.primID[i];
+                hits += b->has_hit[i] != 0;
         }
+        if (!hits && !all)
+                return 0;
+        for (unsigned i = 0; i < LANES; i += 4) {
+                const __m128 m = _mm_castsi128_ps(_mm_loadu_si128((const __m128i *)&b->has_hit[i]));
+
+                _mm_storeu_ps(&b->t[i], _mm_loadu_ps(&rh.ray.tfar[i]));
+                _mm_storeu_ps(&b->ng[0][i], _mm_and_ps(m, _mm_load_ps(&rh.hit.Ng_x[i])));
+                _mm_storeu_ps(&b->ng[1][i], _mm_and_ps(m, _mm_load_ps(&rh.hit.Ng_y[i])));
+                _mm_storeu_ps(&b->ng[2][i], _mm_and_ps(m, _mm_load_ps(&rh.hit.Ng_z[i])));
+                _mm_storeu_ps(&b->u[i], _mm_and_ps(m, _mm_load_ps(&rh.hit.u[i])));
+                _mm_storeu_ps(&b->v[i], _mm_and_ps(m, _mm_load_ps(&rh.hit.v[i])));
+                _mm_storeu_si128((__m128i *)&b->geom[i], _mm_load_si128((const __m128i *)&rh.hit.geomID[i]));
+                _mm_storeu_si128((__m128i *)&b->prim[i],
+                                 _mm_and_si128(_mm_castps_si128(m), _mm_load_si128((const __m128i *)&rh.hit.primID[i])));
+        }
+        return hits;
 }
 
 static void intersect_single(const struct render_ctx *ctx, struct block *b)
@@ -780,22 +795,24 @@ static void shade_light(const struct render_ctx *ctx, struct block *b, const str
 static void finish_sample(const struct render_ctx *ctx, struct block *b, struct render_counters *c)
 {
         float z[LANES] = { 0 };
+        uint64_t samples = 0, nonfinite = 0;
 
         /* x - x is 0 for finite x and NaN for NaN/Inf: one branch-free
          * pass instead of isfinite() per channel. */
         for (unsigned k = 0; k < b->nacc; k++)
                 for (unsigned i = 0; i < LANES; i++)
                         z[i] += b->cur[k][i] - b->cur[k][i];
+        /* (counted in locals: c could alias the block for the compiler) */
         for (unsigned i = 0; i < LANES; i++) {
-                if (!b->valid[i])
-                        continue;
-                c->samples++;
-                if (z[i] != 0.0f) {
-                        c->nonfinite++;
+                samples += b->valid[i] != 0;
+                if (b->valid[i] && z[i] != 0.0f) {
+                        nonfinite++;
                         for (unsigned k = 0; k < ACC_N; k++)
                                 b->cur[k][i] = 0.0f;
                 }
         }
+        c->samples += samples;
+        c->nonfinite += nonfinite;
         if (ctx->plan.spp == 1)
                 return; /* stored straight from cur */
         for (unsigned k = 0; k < b->nacc; k++)
@@ -880,21 +897,38 @@ static void shade_sample(const struct render_ctx *ctx, struct block *b, struct r
  * sample is what shade_block makes of a miss (the environment, alpha,
  * depth, normal, albedo, diffuse and specular 0, beauty = env + (0 + 0)),
  * set without the hit-point, lighting and finiteness passes (env is
- * finite: checked per tile). False, and nothing done, when a lane hit. */
-static bool miss_block(struct block *b, const float env[3], struct render_counters *c)
+ * finite: checked per tile). Only the channels store_block reads are set:
+ * the first nch (4 for a beauty-only image). */
+static bool block_hit(const struct block *b)
 {
-        unsigned n = 0;
-
         for (unsigned i = 0; i < LANES; i++)
                 if (b->has_hit[i])
-                        return false;
-        for (unsigned i = 0; i < LANES; i++)
-                n += b->valid[i] != 0;
-        for (unsigned k = 0; k < b->nacc; k++)
+                        return true;
+        return false;
+}
+
+static void miss_block(struct block *b, const float env[3], unsigned nch)
+{
+        for (unsigned k = 0; k < nch; k++)
                 for (unsigned i = 0; i < LANES; i++)
                         b->cur[k][i] = k < 3 ? env[k] : 0.0f;
-        c->samples += n;
-        return true;
+}
+
+/* The lanes of the 4x4 block at (bx, by) inside a tile ending at (x1,
+ * y1): pixel coordinates and valid masks, four lanes per SSE operation
+ * (pixel coordinates fit int32). Returns the number of valid lanes. */
+static unsigned block_lanes(struct block *b, uint32_t bx, uint32_t by, uint32_t x1, uint32_t y1)
+{
+        const __m128i px = _mm_add_epi32(_mm_set1_epi32((int32_t)bx), _mm_setr_epi32(0, 1, 2, 3));
+        const __m128i vx = _mm_cmplt_epi32(px, _mm_set1_epi32((int32_t)x1));
+        const uint32_t nx = x1 - bx < 4 ? x1 - bx : 4, ny = y1 - by < 4 ? y1 - by : 4;
+
+        for (unsigned r = 0; r < 4; r++) {
+                _mm_storeu_si128((__m128i *)&b->px[4 * r], px);
+                _mm_storeu_si128((__m128i *)&b->py[4 * r], _mm_set1_epi32((int32_t)(by + r)));
+                _mm_storeu_si128((__m128i *)&b->valid[4 * r], r < ny ? vx : _mm_setzero_si128());
+        }
+        return nx * ny;
 }
 
 /* One layer of a translucent render into the composite: the surface each
@@ -960,7 +994,7 @@ static void layered_sample(const struct render_ctx *ctx, struct block *b, struct
                 if (ctx->plan.clip)
                         intersect_clip(ctx, b);
                 else if (ctx->plan.packets)
-                        intersect_packet(ctx, b);
+                        intersect_packet(ctx, b, true);
                 else
                         intersect_single(ctx, b);
                 for (unsigned i = 0; i < LANES; i++) {
@@ -1000,17 +1034,17 @@ static inline void store_row3(float *px, const float *x, const float *y, const f
 
 /* Where store_block writes layer l: pixel (x, y) of the full frame at
  * base[l] + (y - y_ref) * stride[l] + (x - x_ref) * channels. Large
- * images: the beauty layer is written with streaming stores (a block row
- * is one aligned 64-byte line of 4 RGBA pixels), the other layers go to a
- * strip of the tile (4 rows, in cache) that is copied out with streaming
- * stores once its blocks are done (flush_strip): full lines, written
- * without first reading them from memory, which is half the memory
- * traffic of ordinary stores for a frame that does not fit the caches. */
+ * images: the layers other than beauty go to a strip of the tile (4 rows,
+ * in cache) that is copied out with streaming stores once its blocks are
+ * done (flush_strip): full lines, written without first reading them from
+ * memory. The beauty layer is written with ordinary stores (a block row
+ * is one 64-byte line of 4 RGBA pixels): measured, streaming it was
+ * slower (the frame's lines are in the caches from the previous frame,
+ * and the store fence at the end of each tile waited for them). */
 struct store_dst {
         float *base[IMAGE_LAYER_COUNT];
         size_t stride[IMAGE_LAYER_COUNT];
         uint32_t x_ref[IMAGE_LAYER_COUNT], y_ref[IMAGE_LAYER_COUNT];
-        bool stream_beauty;
 };
 
 static const unsigned layer_base[IMAGE_LAYER_COUNT] = {
@@ -1049,13 +1083,6 @@ static void store_block(const struct render_ctx *ctx, const struct block *b, con
                                 float *px = layer + (size_t)(b->py[first] - yr) * stride + (size_t)(b->px[first] - xr) * 4;
 
                                 _MM_TRANSPOSE4_PS(r, g, bl, a);
-                                if (d->stream_beauty && !((uintptr_t)px & 63)) {
-                                        _mm_stream_ps(px, r);
-                                        _mm_stream_ps(px + 4, g);
-                                        _mm_stream_ps(px + 8, bl);
-                                        _mm_stream_ps(px + 12, a);
-                                        continue;
-                                }
                                 _mm_storeu_ps(px, r);
                                 _mm_storeu_ps(px + 4, g);
                                 _mm_storeu_ps(px + 8, bl);
@@ -1090,6 +1117,68 @@ static void store_block(const struct render_ctx *ctx, const struct block *b, con
                         }
                         for (unsigned k = 0; k < nc; k++)
                                 px[k] = (float)(b->acc[b0 + k][i] * inv);
+                }
+        }
+}
+
+/* A block with all 16 lanes valid at 1 spp: the stores store_block makes
+ * of it, with each layer's row pointer computed once. */
+static void store_block1(const struct block *b, const struct store_dst *d)
+{
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                const unsigned nc = layer_nch[l], b0 = layer_base[l];
+                const size_t stride = d->stride[l];
+                float *px;
+
+                if (!d->base[l])
+                        continue;
+                px = d->base[l] + (size_t)(b->py[0] - d->y_ref[l]) * stride + (size_t)(b->px[0] - d->x_ref[l]) * nc;
+                for (unsigned r = 0; r < LANES; r += 4, px += stride) {
+                        if (l == IMAGE_LAYER_BEAUTY) {
+                                __m128 cr = _mm_load_ps(&b->cur[ACC_BEAUTY][r]);
+                                __m128 cg = _mm_load_ps(&b->cur[ACC_BEAUTY + 1][r]);
+                                __m128 cb = _mm_load_ps(&b->cur[ACC_BEAUTY + 2][r]);
+                                __m128 ca = _mm_load_ps(&b->cur[ACC_BEAUTY + 3][r]);
+
+                                _MM_TRANSPOSE4_PS(cr, cg, cb, ca);
+                                _mm_storeu_ps(px, cr);
+                                _mm_storeu_ps(px + 4, cg);
+                                _mm_storeu_ps(px + 8, cb);
+                                _mm_storeu_ps(px + 12, ca);
+                        } else if (nc == 3) {
+                                store_row3(px, &b->cur[b0][r], &b->cur[b0 + 1][r], &b->cur[b0 + 2][r]);
+                        } else {
+                                _mm_storeu_ps(px, _mm_load_ps(&b->cur[b0][r]));
+                        }
+                }
+        }
+}
+
+/* A full block (16 valid lanes) at 1 spp that no camera ray hit: what
+ * miss_block and store_block1 would store, without the block's channels
+ * (beauty: the pixel bg = env + (0 + 0), alpha 0; every other layer 0). */
+static void store_miss_block(const struct block *b, const struct store_dst *d, __m128 bg)
+{
+        const __m128 zero = _mm_setzero_ps();
+
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                const unsigned nc = layer_nch[l];
+                const size_t stride = d->stride[l];
+                float *px;
+
+                if (!d->base[l])
+                        continue;
+                px = d->base[l] + (size_t)(b->py[0] - d->y_ref[l]) * stride + (size_t)(b->px[0] - d->x_ref[l]) * nc;
+                for (unsigned r = 0; r < 4; r++, px += stride) {
+                        if (l == IMAGE_LAYER_BEAUTY) {
+                                _mm_storeu_ps(px, bg);
+                                _mm_storeu_ps(px + 4, bg);
+                                _mm_storeu_ps(px + 8, bg);
+                                _mm_storeu_ps(px + 12, bg);
+                                continue;
+                        }
+                        for (unsigned k = 0; k < 4 * nc; k += 4) /* 4 pixels of nc channels */
+                                _mm_storeu_ps(px + k, zero);
                 }
         }
 }
@@ -1132,8 +1221,11 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
         const struct image *img = ctx->img;
         const bool stream = (size_t)img->width * img->height >= STREAM_MIN_PIXELS;
         struct store_dst d;
+        const uint32_t x1 = t->x1, y1 = t->y1;
         float *strip = NULL, env[3];
+        unsigned miss_ch;
         bool miss_fast;
+        __m128 bg;
 
         if (!b) {
                 b = aligned_alloc(64, (sizeof(*b) + 63) / 64 * 64);
@@ -1151,7 +1243,6 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                 scratch->block = b;
         }
         memset(&d, 0, sizeof(d));
-        d.stream_beauty = stream;
         for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
                 d.base[l] = img->layers[l];
                 d.stride[l] = (size_t)img->width * layer_nch[l];
@@ -1190,41 +1281,56 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
         for (unsigned k = 0; k < 3; k++)
                 env[k] = ctx->env[k] + (0.0f + 0.0f); /* beauty = env + diffuse + specular */
         miss_fast = ctx->plan.spp == 1 && isfinite(env[0]) && isfinite(env[1]) && isfinite(env[2]);
+        miss_ch = ctx->plan.layers == IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY) ? 4 : b->nacc;
+        bg = _mm_setr_ps(env[0], env[1], env[2], 0.0f);
         for (uint32_t by = t->y0; by < t->y1; by += 4) {
                 for (unsigned l = 1; l < IMAGE_LAYER_COUNT && strip; l++)
                         d.y_ref[l] = by;
                 for (uint32_t bx = t->x0; bx < t->x1; bx += 4) {
+                        const unsigned nvalid = block_lanes(b, bx, by, x1, y1);
+
                         if (ctx->plan.spp > 1)
                                 memset(b->acc, 0, sizeof(b->acc));
-                        for (unsigned i = 0; i < LANES; i++) {
-                                b->px[i] = bx + (i & 3);
-                                b->py[i] = by + (i >> 2);
-                                b->valid[i] = b->px[i] < t->x1 && b->py[i] < t->y1 ? -1 : 0;
-                        }
+                        bool miss = false;
+
                         for (uint32_t s = 0; s < ctx->plan.spp; s++) {
+                                bool any;
+
                                 camera_rays(ctx, b, s);
                                 if (ctx->opacity) {
                                         layered_sample(ctx, b, c);
                                         continue;
                                 }
-                                if (ctx->plan.clip)
+                                if (ctx->plan.clip) {
                                         intersect_clip(ctx, b);
-                                else if (ctx->plan.packets)
-                                        intersect_packet(ctx, b);
-                                else
+                                        any = block_hit(b);
+                                } else if (ctx->plan.packets) {
+                                        any = intersect_packet(ctx, b, !miss_fast) != 0;
+                                } else {
                                         intersect_single(ctx, b);
-                                for (unsigned i = 0; i < LANES; i++)
-                                        c->primary += b->valid[i] != 0;
-                                if (miss_fast && miss_block(b, env, c))
+                                        any = block_hit(b);
+                                }
+                                c->primary += nvalid;
+                                if (miss_fast && !any) {
+                                        c->samples += nvalid;
+                                        miss = nvalid == LANES; /* (spp 1: the only sample) */
+                                        if (!miss)
+                                                miss_block(b, env, miss_ch);
                                         continue;
+                                }
                                 make_hits(ctx, b);
                                 shade_sample(ctx, b, c);
                         }
-                        store_block(ctx, b, &d);
+                        if (miss)
+                                store_miss_block(b, &d, bg);
+                        else if (ctx->plan.spp == 1 && nvalid == LANES)
+                                store_block1(b, &d);
+                        else
+                                store_block(ctx, b, &d);
                 }
                 if (strip)
                         flush_strip(ctx, t, by, &d);
         }
-        if (stream)
+        if (strip)
                 _mm_sfence(); /* the streaming stores are visible before the tile is reported done */
 }

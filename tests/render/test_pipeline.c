@@ -759,6 +759,76 @@ static void test_large_frames(void)
         }
 }
 
+/* Background pixels (1 spp: blocks that no camera ray hits are set
+ * without shading, full blocks straight into the image): every pixel
+ * with alpha 0 is the environment's radiance exactly, every other layer
+ * 0, in full blocks and in the partial blocks at the frame's edges
+ * (517x509: neither a multiple of 4), with ordinary and streaming
+ * stores; the beauty-only render has the same beauty. */
+static void test_background_blocks(void)
+{
+        struct light_desc l[2] = {
+                { .type = LIGHT_DIRECTIONAL, .color = { 1, 1, 1 }, .intensity = 1, .direction = { 1, -1, -0.5f } },
+                { .type = LIGHT_ENVIRONMENT, .color = { 0.25f, 0.5f, 0.125f }, .intensity = 2 },
+        };
+        const float env[3] = { 0.5f, 1.0f, 0.25f }; /* colour x intensity, exact */
+        static const uint32_t sizes[2][2] = { { 517, 509 }, { 70, 37 } };
+
+        for (unsigned si = 0; si < 2; si++) {
+                for (uint32_t tile = 8; tile <= 16; tile += 8) {
+                        struct render_request r;
+                        struct render_report rep;
+                        struct image *all, *beauty;
+                        size_t bg = 0, bg_edge = 0, hit = 0, bad = 0;
+                        const uint32_t w = sizes[si][0], h = sizes[si][1];
+
+                        base_request(&r);
+                        r.lights = l;
+                        r.light_count = 2;
+                        r.camera.eye[1] = 0.5f; /* looking up at the sphere: background above it */
+                        r.camera.target[1] = 2.5f;
+                        r.camera.width = w;
+                        r.camera.height = h;
+                        r.tile_size = tile;
+                        r.threads = 2;
+                        r.layers = IMAGE_LAYERS_ALL;
+                        /* first a frame of hits only, freed: its buffers (kept
+                         * for the next image of this size) are not zero */
+                        r.camera.target[1] = -0.9f;
+                        image_free(run(&r, &rep));
+                        r.camera.target[1] = 2.5f;
+                        all = run(&r, &rep);
+                        r.layers = IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY);
+                        beauty = run(&r, &rep);
+                        for (size_t i = 0; i < (size_t)w * h; i++) {
+                                const float *b = all->layers[IMAGE_LAYER_BEAUTY] + 4 * i;
+                                const bool edge = i % w >= w / 16 * 16 || i / w >= h / 16 * 16;
+
+                                if (b[3] != 0.0f) {
+                                        hit++;
+                                        bad += !(b[3] == 1.0f && all->layers[IMAGE_LAYER_DEPTH][i] > 0.0f);
+                                        continue;
+                                }
+                                bg++;
+                                bg_edge += edge;
+                                bad += b[0] != env[0] || b[1] != env[1] || b[2] != env[2];
+                                for (unsigned ly = IMAGE_LAYER_DIFFUSE; ly < IMAGE_LAYER_COUNT; ly++)
+                                        for (unsigned k = 0; k < image_layer_channels(ly); k++)
+                                                bad += all->layers[ly][image_layer_channels(ly) * i + k] != 0.0f;
+                        }
+                        CHECK(bad == 0 && bg > (size_t)w * h / 8 && hit > (size_t)w * h / 8 && bg_edge > 0,
+                              "%ux%u, tiles %u: background = environment (%.2f %.2f %.2f), other layers 0, hits alpha 1 "
+                              "(%zu background px, %zu at the edges, %zu hit, %zu wrong)",
+                              w, h, tile, env[0], env[1], env[2], bg, bg_edge, hit, bad);
+                        CHECK(memcmp(all->layers[IMAGE_LAYER_BEAUTY], beauty->layers[IMAGE_LAYER_BEAUTY],
+                                     (size_t)w * h * 4 * sizeof(float)) == 0,
+                              "%ux%u, tiles %u: the beauty-only render has the all-layers render's beauty", w, h, tile);
+                        image_free(all);
+                        image_free(beauty);
+                }
+        }
+}
+
 static void build_scene(void)
 {
         struct rmesh ico, plane;
@@ -794,6 +864,7 @@ int main(void)
         test_exr_variants();
         test_exr_deflate();
         test_large_frames();
+        test_background_blocks();
         scene_free(scn);
         render_device_free(dev);
         printf("%s\n", rtest_failures ? "FAIL" : "ok");
