@@ -673,6 +673,75 @@ static bool same_facts(const struct header *h, const struct stat *st)
                h->src_mtime_nsec == (int64_t)st->st_mtim.tv_nsec;
 }
 
+static bool log_on, log_incomplete;
+static struct mesh_input *log_v;
+static size_t log_n;
+
+void mesh_cache_log_inputs(bool on)
+{
+        log_on = on;
+        if (!on) {
+                for (size_t i = 0; i < log_n; i++)
+                        free(log_v[i].path);
+                free(log_v);
+                log_v = NULL;
+                log_n = 0;
+                log_incomplete = false;
+        }
+}
+
+void mesh_cache_log_unvouched(void)
+{
+        log_incomplete = true;
+}
+
+static void log_input(const char *path, const uint8_t sha[32]);
+
+void mesh_cache_log_same(const char *path, const char *as)
+{
+        if (!log_on)
+                return;
+        for (size_t i = 0; i < log_n; i++)
+                if (strcmp(log_v[i].path, as) == 0) {
+                        uint8_t sha[32];
+
+                        memcpy(sha, log_v[i].sha256, 32); /* log_input may move log_v */
+                        log_input(path, sha);
+                        return;
+                }
+        log_incomplete = true;
+}
+
+size_t mesh_cache_logged(const struct mesh_input **ret, bool *ret_complete)
+{
+        *ret = log_v;
+        *ret_complete = !log_incomplete;
+        return log_n;
+}
+
+static void log_input(const char *path, const uint8_t sha[32])
+{
+        struct mesh_input *grown;
+
+        if (!log_on)
+                return;
+        for (size_t i = 0; i < log_n; i++)
+                if (strcmp(log_v[i].path, path) == 0) {
+                        if (memcmp(log_v[i].sha256, sha, 32) != 0)
+                                log_incomplete = true; /* the file changed between two imports */
+                        return;
+                }
+        grown = realloc(log_v, (log_n + 1) * sizeof(*grown));
+        if (!grown || !(grown[log_n].path = strdup(path))) {
+                if (grown)
+                        log_v = grown;
+                log_incomplete = true;
+                return;
+        }
+        log_v = grown;
+        memcpy(log_v[log_n++].sha256, sha, 32);
+}
+
 int mesh_import_cached(const char *path, const struct mesh_import_opts *o, struct brdfc_mesh *ret,
                        enum mesh_cache_outcome *ret_outcome, struct core_error *err)
 {
@@ -685,18 +754,22 @@ int mesh_import_cached(const char *path, const struct mesh_import_opts *o, struc
 
         if (ret_outcome)
                 *ret_outcome = MESH_CACHE_OFF;
-        if (cfg_max == 0 || !cacheable(path) || !realpath(path, real) || cache_dir(dir, sizeof(dir)) < 0)
+        if (cfg_max == 0 || !cacheable(path) || !realpath(path, real) || cache_dir(dir, sizeof(dir)) < 0) {
+                log_incomplete |= log_on;
                 return import_plain(path, o, ret, err);
+        }
         src = open(real, O_RDONLY | O_CLOEXEC);
         if (src < 0 || fstat(src, &st) < 0 || !S_ISREG(st.st_mode) || (uint64_t)st.st_size > MESH_FILE_MAX_BYTES) {
                 /* mesh_import names what is wrong with it. */
                 if (src >= 0)
                         close(src);
+                log_incomplete |= log_on;
                 return import_plain(path, o, ret, err);
         }
         key_of(real, o, key);
         if (entry_name(dir, key, name, sizeof(name)) < 0) {
                 close(src);
+                log_incomplete |= log_on;
                 return import_plain(path, o, ret, err);
         }
         out = MESH_CACHE_MISS;
@@ -728,6 +801,7 @@ int mesh_import_cached(const char *path, const struct mesh_import_opts *o, struc
                                 *ret = m;
                                 if (ret_outcome)
                                         *ret_outcome = MESH_CACHE_HIT;
+                                log_input(path, content);
                                 return 0;
                         }
                         /* Checksum right but arrays invalid: not written
@@ -756,8 +830,12 @@ int mesh_import_cached(const char *path, const struct mesh_import_opts *o, struc
         }
         r = import_plain(path, o, ret, err);
         if (r == 0 && hashed && fstat(src, &after) == 0 && after.st_size == st.st_size &&
-            after.st_mtim.tv_sec == st.st_mtim.tv_sec && after.st_mtim.tv_nsec == st.st_mtim.tv_nsec)
+            after.st_mtim.tv_sec == st.st_mtim.tv_sec && after.st_mtim.tv_nsec == st.st_mtim.tv_nsec) {
                 store(dir, name, key, content, &st, ret);
+                log_input(path, content);
+        } else if (r == 0) {
+                log_incomplete |= log_on;
+        }
         close(src);
         return r;
 }

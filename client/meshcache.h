@@ -78,4 +78,26 @@ uint64_t mesh_cache_usage(void);
 
 const char *mesh_cache_outcome_name(enum mesh_cache_outcome o);
 
+/* The input log, for `brdfctl export --inputs` (docs/brdfctl.md): while
+ * on, every import through mesh_import_cached records the path it was
+ * given and the SHA-256 of the content the cache vouched for (a hit whose
+ * hash matched, or an import whose file kept its size and mtime from the
+ * hash before the import to its end). An import the cache does not vouch
+ * for (no cache, a format it does not cache, a file changed meanwhile) or
+ * any other input (mesh_cache_log_unvouched: a volume) makes the log
+ * incomplete. Paths as given, duplicates kept out. */
+struct mesh_input {
+        char *path;
+        uint8_t sha256[32];
+};
+void mesh_cache_log_inputs(bool on);
+void mesh_cache_log_unvouched(void);
+/* path is the same file as the logged path as (one inode, size and mtime:
+ * a scene's second mesh of one file, copied, not imported again). off:
+ * the log is freed and emptied. */
+void mesh_cache_log_same(const char *path, const char *as);
+/* The inputs logged so far; *ret_complete: none unvouched (and no
+ * allocation failed). */
+size_t mesh_cache_logged(const struct mesh_input **ret, bool *ret_complete);
+
 #endif

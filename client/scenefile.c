@@ -13,6 +13,7 @@
 #include <unistd.h>
 
 #include <json-c/json.h>
+#include <nettle/sha2.h>
 
 #include "colortable.h"
 #include "jsonstrict.h"
@@ -28,6 +29,7 @@
  * so that a file referenced by several meshes is imported once: the same
  * file (device, inode, size, modification time) with the same "smooth". */
 struct imported {
+        const char *path; /* the scene file's, for mesh_cache_log_same */
         dev_t dev;
         ino_t ino;
         off_t size;
@@ -822,7 +824,7 @@ static int check_placed_mesh(struct ctx *x, const struct brdfc_mesh *m, const ch
 static int import_once(struct ctx *x, const char *path, bool smooth, struct brdfc_mesh *ret,
                        struct core_error *err)
 {
-        struct imported key = { .smooth = smooth }, *grown;
+        struct imported key = { .path = path, .smooth = smooth }, *grown;
         struct brdfc_mesh m = { 0 };
         struct stat st;
         bool keyed = stat(path, &st) == 0 && S_ISREG(st.st_mode);
@@ -838,10 +840,12 @@ static int import_once(struct ctx *x, const char *path, bool smooth, struct brdf
 
                         if (e->dev == key.dev && e->ino == key.ino && e->size == key.size &&
                             e->mtime.tv_sec == key.mtime.tv_sec && e->mtime.tv_nsec == key.mtime.tv_nsec &&
-                            e->smooth == smooth)
+                            e->smooth == smooth) {
+                                mesh_cache_log_same(path, e->path);
                                 return mesh_copy(&e->m, ret) < 0
                                                ? core_error_set(err, -ENOMEM, "%s: out of memory", path)
                                                : 0;
+                        }
                 }
         }
         /* Through the persistent cache (meshcache.h): a hit is the
@@ -1280,6 +1284,7 @@ static int parse_volume(struct ctx *x, struct json_object *o, const char *path, 
         }
         if (r == 0) {
                 join(p, sizeof(p), path, "path");
+                mesh_cache_log_unvouched(); /* files the input log does not list */
                 r = volume_extract(&v.q, &res, &verr);
                 if (r < 0)
                         r = fail(x, p, r, "%s", verr.msg);
@@ -2347,6 +2352,14 @@ static int load(const char *path, bool no_import, struct scene_file **ret, struc
         else
                 dir[0] = '\0';
         r = parse_text(text, len, path, dir, no_import, ret, err);
+        if (r == 0 && !pipe) {
+                struct sha256_ctx h;
+
+                sha256_init(&h);
+                sha256_update(&h, len, (const uint8_t *)text);
+                sha256_digest(&h, sizeof((*ret)->text_sha256), (*ret)->text_sha256);
+                (*ret)->text_hashed = true;
+        }
         free(dir);
         free(text);
         return r;

@@ -86,6 +86,10 @@ struct scene_file {
          * miss, stale, corrupt); a file used again in the scene is not
          * counted again. */
         uint32_t mesh_cache[5];
+        /* SHA-256 of the text scene_file_load read (a regular file; not
+         * for a pipe or scene_file_parse): for brdfctl export --inputs. */
+        uint8_t text_sha256[32];
+        bool text_hashed;
 };
 
 /* Reads, parses, validates path and imports its meshes. */

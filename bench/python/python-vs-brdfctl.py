@@ -8,7 +8,12 @@ find the geometry cached, as a repeated render does), then alternates:
   brdfctl   `brdfctl render femur-six-models.json --out X.exr`, wall time of
             the process (scene file, mesh import, upload probe, render, write)
   python    in one interpreter: Scene.load(demo) + Client(...).render(scene)
-            + result.layers (OpenImageIO decode), a new connection each time
+            + result.layers (OpenImageIO decode), a new connection each time;
+            Scene.load finds the file in its memo (unchanged since the
+            warm-up load: every input's SHA-256 checked), as brdfctl finds
+            the femur in its mesh cache
+  python-nomemo  the same with Scene.load(..., cache=False): brdfctl
+            export runs every time (a file's first load in an interpreter)
   python-cold  the same in a new `python3` process (interpreter start and
             `import brdfd`, numpy, OpenImageIO included)
 
@@ -26,6 +31,7 @@ $PATH is another interpreter (pyenv).
 import argparse
 import json
 import os
+import resource
 import shutil
 import signal
 import statistics
@@ -98,6 +104,41 @@ def main():
         json.dump(doc, f)
     out = os.path.join(tmp, "out.exr")
     proc, sock = start_daemon(brdfd_exe, tmp)
+
+    def daemon_cpu():
+        """The daemon's CPU seconds so far: its threads' schedstat run
+        times (ns) summed, plus /proc stat's ticks of threads that ended."""
+        ticks = open("/proc/%d/stat" % proc.pid).read().rsplit(")", 1)[1].split()
+        total_ticks = (int(ticks[11]) + int(ticks[12])) / os.sysconf("SC_CLK_TCK")
+        live = 0.0
+        for t in os.listdir("/proc/%d/task" % proc.pid):
+            try:
+                live += int(open("/proc/%d/task/%s/schedstat" % (proc.pid, t)).read().split()[0]) / 1e9
+            except OSError:
+                pass
+        return live, total_ticks
+
+    def client_cpu(self_too):
+        ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = ch.ru_utime + ch.ru_stime
+        if self_too:
+            me = resource.getrusage(resource.RUSAGE_SELF)
+            t += me.ru_utime + me.ru_stime
+        return t
+
+    cpu = {}
+
+    def measured(side, fn, self_too):
+        """fn() -> wall seconds; records (client CPU, daemon CPU) of the run."""
+        c0, (d0, k0) = client_cpu(self_too), daemon_cpu()
+        dt = fn()
+        c1, (d1, k1) = client_cpu(self_too), daemon_cpu()
+        # schedstat misses threads that ended within the run: take the
+        # coarse tick count then (10 ms steps), which includes them.
+        d = d1 - d0 if d1 - d0 >= (k1 - k0) - 0.02 else k1 - k0
+        cpu.setdefault(side, []).append((c1 - c0, d))
+        return dt
+
     try:
         def run_ctl():
             t = time.perf_counter()
@@ -109,12 +150,12 @@ def main():
             return dt
 
         reports = []
-        phases = {"Scene.load": [], "connect+upload probe+render+receive": [],
-                  "decode (result.layers)": []}
+        names = ("Scene.load", "connect+upload probe+render+receive", "decode (result.layers)")
+        phases = {side: {k: [] for k in names} for side in ("python", "python-nomemo")}
 
-        def run_py():
+        def run_py(memo=True):
             t = time.perf_counter()
-            scene = brdfd.Scene.load(scene_path)
+            scene = brdfd.Scene.load(scene_path, cache=memo)
             t1 = time.perf_counter()
             with brdfd.Client(sock) as c:
                 r = c.render(scene)
@@ -122,8 +163,8 @@ def main():
                 r.layers
             t3 = time.perf_counter()
             dt = t3 - t
-            for k, v in zip(phases, (t1 - t, t2 - t1, t3 - t2)):
-                phases[k].append(v)
+            for k, v in zip(names, (t1 - t, t2 - t1, t3 - t2)):
+                phases["python" if memo else "python-nomemo"][k].append(v)
             reports.append(r.report)
             return dt
 
@@ -137,35 +178,54 @@ def main():
             return dt
 
         run_ctl()
-        run_py()  # both find the geometry cached from here on
-        for v in phases.values():
-            v.clear()
-        times = {"brdfctl": [], "python": []}
+        run_py()  # both find the geometry cached from here on (and Scene.load its memo)
+        for side in phases.values():
+            for v in side.values():
+                v.clear()
+        del reports[:]
+        times = {"brdfctl": [], "python": [], "python-nomemo": []}
         if a.cold:
             times["python-cold"] = []
         print("load average before: %s" % " ".join(open("/proc/loadavg").read().split()[:3]))
         for i in range(a.runs):
-            times["brdfctl"].append(run_ctl())
-            times["python"].append(run_py())
+            times["brdfctl"].append(measured("brdfctl", run_ctl, False))
+            times["python"].append(measured("python", run_py, True))
+            times["python-nomemo"].append(measured("python-nomemo", lambda: run_py(memo=False),
+                                                   True))
             if a.cold:
                 times["python-cold"].append(run_cold())
             if a.verbose:
-                print("  run %d: brdfctl %.1f ms, python %.1f ms (%.2fx)"
+                print("  run %d: brdfctl %.1f ms, python %.1f ms (%.2fx), python-nomemo %.1f ms (%.2fx)"
                       % (i + 1, 1e3 * times["brdfctl"][-1], 1e3 * times["python"][-1],
-                         times["python"][-1] / times["brdfctl"][-1]), flush=True)
+                         times["python"][-1] / times["brdfctl"][-1],
+                         1e3 * times["python-nomemo"][-1],
+                         times["python-nomemo"][-1] / times["brdfctl"][-1]), flush=True)
         print("load average after: %s" % " ".join(open("/proc/loadavg").read().split()[:3]))
         med = {k: statistics.median(v) for k, v in times.items()}
-        daemon = statistics.median((r.render_usec + r.encode_usec) / 1e6 for r in reports[1:])
-        cam = brdfd.Scene.load(scene_path).camera
+        daemon = statistics.median((r.render_usec + r.encode_usec) / 1e6 for r in reports)
+        cam = brdfd.Scene.load(scene_path, cache=False).camera
         print("demo scene %dx%d, %d runs alternated, medians (min..max):"
               % (cam.width, cam.height, a.runs))
         for k, v in times.items():
-            print("  %-12s %8.1f ms  (%.1f..%.1f)  %.2fx brdfctl"
+            print("  %-14s %8.1f ms  (%.1f..%.1f)  %.2fx brdfctl"
                   % (k, 1e3 * med[k], 1e3 * min(v), 1e3 * max(v), med[k] / med["brdfctl"]))
         print("  daemon render+encode %.1f ms" % (1e3 * daemon))
-        print("python, medians per phase:")
-        for k, v in phases.items():
-            print("  %-40s %8.1f ms" % (k, 1e3 * statistics.median(v)))
+        print("CPU per run, medians (client: brdfctl's process; python: this interpreter "
+              "and its brdfctl export; daemon: brdfd's threads):")
+        tot = {}
+        for k, v in cpu.items():
+            tot[k] = statistics.median(c + d for c, d in v)
+            print("  %-14s client %7.1f ms  daemon %7.1f ms  total %7.1f ms  %.2fx brdfctl"
+                  % (k, 1e3 * statistics.median(c for c, _ in v),
+                     1e3 * statistics.median(d for _, d in v), 1e3 * tot[k],
+                     tot[k] / tot["brdfctl"] if "brdfctl" in tot else 0))
+        print("medians per phase:              %14s %14s" % tuple(phases))
+        for k in names:
+            print("  %-40s %8.1f ms %8.1f ms" % (k, *(1e3 * statistics.median(side[k])
+                                                      for side in phases.values())))
+        print("python-nomemo / brdfctl = %.2f (Scene.load running brdfctl export each time)"
+              % (med["python-nomemo"] / med["brdfctl"]))
+        print("python / brdfctl CPU (client + daemon) = %.2f" % (tot["python"] / tot["brdfctl"]))
         print("python / brdfctl = %.2f (target <= 1.10)" % (med["python"] / med["brdfctl"]))
     finally:
         proc.send_signal(signal.SIGTERM)

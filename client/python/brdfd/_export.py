@@ -12,8 +12,11 @@ only interface between the two.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import shutil
+import stat
 import subprocess
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -52,26 +55,86 @@ def brdfctl_path() -> str:
                       "install it, put it on $PATH or set $BRDFCTL")
 
 
-def run_export(args: Sequence[str], timeout: float,
-               socket: Optional[str] = None) -> List[pb.Envelope]:
+def brdfctl_identity(exe: str) -> Tuple[str, int, int, int, int]:
+    """What tells one brdfctl executable from another (a rebuilt or
+    upgraded one): its real path, device, inode, size and mtime."""
+    st = os.stat(exe)
+    return (os.path.realpath(exe), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def run_export(args: Sequence[str], timeout: float, socket: Optional[str] = None,
+               inputs: bool = False, exe: Optional[str] = None) -> Frames:
     """The frames of `brdfctl export ARGS`; brdfctl's error otherwise,
-    with its message (without the "brdfctl: export: " prefix)."""
-    cmd = [brdfctl_path()]
+    with its message (without the "brdfctl: export: " prefix). inputs:
+    also ask for `--inputs` (docs/brdfctl.md "export"), given back as
+    ``frames.inputs``: [(absolute path, SHA-256 hex)] of every file the
+    export was made from, or None where brdfctl says the list is not
+    complete (or there is no memfd to receive it)."""
+    cmd = [exe or brdfctl_path()]
     if socket is not None:
         cmd += ["--socket", socket, "--timeout", str(max(1, int(timeout * 1000)))]
-    cmd += ["export", *args]
+    cmd += ["export"]
+    fd = -1
+    if inputs and hasattr(os, "memfd_create"):
+        fd = os.memfd_create("brdfd-export-inputs", getattr(os, "MFD_CLOEXEC", 1))
+        cmd += ["--inputs", "/dev/fd/%d" % fd]
+    cmd += list(args)
     env = dict(os.environ)
     env["NO_COLOR"] = "1"
+    cwd = os.getcwd()
     try:
-        p = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, env=env,
-                           timeout=timeout, check=False)
-    except subprocess.TimeoutExpired:
-        raise Timeout("brdfctl export did not finish within %g s" % timeout) from None
-    except OSError as e:
-        raise Unavailable("cannot run %s: %s" % (cmd[0], e.strerror or e)) from e
-    if p.returncode != 0:
-        raise _export_error(p.returncode, p.stderr.decode("utf-8", "replace"))
-    return parse_frames(p.stdout)
+        try:
+            p = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, env=env,
+                               timeout=timeout, check=False, pass_fds=(fd,) if fd >= 0 else ())
+        except subprocess.TimeoutExpired:
+            raise Timeout("brdfctl export did not finish within %g s" % timeout) from None
+        except OSError as e:
+            raise Unavailable("cannot run %s: %s" % (cmd[0], e.strerror or e)) from e
+        if p.returncode != 0:
+            raise _export_error(p.returncode, p.stderr.decode("utf-8", "replace"))
+        frames = parse_frames(p.stdout)
+        if fd >= 0:
+            frames.inputs = _read_inputs(fd, cwd)
+        return frames
+    finally:
+        if fd >= 0:
+            os.close(fd)
+
+
+def _read_inputs(fd: int, cwd: str) -> Optional[List[Tuple[str, str]]]:
+    """brdfctl export --inputs's list, paths made absolute against the
+    directory brdfctl ran in; None unless it is complete and well formed."""
+    try:
+        size = os.fstat(fd).st_size
+        doc = json.loads(os.pread(fd, size, 0)) if 0 < size <= (1 << 24) else None
+        if not isinstance(doc, dict) or doc.get("complete") is not True:
+            return None
+        out = []
+        for f in doc["files"]:
+            path, sha = f["path"], f["sha256"]
+            if not isinstance(path, str) or not isinstance(sha, str) or len(sha) != 64:
+                return None
+            out.append((os.path.join(cwd, path), sha))
+        return out or None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def file_sha256(path: str) -> Optional[str]:
+    """Hex SHA-256 of a regular file's content; None when it cannot be
+    read (then whatever was made from it is not reused)."""
+    try:
+        with open(path, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                return None
+            h = hashlib.sha256()
+            while True:
+                b = f.read(1 << 20)
+                if not b:
+                    return h.hexdigest()
+                h.update(b)
+    except OSError:
+        return None
 
 
 def _export_error(rc: int, stderr: str) -> BrdfdError:
@@ -87,9 +150,20 @@ def _export_error(rc: int, stderr: str) -> BrdfdError:
     return BrdfdError("brdfctl export failed (exit %d): %s" % (rc, msg))
 
 
-def parse_frames(data: bytes) -> List[pb.Envelope]:
+class Frames(List[pb.Envelope]):
+    """The Envelopes of an export, with each frame's bytes as read
+    (``raw[i]`` is the serialized ``self[i]``), from which geometry() takes
+    the packed array values without making a Python number of each."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.raw: List[memoryview] = []
+        self.inputs: Optional[List[Tuple[str, str]]] = None
+
+
+def parse_frames(data: bytes) -> Frames:
     """Envelopes from length-prefixed frames (proto/PROTOCOL.md)."""
-    out: List[pb.Envelope] = []
+    out = Frames()
     view = memoryview(data)
     pos = 0
     while pos < len(view):
@@ -102,12 +176,122 @@ def parse_frames(data: bytes) -> List[pb.Envelope]:
                                 % (length, pos - HEADER.size))
         env = pb.Envelope()
         try:
-            env.ParseFromString(bytes(view[pos:pos + length]))
+            env.ParseFromString(view[pos:pos + length])
         except Exception as e:  # google.protobuf.message.DecodeError
             raise ProtocolError("brdfctl export: frame is not a valid Envelope: %s" % e) from None
         out.append(env)
+        out.raw.append(view[pos:pos + length])
         pos += length
     return out
+
+
+# Protobuf's wire format (protobuf.dev/programming-guides/encoding): the
+# field numbers come from the generated descriptors, not from this file.
+_WT_VARINT, _WT_I64, _WT_LEN, _WT_I32 = 0, 1, 2, 5
+_F_CHUNK = pb.Envelope.DESCRIPTOR.fields_by_name["upload_chunk"].number
+_F_FLOATS = pb.UploadSceneChunk.DESCRIPTOR.fields_by_name["floats"].number
+_F_INDICES = pb.UploadSceneChunk.DESCRIPTOR.fields_by_name["indices"].number
+
+
+def _varint(buf: memoryview, pos: int, end: int) -> Tuple[int, int]:
+    x = shift = 0
+    while pos < end and shift < 64:
+        c = buf[pos]
+        pos += 1
+        x |= (c & 0x7F) << shift
+        shift += 7
+        if c < 0x80:
+            return x, pos
+    raise ValueError("bad varint")
+
+
+def _len_fields(buf: memoryview, pos: int, end: int, number: int) -> Optional[List[memoryview]]:
+    """The payloads of every occurrence of field ``number`` (length-
+    delimited) in the message buf[pos:end], in order; None when the field
+    also occurs with another wire type (an unpacked repeated field) or the
+    bytes are not a message of known wire types."""
+    out: List[memoryview] = []
+    try:
+        while pos < end:
+            tag, pos = _varint(buf, pos, end)
+            num, wt = tag >> 3, tag & 7
+            if wt == _WT_LEN:
+                n, pos = _varint(buf, pos, end)
+                if pos + n > end:
+                    return None
+                if num == number:
+                    out.append(buf[pos:pos + n])
+                pos += n
+            elif num == number:
+                return None
+            elif wt == _WT_VARINT:
+                _, pos = _varint(buf, pos, end)
+            elif wt == _WT_I64:
+                pos += 8
+            elif wt == _WT_I32:
+                pos += 4
+            else:  # groups: not in this protocol
+                return None
+    except ValueError:
+        return None
+    return out if pos == end else None
+
+
+def _packed_uint32(payload: memoryview, n: int) -> Optional[npt.NDArray[np.uint32]]:
+    """n packed varints (a ``repeated uint32``), decoded with numpy; None
+    when the bytes are not exactly n varints that fit 32 bits."""
+    b = np.frombuffer(payload, dtype=np.uint8)
+    if n == 0:
+        return np.empty(0, dtype="<u4") if len(b) == 0 else None
+    ends = np.flatnonzero(b < 0x80)
+    if len(ends) != n or ends[-1] != len(b) - 1:
+        return None
+    if len(b) == n:  # every value < 128
+        return b.astype("<u4")
+    starts = np.empty(n, dtype=np.intp)
+    starts[0] = 0
+    starts[1:] = ends[:-1] + 1
+    lens = ends - starts + 1
+    longest = int(lens.max())
+    if longest > 5:
+        return None
+    b7 = np.zeros(len(b) + 5, dtype=np.uint32)
+    b7[:len(b)] = b & 0x7F
+    v = b7[starts]  # a copy (fancy indexing)
+    for k in range(1, longest):
+        part = b7[starts + k] * (lens > k)
+        if k == 4 and int(part.max()) > 0x0F:  # above 2**32 - 1
+            return None
+        v |= part << np.uint32(7 * k)
+    return v.astype("<u4", copy=False)
+
+
+def _chunk_values(frames: Sequence[pb.Envelope], i: int, ch: pb.UploadSceneChunk
+                  ) -> "npt.NDArray[np.generic]":
+    """The values of the chunk in frames[i] as a numpy array: from the
+    frame's bytes when parse_frames kept them (floats: the packed bytes
+    as they are, indices: varints decoded by numpy), else, or when the
+    bytes do not give exactly the parsed count, element by element from
+    the message. Either way the scene id (scene._check_lossless) compares
+    the assembled arrays with brdfctl's."""
+    idx = ch.kind == pb.ARRAY_INDICES
+    src = ch.indices if idx else ch.floats
+    raw = getattr(frames, "raw", None)
+    if raw is not None and len(raw) == len(frames):
+        env = _len_fields(raw[i], 0, len(raw[i]), _F_CHUNK)
+        if env is not None and len(env) == 1:
+            parts = _len_fields(env[0], 0, len(env[0]), _F_INDICES if idx else _F_FLOATS)
+            if parts is not None and len(parts) <= 1:
+                payload = parts[0] if parts else memoryview(b"")
+                got: Optional["npt.NDArray[np.generic]"]
+                if idx:
+                    got = _packed_uint32(payload, len(src))
+                else:
+                    got = (np.frombuffer(payload, dtype="<f4")
+                           if len(payload) == 4 * len(src) else None)
+                if got is not None:
+                    return got
+    return np.fromiter(src, dtype="<u4" if idx else "<f4", count=len(src))
 
 
 Arrays = Tuple[npt.NDArray[np.float32], Optional[npt.NDArray[np.float32]],
@@ -132,7 +316,8 @@ def geometry(frames: Sequence[pb.Envelope]) -> Tuple[pb.UploadSceneBegin, List[A
         bufs.append(d)
     filled = [dict.fromkeys(d, 0) for d in bufs]
     ended = False
-    for env in frames[1:]:
+    for i in range(1, len(frames)):
+        env = frames[i]
         body = env.WhichOneof("body")
         if body == "upload_end":
             ended = True
@@ -151,7 +336,7 @@ def geometry(frames: Sequence[pb.Envelope]) -> Tuple[pb.UploadSceneBegin, List[A
         src = ch.indices if ch.kind == pb.ARRAY_INDICES else ch.floats
         if ch.offset != filled[ch.mesh][ch.kind] or ch.offset + len(src) > len(dst):
             raise ProtocolError("brdfctl export: chunk out of order or too long")
-        dst[ch.offset:ch.offset + len(src)] = src
+        dst[ch.offset:ch.offset + len(src)] = _chunk_values(frames, i, ch)
         filled[ch.mesh][ch.kind] += len(src)
     if not ended or any(filled[i][k] != len(bufs[i][k]) for i in range(len(bufs))
                         for k in bufs[i]):
@@ -264,5 +449,5 @@ def lost_fields(exported: Sequence[pb.Envelope], rebuilt: Sequence[Optional[pb.E
     return lost
 
 
-__all__ = ["brdfctl_path", "run_export", "parse_frames", "geometry", "render_request",
+__all__ = ["Frames", "brdfctl_identity", "file_sha256", "brdfctl_path", "run_export", "parse_frames", "geometry", "render_request",
            "lost_fields"]

@@ -8,10 +8,14 @@ the rest travels with every render.
 
 from __future__ import annotations
 
+import collections
+import copy
 import hashlib
 import math
 import os
+import re
 import struct
+import threading
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, List, Optional, Sequence, Tuple, Union
 
@@ -20,7 +24,7 @@ import numpy.typing as npt
 
 from . import _export
 from . import brdfd_pb2 as pb
-from .errors import ProtocolError, SceneError
+from .errors import BrdfdError, ProtocolError, SceneError
 
 if TYPE_CHECKING:
     from .client import Client
@@ -352,7 +356,7 @@ class Scene:
 
     @classmethod
     def load(cls, path: Union[str, "os.PathLike[str]"], client: Optional["Client"] = None,
-             timeout: float = _EXPORT_TIMEOUT_S) -> "Scene":
+             timeout: float = _EXPORT_TIMEOUT_S, cache: bool = True) -> "Scene":
         """Loads a JSON scene file (docs/scene-format.md) with brdfctl's own
         loader (``brdfctl export``): the same validation, defaults (framed
         camera, default light), mesh import and error messages as
@@ -360,10 +364,25 @@ class Scene:
         against that daemon's handshake (model and other names, limits),
         as brdfctl does before an upload. A refused file raises SceneError
         with brdfctl's message ("scene.json: materials[2].n: must be > 0,
-        got -1"). Output paths of the file are not used (``save()``)."""
+        got -1"). Output paths of the file are not used (``save()``).
+
+        ``cache``: a file loaded before in this interpreter, by the same
+        brdfctl, whose scene file and mesh files all still have the content
+        (SHA-256) that brdfctl export read, is not loaded again: the Scene
+        is a copy of the one it gave (docs/python.md "Scene.load's
+        memo"). Never with ``client`` (the daemon's handshake may have
+        changed) nor with BRDFCTL_CACHE_MAX=0."""
+        key = _memo_key(path) if cache and client is None else None
+        if key is not None:
+            hit = _memo_get(key)
+            if hit is not None:
+                return hit
         args = (["--check"] if client is not None else []) + ["--", os.fspath(path)]
-        frames = _export.run_export(args, timeout,
-                                    client.socket_path if client is not None else None)
+        if key is None:
+            frames = _export.run_export(args, timeout,
+                                        client.socket_path if client is not None else None)
+        else:  # the brdfctl the key names, and the files it read
+            frames = _export.run_export(args, timeout, None, inputs=True, exe=key[0][0])
         begin, meshes = _export.geometry(frames)
         scene = cls.from_render_request(_export.render_request(frames))
         scene.meshes = [Mesh(v, f, n, m, c, _header_origin(h))
@@ -374,6 +393,8 @@ class Scene:
         # Names a lost field first (it would change the scene id too),
         # then compares the arrays by the scene id.
         _check_lossless(os.fspath(path), frames, scene)
+        if key is not None and frames.inputs is not None:
+            _memo_put(key, scene, frames.inputs)
         return scene
 
     @classmethod
@@ -460,6 +481,69 @@ class Scene:
         if self.clip_box is not None:  # as brdfctl: no box, no field
             rr.clip_box.CopyFrom(self.clip_box.to_pb())
         return rr
+
+
+# Scene.load's memo (docs/python.md "Scene.load's memo"): scenes brdfctl
+# export gave, by (brdfctl, absolute path of the scene file), with the
+# files they were made from and those files' SHA-256 (brdfctl export
+# --inputs). A hit needs every file to hash the same now; what is handed
+# out is a deep copy, so a caller's change to it never reaches the memo.
+_MEMO_ENTRIES = 8
+_MEMO_BYTES = 256 << 20
+_memo: "collections.OrderedDict[Tuple[Tuple[str, int, int, int, int], str], Tuple[Scene, List[Tuple[str, str]], int]]" = collections.OrderedDict()
+_memo_lock = threading.Lock()
+
+
+def _memo_off() -> bool:
+    """BRDFCTL_CACHE_MAX=0 (brdfctl's mesh cache off, docs/brdfctl.md):
+    the memo is off too."""
+    v = os.environ.get("BRDFCTL_CACHE_MAX", "").strip()
+    return bool(re.fullmatch(r"0+[KMGkmg]?", v))
+
+
+def _memo_key(path: Union[str, "os.PathLike[str]"]
+              ) -> Optional[Tuple[Tuple[str, int, int, int, int], str]]:
+    if _memo_off():
+        return None
+    try:
+        return (_export.brdfctl_identity(_export.brdfctl_path()), os.path.abspath(os.fspath(path)))
+    except (OSError, BrdfdError):
+        return None
+
+
+def _scene_bytes(scene: Scene) -> int:
+    return sum(a.nbytes for m in scene.meshes
+               for a in (m.vertices, m.faces, m.normals, m.colors) if a is not None)
+
+
+def _memo_get(key: Tuple[Tuple[str, int, int, int, int], str]) -> Optional[Scene]:
+    with _memo_lock:
+        entry = _memo.get(key)
+    if entry is None:
+        return None
+    scene, inputs, _ = entry
+    if any(_export.file_sha256(p) != sha for p, sha in inputs):
+        with _memo_lock:
+            if _memo.get(key) is entry:
+                del _memo[key]
+        return None
+    with _memo_lock:
+        if key in _memo:
+            _memo.move_to_end(key)
+    return copy.deepcopy(scene)
+
+
+def _memo_put(key: Tuple[Tuple[str, int, int, int, int], str], scene: Scene,
+              inputs: List[Tuple[str, str]]) -> None:
+    size = _scene_bytes(scene)
+    if size > _MEMO_BYTES:
+        return
+    entry = (copy.deepcopy(scene), inputs, size)
+    with _memo_lock:
+        _memo[key] = entry
+        _memo.move_to_end(key)
+        while len(_memo) > _MEMO_ENTRIES or sum(e[2] for e in _memo.values()) > _MEMO_BYTES:
+            _memo.popitem(last=False)
 
 
 def _rebuilt(frames: Sequence[pb.Envelope], scene: Scene,
