@@ -85,6 +85,7 @@ deps_spec = {
   'libmicrohttpd' : ['>= 0.9.71', 'libmicrohttpd-dev'],
   'cairo' : ['>= 1.16', 'libcairo2-dev'],
   'libdeflate' : ['>= 1.7', 'libdeflate-dev'],
+  'libisal' : ['>= 2.30', 'libisal-dev'],
 }
 found = {}
 foreach name, spec : deps_spec
@@ -102,7 +103,8 @@ assimp_dep = found['assimp']
 png_dep = found['libpng']
 nettle_dep = found['nettle']
 mhd_dep = found['libmicrohttpd']
-deflate_dep = found['libdeflate']   # ZIP/ZIPS EXR chunks (daemon/core/exr.c)
+deflate_dep = found['libdeflate']   # ZIP/ZIPS EXR chunks, for comparison (daemon/core/exr.c)
+isal_dep = found['libisal']         # ZIP/ZIPS EXR chunks, the default deflate (daemon/core/exr.c)
 cairo_dep = found['cairo']   # brdfctl's contact sheets (text through cairo's FreeType backend)
 
 protoc_c = find_program('protoc-c', required : false)
@@ -147,7 +149,8 @@ summary({
   'libpng' : png_dep.version(),
   'nettle (SHA-256)' : nettle_dep.version(),
   'cairo (client only)' : cairo_dep.version(),
-  'libdeflate (EXR zip)' : deflate_dep.version(),
+  'libdeflate (EXR zip, comparison)' : deflate_dep.version(),
+  'ISA-L igzip (EXR zip)' : isal_dep.version(),
   'VTK (brdfctl volumes)' : vtk_dep.found() ? vtk_dep.version() : 'no (-Dvolumes: scene files cannot load volumes)',
 }, section : 'Dependencies')
 

@@ -10,7 +10,8 @@ build_pkgs=(
   libembree-dev libopenexr-dev libmodbus-dev libsystemd-dev
   libprotobuf-c-dev protobuf-c-compiler libjson-c-dev libassimp-dev libpng-dev
   nettle-dev              # SHA-256 of content-addressed scene ids
-  libdeflate-dev          # deflate of ZIP/ZIPS EXR chunks (daemon/core/exr.c)
+  libdeflate-dev          # deflate of ZIP/ZIPS EXR chunks, for comparison (daemon/core/exr.c)
+  libisal-dev             # Intel ISA-L igzip: the default deflate of ZIP/ZIPS EXR chunks (daemon/core/exr.c)
   zlib1g-dev              # progressive previews: PNG deflated at a fast level (daemon/core/preview.c)
   libmicrohttpd-dev       # the OpenMetrics endpoint (metrics_enabled)
   libcairo2-dev fonts-dejavu-core   # brdfctl's contact sheets: text through cairo (FreeType), DejaVu Sans

@@ -365,7 +365,8 @@ static void section_floor(const struct opts *o, const struct scene *s, uint32_t 
  * no shadows, 1 spp), both timed alternately in this run. */
 static void section_encode(const struct opts *o, const struct scene *s)
 {
-        /* zip rows: our compress_fn (libdeflate, the default) and
+        /* zip rows: our compress_fn with ISA-L (the default) and with
+         * libdeflate, and
          * OpenEXRCore's own zlib deflate (level 4), same pixels. */
         static const struct {
                 enum exr_out_pixel px;
@@ -373,12 +374,14 @@ static void section_encode(const struct opts *o, const struct scene *s)
                 enum exr_deflate_impl d;
                 const char *name;
         } cfg[] = {
-                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_LIBDEFLATE, "float/none" },
-                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "half/zip" },
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_ISAL, "float/none" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL, "half/zip" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "half/zip libdeflate" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB, "half/zip zlib" },
-                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "float/zip" },
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL, "float/zip" },
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "float/zip libdeflate" },
                 { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB, "float/zip zlib" },
-                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_LIBDEFLATE, "half/none" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_ISAL, "half/none" },
         };
         const int ncfg = (int)(sizeof(cfg) / sizeof(cfg[0]));
         /* BENCH_ZIP_LEVEL: the deflate level of the zip rows (0: each
@@ -443,7 +446,7 @@ static void section_encode(const struct opts *o, const struct scene *s)
                 }
                 qsort(rt, o->frames, sizeof(double), cmp_double);
                 qsort(et, o->frames, sizeof(double), cmp_double);
-                printf("  %-14s %9zu bytes  encode min %7.2f med %7.2f ms (%7.1f MB/s of file) | render min %7.2f med %7.2f ms"
+                printf("  %-20s %9zu bytes  encode min %7.2f med %7.2f ms (%7.1f MB/s of file) | render min %7.2f med %7.2f ms"
                        " | encode/render min %.3f med %.3f cpu %.3f (target 0.25)\n",
                        cfg[k].name, bytes, 1e3 * et[0], 1e3 * et[o->frames / 2], 1e-6 * (double)bytes / et[0], 1e3 * rt[0],
                        1e3 * rt[o->frames / 2], et[0] / rt[0], et[o->frames / 2] / rt[o->frames / 2], ecpu / rcpu);

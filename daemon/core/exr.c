@@ -20,6 +20,7 @@
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
+#include <isa-l/igzip_lib.h>
 #include <libdeflate.h>
 #include <openexr.h>
 #define IMATH_HALF_NO_LOOKUP_TABLE /* only float->half is used: no table symbol needed */
@@ -47,6 +48,16 @@ void exr_write_options_default(struct exr_write_options *opts)
         memset(opts, 0, sizeof(*opts));
         opts->pixel = EXR_OUT_FLOAT;
         opts->compression = EXR_OUT_COMPRESSION_ZIP;
+}
+
+const char *exr_deflate_name(enum exr_deflate_impl d)
+{
+        switch (d) {
+        case EXR_DEFLATE_ISAL: return "isa-l";
+        case EXR_DEFLATE_LIBDEFLATE: return "libdeflate";
+        case EXR_DEFLATE_ZLIB: return "zlib";
+        }
+        return "unknown";
 }
 
 const char *exr_out_compression_name(enum exr_out_compression c)
@@ -216,11 +227,16 @@ static int check_options(const struct image *img, const struct exr_write_options
         if (!exr_out_compression_supported(o->compression))
                 return core_error_set(err, -ENOTSUP, "exr.compression: %s is not implemented by OpenEXRCore %s",
                                       compression_names[o->compression], OPENEXR_VERSION_STRING);
-        if (o->deflate != EXR_DEFLATE_LIBDEFLATE && o->deflate != EXR_DEFLATE_ZLIB)
+        if (o->deflate != EXR_DEFLATE_ISAL && o->deflate != EXR_DEFLATE_LIBDEFLATE &&
+            o->deflate != EXR_DEFLATE_ZLIB)
                 return core_error_set(err, -EINVAL, "exr.deflate: unknown %d", (int)o->deflate);
-        if (o->level < 0 || o->level > (o->deflate == EXR_DEFLATE_ZLIB ? 9 : 12))
-                return core_error_set(err, -EINVAL, "exr.level: %d outside 0..%d", o->level,
-                                      o->deflate == EXR_DEFLATE_ZLIB ? 9 : 12);
+        {
+                int max = o->deflate == EXR_DEFLATE_ZLIB ? 9 : o->deflate == EXR_DEFLATE_ISAL ? ISAL_DEF_MAX_LEVEL : 12;
+
+                if (o->level < 0 || o->level > max)
+                        return core_error_set(err, -EINVAL, "exr.level: %d outside 0..%d for %s", o->level, max,
+                                              exr_deflate_name(o->deflate));
+        }
         if (o->attr_count > EXR_MAX_ATTRS || (o->attr_count && !o->attrs))
                 return core_error_set(err, -EINVAL, "exr.attrs: %zu attributes (max %d)",
                                       o->attr_count, EXR_MAX_ATTRS);
@@ -362,6 +378,48 @@ __attribute__((target("avx,f16c"))) static void floats_to_half_f16c(const float 
                 dst[i] = imath_float_to_half(src[i]);
 }
 
+/* Clamps to +-BRDFD_HALF_MAX (NaN gives -max, as clamp_half) and
+ * converts 8 pixels of 4 interleaved floats at a time: the four channels
+ * of one RGBA-like layer go to dst[0..3] (channel k of the source pixel
+ * to dst[k]). Lanes: v_k holds pixels k and k + 4; a 4x4 transpose per
+ * 128-bit lane gives channel k of pixels 0..7 in order. */
+__attribute__((target("avx,f16c"))) static void pack4_half_f16c(const float *src, size_t w, uint16_t *const dst[4])
+{
+        const __m256 lo = _mm256_set1_ps(-BRDFD_HALF_MAX), hi = _mm256_set1_ps(BRDFD_HALF_MAX);
+        size_t x = 0;
+
+        for (; x + 8 <= w; x += 8) {
+                const float *p = src + 4 * x;
+                __m256 r0 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p)), _mm_loadu_ps(p + 16), 1);
+                __m256 r1 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 4)), _mm_loadu_ps(p + 20), 1);
+                __m256 r2 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 8)), _mm_loadu_ps(p + 24), 1);
+                __m256 r3 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 12)), _mm_loadu_ps(p + 28), 1);
+                __m256 t0 = _mm256_unpacklo_ps(r0, r1), t1 = _mm256_unpackhi_ps(r0, r1);
+                __m256 t2 = _mm256_unpacklo_ps(r2, r3), t3 = _mm256_unpackhi_ps(r2, r3);
+                __m256 c[4];
+
+                c[0] = _mm256_shuffle_ps(t0, t2, _MM_SHUFFLE(1, 0, 1, 0));
+                c[1] = _mm256_shuffle_ps(t0, t2, _MM_SHUFFLE(3, 2, 3, 2));
+                c[2] = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(1, 0, 1, 0));
+                c[3] = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(3, 2, 3, 2));
+                for (int k = 0; k < 4; k++) {
+                        /* max(v, lo) is v > lo ? v : lo (NaN: lo); min(v, hi) is v < hi ? v : hi */
+                        __m256 v = _mm256_min_ps(_mm256_max_ps(c[k], lo), hi);
+
+                        _mm_storeu_si128((__m128i *)(void *)(dst[k] + x),
+                                         _mm256_cvtps_ph(v, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC));
+                }
+        }
+        for (; x < w; x++) {
+                for (int k = 0; k < 4; k++) {
+                        float v = src[4 * x + (size_t)k];
+
+                        v = v > -BRDFD_HALF_MAX ? v : -BRDFD_HALF_MAX;
+                        dst[k][x] = imath_float_to_half(v < BRDFD_HALF_MAX ? v : BRDFD_HALF_MAX);
+                }
+        }
+}
+
 static bool cpu_has_f16c(void)
 {
         static int cached = -1;
@@ -407,15 +465,98 @@ static inline float clamp_half(float v)
  * wider images go in pieces. */
 #define PACK_SPAN 1024
 
+/* Half channels taken 4 at a time from one layer of 4 interleaved
+ * floats (the beauty layer's R, G, B, A: in the file A, B, G, R, maybe
+ * with other layers' channels between): group[c] = -1 for a channel
+ * packed on its own, else c is the group's channel 0 and member[c][k]
+ * the pipeline index of source channel k; skip[c] for channels 1..3. */
+#define PACK_MAX_CHANNELS 64
+
+struct pack_groups {
+        int8_t lead[PACK_MAX_CHANNELS];      /* 1: packs the group at member[c] */
+        int8_t skip[PACK_MAX_CHANNELS];      /* 1: packed by its group's lead */
+        int8_t member[PACK_MAX_CHANNELS][4];
+};
+
+static void find_pack_groups(const exr_encode_pipeline_t *pipe, struct pack_groups *g)
+{
+        int n = pipe->channel_count;
+
+        memset(g, 0, sizeof(*g));
+        for (int c = 0; c < n; c++) {
+                const exr_coding_channel_info_t *a = &pipe->channels[c];
+                int found = 1;
+
+                if (a->bytes_per_element != 2 || a->user_pixel_stride != 4 * (int32_t)sizeof(float) || g->skip[c])
+                        continue;
+                g->member[c][0] = (int8_t)c;
+                for (int k = 1; k < 4; k++) {
+                        for (int d = 0; d < n; d++) {
+                                const exr_coding_channel_info_t *b = &pipe->channels[d];
+
+                                if (d != c && b->bytes_per_element == 2 && b->user_pixel_stride == a->user_pixel_stride &&
+                                    b->user_line_stride == a->user_line_stride && b->width == a->width &&
+                                    b->encode_from_ptr == a->encode_from_ptr + (size_t)k * sizeof(float)) {
+                                        g->member[c][k] = (int8_t)d;
+                                        found++;
+                                        break;
+                                }
+                        }
+                }
+                if (found == 4) {
+                        g->lead[c] = 1;
+                        for (int k = 1; k < 4; k++)
+                                g->skip[g->member[c][k]] = 1;
+                }
+        }
+}
+
 static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
 {
         uint8_t *out = pipe->packed_buffer;
+        size_t offset[PACK_MAX_CHANNELS + 1];
+        struct pack_groups g;
+        bool grouped = false;
 
+#ifdef EXR_HAVE_F16C_PATH
+        /* Every channel's offset in a packed line, for the grouped path. */
+        if (pipe->channel_count <= PACK_MAX_CHANNELS && cpu_has_f16c()) {
+                offset[0] = 0;
+                for (int c = 0; c < pipe->channel_count; c++)
+                        offset[c + 1] = offset[c] + (size_t)pipe->channels[c].width * pipe->channels[c].bytes_per_element;
+                find_pack_groups(pipe, &g);
+                for (int c = 0; c < pipe->channel_count; c++)
+                        grouped = grouped || g.lead[c];
+        }
+#endif
         for (int32_t y = 0; y < pipe->chunk.height; y++) {
+                uint8_t *line_out = out;
+
                 for (int c = 0; c < pipe->channel_count; c++) {
                         const exr_coding_channel_info_t *ch = &pipe->channels[c];
                         const uint8_t *line = ch->encode_from_ptr + (size_t)y * (size_t)ch->user_line_stride;
                         size_t stride = (size_t)ch->user_pixel_stride / sizeof(float), w = (size_t)ch->width;
+
+#ifdef EXR_HAVE_F16C_PATH
+                        if (grouped && g.skip[c]) {
+                                out += w * 2;
+                                continue;
+                        }
+                        if (grouped && g.lead[c]) {
+                                uint16_t *dst[4];
+
+                                for (int k = 0; k < 4; k++)
+                                        dst[k] = (uint16_t *)(void *)(line_out + offset[g.member[c][k]]);
+                                pack4_half_f16c((const float *)(const void *)line, w, dst);
+                                out += w * 2;
+                                continue;
+                        }
+#else
+                        (void)line_out;
+                        (void)offset;
+                        (void)g;
+                        (void)grouped;
+#endif
 
                         if (ch->bytes_per_element == 4) {
                                 const float *src = (const float *)(const void *)line;
@@ -459,24 +600,90 @@ static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
  * reader takes a chunk of exactly the packed size as raw). */
 
 struct zipper {
-        struct libdeflate_compressor *c;
+        enum exr_deflate_impl impl;           /* EXR_DEFLATE_ISAL or EXR_DEFLATE_LIBDEFLATE */
+        struct libdeflate_compressor *c;      /* libdeflate */
+        int isal_level;                       /* ISA-L: 0..ISAL_DEF_MAX_LEVEL */
+        struct isal_zstream *isal;            /* ISA-L's stream (82 KB: not on the stack) */
+        uint8_t *isal_buf;                    /* ISA-L's hash tables for levels >= 1 */
+        uint32_t isal_buf_size;
         uint8_t *scratch;
         size_t cap;
 };
 
-static int zipper_init(struct zipper *z, int level)
+/* ISA-L's recommended working memory per level (igzip_lib.h). */
+static uint32_t isal_level_buf_size(int level)
+{
+        switch (level) {
+        case 1: return ISAL_DEF_LVL1_DEFAULT;
+        case 2: return ISAL_DEF_LVL2_DEFAULT;
+        case 3: return ISAL_DEF_LVL3_DEFAULT;
+        default: return 0;
+        }
+}
+
+static int zipper_init(struct zipper *z, enum exr_deflate_impl impl, int level)
 {
         memset(z, 0, sizeof(*z));
-        z->c = libdeflate_alloc_compressor(level ? level : EXR_DEFLATE_LEVEL);
-        return z->c ? 0 : -ENOMEM;
+        z->impl = impl;
+        if (impl == EXR_DEFLATE_LIBDEFLATE) {
+                z->c = libdeflate_alloc_compressor(level ? level : EXR_DEFLATE_LEVEL);
+                return z->c ? 0 : -ENOMEM;
+        }
+        z->isal_level = level ? level : EXR_ISAL_LEVEL;
+        z->isal = malloc(sizeof(*z->isal));
+        if (!z->isal)
+                return -ENOMEM;
+        z->isal_buf_size = isal_level_buf_size(z->isal_level);
+        if (z->isal_buf_size) {
+                z->isal_buf = malloc(z->isal_buf_size);
+                if (!z->isal_buf)
+                        return -ENOMEM;
+        }
+        return 0;
 }
 
 static void zipper_free(struct zipper *z)
 {
         if (z->c)
                 libdeflate_free_compressor(z->c);
+        free(z->isal);
+        free(z->isal_buf);
         free(z->scratch);
         memset(z, 0, sizeof(*z));
+}
+
+/* Deflates in[0..n) as one zlib stream (RFC 1950) into out[0..cap):
+ * its size, or 0 when it does not fit. */
+static size_t zipper_deflate(struct zipper *z, const uint8_t *in, size_t n, uint8_t *out, size_t cap)
+{
+        struct isal_zstream *s = z->isal;
+
+        if (z->impl == EXR_DEFLATE_LIBDEFLATE)
+                return libdeflate_zlib_compress(z->c, in, n, out, cap);
+        if (n > UINT32_MAX || cap > UINT32_MAX)
+                return 0; /* a chunk of 4 GiB: raw */
+        /* isal_deflate_stateless_init leaves parts of the stream's
+         * internal state as they were, which ISA-L then reads (valgrind:
+         * "uninitialised value", created by a stream on the stack) but
+         * whose values do not reach the output. Zeroing the whole stream
+         * for every chunk (82 KB, in L2) makes that explicit: each chunk's
+         * stream depends on the chunk alone, so the file's bytes cannot
+         * depend on which thread deflated which chunks before. */
+        memset(s, 0, sizeof(*s));
+        isal_deflate_stateless_init(s);
+        s->level = (uint32_t)z->isal_level;
+        s->level_buf = z->isal_buf;
+        s->level_buf_size = z->isal_buf_size;
+        s->gzip_flag = IGZIP_ZLIB;
+        s->flush = NO_FLUSH;
+        s->end_of_stream = 1;
+        s->next_in = (uint8_t *)(uintptr_t)in; /* ISA-L's API is not const; it only reads */
+        s->avail_in = (uint32_t)n;
+        s->next_out = out;
+        s->avail_out = (uint32_t)cap;
+        /* STATELESS_OVERFLOW when the stream does not fit; anything else
+         * but COMP_OK would be a bad setup: raw either way. */
+        return isal_deflate_stateless(s) == COMP_OK && s->avail_in == 0 ? s->total_out : 0;
 }
 
 /* t = OpenEXR's reordered and predicted raw[0..n) (n >= 1). */
@@ -533,7 +740,7 @@ static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
         struct zipper *z = pipe->encoding_user_data;
         size_t n = (size_t)pipe->packed_bytes, got = 0;
 
-        if (!z || !z->c)
+        if (!z || (z->impl == EXR_DEFLATE_LIBDEFLATE && !z->c))
                 return EXR_ERR_INVALID_ARGUMENT;
         if (z->cap < n) {
                 uint8_t *p = realloc(z->scratch, n);
@@ -555,7 +762,7 @@ static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
         }
         zip_reorder_predict(pipe->packed_buffer, z->scratch, n);
         if (n > 1)
-                got = libdeflate_zlib_compress(z->c, z->scratch, n, pipe->compressed_buffer, n - 1);
+                got = zipper_deflate(z, z->scratch, n, pipe->compressed_buffer, n - 1);
         if (got == 0) { /* did not fit in fewer bytes: raw */
                 memcpy(pipe->compressed_buffer, pipe->packed_buffer, n);
                 got = n;
@@ -630,7 +837,9 @@ struct chunk_out {
 
 struct encoder {
         exr_context_t ctx;
-        int zip_level; /* >= 0: our ZIP compressor at this level (0 = default); -1: OpenEXRCore's */
+        bool ours;                 /* our ZIP compressor (impl, level), else OpenEXRCore's */
+        enum exr_deflate_impl impl;
+        int level;
         const struct image *src;
         const exr_chunk_info_t *ci;
         struct chunk_out *out;
@@ -662,7 +871,7 @@ static void *encoder_main(void *arg)
         exr_result_t rv = EXR_ERR_SUCCESS;
         struct zipper zip = { 0 };
 
-        if (e->zip_level >= 0 && zipper_init(&zip, e->zip_level) < 0)
+        if (e->ours && zipper_init(&zip, e->impl, e->level) < 0)
                 rv = EXR_ERR_OUT_OF_MEMORY;
         for (;;) {
                 uint32_t i = atomic_fetch_add(&e->next, 1);
@@ -673,7 +882,7 @@ static void *encoder_main(void *arg)
                         break;
                 if (rv == EXR_ERR_SUCCESS)
                         rv = encode_chunk(e->ctx, &pipe, &inited, &e->ci[i], e->src, false,
-                                          e->zip_level >= 0 ? &zip : NULL);
+                                          e->ours ? &zip : NULL);
                 if (rv == EXR_ERR_SUCCESS) {
                         /* Adopt the encoded bytes: without compression
                          * (or when it did not pay) they are the packed
@@ -710,9 +919,11 @@ static unsigned online_cpus(void)
 }
 
 static exr_result_t write_chunks_parallel(exr_context_t ctx, const struct image *src, exr_chunk_info_t *ci,
-                                          uint32_t chunks, unsigned threads, int zip_level)
+                                          uint32_t chunks, unsigned threads, bool ours,
+                                          const struct exr_write_options *o)
 {
-        struct encoder e = { .ctx = ctx, .src = src, .ci = ci, .chunks = chunks, .zip_level = zip_level };
+        struct encoder e = { .ctx = ctx, .src = src, .ci = ci, .chunks = chunks, .ours = ours,
+                             .impl = o->deflate, .level = o->level };
         pthread_t th[EXR_MAX_THREADS];
         unsigned started = 0;
 
@@ -746,7 +957,7 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
         uint32_t chunks;
         unsigned threads = o->threads ? o->threads : online_cpus();
         bool inited = false;
-        bool ours = o->deflate == EXR_DEFLATE_LIBDEFLATE && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
+        bool ours = o->deflate != EXR_DEFLATE_ZLIB && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
                                                              o->compression == EXR_OUT_COMPRESSION_ZIPS);
         struct zipper zip = { 0 };
 
@@ -765,9 +976,9 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
                 threads = chunks;
         /* Uncompressed chunks cost a transposition and a copy: no threads. */
         if (rv == EXR_ERR_SUCCESS && (threads > 1 && o->compression != EXR_OUT_COMPRESSION_NONE)) {
-                rv = write_chunks_parallel(ctx, src, ci, chunks, threads, ours ? o->level : -1);
+                rv = write_chunks_parallel(ctx, src, ci, chunks, threads, ours, o);
         } else if (rv == EXR_ERR_SUCCESS) {
-                if (ours && zipper_init(&zip, o->level) < 0)
+                if (ours && zipper_init(&zip, o->deflate, o->level) < 0)
                         rv = EXR_ERR_OUT_OF_MEMORY;
                 for (uint32_t i = 0; i < chunks && rv == EXR_ERR_SUCCESS; i++)
                         rv = encode_chunk(ctx, &pipe, &inited, &ci[i], src, true, ours ? &zip : NULL);

@@ -56,9 +56,13 @@ struct exr_header_attr {
  * (any zlib inflater, OpenEXR's included, reads either) and the same
  * pixels; the bytes of the stream differ. */
 enum exr_deflate_impl {
-        EXR_DEFLATE_LIBDEFLATE, /* default: our compress_fn, libdeflate at EXR_DEFLATE_LEVEL */
+        EXR_DEFLATE_ISAL,       /* default: our compress_fn, Intel ISA-L (igzip) at EXR_ISAL_LEVEL */
+        EXR_DEFLATE_LIBDEFLATE, /* our compress_fn, libdeflate at EXR_DEFLATE_LEVEL: for comparison */
         EXR_DEFLATE_ZLIB,       /* OpenEXRCore's own (zlib compress2 at EXR_ZIP_LEVEL): for comparison */
 };
+
+/* "isa-l", "libdeflate", "zlib" ("unknown" otherwise). */
+const char *exr_deflate_name(enum exr_deflate_impl d);
 
 struct exr_write_options {
         enum exr_out_pixel pixel;             /* half or float for every channel */
@@ -70,9 +74,10 @@ struct exr_write_options {
          * depend on it. Uncompressed output is written by the caller's
          * thread (a transposition and a copy per scanline). */
         unsigned threads;
-        enum exr_deflate_impl deflate; /* ZIP/ZIPS only; default libdeflate */
+        enum exr_deflate_impl deflate; /* ZIP/ZIPS only; default ISA-L */
         /* ZIP/ZIPS deflate level: 0 = the default of the implementation
-         * (EXR_DEFLATE_LEVEL, EXR_ZIP_LEVEL); libdeflate 1..12, zlib 1..9. */
+         * (EXR_ISAL_LEVEL, EXR_DEFLATE_LEVEL, EXR_ZIP_LEVEL); ISA-L 1..3,
+         * libdeflate 1..12, zlib 1..9. */
         int level;
 };
 
@@ -80,9 +85,13 @@ struct exr_write_options {
 /* zlib level of ZIP and ZIPS output through EXR_DEFLATE_ZLIB (exr.c says
  * why not zlib's default 6). */
 #define EXR_ZIP_LEVEL 4
-/* libdeflate level of ZIP and ZIPS output (the default, EXR_DEFLATE_LIBDEFLATE;
+/* libdeflate level of ZIP and ZIPS output through EXR_DEFLATE_LIBDEFLATE (the default until ISA-L;
  * docs/render.md "Encoding" has the measured trade). */
 #define EXR_DEFLATE_LEVEL 2
+/* ISA-L level of ZIP and ZIPS output (the default, EXR_DEFLATE_ISAL). */
+#ifndef EXR_ISAL_LEVEL
+#define EXR_ISAL_LEVEL 1
+#endif
 
 /* Defaults: float, ZIP, no attributes, all online CPUs. */
 void exr_write_options_default(struct exr_write_options *opts);

@@ -28,7 +28,7 @@ core_sources = files(
 
 # validate_dep (proto/validate.h): the fixed limits and checks brdfctl shares.
 zlib_dep = dependency('zlib')   # preview.c (zlib1g-dev, also pulled in by libpng-dev)
-core_deps = [m_dep, thread_dep, embree_dep, openexr_dep, deflate_dep, png_dep, validate_dep, zlib_dep]
+core_deps = [m_dep, thread_dep, embree_dep, openexr_dep, deflate_dep, isal_dep, png_dep, validate_dep, zlib_dep]
 
 core_lib = static_library('rendercore', core_sources,
   dependencies : core_deps,

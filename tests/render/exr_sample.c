@@ -2,9 +2,12 @@
  *   float.exr  all layers, float, zip, render attributes (seed 1)
  *   half.exr   the same render, half, piz
  *   seed2.exr  another seed, float (must differ)
- *   zip-zlib.exr, half-zip.exr, half-zip-zlib.exr, half-zips.exr, half-zips-zlib.exr:
- *              the seed-1 render deflated by our compress_fn (libdeflate) and
- *              by OpenEXRCore's own (zlib): the same pixels, other bytes
+ *   zip-zlib.exr, half-zip.exr, half-zip-zlib.exr, half-zips.exr, half-zips-zlib.exr,
+ *   zip-libdeflate.exr, half-zip-libdeflate.exr, half-zips-libdeflate.exr:
+ *              the seed-1 render deflated by our compress_fn with ISA-L (the
+ *              default: float.exr, half-zip.exr, half-zips.exr) and with
+ *              libdeflate, and by OpenEXRCore's own (zlib): the same pixels,
+ *              other bytes
  *   preview.png
  * Scene: a smooth icosphere on a plane under a point light, path traced. */
 #include <stdio.h>
@@ -44,7 +47,7 @@ static void write_with(const struct scene *s, struct render_request *req, const 
 static void write(const struct scene *s, struct render_request *req, const char *dir, const char *name,
                   enum exr_out_pixel px, enum exr_out_compression c)
 {
-        write_with(s, req, dir, name, px, c, EXR_DEFLATE_LIBDEFLATE);
+        write_with(s, req, dir, name, px, c, EXR_DEFLATE_ISAL);
 }
 
 int main(int argc, char **argv)
@@ -89,6 +92,9 @@ int main(int argc, char **argv)
         write_with(s, &req, argv[1], "half-zip-zlib.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB);
         write(s, &req, argv[1], "half-zips.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIPS);
         write_with(s, &req, argv[1], "half-zips-zlib.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIPS, EXR_DEFLATE_ZLIB);
+        write_with(s, &req, argv[1], "zip-libdeflate.exr", EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE);
+        write_with(s, &req, argv[1], "half-zip-libdeflate.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE);
+        write_with(s, &req, argv[1], "half-zips-libdeflate.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIPS, EXR_DEFLATE_LIBDEFLATE);
         req.seed = 2;
         write(s, &req, argv[1], "seed2.exr", EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP);
         scene_free(s);

@@ -356,6 +356,78 @@ static void test_half_conversion(void)
         free(h);
 }
 
+/* Half output packs the four channels of a layer of 4 interleaved floats
+ * (the beauty layer) 8 pixels at a time (exr.c's pack4_half_f16c, where
+ * the CPU has F16C): every channel of every pixel, at widths with and
+ * without a scalar tail, beauty alone and with every layer (whose
+ * channels sort between the beauty's: A, B, G, N.X, ..., R), uncompressed
+ * and zip, is Imath's conversion of the value clamped to +-65504 (NaN to
+ * -65504), read back by the test's own reader. */
+static void test_half_pack(void)
+{
+        static const float special[] = { 0.0f, -0.0f, 1.0f, -2.5f, 65504.0f, 65520.0f, 1e6f, -1e6f, 6e-8f, 3e-5f,
+                                         0.333333f, 1.0009765625f, 1.00048828125f, 2049.0f };
+        static const char *const beauty[4] = { "R", "G", "B", "A" };
+        struct core_error err;
+
+        for (int all = 0; all < 2; all++) {
+                for (unsigned w = 1; w <= 21; w += 4) {
+                        struct image *im;
+                        unsigned h = 3;
+                        size_t n = (size_t)w * h;
+
+                        REQUIRE(image_new(w, h, all ? IMAGE_LAYERS_ALL : 0, &im, &err) == 0, "%s", err.msg);
+                        for (int l = 0; l < IMAGE_LAYER_COUNT; l++)
+                                for (size_t i = 0; im->layers[l] && i < n * image_layer_channels((enum image_layer)l); i++)
+                                        im->layers[l][i] = (float)(l + 1) * 0.125f * (float)(i % 17);
+                        for (size_t i = 0; i < 4 * n; i++) {
+                                size_t j = (i * 7 + 3) % (sizeof(special) / sizeof(special[0]) + 3);
+
+                                im->layers[IMAGE_LAYER_BEAUTY][i] = j < sizeof(special) / sizeof(special[0]) ? special[j] :
+                                                                    j == sizeof(special) / sizeof(special[0]) ? NAN :
+                                                                    j == sizeof(special) / sizeof(special[0]) + 1 ? INFINITY : -INFINITY;
+                        }
+                        for (int zip = 0; zip < 2; zip++) {
+                                struct exr_write_options o;
+                                struct rexr e;
+                                void *buf;
+                                size_t len, bad = 0;
+
+                                exr_write_options_default(&o);
+                                o.pixel = EXR_OUT_HALF;
+                                o.compression = zip ? EXR_OUT_COMPRESSION_ZIP : EXR_OUT_COMPRESSION_NONE;
+                                REQUIRE(exr_encode(im, &o, &buf, &len, &err) == 0, "%s", err.msg);
+                                REQUIRE(rexr_read_mem(buf, len, &e) == 0, "read %ux%u", w, h);
+                                for (int c = 0; c < 4; c++) {
+                                        const float *got = rexr_channel(&e, beauty[c]);
+
+                                        REQUIRE(got, "channel %s", beauty[c]);
+                                        for (size_t i = 0; i < n; i++) {
+                                                float v = im->layers[IMAGE_LAYER_BEAUTY][4 * i + (size_t)c];
+                                                float cl = isnan(v) ? -65504.0f : fminf(fmaxf(v, -65504.0f), 65504.0f);
+                                                float want = imath_half_to_float(imath_float_to_half(cl));
+
+                                                bad += memcmp(&got[i], &want, sizeof(float)) != 0;
+                                        }
+                                }
+                                CHECK(bad == 0, "%ux%u %s %s half: %zu beauty values differ from Imath's clamped conversion",
+                                      w, h, all ? "all layers" : "beauty", zip ? "zip" : "none", bad);
+                                if (all) {
+                                        const float *nx = rexr_channel(&e, "N.X");
+                                        size_t badn = 0;
+
+                                        for (size_t i = 0; nx && i < n; i++)
+                                                badn += nx[i] != imath_half_to_float(imath_float_to_half(im->layers[IMAGE_LAYER_NORMAL][3 * i]));
+                                        CHECK(nx && badn == 0, "%ux%u N.X: %zu values differ", w, h, badn);
+                                }
+                                rexr_free(&e);
+                                free(buf);
+                        }
+                        image_free(im);
+                }
+        }
+}
+
 /* Decodes a and b and compares every channel's values bit for bit. */
 static bool same_pixels(const void *a, size_t la, const void *b, size_t lb, const char *what)
 {
@@ -380,15 +452,18 @@ static bool same_pixels(const void *a, size_t la, const void *b, size_t lb, cons
         return same;
 }
 
-/* ZIP/ZIPS through our compress_fn (libdeflate, the default) against
- * OpenEXRCore's own zlib deflate and against no compression: the same
- * decoded pixels for a render, for noise (chunks that barely deflate)
- * and a 1x1 image (stored raw, as OpenEXRCore does when deflate does not
- * pay); the render's libdeflate files are compressed and no larger than
- * 1.05x zlib's; no file is larger than uncompressed; bad options are
- * named. */
+/* ZIP/ZIPS through our compress_fn (ISA-L, the default, and libdeflate)
+ * against OpenEXRCore's own zlib deflate and against no compression: the
+ * same decoded pixels for a render, for noise (chunks that barely
+ * deflate) and a 1x1 image (stored raw, as OpenEXRCore does when deflate
+ * does not pay); the render's files are compressed, no larger than 1.05x
+ * zlib's (libdeflate) or 1.10x (ISA-L, a faster parser: about 1.07x on
+ * the benchmark image, docs/render.md), and each compressor gives other
+ * bytes (it is the one used); no file is larger than uncompressed; bad
+ * options are named. */
 static void test_exr_deflate(void)
 {
+        static const enum exr_deflate_impl impls[2] = { EXR_DEFLATE_ISAL, EXR_DEFLATE_LIBDEFLATE };
         struct render_request r;
         struct render_report rep;
         struct image *img, *noise, *tiny;
@@ -413,41 +488,56 @@ static void test_exr_deflate(void)
                 for (int c = 0; c < 2; c++) {
                         for (int half = 0; half < 2; half++) {
                                 struct exr_write_options o;
-                                void *a, *b, *u;
-                                size_t la, lb, lu;
+                                void *a[2], *b, *u;
+                                size_t la[2], lb, lu;
 
                                 exr_write_options_default(&o);
+                                CHECK(o.deflate == EXR_DEFLATE_ISAL, "default deflate %s", exr_deflate_name(o.deflate));
                                 o.compression = c ? EXR_OUT_COMPRESSION_ZIPS : EXR_OUT_COMPRESSION_ZIP;
                                 o.pixel = half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
-                                REQUIRE(exr_encode(im, &o, &a, &la, &err) == 0, "%s", err.msg);
+                                for (int m = 0; m < 2; m++) {
+                                        o.deflate = impls[m];
+                                        REQUIRE(exr_encode(im, &o, &a[m], &la[m], &err) == 0, "%s", err.msg);
+                                }
                                 o.deflate = EXR_DEFLATE_ZLIB;
                                 REQUIRE(exr_encode(im, &o, &b, &lb, &err) == 0, "%s", err.msg);
                                 o.compression = EXR_OUT_COMPRESSION_NONE;
                                 REQUIRE(exr_encode(im, &o, &u, &lu, &err) == 0, "%s", err.msg);
-                                /* OpenEXRCore 3.1 stores a chunk deflated to exactly its
-                                 * packed size, which its reader then takes as raw: the
-                                 * 1x1 float file (16 bytes, deflated to 16) reads back
-                                 * wrong. Ours stores such a chunk raw. */
-                                if (!same_pixels(a, la, b, lb, name))
-                                        CHECK(k == 2 && !half && lb == lu, "%s %s %s: libdeflate and zlib files decode differently",
-                                              name, c ? "zips" : "zip", half ? "half" : "float");
-                                CHECK(same_pixels(a, la, u, lu, name), "%s %s %s: libdeflate file differs from the uncompressed one",
-                                      name, c ? "zips" : "zip", half ? "half" : "float");
-                                if (k == 0) {
-                                        CHECK(la < lu / 2, "render %s %s: %zu bytes, uncompressed %zu: not compressed",
-                                              c ? "zips" : "zip", half ? "half" : "float", la, lu);
-                                        CHECK(la <= lb + lb / 20, "render %s %s: libdeflate %zu bytes > 1.05 x zlib %zu",
-                                              c ? "zips" : "zip", half ? "half" : "float", la, lb);
-                                        CHECK(la != lb || memcmp(a, b, la) != 0, "render: libdeflate gave zlib's bytes (not used?)");
+                                for (int m = 0; m < 2; m++) {
+                                        const char *dn = exr_deflate_name(impls[m]);
+
+                                        /* OpenEXRCore 3.1 stores a chunk deflated to exactly its
+                                         * packed size, which its reader then takes as raw: the
+                                         * 1x1 float file (16 bytes, deflated to 16) reads back
+                                         * wrong. Ours stores such a chunk raw. */
+                                        if (!same_pixels(a[m], la[m], b, lb, name))
+                                                CHECK(k == 2 && !half && lb == lu, "%s %s %s: %s and zlib files decode differently",
+                                                      name, c ? "zips" : "zip", half ? "half" : "float", dn);
+                                        CHECK(same_pixels(a[m], la[m], u, lu, name), "%s %s %s: %s file differs from the uncompressed one",
+                                              name, c ? "zips" : "zip", half ? "half" : "float", dn);
+                                        if (k == 0) {
+                                                size_t bound = m == 0 ? lb + lb / 10 : lb + lb / 20;
+
+                                                CHECK(la[m] < lu / 2, "render %s %s %s: %zu bytes, uncompressed %zu: not compressed",
+                                                      c ? "zips" : "zip", half ? "half" : "float", dn, la[m], lu);
+                                                CHECK(la[m] <= bound, "render %s %s: %s %zu bytes > %s x zlib %zu",
+                                                      c ? "zips" : "zip", half ? "half" : "float", dn, la[m],
+                                                      m == 0 ? "1.10" : "1.05", lb);
+                                                CHECK(la[m] != lb || memcmp(a[m], b, lb) != 0, "render: %s gave zlib's bytes (not used?)", dn);
+                                        }
+                                        /* a chunk that does not deflate is stored raw: never larger */
+                                        CHECK(la[m] <= lu, "%s %s %s %s: %zu bytes > uncompressed %zu", name, c ? "zips" : "zip",
+                                              half ? "half" : "float", dn, la[m], lu);
+                                        /* 8 bytes of half RGBA cannot deflate below 8: raw, like OpenEXRCore */
+                                        if (k == 2 && half)
+                                                CHECK(la[m] == lu && lb == lu, "1x1 %s half %s: %zu / %zu bytes, uncompressed %zu (stored raw)",
+                                                      c ? "zips" : "zip", dn, la[m], lb, lu);
                                 }
-                                /* a chunk that does not deflate is stored raw: never larger */
-                                CHECK(la <= lu, "%s %s %s: %zu bytes > uncompressed %zu", name, c ? "zips" : "zip",
-                                      half ? "half" : "float", la, lu);
-                                /* 8 bytes of half RGBA cannot deflate below 8: raw, like OpenEXRCore */
-                                if (k == 2 && half)
-                                        CHECK(la == lu && lb == lu, "1x1 %s half: %zu / %zu bytes, uncompressed %zu (stored raw)",
-                                              c ? "zips" : "zip", la, lb, lu);
-                                free(a);
+                                if (k == 0)
+                                        CHECK(la[0] != la[1] || memcmp(a[0], a[1], la[0]) != 0,
+                                              "render: ISA-L and libdeflate gave the same bytes (one not used?)");
+                                free(a[0]);
+                                free(a[1]);
                                 free(b);
                                 free(u);
                         }
@@ -468,6 +558,29 @@ static void test_exr_deflate(void)
                 o.level = 10;
                 CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
                       strstr(err.msg, "exr.level"), "%s", err.msg);
+                o.deflate = EXR_DEFLATE_ISAL;
+                o.level = 4;
+                CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
+                      strstr(err.msg, "exr.level") && strstr(err.msg, "isa-l"), "%s", err.msg);
+                o.level = -1;
+                CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
+                      strstr(err.msg, "exr.level"), "%s", err.msg);
+                /* every ISA-L level writes a file with the same pixels */
+                for (int lv = 1; lv <= 3; lv++) {
+                        void *p, *q;
+                        size_t lp, lq;
+
+                        o.level = lv;
+                        o.compression = EXR_OUT_COMPRESSION_ZIP;
+                        o.pixel = EXR_OUT_HALF;
+                        REQUIRE(exr_encode(img, &o, &p, &lp, &err) == 0, "isa-l level %d: %s", lv, err.msg);
+                        o.compression = EXR_OUT_COMPRESSION_NONE;
+                        REQUIRE(exr_encode(img, &o, &q, &lq, &err) == 0, "%s", err.msg);
+                        CHECK(lp < lq / 2 && same_pixels(p, lp, q, lq, "isa-l level"), "isa-l level %d: %zu bytes of %zu, or other pixels",
+                              lv, lp, lq);
+                        free(p);
+                        free(q);
+                }
         }
         image_free(tiny);
         image_free(noise);
@@ -861,6 +974,7 @@ int main(void)
         test_validation();
         test_crop();
         test_half_conversion();
+        test_half_pack();
         test_exr_variants();
         test_exr_deflate();
         test_large_frames();
