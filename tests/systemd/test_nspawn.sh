@@ -24,7 +24,8 @@ for t in systemd-nspawn debootstrap; do
         command -v $t >/dev/null || skip "$t missing (scripts/install-deps.sh --test installs it)"
 done
 
-# Runtime libraries of brdfd and brdfctl (ldd of a release build; the
+# Runtime libraries of brdfd and brdfctl (ldd of a release build; libisal2
+# for the EXR deflate (ISA-L, not pulled in by the others); the
 # test found libmicrohttpd12 missing when metrics came in; libcairo2 and
 # fonts-dejavu-core for the demo's contact sheet), mbpoll
 # for the firewall check, iproute2 for a second address. VTK's runtime
@@ -32,7 +33,7 @@ done
 # installed and about 180 packages with its dependencies (HDF5, GDAL,
 # OpenMPI, ...), so the release build below is made with
 # -Dvolumes=disabled; volumes are tested in tests/client/test_volumes.py.
-pkgs=systemd,dbus,libembree3-3,libopenexr-3-1-30,libmodbus5,libprotobuf-c1,libjson-c5,libpng16-16,libnettle8,libassimp5,libmicrohttpd12,libdcmtk17,libcairo2,fonts-dejavu-core,mbpoll,iproute2,procps
+pkgs=systemd,dbus,libembree3-3,libopenexr-3-1-30,libisal2,libmodbus5,libprotobuf-c1,libjson-c5,libpng16-16,libnettle8,libassimp5,libmicrohttpd12,libdcmtk17,libcairo2,fonts-dejavu-core,mbpoll,iproute2,procps
 cache=${BRDFD_NSPAWN_CACHE:-/var/cache/brdfd-test}
 tree=$cache/bookworm-$(printf '%s' "$pkgs" | sha256sum | cut -c1-12)
 mkdir -p "$cache"
