@@ -478,6 +478,7 @@ struct pack_groups {
         int8_t member[PACK_MAX_CHANNELS][4];
 };
 
+#ifdef EXR_HAVE_F16C_PATH
 static void find_pack_groups(const exr_encode_pipeline_t *pipe, struct pack_groups *g)
 {
         int n = pipe->channel_count;
@@ -510,6 +511,7 @@ static void find_pack_groups(const exr_encode_pipeline_t *pipe, struct pack_grou
                 }
         }
 }
+#endif
 
 static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
 {
