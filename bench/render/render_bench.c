@@ -323,6 +323,8 @@ static void section_floor(const struct opts *o, const struct scene *s, uint32_t 
         r.layers = IMAGE_LAYERS_ALL;
         p = measure_pair(s, &r, FLOOR_PRIMARY, o->frames);
         print_pair("direct, 1 light, no shadows, all 6 layers", &p, FLOOR_PRIMARY, 0.7);
+        if (getenv("BENCH_FLOOR_DIRECT_ONLY"))
+                return; /* the three direct configurations alone (quick A/B runs) */
         base_request(o, &r, &cs16);
         lights[0].casts_shadows = lights[1].casts_shadows = lights[2].casts_shadows = true;
         r.integrator = RENDER_INTEGRATOR_PATH;
