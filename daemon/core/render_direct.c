@@ -1157,12 +1157,14 @@ static void store_block1(const struct block *b, const struct store_dst *d)
 
 /* A full block (16 valid lanes) at 1 spp that no camera ray hit: what
  * miss_block and store_block1 would store, without the block's channels
- * (beauty: the pixel bg = env + (0 + 0), alpha 0; every other layer 0). */
-static void store_miss_block(const struct block *b, const struct store_dst *d, __m128 bg)
+ * (beauty: the pixel bg = env + (0 + 0), alpha 0; every other layer 0).
+ * With a strip (in_strip), only beauty: flush_strip writes the zeros of
+ * the other layers (the caller marks the block in its miss mask). */
+static void store_miss_block(const struct block *b, const struct store_dst *d, __m128 bg, bool in_strip)
 {
         const __m128 zero = _mm_setzero_ps();
 
-        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+        for (unsigned l = 0; l < (in_strip ? 1u : IMAGE_LAYER_COUNT); l++) {
                 const unsigned nc = layer_nch[l];
                 const size_t stride = d->stride[l];
                 float *px;
@@ -1222,20 +1224,66 @@ static void stream_copy(float *dst, const float *src, size_t n)
                 dst[i] = src[i];
 }
 
-/* Copies the strip of rows [by, by + 4) of tile t into the image. */
+#ifdef STREAM_WIDE
+__attribute__((target("avx512f"))) static void stream_zero64(float *dst, size_t n16)
+{
+        for (size_t i = 0; i < n16; i++)
+                _mm512_stream_ps(dst + 16 * i, _mm512_setzero_ps());
+}
+#endif
+
+/* n zero floats to dst, as stream_copy would copy them. */
+static void stream_zero(float *dst, size_t n)
+{
+        size_t i = 0;
+
+        for (; i < n && ((uintptr_t)(dst + i) & 15); i++)
+                dst[i] = 0.0f;
+#ifdef STREAM_WIDE
+        if (__builtin_cpu_supports("avx512f")) {
+                size_t m;
+
+                for (; i + 4 <= n && ((uintptr_t)(dst + i) & 63); i += 4)
+                        _mm_stream_ps(dst + i, _mm_setzero_ps());
+                m = (n - i) / 16;
+                stream_zero64(dst + i, m);
+                i += 16 * m;
+        }
+#endif
+        for (; i + 4 <= n; i += 4)
+                _mm_stream_ps(dst + i, _mm_setzero_ps());
+        for (; i < n; i++)
+                dst[i] = 0.0f;
+}
+
+/* Copies the strip of rows [by, by + 4) of tile t into the image. Bit j
+ * of missed: the full block in columns [4j, 4j + 4) of the tile saw only
+ * the background (store_miss_block left its strip pixels unwritten): its
+ * layers other than beauty are 0 there; a row whose blocks all missed is
+ * streamed as zeros without reading the strip. */
 static void flush_strip(const struct render_ctx *ctx, const struct tile_rect *t, uint32_t by,
-                        const struct store_dst *d)
+                        const struct store_dst *d, uint64_t missed)
 {
         const struct image *img = ctx->img;
+        const uint32_t tw = t->x1 - t->x0, cols = (tw + 3) / 4;
+        const bool all = tw % 4 == 0 && missed == (cols == 64 ? ~0ull : (1ull << cols) - 1);
 
         for (uint32_t y = by; y < by + 4 && y < t->y1; y++) {
                 for (unsigned l = 1; l < IMAGE_LAYER_COUNT; l++) {
                         const unsigned nc = layer_nch[l];
+                        float *dst, *src;
 
                         if (!img->layers[l])
                                 continue;
-                        stream_copy(img->layers[l] + ((size_t)(y - img->y0) * img->width + (t->x0 - img->x0)) * nc,
-                                    d->base[l] + (size_t)(y - by) * d->stride[l], (size_t)(t->x1 - t->x0) * nc);
+                        dst = img->layers[l] + ((size_t)(y - img->y0) * img->width + (t->x0 - img->x0)) * nc;
+                        src = d->base[l] + (size_t)(y - by) * d->stride[l];
+                        if (all) {
+                                stream_zero(dst, (size_t)tw * nc);
+                                continue;
+                        }
+                        for (uint64_t m = missed; m; m &= m - 1)
+                                memset(src + (size_t)__builtin_ctzll(m) * 4 * nc, 0, 4 * nc * sizeof(float));
+                        stream_copy(dst, src, (size_t)tw * nc);
                 }
         }
 }
@@ -1310,6 +1358,8 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
         miss_ch = ctx->plan.layers == IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY) ? 4 : b->nacc;
         bg = _mm_setr_ps(env[0], env[1], env[2], 0.0f);
         for (uint32_t by = t->y0; by < t->y1; by += 4) {
+                uint64_t missed = 0; /* full blocks of this strip that saw only the background */
+
                 for (unsigned l = 1; l < IMAGE_LAYER_COUNT && strip; l++)
                         d.y_ref[l] = by;
                 for (uint32_t bx = t->x0; bx < t->x1; bx += 4) {
@@ -1347,15 +1397,17 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                                 make_hits(ctx, b);
                                 shade_sample(ctx, b, c);
                         }
-                        if (miss)
-                                store_miss_block(b, &d, bg);
-                        else if (ctx->plan.spp == 1 && nvalid == LANES)
+                        if (miss) {
+                                store_miss_block(b, &d, bg, strip != NULL);
+                                missed |= strip ? 1ull << ((bx - t->x0) / 4) : 0;
+                        } else if (ctx->plan.spp == 1 && nvalid == LANES) {
                                 store_block1(b, &d);
-                        else
+                        } else {
                                 store_block(ctx, b, &d);
+                        }
                 }
                 if (strip)
-                        flush_strip(ctx, t, by, &d);
+                        flush_strip(ctx, t, by, &d, missed);
         }
         if (strip)
                 _mm_sfence(); /* the streaming stores are visible before the tile is reported done */
