@@ -442,16 +442,27 @@ static void make_hits(const struct render_ctx *ctx, struct block *b)
                         _mm_storeu_ps(b->V[k] + i, _mm_xor_ps(d[k], sign));
                 }
         }
-        b->one_mat = true;
-        b->hits = 0;
-        for (unsigned i = 0; i < LANES; i++) {
-                if (!b->has_hit[i])
-                        continue;
-                b->mat[i] = s->geoms[b->geom[i]].material;
-                if (m0 == UINT32_MAX)
-                        m0 = b->mat[i];
-                b->one_mat = b->one_mat && b->mat[i] == m0;
-                b->hits++;
+        {
+                /* in locals: the stores to b->mat would otherwise reload
+                 * s->geoms and b's fields every lane (-fno-strict-aliasing) */
+                const struct scene_geom *geoms = s->geoms;
+                bool one = true;
+                unsigned hits = 0;
+
+                for (unsigned i = 0; i < LANES; i++) {
+                        uint32_t m;
+
+                        if (!b->has_hit[i])
+                                continue;
+                        m = geoms[b->geom[i]].material;
+                        b->mat[i] = m;
+                        if (m0 == UINT32_MAX)
+                                m0 = m;
+                        one = one && m == m0;
+                        hits++;
+                }
+                b->one_mat = one;
+                b->hits = hits;
         }
         if (ctx->plan.clip) {
                 /* Lanes that see a cap take its material (flat: N = Ng, the plane's). */
