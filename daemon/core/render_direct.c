@@ -694,20 +694,22 @@ static void sample_light(const struct render_ctx *ctx, uint32_t li, struct block
         ll->nlit = 0;
         if (l->type == LIGHT_DIRECTIONAL) {
                 float w[3] = { -l->dir[0], -l->dir[1], -l->dir[2] };
-                int bright = l->rgb[0] > 0 || l->rgb[1] > 0 || l->rgb[2] > 0 ? -1 : 0;
+                const float rgb[3] = { l->rgb[0], l->rgb[1], l->rgb[2] }; /* (not re-read after each store) */
+                int bright = rgb[0] > 0 || rgb[1] > 0 || rgb[2] > 0 ? -1 : 0;
+                unsigned nlit = 0;
 
                 for (unsigned i = 0; i < LANES; i++) {
                         float nl = w[0] * b->N[0][i] + w[1] * b->N[1][i] + w[2] * b->N[2][i];
 
                         ll->lit[i] = b->has_hit[i] & bright & (nl > 0.0f ? -1 : 0);
+                        nlit += ll->lit[i] != 0;
                         for (unsigned k = 0; k < 3; k++) {
                                 ll->wi[k][i] = w[k];
-                                ll->li[k][i] = l->rgb[k];
+                                ll->li[k][i] = rgb[k];
                         }
                         ll->dist[i] = INFINITY;
                 }
-                for (unsigned i = 0; i < LANES; i++)
-                        ll->nlit += ll->lit[i] != 0;
+                ll->nlit = nlit;
                 return;
         }
         for (unsigned i = 0; i < LANES; i++) {
@@ -762,14 +764,14 @@ static void shade_light(const struct render_ctx *ctx, struct block *b, const str
         for (unsigned i = 0; i < LANES; i++) {
                 const struct brdf_material *bm;
                 uint32_t m;
-                int sel[LANES];
+                int sel[LANES] __attribute__((aligned(16)));
 
                 if (!ll->lit[i] || (done & (1u << i)))
                         continue;
                 m = b->mat[i];
                 bm = &ctx->mats[m];
                 for (unsigned j = 0; j < LANES; j++) {
-                        sel[j] = ll->lit[j] && (b->one_mat || b->mat[j] == m);
+                        sel[j] = ll->lit[j] && (b->one_mat || b->mat[j] == m) ? -1 : 0;
                         done |= sel[j] ? 1u << j : 0;
                 }
                 brdf_eval_cos_batch(bm, LANES, N, V, L, fd, fs);
@@ -788,14 +790,26 @@ static void shade_light(const struct render_ctx *ctx, struct block *b, const str
                         }
                         continue;
                 }
-                for (unsigned j = 0; j < LANES; j++) {
-                        for (unsigned k = 0; k < 3; k++) {
-                                float d = bm->p.kd[k] * fd[j] * ll->li[k][j];
-                                float sp = bm->p.ks[k] * fs[j] * ll->li[k][j];
+                /* cur += sel ? kd fd li : 0 (and ks fs li), four lanes per
+                 * SSE operation: the same products and sums per lane (the
+                 * mask gives +0 where sel does); the material's
+                 * coefficients in registers, not re-read after each store */
+                for (unsigned k = 0; k < 3; k++) {
+                        const __m128 kd = _mm_set1_ps(bm->p.kd[k]), ks = _mm_set1_ps(bm->p.ks[k]);
+                        const bool spec = bm->has_specular;
+                        float *cd = b->cur[ACC_DIFFUSE + k], *cs = b->cur[ACC_SPECULAR + k];
+                        const float *lk = ll->li[k];
 
-                                b->cur[ACC_DIFFUSE + k][j] += sel[j] ? d : 0.0f;
-                                if (bm->has_specular)
-                                        b->cur[ACC_SPECULAR + k][j] += sel[j] ? sp : 0.0f;
+                        for (unsigned j = 0; j < LANES; j += 4) {
+                                const __m128 msk = _mm_castsi128_ps(_mm_load_si128((const __m128i *)&sel[j]));
+                                const __m128 lj = _mm_loadu_ps(lk + j);
+
+                                _mm_store_ps(cd + j, _mm_add_ps(_mm_load_ps(cd + j),
+                                                                _mm_and_ps(msk, _mm_mul_ps(_mm_mul_ps(kd, _mm_load_ps(fd + j)), lj))));
+                                if (spec)
+                                        _mm_store_ps(cs + j,
+                                                     _mm_add_ps(_mm_load_ps(cs + j),
+                                                                _mm_and_ps(msk, _mm_mul_ps(_mm_mul_ps(ks, _mm_load_ps(fs + j)), lj))));
                         }
                 }
         }
@@ -837,11 +851,12 @@ static void finish_sample(const struct render_ctx *ctx, struct block *b, struct 
 static void shade_surface(const struct render_ctx *ctx, struct block *b)
 {
         const struct render_plan *p = &ctx->plan;
+        const float env[3] = { ctx->env[0], ctx->env[1], ctx->env[2] }; /* (not re-read after each store) */
 
         for (unsigned i = 0; i < LANES; i++) {
                 b->cur[ACC_BEAUTY + 3][i] = b->has_hit[i] ? 1.0f : 0.0f;
                 for (unsigned k = 0; k < 3; k++)
-                        b->cur[ACC_BEAUTY + k][i] = b->has_hit[i] ? 0.0f : ctx->env[k];
+                        b->cur[ACC_BEAUTY + k][i] = b->has_hit[i] ? 0.0f : env[k];
         }
         if (p->ambient) {
                 for (unsigned i = 0; i < LANES; i++) {
