@@ -108,6 +108,8 @@ static void base_request(const struct opts *o, struct render_request *r, const s
         r->material_count = 1;
         r->threads = o->threads;
         r->seed = 1;
+        if (getenv("BENCH_HASH") && !strcmp(getenv("BENCH_HASH"), "all"))
+                r->layers = IMAGE_LAYERS_ALL; /* hash the AOVs too */
 }
 
 struct result {
@@ -117,6 +119,23 @@ struct result {
         double coverage;
         struct image *last;
 };
+
+/* FNV-1a over every layer's bits of an image: BENCH_HASH=1 prints it for
+ * the last frame of each measured configuration, so two builds can be
+ * checked for bit-identical images. */
+static unsigned long long image_hash(const struct image *img)
+{
+        unsigned long long h = 1469598103934665603ull;
+
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                const unsigned char *p = (const unsigned char *)img->layers[l];
+                size_t n = img->layers[l] ? (size_t)img->width * img->height * image_layer_channels(l) * sizeof(float) : 0;
+
+                for (size_t i = 0; i < n; i++)
+                        h = (h ^ p[i]) * 1099511628211ull;
+        }
+        return h;
+}
 
 /* Renders warm-up + frames; keeps the last image when keep. */
 static struct result measure(const struct scene *s, const struct render_request *r, unsigned frames, bool keep)
@@ -152,6 +171,8 @@ static struct result measure(const struct scene *s, const struct render_request 
                                 hit += img->layers[IMAGE_LAYER_BEAUTY][4 * i + 3] > 0;
                         res.coverage = (double)hit / n;
                 }
+                if (f == frames && getenv("BENCH_HASH"))
+                        printf("  image hash %016llx (rays %llu)\n", image_hash(img), (unsigned long long)rep.rays_total);
                 if (keep && f == frames)
                         res.last = img;
                 else
@@ -541,6 +562,21 @@ static void section_opacity(const struct opts *o)
         r.material_count = 4;
         printf("opacity (femur + 3 translucent shells a=0.3, %u triangles, direct, 2 lights with shadows, %ux%u, %u threads, %u rounds):\n",
                4 * fem[0].nt, o->width, o->height, o->threads, rounds);
+        /* BENCH_OPACITY_ONLY=layered|opaque: that row alone, for
+         * profiles (the other rows and the mechanism comparison are
+         * skipped). */
+        if (getenv("BENCH_OPACITY_ONLY")) {
+                bool layered = !strcmp(getenv("BENCH_OPACITY_ONLY"), "layered");
+                struct result x;
+
+                r.opacity = layered ? op : NULL;
+                x = measure(s, &r, rounds, false);
+                print_row(layered ? "layered (3 translucent shells)" : "all opaque (opacity NULL)", &x, false);
+                scene_free(s);
+                for (unsigned i = 0; i < 4; i++)
+                        rmesh_free(&fem[i]);
+                return;
+        }
         for (unsigned k = 0; k < rounds; k++) {
                 struct result x;
 
@@ -670,6 +706,29 @@ static void section_clip(const struct opts *o)
         printf("clip (femur + 3 shells, %u triangles, direct, 2 lights with shadows, %ux%u, %u threads, %u rounds, "
                "all configurations alternated):\n",
                4 * fem[0].nt, o->width, o->height, o->threads, rounds);
+        /* BENCH_CLIP_ONLY=A,C (A 0 opaque / 1 layered, C 0..2 the
+         * configuration): that one alone, for profiles. */
+        if (getenv("BENCH_CLIP_ONLY")) {
+                unsigned a = 0, c = 0;
+                struct result x;
+                char what[96];
+
+                if (sscanf(getenv("BENCH_CLIP_ONLY"), "%u,%u", &a, &c) != 2 || a > 1 || c >= NCONF) {
+                        fprintf(stderr, "BENCH_CLIP_ONLY: A,C with A 0 or 1 and C 0..%d\n", NCONF - 1);
+                        exit(2);
+                }
+                r.opacity = a ? op : NULL;
+                r.clip_planes = c == ONESET ? &plane_all : c == PERMAT ? &plane_shells : NULL;
+                r.clip_plane_count = c == NOCLIP ? 0 : 1;
+                r.clip_box = c == PERMAT ? &box_femur : NULL;
+                x = measure(s, &r, rounds, false);
+                snprintf(what, sizeof(what), "%s, %s", a ? "layered" : "opaque", conf_name[c]);
+                print_row(what, &x, false);
+                scene_free(s);
+                for (unsigned i = 0; i < 4; i++)
+                        rmesh_free(&fem[i]);
+                return;
+        }
         for (unsigned k = 0; k < rounds; k++) {
                 for (unsigned a = 0; a < 2; a++) {
                         for (unsigned c = 0; c < NCONF; c++) {

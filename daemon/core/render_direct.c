@@ -328,6 +328,20 @@ static void trace_lanes(const struct render_ctx *ctx, struct RTCIntersectContext
         }
 }
 
+/* Lane i's clip_ray, computed on first use (bit i of *ready). */
+static inline const struct clip_ray *lane_clip_ray(const struct render_ctx *ctx, const struct block *b, unsigned i,
+                                                   struct clip_ray *cr, uint32_t *ready)
+{
+        if (!(*ready >> i & 1u)) {
+                const float o[3] = { b->org[0][i], b->org[1][i], b->org[2][i] };
+                const float w[3] = { b->dir[0][i], b->dir[1][i], b->dir[2][i] };
+
+                clip_ray_init(&ctx->clip, o, w, &cr[i]);
+                *ready |= 1u << i;
+        }
+        return &cr[i];
+}
+
 /* Camera rays with clipping (render_clip.h): each lane to its first kept
  * hit (ray interval clipped to the one clip set, or re-launched past cut
  * hits), then the caps in front of back faces. */
@@ -337,17 +351,16 @@ static void intersect_clip(const struct render_ctx *ctx, struct block *b)
         const bool uni = ctx->plan.clip_uniform;
         struct RTCRayHit16 rh __attribute__((aligned(64)));
         int live[LANES] __attribute__((aligned(64)));
-        struct RTCIntersectContext ic;
+        struct RTCIntersectContext ic, *icp = &ic;
+        struct isect_filter xf;
         struct clip_ray cr[LANES];
         float tn[LANES], tf[LANES];
         unsigned n_live = 0;
+        uint32_t ready = 0;
 
         rtcInitIntersectContext(&ic);
         ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
         for (unsigned i = 0; i < LANES; i++) {
-                const float o[3] = { b->org[0][i], b->org[1][i], b->org[2][i] };
-                const float w[3] = { b->dir[0][i], b->dir[1][i], b->dir[2][i] };
-
                 b->has_hit[i] = 0;
                 b->cap[i] = 0;
                 live[i] = b->valid[i];
@@ -355,13 +368,19 @@ static void intersect_clip(const struct render_ctx *ctx, struct block *b)
                 tf[i] = INFINITY;
                 if (!live[i])
                         continue;
-                clip_ray_init(cs, o, w, &cr[i]);
-                if (uni && !clip_uniform_range(cs, &cr[i], &tn[i], &tf[i]))
+                if (uni && !clip_uniform_range(cs, lane_clip_ray(ctx, b, i, cr, &ready), &tn[i], &tf[i]))
                         live[i] = 0;
                 n_live += live[i] != 0;
         }
+        /* Per-material sets: the context filter rejects the hits that are
+         * cut away, so one traversal finds the first kept hit (the loop
+         * below then ends after one pass). */
+        if (!uni && n_live) {
+                isect_filter_arm(&xf, ctx, cr, &ready, NULL);
+                icp = &xf.ic;
+        }
         for (unsigned it = 0; n_live && it < CLIP_RELAUNCH_MAX; it++) {
-                trace_lanes(ctx, &ic, b, live, tn, tf, &rh);
+                trace_lanes(ctx, icp, b, live, tn, tf, &rh);
                 n_live = 0;
                 for (unsigned i = 0; i < LANES; i++) {
                         uint32_t m;
@@ -373,7 +392,7 @@ static void intersect_clip(const struct render_ctx *ctx, struct block *b)
                                 continue;
                         }
                         m = ctx->scene->geoms[rh.hit.geomID[i]].material;
-                        if (!clip_hit_kept(cs, uni, &cr[i], m, rh.ray.tfar[i])) {
+                        if (icp == &ic && !clip_hit_kept(cs, uni, &cr[i], m, rh.ray.tfar[i])) {
                                 tn[i] = clip_relaunch_tnear(rh.ray.tfar[i]);
                                 n_live++;
                                 continue;
@@ -398,7 +417,7 @@ static void intersect_clip(const struct render_ctx *ctx, struct block *b)
                 if (!b->has_hit[i])
                         continue;
                 m = ctx->scene->geoms[b->geom[i]].material;
-                if (!clip_cap(cs, &cr[i], m, ng, w, b->tnear[i], &t, n))
+                if (!clip_cap(cs, lane_clip_ray(ctx, b, i, cr, &ready), m, ng, w, b->tnear[i], &t, n))
                         continue;
                 b->t[i] = t;
                 for (unsigned k = 0; k < 3; k++)
@@ -1001,34 +1020,217 @@ static unsigned composite_layer(const struct render_ctx *ctx, struct block *b, f
         return more;
 }
 
-/* A sample of a render with translucent materials: camera rays re-launched
- * past each translucent hit (tnear), front to back, composited in that
- * order (so no triangle order, tile or thread count changes a bit). */
-static void layered_sample(const struct render_ctx *ctx, struct block *b, struct render_counters *c)
+/* Layered camera rays (render_priv.h isect_filter): per lane, the
+ * translucent hits of its last traversal (lb), the kept opaque hit that
+ * ended it (end, geom invalid: none) and where it started (from). */
+struct layer_state {
+        struct layer_buf lb;
+        struct layer_hit end[LANES];
+        float from[LANES];
+        float ulo[LANES], uhi[LANES]; /* plan.clip_uniform: the kept interval */
+        struct clip_ray cr[LANES];    /* plan.clip: lane i's when bit i of cr_ready is set */
+        uint32_t cr_ready;
+};
+
+enum { PICK_MISS, PICK_HIT, PICK_TRACE };
+
+/* Lane i's surface of the layer launched from T, as a closest-hit query
+ * from T would find it: PICK_HIT with the hit, PICK_MISS, or PICK_TRACE
+ * when the lane's record does not tell (trace again from T).
+ *
+ * Traced from T itself (fresh): the record is that query's own, so its
+ * answer is the nearer of the first recorded hit and end (end on equal
+ * distances). Traced from an earlier point: the first recorded hit at
+ * t >= T, or end when that comes first and no dropped hit precedes it
+ * (recorded hits precede every dropped one: the buffer keeps the
+ * nearest); nothing past end was seen, so an end that T has passed (an
+ * opaque surface within ray_eps behind the last layer, which the
+ * closest-hit query steps over) means tracing again. */
+static int layer_pick(const struct layer_state *ls, unsigned i, float T, struct layer_hit *out)
+{
+        const struct layer_hit *c = NULL, *e = &ls->end[i];
+        const bool fresh = ls->from[i] == T, has_end = e->geom != RTC_INVALID_GEOMETRY_ID;
+        const float lim = ls->lb.lim[i];
+
+        if (ls->from[i] != ls->from[i])
+                return PICK_TRACE; /* not traced yet */
+        if (fresh) {
+                c = ls->lb.n[i] ? &ls->lb.h[i][0] : NULL;
+        } else {
+                if (has_end && !(e->t >= T))
+                        return PICK_TRACE;
+                for (unsigned k = 0; k < ls->lb.n[i]; k++) {
+                        if (ls->lb.h[i][k].t >= T) {
+                                c = &ls->lb.h[i][k];
+                                break;
+                        }
+                }
+        }
+        if (has_end && (!c || e->t <= c->t)) {
+                if (!fresh && !(e->t <= lim))
+                        return PICK_TRACE;
+                *out = *e;
+                return PICK_HIT;
+        }
+        if (c) {
+                *out = *c;
+                return PICK_HIT;
+        }
+        return lim == INFINITY || fresh ? PICK_MISS : PICK_TRACE;
+}
+
+/* The surfaces of this layer (b->tnear: where each lane's ray goes on)
+ * into the block, as intersect_packet / intersect_clip would give them;
+ * lanes whose record does not tell are traced again from there, all in
+ * one query. Returns the number of rays traced. */
+static unsigned layer_hits(const struct render_ctx *ctx, struct block *b, struct layer_state *ls)
+{
+        const struct clip_set *cs = &ctx->clip;
+        const bool clip = ctx->plan.clip, uni = ctx->plan.clip_uniform;
+        struct RTCRayHit16 rh __attribute__((aligned(64)));
+        int trace[LANES] __attribute__((aligned(64)));
+        int res[LANES];
+        struct layer_hit h[LANES];
+        float tn[LANES], tf[LANES];
+        unsigned ntrace = 0;
+
+        for (unsigned i = 0; i < LANES; i++) {
+                tn[i] = 0.0f; /* lanes not traced: defined values all the same */
+                tf[i] = INFINITY;
+        }
+        for (unsigned pass = 0; pass < 2; pass++) {
+                for (unsigned i = 0; i < LANES; i++) {
+                        float T = b->tnear[i];
+
+                        trace[i] = 0;
+                        if (pass && res[i] != PICK_TRACE)
+                                continue;
+                        res[i] = PICK_MISS;
+                        if (!b->valid[i])
+                                continue;
+                        tf[i] = INFINITY;
+                        if (clip && uni) {
+                                /* clip_uniform_range of [T, inf) */
+                                if (ls->ulo[i] > T)
+                                        T = ls->ulo[i];
+                                if (ls->uhi[i] < tf[i])
+                                        tf[i] = ls->uhi[i];
+                                if (!(T <= tf[i]))
+                                        continue;
+                        }
+                        res[i] = layer_pick(ls, i, T, &h[i]);
+                        if (res[i] == PICK_TRACE) {
+                                trace[i] = -1;
+                                tn[i] = T;
+                                ntrace++;
+                        }
+                }
+                if (!ntrace || pass)
+                        break;
+                {
+                        struct isect_filter xf;
+
+                        isect_filter_arm(&xf, ctx, clip && !uni ? ls->cr : NULL, &ls->cr_ready, &ls->lb);
+                        for (unsigned i = 0; i < LANES; i++) {
+                                if (!trace[i])
+                                        continue;
+                                ls->lb.n[i] = 0;
+                                ls->lb.lim[i] = INFINITY;
+                                ls->from[i] = tn[i];
+                        }
+                        trace_lanes(ctx, &xf.ic, b, trace, tn, tf, &rh);
+                        for (unsigned i = 0; i < LANES; i++) {
+                                struct layer_hit *e = &ls->end[i];
+
+                                if (!trace[i])
+                                        continue;
+                                e->geom = rh.hit.geomID[i];
+                                e->t = rh.ray.tfar[i];
+                                e->u = rh.hit.u[i];
+                                e->v = rh.hit.v[i];
+                                e->ng[0] = rh.hit.Ng_x[i];
+                                e->ng[1] = rh.hit.Ng_y[i];
+                                e->ng[2] = rh.hit.Ng_z[i];
+                                e->prim = rh.hit.primID[i];
+                        }
+                }
+        }
+        for (unsigned i = 0; i < LANES; i++) {
+                bool hit = res[i] == PICK_HIT;
+
+                b->has_hit[i] = hit ? -1 : 0;
+                b->cap[i] = 0;
+                b->t[i] = hit ? h[i].t : INFINITY;
+                for (unsigned k = 0; k < 3; k++)
+                        b->ng[k][i] = hit ? h[i].ng[k] : 0.0f;
+                b->u[i] = hit ? h[i].u : 0.0f;
+                b->v[i] = hit ? h[i].v : 0.0f;
+                b->geom[i] = hit ? h[i].geom : RTC_INVALID_GEOMETRY_ID;
+                b->prim[i] = hit ? h[i].prim : 0;
+                if (hit && clip) {
+                        const float w[3] = { b->dir[0][i], b->dir[1][i], b->dir[2][i] };
+                        float ng[3] = { h[i].ng[0], h[i].ng[1], h[i].ng[2] }, t, n[3];
+                        uint32_t m = ctx->scene->geoms[h[i].geom].material;
+
+                        if (clip_cap(cs, lane_clip_ray(ctx, b, i, ls->cr, &ls->cr_ready), m, ng, w, b->tnear[i], &t,
+                                     n)) {
+                                b->t[i] = t;
+                                for (unsigned k = 0; k < 3; k++)
+                                        b->ng[k][i] = n[k];
+                                b->cap[i] = cs->cap_base + m;
+                        }
+                }
+        }
+        return ntrace;
+}
+
+/* A sample of a render with translucent materials: each lane's surfaces
+ * front to back, composited in that order (so no triangle order, tile or
+ * thread count changes a bit). The camera ray is traced once through its
+ * translucent layers (layer_hits: the context filter writes them down,
+ * the first opaque surface ends the query) and traced again only past
+ * what its record holds; each surface is then shaded as before. At 1 spp
+ * a block whose rays all miss is what miss_block makes of it (the same
+ * bits as compositing the background with weight 1). */
+static void layered_sample(const struct render_ctx *ctx, struct block *b, bool miss_fast, const float env[3],
+                           unsigned miss_ch, struct render_counters *c)
 {
         float comp[ACC_N][LANES] __attribute__((aligned(64)));
+        struct layer_state ls;
         float w[LANES];
         int valid[LANES];
 
         memset(comp, 0, sizeof(comp));
+        ls.cr_ready = 0;
         for (unsigned i = 0; i < LANES; i++) {
                 valid[i] = b->valid[i];
                 w[i] = 1.0f;
                 b->tnear[i] = 0.0f;
+                ls.from[i] = NAN; /* nothing traced yet */
+                ls.lb.n[i] = 0;
+                ls.lb.lim[i] = INFINITY;
+                ls.end[i].geom = RTC_INVALID_GEOMETRY_ID;
+                if (ctx->plan.clip_uniform && valid[i]) {
+                        int e;
+
+                        clip_interval(lane_clip_ray(ctx, b, i, ls.cr, &ls.cr_ready), ctx->clip.uniform_mask, &ls.ulo[i],
+                                      &ls.uhi[i], &e);
+                }
         }
         for (uint32_t layer = 0;; layer++) {
-                /* clipping first: a cut-away surface is no layer */
-                if (ctx->plan.clip)
-                        intersect_clip(ctx, b);
-                else if (ctx->plan.packets)
-                        intersect_packet(ctx, b, true);
-                else
-                        intersect_single(ctx, b);
+                unsigned traced = layer_hits(ctx, b, &ls);
+
                 for (unsigned i = 0; i < LANES; i++) {
                         if (layer == 0)
                                 c->primary += b->valid[i] != 0;
-                        else
-                                c->secondary += b->valid[i] != 0;
+                }
+                if (layer)
+                        c->secondary += traced;
+                if (layer == 0 && miss_fast && !block_hit(b)) {
+                        for (unsigned i = 0; i < LANES; i++)
+                                c->samples += b->valid[i] != 0;
+                        miss_block(b, env, miss_ch);
+                        return;
                 }
                 make_hits(ctx, b);
                 shade_block(ctx, b, c);
@@ -1400,7 +1602,7 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
 
                                 camera_rays(ctx, b, s);
                                 if (ctx->opacity) {
-                                        layered_sample(ctx, b, c);
+                                        layered_sample(ctx, b, miss_fast, env, miss_ch, c);
                                         continue;
                                 }
                                 if (ctx->plan.clip) {

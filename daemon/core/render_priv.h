@@ -353,6 +353,45 @@ float opacity_transmit1(const struct render_ctx *ctx, const struct skip_context 
 void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const struct RTCRay16 *r,
                         const struct skip_context *sc, float T[16], struct render_counters *c);
 
+/* Camera rays through translucent surfaces and past surfaces that a
+ * per-material clip set cuts away, in one traversal (render_opacity.c):
+ * rays traced with an isect_filter's context (ic first: Embree hands its
+ * address to the context filter, which finds the rest behind it) have
+ * their hits that are cut away rejected, their kept translucent hits
+ * written down and rejected (lb set: the LAYER_HITS nearest per ray,
+ * sorted by distance, then geometry and primitive; lim = the distance of
+ * the nearest one that had to be dropped), and their kept opaque hits
+ * accepted, so the query ends at the first kept opaque surface. Rays are
+ * told apart by id (0..15). Every other query has no context filter and
+ * traces as before. */
+#define LAYER_HITS 8
+
+struct layer_hit {
+        float t, u, v, ng[3];
+        unsigned geom, prim;
+};
+
+struct layer_buf {
+        struct layer_hit h[16][LAYER_HITS];
+        float lim[16];
+        uint8_t n[16];
+};
+
+struct isect_filter {
+        struct RTCIntersectContext ic;  /* first member; traced with &ic */
+        const struct render_ctx *ctx;
+        /* Per ray id, or NULL: every hit is kept. Ray id's entry is valid
+         * when bit id of *cr_ready is set; the filter fills it from the
+         * ray's origin and direction at its first hit otherwise (rays that
+         * hit nothing never pay for it). */
+        struct clip_ray *cr;
+        uint32_t *cr_ready;
+        struct layer_buf *lb;           /* NULL: every kept hit is accepted (opaque) */
+};
+
+void isect_filter_arm(struct isect_filter *f, const struct render_ctx *ctx, struct clip_ray *cr, uint32_t *cr_ready,
+                      struct layer_buf *lb);
+
 static inline bool finite3f(const float v[3])
 {
         return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]);

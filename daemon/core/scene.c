@@ -511,10 +511,16 @@ int scene_create(struct render_device *dev, const struct scene_desc *desc,
                 r = core_error_set(err, -EINVAL, "scene: empty (all %llu triangles and %llu spheres degenerate)",
                                    (unsigned long long)s->stats.triangles_degenerate,
                                    (unsigned long long)s->stats.spheres_degenerate);
-        /* Rays leaving smooth meshes skip their own primitive through a
-         * context filter (render_priv.h, skip_context); flat scenes keep
-         * Embree's filter-free traversal. */
-        if (r == 0 && s->stats.smooth_meshes > 0)
+        /* Context filter functions: rays leaving smooth meshes skip their
+         * own primitive (render_priv.h, skip_context), camera rays of
+         * translucent or per-material clipped renders collect their
+         * layers in one traversal (isect_filter). Every scene: the flag
+         * only allows them (Embree asserts it when a query brings one);
+         * the kernels that check filters are Embree's choice already,
+         * since every geometry has an occlusion filter
+         * (accels_select(hasFilterFunction()) in Embree 3.13.5), and a
+         * query without a context filter runs exactly as before. */
+        if (r == 0)
                 rtcSetSceneFlags(s->rtc, rtcGetSceneFlags(s->rtc) | RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION);
         if (r == 0) {
                 rtcCommitScene(s->rtc);

@@ -541,6 +541,193 @@ static void test_shadow_stack(void)
         }
 }
 
+/* --- 2c. camera rays through a stack of translucent quads ------------------------- */
+
+/* Unshadowed value of a surface facing the camera and the light (both
+ * along +z): E (kd / pi + ks fcos). */
+static double flat_lit(const struct brdf_params *p, double E)
+{
+        double N[3] = { 0, 0, 1 };
+
+        return E * (p->kd[0] / M_PI + p->ks[0] * spec_fcos(p->model, p->n, N, N, N));
+}
+
+/* K quads of alternating materials 1, 2 (opacity 0.1, 0.05) at
+ * z = 1 + 0.005 k over an opaque plane at z = 0: more than the hits a
+ * camera ray's traversal writes down (LAYER_HITS, 8), so its layers come
+ * from more than one traversal. Each pixel inside the quads is the
+ * front-to-back composite formed here; with max_layers 16 the 17th
+ * surface takes the rest; with a clip plane x > 0 on material 2 the
+ * quads of material 2 are gone on that side (a per-material clip set: one
+ * traversal skips them). Plus a translucent quad with an opaque one
+ * closer than the scene's ray_eps behind it: the ray goes on past both,
+ * as the closest-hit re-launch from t + ray_eps does. */
+static void test_camera_stack(void)
+{
+        static const unsigned ks[] = { 12, 20 };
+
+        for (unsigned ki = 0; ki < 2; ki++) {
+                unsigned K = ks[ki];
+                struct rmesh plane, quad[20];
+                struct scene_mesh_desc md[21];
+                struct scene_desc d = { .meshes = md, .mesh_count = K + 1 };
+                struct scene *s;
+                struct core_error err;
+                struct brdf_params p[3];
+                struct light_desc light = { .type = LIGHT_DIRECTIONAL, .color = { 1, 1, 1 }, .intensity = 2,
+                                            .direction = { 0, 0, -1 }, .casts_shadows = false };
+                float op[3] = { 1.0f, 0.1f, 0.05f };
+                struct render_clip_plane cut = { .point = { 0, 0, 0 }, .normal = { 1, 0, 0 } };
+
+                rmesh_plane(3, 0, &plane);
+                md[0] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0, NULL };
+                for (unsigned k = 0; k < K; k++) {
+                        rmesh_plane(0.3f, 1.0f + 0.005f * (float)k, &quad[k]);
+                        md[k + 1] = (struct scene_mesh_desc){ quad[k].pos, quad[k].idx, NULL, quad[k].nv, quad[k].nt,
+                                                              1 + k % 2, NULL };
+                }
+                REQUIRE(scene_create(dev, &d, NULL, &s, NULL, &err) == 0, "%s", err.msg);
+                for (int i = 0; i < 3; i++)
+                        p[i] = (struct brdf_params){ BRDF_BLINN, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, 30,
+                                                     { 0.5f - 0.15f * (float)i, 0.4f, 0.3f }, { 0.2f, 0.2f, 0.2f } };
+                cut.materials[0] = 1u << 2;
+                for (int mode = 0; mode < 8; mode++) {
+                        bool single = mode & 1, trunc = mode >= 2 && mode < 4, clip = mode >= 4 && mode < 6;
+                        bool see_through = mode >= 6; /* the plane translucent too: nothing opaque behind */
+                        struct render_request req;
+                        struct render_report rep;
+                        struct image *img = NULL;
+                        unsigned n = 0, bad = 0, ntrunc = 0;
+
+                        render_request_init(&req);
+                        req.camera = (struct camera_desc){ .projection = CAMERA_ORTHOGRAPHIC, .eye = { 0, 0, 5 },
+                                                           .up = { 0, 1, 0 }, .ortho_height = 1, .width = 32,
+                                                           .height = 32 };
+                        req.lights = &light;
+                        req.light_count = 1;
+                        req.materials = p;
+                        req.material_count = 3;
+                        op[0] = see_through ? 0.5f : 1.0f;
+                        req.opacity = op;
+                        req.no_packets = single;
+                        req.limits.max_layers = trunc ? 16 : 64;
+                        req.clip_planes = clip ? &cut : NULL;
+                        req.clip_plane_count = clip ? 1 : 0;
+                        REQUIRE(render_run(s, &req, NULL, &img, &rep, &err) == 0, "%s", err.msg);
+                        for (int y = 0; y < 32; y++) {
+                                for (int x = 0; x < 32; x++) {
+                                        double wx = (x + 0.5) / 32 - 0.5, wy = -((y + 0.5) / 32 - 0.5);
+                                        bool in = fabs(wx) < 0.29 && fabs(wy) < 0.29;
+                                        bool out = fabs(wx) > 0.31 || fabs(wy) > 0.31;
+                                        const float *g = image_pixel(img, IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                                        double want = 0, alpha = 0, w = 1;
+                                        unsigned layer = 0;
+
+                                        /* every pixel whose ray crosses the quads (centres are
+                                         * 0.297 or 0.328 from the axis) is truncated once */
+                                        ntrunc += trunc && K > 16 && fabs(wx) < 0.3 && fabs(wy) < 0.3;
+                                        if (!in && !out)
+                                                continue;
+                                        n++;
+                                        for (int k = (int)K - 1; in && k >= 0 && w > 0; k--) {
+                                                unsigned m = 1 + (unsigned)k % 2;
+                                                double a = op[m];
+
+                                                if (clip && m == 2 && wx > 0)
+                                                        continue; /* cut away */
+                                                if (layer++ >= req.limits.max_layers)
+                                                        a = 1; /* truncation: this one takes the rest */
+                                                want += w * a * flat_lit(&p[m], 2);
+                                                alpha += w * a;
+                                                w *= 1 - a;
+                                        }
+                                        want += w * op[0] * flat_lit(&p[0], 2);
+                                        alpha += w * op[0]; /* the rest sees the background, 0 */
+                                        if ((fabs(g[0] - want) > 1e-5 * want || fabs(g[3] - alpha) > 1e-5) && bad++ < 4)
+                                                fprintf(stderr, "  camera stack K=%u mode %d (%d,%d) %s: got %.9g %.9g want %.9g %.9g\n",
+                                                        K, mode, x, y, in ? "in" : "out", (double)g[0], (double)g[3], want,
+                                                        alpha);
+                                }
+                        }
+                        printf("camera ray through %u quads, %-13s %-14s: %u px, bad %u, truncated %llu\n", K,
+                               single ? "single rays" : "packets",
+                               trunc ? "max_layers 16" : clip ? "clip material 2" : see_through ? "plane a=0.5" : "",
+                               n, bad, (unsigned long long)rep.layers_truncated);
+                        CHECK(bad == 0 && n > 700, "camera stack K=%u mode %d: %u bad of %u", K, mode, bad, n);
+                        CHECK(rep.layers_truncated == ntrunc, "camera stack K=%u mode %d: layers_truncated %llu, want %u",
+                              K, mode, (unsigned long long)rep.layers_truncated, ntrunc);
+                        image_free(img);
+                }
+                scene_free(s);
+                rmesh_free(&plane);
+                for (unsigned k = 0; k < K; k++)
+                        rmesh_free(&quad[k]);
+        }
+        {
+                /* ray_eps = 2e-5 * 3 (the plane's extent) = 6e-5: the opaque
+                 * quad 2e-5 behind the translucent one is passed over */
+                struct rmesh plane, front, close;
+                struct scene_mesh_desc md[3];
+                struct scene_desc d = { .meshes = md, .mesh_count = 3 };
+                struct scene *s;
+                struct core_error err;
+                struct brdf_params p[3];
+                struct light_desc light = { .type = LIGHT_DIRECTIONAL, .color = { 1, 1, 1 }, .intensity = 2,
+                                            .direction = { 0, 0, -1 }, .casts_shadows = false };
+                float op[3] = { 1.0f, 0.4f, 1.0f };
+
+                rmesh_plane(3, 0, &plane);
+                rmesh_plane(0.3f, 1.0f, &front);
+                rmesh_plane(0.3f, 1.0f - 2e-5f, &close);
+                md[0] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0, NULL };
+                md[1] = (struct scene_mesh_desc){ front.pos, front.idx, NULL, front.nv, front.nt, 1, NULL };
+                md[2] = (struct scene_mesh_desc){ close.pos, close.idx, NULL, close.nv, close.nt, 2, NULL };
+                REQUIRE(scene_create(dev, &d, NULL, &s, NULL, &err) == 0, "%s", err.msg);
+                for (int i = 0; i < 3; i++)
+                        p[i] = (struct brdf_params){ BRDF_BLINN, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, 30,
+                                                     { 0.2f + 0.2f * (float)i, 0.4f, 0.3f }, { 0.2f, 0.2f, 0.2f } };
+                for (int single = 0; single < 2; single++) {
+                        struct render_request req;
+                        struct image *img = NULL;
+                        unsigned n = 0, bad = 0;
+                        double want = 0.4 * flat_lit(&p[1], 2) + 0.6 * flat_lit(&p[0], 2);
+
+                        render_request_init(&req);
+                        req.camera = (struct camera_desc){ .projection = CAMERA_ORTHOGRAPHIC, .eye = { 0, 0, 5 },
+                                                           .up = { 0, 1, 0 }, .ortho_height = 1, .width = 32,
+                                                           .height = 32 };
+                        req.lights = &light;
+                        req.light_count = 1;
+                        req.materials = p;
+                        req.material_count = 3;
+                        req.opacity = op;
+                        req.no_packets = single;
+                        REQUIRE(render_run(s, &req, NULL, &img, NULL, &err) == 0, "%s", err.msg);
+                        for (int y = 0; y < 32; y++) {
+                                for (int x = 0; x < 32; x++) {
+                                        double wx = (x + 0.5) / 32 - 0.5, wy = -((y + 0.5) / 32 - 0.5);
+                                        const float *g = image_pixel(img, IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+
+                                        if (!(fabs(wx) < 0.29 && fabs(wy) < 0.29))
+                                                continue;
+                                        n++;
+                                        if (fabs(g[0] - want) > 1e-5 * want && bad++ < 4)
+                                                fprintf(stderr, "  within ray_eps %s (%d,%d): got %.9g want %.9g\n",
+                                                        single ? "single" : "packets", x, y, (double)g[0], want);
+                                }
+                        }
+                        printf("opaque quad within ray_eps behind a translucent one, %s: %u px, bad %u\n",
+                               single ? "single rays" : "packets", n, bad);
+                        CHECK(bad == 0 && n > 300, "within ray_eps %d: %u bad of %u", single, bad, n);
+                        image_free(img);
+                }
+                scene_free(s);
+                rmesh_free(&plane);
+                rmesh_free(&front);
+                rmesh_free(&close);
+        }
+}
+
 /* --- 3. determinism ----------------------------------------------------------- */
 
 struct nested_mesh {
@@ -795,6 +982,7 @@ int main(void)
         test_path_mean();
         test_shadow();
         test_shadow_stack();
+        test_camera_stack();
         test_determinism();
         test_furnace();
         render_device_free(dev);
