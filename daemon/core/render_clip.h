@@ -7,11 +7,15 @@
  * it is one interval [lo, hi]: half-space i keeps s0_i + t dn_i <= 0 with
  * s0_i = n_i . o - d_i and dn_i = n_i . w.
  *
- * Mechanism (no filter function, so scenes and requests without clipping
- * trace exactly as before): when every used material has the same mask the
- * ray's [tnear, tfar] is clipped to [lo, hi] before tracing (one traversal,
- * exact); otherwise a hit of a clipped material outside its interval is
- * skipped by re-launching the ray from just past it (tnear), at most
+ * Mechanism (requests without clipping trace exactly as before): when
+ * every used material has the same mask the ray's [tnear, tfar] is clipped
+ * to [lo, hi] before tracing (one traversal, exact); otherwise a hit of a
+ * clipped material outside its interval is rejected by a filter function
+ * during the one traversal (camera rays of the direct integrator: the
+ * context filter render_priv.h isect_filter; shadow packets: the
+ * occlusion filter) or, for single rays (the path integrator, the direct
+ * integrator's single-ray shadow queries), skipped
+ * by re-launching the ray from just past it (tnear), at most
  * CLIP_RELAUNCH_MAX times. Shadow rays are clipped the same way, so
  * geometry that is cut away never blocks light.
  *

@@ -23,7 +23,12 @@
  *
  * Only renders with a translucent material get here: the opaque path
  * keeps its single rtcOccluded query, and the filter accepts every hit of
- * a ray that is not traced with a transmit_ctx (one comparison). */
+ * a ray that is not traced with a transmit_ctx (one comparison).
+ *
+ * Camera rays (render_priv.h isect_filter, below the occlusion filter):
+ * a context filter, set in the RTCIntersectContext of the direct
+ * integrator's camera queries of translucent or per-material clipped
+ * renders only, so no other query calls it. */
 #include <string.h>
 
 #include "render_priv.h"
