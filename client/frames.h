@@ -9,6 +9,7 @@
 #include "brdfclient.h"
 #include "render_job.h"
 #include "scenefile.h"
+#include "sheet.h"
 
 #define ORBIT_MAX 360u        /* --orbit N: 1..360 (one frame per degree at most) */
 #define FRAMES_MAX 1024u      /* views x orbit frames in one command */
@@ -47,17 +48,14 @@ char *frame_path(const char *path, const char *label);
 /* The second line under a tile: "blinn-ndf, n = 64". */
 void frame_model_text(const struct scene_file *sf, const struct brdfc_view *v, char *buf, size_t size);
 
-struct sheet_size {
-        uint32_t cols, rows, cell_w, cell_h, band_h;
-        double font_px;
-        uint64_t width, height;
-};
 void sheet_layout(const struct frame_plan *p, uint32_t columns, struct sheet_size *ret);
 /* Before any render: a sheet of these frames can be made. */
 int sheet_check(const struct frame_plan *p, uint32_t columns, char *msg, size_t msg_size);
 
-struct sheet;
-struct sheet *sheet_new(const struct frame_plan *p, uint32_t columns);
+/* The sheet itself is drawn by cairo in the module brdfctl-sheet.so
+ * (client/sheet.c), loaded on the first sheet_new (client/modules.c): 0,
+ * or -ENOMEM or -ENOTSUP (the module cannot be loaded) with msg said. */
+int sheet_new(const struct frame_plan *p, uint32_t columns, struct sheet **ret, char *msg, size_t msg_size);
 /* Draws frame index's preview PNG into its cell, name and model under it. */
 int sheet_add(struct sheet *s, size_t index, const void *png, size_t png_len, const char *name,
               const char *model, char *msg, size_t msg_size);

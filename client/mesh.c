@@ -19,9 +19,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
-#include <assimp/cimport.h>
-#include <assimp/postprocess.h>
-#include <assimp/scene.h>
+#include "mesh_assimp.h"
 
 extern char **environ; /* for the importer helper's environment */
 
@@ -64,38 +62,6 @@ static int check_file(const char *path, struct core_error *err)
                 return core_error_set(err, -EFBIG, "%s: %lld bytes, more than the limit of %llu",
                                       path, (long long)st.st_size, MESH_FILE_MAX_BYTES);
         return check_extension(path, err);
-}
-
-/* Counts what the flattened mesh will hold and rejects what we cannot send:
- * points and lines (a triangulated scene has only triangles left otherwise),
- * too many vertices. */
-static int count_scene(const struct aiScene *s, const char *name, uint32_t *ret_nv,
-                       uint32_t *ret_nt, struct core_error *err)
-{
-        uint64_t nv = 0, nt = 0;
-
-        for (unsigned i = 0; i < s->mNumMeshes; i++) {
-                const struct aiMesh *m = s->mMeshes[i];
-
-                for (unsigned f = 0; f < m->mNumFaces; f++)
-                        if (m->mFaces[f].mNumIndices != 3)
-                                return core_error_set(err, -EINVAL,
-                                                      "%s: mesh %u face %u: %u vertices, only triangles (and polygons) are supported",
-                                                      name, i, f, m->mFaces[f].mNumIndices);
-                nv += m->mNumVertices;
-                nt += m->mNumFaces;
-        }
-        if (nv == 0 || nt == 0)
-                return core_error_set(err, -EINVAL, "%s: no triangles", name);
-        if (nv > MESH_MAX_VERTICES)
-                return core_error_set(err, -E2BIG, "%s: %llu vertices, more than the limit of %u",
-                                      name, (unsigned long long)nv, MESH_MAX_VERTICES);
-        if (nt > MESH_MAX_TRIANGLES)
-                return core_error_set(err, -E2BIG, "%s: %llu triangles, more than the limit of %u",
-                                      name, (unsigned long long)nt, MESH_MAX_TRIANGLES);
-        *ret_nv = (uint32_t)nv;
-        *ret_nt = (uint32_t)nt;
-        return 0;
 }
 
 static int mesh_alloc(struct brdfc_mesh *m, uint32_t nv, uint32_t nt)
@@ -142,57 +108,6 @@ int mesh_copy(const struct brdfc_mesh *src, struct brdfc_mesh *ret)
         return 0;
 }
 
-/* Whether any of assimp's meshes has vertex colours (set 0). */
-static bool scene_has_colors(const struct aiScene *s)
-{
-        for (unsigned i = 0; i < s->mNumMeshes; i++)
-                if (s->mMeshes[i]->mColors[0])
-                        return true;
-        return false;
-}
-
-/* Copies assimp's meshes into one array mesh. A vertex without a normal
- * (a file without any, or an OBJ face without "vn") gets a zero one, which
- * mesh_fix_normals then generates from its faces. With out->colors, the
- * vertex colours (set 0, alpha dropped); a mesh of the file without them
- * gets white, which leaves kd as it is. */
-static void flatten(const struct aiScene *s, struct brdfc_mesh *out)
-{
-        uint32_t v0 = 0, t0 = 0;
-
-        for (unsigned i = 0; i < s->mNumMeshes; i++) {
-                const struct aiMesh *m = s->mMeshes[i];
-
-                for (unsigned v = 0; v < m->mNumVertices; v++) {
-                        float *p = out->positions + 3 * (size_t)(v0 + v);
-                        float *n = out->normals + 3 * (size_t)(v0 + v);
-
-                        p[0] = m->mVertices[v].x;
-                        p[1] = m->mVertices[v].y;
-                        p[2] = m->mVertices[v].z;
-                        if (m->mNormals) {
-                                n[0] = m->mNormals[v].x;
-                                n[1] = m->mNormals[v].y;
-                                n[2] = m->mNormals[v].z;
-                        } else {
-                                n[0] = n[1] = n[2] = 0.0f;
-                        }
-                        if (out->colors) {
-                                float *c = out->colors + 3 * (size_t)(v0 + v);
-
-                                c[0] = m->mColors[0] ? m->mColors[0][v].r : 1.0f;
-                                c[1] = m->mColors[0] ? m->mColors[0][v].g : 1.0f;
-                                c[2] = m->mColors[0] ? m->mColors[0][v].b : 1.0f;
-                        }
-                }
-                for (unsigned f = 0; f < m->mNumFaces; f++)
-                        for (unsigned k = 0; k < 3; k++)
-                                out->indices[3 * (size_t)(t0 + f) + k] = v0 + m->mFaces[f].mIndices[k];
-                v0 += m->mNumVertices;
-                t0 += m->mNumFaces;
-        }
-}
-
 /* Positions come first: a NaN position is a broken file, reported before
  * anything tries to compute normals from it. */
 /* Coordinates beyond this are absurd for any scan (1e18 mm is 100 light
@@ -214,57 +129,6 @@ static int check_positions(const struct brdfc_mesh *m, const char *what, struct 
                                                       "%s: vertex %zu: coordinate %g is beyond the limit of %g",
                                                       what, v, (double)x, MESH_MAX_COORD);
                 }
-        return 0;
-}
-
-/* assimp repairs some broken input silently: JoinIdenticalVertices merges
- * a NaN vertex into a finite one (NaN compares false), and its OFF reader
- * clamps face indices. So positions and normals are checked on the raw
- * import, before any post-processing, and OFF indices before assimp sees
- * them. */
-static int check_raw(const struct aiScene *s, const char *name, struct core_error *err)
-{
-        for (unsigned i = 0; i < s->mNumMeshes; i++) {
-                const struct aiMesh *m = s->mMeshes[i];
-
-                for (unsigned v = 0; v < m->mNumVertices; v++) {
-                        const float p[3] = { m->mVertices[v].x, m->mVertices[v].y, m->mVertices[v].z };
-
-                        for (int k = 0; k < 3; k++)
-                                if (!isfinite(p[k]))
-                                        return core_error_set(err, -EINVAL, "%s: mesh %u vertex %u: position is %s",
-                                                              name, i, v, isnan(p[k]) ? "NaN" : "infinite");
-                }
-                /* A zero normal means "none given" (STL exporters write them)
-                 * and is replaced by a smooth one; a NaN or infinite one is a
-                 * broken file, and repairing it silently would hide that. */
-                for (unsigned v = 0; m->mNormals && v < m->mNumVertices; v++) {
-                        const float n[3] = { m->mNormals[v].x, m->mNormals[v].y, m->mNormals[v].z };
-
-                        for (int k = 0; k < 3; k++)
-                                if (!isfinite(n[k]))
-                                        return core_error_set(err, -EINVAL, "%s: mesh %u vertex %u: normal is %s",
-                                                              name, i, v, isnan(n[k]) ? "NaN" : "infinite");
-                }
-                /* Vertex colours multiply kd: each channel in [0, 1] (a
-                 * PLY's uchar colours come as c / 255; float ones as
-                 * written). Alpha is not used. */
-                for (unsigned v = 0; m->mColors[0] && v < m->mNumVertices; v++) {
-                        const float c[3] = { m->mColors[0][v].r, m->mColors[0][v].g, m->mColors[0][v].b };
-
-                        for (int k = 0; k < 3; k++)
-                                if (!(c[k] >= 0.0f && c[k] <= 1.0f))
-                                        return core_error_set(err, -EINVAL,
-                                                              "%s: mesh %u vertex %u: colour %g is not in [0, 1]",
-                                                              name, i, v, (double)c[k]);
-                }
-                for (unsigned f = 0; f < m->mNumFaces; f++)
-                        for (unsigned k = 0; k < m->mFaces[f].mNumIndices; k++)
-                                if (m->mFaces[f].mIndices[k] >= m->mNumVertices)
-                                        return core_error_set(err, -EINVAL,
-                                                              "%s: mesh %u face %u: index %u out of range (%u vertices)",
-                                                              name, i, f, m->mFaces[f].mIndices[k], m->mNumVertices);
-        }
         return 0;
 }
 
@@ -965,17 +829,10 @@ static bool has_ext(const char *path, const char *ext)
         return dot && strcasecmp(dot, ext) == 0;
 }
 
-/* Import without post-processing, checks, then the post-processing. */
-static int import_checked(const char *path, const char *name, const struct aiScene **ret,
-                          struct core_error *err)
+/* The header checks, the COFF rewrite, then assimp (mesh_assimp_read:
+ * the import, checks on the raw import, post-processing, flattening). */
+static int import_read(const char *path, const char *name, struct brdfc_mesh *ret, struct core_error *err)
 {
-        /* No aiProcess_GenSmoothNormals: on an indexed mesh (OFF, PLY,
-         * OBJ, glTF) it gives each vertex the normal of one adjacent face
-         * (it expects one vertex per face corner), which shades a smooth
-         * surface faceted. mesh_fix_normals generates them instead. */
-        const unsigned post = aiProcess_Triangulate | aiProcess_JoinIdenticalVertices |
-                              aiProcess_PreTransformVertices;
-        const struct aiScene *s;
         int r;
 
         /* Headers first: assimp allocates what they declare, and its PLY
@@ -994,53 +851,23 @@ static int import_checked(const char *path, const char *name, const struct aiSce
                 r = coff_rewrite(path, name, &o, err);
                 if (r < 0)
                         return r;
-                s = aiImportFileFromMemory(o.p, (unsigned)o.len, aiProcess_ValidateDataStructure, "off");
+                r = mesh_assimp_read(path, o.p, o.len, name, ret, err);
                 free(o.p);
-        } else {
-                s = aiImportFile(path, aiProcess_ValidateDataStructure);
-        }
-        if (!s)
-                return core_error_set(err, -EINVAL, "%s: cannot read mesh: %s", name, aiGetErrorString());
-        r = check_raw(s, name, err);
-        if (r < 0) {
-                aiReleaseImport(s);
                 return r;
         }
-        s = aiApplyPostProcessing(s, post);
-        if (!s)
-                return core_error_set(err, -EINVAL, "%s: cannot process mesh: %s", name, aiGetErrorString());
-        *ret = s;
-        return 0;
+        return mesh_assimp_read(path, NULL, 0, name, ret, err);
 }
 
 /* The import proper, in whichever process runs it. */
 static int import_here(const char *path, const char *name, struct brdfc_mesh *ret,
                        struct core_error *err)
 {
-        const struct aiScene *s = NULL;
         struct brdfc_mesh m;
-        uint32_t nv = 0, nt = 0;
         int r;
 
-        r = import_checked(path, name, &s, err);
+        r = import_read(path, name, &m, err);
         if (r < 0)
                 return r;
-        r = count_scene(s, name, &nv, &nt, err);
-        if (r < 0)
-                goto out;
-        r = mesh_alloc(&m, nv, nt);
-        if (r == 0 && scene_has_colors(s)) {
-                m.colors = malloc(sizeof(float) * 3 * nv);
-                if (!m.colors) {
-                        mesh_free(&m);
-                        r = -ENOMEM;
-                }
-        }
-        if (r < 0) {
-                core_error_set(err, r, "%s: out of memory for %u vertices", name, nv);
-                goto out;
-        }
-        flatten(s, &m);
         r = check_positions(&m, name, err);
         if (r == 0)
                 r = mesh_fix_normals(&m, err);
@@ -1050,12 +877,10 @@ static int import_here(const char *path, const char *name, struct brdfc_mesh *re
                 if (err && strncmp(err->msg, name, strlen(name)) != 0)
                         core_error_prefix(err, "%s", name);
                 mesh_free(&m);
-                goto out;
+                return r;
         }
         *ret = m;
-out:
-        aiReleaseImport(s);
-        return r;
+        return 0;
 }
 
 /* ---- import in a child process -------------------------------------------

@@ -26,24 +26,33 @@ brdfclient_dep = declare_dependency(link_with : brdfclient_lib,
 # -Dvolumes) when brdfd is built without it.
 volume_src = vtk_dep.found() ? files('volume.cc') : files('volume_none.c')
 nettle_dep = dependency('nettle')
+# assimp's part of the import (mesh_assimp.c) is a library of its own:
+# brdfctl loads it as a module (client/modules.c).
 brdfctl_lib = static_library('brdfctl-common',
   files('mesh.c', 'meshcache.c', 'scenefile.c', 'jsonstrict.c', 'exrread.c', 'coverage.c', 'colortable.c'),
-  dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, thread_dep, nettle_dep],
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, m_dep, thread_dep, nettle_dep],
   include_directories : client_inc)
-# Without volumes (brdfctl itself: client/modules.c loads them).
+brdfctl_assimp_lib = static_library('brdfctl-assimp-static', files('mesh_assimp.c'),
+  dependencies : [brdfclient_dep, core_dep, assimp_dep, m_dep], include_directories : client_inc)
+# Without volumes and assimp (brdfctl itself: client/modules.c loads them).
 brdfctl_base_dep = declare_dependency(link_with : brdfctl_lib,
+  include_directories : client_inc,
+  dependencies : [brdfclient_dep, core_dep, jsonc_dep, m_dep, thread_dep, nettle_dep])
+# With assimp linked (the volume module, the tests).
+brdfctl_import_dep = declare_dependency(link_with : [brdfctl_lib, brdfctl_assimp_lib],
   include_directories : client_inc,
   dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, thread_dep, nettle_dep])
 brdfctl_volume_lib = static_library('brdfctl-volume-static', volume_src,
-  dependencies : [brdfctl_base_dep, vtk_dep], include_directories : client_inc)
-# The tests link the volume code directly.
-brdfctl_common_dep = declare_dependency(link_with : [brdfctl_lib, brdfctl_volume_lib],
+  dependencies : [brdfctl_import_dep, vtk_dep], include_directories : client_inc)
+# The tests link the volume and assimp code directly.
+brdfctl_common_dep = declare_dependency(link_with : [brdfctl_lib, brdfctl_volume_lib, brdfctl_assimp_lib],
   include_directories : client_inc,
   dependencies : [brdfclient_dep, core_dep, jsonc_dep, assimp_dep, m_dep, vtk_dep, thread_dep, nettle_dep])
 
-# brdfctl's VTK and DCMTK code as modules loaded on first use
-# (client/modules.c): a process start without their ~50 shared libraries
-# is ~28 ms of CPU shorter, most of a warm render's client time.
+# brdfctl's VTK, DCMTK, assimp and cairo code as modules loaded on first
+# use (client/modules.c): a process start without VTK's and DCMTK's ~50
+# shared libraries is ~28 ms of CPU shorter, without assimp's and cairo's
+# (16 more) a few ms more: most of a warm render's client time.
 brdfctl_module_dir = get_option('libdir') / 'brdfd'
 brdfctl_module_args = ['-DBRDFCTL_MODULE_DIR="' + get_option('prefix') / brdfctl_module_dir + '"',
                        '-DBRDFCTL_MODULE_RELDIR="../' + brdfctl_module_dir + '"']
@@ -52,9 +61,19 @@ if vtk_dep.found()
   brdfctl_modules += shared_module('brdfctl-volume', files('volume.cc'),
     name_prefix : '', cpp_args : ['-DBRDFCTL_MODULE'],
     gnu_symbol_visibility : 'hidden', link_args : ['-Wl,-Bsymbolic'],
-    dependencies : [brdfctl_base_dep, vtk_dep], include_directories : client_inc,
+    dependencies : [brdfctl_import_dep, vtk_dep], include_directories : client_inc,
     install : true, install_dir : brdfctl_module_dir)
 endif
+brdfctl_modules += shared_module('brdfctl-assimp', files('mesh_assimp.c'),
+  name_prefix : '', c_args : ['-DBRDFCTL_MODULE'],
+  gnu_symbol_visibility : 'hidden', link_args : ['-Wl,-Bsymbolic'],
+  dependencies : [brdfclient_dep, core_dep, assimp_dep, m_dep], include_directories : client_inc,
+  install : true, install_dir : brdfctl_module_dir)
+brdfctl_modules += shared_module('brdfctl-sheet', files('sheet.c'),
+  name_prefix : '', c_args : ['-DBRDFCTL_MODULE'],
+  gnu_symbol_visibility : 'hidden', link_args : ['-Wl,-Bsymbolic'],
+  dependencies : [cairo_dep, m_dep], include_directories : client_inc,
+  install : true, install_dir : brdfctl_module_dir)
 
 demo_install_dir = get_option('datadir') / 'brdfd' / 'demo'
 install_data(files('demo/femur.off', 'demo/femur-six-models.json', 'demo/femur-six-views.json', 'demo/README'),
@@ -93,7 +112,7 @@ brdfctl_modules += shared_module('brdfctl-dicom', files('dicom.cpp'),
 brdfctl = executable('brdfctl',
   files('brdfctl.c', 'cmd_info.c', 'cmd_render.c', 'cmd_batch.c', 'slurm.c', 'cmd_send.c', 'render_job.c',
         'output.c', 'cmd_export.c', 'frames.c', 'modules.c') + (vtk_dep.found() ? [] : files('volume_none.c')),
-  dependencies : [brdfctl_base_dep, thread_dep, cairo_dep, cc.find_library('dl', required : false)],
+  dependencies : [brdfctl_base_dep, thread_dep, cc.find_library('dl', required : false)],
   c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"',
             '-DBRDFCTL_DEMO_SOURCE="' + meson.current_source_dir() / 'demo' + '"',
             '-DBRDFCTL_DEMO_INSTALLED="' + get_option('prefix') / demo_install_dir + '"'] + brdfctl_module_args +

@@ -1,4 +1,5 @@
-/* brdfctl's VTK and DCMTK parts as modules, loaded on first use.
+/* brdfctl's VTK, DCMTK, assimp and cairo parts as modules, loaded on
+ * first use.
  *
  * Linked into brdfctl, VTK and DCMTK cost every process start ~28 ms of
  * CPU (the dynamic loader relocating some 50 more shared libraries), which
@@ -6,7 +7,12 @@
  * with the mesh cache) never uses. So brdfctl links this file, which
  * implements volume.h and dicom.h by loading brdfctl-volume.so or
  * brdfctl-dicom.so (volume.cc, dicom.cpp built as modules) the first time
- * one of their functions is called. A module is looked for beside the
+ * one of their functions is called. The same for assimp (about 3 ms of
+ * CPU per start: libassimp, draco, minizip, libstdc++), which only the
+ * importer child calls (mesh_assimp_read, brdfctl-assimp.so from
+ * mesh_assimp.c), and cairo (about 4 ms: pixman, fontconfig, freetype,
+ * X11, xcb), which only a contact sheet needs (brdfctl-sheet.so from
+ * sheet.c); a warm render of cached meshes loads none of them. A module is looked for beside the
  * executable (the build tree), then in ../LIBDIR/brdfd relative to it
  * (an installation, also under DESTDIR), then in the configured
  * PREFIX/LIBDIR/brdfd. The test programs link volume.cc and dicom.cpp
@@ -21,6 +27,9 @@
 #include <unistd.h>
 
 #include "dicom.h"
+#include "frames.h"
+#include "mesh_assimp.h"
+#include "sheet.h"
 #include "volume.h"
 
 #ifndef BRDFCTL_MODULE_DIR
@@ -77,6 +86,8 @@ static void load(struct module *m)
 
 static struct module volume_mod = { "brdfctl-volume.so", VOLUME_MODULE_SYMBOL, PTHREAD_ONCE_INIT, NULL, "" };
 static struct module dicom_mod = { "brdfctl-dicom.so", DICOM_MODULE_SYMBOL, PTHREAD_ONCE_INIT, NULL, "" };
+static struct module assimp_mod = { "brdfctl-assimp.so", MESH_ASSIMP_MODULE_SYMBOL, PTHREAD_ONCE_INIT, NULL, "" };
+static struct module sheet_mod = { "brdfctl-sheet.so", SHEET_MODULE_SYMBOL, PTHREAD_ONCE_INIT, NULL, "" };
 
 static void __attribute__((unused)) load_volume(void)
 {
@@ -86,6 +97,16 @@ static void __attribute__((unused)) load_volume(void)
 static void load_dicom(void)
 {
         load(&dicom_mod);
+}
+
+static void load_assimp(void)
+{
+        load(&assimp_mod);
+}
+
+static void load_sheet(void)
+{
+        load(&sheet_mod);
 }
 
 static const struct dicom_module *dicom(struct core_error *err)
@@ -182,4 +203,61 @@ int dicom_send(const char *path, const struct dicom_peer *peer, struct dicom_sen
                 return err ? err->code : -ENOTSUP;
         }
         return d->send(path, peer, ret, ret_why, err);
+}
+
+/* --- mesh_assimp.h ----------------------------------------------------------------- */
+
+int mesh_assimp_read(const char *path, const void *text, size_t len, const char *name,
+                     struct brdfc_mesh *ret, struct core_error *err)
+{
+        pthread_once(&assimp_mod.once, load_assimp);
+        if (!assimp_mod.table)
+                return core_error_set(err, -ENOTSUP, "%s: cannot load brdfctl's mesh import module %s (assimp): %s",
+                                      name, assimp_mod.file, assimp_mod.why);
+        return ((const struct mesh_assimp_module *)assimp_mod.table)->read(path, text, len, name, ret, err);
+}
+
+/* --- the contact sheet (frames.h) --------------------------------------------------- */
+
+static const struct sheet_module *sheet_module(void)
+{
+        pthread_once(&sheet_mod.once, load_sheet);
+        return sheet_mod.table;
+}
+
+int sheet_new(const struct frame_plan *p, uint32_t columns, struct sheet **ret, char *msg, size_t msg_size)
+{
+        const struct sheet_module *m = sheet_module();
+        struct sheet_size z;
+
+        if (!m) {
+                snprintf(msg, msg_size, "contact sheet: cannot load brdfctl's sheet module %s (cairo): %s",
+                         sheet_mod.file, sheet_mod.why);
+                return -ENOTSUP;
+        }
+        sheet_layout(p, columns, &z);
+        *ret = m->create(&z);
+        if (!*ret) {
+                snprintf(msg, msg_size, "contact sheet: out of memory");
+                return -ENOMEM;
+        }
+        return 0;
+}
+
+/* Only called with a sheet sheet_new made: the module is loaded. */
+int sheet_add(struct sheet *s, size_t index, const void *png, size_t png_len, const char *name,
+              const char *model, char *msg, size_t msg_size)
+{
+        return sheet_module()->add(s, index, png, png_len, name, model, msg, msg_size);
+}
+
+int sheet_png(struct sheet *s, void **ret, size_t *ret_len, char *msg, size_t msg_size)
+{
+        return sheet_module()->png(s, ret, ret_len, msg, msg_size);
+}
+
+void sheet_free(struct sheet *s)
+{
+        if (s)
+                sheet_module()->free(s);
 }

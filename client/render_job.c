@@ -1031,9 +1031,14 @@ static void render_frames(struct brdfc_conn *c, const struct render_args *a, str
                         goto out;
                 }
         }
-        if (a->sheet && !(fr.sheet = sheet_new(plan, a->sheet_columns))) {
-                job_fail(ret, EXIT_FAILED, -ENOMEM, "contact sheet: out of memory");
-                goto out;
+        if (a->sheet) {
+                char msg[sizeof(ret->msg) - 64];
+
+                r = sheet_new(plan, a->sheet_columns, &fr.sheet, msg, sizeof(msg));
+                if (r < 0) {
+                        job_fail(ret, EXIT_FAILED, r, "%s", msg);
+                        goto out;
+                }
         }
         if (interrupted()) {
                 job_fail(ret, EXIT_INTERRUPTED, -ECANCELED, "interrupted by %s before the upload", interrupt_name());

@@ -9,7 +9,10 @@ byte-flipped entries are recovered; --cache-max bounds the directory; two
 brdfctl processes filling one small cache at once leave only valid entries
 (checked by a reader of the entry format written here, against its
 documented layout); an XDG_CACHE_HOME that cannot be used is a warning,
-not an error; --no-cache and BRDFCTL_CACHE_MAX=0 write nothing.
+not an error; --no-cache and BRDFCTL_CACHE_MAX=0 write nothing. brdfctl's
+own process loads none of VTK, DCMTK, assimp and cairo for a render
+(the importer child loads brdfctl-assimp.so), cairo only for --sheet, and
+names a module it cannot find.
 argv: brdfctl brdfd source-root."""
 
 import hashlib
@@ -22,7 +25,7 @@ import subprocess
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from brdftest import Ctl, Daemon, check, finish, temp_dir  # noqa: E402
+from brdftest import Ctl, Daemon, check, finish, png_size, temp_dir  # noqa: E402
 
 BRDFCTL, BRDFD, SRC = sys.argv[1], sys.argv[2], sys.argv[3]
 tmp = temp_dir()
@@ -68,13 +71,16 @@ def entry_valid(path):
     return size == len(data)
 
 
-HEAVY = []  # shared libraries of VTK or DCMTK opened by the last importer_execs run
+HEAVY = []  # libraries of VTK, DCMTK, assimp or cairo brdfctl itself opened in the last importer_execs run
+CHILD = []  # libraries the importer children of that run opened
 
 
 def importer_execs(ctl, args, env):
     """Runs brdfctl under strace -f; returns (rc, stdout, importer execs).
-    HEAVY gets the VTK and DCMTK libraries it opened (brdfctl loads them
-    only for volumes and DICOM: client/modules.c)."""
+    HEAVY gets the VTK, DCMTK, assimp and cairo libraries (and brdfctl's
+    modules of them) that brdfctl's own process opened: it loads them only
+    for volumes, DICOM, imports (in the importer child) and contact sheets
+    (client/modules.c). CHILD gets those the importer children opened."""
     log = os.path.join(tmp, "strace.log")
     e = ctl.env(env)
     # LeakSanitizer cannot run under ptrace (it aborts); every command
@@ -84,10 +90,14 @@ def importer_execs(ctl, args, env):
                        capture_output=True, text=True, env=e, timeout=600)
     with open(log) as f:
         lines = f.readlines()
-    n = sum(1 for line in lines if "execve(" in line and "__import-mesh" in line and "= 0" in line)
-    HEAVY[:] = [line.split('"')[1] for line in lines if "open" in line and ("libvtk" in line or "libdcm" in line)
-                and '"' in line and " = -1 " not in line]
-    return p.returncode, p.stdout, n
+    children = {line.split()[0] for line in lines if "execve(" in line and "__import-mesh" in line and "= 0" in line}
+    heavy = ("libvtk", "libdcm", "libassimp", "libcairo", "brdfctl-assimp.so", "brdfctl-sheet.so",
+             "brdfctl-volume.so", "brdfctl-dicom.so")
+    opened = [(line.split()[0], line.split('"')[1]) for line in lines
+              if "open" in line and '"' in line and " = -1 " not in line and any(h in line for h in heavy)]
+    HEAVY[:] = [f for pid, f in opened if pid not in children]
+    CHILD[:] = [f for pid, f in opened if pid in children]
+    return p.returncode, p.stdout, len(children)
 
 
 def same_pixels(a, b):
@@ -127,10 +137,13 @@ def test_warm_skips_import(ctl):
     if HAVE_STRACE:
         rc, out, n = importer_execs(ctl, ["--json", "render", sp, "--out", cold_out], cache_env())
         check(rc == 0 and n == 1, "cold render: exit %d, %d importer processes (expected 1)" % (rc, n))
+        check(not HEAVY, "cold render: brdfctl itself loaded none of VTK, DCMTK, assimp, cairo: %s" % HEAVY[:3])
+        check(any(f.endswith("/brdfctl-assimp.so") for f in CHILD) and any("libassimp" in f for f in CHILD),
+              "cold render: the importer child loaded brdfctl-assimp.so and libassimp: %s" % CHILD[:4])
         cold = json.loads(out)
         rc, out, n = importer_execs(ctl, ["--json", "render", sp, "--out", warm_out], cache_env())
         check(rc == 0 and n == 0, "warm render: exit %d, %d importer processes (expected 0)" % (rc, n))
-        check(not HEAVY, "warm render: no VTK or DCMTK library loaded: %s" % HEAVY[:3])
+        check(not HEAVY, "warm render: no VTK, DCMTK, assimp or cairo library loaded: %s" % HEAVY[:3])
         warm = json.loads(out)
     else:
         check(False, "strace is missing (scripts/install-deps.sh --test): the importer cannot be watched")
@@ -323,6 +336,41 @@ def test_unusable(ctl):
         os.chmod(ro, 0o700)
 
 
+def test_modules(ctl, sp):
+    """brdfctl loads cairo (brdfctl-sheet.so) only for a contact sheet,
+    and names a module it cannot find (client/modules.c)."""
+    out, sheet = os.path.join(tmp, "m.exr"), os.path.join(tmp, "m-sheet.png")
+    if HAVE_STRACE:
+        rc, _, n = importer_execs(ctl, ["render", sp, "--out", out, "--sheet", sheet], cache_env())
+        check(rc == 0, "render --sheet: exit %d" % rc)
+        check(any(f.endswith("/brdfctl-sheet.so") for f in HEAVY) and any("libcairo" in f for f in HEAVY)
+              and not any("assimp" in f for f in HEAVY),
+              "--sheet: brdfctl-sheet.so and libcairo loaded, not assimp (%d importers): %s" % (n, HEAVY[:4]))
+    else:
+        rc, _, err = ctl.run("render", sp, "--out", out, "--sheet", sheet, env=cache_env())
+        check(rc == 0, "render --sheet: exit %d: %s" % (rc, err))
+    # One 48x32 tile: SHEET_GAP 8 around it, a text band of ceil(3 * 11 px)
+    # (the font is 11 px, the least, for a tile this narrow).
+    check(png_size(sheet) == (48 + 16, 32 + 33 + 16), "the sheet's size: %s" % (png_size(sheet),))
+    # brdfctl alone in a directory: no module beside it or at ../LIBDIR/brdfd.
+    lonely = os.path.join(tmp, "lonely", "bin")
+    os.makedirs(lonely)
+    exe = os.path.join(lonely, "brdfctl")
+    shutil.copy(BRDFCTL, exe)
+    env = dict(cache_env(), LD_LIBRARY_PATH=os.path.dirname(os.path.abspath(BRDFCTL)))
+    alone = Ctl(exe, ctl.sock)
+    rc, _, err = alone.run("render", sp, "--out", out, "--no-cache", env=env)
+    if rc == 0:
+        print("note: brdfctl found its modules in the configured installation directory; "
+              "the missing-module messages are not checked")
+        return
+    check(rc == 4 and "femur.off: cannot load brdfctl's mesh import module brdfctl-assimp.so (assimp): "
+          "not beside the executable" in err, "no assimp module: exit %d, %r" % (rc, err))
+    rc, _, err = alone.run("render", sp, "--out", out, "--sheet", sheet, env=env)
+    check(rc == 1 and "contact sheet: cannot load brdfctl's sheet module brdfctl-sheet.so (cairo): "
+          "not beside the executable" in err, "no sheet module: exit %d, %r" % (rc, err))
+
+
 def main():
     d = Daemon(BRDFD, tmp)
     try:
@@ -333,6 +381,7 @@ def main():
         test_bound(ctl)
         test_concurrent(ctl)
         test_unusable(ctl)
+        test_modules(ctl, sp)
     finally:
         d.stop()
     shutil.rmtree(tmp, ignore_errors=True)
