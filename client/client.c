@@ -43,6 +43,12 @@ struct brdfc_conn {
         /* brdfc_export: fd is a file or pipe that only takes the frames (no
          * replies to read, write(2) rather than send(2)). */
         bool export_only;
+        /* The ImageChunk of the envelope conn_recv returned last, when it
+         * was decoded here (chunk_decode): its data is not copied but left
+         * in the frame reader's buffer, at chunk_data, until the next
+         * conn_recv. NULL otherwise. */
+        const Brdfd__V1__ImageChunk *chunk;
+        const uint8_t *chunk_data;
 };
 
 const char *brdfc_version(void)
@@ -199,12 +205,109 @@ static int64_t now_ms(void)
         return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
 }
 
+/* A protobuf varint at *p (before end), at most 9 bytes (63 bits): false
+ * when it is longer or cut off (then protobuf-c decides). */
+static bool get_varint(const uint8_t **p, const uint8_t *end, uint64_t *ret)
+{
+        uint64_t v = 0;
+
+        for (unsigned i = 0; i < 9 && *p < end; i++) {
+                uint8_t b = *(*p)++;
+
+                v |= (uint64_t)(b & 0x7f) << (7 * i);
+                if (!(b & 0x80)) {
+                        *ret = v;
+                        return true;
+                }
+        }
+        return false;
+}
+
+#define PB_TAG(field, wire) ((uint64_t)(field) << 3 | (wire))
+
+/* An image chunk without protobuf-c's copy of its data (the image, most of
+ * a render's bytes: copying it touches as many fresh pages again, which on
+ * a VM costs more than the copy). payload must be exactly an Envelope of
+ * request_id (1) and image_chunk (44) holding offset (1) and data (2), each
+ * field at most once, as brdfd writes it; anything else (other fields, a
+ * repeated one, a malformed one) returns NULL and is left to protobuf-c.
+ * The envelope returned has image_chunk->data.len set and data.data NULL;
+ * c->chunk_data points to the bytes, in the reader's buffer. */
+static BrdfEnvelope *chunk_decode(struct brdfc_conn *c, const uint8_t *payload, size_t len)
+{
+        const uint8_t *p = payload, *end = payload + len, *data = NULL;
+        bool have_id = false, have_chunk = false, have_off = false;
+        uint64_t tag, n, id = 0, off = 0, dlen = 0;
+        Brdfd__V1__ImageChunk *ch;
+        BrdfEnvelope *env;
+
+        while (p < end) {
+                if (!get_varint(&p, end, &tag))
+                        return NULL;
+                if (tag == PB_TAG(1, 0) && !have_id) {
+                        if (!get_varint(&p, end, &id))
+                                return NULL;
+                        have_id = true;
+                } else if (tag == PB_TAG(BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK, 2) && !have_chunk) {
+                        const uint8_t *q, *qend;
+
+                        if (!get_varint(&p, end, &n) || n > (uint64_t)(end - p))
+                                return NULL;
+                        q = p;
+                        qend = p + n;
+                        p = qend;
+                        have_chunk = true;
+                        while (q < qend) {
+                                if (!get_varint(&q, qend, &tag))
+                                        return NULL;
+                                if (tag == PB_TAG(1, 0) && !have_off) {
+                                        if (!get_varint(&q, qend, &off))
+                                                return NULL;
+                                        have_off = true;
+                                } else if (tag == PB_TAG(2, 2) && !data) {
+                                        if (!get_varint(&q, qend, &n) || n == 0 || n > (uint64_t)(qend - q))
+                                                return NULL;
+                                        data = q;
+                                        dlen = n;
+                                        q += n;
+                                } else {
+                                        return NULL;
+                                }
+                        }
+                } else {
+                        return NULL;
+                }
+        }
+        if (!data)
+                return NULL;
+        env = malloc(sizeof(*env));
+        ch = malloc(sizeof(*ch));
+        if (!env || !ch) {
+                free(env);
+                free(ch);
+                return NULL;
+        }
+        brdfd__v1__envelope__init(env);
+        brdfd__v1__image_chunk__init(ch);
+        ch->offset = off;
+        ch->data.len = (size_t)dlen;
+        env->request_id = id;
+        env->body_case = BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK;
+        env->image_chunk = ch;
+        c->chunk = ch;
+        c->chunk_data = data;
+        return env;
+}
+
 /* Receives one envelope, waiting at most timeout_ms (< 0: forever). Returns
  * 1 with *ret set, 0 on timeout, or a negative errno. */
 static int conn_recv(struct brdfc_conn *c, int timeout_ms, BrdfEnvelope **ret)
 {
         int64_t deadline = timeout_ms < 0 ? -1 : now_ms() + timeout_ms;
 
+        /* The last chunk's bytes are gone with the next frame. */
+        c->chunk = NULL;
+        c->chunk_data = NULL;
         for (;;) {
                 const uint8_t *payload;
                 uint32_t len;
@@ -216,7 +319,10 @@ static int conn_recv(struct brdfc_conn *c, int timeout_ms, BrdfEnvelope **ret)
                 if (r < 0)
                         return conn_error(c, r, "reading from brdfd: %s", strerror(-r));
                 if (r == 1) {
-                        BrdfEnvelope *env = frame_decode(payload, len);
+                        BrdfEnvelope *env = chunk_decode(c, payload, len);
+
+                        if (!env)
+                                env = frame_decode(payload, len);
 
                         if (!env)
                                 return conn_error(c, -EPROTO, "brdfd sent a malformed frame");
@@ -1168,14 +1274,43 @@ static int on_image_header(struct brdfc_conn *c, struct stream *s, const Brdfd__
         return 0;
 }
 
-static int on_image_chunk(struct brdfc_conn *c, struct stream *s, const Brdfd__V1__ImageChunk *ch)
+static int on_image_chunk(struct brdfc_conn *c, struct stream *s, Brdfd__V1__ImageChunk *ch)
 {
         if (!s->have_header)
                 return conn_error(c, -EPROTO, "brdfd sent an image chunk before the header");
         if (ch->offset != s->got || ch->data.len > s->img.exr_size - s->got)
                 return conn_error(c, -EPROTO, "brdfd sent an image chunk at %llu+%zu, expected offset %zu of %zu",
                                   (unsigned long long)ch->offset, ch->data.len, s->got, s->img.exr_size);
-        memcpy((uint8_t *)s->img.exr + s->got, ch->data.data, ch->data.len);
+        const uint8_t *data = ch == c->chunk ? c->chunk_data : ch->data.data;
+
+        if (!data)
+                return ch->data.len ? conn_error(c, -EPROTO, "image chunk without its data") : 0;
+        /* The whole image in one chunk (the common case: it fits a frame):
+         * the result takes the frame reader's buffer (chunk_decode left
+         * the bytes there) or the buffer protobuf-c unpacked them into
+         * (malloc'ed by the default allocator, which frame_decode uses;
+         * the envelope's free skips a NULL data) instead of a copy, which
+         * would touch as many fresh pages again. */
+        if (s->got == 0 && ch->data.len == s->img.exr_size) {
+                void *buf = NULL;
+
+                if (ch == c->chunk) {
+                        buf = frame_reader_take(&c->rd, data, ch->data.len);
+                        if (buf)
+                                c->chunk = NULL, c->chunk_data = NULL;
+                } else {
+                        buf = ch->data.data;
+                        ch->data.data = NULL;
+                        ch->data.len = 0;
+                }
+                if (buf) {
+                        free(s->img.exr);
+                        s->img.exr = buf;
+                        s->got = s->img.exr_size;
+                        return 0;
+                }
+        }
+        memcpy((uint8_t *)s->img.exr + s->got, data, ch->data.len);
         s->got += ch->data.len;
         return 0;
 }

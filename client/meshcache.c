@@ -328,7 +328,10 @@ static int read_full(int fd, void *buf, size_t len)
 /* SHA-256 of what fd holds (size bytes): the file that stat described. */
 static int hash_file(int fd, uint64_t size, uint8_t out[32])
 {
-        enum { CHUNK = 256 << 10 };
+        /* 64 KiB: from the heap (under malloc's mmap threshold) and in
+         * L2, so a lookup touches 16 fresh pages, not 64 (on a VM each
+         * first touch of a page costs microseconds). */
+        enum { CHUNK = 64 << 10 };
         uint8_t *buf = malloc(CHUNK);
         struct sha256_ctx h;
         uint64_t done = 0;

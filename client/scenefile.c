@@ -52,8 +52,11 @@ struct ctx {
 
 static void imported_free(struct ctx *x)
 {
-        for (size_t i = 0; i < x->n_imported; i++)
+        /* The indices went to the scene (import_once), which frees them. */
+        for (size_t i = 0; i < x->n_imported; i++) {
+                x->imported[i].m.indices = NULL;
                 mesh_free(&x->imported[i].m);
+        }
         free(x->imported);
         x->imported = NULL;
         x->n_imported = 0;
@@ -817,10 +820,37 @@ static int check_placed_mesh(struct ctx *x, const struct brdfc_mesh *m, const ch
         return 0;
 }
 
+/* A copy of e's arrays for a placement, sharing its indices (owned by the
+ * scene since e was kept): a placement writes positions and normals only,
+ * and each copy of the indices would be as many fresh pages to fault in
+ * (the demo's six femurs: 560 KB). */
+static int placement_copy(const struct brdfc_mesh *e, struct brdfc_mesh *ret)
+{
+        size_t bytes = sizeof(float) * 3 * (size_t)e->n_vertices;
+        struct brdfc_mesh m = *e;
+
+        m.positions = malloc(bytes);
+        m.normals = e->normals ? malloc(bytes) : NULL;
+        m.colors = e->colors ? malloc(bytes) : NULL;
+        if (!m.positions || (e->normals && !m.normals) || (e->colors && !m.colors)) {
+                free(m.positions);
+                free(m.normals);
+                free(m.colors);
+                return -ENOMEM;
+        }
+        memcpy(m.positions, e->positions, bytes);
+        if (m.normals)
+                memcpy(m.normals, e->normals, bytes);
+        if (m.colors)
+                memcpy(m.colors, e->colors, bytes);
+        *ret = m;
+        return 0;
+}
+
 /* Imports path (welded and smoothed when asked) into *ret, or copies the
  * arrays of an earlier mesh of this scene from the same file and options
  * (the demo's six femurs: one import, not six). What is kept for later
- * meshes is the arrays before placement. */
+ * meshes is the arrays before placement; the indices are shared. */
 static int import_once(struct ctx *x, const char *path, bool smooth, struct brdfc_mesh *ret,
                        struct core_error *err)
 {
@@ -842,7 +872,7 @@ static int import_once(struct ctx *x, const char *path, bool smooth, struct brdf
                             e->mtime.tv_sec == key.mtime.tv_sec && e->mtime.tv_nsec == key.mtime.tv_nsec &&
                             e->smooth == smooth) {
                                 mesh_cache_log_same(path, e->path);
-                                return mesh_copy(&e->m, ret) < 0
+                                return placement_copy(&e->m, ret) < 0
                                                ? core_error_set(err, -ENOMEM, "%s: out of memory", path)
                                                : 0;
                         }
@@ -861,9 +891,15 @@ static int import_once(struct ctx *x, const char *path, bool smooth, struct brdf
          * copy, a later one imports again. */
         grown = keyed ? realloc(x->imported, (x->n_imported + 1) * sizeof(*grown)) : NULL;
         if (grown) {
+                uint32_t **owned = realloc(x->sf->shared_indices,
+                                           (x->sf->n_shared_indices + 1) * sizeof(*owned));
+
                 x->imported = grown;
+                if (owned)
+                        x->sf->shared_indices = owned;
                 key.m = m;
-                if (mesh_copy(&m, ret) == 0) {
+                if (owned && placement_copy(&m, ret) == 0) {
+                        x->sf->shared_indices[x->sf->n_shared_indices++] = m.indices;
                         x->imported[x->n_imported++] = key;
                         return 0;
                 }
@@ -2529,9 +2565,17 @@ void scene_file_free(struct scene_file *sf)
         if (!sf)
                 return;
         for (uint32_t i = 0; sf->mesh_paths && sf->scene.meshes && i <= sf->scene.n_meshes; i++) {
-                mesh_free(&sf->scene.meshes[i]);
+                struct brdfc_mesh *m = &sf->scene.meshes[i];
+
+                for (uint32_t k = 0; m->indices && k < sf->n_shared_indices; k++)
+                        if (m->indices == sf->shared_indices[k])
+                                m->indices = NULL;
+                mesh_free(m);
                 free(sf->mesh_paths[i]);
         }
+        for (uint32_t k = 0; k < sf->n_shared_indices; k++)
+                free(sf->shared_indices[k]);
+        free(sf->shared_indices);
         for (uint32_t i = 0; sf->material_names && i < sf->view.n_materials; i++)
                 free(sf->material_names[i]);
         free(sf->material_names);

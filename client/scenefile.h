@@ -90,6 +90,11 @@ struct scene_file {
          * for a pipe or scene_file_parse): for brdfctl export --inputs. */
         uint8_t text_sha256[32];
         bool text_hashed;
+        /* Index arrays shared by several meshes of one file (placements
+         * change positions and normals, never indices): owned here, not
+         * by the meshes that point to them (scene_file_free). */
+        uint32_t **shared_indices;
+        uint32_t n_shared_indices;
 };
 
 /* Reads, parses, validates path and imports its meshes. */

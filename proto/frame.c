@@ -3,6 +3,7 @@
 
 #include <errno.h>
 #include <stdlib.h>
+#include <stdint.h>
 #include <string.h>
 #include <unistd.h>
 
@@ -186,6 +187,31 @@ int frame_reader_next(struct frame_reader *r, const uint8_t **ret_payload, uint3
         *ret_len = plen;
         r->consumed += FRAME_HEADER_BYTES + (size_t)plen;
         return 1;
+}
+
+void *frame_reader_take(struct frame_reader *r, const uint8_t *p, size_t len)
+{
+        uintptr_t b = (uintptr_t)r->buf, q = (uintptr_t)p;
+        size_t tail;
+        uint8_t *rest = NULL, *buf, *shrunk;
+
+        /* The handed-out frames end at consumed. */
+        if (!r->buf || len == 0 || q < b || q - b > r->consumed || len > r->consumed - (q - b))
+                return NULL;
+        tail = r->len - r->consumed;
+        if (tail > 0) {
+                rest = malloc(tail);
+                if (!rest)
+                        return NULL;
+                memcpy(rest, r->buf + r->consumed, tail);
+        }
+        buf = r->buf;
+        memmove(buf, p, len);
+        r->buf = rest;
+        r->len = r->cap = tail;
+        r->consumed = 0;
+        shrunk = realloc(buf, len);
+        return shrunk ? shrunk : buf;
 }
 
 int frame_reader_partial(const struct frame_reader *r)

@@ -82,6 +82,16 @@ int frame_reader_push(struct frame_reader *r, const void *data, size_t len);
  * stream cannot be resynchronized: close it after replying). */
 int frame_reader_next(struct frame_reader *r, const uint8_t **ret_payload, uint32_t *ret_len);
 
+/* The len bytes at p, which lie in a payload frame_reader_next handed out
+ * (since the last fill or push), as a malloc'ed buffer of their own (free
+ * it): the reader's own buffer, the bytes moved to its start, so that no
+ * fresh memory is touched for a large payload (an image); the reader
+ * keeps the bytes after the frames handed out in a buffer of their own,
+ * and every payload pointer it gave is invalid. NULL (the reader
+ * unchanged) when the bytes are not all in what was handed out, len is 0,
+ * or out of memory. */
+void *frame_reader_take(struct frame_reader *r, const uint8_t *p, size_t len);
+
 /* True while part of a frame (header or payload) is buffered: used for the
  * slow-loris timeout. */
 int frame_reader_partial(const struct frame_reader *r);

@@ -371,6 +371,27 @@ def test_modules(ctl, sp):
           "not beside the executable" in err, "no sheet module: exit %d, %r" % (rc, err))
 
 
+def test_image_chunks(ctl, sp):
+    """The image arrives whole in one chunk (libbrdfclient keeps the frame
+    reader's buffer as the image, client/client.c chunk_decode) or in many
+    (a daemon with 1 KiB chunks): the same EXR either way."""
+    one = os.path.join(tmp, "one-chunk.exr")
+    doc, _ = render(ctl, sp, one)
+    sub = os.path.join(tmp, "chunks")
+    os.makedirs(sub)
+    d = Daemon(BRDFD, sub, extra=["image_chunk_bytes=1024"])
+    try:
+        many = os.path.join(tmp, "many-chunks.exr")
+        doc2, _ = render(Ctl(BRDFCTL, d.sock), sp, many)
+    finally:
+        d.stop()
+    check(doc.get("exr_bytes", 0) > 2 * 1024 and doc2.get("exr_bytes") == doc.get("exr_bytes")
+          and os.path.getsize(many) == os.path.getsize(one) == doc["exr_bytes"],
+          "EXR of %s bytes in one chunk and in 1 KiB chunks: %s, %s" % (
+              doc.get("exr_bytes"), os.path.getsize(one), os.path.getsize(many)))
+    check(same_pixels(one, many), "the same pixels from one chunk and from 1 KiB chunks")
+
+
 def main():
     d = Daemon(BRDFD, tmp)
     try:
@@ -382,6 +403,7 @@ def main():
         test_concurrent(ctl)
         test_unusable(ctl)
         test_modules(ctl, sp)
+        test_image_chunks(ctl, sp)
     finally:
         d.stop()
     shutil.rmtree(tmp, ignore_errors=True)

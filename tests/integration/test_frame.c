@@ -1,7 +1,8 @@
 /* Unit: the framing library (proto/frame.c). Frames built here by hand
  * (big-endian length written byte by byte, payload packed by protobuf-c
  * directly) must be read back whatever the split; an oversized length is
- * refused from the header alone, before the buffer grows. */
+ * refused from the header alone, before the buffer grows; a slice of a
+ * payload can be taken as a buffer of its own (frame_reader_take). */
 #include <errno.h>
 #include <stdlib.h>
 #include <string.h>
@@ -153,10 +154,65 @@ static void test_fd_roundtrip(void)
               "body names");
 }
 
+/* frame_reader_take: a slice of the frame handed out last comes back as a
+ * buffer of its own, equal byte for byte; the frames after it (already
+ * buffered, whole or in part) still come out; bytes outside the reader,
+ * or a slice running past what was handed out, is refused and changes
+ * nothing. */
+static void test_take(void)
+{
+        uint8_t stream[4096];
+        size_t len = 0, first, second;
+
+        first = hand_frame(7, 1, stream);
+        len = first;
+        second = hand_frame(8, 2, stream + len);
+        len += second;
+        len += hand_frame(9, 3, stream + len);
+        for (size_t cut = first; cut <= len; cut++) {
+                struct frame_reader r;
+                const uint8_t *p;
+                uint32_t plen;
+                uint8_t *buf;
+                uint8_t copy[256];
+                int k;
+
+                frame_reader_init(&r, 1024);
+                frame_reader_push(&r, stream, cut);
+                k = frame_reader_next(&r, &p, &plen);
+                CHECK(k == 1 && plen + 4 == first && plen > 4, "cut %zu: first frame", cut);
+                if (k != 1)
+                        break;
+                memcpy(copy, p, plen);
+                CHECK(!frame_reader_take(&r, copy, 2), "cut %zu: bytes outside the reader", cut);
+                CHECK(!frame_reader_take(&r, p + 1, plen), "cut %zu: a slice past the payload", cut);
+                CHECK(!frame_reader_take(&r, p + plen, 1), "cut %zu: bytes not handed out yet", cut);
+                CHECK(!frame_reader_take(&r, p, 0), "cut %zu: an empty slice", cut);
+                buf = frame_reader_take(&r, p + 2, plen - 2);
+                CHECK(buf && memcmp(buf, copy + 2, plen - 2) == 0, "cut %zu: the slice taken", cut);
+                free(buf);
+                frame_reader_push(&r, stream + cut, len - cut);
+                for (uint64_t id = 8; id <= 9; id++) {
+                        Env *e = NULL;
+
+                        k = frame_reader_next(&r, &p, &plen);
+                        if (k == 1)
+                                e = frame_decode(p, plen);
+                        CHECK(e && e->request_id == id && e->hello->protocol_version == id - 6,
+                              "cut %zu: frame %llu after the take", cut, (unsigned long long)id);
+                        frame_envelope_free(e);
+                }
+                CHECK(frame_reader_next(&r, &p, &plen) == 0 && !frame_reader_partial(&r), "cut %zu: nothing left",
+                      cut);
+                frame_reader_free(&r);
+        }
+}
+
 int main(int argc, char **argv)
 {
         tc_init(argc, argv);
         test_splits();
+        test_take();
         test_oversized();
         test_fd_roundtrip();
         fprintf(stderr, "%s: %d failure(s)\n", argv[0], tc_failures);
