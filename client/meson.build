@@ -64,10 +64,15 @@ if vtk_dep.found()
     dependencies : [brdfctl_import_dep, vtk_dep], include_directories : client_inc,
     install : true, install_dir : brdfctl_module_dir)
 endif
+# brdfclient.h's types and the core's error.c only: no shared library of
+# the build tree linked, so the module has no build-tree RUNPATH (ld.so's
+# reading of one in dlopen is a memcheck false positive).
 brdfctl_modules += shared_module('brdfctl-assimp', files('mesh_assimp.c'),
   name_prefix : '', c_args : ['-DBRDFCTL_MODULE'],
   gnu_symbol_visibility : 'hidden', link_args : ['-Wl,-Bsymbolic'],
-  dependencies : [brdfclient_dep, core_dep, assimp_dep, m_dep], include_directories : client_inc,
+  dependencies : [brdfclient_dep.partial_dependency(includes : true), core_dep.partial_dependency(includes : true),
+                  assimp_dep, m_dep],
+  link_with : core_lib, include_directories : client_inc,
   install : true, install_dir : brdfctl_module_dir)
 brdfctl_modules += shared_module('brdfctl-sheet', files('sheet.c'),
   name_prefix : '', c_args : ['-DBRDFCTL_MODULE'],
