@@ -117,9 +117,11 @@ struct transmit_ctx {
 /* The transmit context of the rtcOccluded query this thread is in, or
  * NULL. Embree calls filter functions on the thread that traces, so this
  * tells the filter which rays are ours without touching
- * RTCIntersectContext's own fields (a context filter there needs the
- * scene flag, Embree asserts it). Thread-local: it lives only for the
- * duration of one query, no state is shared between threads or renders. */
+ * RTCIntersectContext's own fields (this is each geometry's occlusion
+ * filter, set by scene.c before any request says what is translucent, so
+ * it must tell its rays from every other query's). Thread-local: it lives
+ * only for the duration of one query, no state is shared between threads
+ * or renders. */
 static _Thread_local struct transmit_ctx *transmit_current;
 
 void scene_occluded_filter(const struct RTCFilterFunctionNArguments *a)

@@ -286,8 +286,8 @@ static inline bool offset_skips(const struct hit_point *h, const float w[3])
  * filter function, which finds the rest of the struct behind it; the
  * filter only runs for rays traced with skip_context_arm()'ed contexts, so
  * camera rays and flat scenes pay nothing. Needs the scene flag
- * RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION (scene.c sets it when a mesh has
- * normals). */
+ * RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION (scene.c sets it on every
+ * scene). */
 #define SKIP_RAYS 16
 
 struct skip_context {
