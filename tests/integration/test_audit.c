@@ -37,6 +37,14 @@ static const char *get(const struct rec *r, const char *key)
         return NULL;
 }
 
+/* "" for a missing key (or record), where a value is compared or printed. */
+static const char *get_or_empty(const struct rec *r, const char *key)
+{
+        const char *v = r ? get(r, key) : NULL;
+
+        return v ? v : "";
+}
+
 static int parse_records(const char *path, struct rec *out, int max)
 {
         FILE *f = fopen(path, "r");
@@ -265,7 +273,7 @@ int main(int argc, char **argv)
                 const struct rec *x = find(recs, n, "render", "BRDFD_REQUEST_ID", "11");
 
                 snprintf(pid0, sizeof(pid0), "%d", (int)getpid());
-                CHECK(x && strcmp(get(x, "BRDFD_PEER_PID"), pid0) == 0, "render 11: our pid %s", pid0);
+                CHECK(x && strcmp(get_or_empty(x, "BRDFD_PEER_PID"), pid0) == 0, "render 11: our pid %s", pid0);
                 /* What the kernel calls us: "test_audit", or valgrind's
                  * tool name when scripts/valgrind.sh runs us under memcheck. */
                 char comm[32] = "test_audit";
@@ -276,9 +284,9 @@ int main(int argc, char **argv)
                                 comm[strcspn(comm, "\n")] = 0;
                         fclose(cf);
                 }
-                CHECK(x && strcmp(get(x, "BRDFD_PEER_COMM"), comm) == 0,
-                      "render 11: comm %s, got %s", comm, x ? get(x, "BRDFD_PEER_COMM") : "-");
-                CHECK(x && strtoull(get(x, "BRDFD_USEC"), NULL, 10) > 0, "render 11: usec > 0");
+                CHECK(x && strcmp(get_or_empty(x, "BRDFD_PEER_COMM"), comm) == 0,
+                      "render 11: comm %s, got \"%s\"", comm, get_or_empty(x, "BRDFD_PEER_COMM"));
+                CHECK(x && strtoull(get_or_empty(x, "BRDFD_USEC"), NULL, 10) > 0, "render 11: usec > 0");
         }
         expect_peer(recs, n, "peer_refused", "max_clients_per_uid", "ERROR_BUSY", "0");
         expect_peer(recs, n, "peer_refused", "allow_users", "ERROR_PERMISSION", "65533");
