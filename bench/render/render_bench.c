@@ -24,6 +24,8 @@
 #include <string.h>
 #include <time.h>
 
+#include <sys/resource.h>
+
 #include "brdf.h"
 #include "exr.h"
 #include "floor.h"
@@ -235,6 +237,14 @@ static int cmp_double(const void *a, const void *b)
         return x < y ? -1 : x > y;
 }
 
+/* Minor page faults of the process so far (first touches of fresh pages). */
+static long minflt_now(void)
+{
+        struct rusage ru;
+
+        return getrusage(RUSAGE_SELF, &ru) == 0 ? ru.ru_minflt : 0;
+}
+
 static double cpu_now(void)
 {
         struct timespec ts;
@@ -422,6 +432,8 @@ static void section_encode(const struct opts *o, const struct scene *s)
         for (int k = 0; k < ncfg; k++) {
                 size_t bytes = 0;
 
+                long rflt = 0, eflt = 0;
+
                 rcpu = ecpu = 0;
 
                 /* BENCH_ENCODE_ONLY=NAME: that row alone (for profiles). */
@@ -434,6 +446,7 @@ static void section_encode(const struct opts *o, const struct scene *s)
                         struct core_error err;
                         struct exr_write_options eo;
                         double t0, t1, c0 = cpu_now(), c1, c2;
+                        long p0 = minflt_now(), p1, p2;
                         void *buf;
 
                         if (render_run(s, &r, NULL, &img, &rep, &err) < 0) {
@@ -448,6 +461,7 @@ static void section_encode(const struct opts *o, const struct scene *s)
 #ifdef EXR_MAX_THREADS
                         eo.threads = o->threads;
 #endif
+                        p1 = minflt_now();
                         c1 = cpu_now();
                         t0 = now_s();
                         if (exr_encode(img, &eo, &buf, &bytes, &err) < 0) {
@@ -456,9 +470,12 @@ static void section_encode(const struct opts *o, const struct scene *s)
                         }
                         t1 = now_s();
                         c2 = cpu_now();
+                        p2 = minflt_now();
                         if (f > 0) {
                                 rcpu += c1 - c0;
                                 ecpu += c2 - c1;
+                                rflt += p1 - p0;
+                                eflt += p2 - p1;
                         }
                         free(buf);
                         image_free(img);
@@ -470,9 +487,11 @@ static void section_encode(const struct opts *o, const struct scene *s)
                 qsort(rt, o->frames, sizeof(double), cmp_double);
                 qsort(et, o->frames, sizeof(double), cmp_double);
                 printf("  %-20s %9zu bytes  encode min %7.2f med %7.2f ms (%7.1f MB/s of file) | render min %7.2f med %7.2f ms"
-                       " | encode/render min %.3f med %.3f cpu %.3f (target 0.25)\n",
+                       " | encode/render min %.3f med %.3f cpu %.3f (target 0.25) | cpu ms per encode %.2f, per render %.2f | page faults per encode %ld, per render %ld\n",
                        cfg[k].name, bytes, 1e3 * et[0], 1e3 * et[o->frames / 2], 1e-6 * (double)bytes / et[0], 1e3 * rt[0],
-                       1e3 * rt[o->frames / 2], et[0] / rt[0], et[o->frames / 2] / rt[o->frames / 2], ecpu / rcpu);
+                       1e3 * rt[o->frames / 2], et[0] / rt[0], et[o->frames / 2] / rt[o->frames / 2], ecpu / rcpu,
+                       1e3 * ecpu / o->frames, 1e3 * rcpu / o->frames,
+                       eflt / (long)o->frames, rflt / (long)o->frames);
         }
         free(rt);
         free(et);

@@ -610,6 +610,7 @@ struct zipper {
         uint32_t isal_buf_size;
         uint8_t *scratch;
         size_t cap;
+        int level;                            /* resolved level (cache key, with impl) */
 };
 
 /* ISA-L's recommended working memory per level (igzip_lib.h). */
@@ -628,10 +629,12 @@ static int zipper_init(struct zipper *z, enum exr_deflate_impl impl, int level)
         memset(z, 0, sizeof(*z));
         z->impl = impl;
         if (impl == EXR_DEFLATE_LIBDEFLATE) {
-                z->c = libdeflate_alloc_compressor(level ? level : EXR_DEFLATE_LEVEL);
+                z->level = level ? level : EXR_DEFLATE_LEVEL;
+                z->c = libdeflate_alloc_compressor(z->level);
                 return z->c ? 0 : -ENOMEM;
         }
         z->isal_level = level ? level : EXR_ISAL_LEVEL;
+        z->level = z->isal_level;
         z->isal = malloc(sizeof(*z->isal));
         if (!z->isal)
                 return -ENOMEM;
@@ -652,6 +655,80 @@ static void zipper_free(struct zipper *z)
         free(z->isal_buf);
         free(z->scratch);
         memset(z, 0, sizeof(*z));
+}
+
+/* Compressors kept between encodes: the ISA-L stream (82 KB), its level
+ * buffer (276 KB at level 1, 340 KB at most), libdeflate's compressor
+ * (201 KB at level 1, 656 KB at levels 2-9; those of levels 10-12 take
+ * 8.6 MB and are not kept) and the reorder scratch (one chunk's packed
+ * bytes) would otherwise be allocated and freed by every encoder thread
+ * of every encode. At most EXR_ZIPPER_CACHE of them are kept, each with
+ * a scratch of at most EXR_ZIPPER_SCRATCH_MAX bytes (a larger one is
+ * freed when the zipper is given back): at most 8 x (656 KB + 1 MiB),
+ * about 13.4 MB (8 x (82 + 340 KB + 1 MiB) for ISA-L); the daemon's 2 encoder threads on a 1024-wide
+ * float image keep 2 x (82 + 276 + 256) KB, about 1.2 MB.
+ * Nothing of a zipper's state reaches the next chunk (the ISA-L stream is
+ * zeroed per chunk, libdeflate's compressor keeps no history, the scratch
+ * is written before it is read), so the bytes of a file do not depend on
+ * which zipper encoded which chunk. */
+#define EXR_ZIPPER_CACHE 8
+#define EXR_ZIPPER_SCRATCH_MAX ((size_t)1 << 20)
+
+static pthread_mutex_t zipper_cache_lock = PTHREAD_MUTEX_INITIALIZER;
+static struct zipper zipper_cache[EXR_ZIPPER_CACHE];
+static unsigned zipper_cache_n;
+
+static int zipper_get(struct zipper *z, enum exr_deflate_impl impl, int level)
+{
+        int want = level ? level : impl == EXR_DEFLATE_LIBDEFLATE ? EXR_DEFLATE_LEVEL : EXR_ISAL_LEVEL;
+
+        pthread_mutex_lock(&zipper_cache_lock);
+        for (unsigned k = 0; k < zipper_cache_n; k++) {
+                if (zipper_cache[k].impl == impl && zipper_cache[k].level == want) {
+                        *z = zipper_cache[k];
+                        zipper_cache[k] = zipper_cache[--zipper_cache_n];
+                        memset(&zipper_cache[zipper_cache_n], 0, sizeof(*z));
+                        pthread_mutex_unlock(&zipper_cache_lock);
+                        return 0;
+                }
+        }
+        pthread_mutex_unlock(&zipper_cache_lock);
+        if (zipper_init(z, impl, level) < 0) {
+                zipper_free(z);
+                return -ENOMEM;
+        }
+        return 0;
+}
+
+/* Gives z back to the cache (or frees it when the cache is full). */
+static void zipper_put(struct zipper *z)
+{
+        if ((!z->c && !z->isal) || /* never set up (or set up failed half way) */
+            (z->impl == EXR_DEFLATE_LIBDEFLATE && z->level >= 10)) { /* 8.6 MB: not kept */
+                zipper_free(z);
+                return;
+        }
+        if (z->cap > EXR_ZIPPER_SCRATCH_MAX) {
+                free(z->scratch);
+                z->scratch = NULL;
+                z->cap = 0;
+        }
+        pthread_mutex_lock(&zipper_cache_lock);
+        if (zipper_cache_n < EXR_ZIPPER_CACHE) {
+                zipper_cache[zipper_cache_n++] = *z;
+                memset(z, 0, sizeof(*z));
+        }
+        pthread_mutex_unlock(&zipper_cache_lock);
+        zipper_free(z); /* nothing when it went to the cache */
+}
+
+/* At exit: the cache is freed, so leak checkers see no reachable blocks. */
+__attribute__((destructor)) static void zipper_cache_release(void)
+{
+        pthread_mutex_lock(&zipper_cache_lock);
+        while (zipper_cache_n > 0)
+                zipper_free(&zipper_cache[--zipper_cache_n]);
+        pthread_mutex_unlock(&zipper_cache_lock);
 }
 
 /* Deflates in[0..n) as one zlib stream (RFC 1950) into out[0..cap):
@@ -753,7 +830,7 @@ static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
                 z->cap = n;
         }
         /* The context's allocator is malloc/free (OpenEXRCore's default):
-         * the pipeline frees this buffer, or the writer adopts it. */
+         * the pipeline keeps this buffer for its next chunk and frees it. */
         if (!pipe->compressed_buffer || pipe->compressed_alloc_size < n) {
                 free(pipe->compressed_buffer);
                 pipe->compressed_alloc_size = 0;
@@ -832,7 +909,7 @@ static exr_result_t encode_chunk(exr_const_context_t ctx, exr_encode_pipeline_t 
  * every finished one after it, under the lock. The file's bytes do not
  * depend on the thread count. */
 struct chunk_out {
-        void *buf;      /* adopted from the pipeline (ctx allocator = malloc) */
+        void *buf;      /* a copy of a chunk encoded ahead of the writer */
         uint64_t bytes;
         bool done;
 };
@@ -873,7 +950,7 @@ static void *encoder_main(void *arg)
         exr_result_t rv = EXR_ERR_SUCCESS;
         struct zipper zip = { 0 };
 
-        if (e->ours && zipper_init(&zip, e->impl, e->level) < 0)
+        if (e->ours && zipper_get(&zip, e->impl, e->level) < 0)
                 rv = EXR_ERR_OUT_OF_MEMORY;
         for (;;) {
                 uint32_t i = atomic_fetch_add(&e->next, 1);
@@ -886,30 +963,41 @@ static void *encoder_main(void *arg)
                         rv = encode_chunk(e->ctx, &pipe, &inited, &e->ci[i], e->src, false,
                                           e->ours ? &zip : NULL);
                 if (rv == EXR_ERR_SUCCESS) {
-                        /* Adopt the encoded bytes: without compression
-                         * (or when it did not pay) they are the packed
-                         * buffer itself. */
                         buf = pipe.compressed_buffer;
                         bytes = pipe.compressed_bytes;
-                        if (pipe.compressed_buffer == pipe.packed_buffer) {
-                                pipe.packed_buffer = NULL;
-                                pipe.packed_alloc_size = 0;
-                        }
-                        pipe.compressed_buffer = NULL;
-                        pipe.compressed_alloc_size = 0;
                 }
                 pthread_mutex_lock(&e->lock);
                 if (rv != EXR_ERR_SUCCESS && e->rv == EXR_ERR_SUCCESS)
                         e->rv = rv;
-                e->out[i].buf = buf;
-                e->out[i].bytes = bytes;
+                if (rv == EXR_ERR_SUCCESS && i == e->next_write) {
+                        /* The next chunk of the file: written from the
+                         * pipeline's own buffer, which stays with the
+                         * pipeline for the next chunk (no buffer per chunk). */
+                        if (e->rv == EXR_ERR_SUCCESS)
+                                e->rv = exr_write_scanline_chunk(e->ctx, 0, e->ci[i].start_y, buf, bytes);
+                        e->next_write++;
+                } else {
+                        /* Ahead of the writer: a copy of the encoded bytes
+                         * (about 19 KB for a half/zip chunk) waits for it. */
+                        void *copy = NULL;
+
+                        if (rv == EXR_ERR_SUCCESS) {
+                                copy = malloc(bytes ? bytes : 1);
+                                if (copy)
+                                        memcpy(copy, buf, bytes);
+                                else if (e->rv == EXR_ERR_SUCCESS)
+                                        e->rv = EXR_ERR_OUT_OF_MEMORY;
+                        }
+                        e->out[i].buf = copy;
+                        e->out[i].bytes = bytes;
+                }
                 e->out[i].done = true;
                 write_ready(e);
                 pthread_mutex_unlock(&e->lock);
         }
         if (inited || pipe.channels)
                 exr_encoding_destroy(e->ctx, &pipe);
-        zipper_free(&zip);
+        zipper_put(&zip);
         return NULL;
 }
 
@@ -980,13 +1068,13 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
         if (rv == EXR_ERR_SUCCESS && (threads > 1 && o->compression != EXR_OUT_COMPRESSION_NONE)) {
                 rv = write_chunks_parallel(ctx, src, ci, chunks, threads, ours, o);
         } else if (rv == EXR_ERR_SUCCESS) {
-                if (ours && zipper_init(&zip, o->deflate, o->level) < 0)
+                if (ours && zipper_get(&zip, o->deflate, o->level) < 0)
                         rv = EXR_ERR_OUT_OF_MEMORY;
                 for (uint32_t i = 0; i < chunks && rv == EXR_ERR_SUCCESS; i++)
                         rv = encode_chunk(ctx, &pipe, &inited, &ci[i], src, true, ours ? &zip : NULL);
                 if (inited || pipe.channels)
                         exr_encoding_destroy(ctx, &pipe);
-                zipper_free(&zip);
+                zipper_put(&zip);
         }
         free(ci);
         return rv == EXR_ERR_SUCCESS ? 0 : exr_fail(err, m, rv, "pixels");

@@ -72,7 +72,10 @@ struct exr_write_options {
         /* Compressed chunks are encoded by this many threads (0: online
          * CPUs, at most EXR_MAX_THREADS); the bytes of the file do not
          * depend on it. Uncompressed output is written by the caller's
-         * thread (a transposition and a copy per scanline). */
+         * thread (a transposition and a copy per scanline). The ZIP/ZIPS
+         * compressors (ISA-L or libdeflate state and scratch) are kept
+         * between encodes, at most 8 in the process, about 13.4 MB at
+         * most (exr.c, docs/render.md "Encoder memory and page faults"). */
         unsigned threads;
         enum exr_deflate_impl deflate; /* ZIP/ZIPS only; default ISA-L */
         /* ZIP/ZIPS deflate level: 0 = the default of the implementation

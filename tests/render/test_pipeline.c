@@ -587,6 +587,77 @@ static void test_exr_deflate(void)
         image_free(img);
 }
 
+/* The compressors exr.c keeps between encodes (at most 8, docs/render.md
+ * "Encoder memory"): a file's bytes do not depend on which kept
+ * compressor, or how many encoder threads, encoded its chunks, including
+ * 12 threads (more than are kept: the rest are freed) and the ISA-L
+ * levels and libdeflate's interleaved (a kept compressor is reused only
+ * for its own implementation and level: libdeflate's levels 1 and 2 give
+ * other bytes here, so a mix-up would show). */
+static void test_exr_zipper_cache(void)
+{
+        static const struct {
+                enum exr_deflate_impl d;
+                int level;
+        } zs[4] = { { EXR_DEFLATE_ISAL, 1 }, { EXR_DEFLATE_ISAL, 3 }, { EXR_DEFLATE_LIBDEFLATE, 1 },
+                    { EXR_DEFLATE_LIBDEFLATE, 2 } };
+        static const unsigned threads[4] = { 12, 2, 3, 1 };
+        struct image *img;
+        struct core_error err;
+        void *ref[4][2];
+        size_t lref[4][2];
+        uint32_t x = 0x2545f491u;
+
+        /* 400 lines: 25 ZIP chunks, 400 ZIPS chunks; smooth lines deflate,
+         * the noisy half is stored raw */
+        REQUIRE(image_new(61, 400, 0, &img, &err) == 0, "%s", err.msg);
+        for (size_t i = 0; i < (size_t)61 * 400 * 4; i++) {
+                size_t px = i / 4, y = px / 61;
+
+                x ^= x << 13, x ^= x >> 17, x ^= x << 5;
+                img->layers[IMAGE_LAYER_BEAUTY][i] = y < 200 ? (float)(px % 61) * 0.01f + (float)y * 0.001f
+                                                             : (float)(x >> 8) * (1.0f / 16777216.0f) * 100.0f;
+        }
+        for (int k = 0; k < 4; k++)
+                for (int c = 0; c < 2; c++) {
+                        struct exr_write_options o;
+
+                        exr_write_options_default(&o);
+                        o.pixel = EXR_OUT_HALF;
+                        o.compression = c ? EXR_OUT_COMPRESSION_ZIPS : EXR_OUT_COMPRESSION_ZIP;
+                        o.deflate = zs[k].d;
+                        o.level = zs[k].level;
+                        o.threads = 1;
+                        REQUIRE(exr_encode(img, &o, &ref[k][c], &lref[k][c], &err) == 0, "%s", err.msg);
+                }
+        for (int c = 0; c < 2; c++)
+                CHECK(lref[2][c] != lref[3][c] || memcmp(ref[2][c], ref[3][c], lref[2][c]) != 0,
+                      "libdeflate levels 1 and 2 give the same bytes (the test cannot tell kept compressors apart)");
+        for (int t = 0; t < 4; t++)
+                for (int k = 3; k >= 0; k--)
+                        for (int c = 0; c < 2; c++) {
+                                struct exr_write_options o;
+                                void *b;
+                                size_t lb;
+
+                                exr_write_options_default(&o);
+                                o.pixel = EXR_OUT_HALF;
+                                o.compression = c ? EXR_OUT_COMPRESSION_ZIPS : EXR_OUT_COMPRESSION_ZIP;
+                                o.deflate = zs[k].d;
+                                o.level = zs[k].level;
+                                o.threads = threads[t];
+                                REQUIRE(exr_encode(img, &o, &b, &lb, &err) == 0, "%s", err.msg);
+                                CHECK(lb == lref[k][c] && memcmp(b, ref[k][c], lb) == 0,
+                                      "%s level %d %s, %u threads: other bytes than the first encode", exr_deflate_name(zs[k].d),
+                                      zs[k].level, c ? "zips" : "zip", threads[t]);
+                                free(b);
+                        }
+        for (int k = 0; k < 4; k++)
+                for (int c = 0; c < 2; c++)
+                        free(ref[k][c]);
+        image_free(img);
+}
+
 static void test_exr_variants(void)
 {
         struct render_request r;
@@ -977,6 +1048,7 @@ int main(void)
         test_half_pack();
         test_exr_variants();
         test_exr_deflate();
+        test_exr_zipper_cache();
         test_large_frames();
         test_background_blocks();
         scene_free(scn);
