@@ -411,6 +411,44 @@ void brdfc_material_defaults(struct brdfc_material *m);
 int brdfc_export(int fd, const struct brdfc_scene *scene, const struct brdfc_view *view,
                  struct brdfc_error *err);
 
+/* --- EXR decoding (BRDFCLIENT_0.2) ------------------------------------ */
+
+/* The image brdfd sends (brdfc_result.exr) decoded by OpenEXRCore straight
+ * into one float array the caller allocates (the Python client's numpy
+ * array): brdfc_exr_info for the size and channels, then brdfc_exr_decode.
+ * Single-part scanline files with unsubsampled channels (every file brdfd
+ * writes: half or float, any compression it offers); uint channels are
+ * converted to float by value. Bad or truncated bytes give -EINVAL (-ENOTSUP
+ * for a valid file of another kind) and a message in err (may be NULL),
+ * never a read outside data or out. No connection needed. */
+#define BRDFC_EXR_MAX_CHANNELS 64
+enum brdfc_exr_type { BRDFC_EXR_UINT = 0, BRDFC_EXR_HALF = 1, BRDFC_EXR_FLOAT = 2 };
+
+struct brdfc_exr_channel {
+        char name[256];  /* as in the file, e.g. "R", "N.X", "diffuse.G" */
+        int32_t type;    /* enum brdfc_exr_type: the file's storage */
+};
+
+struct brdfc_exr_info {
+        uint32_t width, height;   /* the data window's size */
+        int32_t x, y;             /* the data window's origin */
+        int32_t compression;      /* OpenEXR's code: 0 none, 1 rle, 2 zips, 3 zip, 4 piz, ... */
+        uint32_t lines_per_chunk;
+        uint32_t n_channels;      /* channels[0 .. n_channels - 1], in the file's order */
+        struct brdfc_exr_channel channels[BRDFC_EXR_MAX_CHANNELS];
+};
+
+int brdfc_exr_info(const void *data, size_t size, struct brdfc_exr_info *ret, struct brdfc_error *err);
+
+/* Decodes every pixel into out, row-major height x width x n_channels
+ * floats (out_floats must be exactly that product, or -EINVAL before any
+ * decoding). order NULL: channels in the file's order; else out's channel
+ * k is the file's channel order[k] (n_order = n_channels, a permutation).
+ * threads > 1: the chunks are decoded on 2 threads. On failure out's
+ * content is unspecified. */
+int brdfc_exr_decode(const void *data, size_t size, float *out, size_t out_floats, const uint32_t *order,
+                     uint32_t n_order, int threads, struct brdfc_error *err);
+
 /* "0.1.0" */
 const char *brdfc_version(void);
 

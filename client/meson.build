@@ -3,8 +3,8 @@
 # tests share.
 client_inc = include_directories('.')
 
-brdfclient_lib = library('brdfclient', files('client.c', 'sceneid.c'),
-  dependencies : [proto_dep, dependency('nettle')],
+brdfclient_lib = library('brdfclient', files('client.c', 'sceneid.c', 'exrdecode.c'),
+  dependencies : [proto_dep, dependency('nettle'), openexr_dep, thread_dep],
   include_directories : client_inc,
   c_args : ['-DBRDFC_VERSION="' + meson.project_version() + '"'],
   version : meson.project_version(),

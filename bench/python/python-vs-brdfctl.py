@@ -8,7 +8,9 @@ find the geometry cached, as a repeated render does), then alternates:
   brdfctl   `brdfctl render femur-six-models.json --out X.exr`, wall time of
             the process (scene file, mesh import, upload probe, render, write)
   python    in one interpreter: Scene.load(demo) + Client(...).render(scene)
-            + result.layers (OpenImageIO decode), a new connection each time;
+            + result.layers (libbrdfclient's OpenEXRCore decode into one
+            numpy array; OpenImageIO's with BRDFD_CLIENT_LIB= set empty),
+            a new connection each time;
             Scene.load finds the file in its memo (unchanged since the
             warm-up load: every input's SHA-256 checked), as brdfctl finds
             the femur in its mesh cache
@@ -186,6 +188,9 @@ def main():
         times = {"brdfctl": [], "python": [], "python-nomemo": []}
         if a.cold:
             times["python-cold"] = []
+        from brdfd import _exrlib
+        lib = _exrlib.load()
+        print("decode: %s" % ("libbrdfclient " + lib.path if lib else "OpenImageIO (no libbrdfclient)"))
         print("load average before: %s" % " ".join(open("/proc/loadavg").read().split()[:3]))
         for i in range(a.runs):
             times["brdfctl"].append(measured("brdfctl", run_ctl, False))

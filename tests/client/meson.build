@@ -38,6 +38,13 @@ client_test_exrread_exe = executable('test_client_exrread', files('test_exrread.
   dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
 test('client-exrread', client_test_exrread_exe, suite : 'unit', timeout : 60)
 
+# libbrdfclient's EXR decode (brdfc_exr_info/decode, the Python client's):
+# every layer, half/float, each lossless compression, a crop, permuted
+# channel order, 1 and 2 threads; bad sizes; truncated and flipped bytes.
+client_test_exrdecode_exe = executable('test_client_exrdecode', files('test_exrdecode.c'),
+  dependencies : [brdfctl_common_dep], include_directories : client_test_inc)
+test('client-exrdecode', client_test_exrdecode_exe, suite : 'unit', timeout : 120)
+
 # Integration: brdfctl against a real brdfd on a private socket.
 client_python3 = find_program('python3')
 test('client-cli', client_python3,

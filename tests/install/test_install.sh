@@ -40,6 +40,15 @@ if ! diff -u "$tmp/want" "$tmp/got" >"$tmp/diff"; then
         cat "$tmp/diff"; bad "installed tree differs from tests/install/expected.txt (- missing, + unlisted)"
 fi
 
+# The installed Python package names the installed libbrdfclient (by its
+# soname) for its EXR decode (client/python/brdfd/_exrlib.py).
+cfg=$(find "$tmp/root" -path '*/brdfd/_config.py' | head -1)
+if [ -n "$cfg" ]; then
+        lib=$(sed -n 's/^BRDFCLIENT_INSTALLED = "\(.*\)"$/\1/p' "$cfg")
+        [ "$lib" = "$libdir/libbrdfclient.so.0" ] || bad "_config.py: BRDFCLIENT_INSTALLED = '$lib', not $libdir/libbrdfclient.so.0"
+        [ -e "$tmp/root$lib" ] || bad "_config.py names $lib, which is not installed"
+fi
+
 man=$tmp/root$prefix/share/man
 for page in man1/brdfctl.1 man5/brdfd.conf.5 man8/brdfd.8; do
         [ -f "$man/$page" ] || { bad "$page not installed"; continue; }

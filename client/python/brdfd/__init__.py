@@ -6,7 +6,7 @@ docs/python.md.
 """
 
 from .client import DEFAULT_SOCKET, Client
-from .errors import (BrdfdError, Busy, Cancelled, InternalError, InvalidArgument, LimitError,
+from .errors import (BrdfdError, Busy, Cancelled, ImageError, InternalError, InvalidArgument, LimitError,
                      NotFound, PermissionDenied, ProtocolError, SceneError, ShuttingDown,
                      Timeout, Unavailable)
 from .result import (CompareResult, Health, Limits, Model, Progress, RenderReport, RenderResult,
@@ -15,7 +15,7 @@ from .scene import Camera, ClipBox, ClipPlane, Light, Material, Mesh, Scene, Sph
 
 __all__ = [
     "Client", "DEFAULT_SOCKET",
-    "BrdfdError", "Busy", "Cancelled", "InternalError", "InvalidArgument", "LimitError",
+    "BrdfdError", "Busy", "Cancelled", "ImageError", "InternalError", "InvalidArgument", "LimitError",
     "NotFound", "PermissionDenied", "ProtocolError", "SceneError", "ShuttingDown", "Timeout", "Unavailable",
     "CompareResult", "Health", "Limits", "Model", "Progress", "RenderReport", "RenderResult",
     "ServerInfo", "Stats", "Upload",

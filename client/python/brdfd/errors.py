@@ -54,6 +54,13 @@ class SceneError(BrdfdError, ValueError):
     materials[2].n: must be > 0, got -1"); ``code`` is None."""
 
 
+class ImageError(BrdfdError, ValueError):
+    """EXR bytes that cannot be decoded (``RenderResult.layers`` of bytes
+    that are truncated, corrupt, or not a single-part scanline OpenEXR
+    file): the message names what is wrong (libbrdfclient's or
+    OpenImageIO's reason); ``code`` is None."""
+
+
 class Busy(BrdfdError):
     """ERROR_BUSY: a queue is full or too many connections; retry later."""
 

@@ -11,6 +11,9 @@ from typing import Any, Callable, Dict, List, Optional, Tuple, Type, TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from . import _exrlib
+from .errors import ImageError
+
 T = TypeVar("T")
 
 
@@ -187,33 +190,110 @@ def _exr_path(data: bytes) -> Tuple[str, Callable[[], None]]:
     return path, lambda: os.unlink(path)
 
 
-def _decode_exr(data: bytes) -> Tuple[Dict[str, npt.NDArray[np.float32]], Dict[str, List[str]]]:
-    """Layers of an EXR by the daemon's layer names (channels R G B A are
-    "beauty", Z is "depth", N.X N.Y N.Z "normal", diffuse.R... "diffuse"),
-    each float32 H x W x C (C order). OpenImageIO decodes every channel in
-    one read_image call into one new float32 array; a layer that is all of
-    its channels (beauty alone, the default output) is that array itself,
-    the others are one copy each of a contiguous channel range."""
+# OpenImageIO's order of an EXR's channels (the order its read_image and
+# spec.channelnames give, which this package's arrays have always had): by
+# layer ("" first, then "N.", "albedo."... compared as strings); within a
+# layer its "special" names first in its own order, then the others in
+# the file's (alphabetical) order. Only the layer contents whose order was
+# checked against OpenImageIO 2.4 (tests/python/test_exr_decode.py) are
+# ordered here: specials among R G B A (R G B A), R G B A and Z (Z after
+# A), or X Y Z all three; a layer with any other special name (Y alone,
+# Alpha, real, Depth... compared without case) makes _lib_order give None,
+# and OpenImageIO decodes that file.
+_SPECIAL_ANY_CASE = {"r", "red", "g", "green", "b", "blue", "x", "y", "z", "real", "imag", "a", "alpha",
+                     "ar", "ra", "ag", "ga", "ab", "ba", "depth", "zback"}
+_RGBA = {"R": 0, "G": 1, "B": 2, "A": 3}
+_RGBAZ = dict(_RGBA, Z=4)
+_XYZ = {"X": 0, "Y": 1, "Z": 2}
+
+
+def _lib_order(names: List[str]) -> Optional[List[int]]:
+    """File channel indices in OpenImageIO's order, or None where that
+    order is not known here."""
+    layers: Dict[str, List[int]] = {}
+    for i, n in enumerate(names):
+        layer, dot, _ = n.rpartition(".")
+        layers.setdefault(layer + dot, []).append(i)
+    order: List[int] = []
+    for layer in sorted(layers):
+        idx = layers[layer]
+        shorts = {i: names[i][len(layer):] for i in idx}
+        special = {s for s in shorts.values() if s.lower() in _SPECIAL_ANY_CASE}
+        rank: Dict[str, int]
+        if special <= set(_RGBA):
+            rank = _RGBA
+        elif special <= set(_RGBAZ) and not special & {"X", "Y"}:
+            rank = _RGBAZ
+        elif special == set(_XYZ):
+            rank = _XYZ
+        else:
+            return None
+        order += sorted(idx, key=lambda i: (rank.get(shorts[i], 10000), i))
+    return order
+
+
+def _decode_lib(lib: "_exrlib.ExrLib", data: bytes,
+                threads: int) -> Optional[Tuple[npt.NDArray[np.float32], List[str]]]:
+    """libbrdfclient's decode into one new array, channels in OpenImageIO's
+    order; None for a file OpenImageIO must decode to give the same arrays
+    (a uint channel, which it scales to [0, 1] where libbrdfclient converts
+    by value; channel names whose order _lib_order does not know)."""
+    try:
+        width, height, names, types = lib.info(data)
+        order = _lib_order(names)
+        if order is None or "uint" in types:
+            return None
+        arr: npt.NDArray[np.float32] = np.empty((height, width, len(names)), dtype=np.float32)
+        lib.decode(data, arr, None if order == list(range(len(names))) else order, threads)
+    except _exrlib.DecodeError as e:
+        raise ImageError("EXR from brdfd not readable: %s" % e) from None
+    return arr, [names[i] for i in order]
+
+
+def _decode_oiio(data: bytes) -> Tuple[npt.NDArray[np.float32], List[str]]:
+    """OpenImageIO's decode (the fallback where libbrdfclient is missing)."""
     import OpenImageIO as oiio  # type: ignore[import]
 
     path, cleanup = _exr_path(data)
     try:
         inp = oiio.ImageInput.open(path)
         if inp is None:
-            raise ValueError("EXR from brdfd not readable: " + oiio.geterror())
+            raise ImageError("EXR from brdfd not readable: " + oiio.geterror())
         try:
             spec = inp.spec()
             pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
             if pixels is None:
-                raise ValueError("EXR from brdfd not readable: " + inp.geterror())
+                raise ImageError("EXR from brdfd not readable: " + inp.geterror())
         finally:
             inp.close()
     finally:
         cleanup()
     arr = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    return arr, list(spec.channelnames)
+
+
+def _decode_exr(data: bytes, backend: Optional[str] = None,
+                threads: int = 2) -> Tuple[Dict[str, npt.NDArray[np.float32]], Dict[str, List[str]]]:
+    """Layers of an EXR by the daemon's layer names (channels R G B A are
+    "beauty", Z is "depth", N.X N.Y N.Z "normal", diffuse.R... "diffuse"),
+    each float32 H x W x C (C order). Every channel is decoded in one call
+    into one new float32 array, by libbrdfclient (OpenEXRCore, _exrlib.py)
+    where it is found, else (or for files _decode_lib leaves to it) by
+    OpenImageIO; a layer that is all of its
+    channels (beauty alone, the default output) is that array itself, the
+    others are one copy each of a contiguous channel range. backend
+    "lib"/"oiio" forces one (tests); bad bytes raise ImageError."""
+    lib = _exrlib.load() if backend != "oiio" else None
+    if backend == "lib" and lib is None:
+        raise ImageError("libbrdfclient's EXR decode not found (%r)" % _exrlib.library_path())
+    got = _decode_lib(lib, data, threads) if lib is not None else None
+    if got is None and backend == "lib":
+        raise ImageError("libbrdfclient's EXR decode does not give OpenImageIO's arrays for this file")
+    arr, chnames = got if got is not None else _decode_oiio(data)
+    nchannels = arr.shape[2]
     groups: Dict[str, List[int]] = {}
     names: Dict[str, List[str]] = {}
-    for i, ch in enumerate(spec.channelnames):
+    for i, ch in enumerate(chnames):
         layer, _, short = ch.rpartition(".")
         layer = _LAYER_OF_PREFIX.get(layer, layer)
         if ch == "Z":
@@ -225,7 +305,7 @@ def _decode_exr(data: bytes) -> Tuple[Dict[str, npt.NDArray[np.float32]], Dict[s
         lo, hi = idx[0], idx[-1] + 1
         if idx != list(range(lo, hi)):  # not a range (not seen from brdfd)
             layers[k] = np.ascontiguousarray(arr[:, :, idx])
-        elif hi - lo == spec.nchannels:
+        elif hi - lo == nchannels:
             layers[k] = arr  # the whole image: no copy
         else:
             layers[k] = np.ascontiguousarray(arr[:, :, lo:hi])
