@@ -80,7 +80,7 @@ class ExrLib:
         return inf.width, inf.height, names, types
 
     def decode(self, data: bytes, out: npt.NDArray[np.float32], order: Optional[List[int]],
-               threads: int = 2) -> None:
+               threads: int = 1) -> None:
         """Decodes data into out (C-contiguous float32 H x W x C, checked
         here and again by the library against the file), out's channel k
         being the file's channel order[k]."""

@@ -273,7 +273,7 @@ def _decode_oiio(data: bytes) -> Tuple[npt.NDArray[np.float32], List[str]]:
 
 
 def _decode_exr(data: bytes, backend: Optional[str] = None,
-                threads: int = 2) -> Tuple[Dict[str, npt.NDArray[np.float32]], Dict[str, List[str]]]:
+                threads: int = 1) -> Tuple[Dict[str, npt.NDArray[np.float32]], Dict[str, List[str]]]:
     """Layers of an EXR by the daemon's layer names (channels R G B A are
     "beauty", Z is "depth", N.X N.Y N.Z "normal", diffuse.R... "diffuse"),
     each float32 H x W x C (C order). Every channel is decoded in one call
