@@ -293,12 +293,15 @@ def main():
         check(f'shard {cancelled + 1}/{SHARDS} (job {jobid}_{cancelled}): ended early (CANCELLED)' in err,
               'a progress line names the cancelled shard')
         # A shard that starts and ends between two polls goes from pending to
-        # finished; one seen running says "running on NODE" or "running,
-        # starting" (no node yet): every shard has its lines, and the
-        # running state was reported for at least one.
+        # finished (a clean-clone run at 01:58 UTC saw no shard running at
+        # all: every one went pending -> finished or stopped); one seen
+        # running says "running on NODE" or "running, starting" (no node
+        # yet). So: every shard has its lines, and a running line, where
+        # there is one, has one of those two forms.
+        running = [ln for ln in err.splitlines() if ': running' in ln]
         check(all(f'shard {k + 1}/{SHARDS} (job {jobid}_{k}):' in err for k in range(SHARDS)) and
-              ('running on' in err or 'running, starting' in err),
-              'a progress line per shard')
+              all(' running on ' in ln or ' running, starting' in ln for ln in running),
+              f'a progress line per shard (running lines: {running})')
         for k in range(SHARDS):
             for e in journal(os.path.join(sub1, f'journal-{k}.jsonl')):
                 if e.get('event') == 'start':
