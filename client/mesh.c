@@ -301,6 +301,24 @@ static char *coff_line(struct coff_reader *r)
         return NULL;
 }
 
+/* The line of element i of n ("vertices", "faces"), or NULL with the
+ * error set: a line too long, or the file ending before element i. */
+static char *coff_element_line(struct coff_reader *rd, const char *name, const char *what, uint64_t i,
+                               uint64_t n, int *ret_r, struct core_error *err)
+{
+        char *p = coff_line(rd);
+
+        if (p)
+                return p;
+        *ret_r = rd->rc ? rd->rc : -EINVAL;
+        if (rd->rc)
+                core_error_set(err, *ret_r, "%s: line %llu: longer than %u bytes", name, rd->lineno, COFF_LINE_MAX);
+        else
+                core_error_set(err, *ret_r, "%s: ends after %llu of %llu %s", name, (unsigned long long)i,
+                               (unsigned long long)n, what);
+        return NULL;
+}
+
 /* Splits at blanks; at most max tokens kept, the count of all returned. */
 static int coff_split(char *p, char **tok, int max)
 {
@@ -430,16 +448,9 @@ static int coff_pass(const char *path, const char *name, struct obuf *out, doubl
                 unsigned want = 3 + skip, ncol;
                 double x;
 
-                p = coff_line(&rd);
-                if (!p) {
-                        r = rd.rc ? rd.rc : -EINVAL;
-                        if (rd.rc)
-                                core_error_set(err, r, "%s: line %llu: longer than %u bytes", name, rd.lineno, COFF_LINE_MAX);
-                        else
-                                core_error_set(err, r, "%s: ends after %llu of %llu vertices", name,
-                                               (unsigned long long)v, (unsigned long long)nv);
+                p = coff_element_line(&rd, name, "vertices", v, nv, &r, err);
+                if (!p)
                         break;
-                }
                 n = coff_split(p, tok, COFF_TOKENS_MAX);
                 ncol = n > (int)want ? (unsigned)n - want : 0;
                 if (ncol != 3 && ncol != 4) {
@@ -479,16 +490,9 @@ static int coff_pass(const char *path, const char *name, struct obuf *out, doubl
                 const char *end;
                 unsigned extra = 0;
 
-                p = coff_line(&rd);
-                if (!p) {
-                        r = rd.rc ? rd.rc : -EINVAL;
-                        if (rd.rc)
-                                core_error_set(err, r, "%s: line %llu: longer than %u bytes", name, rd.lineno, COFF_LINE_MAX);
-                        else
-                                core_error_set(err, r, "%s: ends after %llu of %llu faces", name, (unsigned long long)t,
-                                               (unsigned long long)nf);
+                p = coff_element_line(&rd, name, "faces", t, nf, &r, err);
+                if (!p)
                         break;
-                }
                 q = strtok_r(p, " \t\r\n", &save);
                 if (parse_count(q, &end, &k) < 0 || *end || k == 0 || k > nv) {
                         r = core_error_set(err, -EINVAL, "%s: line %llu: face %llu: vertex count \"%.32s\" is not in [1, %llu]",
