@@ -276,6 +276,8 @@ static int refused_raw(void *arg)
         return ok == 20 ? 0 : 100 + ok;
 }
 
+#define NOBODY_CANNOT_RUN 97 /* not 90 (setuid failed) nor 99 (killed): as_nobody's */
+
 static int refused_brdfctl(void *arg)
 {
         const char *sock = arg;
@@ -294,6 +296,12 @@ static int refused_brdfctl(void *arg)
                 n = fread(out, 1, sizeof(out) - 1, p);
                 out[n] = '\0';
                 st = pclose(p);
+                /* The build tree's brdfctl finds libbrdfclient by an
+                 * absolute RUNPATH, which nobody cannot traverse when the
+                 * checkout lies under a private (0700) directory, e.g.
+                 * mktemp -d: that says nothing about the daemon. */
+                if (strstr(out, "error while loading shared libraries"))
+                        return NOBODY_CANNOT_RUN;
                 if (strstr(out, "not in allow_users") && WIFEXITED(st) && WEXITSTATUS(st) == 3)
                         ok++;
                 else
@@ -313,7 +321,11 @@ static void test_refusal_readable(void)
         r = as_nobody(refused_raw, d.sock);
         CHECK(r == 0, "raw refused client read the reason 20/20 (status %d: %d read)", r, r - 100);
         r = as_nobody(refused_brdfctl, d.sock);
-        CHECK(r == 0, "brdfctl health printed not in allow_users 20/20 (status %d: %d)", r, r - 100);
+        if (r == NOBODY_CANNOT_RUN)
+                fprintf(stderr, "skipped: brdfctl as nobody (the build tree's libraries are not reachable for nobody: "
+                                "checkout under a private directory)\n");
+        else
+                CHECK(r == 0, "brdfctl health printed not in allow_users 20/20 (status %d: %d)", r, r - 100);
         CHECK(daemon_stop(&d, 0, 60000) == 0, "exit");
         daemon_cleanup(&d);
 }

@@ -111,7 +111,13 @@ out=$(as alice brdfctl --json models 2>&1); rc=$?
 check "models ($rc)" test $rc = 0
 out=$(as alice /dest/brdfd-drop "$sid" 2>&1); rc=$?
 check "DropScene ($rc: $out)" test $rc = 0
-out=$(as alice timeout --preserve-status -s INT 3 brdfctl --no-progress render long.json --out long.exr 2>&1); rc=$?
+# SIGINT once the render runs on the daemon (a fixed 3 s once caught
+# brdfctl before its request: no cancelled render reached the journal).
+as alice brdfctl --no-progress render long.json --out long.exr >/out/sigint.txt 2>&1 &
+bg=$!
+wait_for 20 sh -c "cd /home/alice && setpriv --reuid=alice --regid=\$(id -g alice) --init-groups brdfctl --json stats | grep -q '\"active_renders\": *1'"
+pkill -INT -u alice -x brdfctl
+wait $bg; rc=$?; out=$(cat /out/sigint.txt)
 check "render cancelled by SIGINT: exit 130 ($rc: $out)" test $rc = 130
 out=$(as alice brdfctl cancel 12345 2>&1); rc=$?
 check "Cancel of an unknown request answered: exit 1 ($rc: $out)" test $rc = 1
