@@ -108,7 +108,10 @@ void server_update_stats(struct server *s)
 {
         enum brdfd_status st = s->draining ? BRDFD_STATUS_DRAINING : BRDFD_STATUS_SERVING;
 
-        stats_set_queue(&s->stats, s->queued_total, s->running);
+        /* active_renders counts render jobs (proto/MODBUS.md): a scene
+         * build also holds a worker, but a monitor or a test waiting for
+         * "the render runs" must not see an upload as one. */
+        stats_set_queue(&s->stats, s->queued_total, s->running - s->running_builds);
         stats_set_cache(&s->stats, s->cache.bytes, s->cache.count);
         stats_set_uploads(&s->stats, s->upload_bytes);
         if (!s->draining && (s->queued_total >= s->cfg.max_queue || s->cache.bytes > s->cache.budget ||
@@ -333,6 +336,8 @@ void queue_dispatch(struct server *s)
                         s->running_jobs->run_prev = j;
                 s->running_jobs = j;
                 s->running++;
+                if (j->kind == JOB_BUILD)
+                        s->running_builds++;
                 /* "Started": queue_position 0 before the first tile is done. */
                 if (j->kind != JOB_BUILD)
                         send_progress(c, j, 0);
@@ -606,6 +611,8 @@ static void job_done(struct server *s, struct job *j)
         if (j->run_next)
                 j->run_next->run_prev = j->run_prev;
         s->running--;
+        if (j->kind == JOB_BUILD)
+                s->running_builds--;
         if (!c) {
                 job_free(j); /* its connection is gone: nothing to reply */
                 return;

@@ -239,6 +239,7 @@ struct server {
         struct conn *rr_head, *rr_tail;
         unsigned queued_total;
         unsigned running;
+        unsigned running_builds; /* of running: uploads' scene builds, not renders */
         struct job *running_jobs;
 
         bool draining;

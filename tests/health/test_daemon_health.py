@@ -573,6 +573,13 @@ def test_drain(args):
     try:
         if not check(notify.wait_for('READY=1', 90) is not None, 'drain daemon started'):
             return
+        # The scene is uploaded first: an upload's scene build is a job on
+        # the worker too (active_renders counts it), and under memcheck a
+        # drain started during that build saw the render request refused
+        # and the daemon exit before the checks below (CI, stop 23).
+        rc, out, err = run([args.brdfctl, '--socket', sock, 'upload', args.scene], timeout=120)
+        if not check(rc == 0, f'drain scene uploaded: {rc} {err!r}'):
+            return
         # A render that runs far longer than this test: the drain waits for it.
         render = subprocess.Popen([args.brdfctl, '--socket', sock, '--no-progress', 'render', args.scene,
                                    '--size', '2048x2048', '--spp', '4096', '--out', os.path.join(tmp, 'x.exr')],
