@@ -30,6 +30,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <sys/mman.h>
 #include <emmintrin.h>
 #include <pmmintrin.h>
 #include <xmmintrin.h>
@@ -465,9 +466,12 @@ static float *t_buffer(size_t n)
         if (n > len) {
                 free(buf);
                 len = 0;
-                buf = malloc(n * sizeof(float));
-                if (!buf)
+                size_t bytes = (n * sizeof(float) + (2u << 20) - 1) / (2u << 20) * (2u << 20);
+                void *p = NULL;
+                if (posix_memalign(&p, 2u << 20, bytes) != 0)
                         return NULL;
+                madvise(p, bytes, MADV_HUGEPAGE);
+                buf = p;
                 len = n;
         }
         return buf;
