@@ -241,7 +241,10 @@ static unsigned intersect_packet(const struct render_ctx *ctx, struct block *b, 
                                                 _mm_set1_epi32(-1));
 
                 _mm_storeu_si128((__m128i *)&b->has_hit[i], h);
-                hits += (unsigned)__builtin_popcount((unsigned)_mm_movemask_ps(_mm_castsi128_ps(h)));
+                /* popcount of the 4-bit mask from a nibble table (no
+                 * POPCNT in the baseline ISA: __builtin_popcount is a
+                 * libgcc call there) */
+                hits += (unsigned)(0x4332322132212110ull >> (4 * _mm_movemask_ps(_mm_castsi128_ps(h))) & 0xf);
         }
         if (!hits && !all)
                 return 0;
