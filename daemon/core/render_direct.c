@@ -1218,7 +1218,7 @@ static void layered_sample(const struct render_ctx *ctx, struct block *b, bool m
         float w[LANES];
         int valid[LANES];
 
-        memset(comp, 0, sizeof(comp));
+        memset(comp, 0, sizeof(comp[0]) * b->nacc); /* the channels composite_layer and the copy below use */
         ls.cr_ready = 0;
         for (unsigned i = 0; i < LANES; i++) {
                 valid[i] = b->valid[i];

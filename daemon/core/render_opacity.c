@@ -30,6 +30,7 @@
  * integrator's camera queries of translucent or per-material clipped
  * renders only, so no other query calls it. */
 #include <string.h>
+#include <emmintrin.h>
 
 #include "render_priv.h"
 
@@ -124,6 +125,26 @@ struct transmit_ctx {
  * or renders. */
 static _Thread_local struct transmit_ctx *transmit_current;
 
+/* The lanes [base, base + 32) of a filter call with a->valid[i] == -1, as
+ * a bit mask (N is 1, 4, 8 or 16 for the queries here: one SSE compare
+ * per four lanes). */
+static inline uint32_t filter_valid_mask(const struct RTCFilterFunctionNArguments *a, unsigned base)
+{
+        const unsigned n = a->N - base < 32 ? a->N - base : 32;
+        const int *valid = a->valid + base;
+        uint32_t m = 0;
+        unsigned i = 0;
+
+        for (; i + 4 <= n; i += 4) {
+                __m128i v = _mm_loadu_si128((const __m128i *)(const void *)(valid + i));
+
+                m |= (uint32_t)_mm_movemask_ps(_mm_castsi128_ps(_mm_cmpeq_epi32(v, _mm_set1_epi32(-1)))) << i;
+        }
+        for (; i < n; i++)
+                m |= valid[i] == -1 ? 1u << i : 0u;
+        return m;
+}
+
 void scene_occluded_filter(const struct RTCFilterFunctionNArguments *a)
 {
         struct transmit_ctx *tc = (struct transmit_ctx *)(void *)a->context;
@@ -131,49 +152,60 @@ void scene_occluded_filter(const struct RTCFilterFunctionNArguments *a)
         const float *rayf = (const float *)(const void *)a->ray;
         const unsigned *hit = (const unsigned *)(const void *)a->hit;
         const struct render_ctx *ctx;
+        const struct scene_geom *geoms;
+        const float *opacity;
         unsigned n = a->N;
+        uint32_t live;
+        bool clip, skip;
 
         /* Any other ray (opaque renders, the floor benchmark): accepted. */
         if (!tc || tc != transmit_current)
                 return;
         ctx = tc->ctx;
-        for (unsigned i = 0; i < n; i++) {
-                unsigned id, geom, k;
-                uint32_t m;
-                float t, op;
+        geoms = ctx->scene->geoms;
+        opacity = ctx->opacity;
+        clip = ctx->plan.clip;
+        skip = tc->skip;
+        /* only the lanes Embree asks about (a packet's hits come with its
+         * other lanes invalid) */
+        for (unsigned base = 0; base < n; base += 32) {
+                for (live = filter_valid_mask(a, base); live; live &= live - 1) {
+                        const unsigned i = base + (unsigned)__builtin_ctz(live);
+                        unsigned id, geom, k;
+                        uint32_t m;
+                        float t, op;
 
-                if (a->valid[i] != -1)
-                        continue;
-                /* Embree's RTCRayN/RTCHitN SoA offsets (rtcore_ray.h):
-                 * tfar (the hit's distance here) at 8 N, id at 10 N,
-                 * primID at 5 N, geomID at 6 N. */
-                id = ray[10 * n + i];
-                if (id >= 16)
-                        continue;
-                geom = hit[6 * n + i];
-                if (tc->skip && geom == tc->sc->geom[id] && hit[5 * n + i] == tc->sc->prim[id]) {
+                        /* Embree's RTCRayN/RTCHitN SoA offsets (rtcore_ray.h):
+                         * tfar (the hit's distance here) at 8 N, id at 10 N,
+                         * primID at 5 N, geomID at 6 N. */
+                        id = ray[10 * n + i];
+                        if (id >= 16)
+                                continue;
+                        geom = hit[6 * n + i];
+                        if (skip && geom == tc->sc->geom[id] && hit[5 * n + i] == tc->sc->prim[id]) {
+                                a->valid[i] = 0;
+                                continue;
+                        }
+                        m = geoms[geom].material;
+                        t = rayf[8 * n + i];
+                        /* cut away: neither blocks nor attenuates (render_clip.h) */
+                        if (clip && !clip_hit_kept(&ctx->clip, false, &tc->cr[id], m, t)) {
+                                a->valid[i] = 0;
+                                continue;
+                        }
+                        op = opacity ? opacity[m] : 1.0f;
+                        if (op >= 1.0f)
+                                continue; /* opaque: blocked */
+                        k = tc->n[id];
+                        if (k >= TRANSMIT_HITS) {
+                                tc->overflow[id] = 1; /* blocked here, re-launched after */
+                                continue;
+                        }
+                        tc->t[id][k] = t;
+                        tc->a[id][k] = op;
+                        tc->n[id] = (uint8_t)(k + 1);
                         a->valid[i] = 0;
-                        continue;
                 }
-                m = ctx->scene->geoms[geom].material;
-                t = rayf[8 * n + i];
-                /* cut away: neither blocks nor attenuates (render_clip.h) */
-                if (ctx->plan.clip && !clip_hit_kept(&ctx->clip, false, &tc->cr[id], m, t)) {
-                        a->valid[i] = 0;
-                        continue;
-                }
-                op = ctx->opacity ? ctx->opacity[m] : 1.0f;
-                if (op >= 1.0f)
-                        continue; /* opaque: blocked */
-                k = tc->n[id];
-                if (k >= TRANSMIT_HITS) {
-                        tc->overflow[id] = 1; /* blocked here, re-launched after */
-                        continue;
-                }
-                tc->t[id][k] = t;
-                tc->a[id][k] = op;
-                tc->n[id] = (uint8_t)(k + 1);
-                a->valid[i] = 0;
         }
 }
 
@@ -236,43 +268,44 @@ static void isect_context_filter(const struct RTCFilterFunctionNArguments *a)
         unsigned n = a->N;
 
         ctx = f->ctx;
-        for (unsigned i = 0; i < n; i++) {
-                struct layer_hit h;
-                unsigned id;
-                uint32_t m;
+        for (unsigned base = 0; base < n; base += 32) {
+                for (uint32_t live = filter_valid_mask(a, base); live; live &= live - 1) {
+                        const unsigned i = base + (unsigned)__builtin_ctz(live);
+                        struct layer_hit h;
+                        unsigned id;
+                        uint32_t m;
 
-                if (a->valid[i] != -1)
-                        continue;
-                /* RTCRayN / RTCHitN SoA offsets (rtcore_ray.h): ray tfar
-                 * (the candidate's distance) 8 N, id 10 N; hit Ng 0-2 N,
-                 * u 3 N, v 4 N, primID 5 N, geomID 6 N. */
-                id = ray[10 * n + i];
-                if (id >= 16)
-                        continue;
-                h.geom = hit[6 * n + i];
-                h.t = rayf[8 * n + i];
-                m = ctx->scene->geoms[h.geom].material;
-                if (f->cr && !(*f->cr_ready >> id & 1u)) {
-                        /* RTCRayN: org 0-2 N, dir 4-6 N (the caller's floats) */
-                        const float o[3] = { rayf[i], rayf[n + i], rayf[2 * n + i] };
-                        const float d[3] = { rayf[4 * n + i], rayf[5 * n + i], rayf[6 * n + i] };
+                        /* RTCRayN / RTCHitN SoA offsets (rtcore_ray.h): ray tfar
+                         * (the candidate's distance) 8 N, id 10 N; hit Ng 0-2 N,
+                         * u 3 N, v 4 N, primID 5 N, geomID 6 N. */
+                        id = ray[10 * n + i];
+                        if (id >= 16)
+                                continue;
+                        h.geom = hit[6 * n + i];
+                        h.t = rayf[8 * n + i];
+                        m = ctx->scene->geoms[h.geom].material;
+                        if (f->cr && !(*f->cr_ready >> id & 1u)) {
+                                /* RTCRayN: org 0-2 N, dir 4-6 N (the caller's floats) */
+                                const float o[3] = { rayf[i], rayf[n + i], rayf[2 * n + i] };
+                                const float d[3] = { rayf[4 * n + i], rayf[5 * n + i], rayf[6 * n + i] };
 
-                        clip_ray_init(&ctx->clip, o, d, &f->cr[id]);
-                        *f->cr_ready |= 1u << id;
+                                clip_ray_init(&ctx->clip, o, d, &f->cr[id]);
+                                *f->cr_ready |= 1u << id;
+                        }
+                        if (f->cr && !clip_hit_kept(&ctx->clip, false, &f->cr[id], m, h.t)) {
+                                a->valid[i] = 0; /* cut away: not met */
+                                continue;
+                        }
+                        if (!f->lb || !(ctx->opacity[m] < 1.0f))
+                                continue; /* kept and opaque: the ray ends here */
+                        h.prim = hit[5 * n + i];
+                        h.u = hitf[3 * n + i];
+                        h.v = hitf[4 * n + i];
+                        for (unsigned k = 0; k < 3; k++)
+                                h.ng[k] = hitf[k * n + i];
+                        layer_record(f->lb, id, &h);
+                        a->valid[i] = 0;
                 }
-                if (f->cr && !clip_hit_kept(&ctx->clip, false, &f->cr[id], m, h.t)) {
-                        a->valid[i] = 0; /* cut away: not met */
-                        continue;
-                }
-                if (!f->lb || !(ctx->opacity[m] < 1.0f))
-                        continue; /* kept and opaque: the ray ends here */
-                h.prim = hit[5 * n + i];
-                h.u = hitf[3 * n + i];
-                h.v = hitf[4 * n + i];
-                for (unsigned k = 0; k < 3; k++)
-                        h.ng[k] = hitf[k * n + i];
-                layer_record(f->lb, id, &h);
-                a->valid[i] = 0;
         }
 }
 
@@ -349,19 +382,23 @@ float opacity_transmit1(const struct render_ctx *ctx, const struct skip_context 
         return transmit_walk(ctx, &tc, 0, c);
 }
 
+/* Packets with at most this many rays are traced as single rays
+ * (render-bench --section opacity: the deeper layers of a block light few
+ * lanes, and a sparse 16-lane packet costs more than its rays one by
+ * one). */
+#define TRANSMIT_SINGLE_MAX 6
+
 void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const struct RTCRay16 *r,
                         const struct skip_context *sc, float T[16], struct render_counters *c)
 {
-        int act[16] __attribute__((aligned(64)));
-        struct RTCRay16 q __attribute__((aligned(64)));
         struct clip_ray cr[16];
         struct transmit_ctx tc;
+        unsigned nact = 0;
+        bool blocked[16];
 
-        memcpy(&q, r, sizeof(q));
         for (unsigned i = 0; i < 16; i++) {
-                act[i] = valid[i] ? -1 : 0;
-                q.id[i] = i;
-                if (ctx->plan.clip && act[i]) {
+                nact += valid[i] != 0;
+                if (ctx->plan.clip && valid[i]) {
                         const float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
                         const float d[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
 
@@ -370,12 +407,51 @@ void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const
         }
         transmit_ctx_init(&tc, ctx, sc, cr);
         transmit_current = &tc;
-        /* The block's shadow rays towards one light: coherent (one
-         * direction or one point, neighbouring origins); Embree's coherent
-         * packet traversal is 4-5 % faster here (render-bench --section
-         * opacity, 1 thread), the same hits. */
-        tc.ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
-        rtcOccluded16(act, ctx->scene->rtc, &tc.ic, &q);
+        if (nact <= TRANSMIT_SINGLE_MAX) {
+                /* Each ray alone (id: its lane, so the filter writes to
+                 * the same record), incoherent: a handful of rays do not
+                 * make a packet. The same hits as in a packet. */
+                tc.ic.flags = RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT;
+                for (unsigned i = 0; i < 16; i++) {
+                        struct RTCRay r1;
+
+                        blocked[i] = false;
+                        if (!valid[i])
+                                continue;
+                        r1.org_x = r->org_x[i];
+                        r1.org_y = r->org_y[i];
+                        r1.org_z = r->org_z[i];
+                        r1.dir_x = r->dir_x[i];
+                        r1.dir_y = r->dir_y[i];
+                        r1.dir_z = r->dir_z[i];
+                        r1.tnear = r->tnear[i];
+                        r1.tfar = r->tfar[i];
+                        r1.time = r->time[i];
+                        r1.mask = r->mask[i];
+                        r1.id = i;
+                        r1.flags = 0;
+                        rtcOccluded1(ctx->scene->rtc, &tc.ic, &r1);
+                        blocked[i] = r1.tfar < 0.0f;
+                }
+        } else {
+                int act[16] __attribute__((aligned(64)));
+                struct RTCRay16 q __attribute__((aligned(64)));
+
+                memcpy(&q, r, sizeof(q));
+                for (unsigned i = 0; i < 16; i++) {
+                        act[i] = valid[i] ? -1 : 0;
+                        q.id[i] = i;
+                }
+                /* The block's shadow rays towards one light: coherent (one
+                 * direction or one point, neighbouring origins); Embree's
+                 * coherent packet traversal is 4-5 % faster here
+                 * (render-bench --section opacity, 1 thread), the same
+                 * hits. */
+                tc.ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+                rtcOccluded16(act, ctx->scene->rtc, &tc.ic, &q);
+                for (unsigned i = 0; i < 16; i++)
+                        blocked[i] = valid[i] && q.tfar[i] < 0.0f; /* (an unlit lane's tfar is not set) */
+        }
         transmit_current = NULL;
         for (unsigned i = 0; i < 16; i++) {
                 if (!valid[i]) {
@@ -385,7 +461,7 @@ void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const
                         const float d[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
 
                         T[i] = relaunch_transmit1(ctx, (struct RTCIntersectContext *)&sc->ic, i, o, d, r->tfar[i], c);
-                } else if (q.tfar[i] < 0.0f) {
+                } else if (blocked[i]) {
                         T[i] = 0.0f;
                 } else {
                         T[i] = transmit_walk(ctx, &tc, i, c);

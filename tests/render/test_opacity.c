@@ -452,6 +452,84 @@ static void test_shadow(void)
         rmesh_free(&quad);
 }
 
+/* --- 2a'. sparse shadow packets ---------------------------------------------------- */
+
+/* The direct integrator traces a block's shadow rays towards a light as
+ * one 16-lane packet, or one by one when at most 6 lanes are lit
+ * (render_opacity.c TRANSMIT_SINGLE_MAX). Crops of 1, 4, 6 and 9 pixels
+ * in the shadow of a translucent quad (one block each: 1, 4 and 6 lanes
+ * single rays, 9 a packet) give the closed form (1 - a) x lit and the
+ * same bits as the full frame, whose blocks there are full packets. */
+static void test_shadow_sparse(void)
+{
+        static const uint32_t crops[][2] = { { 1, 1 }, { 2, 2 }, { 2, 3 }, { 3, 3 } };
+        struct rmesh plane, quad;
+        struct scene_mesh_desc md[2];
+        struct scene_desc d = { .meshes = md, .mesh_count = 2 };
+        struct scene *s;
+        struct core_error err;
+        struct brdf_params p[2];
+        struct light_desc light = { .type = LIGHT_DIRECTIONAL, .color = { 1, 1, 1 }, .intensity = 3,
+                                    .direction = { 1, 0, -1 }, .casts_shadows = true };
+        float op[2] = { 1.0f, 0.4f };
+        double lit = 3.0 * M_SQRT1_2 / M_PI, want;
+        double V[3] = { 0, 0, 1 }, L[3] = { -M_SQRT1_2, 0, M_SQRT1_2 }, N[3] = { 0, 0, 1 };
+        struct render_request req;
+        struct image *full = NULL;
+
+        rmesh_plane(3, 0, &plane);
+        rmesh_plane(0.3f, 1, &quad);
+        md[0] = (struct scene_mesh_desc){ plane.pos, plane.idx, NULL, plane.nv, plane.nt, 0, NULL };
+        md[1] = (struct scene_mesh_desc){ quad.pos, quad.idx, NULL, quad.nv, quad.nt, 1, NULL };
+        REQUIRE(scene_create(dev, &d, NULL, &s, NULL, &err) == 0, "%s", err.msg);
+        for (int i = 0; i < 2; i++)
+                p[i] = (struct brdf_params){ BRDF_BLINN, BRDF_EVAL_EXACT, BRDF_NORM_ANALYTIC, 30,
+                                             { 0.5f, 0.4f, 0.3f }, { 0.2f, 0.2f, 0.2f } };
+        want = (1.0 - op[1]) * (p[0].kd[0] * lit + p[0].ks[0] * 3.0 * spec_fcos(BRDF_BLINN, 30, N, V, L));
+        render_request_init(&req);
+        req.camera = (struct camera_desc){ .projection = CAMERA_ORTHOGRAPHIC, .eye = { 1, 0, 5 }, .target = { 1, 0, 0 },
+                                           .up = { 0, 1, 0 }, .ortho_height = 1, .width = 32, .height = 32 };
+        req.lights = &light;
+        req.light_count = 1;
+        req.materials = p;
+        req.material_count = 2;
+        req.opacity = op;
+        REQUIRE(render_run(s, &req, NULL, &full, NULL, &err) == 0, "%s", err.msg);
+        for (unsigned ci = 0; ci < sizeof(crops) / sizeof(crops[0]); ci++) {
+                struct image *img = NULL;
+                unsigned n = 0, bad = 0, diff = 0;
+
+                /* pixels 13.. 15 of 32: world x 0.92-0.98, y 0.02-0.08, inside the shadow */
+                req.camera.crop = true;
+                req.camera.crop_x0 = 13;
+                req.camera.crop_y0 = 13;
+                req.camera.crop_x1 = 13 + crops[ci][0];
+                req.camera.crop_y1 = 13 + crops[ci][1];
+                REQUIRE(render_run(s, &req, NULL, &img, NULL, &err) == 0, "%s", err.msg);
+                for (uint32_t y = 0; y < img->height; y++) {
+                        for (uint32_t x = 0; x < img->width; x++) {
+                                const float *g = image_pixel(img, IMAGE_LAYER_BEAUTY, x, y);
+                                const float *f = image_pixel(full, IMAGE_LAYER_BEAUTY, 13 + x, 13 + y);
+
+                                n++;
+                                if (fabs(g[0] - want) > 1e-5 * lit && bad++ < 4)
+                                        fprintf(stderr, "  sparse %ux%u (%u,%u): got %.9g want %.9g\n", crops[ci][0],
+                                                crops[ci][1], x, y, (double)g[0], want);
+                                diff += memcmp(g, f, 4 * sizeof(float)) != 0;
+                        }
+                }
+                printf("shadow through quad, crop %ux%u (%u lanes): %u px, bad %u, bits differ from the full frame %u\n",
+                       crops[ci][0], crops[ci][1], crops[ci][0] * crops[ci][1], n, bad, diff);
+                CHECK(n == crops[ci][0] * crops[ci][1] && bad == 0 && diff == 0, "sparse %ux%u: %u bad, %u differ of %u",
+                      crops[ci][0], crops[ci][1], bad, diff, n);
+                image_free(img);
+        }
+        image_free(full);
+        scene_free(s);
+        rmesh_free(&plane);
+        rmesh_free(&quad);
+}
+
 /* --- 2b. shadow through a stack of translucent quads ------------------------------ */
 
 static void test_shadow_stack(void)
@@ -981,6 +1059,7 @@ int main(void)
         test_nested();
         test_path_mean();
         test_shadow();
+        test_shadow_sparse();
         test_shadow_stack();
         test_camera_stack();
         test_determinism();
