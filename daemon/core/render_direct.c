@@ -74,20 +74,30 @@ static void pinhole_rays_sse(const struct camera *c, const __m128 fx[LANES / 4],
 {
         const __m128 hw = _mm_set1_ps(c->half_w), hh = _mm_set1_ps(c->half_h), one = _mm_set1_ps(1.0f);
         const __m128 two = _mm_set1_ps(2.0f), iw = _mm_set1_ps(c->inv_w), ih = _mm_set1_ps(c->inv_h);
+        __m128 eye[3], fw[3], rt[3], up[3];
 
+        /* The camera's vectors in registers once: the stores to the block
+         * below may alias *c for the compiler (-fno-strict-aliasing), so
+         * read in the loop they were loaded and broadcast again for every
+         * four lanes. */
+        for (unsigned k = 0; k < 3; k++) {
+                eye[k] = _mm_set1_ps(c->eye[k]);
+                fw[k] = _mm_set1_ps(c->forward[k]);
+                rt[k] = _mm_set1_ps(c->right[k]);
+                up[k] = _mm_set1_ps(c->up[k]);
+        }
         for (unsigned i = 0; i < LANES; i += 4) {
                 __m128 sx = _mm_mul_ps(_mm_sub_ps(_mm_mul_ps(_mm_mul_ps(two, fx[i / 4]), iw), one), hw);
                 __m128 sy = _mm_mul_ps(_mm_sub_ps(one, _mm_mul_ps(_mm_mul_ps(two, fy[i / 4]), ih)), hh);
                 __m128 d[3], len2 = _mm_setzero_ps(), inv;
 
                 for (unsigned k = 0; k < 3; k++) {
-                        d[k] = _mm_add_ps(_mm_add_ps(_mm_set1_ps(c->forward[k]), _mm_mul_ps(sx, _mm_set1_ps(c->right[k]))),
-                                          _mm_mul_ps(sy, _mm_set1_ps(c->up[k])));
+                        d[k] = _mm_add_ps(_mm_add_ps(fw[k], _mm_mul_ps(sx, rt[k])), _mm_mul_ps(sy, up[k]));
                         len2 = _mm_add_ps(len2, _mm_mul_ps(d[k], d[k]));
                 }
                 inv = _mm_div_ps(one, _mm_sqrt_ps(len2));
                 for (unsigned k = 0; k < 3; k++) {
-                        _mm_storeu_ps(&b->org[k][i], _mm_set1_ps(c->eye[k]));
+                        _mm_storeu_ps(&b->org[k][i], eye[k]);
                         _mm_storeu_ps(&b->dir[k][i], _mm_mul_ps(d[k], inv));
                 }
         }
