@@ -681,6 +681,7 @@ static void section_clip(const struct opts *o)
         struct render_clip_box box_femur;
         struct render_request r;
         struct result res[2][NCONF];
+        double later_cpu[2][NCONF] = { { 0 } }; /* CPU per frame of rounds 2.. (the clip variant built) */
         unsigned rounds = o->frames < 64 ? o->frames : 64;
         struct scene *s;
         struct core_error err;
@@ -759,6 +760,8 @@ static void section_clip(const struct opts *o)
                                 r.clip_box = c == PERMAT ? &box_femur : NULL;
                                 x = measure(s, &r, 1, false);
                                 accumulate(&res[a][c], &x, rounds);
+                                if (k > 0)
+                                        later_cpu[a][c] += x.cpu_s / (rounds - 1);
                         }
                 }
         }
@@ -773,6 +776,55 @@ static void section_clip(const struct opts *o)
                         printf("  %s: %s / no clipping: fastest frame %.3fx, cpu %.3fx (goal <= 1.15x)\n",
                                a ? "layered" : "opaque", conf_name[c], res[a][c].min_s / res[a][NOCLIP].min_s,
                                res[a][c].cpu_s / res[a][NOCLIP].cpu_s);
+                /* Round 1's per-material frame is its state's second
+                 * render, which builds the clip variant (the warm-up
+                 * render was the first): the later rounds trace it. */
+                if (rounds > 1)
+                        printf("  %s: %s / no clipping, rounds 2-%u (the clip variant built): cpu %.3fx (%.2f / %.2f ms)\n",
+                               a ? "layered" : "opaque", conf_name[PERMAT], rounds,
+                               later_cpu[a][PERMAT] / later_cpu[a][NOCLIP], 1e3 * later_cpu[a][PERMAT],
+                               1e3 * later_cpu[a][NOCLIP]);
+        }
+        /* Per-material sets are traced on the scene's clip variant from
+         * a clip state's second render on (scene_clip_variant: built
+         * then, cached on the scene), so the rows above (every frame the
+         * same state) trace it. Here the box moves every round (a new
+         * state, as when a user drags it), opaque: an unclipped frame,
+         * the state's first render (the full scene, no variant) and its
+         * second (builds the variant, in the plan), alternated; process
+         * CPU per frame (plan + trace) and the second's plan time. */
+        {
+                double cpu[3] = { 0, 0, 0 }, plan = 0;
+
+                for (unsigned k = 0; k < rounds; k++) {
+                        for (unsigned c = 0; c < 3; c++) {
+                                struct image *img;
+                                struct render_report rep;
+                                struct timespec c0, c1;
+
+                                r.opacity = NULL;
+                                r.clip_planes = c ? &plane_shells : NULL;
+                                r.clip_plane_count = c ? 1 : 0;
+                                box_femur.max[1] = 0.2f + 1e-3f * (float)(k + 1);
+                                r.clip_box = c ? &box_femur : NULL;
+                                clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
+                                if (render_run(s, &r, NULL, &img, &rep, &err) < 0) {
+                                        fprintf(stderr, "render: %s\n", err.msg);
+                                        exit(1);
+                                }
+                                clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
+                                cpu[c] += ((double)(c1.tv_sec - c0.tv_sec) + 1e-9 * (double)(c1.tv_nsec - c0.tv_nsec)) /
+                                          rounds;
+                                if (c == 2)
+                                        plan += rep.plan_seconds / rounds;
+                                image_free(img);
+                        }
+                }
+                box_femur.max[1] = 0.2f;
+                printf("  opaque, per-material sets, a new clip state every round (cpu per frame, no clipping %.2f ms): "
+                       "its first render (full scene) %.2f ms, %.3fx; its second (builds the variant, plan %.2f ms wall) "
+                       "%.2f ms, %.3fx\n",
+                       1e3 * cpu[0], 1e3 * cpu[1], cpu[1] / cpu[0], 1e3 * plan, 1e3 * cpu[2], cpu[2] / cpu[0]);
         }
         scene_free(s);
         for (unsigned i = 0; i < 4; i++)

@@ -193,6 +193,8 @@ int render_run(const struct scene *scene, const struct render_request *req,
         if (!ctx)
                 return core_error_set(err, -ENOMEM, "render: out of memory");
         r = render_ctx_init(ctx, scene, req, err);
+        if (r == 0)
+                r = render_clip_variant(ctx, err);
         t1 = now_s();
         if (r == 0)
                 /* every pixel of every layer is written by its tile */

@@ -201,6 +201,9 @@ struct render_plan {
         bool clip_uniform;                  /* every used material is clipped alike: the ray
                                                interval is clipped, no re-launch */
         uint32_t clip_planes;               /* half-spaces: planes + 6 for a box */
+        bool clip_variant;                  /* per-material sets traced on the scene's clip variant
+                                               (render_clip.h render_clip_variant; set by render_run) */
+        uint64_t clip_culled, clip_triangles; /* clip_variant: triangles left out of its BVH, of all */
         bool ambient;                       /* ambient term evaluated */
         uint32_t light_count, shadow_light_count;
         bool environment;                   /* an environment light exists */

@@ -168,6 +168,26 @@ int render_clip_plan(struct render_ctx *ctx, struct core_error *err)
         return 0;
 }
 
+int render_clip_variant(struct render_ctx *ctx, struct core_error *err)
+{
+        const struct clip_set *c = &ctx->clip;
+        int r;
+
+        if (!ctx->plan.clip || ctx->plan.clip_uniform)
+                return 0;
+        r = scene_clip_variant(ctx->scene, c->count, (const float(*)[3])c->n, c->d, c->mask, false, &ctx->variant,
+                               err);
+        if (r < 0)
+                return r;
+        if (!ctx->variant)
+                return 0;
+        ctx->scene = ctx->variant;
+        ctx->plan.clip_variant = true;
+        ctx->plan.clip_culled = ctx->variant->variant_culled;
+        ctx->plan.clip_triangles = ctx->variant->variant_culled + ctx->variant->variant_kept;
+        return 0;
+}
+
 bool clip_intersect1(const struct render_ctx *ctx, struct RTCIntersectContext *ic, struct RTCRayHit *rh,
                      struct clip_hit *ret_cap)
 {

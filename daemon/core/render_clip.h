@@ -174,6 +174,15 @@ struct render_ctx;
 struct core_error;
 int render_clip_plan(struct render_ctx *ctx, struct core_error *err);
 
+/* Per-material sets (plan.clip, not clip_uniform): ctx->scene becomes the
+ * scene's clip variant (scene_priv.h scene_clip_variant: the triangles
+ * wholly on a removed side left out of the BVH, built on a clip state's
+ * second render and cached on the scene), which every query of the
+ * render traces; a state's first render traces the full scene. The
+ * per-hit tests below stay as they are: they decide what is kept, the
+ * variant only spares the traversal what they would reject anyway. */
+int render_clip_variant(struct render_ctx *ctx, struct core_error *err);
+
 /* Single rays with clipping (plan.clip; render_clip.c). clip_intersect1:
  * rh prepared by the caller (origin, direction, tnear, tfar); on return
  * the first kept hit, or with ret_cap->on the cap in front of it

@@ -364,6 +364,8 @@ int render_ctx_init(struct render_ctx *ctx, const struct scene *scene, const str
 
 void render_ctx_release(struct render_ctx *ctx)
 {
+        scene_free(ctx->variant);
+        ctx->variant = NULL;
         free(ctx->mats);
         free(ctx->albedo);
         free(ctx->opacity);
@@ -480,7 +482,10 @@ size_t render_plan_format(const struct render_plan *p, char *buf, size_t len)
         out(&o, "ambient: %s\n", p->ambient ? "yes" : "no");
         if (p->clip)
                 out(&o, "clip: %u half-spaces, %s, caps\n", p->clip_planes,
-                    p->clip_uniform ? "one set (ray interval clipped)" : "per material (re-launch past cut hits)");
+                    p->clip_uniform ? "one set (ray interval clipped)" : "per material (cut hits rejected per hit)");
+        if (p->clip_variant)
+                out(&o, "clip variant: %llu of %llu triangles culled (wholly on a removed side)\n",
+                    (unsigned long long)p->clip_culled, (unsigned long long)p->clip_triangles);
         out(&o, "lights: %u, shadow rays for %u\n", p->light_count, p->shadow_light_count);
         for (uint32_t i = 0; i < p->light_count; i++)
                 out(&o, "light[%u]: %s shadow_rays=%s\n", i, light_type_name(p->lights[i].type),

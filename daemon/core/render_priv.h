@@ -23,7 +23,8 @@
 
 /* Everything a render needs, compiled from the request by the plan. */
 struct render_ctx {
-        const struct scene *scene;
+        const struct scene *scene; /* the request's scene, or its clip variant (below) */
+        struct scene *variant;     /* per-material clip sets: the culled scene traced (scene_clip_variant), or NULL */
         const struct render_request *req;
         struct render_plan plan;
         struct camera cam;

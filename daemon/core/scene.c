@@ -422,8 +422,17 @@ static double now_seconds(void)
 
 static void scene_destroy(struct scene *s)
 {
+        if (s->variant)
+                scene_free(s->variant);
+        free(s->variant_key);
+        free(s->seen_key);
+        pthread_mutex_destroy(&s->variant_lock);
         if (s->rtc)
                 rtcReleaseScene(s->rtc);
+        if (s->borrowed_geoms) {
+                free(s);
+                return;
+        }
         for (uint32_t i = 0; s->geoms && i < s->geom_count; i++) {
                 free(s->geoms[i].normals);
                 free(s->geoms[i].colors);
@@ -493,13 +502,14 @@ int scene_create(struct render_device *dev, const struct scene_desc *desc,
         }
         atomic_init(&s->refs, 1);
         s->dev = dev;
+        s->quality = desc->quality;
+        pthread_mutex_init(&s->variant_lock, NULL);
         for (unsigned c = 0; c < 3; c++)
                 s->stats.origin[c] = desc->origin[c];
         bytes_before = atomic_load(&dev->embree_bytes);
         s->rtc = rtcNewScene(dev->rtc);
         if (!s->rtc) {
-                free(s->geoms);
-                free(s);
+                scene_destroy(s);
                 return embree_fail(dev, err, -ENOMEM, "embree: new scene");
         }
         rtcSetSceneBuildQuality(s->rtc, quality_map[desc->quality]);
@@ -560,4 +570,187 @@ size_t scene_memory_bytes(const struct scene *s)
 const struct scene_stats *scene_get_stats(const struct scene *s)
 {
         return &s->stats;
+}
+
+/* --- per-material clip variants --------------------------------------------------------- */
+
+/* Whether triangle tri of geometry g lies wholly on the removed side of
+ * one of mask's half-spaces (n . x > d), by more than margin at each
+ * corner: every point of it is then cut away, whatever rounding the
+ * per-hit test (render_clip.h clip_kept, on o + t w) brings. */
+static bool triangle_culled(const float *pos, const uint32_t *tri, uint32_t count, const float (*n)[3],
+                            const float *d, uint16_t mask, double margin)
+{
+        for (uint32_t i = 0; i < count; i++) {
+                bool out = true;
+
+                if (!(mask >> i & 1u))
+                        continue;
+                for (unsigned k = 0; k < 3 && out; k++) {
+                        const float *v = pos + 3 * (size_t)tri[k];
+
+                        out = (double)n[i][0] * v[0] + (double)n[i][1] * v[1] + (double)n[i][2] * v[2] - d[i] >
+                              margin;
+                }
+                if (out)
+                        return true;
+        }
+        return false;
+}
+
+static int variant_build(const struct scene *s, uint32_t count, const float (*n)[3], const float *d,
+                         const uint16_t *mask, struct scene **ret, struct core_error *err)
+{
+        struct scene *v = calloc(1, sizeof(*v));
+        float extent = 0.0f;
+        double margin;
+        int r = 0;
+
+        if (!v)
+                return core_error_set(err, -ENOMEM, "clip variant: out of memory");
+        atomic_init(&v->refs, 1);
+        v->dev = s->dev;
+        v->geoms = s->geoms;
+        v->geom_count = s->geom_count;
+        v->ray_eps = s->ray_eps;
+        v->stats = s->stats;
+        v->quality = s->quality;
+        v->borrowed_geoms = true;
+        pthread_mutex_init(&v->variant_lock, NULL);
+        for (unsigned c = 0; c < 3; c++) {
+                extent = fmaxf(extent, fabsf(s->stats.bounds_min[c]));
+                extent = fmaxf(extent, fabsf(s->stats.bounds_max[c]));
+        }
+        /* 1e-3 of the scene's largest coordinate (50 ray_eps): the per-hit
+         * test's rounding on o + t w stays far below that for any camera
+         * closer than ~10^3 scene sizes. */
+        margin = 1e-3 * fmax((double)extent, 1e-3);
+        v->rtc = rtcNewScene(s->dev->rtc);
+        if (!v->rtc) {
+                scene_free(v);
+                return embree_fail(s->dev, err, -ENOMEM, "clip variant: new scene");
+        }
+        rtcSetSceneBuildQuality(v->rtc, quality_map[s->quality]);
+        for (uint32_t g = 0; r == 0 && g < s->geom_count; g++) {
+                const struct scene_geom *sg = &s->geoms[g];
+                uint16_t m = mask[sg->material];
+                RTCGeometry base = rtcGetGeometry(s->rtc, g), ng;
+                uint32_t culled = 0, *idx;
+
+                if (m && sg->kind == SCENE_GEOM_TRIANGLES) {
+                        for (uint32_t t = 0; t < sg->prim_count; t++)
+                                culled += triangle_culled(sg->positions, sg->indices + 3 * (size_t)t, count, n, d, m,
+                                                          margin);
+                }
+                v->variant_culled += culled;
+                v->variant_kept += sg->kind == SCENE_GEOM_TRIANGLES ? sg->prim_count - culled : 0;
+                if (culled == 0) {
+                        /* nothing to take out: the base's own geometry */
+                        rtcAttachGeometryByID(v->rtc, base, g);
+                        continue;
+                }
+                if (culled == sg->prim_count)
+                        continue; /* all of it cut away: no geometry with this ID */
+                ng = rtcNewGeometry(s->dev->rtc, RTC_GEOMETRY_TYPE_TRIANGLE);
+                if (!ng) {
+                        r = embree_fail(s->dev, err, -ENOMEM, "clip variant: new triangle geometry");
+                        break;
+                }
+                rtcSetGeometryBuildQuality(ng, quality_map[s->quality]);
+                rtcSetGeometryOccludedFilterFunction(ng, scene_occluded_filter);
+                /* The base's vertex buffer (Embree-padded), the same
+                 * primitive IDs: a culled triangle's indices are out of
+                 * range, which Embree's builders skip (TriangleMesh::valid),
+                 * so every other triangle keeps its primID and all that
+                 * the renderer looks up by (geomID, primID) holds. */
+                rtcSetSharedGeometryBuffer(ng, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, sg->positions, 0,
+                                           3 * sizeof(float), sg->vertex_count);
+                idx = rtcSetNewGeometryBuffer(ng, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(uint32_t),
+                                              sg->prim_count);
+                if (!idx) {
+                        rtcReleaseGeometry(ng);
+                        r = embree_fail(s->dev, err, -ENOMEM, "clip variant: index buffer");
+                        break;
+                }
+                for (uint32_t t = 0; t < sg->prim_count; t++) {
+                        const uint32_t *tri = sg->indices + 3 * (size_t)t;
+                        bool out = triangle_culled(sg->positions, tri, count, n, d, m, margin);
+
+                        for (unsigned k = 0; k < 3; k++)
+                                idx[3 * (size_t)t + k] = out ? UINT32_MAX : tri[k];
+                }
+                rtcCommitGeometry(ng);
+                rtcAttachGeometryByID(v->rtc, ng, g);
+                rtcReleaseGeometry(ng);
+                if (rtcGetDeviceError(s->dev->rtc) != RTC_ERROR_NONE)
+                        r = embree_fail(s->dev, err, -ENOMEM, "clip variant: attach triangles");
+        }
+        if (r == 0) {
+                rtcSetSceneFlags(v->rtc, rtcGetSceneFlags(v->rtc) | RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION);
+                rtcCommitScene(v->rtc);
+                if (rtcGetDeviceError(s->dev->rtc) != RTC_ERROR_NONE)
+                        r = embree_fail(s->dev, err, -ENOMEM, "clip variant: commit scene");
+        }
+        if (r < 0) {
+                scene_free(v);
+                return r;
+        }
+        *ret = v;
+        return 0;
+}
+
+int scene_clip_variant(const struct scene *cs, uint32_t count, const float (*n)[3], const float *d,
+                       const uint16_t *mask, bool eager, struct scene **ret, struct core_error *err)
+{
+        struct scene *s = (struct scene *)cs, *v = NULL, *old = NULL;
+        size_t len = sizeof(count) + count * (sizeof(n[0]) + sizeof(d[0])) + s->geom_count * sizeof(uint16_t);
+        unsigned char *key = malloc(len), *p = key;
+        int r;
+
+        if (!key)
+                return core_error_set(err, -ENOMEM, "clip variant: out of memory");
+        memcpy(p, &count, sizeof(count));
+        p += sizeof(count);
+        memcpy(p, n, count * sizeof(n[0]));
+        p += count * sizeof(n[0]);
+        memcpy(p, d, count * sizeof(d[0]));
+        p += count * sizeof(d[0]);
+        for (uint32_t g = 0; g < s->geom_count; g++, p += sizeof(uint16_t))
+                memcpy(p, &mask[s->geoms[g].material], sizeof(uint16_t));
+        *ret = NULL;
+        pthread_mutex_lock(&s->variant_lock);
+        if (s->variant && s->variant_key_len == len && !memcmp(s->variant_key, key, len)) {
+                v = scene_ref(s->variant);
+        } else if (!eager && !(s->seen_key && s->seen_key_len == len && !memcmp(s->seen_key, key, len))) {
+                /* First render of this clip state: not worth a BVH build
+                 * yet (a plane being dragged gives a new state per frame);
+                 * remembered, so the next render of it builds. */
+                free(s->seen_key);
+                s->seen_key = key;
+                s->seen_key_len = len;
+                pthread_mutex_unlock(&s->variant_lock);
+                return 0;
+        }
+        pthread_mutex_unlock(&s->variant_lock);
+        if (v) {
+                free(key);
+                *ret = v;
+                return 0;
+        }
+        /* Built outside the lock: renders of other clip states go on. */
+        r = variant_build(s, count, n, d, mask, &v, err);
+        if (r < 0) {
+                free(key);
+                return r;
+        }
+        pthread_mutex_lock(&s->variant_lock);
+        old = s->variant;
+        free(s->variant_key);
+        s->variant = scene_ref(v);
+        s->variant_key = key;
+        s->variant_key_len = len;
+        pthread_mutex_unlock(&s->variant_lock);
+        scene_free(old);
+        *ret = v;
+        return 0;
 }

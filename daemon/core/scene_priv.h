@@ -51,6 +51,22 @@ struct scene {
          * little off the surface to avoid self-intersection). */
         float ray_eps;
         struct scene_stats stats;
+        enum scene_build_quality quality;
+        /* Per-material clipping (render_clip.c clip_variant_get): the
+         * culled copy of this scene for the last per-material clip state
+         * rendered (one reference held here, NULL when none), the key it
+         * was made for, under variant_lock. A variant borrows its base's
+         * geoms array and vertex/index buffers (borrowed_geoms); it lives
+         * no longer than the render that uses it and the base's cache, so
+         * its base outlives it (render_run's caller holds the base). */
+        pthread_mutex_t variant_lock;
+        struct scene *variant;
+        void *variant_key, *seen_key; /* seen_key: the last state rendered once, without a variant */
+        size_t variant_key_len, seen_key_len;
+        bool borrowed_geoms;
+        /* A variant: triangles culled (wholly on the removed side of one
+         * of their material's half-spaces) and kept, per its key. */
+        uint64_t variant_culled, variant_kept;
 };
 
 /* The occlusion filter function of every geometry (render_opacity.c):
@@ -58,5 +74,21 @@ struct scene {
  * with the renderer's transmit context; any other ray's hit is accepted
  * untouched. */
 void scene_occluded_filter(const struct RTCFilterFunctionNArguments *args);
+
+/* The scene as a per-material clip state sees it (render_run, plan.clip
+ * with per-material sets): count half-spaces n[i] . x > d[i] cut away,
+ * mask[slot] the half-spaces of each material slot. Every triangle that
+ * lies wholly on the removed side of one of its material's half-spaces
+ * (by a margin, 1e-3 of the scene's extent) is left out of the BVH;
+ * everything else keeps its geometry and primitive IDs, so the renderer's
+ * per-hit clip tests stay the definition of what is kept and the images
+ * are those of the full scene. Built on a clip state's second render
+ * (eager: its first), since a build costs a few frames (render-bench
+ * --section clip): a state seen once is only remembered, *ret = NULL,
+ * and the render traces the full scene. Cached: one variant per scene,
+ * the last built state's, reused while the key (the half-spaces and each
+ * geometry's mask) is the same. A new reference in *ret (scene_free). */
+int scene_clip_variant(const struct scene *s, uint32_t count, const float (*n)[3], const float *d,
+                       const uint16_t *mask, bool eager, struct scene **ret, struct core_error *err);
 
 #endif

@@ -29,6 +29,7 @@
 #include "render.h"
 #include "rtest.h"
 #include "scene.h"
+#include "scene_priv.h"
 
 static struct render_device *dev;
 
@@ -558,6 +559,207 @@ static void test_bad_input(void)
         scene_free(s);
 }
 
+/* --- per-material clip variants (scene_priv.h scene_clip_variant) ----------------------- */
+
+/* Two meshes facing the camera (+z): material 0 at z = 0, cut by the
+ * plane x > 0.1; material 1 at z = -0.5, cut by a box that keeps
+ * |x|, |y| <= 0.6. Each mesh has one triangle wholly on the removed side
+ * (A, D), one straddling its cut (B, E) and one wholly kept (C, F). */
+static const float VAR_TRI[2][3][3][2] = {
+        { { { 0.3f, 0.3f }, { 1.1f, 0.3f }, { 0.7f, 1.0f } },      /* A: x >= 0.3, removed */
+          { { -0.4f, -0.3f }, { 0.6f, -0.3f }, { 0.1f, 0.25f } },  /* B: straddles x = 0.1 */
+          { { -1.1f, 0.3f }, { -0.3f, 0.3f }, { -0.7f, 1.0f } } }, /* C: x <= -0.3, kept */
+        { { { -1.1f, -1.15f }, { -0.7f, -1.15f }, { -0.9f, -0.7f } }, /* D: x < -0.6, removed */
+          { { 0.2f, -1.1f }, { 0.9f, -1.1f }, { 0.55f, -0.45f } },    /* E: straddles y = -0.6, x = 0.6 */
+          { { -0.5f, -0.5f }, { -0.1f, -0.5f }, { -0.3f, -0.1f } } }, /* F: inside, kept */
+};
+static const float VAR_Z[2] = { 0.0f, -0.5f };
+
+static bool var_kept(unsigned m, double x, double y, double margin)
+{
+        if (m == 0)
+                return x < 0.1 - margin;
+        return fabs(x) < 0.6 - margin && fabs(y) < 0.6 - margin;
+}
+
+static bool var_removed(unsigned m, double x, double y, double margin)
+{
+        if (m == 0)
+                return x > 0.1 + margin;
+        return fabs(x) > 0.6 + margin || fabs(y) > 0.6 + margin;
+}
+
+/* Signed distances of (x, y) to the three edges of a counter-clockwise
+ * triangle (positive inside). */
+static double tri_inside(const float t[3][2], double x, double y)
+{
+        double dmin = INFINITY;
+
+        for (int k = 0; k < 3; k++) {
+                const float *a = t[k], *b = t[(k + 1) % 3];
+                double ex = b[0] - a[0], ey = b[1] - a[1], len = sqrt(ex * ex + ey * ey);
+                double dist = (ex * (y - a[1]) - ey * (x - a[0])) / len;
+
+                dmin = fmin(dmin, dist);
+        }
+        return dmin;
+}
+
+static void test_variant(void)
+{
+        float pos[2][9 * 3];
+        uint32_t idx[9] = { 0, 1, 2, 3, 4, 5, 6, 7, 8 };
+        struct scene_mesh_desc md[2];
+        struct scene_desc d = { .meshes = md, .mesh_count = 2 };
+        struct scene *s, *v, *v2, *v3;
+        struct core_error err;
+        /* the same cuts as the request below, written as half-spaces here */
+        const float n[7][3] = { { 1, 0, 0 }, { -1, 0, 0 }, { 1, 0, 0 }, { 0, -1, 0 }, { 0, 1, 0 }, { 0, 0, -1 }, { 0, 0, 1 } };
+        const float dd[7] = { 0.1f, 0.6f, 0.6f, 0.6f, 0.6f, 1.0f, 1.0f };
+        uint16_t mask[RENDER_MAX_MATERIALS] = { 0x1, 0x7e };
+        struct setup u;
+        struct image *img[4];
+        unsigned covered = 0, empty = 0;
+
+        for (unsigned m = 0; m < 2; m++) {
+                for (unsigned t = 0; t < 3; t++)
+                        for (unsigned k = 0; k < 3; k++) {
+                                pos[m][9 * t + 3 * k + 0] = VAR_TRI[m][t][k][0];
+                                pos[m][9 * t + 3 * k + 1] = VAR_TRI[m][t][k][1];
+                                pos[m][9 * t + 3 * k + 2] = VAR_Z[m];
+                        }
+                md[m] = (struct scene_mesh_desc){ .positions = pos[m], .indices = idx, .vertex_count = 9,
+                                                  .triangle_count = 3, .material = m };
+        }
+        s = make_scene(&d);
+
+        /* The variant: A and D out of the BVH, B C E F in it with their
+         * own geometry and primitive IDs. */
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, true, &v, &err) == 0, "variant: %s", err.msg);
+        CHECK(v->variant_culled == 2 && v->variant_kept == 4, "variant: %llu culled, %llu kept (want 2, 4)",
+              (unsigned long long)v->variant_culled, (unsigned long long)v->variant_kept);
+        for (unsigned m = 0; m < 2; m++) {
+                for (unsigned t = 0; t < 3; t++) {
+                        struct RTCIntersectContext ic;
+                        struct RTCRayHit rh;
+                        bool culled = t == 0;
+
+                        memset(&rh, 0, sizeof(rh));
+                        rh.ray.org_x = (VAR_TRI[m][t][0][0] + VAR_TRI[m][t][1][0] + VAR_TRI[m][t][2][0]) / 3.0f;
+                        rh.ray.org_y = (VAR_TRI[m][t][0][1] + VAR_TRI[m][t][1][1] + VAR_TRI[m][t][2][1]) / 3.0f;
+                        rh.ray.org_z = 5.0f;
+                        rh.ray.dir_z = -1.0f;
+                        rh.ray.tfar = INFINITY;
+                        rh.ray.mask = 0xffffffffu;
+                        rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+                        rtcInitIntersectContext(&ic);
+                        rtcIntersect1(v->rtc, &ic, &rh);
+                        if (culled)
+                                CHECK(rh.hit.geomID == RTC_INVALID_GEOMETRY_ID, "variant: triangle %u of mesh %u still hit",
+                                      t, m);
+                        else
+                                CHECK(rh.hit.geomID == m && rh.hit.primID == t,
+                                      "variant: triangle %u of mesh %u: hit geom %u prim %u", t, m, rh.hit.geomID,
+                                      rh.hit.primID);
+                }
+        }
+        /* cached per clip state: the same key gives the same variant, another key a new one */
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, false, &v2, &err) == 0, "variant: %s", err.msg);
+        CHECK(v2 == v, "variant: not reused for the same clip state");
+        mask[1] = 0;
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, true, &v3, &err) == 0, "variant: %s", err.msg);
+        CHECK(v3 != v && v3->variant_culled == 1 && v3->variant_kept == 5, "variant of another state: %llu culled",
+              (unsigned long long)v3->variant_culled);
+        scene_free(v);
+        scene_free(v2);
+        scene_free(v3);
+        /* not eager (renders): built on a state's second request */
+        mask[0] = 0;
+        mask[1] = 0x7e;
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, false, &v, &err) == 0, "variant: %s", err.msg);
+        CHECK(v == NULL, "variant: built on a state's first request");
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, false, &v, &err) == 0, "variant: %s", err.msg);
+        CHECK(v && v->variant_culled == 1 && v->variant_kept == 5, "variant: not built on the second request");
+        scene_free(v);
+
+        /* Rendered with the same cuts as a request (plane on material 0,
+         * box on material 1): a pixel is covered exactly where its centre
+         * lies in a triangle at a point its material keeps (formed here in
+         * double); pixels within 0.02 of an edge or a cut are not judged.
+         * The first render of this state traces the full scene (its hits
+         * rejected per hit), the later ones its variant: the first (1
+         * thread, tiles of 16) and the second (2 threads, tiles of 8) give
+         * the same bits. Then single rays and path on the variant. */
+        setup_init(&u, RENDER_INTEGRATOR_DIRECT, 2);
+        u.plane = (struct render_clip_plane){ .point = { 0.1f, 0, 0 }, .normal = { 3, 0, 0 } };
+        u.plane.materials[0] = 1;
+        u.box = (struct render_clip_box){ .min = { -0.6f, -0.6f, -1 }, .max = { 0.6f, 0.6f, 1 } };
+        u.box.materials[0] = 2;
+        u.req.clip_planes = &u.plane;
+        u.req.clip_plane_count = 1;
+        u.req.clip_box = &u.box;
+        u.req.threads = 1;
+        {
+                struct render_report rep;
+
+                REQUIRE(render_run(s, &u.req, NULL, &img[0], &rep, &err) == 0, "render: %s", err.msg);
+                CHECK(!strstr(rep.plan_text, "clip variant"), "variant: used on the state's first render:\n%s",
+                      rep.plan_text);
+                u.req.threads = 2;
+                u.req.tile_size = 8;
+                REQUIRE(render_run(s, &u.req, NULL, &img[1], &rep, &err) == 0, "render: %s", err.msg);
+                CHECK(strstr(rep.plan_text, "clip variant: 2 of 6 triangles culled"),
+                      "variant: not used on the state's second render:\n%s", rep.plan_text);
+        }
+        u.req.no_packets = true;
+        img[2] = render(s, &u.req);
+        u.req.no_packets = false;
+        u.req.integrator = RENDER_INTEGRATOR_PATH;
+        img[3] = render(s, &u.req);
+        CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], img[1]->layers[IMAGE_LAYER_BEAUTY],
+                     4 * sizeof(float) * 64 * 64) == 0,
+              "variant: the full scene (1 thread) and its variant (2 threads) differ");
+        for (int y = 0; y < 64; y++) {
+                for (int x = 0; x < 64; x++) {
+                        double sx, sy, want_z = NAN;
+                        bool judge = true;
+
+                        film(x, y, &sx, &sy);
+                        for (unsigned m = 0; m < 2 && judge; m++) {
+                                for (unsigned t = 0; t < 3 && judge; t++) {
+                                        double in = tri_inside(VAR_TRI[m][t], sx, sy);
+
+                                        if (fabs(in) < 0.02)
+                                                judge = false;
+                                        else if (in > 0 && !var_kept(m, sx, sy, 0.02) && !var_removed(m, sx, sy, 0.02))
+                                                judge = false;
+                                        else if (in > 0 && var_kept(m, sx, sy, 0.02) && isnan(want_z))
+                                                want_z = 5.0 - VAR_Z[m];
+                                }
+                        }
+                        if (!judge)
+                                continue;
+                        covered += !isnan(want_z);
+                        empty += isnan(want_z);
+                        for (unsigned i = 0; i < 4; i++) {
+                                const float *px = image_pixel(img[i], IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                                const float *z = image_pixel(img[i], IMAGE_LAYER_DEPTH, (uint32_t)x, (uint32_t)y);
+
+                                CHECK(px[3] == (isnan(want_z) ? 0.0f : 1.0f), "variant img %u (%d, %d): alpha %g, want %s", i,
+                                      x, y, (double)px[3], isnan(want_z) ? "0" : "1");
+                                if (!isnan(want_z))
+                                        CHECK(fabs(z[0] - want_z) < 1e-5, "variant img %u (%d, %d): depth %g, want %g", i, x,
+                                              y, (double)z[0], want_z);
+                        }
+                }
+        }
+        printf("variant: %u covered and %u empty pixels judged\n", covered, empty);
+        CHECK(covered > 200 && empty > 1500, "variant: %u covered, %u empty pixels judged", covered, empty);
+        for (unsigned i = 0; i < 4; i++)
+                image_free(img[i]);
+        scene_free(s);
+}
+
 int main(int argc, char **argv)
 {
         struct core_error err;
@@ -567,6 +769,7 @@ int main(int argc, char **argv)
         test_no_leak();
         test_other_material();
         test_shadow();
+        test_variant();
         test_hole(argc > 1 ? argv[1] : NULL);
         test_bad_input();
         render_device_free(dev);
