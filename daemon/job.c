@@ -879,7 +879,7 @@ static void run_build(struct job *j)
  * spp, time, plan ...) as header attributes, so a file says how it was
  * made wherever it ends up. */
 static int encode_with_settings(const struct job *j, const struct image *img, void **ret_buf,
-                                size_t *ret_len, struct core_error *err)
+                                size_t *ret_len, uint64_t *ret_clamped, struct core_error *err)
 {
         struct exr_header_attr attrs[RENDER_EXR_ATTRS];
         struct exr_write_options opts = j->r.exr;
@@ -887,6 +887,9 @@ static int encode_with_settings(const struct job *j, const struct image *img, vo
 
         opts.attrs = attrs;
         opts.threads = j->r.req.threads; /* render_threads encode compressed chunks too */
+        /* Half output: the clamped values are counted by the packer as it
+         * converts (not by a second pass over every layer after the encode). */
+        opts.half_clamped = ret_clamped;
         opts.attr_count = render_exr_attributes(&j->r.req, &j->res.report, attrs, RENDER_EXR_ATTRS,
                                                 strbuf, sizeof(strbuf));
         return exr_encode(img, &opts, ret_buf, ret_len, err);
@@ -1042,10 +1045,8 @@ static void run_render(struct job *j)
                         j->res.height = img->height;
                 } else if (r == 0) {
                         t0 = loop_now_usec();
-                        r = encode_with_settings(j, img, &buf, &len, &err);
+                        r = encode_with_settings(j, img, &buf, &len, &j->res.half_clamped, &err);
                         j->res.encode_usec = loop_now_usec() - t0;
-                        if (j->r.exr.pixel == EXR_OUT_HALF)
-                                j->res.half_clamped = exr_half_clamped_count(img);
                 }
                 if (r == 0) {
                         j->res.image = buf;

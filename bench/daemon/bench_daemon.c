@@ -18,6 +18,7 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <unistd.h>
 
 #include "brdf.h"
@@ -137,6 +138,19 @@ static void inprocess_request(struct render_request *req, struct light_desc *lig
 /* Output format of both paths: float/none (largest transfer) or half/zip. */
 static bool fmt_half;
 
+/* In-process split of the last inprocess_once: render and encode, and
+ * the minor page faults of each (a fresh multi-MB buffer costs one per
+ * 4 KiB page where no huge page is to be had). */
+static double last_inproc_render, last_inproc_encode, last_inproc_rflt, last_inproc_eflt;
+
+static long minflt_now(void)
+{
+        struct rusage ru;
+
+        getrusage(RUSAGE_SELF, &ru);
+        return ru.ru_minflt;
+}
+
 static double inprocess_once(struct scene *sc, unsigned size)
 {
         struct render_request req;
@@ -147,17 +161,25 @@ static double inprocess_once(struct scene *sc, unsigned size)
         struct image *img = NULL;
         void *buf = NULL;
         size_t len = 0;
-        uint64_t t0;
+        uint64_t t0, t1;
+        long f0, f1;
         int r;
 
         inprocess_request(&req, &light, &mat, "phong", size);
         exr_write_options_default(&opts);
         opts.pixel = fmt_half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
         opts.compression = fmt_half ? EXR_OUT_COMPRESSION_ZIP : EXR_OUT_COMPRESSION_NONE;
+        f0 = minflt_now();
         t0 = tc_now_usec();
         r = render_run(sc, &req, NULL, &img, NULL, &err);
+        t1 = tc_now_usec();
+        f1 = minflt_now();
         if (r == 0)
                 r = exr_encode(img, &opts, &buf, &len, &err);
+        last_inproc_render = (double)(t1 - t0);
+        last_inproc_encode = (double)(tc_now_usec() - t1);
+        last_inproc_rflt = (double)(f1 - f0);
+        last_inproc_eflt = (double)(minflt_now() - f1);
         t0 = tc_now_usec() - t0;
         if (r < 0)
                 fprintf(stderr, "in-process render: %s\n", err.msg);
@@ -366,7 +388,7 @@ static void bench_render(const char *sock, unsigned size, int reps)
         struct core_error err = { 0 };
         struct scene *sc = NULL;
         struct tc_mesh m;
-        double td[16], tl[16], tr[16], te[16], tq[16], tt[16], tx[16];
+        double td[16], tl[16], tr[16], te[16], tq[16], tt[16], tx[16], lr[16], le[16], lrf[16], lef[16];
         size_t len = 0;
         int fd = tc_connect(sock);
         Env *r;
@@ -395,6 +417,10 @@ static void bench_render(const char *sock, unsigned size, int reps)
                 /* the image's way out: encoded -> RenderDone queued */
                 tx[i] = tt[i] - tq[i] - tr[i] - te[i];
                 tl[i] = inprocess_once(sc, size);
+                lr[i] = last_inproc_render;
+                le[i] = last_inproc_encode;
+                lrf[i] = last_inproc_rflt;
+                lef[i] = last_inproc_eflt;
         }
         {
                 double md = median(td, reps), ml = median(tl, reps);
@@ -407,6 +433,8 @@ static void bench_render(const char *sock, unsigned size, int reps)
                        "accepted -> RenderDone queued %.1f ms (of which streaming the image %.1f ms)\n",
                        median(tq, reps) / 1000, median(tr, reps) / 1000, median(te, reps) / 1000,
                        median(tt, reps) / 1000, median(tx, reps) / 1000);
+                printf("  in-process (medians): render %.1f ms, encode %.1f ms; minor page faults: render %.0f, encode %.0f\n",
+                       median(lr, reps) / 1000, median(le, reps) / 1000, median(lrf, reps), median(lef, reps));
         }
         scene_free(sc);
         render_device_free(dev);

@@ -409,6 +409,7 @@ static void section_encode(const struct opts *o, const struct scene *s)
         } cfg[] = {
                 { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_ISAL, "float/none" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL, "half/zip" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL_SAMPLED, "half/zip sampled" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "half/zip libdeflate" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB, "half/zip zlib" },
                 { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL, "float/zip" },
@@ -457,7 +458,7 @@ static void section_encode(const struct opts *o, const struct scene *s)
                         eo.pixel = cfg[k].px;
                         eo.compression = cfg[k].c;
                         eo.deflate = cfg[k].d;
-                        eo.level = cfg[k].c == EXR_OUT_COMPRESSION_ZIP ? level : 0;
+                        eo.level = cfg[k].c == EXR_OUT_COMPRESSION_ZIP && cfg[k].d != EXR_DEFLATE_ISAL_SAMPLED ? level : 0;
 #ifdef EXR_MAX_THREADS
                         eo.threads = o->threads;
 #endif

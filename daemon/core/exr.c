@@ -56,6 +56,7 @@ const char *exr_deflate_name(enum exr_deflate_impl d)
         case EXR_DEFLATE_ISAL: return "isa-l";
         case EXR_DEFLATE_LIBDEFLATE: return "libdeflate";
         case EXR_DEFLATE_ZLIB: return "zlib";
+        case EXR_DEFLATE_ISAL_SAMPLED: return "isa-l-sampled";
         }
         return "unknown";
 }
@@ -228,10 +229,11 @@ static int check_options(const struct image *img, const struct exr_write_options
                 return core_error_set(err, -ENOTSUP, "exr.compression: %s is not implemented by OpenEXRCore %s",
                                       compression_names[o->compression], OPENEXR_VERSION_STRING);
         if (o->deflate != EXR_DEFLATE_ISAL && o->deflate != EXR_DEFLATE_LIBDEFLATE &&
-            o->deflate != EXR_DEFLATE_ZLIB)
+            o->deflate != EXR_DEFLATE_ZLIB && o->deflate != EXR_DEFLATE_ISAL_SAMPLED)
                 return core_error_set(err, -EINVAL, "exr.deflate: unknown %d", (int)o->deflate);
         {
-                int max = o->deflate == EXR_DEFLATE_ZLIB ? 9 : o->deflate == EXR_DEFLATE_ISAL ? ISAL_DEF_MAX_LEVEL : 12;
+                int max = o->deflate == EXR_DEFLATE_ZLIB ? 9 : o->deflate == EXR_DEFLATE_ISAL ? ISAL_DEF_MAX_LEVEL :
+                          o->deflate == EXR_DEFLATE_ISAL_SAMPLED ? 0 : 12;
 
                 if (o->level < 0 || o->level > max)
                         return core_error_set(err, -EINVAL, "exr.level: %d outside 0..%d for %s", o->level, max,
@@ -383,9 +385,12 @@ __attribute__((target("avx,f16c"))) static void floats_to_half_f16c(const float 
  * of one RGBA-like layer go to dst[0..3] (channel k of the source pixel
  * to dst[k]). Lanes: v_k holds pixels k and k + 4; a 4x4 transpose per
  * 128-bit lane gives channel k of pixels 0..7 in order. */
-__attribute__((target("avx,f16c"))) static void pack4_half_f16c(const float *src, size_t w, uint16_t *const dst[4])
+__attribute__((target("avx,f16c"))) static uint64_t pack4_half_f16c(const float *src, size_t w, uint16_t *const dst[4])
 {
         const __m256 lo = _mm256_set1_ps(-BRDFD_HALF_MAX), hi = _mm256_set1_ps(BRDFD_HALF_MAX);
+        const __m256 absmask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
+        const __m256 inf = _mm256_set1_ps(INFINITY);
+        uint64_t clamped = 0;
         size_t x = 0;
 
         for (; x + 8 <= w; x += 8) {
@@ -405,7 +410,11 @@ __attribute__((target("avx,f16c"))) static void pack4_half_f16c(const float *src
                 for (int k = 0; k < 4; k++) {
                         /* max(v, lo) is v > lo ? v : lo (NaN: lo); min(v, hi) is v < hi ? v : hi */
                         __m256 v = _mm256_min_ps(_mm256_max_ps(c[k], lo), hi);
+                        /* finite beyond +-max (ordered compares: NaN is neither) */
+                        __m256 a = _mm256_and_ps(c[k], absmask);
 
+                        clamped += (uint64_t)__builtin_popcount((unsigned)_mm256_movemask_ps(
+                                _mm256_and_ps(_mm256_cmp_ps(a, hi, _CMP_GT_OQ), _mm256_cmp_ps(a, inf, _CMP_LT_OQ))));
                         _mm_storeu_si128((__m128i *)(void *)(dst[k] + x),
                                          _mm256_cvtps_ph(v, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC));
                 }
@@ -414,10 +423,12 @@ __attribute__((target("avx,f16c"))) static void pack4_half_f16c(const float *src
                 for (int k = 0; k < 4; k++) {
                         float v = src[4 * x + (size_t)k];
 
+                        clamped += fabsf(v) > BRDFD_HALF_MAX && fabsf(v) < INFINITY;
                         v = v > -BRDFD_HALF_MAX ? v : -BRDFD_HALF_MAX;
                         dst[k][x] = imath_float_to_half(v < BRDFD_HALF_MAX ? v : BRDFD_HALF_MAX);
                 }
         }
+        return clamped;
 }
 
 static bool cpu_has_f16c(void)
@@ -513,8 +524,24 @@ static void find_pack_groups(const exr_encode_pipeline_t *pipe, struct pack_grou
 }
 #endif
 
+/* What a pipeline's encoding_user_data points at: our ZIP compressor
+ * (NULL: OpenEXRCore's codec) and the half values this pipeline's packer
+ * clamped (exr_write_options.half_clamped). */
+struct zipper;
+struct coder {
+        struct zipper *zip;
+        uint64_t clamped;
+        /* ISA-L level 0: the Huffman table of this encode (sampled from
+         * the image, sample_table), or NULL for ISA-L's default table */
+        const struct isal_hufftables *table;
+        /* not NULL: the pipeline only samples (hist_compress) */
+        struct isal_huff_histogram *hist;
+};
+
 static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
 {
+        struct coder *cd = pipe->encoding_user_data;
+        uint64_t clamped = 0;
         uint8_t *out = pipe->packed_buffer;
         size_t offset[PACK_MAX_CHANNELS + 1];
         struct pack_groups g;
@@ -549,7 +576,7 @@ static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
 
                                 for (int k = 0; k < 4; k++)
                                         dst[k] = (uint16_t *)(void *)(line_out + offset[g.member[c][k]]);
-                                pack4_half_f16c((const float *)(const void *)line, w, dst);
+                                clamped += pack4_half_f16c((const float *)(const void *)line, w, dst);
                                 out += w * 2;
                                 continue;
                         }
@@ -574,14 +601,20 @@ static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
                                 size_t n = w - x0 < PACK_SPAN ? w - x0 : PACK_SPAN;
                                 const float *src = (const float *)(const void *)line + x0 * stride;
 
-                                for (size_t x = 0; x < n; x++)
-                                        tmp[x] = clamp_half(src[x * stride]);
+                                for (size_t x = 0; x < n; x++) {
+                                        float v = src[x * stride];
+
+                                        clamped += fabsf(v) > BRDFD_HALF_MAX && fabsf(v) < INFINITY;
+                                        tmp[x] = clamp_half(v);
+                                }
                                 exr_floats_to_half(tmp, (uint16_t *)(void *)(out + 2 * x0), n);
                         }
                         out += w * 2;
                 }
         }
         pipe->packed_bytes = (uint64_t)(out - (uint8_t *)pipe->packed_buffer);
+        if (cd)
+                cd->clamped += clamped;
         return EXR_ERR_SUCCESS;
 }
 
@@ -629,11 +662,11 @@ static int zipper_init(struct zipper *z, enum exr_deflate_impl impl, int level)
         memset(z, 0, sizeof(*z));
         z->impl = impl;
         if (impl == EXR_DEFLATE_LIBDEFLATE) {
-                z->level = level ? level : EXR_DEFLATE_LEVEL;
+                z->level = level;
                 z->c = libdeflate_alloc_compressor(z->level);
                 return z->c ? 0 : -ENOMEM;
         }
-        z->isal_level = level ? level : EXR_ISAL_LEVEL;
+        z->isal_level = level;
         z->level = z->isal_level;
         z->isal = malloc(sizeof(*z->isal));
         if (!z->isal)
@@ -680,7 +713,7 @@ static unsigned zipper_cache_n;
 
 static int zipper_get(struct zipper *z, enum exr_deflate_impl impl, int level)
 {
-        int want = level ? level : impl == EXR_DEFLATE_LIBDEFLATE ? EXR_DEFLATE_LEVEL : EXR_ISAL_LEVEL;
+        int want = level; /* resolved: libdeflate 1..12, ISA-L 0..3 */
 
         pthread_mutex_lock(&zipper_cache_lock);
         for (unsigned k = 0; k < zipper_cache_n; k++) {
@@ -733,7 +766,8 @@ __attribute__((destructor)) static void zipper_cache_release(void)
 
 /* Deflates in[0..n) as one zlib stream (RFC 1950) into out[0..cap):
  * its size, or 0 when it does not fit. */
-static size_t zipper_deflate(struct zipper *z, const uint8_t *in, size_t n, uint8_t *out, size_t cap)
+static size_t zipper_deflate(struct zipper *z, const uint8_t *in, size_t n, uint8_t *out, size_t cap,
+                             const struct isal_hufftables *table)
 {
         struct isal_zstream *s = z->isal;
 
@@ -753,6 +787,8 @@ static size_t zipper_deflate(struct zipper *z, const uint8_t *in, size_t n, uint
         s->level = (uint32_t)z->isal_level;
         s->level_buf = z->isal_buf;
         s->level_buf_size = z->isal_buf_size;
+        if (z->isal_level == 0 && table)
+                s->hufftables = (struct isal_hufftables *)(uintptr_t)table; /* read only */
         s->gzip_flag = IGZIP_ZLIB;
         s->flush = NO_FLUSH;
         s->end_of_stream = 1;
@@ -816,7 +852,8 @@ static void zip_reorder_predict(const uint8_t *raw, uint8_t *t, size_t n)
 
 static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
 {
-        struct zipper *z = pipe->encoding_user_data;
+        const struct coder *cd = pipe->encoding_user_data;
+        struct zipper *z = cd ? cd->zip : NULL;
         size_t n = (size_t)pipe->packed_bytes, got = 0;
 
         if (!z || (z->impl == EXR_DEFLATE_LIBDEFLATE && !z->c))
@@ -841,12 +878,42 @@ static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
         }
         zip_reorder_predict(pipe->packed_buffer, z->scratch, n);
         if (n > 1)
-                got = zipper_deflate(z, z->scratch, n, pipe->compressed_buffer, n - 1);
+                got = zipper_deflate(z, z->scratch, n, pipe->compressed_buffer, n - 1, cd->table);
         if (got == 0) { /* did not fit in fewer bytes: raw */
                 memcpy(pipe->compressed_buffer, pipe->packed_buffer, n);
                 got = n;
         }
         pipe->compressed_bytes = got;
+        return EXR_ERR_SUCCESS;
+}
+
+/* The compress_fn of a sampling pipeline (sample_table): the chunk's
+ * reordered, predicted bytes go into the histogram (the middle half of
+ * each of the two byte planes), nothing is written. */
+static exr_result_t hist_compress(exr_encode_pipeline_t *pipe)
+{
+        const struct coder *cd = pipe->encoding_user_data;
+        struct zipper *z = cd->zip;
+        size_t n = (size_t)pipe->packed_bytes, half = (n + 1) / 2, q = half / 4;
+
+        if (z->cap < n) {
+                uint8_t *p = realloc(z->scratch, n);
+
+                if (!p)
+                        return EXR_ERR_OUT_OF_MEMORY;
+                z->scratch = p;
+                z->cap = n;
+        }
+        if (n > INT32_MAX)
+                return EXR_ERR_SUCCESS; /* not sampled */
+        zip_reorder_predict(pipe->packed_buffer, z->scratch, n);
+        if (n < 64) {
+                isal_update_histogram(z->scratch, (int)n, cd->hist);
+        } else {
+                isal_update_histogram(z->scratch + q, (int)(half / 2), cd->hist);
+                isal_update_histogram(z->scratch + half + q, (int)((n - half) / 2), cd->hist);
+        }
+        pipe->compressed_bytes = 0;
         return EXR_ERR_SUCCESS;
 }
 
@@ -877,7 +944,7 @@ static exr_result_t bind_channels(exr_encode_pipeline_t *pipe, const struct imag
  * compressed_bytes (for the ordered writer); else it is written. */
 static exr_result_t encode_chunk(exr_const_context_t ctx, exr_encode_pipeline_t *pipe, bool *inited,
                                  const exr_chunk_info_t *ci, const struct image *src, bool write,
-                                 struct zipper *zip)
+                                 struct coder *cd)
 {
         exr_result_t rv = *inited ? exr_encoding_update(ctx, 0, ci, pipe) : exr_encoding_initialize(ctx, 0, ci, pipe);
 
@@ -890,10 +957,9 @@ static exr_result_t encode_chunk(exr_const_context_t ctx, exr_encode_pipeline_t 
         if (rv != EXR_ERR_SUCCESS)
                 return rv;
         pipe->convert_and_pack_fn = pack_chunk;
-        if (zip) {
-                pipe->encoding_user_data = zip;
-                pipe->compress_fn = zip_compress;
-        }
+        pipe->encoding_user_data = cd;
+        if (cd->zip)
+                pipe->compress_fn = cd->hist ? hist_compress : zip_compress;
         if (!write) {
                 pipe->yield_until_ready_fn = NULL;
                 pipe->write_fn = NULL;
@@ -927,6 +993,8 @@ struct encoder {
         pthread_mutex_t lock;
         uint32_t next_write;
         exr_result_t rv;
+        uint64_t clamped;          /* half values clamped, summed over the encoders */
+        const struct isal_hufftables *table; /* ISA-L level 0: this encode's table */
 };
 
 static void write_ready(struct encoder *e)
@@ -949,6 +1017,7 @@ static void *encoder_main(void *arg)
         bool inited = false;
         exr_result_t rv = EXR_ERR_SUCCESS;
         struct zipper zip = { 0 };
+        struct coder cd = { .zip = e->ours ? &zip : NULL, .table = e->table };
 
         if (e->ours && zipper_get(&zip, e->impl, e->level) < 0)
                 rv = EXR_ERR_OUT_OF_MEMORY;
@@ -960,8 +1029,7 @@ static void *encoder_main(void *arg)
                 if (i >= e->chunks)
                         break;
                 if (rv == EXR_ERR_SUCCESS)
-                        rv = encode_chunk(e->ctx, &pipe, &inited, &e->ci[i], e->src, false,
-                                          e->ours ? &zip : NULL);
+                        rv = encode_chunk(e->ctx, &pipe, &inited, &e->ci[i], e->src, false, &cd);
                 if (rv == EXR_ERR_SUCCESS) {
                         buf = pipe.compressed_buffer;
                         bytes = pipe.compressed_bytes;
@@ -998,6 +1066,9 @@ static void *encoder_main(void *arg)
         if (inited || pipe.channels)
                 exr_encoding_destroy(e->ctx, &pipe);
         zipper_put(&zip);
+        pthread_mutex_lock(&e->lock);
+        e->clamped += cd.clamped;
+        pthread_mutex_unlock(&e->lock);
         return NULL;
 }
 
@@ -1010,10 +1081,11 @@ static unsigned online_cpus(void)
 
 static exr_result_t write_chunks_parallel(exr_context_t ctx, const struct image *src, exr_chunk_info_t *ci,
                                           uint32_t chunks, unsigned threads, bool ours,
-                                          const struct exr_write_options *o)
+                                          enum exr_deflate_impl impl, int level,
+                                          const struct isal_hufftables *table, uint64_t *ret_clamped)
 {
         struct encoder e = { .ctx = ctx, .src = src, .ci = ci, .chunks = chunks, .ours = ours,
-                             .impl = o->deflate, .level = o->level };
+                             .impl = impl, .level = level, .table = table };
         pthread_t th[EXR_MAX_THREADS];
         unsigned started = 0;
 
@@ -1034,11 +1106,68 @@ static exr_result_t write_chunks_parallel(exr_context_t ctx, const struct image 
                 free(e.out[i].buf); /* left only after an error */
         pthread_mutex_destroy(&e.lock);
         free(e.out);
+        *ret_clamped = e.clamped;
         return e.rv;
 }
 
+/* EXR_DEFLATE_ISAL_SAMPLED. ISA-L level 0 deflates in one pass with a
+ * Huffman table given up front; its default table (made for text) costs
+ * the benchmark image 18 % more bytes than level 1's per-chunk tables.
+ * So a sampled encode first builds one table from a sample of its own
+ * image: up to
+ * EXR_SAMPLE_CHUNKS chunks evenly spaced (enough for about
+ * EXR_SAMPLE_BYTES of packed data), each packed, reordered and predicted
+ * as for deflating, the middle half of each byte plane counted
+ * (isal_update_histogram). Every chunk is then deflated with that table
+ * (written into each chunk's stream, as any dynamic Huffman block): the
+ * file's bytes depend on the image alone, not on the thread count.
+ * Level 0's parse still loses on large flat areas (the daemon bench's
+ * sphere: 19 % more bytes than level 1), so it is not the default;
+ * docs/render.md "Encoding, fourth round" has the measured trade. */
+#define EXR_SAMPLE_BYTES ((size_t)512 << 10)
+#define EXR_SAMPLE_CHUNKS 64
+/* Chunks of fewer packed bytes (ZIPS lines, narrow ZIP images) are
+ * deflated at level 1 instead: each chunk's stream carries the whole
+ * table (codes for every symbol, about 100 bytes), which costs small
+ * chunks more than level 1's tables fitted to each chunk (ZIPS of the
+ * 72x56 test render with every layer: 1.13x zlib's bytes with the
+ * sampled table, within 1.10x at level 1). */
+#define EXR_SAMPLE_MIN_CHUNK ((uint64_t)32 << 10)
+
+static exr_result_t sample_table(exr_const_context_t ctx, const struct image *src, const exr_chunk_info_t *ci,
+                                 uint32_t chunks, struct isal_hufftables *table)
+{
+        exr_encode_pipeline_t pipe = { 0 };
+        struct isal_huff_histogram *hist = calloc(1, sizeof(*hist));
+        struct zipper zip = { 0 };
+        struct coder cd = { .zip = &zip, .hist = hist };
+        uint64_t per = ci[0].unpacked_size ? ci[0].unpacked_size : 1;
+        uint32_t k = (uint32_t)((EXR_SAMPLE_BYTES + per - 1) / per);
+        exr_result_t rv = hist ? EXR_ERR_SUCCESS : EXR_ERR_OUT_OF_MEMORY;
+        bool inited = false;
+
+        /* a kept compressor for its scratch (the chunk's predicted bytes) */
+        if (rv == EXR_ERR_SUCCESS && zipper_get(&zip, EXR_DEFLATE_ISAL, 0) < 0)
+                rv = EXR_ERR_OUT_OF_MEMORY;
+        if (k > chunks)
+                k = chunks;
+        if (k > EXR_SAMPLE_CHUNKS)
+                k = EXR_SAMPLE_CHUNKS;
+        if (k < 1)
+                k = 1;
+        for (uint32_t j = 0; j < k && rv == EXR_ERR_SUCCESS; j++)
+                rv = encode_chunk(ctx, &pipe, &inited, &ci[(uint64_t)(2 * j + 1) * chunks / (2 * k)], src, false, &cd);
+        if (inited || pipe.channels)
+                exr_encoding_destroy(ctx, &pipe);
+        if (rv == EXR_ERR_SUCCESS && isal_create_hufftables(table, hist) != 0)
+                rv = EXR_ERR_INVALID_ARGUMENT;
+        zipper_put(&zip);
+        free(hist);
+        return rv;
+}
+
 static int write_chunks(exr_context_t ctx, const struct image *src, const struct exr_write_options *o,
-                        const struct membuf *m, struct core_error *err)
+                        const struct membuf *m, uint64_t *ret_clamped, struct core_error *err)
 {
         exr_encode_pipeline_t pipe = { 0 };
         exr_chunk_info_t *ci;
@@ -1050,6 +1179,12 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
         bool ours = o->deflate != EXR_DEFLATE_ZLIB && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
                                                              o->compression == EXR_OUT_COMPRESSION_ZIPS);
         struct zipper zip = { 0 };
+        struct coder cd = { .zip = ours ? &zip : NULL };
+        struct isal_hufftables *table = NULL;
+        /* our compressor: ISA-L (sampled: at level 0) or libdeflate, its level resolved */
+        enum exr_deflate_impl impl = o->deflate == EXR_DEFLATE_ISAL_SAMPLED ? EXR_DEFLATE_ISAL : o->deflate;
+        int level = o->deflate == EXR_DEFLATE_ISAL_SAMPLED ? 0 : o->level ? o->level :
+                    impl == EXR_DEFLATE_LIBDEFLATE ? EXR_DEFLATE_LEVEL : EXR_ISAL_LEVEL;
 
         rv = exr_get_scanlines_per_chunk(ctx, 0, &lines);
         if (rv != EXR_ERR_SUCCESS)
@@ -1060,24 +1195,94 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
                 return core_error_set(err, -ENOMEM, "exr: out of memory for %u chunks", chunks);
         for (uint32_t i = 0; i < chunks && rv == EXR_ERR_SUCCESS; i++)
                 rv = exr_write_scanline_chunk_info(ctx, 0, (int)(src->y0 + i * (uint32_t)lines), &ci[i]);
+        if (rv == EXR_ERR_SUCCESS && ours && o->deflate == EXR_DEFLATE_ISAL_SAMPLED) {
+                if (ci[0].unpacked_size < EXR_SAMPLE_MIN_CHUNK) {
+                        level = 1;
+                } else {
+                        table = malloc(sizeof(*table));
+                        rv = table ? sample_table(ctx, src, ci, chunks, table) : EXR_ERR_OUT_OF_MEMORY;
+                        cd.table = table;
+                }
+        }
         if (threads > EXR_MAX_THREADS)
                 threads = EXR_MAX_THREADS;
         if (threads > chunks)
                 threads = chunks;
         /* Uncompressed chunks cost a transposition and a copy: no threads. */
         if (rv == EXR_ERR_SUCCESS && (threads > 1 && o->compression != EXR_OUT_COMPRESSION_NONE)) {
-                rv = write_chunks_parallel(ctx, src, ci, chunks, threads, ours, o);
+                rv = write_chunks_parallel(ctx, src, ci, chunks, threads, ours, impl, level, table, ret_clamped);
         } else if (rv == EXR_ERR_SUCCESS) {
-                if (ours && zipper_get(&zip, o->deflate, o->level) < 0)
+                if (ours && zipper_get(&zip, impl, level) < 0)
                         rv = EXR_ERR_OUT_OF_MEMORY;
                 for (uint32_t i = 0; i < chunks && rv == EXR_ERR_SUCCESS; i++)
-                        rv = encode_chunk(ctx, &pipe, &inited, &ci[i], src, true, ours ? &zip : NULL);
+                        rv = encode_chunk(ctx, &pipe, &inited, &ci[i], src, true, &cd);
                 if (inited || pipe.channels)
                         exr_encoding_destroy(ctx, &pipe);
                 zipper_put(&zip);
+                *ret_clamped = cd.clamped;
         }
         free(ci);
+        free(table);
         return rv == EXR_ERR_SUCCESS ? 0 : exr_fail(err, m, rv, "pixels");
+}
+
+/* Compressed files are written into a kept staging buffer and copied
+ * out at their final size: a fresh buffer of the uncompressed size per
+ * encode (its pages zeroed by the kernel on first touch: a 2 MiB huge
+ * page for every 2 MiB the file reaches) cost about a tenth of a half/zip
+ * encode's CPU, the copy of the finished file (1.25 MB for the 1024x1024
+ * benchmark image) a few per cent of that, into memory glibc reuses. At
+ * most EXR_STAGE_KEEP buffers of at most EXR_STAGE_MAX bytes each are
+ * kept (encodes running at the same time take one each; a larger one is
+ * freed after its encode). Uncompressed files are written in place (the
+ * copy would cost as much as the encode). */
+#define EXR_STAGE_KEEP 2
+#define EXR_STAGE_MAX ((size_t)64 << 20)
+
+static pthread_mutex_t stage_lock = PTHREAD_MUTEX_INITIALIZER;
+static unsigned char *stage_buf[EXR_STAGE_KEEP];
+static size_t stage_cap[EXR_STAGE_KEEP];
+
+/* A kept staging buffer into m (empty m when none is kept). */
+static void stage_take(struct membuf *m)
+{
+        pthread_mutex_lock(&stage_lock);
+        for (unsigned i = 0; i < EXR_STAGE_KEEP; i++) {
+                if (stage_buf[i]) {
+                        m->data = stage_buf[i];
+                        m->cap = stage_cap[i];
+                        stage_buf[i] = NULL;
+                        stage_cap[i] = 0;
+                        break;
+                }
+        }
+        pthread_mutex_unlock(&stage_lock);
+}
+
+static void stage_put(unsigned char *p, size_t cap)
+{
+        if (p && cap <= EXR_STAGE_MAX) {
+                pthread_mutex_lock(&stage_lock);
+                for (unsigned i = 0; i < EXR_STAGE_KEEP && p; i++) {
+                        if (!stage_buf[i]) {
+                                stage_buf[i] = p;
+                                stage_cap[i] = cap;
+                                p = NULL;
+                        }
+                }
+                pthread_mutex_unlock(&stage_lock);
+        }
+        free(p);
+}
+
+__attribute__((destructor)) static void stage_release(void)
+{
+        pthread_mutex_lock(&stage_lock);
+        for (unsigned i = 0; i < EXR_STAGE_KEEP; i++) {
+                free(stage_buf[i]);
+                stage_buf[i] = NULL;
+        }
+        pthread_mutex_unlock(&stage_lock);
 }
 
 int exr_encode(const struct image *img, const struct exr_write_options *opts,
@@ -1088,6 +1293,8 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         struct membuf m = { 0 };
         exr_context_t ctx = NULL;
         exr_result_t rv;
+        uint64_t clamped = 0;
+        bool staged;
         int r;
 
         if (!opts) {
@@ -1097,7 +1304,10 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         r = check_options(img, opts, err);
         if (r < 0)
                 return r;
-        r = membuf_reserve(&m, img, opts);
+        staged = opts->compression != EXR_OUT_COMPRESSION_NONE;
+        if (staged)
+                stage_take(&m); /* grows in mem_write if the file needs more */
+        r = m.data ? 0 : membuf_reserve(&m, img, opts);
         if (r < 0)
                 return core_error_set(err, r, "exr: out of memory for %ux%u", img->width, img->height);
         init.user_data = &m;
@@ -1110,7 +1320,7 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         }
         r = define_header(ctx, img, opts, &m, err);
         if (r == 0)
-                r = write_chunks(ctx, img, opts, &m, err);
+                r = write_chunks(ctx, img, opts, &m, &clamped, err);
         /* exr_finish writes the chunk offset table. */
         rv = exr_finish(&ctx);
         if (r == 0 && rv != EXR_ERR_SUCCESS)
@@ -1118,11 +1328,28 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         if (r == 0 && m.failed)
                 r = core_error_set(err, m.failed, "exr: out of memory");
 out:
+        if (r == 0 && staged) {
+                unsigned char *file = malloc(m.len ? m.len : 1);
+
+                if (file)
+                        memcpy(file, m.data, m.len);
+                else
+                        r = core_error_set(err, -ENOMEM, "exr: out of memory for %zu bytes", m.len);
+                stage_put(m.data, m.cap);
+                m.data = file;
+                m.cap = m.len;
+        } else if (r < 0 && staged) {
+                stage_put(m.data, m.cap);
+                m.data = NULL;
+        }
         if (r < 0) {
                 free(m.data);
                 return r;
         }
-        membuf_trim(&m);
+        if (!staged)
+                membuf_trim(&m);
+        if (opts->half_clamped)
+                *opts->half_clamped = opts->pixel == EXR_OUT_HALF ? clamped : 0;
         *ret_buf = m.data;
         *ret_len = m.len;
         return 0;

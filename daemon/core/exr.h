@@ -59,9 +59,15 @@ enum exr_deflate_impl {
         EXR_DEFLATE_ISAL,       /* default: our compress_fn, Intel ISA-L (igzip) at EXR_ISAL_LEVEL */
         EXR_DEFLATE_LIBDEFLATE, /* our compress_fn, libdeflate at EXR_DEFLATE_LEVEL: for comparison */
         EXR_DEFLATE_ZLIB,       /* OpenEXRCore's own (zlib compress2 at EXR_ZIP_LEVEL): for comparison */
+        /* our compress_fn, ISA-L's one-pass level 0 with one Huffman table
+         * per encode built from a sample of the image (exr.c sample_table;
+         * level must be 0): about 12 % less CPU than level 1, 2-20 % more
+         * bytes (docs/render.md "Encoding, fourth round"); chunks of less
+         * than 32 KiB packed (ZIPS, narrow images) at ISA-L level 1 */
+        EXR_DEFLATE_ISAL_SAMPLED,
 };
 
-/* "isa-l", "libdeflate", "zlib" ("unknown" otherwise). */
+/* "isa-l", "libdeflate", "zlib", "isa-l-sampled" ("unknown" otherwise). */
 const char *exr_deflate_name(enum exr_deflate_impl d);
 
 struct exr_write_options {
@@ -80,8 +86,13 @@ struct exr_write_options {
         enum exr_deflate_impl deflate; /* ZIP/ZIPS only; default ISA-L */
         /* ZIP/ZIPS deflate level: 0 = the default of the implementation
          * (EXR_ISAL_LEVEL, EXR_DEFLATE_LEVEL, EXR_ZIP_LEVEL); ISA-L 1..3,
-         * libdeflate 1..12, zlib 1..9. */
+         * libdeflate 1..12, zlib 1..9 (isa-l-sampled: 0 only). */
         int level;
+        /* Optional out (not NULL): on success, with half output, the
+         * channel values written as +-65504 because they lie beyond it
+         * (finite, |v| > 65504: what exr_half_clamped_count counts),
+         * counted by the packer as it converts; 0 for float output. */
+        uint64_t *half_clamped;
 };
 
 #define EXR_MAX_THREADS 64

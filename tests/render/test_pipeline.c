@@ -428,6 +428,66 @@ static void test_half_pack(void)
         }
 }
 
+/* exr_write_options.half_clamped: the packer's count of the values half
+ * output writes as +-65504 (finite, beyond it), in every layer (the beauty
+ * through the 4-channel F16C path, the others one channel at a time),
+ * equals the count of a plain loop over the image in this test, for every
+ * codec and 1-3 encoder threads, widths that leave F16C tails; float
+ * output reports 0. */
+static void test_half_clamp_count(void)
+{
+        static const float special[] = { 0.5f, 65504.0f, 65505.0f, -65505.0f, 65520.0f, 1e6f, -3e38f, NAN,
+                                         INFINITY, -INFINITY, -1.0f, 70000.0f, 2.0f };
+        static const enum exr_out_compression codecs[] = { EXR_OUT_COMPRESSION_NONE, EXR_OUT_COMPRESSION_ZIP,
+                                                           EXR_OUT_COMPRESSION_ZIPS, EXR_OUT_COMPRESSION_RLE,
+                                                           EXR_OUT_COMPRESSION_PIZ };
+        const size_t ns = sizeof(special) / sizeof(special[0]);
+        struct core_error err;
+
+        for (unsigned w = 1; w <= 41; w += 10) {
+                struct image *im;
+                unsigned h = 37; /* 3 ZIP chunks, 37 ZIPS chunks */
+                uint64_t want = 0;
+
+                REQUIRE(image_new(w, h, IMAGE_LAYERS_ALL, &im, &err) == 0, "%s", err.msg);
+                for (int l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                        size_t n = (size_t)w * h * image_layer_channels((enum image_layer)l);
+
+                        for (size_t i = 0; im->layers[l] && i < n; i++) {
+                                float v = (i * 5 + (size_t)l) % 3 == 0 ? special[(i * 7 + (size_t)l) % ns] : 0.25f * (float)(i % 9);
+
+                                im->layers[l][i] = v;
+                                want += fabsf(v) > 65504.0f && isfinite(v);
+                        }
+                }
+                REQUIRE(want > 0, "test image has clamped values");
+                CHECK(exr_half_clamped_count(im) == want, "%ux%u: exr_half_clamped_count %llu, want %llu", w, h,
+                      (unsigned long long)exr_half_clamped_count(im), (unsigned long long)want);
+                for (size_t c = 0; c < sizeof(codecs) / sizeof(codecs[0]); c++) {
+                        for (unsigned th = 1; th <= 3; th++) {
+                                for (int half = 0; half < 2; half++) {
+                                        struct exr_write_options o;
+                                        uint64_t got = 12345;
+                                        void *buf;
+                                        size_t len;
+
+                                        exr_write_options_default(&o);
+                                        o.pixel = half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
+                                        o.compression = codecs[c];
+                                        o.threads = th;
+                                        o.half_clamped = &got;
+                                        REQUIRE(exr_encode(im, &o, &buf, &len, &err) == 0, "%s", err.msg);
+                                        CHECK(got == (half ? want : 0), "%ux%u %s %s, %u threads: half_clamped %llu, want %llu",
+                                              w, h, half ? "half" : "float", exr_out_compression_name(codecs[c]), th,
+                                              (unsigned long long)got, (unsigned long long)(half ? want : 0));
+                                        free(buf);
+                                }
+                        }
+                }
+                image_free(im);
+        }
+}
+
 /* Decodes a and b and compares every channel's values bit for bit. */
 static bool same_pixels(const void *a, size_t la, const void *b, size_t lb, const char *what)
 {
@@ -463,7 +523,7 @@ static bool same_pixels(const void *a, size_t la, const void *b, size_t lb, cons
  * options are named. */
 static void test_exr_deflate(void)
 {
-        static const enum exr_deflate_impl impls[2] = { EXR_DEFLATE_ISAL, EXR_DEFLATE_LIBDEFLATE };
+        static const enum exr_deflate_impl impls[3] = { EXR_DEFLATE_ISAL, EXR_DEFLATE_LIBDEFLATE, EXR_DEFLATE_ISAL_SAMPLED };
         struct render_request r;
         struct render_report rep;
         struct image *img, *noise, *tiny;
@@ -488,14 +548,14 @@ static void test_exr_deflate(void)
                 for (int c = 0; c < 2; c++) {
                         for (int half = 0; half < 2; half++) {
                                 struct exr_write_options o;
-                                void *a[2], *b, *u;
-                                size_t la[2], lb, lu;
+                                void *a[3], *b, *u;
+                                size_t la[3], lb, lu;
 
                                 exr_write_options_default(&o);
                                 CHECK(o.deflate == EXR_DEFLATE_ISAL, "default deflate %s", exr_deflate_name(o.deflate));
                                 o.compression = c ? EXR_OUT_COMPRESSION_ZIPS : EXR_OUT_COMPRESSION_ZIP;
                                 o.pixel = half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
-                                for (int m = 0; m < 2; m++) {
+                                for (int m = 0; m < 3; m++) {
                                         o.deflate = impls[m];
                                         REQUIRE(exr_encode(im, &o, &a[m], &la[m], &err) == 0, "%s", err.msg);
                                 }
@@ -503,7 +563,7 @@ static void test_exr_deflate(void)
                                 REQUIRE(exr_encode(im, &o, &b, &lb, &err) == 0, "%s", err.msg);
                                 o.compression = EXR_OUT_COMPRESSION_NONE;
                                 REQUIRE(exr_encode(im, &o, &u, &lu, &err) == 0, "%s", err.msg);
-                                for (int m = 0; m < 2; m++) {
+                                for (int m = 0; m < 3; m++) {
                                         const char *dn = exr_deflate_name(impls[m]);
 
                                         /* OpenEXRCore 3.1 stores a chunk deflated to exactly its
@@ -516,13 +576,13 @@ static void test_exr_deflate(void)
                                         CHECK(same_pixels(a[m], la[m], u, lu, name), "%s %s %s: %s file differs from the uncompressed one",
                                               name, c ? "zips" : "zip", half ? "half" : "float", dn);
                                         if (k == 0) {
-                                                size_t bound = m == 0 ? lb + lb / 10 : lb + lb / 20;
+                                                size_t bound = m == 1 ? lb + lb / 20 : lb + lb / 10;
 
                                                 CHECK(la[m] < lu / 2, "render %s %s %s: %zu bytes, uncompressed %zu: not compressed",
                                                       c ? "zips" : "zip", half ? "half" : "float", dn, la[m], lu);
                                                 CHECK(la[m] <= bound, "render %s %s: %s %zu bytes > %s x zlib %zu",
                                                       c ? "zips" : "zip", half ? "half" : "float", dn, la[m],
-                                                      m == 0 ? "1.10" : "1.05", lb);
+                                                      m == 1 ? "1.05" : "1.10", lb);
                                                 CHECK(la[m] != lb || memcmp(a[m], b, lb) != 0, "render: %s gave zlib's bytes (not used?)", dn);
                                         }
                                         /* a chunk that does not deflate is stored raw: never larger */
@@ -536,8 +596,14 @@ static void test_exr_deflate(void)
                                 if (k == 0)
                                         CHECK(la[0] != la[1] || memcmp(a[0], a[1], la[0]) != 0,
                                               "render: ISA-L and libdeflate gave the same bytes (one not used?)");
+                                /* isa-l-sampled deflates chunks under 32 KiB (ZIPS here) at ISA-L level 1 */
+                                if (c)
+                                        CHECK(la[2] == la[0] && memcmp(a[2], a[0], la[0]) == 0,
+                                              "%s zips %s: isa-l-sampled is not isa-l level 1 for small chunks", name,
+                                              half ? "half" : "float");
                                 free(a[0]);
                                 free(a[1]);
+                                free(a[2]);
                                 free(b);
                                 free(u);
                         }
@@ -565,10 +631,17 @@ static void test_exr_deflate(void)
                 o.level = -1;
                 CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
                       strstr(err.msg, "exr.level"), "%s", err.msg);
-                /* every ISA-L level writes a file with the same pixels */
-                for (int lv = 1; lv <= 3; lv++) {
-                        void *p, *q;
-                        size_t lp, lq;
+                /* every ISA-L level writes a file with the same pixels;
+                 * isa-l-sampled (level 0 with one Huffman table sampled from
+                 * the image, exr.c sample_table) is within 1.05x of level 1's
+                 * bytes here (ISA-L's own level-0 table, made for text, is
+                 * not: 1.18x on the benchmark image, docs/render.md), takes
+                 * level 0 only, and its bytes do not depend on the thread count */
+                size_t lvbytes[4] = { 0 };
+
+                for (int lv = 3; lv >= 0; lv--) {
+                        void *p, *q, *d;
+                        size_t lp, lq, ld;
 
                         o.level = lv;
                         o.compression = EXR_OUT_COMPRESSION_ZIP;
@@ -578,6 +651,34 @@ static void test_exr_deflate(void)
                         REQUIRE(exr_encode(img, &o, &q, &lq, &err) == 0, "%s", err.msg);
                         CHECK(lp < lq / 2 && same_pixels(p, lp, q, lq, "isa-l level"), "isa-l level %d: %zu bytes of %zu, or other pixels",
                               lv, lp, lq);
+                        lvbytes[lv] = lp;
+                        if (lv == 0) {
+                                struct exr_write_options so;
+                                void *t;
+                                size_t lt;
+
+                                exr_write_options_default(&so);
+                                so.compression = EXR_OUT_COMPRESSION_ZIP;
+                                so.pixel = EXR_OUT_HALF;
+                                so.deflate = EXR_DEFLATE_ISAL_SAMPLED;
+                                so.threads = 1;
+                                REQUIRE(exr_encode(img, &so, &d, &ld, &err) == 0, "%s", err.msg);
+                                CHECK(ld <= lvbytes[1] + lvbytes[1] / 20 && ld != lvbytes[1] && same_pixels(d, ld, q, lq, "isa-l-sampled"),
+                                      "isa-l-sampled %zu bytes, level 1 %zu: not within 1.05x, the same size, or other pixels", ld,
+                                      lvbytes[1]);
+                                for (unsigned ti = 0; ti < 3; ti++) {
+                                        unsigned th = (unsigned[]){ 2, 3, 12 }[ti];
+
+                                        so.threads = th;
+                                        REQUIRE(exr_encode(img, &so, &t, &lt, &err) == 0, "%s", err.msg);
+                                        CHECK(lt == ld && memcmp(t, d, ld) == 0, "isa-l-sampled, %u threads: other bytes than 1", th);
+                                        free(t);
+                                }
+                                so.level = 1;
+                                CHECK(exr_encode(img, &so, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
+                                      strstr(err.msg, "exr.level") && strstr(err.msg, "isa-l-sampled"), "%s", err.msg);
+                                free(d);
+                        }
                         free(p);
                         free(q);
                 }
@@ -591,7 +692,7 @@ static void test_exr_deflate(void)
  * "Encoder memory"): a file's bytes do not depend on which kept
  * compressor, or how many encoder threads, encoded its chunks, including
  * 12 threads (more than are kept: the rest are freed) and the ISA-L
- * levels and libdeflate's interleaved (a kept compressor is reused only
+ * levels (0: with the table sampled from the image) and libdeflate's interleaved (a kept compressor is reused only
  * for its own implementation and level: libdeflate's levels 1 and 2 give
  * other bytes here, so a mix-up would show). */
 static void test_exr_zipper_cache(void)
@@ -599,13 +700,13 @@ static void test_exr_zipper_cache(void)
         static const struct {
                 enum exr_deflate_impl d;
                 int level;
-        } zs[4] = { { EXR_DEFLATE_ISAL, 1 }, { EXR_DEFLATE_ISAL, 3 }, { EXR_DEFLATE_LIBDEFLATE, 1 },
-                    { EXR_DEFLATE_LIBDEFLATE, 2 } };
+        } zs[5] = { { EXR_DEFLATE_ISAL, 1 }, { EXR_DEFLATE_ISAL, 3 }, { EXR_DEFLATE_LIBDEFLATE, 1 },
+                    { EXR_DEFLATE_LIBDEFLATE, 2 }, { EXR_DEFLATE_ISAL, 0 } };
         static const unsigned threads[4] = { 12, 2, 3, 1 };
         struct image *img;
         struct core_error err;
-        void *ref[4][2];
-        size_t lref[4][2];
+        void *ref[5][2];
+        size_t lref[5][2];
         uint32_t x = 0x2545f491u;
 
         /* 400 lines: 25 ZIP chunks, 400 ZIPS chunks; smooth lines deflate,
@@ -618,7 +719,7 @@ static void test_exr_zipper_cache(void)
                 img->layers[IMAGE_LAYER_BEAUTY][i] = y < 200 ? (float)(px % 61) * 0.01f + (float)y * 0.001f
                                                              : (float)(x >> 8) * (1.0f / 16777216.0f) * 100.0f;
         }
-        for (int k = 0; k < 4; k++)
+        for (int k = 0; k < 5; k++)
                 for (int c = 0; c < 2; c++) {
                         struct exr_write_options o;
 
@@ -634,7 +735,7 @@ static void test_exr_zipper_cache(void)
                 CHECK(lref[2][c] != lref[3][c] || memcmp(ref[2][c], ref[3][c], lref[2][c]) != 0,
                       "libdeflate levels 1 and 2 give the same bytes (the test cannot tell kept compressors apart)");
         for (int t = 0; t < 4; t++)
-                for (int k = 3; k >= 0; k--)
+                for (int k = 4; k >= 0; k--)
                         for (int c = 0; c < 2; c++) {
                                 struct exr_write_options o;
                                 void *b;
@@ -652,7 +753,7 @@ static void test_exr_zipper_cache(void)
                                       zs[k].level, c ? "zips" : "zip", threads[t]);
                                 free(b);
                         }
-        for (int k = 0; k < 4; k++)
+        for (int k = 0; k < 5; k++)
                 for (int c = 0; c < 2; c++)
                         free(ref[k][c]);
         image_free(img);
@@ -1046,6 +1147,7 @@ int main(void)
         test_crop();
         test_half_conversion();
         test_half_pack();
+        test_half_clamp_count();
         test_exr_variants();
         test_exr_deflate();
         test_exr_zipper_cache();
