@@ -194,7 +194,7 @@ int render_run(const struct scene *scene, const struct render_request *req,
                 return core_error_set(err, -ENOMEM, "render: out of memory");
         r = render_ctx_init(ctx, scene, req, err);
         if (r == 0)
-                r = render_clip_variant(ctx, err);
+                r = render_clip_variant(ctx, effective_budget(req, hooks), err);
         t1 = now_s();
         if (r == 0)
                 /* every pixel of every layer is written by its tile */

@@ -168,14 +168,20 @@ int render_clip_plan(struct render_ctx *ctx, struct core_error *err)
         return 0;
 }
 
-int render_clip_variant(struct render_ctx *ctx, struct core_error *err)
+int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_error *err)
 {
         const struct clip_set *c = &ctx->clip;
+        const struct scene_stats *st = &ctx->scene->stats;
+        enum scene_variant_build mode = SCENE_VARIANT_LAZY;
         int r;
 
         if (!ctx->plan.clip || ctx->plan.clip_uniform)
                 return 0;
-        r = scene_clip_variant(ctx->scene, c->count, (const float(*)[3])c->n, c->d, c->mask, false, &ctx->variant,
+        /* The build cannot be cancelled and counts towards the budget:
+         * only when it should take at most a tenth of it. */
+        if (budget_s > 0 && CLIP_VARIANT_BUILD_S_PER_PRIM * (double)(st->triangles + st->spheres) > 0.1 * budget_s)
+                mode = SCENE_VARIANT_CACHED;
+        r = scene_clip_variant(ctx->scene, c->count, (const float(*)[3])c->n, c->d, c->mask, mode, &ctx->variant,
                                err);
         if (r < 0)
                 return r;

@@ -181,7 +181,15 @@ int render_clip_plan(struct render_ctx *ctx, struct core_error *err);
  * render traces; a state's first render traces the full scene. The
  * per-hit tests below stay as they are: they decide what is kept, the
  * variant only spares the traversal what they would reject anyway. */
-int render_clip_variant(struct render_ctx *ctx, struct core_error *err);
+int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_error *err);
+
+/* A render with a time budget (budget_s > 0) builds a clip variant only
+ * when this many seconds per primitive of the scene come to at most a
+ * tenth of the budget (measured: 5.7-25 ms wall for render-bench's
+ * 31 192-triangle clip scene on the 2-vCPU development machine, 0.2-0.8
+ * us per triangle); otherwise it uses a cached one or traces the full
+ * scene. */
+#define CLIP_VARIANT_BUILD_S_PER_PRIM 2e-6
 
 /* Single rays with clipping (plan.clip; render_clip.c). clip_intersect1:
  * rh prepared by the caller (origin, direction, tnear, tfar); on return

@@ -700,7 +700,8 @@ static int variant_build(const struct scene *s, uint32_t count, const float (*n)
 }
 
 int scene_clip_variant(const struct scene *cs, uint32_t count, const float (*n)[3], const float *d,
-                       const uint16_t *mask, bool eager, struct scene **ret, struct core_error *err)
+                       const uint16_t *mask, enum scene_variant_build mode, struct scene **ret,
+                       struct core_error *err)
 {
         struct scene *s = (struct scene *)cs, *v = NULL, *old = NULL;
         size_t len = sizeof(count) + count * (sizeof(n[0]) + sizeof(d[0])) + s->geom_count * sizeof(uint16_t);
@@ -721,7 +722,8 @@ int scene_clip_variant(const struct scene *cs, uint32_t count, const float (*n)[
         pthread_mutex_lock(&s->variant_lock);
         if (s->variant && s->variant_key_len == len && !memcmp(s->variant_key, key, len)) {
                 v = scene_ref(s->variant);
-        } else if (!eager && !(s->seen_key && s->seen_key_len == len && !memcmp(s->seen_key, key, len))) {
+        } else if (mode != SCENE_VARIANT_EAGER &&
+                   !(s->seen_key && s->seen_key_len == len && !memcmp(s->seen_key, key, len))) {
                 /* First render of this clip state: not worth a BVH build
                  * yet (a plane being dragged gives a new state per frame);
                  * remembered, so the next render of it builds. */
@@ -729,6 +731,10 @@ int scene_clip_variant(const struct scene *cs, uint32_t count, const float (*n)[
                 s->seen_key = key;
                 s->seen_key_len = len;
                 pthread_mutex_unlock(&s->variant_lock);
+                return 0;
+        } else if (mode == SCENE_VARIANT_CACHED) {
+                pthread_mutex_unlock(&s->variant_lock);
+                free(key);
                 return 0;
         }
         pthread_mutex_unlock(&s->variant_lock);

@@ -82,13 +82,21 @@ void scene_occluded_filter(const struct RTCFilterFunctionNArguments *args);
  * (by a margin, 1e-3 of the scene's extent) is left out of the BVH;
  * everything else keeps its geometry and primitive IDs, so the renderer's
  * per-hit clip tests stay the definition of what is kept and the images
- * are those of the full scene. Built on a clip state's second render
- * (eager: its first), since a build costs a few frames (render-bench
- * --section clip): a state seen once is only remembered, *ret = NULL,
- * and the render traces the full scene. Cached: one variant per scene,
- * the last built state's, reused while the key (the half-spaces and each
- * geometry's mask) is the same. A new reference in *ret (scene_free). */
+ * are those of the full scene. Built on a clip state's second request
+ * (SCENE_VARIANT_LAZY; EAGER: its first; CACHED: never, only a cached
+ * variant is returned), since a build costs about a frame's CPU or more
+ * (render-bench --section clip): a state seen once is only remembered,
+ * *ret = NULL, and the render traces the full scene. Cached: one variant
+ * per scene, the last built state's, reused while the key (the
+ * half-spaces and each geometry's mask) is the same. A new reference in
+ * *ret (scene_free). */
+enum scene_variant_build {
+        SCENE_VARIANT_LAZY,
+        SCENE_VARIANT_EAGER,
+        SCENE_VARIANT_CACHED,
+};
 int scene_clip_variant(const struct scene *s, uint32_t count, const float (*n)[3], const float *d,
-                       const uint16_t *mask, bool eager, struct scene **ret, struct core_error *err);
+                       const uint16_t *mask, enum scene_variant_build mode, struct scene **ret,
+                       struct core_error *err);
 
 #endif

@@ -635,7 +635,7 @@ static void test_variant(void)
 
         /* The variant: A and D out of the BVH, B C E F in it with their
          * own geometry and primitive IDs. */
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, true, &v, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_EAGER, &v, &err) == 0, "variant: %s", err.msg);
         CHECK(v->variant_culled == 2 && v->variant_kept == 4, "variant: %llu culled, %llu kept (want 2, 4)",
               (unsigned long long)v->variant_culled, (unsigned long long)v->variant_kept);
         for (unsigned m = 0; m < 2; m++) {
@@ -664,10 +664,10 @@ static void test_variant(void)
                 }
         }
         /* cached per clip state: the same key gives the same variant, another key a new one */
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, false, &v2, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, &v2, &err) == 0, "variant: %s", err.msg);
         CHECK(v2 == v, "variant: not reused for the same clip state");
         mask[1] = 0;
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, true, &v3, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_EAGER, &v3, &err) == 0, "variant: %s", err.msg);
         CHECK(v3 != v && v3->variant_culled == 1 && v3->variant_kept == 5, "variant of another state: %llu culled",
               (unsigned long long)v3->variant_culled);
         scene_free(v);
@@ -676,9 +676,9 @@ static void test_variant(void)
         /* not eager (renders): built on a state's second request */
         mask[0] = 0;
         mask[1] = 0x7e;
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, false, &v, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, &v, &err) == 0, "variant: %s", err.msg);
         CHECK(v == NULL, "variant: built on a state's first request");
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, false, &v, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, &v, &err) == 0, "variant: %s", err.msg);
         CHECK(v && v->variant_culled == 1 && v->variant_kept == 5, "variant: not built on the second request");
         scene_free(v);
 
@@ -760,6 +760,62 @@ static void test_variant(void)
         scene_free(s);
 }
 
+/* A render with a time budget builds a clip variant only when
+ * CLIP_VARIANT_BUILD_S_PER_PRIM per primitive is at most a tenth of the
+ * budget (render_clip.h): a 20480-triangle icosphere (material 0, cut by
+ * a plane) beside a quad (material 1): 41 ms estimated, so a 0.3 s
+ * budget never builds; an unbudgeted render of the same state does, and
+ * a budgeted one then uses the cached variant. The images are the same
+ * bits every time. */
+static void test_variant_budget(void)
+{
+        struct rmesh ico;
+        float quad[12] = { 1.2f, -0.5f, 0, 2.2f, -0.5f, 0, 2.2f, 0.5f, 0, 1.2f, 0.5f, 0 };
+        uint32_t qidx[6] = { 0, 1, 2, 0, 2, 3 };
+        struct scene_mesh_desc md[2];
+        struct scene_desc d = { .meshes = md, .mesh_count = 2 };
+        struct scene *s;
+        struct setup u;
+        struct image *ref = NULL;
+        struct core_error err;
+        static const struct {
+                double budget;
+                bool variant;
+        } step[4] = { { 0.3, false }, { 0.3, false }, { 0, true }, { 0.3, true } };
+
+        rmesh_icosphere(5, 1.0f, &ico);
+        md[0] = (struct scene_mesh_desc){ .positions = ico.pos, .indices = ico.idx, .vertex_count = ico.nv,
+                                          .triangle_count = ico.nt, .material = 0 };
+        md[1] = (struct scene_mesh_desc){ .positions = quad, .indices = qidx, .vertex_count = 4, .triangle_count = 2,
+                                          .material = 1 };
+        s = make_scene(&d);
+        setup_init(&u, RENDER_INTEGRATOR_DIRECT, 2);
+        u.req.camera.ortho_height = 5.0f;
+        u.req.clip_planes = &u.plane; /* z > 0 on material 0 only: per-material sets */
+        u.req.clip_plane_count = 1;
+        for (unsigned k = 0; k < 4; k++) {
+                struct render_report rep;
+                struct image *img = NULL;
+
+                u.req.limits.max_time_budget_s = step[k].budget;
+                REQUIRE(render_run(s, &u.req, NULL, &img, &rep, &err) == 0, "render %u: %s", k, err.msg);
+                CHECK((strstr(rep.plan_text, "clip variant:") != NULL) == step[k].variant,
+                      "budget %g, render %u: clip variant %s, want %s", step[k].budget, k,
+                      strstr(rep.plan_text, "clip variant:") ? "used" : "not used", step[k].variant ? "used" : "not");
+                if (!ref) {
+                        ref = img;
+                        continue;
+                }
+                CHECK(memcmp(ref->layers[IMAGE_LAYER_BEAUTY], img->layers[IMAGE_LAYER_BEAUTY],
+                             4 * sizeof(float) * 64 * 64) == 0,
+                      "budget %g, render %u: other bits than the first render", step[k].budget, k);
+                image_free(img);
+        }
+        image_free(ref);
+        scene_free(s);
+        rmesh_free(&ico);
+}
+
 int main(int argc, char **argv)
 {
         struct core_error err;
@@ -770,6 +826,7 @@ int main(int argc, char **argv)
         test_other_material();
         test_shadow();
         test_variant();
+        test_variant_budget();
         test_hole(argc > 1 ? argv[1] : NULL);
         test_bad_input();
         render_device_free(dev);
