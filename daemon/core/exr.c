@@ -1226,65 +1226,6 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
         return rv == EXR_ERR_SUCCESS ? 0 : exr_fail(err, m, rv, "pixels");
 }
 
-/* Compressed files are written into a kept staging buffer and copied
- * out at their final size: a fresh buffer of the uncompressed size per
- * encode (its pages zeroed by the kernel on first touch: a 2 MiB huge
- * page for every 2 MiB the file reaches) cost about a tenth of a half/zip
- * encode's CPU, the copy of the finished file (1.25 MB for the 1024x1024
- * benchmark image) a few per cent of that, into memory glibc reuses. At
- * most EXR_STAGE_KEEP buffers of at most EXR_STAGE_MAX bytes each are
- * kept (encodes running at the same time take one each; a larger one is
- * freed after its encode). Uncompressed files are written in place (the
- * copy would cost as much as the encode). */
-#define EXR_STAGE_KEEP 2
-#define EXR_STAGE_MAX ((size_t)64 << 20)
-
-static pthread_mutex_t stage_lock = PTHREAD_MUTEX_INITIALIZER;
-static unsigned char *stage_buf[EXR_STAGE_KEEP];
-static size_t stage_cap[EXR_STAGE_KEEP];
-
-/* A kept staging buffer into m (empty m when none is kept). */
-static void stage_take(struct membuf *m)
-{
-        pthread_mutex_lock(&stage_lock);
-        for (unsigned i = 0; i < EXR_STAGE_KEEP; i++) {
-                if (stage_buf[i]) {
-                        m->data = stage_buf[i];
-                        m->cap = stage_cap[i];
-                        stage_buf[i] = NULL;
-                        stage_cap[i] = 0;
-                        break;
-                }
-        }
-        pthread_mutex_unlock(&stage_lock);
-}
-
-static void stage_put(unsigned char *p, size_t cap)
-{
-        if (p && cap <= EXR_STAGE_MAX) {
-                pthread_mutex_lock(&stage_lock);
-                for (unsigned i = 0; i < EXR_STAGE_KEEP && p; i++) {
-                        if (!stage_buf[i]) {
-                                stage_buf[i] = p;
-                                stage_cap[i] = cap;
-                                p = NULL;
-                        }
-                }
-                pthread_mutex_unlock(&stage_lock);
-        }
-        free(p);
-}
-
-__attribute__((destructor)) static void stage_release(void)
-{
-        pthread_mutex_lock(&stage_lock);
-        for (unsigned i = 0; i < EXR_STAGE_KEEP; i++) {
-                free(stage_buf[i]);
-                stage_buf[i] = NULL;
-        }
-        pthread_mutex_unlock(&stage_lock);
-}
-
 int exr_encode(const struct image *img, const struct exr_write_options *opts,
                void **ret_buf, size_t *ret_len, struct core_error *err)
 {
@@ -1294,7 +1235,6 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         exr_context_t ctx = NULL;
         exr_result_t rv;
         uint64_t clamped = 0;
-        bool staged;
         int r;
 
         if (!opts) {
@@ -1304,10 +1244,7 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         r = check_options(img, opts, err);
         if (r < 0)
                 return r;
-        staged = opts->compression != EXR_OUT_COMPRESSION_NONE;
-        if (staged)
-                stage_take(&m); /* grows in mem_write if the file needs more */
-        r = m.data ? 0 : membuf_reserve(&m, img, opts);
+        r = membuf_reserve(&m, img, opts);
         if (r < 0)
                 return core_error_set(err, r, "exr: out of memory for %ux%u", img->width, img->height);
         init.user_data = &m;
@@ -1328,26 +1265,11 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         if (r == 0 && m.failed)
                 r = core_error_set(err, m.failed, "exr: out of memory");
 out:
-        if (r == 0 && staged) {
-                unsigned char *file = malloc(m.len ? m.len : 1);
-
-                if (file)
-                        memcpy(file, m.data, m.len);
-                else
-                        r = core_error_set(err, -ENOMEM, "exr: out of memory for %zu bytes", m.len);
-                stage_put(m.data, m.cap);
-                m.data = file;
-                m.cap = m.len;
-        } else if (r < 0 && staged) {
-                stage_put(m.data, m.cap);
-                m.data = NULL;
-        }
         if (r < 0) {
                 free(m.data);
                 return r;
         }
-        if (!staged)
-                membuf_trim(&m);
+        membuf_trim(&m);
         if (opts->half_clamped)
                 *opts->half_clamped = opts->pixel == EXR_OUT_HALF ? clamped : 0;
         *ret_buf = m.data;

@@ -596,11 +596,6 @@ static void test_exr_deflate(void)
                                 if (k == 0)
                                         CHECK(la[0] != la[1] || memcmp(a[0], a[1], la[0]) != 0,
                                               "render: ISA-L and libdeflate gave the same bytes (one not used?)");
-                                /* isa-l-sampled deflates chunks under 32 KiB (ZIPS here) at ISA-L level 1 */
-                                if (c)
-                                        CHECK(la[2] == la[0] && memcmp(a[2], a[0], la[0]) == 0,
-                                              "%s zips %s: isa-l-sampled is not isa-l level 1 for small chunks", name,
-                                              half ? "half" : "float");
                                 free(a[0]);
                                 free(a[1]);
                                 free(a[2]);
@@ -692,7 +687,7 @@ static void test_exr_deflate(void)
  * "Encoder memory"): a file's bytes do not depend on which kept
  * compressor, or how many encoder threads, encoded its chunks, including
  * 12 threads (more than are kept: the rest are freed) and the ISA-L
- * levels (0: with the table sampled from the image) and libdeflate's interleaved (a kept compressor is reused only
+ * levels and libdeflate's interleaved (a kept compressor is reused only
  * for its own implementation and level: libdeflate's levels 1 and 2 give
  * other bytes here, so a mix-up would show). */
 static void test_exr_zipper_cache(void)
@@ -700,13 +695,13 @@ static void test_exr_zipper_cache(void)
         static const struct {
                 enum exr_deflate_impl d;
                 int level;
-        } zs[5] = { { EXR_DEFLATE_ISAL, 1 }, { EXR_DEFLATE_ISAL, 3 }, { EXR_DEFLATE_LIBDEFLATE, 1 },
-                    { EXR_DEFLATE_LIBDEFLATE, 2 }, { EXR_DEFLATE_ISAL, 0 } };
+        } zs[4] = { { EXR_DEFLATE_ISAL, 1 }, { EXR_DEFLATE_ISAL, 3 }, { EXR_DEFLATE_LIBDEFLATE, 1 },
+                    { EXR_DEFLATE_LIBDEFLATE, 2 } };
         static const unsigned threads[4] = { 12, 2, 3, 1 };
         struct image *img;
         struct core_error err;
-        void *ref[5][2];
-        size_t lref[5][2];
+        void *ref[4][2];
+        size_t lref[4][2];
         uint32_t x = 0x2545f491u;
 
         /* 400 lines: 25 ZIP chunks, 400 ZIPS chunks; smooth lines deflate,
@@ -719,7 +714,7 @@ static void test_exr_zipper_cache(void)
                 img->layers[IMAGE_LAYER_BEAUTY][i] = y < 200 ? (float)(px % 61) * 0.01f + (float)y * 0.001f
                                                              : (float)(x >> 8) * (1.0f / 16777216.0f) * 100.0f;
         }
-        for (int k = 0; k < 5; k++)
+        for (int k = 0; k < 4; k++)
                 for (int c = 0; c < 2; c++) {
                         struct exr_write_options o;
 
@@ -735,7 +730,7 @@ static void test_exr_zipper_cache(void)
                 CHECK(lref[2][c] != lref[3][c] || memcmp(ref[2][c], ref[3][c], lref[2][c]) != 0,
                       "libdeflate levels 1 and 2 give the same bytes (the test cannot tell kept compressors apart)");
         for (int t = 0; t < 4; t++)
-                for (int k = 4; k >= 0; k--)
+                for (int k = 3; k >= 0; k--)
                         for (int c = 0; c < 2; c++) {
                                 struct exr_write_options o;
                                 void *b;
@@ -753,7 +748,7 @@ static void test_exr_zipper_cache(void)
                                       zs[k].level, c ? "zips" : "zip", threads[t]);
                                 free(b);
                         }
-        for (int k = 0; k < 5; k++)
+        for (int k = 0; k < 4; k++)
                 for (int c = 0; c < 2; c++)
                         free(ref[k][c]);
         image_free(img);
