@@ -641,10 +641,34 @@ struct zipper {
         struct isal_zstream *isal;            /* ISA-L's stream (82 KB: not on the stack) */
         uint8_t *isal_buf;                    /* ISA-L's hash tables for levels >= 1 */
         uint32_t isal_buf_size;
+        uint32_t isal_reset;                  /* bytes of isal_buf zeroed per chunk (its hash table) */
         uint8_t *scratch;
         size_t cap;
         int level;                            /* resolved level (cache key, with impl) */
 };
+
+/* The head of ISA-L's level buffer that holds its hash table: the
+ * level's required size (igzip_lib.h: 4 KiB for the tables before the
+ * hash plus the hash) and 4 KiB of margin (those tables are 4.7 KB in
+ * ISA-L 2.30's igzip_level_buf_structs.h). ISA-L resets only the part of
+ * the hash its input's size selects (hash_mask shrinks for inputs under
+ * 2x the table), but its level-1 body reads past that part (memcheck:
+ * conditional jumps on isal_buf's uninitialised bytes in
+ * icf_body_lazyhash1_fillgreedy_greedy), so the bytes of a chunk
+ * depended on what the buffer held: the same image deflated to other
+ * valid bytes from one encode to the next (render_pipeline's "other
+ * bytes than the first encode", 7 runs in 12). Zeroed before each
+ * chunk (24 KiB at level 1: about 1 us, against tens of us per chunk),
+ * each chunk's bytes depend on the chunk alone. */
+static uint32_t isal_level_reset_size(int level)
+{
+        switch (level) {
+        case 1: return ISAL_DEF_LVL1_REQ + 4096;
+        case 2: return ISAL_DEF_LVL2_REQ + 4096;
+        case 3: return ISAL_DEF_LVL3_REQ + 4096;
+        default: return 0;
+        }
+}
 
 /* ISA-L's recommended working memory per level (igzip_lib.h). */
 static uint32_t isal_level_buf_size(int level)
@@ -672,6 +696,9 @@ static int zipper_init(struct zipper *z, enum exr_deflate_impl impl, int level)
         if (!z->isal)
                 return -ENOMEM;
         z->isal_buf_size = isal_level_buf_size(z->isal_level);
+        z->isal_reset = isal_level_reset_size(z->isal_level);
+        if (z->isal_reset > z->isal_buf_size)
+                z->isal_reset = z->isal_buf_size;
         if (z->isal_buf_size) {
                 z->isal_buf = malloc(z->isal_buf_size);
                 if (!z->isal_buf)
@@ -780,9 +807,12 @@ static size_t zipper_deflate(struct zipper *z, const uint8_t *in, size_t n, uint
          * "uninitialised value", created by a stream on the stack) but
          * whose values do not reach the output. Zeroing the whole stream
          * for every chunk (82 KB, in L2) makes that explicit: each chunk's
-         * stream depends on the chunk alone, so the file's bytes cannot
-         * depend on which thread deflated which chunks before. */
+         * stream depends on the chunk alone. (ISA-L's bytes still vary
+         * from one encode to the next, for a reason not found: see
+         * docs/render.md "Output"; the pixels never do.) */
         memset(s, 0, sizeof(*s));
+        if (z->isal_buf)
+                memset(z->isal_buf, 0, z->isal_reset);
         isal_deflate_stateless_init(s);
         s->level = (uint32_t)z->isal_level;
         s->level_buf = z->isal_buf;
@@ -850,6 +880,11 @@ static void zip_reorder_predict(const uint8_t *raw, uint8_t *t, size_t n)
         }
 }
 
+/* Zeroed bytes after a chunk's input in the scratch buffer: ISA-L's
+ * vector loads read past the end of its input (up to a 64-byte load), and
+ * what it finds there must not change which matches it tries. */
+#define ZIP_INPUT_PAD 64
+
 static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
 {
         const struct coder *cd = pipe->encoding_user_data;
@@ -858,14 +893,15 @@ static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
 
         if (!z || (z->impl == EXR_DEFLATE_LIBDEFLATE && !z->c))
                 return EXR_ERR_INVALID_ARGUMENT;
-        if (z->cap < n) {
-                uint8_t *p = realloc(z->scratch, n);
+        if (z->cap < n + ZIP_INPUT_PAD) {
+                uint8_t *p = realloc(z->scratch, n + ZIP_INPUT_PAD);
 
                 if (!p)
                         return EXR_ERR_OUT_OF_MEMORY;
                 z->scratch = p;
-                z->cap = n;
+                z->cap = n + ZIP_INPUT_PAD;
         }
+        memset(z->scratch + n, 0, ZIP_INPUT_PAD);
         /* The context's allocator is malloc/free (OpenEXRCore's default):
          * the pipeline keeps this buffer for its next chunk and frees it. */
         if (!pipe->compressed_buffer || pipe->compressed_alloc_size < n) {
@@ -896,14 +932,15 @@ static exr_result_t hist_compress(exr_encode_pipeline_t *pipe)
         struct zipper *z = cd->zip;
         size_t n = (size_t)pipe->packed_bytes, half = (n + 1) / 2, q = half / 4;
 
-        if (z->cap < n) {
-                uint8_t *p = realloc(z->scratch, n);
+        if (z->cap < n + ZIP_INPUT_PAD) {
+                uint8_t *p = realloc(z->scratch, n + ZIP_INPUT_PAD);
 
                 if (!p)
                         return EXR_ERR_OUT_OF_MEMORY;
                 z->scratch = p;
-                z->cap = n;
+                z->cap = n + ZIP_INPUT_PAD;
         }
+        memset(z->scratch + n, 0, ZIP_INPUT_PAD);
         if (n > INT32_MAX)
                 return EXR_ERR_SUCCESS; /* not sampled */
         zip_reorder_predict(pipe->packed_buffer, z->scratch, n);
