@@ -185,6 +185,35 @@ static void camera_block(const struct camera *cam, uint32_t bx, uint32_t by, con
         }
 }
 
+/* The t of a 4x4 block into the frame: a row of 4 valid lanes as one
+ * streaming store (the render streams its frames of 512^2 and more,
+ * render_direct.c store_beauty4; with ordinary stores the floor's t
+ * buffer, like the render's beauty, took reads of lines the other worker
+ * had written in the previous frame: at 2 threads the floor scaled
+ * x1.36-1.42 at the femur views against the render's x1.92, and the
+ * render with ordinary beauty stores took 8.35 ms against 4.53 ms
+ * streamed); partial rows lane by lane. The worker fences once at the
+ * end (floor_worker_main). */
+static void store_t_block(const struct floor_ctx *c, uint32_t bx, uint32_t by, const int valid[16], const float t[16])
+{
+        const struct render_plan *p = &c->plan;
+
+        for (unsigned r = 0; r < 4; r++) {
+                float *row;
+
+                if (!valid[4 * r])
+                        continue;
+                row = c->t + (size_t)(by + r - p->y0) * p->width + (bx - p->x0);
+                if (valid[4 * r + 3] && !((uintptr_t)row & 15)) {
+                        _mm_stream_ps(row, _mm_loadu_ps(t + 4 * r));
+                        continue;
+                }
+                for (unsigned k = 0; k < 4; k++)
+                        if (valid[4 * r + k])
+                                row[k] = t[4 * r + k];
+        }
+}
+
 static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, const uint32_t x1, const uint32_t y1)
 {
         const struct floor_ctx *c = w->ctx;
@@ -261,12 +290,7 @@ static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, cons
                                         rh.ray.tfar[i] = -rh.ray.tfar[i];
                 }
         }
-        for (unsigned i = 0; i < 16; i++) {
-                uint32_t x = bx + (i & 3), y = by + (i >> 2);
-
-                if (valid[i])
-                        c->t[(size_t)(y - p->y0) * p->width + (x - p->x0)] = rh.ray.tfar[i];
-        }
+        store_t_block(c, bx, by, valid, rh.ray.tfar);
 }
 
 static bool trace1(const struct scene *s, const float o[3], const float d[3], float *t, float ng[3])
@@ -421,9 +445,7 @@ static void block_path(struct floor_worker *w, uint32_t bx, uint32_t by, uint32_
                              hit ? rh.ray.tfar[i] : 0.0f, ng, &first_t[i], &rays);
                 }
         }
-        for (unsigned i = 0; i < 16; i++)
-                if (valid[i])
-                        c->t[(size_t)(by + (i >> 2) - p->y0) * p->width + (bx + (i & 3) - p->x0)] = first_t[i];
+        store_t_block(c, bx, by, valid, first_t);
         w->rays += rays;
 }
 
@@ -454,6 +476,7 @@ static void *floor_worker_main(void *arg)
                                 block_path(w, bx, by, x1, y1);
                         }
         }
+        _mm_sfence(); /* the streamed t (store_t_block) before the join */
         _mm_setcsr(csr);
         return NULL;
 }
