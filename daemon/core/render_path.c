@@ -468,6 +468,56 @@ static void store_pixel(const struct render_ctx *ctx, uint32_t x, uint32_t y, co
         }
 }
 
+/* Frames of at least this many pixels get their beauty rows streamed
+ * (as render_direct.c's STREAM_MIN_PIXELS): with ordinary stores a worker
+ * first reads each line, from the other core when the other worker wrote
+ * it in the previous frame, which on a 2-vCPU VM cost the direct
+ * integrator 1.8x at 2 threads (docs/render.md "The fourth pass"). */
+#define PATH_STREAM_MIN_PIXELS (512u * 512u)
+
+/* The block's pixels: a full row of 4 pixels (with the frame's rows
+ * 16-byte aligned) has its beauty streamed, one 64-byte line, and its
+ * other layers stored as store_pixel stores them; other rows through
+ * store_pixel. The same values either way. */
+static void store_block(const struct render_ctx *ctx, uint32_t bx, uint32_t by, const int valid[16],
+                        const struct pixel_acc a[16], double inv, bool stream)
+{
+        const struct image *img = ctx->img;
+        float *beauty = img->layers[IMAGE_LAYER_BEAUTY];
+
+        for (unsigned r = 0; r < 4; r++) {
+                const unsigned i0 = 4 * r;
+                float *row;
+
+                if (stream && beauty && valid[i0] && valid[i0 + 3] &&
+                    !((uintptr_t)(row = beauty + ((size_t)(by + r - img->y0) * img->width + (bx - img->x0)) * 4) & 15)) {
+                        for (unsigned k = 0; k < 4; k++) {
+                                const double *acc = a[i0 + k].acc + layer_base[IMAGE_LAYER_BEAUTY];
+
+                                _mm_stream_ps(row + 4 * k, _mm_setr_ps((float)(acc[0] * inv), (float)(acc[1] * inv),
+                                                                       (float)(acc[2] * inv), (float)(acc[3] * inv)));
+                        }
+                        for (unsigned k = 0; k < 4; k++) {
+                                size_t at = (size_t)(by + r - img->y0) * img->width + (bx + k - img->x0);
+
+                                for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                                        float *px = img->layers[l];
+
+                                        if (!px || l == IMAGE_LAYER_BEAUTY)
+                                                continue;
+                                        px += at * layer_nch[l];
+                                        for (unsigned q = 0; q < layer_nch[l]; q++)
+                                                px[q] = (float)(a[i0 + k].acc[layer_base[l] + q] * inv);
+                                }
+                        }
+                        continue;
+                }
+                for (unsigned k = 0; k < 4; k++)
+                        if (valid[i0 + k])
+                                store_pixel(ctx, bx + k, by + r, a[i0 + k].acc, inv);
+        }
+}
+
 /* What a camera ray that misses everything adds to its pixel, when that
  * is the same for every such ray: without rect lights it is the sum of
  * the environment lights, added in light order as add_emission does (the
@@ -607,9 +657,8 @@ static void render_block_path(struct render_ctx *ctx, const struct tile_rect *t,
                         path_finish(ctx, &p[i], &h1, &a[i], c);
                 }
         }
-        for (unsigned i = 0; i < 16; i++)
-                if (valid[i])
-                        store_pixel(ctx, bx + (i & 3), by + (i >> 2), a[i].acc, inv);
+        store_block(ctx, bx, by, valid, a, inv,
+                    (size_t)ctx->img->width * ctx->img->height >= PATH_STREAM_MIN_PIXELS);
 }
 
 void render_tile_path(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c)
@@ -636,6 +685,7 @@ void render_tile_path(struct render_ctx *ctx, const struct tile_rect *t, struct 
                 }
                 c->samples += samples;
                 c->nonfinite += nonfinite;
+                _mm_sfence(); /* the streamed beauty (store_block) before the tile is reported done */
                 return;
         }
         a[0].samples = a[0].nonfinite = 0;
