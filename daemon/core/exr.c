@@ -885,6 +885,21 @@ static void zip_reorder_predict(const uint8_t *raw, uint8_t *t, size_t n)
  * what it finds there must not change which matches it tries. */
 #define ZIP_INPUT_PAD 64
 
+/* z's scratch for a chunk of n bytes and the zeroed pad after it. */
+static int zipper_scratch(struct zipper *z, size_t n)
+{
+        if (z->cap < n + ZIP_INPUT_PAD) {
+                uint8_t *p = realloc(z->scratch, n + ZIP_INPUT_PAD);
+
+                if (!p)
+                        return -ENOMEM;
+                z->scratch = p;
+                z->cap = n + ZIP_INPUT_PAD;
+        }
+        memset(z->scratch + n, 0, ZIP_INPUT_PAD);
+        return 0;
+}
+
 static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
 {
         const struct coder *cd = pipe->encoding_user_data;
@@ -893,15 +908,8 @@ static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
 
         if (!z || (z->impl == EXR_DEFLATE_LIBDEFLATE && !z->c))
                 return EXR_ERR_INVALID_ARGUMENT;
-        if (z->cap < n + ZIP_INPUT_PAD) {
-                uint8_t *p = realloc(z->scratch, n + ZIP_INPUT_PAD);
-
-                if (!p)
-                        return EXR_ERR_OUT_OF_MEMORY;
-                z->scratch = p;
-                z->cap = n + ZIP_INPUT_PAD;
-        }
-        memset(z->scratch + n, 0, ZIP_INPUT_PAD);
+        if (zipper_scratch(z, n) < 0)
+                return EXR_ERR_OUT_OF_MEMORY;
         /* The context's allocator is malloc/free (OpenEXRCore's default):
          * the pipeline keeps this buffer for its next chunk and frees it. */
         if (!pipe->compressed_buffer || pipe->compressed_alloc_size < n) {
@@ -932,15 +940,8 @@ static exr_result_t hist_compress(exr_encode_pipeline_t *pipe)
         struct zipper *z = cd->zip;
         size_t n = (size_t)pipe->packed_bytes, half = (n + 1) / 2, q = half / 4;
 
-        if (z->cap < n + ZIP_INPUT_PAD) {
-                uint8_t *p = realloc(z->scratch, n + ZIP_INPUT_PAD);
-
-                if (!p)
-                        return EXR_ERR_OUT_OF_MEMORY;
-                z->scratch = p;
-                z->cap = n + ZIP_INPUT_PAD;
-        }
-        memset(z->scratch + n, 0, ZIP_INPUT_PAD);
+        if (zipper_scratch(z, n) < 0)
+                return EXR_ERR_OUT_OF_MEMORY;
         if (n > INT32_MAX)
                 return EXR_ERR_SUCCESS; /* not sampled */
         zip_reorder_predict(pipe->packed_buffer, z->scratch, n);

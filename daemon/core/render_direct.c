@@ -629,18 +629,7 @@ static void shadow_clip(const struct render_ctx *ctx, struct skip_context *sc, i
 
                 if (!valid[i])
                         continue;
-                r1.org_x = r->org_x[i];
-                r1.org_y = r->org_y[i];
-                r1.org_z = r->org_z[i];
-                r1.dir_x = r->dir_x[i];
-                r1.dir_y = r->dir_y[i];
-                r1.dir_z = r->dir_z[i];
-                r1.tnear = r->tnear[i];
-                r1.tfar = r->tfar[i];
-                r1.time = 0.0f;
-                r1.mask = 0xffffffffu;
-                r1.id = i;
-                r1.flags = 0;
+                ray16_lane(r, i, &r1); /* shadow_rays set time 0, mask all */
                 if (clip_occluded1(ctx, ic, &r1))
                         r->tfar[i] = -INFINITY;
         }

@@ -418,18 +418,7 @@ void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const
                         blocked[i] = false;
                         if (!valid[i])
                                 continue;
-                        r1.org_x = r->org_x[i];
-                        r1.org_y = r->org_y[i];
-                        r1.org_z = r->org_z[i];
-                        r1.dir_x = r->dir_x[i];
-                        r1.dir_y = r->dir_y[i];
-                        r1.dir_z = r->dir_z[i];
-                        r1.tnear = r->tnear[i];
-                        r1.tfar = r->tfar[i];
-                        r1.time = r->time[i];
-                        r1.mask = r->mask[i];
-                        r1.id = i;
-                        r1.flags = 0;
+                        ray16_lane(r, i, &r1);
                         rtcOccluded1(ctx->scene->rtc, &tc.ic, &r1);
                         blocked[i] = r1.tfar < 0.0f;
                 }

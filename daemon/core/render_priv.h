@@ -258,6 +258,24 @@ static inline void shadow_ray1(struct RTCRay *r, const float o[3], const float d
 
 /* Length of a shadow ray from a flat surface to a light at distance dist,
  * stopping just short of it (point lights may sit on a surface). */
+/* Lane i of a packet as a single ray (its id: the lane, so a filter
+ * that records per lane writes the same record; flags 0). */
+static inline void ray16_lane(const struct RTCRay16 *r, unsigned i, struct RTCRay *r1)
+{
+        r1->org_x = r->org_x[i];
+        r1->org_y = r->org_y[i];
+        r1->org_z = r->org_z[i];
+        r1->dir_x = r->dir_x[i];
+        r1->dir_y = r->dir_y[i];
+        r1->dir_z = r->dir_z[i];
+        r1->tnear = r->tnear[i];
+        r1->tfar = r->tfar[i];
+        r1->time = r->time[i];
+        r1->mask = r->mask[i];
+        r1->id = i;
+        r1->flags = 0;
+}
+
 static inline float shadow_tfar_flat(float dist)
 {
         return isfinite(dist) ? dist * (1.0f - 1e-4f) : INFINITY;
