@@ -641,7 +641,6 @@ struct zipper {
         struct isal_zstream *isal;            /* ISA-L's stream (82 KB: not on the stack) */
         uint8_t *isal_buf;                    /* ISA-L's hash tables for levels >= 1 */
         uint32_t isal_buf_size;
-        uint32_t isal_reset;                  /* bytes of isal_buf zeroed per chunk (its hash table) */
         uint8_t *scratch;
         size_t cap;
         int level;                            /* resolved level (cache key, with impl) */
@@ -660,6 +659,10 @@ struct zipper {
  * bytes than the first encode", 7 runs in 12). Zeroed before each
  * chunk (24 KiB at level 1: about 1 us, against tens of us per chunk),
  * each chunk's bytes depend on the chunk alone. */
+_Static_assert(ISAL_DEF_LVL1_REQ + 4096 <= ISAL_DEF_LVL1_DEFAULT && ISAL_DEF_LVL2_REQ + 4096 <= ISAL_DEF_LVL2_DEFAULT &&
+                       ISAL_DEF_LVL3_REQ + 4096 <= ISAL_DEF_LVL3_DEFAULT,
+               "the zeroed head fits the level buffer isal_level_buf_size allocates");
+
 static uint32_t isal_level_reset_size(int level)
 {
         switch (level) {
@@ -696,9 +699,6 @@ static int zipper_init(struct zipper *z, enum exr_deflate_impl impl, int level)
         if (!z->isal)
                 return -ENOMEM;
         z->isal_buf_size = isal_level_buf_size(z->isal_level);
-        z->isal_reset = isal_level_reset_size(z->isal_level);
-        if (z->isal_reset > z->isal_buf_size)
-                z->isal_reset = z->isal_buf_size;
         if (z->isal_buf_size) {
                 z->isal_buf = malloc(z->isal_buf_size);
                 if (!z->isal_buf)
@@ -812,7 +812,7 @@ static size_t zipper_deflate(struct zipper *z, const uint8_t *in, size_t n, uint
          * docs/render.md "Output"; the pixels never do.) */
         memset(s, 0, sizeof(*s));
         if (z->isal_buf)
-                memset(z->isal_buf, 0, z->isal_reset);
+                memset(z->isal_buf, 0, isal_level_reset_size(z->isal_level));
         isal_deflate_stateless_init(s);
         s->level = (uint32_t)z->isal_level;
         s->level_buf = z->isal_buf;

@@ -452,12 +452,15 @@ static void path_finish(const struct render_ctx *ctx, struct path *p, const stru
                 a->acc[k] += p->out[k];
 }
 
-static void store_pixel(const struct render_ctx *ctx, uint32_t x, uint32_t y, const double acc[P_N], double inv)
+/* The pixel's layers from l0 on (1: all but beauty, which store_block
+ * may have streamed). */
+static void store_pixel_from(const struct render_ctx *ctx, uint32_t x, uint32_t y, const double acc[P_N], double inv,
+                             unsigned l0)
 {
         const struct image *img = ctx->img;
         size_t at = (size_t)(y - img->y0) * img->width + (x - img->x0);
 
-        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+        for (unsigned l = l0; l < IMAGE_LAYER_COUNT; l++) {
                 float *px = img->layers[l];
 
                 if (!px)
@@ -466,6 +469,11 @@ static void store_pixel(const struct render_ctx *ctx, uint32_t x, uint32_t y, co
                 for (unsigned k = 0; k < layer_nch[l]; k++)
                         px[k] = (float)(acc[layer_base[l] + k] * inv);
         }
+}
+
+static void store_pixel(const struct render_ctx *ctx, uint32_t x, uint32_t y, const double acc[P_N], double inv)
+{
+        store_pixel_from(ctx, x, y, acc, inv, 0);
 }
 
 /* Frames of at least this many pixels get their beauty rows streamed
@@ -497,19 +505,8 @@ static void store_block(const struct render_ctx *ctx, uint32_t bx, uint32_t by, 
                                 _mm_stream_ps(row + 4 * k, _mm_setr_ps((float)(acc[0] * inv), (float)(acc[1] * inv),
                                                                        (float)(acc[2] * inv), (float)(acc[3] * inv)));
                         }
-                        for (unsigned k = 0; k < 4; k++) {
-                                size_t at = (size_t)(by + r - img->y0) * img->width + (bx + k - img->x0);
-
-                                for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
-                                        float *px = img->layers[l];
-
-                                        if (!px || l == IMAGE_LAYER_BEAUTY)
-                                                continue;
-                                        px += at * layer_nch[l];
-                                        for (unsigned q = 0; q < layer_nch[l]; q++)
-                                                px[q] = (float)(a[i0 + k].acc[layer_base[l] + q] * inv);
-                                }
-                        }
+                        for (unsigned k = 0; k < 4; k++)
+                                store_pixel_from(ctx, bx + k, by + r, a[i0 + k].acc, inv, IMAGE_LAYER_BEAUTY + 1);
                         continue;
                 }
                 for (unsigned k = 0; k < 4; k++)
