@@ -70,8 +70,11 @@ static void report_progress(struct render_ctx *ctx, struct worker *w)
                 w->tiles++;
                 return;
         }
-        done = atomic_fetch_add(&ctx->tiles_done, 1) + 1;
+        /* Counted under the lock: counted before it, two workers could
+         * report 4 before 3 (render_pipeline's "progress monotonic"
+         * failed 1 run in 40). */
         pthread_mutex_lock(&ctx->progress_lock);
+        done = atomic_fetch_add(&ctx->tiles_done, 1) + 1;
         h->progress(h->userdata, done, ctx->plan.tiles);
         pthread_mutex_unlock(&ctx->progress_lock);
 }
