@@ -47,6 +47,7 @@ struct floor_ctx {
         enum floor_kind kind;
         float *t;
         uint32_t tiles_x;
+        bool packet16; /* camera packets from camera_pinhole_packet16 (primary, shadow) */
         atomic_uint next;
 };
 
@@ -225,19 +226,30 @@ static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, cons
 
         rtcInitIntersectContext(&ic);
         ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
-        camera_block(&c->cam, bx, by, NULL, NULL, &rh.ray);
-        for (unsigned i = 0; i < 16; i++) {
-                uint32_t x = bx + (i & 3), y = by + (i >> 2);
+#ifdef CAMERA_HAVE_PACKET16
+        if (c->packet16) {
+                /* one 64-byte store per field, as the render builds its
+                 * camera packets (camera.h: a packet of narrower stores
+                 * stalls Embree's first loads) */
+                camera_pinhole_packet16(&c->cam, bx, by, x1, y1, &rh, valid, NULL);
+                n = (x1 - bx < 4 ? x1 - bx : 4) * (y1 - by < 4 ? y1 - by : 4);
+        } else
+#endif
+        {
+                camera_block(&c->cam, bx, by, NULL, NULL, &rh.ray);
+                for (unsigned i = 0; i < 16; i++) {
+                        uint32_t x = bx + (i & 3), y = by + (i >> 2);
 
-                valid[i] = x < x1 && y < y1 ? -1 : 0;
-                n += valid[i] != 0;
-                rh.ray.tnear[i] = 0.0f;
-                rh.ray.tfar[i] = INFINITY;
-                rh.ray.time[i] = 0.0f;
-                rh.ray.mask[i] = 0xffffffffu;
-                rh.ray.id[i] = i;
-                rh.ray.flags[i] = 0;
-                rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
+                        valid[i] = x < x1 && y < y1 ? -1 : 0;
+                        n += valid[i] != 0;
+                        rh.ray.tnear[i] = 0.0f;
+                        rh.ray.tfar[i] = INFINITY;
+                        rh.ray.time[i] = 0.0f;
+                        rh.ray.mask[i] = 0xffffffffu;
+                        rh.ray.id[i] = i;
+                        rh.ray.flags[i] = 0;
+                        rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
+                }
         }
         rtcIntersect16(valid, c->s->rtc, &ic, &rh);
         w->rays += n;
@@ -516,6 +528,9 @@ int floor_run(const struct scene *s, const struct render_request *req, enum floo
         c->s = s;
         c->req = req;
         c->kind = kind;
+#ifdef CAMERA_HAVE_PACKET16
+        c->packet16 = camera_have_packet16(&c->cam);
+#endif
         c->tiles_x = (c->plan.width + c->plan.tile_size - 1) / c->plan.tile_size;
         atomic_init(&c->next, 0);
         w = aligned_alloc(64, c->plan.threads * sizeof(*w));

@@ -341,15 +341,20 @@ static void section_floor(const struct opts *o, const struct scene *s, uint32_t 
         printf("floor: %u triangles, %ux%u, %u threads (0 = all), view eye (%g %g %g) target (%g %g %g) fov %g, %u frames\n",
                tris, o->width, o->height, o->threads, (double)o->eye[0], (double)o->eye[1], (double)o->eye[2],
                (double)o->target[0], (double)o->target[1], (double)o->target[2], (double)o->fov, o->frames);
+        if (getenv("BENCH_FLOOR_DIRECT_ONLY") && !strcmp(getenv("BENCH_FLOOR_DIRECT_ONLY"), "layers"))
+                goto layers; /* the all-layers configuration alone (profiles) */
         base_request(o, &r, &cs16);
         p = measure_pair(s, &r, FLOOR_PRIMARY, o->frames);
         print_pair("direct, 1 light, no shadows, beauty", &p, FLOOR_PRIMARY, 0.85);
         printf("BENCH_FLOOR_RATIO_PRIMARY %.4f\n", ((double)p.r_rays / p.r_min) / ((double)p.f_rays / p.f_min));
+        if (getenv("BENCH_FLOOR_DIRECT_ONLY") && !strcmp(getenv("BENCH_FLOOR_DIRECT_ONLY"), "beauty"))
+                return; /* the beauty configuration alone (profiles) */
         lights[0].casts_shadows = lights[1].casts_shadows = true;
         r.light_count = 2;
         p = measure_pair(s, &r, FLOOR_SHADOW, o->frames);
         print_pair("direct, 2 lights with shadows, beauty", &p, FLOOR_SHADOW, 0.8);
         lights[0].casts_shadows = lights[1].casts_shadows = false;
+layers:
         base_request(o, &r, &cs16);
         r.layers = IMAGE_LAYERS_ALL;
         p = measure_pair(s, &r, FLOOR_PRIMARY, o->frames);

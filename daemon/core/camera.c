@@ -101,3 +101,62 @@ int camera_init(const struct camera_desc *d, const struct render_limits *l, stru
         ret->inv_h = 1.0f / (float)d->height;
         return 0;
 }
+
+#ifdef CAMERA_HAVE_PACKET16
+#include <immintrin.h>
+#include <embree3/rtcore.h>
+
+/* (no contraction of a * b + c into FMA, which AVX-512F offers: the same
+ * roundings as camera_pinhole_dirs4 and camera_ray) */
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+__attribute__((target("avx512f"))) void camera_pinhole_packet16(const struct camera *c, uint32_t bx, uint32_t by,
+                                                                uint32_t x1, uint32_t y1, struct RTCRayHit16 *rh,
+                                                                int valid[16], float *const copy[6])
+{
+        const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 0, 1, 2, 3, 0, 1, 2, 3, 0, 1, 2, 3);
+        const __m512i row = _mm512_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3);
+        const __m512i px = _mm512_add_epi32(_mm512_set1_epi32((int32_t)bx), lane);
+        const __m512i py = _mm512_add_epi32(_mm512_set1_epi32((int32_t)by), row);
+        const __mmask16 in = _mm512_cmplt_epi32_mask(px, _mm512_set1_epi32((int32_t)x1)) &
+                             _mm512_cmplt_epi32_mask(py, _mm512_set1_epi32((int32_t)y1));
+        const __m512 half = _mm512_set1_ps(0.5f), one = _mm512_set1_ps(1.0f), two = _mm512_set1_ps(2.0f);
+        /* film points at the pixel centres (pixel coordinates fit int32) */
+        const __m512 fx = _mm512_add_ps(_mm512_cvtepi32_ps(px), half);
+        const __m512 fy = _mm512_add_ps(_mm512_cvtepi32_ps(py), half);
+        const __m512 sx = _mm512_mul_ps(_mm512_sub_ps(_mm512_mul_ps(_mm512_mul_ps(two, fx), _mm512_set1_ps(c->inv_w)), one),
+                                        _mm512_set1_ps(c->half_w));
+        const __m512 sy = _mm512_mul_ps(_mm512_sub_ps(one, _mm512_mul_ps(_mm512_mul_ps(two, fy), _mm512_set1_ps(c->inv_h))),
+                                        _mm512_set1_ps(c->half_h));
+        float *const org[3] = { rh->ray.org_x, rh->ray.org_y, rh->ray.org_z };
+        float *const dir[3] = { rh->ray.dir_x, rh->ray.dir_y, rh->ray.dir_z };
+        __m512 d[3], len2 = _mm512_setzero_ps(), inv;
+
+        for (unsigned k = 0; k < 3; k++) {
+                d[k] = _mm512_add_ps(_mm512_add_ps(_mm512_set1_ps(c->forward[k]), _mm512_mul_ps(sx, _mm512_set1_ps(c->right[k]))),
+                                     _mm512_mul_ps(sy, _mm512_set1_ps(c->up[k])));
+                len2 = _mm512_add_ps(len2, _mm512_mul_ps(d[k], d[k]));
+        }
+        inv = _mm512_div_ps(one, _mm512_sqrt_ps(len2));
+        for (unsigned k = 0; k < 3; k++) {
+                const __m512 e = _mm512_set1_ps(c->eye[k]), dk = _mm512_mul_ps(d[k], inv);
+
+                _mm512_store_ps(org[k], e);
+                _mm512_store_ps(dir[k], dk);
+                if (copy) {
+                        _mm512_storeu_ps(copy[k], e);
+                        _mm512_storeu_ps(copy[3 + k], dk);
+                }
+        }
+        _mm512_store_ps(rh->ray.tnear, _mm512_setzero_ps());
+        _mm512_store_ps(rh->ray.tfar, _mm512_set1_ps(INFINITY));
+        _mm512_store_ps(rh->ray.time, _mm512_setzero_ps());
+        _mm512_store_si512(rh->ray.mask, _mm512_set1_epi32(-1));
+        _mm512_store_si512(rh->ray.id, _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15));
+        _mm512_store_si512(rh->ray.flags, _mm512_setzero_si512());
+        _mm512_store_si512(rh->hit.geomID, _mm512_set1_epi32((int)RTC_INVALID_GEOMETRY_ID));
+        _mm512_store_si512(rh->hit.instID[0], _mm512_set1_epi32((int)RTC_INVALID_GEOMETRY_ID));
+        _mm512_store_si512(valid, _mm512_maskz_mov_epi32(in, _mm512_set1_epi32(-1)));
+}
+#pragma GCC pop_options
+#endif

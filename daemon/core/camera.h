@@ -72,4 +72,32 @@ static inline void camera_pinhole_dirs4(const struct camera *c, __m128 fx, __m12
                 _mm_storeu_ps(out[k], _mm_mul_ps(d[k], inv));
 }
 
+/* The camera packet of the pixel-centred pinhole 4x4 block at (bx, by)
+ * (lanes row-major; lanes at x >= x1 or y >= y1 invalid), for Embree's
+ * 16-wide kernels, on CPUs with AVX-512F only (the caller checks
+ * camera_have_packet16()): directions as camera_pinhole_dirs4 computes
+ * them (the same operations in the same order, no FMA: the same bits),
+ * origin eye, tnear 0, tfar infinity, time 0, mask ~0, id = lane, flags
+ * 0, geomID and instID[0] invalid, and valid (-1 / 0); with copy, the
+ * origins and directions also into copy[0..2] and copy[3..5] (16 floats
+ * each, any alignment).
+ *
+ * Why a function of its own: Embree's AVX-512 kernel reads each field
+ * of the packet, and the valid mask, with one 64-byte load. A load that
+ * spans several smaller stores still in the store buffer cannot be
+ * forwarded from them and waits until they reach L1, so a packet filled
+ * four lanes per SSE store stalled at the kernel's first loads: under
+ * perf, about 10 % of a beauty frame's Embree time at the femur view of
+ * docs/render.md. Here each field is one 64-byte store. */
+struct RTCRayHit16;
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define CAMERA_HAVE_PACKET16 1
+void camera_pinhole_packet16(const struct camera *c, uint32_t bx, uint32_t by, uint32_t x1, uint32_t y1,
+                             struct RTCRayHit16 *rh, int valid[16], float *const copy[6]);
+static inline bool camera_have_packet16(const struct camera *c)
+{
+        return c->projection == CAMERA_PINHOLE && __builtin_cpu_supports("avx512f");
+}
+#endif
+
 #endif

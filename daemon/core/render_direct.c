@@ -103,17 +103,21 @@ static void pinhole_rays_sse(const struct camera *c, const __m128 fx[LANES / 4],
         }
 }
 
+/* Each valid lane's random stream for sample s (jitter, area lights). */
+static void seed_rngs(const struct render_ctx *ctx, struct block *b, uint32_t s)
+{
+        for (unsigned i = 0; i < LANES; i++)
+                if (b->valid[i])
+                        b->rng[i] = rng_for(ctx->req->seed, (uint64_t)b->py[i] * ctx->plan.full_width + b->px[i], s);
+}
+
 static void camera_rays(const struct render_ctx *ctx, struct block *b, uint32_t s)
 {
         bool center = ctx->plan.spp == 1;
         float fx[LANES], fy[LANES];
 
-        if (b->need_rng) {
-                for (unsigned i = 0; i < LANES; i++)
-                        if (b->valid[i])
-                                b->rng[i] = rng_for(ctx->req->seed,
-                                                    (uint64_t)b->py[i] * ctx->plan.full_width + b->px[i], s);
-        }
+        if (b->need_rng)
+                seed_rngs(ctx, b, s);
         for (unsigned i = 0; i < LANES && !(center && ctx->cam.projection == CAMERA_PINHOLE); i++) {
                 float jx = 0.5f, jy = 0.5f;
 
@@ -226,25 +230,14 @@ static inline void ray16_fill(struct RTCRayHit16 *rh, const struct block *b, con
         }
 }
 
-/* Camera rays of the block as one packet. Returns the lanes that hit.
- * With no hit and !all, only has_hit is written (the caller sets the
- * block to the background: nothing reads the other hit fields). The hit
- * fields of lanes that missed are set to 0 by a mask (Embree writes them
- * only for hits; the miss lanes go through the 16-lane kernels, so they
- * must be defined): the same values hit16_clear gave them. */
-static unsigned intersect_packet(const struct render_ctx *ctx, struct block *b, bool all)
+/* The block's hits from its traced camera packet rh (intersect_packet). */
+static unsigned packet_hits(struct block *b, const struct RTCRayHit16 *rh, bool all)
 {
-        struct RTCRayHit16 rh __attribute__((aligned(64)));
-        struct RTCIntersectContext ic;
         unsigned hits = 0;
 
-        rtcInitIntersectContext(&ic);
-        ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
-        ray16_fill(&rh, b, b->tnear, NULL, false);
-        rtcIntersect16(b->valid, ctx->scene->rtc, &ic, &rh);
         for (unsigned i = 0; i < LANES; i += 4) {
                 const __m128i inv = _mm_set1_epi32((int)RTC_INVALID_GEOMETRY_ID);
-                const __m128i g = _mm_load_si128((const __m128i *)&rh.hit.geomID[i]);
+                const __m128i g = _mm_load_si128((const __m128i *)&rh->hit.geomID[i]);
                 const __m128i v = _mm_loadu_si128((const __m128i *)&b->valid[i]);
                 /* has_hit = valid != 0 && geomID != invalid, as -1 / 0 */
                 const __m128i h = _mm_xor_si128(_mm_or_si128(_mm_cmpeq_epi32(g, inv), _mm_cmpeq_epi32(v, _mm_setzero_si128())),
@@ -261,18 +254,102 @@ static unsigned intersect_packet(const struct render_ctx *ctx, struct block *b, 
         for (unsigned i = 0; i < LANES; i += 4) {
                 const __m128 m = _mm_castsi128_ps(_mm_loadu_si128((const __m128i *)&b->has_hit[i]));
 
-                _mm_storeu_ps(&b->t[i], _mm_loadu_ps(&rh.ray.tfar[i]));
-                _mm_storeu_ps(&b->ng[0][i], _mm_and_ps(m, _mm_load_ps(&rh.hit.Ng_x[i])));
-                _mm_storeu_ps(&b->ng[1][i], _mm_and_ps(m, _mm_load_ps(&rh.hit.Ng_y[i])));
-                _mm_storeu_ps(&b->ng[2][i], _mm_and_ps(m, _mm_load_ps(&rh.hit.Ng_z[i])));
-                _mm_storeu_ps(&b->u[i], _mm_and_ps(m, _mm_load_ps(&rh.hit.u[i])));
-                _mm_storeu_ps(&b->v[i], _mm_and_ps(m, _mm_load_ps(&rh.hit.v[i])));
-                _mm_storeu_si128((__m128i *)&b->geom[i], _mm_load_si128((const __m128i *)&rh.hit.geomID[i]));
+                _mm_storeu_ps(&b->t[i], _mm_loadu_ps(&rh->ray.tfar[i]));
+                _mm_storeu_ps(&b->ng[0][i], _mm_and_ps(m, _mm_load_ps(&rh->hit.Ng_x[i])));
+                _mm_storeu_ps(&b->ng[1][i], _mm_and_ps(m, _mm_load_ps(&rh->hit.Ng_y[i])));
+                _mm_storeu_ps(&b->ng[2][i], _mm_and_ps(m, _mm_load_ps(&rh->hit.Ng_z[i])));
+                _mm_storeu_ps(&b->u[i], _mm_and_ps(m, _mm_load_ps(&rh->hit.u[i])));
+                _mm_storeu_ps(&b->v[i], _mm_and_ps(m, _mm_load_ps(&rh->hit.v[i])));
+                _mm_storeu_si128((__m128i *)&b->geom[i], _mm_load_si128((const __m128i *)&rh->hit.geomID[i]));
                 _mm_storeu_si128((__m128i *)&b->prim[i],
-                                 _mm_and_si128(_mm_castps_si128(m), _mm_load_si128((const __m128i *)&rh.hit.primID[i])));
+                                 _mm_and_si128(_mm_castps_si128(m), _mm_load_si128((const __m128i *)&rh->hit.primID[i])));
         }
         return hits;
 }
+
+/* Camera rays of the block as one packet. Returns the lanes that hit.
+ * With no hit and !all, only has_hit is written (the caller sets the
+ * block to the background: nothing reads the other hit fields). The hit
+ * fields of lanes that missed are set to 0 by a mask (Embree writes them
+ * only for hits; the miss lanes go through the 16-lane kernels, so they
+ * must be defined): the same values hit16_clear gave them. */
+static unsigned intersect_packet(const struct render_ctx *ctx, struct block *b, bool all)
+{
+        struct RTCRayHit16 rh __attribute__((aligned(64)));
+        struct RTCIntersectContext ic;
+
+        rtcInitIntersectContext(&ic);
+        ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+        ray16_fill(&rh, b, b->tnear, NULL, false);
+        rtcIntersect16(b->valid, ctx->scene->rtc, &ic, &rh);
+        return packet_hits(b, &rh, all);
+}
+
+#ifdef CAMERA_HAVE_PACKET16
+/* The AVX-512 path of a pixel-centred pinhole block (render_tile_direct's
+ * primary16): the block's lanes, its camera packet and its hits as
+ * block_lanes, camera_rays + intersect_packet do them (the same bits),
+ * but every 16-lane field in one 64-byte store. Besides Embree's entry
+ * (camera_pinhole_packet16), the four-lane stores of the per-block
+ * bookkeeping kept the store buffer full: measured at the femur view of
+ * docs/render.md (1 thread), writing the block's copy of the rays four
+ * lanes at a time cost 4 % of the frame against one store per field. */
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+__attribute__((target("avx512f"))) static unsigned block_lanes16(struct block *b, uint32_t bx, uint32_t by,
+                                                                 uint32_t x1, uint32_t y1)
+{
+        const __m512i px = _mm512_add_epi32(_mm512_set1_epi32((int32_t)bx),
+                                            _mm512_setr_epi32(0, 1, 2, 3, 0, 1, 2, 3, 0, 1, 2, 3, 0, 1, 2, 3));
+        const __m512i py = _mm512_add_epi32(_mm512_set1_epi32((int32_t)by),
+                                            _mm512_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3));
+        const __mmask16 in = _mm512_cmplt_epi32_mask(px, _mm512_set1_epi32((int32_t)x1)) &
+                             _mm512_cmplt_epi32_mask(py, _mm512_set1_epi32((int32_t)y1));
+        const uint32_t nx = x1 - bx < 4 ? x1 - bx : 4, ny = y1 - by < 4 ? y1 - by : 4;
+
+        _mm512_storeu_si512(b->px, px);
+        _mm512_storeu_si512(b->py, py);
+        _mm512_storeu_si512(b->valid, _mm512_maskz_mov_epi32(in, _mm512_set1_epi32(-1)));
+        return nx * ny;
+}
+
+/* Camera rays of the block (block_lanes16 done), traced as one packet
+ * built by camera_pinhole_packet16, which also writes the block's own
+ * copy of the rays (shading reads them); the hits as packet_hits takes
+ * them. Returns the lanes that hit. */
+__attribute__((target("avx512f,popcnt"))) static unsigned intersect_primary16(const struct render_ctx *ctx, struct block *b,
+                                                                       uint32_t bx, uint32_t by, uint32_t x1,
+                                                                       uint32_t y1, bool all)
+{
+        struct RTCRayHit16 rh __attribute__((aligned(64)));
+        int valid[LANES] __attribute__((aligned(64)));
+        float *const copy[6] = { b->org[0], b->org[1], b->org[2], b->dir[0], b->dir[1], b->dir[2] };
+        struct RTCIntersectContext ic;
+        __mmask16 hit;
+        unsigned hits;
+
+        rtcInitIntersectContext(&ic);
+        ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+        camera_pinhole_packet16(&ctx->cam, bx, by, x1, y1, &rh, valid, copy);
+        rtcIntersect16(valid, ctx->scene->rtc, &ic, &rh);
+        hit = _mm512_test_epi32_mask(_mm512_load_si512(valid), _mm512_load_si512(valid)) &
+              _mm512_cmpneq_epi32_mask(_mm512_load_si512(rh.hit.geomID), _mm512_set1_epi32((int)RTC_INVALID_GEOMETRY_ID));
+        _mm512_storeu_si512(b->has_hit, _mm512_maskz_mov_epi32(hit, _mm512_set1_epi32(-1)));
+        hits = (unsigned)__builtin_popcount((unsigned)hit); /* (every AVX-512 CPU has POPCNT) */
+        if (!hits && !all)
+                return 0;
+        _mm512_storeu_ps(b->t, _mm512_load_ps(rh.ray.tfar));
+        _mm512_storeu_ps(b->ng[0], _mm512_maskz_mov_ps(hit, _mm512_load_ps(rh.hit.Ng_x)));
+        _mm512_storeu_ps(b->ng[1], _mm512_maskz_mov_ps(hit, _mm512_load_ps(rh.hit.Ng_y)));
+        _mm512_storeu_ps(b->ng[2], _mm512_maskz_mov_ps(hit, _mm512_load_ps(rh.hit.Ng_z)));
+        _mm512_storeu_ps(b->u, _mm512_maskz_mov_ps(hit, _mm512_load_ps(rh.hit.u)));
+        _mm512_storeu_ps(b->v, _mm512_maskz_mov_ps(hit, _mm512_load_ps(rh.hit.v)));
+        _mm512_storeu_si512(b->geom, _mm512_load_si512(rh.hit.geomID));
+        _mm512_storeu_si512(b->prim, _mm512_maskz_mov_epi32(hit, _mm512_load_si512(rh.hit.primID)));
+        return hits;
+}
+#pragma GCC pop_options
+#endif
 
 static void intersect_single(const struct render_ctx *ctx, struct block *b)
 {
@@ -1612,13 +1689,24 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
         miss_fast = ctx->plan.spp == 1 && isfinite(env[0]) && isfinite(env[1]) && isfinite(env[2]);
         miss_ch = ctx->plan.layers == IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY) ? 4 : b->nacc;
         bg = _mm_setr_ps(env[0], env[1], env[2], 0.0f);
+#ifdef CAMERA_HAVE_PACKET16
+        /* pixel-centred pinhole packets without clipping or layers: the
+         * AVX-512 camera packet (camera_pinhole_packet16) */
+        const bool primary16 = ctx->plan.spp == 1 && ctx->plan.packets && !ctx->plan.clip && !ctx->opacity &&
+                               camera_have_packet16(&ctx->cam);
+#endif
         for (uint32_t by = t->y0; by < t->y1; by += 4) {
                 uint64_t missed = 0; /* full blocks of this strip that saw only the background */
 
                 for (unsigned l = 1; l < IMAGE_LAYER_COUNT && strip; l++)
                         d.y_ref[l] = by;
                 for (uint32_t bx = t->x0; bx < t->x1; bx += 4) {
+#ifdef CAMERA_HAVE_PACKET16
+                        const unsigned nvalid = primary16 ? block_lanes16(b, bx, by, x1, y1)
+                                                          : block_lanes(b, bx, by, x1, y1);
+#else
                         const unsigned nvalid = block_lanes(b, bx, by, x1, y1);
+#endif
 
                         if (ctx->plan.spp > 1)
                                 memset(b->acc, 0, sizeof(b->acc));
@@ -1627,6 +1715,14 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                         for (uint32_t s = 0; s < ctx->plan.spp; s++) {
                                 bool any;
 
+#ifdef CAMERA_HAVE_PACKET16
+                                if (primary16) {
+                                        if (b->need_rng)
+                                                seed_rngs(ctx, b, s);
+                                        any = intersect_primary16(ctx, b, bx, by, x1, y1, !miss_fast) != 0;
+                                        goto traced;
+                                }
+#endif
                                 camera_rays(ctx, b, s);
                                 if (ctx->opacity) {
                                         layered_sample(ctx, b, miss_fast, env, miss_ch, c);
@@ -1641,6 +1737,9 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                                         intersect_single(ctx, b);
                                         any = block_hit(b);
                                 }
+#ifdef CAMERA_HAVE_PACKET16
+                        traced:
+#endif
                                 c->primary += nvalid;
                                 if (miss_fast && !any) {
                                         c->samples += nvalid;
