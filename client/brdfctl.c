@@ -8,12 +8,14 @@
 #include <errno.h>
 #include <getopt.h>
 #include <limits.h>
+#include <malloc.h>
 #include <pthread.h>
 #include <signal.h>
 #include <stdarg.h>
 #include <stdatomic.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <unistd.h>
 
 #include "mesh.h"
@@ -506,6 +508,47 @@ static const char *self_exe(void)
         return path;
 }
 
+/* The heap on transparent huge pages (docs/brdfctl.md "Measured"): a warm
+ * render touches about 2 MB of fresh memory (the scene's placed arrays,
+ * the image read from the socket), and where the first touch of a 4 KiB
+ * page is slow (8-20 us in a VM: 400 of them were a third of a warm
+ * render's CPU time) a few 2 MiB pages cost far less. So the main arena
+ * starts at a 2 MiB boundary, grows 16 MiB at a time, keeps allocations
+ * below 16 MiB in the heap (glibc would mmap them in 4 KiB pages) and is
+ * advised MADV_HUGEPAGE, for the kernel to back it with huge pages when
+ * it has them (THP "madvise" or "always"; "never" ignores it). Only the
+ * memory brdfctl touches is backed. Nothing here is needed for
+ * correctness: under a sanitizer or valgrind (their own malloc; brk does
+ * not move) it does nothing. */
+static void heap_on_huge_pages(void)
+{
+        const uintptr_t huge = (uintptr_t)2 << 20;
+        static void *first; /* kept: the heap's first 2 MiB, see below */
+        uintptr_t lo = (uintptr_t)sbrk(0), hi;
+
+        if (lo == (uintptr_t)-1)
+                return;
+        if (lo & (huge - 1))
+                (void)sbrk((intptr_t)(huge - (lo & (huge - 1))));
+        lo = (uintptr_t)sbrk(0);
+        mallopt(M_MMAP_THRESHOLD, 16 << 20);
+        mallopt(M_TRIM_THRESHOLD, 64 << 20);
+        mallopt(M_TOP_PAD, 16 << 20);
+        /* The heap grows now, by this and 16 MiB. malloc writes chunk
+         * headers into the first 2 MiB before the advice below (a 4 KiB
+         * page there keeps those 2 MiB off huge pages), so that part is
+         * one chunk, never used: two pages of it are touched, the heap
+         * proper starts at the next 2 MiB boundary. */
+        first = malloc(huge - 4096);
+        hi = (uintptr_t)sbrk(0);
+        if (!first || hi == (uintptr_t)-1 || hi < lo + huge + huge) {
+                free(first); /* not glibc's heap (a sanitizer, valgrind) */
+                first = NULL;
+                return;
+        }
+        (void)madvise((void *)(lo + huge), (hi & ~(huge - 1)) - (lo + huge), MADV_HUGEPAGE);
+}
+
 static const struct {
         const char *name;
         int (*fn)(struct opts *, int, char **);
@@ -526,6 +569,7 @@ int main(int argc, char **argv)
         };
         int ex = EXIT_USAGE, i;
 
+        heap_on_huge_pages();
         /* The mesh importer process (client/mesh.c) is this executable in
          * another mode, so it needs no installed path of its own. */
         if (argc >= 2 && strcmp(argv[1], MESH_IMPORT_HELPER_ARG) == 0)

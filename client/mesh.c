@@ -1545,10 +1545,16 @@ void mesh_set_positions(struct brdfc_mesh *m, const double *q, const double o[3]
 {
         double lo[3] = { INFINITY, INFINITY, INFINITY }, hi[3] = { -INFINITY, -INFINITY, -INFINITY }, c[3];
 
+        /* fmin(lo, x) and fmax(hi, x) as x86-64 glibc computes them
+         * (minsd/maxsd: x when equal, so the sign of a zero is the same;
+         * lo or hi when x is NaN), inline: the libm calls were a fifth of
+         * a warm render's placement time. */
         for (size_t v = 0; v < m->n_vertices; v++)
                 for (int k = 0; k < 3; k++) {
-                        lo[k] = fmin(lo[k], q[3 * v + k]);
-                        hi[k] = fmax(hi[k], q[3 * v + k]);
+                        double x = q[3 * v + k];
+
+                        lo[k] = lo[k] < x || isnan(x) ? lo[k] : x;
+                        hi[k] = hi[k] > x || isnan(x) ? hi[k] : x;
                 }
         if (m->n_vertices && mesh_origin_wanted(lo, hi, o, c)) {
                 for (int k = 0; k < 3; k++)

@@ -808,9 +808,15 @@ static int check_placed_mesh(struct ctx *x, const struct brdfc_mesh *m, const ch
         char why[160];
         uint32_t kept = 0;
 
-        for (size_t k = 0; k < 3 * (size_t)m->n_vertices; k++)
-                if (lim_check_coordinate(m->origin[k % 3] + (double)m->positions[k], why, sizeof(why)) < 0)
+        for (size_t k = 0; k < 3 * (size_t)m->n_vertices; k++) {
+                double v = m->origin[k % 3] + (double)m->positions[k];
+                float f = (float)v;
+
+                /* lim_check_coordinate's test inline; the call names what is wrong. */
+                if (!(isfinite(f) && fabs((double)f) <= LIM_MAX_ABS_COORDINATE) &&
+                    lim_check_coordinate(v, why, sizeof(why)) < 0)
                         return fail(x, p, -E2BIG, "%s: after placement, vertex %zu: %s", file, k / 3, why);
+        }
         for (uint32_t t = 0; t < m->n_triangles && !kept; t++)
                 kept += !lim_triangle_degenerate(m->positions, m->indices + 3 * (size_t)t);
         if (!kept)
