@@ -110,6 +110,8 @@ static void base_request(const struct opts *o, struct render_request *r, const s
         r->material_count = 1;
         r->threads = o->threads;
         r->seed = 1;
+        if (getenv("BENCH_TILE"))
+                r->tile_size = (uint32_t)atoi(getenv("BENCH_TILE")); /* A/B of tile sizes (0: the default) */
         if (getenv("BENCH_HASH") && !strcmp(getenv("BENCH_HASH"), "all"))
                 r->layers = IMAGE_LAYERS_ALL; /* hash the AOVs too */
 }

@@ -148,7 +148,7 @@ struct render_request {
         bool russian_roulette;               /* path: after 3 bounces */
         uint64_t seed;
         uint32_t threads;                    /* 0: all online CPUs */
-        uint32_t tile_size;                  /* 0: 16; a multiple of 4 in [4, 256] */
+        uint32_t tile_size;                  /* 0: chosen by the plan (render_plan.c default_tile_size); a multiple of 4 in [4, 256] */
         uint32_t layers;                     /* IMAGE_LAYER_BIT()s; beauty always */
         bool no_packets;                     /* force rtcIntersect1 for primary rays (benchmarks) */
         const struct render_clip_plane *clip_planes; /* clip_plane_count of them */

@@ -283,6 +283,32 @@ static unsigned online_cpus(void)
         return n > 0 ? (unsigned)n : 1;
 }
 
+/* The tile side when the request leaves it to us. Every tile costs a
+ * fetch of the tile counter, which waits for the worker's streaming
+ * stores of the previous tile to drain, plus its set-up and strip
+ * flushes: a direct render at 1 spp in 16x16 tiles spent more on that than
+ * on shading its AOV layers (femur, docs/render.md view, 512x512, 1
+ * thread: all layers 2.97-3.00 ms a frame in 16x16 tiles, 2.54 in 64x64;
+ * beauty 2.27-2.29 against 2.10-2.12). So a direct render takes the
+ * largest of 64, 32 and 16 for which a tile holds at most 4096 samples
+ * (cancellation, budgets and progress stay as fine-grained as a 64x64
+ * tile at 1 spp) and the frame still has at least 8 tiles per worker
+ * (load balance). The path integrator keeps 16: its samples cost tens
+ * of times more. The image is the same whatever the tiles (tested). */
+static uint32_t default_tile_size(const struct render_request *r, const struct render_plan *p)
+{
+        if (r->integrator != RENDER_INTEGRATOR_DIRECT)
+                return 16;
+        for (uint32_t side = 64; side > 16; side /= 2) {
+                uint64_t tiles = (uint64_t)((p->width + side - 1) / side) * ((p->height + side - 1) / side);
+
+                if ((uint64_t)side * side * p->spp <= 4096 && tiles >= 8ull * p->threads)
+                        return side;
+        }
+        return 16;
+}
+
+
 static void plan_frame(struct render_ctx *ctx)
 {
         const struct render_request *r = ctx->req;
@@ -301,13 +327,13 @@ static void plan_frame(struct render_ctx *ctx)
         p->spp = r->spp;
         p->max_depth = r->integrator == RENDER_INTEGRATOR_PATH ? r->max_depth : 1;
         p->russian_roulette = r->integrator == RENDER_INTEGRATOR_PATH && r->russian_roulette;
-        p->tile_size = r->tile_size ? r->tile_size : 16;
-        ctx->tiles_x = (p->width + p->tile_size - 1) / p->tile_size;
-        ctx->tiles_y = (p->height + p->tile_size - 1) / p->tile_size;
-        p->tiles = ctx->tiles_x * ctx->tiles_y;
         p->threads = r->threads ? r->threads : online_cpus();
         if (p->threads > r->limits.max_threads)
                 p->threads = r->limits.max_threads;
+        p->tile_size = r->tile_size ? r->tile_size : default_tile_size(r, p);
+        ctx->tiles_x = (p->width + p->tile_size - 1) / p->tile_size;
+        ctx->tiles_y = (p->height + p->tile_size - 1) / p->tile_size;
+        p->tiles = ctx->tiles_x * ctx->tiles_y;
         if (p->threads > p->tiles)
                 p->threads = p->tiles;
         p->layers = r->layers | IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY);
