@@ -215,6 +215,18 @@ static void store_t_block(const struct floor_ctx *c, uint32_t bx, uint32_t by, c
         }
 }
 
+/* Lane i of a camera packet: tnear 0, tfar infinity, no hit yet. */
+static inline void lane_defaults(struct RTCRayHit16 *rh, unsigned i)
+{
+        rh->ray.tnear[i] = 0.0f;
+        rh->ray.tfar[i] = INFINITY;
+        rh->ray.time[i] = 0.0f;
+        rh->ray.mask[i] = 0xffffffffu;
+        rh->ray.id[i] = i;
+        rh->ray.flags[i] = 0;
+        rh->hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
+}
+
 static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, const uint32_t x1, const uint32_t y1)
 {
         const struct floor_ctx *c = w->ctx;
@@ -242,13 +254,7 @@ static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, cons
 
                         valid[i] = x < x1 && y < y1 ? -1 : 0;
                         n += valid[i] != 0;
-                        rh.ray.tnear[i] = 0.0f;
-                        rh.ray.tfar[i] = INFINITY;
-                        rh.ray.time[i] = 0.0f;
-                        rh.ray.mask[i] = 0xffffffffu;
-                        rh.ray.id[i] = i;
-                        rh.ray.flags[i] = 0;
-                        rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
+                        lane_defaults(&rh, i);
                 }
         }
         rtcIntersect16(valid, c->s->rtc, &ic, &rh);
@@ -432,13 +438,7 @@ static void block_path(struct floor_worker *w, uint32_t bx, uint32_t by, uint32_
                 }
                 camera_block(&c->cam, bx, by, jx, jy, &rh.ray);
                 for (unsigned i = 0; i < 16; i++) {
-                        rh.ray.tnear[i] = 0.0f;
-                        rh.ray.tfar[i] = INFINITY;
-                        rh.ray.time[i] = 0.0f;
-                        rh.ray.mask[i] = 0xffffffffu;
-                        rh.ray.id[i] = i;
-                        rh.ray.flags[i] = 0;
-                        rh.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
+                        lane_defaults(&rh, i);
                         rays += valid[i] != 0;
                 }
                 rtcInitIntersectContext(&ic);
