@@ -276,6 +276,44 @@ static void test_validation(void)
         CHECK(render_plan_build(scn, &r, &p, &err) == -EINVAL && strstr(err.msg, "tile_size"), "msg: %s", err.msg);
 }
 
+/* The plan's tiles when the request leaves tile_size at 0 (docs/render.md
+ * "Render plan"): direct, the largest of 64/32/16 with at most 4096
+ * samples a tile and at least 8 tiles per worker; path: 16; a request's
+ * own tile_size is kept. */
+static void test_default_tiles(void)
+{
+        static const struct {
+                enum render_integrator integ;
+                uint32_t w, h, spp, threads, tile, want;
+        } cases[] = {
+                { RENDER_INTEGRATOR_DIRECT, 512, 512, 1, 2, 0, 64 },   /* 64 tiles >= 16 */
+                { RENDER_INTEGRATOR_DIRECT, 512, 512, 4, 2, 0, 32 },   /* 32x32 x 4 spp = 4096 samples */
+                { RENDER_INTEGRATOR_DIRECT, 512, 512, 16, 2, 0, 16 },  /* larger tiles hold too many samples */
+                { RENDER_INTEGRATOR_DIRECT, 256, 256, 1, 2, 0, 64 },   /* 16 tiles = 8 per worker */
+                { RENDER_INTEGRATOR_DIRECT, 256, 256, 1, 3, 0, 32 },   /* 16 tiles < 24: 64 tiles of 32 */
+                { RENDER_INTEGRATOR_DIRECT, 72, 56, 1, 2, 0, 16 },     /* the plan text example: 20 tiles of 16x16 */
+                { RENDER_INTEGRATOR_PATH, 512, 512, 1, 2, 0, 16 },
+                { RENDER_INTEGRATOR_DIRECT, 512, 512, 1, 2, 8, 8 },    /* the request's own */
+        };
+
+        for (size_t i = 0; i < sizeof(cases) / sizeof(cases[0]); i++) {
+                struct render_request r;
+                struct render_plan p;
+                struct core_error err;
+
+                base_request(&r);
+                r.integrator = cases[i].integ;
+                r.camera.width = cases[i].w;
+                r.camera.height = cases[i].h;
+                r.spp = cases[i].spp;
+                r.threads = cases[i].threads;
+                r.tile_size = cases[i].tile;
+                REQUIRE(render_plan_build(scn, &r, &p, &err) == 0, "%s", err.msg);
+                CHECK(p.tile_size == cases[i].want, "case %zu: %ux%u spp %u, %u threads: tiles of %u, want %u", i,
+                      cases[i].w, cases[i].h, cases[i].spp, cases[i].threads, p.tile_size, cases[i].want);
+        }
+}
+
 /* A crop renders exactly the same pixels as the full frame there. */
 static void test_crop(void)
 {
@@ -1162,6 +1200,7 @@ int main(void)
         test_cancel_and_budget();
         test_concurrent_renders();
         test_plan();
+        test_default_tiles();
         test_validation();
         test_crop();
         test_half_conversion();
