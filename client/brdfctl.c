@@ -537,9 +537,10 @@ static void heap_on_huge_pages(void)
         /* The heap grows now, by this and 16 MiB. malloc writes chunk
          * headers into the first 2 MiB before the advice below (a 4 KiB
          * page there keeps those 2 MiB off huge pages), so that part is
-         * one chunk, never used: two pages of it are touched, the heap
-         * proper starts at the next 2 MiB boundary. */
-        first = malloc(huge - 4096);
+         * one chunk, never used (two of its pages are touched) but for
+         * its last 64 KiB: a command that allocates little stays on 4
+         * KiB pages there, a render goes on into huge pages. */
+        first = malloc(huge - (64 << 10));
         hi = (uintptr_t)sbrk(0);
         if (!first || hi == (uintptr_t)-1 || hi < lo + huge + huge) {
                 free(first); /* not glibc's heap (a sanitizer, valgrind) */

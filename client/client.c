@@ -1263,10 +1263,11 @@ static int on_image_header(struct brdfc_conn *c, struct stream *s, const Brdfd__
         if (h->total_bytes == 0 || h->total_bytes > MAX_IMAGE_BYTES)
                 return conn_error(c, -EPROTO, "brdfd announced an image of %llu bytes",
                                   (unsigned long long)h->total_bytes);
-        s->img.exr = malloc(h->total_bytes);
-        if (!s->img.exr)
-                return conn_error(c, -ENOMEM, "out of memory for a %llu byte image",
-                                  (unsigned long long)h->total_bytes);
+        /* The image's buffer is allocated by its first chunk, and only
+         * when that chunk is not the whole image (on_image_chunk): a
+         * whole one keeps the buffer it was read into, and a buffer
+         * reserved here would only push that one further up the heap. */
+        s->img.exr = NULL;
         s->img.exr_size = h->total_bytes;
         s->img.width = h->width;
         s->img.height = h->height;
@@ -1309,6 +1310,11 @@ static int on_image_chunk(struct brdfc_conn *c, struct stream *s, Brdfd__V1__Ima
                         s->got = s->img.exr_size;
                         return 0;
                 }
+        }
+        if (!s->img.exr) {
+                s->img.exr = malloc(s->img.exr_size);
+                if (!s->img.exr)
+                        return conn_error(c, -ENOMEM, "out of memory for a %zu byte image", s->img.exr_size);
         }
         memcpy((uint8_t *)s->img.exr + s->got, data, ch->data.len);
         s->got += ch->data.len;

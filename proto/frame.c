@@ -107,6 +107,12 @@ static int reader_reserve(struct frame_reader *r, size_t want)
         if (r->cap >= want)
                 return 0;
         cap = r->cap ? r->cap : 4096;
+        /* Doubling amortizes small growth; a frame whose header announced
+         * more than twice the buffer (an image, an upload chunk) is held
+         * exactly: a 750 KB image in 750 KB, not 1 MiB (fresh pages to
+         * fault in, and brdfctl's heap on one huge page, not two). */
+        if (want > cap * 2)
+                cap = want;
         while (cap < want)
                 cap *= 2;
         nb = realloc(r->buf, cap);
@@ -126,8 +132,15 @@ static size_t reader_want(const struct frame_reader *r)
         if (r->len >= FRAME_HEADER_BYTES) {
                 uint32_t plen = frame_get_header(r->buf);
 
-                if (plen <= r->max_payload && FRAME_HEADER_BYTES + (size_t)plen > r->len)
+                if (plen <= r->max_payload && FRAME_HEADER_BYTES + (size_t)plen > r->len) {
                         need = FRAME_HEADER_BYTES + (size_t)plen - r->len;
+                        /* The buffer holds the frame's end already: no
+                         * slice beyond it (the read fills what is there),
+                         * so a large frame's exact buffer is not doubled
+                         * for its last few kilobytes. */
+                        if (r->cap >= r->len + need)
+                                return need;
+                }
         }
         return need < READ_SLICE ? READ_SLICE : need;
 }

@@ -2,7 +2,9 @@
  * (big-endian length written byte by byte, payload packed by protobuf-c
  * directly) must be read back whatever the split; an oversized length is
  * refused from the header alone, before the buffer grows; a slice of a
- * payload can be taken as a buffer of its own (frame_reader_take). */
+ * payload can be taken as a buffer of its own (frame_reader_take); a
+ * large frame read from a socket is held in a buffer of exactly its size
+ * (not the next power of two). */
 #include <errno.h>
 #include <stdlib.h>
 #include <string.h>
@@ -208,6 +210,41 @@ static void test_take(void)
         }
 }
 
+/* A frame announced by its header as more than twice the buffer is read
+ * into a buffer of exactly header + payload: doubling from 64 KiB would
+ * make 300004 bytes a 512 KiB buffer (for brdfctl, an image's worth of
+ * fresh pages more). */
+static void test_exact_reserve(void)
+{
+        enum { N = 300000 };
+        uint8_t *frame = malloc(4 + N);
+        struct frame_reader r;
+        const uint8_t *p = NULL;
+        uint32_t plen = 0;
+        int sv[2], k = 0;
+
+        for (uint32_t i = 0; i < N; i++)
+                frame[4 + i] = (uint8_t)(i * 13);
+        frame_put_header(frame, N);
+        socketpair(AF_UNIX, SOCK_STREAM, 0, sv);
+        if (fork() == 0) {
+                close(sv[1]);
+                frame_write_all(sv[0], frame, 4 + N);
+                _exit(0);
+        }
+        close(sv[0]);
+        frame_reader_init(&r, FRAME_MAX_DEFAULT);
+        while ((k = frame_reader_next(&r, &p, &plen)) == 0 && frame_reader_fill(&r, sv[1]) > 0)
+                ;
+        CHECK(k == 1 && plen == N && memcmp(p, frame + 4, N) == 0, "300 kB frame read whole");
+        CHECK(r.cap == 4 + N, "buffer of exactly the frame: cap %zu, want %d", r.cap, 4 + N);
+        frame_reader_free(&r);
+        close(sv[1]);
+        while (wait(NULL) > 0)
+                ;
+        free(frame);
+}
+
 int main(int argc, char **argv)
 {
         tc_init(argc, argv);
@@ -215,6 +252,7 @@ int main(int argc, char **argv)
         test_take();
         test_oversized();
         test_fd_roundtrip();
+        test_exact_reserve();
         fprintf(stderr, "%s: %d failure(s)\n", argv[0], tc_failures);
         return tc_failures ? 1 : 0;
 }
