@@ -230,6 +230,7 @@ static void test_exact_reserve(void)
         if (fork() == 0) {
                 close(sv[1]);
                 frame_write_all(sv[0], frame, 4 + N);
+                free(frame);
                 _exit(0);
         }
         close(sv[0]);
