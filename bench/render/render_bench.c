@@ -577,6 +577,53 @@ static void section_opacity(const struct opts *o)
         }
         mats[1].kd[0] = 0.55f; /* skin-like shells */
         mats[2].kd[1] = 0.3f;
+        /* Variants of the scene, to see what the ratio depends on (not
+         * the goal's figure): BENCH_OPACITY_SHELLS=N (1-3) keeps the N
+         * innermost shells; BENCH_OPACITY_OPEN=1 keeps of each shell only
+         * the triangles that face the eye (outward normal, by the sign
+         * of the mesh's volume), so a camera ray over the bone crosses
+         * one surface per shell instead of up to two. */
+        if (getenv("BENCH_OPACITY_SHELLS")) {
+                long n = strtol(getenv("BENCH_OPACITY_SHELLS"), NULL, 10);
+
+                d.mesh_count = n >= 1 && n <= 3 ? 1 + (size_t)n : 4;
+        }
+        if (getenv("BENCH_OPACITY_OPEN")) {
+                for (unsigned i = 1; i < 4; i++) {
+                        const float *p = fem[i].pos;
+                        double vol = 0;
+                        uint32_t kept = 0;
+
+                        for (uint32_t t = 0; t < fem[i].nt; t++) {
+                                const float *a = p + 3 * fem[i].idx[3 * t], *b = p + 3 * fem[i].idx[3 * t + 1],
+                                            *c = p + 3 * fem[i].idx[3 * t + 2];
+
+                                vol += (double)a[0] * (b[1] * c[2] - b[2] * c[1]) - (double)a[1] * (b[0] * c[2] - b[2] * c[0]) +
+                                       (double)a[2] * (b[0] * c[1] - b[1] * c[0]);
+                        }
+                        for (uint32_t t = 0; t < fem[i].nt; t++) {
+                                const uint32_t *tri = fem[i].idx + 3 * t;
+                                const float *a = p + 3 * tri[0], *b = p + 3 * tri[1], *c = p + 3 * tri[2];
+                                float e1[3], e2[3], n[3], dot = 0;
+
+                                for (unsigned k = 0; k < 3; k++) {
+                                        e1[k] = b[k] - a[k];
+                                        e2[k] = c[k] - a[k];
+                                }
+                                n[0] = e1[1] * e2[2] - e1[2] * e2[1];
+                                n[1] = e1[2] * e2[0] - e1[0] * e2[2];
+                                n[2] = e1[0] * e2[1] - e1[1] * e2[0];
+                                for (unsigned k = 0; k < 3; k++)
+                                        dot += n[k] * (o->eye[k] - a[k]);
+                                if ((vol > 0) == (dot > 0)) {
+                                        memmove(fem[i].idx + 3 * kept, tri, 3 * sizeof(uint32_t));
+                                        kept++;
+                                }
+                        }
+                        fem[i].nt = kept;
+                        md[i].triangle_count = kept;
+                }
+        }
         if (scene_create(dev, &d, NULL, &s, NULL, &err) < 0) {
                 fprintf(stderr, "scene: %s\n", err.msg);
                 exit(1);
@@ -587,8 +634,16 @@ static void section_opacity(const struct opts *o)
         r.lights = l2;
         r.light_count = 2;
         r.material_count = 4;
-        printf("opacity (femur + 3 translucent shells a=0.3, %u triangles, direct, 2 lights with shadows, %ux%u, %u threads, %u rounds):\n",
-               4 * fem[0].nt, o->width, o->height, o->threads, rounds);
+        {
+                uint32_t tris = 0;
+
+                for (unsigned i = 0; i < d.mesh_count; i++)
+                        tris += fem[i].nt;
+                printf("opacity (femur + %u translucent shells%s a=0.3, %u triangles, direct, 2 lights with shadows, %ux%u, %u threads, "
+                       "%u rounds):\n",
+                       (unsigned)d.mesh_count - 1, getenv("BENCH_OPACITY_OPEN") ? " (open: eye side only)" : "", tris,
+                       o->width, o->height, o->threads, rounds);
+        }
         /* BENCH_OPACITY_ONLY=layered|opaque: that row alone, for
          * profiles (the other rows and the mechanism comparison are
          * skipped). */
