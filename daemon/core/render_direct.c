@@ -653,16 +653,20 @@ static void shadow_transmit(const struct render_ctx *ctx, const int valid[LANES]
                         T[i] = valid[i] ? opacity_transmit1(ctx, sc, o, d, r->tfar[i], c) : 1.0f;
                 }
         }
+        /* li *= T on every lane (T is 1 off the lit lanes: x * 1 is x;
+         * a blocked lane's li is not read once it is unlit), four lanes
+         * per SSE operation */
+        for (unsigned i = 0; i < LANES; i += 4) {
+                const __m128 t = _mm_loadu_ps(T + i);
+
+                for (unsigned k = 0; k < 3; k++)
+                        _mm_storeu_ps(ll->li[k] + i, _mm_mul_ps(_mm_loadu_ps(ll->li[k] + i), t));
+        }
         for (unsigned i = 0; i < LANES; i++) {
-                if (!valid[i])
-                        continue;
-                if (!(T[i] > 0.0f)) {
+                if (valid[i] && !(T[i] > 0.0f)) {
                         ll->lit[i] = 0;
                         ll->nlit--;
-                        continue;
                 }
-                for (unsigned k = 0; k < 3; k++)
-                        ll->li[k][i] *= T[i];
         }
 }
 
@@ -1079,36 +1083,75 @@ static unsigned block_lanes(struct block *b, uint32_t bx, uint32_t by, uint32_t 
 static unsigned composite_layer(const struct render_ctx *ctx, struct block *b, float comp[ACC_N][LANES],
                                 float w[LANES], uint32_t layer, struct render_counters *c)
 {
+        float av[LANES] __attribute__((aligned(16)));
+        const unsigned nacc = b->nacc, nlin = nacc < ACC_NORMAL ? nacc : ACC_NORMAL;
+        const __m128 eps = _mm_set1_ps(ctx->scene->ray_eps), one = _mm_set1_ps(1.0f), zero = _mm_setzero_ps();
         unsigned more = 0;
 
+        /* each lane's opacity (1 for a miss and off the active lanes) */
         for (unsigned i = 0; i < LANES; i++) {
-                float a = 1.0f, wa;
+                float a = 1.0f;
 
-                if (!b->valid[i])
-                        continue;
-                if (b->has_hit[i]) {
+                if (b->valid[i] && b->has_hit[i]) {
                         a = ctx->opacity[render_material_slot(ctx, b->mat[i])];
                         if (a < 1.0f && layer >= ctx->plan.max_layers) {
                                 c->truncated++;
                                 a = 1.0f; /* documented truncation: the last one takes the rest */
                         }
                 }
-                wa = w[i] * a;
-                for (unsigned k = 0; k < 3; k++)
-                        comp[ACC_BEAUTY + k][i] += wa * b->cur[ACC_BEAUTY + k][i];
-                comp[ACC_BEAUTY + 3][i] += b->has_hit[i] ? wa : 0.0f;
-                for (unsigned k = ACC_DIFFUSE; k < ACC_NORMAL && k < b->nacc; k++)
-                        comp[k][i] += wa * b->cur[k][i];
-                if (layer == 0) {
-                        for (unsigned k = ACC_NORMAL; k < b->nacc; k++)
-                                comp[k][i] = b->cur[k][i];
+                av[i] = a;
+        }
+        /* Four lanes per SSE operation: the same products and sums per
+         * lane as one lane at a time; the lanes that are not active keep
+         * their values (a blend, not + 0, which would turn -0 into +0). */
+        for (unsigned i = 0; i < LANES; i += 4) {
+                const __m128 act = _mm_castsi128_ps(
+                        _mm_xor_si128(_mm_cmpeq_epi32(_mm_loadu_si128((const __m128i *)(const void *)&b->valid[i]),
+                                                      _mm_setzero_si128()),
+                                      _mm_set1_epi32(-1)));
+                const __m128 hit = _mm_castsi128_ps(_mm_loadu_si128((const __m128i *)(const void *)&b->has_hit[i]));
+                const __m128 a = _mm_load_ps(&av[i]), wi = _mm_loadu_ps(&w[i]), wa = _mm_mul_ps(wi, a);
+                __m128 wn, go;
+                int gm;
+
+                if (!_mm_movemask_ps(act))
+                        continue;
+                for (unsigned k = 0; k < 3; k++) {
+                        const __m128 old = _mm_load_ps(&comp[ACC_BEAUTY + k][i]);
+                        const __m128 nv = _mm_add_ps(old, _mm_mul_ps(wa, _mm_load_ps(&b->cur[ACC_BEAUTY + k][i])));
+
+                        _mm_store_ps(&comp[ACC_BEAUTY + k][i], _mm_or_ps(_mm_and_ps(act, nv), _mm_andnot_ps(act, old)));
                 }
-                w[i] -= wa;
-                b->valid[i] = 0;
-                if (b->has_hit[i] && a < 1.0f && w[i] > 0.0f) {
-                        b->valid[i] = -1;
-                        b->tnear[i] = b->t[i] + ctx->scene->ray_eps;
-                        more++;
+                {
+                        const __m128 old = _mm_load_ps(&comp[ACC_BEAUTY + 3][i]);
+                        const __m128 nv = _mm_add_ps(old, _mm_and_ps(hit, wa));
+
+                        _mm_store_ps(&comp[ACC_BEAUTY + 3][i], _mm_or_ps(_mm_and_ps(act, nv), _mm_andnot_ps(act, old)));
+                }
+                for (unsigned k = ACC_DIFFUSE; k < nlin; k++) {
+                        const __m128 old = _mm_load_ps(&comp[k][i]);
+                        const __m128 nv = _mm_add_ps(old, _mm_mul_ps(wa, _mm_load_ps(&b->cur[k][i])));
+
+                        _mm_store_ps(&comp[k][i], _mm_or_ps(_mm_and_ps(act, nv), _mm_andnot_ps(act, old)));
+                }
+                if (layer == 0) {
+                        for (unsigned k = ACC_NORMAL; k < nacc; k++)
+                                _mm_store_ps(&comp[k][i], _mm_or_ps(_mm_and_ps(act, _mm_load_ps(&b->cur[k][i])),
+                                                                    _mm_andnot_ps(act, _mm_load_ps(&comp[k][i]))));
+                }
+                wn = _mm_sub_ps(wi, wa);
+                _mm_storeu_ps(&w[i], _mm_or_ps(_mm_and_ps(act, wn), _mm_andnot_ps(act, wi)));
+                /* goes on: active, hit, a < 1 and w > 0 */
+                go = _mm_and_ps(_mm_and_ps(act, hit), _mm_and_ps(_mm_cmplt_ps(a, one), _mm_cmpgt_ps(wn, zero)));
+                gm = _mm_movemask_ps(go);
+                _mm_storeu_si128((__m128i *)(void *)&b->valid[i],
+                                 _mm_andnot_si128(_mm_castps_si128(act), _mm_loadu_si128((const __m128i *)(const void *)&b->valid[i])));
+                if (gm) {
+                        const __m128 tn = _mm_add_ps(_mm_loadu_ps(&b->t[i]), eps);
+
+                        _mm_storeu_si128((__m128i *)(void *)&b->valid[i], _mm_castps_si128(go));
+                        _mm_storeu_ps(&b->tnear[i], _mm_or_ps(_mm_and_ps(go, tn), _mm_andnot_ps(go, _mm_loadu_ps(&b->tnear[i]))));
+                        more += (unsigned)(0x4332322132212110ull >> (4 * gm) & 0xf);
                 }
         }
         return more;
@@ -1176,8 +1219,11 @@ static int layer_pick(const struct layer_state *ls, unsigned i, float T, struct 
 /* The surfaces of this layer (b->tnear: where each lane's ray goes on)
  * into the block, as intersect_packet / intersect_clip would give them;
  * lanes whose record does not tell are traced again from there, all in
- * one query. Returns the number of rays traced. */
-static unsigned layer_hits(const struct render_ctx *ctx, struct block *b, struct layer_state *ls)
+ * one query. Returns the number of rays traced. With miss_only (the
+ * first layer of a block that miss_block will fill when nothing is hit)
+ * and a query that met nothing on any lane, only has_hit is written (0),
+ * as intersect_packet does: the caller reads nothing else. */
+static unsigned layer_hits(const struct render_ctx *ctx, struct block *b, struct layer_state *ls, bool miss_only)
 {
         const struct clip_set *cs = &ctx->clip;
         const bool clip = ctx->plan.clip, uni = ctx->plan.clip_uniform;
@@ -1233,6 +1279,27 @@ static unsigned layer_hits(const struct render_ctx *ctx, struct block *b, struct
                                 ls->from[i] = tn[i];
                         }
                         trace_lanes(ctx, &xf.ic, b, trace, tn, tf, &rh);
+                        if (miss_only) {
+                                /* No lane met anything: no opaque end
+                                 * (ray16_fill leaves geomID invalid on
+                                 * the lanes not traced) and nothing
+                                 * recorded (n is 0 on every lane before
+                                 * the first query). The picks below would
+                                 * give PICK_MISS on every lane. */
+                                const __m128i inv = _mm_set1_epi32((int)RTC_INVALID_GEOMETRY_ID);
+                                __m128i any = _mm_loadu_si128((const __m128i *)(const void *)ls->lb.n);
+
+                                for (unsigned i = 0; i < LANES; i += 4)
+                                        any = _mm_or_si128(
+                                                any, _mm_xor_si128(_mm_load_si128((const __m128i *)&rh.hit.geomID[i]), inv));
+                                if (_mm_movemask_epi8(_mm_cmpeq_epi8(any, _mm_setzero_si128())) == 0xffff) {
+                                        _mm_storeu_si128((__m128i *)(void *)&b->has_hit[0], _mm_setzero_si128());
+                                        _mm_storeu_si128((__m128i *)(void *)&b->has_hit[4], _mm_setzero_si128());
+                                        _mm_storeu_si128((__m128i *)(void *)&b->has_hit[8], _mm_setzero_si128());
+                                        _mm_storeu_si128((__m128i *)(void *)&b->has_hit[12], _mm_setzero_si128());
+                                        return ntrace;
+                                }
+                        }
                         for (unsigned i = 0; i < LANES; i++) {
                                 struct layer_hit *e = &ls->end[i];
 
@@ -1296,23 +1363,30 @@ static void layered_sample(const struct render_ctx *ctx, struct block *b, bool m
 
         memset(comp, 0, sizeof(comp[0]) * b->nacc); /* the channels composite_layer and the copy below use */
         ls.cr_ready = 0;
-        for (unsigned i = 0; i < LANES; i++) {
-                valid[i] = b->valid[i];
-                w[i] = 1.0f;
-                b->tnear[i] = 0.0f;
-                ls.from[i] = NAN; /* nothing traced yet */
-                ls.lb.n[i] = 0;
-                ls.lb.lim[i] = INFINITY;
+        memset(ls.lb.n, 0, sizeof(ls.lb.n));
+        /* four lanes per SSE store (this runs for every block, background
+         * ones included; scalar, each store reloaded b's fields:
+         * -fno-strict-aliasing) */
+        for (unsigned i = 0; i < LANES; i += 4) {
+                _mm_storeu_si128((__m128i *)(void *)&valid[i], _mm_loadu_si128((const __m128i *)(const void *)&b->valid[i]));
+                _mm_storeu_ps(&w[i], _mm_set1_ps(1.0f));
+                _mm_storeu_ps(&b->tnear[i], _mm_setzero_ps());
+                _mm_storeu_ps(&ls.from[i], _mm_set1_ps(NAN)); /* nothing traced yet */
+                _mm_storeu_ps(&ls.lb.lim[i], _mm_set1_ps(INFINITY));
+        }
+        for (unsigned i = 0; i < LANES; i++)
                 ls.end[i].geom = RTC_INVALID_GEOMETRY_ID;
-                if (ctx->plan.clip_uniform && valid[i]) {
+        if (ctx->plan.clip_uniform) {
+                for (unsigned i = 0; i < LANES; i++) {
                         int e;
 
-                        clip_interval(lane_clip_ray(ctx, b, i, ls.cr, &ls.cr_ready), ctx->clip.uniform_mask, &ls.ulo[i],
-                                      &ls.uhi[i], &e);
+                        if (valid[i])
+                                clip_interval(lane_clip_ray(ctx, b, i, ls.cr, &ls.cr_ready), ctx->clip.uniform_mask,
+                                              &ls.ulo[i], &ls.uhi[i], &e);
                 }
         }
         for (uint32_t layer = 0;; layer++) {
-                unsigned traced = layer_hits(ctx, b, &ls);
+                unsigned traced = layer_hits(ctx, b, &ls, layer == 0 && miss_fast);
 
                 for (unsigned i = 0; i < LANES; i++) {
                         if (layer == 0)

@@ -452,6 +452,10 @@ void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const
                         T[i] = relaunch_transmit1(ctx, (struct RTCIntersectContext *)&sc->ic, i, o, d, r->tfar[i], c);
                 } else if (blocked[i]) {
                         T[i] = 0.0f;
+                } else if (tc.n[i] <= 1) {
+                        /* what transmit_walk makes of no hit or one
+                         * (max_layers >= 1; 1 - a > 0 for a < 1) */
+                        T[i] = tc.n[i] ? 1.0f * (1.0f - tc.a[i][0]) : 1.0f;
                 } else {
                         T[i] = transmit_walk(ctx, &tc, i, c);
                 }
