@@ -1352,8 +1352,8 @@ static unsigned layer_hits(const struct render_ctx *ctx, struct block *b, struct
  * the first opaque surface ends the query) and traced again only past
  * what its record holds; each surface is then shaded as before. At 1 spp
  * a block whose rays all miss is what miss_block makes of it (the same
- * bits as compositing the background with weight 1). */
-static void layered_sample(const struct render_ctx *ctx, struct block *b, bool miss_fast, const float env[3],
+ * bits as compositing the background with weight 1); returns true then. */
+static bool layered_sample(const struct render_ctx *ctx, struct block *b, bool miss_fast, const float env[3],
                            unsigned miss_ch, struct render_counters *c)
 {
         float comp[ACC_N][LANES] __attribute__((aligned(64)));
@@ -1398,7 +1398,7 @@ static void layered_sample(const struct render_ctx *ctx, struct block *b, bool m
                         for (unsigned i = 0; i < LANES; i++)
                                 c->samples += b->valid[i] != 0;
                         miss_block(b, env, miss_ch);
-                        return;
+                        return true;
                 }
                 make_hits(ctx, b);
                 shade_block(ctx, b, c);
@@ -1411,6 +1411,7 @@ static void layered_sample(const struct render_ctx *ctx, struct block *b, bool m
         }
         memcpy(b->cur, comp, sizeof(comp[0]) * b->nacc);
         finish_sample(ctx, b, c);
+        return false;
 }
 
 /* Four pixels of a three-channel layer from SoA lanes x, y, z:
@@ -1799,7 +1800,9 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
 #endif
                                 camera_rays(ctx, b, s);
                                 if (ctx->opacity) {
-                                        layered_sample(ctx, b, miss_fast, env, miss_ch, c);
+                                        /* a full block that saw only the background: stored as
+                                         * the opaque path stores one (the same values) */
+                                        miss = layered_sample(ctx, b, miss_fast, env, miss_ch, c) && nvalid == LANES;
                                         continue;
                                 }
                                 if (ctx->plan.clip) {
