@@ -729,25 +729,54 @@ static void shadow_rays(const struct render_ctx *ctx, const struct block *b, str
         if (ll->nlit == 0)
                 return;
         skip_context_init(&sc, ctx->plan.smooth_normals);
-        for (unsigned i = 0; i < LANES; i++) {
+        if (!ctx->plan.smooth_normals) {
+                /* Scenes without smooth meshes keep the plain offset
+                 * (offset_origin_flat), no per-lane smooth checks: on every
+                 * lane, four per SSE operation, o = P + (side eps) Ng with
+                 * side = Ng.w >= 0 ? 1 : -1 and tfar = shadow_tfar_flat,
+                 * the same operations per lane as one lane at a time; the
+                 * lanes that are not lit are not traced (valid 0). */
+                const __m128 eps = _mm_set1_ps(s->ray_eps), one = _mm_set1_ps(1.0f), mone = _mm_set1_ps(-1.0f);
+                const __m128 inf = _mm_set1_ps(INFINITY), shorter = _mm_set1_ps(1.0f - 1e-4f);
+                const __m128 absm = _mm_castsi128_ps(_mm_set1_epi32(0x7fffffff));
+
+                for (unsigned i = 0; i < LANES; i += 4) {
+                        const __m128i lit = _mm_loadu_si128((const __m128i *)(const void *)&ll->lit[i]);
+                        const __m128 w0 = _mm_loadu_ps(&ll->wi[0][i]), w1 = _mm_loadu_ps(&ll->wi[1][i]),
+                                     w2 = _mm_loadu_ps(&ll->wi[2][i]);
+                        const __m128 g0 = _mm_loadu_ps(&b->Ng[0][i]), g1 = _mm_loadu_ps(&b->Ng[1][i]),
+                                     g2 = _mm_loadu_ps(&b->Ng[2][i]);
+                        const __m128 dot = _mm_add_ps(_mm_add_ps(_mm_mul_ps(g0, w0), _mm_mul_ps(g1, w1)), _mm_mul_ps(g2, w2));
+                        const __m128 ge = _mm_cmpge_ps(dot, _mm_setzero_ps());
+                        const __m128 se = _mm_mul_ps(_mm_or_ps(_mm_and_ps(ge, one), _mm_andnot_ps(ge, mone)), eps);
+                        const __m128 dist = _mm_loadu_ps(&ll->dist[i]);
+                        const __m128 fin = _mm_cmplt_ps(_mm_and_ps(dist, absm), inf); /* isfinite */
+
+                        _mm_store_ps(&r.org_x[i], _mm_add_ps(_mm_loadu_ps(&b->P[0][i]), _mm_mul_ps(se, g0)));
+                        _mm_store_ps(&r.org_y[i], _mm_add_ps(_mm_loadu_ps(&b->P[1][i]), _mm_mul_ps(se, g1)));
+                        _mm_store_ps(&r.org_z[i], _mm_add_ps(_mm_loadu_ps(&b->P[2][i]), _mm_mul_ps(se, g2)));
+                        _mm_store_ps(&r.dir_x[i], w0);
+                        _mm_store_ps(&r.dir_y[i], w1);
+                        _mm_store_ps(&r.dir_z[i], w2);
+                        _mm_store_ps(&r.tfar[i], _mm_or_ps(_mm_and_ps(fin, _mm_mul_ps(dist, shorter)), _mm_andnot_ps(fin, inf)));
+                        _mm_store_ps(&r.tnear[i], _mm_setzero_ps());
+                        _mm_store_ps(&r.time[i], _mm_setzero_ps());
+                        _mm_store_si128((__m128i *)(void *)&r.mask[i], _mm_set1_epi32(-1));
+                        _mm_store_si128((__m128i *)(void *)&r.id[i], _mm_setr_epi32((int)i, (int)i + 1, (int)i + 2, (int)i + 3));
+                        _mm_store_si128((__m128i *)(void *)&r.flags[i], _mm_setzero_si128());
+                        _mm_store_si128((__m128i *)(void *)&valid[i], lit);
+                        n += (unsigned)(0x4332322132212110ull >> (4 * _mm_movemask_ps(_mm_castsi128_ps(lit))) & 0xf);
+                }
+        }
+        for (unsigned i = 0; i < LANES && ctx->plan.smooth_normals; i++) {
                 float o[3], w[3] = { ll->wi[0][i], ll->wi[1][i], ll->wi[2][i] };
 
                 valid[i] = ll->lit[i];
                 if (!ll->lit[i])
                         continue;
-                /* Scenes without smooth meshes keep the plain offset, no
-                 * per-lane smooth checks (offset_origin_flat, inline). */
-                if (ctx->plan.smooth_normals) {
-                        offset_origin(s, &b->hit[i], w, o);
-                        skip_context_set(&sc, i, &b->hit[i], w);
-                        r.tfar[i] = shadow_tfar(&b->hit[i], o, w, ll->dist[i]);
-                } else {
-                        float side = b->Ng[0][i] * w[0] + b->Ng[1][i] * w[1] + b->Ng[2][i] * w[2] >= 0.0f ? 1.0f : -1.0f;
-
-                        for (unsigned k = 0; k < 3; k++)
-                                o[k] = b->P[k][i] + side * s->ray_eps * b->Ng[k][i];
-                        r.tfar[i] = shadow_tfar_flat(ll->dist[i]);
-                }
+                offset_origin(s, &b->hit[i], w, o);
+                skip_context_set(&sc, i, &b->hit[i], w);
+                r.tfar[i] = shadow_tfar(&b->hit[i], o, w, ll->dist[i]);
                 r.org_x[i] = o[0];
                 r.org_y[i] = o[1];
                 r.org_z[i] = o[2];
@@ -812,19 +841,26 @@ static void sample_light(const struct render_ctx *ctx, uint32_t li, struct block
         if (l->type == LIGHT_DIRECTIONAL) {
                 float w[3] = { -l->dir[0], -l->dir[1], -l->dir[2] };
                 const float rgb[3] = { l->rgb[0], l->rgb[1], l->rgb[2] }; /* (not re-read after each store) */
-                int bright = rgb[0] > 0 || rgb[1] > 0 || rgb[2] > 0 ? -1 : 0;
+                const __m128i bright = _mm_set1_epi32(rgb[0] > 0 || rgb[1] > 0 || rgb[2] > 0 ? -1 : 0);
                 unsigned nlit = 0;
 
-                for (unsigned i = 0; i < LANES; i++) {
-                        float nl = w[0] * b->N[0][i] + w[1] * b->N[1][i] + w[2] * b->N[2][i];
+                /* four lanes per SSE operation, the same products and sums
+                 * as w[0] N[0] + w[1] N[1] + w[2] N[2] per lane */
+                for (unsigned i = 0; i < LANES; i += 4) {
+                        const __m128 nl = _mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_set1_ps(w[0]), _mm_loadu_ps(&b->N[0][i])),
+                                                                _mm_mul_ps(_mm_set1_ps(w[1]), _mm_loadu_ps(&b->N[1][i]))),
+                                                     _mm_mul_ps(_mm_set1_ps(w[2]), _mm_loadu_ps(&b->N[2][i])));
+                        const __m128i lit = _mm_and_si128(
+                                _mm_and_si128(_mm_loadu_si128((const __m128i *)(const void *)&b->has_hit[i]), bright),
+                                _mm_castps_si128(_mm_cmpgt_ps(nl, _mm_setzero_ps())));
 
-                        ll->lit[i] = b->has_hit[i] & bright & (nl > 0.0f ? -1 : 0);
-                        nlit += ll->lit[i] != 0;
+                        _mm_storeu_si128((__m128i *)(void *)&ll->lit[i], lit);
+                        nlit += (unsigned)(0x4332322132212110ull >> (4 * _mm_movemask_ps(_mm_castsi128_ps(lit))) & 0xf);
                         for (unsigned k = 0; k < 3; k++) {
-                                ll->wi[k][i] = w[k];
-                                ll->li[k][i] = rgb[k];
+                                _mm_storeu_ps(&ll->wi[k][i], _mm_set1_ps(w[k]));
+                                _mm_storeu_ps(&ll->li[k][i], _mm_set1_ps(rgb[k]));
                         }
-                        ll->dist[i] = INFINITY;
+                        _mm_storeu_ps(&ll->dist[i], _mm_set1_ps(INFINITY));
                 }
                 ll->nlit = nlit;
                 return;
