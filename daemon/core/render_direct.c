@@ -865,6 +865,48 @@ static void sample_light(const struct render_ctx *ctx, uint32_t li, struct block
                 ll->nlit = nlit;
                 return;
         }
+        if (l->type == LIGHT_POINT) {
+                /* light.c sample_point_like, four lanes per SSE operation:
+                 * d = pos - P, d2 = d.d, inv = 1 / sqrt(d2), wi = d inv,
+                 * dist = d2 inv, li = rgb * 1 / d2 (fall is 1: rgb * 1 is
+                 * rgb), the same correctly rounded operations in the same
+                 * order per lane; lit where d2 > 0, wi.N > 0 and li > 0 in
+                 * some channel, as the loop below. Unlit lanes get wi = li
+                 * = 0 (the BRDF kernels see every lane). A point light is
+                 * a delta light: no random numbers. */
+                const float pos[3] = { l->pos[0], l->pos[1], l->pos[2] }, rgb[3] = { l->rgb[0], l->rgb[1], l->rgb[2] };
+                const __m128 zero = _mm_setzero_ps(), one = _mm_set1_ps(1.0f);
+                unsigned nlit = 0;
+
+                for (unsigned i = 0; i < LANES; i += 4) {
+                        __m128 d[3], wi[3], lv[3], d2, inv, nl, lit, bright = zero;
+
+                        for (unsigned k = 0; k < 3; k++)
+                                d[k] = _mm_sub_ps(_mm_set1_ps(pos[k]), _mm_loadu_ps(&b->P[k][i]));
+                        d2 = _mm_add_ps(_mm_add_ps(_mm_mul_ps(d[0], d[0]), _mm_mul_ps(d[1], d[1])), _mm_mul_ps(d[2], d[2]));
+                        inv = _mm_div_ps(one, _mm_sqrt_ps(d2));
+                        for (unsigned k = 0; k < 3; k++) {
+                                wi[k] = _mm_mul_ps(d[k], inv);
+                                lv[k] = _mm_div_ps(_mm_mul_ps(_mm_set1_ps(rgb[k]), one), d2);
+                                bright = _mm_or_ps(bright, _mm_cmpgt_ps(lv[k], zero));
+                        }
+                        nl = _mm_add_ps(_mm_add_ps(_mm_mul_ps(wi[0], _mm_loadu_ps(&b->N[0][i])),
+                                                   _mm_mul_ps(wi[1], _mm_loadu_ps(&b->N[1][i]))),
+                                        _mm_mul_ps(wi[2], _mm_loadu_ps(&b->N[2][i])));
+                        lit = _mm_and_ps(_mm_and_ps(_mm_castsi128_ps(_mm_loadu_si128((const __m128i *)(const void *)&b->has_hit[i])),
+                                                    _mm_cmpgt_ps(d2, zero)),
+                                         _mm_and_ps(_mm_cmpgt_ps(nl, zero), bright));
+                        _mm_storeu_si128((__m128i *)(void *)&ll->lit[i], _mm_castps_si128(lit));
+                        nlit += (unsigned)(0x4332322132212110ull >> (4 * _mm_movemask_ps(lit)) & 0xf);
+                        for (unsigned k = 0; k < 3; k++) {
+                                _mm_storeu_ps(&ll->wi[k][i], _mm_and_ps(lit, wi[k]));
+                                _mm_storeu_ps(&ll->li[k][i], _mm_and_ps(lit, lv[k]));
+                        }
+                        _mm_storeu_ps(&ll->dist[i], _mm_mul_ps(d2, inv));
+                }
+                ll->nlit = nlit;
+                return;
+        }
         for (unsigned i = 0; i < LANES; i++) {
                 struct light_sample ls;
                 float u1 = 0.5f, u2 = 0.5f, P[3], N[3];
