@@ -878,8 +878,8 @@ static void run_build(struct job *j)
 /* The EXR carries the render settings (model, evaluator, normalization,
  * spp, time, plan ...) as header attributes, so a file says how it was
  * made wherever it ends up. */
-static int encode_with_settings(const struct job *j, const struct image *img, void **ret_buf,
-                                size_t *ret_len, uint64_t *ret_clamped, struct core_error *err)
+static int encode_with_settings(const struct job *j, const struct image *img, struct exr_buffer *ret,
+                                uint64_t *ret_clamped, struct core_error *err)
 {
         struct exr_header_attr attrs[RENDER_EXR_ATTRS];
         struct exr_write_options opts = j->r.exr;
@@ -892,7 +892,7 @@ static int encode_with_settings(const struct job *j, const struct image *img, vo
         opts.half_clamped = ret_clamped;
         opts.attr_count = render_exr_attributes(&j->r.req, &j->res.report, attrs, RENDER_EXR_ATTRS,
                                                 strbuf, sizeof(strbuf));
-        return exr_encode(img, &opts, ret_buf, ret_len, err);
+        return exr_encode_buffer(img, &opts, ret, err);
 }
 
 void preview_frame_free(struct preview_frame *f)
@@ -1007,8 +1007,7 @@ static void run_render(struct job *j)
         const struct scene *sc = j->scene;
         struct image *img = NULL, *img_b = NULL;
         uint64_t t0;
-        void *buf = NULL;
-        size_t len = 0;
+        struct exr_buffer out = { 0 };
         int r = 0;
 
         if (!sc) {
@@ -1045,12 +1044,13 @@ static void run_render(struct job *j)
                         j->res.height = img->height;
                 } else if (r == 0) {
                         t0 = loop_now_usec();
-                        r = encode_with_settings(j, img, &buf, &len, &j->res.half_clamped, &err);
+                        r = encode_with_settings(j, img, &out, &j->res.half_clamped, &err);
                         j->res.encode_usec = loop_now_usec() - t0;
                 }
                 if (r == 0) {
-                        j->res.image = buf;
-                        j->res.image_len = len;
+                        j->res.image = out.data;
+                        j->res.image_len = out.len;
+                        j->res.image_cap = out.cap;
                         j->res.width = img->width;
                         j->res.height = img->height;
                 }

@@ -90,7 +90,12 @@ void job_free(struct job *j)
                 scene_free(j->res.scene);
         upload_free(j->upload);
         job_render_free(&j->r);
-        free(j->res.image);
+        {
+                /* the encoder's buffer: kept for the next image of its size */
+                struct exr_buffer b = { .data = j->res.image, .len = j->res.image_len, .cap = j->res.image_cap };
+
+                exr_buffer_release(&b);
+        }
         preview_frame_free(j->preview);
         pthread_mutex_destroy(&j->preview_lock);
         free(j);

@@ -90,6 +90,7 @@ struct job_result {
         struct core_error err;
         uint8_t *image;           /* EXR file */
         size_t image_len;
+        size_t image_cap;         /* exr_buffer.cap: given back by exr_buffer_release */
         uint32_t width, height;
         uint64_t scene_usec, render_usec, encode_usec;
         uint64_t half_clamped;    /* values beyond +-65504 in half output */

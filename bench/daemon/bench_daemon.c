@@ -4,21 +4,27 @@
  *      (default 10000) on one connection, one at a time.
  *   2. A 1024x1024 render end to end through the daemon (request sent ->
  *      last image byte received) against the same render in-process
- *      (render_run + exr_encode on the same scene and request).
+ *      (render_run + exr_encode_buffer on the same scene and request), in
+ *      alternated pairs (bench_render: the median of the pairs' ratios,
+ *      the same with the render phase taken out, the pairs no other work
+ *      disturbed, the render phase's spread).
  *   3. A cached ~1M-triangle scene re-rendered with a new lighting model
  *      against upload + first render of the same scene (BVH built once).
  *
  * Usage: brdfd-bench PATH/TO/brdfd [--hellos N] [--size S] [--tris N] [--reps R]
- *                    [--formats float|half|both] [--client tc|lean]
+ *                    [--formats float|half|both] [--client tc|lean] [--gap-ms MS]
  * (--hellos 0 / --tris 0 skip benchmarks 1 / 3; --formats picks the
  * output formats of benchmark 2: float/none, half/zip or both; --client
- * lean receives images as a lean client would, see lean_collect.)
+ * lean receives images as a lean client would, see lean_collect; --gap-ms
+ * idles that long before each pair of benchmark 2; BENCH_PAIRS=1 prints
+ * every pair.)
  * Build without sanitizers for meaningful figures (buildtype=release). */
 #include <errno.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/resource.h>
+#include <time.h>
 #include <unistd.h>
 
 #include "brdf.h"
@@ -26,6 +32,9 @@
 #include "render.h"
 #include "scene.h"
 #include "tclient.h"
+
+/* --reps: at most this many (benchmark 2: pairs). */
+#define BENCH_MAX_REPS 64
 
 static int cmp_u64(const void *a, const void *b)
 {
@@ -138,10 +147,12 @@ static void inprocess_request(struct render_request *req, struct light_desc *lig
 /* Output format of both paths: float/none (largest transfer) or half/zip. */
 static bool fmt_half;
 
-/* In-process split of the last inprocess_once: render and encode, and
- * the minor page faults of each (a fresh multi-MB buffer costs one per
- * 4 KiB page where no huge page is to be had). */
-static double last_inproc_render, last_inproc_encode, last_inproc_rflt, last_inproc_eflt;
+/* In-process split of the last inprocess_once: render and encode (wall
+ * and CPU time of the process, all threads), and the minor page faults
+ * of each (a fresh multi-MB buffer costs one per 4 KiB page where no
+ * huge page is to be had). */
+static double last_inproc_render, last_inproc_encode, last_inproc_rflt, last_inproc_eflt, last_inproc_rcpu,
+        last_inproc_cpu;
 
 static long minflt_now(void)
 {
@@ -149,6 +160,15 @@ static long minflt_now(void)
 
         getrusage(RUSAGE_SELF, &ru);
         return ru.ru_minflt;
+}
+
+static double cpu_usec(clockid_t id)
+{
+        struct timespec ts;
+
+        if (clock_gettime(id, &ts) != 0)
+                return 0;
+        return (double)ts.tv_sec * 1e6 + (double)ts.tv_nsec * 1e-3;
 }
 
 static double inprocess_once(struct scene *sc, unsigned size)
@@ -159,9 +179,9 @@ static double inprocess_once(struct scene *sc, unsigned size)
         struct exr_write_options opts;
         struct core_error err = { 0 };
         struct image *img = NULL;
-        void *buf = NULL;
-        size_t len = 0;
+        struct exr_buffer out = { 0 };
         uint64_t t0, t1;
+        double c0, c1;
         long f0, f1;
         int r;
 
@@ -170,22 +190,72 @@ static double inprocess_once(struct scene *sc, unsigned size)
         opts.pixel = fmt_half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
         opts.compression = fmt_half ? EXR_OUT_COMPRESSION_ZIP : EXR_OUT_COMPRESSION_NONE;
         f0 = minflt_now();
+        c0 = cpu_usec(CLOCK_PROCESS_CPUTIME_ID);
         t0 = tc_now_usec();
         r = render_run(sc, &req, NULL, &img, NULL, &err);
         t1 = tc_now_usec();
+        c1 = cpu_usec(CLOCK_PROCESS_CPUTIME_ID);
         f1 = minflt_now();
+        /* as the daemon encodes: into a kept buffer (exr_encode_buffer) */
         if (r == 0)
-                r = exr_encode(img, &opts, &buf, &len, &err);
+                r = exr_encode_buffer(img, &opts, &out, &err);
         last_inproc_render = (double)(t1 - t0);
         last_inproc_encode = (double)(tc_now_usec() - t1);
+        last_inproc_rcpu = c1 - c0;
         last_inproc_rflt = (double)(f1 - f0);
         last_inproc_eflt = (double)(minflt_now() - f1);
-        t0 = tc_now_usec() - t0;
         if (r < 0)
                 fprintf(stderr, "in-process render: %s\n", err.msg);
         image_free(img);
-        free(buf);
+        exr_buffer_release(&out);
+        t0 = tc_now_usec() - t0;
+        last_inproc_cpu = cpu_usec(CLOCK_PROCESS_CPUTIME_ID) - c0;
         return (double)t0;
+}
+
+/* Microseconds this machine has had a task waiting for a CPU (PSI,
+ * /proc/pressure/cpu "some" total), or -1 without PSI: a pair during
+ * which it grows ran beside other work. */
+static double psi_cpu_usec(void)
+{
+        char buf[256];
+        const char *p;
+        double v = -1;
+        FILE *f = fopen("/proc/pressure/cpu", "r");
+        size_t n;
+
+        if (!f)
+                return -1;
+        n = fread(buf, 1, sizeof(buf) - 1, f);
+        fclose(f);
+        buf[n] = 0;
+        p = strstr(buf, "total=");
+        if (p)
+                v = strtod(p + 6, NULL);
+        return v;
+}
+
+/* The daemon's minor page faults so far (/proc/PID/stat field 10), or -1. */
+static long proc_minflt(pid_t pid)
+{
+        char path[64], buf[1024];
+        const char *p;
+        long v = -1;
+        FILE *f;
+        size_t n;
+
+        snprintf(path, sizeof(path), "/proc/%ld/stat", (long)pid);
+        f = fopen(path, "r");
+        if (!f)
+                return -1;
+        n = fread(buf, 1, sizeof(buf) - 1, f);
+        fclose(f);
+        buf[n] = 0;
+        p = strrchr(buf, ')'); /* comm may hold spaces */
+        /* after ") ": state ppid pgrp session tty_nr tpgid flags minflt */
+        if (p && sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %ld", &v) != 1)
+                v = -1;
+        return v;
 }
 
 /* Daemon-side figures of the last render, for the breakdown. */
@@ -382,15 +452,59 @@ static int build_local(struct render_device *dev, const struct tc_mesh *m, struc
         return r;
 }
 
-static void bench_render(const char *sock, unsigned size, int reps)
+/* Figures of a set of values: median and range. */
+struct spread {
+        double med, lo, hi;
+};
+
+static struct spread spread_of(const double *v, int n)
+{
+        double tmp[BENCH_MAX_REPS];
+        struct spread s;
+
+        memcpy(tmp, v, (size_t)n * sizeof(*v));
+        s.med = median(tmp, n);
+        s.lo = tmp[0];
+        s.hi = tmp[n - 1];
+        return s;
+}
+
+/* Per-pair detail lines (BENCH_PAIRS=1 in the environment). */
+static bool print_pairs;
+/* --gap-ms: idle time before each pair (an interactive user's pace: on
+ * this VM, memory freed for a second or more is refaulted by the host
+ * on its next first touch, hugebuf.h). */
+static unsigned gap_ms;
+
+/* Benchmark 2. The request is sent to the daemon and run in-process
+ * alternately, in pairs, the order flipped from pair to pair (daemon
+ * first, then in-process first, ...), so drift and the effect of going
+ * second hit both sides alike. The figure is the median of the pairs'
+ * ratios (daemon end to end / in-process render + encode), with their
+ * range: each ratio compares two requests a few ms apart, where a ratio
+ * of two medians compares the two sides' luck over the whole run. The
+ * render phase of both sides is printed with its range (wall and CPU
+ * time: CPU time over wall time shows whether a slow render ran slower
+ * or ran less), and the daemon's CPU time and minor page faults per
+ * request (its process CPU clock and /proc/PID/stat). */
+static void bench_render(const struct daemon_proc *d, unsigned size, int reps)
 {
         struct render_device *dev = NULL;
         struct core_error err = { 0 };
         struct scene *sc = NULL;
         struct tc_mesh m;
-        double td[16], tl[16], tr[16], te[16], tq[16], tt[16], tx[16], lr[16], le[16], lrf[16], lef[16];
+        double td[BENCH_MAX_REPS], tl[BENCH_MAX_REPS], tr[BENCH_MAX_REPS], te[BENCH_MAX_REPS],
+                tq[BENCH_MAX_REPS], tt[BENCH_MAX_REPS], tx[BENCH_MAX_REPS], lr[BENCH_MAX_REPS],
+                le[BENCH_MAX_REPS], lrf[BENCH_MAX_REPS], lef[BENCH_MAX_REPS], ratio[BENCH_MAX_REPS],
+                rratio[BENCH_MAX_REPS], lrc[BENCH_MAX_REPS], lc[BENCH_MAX_REPS], dc[BENCH_MAX_REPS],
+                dflt[BENCH_MAX_REPS], stall[BENCH_MAX_REPS], qratio[BENCH_MAX_REPS], nratio[BENCH_MAX_REPS],
+                dout[BENCH_MAX_REPS], lout[BENCH_MAX_REPS];
+        double rmed = 0;
+        int nquiet = 0;
         size_t len = 0;
-        int fd = tc_connect(sock);
+        int fd = tc_connect(d->sock);
+        clockid_t dclock;
+        bool have_dclock = clock_getcpuclockid(d->pid, &dclock) == 0;
         Env *r;
         char id[65];
 
@@ -405,36 +519,107 @@ static void bench_render(const char *sock, unsigned size, int reps)
                 fprintf(stderr, "render bench: %s\n", err.msg);
                 return;
         }
-        /* Warm-up both paths, then alternate so drift hits both alike. */
-        daemon_once(fd, id, "phong", size, 10, NULL);
-        inprocess_once(sc, size);
+        /* Warm-up both paths (twice: the first renders fault in the layers
+         * and buffers both sides keep). */
+        for (int w = 0; w < 2; w++) {
+                daemon_once(fd, id, "phong", size, 8 + (uint64_t)w, NULL);
+                inprocess_once(sc, size);
+        }
         for (int i = 0; i < reps; i++) {
-                td[i] = daemon_once(fd, id, "phong", size, 11 + i, &len);
+                bool daemon_first = i % 2 == 0;
+                double c0 = 0, c1 = 0, p0, p1;
+                long f0, f1;
+
+                if (gap_ms)
+                        usleep(gap_ms * 1000u);
+                p0 = psi_cpu_usec();
+                if (!daemon_first)
+                        tl[i] = inprocess_once(sc, size);
+                f0 = proc_minflt(d->pid);
+                c0 = have_dclock ? cpu_usec(dclock) : 0;
+                td[i] = daemon_once(fd, id, "phong", size, 11 + (uint64_t)i, &len);
+                c1 = have_dclock ? cpu_usec(dclock) : 0;
+                f1 = proc_minflt(d->pid);
+                if (daemon_first)
+                        tl[i] = inprocess_once(sc, size);
+                p1 = psi_cpu_usec();
+                stall[i] = p0 >= 0 && p1 >= 0 ? p1 - p0 : -1;
+                dc[i] = c1 - c0;
+                dflt[i] = f0 >= 0 && f1 >= 0 ? (double)(f1 - f0) : -1;
                 tr[i] = (double)last_report.render_usec;
                 te[i] = (double)last_report.encode_usec;
                 tq[i] = (double)last_report.queue_usec;
                 tt[i] = (double)last_report.total_usec;
                 /* the image's way out: encoded -> RenderDone queued */
                 tx[i] = tt[i] - tq[i] - tr[i] - te[i];
-                tl[i] = inprocess_once(sc, size);
                 lr[i] = last_inproc_render;
                 le[i] = last_inproc_encode;
+                lrc[i] = last_inproc_rcpu;
+                lc[i] = last_inproc_cpu;
                 lrf[i] = last_inproc_rflt;
                 lef[i] = last_inproc_eflt;
+                ratio[i] = td[i] / tl[i];
+                rratio[i] = tr[i] / lr[i];
+                /* quiet: nothing waited for a CPU for more than 1 % of the pair */
+                if (stall[i] >= 0 && stall[i] <= 0.01 * (td[i] + tl[i]))
+                        qratio[nquiet++] = ratio[i];
+                if (print_pairs)
+                        printf("  pair %2d (%s first): daemon %.1f ms (render %.1f, encode %.1f, cpu %.1f, %.0f faults), "
+                               "in-process %.1f ms (render %.1f, cpu %.1f, encode %.1f), ratio %.3f, CPU waits %.1f ms\n",
+                               i, daemon_first ? "daemon" : "in-process", td[i] / 1000, tr[i] / 1000, te[i] / 1000,
+                               dc[i] / 1000, dflt[i], tl[i] / 1000, lr[i] / 1000, lrc[i] / 1000, le[i] / 1000,
+                               ratio[i], stall[i] / 1000);
         }
         {
-                double md = median(td, reps), ml = median(tl, reps);
+                /* The pairs' ratios with both render phases replaced by the
+                 * median in-process render of the run: what is left compares
+                 * what the daemon adds around the same render (queue, the
+                 * render's hooks excepted, encode, the image's way to the
+                 * client) against the in-process encode, without the render
+                 * phase's noise (other sessions' work on the 2 cores). */
+                rmed = spread_of(lr, reps).med;
+                for (int i = 0; i < reps; i++) {
+                        dout[i] = td[i] - tr[i];
+                        lout[i] = tl[i] - lr[i];
+                        nratio[i] = (rmed + dout[i]) / (rmed + lout[i]);
+                }
+        }
+        {
+                struct spread q = spread_of(ratio, reps), rq = spread_of(rratio, reps), nq = spread_of(nratio, reps);
+                struct spread sd = spread_of(td, reps), sl = spread_of(tl, reps);
+                struct spread sdr = spread_of(tr, reps), slr = spread_of(lr, reps), slc = spread_of(lrc, reps);
 
-                printf("render %ux%u direct 1 spp %s EXR (%zu bytes), median of %d: "
-                       "daemon end to end %.1f ms, in-process %.1f ms, ratio %.3f\n",
-                       size, size, fmt_half ? "half/zip" : "float/none", len, reps, md / 1000,
-                       ml / 1000, md / ml);
+                printf("render %ux%u direct 1 spp %s EXR (%zu bytes), %d alternated pairs: "
+                       "daemon end to end / in-process, median of the pairs' ratios %.3f (range %.3f-%.3f); "
+                       "daemon end to end %.1f ms (%.1f-%.1f), in-process %.1f ms (%.1f-%.1f)\n",
+                       size, size, fmt_half ? "half/zip" : "float/none", len, reps, q.med, q.lo, q.hi,
+                       sd.med / 1000, sd.lo / 1000, sd.hi / 1000, sl.med / 1000, sl.lo / 1000, sl.hi / 1000);
+                printf("  with both render phases at the run's median in-process render (%.1f ms): ratio median %.3f "
+                       "(range %.3f-%.3f); outside the render: daemon %.1f ms, in-process %.1f ms (medians)\n",
+                       rmed / 1000, nq.med, nq.lo, nq.hi, median(dout, reps) / 1000, median(lout, reps) / 1000);
+                if (nquiet > 0) {
+                        struct spread qq = spread_of(qratio, nquiet);
+
+                        printf("  quiet pairs (no task waited for a CPU more than 1 %% of the pair, /proc/pressure/cpu): "
+                               "%d of %d, ratio median %.3f (range %.3f-%.3f)\n",
+                               nquiet, reps, qq.med, qq.lo, qq.hi);
+                } else {
+                        printf("  quiet pairs (/proc/pressure/cpu): none of %d\n", reps);
+                }
+                printf("  render phase: daemon %.1f ms (%.1f-%.1f), in-process %.1f ms (%.1f-%.1f, CPU %.1f ms, %.1f-%.1f); "
+                       "paired daemon / in-process render %.3f (%.3f-%.3f)\n",
+                       sdr.med / 1000, sdr.lo / 1000, sdr.hi / 1000, slr.med / 1000, slr.lo / 1000, slr.hi / 1000,
+                       slc.med / 1000, slc.lo / 1000, slc.hi / 1000, rq.med, rq.lo, rq.hi);
                 printf("  daemon side (medians): queue %.1f ms, render %.1f ms, encode %.1f ms, "
-                       "accepted -> RenderDone queued %.1f ms (of which streaming the image %.1f ms)\n",
+                       "accepted -> RenderDone queued %.1f ms (of which streaming the image %.1f ms); "
+                       "CPU per request %.1f ms, minor page faults per request %.0f\n",
                        median(tq, reps) / 1000, median(tr, reps) / 1000, median(te, reps) / 1000,
-                       median(tt, reps) / 1000, median(tx, reps) / 1000);
-                printf("  in-process (medians): render %.1f ms, encode %.1f ms; minor page faults: render %.0f, encode %.0f\n",
-                       median(lr, reps) / 1000, median(le, reps) / 1000, median(lrf, reps), median(lef, reps));
+                       median(tt, reps) / 1000, median(tx, reps) / 1000, median(dc, reps) / 1000,
+                       median(dflt, reps));
+                printf("  in-process (medians): render %.1f ms, encode %.1f ms, CPU per request %.1f ms; "
+                       "minor page faults: render %.0f, encode %.0f\n",
+                       median(lr, reps) / 1000, median(le, reps) / 1000, median(lc, reps) / 1000,
+                       median(lrf, reps), median(lef, reps));
         }
         scene_free(sc);
         render_device_free(dev);
@@ -448,7 +633,7 @@ static void bench_cached(const char *sock, unsigned tris, unsigned size, int rep
                                               "blinn-heightfield", "blinn-modified", "phong" };
         struct tc_mesh m;
         unsigned n = (unsigned)sqrt(tris / 2.0);
-        double first, again[16];
+        double first, again[BENCH_MAX_REPS];
         uint64_t t0;
         int fd = tc_connect(sock);
         Env *r;
@@ -501,11 +686,14 @@ int main(int argc, char **argv)
                         reps = atoi(argv[i + 1]);
                 else if (strcmp(argv[i], "--formats") == 0)
                         formats = argv[i + 1];
+                else if (strcmp(argv[i], "--gap-ms") == 0)
+                        gap_ms = (unsigned)atoi(argv[i + 1]);
                 else if (strcmp(argv[i], "--client") == 0)
                         lean_client = strcmp(argv[i + 1], "lean") == 0;
         }
-        if (reps < 1 || reps > 16)
+        if (reps < 1 || reps > BENCH_MAX_REPS)
                 reps = 5;
+        print_pairs = getenv("BENCH_PAIRS") != NULL;
         if (daemon_start(&d, "workers = 1\nlog_level = warning\nmax_width = 8192\nmax_height = 8192\n"
                              "max_triangles = 4000000\nmax_frame_bytes = 4194304\n"
                              "max_chunk_elements = 1000000\ncache_budget_mb = 4096\n",
@@ -518,11 +706,11 @@ int main(int argc, char **argv)
                 bench_hello(d.sock, hellos);
         if (strcmp(formats, "half") != 0) {
                 fmt_half = false;
-                bench_render(d.sock, size, reps);
+                bench_render(&d, size, reps);
         }
         if (strcmp(formats, "float") != 0) {
                 fmt_half = true;
-                bench_render(d.sock, size, reps);
+                bench_render(&d, size, reps);
         }
         fmt_half = false;
         if (tris > 0)

@@ -455,7 +455,7 @@ static void section_encode(const struct opts *o, const struct scene *s)
                         struct exr_write_options eo;
                         double t0, t1, c0 = cpu_now(), c1, c2;
                         long p0 = minflt_now(), p1, p2;
-                        void *buf;
+                        struct exr_buffer buf = { 0 };
 
                         if (render_run(s, &r, NULL, &img, &rep, &err) < 0) {
                                 fprintf(stderr, "render: %s\n", err.msg);
@@ -472,10 +472,12 @@ static void section_encode(const struct opts *o, const struct scene *s)
                         p1 = minflt_now();
                         c1 = cpu_now();
                         t0 = now_s();
-                        if (exr_encode(img, &eo, &buf, &bytes, &err) < 0) {
+                        /* as the daemon encodes: into a kept output buffer */
+                        if (exr_encode_buffer(img, &eo, &buf, &err) < 0) {
                                 fprintf(stderr, "encode: %s\n", err.msg);
                                 exit(1);
                         }
+                        bytes = buf.len;
                         t1 = now_s();
                         c2 = cpu_now();
                         p2 = minflt_now();
@@ -485,7 +487,7 @@ static void section_encode(const struct opts *o, const struct scene *s)
                                 rflt += p1 - p0;
                                 eflt += p2 - p1;
                         }
-                        free(buf);
+                        exr_buffer_release(&buf);
                         image_free(img);
                         if (f > 0) {
                                 rt[f - 1] = rep.total_seconds;

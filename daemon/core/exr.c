@@ -27,6 +27,7 @@
 #include <Imath/half.h>
 
 #include "atomicfile.h"
+#include "hugebuf.h"
 
 static const char *const compression_names[EXR_OUT_COMPRESSION_COUNT] = {
         "none", "rle", "zips", "zip", "piz", "pxr24", "b44", "b44a", "dwaa", "dwab",
@@ -106,6 +107,7 @@ int exr_out_compression_from_name(const char *name, enum exr_out_compression *re
 struct membuf {
         unsigned char *data;
         size_t len, cap;
+        bool kept;                    /* data is a hugebuf of capacity cap */
         int failed;                   /* -ENOMEM from a write */
         char msg[CORE_ERROR_MSG_MAX]; /* last OpenEXR error message */
 };
@@ -130,6 +132,7 @@ static int64_t mem_write(exr_const_context_t ctxt, void *userdata, const void *b
                         goto fail;
                 m->data = d;
                 m->cap = cap;
+                m->kept = false; /* no longer hugebuf's: freed, not kept */
         }
         /* A write past the end leaves a gap (the chunk table is written
          * last): zero it, so no byte of the file is uninitialized. */
@@ -146,8 +149,14 @@ fail:
 
 /* Reserves what the file will take uncompressed (pixels + per-chunk
  * headers + offset table + header room), so an uncompressed image is
- * written with no reallocation and its pages are touched once. */
-static int membuf_reserve(struct membuf *m, const struct image *img, const struct exr_write_options *o)
+ * written with no reallocation and its pages are touched once. With
+ * keep (exr_encode_buffer), a buffer of 2 MiB and more comes from the
+ * kept huge-page buffers (hugebuf.h) and goes back there on
+ * exr_buffer_release: the next file of that size is written into pages
+ * that are mapped and backed already (on this VM a fresh 16.8 MB
+ * buffer whose pages had been free for a second cost 12-34 ms of
+ * refaults, against 3 ms for the whole float/none encode). */
+static int membuf_reserve(struct membuf *m, const struct image *img, const struct exr_write_options *o, bool keep)
 {
         size_t chans = 0, bytes;
 
@@ -158,6 +167,11 @@ static int membuf_reserve(struct membuf *m, const struct image *img, const struc
         bytes += (size_t)img->height * 16 + 65536 + 64 * o->attr_count;
         for (size_t i = 0; i < o->attr_count; i++)
                 bytes += o->attrs[i].kind == EXR_HDR_STRING ? strlen(o->attrs[i].s) : 0;
+        if (keep && bytes >= HUGEBUF_MIN) {
+                m->data = hugebuf_alloc(bytes, &m->cap);
+                m->kept = m->data != NULL;
+                return m->data ? 0 : -ENOMEM;
+        }
         /* On transparent huge pages where the kernel allows (2 MiB
          * aligned, madvise'd): a fresh 16.8 MB buffer is then 9 page
          * faults instead of 4100, which in the daemon (the buffer is
@@ -179,6 +193,15 @@ static int membuf_reserve(struct membuf *m, const struct image *img, const struc
                 return -ENOMEM;
         m->cap = bytes;
         return 0;
+}
+
+static void membuf_free(struct membuf *m)
+{
+        if (m->kept)
+                hugebuf_free(m->data, m->cap);
+        else
+                free(m->data);
+        m->data = NULL;
 }
 
 /* Gives back what a compressed file did not use (a few MB at most). */
@@ -1264,8 +1287,8 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
         return rv == EXR_ERR_SUCCESS ? 0 : exr_fail(err, m, rv, "pixels");
 }
 
-int exr_encode(const struct image *img, const struct exr_write_options *opts,
-               void **ret_buf, size_t *ret_len, struct core_error *err)
+static int encode(const struct image *img, const struct exr_write_options *opts, bool keep, struct membuf *ret,
+                  struct core_error *err)
 {
         exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
         struct exr_write_options defaults;
@@ -1282,7 +1305,7 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
         r = check_options(img, opts, err);
         if (r < 0)
                 return r;
-        r = membuf_reserve(&m, img, opts);
+        r = membuf_reserve(&m, img, opts, keep);
         if (r < 0)
                 return core_error_set(err, r, "exr: out of memory for %ux%u", img->width, img->height);
         init.user_data = &m;
@@ -1304,15 +1327,56 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
                 r = core_error_set(err, m.failed, "exr: out of memory");
 out:
         if (r < 0) {
-                free(m.data);
+                membuf_free(&m);
                 return r;
         }
-        membuf_trim(&m);
+        /* A kept buffer keeps its capacity (it goes back whole); the
+         * pages a compressed file did not touch cost no memory. */
+        if (!m.kept)
+                membuf_trim(&m);
         if (opts->half_clamped)
                 *opts->half_clamped = opts->pixel == EXR_OUT_HALF ? clamped : 0;
+        *ret = m;
+        return 0;
+}
+
+int exr_encode(const struct image *img, const struct exr_write_options *opts,
+               void **ret_buf, size_t *ret_len, struct core_error *err)
+{
+        struct membuf m;
+        int r = encode(img, opts, false, &m, err);
+
+        if (r < 0)
+                return r;
         *ret_buf = m.data;
         *ret_len = m.len;
         return 0;
+}
+
+int exr_encode_buffer(const struct image *img, const struct exr_write_options *opts, struct exr_buffer *out,
+                      struct core_error *err)
+{
+        struct membuf m;
+        int r = encode(img, opts, true, &m, err);
+
+        if (r < 0)
+                return r;
+        out->data = m.data;
+        out->len = m.len;
+        out->cap = m.kept ? m.cap : 0;
+        return 0;
+}
+
+void exr_buffer_release(struct exr_buffer *b)
+{
+        if (!b)
+                return;
+        if (b->cap)
+                hugebuf_free(b->data, b->cap);
+        else
+                free(b->data);
+        b->data = NULL;
+        b->len = b->cap = 0;
 }
 
 int exr_write_fd(const struct image *img, const struct exr_write_options *opts, int fd,

@@ -126,6 +126,21 @@ int exr_out_compression_from_name(const char *name, enum exr_out_compression *re
 /* Encodes img to a malloc'd buffer (*ret_buf, freed by the caller). */
 int exr_encode(const struct image *img, const struct exr_write_options *opts,
                void **ret_buf, size_t *ret_len, struct core_error *err);
+/* The encoded file of exr_encode_buffer: data[0..len), given back with
+ * exr_buffer_release (not free). */
+struct exr_buffer {
+        void *data;
+        size_t len;
+        size_t cap; /* > 0: a kept huge-page buffer of that capacity (hugebuf.h); 0: malloc'd */
+};
+/* As exr_encode, into a buffer that exr_buffer_release keeps for the next
+ * file of the same size (an output of 2 MiB and more reserved: hugebuf.h,
+ * at most HUGEBUF_CACHE_BYTES kept with the image layers; docs/render.md
+ * "Kept buffers"); the same bytes as exr_encode. What the daemon uses. */
+int exr_encode_buffer(const struct image *img, const struct exr_write_options *opts, struct exr_buffer *out,
+                      struct core_error *err);
+/* Gives b's buffer back (kept or freed) and empties b. NULL is ignored. */
+void exr_buffer_release(struct exr_buffer *b);
 /* Encodes img and writes all of it to fd (handles short writes, EINTR). */
 int exr_write_fd(const struct image *img, const struct exr_write_options *opts,
                  int fd, struct core_error *err);

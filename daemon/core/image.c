@@ -1,11 +1,11 @@
 #include "image.h"
 
+#include "hugebuf.h"
+
 #include <errno.h>
-#include <pthread.h>
 #include <stdbool.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/mman.h>
 
 static const unsigned layer_channels[IMAGE_LAYER_COUNT] = { 4, 3, 3, 3, 3, 1 };
 
@@ -47,83 +47,34 @@ const char *image_channel_name(enum image_layer layer, unsigned c)
  * of touching a fresh frame. Zero-filled like calloc when zero is set;
  * else left as allocated (the renderer writes every pixel of every layer,
  * so zeroing first only doubles the memory traffic; the pages are then
- * first touched by the workers that write them, in parallel). */
-#define HUGE_PAGE (2u << 20)
-
-/* Freed layers of huge-page size are kept (at most LAYER_CACHE_BYTES in
- * LAYER_CACHE_SLOTS buffers, process-wide) and handed to the next image
- * of the same size: a render then writes into memory whose pages are
- * already mapped, instead of taking a page fault and a kernel page
- * clear per 2 MiB (per 4 KiB where huge pages are unavailable), which on
- * this VM cost more than shading the AOV layers. */
-#define LAYER_CACHE_SLOTS 8
-#define LAYER_CACHE_BYTES ((size_t)128 << 20)
-
-static struct {
-        pthread_mutex_t lock;
-        void *buf[LAYER_CACHE_SLOTS];
-        size_t size[LAYER_CACHE_SLOTS];
-        size_t bytes;
-} layer_cache = { .lock = PTHREAD_MUTEX_INITIALIZER };
-
-static size_t huge_rounded(size_t bytes)
-{
-        return (bytes + HUGE_PAGE - 1) / HUGE_PAGE * HUGE_PAGE;
-}
-
-static void *layer_cache_take(size_t rounded)
-{
-        void *p = NULL;
-
-        pthread_mutex_lock(&layer_cache.lock);
-        for (unsigned i = 0; i < LAYER_CACHE_SLOTS && !p; i++) {
-                if (layer_cache.buf[i] && layer_cache.size[i] == rounded) {
-                        p = layer_cache.buf[i];
-                        layer_cache.buf[i] = NULL;
-                        layer_cache.bytes -= rounded;
-                }
-        }
-        pthread_mutex_unlock(&layer_cache.lock);
-        return p;
-}
-
+ * first touched by the workers that write them, in parallel).
+ *
+ * Freed layers of huge-page size are kept (hugebuf.h: at most
+ * HUGEBUF_CACHE_BYTES in HUGEBUF_SLOTS buffers, process-wide, shared with
+ * the EXR encoder's output buffers) and handed to the next image of the
+ * same size: a render then writes into memory whose pages are already
+ * mapped, instead of taking a page fault and a kernel page clear per
+ * 2 MiB (per 4 KiB where huge pages are unavailable), which on this VM
+ * cost more than shading the AOV layers. */
 static void layer_release(void *p, size_t bytes)
 {
-        size_t rounded = huge_rounded(bytes);
-
         if (!p)
                 return;
-        if (bytes >= HUGE_PAGE) {
-                pthread_mutex_lock(&layer_cache.lock);
-                for (unsigned i = 0; i < LAYER_CACHE_SLOTS; i++) {
-                        if (!layer_cache.buf[i] && layer_cache.bytes + rounded <= LAYER_CACHE_BYTES) {
-                                layer_cache.buf[i] = p;
-                                layer_cache.size[i] = rounded;
-                                layer_cache.bytes += rounded;
-                                p = NULL;
-                                break;
-                        }
-                }
-                pthread_mutex_unlock(&layer_cache.lock);
-        }
-        free(p);
+        if (bytes >= HUGEBUF_MIN)
+                hugebuf_free(p, hugebuf_rounded(bytes));
+        else
+                free(p);
 }
 
 static void *layer_alloc(size_t bytes, bool zero)
 {
-        size_t rounded;
+        size_t cap;
         void *p;
 
-        if (bytes < HUGE_PAGE)
+        if (bytes < HUGEBUF_MIN)
                 return zero ? calloc(1, bytes) : malloc(bytes);
-        rounded = huge_rounded(bytes);
-        p = layer_cache_take(rounded);
-        if (!p) {
-                if (posix_memalign(&p, HUGE_PAGE, rounded) != 0)
-                        return NULL;
-                madvise(p, rounded, MADV_HUGEPAGE); /* a hint: failure is harmless */
-        }
-        if (zero)
+        p = hugebuf_alloc(bytes, &cap);
+        if (p && zero)
                 memset(p, 0, bytes);
         return p;
 }

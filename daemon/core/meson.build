@@ -11,6 +11,7 @@ core_sources = files(
   # render (engineer "render"): scene, renderer, image, EXR/PNG writers
   'atomicfile.c',
   'image.c',
+  'hugebuf.c',   # huge-page buffers, freed ones kept (image layers, EXR output)
   'exr.c',
   'png.c',
   'preview.c',   # progressive frames (engineer "progressive"): fast 8-bit PNG

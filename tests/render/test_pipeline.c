@@ -17,6 +17,7 @@
 
 #include "brdf.h"
 #include "exr.h"
+#include "hugebuf.h"
 #include "png.h"
 #include "render.h"
 #include "rtest.h"
@@ -810,6 +811,94 @@ static void test_exr_zipper_cache(void)
         image_free(img);
 }
 
+/* Kept huge-page buffers (hugebuf.h) and exr_encode_buffer: the same
+ * bytes as exr_encode; a released output buffer is the next encode's of
+ * that size (the point: its pages stay mapped); the kept bytes never
+ * exceed HUGEBUF_CACHE_BYTES, the least recently freed go first, and a
+ * buffer of another size is not handed out. */
+static void test_kept_buffers(void)
+{
+        struct core_error err;
+        struct image *img;
+        struct exr_write_options o;
+        struct exr_buffer a = { 0 }, b = { 0 };
+        void *plain, *bufs[HUGEBUF_SLOTS + 2], *p;
+        size_t lplain, cap, caps[HUGEBUF_SLOTS + 2];
+        const size_t big = (size_t)16 << 20; /* 8 of them: the bound */
+
+        hugebuf_drop_all();
+        CHECK(hugebuf_kept_bytes() == 0, "%zu bytes kept after drop_all", hugebuf_kept_bytes());
+        /* 700x700 RGBA float: 7.8 MB, an output on kept buffers */
+        REQUIRE(image_new(700, 700, 0, &img, &err) == 0, "%s", err.msg);
+        for (size_t i = 0; i < (size_t)700 * 700 * 4; i++)
+                img->layers[IMAGE_LAYER_BEAUTY][i] = (float)(i % 977) * 0.01f;
+        for (int c = 0; c < 2; c++) {
+                exr_write_options_default(&o);
+                o.compression = c ? EXR_OUT_COMPRESSION_ZIP : EXR_OUT_COMPRESSION_NONE;
+                o.deflate = EXR_DEFLATE_LIBDEFLATE; /* byte-exact between encodes */
+                o.pixel = c ? EXR_OUT_HALF : EXR_OUT_FLOAT;
+                REQUIRE(exr_encode(img, &o, &plain, &lplain, &err) == 0, "%s", err.msg);
+                REQUIRE(exr_encode_buffer(img, &o, &a, &err) == 0, "%s", err.msg);
+                CHECK(a.cap >= a.len && a.cap % HUGEBUF_MIN == 0, "%s: cap %zu for %zu bytes", c ? "zip" : "none", a.cap,
+                      a.len);
+                CHECK(a.len == lplain && memcmp(a.data, plain, a.len) == 0, "%s: exr_encode_buffer's bytes differ from exr_encode's",
+                      c ? "zip" : "none");
+                p = a.data;
+                exr_buffer_release(&a);
+                CHECK(!a.data && a.len == 0 && a.cap == 0, "release leaves the buffer set");
+                CHECK(hugebuf_kept_bytes() >= HUGEBUF_MIN, "released output buffer not kept");
+                REQUIRE(exr_encode_buffer(img, &o, &b, &err) == 0, "%s", err.msg);
+                CHECK(b.data == p, "%s: the second encode did not get the kept buffer", c ? "zip" : "none");
+                CHECK(b.len == lplain && memcmp(b.data, plain, b.len) == 0, "%s: bytes differ in a kept buffer",
+                      c ? "zip" : "none");
+                exr_buffer_release(&b);
+                free(plain);
+        }
+        image_free(img);
+        exr_buffer_release(NULL);
+        /* small outputs are malloc'd (cap 0) and freed */
+        REQUIRE(image_new(8, 8, 0, &img, &err) == 0, "%s", err.msg);
+        exr_write_options_default(&o);
+        REQUIRE(exr_encode_buffer(img, &o, &a, &err) == 0, "%s", err.msg);
+        CHECK(a.cap == 0 && a.len > 0, "an 8x8 file on a kept buffer (cap %zu)", a.cap);
+        exr_buffer_release(&a);
+        image_free(img);
+
+        hugebuf_drop_all();
+        for (int i = 0; i < HUGEBUF_SLOTS + 2; i++) {
+                bufs[i] = hugebuf_alloc(big, &caps[i]);
+                REQUIRE(bufs[i] && caps[i] == big, "hugebuf_alloc(16 MiB): %p, cap %zu", bufs[i], caps[i]);
+        }
+        for (int i = 0; i < HUGEBUF_SLOTS + 2; i++) {
+                hugebuf_free(bufs[i], caps[i]);
+                CHECK(hugebuf_kept_bytes() <= HUGEBUF_CACHE_BYTES, "%zu bytes kept, bound %zu", hugebuf_kept_bytes(),
+                      (size_t)HUGEBUF_CACHE_BYTES);
+        }
+        CHECK(hugebuf_kept_bytes() == HUGEBUF_CACHE_BYTES, "%zu bytes kept after %d frees of 16 MiB",
+              hugebuf_kept_bytes(), HUGEBUF_SLOTS + 2);
+        /* another size: a fresh buffer; the 16 MiB ones stay */
+        p = hugebuf_alloc(HUGEBUF_MIN, &cap);
+        REQUIRE(p && cap == HUGEBUF_MIN, "hugebuf_alloc(2 MiB): cap %zu", cap);
+        for (int i = 0; i < HUGEBUF_SLOTS + 2; i++)
+                CHECK(p != bufs[i] || i < 2, "a 16 MiB kept buffer handed out for 2 MiB");
+        CHECK(hugebuf_kept_bytes() == HUGEBUF_CACHE_BYTES, "a 2 MiB alloc took from the 16 MiB ones");
+        /* freeing it makes room: the least recently freed 16 MiB one goes */
+        hugebuf_free(p, cap);
+        CHECK(hugebuf_kept_bytes() == HUGEBUF_CACHE_BYTES - big + HUGEBUF_MIN, "%zu bytes kept after the 2 MiB free",
+              hugebuf_kept_bytes());
+        /* the most recently freed 16 MiB buffer comes back first */
+        p = hugebuf_alloc(big, &cap);
+        CHECK(p == bufs[HUGEBUF_SLOTS + 1], "not the most recently freed buffer");
+        hugebuf_free(p, cap);
+        /* larger than the bound: not kept */
+        p = hugebuf_alloc(HUGEBUF_CACHE_BYTES + 1, &cap);
+        REQUIRE(p && cap > HUGEBUF_CACHE_BYTES, "hugebuf_alloc(bound + 1): cap %zu", cap);
+        hugebuf_free(p, cap);
+        CHECK(hugebuf_kept_bytes() <= HUGEBUF_CACHE_BYTES, "a buffer beyond the bound kept");
+        hugebuf_drop_all();
+        CHECK(hugebuf_kept_bytes() == 0, "%zu bytes kept after drop_all", hugebuf_kept_bytes());
+}
+
 static void test_exr_variants(void)
 {
         struct render_request r;
@@ -1209,6 +1298,7 @@ int main(void)
         test_exr_variants();
         test_exr_deflate();
         test_exr_zipper_cache();
+        test_kept_buffers();
         test_large_frames();
         test_background_blocks();
         scene_free(scn);
