@@ -19,8 +19,9 @@
  *                  last bounce ray when area/environment lights need it
  *                  (as the path integrator's MIS does); no roulette.
  *
- * Pinhole camera directions are computed four at a time in SSE (as the
- * render's). Rays are counted like render_report counts them, so a render
+ * Pinhole camera directions are computed four at a time in SSE, and on
+ * AVX-512 CPUs the primary and shadow floors' packets sixteen at a time,
+ * one block ahead (camera_pinhole_packet16), as the render's. Rays are counted like render_report counts them, so a render
  * and its floor compare as rays per second. */
 #include "floor.h"
 
@@ -53,11 +54,18 @@ struct floor_ctx {
 
 /* One cache line per worker: the ray counter of one is never in the
  * line another writes (path walks count every ray). */
+struct floor_packet {
+        struct RTCRayHit16 rh;
+        int valid[16];
+} __attribute__((aligned(64)));
+
 struct floor_worker {
         struct floor_ctx *ctx;
         uint64_t rays;
         pthread_t th;
         bool started;
+        unsigned npk;               /* blocks traced in this tile (block_primary) */
+        struct floor_packet pk[2];  /* this block's camera packet and the next one's */
 } __attribute__((aligned(64)));
 
 static double now_s(void)
@@ -227,12 +235,21 @@ static inline void lane_defaults(struct RTCRayHit16 *rh, unsigned i)
         rh->hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
 }
 
-static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, const uint32_t x1, const uint32_t y1)
+/* The block at (bx, by) of the tile [x0, x1) x [.., y1): primary rays
+ * (and shadow rays). With packet16 the camera packets are built one block
+ * ahead, as the render builds them (render_direct.c struct packet16: the
+ * next block's packet before this block's trace, so its arithmetic and
+ * stores overlap the traversal), each field in one 64-byte store
+ * (camera.h: a packet of narrower stores stalls Embree's first loads). */
+static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, uint32_t x0, const uint32_t x1,
+                          const uint32_t y1)
 {
         const struct floor_ctx *c = w->ctx;
         const struct render_plan *p = &c->plan;
-        struct RTCRayHit16 rh __attribute__((aligned(64)));
-        int valid[16] __attribute__((aligned(64)));
+        struct RTCRayHit16 own __attribute__((aligned(64)));
+        int own_valid[16] __attribute__((aligned(64)));
+        struct RTCRayHit16 *rh = &own;
+        int *valid = own_valid;
         struct RTCIntersectContext ic;
         unsigned n = 0;
 
@@ -240,24 +257,32 @@ static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, cons
         ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
 #ifdef CAMERA_HAVE_PACKET16
         if (c->packet16) {
-                /* one 64-byte store per field, as the render builds its
-                 * camera packets (camera.h: a packet of narrower stores
-                 * stalls Embree's first loads) */
-                camera_pinhole_packet16(&c->cam, bx, by, x1, y1, &rh, valid, NULL);
+                struct floor_packet *next = &w->pk[(w->npk + 1) & 1];
+                uint32_t nbx = bx + 4, nby = by;
+
+                rh = &w->pk[w->npk & 1].rh;
+                valid = w->pk[w->npk & 1].valid;
+                w->npk++;
+                if (nbx >= x1) {
+                        nbx = x0;
+                        nby += 4;
+                }
+                if (nby < y1)
+                        camera_pinhole_packet16(&c->cam, nbx, nby, x1, y1, &next->rh, next->valid, NULL);
                 n = (x1 - bx < 4 ? x1 - bx : 4) * (y1 - by < 4 ? y1 - by : 4);
         } else
 #endif
         {
-                camera_block(&c->cam, bx, by, NULL, NULL, &rh.ray);
+                camera_block(&c->cam, bx, by, NULL, NULL, &rh->ray);
                 for (unsigned i = 0; i < 16; i++) {
                         uint32_t x = bx + (i & 3), y = by + (i >> 2);
 
                         valid[i] = x < x1 && y < y1 ? -1 : 0;
                         n += valid[i] != 0;
-                        lane_defaults(&rh, i);
+                        lane_defaults(rh, i);
                 }
         }
-        rtcIntersect16(valid, c->s->rtc, &ic, &rh);
+        rtcIntersect16(valid, c->s->rtc, &ic, rh);
         w->rays += n;
         if (c->kind == FLOOR_SHADOW) {
                 for (uint32_t l = 0; l < c->req->light_count; l++) {
@@ -269,17 +294,17 @@ static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, cons
                         if (!p->lights[l].shadow_rays)
                                 continue;
                         for (unsigned i = 0; i < 16; i++) {
-                                float d[3] = { rh.ray.dir_x[i], rh.ray.dir_y[i], rh.ray.dir_z[i] };
-                                float ng[3] = { rh.hit.Ng_x[i], rh.hit.Ng_y[i], rh.hit.Ng_z[i] }, N[3], P[3], wi[3];
-                                float dist, tt = rh.ray.tfar[i];
+                                float d[3] = { rh->ray.dir_x[i], rh->ray.dir_y[i], rh->ray.dir_z[i] };
+                                float ng[3] = { rh->hit.Ng_x[i], rh->hit.Ng_y[i], rh->hit.Ng_z[i] }, N[3], P[3], wi[3];
+                                float dist, tt = rh->ray.tfar[i];
 
                                 sv[i] = 0;
-                                if (!valid[i] || rh.hit.geomID[i] == RTC_INVALID_GEOMETRY_ID)
+                                if (!valid[i] || rh->hit.geomID[i] == RTC_INVALID_GEOMETRY_ID)
                                         continue;
                                 face_normal(ng, d, N);
-                                P[0] = rh.ray.org_x[i] + tt * d[0];
-                                P[1] = rh.ray.org_y[i] + tt * d[1];
-                                P[2] = rh.ray.org_z[i] + tt * d[2];
+                                P[0] = rh->ray.org_x[i] + tt * d[0];
+                                P[1] = rh->ray.org_y[i] + tt * d[1];
+                                P[2] = rh->ray.org_z[i] + tt * d[2];
                                 if (!light_dir(&c->req->lights[l], P, N, NULL, wi, &dist) ||
                                     !(wi[0] * N[0] + wi[1] * N[1] + wi[2] * N[2] > 0.0f))
                                         continue;
@@ -305,10 +330,10 @@ static void block_primary(struct floor_worker *w, uint32_t bx, uint32_t by, cons
                         w->rays += ns;
                         for (unsigned i = 0; i < 16; i++)
                                 if (sv[i] && sr.tfar[i] < 0)
-                                        rh.ray.tfar[i] = -rh.ray.tfar[i];
+                                        rh->ray.tfar[i] = -rh->ray.tfar[i];
                 }
         }
-        store_t_block(c, bx, by, valid, rh.ray.tfar);
+        store_t_block(c, bx, by, valid, rh->ray.tfar);
 }
 
 static bool trace1(const struct scene *s, const float o[3], const float d[3], float *t, float ng[3])
@@ -479,10 +504,15 @@ static void *floor_worker_main(void *arg)
                 y0 = p->y0 + i / c->tiles_x * p->tile_size;
                 x1 = x0 + p->tile_size < p->x0 + p->width ? x0 + p->tile_size : p->x0 + p->width;
                 y1 = y0 + p->tile_size < p->y0 + p->height ? y0 + p->tile_size : p->y0 + p->height;
+#ifdef CAMERA_HAVE_PACKET16
+                if (c->kind != FLOOR_PATH && c->packet16) /* the tile's first packet (block_primary) */
+                        camera_pinhole_packet16(&c->cam, x0, y0, x1, y1, &w->pk[0].rh, w->pk[0].valid, NULL);
+                w->npk = 0;
+#endif
                 for (uint32_t by = y0; by < y1; by += 4)
                         for (uint32_t bx = x0; bx < x1; bx += 4) {
                                 if (c->kind != FLOOR_PATH) {
-                                        block_primary(w, bx, by, x1, y1);
+                                        block_primary(w, bx, by, x0, x1, y1);
                                         continue;
                                 }
                                 block_path(w, bx, by, x1, y1);
