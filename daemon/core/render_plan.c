@@ -364,6 +364,9 @@ int render_ctx_init(struct render_ctx *ctx, const struct scene *scene, const str
         int r;
 
         memset(ctx, 0, sizeof(*ctx));
+#ifdef CAMERA_HAVE_PACKET16
+        ctx->avx512 = __builtin_cpu_supports("avx512f");
+#endif
         ctx->scene = scene;
         ctx->req = req;
         if (!scene || !req)

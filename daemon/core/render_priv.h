@@ -35,6 +35,7 @@ struct render_ctx {
         struct image *img;
         float env[3];           /* sum of environment lights' radiance (miss rays) */
         bool has_env;
+        bool avx512;            /* the CPU has AVX-512F (the 64-byte packet fills: camera.h camera_pinhole_packet16) */
         struct clip_set clip;   /* plan.clip: half-spaces, masks, cap materials */
         uint32_t tiles_x, tiles_y;
         atomic_uint next_tile, tiles_done;
