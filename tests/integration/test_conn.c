@@ -283,19 +283,31 @@ static int refused_brdfctl(void *arg)
         const char *sock = arg;
         int ok = 0;
 
-        for (int i = 0; i < 20; i++) {
+        for (int i = 0, retries = 0; i < 20; i++) {
                 char cmd[512], out[1024];
                 size_t n;
                 FILE *p;
                 int st;
 
-                snprintf(cmd, sizeof(cmd), "'%s' --socket '%s' health 2>&1", brdfctl_path, sock);
+                /* "spawned" first: under scripts/valgrind.sh this process
+                 * is memcheck's, and its popen() from this setuid child
+                 * sometimes ended with status 1 and no output at all
+                 * before the shell ran (1 run in 3-4: no trace of the
+                 * command under strace either). That is not brdfctl's
+                 * doing (it always prints why it exits), so such a spawn
+                 * is retried; a brdfctl that ran is judged as always. */
+                snprintf(cmd, sizeof(cmd), "echo spawned; '%s' --socket '%s' health 2>&1", brdfctl_path, sock);
                 p = popen(cmd, "r");
                 if (!p)
                         return 2;
                 n = fread(out, 1, sizeof(out) - 1, p);
                 out[n] = '\0';
                 st = pclose(p);
+                if (!strstr(out, "spawned") && retries++ < 10) {
+                        fprintf(stderr, "refused brdfctl: the shell did not run (status %d), again\n", st);
+                        i--;
+                        continue;
+                }
                 /* The build tree's brdfctl finds libbrdfclient by an
                  * absolute RUNPATH, which nobody cannot traverse when the
                  * checkout lies under a private (0700) directory, e.g.
