@@ -52,13 +52,15 @@ struct floor_ctx {
         atomic_uint next;
 };
 
-/* One cache line per worker: the ray counter of one is never in the
- * line another writes (path walks count every ray). */
+/* A camera packet and its valid mask (block_primary builds them one block
+ * ahead). */
 struct floor_packet {
         struct RTCRayHit16 rh;
         int valid[16];
 } __attribute__((aligned(64)));
 
+/* Each worker on cache lines of its own: the ray counter of one is never
+ * in a line another writes (path walks count every ray). */
 struct floor_worker {
         struct floor_ctx *ctx;
         uint64_t rays;

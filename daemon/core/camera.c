@@ -128,8 +128,8 @@ __attribute__((target("avx512f"))) void camera_pinhole_packet16(const struct cam
                                         _mm512_set1_ps(c->half_w));
         const __m512 sy = _mm512_mul_ps(_mm512_sub_ps(one, _mm512_mul_ps(_mm512_mul_ps(two, fy), _mm512_set1_ps(c->inv_h))),
                                         _mm512_set1_ps(c->half_h));
-        float *const org[3] = { rh->ray.org_x, rh->ray.org_y, rh->ray.org_z };
-        float *const dir[3] = { rh->ray.dir_x, rh->ray.dir_y, rh->ray.dir_z };
+        float *const org[3] = { rh ? rh->ray.org_x : NULL, rh ? rh->ray.org_y : NULL, rh ? rh->ray.org_z : NULL };
+        float *const dir[3] = { rh ? rh->ray.dir_x : NULL, rh ? rh->ray.dir_y : NULL, rh ? rh->ray.dir_z : NULL };
         __m512 d[3], len2 = _mm512_setzero_ps(), inv;
 
         for (unsigned k = 0; k < 3; k++) {
@@ -141,13 +141,17 @@ __attribute__((target("avx512f"))) void camera_pinhole_packet16(const struct cam
         for (unsigned k = 0; k < 3; k++) {
                 const __m512 e = _mm512_set1_ps(c->eye[k]), dk = _mm512_mul_ps(d[k], inv);
 
-                _mm512_store_ps(org[k], e);
-                _mm512_store_ps(dir[k], dk);
+                if (rh) {
+                        _mm512_store_ps(org[k], e);
+                        _mm512_store_ps(dir[k], dk);
+                }
                 if (copy) {
                         _mm512_storeu_ps(copy[k], e);
                         _mm512_storeu_ps(copy[3 + k], dk);
                 }
         }
+        if (!rh)
+                return;
         _mm512_store_ps(rh->ray.tnear, _mm512_setzero_ps());
         _mm512_store_ps(rh->ray.tfar, _mm512_set1_ps(INFINITY));
         _mm512_store_ps(rh->ray.time, _mm512_setzero_ps());

@@ -80,7 +80,8 @@ static inline void camera_pinhole_dirs4(const struct camera *c, __m128 fx, __m12
  * origin eye, tnear 0, tfar infinity, time 0, mask ~0, id = lane, flags
  * 0, geomID and instID[0] invalid, and valid (-1 / 0); with copy, the
  * origins and directions also into copy[0..2] and copy[3..5] (16 floats
- * each, any alignment).
+ * each, any alignment). With rh NULL only copy is written (the rays of a
+ * packet another function builds) and valid may be NULL.
  *
  * Why a function of its own: Embree's AVX-512 kernel reads each field
  * of the packet, and the valid mask, with one 64-byte load. A load that

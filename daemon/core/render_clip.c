@@ -4,6 +4,8 @@
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
+#include <emmintrin.h>
+#include <xmmintrin.h>
 
 #include "render_priv.h"
 
@@ -277,4 +279,60 @@ bool clip_occluded1(const struct render_ctx *ctx, struct RTCIntersectContext *ic
                 tnear = clip_relaunch_tnear(rh.ray.tfar);
         }
         return false;
+}
+
+/* render_clip.h clip_uniform_ranges16: for each lane what
+ * clip_uniform_range(clip_ray_init(...)) gives, four
+ * lanes per SSE operation, the same operations in the same order per
+ * lane (s0 = n.o - d, dn = n.w, t = -s0 / dn; a ray parallel to a plane
+ * on its removed side keeps nothing; _mm_min_ps / _mm_max_ps are the
+ * scalar code's t < b ? t : b and t > a ? t : a), so the same bits.
+ * Scalar, this set-up was about a tenth of a clipped frame's own code. */
+unsigned clip_uniform_ranges16(const struct clip_set *cs, const float *const org[3], const float *const dir[3],
+                               const float tnear[16], const int valid[16], int live[16], float tn[16], float tf[16])
+{
+        const __m128 inf = _mm_set1_ps(INFINITY), ninf = _mm_set1_ps(-INFINITY), zero = _mm_setzero_ps();
+        const __m128 sign = _mm_set1_ps(-0.0f);
+        unsigned n = 0;
+
+        for (unsigned i = 0; i < 16; i += 4) {
+                const __m128 o0 = _mm_loadu_ps(&org[0][i]), o1 = _mm_loadu_ps(&org[1][i]),
+                             o2 = _mm_loadu_ps(&org[2][i]);
+                const __m128 w0 = _mm_loadu_ps(&dir[0][i]), w1 = _mm_loadu_ps(&dir[1][i]),
+                             w2 = _mm_loadu_ps(&dir[2][i]);
+                __m128 lo = ninf, hi = inf, n0, n1;
+                __m128i ok;
+
+                for (unsigned p = 0, mask = cs->uniform_mask; mask; p++, mask >>= 1) {
+                        __m128 s0, dn, par, t, pos;
+
+                        if (!(mask & 1u))
+                                continue;
+                        s0 = _mm_sub_ps(_mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_set1_ps(cs->n[p][0]), o0),
+                                                              _mm_mul_ps(_mm_set1_ps(cs->n[p][1]), o1)),
+                                                   _mm_mul_ps(_mm_set1_ps(cs->n[p][2]), o2)),
+                                        _mm_set1_ps(cs->d[p]));
+                        dn = _mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_set1_ps(cs->n[p][0]), w0),
+                                                   _mm_mul_ps(_mm_set1_ps(cs->n[p][1]), w1)),
+                                        _mm_mul_ps(_mm_set1_ps(cs->n[p][2]), w2));
+                        par = _mm_cmpeq_ps(dn, zero);
+                        /* parallel on the removed side: hi = -inf */
+                        hi = _mm_or_ps(_mm_andnot_ps(_mm_andnot_ps(_mm_cmple_ps(s0, zero), par), hi),
+                                       _mm_and_ps(_mm_andnot_ps(_mm_cmple_ps(s0, zero), par), ninf));
+                        t = _mm_div_ps(_mm_xor_ps(s0, sign), dn);
+                        pos = _mm_andnot_ps(par, _mm_cmpgt_ps(dn, zero));
+                        hi = _mm_or_ps(_mm_and_ps(pos, _mm_min_ps(t, hi)), _mm_andnot_ps(pos, hi));
+                        n0 = _mm_andnot_ps(_mm_or_ps(par, _mm_cmpgt_ps(dn, zero)), _mm_castsi128_ps(_mm_set1_epi32(-1)));
+                        lo = _mm_or_ps(_mm_and_ps(n0, _mm_max_ps(t, lo)), _mm_andnot_ps(n0, lo));
+                }
+                n0 = _mm_max_ps(lo, _mm_loadu_ps(&tnear[i])); /* lo > tnear ? lo : tnear */
+                n1 = _mm_min_ps(hi, inf);                        /* hi < inf ? hi : inf */
+                ok = _mm_and_si128(_mm_loadu_si128((const __m128i *)(const void *)&valid[i]),
+                                   _mm_castps_si128(_mm_cmple_ps(n0, n1)));
+                _mm_storeu_ps(&tn[i], n0);
+                _mm_storeu_ps(&tf[i], n1);
+                _mm_storeu_si128((__m128i *)(void *)&live[i], ok);
+                n += (unsigned)(0x4332322132212110ull >> (4 * _mm_movemask_ps(_mm_castsi128_ps(ok))) & 0xf);
+        }
+        return n;
 }

@@ -172,6 +172,14 @@ struct clip_hit {
  * and fills the cap materials (ctx->mats[cap_base + m]). */
 struct render_ctx;
 struct core_error;
+/* The 16 camera rays of a block (org[axis], dir[axis]: 16 lanes each) clipped to the
+ * uniform mask's interval, four lanes per SSE operation with the same
+ * bits as clip_uniform_range of clip_ray_init per lane: tn = that
+ * interval's start or tnear, tf its end, live = valid and something kept.
+ * Returns the live lanes. */
+unsigned clip_uniform_ranges16(const struct clip_set *cs, const float *const org[3], const float *const dir[3],
+                               const float tnear[16], const int valid[16], int live[16], float tn[16], float tf[16]);
+
 int render_clip_plan(struct render_ctx *ctx, struct core_error *err);
 
 /* Per-material sets (plan.clip, not clip_uniform): ctx->scene becomes the

@@ -234,9 +234,9 @@ static inline void ray16_fill(struct RTCRayHit16 *rh, const struct block *b, con
 /* ray16_fill where the CPU has AVX-512F: the same values, each field in
  * one 64-byte store (camera.h camera_pinhole_packet16: Embree's 16-wide
  * kernel loads each field in one 64-byte load, which narrower stores
- * just made cannot forward). Used by trace_lanes (clipping, layers),
- * whose camera rays camera_rays then writes with 64-byte stores too
- * (camera_rays16), so these loads forward from them. */
+ * just made cannot forward). Used by trace_lanes (clipping, layers);
+ * render_tile_direct (rays16) writes those blocks' camera rays with
+ * 64-byte stores too, so these loads forward from them. */
 __attribute__((target("avx512f"))) static void ray16_fill16(struct RTCRayHit16 *rh, const struct block *b, const float *tn,
                                                             const float *tf, bool clear_hit)
 {
@@ -499,66 +499,6 @@ static inline const struct clip_ray *lane_clip_ray(const struct render_ctx *ctx,
         return &cr[i];
 }
 
-/* The block's camera rays clipped to the one clip set (plan.clip_uniform):
- * for each lane what clip_uniform_range(lane_clip_ray(...)) gives, four
- * lanes per SSE operation, the same operations in the same order per
- * lane (s0 = n.o - d, dn = n.w, t = -s0 / dn; a ray parallel to a plane
- * on its removed side keeps nothing; _mm_min_ps / _mm_max_ps are the
- * scalar code's t < b ? t : b and t > a ? t : a), so the same bits.
- * Scalar, this set-up was about a tenth of a clipped frame's own code.
- * Sets live (valid and something kept), tn and tf; clears has_hit and
- * cap. Returns the live lanes. */
-static unsigned clip_uniform_ranges(const struct clip_set *cs, struct block *b, int live[LANES], float tn[LANES],
-                                    float tf[LANES])
-{
-        const __m128 inf = _mm_set1_ps(INFINITY), ninf = _mm_set1_ps(-INFINITY), zero = _mm_setzero_ps();
-        const __m128 sign = _mm_set1_ps(-0.0f);
-        unsigned n = 0;
-
-        for (unsigned i = 0; i < LANES; i += 4) {
-                const __m128 o0 = _mm_loadu_ps(&b->org[0][i]), o1 = _mm_loadu_ps(&b->org[1][i]),
-                             o2 = _mm_loadu_ps(&b->org[2][i]);
-                const __m128 w0 = _mm_loadu_ps(&b->dir[0][i]), w1 = _mm_loadu_ps(&b->dir[1][i]),
-                             w2 = _mm_loadu_ps(&b->dir[2][i]);
-                __m128 lo = ninf, hi = inf, n0, n1;
-                __m128i ok;
-
-                for (unsigned p = 0, mask = cs->uniform_mask; mask; p++, mask >>= 1) {
-                        __m128 s0, dn, par, t, pos;
-
-                        if (!(mask & 1u))
-                                continue;
-                        s0 = _mm_sub_ps(_mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_set1_ps(cs->n[p][0]), o0),
-                                                              _mm_mul_ps(_mm_set1_ps(cs->n[p][1]), o1)),
-                                                   _mm_mul_ps(_mm_set1_ps(cs->n[p][2]), o2)),
-                                        _mm_set1_ps(cs->d[p]));
-                        dn = _mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_set1_ps(cs->n[p][0]), w0),
-                                                   _mm_mul_ps(_mm_set1_ps(cs->n[p][1]), w1)),
-                                        _mm_mul_ps(_mm_set1_ps(cs->n[p][2]), w2));
-                        par = _mm_cmpeq_ps(dn, zero);
-                        /* parallel on the removed side: hi = -inf */
-                        hi = _mm_or_ps(_mm_andnot_ps(_mm_andnot_ps(_mm_cmple_ps(s0, zero), par), hi),
-                                       _mm_and_ps(_mm_andnot_ps(_mm_cmple_ps(s0, zero), par), ninf));
-                        t = _mm_div_ps(_mm_xor_ps(s0, sign), dn);
-                        pos = _mm_andnot_ps(par, _mm_cmpgt_ps(dn, zero));
-                        hi = _mm_or_ps(_mm_and_ps(pos, _mm_min_ps(t, hi)), _mm_andnot_ps(pos, hi));
-                        n0 = _mm_andnot_ps(_mm_or_ps(par, _mm_cmpgt_ps(dn, zero)), _mm_castsi128_ps(_mm_set1_epi32(-1)));
-                        lo = _mm_or_ps(_mm_and_ps(n0, _mm_max_ps(t, lo)), _mm_andnot_ps(n0, lo));
-                }
-                n0 = _mm_max_ps(lo, _mm_loadu_ps(&b->tnear[i])); /* lo > tnear ? lo : tnear */
-                n1 = _mm_min_ps(hi, inf);                        /* hi < inf ? hi : inf */
-                ok = _mm_and_si128(_mm_loadu_si128((const __m128i *)(const void *)&b->valid[i]),
-                                   _mm_castps_si128(_mm_cmple_ps(n0, n1)));
-                _mm_storeu_ps(&tn[i], n0);
-                _mm_storeu_ps(&tf[i], n1);
-                _mm_storeu_si128((__m128i *)(void *)&live[i], ok);
-                _mm_storeu_si128((__m128i *)(void *)&b->has_hit[i], _mm_setzero_si128());
-                _mm_storeu_si128((__m128i *)(void *)&b->cap[i], _mm_setzero_si128());
-                n += (unsigned)(0x4332322132212110ull >> (4 * _mm_movemask_ps(_mm_castsi128_ps(ok))) & 0xf);
-        }
-        return n;
-}
-
 /* Camera rays with clipping (render_clip.h): each lane to its first kept
  * hit (ray interval clipped to the one clip set, or re-launched past cut
  * hits), then the caps in front of back faces. */
@@ -577,12 +517,15 @@ static void intersect_clip(const struct render_ctx *ctx, struct block *b)
 
         rtcInitIntersectContext(&ic);
         ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+        memset(b->has_hit, 0, sizeof(b->has_hit));
+        memset(b->cap, 0, sizeof(b->cap));
         if (uni) {
-                n_live = clip_uniform_ranges(cs, b, live, tn, tf);
+                const float *const o[3] = { b->org[0], b->org[1], b->org[2] };
+                const float *const w[3] = { b->dir[0], b->dir[1], b->dir[2] };
+
+                n_live = clip_uniform_ranges16(cs, o, w, b->tnear, b->valid, live, tn, tf);
         } else {
                 for (unsigned i = 0; i < LANES; i++) {
-                        b->has_hit[i] = 0;
-                        b->cap[i] = 0;
                         live[i] = b->valid[i];
                         tn[i] = b->tnear[i]; /* 0, or past a translucent layer */
                         tf[i] = INFINITY;
@@ -1958,10 +1901,10 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
         /* pixel-centred pinhole packets without clipping or layers: the
          * AVX-512 camera packet (camera_pinhole_packet16) */
         const bool primary16 = ctx->plan.spp == 1 && ctx->plan.packets && !ctx->plan.clip && !ctx->opacity &&
-                               camera_have_packet16(&ctx->cam);
+                               ctx->avx512 && ctx->cam.projection == CAMERA_PINHOLE;
         /* clipping or layers, pixel-centred pinhole at 1 spp: the camera
-         * rays by camera_pinhole_packet16 (its packet unused: trace_lanes
-         * builds its own with each lane's interval) */
+         * rays by camera_pinhole_packet16 (rays only: trace_lanes builds
+         * the packet with each lane's interval) */
         const bool rays16 = !primary16 && ctx->plan.spp == 1 && ctx->plan.packets && ctx->avx512 &&
                             ctx->cam.projection == CAMERA_PINHOLE;
         struct packet16 pk[2];
@@ -2018,7 +1961,7 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
 
                                         if (b->need_rng)
                                                 seed_rngs(ctx, b, s);
-                                        camera_pinhole_packet16(&ctx->cam, bx, by, x1, y1, &pk[0].rh, pk[0].valid, copy);
+                                        camera_pinhole_packet16(&ctx->cam, bx, by, x1, y1, NULL, NULL, copy);
                                 } else
 #endif
                                 camera_rays(ctx, b, s);
