@@ -76,6 +76,7 @@ static const struct key keys[] = {
         U64(cache_budget_mb, 1, UINT64_C(1) << 20),
         U64(max_upload_mb, 1, UINT64_C(1) << 20),
         U64(upload_budget_mb, 1, UINT64_C(1) << 20),
+        U64(shared_image_budget_mb, 0, UINT64_C(1) << 20),
         { "modbus_enabled", K_BOOL, offsetof(struct brdfd_config, modbus_enabled), 0, 0, 0 },
         STR(modbus_listen),
         U32(modbus_max_clients, 1, 64),
@@ -126,6 +127,7 @@ void config_init(struct brdfd_config *cfg)
         cfg->cache_budget_mb = 1024;
         cfg->max_upload_mb = 256;
         cfg->upload_budget_mb = 512;
+        cfg->shared_image_budget_mb = 256;
         cfg->modbus_enabled = false;
         snprintf(cfg->modbus_listen, sizeof(cfg->modbus_listen), "127.0.0.1:1502");
         cfg->modbus_max_clients = 8;

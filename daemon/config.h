@@ -35,6 +35,7 @@ struct brdfd_config {
         uint32_t max_frame_bytes;
         uint32_t image_chunk_bytes;
         uint64_t max_output_bytes; /* per connection, backpressure */
+        uint64_t shared_image_budget_mb; /* v1.4 shared image buffers, all connections; 0: off */
         uint32_t read_timeout_ms;  /* partial frame held longer -> close */
         uint32_t hello_timeout_ms; /* no Hello by then -> error, close */
         uint32_t idle_timeout_ms;  /* nothing in flight for so long -> close; 0 = never */

@@ -34,6 +34,11 @@ bool conn_ext_pending(const struct conn *c)
 static ssize_t out_send(struct conn *c)
 {
         struct iovec iov[3];
+        union {
+                struct cmsghdr h;
+                char buf[CMSG_SPACE(sizeof(int))];
+        } cm;
+        struct msghdr msg = { .msg_iov = iov };
         int n = 0;
         ssize_t w;
         size_t left;
@@ -47,10 +52,27 @@ static ssize_t out_send(struct conn *c)
         } else {
                 iov[n++] = (struct iovec){ c->out + c->out_off, c->out_len - c->out_off };
         }
-        w = sendmsg(c->fd, &(struct msghdr){ .msg_iov = iov, .msg_iovlen = (size_t)n },
-                    MSG_NOSIGNAL | MSG_DONTWAIT);
+        msg.msg_iovlen = (size_t)n;
+        if (c->pass_fd >= 0) {
+                /* A new shared buffer: it rides on the first bytes that go
+                 * out after its ImageHeader was queued, which are that
+                 * frame's or earlier ones (the client keeps it until the
+                 * header comes). */
+                memset(&cm, 0, sizeof(cm));
+                msg.msg_control = cm.buf;
+                msg.msg_controllen = sizeof(cm.buf);
+                cm.h.cmsg_level = SOL_SOCKET;
+                cm.h.cmsg_type = SCM_RIGHTS;
+                cm.h.cmsg_len = CMSG_LEN(sizeof(int));
+                memcpy(CMSG_DATA(&cm.h), &c->pass_fd, sizeof(int));
+        }
+        w = sendmsg(c->fd, &msg, MSG_NOSIGNAL | MSG_DONTWAIT);
         if (w <= 0)
                 return w;
+        if (c->pass_fd >= 0) {
+                close(c->pass_fd); /* the client has its own reference now */
+                c->pass_fd = -1;
+        }
         left = (size_t)w;
         if (c->ext) {
                 size_t a = c->ext_at - c->out_off < left ? c->ext_at - c->out_off : left;
@@ -372,6 +394,7 @@ static void accept_one(struct server *s, int fd)
         }
         set_sndbuf(fd, s->cfg.image_chunk_bytes);
         c->fd = fd;
+        c->pass_fd = -1;
         c->srv = s;
         c->id = ++s->next_conn_id;
         c->pid = cred.pid;
@@ -492,6 +515,11 @@ static void conn_free(struct conn *c, const char *why, bool linger)
         c->ext = NULL; /* nothing more is sent: the jobs may go */
         c->ext_len = 0;
         conn_drop_jobs(c);
+        /* after the jobs: one that held the shared buffer gave it back */
+        shm_image_free(s, c->shm);
+        c->shm = NULL;
+        if (c->pass_fd >= 0)
+                close(c->pass_fd);
         if (c->upload)
                 audit_request(c, AUDIT_UPLOAD, c->upload_id, NULL, AUDIT_DISCONNECTED,
                               loop_now_usec() - c->upload_started_usec);
@@ -592,6 +620,24 @@ static void conn_try_write(struct conn *c)
         }
         if (conn_out_pending(c) == 0)
                 c->out_off = c->out_len = c->ext_at = 0;
+}
+
+int conn_send_fd(struct conn *c, const BrdfEnvelope *env, int fd)
+{
+        int d, r;
+
+        if (c->pass_fd >= 0)
+                return -EBUSY;
+        d = fcntl(fd, F_DUPFD_CLOEXEC, 0);
+        if (d < 0)
+                return -errno;
+        c->pass_fd = d; /* before the send: conn_send writes at once */
+        r = conn_send(c, env);
+        if (r < 0 && c->pass_fd == d) {
+                close(d);
+                c->pass_fd = -1;
+        }
+        return r;
 }
 
 int conn_send(struct conn *c, const BrdfEnvelope *env)
@@ -786,8 +832,18 @@ static void conn_io(struct loop *l, int fd, unsigned events, void *data)
          * once reading resumes. */
         if ((events & LOOP_READ) && !c->close_after_flush &&
             ((c->loop_mask & LOOP_READ) || conn_out_pending(c) == 0)) {
-                long n = frame_reader_fill(&c->rd, fd);
+                int fds[1], nfds = 0;
+                long n = frame_reader_fill_fds(&c->rd, fd, fds, 1, &nfds);
 
+                /* Descriptors: the daemon asks for none but the Hello's
+                 * probe, and keeps none: closed at once, whatever came. */
+                if (nfds > 0) {
+                        close(fds[0]);
+                        if (!c->hello_done)
+                                c->fd_probe_seen = true;
+                        log_debug("conn %llu: %d descriptor(s) received and closed%s",
+                                  (unsigned long long)c->id, nfds, c->hello_done ? "" : " (Hello probe)");
+                }
                 if (n == 0) {
                         conn_close(c, "peer closed");
                         return;

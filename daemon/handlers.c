@@ -135,6 +135,10 @@ static void handle_hello(struct conn *c, uint64_t id, const Brdfd__V1__Hello *h)
         lim.max_upload_mb = cfg->max_upload_mb;
         lim.upload_budget_mb = cfg->upload_budget_mb;
         r.limits = &lim;
+        /* v1.4: shared images only where a descriptor can come through
+         * (the probe arrived with the Hello), and only once asked for. */
+        c->shared_ok = h->fd_probe && c->fd_probe_seen && cfg->shared_image_budget_mb > 0;
+        r.shared_images = c->shared_ok;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO_REPLY;
         env.hello_reply = &r;
         log_debug("conn %llu: hello from \"%s\"", (unsigned long long)c->id,
@@ -454,6 +458,11 @@ static void submit_render(struct conn *c, uint64_t id, enum job_kind kind,
                 audit_request(c, ev, id, NULL, EC(INVALID_ARGUMENT), 0);
                 return;
         }
+        /* v1.4: a shared_image request hands the shared buffer back: the
+         * client no longer reads the image an earlier ImageHeader put
+         * there (one whose header is not sent yet is still lent). */
+        if (rr->shared_image && c->shared_ok && !c->shm_lent)
+                c->shm_held = false;
         j = job_new(s, c, kind, id);
         if (!j) {
                 conn_send_error(c, id, EC(INTERNAL), "", "out of memory");

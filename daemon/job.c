@@ -712,6 +712,7 @@ int job_prepare_render(struct job *j, const Brdfd__V1__RenderRequest *rr, const 
                             rr->time_budget_ms, cfg->max_time_budget_ms);
         r->time_budget_s = (rr->time_budget_ms ? rr->time_budget_ms : cfg->max_time_budget_ms) / 1000.0;
         r->no_image = rr->no_image;
+        r->shared_image = rr->shared_image;
         ret = job_prepare_shading(rr->shading, "render.shading", cfg, &ev, &nz, err);
         if (ret == 0)
                 ret = prepare_materials(r, rr, prefix, cfg, ev, nz, err);
@@ -878,12 +879,64 @@ static void run_build(struct job *j)
 /* The EXR carries the render settings (model, evaluator, normalization,
  * spp, time, plan ...) as header attributes, so a file says how it was
  * made wherever it ends up. */
-static int encode_with_settings(const struct job *j, const struct image *img, struct exr_buffer *ret,
+/* Shared images (v1.4): the job's shared buffer (lent by the connection
+ * at dispatch) made at least need bytes: a new one when there is none or
+ * it is too small and shared_image_budget_mb allows. False: the image
+ * goes the usual way (chunks). */
+static bool shm_reserve(struct job *j, size_t need)
+{
+        /* whole MiB, so that images a little larger reuse it */
+        size_t size = (need + ((size_t)1 << 20) - 1) & ~(((size_t)1 << 20) - 1);
+        struct shm_image *b = NULL;
+        int r;
+
+        if (need == 0)
+                return false;
+        if (j->shm && j->shm->size >= need)
+                return true;
+        if (j->shm) { /* too small: its memory goes before the new one counts */
+                shm_image_free(j->srv, j->shm);
+                j->shm = NULL;
+        }
+        r = shm_image_new(j->srv, size, &b);
+        if (r < 0) {
+                log_debug("request %llu: no shared buffer of %zu bytes (%s): image in chunks",
+                          (unsigned long long)j->request_id, size, strerror(-r));
+                return false;
+        }
+        j->shm = b;
+        return true;
+}
+
+/* An uncompressed file is encoded straight into the shared buffer (its
+ * size is known up front: exr_encode_bound), so it never crosses the
+ * socket and is never copied. Returns 1 when it is there (res.shared), 0
+ * when the image goes the usual way, < 0 on an encode error. */
+static int encode_shared(struct job *j, const struct image *img, const struct exr_write_options *opts,
+                         struct core_error *err)
+{
+        size_t len = 0;
+        int r;
+
+        if (!shm_reserve(j, exr_encode_bound(img, opts)))
+                return 0;
+        r = exr_encode_into(img, opts, j->shm->map, j->shm->size, &len, err);
+        if (r == -ENOSPC)
+                return 0;
+        if (r < 0)
+                return r;
+        j->res.shared = true;
+        j->res.image_len = len;
+        return 1;
+}
+
+static int encode_with_settings(struct job *j, const struct image *img, struct exr_buffer *ret,
                                 uint64_t *ret_clamped, struct core_error *err)
 {
         struct exr_header_attr attrs[RENDER_EXR_ATTRS];
         struct exr_write_options opts = j->r.exr;
         char strbuf[2048];
+        int r;
 
         opts.attrs = attrs;
         opts.threads = j->r.req.threads; /* render_threads encode compressed chunks too */
@@ -892,7 +945,22 @@ static int encode_with_settings(const struct job *j, const struct image *img, st
         opts.half_clamped = ret_clamped;
         opts.attr_count = render_exr_attributes(&j->r.req, &j->res.report, attrs, RENDER_EXR_ATTRS,
                                                 strbuf, sizeof(strbuf));
-        return exr_encode_buffer(img, &opts, ret, err);
+        if (j->shm_claim && opts.compression == EXR_OUT_COMPRESSION_NONE) {
+                r = encode_shared(j, img, &opts, err);
+                if (r != 0)
+                        return r < 0 ? r : 0;
+        }
+        r = exr_encode_buffer(img, &opts, ret, err);
+        /* A compressed file's size is known only now: one of more than a
+         * chunk is copied into the shared buffer (one copy, where the
+         * socket takes two); a smaller one goes in chunks, cheaply. */
+        if (r == 0 && j->shm_claim && ret->len > j->srv->cfg.image_chunk_bytes && shm_reserve(j, ret->len)) {
+                memcpy(j->shm->map, ret->data, ret->len);
+                j->res.shared = true;
+                j->res.image_len = ret->len;
+                exr_buffer_release(ret);
+        }
+        return r;
 }
 
 void preview_frame_free(struct preview_frame *f)
@@ -1047,10 +1115,12 @@ static void run_render(struct job *j)
                         r = encode_with_settings(j, img, &out, &j->res.half_clamped, &err);
                         j->res.encode_usec = loop_now_usec() - t0;
                 }
-                if (r == 0) {
+                if (r == 0 && !j->res.shared) {
                         j->res.image = out.data;
                         j->res.image_len = out.len;
                         j->res.image_cap = out.cap;
+                }
+                if (r == 0) {
                         j->res.width = img->width;
                         j->res.height = img->height;
                 }

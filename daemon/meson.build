@@ -20,6 +20,7 @@ brdfd_sources = files(
   'loop.c',
   'main.c',
   'queue.c',
+  'shmimage.c',
   'pool.c',
   'upload.c',
 )

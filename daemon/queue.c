@@ -74,10 +74,33 @@ static void job_unlink_conn(struct job *j)
         j->conn = NULL;
 }
 
+/* Gives the shared buffer a job was lent back to its connection (held:
+ * the client may now read the image in it), or frees it when the
+ * connection is gone. */
+static void job_return_shm(struct job *j, bool held)
+{
+        struct conn *c = j->conn;
+
+        if (!j->shm_claim)
+                return;
+        j->shm_claim = false;
+        if (c && c->shm_lent && !c->shm) {
+                c->shm = j->shm;
+                c->shm_lent = false;
+                c->shm_held = held && j->shm != NULL;
+        } else {
+                if (c)
+                        c->shm_lent = false;
+                shm_image_free(j->srv, j->shm);
+        }
+        j->shm = NULL;
+}
+
 void job_free(struct job *j)
 {
         if (!j)
                 return;
+        job_return_shm(j, false);
         /* Its image may still be going out by reference (conn_send_ext). */
         if (j->conn && j->res.image)
                 conn_ext_release(j->conn, j->res.image, j->res.image_len);
@@ -343,6 +366,15 @@ void queue_dispatch(struct server *s)
                 s->running++;
                 if (j->kind == JOB_BUILD)
                         s->running_builds++;
+                /* v1.4: the connection's shared buffer, lent to the job
+                 * when the client asked for it and does not hold it. */
+                if (j->kind == JOB_RENDER && j->r.shared_image && !j->r.no_image && c->shared_ok &&
+                    !c->shm_lent && !c->shm_held) {
+                        j->shm_claim = true;
+                        j->shm = c->shm;
+                        c->shm = NULL;
+                        c->shm_lent = true;
+                }
                 /* "Started": queue_position 0 before the first tile is done. */
                 if (j->kind != JOB_BUILD)
                         send_progress(c, j, 0);
@@ -460,6 +492,44 @@ static void send_render_done(struct conn *c, struct job *j)
         audit_job(j, 0);
 }
 
+/* The ImageHeader of an image in the shared buffer (v1.4): the buffer's
+ * descriptor rides with it when the client does not have it yet; then the
+ * buffer goes back to the connection, held until the client hands it back
+ * (RenderRequest.shared_image). False when a descriptor is still waiting
+ * to go (conn_flush sends it, then pumps again). */
+static bool send_shared_header(struct conn *c, struct job *j)
+{
+        Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__ImageHeader h = BRDFD__V1__IMAGE_HEADER__INIT;
+        int r;
+
+        h.content_type = "image/x-exr";
+        h.total_bytes = j->res.image_len;
+        h.width = j->res.width;
+        h.height = j->res.height;
+        h.chunk_count = 0;
+        h.shared = true;
+        env.request_id = j->request_id;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_IMAGE_HEADER;
+        env.image_header = &h;
+        if (!j->shm->sent) {
+                if (c->pass_fd >= 0)
+                        return false;
+                h.shared_buffer_bytes = j->shm->size;
+                r = conn_send_fd(c, &env, j->shm->fd);
+                if (r == 0)
+                        j->shm->sent = true;
+        } else {
+                r = conn_send(c, &env);
+        }
+        if (r < 0)
+                return false;
+        j->header_sent = true;
+        j->image_sent = j->res.image_len; /* no chunks */
+        job_return_shm(j, true);
+        return true;
+}
+
 static void send_image_header(struct conn *c, struct job *j)
 {
         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
@@ -558,8 +628,12 @@ void queue_pump_images(struct conn *c)
 
                 if (conn_ext_pending(c))
                         break; /* conn_flush sends it and pumps again */
-                if (!j->header_sent && !j->r.no_image)
+                if (!j->header_sent && !j->r.no_image && j->res.shared) {
+                        if (!send_shared_header(c, j))
+                                break;
+                } else if (!j->header_sent && !j->r.no_image) {
                         send_image_header(c, j);
+                }
                 if (!j->r.no_image && j->image_sent < j->res.image_len) {
                         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
                         Brdfd__V1__ImageChunk ch = BRDFD__V1__IMAGE_CHUNK__INIT;
@@ -595,6 +669,10 @@ static void finish_render(struct server *s, struct conn *c, struct job *j)
          * (one frame; the image's chunks wait for the client to read). */
         if (j->r.prog.on)
                 send_preview(c, j);
+        /* An image that did not go into the shared buffer: the buffer is
+         * free again for the connection's next one. */
+        if (!j->res.shared)
+                job_return_shm(j, false);
         j->state = JOB_SENDING;
         j->q_next = NULL;
         if (c->send_tail)

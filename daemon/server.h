@@ -76,6 +76,7 @@ struct job_render {
         struct exr_write_options exr;
         int evaluator_b, normalization_b;    /* compare: second shading */
         bool no_image;
+        bool shared_image;                   /* v1.4 RenderRequest.shared_image */
         double time_budget_s;
         struct job_progressive prog;
         bool supersede;
@@ -83,13 +84,27 @@ struct job_render {
         BrdfEnvelope *inline_env;
 };
 
+/* A connection's shared image buffer (v1.4, PROTOCOL.md "Shared
+ * images"): a memfd sealed against shrinking and growing (so the client
+ * that maps it can never make the daemon's writes fault), mapped here for
+ * as long as it lives, passed to the client once (sent) and reused for
+ * every image that fits, so neither side maps or faults in fresh pages
+ * per image. Owned by one connection, or lent to one job. */
+struct shm_image {
+        int fd;
+        uint8_t *map;
+        size_t size;
+        bool sent;                /* the client has it (SCM_RIGHTS with an ImageHeader) */
+};
+
 struct job_result {
         int ret;                  /* 0 or negative errno */
         int code;                 /* Brdfd__V1__ErrorCode when ret < 0 */
         char field[64];
         struct core_error err;
-        uint8_t *image;           /* EXR file */
+        uint8_t *image;           /* EXR file (NULL when shared) */
         size_t image_len;
+        bool shared;              /* the file is in job->shm->map[0 .. image_len) */
         size_t image_cap;         /* exr_buffer.cap: given back by exr_buffer_release */
         uint32_t width, height;
         uint64_t scene_usec, render_usec, encode_usec;
@@ -131,6 +146,11 @@ struct job {
 
         size_t image_sent;            /* JOB_SENDING: bytes framed so far */
         bool header_sent;
+        /* Shared images: set at dispatch when the job may encode into the
+         * connection's shared buffer; shm is that buffer, lent (NULL: the
+         * worker creates one), given back once the header is sent. */
+        bool shm_claim;
+        struct shm_image *shm;
 
         /* Progressive: the newest frame the worker encoded and the loop
          * has not sent yet (one at most: a newer one replaces it, counted
@@ -159,6 +179,16 @@ struct conn {
         size_t ext_len, ext_at;
         unsigned loop_mask;
         bool hello_done;
+        /* v1.4 shared images: a descriptor came before the Hello was
+         * handled (the probe; closed at once, as every descriptor a client
+         * sends), the handshake offered shared images, the buffer (NULL
+         * when none yet or lent to a job: shm_lent), and whether the
+         * client may still be reading the last image put there (until a
+         * RenderRequest with shared_image hands it back). pass_fd: a dup of
+         * a new buffer's fd, sent with the next sendmsg (-1: none). */
+        bool fd_probe_seen, shared_ok, shm_lent, shm_held;
+        struct shm_image *shm;
+        int pass_fd;
         /* The kind of request the next answer ends (stats_request_done):
          * set by handle_envelope for the request in hand and by the queue
          * for a job's answer; the event loop is one thread. */
@@ -228,6 +258,7 @@ struct server {
         struct linger_fd *lingering;
         unsigned n_lingering;
         uint64_t upload_bytes;        /* in-flight uploads, all connections */
+        atomic_uint_fast64_t shm_bytes; /* shared image buffers, all connections (shared_image_budget_mb) */
         /* accept() ran out of descriptors (EMFILE/ENFILE): the listening
          * socket is not polled until a descriptor is freed or the retry
          * time comes; Health says degraded meanwhile. */
@@ -257,6 +288,10 @@ struct server {
 void conn_accept(struct server *s);
 void conn_close(struct conn *c, const char *why);
 int conn_send(struct conn *c, const BrdfEnvelope *env);
+/* conn_send, with a dup of fd passed (SCM_RIGHTS) in the next sendmsg,
+ * which carries bytes at or before this frame's first byte. -EBUSY when a
+ * descriptor is still waiting to go. */
+int conn_send_fd(struct conn *c, const BrdfEnvelope *env, int fd);
 /* conn_send for an envelope one of whose bytes fields is data[0 .. len)
  * (an ImageChunk): that field's bytes are not copied but sent from data,
  * which must stay valid until conn_ext_pending() is false or
@@ -314,5 +349,12 @@ void conn_drop_jobs(struct conn *c);
  * Returns how many requests it ended. */
 unsigned conn_fail_jobs(struct conn *c, int code, const char *field, const char *msg);
 void server_update_stats(struct server *s);
+
+/* shmimage.c: a shared image buffer of size bytes (memfd, sealed against
+ * shrinking and growing, mapped read-write and populated), counted in
+ * s->shm_bytes; -ENOSPC when it would pass shared_image_budget_mb. Any
+ * thread. */
+int shm_image_new(struct server *s, size_t size, struct shm_image **ret);
+void shm_image_free(struct server *s, struct shm_image *b);
 
 #endif

@@ -5,6 +5,7 @@
 #include <stdlib.h>
 #include <stdint.h>
 #include <string.h>
+#include <sys/socket.h>
 #include <unistd.h>
 
 /* Reads are done in slices of this size, so a reader holds at most one
@@ -161,6 +162,61 @@ long frame_reader_fill(struct frame_reader *r, int fd)
         while (n < 0 && errno == EINTR);
         if (n < 0)
                 return errno == EWOULDBLOCK ? -EAGAIN : -errno;
+        r->len += (size_t)n;
+        return (long)n;
+}
+
+/* Room for this many descriptors in one control message: more than any
+ * caller keeps, so that a few extra ones are received (and closed) rather
+ * than left to the kernel's truncation. */
+#define FDS_CMSG_MAX 16
+
+long frame_reader_fill_fds(struct frame_reader *r, int fd, int *fds, int max_fds, int *ret_nfds)
+{
+        union {
+                struct cmsghdr h;
+                char buf[CMSG_SPACE(FDS_CMSG_MAX * sizeof(int))];
+        } cm;
+        struct iovec iov;
+        struct msghdr msg = { .msg_iov = &iov, .msg_iovlen = 1, .msg_control = cm.buf,
+                              .msg_controllen = sizeof(cm.buf) };
+        size_t want;
+        ssize_t n;
+        int ret, got = 0;
+
+        *ret_nfds = 0;
+        reader_compact(r);
+        want = reader_want(r);
+        ret = reader_reserve(r, r->len + want);
+        if (ret < 0)
+                return ret;
+        iov.iov_base = r->buf + r->len;
+        iov.iov_len = r->cap - r->len;
+        do
+                n = recvmsg(fd, &msg, MSG_CMSG_CLOEXEC | MSG_DONTWAIT);
+        while (n < 0 && errno == EINTR);
+        if (n < 0)
+                return errno == EWOULDBLOCK ? -EAGAIN : -errno;
+        for (struct cmsghdr *h = CMSG_FIRSTHDR(&msg); h; h = CMSG_NXTHDR(&msg, h)) {
+                size_t k;
+
+                if (h->cmsg_level != SOL_SOCKET || h->cmsg_type != SCM_RIGHTS)
+                        continue;
+                k = (h->cmsg_len - CMSG_LEN(0)) / sizeof(int);
+                for (size_t i = 0; i < k; i++) {
+                        int d;
+
+                        memcpy(&d, CMSG_DATA(h) + i * sizeof(int), sizeof(d));
+                        if (got < max_fds)
+                                fds[got] = d;
+                        else
+                                close(d);
+                        got++;
+                }
+        }
+        if (msg.msg_flags & MSG_CTRUNC)
+                got += got == 0; /* the kernel closed what did not fit: some came */
+        *ret_nfds = got; /* fds holds the first min(got, max_fds) */
         r->len += (size_t)n;
         return (long)n;
 }

@@ -73,6 +73,15 @@ void frame_reader_free(struct frame_reader *r);
  * errno on error. Never reads more than one frame plus header ahead. */
 long frame_reader_fill(struct frame_reader *r, int fd);
 
+/* The same with recvmsg(2) on a Unix socket: descriptors that came with
+ * the bytes (SCM_RIGHTS, received close-on-exec) are stored in fds, at
+ * most max_fds of them; any beyond max_fds, and any of a truncated
+ * control message, are closed. *ret_nfds counts every one that came (so
+ * a caller that keeps none still learns that some did); fds holds the
+ * first min(*ret_nfds, max_fds).
+ * The caller owns (closes) the ones stored. */
+long frame_reader_fill_fds(struct frame_reader *r, int fd, int *fds, int max_fds, int *ret_nfds);
+
 /* Appends bytes from memory (for fuzzers and tests). -ENOMEM. */
 int frame_reader_push(struct frame_reader *r, const void *data, size_t len);
 

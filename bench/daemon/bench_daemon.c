@@ -12,10 +12,11 @@
  *      against upload + first render of the same scene (BVH built once).
  *
  * Usage: brdfd-bench PATH/TO/brdfd [--hellos N] [--size S] [--tris N] [--reps R]
- *                    [--formats float|half|both] [--client tc|lean] [--gap-ms MS]
+ *                    [--formats float|half|both] [--client shared|tc|lean] [--gap-ms MS]
  * (--hellos 0 / --tris 0 skip benchmarks 1 / 3; --formats picks the
  * output formats of benchmark 2: float/none, half/zip or both; --client
- * lean receives images as a lean client would, see lean_collect; --gap-ms
+ * shared (default) asks for v1.4 shared images, tc for inline chunks,
+ * lean receives chunks as a lean client would, see lean_collect; --gap-ms
  * idles that long before each pair of benchmark 2; BENCH_PAIRS=1 prints
  * every pair.)
  * Build without sanitizers for meaningful figures (buildtype=release). */
@@ -268,6 +269,11 @@ static Brdfd__V1__RenderReport last_report;
  * bytes, then a copy into the image): how much of end to end is the
  * client's. Other frames go through frame_decode. */
 static bool lean_client;
+/* --client shared (the default): the test client asks for shared images
+ * (v1.4) and reads the image where the daemon wrote it; --client tc: the
+ * test client with inline chunks, as before v1.4. */
+static bool shared_client = true;
+static unsigned shared_images_seen;
 
 static bool read_full(int fd, void *buf, size_t n)
 {
@@ -423,8 +429,20 @@ static double daemon_once(int fd, const char *scene_id, const char *model, unsig
                 t.out.format = BRDFD__V1__PIXEL_FORMAT__PIXEL_HALF;
                 t.out.compression = "zip";
         }
+        t.rr.shared_image = shared_client;
         t0 = tc_now_usec();
         tc_send_render(fd, id, &t);
+        if (shared_client) {
+                struct tc_image_info info;
+                const uint8_t *v = tc_collect_image_view(fd, id, &len, &last_report, &info, &img);
+
+                t0 = tc_now_usec() - t0;
+                shared_images_seen += v && info.shared;
+                free(img);
+                if (ret_len)
+                        *ret_len = len;
+                return v ? (double)t0 : -1;
+        }
         img = lean_client ? lean_collect(fd, id, &len, &last_report)
                           : tc_collect_image_report(fd, id, &len, NULL, &last_report);
         t0 = tc_now_usec() - t0;
@@ -499,7 +517,7 @@ static void bench_render(const struct daemon_proc *d, unsigned size, int reps)
                 rratio[BENCH_MAX_REPS], lrc[BENCH_MAX_REPS], lc[BENCH_MAX_REPS], dc[BENCH_MAX_REPS],
                 dflt[BENCH_MAX_REPS], stall[BENCH_MAX_REPS], qratio[BENCH_MAX_REPS], nratio[BENCH_MAX_REPS],
                 dout[BENCH_MAX_REPS], lout[BENCH_MAX_REPS];
-        double rmed = 0;
+        double rmed = 0, warm[2];
         int nquiet = 0;
         size_t len = 0;
         int fd = tc_connect(d->sock);
@@ -509,7 +527,10 @@ static void bench_render(const struct daemon_proc *d, unsigned size, int reps)
         char id[65];
 
         tc_mesh_sphere(&m, 20000, 1.0f);
-        if (fd < 0 || !tc_hello(fd) || !(r = tc_upload(fd, 2, &m, 262144))) {
+        shared_images_seen = 0;
+        if (fd >= 0 && shared_client && !tc_hello_shared(fd, true))
+                printf("  (the daemon offers no shared images: inline chunks)\n");
+        if (fd < 0 || (!shared_client && !tc_hello(fd)) || !(r = tc_upload(fd, 2, &m, 262144))) {
                 fprintf(stderr, "render bench: upload failed\n");
                 return;
         }
@@ -522,7 +543,7 @@ static void bench_render(const struct daemon_proc *d, unsigned size, int reps)
         /* Warm-up both paths (twice: the first renders fault in the layers
          * and buffers both sides keep). */
         for (int w = 0; w < 2; w++) {
-                daemon_once(fd, id, "phong", size, 8 + (uint64_t)w, NULL);
+                warm[w] = daemon_once(fd, id, "phong", size, 8 + (uint64_t)w, NULL);
                 inprocess_once(sc, size);
         }
         for (int i = 0; i < reps; i++) {
@@ -589,6 +610,12 @@ static void bench_render(const struct daemon_proc *d, unsigned size, int reps)
                 struct spread sd = spread_of(td, reps), sl = spread_of(tl, reps);
                 struct spread sdr = spread_of(tr, reps), slr = spread_of(lr, reps), slc = spread_of(lrc, reps);
 
+                printf("client: %s; images in the shared buffer: %u of %d\n",
+                       shared_client ? "test client, shared images asked for (--client shared)"
+                       : lean_client ? "lean, inline chunks (--client lean)" : "test client, inline chunks (--client tc)",
+                       shared_images_seen, reps + 2);
+                printf("  the connection's first two requests (warm-up; a shared buffer is created by the first): "
+                       "%.1f ms, %.1f ms\n", warm[0] / 1000, warm[1] / 1000);
                 printf("render %ux%u direct 1 spp %s EXR (%zu bytes), %d alternated pairs: "
                        "daemon end to end / in-process, median of the pairs' ratios %.3f (range %.3f-%.3f); "
                        "daemon end to end %.1f ms (%.1f-%.1f), in-process %.1f ms (%.1f-%.1f)\n",
@@ -688,8 +715,10 @@ int main(int argc, char **argv)
                         formats = argv[i + 1];
                 else if (strcmp(argv[i], "--gap-ms") == 0)
                         gap_ms = (unsigned)atoi(argv[i + 1]);
-                else if (strcmp(argv[i], "--client") == 0)
+                else if (strcmp(argv[i], "--client") == 0) {
                         lean_client = strcmp(argv[i + 1], "lean") == 0;
+                        shared_client = strcmp(argv[i + 1], "shared") == 0;
+                }
         }
         if (reps < 1 || reps > BENCH_MAX_REPS)
                 reps = 5;

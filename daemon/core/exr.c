@@ -108,6 +108,7 @@ struct membuf {
         unsigned char *data;
         size_t len, cap;
         bool kept;                    /* data is a hugebuf of capacity cap */
+        bool external;                /* data is the caller's (exr_encode_into): never grown or freed */
         int failed;                   /* -ENOMEM from a write */
         char msg[CORE_ERROR_MSG_MAX]; /* last OpenEXR error message */
 };
@@ -121,6 +122,10 @@ static int64_t mem_write(exr_const_context_t ctxt, void *userdata, const void *b
 
         if (__builtin_add_overflow((size_t)offset, (size_t)sz, &end))
                 goto fail;
+        if (end > m->cap && m->external) {
+                m->failed = -ENOSPC;
+                return error_cb(ctxt, EXR_ERR_OUT_OF_MEMORY, "file larger than the %zu byte buffer", m->cap);
+        }
         if (end > m->cap) {
                 size_t cap = m->cap ? m->cap : 65536;
                 unsigned char *d;
@@ -156,17 +161,28 @@ fail:
  * that are mapped and backed already (on this VM a fresh 16.8 MB
  * buffer whose pages had been free for a second cost 12-34 ms of
  * refaults, against 3 ms for the whole float/none encode). */
-static int membuf_reserve(struct membuf *m, const struct image *img, const struct exr_write_options *o, bool keep)
+size_t exr_encode_bound(const struct image *img, const struct exr_write_options *o)
 {
         size_t chans = 0, bytes;
 
         for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++)
                 chans += img->layers[l] ? image_layer_channels(l) : 0;
         if (__builtin_mul_overflow((size_t)img->width * img->height, chans * (o->pixel == EXR_OUT_HALF ? 2 : 4), &bytes))
-                return -ENOMEM;
+                return 0;
         bytes += (size_t)img->height * 16 + 65536 + 64 * o->attr_count;
         for (size_t i = 0; i < o->attr_count; i++)
                 bytes += o->attrs[i].kind == EXR_HDR_STRING ? strlen(o->attrs[i].s) : 0;
+        return bytes;
+}
+
+static int membuf_reserve(struct membuf *m, const struct image *img, const struct exr_write_options *o, bool keep)
+{
+        size_t bytes = exr_encode_bound(img, o);
+
+        if (bytes == 0)
+                return -ENOMEM;
+        if (m->external)
+                return 0;
         if (keep && bytes >= HUGEBUF_MIN) {
                 m->data = hugebuf_alloc(bytes, &m->cap);
                 m->kept = m->data != NULL;
@@ -197,7 +213,9 @@ static int membuf_reserve(struct membuf *m, const struct image *img, const struc
 
 static void membuf_free(struct membuf *m)
 {
-        if (m->kept)
+        if (m->external)
+                ;
+        else if (m->kept)
                 hugebuf_free(m->data, m->cap);
         else
                 free(m->data);
@@ -209,7 +227,7 @@ static void membuf_trim(struct membuf *m)
 {
         unsigned char *d;
 
-        if (m->len == 0 || m->cap - m->len < 65536)
+        if (m->external || m->len == 0 || m->cap - m->len < 65536)
                 return;
         d = realloc(m->data, m->len);
         if (d) {
@@ -1292,7 +1310,7 @@ static int encode(const struct image *img, const struct exr_write_options *opts,
 {
         exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
         struct exr_write_options defaults;
-        struct membuf m = { 0 };
+        struct membuf m = *ret; /* empty, or the caller's buffer (external) */
         exr_context_t ctx = NULL;
         exr_result_t rv;
         uint64_t clamped = 0;
@@ -1306,6 +1324,9 @@ static int encode(const struct image *img, const struct exr_write_options *opts,
         if (r < 0)
                 return r;
         r = membuf_reserve(&m, img, opts, keep);
+        if (r == 0 && m.external && m.cap < exr_encode_bound(img, opts))
+                return core_error_set(err, -ENOSPC, "exr: %ux%u needs up to %zu bytes, the buffer has %zu",
+                                      img->width, img->height, exr_encode_bound(img, opts), m.cap);
         if (r < 0)
                 return core_error_set(err, r, "exr: out of memory for %ux%u", img->width, img->height);
         init.user_data = &m;
@@ -1324,7 +1345,8 @@ static int encode(const struct image *img, const struct exr_write_options *opts,
         if (r == 0 && rv != EXR_ERR_SUCCESS)
                 r = exr_fail(err, &m, rv, "finish");
         if (r == 0 && m.failed)
-                r = core_error_set(err, m.failed, "exr: out of memory");
+                r = core_error_set(err, m.failed, m.failed == -ENOSPC ? "exr: file larger than the buffer"
+                                                                     : "exr: out of memory");
 out:
         if (r < 0) {
                 membuf_free(&m);
@@ -1343,7 +1365,7 @@ out:
 int exr_encode(const struct image *img, const struct exr_write_options *opts,
                void **ret_buf, size_t *ret_len, struct core_error *err)
 {
-        struct membuf m;
+        struct membuf m = { 0 };
         int r = encode(img, opts, false, &m, err);
 
         if (r < 0)
@@ -1356,7 +1378,7 @@ int exr_encode(const struct image *img, const struct exr_write_options *opts,
 int exr_encode_buffer(const struct image *img, const struct exr_write_options *opts, struct exr_buffer *out,
                       struct core_error *err)
 {
-        struct membuf m;
+        struct membuf m = { 0 };
         int r = encode(img, opts, true, &m, err);
 
         if (r < 0)
@@ -1364,6 +1386,18 @@ int exr_encode_buffer(const struct image *img, const struct exr_write_options *o
         out->data = m.data;
         out->len = m.len;
         out->cap = m.kept ? m.cap : 0;
+        return 0;
+}
+
+int exr_encode_into(const struct image *img, const struct exr_write_options *opts, void *buf, size_t cap,
+                    size_t *ret_len, struct core_error *err)
+{
+        struct membuf m = { .data = buf, .cap = cap, .external = true };
+        int r = encode(img, opts, false, &m, err);
+
+        if (r < 0)
+                return r;
+        *ret_len = m.len;
         return 0;
 }
 

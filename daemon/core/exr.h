@@ -139,6 +139,15 @@ struct exr_buffer {
  * "Kept buffers"); the same bytes as exr_encode. What the daemon uses. */
 int exr_encode_buffer(const struct image *img, const struct exr_write_options *opts, struct exr_buffer *out,
                       struct core_error *err);
+/* The most bytes an encode of img with opts can take (pixels as stored
+ * uncompressed, chunk headers, offset table, header room); 0 on overflow. */
+size_t exr_encode_bound(const struct image *img, const struct exr_write_options *opts);
+/* As exr_encode, into the caller's buf of cap bytes (a mapping shared with
+ * a client: the daemon's shared images), never grown or freed: the same
+ * bytes as exr_encode, their count in *ret_len. -ENOSPC (buf untouched)
+ * when cap < exr_encode_bound, or when a compressed file outgrows it. */
+int exr_encode_into(const struct image *img, const struct exr_write_options *opts, void *buf, size_t cap,
+                    size_t *ret_len, struct core_error *err);
 /* Gives b's buffer back (kept or freed) and empties b. NULL is ignored. */
 void exr_buffer_release(struct exr_buffer *b);
 /* Encodes img and writes all of it to fd (handles short writes, EINTR). */

@@ -41,6 +41,7 @@ if is_variable('brdfd_exe') and is_variable('nettle_dep')
     '../../daemon/log.c',
     '../../daemon/loop.c',
     '../../daemon/pool.c',
+    '../../daemon/shmimage.c',
   )
   fuzz_targets += {'request' : executable('fuzz_request',
     [files('fuzz_request.c'), fuzz_daemon_src, fuzz_main],

@@ -9,7 +9,7 @@ tclient_dep = declare_dependency(link_with : tclient_lib,
 integration_env = ['ASAN_OPTIONS=abort_on_error=1:detect_leaks=1',
                    'UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1']
 
-foreach t : ['protocol', 'render', 'lifecycle', 'isolation', 'clip', 'progressive']
+foreach t : ['protocol', 'render', 'lifecycle', 'isolation', 'clip', 'progressive', 'shared']
   exe = executable('test_' + t, files('test_' + t + '.c'),
     dependencies : [tclient_dep])
   test('integration_' + t, exe, args : [brdfd_exe], suite : 'integration',

@@ -9,6 +9,7 @@
 #include <signal.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/un.h>
@@ -413,12 +414,204 @@ int tc_send_raw(int fd, const void *buf, size_t len)
         return frame_write_all(fd, buf, len);
 }
 
+/* Per socket: descriptors the daemon passed (SCM_RIGHTS), oldest first,
+ * and the shared image buffer mapped (v1.4 shared images). */
+#define TC_SOCKS 16
+#define TC_FDQ 4
+static struct tc_sock {
+        int sock1; /* the socket + 1; 0: a free slot */
+        int fds[TC_FDQ];
+        int nfds;
+        int dropped; /* descriptors beyond TC_FDQ (closed) */
+        const uint8_t *map;
+        size_t map_size;
+} tc_socks[TC_SOCKS];
+
+static struct tc_sock *tc_sock_of(int sock, bool create)
+{
+        struct tc_sock *free_slot = NULL;
+
+        for (int i = 0; i < TC_SOCKS; i++) {
+                if (tc_socks[i].sock1 == sock + 1)
+                        return &tc_socks[i];
+                if (tc_socks[i].sock1 == 0 && !free_slot)
+                        free_slot = &tc_socks[i];
+        }
+        if (create && free_slot) {
+                memset(free_slot, 0, sizeof(*free_slot));
+                free_slot->sock1 = sock + 1;
+        }
+        return create ? free_slot : NULL;
+}
+
+void tc_close(int fd)
+{
+        struct tc_sock *t = tc_sock_of(fd, false);
+
+        if (t) {
+                for (int i = 0; i < t->nfds; i++)
+                        close(t->fds[i]);
+                if (t->map)
+                        munmap((void *)(uintptr_t)t->map, t->map_size);
+                t->sock1 = 0;
+        }
+        close(fd);
+}
+
+int tc_pending_fds(int fd)
+{
+        struct tc_sock *t = tc_sock_of(fd, false);
+
+        return t ? t->nfds + t->dropped : 0;
+}
+
+/* read_exact with recvmsg: descriptors that come are queued for fd. */
+static int recv_exact(int fd, uint8_t *p, size_t len)
+{
+        while (len > 0) {
+                union {
+                        struct cmsghdr h;
+                        char buf[CMSG_SPACE(TC_FDQ * sizeof(int))];
+                } cm;
+                struct iovec iov = { p, len };
+                struct msghdr msg = { .msg_iov = &iov, .msg_iovlen = 1, .msg_control = cm.buf,
+                                      .msg_controllen = sizeof(cm.buf) };
+                ssize_t n = recvmsg(fd, &msg, MSG_CMSG_CLOEXEC);
+
+                if (n < 0 && errno == EINTR)
+                        continue;
+                if (n <= 0)
+                        return n == 0 ? -ECONNRESET : -errno;
+                for (struct cmsghdr *h = CMSG_FIRSTHDR(&msg); h; h = CMSG_NXTHDR(&msg, h)) {
+                        if (h->cmsg_level != SOL_SOCKET || h->cmsg_type != SCM_RIGHTS)
+                                continue;
+                        for (size_t i = 0; i < (h->cmsg_len - CMSG_LEN(0)) / sizeof(int); i++) {
+                                struct tc_sock *t = tc_sock_of(fd, true);
+                                int d;
+
+                                memcpy(&d, CMSG_DATA(h) + i * sizeof(int), sizeof(d));
+                                if (t && t->nfds < TC_FDQ) {
+                                        t->fds[t->nfds++] = d;
+                                } else {
+                                        close(d);
+                                        if (t)
+                                                t->dropped++;
+                                }
+                        }
+                }
+                p += n;
+                len -= (size_t)n;
+        }
+        return 0;
+}
+
 Env *tc_recv(int fd)
 {
-        Env *e = NULL;
-        int r = frame_recv(fd, FRAME_MAX_CEILING, &e);
+        uint8_t hdr[FRAME_HEADER_BYTES], *payload;
+        uint32_t plen;
+        Env *e;
 
-        return r < 0 ? NULL : e;
+        if (recv_exact(fd, hdr, sizeof(hdr)) < 0)
+                return NULL;
+        plen = frame_get_header(hdr);
+        if (plen > FRAME_MAX_CEILING)
+                return NULL;
+        payload = malloc(plen ? plen : 1);
+        if (!payload)
+                return NULL;
+        if (recv_exact(fd, payload, plen) < 0) {
+                free(payload);
+                return NULL;
+        }
+        e = frame_decode(payload, plen);
+        free(payload);
+        return e;
+}
+
+/* A new shared buffer of an ImageHeader (shared_buffer_bytes > 0): the
+ * oldest descriptor received, checked before it is mapped (a memfd of
+ * exactly that size, sealed against shrinking and growing, at least the
+ * image's size), replacing the socket's previous mapping. */
+static const uint8_t *tc_map_shared(int fd, const Brdfd__V1__ImageHeader *h)
+{
+        struct tc_sock *t = tc_sock_of(fd, false);
+        struct stat st;
+        int d, seals;
+        void *m;
+
+        if (!t || t->nfds == 0) {
+                fprintf(stderr, "shared image header without a descriptor\n");
+                return NULL;
+        }
+        d = t->fds[0];
+        memmove(t->fds, t->fds + 1, (size_t)--t->nfds * sizeof(int));
+        seals = fcntl(d, F_GET_SEALS);
+        if (seals < 0 || (seals & (F_SEAL_SHRINK | F_SEAL_GROW)) != (F_SEAL_SHRINK | F_SEAL_GROW) ||
+            fstat(d, &st) < 0 || (uint64_t)st.st_size != h->shared_buffer_bytes ||
+            h->total_bytes > h->shared_buffer_bytes) {
+                fprintf(stderr, "shared buffer refused: seals %#x, size %lld, announced %llu, image %llu\n", seals,
+                        (long long)st.st_size, (unsigned long long)h->shared_buffer_bytes,
+                        (unsigned long long)h->total_bytes);
+                close(d);
+                return NULL;
+        }
+        m = mmap(NULL, (size_t)st.st_size, PROT_READ, MAP_SHARED, d, 0);
+        close(d);
+        if (m == MAP_FAILED)
+                return NULL;
+        if (t->map)
+                munmap((void *)(uintptr_t)t->map, t->map_size);
+        t->map = m;
+        t->map_size = (size_t)st.st_size;
+        return t->map;
+}
+
+bool tc_hello_shared(int fd, bool probe)
+{
+        Env env = BRDFD__V1__ENVELOPE__INIT;
+        Brdfd__V1__Hello h = BRDFD__V1__HELLO__INIT;
+        union {
+                struct cmsghdr h;
+                char buf[CMSG_SPACE(sizeof(int))];
+        } cm;
+        struct iovec iov;
+        struct msghdr msg = { .msg_iov = &iov, .msg_iovlen = 1 };
+        uint8_t *buf;
+        size_t len;
+        int probe_fd = -1;
+        bool ok;
+        Env *r;
+
+        h.protocol_version = BRDFD_PROTOCOL_VERSION;
+        h.client_name = "integration-test";
+        h.fd_probe = probe;
+        env.request_id = 1;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO;
+        env.hello = &h;
+        if (frame_encode(&env, FRAME_MAX_CEILING, &buf, &len) < 0)
+                return false;
+        iov.iov_base = buf;
+        iov.iov_len = len;
+        if (probe) {
+                probe_fd = open("/dev/null", O_RDONLY | O_CLOEXEC);
+                memset(&cm, 0, sizeof(cm));
+                msg.msg_control = cm.buf;
+                msg.msg_controllen = sizeof(cm.buf);
+                cm.h.cmsg_level = SOL_SOCKET;
+                cm.h.cmsg_type = SCM_RIGHTS;
+                cm.h.cmsg_len = CMSG_LEN(sizeof(int));
+                memcpy(CMSG_DATA(&cm.h), &probe_fd, sizeof(int));
+        }
+        ok = sendmsg(fd, &msg, MSG_NOSIGNAL) == (ssize_t)len;
+        free(buf);
+        if (probe_fd >= 0)
+                close(probe_fd);
+        if (!ok)
+                return false;
+        r = tc_expect(fd, 1, BRDFD__V1__ENVELOPE__BODY_HELLO_REPLY);
+        ok = r && r->hello_reply->shared_images;
+        frame_envelope_free(r);
+        return ok;
 }
 
 Env *tc_expect(int fd, uint64_t id, int body_case)
@@ -718,9 +911,30 @@ uint8_t *tc_collect_image(int fd, uint64_t id, size_t *ret_len, unsigned *ret_pr
 uint8_t *tc_collect_image_report(int fd, uint64_t id, size_t *ret_len, unsigned *ret_progress,
                                  Brdfd__V1__RenderReport *ret_report)
 {
+        struct tc_image_info info;
+        uint8_t *owned = NULL;
+        const uint8_t *v = tc_collect_image_view(fd, id, ret_len, ret_report, &info, &owned);
+
+        if (ret_progress)
+                *ret_progress = info.progress;
+        if (v && !owned) { /* shared: a copy the caller owns */
+                owned = malloc(*ret_len ? *ret_len : 1);
+                if (owned)
+                        memcpy(owned, v, *ret_len);
+        }
+        return v ? owned : NULL;
+}
+
+const uint8_t *tc_collect_image_view(int fd, uint64_t id, size_t *ret_len, Brdfd__V1__RenderReport *ret_report,
+                                     struct tc_image_info *info, uint8_t **ret_owned)
+{
         uint8_t *img = NULL;
+        const uint8_t *view = NULL;
         size_t total = 0, have = 0;
         unsigned progress = 0;
+
+        memset(info, 0, sizeof(*info));
+        *ret_owned = NULL;
 
         for (;;) {
                 Env *e = tc_recv(fd);
@@ -741,9 +955,28 @@ uint8_t *tc_collect_image_report(int fd, uint64_t id, size_t *ret_len, unsigned 
                 case BRDFD__V1__ENVELOPE__BODY_IMAGE_HEADER:
                         total = e->image_header->total_bytes;
                         free(img);
+                        img = NULL;
+                        info->header_seen = true;
+                        if (e->image_header->shared) {
+                                struct tc_sock *t = tc_sock_of(fd, false);
+
+                                info->shared = true;
+                                info->new_buffer_bytes = e->image_header->shared_buffer_bytes;
+                                view = e->image_header->shared_buffer_bytes ? tc_map_shared(fd, e->image_header)
+                                       : t && t->map && total <= t->map_size ? t->map : NULL;
+                                if (!view) {
+                                        fprintf(stderr, "render %llu: shared image without a usable buffer\n",
+                                                (unsigned long long)id);
+                                        frame_envelope_free(e);
+                                        return NULL;
+                                }
+                                have = total;
+                                break;
+                        }
                         img = malloc(total ? total : 1);
                         break;
                 case BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK:
+                        info->chunks++;
                         if (!img || e->image_chunk->offset != have ||
                             have + e->image_chunk->data.len > total) {
                                 fprintf(stderr, "render %llu: chunk out of order\n", (unsigned long long)id);
@@ -761,14 +994,16 @@ uint8_t *tc_collect_image_report(int fd, uint64_t id, size_t *ret_len, unsigned 
                                 ret_report->base.n_unknown_fields = 0;
                         }
                         frame_envelope_free(e);
-                        if (ret_progress)
-                                *ret_progress = progress;
+                        info->progress = progress;
                         if (have != total) {
                                 free(img);
                                 return NULL;
                         }
                         *ret_len = have;
-                        return img ? img : malloc(1);
+                        if (view)
+                                return view;
+                        *ret_owned = img ? img : malloc(1);
+                        return *ret_owned;
                 case BRDFD__V1__ENVELOPE__BODY_ERROR:
                         fprintf(stderr, "render %llu: error %d: %s\n", (unsigned long long)id,
                                 e->error->code, e->error->message);

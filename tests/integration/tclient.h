@@ -122,6 +122,25 @@ uint8_t *tc_collect_image(int fd, uint64_t id, size_t *ret_len, unsigned *ret_pr
 uint8_t *tc_collect_image_report(int fd, uint64_t id, size_t *ret_len, unsigned *ret_progress,
                                  Brdfd__V1__RenderReport *ret_report);
 
+/* v1.4 shared images. Hello with fd_probe and, when probe, a descriptor
+ * attached (SCM_RIGHTS); returns HelloReply.shared_images. */
+bool tc_hello_shared(int fd, bool probe);
+struct tc_image_info {
+        bool header_seen, shared;
+        uint64_t new_buffer_bytes; /* ImageHeader.shared_buffer_bytes */
+        unsigned chunks, progress;
+};
+/* tc_collect_image_report that does not copy a shared image: returns a
+ * view of the image, in the socket's shared buffer mapping (valid until
+ * the next image of fd or tc_close) or in *ret_owned (malloc'ed, inline
+ * chunks; the caller frees it). NULL on failure. */
+const uint8_t *tc_collect_image_view(int fd, uint64_t id, size_t *ret_len, Brdfd__V1__RenderReport *ret_report,
+                                     struct tc_image_info *info, uint8_t **ret_owned);
+/* Descriptors received on fd and not used (yet) by a shared image. */
+int tc_pending_fds(int fd);
+/* close(fd), with its queued descriptors and shared mapping. */
+void tc_close(int fd);
+
 uint64_t tc_now_usec(void);
 /* BRDFD_TEST_TIME_SCALE (set by scripts/valgrind.sh), 1 by default. */
 unsigned tc_time_scale(void);

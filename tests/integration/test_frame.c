@@ -6,6 +6,7 @@
  * large frame read from a socket is held in a buffer of exactly its size
  * (not the next power of two). */
 #include <errno.h>
+#include <fcntl.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/socket.h>
@@ -246,6 +247,67 @@ static void test_exact_reserve(void)
         free(frame);
 }
 
+/* frame_reader_fill_fds: the bytes as frame_reader_fill reads them; of the
+ * descriptors that came with them it keeps max_fds (usable: the file they
+ * name), closes the others and counts them all; none when none came. */
+static int open_fds(void)
+{
+        int n = 0;
+
+        for (int fd = 0; fd < 1024; fd++)
+                n += fcntl(fd, F_GETFD) >= 0;
+        return n;
+}
+
+static void test_fill_fds(void)
+{
+        struct frame_reader r;
+        const uint8_t *p;
+        uint32_t plen;
+        uint8_t frame[8] = { 0, 0, 0, 4, 8, 7, 16, 1 };
+        union {
+                struct cmsghdr h;
+                char buf[CMSG_SPACE(3 * sizeof(int))];
+        } cm;
+        struct iovec iov = { frame, sizeof(frame) };
+        struct msghdr msg = { .msg_iov = &iov, .msg_iovlen = 1, .msg_control = cm.buf,
+                              .msg_controllen = sizeof(cm.buf) };
+        int sv[2], fds[3], kept[1] = { -1 }, n = -1, before;
+        long got;
+        char c = 0;
+
+        CHECK(socketpair(AF_UNIX, SOCK_STREAM, 0, sv) == 0, "socketpair");
+        for (int i = 0; i < 3; i++)
+                fds[i] = open("/dev/zero", O_RDONLY);
+        memset(&cm, 0, sizeof(cm));
+        cm.h.cmsg_level = SOL_SOCKET;
+        cm.h.cmsg_type = SCM_RIGHTS;
+        cm.h.cmsg_len = CMSG_LEN(3 * sizeof(int));
+        memcpy(CMSG_DATA(&cm.h), fds, sizeof(fds));
+        CHECK(sendmsg(sv[0], &msg, 0) == (ssize_t)sizeof(frame), "sendmsg with 3 descriptors");
+        for (int i = 0; i < 3; i++)
+                close(fds[i]);
+        before = open_fds();
+        frame_reader_init(&r, 1000);
+        got = frame_reader_fill_fds(&r, sv[1], kept, 1, &n);
+        CHECK(got == (long)sizeof(frame) && n == 3, "8 bytes and 3 descriptors counted (%ld, %d)", got, n);
+        CHECK(open_fds() == before + 1, "one descriptor kept, two closed (%d open, %d before)", open_fds(),
+              before);
+        CHECK(kept[0] >= 0 && read(kept[0], &c, 1) == 1 && c == 0 && (fcntl(kept[0], F_GETFD) & FD_CLOEXEC),
+              "the kept one is the file sent, close-on-exec");
+        CHECK(frame_reader_next(&r, &p, &plen) == 1 && plen == 4 && p[1] == 7, "the frame itself");
+        if (kept[0] >= 0)
+                close(kept[0]);
+        /* bytes without descriptors: none */
+        CHECK(write(sv[0], frame, sizeof(frame)) == (ssize_t)sizeof(frame), "write");
+        got = frame_reader_fill_fds(&r, sv[1], kept, 1, &n);
+        CHECK(got == (long)sizeof(frame) && n == 0, "no descriptors: 0 (%ld, %d)", got, n);
+        close(sv[0]);
+        CHECK(frame_reader_fill_fds(&r, sv[1], kept, 1, &n) == 0 && n == 0, "EOF");
+        close(sv[1]);
+        frame_reader_free(&r);
+}
+
 int main(int argc, char **argv)
 {
         tc_init(argc, argv);
@@ -254,6 +316,7 @@ int main(int argc, char **argv)
         test_oversized();
         test_fd_roundtrip();
         test_exact_reserve();
+        test_fill_fds();
         fprintf(stderr, "%s: %d failure(s)\n", argv[0], tc_failures);
         return tc_failures ? 1 : 0;
 }

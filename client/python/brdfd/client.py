@@ -94,7 +94,7 @@ class Client:
             models=tuple(hr.models), evaluators=tuple(hr.evaluators),
             normalizations=tuple(hr.normalizations), integrators=tuple(hr.integrators),
             layers=tuple(hr.layers), compressions=tuple(hr.compressions),
-            limits=from_msg(Limits, hr.limits))
+            limits=from_msg(Limits, hr.limits), shared_images=hr.shared_images)
         w.max_frame = _wire.frame_limit(hr.limits.max_frame_bytes)
         return w
 

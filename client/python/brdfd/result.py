@@ -76,6 +76,9 @@ class ServerInfo:
     layers: Tuple[str, ...]
     compressions: Tuple[str, ...]
     limits: Limits
+    # v1.4: the daemon offers shared images on this connection (the
+    # Python client never sends the descriptor probe: always False here).
+    shared_images: bool = False
 
 
 @dataclass(frozen=True)
