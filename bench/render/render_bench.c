@@ -791,6 +791,45 @@ static void section_clip(const struct opts *o)
         printf("clip (femur + 3 shells, %u triangles, direct, 2 lights with shadows, %ux%u, %u threads, %u rounds, "
                "all configurations alternated):\n",
                4 * fem[0].nt, o->width, o->height, o->threads, rounds);
+        /* BENCH_CLIP_DRAG=A (A 0 opaque / 1 layered): per-material sets
+         * with the box moved every frame (a new clip state each time, as
+         * a dragged cut gives), alone, for profiles; BENCH_HASH prints
+         * the last frame's hash. */
+        if (getenv("BENCH_CLIP_DRAG")) {
+                unsigned a = (unsigned)atoi(getenv("BENCH_CLIP_DRAG")) != 0;
+                double cpu = 0;
+
+                r.opacity = a ? op : NULL;
+                r.clip_planes = &plane_shells;
+                r.clip_plane_count = 1;
+                r.clip_box = &box_femur;
+                for (unsigned k = 0; k <= rounds; k++) {
+                        struct image *img;
+                        struct render_report rep;
+                        struct timespec c0, c1;
+
+                        box_femur.max[1] = 0.2f + 1e-3f * (float)(k + 1);
+                        clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
+                        if (render_run(s, &r, NULL, &img, &rep, &err) < 0) {
+                                fprintf(stderr, "render: %s\n", err.msg);
+                                exit(1);
+                        }
+                        clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
+                        if (k > 0)
+                                cpu += ((double)(c1.tv_sec - c0.tv_sec) + 1e-9 * (double)(c1.tv_nsec - c0.tv_nsec)) /
+                                       rounds;
+                        if (k == rounds && getenv("BENCH_HASH"))
+                                printf("  image hash %016llx (rays %llu)\n", image_hash(img),
+                                       (unsigned long long)rep.rays_total);
+                        image_free(img);
+                }
+                printf("  %s, per-material sets, a new clip state every frame: cpu %.2f ms per frame\n",
+                       a ? "layered" : "opaque", 1e3 * cpu);
+                scene_free(s);
+                for (unsigned i = 0; i < 4; i++)
+                        rmesh_free(&fem[i]);
+                return;
+        }
         /* BENCH_CLIP_ONLY=A,C (A 0 opaque / 1 layered, C 0..2 the
          * configuration): that one alone, for profiles. */
         if (getenv("BENCH_CLIP_ONLY")) {
@@ -882,6 +921,12 @@ static void section_clip(const struct opts *o)
                                           rounds;
                                 if (c == 2)
                                         plan += rep.plan_seconds / rounds;
+                                /* BENCH_HASH: the last round's first and
+                                 * second render of its state */
+                                if (c > 0 && k + 1 == rounds && getenv("BENCH_HASH"))
+                                        printf("  image hash %016llx (a new state's %s render, rays %llu)\n",
+                                               image_hash(img), c == 1 ? "first" : "second",
+                                               (unsigned long long)rep.rays_total);
                                 image_free(img);
                         }
                 }
