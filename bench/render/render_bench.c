@@ -30,8 +30,10 @@
 #include "exr.h"
 #include "floor.h"
 #include "render.h"
+#include "render_clip.h"
 #include "rtest.h"
 #include "scene.h"
+#include "scene_priv.h"
 
 struct opts {
         const char *section;
@@ -853,6 +855,25 @@ static void section_clip(const struct opts *o)
                         rmesh_free(&fem[i]);
                 return;
         }
+        /* The opaque per-material state's renders before the rounds
+         * (with the warm-up of round 1, CLIP_VARIANT_SUBS_RENDER - 1 of
+         * them through the material sub-scenes), so round 1 builds its
+         * clip variant and rounds 2.. trace it, as the layered one's
+         * (built on its 2nd render) */
+        r.opacity = NULL;
+        r.clip_planes = &plane_shells;
+        r.clip_plane_count = 1;
+        r.clip_box = &box_femur;
+        for (unsigned k = 0; k + 2 < CLIP_VARIANT_SUBS_RENDER; k++) {
+                struct image *img;
+                struct render_report rep;
+
+                if (render_run(s, &r, NULL, &img, &rep, &err) < 0) {
+                        fprintf(stderr, "render: %s\n", err.msg);
+                        exit(1);
+                }
+                image_free(img);
+        }
         for (unsigned k = 0; k < rounds; k++) {
                 for (unsigned a = 0; a < 2; a++) {
                         for (unsigned c = 0; c < NCONF; c++) {
@@ -889,22 +910,26 @@ static void section_clip(const struct opts *o)
                                later_cpu[a][PERMAT] / later_cpu[a][NOCLIP], 1e3 * later_cpu[a][PERMAT],
                                1e3 * later_cpu[a][NOCLIP]);
         }
-        /* Per-material sets are traced on the scene's clip variant from
-         * a clip state's second render on (scene_clip_variant: built
-         * then, cached on the scene), so the rows above (every frame the
-         * same state) trace it. Here the box moves every round (a new
-         * state, as when a user drags it), opaque: an unclipped frame,
-         * the state's first render (the full scene, no variant) and its
-         * second (builds the variant, in the plan), alternated; process
-         * CPU per frame (plan + trace) and the second's plan time. */
+        /* Opaque per-material sets are traced through the scene's
+         * material sub-scenes up to a clip state's 7th render and on its
+         * clip variant from its 8th on (render_clip.h
+         * CLIP_VARIANT_SUBS_RENDER: built then, cached on the scene), so
+         * the rows above (every frame the same state) trace the variant
+         * from round 2 on. Here the box moves every round (a new state,
+         * as when a user drags it), opaque: an unclipped frame, the
+         * state's first render, its second (both through the
+         * sub-scenes), its 3rd-7th (not timed) and its 8th (builds the
+         * variant, in the plan), alternated; process CPU per frame
+         * (plan + trace) and the 8th's plan time. */
         {
-                double cpu[3] = { 0, 0, 0 }, plan = 0;
+                double cpu[4] = { 0, 0, 0, 0 }, plan = 0;
 
                 for (unsigned k = 0; k < rounds; k++) {
-                        for (unsigned c = 0; c < 3; c++) {
+                        for (unsigned c = 0; c < 4 + CLIP_VARIANT_SUBS_RENDER - 3; c++) {
                                 struct image *img;
                                 struct render_report rep;
                                 struct timespec c0, c1;
+                                const unsigned slot = c < 3 ? c : c + 1 == 4 + CLIP_VARIANT_SUBS_RENDER - 3 ? 3 : 4;
 
                                 r.opacity = NULL;
                                 r.clip_planes = c ? &plane_shells : NULL;
@@ -917,24 +942,31 @@ static void section_clip(const struct opts *o)
                                         exit(1);
                                 }
                                 clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
-                                cpu[c] += ((double)(c1.tv_sec - c0.tv_sec) + 1e-9 * (double)(c1.tv_nsec - c0.tv_nsec)) /
-                                          rounds;
-                                if (c == 2)
+                                if (slot < 4)
+                                        cpu[slot] += ((double)(c1.tv_sec - c0.tv_sec) +
+                                                      1e-9 * (double)(c1.tv_nsec - c0.tv_nsec)) /
+                                                     rounds;
+                                if (slot == 3)
                                         plan += rep.plan_seconds / rounds;
-                                /* BENCH_HASH: the last round's first and
-                                 * second render of its state */
-                                if (c > 0 && k + 1 == rounds && getenv("BENCH_HASH"))
+                                /* BENCH_HASH: the last round's first,
+                                 * second and 8th render of its state */
+                                if (slot > 0 && slot < 4 && k + 1 == rounds && getenv("BENCH_HASH"))
                                         printf("  image hash %016llx (a new state's %s render, rays %llu)\n",
-                                               image_hash(img), c == 1 ? "first" : "second",
+                                               image_hash(img), slot == 1 ? "first" : slot == 2 ? "second" : "8th",
                                                (unsigned long long)rep.rays_total);
                                 image_free(img);
                         }
                 }
                 box_femur.max[1] = 0.2f;
                 printf("  opaque, per-material sets, a new clip state every round (cpu per frame, no clipping %.2f ms): "
-                       "its first render (full scene) %.2f ms, %.3fx; its second (builds the variant, plan %.2f ms wall) "
-                       "%.2f ms, %.3fx\n",
-                       1e3 * cpu[0], 1e3 * cpu[1], cpu[1] / cpu[0], 1e3 * plan, 1e3 * cpu[2], cpu[2] / cpu[0]);
+                       "its first render %.2f ms, %.3fx; its second %.2f ms, %.3fx; its %uth (builds the variant, "
+                       "plan %.2f ms wall) %.2f ms, %.3fx\n",
+                       1e3 * cpu[0], 1e3 * cpu[1], cpu[1] / cpu[0], 1e3 * cpu[2], cpu[2] / cpu[0],
+                       CLIP_VARIANT_SUBS_RENDER, 1e3 * plan, 1e3 * cpu[3], cpu[3] / cpu[0]);
+                if (s->subs)
+                        printf("  material sub-scenes: %u, built once in %.2f ms wall, %.2f MiB (the scene: %.2f MiB)\n",
+                               s->subs->count, 1e3 * s->subs->build_seconds, (double)s->subs->memory_bytes / 1048576.0,
+                               (double)s->stats.memory_bytes / 1048576.0);
         }
         scene_free(s);
         for (unsigned i = 0; i < 4; i++)

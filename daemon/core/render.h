@@ -204,6 +204,8 @@ struct render_plan {
         bool clip_variant;                  /* per-material sets traced on the scene's clip variant
                                                (render_clip.h render_clip_variant; set by render_run) */
         uint64_t clip_culled, clip_triangles; /* clip_variant: triangles left out of its BVH, of all */
+        uint32_t clip_subscenes;            /* per-material sets traced through the scene's material
+                                               sub-scenes (render_clip.h): how many, else 0 */
         bool ambient;                       /* ambient term evaluated */
         uint32_t light_count, shadow_light_count;
         bool environment;                   /* an environment light exists */

@@ -5,6 +5,7 @@
 #include <stdio.h>
 #include <string.h>
 #include <emmintrin.h>
+#include <immintrin.h>
 #include <xmmintrin.h>
 
 #include "render_priv.h"
@@ -170,6 +171,90 @@ int render_clip_plan(struct render_ctx *ctx, struct core_error *err)
         return 0;
 }
 
+/* Film coordinates (pixels of the full frame) of world point p, false
+ * when it is not in front of a pinhole camera. */
+static bool film_point(const struct camera *c, const double p[3], double *x, double *y)
+{
+        double v[3], z = 0, sx = 0, sy = 0;
+
+        for (unsigned k = 0; k < 3; k++)
+                v[k] = p[k] - c->eye[k];
+        for (unsigned k = 0; k < 3; k++) {
+                z += v[k] * c->forward[k];
+                sx += v[k] * c->right[k];
+                sy += v[k] * c->up[k];
+        }
+        if (c->projection != CAMERA_ORTHOGRAPHIC) {
+                if (!(z > 1e-6 * sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])))
+                        return false;
+                sx /= z;
+                sy /= z;
+        }
+        *x = (sx / c->half_w + 1.0) / (2.0 * c->inv_w);
+        *y = (1.0 - sy / c->half_h) / (2.0 * c->inv_h);
+        return isfinite(*x) && isfinite(*y);
+}
+
+/* Per-material sets on opaque direct renders with packets: the scene's
+ * material sub-scenes, and the film rectangle of each one's bounds
+ * (the whole film when a corner is not in front of the camera), padded
+ * by 2 pixels, so render_direct.c traces a block's rays in a sub-scene
+ * only where its bounds can be seen. */
+static int clip_subscenes(struct render_ctx *ctx, struct core_error *err)
+{
+        const struct scene_subscenes *ss;
+        int r;
+
+        if (ctx->plan.integrator != RENDER_INTEGRATOR_DIRECT || !ctx->plan.packets || ctx->opacity)
+                return 0;
+        r = scene_material_subscenes(ctx->scene, &ss, err);
+        if (r < 0 || !ss)
+                return r;
+        for (uint32_t k = 0; k < ss->count; k++) {
+                const struct scene_subscene *sb = &ss->s[k];
+                double pad = 8.0 * ctx->scene->ray_eps, x0 = INFINITY, y0 = INFINITY, x1 = -INFINITY, y1 = -INFINITY;
+                bool all = false;
+
+                for (unsigned corner = 0; corner < 8 && !all; corner++) {
+                        double p[3], x, y;
+
+                        for (unsigned a = 0; a < 3; a++)
+                                p[a] = corner >> a & 1u ? (double)sb->hi[a] + pad : (double)sb->lo[a] - pad;
+                        if (!film_point(&ctx->cam, p, &x, &y)) {
+                                all = true;
+                                break;
+                        }
+                        x0 = fmin(x0, x);
+                        y0 = fmin(y0, y);
+                        x1 = fmax(x1, x);
+                        y1 = fmax(y1, y);
+                }
+                if (all || !(x1 - x0 < 1e9 && y1 - y0 < 1e9)) {
+                        x0 = y0 = -1e30;
+                        x1 = y1 = 1e30;
+                }
+                {
+                        double d2 = 0;
+
+                        for (unsigned a = 0; a < 3; a++) {
+                                double e = ctx->cam.eye[a], g = e < sb->lo[a] ? sb->lo[a] - e : e > sb->hi[a] ? e - sb->hi[a] : 0;
+
+                                d2 += g * g;
+                        }
+                        /* a lower bound of any t in the bounds (unit camera
+                         * directions; orthographic: 0) */
+                        ctx->sub_dist[k] = ctx->cam.projection == CAMERA_ORTHOGRAPHIC ? 0.0f : (float)(0.999 * sqrt(d2));
+                }
+                ctx->sub_rect[k][0] = (float)(x0 - 2.0);
+                ctx->sub_rect[k][1] = (float)(y0 - 2.0);
+                ctx->sub_rect[k][2] = (float)(x1 + 2.0);
+                ctx->sub_rect[k][3] = (float)(y1 + 2.0);
+        }
+        ctx->subs = ss;
+        ctx->plan.clip_subscenes = ss->count;
+        return 0;
+}
+
 int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_error *err)
 {
         const struct clip_set *c = &ctx->clip;
@@ -179,17 +264,24 @@ int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_err
 
         if (!ctx->plan.clip || ctx->plan.clip_uniform)
                 return 0;
+        r = clip_subscenes(ctx, err);
+        if (r < 0)
+                return r;
         /* The build cannot be cancelled and counts towards the budget:
          * only when it should take at most a tenth of it. */
         if (budget_s > 0 && CLIP_VARIANT_BUILD_S_PER_PRIM * (double)(st->triangles + st->spheres) > 0.1 * budget_s)
                 mode = SCENE_VARIANT_CACHED;
-        r = scene_clip_variant(ctx->scene, c->count, (const float(*)[3])c->n, c->d, c->mask, mode, &ctx->variant,
-                               err);
+        /* With the material sub-scenes a render costs little more than
+         * on a variant (render_clip.h CLIP_VARIANT_SUBS_RENDER) */
+        r = scene_clip_variant(ctx->scene, c->count, (const float(*)[3])c->n, c->d, c->mask, mode,
+                               ctx->subs ? CLIP_VARIANT_SUBS_RENDER - 1 : 1, &ctx->variant, err);
         if (r < 0)
                 return r;
         if (!ctx->variant)
                 return 0;
         ctx->scene = ctx->variant;
+        ctx->subs = NULL; /* the variant is traced as one scene */
+        ctx->plan.clip_subscenes = 0;
         ctx->plan.clip_variant = true;
         ctx->plan.clip_culled = ctx->variant->variant_culled;
         ctx->plan.clip_triangles = ctx->variant->variant_culled + ctx->variant->variant_kept;
@@ -336,3 +428,131 @@ unsigned clip_uniform_ranges16(const struct clip_set *cs, const float *const org
         }
         return n;
 }
+
+void clip_rays16(const struct clip_set *cs, const float *const org[3], const float *const dir[3],
+                 float s0[CLIP_MAX][16], float dn[CLIP_MAX][16])
+{
+        for (unsigned i = 0; i < 16; i += 4) {
+                const __m128 o0 = _mm_loadu_ps(&org[0][i]), o1 = _mm_loadu_ps(&org[1][i]),
+                             o2 = _mm_loadu_ps(&org[2][i]);
+                const __m128 w0 = _mm_loadu_ps(&dir[0][i]), w1 = _mm_loadu_ps(&dir[1][i]),
+                             w2 = _mm_loadu_ps(&dir[2][i]);
+
+                for (uint32_t p = 0; p < cs->count; p++) {
+                        const __m128 n0 = _mm_set1_ps(cs->n[p][0]), n1 = _mm_set1_ps(cs->n[p][1]),
+                                     n2 = _mm_set1_ps(cs->n[p][2]);
+
+                        _mm_storeu_ps(&s0[p][i], _mm_sub_ps(_mm_add_ps(_mm_add_ps(_mm_mul_ps(n0, o0), _mm_mul_ps(n1, o1)),
+                                                                       _mm_mul_ps(n2, o2)),
+                                                            _mm_set1_ps(cs->d[p])));
+                        _mm_storeu_ps(&dn[p][i],
+                                      _mm_add_ps(_mm_add_ps(_mm_mul_ps(n0, w0), _mm_mul_ps(n1, w1)), _mm_mul_ps(n2, w2)));
+                }
+        }
+}
+
+/* render_clip.h clip_interval_wide, four lanes per SSE operation (its t
+ * is always finite here: |dn| >= 2^-60 and |s0| below 2^26, since
+ * coordinates are at most 1e7). */
+float clip_wide_ranges16(const float s0[CLIP_MAX][16], const float dn[CLIP_MAX][16], uint16_t mask,
+                         const float tnear[16], const int valid[16], float lo[16], float hi[16])
+{
+        const __m128 inf = _mm_set1_ps(INFINITY), ninf = _mm_set1_ps(-INFINITY), zero = _mm_setzero_ps();
+        const __m128 sign = _mm_set1_ps(-0.0f), rel = _mm_set1_ps(0x1p-20f), abs_ = _mm_set1_ps(0x1p-80f);
+        const __m128 tiny = _mm_set1_ps(0x1p-60f);
+        __m128 kmin = inf;
+
+        for (unsigned i = 0; i < 16; i += 4) {
+                __m128 a = ninf, b = inf, ok;
+
+                for (unsigned p = 0, m = mask; m; p++, m >>= 1) {
+                        __m128 s, d, ad, t, w, up, down, par;
+
+                        if (!(m & 1u))
+                                continue;
+                        s = _mm_loadu_ps(&s0[p][i]);
+                        d = _mm_loadu_ps(&dn[p][i]);
+                        ad = _mm_andnot_ps(sign, d);
+                        /* parallel on the removed side: nothing kept */
+                        par = _mm_and_ps(_mm_cmpeq_ps(d, zero), _mm_cmpnle_ps(s, zero));
+                        b = _mm_or_ps(_mm_andnot_ps(par, b), _mm_and_ps(par, ninf));
+                        t = _mm_div_ps(_mm_xor_ps(s, sign), d);
+                        w = _mm_add_ps(_mm_mul_ps(_mm_andnot_ps(sign, t), rel), abs_);
+                        up = _mm_and_ps(_mm_cmpge_ps(ad, tiny), _mm_cmpgt_ps(d, zero));
+                        down = _mm_and_ps(_mm_cmpge_ps(ad, tiny), _mm_cmplt_ps(d, zero));
+                        b = _mm_or_ps(_mm_andnot_ps(up, b), _mm_and_ps(up, _mm_min_ps(b, _mm_add_ps(t, w))));
+                        a = _mm_or_ps(_mm_andnot_ps(down, a), _mm_and_ps(down, _mm_max_ps(a, _mm_sub_ps(t, w))));
+                }
+                a = _mm_max_ps(a, _mm_loadu_ps(&tnear[i]));
+                ok = _mm_and_ps(_mm_castsi128_ps(_mm_loadu_si128((const __m128i *)(const void *)&valid[i])),
+                                _mm_cmple_ps(a, b));
+                _mm_storeu_ps(&lo[i], a);
+                _mm_storeu_ps(&hi[i], b);
+                kmin = _mm_min_ps(kmin, _mm_or_ps(_mm_and_ps(ok, a), _mm_andnot_ps(ok, inf)));
+        }
+        kmin = _mm_min_ps(kmin, _mm_shuffle_ps(kmin, kmin, _MM_SHUFFLE(1, 0, 3, 2)));
+        kmin = _mm_min_ps(kmin, _mm_shuffle_ps(kmin, kmin, _MM_SHUFFLE(2, 3, 0, 1)));
+        return _mm_cvtss_f32(kmin);
+}
+
+#ifdef CAMERA_HAVE_PACKET16
+/* clip_rays16 and clip_wide_ranges16 sixteen lanes per AVX-512
+ * operation: the same operations per lane (no contraction into FMA), so
+ * the same bits. */
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+__attribute__((target("avx512f"))) void clip_rays16_avx512(const struct clip_set *cs, const float *const org[3],
+                                                           const float *const dir[3], float s0[CLIP_MAX][16],
+                                                           float dn[CLIP_MAX][16])
+{
+        const __m512 o0 = _mm512_loadu_ps(org[0]), o1 = _mm512_loadu_ps(org[1]), o2 = _mm512_loadu_ps(org[2]);
+        const __m512 w0 = _mm512_loadu_ps(dir[0]), w1 = _mm512_loadu_ps(dir[1]), w2 = _mm512_loadu_ps(dir[2]);
+
+        for (uint32_t p = 0; p < cs->count; p++) {
+                const __m512 n0 = _mm512_set1_ps(cs->n[p][0]), n1 = _mm512_set1_ps(cs->n[p][1]),
+                             n2 = _mm512_set1_ps(cs->n[p][2]);
+
+                _mm512_storeu_ps(s0[p], _mm512_sub_ps(_mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(n0, o0), _mm512_mul_ps(n1, o1)),
+                                                                    _mm512_mul_ps(n2, o2)),
+                                                      _mm512_set1_ps(cs->d[p])));
+                _mm512_storeu_ps(dn[p], _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(n0, w0), _mm512_mul_ps(n1, w1)),
+                                                      _mm512_mul_ps(n2, w2)));
+        }
+}
+
+__attribute__((target("avx512f"))) float clip_wide_ranges16_avx512(const float s0[CLIP_MAX][16],
+                                                                   const float dn[CLIP_MAX][16], uint16_t mask,
+                                                                   const float tnear[16], const int valid[16],
+                                                                   float lo[16], float hi[16])
+{
+        const __m512 zero = _mm512_setzero_ps(), rel = _mm512_set1_ps(0x1p-20f), abs_ = _mm512_set1_ps(0x1p-80f);
+        const __m512 tiny = _mm512_set1_ps(0x1p-60f);
+        __m512 a = _mm512_set1_ps(-INFINITY), b = _mm512_set1_ps(INFINITY);
+        __mmask16 ok;
+
+        for (unsigned p = 0, m = mask; m; p++, m >>= 1) {
+                __m512 sv, d, ad, t, w;
+                __mmask16 big, par;
+
+                if (!(m & 1u))
+                        continue;
+                sv = _mm512_loadu_ps(s0[p]);
+                d = _mm512_loadu_ps(dn[p]);
+                ad = _mm512_abs_ps(d);
+                par = _mm512_cmp_ps_mask(d, zero, _CMP_EQ_OQ) & _mm512_cmp_ps_mask(sv, zero, _CMP_NLE_UQ);
+                b = _mm512_mask_mov_ps(b, par, _mm512_set1_ps(-INFINITY));
+                t = _mm512_div_ps(_mm512_sub_ps(zero, sv), d);
+                w = _mm512_add_ps(_mm512_mul_ps(_mm512_abs_ps(t), rel), abs_);
+                big = _mm512_cmp_ps_mask(ad, tiny, _CMP_GE_OQ);
+                b = _mm512_mask_min_ps(b, big & _mm512_cmp_ps_mask(d, zero, _CMP_GT_OQ), b, _mm512_add_ps(t, w));
+                a = _mm512_mask_max_ps(a, big & _mm512_cmp_ps_mask(d, zero, _CMP_LT_OQ), a, _mm512_sub_ps(t, w));
+        }
+        a = _mm512_max_ps(a, _mm512_loadu_ps(tnear));
+        ok = _mm512_test_epi32_mask(_mm512_loadu_si512(valid), _mm512_loadu_si512(valid)) &
+             _mm512_cmp_ps_mask(a, b, _CMP_LE_OQ);
+        _mm512_storeu_ps(lo, a);
+        _mm512_storeu_ps(hi, b);
+        return _mm512_mask_reduce_min_ps(ok, a);
+}
+#pragma GCC pop_options
+#endif

@@ -17,7 +17,13 @@
  * integrator's single-ray shadow queries), skipped
  * by re-launching the ray from just past it (tnear), at most
  * CLIP_RELAUNCH_MAX times. Shadow rays are clipped the same way, so
- * geometry that is cut away never blocks light.
+ * geometry that is cut away never blocks light. Opaque direct renders
+ * with packets trace per-material sets through the scene's material
+ * sub-scenes instead (scene_priv.h scene_material_subscenes; camera
+ * packets: render_direct.c trace_subs, shadow packets: render_opacity.c
+ * clip_occluded16): each material's geometry alone, within its kept
+ * interval widened by a few ulps (clip_interval_wide), the per-hit test
+ * still deciding at the interval's edges; the same hits.
  *
  * Caps, decided per ray: the first kept hit is on material m and faces
  * away from the ray (back face: the ray is inside m's solid there), and
@@ -106,6 +112,44 @@ static inline void clip_interval(const struct clip_ray *r, uint16_t mask, float 
         *entry = e;
 }
 
+/* The kept interval of clip_interval widened so that it holds every t
+ * that clip_kept keeps (its s0 + t dn <= 0 rounds t dn once, or not at
+ * all when contracted: a relative error below 2^-23 of t, or, where
+ * t dn is subnormal, an absolute one below 2^-150 / |dn|): each finite
+ * end moves out by 2^-20 of itself plus 2^-80, and a half-space with
+ * |dn| < 2^-60 (nearly parallel: its t is not bounded that way) is left
+ * out. A superset: the per-hit test still decides. */
+static inline void clip_interval_wide(const struct clip_ray *r, uint16_t mask, float *lo, float *hi)
+{
+        float a = -INFINITY, b = INFINITY;
+
+        for (unsigned i = 0; mask; i++, mask >>= 1) {
+                float t;
+
+                if (!(mask & 1u))
+                        continue;
+                if (r->dn[i] == 0.0f) {
+                        if (!(r->s0[i] <= 0.0f))
+                                b = -INFINITY; /* parallel, on the removed side: clip_kept keeps nothing */
+                        continue;
+                }
+                if (fabsf(r->dn[i]) < 0x1p-60f)
+                        continue;
+                t = -r->s0[i] / r->dn[i];
+                if (r->dn[i] > 0.0f) {
+                        if (isfinite(t))
+                                t += fabsf(t) * 0x1p-20f + 0x1p-80f;
+                        b = t < b ? t : b;
+                } else {
+                        if (isfinite(t))
+                                t -= fabsf(t) * 0x1p-20f + 0x1p-80f;
+                        a = t > a ? t : a;
+                }
+        }
+        *lo = a;
+        *hi = b;
+}
+
 /* The ray's [tnear, tfar] clipped to the uniform mask's interval; false
  * when nothing of it is kept (the ray then misses everything). */
 static inline bool clip_uniform_range(const struct clip_set *c, const struct clip_ray *r, float *tnear,
@@ -180,6 +224,27 @@ struct core_error;
 unsigned clip_uniform_ranges16(const struct clip_set *cs, const float *const org[3], const float *const dir[3],
                                const float tnear[16], const int valid[16], int live[16], float tn[16], float tf[16]);
 
+/* Every half-space's s0 and dn (struct clip_ray, SoA: [half-space][lane])
+ * of 16 rays, four lanes per SSE operation, the same operations in the
+ * same order as clip_ray_init (so the same bits). */
+void clip_rays16(const struct clip_set *cs, const float *const org[3], const float *const dir[3],
+                 float s0[CLIP_MAX][16], float dn[CLIP_MAX][16]);
+
+/* From clip_rays16's values: each lane's clip_interval_wide of mask,
+ * its start raised to tnear: [lo, hi] (empty when lo > hi or the lane
+ * is not valid). Returns the smallest lo of a valid lane with lo <= hi
+ * (inf when none). */
+float clip_wide_ranges16(const float s0[CLIP_MAX][16], const float dn[CLIP_MAX][16], uint16_t mask,
+                         const float tnear[16], const int valid[16], float lo[16], float hi[16]);
+
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+/* The same on AVX-512F CPUs (render_ctx.avx512), the same bits. */
+void clip_rays16_avx512(const struct clip_set *cs, const float *const org[3], const float *const dir[3],
+                        float s0[CLIP_MAX][16], float dn[CLIP_MAX][16]);
+float clip_wide_ranges16_avx512(const float s0[CLIP_MAX][16], const float dn[CLIP_MAX][16], uint16_t mask,
+                                const float tnear[16], const int valid[16], float lo[16], float hi[16]);
+#endif
+
 int render_clip_plan(struct render_ctx *ctx, struct core_error *err);
 
 /* Per-material sets (plan.clip, not clip_uniform): ctx->scene becomes the
@@ -190,6 +255,16 @@ int render_clip_plan(struct render_ctx *ctx, struct core_error *err);
  * per-hit tests below stay as they are: they decide what is kept, the
  * variant only spares the traversal what they would reject anyway. */
 int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_error *err);
+
+/* Renders that trace the material sub-scenes (opaque, direct, packets)
+ * build a state's variant on its 8th render, not its 2nd: measured on
+ * render-bench's clip scene (2 threads), a render through the
+ * sub-scenes costs 1.14-1.17x an unclipped frame, one on the variant
+ * 1.01-1.03x, and the build about one frame more, so the variant pays
+ * for itself after about eight renders of the state (an orbit, a
+ * sheet of views) and a plane that is dragged, or held still for a
+ * frame, never pays for a build. Other renders: on the 2nd. */
+#define CLIP_VARIANT_SUBS_RENDER 8
 
 /* A render with a time budget (budget_s > 0) builds a clip variant only
  * when this many seconds per primitive of the scene come to at most a

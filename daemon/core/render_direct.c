@@ -439,9 +439,9 @@ static void intersect_single(const struct render_ctx *ctx, struct block *b)
 
 /* Rays of the lanes in `live` with their own [tn, tf], as one packet or
  * single rays; the hits are left in rh. */
-static void trace_lanes(const struct render_ctx *ctx, struct RTCIntersectContext *ic, const struct block *b,
-                        const int live[LANES], const float tn[LANES], const float tf[LANES],
-                        struct RTCRayHit16 *rh)
+static void trace_lanes_in(const struct render_ctx *ctx, RTCScene scene, struct RTCIntersectContext *ic,
+                           const struct block *b, const int live[LANES], const float tn[LANES],
+                           const float tf[LANES], struct RTCRayHit16 *rh)
 {
 #ifdef CAMERA_HAVE_PACKET16
         if (ctx->plan.packets && ctx->avx512)
@@ -450,7 +450,7 @@ static void trace_lanes(const struct render_ctx *ctx, struct RTCIntersectContext
 #endif
                 ray16_fill(rh, b, tn, tf, true);
         if (ctx->plan.packets) {
-                rtcIntersect16(live, ctx->scene->rtc, ic, rh);
+                rtcIntersect16(live, scene, ic, rh);
                 return;
         }
         for (unsigned i = 0; i < LANES; i++) {
@@ -473,7 +473,7 @@ static void trace_lanes(const struct render_ctx *ctx, struct RTCIntersectContext
                 r1.hit.geomID = RTC_INVALID_GEOMETRY_ID;
                 r1.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
                 hit1_clear(&r1.hit);
-                rtcIntersect1(ctx->scene->rtc, ic, &r1);
+                rtcIntersect1(scene, ic, &r1);
                 rh->ray.tfar[i] = r1.ray.tfar;
                 rh->hit.Ng_x[i] = r1.hit.Ng_x;
                 rh->hit.Ng_y[i] = r1.hit.Ng_y;
@@ -483,6 +483,13 @@ static void trace_lanes(const struct render_ctx *ctx, struct RTCIntersectContext
                 rh->hit.geomID[i] = r1.hit.geomID;
                 rh->hit.primID[i] = r1.hit.primID;
         }
+}
+
+static inline void trace_lanes(const struct render_ctx *ctx, struct RTCIntersectContext *ic, const struct block *b,
+                               const int live[LANES], const float tn[LANES], const float tf[LANES],
+                               struct RTCRayHit16 *rh)
+{
+        trace_lanes_in(ctx, ctx->scene->rtc, ic, b, live, tn, tf, rh);
 }
 
 /* Lane i's clip_ray, computed on first use (bit i of *ready). */
@@ -497,6 +504,227 @@ static inline const struct clip_ray *lane_clip_ray(const struct render_ctx *ctx,
                 *ready |= 1u << i;
         }
         return &cr[i];
+}
+
+/* Per-material sets, opaque packets, through the scene's material
+ * sub-scenes (ctx->subs): each material's geometry traced alone within
+ * its kept interval [lo, hi] (widened by a few ulps: render_clip.h
+ * clip_interval_wide), nearest first, so the cut-away surfaces are not
+ * traversed and no filter runs; a hit of the widened interval that the
+ * per-hit test (clip_kept) does not keep, at its very edge, is stepped
+ * past by re-launching that ray alone. The nearest kept hit over all
+ * materials is the one the full scene's filtered query returns. */
+static void trace_subs(const struct render_ctx *ctx, struct block *b, struct clip_ray cr[LANES], uint32_t *ready)
+{
+        const struct clip_set *cs = &ctx->clip;
+        const struct scene_subscenes *ss = ctx->subs;
+        struct RTCRayHit16 rh __attribute__((aligned(64)));
+        int live[LANES] __attribute__((aligned(64)));
+        struct RTCIntersectContext ic;
+        float s0[CLIP_MAX][LANES], dn[CLIP_MAX][LANES];
+        float best[LANES], tn[LANES], tf[LANES], key[SCENE_SUBSCENES_MAX];
+        float wlo[SCENE_SUBSCENES_MAX][LANES], whi[SCENE_SUBSCENES_MAX][LANES];
+        unsigned sel[SCENE_SUBSCENES_MAX], nsel = 0;
+        const float bx = (float)b->px[0], by = (float)b->py[0];
+
+        for (uint32_t k = 0; k < ss->count; k++) {
+                const float *rc = ctx->sub_rect[k];
+
+                if (bx + 4.0f >= rc[0] && bx <= rc[2] && by + 4.0f >= rc[1] && by <= rc[3])
+                        sel[nsel++] = k;
+        }
+        if (nsel == 0)
+                return;
+        {
+                const float *const o[3] = { b->org[0], b->org[1], b->org[2] };
+                const float *const w[3] = { b->dir[0], b->dir[1], b->dir[2] };
+
+#ifdef CAMERA_HAVE_PACKET16
+                if (ctx->avx512)
+                        clip_rays16_avx512(cs, o, w, s0, dn);
+                else
+#endif
+                        clip_rays16(cs, o, w, s0, dn);
+        }
+        for (unsigned j = 0; j < nsel; j++) {
+                const uint16_t mask = cs->mask[ss->s[sel[j]].material];
+                unsigned q;
+                float kmin;
+
+                /* the same mask as an earlier sub-scene's: its intervals */
+                for (q = 0; q < j && cs->mask[ss->s[sel[q]].material] != mask; q++)
+                        ;
+                if (q < j) {
+                        memcpy(wlo[j], wlo[q], sizeof(wlo[j]));
+                        memcpy(whi[j], whi[q], sizeof(whi[j]));
+                        kmin = key[q];
+                } else {
+#ifdef CAMERA_HAVE_PACKET16
+                        if (ctx->avx512)
+                                kmin = clip_wide_ranges16_avx512((const float(*)[LANES])s0, (const float(*)[LANES])dn,
+                                                                 mask, b->tnear, b->valid, wlo[j], whi[j]);
+                        else
+#endif
+                                kmin = clip_wide_ranges16((const float(*)[LANES])s0, (const float(*)[LANES])dn, mask,
+                                                          b->tnear, b->valid, wlo[j], whi[j]);
+                }
+                key[j] = kmin;
+        }
+        for (unsigned j = 0; j < nsel; j++) {
+                sel[j] |= j << 8; /* sub-scene | its interval row */
+                if (key[j] < ctx->sub_dist[sel[j] & 0xff])
+                        key[j] = ctx->sub_dist[sel[j] & 0xff];
+        }
+        /* nearest first (insertion sort of at most 16) */
+        for (unsigned j = 1; j < nsel; j++) {
+                for (unsigned q = j; q > 0 && key[q] < key[q - 1]; q--) {
+                        float tk = key[q];
+                        unsigned ts = sel[q];
+
+                        key[q] = key[q - 1];
+                        key[q - 1] = tk;
+                        sel[q] = sel[q - 1];
+                        sel[q - 1] = ts;
+                }
+        }
+        for (unsigned i = 0; i < LANES; i++)
+                best[i] = INFINITY;
+        rtcInitIntersectContext(&ic);
+        ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+        for (unsigned j = 0; j < nsel; j++) {
+                const struct scene_subscene *sb = &ss->s[sel[j] & 0xff];
+                const unsigned row = sel[j] >> 8;
+                const uint16_t mask = cs->mask[sb->material];
+                unsigned n = 0, redo = 0;
+
+                for (unsigned i = 0; i < LANES; i += 4) {
+                        const __m128 lo = _mm_loadu_ps(&wlo[row][i]);
+                        const __m128 hi = _mm_min_ps(_mm_loadu_ps(&whi[row][i]), _mm_loadu_ps(&best[i]));
+                        const __m128 ok = _mm_and_ps(_mm_castsi128_ps(_mm_load_si128((const __m128i *)(const void *)&b->valid[i])),
+                                                     _mm_cmple_ps(lo, hi));
+
+                        _mm_storeu_ps(&tn[i], lo);
+                        _mm_storeu_ps(&tf[i], hi);
+                        _mm_store_si128((__m128i *)(void *)&live[i], _mm_castps_si128(ok));
+                        n |= (unsigned)_mm_movemask_ps(ok);
+                }
+                if (n == 0)
+                        continue;
+                trace_lanes_in(ctx, sb->rtc, &ic, b, live, tn, tf, &rh);
+                /* the lanes with a hit; of a clipped material, those the
+                 * per-hit test keeps (clip_kept, the same operations per
+                 * lane) */
+                for (unsigned i = 0; i < LANES; i += 4) {
+                        const __m128i inv = _mm_set1_epi32(-1);
+                        __m128 hit = _mm_andnot_ps(
+                                _mm_castsi128_ps(_mm_cmpeq_epi32(_mm_load_si128((const __m128i *)(const void *)&rh.hit.geomID[i]), inv)),
+                                _mm_castsi128_ps(_mm_load_si128((const __m128i *)(const void *)&live[i])));
+                        const __m128 t = _mm_load_ps(&rh.ray.tfar[i]);
+                        __m128 kept = hit;
+
+                        if (!_mm_movemask_ps(hit))
+                                continue;
+
+                        for (unsigned p = 0, mk = mask; mk; p++, mk >>= 1) {
+                                if (mk & 1u)
+                                        kept = _mm_and_ps(kept, _mm_cmple_ps(_mm_add_ps(_mm_loadu_ps(&s0[p][i]),
+                                                                                        _mm_mul_ps(t, _mm_loadu_ps(&dn[p][i]))),
+                                                                             _mm_setzero_ps()));
+                        }
+                        redo |= (unsigned)_mm_movemask_ps(_mm_andnot_ps(kept, hit)) << i;
+#define BLEND_STORE(dst, src) _mm_storeu_ps(dst, _mm_or_ps(_mm_and_ps(kept, src), _mm_andnot_ps(kept, _mm_loadu_ps(dst))))
+                        BLEND_STORE(&best[i], t);
+                        BLEND_STORE(&b->t[i], t);
+                        BLEND_STORE(&b->ng[0][i], _mm_load_ps(&rh.hit.Ng_x[i]));
+                        BLEND_STORE(&b->ng[1][i], _mm_load_ps(&rh.hit.Ng_y[i]));
+                        BLEND_STORE(&b->ng[2][i], _mm_load_ps(&rh.hit.Ng_z[i]));
+                        BLEND_STORE(&b->u[i], _mm_load_ps(&rh.hit.u[i]));
+                        BLEND_STORE(&b->v[i], _mm_load_ps(&rh.hit.v[i]));
+                        BLEND_STORE((float *)(void *)&b->geom[i], _mm_load_ps((const float *)(const void *)&rh.hit.geomID[i]));
+                        BLEND_STORE((float *)(void *)&b->prim[i], _mm_load_ps((const float *)(const void *)&rh.hit.primID[i]));
+                        BLEND_STORE((float *)(void *)&b->has_hit[i], _mm_castsi128_ps(inv));
+#undef BLEND_STORE
+                }
+                for (unsigned i = 0; redo; i++, redo >>= 1) {
+                        /* at the widened interval's edge, not kept: this
+                         * ray alone, past it */
+                        struct RTCRayHit r1;
+                        float t_last = rh.ray.tfar[i];
+                        bool kept = false;
+
+                        if (!(redo & 1u))
+                                continue;
+                        if (!(*ready >> i & 1u)) {
+                                for (uint32_t p = 0; p < cs->count; p++) {
+                                        cr[i].s0[p] = s0[p][i];
+                                        cr[i].dn[p] = dn[p][i];
+                                }
+                                *ready |= 1u << i;
+                        }
+                        for (unsigned it = 1; it < CLIP_RELAUNCH_MAX && !kept; it++) {
+                                r1.ray.org_x = b->org[0][i];
+                                r1.ray.org_y = b->org[1][i];
+                                r1.ray.org_z = b->org[2][i];
+                                r1.ray.dir_x = b->dir[0][i];
+                                r1.ray.dir_y = b->dir[1][i];
+                                r1.ray.dir_z = b->dir[2][i];
+                                r1.ray.tnear = clip_relaunch_tnear(t_last);
+                                r1.ray.tfar = tf[i];
+                                r1.ray.time = 0.0f;
+                                r1.ray.mask = 0xffffffffu;
+                                r1.ray.id = i;
+                                r1.ray.flags = 0;
+                                r1.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+                                r1.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+                                hit1_clear(&r1.hit);
+                                if (!(r1.ray.tnear <= r1.ray.tfar))
+                                        break;
+                                rtcIntersect1(sb->rtc, &ic, &r1);
+                                if (r1.hit.geomID == RTC_INVALID_GEOMETRY_ID)
+                                        break;
+                                t_last = r1.ray.tfar;
+                                kept = clip_kept(&cr[i], mask, t_last);
+                        }
+                        if (!kept)
+                                continue;
+                        best[i] = r1.ray.tfar;
+                        b->has_hit[i] = -1;
+                        b->t[i] = r1.ray.tfar;
+                        b->ng[0][i] = r1.hit.Ng_x;
+                        b->ng[1][i] = r1.hit.Ng_y;
+                        b->ng[2][i] = r1.hit.Ng_z;
+                        b->u[i] = r1.hit.u;
+                        b->v[i] = r1.hit.v;
+                        b->geom[i] = r1.hit.geomID;
+                        b->prim[i] = r1.hit.primID;
+                }
+        }
+        /* caps (intersect_clip's test, clip_cap), for the lanes whose hit
+         * is on a clipped material and faces away from the ray */
+        for (unsigned i = 0; i < LANES; i++) {
+                const float w[3] = { b->dir[0][i], b->dir[1][i], b->dir[2][i] };
+                float ng[3] = { b->ng[0][i], b->ng[1][i], b->ng[2][i] }, t, nn[3];
+                uint32_t m;
+
+                if (!b->has_hit[i])
+                        continue;
+                m = ctx->scene->geoms[b->geom[i]].material;
+                if (cs->mask[m] == 0 || !(ng[0] * w[0] + ng[1] * w[1] + ng[2] * w[2] > 0.0f))
+                        continue;
+                if (!(*ready >> i & 1u)) {
+                        for (uint32_t p = 0; p < cs->count; p++) {
+                                cr[i].s0[p] = s0[p][i];
+                                cr[i].dn[p] = dn[p][i];
+                        }
+                        *ready |= 1u << i;
+                }
+                if (!clip_cap(cs, &cr[i], m, ng, w, b->tnear[i], &t, nn))
+                        continue;
+                b->t[i] = t;
+                for (unsigned k = 0; k < 3; k++)
+                        b->ng[k][i] = nn[k];
+                b->cap[i] = cs->cap_base + m;
+        }
 }
 
 /* Camera rays with clipping (render_clip.h): each lane to its first kept
@@ -519,6 +747,10 @@ static void intersect_clip(const struct render_ctx *ctx, struct block *b)
         ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
         memset(b->has_hit, 0, sizeof(b->has_hit));
         memset(b->cap, 0, sizeof(b->cap));
+        if (ctx->subs) {
+                trace_subs(ctx, b, cr, &ready); /* caps included */
+                return;
+        }
         if (uni) {
                 const float *const o[3] = { b->org[0], b->org[1], b->org[2] };
                 const float *const w[3] = { b->dir[0], b->dir[1], b->dir[2] };
@@ -751,13 +983,9 @@ static void shadow_clip(const struct render_ctx *ctx, struct skip_context *sc, i
                 rtcOccluded16(valid, ctx->scene->rtc, ic, r);
                 return;
         }
+        (void)c;
         if (ctx->plan.packets) {
-                float T[LANES];
-
-                opacity_transmit16(ctx, valid, r, sc, T, c);
-                for (unsigned i = 0; i < LANES; i++)
-                        if (valid[i] && !(T[i] > 0.0f))
-                                r->tfar[i] = -INFINITY;
+                clip_occluded16(ctx, valid, r, sc);
                 return;
         }
         for (unsigned i = 0; i < LANES; i++) {

@@ -109,7 +109,8 @@ struct transmit_ctx {
         struct RTCIntersectContext ic; /* first member: the filter finds the rest behind it */
         const struct render_ctx *ctx;
         const struct skip_context *sc; /* sc->geom/prim: each ray's own primitive, when skip */
-        const struct clip_ray *cr;     /* per ray id, when ctx->plan.clip */
+        const struct clip_ray *cr;     /* per ray id, when ctx->plan.clip (and s0 is NULL) */
+        const float (*s0)[16], (*dn)[16]; /* or clip_rays16's SoA values, per ray id */
         bool skip;
         uint8_t n[16], overflow[16];
         float t[16][TRANSMIT_HITS], a[16][TRANSMIT_HITS];
@@ -189,7 +190,18 @@ void scene_occluded_filter(const struct RTCFilterFunctionNArguments *a)
                         m = geoms[geom].material;
                         t = rayf[8 * n + i];
                         /* cut away: neither blocks nor attenuates (render_clip.h) */
-                        if (clip && !clip_hit_kept(&ctx->clip, false, &tc->cr[id], m, t)) {
+                        if (clip && tc->s0) {
+                                /* clip_kept on clip_rays16's values: the same
+                                 * operations, the same bits */
+                                bool kept = true;
+
+                                for (unsigned p = 0, mk = ctx->clip.mask[m]; mk && kept; p++, mk >>= 1)
+                                        kept = !(mk & 1u) || tc->s0[p][id] + t * tc->dn[p][id] <= 0.0f;
+                                if (!kept) {
+                                        a->valid[i] = 0;
+                                        continue;
+                                }
+                        } else if (clip && !clip_hit_kept(&ctx->clip, false, &tc->cr[id], m, t)) {
                                 a->valid[i] = 0;
                                 continue;
                         }
@@ -316,6 +328,8 @@ static void transmit_ctx_init(struct transmit_ctx *tc, const struct render_ctx *
         tc->ctx = ctx;
         tc->sc = sc;
         tc->cr = cr;
+        tc->s0 = NULL;
+        tc->dn = NULL;
         /* skip_context_set arms the context's filter when a ray skips */
         tc->skip = ctx->plan.smooth_normals && sc->ic.filter != NULL;
         memset(tc->n, 0, sizeof(tc->n));
@@ -460,4 +474,73 @@ void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const
                         T[i] = transmit_walk(ctx, &tc, i, c);
                 }
         }
+}
+
+/* render_priv.h clip_occluded16: shadow packets of opaque renders with
+ * per-material clip sets, through the occlusion filter (a cut-away hit
+ * is rejected, any kept one blocks), whatever the number of lanes (as an
+ * opaque render traces its shadow packets), with the half-space values
+ * of clip_rays16 instead of a clip_ray_init per lane. With the material
+ * sub-scenes (ctx->subs) one rtcOccluded16 per material in its widened
+ * kept interval (clip_wide_ranges16), for the lanes no earlier material
+ * blocked: the filter then meets almost only kept hits, and the first
+ * one ends the query. Otherwise one rtcOccluded16 on the scene. Either
+ * way a lane is blocked exactly when a kept hit lies on it: the rays
+ * opacity_transmit16 (which accepts the same hits) finds blocked. */
+void clip_occluded16(const struct render_ctx *ctx, const int valid[16], struct RTCRay16 *r,
+                     const struct skip_context *sc)
+{
+        float s0[CLIP_MAX][16], dn[CLIP_MAX][16];
+        const float *const o[3] = { r->org_x, r->org_y, r->org_z };
+        const float *const w[3] = { r->dir_x, r->dir_y, r->dir_z };
+        struct transmit_ctx tc;
+
+#ifdef CAMERA_HAVE_PACKET16
+        if (ctx->avx512)
+                clip_rays16_avx512(&ctx->clip, o, w, s0, dn);
+        else
+#endif
+                clip_rays16(&ctx->clip, o, w, s0, dn);
+        transmit_ctx_init(&tc, ctx, sc, NULL);
+        tc.s0 = (const float(*)[16])s0;
+        tc.dn = (const float(*)[16])dn;
+        tc.ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+        transmit_current = &tc;
+        if (ctx->subs) {
+                const struct scene_subscenes *ss = ctx->subs;
+                struct RTCRay16 q __attribute__((aligned(64)));
+                int act[16] __attribute__((aligned(64)));
+                bool blocked[16] = { false };
+
+                for (uint32_t k = 0; k < ss->count; k++) {
+                        const uint16_t mask = ctx->clip.mask[ss->s[k].material];
+                        float lo[16], hi[16];
+                        unsigned n = 0;
+
+                        memcpy(&q, r, sizeof(q));
+#ifdef CAMERA_HAVE_PACKET16
+                        if (ctx->avx512)
+                                clip_wide_ranges16_avx512((const float(*)[16])s0, (const float(*)[16])dn, mask, r->tnear, valid, lo, hi);
+                        else
+#endif
+                                clip_wide_ranges16((const float(*)[16])s0, (const float(*)[16])dn, mask, r->tnear, valid, lo, hi);
+                        for (unsigned i = 0; i < 16; i++) {
+                                q.tnear[i] = lo[i];
+                                q.tfar[i] = hi[i] < r->tfar[i] ? hi[i] : r->tfar[i];
+                                act[i] = valid[i] && !blocked[i] && q.tnear[i] <= q.tfar[i] ? -1 : 0;
+                                n += act[i] != 0;
+                        }
+                        if (!n)
+                                continue;
+                        rtcOccluded16(act, ss->s[k].rtc, &tc.ic, &q);
+                        for (unsigned i = 0; i < 16; i++)
+                                blocked[i] = blocked[i] || (act[i] && q.tfar[i] < 0.0f);
+                }
+                for (unsigned i = 0; i < 16; i++)
+                        if (blocked[i])
+                                r->tfar[i] = -INFINITY;
+        } else {
+                rtcOccluded16(valid, ctx->scene->rtc, &tc.ic, r);
+        }
+        transmit_current = NULL;
 }

@@ -512,6 +512,8 @@ size_t render_plan_format(const struct render_plan *p, char *buf, size_t len)
         if (p->clip)
                 out(&o, "clip: %u half-spaces, %s, caps\n", p->clip_planes,
                     p->clip_uniform ? "one set (ray interval clipped)" : "per material (cut hits rejected per hit)");
+        if (p->clip_subscenes)
+                out(&o, "clip: per-material sets through %u material sub-scenes\n", p->clip_subscenes);
         if (p->clip_variant)
                 out(&o, "clip variant: %llu of %llu triangles culled (wholly on a removed side)\n",
                     (unsigned long long)p->clip_culled, (unsigned long long)p->clip_triangles);

@@ -37,6 +37,14 @@ struct render_ctx {
         bool has_env;
         bool avx512;            /* the CPU has AVX-512F (the 64-byte packet fills: camera.h camera_pinhole_packet16) */
         struct clip_set clip;   /* plan.clip: half-spaces, masks, cap materials */
+        /* Per-material sets, opaque direct camera packets without a clip
+         * variant: the scene's material sub-scenes (render_clip.c
+         * render_clip_variant), each sub-scene's film rectangle (x0, y0,
+         * x1, y1: pixels its bounds can cover, padded) and the order they
+         * are traced in; NULL when not used. */
+        const struct scene_subscenes *subs;
+        float sub_rect[SCENE_SUBSCENES_MAX][4];
+        float sub_dist[SCENE_SUBSCENES_MAX]; /* from the eye to each sub-scene's bounds (0 inside): trace order */
         uint32_t tiles_x, tiles_y;
         atomic_uint next_tile, tiles_done;
         atomic_int stop;        /* 0, or -ECANCELED / -ETIMEDOUT */
@@ -370,6 +378,10 @@ static inline void skip_context_set(struct skip_context *sc, unsigned id, const 
  * valid lanes). */
 float opacity_transmit1(const struct render_ctx *ctx, const struct skip_context *sc, const float o[3],
                         const float d[3], float tfar, struct render_counters *c);
+/* Shadow packets of opaque renders with per-material clip sets: blocked
+ * lanes get tfar = -inf (render_opacity.c). */
+void clip_occluded16(const struct render_ctx *ctx, const int valid[16], struct RTCRay16 *r,
+                     const struct skip_context *sc);
 void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const struct RTCRay16 *r,
                         const struct skip_context *sc, float T[16], struct render_counters *c);
 

@@ -420,8 +420,17 @@ static double now_seconds(void)
         return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+static void subscenes_free(struct scene_subscenes *ss)
+{
+        for (uint32_t k = 0; ss && k < ss->count; k++)
+                if (ss->s[k].rtc)
+                        rtcReleaseScene(ss->s[k].rtc);
+        free(ss);
+}
+
 static void scene_destroy(struct scene *s)
 {
+        subscenes_free(s->subs);
         if (s->variant)
                 scene_free(s->variant);
         free(s->variant_key);
@@ -700,7 +709,7 @@ static int variant_build(const struct scene *s, uint32_t count, const float (*n)
 }
 
 int scene_clip_variant(const struct scene *cs, uint32_t count, const float (*n)[3], const float *d,
-                       const uint16_t *mask, enum scene_variant_build mode, struct scene **ret,
+                       const uint16_t *mask, enum scene_variant_build mode, unsigned after, struct scene **ret,
                        struct core_error *err)
 {
         struct scene *s = (struct scene *)cs, *v = NULL, *old = NULL;
@@ -723,13 +732,21 @@ int scene_clip_variant(const struct scene *cs, uint32_t count, const float (*n)[
         if (s->variant && s->variant_key_len == len && !memcmp(s->variant_key, key, len)) {
                 v = scene_ref(s->variant);
         } else if (mode != SCENE_VARIANT_EAGER &&
-                   !(s->seen_key && s->seen_key_len == len && !memcmp(s->seen_key, key, len))) {
-                /* First render of this clip state: not worth a BVH build
-                 * yet (a plane being dragged gives a new state per frame);
-                 * remembered, so the next render of it builds. */
-                free(s->seen_key);
-                s->seen_key = key;
-                s->seen_key_len = len;
+                   !(s->seen_key && s->seen_key_len == len && !memcmp(s->seen_key, key, len) &&
+                     s->seen_count >= after)) {
+                /* A clip state rendered fewer than `after` times before:
+                 * not worth a BVH build yet (a plane being dragged gives
+                 * a new state per frame); counted, so a later render of
+                 * it builds. */
+                if (s->seen_key && s->seen_key_len == len && !memcmp(s->seen_key, key, len)) {
+                        free(key);
+                        s->seen_count++;
+                } else {
+                        free(s->seen_key);
+                        s->seen_key = key;
+                        s->seen_key_len = len;
+                        s->seen_count = 1;
+                }
                 pthread_mutex_unlock(&s->variant_lock);
                 return 0;
         } else if (mode == SCENE_VARIANT_CACHED) {
@@ -759,4 +776,89 @@ int scene_clip_variant(const struct scene *cs, uint32_t count, const float (*n)[
         scene_free(old);
         *ret = v;
         return 0;
+}
+
+/* --- per-material sub-scenes ------------------------------------------------------------ */
+
+static int subscenes_build(const struct scene *s, struct scene_subscenes **ret, struct core_error *err)
+{
+        struct scene_subscenes *ss = calloc(1, sizeof(*ss));
+        long long bytes_before = atomic_load(&s->dev->embree_bytes);
+        double t0 = now_seconds();
+        int r = 0;
+
+        if (!ss)
+                return core_error_set(err, -ENOMEM, "material sub-scenes: out of memory");
+        for (uint32_t g = 0; g < s->geom_count; g++) {
+                uint32_t k;
+
+                for (k = 0; k < ss->count && ss->s[k].material != s->geoms[g].material; k++)
+                        ;
+                if (k == ss->count) {
+                        if (ss->count == SCENE_SUBSCENES_MAX) {
+                                subscenes_free(ss);
+                                *ret = NULL;
+                                return 0; /* too many materials: the whole scene is traced */
+                        }
+                        ss->s[k].material = s->geoms[g].material;
+                        ss->s[k].rtc = rtcNewScene(s->dev->rtc);
+                        ss->count++;
+                        if (!ss->s[k].rtc) {
+                                r = embree_fail(s->dev, err, -ENOMEM, "material sub-scenes: new scene");
+                                break;
+                        }
+                        rtcSetSceneBuildQuality(ss->s[k].rtc, quality_map[s->quality]);
+                        rtcSetSceneFlags(ss->s[k].rtc, rtcGetSceneFlags(ss->s[k].rtc) |
+                                                               RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION);
+                }
+                rtcAttachGeometryByID(ss->s[k].rtc, rtcGetGeometry(s->rtc, g), g);
+                if (rtcGetDeviceError(s->dev->rtc) != RTC_ERROR_NONE) {
+                        r = embree_fail(s->dev, err, -ENOMEM, "material sub-scenes: attach");
+                        break;
+                }
+        }
+        for (uint32_t k = 0; r == 0 && k < ss->count; k++) {
+                struct RTCBounds b;
+
+                rtcCommitScene(ss->s[k].rtc);
+                if (rtcGetDeviceError(s->dev->rtc) != RTC_ERROR_NONE) {
+                        r = embree_fail(s->dev, err, -ENOMEM, "material sub-scenes: commit");
+                        break;
+                }
+                rtcGetSceneBounds(ss->s[k].rtc, &b);
+                ss->s[k].lo[0] = b.lower_x;
+                ss->s[k].lo[1] = b.lower_y;
+                ss->s[k].lo[2] = b.lower_z;
+                ss->s[k].hi[0] = b.upper_x;
+                ss->s[k].hi[1] = b.upper_y;
+                ss->s[k].hi[2] = b.upper_z;
+        }
+        if (r < 0) {
+                subscenes_free(ss);
+                return r;
+        }
+        {
+                long long delta = atomic_load(&s->dev->embree_bytes) - bytes_before;
+
+                ss->memory_bytes = sizeof(*ss) + (delta > 0 ? (uint64_t)delta : 0);
+        }
+        ss->build_seconds = now_seconds() - t0;
+        *ret = ss;
+        return 0;
+}
+
+int scene_material_subscenes(const struct scene *cs, const struct scene_subscenes **ret, struct core_error *err)
+{
+        struct scene *s = (struct scene *)cs;
+        int r = 0;
+
+        pthread_mutex_lock(&s->variant_lock);
+        /* built under the lock: renders of this scene wait for it once */
+        if (!s->subs && !s->subs_none) {
+                r = subscenes_build(s, &s->subs, err);
+                s->subs_none = r == 0 && !s->subs;
+        }
+        *ret = s->subs;
+        pthread_mutex_unlock(&s->variant_lock);
+        return r;
 }

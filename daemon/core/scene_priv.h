@@ -63,11 +63,39 @@ struct scene {
         struct scene *variant;
         void *variant_key, *seen_key; /* seen_key: the last state rendered once, without a variant */
         size_t variant_key_len, seen_key_len;
+        unsigned seen_count; /* renders of the seen_key state without a variant */
         bool borrowed_geoms;
         /* A variant: triangles culled (wholly on the removed side of one
          * of their material's half-spaces) and kept, per its key. */
         uint64_t variant_culled, variant_kept;
+        /* Per-material sub-scenes (scene_material_subscenes), built on
+         * the first per-material clipped render, under variant_lock;
+         * immutable once published. */
+        struct scene_subscenes *subs;
+        bool subs_none; /* more material slots than SCENE_SUBSCENES_MAX */
 };
+
+/* One Embree scene per material slot over that slot's geometries (the
+ * base scene's own RTCGeometry objects, attached by the same geomID, so
+ * hits carry the IDs the renderer looks everything up by). */
+#define SCENE_SUBSCENES_MAX 16
+struct scene_subscene {
+        RTCScene rtc;
+        uint32_t material;
+        float lo[3], hi[3]; /* rtcGetSceneBounds */
+};
+struct scene_subscenes {
+        uint32_t count;
+        uint64_t memory_bytes; /* what Embree allocated for them (device memory monitor) */
+        double build_seconds;
+        struct scene_subscene s[SCENE_SUBSCENES_MAX];
+};
+
+/* The scene's per-material sub-scenes, built on first use (once per
+ * scene, kept until it is freed); NULL in *ret when the scene has more
+ * than SCENE_SUBSCENES_MAX material slots with geometry (the renderer
+ * then traces the whole scene). The pointer stays valid as long as s. */
+int scene_material_subscenes(const struct scene *s, const struct scene_subscenes **ret, struct core_error *err);
 
 /* The occlusion filter function of every geometry (render_opacity.c):
  * shadow transmittance through translucent surfaces for the rays traced
@@ -82,11 +110,13 @@ void scene_occluded_filter(const struct RTCFilterFunctionNArguments *args);
  * (by a margin, 1e-3 of the scene's extent) is left out of the BVH;
  * everything else keeps its geometry and primitive IDs, so the renderer's
  * per-hit clip tests stay the definition of what is kept and the images
- * are those of the full scene. Built on a clip state's second request
- * (SCENE_VARIANT_LAZY; EAGER: its first; CACHED: never, only a cached
- * variant is returned), since a build costs about a frame's CPU or more
- * (render-bench --section clip): a state seen once is only remembered,
- * *ret = NULL, and the render traces the full scene. Cached: one variant
+ * are those of the full scene. Built on a clip state's request after
+ * `after` earlier ones (SCENE_VARIANT_LAZY, e.g. after = 1: its second;
+ * EAGER: its first; CACHED: never, only a cached variant is returned),
+ * since a build costs about a frame's CPU or more (render-bench --section
+ * clip): before that the requests of the state (the last state asked
+ * for) are only counted, *ret = NULL, and the render traces the full
+ * scene. Cached: one variant
  * per scene, the last built state's, reused while the key (the
  * half-spaces and each geometry's mask) is the same. A new reference in
  * *ret (scene_free). */
@@ -96,7 +126,7 @@ enum scene_variant_build {
         SCENE_VARIANT_CACHED,
 };
 int scene_clip_variant(const struct scene *s, uint32_t count, const float (*n)[3], const float *d,
-                       const uint16_t *mask, enum scene_variant_build mode, struct scene **ret,
+                       const uint16_t *mask, enum scene_variant_build mode, unsigned after, struct scene **ret,
                        struct core_error *err);
 
 #endif

@@ -29,6 +29,7 @@
 #include "render.h"
 #include "rtest.h"
 #include "scene.h"
+#include "render_clip.h"
 #include "scene_priv.h"
 
 static struct render_device *dev;
@@ -635,7 +636,7 @@ static void test_variant(void)
 
         /* The variant: A and D out of the BVH, B C E F in it with their
          * own geometry and primitive IDs. */
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_EAGER, &v, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_EAGER, 1, &v, &err) == 0, "variant: %s", err.msg);
         CHECK(v->variant_culled == 2 && v->variant_kept == 4, "variant: %llu culled, %llu kept (want 2, 4)",
               (unsigned long long)v->variant_culled, (unsigned long long)v->variant_kept);
         for (unsigned m = 0; m < 2; m++) {
@@ -664,10 +665,10 @@ static void test_variant(void)
                 }
         }
         /* cached per clip state: the same key gives the same variant, another key a new one */
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, &v2, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, 1, &v2, &err) == 0, "variant: %s", err.msg);
         CHECK(v2 == v, "variant: not reused for the same clip state");
         mask[1] = 0;
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_EAGER, &v3, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_EAGER, 1, &v3, &err) == 0, "variant: %s", err.msg);
         CHECK(v3 != v && v3->variant_culled == 1 && v3->variant_kept == 5, "variant of another state: %llu culled",
               (unsigned long long)v3->variant_culled);
         scene_free(v);
@@ -676,11 +677,25 @@ static void test_variant(void)
         /* not eager (renders): built on a state's second request */
         mask[0] = 0;
         mask[1] = 0x7e;
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, &v, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, 1, &v, &err) == 0, "variant: %s", err.msg);
         CHECK(v == NULL, "variant: built on a state's first request");
-        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, &v, &err) == 0, "variant: %s", err.msg);
+        REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, 1, &v, &err) == 0, "variant: %s", err.msg);
         CHECK(v && v->variant_culled == 1 && v->variant_kept == 5, "variant: not built on the second request");
         scene_free(v);
+        /* after = 3: built on the 4th request of a state; a request of
+         * another state in between starts its count again */
+        mask[1] = 0x3e;
+        for (unsigned k = 0; k < 6; k++) {
+                const bool other = k == 1, want = k == 5;
+
+                mask[0] = other ? 0x1 : 0;
+                REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_LAZY, 3, &v, &err) == 0, "variant: %s",
+                        err.msg);
+                CHECK((v != NULL) == want, "variant, after 3, request %u: %s", k, v ? "built" : "not built");
+                scene_free(v);
+        }
+        mask[0] = 0x1;
+        mask[1] = 0x7e;
 
         /* Rendered with the same cuts as a request (plane on material 0,
          * box on material 1): a pixel is covered exactly where its centre
@@ -702,23 +717,40 @@ static void test_variant(void)
         {
                 struct render_report rep;
 
+                /* the state's first render: single rays on the full scene */
+                u.req.no_packets = true;
+                REQUIRE(render_run(s, &u.req, NULL, &img[2], &rep, &err) == 0, "render: %s", err.msg);
+                CHECK(!strstr(rep.plan_text, "clip variant") && !strstr(rep.plan_text, "sub-scenes"),
+                      "variant: single rays, first render:\n%s", rep.plan_text);
+                u.req.no_packets = false;
+                /* packets: the material sub-scenes, from its 2nd to its
+                 * 7th render (the same bits at 1 and 2 threads), the
+                 * variant built on its 8th (CLIP_VARIANT_SUBS_RENDER) */
                 REQUIRE(render_run(s, &u.req, NULL, &img[0], &rep, &err) == 0, "render: %s", err.msg);
-                CHECK(!strstr(rep.plan_text, "clip variant"), "variant: used on the state's first render:\n%s",
-                      rep.plan_text);
+                CHECK(!strstr(rep.plan_text, "clip variant") &&
+                      strstr(rep.plan_text, "per-material sets through 2 material sub-scenes"),
+                      "variant: used on the state's second render:\n%s", rep.plan_text);
                 u.req.threads = 2;
                 u.req.tile_size = 8;
-                REQUIRE(render_run(s, &u.req, NULL, &img[1], &rep, &err) == 0, "render: %s", err.msg);
-                CHECK(strstr(rep.plan_text, "clip variant: 2 of 6 triangles culled"),
-                      "variant: not used on the state's second render:\n%s", rep.plan_text);
+                for (unsigned k = 3; k <= CLIP_VARIANT_SUBS_RENDER; k++) {
+                        REQUIRE(render_run(s, &u.req, NULL, &img[1], &rep, &err) == 0, "render: %s", err.msg);
+                        if (k < CLIP_VARIANT_SUBS_RENDER) {
+                                CHECK(!strstr(rep.plan_text, "clip variant") && strstr(rep.plan_text, "sub-scenes"),
+                                      "variant: used on the state's render %u:\n%s", k, rep.plan_text);
+                                CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], img[1]->layers[IMAGE_LAYER_BEAUTY],
+                                             4 * sizeof(float) * 64 * 64) == 0,
+                                      "variant: sub-scenes, 1 and 2 threads differ");
+                                image_free(img[1]);
+                        }
+                }
+                CHECK(strstr(rep.plan_text, "clip variant: 2 of 6 triangles culled") && !strstr(rep.plan_text, "sub-scenes"),
+                      "variant: not used on the state's render %u:\n%s", CLIP_VARIANT_SUBS_RENDER, rep.plan_text);
         }
-        u.req.no_packets = true;
-        img[2] = render(s, &u.req);
-        u.req.no_packets = false;
         u.req.integrator = RENDER_INTEGRATOR_PATH;
         img[3] = render(s, &u.req);
         CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], img[1]->layers[IMAGE_LAYER_BEAUTY],
                      4 * sizeof(float) * 64 * 64) == 0,
-              "variant: the full scene (1 thread) and its variant (2 threads) differ");
+              "variant: the sub-scenes (1 thread) and the variant (2 threads) differ");
         for (int y = 0; y < 64; y++) {
                 for (int x = 0; x < 64; x++) {
                         double sx, sy, want_z = NAN;
@@ -791,6 +823,7 @@ static void test_variant_budget(void)
         s = make_scene(&d);
         setup_init(&u, RENDER_INTEGRATOR_DIRECT, 2);
         u.req.camera.ortho_height = 5.0f;
+        u.req.no_packets = true; /* no sub-scenes: a variant from a state's 2nd render on */
         u.req.clip_planes = &u.plane; /* z > 0 on material 0 only: per-material sets */
         u.req.clip_plane_count = 1;
         for (unsigned k = 0; k < 4; k++) {
@@ -816,6 +849,277 @@ static void test_variant_budget(void)
         rmesh_free(&ico);
 }
 
+/* clip_interval_wide, clip_wide_ranges16 (SSE and AVX-512) and
+ * clip_rays16: against clip_kept itself, the per-hit test that decides
+ * what is kept. Random rays and half-spaces (seeded), and for each
+ * half-space the distances around its crossing t0 = -s0 / dn (formed
+ * in double here) within +-128 ulps, where rounding decides: every t
+ * that clip_kept keeps lies in the widened interval [lo, hi] (also for
+ * a box, six half-spaces at once). clip_rays16 gives clip_ray_init's
+ * bits. With the widening taken out (tried: hi = t0, lo = t0 as
+ * clip_interval rounds them) this fails. */
+static void test_wide_interval(void)
+{
+        uint64_t seed = 0x9e3779b97f4a7c15ull;
+        unsigned judged = 0, kept_edge = 0;
+
+        for (unsigned trial = 0; trial < 200; trial++) {
+                struct clip_set cs;
+                float org[3][16], dir[3][16], s0[CLIP_MAX][16], dn[CLIP_MAX][16], lo[16], hi[16], tnear[16];
+                const float *const o[3] = { org[0], org[1], org[2] }, *const w[3] = { dir[0], dir[1], dir[2] };
+                int valid[16];
+                uint16_t mask;
+
+                memset(&cs, 0, sizeof(cs));
+                cs.count = 7;
+                for (uint32_t p = 0; p < cs.count; p++) {
+                        double nn[3], len = 0;
+
+                        for (unsigned k = 0; k < 3; k++) {
+                                seed = seed * 6364136223846793005ull + 1442695040888963407ull;
+                                nn[k] = (double)(seed >> 11) * 0x1p-53 * 2.0 - 1.0;
+                                /* some axis-aligned ones, as a box's */
+                                if (p >= 1 && k != (p - 1) / 2)
+                                        nn[k] = trial % 2 ? 0.0 : nn[k];
+                                len += nn[k] * nn[k];
+                        }
+                        len = sqrt(len);
+                        for (unsigned k = 0; k < 3; k++)
+                                cs.n[p][k] = (float)(nn[k] / len);
+                        seed = seed * 6364136223846793005ull + 1442695040888963407ull;
+                        cs.d[p] = (float)(((double)(seed >> 11) * 0x1p-53 - 0.5) * 4.0);
+                }
+                mask = trial % 3 == 0 ? 0x1 : trial % 3 == 1 ? 0x7e : 0x7f;
+                for (unsigned i = 0; i < 16; i++) {
+                        double dd[3], len = 0;
+
+                        for (unsigned k = 0; k < 3; k++) {
+                                seed = seed * 6364136223846793005ull + 1442695040888963407ull;
+                                org[k][i] = (float)(((double)(seed >> 11) * 0x1p-53 - 0.5) * 20.0);
+                                seed = seed * 6364136223846793005ull + 1442695040888963407ull;
+                                dd[k] = (double)(seed >> 11) * 0x1p-53 * 2.0 - 1.0;
+                                len += dd[k] * dd[k];
+                        }
+                        for (unsigned k = 0; k < 3; k++)
+                                dir[k][i] = (float)(dd[k] / sqrt(len));
+                        tnear[i] = 0.0f;
+                        valid[i] = -1;
+                }
+                for (unsigned impl = 0; impl < 3; impl++) {
+                        if (impl == 2 && !__builtin_cpu_supports("avx512f"))
+                                continue;
+                        if (impl == 2) {
+                                clip_rays16_avx512(&cs, o, w, s0, dn);
+                                (void)clip_wide_ranges16_avx512((const float(*)[16])s0, (const float(*)[16])dn, mask,
+                                                                tnear, valid, lo, hi);
+                        } else {
+                                clip_rays16(&cs, o, w, s0, dn);
+                                (void)clip_wide_ranges16((const float(*)[16])s0, (const float(*)[16])dn, mask, tnear,
+                                                         valid, lo, hi);
+                        }
+                        for (unsigned i = 0; i < 16; i++) {
+                                const float oi[3] = { org[0][i], org[1][i], org[2][i] };
+                                const float wi[3] = { dir[0][i], dir[1][i], dir[2][i] };
+                                struct clip_ray cr;
+                                float slo, shi;
+
+                                clip_ray_init(&cs, oi, wi, &cr);
+                                for (uint32_t p = 0; p < cs.count; p++)
+                                        CHECK(memcmp(&cr.s0[p], &s0[p][i], 4) == 0 && memcmp(&cr.dn[p], &dn[p][i], 4) == 0,
+                                              "clip_rays16 (impl %u) lane %u half-space %u: not clip_ray_init's bits", impl,
+                                              i, p);
+                                if (impl == 0) {
+                                        clip_interval_wide(&cr, mask, &slo, &shi);
+                                        slo = slo > 0.0f ? slo : 0.0f;
+                                } else {
+                                        slo = lo[i];
+                                        shi = hi[i];
+                                }
+                                for (uint32_t p = 0; p < cs.count; p++) {
+                                        double t0;
+
+                                        if (!(mask >> p & 1u) || cr.dn[p] == 0.0f)
+                                                continue;
+                                        t0 = -(double)cr.s0[p] / (double)cr.dn[p];
+                                        if (!(t0 > 0.0))
+                                                continue;
+                                        float tdown = (float)t0, tup = (float)t0;
+
+                                        for (int k = 0; k < 2 * 129; k++) {
+                                                float t;
+
+                                                /* k even: 0, -1, -2 ... ulps from t0; odd: +1, +2 ... */
+                                                if (k % 2 == 0) {
+                                                        t = tdown;
+                                                        tdown = nextafterf(tdown, 0.0f);
+                                                } else {
+                                                        tup = nextafterf(tup, INFINITY);
+                                                        t = tup;
+                                                }
+                                                judged++;
+                                                if (!clip_kept(&cr, mask, t))
+                                                        continue;
+                                                kept_edge++;
+                                                CHECK(t >= slo && t <= shi,
+                                                      "impl %u, trial %u lane %u: kept t %.9g outside [%.9g, %.9g]", impl,
+                                                      trial, i, (double)t, (double)slo, (double)shi);
+                                        }
+                                }
+                        }
+                }
+        }
+        printf("wide interval: %u distances judged, %u kept\n", judged, kept_edge);
+        CHECK(kept_edge > 1000, "wide interval: only %u kept distances judged", kept_edge);
+}
+
+/* Per-material sets with a pinhole camera (the sub-scenes' film
+ * rectangles, render_clip.c clip_subscenes): sphere A (material 0, cut
+ * above y = 0.1 by the box), sphere B (material 1, cut by the plane
+ * z > 0), and sphere C (material 0) beside the eye, its bounds partly
+ * behind it (the whole film). A pixel is covered exactly where its ray
+ * (formed here in double) meets a sphere at a point its material keeps,
+ * and where the first such point is a front one, its depth is that
+ * distance; pixels within a margin of a silhouette or a cut are not
+ * judged. Packets (sub-scenes) and single rays (full scene), 1 and 2
+ * threads; then with 17 materials (more than SCENE_SUBSCENES_MAX: the
+ * full scene, no sub-scenes in the plan) the same image bits. */
+static void test_subscenes_pinhole(void)
+{
+        static const double C[3][4] = { { -0.6, 0.0, 0.0, 0.5 }, { 0.7, 0.2, 0.0, 0.6 }, { 1.2, -0.3, 4.4, 0.5 } };
+        static const uint32_t M[3] = { 0, 1, 0 };
+        float sph[3][4];
+        struct scene_spheres_desc sd[18];
+        struct scene_desc d = { .sphere_sets = sd, .sphere_set_count = 3 };
+        struct scene *s, *s17;
+        struct setup u;
+        struct image *img[3];
+        struct render_report rep;
+        struct core_error err;
+        struct brdf_params mats17[17];
+        float caps17[51];
+        const float far_sph[4] = { 0, 0, -50, 0.1f };
+        unsigned covered = 0, judged = 0;
+        double fw[3] = { 0, 0, -1 }, rt[3] = { 1, 0, 0 }, up[3] = { 0, 1, 0 };
+        const double th = tan(0.5 * 30.0 * M_PI / 180.0);
+
+        for (unsigned i = 0; i < 3; i++) {
+                for (unsigned k = 0; k < 4; k++)
+                        sph[i][k] = (float)C[i][k];
+                sd[i] = (struct scene_spheres_desc){ .spheres = sph[i], .count = 1, .material = M[i] };
+        }
+        s = make_scene(&d);
+        setup_init(&u, RENDER_INTEGRATOR_DIRECT, 2);
+        u.req.camera = (struct camera_desc){ .projection = CAMERA_PINHOLE, .eye = { 0, 0, 5 }, .target = { 0, 0, 0 },
+                                             .up = { 0, 1, 0 }, .fov_y_deg = 30.0f, .width = 64, .height = 64 };
+        u.plane.materials[0] = 2; /* z > 0 on material 1 */
+        u.box = (struct render_clip_box){ .min = { -10, -10, -10 }, .max = { 10, 0.1f, 10 } };
+        u.box.materials[0] = 1; /* y > 0.1 on material 0 */
+        u.req.clip_planes = &u.plane;
+        u.req.clip_plane_count = 1;
+        u.req.clip_box = &u.box;
+        u.req.threads = 1;
+        REQUIRE(render_run(s, &u.req, NULL, &img[0], &rep, &err) == 0, "render: %s", err.msg);
+        CHECK(strstr(rep.plan_text, "through 2 material sub-scenes") != NULL, "pinhole: no sub-scenes:\n%s", rep.plan_text);
+        u.req.threads = 2;
+        u.req.clip_box = &u.box; /* (a later render of the same state: still the sub-scenes) */
+        img[1] = render(s, &u.req);
+        u.req.no_packets = true;
+        img[2] = render(s, &u.req);
+        u.req.no_packets = false;
+        CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], img[1]->layers[IMAGE_LAYER_BEAUTY],
+                     4 * sizeof(float) * 64 * 64) == 0,
+              "pinhole: sub-scenes, 1 and 2 threads differ");
+        for (int y = 0; y < 64; y++) {
+                for (int x = 0; x < 64; x++) {
+                        double sx = (2.0 * (x + 0.5) / 64 - 1) * th, sy = (1 - 2.0 * (y + 0.5) / 64) * th;
+                        double dir[3], len = 0, best = INFINITY;
+                        bool judge = true, front = false;
+
+                        for (unsigned k = 0; k < 3; k++) {
+                                dir[k] = fw[k] + sx * rt[k] + sy * up[k];
+                                len += dir[k] * dir[k];
+                        }
+                        for (unsigned k = 0; k < 3; k++)
+                                dir[k] /= sqrt(len);
+                        for (unsigned i = 0; i < 3 && judge; i++) {
+                                double oc[3] = { 0 - C[i][0], 0 - C[i][1], 5 - C[i][2] }, b = 0, c = -C[i][3] * C[i][3], disc;
+
+                                for (unsigned k = 0; k < 3; k++) {
+                                        b += oc[k] * dir[k];
+                                        c += oc[k] * oc[k];
+                                }
+                                disc = b * b - c;
+                                if (fabs(disc) < 2e-3 * C[i][3] * C[i][3]) {
+                                        judge = false;
+                                        break;
+                                }
+                                if (disc < 0)
+                                        continue;
+                                for (int r = 0; r < 2; r++) {
+                                        double t = -b + (r ? 1 : -1) * sqrt(disc), p[3], cut;
+
+                                        if (t <= 0)
+                                                continue;
+                                        for (unsigned k = 0; k < 3; k++)
+                                                p[k] = dir[k] * t + (k == 2 ? 5.0 : 0.0);
+                                        cut = M[i] == 0 ? p[1] - 0.1 : p[2];
+                                        if (fabs(cut) < 0.02) {
+                                                judge = false;
+                                                break;
+                                        }
+                                        if (cut < 0 && t < best) {
+                                                best = t;
+                                                front = r == 0;
+                                        }
+                                }
+                        }
+                        if (!judge)
+                                continue;
+                        judged++;
+                        covered += isfinite(best);
+                        for (unsigned i = 0; i < 3; i++) {
+                                const float *px = image_pixel(img[i], IMAGE_LAYER_BEAUTY, (uint32_t)x, (uint32_t)y);
+                                const float *z = image_pixel(img[i], IMAGE_LAYER_DEPTH, (uint32_t)x, (uint32_t)y);
+
+                                CHECK(px[3] == (isfinite(best) ? 1.0f : 0.0f), "pinhole img %u (%d, %d): alpha %g, want %d", i,
+                                      x, y, (double)px[3], isfinite(best));
+                                if (isfinite(best) && front)
+                                        CHECK(fabs(z[0] - best) < 1e-4, "pinhole img %u (%d, %d): depth %g, want %g", i, x, y,
+                                              (double)z[0], best);
+                        }
+                }
+        }
+        printf("pinhole sub-scenes: %u pixels judged, %u covered\n", judged, covered);
+        CHECK(judged > 3500 && covered > 500, "pinhole: %u judged, %u covered", judged, covered);
+        /* 17 materials (a far sphere for each of slots 2..16): no
+         * sub-scenes, the full scene's filtered query, the same bits */
+        for (unsigned m = 2; m < 17; m++)
+                sd[1 + m] = (struct scene_spheres_desc){ .spheres = far_sph, .count = 1, .material = m };
+        d.sphere_set_count = 18;
+        s17 = make_scene(&d);
+        for (unsigned m = 0; m < 17; m++) {
+                mats17[m] = u.mats[m < 2 ? m : 0];
+                memcpy(caps17 + 3 * m, CAP, sizeof(CAP));
+        }
+        u.req.materials = mats17;
+        u.req.material_count = 17;
+        u.req.cap_colors = caps17;
+        {
+                struct image *i17;
+
+                REQUIRE(render_run(s17, &u.req, NULL, &i17, &rep, &err) == 0, "render: %s", err.msg);
+                CHECK(strstr(rep.plan_text, "sub-scenes") == NULL, "17 materials: sub-scenes used:\n%s", rep.plan_text);
+                CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], i17->layers[IMAGE_LAYER_BEAUTY],
+                             4 * sizeof(float) * 64 * 64) == 0,
+                      "17 materials (full scene) and 2 (sub-scenes): other bits");
+                image_free(i17);
+        }
+        for (unsigned i = 0; i < 3; i++)
+                image_free(img[i]);
+        scene_free(s);
+        scene_free(s17);
+}
+
 int main(int argc, char **argv)
 {
         struct core_error err;
@@ -827,6 +1131,8 @@ int main(int argc, char **argv)
         test_shadow();
         test_variant();
         test_variant_budget();
+        test_wide_interval();
+        test_subscenes_pinhole();
         test_hole(argc > 1 ? argv[1] : NULL);
         test_bad_input();
         render_device_free(dev);
