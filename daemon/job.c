@@ -894,6 +894,8 @@ static bool shm_reserve(struct job *j, size_t need)
                 return false;
         if (j->shm && j->shm->size >= need)
                 return true;
+        if (!j->shm_may_create) /* SHM_MAX_PASSES buffers passed already */
+                return false;
         if (j->shm) { /* too small: its memory goes before the new one counts */
                 shm_image_free(j->srv, j->shm);
                 j->shm = NULL;

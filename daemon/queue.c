@@ -371,6 +371,7 @@ void queue_dispatch(struct server *s)
                 if (j->kind == JOB_RENDER && j->r.shared_image && !j->r.no_image && c->shared_ok &&
                     !c->shm_lent && !c->shm_held) {
                         j->shm_claim = true;
+                        j->shm_may_create = c->shm_passes < SHM_MAX_PASSES;
                         j->shm = c->shm;
                         c->shm = NULL;
                         c->shm_lent = true;
@@ -517,8 +518,10 @@ static bool send_shared_header(struct conn *c, struct job *j)
                         return false;
                 h.shared_buffer_bytes = j->shm->size;
                 r = conn_send_fd(c, &env, j->shm->fd);
-                if (r == 0)
+                if (r == 0) {
                         j->shm->sent = true;
+                        c->shm_passes++;
+                }
         } else {
                 r = conn_send(c, &env);
         }

@@ -97,6 +97,13 @@ struct shm_image {
         bool sent;                /* the client has it (SCM_RIGHTS with an ImageHeader) */
 };
 
+/* Shared buffers one connection is ever passed: the first and one larger
+ * replacement. A descriptor sent and not yet read counts against the
+ * daemon user's RLIMIT_NOFILE (the kernel's in-flight limit), so a client
+ * that asks for ever larger images without reading must not be able to
+ * pile them up: at most 2 x max_clients are in flight. */
+#define SHM_MAX_PASSES 2
+
 struct job_result {
         int ret;                  /* 0 or negative errno */
         int code;                 /* Brdfd__V1__ErrorCode when ret < 0 */
@@ -150,6 +157,7 @@ struct job {
          * connection's shared buffer; shm is that buffer, lent (NULL: the
          * worker creates one), given back once the header is sent. */
         bool shm_claim;
+        bool shm_may_create;          /* the connection may pass another buffer */
         struct shm_image *shm;
 
         /* Progressive: the newest frame the worker encoded and the loop
@@ -187,6 +195,7 @@ struct conn {
          * RenderRequest with shared_image hands it back). pass_fd: a dup of
          * a new buffer's fd, sent with the next sendmsg (-1: none). */
         bool fd_probe_seen, shared_ok, shm_lent, shm_held;
+        unsigned shm_passes;          /* buffers passed so far (at most SHM_MAX_PASSES) */
         struct shm_image *shm;
         int pass_fd;
         /* The kind of request the next answer ends (stats_request_done):

@@ -273,6 +273,7 @@ static bool lean_client;
  * (v1.4) and reads the image where the daemon wrote it; --client tc: the
  * test client with inline chunks, as before v1.4. */
 static bool shared_client = true;
+static bool touch_image;
 static unsigned shared_images_seen;
 
 static bool read_full(int fd, void *buf, size_t n)
@@ -436,6 +437,16 @@ static double daemon_once(int fd, const char *scene_id, const char *model, unsig
                 struct tc_image_info info;
                 const uint8_t *v = tc_collect_image_view(fd, id, &len, &last_report, &info, &img);
 
+                /* BENCH_TOUCH=1: read the whole image once (a byte per
+                 * 4 KiB page) before the clock stops, as a client that
+                 * uses it would; the in-process side wrote all of it. */
+                if (v && touch_image) {
+                        volatile uint8_t sink = 0;
+
+                        for (size_t k = 0; k < len; k += 4096)
+                                sink ^= v[k];
+                        (void)sink;
+                }
                 t0 = tc_now_usec() - t0;
                 shared_images_seen += v && info.shared;
                 free(img);
@@ -723,6 +734,7 @@ int main(int argc, char **argv)
         if (reps < 1 || reps > BENCH_MAX_REPS)
                 reps = 5;
         print_pairs = getenv("BENCH_PAIRS") != NULL;
+        touch_image = getenv("BENCH_TOUCH") != NULL;
         if (daemon_start(&d, "workers = 1\nlog_level = warning\nmax_width = 8192\nmax_height = 8192\n"
                              "max_triangles = 4000000\nmax_frame_bytes = 4194304\n"
                              "max_chunk_elements = 1000000\ncache_budget_mb = 4096\n",

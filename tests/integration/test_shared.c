@@ -7,7 +7,8 @@
  *   chunks carry (same request, same connection), and the one a
  *   connection without the probe gets in chunks when it asks (fallback);
  * - the buffer: a memfd sealed against shrinking and growing, passed once
- *   and reused, replaced by a larger one for a larger image; a compressed
+ *   and reused, replaced by a larger one for a larger image, but only
+ *   once (SHM_MAX_PASSES: then chunks); a compressed
  *   file under a chunk comes in chunks; past shared_image_budget_mb the
  *   image comes in chunks (no error);
  * - cancelling a shared render gives the buffer back;
@@ -173,6 +174,15 @@ static void test_same_bytes(void)
                 CHECK(same(big, n5, bigin, n4), "larger shared image = inline image (%zu / %zu bytes)", n5, n4);
                 free(bigin);
         }
+        free(big);
+        /* two buffers passed (SHM_MAX_PASSES): a still larger image comes
+         * in chunks, a small one still in the second buffer */
+        big = render(fd, 16, 300, 300, false, "none", true, &n5, &i5);
+        CHECK(big && !i5.shared && i5.chunks > 0, "third, larger buffer not passed: chunks");
+        free(big);
+        big = render(fd, 17, 64, 48, false, "none", true, &n5, &i5);
+        CHECK(big && i5.shared && i5.new_buffer_bytes == 0, "small image after that: the second buffer (%llu)",
+              (unsigned long long)i5.new_buffer_bytes);
         free(big);
         free(inl);
         free(sh);
