@@ -715,6 +715,24 @@ static void section_opacity(const struct opts *o)
                 rmesh_free(&fem[i]);
 }
 
+/* How the next render of r traces per-material sets (its plan text):
+ * the clip variant, the material sub-scenes or the full scene. */
+static const char *how(const struct scene *s, const struct render_request *r)
+{
+        struct image *img;
+        struct render_report rep;
+        struct core_error err;
+        const char *h;
+
+        if (render_run(s, r, NULL, &img, &rep, &err) < 0) {
+                fprintf(stderr, "render: %s\n", err.msg);
+                exit(1);
+        }
+        image_free(img);
+        h = strstr(rep.plan_text, "clip variant") ? "clip variant" : strstr(rep.plan_text, "sub-scenes") ? "material sub-scenes" : "full scene";
+        return h;
+}
+
 /* Issue 15.2/15.3: the cost of clipping with caps. The opacity section's
  * scene (femur + 3 shells), layered (shells a = 0.3) and all opaque, each
  * rendered without clipping, with one plane through the centre facing the
@@ -744,11 +762,13 @@ static void section_clip(const struct opts *o)
         struct brdf_params mats[4];
         float op[4] = { 1.0f, 0.3f, 0.3f, 0.3f };
         struct light_desc l2[2] = { lights[0], lights[1] };
-        struct render_clip_plane plane_all, plane_shells;
+        struct render_clip_plane plane_all, plane_shells[4];
+        unsigned nsp = 1;
         struct render_clip_box box_femur;
         struct render_request r;
         struct result res[2][NCONF];
-        double later_cpu[2][NCONF] = { { 0 } }; /* CPU per frame of rounds 2.. (the clip variant built) */
+        double later_cpu[2][NCONF] = { { 0 } }; /* CPU per frame of rounds 2.. */
+        const char *permat_how[2] = { "", "" };
         unsigned rounds = o->frames < 64 ? o->frames : 64;
         struct scene *s;
         struct core_error err;
@@ -772,8 +792,20 @@ static void section_clip(const struct opts *o)
         memset(&plane_all, 0, sizeof(plane_all));
         plane_all.normal[2] = 1.0f; /* z > 0 (towards the camera) is cut away */
         plane_all.materials[0] = 0xf;
-        plane_shells = plane_all;
-        plane_shells.materials[0] = 0xe;
+        plane_shells[0] = plane_all;
+        plane_shells[0].materials[0] = 0xe;
+        /* BENCH_CLIP_SPLIT=1: each shell also cut by a plane of its own
+         * that cuts nothing (x > 10): the same image, but four clip
+         * masks instead of two (four material sub-scenes, not two) */
+        if (getenv("BENCH_CLIP_SPLIT") && atoi(getenv("BENCH_CLIP_SPLIT"))) {
+                for (unsigned k = 1; k < 4; k++) {
+                        memset(&plane_shells[k], 0, sizeof(plane_shells[k]));
+                        plane_shells[k].point[0] = 10.0f;
+                        plane_shells[k].normal[0] = 1.0f;
+                        plane_shells[k].materials[0] = 1u << k;
+                }
+                nsp = 4;
+        }
         memset(&box_femur, 0, sizeof(box_femur));
         for (unsigned k = 0; k < 3; k++) {
                 box_femur.min[k] = -2.0f;
@@ -802,8 +834,8 @@ static void section_clip(const struct opts *o)
                 double cpu = 0;
 
                 r.opacity = a ? op : NULL;
-                r.clip_planes = &plane_shells;
-                r.clip_plane_count = 1;
+                r.clip_planes = plane_shells;
+                r.clip_plane_count = nsp;
                 r.clip_box = &box_femur;
                 for (unsigned k = 0; k <= rounds; k++) {
                         struct image *img;
@@ -844,8 +876,8 @@ static void section_clip(const struct opts *o)
                         exit(2);
                 }
                 r.opacity = a ? op : NULL;
-                r.clip_planes = c == ONESET ? &plane_all : c == PERMAT ? &plane_shells : NULL;
-                r.clip_plane_count = c == NOCLIP ? 0 : 1;
+                r.clip_planes = c == ONESET ? &plane_all : c == PERMAT ? plane_shells : NULL;
+                r.clip_plane_count = c == NOCLIP ? 0 : c == PERMAT ? nsp : 1;
                 r.clip_box = c == PERMAT ? &box_femur : NULL;
                 x = measure(s, &r, rounds, false);
                 snprintf(what, sizeof(what), "%s, %s", a ? "layered" : "opaque", conf_name[c]);
@@ -861,8 +893,8 @@ static void section_clip(const struct opts *o)
          * clip variant and rounds 2.. trace it, as the layered one's
          * (built on its 2nd render) */
         r.opacity = NULL;
-        r.clip_planes = &plane_shells;
-        r.clip_plane_count = 1;
+        r.clip_planes = plane_shells;
+        r.clip_plane_count = nsp;
         r.clip_box = &box_femur;
         for (unsigned k = 0; k + 2 < CLIP_VARIANT_SUBS_RENDER; k++) {
                 struct image *img;
@@ -880,10 +912,12 @@ static void section_clip(const struct opts *o)
                                 struct result x;
 
                                 r.opacity = a ? op : NULL;
-                                r.clip_planes = c == ONESET ? &plane_all : c == PERMAT ? &plane_shells : NULL;
-                                r.clip_plane_count = c == NOCLIP ? 0 : 1;
+                                r.clip_planes = c == ONESET ? &plane_all : c == PERMAT ? plane_shells : NULL;
+                                r.clip_plane_count = c == NOCLIP ? 0 : c == PERMAT ? nsp : 1;
                                 r.clip_box = c == PERMAT ? &box_femur : NULL;
                                 x = measure(s, &r, 1, false);
+                                if (c == PERMAT && k + 1 == rounds)
+                                        permat_how[a] = how(s, &r);
                                 accumulate(&res[a][c], &x, rounds);
                                 if (k > 0)
                                         later_cpu[a][c] += x.cpu_s / (rounds - 1);
@@ -905,8 +939,8 @@ static void section_clip(const struct opts *o)
                  * render, which builds the clip variant (the warm-up
                  * render was the first): the later rounds trace it. */
                 if (rounds > 1)
-                        printf("  %s: %s / no clipping, rounds 2-%u (the clip variant built): cpu %.3fx (%.2f / %.2f ms)\n",
-                               a ? "layered" : "opaque", conf_name[PERMAT], rounds,
+                        printf("  %s: %s / no clipping, rounds 2-%u (the same state; %s): cpu %.3fx (%.2f / %.2f ms)\n",
+                               a ? "layered" : "opaque", conf_name[PERMAT], rounds, permat_how[a],
                                later_cpu[a][PERMAT] / later_cpu[a][NOCLIP], 1e3 * later_cpu[a][PERMAT],
                                1e3 * later_cpu[a][NOCLIP]);
         }
@@ -923,6 +957,7 @@ static void section_clip(const struct opts *o)
          * (plan + trace) and the 8th's plan time. */
         {
                 double cpu[4] = { 0, 0, 0, 0 }, plan = 0;
+                const char *eighth = "";
 
                 for (unsigned k = 0; k < rounds; k++) {
                         for (unsigned c = 0; c < 4 + CLIP_VARIANT_SUBS_RENDER - 3; c++) {
@@ -932,8 +967,8 @@ static void section_clip(const struct opts *o)
                                 const unsigned slot = c < 3 ? c : c + 1 == 4 + CLIP_VARIANT_SUBS_RENDER - 3 ? 3 : 4;
 
                                 r.opacity = NULL;
-                                r.clip_planes = c ? &plane_shells : NULL;
-                                r.clip_plane_count = c ? 1 : 0;
+                                r.clip_planes = c ? plane_shells : NULL;
+                                r.clip_plane_count = c ? nsp : 0;
                                 box_femur.max[1] = 0.2f + 1e-3f * (float)(k + 1);
                                 r.clip_box = c ? &box_femur : NULL;
                                 clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
@@ -946,8 +981,11 @@ static void section_clip(const struct opts *o)
                                         cpu[slot] += ((double)(c1.tv_sec - c0.tv_sec) +
                                                       1e-9 * (double)(c1.tv_nsec - c0.tv_nsec)) /
                                                      rounds;
-                                if (slot == 3)
+                                if (slot == 3) {
                                         plan += rep.plan_seconds / rounds;
+                                        eighth = strstr(rep.plan_text, "clip variant") ? "builds the variant"
+                                                                                       : "material sub-scenes";
+                                }
                                 /* BENCH_HASH: the last round's first,
                                  * second and 8th render of its state */
                                 if (slot > 0 && slot < 4 && k + 1 == rounds && getenv("BENCH_HASH"))
@@ -959,10 +997,10 @@ static void section_clip(const struct opts *o)
                 }
                 box_femur.max[1] = 0.2f;
                 printf("  opaque, per-material sets, a new clip state every round (cpu per frame, no clipping %.2f ms): "
-                       "its first render %.2f ms, %.3fx; its second %.2f ms, %.3fx; its %uth (builds the variant, "
+                       "its first render %.2f ms, %.3fx; its second %.2f ms, %.3fx; its %uth (%s, "
                        "plan %.2f ms wall) %.2f ms, %.3fx\n",
                        1e3 * cpu[0], 1e3 * cpu[1], cpu[1] / cpu[0], 1e3 * cpu[2], cpu[2] / cpu[0],
-                       CLIP_VARIANT_SUBS_RENDER, 1e3 * plan, 1e3 * cpu[3], cpu[3] / cpu[0]);
+                       CLIP_VARIANT_SUBS_RENDER, eighth, 1e3 * plan, 1e3 * cpu[3], cpu[3] / cpu[0]);
                 if (s->subs)
                         printf("  material sub-scenes: %u, built once in %.2f ms wall, %.2f MiB (the scene: %.2f MiB)\n",
                                s->subs->count, 1e3 * s->subs->build_seconds, (double)s->subs->memory_bytes / 1048576.0,

@@ -196,18 +196,20 @@ static bool film_point(const struct camera *c, const double p[3], double *x, dou
 }
 
 /* Per-material sets on opaque direct renders with packets: the scene's
- * material sub-scenes, and the film rectangle of each one's bounds
+ * material sub-scenes for this request's clip masks (one per group of
+ * material slots with the same mask), and the film rectangle of each
+ * one's bounds
  * (the whole film when a corner is not in front of the camera), padded
  * by 2 pixels, so render_direct.c traces a block's rays in a sub-scene
  * only where its bounds can be seen. */
 static int clip_subscenes(struct render_ctx *ctx, struct core_error *err)
 {
-        const struct scene_subscenes *ss;
+        struct scene_subscenes *ss;
         int r;
 
         if (ctx->plan.integrator != RENDER_INTEGRATOR_DIRECT || !ctx->plan.packets || ctx->opacity)
                 return 0;
-        r = scene_material_subscenes(ctx->scene, &ss, err);
+        r = scene_material_subscenes(ctx->scene, ctx->clip.mask, &ss, err);
         if (r < 0 || !ss)
                 return r;
         for (uint32_t k = 0; k < ss->count; k++) {
@@ -267,12 +269,16 @@ int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_err
         r = clip_subscenes(ctx, err);
         if (r < 0)
                 return r;
+        /* Through at most CLIP_SUBS_ALONE sub-scenes a render costs less
+         * than on a variant: none is built or used (render_clip.h). */
+        if (ctx->subs && ctx->subs->count <= CLIP_SUBS_ALONE)
+                return 0;
         /* The build cannot be cancelled and counts towards the budget:
          * only when it should take at most a tenth of it. */
         if (budget_s > 0 && CLIP_VARIANT_BUILD_S_PER_PRIM * (double)(st->triangles + st->spheres) > 0.1 * budget_s)
                 mode = SCENE_VARIANT_CACHED;
-        /* With the material sub-scenes a render costs little more than
-         * on a variant (render_clip.h CLIP_VARIANT_SUBS_RENDER) */
+        /* Through more sub-scenes a render costs a little more than on
+         * a variant: built late (render_clip.h CLIP_VARIANT_SUBS_RENDER) */
         r = scene_clip_variant(ctx->scene, c->count, (const float(*)[3])c->n, c->d, c->mask, mode,
                                ctx->subs ? CLIP_VARIANT_SUBS_RENDER - 1 : 1, &ctx->variant, err);
         if (r < 0)
@@ -280,7 +286,8 @@ int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_err
         if (!ctx->variant)
                 return 0;
         ctx->scene = ctx->variant;
-        ctx->subs = NULL; /* the variant is traced as one scene */
+        scene_subscenes_free(ctx->subs); /* the variant is traced as one scene */
+        ctx->subs = NULL;
         ctx->plan.clip_subscenes = 0;
         ctx->plan.clip_variant = true;
         ctx->plan.clip_culled = ctx->variant->variant_culled;

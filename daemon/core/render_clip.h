@@ -256,14 +256,20 @@ int render_clip_plan(struct render_ctx *ctx, struct core_error *err);
  * variant only spares the traversal what they would reject anyway. */
 int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_error *err);
 
-/* Renders that trace the material sub-scenes (opaque, direct, packets)
- * build a state's variant on its 8th render, not its 2nd: measured on
- * render-bench's clip scene (2 threads), a render through the
- * sub-scenes costs 1.14-1.17x an unclipped frame, one on the variant
- * 1.01-1.03x, and the build about one frame more, so the variant pays
- * for itself after about eight renders of the state (an orbit, a
- * sheet of views) and a plane that is dragged, or held still for a
- * frame, never pays for a build. Other renders: on the 2nd. */
+/* Renders that trace the material sub-scenes (opaque, direct, packets;
+ * one sub-scene per group of material slots with the same clip mask):
+ * with at most CLIP_SUBS_ALONE of them no variant is built or used;
+ * with more, a state's variant is built on its 8th render, not its 2nd.
+ * Measured on render-bench's clip scene (docs/render.md): through 2
+ * sub-scenes (femur; the three shells, one mask) a render costs
+ * 0.94-0.98x an unclipped frame, on the variant 1.02-1.07x; through 4
+ * (BENCH_CLIP_SPLIT=1: each shell a mask of its own) 1.13-1.19x, on
+ * the variant 1.00-1.09x, and the build costs about one frame more,
+ * so the variant pays for itself after about eight renders of the
+ * state (an orbit, a sheet of views); a plane that is dragged, or held
+ * still for a frame, never pays for a build. Other renders: on the
+ * 2nd. */
+#define CLIP_SUBS_ALONE 2
 #define CLIP_VARIANT_SUBS_RENDER 8
 
 /* A render with a time budget (budget_s > 0) builds a clip variant only

@@ -395,6 +395,8 @@ void render_ctx_release(struct render_ctx *ctx)
 {
         scene_free(ctx->variant);
         ctx->variant = NULL;
+        scene_subscenes_free(ctx->subs);
+        ctx->subs = NULL;
         free(ctx->mats);
         free(ctx->albedo);
         free(ctx->opacity);

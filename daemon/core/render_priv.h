@@ -37,12 +37,12 @@ struct render_ctx {
         bool has_env;
         bool avx512;            /* the CPU has AVX-512F (the 64-byte packet fills: camera.h camera_pinhole_packet16) */
         struct clip_set clip;   /* plan.clip: half-spaces, masks, cap materials */
-        /* Per-material sets, opaque direct camera packets without a clip
+        /* Per-material sets, opaque direct packets without a clip
          * variant: the scene's material sub-scenes (render_clip.c
-         * render_clip_variant), each sub-scene's film rectangle (x0, y0,
-         * x1, y1: pixels its bounds can cover, padded) and the order they
-         * are traced in; NULL when not used. */
-        const struct scene_subscenes *subs;
+         * render_clip_variant; a reference, released with the context)
+         * and each sub-scene's film rectangle (x0, y0, x1, y1: pixels its
+         * bounds can cover, padded); NULL when not used. */
+        struct scene_subscenes *subs;
         float sub_rect[SCENE_SUBSCENES_MAX][4];
         float sub_dist[SCENE_SUBSCENES_MAX]; /* from the eye to each sub-scene's bounds (0 inside): trace order */
         uint32_t tiles_x, tiles_y;

@@ -425,12 +425,14 @@ static void subscenes_free(struct scene_subscenes *ss)
         for (uint32_t k = 0; ss && k < ss->count; k++)
                 if (ss->s[k].rtc)
                         rtcReleaseScene(ss->s[k].rtc);
+        if (ss)
+                free(ss->key);
         free(ss);
 }
 
 static void scene_destroy(struct scene *s)
 {
-        subscenes_free(s->subs);
+        scene_subscenes_free(s->subs);
         if (s->variant)
                 scene_free(s->variant);
         free(s->variant_key);
@@ -780,42 +782,58 @@ int scene_clip_variant(const struct scene *cs, uint32_t count, const float (*n)[
 
 /* --- per-material sub-scenes ------------------------------------------------------------ */
 
-static int subscenes_build(const struct scene *s, struct scene_subscenes **ret, struct core_error *err)
+void scene_subscenes_free(struct scene_subscenes *ss)
+{
+        if (ss && atomic_fetch_sub(&ss->refs, 1) == 1)
+                subscenes_free(ss);
+}
+
+/* The grouping of the scene's geometries by their material's clip mask:
+ * key[g] = the sub-scene of geometry g (groups numbered in the order of
+ * their first geometry); returns the number of groups. */
+static uint32_t subscenes_key(const struct scene *s, const uint16_t *mask, uint32_t *key)
+{
+        uint32_t n = 0;
+
+        for (uint32_t g = 0; g < s->geom_count; g++) {
+                uint32_t h;
+
+                for (h = 0; h < g && mask[s->geoms[h].material] != mask[s->geoms[g].material]; h++)
+                        ;
+                key[g] = h < g ? key[h] : n++;
+        }
+        return n;
+}
+
+static int subscenes_build(const struct scene *s, uint32_t count, uint32_t *key, struct scene_subscenes **ret,
+                           struct core_error *err)
 {
         struct scene_subscenes *ss = calloc(1, sizeof(*ss));
         long long bytes_before = atomic_load(&s->dev->embree_bytes);
         double t0 = now_seconds();
         int r = 0;
 
-        if (!ss)
+        if (!ss) {
+                free(key);
                 return core_error_set(err, -ENOMEM, "material sub-scenes: out of memory");
-        for (uint32_t g = 0; g < s->geom_count; g++) {
-                uint32_t k;
-
-                for (k = 0; k < ss->count && ss->s[k].material != s->geoms[g].material; k++)
-                        ;
-                if (k == ss->count) {
-                        if (ss->count == SCENE_SUBSCENES_MAX) {
-                                subscenes_free(ss);
-                                *ret = NULL;
-                                return 0; /* too many materials: the whole scene is traced */
-                        }
-                        ss->s[k].material = s->geoms[g].material;
-                        ss->s[k].rtc = rtcNewScene(s->dev->rtc);
-                        ss->count++;
-                        if (!ss->s[k].rtc) {
-                                r = embree_fail(s->dev, err, -ENOMEM, "material sub-scenes: new scene");
-                                break;
-                        }
-                        rtcSetSceneBuildQuality(ss->s[k].rtc, quality_map[s->quality]);
-                        rtcSetSceneFlags(ss->s[k].rtc, rtcGetSceneFlags(ss->s[k].rtc) |
-                                                               RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION);
-                }
-                rtcAttachGeometryByID(ss->s[k].rtc, rtcGetGeometry(s->rtc, g), g);
-                if (rtcGetDeviceError(s->dev->rtc) != RTC_ERROR_NONE) {
-                        r = embree_fail(s->dev, err, -ENOMEM, "material sub-scenes: attach");
+        }
+        atomic_init(&ss->refs, 1);
+        ss->key = key;
+        ss->count = count;
+        for (uint32_t k = 0; k < count; k++) {
+                ss->s[k].rtc = rtcNewScene(s->dev->rtc);
+                if (!ss->s[k].rtc) {
+                        r = embree_fail(s->dev, err, -ENOMEM, "material sub-scenes: new scene");
                         break;
                 }
+                rtcSetSceneBuildQuality(ss->s[k].rtc, quality_map[s->quality]);
+                rtcSetSceneFlags(ss->s[k].rtc, rtcGetSceneFlags(ss->s[k].rtc) | RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION);
+        }
+        for (uint32_t g = 0; r == 0 && g < s->geom_count; g++) {
+                ss->s[key[g]].material = s->geoms[g].material; /* (any of the group's: one mask) */
+                rtcAttachGeometryByID(ss->s[key[g]].rtc, rtcGetGeometry(s->rtc, g), g);
+                if (rtcGetDeviceError(s->dev->rtc) != RTC_ERROR_NONE)
+                        r = embree_fail(s->dev, err, -ENOMEM, "material sub-scenes: attach");
         }
         for (uint32_t k = 0; r == 0 && k < ss->count; k++) {
                 struct RTCBounds b;
@@ -840,25 +858,46 @@ static int subscenes_build(const struct scene *s, struct scene_subscenes **ret, 
         {
                 long long delta = atomic_load(&s->dev->embree_bytes) - bytes_before;
 
-                ss->memory_bytes = sizeof(*ss) + (delta > 0 ? (uint64_t)delta : 0);
+                ss->memory_bytes = sizeof(*ss) + s->geom_count * sizeof(*key) + (delta > 0 ? (uint64_t)delta : 0);
         }
         ss->build_seconds = now_seconds() - t0;
         *ret = ss;
         return 0;
 }
 
-int scene_material_subscenes(const struct scene *cs, const struct scene_subscenes **ret, struct core_error *err)
+int scene_material_subscenes(const struct scene *cs, const uint16_t *mask, struct scene_subscenes **ret,
+                             struct core_error *err)
 {
         struct scene *s = (struct scene *)cs;
+        struct scene_subscenes *ss = NULL, *old = NULL;
+        uint32_t *key = malloc((s->geom_count ? s->geom_count : 1) * sizeof(*key)), n;
         int r = 0;
 
-        pthread_mutex_lock(&s->variant_lock);
-        /* built under the lock: renders of this scene wait for it once */
-        if (!s->subs && !s->subs_none) {
-                r = subscenes_build(s, &s->subs, err);
-                s->subs_none = r == 0 && !s->subs;
+        *ret = NULL;
+        if (!key)
+                return core_error_set(err, -ENOMEM, "material sub-scenes: out of memory");
+        n = subscenes_key(s, mask, key);
+        if (n > SCENE_SUBSCENES_MAX) {
+                free(key); /* too many groups: the whole scene is traced */
+                return 0;
         }
-        *ret = s->subs;
+        pthread_mutex_lock(&s->variant_lock);
+        /* built under the lock (renders of this scene wait for it), once
+         * per grouping: a plane being dragged keeps it */
+        if (s->subs && !memcmp(s->subs->key, key, s->geom_count * sizeof(*key))) {
+                free(key);
+                ss = s->subs;
+        } else {
+                r = subscenes_build(s, n, key, &ss, err);
+                if (r == 0) {
+                        old = s->subs;
+                        s->subs = ss;
+                }
+        }
+        if (ss)
+                atomic_fetch_add(&ss->refs, 1);
         pthread_mutex_unlock(&s->variant_lock);
+        scene_subscenes_free(old);
+        *ret = ss;
         return r;
 }

@@ -68,34 +68,41 @@ struct scene {
         /* A variant: triangles culled (wholly on the removed side of one
          * of their material's half-spaces) and kept, per its key. */
         uint64_t variant_culled, variant_kept;
-        /* Per-material sub-scenes (scene_material_subscenes), built on
-         * the first per-material clipped render, under variant_lock;
-         * immutable once published. */
+        /* Per-material sub-scenes (scene_material_subscenes): the last
+         * grouping built (one reference held here), under variant_lock;
+         * each immutable once published. */
         struct scene_subscenes *subs;
-        bool subs_none; /* more material slots than SCENE_SUBSCENES_MAX */
 };
 
-/* One Embree scene per material slot over that slot's geometries (the
- * base scene's own RTCGeometry objects, attached by the same geomID, so
- * hits carry the IDs the renderer looks everything up by). */
+/* One Embree scene per group of the scene's geometries whose material
+ * slots have the same clip mask (the base scene's own RTCGeometry
+ * objects, attached by the same geomID, so hits carry the IDs the
+ * renderer looks everything up by). */
 #define SCENE_SUBSCENES_MAX 16
 struct scene_subscene {
         RTCScene rtc;
-        uint32_t material;
+        uint32_t material;  /* a material slot of the group (they share the mask) */
         float lo[3], hi[3]; /* rtcGetSceneBounds */
 };
 struct scene_subscenes {
+        atomic_int refs;
         uint32_t count;
-        uint64_t memory_bytes; /* what Embree allocated for them (device memory monitor) */
+        uint32_t *key;         /* per geometry: its sub-scene (the grouping) */
+        uint64_t memory_bytes; /* what Embree allocated for them (device memory monitor), and ours */
         double build_seconds;
         struct scene_subscene s[SCENE_SUBSCENES_MAX];
 };
 
-/* The scene's per-material sub-scenes, built on first use (once per
- * scene, kept until it is freed); NULL in *ret when the scene has more
- * than SCENE_SUBSCENES_MAX material slots with geometry (the renderer
- * then traces the whole scene). The pointer stays valid as long as s. */
-int scene_material_subscenes(const struct scene *s, const struct scene_subscenes **ret, struct core_error *err);
+/* The scene's sub-scenes for the grouping of its geometries by
+ * mask[material slot] (equal masks, one group), built when the grouping
+ * differs from the last one built (kept on the scene until it is freed
+ * or another grouping is built: moving a clip plane keeps the grouping);
+ * a new reference in *ret (scene_subscenes_free), NULL when there would
+ * be more than SCENE_SUBSCENES_MAX groups (the renderer then traces the
+ * whole scene). */
+int scene_material_subscenes(const struct scene *s, const uint16_t *mask, struct scene_subscenes **ret,
+                             struct core_error *err);
+void scene_subscenes_free(struct scene_subscenes *ss);
 
 /* The occlusion filter function of every geometry (render_opacity.c):
  * shadow transmittance through translucent surfaces for the rays traced

@@ -71,8 +71,8 @@ static struct scene *mesh_scene(const struct rmesh *m)
 struct setup {
         struct render_request req;
         struct light_desc light;
-        struct brdf_params mats[2];
-        float caps[6];
+        struct brdf_params mats[3];
+        float caps[9];
         struct render_clip_plane plane;
         struct render_clip_box box;
 };
@@ -716,6 +716,17 @@ static void test_variant(void)
         u.req.threads = 1;
         {
                 struct render_report rep;
+                /* a third mesh, material 2, its own plane (x > 10, cutting
+                 * nothing), outside the view and behind the others: three
+                 * masks, three sub-scenes */
+                static const float far_pos[9] = { 3.0f, 0, -5.0f, 3.5f, 0, -5.0f, 3.2f, 0.5f, -5.0f };
+                static const uint32_t far_idx[3] = { 0, 1, 2 };
+                struct scene_mesh_desc md3[3] = { md[0], md[1],
+                                                  { .positions = far_pos, .indices = far_idx, .vertex_count = 3,
+                                                    .triangle_count = 1, .material = 2 } };
+                struct scene_desc d3 = { .meshes = md3, .mesh_count = 3 };
+                struct scene *s3 = make_scene(&d3);
+                struct render_clip_plane planes[2] = { u.plane, { .point = { 10, 0, 0 }, .normal = { 1, 0, 0 } } };
 
                 /* the state's first render: single rays on the full scene */
                 u.req.no_packets = true;
@@ -723,31 +734,49 @@ static void test_variant(void)
                 CHECK(!strstr(rep.plan_text, "clip variant") && !strstr(rep.plan_text, "sub-scenes"),
                       "variant: single rays, first render:\n%s", rep.plan_text);
                 u.req.no_packets = false;
-                /* packets: the material sub-scenes, from its 2nd to its
-                 * 7th render (the same bits at 1 and 2 threads), the
-                 * variant built on its 8th (CLIP_VARIANT_SUBS_RENDER) */
+                /* packets: the 2 material sub-scenes (CLIP_SUBS_ALONE), no
+                 * variant on any render, the same bits at 1 and 2 threads */
                 REQUIRE(render_run(s, &u.req, NULL, &img[0], &rep, &err) == 0, "render: %s", err.msg);
                 CHECK(!strstr(rep.plan_text, "clip variant") &&
                       strstr(rep.plan_text, "per-material sets through 2 material sub-scenes"),
                       "variant: used on the state's second render:\n%s", rep.plan_text);
                 u.req.threads = 2;
                 u.req.tile_size = 8;
-                for (unsigned k = 3; k <= CLIP_VARIANT_SUBS_RENDER; k++) {
+                for (unsigned k = 3; k <= CLIP_VARIANT_SUBS_RENDER + 1; k++) {
                         REQUIRE(render_run(s, &u.req, NULL, &img[1], &rep, &err) == 0, "render: %s", err.msg);
-                        if (k < CLIP_VARIANT_SUBS_RENDER) {
-                                CHECK(!strstr(rep.plan_text, "clip variant") && strstr(rep.plan_text, "sub-scenes"),
-                                      "variant: used on the state's render %u:\n%s", k, rep.plan_text);
-                                CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], img[1]->layers[IMAGE_LAYER_BEAUTY],
-                                             4 * sizeof(float) * 64 * 64) == 0,
-                                      "variant: sub-scenes, 1 and 2 threads differ");
-                                image_free(img[1]);
-                        }
+                        CHECK(!strstr(rep.plan_text, "clip variant") && strstr(rep.plan_text, "2 material sub-scenes"),
+                              "variant: 2 sub-scenes, the state's render %u:\n%s", k, rep.plan_text);
+                        CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], img[1]->layers[IMAGE_LAYER_BEAUTY],
+                                     4 * sizeof(float) * 64 * 64) == 0,
+                              "variant: sub-scenes, 1 and 2 threads differ");
+                        image_free(img[1]);
                 }
-                CHECK(strstr(rep.plan_text, "clip variant: 2 of 6 triangles culled") && !strstr(rep.plan_text, "sub-scenes"),
+                /* three sub-scenes: the variant from the state's 8th
+                 * render on (CLIP_VARIANT_SUBS_RENDER) */
+                planes[1].materials[0] = 4;
+                u.mats[2] = u.mats[0];
+                memcpy(u.caps + 6, CAP, sizeof(CAP));
+                u.req.material_count = 3;
+                u.req.clip_planes = planes;
+                u.req.clip_plane_count = 2;
+                for (unsigned k = 1; k <= CLIP_VARIANT_SUBS_RENDER; k++) {
+                        REQUIRE(render_run(s3, &u.req, NULL, &img[1], &rep, &err) == 0, "render: %s", err.msg);
+                        if (k == CLIP_VARIANT_SUBS_RENDER)
+                                break;
+                        CHECK(!strstr(rep.plan_text, "clip variant") && strstr(rep.plan_text, "3 material sub-scenes"),
+                              "variant: 3 sub-scenes, the state's render %u:\n%s", k, rep.plan_text);
+                        CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], img[1]->layers[IMAGE_LAYER_BEAUTY],
+                                     4 * sizeof(float) * 64 * 64) == 0,
+                              "variant: 2 and 3 sub-scenes differ");
+                        image_free(img[1]);
+                }
+                CHECK(strstr(rep.plan_text, "clip variant: 2 of 7 triangles culled") && !strstr(rep.plan_text, "sub-scenes"),
                       "variant: not used on the state's render %u:\n%s", CLIP_VARIANT_SUBS_RENDER, rep.plan_text);
+                u.req.integrator = RENDER_INTEGRATOR_PATH;
+                img[3] = render(s3, &u.req);
+                scene_free(s3);
         }
-        u.req.integrator = RENDER_INTEGRATOR_PATH;
-        img[3] = render(s, &u.req);
+
         CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], img[1]->layers[IMAGE_LAYER_BEAUTY],
                      4 * sizeof(float) * 64 * 64) == 0,
               "variant: the sub-scenes (1 thread) and the variant (2 threads) differ");
@@ -981,8 +1010,9 @@ static void test_wide_interval(void)
  * and where the first such point is a front one, its depth is that
  * distance; pixels within a margin of a silhouette or a cut are not
  * judged. Packets (sub-scenes) and single rays (full scene), 1 and 2
- * threads; then with 17 materials (more than SCENE_SUBSCENES_MAX: the
- * full scene, no sub-scenes in the plan) the same image bits. */
+ * threads; then with 17 materials the same image bits, through 3
+ * sub-scenes (15 of them share a mask) and, with 17 masks (more groups
+ * than SCENE_SUBSCENES_MAX), the full scene. */
 static void test_subscenes_pinhole(void)
 {
         static const double C[3][4] = { { -0.6, 0.0, 0.0, 0.5 }, { 0.7, 0.2, 0.0, 0.6 }, { 1.2, -0.3, 4.4, 0.5 } };
@@ -1091,8 +1121,12 @@ static void test_subscenes_pinhole(void)
         }
         printf("pinhole sub-scenes: %u pixels judged, %u covered\n", judged, covered);
         CHECK(judged > 3500 && covered > 500, "pinhole: %u judged, %u covered", judged, covered);
-        /* 17 materials (a far sphere for each of slots 2..16): no
-         * sub-scenes, the full scene's filtered query, the same bits */
+        /* 17 materials (a far sphere for each of slots 2..16): unclipped,
+         * one group with one sub-scene (3 in all), the same bits; then
+         * each of them cut by its own subset of four far planes (x > 51
+         * .. 54, which cut nothing): 17 masks, more groups than
+         * SCENE_SUBSCENES_MAX, so no sub-scenes, the full scene's
+         * filtered query, the same bits */
         for (unsigned m = 2; m < 17; m++)
                 sd[1 + m] = (struct scene_spheres_desc){ .spheres = far_sph, .count = 1, .material = m };
         d.sphere_set_count = 18;
@@ -1104,14 +1138,29 @@ static void test_subscenes_pinhole(void)
         u.req.materials = mats17;
         u.req.material_count = 17;
         u.req.cap_colors = caps17;
-        {
+        for (unsigned pass = 0; pass < 2; pass++) {
+                struct render_clip_plane planes[5];
                 struct image *i17;
 
+                planes[0] = u.plane;
+                for (unsigned k = 1; k < 5; k++) {
+                        planes[k] = (struct render_clip_plane){ .point = { 50.0f + (float)k, 0, 0 }, .normal = { 1, 0, 0 } };
+                        for (unsigned m = 2; m < 17; m++)
+                                if ((m - 1) >> (k - 1) & 1u)
+                                        planes[k].materials[0] |= 1ull << m;
+                }
+                u.req.clip_planes = planes;
+                u.req.clip_plane_count = pass ? 5 : 1;
                 REQUIRE(render_run(s17, &u.req, NULL, &i17, &rep, &err) == 0, "render: %s", err.msg);
-                CHECK(strstr(rep.plan_text, "sub-scenes") == NULL, "17 materials: sub-scenes used:\n%s", rep.plan_text);
+                if (pass)
+                        CHECK(strstr(rep.plan_text, "sub-scenes") == NULL, "17 masks: sub-scenes used:\n%s",
+                              rep.plan_text);
+                else
+                        CHECK(strstr(rep.plan_text, "through 3 material sub-scenes") != NULL,
+                              "17 materials, 3 masks: not 3 sub-scenes:\n%s", rep.plan_text);
                 CHECK(memcmp(img[0]->layers[IMAGE_LAYER_BEAUTY], i17->layers[IMAGE_LAYER_BEAUTY],
                              4 * sizeof(float) * 64 * 64) == 0,
-                      "17 materials (full scene) and 2 (sub-scenes): other bits");
+                      "17 materials (%s) and 2 (sub-scenes): other bits", pass ? "full scene" : "3 sub-scenes");
                 image_free(i17);
         }
         for (unsigned i = 0; i < 3; i++)
