@@ -11,7 +11,9 @@
  *   once (SHM_MAX_PASSES: then chunks); a compressed
  *   file under a chunk comes in chunks; past shared_image_budget_mb the
  *   image comes in chunks (no error);
- * - cancelling a shared render gives the buffer back;
+ * - cancelling a shared render gives the buffer back; a client that
+ *   pipelines shared renders without reading gets all its replies and
+ *   a right image afterwards;
  * - descriptors a client sends (with another frame, many at once) are
  *   closed by the daemon: its descriptor count does not grow;
  * - the daemon exits 0 (LeakSanitizer under ASan) with buffers held by
@@ -246,6 +248,51 @@ static void test_compressed_budget_cancel(void)
         tc_close(fd);
 }
 
+/* A client that breaks the rule (shared requests pipelined, nothing read
+ * until the end): its own images may be spoilt, the daemon is not: every
+ * request ends with RenderDone, the connection and the daemon go on, and
+ * a shared render done by the rule afterwards is right. */
+static void test_pipelined_unread(void)
+{
+        int fd = tc_connect(D.sock), plain = tc_connect(D.sock);
+        struct tc_render t;
+        unsigned done = 0, headers = 0;
+        struct tc_image_info i1, i2;
+        size_t n1 = 0, n2 = 0;
+        uint8_t *a, *b;
+
+        CHECK(tc_hello_shared(fd, true) && tc_hello(plain), "hellos");
+        tc_render_init(&t, scene_id, "blinn", 40, 160, 120);
+        t.out.format = BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT;
+        t.out.compression = "none";
+        t.rr.shared_image = true;
+        for (uint64_t id = 50; id < 56; id++)
+                tc_send_render(fd, id, &t);
+        /* replies come in request order (one connection's images are sent
+         * one after the other); a new buffer must be mapped even for an
+         * image the client does not want, as the next header may use it */
+        for (uint64_t id = 50; id < 56; id++) {
+                Brdfd__V1__RenderReport rep = BRDFD__V1__RENDER_REPORT__INIT;
+                struct tc_image_info info;
+                uint8_t *owned = NULL;
+                size_t n = 0;
+
+                if (tc_collect_image_view(fd, id, &n, &rep, &info, &owned)) {
+                        done++;
+                        headers += info.shared;
+                }
+                free(owned);
+        }
+        CHECK(done == 6, "6 pipelined shared renders: %u ended with their image (%u of them shared)", done, headers);
+        a = render(fd, 57, 64, 48, false, "none", true, &n1, &i1);
+        b = render(plain, 58, 64, 48, false, "none", false, &n2, &i2);
+        CHECK(a && i1.shared && same(a, n1, b, n2), "after the pipelined ones: a right shared image");
+        free(a);
+        free(b);
+        tc_close(fd);
+        tc_close(plain);
+}
+
 /* Descriptors the daemon did not ask for: closed, whatever frame they
  * come with and however many. */
 static void test_stray_descriptors(void)
@@ -322,6 +369,7 @@ int main(int argc, char **argv)
                 test_same_bytes();
                 test_compressed_budget_cancel();
                 test_stray_descriptors();
+                test_pipelined_unread();
         }
         /* a client that keeps its buffer while the daemon stops */
         held = tc_connect(D.sock);
