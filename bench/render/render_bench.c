@@ -407,24 +407,27 @@ layers:
  * no shadows, 1 spp), both timed alternately in this run. */
 static void section_encode(const struct opts *o, const struct scene *s)
 {
-        /* zip rows: our compress_fn with ISA-L (the default) and with
-         * libdeflate, and
-         * OpenEXRCore's own zlib deflate (level 4), same pixels. */
+        /* zip rows: the default (half: our deflate, exr_deflate.c; float:
+         * ISA-L), our compress_fn with ISA-L, ISA-L sampled, our deflate
+         * and libdeflate named, and OpenEXRCore's own zlib deflate (level
+         * 4), same pixels. */
         static const struct {
                 enum exr_out_pixel px;
                 enum exr_out_compression c;
                 enum exr_deflate_impl d;
                 const char *name;
         } cfg[] = {
-                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_ISAL, "float/none" },
-                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL, "half/zip" },
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_AUTO, "float/none" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_AUTO, "half/zip" }, /* the default: runs */
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL, "half/zip isa-l" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL_SAMPLED, "half/zip sampled" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "half/zip libdeflate" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB, "half/zip zlib" },
-                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL, "float/zip" },
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_AUTO, "float/zip" }, /* the default: ISA-L */
+                { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_RUNS, "float/zip runs" },
                 { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "float/zip libdeflate" },
                 { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB, "float/zip zlib" },
-                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_ISAL, "half/none" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_AUTO, "half/none" },
         };
         const int ncfg = (int)(sizeof(cfg) / sizeof(cfg[0]));
         /* BENCH_ZIP_LEVEL: the deflate level of the zip rows (0: each
@@ -467,7 +470,10 @@ static void section_encode(const struct opts *o, const struct scene *s)
                         eo.pixel = cfg[k].px;
                         eo.compression = cfg[k].c;
                         eo.deflate = cfg[k].d;
-                        eo.level = cfg[k].c == EXR_OUT_COMPRESSION_ZIP && cfg[k].d != EXR_DEFLATE_ISAL_SAMPLED ? level : 0;
+                        eo.level = cfg[k].c == EXR_OUT_COMPRESSION_ZIP && cfg[k].d != EXR_DEFLATE_ISAL_SAMPLED && cfg[k].d != EXR_DEFLATE_RUNS &&
+                                           cfg[k].d != EXR_DEFLATE_AUTO
+                                   ? level
+                                   : 0;
 #ifdef EXR_MAX_THREADS
                         eo.threads = o->threads;
 #endif

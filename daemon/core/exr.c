@@ -23,10 +23,12 @@
 #include <isa-l/igzip_lib.h>
 #include <libdeflate.h>
 #include <openexr.h>
+#include <zlib.h>
 #define IMATH_HALF_NO_LOOKUP_TABLE /* only float->half is used: no table symbol needed */
 #include <Imath/half.h>
 
 #include "atomicfile.h"
+#include "exr_deflate.h"
 #include "hugebuf.h"
 
 static const char *const compression_names[EXR_OUT_COMPRESSION_COUNT] = {
@@ -54,10 +56,12 @@ void exr_write_options_default(struct exr_write_options *opts)
 const char *exr_deflate_name(enum exr_deflate_impl d)
 {
         switch (d) {
+        case EXR_DEFLATE_AUTO: return "auto";
         case EXR_DEFLATE_ISAL: return "isa-l";
         case EXR_DEFLATE_LIBDEFLATE: return "libdeflate";
         case EXR_DEFLATE_ZLIB: return "zlib";
         case EXR_DEFLATE_ISAL_SAMPLED: return "isa-l-sampled";
+        case EXR_DEFLATE_RUNS: return "runs";
         }
         return "unknown";
 }
@@ -269,12 +273,15 @@ static int check_options(const struct image *img, const struct exr_write_options
         if (!exr_out_compression_supported(o->compression))
                 return core_error_set(err, -ENOTSUP, "exr.compression: %s is not implemented by OpenEXRCore %s",
                                       compression_names[o->compression], OPENEXR_VERSION_STRING);
-        if (o->deflate != EXR_DEFLATE_ISAL && o->deflate != EXR_DEFLATE_LIBDEFLATE &&
-            o->deflate != EXR_DEFLATE_ZLIB && o->deflate != EXR_DEFLATE_ISAL_SAMPLED)
+        if (o->deflate != EXR_DEFLATE_AUTO && o->deflate != EXR_DEFLATE_ISAL && o->deflate != EXR_DEFLATE_LIBDEFLATE &&
+            o->deflate != EXR_DEFLATE_ZLIB && o->deflate != EXR_DEFLATE_ISAL_SAMPLED && o->deflate != EXR_DEFLATE_RUNS)
                 return core_error_set(err, -EINVAL, "exr.deflate: unknown %d", (int)o->deflate);
         {
                 int max = o->deflate == EXR_DEFLATE_ZLIB ? 9 : o->deflate == EXR_DEFLATE_ISAL ? ISAL_DEF_MAX_LEVEL :
-                          o->deflate == EXR_DEFLATE_ISAL_SAMPLED ? 0 : 12;
+                          o->deflate == EXR_DEFLATE_ISAL_SAMPLED || o->deflate == EXR_DEFLATE_RUNS ||
+                                          o->deflate == EXR_DEFLATE_AUTO
+                                  ? 0
+                                  : 12;
 
                 if (o->level < 0 || o->level > max)
                         return core_error_set(err, -EINVAL, "exr.level: %d outside 0..%d for %s", o->level, max,
@@ -676,8 +683,9 @@ static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
  * reader takes a chunk of exactly the packed size as raw). */
 
 struct zipper {
-        enum exr_deflate_impl impl;           /* EXR_DEFLATE_ISAL or EXR_DEFLATE_LIBDEFLATE */
+        enum exr_deflate_impl impl;           /* EXR_DEFLATE_ISAL, _LIBDEFLATE or _RUNS */
         struct libdeflate_compressor *c;      /* libdeflate */
+        struct exr_runs *runs;                /* EXR_DEFLATE_RUNS (exr_deflate.c) */
         int isal_level;                       /* ISA-L: 0..ISAL_DEF_MAX_LEVEL */
         struct isal_zstream *isal;            /* ISA-L's stream (82 KB: not on the stack) */
         uint8_t *isal_buf;                    /* ISA-L's hash tables for levels >= 1 */
@@ -734,6 +742,10 @@ static int zipper_init(struct zipper *z, enum exr_deflate_impl impl, int level)
                 z->c = libdeflate_alloc_compressor(z->level);
                 return z->c ? 0 : -ENOMEM;
         }
+        if (impl == EXR_DEFLATE_RUNS) {
+                z->runs = exr_runs_new();
+                return z->runs ? 0 : -ENOMEM;
+        }
         z->isal_level = level;
         z->level = z->isal_level;
         z->isal = malloc(sizeof(*z->isal));
@@ -752,6 +764,7 @@ static void zipper_free(struct zipper *z)
 {
         if (z->c)
                 libdeflate_free_compressor(z->c);
+        exr_runs_free(z->runs);
         free(z->isal);
         free(z->isal_buf);
         free(z->scratch);
@@ -761,16 +774,20 @@ static void zipper_free(struct zipper *z)
 /* Compressors kept between encodes: the ISA-L stream (82 KB), its level
  * buffer (276 KB at level 1, 340 KB at most), libdeflate's compressor
  * (201 KB at level 1, 656 KB at levels 2-9; those of levels 10-12 take
- * 8.6 MB and are not kept) and the reorder scratch (one chunk's packed
+ * 8.6 MB and are not kept), our deflate's state (exr_deflate.c: 230 KB
+ * of tokens and masks and a stream buffer of up to 1 MiB, 1.75x the
+ * chunk) and the reorder scratch (one chunk's packed
  * bytes) would otherwise be allocated and freed by every encoder thread
  * of every encode. At most EXR_ZIPPER_CACHE of them are kept, each with
  * a scratch of at most EXR_ZIPPER_SCRATCH_MAX bytes (a larger one is
- * freed when the zipper is given back): at most 8 x (656 KB + 1 MiB),
- * about 13.4 MB (8 x (82 + 340 KB + 1 MiB) for ISA-L); the daemon's 2 encoder threads on a 1024-wide
- * float image keep 2 x (82 + 276 + 256) KB, about 1.2 MB.
+ * freed when the zipper is given back): at most 8 x (230 KB + 2 MiB),
+ * about 18.6 MB, with ours (8 x (656 KB + 1 MiB), 13.4 MB, with
+ * libdeflate; 8 x (82 + 340 KB + 1 MiB) for ISA-L); the daemon's 2 encoder threads on a 1024-wide
+ * float image keep 2 x (82 + 276 + 256) KB, about 1.2 MB (ISA-L), on a
+ * half one 2 x (230 + 230 + 128) KB (ours).
  * Nothing of a zipper's state reaches the next chunk (the ISA-L stream is
- * zeroed per chunk, libdeflate's compressor keeps no history, the scratch
- * is written before it is read), so the bytes of a file do not depend on
+ * zeroed per chunk, libdeflate's compressor and ours keep no history, the
+ * scratch is written before it is read), so the bytes of a file do not depend on
  * which zipper encoded which chunk. */
 #define EXR_ZIPPER_CACHE 8
 #define EXR_ZIPPER_SCRATCH_MAX ((size_t)1 << 20)
@@ -804,7 +821,7 @@ static int zipper_get(struct zipper *z, enum exr_deflate_impl impl, int level)
 /* Gives z back to the cache (or frees it when the cache is full). */
 static void zipper_put(struct zipper *z)
 {
-        if ((!z->c && !z->isal) || /* never set up (or set up failed half way) */
+        if ((!z->c && !z->isal && !z->runs) || /* never set up (or set up failed half way) */
             (z->impl == EXR_DEFLATE_LIBDEFLATE && z->level >= 10)) { /* 8.6 MB: not kept */
                 zipper_free(z);
                 return;
@@ -835,12 +852,15 @@ __attribute__((destructor)) static void zipper_cache_release(void)
 /* Deflates in[0..n) as one zlib stream (RFC 1950) into out[0..cap):
  * its size, or 0 when it does not fit. */
 static size_t zipper_deflate(struct zipper *z, const uint8_t *in, size_t n, uint8_t *out, size_t cap,
-                             const struct isal_hufftables *table)
+                             const struct isal_hufftables *table, const size_t *dist, unsigned ndist,
+                             uint32_t adler)
 {
         struct isal_zstream *s = z->isal;
 
         if (z->impl == EXR_DEFLATE_LIBDEFLATE)
                 return libdeflate_zlib_compress(z->c, in, n, out, cap);
+        if (z->impl == EXR_DEFLATE_RUNS) /* writes nothing past out + cap */
+                return exr_runs_deflate(z->runs, in, n, (n + 1) / 2, dist, ndist, &adler, out, cap);
         if (n > UINT32_MAX || cap > UINT32_MAX)
                 return 0; /* a chunk of 4 GiB: raw */
         /* isal_deflate_stateless_init leaves parts of the stream's
@@ -872,53 +892,137 @@ static size_t zipper_deflate(struct zipper *z, const uint8_t *in, size_t n, uint
         return isal_deflate_stateless(s) == COMP_OK && s->avail_in == 0 ? s->total_out : 0;
 }
 
-/* t = OpenEXR's reordered and predicted raw[0..n) (n >= 1). */
-static void zip_reorder_predict(const uint8_t *raw, uint8_t *t, size_t n)
+/* Adler-32 (RFC 1950) of a byte stream fed 16 bytes at a time from SSE2
+ * registers (and single bytes): zip_reorder_predict computes the
+ * checksum of what it writes, so our deflate need not read the chunk
+ * again for it. Per 16-byte vector v: s1 += sum(v) and s2 += 16 s1 +
+ * sum((16 - i) v[i]); folded into the scalar (a, b) mod 65521 every
+ * ADL_FOLD vectors (lane sums stay below 2^32: 2040 x 1024^2 / 2). */
+#define ADL_MOD 65521u
+#define ADL_FOLD 1024
+
+struct adl {
+        uint32_t a, b;
+#if defined(__SSE2__)
+        __m128i v1, v2, vp; /* sum of bytes, weighted sums, sum of the earlier vectors' v1 */
+        unsigned cnt;
+#endif
+};
+
+static void adl_init(struct adl *s)
 {
-        uint8_t *t1 = t, *t2 = t + (n + 1) / 2;
-        size_t i = 0, k = n;
+        memset(s, 0, sizeof(*s));
+        s->a = 1;
+}
 
 #if defined(__SSE2__)
-        {
-                const __m128i lo = _mm_set1_epi16(0x00ff);
+static uint64_t hsum32(__m128i v)
+{
+        uint32_t x[4];
+
+        _mm_storeu_si128((__m128i *)(void *)x, v);
+        return (uint64_t)x[0] + x[1] + x[2] + x[3];
+}
+
+static void adl_fold(struct adl *s)
+{
+        uint64_t n = 16 * (uint64_t)s->cnt;
+
+        s->b = (uint32_t)((s->b + n * s->a + 16 * hsum32(s->vp) + hsum32(s->v2)) % ADL_MOD);
+        s->a = (uint32_t)((s->a + hsum32(s->v1)) % ADL_MOD);
+        s->v1 = s->v2 = s->vp = _mm_setzero_si128();
+        s->cnt = 0;
+}
+
+static inline void adl_add16(struct adl *s, __m128i v)
+{
+        const __m128i z = _mm_setzero_si128();
+        const __m128i wlo = _mm_setr_epi16(16, 15, 14, 13, 12, 11, 10, 9), whi = _mm_setr_epi16(8, 7, 6, 5, 4, 3, 2, 1);
+
+        s->vp = _mm_add_epi32(s->vp, s->v1);
+        s->v1 = _mm_add_epi32(s->v1, _mm_sad_epu8(v, z));
+        s->v2 = _mm_add_epi32(s->v2, _mm_add_epi32(_mm_madd_epi16(_mm_unpacklo_epi8(v, z), wlo),
+                                                   _mm_madd_epi16(_mm_unpackhi_epi8(v, z), whi)));
+        if (++s->cnt == ADL_FOLD)
+                adl_fold(s);
+}
+#endif
+
+static inline void adl_add1(struct adl *s, uint8_t c)
+{
+#if defined(__SSE2__)
+        if (s->cnt)
+                adl_fold(s);
+#endif
+        s->a = (s->a + c) % ADL_MOD;
+        s->b = (s->b + s->a) % ADL_MOD;
+}
+
+static uint32_t adl_value(struct adl *s)
+{
+#if defined(__SSE2__)
+        if (s->cnt)
+                adl_fold(s);
+#endif
+        return s->b << 16 | s->a;
+}
+
+/* t = OpenEXR's reordered and predicted raw[0..n) (n >= 1): the bytes
+ * at even offsets (t1), then those at odd offsets (t2), each replaced by
+ * its difference to the one before it in that order, plus 128; t[0]
+ * stays. One forward pass, 32 bytes of raw a step: the byte before each
+ * of t1's 16 comes from the previous step (a byte shift with carry; 128
+ * before t1[0], so t[0] comes out as raw[0]), and the one before t2[0]
+ * is t1's last original byte, raw[2 (h - 1)]. Returns the Adler-32 of
+ * t[0..n): t1's and t2's, combined (zlib's adler32_combine). */
+static uint32_t zip_reorder_predict(const uint8_t *raw, uint8_t *t, size_t n)
+{
+        size_t h = (n + 1) / 2, i = 0;
+        uint8_t *t1 = t, *t2 = t + h;
+        uint8_t plo = 128, phi = raw[2 * (h - 1)];
+        struct adl s1, s2;
+
+        adl_init(&s1);
+        adl_init(&s2);
+#if defined(__SSE2__)
+        if (n >= 32) {
+                const __m128i lo = _mm_set1_epi16(0x00ff), bias = _mm_set1_epi8((char)0x80);
+                __m128i last_l = _mm_slli_si128(_mm_cvtsi32_si128(128), 15);
+                __m128i last_h = _mm_slli_si128(_mm_cvtsi32_si128(phi), 15);
 
                 for (; i + 32 <= n; i += 32) {
                         __m128i a = _mm_loadu_si128((const __m128i *)(const void *)(raw + i));
                         __m128i b = _mm_loadu_si128((const __m128i *)(const void *)(raw + i + 16));
+                        __m128i l = _mm_packus_epi16(_mm_and_si128(a, lo), _mm_and_si128(b, lo));
+                        __m128i hh = _mm_packus_epi16(_mm_srli_epi16(a, 8), _mm_srli_epi16(b, 8));
+                        __m128i pl = _mm_or_si128(_mm_slli_si128(l, 1), _mm_srli_si128(last_l, 15));
+                        __m128i ph = _mm_or_si128(_mm_slli_si128(hh, 1), _mm_srli_si128(last_h, 15));
+                        __m128i ol = _mm_add_epi8(_mm_sub_epi8(l, pl), bias), oh = _mm_add_epi8(_mm_sub_epi8(hh, ph), bias);
 
-                        _mm_storeu_si128((__m128i *)(void *)(t1 + i / 2),
-                                         _mm_packus_epi16(_mm_and_si128(a, lo), _mm_and_si128(b, lo)));
-                        _mm_storeu_si128((__m128i *)(void *)(t2 + i / 2),
-                                         _mm_packus_epi16(_mm_srli_epi16(a, 8), _mm_srli_epi16(b, 8)));
+                        _mm_storeu_si128((__m128i *)(void *)(t1 + i / 2), ol);
+                        _mm_storeu_si128((__m128i *)(void *)(t2 + i / 2), oh);
+                        adl_add16(&s1, ol);
+                        adl_add16(&s2, oh);
+                        last_l = l;
+                        last_h = hh;
                 }
+                plo = raw[i - 2];
+                phi = raw[i - 1];
         }
 #endif
         for (; i + 1 < n; i += 2) {
-                t1[i / 2] = raw[i];
-                t2[i / 2] = raw[i + 1];
+                t1[i / 2] = (uint8_t)(raw[i] - plo + 128);
+                t2[i / 2] = (uint8_t)(raw[i + 1] - phi + 128);
+                adl_add1(&s1, t1[i / 2]);
+                adl_add1(&s2, t2[i / 2]);
+                plo = raw[i];
+                phi = raw[i + 1];
         }
-        if (i < n)
-                t1[i / 2] = raw[i];
-        /* Backwards in place: t[k] needs the original t[k - 1], which is
-         * overwritten only later. t[0] stays. */
-#if defined(__SSE2__)
-        {
-                const __m128i bias = _mm_set1_epi8((char)0x80);
-
-                while (k >= 17) {
-                        __m128i v, p;
-
-                        k -= 16;
-                        v = _mm_loadu_si128((const __m128i *)(const void *)(t + k));
-                        p = _mm_loadu_si128((const __m128i *)(const void *)(t + k - 1));
-                        _mm_storeu_si128((__m128i *)(void *)(t + k), _mm_add_epi8(_mm_sub_epi8(v, p), bias));
-                }
+        if (i < n) {
+                t1[i / 2] = (uint8_t)(raw[i] - plo + 128);
+                adl_add1(&s1, t1[i / 2]);
         }
-#endif
-        while (k > 1) {
-                k--;
-                t[k] = (uint8_t)(t[k] - t[k - 1] + 128);
-        }
+        return (uint32_t)adler32_combine(adl_value(&s1), adl_value(&s2), (z_off_t)(n - h));
 }
 
 /* Zeroed bytes after a chunk's input in the scratch buffer: ISA-L's
@@ -947,7 +1051,11 @@ static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
         struct zipper *z = cd ? cd->zip : NULL;
         size_t n = (size_t)pipe->packed_bytes, got = 0;
 
-        if (!z || (z->impl == EXR_DEFLATE_LIBDEFLATE && !z->c))
+        size_t dist[EXR_RUNS_MAX_DIST];
+        unsigned ndist = 0;
+        uint32_t adler;
+
+        if (!z || (z->impl == EXR_DEFLATE_LIBDEFLATE && !z->c) || (z->impl == EXR_DEFLATE_RUNS && !z->runs))
                 return EXR_ERR_INVALID_ARGUMENT;
         if (zipper_scratch(z, n) < 0)
                 return EXR_ERR_OUT_OF_MEMORY;
@@ -961,9 +1069,22 @@ static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
                         return EXR_ERR_OUT_OF_MEMORY;
                 pipe->compressed_alloc_size = n;
         }
-        zip_reorder_predict(pipe->packed_buffer, z->scratch, n);
+        /* The match distances our deflate tries besides runs: one
+         * scanline of a byte plane (the row above: the packed lines of
+         * every channel, width values each, split in two by the reorder;
+         * every channel has the file's one pixel type), and for float
+         * output 2 (a plane holds two bytes of each value). Measured:
+         * docs/render.md "Encoding, sixth round". */
+        if (z->impl == EXR_DEFLATE_RUNS && pipe->channel_count > 0) {
+                size_t bpe = (size_t)pipe->channels[0].bytes_per_element;
+
+                dist[ndist++] = (size_t)pipe->chunk.width * bpe / 2 * (size_t)pipe->channel_count;
+                if (bpe == 4)
+                        dist[ndist++] = 2;
+        }
+        adler = zip_reorder_predict(pipe->packed_buffer, z->scratch, n);
         if (n > 1)
-                got = zipper_deflate(z, z->scratch, n, pipe->compressed_buffer, n - 1, cd->table);
+                got = zipper_deflate(z, z->scratch, n, pipe->compressed_buffer, n - 1, cd->table, dist, ndist, adler);
         if (got == 0) { /* did not fit in fewer bytes: raw */
                 memcpy(pipe->compressed_buffer, pipe->packed_buffer, n);
                 got = n;
@@ -985,7 +1106,7 @@ static exr_result_t hist_compress(exr_encode_pipeline_t *pipe)
                 return EXR_ERR_OUT_OF_MEMORY;
         if (n > INT32_MAX)
                 return EXR_ERR_SUCCESS; /* not sampled */
-        zip_reorder_predict(pipe->packed_buffer, z->scratch, n);
+        (void)zip_reorder_predict(pipe->packed_buffer, z->scratch, n);
         if (n < 64) {
                 isal_update_histogram(z->scratch, (int)n, cd->hist);
         } else {
@@ -1255,14 +1376,17 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
         uint32_t chunks;
         unsigned threads = o->threads ? o->threads : online_cpus();
         bool inited = false;
-        bool ours = o->deflate != EXR_DEFLATE_ZLIB && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
+        /* auto: ours for half output, ISA-L for float (exr.h) */
+        enum exr_deflate_impl want = o->deflate != EXR_DEFLATE_AUTO ? o->deflate :
+                                     o->pixel == EXR_OUT_HALF ? EXR_DEFLATE_RUNS : EXR_DEFLATE_ISAL;
+        bool ours = want != EXR_DEFLATE_ZLIB && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
                                                              o->compression == EXR_OUT_COMPRESSION_ZIPS);
         struct zipper zip = { 0 };
         struct coder cd = { .zip = ours ? &zip : NULL };
         struct isal_hufftables *table = NULL;
         /* our compressor: ISA-L (sampled: at level 0) or libdeflate, its level resolved */
-        enum exr_deflate_impl impl = o->deflate == EXR_DEFLATE_ISAL_SAMPLED ? EXR_DEFLATE_ISAL : o->deflate;
-        int level = o->deflate == EXR_DEFLATE_ISAL_SAMPLED ? 0 : o->level ? o->level :
+        enum exr_deflate_impl impl = want == EXR_DEFLATE_ISAL_SAMPLED ? EXR_DEFLATE_ISAL : want;
+        int level = want == EXR_DEFLATE_ISAL_SAMPLED || want == EXR_DEFLATE_RUNS ? 0 : o->level ? o->level :
                     impl == EXR_DEFLATE_LIBDEFLATE ? EXR_DEFLATE_LEVEL : EXR_ISAL_LEVEL;
 
         rv = exr_get_scanlines_per_chunk(ctx, 0, &lines);
@@ -1274,7 +1398,7 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
                 return core_error_set(err, -ENOMEM, "exr: out of memory for %u chunks", chunks);
         for (uint32_t i = 0; i < chunks && rv == EXR_ERR_SUCCESS; i++)
                 rv = exr_write_scanline_chunk_info(ctx, 0, (int)(src->y0 + i * (uint32_t)lines), &ci[i]);
-        if (rv == EXR_ERR_SUCCESS && ours && o->deflate == EXR_DEFLATE_ISAL_SAMPLED) {
+        if (rv == EXR_ERR_SUCCESS && ours && want == EXR_DEFLATE_ISAL_SAMPLED) {
                 if (ci[0].unpacked_size < EXR_SAMPLE_MIN_CHUNK) {
                         level = 1;
                 } else {

@@ -56,7 +56,12 @@ struct exr_header_attr {
  * (any zlib inflater, OpenEXR's included, reads either) and the same
  * pixels; the bytes of the stream differ. */
 enum exr_deflate_impl {
-        EXR_DEFLATE_ISAL,       /* default: our compress_fn, Intel ISA-L (igzip) at EXR_ISAL_LEVEL */
+        /* the default: EXR_DEFLATE_RUNS for half output, EXR_DEFLATE_ISAL
+         * for float output (where ours writes 30 % larger files on the
+         * benchmark image; docs/render.md "Encoding, sixth round");
+         * level 0 only */
+        EXR_DEFLATE_AUTO,
+        EXR_DEFLATE_ISAL,       /* our compress_fn, Intel ISA-L (igzip) at EXR_ISAL_LEVEL */
         EXR_DEFLATE_LIBDEFLATE, /* our compress_fn, libdeflate at EXR_DEFLATE_LEVEL: for comparison */
         EXR_DEFLATE_ZLIB,       /* OpenEXRCore's own (zlib compress2 at EXR_ZIP_LEVEL): for comparison */
         /* our compress_fn, ISA-L's one-pass level 0 with one Huffman table
@@ -65,9 +70,17 @@ enum exr_deflate_impl {
          * bytes (docs/render.md "Encoding, fourth round"); chunks of less
          * than 32 KiB packed (ZIPS, narrow images) at ISA-L level 1 */
         EXR_DEFLATE_ISAL_SAMPLED,
+        /* our compress_fn, our own deflate (exr_deflate.c): runs and
+         * repeats of the row above only (and, for float, of the value
+         * before), at least 16 bytes, one dynamic Huffman table per byte
+         * plane; 0.57-0.65x ISA-L level 1's CPU at half/zip, 6-12 %
+         * smaller files on the 1024x1024 benchmark images, up to 10 %
+         * larger on a small image with every layer; level must be 0 (docs/render.md
+         * "Encoding, sixth round") */
+        EXR_DEFLATE_RUNS,
 };
 
-/* "isa-l", "libdeflate", "zlib", "isa-l-sampled" ("unknown" otherwise). */
+/* "auto", "isa-l", "libdeflate", "zlib", "isa-l-sampled", "runs" ("unknown" otherwise). */
 const char *exr_deflate_name(enum exr_deflate_impl d);
 
 struct exr_write_options {
@@ -79,14 +92,15 @@ struct exr_write_options {
          * CPUs, at most EXR_MAX_THREADS); the bytes of the file do not
          * depend on it. Uncompressed output is written by the caller's
          * thread (a transposition and a copy per scanline). The ZIP/ZIPS
-         * compressors (ISA-L or libdeflate state and scratch) are kept
-         * between encodes, at most 8 in the process, about 13.4 MB at
-         * most (exr.c, docs/render.md "Encoder memory and page faults"). */
+         * compressors (ISA-L, libdeflate or our deflate's state and
+         * scratch) are kept between encodes, at most 8 in the process,
+         * about 18.6 MB at most (exr.c, docs/render.md "Encoder memory
+         * and page faults"). */
         unsigned threads;
-        enum exr_deflate_impl deflate; /* ZIP/ZIPS only; default ISA-L */
+        enum exr_deflate_impl deflate; /* ZIP/ZIPS only; default EXR_DEFLATE_AUTO */
         /* ZIP/ZIPS deflate level: 0 = the default of the implementation
          * (EXR_ISAL_LEVEL, EXR_DEFLATE_LEVEL, EXR_ZIP_LEVEL); ISA-L 1..3,
-         * libdeflate 1..12, zlib 1..9 (isa-l-sampled: 0 only). */
+         * libdeflate 1..12, zlib 1..9 (auto, isa-l-sampled, runs: 0 only). */
         int level;
         /* Optional out (not NULL): on success, with half output, the
          * channel values written as +-65504 because they lie beyond it
@@ -102,7 +116,7 @@ struct exr_write_options {
 /* libdeflate level of ZIP and ZIPS output through EXR_DEFLATE_LIBDEFLATE (the default until ISA-L;
  * docs/render.md "Encoding" has the measured trade). */
 #define EXR_DEFLATE_LEVEL 2
-/* ISA-L level of ZIP and ZIPS output (the default, EXR_DEFLATE_ISAL). */
+/* ISA-L level of ZIP and ZIPS output through EXR_DEFLATE_ISAL (the default's for float output). */
 #ifndef EXR_ISAL_LEVEL
 #define EXR_ISAL_LEVEL 1
 #endif

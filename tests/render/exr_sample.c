@@ -3,11 +3,14 @@
  *   half.exr   the same render, half, piz
  *   seed2.exr  another seed, float (must differ)
  *   zip-zlib.exr, half-zip.exr, half-zip-zlib.exr, half-zips.exr, half-zips-zlib.exr,
- *   zip-libdeflate.exr, half-zip-libdeflate.exr, half-zips-libdeflate.exr:
- *              the seed-1 render deflated by our compress_fn with ISA-L (the
- *              default: float.exr, half-zip.exr, half-zips.exr) and with
- *              libdeflate, and by OpenEXRCore's own (zlib): the same pixels,
- *              other bytes
+ *   zip-libdeflate.exr, half-zip-libdeflate.exr, half-zips-libdeflate.exr,
+ *   zip-runs.exr, half-zip-runs.exr, half-zips-runs.exr:
+ *              the seed-1 render deflated by our compress_fn with ISA-L
+ *              (named: float.exr, half-zip.exr, half-zips.exr; the default
+ *              for float output), with
+ *              libdeflate and with our own deflate (exr_deflate.c: the
+ *              default for half output), and by
+ *              OpenEXRCore's own (zlib): the same pixels, other bytes
  *   preview.png
  * Scene: a smooth icosphere on a plane under a point light, path traced. */
 #include <stdio.h>
@@ -95,6 +98,9 @@ int main(int argc, char **argv)
         write_with(s, &req, argv[1], "zip-libdeflate.exr", EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE);
         write_with(s, &req, argv[1], "half-zip-libdeflate.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE);
         write_with(s, &req, argv[1], "half-zips-libdeflate.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIPS, EXR_DEFLATE_LIBDEFLATE);
+        write_with(s, &req, argv[1], "zip-runs.exr", EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_RUNS);
+        write_with(s, &req, argv[1], "half-zip-runs.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_RUNS);
+        write_with(s, &req, argv[1], "half-zips-runs.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIPS, EXR_DEFLATE_RUNS);
         req.seed = 2;
         write(s, &req, argv[1], "seed2.exr", EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP);
         scene_free(s);

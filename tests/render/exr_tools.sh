@@ -48,21 +48,25 @@ if idiff -fail 0.004 "$dir/float.exr" "$dir/seed2.exr" >/dev/null 2>&1; then
 else
         echo "ok: idiff: another seed differs"
 fi
-# ZIP/ZIPS deflated by our compress_fn (ISA-L, the default; libdeflate)
+# ZIP/ZIPS deflated by our compress_fn (ISA-L, the default; libdeflate;
+# our own run-length deflate, exr_deflate.c)
 # against OpenEXRCore's own (zlib): other bytes, the same pixels, read by
 # OpenEXR's C++ library (idiff through OpenImageIO; exrmaketiled decodes
 # every pixel) and exrheader.
-for f in zip-zlib half-zip half-zip-zlib half-zips half-zips-zlib zip-libdeflate half-zip-libdeflate half-zips-libdeflate; do
+for f in zip-zlib half-zip half-zip-zlib half-zips half-zips-zlib zip-libdeflate half-zip-libdeflate half-zips-libdeflate \
+         zip-runs half-zip-runs half-zips-runs; do
         check "exrheader reads $f.exr" sh -c "exrheader '$dir/$f.exr' | grep -Eq '^compression .*zip'"
 done
 check "exrheader: half-zips.exr is zips (one scanline)" sh -c "exrheader '$dir/half-zips.exr' | grep -Eq '^compression .*zip, individual scanlines'"
 for pair in "float zip-zlib" "half-zip half-zip-zlib" "half-zips half-zips-zlib" "half-zip half-zips" \
-            "zip-libdeflate zip-zlib" "half-zip-libdeflate half-zip-zlib" "half-zips-libdeflate half-zips-zlib"; do
+            "zip-libdeflate zip-zlib" "half-zip-libdeflate half-zip-zlib" "half-zips-libdeflate half-zips-zlib" \
+            "zip-runs zip-zlib" "half-zip-runs half-zip-zlib" "half-zips-runs half-zips-zlib"; do
         set -- $pair
         check "idiff: $1.exr and $2.exr have identical pixels" idiff -fail 0 -failpercent 0 -warn 0 "$dir/$1.exr" "$dir/$2.exr"
 done
 for pair in "half-zip half-zip-zlib" "half-zip half-zip-libdeflate" "half-zip-libdeflate half-zip-zlib" \
-            "half-zips half-zips-libdeflate" "float zip-libdeflate"; do
+            "half-zips half-zips-libdeflate" "float zip-libdeflate" "half-zip half-zip-runs" "half-zips half-zips-runs" \
+            "float zip-runs"; do
         set -- $pair
         if cmp -s "$dir/$1.exr" "$dir/$2.exr"; then
                 echo "FAIL: $1.exr and $2.exr should differ in bytes (is the chosen compressor used?)"; fail=1
@@ -74,10 +78,13 @@ check "exrmaketiled decodes half-zip.exr (OpenEXR's C++ reader)" exrmaketiled "$
 check "idiff: the re-tiled file has the zlib file's pixels" idiff -fail 0 -failpercent 0 -warn 0 "$dir/tiled.exr" "$dir/half-zip-zlib.exr"
 check "exrmaketiled decodes float.exr" exrmaketiled "$dir/float.exr" "$dir/tiled-float.exr"
 check "idiff: re-tiled float.exr = zip-zlib.exr" idiff -fail 0 -failpercent 0 -warn 0 "$dir/tiled-float.exr" "$dir/zip-zlib.exr"
-for f in half-zips half-zip-libdeflate; do
+for f in half-zips half-zip-libdeflate half-zip-runs half-zips-runs; do
         check "exrmaketiled decodes $f.exr" exrmaketiled "$dir/$f.exr" "$dir/tiled-$f.exr"
         check "idiff: re-tiled $f.exr = half-zip-zlib.exr" idiff -fail 0 -failpercent 0 -warn 0 "$dir/tiled-$f.exr" "$dir/half-zip-zlib.exr"
 done
+
+check "exrmaketiled decodes zip-runs.exr" exrmaketiled "$dir/zip-runs.exr" "$dir/tiled-zip-runs.exr"
+check "idiff: re-tiled zip-runs.exr = zip-zlib.exr" idiff -fail 0 -failpercent 0 -warn 0 "$dir/tiled-zip-runs.exr" "$dir/zip-zlib.exr"
 
 check "png preview is a PNG" sh -c "head -c 8 '$dir/preview.png' | od -An -c | grep -q 'P   N   G'"
 exit $fail

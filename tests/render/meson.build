@@ -15,6 +15,7 @@ render_tests = {
   'opacity' : 'test_opacity.c',
   'clip' : 'test_clip.c',
   'colors' : 'test_colors.c',
+  'exr_runs' : 'test_exr_runs.c',   # our deflate (exr_deflate.c) against zlib's inflate
 }
 render_test_exes = {}
 foreach name, src : render_tests

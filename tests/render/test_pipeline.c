@@ -574,7 +574,8 @@ static bool isal_equivalent(const void *a, size_t la, const void *b, size_t lb, 
  * options are named. */
 static void test_exr_deflate(void)
 {
-        static const enum exr_deflate_impl impls[3] = { EXR_DEFLATE_ISAL, EXR_DEFLATE_LIBDEFLATE, EXR_DEFLATE_ISAL_SAMPLED };
+        static const enum exr_deflate_impl impls[4] = { EXR_DEFLATE_ISAL, EXR_DEFLATE_LIBDEFLATE, EXR_DEFLATE_ISAL_SAMPLED,
+                                                        EXR_DEFLATE_RUNS };
         struct render_request r;
         struct render_report rep;
         struct image *img, *noise, *tiny;
@@ -599,14 +600,14 @@ static void test_exr_deflate(void)
                 for (int c = 0; c < 2; c++) {
                         for (int half = 0; half < 2; half++) {
                                 struct exr_write_options o;
-                                void *a[3], *b, *u;
-                                size_t la[3], lb, lu;
+                                void *a[4], *b, *u;
+                                size_t la[4], lb, lu;
 
                                 exr_write_options_default(&o);
-                                CHECK(o.deflate == EXR_DEFLATE_ISAL, "default deflate %s", exr_deflate_name(o.deflate));
+                                CHECK(o.deflate == EXR_DEFLATE_AUTO, "default deflate %s", exr_deflate_name(o.deflate));
                                 o.compression = c ? EXR_OUT_COMPRESSION_ZIPS : EXR_OUT_COMPRESSION_ZIP;
                                 o.pixel = half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
-                                for (int m = 0; m < 3; m++) {
+                                for (int m = 0; m < 4; m++) {
                                         o.deflate = impls[m];
                                         REQUIRE(exr_encode(im, &o, &a[m], &la[m], &err) == 0, "%s", err.msg);
                                 }
@@ -614,7 +615,7 @@ static void test_exr_deflate(void)
                                 REQUIRE(exr_encode(im, &o, &b, &lb, &err) == 0, "%s", err.msg);
                                 o.compression = EXR_OUT_COMPRESSION_NONE;
                                 REQUIRE(exr_encode(im, &o, &u, &lu, &err) == 0, "%s", err.msg);
-                                for (int m = 0; m < 3; m++) {
+                                for (int m = 0; m < 4; m++) {
                                         const char *dn = exr_deflate_name(impls[m]);
 
                                         /* OpenEXRCore 3.1 stores a chunk deflated to exactly its
@@ -627,13 +628,16 @@ static void test_exr_deflate(void)
                                         CHECK(same_pixels(a[m], la[m], u, lu, name), "%s %s %s: %s file differs from the uncompressed one",
                                               name, c ? "zips" : "zip", half ? "half" : "float", dn);
                                         if (k == 0) {
-                                                size_t bound = m == 1 ? lb + lb / 20 : lb + lb / 10;
+                                                /* runs (m 3): this small image with every layer is
+                                                 * its worst case measured (1.04-1.19x zlib) */
+                                                size_t bound = m == 1 ? lb + lb / 20 : m == 3 ? lb + lb / 5 : lb + lb / 10;
 
-                                                CHECK(la[m] < lu / 2, "render %s %s %s: %zu bytes, uncompressed %zu: not compressed",
+                                                CHECK(m == 3 ? la[m] < lu / 20 * 11 : la[m] < lu / 2,
+                                                      "render %s %s %s: %zu bytes, uncompressed %zu: not compressed",
                                                       c ? "zips" : "zip", half ? "half" : "float", dn, la[m], lu);
                                                 CHECK(la[m] <= bound, "render %s %s: %s %zu bytes > %s x zlib %zu",
                                                       c ? "zips" : "zip", half ? "half" : "float", dn, la[m],
-                                                      m == 1 ? "1.05" : "1.10", lb);
+                                                      m == 1 ? "1.05" : m == 3 ? "1.20" : "1.10", lb);
                                                 CHECK(la[m] != lb || memcmp(a[m], b, lb) != 0, "render: %s gave zlib's bytes (not used?)", dn);
                                         }
                                         /* a chunk that does not deflate is stored raw: never larger */
@@ -647,9 +651,20 @@ static void test_exr_deflate(void)
                                 if (k == 0)
                                         CHECK(la[0] != la[1] || memcmp(a[0], a[1], la[0]) != 0,
                                               "render: ISA-L and libdeflate gave the same bytes (one not used?)");
+                                /* ours against ISA-L level 1 on this 72x56 render with
+                                 * every layer: at most 1.12x (measured 1.02-1.10x; on
+                                 * the 1024x1024 benchmark beauty images 8-13 % smaller,
+                                 * docs/render.md "Encoding, sixth round"); on noise it
+                                 * stores what does not deflate (never larger) */
+                                if (k == 0)
+                                        CHECK(la[3] <= la[0] + la[0] / 25 * 3, "render %s %s: runs %zu bytes > 1.12 x isa-l %zu",
+                                              c ? "zips" : "zip", half ? "half" : "float", la[3], la[0]);
+                                printf("%s %s %s: isa-l %zu, libdeflate %zu, runs %zu, zlib %zu, none %zu bytes\n", name,
+                                       c ? "zips" : "zip", half ? "half" : "float", la[0], la[1], la[3], lb, lu);
                                 free(a[0]);
                                 free(a[1]);
                                 free(a[2]);
+                                free(a[3]);
                                 free(b);
                                 free(u);
                         }
@@ -670,6 +685,37 @@ static void test_exr_deflate(void)
                 o.level = 10;
                 CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
                       strstr(err.msg, "exr.level"), "%s", err.msg);
+                /* the default (auto): our deflate for half output, byte for
+                 * byte; ISA-L for float output (its sizes, other bytes than ours) */
+                for (int half = 0; half < 2; half++) {
+                        void *p, *q, *rr;
+                        size_t lp, lq, lr;
+
+                        exr_write_options_default(&o);
+                        o.pixel = half ? EXR_OUT_HALF : EXR_OUT_FLOAT;
+                        REQUIRE(exr_encode(img, &o, &p, &lp, &err) == 0, "%s", err.msg);
+                        o.deflate = EXR_DEFLATE_RUNS;
+                        REQUIRE(exr_encode(img, &o, &rr, &lr, &err) == 0, "%s", err.msg);
+                        o.deflate = EXR_DEFLATE_ISAL;
+                        REQUIRE(exr_encode(img, &o, &q, &lq, &err) == 0, "%s", err.msg);
+                        if (half)
+                                CHECK(lp == lr && memcmp(p, rr, lp) == 0, "default half zip: not our deflate's bytes");
+                        else
+                                CHECK(isal_equivalent(p, lp, q, lq, "default float") && (lp != lr || memcmp(p, rr, lp) != 0),
+                                      "default float zip: not ISA-L's file (%zu bytes, isa-l %zu, runs %zu)", lp, lq, lr);
+                        free(p);
+                        free(q);
+                        free(rr);
+                }
+                exr_write_options_default(&o);
+                o.deflate = EXR_DEFLATE_AUTO;
+                o.level = 1;
+                CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
+                      strstr(err.msg, "exr.level") && strstr(err.msg, "auto"), "%s", err.msg);
+                o.deflate = EXR_DEFLATE_RUNS;
+                o.level = 1;
+                CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
+                      strstr(err.msg, "exr.level") && strstr(err.msg, "runs"), "%s", err.msg);
                 o.deflate = EXR_DEFLATE_ISAL;
                 o.level = 4;
                 CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
@@ -739,7 +785,8 @@ static void test_exr_deflate(void)
  * "Encoder memory"): a file's bytes do not depend on which kept
  * compressor, or how many encoder threads, encoded its chunks, including
  * 12 threads (more than are kept: the rest are freed) and the ISA-L
- * levels and libdeflate's interleaved (a kept compressor is reused only
+ * levels, libdeflate's and our own deflate's (runs: byte for byte)
+ * interleaved (a kept compressor is reused only
  * for its own implementation and level: libdeflate's levels 1 and 2 give
  * other bytes here, so a mix-up would show). */
 static void test_exr_zipper_cache(void)
@@ -747,13 +794,13 @@ static void test_exr_zipper_cache(void)
         static const struct {
                 enum exr_deflate_impl d;
                 int level;
-        } zs[4] = { { EXR_DEFLATE_ISAL, 1 }, { EXR_DEFLATE_ISAL, 3 }, { EXR_DEFLATE_LIBDEFLATE, 1 },
-                    { EXR_DEFLATE_LIBDEFLATE, 2 } };
+        } zs[5] = { { EXR_DEFLATE_ISAL, 1 }, { EXR_DEFLATE_ISAL, 3 }, { EXR_DEFLATE_LIBDEFLATE, 1 },
+                    { EXR_DEFLATE_LIBDEFLATE, 2 }, { EXR_DEFLATE_RUNS, 0 } };
         static const unsigned threads[4] = { 12, 2, 3, 1 };
         struct image *img;
         struct core_error err;
-        void *ref[4][2];
-        size_t lref[4][2];
+        void *ref[5][2];
+        size_t lref[5][2];
         uint32_t x = 0x2545f491u;
 
         /* 400 lines: 25 ZIP chunks, 400 ZIPS chunks; smooth lines deflate,
@@ -766,7 +813,7 @@ static void test_exr_zipper_cache(void)
                 img->layers[IMAGE_LAYER_BEAUTY][i] = y < 200 ? (float)(px % 61) * 0.01f + (float)y * 0.001f
                                                              : (float)(x >> 8) * (1.0f / 16777216.0f) * 100.0f;
         }
-        for (int k = 0; k < 4; k++)
+        for (int k = 0; k < 5; k++)
                 for (int c = 0; c < 2; c++) {
                         struct exr_write_options o;
 
@@ -782,7 +829,7 @@ static void test_exr_zipper_cache(void)
                 CHECK(lref[2][c] != lref[3][c] || memcmp(ref[2][c], ref[3][c], lref[2][c]) != 0,
                       "libdeflate levels 1 and 2 give the same bytes (the test cannot tell kept compressors apart)");
         for (int t = 0; t < 4; t++)
-                for (int k = 3; k >= 0; k--)
+                for (int k = 4; k >= 0; k--)
                         for (int c = 0; c < 2; c++) {
                                 struct exr_write_options o;
                                 void *b;
@@ -805,7 +852,7 @@ static void test_exr_zipper_cache(void)
                                               exr_deflate_name(zs[k].d), zs[k].level, c ? "zips" : "zip", threads[t]);
                                 free(b);
                         }
-        for (int k = 0; k < 4; k++)
+        for (int k = 0; k < 5; k++)
                 for (int c = 0; c < 2; c++)
                         free(ref[k][c]);
         image_free(img);

@@ -1,0 +1,824 @@
+/* A deflate encoder specialised to EXR's ZIP chunks (exr_deflate.h).
+ *
+ * What OpenEXR deflates is the reordered, predicted bytes of a chunk:
+ * the low bytes of every value, then the high bytes, each replaced by
+ * its difference to the previous byte plus 128 (exr.c
+ * zip_reorder_predict). On rendered images the matches worth having
+ * there are long runs of one byte (flat background, linear ramps:
+ * distance 1) and repeats of the row above (the caller's distances: one
+ * scanline of the byte plane; for float also 2); the rest is short-range
+ * residuals with a skewed histogram, which Huffman codes well as
+ * literals. So this encoder finds only matches of RUNS_MIN (16) bytes
+ * or more at those distances: equality bit masks of a whole block (64
+ * bytes an AVX-512BW compare, or four SSE2 ones), their runs of 16 by
+ * three doublings, the longest candidate taken greedily. Literals and
+ * matches are Huffman-coded with one dynamic table per block (a block
+ * per byte plane and at most 64 KiB of input) from the block's counts
+ * (every fourth literal sampled in large blocks), lengths limited by
+ * halving the weights; a block whose estimate is not below a stored
+ * block's is stored. No hash table and no state between calls: the
+ * bytes depend on the input alone. Why it exists (ISA-L level 1 took
+ * 0.37 of the render, this 0.23-0.24) and what it costs in bytes:
+ * docs/render.md "Encoding, sixth round".
+ *
+ * The stream is standard: zlib header 78 01, dynamic (or stored)
+ * deflate blocks, Adler-32 of the input (the caller's, or ISA-L's
+ * isal_adler32). */
+#include "exr_deflate.h"
+
+#include <isa-l/igzip_lib.h>
+#include <pthread.h>
+#include <stdbool.h>
+#include <stdlib.h>
+#include <string.h>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#include <cpuid.h>
+#include <immintrin.h>
+#define RUNS_AVX512 1
+#endif
+
+#define RUNS_MIN 16            /* shortest match taken (deflate allows 3): docs/render.md "Encoding, sixth round" */
+#define RUNS_MAX 258
+#define RUNS_BLOCK 65536       /* input bytes per block at most */
+#define RUNS_SAMPLE 4          /* one literal in 4 counts for the Huffman table (count_lits) */
+#define RUNS_SAMPLE_MIN 32768  /* in blocks of this many bytes and more */
+#define RUNS_WINDOW 32768
+#define NLITLEN 286
+#define NDIST 30
+#define NPRE 19
+#define MAXBITS 15
+#define LIT_MAXBITS 14         /* literal/length codes: four literals a 64-bit store (write_dynamic) */
+#define PRE_MAXBITS 7
+#define TOK_CAP (RUNS_BLOCK / 3 + 16)
+
+struct tok {
+        uint32_t lits; /* literals before the match */
+        uint16_t len;  /* match length (0: none, the block's tail) */
+        uint16_t cand; /* the candidate: distance 1, line or row (struct cands) */
+};
+
+#define MASK_WORDS (RUNS_BLOCK / 64 + 2)
+#define NCAND (1 + EXR_RUNS_MAX_DIST) /* match distances tried: 1 and the caller's */
+
+/* The match distances of a call: d[0] = 1, d[1] = line, d[2] = row; 0
+ * where not used (beyond the window, or the same as another). */
+struct cands {
+        size_t d[NCAND];
+        unsigned sym[NCAND];
+        unsigned n; /* d[0..n) are used (some may be 0) */
+};
+
+struct exr_runs {
+        struct tok tok[TOK_CAP];
+        uint32_t h[256];   /* sampled literal counts (count_lits) */
+        uint8_t *buf;      /* the stream is written here, then copied out */
+        size_t bufcap;
+        /* bit b of word w: the block's byte 64 w + b equals the one a
+         * candidate's distance before it; zero past the block's end */
+        uint64_t e[NCAND][MASK_WORDS];
+        uint64_t st[NCAND][MASK_WORDS]; /* bit b of word w: RUNS_MIN equal bits start at 64 w + b */
+};
+
+struct exr_runs *exr_runs_new(void)
+{
+        return calloc(1, sizeof(struct exr_runs));
+}
+
+void exr_runs_free(struct exr_runs *r)
+{
+        if (r)
+                free(r->buf);
+        free(r);
+}
+
+/* --- static tables ---------------------------------------------------------------------- */
+
+static const uint16_t len_base[29] = { 3,  4,  5,  6,  7,  8,  9,  10, 11,  13,  15,  17,  19,  23, 27,
+                                       31, 35, 43, 51, 59, 67, 83, 99, 115, 131, 163, 195, 227, 258 };
+static const uint8_t len_extra[29] = { 0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4, 5, 5, 5, 5, 0 };
+static const uint16_t dist_base[30] = { 1,   2,   3,   4,   5,   7,    9,    13,   17,   25,   33,   49,   65,    97,    129,
+                                        193, 257, 385, 513, 769, 1025, 1537, 2049, 3073, 4097, 6145, 8193, 12289, 16385, 24577 };
+static const uint8_t dist_extra[30] = { 0, 0, 0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13, 13 };
+static const uint8_t pre_order[NPRE] = { 16, 17, 18, 0, 8, 7, 9, 6, 10, 5, 11, 4, 12, 3, 13, 2, 14, 1, 15 };
+
+static uint8_t len_sym[RUNS_MAX + 1]; /* match length -> length symbol - 257 */
+static uint8_t rev8[256];
+static pthread_once_t tables_once = PTHREAD_ONCE_INIT;
+
+static void tables_init(void)
+{
+        for (unsigned s = 0; s < 29; s++) {
+                unsigned top = s == 28 ? 258 : (unsigned)len_base[s] + (1u << len_extra[s]) - 1;
+
+                for (unsigned l = len_base[s]; l <= top && l <= RUNS_MAX; l++)
+                        len_sym[l] = (uint8_t)s;
+        }
+        len_sym[258] = 28;
+        for (unsigned b = 0; b < 256; b++) {
+                unsigned v = 0;
+
+                for (unsigned k = 0; k < 8; k++)
+                        v |= ((b >> k) & 1u) << (7 - k);
+                rev8[b] = (uint8_t)v;
+        }
+}
+
+static unsigned dist_sym(unsigned d)
+{
+        unsigned s = 0;
+
+        while (s + 1 < NDIST && dist_base[s + 1] <= d)
+                s++;
+        return s;
+}
+
+/* --- Huffman codes ---------------------------------------------------------------------- */
+
+/* Sorts the nonzero freq[0..nsym) into key[] (freq << 9 | symbol),
+ * ascending by freq, then symbol: two stable counting passes of 9 bits
+ * over the symbols in order (freq < 2^18). Returns the count. */
+static int sort_keys(const uint32_t *freq, unsigned nsym, uint32_t *key)
+{
+        uint32_t tmp[NLITLEN];
+        unsigned c0[513] = { 0 }, c1[513] = { 0 };
+        int k = 0;
+
+        if (nsym <= 32) { /* distance and precode tables: insertion sort */
+                for (unsigned s = 0; s < nsym; s++) {
+                        if (freq[s]) {
+                                uint32_t v = (freq[s] << 9) | s;
+                                int j = k++;
+
+                                while (j > 0 && key[j - 1] > v) {
+                                        key[j] = key[j - 1];
+                                        j--;
+                                }
+                                key[j] = v;
+                        }
+                }
+                return k;
+        }
+        for (unsigned s = 0; s < nsym; s++)
+                if (freq[s]) {
+                        tmp[k++] = (freq[s] << 9) | s;
+                        c0[((freq[s]) & 511u) + 1]++;
+                        c1[((freq[s] >> 9) & 511u) + 1]++;
+                }
+        for (unsigned b = 1; b < 513; b++) {
+                c0[b] += c0[b - 1];
+                c1[b] += c1[b - 1];
+        }
+        {
+                uint32_t mid[NLITLEN];
+
+                for (int j = 0; j < k; j++)
+                        mid[c0[(tmp[j] >> 9) & 511u]++] = tmp[j];
+                for (int j = 0; j < k; j++)
+                        key[c1[(mid[j] >> 18) & 511u]++] = mid[j];
+        }
+        return k;
+}
+
+/* Moffat and Katajainen's in-place minimum-redundancy code lengths: a[0..n)
+ * ascending weights in, code lengths out (a[0] the longest), n >= 2. */
+static void mk_lengths(uint32_t *a, int n)
+{
+        int root = 0, leaf = 2, next, avbl, used, dpth;
+
+        a[0] += a[1];
+        for (next = 1; next < n - 1; next++) {
+                if (leaf >= n || a[root] < a[leaf]) {
+                        a[next] = a[root];
+                        a[root++] = (uint32_t)next;
+                } else {
+                        a[next] = a[leaf++];
+                }
+                if (leaf >= n || (root < next && a[root] < a[leaf])) {
+                        a[next] += a[root];
+                        a[root++] = (uint32_t)next;
+                } else {
+                        a[next] += a[leaf++];
+                }
+        }
+        a[n - 2] = 0;
+        for (next = n - 3; next >= 0; next--)
+                a[next] = a[a[next]] + 1;
+        avbl = 1;
+        used = dpth = 0;
+        root = n - 2;
+        next = n - 1;
+        while (avbl > 0) {
+                while (root >= 0 && (int)a[root] == dpth) {
+                        used++;
+                        root--;
+                }
+                while (avbl > used) {
+                        a[next--] = (uint32_t)dpth;
+                        avbl--;
+                }
+                avbl = 2 * used;
+                dpth++;
+                used = 0;
+        }
+}
+
+static uint16_t reverse_bits(unsigned code, unsigned len)
+{
+        unsigned v = ((unsigned)rev8[code & 0xff] << 8) | rev8[(code >> 8) & 0xff];
+
+        return (uint16_t)(v >> (16 - len));
+}
+
+/* Code lengths (at most maxbits) and bit-reversed canonical codes of
+ * freq[0..nsym) (freq < 2^22, nsym <= 512); a complete code of at least
+ * two symbols (unused ones get length 0). */
+static void huff_build(const uint32_t *freq, unsigned nsym, unsigned maxbits, uint8_t *lens, uint16_t *codes)
+{
+        uint32_t key[NLITLEN], a[NLITLEN];
+        unsigned bl_count[MAXBITS + 2] = { 0 }, next_code[MAXBITS + 2];
+        int k;
+
+        memset(lens, 0, nsym);
+        k = sort_keys(freq, nsym, key);
+        if (k <= 1) {
+                unsigned s = k ? key[0] & 511u : 0;
+
+                lens[s] = 1;
+                lens[s == 0 ? 1 : 0] = 1;
+        } else {
+                unsigned longest;
+
+                for (int j = 0; j < k; j++)
+                        a[j] = key[j] >> 9;
+                /* Too long a code: halve the weights (monotone, so the
+                 * order stays) until it fits; all weights 1 give depth
+                 * ceil(log2 k) <= 9. MK's codes are complete. */
+                for (;;) {
+                        uint32_t w[NLITLEN];
+
+                        memcpy(w, a, (size_t)k * sizeof(w[0]));
+                        mk_lengths(w, k);
+                        longest = w[0];
+                        if (longest <= maxbits) {
+                                memcpy(a, w, (size_t)k * sizeof(w[0]));
+                                break;
+                        }
+                        for (int j = 0; j < k; j++)
+                                a[j] = (a[j] >> 1) | 1u;
+                }
+                /* a[j] is non-increasing: the rarest symbols get the longest codes */
+                for (int j = 0; j < k; j++)
+                        lens[key[j] & 511u] = (uint8_t)a[j];
+        }
+        memset(bl_count, 0, sizeof(bl_count));
+        for (unsigned s = 0; s < nsym; s++)
+                bl_count[lens[s]]++;
+        bl_count[0] = 0;
+        next_code[0] = 0;
+        for (unsigned l = 1, code = 0; l <= maxbits + 1; l++) {
+                code = (code + bl_count[l - 1]) << 1;
+                next_code[l] = code;
+        }
+        for (unsigned s = 0; s < nsym; s++)
+                codes[s] = lens[s] ? reverse_bits(next_code[lens[s]]++, lens[s]) : 0;
+}
+
+/* --- bit writer ------------------------------------------------------------------------- */
+
+struct bw {
+        uint64_t acc;
+        unsigned n;  /* bits in acc, < 8 after bw_flush */
+        uint8_t *p;
+};
+
+static inline void bw_put(struct bw *w, uint64_t v, unsigned k)
+{
+        w->acc |= v << w->n;
+        w->n += k;
+}
+
+/* Writes the whole bytes of acc (8-byte store: p[0..8) must be writable). */
+static inline void bw_flush(struct bw *w)
+{
+        memcpy(w->p, &w->acc, 8);
+        w->p += w->n >> 3;
+        w->acc >>= w->n & ~7u;
+        w->n &= 7;
+}
+
+/* --- parsing ---------------------------------------------------------------------------- */
+
+#if defined(__SSE2__)
+/* Bit k: a[k] == b[k], k = 0..63. */
+static inline uint64_t eq64(const uint8_t *a, const uint8_t *b)
+{
+        uint64_t m = 0;
+
+        for (int q = 0; q < 4; q++) {
+                __m128i x = _mm_loadu_si128((const __m128i *)(const void *)(a + 16 * q));
+                __m128i y = _mm_loadu_si128((const __m128i *)(const void *)(b + 16 * q));
+
+                m |= (uint64_t)(uint16_t)_mm_movemask_epi8(_mm_cmpeq_epi8(x, y)) << (16 * q);
+        }
+        return m;
+}
+#endif
+
+/* Every step-th literal of a span (its first included) counts. In
+ * blocks of RUNS_SAMPLE_MIN bytes and more the Huffman table is built
+ * from every RUNS_SAMPLE-th (parse scales the counts and gives every byte
+ * value a code): a quarter of the work of an exact count for 0.5-2 %
+ * more bytes (docs/render.md "Encoding, sixth round"); smaller blocks
+ * (ZIPS chunks, narrow images) count every literal. */
+static inline void count_lits(uint32_t *h, const uint8_t *p, size_t c, size_t step)
+{
+        for (size_t k = 0; k < c; k += step)
+                h[p[k]]++;
+}
+
+struct block_stats {
+        uint32_t lit[NLITLEN];
+        uint32_t dist[NDIST];
+        const struct cands *cd;
+        size_t ntok;
+};
+
+/* Adds the match of length len (RUNS_MIN.., any length) at candidate cand
+ * after lits literals, split into deflate matches of 3..258. */
+static inline size_t add_match(struct tok *t, size_t nt, uint32_t lits, size_t len, unsigned cand, struct block_stats *bs)
+{
+        while (len > 0) {
+                size_t m = len > RUNS_MAX ? RUNS_MAX : len;
+
+                if (len - m > 0 && len - m < 3)
+                        m = len - 3;
+                t[nt].lits = lits;
+                t[nt].len = (uint16_t)m;
+                t[nt].cand = (uint16_t)cand;
+                bs->lit[257 + len_sym[m]]++;
+                bs->dist[bs->cd->sym[cand]]++;
+                nt++;
+                lits = 0;
+                len -= m;
+        }
+        return nt;
+}
+
+/* The equality bits of in[base, base + cnt) (cnt <= 64) against the
+ * bytes d before them (0 where there is none). */
+static uint64_t eq_word(const uint8_t *in, size_t base, size_t cnt, size_t d)
+{
+        uint64_t m = 0;
+
+#if defined(__SSE2__)
+        if (cnt == 64 && base >= d)
+                return eq64(in + base, in + base - d);
+#endif
+        for (size_t b = 0; b < cnt; b++)
+                if (base + b >= d && in[base + b] == in[base + b - d])
+                        m |= (uint64_t)1 << b;
+        return m;
+}
+
+static void eq_masks(uint64_t *e, const uint8_t *in, size_t start, size_t len, size_t d)
+{
+        size_t nw = (len + 63) / 64;
+
+        for (size_t w = 0; w < nw; w++) {
+                size_t base = start + 64 * w, cnt = len - 64 * w > 64 ? 64 : len - 64 * w;
+
+                e[w] = d && base + cnt > d ? eq_word(in, base, cnt, d) : 0;
+        }
+        e[nw] = e[nw + 1] = 0;
+}
+
+#if defined(RUNS_AVX512)
+/* AVX-512BW with the OS's ZMM state (cpuid, not __builtin_cpu_supports,
+ * as exr.c's F16C check; valgrind's CPU has none: the SSE2 path). */
+static bool cpu_has_avx512bw(void)
+{
+        static int cached = -1;
+
+        if (cached < 0) {
+                unsigned a, b, c, d, lo = 0, hi = 0;
+
+                cached = 0;
+                if (__get_cpuid(1, &a, &b, &c, &d) && (c & bit_OSXSAVE) && __get_cpuid_count(7, 0, &a, &b, &c, &d) &&
+                    (b & bit_AVX512F) && (b & bit_AVX512BW)) {
+                        __asm__ volatile("xgetbv" : "=a"(lo), "=d"(hi) : "c"(0));
+                        cached = (lo & 0xe6) == 0xe6;
+                }
+        }
+        return cached;
+}
+
+__attribute__((target("avx512f,avx512bw"))) static void eq_masks_avx512(uint64_t *e, const uint8_t *in, size_t start,
+                                                                        size_t len, size_t d)
+{
+        size_t nw = (len + 63) / 64;
+
+        for (size_t w = 0; w < nw; w++) {
+                size_t base = start + 64 * w, cnt = len - 64 * w > 64 ? 64 : len - 64 * w;
+
+                if (d == 0)
+                        e[w] = 0;
+                else if (cnt == 64 && base >= d)
+                        e[w] = _mm512_cmpeq_epi8_mask(_mm512_loadu_si512((const void *)(in + base)),
+                                                      _mm512_loadu_si512((const void *)(in + base - d)));
+                else
+                        e[w] = base + cnt > d ? eq_word(in, base, cnt, d) : 0;
+        }
+        e[nw] = e[nw + 1] = 0;
+}
+#endif
+
+_Static_assert(RUNS_MIN == 16, "starts_all doubles runs of 2 to 16");
+
+/* Bit b of st[w]: RUNS_MIN (16) set bits of e start at 64 w + b, for
+ * every word of e[0..nw) (e[nw], e[nw + 1] are 0): runs of 2, then
+ * three doublings, a pass each over the whole array (vectorised by the
+ * compiler; in place, ascending: st[w + 1] is still the last pass's). */
+static void starts_all(uint64_t *restrict st, const uint64_t *restrict e, size_t nw)
+{
+        st[nw] = st[nw + 1] = 0;
+        for (size_t w = 0; w < nw; w++)
+                st[w] = e[w] & ((e[w] >> 1) | (e[w + 1] << 63));
+        for (unsigned k = 2; k < RUNS_MIN; k *= 2)
+                for (size_t w = 0; w < nw; w++)
+                        st[w] &= (st[w] >> k) | (st[w + 1] << (64 - k));
+}
+
+/* The number of set bits from bit j on (e ends with a zero word). */
+static inline size_t ones_from(const uint64_t *e, size_t j)
+{
+        size_t w = j >> 6, b = j & 63, n;
+        uint64_t x = ~e[w] >> b;
+
+        if (x)
+                return (size_t)__builtin_ctzll(x);
+        n = 64 - b;
+        while (e[++w] == ~(uint64_t)0)
+                n += 64;
+        return n + (size_t)__builtin_ctzll(~e[w]);
+}
+
+/* Tokens and histograms of in[start, end) (end - start <= RUNS_BLOCK);
+ * matches may reach back before start, never past end. */
+static void parse(struct exr_runs *r, const uint8_t *in, size_t start, size_t end, struct block_stats *bs)
+{
+        const struct cands *cd = bs->cd;
+        struct tok *t = r->tok;
+        size_t nt = 0, i = 0, lit0 = 0, len = end - start, nw = (len + 63) / 64;
+        unsigned nc = cd->n;
+        size_t step = len >= RUNS_SAMPLE_MIN ? RUNS_SAMPLE : 1;
+
+        memset(r->h, 0, sizeof(r->h));
+        for (unsigned c = 0; c < nc; c++) {
+#if defined(RUNS_AVX512)
+                if (cpu_has_avx512bw())
+                        eq_masks_avx512(r->e[c], in, start, len, cd->d[c]);
+                else
+#endif
+                        eq_masks(r->e[c], in, start, len, cd->d[c]);
+                starts_all(r->st[c], r->e[c], nw);
+        }
+        while (i < len) {
+                size_t w = i >> 6, j, jb, ml = 0;
+                uint64_t sc[NCAND] = { 0 }, sm = 0;
+                unsigned cand = 0;
+
+                for (unsigned c = 0; c < nc; c++)
+                        sm |= sc[c] = r->st[c][w];
+                sm &= ~(uint64_t)0 << (i & 63);
+                while (!sm) {
+                        if (++w >= nw)
+                                goto tail;
+                        for (unsigned c = 0; c < nc; c++)
+                                sm |= sc[c] = r->st[c][w];
+                }
+                jb = (size_t)__builtin_ctzll(sm);
+                j = 64 * w + jb;
+                for (unsigned c = 0; c < nc; c++) {
+                        if ((sc[c] >> jb) & 1) {
+                                size_t l = ones_from(r->e[c], j);
+
+                                if (l > ml) {
+                                        ml = l;
+                                        cand = c;
+                                }
+                        }
+                }
+                count_lits(r->h, in + start + lit0, j - lit0, step);
+                nt = add_match(t, nt, (uint32_t)(j - lit0), ml, cand, bs);
+                i = lit0 = j + ml;
+        }
+tail:
+        if (lit0 < len) {
+                count_lits(r->h, in + start + lit0, len - lit0, step);
+                t[nt].lits = (uint32_t)(len - lit0);
+                t[nt].len = 0;
+                t[nt].cand = 0;
+                nt++;
+        }
+        for (unsigned b = 0; b < 256; b++) /* sampled: + 1, so a literal the sample missed has a code */
+                bs->lit[b] += step > 1 ? r->h[b] * (uint32_t)step + 1 : r->h[b];
+        bs->lit[256]++;
+        bs->ntok = nt;
+}
+
+/* --- blocks ----------------------------------------------------------------------------- */
+
+struct dyn {
+        uint8_t llen[NLITLEN], dlen[NDIST], plen[NPRE];
+        uint16_t lcode[NLITLEN], dcode[NDIST], pcode[NPRE];
+        uint16_t items[NLITLEN + NDIST]; /* precode symbol | extra << 5 */
+        unsigned nitems, hlit, hdist, hclen;
+        uint64_t bits; /* the whole block, header included */
+};
+
+static const uint8_t pre_extra_bits[NPRE] = { 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 2, 3, 7 };
+
+static void plan_dynamic(const struct block_stats *bs, struct dyn *d)
+{
+        uint8_t all[NLITLEN + NDIST];
+        uint32_t pfreq[NPRE] = { 0 };
+        unsigned total, i = 0, n = 0;
+        uint64_t bits = 3 + 5 + 5 + 4;
+
+        huff_build(bs->lit, NLITLEN, LIT_MAXBITS, d->llen, d->lcode);
+        huff_build(bs->dist, NDIST, MAXBITS, d->dlen, d->dcode);
+        d->hlit = NLITLEN;
+        while (d->hlit > 257 && d->llen[d->hlit - 1] == 0)
+                d->hlit--;
+        d->hdist = NDIST;
+        while (d->hdist > 1 && d->dlen[d->hdist - 1] == 0)
+                d->hdist--;
+        memcpy(all, d->llen, d->hlit);
+        memcpy(all + d->hlit, d->dlen, d->hdist);
+        total = d->hlit + d->hdist;
+        while (i < total) {
+                unsigned v = all[i], run = 1;
+
+                while (i + run < total && all[i + run] == v)
+                        run++;
+                i += run;
+                if (v == 0) {
+                        while (run >= 11) {
+                                unsigned c = run > 138 ? 138 : run;
+
+                                d->items[n++] = (uint16_t)(18 | (c - 11) << 5);
+                                run -= c;
+                        }
+                        if (run >= 3) {
+                                d->items[n++] = (uint16_t)(17 | (run - 3) << 5);
+                                run = 0;
+                        }
+                } else {
+                        d->items[n++] = (uint16_t)v;
+                        run--;
+                        while (run >= 3) {
+                                unsigned c = run > 6 ? 6 : run;
+
+                                d->items[n++] = (uint16_t)(16 | (c - 3) << 5);
+                                run -= c;
+                        }
+                }
+                while (run-- > 0)
+                        d->items[n++] = (uint16_t)v;
+        }
+        d->nitems = n;
+        for (unsigned k = 0; k < n; k++)
+                pfreq[d->items[k] & 31]++;
+        huff_build(pfreq, NPRE, PRE_MAXBITS, d->plen, d->pcode);
+        d->hclen = NPRE;
+        while (d->hclen > 4 && d->plen[pre_order[d->hclen - 1]] == 0)
+                d->hclen--;
+        bits += 3 * (uint64_t)d->hclen;
+        for (unsigned s = 0; s < NPRE; s++)
+                bits += (uint64_t)pfreq[s] * (d->plen[s] + pre_extra_bits[s]);
+        for (unsigned s = 0; s < NLITLEN; s++)
+                bits += (uint64_t)bs->lit[s] * (d->llen[s] + (s >= 257 ? len_extra[s - 257] : 0));
+        for (unsigned s = 0; s < NDIST; s++)
+                bits += (uint64_t)bs->dist[s] * (d->dlen[s] + dist_extra[s]);
+        d->bits = bits;
+}
+
+static void write_dynamic(struct bw *wout, const struct exr_runs *r, const struct block_stats *bs, const struct dyn *d,
+                          const uint8_t *in, size_t start, bool final)
+{
+        /* the writer in locals: its stores through p could alias *wout,
+         * which would keep acc, n and p in memory */
+        struct bw wl = *wout, *w = &wl;
+        uint32_t lt[256];
+        uint64_t mbits[NCAND];
+        unsigned mnbits[NCAND];
+        const uint8_t *s = in + start;
+
+        bw_put(w, final ? 1u : 0u, 1);
+        bw_put(w, 2, 2);
+        bw_put(w, d->hlit - 257, 5);
+        bw_put(w, d->hdist - 1, 5);
+        bw_put(w, d->hclen - 4, 4);
+        bw_flush(w);
+        for (unsigned k = 0; k < d->hclen; k++) {
+                bw_put(w, d->plen[pre_order[k]], 3);
+                if (k % 4 == 3)
+                        bw_flush(w);
+        }
+        bw_flush(w);
+        for (unsigned k = 0; k < d->nitems; k++) {
+                unsigned sym = d->items[k] & 31u;
+
+                bw_put(w, d->pcode[sym], d->plen[sym]);
+                bw_put(w, (uint64_t)(d->items[k] >> 5), pre_extra_bits[sym]);
+                bw_flush(w);
+        }
+        for (unsigned b = 0; b < 256; b++)
+                lt[b] = d->lcode[b] | (uint32_t)d->llen[b] << 16;
+        for (unsigned c = 0; c < NCAND; c++) {
+                unsigned ds = bs->cd->sym[c];
+                size_t dist = bs->cd->d[c];
+
+                mbits[c] = 0;
+                mnbits[c] = 0;
+                if (c < bs->cd->n && dist) {
+                        mbits[c] = d->dcode[ds] | (uint64_t)(dist - dist_base[ds]) << d->dlen[ds];
+                        mnbits[c] = d->dlen[ds] + dist_extra[ds];
+                }
+        }
+        for (size_t k = 0; k < bs->ntok; k++) {
+                const struct tok *t = &r->tok[k];
+                size_t c = t->lits;
+
+                /* four literals of at most LIT_MAXBITS (14) a store: 56
+                 * bits and the 7 left over fit the 64-bit writer; the
+                 * pairs are joined first, so the shift chain is per four */
+                while (c >= 4) {
+                        uint32_t e0 = lt[s[0]], e1 = lt[s[1]], e2 = lt[s[2]], e3 = lt[s[3]];
+                        unsigned n01 = (e0 >> 16) + (e1 >> 16), n23 = (e2 >> 16) + (e3 >> 16);
+                        uint64_t v01 = (e0 & 0xffffu) | (uint64_t)(e1 & 0xffffu) << (e0 >> 16);
+                        uint64_t v23 = (e2 & 0xffffu) | (uint64_t)(e3 & 0xffffu) << (e2 >> 16);
+
+                        bw_put(w, v01 | v23 << n01, n01 + n23);
+                        bw_flush(w);
+                        s += 4;
+                        c -= 4;
+                }
+                while (c > 0) {
+                        uint32_t e = lt[s[0]];
+
+                        bw_put(w, e & 0xffffu, e >> 16);
+                        s++;
+                        c--;
+                }
+                bw_flush(w);
+                if (t->len) {
+                        unsigned ls = len_sym[t->len];
+
+                        bw_put(w, d->lcode[257 + ls], d->llen[257 + ls]);
+                        bw_put(w, (uint64_t)(t->len - len_base[ls]), len_extra[ls]);
+                        bw_put(w, mbits[t->cand], mnbits[t->cand]);
+                        bw_flush(w);
+                        s += t->len;
+                }
+        }
+        bw_put(w, d->lcode[256], d->llen[256]);
+        bw_flush(w);
+        *wout = wl;
+}
+
+/* Stored blocks of in[start, end): header bits, byte alignment, LEN/NLEN. */
+static uint64_t stored_bits(size_t len)
+{
+        size_t pieces = len / 65535 + (len % 65535 != 0);
+
+        return (uint64_t)pieces * (3 + 7 + 32) + 8 * (uint64_t)len;
+}
+
+static void write_stored(struct bw *w, const uint8_t *in, size_t start, size_t end, bool final)
+{
+        while (start < end) {
+                size_t m = end - start > 65535 ? 65535 : end - start;
+                bool last = final && start + m == end;
+
+                bw_put(w, last ? 1u : 0u, 1);
+                bw_put(w, 0, 2);
+                bw_flush(w);
+                if (w->n) { /* to the next byte (its bits are already stored) */
+                        w->p++;
+                        w->acc = 0;
+                        w->n = 0;
+                }
+                w->p[0] = (uint8_t)(m & 0xff);
+                w->p[1] = (uint8_t)(m >> 8);
+                w->p[2] = (uint8_t)(~m & 0xff);
+                w->p[3] = (uint8_t)((~m >> 8) & 0xff);
+                memcpy(w->p + 4, in + start, m);
+                w->p += 4 + m;
+                start += m;
+        }
+}
+
+static size_t runs_deflate(struct exr_runs *r, const uint8_t *in, size_t n, size_t half, const size_t *dist,
+                           unsigned ndist, const uint32_t *adler32, uint8_t *out, size_t cap)
+{
+        struct cands cd = { { 1 }, { 0 }, 1 };
+        struct bw w;
+        struct block_stats bs;
+        struct dyn d;
+        size_t bounds[4], nb = 0, used, need;
+        uint32_t adler;
+
+        if (n == 0 || cap < 2 + 4 + 1)
+                return 0;
+        /* The most a stream can take: 14 bits a literal, a stored block's
+         * 5 bytes or a dynamic block's header (at most about 600 bytes)
+         * per block, 8 bytes for the last 8-byte store. */
+        need = n / 4 * 7 + 7 + (n / RUNS_BLOCK + 3) * 1024;
+        if (r->bufcap < need) {
+                free(r->buf);
+                r->bufcap = 0;
+                r->buf = malloc(need);
+                if (!r->buf)
+                        return 0;
+                r->bufcap = need;
+        }
+        pthread_once(&tables_once, tables_init);
+        for (unsigned k = 0; k < ndist && k < EXR_RUNS_MAX_DIST; k++) {
+                bool dup = dist[k] <= 1 || dist[k] > RUNS_WINDOW;
+
+                for (unsigned c = 0; c < cd.n; c++)
+                        dup = dup || cd.d[c] == dist[k];
+                if (!dup)
+                        cd.d[cd.n++] = dist[k];
+        }
+        for (unsigned c = 0; c < cd.n; c++)
+                cd.sym[c] = dist_sym((unsigned)cd.d[c]);
+        bounds[nb++] = 0;
+        if (half > 0 && half < n)
+                bounds[nb++] = half;
+        bounds[nb++] = n;
+        w.acc = 0;
+        w.n = 0;
+        w.p = r->buf + 2;
+        r->buf[0] = 0x78; /* deflate, 32 KiB window */
+        r->buf[1] = 0x01; /* fastest, no dictionary; 0x7801 % 31 == 0 */
+        for (size_t p = 0; p + 1 < nb; p++) {
+                for (size_t s0 = bounds[p]; s0 < bounds[p + 1];) {
+                        size_t e0 = bounds[p + 1] - s0 > RUNS_BLOCK ? s0 + RUNS_BLOCK : bounds[p + 1];
+                        bool final = e0 == n;
+
+                        memset(&bs, 0, sizeof(bs));
+                        bs.cd = &cd;
+                        parse(r, in, s0, e0, &bs);
+                        plan_dynamic(&bs, &d);
+                        /* the estimate from the sampled counts decides */
+                        if (d.bits < stored_bits(e0 - s0))
+                                write_dynamic(&w, r, &bs, &d, in, s0, final);
+                        else
+                                write_stored(&w, in, s0, e0, final);
+                        s0 = e0;
+                        /* no stream fits once this much is written */
+                        if ((size_t)(w.p - r->buf) + 4 > cap)
+                                return 0;
+                }
+        }
+        if (w.n) { /* the last partial byte (already stored by bw_flush) */
+                w.p++;
+                w.n = 0;
+        }
+        used = (size_t)(w.p - r->buf);
+        if (used + 4 > cap)
+                return 0;
+        adler = adler32 ? *adler32 : isal_adler32(1, in, n);
+        w.p[0] = (uint8_t)(adler >> 24);
+        w.p[1] = (uint8_t)(adler >> 16);
+        w.p[2] = (uint8_t)(adler >> 8);
+        w.p[3] = (uint8_t)adler;
+        memcpy(out, r->buf, used + 4);
+        return used + 4;
+}
+
+/* The stream buffer is kept for the next call up to this size (a chunk of
+ * up to about 590 KB of input); a larger one goes back after the call. */
+#define RUNS_KEEP_MAX ((size_t)1 << 20)
+
+size_t exr_runs_deflate(struct exr_runs *r, const uint8_t *in, size_t n, size_t half, const size_t *dist,
+                        unsigned ndist, const uint32_t *adler32, uint8_t *out, size_t cap)
+{
+        size_t got;
+
+        if (!r)
+                return 0;
+        got = runs_deflate(r, in, n, half, dist, ndist, adler32, out, cap);
+        if (r->bufcap > RUNS_KEEP_MAX) {
+                free(r->buf);
+                r->buf = NULL;
+                r->bufcap = 0;
+        }
+        return got;
+}
