@@ -263,7 +263,7 @@ int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_err
  * Measured on render-bench's clip scene (docs/render.md): through 2
  * sub-scenes (femur; the three shells, one mask) a render costs
  * 0.94-0.98x an unclipped frame, on the variant 1.02-1.07x; through 4
- * (BENCH_CLIP_SPLIT=1: each shell a mask of its own) 1.13-1.19x, on
+ * (BENCH_CLIP_SPLIT=1: each shell a mask of its own) 1.10-1.19x, on
  * the variant 1.00-1.09x, and the build costs about one frame more,
  * so the variant pays for itself after about eight renders of the
  * state (an orbit, a sheet of views); a plane that is dragged, or held

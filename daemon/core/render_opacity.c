@@ -509,35 +509,49 @@ void clip_occluded16(const struct render_ctx *ctx, const int valid[16], struct R
         if (ctx->subs) {
                 const struct scene_subscenes *ss = ctx->subs;
                 struct RTCRay16 q __attribute__((aligned(64)));
-                int act[16] __attribute__((aligned(64)));
-                bool blocked[16] = { false };
+                int cur[16] __attribute__((aligned(64))), act[16] __attribute__((aligned(64)));
+                float hi[16] __attribute__((aligned(64)));
+                unsigned blocked = 0;
 
+                memcpy(&q, r, sizeof(q));
+                for (unsigned i = 0; i < 16; i++)
+                        cur[i] = valid[i] ? -1 : 0; /* valid and not blocked yet */
                 for (uint32_t k = 0; k < ss->count; k++) {
                         const uint16_t mask = ctx->clip.mask[ss->s[k].material];
-                        float lo[16], hi[16];
                         unsigned n = 0;
 
-                        memcpy(&q, r, sizeof(q));
 #ifdef CAMERA_HAVE_PACKET16
                         if (ctx->avx512)
-                                clip_wide_ranges16_avx512((const float(*)[16])s0, (const float(*)[16])dn, mask, r->tnear, valid, lo, hi);
+                                clip_wide_ranges16_avx512((const float(*)[16])s0, (const float(*)[16])dn, mask, r->tnear,
+                                                          cur, q.tnear, hi);
                         else
 #endif
-                                clip_wide_ranges16((const float(*)[16])s0, (const float(*)[16])dn, mask, r->tnear, valid, lo, hi);
-                        for (unsigned i = 0; i < 16; i++) {
-                                q.tnear[i] = lo[i];
-                                q.tfar[i] = hi[i] < r->tfar[i] ? hi[i] : r->tfar[i];
-                                act[i] = valid[i] && !blocked[i] && q.tnear[i] <= q.tfar[i] ? -1 : 0;
-                                n += act[i] != 0;
+                                clip_wide_ranges16((const float(*)[16])s0, (const float(*)[16])dn, mask, r->tnear, cur,
+                                                   q.tnear, hi);
+                        for (unsigned i = 0; i < 16; i += 4) {
+                                const __m128 tf = _mm_min_ps(_mm_load_ps(&hi[i]), _mm_load_ps(&r->tfar[i]));
+                                const __m128 ok = _mm_and_ps(_mm_castsi128_ps(_mm_load_si128((const __m128i *)(const void *)&cur[i])),
+                                                             _mm_cmple_ps(_mm_load_ps(&q.tnear[i]), tf));
+
+                                _mm_store_ps(&q.tfar[i], tf);
+                                _mm_store_si128((__m128i *)(void *)&act[i], _mm_castps_si128(ok));
+                                n |= (unsigned)_mm_movemask_ps(ok) << i;
                         }
                         if (!n)
                                 continue;
                         rtcOccluded16(act, ss->s[k].rtc, &tc.ic, &q);
-                        for (unsigned i = 0; i < 16; i++)
-                                blocked[i] = blocked[i] || (act[i] && q.tfar[i] < 0.0f);
+                        for (unsigned i = 0; i < 16; i += 4) {
+                                const __m128 hit = _mm_and_ps(_mm_castsi128_ps(_mm_load_si128((const __m128i *)(const void *)&act[i])),
+                                                              _mm_cmplt_ps(_mm_load_ps(&q.tfar[i]), _mm_setzero_ps()));
+
+                                blocked |= (unsigned)_mm_movemask_ps(hit) << i;
+                                _mm_store_si128((__m128i *)(void *)&cur[i],
+                                                _mm_andnot_si128(_mm_castps_si128(hit),
+                                                                 _mm_load_si128((const __m128i *)(const void *)&cur[i])));
+                        }
                 }
-                for (unsigned i = 0; i < 16; i++)
-                        if (blocked[i])
+                for (unsigned i = 0; blocked; i++, blocked >>= 1)
+                        if (blocked & 1u)
                                 r->tfar[i] = -INFINITY;
         } else {
                 rtcOccluded16(valid, ctx->scene->rtc, &tc.ic, r);
