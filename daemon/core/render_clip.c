@@ -202,14 +202,20 @@ static bool film_point(const struct camera *c, const double p[3], double *x, dou
  * (the whole film when a corner is not in front of the camera), padded
  * by 2 pixels, so render_direct.c traces a block's rays in a sub-scene
  * only where its bounds can be seen. */
-static int clip_subscenes(struct render_ctx *ctx, struct core_error *err)
+static int clip_subscenes(struct render_ctx *ctx, double budget_s, struct core_error *err)
 {
+        const struct scene_stats *st = &ctx->scene->stats;
         struct scene_subscenes *ss;
         int r;
 
         if (ctx->plan.integrator != RENDER_INTEGRATOR_DIRECT || !ctx->plan.packets || ctx->opacity)
                 return 0;
-        r = scene_material_subscenes(ctx->scene, ctx->clip.mask, &ss, err);
+        /* Their build (about one of the scene's BVH) cannot be cancelled
+         * either: under a budget, as the variant's (render_clip_variant) */
+        r = scene_material_subscenes(ctx->scene, ctx->clip.mask,
+                                     !(budget_s > 0 && CLIP_VARIANT_BUILD_S_PER_PRIM * (double)(st->triangles + st->spheres) >
+                                                           0.1 * budget_s),
+                                     &ss, err);
         if (r < 0 || !ss)
                 return r;
         for (uint32_t k = 0; k < ss->count; k++) {
@@ -266,7 +272,7 @@ int render_clip_variant(struct render_ctx *ctx, double budget_s, struct core_err
 
         if (!ctx->plan.clip || ctx->plan.clip_uniform)
                 return 0;
-        r = clip_subscenes(ctx, err);
+        r = clip_subscenes(ctx, budget_s, err);
         if (r < 0)
                 return r;
         /* Through at most CLIP_SUBS_ALONE sub-scenes a render costs less

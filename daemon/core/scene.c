@@ -865,8 +865,8 @@ static int subscenes_build(const struct scene *s, uint32_t count, uint32_t *key,
         return 0;
 }
 
-int scene_material_subscenes(const struct scene *cs, const uint16_t *mask, struct scene_subscenes **ret,
-                             struct core_error *err)
+int scene_material_subscenes(const struct scene *cs, const uint16_t *mask, bool may_build,
+                             struct scene_subscenes **ret, struct core_error *err)
 {
         struct scene *s = (struct scene *)cs;
         struct scene_subscenes *ss = NULL, *old = NULL;
@@ -887,6 +887,8 @@ int scene_material_subscenes(const struct scene *cs, const uint16_t *mask, struc
         if (s->subs && !memcmp(s->subs->key, key, s->geom_count * sizeof(*key))) {
                 free(key);
                 ss = s->subs;
+        } else if (!may_build) {
+                free(key);
         } else {
                 r = subscenes_build(s, n, key, &ss, err);
                 if (r == 0) {

@@ -98,10 +98,10 @@ struct scene_subscenes {
  * differs from the last one built (kept on the scene until it is freed
  * or another grouping is built: moving a clip plane keeps the grouping);
  * a new reference in *ret (scene_subscenes_free), NULL when there would
- * be more than SCENE_SUBSCENES_MAX groups (the renderer then traces the
- * whole scene). */
-int scene_material_subscenes(const struct scene *s, const uint16_t *mask, struct scene_subscenes **ret,
-                             struct core_error *err);
+ * be more than SCENE_SUBSCENES_MAX groups, or when they are not built
+ * yet and !may_build (the renderer then traces the whole scene). */
+int scene_material_subscenes(const struct scene *s, const uint16_t *mask, bool may_build,
+                             struct scene_subscenes **ret, struct core_error *err);
 void scene_subscenes_free(struct scene_subscenes *ss);
 
 /* The occlusion filter function of every geometry (render_opacity.c):

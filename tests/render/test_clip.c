@@ -873,6 +873,31 @@ static void test_variant_budget(void)
                       "budget %g, render %u: other bits than the first render", step[k].budget, k);
                 image_free(img);
         }
+        /* Packets (the material sub-scenes, whose build is about one of
+         * the scene's BVH): the same rule for them: with the budget the
+         * full scene (its filtered query), unbudgeted they are built,
+         * budgeted again used; the same bits each time. */
+        image_free(ref);
+        ref = NULL;
+        u.req.no_packets = false;
+        for (unsigned k = 0; k < 3; k++) {
+                static const double budget[3] = { 0.3, 0, 0.3 };
+                struct render_report rep;
+                struct image *img = NULL;
+
+                u.req.limits.max_time_budget_s = budget[k];
+                REQUIRE(render_run(s, &u.req, NULL, &img, &rep, &err) == 0, "render %u: %s", k, err.msg);
+                CHECK((strstr(rep.plan_text, "sub-scenes") != NULL) == (k > 0), "budget %g, packets %u: sub-scenes %s",
+                      budget[k], k, strstr(rep.plan_text, "sub-scenes") ? "used" : "not used");
+                if (!ref) {
+                        ref = img;
+                        continue;
+                }
+                CHECK(memcmp(ref->layers[IMAGE_LAYER_BEAUTY], img->layers[IMAGE_LAYER_BEAUTY],
+                             4 * sizeof(float) * 64 * 64) == 0,
+                      "budget %g, packets %u: other bits than the full scene's", budget[k], k);
+                image_free(img);
+        }
         image_free(ref);
         scene_free(s);
         rmesh_free(&ico);
