@@ -1376,9 +1376,8 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
         uint32_t chunks;
         unsigned threads = o->threads ? o->threads : online_cpus();
         bool inited = false;
-        /* auto: ours for half output, ISA-L for float (exr.h) */
-        enum exr_deflate_impl want = o->deflate != EXR_DEFLATE_AUTO ? o->deflate :
-                                     o->pixel == EXR_OUT_HALF ? EXR_DEFLATE_RUNS : EXR_DEFLATE_ISAL;
+        /* auto: ISA-L level 1 (exr.h says why not ours) */
+        enum exr_deflate_impl want = o->deflate != EXR_DEFLATE_AUTO ? o->deflate : EXR_DEFLATE_ISAL;
         bool ours = want != EXR_DEFLATE_ZLIB && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
                                                              o->compression == EXR_OUT_COMPRESSION_ZIPS);
         struct zipper zip = { 0 };

@@ -56,10 +56,11 @@ struct exr_header_attr {
  * (any zlib inflater, OpenEXR's included, reads either) and the same
  * pixels; the bytes of the stream differ. */
 enum exr_deflate_impl {
-        /* the default: EXR_DEFLATE_RUNS for half output, EXR_DEFLATE_ISAL
-         * for float output (where ours writes 30 % larger files on the
-         * benchmark image; docs/render.md "Encoding, sixth round");
-         * level 0 only */
+        /* the default: EXR_DEFLATE_ISAL at level 1. Not ours
+         * (EXR_DEFLATE_RUNS), which is faster and smaller on the
+         * benchmark images but 2.9x larger on a frame-filling smooth
+         * sphere (brdfd-bench's) and 1.33x on float output
+         * (docs/render.md "Encoding, sixth round"); level 0 only */
         EXR_DEFLATE_AUTO,
         EXR_DEFLATE_ISAL,       /* our compress_fn, Intel ISA-L (igzip) at EXR_ISAL_LEVEL */
         EXR_DEFLATE_LIBDEFLATE, /* our compress_fn, libdeflate at EXR_DEFLATE_LEVEL: for comparison */
@@ -74,8 +75,10 @@ enum exr_deflate_impl {
          * repeats of the row above only (and, for float, of the value
          * before), at least 16 bytes, one dynamic Huffman table per byte
          * plane; 0.57-0.65x ISA-L level 1's CPU at half/zip, 6-12 %
-         * smaller files on the 1024x1024 benchmark images, up to 10 %
-         * larger on a small image with every layer; level must be 0 (docs/render.md
+         * smaller files on two 1024x1024 benchmark images, up to 10 %
+         * larger on a small image with every layer, 2.9x larger on a
+         * frame-filling smooth sphere (short repeats it does not look
+         * for), so not the default; level must be 0 (docs/render.md
          * "Encoding, sixth round") */
         EXR_DEFLATE_RUNS,
 };

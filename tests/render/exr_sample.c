@@ -6,10 +6,9 @@
  *   zip-libdeflate.exr, half-zip-libdeflate.exr, half-zips-libdeflate.exr,
  *   zip-runs.exr, half-zip-runs.exr, half-zips-runs.exr:
  *              the seed-1 render deflated by our compress_fn with ISA-L
- *              (named: float.exr, half-zip.exr, half-zips.exr; the default
- *              for float output), with
- *              libdeflate and with our own deflate (exr_deflate.c: the
- *              default for half output), and by
+ *              (named: float.exr, half-zip.exr, half-zips.exr; the
+ *              default), with
+ *              libdeflate and with our own deflate (exr_deflate.c), and by
  *              OpenEXRCore's own (zlib): the same pixels, other bytes
  *   preview.png
  * Scene: a smooth icosphere on a plane under a point light, path traced. */

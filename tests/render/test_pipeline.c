@@ -685,8 +685,8 @@ static void test_exr_deflate(void)
                 o.level = 10;
                 CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
                       strstr(err.msg, "exr.level"), "%s", err.msg);
-                /* the default (auto): our deflate for half output, byte for
-                 * byte; ISA-L for float output (its sizes, other bytes than ours) */
+                /* the default (auto): ISA-L level 1 for half and float output
+                 * (its sizes, other bytes than ours) */
                 for (int half = 0; half < 2; half++) {
                         void *p, *q, *rr;
                         size_t lp, lq, lr;
@@ -698,11 +698,9 @@ static void test_exr_deflate(void)
                         REQUIRE(exr_encode(img, &o, &rr, &lr, &err) == 0, "%s", err.msg);
                         o.deflate = EXR_DEFLATE_ISAL;
                         REQUIRE(exr_encode(img, &o, &q, &lq, &err) == 0, "%s", err.msg);
-                        if (half)
-                                CHECK(lp == lr && memcmp(p, rr, lp) == 0, "default half zip: not our deflate's bytes");
-                        else
-                                CHECK(isal_equivalent(p, lp, q, lq, "default float") && (lp != lr || memcmp(p, rr, lp) != 0),
-                                      "default float zip: not ISA-L's file (%zu bytes, isa-l %zu, runs %zu)", lp, lq, lr);
+                        CHECK(isal_equivalent(p, lp, q, lq, "default") && (lp != lr || memcmp(p, rr, lp) != 0),
+                              "default %s zip: not ISA-L's file (%zu bytes, isa-l %zu, runs %zu)", half ? "half" : "float", lp, lq,
+                              lr);
                         free(p);
                         free(q);
                         free(rr);
