@@ -320,6 +320,18 @@ void brdfc_set_timeout(struct brdfc_conn *c, int timeout_ms);
 
 /* What the daemon said in its HelloReply (valid until brdfc_close). */
 const struct brdfc_caps *brdfc_capabilities(const struct brdfc_conn *c);
+/* v1.4 shared images (proto/PROTOCOL.md "Shared images"), off by default:
+ * on, the connection asks the daemon (a second Hello with a descriptor
+ * probe) to put each later brdfc_render / brdfc_render_progressive image
+ * into a buffer shared with this process instead of sending it in chunks;
+ * the result is still a copy the caller owns. The buffer's fresh pages
+ * cost the first such image about 20-40 ms for 16.8 MB (docs/daemon.md),
+ * later ones skip the socket: for a client that renders many large
+ * images on one connection. Returns 1 when the daemon offers it, 0 when
+ * not (a daemon before v1.4, a channel that drops descriptors such as an
+ * SSH-forwarded socket: chunks as before), < 0 on error; on = 0 turns it
+ * off again. */
+int brdfc_set_shared_images(struct brdfc_conn *c, int on);
 
 int brdfc_health(struct brdfc_conn *c, struct brdfc_health *ret);
 int brdfc_stats(struct brdfc_conn *c, struct brdfc_stats *ret);

@@ -15,8 +15,11 @@
 #include <stdbool.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <fcntl.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <sys/socket.h>
+#include <sys/stat.h>
 #include <sys/un.h>
 #include <time.h>
 #include <unistd.h>
@@ -49,6 +52,13 @@ struct brdfc_conn {
          * conn_recv. NULL otherwise. */
         const Brdfd__V1__ImageChunk *chunk;
         const uint8_t *chunk_data;
+        /* v1.4 shared images (brdfc_set_shared_images): on, descriptors
+         * received and not used yet (oldest first), the buffer mapped. */
+        bool shared;
+        int fdq[4];
+        int nfdq;
+        const uint8_t *shm_map;
+        size_t shm_size;
 };
 
 const char *brdfc_version(void)
@@ -345,7 +355,21 @@ static int conn_recv(struct brdfc_conn *c, int timeout_ms, BrdfEnvelope **ret)
                         return conn_error(c, -errno, "poll: %s", strerror(errno));
                 if (r == 0)
                         continue;
-                long n = frame_reader_fill(&c->rd, c->fd);
+                long n;
+
+                if (c->shared) {
+                        int fds[4], nfds = 0;
+
+                        n = frame_reader_fill_fds(&c->rd, c->fd, fds, 4, &nfds);
+                        for (int i = 0; i < nfds && i < 4; i++) {
+                                if (c->nfdq < 4)
+                                        c->fdq[c->nfdq++] = fds[i];
+                                else
+                                        close(fds[i]);
+                        }
+                } else {
+                        n = frame_reader_fill(&c->rd, c->fd);
+                }
                 if (n == 0)
                         return conn_error(c, -ECONNRESET, "brdfd closed the connection");
                 if (n == -EAGAIN || n == -EINTR)
@@ -576,10 +600,79 @@ void brdfc_close(struct brdfc_conn *c)
 {
         if (!c)
                 return;
+        for (int i = 0; i < c->nfdq; i++)
+                close(c->fdq[i]);
+        if (c->shm_map)
+                munmap((void *)(uintptr_t)c->shm_map, c->shm_size);
         frame_reader_free(&c->rd);
         if (c->fd >= 0)
                 close(c->fd);
         free(c);
+}
+
+int brdfc_set_shared_images(struct brdfc_conn *c, int on)
+{
+        Brdfd__V1__Hello hello = BRDFD__V1__HELLO__INIT;
+        BrdfEnvelope env = BRDFD__V1__ENVELOPE__INIT, *rep;
+        union {
+                struct cmsghdr h;
+                char buf[CMSG_SPACE(sizeof(int))];
+        } cm;
+        struct iovec iov;
+        struct msghdr msg = { .msg_iov = &iov, .msg_iovlen = 1, .msg_control = cm.buf,
+                              .msg_controllen = sizeof(cm.buf) };
+        uint8_t *buf;
+        size_t len;
+        ssize_t w;
+        int probe, r;
+
+        if (!on) {
+                c->shared = false; /* the buffer stays mapped until close */
+                return 0;
+        }
+        if (c->export_only)
+                return 0;
+        /* A second Hello with the probe: one descriptor (/dev/null) with
+         * its bytes; the daemon closes it and says whether it came. */
+        hello.protocol_version = BRDFD_PROTOCOL_VERSION;
+        hello.client_name = "libbrdfclient";
+        hello.fd_probe = true;
+        env.request_id = c->next_id++;
+        env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO;
+        env.hello = &hello;
+        r = frame_encode(&env, c->max_frame, &buf, &len);
+        if (r < 0)
+                return conn_error(c, r, "encoding hello: %s", strerror(-r));
+        probe = open("/dev/null", O_RDONLY | O_CLOEXEC);
+        if (probe < 0) {
+                free(buf);
+                return conn_error(c, -errno, "/dev/null: %s", strerror(errno));
+        }
+        memset(&cm, 0, sizeof(cm));
+        cm.h.cmsg_level = SOL_SOCKET;
+        cm.h.cmsg_type = SCM_RIGHTS;
+        cm.h.cmsg_len = CMSG_LEN(sizeof(int));
+        memcpy(CMSG_DATA(&cm.h), &probe, sizeof(int));
+        iov.iov_base = buf;
+        iov.iov_len = len;
+        do
+                w = sendmsg(c->fd, &msg, MSG_NOSIGNAL);
+        while (w < 0 && errno == EINTR);
+        r = w < 0 ? -errno : 0;
+        close(probe);
+        if (r == 0 && (size_t)w < len) /* the descriptor went with the first bytes */
+                r = send_all(c, buf + w, len - (size_t)w);
+        else if (r < 0)
+                r = conn_error(c, r, "sending to brdfd: %s", strerror(-r));
+        free(buf);
+        if (r < 0)
+                return r;
+        r = wait_reply(c, env.request_id, BRDFD__V1__ENVELOPE__BODY_HELLO_REPLY, &rep);
+        if (r < 0)
+                return r;
+        c->shared = rep->hello_reply->shared_images;
+        frame_envelope_free(rep);
+        return c->shared ? 1 : 0;
 }
 
 const struct brdfc_caps *brdfc_capabilities(const struct brdfc_conn *c)
@@ -1256,6 +1349,51 @@ static int stream_cancel(struct brdfc_conn *c, struct stream *s)
         return conn_send(c, &env);
 }
 
+/* v1.4: the image is in the connection's shared buffer (a new one comes
+ * as the oldest descriptor received, checked before it is mapped: sealed
+ * against shrinking and growing, exactly the announced size, the image
+ * inside it). The result gets a copy: brdfc_result owns its file. */
+static int on_shared_image(struct brdfc_conn *c, struct stream *s, const Brdfd__V1__ImageHeader *h)
+{
+        if (!c->shared)
+                return conn_error(c, -EPROTO, "brdfd sent a shared image that was not asked for");
+        if (h->shared_buffer_bytes) {
+                struct stat st;
+                int d, seals;
+                void *m;
+
+                if (c->nfdq == 0)
+                        return conn_error(c, -EPROTO, "brdfd announced a shared buffer without its descriptor");
+                d = c->fdq[0];
+                memmove(c->fdq, c->fdq + 1, (size_t)--c->nfdq * sizeof(int));
+                seals = fcntl(d, F_GET_SEALS);
+                if (seals < 0 || (seals & (F_SEAL_SHRINK | F_SEAL_GROW)) != (F_SEAL_SHRINK | F_SEAL_GROW) ||
+                    fstat(d, &st) < 0 || (uint64_t)st.st_size != h->shared_buffer_bytes ||
+                    h->total_bytes > h->shared_buffer_bytes || h->shared_buffer_bytes > MAX_IMAGE_BYTES) {
+                        close(d);
+                        return conn_error(c, -EPROTO,
+                                          "brdfd's shared buffer refused: not sealed against resizing, or not %llu bytes",
+                                          (unsigned long long)h->shared_buffer_bytes);
+                }
+                m = mmap(NULL, (size_t)st.st_size, PROT_READ, MAP_SHARED, d, 0);
+                close(d);
+                if (m == MAP_FAILED)
+                        return conn_error(c, -errno, "mapping the shared buffer: %s", strerror(errno));
+                if (c->shm_map)
+                        munmap((void *)(uintptr_t)c->shm_map, c->shm_size);
+                c->shm_map = m;
+                c->shm_size = (size_t)st.st_size;
+        }
+        if (!c->shm_map || h->total_bytes > c->shm_size)
+                return conn_error(c, -EPROTO, "brdfd sent a shared image without a buffer that holds it");
+        s->img.exr = malloc(s->img.exr_size);
+        if (!s->img.exr)
+                return conn_error(c, -ENOMEM, "out of memory for a %zu byte image", s->img.exr_size);
+        memcpy(s->img.exr, c->shm_map, s->img.exr_size);
+        s->got = s->img.exr_size;
+        return 0;
+}
+
 static int on_image_header(struct brdfc_conn *c, struct stream *s, const Brdfd__V1__ImageHeader *h)
 {
         if (s->have_header)
@@ -1272,6 +1410,8 @@ static int on_image_header(struct brdfc_conn *c, struct stream *s, const Brdfd__
         s->img.width = h->width;
         s->img.height = h->height;
         s->have_header = true;
+        if (h->shared)
+                return on_shared_image(c, s, h);
         return 0;
 }
 
@@ -1466,6 +1606,7 @@ static int render_stream(struct brdfc_conn *c, const char *scene_id, const struc
                 pv.rr.supersede = prog->supersede != 0;
                 pv.rr.no_image = no_image;
         }
+        pv.rr.shared_image = c->shared;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_RENDER;
         env.render = &pv.rr;
         r = stream_start(c, &s, &env, progress, userdata);

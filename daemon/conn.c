@@ -839,10 +839,9 @@ static void conn_io(struct loop *l, int fd, unsigned events, void *data)
                  * probe, and keeps none: closed at once, whatever came. */
                 if (nfds > 0) {
                         close(fds[0]);
-                        if (!c->hello_done)
-                                c->fd_probe_seen = true;
-                        log_debug("conn %llu: %d descriptor(s) received and closed%s",
-                                  (unsigned long long)c->id, nfds, c->hello_done ? "" : " (Hello probe)");
+                        c->fd_probe_seen = true; /* the next Hello's probe */
+                        log_debug("conn %llu: %d descriptor(s) received and closed", (unsigned long long)c->id,
+                                  nfds);
                 }
                 if (n == 0) {
                         conn_close(c, "peer closed");

@@ -136,8 +136,10 @@ static void handle_hello(struct conn *c, uint64_t id, const Brdfd__V1__Hello *h)
         lim.upload_budget_mb = cfg->upload_budget_mb;
         r.limits = &lim;
         /* v1.4: shared images only where a descriptor can come through
-         * (the probe arrived with the Hello), and only once asked for. */
+         * (one arrived since the previous Hello: this one's probe), and
+         * only once asked for. A later Hello may turn them on or off. */
         c->shared_ok = h->fd_probe && c->fd_probe_seen && cfg->shared_image_budget_mb > 0;
+        c->fd_probe_seen = false; /* a later Hello needs a probe of its own */
         r.shared_images = c->shared_ok;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_HELLO_REPLY;
         env.hello_reply = &r;

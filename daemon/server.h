@@ -187,8 +187,8 @@ struct conn {
         size_t ext_len, ext_at;
         unsigned loop_mask;
         bool hello_done;
-        /* v1.4 shared images: a descriptor came before the Hello was
-         * handled (the probe; closed at once, as every descriptor a client
+        /* v1.4 shared images: a descriptor came since the last Hello (the
+         * next Hello's probe; closed at once, as every descriptor a client
          * sends), the handshake offered shared images, the buffer (NULL
          * when none yet or lent to a job: shm_lent), and whether the
          * client may still be reading the last image put there (until a

@@ -13,6 +13,7 @@
 #include <signal.h>
 #include <spawn.h>
 #include <stdint.h>
+#include <string.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <time.h>
@@ -260,6 +261,60 @@ static void test_lights(struct brdfc_conn *c, const char *scene_id)
         CHECK_MSG(brdfc_last_error(c)->msg, "lights[0].kind");
 }
 
+/* The header attribute brdfd.render_seconds is the one thing two renders
+ * of one request differ in: zeroed before files are compared. */
+static void mask_render_seconds(uint8_t *p, size_t n)
+{
+        static const char name[] = "brdfd.render_seconds";
+        uint8_t *a = memmem(p, n, name, sizeof(name));
+        size_t off;
+
+        if (!a)
+                return;
+        off = (size_t)(a - p) + sizeof(name) + sizeof("double") + 4;
+        if (off + 8 <= n)
+                memset(p + off, 0, 8);
+}
+
+/* v1.4 shared images through libbrdfclient: off by default (chunks), on
+ * after brdfc_set_shared_images, the same file either way, and the
+ * result still the caller's to free. */
+static void test_shared_images(struct brdfc_conn *c, const char *scene_id)
+{
+        struct brdfc_material mat;
+        struct brdfc_view v;
+        struct brdfc_result a = { 0 }, b = { 0 }, d = { 0 };
+        int r;
+
+        view_for(&v, &mat, 160, 120, 1);
+        v.pixel_float = 1;
+        snprintf(v.compression, sizeof(v.compression), "none");
+        r = brdfc_render(c, scene_id, &v, NULL, NULL, &a);
+        CHECK(r == 0, "inline render: %s", brdfc_last_error(c)->msg);
+        r = brdfc_set_shared_images(c, 1);
+        CHECK(r == 1, "brdfc_set_shared_images: %d (%s)", r, brdfc_last_error(c)->msg);
+        CHECK(brdfc_render(c, scene_id, &v, NULL, NULL, &b) == 0, "shared render: %s", brdfc_last_error(c)->msg);
+        CHECK(brdfc_render(c, scene_id, &v, NULL, NULL, &d) == 0, "second shared render: %s",
+              brdfc_last_error(c)->msg);
+        CHECK(a.exr && b.exr && d.exr && a.exr_size == b.exr_size && b.exr_size == d.exr_size,
+              "sizes %zu, %zu, %zu", a.exr_size, b.exr_size, d.exr_size);
+        if (a.exr && b.exr && d.exr && a.exr_size == b.exr_size && b.exr_size == d.exr_size) {
+                mask_render_seconds(a.exr, a.exr_size);
+                mask_render_seconds(b.exr, b.exr_size);
+                mask_render_seconds(d.exr, d.exr_size);
+                CHECK(memcmp(a.exr, b.exr, a.exr_size) == 0 && memcmp(a.exr, d.exr, a.exr_size) == 0,
+                      "shared images = inline image");
+        }
+        CHECK(b.report.image_bytes == b.exr_size, "report image_bytes %llu", (unsigned long long)b.report.image_bytes);
+        brdfc_result_free(&a);
+        brdfc_result_free(&b);
+        brdfc_result_free(&d);
+        CHECK(brdfc_set_shared_images(c, 0) == 0, "off again");
+        CHECK(brdfc_render(c, scene_id, &v, NULL, NULL, &a) == 0 && a.exr_size > 0, "inline again: %s",
+              brdfc_last_error(c)->msg);
+        brdfc_result_free(&a);
+}
+
 static void test_session(struct brdfc_conn *c)
 {
         const struct brdfc_caps *caps = brdfc_capabilities(c);
@@ -350,6 +405,7 @@ static void test_session(struct brdfc_conn *c)
         CHECK(r == -EINVAL, "index out of range uploaded: %d %s", r, brdfc_last_error(c)->msg);
         CHECK(brdfc_health(c, &h) == 0, "connection unusable after a rejected upload: %s", brdfc_last_error(c)->msg);
         test_lights(c, up.scene_id);
+        test_shared_images(c, up.scene_id);
         free(mesh.positions);
         free(mesh.normals);
         free(mesh.indices);

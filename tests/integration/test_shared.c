@@ -2,7 +2,8 @@
  * the real socket and the real daemon.
  *
  * - the handshake: shared images only when Hello.fd_probe came with a
- *   descriptor (not for the flag alone, nor for a descriptor alone);
+ *   descriptor (not for the flag alone, nor for a descriptor alone), on
+ *   the first Hello or a later one, each needing a probe of its own;
  * - the image in the shared buffer is byte for byte the one the inline
  *   chunks carry (same request, same connection), and the one a
  *   connection without the probe gets in chunks when it asks (fallback);
@@ -134,6 +135,13 @@ static void test_handshake(void)
         CHECK(r && !r->hello_reply->shared_images, "fd_probe without a descriptor: no shared images");
         frame_envelope_free(r);
         CHECK(tc_hello(c), "plain hello");
+        /* a later Hello negotiates again: with a probe of its own */
+        CHECK(tc_hello_shared(c, true), "second Hello with a probe: shared_images");
+        env.request_id = 1;
+        tc_send(c, &env); /* the flag again, no descriptor this time */
+        r = tc_expect(c, 1, B(HELLO_REPLY));
+        CHECK(r && !r->hello_reply->shared_images, "third Hello, flag without a descriptor: off again");
+        frame_envelope_free(r);
         tc_close(a);
         tc_close(b);
         tc_close(c);
