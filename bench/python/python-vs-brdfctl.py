@@ -43,23 +43,8 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-
-def start_daemon(brdfd, tmp):
-    sock = os.path.join(tmp, "brdfd.sock")
-    conf = os.path.join(tmp, "brdfd.conf")
-    with open(conf, "w") as f:
-        f.write("# bench/python: defaults\n")
-    log = open(os.path.join(tmp, "brdfd.log"), "ab")
-    proc = subprocess.Popen([brdfd, "--config", conf, "--socket", sock, "--log-level", "warning"],
-                            stdout=log, stderr=log)
-    for _ in range(600):
-        if os.path.exists(sock) or proc.poll() is not None:
-            break
-        time.sleep(0.1)
-    if proc.poll() is not None or not os.path.exists(sock):
-        sys.exit("brdfd did not start (see %s/brdfd.log)" % tmp)
-    return proc, sock
+sys.path.insert(0, os.path.join(ROOT, "bench"))
+from privdaemon import start_daemon  # noqa: E402
 
 
 COLD = r"""
@@ -105,7 +90,7 @@ def main():
     with open(scene_path, "w") as f:
         json.dump(doc, f)
     out = os.path.join(tmp, "out.exr")
-    proc, sock = start_daemon(brdfd_exe, tmp)
+    proc, sock = start_daemon(brdfd_exe, tmp, "bench/python")
 
     def daemon_cpu():
         """The daemon's CPU seconds so far: its threads' schedstat run

@@ -40,28 +40,12 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.join(ROOT, "bench"))
+from privdaemon import start_daemon  # noqa: E402
 DEMO = os.path.join(ROOT, "client", "demo", "liver-structures.json")
 VARIANTS = ("shipped", "opaque", "no-clip", "opaque-no-clip")
-
-
-def start_daemon(brdfd, tmp):
-    sock = os.path.join(tmp, "brdfd.sock")
-    conf = os.path.join(tmp, "brdfd.conf")
-    with open(conf, "w") as f:
-        f.write("# bench/render/demo-cost.py: defaults\n")
-    log = open(os.path.join(tmp, "brdfd.log"), "ab")
-    proc = subprocess.Popen([brdfd, "--config", conf, "--socket", sock, "--log-level", "warning"],
-                            stdout=log, stderr=log)
-    for _ in range(600):
-        if os.path.exists(sock) or proc.poll() is not None:
-            break
-        time.sleep(0.1)
-    if proc.poll() is not None or not os.path.exists(sock):
-        sys.exit("brdfd did not start (see %s/brdfd.log)" % tmp)
-    return proc, sock
 
 
 def daemon_cpu(pid):
@@ -104,7 +88,7 @@ def main():
 
     tmp = tempfile.mkdtemp(prefix="brdfd-bench-demo-")
     out = os.path.join(tmp, "out.exr")
-    proc, sock = start_daemon(brdfd_exe, tmp)
+    proc, sock = start_daemon(brdfd_exe, tmp, "bench/render/demo-cost.py")
     env = dict(os.environ, XDG_CACHE_HOME=os.path.join(tmp, "xdg"), BRDFD_SOCKET=sock)
     paths, views, scene = write_variants(tmp, a.spp)
     try:
