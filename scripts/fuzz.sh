@@ -4,7 +4,8 @@
 # Sets up build-fuzz with clang, libFuzzer, ASan and UBSan (the libraries
 # under test get coverage instrumentation through CFLAGS), builds the
 # harnesses and runs each for SECONDS through `meson test --suite slow`.
-# Prints executions and crashes per target; exits non-zero on any crash.
+# Prints executions and crashes per target; exits 1 on any crash, 2 when a
+# harness does not build.
 # Crash inputs: build-fuzz/tests/fuzz/fuzz-out/<target>/crashes/.
 set -eu
 cd "$(dirname "$0")/.."
@@ -16,7 +17,7 @@ if ! command -v clang >/dev/null; then
         exit 1
 fi
 if [ ! -f "$build/build.ninja" ]; then
-        CC=clang CFLAGS=-fsanitize=fuzzer-no-link meson setup "$build" \
+        CC=clang CXX=clang++ CFLAGS=-fsanitize=fuzzer-no-link CXXFLAGS=-fsanitize=fuzzer-no-link meson setup "$build" \
                 -Dfuzz=true -Db_sanitize=address,undefined -Db_lundef=false \
                 -Dbuildtype=debugoptimized >/dev/null
 fi
@@ -31,7 +32,15 @@ for t in $targets; do
                 echo "fuzz.sh: no target fuzz_$t in this build (its module is not built yet)" >&2
         fi
 done
-meson compile -C "$build" -j "${JOBS:-2}" "${build_targets[@]}" >/dev/null
+# A harness that does not build is not a crash: exit 2 with the build's
+# own message (test.sh fails the run for it; before CXX was set, the
+# client's C++ objects made meson link fuzz_scene and fuzz_mesh with g++,
+# which has no -fsanitize=fuzzer, and no harness ran at all).
+if ! meson compile -C "$build" -j "${JOBS:-2}" "${build_targets[@]}" >"$build/fuzz-build.log" 2>&1; then
+        grep -E -m 20 'error|FAILED' "$build/fuzz-build.log" >&2 || tail -20 "$build/fuzz-build.log" >&2
+        echo "fuzz.sh: the harnesses did not build (whole log: $build/fuzz-build.log)" >&2
+        exit 2
+fi
 status=0
 FUZZ_SECONDS=$secs meson test -C "$build" --suite slow --num-processes 1 \
         --print-errorlogs "${tests[@]}" >/dev/null || status=$?

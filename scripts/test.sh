@@ -45,7 +45,13 @@ if [ $# -eq 0 ]; then
     # and regression input (fuzz-replay-* in the unit suite above), where a
     # found crash goes once it is fixed. FUZZ_GATE=1 makes a crash fail too.
     echo "== libFuzzer: ${fuzz_seconds} s per harness (scripts/fuzz.sh)"
-    if ! scripts/fuzz.sh "$fuzz_seconds"; then
+    # A harness that does not build (fuzz.sh exit 2) fails the run.
+    fuzz_rc=0
+    scripts/fuzz.sh "$fuzz_seconds" || fuzz_rc=$?
+    if [ "$fuzz_rc" = 2 ]; then
+      echo "== libFuzzer: the harnesses did not build (see the lines above)" >&2
+      rc=1
+    elif [ "$fuzz_rc" != 0 ]; then
       echo "== libFuzzer found NEW crashes: see the lines above and build-fuzz/tests/fuzz/fuzz-out/*/crashes/" >&2
       [ "${FUZZ_GATE:-0}" = 1 ] && rc=1
     fi
