@@ -42,8 +42,10 @@ if ! meson compile -C "$build" -j "${JOBS:-2}" "${build_targets[@]}" >"$build/fu
         exit 2
 fi
 status=0
+# meson test exits with the number of failed tests: any failure is 1 here
+# (2 is a build that failed, above).
 FUZZ_SECONDS=$secs meson test -C "$build" --suite slow --num-processes 1 \
-        --print-errorlogs "${tests[@]}" >/dev/null || status=$?
+        --print-errorlogs "${tests[@]}" >/dev/null || status=1
 # One summary line per target (written by tests/fuzz/run-fuzz.sh).
 grep -h '^fuzz ' "$build/meson-logs/testlog.txt" || true
 exit $status
