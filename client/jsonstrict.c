@@ -240,9 +240,24 @@ static int step(struct scan *s, size_t *pi)
                 else if (top)
                         top->index++;
                 break;
+        case '\'': {
+                /* json-c's tokener takes 'single-quoted' strings; JSON does
+                 * not. Refused here, before this scan reads a double quote
+                 * inside one as the start of a string that never closes
+                 * (which once made on_key read a byte past the text). */
+                char path[JPATH_MAX];
+
+                path_of(s, s->depth, path, sizeof(path));
+                return fail_at(s, i, path, "a single-quoted string (JSON strings take double quotes)");
+        }
         case '"': {
                 size_t end = string_end(s, i);
+                char path[JPATH_MAX];
 
+                if (end >= s->len) { /* json-c closed it: cannot happen after the case above */
+                        path_of(s, s->depth, path, sizeof(path));
+                        return fail_at(s, i, path, "a string that does not end");
+                }
                 if (top && top->object && top->expect_key)
                         r = on_key(s, i, end);
                 i = end;

@@ -164,6 +164,12 @@ static void test_strict(void)
         expect_error("{\"spheres\": [{\"radius\": 1}, {\"radius\": 1, \"radius\": 2}]}", "spheres[1].radius",
                      "duplicate key");
         expect_error("{\"spheres\": [{}], \"spheres\": [{}]}", "scene.json:1:19: spheres", "duplicate key");
+        /* json-c takes single-quoted keys; JSON does not (and a double
+         * quote inside one once made the strict scan read past the text:
+         * tests/fuzz/regress/scene/single-quoted-key). A single-quoted
+         * value json-c refuses itself ("unexpected character"). */
+        expect_error("{'spheres': [{}]}", "scene.json:1:2", "a single-quoted string (JSON strings take double quotes)");
+        expect_error("{'\"\\\\':1}", "scene.json:1:2", "single-quoted string");
         /* The same key spelt with an escape is the same key. */
         expect_error("{\"spheres\": [{}], \"camera\": {\"fov\": 30, \"f\\u006fv\": 60}}", "camera.fov",
                      "duplicate key");
