@@ -191,6 +191,28 @@ static inline void hit1_clear(struct RTCHit *h)
         h->primID = 0;
 }
 
+/* Lane i of b as one closest-hit query over [tnear, tfar], id i, its hit
+ * cleared (the single-ray paths of intersect_single, trace_lanes_in and
+ * trace_subs). */
+static inline void rayhit1_of_lane(const struct block *b, unsigned i, float tnear, float tfar, struct RTCRayHit *r1)
+{
+        r1->ray.org_x = b->org[0][i];
+        r1->ray.org_y = b->org[1][i];
+        r1->ray.org_z = b->org[2][i];
+        r1->ray.dir_x = b->dir[0][i];
+        r1->ray.dir_y = b->dir[1][i];
+        r1->ray.dir_z = b->dir[2][i];
+        r1->ray.tnear = tnear;
+        r1->ray.tfar = tfar;
+        r1->ray.time = 0.0f;
+        r1->ray.mask = 0xffffffffu;
+        r1->ray.id = i;
+        r1->ray.flags = 0;
+        r1->hit.geomID = RTC_INVALID_GEOMETRY_ID;
+        r1->hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+        hit1_clear(&r1->hit);
+}
+
 /* The block's rays into an Embree packet, four lanes per SSE load and
  * store: tnear from tn, tfar from tf (NULL: infinity); with clear_hit the
  * hit fields a miss leaves unwritten are zeroed as hit16_clear does. A
@@ -409,21 +431,7 @@ static void intersect_single(const struct render_ctx *ctx, struct block *b)
                 b->has_hit[i] = 0;
                 if (!b->valid[i])
                         continue;
-                rh.ray.org_x = b->org[0][i];
-                rh.ray.org_y = b->org[1][i];
-                rh.ray.org_z = b->org[2][i];
-                rh.ray.dir_x = b->dir[0][i];
-                rh.ray.dir_y = b->dir[1][i];
-                rh.ray.dir_z = b->dir[2][i];
-                rh.ray.tnear = b->tnear[i];
-                rh.ray.tfar = INFINITY;
-                rh.ray.time = 0.0f;
-                rh.ray.mask = 0xffffffffu;
-                rh.ray.id = i;
-                rh.ray.flags = 0;
-                rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-                rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-                hit1_clear(&rh.hit);
+                rayhit1_of_lane(b, i, b->tnear[i], INFINITY, &rh);
                 rtcIntersect1(ctx->scene->rtc, &ic, &rh);
                 b->has_hit[i] = rh.hit.geomID != RTC_INVALID_GEOMETRY_ID ? -1 : 0;
                 b->t[i] = rh.ray.tfar;
@@ -458,21 +466,7 @@ static void trace_lanes_in(const struct render_ctx *ctx, RTCScene scene, struct 
 
                 if (!live[i])
                         continue;
-                r1.ray.org_x = rh->ray.org_x[i];
-                r1.ray.org_y = rh->ray.org_y[i];
-                r1.ray.org_z = rh->ray.org_z[i];
-                r1.ray.dir_x = rh->ray.dir_x[i];
-                r1.ray.dir_y = rh->ray.dir_y[i];
-                r1.ray.dir_z = rh->ray.dir_z[i];
-                r1.ray.tnear = tn[i];
-                r1.ray.tfar = tf[i];
-                r1.ray.time = 0.0f;
-                r1.ray.mask = 0xffffffffu;
-                r1.ray.id = i;
-                r1.ray.flags = 0;
-                r1.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-                r1.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-                hit1_clear(&r1.hit);
+                rayhit1_of_lane(b, i, tn[i], tf[i], &r1); /* the packet's rays are b's */
                 rtcIntersect1(scene, ic, &r1);
                 rh->ray.tfar[i] = r1.ray.tfar;
                 rh->hit.Ng_x[i] = r1.hit.Ng_x;
@@ -662,21 +656,7 @@ static void trace_subs(const struct render_ctx *ctx, struct block *b, struct cli
                                 *ready |= 1u << i;
                         }
                         for (unsigned it = 1; it < CLIP_RELAUNCH_MAX && !kept; it++) {
-                                r1.ray.org_x = b->org[0][i];
-                                r1.ray.org_y = b->org[1][i];
-                                r1.ray.org_z = b->org[2][i];
-                                r1.ray.dir_x = b->dir[0][i];
-                                r1.ray.dir_y = b->dir[1][i];
-                                r1.ray.dir_z = b->dir[2][i];
-                                r1.ray.tnear = clip_relaunch_tnear(t_last);
-                                r1.ray.tfar = tf[i];
-                                r1.ray.time = 0.0f;
-                                r1.ray.mask = 0xffffffffu;
-                                r1.ray.id = i;
-                                r1.ray.flags = 0;
-                                r1.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-                                r1.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-                                hit1_clear(&r1.hit);
+                                rayhit1_of_lane(b, i, clip_relaunch_tnear(t_last), tf[i], &r1);
                                 if (!(r1.ray.tnear <= r1.ray.tfar))
                                         break;
                                 rtcIntersect1(sb->rtc, &ic, &r1);
