@@ -85,6 +85,21 @@ static size_t string_end(const struct scan *s, size_t i)
         return i;
 }
 
+/* n bytes of the text as a C string. Not strndup: the text is a length,
+ * not a C string, and strndup may look for a NUL past n (ASan's
+ * strict_string_checks, which scripts/test.sh sets, reports exactly that:
+ * CI's fuzz replay of regress/scene/materials-object). */
+static char *copy_bytes(const char *p, size_t n)
+{
+        char *s = malloc(n + 1);
+
+        if (s) {
+                memcpy(s, p, n);
+                s[n] = '\0';
+        }
+        return s;
+}
+
 /* The key's value as json-c decodes it ("\u0061" is "a"). */
 static char *decode_key(const char *raw, size_t n)
 {
@@ -92,8 +107,8 @@ static char *decode_key(const char *raw, size_t n)
         char *buf, *key = NULL;
 
         if (!memchr(raw, '\\', n))
-                return strndup(raw + 1, n - 2);
-        buf = strndup(raw, n);
+                return copy_bytes(raw + 1, n - 2);
+        buf = copy_bytes(raw, n);
         if (!buf)
                 return NULL;
         o = json_tokener_parse(buf);

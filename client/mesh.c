@@ -833,6 +833,54 @@ static bool has_ext(const char *path, const char *ext)
         return dot && strcasecmp(dot, ext) == 0;
 }
 
+/* A .glb must start with glTF's magic and a .gltf with a JSON object.
+ * Not a full check (assimp's glTF reader does that): two importers claim
+ * each of these extensions, so assimp asks them to look at the content,
+ * and when both decline it offers the file to every importer by content
+ * sniffing. The PLY reader claims any file with "ply" in its first 200
+ * bytes, and a broken PLY header behind a .glb name hung it (fuzz-mesh,
+ * regress/mesh/glb-sniffed-ply-hang) without the PLY check above ever
+ * running. The extension picks the format; content of another format is
+ * refused here, by name. */
+static int gltf_check(const char *path, const char *name, bool binary, struct core_error *err)
+{
+        unsigned char head[64];
+        size_t n = 0, i = 0;
+        int fd = open(path, O_RDONLY | O_CLOEXEC);
+        ssize_t got;
+
+        if (fd < 0)
+                return core_error_set(err, -errno, "%s: %s", path, strerror(errno));
+        while (n < sizeof(head) && (got = read(fd, head + n, sizeof(head) - n)) != 0) {
+                if (got < 0 && errno == EINTR)
+                        continue;
+                if (got < 0) {
+                        int r = -errno;
+
+                        close(fd);
+                        return core_error_set(err, r, "%s: %s", path, strerror(-r));
+                }
+                n += (size_t)got;
+        }
+        close(fd);
+        if (binary) {
+                if (n < 4 || memcmp(head, "glTF", 4) != 0)
+                        return core_error_set(err, -EINVAL,
+                                              "%s: not a binary glTF file (it does not start with \"glTF\"; the extension .glb picks the format)",
+                                              name);
+                return 0;
+        }
+        if (n >= 3 && memcmp(head, "\xef\xbb\xbf", 3) == 0) /* a UTF-8 byte order mark */
+                i = 3;
+        while (i < n && (head[i] == ' ' || head[i] == '\t' || head[i] == '\n' || head[i] == '\r'))
+                i++;
+        if (i >= n || head[i] != '{')
+                return core_error_set(err, -EINVAL,
+                                      "%s: not a glTF file (a .gltf file is a JSON object, starting with '{'; the extension .gltf picks the format)",
+                                      name);
+        return 0;
+}
+
 /* The header checks, the COFF rewrite, then assimp (mesh_assimp_read:
  * the import, checks on the raw import, post-processing, flattening). */
 static int import_read(const char *path, const char *name, struct brdfc_mesh *ret, struct core_error *err)
@@ -845,6 +893,8 @@ static int import_read(const char *path, const char *name, struct brdfc_mesh *re
                 r = off_check(path, name, err);
         else if (has_ext(path, ".ply"))
                 r = ply_check(path, name, err);
+        else if (has_ext(path, ".glb") || has_ext(path, ".gltf"))
+                r = gltf_check(path, name, has_ext(path, ".glb"), err);
         else
                 r = 0;
         if (r < 0)

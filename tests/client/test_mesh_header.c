@@ -74,6 +74,43 @@ static void test_ply_hangs(void)
                     "byte 0x00 is not text");
 }
 
+/* A .glb or .gltf name on other content: two assimp importers claim each
+ * extension, and when both decline, assimp sniffs every importer; its PLY
+ * reader claims "ply" anywhere in the first 200 bytes and hung on these
+ * broken headers (the fuzz-mesh timeouts in tests/fuzz/regress/mesh/
+ * glb-sniffed-ply-hang and gltf-sniffed-ply-hang, less their first byte).
+ * Refused by name, at once; a regression hangs this test. */
+static void test_gltf_content(void)
+{
+        static const char ply1[] = "ply\nformat ascii 1.0\nelem\nproperty float y\nproper\xff"
+                                   "e 1\npro \n3 0 1 2\n";
+        static const char ply2[] = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n"
+                                   "property flo[t y\nprod_header\n 000 \n1 0 0\n0 1 0\n3 0 1 2\n";
+        /* The smallest valid glTF: one triangle, its buffer inline. */
+        static const char tri[] =
+                " \n{\"asset\":{\"version\":\"2.0\"},\"scene\":0,\"scenes\":[{\"nodes\":[0]}],"
+                "\"nodes\":[{\"mesh\":0}],\"meshes\":[{\"primitives\":[{\"attributes\":{\"POSITION\":0}}]}],"
+                "\"buffers\":[{\"byteLength\":36,\"uri\":\"data:application/octet-stream;base64,"
+                "AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAA\"}],"
+                "\"bufferViews\":[{\"buffer\":0,\"byteLength\":36}],"
+                "\"accessors\":[{\"bufferView\":0,\"componentType\":5126,\"count\":3,\"type\":\"VEC3\","
+                "\"min\":[0,0,0],\"max\":[1,1,0]}]}";
+        struct core_error err = { 0 };
+        struct brdfc_mesh m;
+
+        expect_fail(write_tmp("sniff1.glb", ply1, 0), -EINVAL, "not a binary glTF file",
+                    "does not start with \"glTF\"");
+        expect_fail(write_tmp("sniff2.gltf", ply2, 0), -EINVAL, "not a glTF file", "starting with '{'");
+        expect_fail(write_tmp("sniff3.glb", "glT", 0), -EINVAL, "not a binary glTF file", NULL);
+        expect_fail(write_tmp("sniff4.gltf", "ply\n{}", 0), -EINVAL, "not a glTF file", NULL);
+        /* White space before the object is JSON. */
+        memset(&m, 0, sizeof(m));
+        CHECK(mesh_import(write_tmp("tri.gltf", tri, 0), &m, &err) == 0, "tri.gltf: %s", err.msg);
+        CHECK(m.n_vertices == 3 && m.n_triangles == 1, "tri.gltf: %u vertices, %u triangles",
+              m.n_vertices, m.n_triangles);
+        mesh_free(&m);
+}
+
 /* Valid files in every encoding, with comments, obj_info and CRLF: the
  * check must not reject what assimp reads. */
 static void test_ply_valid(void)
@@ -227,6 +264,7 @@ int main(void)
 {
         test_dir_init();
         test_ply_hangs();
+        test_gltf_content();
         test_ply_valid();
         test_ply_grammar();
         test_counts();

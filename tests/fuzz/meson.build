@@ -80,7 +80,7 @@ foreach name, exe : fuzz_targets
   else
     test('fuzz-replay-' + name, exe, args : [corpus, regress],
       env : ['UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1',
-             'ASAN_OPTIONS=abort_on_error=1:detect_leaks=1:fast_unwind_on_malloc=0',
+             'ASAN_OPTIONS=abort_on_error=1:detect_leaks=1:strict_string_checks=1:fast_unwind_on_malloc=0',
              'LSAN_OPTIONS=suppressions=' + fuzz_src_dir / 'lsan.supp' + ':print_suppressions=0'],
       suite : 'unit', timeout : 300)
     # Findings still open in other modules (docs/reliability-findings.md):

@@ -10,7 +10,7 @@ exe=$1 name=$2 seeds=$3 regress=$4 out=$5
 secs=${FUZZ_SECONDS:-60}
 # Undefined behaviour is a crash, not a log line; leaks are crashes too.
 export UBSAN_OPTIONS=${UBSAN_OPTIONS:-halt_on_error=1:print_stacktrace=1}
-export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:abort_on_error=1}
+export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:abort_on_error=1:strict_string_checks=1}
 # Third-party leaks only (tests/fuzz/lsan.supp says which and why). The
 # suppression matches libassimp.so on the allocation stack, which the fast
 # frame-pointer unwinder loses inside libstdc++: unwind fully where assimp
