@@ -29,12 +29,15 @@ SPHERES = write(os.path.join(tmp, "spheres.json"), json.dumps({
     "camera": {"width": 32, "height": 24},
     "integrator": {"spp": 1},
 }))
-# The input of docs/reliability-findings.md #11: a broken ASCII PLY header
-# saved as .gltf. assimp's glTF importer declines it, its PLY importer
-# takes it by content and never returns.
-HANG = bytes.fromhex(
-    "706c790a666f726d617420617363696920317420780a70726f706572746c6f6174207a0a656c656d656e6e645f6865616465720a"
-    "3020303f20300a31203020300a30203120300a338f8f8f8f8f8f8f8f8f8f8f8f8f8f8f8f8f8f8f8f328f8f8f3f2030203120320a")
+# A hung importer. assimp no longer hangs on any input known to pass
+# brdfctl's checks (finding 11's .gltf is refused before assimp since
+# session 27), so the hang is made here: the Stopper below SIGSTOPs every
+# importer process of a mesh under a test directory as soon as it exists.
+# To brdfctl that is exactly an importer that never answers; SIGKILL (the
+# time limit, the signal handling, PR_SET_PDEATHSIG) still ends it. The
+# mesh is a valid glTF grid big enough that its import takes far longer
+# than the Stopper's scan interval (it is never finished when stopped).
+GRID = 256
 # brdfctl's import time limit (client/mesh.h), and how long past it a run
 # may take on a loaded machine under ASan before we call it a hang.
 IMPORT_LIMIT_S = 30
@@ -300,10 +303,78 @@ def test_fifo_scene(ctl):
 
 
 def hang_scene(d):
-    with open(os.path.join(d, "input.gltf"), "wb") as f:
-        f.write(HANG)
+    """d/hang.json over d/input.gltf, a GRID x GRID vertex grid with its
+    buffer in d/input.bin (glTF is never in brdfctl's mesh cache, so every
+    render imports it)."""
+    import struct
+    n = GRID
+    pos = b"".join(struct.pack("<3f", i / (n - 1), j / (n - 1), 0.0) for j in range(n) for i in range(n))
+    idx = b"".join(struct.pack("<6I", v, v + 1, v + n, v + 1, v + n + 1, v + n)
+                   for v in (j * n + i for j in range(n - 1) for i in range(n - 1)))
+    with open(os.path.join(d, "input.bin"), "wb") as f:
+        f.write(pos + idx)
+    gltf = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+            "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+            "buffers": [{"byteLength": len(pos) + len(idx), "uri": "input.bin"}],
+            "bufferViews": [{"buffer": 0, "byteLength": len(pos)},
+                            {"buffer": 0, "byteOffset": len(pos), "byteLength": len(idx)}],
+            "accessors": [{"bufferView": 0, "componentType": 5126, "count": n * n, "type": "VEC3",
+                           "min": [0, 0, 0], "max": [1, 1, 0]},
+                          {"bufferView": 1, "componentType": 5125, "count": len(idx) // 4, "type": "SCALAR"}]}
+    write(os.path.join(d, "input.gltf"), json.dumps(gltf))
     return write(os.path.join(d, "hang.json"), json.dumps({"meshes": [{"path": "input.gltf"}],
                                                           "camera": {"width": 8, "height": 8}}))
+
+
+class Stopper:
+    """While active, SIGSTOPs every brdfctl importer process whose mesh
+    lies under directory d (see GRID) once it has mapped libassimp: by then
+    it is inside the import, past its own set-up (PR_SET_PDEATHSIG, which
+    a process stopped earlier would never reach), where a real hang is."""
+
+    def __init__(self, d):
+        self.d = d.encode()
+        self.stopped = []
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+
+    def run(self):
+        while not self.done.is_set():
+            for pid in os.listdir("/proc"):
+                if not pid.isdigit() or int(pid) in self.stopped:
+                    continue
+                try:
+                    with open("/proc/%s/cmdline" % pid, "rb") as f:
+                        args = f.read().split(b"\0")
+                except OSError:
+                    continue
+                if len(args) > 3 and args[1] == b"__import-mesh" and args[3].startswith(self.d + b"/"):
+                    try:
+                        with open("/proc/%s/maps" % pid, "rb") as f:
+                            if b"libassimp" not in f.read():
+                                continue
+                        os.kill(int(pid), signal.SIGSTOP)
+                        self.stopped.append(int(pid))
+                    except OSError:
+                        pass
+            time.sleep(0.005)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def hung(self, n):
+        """Waits until n importers have been stopped."""
+        return wait_for(lambda: len(self.stopped) >= n, 60, 0.01)
+
+    def __exit__(self, *exc):
+        self.done.set()
+        self.thread.join()
+        for pid in self.stopped:  # after a failed check: none left stopped
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
 
 
 def test_import_signals(ctl):
@@ -312,33 +383,36 @@ def test_import_signals(ctl):
     d = os.path.join(tmp, "isig")
     os.mkdir(d)
     scene = hang_scene(d)
-    for sig, name in ((signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM")):
-        p = ctl.popen("--json", "render", scene, "--out", os.path.join(d, "x.exr"))
-        check(wait_for(lambda: importers(), 60), "%s: no importer process seen" % name)
+    with Stopper(d) as stopper:
+        for sig, name in ((signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM")):
+            n = len(stopper.stopped)
+            p = ctl.popen("--json", "render", scene, "--out", os.path.join(d, "x.exr"))
+            check(stopper.hung(n + 1), "%s: no importer process seen" % name)
+            kids = importers()
+            p.send_signal(sig)
+            try:
+                out, err = p.communicate(timeout=SLACK_S)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, err = p.communicate()
+            check(p.returncode == 130, "%s during import: exit %r, expected 130 (%r)" % (name, p.returncode, err))
+            check("interrupted by " + name in err and "input.gltf" in err, "%s: message %r" % (name, err))
+            try:
+                doc = json.loads(out)
+            except ValueError:
+                doc = {}
+            check(doc.get("ok") is False and doc.get("error", {}).get("exit_code") == 130, "%s: json %r" % (name, out))
+            check(wait_for(lambda: not any(os.path.exists("/proc/%d" % k) for k in kids), 30),
+                  "%s: importer %r outlived brdfctl" % (name, kids))
+        # SIGKILL of brdfctl: the kernel ends the importer (PR_SET_PDEATHSIG).
+        n = len(stopper.stopped)
+        p = ctl.popen("render", scene, "--out", os.path.join(d, "x.exr"))
+        check(stopper.hung(n + 1), "SIGKILL: no importer process seen")
         kids = importers()
-        p.send_signal(sig)
-        try:
-            out, err = p.communicate(timeout=SLACK_S)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            out, err = p.communicate()
-        check(p.returncode == 130, "%s during import: exit %r, expected 130 (%r)" % (name, p.returncode, err))
-        check("interrupted by " + name in err and "input.gltf" in err, "%s: message %r" % (name, err))
-        try:
-            doc = json.loads(out)
-        except ValueError:
-            doc = {}
-        check(doc.get("ok") is False and doc.get("error", {}).get("exit_code") == 130, "%s: json %r" % (name, out))
+        p.kill()
+        p.wait()
         check(wait_for(lambda: not any(os.path.exists("/proc/%d" % k) for k in kids), 30),
-              "%s: importer %r outlived brdfctl" % (name, kids))
-    # SIGKILL of brdfctl: the kernel ends the importer (PR_SET_PDEATHSIG).
-    p = ctl.popen("render", scene, "--out", os.path.join(d, "x.exr"))
-    check(wait_for(lambda: importers(), 60), "SIGKILL: no importer process seen")
-    kids = importers()
-    p.kill()
-    p.wait()
-    check(wait_for(lambda: not any(os.path.exists("/proc/%d" % k) for k in kids), 30),
-          "SIGKILL: importer %r outlived brdfctl" % kids)
+              "SIGKILL: importer %r outlived brdfctl" % kids)
 
 
 def test_import_limit(ctl):
@@ -347,31 +421,26 @@ def test_import_limit(ctl):
     d = os.path.join(tmp, "ilimit")
     os.mkdir(d)
     scene = hang_scene(d)
-    t0 = time.monotonic()
-    rc, _, err = bounded(ctl, "render", scene, "--out", os.path.join(d, "x.exr"), timeout=IMPORT_LIMIT_S + SLACK_S)
-    took = time.monotonic() - t0
-    print("render, hung import: %.1f s" % took, flush=True)
-    if rc == 4 and "longer than the limit" not in err and took < IMPORT_LIMIT_S:
-        # Not a brdfctl failure: this assimp does not hang on the input, so
-        # nothing here can show the time limit or a signal during an import.
-        print("NOTE: assimp no longer hangs on finding 11's input (%s): the hung-import checks are skipped"
-              % err.strip(), flush=True)
-        return False
-    check(rc == 4 and "input.gltf" in err and "longer than the limit" in err, "render hung import: rc %r %r" % (rc, err))
-    jobs = write(os.path.join(d, "jobs.jsonl"), json.dumps({"id": "hang", "scene": "hang.json", "out": "h.exr"}) + "\n" +
-                 "".join(json.dumps({"id": "ok%d" % i, "scene": SPHERES, "out": "ok%d.exr" % i}) + "\n" for i in range(3)))
-    t0 = time.monotonic()
-    try:
-        rc, doc, err = ctl.json("batch", "-j", "2", jobs, timeout=IMPORT_LIMIT_S + SLACK_S)
-    except subprocess.TimeoutExpired:
-        rc, doc, err = None, {}, "timed out: batch hangs"
-    print("batch, hung import: %.1f s" % (time.monotonic() - t0), flush=True)
-    s = doc.get("summary", {})
-    check(rc == 1 and s.get("failed") == 1 and s.get("ok") == 3, "batch with a hung import: rc %r %r %s" % (rc, s, err))
-    j = {x.get("id"): x for x in doc.get("jobs", [])}.get("hang", {})
-    check("longer than the limit" in j.get("error", {}).get("message", ""), "batch hung job %r" % j)
-    check(not importers(), "importers left after the batch: %r" % importers())
-    return True
+    with Stopper(d) as stopper:
+        t0 = time.monotonic()
+        rc, _, err = bounded(ctl, "render", scene, "--out", os.path.join(d, "x.exr"), timeout=IMPORT_LIMIT_S + SLACK_S)
+        took = time.monotonic() - t0
+        print("render, hung import: %.1f s" % took, flush=True)
+        check(rc == 4 and "input.gltf" in err and "longer than the limit" in err, "render hung import: rc %r %r" % (rc, err))
+        jobs = write(os.path.join(d, "jobs.jsonl"), json.dumps({"id": "hang", "scene": "hang.json", "out": "h.exr"}) + "\n" +
+                     "".join(json.dumps({"id": "ok%d" % i, "scene": SPHERES, "out": "ok%d.exr" % i}) + "\n" for i in range(3)))
+        t0 = time.monotonic()
+        try:
+            rc, doc, err = ctl.json("batch", "-j", "2", jobs, timeout=IMPORT_LIMIT_S + SLACK_S)
+        except subprocess.TimeoutExpired:
+            rc, doc, err = None, {}, "timed out: batch hangs"
+        print("batch, hung import: %.1f s" % (time.monotonic() - t0), flush=True)
+        s = doc.get("summary", {})
+        check(rc == 1 and s.get("failed") == 1 and s.get("ok") == 3, "batch with a hung import: rc %r %r %s" % (rc, s, err))
+        j = {x.get("id"): x for x in doc.get("jobs", [])}.get("hang", {})
+        check("longer than the limit" in j.get("error", {}).get("message", ""), "batch hung job %r" % j)
+        check(not importers(), "importers left after the batch: %r" % importers())
+        check(len(stopper.stopped) == 2, "importers stopped: %r (one per hung import expected)" % stopper.stopped)
 
 
 def test_batch_sigterm(ctl):
@@ -385,42 +454,43 @@ def test_batch_sigterm(ctl):
     lines += [{"id": "hang%d" % i, "scene": "hang.json", "out": "h%d.exr" % i} for i in range(2)]
     lines += [{"id": "ok%d" % i, "scene": SPHERES, "out": "ok%d.exr" % i} for i in range(1, 4)]
     jobs = write(os.path.join(d, "jobs.jsonl"), "".join(json.dumps(x) + "\n" for x in lines))
-    p = ctl.popen("--json", "batch", "-j", "2", jobs)
-    check(wait_for(lambda: len(importers()) >= 2, 60), "batch: the two hanging imports never started")
-    kids = importers()
-    t0 = time.monotonic()
-    p.send_signal(signal.SIGTERM)
-    try:
-        out, err = p.communicate(timeout=SLACK_S)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        out, err = p.communicate()
-    took = time.monotonic() - t0
-    print("batch SIGTERM: ended %.1f s after the signal" % took, flush=True)
-    check(p.returncode == 130, "batch SIGTERM: exit %r (%r)" % (p.returncode, err))
-    check(took < IMPORT_LIMIT_S, "batch SIGTERM took %.1f s: it waited for the import limit" % took)
-    check("interrupted by SIGTERM" in err, "batch SIGTERM message %r" % err)
-    try:
-        doc = json.loads(out)
-    except ValueError:
-        doc = {}
-    by = {x.get("id"): x for x in doc.get("jobs", [])}
-    check(len(by) == 6, "batch SIGTERM report %r" % out[-300:])
-    for jid, j in by.items():
-        outp = os.path.join(d, os.path.basename(j.get("out") or ""))
-        if j.get("status") == "ok":
-            check(exr_size(outp) == (32, 24), "job %s ok but its output is not complete" % jid)
-        else:
-            check(j.get("status") == "not-run" and not os.path.exists(outp),
-                  "job %s: status %r, output exists %r" % (jid, j.get("status"), os.path.exists(outp)))
-    check(by.get("hang0", {}).get("status") == "not-run" and by.get("hang1", {}).get("status") == "not-run",
-          "the interrupted jobs: %r %r" % (by.get("hang0"), by.get("hang1")))
-    s = doc.get("summary", {})
-    check(s.get("not_run", 0) + s.get("ok", 0) == 6 and s.get("exit_code") == 130, "summary %r" % s)
-    check(wait_for(lambda: not any(os.path.exists("/proc/%d" % k) for k in kids), 30),
-          "batch SIGTERM: importers %r left" % kids)
-    leftovers = [n for n in os.listdir(d) if n.startswith(".brdfctl-")]
-    check(not leftovers, "temporary files left: %r" % leftovers)
+    with Stopper(d) as stopper:
+        p = ctl.popen("--json", "batch", "-j", "2", jobs)
+        check(stopper.hung(2), "batch: the two hanging imports never started")
+        kids = importers()
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        try:
+            out, err = p.communicate(timeout=SLACK_S)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            out, err = p.communicate()
+        took = time.monotonic() - t0
+        print("batch SIGTERM: ended %.1f s after the signal" % took, flush=True)
+        check(p.returncode == 130, "batch SIGTERM: exit %r (%r)" % (p.returncode, err))
+        check(took < IMPORT_LIMIT_S, "batch SIGTERM took %.1f s: it waited for the import limit" % took)
+        check("interrupted by SIGTERM" in err, "batch SIGTERM message %r" % err)
+        try:
+            doc = json.loads(out)
+        except ValueError:
+            doc = {}
+        by = {x.get("id"): x for x in doc.get("jobs", [])}
+        check(len(by) == 6, "batch SIGTERM report %r" % out[-300:])
+        for jid, j in by.items():
+            outp = os.path.join(d, os.path.basename(j.get("out") or ""))
+            if j.get("status") == "ok":
+                check(exr_size(outp) == (32, 24), "job %s ok but its output is not complete" % jid)
+            else:
+                check(j.get("status") == "not-run" and not os.path.exists(outp),
+                      "job %s: status %r, output exists %r" % (jid, j.get("status"), os.path.exists(outp)))
+        check(by.get("hang0", {}).get("status") == "not-run" and by.get("hang1", {}).get("status") == "not-run",
+              "the interrupted jobs: %r %r" % (by.get("hang0"), by.get("hang1")))
+        s = doc.get("summary", {})
+        check(s.get("not_run", 0) + s.get("ok", 0) == 6 and s.get("exit_code") == 130, "summary %r" % s)
+        check(wait_for(lambda: not any(os.path.exists("/proc/%d" % k) for k in kids), 30),
+              "batch SIGTERM: importers %r left" % kids)
+        leftovers = [n for n in os.listdir(d) if n.startswith(".brdfctl-")]
+        check(not leftovers, "temporary files left: %r" % leftovers)
 
 
 def test_batch_sigterm_render(ctl):
@@ -494,16 +564,11 @@ def main():
     daemon = Daemon(BRDFD, tmp)
     ctl = Ctl(BRDFCTL, daemon.sock)
     try:
-        hangs = True
         for t in (test_special_targets, test_modes_and_links, test_all_or_nothing, test_same_path,
                   test_long_names, test_fifo_scene, test_import_limit, test_import_signals, test_batch_sigterm,
                   test_batch_sigterm_render, test_second_signal):
-            if not hangs and t in (test_import_signals, test_batch_sigterm):
-                continue
             t0 = time.monotonic()
-            r = t(ctl)
-            if t is test_import_limit:
-                hangs = r
+            t(ctl)
             print("%s: %.1f s" % (t.__name__, time.monotonic() - t0), flush=True)
     finally:
         daemon.stop()
