@@ -311,12 +311,18 @@ static struct off_vertex *off_expected_normals(const char *path, size_t *ret_n)
                 goto fail;
         v = calloc(nv, sizeof(*v));
         for (size_t i = 0; v && i < nv; i++) {
-                if (fscanf(f, "%lf %lf %lf", &v[i].p[0], &v[i].p[1], &v[i].p[2]) != 3)
-                        goto fail;
+                float p[3];
+
                 /* The client holds float positions (as the daemon does):
-                 * the expectation starts from the same numbers. */
+                 * the expectation starts from the same numbers. Parsed as
+                 * float, not rounded with v.p = (float)v.p: Debian 12's
+                 * GCC 12.2 at -O2/-O3 drops that rounding for the first
+                 * two elements of such a loop (its SLP vectorizer), which
+                 * made this test fail in release builds only. */
+                if (fscanf(f, "%f %f %f", &p[0], &p[1], &p[2]) != 3)
+                        goto fail;
                 for (int c = 0; c < 3; c++)
-                        v[i].p[c] = (float)v[i].p[c];
+                        v[i].p[c] = p[c];
         }
         for (size_t t = 0; v && t < nf; t++) {
                 size_t k, ix[3];
