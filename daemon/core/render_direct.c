@@ -905,7 +905,7 @@ static void make_hits(const struct render_ctx *ctx, struct block *b)
 /* Translucent renders: the light of each lit lane scaled by the
  * transmittance of its shadow ray (render_opacity.c); lanes that get none
  * are unlit. */
-static void shadow_transmit(const struct render_ctx *ctx, const int valid[LANES], const struct RTCRay16 *r,
+static void shadow_transmit(const struct render_ctx *ctx, const int valid[LANES], struct RTCRay16 *r,
                             struct skip_context *sc, struct light_lanes *ll, struct render_counters *c)
 {
         float T[LANES];

@@ -324,14 +324,21 @@ static void isect_context_filter(const struct RTCFilterFunctionNArguments *a)
 static void transmit_ctx_init(struct transmit_ctx *tc, const struct render_ctx *ctx, const struct skip_context *sc,
                               const struct clip_ray *cr)
 {
-        tc->ic = sc->ic; /* flags, and the self-skip context filter where armed */
+        tc->ic = sc->ic; /* flags */
         tc->ctx = ctx;
         tc->sc = sc;
         tc->cr = cr;
         tc->s0 = NULL;
         tc->dn = NULL;
-        /* skip_context_set arms the context's filter when a ray skips */
+        /* skip_context_set arms the context's filter when a ray skips;
+         * here the occlusion filter skips each ray's own primitive
+         * (tc->sc), and the context filter must not run: Embree would
+         * hand skip_context_filter this context, whose fields behind ic
+         * are not a skip_context's arrays (it read pointers and the hit
+         * record as geometry and primitive ids, and could reject a hit
+         * the geometry filter had accepted as blocking). */
         tc->skip = ctx->plan.smooth_normals && sc->ic.filter != NULL;
+        tc->ic.filter = NULL;
         memset(tc->n, 0, sizeof(tc->n));
         memset(tc->overflow, 0, sizeof(tc->overflow));
 }
@@ -402,70 +409,73 @@ float opacity_transmit1(const struct render_ctx *ctx, const struct skip_context 
  * one). */
 #define TRANSMIT_SINGLE_MAX 6
 
-void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const struct RTCRay16 *r,
+void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], struct RTCRay16 *r,
                         const struct skip_context *sc, float T[16], struct render_counters *c)
 {
+        float tfar[16] __attribute__((aligned(16)));
         struct clip_ray cr[16];
         struct transmit_ctx tc;
-        unsigned nact = 0;
-        bool blocked[16];
+        uint32_t live = 0, left;
+        unsigned nact;
 
-        for (unsigned i = 0; i < 16; i++) {
-                nact += valid[i] != 0;
-                if (ctx->plan.clip && valid[i]) {
+        /* the lit lanes as a bit mask, and each ray's tfar (Embree sets
+         * it to -inf where the ray is blocked; a re-launch needs it) */
+        for (unsigned i = 0; i < 16; i += 4) {
+                const __m128i v = _mm_loadu_si128((const __m128i *)(const void *)&valid[i]);
+
+                live |= (uint32_t)_mm_movemask_ps(_mm_castsi128_ps(_mm_xor_si128(_mm_cmpeq_epi32(v, _mm_setzero_si128()),
+                                                                                  _mm_set1_epi32(-1))))
+                        << i;
+                _mm_store_ps(&tfar[i], _mm_load_ps(&r->tfar[i]));
+        }
+        nact = (unsigned)__builtin_popcount(live);
+        if (ctx->plan.clip) {
+                for (left = live; left; left &= left - 1) {
+                        const unsigned i = (unsigned)__builtin_ctz(left);
                         const float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
                         const float d[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
 
                         clip_ray_init(&ctx->clip, o, d, &cr[i]);
                 }
         }
-        transmit_ctx_init(&tc, ctx, sc, cr);
+        transmit_ctx_init(&tc, ctx, sc, ctx->plan.clip ? cr : NULL); /* (read only with clipping) */
         transmit_current = &tc;
         if (nact <= TRANSMIT_SINGLE_MAX) {
                 /* Each ray alone (id: its lane, so the filter writes to
                  * the same record), incoherent: a handful of rays do not
                  * make a packet. The same hits as in a packet. */
                 tc.ic.flags = RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT;
-                for (unsigned i = 0; i < 16; i++) {
+                for (left = live; left; left &= left - 1) {
+                        const unsigned i = (unsigned)__builtin_ctz(left);
                         struct RTCRay r1;
 
-                        blocked[i] = false;
-                        if (!valid[i])
-                                continue;
                         ray16_lane(r, i, &r1);
                         rtcOccluded1(ctx->scene->rtc, &tc.ic, &r1);
-                        blocked[i] = r1.tfar < 0.0f;
+                        r->tfar[i] = r1.tfar;
                 }
         } else {
-                int act[16] __attribute__((aligned(64)));
-                struct RTCRay16 q __attribute__((aligned(64)));
-
-                memcpy(&q, r, sizeof(q));
-                for (unsigned i = 0; i < 16; i++) {
-                        act[i] = valid[i] ? -1 : 0;
-                        q.id[i] = i;
-                }
                 /* The block's shadow rays towards one light: coherent (one
                  * direction or one point, neighbouring origins); Embree's
                  * coherent packet traversal is 4-5 % faster here
                  * (render-bench --section opacity, 1 thread), the same
-                 * hits. */
+                 * hits. Traced in place: shadow_rays gave each lane its
+                 * index as ray id, which the filter's record is kept by. */
                 tc.ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
-                rtcOccluded16(act, ctx->scene->rtc, &tc.ic, &q);
-                for (unsigned i = 0; i < 16; i++)
-                        blocked[i] = valid[i] && q.tfar[i] < 0.0f; /* (an unlit lane's tfar is not set) */
+                rtcOccluded16(valid, ctx->scene->rtc, &tc.ic, r);
         }
         transmit_current = NULL;
-        for (unsigned i = 0; i < 16; i++) {
-                if (!valid[i]) {
-                        T[i] = 1.0f;
-                } else if (tc.overflow[i]) {
+        for (unsigned i = 0; i < 16; i += 4)
+                _mm_storeu_ps(&T[i], _mm_set1_ps(1.0f));
+        for (left = live; left; left &= left - 1) {
+                const unsigned i = (unsigned)__builtin_ctz(left);
+
+                if (tc.overflow[i]) {
                         const float o[3] = { r->org_x[i], r->org_y[i], r->org_z[i] };
                         const float d[3] = { r->dir_x[i], r->dir_y[i], r->dir_z[i] };
 
-                        T[i] = relaunch_transmit1(ctx, (struct RTCIntersectContext *)&sc->ic, i, o, d, r->tfar[i], c);
-                } else if (blocked[i]) {
-                        T[i] = 0.0f;
+                        T[i] = relaunch_transmit1(ctx, (struct RTCIntersectContext *)&sc->ic, i, o, d, tfar[i], c);
+                } else if (r->tfar[i] < 0.0f) {
+                        T[i] = 0.0f; /* blocked */
                 } else if (tc.n[i] <= 1) {
                         /* what transmit_walk makes of no hit or one
                          * (max_layers >= 1; 1 - a > 0 for a < 1) */

@@ -375,14 +375,15 @@ static inline void skip_context_set(struct skip_context *sc, unsigned id, const 
  * the occlusion filter (scene_occluded_filter). sc: the ray's skip
  * context (ray id 0 for the single ray, the lane for the 16-wide form,
  * which takes the rays of an rtcOccluded16 packet: org, dir, tfar of the
- * valid lanes). */
+ * valid lanes, each lane's id its index, valid -1 or 0; the packet is
+ * traced in place, so the tfar of a blocked lane becomes -inf). */
 float opacity_transmit1(const struct render_ctx *ctx, const struct skip_context *sc, const float o[3],
                         const float d[3], float tfar, struct render_counters *c);
 /* Shadow packets of opaque renders with per-material clip sets: blocked
  * lanes get tfar = -inf (render_opacity.c). */
 void clip_occluded16(const struct render_ctx *ctx, const int valid[16], struct RTCRay16 *r,
                      const struct skip_context *sc);
-void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], const struct RTCRay16 *r,
+void opacity_transmit16(const struct render_ctx *ctx, const int valid[16], struct RTCRay16 *r,
                         const struct skip_context *sc, float T[16], struct render_counters *c);
 
 /* Camera rays through translucent surfaces and past surfaces that a
