@@ -786,13 +786,32 @@ static int ply_check_sizes(const struct ply_header *h, uint64_t file_size, const
         return check_counts(name, nv, nf, 0, 0, 0, err);
 }
 
+/* Up to max bytes from the start of fd into buf: the count, or -errno. */
+static ssize_t read_head(int fd, void *buf, size_t max)
+{
+        size_t n = 0;
+
+        while (n < max) {
+                ssize_t got = read(fd, (char *)buf + n, max - n);
+
+                if (got < 0 && errno == EINTR)
+                        continue;
+                if (got < 0)
+                        return -errno;
+                if (got == 0)
+                        break;
+                n += (size_t)got;
+        }
+        return (ssize_t)n;
+}
+
 static int ply_check(const char *path, const char *name, struct core_error *err)
 {
         struct ply_header *h = NULL;
         char *buf = malloc(PLY_HEADER_MAX + 1);
         int fd = open(path, O_RDONLY | O_CLOEXEC);
         struct stat st;
-        ssize_t len = 0, got;
+        ssize_t len = 0;
         int r;
 
         if (fd < 0 || !buf) {
@@ -800,14 +819,10 @@ static int ply_check(const char *path, const char *name, struct core_error *err)
                 r = core_error_set(err, r, "%s: %s", path, strerror(-r));
                 goto out;
         }
-        while (len < PLY_HEADER_MAX && (got = read(fd, buf + len, PLY_HEADER_MAX - (size_t)len)) != 0) {
-                if (got < 0 && errno == EINTR)
-                        continue;
-                if (got < 0) {
-                        r = core_error_set(err, -errno, "%s: %s", path, strerror(errno));
-                        goto out;
-                }
-                len += got;
+        len = read_head(fd, buf, PLY_HEADER_MAX);
+        if (len < 0) {
+                r = core_error_set(err, (int)len, "%s: %s", path, strerror((int)-len));
+                goto out;
         }
         buf[len] = '\0';
         h = malloc(sizeof(*h));
@@ -845,24 +860,17 @@ static bool has_ext(const char *path, const char *ext)
 static int gltf_check(const char *path, const char *name, bool binary, struct core_error *err)
 {
         unsigned char head[64];
-        size_t n = 0, i = 0;
         int fd = open(path, O_RDONLY | O_CLOEXEC);
         ssize_t got;
+        size_t n, i = 0;
 
         if (fd < 0)
                 return core_error_set(err, -errno, "%s: %s", path, strerror(errno));
-        while (n < sizeof(head) && (got = read(fd, head + n, sizeof(head) - n)) != 0) {
-                if (got < 0 && errno == EINTR)
-                        continue;
-                if (got < 0) {
-                        int r = -errno;
-
-                        close(fd);
-                        return core_error_set(err, r, "%s: %s", path, strerror(-r));
-                }
-                n += (size_t)got;
-        }
+        got = read_head(fd, head, sizeof(head));
         close(fd);
+        if (got < 0)
+                return core_error_set(err, (int)got, "%s: %s", path, strerror((int)-got));
+        n = (size_t)got;
         if (binary) {
                 if (n < 4 || memcmp(head, "glTF", 4) != 0)
                         return core_error_set(err, -EINVAL,

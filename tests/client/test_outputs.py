@@ -69,6 +69,19 @@ def bounded(ctl, *args, timeout):
         return None, "", "no answer within %d s (hang)" % timeout
 
 
+def interrupt(p, sig):
+    """Sends sig to process p and waits for it (killed after SLACK_S):
+    (stdout, stderr, seconds from the signal to its end)."""
+    t0 = time.monotonic()
+    p.send_signal(sig)
+    try:
+        out, err = p.communicate(timeout=SLACK_S)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, err = p.communicate()
+    return out, err, time.monotonic() - t0
+
+
 def has_open(pid, path):
     """Whether process pid has path open (its signal handlers are installed
     before it opens a scene file)."""
@@ -252,16 +265,10 @@ def test_fifo_scene(ctl):
     # Ctrl-C while it waits for a writer: exit 130 with a message, at once.
     p = ctl.popen("render", fifo, "--out", os.path.join(d, "x.exr"))
     check(wait_for(lambda: has_open(p.pid, fifo), 60), "brdfctl never opened the FIFO scene")
-    t0 = time.monotonic()
-    p.send_signal(signal.SIGINT)
-    try:
-        _, err = p.communicate(timeout=SLACK_S)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        _, err = p.communicate()
+    _, err, took = interrupt(p, signal.SIGINT)
     check(p.returncode == 130 and "interrupted by SIGINT" in err and "s.json" in err,
           "SIGINT while waiting for a FIFO scene: rc %r %r" % (p.returncode, err))
-    check(time.monotonic() - t0 < 20, "SIGINT on a FIFO scene took %.1f s" % (time.monotonic() - t0))
+    check(took < 20, "SIGINT on a FIFO scene took %.1f s" % took)
     # A writer that comes late, in pieces: read to its end.
     text = open(SPHERES).read()
 
@@ -389,12 +396,7 @@ def test_import_signals(ctl):
             p = ctl.popen("--json", "render", scene, "--out", os.path.join(d, "x.exr"))
             check(stopper.hung(n + 1), "%s: no importer process seen" % name)
             kids = importers()
-            p.send_signal(sig)
-            try:
-                out, err = p.communicate(timeout=SLACK_S)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                out, err = p.communicate()
+            out, err, _ = interrupt(p, sig)
             check(p.returncode == 130, "%s during import: exit %r, expected 130 (%r)" % (name, p.returncode, err))
             check("interrupted by " + name in err and "input.gltf" in err, "%s: message %r" % (name, err))
             try:
@@ -458,14 +460,7 @@ def test_batch_sigterm(ctl):
         p = ctl.popen("--json", "batch", "-j", "2", jobs)
         check(stopper.hung(2), "batch: the two hanging imports never started")
         kids = importers()
-        t0 = time.monotonic()
-        p.send_signal(signal.SIGTERM)
-        try:
-            out, err = p.communicate(timeout=SLACK_S)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            out, err = p.communicate()
-        took = time.monotonic() - t0
+        out, err, took = interrupt(p, signal.SIGTERM)
         print("batch SIGTERM: ended %.1f s after the signal" % took, flush=True)
         check(p.returncode == 130, "batch SIGTERM: exit %r (%r)" % (p.returncode, err))
         check(took < IMPORT_LIMIT_S, "batch SIGTERM took %.1f s: it waited for the import limit" % took)
@@ -510,12 +505,7 @@ def test_batch_sigterm_render(ctl):
         return doc.get("active_renders", 0) if rc == 0 else 0
     p = ctl.popen("--json", "batch", "-j", "2", jobs)
     check(wait_for(lambda: active() >= 1, 120, 0.2), "batch: no render started")
-    p.send_signal(signal.SIGTERM)
-    try:
-        out, err = p.communicate(timeout=SLACK_S)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        out, err = p.communicate()
+    out, err, _ = interrupt(p, signal.SIGTERM)
     check(p.returncode == 130 and "interrupted by SIGTERM" in err, "batch SIGTERM mid-render: rc %r %r" % (p.returncode, err))
     try:
         doc = json.loads(out)
