@@ -44,9 +44,10 @@ IMPORT_LIMIT_S = 30
 SLACK_S = 90
 
 
-def importers():
+def importers(under=None):
     """pids of brdfctl importer processes (`brdfctl __import-mesh ...`) of
-    this test, from /proc."""
+    this test (or of meshes under directory `under`), from /proc."""
+    prefix = (under + "/" if under else tmp).encode()
     found = []
     for pid in os.listdir("/proc"):
         if not pid.isdigit():
@@ -56,7 +57,7 @@ def importers():
                 args = f.read().split(b"\0")
         except OSError:
             continue
-        if len(args) > 3 and args[1] == b"__import-mesh" and args[3].startswith(tmp.encode()):
+        if len(args) > 3 and args[1] == b"__import-mesh" and args[3].startswith(prefix):
             found.append(int(pid))
     return found
 
@@ -340,30 +341,24 @@ class Stopper:
     a process stopped earlier would never reach), where a real hang is."""
 
     def __init__(self, d):
-        self.d = d.encode()
+        self.d = d
         self.stopped = []
         self.done = threading.Event()
         self.thread = threading.Thread(target=self.run, daemon=True)
 
     def run(self):
         while not self.done.is_set():
-            for pid in os.listdir("/proc"):
-                if not pid.isdigit() or int(pid) in self.stopped:
+            for pid in importers(self.d):
+                if pid in self.stopped:
                     continue
                 try:
-                    with open("/proc/%s/cmdline" % pid, "rb") as f:
-                        args = f.read().split(b"\0")
+                    with open("/proc/%d/maps" % pid, "rb") as f:
+                        if b"libassimp" not in f.read():
+                            continue
+                    os.kill(pid, signal.SIGSTOP)
+                    self.stopped.append(pid)
                 except OSError:
-                    continue
-                if len(args) > 3 and args[1] == b"__import-mesh" and args[3].startswith(self.d + b"/"):
-                    try:
-                        with open("/proc/%s/maps" % pid, "rb") as f:
-                            if b"libassimp" not in f.read():
-                                continue
-                        os.kill(int(pid), signal.SIGSTOP)
-                        self.stopped.append(int(pid))
-                    except OSError:
-                        pass
+                    pass
             time.sleep(0.005)
 
     def __enter__(self):
