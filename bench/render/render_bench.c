@@ -407,10 +407,10 @@ layers:
  * no shadows, 1 spp), both timed alternately in this run. */
 static void section_encode(const struct opts *o, const struct scene *s)
 {
-        /* zip rows: the default (ISA-L level 1), our compress_fn with
-         * ISA-L sampled, our own deflate (exr_deflate.c: "runs") and
-         * libdeflate, and OpenEXRCore's own zlib deflate (level 4), same
-         * pixels. */
+        /* zip rows: the default (half: our deflate, exr_deflate.c; float:
+         * ISA-L), our compress_fn with ISA-L, ISA-L sampled, our deflate
+         * and libdeflate named, and OpenEXRCore's own zlib deflate (level
+         * 4), same pixels. */
         static const struct {
                 enum exr_out_pixel px;
                 enum exr_out_compression c;
@@ -418,8 +418,8 @@ static void section_encode(const struct opts *o, const struct scene *s)
                 const char *name;
         } cfg[] = {
                 { EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_NONE, EXR_DEFLATE_AUTO, "float/none" },
-                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_AUTO, "half/zip" }, /* the default: ISA-L */
-                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_RUNS, "half/zip runs" },
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_AUTO, "half/zip" }, /* the default: runs */
+                { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL, "half/zip isa-l" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ISAL_SAMPLED, "half/zip sampled" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_LIBDEFLATE, "half/zip libdeflate" },
                 { EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIP, EXR_DEFLATE_ZLIB, "half/zip zlib" },

@@ -780,11 +780,12 @@ static void zipper_free(struct zipper *z)
  * bytes) would otherwise be allocated and freed by every encoder thread
  * of every encode. At most EXR_ZIPPER_CACHE of them are kept, each with
  * a scratch of at most EXR_ZIPPER_SCRATCH_MAX bytes (a larger one is
- * freed when the zipper is given back): at most 8 x (230 KB + 2 MiB),
- * about 18.6 MB, with ours (8 x (656 KB + 1 MiB), 13.4 MB, with
+ * freed when the zipper is given back): at most 8 x (476 KB + 2 MiB),
+ * about 20.6 MB, with ours (8 x (656 KB + 1 MiB), 13.4 MB, with
  * libdeflate; 8 x (82 + 340 KB + 1 MiB) for ISA-L); the daemon's 2 encoder threads on a 1024-wide
  * float image keep 2 x (82 + 276 + 256) KB, about 1.2 MB (ISA-L), on a
- * half one 2 x (230 + 230 + 128) KB (ours).
+ * half one 2 x (476 + 230 + 128) KB (ours; the second token array is
+ * touched only by blocks that take the second pass).
  * Nothing of a zipper's state reaches the next chunk (the ISA-L stream is
  * zeroed per chunk, libdeflate's compressor and ours keep no history, the
  * scratch is written before it is read), so the bytes of a file do not depend on
@@ -1069,16 +1070,21 @@ static exr_result_t zip_compress(exr_encode_pipeline_t *pipe)
                         return EXR_ERR_OUT_OF_MEMORY;
                 pipe->compressed_alloc_size = n;
         }
-        /* The match distances our deflate tries besides runs: one
-         * scanline of a byte plane (the row above: the packed lines of
-         * every channel, width values each, split in two by the reorder;
-         * every channel has the file's one pixel type), and for float
-         * output 2 (a plane holds two bytes of each value). Measured:
-         * docs/render.md "Encoding, sixth round". */
+        /* The match distances our deflate tries besides runs (and its
+         * own short ones, 2-4): one channel line of a byte plane (the
+         * channel before: width values, split in two by the reorder;
+         * equal channels, e.g. a grey material's B, G and R, repeat it
+         * whole), one scanline (the row above: the lines of every
+         * channel; every channel has the file's one pixel type), and for
+         * float output 2 (a plane holds two bytes of each value).
+         * Measured: docs/render.md "Encoding, sixth round" and "seventh
+         * round". */
         if (z->impl == EXR_DEFLATE_RUNS && pipe->channel_count > 0) {
                 size_t bpe = (size_t)pipe->channels[0].bytes_per_element;
+                size_t line = (size_t)pipe->chunk.width * bpe / 2;
 
-                dist[ndist++] = (size_t)pipe->chunk.width * bpe / 2 * (size_t)pipe->channel_count;
+                dist[ndist++] = line;
+                dist[ndist++] = line * (size_t)pipe->channel_count;
                 if (bpe == 4)
                         dist[ndist++] = 2;
         }
@@ -1376,8 +1382,9 @@ static int write_chunks(exr_context_t ctx, const struct image *src, const struct
         uint32_t chunks;
         unsigned threads = o->threads ? o->threads : online_cpus();
         bool inited = false;
-        /* auto: ISA-L level 1 (exr.h says why not ours) */
-        enum exr_deflate_impl want = o->deflate != EXR_DEFLATE_AUTO ? o->deflate : EXR_DEFLATE_ISAL;
+        /* auto: ours for half output, ISA-L level 1 for float (exr.h) */
+        enum exr_deflate_impl want = o->deflate != EXR_DEFLATE_AUTO ? o->deflate :
+                                     o->pixel == EXR_OUT_HALF ? EXR_DEFLATE_RUNS : EXR_DEFLATE_ISAL;
         bool ours = want != EXR_DEFLATE_ZLIB && (o->compression == EXR_OUT_COMPRESSION_ZIP ||
                                                              o->compression == EXR_OUT_COMPRESSION_ZIPS);
         struct zipper zip = { 0 };

@@ -56,11 +56,10 @@ struct exr_header_attr {
  * (any zlib inflater, OpenEXR's included, reads either) and the same
  * pixels; the bytes of the stream differ. */
 enum exr_deflate_impl {
-        /* the default: EXR_DEFLATE_ISAL at level 1. Not ours
-         * (EXR_DEFLATE_RUNS), which is faster and smaller on the
-         * benchmark images but 2.9x larger on a frame-filling smooth
-         * sphere (brdfd-bench's) and 1.33x on float output
-         * (docs/render.md "Encoding, sixth round"); level 0 only */
+        /* the default: EXR_DEFLATE_RUNS for half output, EXR_DEFLATE_ISAL
+         * for float output (where ours writes 33 % larger files on the
+         * benchmark image); level 0 only (docs/render.md "Encoding,
+         * seventh round") */
         EXR_DEFLATE_AUTO,
         EXR_DEFLATE_ISAL,       /* our compress_fn, Intel ISA-L (igzip) at EXR_ISAL_LEVEL */
         EXR_DEFLATE_LIBDEFLATE, /* our compress_fn, libdeflate at EXR_DEFLATE_LEVEL: for comparison */
@@ -72,14 +71,18 @@ enum exr_deflate_impl {
          * than 32 KiB packed (ZIPS, narrow images) at ISA-L level 1 */
         EXR_DEFLATE_ISAL_SAMPLED,
         /* our compress_fn, our own deflate (exr_deflate.c): runs and
-         * repeats of the row above only (and, for float, of the value
-         * before), at least 16 bytes, one dynamic Huffman table per byte
-         * plane; 0.57-0.65x ISA-L level 1's CPU at half/zip, 6-12 %
-         * smaller files on two 1024x1024 benchmark images, up to 10 %
-         * larger on a small image with every layer, 2.9x larger on a
-         * frame-filling smooth sphere (short repeats it does not look
-         * for), so not the default; level must be 0 (docs/render.md
-         * "Encoding, sixth round") */
+         * repeats of the channel line before and the row above (and, for
+         * float, of the value before), at least 16 bytes, and in blocks
+         * with many short periodic repeats matches of 4 bytes and more at
+         * distances 2-4; one dynamic Huffman table per byte plane; about
+         * 0.6-0.65x ISA-L level 1's CPU at half/zip on the benchmark
+         * image; 12 % smaller there, 9 % on the demo and liver scenes,
+         * 3 % larger on brdfd-bench's smooth grey sphere, up to 10 %
+         * larger on a small image with every layer, 13 % (grey) and
+         * 28 % (coloured) larger on noise-free analytic spheres (repeats
+         * of the row above, shifted, that it does not look for); level
+         * must be 0 (docs/render.md "Encoding, sixth round", "seventh
+         * round"). ISA-L stays selectable (EXR_DEFLATE_ISAL, "isa-l"). */
         EXR_DEFLATE_RUNS,
 };
 
@@ -97,7 +100,7 @@ struct exr_write_options {
          * thread (a transposition and a copy per scanline). The ZIP/ZIPS
          * compressors (ISA-L, libdeflate or our deflate's state and
          * scratch) are kept between encodes, at most 8 in the process,
-         * about 18.6 MB at most (exr.c, docs/render.md "Encoder memory
+         * about 20.6 MB at most (exr.c, docs/render.md "Encoder memory
          * and page faults"). */
         unsigned threads;
         enum exr_deflate_impl deflate; /* ZIP/ZIPS only; default EXR_DEFLATE_AUTO */

@@ -5,13 +5,19 @@
  * its difference to the previous byte plus 128 (exr.c
  * zip_reorder_predict). On rendered images the matches worth having
  * there are long runs of one byte (flat background, linear ramps:
- * distance 1) and repeats of the row above (the caller's distances: one
- * scanline of the byte plane; for float also 2); the rest is short-range
+ * distance 1) and repeats of the channel before and the row above (the
+ * caller's distances: one channel line and one scanline of the byte
+ * plane; for float also 2); the rest is short-range
  * residuals with a skewed histogram, which Huffman codes well as
- * literals. So this encoder finds only matches of RUNS_MIN (16) bytes
- * or more at those distances: equality bit masks of a whole block (64
- * bytes an AVX-512BW compare, or four SSE2 ones), their runs of 16 by
- * three doublings, the longest candidate taken greedily. Literals and
+ * literals. So this encoder's first pass finds only matches of RUNS_MIN
+ * (16) bytes or more at those distances: equality bit masks of a whole
+ * block (64 bytes an AVX-512BW compare, or four SSE2 ones), their runs
+ * of 16 by three doublings, the longest candidate taken greedily. Where
+ * that leaves few but costly literals with many short repeats at
+ * distances 2-4 among them (smooth shading: the low bytes' deltas repeat
+ * in periods of 2-4), a second pass (short_pass) adds those distances
+ * with matches of SHORT_MIN (4) bytes and keeps whichever plan is
+ * smaller. Literals and
  * matches are Huffman-coded with one dynamic table per block (a block
  * per byte plane and at most 64 KiB of input) from the block's counts
  * (every fourth literal sampled in large blocks), lengths limited by
@@ -19,7 +25,7 @@
  * block's is stored. No hash table and no state between calls: the
  * bytes depend on the input alone. Why it exists (ISA-L level 1 took
  * 0.37 of the render, this 0.23-0.24) and what it costs in bytes:
- * docs/render.md "Encoding, sixth round".
+ * docs/render.md "Encoding, sixth round" and "seventh round".
  *
  * The stream is standard: zlib header 78 01, dynamic (or stored)
  * deflate blocks, Adler-32 of the input (the caller's, or ISA-L's
@@ -58,29 +64,36 @@
 struct tok {
         uint32_t lits; /* literals before the match */
         uint16_t len;  /* match length (0: none, the block's tail) */
-        uint16_t cand; /* the candidate: distance 1, line or row (struct cands) */
+        uint16_t cand; /* the candidate: its index in struct cands */
 };
 
-#define MASK_WORDS (RUNS_BLOCK / 64 + 2)
-#define NCAND (1 + EXR_RUNS_MAX_DIST) /* match distances tried: 1 and the caller's */
+#define MASK_WORDS (RUNS_BLOCK / 64 + 16)
+#define NSHORT 3 /* the short distances 2, 3, 4 (short_pass) */
+#define SHORT_MIN 4     /* shortest match at the short distances */
+#define SHORT_SAMPLE 8  /* short_pass looks at every 8th word of the masks first */
+#define NCAND (1 + EXR_RUNS_MAX_DIST + NSHORT) /* match distances tried: 1, the caller's, the short ones */
 
-/* The match distances of a call: d[0] = 1, d[1] = line, d[2] = row; 0
- * where not used (beyond the window, or the same as another). */
+/* The match distances of a call: d[0] = 1, then the caller's (the channel
+ * line, the row, for float 2: the first pass's, nlong in all), then those
+ * of 2, 3, 4 not among them (the second pass adds them); distances beyond
+ * the window and repeats are left out. */
 struct cands {
         size_t d[NCAND];
         unsigned sym[NCAND];
-        unsigned n; /* d[0..n) are used (some may be 0) */
+        unsigned n;         /* d[0..n) are used (some may be 0) */
+        unsigned nlong;     /* d[0..nlong): the first pass's */
 };
 
 struct exr_runs {
-        struct tok tok[TOK_CAP];
+        struct tok tok[2][TOK_CAP]; /* the first pass's and the second's (short_pass) */
         uint32_t h[256];   /* sampled literal counts (count_lits) */
         uint8_t *buf;      /* the stream is written here, then copied out */
         size_t bufcap;
         /* bit b of word w: the block's byte 64 w + b equals the one a
          * candidate's distance before it; zero past the block's end */
         uint64_t e[NCAND][MASK_WORDS];
-        uint64_t st[NCAND][MASK_WORDS]; /* bit b of word w: RUNS_MIN equal bits start at 64 w + b */
+        uint64_t st[NCAND][MASK_WORDS]; /* bit b of word w: a match of the candidate's shortest length starts at 64 w + b */
+        uint64_t any[MASK_WORDS];       /* the union of st[] */
 };
 
 struct exr_runs *exr_runs_new(void)
@@ -328,22 +341,25 @@ static inline uint64_t eq64(const uint8_t *a, const uint8_t *b)
 }
 #endif
 
-/* Every step-th literal of a span (its first included) counts. In
+/* The literals of in[a, b) at positions that are multiples of step
+ * (a power of 2) count: every step-th byte of the block, wherever the
+ * spans between matches fall, so short spans are not over-counted. In
  * blocks of RUNS_SAMPLE_MIN bytes and more the Huffman table is built
  * from every RUNS_SAMPLE-th (parse scales the counts and gives every byte
  * value a code): a quarter of the work of an exact count for 0.5-2 %
  * more bytes (docs/render.md "Encoding, sixth round"); smaller blocks
- * (ZIPS chunks, narrow images) count every literal. */
-static inline void count_lits(uint32_t *h, const uint8_t *p, size_t c, size_t step)
+ * (ZIPS chunks, narrow images) count every literal (step 1). */
+static inline void count_lits(uint32_t *h, const uint8_t *in, size_t a, size_t b, size_t step)
 {
-        for (size_t k = 0; k < c; k += step)
-                h[p[k]]++;
+        for (size_t k = (a + step - 1) & ~(step - 1); k < b; k += step)
+                h[in[k]]++;
 }
 
 struct block_stats {
         uint32_t lit[NLITLEN];
         uint32_t dist[NDIST];
         const struct cands *cd;
+        const struct tok *tok;
         size_t ntok;
 };
 
@@ -393,7 +409,8 @@ static void eq_masks(uint64_t *e, const uint8_t *in, size_t start, size_t len, s
 
                 e[w] = d && base + cnt > d ? eq_word(in, base, cnt, d) : 0;
         }
-        e[nw] = e[nw + 1] = 0;
+        for (size_t w = nw; w < ((nw + 7) & ~(size_t)7) + 2; w++)
+                e[w] = 0;
 }
 
 #if defined(RUNS_AVX512)
@@ -432,25 +449,45 @@ __attribute__((target("avx512f,avx512bw"))) static void eq_masks_avx512(uint64_t
                 else
                         e[w] = base + cnt > d ? eq_word(in, base, cnt, d) : 0;
         }
-        e[nw] = e[nw + 1] = 0;
+        for (size_t w = nw; w < ((nw + 7) & ~(size_t)7) + 2; w++)
+                e[w] = 0;
 }
 #endif
 
-_Static_assert(RUNS_MIN == 16, "starts_all doubles runs of 2 to 16");
-
-/* Bit b of st[w]: RUNS_MIN (16) set bits of e start at 64 w + b, for
- * every word of e[0..nw) (e[nw], e[nw + 1] are 0): runs of 2, then
- * three doublings, a pass each over the whole array (vectorised by the
- * compiler; in place, ascending: st[w + 1] is still the last pass's). */
-static void starts_all(uint64_t *restrict st, const uint64_t *restrict e, size_t nw)
+/* Bit b of st[w]: mn (2..16, a power of 2) set bits of e start at
+ * 64 w + b, for every word of e[0..nw) (e is 0 from e[nw] on): runs of
+ * 2, then doublings, a pass each over the whole array (vectorised by the
+ * compiler; in place, ascending: st[w + 1] is still the last pass's);
+ * any[w] |= st[w]. */
+static inline __attribute__((always_inline)) void starts_body(uint64_t *restrict st, uint64_t *restrict any,
+                                                              const uint64_t *restrict e, size_t nw, unsigned mn)
 {
-        st[nw] = st[nw + 1] = 0;
-        for (size_t w = 0; w < nw; w++)
+        size_t nv = (nw + 7) & ~(size_t)7;
+
+        for (size_t w = nw; w < nv + 2; w++)
+                st[w] = 0;
+        for (size_t w = 0; w < nv; w++)
                 st[w] = e[w] & ((e[w] >> 1) | (e[w + 1] << 63));
-        for (unsigned k = 2; k < RUNS_MIN; k *= 2)
-                for (size_t w = 0; w < nw; w++)
+        for (unsigned k = 2; k < mn; k *= 2)
+                for (size_t w = 0; w < nv; w++)
                         st[w] &= (st[w] >> k) | (st[w + 1] << (64 - k));
+        for (size_t w = 0; w < nv; w++)
+                any[w] |= st[w];
 }
+
+static void starts_all(uint64_t *restrict st, uint64_t *restrict any, const uint64_t *restrict e, size_t nw, unsigned mn)
+{
+        starts_body(st, any, e, nw, mn);
+}
+
+#if defined(RUNS_AVX512)
+__attribute__((target("avx512f,avx512bw"))) static void starts_all_avx512(uint64_t *restrict st, uint64_t *restrict any,
+                                                                          const uint64_t *restrict e, size_t nw,
+                                                                          unsigned mn)
+{
+        starts_body(st, any, e, nw, mn);
+}
+#endif
 
 /* The number of set bits from bit j on (e ends with a zero word). */
 static inline size_t ones_from(const uint64_t *e, size_t j)
@@ -466,44 +503,51 @@ static inline size_t ones_from(const uint64_t *e, size_t j)
         return n + (size_t)__builtin_ctzll(~e[w]);
 }
 
-/* Tokens and histograms of in[start, end) (end - start <= RUNS_BLOCK);
- * matches may reach back before start, never past end. */
-static void parse(struct exr_runs *r, const uint8_t *in, size_t start, size_t end, struct block_stats *bs)
+/* The masks of candidates [c0, c1) for in[start, start + len); their
+ * starts are added to r->any. */
+static void masks(struct exr_runs *r, const uint8_t *in, size_t start, size_t len, const struct cands *cd, unsigned c0,
+                  unsigned c1, unsigned mn)
 {
-        const struct cands *cd = bs->cd;
-        struct tok *t = r->tok;
-        size_t nt = 0, i = 0, lit0 = 0, len = end - start, nw = (len + 63) / 64;
-        unsigned nc = cd->n;
+        size_t nw = (len + 63) / 64;
+
+        for (unsigned c = c0; c < c1; c++) {
+#if defined(RUNS_AVX512)
+                if (cpu_has_avx512bw()) {
+                        eq_masks_avx512(r->e[c], in, start, len, cd->d[c]);
+                        starts_all_avx512(r->st[c], r->any, r->e[c], nw, mn);
+                        continue;
+                }
+#endif
+                eq_masks(r->e[c], in, start, len, cd->d[c]);
+                starts_all(r->st[c], r->any, r->e[c], nw, mn);
+        }
+}
+
+/* Tokens (into t) and histograms of in[start, start + len) (len <=
+ * RUNS_BLOCK) with candidates [0, nc), whose masks r->e, r->st and
+ * r->any hold; matches may reach back before start, never past the end.
+ * Returns the literal count. */
+static size_t parse(struct exr_runs *r, struct tok *t, const uint8_t *in, size_t start, size_t len, unsigned nc,
+                    struct block_stats *bs)
+{
+        size_t nt = 0, i = 0, lit0 = 0, nw = (len + 63) / 64, nlit = 0;
         size_t step = len >= RUNS_SAMPLE_MIN ? RUNS_SAMPLE : 1;
 
         memset(r->h, 0, sizeof(r->h));
-        for (unsigned c = 0; c < nc; c++) {
-#if defined(RUNS_AVX512)
-                if (cpu_has_avx512bw())
-                        eq_masks_avx512(r->e[c], in, start, len, cd->d[c]);
-                else
-#endif
-                        eq_masks(r->e[c], in, start, len, cd->d[c]);
-                starts_all(r->st[c], r->e[c], nw);
-        }
         while (i < len) {
                 size_t w = i >> 6, j, jb, ml = 0;
-                uint64_t sc[NCAND] = { 0 }, sm = 0;
+                uint64_t sm = r->any[w] & (~(uint64_t)0 << (i & 63));
                 unsigned cand = 0;
 
-                for (unsigned c = 0; c < nc; c++)
-                        sm |= sc[c] = r->st[c][w];
-                sm &= ~(uint64_t)0 << (i & 63);
                 while (!sm) {
                         if (++w >= nw)
                                 goto tail;
-                        for (unsigned c = 0; c < nc; c++)
-                                sm |= sc[c] = r->st[c][w];
+                        sm = r->any[w];
                 }
                 jb = (size_t)__builtin_ctzll(sm);
                 j = 64 * w + jb;
                 for (unsigned c = 0; c < nc; c++) {
-                        if ((sc[c] >> jb) & 1) {
+                        if ((r->st[c][w] >> jb) & 1) {
                                 size_t l = ones_from(r->e[c], j);
 
                                 if (l > ml) {
@@ -512,13 +556,19 @@ static void parse(struct exr_runs *r, const uint8_t *in, size_t start, size_t en
                                 }
                         }
                 }
-                count_lits(r->h, in + start + lit0, j - lit0, step);
+                if (ml == 0) { /* a start of a candidate not used in this pass */
+                        i = j + 1;
+                        continue;
+                }
+                count_lits(r->h, in + start, lit0, j, step);
+                nlit += j - lit0;
                 nt = add_match(t, nt, (uint32_t)(j - lit0), ml, cand, bs);
                 i = lit0 = j + ml;
         }
 tail:
         if (lit0 < len) {
-                count_lits(r->h, in + start + lit0, len - lit0, step);
+                count_lits(r->h, in + start, lit0, len, step);
+                nlit += len - lit0;
                 t[nt].lits = (uint32_t)(len - lit0);
                 t[nt].len = 0;
                 t[nt].cand = 0;
@@ -528,6 +578,8 @@ tail:
                 bs->lit[b] += step > 1 ? r->h[b] * (uint32_t)step + 1 : r->h[b];
         bs->lit[256]++;
         bs->ntok = nt;
+        bs->tok = t;
+        return nlit;
 }
 
 /* --- blocks ----------------------------------------------------------------------------- */
@@ -607,7 +659,7 @@ static void plan_dynamic(const struct block_stats *bs, struct dyn *d)
         d->bits = bits;
 }
 
-static void write_dynamic(struct bw *wout, const struct exr_runs *r, const struct block_stats *bs, const struct dyn *d,
+static void write_dynamic(struct bw *wout, const struct block_stats *bs, const struct dyn *d,
                           const uint8_t *in, size_t start, bool final)
 {
         /* the writer in locals: its stores through p could alias *wout,
@@ -651,7 +703,7 @@ static void write_dynamic(struct bw *wout, const struct exr_runs *r, const struc
                 }
         }
         for (size_t k = 0; k < bs->ntok; k++) {
-                const struct tok *t = &r->tok[k];
+                const struct tok *t = &bs->tok[k];
                 size_t c = t->lits;
 
                 /* four literals of at most LIT_MAXBITS (14) a store: 56
@@ -691,6 +743,59 @@ static void write_dynamic(struct bw *wout, const struct exr_runs *r, const struc
         *wout = wl;
 }
 
+/* The second pass of a block (docs/render.md "Encoding, seventh
+ * round"): where the first (runs, the caller's distances, 16 bytes and
+ * more) left few literals (nlit < len / 4) that cost something (at least
+ * len / 100 bytes by the first plan's code), the short distances' masks
+ * are made, and where they start matches of SHORT_MIN bytes not covered
+ * by a first-pass candidate's equal bytes at >= 0.0015 len positions
+ * (counted in every SHORT_SAMPLE-th word: the periodic residuals of
+ * smooth shading, e.g. 82 82 82 81 repeated), the block is parsed again
+ * with every candidate; its plan replaces the first's (true) where it
+ * estimates fewer bits. Measured: brdfd-bench's rendered grey sphere
+ * goes from 1.15x to 1.03x ISA-L level 1's bytes (the pass kept in 38 of
+ * its 128 blocks); on render-bench's image it runs in 1 block of 128. */
+static bool short_pass(struct exr_runs *r, const uint8_t *in, size_t start, size_t len, const struct cands *cd,
+                       size_t nlit, const struct block_stats *bs, const struct dyn *d, struct block_stats *bs2,
+                       struct dyn *d2)
+{
+        uint64_t lbits = 0;
+        size_t sc = 0, nw = (len + 63) / 64;
+
+        if (4 * nlit >= len)
+                return false;
+        for (unsigned q = 0; q < 256; q++)
+                lbits += (uint64_t)bs->lit[q] * d->llen[q];
+        if (100 * lbits < 8 * (uint64_t)len)
+                return false;
+        /* every SHORT_SAMPLE-th word: the short distances' starts of
+         * SHORT_MIN (4) equal bytes inside the word where no first-pass
+         * candidate's byte is equal */
+        for (size_t w = 0; w < nw; w += SHORT_SAMPLE) {
+                uint64_t o = 0, lg = 0;
+                size_t base = start + 64 * w, cnt = len - 64 * w > 64 ? 64 : len - 64 * w;
+
+                for (unsigned c = cd->nlong; c < cd->n; c++) {
+                        uint64_t m = base >= cd->d[c] ? eq_word(in, base, cnt, cd->d[c]) : 0;
+
+                        m &= m >> 1;
+                        o |= m & (m >> 2);
+                }
+                for (unsigned c = 0; c < cd->nlong; c++)
+                        lg |= r->e[c][w];
+                sc += (size_t)__builtin_popcountll(o & ~lg);
+        }
+        sc *= SHORT_SAMPLE;
+        if (2000 * sc < 3 * len)
+                return false;
+        masks(r, in, start, len, cd, cd->nlong, cd->n, SHORT_MIN);
+        memset(bs2, 0, sizeof(*bs2));
+        bs2->cd = cd;
+        (void)parse(r, r->tok[1], in, start, len, cd->n, bs2);
+        plan_dynamic(bs2, d2);
+        return d2->bits < d->bits;
+}
+
 /* Stored blocks of in[start, end): header bits, byte alignment, LEN/NLEN. */
 static uint64_t stored_bits(size_t len)
 {
@@ -726,10 +831,10 @@ static void write_stored(struct bw *w, const uint8_t *in, size_t start, size_t e
 static size_t runs_deflate(struct exr_runs *r, const uint8_t *in, size_t n, size_t half, const size_t *dist,
                            unsigned ndist, const uint32_t *adler32, uint8_t *out, size_t cap)
 {
-        struct cands cd = { { 1 }, { 0 }, 1 };
+        struct cands cd = { .d = { 1 }, .n = 1 };
         struct bw w;
-        struct block_stats bs;
-        struct dyn d;
+        struct block_stats bs, bs2;
+        struct dyn d, d2;
         size_t bounds[4], nb = 0, used, need;
         uint32_t adler;
 
@@ -756,8 +861,19 @@ static size_t runs_deflate(struct exr_runs *r, const uint8_t *in, size_t n, size
                 if (!dup)
                         cd.d[cd.n++] = dist[k];
         }
-        for (unsigned c = 0; c < cd.n; c++)
+        cd.nlong = cd.n;
+        for (unsigned k = 2; k < 2 + NSHORT; k++) {
+                bool dup = false;
+
+                for (unsigned c = 0; c < cd.n; c++)
+                        dup = dup || cd.d[c] == k;
+                if (!dup)
+                        cd.d[cd.n++] = k;
+        }
+        for (unsigned c = 0; c < cd.n; c++) {
                 cd.sym[c] = dist_sym((unsigned)cd.d[c]);
+        }
+
         bounds[nb++] = 0;
         if (half > 0 && half < n)
                 bounds[nb++] = half;
@@ -771,14 +887,21 @@ static size_t runs_deflate(struct exr_runs *r, const uint8_t *in, size_t n, size
                 for (size_t s0 = bounds[p]; s0 < bounds[p + 1];) {
                         size_t e0 = bounds[p + 1] - s0 > RUNS_BLOCK ? s0 + RUNS_BLOCK : bounds[p + 1];
                         bool final = e0 == n;
+                        size_t nlit;
 
                         memset(&bs, 0, sizeof(bs));
                         bs.cd = &cd;
-                        parse(r, in, s0, e0, &bs);
+                        memset(r->any, 0, sizeof(r->any));
+                        masks(r, in, s0, e0 - s0, &cd, 0, cd.nlong, RUNS_MIN);
+                        nlit = parse(r, r->tok[0], in, s0, e0 - s0, cd.nlong, &bs);
                         plan_dynamic(&bs, &d);
+                        if (cd.n > cd.nlong && short_pass(r, in, s0, e0 - s0, &cd, nlit, &bs, &d, &bs2, &d2)) {
+                                bs = bs2;
+                                d = d2;
+                        }
                         /* the estimate from the sampled counts decides */
                         if (d.bits < stored_bits(e0 - s0))
-                                write_dynamic(&w, r, &bs, &d, in, s0, final);
+                                write_dynamic(&w, &bs, &d, in, s0, final);
                         else
                                 write_stored(&w, in, s0, e0, final);
                         s0 = e0;

@@ -6,12 +6,18 @@
  *   zip-libdeflate.exr, half-zip-libdeflate.exr, half-zips-libdeflate.exr,
  *   zip-runs.exr, half-zip-runs.exr, half-zips-runs.exr:
  *              the seed-1 render deflated by our compress_fn with ISA-L
- *              (named: float.exr, half-zip.exr, half-zips.exr; the
- *              default), with
- *              libdeflate and with our own deflate (exr_deflate.c), and by
+ *              (named: float.exr, half-zip.exr, half-zips.exr; the default
+ *              for float output), with
+ *              libdeflate and with our own deflate (exr_deflate.c: the
+ *              default for half output), and by
  *              OpenEXRCore's own (zlib): the same pixels, other bytes
+ *   smooth-runs.exr, smooth-zlib.exr: a noise-free shaded grey sphere
+ *              (320x288, beauty, half zip) deflated by our own deflate,
+ *              whose second pass (short repeats at distances 2-4) takes
+ *              some of its blocks (measured: 3 of 36), and by zlib
  *   preview.png
  * Scene: a smooth icosphere on a plane under a point light, path traced. */
+#include <math.h>
 #include <stdio.h>
 #include <string.h>
 
@@ -50,6 +56,39 @@ static void write(const struct scene *s, struct render_request *req, const char 
                   enum exr_out_pixel px, enum exr_out_compression c)
 {
         write_with(s, req, dir, name, px, c, EXR_DEFLATE_ISAL);
+}
+
+/* test_pipeline.c's test_exr_smooth image (grey): a Lambert sphere filling
+ * most of the frame, alpha 0 outside. */
+static void write_smooth(const char *dir, const char *name, enum exr_deflate_impl deflate)
+{
+        const uint32_t w = 320, h = 288;
+        struct image *im;
+        struct core_error err;
+        struct exr_write_options o;
+        char path[512];
+
+        REQUIRE(image_new(w, h, 0, &im, &err) == 0, "%s", err.msg);
+        for (uint32_t y = 0; y < h; y++)
+                for (uint32_t x = 0; x < w; x++) {
+                        float u = ((float)x + 0.5f - 0.5f * (float)w) / (0.36f * (float)w);
+                        float v = ((float)y + 0.5f - 0.5f * (float)h) / (0.36f * (float)w);
+                        float rr = u * u + v * v, *px = im->layers[IMAGE_LAYER_BEAUTY] + 4 * ((size_t)y * w + x);
+
+                        if (rr < 1.0f) {
+                                float c = u * 0.3f - v * 0.4f + sqrtf(1.0f - rr) * 0.866f;
+
+                                px[0] = px[1] = px[2] = (0.04f + 0.8f * (c > 0 ? c : 0)) * 0.7f;
+                                px[3] = 1.0f;
+                        }
+                }
+        exr_write_options_default(&o);
+        o.pixel = EXR_OUT_HALF;
+        o.compression = EXR_OUT_COMPRESSION_ZIP;
+        o.deflate = deflate;
+        snprintf(path, sizeof(path), "%s/%s", dir, name);
+        REQUIRE(exr_write_path_atomic(im, &o, path, &err) == 0, "%s", err.msg);
+        image_free(im);
 }
 
 int main(int argc, char **argv)
@@ -102,6 +141,8 @@ int main(int argc, char **argv)
         write_with(s, &req, argv[1], "half-zips-runs.exr", EXR_OUT_HALF, EXR_OUT_COMPRESSION_ZIPS, EXR_DEFLATE_RUNS);
         req.seed = 2;
         write(s, &req, argv[1], "seed2.exr", EXR_OUT_FLOAT, EXR_OUT_COMPRESSION_ZIP);
+        write_smooth(argv[1], "smooth-runs.exr", EXR_DEFLATE_RUNS);
+        write_smooth(argv[1], "smooth-zlib.exr", EXR_DEFLATE_ZLIB);
         scene_free(s);
         rmesh_free(&ico);
         rmesh_free(&plane);

@@ -48,8 +48,8 @@ if idiff -fail 0.004 "$dir/float.exr" "$dir/seed2.exr" >/dev/null 2>&1; then
 else
         echo "ok: idiff: another seed differs"
 fi
-# ZIP/ZIPS deflated by our compress_fn (ISA-L, the default; libdeflate;
-# our own run-length deflate, exr_deflate.c)
+# ZIP/ZIPS deflated by our compress_fn (ISA-L, the default for float;
+# libdeflate; our own deflate, exr_deflate.c, the default for half)
 # against OpenEXRCore's own (zlib): other bytes, the same pixels, read by
 # OpenEXR's C++ library (idiff through OpenImageIO; exrmaketiled decodes
 # every pixel) and exrheader.
@@ -84,6 +84,11 @@ for f in half-zips half-zip-libdeflate half-zip-runs half-zips-runs; do
 done
 
 check "exrmaketiled decodes zip-runs.exr" exrmaketiled "$dir/zip-runs.exr" "$dir/tiled-zip-runs.exr"
+# a smooth sphere: our deflate's short matches (distances 2-4, 4 bytes and
+# more: its second pass) and channel-line repeats, read by OpenEXR's C++ reader
+check "exrmaketiled decodes smooth-runs.exr" exrmaketiled "$dir/smooth-runs.exr" "$dir/tiled-smooth-runs.exr"
+check "idiff: re-tiled smooth-runs.exr = smooth-zlib.exr" idiff -fail 0 -failpercent 0 -warn 0 "$dir/tiled-smooth-runs.exr" "$dir/smooth-zlib.exr"
+check "idiff: smooth-runs.exr = smooth-zlib.exr" idiff -fail 0 -failpercent 0 -warn 0 "$dir/smooth-runs.exr" "$dir/smooth-zlib.exr"
 check "idiff: re-tiled zip-runs.exr = zip-zlib.exr" idiff -fail 0 -failpercent 0 -warn 0 "$dir/tiled-zip-runs.exr" "$dir/zip-zlib.exr"
 
 check "png preview is a PNG" sh -c "head -c 8 '$dir/preview.png' | od -An -c | grep -q 'P   N   G'"

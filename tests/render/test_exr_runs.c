@@ -110,6 +110,12 @@ static void fill(uint8_t *b, size_t n, int kind, size_t line)
                         break;
                 case 5: b[i] = (i / 15) % 2 ? 7 : (uint8_t)rnd(); break; /* runs of 15: one short of a match */
                 case 6: b[i] = (i / 16) % 2 ? 7 : (uint8_t)rnd(); break; /* runs of 16: just a match */
+                case 8: /* periodic residuals (smooth shading): periods 2-4 for 8-40 bytes */
+                        if (i < 4 || rnd() % 24 == 0)
+                                b[i] = (uint8_t)(0x80 + rnd() % 4);
+                        else
+                                b[i] = b[i - 2 - (i / 40) % 3];
+                        break;
                 default: b[i] = (uint8_t)((i % 259) ? b[i - 1] : rnd()); break;               /* runs near 258 */
                 }
         }
@@ -198,6 +204,37 @@ static void test_deep_codes(uint8_t *in)
         }
 }
 
+/* Short repeats (exr_deflate.c short_pass): blocks that are mostly runs
+ * with stretches of periodic residuals (periods 2-4, what smooth shading
+ * leaves after the predictor) take matches of 4 bytes and more at
+ * distances 2-4: the streams inflate to their input and are no larger
+ * than zlib level 1's (a hash matcher, which finds them too; measured
+ * 0.49-0.55x); with a third of every 2 KiB periodic the first pass leaves
+ * too many literals for the second (1.43x zlib's, measured; not pinned)
+ * and blocks of nothing but periodic residuals still round-trip. */
+static void test_short(uint8_t *in)
+{
+        for (size_t per = 6; per <= 12; per += 3) { /* a periodic stretch of 1/per of every 2 KiB, then a run */
+                size_t n = 0, got, zl;
+                uLongf zcap = 2 * MAXN;
+
+                while (n + 2048 <= 131072) {
+                        size_t p = 2048 / per;
+
+                        fill(in + n, p, 8, 0);
+                        memset(in + n + p, (int)(0x80 + rnd() % 3), 2048 - p);
+                        n += 2048;
+                }
+                got = check_caps(in, n, n / 2, 1024, 4096, "short repeats");
+                CHECK(compress2(out2, &zcap, in, n, 1) == Z_OK, "zlib compress2");
+                zl = zcap;
+                printf("short repeats 1/%zu periodic: %zu bytes, zlib level 1 %zu (%.3f)\n", per, got, zl, (double)got / (double)zl);
+                CHECK(got > 0 && got <= zl, "short repeats 1/%zu: %zu bytes > zlib level 1's %zu", per, got, zl);
+        }
+        fill(in, 100000, 8, 0);
+        check_caps(in, 100000, 50000, 1024, 4096, "periodic residuals only");
+}
+
 /* Random mixtures: segments of every kind, random split points,
  * distances and buffers. */
 static void test_random(uint8_t *in, int iters)
@@ -212,7 +249,7 @@ static void test_random(uint8_t *in, int iters)
 
                         if (seg > n - i)
                                 seg = n - i;
-                        fill(in + i, seg, (int)(rnd() % 8), line);
+                        fill(in + i, seg, (int)(rnd() % 9), line);
                         i += seg;
                 }
                 check_one(in, n, rnd() % 2 ? (n + 1) / 2 : (size_t)(rnd() % (n + 1)), line, row, cap, "random mixture");
@@ -231,6 +268,7 @@ int main(int argc, char **argv)
         test_sizes(in);
         test_runs(in);
         test_deep_codes(in);
+        test_short(in);
         test_random(in, argc > 1 ? atoi(argv[1]) : 400);
         printf("%ld streams inflated by zlib, %ld gave up (raw)\n", streams, raw_results);
         CHECK(streams > 1000 && raw_results > 10, "too few streams (%ld) or raw results (%ld) to mean anything", streams,

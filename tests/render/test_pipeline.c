@@ -685,8 +685,8 @@ static void test_exr_deflate(void)
                 o.level = 10;
                 CHECK(exr_encode(img, &o, &(void *){ NULL }, &(size_t){ 0 }, &err) == -EINVAL &&
                       strstr(err.msg, "exr.level"), "%s", err.msg);
-                /* the default (auto): ISA-L level 1 for half and float output
-                 * (its sizes, other bytes than ours) */
+                /* the default (auto): our deflate for half output, byte for
+                 * byte; ISA-L for float output (its sizes, other bytes than ours) */
                 for (int half = 0; half < 2; half++) {
                         void *p, *q, *rr;
                         size_t lp, lq, lr;
@@ -698,9 +698,11 @@ static void test_exr_deflate(void)
                         REQUIRE(exr_encode(img, &o, &rr, &lr, &err) == 0, "%s", err.msg);
                         o.deflate = EXR_DEFLATE_ISAL;
                         REQUIRE(exr_encode(img, &o, &q, &lq, &err) == 0, "%s", err.msg);
-                        CHECK(isal_equivalent(p, lp, q, lq, "default") && (lp != lr || memcmp(p, rr, lp) != 0),
-                              "default %s zip: not ISA-L's file (%zu bytes, isa-l %zu, runs %zu)", half ? "half" : "float", lp, lq,
-                              lr);
+                        if (half)
+                                CHECK(lp == lr && memcmp(p, rr, lp) == 0, "default half zip: not our deflate's bytes");
+                        else
+                                CHECK(isal_equivalent(p, lp, q, lq, "default float") && (lp != lr || memcmp(p, rr, lp) != 0),
+                                      "default float zip: not ISA-L's file (%zu bytes, isa-l %zu, runs %zu)", lp, lq, lr);
                         free(p);
                         free(q);
                         free(rr);
@@ -777,6 +779,71 @@ static void test_exr_deflate(void)
         image_free(tiny);
         image_free(noise);
         image_free(img);
+}
+
+/* A smooth shaded sphere filling most of the frame (brdfd-bench's kind of
+ * image), grey (B, G and R equal: each channel line of a chunk repeats
+ * the one before) and coloured (they differ: only the short, periodic
+ * repeats of the predicted low bytes are left, docs/render.md "Encoding,
+ * seventh round"), half ZIP: our deflate (the default for half) decodes
+ * to the uncompressed file's pixels and is within 1.15x (grey) and 1.30x
+ * (coloured) of ISA-L level 1's bytes: measured 1.131x and 1.276x on
+ * these noise-free images, whose repeats at other distances (the row
+ * above, shifted) ISA-L's hash finds and ours does not; 1.03x on
+ * brdfd-bench's rendered grey sphere, where the deflate of 2e91aad,
+ * without the channel-line and short matches, was 2.9x. */
+static void test_exr_smooth(void)
+{
+        const uint32_t w = 320, h = 288;
+        struct core_error err;
+
+        for (int colour = 0; colour < 2; colour++) {
+                struct image *im;
+                struct exr_write_options o;
+                void *pr, *pi, *pd, *pu;
+                size_t lr, li, ld, lu;
+                const float lx = 0.3f, ly = 0.4f, lz = 0.866f;
+
+                REQUIRE(image_new(w, h, 0, &im, &err) == 0, "%s", err.msg);
+                for (uint32_t y = 0; y < h; y++)
+                        for (uint32_t x = 0; x < w; x++) {
+                                float u = ((float)x + 0.5f - 0.5f * (float)w) / (0.36f * (float)w);
+                                float v = ((float)y + 0.5f - 0.5f * (float)h) / (0.36f * (float)w);
+                                float rr = u * u + v * v, *px = im->layers[IMAGE_LAYER_BEAUTY] + 4 * ((size_t)y * w + x);
+
+                                if (rr < 1.0f) {
+                                        float nz = sqrtf(1.0f - rr), c = u * lx - v * ly + nz * lz;
+                                        float val = 0.04f + 0.8f * (c > 0 ? c : 0);
+
+                                        px[0] = val * (colour ? 0.85f : 0.7f);
+                                        px[1] = val * (colour ? 0.55f : 0.7f);
+                                        px[2] = val * (colour ? 0.3f : 0.7f);
+                                        px[3] = 1.0f;
+                                }
+                        }
+                exr_write_options_default(&o);
+                o.pixel = EXR_OUT_HALF;
+                o.compression = EXR_OUT_COMPRESSION_ZIP;
+                REQUIRE(exr_encode(im, &o, &pd, &ld, &err) == 0, "%s", err.msg);
+                o.deflate = EXR_DEFLATE_RUNS;
+                REQUIRE(exr_encode(im, &o, &pr, &lr, &err) == 0, "%s", err.msg);
+                o.deflate = EXR_DEFLATE_ISAL;
+                REQUIRE(exr_encode(im, &o, &pi, &li, &err) == 0, "%s", err.msg);
+                o.compression = EXR_OUT_COMPRESSION_NONE;
+                REQUIRE(exr_encode(im, &o, &pu, &lu, &err) == 0, "%s", err.msg);
+                printf("smooth sphere %s half zip: runs %zu, isa-l %zu, none %zu bytes (runs / isa-l %.3f)\n",
+                       colour ? "coloured" : "grey", lr, li, lu, (double)lr / (double)li);
+                CHECK(ld == lr && memcmp(pd, pr, lr) == 0, "smooth sphere: the default half zip is not our deflate's file");
+                CHECK(same_pixels(pr, lr, pu, lu, "smooth sphere runs"), "smooth sphere %s: runs file differs from the uncompressed one",
+                      colour ? "coloured" : "grey");
+                CHECK(colour ? lr <= li + li / 10 * 3 : lr <= li + li / 20 * 3, "smooth sphere %s: runs %zu bytes > %s x isa-l %zu",
+                      colour ? "coloured" : "grey", lr, colour ? "1.30" : "1.15", li);
+                free(pr);
+                free(pi);
+                free(pd);
+                free(pu);
+                image_free(im);
+        }
 }
 
 /* The compressors exr.c keeps between encodes (at most 8, docs/render.md
@@ -1342,6 +1409,7 @@ int main(void)
         test_half_clamp_count();
         test_exr_variants();
         test_exr_deflate();
+        test_exr_smooth();
         test_exr_zipper_cache();
         test_kept_buffers();
         test_large_frames();
