@@ -488,6 +488,51 @@ static void block_path(struct floor_worker *w, uint32_t bx, uint32_t by, uint32_
         w->rays += rays;
 }
 
+#ifdef CAMERA_HAVE_PACKET16
+/* The primary floor's tile with packet16: block_primary's work for
+ * FLOOR_PRIMARY (the next block's packet ahead, the trace, the ray count,
+ * t streamed) in one loop compiled for AVX-512, the packets on the stack,
+ * as render_direct.c's tile_primary16 runs the render's tiles: with the
+ * render's loop made so, block_primary's calls and loads through w cost
+ * more than the render's whole per-block bookkeeping (perf, femur docs
+ * view: docs/render.md "The sixth pass"), and a floor must not be the
+ * weaker loop. */
+__attribute__((target("avx512f"))) static void tile_primary16(struct floor_worker *w, uint32_t x0, uint32_t y0,
+                                                              uint32_t x1, uint32_t y1)
+{
+        const struct floor_ctx *c = w->ctx;
+        RTCScene scene = c->s->rtc;
+        struct floor_packet pk[2];
+        unsigned npk = 0;
+        uint64_t rays = 0;
+
+        camera_pinhole_packet16(&c->cam, x0, y0, x1, y1, &pk[0].rh, pk[0].valid, NULL);
+        for (uint32_t by = y0; by < y1; by += 4) {
+                const uint32_t ny = y1 - by < 4 ? y1 - by : 4;
+
+                for (uint32_t bx = x0; bx < x1; bx += 4) {
+                        struct floor_packet *cur = &pk[npk & 1], *next = &pk[(npk + 1) & 1];
+                        struct RTCIntersectContext ic;
+                        uint32_t nbx = bx + 4, nby = by;
+
+                        npk++;
+                        if (nbx >= x1) {
+                                nbx = x0;
+                                nby += 4;
+                        }
+                        if (nby < y1)
+                                camera_pinhole_packet16(&c->cam, nbx, nby, x1, y1, &next->rh, next->valid, NULL);
+                        rtcInitIntersectContext(&ic);
+                        ic.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+                        rtcIntersect16(cur->valid, scene, &ic, &cur->rh);
+                        rays += (x1 - bx < 4 ? x1 - bx : 4) * ny;
+                        store_t_block(c, bx, by, cur->valid, cur->rh.ray.tfar);
+                }
+        }
+        w->rays += rays;
+}
+#endif
+
 static void *floor_worker_main(void *arg)
 {
         struct floor_worker *w = arg;
@@ -507,6 +552,10 @@ static void *floor_worker_main(void *arg)
                 x1 = x0 + p->tile_size < p->x0 + p->width ? x0 + p->tile_size : p->x0 + p->width;
                 y1 = y0 + p->tile_size < p->y0 + p->height ? y0 + p->tile_size : p->y0 + p->height;
 #ifdef CAMERA_HAVE_PACKET16
+                if (c->kind == FLOOR_PRIMARY && c->packet16) {
+                        tile_primary16(w, x0, y0, x1, y1);
+                        continue;
+                }
                 if (c->kind != FLOOR_PATH && c->packet16) /* the tile's first packet (block_primary) */
                         camera_pinhole_packet16(&c->cam, x0, y0, x1, y1, &w->pk[0].rh, w->pk[0].valid, NULL);
                 w->npk = 0;

@@ -20,6 +20,9 @@
 #include "render_priv.h"
 
 #define LANES 16
+#if defined(__x86_64__) && defined(__GNUC__)
+#define STREAM_WIDE 1 /* 64-byte streaming stores where the CPU has AVX-512F */
+#endif
 _Static_assert(LANES <= SKIP_RAYS, "one skip entry per shadow ray of a block");
 
 /* Accumulated channels of one lane: beauty RGBA, diffuse, specular,
@@ -1304,6 +1307,57 @@ static void finish_sample(const struct render_ctx *ctx, struct block *b, struct 
                         b->acc[k][i] += b->cur[k][i];
 }
 
+/* The albedo layer of the block's lanes without vertex colours:
+ * render_albedo_lookup four lanes per SSE operation (cos_o = 0 - N.dir
+ * term by term, the clamp, the table index and fraction, the
+ * interpolation: the same operations in the same order per lane, so the
+ * same bits); the table rows are read per lane. Lanes without a hit get
+ * 0 (their material and index are set to 0 before the reads, so every
+ * read is inside the table). */
+static void albedo_lanes(const struct render_ctx *ctx, struct block *b)
+{
+        const __m128 zero = _mm_setzero_ps(), one = _mm_set1_ps(1.0f), nm1 = _mm_set1_ps((float)(ALBEDO_TABLE_N - 1));
+        const __m128i last = _mm_set1_epi32(ALBEDO_TABLE_N - 2);
+        const float *tab = ctx->albedo;
+
+        for (unsigned i = 0; i < LANES; i += 4) {
+                const __m128i hi = _mm_loadu_si128((const __m128i *)(const void *)&b->has_hit[i]);
+                const __m128 h = _mm_castsi128_ps(hi);
+                __m128 cos_o = zero, c, x, f, a[6];
+                __m128i ix;
+                uint32_t idx[4] __attribute__((aligned(16))), mat[4] __attribute__((aligned(16)));
+                float row[6][4] __attribute__((aligned(16)));
+
+                for (unsigned k = 0; k < 3; k++)
+                        cos_o = _mm_sub_ps(cos_o, _mm_mul_ps(_mm_loadu_ps(&b->N[k][i]), _mm_loadu_ps(&b->dir[k][i])));
+                c = _mm_and_ps(_mm_cmpgt_ps(cos_o, zero), cos_o);   /* c > 0 ? c : 0 (NaN -> 0) */
+                c = _mm_and_ps(h, c);                               /* (no hit: 0) */
+                x = _mm_mul_ps(_mm_min_ps(c, one), nm1);            /* (c < 1 ? c : 1) * (N - 1) */
+                ix = _mm_cvttps_epi32(x);                           /* (unsigned)x: x in [0, N - 1] */
+                {
+                        /* i >= N - 1 ? N - 2 : i */
+                        const __m128i big = _mm_cmpgt_epi32(ix, last);
+
+                        ix = _mm_or_si128(_mm_and_si128(big, last), _mm_andnot_si128(big, ix));
+                }
+                f = _mm_sub_ps(x, _mm_cvtepi32_ps(ix));
+                _mm_store_si128((__m128i *)(void *)idx, ix);
+                _mm_store_si128((__m128i *)(void *)mat,
+                                _mm_and_si128(hi, _mm_loadu_si128((const __m128i *)(const void *)&b->mat[i])));
+                for (unsigned j = 0; j < 4; j++) {
+                        const float *r = tab + ((size_t)mat[j] * ALBEDO_TABLE_N + idx[j]) * 3;
+
+                        for (unsigned k = 0; k < 6; k++)
+                                row[k][j] = r[k];
+                }
+                for (unsigned k = 0; k < 6; k++)
+                        a[k] = _mm_load_ps(row[k]);
+                for (unsigned k = 0; k < 3; k++)
+                        _mm_store_ps(&b->cur[ACC_ALBEDO + k][i],
+                                     _mm_and_ps(h, _mm_add_ps(a[k], _mm_mul_ps(f, _mm_sub_ps(a[k + 3], a[k])))));
+        }
+}
+
 /* Geometry-only terms: alpha, depth, normal, ambient, albedo; a miss sees
  * the environment. */
 static void shade_surface(const struct render_ctx *ctx, struct block *b)
@@ -1311,10 +1365,14 @@ static void shade_surface(const struct render_ctx *ctx, struct block *b)
         const struct render_plan *p = &ctx->plan;
         const float env[3] = { ctx->env[0], ctx->env[1], ctx->env[2] }; /* (not re-read after each store) */
 
-        for (unsigned i = 0; i < LANES; i++) {
-                b->cur[ACC_BEAUTY + 3][i] = b->has_hit[i] ? 1.0f : 0.0f;
+        /* four lanes per SSE operation, by the has_hit masks (-1 / 0):
+         * the values of the per-lane selections */
+        for (unsigned i = 0; i < LANES; i += 4) {
+                const __m128 h = _mm_castsi128_ps(_mm_loadu_si128((const __m128i *)(const void *)&b->has_hit[i]));
+
+                _mm_store_ps(&b->cur[ACC_BEAUTY + 3][i], _mm_and_ps(h, _mm_set1_ps(1.0f)));
                 for (unsigned k = 0; k < 3; k++)
-                        b->cur[ACC_BEAUTY + k][i] = b->has_hit[i] ? 0.0f : env[k];
+                        _mm_store_ps(&b->cur[ACC_BEAUTY + k][i], _mm_andnot_ps(h, _mm_set1_ps(env[k])));
         }
         if (p->ambient) {
                 for (unsigned i = 0; i < LANES; i++) {
@@ -1328,12 +1386,16 @@ static void shade_surface(const struct render_ctx *ctx, struct block *b)
         }
         if (b->nacc == ACC_ALBEDO)
                 return;
-        for (unsigned i = 0; i < LANES; i++) {
-                b->cur[ACC_DEPTH][i] = b->has_hit[i] ? b->t[i] : 0.0f;
+        for (unsigned i = 0; i < LANES; i += 4) {
+                const __m128 h = _mm_castsi128_ps(_mm_loadu_si128((const __m128i *)(const void *)&b->has_hit[i]));
+
+                _mm_store_ps(&b->cur[ACC_DEPTH][i], _mm_and_ps(h, _mm_loadu_ps(&b->t[i])));
                 for (unsigned k = 0; k < 3; k++)
-                        b->cur[ACC_NORMAL + k][i] = b->has_hit[i] ? b->N[k][i] : 0.0f;
+                        _mm_store_ps(&b->cur[ACC_NORMAL + k][i], _mm_and_ps(h, _mm_loadu_ps(&b->N[k][i])));
         }
-        if (p->layers & IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)) {
+        if ((p->layers & IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)) && !p->vertex_colors) {
+                albedo_lanes(ctx, b);
+        } else if (p->layers & IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO)) {
                 for (unsigned i = 0; i < LANES; i++) {
                         float a[3] = { 0, 0, 0 }, cos_o = 0.0f;
 
@@ -1776,15 +1838,16 @@ static inline void store_row3(float *px, const float *x, const float *y, const f
  * images: the layers other than beauty go to a strip of the tile (4 rows,
  * in cache) that is copied out with streaming stores once its blocks are
  * done (flush_strip): full lines, written without first reading them from
- * memory. The beauty layer is written with ordinary stores (a block row
- * is one 64-byte line of 4 RGBA pixels): measured, streaming it was
- * slower (the frame's lines are in the caches from the previous frame,
- * and the store fence at the end of each tile waited for them). */
+ * memory. The beauty layer of such images is streamed a block row at a
+ * time (a row is one 64-byte line of 4 RGBA pixels; beauty64: in one
+ * 64-byte store, store_beauty_rows64), smaller images' beauty with
+ * ordinary stores. */
 struct store_dst {
         float *base[IMAGE_LAYER_COUNT];
         size_t stride[IMAGE_LAYER_COUNT];
         uint32_t x_ref[IMAGE_LAYER_COUNT], y_ref[IMAGE_LAYER_COUNT];
         bool stream_beauty;
+        bool beauty64;  /* stream_beauty, AVX-512F, rows 64-byte aligned: store_beauty_rows64 */
 };
 
 static const unsigned layer_base[IMAGE_LAYER_COUNT] = {
@@ -1812,6 +1875,40 @@ static inline void store_beauty4(const struct store_dst *d, float *px, __m128 p0
         _mm_storeu_ps(px + 8, p2);
         _mm_storeu_ps(px + 12, p3);
 }
+
+#ifdef STREAM_WIDE
+/* The 4 beauty rows of a full block at px (64-byte aligned, rows stride
+ * floats apart, stride a multiple of 16), one 64-byte streaming store a
+ * row: the pixels store_beauty4 would stream four at a time from the
+ * same transposes (cur: the block's beauty channels; NULL: every pixel
+ * bg). One store-buffer entry a line instead of four: the lines wait for
+ * memory in the store buffer, and the next block's camera packet and
+ * Embree's own stores queue behind them (measured in docs/render.md,
+ * "Against the floor"). */
+__attribute__((target("avx512f"))) static void store_beauty_rows64(float *px, size_t stride, const float (*cur)[LANES],
+                                                                   __m128 bg)
+{
+        if (!cur) {
+                const __m512 v = _mm512_broadcast_f32x4(bg);
+
+                for (unsigned r = 0; r < 4; r++)
+                        _mm512_stream_ps(px + r * stride, v);
+                return;
+        }
+        for (unsigned r = 0; r < LANES; r += 4, px += stride) {
+                __m128 cr = _mm_load_ps(&cur[ACC_BEAUTY][r]), cg = _mm_load_ps(&cur[ACC_BEAUTY + 1][r]);
+                __m128 cb = _mm_load_ps(&cur[ACC_BEAUTY + 2][r]), ca = _mm_load_ps(&cur[ACC_BEAUTY + 3][r]);
+                __m512 v;
+
+                _MM_TRANSPOSE4_PS(cr, cg, cb, ca);
+                v = _mm512_castps128_ps512(cr);
+                v = _mm512_insertf32x4(v, cg, 1);
+                v = _mm512_insertf32x4(v, cb, 2);
+                v = _mm512_insertf32x4(v, ca, 3);
+                _mm512_stream_ps(px, v);
+        }
+}
+#endif
 
 /* Writes the block's pixels: straight from the sample with spp 1, else
  * the mean; only the layers the request has. */
@@ -1887,6 +1984,12 @@ static void store_block1(const struct block *b, const struct store_dst *d)
                 if (!d->base[l])
                         continue;
                 px = d->base[l] + (size_t)(b->py[0] - d->y_ref[l]) * stride + (size_t)(b->px[0] - d->x_ref[l]) * nc;
+#ifdef STREAM_WIDE
+                if (l == IMAGE_LAYER_BEAUTY && d->beauty64 && !((uintptr_t)px & 63)) {
+                        store_beauty_rows64(px, stride, (const float (*)[LANES])b->cur, _mm_setzero_ps());
+                        continue;
+                }
+#endif
                 for (unsigned r = 0; r < LANES; r += 4, px += stride) {
                         if (l == IMAGE_LAYER_BEAUTY) {
                                 __m128 cr = _mm_load_ps(&b->cur[ACC_BEAUTY][r]);
@@ -1922,6 +2025,12 @@ static void store_miss_block(const struct block *b, const struct store_dst *d, _
                 if (!d->base[l])
                         continue;
                 px = d->base[l] + (size_t)(b->py[0] - d->y_ref[l]) * stride + (size_t)(b->px[0] - d->x_ref[l]) * nc;
+#ifdef STREAM_WIDE
+                if (l == IMAGE_LAYER_BEAUTY && d->beauty64 && !((uintptr_t)px & 63)) {
+                        store_beauty_rows64(px, stride, NULL, bg);
+                        continue;
+                }
+#endif
                 for (unsigned r = 0; r < 4; r++, px += stride) {
                         if (l == IMAGE_LAYER_BEAUTY) {
                                 store_beauty4(d, px, bg, bg, bg, bg);
@@ -1933,8 +2042,7 @@ static void store_miss_block(const struct block *b, const struct store_dst *d, _
         }
 }
 
-#if defined(__x86_64__) && defined(__GNUC__)
-#define STREAM_WIDE 1
+#ifdef STREAM_WIDE
 /* n16 lines of 16 floats from src to a 64-byte aligned dst, one 64-byte
  * streaming store per line (used where the CPU has AVX-512F: measured on
  * the development machine, 1.5-1.8x the rate of 16-byte streaming stores,
@@ -2003,37 +2111,186 @@ static void stream_zero(float *dst, size_t n)
                 dst[i] = 0.0f;
 }
 
+#ifdef STREAM_WIDE
+/* flush_strip's stores where every row of every layer is whole 64-byte
+ * lines at 64-byte aligned addresses: layer by layer, rows streamed from
+ * the strip (or zeros), one 64-byte store a line (what stream_copy and
+ * stream_zero store there, without their per-row alignment loops and
+ * calls). */
+__attribute__((target("avx512f"))) static void strip_out64(float *const dst[IMAGE_LAYER_COUNT],
+                                                           const float *const src[IMAGE_LAYER_COUNT],
+                                                           const size_t dstride[IMAGE_LAYER_COUNT],
+                                                           const size_t sstride[IMAGE_LAYER_COUNT],
+                                                           const size_t n16[IMAGE_LAYER_COUNT], unsigned rows, bool zero)
+{
+        for (unsigned l = 1; l < IMAGE_LAYER_COUNT; l++) {
+                float *d = dst[l];
+                const float *sp = src[l];
+
+                if (!d)
+                        continue;
+                for (unsigned r = 0; r < rows; r++, d += dstride[l], sp += sstride[l])
+                        for (size_t i = 0; i < n16[l]; i++)
+                                _mm512_stream_ps(d + 16 * i, zero ? _mm512_setzero_ps() : _mm512_loadu_ps(sp + 16 * i));
+        }
+}
+#endif
+
 /* Copies the strip of rows [by, by + 4) of tile t into the image. Bit j
  * of missed: the full block in columns [4j, 4j + 4) of the tile saw only
  * the background (store_miss_block left its strip pixels unwritten): its
  * layers other than beauty are 0 there; a row whose blocks all missed is
- * streamed as zeros without reading the strip. */
+ * streamed as zeros without reading the strip. Layer by layer, the 4 rows
+ * of a layer one after the other: measured on this machine's AVX-512
+ * streaming stores, 13 floats a pixel of a 1024^2 frame in 64x64 tiles
+ * went out at 62-64 GB/s in this order against 44-47 GB/s row by row
+ * with the 5 layers of each row in turn (docs/render.md, "Against the
+ * floor"). */
 static void flush_strip(const struct render_ctx *ctx, const struct tile_rect *t, uint32_t by,
                         const struct store_dst *d, uint64_t missed)
 {
         const struct image *img = ctx->img;
         const uint32_t tw = t->x1 - t->x0, cols = (tw + 3) / 4;
+        const unsigned rows = t->y1 - by < 4 ? t->y1 - by : 4;
         const bool all = tw % 4 == 0 && missed == (cols == 64 ? ~0ull : (1ull << cols) - 1);
+        float *dst[IMAGE_LAYER_COUNT] = { NULL };
+        const float *src[IMAGE_LAYER_COUNT] = { NULL };
+        size_t dstride[IMAGE_LAYER_COUNT] = { 0 }, sstride[IMAGE_LAYER_COUNT] = { 0 }, n16[IMAGE_LAYER_COUNT] = { 0 };
+        bool wide = ctx->avx512;
 
-        for (uint32_t y = by; y < by + 4 && y < t->y1; y++) {
-                for (unsigned l = 1; l < IMAGE_LAYER_COUNT; l++) {
-                        const unsigned nc = layer_nch[l];
-                        float *dst, *src;
+        for (unsigned l = 1; l < IMAGE_LAYER_COUNT; l++) {
+                const unsigned nc = layer_nch[l];
+                const size_t n = (size_t)tw * nc;
 
-                        if (!img->layers[l])
-                                continue;
-                        dst = img->layers[l] + ((size_t)(y - img->y0) * img->width + (t->x0 - img->x0)) * nc;
-                        src = d->base[l] + (size_t)(y - by) * d->stride[l];
-                        if (all) {
-                                stream_zero(dst, (size_t)tw * nc);
-                                continue;
-                        }
+                if (!img->layers[l])
+                        continue;
+                dst[l] = img->layers[l] + ((size_t)(by - img->y0) * img->width + (t->x0 - img->x0)) * nc;
+                src[l] = d->base[l];
+                dstride[l] = (size_t)img->width * nc;
+                sstride[l] = d->stride[l];
+                n16[l] = n / 16;
+                wide = wide && n % 16 == 0 && dstride[l] % 16 == 0 && !((uintptr_t)dst[l] & 63);
+                if (all)
+                        continue;
+                for (unsigned r = 0; r < rows; r++)
                         for (uint64_t m = missed; m; m &= m - 1)
-                                memset(src + (size_t)__builtin_ctzll(m) * 4 * nc, 0, 4 * nc * sizeof(float));
-                        stream_copy(dst, src, (size_t)tw * nc);
+                                memset((float *)src[l] + r * sstride[l] + (size_t)__builtin_ctzll(m) * 4 * nc, 0,
+                                       4 * nc * sizeof(float));
+        }
+#ifdef STREAM_WIDE
+        if (wide) {
+                strip_out64(dst, src, dstride, sstride, n16, rows, all);
+                return;
+        }
+#endif
+        for (unsigned l = 1; l < IMAGE_LAYER_COUNT; l++) {
+                if (!dst[l])
+                        continue;
+                for (unsigned r = 0; r < rows; r++) {
+                        if (all)
+                                stream_zero(dst[l] + r * dstride[l], (size_t)tw * layer_nch[l]);
+                        else
+                                stream_copy(dst[l] + r * dstride[l], src[l] + r * sstride[l], (size_t)tw * layer_nch[l]);
                 }
         }
 }
+
+/* The parts of a block that tile_primary16 leaves to code compiled for
+ * the baseline ISA (noinline: inlined into an AVX-512 function, their
+ * float arithmetic could be contracted into FMAs, other bits). */
+static __attribute__((noinline)) void shade_hits(const struct render_ctx *ctx, struct block *b, struct render_counters *c)
+{
+        make_hits(ctx, b);
+        shade_sample(ctx, b, c);
+}
+
+static __attribute__((noinline)) void store_other(const struct render_ctx *ctx, struct block *b, const struct store_dst *d,
+                                                  bool miss, unsigned nvalid, __m128 bg, bool strip)
+{
+        if (miss)
+                store_miss_block(b, d, bg, strip);
+        else if (nvalid == LANES)
+                store_block1(b, d);
+        else
+                store_block(ctx, b, d);
+}
+
+#ifdef CAMERA_HAVE_PACKET16
+/* render_tile_direct's loop for its primary16 tiles with miss_fast (1 spp,
+ * pixel-centred pinhole, finite environment): the same calls with the
+ * same arguments in the same order (so the same bits and counts), in a
+ * function of its own compiled for AVX-512, where the block set-up, the
+ * trace, the next block's packet and the beauty stores of a beauty-only
+ * frame inline; in the general loop they were calls between which the
+ * loop's state was spilled to the stack and reloaded (measured in
+ * docs/render.md, "Against the floor"). Shading and the other stores
+ * stay baseline code (shade_hits, store_other). */
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+__attribute__((target("avx512f,popcnt"))) static void tile_primary16(struct render_ctx *ctx, const struct tile_rect *t,
+                                                                    struct render_counters *c, struct block *b,
+                                                                    struct store_dst *d, bool strip, bool beauty_only64,
+                                                                    const float env[3], unsigned miss_ch, __m128 bg)
+{
+        const uint32_t x1 = t->x1, y1 = t->y1;
+        float *const beauty = d->base[IMAGE_LAYER_BEAUTY];
+        const size_t bstride = d->stride[IMAGE_LAYER_BEAUTY];
+        const uint32_t bxr = d->x_ref[IMAGE_LAYER_BEAUTY], byr = d->y_ref[IMAGE_LAYER_BEAUTY];
+        const bool need_rng = b->need_rng;
+        struct packet16 pk[2];
+        unsigned npk = 0;
+
+        camera_pinhole_packet16(&ctx->cam, t->x0, t->y0, x1, y1, &pk[0].rh, pk[0].valid, NULL);
+        for (uint32_t by = t->y0; by < y1; by += 4) {
+                uint64_t missed = 0; /* full blocks of this strip that saw only the background */
+
+                for (unsigned l = 1; l < IMAGE_LAYER_COUNT && strip; l++)
+                        d->y_ref[l] = by;
+                for (uint32_t bx = t->x0; bx < x1; bx += 4) {
+                        const unsigned nvalid = block_lanes16(b, bx, by, x1, y1);
+                        uint32_t nbx = bx + 4, nby = by;
+                        bool miss = false;
+
+                        if (nbx >= x1) {
+                                nbx = t->x0;
+                                nby += 4;
+                        }
+                        if (nby < y1) /* the next block's packet, ahead (struct packet16) */
+                                camera_pinhole_packet16(&ctx->cam, nbx, nby, x1, y1, &pk[(npk + 1) & 1].rh,
+                                                        pk[(npk + 1) & 1].valid, NULL);
+                        if (need_rng)
+                                seed_rngs(ctx, b, 0);
+                        const bool any = trace_primary16(ctx, b, &pk[npk & 1], false) != 0;
+
+                        npk++;
+                        c->primary += nvalid;
+                        if (!any) {
+                                c->samples += nvalid;
+                                miss = nvalid == LANES; /* (spp 1: the only sample) */
+                                if (!miss)
+                                        miss_block(b, env, miss_ch);
+                        } else {
+                                shade_hits(ctx, b, c);
+                        }
+                        if (beauty_only64 && (miss || nvalid == LANES)) {
+                                /* store_miss_block / store_block1 of a beauty-only frame */
+                                float *px = beauty + (size_t)(by - byr) * bstride + (size_t)(bx - bxr) * 4;
+
+                                if (!((uintptr_t)px & 63)) {
+                                        store_beauty_rows64(px, bstride, miss ? NULL : (const float (*)[LANES])b->cur, bg);
+                                        continue;
+                                }
+                        }
+                        store_other(ctx, b, d, miss, nvalid, bg, strip);
+                        if (miss && strip)
+                                missed |= 1ull << ((bx - t->x0) / 4);
+                }
+                if (strip)
+                        flush_strip(ctx, t, by, d, missed);
+        }
+}
+#pragma GCC pop_options
+#endif
 
 void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c,
                         struct render_scratch *scratch)
@@ -2071,6 +2328,12 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                 d.y_ref[l] = img->y0;
         }
         d.stream_beauty = stream;
+#ifdef STREAM_WIDE
+        d.beauty64 = stream && ctx->avx512 && d.stride[IMAGE_LAYER_BEAUTY] % 16 == 0;
+        /* a full block of a beauty-only frame at 1 spp: its 4 lines in one call */
+        const bool beauty_only64 = d.beauty64 && ctx->plan.spp == 1 &&
+                                   ctx->plan.layers == IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY);
+#endif
         if (stream && ctx->plan.layers != IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY)) {
                 size_t tw = t->x1 - t->x0, off = 0, need = 4 * (size_t)ctx->plan.tile_size * 13;
 
@@ -2118,6 +2381,10 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
         struct packet16 pk[2];
         unsigned npk = 0;
 
+        if (primary16 && miss_fast) {
+                tile_primary16(ctx, t, c, b, &d, strip != NULL, beauty_only64, env, miss_ch, bg);
+                goto done;
+        }
         if (primary16) /* the tile's first block; each block builds the next one's */
                 camera_pinhole_packet16(&ctx->cam, t->x0, t->y0, x1, y1, &pk[0].rh, pk[0].valid, NULL);
 #endif
@@ -2202,6 +2469,18 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                                 make_hits(ctx, b);
                                 shade_sample(ctx, b, c);
                         }
+#ifdef STREAM_WIDE
+                        if (beauty_only64 && (miss || nvalid == LANES)) {
+                                /* store_miss_block / store_block1 of a beauty-only frame */
+                                float *px = d.base[IMAGE_LAYER_BEAUTY] + (size_t)(by - d.y_ref[IMAGE_LAYER_BEAUTY]) * d.stride[IMAGE_LAYER_BEAUTY] +
+                                            (size_t)(bx - d.x_ref[IMAGE_LAYER_BEAUTY]) * 4;
+
+                                if (!((uintptr_t)px & 63)) {
+                                        store_beauty_rows64(px, d.stride[IMAGE_LAYER_BEAUTY], miss ? NULL : (const float (*)[LANES])b->cur, bg);
+                                        continue;
+                                }
+                        }
+#endif
                         if (miss) {
                                 store_miss_block(b, &d, bg, strip != NULL);
                                 missed |= strip ? 1ull << ((bx - t->x0) / 4) : 0;
@@ -2214,6 +2493,9 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                 if (strip)
                         flush_strip(ctx, t, by, &d, missed);
         }
+#ifdef CAMERA_HAVE_PACKET16
+done:
+#endif
         if (strip || d.stream_beauty)
                 _mm_sfence(); /* the streaming stores are visible before the tile is reported done */
 }
