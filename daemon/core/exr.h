@@ -75,9 +75,9 @@ enum exr_deflate_impl {
          * float, of the value before), at least 16 bytes, and in blocks
          * with many short periodic repeats matches of 4 bytes and more at
          * distances 2-4; one dynamic Huffman table per byte plane; about
-         * 0.6-0.65x ISA-L level 1's CPU at half/zip on the benchmark
-         * image; 12 % smaller there, 9 % on the demo and liver scenes,
-         * 3 % larger on brdfd-bench's smooth grey sphere, up to 10 %
+         * 0.6x ISA-L level 1's CPU at half/zip on the benchmark image;
+         * 11 % smaller there, 9 % on the demo and liver scenes, 4.5 %
+         * larger on brdfd-bench's smooth grey sphere, up to 10 %
          * larger on a small image with every layer, 13 % (grey) and
          * 28 % (coloured) larger on noise-free analytic spheres (repeats
          * of the row above, shifted, that it does not look for); level

@@ -20,7 +20,7 @@
  * smaller. Literals and
  * matches are Huffman-coded with one dynamic table per block (a block
  * per byte plane and at most 64 KiB of input) from the block's counts
- * (every fourth literal sampled in large blocks), lengths limited by
+ * (every eighth byte position's literal sampled in large blocks), lengths limited by
  * halving the weights; a block whose estimate is not below a stored
  * block's is stored. No hash table and no state between calls: the
  * bytes depend on the input alone. Why it exists (ISA-L level 1 took
@@ -50,7 +50,7 @@
 #define RUNS_MIN 16            /* shortest match taken (deflate allows 3): docs/render.md "Encoding, sixth round" */
 #define RUNS_MAX 258
 #define RUNS_BLOCK 65536       /* input bytes per block at most */
-#define RUNS_SAMPLE 4          /* one literal in 4 counts for the Huffman table (count_lits) */
+#define RUNS_SAMPLE 8          /* one byte position in 8 counts for the Huffman table (count_lits) */
 #define RUNS_SAMPLE_MIN 32768  /* in blocks of this many bytes and more */
 #define RUNS_WINDOW 32768
 #define NLITLEN 286
@@ -346,9 +346,11 @@ static inline uint64_t eq64(const uint8_t *a, const uint8_t *b)
  * spans between matches fall, so short spans are not over-counted. In
  * blocks of RUNS_SAMPLE_MIN bytes and more the Huffman table is built
  * from every RUNS_SAMPLE-th (parse scales the counts and gives every byte
- * value a code): a quarter of the work of an exact count for 0.5-2 %
- * more bytes (docs/render.md "Encoding, sixth round"); smaller blocks
- * (ZIPS chunks, narrow images) count every literal (step 1). */
+ * value a code): an eighth of the work of an exact count, for 0.5-2 %
+ * more bytes at every 4th (docs/render.md "Encoding, sixth round") and
+ * 1.1-1.2 % more again at every 8th, which saves 4 % of the deflate's
+ * CPU ("seventh round"); smaller blocks (ZIPS chunks, narrow images)
+ * count every literal (step 1). */
 static inline void count_lits(uint32_t *h, const uint8_t *in, size_t a, size_t b, size_t step)
 {
         for (size_t k = (a + step - 1) & ~(step - 1); k < b; k += step)
@@ -753,7 +755,7 @@ static void write_dynamic(struct bw *wout, const struct block_stats *bs, const s
  * smooth shading, e.g. 82 82 82 81 repeated), the block is parsed again
  * with every candidate; its plan replaces the first's (true) where it
  * estimates fewer bits. Measured: brdfd-bench's rendered grey sphere
- * goes from 1.15x to 1.03x ISA-L level 1's bytes (the pass kept in 38 of
+ * goes from 1.15x to 1.045x ISA-L level 1's bytes (the pass kept in 38 of
  * its 128 blocks); on render-bench's image it runs in 1 block of 128. */
 static bool short_pass(struct exr_runs *r, const uint8_t *in, size_t start, size_t len, const struct cands *cd,
                        size_t nlit, const struct block_stats *bs, const struct dyn *d, struct block_stats *bs2,

@@ -789,7 +789,7 @@ static void test_exr_deflate(void)
  * to the uncompressed file's pixels and is within 1.15x (grey) and 1.30x
  * (coloured) of ISA-L level 1's bytes: measured 1.131x and 1.276x on
  * these noise-free images, whose repeats at other distances (the row
- * above, shifted) ISA-L's hash finds and ours does not; 1.03x on
+ * above, shifted) ISA-L's hash finds and ours does not; 1.045x on
  * brdfd-bench's rendered grey sphere, where the deflate of 2e91aad,
  * without the channel-line and short matches, was 2.9x. */
 static void test_exr_smooth(void)
