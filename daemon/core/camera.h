@@ -5,6 +5,7 @@
 #include <math.h>
 #include <xmmintrin.h>
 
+#include "cpu.h"
 #include "error.h"
 #include "fmath.h"
 #include "render.h"
@@ -97,7 +98,7 @@ void camera_pinhole_packet16(const struct camera *c, uint32_t bx, uint32_t by, u
                              struct RTCRayHit16 *rh, int valid[16], float *const copy[6]);
 static inline bool camera_have_packet16(const struct camera *c)
 {
-        return c->projection == CAMERA_PINHOLE && __builtin_cpu_supports("avx512f");
+        return c->projection == CAMERA_PINHOLE && cpu_avx512f();
 }
 #endif
 

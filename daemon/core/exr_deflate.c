@@ -32,6 +32,8 @@
  * isal_adler32). */
 #include "exr_deflate.h"
 
+#include "cpu.h"
+
 #include <isa-l/igzip_lib.h>
 #include <pthread.h>
 #include <stdbool.h>
@@ -42,7 +44,6 @@
 #include <emmintrin.h>
 #endif
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-#include <cpuid.h>
 #include <immintrin.h>
 #define RUNS_AVX512 1
 #endif
@@ -416,23 +417,11 @@ static void eq_masks(uint64_t *e, const uint8_t *in, size_t start, size_t len, s
 }
 
 #if defined(RUNS_AVX512)
-/* AVX-512BW with the OS's ZMM state (cpuid, not __builtin_cpu_supports,
- * as exr.c's F16C check; valgrind's CPU has none: the SSE2 path). */
+/* AVX-512BW with the OS's ZMM state (cpu.c; valgrind's CPU has none, and
+ * BRDFD_CPU_BASELINE=1 turns it off: the SSE2 path). */
 static bool cpu_has_avx512bw(void)
 {
-        static int cached = -1;
-
-        if (cached < 0) {
-                unsigned a, b, c, d, lo = 0, hi = 0;
-
-                cached = 0;
-                if (__get_cpuid(1, &a, &b, &c, &d) && (c & bit_OSXSAVE) && __get_cpuid_count(7, 0, &a, &b, &c, &d) &&
-                    (b & bit_AVX512F) && (b & bit_AVX512BW)) {
-                        __asm__ volatile("xgetbv" : "=a"(lo), "=d"(hi) : "c"(0));
-                        cached = (lo & 0xe6) == 0xe6;
-                }
-        }
-        return cached;
+        return cpu_avx512bw();
 }
 
 __attribute__((target("avx512f,avx512bw"))) static void eq_masks_avx512(uint64_t *e, const uint8_t *in, size_t start,

@@ -13,6 +13,7 @@ core_sources = files(
   'image.c',
   'hugebuf.c',   # huge-page buffers, freed ones kept (image layers, EXR output)
   'exr.c',
+  'cpu.c', # which wide instruction sets our own code may use
   'exr_deflate.c', # ZIP/ZIPS: our run-length deflate (EXR_DEFLATE_RUNS)
   'png.c',
   'preview.c',   # progressive frames (engineer "progressive"): fast 8-bit PNG

@@ -2063,7 +2063,7 @@ static void stream_copy(float *dst, const float *src, size_t n)
         for (; i < n && ((uintptr_t)(dst + i) & 15); i++)
                 dst[i] = src[i];
 #ifdef STREAM_WIDE
-        if (__builtin_cpu_supports("avx512f")) {
+        if (cpu_avx512f()) {
                 size_t m;
 
                 for (; i + 4 <= n && ((uintptr_t)(dst + i) & 63); i += 4)
@@ -2095,7 +2095,7 @@ static void stream_zero(float *dst, size_t n)
         for (; i < n && ((uintptr_t)(dst + i) & 15); i++)
                 dst[i] = 0.0f;
 #ifdef STREAM_WIDE
-        if (__builtin_cpu_supports("avx512f")) {
+        if (cpu_avx512f()) {
                 size_t m;
 
                 for (; i + 4 <= n && ((uintptr_t)(dst + i) & 63); i += 4)

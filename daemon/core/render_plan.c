@@ -365,7 +365,7 @@ int render_ctx_init(struct render_ctx *ctx, const struct scene *scene, const str
 
         memset(ctx, 0, sizeof(*ctx));
 #ifdef CAMERA_HAVE_PACKET16
-        ctx->avx512 = __builtin_cpu_supports("avx512f");
+        ctx->avx512 = cpu_avx512f();
 #endif
         ctx->scene = scene;
         ctx->req = req;

@@ -16,6 +16,7 @@
 #include <Imath/half.h>
 
 #include "brdf.h"
+#include "cpu.h"
 #include "exr.h"
 #include "hugebuf.h"
 #include "png.h"
@@ -1372,6 +1373,75 @@ static void test_background_blocks(void)
         }
 }
 
+/* The baseline (SSE2) paths against the AVX-512 ones (cpu.h): the same
+ * bits in every layer at the hot path's sizes (1 spp pinhole, one light
+ * without shadows: tile_primary16, the 64-byte beauty stores and the
+ * streamed layer strip, at 1024^2 and 512^2), with shadows and at 2 spp
+ * (the general loop), at a size that is no multiple of 4; and the same
+ * bytes from our deflate's half ZIP (its AVX-512BW and SSE2 masks). The
+ * machines this runs on have AVX-512 and many of our users' do not: this
+ * is the only test of their paths outside valgrind. On a CPU without it,
+ * both sides are the baseline, and the test says so. */
+static void test_baseline_isa(void)
+{
+        static const struct {
+                uint32_t w, h, spp, layers, lights;
+        } cfg[] = {
+                { 1024, 1024, 1, IMAGE_LAYERS_ALL, 1 },
+                { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 1 },
+                { 517, 509, 1, IMAGE_LAYERS_ALL, 2 },
+                { 512, 512, 2, IMAGE_LAYERS_ALL, 2 },
+        };
+        bool wide = cpu_avx512f();
+
+        printf("baseline ISA: this CPU %s AVX-512F%s\n", wide ? "has" : "lacks",
+               wide ? "" : " (both sides below take the baseline paths)");
+        for (size_t i = 0; i < sizeof(cfg) / sizeof(cfg[0]); i++) {
+                struct render_request r;
+                struct render_report rep;
+                struct image *a, *b;
+
+                base_request(&r);
+                r.camera.width = cfg[i].w;
+                r.camera.height = cfg[i].h;
+                r.spp = cfg[i].spp;
+                r.layers = cfg[i].layers;
+                r.threads = 2;
+                if (cfg[i].lights == 1) {
+                        r.lights = &lights[1]; /* directional, no shadows */
+                        r.light_count = 1;
+                }
+                a = run(&r, &rep);
+                cpu_force_baseline(true);
+                CHECK(!cpu_avx512f() && !cpu_avx512bw(), "cpu_force_baseline(true) left AVX-512 on");
+                b = run(&r, &rep);
+                CHECK(same_image(a, b), "%ux%u, %u spp, %u light(s), layers 0x%x: the baseline paths give other bits",
+                      cfg[i].w, cfg[i].h, cfg[i].spp, cfg[i].lights, cfg[i].layers);
+                if (i == 0) {
+                        struct exr_write_options o;
+                        struct core_error err;
+                        void *fb, *fw;
+                        size_t lb, lw;
+
+                        exr_write_options_default(&o);
+                        o.pixel = EXR_OUT_HALF;
+                        o.compression = EXR_OUT_COMPRESSION_ZIP;
+                        o.deflate = EXR_DEFLATE_RUNS;
+                        REQUIRE(exr_encode(a, &o, &fb, &lb, &err) == 0, "%s", err.msg);
+                        cpu_force_baseline(false);
+                        REQUIRE(exr_encode(a, &o, &fw, &lw, &err) == 0, "%s", err.msg);
+                        CHECK(lb == lw && memcmp(fb, fw, lb) == 0,
+                              "our deflate: %zu bytes with the SSE2 masks, %zu with AVX-512BW's, or other bytes", lb, lw);
+                        free(fb);
+                        free(fw);
+                }
+                cpu_force_baseline(false);
+                CHECK(cpu_avx512f() == wide, "cpu_force_baseline(false) did not restore the CPU's answer");
+                image_free(a);
+                image_free(b);
+        }
+}
+
 static void build_scene(void)
 {
         struct rmesh ico, plane;
@@ -1414,6 +1484,7 @@ int main(void)
         test_kept_buffers();
         test_large_frames();
         test_background_blocks();
+        test_baseline_isa();
         scene_free(scn);
         render_device_free(dev);
         printf("%s\n", rtest_failures ? "FAIL" : "ok");
