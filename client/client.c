@@ -362,6 +362,8 @@ static int conn_recv(struct brdfc_conn *c, int timeout_ms, BrdfEnvelope **ret)
 
                         n = frame_reader_fill_fds(&c->rd, c->fd, fds, 4, &nfds);
                         for (int i = 0; i < nfds && i < 4; i++) {
+                                if (fds[i] < 0) /* dropped by the kernel (EMFILE): none to keep */
+                                        continue;
                                 if (c->nfdq < 4)
                                         c->fdq[c->nfdq++] = fds[i];
                                 else

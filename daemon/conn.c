@@ -624,19 +624,14 @@ static void conn_try_write(struct conn *c)
 
 int conn_send_fd(struct conn *c, const BrdfEnvelope *env, int fd)
 {
-        int d, r;
+        int r;
 
         if (c->pass_fd >= 0)
                 return -EBUSY;
-        d = fcntl(fd, F_DUPFD_CLOEXEC, 0);
-        if (d < 0)
-                return -errno;
-        c->pass_fd = d; /* before the send: conn_send writes at once */
+        c->pass_fd = fd; /* before the send: conn_send writes at once */
         r = conn_send(c, env);
-        if (r < 0 && c->pass_fd == d) {
-                close(d);
-                c->pass_fd = -1;
-        }
+        if (r < 0 && c->pass_fd == fd)
+                c->pass_fd = -1; /* not sent: still the caller's */
         return r;
 }
 
@@ -832,13 +827,16 @@ static void conn_io(struct loop *l, int fd, unsigned events, void *data)
          * once reading resumes. */
         if ((events & LOOP_READ) && !c->close_after_flush &&
             ((c->loop_mask & LOOP_READ) || conn_out_pending(c) == 0)) {
-                int fds[1], nfds = 0;
+                int fds[1] = { -1 }, nfds = 0;
                 long n = frame_reader_fill_fds(&c->rd, fd, fds, 1, &nfds);
 
                 /* Descriptors: the daemon asks for none but the Hello's
-                 * probe, and keeps none: closed at once, whatever came. */
+                 * probe, and keeps none: closed at once, whatever came
+                 * (-1: the kernel dropped them, EMFILE; the probe still
+                 * counts, the channel passes descriptors). */
                 if (nfds > 0) {
-                        close(fds[0]);
+                        if (fds[0] >= 0)
+                                close(fds[0]);
                         c->fd_probe_seen = true; /* the next Hello's probe */
                         log_debug("conn %llu: %d descriptor(s) received and closed", (unsigned long long)c->id,
                                   nfds);

@@ -517,8 +517,9 @@ static bool send_shared_header(struct conn *c, struct job *j)
                 if (c->pass_fd >= 0)
                         return false;
                 h.shared_buffer_bytes = j->shm->size;
-                r = conn_send_fd(c, &env, j->shm->fd);
+                r = conn_send_fd(c, &env, j->shm->pass_fd);
                 if (r == 0) {
+                        j->shm->pass_fd = -1; /* the connection's to send and close */
                         j->shm->sent = true;
                         c->shm_passes++;
                 }

@@ -92,6 +92,11 @@ struct job_render {
  * per image. Owned by one connection, or lent to one job. */
 struct shm_image {
         int fd;
+        /* A dup of fd made with the buffer, for the client: the SCM_RIGHTS
+         * pass closes its copy once sent, and a dup made only when the
+         * header goes out could fail (EMFILE) after the image is in the
+         * buffer, with no way left to send it. -1 once handed over. */
+        int pass_fd;
         uint8_t *map;
         size_t size;
         bool sent;                /* the client has it (SCM_RIGHTS with an ImageHeader) */
@@ -297,9 +302,10 @@ struct server {
 void conn_accept(struct server *s);
 void conn_close(struct conn *c, const char *why);
 int conn_send(struct conn *c, const BrdfEnvelope *env);
-/* conn_send, with a dup of fd passed (SCM_RIGHTS) in the next sendmsg,
- * which carries bytes at or before this frame's first byte. -EBUSY when a
- * descriptor is still waiting to go. */
+/* conn_send, with fd passed (SCM_RIGHTS) in the next sendmsg, which
+ * carries bytes at or before this frame's first byte. On success the
+ * connection owns fd (closes it once sent, or on close); on failure it
+ * stays the caller's. -EBUSY when a descriptor is still waiting to go. */
 int conn_send_fd(struct conn *c, const BrdfEnvelope *env, int fd);
 /* conn_send for an envelope one of whose bytes fields is data[0 .. len)
  * (an ImageChunk): that field's bytes are not copied but sent from data,
@@ -360,9 +366,10 @@ unsigned conn_fail_jobs(struct conn *c, int code, const char *field, const char 
 void server_update_stats(struct server *s);
 
 /* shmimage.c: a shared image buffer of size bytes (memfd, sealed against
- * shrinking and growing, mapped read-write and populated), counted in
- * s->shm_bytes; -ENOSPC when it would pass shared_image_budget_mb. Any
- * thread. */
+ * shrinking and growing, mapped read-write and populated, with the dup
+ * to pass), counted in s->shm_bytes; -ENOSPC when it would pass
+ * shared_image_budget_mb, -EMFILE when the daemon is out of descriptors
+ * (the image then goes in chunks). Any thread. */
 int shm_image_new(struct server *s, size_t size, struct shm_image **ret);
 void shm_image_free(struct server *s, struct shm_image *b);
 

@@ -30,12 +30,15 @@ int shm_image_new(struct server *s, size_t size, struct shm_image **ret)
                 r = -ENOMEM;
                 goto fail;
         }
+        b->pass_fd = -1;
         b->fd = memfd_create("brdfd-image", MFD_CLOEXEC | MFD_ALLOW_SEALING);
         if (b->fd < 0) {
                 r = -errno;
                 goto fail;
         }
-        if (ftruncate(b->fd, (off_t)size) < 0 ||
+        /* the client's copy now, while a failure can still mean chunks */
+        b->pass_fd = fcntl(b->fd, F_DUPFD_CLOEXEC, 0);
+        if (b->pass_fd < 0 || ftruncate(b->fd, (off_t)size) < 0 ||
             fcntl(b->fd, F_ADD_SEALS, F_SEAL_SHRINK | F_SEAL_GROW | F_SEAL_SEAL) < 0) {
                 r = -errno;
                 goto fail;
@@ -51,6 +54,8 @@ int shm_image_new(struct server *s, size_t size, struct shm_image **ret)
         *ret = b;
         return 0;
 fail:
+        if (b && b->pass_fd >= 0)
+                close(b->pass_fd);
         if (b && b->fd >= 0)
                 close(b->fd);
         free(b);
@@ -69,6 +74,8 @@ void shm_image_free(struct server *s, struct shm_image *b)
         if (b->sent)
                 fallocate(b->fd, FALLOC_FL_PUNCH_HOLE | FALLOC_FL_KEEP_SIZE, 0, (off_t)b->size);
         munmap(b->map, b->size);
+        if (b->pass_fd >= 0)
+                close(b->pass_fd);
         close(b->fd);
         atomic_fetch_sub(&s->shm_bytes, b->size);
         free(b);

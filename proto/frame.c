@@ -214,8 +214,15 @@ long frame_reader_fill_fds(struct frame_reader *r, int fd, int *fds, int max_fds
                         got++;
                 }
         }
-        if (msg.msg_flags & MSG_CTRUNC)
-                got += got == 0; /* the kernel closed what did not fit: some came */
+        if ((msg.msg_flags & MSG_CTRUNC) && got == 0) {
+                /* Some came but none was installed: the kernel dropped
+                 * them (no room in the control buffer, or this process is
+                 * at RLIMIT_NOFILE, EMFILE). Counted, as -1: no descriptor
+                 * for the caller to use or close. */
+                if (max_fds > 0)
+                        fds[0] = -1;
+                got = 1;
+        }
         *ret_nfds = got; /* fds holds the first min(got, max_fds) */
         r->len += (size_t)n;
         return (long)n;

@@ -78,8 +78,10 @@ long frame_reader_fill(struct frame_reader *r, int fd);
  * most max_fds of them; any beyond max_fds, and any of a truncated
  * control message, are closed. *ret_nfds counts every one that came (so
  * a caller that keeps none still learns that some did); fds holds the
- * first min(*ret_nfds, max_fds).
- * The caller owns (closes) the ones stored. */
+ * first min(*ret_nfds, max_fds). When some came and the kernel could
+ * install none (a truncated control message, or this process at
+ * RLIMIT_NOFILE: EMFILE), *ret_nfds is 1 and fds[0] is -1.
+ * The caller owns (closes) the ones stored that are >= 0. */
 long frame_reader_fill_fds(struct frame_reader *r, int fd, int *fds, int max_fds, int *ret_nfds);
 
 /* Appends bytes from memory (for fuzzers and tests). -ENOMEM. */

@@ -9,6 +9,7 @@
 #include <fcntl.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -302,6 +303,47 @@ static void test_fill_fds(void)
         CHECK(write(sv[0], frame, sizeof(frame)) == (ssize_t)sizeof(frame), "write");
         got = frame_reader_fill_fds(&r, sv[1], kept, 1, &n);
         CHECK(got == (long)sizeof(frame) && n == 0, "no descriptors: 0 (%ld, %d)", got, n);
+        /* a descriptor the kernel cannot install (this process at its
+         * RLIMIT_NOFILE: EMFILE, MSG_CTRUNC): counted, and fds[0] is -1,
+         * not left as it was (the daemon closed that stale value).
+         * Memcheck emulates setrlimit(RLIMIT_NOFILE) without lowering the
+         * kernel's limit, so there the case cannot be made: skipped. */
+        if (getenv("LD_PRELOAD") && strstr(getenv("LD_PRELOAD"), "vgpreload")) {
+                fprintf(stderr, "under valgrind: EMFILE case skipped\n");
+        } else {
+                struct rlimit rl, low;
+                int z = open("/dev/zero", O_RDONLY), top = -1;
+
+                memset(&cm, 0, sizeof(cm));
+                cm.h.cmsg_level = SOL_SOCKET;
+                cm.h.cmsg_type = SCM_RIGHTS;
+                cm.h.cmsg_len = CMSG_LEN(sizeof(int));
+                memcpy(CMSG_DATA(&cm.h), &z, sizeof(int));
+                msg.msg_controllen = CMSG_SPACE(sizeof(int));
+                CHECK(z >= 0 && sendmsg(sv[0], &msg, 0) == (ssize_t)sizeof(frame), "sendmsg with 1 descriptor");
+                close(z);
+                for (int fd = 0; fd < 1024; fd++)
+                        if (fcntl(fd, F_GETFD) >= 0)
+                                top = fd;
+                CHECK(getrlimit(RLIMIT_NOFILE, &rl) == 0, "getrlimit");
+                low = rl;
+                /* no free number below the limit: the lowest free one */
+                low.rlim_cur = (rlim_t)top + 1;
+                for (int fd = 0; fd < top; fd++)
+                        if (fcntl(fd, F_GETFD) < 0) {
+                                low.rlim_cur = (rlim_t)fd;
+                                break;
+                        }
+                kept[0] = 12345;
+                n = -1;
+                CHECK(setrlimit(RLIMIT_NOFILE, &low) == 0, "setrlimit %llu", (unsigned long long)low.rlim_cur);
+                got = frame_reader_fill_fds(&r, sv[1], kept, 1, &n);
+                CHECK(setrlimit(RLIMIT_NOFILE, &rl) == 0, "setrlimit back");
+                CHECK(got == (long)sizeof(frame) && n == 1 && kept[0] == -1,
+                      "EMFILE: the bytes, 1 counted, none stored (%ld, %d, fds[0] = %d)", got, n, kept[0]);
+                if (kept[0] >= 0 && kept[0] != 12345)
+                        close(kept[0]);
+        }
         close(sv[0]);
         CHECK(frame_reader_fill_fds(&r, sv[1], kept, 1, &n) == 0 && n == 0, "EOF");
         close(sv[1]);

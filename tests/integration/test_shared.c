@@ -17,6 +17,11 @@
  *   a right image afterwards;
  * - descriptors a client sends (with another frame, many at once) are
  *   closed by the daemon: its descriptor count does not grow;
+ * - out of descriptors (RLIMIT_NOFILE lowered under the running daemon):
+ *   a descriptor sent to it that the kernel cannot install is no harm
+ *   (the probe still counts), and a shared image whose buffer the daemon
+ *   can make but not pass on comes in chunks (it hung, header never
+ *   sent, when the descriptor to pass was dup'ed only at the header);
  * - the daemon exits 0 (LeakSanitizer under ASan) with buffers held by
  *   connected and disconnected clients. */
 #include <dirent.h>
@@ -24,6 +29,7 @@
 #include <fcntl.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -349,6 +355,93 @@ static void test_stray_descriptors(void)
         tc_close(fd);
 }
 
+/* The daemon's soft RLIMIT_NOFILE set so that `free` descriptor numbers
+ * are left below it (the kernel hands out the lowest free number). */
+static bool limit_free_fds(int free, rlim_t *saved)
+{
+        char path[64];
+        bool used[4096] = { false };
+        struct dirent *e;
+        struct rlimit rl;
+        DIR *d;
+        int lim = 0;
+
+        snprintf(path, sizeof(path), "/proc/%d/fd", (int)D.pid);
+        d = opendir(path);
+        if (!d)
+                return false;
+        while ((e = readdir(d))) {
+                long n = strtol(e->d_name, NULL, 10);
+
+                if (e->d_name[0] != '.' && n >= 0 && n < 4096)
+                        used[n] = true;
+        }
+        closedir(d);
+        for (int left = free; lim < 4096; lim++)
+                if (!used[lim] && left-- == 0)
+                        break;
+        if (prlimit(D.pid, RLIMIT_NOFILE, NULL, &rl) < 0)
+                return false;
+        *saved = rl.rlim_cur;
+        rl.rlim_cur = (rlim_t)lim;
+        return prlimit(D.pid, RLIMIT_NOFILE, &rl, NULL) == 0;
+}
+
+static void limit_restore(rlim_t saved)
+{
+        struct rlimit rl;
+
+        CHECK(prlimit(D.pid, RLIMIT_NOFILE, NULL, &rl) == 0, "prlimit get");
+        rl.rlim_cur = saved;
+        CHECK(prlimit(D.pid, RLIMIT_NOFILE, &rl, NULL) == 0, "prlimit back: %s", strerror(errno));
+}
+
+static void test_out_of_descriptors(void)
+{
+        int fd = tc_connect(D.sock), nul = open("/dev/null", O_RDONLY | O_CLOEXEC), before;
+        struct tc_image_info i;
+        union {
+                struct cmsghdr h;
+                char buf[CMSG_SPACE(sizeof(int))];
+        } cm;
+        uint8_t frame[4] = { 0, 0, 0, 0 }; /* an empty Envelope: ERROR_UNKNOWN_TYPE */
+        struct iovec iov = { frame, sizeof(frame) };
+        struct msghdr msg = { .msg_iov = &iov, .msg_iovlen = 1, .msg_control = cm.buf,
+                              .msg_controllen = sizeof(cm.buf) };
+        rlim_t saved;
+        uint8_t *img;
+        size_t n = 0;
+
+        CHECK(tc_hello_shared(fd, true), "shared hello");
+        before = daemon_fds();
+        /* no descriptor number free: the one sent is dropped by the kernel
+         * (EMFILE) as the daemon reads the frame */
+        CHECK(limit_free_fds(0, &saved), "prlimit: no descriptor free");
+        memset(&cm, 0, sizeof(cm));
+        cm.h.cmsg_level = SOL_SOCKET;
+        cm.h.cmsg_type = SCM_RIGHTS;
+        cm.h.cmsg_len = CMSG_LEN(sizeof(int));
+        memcpy(CMSG_DATA(&cm.h), &nul, sizeof(int));
+        CHECK(sendmsg(fd, &msg, MSG_NOSIGNAL) == (ssize_t)sizeof(frame), "sendmsg with a descriptor");
+        CHECK(tc_expect_error(fd, 0, EC(UNKNOWN_TYPE), NULL), "the frame whose descriptor was dropped is read");
+        CHECK(tc_hello_shared(fd, true), "a probe at the limit still counts: the channel passes descriptors");
+        limit_restore(saved);
+        /* one free: the buffer (memfd) can be made, its copy for the
+         * client cannot, so the image goes in chunks */
+        CHECK(limit_free_fds(1, &saved), "prlimit: one descriptor free");
+        img = render(fd, 80, 64, 48, false, "none", true, &n, &i);
+        CHECK(img && !i.shared && i.chunks > 0, "one descriptor short: the image in chunks (%zu bytes, %s)", n,
+              img ? (i.shared ? "shared" : "chunks") : "no image");
+        free(img);
+        limit_restore(saved);
+        img = render(fd, 81, 64, 48, false, "none", true, &n, &i);
+        CHECK(img && i.shared && i.new_buffer_bytes > 0, "descriptors back: shared, in a new buffer");
+        free(img);
+        CHECK(daemon_fds() == before + 1, "daemon descriptors: %d, %d before (+1: the buffer)", daemon_fds(), before);
+        close(nul);
+        tc_close(fd);
+}
+
 int main(int argc, char **argv)
 {
         struct tc_mesh mesh;
@@ -377,6 +470,7 @@ int main(int argc, char **argv)
                 test_same_bytes();
                 test_compressed_budget_cancel();
                 test_stray_descriptors();
+                test_out_of_descriptors();
                 test_pipelined_unread();
         }
         /* a client that keeps its buffer while the daemon stops */
