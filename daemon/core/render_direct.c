@@ -383,6 +383,22 @@ struct packet16 {
         int valid[LANES];
 } __attribute__((aligned(64)));
 
+/* The camera packet of the block after (bx, by) in a tile whose rows of
+ * blocks start at x0 and end at x1, y1, into next: one block ahead, so its
+ * stores overlap this block's traversal. Nothing after the last block. */
+static inline void packet16_ahead(const struct render_ctx *ctx, uint32_t x0, uint32_t bx, uint32_t by, uint32_t x1,
+                                  uint32_t y1, struct packet16 *next)
+{
+        uint32_t nbx = bx + 4, nby = by;
+
+        if (nbx >= x1) {
+                nbx = x0;
+                nby += 4;
+        }
+        if (nby < y1)
+                camera_pinhole_packet16(&ctx->cam, nbx, nby, x1, y1, &next->rh, next->valid, NULL);
+}
+
 /* Traces block b's camera packet pk (built by camera_pinhole_packet16 for
  * b's lanes, block_lanes16 done) and takes the hits as packet_hits does,
  * with the block's own copy of the rays (shading reads them). Returns the
@@ -2248,16 +2264,9 @@ __attribute__((target("avx512f,popcnt"))) static void tile_primary16(struct rend
                         d->y_ref[l] = by;
                 for (uint32_t bx = t->x0; bx < x1; bx += 4) {
                         const unsigned nvalid = block_lanes16(b, bx, by, x1, y1);
-                        uint32_t nbx = bx + 4, nby = by;
                         bool miss = false;
 
-                        if (nbx >= x1) {
-                                nbx = t->x0;
-                                nby += 4;
-                        }
-                        if (nby < y1) /* the next block's packet, ahead (struct packet16) */
-                                camera_pinhole_packet16(&ctx->cam, nbx, nby, x1, y1, &pk[(npk + 1) & 1].rh,
-                                                        pk[(npk + 1) & 1].valid, NULL);
+                        packet16_ahead(ctx, t->x0, bx, by, x1, y1, &pk[(npk + 1) & 1]);
                         if (need_rng)
                                 seed_rngs(ctx, b, 0);
                         const bool any = trace_primary16(ctx, b, &pk[npk & 1], false) != 0;
@@ -2410,15 +2419,7 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
 
 #ifdef CAMERA_HAVE_PACKET16
                                 if (primary16) {
-                                        uint32_t nbx = bx + 4, nby = by;
-
-                                        if (nbx >= x1) {
-                                                nbx = t->x0;
-                                                nby += 4;
-                                        }
-                                        if (nby < y1) /* the next block's packet, ahead (struct packet16) */
-                                                camera_pinhole_packet16(&ctx->cam, nbx, nby, x1, y1, &pk[(npk + 1) & 1].rh,
-                                                                        pk[(npk + 1) & 1].valid, NULL);
+                                        packet16_ahead(ctx, t->x0, bx, by, x1, y1, &pk[(npk + 1) & 1]);
                                         if (b->need_rng)
                                                 seed_rngs(ctx, b, s);
                                         any = trace_primary16(ctx, b, &pk[npk & 1], !miss_fast) != 0;

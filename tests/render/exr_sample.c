@@ -68,20 +68,7 @@ static void write_smooth(const char *dir, const char *name, enum exr_deflate_imp
         struct exr_write_options o;
         char path[512];
 
-        REQUIRE(image_new(w, h, 0, &im, &err) == 0, "%s", err.msg);
-        for (uint32_t y = 0; y < h; y++)
-                for (uint32_t x = 0; x < w; x++) {
-                        float u = ((float)x + 0.5f - 0.5f * (float)w) / (0.36f * (float)w);
-                        float v = ((float)y + 0.5f - 0.5f * (float)h) / (0.36f * (float)w);
-                        float rr = u * u + v * v, *px = im->layers[IMAGE_LAYER_BEAUTY] + 4 * ((size_t)y * w + x);
-
-                        if (rr < 1.0f) {
-                                float c = u * 0.3f - v * 0.4f + sqrtf(1.0f - rr) * 0.866f;
-
-                                px[0] = px[1] = px[2] = (0.04f + 0.8f * (c > 0 ? c : 0)) * 0.7f;
-                                px[3] = 1.0f;
-                        }
-                }
+        im = rtest_smooth_sphere(w, h, (const float[3]){ 0.7f, 0.7f, 0.7f });
         exr_write_options_default(&o);
         o.pixel = EXR_OUT_HALF;
         o.compression = EXR_OUT_COMPRESSION_ZIP;

@@ -18,6 +18,35 @@ void rmesh_free(struct rmesh *m)
         memset(m, 0, sizeof(*m));
 }
 
+struct image *rtest_smooth_sphere(uint32_t w, uint32_t h, const float rgb[3])
+{
+        const float lx = 0.3f, ly = 0.4f, lz = 0.866f;
+        struct core_error err;
+        struct image *im;
+
+        if (image_new(w, h, 0, &im, &err) < 0) {
+                fprintf(stderr, "rtest_smooth_sphere: %s\n", err.msg);
+                exit(2);
+        }
+        for (uint32_t y = 0; y < h; y++)
+                for (uint32_t x = 0; x < w; x++) {
+                        float u = ((float)x + 0.5f - 0.5f * (float)w) / (0.36f * (float)w);
+                        float v = ((float)y + 0.5f - 0.5f * (float)h) / (0.36f * (float)w);
+                        float rr = u * u + v * v, *px = im->layers[IMAGE_LAYER_BEAUTY] + 4 * ((size_t)y * w + x);
+
+                        if (rr < 1.0f) {
+                                float nz = sqrtf(1.0f - rr), c = u * lx - v * ly + nz * lz;
+                                float val = 0.04f + 0.8f * (c > 0 ? c : 0);
+
+                                px[0] = val * rgb[0];
+                                px[1] = val * rgb[1];
+                                px[2] = val * rgb[2];
+                                px[3] = 1.0f;
+                        }
+                }
+        return im;
+}
+
 static void *xmalloc(size_t n)
 {
         void *p = malloc(n ? n : 1);

@@ -55,6 +55,11 @@ int rmesh_read_off(const char *path, struct rmesh *m);
  * returns the path in buf; -ENOENT when unavailable. */
 int rmesh_cgal_path(const char *name, const char *dir, char *buf, size_t len);
 
+/* A smooth test image for the encoders: a Lambert sphere (light
+ * (0.3, -0.4, 0.866)) filling most of a w x h beauty layer, radiance
+ * (0.04 + 0.8 cos) * rgb, alpha 1 on it and 0 around it. */
+struct image *rtest_smooth_sphere(uint32_t w, uint32_t h, const float rgb[3]);
+
 /* Decoded EXR: every channel as float, by name. */
 struct rexr {
         int width, height, x0, y0, full_w, full_h;

@@ -803,25 +803,9 @@ static void test_exr_smooth(void)
                 struct exr_write_options o;
                 void *pr, *pi, *pd, *pu;
                 size_t lr, li, ld, lu;
-                const float lx = 0.3f, ly = 0.4f, lz = 0.866f;
 
-                REQUIRE(image_new(w, h, 0, &im, &err) == 0, "%s", err.msg);
-                for (uint32_t y = 0; y < h; y++)
-                        for (uint32_t x = 0; x < w; x++) {
-                                float u = ((float)x + 0.5f - 0.5f * (float)w) / (0.36f * (float)w);
-                                float v = ((float)y + 0.5f - 0.5f * (float)h) / (0.36f * (float)w);
-                                float rr = u * u + v * v, *px = im->layers[IMAGE_LAYER_BEAUTY] + 4 * ((size_t)y * w + x);
-
-                                if (rr < 1.0f) {
-                                        float nz = sqrtf(1.0f - rr), c = u * lx - v * ly + nz * lz;
-                                        float val = 0.04f + 0.8f * (c > 0 ? c : 0);
-
-                                        px[0] = val * (colour ? 0.85f : 0.7f);
-                                        px[1] = val * (colour ? 0.55f : 0.7f);
-                                        px[2] = val * (colour ? 0.3f : 0.7f);
-                                        px[3] = 1.0f;
-                                }
-                        }
+                im = rtest_smooth_sphere(w, h, colour ? (const float[3]){ 0.85f, 0.55f, 0.3f }
+                                                      : (const float[3]){ 0.7f, 0.7f, 0.7f });
                 exr_write_options_default(&o);
                 o.pixel = EXR_OUT_HALF;
                 o.compression = EXR_OUT_COMPRESSION_ZIP;
