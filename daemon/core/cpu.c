@@ -10,7 +10,8 @@
 #define CPU_X86 1
 #endif
 
-/* -1: not asked yet; else a bit set: 1 avx512f, 2 avx512bw with ZMM state. */
+/* -1: not asked yet; else a bit set: 1 avx512f, 2 avx512bw with ZMM state,
+ * 4 f16c with AVX state. */
 static atomic_int cpu_bits = -1;
 static atomic_bool forced_baseline;
 
@@ -22,18 +23,21 @@ static int probe(void)
         if (env && *env && strcmp(env, "0") != 0)
                 return 0;
 #ifdef CPU_X86
-        /* cpuid rather than __builtin_cpu_supports, as exr.c's F16C check:
-         * clang 14's runtime lacks some of the latter's features, and
-         * valgrind's CPU reports none of these (the baseline paths). */
+        /* cpuid rather than __builtin_cpu_supports: clang 14's runtime (the
+         * fuzzing build) lacks some of the latter's features (f16c among
+         * them), and valgrind's CPU reports none of these (the baseline
+         * paths). Each needs the OS to save its register state too (OSXSAVE,
+         * then XCR0: bits 1-2 SSE and AVX, 5-7 the AVX-512 state). */
         unsigned a, b, c, d, lo = 0, hi = 0;
 
-        if (__get_cpuid(1, &a, &b, &c, &d) && (c & bit_OSXSAVE) && __get_cpuid_count(7, 0, &a, &b, &c, &d) &&
-            (b & bit_AVX512F)) {
-                __asm__ volatile("xgetbv" : "=a"(lo), "=d"(hi) : "c"(0));
-                if ((lo & 0xe6) == 0xe6) /* SSE, AVX and the three AVX-512 state components */
-                        bits = 1 | ((b & bit_AVX512BW) ? 2 : 0);
-        }
+        if (!__get_cpuid(1, &a, &b, &c, &d) || !(c & bit_OSXSAVE))
+                return 0;
+        __asm__ volatile("xgetbv" : "=a"(lo), "=d"(hi) : "c"(0));
         (void)hi;
+        if ((c & bit_AVX) && (c & bit_F16C) && (lo & 0x6) == 0x6)
+                bits |= 4;
+        if (__get_cpuid_count(7, 0, &a, &b, &c, &d) && (b & bit_AVX512F) && (lo & 0xe6) == 0xe6)
+                bits |= 1 | ((b & bit_AVX512BW) ? 2 : 0);
 #endif
         return bits;
 }
@@ -59,6 +63,11 @@ bool cpu_avx512f(void)
 bool cpu_avx512bw(void)
 {
         return cpu_has(2);
+}
+
+bool cpu_f16c(void)
+{
+        return cpu_has(4);
 }
 
 void cpu_force_baseline(bool baseline)

@@ -28,6 +28,7 @@
 #include <Imath/half.h>
 
 #include "atomicfile.h"
+#include "cpu.h"
 #include "exr_deflate.h"
 #include "hugebuf.h"
 
@@ -413,7 +414,6 @@ static const float *channel_source(const struct image *img, const char *name, un
  * the same bits (tested over a sample of all float bit patterns). */
 
 #if defined(__x86_64__) && defined(__GNUC__)
-#include <cpuid.h>
 #include <immintrin.h>
 #define EXR_HAVE_F16C_PATH 1
 
@@ -479,30 +479,12 @@ __attribute__((target("avx,f16c"))) static uint64_t pack4_half_f16c(const float 
         return clamped;
 }
 
-static bool cpu_has_f16c(void)
-{
-        static int cached = -1;
-
-        /* cpuid rather than __builtin_cpu_supports("f16c"), which clang 14
-         * (the fuzzing build) does not know. F16C needs AVX state, so the
-         * OS must have enabled it too (OSXSAVE, XCR0 bits 1-2). */
-        if (cached < 0) {
-                unsigned a, b, c, d, lo = 0, hi = 0;
-
-                cached = 0;
-                if (__get_cpuid(1, &a, &b, &c, &d) && (c & bit_OSXSAVE) && (c & bit_AVX) && (c & bit_F16C)) {
-                        __asm__ volatile("xgetbv" : "=a"(lo), "=d"(hi) : "c"(0));
-                        cached = (lo & 6) == 6;
-                }
-        }
-        return cached;
-}
 #endif
 
 void exr_floats_to_half(const float *src, uint16_t *dst, size_t n)
 {
 #ifdef EXR_HAVE_F16C_PATH
-        if (cpu_has_f16c()) {
+        if (cpu_f16c()) {
                 floats_to_half_f16c(src, dst, n);
                 return;
         }
@@ -597,7 +579,7 @@ static exr_result_t pack_chunk(exr_encode_pipeline_t *pipe)
 
 #ifdef EXR_HAVE_F16C_PATH
         /* Every channel's offset in a packed line, for the grouped path. */
-        if (pipe->channel_count <= PACK_MAX_CHANNELS && cpu_has_f16c()) {
+        if (pipe->channel_count <= PACK_MAX_CHANNELS && cpu_f16c()) {
                 offset[0] = 0;
                 for (int c = 0; c < pipe->channel_count; c++)
                         offset[c + 1] = offset[c] + (size_t)pipe->channels[c].width * pipe->channels[c].bytes_per_element;

@@ -363,7 +363,8 @@ static void test_crop(void)
         image_free(crop);
 }
 
-/* exr_floats_to_half (F16C where the CPU has it) gives Imath's bits for
+/* exr_floats_to_half (F16C where the CPU has it; main runs this on both
+ * paths) gives Imath's bits for
  * a sample of all float bit patterns: normals, denormal halves, values
  * that flush to 0, the round-to-even ties, overflow to inf, NaN. */
 static void test_half_conversion(void)
@@ -1362,7 +1363,8 @@ static void test_background_blocks(void)
  * without shadows: tile_primary16, the 64-byte beauty stores and the
  * streamed layer strip, at 1024^2 and 512^2), with shadows and at 2 spp
  * (the general loop), at a size that is no multiple of 4; and the same
- * bytes from our deflate's half ZIP (its AVX-512BW and SSE2 masks). The
+ * bytes from our deflate's half ZIP (its AVX-512BW and SSE2 masks, and
+ * the F16C packer against Imath's conversion). The
  * machines this runs on have AVX-512 and many of our users' do not: this
  * is the only test of their paths outside valgrind. On a CPU without it,
  * both sides are the baseline, and the test says so. */
@@ -1461,6 +1463,15 @@ int main(void)
         test_half_conversion();
         test_half_pack();
         test_half_clamp_count();
+        /* the same three on the baseline path (Imath's scalar conversion
+         * where the CPU has F16C: cpu.h) */
+        printf("half conversion and packing with F16C %s, then forced off\n", cpu_f16c() ? "on" : "(absent)");
+        cpu_force_baseline(true);
+        CHECK(!cpu_f16c(), "cpu_force_baseline(true) left F16C on");
+        test_half_conversion();
+        test_half_pack();
+        test_half_clamp_count();
+        cpu_force_baseline(false);
         test_exr_variants();
         test_exr_deflate();
         test_exr_smooth();
