@@ -787,8 +787,14 @@ static void set_result_error(struct job *j, int ret, const struct core_error *ce
                  cerr && cerr->msg[0] ? cerr->msg : strerror(-ret));
 }
 
+/* Builds the upload's scene. A scene whose estimated memory (scene_memory_estimate,
+ * the render core's own check) passes cache_budget_mb is refused here,
+ * naming the configured key and its unit, with *ret_over_budget set (the
+ * core would name its derived max_memory_bytes, which no client can find:
+ * docs/reliability-findings.md #2). */
 static int build_scene(const struct upload *u, const struct brdfd_config *cfg,
-                       struct render_device *dev, struct scene **ret, struct core_error *err)
+                       struct render_device *dev, struct scene **ret, bool *ret_over_budget,
+                       struct core_error *err)
 {
         struct scene_mesh_desc *md = NULL;
         struct scene_spheres_desc *sets = NULL;
@@ -796,14 +802,25 @@ static int build_scene(const struct upload *u, const struct brdfd_config *cfg,
         struct scene_desc desc;
         float *fl = NULL, *pos = NULL;
         double origin[3];
+        uint64_t need;
         int r;
 
+        *ret_over_budget = false;
         upload_scene_origin(u, origin);
         r = upload_scene_desc(u, origin, &desc, &md, &sets, &fl, &pos);
         if (r < 0)
                 return r;
         upload_scene_limits(cfg, &lim);
-        r = scene_create(dev, &desc, &lim, ret, NULL, err);
+        need = scene_memory_estimate(&desc);
+        if (need > lim.max_memory_bytes) {
+                *ret_over_budget = true;
+                r = core_error_set(err, -E2BIG,
+                                   "scene needs about %llu bytes (%.1f MiB, estimated with its BVH), more than cache_budget_mb = %llu",
+                                   (unsigned long long)need, (double)need / (1 << 20),
+                                   (unsigned long long)cfg->cache_budget_mb);
+        } else {
+                r = scene_create(dev, &desc, &lim, ret, NULL, err);
+        }
         free(md);
         free(sets);
         free(fl);
@@ -865,12 +882,13 @@ static void run_build(struct job *j)
 {
         struct core_error err = { 0 };
         uint64_t t0 = loop_now_usec();
-        int r = build_scene(j->upload, &j->srv->cfg, j->srv->dev, &j->res.scene, &err);
+        bool over_budget;
+        int r = build_scene(j->upload, &j->srv->cfg, j->srv->dev, &j->res.scene, &over_budget, &err);
 
         j->res.build_usec = loop_now_usec() - t0;
         if (r < 0) {
                 set_result_error(j, r, &err);
-                snprintf(j->res.field, sizeof(j->res.field), "upload_end");
+                snprintf(j->res.field, sizeof(j->res.field), "%s", over_budget ? "cache_budget_mb" : "upload_end");
                 snprintf(j->res.err.msg, sizeof(j->res.err.msg), "upload_end: %.200s",
                          err.msg[0] ? err.msg : strerror(-r));
         }
@@ -1080,9 +1098,11 @@ static void run_render(struct job *j)
         struct exr_buffer out = { 0 };
         int r = 0;
 
+        bool over_budget = false;
+
         if (!sc) {
                 t0 = loop_now_usec();
-                r = build_scene(j->upload, &j->srv->cfg, j->srv->dev, &own, &err);
+                r = build_scene(j->upload, &j->srv->cfg, j->srv->dev, &own, &over_budget, &err);
                 j->res.scene_usec = loop_now_usec() - t0;
                 sc = own;
         }
@@ -1129,6 +1149,8 @@ static void run_render(struct job *j)
         }
         if (r < 0)
                 set_result_error(j, r, &err);
+        if (r < 0 && over_budget) /* an inline scene: the same budget as an upload's */
+                snprintf(j->res.field, sizeof(j->res.field), "cache_budget_mb");
         image_free(img);
         image_free(img_b);
         if (own)

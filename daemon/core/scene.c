@@ -134,6 +134,23 @@ static uint64_t memory_estimate(uint64_t verts, uint64_t tris, uint64_t smooth_v
                (tris + spheres) * bvh_per_prim;
 }
 
+uint64_t scene_memory_estimate(const struct scene_desc *d)
+{
+        uint64_t verts = 0, tris = 0, spheres = 0, smooth = 0, colored = 0;
+
+        for (uint32_t i = 0; d->meshes && i < d->mesh_count; i++) {
+                verts += d->meshes[i].vertex_count;
+                tris += d->meshes[i].triangle_count;
+                if (d->meshes[i].normals)
+                        smooth += d->meshes[i].vertex_count;
+                if (d->meshes[i].colors)
+                        colored += d->meshes[i].vertex_count;
+        }
+        for (uint32_t i = 0; d->sphere_sets && i < d->sphere_set_count; i++)
+                spheres += d->sphere_sets[i].count;
+        return memory_estimate(verts, tris, smooth, colored, spheres, d->quality);
+}
+
 static bool finite_within(float v, double max_abs)
 {
         return isfinite(v) && fabs((double)v) <= max_abs;

@@ -82,6 +82,10 @@ struct scene_limits {
 };
 
 void scene_limits_default(struct scene_limits *limits);
+/* The bytes a scene built from d will need (our copies and Embree's BVH,
+ * estimated from the counts): what scene_create checks against
+ * max_memory_bytes, for a caller that names its own budget. */
+uint64_t scene_memory_estimate(const struct scene_desc *d);
 
 /* --- the built scene -------------------------------------------------------- */
 

@@ -326,14 +326,20 @@ static void test_over_budget(void)
         env.body_case = BODY(UPLOAD_END);
         env.upload_end = &end;
         tc_send(fd, &env);
-        /* PROTOCOL.md names the limit cache_budget_mb; the daemon (0.1.0)
-         * names the render core's max_memory_bytes (derived from it). Both
-         * name the budget; the wording is docs/reliability-findings.md #2. */
+        /* PROTOCOL.md: ERROR_LIMIT naming cache_budget_mb, the key as
+         * configured, with the budget in its unit (MiB) and the scene's
+         * estimated need; not the render core's derived max_memory_bytes
+         * (docs/reliability-findings.md #2, fixed by review28). The need is
+         * the core's estimate for 361201 vertices and 720000 triangles at
+         * medium quality: 16 v + (12 + 128) t = 106579216 bytes. */
         e = next_for(fd, 21);
         CHECK(e && e->body_case == BODY(ERROR) && e->error->code == EC(LIMIT) &&
-                      (error_says(e, "cache_budget_mb") || error_says(e, "max_memory_bytes")),
-              "scene over the memory budget: %s \"%s\"", e ? frame_body_name(e->body_case) : "nothing",
-              e && e->body_case == BODY(ERROR) ? e->error->message : "");
+                      strcmp(e->error->field, "cache_budget_mb") == 0 &&
+                      error_says(e, "cache_budget_mb = 8") && error_says(e, "106579216 bytes") &&
+                      !error_says(e, "max_memory_bytes"),
+              "scene over the memory budget: %s \"%s\" (field \"%s\")", e ? frame_body_name(e->body_case) : "nothing",
+              e && e->body_case == BODY(ERROR) ? e->error->message : "",
+              e && e->body_case == BODY(ERROR) ? e->error->field : "");
         if (e && e->body_case == BODY(ERROR))
                 fprintf(stderr, "over budget: %s\n", e->error->message);
         frame_envelope_free(e);
