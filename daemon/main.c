@@ -78,16 +78,36 @@ static int load_config(struct server *s, struct brdfd_config *out, struct core_e
 #define NOFILE_BASE 32u
 #define NOFILE_MIN_CLIENTS 8u
 
-/* max_clients against RLIMIT_NOFILE: the soft limit is raised as far as
- * the hard limit allows; if max_clients still does not fit, it is lowered
- * to what fits, with a warning (a service that keeps serving fewer clients
- * beats one that refuses to start, and accept() running out of descriptors
- * would be worse: see conn_accept). Fewer than NOFILE_MIN_CLIENTS is an
- * error. */
-static int check_nofile(struct brdfd_config *cfg, struct core_error *err)
+/* Descriptors for `clients` connections: one socket each, and for the
+ * v1.4 shared image buffers two each (the memfd, and the copy for the
+ * client until it has been passed: shm_image_new makes both). A
+ * connection holds at most one buffer, and a running render orphaned by
+ * its closed connection keeps its own until its worker returns, so there
+ * are at most clients + workers buffers, and at most
+ * shared_image_budget_mb of them (each is at least 1 MiB). Lingering
+ * refusals are not counted (at most 64, LINGER_MAX: accept waits when
+ * they use up the limit, conn_accept). */
+static uint64_t nofile_need(const struct brdfd_config *cfg, uint64_t base, uint64_t clients, unsigned workers)
+{
+        uint64_t buffers = clients + workers;
+
+        if (buffers > cfg->shared_image_budget_mb)
+                buffers = cfg->shared_image_budget_mb;
+        return base + clients + 2 * buffers;
+}
+
+/* max_clients against RLIMIT_NOFILE (nofile_need): the soft limit is
+ * raised as far as the hard limit allows; if max_clients still does not
+ * fit, it is lowered to the most that fits, with a warning (a service
+ * that keeps serving fewer clients beats one that refuses to start, and
+ * accept() running out of descriptors would be worse: see conn_accept).
+ * Fewer than NOFILE_MIN_CLIENTS is an error. workers: the running pool's
+ * (a reload does not change it). */
+static int check_nofile(struct brdfd_config *cfg, unsigned workers, struct core_error *err)
 {
         uint64_t base = NOFILE_BASE + (cfg->modbus_enabled ? cfg->modbus_max_clients + 1u : 0u);
-        uint64_t need = base + cfg->max_clients;
+        uint64_t need = nofile_need(cfg, base, cfg->max_clients, workers);
+        uint64_t lo = 0, hi = cfg->max_clients;
         struct rlimit rl;
 
         if (getrlimit(RLIMIT_NOFILE, &rl) < 0)
@@ -102,15 +122,26 @@ static int check_nofile(struct brdfd_config *cfg, struct core_error *err)
         }
         if (rl.rlim_cur == RLIM_INFINITY || rl.rlim_cur >= need)
                 return 0;
-        if (rl.rlim_cur < base + NOFILE_MIN_CLIENTS)
+        if (rl.rlim_cur < nofile_need(cfg, base, NOFILE_MIN_CLIENTS, workers))
                 return core_error_set(err, -EMFILE,
-                                      "max_clients: RLIMIT_NOFILE = %llu leaves room for fewer than %u clients (needs %llu for the daemon itself); raise LimitNOFILE=",
-                                      (unsigned long long)rl.rlim_cur, NOFILE_MIN_CLIENTS,
-                                      (unsigned long long)base);
-        log_warning("max_clients = %u needs about %llu file descriptors but RLIMIT_NOFILE is %llu: serving at most %llu clients (raise LimitNOFILE= or lower max_clients)",
-                    cfg->max_clients, (unsigned long long)need, (unsigned long long)rl.rlim_cur,
-                    (unsigned long long)(rl.rlim_cur - base));
-        cfg->max_clients = (uint32_t)(rl.rlim_cur - base);
+                                      "max_clients: RLIMIT_NOFILE = %llu leaves room for fewer than %u clients (needs %llu for the daemon itself and %llu for %u clients with shared image buffers); raise LimitNOFILE=",
+                                      (unsigned long long)rl.rlim_cur, NOFILE_MIN_CLIENTS, (unsigned long long)base,
+                                      (unsigned long long)(nofile_need(cfg, base, NOFILE_MIN_CLIENTS, workers) - base),
+                                      NOFILE_MIN_CLIENTS);
+        /* the most clients that fit: nofile_need grows with clients */
+        while (lo < hi) {
+                uint64_t mid = lo + (hi - lo + 1) / 2;
+
+                if (nofile_need(cfg, base, mid, workers) <= rl.rlim_cur)
+                        lo = mid;
+                else
+                        hi = mid - 1;
+        }
+        log_warning("max_clients = %u needs about %llu file descriptors (%llu for the daemon, one per client, two per shared image buffer: shared_image_budget_mb = %llu) but RLIMIT_NOFILE is %llu: serving at most %llu clients (raise LimitNOFILE= or lower max_clients)",
+                    cfg->max_clients, (unsigned long long)need, (unsigned long long)base,
+                    (unsigned long long)cfg->shared_image_budget_mb, (unsigned long long)rl.rlim_cur,
+                    (unsigned long long)lo);
+        cfg->max_clients = (uint32_t)lo;
         return 0;
 }
 
@@ -237,7 +268,7 @@ static void reload(struct server *s)
         unsigned revoked;
 
         notify_reloading("reloading configuration");
-        if (load_config(s, &cfg, &err) < 0 || check_nofile(&cfg, &err) < 0 ||
+        if (load_config(s, &cfg, &err) < 0 || check_nofile(&cfg, s->cfg.workers, &err) < 0 ||
             apply_modbus(s, &cfg, &err) < 0 || apply_metrics(s, &cfg, &err) < 0) {
                 log_err("reload: %s; keeping the current configuration", err.msg);
                 snprintf(s->status_note, sizeof(s->status_note), "last reload failed: %.200s", err.msg);
@@ -608,7 +639,7 @@ int main(int argc, char **argv)
                 config_print(&srv.cfg, stdout);
                 return 0;
         }
-        if (check_nofile(&srv.cfg, &err) < 0) {
+        if (check_nofile(&srv.cfg, srv.cfg.workers, &err) < 0) {
                 fprintf(stderr, "brdfd: configuration: %s\n", err.msg);
                 return 2;
         }

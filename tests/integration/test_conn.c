@@ -623,27 +623,45 @@ static unsigned clamped_to(const char *path)
         return n;
 }
 
-/* max_clients is checked against RLIMIT_NOFILE at start: under a hard
- * limit of 64 it is lowered (logged) to what fits, 32, and enforced. */
-static void test_nofile_clamp(void)
+/* The descriptor estimate as docs/daemon.md states it ("max_clients
+ * against RLIMIT_NOFILE"): 32 for the daemon, one per client and two per
+ * shared image buffer, of which there are at most max_clients + workers
+ * and at most shared_image_budget_mb. The most clients under `limit`. */
+static unsigned nofile_fit(unsigned limit, unsigned workers, unsigned budget_mb)
 {
-        char dir[] = "/tmp/brdfd-clamp-XXXXXX", sock[128], log[128];
-        int fds[33], n = 0;
-        unsigned max = 0;
-        pid_t pid;
+        unsigned m = 0;
 
-        /* Under memcheck (scripts/valgrind.sh) valgrind keeps descriptors of
-         * its own below a 64-descriptor limit, so too few are left for the
-         * daemon to start at all; the clamp is checked in the ASan run. */
-        const char *pre = getenv("LD_PRELOAD"); /* valgrind fakes our /proc/self/exe */
+        for (;;) {
+                unsigned buffers = m + 1 + workers < budget_mb ? m + 1 + workers : budget_mb;
 
-        if (pre && strstr(pre, "vgpreload")) {
-                fprintf(stderr, "under valgrind: clamp test skipped\n");
-                return;
+                if (32 + (m + 1) + 2 * buffers > limit)
+                        return m;
+                m++;
         }
+}
+
+/* max_clients is checked against RLIMIT_NOFILE at start: under a hard
+ * limit of 64 it is lowered (logged) to what fits, and enforced. At that
+ * clamp every client renders a shared image at once (each holding its
+ * buffer, one worker) and none hangs: all get shared images while the
+ * buffer budget lasts (shared_image_budget_mb = budget_mb, each buffer
+ * 1 MiB here), chunks after it, as documented. Before review28 the
+ * estimate counted one descriptor per client whatever the buffers, and
+ * the clamp was 32. */
+static void nofile_clamp(unsigned budget_mb)
+{
+        char dir[] = "/tmp/brdfd-clamp-XXXXXX", sock[128], log[128], budget[64];
+        int fds[40], n = 0;
+        unsigned max = 0, want = nofile_fit(64, 1, budget_mb), shared = 0, done = 0;
+        char scene_id[65] = "";
+        struct tc_mesh mesh;
+        pid_t pid;
+        Env *r;
+
         CHECK(mkdtemp(dir) != NULL, "mkdtemp");
         snprintf(sock, sizeof(sock), "%s/brdfd.sock", dir);
         snprintf(log, sizeof(log), "%s/brdfd.log", dir);
+        snprintf(budget, sizeof(budget), "shared_image_budget_mb=%u", budget_mb);
         pid = fork();
         if (pid == 0) {
                 struct rlimit low = { 64, 64 };
@@ -654,13 +672,14 @@ static void test_nofile_clamp(void)
                 if (setrlimit(RLIMIT_NOFILE, &low) < 0)
                         _exit(91);
                 execl(tc_brdfd_path(), tc_brdfd_path(), "--config", "/dev/null", "--socket", sock,
-                      "--set", "max_clients=1000", "--set", "idle_timeout_ms=0", (char *)NULL);
+                      "--set", "max_clients=1000", "--set", "idle_timeout_ms=0", "--set", "workers=1",
+                      "--set", budget, (char *)NULL);
                 _exit(127);
         }
         for (int i = 0; i < 600 && n == 0; i++) {
                 int fd = tc_connect(sock);
 
-                if (fd >= 0 && tc_hello(fd))
+                if (fd >= 0 && tc_hello_shared(fd, true))
                         fds[n++] = fd;
                 else if (fd >= 0)
                         close(fd);
@@ -668,25 +687,56 @@ static void test_nofile_clamp(void)
                         usleep(100000);
         }
         CHECK(n == 1, "daemon up under 64 descriptors");
-        /* 64 - 32 for the daemon itself = 32 (fewer under valgrind, which
-         * keeps descriptors of its own below the limit it shows). */
         max = clamped_to(log);
-        CHECK(max >= 8 && max <= 32, "clamped to %u clients", max);
-        while (n > 0 && n < (int)max) {
+        CHECK(max == want, "budget %u MiB: clamped to %u clients, %u expected", budget_mb, max, want);
+        while (n > 0 && n < (int)max && n < 39) {
                 fds[n] = tc_connect(sock);
-                if (fds[n] < 0 || !tc_hello(fds[n]))
+                if (fds[n] < 0 || !tc_hello_shared(fds[n], true))
                         break;
                 n++;
         }
         CHECK(n == (int)max, "%d clients served (%u expected)", n, max);
         fds[n] = tc_connect(sock);
         CHECK(fds[n] >= 0 && tc_expect_error(fds[n], 0, EC(BUSY), "max_clients"),
-              "the 33rd is refused: max_clients clamped");
+              "the next one is refused: max_clients clamped");
         if (fds[n] >= 0)
                 close(fds[n]);
+        tc_mesh_sphere(&mesh, 500, 1.0f);
+        r = n > 0 ? tc_upload(fds[0], 1, &mesh, 100000) : NULL;
+        CHECK(r != NULL, "upload");
+        if (r)
+                snprintf(scene_id, sizeof(scene_id), "%s", r->upload_reply->scene_id);
+        frame_envelope_free(r);
+        tc_mesh_free(&mesh);
+        /* every client at once: the renders queue for the one worker */
+        for (int i = 0; i < n && scene_id[0]; i++) {
+                struct tc_render t;
+
+                tc_render_init(&t, scene_id, "blinn", 40, 64, 48);
+                t.out.format = BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT;
+                t.out.compression = "none";
+                t.rr.shared_image = true;
+                CHECK(tc_send_render(fds[i], 10, &t) == 0, "send render %d", i);
+        }
+        for (int i = 0; i < n && scene_id[0]; i++) {
+                Brdfd__V1__RenderReport rep = BRDFD__V1__RENDER_REPORT__INIT;
+                struct tc_image_info info;
+                uint8_t *owned = NULL;
+                size_t len = 0;
+
+                if (tc_collect_image_view(fds[i], 10, &len, &rep, &info, &owned)) {
+                        done++;
+                        shared += info.shared;
+                }
+                free(owned);
+        }
+        CHECK(done == (unsigned)n, "budget %u MiB: %u of %d renders ended with their image", budget_mb, done, n);
+        CHECK(shared == ((unsigned)n < budget_mb ? (unsigned)n : budget_mb),
+              "budget %u MiB: %u shared images, the rest (%u) in chunks", budget_mb, shared, done - shared);
         for (int i = 0; i < n; i++)
-                close(fds[i]);
-        CHECK(count_lines(log, "max_clients = 1000") == 1 && count_lines(log, "RLIMIT_NOFILE is") == 1,
+                tc_close(fds[i]);
+        CHECK(count_lines(log, "max_clients = 1000") == 1 && count_lines(log, "RLIMIT_NOFILE is") == 1 &&
+                      count_lines(log, "two per shared image buffer") == 1,
               "clamp logged with its reason");
         kill(pid, SIGTERM);
         waitpid(pid, NULL, 0);
@@ -700,6 +750,25 @@ static void test_nofile_clamp(void)
         unlink(log);
         unlink(sock);
         rmdir(dir);
+}
+
+static void test_nofile_clamp(void)
+{
+        /* Under memcheck (scripts/valgrind.sh) valgrind keeps descriptors of
+         * its own below a 64-descriptor limit, so too few are left for the
+         * daemon to start at all; the clamp is checked in the ASan run. */
+        const char *pre = getenv("LD_PRELOAD"); /* valgrind fakes our /proc/self/exe */
+
+        if (pre && strstr(pre, "vgpreload")) {
+                fprintf(stderr, "under valgrind: clamp test skipped\n");
+                return;
+        }
+        /* the default budget (256 MiB): buffers for every client, 10 fit */
+        CHECK(nofile_fit(64, 1, 256) == 10, "estimate: %u", nofile_fit(64, 1, 256));
+        nofile_clamp(256);
+        /* 4 MiB: 4 buffers at most, 24 clients fit, 20 of them get chunks */
+        CHECK(nofile_fit(64, 1, 4) == 24, "estimate: %u", nofile_fit(64, 1, 4));
+        nofile_clamp(4);
 }
 
 /* ---- 12.12 ---- */
