@@ -622,6 +622,56 @@ static void conn_try_write(struct conn *c)
                 c->out_off = c->out_len = c->ext_at = 0;
 }
 
+#ifdef BRDFD_FAULTS
+/* Test builds only: this is compiled into brdfd-faults (daemon/meson.build,
+ * never installed), not into brdfd. BRDFD_FAULT_SEND="body:count,..."
+ * (body as frame_body_name spells it: image_header, image_chunk,
+ * render_done, error, ...) makes the first `count` frames of that body
+ * fail to be queued with -ENOMEM, as when the output buffer cannot grow,
+ * so that tests/integration/test_sendfail.c can drive through the real
+ * socket the paths that end a render whose replies cannot be queued. */
+#define FAULT_MAX 8
+static struct {
+        char body[24];
+        unsigned left;
+} faults[FAULT_MAX];
+static int n_faults = -1;
+
+static int fault_send(const BrdfEnvelope *env)
+{
+        const char *name = frame_body_name(env->body_case);
+
+        if (n_faults < 0) {
+                const char *spec = getenv("BRDFD_FAULT_SEND");
+                char buf[256], *save = NULL, *tok;
+
+                n_faults = 0;
+                snprintf(buf, sizeof(buf), "%s", spec ? spec : "");
+                for (tok = strtok_r(buf, ",", &save); tok && n_faults < FAULT_MAX; tok = strtok_r(NULL, ",", &save)) {
+                        char *colon = strchr(tok, ':');
+
+                        if (!colon)
+                                continue;
+                        *colon = '\0';
+                        snprintf(faults[n_faults].body, sizeof(faults[n_faults].body), "%s", tok);
+                        faults[n_faults].left = (unsigned)strtoul(colon + 1, NULL, 10);
+                        log_notice("test build: the first %u %s frames will fail to be queued (BRDFD_FAULT_SEND)",
+                                   faults[n_faults].left, faults[n_faults].body);
+                        n_faults++;
+                }
+        }
+        for (int i = 0; i < n_faults; i++)
+                if (faults[i].left > 0 && strcmp(faults[i].body, name) == 0) {
+                        faults[i].left--;
+                        log_notice("test build: %s frame not queued (BRDFD_FAULT_SEND)", name);
+                        return -ENOMEM;
+                }
+        return 0;
+}
+#else
+#define fault_send(env) 0
+#endif
+
 int conn_send_fd(struct conn *c, const BrdfEnvelope *env, int fd)
 {
         int r;
@@ -641,7 +691,9 @@ int conn_send(struct conn *c, const BrdfEnvelope *env)
         long w;
         int r;
 
-        r = out_reserve(c, n);
+        r = fault_send(env);
+        if (r == 0)
+                r = out_reserve(c, n);
         if (r < 0)
                 return r;
         w = frame_encode_into(env, c->srv->cfg.max_frame_bytes, c->out + c->out_len,
@@ -695,7 +747,9 @@ int conn_send_ext(struct conn *c, const BrdfEnvelope *env, const uint8_t *data, 
                         frame_body_name(env->body_case));
                 return -EMSGSIZE;
         }
-        r = out_reserve(c, FRAME_HEADER_BYTES + payload - len);
+        r = fault_send(env);
+        if (r == 0)
+                r = out_reserve(c, FRAME_HEADER_BYTES + payload - len);
         if (r < 0)
                 return r;
         start = c->out_len;
@@ -933,7 +987,13 @@ void conns_tick(struct server *s)
         while (c) {
                 struct conn *next = c->next;
 
-                if (c->close_after_flush) {
+                if (c->write_failed) {
+                        /* A reply could not be sent or queued (not even
+                         * the Error ending a render: queue.c): conn_flush
+                         * closes it at its next write event; this is the
+                         * backstop should that event not come. */
+                        conn_close(c, "write failed");
+                } else if (c->close_after_flush) {
                         /* Ending: conn_flush closes it once its last reply
                          * is out; a peer that never reads it does not keep
                          * the connection for ever. */

@@ -8,11 +8,10 @@ if not nettle_dep.found()
   error(def_missing.format('nettle (SHA-256)', 'nettle-dev'))
 endif
 
-brdfd_sources = files(
+brdfd_common_sources = files(
   'audit.c',
   'cache.c',
   'config.c',
-  'conn.c',
   'handlers.c',
   'job.c',
   'listen.c',
@@ -24,9 +23,20 @@ brdfd_sources = files(
   'pool.c',
   'upload.c',
 )
+brdfd_sources = brdfd_common_sources + files('conn.c')
 
 brdfd_exe = executable('brdfd', brdfd_sources,
   c_args : ['-DBRDFD_VERSION="' + meson.project_version() + '"'],
   dependencies : [proto_dep, core_dep, health_dep, nettle_dep, systemd_dep, thread_dep, m_dep],
   install : true,
   install_dir : get_option('sbindir'))
+
+# Test builds only, never installed: brdfd with the fault hook in conn.c
+# (BRDFD_FAULT_SEND: frames of a named kind fail to be queued, as when
+# the output buffer cannot grow), for tests/integration/test_sendfail.c.
+# The other objects are brdfd's own; the production brdfd has no hook.
+brdfd_faults_exe = executable('brdfd-faults', files('conn.c'),
+  objects : brdfd_exe.extract_objects(brdfd_common_sources),
+  c_args : ['-DBRDFD_VERSION="' + meson.project_version() + '"', '-DBRDFD_FAULTS'],
+  dependencies : [proto_dep, core_dep, health_dep, nettle_dep, systemd_dep, thread_dep, m_dep],
+  install : false)

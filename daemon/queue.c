@@ -100,10 +100,14 @@ void job_free(struct job *j)
 {
         if (!j)
                 return;
-        job_return_shm(j, false);
-        /* Its image may still be going out by reference (conn_send_ext). */
+        /* Its image may still be going out by reference (conn_send_ext),
+         * from the encoder's buffer or from the shared one (shm_chunks),
+         * which must not be reused under it. */
         if (j->conn && j->res.image)
                 conn_ext_release(j->conn, j->res.image, j->res.image_len);
+        if (j->conn && j->shm)
+                conn_ext_release(j->conn, j->shm->map, j->shm->size);
+        job_return_shm(j, false);
         job_unlink_conn(j);
         if (j->pin)
                 cache_unpin(&j->srv->cache, j->pin);
@@ -333,7 +337,7 @@ static struct job *conn_pop(struct conn *c)
  * the memory from the output buffer into finished images. */
 static bool conn_can_run(const struct conn *c)
 {
-        return !c->send_head && conn_out_pending(c) < c->srv->cfg.max_output_bytes / 2;
+        return !c->send_head && !c->write_failed && conn_out_pending(c) < c->srv->cfg.max_output_bytes / 2;
 }
 
 void queue_dispatch(struct server *s)
@@ -473,11 +477,12 @@ static void finish_compare(struct server *s, struct conn *c, struct job *j)
         stats_render_done(&s->stats, j->res.usec_a + j->res.usec_b);
 }
 
-static void send_render_done(struct conn *c, struct job *j)
+static int send_render_done(struct conn *c, struct job *j)
 {
         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
         Brdfd__V1__RenderDone done = BRDFD__V1__RENDER_DONE__INIT;
         Brdfd__V1__RenderReport rep = BRDFD__V1__RENDER_REPORT__INIT;
+        int r;
 
         fill_report(&rep, j, &j->res.report);
         log_debug("request %llu: queue %llu us, scene %llu us, render %llu us, encode %llu us, total %llu us",
@@ -488,17 +493,22 @@ static void send_render_done(struct conn *c, struct job *j)
         env.request_id = j->request_id;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_RENDER_DONE;
         env.render_done = &done;
-        conn_send(c, &env);
+        r = conn_send(c, &env);
+        if (r < 0)
+                return r; /* the pump ends the render with an Error instead */
         stats_request_done(&c->srv->stats, job_stats_kind(j), true);
         audit_job(j, 0);
+        return 0;
 }
 
 /* The ImageHeader of an image in the shared buffer (v1.4): the buffer's
  * descriptor rides with it when the client does not have it yet; then the
  * buffer goes back to the connection, held until the client hands it back
- * (RenderRequest.shared_image). False when a descriptor is still waiting
- * to go (conn_flush sends it, then pumps again). */
-static bool send_shared_header(struct conn *c, struct job *j)
+ * (RenderRequest.shared_image). -EBUSY when a descriptor is still waiting
+ * to go (conn_flush sends it, then pumps again); another error when the
+ * header could not be queued (conn_send's: out of memory for the output
+ * buffer, or a frame that cannot be encoded). */
+static int send_shared_header(struct conn *c, struct job *j)
 {
         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
         Brdfd__V1__ImageHeader h = BRDFD__V1__IMAGE_HEADER__INIT;
@@ -515,7 +525,7 @@ static bool send_shared_header(struct conn *c, struct job *j)
         env.image_header = &h;
         if (!j->shm->sent) {
                 if (c->pass_fd >= 0)
-                        return false;
+                        return -EBUSY;
                 h.shared_buffer_bytes = j->shm->size;
                 r = conn_send_fd(c, &env, j->shm->pass_fd);
                 if (r == 0) {
@@ -527,18 +537,27 @@ static bool send_shared_header(struct conn *c, struct job *j)
                 r = conn_send(c, &env);
         }
         if (r < 0)
-                return false;
+                return r;
         j->header_sent = true;
         j->image_sent = j->res.image_len; /* no chunks */
         job_return_shm(j, true);
-        return true;
+        return 0;
 }
 
-static void send_image_header(struct conn *c, struct job *j)
+/* The bytes of j's image: the encoder's buffer, or the shared buffer when
+ * a shared image's header could not be queued and the image goes in
+ * chunks from there (shm_chunks). */
+static const uint8_t *job_image_data(const struct job *j)
+{
+        return j->shm_chunks ? j->shm->map : j->res.image;
+}
+
+static int send_image_header(struct conn *c, struct job *j)
 {
         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
         Brdfd__V1__ImageHeader h = BRDFD__V1__IMAGE_HEADER__INIT;
         size_t chunk = c->srv->cfg.image_chunk_bytes;
+        int r;
 
         h.content_type = "image/x-exr";
         h.total_bytes = j->res.image_len;
@@ -548,8 +567,11 @@ static void send_image_header(struct conn *c, struct job *j)
         env.request_id = j->request_id;
         env.body_case = BRDFD__V1__ENVELOPE__BODY_IMAGE_HEADER;
         env.image_header = &h;
-        conn_send(c, &env);
+        r = conn_send(c, &env);
+        if (r < 0)
+                return r;
         j->header_sent = true;
+        return 0;
 }
 
 /* Sends j's pending preview, if any. */
@@ -617,26 +639,89 @@ bool queue_supersede(struct conn *c, const struct job *by)
         return running;
 }
 
+/* A reply of j's image stream could not be queued now (r). With output
+ * still pending, an -ENOMEM is tried again as it drains (conn_flush pumps
+ * again), as is a descriptor waiting to go (-EBUSY): true, the pump stops
+ * for now. Otherwise no event would ever retry it and the render would
+ * wait for ever: false, the caller ends it (stream_failed). */
+static bool stream_retry_later(const struct conn *c, int r)
+{
+        return r == -EBUSY || (r == -ENOMEM && conn_out_pending(c) > 0);
+}
+
+/* Ends j, the head of c's sending list, whose `what` could not be queued
+ * (r): an Error naming it instead of the rest of its replies (after
+ * an ImageHeader and some chunks, as a Cancel mid-stream ends), and j's
+ * resources go back (its shared buffer to the connection, its image; the
+ * worker slot was freed when it finished). When not even the Error can
+ * be queued the connection is closed (write_failed: conn_flush or the
+ * tick closes it), so the client sees the end rather than waiting. */
+static void stream_failed(struct conn *c, struct job *j, const char *what, int r)
+{
+        struct server *s = c->srv;
+        int e;
+
+        log_warning("conn %llu: request %llu: its %s could not be queued (%s) after %zu of %zu image bytes: the render ends with an error",
+                    (unsigned long long)c->id, (unsigned long long)j->request_id, what, strerror(-r),
+                    j->image_sent, j->res.image_len);
+        c->send_head = j->q_next;
+        if (!c->send_head)
+                c->send_tail = NULL;
+        e = job_send_error(c, j, BRDFD__V1__ERROR_CODE__ERROR_INTERNAL, "",
+                           "render: its %s could not be queued for sending (%s) after %zu of %zu image bytes; the render ends here",
+                           what, strerror(-r), j->image_sent, j->res.image_len);
+        if (e < 0) {
+                log_warning("conn %llu: request %llu: nor could its Error be queued (%s): closing the connection",
+                            (unsigned long long)c->id, (unsigned long long)j->request_id, strerror(-e));
+                c->write_failed = true;
+                conn_update_mask(c);
+        }
+        audit_job(j, BRDFD__V1__ERROR_CODE__ERROR_INTERNAL);
+        job_free(j);
+        queue_dispatch(s);
+}
+
 /* Frames image chunks while the output buffer has room: at most one chunk
  * beyond the low-water mark is buffered per connection. A chunk's data is
  * not copied into the output buffer: it is sent from the job's image
  * (conn_send_ext), so the next chunk is framed, and the job freed, only
- * once the previous chunk's data is in the socket. */
+ * once the previous chunk's data is in the socket. Every reply that
+ * cannot be queued either waits for the output to drain or ends the render
+ * with an Error (stream_retry_later, stream_failed); a shared image whose
+ * header cannot be queued goes in chunks from the shared buffer. */
 void queue_pump_images(struct conn *c)
 {
         size_t chunk = c->srv->cfg.image_chunk_bytes;
 
         queue_pump_previews(c);
-        while (c->send_head && conn_out_pending(c) < 2 * chunk) {
+        while (c->send_head && !c->write_failed && conn_out_pending(c) < 2 * chunk) {
                 struct job *j = c->send_head;
+                int r;
 
                 if (conn_ext_pending(c))
                         break; /* conn_flush sends it and pumps again */
-                if (!j->header_sent && !j->r.no_image && j->res.shared) {
-                        if (!send_shared_header(c, j))
+                if (!j->header_sent && !j->r.no_image && j->res.shared && !j->shm_chunks) {
+                        r = send_shared_header(c, j);
+                        if (r < 0 && stream_retry_later(c, r))
                                 break;
-                } else if (!j->header_sent && !j->r.no_image) {
-                        send_image_header(c, j);
+                        if (r < 0) {
+                                /* The file is in the shared buffer, still
+                                 * lent to j: its chunks go from there. */
+                                log_warning("conn %llu: request %llu: shared ImageHeader could not be queued (%s): the image goes in chunks",
+                                            (unsigned long long)c->id, (unsigned long long)j->request_id,
+                                            strerror(-r));
+                                j->shm_chunks = true;
+                        }
+                        continue;
+                }
+                if (!j->header_sent && !j->r.no_image) {
+                        r = send_image_header(c, j);
+                        if (r < 0 && stream_retry_later(c, r))
+                                break;
+                        if (r < 0) {
+                                stream_failed(c, j, "ImageHeader", r);
+                                continue;
+                        }
                 }
                 if (!j->r.no_image && j->image_sent < j->res.image_len) {
                         Brdfd__V1__Envelope env = BRDFD__V1__ENVELOPE__INIT;
@@ -646,17 +731,28 @@ void queue_pump_images(struct conn *c)
                         if (n > chunk)
                                 n = chunk;
                         ch.offset = j->image_sent;
-                        ch.data.data = j->res.image + j->image_sent;
+                        ch.data.data = (uint8_t *)(uintptr_t)(job_image_data(j) + j->image_sent);
                         ch.data.len = n;
                         env.request_id = j->request_id;
                         env.body_case = BRDFD__V1__ENVELOPE__BODY_IMAGE_CHUNK;
                         env.image_chunk = &ch;
-                        if (conn_send_ext(c, &env, ch.data.data, n) < 0)
+                        r = conn_send_ext(c, &env, ch.data.data, n);
+                        if (r < 0 && stream_retry_later(c, r))
                                 break;
+                        if (r < 0) {
+                                stream_failed(c, j, "ImageChunk", r);
+                                continue;
+                        }
                         j->image_sent += n;
                         continue;
                 }
-                send_render_done(c, j);
+                r = send_render_done(c, j);
+                if (r < 0 && stream_retry_later(c, r))
+                        break;
+                if (r < 0) {
+                        stream_failed(c, j, "RenderDone", r);
+                        continue;
+                }
                 c->send_head = j->q_next;
                 if (!c->send_head)
                         c->send_tail = NULL;

@@ -164,6 +164,10 @@ struct job {
         bool shm_claim;
         bool shm_may_create;          /* the connection may pass another buffer */
         struct shm_image *shm;
+        /* loop: the image is in shm but its shared ImageHeader could not be
+         * queued (conn_send failed): it goes in chunks from shm->map, and
+         * shm stays lent to the job until the job is freed. */
+        bool shm_chunks;
 
         /* Progressive: the newest frame the worker encoded and the loop
          * has not sent yet (one at most: a newer one replaces it, counted

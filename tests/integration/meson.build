@@ -16,6 +16,13 @@ foreach t : ['protocol', 'render', 'lifecycle', 'isolation', 'clip', 'progressiv
     timeout : 600, is_parallel : false, env : integration_env)
 endforeach
 
+# review28: renders whose replies cannot be queued, through brdfd-faults
+# (daemon/meson.build: brdfd with the test-only BRDFD_FAULT_SEND hook).
+test('integration_sendfail', executable('test_sendfail', files('test_sendfail.c'),
+    dependencies : [tclient_dep]),
+  args : [brdfd_faults_exe], suite : 'integration', timeout : 600, is_parallel : false,
+  env : integration_env)
+
 # Issue 12: deadlines, per-uid limit, upload memory, descriptors, refusals
 # and brdfctl --timeout (needs brdfctl too).
 test('integration_conn', executable('test_conn', files('test_conn.c'),
