@@ -1773,16 +1773,18 @@ static unsigned layer_hits(const struct render_ctx *ctx, struct block *b, struct
  * a block whose rays all miss is what miss_block makes of it (the same
  * bits as compositing the background with weight 1); returns true then. */
 static bool layered_sample(const struct render_ctx *ctx, struct block *b, bool miss_fast, const float env[3],
-                           unsigned miss_ch, struct render_counters *c)
+                           unsigned miss_ch, struct render_counters *c, struct layer_state *pre)
 {
         float comp[ACC_N][LANES] __attribute__((aligned(64)));
-        struct layer_state ls;
+        struct layer_state own, *const ls = pre ? pre : &own;
         float w[LANES];
         int valid[LANES];
 
         memset(comp, 0, sizeof(comp[0]) * b->nacc); /* the channels composite_layer and the copy below use */
-        ls.cr_ready = 0;
-        memset(ls.lb.n, 0, sizeof(ls.lb.n));
+        if (!pre) {
+                ls->cr_ready = 0;
+                memset(ls->lb.n, 0, sizeof(ls->lb.n));
+        }
         /* four lanes per SSE store (this runs for every block, background
          * ones included; scalar, each store reloaded b's fields:
          * -fno-strict-aliasing) */
@@ -1790,22 +1792,24 @@ static bool layered_sample(const struct render_ctx *ctx, struct block *b, bool m
                 _mm_storeu_si128((__m128i *)(void *)&valid[i], _mm_loadu_si128((const __m128i *)(const void *)&b->valid[i]));
                 _mm_storeu_ps(&w[i], _mm_set1_ps(1.0f));
                 _mm_storeu_ps(&b->tnear[i], _mm_setzero_ps());
-                _mm_storeu_ps(&ls.from[i], _mm_set1_ps(NAN)); /* nothing traced yet */
-                _mm_storeu_ps(&ls.lb.lim[i], _mm_set1_ps(INFINITY));
+                if (!pre) {
+                        _mm_storeu_ps(&ls->from[i], _mm_set1_ps(NAN)); /* nothing traced yet */
+                        _mm_storeu_ps(&ls->lb.lim[i], _mm_set1_ps(INFINITY));
+                }
         }
-        for (unsigned i = 0; i < LANES; i++)
-                ls.end[i].geom = RTC_INVALID_GEOMETRY_ID;
+        for (unsigned i = 0; i < LANES && !pre; i++)
+                ls->end[i].geom = RTC_INVALID_GEOMETRY_ID;
         if (ctx->plan.clip_uniform) {
                 for (unsigned i = 0; i < LANES; i++) {
                         int e;
 
                         if (valid[i])
-                                clip_interval(lane_clip_ray(ctx, b, i, ls.cr, &ls.cr_ready), ctx->clip.uniform_mask,
-                                              &ls.ulo[i], &ls.uhi[i], &e);
+                                clip_interval(lane_clip_ray(ctx, b, i, ls->cr, &ls->cr_ready), ctx->clip.uniform_mask,
+                                              &ls->ulo[i], &ls->uhi[i], &e);
                 }
         }
         for (uint32_t layer = 0;; layer++) {
-                unsigned traced = layer_hits(ctx, b, &ls, layer == 0 && miss_fast);
+                unsigned traced = layer_hits(ctx, b, ls, layer == 0 && miss_fast);
 
                 for (unsigned i = 0; i < LANES; i++) {
                         if (layer == 0)
@@ -2301,6 +2305,141 @@ __attribute__((target("avx512f,popcnt"))) static void tile_primary16(struct rend
 #pragma GCC pop_options
 #endif
 
+#ifdef CAMERA_HAVE_PACKET16
+/* The first layer of a translucent render's block from its camera packet
+ * pk (built ahead, as tile_primary16's): the query layer_hits makes for
+ * the first layer (every valid lane traced from 0 to inf with the context
+ * filter writing into ls's record; the packet camera_pinhole_packet16
+ * builds is the one ray16_fill16 makes of the block's rays, lanes, tnear
+ * 0 and tfar inf), with ls left as layer_hits leaves it after that query.
+ * Returns false when no lane met anything (has_hit cleared, the block's
+ * rays not copied: nothing reads them); otherwise the block's rays are
+ * copied in and layered_sample goes on from ls, whose picks for the first
+ * layer then need no query (each lane's record is fresh). */
+static bool layer0_trace16(const struct render_ctx *ctx, struct block *b, struct packet16 *pk, struct layer_state *ls)
+{
+        struct RTCRayHit16 *rh = &pk->rh;
+        const __m128i inv = _mm_set1_epi32((int)RTC_INVALID_GEOMETRY_ID);
+        struct isect_filter xf;
+        __m128i any;
+
+        ls->cr_ready = 0;
+        memset(ls->lb.n, 0, sizeof(ls->lb.n));
+        for (unsigned i = 0; i < LANES; i += 4) {
+                const __m128 v = _mm_castsi128_ps(_mm_load_si128((const __m128i *)(const void *)&pk->valid[i]));
+
+                _mm_storeu_ps(&ls->lb.lim[i], _mm_set1_ps(INFINITY));
+                /* from: where each traced lane's record starts (0); the
+                 * others were never traced (NaN) */
+                _mm_storeu_ps(&ls->from[i], _mm_or_ps(_mm_andnot_ps(v, _mm_set1_ps(NAN)), _mm_and_ps(v, _mm_setzero_ps())));
+        }
+        isect_filter_arm(&xf, ctx, NULL, &ls->cr_ready, &ls->lb);
+        rtcIntersect16(pk->valid, ctx->scene->rtc, &xf.ic, rh);
+        /* layer_hits' miss_only test: no opaque end, nothing recorded */
+        any = _mm_loadu_si128((const __m128i *)(const void *)ls->lb.n);
+        for (unsigned i = 0; i < LANES; i += 4)
+                any = _mm_or_si128(any, _mm_xor_si128(_mm_load_si128((const __m128i *)&rh->hit.geomID[i]), inv));
+        if (_mm_movemask_epi8(_mm_cmpeq_epi8(any, _mm_setzero_si128())) == 0xffff) {
+                for (unsigned i = 0; i < LANES; i += 4)
+                        _mm_storeu_si128((__m128i *)(void *)&b->has_hit[i], _mm_setzero_si128());
+                return false;
+        }
+        for (unsigned k = 0; k < 3; k++) {
+                memcpy(b->org[k], k == 0 ? rh->ray.org_x : k == 1 ? rh->ray.org_y : rh->ray.org_z, sizeof(b->org[k]));
+                memcpy(b->dir[k], k == 0 ? rh->ray.dir_x : k == 1 ? rh->ray.dir_y : rh->ray.dir_z, sizeof(b->dir[k]));
+        }
+        for (unsigned i = 0; i < LANES; i++) {
+                struct layer_hit *e = &ls->end[i];
+
+                e->geom = pk->valid[i] ? rh->hit.geomID[i] : RTC_INVALID_GEOMETRY_ID;
+                if (e->geom == RTC_INVALID_GEOMETRY_ID)
+                        continue; /* (layer_pick reads the rest only for an end) */
+                e->t = rh->ray.tfar[i];
+                e->u = rh->hit.u[i];
+                e->v = rh->hit.v[i];
+                e->ng[0] = rh->hit.Ng_x[i];
+                e->ng[1] = rh->hit.Ng_y[i];
+                e->ng[2] = rh->hit.Ng_z[i];
+                e->prim = rh->hit.primID[i];
+        }
+        return true;
+}
+
+/* render_tile_direct's loop for translucent renders without clipping at
+ * 1 spp with a pixel-centred pinhole camera and AVX-512 (its rays16 case
+ * with miss_fast): the camera packet of the next block built ahead and
+ * the first layer's query on it (layer0_trace16), so a block that sees
+ * only the background costs what it costs in tile_primary16 (one query,
+ * no block set-up, no copies of the rays) instead of layered_sample's
+ * set-up, the rays' copy into the block and their copy into a packet;
+ * every other block goes on in layered_sample. The same calls on the
+ * same values as the general loop otherwise (the same bits and counts). */
+static void tile_layered16(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c, struct block *b,
+                           struct store_dst *d, float *strip, bool beauty_only64, const float env[3], unsigned miss_ch,
+                           __m128 bg)
+{
+        const uint32_t x1 = t->x1, y1 = t->y1;
+        struct packet16 pk[2];
+        struct layer_state ls;
+        unsigned npk = 0;
+
+        camera_pinhole_packet16(&ctx->cam, t->x0, t->y0, x1, y1, &pk[0].rh, pk[0].valid, NULL);
+        for (uint32_t by = t->y0; by < y1; by += 4) {
+                uint64_t missed = 0; /* full blocks of this strip that saw only the background */
+
+                for (unsigned l = 1; l < IMAGE_LAYER_COUNT && strip; l++)
+                        d->y_ref[l] = by;
+                for (uint32_t bx = t->x0; bx < x1; bx += 4) {
+                        const unsigned nvalid = block_lanes16(b, bx, by, x1, y1);
+                        struct packet16 *p = &pk[npk & 1];
+                        bool miss = false;
+
+                        packet16_ahead(ctx, t->x0, bx, by, x1, y1, &pk[(npk + 1) & 1]);
+                        npk++;
+                        if (b->need_rng)
+                                seed_rngs(ctx, b, 0);
+                        if (!layer0_trace16(ctx, b, p, &ls)) {
+                                /* layered_sample's miss: the same counts and
+                                 * values; a full block is stored as the
+                                 * opaque path stores one */
+                                c->primary += nvalid;
+                                c->samples += nvalid;
+                                miss = nvalid == LANES;
+                                if (!miss)
+                                        miss_block(b, env, miss_ch);
+                        } else {
+                                layered_sample(ctx, b, true, env, miss_ch, c, &ls);
+                        }
+#ifdef STREAM_WIDE
+                        if (beauty_only64 && (miss || nvalid == LANES)) {
+                                float *px = d->base[IMAGE_LAYER_BEAUTY] +
+                                            (size_t)(by - d->y_ref[IMAGE_LAYER_BEAUTY]) * d->stride[IMAGE_LAYER_BEAUTY] +
+                                            (size_t)(bx - d->x_ref[IMAGE_LAYER_BEAUTY]) * 4;
+
+                                if (!((uintptr_t)px & 63)) {
+                                        store_beauty_rows64(px, d->stride[IMAGE_LAYER_BEAUTY],
+                                                            miss ? NULL : (const float(*)[LANES])b->cur, bg);
+                                        continue;
+                                }
+                        }
+#else
+                        (void)beauty_only64;
+#endif
+                        if (miss) {
+                                store_miss_block(b, d, bg, strip != NULL);
+                                missed |= strip ? 1ull << ((bx - t->x0) / 4) : 0;
+                        } else if (nvalid == LANES) {
+                                store_block1(b, d);
+                        } else {
+                                store_block(ctx, b, d);
+                        }
+                }
+                if (strip)
+                        flush_strip(ctx, t, by, d, missed);
+        }
+}
+#endif
+
 void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c,
                         struct render_scratch *scratch)
 {
@@ -2394,6 +2533,10 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                 tile_primary16(ctx, t, c, b, &d, strip != NULL, beauty_only64, env, miss_ch, bg);
                 goto done;
         }
+        if (rays16 && miss_fast && ctx->opacity && !ctx->plan.clip) {
+                tile_layered16(ctx, t, c, b, &d, strip, beauty_only64, env, miss_ch, bg);
+                goto done;
+        }
         if (primary16) /* the tile's first block; each block builds the next one's */
                 camera_pinhole_packet16(&ctx->cam, t->x0, t->y0, x1, y1, &pk[0].rh, pk[0].valid, NULL);
 #endif
@@ -2444,7 +2587,7 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                                 if (ctx->opacity) {
                                         /* a full block that saw only the background: stored as
                                          * the opaque path stores one (the same values) */
-                                        miss = layered_sample(ctx, b, miss_fast, env, miss_ch, c) && nvalid == LANES;
+                                        miss = layered_sample(ctx, b, miss_fast, env, miss_ch, c, NULL) && nvalid == LANES;
                                         continue;
                                 }
                                 if (ctx->plan.clip) {

@@ -1370,13 +1370,20 @@ static void test_background_blocks(void)
  * both sides are the baseline, and the test says so. */
 static void test_baseline_isa(void)
 {
+        /* translucent: the icosphere and the spheres translucent over
+         * the plane (render_direct.c tile_layered16 against the general
+         * loop's layered_sample) */
+        static const float opacity[3] = { 0.4f, 1.0f, 0.6f };
         static const struct {
                 uint32_t w, h, spp, layers, lights;
+                bool translucent;
         } cfg[] = {
-                { 1024, 1024, 1, IMAGE_LAYERS_ALL, 1 },
-                { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 1 },
-                { 517, 509, 1, IMAGE_LAYERS_ALL, 2 },
-                { 512, 512, 2, IMAGE_LAYERS_ALL, 2 },
+                { 1024, 1024, 1, IMAGE_LAYERS_ALL, 1, false },
+                { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 1, false },
+                { 517, 509, 1, IMAGE_LAYERS_ALL, 2, false },
+                { 512, 512, 2, IMAGE_LAYERS_ALL, 2, false },
+                { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 2, true },
+                { 517, 509, 1, IMAGE_LAYERS_ALL, 2, true },
         };
         bool wide = cpu_avx512f();
 
@@ -1397,12 +1404,14 @@ static void test_baseline_isa(void)
                         r.lights = &lights[1]; /* directional, no shadows */
                         r.light_count = 1;
                 }
+                if (cfg[i].translucent)
+                        r.opacity = opacity;
                 a = run(&r, &rep);
                 cpu_force_baseline(true);
                 CHECK(!cpu_avx512f() && !cpu_avx512bw(), "cpu_force_baseline(true) left AVX-512 on");
                 b = run(&r, &rep);
-                CHECK(same_image(a, b), "%ux%u, %u spp, %u light(s), layers 0x%x: the baseline paths give other bits",
-                      cfg[i].w, cfg[i].h, cfg[i].spp, cfg[i].lights, cfg[i].layers);
+                CHECK(same_image(a, b), "%ux%u, %u spp, %u light(s), layers 0x%x%s: the baseline paths give other bits",
+                      cfg[i].w, cfg[i].h, cfg[i].spp, cfg[i].lights, cfg[i].layers, cfg[i].translucent ? ", translucent" : "");
                 if (i == 0) {
                         struct exr_write_options o;
                         struct core_error err;
