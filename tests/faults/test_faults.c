@@ -2,8 +2,8 @@
  *   - a client process killed (SIGKILL) mid-upload and mid-render: the
  *     daemon keeps serving others, drops the client's partial upload and
  *     stops its render (Stats: clients, active renders, cache);
- *   - a scene over the cache memory budget: ERROR_LIMIT naming
- *     cache_budget_mb, nothing cached;
+ *   - a scene over the cache memory budget, uploaded or inline:
+ *     ERROR_LIMIT naming cache_budget_mb, nothing cached;
  *   - a catalogue of malformed frames, each on its own connection, with
  *     the reply PROTOCOL.md specifies and whether the connection survives;
  *   - slow-loris clients: half frames and drips are closed after
@@ -351,6 +351,49 @@ static void test_over_budget(void)
         tc_mesh_free(&m);
         close(fd);
         check_serves("over budget");
+}
+
+/* The same budget for an inline scene (RenderRequest.inline_scene, built
+ * for the render and not cached): a 175x175 grid, 30976 vertices and 61250
+ * triangles (under 1 MiB in the frame), needs 16 v + 140 t = 9070616
+ * bytes by the core's estimate, more than cache_budget_mb = 8. */
+static void test_inline_over_budget(void)
+{
+        Brdfd__V1__InlineScene is = BRDFD__V1__INLINE_SCENE__INIT;
+        Brdfd__V1__InlineMesh im = BRDFD__V1__INLINE_MESH__INIT, *imp = &im;
+        struct tc_render t;
+        struct tc_mesh g;
+        Env *e;
+        int fd = connect_hello();
+
+        if (fd < 0)
+                return;
+        tc_mesh_grid(&g, 175, 0);
+        im.positions = g.pos;
+        im.n_positions = 3 * g.nv;
+        im.indices = g.idx;
+        im.n_indices = 3 * g.nt;
+        is.meshes = &imp;
+        is.n_meshes = 1;
+        tc_render_init(&t, NULL, "blinn", 40, 16, 16);
+        t.rr.scene_case = BRDFD__V1__RENDER_REQUEST__SCENE_INLINE_SCENE;
+        t.rr.inline_scene = &is;
+        CHECK(tc_send_render(fd, 22, &t) == 0, "send the inline render");
+        e = next_for(fd, 22);
+        CHECK(e && e->body_case == BODY(ERROR) && e->error->code == EC(LIMIT) &&
+                      strcmp(e->error->field, "cache_budget_mb") == 0 &&
+                      error_says(e, "cache_budget_mb = 8") && error_says(e, "9070616 bytes") &&
+                      !error_says(e, "max_memory_bytes"),
+              "inline scene over the memory budget: %s \"%s\" (field \"%s\")",
+              e ? frame_body_name(e->body_case) : "nothing",
+              e && e->body_case == BODY(ERROR) ? e->error->message : "",
+              e && e->body_case == BODY(ERROR) ? e->error->field : "");
+        if (e && e->body_case == BODY(ERROR))
+                fprintf(stderr, "inline over budget: %s\n", e->error->message);
+        frame_envelope_free(e);
+        tc_mesh_free(&g);
+        close(fd);
+        check_serves("inline over budget");
 }
 
 /* ---- malformed frames -------------------------------------------------- */
@@ -736,6 +779,7 @@ int main(int argc, char **argv)
         test_kill_mid_upload();
         test_kill_mid_render();
         test_over_budget();
+        test_inline_over_budget();
         test_slow_loris();
         tc_mesh_free(&big_mesh);
         CHECK(daemon_stop(&D, SIGTERM, 60000) == 0, "daemon exit status after the faults");
