@@ -485,10 +485,17 @@ static void section_encode(const struct opts *o, const struct scene *s)
                                 fprintf(stderr, "encode: %s\n", err.msg);
                                 exit(1);
                         }
-                        bytes = buf.len;
                         t1 = now_s();
+                        bytes = buf.len;
                         c2 = cpu_now();
                         p2 = minflt_now();
+                        if (f == o->frames && getenv("BENCH_HASH")) { /* the file's bytes, FNV-1a: old vs new build */
+                                unsigned long long h = 1469598103934665603ull;
+
+                                for (size_t q = 0; q < buf.len; q++)
+                                        h = (h ^ ((const unsigned char *)buf.data)[q]) * 1099511628211ull;
+                                printf("  %-20s file hash %016llx\n", cfg[k].name, h);
+                        }
                         if (f > 0) {
                                 rcpu += c1 - c0;
                                 ecpu += c2 - c1;

@@ -37,7 +37,7 @@ static int probe(void)
         if ((c & bit_AVX) && (c & bit_F16C) && (lo & 0x6) == 0x6)
                 bits |= 4;
         if (__get_cpuid_count(7, 0, &a, &b, &c, &d) && (b & bit_AVX512F) && (lo & 0xe6) == 0xe6)
-                bits |= 1 | ((b & bit_AVX512BW) ? 2 : 0);
+                bits |= 1 | ((b & bit_AVX512BW) ? 2 : 0) | ((b & bit_AVX512BW) && (c & bit_AVX512VBMI) ? 8 : 0);
 #endif
         return bits;
 }
@@ -68,6 +68,11 @@ bool cpu_avx512bw(void)
 bool cpu_f16c(void)
 {
         return cpu_has(4);
+}
+
+bool cpu_avx512vbmi(void)
+{
+        return cpu_has(8);
 }
 
 void cpu_force_baseline(bool baseline)

@@ -950,13 +950,101 @@ static uint32_t adl_value(struct adl *s)
         return s->b << 16 | s->a;
 }
 
+#if defined(__x86_64__) && defined(__GNUC__)
+#define EXR_HAVE_VBMI_PATH 1
+/* Sums of a 64-bit-lane vector. */
+__attribute__((target("avx512f,avx512bw,avx512vbmi"))) static uint64_t hsum64_512(__m512i v)
+{
+        return (uint64_t)_mm512_reduce_add_epi64(v);
+}
+
+/* zip_reorder_predict's loop, 128 bytes of raw a step with AVX-512 VBMI
+ * (cpu_avx512vbmi): vpermt2b takes the even (odd) bytes of two vectors
+ * and shifts each plane's vector by one byte with the last byte of the
+ * step before; Adler-32 of each plane as in the SSE2 loop with 64 lanes
+ * (s2 += 64 s1 + sum((64 - i) v[i]): vpmaddubsw, vpmaddwd), folded into
+ * s->a, s->b every ADL_FOLD vectors and at the end. Does the steps of
+ * raw[0..n) while 128 bytes remain, with plo/phi the bytes before t1[0]
+ * and t2[0]; returns the bytes done. Same bytes and sums as the SSE2
+ * and scalar loops (render_pipeline test_baseline_isa). */
+__attribute__((target("avx512f,avx512bw,avx512vbmi"))) static size_t
+reorder_predict_vbmi(const uint8_t *raw, uint8_t *t1, uint8_t *t2, size_t n, uint8_t plo, uint8_t phi,
+                     struct adl *s1, struct adl *s2)
+{
+        const __m512i even = _mm512_set_epi8(126, 124, 122, 120, 118, 116, 114, 112, 110, 108, 106, 104, 102, 100, 98,
+                                             96, 94, 92, 90, 88, 86, 84, 82, 80, 78, 76, 74, 72, 70, 68, 66, 64, 62, 60,
+                                             58, 56, 54, 52, 50, 48, 46, 44, 42, 40, 38, 36, 34, 32, 30, 28, 26, 24, 22,
+                                             20, 18, 16, 14, 12, 10, 8, 6, 4, 2, 0);
+        const __m512i one = _mm512_set1_epi8(1);
+        const __m512i odd = _mm512_add_epi8(even, one);
+        /* byte j: 63 + j (j = 0: the last step's byte 63, else this step's j - 1) */
+        const __m512i prev = _mm512_add_epi8(_mm512_set_epi8(63, 62, 61, 60, 59, 58, 57, 56, 55, 54, 53, 52, 51, 50,
+                                                             49, 48, 47, 46, 45, 44, 43, 42, 41, 40, 39, 38, 37, 36,
+                                                             35, 34, 33, 32, 31, 30, 29, 28, 27, 26, 25, 24, 23, 22,
+                                                             21, 20, 19, 18, 17, 16, 15, 14, 13, 12, 11, 10, 9, 8, 7,
+                                                             6, 5, 4, 3, 2, 1, 0),
+                                            _mm512_set1_epi8(63));
+        const __m512i weights = _mm512_set_epi8(1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21,
+                                                22, 23, 24, 25, 26, 27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39,
+                                                40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51, 52, 53, 54, 55, 56, 57,
+                                                58, 59, 60, 61, 62, 63, 64);
+        const __m512i ones16 = _mm512_set1_epi16(1), bias = _mm512_set1_epi8((char)0x80), z = _mm512_setzero_si512();
+        __m512i last_l = _mm512_set1_epi8((char)plo), last_h = _mm512_set1_epi8((char)phi);
+        __m512i v1[2], v2[2], vp[2];
+        struct adl *s[2] = { s1, s2 };
+        size_t i = 0;
+        unsigned cnt = 0;
+
+        for (int k = 0; k < 2; k++)
+                v1[k] = v2[k] = vp[k] = z;
+        for (; i + 128 <= n; i += 128) {
+                __m512i a = _mm512_loadu_si512((const void *)(raw + i));
+                __m512i b = _mm512_loadu_si512((const void *)(raw + i + 64));
+                __m512i l = _mm512_permutex2var_epi8(a, even, b), hh = _mm512_permutex2var_epi8(a, odd, b);
+                __m512i o[2];
+
+                o[0] = _mm512_add_epi8(_mm512_sub_epi8(l, _mm512_permutex2var_epi8(last_l, prev, l)), bias);
+                o[1] = _mm512_add_epi8(_mm512_sub_epi8(hh, _mm512_permutex2var_epi8(last_h, prev, hh)), bias);
+                _mm512_storeu_si512((void *)(t1 + i / 2), o[0]);
+                _mm512_storeu_si512((void *)(t2 + i / 2), o[1]);
+                for (int k = 0; k < 2; k++) {
+                        vp[k] = _mm512_add_epi64(vp[k], v1[k]);
+                        v1[k] = _mm512_add_epi64(v1[k], _mm512_sad_epu8(o[k], z));
+                        v2[k] = _mm512_add_epi32(v2[k], _mm512_madd_epi16(_mm512_maddubs_epi16(o[k], weights), ones16));
+                }
+                last_l = l;
+                last_h = hh;
+                if (++cnt == ADL_FOLD || i + 256 > n) {
+                        for (int k = 0; k < 2; k++) {
+                                uint32_t w2[16];
+                                uint64_t sv2 = 0;
+
+                                _mm512_storeu_si512((void *)w2, v2[k]);
+                                for (int q = 0; q < 16; q++)
+                                        sv2 += w2[q];
+                                s[k]->b = (uint32_t)((s[k]->b + 64 * (uint64_t)cnt * s[k]->a +
+                                                      64 * (hsum64_512(vp[k]) % ADL_MOD) + sv2) %
+                                                     ADL_MOD);
+                                s[k]->a = (uint32_t)((s[k]->a + hsum64_512(v1[k])) % ADL_MOD);
+                                v1[k] = v2[k] = vp[k] = z;
+                        }
+                        cnt = 0;
+                }
+        }
+        return i;
+}
+#endif
+
 /* t = OpenEXR's reordered and predicted raw[0..n) (n >= 1): the bytes
  * at even offsets (t1), then those at odd offsets (t2), each replaced by
  * its difference to the one before it in that order, plus 128; t[0]
  * stays. One forward pass, 32 bytes of raw a step: the byte before each
  * of t1's 16 comes from the previous step (a byte shift with carry; 128
  * before t1[0], so t[0] comes out as raw[0]), and the one before t2[0]
- * is t1's last original byte, raw[2 (h - 1)]. Returns the Adler-32 of
+ * is t1's last original byte, raw[2 (h - 1)]. With AVX-512 VBMI the
+ * steps are 128 bytes (reorder_predict_vbmi: a fifth of the SSE2 loop's
+ * CPU, docs/render.md "Encoding, eighth round"), then SSE2 and scalar
+ * for the rest. Returns the Adler-32 of
  * t[0..n): t1's and t2's, combined (zlib's adler32_combine). */
 static uint32_t zip_reorder_predict(const uint8_t *raw, uint8_t *t, size_t n)
 {
@@ -967,10 +1055,17 @@ static uint32_t zip_reorder_predict(const uint8_t *raw, uint8_t *t, size_t n)
 
         adl_init(&s1);
         adl_init(&s2);
+#if defined(EXR_HAVE_VBMI_PATH)
+        if (n >= 128 && cpu_avx512vbmi()) {
+                i = reorder_predict_vbmi(raw, t1, t2, n, plo, phi, &s1, &s2);
+                plo = raw[i - 2];
+                phi = raw[i - 1];
+        }
+#endif
 #if defined(__SSE2__)
-        if (n >= 32) {
+        if (n - i >= 32) {
                 const __m128i lo = _mm_set1_epi16(0x00ff), bias = _mm_set1_epi8((char)0x80);
-                __m128i last_l = _mm_slli_si128(_mm_cvtsi32_si128(128), 15);
+                __m128i last_l = _mm_slli_si128(_mm_cvtsi32_si128(plo), 15);
                 __m128i last_h = _mm_slli_si128(_mm_cvtsi32_si128(phi), 15);
 
                 for (; i + 32 <= n; i += 32) {

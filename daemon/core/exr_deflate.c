@@ -650,6 +650,157 @@ static void plan_dynamic(const struct block_stats *bs, struct dyn *d)
         d->bits = bits;
 }
 
+#if defined(RUNS_AVX512)
+/* The 256-entry byte table tb[0..256) (four vectors) at the bytes of idx:
+ * vpermt2b picks from entries 0-127 and 128-255, bit 7 chooses. */
+__attribute__((target("avx512f,avx512bw,avx512vbmi"))) static inline __m512i lut256(const __m512i *tb, __m512i idx)
+{
+        return _mm512_mask_blend_epi8(_mm512_movepi8_mask(idx), _mm512_permutex2var_epi8(tb[0], idx, tb[1]),
+                                      _mm512_permutex2var_epi8(tb[2], idx, tb[3]));
+}
+
+/* Codes of 4 literals joined (at most 4 x LIT_MAXBITS = 56 bits) in
+ * each 64-bit lane, in order, from 32 16-bit codes and lengths: pairs
+ * joined in 32-bit lanes, then in 64-bit ones. */
+__attribute__((target("avx512f,avx512bw,avx512vbmi"))) static inline void join4(__m512i code16, __m512i len16,
+                                                                                __m512i *v, __m512i *n)
+{
+        const __m512i lo16 = _mm512_set1_epi32(0xffff), lo32 = _mm512_set1_epi64(0xffffffff);
+        __m512i ne = _mm512_and_si512(len16, lo16);
+        __m512i v32 = _mm512_or_si512(_mm512_and_si512(code16, lo16), _mm512_sllv_epi32(_mm512_srli_epi32(code16, 16), ne));
+        __m512i n32 = _mm512_add_epi32(ne, _mm512_srli_epi32(len16, 16));
+        __m512i me = _mm512_and_si512(n32, lo32);
+
+        *v = _mm512_or_si512(_mm512_and_si512(v32, lo32), _mm512_sllv_epi64(_mm512_srli_epi64(v32, 32), me));
+        *n = _mm512_add_epi64(me, _mm512_srli_epi64(n32, 32));
+}
+
+#endif
+
+/* The literals s[0..c) (at most 14 bits each) and a flush. Four a
+ * store: 56 bits and the 7 left over fit the 64-bit writer; the pairs
+ * are joined first, so the shift chain is per four. */
+static inline void put_lits(struct bw *w, const uint8_t *s, size_t c, const uint32_t *lt)
+{
+        while (c >= 4) {
+                uint32_t e0 = lt[s[0]], e1 = lt[s[1]], e2 = lt[s[2]], e3 = lt[s[3]];
+                unsigned n01 = (e0 >> 16) + (e1 >> 16), n23 = (e2 >> 16) + (e3 >> 16);
+                uint64_t v01 = (e0 & 0xffffu) | (uint64_t)(e1 & 0xffffu) << (e0 >> 16);
+                uint64_t v23 = (e2 & 0xffffu) | (uint64_t)(e3 & 0xffffu) << (e2 >> 16);
+
+                bw_put(w, v01 | v23 << n01, n01 + n23);
+                bw_flush(w);
+                s += 4;
+                c -= 4;
+        }
+        while (c > 0) {
+                uint32_t e = lt[s[0]];
+
+                bw_put(w, e & 0xffffu, e >> 16);
+                s++;
+                c--;
+        }
+        bw_flush(w);
+}
+
+/* The match of token t (len > 0): length code, extra bits, distance. */
+static inline void put_match(struct bw *w, const struct tok *t, const struct dyn *d, const uint64_t *mbits,
+                             const unsigned *mnbits)
+{
+        unsigned ls = len_sym[t->len];
+
+        bw_put(w, d->lcode[257 + ls], d->llen[257 + ls]);
+        bw_put(w, (uint64_t)(t->len - len_base[ls]), len_extra[ls]);
+        bw_put(w, mbits[t->cand], mnbits[t->cand]);
+        bw_flush(w);
+}
+
+/* The block's tokens over its bytes s (literals coded by lt: code |
+ * length << 16; matches by d and the candidates' distance bits). */
+static void write_tokens(struct bw *wout, const struct block_stats *bs, const struct dyn *d, const uint8_t *s,
+                         const uint32_t *lt, const uint64_t *mbits, const unsigned *mnbits)
+{
+        struct bw wl = *wout; /* in locals: see write_dynamic */
+
+        for (size_t k = 0; k < bs->ntok; k++) {
+                const struct tok *t = &bs->tok[k];
+
+                put_lits(&wl, s, t->lits, lt);
+                s += t->lits;
+                if (t->len) {
+                        put_match(&wl, t, d, mbits, mnbits);
+                        s += t->len;
+                }
+        }
+        *wout = wl;
+}
+
+#if defined(RUNS_AVX512)
+/* write_tokens with AVX-512 VBMI (cpu_avx512vbmi) for literal spans of
+ * 16 and more: up to 64 literals a step (a masked load, whole fours),
+ * each one's code low and high byte and length looked up in byte tables
+ * (lut256), joined four to a 64-bit value (join4), each value put and
+ * flushed as put_lits puts four: the same bits (test_exr_runs and
+ * render_pipeline test_baseline_isa compare). The rest as write_tokens. */
+__attribute__((target("avx512f,avx512bw,avx512vbmi"))) static void
+write_tokens_vbmi(struct bw *wout, const struct block_stats *bs, const struct dyn *d, const uint8_t *s,
+                  const uint32_t *lt, const uint64_t *mbits, const unsigned *mnbits)
+{
+        uint8_t tabs[3][256];
+        __m512i tlo[4], thi[4], tln[4];
+        struct bw wl = *wout;
+
+        for (unsigned b = 0; b < 256; b++) {
+                tabs[0][b] = (uint8_t)d->lcode[b];
+                tabs[1][b] = (uint8_t)(d->lcode[b] >> 8);
+                tabs[2][b] = d->llen[b];
+        }
+        for (int q = 0; q < 4; q++) {
+                tlo[q] = _mm512_loadu_si512((const void *)(tabs[0] + 64 * q));
+                thi[q] = _mm512_loadu_si512((const void *)(tabs[1] + 64 * q));
+                tln[q] = _mm512_loadu_si512((const void *)(tabs[2] + 64 * q));
+        }
+        for (size_t k = 0; k < bs->ntok; k++) {
+                const struct tok *t = &bs->tok[k];
+                size_t c = t->lits;
+
+                while (c >= 16) {
+                        size_t m = c >= 64 ? 64 : c & ~(size_t)3;
+                        __mmask64 km = m == 64 ? ~(__mmask64)0 : ((__mmask64)1 << m) - 1;
+                        __m512i x = _mm512_maskz_loadu_epi8(km, (const void *)s);
+                        __m512i cl = lut256(tlo, x), ch = lut256(thi, x), ln = lut256(tln, x);
+                        uint64_t vv[16], nn[16];
+
+                        for (int hf = 0; hf < 2; hf++) {
+                                __m256i l8 = hf ? _mm512_extracti64x4_epi64(cl, 1) : _mm512_castsi512_si256(cl);
+                                __m256i h8 = hf ? _mm512_extracti64x4_epi64(ch, 1) : _mm512_castsi512_si256(ch);
+                                __m256i n8 = hf ? _mm512_extracti64x4_epi64(ln, 1) : _mm512_castsi512_si256(ln);
+                                __m512i code16 = _mm512_or_si512(_mm512_cvtepu8_epi16(l8),
+                                                                 _mm512_slli_epi16(_mm512_cvtepu8_epi16(h8), 8));
+                                __m512i v, n;
+
+                                join4(code16, _mm512_cvtepu8_epi16(n8), &v, &n);
+                                _mm512_storeu_si512((void *)(vv + 8 * hf), v);
+                                _mm512_storeu_si512((void *)(nn + 8 * hf), n);
+                        }
+                        for (size_t q = 0; q < m / 4; q++) {
+                                bw_put(&wl, vv[q], (unsigned)nn[q]);
+                                bw_flush(&wl);
+                        }
+                        s += m;
+                        c -= m;
+                }
+                put_lits(&wl, s, c, lt);
+                s += c;
+                if (t->len) {
+                        put_match(&wl, t, d, mbits, mnbits);
+                        s += t->len;
+                }
+        }
+        *wout = wl;
+}
+#endif
+
 static void write_dynamic(struct bw *wout, const struct block_stats *bs, const struct dyn *d,
                           const uint8_t *in, size_t start, bool final)
 {
@@ -659,7 +810,6 @@ static void write_dynamic(struct bw *wout, const struct block_stats *bs, const s
         uint32_t lt[256];
         uint64_t mbits[NCAND];
         unsigned mnbits[NCAND];
-        const uint8_t *s = in + start;
 
         bw_put(w, final ? 1u : 0u, 1);
         bw_put(w, 2, 2);
@@ -693,42 +843,12 @@ static void write_dynamic(struct bw *wout, const struct block_stats *bs, const s
                         mnbits[c] = d->dlen[ds] + dist_extra[ds];
                 }
         }
-        for (size_t k = 0; k < bs->ntok; k++) {
-                const struct tok *t = &bs->tok[k];
-                size_t c = t->lits;
-
-                /* four literals of at most LIT_MAXBITS (14) a store: 56
-                 * bits and the 7 left over fit the 64-bit writer; the
-                 * pairs are joined first, so the shift chain is per four */
-                while (c >= 4) {
-                        uint32_t e0 = lt[s[0]], e1 = lt[s[1]], e2 = lt[s[2]], e3 = lt[s[3]];
-                        unsigned n01 = (e0 >> 16) + (e1 >> 16), n23 = (e2 >> 16) + (e3 >> 16);
-                        uint64_t v01 = (e0 & 0xffffu) | (uint64_t)(e1 & 0xffffu) << (e0 >> 16);
-                        uint64_t v23 = (e2 & 0xffffu) | (uint64_t)(e3 & 0xffffu) << (e2 >> 16);
-
-                        bw_put(w, v01 | v23 << n01, n01 + n23);
-                        bw_flush(w);
-                        s += 4;
-                        c -= 4;
-                }
-                while (c > 0) {
-                        uint32_t e = lt[s[0]];
-
-                        bw_put(w, e & 0xffffu, e >> 16);
-                        s++;
-                        c--;
-                }
-                bw_flush(w);
-                if (t->len) {
-                        unsigned ls = len_sym[t->len];
-
-                        bw_put(w, d->lcode[257 + ls], d->llen[257 + ls]);
-                        bw_put(w, (uint64_t)(t->len - len_base[ls]), len_extra[ls]);
-                        bw_put(w, mbits[t->cand], mnbits[t->cand]);
-                        bw_flush(w);
-                        s += t->len;
-                }
-        }
+#if defined(RUNS_AVX512)
+        if (cpu_avx512vbmi())
+                write_tokens_vbmi(w, bs, d, in + start, lt, mbits, mnbits);
+        else
+#endif
+                write_tokens(w, bs, d, in + start, lt, mbits, mnbits);
         bw_put(w, d->lcode[256], d->llen[256]);
         bw_flush(w);
         *wout = wl;

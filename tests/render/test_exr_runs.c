@@ -17,6 +17,7 @@
 #include <string.h>
 #include <zlib.h>
 
+#include "cpu.h"
 #include "exr_deflate.h"
 #include "rtest.h"
 
@@ -53,6 +54,15 @@ static size_t check_one(const uint8_t *in, size_t n, size_t half, size_t line, s
                 }
         }
         CHECK(got <= cap, "%s: %zu bytes returned, cap %zu", what, got, cap);
+        /* the baseline paths (cpu.h: SSE2 masks, scalar literal writer)
+         * give the same bytes as the AVX-512 ones (VBMI: literal spans of
+         * 16 and more, up to 64 a step) */
+        cpu_force_baseline(true);
+        got2 = exr_runs_deflate(ctx, in, n, half, dist, 2, NULL, out2, cap);
+        cpu_force_baseline(false);
+        CHECK(got2 == got && (got == 0 || memcmp(out2, out, got) == 0),
+              "%s: n %zu cap %zu: %zu bytes with the baseline paths, %zu with AVX-512's, or other bytes", what, n, cap,
+              got2, got);
         if (n == 0)
                 CHECK(got == 0, "%s: an empty input gave %zu bytes", what, got);
         if (got) {

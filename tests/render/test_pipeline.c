@@ -1363,8 +1363,9 @@ static void test_background_blocks(void)
  * without shadows: tile_primary16, the 64-byte beauty stores and the
  * streamed layer strip, at 1024^2 and 512^2), with shadows and at 2 spp
  * (the general loop), at a size that is no multiple of 4; and the same
- * bytes from our deflate's half ZIP (its AVX-512BW and SSE2 masks, and
- * the F16C packer against Imath's conversion). The
+ * bytes from our deflate's half ZIP and ZIPS (its AVX-512BW and SSE2
+ * masks, VBMI and scalar literal writers, exr.c's VBMI and SSE2 reorder,
+ * and the F16C packer against Imath's conversion). The
  * machines this runs on have AVX-512 and many of our users' do not: this
  * is the only test of their paths outside valgrind. On a CPU without it,
  * both sides are the baseline, and the test says so. */
@@ -1412,7 +1413,10 @@ static void test_baseline_isa(void)
                 b = run(&r, &rep);
                 CHECK(same_image(a, b), "%ux%u, %u spp, %u light(s), layers 0x%x%s: the baseline paths give other bits",
                       cfg[i].w, cfg[i].h, cfg[i].spp, cfg[i].lights, cfg[i].layers, cfg[i].translucent ? ", translucent" : "");
-                if (i == 0) {
+                /* 1024^2: whole 128-byte steps of exr.c's VBMI reorder;
+                 * 517x509 with every layer, ZIP and ZIPS: chunks of no
+                 * such multiple (its SSE2 and scalar tails after it) */
+                for (int zc = 0; zc < (i == 0 ? 1 : i == 2 ? 2 : 0); zc++) {
                         struct exr_write_options o;
                         struct core_error err;
                         void *fb, *fw;
@@ -1420,13 +1424,16 @@ static void test_baseline_isa(void)
 
                         exr_write_options_default(&o);
                         o.pixel = EXR_OUT_HALF;
-                        o.compression = EXR_OUT_COMPRESSION_ZIP;
+                        o.compression = zc ? EXR_OUT_COMPRESSION_ZIPS : EXR_OUT_COMPRESSION_ZIP;
                         o.deflate = EXR_DEFLATE_RUNS;
+                        cpu_force_baseline(true);
                         REQUIRE(exr_encode(a, &o, &fb, &lb, &err) == 0, "%s", err.msg);
                         cpu_force_baseline(false);
                         REQUIRE(exr_encode(a, &o, &fw, &lw, &err) == 0, "%s", err.msg);
                         CHECK(lb == lw && memcmp(fb, fw, lb) == 0,
-                              "our deflate: %zu bytes with the SSE2 masks, %zu with AVX-512BW's, or other bytes", lb, lw);
+                              "our deflate, %ux%u %s: %zu bytes with the baseline paths (SSE2 masks and reorder, "
+                              "scalar bit writer), %zu with AVX-512's, or other bytes",
+                              cfg[i].w, cfg[i].h, zc ? "ZIPS" : "ZIP", lb, lw);
                         free(fb);
                         free(fw);
                 }
