@@ -209,18 +209,42 @@ struct cache_entry *cache_lookup(struct scene_cache *c, const uint8_t id[SCENE_I
         return NULL;
 }
 
-/* Evicts from the LRU end, skipping pinned entries, until `extra` more
- * bytes fit the budget or nothing is evictable. */
+/* An entry's bytes: its scene and what renders built on it since (clip
+ * variant, material sub-scenes: scene_extra_bytes), which change only
+ * while a render of it runs, so they are counted again when one ends
+ * (cache_unpin) and before eviction. */
+static void recount(struct scene_cache *c, struct cache_entry *e)
+{
+        uint64_t b = scene_memory_bytes(e->scene) + scene_extra_bytes(e->scene);
+
+        if (e->linked)
+                c->bytes = c->bytes - e->bytes + b;
+        e->bytes = b;
+}
+
+/* Until `extra` more bytes fit the budget, skipping pinned entries: first
+ * what renders built on the scenes (dropped from the LRU end; the next
+ * render that needs one builds it again: one BVH build, tens of ms), then
+ * whole scenes from the LRU end (each costs its client a re-upload, seconds
+ * for a large mesh). So two studies viewed in turn under a tight budget
+ * rebuild their clip structures, not re-upload each other. */
 static void evict_for(struct scene_cache *c, uint64_t extra)
 {
-        struct cache_entry *e = c->tail;
-
-        while (e && c->bytes + extra > c->budget) {
+        for (struct cache_entry *e = c->tail; e && c->bytes + extra > c->budget; e = e->prev) {
+                if (e->pins)
+                        continue;
+                recount(c, e);
+                if (e->bytes > scene_memory_bytes(e->scene)) {
+                        log_info("cache: scene %s: dropping its clip variant and sub-scenes (%llu bytes)", e->hex,
+                                 (unsigned long long)scene_release_extras(e->scene));
+                        recount(c, e);
+                }
+        }
+        for (struct cache_entry *e = c->tail; e && c->bytes + extra > c->budget;) {
                 struct cache_entry *prev = e->prev;
 
                 if (e->pins == 0) {
-                        log_info("cache: evicting scene %s (%llu bytes)", e->hex,
-                                 (unsigned long long)e->bytes);
+                        log_info("cache: evicting scene %s (%llu bytes)", e->hex, (unsigned long long)e->bytes);
                         c->evictions++;
                         cache_drop(c, e);
                 }
@@ -269,11 +293,14 @@ void cache_pin(struct cache_entry *e)
 
 void cache_unpin(struct scene_cache *c, struct cache_entry *e)
 {
-        if (--e->pins > 0)
-                return;
-        if (!e->linked)
+        if (--e->pins == 0 && !e->linked) {
                 entry_free(e);
-        else if (c->bytes > c->budget)
+                return;
+        }
+        if (!e->linked)
+                return;
+        recount(c, e);
+        if (c->bytes > c->budget)
                 evict_for(c, 0);
 }
 

@@ -93,11 +93,14 @@ int cache_insert(struct scene_cache *c, const uint8_t id[SCENE_ID_BYTES], struct
                  const struct cache_client *who, struct cache_entry **ret, bool *ret_existed);
 
 void cache_pin(struct cache_entry *e);
+/* A render of it ended: its bytes are counted again (scene_extra_bytes:
+ * what the render built on the scene), and the cache evicts to fit. */
 void cache_unpin(struct scene_cache *c, struct cache_entry *e);
 /* Removes from the cache whoever owns it (freed now, or when the last pin
  * goes): eviction and shutdown. */
 void cache_drop(struct scene_cache *c, struct cache_entry *e);
-/* Evicts LRU unpinned entries until bytes <= budget (after a budget change). */
+/* Evicts LRU unpinned entries (each first losing its scene's extras)
+ * until bytes <= budget (after a budget change). */
 void cache_set_budget(struct scene_cache *c, uint64_t budget_bytes);
 
 #endif

@@ -529,6 +529,7 @@ int scene_create(struct render_device *dev, const struct scene_desc *desc,
                 return core_error_set(err, -ENOMEM, "scene: out of memory");
         }
         atomic_init(&s->refs, 1);
+        atomic_init(&s->extra_bytes, 0);
         s->dev = dev;
         s->quality = desc->quality;
         pthread_mutex_init(&s->variant_lock, NULL);
@@ -595,6 +596,34 @@ size_t scene_memory_bytes(const struct scene *s)
         return s ? (size_t)s->stats.memory_bytes : 0;
 }
 
+uint64_t scene_extra_bytes(const struct scene *s)
+{
+        return s ? atomic_load(&((struct scene *)s)->extra_bytes) : 0;
+}
+
+uint64_t scene_release_extras(struct scene *s)
+{
+        struct scene *v;
+        struct scene_subscenes *ss;
+        uint64_t bytes;
+
+        if (!s)
+                return 0;
+        pthread_mutex_lock(&s->variant_lock);
+        v = s->variant;
+        ss = s->subs;
+        s->variant = NULL;
+        s->subs = NULL;
+        free(s->variant_key);
+        s->variant_key = NULL;
+        s->variant_key_len = 0;
+        bytes = atomic_exchange(&s->extra_bytes, 0);
+        pthread_mutex_unlock(&s->variant_lock);
+        scene_free(v);
+        scene_subscenes_free(ss);
+        return bytes;
+}
+
 const struct scene_stats *scene_get_stats(const struct scene *s)
 {
         return &s->stats;
@@ -630,6 +659,7 @@ static int variant_build(const struct scene *s, uint32_t count, const float (*n)
                          const uint16_t *mask, struct scene **ret, struct core_error *err)
 {
         struct scene *v = calloc(1, sizeof(*v));
+        long long bytes_before = atomic_load(&s->dev->embree_bytes);
         float extent = 0.0f;
         double margin;
         int r = 0;
@@ -637,6 +667,7 @@ static int variant_build(const struct scene *s, uint32_t count, const float (*n)
         if (!v)
                 return core_error_set(err, -ENOMEM, "clip variant: out of memory");
         atomic_init(&v->refs, 1);
+        atomic_init(&v->extra_bytes, 0);
         v->dev = s->dev;
         v->geoms = s->geoms;
         v->geom_count = s->geom_count;
@@ -723,6 +754,14 @@ static int variant_build(const struct scene *s, uint32_t count, const float (*n)
                 scene_free(v);
                 return r;
         }
+        {
+                /* its own: Embree's index buffers and BVH (the device's
+                 * memory monitor, approximate under concurrent builds as
+                 * finish_stats says); the geometry is the base's */
+                long long delta = atomic_load(&s->dev->embree_bytes) - bytes_before;
+
+                v->stats.memory_bytes = sizeof(*v) + (delta > 0 ? (uint64_t)delta : 0);
+        }
         *ret = v;
         return 0;
 }
@@ -791,6 +830,9 @@ int scene_clip_variant(const struct scene *cs, uint32_t count, const float (*n)[
         s->variant = scene_ref(v);
         s->variant_key = key;
         s->variant_key_len = len;
+        atomic_fetch_add(&s->extra_bytes, v->stats.memory_bytes);
+        if (old)
+                atomic_fetch_sub(&s->extra_bytes, old->stats.memory_bytes);
         pthread_mutex_unlock(&s->variant_lock);
         scene_free(old);
         *ret = v;
@@ -911,6 +953,9 @@ int scene_material_subscenes(const struct scene *cs, const uint16_t *mask, bool 
                 if (r == 0) {
                         old = s->subs;
                         s->subs = ss;
+                        atomic_fetch_add(&s->extra_bytes, ss->memory_bytes);
+                        if (old)
+                                atomic_fetch_sub(&s->extra_bytes, old->memory_bytes);
                 }
         }
         if (ss)

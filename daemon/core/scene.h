@@ -125,6 +125,15 @@ struct scene *scene_ref(struct scene *scene);
 void scene_free(struct scene *scene);
 
 size_t scene_memory_bytes(const struct scene *scene);
+/* What renders have built on the scene since and it holds for the next
+ * one: its clip variant and its material sub-scenes (docs/render.md
+ * "Clipping"), in bytes measured when they were built; 0 when none. Any
+ * thread. The daemon's cache charges them to the scene. */
+uint64_t scene_extra_bytes(const struct scene *scene);
+/* Drops the scene's own references to them (a render holding one keeps
+ * its copy until it ends); the next render that needs one builds it
+ * again. Returns the bytes released. */
+uint64_t scene_release_extras(struct scene *scene);
 const struct scene_stats *scene_get_stats(const struct scene *scene);
 
 #endif

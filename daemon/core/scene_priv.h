@@ -72,6 +72,10 @@ struct scene {
          * grouping built (one reference held here), under variant_lock;
          * each immutable once published. */
         struct scene_subscenes *subs;
+        /* The memory of the variant and the sub-scenes held here (their
+         * measured bytes), changed under variant_lock, read by the
+         * daemon's cache without it (scene_extra_bytes). */
+        atomic_ullong extra_bytes;
 };
 
 /* One Embree scene per group of the scene's geometries whose material

@@ -85,6 +85,14 @@ test('client-precision', client_python3,
   args : [files('test_precision.py'), brdfctl, brdfd_exe, meson.project_source_root()],
   suite : 'integration', timeout : 600, is_parallel : false)
 
+# The scene cache charges what renders build on a scene (a clip's
+# material sub-scenes): cache_bytes grows by them; under a budget that
+# holds only the scene they are dropped at the render's end, not the
+# scene (brdfctl stats, idiff against a large-budget render).
+test('client-scene-cache', client_python3,
+  args : [files('test_scene_cache.py'), brdfctl, brdfd_exe, meson.project_source_root()],
+  suite : 'integration', timeout : 600, is_parallel : false)
+
 # Per-vertex colours (issue 15.4): PLY, OBJ, glTF and COFF quads against
 # kd c (ambient + E / pi) from the barycentrics (oiiotool reads the
 # pixels), scene ids, CGAL's coloured meshes, bad colours.

@@ -671,6 +671,11 @@ static void test_variant(void)
         REQUIRE(scene_clip_variant(s, 7, n, dd, mask, SCENE_VARIANT_EAGER, 1, &v3, &err) == 0, "variant: %s", err.msg);
         CHECK(v3 != v && v3->variant_culled == 1 && v3->variant_kept == 5, "variant of another state: %llu culled",
               (unsigned long long)v3->variant_culled);
+        /* the scene holds the last variant only, and counts its bytes */
+        CHECK(scene_extra_bytes(s) == v3->stats.memory_bytes && v3->stats.memory_bytes > sizeof(struct scene) &&
+                      v3->stats.memory_bytes < (16u << 20),
+              "variant: scene's extra bytes %llu, the variant's %llu", (unsigned long long)scene_extra_bytes(s),
+              (unsigned long long)v3->stats.memory_bytes);
         scene_free(v);
         scene_free(v2);
         scene_free(v3);
@@ -772,6 +777,30 @@ static void test_variant(void)
                 }
                 CHECK(strstr(rep.plan_text, "clip variant: 2 of 7 triangles culled") && !strstr(rep.plan_text, "sub-scenes"),
                       "variant: not used on the state's render %u:\n%s", CLIP_VARIANT_SUBS_RENDER, rep.plan_text);
+                /* What the renders built is charged to the scene (the
+                 * daemon's cache counts it): its 3 sub-scenes and the
+                 * variant, each measured when built; released, none is
+                 * left and the next render builds what it needs again,
+                 * with the same bits. */
+                {
+                        uint64_t extra = scene_extra_bytes(s3);
+                        struct image *again;
+
+                        CHECK(extra > 2 * sizeof(struct scene) && extra < (16u << 20),
+                              "variant: extra bytes %llu after sub-scenes and a variant", (unsigned long long)extra);
+                        CHECK(scene_release_extras(s3) == extra && scene_extra_bytes(s3) == 0,
+                              "variant: released %llu bytes, %llu left", (unsigned long long)extra,
+                              (unsigned long long)scene_extra_bytes(s3));
+                        REQUIRE(render_run(s3, &u.req, NULL, &again, &rep, &err) == 0, "render: %s", err.msg);
+                        /* (the state was rendered 8 times: its variant) */
+                        CHECK(strstr(rep.plan_text, "clip variant: 2 of 7") && scene_extra_bytes(s3) > 0,
+                              "variant: after the release, the variant not built again (%llu bytes):\n%s",
+                              (unsigned long long)scene_extra_bytes(s3), rep.plan_text);
+                        CHECK(memcmp(img[1]->layers[IMAGE_LAYER_BEAUTY], again->layers[IMAGE_LAYER_BEAUTY],
+                                     4 * sizeof(float) * 64 * 64) == 0,
+                              "variant: sub-scenes built again after the release give other bits");
+                        image_free(again);
+                }
                 u.req.integrator = RENDER_INTEGRATOR_PATH;
                 img[3] = render(s3, &u.req);
                 scene_free(s3);
