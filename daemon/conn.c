@@ -629,7 +629,12 @@ static void conn_try_write(struct conn *c)
  * render_done, error, ...) makes the first `count` frames of that body
  * fail to be queued with -ENOMEM, as when the output buffer cannot grow,
  * so that tests/integration/test_sendfail.c can drive through the real
- * socket the paths that end a render whose replies cannot be queued. */
+ * socket the paths that end a render whose replies cannot be queued.
+ * "pump:count": the first `count` write events that drain the output of
+ * a connection with an image to send do not pump it and disarm the write
+ * event instead, as a reply sent from outside the write path does when
+ * it drains the output (conn_send -> conn_update_mask): conns_tick's
+ * backstop must then pump it. */
 #define FAULT_MAX 8
 static struct {
         char body[24];
@@ -637,10 +642,9 @@ static struct {
 } faults[FAULT_MAX];
 static int n_faults = -1;
 
-static int fault_send(const BrdfEnvelope *env)
+/* Whether the fault `name` fires now (and counts it). */
+static bool fault_hit(const char *name)
 {
-        const char *name = frame_body_name(env->body_case);
-
         if (n_faults < 0) {
                 const char *spec = getenv("BRDFD_FAULT_SEND");
                 char buf[256], *save = NULL, *tok;
@@ -663,12 +667,18 @@ static int fault_send(const BrdfEnvelope *env)
         for (int i = 0; i < n_faults; i++)
                 if (faults[i].left > 0 && strcmp(faults[i].body, name) == 0) {
                         faults[i].left--;
-                        log_notice("test build: %s frame not queued (BRDFD_FAULT_SEND)", name);
-                        return -ENOMEM;
+                        log_notice("test build: fault %s (BRDFD_FAULT_SEND)", name);
+                        return true;
                 }
-        return 0;
+        return false;
+}
+
+static int fault_send(const BrdfEnvelope *env)
+{
+        return fault_hit(frame_body_name(env->body_case)) ? -ENOMEM : 0;
 }
 #else
+#define fault_hit(name) false
 #define fault_send(env) 0
 #endif
 
@@ -873,7 +883,10 @@ static void conn_io(struct loop *l, int fd, unsigned events, void *data)
         if (events & LOOP_WRITE) {
                 if (!conn_flush(c))
                         return;
-                conn_pump(c);
+                if (c->send_head && conn_out_pending(c) == 0 && fault_hit("pump"))
+                        conn_update_mask(c); /* test build: the pump missed */
+                else
+                        conn_pump(c);
         }
         /* One read per wakeup (fairness between busy connections), and
          * none while reading is paused: a readable event fetched in the
@@ -1016,6 +1029,16 @@ void conns_tick(struct server *s)
                 } else if (conn_idle(c, now)) {
                         conn_expire(c, "idle_timeout_ms", "idle (nothing in flight)",
                                     cfg->idle_timeout_ms);
+                } else if (c->send_head && conn_out_pending(c) == 0) {
+                        /* An image waiting with nothing left to flush: its
+                         * pump was missed. A reply sent from outside the
+                         * write path (a Stats answer, another render's
+                         * Progress) can drain the output the pump was
+                         * waiting on and disarm the write event (no
+                         * output pending), so no event would ever pump
+                         * it again. With nothing pending the pump always
+                         * gets on (or ends the render: queue.c). */
+                        queue_pump_images(c);
                 }
                 c = next;
         }

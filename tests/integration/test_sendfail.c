@@ -17,6 +17,9 @@
  * - not even that Error can be queued: the connection is closed, and the
  *   daemon's descriptors, shared budget and worker are all back (a new
  *   connection gets a shared image in a new buffer);
+ * - a pump missed ("pump:1": the write event that drains the output of an
+ *   image waiting for the socket does not pump, as when a reply sent
+ *   from outside the write path drains it): conns_tick pumps it;
  * - each daemon exits 0 (LeakSanitizer under ASan). */
 #include <dirent.h>
 #include <stdlib.h>
@@ -55,15 +58,20 @@ static int daemon_fds(void)
         return n;
 }
 
-static int send_render(int fd, uint64_t id, bool shared)
+static int send_render_size(int fd, uint64_t id, bool shared, unsigned w, unsigned h)
 {
         struct tc_render t;
 
-        tc_render_init(&t, scene_id, "blinn", 40, 96, 64);
+        tc_render_init(&t, scene_id, "blinn", 40, w, h);
         t.out.format = BRDFD__V1__PIXEL_FORMAT__PIXEL_FLOAT;
         t.out.compression = "none";
         t.rr.shared_image = shared;
         return tc_send_render(fd, id, &t);
+}
+
+static int send_render(int fd, uint64_t id, bool shared)
+{
+        return send_render_size(fd, id, shared, 96, 64);
 }
 
 /* A whole render: a malloc'ed copy of the EXR, and how it came. */
@@ -302,12 +310,77 @@ static void test_error_too(void)
         stop("error too");
 }
 
+/* Lines of the daemon's log that contain needle. */
+static int log_lines(const char *needle)
+{
+        char line[1024];
+        int n = 0;
+        FILE *f = fopen(D.log, "r");
+
+        while (f && fgets(line, sizeof(line), f))
+                n += strstr(line, needle) != NULL;
+        if (f)
+                fclose(f);
+        return n;
+}
+
+/* A pump missed: the chunks of a 1 MiB image wait for the socket (the
+ * client reads only after a pause), and the write event that drains the
+ * output does not pump (the hook disarms it, as a reply sent from outside
+ * the write path does when it drains the output). conns_tick's backstop
+ * pumps it: the image comes whole. Before, nothing pumped it again. */
+static void test_missed_pump(void)
+{
+        Brdfd__V1__RenderReport rep = BRDFD__V1__RENDER_REPORT__INIT;
+        struct tc_image_info info;
+        size_t n = 0;
+        uint64_t t0;
+        int fd;
+        Env *e;
+
+        if (!start("pump:1"))
+                return;
+        fd = tc_connect(D.sock);
+        CHECK(tc_hello(fd), "hello");
+        CHECK(send_render_size(fd, 40, false, 256, 256) == 0, "send");
+        e = tc_expect(fd, 40, B(IMAGE_HEADER));
+        CHECK(e && e->image_header->total_bytes > ((size_t)1 << 20) - 65536, "header of a %llu-byte image",
+              e ? (unsigned long long)e->image_header->total_bytes : 0ull);
+        frame_envelope_free(e);
+        usleep(300000); /* the daemon fills the socket and waits */
+        t0 = tc_now_usec();
+        /* the rest: chunks from offset 0, then RenderDone */
+        memset(&info, 0, sizeof(info));
+        {
+                uint64_t have = 0;
+                bool done = false;
+
+                while (!done && (e = tc_recv(fd))) {
+                        if (e->body_case == B(IMAGE_CHUNK) && e->image_chunk->offset == have)
+                                have += e->image_chunk->data.len, info.chunks++;
+                        done = e->body_case == B(RENDER_DONE) || e->body_case == B(ERROR);
+                        if (e->body_case == B(RENDER_DONE) && e->render_done->report)
+                                rep.image_bytes = e->render_done->report->image_bytes;
+                        frame_envelope_free(e);
+                }
+                n = (size_t)have;
+                CHECK(done && n == rep.image_bytes && n > 0, "the whole image (%zu of %llu bytes, %u chunks) and RenderDone",
+                      n, (unsigned long long)rep.image_bytes, info.chunks);
+        }
+        fprintf(stderr, "missed pump: the rest of the image in %.0f ms after the pause\n",
+                (double)(tc_now_usec() - t0) / 1000.0);
+        CHECK(log_lines("test build: fault pump") == 1, "the write event's pump was skipped once");
+        tc_close(fd);
+        stop("missed pump");
+}
+
 int main(int argc, char **argv)
 {
         tc_init(argc, argv);
         test_shared_header();
         test_chunk_and_done();
         test_error_too();
+        test_missed_pump();
         printf("%s: %d failures\n", argv[0], tc_failures);
         return tc_failures ? 1 : 0;
 }
