@@ -11,6 +11,7 @@
  * one rtcOccluded16, and the BRDF for all lanes of one material in one
  * batched kernel call. */
 #include <errno.h>
+#include <stddef.h>
 #include <stdlib.h>
 #include <string.h>
 #include <emmintrin.h>
@@ -821,6 +822,8 @@ static void intersect_clip(const struct render_ctx *ctx, struct block *b)
  * vertex normals): one vector loop, the same arithmetic as
  * hit_point_make. Smooth scenes: hit_point_make per hit (interpolated
  * normal, terminator origin), copied into the SoA arrays. */
+static void make_hits_rest(const struct render_ctx *ctx, struct block *b);
+
 static void make_hits(const struct render_ctx *ctx, struct block *b)
 {
         const struct scene *s = ctx->scene;
@@ -874,6 +877,16 @@ static void make_hits(const struct render_ctx *ctx, struct block *b)
                 b->one_mat = one;
                 b->hits = hits;
         }
+        make_hits_rest(ctx, b);
+}
+
+/* make_hits after the hit points and materials: caps, vertex colours and
+ * smooth normals (baseline code, also for make_hits16). */
+static void make_hits_rest(const struct render_ctx *ctx, struct block *b)
+{
+        const struct scene *s = ctx->scene;
+        uint32_t m0;
+
         if (ctx->plan.clip) {
                 /* Lanes that see a cap take its material (flat: N = Ng, the plane's). */
                 m0 = UINT32_MAX;
@@ -2236,6 +2249,267 @@ static __attribute__((noinline)) void store_other(const struct render_ctx *ctx, 
 }
 
 #ifdef CAMERA_HAVE_PACKET16
+/* shade_hits for tile_primary16's blocks on scenes without vertex colours
+ * (clipping and translucency never get there): make_hits, shade_block and
+ * finish_sample with their per-lane passes sixteen lanes per AVX-512
+ * operation instead of four per SSE one or one per scalar one, the same
+ * operations in the same order per lane (fp-contract=off, the same
+ * correctly rounded division and square root; masked moves give the +0
+ * the SSE and-masks give), so the same bits (render_pipeline's
+ * test_baseline_isa: the SSE / scalar code of shade_hits against this).
+ * Lights other than directional and point, shadow rays, the ambient term,
+ * the albedo layer and make_hits_rest (caps, smooth normals) run the
+ * baseline helpers. perf at the bunny docs view (docs/render.md "The
+ * seventh pass"): these passes were most of what the render spends above
+ * the floor besides the BRDF kernel itself. */
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+__attribute__((target("avx512f"))) static inline uint32_t lane16(__m512i v, unsigned i)
+{
+        return (uint32_t)_mm_cvtsi128_si32(_mm512_castsi512_si128(_mm512_permutexvar_epi32(_mm512_set1_epi32((int)i), v)));
+}
+
+/* Returns the hit lanes' materials (0 elsewhere), as stored in b->mat:
+ * the later passes take them from here, not from the masked store. */
+__attribute__((target("avx512f,popcnt"))) static __m512i make_hits16(const struct render_ctx *ctx, struct block *b,
+                                                                    __mmask16 hit)
+{
+        const __m512 zero = _mm512_setzero_ps(), one = _mm512_set1_ps(1.0f), mone = _mm512_set1_ps(-1.0f);
+        const __m512i sign = _mm512_set1_epi32(INT32_MIN);
+        const __m512 t = _mm512_loadu_ps(b->t);
+        __m512 ng[3], d[3], len2, dot, side, len, inv;
+
+        _Static_assert(sizeof(struct scene_geom) % 4 == 0 && offsetof(struct scene_geom, material) % 4 == 0,
+                       "the material gather indexes scene_geom in 4-byte words");
+        for (unsigned k = 0; k < 3; k++) {
+                ng[k] = _mm512_loadu_ps(b->ng[k]);
+                d[k] = _mm512_loadu_ps(b->dir[k]);
+        }
+        len2 = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(ng[0], ng[0]), _mm512_mul_ps(ng[1], ng[1])),
+                             _mm512_mul_ps(ng[2], ng[2]));
+        dot = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(ng[0], d[0]), _mm512_mul_ps(ng[1], d[1])),
+                            _mm512_mul_ps(ng[2], d[2]));
+        side = _mm512_mask_mov_ps(one, _mm512_cmp_ps_mask(dot, zero, _CMP_GT_OS), mone); /* dot > 0 ? -1 : 1 */
+        len = _mm512_sqrt_ps(len2);
+        inv = _mm512_maskz_div_ps(_mm512_cmp_ps_mask(len, zero, _CMP_GT_OS), side, len);
+        for (unsigned k = 0; k < 3; k++) {
+                const __m512 g = _mm512_mul_ps(ng[k], inv);
+
+                _mm512_storeu_ps(b->P[k], _mm512_add_ps(_mm512_loadu_ps(b->org[k]), _mm512_mul_ps(t, d[k])));
+                _mm512_storeu_ps(b->Ng[k], g);
+                _mm512_storeu_ps(b->N[k], g);
+                _mm512_storeu_ps(b->V[k], _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(d[k]), sign)));
+        }
+        /* geoms[geom].material of the hit lanes, one gather */
+        {
+                const __m512i w = _mm512_add_epi32(
+                        _mm512_mullo_epi32(_mm512_loadu_si512(b->geom), _mm512_set1_epi32((int)(sizeof(struct scene_geom) / 4))),
+                        _mm512_set1_epi32((int)(offsetof(struct scene_geom, material) / 4)));
+                const __m512i mat = _mm512_mask_i32gather_epi32(_mm512_setzero_si512(), hit, w,
+                                                                (const void *)ctx->scene->geoms, 4);
+
+                _mm512_mask_storeu_epi32(b->mat, hit, mat);
+                b->hits = (unsigned)__builtin_popcount((unsigned)hit);
+                b->one_mat = !hit || !_mm512_mask_cmpneq_epi32_mask(
+                                             hit, mat, _mm512_set1_epi32((int)lane16(mat, (unsigned)__builtin_ctz((unsigned)hit))));
+                make_hits_rest(ctx, b); /* (no clipping here: it would change b->mat) */
+                return mat;
+        }
+}
+
+/* sample_light of a directional or point light (the SSE code of each,
+ * sixteen lanes at a time). */
+__attribute__((target("avx512f,popcnt"))) static void sample_light16(const struct light *l, const struct block *b,
+                                                                     __mmask16 hit, struct light_lanes *ll)
+{
+        const __m512 zero = _mm512_setzero_ps();
+        __mmask16 lit;
+
+        if (l->type == LIGHT_DIRECTIONAL) {
+                const __m512 w[3] = { _mm512_set1_ps(-l->dir[0]), _mm512_set1_ps(-l->dir[1]), _mm512_set1_ps(-l->dir[2]) };
+                const bool bright = l->rgb[0] > 0 || l->rgb[1] > 0 || l->rgb[2] > 0;
+                const __m512 nl = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(w[0], _mm512_loadu_ps(b->N[0])),
+                                                              _mm512_mul_ps(w[1], _mm512_loadu_ps(b->N[1]))),
+                                                _mm512_mul_ps(w[2], _mm512_loadu_ps(b->N[2])));
+
+                lit = bright ? hit & _mm512_cmp_ps_mask(nl, zero, _CMP_GT_OS) : 0;
+                for (unsigned k = 0; k < 3; k++) {
+                        _mm512_storeu_ps(ll->wi[k], w[k]);
+                        _mm512_storeu_ps(ll->li[k], _mm512_set1_ps(l->rgb[k]));
+                }
+                _mm512_storeu_ps(ll->dist, _mm512_set1_ps(INFINITY));
+        } else {
+                const __m512 one = _mm512_set1_ps(1.0f);
+                __m512 d[3], wi[3], lv[3], d2, inv, nl;
+                __mmask16 bright = 0;
+
+                for (unsigned k = 0; k < 3; k++)
+                        d[k] = _mm512_sub_ps(_mm512_set1_ps(l->pos[k]), _mm512_loadu_ps(b->P[k]));
+                d2 = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(d[0], d[0]), _mm512_mul_ps(d[1], d[1])),
+                                   _mm512_mul_ps(d[2], d[2]));
+                inv = _mm512_div_ps(one, _mm512_sqrt_ps(d2));
+                for (unsigned k = 0; k < 3; k++) {
+                        wi[k] = _mm512_mul_ps(d[k], inv);
+                        lv[k] = _mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(l->rgb[k]), one), d2);
+                        bright |= _mm512_cmp_ps_mask(lv[k], zero, _CMP_GT_OS);
+                }
+                nl = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(wi[0], _mm512_loadu_ps(b->N[0])),
+                                                 _mm512_mul_ps(wi[1], _mm512_loadu_ps(b->N[1]))),
+                                   _mm512_mul_ps(wi[2], _mm512_loadu_ps(b->N[2])));
+                lit = hit & _mm512_cmp_ps_mask(d2, zero, _CMP_GT_OS) & _mm512_cmp_ps_mask(nl, zero, _CMP_GT_OS) & bright;
+                for (unsigned k = 0; k < 3; k++) {
+                        _mm512_storeu_ps(ll->wi[k], _mm512_maskz_mov_ps(lit, wi[k]));
+                        _mm512_storeu_ps(ll->li[k], _mm512_maskz_mov_ps(lit, lv[k]));
+                }
+                _mm512_storeu_ps(ll->dist, _mm512_mul_ps(d2, inv));
+        }
+        _mm512_storeu_si512(ll->lit, _mm512_maskz_mov_epi32(lit, _mm512_set1_epi32(-1)));
+        ll->nlit = (unsigned)__builtin_popcount((unsigned)lit);
+}
+
+/* shade_light without vertex colours: one batched BRDF call per material
+ * among the lit lanes, in the same order (by first lit lane), the same
+ * masked sums. */
+__attribute__((target("avx512f,popcnt"))) static void shade_light16(const struct render_ctx *ctx, struct block *b,
+                                                                    const struct light_lanes *ll, __m512i mat)
+{
+        const float *N[3] = { b->N[0], b->N[1], b->N[2] }, *V[3] = { b->V[0], b->V[1], b->V[2] };
+        const float *L[3] = { ll->wi[0], ll->wi[1], ll->wi[2] };
+        float fd[LANES] __attribute__((aligned(64))), fs[LANES] __attribute__((aligned(64)));
+        const __m512i il = _mm512_loadu_si512(ll->lit);
+        const __mmask16 lit = _mm512_test_epi32_mask(il, il);
+        __mmask16 done = 0;
+
+        while (lit & ~done) {
+                const uint32_t m = lane16(mat, (unsigned)__builtin_ctz((unsigned)(lit & ~done)));
+                const struct brdf_material *bm = &ctx->mats[m];
+                const __mmask16 sel = b->one_mat ? lit : lit & _mm512_cmpeq_epi32_mask(mat, _mm512_set1_epi32((int)m));
+
+                done |= sel;
+                brdf_eval_cos_batch(bm, LANES, N, V, L, fd, fs);
+                for (unsigned k = 0; k < 3; k++) {
+                        const __m512 lk = _mm512_loadu_ps(ll->li[k]);
+                        float *cd = b->cur[ACC_DIFFUSE + k], *cs = b->cur[ACC_SPECULAR + k];
+
+                        _mm512_store_ps(cd, _mm512_add_ps(_mm512_load_ps(cd),
+                                                          _mm512_maskz_mov_ps(sel, _mm512_mul_ps(_mm512_mul_ps(
+                                                                  _mm512_set1_ps(bm->p.kd[k]), _mm512_load_ps(fd)), lk))));
+                        if (bm->has_specular)
+                                _mm512_store_ps(cs, _mm512_add_ps(_mm512_load_ps(cs),
+                                                                  _mm512_maskz_mov_ps(sel, _mm512_mul_ps(_mm512_mul_ps(
+                                                                          _mm512_set1_ps(bm->p.ks[k]), _mm512_load_ps(fs)), lk))));
+                }
+        }
+}
+
+/* albedo_lanes without vertex colours, sixteen lanes at a time (the
+ * same operations per lane; the table rows by six gathers). */
+__attribute__((target("avx512f"))) static void albedo_lanes16(const struct render_ctx *ctx, struct block *b,
+                                                              __mmask16 hit, __m512i mat)
+{
+        const __m512 zero = _mm512_setzero_ps(), one = _mm512_set1_ps(1.0f);
+        const __m512 nm1 = _mm512_set1_ps((float)(ALBEDO_TABLE_N - 1));
+        __m512 cos_o = zero, c, x, f, a[6];
+        __m512i ix, w;
+
+        for (unsigned k = 0; k < 3; k++)
+                cos_o = _mm512_sub_ps(cos_o, _mm512_mul_ps(_mm512_loadu_ps(b->N[k]), _mm512_loadu_ps(b->dir[k])));
+        c = _mm512_maskz_mov_ps(hit & _mm512_cmp_ps_mask(cos_o, zero, _CMP_GT_OS), cos_o); /* c > 0 ? c : 0, no hit 0 */
+        x = _mm512_mul_ps(_mm512_min_ps(c, one), nm1);
+        ix = _mm512_min_epi32(_mm512_cvttps_epi32(x), _mm512_set1_epi32(ALBEDO_TABLE_N - 2));
+        f = _mm512_sub_ps(x, _mm512_cvtepi32_ps(ix));
+        /* (mat * N + idx) * 3: the row's first float; lanes without a hit read material 0's */
+        w = _mm512_mullo_epi32(_mm512_add_epi32(_mm512_mullo_epi32(mat,
+                                                                  _mm512_set1_epi32(ALBEDO_TABLE_N)),
+                                                ix),
+                               _mm512_set1_epi32(3));
+        for (unsigned k = 0; k < 6; k++)
+                a[k] = _mm512_i32gather_ps(_mm512_add_epi32(w, _mm512_set1_epi32((int)k)), ctx->albedo, 4);
+        for (unsigned k = 0; k < 3; k++)
+                _mm512_store_ps(b->cur[ACC_ALBEDO + k],
+                                _mm512_maskz_mov_ps(hit, _mm512_add_ps(a[k], _mm512_mul_ps(f, _mm512_sub_ps(a[k + 3], a[k])))));
+}
+
+/* shade_hits (make_hits, shade_block, finish_sample) for these blocks. */
+__attribute__((target("avx512f,popcnt"))) static void shade_hits16(const struct render_ctx *ctx, struct block *b,
+                                                                   struct render_counters *c)
+{
+        const struct render_plan *p = &ctx->plan;
+        const __m512i hi = _mm512_loadu_si512(b->has_hit);
+        const __mmask16 hit = _mm512_test_epi32_mask(hi, hi);
+        const __m512 zero = _mm512_setzero_ps();
+        const __m512i iv = _mm512_loadu_si512(b->valid);
+        const __mmask16 valid = _mm512_test_epi32_mask(iv, iv);
+        __mmask16 bad;
+
+        const __m512i mat = make_hits16(ctx, b, hit);
+        /* shade_block: shade_surface, then the lights */
+        _mm512_store_ps(b->cur[ACC_BEAUTY + 3], _mm512_maskz_mov_ps(hit, _mm512_set1_ps(1.0f)));
+        for (unsigned k = 0; k < 3; k++)
+                _mm512_store_ps(b->cur[ACC_BEAUTY + k], _mm512_mask_mov_ps(_mm512_set1_ps(ctx->env[k]), hit, zero));
+        for (unsigned k = ACC_BEAUTY + 4; k < b->nacc; k++)
+                _mm512_store_ps(b->cur[k], zero);
+        if (p->ambient) {
+                for (unsigned i = 0; i < LANES; i++) {
+                        if (!b->has_hit[i])
+                                continue;
+                        for (unsigned k = 0; k < 3; k++)
+                                b->cur[ACC_BEAUTY + k][i] = ctx->req->ambient[k] * ctx->mats[b->mat[i]].p.kd[k];
+                }
+        }
+        if (b->nacc != ACC_ALBEDO) {
+                _mm512_store_ps(b->cur[ACC_DEPTH], _mm512_maskz_mov_ps(hit, _mm512_loadu_ps(b->t)));
+                for (unsigned k = 0; k < 3; k++)
+                        _mm512_store_ps(b->cur[ACC_NORMAL + k], _mm512_maskz_mov_ps(hit, _mm512_loadu_ps(b->N[k])));
+                if (p->layers & IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO))
+                        albedo_lanes16(ctx, b, hit, mat);
+        }
+        if (b->hits) {
+                for (uint32_t l = 0; l < p->light_count; l++) {
+                        const struct light *lt = &ctx->lights[l];
+                        struct light_lanes ll;
+
+                        if (lt->type == LIGHT_DIRECTIONAL || lt->type == LIGHT_POINT)
+                                sample_light16(lt, b, hit, &ll);
+                        else
+                                sample_light(ctx, l, b, &ll);
+                        if (p->lights[l].shadow_rays)
+                                shadow_rays(ctx, b, &ll, c);
+                        if (ll.nlit)
+                                shade_light16(ctx, b, &ll, mat);
+                }
+        }
+        for (unsigned k = 0; k < 3; k++)
+                _mm512_store_ps(b->cur[ACC_BEAUTY + k],
+                                _mm512_add_ps(_mm512_load_ps(b->cur[ACC_BEAUTY + k]),
+                                              _mm512_add_ps(_mm512_load_ps(b->cur[ACC_DIFFUSE + k]),
+                                                            _mm512_load_ps(b->cur[ACC_SPECULAR + k]))));
+        /* finish_sample: its sum of x - x over the channels is not 0 where
+         * a term is NaN (x - x is +0 for finite x, NaN for NaN and Inf);
+         * the same test channel by channel, without the chain of adds */
+        bad = 0;
+        for (unsigned k = 0; k < b->nacc; k++) {
+                const __m512 x = _mm512_load_ps(b->cur[k]);
+
+                bad |= _mm512_cmp_ps_mask(_mm512_sub_ps(x, x), zero, _CMP_NEQ_UQ);
+        }
+        bad &= valid;
+        c->samples += (unsigned)__builtin_popcount((unsigned)valid);
+        if (bad) {
+                c->nonfinite += (unsigned)__builtin_popcount((unsigned)bad);
+                for (unsigned k = 0; k < ACC_N; k++)
+                        _mm512_store_ps(b->cur[k], _mm512_mask_mov_ps(_mm512_load_ps(b->cur[k]), bad, zero));
+        }
+        if (p->spp == 1)
+                return;
+        for (unsigned k = 0; k < b->nacc; k++)
+                for (unsigned i = 0; i < LANES; i++)
+                        b->acc[k][i] += b->cur[k][i];
+}
+#pragma GCC pop_options
+#endif
+
+#ifdef CAMERA_HAVE_PACKET16
 /* render_tile_direct's loop for its primary16 tiles with miss_fast (1 spp,
  * pixel-centred pinhole, finite environment): the same calls with the
  * same arguments in the same order (so the same bits and counts), in a
@@ -2257,6 +2531,7 @@ __attribute__((target("avx512f,popcnt"))) static void tile_primary16(struct rend
         const size_t bstride = d->stride[IMAGE_LAYER_BEAUTY];
         const uint32_t bxr = d->x_ref[IMAGE_LAYER_BEAUTY], byr = d->y_ref[IMAGE_LAYER_BEAUTY];
         const bool need_rng = b->need_rng;
+        const bool wide_shade = !ctx->plan.vertex_colors; /* shade_hits16 */
         struct packet16 pk[2];
         unsigned npk = 0;
 
@@ -2282,6 +2557,8 @@ __attribute__((target("avx512f,popcnt"))) static void tile_primary16(struct rend
                                 miss = nvalid == LANES; /* (spp 1: the only sample) */
                                 if (!miss)
                                         miss_block(b, env, miss_ch);
+                        } else if (wide_shade) {
+                                shade_hits16(ctx, b, c);
                         } else {
                                 shade_hits(ctx, b, c);
                         }
@@ -2440,105 +2717,37 @@ static void tile_layered16(struct render_ctx *ctx, const struct tile_rect *t, st
 }
 #endif
 
-void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c,
-                        struct render_scratch *scratch)
+
+/* render_tile_direct's general loop (every tile tile_primary16 does not
+ * take), a function of its own: inlined, the clip, layer and shadow
+ * helpers it calls gave render_tile_direct a 15 KB stack frame, which put
+ * tile_primary16 and Embree's traversal below the 16 KB under the exit
+ * frame that glibc keeps of a finished thread's stack; it drops the rest
+ * (madvise MADV_DONTNEED) when each frame's second worker exits, so every
+ * 2-thread frame zapped and faulted those pages again (docs/render.md
+ * "The seventh pass": from the last tile to the join 50-109 us against
+ * the floor's 15-59 us, 43-44 us since). tile_layered16 and this keep
+ * large frames of their own. */
+static __attribute__((noinline)) void tile_general(struct render_ctx *ctx, const struct tile_rect *t,
+                                                   struct render_counters *c, struct block *b,
+                                                   const struct store_dst *dp, float *strip, const float env[3],
+                                                   unsigned miss_ch, bool miss_fast, __m128 bg, bool primary16,
+                                                   bool rays16, bool beauty_only64)
 {
-        struct block *b = scratch->block;
-        const struct image *img = ctx->img;
-        const bool stream = (size_t)img->width * img->height >= STREAM_MIN_PIXELS;
-        struct store_dst d;
         const uint32_t x1 = t->x1, y1 = t->y1;
-        float *strip = NULL, env[3];
-        unsigned miss_ch;
-        bool miss_fast;
-        __m128 bg;
-
-        if (!b) {
-                b = aligned_alloc(64, (sizeof(*b) + 63) / 64 * 64);
-                if (!b) {
-                        atomic_store(&ctx->stop, -ENOMEM);
-                        return;
-                }
-                /* Lanes a block does not use (misses, lanes outside the
-                 * window) go through the 16-lane BRDF kernels too and are
-                 * masked afterwards: they must hold defined values
-                 * (memcheck flagged the branches in finite_pos on them).
-                 * Once per worker; later blocks and tiles reuse what the
-                 * previous one left, which is defined. */
-                memset(b, 0, sizeof(*b));
-                scratch->block = b;
-        }
-        memset(&d, 0, sizeof(d));
-        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
-                d.base[l] = img->layers[l];
-                d.stride[l] = (size_t)img->width * layer_nch[l];
-                d.x_ref[l] = img->x0;
-                d.y_ref[l] = img->y0;
-        }
-        d.stream_beauty = stream;
-#ifdef STREAM_WIDE
-        d.beauty64 = stream && ctx->avx512 && d.stride[IMAGE_LAYER_BEAUTY] % 16 == 0;
-        /* a full block of a beauty-only frame at 1 spp: its 4 lines in one call */
-        const bool beauty_only64 = d.beauty64 && ctx->plan.spp == 1 &&
-                                   ctx->plan.layers == IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY);
-#endif
-        if (stream && ctx->plan.layers != IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY)) {
-                size_t tw = t->x1 - t->x0, off = 0, need = 4 * (size_t)ctx->plan.tile_size * 13;
-
-                if (scratch->strip_floats < need) {
-                        free(scratch->strip);
-                        scratch->strip_floats = 0;
-                        scratch->strip = aligned_alloc(64, (need * sizeof(float) + 63) / 64 * 64);
-                        if (!scratch->strip) {
-                                atomic_store(&ctx->stop, -ENOMEM);
-                                return;
-                        }
-                        scratch->strip_floats = need;
-                }
-                strip = scratch->strip;
-                for (unsigned l = 1; l < IMAGE_LAYER_COUNT; l++) {
-                        if (!img->layers[l])
-                                continue;
-                        d.base[l] = strip + off;
-                        d.stride[l] = tw * layer_nch[l];
-                        d.x_ref[l] = t->x0;
-                        off += 4 * tw * layer_nch[l];
-                }
-        }
-        b->nacc = ctx->plan.layers & (IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO) | IMAGE_LAYER_BIT(IMAGE_LAYER_NORMAL) |
-                                      IMAGE_LAYER_BIT(IMAGE_LAYER_DEPTH)) ? ACC_N : ACC_ALBEDO;
-        b->need_rng = ctx->plan.spp > 1;
-        for (uint32_t l = 0; l < ctx->plan.light_count; l++)
-                b->need_rng = b->need_rng || !ctx->plan.lights[l].delta;
-        /* blocks that see only the background, at 1 spp (miss_block) */
-        for (unsigned k = 0; k < 3; k++)
-                env[k] = ctx->env[k] + (0.0f + 0.0f); /* beauty = env + diffuse + specular */
-        miss_fast = ctx->plan.spp == 1 && isfinite(env[0]) && isfinite(env[1]) && isfinite(env[2]);
-        miss_ch = ctx->plan.layers == IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY) ? 4 : b->nacc;
-        bg = _mm_setr_ps(env[0], env[1], env[2], 0.0f);
+        struct store_dst d = *dp;
 #ifdef CAMERA_HAVE_PACKET16
-        /* pixel-centred pinhole packets without clipping or layers: the
-         * AVX-512 camera packet (camera_pinhole_packet16) */
-        const bool primary16 = ctx->plan.spp == 1 && ctx->plan.packets && !ctx->plan.clip && !ctx->opacity &&
-                               ctx->avx512 && ctx->cam.projection == CAMERA_PINHOLE;
-        /* clipping or layers, pixel-centred pinhole at 1 spp: the camera
-         * rays by camera_pinhole_packet16 (rays only: trace_lanes builds
-         * the packet with each lane's interval) */
-        const bool rays16 = !primary16 && ctx->plan.spp == 1 && ctx->plan.packets && ctx->avx512 &&
-                            ctx->cam.projection == CAMERA_PINHOLE;
         struct packet16 pk[2];
         unsigned npk = 0;
 
-        if (primary16 && miss_fast) {
-                tile_primary16(ctx, t, c, b, &d, strip != NULL, beauty_only64, env, miss_ch, bg);
-                goto done;
-        }
-        if (rays16 && miss_fast && ctx->opacity && !ctx->plan.clip) {
-                tile_layered16(ctx, t, c, b, &d, strip, beauty_only64, env, miss_ch, bg);
-                goto done;
-        }
         if (primary16) /* the tile's first block; each block builds the next one's */
                 camera_pinhole_packet16(&ctx->cam, t->x0, t->y0, x1, y1, &pk[0].rh, pk[0].valid, NULL);
+#else
+        (void)primary16;
+        (void)rays16;
+#endif
+#ifndef STREAM_WIDE
+        (void)beauty_only64;
 #endif
         for (uint32_t by = t->y0; by < t->y1; by += 4) {
                 uint64_t missed = 0; /* full blocks of this strip that saw only the background */
@@ -2637,9 +2846,109 @@ void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struc
                 if (strip)
                         flush_strip(ctx, t, by, &d, missed);
         }
-#ifdef CAMERA_HAVE_PACKET16
-done:
+}
+
+void render_tile_direct(struct render_ctx *ctx, const struct tile_rect *t, struct render_counters *c,
+                        struct render_scratch *scratch)
+{
+        struct block *b = scratch->block;
+        const struct image *img = ctx->img;
+        const bool stream = (size_t)img->width * img->height >= STREAM_MIN_PIXELS;
+        struct store_dst d;
+        float *strip = NULL, env[3];
+        unsigned miss_ch;
+        bool miss_fast;
+        __m128 bg;
+
+        if (!b) {
+                b = aligned_alloc(64, (sizeof(*b) + 63) / 64 * 64);
+                if (!b) {
+                        atomic_store(&ctx->stop, -ENOMEM);
+                        return;
+                }
+                /* Lanes a block does not use (misses, lanes outside the
+                 * window) go through the 16-lane BRDF kernels too and are
+                 * masked afterwards: they must hold defined values
+                 * (memcheck flagged the branches in finite_pos on them).
+                 * Once per worker; later blocks and tiles reuse what the
+                 * previous one left, which is defined. */
+                memset(b, 0, sizeof(*b));
+                scratch->block = b;
+        }
+        memset(&d, 0, sizeof(d));
+        for (unsigned l = 0; l < IMAGE_LAYER_COUNT; l++) {
+                d.base[l] = img->layers[l];
+                d.stride[l] = (size_t)img->width * layer_nch[l];
+                d.x_ref[l] = img->x0;
+                d.y_ref[l] = img->y0;
+        }
+        d.stream_beauty = stream;
+#ifdef STREAM_WIDE
+        d.beauty64 = stream && ctx->avx512 && d.stride[IMAGE_LAYER_BEAUTY] % 16 == 0;
+        /* a full block of a beauty-only frame at 1 spp: its 4 lines in one call */
+        const bool beauty_only64 = d.beauty64 && ctx->plan.spp == 1 &&
+                                   ctx->plan.layers == IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY);
 #endif
+        if (stream && ctx->plan.layers != IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY)) {
+                size_t tw = t->x1 - t->x0, off = 0, need = 4 * (size_t)ctx->plan.tile_size * 13;
+
+                if (scratch->strip_floats < need) {
+                        free(scratch->strip);
+                        scratch->strip_floats = 0;
+                        scratch->strip = aligned_alloc(64, (need * sizeof(float) + 63) / 64 * 64);
+                        if (!scratch->strip) {
+                                atomic_store(&ctx->stop, -ENOMEM);
+                                return;
+                        }
+                        scratch->strip_floats = need;
+                }
+                strip = scratch->strip;
+                for (unsigned l = 1; l < IMAGE_LAYER_COUNT; l++) {
+                        if (!img->layers[l])
+                                continue;
+                        d.base[l] = strip + off;
+                        d.stride[l] = tw * layer_nch[l];
+                        d.x_ref[l] = t->x0;
+                        off += 4 * tw * layer_nch[l];
+                }
+        }
+        b->nacc = ctx->plan.layers & (IMAGE_LAYER_BIT(IMAGE_LAYER_ALBEDO) | IMAGE_LAYER_BIT(IMAGE_LAYER_NORMAL) |
+                                      IMAGE_LAYER_BIT(IMAGE_LAYER_DEPTH)) ? ACC_N : ACC_ALBEDO;
+        b->need_rng = ctx->plan.spp > 1;
+        for (uint32_t l = 0; l < ctx->plan.light_count; l++)
+                b->need_rng = b->need_rng || !ctx->plan.lights[l].delta;
+        /* blocks that see only the background, at 1 spp (miss_block) */
+        for (unsigned k = 0; k < 3; k++)
+                env[k] = ctx->env[k] + (0.0f + 0.0f); /* beauty = env + diffuse + specular */
+        miss_fast = ctx->plan.spp == 1 && isfinite(env[0]) && isfinite(env[1]) && isfinite(env[2]);
+        miss_ch = ctx->plan.layers == IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY) ? 4 : b->nacc;
+        bg = _mm_setr_ps(env[0], env[1], env[2], 0.0f);
+#ifdef CAMERA_HAVE_PACKET16
+        /* pixel-centred pinhole packets without clipping or layers: the
+         * AVX-512 camera packet (camera_pinhole_packet16) */
+        const bool primary16 = ctx->plan.spp == 1 && ctx->plan.packets && !ctx->plan.clip && !ctx->opacity &&
+                               ctx->avx512 && ctx->cam.projection == CAMERA_PINHOLE;
+        /* clipping or layers, pixel-centred pinhole at 1 spp: the camera
+         * rays by camera_pinhole_packet16 (rays only: trace_lanes builds
+         * the packet with each lane's interval) */
+        const bool rays16 = !primary16 && ctx->plan.spp == 1 && ctx->plan.packets && ctx->avx512 &&
+                            ctx->cam.projection == CAMERA_PINHOLE;
+
+#else
+        const bool primary16 = false, rays16 = false;
+#endif
+#ifndef STREAM_WIDE
+        const bool beauty_only64 = false;
+#endif
+
+#ifdef CAMERA_HAVE_PACKET16
+        if (primary16 && miss_fast)
+                tile_primary16(ctx, t, c, b, &d, strip != NULL, beauty_only64, env, miss_ch, bg);
+        else if (rays16 && miss_fast && ctx->opacity && !ctx->plan.clip)
+                tile_layered16(ctx, t, c, b, &d, strip, beauty_only64, env, miss_ch, bg);
+        else
+#endif
+                tile_general(ctx, t, c, b, &d, strip, env, miss_ch, miss_fast, bg, primary16, rays16, beauty_only64);
         if (strip || d.stream_beauty)
                 _mm_sfence(); /* the streaming stores are visible before the tile is reported done */
 }

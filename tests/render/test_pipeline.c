@@ -1362,7 +1362,10 @@ static void test_background_blocks(void)
  * bits in every layer at the hot path's sizes (1 spp pinhole, one light
  * without shadows: tile_primary16, the 64-byte beauty stores and the
  * streamed layer strip, at 1024^2 and 512^2), with shadows and at 2 spp
- * (the general loop), at a size that is no multiple of 4; and the same
+ * (the general loop), at a size that is no multiple of 4, and with an
+ * area light (shade_hits16 with the baseline light sampling; its smooth
+ * normals, three materials, ambient term and shadowed point light are in
+ * every case here: render_direct.c shade_hits16 against shade_hits); and the same
  * bytes from our deflate's half ZIP and ZIPS (its AVX-512BW and SSE2
  * masks, VBMI and scalar literal writers, exr.c's VBMI and SSE2 reorder,
  * and the F16C packer against Imath's conversion). The
@@ -1383,6 +1386,7 @@ static void test_baseline_isa(void)
                 { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 1, false },
                 { 517, 509, 1, IMAGE_LAYERS_ALL, 2, false },
                 { 512, 512, 2, IMAGE_LAYERS_ALL, 2, false },
+                { 512, 512, 1, IMAGE_LAYERS_ALL, 3, false }, /* a rect light too: shade_hits16's baseline light sampling */
                 { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 2, true },
                 { 517, 509, 1, IMAGE_LAYERS_ALL, 2, true },
         };
@@ -1405,6 +1409,8 @@ static void test_baseline_isa(void)
                         r.lights = &lights[1]; /* directional, no shadows */
                         r.light_count = 1;
                 }
+                if (cfg[i].lights == 3)
+                        r.light_count = 3;
                 if (cfg[i].translucent)
                         r.opacity = opacity;
                 a = run(&r, &rep);
