@@ -443,6 +443,12 @@ __attribute__((target("avx,f16c"))) static uint64_t pack4_half_f16c(const float 
 
         for (; x + 8 <= w; x += 8) {
                 const float *p = src + 4 * x;
+                /* 16 KiB ahead (a 1024-wide row): the render's streaming
+                 * stores leave the beauty in memory, and the packing
+                 * waited on its loads (docs/render.md "Encoding, eighth
+                 * round"); a prefetch never faults past the image's end */
+                _mm_prefetch((const char *)(const void *)(p + 4096), _MM_HINT_T0);
+                _mm_prefetch((const char *)(const void *)(p + 4112), _MM_HINT_T0);
                 __m256 r0 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p)), _mm_loadu_ps(p + 16), 1);
                 __m256 r1 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 4)), _mm_loadu_ps(p + 20), 1);
                 __m256 r2 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 8)), _mm_loadu_ps(p + 24), 1);
