@@ -1785,8 +1785,18 @@ static unsigned layer_hits(const struct render_ctx *ctx, struct block *b, struct
  * what its record holds; each surface is then shaded as before. At 1 spp
  * a block whose rays all miss is what miss_block makes of it (the same
  * bits as compositing the background with weight 1); returns true then. */
+#ifdef CAMERA_HAVE_PACKET16
+__attribute__((target("avx512f,popcnt"))) static void shade_layer16(const struct render_ctx *ctx, struct block *b,
+                                                                    struct render_counters *c);
+__attribute__((target("avx512f,popcnt"))) static void finish_sample16(const struct render_ctx *ctx, struct block *b,
+                                                                      struct render_counters *c);
+#endif
+
+/* wide: shade_layer16 and finish_sample16 instead of make_hits,
+ * shade_block and finish_sample (the same bits): only from
+ * tile_layered16 (AVX-512, no clipping) on scenes without vertex colours. */
 static bool layered_sample(const struct render_ctx *ctx, struct block *b, bool miss_fast, const float env[3],
-                           unsigned miss_ch, struct render_counters *c, struct layer_state *pre)
+                           unsigned miss_ch, struct render_counters *c, struct layer_state *pre, bool wide)
 {
         float comp[ACC_N][LANES] __attribute__((aligned(64)));
         struct layer_state own, *const ls = pre ? pre : &own;
@@ -1836,8 +1846,15 @@ static bool layered_sample(const struct render_ctx *ctx, struct block *b, bool m
                         miss_block(b, env, miss_ch);
                         return true;
                 }
-                make_hits(ctx, b);
-                shade_block(ctx, b, c);
+#ifdef CAMERA_HAVE_PACKET16
+                if (wide) {
+                        shade_layer16(ctx, b, c);
+                } else
+#endif
+                {
+                        make_hits(ctx, b);
+                        shade_block(ctx, b, c);
+                }
                 if (!composite_layer(ctx, b, comp, w, layer, c))
                         break;
         }
@@ -1846,7 +1863,13 @@ static bool layered_sample(const struct render_ctx *ctx, struct block *b, bool m
                 b->tnear[i] = 0.0f;
         }
         memcpy(b->cur, comp, sizeof(comp[0]) * b->nacc);
-        finish_sample(ctx, b, c);
+#ifdef CAMERA_HAVE_PACKET16
+        if (wide)
+                finish_sample16(ctx, b, c);
+        else
+#endif
+                finish_sample(ctx, b, c);
+        (void)wide;
         return false;
 }
 
@@ -2430,17 +2453,15 @@ __attribute__((target("avx512f"))) static void albedo_lanes16(const struct rende
                                 _mm512_maskz_mov_ps(hit, _mm512_add_ps(a[k], _mm512_mul_ps(f, _mm512_sub_ps(a[k + 3], a[k])))));
 }
 
-/* shade_hits (make_hits, shade_block, finish_sample) for these blocks. */
-__attribute__((target("avx512f,popcnt"))) static void shade_hits16(const struct render_ctx *ctx, struct block *b,
-                                                                   struct render_counters *c)
+/* make_hits and shade_block for these blocks (also a translucent
+ * layer's, from layered_sample under tile_layered16). */
+__attribute__((target("avx512f,popcnt"))) static void shade_layer16(const struct render_ctx *ctx, struct block *b,
+                                                                    struct render_counters *c)
 {
         const struct render_plan *p = &ctx->plan;
         const __m512i hi = _mm512_loadu_si512(b->has_hit);
         const __mmask16 hit = _mm512_test_epi32_mask(hi, hi);
         const __m512 zero = _mm512_setzero_ps();
-        const __m512i iv = _mm512_loadu_si512(b->valid);
-        const __mmask16 valid = _mm512_test_epi32_mask(iv, iv);
-        __mmask16 bad;
 
         const __m512i mat = make_hits16(ctx, b, hit);
         /* shade_block: shade_surface, then the lights */
@@ -2484,6 +2505,18 @@ __attribute__((target("avx512f,popcnt"))) static void shade_hits16(const struct 
                                 _mm512_add_ps(_mm512_load_ps(b->cur[ACC_BEAUTY + k]),
                                               _mm512_add_ps(_mm512_load_ps(b->cur[ACC_DIFFUSE + k]),
                                                             _mm512_load_ps(b->cur[ACC_SPECULAR + k]))));
+}
+
+/* finish_sample for these blocks. */
+__attribute__((target("avx512f,popcnt"))) static void finish_sample16(const struct render_ctx *ctx, struct block *b,
+                                                                      struct render_counters *c)
+{
+        const struct render_plan *p = &ctx->plan;
+        const __m512 zero = _mm512_setzero_ps();
+        const __m512i iv = _mm512_loadu_si512(b->valid);
+        const __mmask16 valid = _mm512_test_epi32_mask(iv, iv);
+        __mmask16 bad;
+
         /* finish_sample: its sum of x - x over the channels is not 0 where
          * a term is NaN (x - x is +0 for finite x, NaN for NaN and Inf);
          * the same test channel by channel, without the chain of adds */
@@ -2505,6 +2538,14 @@ __attribute__((target("avx512f,popcnt"))) static void shade_hits16(const struct 
         for (unsigned k = 0; k < b->nacc; k++)
                 for (unsigned i = 0; i < LANES; i++)
                         b->acc[k][i] += b->cur[k][i];
+}
+
+/* shade_hits (make_hits, shade_block, finish_sample) for these blocks. */
+__attribute__((target("avx512f,popcnt"))) static void shade_hits16(const struct render_ctx *ctx, struct block *b,
+                                                                   struct render_counters *c)
+{
+        shade_layer16(ctx, b, c);
+        finish_sample16(ctx, b, c);
 }
 #pragma GCC pop_options
 #endif
@@ -2656,6 +2697,7 @@ static void tile_layered16(struct render_ctx *ctx, const struct tile_rect *t, st
                            __m128 bg)
 {
         const uint32_t x1 = t->x1, y1 = t->y1;
+        const bool wide_shade = !ctx->plan.vertex_colors; /* shade_layer16, finish_sample16 */
         struct packet16 pk[2];
         struct layer_state ls;
         unsigned npk = 0;
@@ -2685,7 +2727,7 @@ static void tile_layered16(struct render_ctx *ctx, const struct tile_rect *t, st
                                 if (!miss)
                                         miss_block(b, env, miss_ch);
                         } else {
-                                layered_sample(ctx, b, true, env, miss_ch, c, &ls);
+                                layered_sample(ctx, b, true, env, miss_ch, c, &ls, wide_shade);
                         }
 #ifdef STREAM_WIDE
                         if (beauty_only64 && (miss || nvalid == LANES)) {
@@ -2796,7 +2838,7 @@ static __attribute__((noinline)) void tile_general(struct render_ctx *ctx, const
                                 if (ctx->opacity) {
                                         /* a full block that saw only the background: stored as
                                          * the opaque path stores one (the same values) */
-                                        miss = layered_sample(ctx, b, miss_fast, env, miss_ch, c, NULL) && nvalid == LANES;
+                                        miss = layered_sample(ctx, b, miss_fast, env, miss_ch, c, NULL, false) && nvalid == LANES;
                                         continue;
                                 }
                                 if (ctx->plan.clip) {
