@@ -1793,8 +1793,8 @@ __attribute__((target("avx512f,popcnt"))) static void finish_sample16(const stru
 #endif
 
 /* wide: shade_layer16 and finish_sample16 instead of make_hits,
- * shade_block and finish_sample (the same bits): only from
- * tile_layered16 (AVX-512, no clipping) on scenes without vertex colours. */
+ * shade_block and finish_sample (the same bits): only on AVX-512 CPUs
+ * (cpu_avx512f) and for scenes without vertex colours. */
 static bool layered_sample(const struct render_ctx *ctx, struct block *b, bool miss_fast, const float env[3],
                            unsigned miss_ch, struct render_counters *c, struct layer_state *pre, bool wide)
 {
@@ -2335,8 +2335,9 @@ __attribute__((target("avx512f,popcnt"))) static __m512i make_hits16(const struc
                 b->hits = (unsigned)__builtin_popcount((unsigned)hit);
                 b->one_mat = !hit || !_mm512_mask_cmpneq_epi32_mask(
                                              hit, mat, _mm512_set1_epi32((int)lane16(mat, (unsigned)__builtin_ctz((unsigned)hit))));
-                make_hits_rest(ctx, b); /* (no clipping here: it would change b->mat) */
-                return mat;
+                make_hits_rest(ctx, b);
+                /* caps (clipping) change b->mat in make_hits_rest */
+                return ctx->plan.clip ? _mm512_maskz_loadu_epi32(hit, b->mat) : mat;
         }
 }
 
@@ -2779,12 +2780,16 @@ static __attribute__((noinline)) void tile_general(struct render_ctx *ctx, const
         const uint32_t x1 = t->x1, y1 = t->y1;
         struct store_dst d = *dp;
 #ifdef CAMERA_HAVE_PACKET16
+        /* translucent layers shaded by shade_layer16 (layered_sample) */
+        const bool wide_layers = !ctx->plan.vertex_colors && cpu_avx512f();
         struct packet16 pk[2];
         unsigned npk = 0;
 
         if (primary16) /* the tile's first block; each block builds the next one's */
                 camera_pinhole_packet16(&ctx->cam, t->x0, t->y0, x1, y1, &pk[0].rh, pk[0].valid, NULL);
 #else
+        const bool wide_layers = false;
+
         (void)primary16;
         (void)rays16;
 #endif
@@ -2838,7 +2843,7 @@ static __attribute__((noinline)) void tile_general(struct render_ctx *ctx, const
                                 if (ctx->opacity) {
                                         /* a full block that saw only the background: stored as
                                          * the opaque path stores one (the same values) */
-                                        miss = layered_sample(ctx, b, miss_fast, env, miss_ch, c, NULL, false) && nvalid == LANES;
+                                        miss = layered_sample(ctx, b, miss_fast, env, miss_ch, c, NULL, wide_layers) && nvalid == LANES;
                                         continue;
                                 }
                                 if (ctx->plan.clip) {

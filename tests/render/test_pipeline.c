@@ -1378,17 +1378,24 @@ static void test_baseline_isa(void)
          * the plane (render_direct.c tile_layered16 against the general
          * loop's layered_sample) */
         static const float opacity[3] = { 0.4f, 1.0f, 0.6f };
+        /* clip: a plane cutting the icosphere and the spheres (caps:
+         * their kd), so the general loop's layered_sample shades caps */
+        static const struct render_clip_plane cut = { .point = { 0.1f, 0, 0 }, .normal = { 1, 0.2f, 0 }, .materials = { 0x5 } };
         static const struct {
                 uint32_t w, h, spp, layers, lights;
-                bool translucent;
+                bool translucent, clip;
         } cfg[] = {
-                { 1024, 1024, 1, IMAGE_LAYERS_ALL, 1, false },
-                { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 1, false },
-                { 517, 509, 1, IMAGE_LAYERS_ALL, 2, false },
-                { 512, 512, 2, IMAGE_LAYERS_ALL, 2, false },
-                { 512, 512, 1, IMAGE_LAYERS_ALL, 3, false }, /* a rect light too: shade_hits16's baseline light sampling */
-                { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 2, true },
-                { 517, 509, 1, IMAGE_LAYERS_ALL, 2, true },
+                { 1024, 1024, 1, IMAGE_LAYERS_ALL, 1, false, false },
+                { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 1, false, false },
+                { 517, 509, 1, IMAGE_LAYERS_ALL, 2, false, false },
+                { 512, 512, 2, IMAGE_LAYERS_ALL, 2, false, false },
+                { 512, 512, 1, IMAGE_LAYERS_ALL, 3, false, false }, /* a rect light too: shade_hits16's baseline light sampling */
+                { 512, 512, 1, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 2, true, false },
+                { 517, 509, 1, IMAGE_LAYERS_ALL, 2, true, false },
+                /* the general loop's layered_sample (shade_layer16): 2 spp, and clipped */
+                { 256, 240, 2, IMAGE_LAYERS_ALL, 2, true, false },
+                { 256, 240, 1, IMAGE_LAYERS_ALL, 3, true, true },
+                { 256, 240, 2, IMAGE_LAYER_BIT(IMAGE_LAYER_BEAUTY), 2, true, true },
         };
         bool wide = cpu_avx512f();
 
@@ -1413,12 +1420,19 @@ static void test_baseline_isa(void)
                         r.light_count = 3;
                 if (cfg[i].translucent)
                         r.opacity = opacity;
+                if (cfg[i].clip) {
+                        r.clip_planes = &cut;
+                        r.clip_plane_count = 1;
+                }
                 a = run(&r, &rep);
+                if (cfg[i].clip)
+                        CHECK(strstr(rep.plan_text, "clip") != NULL, "clipped row: no clipping in the plan:\n%s", rep.plan_text);
                 cpu_force_baseline(true);
                 CHECK(!cpu_avx512f() && !cpu_avx512bw(), "cpu_force_baseline(true) left AVX-512 on");
                 b = run(&r, &rep);
-                CHECK(same_image(a, b), "%ux%u, %u spp, %u light(s), layers 0x%x%s: the baseline paths give other bits",
-                      cfg[i].w, cfg[i].h, cfg[i].spp, cfg[i].lights, cfg[i].layers, cfg[i].translucent ? ", translucent" : "");
+                CHECK(same_image(a, b), "%ux%u, %u spp, %u light(s), layers 0x%x%s%s: the baseline paths give other bits",
+                      cfg[i].w, cfg[i].h, cfg[i].spp, cfg[i].lights, cfg[i].layers, cfg[i].translucent ? ", translucent" : "",
+                      cfg[i].clip ? ", clipped" : "");
                 /* 1024^2: whole 128-byte steps of exr.c's VBMI reorder;
                  * 517x509 with every layer, ZIP and ZIPS: chunks of no
                  * such multiple (its SSE2 and scalar tails after it) */
