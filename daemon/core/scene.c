@@ -122,33 +122,44 @@ void scene_limits_default(struct scene_limits *l)
         l->max_memory_bytes = 8ull << 30;
 }
 
+/* A description's totals (NULL arrays count as empty). */
+struct desc_totals {
+        uint64_t verts, tris, spheres, smooth, colored;
+};
+
+static struct desc_totals desc_totals(const struct scene_desc *d)
+{
+        struct desc_totals t = { 0, 0, 0, 0, 0 };
+
+        for (uint32_t i = 0; d->meshes && i < d->mesh_count; i++) {
+                t.verts += d->meshes[i].vertex_count;
+                t.tris += d->meshes[i].triangle_count;
+                if (d->meshes[i].normals)
+                        t.smooth += d->meshes[i].vertex_count;
+                if (d->meshes[i].colors)
+                        t.colored += d->meshes[i].vertex_count;
+        }
+        for (uint32_t i = 0; d->sphere_sets && i < d->sphere_set_count; i++)
+                t.spheres += d->sphere_sets[i].count;
+        return t;
+}
+
 /* Bytes a scene will need: our copies plus Embree's BVH. The BVH figure
  * is an upper estimate measured on Embree 3.13 (about 1.5 nodes of 64-128
  * bytes per primitive at medium quality, more with spatial splits). */
-static uint64_t memory_estimate(uint64_t verts, uint64_t tris, uint64_t smooth_verts,
-                                uint64_t colored_verts, uint64_t spheres, enum scene_build_quality q)
+static uint64_t memory_estimate(const struct desc_totals *t, enum scene_build_quality q)
 {
         uint64_t bvh_per_prim = q == SCENE_BUILD_HIGH ? 192 : 128;
 
-        return verts * 16 + tris * 12 + smooth_verts * 12 + colored_verts * 12 + spheres * 16 +
-               (tris + spheres) * bvh_per_prim;
+        return t->verts * 16 + t->tris * 12 + t->smooth * 12 + t->colored * 12 + t->spheres * 16 +
+               (t->tris + t->spheres) * bvh_per_prim;
 }
 
 uint64_t scene_memory_estimate(const struct scene_desc *d)
 {
-        uint64_t verts = 0, tris = 0, spheres = 0, smooth = 0, colored = 0;
+        const struct desc_totals t = desc_totals(d);
 
-        for (uint32_t i = 0; d->meshes && i < d->mesh_count; i++) {
-                verts += d->meshes[i].vertex_count;
-                tris += d->meshes[i].triangle_count;
-                if (d->meshes[i].normals)
-                        smooth += d->meshes[i].vertex_count;
-                if (d->meshes[i].colors)
-                        colored += d->meshes[i].vertex_count;
-        }
-        for (uint32_t i = 0; d->sphere_sets && i < d->sphere_set_count; i++)
-                spheres += d->sphere_sets[i].count;
-        return memory_estimate(verts, tris, smooth, colored, spheres, d->quality);
+        return memory_estimate(&t, d->quality);
 }
 
 static bool finite_within(float v, double max_abs)
@@ -252,7 +263,8 @@ static int check_spheres(const struct scene_spheres_desc *s, uint32_t i, const s
 static int check_totals(const struct scene_desc *d, const struct scene_limits *l,
                         struct core_error *err)
 {
-        uint64_t verts = 0, tris = 0, spheres = 0, smooth = 0, colored = 0, mem;
+        struct desc_totals t;
+        uint64_t verts, tris, spheres, mem;
 
         if (d->mesh_count > l->max_meshes)
                 return core_error_set(err, -E2BIG, "meshes: %u exceed max_meshes %u", d->mesh_count, l->max_meshes);
@@ -264,16 +276,10 @@ static int check_totals(const struct scene_desc *d, const struct scene_limits *l
                                       d->mesh_count && !d->meshes ? "meshes" : "sphere_sets");
         if ((unsigned)d->quality > SCENE_BUILD_HIGH)
                 return core_error_set(err, -EINVAL, "quality: unknown value %d", (int)d->quality);
-        for (uint32_t i = 0; i < d->mesh_count; i++) {
-                verts += d->meshes[i].vertex_count;
-                tris += d->meshes[i].triangle_count;
-                if (d->meshes[i].normals)
-                        smooth += d->meshes[i].vertex_count;
-                if (d->meshes[i].colors)
-                        colored += d->meshes[i].vertex_count;
-        }
-        for (uint32_t i = 0; i < d->sphere_set_count; i++)
-                spheres += d->sphere_sets[i].count;
+        t = desc_totals(d);
+        verts = t.verts;
+        tris = t.tris;
+        spheres = t.spheres;
         if (tris > l->max_triangles)
                 return core_error_set(err, -E2BIG, "meshes: %llu triangles exceed max_triangles %llu",
                                       (unsigned long long)tris, (unsigned long long)l->max_triangles);
@@ -283,7 +289,7 @@ static int check_totals(const struct scene_desc *d, const struct scene_limits *l
         if (spheres > l->max_spheres)
                 return core_error_set(err, -E2BIG, "sphere_sets: %llu spheres exceed max_spheres %llu",
                                       (unsigned long long)spheres, (unsigned long long)l->max_spheres);
-        mem = memory_estimate(verts, tris, smooth, colored, spheres, d->quality);
+        mem = memory_estimate(&t, d->quality);
         if (mem > l->max_memory_bytes)
                 return core_error_set(err, -E2BIG, "scene: needs about %llu bytes, exceeds max_memory_bytes %llu",
                                       (unsigned long long)mem, (unsigned long long)l->max_memory_bytes);

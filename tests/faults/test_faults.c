@@ -359,8 +359,6 @@ static void test_over_budget(void)
  * bytes by the core's estimate, more than cache_budget_mb = 8. */
 static void test_inline_over_budget(void)
 {
-        Brdfd__V1__InlineScene is = BRDFD__V1__INLINE_SCENE__INIT;
-        Brdfd__V1__InlineMesh im = BRDFD__V1__INLINE_MESH__INIT, *imp = &im;
         struct tc_render t;
         struct tc_mesh g;
         Env *e;
@@ -369,15 +367,8 @@ static void test_inline_over_budget(void)
         if (fd < 0)
                 return;
         tc_mesh_grid(&g, 175, 0);
-        im.positions = g.pos;
-        im.n_positions = 3 * g.nv;
-        im.indices = g.idx;
-        im.n_indices = 3 * g.nt;
-        is.meshes = &imp;
-        is.n_meshes = 1;
         tc_render_init(&t, NULL, "blinn", 40, 16, 16);
-        t.rr.scene_case = BRDFD__V1__RENDER_REQUEST__SCENE_INLINE_SCENE;
-        t.rr.inline_scene = &is;
+        tc_render_inline(&t, &g);
         CHECK(tc_send_render(fd, 22, &t) == 0, "send the inline render");
         e = next_for(fd, 22);
         CHECK(e && e->body_case == BODY(ERROR) && e->error->code == EC(LIMIT) &&

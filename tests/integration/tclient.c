@@ -1,5 +1,6 @@
 #include "tclient.h"
 
+#include <dirent.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <grp.h>
@@ -277,6 +278,23 @@ int daemon_stop(struct daemon_proc *d, int sig, int timeout_ms)
         waitpid(d->pid, &status, 0);
         d->pid = 0;
         return -ETIMEDOUT;
+}
+
+int daemon_fd_count(const struct daemon_proc *d)
+{
+        char path[64];
+        struct dirent *e;
+        int n = 0;
+        DIR *dir;
+
+        snprintf(path, sizeof(path), "/proc/%d/fd", (int)d->pid);
+        dir = opendir(path);
+        if (!dir)
+                return -1;
+        while ((e = readdir(dir)))
+                n += e->d_name[0] != '.';
+        closedir(dir);
+        return n;
 }
 
 void daemon_dump_log(const struct daemon_proc *d)
@@ -891,6 +909,21 @@ void tc_render_init(struct tc_render *t, const char *scene_id, const char *model
         t->rr.output = &t->out;
         t->amb.r = t->amb.g = t->amb.b = 0.05;
         t->rr.ambient = &t->amb;
+}
+
+void tc_render_inline(struct tc_render *t, const struct tc_mesh *m)
+{
+        brdfd__v1__inline_scene__init(&t->is);
+        brdfd__v1__inline_mesh__init(&t->im);
+        t->im.positions = m->pos;
+        t->im.n_positions = 3 * m->nv;
+        t->im.indices = m->idx;
+        t->im.n_indices = 3 * m->nt;
+        t->imp = &t->im;
+        t->is.meshes = &t->imp;
+        t->is.n_meshes = 1;
+        t->rr.scene_case = BRDFD__V1__RENDER_REQUEST__SCENE_INLINE_SCENE;
+        t->rr.inline_scene = &t->is;
 }
 
 int tc_send_render(int fd, uint64_t id, struct tc_render *t)

@@ -49,6 +49,8 @@ int daemon_wait_notify(struct daemon_proc *d, const char *what, int timeout_ms);
 int daemon_stop(struct daemon_proc *d, int sig, int timeout_ms);
 void daemon_cleanup(struct daemon_proc *d);
 void daemon_dump_log(const struct daemon_proc *d);
+/* The daemon's open descriptors (/proc/PID/fd), -1 when unreadable. */
+int daemon_fd_count(const struct daemon_proc *d);
 /* Rewrites the config file. */
 int daemon_write_conf(struct daemon_proc *d, const char *conf_text);
 
@@ -110,10 +112,14 @@ struct tc_render {
         Brdfd__V1__Integrator integ;
         Brdfd__V1__Shading shading;
         Brdfd__V1__Output out;
+        Brdfd__V1__InlineScene is;
+        Brdfd__V1__InlineMesh im, *imp;
 };
 /* A camera looking at the origin from +z, one point light, one material. */
 void tc_render_init(struct tc_render *t, const char *scene_id, const char *model, double n,
                     unsigned w, unsigned h);
+/* Makes t's scene the inline scene of mesh m (m must outlive t). */
+void tc_render_inline(struct tc_render *t, const struct tc_mesh *m);
 int tc_send_render(int fd, uint64_t id, struct tc_render *t);
 /* Collects a whole render: returns the EXR bytes (malloc'ed) or NULL;
  * *ret_progress counts Progress frames. */

@@ -372,8 +372,6 @@ static void test_compare(void)
 
 static void test_inline_and_drop(void)
 {
-        Brdfd__V1__InlineScene is = BRDFD__V1__INLINE_SCENE__INIT;
-        Brdfd__V1__InlineMesh im = BRDFD__V1__INLINE_MESH__INIT, *imp = &im;
         Brdfd__V1__DropScene ds = BRDFD__V1__DROP_SCENE__INIT;
         struct tc_mesh g;
         struct tc_render t;
@@ -383,15 +381,8 @@ static void test_inline_and_drop(void)
         Env *r;
 
         tc_mesh_grid(&g, 4, 0);
-        im.positions = g.pos;
-        im.n_positions = 3 * g.nv;
-        im.indices = g.idx;
-        im.n_indices = 3 * g.nt;
-        is.meshes = &imp;
-        is.n_meshes = 1;
         tc_render_init(&t, NULL, "blinn-modified", 50, 32, 32);
-        t.rr.scene_case = BRDFD__V1__RENDER_REQUEST__SCENE_INLINE_SCENE;
-        t.rr.inline_scene = &is;
+        tc_render_inline(&t, &g);
         tc_send_render(fd, 300, &t);
         img = tc_collect_image(fd, 300, &len, NULL);
         CHECK(img != NULL, "inline scene render");

@@ -21,7 +21,6 @@
  *   image waiting for the socket does not pump, as when a reply sent
  *   from outside the write path drains it): conns_tick pumps it;
  * - each daemon exits 0 (LeakSanitizer under ASan). */
-#include <dirent.h>
 #include <stdlib.h>
 #include <string.h>
 #include <unistd.h>
@@ -40,23 +39,6 @@ struct seen {
         unsigned headers, chunks;
         uint64_t total, bytes;
 };
-
-static int daemon_fds(void)
-{
-        char path[64];
-        struct dirent *e;
-        int n = 0;
-        DIR *d;
-
-        snprintf(path, sizeof(path), "/proc/%d/fd", (int)D.pid);
-        d = opendir(path);
-        if (!d)
-                return -1;
-        while ((e = readdir(d)))
-                n += e->d_name[0] != '.';
-        closedir(d);
-        return n;
-}
 
 static int send_render_size(int fd, uint64_t id, bool shared, unsigned w, unsigned h)
 {
@@ -281,7 +263,7 @@ static void test_error_too(void)
 
         if (!start("image_header:1,image_chunk:1,error:1"))
                 return;
-        before = daemon_fds();
+        before = daemon_fd_count(&D);
         fd = tc_connect(D.sock);
         CHECK(tc_hello_shared(fd, true), "shared hello");
         CHECK(send_render(fd, 30, true) == 0, "send");
@@ -304,7 +286,7 @@ static void test_error_too(void)
               "Stats: 2 clients (this one and the upload's), nothing running or queued");
         frame_envelope_free(r);
         /* this connection and its buffer (memfd): two more than before */
-        CHECK(daemon_fds() == before + 2, "daemon descriptors %d, %d before the closed connection", daemon_fds(),
+        CHECK(daemon_fd_count(&D) == before + 2, "daemon descriptors %d, %d before the closed connection", daemon_fd_count(&D),
               before);
         tc_close(fd);
         stop("error too");

@@ -41,23 +41,6 @@
 static struct daemon_proc D;
 static char scene_id[65];
 
-static int daemon_fds(void)
-{
-        char path[64];
-        struct dirent *e;
-        int n = 0;
-        DIR *d;
-
-        snprintf(path, sizeof(path), "/proc/%d/fd", (int)D.pid);
-        d = opendir(path);
-        if (!d)
-                return -1;
-        while ((e = readdir(d)))
-                n += e->d_name[0] != '.';
-        closedir(d);
-        return n;
-}
-
 /* One render of scene_id at w x h, float (or half) with compression
  * comp; returns a malloc'ed copy of the EXR and what came (shared or
  * chunks). */
@@ -327,7 +310,7 @@ static void test_stray_descriptors(void)
         Env *r;
 
         CHECK(tc_hello(fd), "hello");
-        before = daemon_fds(); /* with this connection */
+        before = daemon_fd_count(&D); /* with this connection */
         env.request_id = 30;
         env.body_case = B(STATS);
         env.stats = &st;
@@ -348,7 +331,7 @@ static void test_stray_descriptors(void)
         r = tc_expect(fd, 30, B(STATS_REPLY));
         CHECK(r != NULL, "stats answered after 20 stray descriptors");
         frame_envelope_free(r);
-        during = daemon_fds();
+        during = daemon_fd_count(&D);
         /* <=: an earlier connection's close may still be under way */
         CHECK(during >= 0 && during <= before, "daemon descriptors: %d before the 20 stray ones, %d after", before,
               during);
@@ -413,7 +396,7 @@ static void test_out_of_descriptors(void)
         size_t n = 0;
 
         CHECK(tc_hello_shared(fd, true), "shared hello");
-        before = daemon_fds();
+        before = daemon_fd_count(&D);
         /* no descriptor number free: the one sent is dropped by the kernel
          * (EMFILE) as the daemon reads the frame */
         CHECK(limit_free_fds(0, &saved), "prlimit: no descriptor free");
@@ -437,7 +420,7 @@ static void test_out_of_descriptors(void)
         img = render(fd, 81, 64, 48, false, "none", true, &n, &i);
         CHECK(img && i.shared && i.new_buffer_bytes > 0, "descriptors back: shared, in a new buffer");
         free(img);
-        CHECK(daemon_fds() == before + 1, "daemon descriptors: %d, %d before (+1: the buffer)", daemon_fds(), before);
+        CHECK(daemon_fd_count(&D) == before + 1, "daemon descriptors: %d, %d before (+1: the buffer)", daemon_fd_count(&D), before);
         close(nul);
         tc_close(fd);
 }
