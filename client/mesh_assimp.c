@@ -140,12 +140,17 @@ static int check_raw(const struct aiScene *s, const char *name, struct core_erro
                                                               "%s: mesh %u vertex %u: colour %g is not in [0, 1]",
                                                               name, i, v, (double)c[k]);
                 }
-                for (unsigned f = 0; f < m->mNumFaces; f++)
+                for (unsigned f = 0; f < m->mNumFaces; f++) {
+                        /* (assimp's triangulation asserts on one: Debian
+                         * builds it with assertions, so the importer aborts) */
+                        if (m->mFaces[f].mNumIndices == 0)
+                                return core_error_set(err, -EINVAL, "%s: mesh %u face %u: no vertices", name, i, f);
                         for (unsigned k = 0; k < m->mFaces[f].mNumIndices; k++)
                                 if (m->mFaces[f].mIndices[k] >= m->mNumVertices)
                                         return core_error_set(err, -EINVAL,
                                                               "%s: mesh %u face %u: index %u out of range (%u vertices)",
                                                               name, i, f, m->mFaces[f].mIndices[k], m->mNumVertices);
+                }
         }
         return 0;
 }
